@@ -61,12 +61,19 @@ class FEP:
         Distance from the centroid to the hull boundary at each angle, metres.
     minima_deg, maxima_deg : ndarray
         Angles of the local minima (side midpoints) and maxima (corners).
+    radius_rel_std : float
+        Standard deviation of r(theta) over its mean (0 for a circle about its centre).
+    polygonality : float
+        Fraction of the outline's total turning (360 deg) that happens at its corners
+        (1 for a polygon, about 0 for a circle).
     """
 
     theta_deg: np.ndarray
     radius_m: np.ndarray
     minima_deg: np.ndarray
     maxima_deg: np.ndarray
+    radius_rel_std: float = float("nan")
+    polygonality: float = float("nan")
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,6 +110,9 @@ class Outline:
         the centroid that the PRST accepts as symmetries.
     prst_scores : dict
         Named PRST scores, e.g. ``{"sides": [...], "diagonals": [...]}`` (1 = perfect symmetry).
+    residual_floor_m : float
+        Side residual expected of a perfectly straight side under the noise model and the
+        sampling (what ``side_residuals_m`` is compared against), metres.
     """
 
     origin_m: np.ndarray
@@ -118,6 +128,7 @@ class Outline:
     fep: FEP
     reflection_axes_deg: np.ndarray
     prst_scores: dict = field(default_factory=dict)
+    residual_floor_m: float = float("nan")
 
     @property
     def corners_m(self) -> np.ndarray:
