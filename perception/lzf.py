@@ -1,0 +1,226 @@
+"""LZF compression (liblzf format) in pure Python and numpy.
+
+PCL's ``binary_compressed`` PCD files hold one LZF block (Marc Lehmann's
+liblzf, as vendored in PCL's ``lzf.cpp``).  The format is a sequence of
+tokens; the three high bits of the control byte ``ctrl`` tell them apart:
+
+* ``ctrl < 32``: a literal run of ``ctrl + 1`` bytes follows;
+* otherwise a back-reference: length ``(ctrl >> 5) + 2`` (when the three
+  bits are all ones, ``7 + 2`` plus one more length byte), and offset
+  ``((ctrl & 0x1f) << 8 | next byte) + 1`` bytes back into the output.
+  Lengths run from 3 to 264, offsets from 1 to 8192; a reference may overlap
+  the bytes it produces (a run).
+
+:func:`decompress` walks the tokens with ``bytearray`` slice copies (a long
+NaN run of an organized cloud costs one step per 264 bytes, not per byte).
+:func:`compress` finds, for every position, the latest earlier position with
+the same three bytes by a stable sort (numpy), measures all match lengths at
+once by comparing shifted arrays, and then walks greedily from match to match;
+literal stretches between matches are emitted in 32-byte pieces without a
+per-byte Python loop.  Its output is valid liblzf input (PCL reads it).
+
+Examples
+--------
+>>> from perception.lzf import compress, decompress
+>>> data = b"wreath " * 100
+>>> packed = compress(data)
+>>> len(packed) < len(data), decompress(packed, len(data)) == data
+(True, True)
+"""
+from __future__ import annotations
+
+import bisect
+
+import numpy as np
+
+__all__ = ["compress", "decompress", "LZFError", "MAX_OFFSET", "MAX_LENGTH"]
+
+#: Largest back-reference distance of the format, bytes.
+MAX_OFFSET = 8192
+#: Longest back-reference of the format, bytes.
+MAX_LENGTH = 264
+_MAX_LITERAL = 32
+
+
+class LZFError(ValueError):
+    """The LZF block is corrupt or does not decompress to the expected size.
+
+    :mod:`perception.io` turns this into a :class:`~perception.errors.ScanFormatError`
+    that names the file.
+    """
+
+
+def decompress(data: bytes, expected_size: int | None = None) -> bytes:
+    """Decompress one LZF block.
+
+    Parameters
+    ----------
+    data : bytes-like
+        The compressed block.
+    expected_size : int, optional
+        The size the output must have (PCD stores it in its header).  The
+        output is checked against it and never allowed to grow past it.
+
+    Returns
+    -------
+    bytes
+        The decompressed data.
+
+    Raises
+    ------
+    LZFError
+        On a truncated block, a back-reference before the start of the
+        output, or an output of another size than ``expected_size``.
+    """
+    src = bytes(data)
+    n = len(src)
+    limit = None if expected_size is None else int(expected_size)
+    if limit is not None and limit < 0:
+        raise LZFError(f"negative expected size {limit}")
+    out = bytearray()
+    ip = 0
+    while ip < n:
+        ctrl = src[ip]
+        ip += 1
+        if ctrl < 32:  # literal run
+            run = ctrl + 1
+            if ip + run > n:
+                raise LZFError(f"literal run of {run} bytes at input byte {ip - 1} "
+                               f"passes the end of the block ({n} bytes)")
+            out += src[ip:ip + run]
+            ip += run
+        else:  # back-reference
+            length = ctrl >> 5
+            if length == 7:
+                if ip >= n:
+                    raise LZFError("block ends inside a back-reference")
+                length += src[ip]
+                ip += 1
+            length += 2
+            if ip >= n:
+                raise LZFError("block ends inside a back-reference")
+            ref = len(out) - (((ctrl & 0x1F) << 8) | src[ip]) - 1
+            ip += 1
+            if ref < 0:
+                raise LZFError(f"back-reference to {-ref} bytes before the start of the output")
+            off = len(out) - ref
+            if off >= length:
+                out += out[ref:ref + length]
+            else:  # overlapping: the pattern of `off` bytes repeats
+                pattern = out[ref:]
+                reps = length // off + 1
+                out += (pattern * reps)[:length]
+        if limit is not None and len(out) > limit:
+            raise LZFError(f"output grows past the expected {limit} bytes")
+    if limit is not None and len(out) != limit:
+        raise LZFError(f"decompressed to {len(out)} bytes, expected {limit}")
+    return bytes(out)
+
+
+def _match_lengths(buf: np.ndarray, pos: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Common-prefix lengths of ``buf[pos:]`` and ``buf[ref:]``, capped at MAX_LENGTH.
+
+    ``pos`` is sorted and the first three bytes of every pair are known to
+    agree.  Consecutive candidates on one diagonal (``pos + 1`` referring to
+    ``ref + 1``) form a chain whose lengths differ by one, so only the chain
+    ends are measured (vectorised, one byte per pass over the still-matching
+    ends) and the rest follow from them.
+    """
+    n = buf.size
+    m = pos.size
+    if m == 0:
+        return np.zeros(0, dtype=np.int64)
+    cont = np.zeros(m, dtype=bool)  # candidate i continues into candidate i + 1
+    cont[:-1] = (pos[1:] == pos[:-1] + 1) & (ref[1:] == ref[:-1] + 1)
+    ends = np.flatnonzero(~cont)
+    length_end = np.full(ends.size, 3, dtype=np.int64)
+    active = np.arange(ends.size)
+    pe, re_ = pos[ends], ref[ends]
+    for k in range(3, MAX_LENGTH):
+        p = pe[active] + k
+        ok = p < n
+        active, p = active[ok], p[ok]
+        if active.size == 0:
+            break
+        active = active[buf[p] == buf[re_[active] + k]]
+        if active.size == 0:
+            break
+        length_end[active] += 1
+    chain = np.zeros(m, dtype=np.int64)  # index into ends of each candidate's chain end
+    chain[1:] = np.cumsum(~cont[:-1])
+    length = length_end[chain] + (pos[ends][chain] - pos)
+    return np.minimum(length, MAX_LENGTH)
+
+
+def compress(data: bytes, min_match: int = 4) -> bytes:
+    """Compress bytes into one LZF block (liblzf-compatible).
+
+    Parameters
+    ----------
+    data : bytes-like
+        The data to compress.
+
+    Returns
+    -------
+    bytes
+        The LZF block; :func:`decompress` restores ``data`` from it.  For
+        incompressible data it is at most ``len(data) + len(data) // 32 + 1``
+        bytes long.
+    """
+    raw = bytes(data)
+    n = len(raw)
+    if n == 0:
+        return b""
+    buf = np.frombuffer(raw, dtype=np.uint8)
+    pos = np.zeros(0, dtype=np.int64)
+    ref = np.zeros(0, dtype=np.int64)
+    if n >= 3:
+        b = buf.astype(np.int32)
+        key = (b[:-2] << 16) | (b[1:-1] << 8) | b[2:]
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        same = ks[1:] == ks[:-1]
+        pos = order[1:][same].astype(np.int64)
+        ref = order[:-1][same].astype(np.int64)  # latest earlier position, same 3 bytes
+        keep = (pos - ref) <= MAX_OFFSET
+        pos, ref = pos[keep], ref[keep]
+        srt = np.argsort(pos, kind="stable")
+        pos, ref = pos[srt], ref[srt]
+    lengths = _match_lengths(buf, pos, ref)
+    use = lengths >= max(3, int(min_match))
+    pos, ref, lengths = pos[use], ref[use], lengths[use]
+
+    pieces: list[bytes] = []
+
+    def literals(a: int, b_: int) -> None:
+        while a < b_:
+            run = min(_MAX_LITERAL, b_ - a)
+            pieces.append(bytes((run - 1,)))
+            pieces.append(raw[a:a + run])
+            a += run
+
+    pos_l = pos.tolist()
+    ref_l = ref.tolist()
+    len_l = lengths.tolist()
+    m = len(pos_l)
+    j = 0
+    i = 0
+    while i < n:
+        if j < m and pos_l[j] < i:
+            j = bisect.bisect_left(pos_l, i, j)
+        if j >= m:
+            literals(i, n)
+            break
+        c = pos_l[j]
+        if c > i:
+            literals(i, c)
+        length = min(len_l[j], n - c)
+        off = c - ref_l[j] - 1
+        enc = length - 2
+        if enc < 7:
+            pieces.append(bytes(((enc << 5) | (off >> 8), off & 0xFF)))
+        else:
+            pieces.append(bytes(((7 << 5) | (off >> 8), enc - 7, off & 0xFF)))
+        i = c + length
+        j += 1
+    return b"".join(pieces)
