@@ -1,0 +1,658 @@
+"""Compile wreath-product trees into Bayesian networks.
+
+One generic compiler serves every concept: the library's templates
+(:mod:`concepts.library`) say what each hypothesis asserts, and the tree
+(:mod:`concepts.build`) says what was measured.  The network mirrors the tree::
+
+    object hypothesis O  (states: the object concepts)
+     |-- object property nodes   (faces_congruent, dihedral_right, planar, ...)   -- leaves
+     `-- face hypothesis F_i     (states: the face concepts; CPD from the object
+          |                       templates' ``face_concepts``)
+          `-- face property nodes (sides_equal, angles_right, ...; binary holds/not;
+               |                   CPD from each face template's ``asserts``)
+               `-- leaves         (one per measured fit error in the face's subtree)
+
+A property node's CPD is ``P(holds | concept) = 1 - eps`` when the template
+asserts the property, ``eps`` when it asserts its negation and a base rate when it
+makes no claim.  Each leaf is a binary node whose CPD is the normalised
+likelihood of its measured fit error (:mod:`bayes.likelihood`), observed in state
+``"observed"``: exactly pgmpy's virtual (likelihood) evidence on the property
+node, kept as an explicit node so that the network shows every measurement.
+
+:func:`compile_object` builds a :class:`CompiledNetwork` (plain numpy arrays; a
+few hundred microseconds).  :meth:`CompiledNetwork.posterior` scores it by exact
+enumeration (message passing on the tree: the network *is* a tree), and
+:meth:`CompiledNetwork.to_pgmpy` builds the equivalent pgmpy
+``DiscreteBayesianNetwork`` for inspection, export and cross-checking
+(:func:`pgmpy_marginals`).  pgmpy is imported only by those two.
+"""
+from __future__ import annotations
+
+import re
+import warnings
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+from scipy.special import logsumexp
+
+from perception.errors import ParameterError
+from .likelihood import PROPERTY_MODELS, property_model
+
+__all__ = ["HypothesisSpace", "Leaf", "FaceEvidence", "ObjectEvidence", "CompiledNetwork",
+           "Posterior", "compile_object", "compile_evidence", "evidence_from_tree",
+           "face_evidence_from_measurements", "pgmpy_marginals", "hypothesis_space",
+           "DEFAULT_PARAMS"]
+
+#: Compiler parameters: ``eps`` = P(holds) when a template asserts the property's
+#: negation (and 1 - eps when it asserts it); ``base_rate`` = P(holds) when it
+#: makes no claim; ``face_smoothing`` = weight given to face concepts that an
+#: object template does not list.
+DEFAULT_PARAMS: dict = {"eps": 0.02, "base_rate": 0.5, "face_smoothing": 0.005}
+
+STATES = ("holds", "not")
+LEAF_STATES = ("observed", "other")
+
+
+# ============================================================================ hypotheses
+@dataclass(frozen=True, eq=False)
+class HypothesisSpace:
+    """The hypotheses of both levels and what each asserts, as CPD arrays.
+
+    Attributes
+    ----------
+    face_concepts, object_concepts : tuple of str
+    face_props, object_props : tuple of str
+        Properties mentioned by any template of the level (plus the measured ones).
+    face_holds : ndarray (n_face_props, n_face)
+        ``P(property holds | face concept)``.
+    object_holds : ndarray (n_object_props, n_object)
+    face_given_object : ndarray (n_face, n_object)
+        ``P(face concept | object concept)``; columns sum to 1.
+    face_prior, object_prior : ndarray
+        Hypothesis priors (the priors store's posterior predictive).
+    """
+
+    face_concepts: tuple
+    object_concepts: tuple
+    face_props: tuple
+    object_props: tuple
+    face_holds: np.ndarray
+    object_holds: np.ndarray
+    face_given_object: np.ndarray
+    face_prior: np.ndarray
+    object_prior: np.ndarray
+    face_asserts: dict = field(default_factory=dict)
+    object_asserts: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_templates(cls, face_templates: Sequence, object_templates: Sequence,
+                       face_prior: Mapping[str, float] | None = None,
+                       object_prior: Mapping[str, float] | None = None,
+                       params: Mapping | None = None, extra_face_props: Iterable[str] = (),
+                       extra_object_props: Iterable[str] = ()) -> "HypothesisSpace":
+        """Build the CPD arrays from template objects with ``name``, ``asserts`` and ``face_concepts``.
+
+        Parameters
+        ----------
+        face_templates, object_templates : sequences of templates
+        face_prior, object_prior : mapping concept -> probability, optional
+            Hypothesis priors (uniform when omitted); normalised here.
+        params : mapping, optional
+            Overrides of :data:`DEFAULT_PARAMS`.
+        """
+        p = {**DEFAULT_PARAMS, **(params or {})}
+        eps, base = float(p["eps"]), float(p["base_rate"])
+        if not (0 < eps < 0.5) or not (0 < base < 1):
+            raise ParameterError(f"compiler eps must be in (0, 0.5) and base_rate in (0, 1), "
+                                 f"got eps={eps}, base_rate={base}")
+        fc = tuple(t.name for t in face_templates)
+        oc = tuple(t.name for t in object_templates)
+        fa = {t.name: dict(t.asserts) for t in face_templates}
+        oa = {t.name: dict(t.asserts) for t in object_templates}
+        fprops = tuple(dict.fromkeys([k for t in face_templates for k in t.asserts]
+                                     + list(extra_face_props)))
+        oprops = tuple(dict.fromkeys([k for t in object_templates for k in t.asserts]
+                                     + list(extra_object_props)))
+
+        def table(props, names, asserts):
+            out = np.full((len(props), len(names)), base)
+            for j, n in enumerate(names):
+                for i, k in enumerate(props):
+                    if k in asserts[n]:
+                        out[i, j] = 1 - eps if asserts[n][k] else eps
+            return out
+
+        fgo = np.zeros((len(fc), len(oc)))
+        smooth = float(p["face_smoothing"])
+        for j, t in enumerate(object_templates):
+            w = dict(getattr(t, "face_concepts", {}) or {})
+            col = np.array([max(float(w.get(f, 0.0)), 0.0) for f in fc])
+            if col.sum() <= 0:          # no faces expected: any face is equally (un)likely
+                col = np.ones(len(fc))
+            col = col / col.sum()
+            col = (1 - smooth) * col + smooth / len(fc)
+            fgo[:, j] = col
+
+        def prior(names, given):
+            if not given:
+                return np.full(len(names), 1.0 / len(names))
+            v = np.array([max(float(given.get(n, 0.0)), 0.0) for n in names])
+            if v.sum() <= 0:
+                raise ParameterError(f"hypothesis prior gives no mass to any of {names}")
+            v = np.maximum(v, 1e-9)
+            return v / v.sum()
+
+        return cls(fc, oc, fprops, oprops, table(fprops, fc, fa), table(oprops, oc, oa), fgo,
+                   prior(fc, face_prior), prior(oc, object_prior), fa, oa)
+
+    def with_priors(self, face_prior=None, object_prior=None) -> "HypothesisSpace":
+        """A copy with other hypothesis priors (mappings concept -> probability)."""
+        def norm(names, given, old):
+            if given is None:
+                return old
+            v = np.maximum(np.array([float(given.get(n, 0.0)) for n in names]), 1e-9)
+            return v / v.sum()
+        return HypothesisSpace(self.face_concepts, self.object_concepts, self.face_props,
+                               self.object_props, self.face_holds, self.object_holds,
+                               self.face_given_object,
+                               norm(self.face_concepts, face_prior, self.face_prior),
+                               norm(self.object_concepts, object_prior, self.object_prior),
+                               self.face_asserts, self.object_asserts)
+
+    def face_prior_given_objects(self) -> np.ndarray:
+        """``P(F | O)`` re-weighted by the face prior: ``P(f|o) pi(f) / sum_f'``; (n_face, n_object)."""
+        w = self.face_given_object * self.face_prior[:, None]
+        return w / w.sum(axis=0, keepdims=True)
+
+
+@lru_cache(maxsize=8)
+def _library_space(params_key: tuple) -> HypothesisSpace:
+    from concepts import library
+    params = dict(params_key)
+    return HypothesisSpace.from_templates(
+        library.templates("face"), library.templates("object"), params=params,
+        extra_face_props=[k for k, v in library.PROPERTIES.items() if v.level == "face"],
+        extra_object_props=[k for k, v in library.PROPERTIES.items() if v.level == "object"])
+
+
+def hypothesis_space(face_prior=None, object_prior=None, params=None) -> HypothesisSpace:
+    """The :class:`HypothesisSpace` of the concept library (cached), with the given priors."""
+    key = tuple(sorted({**DEFAULT_PARAMS, **(params or {})}.items()))
+    key = tuple((k, v) for k, v in key if k in DEFAULT_PARAMS)
+    space = _library_space(key)
+    if face_prior is None and object_prior is None:
+        return space
+    return space.with_priors(face_prior, object_prior)
+
+
+# ============================================================================ evidence
+@dataclass(frozen=True, eq=False)
+class Leaf:
+    """One measured fit error attached to a property node.
+
+    Attributes
+    ----------
+    name : str
+        Leaf node name in the network.
+    prop : str
+        Property (measurement key).
+    value, sigma : float
+        Fit error and its standard uncertainty under "holds" (property's unit).
+    n : int
+        Number of points or items behind the measurement.
+    unit : str
+    scale_m : float or None
+        Size of the face or object used by relative deviation priors, metres.
+    source : str
+        Notation or label of the tree node that carried the measurement.
+    """
+
+    name: str
+    prop: str
+    value: float
+    sigma: float
+    n: int
+    unit: str
+    scale_m: float | None
+    source: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class FaceEvidence:
+    """The leaves measured on one face (its subtree of the object's tree)."""
+
+    id: int
+    leaves: tuple
+    notation: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectEvidence:
+    """An object's own leaves and its faces' evidence."""
+
+    id: int
+    leaves: tuple
+    faces: tuple
+    notation: str = ""
+
+
+def _safe(s: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_]", "_", str(s))
+
+
+def _measurement_fields(m) -> tuple[float, float, int, str]:
+    if hasattr(m, "value"):
+        return (float(m.value), float(m.sigma), int(getattr(m, "n", 0) or 0),
+                str(getattr(m, "unit", "")))
+    if isinstance(m, Mapping):
+        return (float(m["value"]), float(m["sigma"]), int(m.get("n", 0) or 0),
+                str(m.get("unit", "")))
+    v, s = m[:2]
+    return float(v), float(s), 0, ""
+
+
+def _leaves(prefix: str, items: Iterable[tuple[str, object, str]], scale_m) -> tuple:
+    out, seen = [], {}
+    for prop, m, src in items:
+        value, sigma, n, unit = _measurement_fields(m)
+        if not np.isfinite(value):
+            continue          # a measurement that could not be made carries no evidence
+        k = seen.get(prop, 0)
+        seen[prop] = k + 1
+        out.append(Leaf(f"{prefix}{_safe(prop)}_e{k}", prop, abs(value), sigma, n, unit,
+                        scale_m, src))
+    return tuple(out)
+
+
+def face_evidence_from_measurements(measurements: Mapping, face_id: int = 0,
+                                    scale_m: float | None = None,
+                                    notation: str = "") -> FaceEvidence:
+    """Face evidence from ``{property: Measurement | (value, sigma) | [several]}``."""
+    items = []
+    for prop, m in measurements.items():
+        ms = m if isinstance(m, (list, tuple)) and m and not isinstance(m[0], (int, float)) else [m]
+        items.extend((prop, x, "") for x in ms)
+    return FaceEvidence(face_id, _leaves(f"F{face_id}_", items, scale_m), notation)
+
+
+def _children(node) -> list:
+    """Sub-trees of a wreath-product node: its fiber(s) (the control is the node itself)."""
+    fib = getattr(node, "fiber", None)
+    if fib is None:
+        return []
+    if isinstance(fib, (list, tuple)):
+        return [f for f in fib if hasattr(f, "measurements")]
+    return [fib] if hasattr(fib, "measurements") else []
+
+
+def _walk(node):
+    if hasattr(node, "walk"):
+        yield from node.walk()
+    else:  # pragma: no cover - trees always have walk()
+        yield node
+        for c in _children(node):
+            yield from _walk(c)
+
+
+def _node_label(node) -> str:
+    for attr in ("label", "name"):
+        v = getattr(node, attr, None)
+        if isinstance(v, str) and v:
+            return v
+    try:
+        return node.notation()
+    except Exception:  # pragma: no cover
+        return type(node).__name__
+
+
+def _notation(tree) -> str:
+    try:
+        return str(tree.notation())
+    except Exception:  # pragma: no cover
+        return ""
+
+
+def _levels() -> dict[str, str]:
+    try:
+        from concepts.library import PROPERTIES
+        return {k: v.level for k, v in PROPERTIES.items()}
+    except ImportError:  # pragma: no cover - the library is part of the package
+        return {}
+
+
+def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None = None,
+                       face_scales_m: Sequence[float | None] | None = None,
+                       object_scale_m: float | None = None,
+                       face_trees: Sequence | None = None) -> ObjectEvidence:
+    """Collect the measured fit errors of an object's wreath-product tree.
+
+    The face subtrees are the object tree's fibers that carry face-level
+    measurements (or ``face_trees`` when given); every face-level measurement in
+    face subtree ``i`` becomes a leaf of face ``i``; every object-level
+    measurement anywhere becomes a leaf of the object.
+
+    Parameters
+    ----------
+    tree : concepts.wreath.WreathProduct
+        The object's tree (:func:`concepts.build.object_tree`).
+    object_id : int
+    face_ids : sequence of int, optional
+        Ids of the faces in the order of the face subtrees.
+    face_scales_m : sequence of float, optional
+        Size (longest side) of each face, metres, for relative deviation priors.
+    object_scale_m : float, optional
+        Largest dimension of the object, metres.
+    face_trees : sequence of trees, optional
+        The face subtrees, when the caller has them already.
+    """
+    level = _levels()
+
+    def is_face_key(k):
+        return level.get(k, "face" if k in _FACE_KEYS else "object") == "face"
+
+    if face_trees is None:
+        face_trees = [c for c in _children(tree)
+                      if any(is_face_key(k) for n in _walk(c) for k in n.measurements)]
+    in_face = {id(n) for ft in face_trees for n in _walk(ft)}
+    faces = []
+    for i, ft in enumerate(face_trees):
+        fid = int(face_ids[i]) if face_ids is not None and i < len(face_ids) else i
+        sc = face_scales_m[i] if face_scales_m is not None and i < len(face_scales_m) else None
+        items = [(k, m, _node_label(n)) for n in _walk(ft) for k, m in n.measurements.items()
+                 if is_face_key(k)]
+        faces.append(FaceEvidence(fid, _leaves(f"F{fid}_", items, sc), _notation(ft)))
+    obj_items = [(k, m, _node_label(n)) for n in _walk(tree) for k, m in n.measurements.items()
+                 if not is_face_key(k)]
+    return ObjectEvidence(int(object_id), _leaves("O_", obj_items, object_scale_m),
+                          tuple(faces), _notation(tree))
+
+
+_FACE_KEYS = {"sides_straight", "sides_equal", "opposite_sides_equal", "angles_right",
+              "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners",
+              "radius_constant"}
+
+
+# ============================================================================ network
+@dataclass(frozen=True, eq=False)
+class Posterior:
+    """Exact posterior of a compiled network.
+
+    Attributes
+    ----------
+    object : ndarray (n_object,)
+        ``P(O | evidence)``.
+    faces : ndarray (n_faces, n_face)
+        ``P(F_i | evidence)``.
+    log_evidence : float
+        ``log p(all leaves)`` (likelihoods normalised as in :mod:`bayes.likelihood`).
+    object_loglik : ndarray (n_object,)
+        ``log p(evidence | O = o)``.
+    face_loglik : ndarray (n_faces, n_face)
+        ``log p(face i's leaves | F_i = f)``.
+    properties : dict
+        Node name -> ``P(holds | evidence)`` for every property node.
+    """
+
+    object: np.ndarray
+    faces: np.ndarray
+    log_evidence: float
+    object_loglik: np.ndarray
+    face_loglik: np.ndarray
+    properties: dict
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledNetwork:
+    """A compiled object network: structure, CPD arrays and leaf likelihoods.
+
+    Node names: ``O`` (object hypothesis), ``O_<prop>`` (object property),
+    ``F<i>`` (face hypothesis of face id ``i``), ``F<i>_<prop>`` (face property),
+    and the leaves' names (``..._e<k>``).
+    """
+
+    space: HypothesisSpace
+    evidence: ObjectEvidence
+    leaf_loglik: dict             # leaf name -> ndarray (2,) [log p(e|holds), log p(e|not)]
+    object_props: tuple           # property names with object-level leaves
+    face_props: tuple             # per face: tuple of property names with leaves
+
+    # ---------------------------------------------------------------- structure
+    @property
+    def nodes(self) -> list[str]:
+        """All node names, parents before children."""
+        out = ["O"] + [f"O_{_safe(p)}" for p in self.object_props]
+        for f, props in zip(self.evidence.faces, self.face_props):
+            out.append(f"F{f.id}")
+            out += [f"F{f.id}_{_safe(p)}" for p in props]
+        out += list(self.leaf_loglik)
+        return out
+
+    @property
+    def edges(self) -> list[tuple[str, str]]:
+        """Directed edges (parent, child)."""
+        e = [("O", f"O_{_safe(p)}") for p in self.object_props]
+        for f, props in zip(self.evidence.faces, self.face_props):
+            e.append(("O", f"F{f.id}"))
+            e += [(f"F{f.id}", f"F{f.id}_{_safe(p)}") for p in props]
+        for leaf in self.evidence.leaves:
+            e.append((f"O_{_safe(leaf.prop)}", leaf.name))
+        for f in self.evidence.faces:
+            e += [(f"F{f.id}_{_safe(leaf.prop)}", leaf.name) for leaf in f.leaves]
+        return e
+
+    def states(self, node: str) -> tuple:
+        if node == "O":
+            return self.space.object_concepts
+        if node in self.leaf_loglik:
+            return LEAF_STATES
+        if re.fullmatch(r"F\d+", node):
+            return self.space.face_concepts
+        return STATES
+
+    def leaves(self) -> list[Leaf]:
+        return list(self.evidence.leaves) + [l for f in self.evidence.faces for l in f.leaves]
+
+    def leaf_likelihood(self, name: str) -> np.ndarray:
+        """``[p(e|holds), p(e|not)]`` of a leaf, scaled so that the larger is 1."""
+        ll = self.leaf_loglik[name]
+        return np.exp(ll - ll.max())
+
+    def cpd(self, node: str) -> tuple[np.ndarray, list[str]]:
+        """The CPD table of ``node`` (rows = its states, columns = parent states) and its parents."""
+        s = self.space
+        if node == "O":
+            return s.object_prior[:, None].copy(), []
+        if re.fullmatch(r"F\d+", node):
+            return s.face_prior_given_objects(), ["O"]
+        if node in self.leaf_loglik:
+            lik = self.leaf_likelihood(node)
+            parent = next(p for p, c in self.edges if c == node)
+            return np.vstack([lik, 1.0 - lik]), [parent]
+        if node.startswith("O_"):
+            prop = self.object_props[[f"O_{_safe(p)}" for p in self.object_props].index(node)]
+            h = s.object_holds[s.object_props.index(prop)]
+            return np.vstack([h, 1 - h]), ["O"]
+        m = re.fullmatch(r"(F\d+)_(.+)", node)
+        if m:
+            face = m.group(1)
+            i = [f"F{f.id}" for f in self.evidence.faces].index(face)
+            props = self.face_props[i]
+            prop = props[[_safe(p) for p in props].index(m.group(2))]
+            h = s.face_holds[s.face_props.index(prop)]
+            return np.vstack([h, 1 - h]), [face]
+        raise ParameterError(f"no node {node!r} in the network")
+
+    # ---------------------------------------------------------------- inference
+    def _prop_loglik(self, leaves: Sequence[Leaf]) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        for leaf in leaves:
+            out[leaf.prop] = out.get(leaf.prop, 0.0) + self.leaf_loglik[leaf.name]
+        return out
+
+    def posterior(self) -> Posterior:
+        """Exact posterior by message passing (sum-product on the tree), in log space."""
+        s = self.space
+        log_fgo = np.log(s.face_prior_given_objects())         # (nf, no)
+        # object-level properties
+        o_ll = np.zeros(len(s.object_concepts))
+        prop_post: dict[str, float] = {}
+        o_msgs = {}
+        for prop, lam in self._prop_loglik(self.evidence.leaves).items():
+            h = s.object_holds[s.object_props.index(prop)]
+            msg = np.logaddexp(np.log(h) + lam[0], np.log1p(-h) + lam[1])   # (no,)
+            o_msgs[prop] = (h, lam, msg)
+            o_ll += msg
+        # faces
+        f_ll = np.zeros((len(self.evidence.faces), len(s.face_concepts)))
+        f_msgs = []
+        for i, f in enumerate(self.evidence.faces):
+            msgs = {}
+            for prop, lam in self._prop_loglik(f.leaves).items():
+                h = s.face_holds[s.face_props.index(prop)]
+                msg = np.logaddexp(np.log(h) + lam[0], np.log1p(-h) + lam[1])  # (nf,)
+                msgs[prop] = (h, lam, msg)
+                f_ll[i] += msg
+            f_msgs.append(msgs)
+        # face -> object messages
+        mu = logsumexp(log_fgo[None, :, :] + f_ll[:, :, None], axis=1)      # (n_faces, no)
+        log_joint_o = np.log(s.object_prior) + o_ll + mu.sum(axis=0)
+        log_ev = float(logsumexp(log_joint_o))
+        post_o = np.exp(log_joint_o - log_ev)
+        # face marginals: sum_o P(o|e) P(f|o) m_i(f) / mu_i(o)
+        faces = np.zeros_like(f_ll)
+        for i in range(len(self.evidence.faces)):
+            lw = (np.log(np.maximum(post_o, 1e-300)) - mu[i])[None, :] + log_fgo + f_ll[i][:, None]
+            lf = logsumexp(lw, axis=1)
+            faces[i] = np.exp(lf - logsumexp(lf))
+        # property marginals
+        for prop, (h, lam, msg) in o_msgs.items():
+            w = post_o * np.exp(np.log(h) + lam[0] - msg)
+            prop_post[f"O_{_safe(prop)}"] = float(w.sum())
+        for i, f in enumerate(self.evidence.faces):
+            for prop, (h, lam, msg) in f_msgs[i].items():
+                w = faces[i] * np.exp(np.log(h) + lam[0] - msg)
+                prop_post[f"F{f.id}_{_safe(prop)}"] = float(w.sum())
+        return Posterior(post_o, faces, log_ev, o_ll + mu.sum(axis=0), f_ll, prop_post)
+
+    # ---------------------------------------------------------------- pgmpy
+    def to_pgmpy(self):
+        """The equivalent ``pgmpy.models.DiscreteBayesianNetwork`` (imports pgmpy)."""
+        _quiet_pgmpy()
+        from pgmpy.factors.discrete import TabularCPD
+        from pgmpy.models import DiscreteBayesianNetwork
+        model = DiscreteBayesianNetwork()
+        model.add_nodes_from(self.nodes)
+        model.add_edges_from(self.edges)
+        cpds = []
+        for node in self.nodes:
+            table, parents = self.cpd(node)
+            card = [len(self.states(p)) for p in parents]
+            cpds.append(TabularCPD(node, len(self.states(node)), table,
+                                   evidence=parents or None, evidence_card=card or None,
+                                   state_names={node: list(self.states(node)),
+                                                **{p: list(self.states(p)) for p in parents}}))
+        model.add_cpds(*cpds)
+        return model
+
+    def virtual_evidence(self) -> list:
+        """The leaves as pgmpy virtual evidence on the property nodes (one TabularCPD per node)."""
+        _quiet_pgmpy()
+        from pgmpy.factors.discrete import TabularCPD
+        out = []
+        for prefix, leaves in [("O", self.evidence.leaves)] + \
+                [(f"F{f.id}", f.leaves) for f in self.evidence.faces]:
+            for prop, lam in self._prop_loglik(leaves).items():
+                node = f"{prefix}_{_safe(prop)}"
+                lik = np.exp(lam - lam.max())
+                out.append(TabularCPD(node, 2, lik[:, None], state_names={node: list(STATES)}))
+        return out
+
+    def hypothesis_network(self):
+        """The network without leaf nodes (their likelihoods go in as virtual evidence)."""
+        model = self.to_pgmpy()
+        model.remove_nodes_from(list(self.leaf_loglik))
+        return model
+
+
+def _quiet_pgmpy() -> None:
+    warnings.filterwarnings("ignore", category=FutureWarning, module=r"pgmpy.*")
+    warnings.filterwarnings("ignore", category=UserWarning, module=r"pgmpy.*")
+    import pgmpy
+    pgmpy.config.set_show_progress(False)
+
+
+def pgmpy_marginals(net: CompiledNetwork, variables: Sequence[str] | None = None,
+                    virtual: bool = False) -> dict[str, np.ndarray]:
+    """Posterior marginals by pgmpy's VariableElimination (a fresh engine per query).
+
+    Parameters
+    ----------
+    net : CompiledNetwork
+    variables : sequence of str, optional
+        Nodes to query (default: the object and face hypothesis nodes).
+    virtual : bool
+        False: observe every leaf in state ``"observed"``.  True: drop the leaves and
+        pass their likelihoods as ``virtual_evidence`` on the property nodes.
+    """
+    _quiet_pgmpy()
+    from pgmpy.inference import VariableElimination
+    if variables is None:
+        variables = ["O"] + [f"F{f.id}" for f in net.evidence.faces]
+    out = {}
+    for v in variables:
+        if virtual:
+            ve = VariableElimination(net.hypothesis_network())
+            q = ve.query([v], virtual_evidence=net.virtual_evidence(), show_progress=False)
+        else:
+            ve = VariableElimination(net.to_pgmpy())
+            q = ve.query([v], evidence={l: "observed" for l in net.leaf_loglik},
+                         show_progress=False)
+        names = q.state_names[v]
+        vals = np.asarray(q.values, float)
+        order = [names.index(s) for s in net.states(v)]
+        out[v] = vals[order] / vals.sum()
+    return out
+
+
+def compile_evidence(evidence: ObjectEvidence, space: HypothesisSpace,
+                     models: Mapping | None = None) -> CompiledNetwork:
+    """Compile collected evidence into a :class:`CompiledNetwork`."""
+    models = PROPERTY_MODELS if models is None else models
+    leaf_ll = {}
+    for leaf in list(evidence.leaves) + [l for f in evidence.faces for l in f.leaves]:
+        m = property_model(leaf.prop, models)
+        scale = leaf.scale_m if leaf.scale_m is not None and np.isfinite(leaf.scale_m) else 0.2
+        leaf_ll[leaf.name] = m.log_likelihood(leaf.value, leaf.sigma, scale)
+    oprops = tuple(dict.fromkeys(l.prop for l in evidence.leaves if l.prop in space.object_props))
+    fprops = tuple(tuple(dict.fromkeys(l.prop for l in f.leaves if l.prop in space.face_props))
+                   for f in evidence.faces)
+    # leaves of properties no template mentions carry no information: drop them
+    keep = ({l.name for l in evidence.leaves if l.prop in oprops}
+            | {l.name for f, ps in zip(evidence.faces, fprops) for l in f.leaves if l.prop in ps})
+    if len(keep) != len(leaf_ll):
+        evidence = ObjectEvidence(
+            evidence.id, tuple(l for l in evidence.leaves if l.name in keep),
+            tuple(FaceEvidence(f.id, tuple(l for l in f.leaves if l.name in keep), f.notation)
+                  for f in evidence.faces), evidence.notation)
+        leaf_ll = {k: v for k, v in leaf_ll.items() if k in keep}
+    return CompiledNetwork(space, evidence, leaf_ll, oprops, fprops)
+
+
+def compile_object(tree, space: HypothesisSpace | None = None, models: Mapping | None = None,
+                   **evidence_kwargs) -> CompiledNetwork:
+    """Compile an object's wreath-product tree into a network (see the module docstring).
+
+    Parameters
+    ----------
+    tree : concepts.wreath.WreathProduct
+    space : HypothesisSpace, optional
+        Hypotheses and priors (default: the concept library, uniform priors).
+    models : mapping, optional
+        Likelihood models per property (:data:`bayes.likelihood.PROPERTY_MODELS`).
+    **evidence_kwargs
+        Passed to :func:`evidence_from_tree` (``object_id``, ``face_ids``, scales).
+    """
+    space = hypothesis_space() if space is None else space
+    return compile_evidence(evidence_from_tree(tree, **evidence_kwargs), space, models)

@@ -1,0 +1,285 @@
+"""Noise-aware likelihoods of measured fit errors: ``p(e | property holds)`` and ``p(e | not)``.
+
+Every leaf of a compiled network (:mod:`bayes.compile`) carries one measured fit
+error ``e >= 0`` (a :class:`concepts.wreath.Measurement`: ``value``, ``sigma``,
+``n``, ``unit``) of one property (``sides_equal``, ``angles_right``, ...).  This
+module turns it into a likelihood vector over the two states of the property
+node, ``[p(e | holds), p(e | not holds)]``.  No thresholds are involved:
+
+* **holds** -- the ideal value is 0, so ``e`` is the magnitude of the measurement
+  noise: a half-normal with scale ``k * sigma`` (``sigma`` follows the sensor noise
+  at the measured distance, the face size and the point count; ``k`` absorbs that
+  most errors are maxima over several sides or corners), mixed with a small
+  wider half-normal so that one bad corner does not give an infinite log-odds.
+* **not holds** -- the property is violated by a deviation ``delta`` drawn from the
+  range that real objects of the competing classes show (a rectangle's
+  ``|a - b|`` over realistic aspect ratios, a rhombus's ``|angle - 90|`` over
+  realistic corner angles, ...), and then measured with the same noise:
+  ``e = |delta + eps|``, ``eps ~ N(0, sigma^2)``.  ``delta`` is piecewise uniform
+  (:class:`DeviationPrior`), so the folded convolution has a closed form in the
+  normal CDF.  Metric deviations that scale with the object (side-length
+  differences, straightness) are given relative to a size ``scale_m`` (the face's
+  longest side or the object's largest dimension).
+
+Examples
+--------
+>>> from bayes.likelihood import log_likelihood
+>>> lh, ln = log_likelihood("angles_right", 0.5, 1.0)     # 0.5 deg off, sigma 1 deg
+>>> bool(lh > ln)
+True
+>>> lh, ln = log_likelihood("angles_right", 25.0, 1.0)    # a 65 deg rhombus corner
+>>> bool(lh < ln - 5)
+True
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Mapping
+
+import numpy as np
+from scipy.special import ndtr
+
+from perception.errors import ParameterError
+
+__all__ = ["DeviationPrior", "PropertyModel", "PROPERTY_MODELS", "log_likelihood",
+           "likelihood_vector", "holds_tail_probability", "property_model", "with_overrides"]
+
+_LOG_FLOOR = -700.0
+_SQRT_2_OVER_PI = float(np.sqrt(2.0 / np.pi))
+
+
+@dataclass(frozen=True)
+class DeviationPrior:
+    """Piecewise-uniform distribution of the deviation ``delta`` when a property does not hold.
+
+    Parameters
+    ----------
+    edges : tuple of float
+        Bin edges, increasing, in the measurement's unit (or as a fraction of the
+        size ``scale_m`` when ``relative``).
+    weights : tuple of float
+        Probability mass of each bin (normalised on use), ``len(edges) - 1`` values.
+    relative : bool
+        True when ``delta`` scales with the size of the face or object.
+    """
+
+    edges: tuple
+    weights: tuple
+    relative: bool = False
+
+    def __post_init__(self):
+        e = np.asarray(self.edges, float)
+        w = np.asarray(self.weights, float)
+        if e.ndim != 1 or e.size < 2 or np.any(np.diff(e) <= 0) or e[0] < 0:
+            raise ParameterError(f"DeviationPrior edges must increase from >= 0, got {self.edges}")
+        if w.shape != (e.size - 1,) or np.any(w < 0) or w.sum() <= 0:
+            raise ParameterError(f"DeviationPrior needs {e.size - 1} non-negative weights, "
+                                 f"got {self.weights}")
+
+
+@dataclass(frozen=True)
+class PropertyModel:
+    """Likelihood model of one property's fit error.
+
+    Parameters
+    ----------
+    name : str
+        Property (measurement key), e.g. ``"angles_right"``.
+    unit : str
+        Unit of the fit error (``"m"``, ``"deg"``, ``"1"``).
+    not_holds : DeviationPrior
+        Deviations shown by objects for which the property does not hold.
+    sigma_scale : float
+        ``k``: the holds distribution is a half-normal with scale ``k * sigma``.
+    outlier_weight : float
+        Weight of the wide half-normal component of the holds distribution.
+    outlier_scale : float
+        Its width relative to ``k * sigma``.
+    sigma_floor : float
+        Smallest ``sigma`` used (noiseless data), in the measurement's unit.
+    weight : float
+        Exponent on the likelihood (1 = independent evidence; < 1 tempers
+        measurements that are correlated with others of the same face).
+    """
+
+    name: str
+    unit: str
+    not_holds: DeviationPrior
+    sigma_scale: float = 1.0
+    outlier_weight: float = 0.01
+    outlier_scale: float = 6.0
+    sigma_floor: float = 1e-6
+    weight: float = 1.0
+
+    # ------------------------------------------------------------------ densities
+    def _sigma(self, sigma) -> np.ndarray:
+        s = np.asarray(sigma, float)
+        s = np.where(np.isfinite(s), s, self.sigma_floor)
+        return np.maximum(s, self.sigma_floor)
+
+    def log_holds(self, value, sigma) -> np.ndarray:
+        """``log p(e | holds)`` for fit errors ``value`` with uncertainty ``sigma``."""
+        e = np.abs(np.asarray(value, float))
+        s = self.sigma_scale * self._sigma(sigma)
+        so = self.outlier_scale * s
+        eta = self.outlier_weight
+        core = np.log1p(-eta) + np.log(_SQRT_2_OVER_PI / s) - 0.5 * (e / s) ** 2
+        wide = np.log(eta) + np.log(_SQRT_2_OVER_PI / so) - 0.5 * (e / so) ** 2
+        return np.logaddexp(core, wide) * self.weight
+
+    def log_not_holds(self, value, sigma, scale_m=None) -> np.ndarray:
+        """``log p(e | not holds)``: ``|delta + eps|`` with ``delta`` from :attr:`not_holds`."""
+        e = np.abs(np.asarray(value, float))[..., None]
+        s = np.sqrt(self._sigma(sigma) ** 2)[..., None]
+        edges = np.asarray(self.not_holds.edges, float)
+        if self.not_holds.relative:
+            if scale_m is None:
+                raise ParameterError(f"property {self.name!r} needs a size scale_m for its "
+                                     "relative deviation prior")
+            sc = np.maximum(np.asarray(scale_m, float), 1e-6)[..., None]
+            edges = edges * sc
+        else:
+            edges = np.broadcast_to(edges, e.shape[:-1] + edges.shape)
+        a, b = edges[..., :-1], edges[..., 1:]
+        w = np.asarray(self.not_holds.weights, float)
+        w = w / w.sum()
+        mass = (ndtr((e - a) / s) - ndtr((e - b) / s)
+                + ndtr((-e - a) / s) - ndtr((-e - b) / s))
+        dens = np.sum(w * np.maximum(mass, 0.0) / (b - a), axis=-1)
+        with np.errstate(divide="ignore"):
+            out = np.log(dens)
+        # Far beyond the range both states are improbable; keep the ratio finite by
+        # giving the not-holds state a Gaussian-free (exponential) tail.
+        top = edges[..., -1:][..., 0]
+        tail = np.log(1e-3 / top) - (e[..., 0] - top) / top
+        out = np.logaddexp(np.maximum(out, _LOG_FLOOR), np.where(e[..., 0] > 0, tail, _LOG_FLOOR))
+        return out * self.weight
+
+    def log_likelihood(self, value, sigma, scale_m=None) -> np.ndarray:
+        """``[log p(e | holds), log p(e | not)]`` stacked on the last axis."""
+        return np.stack([self.log_holds(value, sigma),
+                         self.log_not_holds(value, sigma, scale_m)], axis=-1)
+
+    def tail_probability(self, value, sigma) -> np.ndarray:
+        """``P(E >= e | holds)`` under the core half-normal (goodness of fit)."""
+        e = np.abs(np.asarray(value, float))
+        s = self.sigma_scale * self._sigma(sigma)
+        return 2.0 * ndtr(-e / s)
+
+
+def _dp(edges, weights, relative=False) -> DeviationPrior:
+    return DeviationPrior(tuple(float(x) for x in edges), tuple(float(x) for x in weights),
+                          relative)
+
+
+#: The likelihood model of every property the concept library names.  The
+#: not-holds deviation ranges describe the objects Wreath meets (boxes from
+#: 1:1.15 to 1:5 aspect, parallelogram corners of 35-80 deg, ...); the
+#: ``sigma_scale`` values come from the holds-residuals measured by
+#: ``bench/accuracy.py --calibrate``.
+PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
+    # --- face level
+    PropertyModel("sides_straight", "m", _dp([0.005, 0.03, 0.15], [0.5, 0.5], True),
+                  sigma_scale=1.5, sigma_floor=2e-5),
+    PropertyModel("sides_equal", "m", _dp([0.0, 0.08, 0.3, 0.8], [0.12, 0.48, 0.40], True),
+                  sigma_scale=1.3, sigma_floor=2e-5),
+    PropertyModel("opposite_sides_equal", "m", _dp([0.0, 0.1, 0.6], [0.4, 0.6], True),
+                  sigma_scale=1.3, sigma_floor=2e-5),
+    PropertyModel("angles_right", "deg", _dp([0.0, 5.0, 15.0, 55.0, 70.0],
+                                             [0.04, 0.16, 0.72, 0.08]),
+                  sigma_scale=1.3, sigma_floor=0.05),
+    PropertyModel("opposite_sides_parallel", "deg", _dp([0.0, 5.0, 20.0, 60.0],
+                                                        [0.2, 0.4, 0.4]),
+                  sigma_scale=1.3, sigma_floor=0.05),
+    PropertyModel("diagonal_axes", "1", _dp([0.0, 0.05, 0.2, 0.6], [0.15, 0.45, 0.4]),
+                  sigma_scale=1.3, sigma_floor=1e-3),
+    PropertyModel("side_axes", "1", _dp([0.0, 0.05, 0.2, 0.6], [0.15, 0.45, 0.4]),
+                  sigma_scale=1.3, sigma_floor=1e-3),
+    PropertyModel("four_corners", "1", _dp([0.0, 0.5, 2.0, 8.0], [0.2, 0.5, 0.3]),
+                  sigma_scale=1.0, sigma_floor=0.02),
+    PropertyModel("radius_constant", "1", _dp([0.0, 0.04, 0.12, 0.5], [0.1, 0.5, 0.4]),
+                  sigma_scale=1.3, sigma_floor=1e-3),
+    # --- object level
+    PropertyModel("faces_congruent", "m", _dp([0.0, 0.08, 0.3, 0.8], [0.12, 0.48, 0.40], True),
+                  sigma_scale=1.3, sigma_floor=2e-5),
+    PropertyModel("dihedral_right", "deg", _dp([0.0, 5.0, 15.0, 55.0, 70.0],
+                                               [0.04, 0.16, 0.72, 0.08]),
+                  sigma_scale=1.3, sigma_floor=0.05),
+    PropertyModel("planar", "1", _dp([0.0, 0.1, 0.4, 1.0], [0.1, 0.3, 0.6]),
+                  sigma_scale=1.3, sigma_floor=1e-3),
+    PropertyModel("cylinder_fit", "1", _dp([0.0, 1.0, 5.0, 50.0], [0.1, 0.4, 0.5]),
+                  sigma_scale=1.3, sigma_floor=1e-2),
+    PropertyModel("sphere_fit", "1", _dp([0.0, 1.0, 5.0, 50.0], [0.1, 0.4, 0.5]),
+                  sigma_scale=1.3, sigma_floor=1e-2),
+)}
+
+#: Fallback for a property that the library knows but this table does not:
+#: a deviation of 2 to 50 sigma-free units, relative to nothing.
+_GENERIC = PropertyModel("generic", "1", _dp([0.0, 0.1, 1.0, 10.0], [0.2, 0.4, 0.4]),
+                         sigma_scale=1.3, sigma_floor=1e-3)
+
+
+def property_model(name: str, models: Mapping[str, PropertyModel] | None = None) -> PropertyModel:
+    """The :class:`PropertyModel` of property ``name`` (a generic one for unknown names)."""
+    table = PROPERTY_MODELS if models is None else models
+    m = table.get(name)
+    return m if m is not None else replace(_GENERIC, name=name)
+
+
+def with_overrides(overrides: Mapping[str, Mapping] | None) -> dict[str, PropertyModel]:
+    """A copy of :data:`PROPERTY_MODELS` with fields replaced per property.
+
+    Parameters
+    ----------
+    overrides : mapping
+        ``{property: {field: value}}``, e.g. ``{"angles_right": {"sigma_scale": 2.0}}``.
+
+    Raises
+    ------
+    ParameterError
+        For an unknown field.
+    """
+    table = dict(PROPERTY_MODELS)
+    for name, fields in (overrides or {}).items():
+        base = property_model(name, table)
+        bad = set(fields) - set(PropertyModel.__dataclass_fields__) - {"name"}
+        if bad:
+            raise ParameterError(f"unknown likelihood parameter(s) {sorted(bad)} for {name!r}")
+        table[name] = replace(base, **dict(fields))
+    return table
+
+
+def log_likelihood(name: str, value, sigma, scale_m=None,
+                   models: Mapping[str, PropertyModel] | None = None) -> np.ndarray:
+    """``[log p(e | holds), log p(e | not holds)]`` of a fit error of property ``name``.
+
+    Parameters
+    ----------
+    name : str
+        Property (measurement key).
+    value, sigma : float or array
+        Fit error and its standard uncertainty under "holds", in the property's unit.
+    scale_m : float or array, optional
+        Size of the face or object, metres (needed by relative deviation priors).
+    models : mapping, optional
+        Property models (default :data:`PROPERTY_MODELS`).
+
+    Returns
+    -------
+    ndarray (..., 2)
+    """
+    m = property_model(name, models)
+    if m.not_holds.relative and scale_m is None:
+        scale_m = 0.2
+    return m.log_likelihood(value, sigma, scale_m)
+
+
+def likelihood_vector(name: str, value, sigma, scale_m=None, models=None) -> np.ndarray:
+    """Likelihoods ``[p(e|holds), p(e|not)]`` scaled so that the largest is 1 (pgmpy virtual evidence)."""
+    ll = log_likelihood(name, value, sigma, scale_m, models)
+    return np.exp(ll - ll.max(axis=-1, keepdims=True))
+
+
+def holds_tail_probability(name: str, value, sigma, models=None) -> np.ndarray:
+    """``P(E >= e | holds)`` of a fit error (small = the noise does not explain it)."""
+    return property_model(name, models).tail_probability(value, sigma)
