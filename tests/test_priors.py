@@ -1,0 +1,257 @@
+"""The priors store: format, Dirichlet predictive, labelled / posterior updates, idempotency, refusal of bad files."""
+from __future__ import annotations
+
+import json
+import os
+from datetime import datetime, timezone
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings, HealthCheck, strategies as st
+
+from bayes import priors as P
+from bayes.priors import PriorStore, ScanEntry, update_priors
+from perception.errors import ParameterError, PriorStoreError, WreathError
+
+OBJECTS = ("cube", "box", "prism", "cylinder", "sphere")
+FACES = ("square", "rectangle", "rhombus", "rhomboid", "quadrilateral", "circle")
+
+
+def _hash(i: int) -> str:
+    return f"{i:064x}"
+
+
+def _entry(i, n_objects=1, label=None, obj_post=None, face_posts=None):
+    obj_post = {"cube": 0.7, "box": 0.2, "prism": 0.1} if obj_post is None else obj_post
+    face_posts = face_posts if face_posts is not None else [{"square": 0.6, "rectangle": 0.4}]
+    return ScanEntry(content_hash=_hash(i), path=f"scan{i}.png",
+                     objects=tuple(dict(obj_post) for _ in range(n_objects)),
+                     faces=tuple(dict(f) for f in face_posts), label=label)
+
+
+@pytest.fixture
+def store_path(tmp_path):
+    return tmp_path / "priors.json"
+
+
+# ----------------------------------------------------------------------------- defaults
+def test_default_store_loads_with_the_contract_concepts():
+    store = PriorStore.load()
+    assert store.concepts("object") == OBJECTS
+    assert store.concepts("face") == FACES
+    assert Path(P.DEFAULT_PRIORS) == P.REPO_PRIORS  # running from the source tree
+
+
+def test_default_concepts_match_the_concept_library():
+    from concepts.library import FACE_CONCEPTS, OBJECT_CONCEPTS
+    store = PriorStore.load(P.REPO_PRIORS)
+    assert set(store.concepts("object")) == set(OBJECT_CONCEPTS)
+    assert set(store.concepts("face")) == set(FACE_CONCEPTS)
+
+
+def test_packaged_copy_is_in_sync_with_the_repo_store():
+    repo, pkg = PriorStore.load(P.REPO_PRIORS), PriorStore.load(P.PACKAGED_PRIORS)
+    for level in P.LEVELS:
+        assert repo.alpha(level) == pkg.alpha(level)          # same pseudo-counts, same order
+        assert set(pkg.counts(level).values()) == {0.0}       # the shipped copy is pristine
+    assert pkg.scans == {} and pkg.history == []
+    # byte-for-byte what the writer produces from the defaults
+    assert P.PACKAGED_PRIORS.read_text() == P._dumps(P.default_document())
+
+
+def test_pseudo_counts_are_modest_and_positive():
+    store = PriorStore.load()
+    for level in P.LEVELS:
+        a = store.alpha(level)
+        assert all(v > 0 for v in a.values())
+        assert 5 <= sum(a.values()) <= 20
+        assert min(store.predictive(level).values()) >= 0.05
+
+
+def test_predictive_is_the_dirichlet_posterior_predictive(store_path):
+    update_priors(store_path, [_entry(1, n_objects=3, label="prism")])
+    store = PriorStore.load(store_path)
+    a, n = store.alpha("object"), store.counts("object")
+    total = sum(a.values()) + sum(n.values())
+    pred = store.predictive("object")
+    for c in OBJECTS:
+        assert pred[c] == pytest.approx((a[c] + n[c]) / total, rel=1e-12)
+    assert sum(pred.values()) == pytest.approx(1.0, abs=1e-12)
+    assert pred["prism"] == pytest.approx((1.0 + 3) / (10 + 3))
+
+
+def test_unknown_level_is_a_parameter_error():
+    with pytest.raises(ParameterError, match="level"):
+        PriorStore.load().predictive("scene")
+
+
+# ----------------------------------------------------------------------------- updates
+def test_labelled_update_adds_exactly_one_count_per_object(store_path):
+    before = PriorStore.default()
+    rep = update_priors(store_path, [_entry(1, n_objects=1)], label="cube")
+    after = PriorStore.load(store_path)
+    assert rep.created and len(rep.added) == 1 and not rep.skipped
+    assert after.counts("object")["cube"] == before.counts("object")["cube"] + 1.0
+    assert sum(after.counts("object").values()) == 1.0
+    # two objects labelled -> exactly two more
+    update_priors(store_path, [_entry(2, n_objects=2)], label="cube")
+    assert PriorStore.load(store_path).counts("object") == {
+        "cube": 3.0, "box": 0.0, "prism": 0.0, "cylinder": 0.0, "sphere": 0.0}
+
+
+def test_faces_of_a_labelled_scan_are_counted_from_their_posteriors(store_path):
+    faces = [{"square": 0.9, "rectangle": 0.1}, {"rectangle": 0.75, "quadrilateral": 0.25}]
+    update_priors(store_path, [_entry(1, face_posts=faces)], label="box")
+    c = PriorStore.load(store_path).counts("face")
+    assert c["square"] == pytest.approx(0.9) and c["rectangle"] == pytest.approx(0.85)
+    assert c["quadrilateral"] == pytest.approx(0.25)
+    assert sum(c.values()) == pytest.approx(2.0)
+
+
+def test_unlabelled_update_adds_posterior_weighted_counts(store_path):
+    rep = update_priors(store_path, [_entry(1, obj_post={"cube": 0.6, "box": 0.3, "unknown": 0.1})])
+    c = PriorStore.load(store_path).counts("object")
+    assert c["cube"] == pytest.approx(0.6) and c["box"] == pytest.approx(0.3)
+    assert sum(c.values()) == pytest.approx(0.9)   # mass on 'unknown' is not counted
+    assert rep.added[0].objects == {"cube": 0.6, "box": 0.3}
+    assert rep.added[0].label is None
+
+
+def test_the_same_scan_twice_adds_nothing(store_path):
+    update_priors(store_path, [_entry(7)], label="sphere")
+    raw = store_path.read_bytes()
+    rep = update_priors(store_path, [_entry(7)], label="sphere")
+    assert rep.added == () and len(rep.skipped) == 1
+    assert "already counted" in rep.skipped[0].reason
+    assert store_path.read_bytes() == raw            # not even rewritten
+    # a different label does not make it a new scan either
+    rep = update_priors(store_path, [_entry(7)], label="cube")
+    assert rep.added == () and store_path.read_bytes() == raw
+    # nor does a duplicate inside one call count twice
+    rep = update_priors(store_path, [_entry(8), _entry(8)], label="cube")
+    assert len(rep.added) == 1 and len(rep.skipped) == 1
+    assert PriorStore.load(store_path).counts("object")["cube"] == 1.0
+
+
+def test_history_records_what_from_which_scan_when(store_path):
+    t0 = datetime.now(timezone.utc).replace(microsecond=0)
+    update_priors(store_path, [_entry(3)], label="cylinder")
+    update_priors(store_path, [_entry(4)])
+    store = PriorStore.load(store_path)
+    assert [h["scan"] for h in store.history] == [_hash(3), _hash(4)]
+    h = store.history[0]
+    assert h["path"] == "scan3.png" and h["label"] == "cylinder" and h["mode"] == "label"
+    assert h["added"]["object"] == {"cylinder": 1.0}
+    assert h["time"].endswith("Z")
+    when = datetime.fromisoformat(h["time"].replace("Z", "+00:00"))
+    assert when.tzinfo is not None and when >= t0
+    assert store.history[1]["mode"] == "posterior"
+    assert set(store.scans) == {_hash(3), _hash(4)}
+
+
+def test_missing_store_is_created_from_the_defaults(store_path):
+    assert not store_path.exists()
+    update_priors(store_path, [])
+    store = PriorStore.load(store_path)
+    assert store.alpha("object") == PriorStore.load(P.REPO_PRIORS).alpha("object")
+    assert store.history == []
+
+
+def test_missing_directory_is_refused(tmp_path):
+    with pytest.raises(PriorStoreError, match="does not exist"):
+        update_priors(tmp_path / "nope" / "p.json", [_entry(1)], label="cube")
+
+
+def test_bad_label_and_bad_posteriors_leave_the_store_untouched(store_path):
+    update_priors(store_path, [_entry(1)], label="box")
+    raw = store_path.read_bytes()
+    with pytest.raises(ParameterError, match="label"):
+        update_priors(store_path, [_entry(2)], label="teapot")
+    with pytest.raises(ParameterError, match="teapot"):
+        update_priors(store_path, [_entry(2, obj_post={"teapot": 1.0})])
+    with pytest.raises(ParameterError, match=r"\[0, 1\]"):
+        update_priors(store_path, [_entry(2, obj_post={"cube": 1.5})])
+    with pytest.raises(ParameterError, match="sum"):
+        update_priors(store_path, [_entry(2, obj_post={"cube": 0.8, "box": 0.8})])
+    with pytest.raises(ParameterError, match="content_hash"):
+        update_priors(store_path, [{"content_hash": "not a hash", "objects": []}])
+    # one bad entry among good ones: nothing is written
+    with pytest.raises(ParameterError):
+        update_priors(store_path, [_entry(5), _entry(6, face_posts=[{"hexagon": 1.0}])])
+    assert store_path.read_bytes() == raw
+
+
+# ----------------------------------------------------------------------------- refusal of bad files
+_GOOD = json.loads(P.REPO_PRIORS.read_text())
+_BAD_FILES = {
+    "truncated": P.REPO_PRIORS.read_bytes()[:150],
+    "empty": b"",
+    "binary": bytes(range(256)),
+    "foreign-json": json.dumps({"name": "some other tool", "levels": {}}).encode(),
+    "json-list": b"[1, 2, 3]",
+    "wrong-version": json.dumps({**_GOOD, "version": 2}).encode(),
+    "no-levels": json.dumps({k: v for k, v in _GOOD.items() if k != "levels"}).encode(),
+    "missing-level": json.dumps({**_GOOD, "levels": {"object": _GOOD["levels"]["object"]}}).encode(),
+    "negative-alpha": json.dumps({**_GOOD, "levels": {**_GOOD["levels"], "object": {
+        **_GOOD["levels"]["object"], "cube": {"alpha": -1.0, "count": 0.0}}}}).encode(),
+    "string-count": json.dumps({**_GOOD, "levels": {**_GOOD["levels"], "face": {
+        **_GOOD["levels"]["face"], "square": {"alpha": 1.0, "count": "3"}}}}).encode(),
+    "nan-count": P.REPO_PRIORS.read_text().replace('"count": 0.0', '"count": NaN', 1).encode(),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(_BAD_FILES))
+def test_corrupt_or_foreign_store_is_refused_and_left_untouched(tmp_path, kind):
+    path = tmp_path / "priors.json"
+    path.write_bytes(_BAD_FILES[kind])
+    with pytest.raises(PriorStoreError) as e:
+        PriorStore.load(path)
+    msg = str(e.value)
+    assert str(path) in msg and "\n" not in msg
+    with pytest.raises(PriorStoreError):
+        update_priors(path, [_entry(1)], label="cube")
+    assert path.read_bytes() == _BAD_FILES[kind]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["priors.json", "priors.json.lock"]
+
+
+def test_wrong_version_message_says_which_version():
+    with pytest.raises(PriorStoreError, match="version 2"):
+        PriorStore.from_bytes(_BAD_FILES["wrong-version"], source="x.json")
+    with pytest.raises(PriorStoreError, match="not a Wreath priors store"):
+        PriorStore.from_bytes(_BAD_FILES["foreign-json"], source="x.json")
+
+
+def test_missing_or_directory_store_is_a_prior_store_error(tmp_path):
+    with pytest.raises(PriorStoreError, match="no such file"):
+        PriorStore.load(tmp_path / "absent.json")
+    with pytest.raises(PriorStoreError, match="directory"):
+        PriorStore.load(tmp_path)
+    assert issubclass(PriorStoreError, WreathError)
+
+
+# ----------------------------------------------------------------------------- properties
+_post = st.dictionaries(st.sampled_from(OBJECTS), st.floats(0, 0.2), max_size=5)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(scans=st.lists(st.tuples(st.integers(0, 5), st.one_of(st.none(), st.sampled_from(OBJECTS)),
+                                st.integers(0, 3), _post), min_size=1, max_size=6))
+def test_counts_add_up_over_any_sequence_of_updates(tmp_path_factory, scans):
+    path = tmp_path_factory.mktemp("prop") / "p.json"
+    seen, expect = set(), {c: 0.0 for c in OBJECTS}
+    for hid, label, n_obj, post in scans:
+        update_priors(path, [_entry(hid, n_objects=n_obj, label=label, obj_post=post,
+                                    face_posts=[])])
+        if hid in seen or n_obj == 0:
+            continue
+        seen.add(hid)
+        if label:
+            expect[label] += n_obj
+        else:
+            for c, p in post.items():
+                expect[c] += p * n_obj
+    store = PriorStore.load(path)
+    for c in OBJECTS:
+        assert store.counts("object")[c] == pytest.approx(expect[c], abs=1e-5)
+    assert sum(store.predictive("object").values()) == pytest.approx(1.0)
+    assert len(store.history) == len(seen)
