@@ -163,7 +163,57 @@ def _cmd_synth(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    raise NotImplementedError("demo")
+    import time
+    import numpy as np
+    from perception import synth
+    from bayes.engine import Engine
+    t0 = time.perf_counter()
+    scenes = synth.demo_scenes(args.seed)
+    keep = Path(args.keep) if args.keep else None
+    if keep is not None:
+        from perception import io as _io
+        try:
+            keep.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ParameterError(f"--keep {keep}: cannot create the folder ({err.strerror})") from None
+    engine = Engine()
+    t1 = time.perf_counter()
+    print(f"wreath demo (seed {args.seed}): {len(scenes)} synthesized Kinect scenes "
+          f"({(t1 - t0):.1f} s)")
+    print(f"  {'scene':<9} {'obj':>3}  {'truth':<9} {'predicted':<9} {'P':>6}  probabilities")
+    n_ok = n_all = 0
+    for i, (kind, sc) in enumerate(_progress(scenes, total=len(scenes), desc="demo")):
+        if keep is not None:
+            stem = keep / f"{i:02d}_{kind}"
+            _io.save_depth_png(f"{stem}.png", sc.depth_m, sc.intrinsics)
+            _io.write_json(f"{stem}.truth.json", sc.truth)
+            _io.save_labels_png(f"{stem}.labels.png", sc.object_ids, sc.face_ids)
+        res = engine.classify(sc)
+        truth = list(sc.truth.get("objects", []))
+        used = set()
+        for o in res.objects:
+            tc = "?"
+            if truth:
+                d = [np.linalg.norm(np.asarray(t["centroid_m"]) - np.asarray(o.centroid_m))
+                     if j not in used else np.inf for j, t in enumerate(truth)]
+                j = int(np.argmin(d))
+                if np.isfinite(d[j]) and d[j] < 0.25:
+                    used.add(j)
+                    tc = truth[j]["concept"]
+            probs = sorted(o.probabilities.items(), key=lambda kv: -kv[1])
+            p = o.probabilities.get(o.concept, float("nan"))
+            ok = tc == o.concept
+            n_ok += ok
+            n_all += 1
+            print(f"  {kind:<9} {o.id:>3}  {tc:<9} {o.concept:<9} {p:6.3f}  "
+                  + ", ".join(f"{c} {v:.3f}" for c, v in probs[:3]) + ("" if ok else "   <- wrong"))
+        for j, t in enumerate(truth):
+            if j not in used:
+                n_all += 1
+                print(f"  {kind:<9} {'-':>3}  {t['concept']:<9} {'(missed)':<9}")
+    print(f"{n_ok}/{n_all} objects right in {time.perf_counter() - t0:.1f} s"
+          + (f"; scans kept in {keep}" if keep is not None else ""))
+    return EXIT_OK
 
 
 def _cmd_segment(args) -> int:
@@ -179,7 +229,56 @@ def _cmd_concept(args) -> int:
 
 
 def _cmd_classify(args) -> int:
-    raise NotImplementedError("classify")
+    from bayes.engine import Engine, result_to_dict
+    loader = globals().get("_load")
+    if loader is None:  # until the IO helper lands: the same call it makes
+        from perception import io as _io
+        loader = lambda path, a: _io.load_scan(path, **_scan_kwargs(a))  # noqa: E731
+    engine = Engine(priors=args.priors, noise=args.noise_model)
+    docs = []
+    for path in _progress(args.scans, total=len(args.scans), desc="classify"):
+        res = engine.classify(loader(path, args))
+        doc = result_to_dict(res)
+        doc["scan"] = str(path)
+        docs.append(doc)
+        if not args.json:
+            _print_classification(doc)
+    if args.json:
+        _print_json({"scans": docs})
+    return EXIT_OK
+
+
+def _print_classification(doc: dict) -> None:
+    """The readable table of one classified scan."""
+    t = doc["timings_ms"]
+    sup = doc["support"]
+    print(f"{doc['scan']}: {len(doc['objects'])} object(s); support "
+          + (f"n=({', '.join(f'{v:+.2f}' for v in sup['normal'])}) at {sup['offset_m']:.3f} m"
+             if sup else "none")
+          + f"; perception {t['perception']:.0f} ms, concepts {t['concepts']:.1f} ms, "
+            f"bayes {t['bayes']:.1f} ms")
+    if not doc["objects"]:
+        return
+    print(f"  {'obj':>3}  {'concept':<9} {'P':>6}  {'runner-up':<16} {'logBF':>6}  "
+          f"{'dimensions (m)':<20} wreath")
+    for o in doc["objects"]:
+        probs = sorted(o["probabilities"].items(), key=lambda kv: -kv[1])
+        p_top = o["probabilities"].get(o["concept"], probs[0][1])
+        ru = probs[1] if o["concept"] == probs[0][0] or o["concept"] == "unknown" else probs[0]
+        if o["concept"] == "unknown":
+            ru = probs[0]
+            p_top = float("nan")
+        dims = " x ".join(f"{d:.3f}" for d in o["dimensions_m"]) or "-"
+        lbf = o.get("log_bayes_factor")
+        print(f"  {o['id']:>3}  {o['concept']:<9} {p_top:6.3f}  {ru[0] + f' {ru[1]:.3f}':<16} "
+              f"{(lbf if lbf is not None else float('inf')):6.1f}  {dims:<20} {o['wreath']}")
+        for f in o["faces"]:
+            fp = sorted(f["probabilities"].items(), key=lambda kv: -kv[1])
+            sides = " ".join(f"{v:.3f}" for v in f["side_lengths_m"])
+            angles = " ".join(f"{v:.0f}" for v in f["angles_deg"])
+            print(f"       face {f['id']:<3} {f['concept']:<13} {fp[0][1]:.3f} "
+                  f"({fp[1][0]} {fp[1][1]:.3f})  sides [{sides}] m  angles [{angles}] deg"
+                  + ("" if f["complete"] else "  (incomplete)"))
 
 
 def _cmd_update_priors(args) -> int:
@@ -187,7 +286,48 @@ def _cmd_update_priors(args) -> int:
 
 
 def _cmd_inspect(args) -> int:
-    raise NotImplementedError("inspect")
+    from bayes.compile import describe, pgmpy_marginals, to_dot
+    from bayes.engine import Engine
+    loader = globals().get("_load")
+    if loader is None:  # until the IO helper lands: the same call it makes
+        from perception import io as _io
+        loader = lambda path, a: _io.load_scan(path, **_scan_kwargs(a))  # noqa: E731
+    engine = Engine(priors=args.priors)
+    res = engine.classify(loader(args.scan, args))
+    ids = [o.id for o in res.objects]
+    if not ids:
+        raise ParameterError(f"{args.scan}: no object found to inspect")
+    if args.object not in ids:
+        raise ParameterError(f"--object {args.object}: {args.scan} has objects {ids}")
+    k = ids.index(args.object)
+    net, obj = res.networks[k], res.objects[k]
+    post = net.posterior()
+    print(f"{args.scan}: object {obj.id} -> {obj.concept}"
+          + (f" (MAP {obj.map_concept})" if obj.concept != obj.map_concept else ""))
+    print(describe(net, post))
+    model = net.to_pgmpy()
+    model.check_model()
+    pm = pgmpy_marginals(net)
+    diff = max(float(abs(pm["O"] - post.object).max()),
+               max((float(abs(pm[f"F{f.id}"] - post.faces[i]).max())
+                    for i, f in enumerate(net.evidence.faces)), default=0.0))
+    print(f"pgmpy DiscreteBayesianNetwork: {len(model.nodes())} nodes, {len(model.edges())} "
+          f"edges, check_model ok; VariableElimination agrees to {diff:.1e}")
+    if args.dot:
+        text = to_dot(net, post)
+        try:
+            Path(args.dot).write_text(text)
+        except OSError as err:
+            raise ParameterError(f"--dot {args.dot}: cannot write ({err.strerror})") from None
+        print(f"wrote {args.dot}")
+    if args.out:
+        from bayes.figures import draw_network
+        try:
+            draw_network(net, post, args.out)
+        except OSError as err:
+            raise ParameterError(f"--out {args.out}: cannot write ({err.strerror})") from None
+        print(f"wrote {args.out}")
+    return EXIT_OK
 
 
 def _cmd_calibrate(args) -> int:

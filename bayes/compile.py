@@ -43,7 +43,7 @@ from .likelihood import PROPERTY_MODELS, property_model
 __all__ = ["HypothesisSpace", "Leaf", "FaceEvidence", "ObjectEvidence", "CompiledNetwork",
            "Posterior", "compile_object", "compile_evidence", "evidence_from_tree",
            "face_evidence_from_measurements", "pgmpy_marginals", "hypothesis_space",
-           "DEFAULT_PARAMS"]
+           "DEFAULT_PARAMS", "to_dot", "describe"]
 
 #: Compiler parameters: ``eps`` = P(holds) when a template asserts the property's
 #: negation (and 1 - eps when it asserts it); ``base_rate`` = P(holds) when it
@@ -656,3 +656,84 @@ def compile_object(tree, space: HypothesisSpace | None = None, models: Mapping |
     """
     space = hypothesis_space() if space is None else space
     return compile_evidence(evidence_from_tree(tree, **evidence_kwargs), space, models)
+
+
+# ============================================================================ text
+def _dot_quote(s: str) -> str:
+    return '"' + str(s).replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+
+
+def to_dot(net: CompiledNetwork, posterior: Posterior | None = None) -> str:
+    """Graphviz DOT text of a compiled network, with posteriors on the nodes when given."""
+    post = posterior
+    lines = ["digraph wreath_network {", "  rankdir=TB;",
+             '  node [shape=box, style="rounded,filled", fontname="Helvetica", fontsize=10];']
+    face_idx = {f"F{f.id}": i for i, f in enumerate(net.evidence.faces)}
+    leaves = {l.name: l for l in net.leaves()}
+    for n in net.nodes:
+        if n == "O":
+            label, color = "O: object", "#f4a261"
+            if post is not None:
+                top = np.argsort(-post.object)[:3]
+                label += "".join(f"\n{net.space.object_concepts[j]} {post.object[j]:.3f}"
+                                 for j in top)
+        elif n in face_idx:
+            label, color = f"{n}: face", "#90be6d"
+            if post is not None:
+                p = post.faces[face_idx[n]]
+                label += "".join(f"\n{net.space.face_concepts[j]} {p[j]:.3f}"
+                                 for j in np.argsort(-p)[:3])
+        elif n in leaves:
+            l = leaves[n]
+            lik = net.leaf_likelihood(n)
+            label = (f"{l.prop} = {l.value:.4g} ± {l.sigma:.3g} {l.unit}\n"
+                     f"L(holds):L(not) = {lik[0]:.3g}:{lik[1]:.3g}")
+            color = "#e0e0e0"
+        else:
+            label, color = n, "#ffffff"
+            if post is not None and n in post.properties:
+                label += f"\nP(holds) = {post.properties[n]:.3f}"
+        lines.append(f"  {_dot_quote(n)} [label={_dot_quote(label)}, fillcolor={_dot_quote(color)}];")
+    for a, b in net.edges:
+        lines.append(f"  {_dot_quote(a)} -> {_dot_quote(b)};")
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def describe(net: CompiledNetwork, posterior: Posterior | None = None) -> str:
+    """A readable listing: nodes with states, edges, CPDs, leaf likelihoods, posterior marginals."""
+    post = net.posterior() if posterior is None else posterior
+    out = [f"network of object {net.evidence.id}: {len(net.nodes)} nodes, {len(net.edges)} edges"
+           + (f"  ({net.evidence.notation})" if net.evidence.notation else "")]
+    out.append("nodes:")
+    for n in net.nodes:
+        out.append(f"  {n:<34} states {list(net.states(n))}")
+    out.append("edges:")
+    out.extend(f"  {a} -> {b}" for a, b in net.edges)
+    out.append("CPDs (rows = states, columns = parent states):")
+    leaves = {l.name: l for l in net.leaves()}
+    for n in net.nodes:
+        if n in leaves:
+            continue
+        table, parents = net.cpd(n)
+        cols = net.states(parents[0]) if parents else ("-",)
+        out.append(f"  P({n}" + (f" | {parents[0]})" if parents else ")"))
+        out.append("    " + " " * 16 + "".join(f"{c[:11]:>12}" for c in cols))
+        for s, row in zip(net.states(n), table):
+            out.append(f"    {s[:15]:<16}" + "".join(f"{v:12.4f}" for v in row))
+    out.append("evidence (leaves; likelihood of the measured fit error, scaled to max 1):")
+    for n, l in leaves.items():
+        lik = net.leaf_likelihood(n)
+        ll = net.leaf_loglik[n]
+        out.append(f"  {n:<30} {l.prop:<24} {l.value:.4g} ± {l.sigma:.3g} {l.unit:<3} n={l.n:<5}"
+                   f" L(holds)={lik[0]:.4g} L(not)={lik[1]:.4g}  log LR={ll[0] - ll[1]:+.2f}")
+    out.append("posterior marginals:")
+    out.append("  O: " + ", ".join(f"{c} {p:.4f}" for c, p in
+                                   zip(net.space.object_concepts, post.object)))
+    for i, f in enumerate(net.evidence.faces):
+        out.append(f"  F{f.id}: " + ", ".join(f"{c} {p:.4f}" for c, p in
+                                               zip(net.space.face_concepts, post.faces[i])))
+    for n, p in post.properties.items():
+        out.append(f"  {n}: holds {p:.4f}, not {1 - p:.4f}")
+    out.append("  leaves: observed (evidence)")
+    return "\n".join(out)

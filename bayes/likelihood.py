@@ -181,7 +181,10 @@ PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
     # --- face level
     PropertyModel("sides_straight", "m", _dp([0.005, 0.03, 0.15], [0.5, 0.5], True),
                   sigma_scale=1.5, sigma_floor=2e-5),
-    PropertyModel("sides_equal", "m", _dp([0.0, 0.08, 0.3, 0.8], [0.12, 0.48, 0.40], True),
+    # a rectangle's |a - b| / max(a, b) over the aspect ratios of real boxes (sides of
+    # 8-35 cm drawn independently): flat to 0.45, then falling
+    PropertyModel("sides_equal", "m", _dp([0.0, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8],
+                                          [0.08, 0.08, 0.155, 0.15, 0.22, 0.19, 0.125], True),
                   sigma_scale=1.3, sigma_floor=2e-5),
     PropertyModel("opposite_sides_equal", "m", _dp([0.0, 0.1, 0.6], [0.4, 0.6], True),
                   sigma_scale=1.3, sigma_floor=2e-5),
@@ -200,17 +203,23 @@ PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
     PropertyModel("radius_constant", "1", _dp([0.0, 0.04, 0.12, 0.5], [0.1, 0.5, 0.4]),
                   sigma_scale=1.3, sigma_floor=1e-3),
     # --- object level
-    PropertyModel("faces_congruent", "m", _dp([0.0, 0.08, 0.3, 0.8], [0.12, 0.48, 0.40], True),
+    PropertyModel("faces_congruent", "m", _dp([0.0, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8],
+                                              [0.08, 0.08, 0.155, 0.15, 0.22, 0.19, 0.125],
+                                              True),
                   sigma_scale=1.3, sigma_floor=2e-5),
     PropertyModel("dihedral_right", "deg", _dp([0.0, 5.0, 15.0, 55.0, 70.0],
                                                [0.04, 0.16, 0.72, 0.08]),
                   sigma_scale=1.3, sigma_floor=0.05),
     PropertyModel("planar", "1", _dp([0.0, 0.1, 0.4, 1.0], [0.1, 0.3, 0.6]),
                   sigma_scale=1.3, sigma_floor=1e-3),
-    PropertyModel("cylinder_fit", "1", _dp([0.0, 1.0, 5.0, 50.0], [0.1, 0.4, 0.5]),
-                  sigma_scale=1.3, sigma_floor=1e-2),
-    PropertyModel("sphere_fit", "1", _dp([0.0, 1.0, 5.0, 50.0], [0.1, 0.4, 0.5]),
-                  sigma_scale=1.3, sigma_floor=1e-2),
+    # RMS residual of a primitive fitted to points it does not explain: a few per cent
+    # to a third of the object's size (a box's corner seen as a cylinder, ...)
+    PropertyModel("cylinder_fit", "m", _dp([0.0, 0.01, 0.05, 0.15, 0.5], [0.1, 0.35, 0.4, 0.15],
+                                          True),
+                  sigma_scale=1.5, sigma_floor=2e-5),
+    PropertyModel("sphere_fit", "m", _dp([0.0, 0.01, 0.05, 0.15, 0.5], [0.1, 0.35, 0.4, 0.15],
+                                        True),
+                  sigma_scale=1.5, sigma_floor=2e-5),
 )}
 
 #: Fallback for a property that the library knows but this table does not:

@@ -1,0 +1,532 @@
+"""The Wreath engine: scan -> perception -> wreath-product trees -> networks -> posteriors.
+
+Examples
+--------
+>>> import numpy as np
+>>> from bayes.engine import Engine
+>>> engine = Engine()
+>>> list(engine.classes_)
+['square', 'rectangle', 'rhombus', 'rhomboid', 'quadrilateral', 'circle']
+>>> p = engine.predict_proba([{"sides_equal": (0.0005, 0.001), "angles_right": (0.3, 0.5),
+...                            "diagonal_axes": (0.005, 0.01), "side_axes": (0.005, 0.01)}])
+>>> engine.classes_[int(np.argmax(p[0]))], round(float(p.sum()), 9)
+('square', 1.0)
+
+An engine loads its priors, noise model and hypotheses once; classifying many
+scans with one engine pays that start-up once.  ``classify`` never imports
+PyMC, ArviZ or pgmpy (the networks are scored by exact enumeration;
+:meth:`CompiledNetwork.to_pgmpy` gives the pgmpy network on demand).
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from perception.errors import ParameterError, WreathError
+from perception.sensor import KINECT_V1_NOISE, SensorNoise
+from .compile import (CompiledNetwork, FaceEvidence, HypothesisSpace, ObjectEvidence,
+                      compile_evidence, evidence_from_tree, face_evidence_from_measurements,
+                      hypothesis_space)
+from .likelihood import with_overrides
+from .score import DEFAULT_ALPHA, UNKNOWN, ObjectScore, score_network
+
+__all__ = ["Engine", "ScanResult", "ObjectResult", "FaceResult", "result_to_dict",
+           "DEFAULT_NOISE_MODEL"]
+
+#: The calibrated noise model that ``classify`` uses when present (``wreath calibrate``).
+DEFAULT_NOISE_MODEL = Path(__file__).resolve().parents[1] / "priors" / "noise.json"
+
+
+# ============================================================================ results
+@dataclass(frozen=True)
+class FaceResult:
+    """A classified planar face.
+
+    Attributes
+    ----------
+    id : int
+    concept : str
+        MAP face concept.
+    probabilities : dict
+        Posterior over all face concepts (sums to 1).
+    log_bayes_factor : float
+        MAP against runner-up, nats.
+    normal : tuple of float
+        Unit normal, camera frame, towards the camera.
+    side_lengths_m, angles_deg : tuple of float
+    complete : bool
+    notation : str
+        The face's wreath-product notation.
+    """
+
+    id: int
+    concept: str
+    probabilities: dict
+    log_bayes_factor: float
+    normal: tuple
+    side_lengths_m: tuple
+    angles_deg: tuple
+    complete: bool
+    notation: str = ""
+
+
+@dataclass(frozen=True)
+class ObjectResult:
+    """A classified object.
+
+    Attributes
+    ----------
+    id : int
+    concept : str
+        MAP object concept, or ``"unknown"`` when no hypothesis fits.
+    probabilities : dict
+        Posterior over all object concepts (sums to 1).
+    map_concept : str
+        MAP concept even when ``concept`` is ``"unknown"``.
+    log_bayes_factor : float
+        MAP against runner-up, nats.
+    runner_up : str
+    fit_p : dict
+        Goodness-of-fit tail probability of the evidence under each concept.
+    wreath : str
+        Wreath-product notation of the object's tree.
+    dimensions_m : tuple of float
+    centroid_m : tuple of float
+    faces : tuple of FaceResult
+    complete : bool
+    """
+
+    id: int
+    concept: str
+    probabilities: dict
+    map_concept: str
+    log_bayes_factor: float
+    runner_up: str
+    fit_p: dict
+    wreath: str
+    dimensions_m: tuple
+    centroid_m: tuple
+    faces: tuple
+    complete: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class ScanResult:
+    """Everything the engine found in one scan.
+
+    Attributes
+    ----------
+    path : str or None
+    support : perception.features.Plane or None
+    objects : tuple of ObjectResult
+    timings_ms : dict
+        ``perception``, ``concepts``, ``bayes`` (and ``load``) milliseconds.
+    segmentation : perception.features.Segmentation
+    networks : tuple of CompiledNetwork
+        One per object, for inspection.
+    content_hash : str or None
+    """
+
+    path: str | None
+    support: Any
+    objects: tuple
+    timings_ms: dict
+    segmentation: Any = None
+    networks: tuple = ()
+    content_hash: str | None = None
+
+
+# ============================================================================ helpers
+def _tuple(a, nd=6) -> tuple:
+    if a is None:
+        return ()
+    return tuple(round(float(x), nd) for x in np.asarray(a, float).ravel())
+
+
+def _face_scale_m(face) -> float | None:
+    out = getattr(face, "outline", None)
+    if out is not None and len(getattr(out, "side_lengths_m", ())):
+        s = float(np.max(out.side_lengths_m))
+        if np.isfinite(s) and s > 0:
+            return s
+    pts = np.asarray(getattr(face, "points_m", np.zeros((0, 3))), float)
+    pts = pts[np.all(np.isfinite(pts), axis=1)] if pts.ndim == 2 else pts
+    if pts.ndim == 2 and len(pts) >= 3:
+        c = pts - pts.mean(axis=0)
+        s = np.linalg.svd(c, compute_uv=False)
+        return float(4.0 * s[0] / np.sqrt(len(pts)))   # ~ full extent of a uniform spread
+    return None
+
+
+def _dimensions_m(obj) -> tuple:
+    """Extents of an object (metres): fitted primitives, else along its face normals."""
+    for seg in getattr(obj, "curved", ()):
+        cyl = getattr(seg, "cylinder", None)
+        if cyl is not None:
+            d = 2 * float(cyl.radius_m)
+            return _tuple([d, d, float(cyl.height_m)], 4)
+        sph = getattr(seg, "sphere", None)
+        if sph is not None:
+            d = 2 * float(sph.radius_m)
+            return _tuple([d, d, d], 4)
+    faces = [f for f in getattr(obj, "faces", ()) if len(getattr(f, "points_m", ())) >= 3]
+    pts = [np.asarray(f.points_m, float) for f in faces]
+    pts += [np.asarray(s.points_m, float) for s in getattr(obj, "curved", ())
+            if len(getattr(s, "points_m", ())) >= 3]
+    if not pts:
+        return ()
+    P = np.concatenate(pts)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if len(P) < 3:
+        return ()
+    # an orthonormal frame from the face normals (largest faces first)
+    axes = []
+    for f in sorted(faces, key=lambda f: -len(f.points_m)):
+        n = np.asarray(f.normal, float)
+        for a in axes:
+            n = n - (n @ a) * a
+        if np.linalg.norm(n) > 0.5:
+            axes.append(n / np.linalg.norm(n))
+        if len(axes) == 3:
+            break
+    C = P - P.mean(axis=0)
+    if len(axes) < 3:
+        # complete the frame with the principal directions of the points
+        proj = C.copy()
+        for a in axes:
+            proj = proj - np.outer(proj @ a, a)
+        _, _, vt = np.linalg.svd(proj, full_matrices=False)
+        for v in vt:
+            for a in axes:
+                v = v - (v @ a) * a
+            if np.linalg.norm(v) > 0.5 and len(axes) < 3:
+                axes.append(v / np.linalg.norm(v))
+    ext = [float(np.percentile(C @ a, 99.5) - np.percentile(C @ a, 0.5)) for a in axes]
+    return _tuple(sorted(ext, reverse=True), 4)
+
+
+# ============================================================================ engine
+class Engine:
+    """Classify the objects of scans into concepts with calibrated probabilities.
+
+    Parameters
+    ----------
+    priors : str, Path, PriorStore, mapping or None
+        Hypothesis priors: a priors store path, a loaded
+        :class:`bayes.priors.PriorStore`, a mapping ``{"face": {...}, "object": {...}}``
+        of probabilities, or None for the default store (``priors/default.json``).
+    noise : SensorNoise, str, Path or None
+        Depth-noise model: a :class:`~perception.sensor.SensorNoise`, a calibrated
+        model file (``wreath calibrate``), or None for ``priors/noise.json`` when
+        present, else the Kinect v1 model.
+    params : mapping or None
+        Expert parameters: ``"compile"`` (see :data:`bayes.compile.DEFAULT_PARAMS`),
+        ``"likelihood"`` (``{property: {field: value}}``, see
+        :class:`bayes.likelihood.PropertyModel`), ``"alpha"`` (goodness-of-fit level
+        for ``unknown``), ``"perception"`` (passed to ``segment_scan``).
+
+    Attributes
+    ----------
+    classes_ : ndarray of str
+        Face concepts, the column order of :meth:`predict_proba` (``level="face"``).
+    object_classes_ : ndarray of str
+        Object concepts, the column order of ``predict_proba(..., level="object")``.
+    noise_ : SensorNoise
+        The noise model in use.
+    space_ : HypothesisSpace
+        Hypotheses with the priors in use.
+    """
+
+    def __init__(self, priors=None, noise=None, params: Mapping | None = None):
+        self.priors = priors
+        self.noise = noise
+        self.params = params
+        self._ready = False
+
+    # ---------------------------------------------------------------- set-up
+    def _setup(self) -> None:
+        if self._ready:
+            return
+        params = dict(self.params or {})
+        unknown = set(params) - {"compile", "likelihood", "alpha", "perception"}
+        if unknown:
+            raise ParameterError(f"Engine params: unknown key(s) {sorted(unknown)}; "
+                                 "allowed: compile, likelihood, alpha, perception")
+        self.alpha_ = float(params.get("alpha", DEFAULT_ALPHA))
+        if not (0.0 <= self.alpha_ < 1.0):
+            raise ParameterError(f"Engine params['alpha'] must be in [0, 1), got {self.alpha_}")
+        self.models_ = with_overrides(params.get("likelihood"))
+        self.perception_params_ = params.get("perception")
+        face_p, obj_p = self._load_priors()
+        self.space_ = hypothesis_space(face_p, obj_p, params.get("compile"))
+        self.noise_ = self._load_noise()
+        self.classes_ = np.array(self.space_.face_concepts)
+        self.object_classes_ = np.array(self.space_.object_concepts)
+        self._ready = True
+
+    def _load_priors(self):
+        pri = self.priors
+        if isinstance(pri, Mapping):
+            return pri.get("face"), pri.get("object")
+        if hasattr(pri, "predictive"):
+            return pri.predictive("face"), pri.predictive("object")
+        from .priors import PriorStore
+        store = PriorStore.load(None if pri is None else pri)
+        return store.predictive("face"), store.predictive("object")
+
+    def _load_noise(self) -> SensorNoise:
+        n = self.noise
+        if isinstance(n, SensorNoise):
+            return n
+        if n is None and not DEFAULT_NOISE_MODEL.is_file():
+            return KINECT_V1_NOISE
+        from .noise import load_noise_model
+        return load_noise_model(DEFAULT_NOISE_MODEL if n is None else n)
+
+    def __getattr__(self, name):
+        # classes_ & co. are available right after construction (set up lazily)
+        if name in ("classes_", "object_classes_", "noise_", "space_", "models_", "alpha_"):
+            self._setup()
+            return self.__dict__[name]
+        raise AttributeError(name)
+
+    # ---------------------------------------------------------------- scans
+    def _scan(self, scan, intrinsics=None, depth_scale=None):
+        from perception import io
+        if isinstance(scan, (str, os.PathLike)):
+            return io.load_scan(scan, intrinsics=intrinsics, depth_scale=depth_scale)
+        if isinstance(scan, np.ndarray):
+            return io.scan_from_array(scan, intrinsics=intrinsics)
+        if hasattr(scan, "points_m"):
+            return scan
+        if hasattr(scan, "depth_m") and hasattr(scan, "intrinsics"):   # a SynthScan
+            return io.scan_from_array(np.asarray(scan.depth_m), intrinsics=scan.intrinsics,
+                                      name="synth")
+        raise ParameterError(f"Engine.classify: expected a path, an array or a Scan, "
+                             f"got {type(scan).__name__}")
+
+    def classify(self, scan, intrinsics=None, depth_scale=None) -> ScanResult:
+        """Classify every object of one scan.
+
+        Parameters
+        ----------
+        scan : str, Path, ndarray, perception.io.Scan or SynthScan
+            A scan file, an array (``(H, W)`` depth in metres, ``(H, W, 3)``
+            organized cloud, ``(N, 3)`` cloud) or a loaded scan.
+        intrinsics : Intrinsics or "fx,fy,cx,cy", optional
+        depth_scale : float, optional
+            Depth units per metre of 16-bit images.
+
+        Returns
+        -------
+        ScanResult
+
+        Raises
+        ------
+        WreathError
+            For a scan that cannot be read.
+        """
+        self._setup()
+        t0 = time.perf_counter()
+        sc = self._scan(scan, intrinsics, depth_scale)
+        t1 = time.perf_counter()
+        from perception.pipeline import segment_scan
+        seg = segment_scan(sc, self.noise_, self.perception_params_)
+        t2 = time.perf_counter()
+        res = self.classify_segmentation(seg, path=getattr(sc, "path", None),
+                                         content_hash=getattr(sc, "content_hash", None))
+        res.timings_ms["load"] = round((t1 - t0) * 1e3, 3)
+        res.timings_ms["perception"] = round((t2 - t1) * 1e3, 3)
+        return res
+
+    def classify_many(self, scans: Sequence, **kwargs) -> list[ScanResult]:
+        """Classify several scans with this engine (start-up paid once)."""
+        return [self.classify(s, **kwargs) for s in scans]
+
+    def classify_segmentation(self, seg, path: str | None = None,
+                              content_hash: str | None = None) -> ScanResult:
+        """Classify the objects of a :class:`perception.features.Segmentation`."""
+        self._setup()
+        t_c = t_b = 0.0
+        objects, nets = [], []
+        for obj in seg.objects:
+            t0 = time.perf_counter()
+            tree, evidence = self.evidence(obj)
+            t1 = time.perf_counter()
+            net = compile_evidence(evidence, self.space_, self.models_)
+            score = score_network(net, alpha=self.alpha_, models=self.models_)
+            t2 = time.perf_counter()
+            t_c += t1 - t0
+            t_b += t2 - t1
+            objects.append(self._object_result(obj, tree, score))
+            nets.append(net)
+        timings = {"perception": float(seg.timings_ms.get("total", 0.0))
+                   if getattr(seg, "timings_ms", None) else 0.0,
+                   "concepts": round(t_c * 1e3, 3), "bayes": round(t_b * 1e3, 3)}
+        return ScanResult(path, seg.support, tuple(objects), timings, seg, tuple(nets),
+                          content_hash)
+
+    # ---------------------------------------------------------------- objects
+    def evidence(self, obj) -> tuple[Any, ObjectEvidence]:
+        """The object's wreath-product tree and the evidence collected from it."""
+        self._setup()
+        from concepts.build import face_tree, object_tree
+        tree = object_tree(obj, self.noise_)
+        faces = list(getattr(obj, "faces", ()))
+        dims = _dimensions_m(obj)
+        obj_scale = max(dims) if dims else None
+        ev = evidence_from_tree(tree, object_id=obj.id, face_ids=[f.id for f in faces],
+                                face_scales_m=[_face_scale_m(f) for f in faces],
+                                object_scale_m=obj_scale)
+        if len(ev.faces) != len(faces):
+            # the object tree does not hold one fiber per face: use the face trees
+            fts = [face_tree(f, self.noise_) for f in faces]
+            ev = evidence_from_tree(tree, object_id=obj.id, face_ids=[f.id for f in faces],
+                                    face_scales_m=[_face_scale_m(f) for f in faces],
+                                    object_scale_m=obj_scale, face_trees=fts)
+        return tree, ev
+
+    def compile(self, obj) -> CompiledNetwork:
+        """The compiled network of one :class:`~perception.features.ObjectSegment`."""
+        _, ev = self.evidence(obj)
+        return compile_evidence(ev, self.space_, self.models_)
+
+    def _object_result(self, obj, tree, score: ObjectScore) -> ObjectResult:
+        by_id = {f.id: f for f in score.faces}
+        faces = []
+        for f in getattr(obj, "faces", ()):
+            fs = by_id.get(f.id)
+            out = getattr(f, "outline", None)
+            if fs is None:
+                continue
+            faces.append(FaceResult(
+                f.id, fs.concept, fs.probabilities, fs.log_bayes_factor, _tuple(f.normal),
+                _tuple(out.side_lengths_m) if out is not None else (),
+                _tuple(out.angles_deg, 3) if out is not None else (),
+                bool(f.complete), ""))
+        try:
+            notation = str(tree.notation())
+        except Exception:  # pragma: no cover - every tree has a notation
+            notation = ""
+        return ObjectResult(obj.id, score.concept, score.probabilities, score.map_concept,
+                            score.log_bayes_factor, score.runner_up, score.fit_p, notation,
+                            _dimensions_m(obj), _tuple(obj.centroid_m), tuple(faces),
+                            bool(getattr(obj, "complete", True)))
+
+    # ---------------------------------------------------------------- arrays
+    def predict_proba(self, measurements: Sequence[Mapping], level: str = "face",
+                      scale_m: float | Sequence[float] | None = None) -> np.ndarray:
+        """Posterior probabilities for rows of measurements (sklearn-style).
+
+        Parameters
+        ----------
+        measurements : sequence of mapping
+            One mapping per row, property -> ``Measurement`` or ``(value, sigma)``
+            (or a list of them).  ``level="face"``: face properties of one face;
+            ``level="object"``: object properties of one object (faces unknown).
+        level : {"face", "object"}
+        scale_m : float or sequence, optional
+            Face (object) size in metres per row, for the relative deviation priors.
+
+        Returns
+        -------
+        ndarray (n_rows, n_classes)
+            Columns in the order of :attr:`classes_` (faces) or
+            :attr:`object_classes_` (objects); rows sum to one.
+        """
+        self._setup()
+        if level not in ("face", "object"):
+            raise ParameterError(f"predict_proba: level must be 'face' or 'object', got {level!r}")
+        rows = list(measurements)
+        scales = (list(scale_m) if isinstance(scale_m, (list, tuple, np.ndarray))
+                  else [scale_m] * len(rows))
+        if len(scales) != len(rows):
+            raise ParameterError(f"predict_proba: {len(scales)} scale_m values for "
+                                 f"{len(rows)} rows")
+        out = []
+        for row, sc in zip(rows, scales):
+            if not isinstance(row, Mapping):
+                raise ParameterError("predict_proba: each row must be a mapping property -> "
+                                     f"measurement, got {type(row).__name__}")
+            fe = face_evidence_from_measurements(row, 0, sc)
+            if level == "face":
+                ev = ObjectEvidence(0, (), (fe,))
+                net = compile_evidence(ev, self._face_only_space(), self.models_)
+                out.append(net.posterior().faces[0])
+            else:
+                leaves = tuple(l.__class__(f"O_{l.name[3:]}", *[getattr(l, a) for a in
+                               ("prop", "value", "sigma", "n", "unit", "scale_m", "source")])
+                               for l in fe.leaves)
+                net = compile_evidence(ObjectEvidence(0, leaves, ()), self.space_, self.models_)
+                out.append(net.posterior().object)
+        return np.array(out).reshape(len(rows), -1)
+
+    def predict(self, measurements: Sequence[Mapping], level: str = "face", **kw) -> np.ndarray:
+        """MAP concepts for rows of measurements (see :meth:`predict_proba`)."""
+        p = self.predict_proba(measurements, level, **kw)
+        names = self.classes_ if level == "face" else self.object_classes_
+        return names[np.argmax(p, axis=1)] if len(p) else np.array([], dtype=names.dtype)
+
+    def _face_only_space(self) -> HypothesisSpace:
+        """A space whose single object state lets every face concept keep its prior."""
+        sp = self.__dict__.get("_face_space")
+        if sp is None:
+            s = self.space_
+            fgo = np.full((len(s.face_concepts), 1), 1.0 / len(s.face_concepts))
+            sp = HypothesisSpace(s.face_concepts, ("any",), s.face_props, (), s.face_holds,
+                                 np.zeros((0, 1)), fgo, s.face_prior, np.ones(1),
+                                 s.face_asserts, {})
+            self.__dict__["_face_space"] = sp
+        return sp
+
+
+# ============================================================================ JSON
+def _plane_dict(plane) -> dict | None:
+    if plane is None:
+        return None
+    return {"normal": list(_tuple(plane.normal)), "offset_m": round(float(plane.offset_m), 6)}
+
+
+def _finite(x):
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def result_to_dict(result: ScanResult) -> dict:
+    """The per-scan JSON document of DESIGN §2 (``{"scans": [this, ...]}`` is the file).
+
+    Keys: ``scan``, ``support`` (``normal``, ``offset_m`` or null), ``objects``
+    (``id``, ``concept``, ``probabilities`` over all object concepts, ``wreath``,
+    ``dimensions_m``, ``centroid_m``, ``faces`` with ``id``, ``concept``,
+    ``probabilities`` over all face concepts, ``normal``, ``side_lengths_m``,
+    ``angles_deg``, ``complete``; plus ``map_concept``, ``log_bayes_factor``,
+    ``fit_p``), ``timings_ms`` (``perception``, ``concepts``, ``bayes``).
+    """
+    objs = []
+    for o in result.objects:
+        objs.append({
+            "id": int(o.id), "concept": o.concept,
+            "probabilities": {k: round(float(v), 6) for k, v in o.probabilities.items()},
+            "wreath": o.wreath, "dimensions_m": list(o.dimensions_m),
+            "centroid_m": list(o.centroid_m),
+            "faces": [{"id": int(f.id), "concept": f.concept,
+                       "probabilities": {k: round(float(v), 6)
+                                         for k, v in f.probabilities.items()},
+                       "normal": list(f.normal), "side_lengths_m": list(f.side_lengths_m),
+                       "angles_deg": list(f.angles_deg), "complete": bool(f.complete),
+                       "log_bayes_factor": _finite(round(float(f.log_bayes_factor), 4))}
+                      for f in o.faces],
+            "map_concept": o.map_concept,
+            "log_bayes_factor": _finite(round(float(o.log_bayes_factor), 4)),
+            "fit_p": {k: float(f"{float(v):.4g}") for k, v in o.fit_p.items()},
+            "complete": bool(o.complete)})
+    t = result.timings_ms
+    return {"scan": result.path, "support": _plane_dict(result.support), "objects": objs,
+            "timings_ms": {k: round(float(t.get(k, 0.0)), 3)
+                           for k in ("perception", "concepts", "bayes")}}
