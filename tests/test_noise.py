@@ -1,0 +1,156 @@
+"""Noise calibration with PyMC: recovery of a, b (and c), the noise.json round trip, bad files, plots."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from bayes import noise as N
+from perception.errors import ParameterError, PriorStoreError
+from perception.sensor import KINECT_V1_NOISE, SensorNoise
+
+A_TRUE, B_TRUE, C_TRUE = 0.0012, 0.0019, 0.0001
+
+
+def _synthetic(n=5000, seed=1, angles=False):
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(0.5, 3.0, n)
+    th = np.deg2rad(rng.uniform(0.0, 80.0, n)) if angles else None
+    sigma = KINECT_V1_NOISE.sigma_z(z, 0.0 if th is None else th)
+    return z, rng.normal(0.0, sigma), th
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    z, r, _ = _synthetic()
+    t0 = time.perf_counter()
+    fit = N.fit_noise(z, r, draws=300, seed=0)
+    return fit, time.perf_counter() - t0, z, r
+
+
+def test_fit_recovers_a_and_b_within_20_percent_in_under_a_minute(fitted):
+    fit, seconds, _, _ = fitted
+    assert seconds < 60.0
+    assert fit.a_m == pytest.approx(A_TRUE, rel=0.2)
+    assert fit.b_per_m == pytest.approx(B_TRUE, rel=0.2)
+    assert fit.c_m is None and not fit.angle_term          # no angles given
+    for name in ("a_m", "b_per_m"):
+        s = fit.summary[name]
+        assert s["hdi_3%"] < s["mean"] < s["hdi_97%"] and s["sd"] > 0
+        assert s["r_hat"] is not None and s["r_hat"] < 1.05
+        assert s["ess_bulk"] > 100
+    assert fit.n_points == fit.n_used == 5000 and fit.chains == 2
+    assert 0.5 <= fit.depth_range_m[0] < fit.depth_range_m[1] <= 3.0
+
+
+def test_fit_distinguishes_a_noisier_sensor():
+    """Twice the noise gives twice a and b: the fit follows the data, not its priors."""
+    z, r, _ = _synthetic(n=3000, seed=2)
+    fit = N.fit_noise(z, 2.0 * r, draws=200, seed=1)
+    assert fit.a_m == pytest.approx(2 * A_TRUE, rel=0.2)
+    assert fit.b_per_m == pytest.approx(2 * B_TRUE, rel=0.2)
+
+
+def test_fit_with_oblique_points_fits_the_angle_term():
+    z, r, th = _synthetic(n=5000, seed=3, angles=True)
+    assert N.angle_term_supported(z, th)
+    fit = N.fit_noise(z, r, th, draws=300, seed=0)
+    assert fit.angle_term
+    assert fit.a_m == pytest.approx(A_TRUE, rel=0.2)
+    assert fit.b_per_m == pytest.approx(B_TRUE, rel=0.2)
+    assert fit.c_m == pytest.approx(C_TRUE, rel=0.35)
+    assert fit.angle_range_deg[1] <= 80.0 + 1e-9
+
+
+def test_angle_term_needs_oblique_points():
+    rng = np.random.default_rng(0)
+    z = rng.uniform(0.5, 3.0, 5000)
+    assert not N.angle_term_supported(z, None)
+    assert not N.angle_term_supported(z, np.deg2rad(rng.uniform(0, 40, 5000)))  # all near-frontal
+    assert N.angle_term_supported(z, np.deg2rad(rng.uniform(0, 80, 5000)))
+
+
+def test_same_seed_same_fit(fitted):
+    fit, _, z, r = fitted
+    again = N.fit_noise(z, r, draws=300, seed=0)
+    assert again.a_m == fit.a_m and again.b_per_m == fit.b_per_m
+
+
+def test_subsample_is_seeded_and_bounded():
+    z, r, _ = _synthetic(n=3000, seed=4)
+    fit = N.fit_noise(z, r, draws=100, seed=5, max_points=1000, chains=1)
+    assert fit.n_points == 3000 and fit.n_used == 1000
+    assert fit.b_per_m == pytest.approx(B_TRUE, rel=0.3)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(depths_m=np.ones(10), residuals_m=np.zeros(10)), "too few"),
+    (dict(depths_m=np.ones(500), residuals_m=np.zeros(400)), "same length"),
+    (dict(depths_m=np.ones(500), residuals_m=np.zeros(500), angles_rad=np.ones(3)), "angles_rad"),
+    (dict(depths_m=np.ones(500), residuals_m=np.zeros(500), angles_rad=np.full(500, 2.0)), "pi/2"),
+    (dict(depths_m=np.ones(500), residuals_m=np.zeros(500), draws=3), "draws"),
+    (dict(depths_m=np.ones(500), residuals_m=np.zeros(500), angle_term=True), "angles_rad"),
+    (dict(depths_m=np.full(500, np.nan), residuals_m=np.zeros(500)), "too few"),
+])
+def test_bad_inputs_are_parameter_errors(kwargs, match):
+    with pytest.raises(ParameterError, match=match):
+        N.fit_noise(**kwargs)
+
+
+def test_noise_model_round_trip(fitted, tmp_path):
+    fit, _, _, _ = fitted
+    path = tmp_path / "noise.json"
+    doc = N.save_noise_model(path, fit, scans=["a.png", "b.png"])
+    assert json.loads(path.read_text()) == doc
+    assert doc["format"] == "wreath-noise" and doc["version"] == 1
+    assert set(doc["parameters"]) == {"a_m", "b_per_m"}
+    for k in ("mean", "sd", "hdi_3%", "hdi_97%", "r_hat", "ess_bulk", "ess_tail"):
+        assert k in doc["parameters"]["a_m"]
+    assert doc["data"]["scans"] == ["a.png", "b.png"]
+    noise = N.load_noise_model(path)
+    assert isinstance(noise, SensorNoise)
+    assert noise.a_m == pytest.approx(fit.a_m) and noise.b_per_m == pytest.approx(fit.b_per_m)
+    assert noise.c_m == KINECT_V1_NOISE.c_m                  # not calibrated: published value
+    assert noise.lateral_px == KINECT_V1_NOISE.lateral_px
+    assert noise == fit.noise()
+    assert noise.sigma_z(2.0) == pytest.approx(fit.sigma_z(2.0))
+
+
+@pytest.mark.parametrize("content, match", [
+    ("{not json", "JSON"),
+    ('{"format": "wreath-priors", "version": 1}', "not a Wreath noise model"),
+    ('[1, 2]', "not a Wreath noise model"),
+    ('{"format": "wreath-noise", "version": 7, "parameters": {}}', "version 7"),
+    ('{"format": "wreath-noise", "version": 1, "parameters": {"a_m": {"mean": 0.001}}}', "b_per_m"),
+    ('{"format": "wreath-noise", "version": 1, "parameters": '
+     '{"a_m": {"mean": -1}, "b_per_m": {"mean": 0.001}}}', "a_m"),
+])
+def test_bad_noise_files_are_prior_store_errors(tmp_path, content, match):
+    path = tmp_path / "noise.json"
+    path.write_text(content)
+    with pytest.raises(PriorStoreError, match=match) as e:
+        N.load_noise_model(path)
+    assert str(path) in str(e.value)
+    with pytest.raises(PriorStoreError, match="no such file"):
+        N.load_noise_model(tmp_path / "absent.json")
+
+
+def test_summary_and_plots(fitted, tmp_path):
+    fit, _, z, r = fitted
+    text = N.summary_text(fit)
+    assert "a_mm" in text and "b_mm" in text and "r_hat" in text
+    paths = N.plot_noise(fit, tmp_path / "plots", z, r)
+    assert [p.name for p in paths] == ["noise_trace.png", "noise_posterior.png", "noise_sigma_z.png"]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
+
+
+def test_importing_noise_does_not_import_pymc():
+    code = ("import sys, bayes.noise, bayes.priors; "
+            "print([m for m in ('pymc', 'arviz', 'pytensor', 'matplotlib') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
