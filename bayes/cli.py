@@ -143,6 +143,17 @@ def _scan_kwargs(args) -> dict:
             "depth_scale": getattr(args, "depth_scale", None)}
 
 
+def _load(path, args):
+    """Read one scan with the command's ``--intrinsics``/``--depth-scale``.
+
+    Every command that takes scans calls this first for each of them, so that a
+    bad file fails with its one-line :class:`~perception.errors.WreathError`
+    (exit status 2) before any other work is done.
+    """
+    from perception.io import load_scan
+    return load_scan(path, **_scan_kwargs(args))
+
+
 def _progress(iterable, total=None, desc=""):
     """A progress bar on stderr for loops that may take more than a second."""
     from tqdm import tqdm
