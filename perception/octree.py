@@ -1,0 +1,131 @@
+"""An array-based octree for localised sampling of minimal sets (Schnabel et al. 2007, §4.3).
+
+The octree is stored level by level as integer cell keys: at level ``l`` the
+bounding cube of the cloud is divided into ``2**l`` cells per axis and every
+point gets the key of the cell it falls in.  Sorting the points by key makes
+each cell a contiguous run of the sorted order, so drawing further points of
+a minimal set "from the cell of the first point" is two array look-ups,
+vectorised over a whole batch of candidates.
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.octree import CellOctree
+>>> pts = np.random.default_rng(0).uniform(0, 1, (1000, 3))
+>>> tree = CellOctree(pts, levels=4)
+>>> tree.levels
+4
+>>> int(tree.cell_count(3, np.array([0]))[0]) > 0
+True
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["CellOctree", "cell_keys"]
+
+_BITS = 21  # 3 x 21 bits fit an int64 key
+
+
+def cell_keys(points_m: np.ndarray, origin_m: np.ndarray, cell_m: float) -> np.ndarray:
+    """Integer keys of the cubic cells of size ``cell_m`` that the points fall in.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3)
+    origin_m : ndarray (3,)
+        Lower corner of the grid, metres.
+    cell_m : float
+        Cell edge length, metres (> 0).
+
+    Returns
+    -------
+    keys : ndarray (N,) of int64
+        ``ix | iy << 21 | iz << 42``, unique per cell.
+    """
+    idx = np.floor((np.asarray(points_m) - origin_m) / cell_m).astype(np.int64)
+    np.clip(idx, 0, (1 << _BITS) - 1, out=idx)
+    return idx[:, 0] | (idx[:, 1] << _BITS) | (idx[:, 2] << (2 * _BITS))
+
+
+class CellOctree:
+    """Octree levels ``1 .. levels`` over a point set, as sorted cell runs.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3)
+        Finite points, metres.
+    levels : int
+        Depth ``d`` of the octree (level ``l`` has cells of edge ``size / 2**l``).
+
+    Attributes
+    ----------
+    order : ndarray (levels, N) int32
+        Point indices sorted by cell key, per level.
+    start, count : ndarray (levels, N) int32
+        For every point, the start of its cell's run in ``order`` and the
+        number of points in that cell.
+    """
+
+    def __init__(self, points_m: np.ndarray, levels: int):
+        pts = np.asarray(points_m, dtype=np.float64)
+        n = len(pts)
+        self.levels = int(max(1, levels))
+        lo = pts.min(axis=0) if n else np.zeros(3)
+        hi = pts.max(axis=0) if n else np.ones(3)
+        self.size_m = float(max(np.max(hi - lo), 1e-9)) * (1 + 1e-9)
+        self.origin_m = lo
+        self.order = np.empty((self.levels, n), dtype=np.int32)
+        self.start = np.empty((self.levels, n), dtype=np.int32)
+        self.count = np.empty((self.levels, n), dtype=np.int32)
+        for li in range(self.levels):
+            keys = cell_keys(pts, lo, self.size_m / 2 ** (li + 1))
+            order = np.argsort(keys, kind="stable")
+            sk = keys[order]
+            new = np.ones(n, dtype=bool)
+            new[1:] = sk[1:] != sk[:-1]
+            run_start = np.flatnonzero(new)
+            run_id = np.cumsum(new) - 1
+            run_len = np.diff(np.append(run_start, n))
+            st = np.empty(n, dtype=np.int32)
+            ct = np.empty(n, dtype=np.int32)
+            st[order] = run_start[run_id]
+            ct[order] = run_len[run_id]
+            self.order[li] = order
+            self.start[li] = st
+            self.count[li] = ct
+
+    def cell_size_m(self, level: int) -> float:
+        """Edge length of the cells at ``level`` (1-based), metres."""
+        return self.size_m / 2 ** level
+
+    def cell_count(self, level: int, idx: np.ndarray) -> np.ndarray:
+        """Number of points in the level-``level`` cell of each point ``idx``."""
+        return self.count[level - 1, idx]
+
+    def sample_in_cells(self, first: np.ndarray, level: np.ndarray, k: int,
+                        rng: np.random.Generator) -> np.ndarray:
+        """Draw ``k`` further points from the cell of each first point.
+
+        Parameters
+        ----------
+        first : ndarray (B,) int
+            Index of the first point of each minimal set.
+        level : ndarray (B,) int
+            Octree level (1-based) to draw from, per set.
+        k : int
+            Number of further points.
+        rng : numpy Generator
+
+        Returns
+        -------
+        idx : ndarray (B, k + 1) int
+            ``first`` followed by the drawn points (may repeat when a cell is small;
+            callers reject such sets).
+        """
+        li = np.asarray(level) - 1
+        st = self.start[li, first].astype(np.int64)
+        ct = self.count[li, first].astype(np.int64)
+        off = (rng.random((len(first), k)) * ct[:, None]).astype(np.int64)
+        drawn = self.order[li[:, None], st[:, None] + off]
+        return np.concatenate([np.asarray(first)[:, None], drawn], axis=1)

@@ -1,0 +1,754 @@
+"""Efficient RANSAC for planes, spheres and cylinders (Schnabel, Wahl & Klein 2007).
+
+The method, as implemented here:
+
+1. **Normals** by PCA over the ``k`` nearest neighbours (``scipy.spatial.cKDTree``,
+   batched covariances with ``einsum``) when the cloud has none, oriented towards
+   the sensor at the origin.
+2. **Localised sampling** (§4.3): a minimal set of three oriented points is a random
+   point plus two points drawn from its cell at a random level of an octree
+   (:class:`perception.octree.CellOctree`); levels that produced good
+   candidates are drawn more often.  Each set yields a plane, a sphere and a
+   cylinder candidate (:mod:`perception.shapes`), kept when all three points
+   agree within ``epsilon_m`` and ``alpha_deg``.
+3. **Subset scoring** (§4.5): candidates are scored on a random subset of the
+   remaining points (compatible points: distance < epsilon and normal deviation
+   < alpha), the score extrapolated to all points; the best few are then scored
+   on all remaining points as the largest connected component of their inliers
+   on a bitmap of the shape's domain with cell size ``beta_m`` (§4.4), so that
+   coplanar but separate patches stay apart.
+4. **Probabilistic stopping** (§4.2): the best candidate of size ``n`` is accepted
+   once the probability of having missed a better one,
+   ``(1 - n / (N d 2^(k-1)))^s`` for ``s`` minimal sets drawn so far, ``N``
+   remaining points, octree depth ``d`` and set size ``k = 3``, is below
+   ``1 - probability``; detection ends when even a shape of ``min_points`` would
+   have been found with that probability.
+5. **Refinement**: least squares on the component (plane SVD; sphere algebraic then
+   geometric; cylinder geometric on axis, point and radius), inliers and
+   component recomputed, the points removed, and candidates whose minimal set
+   touched them discarded.
+
+``epsilon_m``, ``alpha_deg`` and ``beta_m`` default from the sensor noise model
+at the cloud's median range and from its point spacing; ``seed`` makes runs
+repeatable.
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.ransac import detect_shapes
+>>> rng = np.random.default_rng(1)
+>>> xy = rng.uniform(-0.3, 0.3, (4000, 2))
+>>> pts = np.column_stack([xy, np.full(4000, 1.0)]) + rng.normal(0, 0.001, (4000, 3))
+>>> shapes = detect_shapes(pts, seed=0).shapes
+>>> [s.kind for s in shapes]
+['plane']
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Optional
+
+import numpy as np
+
+from .errors import ParameterError, WreathError
+from .features import CurvedSegment, CylinderFit, SphereFit
+from .octree import CellOctree
+from .sensor import KINECT_V1_NOISE, SensorNoise
+from . import shapes as S
+
+__all__ = ["RansacParams", "Shape", "Detection", "estimate_normals", "default_params",
+           "detect_shapes", "fit_cylinder", "fit_sphere", "fit_plane", "fit_curved",
+           "voxel_downsample", "segment_cloud", "clean_points"]
+
+fit_plane = S.fit_plane
+fit_sphere = S.fit_sphere
+fit_cylinder = S.fit_cylinder
+
+#: Size of the minimal sets (three oriented points for every primitive).
+MINIMAL_SET = 3
+
+
+@dataclass(frozen=True)
+class RansacParams:
+    """Parameters of :func:`detect_shapes`; None means "default from the data and the noise model".
+
+    Parameters
+    ----------
+    epsilon_m : float or None
+        Inlier distance; default ``3 sigma_z`` at the median range (the larger of the
+        noise model and the cloud's own local-plane residual).
+    alpha_deg : float or None
+        Largest normal deviation of an inlier; default three times the expected
+        angular noise of the PCA normals, clipped to [10, 45] deg.
+    beta_m : float or None
+        Cluster distance (cell of the domain bitmaps); default 3 x the median
+        nearest-neighbour spacing.
+    min_points : int
+        Smallest shape reported (points after any downsampling).
+    probability : float
+        Probability of not missing a shape of ``min_points`` (the paper's p_t).
+    kinds : tuple of str
+        Primitives to look for, from ``("plane", "sphere", "cylinder")``.
+    k_normals : int
+        Neighbours of the PCA normals.
+    subset_size : int
+        Points in the random scoring subset.
+    batch : int
+        Minimal sets drawn per round.
+    max_draws : int
+        Hard cap on minimal sets drawn in total (bounds the run time on clutter).
+    max_points : int
+        Clouds with more points are voxel-downsampled to about this many.
+    max_radius_m : float or None
+        Largest sphere/cylinder radius; default half the cloud's extent.
+    seed : int
+        Seed of the random generator.
+    """
+
+    epsilon_m: Optional[float] = None
+    alpha_deg: Optional[float] = None
+    beta_m: Optional[float] = None
+    min_points: int = 250
+    probability: float = 0.99
+    kinds: tuple = ("plane", "sphere", "cylinder")
+    k_normals: int = 16
+    subset_size: int = 3000
+    batch: int = 512
+    max_draws: int = 150_000
+    max_points: int = 600_000
+    max_radius_m: Optional[float] = None
+    seed: int = 0
+
+    def __post_init__(self):
+        def pos(name, v):
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ParameterError(f"RansacParams.{name} must be a positive number, got {v!r}")
+        for name in ("epsilon_m", "alpha_deg", "beta_m", "max_radius_m"):
+            pos(name, getattr(self, name))
+        if self.alpha_deg is not None and not self.alpha_deg < 90:
+            raise ParameterError(f"RansacParams.alpha_deg must be below 90, got {self.alpha_deg}")
+        if not 0 < self.probability < 1:
+            raise ParameterError(f"RansacParams.probability must be in (0, 1), got {self.probability}")
+        for name, lo in (("min_points", MINIMAL_SET), ("k_normals", 3), ("subset_size", 50),
+                         ("batch", 1), ("max_draws", 1), ("max_points", 1000)):
+            v = getattr(self, name)
+            if int(v) != v or v < lo:
+                raise ParameterError(f"RansacParams.{name} must be an integer >= {lo}, got {v!r}")
+        bad = [k for k in self.kinds if k not in S.KINDS]
+        if bad or not self.kinds:
+            raise ParameterError(f"RansacParams.kinds must be a non-empty subset of {S.KINDS}, "
+                                 f"got {self.kinds!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class Shape:
+    """A detected primitive.
+
+    Attributes
+    ----------
+    kind : str
+        ``"plane"``, ``"sphere"`` or ``"cylinder"``.
+    params : ndarray
+        Plane ``[n, d]`` (``n . x + d = 0``, n towards the sensor), sphere ``[c, r]``,
+        cylinder ``[a, p, r]``.
+    indices : ndarray of int
+        Inlier indices into the points given to :func:`detect_shapes`.
+    rms_m : float
+        RMS geometric residual of the inliers.
+    radius_sigma_m : float
+        Standard uncertainty of the radius (NaN for planes).
+    height_m : float
+        Extent along the axis (cylinders), else NaN.
+    """
+
+    kind: str
+    params: np.ndarray
+    indices: np.ndarray
+    rms_m: float
+    radius_sigma_m: float = float("nan")
+    height_m: float = float("nan")
+
+    @property
+    def n_points(self) -> int:
+        return int(len(self.indices))
+
+
+@dataclass(frozen=True, eq=False)
+class Detection:
+    """Result of :func:`detect_shapes`.
+
+    Attributes
+    ----------
+    shapes : tuple of Shape
+        In order of extraction (largest first, roughly).
+    labels : ndarray (N,) int
+        Shape index of every input point, -1 for none (NaN input points included).
+    normals : ndarray (N, 3)
+        The normals used (given or estimated), NaN where the point was not finite.
+    params : RansacParams
+        The parameters with every default resolved.
+    draws : int
+        Minimal sets drawn.
+    timings_ms : dict
+    """
+
+    shapes: tuple
+    labels: np.ndarray
+    normals: np.ndarray
+    params: RansacParams
+    draws: int = 0
+    timings_ms: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- input
+def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray]:
+    """Validate a cloud: returns ``(finite points (M, 3) float64, indices of them)``.
+
+    Raises
+    ------
+    WreathError
+        If ``points_m`` is not an (N, 3) array of numbers (or an (H, W, 3) organized cloud).
+    """
+    try:
+        p = np.asarray(points_m, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name}: expected an (N, 3) array of numbers")
+    if p.ndim == 3 and p.shape[-1] == 3:
+        p = p.reshape(-1, 3)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ParameterError(f"{name}: expected an (N, 3) array, got shape {p.shape}")
+    ok = np.all(np.isfinite(p), axis=1)
+    idx = np.flatnonzero(ok)
+    return p[idx], idx
+
+
+def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean point per voxel of edge ``voxel_m``.
+
+    Returns
+    -------
+    reduced : ndarray (V, 3)
+    inverse : ndarray (N,) int
+        Voxel index of every input point (to carry labels back).
+    """
+    p = np.asarray(points_m, dtype=np.float64)
+    lo = p.min(axis=0)
+    idx = np.floor((p - lo) / voxel_m).astype(np.int64)
+    dims = idx.max(axis=0) + 1
+    key = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    sums = np.zeros((len(counts), 3))
+    for j in range(3):
+        sums[:, j] = np.bincount(inverse, weights=p[:, j], minlength=len(counts))
+    return sums / counts[:, None], inverse
+
+
+def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
+    """Smallest eigenvalue and its unit eigenvector of many symmetric 3x3 matrices (closed form)."""
+    m = (cxx + cyy + czz) / 3.0
+    a, b, c = cxx - m, cyy - m, czz - m
+    q = (a * b * c + 2 * cxy * cyz * cxz - a * cyz ** 2 - b * cxz ** 2 - c * cxy ** 2) / 2.0
+    p = (a * a + b * b + c * c + 2 * (cxy ** 2 + cxz ** 2 + cyz ** 2)) / 6.0
+    sp = np.sqrt(np.maximum(p, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.clip(np.where(sp > 0, q / np.maximum(sp, 1e-300) ** 3, 0.0), -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    lam = m + 2 * sp * np.cos(phi + 2 * np.pi / 3)  # the smallest of the three
+    r0 = np.stack([cxx - lam, cxy, cxz], axis=1)
+    r1 = np.stack([cxy, cyy - lam, cyz], axis=1)
+    r2 = np.stack([cxz, cyz, czz - lam], axis=1)
+    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=1)
+    nrm = np.linalg.norm(cands, axis=2)
+    best = np.argmax(nrm, axis=1)
+    rows = np.arange(len(best))
+    v = cands[rows, best]
+    ln = nrm[rows, best]
+    bad = ln < 1e-300
+    v = v / np.where(bad, 1.0, ln)[:, None]
+    if bad.any():  # isotropic or degenerate neighbourhoods: fall back to eigh
+        cov = np.stack([r0 + lam[:, None] * [1, 0, 0], r1 + lam[:, None] * [0, 1, 0],
+                        r2 + lam[:, None] * [0, 0, 1]], axis=1)[bad]
+        v[bad] = np.linalg.eigh(cov)[1][:, :, 0]
+    return np.maximum(lam, 0.0), v
+
+
+def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
+                     return_spacing: bool = False):
+    """Unit normals by PCA over the ``k`` nearest neighbours, oriented towards the origin.
+
+    The points are queried in octree-cell order (memory locality makes the kd-tree
+    query several times faster); the covariances are batched and their smallest
+    eigenvectors found in closed form.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3), finite
+    k : int
+        Neighbourhood size (including the point itself).
+    workers : int
+        Threads of the kd-tree query.
+    return_spacing : bool
+        Also return the nearest-neighbour distance of every point and the
+        local-plane residual ``sqrt(lambda_min)``.
+
+    Returns
+    -------
+    normals : ndarray (N, 3)
+    spacing_m, residual_m : ndarray (N,)
+        Only when ``return_spacing``.
+    """
+    from scipy.spatial import cKDTree
+    from .octree import cell_keys
+    p_in = np.asarray(points_m, dtype=np.float64)
+    n = len(p_in)
+    k = int(max(1, min(k, n)))
+    lo = p_in.min(axis=0)
+    cell = max(float(np.max(np.ptp(p_in, axis=0))) / 64.0, 1e-9)
+    order = np.argsort(cell_keys(p_in, lo, cell), kind="stable")
+    p = p_in[order]
+    tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+    dist, nb = tree.query(p, k=k, workers=workers)
+    if k == 1:
+        nb, dist = nb[:, None], dist[:, None]
+    normals = np.empty((n, 3))
+    resid = np.empty(n)
+    step = 100_000
+    for i in range(0, n, step):
+        q = p[nb[i:i + step]]
+        q = q - q.mean(axis=1, keepdims=True)
+        x, y, z = q[..., 0], q[..., 1], q[..., 2]
+        lam, v = _smallest_eigvec((x * x).mean(1), (x * y).mean(1), (x * z).mean(1),
+                                  (y * y).mean(1), (y * z).mean(1), (z * z).mean(1))
+        normals[i:i + step] = v
+        resid[i:i + step] = np.sqrt(lam)
+    flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
+    normals[flip] *= -1
+    out_n = np.empty_like(normals)
+    out_n[order] = normals
+    if return_spacing:
+        sp = np.empty(n)
+        sp[order] = dist[:, 1] if k > 1 else 0.0
+        rs = np.empty(n)
+        rs[order] = resid
+        return out_n, sp, rs
+    return out_n
+
+
+def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
+                   params: RansacParams | None = None, spacing_m: np.ndarray | None = None,
+                   plane_residual_m: np.ndarray | None = None) -> RansacParams:
+    """Resolve the data-dependent defaults of ``params`` (see :class:`RansacParams`)."""
+    prm = params or RansacParams()
+    p = np.asarray(points_m)
+    rng_m = float(np.median(np.linalg.norm(p, axis=1))) if len(p) else 1.0
+    sigma = float(noise.sigma_z(rng_m))
+    if plane_residual_m is not None and len(plane_residual_m):
+        # The cloud's own noise: the median local-plane residual of the PCA
+        # neighbourhoods, corrected for the k - 3 degrees of freedom.
+        k = prm.k_normals
+        sigma = max(sigma, float(np.median(plane_residual_m)) * math.sqrt(k / max(k - 3, 1)))
+    spacing = float(np.median(spacing_m)) if spacing_m is not None and len(spacing_m) else sigma
+    spacing = max(spacing, 1e-6)
+    eps = prm.epsilon_m if prm.epsilon_m is not None else 3.0 * sigma
+    # Angular noise of a PCA normal fitted to k points spread over a disc of radius
+    # R ~ spacing sqrt(k / pi): sigma_theta ~ 2 sigma / (R sqrt(k)).
+    radius = spacing * math.sqrt(prm.k_normals / math.pi)
+    sig_theta = math.degrees(math.atan(2 * sigma / (radius * math.sqrt(prm.k_normals))))
+    alpha = prm.alpha_deg if prm.alpha_deg is not None else float(np.clip(3 * sig_theta, 10.0, 45.0))
+    beta = prm.beta_m if prm.beta_m is not None else 3.0 * spacing
+    extent = float(np.max(np.ptp(p, axis=0))) if len(p) else 1.0
+    rmax = prm.max_radius_m if prm.max_radius_m is not None else max(0.5 * extent, 4 * eps)
+    return replace(prm, epsilon_m=float(eps), alpha_deg=float(alpha), beta_m=float(beta),
+                   max_radius_m=float(rmax))
+
+
+# ----------------------------------------------------------------------------- detection
+def _refine(kind: str, params: np.ndarray, pts: np.ndarray, nrm: np.ndarray, prm: RansacParams,
+            cos_alpha: float, rounds: int = 2):
+    """Inliers on all points -> largest component -> least squares, ``rounds`` times.
+
+    Returns ``(params, component indices into pts, lsq result or None)``.
+    """
+    eps = prm.epsilon_m
+    lsq = None
+    comp = np.zeros(0, dtype=np.int64)
+    for it in range(rounds + 1):
+        dist, cosang = S.residuals(kind, params, pts, nrm)
+        inl = np.flatnonzero((np.abs(dist) < eps) & (cosang >= cos_alpha))
+        if len(inl) < MINIMAL_SET + 2:
+            return params, inl, lsq
+        uv, period = S.domain_coords(kind, params, pts[inl])
+        comp = inl[S.largest_component(uv, prm.beta_m, period)]
+        if it == rounds or len(comp) < 8:
+            break
+        try:
+            if kind == "plane":
+                lsq = S.fit_plane(pts[comp])
+            elif kind == "sphere":
+                lsq = S.fit_sphere(pts[comp], init=params)
+            else:
+                lsq = S.fit_cylinder(pts[comp], init=params)
+        except (np.linalg.LinAlgError, ValueError):
+            break
+        new = lsq.params
+        if not np.all(np.isfinite(new)):
+            break
+        if kind != "plane" and new[-1] > prm.max_radius_m:
+            break
+        params = new
+    return params, comp, lsq
+
+
+def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
+                  params: RansacParams | None = None, seed: int | None = None) -> Detection:
+    """Detect planes, spheres and cylinders in a point cloud by Efficient RANSAC.
+
+    Parameters
+    ----------
+    points_m : array (N, 3) or (H, W, 3)
+        Points, metres, sensor at the origin; non-finite rows are ignored.
+    normals : array like ``points_m`` or None
+        Unit normals; estimated by PCA when None.
+    noise : SensorNoise
+        Sets the default inlier distance.
+    params : RansacParams or None
+    seed : int or None
+        Overrides ``params.seed``.
+
+    Returns
+    -------
+    Detection
+        Shapes (empty when nothing of ``min_points`` is there) and a label per input point.
+
+    Raises
+    ------
+    WreathError
+        If ``points_m`` or ``normals`` is not an (N, 3) array.
+    """
+    t0 = time.perf_counter()
+    prm = params or RansacParams()
+    if seed is not None:
+        prm = replace(prm, seed=int(seed))
+    pts_all, keep = clean_points(points_m)
+    n_in = int(np.asarray(points_m).reshape(-1, 3).shape[0]) if np.asarray(points_m).size else 0
+    labels_in = np.full(n_in, -1, dtype=np.int64)
+    normals_in = np.full((n_in, 3), np.nan)
+    nrm_all = None
+    if normals is not None:
+        nn = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        if nn.shape[0] != n_in:
+            raise ParameterError(f"normals: expected {n_in} normals, got {nn.shape[0]}")
+        nrm_all = nn[keep]
+        good = np.all(np.isfinite(nrm_all), axis=1) & (np.linalg.norm(nrm_all, axis=1) > 0.5)
+        pts_all, keep, nrm_all = pts_all[good], keep[good], nrm_all[good]
+        nrm_all = nrm_all / np.linalg.norm(nrm_all, axis=1, keepdims=True)
+        flip = np.einsum("ij,ij->i", nrm_all, pts_all) > 0
+        nrm_all[flip] *= -1
+    timings = {}
+    empty = Detection((), labels_in, normals_in, prm, 0, timings)
+    if len(pts_all) < max(MINIMAL_SET, prm.min_points):
+        return empty
+    # Bounded memory: voxel-downsample very large clouds.
+    inverse = None
+    pts = pts_all
+    if len(pts_all) > prm.max_points:
+        ext = np.ptp(pts_all, axis=0)
+        vol = float(np.prod(np.maximum(ext, 1e-6)))
+        area = float(np.sort(np.maximum(ext, 1e-6))[1:].prod()) * 6
+        voxel = max((area / prm.max_points) ** 0.5, 1e-6)
+        for _ in range(8):
+            pts, inverse = voxel_downsample(pts_all, voxel)
+            if len(pts) <= prm.max_points:
+                break
+            voxel *= math.sqrt(len(pts) / prm.max_points) * 1.05
+        del vol
+        nrm_all = None  # normals are re-estimated on the reduced cloud
+    # All points duplicated or on one line: no surface can be fitted.
+    cov = np.cov((pts - pts.mean(axis=0)).T)
+    ev = np.linalg.eigvalsh(cov)
+    if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
+        return empty
+    t1 = time.perf_counter()
+    if nrm_all is None or inverse is not None:
+        nrm, spacing, resid = estimate_normals(pts, prm.k_normals, return_spacing=True)
+    else:
+        nrm = nrm_all
+        from scipy.spatial import cKDTree
+        sub = pts[np.random.default_rng(prm.seed).choice(len(pts), min(len(pts), 20000), replace=False)]
+        d, _ = cKDTree(pts).query(sub, k=2)
+        spacing, resid = d[:, 1], None
+    timings["normals"] = (time.perf_counter() - t1) * 1e3
+    prm = default_params(pts, noise, prm, spacing, resid)
+    shapes_local, draws = _detect(pts, nrm, prm)
+    timings["ransac"] = (time.perf_counter() - t1) * 1e3 - timings["normals"]
+    lab_local = np.full(len(pts), -1, dtype=np.int64)
+    for i, sh in enumerate(shapes_local):
+        lab_local[sh.indices] = i
+    if inverse is not None:
+        lab_clean = lab_local[inverse]
+        nrm_clean = nrm[inverse]
+        out_shapes = tuple(replace(sh, indices=keep[np.flatnonzero(lab_clean == i)])
+                           for i, sh in enumerate(shapes_local))
+    else:
+        lab_clean, nrm_clean = lab_local, nrm
+        out_shapes = tuple(replace(sh, indices=keep[sh.indices]) for sh in shapes_local)
+    labels_in[keep] = lab_clean
+    normals_in[keep] = nrm_clean
+    timings["total"] = (time.perf_counter() - t0) * 1e3
+    return Detection(out_shapes, labels_in, normals_in, prm, draws, timings)
+
+
+def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, int]:
+    """The RANSAC loop on finite points with normals; returns (shapes, draws)."""
+    rng = np.random.default_rng(prm.seed)
+    n = len(pts)
+    eps, cos_a = prm.epsilon_m, math.cos(math.radians(prm.alpha_deg))
+    spacing = prm.beta_m / 3.0
+    extent = float(np.max(np.ptp(pts, axis=0)))
+    depth = int(np.clip(math.floor(math.log2(max(extent / (4 * spacing), 2.0))), 1, 12))
+    alive = np.ones(n, dtype=bool)
+    alive_idx = np.arange(n)
+    tree = CellOctree(pts, depth)
+    tree_index = np.arange(n)
+    level_score = np.ones(depth)
+    level_draws = np.ones(depth)
+    sets_drawn = np.zeros((0, MINIMAL_SET), dtype=np.int64)
+    # candidate pool (parallel arrays)
+    pool_kind = np.zeros(0, dtype=np.int64)
+    pool_params = np.zeros((0, 7))
+    pool_sets = np.zeros((0, MINIMAL_SET), dtype=np.int64)
+    pool_level = np.zeros(0, dtype=np.int64)
+    pool_score = np.zeros(0)
+    pool_exact = np.zeros(0)  # exact component size, -1 unknown
+    kinds = [k for k in S.KINDS if k in prm.kinds]
+    kind_id = {k: i for i, k in enumerate(S.KINDS)}
+    shapes: list[Shape] = []
+    total_draws = 0
+    subset = None
+
+    def new_subset():
+        m = min(prm.subset_size, len(alive_idx))
+        return rng.choice(alive_idx, m, replace=False)
+
+    def score_on(idx_pts, kid, prms):
+        return S.count_compatible(S.KINDS[kid], prms[:, :S.N_PARAMS[S.KINDS[kid]]],
+                                  pts[idx_pts], nrm[idx_pts], eps, cos_a)
+
+    def prob_found(size, draws, n_alive):
+        p1 = size / (n_alive * depth * 2 ** (MINIMAL_SET - 1))
+        p1 = min(max(p1, 0.0), 1.0)
+        return 1.0 - (1.0 - p1) ** draws
+
+    subset = new_subset()
+    while len(alive_idx) >= prm.min_points and total_draws < prm.max_draws:
+        n_alive = len(alive_idx)
+        # --- draw a batch of minimal sets, localised in octree cells
+        if len(tree_index) > 1.6 * n_alive:  # many dead points in the cells: rebuild
+            tree = CellOctree(pts[alive_idx], depth)
+            tree_index = alive_idx
+        b = prm.batch
+        w = level_score / level_draws
+        w = 0.9 * w / w.sum() + 0.1 / depth
+        lev = rng.choice(depth, b, p=w / w.sum()) + 1
+        first_local = rng.integers(0, len(tree_index), b)
+        sets = tree_index[tree.sample_in_cells(first_local, lev, MINIMAL_SET - 1, rng)]
+        total_draws += b
+        ok = alive[sets].all(axis=1)
+        ok &= (sets[:, 0] != sets[:, 1]) & (sets[:, 0] != sets[:, 2]) & (sets[:, 1] != sets[:, 2])
+        sets_drawn = np.concatenate([sets_drawn, sets[ok]])
+        sets, lev = sets[ok], lev[ok]
+        np.add.at(level_draws, lev - 1, 1.0)
+        if len(sets):
+            p3, n3 = pts[sets], nrm[sets]
+            for kind in kinds:
+                if kind == "plane":
+                    cand, good = S.plane_candidates(p3, n3, cos_a)
+                elif kind == "sphere":
+                    cand, good = S.sphere_candidates(p3, n3, eps, cos_a, prm.max_radius_m)
+                else:
+                    cand, good = S.cylinder_candidates(p3, n3, eps, cos_a, prm.max_radius_m)
+                if not good.any():
+                    continue
+                cand = cand[good]
+                kid = kind_id[kind]
+                sc = score_on(subset, kid, cand) * (n_alive / len(subset))
+                # a candidate must explain at least its own minimal set's neighbourhood
+                keep_c = sc > 0
+                cpad = np.zeros((int(keep_c.sum()), 7))
+                cpad[:, :cand.shape[1]] = cand[keep_c]
+                pool_kind = np.concatenate([pool_kind, np.full(len(cpad), kid)])
+                pool_params = np.concatenate([pool_params, cpad])
+                pool_sets = np.concatenate([pool_sets, sets[good][keep_c]])
+                pool_level = np.concatenate([pool_level, lev[good][keep_c]])
+                pool_score = np.concatenate([pool_score, sc[keep_c]])
+                pool_exact = np.concatenate([pool_exact, np.full(len(cpad), -1.0)])
+                np.add.at(level_score, lev[good][keep_c] - 1, sc[keep_c] / n_alive)
+            # keep the pool bounded: the best few hundred candidates
+            if len(pool_score) > 400:
+                top = np.argsort(-pool_score, kind="stable")[:300]
+                pool_kind, pool_params, pool_sets = pool_kind[top], pool_params[top], pool_sets[top]
+                pool_level, pool_score, pool_exact = pool_level[top], pool_score[top], pool_exact[top]
+        s_valid = len(sets_drawn)
+        if len(pool_score) == 0:
+            if prob_found(prm.min_points, s_valid, n_alive) > prm.probability:
+                break
+            continue
+        # --- the best candidates: exact scores on all remaining points
+        order = np.argsort(-np.where(pool_exact >= 0, pool_exact, pool_score), kind="stable")
+        best_est = pool_exact[order[0]] if pool_exact[order[0]] >= 0 else pool_score[order[0]]
+        if prob_found(best_est, s_valid, n_alive) < prm.probability:
+            if prob_found(prm.min_points, s_valid, n_alive) > prm.probability and \
+                    best_est < prm.min_points:
+                break
+            continue
+        top = order[:4]
+        for ci in top:
+            if pool_exact[ci] < 0:
+                kind = S.KINDS[pool_kind[ci]]
+                prms = pool_params[ci, :S.N_PARAMS[kind]]
+                _, comp, _ = _refine(kind, prms, pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=0)
+                pool_exact[ci] = len(comp)
+        best = top[int(np.argmax(pool_exact[top]))]
+        if pool_exact[best] < prm.min_points:
+            if pool_exact[best] < best_est:
+                # the estimate was too optimistic; drop the candidates that failed
+                drop = top[pool_exact[top] < prm.min_points]
+                keepm = np.ones(len(pool_score), dtype=bool)
+                keepm[drop] = False
+                pool_kind, pool_params, pool_sets = pool_kind[keepm], pool_params[keepm], pool_sets[keepm]
+                pool_level, pool_score, pool_exact = pool_level[keepm], pool_score[keepm], pool_exact[keepm]
+            if prob_found(prm.min_points, s_valid, n_alive) > prm.probability:
+                break
+            continue
+        # --- accept: refine with least squares on the component, remove its points
+        kind = S.KINDS[pool_kind[best]]
+        prms = pool_params[best, :S.N_PARAMS[kind]]
+        new_p, comp, lsq = _refine(kind, prms, pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=2)
+        comp_idx = alive_idx[comp]
+        if len(comp_idx) < prm.min_points:
+            keepm = np.ones(len(pool_score), dtype=bool)
+            keepm[best] = False
+            pool_kind, pool_params, pool_sets = pool_kind[keepm], pool_params[keepm], pool_sets[keepm]
+            pool_level, pool_score, pool_exact = pool_level[keepm], pool_score[keepm], pool_exact[keepm]
+            continue
+        shapes.append(_make_shape(kind, new_p, comp_idx, pts, lsq))
+        alive[comp_idx] = False
+        alive_idx = np.flatnonzero(alive)
+        # discard minimal sets and candidates that touched the removed points
+        sets_drawn = sets_drawn[alive[sets_drawn].all(axis=1)]
+        keepm = alive[pool_sets].all(axis=1)
+        pool_kind, pool_params, pool_sets = pool_kind[keepm], pool_params[keepm], pool_sets[keepm]
+        pool_level, pool_score = pool_level[keepm], pool_score[keepm]
+        if len(alive_idx) < prm.min_points:
+            break
+        subset = new_subset()
+        pool_exact = np.full(len(pool_score), -1.0)
+        for kid in np.unique(pool_kind):
+            m = pool_kind == kid
+            pool_score[m] = score_on(subset, kid, pool_params[m]) * (len(alive_idx) / len(subset))
+    return shapes, total_draws
+
+
+def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray, pts: np.ndarray, lsq) -> Shape:
+    p = pts[idx]
+    if kind == "plane":
+        lsq = S.fit_plane(p)
+        return Shape("plane", lsq.params, idx, lsq.rms_m)
+    if kind == "sphere":
+        if lsq is None:
+            lsq = S.fit_sphere(p, init=params)
+        return Shape("sphere", lsq.params, idx, lsq.rms_m, lsq.radius_sigma_m)
+    if lsq is None:
+        lsq = S.fit_cylinder(p, init=params)
+    return Shape("cylinder", lsq.params, idx, lsq.rms_m, lsq.radius_sigma_m, lsq.height_m)
+
+
+# ----------------------------------------------------------------------------- curved segments
+def _bic(rss: float, n: int, k: int) -> float:
+    return n * math.log(max(rss, 1e-30) / n) + k * math.log(n)
+
+
+def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
+               min_points: int = 30) -> CurvedSegment:
+    """Fit a cylinder or a sphere to a curved segment, whichever explains it better.
+
+    Both primitives are fitted by geometric least squares (a cylinder from the
+    normals' least-present direction as axis, a sphere from the algebraic fit),
+    each refitted once without the points beyond ``3 max(sigma_z, rms)``; the one
+    with the lower Bayesian information criterion ``n ln(RSS/n) + p ln n``
+    (cylinder p = 5, sphere p = 4) is kept.  Fits whose radius exceeds five
+    times the segment's extent (a nearly flat patch) are rejected.
+
+    Parameters
+    ----------
+    segment : CurvedSegment
+        Its ``points_m`` (and ``normals`` when given; else PCA normals are estimated).
+    noise : SensorNoise
+        Sets the outlier distance at the segment's median range.
+    min_points : int
+        Segments with fewer finite points are returned unchanged.
+
+    Returns
+    -------
+    CurvedSegment
+        A copy with ``cylinder`` or ``sphere`` filled (the other None), or the
+        segment unchanged when neither primitive fits.
+    """
+    pts, keep = clean_points(segment.points_m, "segment.points_m")
+    if len(pts) < max(int(min_points), 8):
+        return segment
+    ev = np.linalg.eigvalsh(np.cov(pts.T))
+    if ev[1] <= 1e-6 * max(ev[2], 1e-30):
+        return segment
+    nrm = None
+    if segment.normals is not None:
+        nn = np.asarray(segment.normals, dtype=np.float64).reshape(-1, 3)
+        if len(nn) == len(np.asarray(segment.points_m).reshape(-1, 3)):
+            nn = nn[keep]
+            if np.all(np.isfinite(nn)):
+                nrm = nn
+    if nrm is None:
+        nrm = estimate_normals(pts, k=min(16, len(pts)))
+    extent = float(np.max(np.ptp(pts, axis=0)))
+    sigma = float(noise.sigma_z(float(np.median(np.linalg.norm(pts, axis=1)))))
+    fits = {}
+    for kind in ("sphere", "cylinder"):
+        try:
+            if kind == "sphere":
+                f = S.fit_sphere(pts)
+                res = np.linalg.norm(pts - f.center_m, axis=1) - f.radius_m
+            else:
+                f = S.fit_cylinder(pts, S.cylinder_init_from_normals(pts, nrm))
+                res = S.residuals("cylinder", f.params, pts, None)[0]
+            inl = np.abs(res) < 3 * max(sigma, f.rms_m)
+            if MINIMAL_SET + 5 <= inl.sum() < len(pts):
+                f = S.fit_sphere(pts[inl], init=f.params) if kind == "sphere" \
+                    else S.fit_cylinder(pts[inl], f.params)
+                res = S.residuals(kind, f.params, pts, None)[0]
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        if not (np.isfinite(f.radius_m) and 0 < f.radius_m < 5 * max(extent, 1e-6)):
+            continue
+        fits[kind] = (f, _bic(float(np.sum(np.minimum(res ** 2, 9 * max(sigma, f.rms_m) ** 2))),
+                              len(pts), 4 if kind == "sphere" else 5))
+    if not fits:
+        return segment
+    kind = min(fits, key=lambda k: fits[k][1])
+    f = fits[kind][0]
+    if kind == "sphere":
+        return replace(segment, sphere=SphereFit(f.center_m, f.radius_m, f.n_points, f.rms_m,
+                                                 f.radius_sigma_m), cylinder=None)
+    return replace(segment, cylinder=CylinderFit(f.point_m, f.axis, f.radius_m, f.height_m, f.n_points,
+                                                 f.rms_m, f.radius_sigma_m), sphere=None)
+
+
+def segment_cloud(points, normals=None, noise: SensorNoise = KINECT_V1_NOISE, params=None):
+    """Segment an unorganized cloud into support, objects, faces and curved segments.
+
+    See :func:`perception.cloud.segment_cloud` (re-exported here).
+    """
+    from .cloud import segment_cloud as _segment_cloud
+    return _segment_cloud(points, normals=normals, noise=noise, params=params)

@@ -1,0 +1,544 @@
+"""Geometric primitives for Efficient RANSAC: minimal-set candidates, residuals, fits, domains.
+
+Three primitives, each with a parameter vector:
+
+* plane    ``[nx, ny, nz, d]``  (``n . x + d = 0``, ``n`` towards the sensor origin)
+* sphere   ``[cx, cy, cz, r]``
+* cylinder ``[ax, ay, az, px, py, pz, r]``  (axis direction ``a``, a point ``p`` on the axis)
+
+Candidates come from minimal sets of three oriented points (Schnabel, Wahl &
+Klein 2007, §4.1): a plane from three points, a sphere and a cylinder from two
+points with normals, the third point verifying.  The least-squares refits are
+*geometric* (distances, not squared radii), so a noisy cylinder's radius has no
+``sqrt(r^2 + sigma^2)`` bias.  Each primitive also has a 2-D parameterisation
+of its surface (its *domain*), rasterised to find the largest connected
+component of its inliers (§4.4).
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.shapes import fit_sphere
+>>> rng = np.random.default_rng(0)
+>>> d = rng.normal(size=(500, 3)); d /= np.linalg.norm(d, axis=1, keepdims=True)
+>>> fit = fit_sphere(0.1 * d + [0, 0, 1])
+>>> round(fit.radius_m, 6)
+0.1
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["KINDS", "N_PARAMS", "plane_candidates", "sphere_candidates", "cylinder_candidates",
+           "residuals", "count_compatible", "fit_plane", "fit_sphere", "fit_cylinder",
+           "PlaneLSQ", "SphereLSQ", "CylinderLSQ", "domain_coords", "largest_component",
+           "orthonormal_basis"]
+
+KINDS = ("plane", "sphere", "cylinder")
+N_PARAMS = {"plane": 4, "sphere": 4, "cylinder": 7}
+_TINY = 1e-12
+
+
+def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    nrm = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(nrm, _TINY), nrm[..., 0]
+
+
+def orthonormal_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors ``u, v`` with ``(u, v, n)`` right-handed and orthonormal."""
+    n = np.asarray(n, dtype=np.float64)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(n, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(n, u)
+
+
+# ----------------------------------------------------------------------------- candidates
+def plane_candidates(p: np.ndarray, nrm: np.ndarray, cos_alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """Planes through point triples, verified by the normals of the three points.
+
+    Parameters
+    ----------
+    p, nrm : ndarray (B, 3, 3)
+        Points and unit normals of ``B`` minimal sets.
+    cos_alpha : float
+        Cosine of the largest normal deviation accepted.
+
+    Returns
+    -------
+    params : ndarray (B, 4)
+    ok : ndarray (B,) bool
+    """
+    n, ln = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+    d = -np.einsum("bi,bi->b", n, p[:, 0])
+    flip = d < 0  # normal towards the origin (the sensor)
+    n[flip] *= -1
+    d[flip] *= -1
+    spread = np.linalg.norm(p[:, 1:] - p[:, :1], axis=2).max(axis=1)
+    ok = ln > 1e-3 * np.maximum(spread, _TINY) ** 2
+    ok &= np.all(np.abs(np.einsum("bi,bki->bk", n, nrm)) >= cos_alpha, axis=1)
+    return np.concatenate([n, d[:, None]], axis=1), ok
+
+
+def sphere_candidates(p: np.ndarray, nrm: np.ndarray, eps_m: float, cos_alpha: float,
+                      r_max_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres from two oriented points (centre: midpoint of the closest points of the normal
+    lines), verified by the third point and all three normals.
+
+    Returns ``params (B, 4)`` and ``ok (B,)``.
+    """
+    p0, p1, n0, n1 = p[:, 0], p[:, 1], nrm[:, 0], nrm[:, 1]
+    w = p0 - p1
+    b = np.einsum("bi,bi->b", n0, n1)
+    dd = np.einsum("bi,bi->b", n0, w)
+    e = np.einsum("bi,bi->b", n1, w)
+    den = 1.0 - b * b
+    good = den > 1e-4
+    den = np.where(good, den, 1.0)
+    t = (b * e - dd) / den
+    s = (e - b * dd) / den
+    c = 0.5 * ((p0 + t[:, None] * n0) + (p1 + s[:, None] * n1))
+    r0 = np.linalg.norm(p0 - c, axis=1)
+    r1 = np.linalg.norm(p1 - c, axis=1)
+    r = 0.5 * (r0 + r1)
+    ok = good & (np.abs(r0 - r1) < eps_m) & (r < r_max_m) & (r > 2 * eps_m)
+    dist, cosang = residuals("sphere", np.concatenate([c, r[:, None]], axis=1), p, nrm, batch=True)
+    ok &= np.all(np.abs(dist) < eps_m, axis=1) & np.all(cosang >= cos_alpha, axis=1)
+    return np.concatenate([c, r[:, None]], axis=1), ok
+
+
+def cylinder_candidates(p: np.ndarray, nrm: np.ndarray, eps_m: float, cos_alpha: float,
+                        r_max_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cylinders from two oriented points (axis ``n0 x n1``; axis point where the normal lines
+    meet in the plane across the axis), verified by the third point and all three normals.
+
+    Returns ``params (B, 7)`` and ``ok (B,)``.
+    """
+    p0, p1, n0, n1 = p[:, 0], p[:, 1], nrm[:, 0], nrm[:, 1]
+    a, la = _unit(np.cross(n0, n1))
+    good = la > 0.05
+    # Project onto the plane across the axis and intersect the two normal lines there.
+    def perp(v):
+        return v - np.einsum("bi,bi->b", v, a)[:, None] * a
+    q0, q1, m0, m1 = perp(p0), perp(p1), perp(n0), perp(n1)
+    w = q0 - q1
+    aa = np.einsum("bi,bi->b", m0, m0)
+    bb = np.einsum("bi,bi->b", m0, m1)
+    cc = np.einsum("bi,bi->b", m1, m1)
+    dd = np.einsum("bi,bi->b", m0, w)
+    ee = np.einsum("bi,bi->b", m1, w)
+    den = aa * cc - bb * bb
+    good &= den > 1e-6
+    den = np.where(good, den, 1.0)
+    t = (bb * ee - cc * dd) / den
+    s = (aa * ee - bb * dd) / den
+    c = 0.5 * ((q0 + t[:, None] * m0) + (q1 + s[:, None] * m1))
+    r0 = np.linalg.norm(q0 - c, axis=1)
+    r1 = np.linalg.norm(q1 - c, axis=1)
+    r = 0.5 * (r0 + r1)
+    params = np.concatenate([a, c, r[:, None]], axis=1)
+    ok = good & (np.abs(r0 - r1) < eps_m) & (r < r_max_m) & (r > 2 * eps_m)
+    dist, cosang = residuals("cylinder", params, p, nrm, batch=True)
+    ok &= np.all(np.abs(dist) < eps_m, axis=1) & np.all(cosang >= cos_alpha, axis=1)
+    return params, ok
+
+
+# ----------------------------------------------------------------------------- residuals
+def residuals(kind: str, params: np.ndarray, points: np.ndarray, normals: np.ndarray | None,
+              batch: bool = False):
+    """Signed distances and normal agreement ``|cos|`` of points to shapes.
+
+    Parameters
+    ----------
+    kind : {"plane", "sphere", "cylinder"}
+    params : ndarray (P,) or (C, P) when ``batch``
+    points : ndarray (M, 3), or (C, M, 3) when ``batch`` (each shape its own points)
+    normals : ndarray like ``points`` or None
+
+    Returns
+    -------
+    dist : ndarray (M,) or (C, M)
+        Signed distance to the surface, metres.
+    cosang : ndarray like ``dist`` or None
+        ``|n_point . n_surface|`` (1 = parallel).
+    """
+    prm = np.asarray(params, dtype=np.float64)
+    if not batch:
+        d, c = residuals(kind, prm[None], np.asarray(points)[None],
+                         None if normals is None else np.asarray(normals)[None], batch=True)
+        return d[0], (None if c is None else c[0])
+    if kind == "plane":
+        n = prm[:, None, :3]
+        dist = np.einsum("cmi,cmi->cm", points, np.broadcast_to(n, points.shape)) + prm[:, 3:4]
+        cosang = None if normals is None else np.abs(np.einsum(
+            "cmi,cmi->cm", normals, np.broadcast_to(n, normals.shape)))
+        return dist, cosang
+    if kind == "sphere":
+        v = points - prm[:, None, :3]
+        rad = np.linalg.norm(v, axis=2)
+        dist = rad - prm[:, 3:4]
+        cosang = None if normals is None else np.abs(
+            np.einsum("cmi,cmi->cm", v, normals)) / np.maximum(rad, _TINY)
+        return dist, cosang
+    if kind == "cylinder":
+        a = prm[:, None, :3]
+        v = points - prm[:, None, 3:6]
+        radial = v - np.einsum("cmi,cmi->cm", v, np.broadcast_to(a, v.shape))[..., None] * a
+        rad = np.linalg.norm(radial, axis=2)
+        dist = rad - prm[:, 6:7]
+        cosang = None if normals is None else np.abs(
+            np.einsum("cmi,cmi->cm", radial, normals)) / np.maximum(rad, _TINY)
+        return dist, cosang
+    raise ValueError(f"unknown shape kind {kind!r}")
+
+
+def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals: np.ndarray,
+                     eps_m: float, cos_alpha: float, chunk: int = 2_000_000) -> np.ndarray:
+    """Number of points within ``eps_m`` of each shape whose normal deviates less than alpha.
+
+    Parameters
+    ----------
+    params : ndarray (C, P)
+    points, normals : ndarray (M, 3)
+
+    Returns
+    -------
+    counts : ndarray (C,) int
+    """
+    prm = np.asarray(params, dtype=np.float64)
+    m = len(points)
+    out = np.zeros(len(prm), dtype=np.int64)
+    if m == 0 or len(prm) == 0:
+        return out
+    if kind == "plane":  # one matrix product for all candidates
+        step = max(1, chunk // m)
+        for i in range(0, len(prm), step):
+            q = prm[i:i + step]
+            dist = points @ q[:, :3].T + q[:, 3]
+            cosang = np.abs(normals @ q[:, :3].T)
+            out[i:i + step] = np.count_nonzero((np.abs(dist) < eps_m) & (cosang >= cos_alpha), axis=0)
+        return out
+    step = max(1, chunk // (3 * m))
+    for i in range(0, len(prm), step):
+        q = prm[i:i + step]
+        pts = np.broadcast_to(points, (len(q), m, 3))
+        nrm = np.broadcast_to(normals, (len(q), m, 3))
+        dist, cosang = residuals(kind, q, pts, nrm, batch=True)
+        out[i:i + step] = np.count_nonzero((np.abs(dist) < eps_m) & (cosang >= cos_alpha), axis=1)
+    return out
+
+
+# ----------------------------------------------------------------------------- least squares
+@dataclass(frozen=True)
+class PlaneLSQ:
+    """Least-squares plane: ``normal . x + offset_m = 0``, normal towards the origin."""
+    normal: np.ndarray
+    offset_m: float
+    centroid_m: np.ndarray
+    rms_m: float
+    n_points: int
+
+    @property
+    def params(self) -> np.ndarray:
+        return np.append(self.normal, self.offset_m)
+
+
+@dataclass(frozen=True)
+class SphereLSQ:
+    """Geometric least-squares sphere with the standard uncertainty of its radius."""
+    center_m: np.ndarray
+    radius_m: float
+    rms_m: float
+    radius_sigma_m: float
+    n_points: int
+
+    @property
+    def params(self) -> np.ndarray:
+        return np.append(self.center_m, self.radius_m)
+
+
+@dataclass(frozen=True)
+class CylinderLSQ:
+    """Geometric least-squares cylinder; ``point_m`` is the axis point nearest the centroid."""
+    axis: np.ndarray
+    point_m: np.ndarray
+    radius_m: float
+    rms_m: float
+    radius_sigma_m: float
+    n_points: int
+    height_m: float
+
+    @property
+    def params(self) -> np.ndarray:
+        return np.concatenate([self.axis, self.point_m, [self.radius_m]])
+
+
+def fit_plane(points_m: np.ndarray) -> PlaneLSQ:
+    """Total least-squares plane (SVD of the centred points), normal towards the origin."""
+    p = np.asarray(points_m, dtype=np.float64)
+    c = p.mean(axis=0)
+    q = p - c
+    _, _, vt = np.linalg.svd(q.T @ q)
+    n = vt[2]
+    d = -float(n @ c)
+    if d < 0:
+        n, d = -n, -d
+    rms = float(np.sqrt(np.mean((q @ n) ** 2))) if len(p) else float("nan")
+    return PlaneLSQ(n, d, c, rms, len(p))
+
+
+def _subsample(p: np.ndarray, n_max: int, rng_seed: int = 0) -> np.ndarray:
+    if len(p) <= n_max:
+        return p
+    idx = np.random.default_rng(rng_seed).choice(len(p), n_max, replace=False)
+    return p[idx]
+
+
+def _param_sigma(jac: np.ndarray, res: np.ndarray, n_total: int, index: int) -> float:
+    """Standard uncertainty of parameter ``index`` from the Jacobian at the solution.
+
+    The Jacobian may be of a subsample of ``len(res)`` of ``n_total`` points; the
+    covariance is scaled to all points.
+    """
+    m, k = jac.shape
+    if m <= k:
+        return float("nan")
+    s2 = float(res @ res) / (m - k)
+    try:
+        cov = np.linalg.pinv(jac.T @ jac) * s2 * (m / max(n_total, m))
+    except np.linalg.LinAlgError:
+        return float("nan")
+    return float(np.sqrt(max(cov[index, index], 0.0)))
+
+
+def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
+    a = np.concatenate([2 * p, np.ones((len(p), 1))], axis=1)
+    b = np.einsum("ij,ij->i", p, p)
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    c = sol[:3]
+    r = float(np.sqrt(max(sol[3] + c @ c, 0.0)))
+    return c, r
+
+
+def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points: int = 4000) -> SphereLSQ:
+    """Sphere by algebraic least squares, refined by geometric Gauss-Newton (Levenberg-Marquardt).
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3), N >= 4
+    init : ndarray (4,) or None
+        ``[cx, cy, cz, r]`` start; the algebraic fit when None.
+    max_points : int
+        The refinement uses a random subsample of at most this many points
+        (fixed seed); the radius uncertainty is scaled to all ``N``.
+    """
+    from scipy.optimize import least_squares
+    p_all = np.asarray(points_m, dtype=np.float64)
+    p = _subsample(p_all, max_points)
+    if init is None:
+        c0, r0 = _sphere_algebraic(p)
+        x0 = np.append(c0, r0)
+    else:
+        x0 = np.asarray(init, dtype=np.float64)
+
+    def fun(x):
+        return np.linalg.norm(p - x[:3], axis=1) - x[3]
+
+    def jac(x):
+        v = p - x[:3]
+        rad = np.maximum(np.linalg.norm(v, axis=1, keepdims=True), _TINY)
+        return np.concatenate([-v / rad, -np.ones((len(p), 1))], axis=1)
+
+    sol = least_squares(fun, x0, jac=jac, method="lm", xtol=1e-10, ftol=1e-10)
+    x = sol.x
+    if x[3] < 0:
+        x[3] = -x[3]
+    res_all = np.linalg.norm(p_all - x[:3], axis=1) - x[3]
+    sig = _param_sigma(jac(x), fun(x), len(p_all), 3)
+    return SphereLSQ(x[:3].copy(), float(x[3]), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all))
+
+
+def _circle_algebraic(q: np.ndarray) -> tuple[np.ndarray, float]:
+    a = np.concatenate([2 * q, np.ones((len(q), 1))], axis=1)
+    b = np.einsum("ij,ij->i", q, q)
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    c = sol[:2]
+    return c, float(np.sqrt(max(sol[2] + c @ c, 0.0)))
+
+
+def cylinder_init_from_normals(points_m: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Start values ``[a, p, r]`` of a cylinder: the axis is the direction least present among
+    the normals, the axis point and radius from a circle fit across the axis."""
+    p = np.asarray(points_m, dtype=np.float64)
+    nn = np.asarray(normals, dtype=np.float64)
+    _, vec = np.linalg.eigh(nn.T @ nn)
+    a = vec[:, 0]
+    u, v = orthonormal_basis(a)
+    c = p.mean(axis=0)
+    q = np.stack([(p - c) @ u, (p - c) @ v], axis=1)
+    c2, r = _circle_algebraic(q)
+    return np.concatenate([a, c + c2[0] * u + c2[1] * v, [r]])
+
+
+def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000) -> CylinderLSQ:
+    """Cylinder by geometric least squares on (axis, axis point, radius).
+
+    The residual of a point is its distance from the axis minus the radius (not
+    the squared-radius difference), so noise across the surface does not bias the
+    radius upwards.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3), N >= 5
+    init : ndarray (7,)
+        ``[ax, ay, az, px, py, pz, r]`` start (from a RANSAC candidate or
+        :func:`cylinder_init_from_normals`).
+    max_points : int
+        Refinement on a random subsample of at most this many points (fixed seed).
+    """
+    from scipy.optimize import least_squares
+    p_all = np.asarray(points_m, dtype=np.float64)
+    p = _subsample(p_all, max_points)
+    a0 = np.asarray(init[:3], dtype=np.float64)
+    a0 = a0 / np.linalg.norm(a0)
+    u, v = orthonormal_basis(a0)
+    cen = p.mean(axis=0)
+    pt0 = np.asarray(init[3:6], dtype=np.float64)
+    pt0 = pt0 + ((cen - pt0) @ a0) * a0  # axis point nearest the centroid
+
+    def unpack(x):
+        a = a0 + x[0] * u + x[1] * v
+        a = a / np.linalg.norm(a)
+        return a, pt0 + x[2] * u + x[3] * v, x[4]
+
+    def fun(x):
+        a, q, r = unpack(x)
+        w = p - q
+        radial = w - (w @ a)[:, None] * a
+        return np.linalg.norm(radial, axis=1) - r
+
+    x0 = np.array([0.0, 0.0, 0.0, 0.0, float(init[6])])
+    sol = least_squares(fun, x0, method="lm", xtol=1e-10, ftol=1e-10, x_scale="jac")
+    a, q, r = unpack(sol.x)
+    if r < 0:
+        r = -r
+    if a[1] > 0 or (a[1] == 0 and a[2] > 0):  # axis "up" in the camera frame (y down)
+        a = -a
+    w_all = p_all - q
+    t_all = w_all @ a
+    q = q + np.mean(t_all) * a
+    t_all = t_all - np.mean(t_all)
+    radial = w_all - (w_all @ a)[:, None] * a
+    res_all = np.linalg.norm(radial, axis=1) - r
+    sig = _param_sigma(sol.jac, sol.fun, len(p_all), 4)
+    height = float(np.percentile(t_all, 99.5) - np.percentile(t_all, 0.5)) if len(t_all) else 0.0
+    return CylinderLSQ(a, q, float(r), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all), height)
+
+
+# ----------------------------------------------------------------------------- domains
+def domain_coords(kind: str, params: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, float | None]:
+    """2-D coordinates of points in the shape's surface domain, metres.
+
+    Plane: coordinates in the plane; cylinder: ``(angle * r, height)`` (periodic in the
+    first coordinate with period ``2 pi r``); sphere: azimuthal equidistant map about
+    the direction from the centre to the points' mean (the visible cap).
+
+    Returns
+    -------
+    uv : ndarray (M, 2)
+    period_m : float or None
+        Period of the first coordinate (cylinders), else None.
+    """
+    prm = np.asarray(params, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    if kind == "plane":
+        u, v = orthonormal_basis(prm[:3])
+        return np.stack([p @ u, p @ v], axis=1), None
+    if kind == "cylinder":
+        a, q, r = prm[:3], prm[3:6], max(prm[6], _TINY)
+        u, v = orthonormal_basis(a)
+        w = p - q
+        ang = np.arctan2(w @ v, w @ u)
+        return np.stack([(ang + np.pi) * r, w @ a], axis=1), 2 * np.pi * r
+    if kind == "sphere":
+        c, r = prm[:3], max(prm[3], _TINY)
+        w = p - c
+        pole = w.mean(axis=0)
+        pole = pole / max(np.linalg.norm(pole), _TINY)
+        u, v = orthonormal_basis(pole)
+        wn = w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), _TINY)
+        polar = np.arccos(np.clip(wn @ pole, -1, 1))
+        az = np.arctan2(wn @ v, wn @ u)
+        return np.stack([polar * r * np.cos(az), polar * r * np.sin(az)], axis=1), None
+    raise ValueError(f"unknown shape kind {kind!r}")
+
+
+def largest_component(uv: np.ndarray, cell_m: float, period_m: float | None = None,
+                      max_cells: int = 8_000_000) -> np.ndarray:
+    """Mask of the points in the largest 8-connected component of the rasterised domain.
+
+    Parameters
+    ----------
+    uv : ndarray (M, 2)
+        Domain coordinates, metres.
+    cell_m : float
+        Bitmap cell size (the cluster distance beta), metres.
+    period_m : float or None
+        Period of the first coordinate; components meeting across the seam are joined.
+    max_cells : int
+        The cell size grows when the bitmap would exceed this many cells.
+
+    Returns
+    -------
+    mask : ndarray (M,) bool
+    """
+    import cv2
+    m = len(uv)
+    if m == 0:
+        return np.zeros(0, dtype=bool)
+    lo = uv.min(axis=0)
+    span = uv.max(axis=0) - lo
+    cell = float(cell_m)
+    if period_m is not None:
+        span = np.array([period_m, span[1]])
+        lo = np.array([0.0, lo[1]])
+    while (span[0] / cell + 2) * (span[1] / cell + 2) > max_cells:
+        cell *= 1.5
+    if period_m is not None:
+        ncol = max(1, int(np.floor(period_m / cell)))
+        col = np.floor(np.mod(uv[:, 0], period_m) / period_m * ncol).astype(np.int64) % ncol
+    else:
+        ncol = int(np.floor(span[0] / cell)) + 1
+        col = np.floor((uv[:, 0] - lo[0]) / cell).astype(np.int64)
+    nrow = int(np.floor(span[1] / cell)) + 1
+    row = np.floor((uv[:, 1] - lo[1]) / cell).astype(np.int64)
+    np.clip(col, 0, ncol - 1, out=col)
+    np.clip(row, 0, nrow - 1, out=row)
+    img = np.zeros((nrow, ncol), dtype=np.uint8)
+    img[row, col] = 1
+    nlab, lab = cv2.connectedComponents(img, connectivity=8)
+    plab = lab[row, col]
+    if period_m is not None and ncol > 2 and nlab > 2:
+        # join labels across the seam (column 0 touches the last column, 8-connected)
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+        first, last = lab[:, 0], lab[:, -1]
+        pairs = []
+        for shift in (-1, 0, 1):
+            l2 = np.roll(last, shift)
+            if shift == -1:
+                l2[-1] = 0
+            elif shift == 1:
+                l2[0] = 0
+            ok = (first > 0) & (l2 > 0)
+            pairs.append(np.stack([first[ok], l2[ok]], axis=1))
+        pr = np.concatenate(pairs) if pairs else np.zeros((0, 2), int)
+        if len(pr):
+            g = coo_matrix((np.ones(len(pr)), (pr[:, 0], pr[:, 1])), shape=(nlab, nlab))
+            _, merged = connected_components(g, directed=False)
+            plab = merged[plab] + 1
+            plab[lab[row, col] == 0] = 0
+    counts = np.bincount(plab, minlength=1)
+    counts[0] = 0
+    return plab == int(np.argmax(counts))
