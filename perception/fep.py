@@ -1,0 +1,548 @@
+"""Face outlines: plane frame, convex hull, Frieze Expansion Pattern, sides and corners.
+
+A planar face's points are projected onto their plane (plane frame: origin at
+the outline's area centroid, orthonormal in-plane axes ``u``, ``v`` with
+``u x v`` the plane normal, towards the camera, so counter-clockwise is
+counter-clockwise as the camera sees it).  Their 2-D convex hull is unrolled
+around the centroid into the **Frieze Expansion Pattern** (FEP, after Lee &
+Liu): the distance ``r(theta)`` from the centroid to the hull boundary against
+the angle.  Its local minima are the side midpoints (the Z2 reflection axes of
+a regular polygon pass through them), its maxima the corners.
+
+Corners are found where the FEP's boundary turns: the boundary point
+``b(theta) = r(theta) (cos theta, sin theta)`` changes direction by the corner's
+exterior angle (90 deg for a rectangle) within a few samples, while along a
+side or around a circle it turns slowly.  This "turning" of the FEP is
+scale-free, so a long thin rectangle keeps its four corners although its
+``r(theta)`` barely dips at the short sides; a nearly constant FEP (a circle)
+has no corner at all.
+
+Each side is then refitted to the face's **boundary band**: the points within
+a band of width ``w`` (a few pixel spacings plus three noise widths) inside the
+side.  For points that fill the face uniformly up to its edge, the band's mean
+lies ``w/2`` inside the edge whatever the noise, so the edge is the
+total-least-squares line of the band moved out by ``w/2`` (iterated until the
+band is stable).  Consecutive side lines intersect in the corners, which give
+side lengths and interior angles.  Each side's straightness residual is the RMS
+distance of its outermost point per bin (bins of two pixel spacings) from
+their own line.
+
+Uncertainties follow the sensor model (:mod:`perception.sensor`): an in-plane
+point sigma ``sigma_p = sqrt((sigma_L z/f)^2 + (sigma_z sin(theta))^2)``
+(lateral noise in pixels times the pixel footprint, plus the axial noise's
+in-plane part at incidence ``theta``); the band mean of ``n`` points has a
+standard error ``sqrt((w^2/12 + sigma_p^2) / n)``, to which the pixel
+quantisation of the boundary, ``spacing/sqrt(12)``, is added; the line's
+direction error is ``sqrt(12 (w^2/12 + sigma_p^2) / n) / length``.
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.features import Plane
+>>> from perception.fep import outline_face
+>>> g = np.mgrid[-0.05:0.05:0.002, -0.03:0.03:0.002].reshape(2, -1).T
+>>> pts = np.c_[g, np.full(len(g), 1.0)]
+>>> plane = Plane(np.array([0, 0, -1.0]), 1.0, pts.mean(0), len(pts), 0.0)
+>>> o = outline_face(pts, plane)
+>>> len(o.corners_2d), np.round(np.sort(o.side_lengths_m), 3).tolist()
+(4, [0.06, 0.06, 0.1, 0.1])
+>>> np.round(o.angles_deg, 1).tolist()
+[90.0, 90.0, 90.0, 90.0]
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from scipy.signal import find_peaks
+from scipy.spatial import cKDTree
+
+from .camera import Intrinsics
+from .errors import ParameterError
+from .features import FEP, Outline, Plane
+from .prst import (convex_polygon, polygon_centroid, radial_profile, reflection_scores,
+                   rotation_score, symmetry_axes, default_threshold)
+from .sensor import KINECT_V1_NOISE, SensorNoise
+
+__all__ = ["outline_face", "frieze_expansion", "plane_frame", "to_plane", "boundary_band",
+           "MIN_CORNER_DEG"]
+
+#: Minimum exterior angle (turning) of an FEP corner, degrees.
+MIN_CORNER_DEG = 30.0
+
+
+# ----------------------------------------------------------------------------- plane frame
+def plane_frame(normal) -> np.ndarray:
+    """Orthonormal in-plane axes ``u, v`` (rows of a (2, 3) array) with ``u x v = normal``.
+
+    ``u`` is the camera x axis projected into the plane (the camera y axis when
+    the plane is nearly perpendicular to x).
+    """
+    n = np.asarray(normal, dtype=np.float64)
+    nn = np.linalg.norm(n)
+    if not np.isfinite(nn) or nn < 1e-12:
+        raise ParameterError(f"plane normal must be a finite non-zero 3-vector, got {normal!r}")
+    n = n / nn
+    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = ref - (ref @ n) * n
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    return np.stack([u, v])
+
+
+def to_plane(points_m, origin_m, axes) -> np.ndarray:
+    """Plane-frame coordinates (N, 2) of camera-frame points (orthogonal projection)."""
+    return (np.asarray(points_m, dtype=np.float64) - origin_m) @ np.asarray(axes).T
+
+
+# ----------------------------------------------------------------------------- FEP
+def _circular_peaks(x: np.ndarray, prominence: float, distance: int = 1):
+    """Peaks of a periodic signal: indices in [0, len) and their prominences."""
+    m = len(x)
+    xp = np.concatenate([x, x, x])
+    idx, props = find_peaks(xp, prominence=prominence, distance=max(1, int(distance)))
+    keep = (idx >= m) & (idx < 2 * m)
+    return idx[keep] - m, props["prominences"][keep]
+
+
+def _turning(theta: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Turning of the boundary b(theta) at each sample, radians (sums to 2 pi)."""
+    b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+    seg = np.roll(b, -1, axis=0) - b
+    phi = np.arctan2(seg[:, 1], seg[:, 0])
+    t = np.angle(np.exp(1j * (phi - np.roll(phi, 1))))
+    return t
+
+
+def frieze_expansion(hull_2d, n_angles: int = 720, *, smooth_deg: float = 1.0,
+                     prominence_m: float | None = None, centre=None) -> FEP:
+    """Frieze Expansion Pattern of a convex outline: r(theta) around its centroid.
+
+    Parameters
+    ----------
+    hull_2d : array (H, 2)
+        Outline (or any points: their convex hull is used), plane frame, metres.
+    n_angles : int
+        Number of angular samples over 360 deg.
+    smooth_deg : float
+        Gaussian smoothing of r(theta) before the extrema are picked, degrees.
+    prominence_m : float, optional
+        Minimum prominence of an extremum, metres; default 1 % of the mean radius.
+    centre : array (2,), optional
+        Centre of the expansion; default the hull's area centroid.
+
+    Returns
+    -------
+    FEP
+        ``radius_m`` is the unsmoothed distance to the hull; ``minima_deg`` the
+        side midpoints, ``maxima_deg`` the corners; ``polygonality`` the share
+        of the boundary's turning that happens at corners (exterior angle of at
+        least :data:`MIN_CORNER_DEG` within a few degrees), ``radius_rel_std``
+        std(r)/mean(r).
+    """
+    if not (isinstance(n_angles, (int, np.integer)) and 36 <= n_angles <= 100000):
+        raise ParameterError(f"n_angles must be an integer in [36, 100000], got {n_angles!r}")
+    if not (np.isfinite(smooth_deg) and smooth_deg >= 0):
+        raise ParameterError(f"smooth_deg must be >= 0, got {smooth_deg!r}")
+    poly = convex_polygon(hull_2d)
+    c = polygon_centroid(poly) if centre is None else np.asarray(centre, dtype=np.float64)
+    step = 360.0 / n_angles
+    theta_deg = np.arange(n_angles) * step
+    theta = np.deg2rad(theta_deg)
+    r = radial_profile(poly, theta, c)
+    r_mean = float(r.mean())
+    rs = gaussian_filter1d(r, smooth_deg / step, mode="wrap") if smooth_deg > 0 else r
+    prom = 0.01 * r_mean if prominence_m is None else float(prominence_m)
+    imax, _ = _circular_peaks(rs, prom)
+    imin, _ = _circular_peaks(-rs, prom)
+    perim = float(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1).sum())
+    corners, strength, turning = _corner_peaks(theta, r, window_m=0.02 * perim)
+    total = float(turning.sum())
+    polygonality = float(strength[strength >= np.deg2rad(MIN_CORNER_DEG)].sum() / total) \
+        if total > 0 else 0.0
+    return FEP(theta_deg=theta_deg, radius_m=r, minima_deg=theta_deg[np.sort(imin)],
+               maxima_deg=theta_deg[np.sort(imax)], radius_rel_std=float(r.std() / r_mean),
+               polygonality=min(polygonality, 1.0))
+
+
+def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
+    """Candidate corners of the FEP boundary.
+
+    The turning of the boundary ``b(theta)`` is summed over arc-length windows
+    of half-width ``window_m``; the window sums' local maxima, thinned so that
+    no two lie within one window of each other, are the candidates.
+
+    Returns
+    -------
+    idx : ndarray of int
+        Sample index of each candidate (turning-weighted centre of its window).
+    strength : ndarray
+        Turning within the window, radians (the corner's exterior angle).
+    turning : ndarray (M,)
+        Turning at each sample, radians.
+    """
+    m = len(theta)
+    t = _turning(theta, r)
+    b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+    seg = np.linalg.norm(np.roll(b, -1, axis=0) - b, axis=1)
+    perim = float(seg.sum())
+    s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])            # arc position of sample i
+    s3 = np.concatenate([s - perim, s, s + perim])
+    t3 = np.concatenate([t, t, t])
+    cs = np.concatenate([[0.0], np.cumsum(t3)])
+    cm = np.concatenate([[0.0], np.cumsum(t3 * s3)])
+    h = min(float(window_m), 0.25 * perim)
+    lo = np.searchsorted(s3, s - h, side="left")
+    hi = np.searchsorted(s3, s + h, side="right")
+    wsum = cs[hi] - cs[lo]
+    order = np.argsort(-wsum, kind="stable")
+    taken = np.zeros(m, bool)
+    kept_idx, kept_str = [], []
+    for i in order:
+        if taken[i] or wsum[i] <= 1e-6:
+            continue
+        # turning-weighted centre of the window
+        centre = (cm[hi[i]] - cm[lo[i]]) / wsum[i]
+        j = int(np.argmin(np.abs(((s - centre) + perim / 2) % perim - perim / 2)))
+        kept_idx.append(j)
+        kept_str.append(wsum[i])
+        # suppress every sample whose window overlaps this one
+        d = np.abs(((s - s[i]) + perim / 2) % perim - perim / 2)
+        taken |= d <= 2 * h
+    idx = np.array(kept_idx, dtype=int)
+    strength = np.array(kept_str, dtype=np.float64)
+    o = np.argsort(idx)
+    return idx[o], strength[o], t
+
+
+# ----------------------------------------------------------------------------- side fits
+def _tls(p: np.ndarray):
+    mu = p.mean(axis=0)
+    q = p - mu
+    cov = q.T @ q
+    w, vec = np.linalg.eigh(cov)
+    return mu, vec[:, 1]
+
+
+def _intersect(p1, d1, p2, d2):
+    a = np.array([[d1[0], -d2[0]], [d1[1], -d2[1]]])
+    det = np.linalg.det(a)
+    if abs(det) < 1e-12:
+        return 0.5 * (p1 + p2)
+    s, _ = np.linalg.solve(a, p2 - p1)
+    return p1 + s * d1
+
+
+def _corners_of(fits) -> np.ndarray:
+    k = len(fits)
+    return np.array([_intersect(fits[i - 1]["point"], fits[i - 1]["dir"],
+                                fits[i]["point"], fits[i]["dir"]) for i in range(k)])
+
+
+def _interior_angles(fits) -> np.ndarray:
+    dirs = np.array([f["dir"] for f in fits])
+    prev = np.roll(dirs, 1, axis=0)
+    turn = np.arctan2(prev[:, 0] * dirs[:, 1] - prev[:, 1] * dirs[:, 0],
+                      np.einsum("ij,ij->i", prev, dirs))
+    return 180.0 - np.rad2deg(turn)
+
+
+def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) -> np.ndarray:
+    """Mask of the points within ``width_m`` inside the boundary of a convex polygon."""
+    poly = np.asarray(polygon, dtype=np.float64)
+    a = poly
+    e = np.roll(a, -1, axis=0) - a
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    ln = np.linalg.norm(n, axis=1)
+    keep = ln > 1e-15
+    n, a = n[keep] / ln[keep, None], a[keep]
+    s = points_2d @ n.T - np.einsum("ij,ij->i", n, a)[None, :]   # outward signed distance
+    return s.max(axis=1) >= -float(width_m)
+
+
+class _Noise:
+    """In-plane noise and sampling of a face, metres."""
+
+    def __init__(self, p2: np.ndarray, normal: np.ndarray, centroid_m: np.ndarray,
+                 noise: SensorNoise, intrinsics: Intrinsics | None, distance_m: float | None):
+        n = len(p2)
+        tree = cKDTree(p2)
+        stride = max(1, n // 4000)
+        d, _ = tree.query(p2[::stride], k=2)
+        spacing = float(np.median(d[:, 1]))
+        z = float(distance_m) if distance_m is not None and np.isfinite(distance_m) \
+            else float(centroid_m[2])
+        z = max(abs(z), 1e-3)
+        ray = centroid_m / max(np.linalg.norm(centroid_m), 1e-12)
+        cos_t = float(np.clip(abs(ray @ normal), 0.05, 1.0))
+        theta = float(np.arccos(cos_t))
+        foot = z / intrinsics.fx if intrinsics is not None else spacing
+        if not np.isfinite(foot) or foot <= 0:
+            foot = spacing
+        self.spacing_m = max(spacing, 1e-9)
+        self.spacing_max_m = self.spacing_m / max(cos_t, 0.3)
+        sig_lat = float(noise.sigma_lateral_px(theta)) * foot
+        sig_ax = float(noise.sigma_z(z, theta)) * np.sin(theta)
+        self.sigma_m = float(np.hypot(sig_lat, sig_ax))
+        self.quant_m = self.spacing_max_m / np.sqrt(12.0)
+        self.band_m = 3.0 * self.spacing_max_m + 3.0 * self.sigma_m
+        self.incidence_deg = float(np.rad2deg(theta))
+
+
+def _fit_side(p2, c0, c1, nz: _Noise, margins=None):
+    """Refit the side from corner c0 to c1 (CCW) to its boundary band.
+
+    ``margins`` (m0, m1): lengths at the two ends left out of the fit (default 1.5 band widths).
+    """
+    w = nz.band_m
+    up = 3.0 * nz.sigma_m + nz.spacing_max_m
+    t = c1 - c0
+    length = float(np.linalg.norm(t))
+    t = t / max(length, 1e-15)
+    nrm = np.array([t[1], -t[0]])
+    if margins is None:
+        margins = (1.5 * w, 1.5 * w)
+    m0 = min(float(margins[0]), 0.3 * length)
+    m1 = min(float(margins[1]), 0.3 * length)
+    margin = 0.5 * (m0 + m1)
+    point = c0.copy()
+    e = 0.0
+    band = None
+    for _ in range(6):
+        q = p2 - point
+        s = q @ nrm
+        a = q @ t
+        a0 = (c0 - point) @ t
+        sel = (a >= a0 + m0) & (a <= a0 + length - m1) & (s >= e - w) & (s <= e + up)
+        if sel.sum() < 5:
+            break
+        if band is not None and np.array_equal(sel, band):
+            break
+        band = sel
+        mu, d = _tls(p2[sel])
+        if d @ t < 0:
+            d = -d
+        t, nrm = d, np.array([d[1], -d[0]])
+        point = mu + 0.5 * w * nrm
+        e = 0.0
+    if band is None:
+        return dict(point=c0, dir=(c1 - c0) / max(length, 1e-15), n=0, band=np.zeros(len(p2), bool),
+                    perp_var=w * w / 12 + nz.sigma_m ** 2, fit_len=length)
+    return dict(point=point, dir=t, n=int(band.sum()), band=band,
+                perp_var=w * w / 12 + nz.sigma_m ** 2, fit_len=max(length - 2 * margin, 1e-9))
+
+
+def _side_residual(p2, band, point, d, nz: _Noise):
+    """RMS of the outermost band point per bin about their own line, and the bin count."""
+    if band.sum() < 3:
+        return float("nan"), 0
+    q = p2[band] - point
+    a = q @ d
+    s = q @ np.array([d[1], -d[0]])
+    binw = 2.0 * nz.spacing_max_m
+    b = np.floor((a - a.min()) / binw).astype(np.int64)
+    order = np.lexsort((-s, b))
+    first = np.ones(len(order), bool)
+    first[1:] = b[order][1:] != b[order][:-1]
+    top = order[first]
+    if len(top) < 3:
+        return float("nan"), int(len(top))
+    pts = np.stack([a[top], s[top]], axis=1)
+    mu, dd = _tls(pts)
+    nn = np.array([dd[1], -dd[0]])
+    res = (pts - mu) @ nn
+    return float(np.sqrt(np.mean(res ** 2))), int(len(top))
+
+
+# ----------------------------------------------------------------------------- outline
+def _check_inputs(points_m, plane):
+    p = np.asarray(points_m, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ParameterError(f"points_m must be an (N, 3) array, got shape {p.shape}")
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) < 3:
+        raise ParameterError(f"points_m needs at least 3 finite points for an outline, got {len(p)}")
+    if not isinstance(plane, Plane):
+        raise ParameterError(f"plane must be a perception.features.Plane, got {type(plane).__name__}")
+    return p
+
+
+def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE,
+                 intrinsics: Intrinsics | None = None, distance_m: float | None = None,
+                 n_sides: int | None = None, n_angles: int = 720) -> Outline:
+    """Outline of a planar face: hull, FEP, corners, sides, angles, PRST, with uncertainties.
+
+    Parameters
+    ----------
+    points_m : array (N, 3)
+        The face's points, camera frame, metres (NaN rows are dropped).
+    plane : Plane
+        The face's fitted plane.
+    noise : SensorNoise
+        Sensor model for the in-plane point sigma and the uncertainties.
+    intrinsics : Intrinsics, optional
+        Camera intrinsics (pixel footprint ``z / fx``); default: the measured point spacing.
+    distance_m : float, optional
+        Depth of the face (median z); default the centroid's z.
+    n_sides : int, optional
+        Force the number of corners (the strongest FEP corners are taken);
+        default: every FEP corner with an exterior angle of at least
+        :data:`MIN_CORNER_DEG`.
+    n_angles : int
+        Angular samples of the FEP.
+
+    Returns
+    -------
+    Outline
+        For a face without corners (a disc) ``corners_2d`` is (0, 2) and the
+        side arrays are empty; ``fep.radius_rel_std`` and
+        ``prst_scores["radius_rel_std"]`` say how constant the radius is.
+
+    Raises
+    ------
+    ParameterError
+        Fewer than 3 finite points, collinear points, a bad plane or ``n_sides``.
+    """
+    p = _check_inputs(points_m, plane)
+    if n_sides is not None and not (isinstance(n_sides, (int, np.integer)) and 3 <= n_sides <= 64):
+        raise ParameterError(f"n_sides must be an integer in [3, 64] or None, got {n_sides!r}")
+    normal = np.asarray(plane.normal, dtype=np.float64)
+    normal = normal / np.linalg.norm(normal)
+    axes = plane_frame(normal)
+    # project onto the plane
+    on_plane = p - (p @ normal + float(plane.offset_m))[:, None] * normal[None, :]
+    o0 = on_plane.mean(axis=0)
+    p2 = to_plane(on_plane, o0, axes)
+    hull0 = convex_polygon(p2)
+    c = polygon_centroid(hull0)
+    origin = o0 + c @ axes
+    p2 = p2 - c
+    hull = hull0 - c
+    nz = _Noise(p2, normal, origin, noise, intrinsics, distance_m)
+    step = 360.0 / n_angles
+    theta_deg = np.arange(n_angles) * step
+    theta = np.deg2rad(theta_deg)
+    r = radial_profile(hull, theta, np.zeros(2))
+    r_mean = float(r.mean())
+    prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
+    rs = gaussian_filter1d(r, 1.0 / step, mode="wrap")
+    imax, _ = _circular_peaks(rs, prom)
+    imin, _ = _circular_peaks(-rs, prom)
+    perim = float(np.linalg.norm(np.roll(hull, -1, axis=0) - hull, axis=1).sum())
+    window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
+    cidx, strength, turning = _corner_peaks(theta, r, window_m)
+    min_turn = np.deg2rad(MIN_CORNER_DEG)
+    if n_sides is not None:
+        order = np.argsort(-strength)[:n_sides]
+        sel = np.sort(order)
+    else:
+        sel = np.nonzero(strength >= min_turn)[0]
+    total = float(turning.sum())
+    polygonality = float(min(1.0, strength[strength >= min_turn].sum() / total)) if total > 0 else 0.0
+    fep = FEP(theta_deg=theta_deg, radius_m=r, minima_deg=theta_deg[np.sort(imin)],
+              maxima_deg=theta_deg[np.sort(imax)], radius_rel_std=float(r.std() / r_mean),
+              polygonality=polygonality)
+    k = len(sel) if len(sel) >= 3 else 0
+    floor = float(np.hypot(nz.sigma_m, nz.quant_m))
+    if k == 0:
+        return _disc_outline(origin, axes, hull, fep, nz, floor)
+
+    ci = cidx[sel]
+    init = np.stack([r[ci] * np.cos(theta[ci]), r[ci] * np.sin(theta[ci])], axis=1)
+    fits = [_fit_side(p2, init[i], init[(i + 1) % k], nz) for i in range(k)]
+    corners = _corners_of(fits)
+    # second pass from the refined corners: leave out only the corner zone where the
+    # band strip leaves the face (w cot(angle) for acute corners) plus the noise rounding
+    ang = _interior_angles(fits)
+    if np.all((ang > 10.0) & (ang < 170.0)):
+        cot = 1.0 / np.tan(np.deg2rad(ang))
+        mz = nz.band_m * np.maximum(cot, 0.0) + 3.0 * nz.sigma_m + 2.0 * nz.spacing_max_m
+        fits2 = [_fit_side(p2, corners[i], corners[(i + 1) % k], nz, (mz[i], mz[(i + 1) % k]))
+                 for i in range(k)]
+        if all(f["n"] >= 5 for f in fits2):
+            fits = fits2
+            corners = _corners_of(fits)
+    sides = np.roll(corners, -1, axis=0) - corners
+    lengths = np.linalg.norm(sides, axis=1)
+    angles = _interior_angles(fits)
+    res, counts = [], []
+    for f in fits:
+        rr, _nb = _side_residual(p2, f["band"], f["point"], f["dir"], nz)
+        res.append(rr)
+        counts.append(f["n"])
+    counts = np.array(counts, dtype=np.int64)
+    # uncertainties
+    n_eff = np.maximum(counts, 1)
+    perp_var = np.array([f["perp_var"] for f in fits])
+    fit_len = np.array([f["fit_len"] for f in fits])
+    sig_off = np.sqrt(perp_var / n_eff + nz.quant_m ** 2)
+    sig_dir = np.sqrt(12.0 * perp_var / n_eff) / fit_len          # rad
+    ang_sig = np.rad2deg(np.hypot(sig_dir, np.roll(sig_dir, 1)))
+    sin_a = np.maximum(np.sin(np.deg2rad(angles)), 0.2)
+    # corner i moves along side i by the error of line i-1 (offset and lever arm)
+    prev_err = np.hypot(np.roll(sig_off, 1), np.roll(sig_dir * lengths / 2, 1)) / sin_a
+    next_err = np.roll(prev_err, -1)      # corner i+1 by the error of line i+1
+    side_sig = np.hypot(prev_err, next_err)
+    boundary_sigma = float(np.median(sig_off))
+    prst = _prst(corners, boundary_sigma)
+    prst["radius_rel_std"] = fep.radius_rel_std
+    prst["polygonality"] = polygonality
+    thr = prst["threshold"]
+    axes_deg = symmetry_axes(corners, threshold=thr)
+    return Outline(origin_m=origin, axes=axes, hull_2d=hull, corners_2d=corners,
+                   side_lengths_m=lengths, angles_deg=angles, side_residuals_m=np.array(res),
+                   side_counts=counts, side_sigma_m=side_sig, angle_sigma_deg=ang_sig, fep=fep,
+                   reflection_axes_deg=axes_deg, prst_scores=prst, residual_floor_m=floor)
+
+
+def _axis_deg(vec) -> float:
+    return float(np.mod(np.rad2deg(np.arctan2(vec[1], vec[0])), 180.0))
+
+
+def _mean_axis(a_deg: float, b_deg: float) -> float:
+    """Mean of two line directions (period 180 deg)."""
+    z = np.exp(2j * np.deg2rad(a_deg)) + np.exp(2j * np.deg2rad(b_deg))
+    return float(np.mod(np.rad2deg(np.angle(z)) / 2.0, 180.0))
+
+
+def _prst(corners: np.ndarray, boundary_sigma_m: float) -> dict:
+    """Named PRST scores of a polygon outline."""
+    k = len(corners)
+    c = polygon_centroid(corners)
+    side_dirs = [_axis_deg(corners[(i + 1) % k] - corners[i]) for i in range(k)]
+    if k % 2 == 0:
+        h = k // 2
+        diag = [_axis_deg(corners[i + h] - corners[i]) for i in range(h)]
+        bis = [np.mod(_mean_axis(side_dirs[i], side_dirs[i + h]) + 90.0, 180.0) for i in range(h)]
+    else:
+        diag = [_axis_deg(corners[i] - c) for i in range(k)]
+        bis = [np.mod(d + 90.0, 180.0) for d in side_dirs]
+    diag_s = reflection_scores(corners, diag)
+    bis_s = reflection_scores(corners, bis)
+    scan = reflection_scores(corners, np.arange(0.0, 180.0, 1.0))
+    return {"diagonals": [float(x) for x in diag_s],
+            "side_bisectors": [float(x) for x in bis_s],
+            "diagonal_axes_deg": [float(x) for x in diag],
+            "side_bisector_axes_deg": [float(x) for x in bis],
+            "half_turn": rotation_score(corners, 180.0),
+            "quarter_turn": rotation_score(corners, 90.0),
+            "all_axes_min": float(scan.min()), "all_axes_max": float(scan.max()),
+            "threshold": default_threshold(corners, boundary_sigma_m)}
+
+
+def _disc_outline(origin, axes, hull, fep: FEP, nz: _Noise, floor: float) -> Outline:
+    """Outline of a face without corners (a disc): PRST of the hull, no sides."""
+    sigma = float(np.hypot(nz.sigma_m, nz.quant_m))
+    thr = default_threshold(hull, sigma)
+    scan = reflection_scores(hull, np.arange(0.0, 180.0, 1.0))
+    continuous = bool(scan.min() >= thr)
+    axes_deg = np.zeros(0) if continuous else symmetry_axes(hull, threshold=thr)
+    prst = {"diagonals": [], "side_bisectors": [], "diagonal_axes_deg": [],
+            "side_bisector_axes_deg": [], "half_turn": rotation_score(hull, 180.0),
+            "quarter_turn": rotation_score(hull, 90.0), "all_axes_min": float(scan.min()),
+            "all_axes_max": float(scan.max()), "threshold": thr, "continuous": continuous,
+            "radius_rel_std": fep.radius_rel_std, "polygonality": fep.polygonality}
+    e2, e1 = np.zeros((0, 2)), np.zeros(0)
+    return Outline(origin_m=origin, axes=axes, hull_2d=hull, corners_2d=e2, side_lengths_m=e1,
+                   angles_deg=e1, side_residuals_m=e1, side_counts=np.zeros(0, np.int64),
+                   side_sigma_m=e1, angle_sigma_deg=e1, fep=fep, reflection_axes_deg=axes_deg,
+                   prst_scores=prst, residual_floor_m=floor)

@@ -1,0 +1,292 @@
+"""Planar reflective symmetry transform (PRST) of a face outline.
+
+After Podolak, Shilane, Golovinskiy, Rusinkiewicz & Funkhouser (2006), "A
+planar-reflective symmetry transform for 3D shapes", adapted to planar faces:
+the symmetry of a 2-D shape ``S`` under the reflection ``M`` across a line
+through its centroid is the overlap of the shape with its mirror image,
+
+    PRST(axis) = |S ∩ M(S)| / |S ∪ M(S)|   (intersection over union, 1 = symmetric).
+
+Faces are convex (their outline is the convex hull of their points), so a face
+is star-shaped about its centroid and is described exactly by its radial
+profile ``r(theta)`` (the Frieze Expansion Pattern of :mod:`perception.fep`).
+The mirror across the axis at angle ``a`` has profile ``r(2a - theta)``, and in
+polar coordinates
+
+    IoU = ∫ min(r(θ), r(2a-θ))² dθ / ∫ max(r(θ), r(2a-θ))² dθ,
+
+which scores every axis at once with a few array operations.  The same
+formula with ``r(θ + φ)`` scores a rotation by ``φ`` (the half-turn of a
+parallelogram, the quarter-turn of a square).
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.prst import reflection_score, symmetry_axes
+>>> square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+>>> round(reflection_score(square, 45.0), 6)
+1.0
+>>> symmetry_axes(square).round(1)
+array([  0.,  45.,  90., 135.])
+>>> rectangle = np.array([[0, 0], [2, 0], [2, 1], [0, 1]], float)
+>>> symmetry_axes(rectangle).round(1)
+array([ 0., 90.])
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from .errors import ParameterError
+
+__all__ = ["convex_polygon", "polygon_centroid", "radial_profile", "reflection_score",
+           "reflection_scores", "rotation_score", "symmetry_axes", "default_threshold"]
+
+#: Angular samples of the radial profile used for scoring (0.25 deg).
+_N_PROFILE = 1440
+
+
+def _check_points_2d(points_2d, name: str = "points_2d") -> np.ndarray:
+    p = np.asarray(points_2d, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ParameterError(f"{name} must be an (N, 2) array of plane coordinates, got shape {p.shape}")
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) < 3:
+        raise ParameterError(f"{name} needs at least 3 finite points, got {len(p)}")
+    return p
+
+
+def convex_polygon(points_2d) -> np.ndarray:
+    """Convex hull of 2-D points as a counter-clockwise polygon, shape (H, 2).
+
+    Raises
+    ------
+    ParameterError
+        If there are fewer than 3 points or they are collinear.
+    """
+    p = _check_points_2d(points_2d)
+    try:
+        hull = ConvexHull(p)
+    except QhullError as err:
+        raise ParameterError(f"points_2d are degenerate (collinear or coincident): "
+                             f"{str(err).splitlines()[0] if str(err) else 'qhull failed'}") from None
+    poly = p[hull.vertices]          # scipy returns 2-D hull vertices counter-clockwise
+    if _signed_area(poly) < 0:
+        poly = poly[::-1]
+    return poly
+
+
+def _signed_area(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def polygon_centroid(poly: np.ndarray) -> np.ndarray:
+    """Area centroid of a simple polygon (H, 2)."""
+    poly = np.asarray(poly, dtype=np.float64)
+    x, y = poly[:, 0], poly[:, 1]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    cross = x * y1 - x1 * y
+    a = cross.sum() / 2.0
+    if abs(a) < 1e-30:
+        return poly.mean(axis=0)
+    return np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / (6.0 * a)
+
+
+def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.ndarray:
+    """Distance from ``centre`` to the boundary of a convex polygon along each angle.
+
+    Parameters
+    ----------
+    poly : ndarray (H, 2)
+        Counter-clockwise convex polygon, metres.
+    theta_rad : ndarray (M,)
+        Ray angles, radians.
+    centre : array (2,), optional
+        Ray origin (inside the polygon); default the area centroid.
+
+    Returns
+    -------
+    r : ndarray (M,)
+        Metres.
+    """
+    poly = np.asarray(poly, dtype=np.float64)
+    c = polygon_centroid(poly) if centre is None else np.asarray(centre, dtype=np.float64)
+    a = poly - c
+    b = np.roll(a, -1, axis=0)
+    e = b - a
+    # outward normal of a CCW edge is (ey, -ex); half-plane n.x <= n.a
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    ln = np.linalg.norm(n, axis=1)
+    keep = ln > 1e-15
+    n, a = n[keep] / ln[keep, None], a[keep]
+    off = np.einsum("ij,ij->i", n, a)                      # > 0 when c is inside
+    d = np.stack([np.cos(theta_rad), np.sin(theta_rad)], axis=1)
+    nd = d @ n.T                                            # (M, H)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(nd > 1e-12, off[None, :] / nd, np.inf)
+    return t.min(axis=1)
+
+
+def _profile(points_2d, n: int = _N_PROFILE):
+    poly = convex_polygon(points_2d)
+    theta = np.arange(n) * (2 * np.pi / n)
+    return theta, radial_profile(poly, theta), poly
+
+
+def _iou_polar(r: np.ndarray, r_other: np.ndarray) -> np.ndarray:
+    lo = np.minimum(r, r_other) ** 2
+    hi = np.maximum(r, r_other) ** 2
+    return lo.sum(axis=-1) / np.maximum(hi.sum(axis=-1), 1e-300)
+
+
+def reflection_scores(points_2d, axes_deg) -> np.ndarray:
+    """PRST scores of several axes through the centroid (vectorised :func:`reflection_score`).
+
+    Parameters
+    ----------
+    points_2d : array (N, 2)
+        Face points or outline polygon in the plane frame; their convex hull is scored.
+    axes_deg : array (A,)
+        Axis directions, degrees (any range; axes are lines, so a and a + 180 agree).
+
+    Returns
+    -------
+    scores : ndarray (A,)
+        Intersection over union of the face and its mirror image, in [0, 1].
+    """
+    theta, r, _ = _profile(points_2d)
+    axes = np.deg2rad(np.atleast_1d(np.asarray(axes_deg, dtype=np.float64)))
+    if not np.isfinite(axes).all():
+        raise ParameterError(f"axes_deg must be finite, got {axes_deg!r}")
+    two_pi = 2 * np.pi
+    # mirrored profile r(2a - theta) by periodic interpolation
+    refl = np.mod(2 * axes[:, None] - theta[None, :], two_pi)
+    rp = np.concatenate([r, r[:1]])
+    tp = np.concatenate([theta, [two_pi]])
+    r_m = np.interp(refl.ravel(), tp, rp).reshape(refl.shape)
+    return np.clip(_iou_polar(r[None, :], r_m), 0.0, 1.0)
+
+
+def reflection_score(points_2d, axis_deg: float) -> float:
+    """PRST score of the reflection across the line through the centroid at ``axis_deg``.
+
+    Parameters
+    ----------
+    points_2d : array (N, 2)
+        Face points (or outline polygon) in the plane frame, metres.
+    axis_deg : float
+        Direction of the mirror line, degrees from the plane frame's u axis.
+
+    Returns
+    -------
+    score : float
+        Intersection over union of the shape and its mirror image: 1 for a perfect
+        symmetry, lower the more the mirror image misses the shape.
+
+    Raises
+    ------
+    ParameterError
+        For fewer than 3 points, collinear points or a non-finite angle.
+    """
+    return float(reflection_scores(points_2d, [axis_deg])[0])
+
+
+def rotation_score(points_2d, angle_deg: float) -> float:
+    """Overlap (IoU) of the shape with itself rotated by ``angle_deg`` about its centroid.
+
+    ``rotation_score(p, 180)`` is the half-turn symmetry of a parallelogram,
+    ``rotation_score(p, 90)`` the quarter-turn of a square.
+    """
+    theta, r, _ = _profile(points_2d)
+    if not np.isfinite(angle_deg):
+        raise ParameterError(f"angle_deg must be finite, got {angle_deg!r}")
+    two_pi = 2 * np.pi
+    rot = np.mod(theta + np.deg2rad(angle_deg), two_pi)
+    r_r = np.interp(rot, np.concatenate([theta, [two_pi]]), np.concatenate([r, r[:1]]))
+    return float(np.clip(_iou_polar(r, r_r), 0.0, 1.0))
+
+
+def default_threshold(points_2d, boundary_sigma_m: float = 0.0) -> float:
+    """Acceptance threshold of a PRST score given the boundary uncertainty.
+
+    A true symmetry of a shape whose boundary is known to ``boundary_sigma_m``
+    loses about ``sigma * perimeter / area`` of its overlap with its mirror
+    image; the threshold allows three times that, and never less than 0.02
+    (the precision of the 0.25-degree profile for near-degenerate shapes) or
+    more than 0.15.
+
+    Returns
+    -------
+    threshold : float
+        Scores above it are accepted as symmetries.
+    """
+    poly = convex_polygon(points_2d)
+    area = abs(_signed_area(poly))
+    perim = float(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1).sum())
+    sigma = max(float(boundary_sigma_m), 0.0)
+    tol = 3.0 * sigma * perim / max(area, 1e-300)
+    return 1.0 - float(np.clip(tol, 0.02, 0.15))
+
+
+def symmetry_axes(points_2d, candidate_axes=None, threshold: float | None = None, *,
+                  boundary_sigma_m: float = 0.0, step_deg: float = 0.5,
+                  return_scores: bool = False):
+    """Reflection axes through the centroid that are symmetries of the shape.
+
+    Parameters
+    ----------
+    points_2d : array (N, 2)
+        Face points or outline polygon, plane frame, metres.
+    candidate_axes : array, optional
+        Axis directions to test (degrees).  Default: scan [0, 180) every
+        ``step_deg`` and keep the local maxima of the score (refined by a
+        parabola through the neighbours).
+    threshold : float, optional
+        Minimum score of an accepted axis; default :func:`default_threshold`
+        from ``boundary_sigma_m``.
+    boundary_sigma_m : float
+        Standard uncertainty of the outline's boundary, metres (sets the default threshold).
+    step_deg : float
+        Scan step, degrees.
+    return_scores : bool
+        Also return the scores of the accepted axes.
+
+    Returns
+    -------
+    axes_deg : ndarray
+        Accepted axis directions in [0, 180), sorted.  A circle (score about 1
+        everywhere) returns the scan's local maxima, which are arbitrary; test
+        :func:`reflection_scores` over all axes for that case.
+    scores : ndarray
+        Only with ``return_scores``.
+    """
+    if not (np.isfinite(step_deg) and 0 < step_deg <= 10):
+        raise ParameterError(f"step_deg must be in (0, 10], got {step_deg!r}")
+    thr = default_threshold(points_2d, boundary_sigma_m) if threshold is None else float(threshold)
+    if not (0.0 <= thr <= 1.0):
+        raise ParameterError(f"threshold must be in [0, 1], got {threshold!r}")
+    if candidate_axes is not None:
+        axes = np.mod(np.atleast_1d(np.asarray(candidate_axes, dtype=np.float64)), 180.0)
+        s = reflection_scores(points_2d, axes)
+        keep = s >= thr
+        order = np.argsort(axes[keep])
+        out_a, out_s = axes[keep][order], s[keep][order]
+    else:
+        axes = np.arange(0.0, 180.0, step_deg)
+        s = reflection_scores(points_2d, axes)
+        prev, nxt = np.roll(s, 1), np.roll(s, -1)
+        peak = (s >= prev) & (s > nxt) & (s >= thr)
+        idx = np.nonzero(peak)[0]
+        denom = prev[idx] - 2 * s[idx] + nxt[idx]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            shift = np.where(denom < 0, 0.5 * (prev[idx] - nxt[idx]) / denom, 0.0)
+        shift = np.clip(np.nan_to_num(shift), -0.5, 0.5)
+        out_a = np.mod(axes[idx] + shift * step_deg, 180.0)
+        out_s = s[idx]
+        # an axis near 180 is the same line as one near 0
+        out_a = np.where(out_a > 180.0 - step_deg / 2, out_a - 180.0, out_a)
+        order = np.argsort(out_a)
+        out_a, out_s = out_a[order], out_s[order]
+        out_a = np.where(np.abs(out_a) < 1e-9, 0.0, out_a)
+    return (out_a, out_s) if return_scores else out_a
