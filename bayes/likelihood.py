@@ -10,12 +10,13 @@ node, ``[p(e | holds), p(e | not holds)]``.  No thresholds are involved:
   noise: a half-normal with scale ``k * sigma`` (``sigma`` follows the sensor noise
   at the measured distance, the face size and the point count; ``k`` absorbs that
   most errors are maxima over several sides or corners), mixed with a small
-  wider half-normal so that one bad corner does not give an infinite log-odds.
+  small probability of a gross error (distributed like a deviation) so that one
+  bad corner does not give an unbounded log-odds.
 * **not holds** -- the property is violated by a deviation ``delta`` drawn from the
   range that real objects of the competing classes show (a rectangle's
   ``|a - b|`` over realistic aspect ratios, a rhombus's ``|angle - 90|`` over
   realistic corner angles, ...), and then measured with the same noise:
-  ``e = |delta + eps|``, ``eps ~ N(0, sigma^2)``.  ``delta`` is piecewise uniform
+  ``e = |delta + eps|``, ``eps ~ N(0, (k sigma)^2)``.  ``delta`` is piecewise uniform
   (:class:`DeviationPrior`), so the folded convolution has a closed form in the
   normal CDF.  Metric deviations that scale with the object (side-length
   differences, straightness) are given relative to a size ``scale_m`` (the face's
@@ -28,7 +29,7 @@ Examples
 >>> bool(lh > ln)
 True
 >>> lh, ln = log_likelihood("angles_right", 25.0, 1.0)    # a 65 deg rhombus corner
->>> bool(lh < ln - 5)
+>>> bool(lh < ln - 4)       # capped by the 1 % gross-error rate
 True
 """
 from __future__ import annotations
@@ -46,6 +47,8 @@ __all__ = ["DeviationPrior", "PropertyModel", "PROPERTY_MODELS", "log_likelihood
 
 _LOG_FLOOR = -700.0
 _SQRT_2_OVER_PI = float(np.sqrt(2.0 / np.pi))
+#: Probability mass of the not-holds deviations beyond the modelled range.
+_TAIL_MASS = 1e-3
 
 
 @dataclass(frozen=True)
@@ -92,9 +95,8 @@ class PropertyModel:
     sigma_scale : float
         ``k``: the holds distribution is a half-normal with scale ``k * sigma``.
     outlier_weight : float
-        Weight of the wide half-normal component of the holds distribution.
-    outlier_scale : float
-        Its width relative to ``k * sigma``.
+        Probability that a measurement of a property that holds is a gross error
+        (it is then distributed like a deviation).
     sigma_floor : float
         Smallest ``sigma`` used (noiseless data), in the measurement's unit.
     weight : float
@@ -107,7 +109,6 @@ class PropertyModel:
     not_holds: DeviationPrior
     sigma_scale: float = 1.0
     outlier_weight: float = 0.01
-    outlier_scale: float = 6.0
     sigma_floor: float = 1e-6
     weight: float = 1.0
 
@@ -115,56 +116,75 @@ class PropertyModel:
     def _sigma(self, sigma) -> np.ndarray:
         s = np.asarray(sigma, float)
         s = np.where(np.isfinite(s), s, self.sigma_floor)
-        return np.maximum(s, self.sigma_floor)
+        return self.sigma_scale * np.maximum(s, self.sigma_floor)
 
-    def log_holds(self, value, sigma) -> np.ndarray:
-        """``log p(e | holds)`` for fit errors ``value`` with uncertainty ``sigma``."""
-        e = np.abs(np.asarray(value, float))
-        s = self.sigma_scale * self._sigma(sigma)
-        so = self.outlier_scale * s
-        eta = self.outlier_weight
-        core = np.log1p(-eta) + np.log(_SQRT_2_OVER_PI / s) - 0.5 * (e / s) ** 2
-        wide = np.log(eta) + np.log(_SQRT_2_OVER_PI / so) - 0.5 * (e / so) ** 2
-        return np.logaddexp(core, wide) * self.weight
-
-    def log_not_holds(self, value, sigma, scale_m=None) -> np.ndarray:
-        """``log p(e | not holds)``: ``|delta + eps|`` with ``delta`` from :attr:`not_holds`."""
-        e = np.abs(np.asarray(value, float))[..., None]
-        s = np.sqrt(self._sigma(sigma) ** 2)[..., None]
+    def _edges_weights(self, scale_m, shape) -> tuple[np.ndarray, np.ndarray]:
         edges = np.asarray(self.not_holds.edges, float)
+        w = np.asarray(self.not_holds.weights, float)
+        w = (1.0 - _TAIL_MASS) * w / w.sum()
+        # a thin tail beyond the range (gross errors), as more uniform bins so that the
+        # likelihood ratio stays monotone: mass 1e-3 spread over [top, 16 top]
+        top = edges[-1]
+        edges = np.concatenate([edges, top * np.array([2.0, 4.0, 8.0, 16.0])])
+        w = np.concatenate([w, _TAIL_MASS * np.array([0.4, 0.3, 0.2, 0.1])])
         if self.not_holds.relative:
             if scale_m is None:
                 raise ParameterError(f"property {self.name!r} needs a size scale_m for its "
                                      "relative deviation prior")
             sc = np.maximum(np.asarray(scale_m, float), 1e-6)[..., None]
             edges = edges * sc
-        else:
-            edges = np.broadcast_to(edges, e.shape[:-1] + edges.shape)
+        return np.broadcast_to(edges, shape + edges.shape[-1:]), w
+
+    def _log_core(self, e, s) -> np.ndarray:
+        return np.log(_SQRT_2_OVER_PI / s) - 0.5 * (e / s) ** 2
+
+    def _log_deviation(self, e, s, scale_m) -> np.ndarray:
+        edges, w = self._edges_weights(scale_m, np.broadcast(e, s).shape)
+        e_, s_ = e[..., None], s[..., None]
         a, b = edges[..., :-1], edges[..., 1:]
-        w = np.asarray(self.not_holds.weights, float)
-        w = w / w.sum()
-        mass = (ndtr((e - a) / s) - ndtr((e - b) / s)
-                + ndtr((-e - a) / s) - ndtr((-e - b) / s))
+        mass = (ndtr((e_ - a) / s_) - ndtr((e_ - b) / s_)
+                + ndtr((-e_ - a) / s_) - ndtr((-e_ - b) / s_))
         dens = np.sum(w * np.maximum(mass, 0.0) / (b - a), axis=-1)
         with np.errstate(divide="ignore"):
-            out = np.log(dens)
-        # Far beyond the range both states are improbable; keep the ratio finite by
-        # giving the not-holds state a Gaussian-free (exponential) tail.
-        top = edges[..., -1:][..., 0]
-        tail = np.log(1e-3 / top) - (e[..., 0] - top) / top
-        out = np.logaddexp(np.maximum(out, _LOG_FLOOR), np.where(e[..., 0] > 0, tail, _LOG_FLOOR))
-        return out * self.weight
+            return np.maximum(np.log(dens), _LOG_FLOOR)
+
+    def log_not_holds(self, value, sigma, scale_m=None) -> np.ndarray:
+        """``log p(e | not holds)``: ``e = |delta + eps|``, ``delta`` from :attr:`not_holds`,
+        ``eps ~ N(0, (k sigma)^2)``."""
+        e = np.abs(np.asarray(value, float))
+        s = self._sigma(sigma)
+        return self._log_deviation(e, s, scale_m) * self.weight
+
+    def log_holds(self, value, sigma, scale_m=None) -> np.ndarray:
+        """``log p(e | holds)``: half-normal ``k sigma``; with probability ``outlier_weight``
+        a gross error that looks like a deviation."""
+        e = np.abs(np.asarray(value, float))
+        s = self._sigma(sigma)
+        eta = self.outlier_weight
+        core = np.log1p(-eta) + self._log_core(e, s)
+        if eta <= 0:
+            return core * self.weight
+        wide = np.log(eta) + self._log_deviation(e, s, scale_m)
+        return np.logaddexp(core, wide) * self.weight
 
     def log_likelihood(self, value, sigma, scale_m=None) -> np.ndarray:
-        """``[log p(e | holds), log p(e | not)]`` stacked on the last axis."""
-        return np.stack([self.log_holds(value, sigma),
-                         self.log_not_holds(value, sigma, scale_m)], axis=-1)
+        """``[log p(e | holds), log p(e | not)]`` stacked on the last axis.
+
+        The ratio ``p(e|holds) / p(e|not)`` falls monotonically as ``e`` grows
+        (both share the noise ``k sigma``; the deviations are >= 0).
+        """
+        e = np.abs(np.asarray(value, float))
+        s = self._sigma(sigma)
+        dev = self._log_deviation(e, s, scale_m)
+        eta = self.outlier_weight
+        core = np.log1p(-eta) + self._log_core(e, s)
+        lh = np.logaddexp(core, np.log(eta) + dev) if eta > 0 else core
+        return np.stack([lh * self.weight, dev * self.weight], axis=-1)
 
     def tail_probability(self, value, sigma) -> np.ndarray:
         """``P(E >= e | holds)`` under the core half-normal (goodness of fit)."""
         e = np.abs(np.asarray(value, float))
-        s = self.sigma_scale * self._sigma(sigma)
-        return 2.0 * ndtr(-e / s)
+        return 2.0 * ndtr(-e / self._sigma(sigma))
 
 
 def _dp(edges, weights, relative=False) -> DeviationPrior:

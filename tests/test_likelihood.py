@@ -1,0 +1,93 @@
+"""Tests of bayes.likelihood: densities, monotone evidence, noise widening."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.integrate import quad
+
+from bayes.likelihood import (PROPERTY_MODELS, DeviationPrior, holds_tail_probability,
+                              likelihood_vector, log_likelihood, with_overrides)
+from perception.errors import ParameterError
+
+SIGMA = {"m": 0.002, "deg": 1.0, "1": 0.02}
+
+
+@pytest.mark.parametrize("name", sorted(PROPERTY_MODELS))
+def test_densities_integrate_to_one(name):
+    m = PROPERTY_MODELS[name]
+    s = SIGMA[m.unit]
+    scale = 0.2
+    hi = 50 * s + 17 * (m.not_holds.edges[-1] * (scale if m.not_holds.relative else 1))
+    # the holds weight is 1 for every shipped model, so these are proper densities
+    edges = np.asarray(m.not_holds.edges) * (scale if m.not_holds.relative else 1)
+    h = quad(lambda e: np.exp(m.log_holds(e, s, scale)), 0, hi, limit=400,
+             points=[s, 10 * s] + list(edges))[0]
+    n = quad(lambda e: np.exp(m.log_not_holds(e, s, scale)), 0, hi, limit=400,
+             points=list(edges))[0]
+    assert h == pytest.approx(1.0, abs=2e-3)
+    assert n == pytest.approx(1.0, abs=2e-3)
+
+
+@pytest.mark.parametrize("name", sorted(PROPERTY_MODELS))
+def test_small_error_favours_holds_large_error_favours_not(name):
+    m = PROPERTY_MODELS[name]
+    s = SIGMA[m.unit]
+    big = 0.5 * (m.not_holds.edges[-2] + m.not_holds.edges[-1]) * (0.2 if m.not_holds.relative else 1)
+    lh0, ln0 = log_likelihood(name, 0.0, s, 0.2)
+    lh1, ln1 = log_likelihood(name, big, s, 0.2)
+    assert lh0 > ln0
+    assert lh1 < ln1 - 3
+
+
+@settings(max_examples=60, deadline=None)
+@given(name=st.sampled_from(sorted(PROPERTY_MODELS)),
+       z=st.lists(st.floats(0.0, 30.0), min_size=2, max_size=6),
+       sigma_rel=st.floats(0.3, 3.0))
+def test_log_likelihood_ratio_decreases_as_the_error_grows(name, z, sigma_rel):
+    m = PROPERTY_MODELS[name]
+    s = SIGMA[m.unit] * sigma_rel
+    e = np.sort(np.asarray(z)) * s
+    ll = log_likelihood(name, e, s, 0.2)
+    lr = ll[:, 0] - ll[:, 1]
+    assert np.all(np.diff(lr) <= 1e-9)
+
+
+def test_likelihood_vector_is_virtual_evidence():
+    v = likelihood_vector("angles_right", np.array([0.1, 3.0, 30.0]), 1.0)
+    assert v.shape == (3, 2)
+    assert np.all((v >= 0) & (v <= 1))
+    assert np.allclose(v.max(axis=1), 1.0)
+
+
+def test_more_noise_means_weaker_evidence():
+    # the same 2 deg corner error is strong evidence against right angles at sigma 0.3,
+    # weak at sigma 1.5
+    lo = log_likelihood("angles_right", 2.0, 0.3)
+    hi = log_likelihood("angles_right", 2.0, 1.5)
+    assert (lo[0] - lo[1]) < (hi[0] - hi[1])
+    assert abs(hi[0] - hi[1]) < abs(lo[0] - lo[1])
+
+
+def test_tail_probability():
+    p = holds_tail_probability("angles_right", np.array([0.0, 1.0, 10.0]), 1.0)
+    assert p[0] == pytest.approx(1.0)
+    assert p[0] > p[1] > p[2]
+    assert p[2] < 1e-10
+
+
+def test_overrides_and_bad_parameters():
+    t = with_overrides({"angles_right": {"sigma_scale": 3.0}})
+    assert t["angles_right"].sigma_scale == 3.0
+    assert PROPERTY_MODELS["angles_right"].sigma_scale != 3.0
+    with pytest.raises(ParameterError, match="angles_right"):
+        with_overrides({"angles_right": {"nonsense": 1}})
+    with pytest.raises(ParameterError):
+        DeviationPrior((0.0, 1.0), (1.0, 2.0))
+    with pytest.raises(ParameterError):
+        DeviationPrior((1.0, 0.5), (1.0,))
+
+
+def test_unknown_property_gets_a_generic_model():
+    ll = log_likelihood("some_new_property", 0.0, 0.01)
+    assert np.all(np.isfinite(ll))
