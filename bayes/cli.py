@@ -66,14 +66,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", type=float, nargs="+", metavar="M",
                    help="dimensions in metres: box W D H; cube S; prism A B H; "
                         "cylinder R H; sphere R")
-    s.add_argument("--angle", type=float, metavar="DEG", help="prism base angle alpha (deg)")
-    s.add_argument("--distance", type=float, default=1.0, help="camera distance to the object, m")
-    s.add_argument("--elevation", type=float, default=35.0, help="camera elevation, deg")
-    s.add_argument("--azimuth", type=float, default=30.0, help="camera azimuth, deg")
-    s.add_argument("--yaw", type=float, default=0.0, help="object rotation about the table normal, deg")
-    s.add_argument("--objects", type=int, default=3, help="number of objects for 'scene'")
-    s.add_argument("--noise", choices=["kinect", "none"], default="kinect")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--angle", type=float, metavar="DEG",
+                   help="prism base angle alpha in [15, 165] deg (default 60; a = b gives a rhombus)")
+    s.add_argument("--distance", type=float, default=1.0,
+                   help="camera distance to the object (scene) centre, m (default 1.0)")
+    s.add_argument("--elevation", type=float, default=35.0,
+                   help="camera elevation above the table, (0, 90] deg (default 35)")
+    s.add_argument("--azimuth", type=float, default=30.0, help="camera azimuth, deg (default 30)")
+    s.add_argument("--yaw", type=float, default=0.0,
+                   help="object rotation about the table normal, deg (not for 'scene')")
+    s.add_argument("--objects", type=int, default=None,
+                   help="number of objects for 'scene', 1-8 (default 3)")
+    s.add_argument("--noise", choices=["kinect", "none"], default="kinect",
+                   help="Kinect v1 noise model (default) or exact depth")
+    s.add_argument("--seed", type=int, default=0, help="seed of the noise (and of 'scene')")
     s.add_argument("--intrinsics", metavar="FX,FY,CX,CY", help="camera intrinsics (default Kinect v1)")
     s.set_defaults(func=_cmd_synth)
 
@@ -169,8 +175,67 @@ def _print_json(doc) -> None:
 
 # ----------------------------------------------------------------------------- commands
 def _cmd_synth(args) -> int:
+    import math
     from perception import synth, io
-    raise NotImplementedError("synth")
+    from perception.camera import KINECT_V1, parse_intrinsics
+    out = Path(args.out)
+    if out.suffix.lower() != ".png" or not out.stem:
+        raise ParameterError(f"--out must name a .png file, got {args.out!r}")
+    if out.is_dir():
+        raise ParameterError(f"--out {args.out!r} is a directory; name a .png file")
+    intr = parse_intrinsics(args.intrinsics) if args.intrinsics else KINECT_V1
+    if not (math.isfinite(args.distance) and 0.3 <= args.distance <= 10.0):
+        raise ParameterError(f"--distance must lie in [0.3, 10] m, got {args.distance}")
+    if not (math.isfinite(args.elevation) and 0.0 < args.elevation <= 90.0):
+        raise ParameterError(f"--elevation must lie in (0, 90] deg, got {args.elevation}")
+    for name in ("azimuth", "yaw"):
+        if not math.isfinite(getattr(args, name)):
+            raise ParameterError(f"--{name} must be a finite number, got {getattr(args, name)}")
+    kind = args.kind
+    if kind == "scene":
+        for opt, val in (("--size", args.size), ("--angle", args.angle)):
+            if val is not None:
+                raise ParameterError(f"{opt} does not apply to 'scene' (its objects get random "
+                                     f"sizes from --seed)")
+        if args.yaw != 0.0:
+            raise ParameterError("--yaw does not apply to 'scene' (its objects get random yaws)")
+        n = 3 if args.objects is None else args.objects
+        if not 1 <= n <= 8:
+            raise ParameterError(f"--objects must lie in [1, 8], got {n}")
+        scan = synth.random_scene(args.seed, n_objects=n, distance_m=args.distance,
+                                  noise=args.noise, elevation_deg=args.elevation,
+                                  azimuth_deg=args.azimuth, intrinsics=intr)
+        what = ", ".join(f"{o['kind']}" for o in scan.truth["objects"])
+        what = f"scene of {n} object(s) ({what})"
+    else:
+        if args.objects is not None:
+            raise ParameterError(f"--objects applies to 'scene' only, not to {kind!r}")
+        if args.angle is not None and kind != "prism":
+            raise ParameterError(f"--angle applies to 'prism' only, not to {kind!r}")
+        if args.size is not None and len(args.size) != synth.SIZE_COUNTS[kind]:
+            raise ParameterError(f"--size for {kind} wants {synth.SIZE_COUNTS[kind]} number(s) "
+                                 f"({synth.SIZE_NAMES[kind]}, metres), got {len(args.size)}")
+        obj = synth.SynthObject(kind, None if args.size is None else tuple(args.size),
+                                args.angle if kind == "prism" else None, (0.0, 0.0), args.yaw)
+        scan = synth.render_scene([obj], distance_m=args.distance, elevation_deg=args.elevation,
+                                  azimuth_deg=args.azimuth, intrinsics=intr, noise=args.noise,
+                                  seed=args.seed)
+        dims = "x".join(f"{v:g}" for v in obj.size_m)
+        angle = f" alpha {obj.angle_deg:g} deg" if kind == "prism" else ""
+        what = f"{kind} {dims} m{angle} ({scan.truth['objects'][0]['concept']})"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    truth_path = out.with_suffix(".truth.json")
+    labels_path = out.with_suffix(".labels.png")
+    io.save_depth_png(str(out), scan.depth_m, scan.intrinsics, depth_scale=1000.0)
+    io.write_json(str(truth_path), scan.truth)
+    io.save_labels_png(str(labels_path), scan.object_ids, scan.face_ids)
+    import numpy as np
+    valid = int(np.isfinite(scan.depth_m).sum())
+    print(f"wrote {out} ({intr.width}x{intr.height} uint16 mm, {valid} valid px) with "
+          f"{out.with_suffix('.json').name}, {truth_path.name}, {labels_path.name}: {what} at "
+          f"{args.distance:g} m, elevation {args.elevation:g} deg, azimuth {args.azimuth:g} deg, "
+          f"noise {args.noise}, seed {args.seed}")
+    return 0
 
 
 def _cmd_demo(args) -> int:
@@ -241,14 +306,11 @@ def _cmd_concept(args) -> int:
 
 def _cmd_classify(args) -> int:
     from bayes.engine import Engine, result_to_dict
-    loader = globals().get("_load")
-    if loader is None:  # until the IO helper lands: the same call it makes
-        from perception import io as _io
-        loader = lambda path, a: _io.load_scan(path, **_scan_kwargs(a))  # noqa: E731
+    scans = [_load(path, args) for path in args.scans]   # bad files fail before any work
     engine = Engine(priors=args.priors, noise=args.noise_model)
     docs = []
-    for path in _progress(args.scans, total=len(args.scans), desc="classify"):
-        res = engine.classify(loader(path, args))
+    for path, scan in _progress(list(zip(args.scans, scans)), total=len(scans), desc="classify"):
+        res = engine.classify(scan)
         doc = result_to_dict(res)
         doc["scan"] = str(path)
         docs.append(doc)
@@ -293,18 +355,55 @@ def _print_classification(doc: dict) -> None:
 
 
 def _cmd_update_priors(args) -> int:
-    raise NotImplementedError("update-priors")
+    from concepts.library import OBJECT_CONCEPTS
+    from perception.errors import NoObjectFound
+    from bayes.engine import Engine
+    from bayes.priors import DEFAULT_PRIORS, PriorStore, ScanEntry, entry_from_result, update_priors
+    if args.label is not None and args.label not in OBJECT_CONCEPTS:
+        raise ParameterError(f"--label must be one of {', '.join(OBJECT_CONCEPTS)}, "
+                             f"got {args.label!r}")
+    path = Path(args.priors) if args.priors else Path(DEFAULT_PRIORS)
+    # refuse a corrupt or foreign store before any work; a missing one starts from the defaults
+    store = PriorStore.load(path) if path.exists() else PriorStore.default()
+    loader = globals().get("_load")
+    if loader is None:  # until the IO helper lands: the same call it makes
+        from perception import io as _io
+        loader = lambda p, a: _io.load_scan(p, **_scan_kwargs(a))  # noqa: E731
+    engine = Engine(priors=store)   # classify with the store's posterior predictive
+    entries, empty = [], []
+    for scan_path in _progress(args.scans, total=len(args.scans), desc="update-priors"):
+        scan = loader(scan_path, args)
+        if store.is_counted(scan.content_hash):   # no need to classify it again
+            entries.append(ScanEntry(scan.content_hash, str(scan_path)))
+            continue
+        try:
+            res = engine.classify(scan)
+        except NoObjectFound:
+            empty.append(str(scan_path))
+            continue
+        entries.append(entry_from_result(res, scan.content_hash, str(scan_path), label=args.label))
+    report = update_priors(path, entries, label=args.label)
+    print(f"priors store {report.path}" + (" (created from the defaults)" if report.created else ""))
+    fmt = lambda d: ", ".join(f"{c} +{v:.3g}" for c, v in d.items()) or "nothing"  # noqa: E731
+    for u in report.added:
+        print(f"  added   {u.path}" + (f" [label {u.label}]" if u.label else " [posterior-weighted]")
+              + f": {u.n_objects} object(s): {fmt(u.objects)}; {u.n_faces} face(s): {fmt(u.faces)}")
+    for s in report.skipped:
+        print(f"  skipped {s.path}: {s.reason}")
+    for p in empty:
+        print(f"  skipped {p}: no object found")
+    for level in ("object", "face"):
+        pred = report.store.predictive(level)
+        print(f"  {level} priors now: " + ", ".join(f"{c} {v:.3f}" for c, v in pred.items()))
+    return EXIT_OK
 
 
 def _cmd_inspect(args) -> int:
     from bayes.compile import describe, pgmpy_marginals, to_dot
     from bayes.engine import Engine
-    loader = globals().get("_load")
-    if loader is None:  # until the IO helper lands: the same call it makes
-        from perception import io as _io
-        loader = lambda path, a: _io.load_scan(path, **_scan_kwargs(a))  # noqa: E731
+    scan = _load(args.scan, args)
     engine = Engine(priors=args.priors)
-    res = engine.classify(loader(args.scan, args))
+    res = engine.classify(scan)
     ids = [o.id for o in res.objects]
     if not ids:
         raise ParameterError(f"{args.scan}: no object found to inspect")
@@ -342,7 +441,57 @@ def _cmd_inspect(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    raise NotImplementedError("calibrate")
+    import time
+    from perception.pipeline import segment_scan
+    from bayes import noise as _noise
+    if args.draws < 50:
+        raise ParameterError(f"--draws must be >= 50, got {args.draws}")
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise ParameterError(f"--out {out}: directory {out.parent} does not exist")
+    loader = globals().get("_load")
+    if loader is None:  # until the IO helper lands: the same call it makes
+        from perception import io as _io
+        loader = lambda p, a: _io.load_scan(p, **_scan_kwargs(a))  # noqa: E731
+    parts = []
+    for scan_path in _progress(args.scans, total=len(args.scans), desc="calibrate"):
+        scan = loader(scan_path, args)
+        seg = segment_scan(scan)
+        part = _noise.plane_residuals(seg, scan.points_m, seed=args.seed)
+        parts.append(part)
+        z = part.depth_m
+        print(f"{scan_path}: {part.n_faces} planar face(s) (support: {part.n_support} points), "
+              f"{z.size} points" + (f", depth {z.min():.2f}-{z.max():.2f} m" if z.size else ""))
+    data = _noise.PlaneResiduals.concatenate(parts)
+    n = data.depth_m.size
+    if n < _noise.MIN_CALIBRATION_POINTS:
+        raise ParameterError(f"the scans hold too few planar points to calibrate: {n} "
+                             f"(need >= {_noise.MIN_CALIBRATION_POINTS}); give scans with "
+                             f"larger planar faces or a visible support")
+    t0 = time.perf_counter()
+    fit = _noise.fit_noise(data.depth_m, data.residual_m, data.angle_rad, draws=args.draws,
+                           seed=args.seed)
+    secs = time.perf_counter() - t0
+    print(f"PyMC fit of sigma_z(z) = a + b (z - {fit.z0_m})^2"
+          + (" + c theta^2/(pi/2 - theta)^2/sqrt(z)" if fit.angle_term else "")
+          + f" on {fit.n_used} of {fit.n_points} points, depth {fit.depth_range_m[0]:.2f}-"
+            f"{fit.depth_range_m[1]:.2f} m ({fit.chains} chains x {fit.draws} draws, {secs:.1f} s)")
+    print("ArviZ summary (mm; b in mm per m^2):")
+    print(_noise.summary_text(fit))
+    if fit.depth_range_m[1] - fit.depth_range_m[0] < 0.3:
+        print("note: the scans span less than 0.3 m of depth, so a and b are weakly "
+              "separated (see their sd); add scans at other distances")
+    print(f"a = {fit.a_m * 1e3:.3f} mm, b = {fit.b_per_m * 1e3:.3f} mm/m^2"
+          + (f", c = {fit.c_m * 1e3:.4f} mm" if fit.angle_term else
+             " (angle term not fitted: too few oblique points)")
+          + f"; sigma_z at 1 m = {fit.sigma_z(1.0) * 1e3:.2f} mm "
+            f"(Kinect v1 default {_noise.KINECT_V1_NOISE.sigma_z(1.0) * 1e3:.2f} mm)")
+    _noise.save_noise_model(out, fit, scans=[str(p) for p in args.scans])
+    print(f"wrote {out}")
+    if args.plots:
+        for p in _noise.plot_noise(fit, args.plots, data.depth_m, data.residual_m):
+            print(f"wrote {p}")
+    return EXIT_OK
 
 
 # ----------------------------------------------------------------------------- entry point

@@ -1084,12 +1084,14 @@ def random_objects(rng, kinds=None, n_objects: int = 1, spread_m: float = 0.3,
 
 def random_scene(seed=0, kinds=None, n_objects: int = 1, distance_m=(0.7, 1.5),
                  noise: str | SensorNoise = "kinect", *, elevation_deg=(20.0, 60.0),
-                 intrinsics: Intrinsics = KINECT_V1, rhombus: bool | None = None,
-                 max_tries: int = 50) -> SynthScan:
+                 azimuth_deg: float | None = None, intrinsics: Intrinsics = KINECT_V1,
+                 rhombus: bool | None = None, max_tries: int = 50) -> SynthScan:
     """A random scene: random objects, sizes, yaws, camera distance, elevation and azimuth.
 
     Every object is in view, not cut by the image border, and shows at least 200 pixels
-    (objects of a multi-object scene may partly occlude each other).
+    (objects of a multi-object scene may partly occlude each other).  When
+    ``distance_m`` is a range and there are several objects, the distance is at
+    least 0.9 + 0.1 n_objects m so that the scene fits in the image.
 
     Parameters
     ----------
@@ -1104,6 +1106,9 @@ def random_scene(seed=0, kinds=None, n_objects: int = 1, distance_m=(0.7, 1.5),
     noise : {"kinect", "none"} or SensorNoise
     elevation_deg : float or (float, float)
         Camera elevation or its range, degrees (default 20-60).
+    azimuth_deg : float, optional
+        Camera azimuth, degrees; default uniform in [0, 360).
+    intrinsics : Intrinsics
     rhombus : bool, optional
         For prisms, force a rhombus/rhomboid base.
 
@@ -1123,8 +1128,9 @@ def random_scene(seed=0, kinds=None, n_objects: int = 1, distance_m=(0.7, 1.5),
     for _ in range(max_tries):
         objs = random_objects(rng, kinds, n_objects, spread_m=0.1 + 0.08 * n_objects, rhombus=rhombus)
         d = float(rng.uniform(dlo, dhi))
-        el, az = float(rng.uniform(elo, ehi)), float(rng.uniform(0, 360))
-        if n_objects > 1:
+        el = float(rng.uniform(elo, ehi))
+        az = float(rng.uniform(0, 360)) if azimuth_deg is None else float(azimuth_deg)
+        if n_objects > 1 and dlo != dhi:
             d = max(d, 0.9 + 0.1 * n_objects)
         try:
             scan = render_scene(objs, d, el, az, intrinsics, noise, int(rng.integers(2 ** 31)))
