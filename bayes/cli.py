@@ -301,7 +301,38 @@ def _cmd_figures(args) -> int:
 
 
 def _cmd_concept(args) -> int:
-    raise NotImplementedError("concept")
+    from concepts import library
+    if not args.name:
+        if args.json:
+            _print_json({"concepts": [{"name": t.name, "level": t.level, "notation": t.notation}
+                                      for t in library.templates()]})
+            return EXIT_OK
+        for level in ("face", "object"):
+            print(f"{level} concepts:")
+            for t in library.templates(level):
+                print(f"  {t.name:<14} {t.notation}")
+        print("(wreath concept NAME shows a concept's tree and what it asserts)")
+        return EXIT_OK
+    t = library.template(args.name)
+    if args.json:
+        _print_json(t.to_dict())
+        return EXIT_OK
+    print(f"{t.name} ({t.level} concept): {t.description}")
+    print(f"notation: {t.notation}")
+    print()
+    print(t.tree.pretty())
+    print()
+    print("asserts:")
+    for prop, holds in t.asserts.items():
+        p = library.PROPERTIES[prop]
+        print(f"  {prop:<24} {'holds' if holds else 'does not hold':<14} "
+              f"[{p.unit}] {p.description}")
+    silent = [k for k, v in library.PROPERTIES.items() if v.level == t.level and k not in t.asserts]
+    if silent:
+        print(f"  no claim: {', '.join(silent)}")
+    if t.face_concepts:
+        print("face concepts: " + ", ".join(f"{k} {v:g}" for k, v in t.face_concepts.items()))
+    return EXIT_OK
 
 
 def _cmd_classify(args) -> int:
@@ -369,10 +400,11 @@ def _cmd_update_priors(args) -> int:
     if loader is None:  # until the IO helper lands: the same call it makes
         from perception import io as _io
         loader = lambda p, a: _io.load_scan(p, **_scan_kwargs(a))  # noqa: E731
+    scans = [loader(p, args) for p in args.scans]   # bad files fail before any work
     engine = Engine(priors=store)   # classify with the store's posterior predictive
     entries, empty = [], []
-    for scan_path in _progress(args.scans, total=len(args.scans), desc="update-priors"):
-        scan = loader(scan_path, args)
+    for scan_path, scan in _progress(list(zip(args.scans, scans)), total=len(scans),
+                                     desc="update-priors"):
         if store.is_counted(scan.content_hash):   # no need to classify it again
             entries.append(ScanEntry(scan.content_hash, str(scan_path)))
             continue
@@ -453,9 +485,10 @@ def _cmd_calibrate(args) -> int:
     if loader is None:  # until the IO helper lands: the same call it makes
         from perception import io as _io
         loader = lambda p, a: _io.load_scan(p, **_scan_kwargs(a))  # noqa: E731
+    scans = [loader(p, args) for p in args.scans]   # bad files fail before any work
     parts = []
-    for scan_path in _progress(args.scans, total=len(args.scans), desc="calibrate"):
-        scan = loader(scan_path, args)
+    for scan_path, scan in _progress(list(zip(args.scans, scans)), total=len(scans),
+                                     desc="calibrate"):
         seg = segment_scan(scan)
         part = _noise.plane_residuals(seg, scan.points_m, seed=args.seed)
         parts.append(part)

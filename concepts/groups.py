@@ -760,6 +760,9 @@ class DirectProduct(_Finite):
     def params(self) -> dict:
         return {"factors": [f.to_dict() for f in self.factors]}
 
+    def describe(self) -> str:
+        return f"{self.symbol} [DirectProduct: " + " × ".join(f.describe() for f in self.factors) + "]"
+
     @classmethod
     def from_params(cls, d):
         return cls(*(group_from_dict(f) for f in d["factors"]))

@@ -1,0 +1,663 @@
+"""Builders: perception results -> wreath-product trees that keep their fit errors.
+
+:func:`face_tree` turns a :class:`~perception.features.Face` (its
+:class:`~perception.features.Outline`) into the tree of the symmetry actually
+found — ``{e} ≀ ℝ ≀ Z4`` when the measured sides are equal and the angles right
+within their uncertainties, a rectangle, rhombus, rhomboid, a general polygon,
+or a circle ``{e} ≀ SO(2)`` — in the camera frame, with the focal interest
+operator's paths as the ``{e}`` fibers of the sides.  :func:`object_tree`
+puts an object's face trees under the rotation group the faces show (the
+cube's, the box's, the prism's) or builds ``{e} ≀ SO(2) ≀ ℝ`` / ``{e} ≀ SO(3)``
+from a cylinder or sphere fit.
+
+Every tree stores the measured fit errors of :data:`concepts.library.PROPERTIES`
+as :class:`~concepts.wreath.Measurement` (value, sigma, n, unit).  Face
+properties sit on the face tree's root, except ``sides_straight`` which sits on
+the (first) ℝ node it is about; object properties on the object tree's root.
+The face trees are the object tree's direct fibers (a cylinder's cap circle is
+the fiber that ℝ sweeps).
+
+Uncertainties (``sigma`` = the standard uncertainty of the fit error under the
+hypothesis that the property holds, matched to a half-normal: the RMS of the
+statistic under that hypothesis):
+
+* per side and per corner from the outline (``side_sigma_m``, ``angle_sigma_deg``,
+  which follow the sensor model), propagated through max − min, max |·| ...
+  by a fixed-seed Monte Carlo of independent normal errors (4000 draws);
+* ``sides_straight``: the outline's ``residual_floor_m`` (what a straight side gives);
+* ``diagonal_axes`` / ``side_axes``: a third of the PRST acceptance tolerance
+  ``1 - threshold`` (the threshold allows three boundary sigmas);
+* ``radius_constant``: the boundary noise floor over the mean radius;
+* ``four_corners``: :data:`FOUR_CORNERS_SIGMA`;
+* ``dihedral_right``: plane-normal uncertainty ``sqrt(12) rms / (sqrt(n) L)`` of each
+  face, combined with :data:`NORMAL_SYSTEMATIC_DEG` in quadrature;
+* ``cylinder_fit`` / ``sphere_fit``: the RMS of the sensor's axial sigma at each
+  point's depth and incidence (value = the fit's RMS residual);
+* ``planar``: :data:`PLANAR_SIGMA`.
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.features import Plane, Face
+>>> from perception.fep import outline_face
+>>> g = np.mgrid[-0.05:0.0501:0.002, -0.05:0.0501:0.002].reshape(2, -1).T
+>>> pts = np.c_[g, np.full(len(g), 1.0)]
+>>> plane = Plane(np.array([0, 0, -1.0]), 1.0, pts.mean(0), len(pts), 0.0)
+>>> face = Face(0, plane, pts, None, outline_face(pts, plane), True)
+>>> face_tree(face).notation()
+'{e} ≀ ℝ ≀ Z4'
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from perception.errors import ParameterError
+from perception.features import Face, ObjectSegment, Outline
+from perception.sensor import KINECT_V1_NOISE, SensorNoise
+from concepts.element import Element
+from concepts.groups import (BoxRotations, CubeRotations, DirectProduct, HalfTurn, Identity,
+                             Reflection, Translation)
+from concepts import library as lib
+from concepts.wreath import Measurement, WreathProduct
+
+__all__ = ["face_tree", "object_tree", "face_measurements", "annotate_segment_dict",
+           "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "HOLDS_Z"]
+
+#: Tolerance of the ``four_corners`` fit error (|corners - 4| + 1 - polygonality): a
+#: polygon's FEP loses up to ~0.1 of its turning to rounded, noisy corners.
+FOUR_CORNERS_SIGMA = 0.1
+#: Tolerance of ``planar`` (1 - fraction of points on planes): points on edges and
+#: in small unsegmented patches.
+PLANAR_SIGMA = 0.05
+#: Systematic plane-normal error of a depth camera (calibration, depth distortion), deg.
+NORMAL_SYSTEMATIC_DEG = 0.5
+#: A fit error within ``HOLDS_Z`` sigmas counts as "holds" when choosing the structure
+#: (notation) of a built tree.  Probabilities are the Bayesian layer's job.
+HOLDS_Z = 3.0
+
+_MC_DRAWS = 4000
+_MC_Z: np.ndarray | None = None
+
+
+def _mc_normals(k: int) -> np.ndarray:
+    """Fixed standard-normal draws (4000, k) for propagating uncertainties."""
+    global _MC_Z
+    if _MC_Z is None or _MC_Z.shape[1] < k:
+        _MC_Z = np.random.default_rng(20121).standard_normal((_MC_DRAWS, max(k, 16)))
+    return _MC_Z[:, :k]
+
+
+def _rms_under_holds(stat, sigmas: np.ndarray) -> float:
+    """RMS of ``stat(errors)`` with independent errors ``N(0, sigmas^2)`` (rows of draws)."""
+    s = np.asarray(sigmas, dtype=np.float64)
+    s = np.where(np.isfinite(s) & (s > 0), s, 0.0)
+    e = _mc_normals(len(s)) * s[None, :]
+    v = stat(e)
+    return float(np.sqrt(np.mean(v ** 2)))
+
+
+def _finite(x, default: float) -> float:
+    x = float(x)
+    return x if math.isfinite(x) else float(default)
+
+
+# ----------------------------------------------------------------------------- face measurements
+def face_measurements(outline: Outline) -> dict:
+    """The face-level fit errors of an outline as :class:`Measurement` records.
+
+    Keys (see :data:`concepts.library.PROPERTIES`): ``sides_straight``,
+    ``sides_equal``, ``opposite_sides_equal``, ``angles_right``,
+    ``opposite_sides_parallel``, ``diagonal_axes``, ``side_axes``, ``four_corners``,
+    ``radius_constant``; those that cannot be measured (e.g. sides of a disc,
+    opposite sides of a triangle) are left out.
+    """
+    o = outline
+    L = np.asarray(o.side_lengths_m, dtype=np.float64)
+    A = np.asarray(o.angles_deg, dtype=np.float64)
+    k = len(L)
+    fep = o.fep
+    r_mean = float(np.mean(fep.radius_m)) if len(fep.radius_m) else float("nan")
+    floor = _finite(getattr(o, "residual_floor_m", float("nan")), 1e-3)
+    out: dict = {}
+    ps = o.prst_scores or {}
+
+    # four_corners and radius_constant: always measurable from the FEP
+    poly = _finite(getattr(fep, "polygonality", float("nan")), ps.get("polygonality", 1.0 if k else 0.0))
+    poly = float(np.clip(poly, 0.0, 1.0))
+    out["four_corners"] = Measurement(abs(k - 4) + (1.0 - poly), FOUR_CORNERS_SIGMA, max(k, 1), "1")
+    rel = _finite(getattr(fep, "radius_rel_std", float("nan")),
+                  float(np.std(fep.radius_m) / r_mean) if len(fep.radius_m) and r_mean > 0 else 0.0)
+    rsig = max(floor / r_mean, 1e-3) if r_mean > 0 else 1e-3
+    out["radius_constant"] = Measurement(rel, rsig, len(fep.radius_m), "1")
+    if k < 3:
+        return out
+
+    sL = np.asarray(o.side_sigma_m, dtype=np.float64)
+    sA = np.asarray(o.angle_sigma_deg, dtype=np.float64)
+    sL = np.where(np.isfinite(sL) & (sL > 0), sL, floor)
+    sA = np.where(np.isfinite(sA) & (sA > 0), sA, 0.1)
+    res = np.asarray(o.side_residuals_m, dtype=np.float64)
+    counts = np.asarray(o.side_counts, dtype=np.int64)
+    res_ok = np.isfinite(res)
+    if res_ok.any():
+        straight = float(np.sqrt(np.mean(res[res_ok] ** 2)))
+        out["sides_straight"] = Measurement(straight, floor, int(counts[res_ok].sum()), "m")
+    out["sides_equal"] = Measurement(
+        float(L.max() - L.min()),
+        _rms_under_holds(lambda e: e.max(axis=1) - e.min(axis=1), sL), k, "m")
+    if k % 2 == 0:
+        h = k // 2
+        idx = np.arange(h)
+        out["opposite_sides_equal"] = Measurement(
+            float(np.max(np.abs(L[idx] - L[idx + h]))),
+            _rms_under_holds(lambda e: np.max(np.abs(e[:, idx] - e[:, idx + h]), axis=1), sL), k, "m")
+    out["angles_right"] = Measurement(
+        float(np.max(np.abs(A - 90.0))),
+        _rms_under_holds(lambda e: np.max(np.abs(e), axis=1), sA), k, "deg")
+    # adjacent interior angles of a parallelogram sum to 180
+    nxt = np.roll(np.arange(k), -1)
+    target = 180.0 if k == 4 else 2.0 * 180.0 * (k - 2) / k   # a regular k-gon's pair sum
+    out["opposite_sides_parallel"] = Measurement(
+        float(np.max(np.abs(A + A[nxt] - target))),
+        _rms_under_holds(lambda e: np.max(np.abs(e + e[:, nxt]), axis=1), sA), k, "deg")
+    thr = _finite(ps.get("threshold", float("nan")), 0.9)
+    psig = max((1.0 - thr) / 3.0, 1e-3)
+    diag = [float(x) for x in ps.get("diagonals", []) if np.isfinite(x)]
+    bis = [float(x) for x in ps.get("side_bisectors", []) if np.isfinite(x)]
+    if diag:
+        out["diagonal_axes"] = Measurement(max(0.0, 1.0 - min(diag)), psig, len(diag), "1")
+    if bis:
+        out["side_axes"] = Measurement(max(0.0, 1.0 - min(bis)), psig, len(bis), "1")
+    return out
+
+
+def _holds(meas: dict, key: str) -> bool:
+    m = meas.get(key)
+    return m is not None and m.value <= HOLDS_Z * max(m.sigma, 1e-12)
+
+
+def _structure(meas: dict, k: int) -> str:
+    """The symmetry found: the face structure whose equalities all hold (3 sigma)."""
+    if k == 0 or (k != 4 and _holds(meas, "radius_constant")):
+        return "circle"
+    if k != 4:
+        return "polygon"
+    eq, right = _holds(meas, "sides_equal"), _holds(meas, "angles_right")
+    opp, par = _holds(meas, "opposite_sides_equal"), _holds(meas, "opposite_sides_parallel")
+    if eq and right:
+        return "square"
+    if right and opp:
+        return "rectangle"
+    if eq and par:
+        return "rhombus"
+    if opp and par:
+        return "rhomboid"
+    return "quadrilateral"
+
+
+def _circ_mean_deg(a_deg: np.ndarray, period: float) -> float:
+    z = np.exp(2j * np.pi * np.asarray(a_deg) / period).mean()
+    return float(np.angle(z) * period / (2 * np.pi))
+
+
+def _lift(o: Outline, p2) -> np.ndarray:
+    return np.asarray(o.origin_m, dtype=np.float64) + np.asarray(p2, dtype=np.float64) @ np.asarray(o.axes)
+
+
+def _dir3(o: Outline, angle_deg: float) -> np.ndarray:
+    a = math.radians(angle_deg)
+    return math.cos(a) * np.asarray(o.axes[0]) + math.sin(a) * np.asarray(o.axes[1])
+
+
+def _attach_paths(tree: WreathProduct, face: Face, normal) -> None:
+    """Put the FIO translation paths as {e} elements on the ℝ fibers (nearest in direction)."""
+    trs = [t for t in (face.translations or ()) if getattr(t, "path_m", None) is not None]
+    if not trs:
+        return
+    sides = [n for n in tree.walk() if isinstance(n.control, Translation)
+             and len(n.fibers) == 1 and isinstance(n.fibers[0], Identity)]
+    if not sides:
+        return
+    for t in trs:
+        d = np.asarray(t.direction, dtype=np.float64)
+        best = max(sides, key=lambda s: abs(float(d @ s.control.direction)))
+        leaf = best.fibers[0]
+        parents = (best.control.symbol,)
+        new = tuple(Element(position=p, normal=normal, parents=parents,
+                            properties={"is_line": bool(t.is_line)})
+                    for p in np.asarray(t.path_m, dtype=np.float64).reshape(-1, 3))
+        best.fibers = (Identity(leaf.element, path=leaf.path + new),)
+
+
+def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct:
+    """The wreath-product tree of a planar face, from its outline.
+
+    Parameters
+    ----------
+    face : perception.features.Face
+        A face with an :class:`~perception.features.Outline`.
+    noise : SensorNoise
+        Sensor model (the outline's uncertainties already follow it; kept for
+        faces whose outline lacks them).
+
+    Returns
+    -------
+    WreathProduct
+        In the camera frame; ``attrs`` hold ``level="face"``, ``face_id``,
+        ``structure`` (square / rectangle / rhombus / rhomboid / quadrilateral /
+        polygon / circle), ``complete``, the measured ``side_lengths_m`` and
+        ``angles_deg``, ``distance_m``.
+
+    Raises
+    ------
+    ParameterError
+        When the face has no outline.
+    """
+    if not isinstance(face, Face):
+        raise ParameterError(f"face_tree: expected a perception.features.Face, got {type(face).__name__}")
+    o = face.outline
+    if o is None:
+        raise ParameterError(f"face_tree: face {face.id} has no outline (too small)")
+    meas = face_measurements(o)
+    corners2 = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    k = len(corners2)
+    L = np.asarray(o.side_lengths_m, dtype=np.float64)
+    A = np.asarray(o.angles_deg, dtype=np.float64)
+    normal = np.asarray(face.plane.normal, dtype=np.float64)
+    structure = _structure(meas, k)
+    center2 = corners2.mean(axis=0) if k else np.zeros(2)
+    c3 = _lift(o, center2)
+    if k:
+        dirs = np.degrees(np.arctan2(*(np.roll(corners2, -1, axis=0) - corners2)[:, ::-1].T))
+    if structure == "circle":
+        radius = float(np.mean(o.fep.radius_m)) if len(o.fep.radius_m) else 0.0
+        if not radius > 0:
+            raise ParameterError(f"face_tree: face {face.id} has a degenerate outline")
+        tree = lib.circle_tree(radius, _lift(o, np.zeros(2)), normal)
+    elif structure == "square":
+        rot = _circ_mean_deg(dirs - 90.0 * np.arange(4), 360.0)
+        tree = lib.square_tree(float(L.mean()), c3, _dir3(o, rot), _dir3(o, rot + 90.0))
+    elif structure == "rectangle":
+        rot = _circ_mean_deg(dirs - 90.0 * np.arange(4), 360.0)
+        tree = lib.rectangle_tree(float((L[0] + L[2]) / 2), float((L[1] + L[3]) / 2), c3,
+                                  _dir3(o, rot), _dir3(o, rot + 90.0))
+    elif structure == "rhombus":
+        alpha = float((A[0] + A[2]) / 2)
+        d02 = corners2[2] - corners2[0]
+        ang = math.degrees(math.atan2(d02[1], d02[0]))
+        tree = lib.rhombus_tree(float(L.mean()), alpha, c3, _dir3(o, ang), _dir3(o, ang + 90.0))
+    elif structure == "rhomboid":
+        alpha = float((A[0] + A[2]) / 2)
+        rot = _circ_mean_deg(np.array([dirs[0], dirs[2] - 180.0]), 360.0)
+        tree = lib.parallelogram_tree(float((L[0] + L[2]) / 2), float((L[1] + L[3]) / 2), alpha, c3,
+                                      _dir3(o, rot), _dir3(o, rot + 90.0), concept="rhomboid")
+    else:
+        tree = lib.quadrilateral_tree(_lift(o, corners2))
+        tree.label = "quadrilateral" if k == 4 else f"polygon ({k} corners)"
+    # measurements: sides_straight on the (first) ℝ node, the rest on the face root
+    straight = meas.pop("sides_straight", None)
+    tree.measurements = meas
+    if straight is not None:
+        side_nodes = [n for n in tree.walk() if isinstance(n.control, Translation)]
+        (side_nodes[0] if side_nodes else tree).measurements["sides_straight"] = straight
+    tree.attrs = {"level": "face", "face_id": int(face.id), "structure": structure,
+                  "complete": bool(face.complete),
+                  "side_lengths_m": [float(x) for x in L], "angles_deg": [float(x) for x in A],
+                  "distance_m": _finite(face.distance_m, float(np.asarray(o.origin_m)[2]))}
+    tree.label = f"face {face.id}: {tree.label}"
+    _attach_paths(tree, face, normal)
+    return tree
+
+
+# ----------------------------------------------------------------------------- objects
+def _normal_sigma_deg(face: Face) -> float:
+    """Standard uncertainty of a face's plane normal, degrees (noise + systematic floor)."""
+    pl = face.plane
+    o = face.outline
+    ext = float(np.max(o.side_lengths_m)) if o is not None and len(o.side_lengths_m) else \
+        (2.0 * float(np.mean(o.fep.radius_m)) if o is not None and len(o.fep.radius_m) else 0.05)
+    n = max(int(pl.n_points), 3)
+    rms = _finite(pl.rms_m, 1e-3)
+    s = math.degrees(math.sqrt(12.0) * rms / (math.sqrt(n) * max(ext, 1e-3)))
+    return float(math.hypot(s, NORMAL_SYSTEMATIC_DEG))
+
+
+def _face_dims(tree: WreathProduct) -> tuple:
+    """(short, long) mean opposite-side lengths of a face tree (circle: the diameter twice)."""
+    L = np.asarray(tree.attrs.get("side_lengths_m", []), dtype=np.float64)
+    if len(L) == 4:
+        a, b = (L[0] + L[2]) / 2, (L[1] + L[3]) / 2
+        return (min(a, b), max(a, b))
+    if len(L):
+        return (float(L.mean()), float(L.mean()))
+    return (float("nan"), float("nan"))
+
+
+def _dims_sigma(face: Face) -> np.ndarray:
+    o = face.outline
+    s = np.asarray(o.side_sigma_m, dtype=np.float64) if o is not None else np.zeros(0)
+    if len(s) == 4:
+        return np.array([math.hypot(s[0], s[2]) / 2, math.hypot(s[1], s[3]) / 2])
+    if len(s):
+        return np.full(2, float(np.sqrt(np.sum(s ** 2))) / len(s))
+    return np.full(2, float("nan"))
+
+
+def _object_face_measurements(faces: list, trees: list) -> dict:
+    out: dict = {}
+    polys = [(f, t) for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) >= 3]
+    use = [(f, t) for f, t in polys if f.complete]
+    if len(use) < 2:
+        use = polys
+    if len(use) >= 2:
+        dims = np.array([_face_dims(t) for _, t in use])              # (F, 2)
+        sig = np.array([_dims_sigma(f) for f, _ in use])              # (F, 2)
+        val = float(max(np.ptp(dims[:, 0]), np.ptp(dims[:, 1])))
+        F = len(use)
+
+        def stat(e):
+            e = e.reshape(len(e), F, 2)
+            return np.max(e.max(axis=1) - e.min(axis=1), axis=1)
+
+        out["faces_congruent"] = Measurement(val, _rms_under_holds(stat, sig.reshape(-1)), F, "m")
+    if len(faces) >= 2:
+        ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in faces]
+        sg = [_normal_sigma_deg(f) for f in faces]
+        devs, sigs = [], []
+        for i in range(len(faces)):
+            for j in range(i + 1, len(faces)):
+                ang = math.degrees(math.acos(float(np.clip(ns[i] @ ns[j], -1.0, 1.0))))
+                if ang < 20.0 or ang > 160.0:
+                    continue                # (nearly) parallel planes: not adjacent faces
+                devs.append(abs(ang - 90.0))
+                sigs.append(math.hypot(sg[i], sg[j]))
+        if devs:
+            out["dihedral_right"] = Measurement(
+                float(max(devs)), _rms_under_holds(lambda e: np.max(np.abs(e), axis=1), np.array(sigs)),
+                len(devs), "deg")
+    return out
+
+
+def _curved_fit_measurement(points: np.ndarray, fit, kind: str, noise: SensorNoise) -> Measurement:
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) == 0:
+        sig = float(noise.sigma_z(1.0))
+    else:
+        if kind == "cylinder":
+            a = np.asarray(fit.axis, dtype=np.float64)
+            a = a / np.linalg.norm(a)
+            d = p - np.asarray(fit.point_m, dtype=np.float64)
+            nrm = d - np.outer(d @ a, a)
+        else:
+            nrm = p - np.asarray(fit.center_m, dtype=np.float64)
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        ray = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
+        theta = np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", nrm, ray)), 0.0, 1.0))
+        sig = float(np.sqrt(np.mean(np.asarray(noise.sigma_z(p[:, 2], theta)) ** 2)))
+    return Measurement(_finite(fit.rms_m, float("nan")), sig, int(fit.n_points), "m")
+
+
+def _cylinder_node(obj: ObjectSegment, seg, face_trees: list) -> tuple:
+    """``{e} ≀ SO(2) ≀ ℝ`` from a cylinder fit; the cap's circle face tree is the fiber
+    when a circle face lies across the axis.  Returns (node, used face tree or None)."""
+    cf = seg.cylinder
+    a = np.asarray(cf.axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    p0 = np.asarray(cf.point_m, dtype=np.float64)
+    pts = np.asarray(seg.points_m, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    cap = None
+    for t in face_trees:
+        if t.attrs.get("structure") == "circle" and abs(float(np.asarray(t.control.axis) @ a)) > 0.95:
+            cap = t
+            break
+    if cap is not None:
+        c = np.asarray(cap.control.center_m, dtype=np.float64)
+        tt = (pts - c) @ a if len(pts) else np.array([-_finite(cf.height_m, 0.1)])
+        if np.median(tt) < 0:
+            a = -a
+            tt = -tt
+        length = float(max(tt.max(), 1e-6))
+        fiber = cap
+        start = c
+    else:
+        tt = (pts - p0) @ a if len(pts) else np.array([0.0, _finite(cf.height_m, 0.1)])
+        t0 = float(tt.min())
+        length = float(max(tt.max() - t0, 1e-6))
+        start = p0 + t0 * a
+        fiber = lib.circle_tree(float(cf.radius_m), start, a)
+        fiber.label = "rim (from the cylinder fit)"
+    node = WreathProduct(fiber, Translation(a, start_m=start, length_m=length), label="cylinder")
+    return node, cap
+
+
+def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct:
+    """The wreath-product tree of an object: its face trees under the group they show,
+    or the tree of its cylinder or sphere fit.
+
+    Control group of planar objects (3 sigma decisions on the measured errors):
+    all faces square, congruent and at right dihedrals -> the cube's rotations ``O``;
+    right dihedrals -> the box's rotations ``D2``; a parallelogram face or a
+    non-right dihedral -> the prism's ``Z2 × Z2`` (half-turn about the axis × the
+    mid-height mirror); a single face -> ``{e}`` (no object symmetry seen).
+
+    Parameters
+    ----------
+    obj : perception.features.ObjectSegment
+    noise : SensorNoise
+
+    Returns
+    -------
+    WreathProduct
+        ``attrs``: ``level="object"``, ``object_id``, ``structure`` (cube / box / prism /
+        cylinder / sphere / faces / empty), ``face_ids`` (in fiber order).
+
+    Raises
+    ------
+    ParameterError
+        When the object has neither a face with an outline nor a fitted curved segment.
+    """
+    if not isinstance(obj, ObjectSegment):
+        raise ParameterError(f"object_tree: expected an ObjectSegment, got {type(obj).__name__}")
+    faces = [f for f in obj.faces if getattr(f, "outline", None) is not None]
+    trees = [face_tree(f, noise) for f in faces]
+    meas = _object_face_measurements(faces, trees)
+    n_face_pts = sum(len(f.points_m) for f in obj.faces)
+    n_curved = sum(len(c.points_m) for c in obj.curved)
+    total = n_face_pts + n_curved
+    if total:
+        meas["planar"] = Measurement(n_curved / total, PLANAR_SIGMA, total, "1")
+    cyls = [c for c in obj.curved if getattr(c, "cylinder", None) is not None]
+    sphs = [c for c in obj.curved if getattr(c, "sphere", None) is not None]
+    for c in cyls[:1]:
+        meas["cylinder_fit"] = _curved_fit_measurement(c.points_m, c.cylinder, "cylinder", noise)
+    for c in sphs[:1]:
+        meas["sphere_fit"] = _curved_fit_measurement(c.points_m, c.sphere, "sphere", noise)
+    attrs = {"level": "object", "object_id": int(obj.id), "complete": bool(obj.complete)}
+
+    curved_main = None
+    if cyls or sphs:
+        # the primitive that explains more points (relative to its noise) shapes the tree
+        cand = [("cylinder", c, len(c.points_m), meas["cylinder_fit"]) for c in cyls[:1]] + \
+               [("sphere", c, len(c.points_m), meas["sphere_fit"]) for c in sphs[:1]]
+        cand.sort(key=lambda x: (x[3].z, -x[2]))
+        curved_main = cand[0]
+    if curved_main is not None:
+        kind, seg = curved_main[0], curved_main[1]
+        if kind == "cylinder":
+            node, cap = _cylinder_node(obj, seg, trees)
+            rest = [t for t in trees if t is not cap]
+            attrs["radius_m"] = float(seg.cylinder.radius_m)
+            attrs["radius_sigma_m"] = _finite(seg.cylinder.radius_sigma_m, float("nan"))
+        else:
+            sf = seg.sphere
+            node = lib.sphere_tree(float(sf.radius_m), np.asarray(sf.center_m, dtype=np.float64))
+            rest = list(trees)
+            attrs["radius_m"] = float(sf.radius_m)
+            attrs["radius_sigma_m"] = _finite(sf.radius_sigma_m, float("nan"))
+        attrs["structure"] = kind
+        node.attrs = {}
+        if rest:
+            root = WreathProduct([node] + rest, Identity(), label=f"object {obj.id}")
+            attrs["face_ids"] = [t.attrs["face_id"] for t in root.fibers if t.level == "face"]
+        else:
+            root = node
+            root.label = f"object {obj.id}: {kind}"
+            attrs["face_ids"] = [t.attrs["face_id"] for t in root.fibers
+                                 if isinstance(t, WreathProduct) and t.level == "face"]
+        root.measurements = meas
+        root.attrs = attrs
+        return root
+
+    if not trees:
+        raise ParameterError(f"object_tree: object {obj.id} has no face with an outline and "
+                             f"no fitted cylinder or sphere")
+    ctrl, structure = _planar_control(faces, trees, meas)
+    attrs["structure"] = structure
+    attrs["face_ids"] = [int(f.id) for f in faces]
+    return WreathProduct(trees, ctrl, label=f"object {obj.id}: {structure}", measurements=meas,
+                         attrs=attrs)
+
+
+def _planar_control(faces: list, trees: list, meas: dict):
+    """The rotation group the faces show, with its frame and centre."""
+    if len(trees) < 2:
+        return Identity(), "faces"
+    structures = [t.attrs["structure"] for t in trees]
+    normals = np.array([np.asarray(f.plane.normal, dtype=np.float64) for f in faces])
+    right = _holds(meas, "dihedral_right")
+    congruent = _holds(meas, "faces_congruent")
+    parallelogram = any(s in ("rhombus", "rhomboid") for s in structures)
+    if right and not parallelogram and all(s in ("square", "rectangle") for s in structures):
+        axes = _orthonormal_axes(normals)
+        center = _box_center(faces, trees, normals)
+        if congruent and all(s == "square" for s in structures):
+            return CubeRotations(axes, center), "cube"
+        return BoxRotations(axes, center), "box"
+    if parallelogram or not right:
+        axis, center = _prism_axis(faces, trees, normals, structures)
+        return DirectProduct(HalfTurn(axis, center), Reflection(axis, center)), "prism"
+    return Identity(), "faces"
+
+
+def _orthonormal_axes(normals: np.ndarray) -> np.ndarray:
+    """Right-handed orthonormal rows nearest the (2 or 3) face normals."""
+    n = list(normals[:3])
+    if len(n) == 2:
+        n.append(np.cross(n[0], n[1]))
+    m = np.array(n, dtype=np.float64)
+    u, _, vt = np.linalg.svd(m)
+    r = u @ vt
+    if np.linalg.det(r) < 0:
+        r[2] = -r[2]
+    return r
+
+
+def _box_center(faces, trees, normals) -> np.ndarray:
+    """Centre of a box: each face's centre moved inwards by half the object's depth
+    along its normal (the length of the other faces' sides parallel to it)."""
+    cs = []
+    for i, (f, t) in enumerate(zip(faces, trees)):
+        ni = normals[i]
+        depth = []
+        for j, (fj, tj) in enumerate(zip(faces, trees)):
+            if j == i or fj.outline is None:
+                continue
+            o = fj.outline
+            c2 = np.asarray(o.corners_2d, dtype=np.float64)
+            if len(c2) < 3:
+                continue
+            d3 = (np.roll(c2, -1, axis=0) - c2) @ np.asarray(o.axes)
+            ln = np.linalg.norm(d3, axis=1)
+            par = np.abs((d3 / np.maximum(ln[:, None], 1e-12)) @ ni) > 0.9
+            depth.extend(ln[par].tolist())
+        h = float(np.mean(depth)) if depth else float(np.mean(t.attrs["side_lengths_m"] or [0.0]))
+        c = np.asarray(f.outline.origin_m, dtype=np.float64)
+        cs.append(c - ni * h / 2.0)
+    return np.mean(cs, axis=0)
+
+
+def _prism_axis(faces, trees, normals, structures):
+    """Axis (a unit vector) and centre of a parallelogram prism."""
+    base = [i for i, s in enumerate(structures) if s in ("rhombus", "rhomboid")]
+    if base:
+        i = base[0]
+        axis = normals[i]
+        # half height: the other faces' sides parallel to the axis
+        hs = []
+        for j, f in enumerate(faces):
+            if j == i:
+                continue
+            o = f.outline
+            c2 = np.asarray(o.corners_2d, dtype=np.float64)
+            if len(c2) < 3:
+                continue
+            d3 = (np.roll(c2, -1, axis=0) - c2) @ np.asarray(o.axes)
+            ln = np.linalg.norm(d3, axis=1)
+            par = np.abs((d3 / np.maximum(ln[:, None], 1e-12)) @ axis) > 0.9
+            hs.extend(ln[par].tolist())
+        h = float(np.mean(hs)) if hs else 0.0
+        center = np.asarray(faces[i].outline.origin_m, dtype=np.float64) - axis * h / 2.0
+        return axis, center
+    # no base visible: the axis is the line of the most oblique pair of side faces
+    best, pair = -1.0, (0, 1)
+    for i in range(len(faces)):
+        for j in range(i + 1, len(faces)):
+            dev = abs(math.degrees(math.acos(float(np.clip(normals[i] @ normals[j], -1, 1)))) - 90.0)
+            if dev > best:
+                best, pair = dev, (i, j)
+    axis = np.cross(normals[pair[0]], normals[pair[1]])
+    axis = axis / max(np.linalg.norm(axis), 1e-12)
+    center = np.mean([np.asarray(faces[k].outline.origin_m) for k in pair], axis=0)
+    return axis, center
+
+
+# ----------------------------------------------------------------------------- segment JSON
+def annotate_segment_dict(doc: dict, segmentation, noise: SensorNoise = KINECT_V1_NOISE) -> dict:
+    """Add the ``"wreath"`` notation to each object and face of a ``wreath segment`` dict.
+
+    Parameters
+    ----------
+    doc : dict
+        The per-scan dict of :func:`perception.report.segmentation_to_dict` (keys
+        ``objects`` -> ``faces``, each with ``id``), or a document ``{"scans": [...]}``
+        holding exactly one such dict.
+    segmentation : perception.features.Segmentation
+        The segmentation the dict was made from (objects and faces matched by id).
+
+    Returns
+    -------
+    dict
+        ``doc`` itself, annotated in place: ``object["wreath"]`` and ``face["wreath"]``
+        (notation strings; None when no tree could be built, e.g. a face without outline).
+    """
+    scan = doc
+    if "scans" in doc and isinstance(doc["scans"], list) and len(doc["scans"]) == 1:
+        scan = doc["scans"][0]
+    objs = {int(o.id): o for o in segmentation.objects}
+    for od in scan.get("objects", []) or []:
+        obj = objs.get(int(od.get("id", -1)))
+        if obj is None:
+            continue
+        try:
+            tree = object_tree(obj, noise)
+            od["wreath"] = tree.notation()
+            face_nodes = {t.attrs.get("face_id"): t for t in tree.walk() if t.level == "face"}
+        except ParameterError:
+            od["wreath"] = None
+            face_nodes = {}
+        for fd in od.get("faces", []) or []:
+            fid = fd.get("id")
+            if fid in face_nodes:
+                fd["wreath"] = face_nodes[fid].notation()
+            else:
+                face = next((f for f in obj.faces if f.id == fid), None)
+                try:
+                    fd["wreath"] = face_tree(face, noise).notation() if face is not None else None
+                except ParameterError:
+                    fd["wreath"] = None
+    return doc
