@@ -95,6 +95,7 @@ FRAME_CAMERA = "camera"
 FRAME_FLIPPED = "camera (turned 180 deg about x from a -z-forward frame)"
 
 _MAX_FIT_RMS_PX = 1.0  # an organized cloud whose pixel grid fits worse is not a pinhole image
+_MAX_CENTRE_OFFSET = 0.25  # principal point within a quarter image size of the centre
 
 
 # ============================================================================ the Scan
@@ -349,10 +350,13 @@ def _resolve_intrinsics(name: str, given, side: dict | None, shape) -> Intrinsic
                 f"{name}: no intrinsics given for a {w}x{h} image and the Kinect v1 defaults "
                 f"are for 640x480; pass --intrinsics fx,fy,cx,cy or a sidecar {sidecar_path(name).name}")
         intr = KINECT_V1
-    try:
-        intr.check_image((h, w), name)
-    except IntrinsicsError as err:
-        raise IntrinsicsError(str(err)) from None
+    intr.check_image((h, w), name)
+    dx, dy = abs(intr.cx - (w - 1) / 2), abs(intr.cy - (h - 1) / 2)
+    if dx > _MAX_CENTRE_OFFSET * w or dy > _MAX_CENTRE_OFFSET * h:
+        raise IntrinsicsError(
+            f"{name}: intrinsics do not fit the {w}x{h} image: principal point "
+            f"cx={intr.cx:g}, cy={intr.cy:g} lies {dx:.0f}, {dy:.0f} px from the image centre "
+            f"(more than a quarter of the image size; intrinsics for another resolution?)")
     return intr
 
 
@@ -1064,7 +1068,12 @@ def _pcd_columns(name: str, data: bytes) -> tuple[dict, dict]:
                 is_int = (block >= 1) & (block == np.floor(block)) & (block < 2 ** 32)
                 bits = np.where(is_int, block, 0).astype(np.uint32)
                 fbits = np.nan_to_num(block).astype(np.float32).view(np.uint32)
-                block = np.where(is_int, bits, fbits)
+                block = np.where(is_int, bits, fbits).astype(np.uint32).view(np.float32)
+            elif dt[0] in "iu":
+                info = np.iinfo(dt)
+                block = np.clip(np.nan_to_num(block), info.min, info.max).astype(dt)
+            else:
+                block = block.astype(dt)
             cols[f] = block
             c0 += c
         return cols, h
