@@ -322,14 +322,29 @@ def _levels() -> dict[str, str]:
         return {}
 
 
+def _outer_faces(tree) -> list:
+    """The outermost nodes marked ``level == "face"`` (a face inside a face is part of it)."""
+    out = []
+
+    def rec(node):
+        if getattr(node, "level", None) == "face":
+            out.append(node)
+            return
+        for c in _children(node):
+            rec(c)
+    rec(tree)
+    return out
+
+
 def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None = None,
                        face_scales_m: Sequence[float | None] | None = None,
                        object_scale_m: float | None = None,
                        face_trees: Sequence | None = None) -> ObjectEvidence:
     """Collect the measured fit errors of an object's wreath-product tree.
 
-    The face subtrees are the object tree's fibers that carry face-level
-    measurements (or ``face_trees`` when given); every face-level measurement in
+    The face subtrees are the nodes marked ``level == "face"`` (else the object
+    tree's fibers that carry face-level measurements; or ``face_trees`` when
+    given); every face-level measurement in
     face subtree ``i`` becomes a leaf of face ``i``; every object-level
     measurement anywhere becomes a leaf of the object.
 
@@ -353,8 +368,10 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
         return level.get(k, "face" if k in _FACE_KEYS else "object") == "face"
 
     if face_trees is None:
-        face_trees = [c for c in _children(tree)
-                      if any(is_face_key(k) for n in _walk(c) for k in n.measurements)]
+        marked = _outer_faces(tree)
+        face_trees = list(marked) or [
+            c for c in _children(tree)
+            if any(is_face_key(k) for n in _walk(c) for k in n.measurements)]
     in_face = {id(n) for ft in face_trees for n in _walk(ft)}
     faces = []
     for i, ft in enumerate(face_trees):

@@ -1,0 +1,200 @@
+"""Tests of bayes.compile and bayes.score: structure, CPDs, exact vs pgmpy, noiseless faces."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from bayes.compile import (FaceEvidence, HypothesisSpace, Leaf, ObjectEvidence, compile_evidence,
+                           compile_object, describe, evidence_from_tree,
+                           face_evidence_from_measurements, hypothesis_space, pgmpy_marginals,
+                           to_dot)
+from bayes.score import UNKNOWN, score_network
+from concepts import library
+from concepts.groups import Identity
+from concepts.wreath import Measurement, WreathProduct
+from perception.errors import ParameterError
+
+FACE = list(library.FACE_CONCEPTS)
+OBJ = list(library.OBJECT_CONCEPTS)
+
+
+def M(v, s, unit="1", n=100):
+    return Measurement(v, s, n, unit)
+
+
+def square_meas(noise=1.0, **changes):
+    d = {"sides_straight": M(0.0004, 0.0005 * noise, "m"), "sides_equal": M(0.0, 0.001 * noise, "m"),
+         "opposite_sides_equal": M(0.0, 0.001 * noise, "m"), "angles_right": M(0.0, 0.5 * noise, "deg"),
+         "opposite_sides_parallel": M(0.0, 0.5 * noise, "deg"),
+         "diagonal_axes": M(0.005, 0.01 * noise), "side_axes": M(0.005, 0.01 * noise),
+         "four_corners": M(0.0, 0.05 * noise), "radius_constant": M(0.11, 0.005 * noise)}
+    d.update(changes)
+    return d
+
+
+def face_tree_with(meas, label="face"):
+    return WreathProduct(library.square_tree(0.2), Identity(), label=label, measurements=meas,
+                         attrs={"level": "face"})
+
+
+def object_tree_with(face_meas, obj_meas):
+    faces = [face_tree_with(m, f"face {i}") for i, m in enumerate(face_meas)] or [Identity()]
+    return WreathProduct(faces, Identity(), label="object", measurements=obj_meas,
+                         attrs={"level": "object"})
+
+
+def cube_tree(noise=1.0):
+    return object_tree_with([square_meas(noise), square_meas(noise)],
+                            {"faces_congruent": M(0.001, 0.002 * noise, "m"),
+                             "dihedral_right": M(0.5, 1.0 * noise, "deg"),
+                             "planar": M(0.01, 0.02 * noise)})
+
+
+def test_space_cpds_are_distributions():
+    sp = hypothesis_space()
+    assert sp.face_concepts == tuple(FACE) and sp.object_concepts == tuple(OBJ)
+    assert np.allclose(sp.face_given_object.sum(axis=0), 1)
+    assert np.allclose(sp.face_prior_given_objects().sum(axis=0), 1)
+    assert np.all((sp.face_holds > 0) & (sp.face_holds < 1))
+    sq, rh = FACE.index("square"), FACE.index("rhombus")
+    ar = sp.face_props.index("angles_right")
+    assert sp.face_holds[ar, sq] > 0.9 and sp.face_holds[ar, rh] < 0.1
+    assert sp.face_holds[ar, FACE.index("circle")] == pytest.approx(0.5)   # no claim
+
+
+def test_space_rejects_bad_parameters():
+    with pytest.raises(ParameterError, match="eps"):
+        HypothesisSpace.from_templates(library.templates("face"), library.templates("object"),
+                                       params={"eps": 0.7})
+
+
+def test_structure_mirrors_the_tree():
+    net = compile_object(cube_tree())
+    nodes = set(net.nodes)
+    assert {"O", "F0", "F1", "O_dihedral_right", "F0_angles_right", "F1_sides_equal"} <= nodes
+    assert ("O", "F0") in net.edges and ("F0", "F0_angles_right") in net.edges
+    assert ("F0_angles_right", "F0_angles_right_e0") in net.edges
+    # every leaf has exactly one parent, a property node
+    parents = {}
+    for a, b in net.edges:
+        parents.setdefault(b, []).append(a)
+    for leaf in net.leaf_loglik:
+        assert len(parents[leaf]) == 1 and "_" in parents[leaf][0]
+    assert len(net.leaf_loglik) == 2 * 9 + 3
+
+
+def test_exact_posterior_matches_pgmpy_both_ways():
+    tree = object_tree_with([square_meas(), square_meas(sides_equal=M(0.05, 0.001, "m"),
+                                                        diagonal_axes=M(0.3, 0.01))],
+                            {"faces_congruent": M(0.04, 0.002, "m"),
+                             "dihedral_right": M(1.0, 1.0, "deg"), "planar": M(0.01, 0.02)})
+    sp = hypothesis_space({"square": 2, "rectangle": 5, "rhombus": 1, "rhomboid": 1,
+                           "quadrilateral": 1, "circle": 1},
+                          {"cube": 1, "box": 3, "prism": 1, "cylinder": 1, "sphere": 1})
+    net = compile_object(tree, sp, face_scales_m=[0.2, 0.2], object_scale_m=0.25)
+    post = net.posterior()
+    model = net.to_pgmpy()
+    assert model.check_model()
+    for virtual in (False, True):
+        pm = pgmpy_marginals(net, virtual=virtual)
+        assert np.allclose(pm["O"], post.object, atol=1e-9)
+        assert np.allclose(pm["F0"], post.faces[0], atol=1e-9)
+        assert np.allclose(pm["F1"], post.faces[1], atol=1e-9)
+    pm = pgmpy_marginals(net, ["F1_sides_equal"])
+    assert pm["F1_sides_equal"][0] == pytest.approx(post.properties["F1_sides_equal"], abs=1e-9)
+    assert OBJ[int(np.argmax(post.object))] == "box"
+    assert FACE[int(np.argmax(post.faces[1]))] == "rectangle"
+
+
+def test_text_outputs_name_every_node():
+    net = compile_object(cube_tree())
+    dot = to_dot(net, net.posterior())
+    text = describe(net)
+    assert dot.startswith("digraph") and dot.rstrip().endswith("}")
+    for n in net.nodes:
+        assert f'"{n}"' in dot
+        assert n in text
+    assert dot.count("->") == len(net.edges)
+
+
+def test_cube_scores_and_unknown():
+    sc = score_network(compile_object(cube_tree()))
+    assert sc.concept == "cube" and sc.probabilities["cube"] > 0.9
+    assert sum(sc.probabilities.values()) == pytest.approx(1.0)
+    assert sc.log_bayes_factor > 0
+    assert all(f.concept == "square" for f in sc.faces)
+    # curved points that neither a cylinder nor a sphere explains, no planes: unknown
+    blob = object_tree_with([], {"planar": M(0.95, 0.02), "cylinder_fit": M(0.02, 0.002, "m"),
+                                 "sphere_fit": M(0.025, 0.002, "m")})
+    sb = score_network(compile_object(blob, object_scale_m=0.2))
+    assert sb.concept == UNKNOWN and sb.map_concept in OBJ
+    # the same object with a good cylinder fit is a cylinder
+    cyl = object_tree_with([], {"planar": M(0.8, 0.02), "cylinder_fit": M(0.002, 0.002, "m"),
+                                "sphere_fit": M(0.02, 0.002, "m")})
+    assert score_network(compile_object(cyl, object_scale_m=0.2)).concept == "cylinder"
+    # an object with no measurement at all is unknown
+    assert score_network(compile_object(object_tree_with([], {}))).concept == UNKNOWN
+
+
+def test_doubling_the_noise_widens_the_posteriors():
+    def entropy(p):
+        p = np.clip(p, 1e-300, 1)
+        return float(-(p * np.log(p)).sum())
+    # faces measured clearly (errors within their noise or far outside it): twice the
+    # noise means weaker evidence and a flatter posterior
+    for case in (square_meas(), square_meas(sides_equal=M(0.06, 0.001, "m"),
+                                            diagonal_axes=M(0.25, 0.01)),
+                 square_meas(angles_right=M(20.0, 0.5, "deg"), side_axes=M(0.2, 0.01))):
+        narrow = compile_object(object_tree_with([case], {})).posterior()
+        wide_case = {k: Measurement(m.value, 2 * m.sigma, m.n, m.unit) for k, m in case.items()}
+        wide = compile_object(object_tree_with([wide_case], {})).posterior()
+        assert entropy(wide.faces[0]) > entropy(narrow.faces[0])
+        assert wide.faces[0].max() < narrow.faces[0].max()
+
+
+ASSERTING = {p: [c for c in FACE if library.template(c).asserts.get(p) is True]
+             for p in library.FACE_PROPERTIES}
+
+
+@settings(max_examples=40, deadline=None)
+@given(prop=st.sampled_from([p for p in library.FACE_PROPERTIES if ASSERTING[p]]),
+       z=st.lists(st.floats(0.0, 40.0), min_size=2, max_size=5, unique=True),
+       base=st.sampled_from(["square", "rectangle", "rhombus"]))
+def test_posteriors_move_the_right_way_as_a_fit_error_grows(prop, z, base):
+    """P(concepts asserting the property) falls, P(concepts asserting its negation) rises."""
+    start = square_meas()
+    if base == "rectangle":
+        start = square_meas(sides_equal=M(0.08, 0.001, "m"), diagonal_axes=M(0.3, 0.01))
+    elif base == "rhombus":
+        start = square_meas(angles_right=M(25.0, 0.5, "deg"), side_axes=M(0.3, 0.01))
+    sigma = start[prop].sigma
+    yes = [FACE.index(c) for c in ASSERTING[prop]]
+    no = [FACE.index(c) for c in FACE if library.template(c).asserts.get(prop) is False]
+    p_yes, p_no = [], []
+    for zi in sorted(z):
+        meas = dict(start)
+        meas[prop] = M(zi * sigma, sigma, start[prop].unit)
+        post = compile_evidence(ObjectEvidence(0, (), (face_evidence_from_measurements(
+            meas, 0, 0.2),)), hypothesis_space()).posterior().faces[0]
+        p_yes.append(post[yes].sum())
+        p_no.append(post[no].sum() if no else 0.0)
+    assert np.all(np.diff(p_yes) <= 1e-9)
+    assert np.all(np.diff(p_no) >= -1e-9)
+
+
+def test_face_evidence_from_mixed_inputs_and_nan():
+    fe = face_evidence_from_measurements({"angles_right": (0.5, 1.0),
+                                          "sides_straight": [M(1e-4, 5e-4, "m"),
+                                                             M(2e-4, 5e-4, "m")],
+                                          "side_axes": {"value": float("nan"), "sigma": 0.01}})
+    props = [l.prop for l in fe.leaves]
+    assert props.count("sides_straight") == 2 and "side_axes" not in props
+    assert len({l.name for l in fe.leaves}) == len(fe.leaves)
+
+
+def test_evidence_from_tree_routes_levels():
+    ev = evidence_from_tree(cube_tree(), object_id=7, face_ids=[3, 5])
+    assert ev.id == 7 and [f.id for f in ev.faces] == [3, 5]
+    assert {l.prop for l in ev.leaves} == {"faces_congruent", "dihedral_right", "planar"}
+    assert all(l.name.startswith("F3_") for l in ev.faces[0].leaves)
