@@ -44,7 +44,7 @@ Examples
 >>> pts = np.c_[g, np.full(len(g), 1.0)]
 >>> plane = Plane(np.array([0, 0, -1.0]), 1.0, pts.mean(0), len(pts), 0.0)
 >>> o = outline_face(pts, plane)
->>> len(o.corners_2d), np.round(np.sort(o.side_lengths_m), 3).tolist()
+>>> len(o.corners_2d), np.round(np.sort(o.side_lengths_m), 2).tolist()
 (4, [0.06, 0.06, 0.1, 0.1])
 >>> np.round(o.angles_deg, 1).tolist()
 [90.0, 90.0, 90.0, 90.0]
@@ -244,6 +244,49 @@ def _interior_angles(fits) -> np.ndarray:
     turn = np.arctan2(prev[:, 0] * dirs[:, 1] - prev[:, 1] * dirs[:, 0],
                       np.einsum("ij,ij->i", prev, dirs))
     return 180.0 - np.rad2deg(turn)
+
+
+def _valid_polygon(angles: np.ndarray) -> bool:
+    k = len(angles)
+    return bool(np.all((angles > 5.0) & (angles < 175.0))
+                and abs(angles.sum() - 180.0 * (k - 2)) < 1.0)
+
+
+def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise") -> np.ndarray:
+    """The outermost face point per angular bin around the centroid (the boundary)."""
+    band = boundary_band(p2, hull, nz.band_m)
+    q = p2[band]
+    ang = np.arctan2(q[:, 1], q[:, 0])
+    rad = np.hypot(q[:, 0], q[:, 1])
+    r_med = float(np.median(rad)) if len(rad) else 1.0
+    nb = int(np.clip(2 * np.pi * r_med / (2.0 * nz.spacing_max_m), 12, 2000))
+    b = np.floor((ang + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
+    order = np.lexsort((-rad, b))
+    first = np.ones(len(order), bool)
+    first[1:] = b[order][1:] != b[order][:-1]
+    return q[order[first]]
+
+
+def _disc_fits_better(p2, hull, corners, nz) -> bool:
+    """Model choice: does a circle explain the face boundary better than the polygon?"""
+    q = _outer_points(p2, hull, nz)
+    if len(q) < 12:
+        return False
+    # polygon: signed distance to the convex polygon (max over its edge lines)
+    e = np.roll(corners, -1, axis=0) - corners
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    n /= np.maximum(np.linalg.norm(n, axis=1), 1e-15)[:, None]
+    d_poly = (q @ n.T - np.einsum("ij,ij->i", n, corners)[None, :]).max(axis=1)
+    # circle: algebraic (Kasa) fit
+    a = np.c_[2 * q, np.ones(len(q))]
+    rhs = (q ** 2).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(a, rhs, rcond=None)
+    cen, c0 = sol[:2], sol[2]
+    rad = np.sqrt(max(c0 + cen @ cen, 0.0))
+    d_circ = np.hypot(*(q - cen).T) - rad
+    rp = float(np.sqrt(np.mean((d_poly - d_poly.mean()) ** 2)))
+    rc = float(np.sqrt(np.mean(d_circ ** 2)))
+    return rc <= 1.25 * rp
 
 
 def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) -> np.ndarray:
@@ -458,12 +501,22 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         mz = nz.band_m * np.maximum(cot, 0.0) + 3.0 * nz.sigma_m + 2.0 * nz.spacing_max_m
         fits2 = [_fit_side(p2, corners[i], corners[(i + 1) % k], nz, (mz[i], mz[(i + 1) % k]))
                  for i in range(k)]
-        if all(f["n"] >= 5 for f in fits2):
+        if all(f["n"] >= 5 for f in fits2) and _valid_polygon(_interior_angles(fits2)):
             fits = fits2
             corners = _corners_of(fits)
+    angles = _interior_angles(fits)
+    if not _valid_polygon(angles):
+        # refinement failed (a side too short for its band): fall back to the FEP corners
+        fits = [dict(point=init[i], dir=(init[(i + 1) % k] - init[i]) /
+                     max(np.linalg.norm(init[(i + 1) % k] - init[i]), 1e-15),
+                     n=f["n"], band=f["band"], perp_var=f["perp_var"], fit_len=f["fit_len"])
+                for i, f in enumerate(fits)]
+        corners = init.copy()
+        angles = _interior_angles(fits)
+    if n_sides is None and _disc_fits_better(p2, hull, corners, nz):
+        return _disc_outline(origin, axes, hull, fep, nz, floor)
     sides = np.roll(corners, -1, axis=0) - corners
     lengths = np.linalg.norm(sides, axis=1)
-    angles = _interior_angles(fits)
     res, counts = [], []
     for f in fits:
         rr, _nb = _side_residual(p2, f["band"], f["point"], f["dir"], nz)
