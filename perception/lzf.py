@@ -74,46 +74,45 @@ def decompress(data: bytes, expected_size: int | None = None) -> bytes:
     """
     src = bytes(data)
     n = len(src)
-    limit = None if expected_size is None else int(expected_size)
-    if limit is not None and limit < 0:
+    limit = -1 if expected_size is None else int(expected_size)
+    if expected_size is not None and limit < 0:
         raise LZFError(f"negative expected size {limit}")
     out = bytearray()
-    ip = 0
-    while ip < n:
-        ctrl = src[ip]
-        ip += 1
-        if ctrl < 32:  # literal run
-            run = ctrl + 1
-            if ip + run > n:
-                raise LZFError(f"literal run of {run} bytes at input byte {ip - 1} "
-                               f"passes the end of the block ({n} bytes)")
-            out += src[ip:ip + run]
-            ip += run
-        else:  # back-reference
-            length = ctrl >> 5
-            if length == 7:
-                if ip >= n:
-                    raise LZFError("block ends inside a back-reference")
-                length += src[ip]
-                ip += 1
-            length += 2
-            if ip >= n:
-                raise LZFError("block ends inside a back-reference")
-            ref = len(out) - (((ctrl & 0x1F) << 8) | src[ip]) - 1
+    ip = op = 0
+    try:
+        while ip < n:
+            ctrl = src[ip]
             ip += 1
-            if ref < 0:
-                raise LZFError(f"back-reference to {-ref} bytes before the start of the output")
-            off = len(out) - ref
-            if off >= length:
-                out += out[ref:ref + length]
-            else:  # overlapping: the pattern of `off` bytes repeats
-                pattern = out[ref:]
-                reps = length // off + 1
-                out += (pattern * reps)[:length]
-        if limit is not None and len(out) > limit:
-            raise LZFError(f"output grows past the expected {limit} bytes")
-    if limit is not None and len(out) != limit:
-        raise LZFError(f"decompressed to {len(out)} bytes, expected {limit}")
+            if ctrl < 32:  # literal run of ctrl + 1 bytes
+                ctrl += 1
+                out += src[ip:ip + ctrl]
+                ip += ctrl
+                op += ctrl
+            else:  # back-reference
+                length = ctrl >> 5
+                if length == 7:
+                    length += src[ip]
+                    ip += 1
+                length += 2
+                ref = op - ((ctrl & 0x1F) << 8) - src[ip] - 1
+                ip += 1
+                if ref < 0:
+                    raise LZFError(f"back-reference to {-ref} bytes before the start of "
+                                   f"the output")
+                if op - ref >= length:
+                    out += out[ref:ref + length]
+                else:  # overlapping: the last op - ref bytes repeat
+                    pattern = out[ref:]
+                    out += (pattern * (length // len(pattern) + 1))[:length]
+                op += length
+            if op > limit >= 0:
+                raise LZFError(f"output grows past the expected {limit} bytes")
+    except IndexError:
+        raise LZFError("block ends inside a back-reference") from None
+    if ip > n:
+        raise LZFError(f"literal run passes the end of the block ({n} bytes)")
+    if limit >= 0 and op != limit:
+        raise LZFError(f"decompressed to {op} bytes, expected {limit}")
     return bytes(out)
 
 
