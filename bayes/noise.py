@@ -49,8 +49,9 @@ import numpy as np
 from perception.errors import ParameterError, PriorStoreError, WreathError
 from perception.sensor import KINECT_V1_NOISE, SensorNoise
 
-__all__ = ["NoiseFit", "fit_noise", "noise_to_dict", "save_noise_model", "load_noise_model",
-           "summary_text", "plot_noise", "angle_term_supported", "MIN_POINTS", "FORMAT", "VERSION"]
+__all__ = ["NoiseFit", "PlaneResiduals", "plane_residuals", "fit_noise", "noise_to_dict",
+           "save_noise_model", "load_noise_model", "summary_text", "plot_noise",
+           "angle_term_supported", "MIN_POINTS", "MIN_CALIBRATION_POINTS", "FORMAT", "VERSION"]
 
 #: Value of ``"format"`` in a noise-model file.
 FORMAT = "wreath-noise"
@@ -58,6 +59,8 @@ FORMAT = "wreath-noise"
 VERSION = 1
 #: Fewest residuals :func:`fit_noise` accepts.
 MIN_POINTS = 200
+#: Fewest planar points ``wreath calibrate`` accepts from its scans.
+MIN_CALIBRATION_POINTS = 1000
 #: Incidence angles are clipped here, as in :class:`~perception.sensor.SensorNoise`.
 _MAX_THETA = np.deg2rad(85.0)
 #: Half-normal prior scales, millimetres (a, c) and millimetres per metre squared (b).
@@ -181,10 +184,167 @@ def _quiet_pymc():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
             warnings.simplefilter("ignore", UserWarning)
+            warnings.simplefilter("ignore", RuntimeWarning)   # overflow probes while tuning
             yield
     finally:
         for lg, lv in zip(loggers, levels):
             lg.setLevel(lv)
+
+
+@dataclass(frozen=True, eq=False)
+class PlaneResiduals:
+    """Per-point axial residuals of planar faces, for :func:`fit_noise`.
+
+    Attributes
+    ----------
+    depth_m : ndarray (N,)
+        Depth z of each point, metres.
+    residual_m : ndarray (N,)
+        Axial (along-z) deviation of the point from its face's least-squares plane, metres.
+    angle_rad : ndarray (N,)
+        Incidence angle between the plane normal and the viewing ray, radians.
+    n_faces : int
+        Planar faces used (the support counts as one).
+    n_support : int
+        Points of the support plane among them.
+    """
+
+    depth_m: np.ndarray
+    residual_m: np.ndarray
+    angle_rad: np.ndarray
+    n_faces: int
+    n_support: int
+
+    @staticmethod
+    def concatenate(parts: Sequence["PlaneResiduals"]) -> "PlaneResiduals":
+        """Join the residuals of several scans."""
+        parts = list(parts)
+        cat = lambda name: (np.concatenate([getattr(p, name) for p in parts])  # noqa: E731
+                            if parts else np.zeros(0))
+        return PlaneResiduals(cat("depth_m"), cat("residual_m"), cat("angle_rad"),
+                              sum(p.n_faces for p in parts), sum(p.n_support for p in parts))
+
+
+def _plane_axial_residuals(pts: np.ndarray, noise: SensorNoise, max_angle_rad: float,
+                           trim: float = 5.0, iterations: int = 2):
+    """Least-squares plane of ``pts``; axial residuals, depths and incidence angles of its inliers.
+
+    A point's depth error dz moves it along its ray, and its distance from the plane
+    by ``d = dz |n . p| / z``; so ``dz = d z / |n . p|``.  Points whose residual,
+    relative to the noise model, lies beyond ``trim`` robust standard deviations
+    (mixed pixels at edges, other surfaces) are dropped and the plane refitted.
+    """
+    keep = np.ones(len(pts), bool)
+    for _ in range(iterations + 1):
+        q = pts[keep]
+        if len(q) < 10:
+            return None
+        c = q.mean(axis=0)
+        _, _, vt = np.linalg.svd(q - c, full_matrices=False)
+        n = vt[2]
+        if n @ c > 0:        # towards the camera
+            n = -n
+        npd = np.abs(pts @ n)                       # |n . p|, about the plane's offset
+        rng_ = np.linalg.norm(pts, axis=1)
+        theta = np.arccos(np.clip(npd / np.maximum(rng_, 1e-9), 0.0, 1.0))
+        z = pts[:, 2]
+        dz = ((pts - c) @ n) * z / np.maximum(npd, 1e-9)
+        u = dz / noise.sigma_z(z, theta)
+        mad = 1.4826 * np.median(np.abs(u[keep] - np.median(u[keep])))
+        new = (np.abs(u) <= trim * max(mad, 1e-6)) & (theta <= max_angle_rad)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    return z[keep], dz[keep], theta[keep]
+
+
+def plane_residuals(segmentation, scan_points_m=None, *, noise: SensorNoise = KINECT_V1_NOISE,
+                    min_face_points: int = 50, support_band_sigma: float = 8.0,
+                    support_band_min_m: float = 0.015, max_angle_deg: float = 80.0,
+                    max_support_points: int = 50000, seed: int = 0) -> PlaneResiduals:
+    """Axial residuals of every planar face (and the support) of a segmentation.
+
+    Parameters
+    ----------
+    segmentation : perception.features.Segmentation
+    scan_points_m : ndarray (H, W, 3) or (N, 3), optional
+        The scan's points, for the support plane: points within
+        ``max(support_band_sigma * sigma_z, support_band_min_m)`` of the support
+        that belong to no object face or curved segment.  Omit to use the
+        objects' faces only.
+    noise : SensorNoise
+        Model used to select the support band and to scale the outlier trimming
+        (the fit itself does not depend on it beyond that).
+    min_face_points : int
+        Faces with fewer points are skipped.
+    max_angle_deg : float
+        Points seen more obliquely are dropped.
+    max_support_points : int
+        The support contributes at most this many points (a seeded subsample).
+    seed : int
+        Seeds that subsample.
+
+    Returns
+    -------
+    PlaneResiduals
+    """
+    max_th = np.deg2rad(max_angle_deg)
+    zs, rs, ts = [], [], []
+    n_faces = n_support = 0
+    used_pix, used_pts = [], []
+    for obj in getattr(segmentation, "objects", ()):
+        for face in obj.faces:
+            pts = np.asarray(face.points_m, dtype=np.float64).reshape(-1, 3)
+            pts = pts[np.all(np.isfinite(pts), axis=1)]
+            if face.pixels is not None:
+                used_pix.append(np.asarray(face.pixels).ravel())
+            used_pts.append(pts)
+            if len(pts) < min_face_points:
+                continue
+            out = _plane_axial_residuals(pts, noise, max_th)
+            if out is None or len(out[0]) < min_face_points:
+                continue
+            zs.append(out[0]); rs.append(out[1]); ts.append(out[2])
+            n_faces += 1
+        for seg in getattr(obj, "curved", ()):
+            if seg.pixels is not None:
+                used_pix.append(np.asarray(seg.pixels).ravel())
+            used_pts.append(np.asarray(seg.points_m, dtype=np.float64).reshape(-1, 3))
+    support = getattr(segmentation, "support", None)
+    if support is not None and scan_points_m is not None:
+        cloud = np.asarray(scan_points_m, dtype=np.float64)
+        flat = cloud.reshape(-1, 3)
+        ok = np.all(np.isfinite(flat), axis=1)
+        if cloud.ndim == 3 and used_pix:
+            ok[np.concatenate(used_pix).astype(np.int64)] = False
+        idx = np.flatnonzero(ok)
+        pts = flat[idx]
+        n = np.asarray(support.normal, dtype=np.float64)
+        d = pts @ n + float(support.offset_m)
+        rng_ = np.linalg.norm(pts, axis=1)
+        theta = np.arccos(np.clip(np.abs(pts @ n) / np.maximum(rng_, 1e-9), 0, 1))
+        band = np.maximum(support_band_sigma * noise.sigma_z(pts[:, 2], theta) * np.cos(theta),
+                          support_band_min_m)
+        sel = np.abs(d) <= band
+        pts = pts[sel]
+        if cloud.ndim != 3 and used_pts and len(pts):
+            from scipy.spatial import cKDTree   # unorganized: drop points of the objects
+            objs = np.concatenate(used_pts)
+            objs = objs[np.all(np.isfinite(objs), axis=1)]
+            if len(objs):
+                dist, _ = cKDTree(objs).query(pts, k=1, distance_upper_bound=0.003)
+                pts = pts[~np.isfinite(dist)]
+        if len(pts) > max_support_points:
+            rng = np.random.default_rng(seed)
+            pts = pts[np.sort(rng.choice(len(pts), max_support_points, replace=False))]
+        if len(pts) >= min_face_points:
+            out = _plane_axial_residuals(pts, noise, max_th)
+            if out is not None and len(out[0]) >= min_face_points:
+                zs.append(out[0]); rs.append(out[1]); ts.append(out[2])
+                n_faces += 1
+                n_support = len(out[0])
+    cat = lambda a: np.concatenate(a) if a else np.zeros(0)  # noqa: E731
+    return PlaneResiduals(cat(zs), cat(rs), cat(ts), n_faces, n_support)
 
 
 def fit_noise(depths_m, residuals_m, angles_rad=None, draws: int = 500, seed: int = 0, *,

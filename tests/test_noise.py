@@ -154,3 +154,71 @@ def test_importing_noise_does_not_import_pymc():
             "print([m for m in ('pymc', 'arviz', 'pytensor', 'matplotlib') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+# ----------------------------------------------------------------------------- residuals of planar faces
+def _truth_segmentation(sc):
+    """The synthesizer's ground-truth segmentation as perception result types."""
+    from perception.features import Face, ObjectSegment, Plane, Segmentation
+    cloud = sc.cloud()
+    flat = cloud.reshape(-1, 3)
+    fid, ok = sc.face_ids.ravel(), np.isfinite(sc.depth_m.ravel())
+    objects = []
+    for o in sc.truth["objects"]:
+        faces = []
+        for f in o["faces"]:
+            pix = np.flatnonzero((fid == f["id"]) & ok)
+            if len(pix):
+                plane = Plane(np.array(f["normal"]), f["offset_m"], flat[pix].mean(0), len(pix), 0.0)
+                faces.append(Face(f["id"], plane, flat[pix], pix, None, True))
+        objects.append(ObjectSegment(o["id"], tuple(faces), (), (), np.array(o["centroid_m"])))
+    s = sc.truth["support"]
+    support = Plane(np.array(s["normal"]), s["offset_m"], np.zeros(3), 0, 0.0)
+    return Segmentation(support, tuple(objects), sc.depth_m.shape), cloud
+
+
+_AXIAL_ONLY = SensorNoise(a_m=0.002, b_per_m=0.003, disparity_step_px=0.0, lateral_px=0.0,
+                          lateral_angle_px=0.0)
+
+
+@pytest.fixture(scope="module")
+def synth_residuals():
+    from perception.synth import SynthObject, render_scene
+    parts = []
+    for i, d in enumerate((0.8, 1.6, 2.4)):
+        sc = render_scene([SynthObject("box", (0.4, 0.3, 0.25))], distance_m=d,
+                          noise=_AXIAL_ONLY, seed=i)
+        seg, cloud = _truth_segmentation(sc)
+        parts.append(N.plane_residuals(seg, cloud, seed=i))
+    return parts
+
+
+def test_plane_residuals_are_axial_and_match_the_noise_model(synth_residuals):
+    for part in synth_residuals:
+        assert part.n_faces >= 3 and part.n_support > 1000     # box faces + the table
+        z, r, th = part.depth_m, part.residual_m, part.angle_rad
+        assert z.size == r.size == th.size and np.all(th <= np.deg2rad(80) + 1e-9)
+        for lo in np.arange(0.5, 3.5, 0.5):
+            m = (z >= lo) & (z < lo + 0.5)
+            if m.sum() < 2000:
+                continue
+            want = np.sqrt(np.mean(_AXIAL_ONLY.sigma_z(z[m], th[m]) ** 2))
+            assert np.std(r[m]) == pytest.approx(want, rel=0.05)   # depth error, not distance
+    both = N.PlaneResiduals.concatenate(synth_residuals)
+    assert both.depth_m.size == sum(p.depth_m.size for p in synth_residuals)
+
+
+def test_calibration_on_planes_recovers_the_rendering_noise(synth_residuals):
+    data = N.PlaneResiduals.concatenate(synth_residuals)
+    fit = N.fit_noise(data.depth_m, data.residual_m, data.angle_rad, draws=200, seed=0,
+                      max_points=8000)
+    assert fit.a_m == pytest.approx(_AXIAL_ONLY.a_m, rel=0.2)
+    assert fit.b_per_m == pytest.approx(_AXIAL_ONLY.b_per_m, rel=0.2)
+
+
+def test_plane_residuals_without_support_points_use_the_faces_only(synth_residuals):
+    from perception.synth import SynthObject, render_scene
+    sc = render_scene([SynthObject("cube", (0.25,))], distance_m=1.0, noise=_AXIAL_ONLY, seed=3)
+    seg, _ = _truth_segmentation(sc)
+    part = N.plane_residuals(seg)
+    assert part.n_support == 0 and part.n_faces >= 2 and part.depth_m.size > 1000
