@@ -255,3 +255,94 @@ def test_counts_add_up_over_any_sequence_of_updates(tmp_path_factory, scans):
         assert store.counts("object")[c] == pytest.approx(expect[c], abs=1e-5)
     assert sum(store.predictive("object").values()) == pytest.approx(1.0)
     assert len(store.history) == len(seen)
+
+
+# ----------------------------------------------------------------------------- the engine uses the store
+def test_repeated_evidence_moves_later_classifications(store_path):
+    """Engine posteriors follow the store's predictive: posterior ratio = predictive ratio."""
+    import numpy as np
+    from bayes.engine import Engine
+    row = {"sides_equal": (0.0005, 0.001), "angles_right": (6.0, 1.5),
+           "diagonal_axes": (0.01, 0.01), "side_axes": (0.05, 0.01)}
+    update_priors(store_path, [])
+    before = PriorStore.load(store_path)
+    p0 = Engine(priors=store_path).predict_proba([row])[0]
+    o0 = Engine(priors=store_path).predict_proba([{"faces_congruent": (0.01, 0.01)}], "object")[0]
+    update_priors(store_path, [ScanEntry(_hash(i), f"s{i}.png", objects=({"prism": 1.0},),
+                                         faces=({"rhombus": 1.0},) * 3) for i in range(10)])
+    after = PriorStore.load(store_path)
+    engine = Engine(priors=after)
+    p1 = engine.predict_proba([row])[0]
+    o1 = engine.predict_proba([{"faces_congruent": (0.01, 0.01)}], "object")[0]
+    classes = list(engine.classes_)
+    k = classes.index("rhombus")
+    assert p1[k] > p0[k] + 0.1
+    ratio = np.array([after.predictive("face")[c] / before.predictive("face")[c] for c in classes])
+    want = p0 * ratio
+    np.testing.assert_allclose(p1, want / want.sum(), rtol=1e-6, atol=1e-12)
+    j = list(engine.object_classes_).index("prism")
+    assert o1[j] > o0[j]
+
+
+# ----------------------------------------------------------------------------- the CLI
+def _run(argv, capsys):
+    from bayes.cli import main
+    status = main(argv)
+    out = capsys.readouterr()
+    return status, out.out, out.err
+
+
+@pytest.mark.parametrize("kind", ["truncated", "foreign-json", "wrong-version"])
+def test_cli_refuses_a_bad_store_with_status_2_and_leaves_it(tmp_path, capsys, kind):
+    path = tmp_path / "priors.json"
+    path.write_bytes(_BAD_FILES[kind])
+    status, out, err = _run(["update-priors", "no-such-scan.png", "--priors", str(path)], capsys)
+    assert status == 2
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and str(path) in err
+    assert path.read_bytes() == _BAD_FILES[kind]
+
+
+def test_cli_rejects_an_unknown_label(tmp_path, capsys):
+    status, _, err = _run(["update-priors", "x.png", "--label", "teapot",
+                           "--priors", str(tmp_path / "p.json")], capsys)
+    assert status == 2 and "--label" in err and "cube" in err
+    assert not (tmp_path / "p.json").exists()
+
+
+@pytest.fixture(scope="module")
+def synth_pngs(tmp_path_factory):
+    from perception.io import save_depth_png
+    from perception.synth import SynthObject, render_scene
+    d = tmp_path_factory.mktemp("scans")
+    paths = []
+    for i, (kind, size) in enumerate([("cube", (0.2,)), ("box", (0.3, 0.2, 0.1))]):
+        sc = render_scene([SynthObject(kind, size)], distance_m=1.0, seed=i)
+        p = d / f"{kind}.png"
+        save_depth_png(p, sc.depth_m, sc.intrinsics)
+        paths.append(str(p))
+    return paths
+
+
+def test_cli_update_priors_counts_labelled_scans_once(tmp_path, capsys, synth_pngs):
+    store = tmp_path / "p.json"
+    status, out, err = _run(["update-priors", synth_pngs[0], "--label", "cube",
+                             "--priors", str(store)], capsys)
+    assert status == 0, err
+    assert "created from the defaults" in out and "added" in out
+    s1 = PriorStore.load(store)
+    n_obj = s1.history[0]["added"]["object"].get("cube", 0.0)
+    assert n_obj == s1.scans[s1.history[0]["scan"]]["objects"] >= 1
+    assert s1.counts("object")["cube"] == n_obj and sum(s1.counts("object").values()) == n_obj
+    raw = store.read_bytes()
+    status, out, _ = _run(["update-priors", synth_pngs[0], "--label", "cube",
+                           "--priors", str(store)], capsys)
+    assert status == 0 and "already counted" in out
+    assert store.read_bytes() == raw
+    # unlabelled: posterior-weighted, fractional counts that sum to at most the objects found
+    status, out, err = _run(["update-priors", synth_pngs[1], "--priors", str(store)], capsys)
+    assert status == 0, err
+    s2 = PriorStore.load(store)
+    h = s2.history[-1]
+    assert h["mode"] == "posterior" and h["path"] == synth_pngs[1]
+    assert sum(h["added"]["object"].values()) <= s2.scans[h["scan"]]["objects"] + 1e-9
+    assert len(s2.history) == 2
