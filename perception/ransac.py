@@ -100,7 +100,10 @@ class RansacParams:
     max_draws : int
         Hard cap on minimal sets drawn in total (bounds the run time on clutter).
     max_points : int
-        Clouds with more points are voxel-downsampled to about this many.
+        Clouds with more points are voxel-downsampled to between 0.6 and 1 times this
+        many for the detection (memory and time stay bounded); every input point is
+        then labelled by its voxel's shape (when within epsilon of it) and the shapes
+        are refitted on all their points.
     max_radius_m : float or None
         Largest sphere/cylinder radius; default half the cloud's extent.
     seed : int
@@ -117,7 +120,7 @@ class RansacParams:
     subset_size: int = 3000
     batch: int = 512
     max_draws: int = 150_000
-    max_points: int = 600_000
+    max_points: int = 120_000
     max_radius_m: Optional[float] = None
     seed: int = 0
 
@@ -455,16 +458,14 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     inverse = None
     pts = pts_all
     if len(pts_all) > prm.max_points:
-        ext = np.ptp(pts_all, axis=0)
-        vol = float(np.prod(np.maximum(ext, 1e-6)))
-        area = float(np.sort(np.maximum(ext, 1e-6))[1:].prod()) * 6
-        voxel = max((area / prm.max_points) ** 0.5, 1e-6)
-        for _ in range(8):
+        ext = np.maximum(np.ptp(pts_all, axis=0), 1e-6)
+        e = np.sort(ext)
+        voxel = max(math.sqrt(e[1] * e[2] * 2.0 / prm.max_points), 1e-6)  # a surface's share
+        for _ in range(10):
             pts, inverse = voxel_downsample(pts_all, voxel)
-            if len(pts) <= prm.max_points:
+            if 0.6 * prm.max_points <= len(pts) <= prm.max_points:
                 break
-            voxel *= math.sqrt(len(pts) / prm.max_points) * 1.05
-        del vol
+            voxel *= math.sqrt(len(pts) / (0.85 * prm.max_points))
         nrm_all = None  # normals are re-estimated on the reduced cloud
     # All points duplicated or on one line: no surface can be fitted.
     cov = np.cov((pts - pts.mean(axis=0)).T)
@@ -488,10 +489,22 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     for i, sh in enumerate(shapes_local):
         lab_local[sh.indices] = i
     if inverse is not None:
+        # Every input point takes its voxel's shape if it lies within epsilon of it;
+        # each shape is then refitted on all of its points.
         lab_clean = lab_local[inverse]
         nrm_clean = nrm[inverse]
-        out_shapes = tuple(replace(sh, indices=keep[np.flatnonzero(lab_clean == i)])
-                           for i, sh in enumerate(shapes_local))
+        out = []
+        for i, sh in enumerate(shapes_local):
+            cand = np.flatnonzero(lab_clean == i)
+            dist, _ = S.residuals(sh.kind, sh.params, pts_all[cand], None)
+            near = np.abs(dist) < prm.epsilon_m
+            lab_clean[cand[~near]] = -1
+            idx = cand[near]
+            if len(idx) < MINIMAL_SET + 5:
+                out.append(replace(sh, indices=keep[idx]))
+                continue
+            out.append(replace(_make_shape(sh.kind, sh.params, idx, pts_all, None), indices=keep[idx]))
+        out_shapes = tuple(out)
     else:
         lab_clean, nrm_clean = lab_local, nrm
         out_shapes = tuple(replace(sh, indices=keep[sh.indices]) for sh in shapes_local)
@@ -627,6 +640,11 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         kind = S.KINDS[pool_kind[best]]
         prms = pool_params[best, :S.N_PARAMS[kind]]
         new_p, comp, lsq = _refine(kind, prms, pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=2)
+        if kind != "plane" and len(comp) >= prm.min_points and _nearly_flat(pts[alive_idx[comp]], lsq, eps):
+            # a huge-radius cylinder or sphere through a flat patch: it is a plane
+            kind = "plane"
+            new_p, comp, lsq = _refine("plane", S.fit_plane(pts[alive_idx[comp]]).params,
+                                       pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=2)
         comp_idx = alive_idx[comp]
         if len(comp_idx) < prm.min_points:
             keepm = np.ones(len(pool_score), dtype=bool)
@@ -650,6 +668,14 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             m = pool_kind == kid
             pool_score[m] = score_on(subset, kid, pool_params[m]) * (len(alive_idx) / len(subset))
     return shapes, total_draws
+
+
+def _nearly_flat(p: np.ndarray, lsq, eps_m: float) -> bool:
+    """True when a plane explains a curved shape's points about as well as the shape does
+    (its sagitta is within the noise)."""
+    rms_shape = lsq.rms_m if lsq is not None else eps_m / 3.0
+    rms_plane = S.fit_plane(p).rms_m
+    return bool(rms_plane < 2.0 * max(rms_shape, 1e-9) or rms_plane < eps_m / 3.0)
 
 
 def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray, pts: np.ndarray, lsq) -> Shape:

@@ -1,0 +1,417 @@
+"""Concepts from unorganized point clouds: shapes -> support, objects, faces, curved segments.
+
+:func:`segment_cloud` runs :func:`perception.ransac.detect_shapes` and turns
+its primitives into the same :class:`~perception.features.Segmentation` that the
+depth-image path produces, so the concept and Bayes layers need no special
+case for clouds:
+
+* **support**: the plane on which other shapes *rest* -- they lie on its sensor
+  side (at least 90 % of their points beyond ``-2 epsilon``) and come within a
+  contact distance of it -- the one with the most resting shapes (ties: the
+  larger).  A visible face of a convex object never qualifies (the rest of the
+  object lies behind it), so cut-out objects give ``support = None``.
+* shapes that lie mostly behind the support or reach through it (a wall) are
+  background and dropped.
+* **objects**: connected groups of the remaining shapes, adjacency by inlier
+  proximity (k nearest neighbours within twice the cluster distance beta).
+* planar shapes become :class:`~perception.features.Face` records with outlines
+  from :func:`perception.fep.outline_face`; cylinders and spheres become
+  :class:`~perception.features.CurvedSegment` with their fits; adjacent faces
+  get an :class:`~perception.features.IntersectionLine`.
+* ``complete`` is False for a face cut by the boundary of the cloud (its
+  footprint, seen from the sensor, runs along the cloud's angular frame -- the
+  image-border test of the depth path) or occluded (points nearer to the
+  sensor right beside its footprint).
+
+``Segmentation.maps`` holds ``point_labels`` (shape index per input point, -1
+none), ``point_objects`` (object id per point, -1 none; the support is -2) and
+``shape_kinds``.
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.cloud import segment_cloud
+>>> seg = segment_cloud(np.zeros((0, 3)))
+>>> seg.support is None, seg.objects
+(True, ())
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import fields, replace
+
+import numpy as np
+
+from .errors import WreathError
+from .features import (CurvedSegment, CylinderFit, Face, IntersectionLine, ObjectSegment, Plane,
+                       Segmentation, SphereFit)
+from .ransac import Detection, RansacParams, Shape, detect_shapes
+from .sensor import KINECT_V1_NOISE, SensorNoise
+
+__all__ = ["segment_cloud", "choose_support", "shape_adjacency", "footprint_complete",
+           "EDGE_RADIUS_M"]
+
+#: Radius of the cylinder around a plane-intersection line holding its edge points (paper: 20 mm).
+EDGE_RADIUS_M = 0.02
+
+
+def _ransac_params(params) -> RansacParams | None:
+    """Accept RansacParams, a dict of its fields (or ``{"ransac": ...}``), or anything else (ignored)."""
+    if params is None or isinstance(params, RansacParams):
+        return params
+    if isinstance(params, dict):
+        if isinstance(params.get("ransac"), (RansacParams, dict)):
+            return _ransac_params(params["ransac"])
+        names = {f.name for f in fields(RansacParams)}
+        picked = {k: v for k, v in params.items() if k in names}
+        return RansacParams(**picked) if picked else None
+    inner = getattr(params, "ransac", None)
+    return inner if isinstance(inner, RansacParams) else None
+
+
+def _plane_of(sh: Shape, pts: np.ndarray) -> Plane:
+    n = np.asarray(sh.params[:3], dtype=np.float64)
+    return Plane(normal=n, offset_m=float(sh.params[3]), centroid_m=pts.mean(axis=0),
+                 n_points=len(pts), rms_m=float(sh.rms_m))
+
+
+def choose_support(shapes, points: np.ndarray, eps_m: float) -> int | None:
+    """Index of the support plane among ``shapes`` (see the module notes), or None."""
+    planes = [i for i, s in enumerate(shapes) if s.kind == "plane"]
+    if not planes:
+        return None
+    best, best_key = None, None
+    for i in planes:
+        sh = shapes[i]
+        n, d = sh.params[:3], sh.params[3]
+        resting = 0
+        for j, other in enumerate(shapes):
+            if j == i:
+                continue
+            q = points[other.indices]
+            dist = q @ n + d
+            # contact distance: a few noise widths, or part of the shape's own size (the
+            # lowest point of a sphere or a lying cylinder is hidden from the sensor)
+            contact = max(6 * eps_m, 0.03, 0.3 * float(np.max(np.ptp(q, axis=0))))
+            if np.mean(dist > -2 * eps_m) >= 0.9 and np.percentile(dist, 2) < contact \
+                    and np.percentile(dist, 50) > 2 * eps_m:
+                resting += 1
+        key = (resting, sh.n_points)
+        if resting > 0 and (best_key is None or key > best_key):
+            best, best_key = i, key
+    if best is None and len(shapes) == 1 and shapes[0].kind == "plane":
+        # a cloud of one plane only: a table or floor if it is large (> 0.5 m across)
+        ext = np.ptp(points[shapes[0].indices], axis=0)
+        if float(np.sort(ext)[1]) > 0.5:
+            return 0
+    return best
+
+
+def _on_support(sh: Shape, support: Shape, points: np.ndarray, eps_m: float, alpha_deg: float) -> bool:
+    if sh.kind != "plane" or abs(float(sh.params[:3] @ support.params[:3])) < math.cos(math.radians(alpha_deg)):
+        return False
+    dist = points[sh.indices] @ support.params[:3] + support.params[3]
+    return bool(abs(np.median(dist)) < 2 * eps_m)
+
+
+def _is_background(sh: Shape, support: Shape, points: np.ndarray, eps_m: float) -> bool:
+    n, d = support.params[:3], support.params[3]
+    dist = points[sh.indices] @ n + d
+    return bool(np.mean(dist < -2 * eps_m) > 0.5 or np.percentile(dist, 5) < -max(6 * eps_m, 0.03))
+
+
+def shape_adjacency(shapes, idx_list, points: np.ndarray, radius_m: float, k: int = 8,
+                    min_pairs: int = 3, max_points: int = 150_000, seed: int = 0) -> np.ndarray:
+    """Adjacency matrix of shapes whose inliers come within ``radius_m`` of each other.
+
+    Parameters
+    ----------
+    shapes : sequence of Shape
+    idx_list : sequence of int
+        Which shapes to consider (rows/columns of the result, in this order).
+    points : ndarray (N, 3)
+    radius_m : float
+    k : int
+        Neighbours per point.
+    min_pairs : int
+        Point pairs needed to call two shapes adjacent (robust to stray points).
+
+    Returns
+    -------
+    adj : ndarray (M, M) bool
+    """
+    from scipy.spatial import cKDTree
+    m = len(idx_list)
+    adj = np.zeros((m, m), dtype=bool)
+    if m < 2:
+        return adj
+    lab = np.concatenate([np.full(shapes[i].n_points, j) for j, i in enumerate(idx_list)])
+    ind = np.concatenate([shapes[i].indices for i in idx_list])
+    if len(ind) > max_points:
+        pick = np.random.default_rng(seed).choice(len(ind), max_points, replace=False)
+        lab, ind = lab[pick], ind[pick]
+    p = points[ind]
+    tree = cKDTree(p)
+    dist, nb = tree.query(p, k=min(k, len(p)), distance_upper_bound=radius_m)
+    ok = np.isfinite(dist) & (nb < len(p))
+    a = np.broadcast_to(lab[:, None], nb.shape)[ok]
+    b = lab[np.where(ok, nb, 0)][ok]
+    diff = a != b
+    if diff.any():
+        pairs = np.minimum(a[diff], b[diff]) * m + np.maximum(a[diff], b[diff])
+        cnt = np.bincount(pairs, minlength=m * m).reshape(m, m)
+        adj = (cnt + cnt.T) >= min_pairs
+    np.fill_diagonal(adj, False)
+    return adj
+
+
+class _View:
+    """Rasterised view of the whole cloud from the sensor (for the completeness tests)."""
+
+    def __init__(self, points: np.ndarray, spacing_m: float, eps_m: float, max_px: int = 1500):
+        import cv2
+        self.eps = eps_m
+        dirs = points / np.maximum(np.linalg.norm(points, axis=1, keepdims=True), 1e-12)
+        d = np.median(dirs, axis=0)
+        d = d / max(np.linalg.norm(d), 1e-12)
+        from .shapes import orthonormal_basis
+        self.e1, self.e2 = orthonormal_basis(d)
+        self.d = d
+        depth = points @ d
+        ok = depth > 1e-6
+        self.valid = bool(ok.sum() >= 3)
+        if not self.valid:
+            return
+        a, b = self._ab(points[ok])
+        rng = float(np.median(depth[ok]))
+        res = max(spacing_m / max(rng, 1e-6), 1e-9)
+        self.lo = np.array([a.min(), b.min()])
+        span = np.array([a.max(), b.max()]) - self.lo
+        res = max(res, float(span.max()) / max_px)
+        self.res = res
+        self.shape = (int(span[1] / res) + 1, int(span[0] / res) + 1)
+        r, c = self._rc(a, b)
+        zbuf = np.full(self.shape, np.inf, dtype=np.float64)
+        np.minimum.at(zbuf, (r, c), depth[ok])
+        self.zbuf = zbuf
+        mask = np.isfinite(zbuf).astype(np.uint8)
+        self.mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+
+    def _ab(self, p):
+        z = p @ self.d
+        z = np.where(np.abs(z) < 1e-9, 1e-9, z)
+        return (p @ self.e1) / z, (p @ self.e2) / z
+
+    def _rc(self, a, b):
+        c = np.clip(((a - self.lo[0]) / self.res).astype(np.int64), 0, self.shape[1] - 1)
+        r = np.clip(((b - self.lo[1]) / self.res).astype(np.int64), 0, self.shape[0] - 1)
+        return r, c
+
+
+def footprint_complete(view: _View, pts: np.ndarray, plane: Plane | None = None,
+                       frame_fraction: float = 0.25, occluded_fraction: float = 0.1) -> bool:
+    """False when a point set's footprint, seen from the sensor, runs along the cloud's frame
+    or is occluded by nearer points right beside it.
+
+    Parameters
+    ----------
+    view : _View
+        The rasterised cloud.
+    pts : ndarray (M, 3)
+        The segment's points.
+    plane : Plane or None
+        For a planar face the depth beside it is extrapolated on its plane; else
+        the segment's own nearest depth is used.
+    frame_fraction : float
+        Footprint pixels on the frame, relative to the footprint's side ``sqrt(area)``,
+        that make it cut.
+    occluded_fraction : float
+        Fraction of the ring around the footprint with nearer points that makes it occluded.
+    """
+    import cv2
+    if not view.valid or len(pts) == 0:
+        return True
+    depth = pts @ view.d
+    ok = depth > 1e-6
+    if ok.sum() < 3:
+        return True
+    a, b = view._ab(pts[ok])
+    r, c = view._rc(a, b)
+    fp = np.zeros(view.shape, dtype=np.uint8)
+    fp[r, c] = 1
+    k3 = np.ones((3, 3), np.uint8)
+    fp = cv2.morphologyEx(fp, cv2.MORPH_CLOSE, k3)
+    area = int(fp.sum())
+    side = math.sqrt(max(area, 1))
+    # 1. the cloud's frame (its angular bounding box), like the image border
+    rows, cols = np.nonzero(view.mask)
+    r0, r1, c0, c1 = rows.min(), rows.max(), cols.min(), cols.max()
+    fr, fc = np.nonzero(fp)
+    on_frame = (fr <= r0 + 1) | (fr >= r1 - 1) | (fc <= c0 + 1) | (fc >= c1 - 1)
+    if on_frame.sum() >= max(3, frame_fraction * side):
+        return False
+    # 2. occlusion: nearer points in a ring of 2 px around the footprint
+    ring = (cv2.dilate(fp, k3, iterations=2) > 0) & (fp == 0) & np.isfinite(view.zbuf)
+    rr, rc = np.nonzero(ring)
+    if len(rr) == 0:
+        return True
+    if plane is not None:
+        a_r = view.lo[0] + (rc + 0.5) * view.res
+        b_r = view.lo[1] + (rr + 0.5) * view.res
+        ray = a_r[:, None] * view.e1 + b_r[:, None] * view.e2 + view.d
+        den = ray @ plane.normal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            expected = np.where(np.abs(den) > 1e-6, -plane.offset_m / den, np.inf)
+        expected = np.where(expected > 0, expected, np.inf)
+    else:
+        own = np.full(view.shape, np.inf)
+        np.minimum.at(own, (r, c), depth[ok])
+        own32 = np.where(np.isfinite(own), own, 1e9).astype(np.float32)
+        expected = cv2.erode(own32, np.ones((7, 7), np.uint8))[rr, rc].astype(np.float64)
+    nearer = view.zbuf[rr, rc] < expected - 3 * view.eps - 0.01
+    return not (nearer.mean() > occluded_fraction)
+
+
+def _line_between(f1: Face, f2: Face, radius_m: float = EDGE_RADIUS_M) -> IntersectionLine | None:
+    n1, n2 = f1.plane.normal, f2.plane.normal
+    direction = np.cross(n1, n2)
+    ln = np.linalg.norm(direction)
+    if ln < math.sin(math.radians(10)):
+        return None
+    direction = direction / ln
+    nmat = np.stack([n1, n2])
+    dvec = np.array([f1.plane.offset_m, f2.plane.offset_m])
+    mid = 0.5 * (f1.plane.centroid_m + f2.plane.centroid_m)
+    point = mid - nmat.T @ np.linalg.solve(nmat @ nmat.T, nmat @ mid + dvec)
+    both = np.concatenate([f1.points_m, f2.points_m])
+    w = both - point
+    dist = np.linalg.norm(w - (w @ direction)[:, None] * direction, axis=1)
+    angle = math.degrees(math.acos(float(np.clip(abs(n1 @ n2), -1, 1))))
+    return IntersectionLine(faces=(f1.id, f2.id), direction=direction, point_m=point,
+                            edge_points_m=both[dist < radius_m], radius_m=radius_m, angle_deg=angle)
+
+
+def _outline(points: np.ndarray, plane: Plane, noise: SensorNoise, max_points: int = 30_000):
+    if len(points) > max_points:  # the outline needs the boundary, not every interior point
+        points = points[np.random.default_rng(0).choice(len(points), max_points, replace=False)]
+    try:
+        from .fep import outline_face
+    except ImportError:  # the outline module is optional for this layer
+        return None
+    try:
+        return outline_face(points, plane, noise=noise)
+    except (WreathError, ValueError, np.linalg.LinAlgError):
+        return None
+
+
+def segment_cloud(points, normals=None, noise: SensorNoise = KINECT_V1_NOISE, params=None
+                  ) -> Segmentation:
+    """Segment an unorganized cloud into the support plane, objects, faces and curved segments.
+
+    Parameters
+    ----------
+    points : array (N, 3) or (H, W, 3)
+        Points, metres, sensor at the origin (either z forward or -z forward).
+    normals : array like ``points`` or None
+        Unit normals; PCA normals when None.
+    noise : SensorNoise
+        Drives the RANSAC defaults and the face outlines' uncertainties.
+    params : RansacParams, dict of its fields, or None
+
+    Returns
+    -------
+    Segmentation
+        ``shape`` None; ``maps`` with ``point_labels``, ``point_objects`` and
+        ``shape_kinds`` (see the module notes); no objects for an empty,
+        all-NaN, degenerate or featureless cloud.
+
+    Raises
+    ------
+    WreathError
+        If ``points`` is not an array of 3-D points.
+    """
+    t0 = time.perf_counter()
+    det: Detection = detect_shapes(points, normals, noise=noise, params=_ransac_params(params))
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    shapes = det.shapes
+    prm = det.params
+    timings = {"ransac": det.timings_ms.get("total", 0.0)}
+    point_objects = np.full(len(pts), -1, dtype=np.int64)
+    maps = {"point_labels": det.labels, "point_objects": point_objects,
+            "shape_kinds": tuple(s.kind for s in shapes)}
+    if not shapes:
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return Segmentation(None, (), None, maps, timings)
+    t1 = time.perf_counter()
+    eps = float(prm.epsilon_m)
+    isup = choose_support(shapes, pts, eps)
+    support = None
+    rest = list(range(len(shapes)))
+    if isup is not None:
+        support = _plane_of(shapes[isup], pts[shapes[isup].indices])
+        point_objects[shapes[isup].indices] = -2
+        coplanar = [i for i in rest if i != isup and _on_support(shapes[i], shapes[isup], pts, eps,
+                                                                   prm.alpha_deg)]
+        for i in coplanar:  # further patches of the support plane (split by an object's shadow)
+            point_objects[shapes[i].indices] = -2
+        rest = [i for i in rest if i != isup and i not in coplanar
+                and not _is_background(shapes[i], shapes[isup], pts, eps)]
+    adj = shape_adjacency(shapes, rest, pts, 2.0 * prm.beta_m, seed=prm.seed)
+    from scipy.sparse.csgraph import connected_components
+    ncomp, comp = connected_components(adj, directed=False) if len(rest) else (0, np.zeros(0, int))
+    finite = np.all(np.isfinite(pts), axis=1)
+    view = _View(pts[finite], prm.beta_m / 3.0, eps)
+    objects = []
+    face_id = 0
+    order = sorted(range(ncomp), key=lambda g: -sum(shapes[rest[j]].n_points
+                                                  for j in np.flatnonzero(comp == g)))
+    for oid, g in enumerate(order):
+        members = [rest[j] for j in np.flatnonzero(comp == g)]
+        faces, curved = [], []
+        for i in sorted(members, key=lambda i: -shapes[i].n_points):
+            sh = shapes[i]
+            p = pts[sh.indices]
+            point_objects[sh.indices] = oid
+            nrm = det.normals[sh.indices]
+            if sh.kind == "plane":
+                plane = _plane_of(sh, p)
+                faces.append(Face(id=face_id, plane=plane, points_m=p, pixels=None,
+                                  outline=_outline(p, plane, noise),
+                                  complete=footprint_complete(view, p, plane),
+                                  distance_m=float(np.median(np.abs(p @ view.d))) if view.valid
+                                  else float(np.median(np.linalg.norm(p, axis=1)))))
+            else:
+                cyl = sph = None
+                if sh.kind == "cylinder":
+                    a, q, r = sh.params[:3], sh.params[3:6], float(sh.params[6])
+                    cyl = CylinderFit(point_m=q, axis=a, radius_m=r, height_m=float(sh.height_m),
+                                      n_points=sh.n_points, rms_m=float(sh.rms_m),
+                                      radius_sigma_m=float(sh.radius_sigma_m))
+                else:
+                    sph = SphereFit(center_m=sh.params[:3], radius_m=float(sh.params[3]),
+                                    n_points=sh.n_points, rms_m=float(sh.rms_m),
+                                    radius_sigma_m=float(sh.radius_sigma_m))
+                curved.append(CurvedSegment(id=face_id, points_m=p, normals=nrm, pixels=None,
+                                            cylinder=cyl, sphere=sph,
+                                            complete=footprint_complete(view, p, None)))
+            face_id += 1
+        lines = []
+        pos = {i: k for k, i in enumerate(rest)}
+        face_shape = [i for i in sorted(members, key=lambda i: -shapes[i].n_points)
+                      if shapes[i].kind == "plane"]
+        for x in range(len(faces)):
+            for y in range(x + 1, len(faces)):
+                if not adj[pos[face_shape[x]], pos[face_shape[y]]]:
+                    continue
+                ln = _line_between(faces[x], faces[y])
+                if ln is not None and len(ln.edge_points_m) >= 10:
+                    lines.append(ln)
+        allp = np.concatenate([f.points_m for f in faces] + [c.points_m for c in curved])
+        objects.append(ObjectSegment(id=oid, faces=tuple(faces), curved=tuple(curved),
+                                     lines=tuple(lines), centroid_m=allp.mean(axis=0),
+                                     complete=all(f.complete for f in faces)
+                                     and all(c.complete for c in curved)))
+    timings["objects"] = (time.perf_counter() - t1) * 1e3
+    timings["total"] = (time.perf_counter() - t0) * 1e3
+    return Segmentation(support, tuple(objects), None, maps, timings)
