@@ -49,7 +49,7 @@ __all__ = ["HypothesisSpace", "Leaf", "FaceEvidence", "ObjectEvidence", "Compile
 #: negation (and 1 - eps when it asserts it); ``base_rate`` = P(holds) when it
 #: makes no claim; ``face_smoothing`` = weight given to face concepts that an
 #: object template does not list.
-DEFAULT_PARAMS: dict = {"eps": 0.02, "base_rate": 0.5, "face_smoothing": 0.005}
+DEFAULT_PARAMS: dict = {"eps": 0.005, "base_rate": 0.5, "face_smoothing": 0.005}
 
 STATES = ("holds", "not")
 LEAF_STATES = ("observed", "other")
@@ -322,6 +322,18 @@ def _levels() -> dict[str, str]:
         return {}
 
 
+def _tree_scale_m(tree) -> float | None:
+    """Size of a face tree from its attributes: longest side, else the circle's diameter."""
+    attrs = getattr(tree, "attrs", {}) or {}
+    L = [float(x) for x in attrs.get("side_lengths_m", []) if np.isfinite(x)]
+    if L and max(L) > 0:
+        return max(L)
+    r = getattr(getattr(tree, "control", None), "radius_m", None)
+    if isinstance(r, (int, float)) and np.isfinite(r) and r > 0:
+        return 2.0 * float(r)
+    return None
+
+
 def _outer_faces(tree) -> list:
     """The outermost nodes marked ``level == "face"`` (a face inside a face is part of it)."""
     out = []
@@ -354,9 +366,11 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
         The object's tree (:func:`concepts.build.object_tree`).
     object_id : int
     face_ids : sequence of int, optional
-        Ids of the faces in the order of the face subtrees.
-    face_scales_m : sequence of float, optional
-        Size (longest side) of each face, metres, for relative deviation priors.
+        Ids of the faces in the order of the face subtrees (default: each face
+        tree's ``attrs["face_id"]``, else its position).
+    face_scales_m : sequence or mapping face id -> float, optional
+        Size (longest side) of each face, metres, for relative deviation priors
+        (default: from the face tree's ``attrs["side_lengths_m"]``).
     object_scale_m : float, optional
         Largest dimension of the object, metres.
     face_trees : sequence of trees, optional
@@ -372,11 +386,21 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
         face_trees = list(marked) or [
             c for c in _children(tree)
             if any(is_face_key(k) for n in _walk(c) for k in n.measurements)]
-    in_face = {id(n) for ft in face_trees for n in _walk(ft)}
     faces = []
     for i, ft in enumerate(face_trees):
-        fid = int(face_ids[i]) if face_ids is not None and i < len(face_ids) else i
-        sc = face_scales_m[i] if face_scales_m is not None and i < len(face_scales_m) else None
+        attrs = getattr(ft, "attrs", {}) or {}
+        if face_ids is not None and i < len(face_ids):
+            fid = int(face_ids[i])
+        else:
+            fid = int(attrs.get("face_id", i))
+        if isinstance(face_scales_m, Mapping):
+            sc = face_scales_m.get(fid)
+        elif face_scales_m is not None and i < len(face_scales_m):
+            sc = face_scales_m[i]
+        else:
+            sc = None
+        if sc is None:
+            sc = _tree_scale_m(ft)
         items = [(k, m, _node_label(n)) for n in _walk(ft) for k, m in n.measurements.items()
                  if is_face_key(k)]
         faces.append(FaceEvidence(fid, _leaves(f"F{fid}_", items, sc), _notation(ft)))

@@ -373,22 +373,31 @@ class Engine:
 
     # ---------------------------------------------------------------- objects
     def evidence(self, obj) -> tuple[Any, ObjectEvidence]:
-        """The object's wreath-product tree and the evidence collected from it."""
+        """The object's wreath-product tree (None when nothing could be built) and the
+        evidence collected from it.
+
+        Faces that have no outline (too small) join the network without leaves, so
+        their posterior is what the object's posterior implies.
+        """
         self._setup()
-        from concepts.build import face_tree, object_tree
-        tree = object_tree(obj, self.noise_)
+        from concepts.build import object_tree
         faces = list(getattr(obj, "faces", ()))
         dims = _dimensions_m(obj)
         obj_scale = max(dims) if dims else None
-        ev = evidence_from_tree(tree, object_id=obj.id, face_ids=[f.id for f in faces],
-                                face_scales_m=[_face_scale_m(f) for f in faces],
-                                object_scale_m=obj_scale)
-        if len(ev.faces) != len(faces):
-            # the object tree does not hold one fiber per face: use the face trees
-            fts = [face_tree(f, self.noise_) for f in faces]
-            ev = evidence_from_tree(tree, object_id=obj.id, face_ids=[f.id for f in faces],
-                                    face_scales_m=[_face_scale_m(f) for f in faces],
-                                    object_scale_m=obj_scale, face_trees=fts)
+        try:
+            tree = object_tree(obj, self.noise_)
+        except ParameterError:
+            tree = None       # neither an outlined face nor a fitted primitive: no evidence
+        if tree is None:
+            ev = ObjectEvidence(int(obj.id), (), ())
+        else:
+            ev = evidence_from_tree(tree, object_id=obj.id,
+                                    face_scales_m={f.id: _face_scale_m(f) for f in faces},
+                                    object_scale_m=obj_scale)
+        have = {f.id for f in ev.faces}
+        missing = tuple(FaceEvidence(int(f.id), ()) for f in faces if f.id not in have)
+        if missing:
+            ev = ObjectEvidence(ev.id, ev.leaves, ev.faces + missing, ev.notation)
         return tree, ev
 
     def compile(self, obj) -> CompiledNetwork:
@@ -409,10 +418,7 @@ class Engine:
                 _tuple(out.side_lengths_m) if out is not None else (),
                 _tuple(out.angles_deg, 3) if out is not None else (),
                 bool(f.complete), ""))
-        try:
-            notation = str(tree.notation())
-        except Exception:  # pragma: no cover - every tree has a notation
-            notation = ""
+        notation = str(tree.notation()) if tree is not None else ""
         return ObjectResult(obj.id, score.concept, score.probabilities, score.map_concept,
                             score.log_bayes_factor, score.runner_up, score.fit_p, notation,
                             _dimensions_m(obj), _tuple(obj.centroid_m), tuple(faces),
@@ -425,10 +431,12 @@ class Engine:
 
         Parameters
         ----------
-        measurements : sequence of mapping
-            One mapping per row, property -> ``Measurement`` or ``(value, sigma)``
-            (or a list of them).  ``level="face"``: face properties of one face;
-            ``level="object"``: object properties of one object (faces unknown).
+        measurements : sequence of mapping or of WreathProduct
+            One row per face (object): a mapping property -> ``Measurement`` or
+            ``(value, sigma)`` (or a list of them), or a wreath-product tree
+            (:func:`concepts.build.face_tree` / ``object_tree``).  ``level="face"``:
+            a face's properties, scored against the face priors alone;
+            ``level="object"``: an object's properties (and, for a tree, its faces).
         level : {"face", "object"}
         scale_m : float or sequence, optional
             Face (object) size in metres per row, for the relative deviation priors.
@@ -450,9 +458,23 @@ class Engine:
                                  f"{len(rows)} rows")
         out = []
         for row, sc in zip(rows, scales):
+            if hasattr(row, "walk") and hasattr(row, "measurements"):   # a wreath-product tree
+                ev = evidence_from_tree(row, face_scales_m=None if sc is None else [sc],
+                                        object_scale_m=sc)
+                if level == "face":
+                    if len(ev.faces) != 1:
+                        raise ParameterError(f"predict_proba: a face row must be one face "
+                                             f"tree, got a tree with {len(ev.faces)} faces")
+                    net = compile_evidence(ObjectEvidence(0, (), ev.faces),
+                                           self._face_only_space(), self.models_)
+                    out.append(net.posterior().faces[0])
+                else:
+                    net = compile_evidence(ev, self.space_, self.models_)
+                    out.append(net.posterior().object)
+                continue
             if not isinstance(row, Mapping):
                 raise ParameterError("predict_proba: each row must be a mapping property -> "
-                                     f"measurement, got {type(row).__name__}")
+                                     f"measurement or a tree, got {type(row).__name__}")
             fe = face_evidence_from_measurements(row, 0, sc)
             if level == "face":
                 ev = ObjectEvidence(0, (), (fe,))

@@ -29,7 +29,7 @@ Examples
 >>> bool(lh > ln)
 True
 >>> lh, ln = log_likelihood("angles_right", 25.0, 1.0)    # a 65 deg rhombus corner
->>> bool(lh < ln - 4)       # capped by the 1 % gross-error rate
+>>> bool(lh < ln - 4)       # capped by the gross-error rate
 True
 """
 from __future__ import annotations
@@ -108,7 +108,7 @@ class PropertyModel:
     unit: str
     not_holds: DeviationPrior
     sigma_scale: float = 1.0
-    outlier_weight: float = 0.01
+    outlier_weight: float = 0.005
     sigma_floor: float = 1e-6
     weight: float = 1.0
 

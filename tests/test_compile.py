@@ -198,3 +198,39 @@ def test_evidence_from_tree_routes_levels():
     assert ev.id == 7 and [f.id for f in ev.faces] == [3, 5]
     assert {l.prop for l in ev.leaves} == {"faces_congruent", "dihedral_right", "planar"}
     assert all(l.name.startswith("F3_") for l in ev.faces[0].leaves)
+
+
+# ----------------------------------------------------------------- noiseless faces through the builder
+def _face_from_corners(corners_2d, z=1.0, spacing=0.0019, fid=0):
+    from matplotlib.path import Path as MPath
+    from concepts.build import face_tree
+    from perception.features import Face, Plane
+    from perception.fep import outline_face
+    c = np.asarray(corners_2d, float)
+    c = c - c.mean(axis=0)
+    lo, hi = c.min(0), c.max(0)
+    xs, ys = np.meshgrid(np.arange(lo[0], hi[0] + 1e-12, spacing),
+                         np.arange(lo[1], hi[1] + 1e-12, spacing))
+    p = np.stack([xs.ravel(), ys.ravel()], 1)
+    p = p[MPath(c).contains_points(p, radius=1e-9)]
+    pts = np.column_stack([p, np.full(len(p), z)])
+    plane = Plane(np.array([0.0, 0.0, -1.0]), z, pts.mean(0), len(pts), 0.0)
+    face = Face(fid, plane, pts, None, outline_face(pts, plane), True, distance_m=z)
+    return face_tree(face)
+
+
+def _parallelogram(a, b, angle_deg):
+    t = np.radians(angle_deg)
+    return [[0, 0], [a, 0], [a + b * np.cos(t), b * np.sin(t)], [b * np.cos(t), b * np.sin(t)]]
+
+
+@pytest.mark.parametrize("corners, concept", [
+    (_parallelogram(0.2, 0.2, 90.0), "square"),
+    (_parallelogram(0.24, 0.12, 90.0), "rectangle"),
+    (_parallelogram(0.2, 0.2, 65.0), "rhombus"),
+])
+def test_noiseless_faces_are_recognised(corners, concept):
+    from bayes.engine import Engine
+    tree = _face_from_corners(corners)
+    p = Engine().predict_proba([tree])[0]
+    assert p[FACE.index(concept)] > 0.99, dict(zip(FACE, p.round(4)))
