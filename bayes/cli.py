@@ -474,7 +474,6 @@ def _cmd_inspect(args) -> int:
 
 def _cmd_calibrate(args) -> int:
     import time
-    from perception.pipeline import segment_scan
     from bayes import noise as _noise
     if args.draws < 50:
         raise ParameterError(f"--draws must be >= 50, got {args.draws}")
@@ -486,6 +485,7 @@ def _cmd_calibrate(args) -> int:
         from perception import io as _io
         loader = lambda p, a: _io.load_scan(p, **_scan_kwargs(a))  # noqa: E731
     scans = [loader(p, args) for p in args.scans]   # bad files fail before any work
+    from perception.pipeline import segment_scan
     parts = []
     for scan_path, scan in _progress(list(zip(args.scans, scans)), total=len(scans),
                                      desc="calibrate"):
