@@ -222,3 +222,54 @@ def test_plane_residuals_without_support_points_use_the_faces_only(synth_residua
     seg, _ = _truth_segmentation(sc)
     part = N.plane_residuals(seg)
     assert part.n_support == 0 and part.n_faces >= 2 and part.depth_m.size > 1000
+
+
+# ----------------------------------------------------------------------------- wreath calibrate
+def test_cli_calibrate_fits_writes_and_plots(tmp_path, capsys):
+    from bayes.cli import main
+    from perception.io import save_depth_png
+    from perception.synth import SynthObject, render_scene
+    scans = []
+    for i, d in enumerate((0.8, 1.5, 2.2)):
+        sc = render_scene([SynthObject("box", (0.4, 0.3, 0.2))], distance_m=d, seed=i)
+        p = tmp_path / f"box{i}.png"
+        save_depth_png(p, sc.depth_m, sc.intrinsics)
+        scans.append(str(p))
+    out = tmp_path / "noise.json"
+    status = main(["calibrate", *scans, "--out", str(out), "--plots", str(tmp_path / "plots"),
+                   "--draws", "100"])
+    cap = capsys.readouterr()
+    assert status == 0, cap.err
+    assert "a_mm" in cap.out and "r_hat" in cap.out and f"wrote {out}" in cap.out
+    noise = N.load_noise_model(out)
+    # Kinect-like synthetic noise (plus quantisation and lateral jitter): the right magnitude
+    assert 0.5e-3 < noise.a_m < 5e-3 and 0.5e-3 < noise.b_per_m < 10e-3
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
+        "noise_posterior.png", "noise_sigma_z.png", "noise_trace.png"]
+    doc = json.loads(out.read_text())
+    assert doc["data"]["scans"] == scans and doc["data"]["n_points"] >= N.MIN_CALIBRATION_POINTS
+
+
+def test_cli_calibrate_refuses_scans_with_too_few_planar_points(tmp_path, capsys):
+    from bayes.cli import main
+    from perception.camera import KINECT_V1
+    from perception.io import save_depth_png
+    depth = np.full((480, 640), np.nan, np.float32)
+    depth[200:206, 300:306] = 1.0          # a 6 x 6 px patch: nothing to calibrate on
+    p = tmp_path / "tiny.png"
+    save_depth_png(p, depth, KINECT_V1)
+    status = main(["calibrate", str(p), "--out", str(tmp_path / "noise.json")])
+    err = capsys.readouterr().err
+    assert status == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "noise.json").exists()
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--draws", "10"], "--draws"),
+    (["--out", "/no/such/dir/noise.json"], "does not exist"),
+])
+def test_cli_calibrate_bad_options(tmp_path, capsys, argv, match):
+    from bayes.cli import main
+    status = main(["calibrate", "x.png", *argv])
+    err = capsys.readouterr().err
+    assert status == 2 and match in err
