@@ -1,0 +1,291 @@
+"""Tests of the Efficient RANSAC detector (perception.ransac, .shapes, .octree) on generated clouds."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from perception.errors import ParameterError, WreathError
+from perception.features import CurvedSegment
+from perception.octree import CellOctree, cell_keys
+from perception.ransac import (RansacParams, _smallest_eigvec, default_params, detect_shapes,
+                               estimate_normals, fit_curved, voxel_downsample)
+from perception import shapes as S
+
+SIGMA = 0.0015  # Kinect-like axial noise at ~0.9 m
+
+
+def _basis(n):
+    n = np.asarray(n, float) / np.linalg.norm(n)
+    return S.orthonormal_basis(n)
+
+
+def plane_patch(rng, centre, normal, half, m, sigma=SIGMA):
+    u, v = _basis(normal)
+    s = rng.uniform(-half[0], half[0], m)
+    t = rng.uniform(-half[1], half[1], m)
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    return np.asarray(centre) + s[:, None] * u + t[:, None] * v + rng.normal(0, sigma, m)[:, None] * n
+
+
+def cylinder_patch(rng, centre, axis, r, h, m, arc=math.pi, sigma=SIGMA):
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    u, v = _basis(a)
+    # the visible half faces the origin
+    towards = -np.asarray(centre, float)
+    phi0 = math.atan2(towards @ v, towards @ u)
+    th = rng.uniform(-arc / 2, arc / 2, m) + phi0
+    t = rng.uniform(-h / 2, h / 2, m)
+    radial = np.cos(th)[:, None] * u + np.sin(th)[:, None] * v
+    return np.asarray(centre) + (r + rng.normal(0, sigma, m))[:, None] * radial + t[:, None] * a
+
+
+def sphere_cap(rng, centre, r, m, sigma=SIGMA):
+    d = rng.normal(size=(m, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    towards = -np.asarray(centre, float)
+    d[d @ towards < 0] *= -1
+    return np.asarray(centre) + (r + rng.normal(0, sigma, m))[:, None] * d
+
+
+def angle_deg(a, b):
+    a = np.asarray(a) / np.linalg.norm(a)
+    b = np.asarray(b) / np.linalg.norm(b)
+    return math.degrees(math.acos(min(1.0, abs(float(a @ b)))))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A plane, a cylinder and a sphere at about 1 m, 1.5 mm noise."""
+    rng = np.random.default_rng(7)
+    n_plane = np.array([0.0, -0.6, -0.8])
+    cyl_axis = np.array([0.0, 1.0, 0.3])
+    pts = np.concatenate([
+        plane_patch(rng, [0, 0.25, 1.3], n_plane, (0.4, 0.3), 20000),
+        cylinder_patch(rng, [0.25, 0.0, 1.0], cyl_axis, 0.05, 0.2, 5000),
+        sphere_cap(rng, [-0.25, 0.0, 1.0], 0.08, 5000),
+    ])
+    det = detect_shapes(pts, seed=0)
+    return pts, det, {"plane": n_plane, "cyl_axis": cyl_axis, "cyl_r": 0.05, "sph_r": 0.08,
+                      "sph_c": np.array([-0.25, 0.0, 1.0])}
+
+
+def test_plane_cylinder_sphere_found_with_accuracy(scene):
+    pts, det, truth = scene
+    kinds = sorted(s.kind for s in det.shapes)
+    assert kinds == ["cylinder", "plane", "sphere"]
+    by = {s.kind: s for s in det.shapes}
+    assert angle_deg(by["plane"].params[:3], truth["plane"]) <= 1.0
+    cyl = by["cylinder"]
+    assert abs(cyl.params[6] - truth["cyl_r"]) / truth["cyl_r"] <= 0.03
+    assert angle_deg(cyl.params[:3], truth["cyl_axis"]) <= 2.0
+    sph = by["sphere"]
+    assert abs(sph.params[3] - truth["sph_r"]) / truth["sph_r"] <= 0.02
+    assert np.linalg.norm(sph.params[:3] - truth["sph_c"]) < 0.005
+    assert np.isfinite(cyl.radius_sigma_m) and 0 < cyl.radius_sigma_m < 0.002
+    # inliers are the generated points of each shape
+    assert by["plane"].n_points > 0.95 * 20000
+    assert cyl.n_points > 0.9 * 5000 and sph.n_points > 0.9 * 5000
+    assert det.labels.shape == (len(pts),)
+
+
+def test_same_seed_same_result_and_other_seed_similar(scene):
+    pts, det, _ = scene
+    again = detect_shapes(pts, seed=0)
+    assert len(again.shapes) == len(det.shapes)
+    for a, b in zip(det.shapes, again.shapes):
+        assert a.kind == b.kind
+        np.testing.assert_array_equal(a.indices, b.indices)
+        np.testing.assert_array_equal(a.params, b.params)
+    other = detect_shapes(pts, seed=5)
+    assert sorted(s.kind for s in other.shapes) == sorted(s.kind for s in det.shapes)
+
+
+def test_defaults_come_from_noise_model_and_spacing(scene):
+    pts, det, _ = scene
+    prm = det.params
+    from perception.sensor import KINECT_V1_NOISE
+    sig = KINECT_V1_NOISE.sigma_z(float(np.median(np.linalg.norm(pts, axis=1))))
+    assert prm.epsilon_m >= 3 * sig - 1e-12
+    assert prm.epsilon_m < 10 * SIGMA
+    assert 10.0 <= prm.alpha_deg <= 45.0
+    assert prm.beta_m > 0
+    # more noise -> wider epsilon
+    noisy = default_params(pts, KINECT_V1_NOISE.__class__(a_m=0.01))
+    assert noisy.epsilon_m > prm.epsilon_m
+
+
+def test_coplanar_but_separate_patches_stay_apart():
+    rng = np.random.default_rng(3)
+    n = [0.0, 0.0, -1.0]
+    pts = np.concatenate([plane_patch(rng, [-0.25, 0, 1.0], n, (0.1, 0.1), 3000),
+                          plane_patch(rng, [0.25, 0, 1.0], n, (0.1, 0.1), 3000)])
+    det = detect_shapes(pts, seed=0)
+    assert [s.kind for s in det.shapes] == ["plane", "plane"]
+    xs = sorted(float(np.mean(pts[s.indices, 0])) for s in det.shapes)
+    assert xs[0] < -0.2 and xs[1] > 0.2
+    for s in det.shapes:
+        assert np.ptp(pts[s.indices, 0]) < 0.25  # each patch alone
+
+
+def test_cylinder_radius_has_no_noise_bias():
+    """A thin, noisy cylinder: the squared-radius (algebraic) circle fit is biased upwards
+    by sqrt(r^2 + sigma^2); the geometric fit is not."""
+    rng = np.random.default_rng(11)
+    r, sigma = 0.02, 0.006
+    pts = cylinder_patch(rng, [0, 0, 1.0], [0, 1, 0], r, 0.3, 20000, arc=2 * math.pi, sigma=sigma)
+    fit = S.fit_cylinder(pts, np.array([0, 1, 0, 0, 0, 1.0, r * 1.1]))
+    assert abs(fit.radius_m - r) / r < 0.01
+    q = pts[:, [0, 2]] - [0, 1.0]
+    _, r_alg = S._circle_algebraic(q)
+    assert r_alg > r * 1.03  # the bias the geometric fit avoids
+    assert angle_deg(fit.axis, [0, 1, 0]) < 0.5
+
+
+def test_sphere_fit_geometric_and_uncertainty():
+    rng = np.random.default_rng(2)
+    pts = sphere_cap(rng, [0.1, -0.1, 1.2], 0.12, 3000)
+    fit = S.fit_sphere(pts)
+    assert abs(fit.radius_m - 0.12) < 0.12 * 0.01
+    assert fit.rms_m == pytest.approx(SIGMA, rel=0.15)
+    assert 0 < fit.radius_sigma_m < 0.001
+
+
+def test_fit_curved_picks_cylinder_or_sphere():
+    rng = np.random.default_rng(4)
+    cyl = cylinder_patch(rng, [0.1, 0.0, 1.0], [0.2, 1.0, 0.1], 0.04, 0.2, 3000)
+    out = fit_curved(CurvedSegment(0, cyl, None, None))
+    assert out.cylinder is not None and out.sphere is None
+    assert abs(out.cylinder.radius_m - 0.04) / 0.04 < 0.03
+    assert angle_deg(out.cylinder.axis, [0.2, 1.0, 0.1]) < 2.0
+    assert np.isfinite(out.cylinder.radius_sigma_m) and out.cylinder.height_m == pytest.approx(0.2, abs=0.02)
+    sph = sphere_cap(rng, [0.0, 0.0, 1.0], 0.06, 3000)
+    out = fit_curved(CurvedSegment(1, sph, None, None))
+    assert out.sphere is not None and out.cylinder is None
+    assert abs(out.sphere.radius_m - 0.06) / 0.06 < 0.02
+    assert np.isfinite(out.sphere.radius_sigma_m)
+    # with outliers (a depth-path segment that caught some table points)
+    noisy = np.concatenate([sph, plane_patch(rng, [0, 0.07, 1.0], [0, -1, 0], (0.05, 0.05), 150)])
+    out = fit_curved(CurvedSegment(2, noisy, None, None))
+    assert out.sphere is not None and abs(out.sphere.radius_m - 0.06) / 0.06 < 0.03
+
+
+def test_fit_curved_leaves_flat_or_tiny_segments_alone():
+    rng = np.random.default_rng(5)
+    flat = plane_patch(rng, [0, 0, 1], [0, 0, -1], (0.1, 0.1), 2000)
+    seg = CurvedSegment(0, flat, None, None)
+    out = fit_curved(seg)
+    assert out.cylinder is None and out.sphere is None
+    tiny = CurvedSegment(1, flat[:5], None, None)
+    assert fit_curved(tiny) is tiny
+    nan = CurvedSegment(2, np.full((50, 3), np.nan), None, None)
+    assert fit_curved(nan) is nan
+
+
+@pytest.mark.parametrize("make", [
+    lambda: np.zeros((0, 3)),
+    lambda: np.full((1000, 3), np.nan),
+    lambda: np.array([[0, 0, 1.0], [0.1, 0, 1.0]]),
+    lambda: np.tile([[0.1, 0.2, 1.0]], (5000, 1)),
+    lambda: np.column_stack([np.linspace(0, 1, 5000), np.zeros(5000), np.ones(5000)]),
+    lambda: np.random.default_rng(0).normal(0, 1, (300, 3)),  # fewer than min_points + noise
+], ids=["empty", "all-nan", "two-points", "duplicates", "collinear", "tiny-noise"])
+def test_degenerate_clouds_give_no_shapes(make):
+    det = detect_shapes(make(), seed=0)
+    assert det.shapes == ()
+    assert np.all(det.labels == -1)
+
+
+@pytest.mark.parametrize("bad", [np.zeros((10, 2)), "not a cloud", np.zeros((3, 3, 3, 3))])
+def test_malformed_input_is_a_wreath_error(bad):
+    with pytest.raises(WreathError):
+        detect_shapes(bad)
+
+
+def test_bad_parameters_are_named():
+    with pytest.raises(ParameterError, match="epsilon_m"):
+        RansacParams(epsilon_m=-1.0)
+    with pytest.raises(ParameterError, match="kinds"):
+        RansacParams(kinds=("cone",))
+    with pytest.raises(ParameterError, match="probability"):
+        RansacParams(probability=1.0)
+    with pytest.raises(ParameterError, match="normals"):
+        detect_shapes(np.ones((10, 3)), normals=np.ones((9, 3)))
+
+
+def test_large_cloud_is_voxel_downsampled_and_fully_labelled():
+    rng = np.random.default_rng(9)
+    pts = np.concatenate([plane_patch(rng, [0, 0.2, 1.2], [0, -0.6, -0.8], (0.5, 0.4), 400_000),
+                          sphere_cap(rng, [0.0, 0.0, 1.0], 0.1, 60_000)])
+    det = detect_shapes(pts, params=RansacParams(max_points=40_000), seed=0)
+    kinds = sorted(s.kind for s in det.shapes)
+    assert kinds == ["plane", "sphere"]
+    by = {s.kind: s for s in det.shapes}
+    assert by["plane"].n_points > 0.95 * 400_000  # labels carried back to every input point
+    assert abs(by["sphere"].params[3] - 0.1) < 0.002
+    assert angle_deg(by["plane"].params[:3], [0, -0.6, -0.8]) < 0.5
+    assert np.all(np.isfinite(det.normals))
+
+
+def test_given_normals_are_used_and_oriented():
+    rng = np.random.default_rng(1)
+    pts = plane_patch(rng, [0, 0, 1.0], [0, 0, -1], (0.2, 0.2), 3000)
+    normals = np.tile([0, 0, 1.0], (3000, 1))  # pointing away: flipped towards the sensor
+    det = detect_shapes(pts, normals=normals, seed=0)
+    assert len(det.shapes) == 1 and det.shapes[0].params[2] < -0.99
+    assert np.allclose(det.normals[:, 2], -1)
+
+
+def test_estimate_normals_towards_origin_and_spacing():
+    rng = np.random.default_rng(0)
+    pts = plane_patch(rng, [0, 0, 1.0], [0, 0.3, -1], (0.2, 0.2), 5000, sigma=0.0)
+    nrm, spacing, resid = estimate_normals(pts, 12, return_spacing=True)
+    assert np.all(np.einsum("ij,ij->i", nrm, -pts) > 0)
+    ref = np.array([0, 0.3, -1]) / np.linalg.norm([0, 0.3, -1])
+    assert np.degrees(np.arccos(np.clip(nrm @ ref, -1, 1))).max() < 1e-3
+    assert np.all(spacing > 0) and np.all(resid < 1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1), scale=st.floats(1e-4, 1e2))
+def test_closed_form_smallest_eigenvector_matches_eigh(seed, scale):
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(50, 3, 4)) * scale
+    c = np.einsum("nik,njk->nij", a, a)
+    lam, v = _smallest_eigvec(c[:, 0, 0], c[:, 0, 1], c[:, 0, 2], c[:, 1, 1], c[:, 1, 2], c[:, 2, 2])
+    w, vec = np.linalg.eigh(c)
+    np.testing.assert_allclose(lam, w[:, 0], atol=1e-7 * scale ** 2 * 10 + 1e-12, rtol=1e-6)
+    resid = np.linalg.norm(np.einsum("nij,nj->ni", c, v) - lam[:, None] * v, axis=1)
+    assert np.all(resid <= 1e-6 * np.abs(w).max(axis=1) + 1e-12)
+
+
+def test_octree_samples_come_from_the_first_points_cell():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 1, (5000, 3))
+    tree = CellOctree(pts, levels=4)
+    first = rng.integers(0, 5000, 300)
+    level = rng.integers(1, 5, 300)
+    sets = tree.sample_in_cells(first, level, 2, rng)
+    assert np.array_equal(sets[:, 0], first)
+    for lv in range(1, 5):
+        m = level == lv
+        keys = cell_keys(pts, tree.origin_m, tree.cell_size_m(lv))
+        assert np.all(keys[sets[m]] == keys[sets[m][:, :1]])
+
+
+def test_voxel_downsample_inverse_maps_back():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(0, 1, (10000, 3))
+    red, inv = voxel_downsample(pts, 0.1)
+    assert len(red) <= 1000 and inv.shape == (10000,)
+    assert np.all(np.abs(red[inv] - pts) <= 0.1 + 1e-12)
+
+
+def test_largest_component_joins_across_the_cylinder_seam():
+    # a full ring (angle wraps): one component; a ring with a gap at the seam and one elsewhere: two
+    ang = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
+    uv = np.column_stack([ang * 0.05, np.zeros_like(ang)])
+    assert S.largest_component(uv, 0.002, period_m=2 * np.pi * 0.05).all()
+    keep = (ang > 0.3) & (ang < 5.9) & ~((ang > 3.0) & (ang < 3.3))
+    mask = S.largest_component(uv[keep], 0.002, period_m=2 * np.pi * 0.05)
+    assert 0.3 < mask.mean() < 0.7
