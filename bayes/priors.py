@@ -76,6 +76,15 @@ PACKAGED_PRIORS = Path(__file__).resolve().parent / "data" / "default.json"
 #: The default store: the source tree's when present, else the packaged copy.
 DEFAULT_PRIORS = REPO_PRIORS if REPO_PRIORS.is_file() else PACKAGED_PRIORS
 
+_MAX_COUNT = 1e12
+
+
+def _library_concepts(level: str) -> tuple[str, ...]:
+    """The concept names of a level, from :mod:`concepts.library` (the names are a contract)."""
+    from concepts.library import FACE_CONCEPTS, OBJECT_CONCEPTS
+    return tuple(OBJECT_CONCEPTS if level == "object" else FACE_CONCEPTS)
+
+
 _HASH_RE = re.compile(r"^[0-9a-f]{16,128}$")
 _DECIMALS = 6   # counts are stored rounded to 1e-6 (posterior weights are no finer than that)
 
@@ -181,7 +190,18 @@ class PriorStore:
                 if not _is_number(count) or count < 0:
                     raise PriorStoreError(f"{where}: {level}.{name}.count must be a finite number "
                                           f">= 0, got {count!r}")
+                if alpha > _MAX_COUNT or count > _MAX_COUNT:
+                    raise PriorStoreError(f"{where}: {level}.{name}: alpha and count must be "
+                                          f"<= {_MAX_COUNT:g}")
                 clean[level][name] = {"alpha": float(alpha), "count": float(count)}
+            known = _library_concepts(level)
+            extra = [c for c in clean[level] if c not in known]
+            missing = [c for c in known if c not in clean[level]]
+            if extra or missing:
+                raise PriorStoreError(
+                    f"{where}: level {level!r} must hold the concepts {', '.join(known)}"
+                    + (f"; unknown: {', '.join(map(repr, extra))}" if extra else "")
+                    + (f"; missing: {', '.join(missing)}" if missing else ""))
         scans = doc.get("scans", {})
         history = doc.get("history", [])
         if not isinstance(scans, dict):

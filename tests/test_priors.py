@@ -196,6 +196,12 @@ _BAD_FILES = {
         **_GOOD["levels"]["object"], "cube": {"alpha": -1.0, "count": 0.0}}}}).encode(),
     "string-count": json.dumps({**_GOOD, "levels": {**_GOOD["levels"], "face": {
         **_GOOD["levels"]["face"], "square": {"alpha": 1.0, "count": "3"}}}}).encode(),
+    "unknown-concept": json.dumps({**_GOOD, "levels": {**_GOOD["levels"], "object": {
+        **_GOOD["levels"]["object"], "teapot": {"alpha": 1.0, "count": 0.0}}}}).encode(),
+    "missing-concept": json.dumps({**_GOOD, "levels": {**_GOOD["levels"], "object": {
+        k: v for k, v in _GOOD["levels"]["object"].items() if k != "prism"}}}).encode(),
+    "huge-alpha": json.dumps({**_GOOD, "levels": {**_GOOD["levels"], "object": {
+        **_GOOD["levels"]["object"], "cube": {"alpha": 1e300, "count": 0.0}}}}).encode(),
     "nan-count": P.REPO_PRIORS.read_text().replace('"count": 0.0', '"count": NaN', 1).encode(),
 }
 
@@ -219,6 +225,10 @@ def test_wrong_version_message_says_which_version():
         PriorStore.from_bytes(_BAD_FILES["wrong-version"], source="x.json")
     with pytest.raises(PriorStoreError, match="not a Wreath priors store"):
         PriorStore.from_bytes(_BAD_FILES["foreign-json"], source="x.json")
+    with pytest.raises(PriorStoreError, match="missing: prism"):
+        PriorStore.from_bytes(_BAD_FILES["missing-concept"], source="x.json")
+    with pytest.raises(PriorStoreError, match="unknown: 'teapot'"):
+        PriorStore.from_bytes(_BAD_FILES["unknown-concept"], source="x.json")
 
 
 def test_missing_or_directory_store_is_a_prior_store_error(tmp_path):
@@ -346,3 +356,23 @@ def test_cli_update_priors_counts_labelled_scans_once(tmp_path, capsys, synth_pn
     assert h["mode"] == "posterior" and h["path"] == synth_pngs[1]
     assert sum(h["added"]["object"].values()) <= s2.scans[h["scan"]]["objects"] + 1e-9
     assert len(s2.history) == 2
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_any_damaged_store_loads_or_raises_prior_store_error(data):
+    """Truncations and byte flips anywhere never raise anything but PriorStoreError."""
+    raw = bytearray(P.REPO_PRIORS.read_bytes())
+    cut = data.draw(st.integers(0, len(raw)))
+    flips = data.draw(st.lists(st.tuples(st.integers(0, len(raw) - 1), st.integers(0, 255)),
+                               max_size=4))
+    for i, b in flips:
+        raw[i] = b
+    damaged = bytes(raw[:cut])
+    try:
+        store = PriorStore.from_bytes(damaged, source="fuzz.json")
+    except PriorStoreError as err:
+        assert "\n" not in str(err)
+    else:
+        for level in P.LEVELS:
+            assert sum(store.predictive(level).values()) == pytest.approx(1.0)
