@@ -252,33 +252,27 @@ def _edges(obj: SynthObject):
     return e1, e2, np.array([0.0, 0.0, h])
 
 
-def _mm(a: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """``a @ M`` for a (3,) or (N, 3) array and a 3x3 matrix, without BLAS.
-
-    OpenBLAS threads spin badly on a busy machine for these skinny products
-    (0.5 ms to 200 ms for 300k rows); three fused columns are steady.
-    """
+# Rays and points are kept as (3, N) arrays (rows x, y, z: contiguous components), origins
+# as (3,) float64 or (3, N).  The 3x3 products are written out: OpenBLAS threads spin badly
+# on a busy machine for these skinny products (0.5 ms to 200 ms for 300k rays).
+def _apply(M: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``M @ a`` for a 3x3 matrix and a (3,) or (3, N) array, without BLAS."""
     if a.ndim == 1:
-        return a @ np.asarray(M, a.dtype)
+        return np.asarray(M, np.float64) @ a
     M = np.asarray(M, a.dtype)
-    x, y, z = a[:, 0], a[:, 1], a[:, 2]
-    out = np.empty(a.shape, a.dtype)
-    for j in range(3):
-        out[:, j] = x * M[0, j] + y * M[1, j] + z * M[2, j]
-    return out
+    return np.stack([M[i, 0] * a[0] + M[i, 1] * a[1] + M[i, 2] * a[2] for i in range(3)])
 
 
-def _mv(a: np.ndarray, v: np.ndarray):
-    """``a @ v`` for a (3,) or (N, 3) array and a 3-vector, without BLAS."""
+def _dot(v: np.ndarray, a: np.ndarray):
+    """``v . a`` for a 3-vector and a (3,) or (3, N) array."""
     if a.ndim == 1:
-        return a @ np.asarray(v, a.dtype)
+        return float(np.asarray(v, np.float64) @ a)
     v = np.asarray(v, a.dtype)
-    return a[:, 0] * v[0] + a[:, 1] * v[1] + a[:, 2] * v[2]
+    return v[0] * a[0] + v[1] * a[1] + v[2] * a[2]
 
 
-def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot product of two (N, 3) arrays."""
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+def _col(v) -> np.ndarray:
+    return np.asarray(v, np.float64).reshape(3, 1)
 
 
 class _Shape:
@@ -292,19 +286,22 @@ class _Shape:
         self.T = np.asarray(T, np.float64)
 
     def to_local(self, origins, dirs):
-        o = _mm(np.asarray(origins, np.float64) - self.T, self.R)
-        d = _mm(dirs, self.R)
-        return o, d
+        o = np.asarray(origins)
+        if o.ndim == 1:
+            o_l = self.R.T @ (o.astype(np.float64) - self.T)
+        else:
+            o_l = _apply(self.R.T, o - _col(self.T).astype(o.dtype))
+        return o_l, _apply(self.R.T, dirs)
 
     def cast(self, origins, dirs):
-        """Entry distance t (inf on a miss) and local face index of rays ``o + t d``, camera frame."""
+        """Entry distance t (inf on a miss) and local face of rays ``o + t d`` (camera frame, (3, N))."""
         o, d = self.to_local(origins, dirs)
         return self.cast_local(o, d)
 
     def normals(self, points_c, faces):
-        """Outward unit normals (camera frame) at camera-frame points on the given faces."""
-        p = _mm(points_c - self.T, self.R)
-        return _mm(self.normals_local(p, faces), self.R.T)
+        """Outward unit normals (3, N), camera frame, at camera-frame points (3, N) on local faces."""
+        p = _apply(self.R.T, points_c - _col(self.T).astype(points_c.dtype))
+        return _apply(self.R, self.normals_local(p, faces))
 
     def bbox_local(self) -> np.ndarray:  # (8, 3) corners of a local bounding box
         raise NotImplementedError
@@ -314,8 +311,8 @@ class _Shape:
 
 
 def _slab(o, d, n, lo, hi):
-    no = _mv(o, n)
-    nd = _mv(d, n)
+    no = _dot(n, o)
+    nd = _dot(n, d)
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / nd
         t1 = (lo - no) * inv
@@ -345,7 +342,7 @@ class _Parallelepiped(_Shape):
                                for s3 in (0, 1) for s2 in (-1, 1) for s1 in (-1, 1)])
 
     def cast_local(self, o, d):
-        n = len(d)
+        n = d.shape[1]
         t_in = np.full(n, -np.inf, d.dtype)
         t_out = np.full(n, np.inf, d.dtype)
         face = np.zeros(n, np.int8)
@@ -359,7 +356,7 @@ class _Parallelepiped(_Shape):
         return np.where(hit, t_in, np.inf).astype(d.dtype), face
 
     def normals_local(self, p, faces):
-        return self.face_normals[faces]
+        return self.face_normals[faces].T.astype(p.dtype)
 
     def bbox_local(self):
         return self.verts
@@ -392,9 +389,8 @@ class _Cylinder(_Shape):
         self.r, self.h = float(r), float(h)
 
     def cast_local(self, o, d):
-        o = np.broadcast_to(o, d.shape) if np.ndim(o) == 1 else o
-        ox, oy, oz = (o[..., i].astype(d.dtype) for i in range(3))
-        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+        ox, oy, oz = o[0], o[1], o[2]
+        dx, dy, dz = d[0], d[1], d[2]
         a = dx * dx + dy * dy
         b = 2 * (ox * dx + oy * dy)
         c = ox * ox + oy * oy - self.r ** 2
@@ -418,10 +414,11 @@ class _Cylinder(_Shape):
     def normals_local(self, p, faces):
         n = np.zeros_like(p)
         side = faces == 2
-        n[side, :2] = p[side, :2] / self.r
-        n[faces == 0, 2] = 1.0
-        n[faces == 1, 2] = -1.0
-        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+        n[0, side] = p[0, side] / self.r
+        n[1, side] = p[1, side] / self.r
+        n[2, faces == 0] = 1.0
+        n[2, faces == 1] = -1.0
+        return n / np.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
 
     def bbox_local(self):
         r, h = self.r, self.h
@@ -439,19 +436,19 @@ class _Sphere(_Shape):
         self.r = float(r)
 
     def cast_local(self, o, d):
-        oc = np.asarray(o, np.float64) - np.array([0.0, 0.0, self.r])
-        oc = oc.astype(d.dtype)
-        a = _rowdot(d, d)
-        b = 2 * (_mv(d, oc) if oc.ndim == 1 else _rowdot(d, oc))
-        c = (oc @ oc if oc.ndim == 1 else _rowdot(oc, oc)) - self.r ** 2
+        ocx, ocy, ocz = o[0], o[1], o[2] - self.r
+        dx, dy, dz = d[0], d[1], d[2]
+        a = dx * dx + dy * dy + dz * dz
+        b = 2 * (dx * ocx + dy * ocy + dz * ocz)
+        c = ocx * ocx + ocy * ocy + ocz * ocz - self.r ** 2
         disc = b * b - 4 * a * c
         t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
         hit = (disc >= 0) & (t > 0)
-        return np.where(hit, t, np.inf).astype(d.dtype), np.zeros(len(d), np.int8)
+        return np.where(hit, t, np.inf).astype(d.dtype), np.zeros(d.shape[1], np.int8)
 
     def normals_local(self, p, faces):
-        n = p - np.array([0.0, 0.0, self.r])
-        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+        n = p - np.array([[0.0], [0.0], [self.r]], p.dtype)
+        return n / np.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
 
     def bbox_local(self):
         r = self.r
@@ -469,18 +466,16 @@ class _Table(_Shape):
         self.size = (float(size[0]), float(size[1]))
 
     def cast_local(self, o, d):
-        o = np.asarray(o, np.float64)
-        oz = o[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = (-oz / d[:, 2]).astype(d.dtype)
-        x = o[..., 0] + t * d[:, 0]
-        y = o[..., 1] + t * d[:, 1]
+            t = (-o[2] / d[2]).astype(d.dtype)
+        x = o[0] + t * d[0]
+        y = o[1] + t * d[1]
         hit = (t > 0) & (np.abs(x) <= self.size[0] / 2) & (np.abs(y) <= self.size[1] / 2)
-        return np.where(hit, t, np.inf).astype(d.dtype), np.zeros(len(d), np.int8)
+        return np.where(hit, t, np.inf).astype(d.dtype), np.zeros(d.shape[1], np.int8)
 
     def normals_local(self, p, faces):
         n = np.zeros_like(p)
-        n[:, 2] = 1.0
+        n[2] = 1.0
         return n
 
     def bbox_local(self):
@@ -523,19 +518,21 @@ def _make_shape(obj: SynthObject, R_cw: np.ndarray, C_w: np.ndarray) -> _Shape:
 
 # ============================================================================ ray casting
 def _grid_rays(K: Intrinsics, margin: int, du=None, dv=None):
-    """Ray directions (z = 1) of the pixels of a (H + 2m) x (W + 2m) grid, flattened, float32."""
+    """Ray directions (3, N) with z = 1 of a (H + 2m) x (W + 2m) pixel grid, float32.
+
+    ``du``, ``dv`` (N,) jitter the pixel positions, pixels.
+    """
     h, w = K.height + 2 * margin, K.width + 2 * margin
-    u = np.arange(w, dtype=np.float32) - margin
-    v = np.arange(h, dtype=np.float32) - margin
-    uu = np.broadcast_to(u[None, :], (h, w)).ravel()
-    vv = np.broadcast_to(v[:, None], (h, w)).ravel()
+    x = (np.arange(w, dtype=np.float32) - np.float32(margin + K.cx)) / np.float32(K.fx)
+    y = (np.arange(h, dtype=np.float32) - np.float32(margin + K.cy)) / np.float32(K.fy)
+    d = np.empty((3, h, w), np.float32)
+    d[0] = x[None, :]
+    d[1] = y[:, None]
+    d[2] = 1.0
+    d = d.reshape(3, -1)
     if du is not None:
-        uu = uu + du
-        vv = vv + dv
-    d = np.empty((h * w, 3), np.float32)
-    d[:, 0] = (uu - np.float32(K.cx)) / np.float32(K.fx)
-    d[:, 1] = (vv - np.float32(K.cy)) / np.float32(K.fy)
-    d[:, 2] = 1.0
+        d[0] += du / np.float32(K.fx)
+        d[1] += dv / np.float32(K.fy)
     return d, (h, w)
 
 
@@ -549,17 +546,17 @@ def _pixel_rect(shape: _Shape, K: Intrinsics, origin, pad: float):
     return u.min() - pad, u.max() + pad, v.min() - pad, v.max() + pad
 
 
-def _cast_grid(shapes, K, margin, du=None, dv=None, keep=False):
+def _cast_grid(shapes, face_base, K, margin, du=None, dv=None, keep=False):
     """Cast the rays of the pixel grid (optionally jittered by du, dv px) at every shape.
 
-    Returns t (N,), object index (N,), local face (N,) of the nearest hit and, with
-    ``keep``, the per-shape (index, t, face) hits before z-buffering.
+    Returns the rays (3, N), t (N,) and global face id (N,, -1 none) of the nearest hit,
+    the per-shape (index, t, local face) hits before z-buffering when ``keep``, and the
+    grid size.
     """
     dirs, (h, w) = _grid_rays(K, margin, du, dv)
-    n = len(dirs)
+    n = dirs.shape[1]
     t_best = np.full(n, np.inf, np.float32)
-    obj = np.full(n, -1, np.int32)
-    face = np.full(n, -1, np.int32)
+    gface = np.full(n, -1, np.int32)
     per_shape = []
     pad = 1.5 + (_JITTER_CLIP_PX if du is not None else 0.0)
     origin = np.zeros(3)
@@ -573,25 +570,32 @@ def _cast_grid(shapes, K, margin, du=None, dv=None, keep=False):
             v0 = max(int(math.floor(rect[2])) + margin, 0)
             v1 = min(int(math.ceil(rect[3])) + margin + 1, h)
             if u0 >= u1 or v0 >= v1:
-                per_shape.append((np.zeros(0, np.int64), np.zeros(0, np.float32), np.zeros(0, np.int8)))
+                if keep:
+                    per_shape.append((np.zeros(0, np.int64), np.zeros(0, np.float32),
+                                      np.zeros(0, np.int8)))
                 continue
             idx = (np.arange(v0, v1)[:, None] * w + np.arange(u0, u1)[None, :]).ravel()
-        d = dirs if idx is None else dirs[idx]
+        d = dirs if idx is None else dirs[:, idx]
         t, f = shape.cast(origin, d)
         if idx is None:
-            idx = np.arange(n)
+            better = t < t_best
+            t_best = np.where(better, t, t_best)
+            gface = np.where(better, f.astype(np.int32) + np.int32(face_base[i]), gface)
+            if keep:
+                per_shape.append((np.arange(n), t, f))
+            continue
         if keep:
             per_shape.append((idx, t, f))
         better = t < t_best[idx]
         sel = idx[better]
         t_best[sel] = t[better]
-        obj[sel] = i
-        face[sel] = f[better]
-    return dirs, t_best, obj, face, per_shape, (h, w)
+        gface[sel] = f[better].astype(np.int32) + np.int32(face_base[i])
+    return dirs, t_best, gface, per_shape, (h, w)
 
 
 def _face_normal_table(shapes) -> np.ndarray:
-    """Outward camera-frame normals of every planar face, indexed by global face id (NaN: curved)."""
+    """Outward camera-frame normals (3, F + 1) of every planar face by global face id
+    (NaN for curved faces; the extra last column answers id -1)."""
     rows = []
     for shape in shapes:
         if isinstance(shape, _Parallelepiped):
@@ -602,44 +606,45 @@ def _face_normal_table(shapes) -> np.ndarray:
             rows.append(np.array([shape.R[:, 2], -shape.R[:, 2], [np.nan] * 3]))
         else:
             rows.append(np.full((1, 3), np.nan))
-    return np.concatenate(rows).astype(np.float32)
+    rows.append(np.array([[0.0, 0.0, -1.0]]))
+    return np.ascontiguousarray(np.concatenate(rows).T.astype(np.float32))
 
 
-def _cos_incidence(shapes, face_base, ftab, dirs, t, obj, face) -> np.ndarray:
-    """|cos| of the angle between the true surface normal and the viewing ray (1 where no hit)."""
-    hit = obj >= 0
-    g = np.where(hit, face_base[np.maximum(obj, 0)] + face, 0)
-    nrm = ftab[g]
+def _cos_incidence(shapes, face_base, ftab, dirs, t, gface) -> np.ndarray:
+    """cos of the angle between the true surface normal and the viewing ray (1 where no hit)."""
+    dn = np.sqrt(dirs[0] * dirs[0] + dirs[1] * dirs[1] + dirs[2] * dirs[2])
+    c = np.abs(ftab[0][gface] * dirs[0] + ftab[1][gface] * dirs[1] + ftab[2][gface] * dirs[2])
     for i, shape in enumerate(shapes):
         if isinstance(shape, (_Cylinder, _Sphere)):
-            m = np.flatnonzero(obj == i)
+            m = np.flatnonzero((gface >= face_base[i]) & (gface < face_base[i + 1]))
             if m.size:
-                p = dirs[m] * t[m, None]
-                nrm[m] = shape.normals(p.astype(np.float64), face[m].astype(np.int64))
-    dn = np.sqrt(dirs[:, 0] ** 2 + dirs[:, 1] ** 2 + dirs[:, 2] ** 2)
-    c = np.abs(nrm[:, 0] * dirs[:, 0] + nrm[:, 1] * dirs[:, 1] + nrm[:, 2] * dirs[:, 2]) / dn
-    return np.where(hit, np.clip(c, 0, 1), 1).astype(np.float32)
+                dm = dirs[:, m]
+                nrm = shape.normals(dm * t[m], (gface[m] - face_base[i]).astype(np.int64))
+                c[m] = np.abs(nrm[0] * dm[0] + nrm[1] * dm[1] + nrm[2] * dm[2])
+    c /= dn
+    c[gface < 0] = 1.0
+    return np.clip(c, 0.0, 1.0)
 
 
 def _in_shadow(shapes, K, points, baseline_m):
-    """True where the segment projector -> point is blocked by an object (not the table)."""
+    """True where the segment projector -> point (points (3, N)) is blocked by an object."""
     B = np.array([baseline_m, 0.0, 0.0])
-    shadow = np.zeros(len(points), bool)
-    rel = points - B.astype(np.float32)
+    shadow = np.zeros(points.shape[1], bool)
+    rel = points - _col(B).astype(points.dtype)
     with np.errstate(divide="ignore", invalid="ignore"):
-        up = K.fx * rel[:, 0] / rel[:, 2] + K.cx
-        vp = K.fy * rel[:, 1] / rel[:, 2] + K.cy
+        up = K.fx * rel[0] / rel[2] + K.cx
+        vp = K.fy * rel[1] / rel[2] + K.cy
     for shape in shapes:
         if isinstance(shape, _Table):
             continue
         rect = _pixel_rect(shape, K, B, 1.0)
         if rect is None:
-            idx = np.arange(len(points))
+            idx = np.arange(points.shape[1])
         else:
             idx = np.flatnonzero((up >= rect[0]) & (up <= rect[1]) & (vp >= rect[2]) & (vp <= rect[3]))
         if idx.size == 0:
             continue
-        t, _ = shape.cast(B, rel[idx])
+        t, _ = shape.cast(B, rel[:, idx])
         shadow[idx[t < 1.0 - 1e-3]] = True
     return shadow
 
@@ -764,22 +769,19 @@ def render_scene(objects: Sequence[SynthObject], distance_m: float = 1.0, elevat
     n_obj = len(objects)
 
     # ---------------------------------------------------------------- exact cast (with guard band)
+    face_base = np.cumsum([0] + [s.n_faces for s in shapes])
+    n_faces_total = int(face_base[-1])
+    face_obj = np.concatenate([np.full(s.n_faces, i, np.int32) for i, s in enumerate(shapes)]
+                              + [np.array([-1], np.int32)])   # global face id -> object id
     m = _MARGIN_PX
-    dirs, t, obj, face, per_shape, (hp, wp) = _cast_grid(shapes, K, m, keep=True)
+    dirs, t, gface, per_shape, (hp, wp) = _cast_grid(shapes, face_base, K, m, keep=True)
     core = np.zeros((hp, wp), bool)
     core[m:m + K.height, m:m + K.width] = True
     core = core.ravel()
-
-    # face id tables
-    face_base = np.cumsum([0] + [s.n_faces for s in shapes])
-    gface = np.where(obj >= 0, face_base[np.maximum(obj, 0)] + face, -1)
-    n_faces_total = int(face_base[-1])
     vis_counts = np.bincount(gface[core & (gface >= 0)], minlength=n_faces_total)
     alone_core = np.zeros(n_faces_total, np.int64)
     alone_band = np.zeros(n_faces_total, np.int64)
-    for i, (idx, ti, fi) in enumerate(per_shape):
-        if i == n_obj:
-            break
+    for i, (idx, ti, fi) in enumerate(per_shape[:n_obj]):
         hit = np.isfinite(ti)
         g = face_base[i] + fi[hit].astype(np.int64)
         inside = core[idx[hit]]
@@ -794,48 +796,48 @@ def render_scene(objects: Sequence[SynthObject], distance_m: float = 1.0, elevat
 
     H, W = K.height, K.width
     t_core = t.reshape(hp, wp)[m:m + H, m:m + W]
-    obj_img = obj.reshape(hp, wp)[m:m + H, m:m + W].copy()
-    gface_img = gface.reshape(hp, wp)[m:m + H, m:m + W].astype(np.int32)
-    z_exact = np.where(np.isfinite(t_core), t_core, np.nan).astype(np.float32)
+    gface_img = np.ascontiguousarray(gface.reshape(hp, wp)[m:m + H, m:m + W])
+    obj_img = face_obj[gface_img]
+    z_exact = np.where(np.isfinite(t_core), t_core, np.float32(np.nan)).astype(np.float32)
 
     # ---------------------------------------------------------------- noise
     if model is None:
         depth = z_exact.copy()
     else:
-        depth = _apply_noise(shapes, K, model, rng, dirs.reshape(hp, wp, 3)[m:m + H, m:m + W].reshape(-1, 3),
-                             t_core.ravel(), obj_img.ravel(), face.reshape(hp, wp)[m:m + H, m:m + W].ravel(),
-                             z_exact)
+        dirs_core = dirs.reshape(3, hp, wp)[:, m:m + H, m:m + W].reshape(3, -1)
+        depth = _apply_noise(shapes, face_base, K, model, rng, dirs_core, t_core.ravel(),
+                             gface_img.ravel(), z_exact)
     depth[(depth < r_lo) | (depth > r_hi)] = np.nan
-    depth = depth.astype(np.float32)
 
     # ---------------------------------------------------------------- truth
     truth = _truth(objects, shapes, K, C_w, R_wc, target, distance_m, elevation_deg, azimuth_deg,
                    face_base, vis_counts, alone_core, alone_band, obj_img, depth, tsize,
                    noise_name, model, seed, (r_lo, r_hi))
-    return SynthScan(depth_m=depth, object_ids=obj_img.astype(np.int32), face_ids=gface_img,
+    return SynthScan(depth_m=depth, object_ids=obj_img, face_ids=gface_img,
                      intrinsics=K, truth=truth, objects=objects)
 
 
-def _apply_noise(shapes, K, model: SensorNoise, rng, dirs, t, obj, face, z_exact):
+def _apply_noise(shapes, face_base, K, model: SensorNoise, rng, dirs, t, gface, z_exact):
     """Kinect v1 noise: lateral jitter, axial noise, quantisation, shadows, dropout, holes.
 
-    All arrays are flattened over the H x W image; returns the noisy depth (H, W) float32.
+    ``dirs`` (3, H W), ``t`` and ``gface`` (H W,) come from the exact cast; returns the
+    noisy depth (H, W) float32.
     """
     H, W = K.height, K.width
     n = H * W
-    face_base = np.cumsum([0] + [s.n_faces for s in shapes])
     ftab = _face_normal_table(shapes)
     # lateral: sample the ray-cast at pixel positions jittered by sigma_L(theta)
-    theta = np.arccos(_cos_incidence(shapes, face_base, ftab, dirs, t, obj, face))
-    sig_l = np.asarray(model.sigma_lateral_px(theta), np.float32)
+    theta = np.arccos(_cos_incidence(shapes, face_base, ftab, dirs, t, gface))
+    sig_l = np.float32(model.lateral_px) + np.float32(model.lateral_angle_px) * \
+        np.minimum(theta, np.float32(np.deg2rad(85.0))) / (np.float32(np.pi / 2) - np.minimum(theta, np.float32(np.deg2rad(85.0))))
     du = np.clip(rng.standard_normal(n, dtype=np.float32) * sig_l, -_JITTER_CLIP_PX, _JITTER_CLIP_PX)
     dv = np.clip(rng.standard_normal(n, dtype=np.float32) * sig_l, -_JITTER_CLIP_PX, _JITTER_CLIP_PX)
-    jdirs, tj, objj, facej, _, _ = _cast_grid(shapes, K, 0, du, dv)
-    sel = np.flatnonzero(objj >= 0)
-    theta_j = np.arccos(_cos_incidence(shapes, face_base, ftab, jdirs[sel], tj[sel], objj[sel],
-                                       facej[sel]))
+    jdirs, tj, gj, _, _ = _cast_grid(shapes, face_base, K, 0, du, dv)
+    sel = np.flatnonzero(gj >= 0)
+    jd, tjs = jdirs[:, sel], tj[sel]
+    theta_j = np.arccos(_cos_incidence(shapes, face_base, ftab, jd, tjs, gj[sel]))
     # axial noise sigma_z(z, theta), then disparity f b / z quantised in steps of 1/8 px
-    zt = tj[sel].astype(np.float64)
+    zt = tjs.astype(np.float64)
     z = zt + model.sigma_z(zt, theta_j) * rng.standard_normal(sel.size)
     if model.disparity_step_px > 0:
         fb = K.fx * model.baseline_m
@@ -845,7 +847,7 @@ def _apply_noise(shapes, K, model: SensorNoise, rng, dirs, t, obj, face, z_exact
     keep = np.ones(sel.size, bool)
     # projector shadows: the projector sits baseline_m along +x of the camera
     if model.baseline_m > 0:
-        keep &= ~_in_shadow(shapes, K, jdirs[sel] * tj[sel, None], model.baseline_m)
+        keep &= ~_in_shadow(shapes, K, jd * tjs, model.baseline_m)
     # grazing incidence: the projected pattern is lost beyond ~75-85 deg
     keep &= rng.random(sel.size, dtype=np.float32) >= np.clip((np.degrees(theta_j) - 75.0) / 10.0, 0, 1)
     out = np.full(n, np.nan, np.float32)
