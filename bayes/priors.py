@@ -572,10 +572,16 @@ def entry_from_result(result, content_hash: str, path: str | None = None,
     """A :class:`ScanEntry` from a :class:`bayes.engine.ScanResult`.
 
     Uses ``result.objects[i].probabilities`` and ``result.objects[i].faces[j].probabilities``.
+    An object the engine calls ``"unknown"`` (no hypothesis fits it) adds no
+    posterior-weighted count: its posterior over the known concepts is not
+    evidence for any of them.  It still counts 1 under a hard ``label``.
     """
     objects, faces = [], []
     for obj in getattr(result, "objects", ()):
-        objects.append(dict(obj.probabilities))
+        if getattr(obj, "concept", None) in _UNCOUNTED:
+            objects.append({"unknown": 1.0})
+        else:
+            objects.append(dict(obj.probabilities))
         for f in getattr(obj, "faces", ()):
             probs = getattr(f, "probabilities", None)
             if probs:

@@ -376,3 +376,17 @@ def test_any_damaged_store_loads_or_raises_prior_store_error(data):
     else:
         for level in P.LEVELS:
             assert sum(store.predictive(level).values()) == pytest.approx(1.0)
+
+
+def test_entry_from_result_counts_unknown_objects_only_under_a_label(store_path):
+    from types import SimpleNamespace as NS
+    face = NS(probabilities={"square": 0.8, "rhombus": 0.2})
+    res = NS(objects=(NS(concept="cube", probabilities={"cube": 0.9, "box": 0.1}, faces=(face,)),
+                      NS(concept="unknown", probabilities={"cube": 0.5, "sphere": 0.5}, faces=())))
+    entry = P.entry_from_result(res, _hash(1), "a.png")
+    assert len(entry.objects) == 2 and len(entry.faces) == 1
+    update_priors(store_path, [entry])
+    c = PriorStore.load(store_path).counts("object")
+    assert c["cube"] == pytest.approx(0.9) and c["sphere"] == 0.0
+    update_priors(store_path, [P.entry_from_result(res, _hash(2), "b.png", label="cube")])
+    assert PriorStore.load(store_path).counts("object")["cube"] == pytest.approx(2.9)
