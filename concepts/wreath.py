@@ -559,9 +559,12 @@ class WreathProduct:
             if (isinstance(node.control, Translation) and len(node.fibers) == 1
                     and isinstance(node.fibers[0], Identity)):
                 s_l, d_l, l_l = [], [], []
+                tie = 1e-12 * (1.0 + float(np.max(np.abs(q))))
                 for k, cp in enumerate(copies):
                     seg = cp[0]
-                    qk = q[idx == k]
+                    # the copy's points, sharing ties (a corner belongs to both its sides)
+                    dk, _ = _distances_to_copies(q, [cp])
+                    qk = q[dk <= dist + tie]
                     u = seg[2] - seg[1]
                     length = float(np.linalg.norm(u))
                     if len(qk) < 2 or length == 0.0:
@@ -573,7 +576,8 @@ class WreathProduct:
                     d = vt[0]
                     r = (qk - c) - np.outer((qk - c) @ d, d)
                     s_l.append(float(np.sqrt(np.mean(np.sum(r ** 2, axis=1)))))
-                    d_l.append(float(np.degrees(np.arccos(min(1.0, abs(float(d @ u)))))))
+                    d_l.append(float(np.degrees(np.arctan2(np.linalg.norm(np.cross(d, u)),
+                                                           abs(float(d @ u))))))
                     proj = (qk - seg[1]) @ u
                     l_l.append(float(proj.max() - proj.min() - length))
                 straight, dirdev, lendev = tuple(s_l), tuple(d_l), tuple(l_l)
@@ -593,18 +597,14 @@ class WreathProduct:
             if not kids:
                 return
             kid_copies = [copies_of(f, child_mats) for _, f in kids]
-            if len(q):
-                best = np.full(len(q), np.inf)
-                owner = np.zeros(len(q), dtype=np.int64)
-                for j, cps in enumerate(kid_copies):
-                    d, _ = _distances_to_copies(q, cps)
-                    better = d < best
-                    best = np.where(better, d, best)
-                    owner = np.where(better, j, owner)
+            if len(q) and len(kids) > 1:
+                dk = np.stack([_distances_to_copies(q, cps)[0] for cps in kid_copies])
+                tie = 1e-12 * (1.0 + float(np.max(np.abs(q))))
+                member = dk <= dk.min(axis=0) + tie       # ties shared: a corner is on both sides
             else:
-                owner = np.zeros(0, dtype=np.int64)
+                member = np.ones((len(kids), len(q)), dtype=bool)
             for j, (k, f) in enumerate(kids):
-                rec(f, f"{path}.{k}", child_mats, q[owner == j], kid_copies[j])
+                rec(f, f"{path}.{k}", child_mats, q[member[j]], kid_copies[j])
 
         eye = [np.eye(4)]
         rec(self, "0", eye, pts, copies_of(self, eye))
