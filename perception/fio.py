@@ -1,0 +1,274 @@
+"""Focal interest operator (FIO): translational symmetries of a face's boundary.
+
+The paper's Algorithm 1: a focal point starts at a seed on an edge and moves,
+step by step, in the direction that maximises a translational-symmetry
+measure of its neighbourhood, until the measure drops below a threshold or
+the data ends.  The visited positions are the {e} elements; when a straight
+line fits them within a tolerance the path is a translation ℝ.
+
+Translational symmetry of the neighbourhood (here): the patch ``N(p)`` of
+boundary points within ``radius_m`` of the focal point ``p``, shifted by
+``step_m`` along a unit direction ``d``, is compared with the data: the
+measure is the fraction of shifted points that land within ``tol_m`` of a
+boundary point (a k-d tree query),
+
+    T(p, d) = |{q in N(p) : dist(q + step d, data) <= tol}| / |N(p)|.
+
+Along a straight edge T = 1 in the edge direction and about 0 across it; at a
+corner the patch wraps round onto the next side, its shifted copy falls off
+the boundary and T drops, so the walk stops there.  On an arc T stays high
+while the direction turns, so the path curves and its line fit fails.
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.fio import focal_interest
+>>> x = np.linspace(0, 0.2, 201)
+>>> edge = np.c_[x, np.zeros_like(x)]
+>>> tr = focal_interest(edge, [0.1, 0.0], step_m=0.004, tol_m=0.001)
+>>> tr.is_line, round(abs(float(tr.direction[0])), 3), tr.length_m > 0.15
+(True, 1.0, True)
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .camera import Intrinsics
+from .errors import ParameterError
+from .features import Outline, Plane, Translation
+from .sensor import KINECT_V1_NOISE, SensorNoise
+
+__all__ = ["focal_interest", "translational_symmetry", "face_translations", "boundary_points"]
+
+
+def _check_2d(points_2d, name="points_2d") -> np.ndarray:
+    p = np.asarray(points_2d, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ParameterError(f"{name} must be an (N, 2) array, got shape {p.shape}")
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) < 2:
+        raise ParameterError(f"{name} needs at least 2 finite points, got {len(p)}")
+    return p
+
+
+def translational_symmetry(tree: cKDTree, points_2d: np.ndarray, focal, directions,
+                           step_m: float, radius_m: float, tol_m: float) -> np.ndarray:
+    """The measure T(p, d) for each direction (rows of ``directions``), in [0, 1].
+
+    Returns zeros when the neighbourhood holds fewer than 3 points (the data ends).
+    """
+    idx = tree.query_ball_point(np.asarray(focal, dtype=np.float64), radius_m)
+    d = np.atleast_2d(np.asarray(directions, dtype=np.float64))
+    if len(idx) < 3:
+        return np.zeros(len(d))
+    patch = points_2d[idx]
+    shifted = patch[None, :, :] + step_m * d[:, None, :]
+    dist, _ = tree.query(shifted.reshape(-1, 2), k=1, distance_upper_bound=tol_m)
+    hit = np.isfinite(dist).reshape(len(d), len(idx))
+    return hit.mean(axis=1)
+
+
+def _unit(a):
+    return np.stack([np.cos(a), np.sin(a)], axis=-1)
+
+
+def _walk(tree, pts, seed, d0, step, radius, tol, threshold, max_turn, n_dir, max_steps):
+    """Walk from ``seed`` starting along about ``d0``; returns positions after the seed."""
+    path = []
+    p = np.asarray(seed, dtype=np.float64)
+    d = d0
+    offsets = np.deg2rad(np.linspace(-max_turn, max_turn, max(3, n_dir // 8) | 1))
+    visited = [p]
+    for _ in range(max_steps):
+        a0 = np.arctan2(d[1], d[0])
+        cand = _unit(a0 + offsets)
+        t = translational_symmetry(tree, pts, p, cand, step, radius, tol)
+        j = int(np.argmax(t))
+        if t[j] < threshold:
+            break
+        q = p + step * cand[j]
+        near = tree.query_ball_point(q, 0.5 * step)
+        if len(near) == 0:
+            break                                            # the data ends
+        q = pts[near].mean(axis=0)
+        mv = q - p
+        if np.linalg.norm(mv) < 0.25 * step:
+            break
+        if len(visited) > 2:
+            prev = np.asarray(visited[:-2])
+            if np.min(np.linalg.norm(prev - q, axis=1)) < 0.5 * step:
+                break                                        # closed loop
+        d = mv / np.linalg.norm(mv)
+        p = q
+        path.append(p)
+        visited.append(p)
+    return path
+
+
+def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = None,
+                   tol_m: float | None = None, threshold: float = 0.75, n_directions: int = 72,
+                   max_turn_deg: float = 20.0, max_steps: int = 400,
+                   line_tol_m: float | None = None, frame=None) -> Translation:
+    """Run the focal interest operator from ``seed`` over boundary points.
+
+    Parameters
+    ----------
+    points_2d : array (N, 2)
+        Boundary (edge) points in a plane frame, metres.
+    seed : array (2,)
+        Start of the focal point (snapped to the nearest boundary point).
+    step_m : float
+        Step of the focal point and shift of the symmetry test, metres.
+    radius_m : float, optional
+        Neighbourhood radius; default ``3 step_m``.
+    tol_m : float, optional
+        Match tolerance of a shifted point; default ``step_m / 3``.
+    threshold : float
+        The walk stops when the best direction's measure falls below it.
+    n_directions : int
+        Directions tried at the seed (over 360 deg).
+    max_turn_deg : float
+        Largest change of direction per step after the first.
+    max_steps : int
+        Largest number of steps in each direction.
+    line_tol_m : float, optional
+        Largest RMS line residual of a path accepted as a line (ℝ); default ``tol_m``.
+    frame : (origin_m (3,), axes (2, 3)), optional
+        Plane frame to map the result into the camera frame; default: the
+        plane coordinates with z = 0.
+
+    Returns
+    -------
+    Translation
+        Path through the seed in both directions, its TLS line, length and residual.
+
+    Raises
+    ------
+    ParameterError
+        Bad points, seed or parameters.
+    """
+    pts = _check_2d(points_2d)
+    s = np.asarray(seed, dtype=np.float64).reshape(-1)
+    if s.shape != (2,) or not np.isfinite(s).all():
+        raise ParameterError(f"seed must be a finite 2-vector, got {seed!r}")
+    for name, val in (("step_m", step_m), ("radius_m", radius_m), ("tol_m", tol_m),
+                      ("line_tol_m", line_tol_m)):
+        if val is not None and not (np.isfinite(val) and val > 0):
+            raise ParameterError(f"{name} must be a positive number, got {val!r}")
+    if not (0.0 < threshold <= 1.0):
+        raise ParameterError(f"threshold must be in (0, 1], got {threshold!r}")
+    if not (isinstance(n_directions, (int, np.integer)) and n_directions >= 8):
+        raise ParameterError(f"n_directions must be an integer >= 8, got {n_directions!r}")
+    radius = 3.0 * step_m if radius_m is None else float(radius_m)
+    tol = step_m / 3.0 if tol_m is None else float(tol_m)
+    line_tol = tol if line_tol_m is None else float(line_tol_m)
+    tree = cKDTree(pts)
+    _, i0 = tree.query(s)
+    p0 = pts[i0]
+    dirs = _unit(np.arange(n_directions) * (2 * np.pi / n_directions))
+    t0 = translational_symmetry(tree, pts, p0, dirs, step_m, radius, tol)
+    path2 = [p0]
+    if t0.max() >= threshold:
+        d0 = dirs[int(np.argmax(t0))]
+        fwd = _walk(tree, pts, p0, d0, step_m, radius, tol, threshold, max_turn_deg,
+                    n_directions, max_steps)
+        back = _walk(tree, pts, p0, -d0, step_m, radius, tol, threshold, max_turn_deg,
+                     n_directions, max_steps)
+        path2 = back[::-1] + [p0] + fwd
+    path2 = np.asarray(path2)
+    mu = path2.mean(axis=0)
+    if len(path2) >= 2:
+        q = path2 - mu
+        _, vec = np.linalg.eigh(q.T @ q)
+        d2 = vec[:, 1]
+        along = q @ d2
+        perp = q @ np.array([-d2[1], d2[0]])
+        length = float(along.max() - along.min())
+        resid = float(np.sqrt(np.mean(perp ** 2)))
+    else:
+        d2, length, resid = np.array([1.0, 0.0]), 0.0, 0.0
+    is_line = bool(len(path2) >= 3 and resid <= line_tol)
+    if frame is None:
+        origin, axes = np.zeros(3), np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    else:
+        origin, axes = np.asarray(frame[0], float), np.asarray(frame[1], float)
+    d3 = d2 @ axes
+    d3 = d3 / np.linalg.norm(d3)
+    return Translation(path_m=origin + path2 @ axes, direction=d3, point_m=origin + mu @ axes,
+                       length_m=length, residual_m=resid, is_line=is_line)
+
+
+def boundary_points(points_m, outline: Outline, noise: SensorNoise = KINECT_V1_NOISE,
+                    intrinsics: Intrinsics | None = None, distance_m: float | None = None):
+    """The face's boundary points, plane frame: those within one pixel spacing plus two
+    noise sigmas inside the outline polygon (or outside it).
+
+    Returns
+    -------
+    boundary_2d : ndarray (B, 2)
+    width_m : float
+        Width of the boundary band, metres.
+    noise : object with ``spacing_m``, ``spacing_max_m``, ``sigma_m``
+    """
+    from .fep import _Noise, boundary_band, to_plane
+    p = np.asarray(points_m, dtype=np.float64)
+    p = p[np.isfinite(p).all(axis=1)]
+    normal = np.cross(outline.axes[0], outline.axes[1])
+    p2 = to_plane(p, outline.origin_m, outline.axes)
+    nz = _Noise(p2, normal, outline.origin_m, noise, intrinsics, distance_m)
+    poly = outline.corners_2d if len(outline.corners_2d) >= 3 else outline.hull_2d
+    width = nz.spacing_max_m + 2.0 * nz.sigma_m
+    return p2[boundary_band(p2, poly, width)], width, nz
+
+
+def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
+                      noise: SensorNoise = KINECT_V1_NOISE, intrinsics: Intrinsics | None = None,
+                      distance_m: float | None = None, threshold: float = 0.75) -> tuple:
+    """Translations (ℝ) of a face's sides found by the focal interest operator.
+
+    The operator is seeded at each side's midpoint (the FEP minima; for a face
+    without corners, at the FEP minima or at angle 0) and run over the face's
+    outermost points.
+
+    Parameters
+    ----------
+    points_m : array (N, 3)
+        The face's points, camera frame.
+    plane : Plane
+    outline : Outline, optional
+        Default :func:`perception.fep.outline_face` of the points.
+    noise, intrinsics, distance_m
+        As for :func:`perception.fep.outline_face`.
+    threshold : float
+        Stop threshold of the symmetry measure.
+
+    Returns
+    -------
+    tuple of Translation
+        One per seed, in side order; directions are unit vectors in the camera frame.
+    """
+    from .fep import outline_face
+    if outline is None:
+        outline = outline_face(points_m, plane, noise=noise, intrinsics=intrinsics,
+                               distance_m=distance_m)
+    bnd, width, nz = boundary_points(points_m, outline, noise, intrinsics, distance_m)
+    if len(bnd) < 6:
+        return ()
+    tol = nz.spacing_max_m + nz.sigma_m
+    step = width + tol
+    line_tol = float(np.hypot(nz.sigma_m, nz.spacing_max_m / np.sqrt(12.0)))
+    k = len(outline.corners_2d)
+    if k >= 3:
+        c = outline.corners_2d
+        seeds = 0.5 * (c + np.roll(c, -1, axis=0))
+    else:
+        th = np.deg2rad(outline.fep.minima_deg) if len(outline.fep.minima_deg) else np.zeros(1)
+        r = np.interp(np.rad2deg(th), outline.fep.theta_deg, outline.fep.radius_m, period=360.0)
+        seeds = np.stack([r * np.cos(th), r * np.sin(th)], axis=1)
+    out = []
+    for sd in seeds:
+        out.append(focal_interest(bnd, sd, step_m=step, radius_m=1.5 * step, tol_m=tol,
+                                  threshold=threshold, line_tol_m=line_tol,
+                                  frame=(outline.origin_m, outline.axes)))
+    return tuple(out)
