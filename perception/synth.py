@@ -200,6 +200,11 @@ class SynthScan:
         """The organized (H, W, 3) cloud of the depth image, camera frame, NaN where missing."""
         return cloud_from_depth(self.depth_m, self.intrinsics)
 
+    def scan(self, name: str = "synth"):
+        """This depth image as a :class:`perception.io.Scan` (what the pipeline consumes)."""
+        from .io import scan_from_array
+        return scan_from_array(self.depth_m, self.intrinsics, name=name)
+
     @property
     def support_id(self) -> int:
         """Object id of the support (table) in :attr:`object_ids`."""

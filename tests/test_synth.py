@@ -526,3 +526,41 @@ def test_cli_synth_scene(tmp_path, capsys):
                  "--noise", "none", "--out", str(out)]) == 0
     truth = json.loads((tmp_path / "s.truth.json").read_text())
     assert len(truth["objects"]) == 2 and truth["noise"]["model"] == "none"
+
+
+def test_synth_scan_as_scan(synth_box):
+    pytest.importorskip("perception.io")
+    scan = synth_box.scan()
+    assert scan.organized and scan.points_m.shape == (480, 640, 3)
+    assert np.array_equal(np.isfinite(scan.depth_m), np.isfinite(synth_box.depth_m))
+    assert np.allclose(scan.depth_m, synth_box.depth_m, equal_nan=True)
+
+
+def test_other_image_size():
+    from perception.camera import Intrinsics
+    K = Intrinsics(262.5, 262.5, 159.5, 119.5, 320, 240)
+    s = render_scene([SynthObject("cube", (0.2,))], intrinsics=K, noise="kinect", seed=1)
+    assert s.depth_m.shape == s.face_ids.shape == (240, 320)
+    assert s.truth["camera"]["intrinsics"]["width"] == 320
+    full = render_scene([SynthObject("cube", (0.2,))], noise="none")
+    # half the focal length and half the image: about a quarter of the pixels
+    assert s.truth["objects"][0]["pixels"] == pytest.approx(full.truth["objects"][0]["pixels"] / 4,
+                                                            rel=0.05)
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 4))
+def test_random_scenes_truth_invariants(seed, n):
+    s = random_scene(seed, n_objects=n, noise="kinect")
+    objs = s.truth["objects"]
+    assert len(objs) == n
+    counts = np.bincount(s.object_ids[s.object_ids >= 0].ravel(), minlength=n + 1)
+    for o in objs:
+        assert counts[o["id"]] == o["pixels"] >= 200
+        assert not any(f["cut_by_border"] for f in o["faces"])
+        assert o["complete"] == all(not f["occluded"] for f in o["faces"])
+        for f in o["faces"]:
+            assert f["pixels"] <= f["pixels_unoccluded"]
+    assert counts[n] == s.truth["support"]["pixels"]
+    z = s.depth_m[np.isfinite(s.depth_m)]
+    assert z.min() >= 0.5 and z.max() <= 4.0
