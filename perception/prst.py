@@ -284,8 +284,7 @@ def symmetry_axes(points_2d, candidate_axes=None, threshold: float | None = None
         shift = np.clip(np.nan_to_num(shift), -0.5, 0.5)
         out_a = np.mod(axes[idx] + shift * step_deg, 180.0)
         out_s = s[idx]
-        # an axis near 180 is the same line as one near 0
-        out_a = np.where(out_a > 180.0 - step_deg / 2, out_a - 180.0, out_a)
+        out_a = np.where(out_a >= 180.0 - 1e-9, 0.0, out_a)
         order = np.argsort(out_a)
         out_a, out_s = out_a[order], out_s[order]
         out_a = np.where(np.abs(out_a) < 1e-9, 0.0, out_a)

@@ -1,0 +1,118 @@
+"""PRST: reflection scores and symmetry axes of planar outlines."""
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from perception.errors import ParameterError, WreathError
+from perception.prst import (reflection_score, reflection_scores, rotation_score, symmetry_axes,
+                             convex_polygon, polygon_centroid, default_threshold)
+
+
+def _rot(poly, deg, shift=(0.0, 0.0)):
+    a = np.deg2rad(deg)
+    r = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    return poly @ r.T + np.asarray(shift)
+
+
+SQUARE = np.array([[0, 0], [0.1, 0], [0.1, 0.1], [0, 0.1]], float)
+RECT = np.array([[0, 0], [0.16, 0], [0.16, 0.1], [0, 0.1]], float)
+RHOMBUS = np.array([[0, -0.05], [0.08, 0], [0, 0.05], [-0.08, 0]], float)
+RHOMBOID = np.array([[0, 0], [0.15, 0], [0.19, 0.08], [0.04, 0.08]], float)
+
+
+def _close_axes(found, expected, tol=1.0):
+    """Each expected axis (a line, period 180 deg) matched by exactly one found axis."""
+    found, expected = np.mod(found, 180), np.mod(expected, 180)
+    if len(found) != len(expected):
+        return False
+    d = np.abs(((found[:, None] - expected[None, :]) + 90) % 180 - 90)
+    return bool(np.all(d.min(axis=0) <= tol) and np.all(d.min(axis=1) <= tol))
+
+
+@pytest.mark.parametrize("spin", [0.0, 17.0, 62.0])
+def test_square_has_diagonals_and_side_bisectors(spin):
+    sq = _rot(SQUARE, spin, (0.3, -0.2))
+    axes = symmetry_axes(sq)
+    assert _close_axes(axes, np.array([0, 45, 90, 135]) + spin)
+    assert reflection_score(sq, 45 + spin) == pytest.approx(1.0, abs=1e-6)
+    assert rotation_score(sq, 90) == pytest.approx(1.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("spin", [0.0, 33.0])
+def test_rectangle_keeps_side_bisectors_not_diagonals(spin):
+    rc = _rot(RECT, spin)
+    axes = symmetry_axes(rc)
+    assert _close_axes(axes, np.array([0, 90]) + spin)
+    diag = np.rad2deg(np.arctan2(0.1, 0.16)) + spin
+    assert reflection_score(rc, diag) < 0.85
+    assert rotation_score(rc, 180) == pytest.approx(1.0, abs=1e-6)
+    assert rotation_score(rc, 90) < 0.8
+
+
+def test_rhombus_keeps_diagonals_not_side_bisectors():
+    rh = _rot(RHOMBUS, 25.0)
+    axes = symmetry_axes(rh)
+    assert _close_axes(axes, np.array([0, 90]) + 25.0)      # its diagonals
+    side = np.rad2deg(np.arctan2(0.05, 0.08)) + 25.0
+    assert reflection_score(rh, side + 90) < 0.9             # bisector of a side
+
+
+def test_rhomboid_has_only_the_half_turn():
+    rb = _rot(RHOMBOID, 10.0)
+    assert len(symmetry_axes(rb)) == 0
+    assert reflection_scores(rb, np.arange(0, 180, 1.0)).max() < 0.9
+    assert rotation_score(rb, 180) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_noisy_point_sets_keep_the_right_axes():
+    rng = np.random.default_rng(3)
+    g = np.mgrid[0:0.16:0.002, 0:0.1:0.002].reshape(2, -1).T + rng.normal(0, 0.0008, (80 * 50, 2))
+    axes = symmetry_axes(g, boundary_sigma_m=0.001)
+    assert _close_axes(axes, [0, 90], tol=1.5)
+    g = np.mgrid[0:0.1:0.002, 0:0.1:0.002].reshape(2, -1).T + rng.normal(0, 0.0008, (2500, 2))
+    assert _close_axes(symmetry_axes(g, boundary_sigma_m=0.001), [0, 45, 90, 135], tol=1.5)
+
+
+def test_candidate_axes_and_scores():
+    axes, scores = symmetry_axes(RECT, candidate_axes=[0, 30, 90, 212], return_scores=True)
+    assert _close_axes(axes, [0, 90]) and np.all(scores > 0.99)
+    s = reflection_scores(RECT, [0, 180, 360])
+    assert np.allclose(s, s[0])
+
+
+def test_threshold_grows_with_boundary_noise():
+    assert default_threshold(SQUARE, 0.0) == pytest.approx(0.98)
+    assert default_threshold(SQUARE, 0.001) < default_threshold(SQUARE, 0.0)
+    assert default_threshold(SQUARE, 1.0) == pytest.approx(0.85)
+
+
+@settings(max_examples=25, deadline=None)
+@given(spin=st.floats(0, 360), axis=st.floats(0, 180), dx=st.floats(-1, 1), dy=st.floats(-1, 1),
+       scale=st.floats(0.01, 10))
+def test_score_is_invariant_to_placement(spin, axis, dx, dy, scale):
+    base = reflection_score(RHOMBOID, axis)
+    moved = _rot(RHOMBOID * scale, spin, (dx, dy))
+    assert 0.0 <= base <= 1.0
+    assert reflection_score(moved, axis + spin) == pytest.approx(base, abs=2e-3)
+
+
+def test_polygon_helpers():
+    poly = convex_polygon(np.vstack([SQUARE, [[0.05, 0.05]]]))
+    assert len(poly) == 4
+    assert np.allclose(polygon_centroid(poly), [0.05, 0.05])
+
+
+@pytest.mark.parametrize("bad", [np.zeros((2, 2)), np.zeros((5, 3)), [[0, 0], [1, 1], [2, 2]],
+                                 [[np.nan, 0], [1, 0], [np.inf, 1]]])
+def test_bad_points_raise_parameter_error(bad):
+    with pytest.raises(ParameterError):
+        reflection_score(bad, 0.0)
+
+
+def test_bad_parameters():
+    with pytest.raises(WreathError):
+        reflection_score(SQUARE, float("nan"))
+    with pytest.raises(ParameterError):
+        symmetry_axes(SQUARE, threshold=1.5)
+    with pytest.raises(ParameterError):
+        symmetry_axes(SQUARE, step_deg=0)
