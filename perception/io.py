@@ -492,16 +492,21 @@ def fit_intrinsics(points_hw3: np.ndarray, min_points: int = 10) -> tuple[Intrin
 
 # ============================================================================ cloud assembly
 def _unit_normals(n: np.ndarray, p: np.ndarray) -> np.ndarray | None:
-    n = np.asarray(n, dtype=np.float32).copy()
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    good = np.isfinite(norm) & (norm > 1e-12)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n = np.where(good, n / np.where(good, norm, 1), np.float32(np.nan))
-    if not np.isfinite(n).any():
+    """Unit normals turned towards the camera (``n . p < 0``); NaN where unusable."""
+    n = np.asarray(n, dtype=np.float64)
+    fin = np.isfinite(n).all(axis=-1, keepdims=True)
+    n = np.where(fin, n, 0.0)
+    scale = np.abs(n).max(axis=-1, keepdims=True)
+    good = fin & (scale > 1e-30)
+    m = n / np.where(good, scale, 1.0)           # scaled first: the norm cannot overflow
+    norm = np.linalg.norm(m, axis=-1, keepdims=True)
+    out = np.where(good, m / np.where(good, norm, 1.0), np.nan).astype(np.float32)
+    if not np.isfinite(out).any():
         return None
-    flip = np.einsum("...i,...i->...", n, p) > 0  # away from the camera: turn round
-    n[flip] *= -1
-    return n.astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        flip = np.einsum("...i,...i->...", out, p) > 0  # away from the camera: turn round
+    out[flip] *= -1
+    return out
 
 
 def _assemble_cloud(name: str, pts, normals=None, colors=None, labels=None, *,
@@ -512,21 +517,21 @@ def _assemble_cloud(name: str, pts, normals=None, colors=None, labels=None, *,
     pts = np.asarray(pts, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         _fail(name, f"points must be (N, 3), got shape {pts.shape}")
-    pts = np.where(np.isfinite(pts), pts, np.nan)
-    finite = np.isfinite(pts).all(axis=1)
-    nfin = int(finite.sum())
     if pts.shape[0] == 0:
         _fail(name, "holds no points")
+    with np.errstate(over="ignore", invalid="ignore"):
+        p32 = pts.astype(np.float32)      # beyond float32 range -> inf -> missing
+    finite = np.isfinite(p32).all(axis=1)
+    nfin = int(finite.sum())
     if nfin == 0:
         _fail(name, f"all {pts.shape[0]} points are NaN or infinite (no valid point)")
-    pts[~finite] = np.nan
+    p32[~finite] = np.nan
     frame = FRAME_CAMERA
-    if np.median(pts[finite, 2]) < 0:
-        pts = pts * np.array([1.0, -1.0, -1.0])
+    if np.median(p32[finite, 2]) < 0:
+        p32 *= np.array([1.0, -1.0, -1.0], dtype=np.float32)
         if normals is not None:
             normals = np.asarray(normals, dtype=np.float64) * np.array([1.0, -1.0, -1.0])
         frame = FRAME_FLIPPED
-    p32 = pts.astype(np.float32)
     if normals is not None:
         normals = _unit_normals(normals, p32)
     if colors is not None:
@@ -935,7 +940,7 @@ def _load_ply(name, data, intrinsics, depth_scale, digest) -> Scan:
             break
     labels = None
     if "label" in cols and types["label"][0] in "iu":
-        labels = np.asarray(cols["label"]).astype(np.int64)
+        labels = np.nan_to_num(np.asarray(cols["label"], dtype=np.float64)).astype(np.int64)
     return _assemble_cloud(name, pts, normals, colors, labels, content_hash=digest, path=name)
 
 
@@ -1227,7 +1232,8 @@ def load_scan(path, intrinsics=None, depth_scale=None) -> Scan:
     name, data = _read_bytes(name)
     digest = _sha256(data)
     try:
-        return _LOADERS[ext](name, data, intrinsics, depth_scale, digest)
+        with np.errstate(all="ignore"):  # garbage values must not print warnings
+            return _LOADERS[ext](name, data, intrinsics, depth_scale, digest)
     except WreathError:
         raise
     except (ValueError, IndexError, KeyError, TypeError, struct.error, zlib.error,
