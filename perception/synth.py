@@ -668,6 +668,23 @@ def _check_number(name, value, lo=None, hi=None, lo_open=False):
     return v
 
 
+def _pair(name, value) -> tuple:
+    try:
+        vals = tuple(value)
+    except TypeError:
+        vals = ()
+    if len(vals) != 2:
+        raise ParameterError(f"{name} must be two numbers, got {value!r}")
+    return vals
+
+
+def _range(name, value) -> tuple:
+    """A number or a (lo, hi) pair as a pair."""
+    if np.ndim(value) == 0:
+        return value, value
+    return _pair(name, value)
+
+
 def _resolve_noise(noise):
     if isinstance(noise, SensorNoise):
         return noise, "custom"
@@ -730,7 +747,13 @@ def render_scene(objects: Sequence[SynthObject], distance_m: float = 1.0, elevat
         On a bad parameter, overlapping objects, a camera inside an object, or an object
         that would not be in view at all.
     """
-    objects = tuple(objects)
+    if isinstance(objects, SynthObject):
+        objects = (objects,)
+    try:
+        objects = tuple(objects)
+    except TypeError:
+        raise ParameterError(f"objects must be a sequence of SynthObject, got "
+                             f"{type(objects).__name__}") from None
     for i, o in enumerate(objects):
         if not isinstance(o, SynthObject):
             raise ParameterError(f"objects[{i}] must be a SynthObject, got {type(o).__name__}")
@@ -744,8 +767,9 @@ def render_scene(objects: Sequence[SynthObject], distance_m: float = 1.0, elevat
         seed = int(seed)
     except (TypeError, ValueError):
         raise ParameterError(f"seed must be an integer, got {seed!r}")
-    tsize = tuple(_check_number("table_size_m", s, 0.0, 100.0, lo_open=True) for s in table_size_m)
-    r_lo, r_hi = (float(r) for r in range_m)
+    tsize = tuple(_check_number("table_size_m", s, 0.0, 100.0, lo_open=True)
+                  for s in _pair("table_size_m", table_size_m))
+    r_lo, r_hi = (_check_number("range_m", r, 0.0) for r in _pair("range_m", range_m))
     if not (0 <= r_lo < r_hi):
         raise ParameterError(f"range_m must be (near, far) with 0 <= near < far, got {range_m}")
     for i in range(len(objects)):
@@ -1126,12 +1150,18 @@ def random_scene(seed=0, kinds=None, n_objects: int = 1, distance_m=(0.7, 1.5),
     'cube'
     """
     rng = _as_rng(seed)
-    dlo, dhi = (distance_m, distance_m) if np.ndim(distance_m) == 0 else tuple(distance_m)
-    elo, ehi = (elevation_deg, elevation_deg) if np.ndim(elevation_deg) == 0 else tuple(elevation_deg)
-    _check_number("distance_m", dlo, 0.3, 10.0)
-    _check_number("distance_m", dhi, dlo, 10.0)
-    _check_number("elevation_deg", elo, 0.0, 90.0, lo_open=True)
-    _check_number("elevation_deg", ehi, elo, 90.0)
+    dlo, dhi = _range("distance_m", distance_m)
+    elo, ehi = _range("elevation_deg", elevation_deg)
+    dlo = _check_number("distance_m", dlo, 0.3, 10.0)
+    dhi = _check_number("distance_m", dhi, dlo, 10.0)
+    elo = _check_number("elevation_deg", elo, 0.0, 90.0, lo_open=True)
+    ehi = _check_number("elevation_deg", ehi, elo, 90.0)
+    if azimuth_deg is not None:
+        azimuth_deg = _check_number("azimuth_deg", azimuth_deg)
+    try:
+        max_tries = max(1, int(max_tries))
+    except (TypeError, ValueError):
+        raise ParameterError(f"max_tries must be an integer, got {max_tries!r}") from None
     for _ in range(max_tries):
         objs = random_objects(rng, kinds, n_objects, spread_m=0.1 + 0.08 * n_objects, rhombus=rhombus)
         d = float(rng.uniform(dlo, dhi))

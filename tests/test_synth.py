@@ -207,6 +207,12 @@ def test_rhomboid_prism(synth_rhomboid_clean):
     assert np.max(np.abs(pts @ np.array(top["normal"]) + top["offset_m"])) < 1e-3
 
 
+def test_single_object_accepted():
+    a = render_scene(SynthObject("sphere"), noise="none")
+    b = render_scene([SynthObject("sphere")], noise="none")
+    assert np.array_equal(a.depth_m, b.depth_m, equal_nan=True)
+
+
 def test_right_angled_prism_is_a_box():
     scan = render_scene([SynthObject("prism", (0.2, 0.2, 0.2), angle_deg=90.0)], noise="none")
     obj = scan.truth["objects"][0]
@@ -425,6 +431,15 @@ def test_random_objects_do_not_overlap():
     lambda: render_scene([SynthObject("box"), SynthObject("cube", position_m=(9.0, 0))]),
     lambda: random_scene(0, kinds=["scene"]),
     lambda: random_objects(0, n_objects=0),
+    lambda: random_scene(0, distance_m=(1.0, 2.0, 3.0)),
+    lambda: random_scene(0, distance_m=(2.0, 1.0)),
+    lambda: random_scene(0, elevation_deg="high"),
+    lambda: render_scene(3),
+    lambda: render_scene([SynthObject("box")], range_m=(0.5,)),
+    lambda: render_scene([SynthObject("box")], range_m=("a", "b")),
+    lambda: render_scene([SynthObject("box")], table_size_m=(2.0, -1.0)),
+    lambda: render_scene(["box"]),
+    lambda: render_scene([SynthObject("box")], seed="x"),
 ])
 def test_bad_parameters_raise_parameter_error(make):
     with pytest.raises(ParameterError) as err:
