@@ -922,8 +922,8 @@ def _truth(objects, shapes, K, C_w, R_wc, target, distance_m, elevation_deg, azi
     obj_pix = np.bincount(obj_img[obj_img >= 0], minlength=n_obj + 1)
     obj_valid = np.bincount(obj_img[(obj_img >= 0) & valid], minlength=n_obj + 1)
 
-    def vec(x):
-        return [float(v) for v in np.asarray(x, float).ravel()]
+    def vec(x):  # JSON-safe list, rounded to 1e-12 (pm / 1e-12 deg): 0.3, not 0.30000000000000004
+        return [round(float(v), 12) + 0.0 for v in np.asarray(x, float).ravel()]
 
     up_c = R_wc.T @ np.array([0.0, 0.0, 1.0])
     support = {"id": n_obj, "face_id": int(face_base[n_obj]), "normal": vec(up_c),
