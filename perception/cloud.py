@@ -20,8 +20,10 @@ case for clouds:
   get an :class:`~perception.features.IntersectionLine`.
 * ``complete`` is False for a face cut by the boundary of the cloud (its
   footprint, seen from the sensor, runs along the cloud's angular frame -- the
-  image-border test of the depth path) or occluded (points nearer to the
-  sensor right beside its footprint).
+  image-border test of the depth path; only for clouds that fill their frame
+  like a sensor's full view, not for cut-out objects whose silhouette is the
+  boundary) or occluded (non-support points nearer to the sensor right beside
+  its footprint).
 
 ``Segmentation.maps`` holds ``point_labels`` (shape index per input point, -1
 none), ``point_objects`` (object id per point, -1 none; the support is -2) and
@@ -49,7 +51,7 @@ from .features import (CurvedSegment, CylinderFit, Face, IntersectionLine, Objec
 from .ransac import Detection, RansacParams, Shape, detect_shapes
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
-__all__ = ["segment_cloud", "choose_support", "shape_adjacency", "footprint_complete",
+__all__ = ["segment_cloud", "choose_support", "shape_adjacency", "footprint_complete", "merge_planes",
            "EDGE_RADIUS_M"]
 
 #: Radius of the cylinder around a plane-intersection line holding its edge points (paper: 20 mm).
@@ -78,14 +80,18 @@ def _plane_of(sh: Shape, pts: np.ndarray) -> Plane:
 
 def choose_support(shapes, points: np.ndarray, eps_m: float) -> int | None:
     """Index of the support plane among ``shapes`` (see the module notes), or None."""
-    planes = [i for i, s in enumerate(shapes) if s.kind == "plane"]
+    if not shapes:
+        return None
+    largest = max(s.n_points for s in shapes)
+    # the support is one of the large planes (a small patch that things touch is not a table)
+    planes = [i for i, s in enumerate(shapes) if s.kind == "plane" and s.n_points >= 0.5 * largest]
     if not planes:
         return None
     best, best_key = None, None
     for i in planes:
         sh = shapes[i]
         n, d = sh.params[:3], sh.params[3]
-        resting = 0
+        resting, biggest = 0, 0
         for j, other in enumerate(shapes):
             if j == i:
                 continue
@@ -93,12 +99,16 @@ def choose_support(shapes, points: np.ndarray, eps_m: float) -> int | None:
             dist = q @ n + d
             # contact distance: a few noise widths, or part of the shape's own size (the
             # lowest point of a sphere or a lying cylinder is hidden from the sensor)
-            contact = max(6 * eps_m, 0.03, 0.3 * float(np.max(np.ptp(q, axis=0))))
+            contact = max(6 * eps_m, 0.03)
+            if other.kind != "plane":
+                contact = max(contact, 0.3 * float(np.max(np.ptp(q, axis=0))))
             if np.mean(dist > -2 * eps_m) >= 0.9 and np.percentile(dist, 2) < contact \
                     and np.percentile(dist, 50) > 2 * eps_m:
                 resting += 1
+                biggest = max(biggest, other.n_points)
         key = (resting, sh.n_points)
-        if resting > 0 and (best_key is None or key > best_key):
+        # a support carries its objects: it is not much smaller than what rests on it
+        if resting > 0 and sh.n_points >= 0.5 * biggest and (best_key is None or key > best_key):
             best, best_key = i, key
     if best is None and len(shapes) == 1 and shapes[0].kind == "plane":
         # a cloud of one plane only: a table or floor if it is large (> 0.5 m across)
@@ -113,6 +123,45 @@ def _on_support(sh: Shape, support: Shape, points: np.ndarray, eps_m: float, alp
         return False
     dist = points[sh.indices] @ support.params[:3] + support.params[3]
     return bool(abs(np.median(dist)) < 2 * eps_m)
+
+
+def merge_planes(shapes, points: np.ndarray, eps_m: float, beta_m: float, max_angle_deg: float = 15.0,
+                 seed: int = 0) -> tuple:
+    """Merge each plane into a larger adjacent one that is nearly parallel and within
+    ``3 eps_m`` of it (a bulging or bent face that RANSAC cut into strips).
+
+    Returns the new tuple of shapes (merged planes refitted by least squares).
+    """
+    from .shapes import fit_plane
+    planes = sorted([i for i, s in enumerate(shapes) if s.kind == "plane"],
+                    key=lambda i: -shapes[i].n_points)
+    if len(planes) < 2:
+        return tuple(shapes)
+    adj = shape_adjacency(shapes, planes, points, 2.0 * beta_m, seed=seed)
+    target = {i: i for i in planes}
+    cos_max = math.cos(math.radians(max_angle_deg))
+    for b_pos in range(1, len(planes)):
+        j = planes[b_pos]
+        for a_pos in range(b_pos):
+            i = planes[a_pos]
+            if target[i] != i or not adj[a_pos, b_pos]:
+                continue
+            ni, di = shapes[i].params[:3], shapes[i].params[3]
+            if abs(float(ni @ shapes[j].params[:3])) < cos_max:
+                continue
+            if abs(float(np.median(points[shapes[j].indices] @ ni + di))) < 3 * eps_m:
+                target[j] = i
+                break
+    out = []
+    for k, sh in enumerate(shapes):
+        if sh.kind == "plane" and target[k] != k:
+            continue
+        if sh.kind == "plane" and any(target[j] == k and j != k for j in planes):
+            idx = np.sort(np.concatenate([shapes[j].indices for j in planes if target[j] == k]))
+            lsq = fit_plane(points[idx])
+            sh = replace(sh, params=lsq.params, indices=idx, rms_m=lsq.rms_m)
+        out.append(sh)
+    return tuple(out)
 
 
 def _is_background(sh: Shape, support: Shape, points: np.ndarray, eps_m: float) -> bool:
@@ -169,7 +218,8 @@ def shape_adjacency(shapes, idx_list, points: np.ndarray, radius_m: float, k: in
 class _View:
     """Rasterised view of the whole cloud from the sensor (for the completeness tests)."""
 
-    def __init__(self, points: np.ndarray, spacing_m: float, eps_m: float, max_px: int = 1500):
+    def __init__(self, points: np.ndarray, spacing_m: float, eps_m: float, max_px: int = 1500,
+                 occluders: np.ndarray | None = None):
         import cv2
         self.eps = eps_m
         dirs = points / np.maximum(np.linalg.norm(points, axis=1, keepdims=True), 1e-12)
@@ -194,9 +244,19 @@ class _View:
         r, c = self._rc(a, b)
         zbuf = np.full(self.shape, np.inf, dtype=np.float64)
         np.minimum.at(zbuf, (r, c), depth[ok])
-        self.zbuf = zbuf
         mask = np.isfinite(zbuf).astype(np.uint8)
         self.mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        if occluders is not None:  # only these points can occlude (not the support)
+            zb = np.full(self.shape, np.inf, dtype=np.float64)
+            sel = occluders[ok]
+            np.minimum.at(zb, (r[sel], c[sel]), depth[ok][sel])
+            zbuf = zb
+        self.zbuf = zbuf
+        rows, cols = np.nonzero(self.mask)
+        self.frame = (rows.min(), rows.max(), cols.min(), cols.max())
+        # A frame (like an image border) only exists when the cloud fills its bounding
+        # rectangle as a sensor's full view does; a cut-out object's silhouette is no frame.
+        self.has_frame = bool(self.mask.sum() >= 0.85 * (np.ptp(rows) + 1) * (np.ptp(cols) + 1))
 
     def _ab(self, p):
         z = p @ self.d
@@ -245,11 +305,10 @@ def footprint_complete(view: _View, pts: np.ndarray, plane: Plane | None = None,
     area = int(fp.sum())
     side = math.sqrt(max(area, 1))
     # 1. the cloud's frame (its angular bounding box), like the image border
-    rows, cols = np.nonzero(view.mask)
-    r0, r1, c0, c1 = rows.min(), rows.max(), cols.min(), cols.max()
+    r0, r1, c0, c1 = view.frame
     fr, fc = np.nonzero(fp)
     on_frame = (fr <= r0 + 1) | (fr >= r1 - 1) | (fc <= c0 + 1) | (fc >= c1 - 1)
-    if on_frame.sum() >= max(3, frame_fraction * side):
+    if view.has_frame and on_frame.sum() >= max(3, frame_fraction * side):
         return False
     # 2. occlusion: nearer points in a ring of 2 px around the footprint
     ring = (cv2.dilate(fp, k3, iterations=2) > 0) & (fp == 0) & np.isfinite(view.zbuf)
@@ -345,6 +404,12 @@ def segment_cloud(points, normals=None, noise: SensorNoise = KINECT_V1_NOISE, pa
         return Segmentation(None, (), None, maps, timings)
     t1 = time.perf_counter()
     eps = float(prm.epsilon_m)
+    shapes = merge_planes(shapes, pts, eps, prm.beta_m, seed=prm.seed)
+    labels = np.full(len(pts), -1, dtype=np.int64)
+    for i, sh in enumerate(shapes):
+        labels[sh.indices] = i
+    maps["point_labels"] = labels
+    maps["shape_kinds"] = tuple(s.kind for s in shapes)
     isup = choose_support(shapes, pts, eps)
     support = None
     rest = list(range(len(shapes)))
@@ -361,7 +426,7 @@ def segment_cloud(points, normals=None, noise: SensorNoise = KINECT_V1_NOISE, pa
     from scipy.sparse.csgraph import connected_components
     ncomp, comp = connected_components(adj, directed=False) if len(rest) else (0, np.zeros(0, int))
     finite = np.all(np.isfinite(pts), axis=1)
-    view = _View(pts[finite], prm.beta_m / 3.0, eps)
+    view = _View(pts[finite], prm.beta_m / 3.0, eps, occluders=point_objects[finite] != -2)
     objects = []
     face_id = 0
     order = sorted(range(ncomp), key=lambda g: -sum(shapes[rest[j]].n_points
