@@ -650,7 +650,8 @@ def _read_png16(name: str, data: bytes) -> np.ndarray:
     """Decode a 16-bit single-channel PNG (validated) to a (H, W) uint16 array."""
     w, h, bit_depth, colour = _check_png(name, data)
     if colour != 0:
-        _fail(name, f"is a {bit_depth}-bit {_PNG_COLOUR.get(colour, 'colour')} PNG; "
+        article = "an" if bit_depth == 8 else "a"
+        _fail(name, f"is {article} {bit_depth}-bit {_PNG_COLOUR.get(colour, 'colour')} PNG; "
                     f"a depth image must be 16-bit grayscale")
     if bit_depth != 16:
         _fail(name, f"is an {bit_depth}-bit grayscale PNG; a depth image must be 16-bit "
@@ -735,7 +736,9 @@ def _load_npy(name, data, intrinsics, depth_scale, digest) -> Scan:
     try:
         arr = np.load(_stdio.BytesIO(data), allow_pickle=False)
     except ValueError as err:
-        _fail(name, f"is not a plain numeric .npy array ({' '.join(str(err).split())[:120]})")
+        if "pickle" in str(err):
+            _fail(name, "holds Python objects (pickled), not a plain numeric .npy array")
+        _fail(name, f"is not a valid .npy file ({' '.join(str(err).split())[:120]})")
     except Exception as err:  # truncated header, bad magic, EOF ...
         _fail(name, f"is not a valid .npy file ({type(err).__name__}: "
                     f"{' '.join(str(err).split())[:120]})")
@@ -1228,7 +1231,7 @@ def load_scan(path, intrinsics=None, depth_scale=None) -> Scan:
         raise ScanFormatError(f"{name}: unknown scan extension {ext or '(none)'!r}; expected one "
                               f"of {', '.join(SCAN_EXTENSIONS)}")
     if depth_scale is not None:
-        _positive_scale(depth_scale, "depth_scale")
+        _positive_scale(depth_scale, f"{name}: depth_scale")
     name, data = _read_bytes(name)
     digest = _sha256(data)
     try:

@@ -382,7 +382,7 @@ def test_npy_files(tmp_path):
     with pytest.raises(ScanFormatError, match="s.npy"):
         load_scan(tmp_path / "s.npy")
     np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
-    with pytest.raises(ScanFormatError, match="obj.npy.*numeric"):
+    with pytest.raises(ScanFormatError, match="obj.npy.*pickled"):
         load_scan(tmp_path / "obj.npy")
     np.save(tmp_path / "w.npy", np.zeros((2, 3, 4)))
     with pytest.raises(ScanFormatError, match=r"w.npy.*shape \(2, 3, 4\)"):
