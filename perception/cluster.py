@@ -1,0 +1,329 @@
+"""Clustering of surface normals with the number of clusters chosen from the data.
+
+Bisecting k-means (``cv2.kmeans`` with k = 2 on the worst cluster) on a
+subsample of unit normals: start with one cluster, split the cluster whose
+angular spread (RMS angle to its mean) is the largest while that spread
+exceeds a bound derived from the measured normal noise, refine all centres
+with a few global k-means iterations, and merge clusters whose mean normals
+are closer than ``merge_deg``.  A box seen from a corner gives 3 face
+orientations plus the table; a cylinder side gives a fan of clusters (its arcs),
+which the segmentation merges again because no normal edge separates them.
+
+All normals are expected to face the camera already (see
+:mod:`perception.normals`), so n and -n never meet in one cluster; pass
+``points`` to orient arbitrary normals first.
+
+Examples
+--------
+>>> import numpy as np
+>>> rng = np.random.default_rng(0)
+>>> a = np.array([0, 0, -1.0]); b = np.array([0, -0.7071, -0.7071])
+>>> n = np.vstack([a + 0.02 * rng.normal(size=(500, 3)), b + 0.02 * rng.normal(size=(500, 3))])
+>>> n /= np.linalg.norm(n, axis=1, keepdims=True)
+>>> cl = cluster_normals(n.reshape(1, -1, 3), seed=0)
+>>> len(cl.centers)
+2
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import ParameterError
+
+__all__ = ["NormalClusters", "estimate_normal_noise_deg", "cluster_normals", "nearest_center",
+           "mode_filter"]
+
+
+@dataclass(frozen=True, eq=False)
+class NormalClusters:
+    """Result of :func:`cluster_normals`.
+
+    Attributes
+    ----------
+    centers : ndarray (K, 3)
+        Unit mean normal of each cluster.
+    labels : ndarray (H, W) int32
+        Cluster of every pixel (nearest centre), -1 where the normal is missing.
+    spread_deg : ndarray (K,)
+        RMS angle of the sampled members to their centre, degrees.
+    counts : ndarray (K,)
+        Pixels per cluster.
+    noise_deg : float
+        Measured per-pixel normal noise the split bound was derived from, degrees.
+    bound_deg : float
+        Spread above which a cluster was split.
+    """
+
+    centers: np.ndarray
+    labels: np.ndarray
+    spread_deg: np.ndarray
+    counts: np.ndarray
+    noise_deg: float
+    bound_deg: float
+
+    def mean_normals(self) -> np.ndarray:
+        """The image of cluster-mean normals, (H, W, 3), NaN where unlabelled."""
+        table = np.vstack([self.centers.astype(np.float32), np.full((1, 3), np.nan, np.float32)])
+        return table[np.where(self.labels >= 0, self.labels, len(self.centers))]
+
+
+def estimate_normal_noise_deg(normals: np.ndarray, mask: np.ndarray | None = None,
+                              step_px: int = 6) -> float:
+    """Per-component normal noise from the data, degrees.
+
+    The angle between normals ``step_px`` apart (far enough to be nearly
+    independent) is Rayleigh distributed with scale ``sqrt(2) sigma`` on flat
+    surfaces; its median is ``1.665 sqrt(2) sigma``.  Edges and curved parts
+    only fill the upper tail, so the median is robust to them.
+
+    Parameters
+    ----------
+    normals : ndarray (H, W, 3)
+    mask : ndarray (H, W) bool or None
+        Pixels to use (e.g. non-edge pixels).
+    step_px : int
+
+    Returns
+    -------
+    float
+        sigma in degrees (1.0 when there are too few pixels).
+    """
+    n = np.asarray(normals, dtype=np.float32)
+    a, b = n[:, :-step_px:2][::2], n[:, step_px::2][::2]
+    d = np.einsum("...i,...i->...", a, b)
+    ok = np.isfinite(d)
+    if mask is not None:
+        m = np.asarray(mask, bool)
+        ok &= m[:, :-step_px:2][::2] & m[:, step_px::2][::2]
+    d = d[ok]
+    if len(d) < 50:
+        return 1.0
+    ang = np.rad2deg(np.arccos(np.clip(np.median(d), -1.0, 1.0)))
+    return float(ang / (1.665 * np.sqrt(2.0)))
+
+
+#: Resolution of the (nx, ny) lookup grid of :func:`nearest_center`.
+_LUT_STEPS = 256
+
+
+def nearest_center(normals: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Index of the nearest centre (largest dot product) for every normal, -1 if missing.
+
+    Normals facing the camera (``nz <= 0``) are looked up in a table over
+    (nx, ny) built once per call (0.008 resolution, far below the normal noise);
+    any others are compared with the centres directly.
+
+    Parameters
+    ----------
+    normals : ndarray (..., 3)
+    centers : ndarray (K, 3)
+
+    Returns
+    -------
+    ndarray (...) int32
+    """
+    n = np.asarray(normals, dtype=np.float32)
+    shape = n.shape[:-1]
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    # contiguous channels: strided access to (N, 3) arrays is an order of magnitude slower
+    nx, ny, nz = (np.ascontiguousarray(a).reshape(-1) for a in cv2.split(n.reshape(-1, 1, 3)))
+    have = nx == nx
+    if len(c) == 0:
+        return np.full(shape, -1, np.int32)
+    if len(c) == 1:
+        return np.where(have, 0, -1).astype(np.int32).reshape(shape)
+    m = _LUT_STEPS
+    g = (np.arange(m) + 0.5) / m * 2.0 - 1.0
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    gz = -np.sqrt(np.clip(1.0 - gx ** 2 - gy ** 2, 0.0, None))
+    grid = np.stack([gx, gy, gz], -1).reshape(-1, 3)
+    lut = np.argmax(grid @ c.T, axis=1).astype(np.int32)
+    half = np.float32(m / 2.0)
+    zero = np.float32(0.0)
+    ix = ((np.where(have, nx, zero) + np.float32(1.0)) * half).astype(np.int32)
+    iy = ((np.where(have, ny, zero) + np.float32(1.0)) * half).astype(np.int32)
+    np.clip(ix, 0, m - 1, out=ix)
+    np.clip(iy, 0, m - 1, out=iy)
+    ix *= m
+    ix += iy
+    out = lut[ix]
+    out[~have] = -1
+    back = np.flatnonzero(have & (nz > 0))
+    if len(back):
+        pb = np.stack([nx[back], ny[back], nz[back]], 1).astype(np.float64)
+        out[back] = np.argmax(pb @ c.T, axis=1)
+    return out.reshape(shape)
+
+
+def _spread(x: np.ndarray, labels: np.ndarray, k: int):
+    centers = np.zeros((k, 3), np.float64)
+    spread = np.zeros(k)
+    counts = np.zeros(k, int)
+    for j in range(k):
+        m = x[labels == j]
+        counts[j] = len(m)
+        if len(m) == 0:
+            continue
+        c = m.sum(0)
+        c /= max(np.linalg.norm(c), 1e-12)
+        centers[j] = c
+        cosang = np.clip(m @ c, -1.0, 1.0)
+        spread[j] = np.rad2deg(np.sqrt(np.mean(np.arccos(cosang) ** 2)))
+    return centers, spread, counts
+
+
+def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
+                    points: np.ndarray | None = None, noise_deg: float | None = None,
+                    spread_factor: float = 2.5, min_bound_deg: float = 3.0,
+                    merge_deg: float | None = None, max_k: int = 16,
+                    min_fraction: float = 0.004, max_samples: int = 12000,
+                    seed: int = 0) -> NormalClusters:
+    """Cluster unit normals by k-means with k chosen from the data.
+
+    Parameters
+    ----------
+    normals : ndarray (H, W, 3) or (N, 3)
+        Unit normals, NaN where missing.
+    mask : ndarray bool or None
+        Pixels to learn the clusters from (e.g. not on an edge); every pixel
+        with a normal is labelled in the end.
+    points : ndarray like ``normals`` or None
+        If given, normals are first flipped to face the camera.
+    noise_deg : float or None
+        Per-component normal noise; measured by :func:`estimate_normal_noise_deg`
+        when None.
+    spread_factor : float
+        A cluster is split while its RMS spread exceeds
+        ``max(min_bound_deg, spread_factor * sqrt(2) * noise_deg)``.
+    min_bound_deg : float
+    merge_deg : float or None
+        Clusters closer than this are merged (default: the split bound).
+    max_k : int
+    min_fraction : float
+        Clusters smaller than this fraction of the samples are not split further.
+    max_samples : int
+    seed : int
+        Seeds OpenCV's k-means and the subsample.
+
+    Returns
+    -------
+    NormalClusters
+    """
+    if max_k < 1:
+        raise ParameterError(f"max_k must be >= 1, got {max_k}")
+    n = np.asarray(normals, dtype=np.float32)
+    if n.shape[-1] != 3:
+        raise ParameterError(f"normals must end in 3 components, got shape {n.shape}")
+    shape = n.shape[:-1]
+    if points is not None:
+        from .normals import orient_towards_camera
+        n = orient_towards_camera(n, points)
+    flat = n.reshape(-1, 3)
+    have = np.isfinite(np.ascontiguousarray(cv2.extractChannel(flat.reshape(-1, 1, 3), 0))).reshape(-1)
+    learn = have if mask is None else have & np.asarray(mask, bool).reshape(-1)
+    if noise_deg is None:
+        noise_deg = estimate_normal_noise_deg(n, mask) if n.ndim == 3 else 1.0
+    bound = max(float(min_bound_deg), spread_factor * np.sqrt(2.0) * float(noise_deg))
+    merge = bound if merge_deg is None else float(merge_deg)
+    labels_full = np.full(flat.shape[0], -1, np.int32)
+    idx = np.flatnonzero(learn)
+    if len(idx) < 10:
+        idx = np.flatnonzero(have)
+    if len(idx) == 0:
+        return NormalClusters(np.zeros((0, 3)), labels_full.reshape(shape), np.zeros(0),
+                              np.zeros(0, int), float(noise_deg), bound)
+    rng = np.random.default_rng(seed)
+    if len(idx) > max_samples:
+        idx = np.sort(rng.choice(idx, max_samples, replace=False))
+    x = flat[idx].astype(np.float32)
+    cv2.setRNGSeed(int(seed))
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 1e-4)
+    lab = np.zeros(len(x), np.int32)
+    k = 1
+    xd = x.astype(np.float64)
+    centers, spread, counts = _spread(xd, lab, k)
+    min_count = max(10, int(min_fraction * len(x)))
+    while k < max_k:
+        cand = np.where((spread > bound) & (counts >= 2 * min_count))[0]
+        if len(cand) == 0:
+            break
+        j = cand[np.argmax(spread[cand])]
+        sel = np.flatnonzero(lab == j)
+        _, sub, _ = cv2.kmeans(x[sel], 2, None, crit, 2, cv2.KMEANS_PP_CENTERS)
+        sub = sub.ravel()
+        if sub.min() == sub.max():
+            break
+        lab[sel[sub == 1]] = k
+        k += 1
+        # A few global Lloyd steps on the unit sphere keep the partition consistent.
+        for _ in range(3):
+            centers, spread, counts = _spread(xd, lab, k)
+            lab = np.argmax(xd @ centers.T, axis=1).astype(np.int32)
+        centers, spread, counts = _spread(xd, lab, k)
+        keep = counts > 0
+        if not keep.all():
+            remap = np.cumsum(keep) - 1
+            lab = remap[lab].astype(np.int32)
+            k = int(keep.sum())
+            centers, spread, counts = _spread(xd, lab, k)
+    # Merge clusters whose centres are closer than ``merge`` degrees (largest first).
+    order = np.argsort(-counts)
+    groups: list[list[int]] = []
+    cos_merge = np.cos(np.deg2rad(merge))
+    for j in order:
+        if counts[j] == 0:
+            continue
+        for g in groups:
+            if centers[g[0]] @ centers[j] >= cos_merge:
+                g.append(j)
+                break
+        else:
+            groups.append([j])
+    remap = np.zeros(max(k, 1), np.int32)
+    for gi, g in enumerate(groups):
+        remap[g] = gi
+    lab = remap[lab]
+    k = len(groups)
+    centers, spread, _ = _spread(xd, lab, k)
+    # Label every pixel with a normal by its nearest centre.
+    labels_full = nearest_center(flat, centers)
+    counts = np.bincount(labels_full[labels_full >= 0], minlength=k)
+    return NormalClusters(centers, labels_full.reshape(shape), spread, counts,
+                          float(noise_deg), bound)
+
+
+def mode_filter(labels: np.ndarray, k: int, ksize: int = 5,
+                mask: np.ndarray | None = None) -> np.ndarray:
+    """Most frequent label in a ``ksize`` x ``ksize`` window (speckle removal).
+
+    Parameters
+    ----------
+    labels : ndarray (H, W) int
+        Labels in [0, k), -1 for none.
+    k : int
+    ksize : int
+    mask : ndarray (H, W) bool or None
+        Only labels at these pixels vote; pixels with label -1 stay -1.
+
+    Returns
+    -------
+    ndarray (H, W) int32
+    """
+    lab = np.asarray(labels)
+    if k <= 1 or ksize <= 1:
+        return lab.astype(np.int32)
+    vote = (lab >= 0) if mask is None else (lab >= 0) & np.asarray(mask, bool)
+    best = np.zeros(lab.shape, np.float32)
+    out = np.full(lab.shape, -1, np.int32)
+    for j in range(k):
+        m = ((lab == j) & vote).astype(np.float32)
+        c = cv2.boxFilter(m, -1, (ksize, ksize), normalize=False,
+                          borderType=cv2.BORDER_CONSTANT)
+        better = c > best
+        out[better] = j
+        best = np.maximum(best, c)
+    out[lab < 0] = -1
+    return out

@@ -1,0 +1,215 @@
+"""Normal edges after Ückermann, Haschke & Ritter (2012) and depth-jump edges.
+
+For every pixel x and each of the 8 directions d the mean similarity of its
+normal with the normals 1, 2 and 3 steps away,
+
+    s_d(x) = (1/3) sum_{i=1..3} n(x) . n(x + i d),
+
+is computed; the edge score is ``min_d s_d(x)`` and x is a normal edge where
+the score is below ``tau`` (0.85 in the paper).  A neighbour that is missing
+(no normal) or outside the image counts as fully similar, so holes do not draw
+rings of edges; occlusions are caught by the separate depth-jump test, which
+compares depths 1 and 2 pixels apart with the noise model
+(:func:`perception.normals.depth_jump_threshold_m`).
+
+Everything is computed with shifted arrays (12 dot-product images serve the 8
+directions, since ``n(x) . n(x + i d)`` read at ``x - i d`` is the ``-d`` term).
+
+Examples
+--------
+>>> import numpy as np
+>>> n = np.zeros((20, 20, 3), np.float32); n[..., 2] = -1.0
+>>> n[:, 10:] = (0.0, -1.0, 0.0)          # a 90 degree crease at column 10
+>>> e = normal_edges(n)
+>>> bool(e[5, 9]), bool(e[5, 10]), bool(e[5, 3])
+(True, True, False)
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .errors import ParameterError
+from .normals import depth_jump_threshold_m
+from .sensor import KINECT_V1_NOISE, SensorNoise
+
+__all__ = ["DIRECTIONS", "edge_score", "normal_edges", "depth_edges", "label_edges",
+           "remove_specks"]
+
+#: Four of the eight directions (row step, column step); the others are their negatives.
+DIRECTIONS = ((0, 1), (1, 0), (1, 1), (1, -1))
+
+
+def _slices(dy: int, dx: int, h: int, w: int):
+    """Slices (A, B) with B = A shifted by (dy, dx), both inside an h x w image."""
+    ay = slice(max(0, -dy), h - max(0, dy))
+    by = slice(max(0, dy), h - max(0, -dy))
+    ax = slice(max(0, -dx), w - max(0, dx))
+    bx = slice(max(0, dx), w - max(0, -dx))
+    return (ay, ax), (by, bx)
+
+
+def edge_score(normals: np.ndarray, steps: int = 3) -> np.ndarray:
+    """Ückermann's edge score ``min_d (1/steps) sum_i n(x) . n(x + i d)``.
+
+    Parameters
+    ----------
+    normals : ndarray (H, W, 3)
+        Unit normals, NaN where missing.
+    steps : int
+        Number of neighbours per direction (3 in the paper).
+
+    Returns
+    -------
+    score : ndarray (H, W) float32
+        In [-1, 1]; 1 on flat surfaces; NaN where the normal is missing.
+    """
+    n = np.asarray(normals, dtype=np.float32)
+    if n.ndim != 3 or n.shape[2] != 3:
+        raise ParameterError(f"normals must have shape (H, W, 3), got {n.shape}")
+    if steps < 1:
+        raise ParameterError(f"edge steps must be >= 1, got {steps}")
+    h, w = n.shape[:2]
+    valid = np.isfinite(n[..., 0])
+    # Normals quantised to 1/100 in int16: a dot product is at most 10^4 and a sum of
+    # ``steps`` of them stays inside int16 for steps <= 3 (4x faster than float32).
+    scale = 100 if steps <= 3 else 50
+    q = np.nan_to_num(n * np.float32(scale), nan=0.0)
+    ch = cv2.split(np.rint(q, out=q).astype(np.int16))
+    unit = np.int16(scale * scale)
+    vs = valid.astype(np.int16) * unit
+    full = np.int16(steps) * unit
+    score = np.full((h, w), full, dtype=np.int16)
+    for dy, dx in DIRECTIONS:
+        plus = np.full((h, w), full, dtype=np.int16)
+        minus = np.full((h, w), full, dtype=np.int16)
+        for i in range(1, steps + 1):
+            a, b = _slices(i * dy, i * dx, h, w)
+            dot = ch[0][a] * ch[0][b]
+            dot += ch[1][a] * ch[1][b]
+            dot += ch[2][a] * ch[2][b]
+            # dot - 1 for a valid neighbour, 0 for a missing one (neutral)
+            plus[a] += dot - vs[b]
+            minus[b] += dot - vs[a]
+        np.minimum(score, plus, out=score)
+        np.minimum(score, minus, out=score)
+    out = score.astype(np.float32) * np.float32(1.0 / (int(full)))
+    out[~valid] = np.nan
+    return out
+
+
+def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
+                 return_score: bool = False):
+    """Normal edges: pixels whose :func:`edge_score` is below ``tau``.
+
+    Parameters
+    ----------
+    normals : ndarray (H, W, 3)
+    tau : float
+        Threshold on the mean dot product, in (-1, 1); 0.85 in the paper
+        (about 32 degrees).
+    steps : int
+    return_score : bool
+        Also return the score image.
+
+    Returns
+    -------
+    edges : ndarray (H, W) bool
+        False where the normal is missing.
+    """
+    if not -1.0 < float(tau) < 1.0:
+        raise ParameterError(f"edge threshold tau must lie in (-1, 1), got {tau}")
+    score = edge_score(normals, steps)
+    edges = score < np.float32(tau)  # NaN compares False
+    return (edges, score) if return_score else edges
+
+
+def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
+                noise: SensorNoise = KINECT_V1_NOISE, k_sigma: float = 3.0,
+                max_step_px: int = 2) -> np.ndarray:
+    """Depth-jump edges: both sides of every depth difference a surface cannot make.
+
+    Pixels x, x + d (|d| up to ``max_step_px`` in the 4 axis and diagonal
+    directions) whose depths differ by more than
+    :func:`perception.normals.depth_jump_threshold_m` mark the nearer pixel
+    (the occluding boundary) and the farther one (the occluded side).
+
+    Parameters
+    ----------
+    depth_m : ndarray (H, W)
+        Depth in metres, NaN or <= 0 for missing.
+    focal_px : float
+    noise : SensorNoise
+    k_sigma : float
+        How many noise standard deviations a jump must exceed.
+    max_step_px : int
+
+    Returns
+    -------
+    ndarray (H, W) bool
+    """
+    z = np.asarray(depth_m, dtype=np.float32)
+    if z.ndim != 2:
+        raise ParameterError(f"depth_m must be 2-D, got shape {z.shape}")
+    h, w = z.shape
+    valid = np.isfinite(z) & (z > 0)
+    z0 = np.where(valid, z, np.float32(0.0))
+    out = np.zeros((h, w), dtype=bool)
+    for step in range(1, max_step_px + 1):
+        for dy, dx in DIRECTIONS:
+            a, b = _slices(step * dy, step * dx, h, w)
+            dist = step * (2 ** 0.5 if dy and dx else 1.0)
+            za, zb = z0[a], z0[b]
+            near = np.minimum(za, zb)
+            thr = depth_jump_threshold_m(near, dist, focal_px, noise, k_sigma)
+            jump = (cv2.absdiff(za, zb) > thr) & valid[a] & valid[b]
+            out[a] |= jump
+            out[b] |= jump
+    return out
+
+
+def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
+                steps: int = 3) -> np.ndarray:
+    """Edges of a cluster-label image, computed on the cluster-mean normals.
+
+    Parameters
+    ----------
+    labels : ndarray (H, W) int
+        Cluster index per pixel, -1 where missing.
+    centers : ndarray (K, 3)
+        Unit mean normal of each cluster.
+
+    Returns
+    -------
+    ndarray (H, W) bool
+        :func:`normal_edges` of the image ``centers[labels]``.
+    """
+    lab = np.asarray(labels)
+    c = np.asarray(centers, dtype=np.float32).reshape(-1, 3)
+    table = np.vstack([c, np.full((1, 3), np.nan, np.float32)])
+    img = table[np.where(lab >= 0, lab, len(c))]
+    return normal_edges(img, tau, steps)
+
+
+def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
+    """Drop connected edge blobs smaller than ``min_area_px`` (noise on grazing surfaces).
+
+    A crease draws a long band of edge pixels; sensor noise on surfaces seen at
+    grazing incidence draws scattered specks, which this removes.
+
+    Parameters
+    ----------
+    edges : ndarray (H, W) bool
+    min_area_px : float
+
+    Returns
+    -------
+    ndarray (H, W) bool
+    """
+    e = np.ascontiguousarray(edges, dtype=bool)
+    if min_area_px <= 1 or not e.any():
+        return e.copy()
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(e.view(np.uint8), 8, cv2.CV_32S)
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_area_px
+    keep[0] = False
+    return keep[lab]

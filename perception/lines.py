@@ -1,0 +1,110 @@
+"""Plane-intersection lines of adjacent faces and the edge points along them (Figs. 6, 7a).
+
+For two adjacent faces with planes (n1, d1), (n2, d2) the line has direction
+``n1 x n2`` and a point from the 2x2 system of both plane equations
+(:func:`perception.planes.intersect_planes`).  The edge points that support it
+are the edge pixels' 3-D points within a cylinder of radius ``radius_m``
+(paper: 20 mm) around the line, limited along the line to the extent of the
+two faces.
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.planes import fit_plane
+>>> from perception.features import Face
+>>> rng = np.random.default_rng(0)
+>>> a = np.c_[rng.uniform(0, .2, 400), rng.uniform(0, .2, 400), np.full(400, 1.0)]
+>>> b = np.c_[np.full(400, 0.2), rng.uniform(0, .2, 400), 1.0 + rng.uniform(0, .2, 400)]
+>>> fa = Face(0, fit_plane(a), a, None, None, True)
+>>> fb = Face(1, fit_plane(b), b, None, None, True)
+>>> ln = intersection_line(fa, fb, np.array([[0.2, 0.1, 1.0], [0.0, 0.1, 1.0]]))
+>>> np.round(np.abs(ln.direction), 3).tolist(), len(ln.edge_points_m), round(ln.angle_deg, 1)
+([0.0, 1.0, 0.0], 1, 90.0)
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import ParameterError
+from .features import Face, IntersectionLine
+from .planes import angle_between_deg, intersect_planes
+
+__all__ = ["intersection_line", "face_lines", "PAPER_RADIUS_M"]
+
+#: Radius of the cylinder around an intersection line that collects edge points (paper).
+PAPER_RADIUS_M = 0.02
+
+
+def intersection_line(f1: Face, f2: Face, edge_points_m: np.ndarray,
+                      radius_m: float = PAPER_RADIUS_M,
+                      min_angle_deg: float = 10.0) -> IntersectionLine | None:
+    """The intersection line of two faces' planes with its supporting edge points.
+
+    Parameters
+    ----------
+    f1, f2 : Face
+    edge_points_m : ndarray (E, 3)
+        Candidate edge points, camera frame, metres.
+    radius_m : float
+        Cylinder radius around the line, metres.
+    min_angle_deg : float
+        Faces closer to parallel than this give no line (None).
+
+    Returns
+    -------
+    IntersectionLine or None
+    """
+    if radius_m <= 0:
+        raise ParameterError(f"radius_m must be > 0, got {radius_m}")
+    angle = angle_between_deg(f1.plane.normal, f2.plane.normal)
+    if angle < min_angle_deg or angle > 180.0 - min_angle_deg:
+        return None
+    u, x0 = intersect_planes(f1.plane, f2.plane)
+    if u is None:
+        return None
+    e = np.asarray(edge_points_m, dtype=np.float64).reshape(-1, 3)
+    e = e[np.isfinite(e).all(axis=1)]
+    # Extent of the two faces along the line.
+    t_faces = np.concatenate([(np.asarray(f.points_m) - x0) @ u for f in (f1, f2)])
+    lo, hi = (np.min(t_faces) - radius_m, np.max(t_faces) + radius_m) if len(t_faces) else (0, 0)
+    if len(e):
+        d = e - x0
+        t = d @ u
+        perp = np.linalg.norm(d - t[:, None] * u, axis=1)
+        sel = (perp <= radius_m) & (t >= lo) & (t <= hi)
+        pts = e[sel]
+    else:
+        pts = np.zeros((0, 3))
+    # Report the point of the line at the middle of the supporting points.
+    if len(pts):
+        x0 = x0 + float(np.median((pts - x0) @ u)) * u
+    return IntersectionLine(faces=(int(f1.id), int(f2.id)), direction=u, point_m=x0,
+                            edge_points_m=pts, radius_m=float(radius_m), angle_deg=float(angle))
+
+
+def face_lines(faces, adjacent, edge_points_m: np.ndarray,
+               radius_m: float = PAPER_RADIUS_M) -> list:
+    """Intersection lines of the adjacent face pairs of one object.
+
+    Parameters
+    ----------
+    faces : sequence of Face
+    adjacent : iterable of (int, int)
+        Pairs of face ids that touch.
+    edge_points_m : ndarray (E, 3)
+    radius_m : float
+
+    Returns
+    -------
+    list of IntersectionLine
+        Pairs whose planes are nearly parallel are left out.
+    """
+    by_id = {f.id: f for f in faces}
+    out = []
+    for a, b in sorted({(min(a, b), max(a, b)) for a, b in adjacent}):
+        if a == b or a not in by_id or b not in by_id:
+            continue
+        ln = intersection_line(by_id[a], by_id[b], edge_points_m, radius_m)
+        if ln is not None:
+            out.append(ln)
+    return out

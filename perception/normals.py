@@ -1,0 +1,395 @@
+"""Surface normals of organized point clouds (depth images), metric and NaN-aware.
+
+The normal of pixel x is the cross product of two metric tangent vectors,
+``T_u = P(x + r e_u) - P(x - r e_u)`` and ``T_v = P(x + r e_v) - P(x - r e_v)``
+(the paper's Fig. 5a, n = (b - a) x (c - a), with central differences), each
+summed over a ``w x w`` box window (an integral-image average, so the cost does
+not grow with the window).  Differences that straddle a missing pixel or a depth
+jump are left out of the sums, so normals stay defined next to holes and do
+not smear across occlusion boundaries.  The normal is flipped to face the camera
+(``n . P < 0``).
+
+The difference radius ``r`` and the window ``w`` are chosen from the sensor
+noise at the scan's depth (:func:`normal_scale`): far, noisy, coarsely
+quantised surfaces get a wider baseline.  An optional 5x5 median on the depth
+(``prefilter``) removes Kinect speckle while keeping steps, as in Ückermann's
+implementation.
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.camera import KINECT_V1, cloud_from_depth
+>>> cloud = cloud_from_depth(np.full((480, 640), 1.0, np.float32), KINECT_V1)
+>>> n = estimate_normals(cloud, KINECT_V1)
+>>> np.round(n[240, 320], 3).tolist()
+[0.0, 0.0, -1.0]
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import Intrinsics
+from .errors import ParameterError
+from .sensor import KINECT_V1_NOISE, SensorNoise, quantisation_step_m
+
+__all__ = ["NormalInfo", "normal_scale", "effective_sigma_m", "depth_jump_threshold_m",
+           "prefilter_depth", "estimate_normals", "normals_from_depth", "orient_towards_camera"]
+
+#: Largest incidence angle treated as a continuous surface by the depth-jump test.
+MAX_INCIDENCE_DEG = 75.0
+
+
+@dataclass(frozen=True)
+class NormalInfo:
+    """How normals were computed for one scan.
+
+    Attributes
+    ----------
+    radius_px : int
+        Half-baseline of the central differences, pixels.
+    window_px : int
+        Side of the box window the tangents are summed over, pixels.
+    depth_m : float
+        Median depth the scale was chosen for, metres.
+    sigma_deg : float
+        Predicted standard deviation of one normal component, degrees.
+    """
+
+    radius_px: int
+    window_px: int
+    depth_m: float
+    sigma_deg: float
+
+
+def effective_sigma_m(z_m, focal_px: float = 525.0, noise: SensorNoise = KINECT_V1_NOISE,
+                      theta_rad=0.0):
+    """Axial noise plus quantisation, ``sqrt(sigma_z^2 + q^2 / 12)``, metres.
+
+    Parameters
+    ----------
+    z_m : float or ndarray
+        Depth, metres.
+    focal_px : float
+        Focal length used for the disparity quantisation step.
+    noise : SensorNoise
+    theta_rad : float or ndarray
+        Incidence angle between surface normal and viewing ray.
+    """
+    s = np.asarray(noise.sigma_z(z_m, theta_rad), dtype=np.float64)
+    q = np.asarray(quantisation_step_m(z_m, focal_px, noise), dtype=np.float64)
+    out = np.sqrt(s ** 2 + q ** 2 / 12.0)
+    return out if out.ndim else float(out)
+
+
+def normal_scale(z_m: float, focal_px: float = 525.0, noise: SensorNoise = KINECT_V1_NOISE,
+                 target_deg: float = 6.0, max_radius_px: int = 4) -> NormalInfo:
+    """Choose the difference radius and window so normals reach ``target_deg`` noise.
+
+    With a baseline of ``2 r`` pixels (``2 r z / f`` metres) and ``w x w`` summed
+    differences, one slope component has standard deviation about
+    ``sqrt(2) sigma / (2 r z / f) / w``.  The smallest ``r`` (then ``w``) that
+    meets the target is used, so edges stay sharp where the noise allows.
+
+    Parameters
+    ----------
+    z_m : float
+        Representative depth (the scan's median), metres.
+    focal_px : float
+    noise : SensorNoise
+    target_deg : float
+        Wanted per-pixel normal noise, degrees.
+    max_radius_px : int
+        Upper bound of ``r``.
+
+    Returns
+    -------
+    NormalInfo
+    """
+    if not np.isfinite(z_m) or z_m <= 0:
+        z_m = 1.0
+    sigma = effective_sigma_m(z_m, focal_px, noise)
+    spacing = z_m / focal_px
+    target = np.deg2rad(target_deg)
+    best = None
+    for r in range(1, max_radius_px + 1):
+        for w in (3, 5, 7):
+            s = np.sqrt(2.0) * sigma / (2 * r * spacing) / w
+            best = (r, w, s)
+            if s <= target:
+                return NormalInfo(r, w, float(z_m), float(np.rad2deg(np.arctan(s))))
+    r, w, s = best
+    return NormalInfo(r, w, float(z_m), float(np.rad2deg(np.arctan(s))))
+
+
+def depth_jump_threshold_m(z_m, step_px: float, focal_px: float = 525.0,
+                           noise: SensorNoise = KINECT_V1_NOISE, k_sigma: float = 3.0,
+                           max_incidence_deg: float = MAX_INCIDENCE_DEG):
+    """Largest depth difference over ``step_px`` pixels that a continuous surface makes.
+
+    A surface seen at incidence up to ``max_incidence_deg`` changes depth by
+    ``tan(theta) z / f`` per pixel; noise adds ``k_sigma sqrt(2)`` times the axial
+    sigma plus the lateral jitter times that slope, and the quantisation one
+    step.  Larger differences are depth jumps (occlusions).
+
+    Parameters
+    ----------
+    z_m : float or ndarray
+        Depth, metres.
+    step_px : float
+        Distance between the two compared pixels, pixels.
+    """
+    z = np.asarray(z_m, dtype=np.float32)
+    # slope z + k sqrt2 (a + b (z - z0)^2 + sigma_L tan(theta) z / f) + z^2 step / (f b),
+    # as c0 + c1 z + c2 z^2; the lateral jitter at the steepest slope moves depth too.
+    tan_t = np.tan(np.deg2rad(max_incidence_deg))
+    lateral = float(noise.sigma_lateral_px(np.deg2rad(max_incidence_deg)))
+    slope = tan_t * step_px / focal_px
+    k = k_sigma * np.sqrt(2.0)
+    slope += k * lateral * tan_t / focal_px
+    c0 = k * (noise.a_m + noise.b_per_m * noise.z0_m ** 2)
+    c1 = slope - 2.0 * k * noise.b_per_m * noise.z0_m
+    c2 = k * noise.b_per_m + noise.disparity_step_px / (focal_px * noise.baseline_m)
+    return (np.float32(c2) * z + np.float32(c1)) * z + np.float32(c0)
+
+
+def prefilter_depth(depth_m: np.ndarray, ksize: int = 5) -> np.ndarray:
+    """Edge-preserving NaN-aware median filter of a depth image.
+
+    Missing pixels (NaN or <= 0) stay missing; a valid pixel whose window holds
+    so many holes that the median would fall on one keeps its raw value.
+
+    Parameters
+    ----------
+    depth_m : ndarray (H, W)
+        Depth in metres, NaN for missing.
+    ksize : int
+        3 or 5 (OpenCV's float median), or 0/1 for no filtering.
+
+    Returns
+    -------
+    ndarray (H, W) float32
+    """
+    if ksize in (0, 1):
+        return np.asarray(depth_m, dtype=np.float32)
+    if ksize not in (3, 5):
+        raise ParameterError(f"prefilter ksize must be 0, 1, 3 or 5, got {ksize}")
+    d = np.asarray(depth_m, dtype=np.float32)
+    valid = np.isfinite(d) & (d > 0)
+    d0 = np.where(valid, d, np.float32(0.0))
+    med = cv2.medianBlur(d0, ksize)
+    bad = ~valid | (med <= 0)
+    out = np.where(bad, d0, med)
+    out[~valid] = np.nan
+    return out
+
+
+def orient_towards_camera(normals: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+    """Flip normals so that ``n . p <= 0`` (they face the camera at the origin)."""
+    n = np.asarray(normals, dtype=np.float32)
+    s = np.einsum("...i,...i->...", n, np.asarray(points_m, dtype=np.float32))
+    return np.where((s > 0)[..., None], -n, n)
+
+
+def _shift_diff(a: np.ndarray, r: int, axis: int) -> np.ndarray:
+    """``a[x + r] - a[x - r]`` along ``axis`` with NaN at the borders."""
+    out = np.full_like(a, np.nan)
+    if axis == 1:
+        out[:, r:-r] = a[:, 2 * r:] - a[:, :-2 * r]
+    else:
+        out[r:-r] = a[2 * r:] - a[:-2 * r]
+    return out
+
+
+def estimate_normals(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
+                     noise: SensorNoise = KINECT_V1_NOISE, *, prefilter: int = 5,
+                     radius_px: int | None = None, window_px: int | None = None,
+                     target_deg: float = 6.0, return_info: bool = False):
+    """Per-pixel unit normals of an organized cloud, facing the camera.
+
+    Parameters
+    ----------
+    cloud_hw3 : ndarray (H, W, 3)
+        Points in metres, camera frame, NaN where missing.
+    intrinsics : Intrinsics or None
+        Only the focal length is used (for the noise scale); None assumes 525 px.
+    noise : SensorNoise
+        Sensor model that sets the difference radius, window and jump threshold.
+    prefilter : int
+        Median kernel on depth before differencing (0 = off, 3 or 5).
+    radius_px, window_px : int or None
+        Override the noise-derived scale.
+    target_deg : float
+        Per-pixel noise aimed for when choosing the scale.
+    return_info : bool
+        Also return the :class:`NormalInfo`.
+
+    Returns
+    -------
+    normals : ndarray (H, W, 3) float32
+        Unit normals, NaN where undefined (missing point or no valid tangent).
+    info : NormalInfo
+        Only with ``return_info``.
+    """
+    cloud = np.asarray(cloud_hw3, dtype=np.float32)
+    if cloud.ndim != 3 or cloud.shape[2] != 3:
+        raise ParameterError(f"cloud_hw3 must have shape (H, W, 3), got {cloud.shape}")
+    h, w = cloud.shape[:2]
+    focal = float(intrinsics.fx) if intrinsics is not None else 525.0
+    z = cloud[..., 2]
+    valid = np.isfinite(z) & (z > 0)
+    zmed = _median_depth(z, valid)
+    info = normal_scale(zmed, focal, noise, target_deg)
+    r = int(radius_px) if radius_px is not None else info.radius_px
+    win = int(window_px) if window_px is not None else info.window_px
+    if r < 1 or win < 1:
+        raise ParameterError(f"normal radius_px and window_px must be >= 1, got {r}, {win}")
+    info = NormalInfo(r, win, info.depth_m, info.sigma_deg)
+    if h <= 2 * r or w <= 2 * r or not valid.any():
+        out = np.full(cloud.shape, np.nan, dtype=np.float32)
+        return (out, info) if return_info else out
+
+    if intrinsics is not None and _is_pinhole(cloud, valid, intrinsics):
+        out = _normals_from_z(z, valid, intrinsics, noise, prefilter, r, win)
+        return (out, info) if return_info else out
+    fill = np.float32(0.0)
+    if prefilter:
+        zf = prefilter_depth(z, prefilter)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scale = np.where(valid, zf / z, fill)
+        X, Y, Z = (np.where(valid, cloud[..., c] * scale, fill) for c in range(3))
+    else:
+        zf = z
+        X, Y, Z = (np.where(valid, cloud[..., c], fill) for c in range(3))
+    thr = depth_jump_threshold_m(np.where(valid, zf, np.float32(1.0)), 2 * r, focal, noise)
+    thr = thr[r:-r, r:-r]
+    ksz = (win, win)
+    box = dict(ddepth=-1, ksize=ksz, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    sums = []
+    for axis in (1, 0):
+        if axis == 1:
+            d = [cv2.subtract(a[r:-r, 2 * r:], a[r:-r, :-2 * r]) for a in (X, Y, Z)]
+            both = valid[r:-r, 2 * r:] & valid[r:-r, :-2 * r]
+        else:
+            d = [cv2.subtract(a[2 * r:, r:-r], a[:-2 * r, r:-r]) for a in (X, Y, Z)]
+            both = valid[2 * r:, r:-r] & valid[:-2 * r, r:-r]
+        okf = (both & (cv2.absdiff(d[2], 0.0) <= thr)).astype(np.float32)
+        sums.append([cv2.boxFilter(cv2.multiply(c, okf), **box) for c in d]
+                    + [cv2.boxFilter(okf, **box)])
+    ux, uy, uz, cu = sums[0]
+    vx, vy, vz, cv_ = sums[1]
+    nx = cv2.subtract(cv2.multiply(uy, vz), cv2.multiply(uz, vy))
+    ny = cv2.subtract(cv2.multiply(uz, vx), cv2.multiply(ux, vz))
+    nz = cv2.subtract(cv2.multiply(ux, vy), cv2.multiply(uy, vx))
+    norm = cv2.magnitude(cv2.magnitude(nx, ny), nz)
+    # Orient towards the camera: n . P < 0.
+    s = nx * X[r:-r, r:-r] + ny * Y[r:-r, r:-r] + nz * Z[r:-r, r:-r]
+    good = valid[r:-r, r:-r] & (cu > 0.5) & (cv_ > 0.5) & (norm > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.where(good, np.where(s > 0, np.float32(-1.0), np.float32(1.0)) / norm,
+                       np.float32(np.nan))
+    out = np.full(cloud.shape, np.nan, dtype=np.float32)
+    out[r:-r, r:-r] = cv2.merge([nx * inv, ny * inv, nz * inv])
+    return (out, info) if return_info else out
+
+
+def _median_depth(z: np.ndarray, valid: np.ndarray) -> float:
+    """Median of the valid depths (on a 4x4 subsample when there are many), metres."""
+    sub = z[::4, ::4][valid[::4, ::4]]
+    if len(sub) < 100:
+        sub = z[valid]
+    return float(np.median(sub)) if len(sub) else 1.0
+
+
+def _is_pinhole(cloud: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics) -> bool:
+    """True when the organized cloud is the back-projection of its depth with ``intrinsics``."""
+    h, w = valid.shape
+    if (intrinsics.width, intrinsics.height) != (w, h):
+        return False
+    vv, uu = np.nonzero(valid[::37, ::41])
+    if len(vv) == 0:
+        return False
+    vv, uu = vv * 37, uu * 41
+    p = cloud[vv, uu].astype(np.float64)
+    u = intrinsics.fx * p[:, 0] / p[:, 2] + intrinsics.cx
+    v = intrinsics.fy * p[:, 1] / p[:, 2] + intrinsics.cy
+    return bool(np.median(np.abs(u - uu)) < 0.5 and np.median(np.abs(v - vv)) < 0.5)
+
+
+def normals_from_depth(depth_m: np.ndarray, intrinsics: Intrinsics,
+                       noise: SensorNoise = KINECT_V1_NOISE, *, prefilter: int = 5,
+                       radius_px: int | None = None, window_px: int | None = None,
+                       target_deg: float = 6.0) -> np.ndarray:
+    """Normals of a depth image from its metric derivatives (DESIGN §3).
+
+    For ``P = z ((u - cx)/fx, (v - cy)/fy, 1)`` the cross product of the
+    tangents ``dP/du x dP/dv`` is parallel to
+    ``(fx z_u, fy z_v, -(z + (u - cx) z_u + (v - cy) z_v))``, which always faces
+    the camera (``n . P = -z^2 fx fy / ... < 0``).  ``z_u, z_v`` are box-window
+    sums of central differences that skip holes and depth jumps.
+
+    Parameters
+    ----------
+    depth_m : ndarray (H, W)
+        Depth in metres, NaN or <= 0 for missing.
+    intrinsics : Intrinsics
+    noise, prefilter, radius_px, window_px, target_deg
+        As in :func:`estimate_normals`.
+
+    Returns
+    -------
+    ndarray (H, W, 3) float32, NaN where undefined.
+    """
+    z = np.asarray(depth_m, dtype=np.float32)
+    if z.ndim != 2:
+        raise ParameterError(f"depth_m must be 2-D, got shape {z.shape}")
+    valid = np.isfinite(z) & (z > 0)
+    zmed = _median_depth(z, valid)
+    info = normal_scale(zmed, float(intrinsics.fx), noise, target_deg)
+    r = int(radius_px) if radius_px is not None else info.radius_px
+    win = int(window_px) if window_px is not None else info.window_px
+    if z.shape[0] <= 2 * r or z.shape[1] <= 2 * r or not valid.any():
+        return np.full(z.shape + (3,), np.nan, dtype=np.float32)
+    return _normals_from_z(z, valid, intrinsics, noise, prefilter, r, win)
+
+
+def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
+                    noise: SensorNoise, prefilter: int, r: int, win: int) -> np.ndarray:
+    h, w = z.shape
+    zf = prefilter_depth(z, prefilter) if prefilter else z
+    z0 = np.where(valid, zf, np.float32(0.0))
+    thr = depth_jump_threshold_m(np.where(valid, zf, np.float32(1.0))[r:-r, r:-r], 2 * r,
+                                 float(intrinsics.fx), noise)
+    box = dict(ddepth=-1, ksize=(win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    der = []
+    for axis in (1, 0):
+        if axis == 1:
+            d = cv2.subtract(z0[r:-r, 2 * r:], z0[r:-r, :-2 * r])
+            both = valid[r:-r, 2 * r:] & valid[r:-r, :-2 * r]
+        else:
+            d = cv2.subtract(z0[2 * r:, r:-r], z0[:-2 * r, r:-r])
+            both = valid[2 * r:, r:-r] & valid[:-2 * r, r:-r]
+        okf = (both & (cv2.absdiff(d, 0.0) <= thr)).astype(np.float32)
+        sd = cv2.boxFilter(cv2.multiply(d, okf), **box)
+        cnt = cv2.boxFilter(okf, **box)
+        der.append((sd, cnt))
+    (su, cu), (sv, cv_) = der
+    good = valid[r:-r, r:-r] & (cu > 0.5) & (cv_ > 0.5)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zu = su / (np.float32(2 * r) * cu)
+        zv = sv / (np.float32(2 * r) * cv_)
+    uc = (np.arange(r, w - r, dtype=np.float32) - np.float32(intrinsics.cx))[None, :]
+    vc = (np.arange(r, h - r, dtype=np.float32) - np.float32(intrinsics.cy))[:, None]
+    zc = z0[r:-r, r:-r]
+    nx = zu * np.float32(intrinsics.fx)
+    ny = zv * np.float32(intrinsics.fy)
+    nz = -(zc + uc * zu + vc * zv)
+    mag = cv2.magnitude(cv2.magnitude(nx, ny), nz)
+    good &= mag > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.where(good, np.float32(1.0) / mag, np.float32(np.nan))
+    out = np.full((h, w, 3), np.nan, dtype=np.float32)
+    out[r:-r, r:-r] = cv2.merge([nx * inv, ny * inv, nz * inv])
+    return out

@@ -1,0 +1,849 @@
+"""Depth-image segmentation: support plane, objects, planar faces and curved segments.
+
+The stages (the paper's §IV, Figs. 3-7), each vectorised over the image:
+
+1. normals of the organized cloud (:mod:`perception.normals`);
+2. raw edges: Ückermann normal edges and depth jumps (:mod:`perception.edges`);
+3. normal clusters, k from the data (:mod:`perception.cluster`), and the clean
+   edge map recomputed on the cluster-mean normals;
+4. segments: connected components of each cluster minus the edges, a
+   least-squares plane per segment, grown into the edge bands by the
+   point-to-plane distance (noise model), merged where coplanar and joined
+   where two segments meet without a normal edge (a smooth, curved surface);
+   groups whose plane residual is far above the noise are curved segments;
+5. the support: the large plane that has the other segments on its camera
+   side and faces most upwards (image -y) of those;
+6. objects: connected groups of the remaining segments above the support;
+   faces with completeness flags (image border, holes in the face, nearer
+   occluders along the boundary), outlines (:func:`perception.fep.outline_face`),
+   translations (:mod:`perception.fio`, when present), intersection lines
+   (:mod:`perception.lines`) and fits of the curved segments
+   (:func:`perception.ransac.fit_curved`, when present).
+
+Every threshold comes from the sensor noise model at the depth of the pixels
+involved and from the point spacing ``z / f``; :class:`SegmentParams` holds the
+few dimensionless factors and the paper's constants (tau = 0.85, 20 mm lines).
+"""
+from __future__ import annotations
+
+import importlib
+import time
+from dataclasses import dataclass, fields, replace
+
+import cv2
+import numpy as np
+
+from .camera import KINECT_V1, Intrinsics, viewing_rays
+from .cluster import cluster_normals, mode_filter
+from .edges import depth_edges, label_edges, normal_edges, remove_specks
+from .errors import ParameterError, WreathError
+from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
+from .normals import depth_jump_threshold_m, effective_sigma_m, estimate_normals
+from .planes import plane_from_moments
+from .sensor import KINECT_V1_NOISE, SensorNoise
+
+__all__ = ["SegmentParams", "segment_depth"]
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    """Parameters of :func:`segment_depth` (dimensionless factors and the paper's constants).
+
+    Attributes
+    ----------
+    tau : float
+        Ückermann edge threshold on the mean normal dot product (paper 0.85).
+    edge_steps : int
+        Neighbours per direction in the edge score (paper 3).
+    prefilter : int
+        Median kernel on the depth before the normals (0 = off, 3, 5).
+    normal_target_deg : float
+        Per-pixel normal noise aimed for when the normal scale is chosen.
+    jump_sigma : float
+        Depth jumps must exceed this many noise sigmas (plus the slope allowance).
+    max_clusters : int
+        Upper bound of k in the normal clustering.
+    min_face_m : float
+        Side of the smallest square patch kept as a segment, metres (converted to
+        pixels with the segment's depth).
+    grow_sigma : float
+        Pixels within this many noise sigmas of a neighbouring segment's plane join it.
+    curved_factor : float
+        A segment whose plane RMS exceeds this times the noise is curved.
+    smooth_fraction : float
+        Two segments whose shared boundary has fewer raw normal edges than this
+        fraction are one smooth surface.
+    coplanar_deg : float or None
+        Adjacent segments whose normals differ less are merged if the merged plane
+        fits; None: the clustering's split bound.
+    line_radius_m : float
+        Radius of the cylinder around an intersection line that collects edge
+        points (paper 20 mm).
+    support_min_fraction : float
+        The support holds at least this fraction of the valid pixels.
+    outlines : bool
+        Compute face outlines (FEP) and translations.
+    seed : int
+        Seeds the k-means.
+    """
+
+    tau: float = 0.85
+    edge_steps: int = 3
+    prefilter: int = 5
+    normal_target_deg: float = 6.0
+    jump_sigma: float = 3.0
+    max_clusters: int = 16
+    min_face_m: float = 0.02
+    grow_sigma: float = 3.0
+    curved_factor: float = 2.5
+    smooth_fraction: float = 0.25
+    coplanar_deg: float | None = None
+    line_radius_m: float = 0.02
+    support_min_fraction: float = 0.05
+    outlines: bool = True
+    seed: int = 0
+
+    def __post_init__(self):
+        checks = [
+            ("tau", -1.0 < self.tau < 1.0, "in (-1, 1)"),
+            ("edge_steps", 1 <= self.edge_steps <= 3, "in [1, 3]"),
+            ("prefilter", self.prefilter in (0, 1, 3, 5), "one of 0, 1, 3, 5"),
+            ("normal_target_deg", 0.5 <= self.normal_target_deg <= 30, "in [0.5, 30]"),
+            ("jump_sigma", self.jump_sigma > 0, "> 0"),
+            ("max_clusters", 1 <= self.max_clusters <= 64, "in [1, 64]"),
+            ("min_face_m", 0.0 < self.min_face_m < 1.0, "in (0, 1) m"),
+            ("grow_sigma", self.grow_sigma >= 0, ">= 0"),
+            ("curved_factor", self.curved_factor > 0, "> 0"),
+            ("smooth_fraction", 0.0 <= self.smooth_fraction <= 1.0, "in [0, 1]"),
+            ("coplanar_deg", self.coplanar_deg is None or 0 < self.coplanar_deg < 45, "in (0, 45)"),
+            ("line_radius_m", self.line_radius_m > 0, "> 0 m"),
+            ("support_min_fraction", 0.0 < self.support_min_fraction < 1.0, "in (0, 1)"),
+        ]
+        for name, ok, allowed in checks:
+            if not ok:
+                raise ParameterError(f"segmentation parameter {name} must be {allowed}, "
+                                     f"got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_any(cls, params) -> "SegmentParams":
+        """Accept None (defaults), a :class:`SegmentParams` or a dict of its fields."""
+        if params is None:
+            return cls()
+        if isinstance(params, cls):
+            return params
+        if isinstance(params, dict):
+            known = {f.name for f in fields(cls)}
+            bad = sorted(set(params) - known)
+            if bad:
+                raise ParameterError(f"unknown segmentation parameter(s) {bad}; "
+                                     f"known: {sorted(known)}")
+            return cls(**params)
+        raise ParameterError(f"params must be None, a dict or SegmentParams, "
+                             f"got {type(params).__name__}")
+
+
+# ============================================================================ helpers
+class _UnionFind:
+    def __init__(self, n: int):
+        self.p = np.arange(n)
+
+    def find(self, a: int) -> int:
+        p = self.p
+        while p[a] != a:
+            p[a] = p[p[a]]
+            a = p[a]
+        return int(a)
+
+    def union(self, a: int, b: int) -> None:
+        ra, rb = self.find(a), self.find(b)
+        if ra != rb:
+            self.p[max(ra, rb)] = min(ra, rb)
+
+    def roots(self) -> np.ndarray:
+        return np.array([self.find(i) for i in range(len(self.p))], dtype=np.int64)
+
+
+def _moments(labels_flat: np.ndarray, chans: tuple, k: int):
+    """Count, sums and sums of outer products of the points of each label (>= 0).
+
+    ``chans`` are the contiguous flat x, y, z channels of the cloud.
+    """
+    sel = np.flatnonzero(labels_flat >= 0)
+    lab = labels_flat[sel]
+    c = [ch[sel].astype(np.float64) for ch in chans]
+    cnt = np.bincount(lab, minlength=k).astype(np.int64)
+    s = np.stack([np.bincount(lab, c[i], minlength=k) for i in range(3)], 1)
+    so = np.zeros((k, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            v = np.bincount(lab, c[i] * c[j], minlength=k)
+            so[:, i, j] = v
+            so[:, j, i] = v
+    return cnt, s, so
+
+
+def _planes_from(cnt, s, so, idx) -> list:
+    out = []
+    for i in idx:
+        out.append(plane_from_moments(int(cnt[i]), s[i], so[i]) if cnt[i] >= 3 else None)
+    return out
+
+
+def _shift_pairs(img: np.ndarray, step: int):
+    """Yield (A, B) views of ``img`` and its shift by ``step`` in 4 directions."""
+    h, w = img.shape[:2]
+    for dy, dx in ((0, step), (step, 0), (step, step), (step, -step)):
+        ay = slice(0, h - dy)
+        by = slice(dy, h)
+        ax = slice(max(0, -dx), w - max(0, dx))
+        bx = slice(max(0, dx), w - max(0, -dx))
+        yield (ay, ax), (by, bx), float(np.hypot(dy, dx))
+
+
+def _optional(module: str, name: str):
+    """``module.name`` if that module exists and defines it, else None."""
+    try:
+        mod = importlib.import_module(module)
+    except ImportError:
+        return None
+    return getattr(mod, name, None)
+
+
+def _empty(shape, maps, timings) -> Segmentation:
+    return Segmentation(support=None, objects=(), shape=shape, maps=maps, timings_ms=timings)
+
+
+# ============================================================================ main entry
+def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
+                  noise: SensorNoise = KINECT_V1_NOISE, params=None) -> Segmentation:
+    """Segment an organized cloud into the support plane and objects with faces.
+
+    Parameters
+    ----------
+    cloud_hw3 : ndarray (H, W, 3)
+        Organized points in metres, camera frame, NaN where missing (a depth
+        image back-projected by :func:`perception.camera.cloud_from_depth`, or an
+        organized PCD).
+    intrinsics : Intrinsics or None
+        Camera intrinsics (the focal length sets the point spacing); None uses
+        Kinect v1 defaults for the image size.
+    noise : SensorNoise
+        Sensor model behind every threshold.
+    params : SegmentParams, dict or None
+
+    Returns
+    -------
+    Segmentation
+        ``support`` (Plane or None), ``objects`` (ObjectSegment with Face and
+        CurvedSegment records; face and curved ids are unique over the scan),
+        ``maps`` with the per-pixel images ``depth``, ``normals``, ``edges``
+        (raw), ``edges_normal``, ``edges_depth``, ``clusters``,
+        ``edges_clustered``, ``segments`` (before merging), ``labels`` (final
+        region per pixel), ``face_ids`` (face/curved id per pixel), ``objects``
+        (object id per pixel), ``support`` (bool), and ``lines`` ... and
+        ``timings_ms`` per stage.
+
+    Raises
+    ------
+    ParameterError
+        For a cloud that is not (H, W, 3) or bad parameters.
+    """
+    p = SegmentParams.from_any(params)
+    cloud = np.asarray(cloud_hw3, dtype=np.float32)
+    if cloud.ndim != 3 or cloud.shape[2] != 3:
+        raise ParameterError(f"segment_depth needs an organized (H, W, 3) cloud, got shape "
+                             f"{cloud.shape}")
+    h, w = cloud.shape[:2]
+    if intrinsics is None:
+        intrinsics = KINECT_V1.with_size(w, h) if (w, h) != (640, 480) else KINECT_V1
+    focal = float(intrinsics.fx)
+    timings: dict = {}
+    t_all = time.perf_counter()
+    t0 = t_all
+
+    def lap(name):
+        nonlocal t0
+        t = time.perf_counter()
+        timings[name] = round((t - t0) * 1000.0, 3)
+        t0 = t
+
+    z = np.ascontiguousarray(cloud[..., 2])
+    valid = np.isfinite(z) & (z > 0) & np.isfinite(cloud).all(axis=2)
+    z = np.where(valid, z, np.float32(np.nan))
+    maps: dict = {"depth": z}
+    n_valid = int(valid.sum())
+    min_px_global = 30
+    if n_valid < min_px_global:
+        maps.update(_blank_maps(h, w))
+        timings["total"] = round((time.perf_counter() - t_all) * 1000.0, 3)
+        return _empty((h, w), maps, timings)
+    pts_flat = cloud.reshape(-1, 3)
+    chans = tuple(np.ascontiguousarray(a).reshape(-1) for a in cv2.split(cloud))
+
+    # 1. normals ---------------------------------------------------------------------------
+    normals, ninfo = estimate_normals(cloud, intrinsics, noise, prefilter=p.prefilter,
+                                      target_deg=p.normal_target_deg, return_info=True)
+    nvalid = np.isfinite(normals[..., 0])
+    maps["normals"] = normals
+    lap("normals")
+
+    # 2. raw edges -------------------------------------------------------------------------
+    e_norm = normal_edges(normals, p.tau, p.edge_steps)
+    zmed = float(np.nanmedian(z[::4, ::4])) if np.isfinite(z[::4, ::4]).any() else 1.0
+    # A crease of the smallest face draws a band min_face long and 2 steps wide.
+    speck_px = 0.5 * (p.min_face_m * focal / max(zmed, 0.1)) * 2 * p.edge_steps
+    e_norm = remove_specks(e_norm, speck_px)
+    e_depth = depth_edges(z, focal, noise, p.jump_sigma)
+    e_raw = e_norm | e_depth
+    maps["edges"] = e_raw
+    maps["edges_normal"] = e_norm
+    maps["edges_depth"] = e_depth
+    lap("edges")
+
+    # 3. clusters and clean edges ----------------------------------------------------------
+    clusters = cluster_normals(normals, nvalid & ~e_raw, noise_deg=None,
+                               max_k=p.max_clusters, seed=p.seed)
+    clab = mode_filter(clusters.labels, len(clusters.centers), 5, mask=~e_raw)
+    maps["clusters"] = clab
+    e_clean = label_edges(clab, clusters.centers, p.tau, p.edge_steps) | e_depth
+    maps["edges_clustered"] = e_clean
+    lap("clusters")
+
+    # 4a. connected components within each cluster minus the edges --------------------------
+    seeds = nvalid & ~e_raw & ~e_clean
+    cut = np.zeros_like(seeds)
+    cut[:, 1:] |= clab[:, 1:] != clab[:, :-1]
+    cut[1:, :] |= clab[1:, :] != clab[:-1, :]
+    seeds &= ~cut
+    ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    cc = cc - 1  # -1 background
+    ccf = cc.reshape(-1)
+    zf = z.reshape(-1)
+    cnt = np.bincount(ccf[ccf >= 0], minlength=max(ncc - 1, 0))
+    zsum = np.bincount(ccf[ccf >= 0], zf[ccf >= 0], minlength=max(ncc - 1, 0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zmean = zsum / np.maximum(cnt, 1)
+    min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2 * 0.5, 12.0)
+    keep = cnt >= min_px
+    remap = np.full(max(ncc - 1, 0) + 1, -1, np.int64)
+    remap[:-1][keep] = np.arange(int(keep.sum()))
+    seg = remap[np.where(ccf >= 0, ccf, -1)].reshape(h, w).astype(np.int32)
+    nseg = int(keep.sum())
+    lap("components")
+    if nseg == 0:
+        maps.update(_blank_maps(h, w, keep_keys=maps))
+        timings["total"] = round((time.perf_counter() - t_all) * 1000.0, 3)
+        return _empty((h, w), maps, timings)
+    maps["segments"] = seg.copy()
+
+    # 4b. planes, growth into the edge bands -------------------------------------------------
+    cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
+    planes = _planes_from(cnt, s1, s2, range(nseg))
+    grow_px = int(2 * (ninfo.radius_px + ninfo.window_px // 2) + p.edge_steps + 2)
+    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px)
+    # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
+    # normals are all edge band) that a plane explains become segments of their own.
+    e_jump = remove_specks(e_depth, speck_px)
+    seg, nseg = _leftovers(seg, nseg, valid & ~e_jump, chans, focal, noise, p)
+    cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
+    planes = _planes_from(cnt, s1, s2, range(nseg))
+    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px)
+    cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
+    planes = _planes_from(cnt, s1, s2, range(nseg))
+    lap("grow")
+
+    # 4c. adjacency, merging of coplanar and smoothly joined segments ------------------------
+    nchans = tuple(np.ascontiguousarray(a) for a in cv2.split(normals))
+    pairs = _adjacency(seg, chans, nchans, e_norm, focal, noise, grow_px)
+    coplanar_deg = p.coplanar_deg if p.coplanar_deg is not None else clusters.bound_deg
+    regions, region_of, reg_planes, reg_curved, reg_moments = _merge(
+        seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
+    labels = np.where(seg >= 0, region_of[np.maximum(seg, 0)], -1).astype(np.int32)
+    maps["labels"] = labels
+    lap("merge")
+
+    # 5. support ---------------------------------------------------------------------------
+    nreg = len(regions)
+    rcnt = reg_moments[0]
+    support_idx = _find_support(reg_planes, reg_curved, rcnt, n_valid, p, focal, noise,
+                                coplanar_deg)
+    support_plane = None
+    is_support = np.zeros(nreg, bool)
+    if support_idx is not None:
+        sp = reg_planes[support_idx]
+        for r in range(nreg):
+            pl = reg_planes[r]
+            if reg_curved[r] or pl is None:
+                continue
+            if r == support_idx or _coplanar(sp, pl, coplanar_deg, focal, noise, p):
+                is_support[r] = True
+        tot = (rcnt[is_support].sum(), reg_moments[1][is_support].sum(0),
+               reg_moments[2][is_support].sum(0))
+        support_plane = plane_from_moments(int(tot[0]), tot[1], tot[2])
+    support_mask = is_support[np.maximum(labels, 0)] & (labels >= 0)
+    maps["support"] = support_mask
+    lap("support")
+
+    # 6. objects ---------------------------------------------------------------------------
+    objects, face_ids, object_ids, lines_map = _objects(
+        labels, regions, reg_planes, reg_curved, rcnt, is_support, support_plane, pairs,
+        region_of, cloud, z, valid, normals, e_raw, focal, intrinsics, noise, p, timings)
+    maps["face_ids"] = face_ids
+    maps["objects"] = object_ids
+    maps["lines"] = lines_map
+    lap("objects")
+    timings["total"] = round((time.perf_counter() - t_all) * 1000.0, 3)
+    return Segmentation(support=support_plane, objects=tuple(objects), shape=(h, w), maps=maps,
+                        timings_ms=timings)
+
+
+def _blank_maps(h, w, keep_keys=None) -> dict:
+    out = {}
+    for k in ("normals",):
+        if keep_keys is None or k not in keep_keys:
+            out[k] = np.full((h, w, 3), np.nan, np.float32)
+    for k in ("edges", "edges_normal", "edges_depth", "edges_clustered", "support", "lines"):
+        if keep_keys is None or k not in keep_keys:
+            out[k] = np.zeros((h, w), bool)
+    for k in ("clusters", "segments", "labels", "face_ids", "objects"):
+        if keep_keys is None or k not in keep_keys:
+            out[k] = np.full((h, w), -1, np.int32)
+    return out
+
+
+# ============================================================================ growth
+def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px):
+    """Give unlabelled valid pixels near a segment to it when they lie on its plane."""
+    h, w = seg.shape
+    free = valid & (seg < 0)
+    if not free.any():
+        return seg
+    src = (seg < 0).astype(np.uint8)
+    dist, lab = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    zero_idx = np.flatnonzero(src.reshape(-1) == 0)
+    cand = free & (dist <= grow_px)
+    ci = np.flatnonzero(cand.reshape(-1))
+    if len(ci) == 0 or len(zero_idx) == 0:
+        return seg
+    near = seg.reshape(-1)[zero_idx[lab.reshape(-1)[ci] - 1]]
+    nrm = np.array([pl.normal if pl is not None else (np.nan,) * 3 for pl in planes])
+    off = np.array([pl.offset_m if pl is not None else np.nan for pl in planes])
+    pts = cloud.reshape(-1, 3)[ci].astype(np.float64)
+    d = np.abs(np.einsum("ij,ij->i", pts, nrm[near]) + off[near])
+    zz = pts[:, 2]
+    thr = grow_sigma * effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
+    ok = d <= thr
+    out = seg.copy().reshape(-1)
+    out[ci[ok]] = near[ok]
+    return out.reshape(h, w)
+
+
+def _leftovers(seg, nseg, allowed, chans, focal, noise, p):
+    """Add planar connected blobs of unlabelled pixels as new segments."""
+    h, w = seg.shape
+    free = (allowed & (seg < 0)).astype(np.uint8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(free, 8, cv2.CV_32S)
+    if n <= 1:
+        return seg, nseg
+    labf = lab.reshape(-1) - 1
+    area = stats[1:, cv2.CC_STAT_AREA]
+    zs = np.bincount(labf[labf >= 0], chans[2][labf >= 0], minlength=n - 1)
+    zmean = zs / np.maximum(area, 1)
+    min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
+    big = np.flatnonzero(area >= min_px)
+    if len(big) == 0:
+        return seg, nseg
+    sub = np.full(n - 1, -1, np.int64)
+    sub[big] = np.arange(len(big))
+    l2 = np.where(labf >= 0, sub[np.maximum(labf, 0)], -1)
+    cnt, s1, s2 = _moments(l2, chans, len(big))
+    out = seg.reshape(-1).copy()
+    for j in range(len(big)):
+        if cnt[j] < 3:
+            continue
+        pl = plane_from_moments(int(cnt[j]), s1[j], s2[j])
+        if _is_curved(pl, focal, noise, p):
+            continue
+        out[l2 == j] = nseg
+        nseg += 1
+    return out.reshape(h, w), nseg
+
+
+# ============================================================================ adjacency
+def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
+    """Adjacent segment pairs that touch on a continuous surface.
+
+    Pixel pairs (x, x') 1, 2, ``gap/2`` and ``gap`` pixels apart with different
+    segments count when the step ``P(x') - P(x)`` lies in the tangent planes of
+    both pixels (``|n . dP|`` within 3 sqrt2 sigma plus one pixel footprint per
+    step): a crease or a smooth join, not an occlusion.
+
+    Returns
+    -------
+    dict
+        ``{(a, b): (count, smooth_count)}`` with a < b; ``smooth_count`` counts the
+        pairs with no raw normal edge at either end or the midpoint.
+    """
+    h, w = seg.shape
+    X, Y, Z = (c.reshape(h, w) for c in chans)
+    NX, NY, NZ = nchans
+    keys, smooth = [], []
+    for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
+        for a, b, dist in _shift_pairs(seg, step):
+            la, lb = seg[a], seg[b]
+            m = (la >= 0) & (lb >= 0) & (la != lb)
+            if not m.any():
+                continue
+            dx = X[b][m] - X[a][m]
+            dy = Y[b][m] - Y[a][m]
+            dz = Z[b][m] - Z[a][m]
+            za = Z[a][m]
+            tol = (3.0 * np.sqrt(2.0) * effective_sigma_m(za, focal, noise)
+                   + dist * za / focal).astype(np.float32)
+            ca = np.abs(NX[a][m] * dx + NY[a][m] * dy + NZ[a][m] * dz)
+            cb = np.abs(NX[b][m] * dx + NY[b][m] * dy + NZ[b][m] * dz)
+            cont = (np.fmax(ca, cb) <= tol)  # NaN normals on both ends: False
+            if not cont.any():
+                continue
+            x, y = la[m][cont].astype(np.int64), lb[m][cont].astype(np.int64)
+            lo, hi = np.minimum(x, y), np.maximum(x, y)
+            keys.append(lo * (1 << 31) + hi)
+            # smooth: neither end nor the midpoint is a raw normal edge
+            sm = ~(e_norm[a][m][cont] | e_norm[b][m][cont])
+            if step > 1:
+                ddy = b[0].start - a[0].start
+                ddx = b[1].start - a[1].start
+                ys, xs = np.nonzero(m)
+                ys = ys[cont] + a[0].start + int(np.sign(ddy)) * (step // 2)
+                xs = xs[cont] + a[1].start + int(np.sign(ddx)) * (step // 2)
+                sm &= ~e_norm[ys, xs]
+            smooth.append(sm)
+    if not keys:
+        return {}
+    keys = np.concatenate(keys)
+    smooth = np.concatenate(smooth)
+    uk, inv = np.unique(keys, return_inverse=True)
+    tot = np.bincount(inv)
+    sm = np.bincount(inv, smooth.astype(np.float64))
+    return {(int(k >> 31), int(k & ((1 << 31) - 1))): (int(t), int(s))
+            for k, t, s in zip(uk, tot, sm)}
+
+
+def _noise_of(plane: Plane, focal, noise) -> float:
+    """Expected point-to-plane noise of a plane's points (axial + quantisation), metres."""
+    c = np.asarray(plane.centroid_m)
+    zc = max(float(c[2]), 0.1)
+    ray = c / max(np.linalg.norm(c), 1e-9)
+    theta = float(np.arccos(np.clip(abs(ray @ plane.normal), 0.0, 1.0)))
+    # along the normal: an axial error counts cos(theta), a lateral one sin(theta) z / f
+    ax = effective_sigma_m(zc, focal, noise, theta) * np.cos(theta)
+    lat = float(noise.sigma_lateral_px(theta)) * zc / focal * np.sin(theta)
+    return float(np.hypot(ax, lat))
+
+
+def _coplanar(a: Plane, b: Plane, deg, focal, noise, p) -> bool:
+    if a is None or b is None:
+        return False
+    if float(np.clip(a.normal @ b.normal, -1, 1)) < np.cos(np.deg2rad(deg)):
+        return False
+    tol = p.grow_sigma * max(_noise_of(a, focal, noise), _noise_of(b, focal, noise)) * 2.0
+    return abs(a.distance(b.centroid_m[None])[0]) <= tol and \
+        abs(b.distance(a.centroid_m[None])[0]) <= tol
+
+
+def _is_curved(plane: Plane, focal, noise, p) -> bool:
+    return plane.rms_m > p.curved_factor * _noise_of(plane, focal, noise)
+
+
+def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise):
+    """Union coplanar neighbours and smooth neighbours; classify planar vs curved."""
+    uf = _UnionFind(nseg)
+    # members' moments per root are recomputed after each union to test fits
+    mc, ms1, ms2 = cnt.astype(np.int64).copy(), s1.copy(), s2.copy()
+
+    def fit(i):
+        return plane_from_moments(int(mc[i]), ms1[i], ms2[i]) if mc[i] >= 3 else None
+
+    order = sorted(pairs.items(), key=lambda kv: -kv[1][0])
+    min_contact = 3
+    for (a, b), (tot, sm) in order:
+        if tot < min_contact:
+            continue
+        ra, rb = uf.find(a), uf.find(b)
+        if ra == rb:
+            continue
+        pa, pb = fit(ra), fit(rb)
+        if pa is None or pb is None:
+            continue
+        # Smooth joins link neighbours in normal space (the arcs of a cylinder, the
+        # patches of a sphere), never faces that meet at a crease.
+        smooth = (sm >= (1.0 - p.smooth_fraction) * tot
+                  and float(pa.normal @ pb.normal) >= np.cos(np.deg2rad(70.0)))
+        merged = plane_from_moments(int(mc[ra] + mc[rb]), ms1[ra] + ms1[rb], ms2[ra] + ms2[rb])
+        flat_ok = not _is_curved(merged, focal, noise, p)
+        close = float(pa.normal @ pb.normal) >= np.cos(np.deg2rad(coplanar_deg))
+        if (close and flat_ok) or smooth:
+            uf.union(ra, rb)
+            r = uf.find(ra)
+            o = rb if r == ra else ra
+            mc[r] += mc[o]
+            ms1[r] += ms1[o]
+            ms2[r] += ms2[o]
+    roots = uf.roots()
+    uniq, region_of = np.unique(roots, return_inverse=True)
+    nreg = len(uniq)
+    rc = np.bincount(region_of, cnt, minlength=nreg).astype(np.int64)
+    r1 = np.zeros((nreg, 3))
+    r2 = np.zeros((nreg, 3, 3))
+    np.add.at(r1, region_of, s1)
+    np.add.at(r2, region_of, s2)
+    reg_planes, reg_curved = [], []
+    for r in range(nreg):
+        pl = plane_from_moments(int(rc[r]), r1[r], r2[r]) if rc[r] >= 3 else None
+        reg_planes.append(pl)
+        reg_curved.append(bool(pl is not None and _is_curved(pl, focal, noise, p)))
+    regions = [np.flatnonzero(region_of == r) for r in range(nreg)]
+    return regions, region_of, reg_planes, np.array(reg_curved, bool), (rc, r1, r2)
+
+
+# ============================================================================ support
+def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
+    """Index of the support region, or None.
+
+    Candidates are planar regions with at least ``support_min_fraction`` of the
+    valid pixels (counting coplanar regions together) that have at least 90 % of
+    the other regions' points on their camera side; among them the one that
+    faces most upwards in the image (normal y most negative: the camera looks
+    down onto a table or floor), weighted by size.
+    """
+    nreg = len(planes)
+    idx = [r for r in range(nreg) if planes[r] is not None and not curved[r]]
+    if not idx:
+        return None
+    cents = np.array([planes[r].centroid_m if planes[r] is not None else (np.nan,) * 3
+                      for r in range(nreg)])
+    best, best_score = None, -np.inf
+    total = float(cnt.sum())
+    for r in sorted(idx, key=lambda i: -cnt[i])[:8]:
+        pl = planes[r]
+        cop = np.array([r2 == r or (r2 in idx and _coplanar(pl, planes[r2], coplanar_deg,
+                                                            focal, noise, p))
+                        for r2 in range(nreg)])
+        size = float(cnt[cop].sum())
+        if size < p.support_min_fraction * n_valid:
+            continue
+        others = ~cop & np.isfinite(cents[:, 0])
+        if others.any():
+            tol = 3.0 * _noise_of(pl, focal, noise) + 0.005
+            dist = cents[others] @ pl.normal + pl.offset_m
+            below = float(cnt[others][dist < -tol].sum())
+            if below > 0.1 * float(cnt[others].sum()) and below > 0.02 * total:
+                continue
+        score = size * (0.5 + max(0.0, -float(pl.normal[1])))
+        if score > best_score:
+            best, best_score = r, score
+    return best
+
+
+# ============================================================================ objects
+def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support, pairs,
+             region_of, cloud, z, valid, normals, e_raw, focal, intrinsics, noise, p, timings):
+    h, w = labels.shape
+    nreg = len(regions)
+    face_ids = np.full((h, w), -1, np.int32)
+    object_ids = np.full((h, w), -1, np.int32)
+    lines_map = np.zeros((h, w), bool)
+    # Which regions are object parts: not support, on the camera side of the support.
+    cand = np.zeros(nreg, bool)
+    zmean = np.zeros(nreg)
+    for r in range(nreg):
+        pl = reg_planes[r]
+        if pl is None or is_support[r]:
+            continue
+        zmean[r] = pl.centroid_m[2]
+        min_px = max((p.min_face_m * focal / max(zmean[r], 0.1)) ** 2, 20.0)
+        if rcnt[r] < min_px:
+            continue
+        if support is not None:
+            tol = 3.0 * _noise_of(support, focal, noise) + 0.005
+            if support.distance(pl.centroid_m[None])[0] <= tol:
+                continue
+        cand[r] = True
+    if support is None:
+        # Without a support there is no "above": the largest region is background.
+        big = [r for r in range(nreg) if cand[r]]
+        if len(big) == 1 and rcnt[big[0]] > 0.5 * rcnt.sum():
+            cand[big[0]] = False
+    # Group candidate regions into objects through continuous adjacency.
+    uf = _UnionFind(nreg)
+    for (a, b), (tot, _sm) in pairs.items():
+        ra, rb = region_of[a], region_of[b]
+        if ra != rb and cand[ra] and cand[rb] and tot >= 3:
+            uf.union(int(ra), int(rb))
+    groups: dict = {}
+    for r in range(nreg):
+        if cand[r]:
+            groups.setdefault(uf.find(r), []).append(r)
+    # Order objects left to right for stable ids.
+    glist = sorted(groups.values(), key=lambda g: min(reg_planes[r].centroid_m[0] /
+                                                       max(reg_planes[r].centroid_m[2], 1e-3)
+                                                       for r in g))
+    outline_face = _optional("perception.fep", "outline_face") if p.outlines else None
+    face_translations = _optional("perception.fio", "face_translations") if p.outlines else None
+    fit_curved = _optional("perception.ransac", "fit_curved")
+    from .lines import face_lines
+    pts_all = cloud.reshape(-1, 3)
+    lab_flat = labels.reshape(-1)
+    order = np.argsort(lab_flat, kind="stable")
+    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
+    holes = _holes(valid, focal, z, p)
+    rays = viewing_rays(intrinsics) if (intrinsics.width, intrinsics.height) == (w, h) else None
+    t_outline = 0.0
+    region_face: dict = {}
+    objects = []
+    next_face = 0
+    for oid, g in enumerate(glist):
+        faces, curved = [], []
+        for r in sorted(g, key=lambda r: -rcnt[r]):
+            pix = order[starts[r]:starts[r + 1]]
+            pts = pts_all[pix].astype(np.float64)
+            complete = _complete(pix, labels, r, reg_planes[r], z, valid, holes, rays,
+                                 focal, noise, p)
+            fid = next_face
+            next_face += 1
+            region_face[r] = fid
+            face_ids.reshape(-1)[pix] = fid
+            object_ids.reshape(-1)[pix] = oid
+            if reg_curved[r]:
+                cs = CurvedSegment(id=fid, points_m=pts, normals=normals.reshape(-1, 3)[pix],
+                                   pixels=pix, complete=complete)
+                if fit_curved is not None:
+                    try:
+                        cs = fit_curved(cs, noise)
+                    except WreathError:
+                        pass
+                curved.append(cs)
+                continue
+            plane = reg_planes[r]
+            dist = float(np.median(pts[:, 2]))
+            outline = None
+            t1 = time.perf_counter()
+            if outline_face is not None:
+                try:
+                    outline = outline_face(pts, plane, noise=noise, intrinsics=intrinsics,
+                                           distance_m=dist)
+                except WreathError:
+                    outline = None
+            trans = ()
+            if face_translations is not None and outline is not None:
+                trans = _call_translations(face_translations, pts, plane, outline, noise,
+                                           intrinsics, dist, pix, (h, w))
+            t_outline += time.perf_counter() - t1
+            faces.append(Face(id=fid, plane=plane, points_m=pts, pixels=pix, outline=outline,
+                              complete=complete, translations=trans, distance_m=dist))
+        if not faces and not curved:
+            continue
+        # Intersection lines of adjacent faces, with the raw edge points near them.
+        face_of_region = {r: fid for r, fid in region_face.items() if fid in
+                          {f.id for f in faces}}
+        adjacent = set()
+        for (a, b), (tot, _sm) in pairs.items():
+            ra, rb = int(region_of[a]), int(region_of[b])
+            if ra != rb and ra in face_of_region and rb in face_of_region and tot >= 3:
+                adjacent.add((face_of_region[ra], face_of_region[rb]))
+        lines = []
+        if adjacent:
+            obj_pix = np.concatenate([f.pixels for f in faces])
+            ys, xs = np.divmod(obj_pix, w)
+            pad = 4
+            y0, y1 = max(ys.min() - pad, 0), min(ys.max() + pad + 1, h)
+            x0, x1 = max(xs.min() - pad, 0), min(xs.max() + pad + 1, w)
+            em = e_raw[y0:y1, x0:x1] & valid[y0:y1, x0:x1]
+            epts = cloud[y0:y1, x0:x1][em].astype(np.float64)
+            lines = face_lines(faces, adjacent, epts, p.line_radius_m)
+            for ln in lines:
+                if len(ln.edge_points_m):
+                    from .camera import project
+                    u, v = project(ln.edge_points_m, intrinsics)
+                    ui = np.clip(np.rint(u).astype(int), 0, w - 1)
+                    vi = np.clip(np.rint(v).astype(int), 0, h - 1)
+                    lines_map[vi, ui] = True
+        allp = np.vstack([f.points_m for f in faces] + [c.points_m for c in curved])
+        objects.append(ObjectSegment(id=len(objects), faces=tuple(faces), curved=tuple(curved),
+                                     lines=tuple(lines), centroid_m=allp.mean(axis=0),
+                                     complete=all(f.complete for f in faces) and
+                                     all(c.complete for c in curved)))
+        if len(objects) - 1 != oid:
+            object_ids[object_ids == oid] = len(objects) - 1
+    timings["outlines"] = round(t_outline * 1000.0, 3)
+    return objects, face_ids, object_ids, lines_map
+
+
+def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist, pix, shape):
+    try:
+        return tuple(fn(pts, plane, outline, noise=noise, intrinsics=intrinsics,
+                        distance_m=dist))
+    except WreathError:
+        return ()
+    except TypeError:
+        return ()
+
+
+# ============================================================================ completeness
+def _holes(valid, focal, z, p):
+    """Label image of missing-data holes bigger than noise dropouts (0 = none)."""
+    inval = (~valid).view(np.uint8) if valid.dtype == bool else (~valid).astype(np.uint8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(np.ascontiguousarray(inval), 8,
+                                                        cv2.CV_32S)
+    zmed = float(np.nanmedian(z[::4, ::4])) if np.isfinite(z[::4, ::4]).any() else 1.0
+    dropout_px = max((0.5 * p.min_face_m * focal / max(zmed, 0.1)) ** 2, 9.0)
+    big = np.zeros(n, bool)
+    big[1:] = stats[1:, cv2.CC_STAT_AREA] > dropout_px
+    return np.where(big[lab], lab, 0).astype(np.int32), stats
+
+
+def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> bool:
+    """False if the region touches the border, a hole inside it, or a nearer occluder."""
+    h, w = labels.shape
+    ys, xs = np.divmod(pix, w)
+    margin = 2
+    if ys.min() < margin or xs.min() < margin or ys.max() >= h - margin or xs.max() >= w - margin:
+        return False
+    ring_px = 3
+    y0, y1 = max(ys.min() - ring_px - 1, 0), min(ys.max() + ring_px + 2, h)
+    x0, x1 = max(xs.min() - ring_px - 1, 0), min(xs.max() + ring_px + 2, w)
+    m = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    m[ys - y0, xs - x0] = 1
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
+    dil = cv2.dilate(m, k)
+    ring = (dil > 0) & (m == 0)
+    nring = int(ring.sum())
+    if nring == 0:
+        return True
+    # Holes: a big hole whose boundary is (nearly) all this face lies inside the face;
+    # holes shared with other faces or the background are creases and silhouettes.
+    holes, hstats = holes
+    hl = holes[y0:y1, x0:x1][ring]
+    for hid in np.unique(hl[hl > 0]):
+        bx, by, bw, bh = (int(v) for v in hstats[hid, :4])
+        hy0, hy1 = max(by - ring_px, 0), min(by + bh + ring_px, h)
+        hx0, hx1 = max(bx - ring_px, 0), min(bx + bw + ring_px, w)
+        hm = (holes[hy0:hy1, hx0:hx1] == hid).astype(np.uint8)
+        hring = (cv2.dilate(hm, k) > 0) & (hm == 0) & valid[hy0:hy1, hx0:hx1]
+        own = float((hring & (labels[hy0:hy1, hx0:hx1] == r)).sum())
+        if hring.sum() > 0 and own >= 0.8 * float(hring.sum()):
+            return False
+    # Occluders: valid ring pixels nearer than the face's plane along their rays.
+    zr = z[y0:y1, x0:x1][ring]
+    ok = np.isfinite(zr)
+    if rays is None or not ok.any():
+        return True
+    ray = rays[y0:y1, x0:x1][ring][ok].astype(np.float64)
+    denom = ray @ plane.normal
+    with np.errstate(divide="ignore", invalid="ignore"):
+        zp = -plane.offset_m / denom
+    zr = zr[ok].astype(np.float64)
+    thr = depth_jump_threshold_m(zr, ring_px, focal, noise, p.jump_sigma)
+    occl = np.isfinite(zp) & (zp > 0) & (zr < zp - thr)
+    return not (int(occl.sum()) >= max(3, int(0.03 * nring)))
