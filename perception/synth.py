@@ -292,8 +292,8 @@ class _Shape:
 
     def to_local(self, origins, dirs):
         o = np.asarray(origins)
-        if o.ndim == 1:
-            o_l = self.R.T @ (o.astype(np.float64) - self.T)
+        if o.ndim == 1:  # float32 scalars: a float64 scalar would promote every ray array
+            o_l = (self.R.T @ (o.astype(np.float64) - self.T)).astype(dirs.dtype)
         else:
             o_l = _apply(self.R.T, o - _col(self.T).astype(o.dtype))
         return o_l, _apply(self.R.T, dirs)
@@ -856,23 +856,28 @@ def _apply_noise(shapes, face_base, K, model: SensorNoise, rng, dirs, t, gface, 
     n = H * W
     ftab = _face_normal_table(shapes)
     # lateral: sample the ray-cast at pixel positions jittered by sigma_L(theta)
-    theta = np.arccos(_cos_incidence(shapes, face_base, ftab, dirs, t, gface))
-    sig_l = np.float32(model.lateral_px) + np.float32(model.lateral_angle_px) * \
-        np.minimum(theta, np.float32(np.deg2rad(85.0))) / (np.float32(np.pi / 2) - np.minimum(theta, np.float32(np.deg2rad(85.0))))
-    du = np.clip(rng.standard_normal(n, dtype=np.float32) * sig_l, -_JITTER_CLIP_PX, _JITTER_CLIP_PX)
-    dv = np.clip(rng.standard_normal(n, dtype=np.float32) * sig_l, -_JITTER_CLIP_PX, _JITTER_CLIP_PX)
+    theta = np.minimum(np.arccos(_cos_incidence(shapes, face_base, ftab, dirs, t, gface)),
+                       np.float32(np.deg2rad(85.0)))    # sensor.SensorNoise.sigma_lateral_px
+    sig_l = np.float32(model.lateral_px) + np.float32(model.lateral_angle_px) * theta \
+        / (np.float32(np.pi / 2) - theta)
+    jit = rng.standard_normal((2, n), dtype=np.float32)
+    jit *= sig_l
+    np.clip(jit, -_JITTER_CLIP_PX, _JITTER_CLIP_PX, out=jit)
+    du, dv = jit
     jdirs, tj, gj, _, _ = _cast_grid(shapes, face_base, K, 0, du, dv)
     sel = np.flatnonzero(gj >= 0)
     jd, tjs = jdirs[:, sel], tj[sel]
     theta_j = np.arccos(_cos_incidence(shapes, face_base, ftab, jd, tjs, gj[sel]))
     # axial noise sigma_z(z, theta), then disparity f b / z quantised in steps of 1/8 px
-    zt = tjs.astype(np.float64)
-    z = zt + model.sigma_z(zt, theta_j) * rng.standard_normal(sel.size)
-    if model.disparity_step_px > 0:
-        fb = K.fx * model.baseline_m
+    z = rng.standard_normal(sel.size, dtype=np.float32)
+    z *= model.sigma_z(tjs, theta_j).astype(np.float32)
+    z += tjs
+    if model.disparity_step_px > 0:   # float32 resolves ~1e-5 px of a ~40 px disparity
+        fb = np.float32(K.fx * model.baseline_m)
+        step = np.float32(model.disparity_step_px)
         with np.errstate(divide="ignore", invalid="ignore"):
-            disp = np.round(fb / z / model.disparity_step_px) * model.disparity_step_px
-            z = np.where(disp > 0, fb / disp, np.nan)
+            disp = np.round(fb / z / step) * step
+            z = np.where(disp > 0, fb / disp, np.float32(np.nan))
     keep = np.ones(sel.size, bool)
     # projector shadows: the projector sits baseline_m along +x of the camera
     if model.baseline_m > 0:
