@@ -293,7 +293,71 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_segment(args) -> int:
-    raise NotImplementedError("segment")
+    """Segment scans into support, objects and faces; print a table or the JSON document."""
+    from perception.pipeline import segment_scan
+    from perception.report import segmentation_to_dict
+    # Every file is read (and rejected with one line) before any work is done.
+    scans = [(path, _load(path, args)) for path in args.scans]
+    if args.out and len(scans) != 1:
+        raise ParameterError(f"--out takes one point cloud, got {len(scans)} scans")
+    docs = []
+    for path, scan in _progress(scans, total=len(scans), desc="segment"):
+        seg = segment_scan(scan)
+        doc = segmentation_to_dict(seg, path)
+        docs.append(doc)
+        if args.out:
+            if scan.organized:
+                raise ParameterError(f"--out writes a labelled point cloud; {path} is an "
+                                     "organized scan (use 'wreath figures' for its pictures)")
+            # Unorganized clouds: the point-cloud engineer's writer (labelled PLY + picture).
+            from perception import ransac as _ransac
+            writer = getattr(_ransac, "write_labelled", None)
+            if writer is None:
+                raise WreathError("--out for point clouds is not available in this build")
+            writer(args.out, scan, seg)
+        if not args.json:
+            _print_segmentation(doc)
+    if args.json:
+        _print_json({"scans": docs})
+    return 0
+
+
+def _fmt_vec(v, nd=3) -> str:
+    return "(" + ", ".join("-" if x is None else f"{x:.{nd}f}" for x in (v or [])) + ")"
+
+
+def _print_segmentation(doc: dict) -> None:
+    """The readable table of ``wreath segment`` for one scan."""
+    sup = doc["support"]
+    n_obj = len(doc["objects"])
+    ms = doc["timings_ms"].get("perception")
+    print(f"{doc['scan']}: {n_obj} object{'s' if n_obj != 1 else ''}"
+          + (f", {ms:.0f} ms" if ms is not None else ""))
+    if sup is None:
+        print("  support: none found")
+    else:
+        print(f"  support: normal {_fmt_vec(sup['normal'])}, offset {sup['offset_m']:.3f} m, "
+              f"{sup['n_points']} points, rms {1000 * (sup['rms_m'] or 0):.1f} mm")
+    for o in doc["objects"]:
+        dims = " x ".join(f"{d:.3f}" for d in o["dimensions_m"] if d is not None)
+        print(f"  object {o['id']}: centroid {_fmt_vec(o['centroid_m'])} m, size {dims} m, "
+              f"{len(o['faces'])} face(s), {len(o['curved'])} curved, "
+              f"{'complete' if o['complete'] else 'incomplete'}")
+        for f in o["faces"]:
+            sides = " ".join(f"{x:.3f}" for x in f["side_lengths_m"] if x is not None) or "-"
+            angs = " ".join(f"{x:.1f}" for x in f["angles_deg"] if x is not None) or "-"
+            print(f"    face {f['id']}: normal {_fmt_vec(f['normal'])}, {f['n_points']} pts, "
+                  f"rms {1000 * (f['rms_m'] or 0):.1f} mm, sides [{sides}] m, "
+                  f"angles [{angs}] deg, {'complete' if f['complete'] else 'incomplete'}")
+        for c in o["curved"]:
+            fit = "no primitive"
+            if c["cylinder"]:
+                fit = (f"cylinder r {c['cylinder']['radius_m']:.3f} m, "
+                       f"h {c['cylinder']['height_m']:.3f} m")
+            elif c["sphere"]:
+                fit = f"sphere r {c['sphere']['radius_m']:.3f} m"
+            print(f"    curved {c['id']}: {c['n_points']} pts, {fit}, "
+                  f"{'complete' if c['complete'] else 'incomplete'}")
 
 
 def _cmd_figures(args) -> int:
