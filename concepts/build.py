@@ -31,8 +31,10 @@ statistic under that hypothesis):
 * ``four_corners``: :data:`FOUR_CORNERS_SIGMA`;
 * ``dihedral_right``: plane-normal uncertainty ``sqrt(12) rms / (sqrt(n) L)`` of each
   face, combined with :data:`NORMAL_SYSTEMATIC_DEG` in quadrature;
-* ``cylinder_fit`` / ``sphere_fit``: the RMS of the sensor's axial sigma at each
-  point's depth and incidence (value = the fit's RMS residual);
+* ``cylinder_fit`` / ``sphere_fit``: value = the fit's RMS residual; sigma = the RMS over
+  the points of the sensor noise along the surface normal at each point's depth and
+  incidence ``theta``: ``sqrt((sigma_z cos theta)^2 + (sigma_L z / f sin theta)^2)``
+  (Kinect v1 focal length ``f`` = 525 px);
 * ``planar``: :data:`PLANAR_SIGMA`.
 
 Examples
@@ -54,6 +56,7 @@ from typing import Sequence
 
 import numpy as np
 
+from perception.camera import KINECT_V1
 from perception.errors import ParameterError
 from perception.features import Face, ObjectSegment, Outline
 from perception.sensor import KINECT_V1_NOISE, SensorNoise
@@ -396,8 +399,13 @@ def _curved_fit_measurement(points: np.ndarray, fit, kind: str, noise: SensorNoi
             nrm = p - np.asarray(fit.center_m, dtype=np.float64)
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
         ray = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
-        theta = np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", nrm, ray)), 0.0, 1.0))
-        sig = float(np.sqrt(np.mean(np.asarray(noise.sigma_z(p[:, 2], theta)) ** 2)))
+        cos_t = np.clip(np.abs(np.einsum("ij,ij->i", nrm, ray)), 0.0, 1.0)
+        theta = np.arccos(cos_t)
+        # noise along the surface normal: the axial part (along the ray) times cos(theta)
+        # plus the lateral part (pixel jitter times the footprint) times sin(theta)
+        ax = np.asarray(noise.sigma_z(p[:, 2], theta)) * cos_t
+        lat = np.asarray(noise.sigma_lateral_px(theta)) * p[:, 2] / KINECT_V1.fx * np.sin(theta)
+        sig = float(np.sqrt(np.mean(ax ** 2 + lat ** 2)))
     return Measurement(_finite(fit.rms_m, float("nan")), sig, int(fit.n_points), "m")
 
 
@@ -431,6 +439,7 @@ def _cylinder_node(obj: ObjectSegment, seg, face_trees: list) -> tuple:
         start = p0 + t0 * a
         fiber = lib.circle_tree(float(cf.radius_m), start, a)
         fiber.label = "rim (from the cylinder fit)"
+        fiber.attrs = {"structure": "circle", "source": "cylinder fit"}   # not a seen face
     node = WreathProduct(fiber, Translation(a, start_m=start, length_m=length), label="cylinder")
     return node, cap
 

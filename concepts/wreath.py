@@ -122,14 +122,51 @@ class Measurement:
 
 # ----------------------------------------------------------------------------- primitives
 # A primitive is the drawn set of a subtree in closed form: ("point", p), ("segment", p0, p1)
-# or ("cloud", P (K, 3)).  Affine maps keep points points and segments segments.
+# or ("cloud", P (K, 3), shape) where ``shape`` (or None) describes the surface the samples
+# lie on exactly, for exact distances: ("circle", c, a, r), ("tube", c0, a, r, length) (the
+# circle at c0 swept along a over [0, length]) or ("sphere", c, r).  Rigid maps keep
+# points points, segments segments and shapes shapes.
+def _transform_shape(shape, m: np.ndarray):
+    if shape is None:
+        return None
+    lin = m[:3, :3]
+    c = apply_matrix(shape[1], m)[0]
+    if shape[0] == "sphere":
+        return ("sphere", c, shape[2])
+    a = lin @ shape[2]
+    a = a / np.linalg.norm(a)
+    return (shape[0], c, a) + tuple(shape[3:])
+
+
 def _transform(prim: tuple, m: np.ndarray) -> tuple:
     if prim[0] == "point":
         return ("point", apply_matrix(prim[1], m)[0])
     if prim[0] == "segment":
         p = apply_matrix(np.stack([prim[1], prim[2]]), m)
         return ("segment", p[0], p[1])
-    return ("cloud", apply_matrix(prim[1], m))
+    return ("cloud", apply_matrix(prim[1], m), _transform_shape(prim[2], m))
+
+
+def _shape_distance(points: np.ndarray, shape) -> np.ndarray:
+    """Exact distance of points (N, 3) from a circle, tube or sphere."""
+    if shape[0] == "sphere":
+        return np.abs(np.linalg.norm(points - shape[1], axis=1) - shape[2])
+    v = points - shape[1]
+    a = shape[2]
+    h = v @ a
+    rho = np.linalg.norm(v - np.outer(h, a), axis=1)
+    if shape[0] == "circle":
+        return np.hypot(h, rho - shape[3])
+    return np.hypot(h - np.clip(h, 0.0, shape[4]), rho - shape[3])
+
+
+def _circle_of(p: np.ndarray, axis: np.ndarray, center: np.ndarray):
+    """The circle that rotating point p about the line (center, axis) draws."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    c = center + ((p - center) @ a) * a
+    r = float(np.linalg.norm(p - c))
+    return ("circle", c, a, r)
 
 
 def _sample_prim(prim: tuple, n: int) -> np.ndarray:
@@ -214,8 +251,8 @@ class LevelResidual:
 def _distances_to_copies(points: np.ndarray, copies: list) -> tuple:
     """Distance of each point to its nearest copy and that copy's index.
 
-    ``copies`` is a list of primitive lists.  Segments are measured exactly,
-    points and clouds via a KD-tree.
+    ``copies`` is a list of primitive lists.  Segments, circles, tubes and spheres
+    are measured exactly, points and other clouds via a KD-tree of their samples.
     """
     from scipy.spatial import cKDTree
     n = len(points)
@@ -226,6 +263,11 @@ def _distances_to_copies(points: np.ndarray, copies: list) -> tuple:
         for pr in prims:
             if pr[0] == "segment":
                 s0.append(pr[1]); s1.append(pr[2]); sid.append(ci)
+            elif pr[0] == "cloud" and pr[2] is not None:
+                d = _shape_distance(points, pr[2])
+                better = d < best
+                best = np.where(better, d, best)
+                idx = np.where(better, ci, idx)
             else:
                 pts = _sample_prim(pr, 2)
                 cp.append(pts); cid.append(np.full(len(pts), ci))
@@ -463,7 +505,8 @@ class WreathProduct:
     # -- generative semantics
     def primitives(self, n: int = 32) -> list:
         """The drawn set in closed form: a list of ``("point", p)``, ``("segment", p0, p1)``
-        and ``("cloud", P)`` primitives (continuous controls sampled with ``n`` elements)."""
+        and ``("cloud", P, shape)`` primitives (continuous controls sampled with ``n``
+        elements; ``shape`` the exact circle / tube / sphere the samples lie on, or None)."""
         fib: list = []
         for f in self.fibers:
             if isinstance(f, WreathProduct):
@@ -471,17 +514,23 @@ class WreathProduct:
             elif isinstance(f, Identity):
                 fib.append(("point", f.position_m.copy()))
             else:
-                fib.append(("cloud", f.act(np.zeros((1, 3)))))
+                fib.append(("cloud", f.act(np.zeros((1, 3))), None))
         c = self.control
         out: list = []
         if isinstance(c, Translation):
             for pr in fib:
                 if pr[0] == "point":
                     out.append(("segment", pr[1], pr[1] + c.length_m * c.direction))
-                else:
-                    base = _sample_prim(pr, n)
-                    out.append(("cloud", np.concatenate(
-                        [base + t * c.direction for t in c.parameters(n)])))
+                    continue
+                base = _sample_prim(pr, n)
+                shape = None
+                if pr[0] == "cloud" and pr[2] is not None and pr[2][0] == "circle":
+                    cs = pr[2]
+                    dot = float(cs[2] @ c.direction)
+                    if abs(abs(dot) - 1.0) < 1e-9:       # swept along its axis: a tube
+                        shape = ("tube", cs[1], cs[2] * np.sign(dot), cs[3], c.length_m)
+                out.append(("cloud", np.concatenate(
+                    [base + t * c.direction for t in c.parameters(n)]), shape))
         elif c.finite:
             for m in c.elements():
                 out.extend(_transform(pr, m) for pr in fib)
@@ -489,7 +538,12 @@ class WreathProduct:
             mats = c.sample(n)
             for pr in fib:
                 base = _sample_prim(pr, n)
-                out.append(("cloud", np.concatenate([apply_matrix(base, m) for m in mats])))
+                shape = None
+                if pr[0] == "point" and c.kind == "so2":
+                    shape = _circle_of(pr[1], c.axis, c.center_m)
+                elif pr[0] == "point" and c.kind == "so3":
+                    shape = ("sphere", c.center_m.copy(), float(np.linalg.norm(pr[1] - c.center_m)))
+                out.append(("cloud", np.concatenate([apply_matrix(base, m) for m in mats]), shape))
         return _dedup(out)
 
     def generate(self, n: int = 32) -> np.ndarray:

@@ -1,0 +1,354 @@
+"""Builders: perception Face / ObjectSegment records -> wreath-product trees with fit errors."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perception.errors import ParameterError
+from perception.features import (CurvedSegment, CylinderFit, Face, ObjectSegment, Plane, SphereFit,
+                                 Segmentation, Translation as FioTranslation)
+from perception.fep import outline_face
+from concepts import library as lib
+from concepts.build import annotate_segment_dict, face_measurements, face_tree, object_tree
+from concepts.groups import Identity, Translation
+from concepts.wreath import WreathProduct
+
+SPACING = 0.002
+
+
+def polygon_points(corners2, spacing=SPACING):
+    c = np.asarray(corners2, float)
+    lo, hi = c.min(0), c.max(0)
+    g = np.mgrid[lo[0]:hi[0] + 1e-12:spacing, lo[1]:hi[1] + 1e-12:spacing].reshape(2, -1).T
+    inside = np.ones(len(g), bool)
+    k = len(c)
+    area = 0.5 * np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])
+    sgn = 1.0 if area > 0 else -1.0
+    for i in range(k):
+        a, b = c[i], c[(i + 1) % k]
+        e = b - a
+        cr = e[0] * (g[:, 1] - a[1]) - e[1] * (g[:, 0] - a[0])
+        inside &= sgn * cr >= -1e-12
+    return g[inside]
+
+
+def disk_points(r, spacing=SPACING):
+    g = np.mgrid[-r:r + 1e-12:spacing, -r:r + 1e-12:spacing].reshape(2, -1).T
+    return g[np.hypot(g[:, 0], g[:, 1]) <= r]
+
+
+def make_face(fid, pts2, origin, u, v, complete=True, translations=()):
+    u = np.asarray(u, float); u /= np.linalg.norm(u)
+    v = np.asarray(v, float); v = v - (v @ u) * u; v /= np.linalg.norm(v)
+    n = np.cross(u, v)
+    origin = np.asarray(origin, float)
+    if n @ origin > 0:     # normals towards the camera
+        v, n = -v, -n
+        pts2 = pts2 * [1, -1]
+    p = origin + pts2[:, :1] * u + pts2[:, 1:2] * v
+    plane = Plane(n, float(-n @ origin), p.mean(0), len(p), 0.0)
+    return Face(fid, plane, p, None, outline_face(p, plane), complete, tuple(translations),
+                float(np.median(p[:, 2])))
+
+
+def parallelogram2(a, b, alpha_deg):
+    al = math.radians(alpha_deg)
+    ea, eb = np.array([a, 0.0]), b * np.array([math.cos(al), math.sin(al)])
+    p0 = -(ea + eb) / 2
+    return np.array([p0, p0 + ea, p0 + ea + eb, p0 + eb])
+
+
+def view_rotation():
+    """R with R @ (1,1,1)/sqrt3 = (0,0,-1): the +x, +y, +z faces face the camera."""
+    a = np.ones(3) / math.sqrt(3)
+    b = np.array([0.0, 0.0, -1.0])
+    v = np.cross(a, b); s = np.linalg.norm(v); c = a @ b
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + k + k @ k * ((1 - c) / s ** 2)
+
+
+def box_object(w, d, h, center=(0.0, 0.0, 1.0), oid=0):
+    R = view_rotation()
+    c = np.asarray(center, float)
+    x, y, z = R[:, 0], R[:, 1], R[:, 2]
+    faces = [make_face(0, polygon_points(parallelogram2(d, h, 90)), c + w / 2 * x, y, z),
+             make_face(1, polygon_points(parallelogram2(w, h, 90)), c + d / 2 * y, x, z),
+             make_face(2, polygon_points(parallelogram2(w, d, 90)), c + h / 2 * z, x, y)]
+    return ObjectSegment(oid, tuple(faces), (), (), c)
+
+
+def prism_object(a, b, alpha, h, center=(0.0, 0.0, 1.0), oid=0):
+    """Right prism, base parallelogram in the local x-y plane; top base + 2 sides visible."""
+    R = view_rotation()
+    c = np.asarray(center, float)
+    x, y, z = R[:, 0], R[:, 1], R[:, 2]
+    base2 = parallelogram2(a, b, alpha)
+    top = make_face(0, polygon_points(base2), c + h / 2 * z, x, y)
+    P = c + base2[:, :1] * x + base2[:, 1:2] * y
+    faces = [top]
+    for i, (p, q) in enumerate([(P[1], P[2]), (P[2], P[3])]):   # sides facing +x / +y
+        e = q - p
+        L = np.linalg.norm(e)
+        faces.append(make_face(i + 1, polygon_points(parallelogram2(L, h, 90)), (p + q) / 2, e, z))
+    return ObjectSegment(oid, tuple(faces), (), (), c)
+
+
+def cylinder_object(r, h, center=(0.0, 0.0, 1.0), oid=0, rms=0.0005):
+    R = view_rotation()
+    axis = R[:, 2]
+    c = np.asarray(center, float)
+    th = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    t = np.arange(-h / 2, h / 2 + 1e-12, SPACING)
+    u = np.cross(axis, [1.0, 0, 0]); u /= np.linalg.norm(u); v = np.cross(axis, u)
+    TT, TH = np.meshgrid(t, th)
+    pts = c + TT.reshape(-1, 1) * axis + r * (np.cos(TH).reshape(-1, 1) * u + np.sin(TH).reshape(-1, 1) * v)
+    nrm = pts - c - ((pts - c) @ axis)[:, None] * axis
+    vis = np.einsum("ij,ij->i", nrm, pts) < 0
+    pts = pts[vis]
+    fit = CylinderFit(c.copy(), axis.copy(), r, h, len(pts), rms, 1e-4)
+    seg = CurvedSegment(1, pts, None, None, cylinder=fit)
+    cap = make_face(0, disk_points(r), c + h / 2 * axis, u, v)
+    return ObjectSegment(oid, (cap,), (seg,), (), c)
+
+
+def sphere_object(r, center=(0.0, 0.0, 1.0), oid=0, rms=0.0005):
+    c = np.asarray(center, float)
+    g = np.random.default_rng(0).normal(size=(3000, 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    pts = c + r * g
+    pts = pts[np.einsum("ij,ij->i", pts - c, pts) < 0]
+    fit = SphereFit(c.copy(), r, len(pts), rms, 1e-4)
+    return ObjectSegment(oid, (), (CurvedSegment(0, pts, None, None, sphere=fit),), (), c)
+
+
+# ----------------------------------------------------------------------------- faces
+ORIGIN = (0.02, -0.03, 0.9)
+U, V = (1.0, 0.2, 0.3), (0.0, 1.0, -0.4)
+SQ = "{e} ≀ ℝ ≀ Z4"
+RECT = "({e} ≀ ℝ_a ⊕ {e} ≀ ℝ_b) ≀ (Z2 × Z2)"
+RHOMBUS = "{e} ≀ ℝ ≀ (Z2 × Z2)"
+RHOMBOID = "({e} ≀ ℝ_a ⊕ {e} ≀ ℝ_b) ≀ Z2"
+QUAD = "({e} ≀ ℝ_1 ⊕ {e} ≀ ℝ_2 ⊕ {e} ≀ ℝ_3 ⊕ {e} ≀ ℝ_4) ≀ {e}"
+CIRCLE = "{e} ≀ SO(2)"
+
+FACES = {
+    "square": (lambda: polygon_points(parallelogram2(0.1, 0.1, 90)), SQ),
+    "rectangle": (lambda: polygon_points(parallelogram2(0.15, 0.08, 90)), RECT),
+    "rhombus": (lambda: polygon_points(parallelogram2(0.1, 0.1, 65)), RHOMBUS),
+    "rhomboid": (lambda: polygon_points(parallelogram2(0.14, 0.08, 60)), RHOMBOID),
+    "quadrilateral": (lambda: polygon_points([[0, 0], [0.12, 0.01], [0.1, 0.09], [-0.01, 0.06]]), QUAD),
+    "circle": (lambda: disk_points(0.05), CIRCLE),
+}
+_CACHE: dict = {}
+
+
+def face_of(kind):
+    if kind not in _CACHE:
+        _CACHE[kind] = make_face(0, FACES[kind][0](), ORIGIN, U, V)
+    return _CACHE[kind]
+
+
+@pytest.mark.parametrize("kind", list(FACES))
+def test_face_tree_notation_reflects_the_symmetry_found(kind):
+    t = face_tree(face_of(kind))
+    assert t.notation() == FACES[kind][1]
+    assert t.attrs["structure"] == kind and t.level == "face" and t.attrs["face_id"] == 0
+    # the template of the same concept has the same group structure
+    assert t.notation() == lib.template(kind).notation
+
+
+@pytest.mark.parametrize("kind", list(FACES))
+def test_face_measurements_are_property_records(kind):
+    t = face_tree(face_of(kind))
+    ms = t.all_measurements()
+    for k, m in ms.items():
+        assert lib.PROPERTIES[k].level == "face" and m.unit == lib.PROPERTIES[k].unit
+        assert m.value >= 0 and m.sigma > 0 and m.n >= 1
+    if kind == "circle":
+        assert set(ms) == {"four_corners", "radius_constant"}
+        assert ms["radius_constant"].value < 3 * ms["radius_constant"].sigma
+    else:
+        assert set(ms) == set(lib.FACE_PROPERTIES)
+        # sides_straight sits on the ℝ node, the rest on the face root
+        side = next(n for n in t.walk() if isinstance(n.control, Translation))
+        assert "sides_straight" in side.measurements and "sides_straight" not in t.measurements
+        assert ms["radius_constant"].value > 2 * ms["radius_constant"].sigma
+        assert ms["four_corners"].value < ms["four_corners"].sigma
+
+
+def test_measurement_values_follow_the_geometry():
+    sq = face_tree(face_of("square")).all_measurements()
+    rect = face_tree(face_of("rectangle")).all_measurements()
+    rh = face_tree(face_of("rhombus")).all_measurements()
+    assert sq["sides_equal"].value < 1e-3 and sq["angles_right"].value < 0.5
+    assert rect["sides_equal"].value == pytest.approx(0.07, abs=2e-3)
+    assert rect["opposite_sides_equal"].value < 1e-3 and rect["diagonal_axes"].value > 0.2
+    assert rh["angles_right"].value == pytest.approx(25.0, abs=0.5)
+    assert rh["diagonal_axes"].value < 3 * rh["diagonal_axes"].sigma
+    assert rh["side_axes"].value > 0.2
+    # sigmas follow the noise model: 2 m away the same square is less certain
+    far = make_face(0, FACES["square"][0](), (0.02, -0.03, 2.0), U, V)
+    assert face_measurements(far.outline)["sides_equal"].sigma > sq["sides_equal"].sigma
+
+
+@pytest.mark.parametrize("kind", list(FACES))
+def test_built_face_tree_generates_the_face_outline(kind):
+    f = face_of(kind)
+    t = face_tree(f)
+    p = t.generate(n=40)
+    # on the face plane, and on the face's hull boundary within 1.5 mm
+    assert np.max(np.abs(f.plane.distance(p))) < 1e-9
+    hull3 = f.outline.origin_m + f.outline.hull_2d @ f.outline.axes
+    res = t.residuals(hull3, n=40)
+    assert res["0"].rms_m < 1.5e-3
+    own = t.residuals(p, n=40)
+    assert max(l.max_m for l in own.values()) < 1e-12
+
+
+def test_fio_paths_become_e_elements():
+    f0 = face_of("square")
+    c = f0.outline.corners_m
+    path = np.linspace(c[0], c[1], 12)
+    d = (c[1] - c[0]) / np.linalg.norm(c[1] - c[0])
+    tr = FioTranslation(path, d, c[0], float(np.linalg.norm(c[1] - c[0])), 1e-4, True)
+    f = Face(0, f0.plane, f0.points_m, None, f0.outline, True, (tr,), f0.distance_m)
+    t = face_tree(f)
+    leaf = next(n for n in t.walk() if isinstance(n.control, Translation)).fibers[0]
+    assert isinstance(leaf, Identity) and len(leaf.path) == 12
+    assert np.allclose(leaf.path[3].position, path[3]) and leaf.path[0].parents == ("ℝ",)
+    t2 = WreathProduct.from_json(t.to_json())
+    assert t2 == t and len(t2.walk().__next__().fibers[0].fibers[0].path) == 12
+
+
+def test_face_without_outline_is_refused():
+    f0 = face_of("square")
+    with pytest.raises(ParameterError, match="no outline"):
+        face_tree(Face(3, f0.plane, f0.points_m, None, None, True))
+    with pytest.raises(ParameterError):
+        face_tree("square")
+
+
+# ----------------------------------------------------------------------------- objects
+CUBE = "{e} ≀ ℝ ≀ Z4 ≀ O"
+BOX = "({e} ≀ ℝ_a ⊕ {e} ≀ ℝ_b) ≀ (Z2 × Z2) ≀ D2"
+
+
+def test_cube_object_tree():
+    ob = box_object(0.1, 0.1, 0.1)
+    t = object_tree(ob)
+    assert t.notation() == CUBE == lib.template("cube").notation
+    assert t.attrs["structure"] == "cube" and t.attrs["face_ids"] == [0, 1, 2]
+    assert [f.level for f in t.fibers] == ["face"] * 3 and len(t.faces()) == 3
+    m = t.measurements
+    assert set(m) == {"faces_congruent", "dihedral_right", "planar"}
+    assert m["faces_congruent"].value < 1e-3 and m["dihedral_right"].value < 0.5
+    assert m["planar"].value == 0.0
+    # the cube's rotation group regenerates all 12 edges of the true cube
+    segs = [(a, b) for kind, a, b in (p for p in t.primitives(8) if p[0] == "segment")]
+    mids = np.array([(a + b) / 2 for a, b in segs])
+    clusters = []
+    for m_ in mids:                       # measured copies coincide within millimetres
+        if not any(np.linalg.norm(m_ - c) < 3e-3 for c in clusters):
+            clusters.append(m_)
+    assert len(clusters) == 12
+    R = view_rotation()
+    true = lib.cube_tree(0.1, (0.0, 0.0, 1.0), R.T)
+    res = true.residuals(t.generate(20), n=20)
+    assert res["0"].max_m < 2e-3
+
+
+def test_box_object_tree():
+    t = object_tree(box_object(0.2, 0.12, 0.08))
+    assert t.notation() == BOX == lib.template("box").notation
+    m = t.measurements
+    assert m["faces_congruent"].value > 10 * m["faces_congruent"].sigma
+    assert m["dihedral_right"].value < 3 * m["dihedral_right"].sigma
+
+
+@pytest.mark.parametrize("a,b,alpha,base", [(0.14, 0.07, 60.0, RHOMBOID), (0.1, 0.1, 65.0, RHOMBUS)])
+def test_prism_object_tree(a, b, alpha, base):
+    t = object_tree(prism_object(a, b, alpha, 0.13))
+    assert t.attrs["structure"] == "prism" and t.control.symbol == "Z2 × Z2"
+    assert t.fibers[0].notation() == base
+    assert t.notation().endswith(") ≀ (Z2 × Z2)")
+    assert t.measurements["dihedral_right"].value == pytest.approx(abs(alpha - 90.0), abs=1.0)
+
+
+def test_cylinder_object_tree_sweeps_its_cap():
+    ob = cylinder_object(0.05, 0.12)
+    t = object_tree(ob)
+    assert t.notation() == "{e} ≀ SO(2) ≀ ℝ" == lib.template("cylinder").notation
+    assert t.attrs["structure"] == "cylinder" and t.attrs["face_ids"] == [0]
+    cap = t.fibers[0]
+    assert cap.level == "face" and cap.attrs["structure"] == "circle"
+    m = t.measurements
+    assert m["cylinder_fit"].value < 3 * m["cylinder_fit"].sigma and m["cylinder_fit"].unit == "m"
+    assert m["planar"].value > 0.5
+    # the generated cylinder has the fitted radius about the fitted axis
+    fit = ob.curved[0].cylinder
+    p = t.generate(24)
+    d = p - fit.point_m
+    radial = np.linalg.norm(d - np.outer(d @ fit.axis, fit.axis), axis=1)
+    assert np.allclose(radial, 0.05, atol=2e-3)
+    assert np.ptp(d @ fit.axis) == pytest.approx(0.12, abs=3e-3)
+    # the observed side points lie on the tree's tube (exact distances)
+    res = t.residuals(ob.curved[0].points_m, n=24)
+    assert res["0"].rms_m < 1e-3
+
+
+def test_cylinder_without_cap_and_sphere():
+    ob = cylinder_object(0.04, 0.1)
+    bare = ObjectSegment(0, (), ob.curved, (), ob.centroid_m)
+    t = object_tree(bare)
+    assert t.notation() == "{e} ≀ SO(2) ≀ ℝ" and t.faces() == ()
+    s = object_tree(sphere_object(0.08))
+    assert s.notation() == "{e} ≀ SO(3)" and s.attrs["radius_m"] == 0.08
+    p = s.generate(50)
+    assert np.allclose(np.linalg.norm(p - [0, 0, 1.0], axis=1), 0.08)
+    assert s.measurements["sphere_fit"].value < s.measurements["sphere_fit"].sigma
+
+
+def test_single_face_object_and_errors():
+    f = face_of("square")
+    t = object_tree(ObjectSegment(5, (f,), (), (), f.plane.centroid_m))
+    assert t.notation() == SQ + " ≀ {e}" and t.attrs["structure"] == "faces"
+    assert "dihedral_right" not in t.measurements
+    with pytest.raises(ParameterError, match="no face"):
+        object_tree(ObjectSegment(1, (), (), (), np.zeros(3)))
+    with pytest.raises(ParameterError):
+        object_tree(f)
+
+
+def test_object_tree_json_round_trip_and_networkx():
+    t = object_tree(box_object(0.2, 0.12, 0.08))
+    t2 = WreathProduct.from_json(t.to_json())
+    assert t2 == t and t2.notation() == t.notation()
+    g = t.to_networkx()
+    assert g.nodes["0"]["group"] == "D2" and "dihedral_right" in g.nodes["0"]["measurements"]
+
+
+def test_trees_compile_in_the_bayes_layer():
+    compile_ = pytest.importorskip("bayes.compile")
+    if not hasattr(compile_, "evidence_from_tree"):
+        pytest.skip("bayes.compile.evidence_from_tree not available")
+    ev = compile_.evidence_from_tree(object_tree(box_object(0.1, 0.1, 0.1)))
+    assert len(ev.faces) == 3
+
+
+def test_annotate_segment_dict():
+    cube = box_object(0.1, 0.1, 0.1, oid=0)
+    cyl = cylinder_object(0.05, 0.12, center=(0.3, 0.0, 1.2), oid=1)
+    seg = Segmentation(None, (cube, cyl))
+    doc = {"scan": "x", "support": None,
+           "objects": [{"id": 0, "faces": [{"id": 0}, {"id": 1}, {"id": 2}]},
+                       {"id": 1, "faces": [{"id": 0}]}, {"id": 7, "faces": []}]}
+    out = annotate_segment_dict({"scans": [doc]}, seg)
+    objs = out["scans"][0]["objects"]
+    assert objs[0]["wreath"] == CUBE and [f["wreath"] for f in objs[0]["faces"]] == [SQ] * 3
+    assert objs[1]["wreath"] == "{e} ≀ SO(2) ≀ ℝ" and objs[1]["faces"][0]["wreath"] == CIRCLE
+    assert "wreath" not in objs[2]
+    json.dumps(out, allow_nan=False)
