@@ -585,3 +585,53 @@ def test_ply_skips_unknown_properties_and_faces(tmp_path):
     (tmp_path / "a.ply").write_bytes(txt)
     s = load_scan(tmp_path / "a.ply")
     assert s.colors.tolist() == [[255, 128, 0], [0, 0, 255]]
+
+
+def test_tiff_depth_with_grabber_xml_and_float_tiff(tmp_path):
+    import cv2
+    rng = np.random.default_rng(11)
+    mm = rng.integers(500, 3000, size=(480, 640)).astype(np.uint16)
+    mm[:10] = 0
+    path = tmp_path / "frame_1_depth.tiff"
+    assert cv2.imwrite(str(path), mm, [cv2.IMWRITE_TIFF_COMPRESSION, 32773])  # PackBits
+    s = load_scan(path)                              # no sidecar: mm, Kinect defaults
+    assert s.intrinsics == KINECT_V1 and s.depth_scale == 1000.0
+    np.testing.assert_allclose(s.depth_m[10:], mm[10:] / 1000.0, rtol=1e-6)
+    assert np.isnan(s.depth_m[:10]).all()
+    (tmp_path / "frame_1.xml").write_text(
+        "<?xml version='1.0'?>\n<rgb><focal_length_x>1</focal_length_x></rgb>\n<depth>\n"
+        "<focal_length_x>520</focal_length_x><focal_length_y>521</focal_length_y>\n"
+        "<principal_point_x>320</principal_point_x><principal_point_y>240</principal_point_y>\n"
+        "<z_multiplication_factor>0.0002</z_multiplication_factor>\n</depth>\n")
+    s = load_scan(path)
+    assert (s.intrinsics.fx, s.intrinsics.fy, s.intrinsics.cx) == (520, 521, 320)
+    assert s.depth_scale == pytest.approx(5000.0)
+    np.testing.assert_allclose(s.depth_m[10:], mm[10:] / 5000.0, rtol=1e-6)
+    # a sidecar JSON wins over the XML
+    write_json(tmp_path / "frame_1_depth.json", {"fx": 500, "fy": 500, "cx": 319.5, "cy": 239.5})
+    s = load_scan(path)
+    assert s.intrinsics.fx == 500 and s.depth_scale == 1000.0
+    (tmp_path / "frame_1.xml").write_text("<depth><focal_length_x>x</focal_length_x></depth>")
+    (tmp_path / "frame_1_depth.json").unlink()
+    with pytest.raises(ScanFormatError, match="frame_1.xml"):
+        load_scan(path)
+    metres = np.full((48, 64), 1.25, np.float32)
+    metres[0, 0] = np.nan
+    assert cv2.imwrite(str(tmp_path / "m.tif"), metres)
+    s = load_scan(tmp_path / "m.tif", intrinsics="60,60,31.5,23.5")
+    assert s.depth_scale is None and float(np.nanmax(s.depth_m)) == pytest.approx(1.25)
+    assert np.isnan(s.depth_m[0, 0])
+    assert cv2.imwrite(str(tmp_path / "c.tiff"), np.zeros((8, 8, 3), np.uint16))
+    with pytest.raises(ScanFormatError, match="3-channel"):
+        load_scan(tmp_path / "c.tiff")
+
+
+def test_pcd_ascii_rgb_packed_float_and_uint_text(tmp_path):
+    """PCL writes an F4 ``rgb`` in ascii files as the uint32 of its bits; old files as a float."""
+    bits = np.array([0x00FF8000, 0x000000FF], np.uint32)
+    as_float = bits.view(np.float32)
+    text = (b"VERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+            b"WIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n"
+            + f"0 0 1 {int(bits[0])}\n0 0 2 {float(as_float[1])!r}\n".encode())
+    (tmp_path / "a.pcd").write_bytes(text)
+    assert load_scan(tmp_path / "a.pcd").colors.tolist() == [[255, 128, 0], [0, 0, 255]]
