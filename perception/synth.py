@@ -1185,8 +1185,29 @@ def random_scene(seed=0, kinds=None, n_objects: int = 1, distance_m=(0.7, 1.5),
                          f"tries (n_objects={n_objects}, distance_m={distance_m})")
 
 
+def _showcase(scan: SynthScan) -> bool:
+    """A demo scene shows each object well: planar solids 2+ faces of 800+ px with the top,
+    a cylinder its cap and side, a sphere 2000+ px, and every object 1500+ px."""
+    for o in scan.truth["objects"]:
+        if o["pixels"] < 1500:
+            return False
+        px = {f["name"]: f["pixels"] for f in o["faces"]}
+        if o["kind"] in ("box", "cube", "prism"):
+            if px["top"] < 800 or sum(v >= 800 for v in px.values()) < 2:
+                return False
+        elif o["kind"] == "cylinder" and (px["top"] < 500 or px["side"] < 1500):
+            return False
+        elif o["kind"] == "sphere" and o["pixels"] < 2000:
+            return False
+    return True
+
+
 def demo_scenes(seed: int = 0, noise: str | SensorNoise = "kinect") -> list[tuple[str, SynthScan]]:
-    """One random scene per kind: box, cube, prism (a rhombus base), cylinder, sphere, scene.
+    """One random scene per kind for ``wreath demo``: box, cube, prism (a rhombus base),
+    cylinder, sphere, and a scene of 3 objects.
+
+    Cameras at 0.8-1.2 m (1.2-1.5 m for the scene) and 30-50 deg elevation; draws are
+    repeated until every object shows its faces well (see ``_showcase``).
 
     Returns
     -------
@@ -1194,8 +1215,16 @@ def demo_scenes(seed: int = 0, noise: str | SensorNoise = "kinect") -> list[tupl
     """
     rng = _as_rng(seed)
     out = []
-    for kind in OBJECT_KINDS:
-        out.append((kind, random_scene(rng, kinds=[kind], noise=noise,
-                                       rhombus=True if kind == "prism" else None)))
-    out.append(("scene", random_scene(rng, n_objects=3, noise=noise)))
+    for kind in KINDS:
+        for _ in range(30):
+            if kind == "scene":
+                scan = random_scene(rng, n_objects=3, distance_m=(1.2, 1.5), noise=noise,
+                                    elevation_deg=(30.0, 50.0))
+            else:
+                scan = random_scene(rng, kinds=[kind], distance_m=(0.8, 1.2), noise=noise,
+                                    elevation_deg=(30.0, 50.0),
+                                    rhombus=True if kind == "prism" else None)
+            if _showcase(scan):
+                break
+        out.append((kind, scan))
     return out
