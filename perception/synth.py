@@ -988,8 +988,11 @@ def _truth(objects, shapes, K, C_w, R_wc, target, distance_m, elevation_deg, azi
             "extent_m": vec(ext), "angle_deg": o.angle_deg if o.kind == "prism" else None,
             "pose": {"position_m": vec(o.position_m), "yaw_deg": o.yaw_deg,
                      "rotation": [vec(r) for r in s.R], "translation_m": vec(s.T),
-                     "frame": "rotation/translation_m map object-frame points to the camera frame; "
-                              "object origin = footprint centre on the table, z up"},
+                     "camera_pose": {"position_m": vec(C_w),
+                                     "rotation_table_from_camera": [vec(r) for r in R_wc]},
+                     "frame": "rotation/translation_m map object-frame points to the camera frame "
+                              "(object origin = footprint centre on the table, z up); camera_pose "
+                              "is the camera centre and axes in the table frame"},
             "centroid_m": vec(s.R @ centroid_l + s.T),
             "pixels": int(obj_pix[i]), "valid_pixels": int(obj_valid[i]),
             "complete": bool(all(not f["cut_by_border"] and not f["occluded"] for f in faces)),
