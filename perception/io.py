@@ -888,9 +888,7 @@ def _ply_columns(name: str, data: bytes):
     if fmt == "ascii":
         body = data[start:]
         lines = [ln for ln in body.split(b"\n") if ln.strip()]
-        skip = sum(el["count"] for el in elements[:vidx[0]])
-        if any(p[2] is not None for el in elements[:vidx[0]] for p in el["props"]) is False:
-            pass
+        skip = sum(el["count"] for el in elements[:vidx[0]])  # one line per item, lists too
         vlines = lines[skip:skip + count]
         if len(vlines) < count:
             _fail(name, f"is truncated: header says {count} vertices, the file has "

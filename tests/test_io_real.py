@@ -32,7 +32,8 @@ def _header(path: Path) -> dict:
 def test_organized_pcl_clouds(name, finite, fx, cx, cy):
     path = REAL / name
     hdr = _header(path)
-    assert hdr["DATA"] if "DATA" in hdr else True
+    assert b"\nDATA binary_compressed\n" in path.read_bytes()[:2000]
+    assert int(hdr["POINTS"][0]) == 307_200
     scan = load_scan(path)
     assert scan.organized and scan.points_m.shape == (int(hdr["HEIGHT"][0]),
                                                       int(hdr["WIDTH"][0]), 3) == (480, 640, 3)
