@@ -21,14 +21,32 @@ object's footprint on the table, z up, x rotated by ``yaw_deg`` about z.
 
 Ground truth (``SynthScan.truth``) is a JSON-safe dict::
 
-    {"camera": {...}, "noise": {...},
-     "support": {"id", "face_id", "normal", "offset_m", "size_m", "pixels"},
+    {"camera": {"intrinsics", "distance_m", "elevation_deg", "azimuth_deg", "target_m",
+                "position_m", "rotation_table_from_camera", "projector_offset_m"},
+     "noise": {"model": "kinect" | "none" | "custom", "seed", "range_m", "params",
+               "quantisation_focal_px"},
+     "support": {"id", "face_id", "normal", "offset_m", "size_m", "center_m", "pixels",
+                 "valid_pixels"},
      "objects": [{"id", "kind", "concept", "dimensions_m", "extent_m", "angle_deg",
-                  "pose": {...}, "centroid_m", "pixels", "complete",
+                  "pose": {"position_m", "yaw_deg", "rotation", "translation_m", "camera_pose"},
+                  "centroid_m", "pixels", "valid_pixels", "complete",
                   "faces": [{"id", "index", "name", "concept", "normal", "offset_m",
-                             "outward_normal", "facing_camera", "centroid_m",
-                             "corners_m", "side_lengths_m", "angles_deg", "pixels",
-                             "pixels_unoccluded", "complete", ...}]}]}
+                             "outward_normal", "facing_camera", "centroid_m", "corners_m",
+                             "side_lengths_m", "angles_deg", "pixels", "pixels_unoccluded",
+                             "cut_by_border", "occluded", "complete", ...}]}]}
+
+``dimensions_m`` are the size parameters (box w d h, cube s s s, prism a b h,
+cylinder r h, sphere r), ``extent_m`` the object-frame bounding box.  Planar
+faces have the plane ``normal . x + offset_m = 0`` with the normal towards the
+camera (``outward_normal`` is the solid's outward normal; they differ for faces
+turned away), corners in cyclic order, side ``i`` from corner ``i`` to ``i+1``
+and interior angle ``i`` at corner ``i``; face concepts are square, rectangle,
+rhombus, rhomboid, ``circle`` (cylinder caps, with ``radius_m``),
+``cylinder_side`` (``axis``, ``base_center_m``, ``radius_m``, ``height_m``;
+``normal`` null) and ``sphere`` (``center_m``, ``radius_m``; ``normal`` null).
+``complete`` is false for a face that is not visible, cut by the image border
+(it reaches a 2-px guard band rendered around the image) or occluded by another
+object (it has fewer pixels than when that object is rendered alone).
 
 Face ids are unique over the whole scan (the support has the last one); the
 ``object_ids`` and ``face_ids`` images hold them per pixel (-1 = nothing) and
