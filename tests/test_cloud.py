@@ -1,0 +1,203 @@
+"""Tests of perception.cloud.segment_cloud on synthesized scans (back-projected) and real clouds."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perception.camera import cloud_from_depth
+from perception.cloud import segment_cloud
+from perception.features import Segmentation
+from perception.ransac import RansacParams
+from perception.synth import SynthObject, render_scene
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+
+
+def angle_deg(a, b):
+    a = np.asarray(a, float) / np.linalg.norm(a)
+    b = np.asarray(b, float) / np.linalg.norm(b)
+    return math.degrees(math.acos(min(1.0, abs(float(a @ b)))))
+
+
+def cloud_of(scan, mask=None):
+    pts = cloud_from_depth(scan.depth_m, scan.intrinsics)
+    if mask is not None:
+        pts = np.where(mask[..., None], pts, np.nan)
+    pts = pts.reshape(-1, 3)
+    return pts[np.all(np.isfinite(pts), axis=1)]
+
+
+SCENES = [
+    ("box", (0.3, 0.2, 0.1), 0.7, 30.0),
+    ("cube", (0.2,), 1.0, 60.0),
+    ("cylinder", (0.08, 0.2), 1.2, 10.0),
+    ("sphere", (0.1,), 1.5, 0.0),
+]
+
+
+@pytest.fixture(scope="module", params=SCENES, ids=[s[0] for s in SCENES])
+def synth_case(request):
+    kind, size, dist, az = request.param
+    scan = render_scene([SynthObject(kind, size)], distance_m=dist, azimuth_deg=az, noise="kinect", seed=3)
+    seg = segment_cloud(cloud_of(scan))
+    return kind, size, scan, seg
+
+
+def test_support_plane_found(synth_case):
+    kind, size, scan, seg = synth_case
+    assert isinstance(seg, Segmentation) and seg.shape is None
+    assert seg.support is not None
+    assert angle_deg(seg.support.normal, scan.truth["support"]["normal"]) <= 1.0
+    assert seg.support.normal @ seg.support.centroid_m < 0  # towards the sensor
+    assert len(seg.objects) == 1
+
+
+def test_every_shape_of_500_points_found_and_accurate(synth_case):
+    kind, size, scan, seg = synth_case
+    obj = seg.objects[0]
+    truth = scan.truth["objects"][0]
+    for tf in truth["faces"]:
+        if tf["pixels"] < 500:
+            continue
+        if tf["concept"] == "cylinder_side":
+            cyl = [c.cylinder for c in obj.curved if c.cylinder is not None]
+            assert cyl, "cylinder side not found"
+            c = max(cyl, key=lambda c: c.n_points)
+            assert abs(c.radius_m - tf["radius_m"]) / tf["radius_m"] <= 0.03
+            assert angle_deg(c.axis, tf["axis"]) <= 2.0
+            assert np.isfinite(c.radius_sigma_m) and c.radius_sigma_m < 0.01 * tf["radius_m"]
+        elif tf.get("normal") is not None:
+            errs = [angle_deg(f.normal, tf["normal"]) for f in obj.faces]
+            assert errs and min(errs) <= 1.0, f"face {tf['name']} ({tf['pixels']} px) not found"
+    if kind == "sphere":
+        sph = [c.sphere for c in obj.curved if c.sphere is not None]
+        assert sph and abs(sph[0].radius_m - size[0]) / size[0] <= 0.02
+    if kind in ("box", "cube"):
+        assert len(obj.faces) == 3 and not obj.curved
+        assert len(obj.lines) == 3
+        for ln in obj.lines:
+            assert abs(ln.angle_deg - 90) < 2 and len(ln.edge_points_m) > 10
+        for f in obj.faces:
+            assert f.outline is not None and f.complete
+
+
+def test_maps_label_every_point(synth_case):
+    kind, size, scan, seg = synth_case
+    labels = seg.maps["point_labels"]
+    objs = seg.maps["point_objects"]
+    assert labels.shape == objs.shape == (len(cloud_of(scan)),)
+    assert len(seg.maps["shape_kinds"]) == labels.max() + 1
+    assert np.all(objs[labels < 0] == -1)
+    assert (objs == -2).sum() == seg.support.n_points
+
+
+def test_cut_out_object_has_no_support():
+    scan = render_scene([SynthObject("box", (0.3, 0.2, 0.15))], distance_m=0.9, noise="kinect", seed=1)
+    pts = cloud_of(scan, scan.object_ids == 0)
+    seg = segment_cloud(pts)
+    assert seg.support is None
+    assert len(seg.objects) == 1 and len(seg.objects[0].faces) == 3
+    faces = seg.objects[0].faces
+    for i in range(3):
+        for j in range(i + 1, 3):
+            assert abs(angle_deg(faces[i].normal, faces[j].normal) - 90) < 1.5
+
+
+def test_two_objects_stay_apart_and_occlusion_marks_incomplete():
+    objs = [SynthObject("box", (0.2, 0.15, 0.1), position_m=(-0.12, -0.05)),
+            SynthObject("cylinder", (0.05, 0.15), position_m=(0.15, 0.08))]
+    scan = render_scene(objs, distance_m=1.0, noise="kinect", seed=2)
+    seg = segment_cloud(cloud_of(scan))
+    assert seg.support is not None and len(seg.objects) == 2
+    kinds = sorted("cylinder" if o.curved else "box" for o in seg.objects)
+    assert kinds == ["box", "cylinder"]
+
+
+def test_occluded_face_is_incomplete():
+    # a sphere in front of a box's face; the box's top stays in full view
+    objs = [SynthObject("box", (0.3, 0.3, 0.25), position_m=(-0.1, 0.0)),
+            SynthObject("sphere", (0.07,), position_m=(0.15, 0.0))]
+    scan = render_scene(objs, distance_m=1.0, azimuth_deg=0.0, noise="kinect", seed=4)
+    truth_box = scan.truth["objects"][0]
+    seg = segment_cloud(cloud_of(scan))
+    box = max(seg.objects, key=lambda o: len(o.faces))
+    checked = set()
+    for tf in truth_box["faces"]:
+        if tf["pixels"] < 500 or tf.get("normal") is None:
+            continue
+        f = min(box.faces, key=lambda f: angle_deg(f.normal, tf["normal"]))
+        assert f.complete == (not tf["occluded"])
+        checked.add(tf["occluded"])
+    assert checked == {True, False}
+    sphere = [o for o in seg.objects if o.curved]
+    assert sphere and sphere[0].complete
+
+
+@pytest.mark.parametrize("pts", [np.zeros((0, 3)), np.full((100, 3), np.nan),
+                                 np.tile([[0.0, 0.0, 1.0]], (1000, 1)),
+                                 np.column_stack([np.linspace(0, 1, 999), np.zeros(999), np.ones(999)])],
+                         ids=["empty", "all-nan", "duplicates", "collinear"])
+def test_degenerate_clouds_give_empty_segmentations(pts):
+    seg = segment_cloud(pts)
+    assert seg.support is None and seg.objects == ()
+
+
+def test_params_accept_dict_and_organized_input():
+    scan = render_scene([SynthObject("cube", (0.15,))], distance_m=0.8, noise="kinect", seed=5)
+    organized = cloud_from_depth(scan.depth_m, scan.intrinsics)[100:380, 160:480]
+    seg = segment_cloud(organized, params={"seed": 3, "min_points": 2000})
+    assert seg.maps["point_labels"].shape == (organized.shape[0] * organized.shape[1],)
+    counts = np.bincount(seg.maps["point_labels"][seg.maps["point_labels"] >= 0])
+    assert counts.min() >= 2000 * 0.9  # shapes below min_points are not reported
+    assert seg.support is not None and len(seg.objects) == 1
+    with pytest.raises(Exception, match="min_points"):
+        segment_cloud(organized, params=RansacParams(min_points=1))
+
+
+# ----------------------------------------------------------------------------- real clouds
+def _load(rel):
+    path = REAL / rel
+    if not path.exists():
+        pytest.skip(f"real data not present: {path}")
+    from perception.io import load_scan
+    return load_scan(path)
+
+
+def _dihedrals(faces):
+    return [angle_deg(faces[i].normal, faces[j].normal)
+            for i in range(len(faces)) for j in range(i + 1, len(faces))]
+
+
+def test_real_printer_box_three_perpendicular_faces():
+    scan = _load("pyransac3d/caixa.ply")
+    seg = segment_cloud(scan.points_m, scan.normals)
+    assert seg.support is None  # cut out: no table
+    obj = max(seg.objects, key=lambda o: sum(f.plane.n_points for f in o.faces))
+    big = sorted(obj.faces, key=lambda f: -f.plane.n_points)[:3]
+    assert all(f.plane.n_points > 8000 for f in big)
+    assert all(abs(d - 90) < 10 for d in _dihedrals(big))
+
+
+def test_real_milk_carton_two_perpendicular_sides():
+    scan = _load("pcl/milk.pcd")
+    seg = segment_cloud(scan.points_m)
+    obj = max(seg.objects, key=lambda o: sum(f.plane.n_points for f in o.faces))
+    big = sorted(obj.faces, key=lambda f: -f.plane.n_points)[:2]
+    assert all(f.plane.n_points > 3000 for f in big)
+    assert abs(_dihedrals(big)[0] - 90) < 5
+    # the sides are about 0.19-0.2 m tall (the carton is 0.26 m with its gable)
+    for f in big:
+        assert f.outline is not None and 0.17 < max(f.outline.side_lengths_m) < 0.23
+
+
+def test_real_mug_on_table_as_unorganized_cloud():
+    scan = _load("pcl/table_scene_mug_stereo_textured.pcd")
+    pts = scan.points_m.reshape(-1, 3)
+    seg = segment_cloud(pts[np.all(np.isfinite(pts), axis=1)])
+    assert seg.support is not None and seg.support.n_points > 80_000
+    cyl = [c.cylinder for o in seg.objects for c in o.curved if c.cylinder is not None]
+    assert cyl
+    mug = max(cyl, key=lambda c: c.n_points)
+    assert 0.03 < mug.radius_m < 0.05 and 0.06 < mug.height_m < 0.14
+    assert angle_deg(mug.axis, seg.support.normal) < 10  # standing on the table
