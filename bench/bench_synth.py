@@ -4,7 +4,9 @@ Run:  .venv/bin/python bench/bench_synth.py [--repeat 15]
 
 Prints a table: stage, median wall ms, median CPU ms, and for the exact box cast the ratio
 against Open3D (Embree BVH over triangle meshes of the same box and table, same 640x480
-rays, run in the same process), plus the largest depth disagreement between the two.
+rays, run in the same process), plus the largest depth disagreement between the two; then
+the residual std of a frontal plane at 1 m and 2 m against the model
+sqrt(sigma_z^2 + step^2/12) (and sigma_z alone with quantisation off).
 On a shared machine wall time suffers from other processes; CPU time is the steadier figure.
 """
 from __future__ import annotations
@@ -66,6 +68,27 @@ def _open3d_peer(scan):
     return cast
 
 
+def _noise_table():
+    from perception.sensor import KINECT_V1_NOISE, SensorNoise
+    from perception.camera import cloud_from_depth
+    rows = []
+    for d in (1.0, 2.0):
+        for label, model in (("kinect (quantised)", KINECT_V1_NOISE),
+                             ("axial only (step 0)", SensorNoise(disparity_step_px=0.0))):
+            res = []
+            for seed in range(3):
+                s = render_scene([], distance_m=d, elevation_deg=90, noise=model, seed=seed)
+                win = cloud_from_depth(s.depth_m, s.intrinsics)[190:290, 270:370].reshape(-1, 3)
+                win = win[np.isfinite(win[:, 2])].astype(np.float64)
+                c = win.mean(0)
+                n = np.linalg.svd(win - c, full_matrices=False)[2][2]
+                res.append(np.std((win - c) @ n))
+            step = d ** 2 * model.disparity_step_px / (KINECT_V1.fx * model.baseline_m)
+            want = np.sqrt(model.sigma_z(d) ** 2 + step ** 2 / 12)
+            rows.append((d, label, float(np.mean(res)) * 1e3, float(want) * 1e3))
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=15)
@@ -105,10 +128,17 @@ def main(argv=None):
     except ImportError:
         peer_note = "Open3D not installed (pip install -e .[bench]): peer skipped"
 
+    noise_rows = _noise_table()
     print(f"{'stage':46s} {'median wall ms':>15s} {'median CPU ms':>14s}")
     for name, wall, cpu in rows:
         print(f"{name:46s} {wall:15.1f} {cpu:14.1f}")
     print(peer_note)
+    print()
+    print("residual std of a frontal plane (table seen straight down), central 100x100 px, "
+          "seeds 0-2, mm")
+    print(f"{'distance m':>10s} {'path':>22s} {'measured':>9s} {'model':>7s} {'ratio':>6s}")
+    for row in noise_rows:
+        print(f"{row[0]:10.1f} {row[1]:>22s} {row[2]:9.3f} {row[3]:7.3f} {row[2] / row[3]:6.3f}")
     print(f"command: .venv/bin/python bench/bench_synth.py --repeat {args.repeat}")
 
 
