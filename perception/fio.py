@@ -99,7 +99,7 @@ def _walk(tree, pts, seed, d0, step, radius, tol, threshold, max_turn, n_dir, ma
             prev = np.asarray(visited[:-2])
             if np.min(np.linalg.norm(prev - q, axis=1)) < 0.5 * step:
                 break                                        # closed loop
-        d = mv / np.linalg.norm(mv)
+        d = cand[j]            # snapping corrects the position, not the direction
         p = q
         path.append(p)
         visited.append(p)
@@ -224,7 +224,7 @@ def boundary_points(points_m, outline: Outline, noise: SensorNoise = KINECT_V1_N
 
 def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
                       noise: SensorNoise = KINECT_V1_NOISE, intrinsics: Intrinsics | None = None,
-                      distance_m: float | None = None, threshold: float = 0.75) -> tuple:
+                      distance_m: float | None = None, threshold: float = 0.7) -> tuple:
     """Translations (ℝ) of a face's sides found by the focal interest operator.
 
     The operator is seeded at each side's midpoint (the FEP minima; for a face
@@ -257,7 +257,7 @@ def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
         return ()
     tol = nz.spacing_max_m + nz.sigma_m
     step = width + tol
-    line_tol = float(np.hypot(nz.sigma_m, nz.spacing_max_m / np.sqrt(12.0)))
+    line_tol = 1.5 * float(np.hypot(nz.sigma_m, nz.spacing_max_m / np.sqrt(12.0)))
     k = len(outline.corners_2d)
     if k >= 3:
         c = outline.corners_2d

@@ -1,0 +1,243 @@
+"""Face outlines: FEP extrema, corners, side lengths and angles with Kinect-like sampling."""
+import numpy as np
+import pytest
+
+from perception.camera import KINECT_V1
+from perception.errors import ParameterError
+from perception.features import Plane
+from perception.fep import frieze_expansion, outline_face, plane_frame
+from perception.sensor import KINECT_V1_NOISE
+
+
+def _rot(axis, deg):
+    a = np.deg2rad(deg)
+    c, s = np.cos(a), np.sin(a)
+    if axis == "x":
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def kinect_face(poly2d, distance_m=1.0, tilt_deg=30.0, yaw_deg=10.0, spin_deg=0.0,
+                noise=True, seed=0, K=KINECT_V1):
+    """A planar convex polygon as a 640x480 Kinect sees it: points, fitted plane, true polygon.
+
+    Lateral noise jitters each pixel's ray (sigma_L px) before the inside test and
+    the depth; axial noise sigma_z(z, theta) is added to z; the point is
+    back-projected through the pixel centre, as a depth camera does.
+    """
+    rng = np.random.default_rng(seed)
+    R = _rot("y", yaw_deg) @ _rot("x", tilt_deg)
+    n = R @ np.array([0, 0, -1.0])
+    u = R @ np.array([1.0, 0, 0])
+    v = np.cross(n, u)
+    a = np.deg2rad(spin_deg)
+    poly = np.asarray(poly2d, float) @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
+    o = np.array([0, 0, distance_m])
+    uu, vv = np.meshgrid(np.arange(K.width, dtype=float), np.arange(K.height, dtype=float))
+    theta = np.arccos(abs(n[2]))
+    if noise:
+        sl = KINECT_V1_NOISE.sigma_lateral_px(theta)
+        uj, vj = uu + rng.normal(0, sl, uu.shape), vv + rng.normal(0, sl, vv.shape)
+    else:
+        uj, vj = uu, vv
+    rays = np.stack([(uj - K.cx) / K.fx, (vj - K.cy) / K.fy, np.ones_like(uj)], -1)
+    P = rays * ((o @ n) / (rays @ n))[..., None]
+    q = np.stack([(P - o) @ u, (P - o) @ v], -1).reshape(-1, 2)
+    e = np.roll(poly, -1, 0) - poly
+    nn = np.stack([e[:, 1], -e[:, 0]], 1)
+    inside = ((q @ nn.T - np.einsum("ij,ij->i", nn, poly)).max(1) <= 0).reshape(uu.shape)
+    z = P[..., 2]
+    if noise:
+        z = z + rng.normal(0, 1, z.shape) * KINECT_V1_NOISE.sigma_z(z, theta)
+    pix = np.stack([(uu - K.cx) / K.fx, (vv - K.cy) / K.fy, np.ones_like(uu)], -1)
+    pts = (pix * z[..., None])[inside]
+    mu = pts.mean(0)
+    pn = np.linalg.svd(pts - mu, full_matrices=False)[2][2]
+    pn = -pn if pn @ mu > 0 else pn
+    d = -(pn @ mu)
+    return pts, Plane(pn, d, mu, len(pts), float(np.sqrt(np.mean((pts @ pn + d) ** 2)))), poly
+
+
+def truth(poly):
+    d = np.roll(poly, -1, 0) - poly
+    dp = np.roll(d, 1, 0)
+    turn = np.arctan2(dp[:, 0] * d[:, 1] - dp[:, 1] * d[:, 0], (dp * d).sum(1))
+    return np.linalg.norm(d, axis=1), 180 - np.rad2deg(turn)
+
+
+def ngon(n, r, phase=0.0):
+    a = phase + np.arange(n) * 2 * np.pi / n
+    return np.c_[r * np.cos(a), r * np.sin(a)]
+
+
+RECT = np.array([[-0.08, -0.05], [0.08, -0.05], [0.08, 0.05], [-0.08, 0.05]])
+SQUARE = np.array([[-0.06, -0.06], [0.06, -0.06], [0.06, 0.06], [-0.06, 0.06]])
+RHOMBUS = np.array([[0, -0.06], [0.09, 0], [0, 0.06], [-0.09, 0]])
+RHOMBOID = np.array([[-0.09, -0.05], [0.06, -0.05], [0.09, 0.05], [-0.06, 0.05]])
+
+
+# ----------------------------------------------------------------------------- FEP
+@pytest.mark.parametrize("n,spin", [(4, 0.0), (4, 20.0), (3, 5.0), (5, 0.0), (6, 11.0)])
+def test_fep_extrema_counts_of_regular_polygons(n, spin):
+    fep = frieze_expansion(ngon(n, 0.07, np.deg2rad(spin)))
+    assert len(fep.minima_deg) == n and len(fep.maxima_deg) == n
+    # the maxima are the corners
+    expect = np.mod(spin + np.arange(n) * 360.0 / n, 360)
+    d = np.abs(((fep.maxima_deg[:, None] - expect[None, :]) + 180) % 360 - 180).min(axis=1)
+    assert np.all(d <= 1.0)
+    assert fep.polygonality > 0.95
+
+
+def test_fep_of_a_circle_is_flat():
+    fep = frieze_expansion(ngon(400, 0.05))
+    assert len(fep.minima_deg) == 0 and len(fep.maxima_deg) == 0
+    assert fep.radius_rel_std < 1e-3 and fep.polygonality < 0.1
+    assert np.allclose(fep.radius_m, 0.05, atol=1e-4)
+
+
+def test_fep_radius_of_a_square():
+    fep = frieze_expansion(SQUARE)
+    assert fep.radius_m.min() == pytest.approx(0.06, abs=1e-6)
+    assert fep.radius_m.max() == pytest.approx(0.06 * np.sqrt(2), abs=1e-4)
+
+
+# ----------------------------------------------------------------------------- outlines
+def _errors(shapes, distances, noise, n_seeds):
+    eL, eA, z = [], [], []
+    for shape in shapes:
+        for d in distances:
+            for seed in range(n_seeds):
+                rng = np.random.default_rng(100 + seed)
+                pts, plane, poly = kinect_face(shape, d, tilt_deg=rng.uniform(0, 45),
+                                               yaw_deg=rng.uniform(-30, 30),
+                                               spin_deg=rng.uniform(0, 90), noise=noise, seed=seed)
+                o = outline_face(pts, plane, intrinsics=KINECT_V1,
+                                 distance_m=float(np.median(pts[:, 2])))
+                L, A = truth(poly)
+                assert len(o.corners_2d) == len(poly)
+                iL, iA = np.argsort(o.side_lengths_m), np.argsort(o.angles_deg)
+                eL += list(np.abs(o.side_lengths_m[iL] - np.sort(L)))
+                eA += list(np.abs(o.angles_deg[iA] - np.sort(A)))
+                z += list(np.abs(o.side_lengths_m[iL] - np.sort(L)) / o.side_sigma_m[iL])
+    return np.array(eL), np.array(eA), np.array(z)
+
+
+def test_noiseless_sides_within_1mm_and_angles_within_half_degree():
+    eL, eA, _ = _errors([RECT, SQUARE, RHOMBUS], [0.7, 1.2], False, 2)
+    assert np.median(eL) < 0.001 and np.median(eA) < 0.5
+    assert np.percentile(eL, 90) < 0.003
+
+
+def test_kinect_noise_sides_within_5mm_and_angles_within_3_degrees():
+    eL, eA, z = _errors([RECT, SQUARE, RHOMBOID], [0.7, 1.1, 1.5], True, 2)
+    assert np.median(eL) < 0.005 and np.median(eA) < 3.0
+    assert np.median(eL) < 0.0025          # what we measure: about 1-2 mm
+    # the stated uncertainty is the right size: errors mostly within 3 sigma
+    assert np.median(z) < 2.0 and np.mean(z < 3.0) > 0.8
+
+
+def test_outline_fields_are_consistent():
+    pts, plane, poly = kinect_face(RECT, 1.0, noise=True, seed=4)
+    o = outline_face(pts, plane, intrinsics=KINECT_V1)
+    k = len(o.corners_2d)
+    assert k == 4
+    for arr in (o.side_lengths_m, o.angles_deg, o.side_residuals_m, o.side_counts,
+                o.side_sigma_m, o.angle_sigma_deg):
+        assert arr.shape == (k,)
+    assert o.angles_deg.sum() == pytest.approx(360.0, abs=1e-6)
+    assert np.all(o.side_counts > 50) and np.all(o.side_sigma_m > 0)
+    # straight sides: residual near the noise floor
+    assert np.all(o.side_residuals_m < 2.5 * o.residual_floor_m)
+    # corners lie on the plane, the frame is orthonormal with u x v = normal
+    assert np.allclose(plane.distance(o.corners_m), 0, atol=1e-9)
+    assert np.allclose(o.axes @ o.axes.T, np.eye(2))
+    assert np.allclose(np.cross(o.axes[0], o.axes[1]), plane.normal)
+    # counter-clockwise corners
+    c = o.corners_2d
+    area = 0.5 * np.sum(c[:, 0] * np.roll(c[:, 1], -1) - np.roll(c[:, 0], -1) * c[:, 1])
+    assert area > 0
+    assert _close(o.reflection_axes_deg, 2)
+    assert set(o.prst_scores) >= {"diagonals", "side_bisectors", "half_turn"}
+    assert min(o.prst_scores["side_bisectors"]) > o.prst_scores["threshold"]
+    assert max(o.prst_scores["diagonals"]) < o.prst_scores["threshold"]
+
+
+def _close(axes, n):
+    return len(axes) == n
+
+
+def test_prst_of_measured_faces():
+    pts, plane, _ = kinect_face(SQUARE, 0.9, noise=True, seed=1, spin_deg=20)
+    o = outline_face(pts, plane, intrinsics=KINECT_V1)
+    assert len(o.reflection_axes_deg) == 4
+    assert min(o.prst_scores["diagonals"]) > o.prst_scores["threshold"]
+    pts, plane, _ = kinect_face(RHOMBUS, 0.9, noise=True, seed=1, spin_deg=20)
+    o = outline_face(pts, plane, intrinsics=KINECT_V1)
+    assert len(o.reflection_axes_deg) == 2
+    assert min(o.prst_scores["diagonals"]) > o.prst_scores["threshold"]
+    assert max(o.prst_scores["side_bisectors"]) < o.prst_scores["threshold"]
+    pts, plane, _ = kinect_face(RHOMBOID, 0.9, noise=True, seed=1, spin_deg=20)
+    o = outline_face(pts, plane, intrinsics=KINECT_V1)
+    assert len(o.reflection_axes_deg) == 0
+    assert o.prst_scores["half_turn"] > o.prst_scores["threshold"]
+
+
+@pytest.mark.parametrize("noise", [False, True])
+@pytest.mark.parametrize("distance", [0.8, 1.4])
+def test_circle_gives_no_corners(noise, distance):
+    pts, plane, _ = kinect_face(ngon(200, 0.06), distance, noise=noise, seed=2, spin_deg=7)
+    o = outline_face(pts, plane, intrinsics=KINECT_V1)
+    assert len(o.corners_2d) == 0 and o.corners_2d.shape == (0, 2)
+    assert len(o.side_lengths_m) == 0
+    assert o.fep.radius_rel_std < 0.02
+    assert o.prst_scores["continuous"] is True
+
+
+@pytest.mark.parametrize("n", [3, 5])
+def test_triangles_and_pentagons_get_their_corner_count(n):
+    pts, plane, poly = kinect_face(ngon(n, 0.075), 1.0, noise=True, seed=3, spin_deg=7)
+    o = outline_face(pts, plane, intrinsics=KINECT_V1)
+    assert len(o.corners_2d) == n
+    L, A = truth(poly)
+    assert np.max(np.abs(np.sort(o.angles_deg) - np.sort(A))) < 4.0
+    assert np.max(np.abs(np.sort(o.side_lengths_m) - np.sort(L))) < 0.006
+
+
+def test_n_sides_forces_the_corner_count():
+    pts, plane, _ = kinect_face(ngon(6, 0.075), 1.0, noise=False, seed=3)
+    assert len(outline_face(pts, plane, n_sides=6).corners_2d) == 6
+    assert len(outline_face(pts, plane, n_sides=3).corners_2d) == 3
+
+
+def test_without_intrinsics_uses_the_point_spacing():
+    pts, plane, poly = kinect_face(RECT, 1.0, noise=False, seed=3, spin_deg=12)
+    a = outline_face(pts, plane)
+    b = outline_face(pts, plane, intrinsics=KINECT_V1)
+    assert np.allclose(np.sort(a.side_lengths_m), np.sort(b.side_lengths_m), atol=0.002)
+
+
+def test_plane_frame_is_right_handed():
+    for n in ([0, 0, -1.0], [1.0, 0, 0], [0.3, -0.5, -0.8]):
+        n = np.asarray(n) / np.linalg.norm(n)
+        ax = plane_frame(n)
+        assert np.allclose(ax @ ax.T, np.eye(2)) and np.allclose(np.cross(ax[0], ax[1]), n)
+    with pytest.raises(ParameterError):
+        plane_frame([0, 0, 0])
+
+
+def test_bad_inputs_raise_parameter_errors():
+    pts, plane, _ = kinect_face(RECT, 1.0, noise=False)
+    with pytest.raises(ParameterError):
+        outline_face(pts[:2], plane)
+    with pytest.raises(ParameterError):
+        outline_face(pts[:, :2], plane)
+    with pytest.raises(ParameterError):
+        outline_face(np.full((10, 3), np.nan), plane)
+    with pytest.raises(ParameterError):
+        outline_face(np.c_[np.linspace(0, 1, 10), np.zeros(10), np.ones(10)], plane)
+    with pytest.raises(ParameterError):
+        outline_face(pts, "plane")
+    with pytest.raises(ParameterError):
+        outline_face(pts, plane, n_sides=2)
+    with pytest.raises(ParameterError):
+        frieze_expansion(RECT, n_angles=5)

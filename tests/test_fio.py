@@ -1,0 +1,112 @@
+"""Focal interest operator: straight edges give a line (ℝ), arcs do not."""
+import numpy as np
+import pytest
+
+from perception.errors import ParameterError
+from perception.features import Plane
+from perception.fep import outline_face
+from perception.fio import face_translations, focal_interest, translational_symmetry
+
+
+def _edge(n=300, length=0.2, noise=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0, length, n)
+    pts = np.c_[x, np.zeros(n)]
+    return pts + rng.normal(0, noise, pts.shape) if noise else pts
+
+
+def test_straight_edge_is_a_line():
+    tr = focal_interest(_edge(noise=0.0005), [0.1, 0.0], step_m=0.005, tol_m=0.0015)
+    assert tr.is_line
+    assert tr.residual_m < 0.001
+    assert abs(tr.direction[0]) == pytest.approx(1.0, abs=1e-3)
+    assert tr.length_m > 0.15
+    assert tr.path_m.shape[1] == 3 and len(tr.path_m) > 20
+
+
+def test_arc_is_not_a_line():
+    th = np.linspace(0, np.pi / 2, 400)
+    arc = np.c_[0.05 * np.cos(th), 0.05 * np.sin(th)]
+    tr = focal_interest(arc, arc[200], step_m=0.003, tol_m=0.001)
+    assert not tr.is_line
+    assert tr.residual_m > 0.003
+    # it followed the arc to both ends
+    assert np.linalg.norm(tr.path_m[0, :2] - arc[-1]) < 0.01 or \
+        np.linalg.norm(tr.path_m[0, :2] - arc[0]) < 0.01
+
+
+def test_walk_stops_at_a_corner():
+    a = _edge(200, 0.1)
+    b = np.c_[np.full(200, 0.1), np.linspace(0, 0.1, 200)]
+    pts = np.vstack([a, b])
+    tr = focal_interest(pts, [0.05, 0.0], step_m=0.004, tol_m=0.001)
+    assert tr.is_line
+    assert abs(tr.direction[0]) > 0.999
+    assert tr.path_m[:, 0].max() < 0.1 + 0.004
+
+
+def test_measure_prefers_the_edge_direction():
+    from scipy.spatial import cKDTree
+    pts = _edge()
+    tree = cKDTree(pts)
+    dirs = np.array([[1.0, 0], [0, 1.0], [np.sqrt(0.5), np.sqrt(0.5)]])
+    t = translational_symmetry(tree, pts, [0.1, 0], dirs, 0.005, 0.015, 0.001)
+    assert t[0] == pytest.approx(1.0) and t[1] == 0.0 and t[2] < 0.2
+
+
+def test_frame_maps_to_camera():
+    origin = np.array([0.1, 0.2, 1.0])
+    axes = np.array([[0, 1.0, 0], [0, 0, -1.0]])
+    tr = focal_interest(_edge(), [0.1, 0], step_m=0.005, tol_m=0.001, frame=(origin, axes))
+    assert np.allclose(np.abs(tr.direction), [0, 1, 0], atol=1e-6)
+    assert np.allclose(tr.path_m[:, 2], 1.0) and np.allclose(tr.path_m[:, 0], 0.1)
+
+
+def _grid_face(corners, spacing=0.002, z=1.0, noise=0.0, seed=0):
+    """Points of a frontal planar polygon face sampled on a grid (a camera's pixels)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = corners.min(0), corners.max(0)
+    g = np.mgrid[lo[0]:hi[0]:spacing, lo[1]:hi[1]:spacing].reshape(2, -1).T
+    e = np.roll(corners, -1, 0) - corners
+    n = np.stack([e[:, 1], -e[:, 0]], 1)
+    g = g[(g @ n.T - np.einsum("ij,ij->i", n, corners)).max(1) <= 0]
+    g = g + rng.normal(0, noise, g.shape)
+    pts = np.c_[g[:, 0], -g[:, 1], np.full(len(g), z)]
+    return pts, Plane(np.array([0, 0, -1.0]), z, pts.mean(0), len(pts), 0.0)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.001])
+def test_each_side_of_a_square_gives_one_line(noise):
+    sq = np.array([[0, 0], [0.12, 0], [0.12, 0.12], [0, 0.12]], float)
+    pts, plane = _grid_face(sq, noise=noise, seed=1)
+    o = outline_face(pts, plane)
+    trs = face_translations(pts, plane, o)
+    assert len(trs) == 4 and all(t.is_line for t in trs)
+    dirs = np.array([t.direction for t in trs])
+    # two pairs of parallel directions, the pairs perpendicular (camera x and y here)
+    assert np.allclose(np.abs(dirs[:, 2]), 0, atol=0.02)
+    assert abs(dirs[0] @ dirs[2]) > 0.99 and abs(dirs[1] @ dirs[3]) > 0.99
+    assert abs(dirs[0] @ dirs[1]) < 0.05
+    assert all(t.length_m > 0.05 for t in trs)
+
+
+def test_disc_gives_no_line():
+    ang = np.linspace(0, 2 * np.pi, 100, endpoint=False)
+    disc = np.c_[0.06 * np.cos(ang), 0.06 * np.sin(ang)]
+    pts, plane = _grid_face(disc, noise=0.0005)
+    o = outline_face(pts, plane)
+    assert len(o.corners_2d) == 0
+    trs = face_translations(pts, plane, o)
+    assert len(trs) >= 1 and not any(t.is_line for t in trs)
+
+
+def test_bad_parameters():
+    pts = _edge()
+    with pytest.raises(ParameterError):
+        focal_interest(pts, [0.1, 0], step_m=-1)
+    with pytest.raises(ParameterError):
+        focal_interest(pts, [0.1], step_m=0.01)
+    with pytest.raises(ParameterError):
+        focal_interest(pts[:, :1], [0.1, 0], step_m=0.01)
+    with pytest.raises(ParameterError):
+        focal_interest(pts, [0.1, 0], step_m=0.01, threshold=0)
