@@ -48,10 +48,17 @@ __all__ = ["HypothesisSpace", "Leaf", "FaceEvidence", "ObjectEvidence", "Compile
 #: Compiler parameters: ``eps`` = P(holds) when a template asserts the property's
 #: negation (and 1 - eps when it asserts it); ``base_rate`` = P(holds) when it
 #: makes no claim; ``face_smoothing`` = weight given to face concepts that an
-#: object template does not list.
-DEFAULT_PARAMS: dict = {"eps": 0.005, "base_rate": 0.5, "face_smoothing": 0.005}
+#: object template does not list; ``faces_expected`` / ``faces_unexpected`` =
+#: P(number of planar faces seen = 0, 1, 2, 3, >= 4) for an object whose template
+#: has face concepts (a polyhedron, a cylinder's cap) / has none (a sphere: any
+#: planar face is a segmentation artefact).
+DEFAULT_PARAMS: dict = {"eps": 0.005, "base_rate": 0.5, "face_smoothing": 0.005,
+                        "faces_expected": (0.05, 0.25, 0.35, 0.25, 0.10),
+                        "faces_unexpected": (0.85, 0.10, 0.03, 0.015, 0.005)}
 
 STATES = ("holds", "not")
+#: Node observing the number of planar faces of the object (its tree's face fibers).
+FACE_COUNT = "O_n_faces"
 LEAF_STATES = ("observed", "other")
 
 
@@ -85,6 +92,7 @@ class HypothesisSpace:
     object_prior: np.ndarray
     face_asserts: dict = field(default_factory=dict)
     object_asserts: dict = field(default_factory=dict)
+    face_count: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @classmethod
     def from_templates(cls, face_templates: Sequence, object_templates: Sequence,
@@ -144,8 +152,14 @@ class HypothesisSpace:
             v = np.maximum(v, 1e-9)
             return v / v.sum()
 
+        exp_, unexp = (np.asarray(p[k], float) for k in ("faces_expected", "faces_unexpected"))
+        if exp_.shape != unexp.shape or exp_.ndim != 1 or np.any(exp_ <= 0) or np.any(unexp <= 0):
+            raise ParameterError("compiler faces_expected and faces_unexpected must be positive "
+                                 "probability vectors of the same length")
+        count = np.stack([exp_ / exp_.sum() if getattr(t, "face_concepts", None) else
+                          unexp / unexp.sum() for t in object_templates], axis=1)
         return cls(fc, oc, fprops, oprops, table(fprops, fc, fa), table(oprops, oc, oa), fgo,
-                   prior(fc, face_prior), prior(oc, object_prior), fa, oa)
+                   prior(fc, face_prior), prior(oc, object_prior), fa, oa, count)
 
     def with_priors(self, face_prior=None, object_prior=None) -> "HypothesisSpace":
         """A copy with other hypothesis priors (mappings concept -> probability)."""
@@ -159,7 +173,16 @@ class HypothesisSpace:
                                self.face_given_object,
                                norm(self.face_concepts, face_prior, self.face_prior),
                                norm(self.object_concepts, object_prior, self.object_prior),
-                               self.face_asserts, self.object_asserts)
+                               self.face_asserts, self.object_asserts, self.face_count)
+
+    def face_count_state(self, n_faces: int) -> int:
+        """State of the face-count node for ``n_faces`` planar faces (the last is ">= K")."""
+        return int(min(max(n_faces, 0), self.face_count.shape[0] - 1))
+
+    @property
+    def face_count_states(self) -> tuple:
+        k = self.face_count.shape[0]
+        return tuple(str(i) for i in range(k - 1)) + (f">={k - 1}",)
 
     def face_prior_given_objects(self) -> np.ndarray:
         """``P(F | O)`` re-weighted by the face prior: ``P(f|o) pi(f) / sum_f'``; (n_face, n_object)."""
@@ -179,8 +202,12 @@ def _library_space(params_key: tuple) -> HypothesisSpace:
 
 def hypothesis_space(face_prior=None, object_prior=None, params=None) -> HypothesisSpace:
     """The :class:`HypothesisSpace` of the concept library (cached), with the given priors."""
-    key = tuple(sorted({**DEFAULT_PARAMS, **(params or {})}.items()))
-    key = tuple((k, v) for k, v in key if k in DEFAULT_PARAMS)
+    bad = set(params or {}) - set(DEFAULT_PARAMS)
+    if bad:
+        raise ParameterError(f"compiler parameter(s) {sorted(bad)} unknown; "
+                             f"known: {', '.join(DEFAULT_PARAMS)}")
+    key = tuple((k, tuple(v) if isinstance(v, (list, tuple, np.ndarray)) else v)
+                for k, v in sorted({**DEFAULT_PARAMS, **(params or {})}.items()))
     space = _library_space(key)
     if face_prior is None and object_prior is None:
         return space
@@ -463,7 +490,8 @@ class CompiledNetwork:
     @property
     def nodes(self) -> list[str]:
         """All node names, parents before children."""
-        out = ["O"] + [f"O_{_safe(p)}" for p in self.object_props]
+        out = ["O"] + ([FACE_COUNT] if self.has_face_count else []) + \
+            [f"O_{_safe(p)}" for p in self.object_props]
         for f, props in zip(self.evidence.faces, self.face_props):
             out.append(f"F{f.id}")
             out += [f"F{f.id}_{_safe(p)}" for p in props]
@@ -473,7 +501,8 @@ class CompiledNetwork:
     @property
     def edges(self) -> list[tuple[str, str]]:
         """Directed edges (parent, child)."""
-        e = [("O", f"O_{_safe(p)}") for p in self.object_props]
+        e = [("O", FACE_COUNT)] if self.has_face_count else []
+        e += [("O", f"O_{_safe(p)}") for p in self.object_props]
         for f, props in zip(self.evidence.faces, self.face_props):
             e.append(("O", f"F{f.id}"))
             e += [(f"F{f.id}", f"F{f.id}_{_safe(p)}") for p in props]
@@ -483,9 +512,21 @@ class CompiledNetwork:
             e += [(f"F{f.id}_{_safe(leaf.prop)}", leaf.name) for leaf in f.leaves]
         return e
 
+    @property
+    def has_face_count(self) -> bool:
+        """Whether the network observes the number of planar faces (the tree's face fibers)."""
+        return self.space.face_count.size > 0 and len(self.space.object_concepts) > 1
+
+    @property
+    def face_count_observed(self) -> str:
+        """The observed state of the face-count node."""
+        return self.space.face_count_states[self.space.face_count_state(len(self.evidence.faces))]
+
     def states(self, node: str) -> tuple:
         if node == "O":
             return self.space.object_concepts
+        if node == FACE_COUNT:
+            return self.space.face_count_states
         if node in self.leaf_loglik:
             return LEAF_STATES
         if re.fullmatch(r"F\d+", node):
@@ -505,6 +546,8 @@ class CompiledNetwork:
         s = self.space
         if node == "O":
             return s.object_prior[:, None].copy(), []
+        if node == FACE_COUNT:
+            return s.face_count.copy(), ["O"]
         if re.fullmatch(r"F\d+", node):
             return s.face_prior_given_objects(), ["O"]
         if node in self.leaf_loglik:
@@ -536,8 +579,10 @@ class CompiledNetwork:
         """Exact posterior by message passing (sum-product on the tree), in log space."""
         s = self.space
         log_fgo = np.log(s.face_prior_given_objects())         # (nf, no)
-        # object-level properties
+        # object-level properties (and the number of planar faces)
         o_ll = np.zeros(len(s.object_concepts))
+        if self.has_face_count:
+            o_ll += np.log(s.face_count[s.face_count_state(len(self.evidence.faces))])
         prop_post: dict[str, float] = {}
         o_msgs = {}
         for prop, lam in self._prop_loglik(self.evidence.leaves).items():
@@ -643,12 +688,14 @@ def pgmpy_marginals(net: CompiledNetwork, variables: Sequence[str] | None = None
         variables = ["O"] + [f"F{f.id}" for f in net.evidence.faces]
     out = {}
     for v in variables:
+        hard = {FACE_COUNT: net.face_count_observed} if net.has_face_count else {}
         if virtual:
             ve = VariableElimination(net.hypothesis_network())
-            q = ve.query([v], virtual_evidence=net.virtual_evidence(), show_progress=False)
+            q = ve.query([v], evidence=hard or None, virtual_evidence=net.virtual_evidence(),
+                         show_progress=False)
         else:
             ve = VariableElimination(net.to_pgmpy())
-            q = ve.query([v], evidence={l: "observed" for l in net.leaf_loglik},
+            q = ve.query([v], evidence={**hard, **{l: "observed" for l in net.leaf_loglik}},
                          show_progress=False)
         names = q.state_names[v]
         vals = np.asarray(q.values, float)
@@ -724,6 +771,8 @@ def to_dot(net: CompiledNetwork, posterior: Posterior | None = None) -> str:
                 p = post.faces[face_idx[n]]
                 label += "".join(f"\n{net.space.face_concepts[j]} {p[j]:.3f}"
                                  for j in np.argsort(-p)[:3])
+        elif n == FACE_COUNT:
+            label, color = f"planar faces seen = {net.face_count_observed}", "#e0e0e0"
         elif n in leaves:
             l = leaves[n]
             lik = net.leaf_likelihood(n)
@@ -777,4 +826,6 @@ def describe(net: CompiledNetwork, posterior: Posterior | None = None) -> str:
     for n, p in post.properties.items():
         out.append(f"  {n}: holds {p:.4f}, not {1 - p:.4f}")
     out.append("  leaves: observed (evidence)")
+    if net.has_face_count:
+        out.append(f"  {FACE_COUNT}: observed {net.face_count_observed} planar face(s)")
     return "\n".join(out)

@@ -29,7 +29,7 @@ import numpy as np
 
 from perception.errors import ParameterError, WreathError
 from perception.sensor import KINECT_V1_NOISE, SensorNoise
-from .compile import (CompiledNetwork, FaceEvidence, HypothesisSpace, ObjectEvidence,
+from .compile import (CompiledNetwork, FaceEvidence, HypothesisSpace, Leaf, ObjectEvidence,
                       compile_evidence, evidence_from_tree, face_evidence_from_measurements,
                       hypothesis_space)
 from .likelihood import with_overrides
@@ -208,6 +208,48 @@ def _dimensions_m(obj) -> tuple:
                 axes.append(v / np.linalg.norm(v))
     ext = [float(np.percentile(C @ a, 99.5) - np.percentile(C @ a, 0.5)) for a in axes]
     return _tuple(sorted(ext, reverse=True), 4)
+
+
+def _primitive_fit_error(seg, kind: str, noise: SensorNoise):
+    """``(rms_m, sigma_m, n)`` of a sphere or cylinder fitted to a curved segment's points.
+
+    ``sigma_m`` is the RMS of the sensor's axial noise at each point's depth and
+    incidence on the fitted surface (what the RMS residual is when the primitive
+    is right).  None when the points do not allow a fit.
+    """
+    from perception import shapes
+    from perception.ransac import estimate_normals
+    pts = np.asarray(seg.points_m, float).reshape(-1, 3)
+    ok = np.all(np.isfinite(pts), axis=1)
+    pts = pts[ok]
+    if len(pts) < 30:
+        return None
+    step = max(1, len(pts) // 1500)
+    pts = pts[::step]
+    try:
+        if kind == "sphere":
+            f = shapes.fit_sphere(pts)
+            nrm = pts - f.center_m
+        else:
+            nn = None
+            if getattr(seg, "normals", None) is not None:
+                nn = np.asarray(seg.normals, float).reshape(-1, 3)
+                nn = nn[ok][::step] if len(nn) == len(ok) else None
+            if nn is None or not np.all(np.isfinite(nn)):
+                nn = estimate_normals(pts, k=min(16, len(pts)))
+            f = shapes.fit_cylinder(pts, shapes.cylinder_init_from_normals(pts, nn))
+            a = np.asarray(f.axis, float) / np.linalg.norm(f.axis)
+            d = pts - np.asarray(f.point_m, float)
+            nrm = d - np.outer(d @ a, a)
+    except (np.linalg.LinAlgError, ValueError, WreathError):
+        return None
+    if not np.isfinite(f.rms_m):
+        return None
+    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    ray = pts / np.maximum(np.linalg.norm(pts, axis=1, keepdims=True), 1e-12)
+    theta = np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", nrm, ray)), 0.0, 1.0))
+    sig = float(np.sqrt(np.mean(np.asarray(noise.sigma_z(pts[:, 2], theta)) ** 2)))
+    return float(f.rms_m), sig, int(len(pts))
 
 
 # ============================================================================ engine
@@ -394,11 +436,34 @@ class Engine:
             ev = evidence_from_tree(tree, object_id=obj.id,
                                     face_scales_m={f.id: _face_scale_m(f) for f in faces},
                                     object_scale_m=obj_scale)
+        ev = self._with_competing_fit(obj, ev, obj_scale)
         have = {f.id for f in ev.faces}
         missing = tuple(FaceEvidence(int(f.id), ()) for f in faces if f.id not in have)
         if missing:
             ev = ObjectEvidence(ev.id, ev.leaves, ev.faces + missing, ev.notation)
         return tree, ev
+
+    def _with_competing_fit(self, obj, ev: ObjectEvidence, scale_m) -> ObjectEvidence:
+        """Add the fit error of the primitive perception did not choose.
+
+        Perception keeps a curved segment's better primitive (cylinder or sphere)
+        only; the fit error of the other is the evidence that tells the two
+        hypotheses apart, so it is measured here on the same points.
+        """
+        props = {l.prop for l in ev.leaves}
+        have_c, have_s = "cylinder_fit" in props, "sphere_fit" in props
+        if have_c == have_s:
+            return ev
+        seg = next((c for c in getattr(obj, "curved", ())
+                    if getattr(c, "cylinder" if have_c else "sphere", None) is not None), None)
+        if seg is None:
+            return ev
+        m = _primitive_fit_error(seg, "sphere" if have_c else "cylinder", self.noise_)
+        if m is None:
+            return ev
+        prop = "sphere_fit" if have_c else "cylinder_fit"
+        leaf = Leaf(f"O_{prop}_e0", prop, m[0], m[1], m[2], "m", scale_m, "competing fit")
+        return ObjectEvidence(ev.id, ev.leaves + (leaf,), ev.faces, ev.notation)
 
     def compile(self, obj) -> CompiledNetwork:
         """The compiled network of one :class:`~perception.features.ObjectSegment`."""

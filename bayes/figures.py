@@ -32,6 +32,8 @@ def _label(net, post, node: str) -> str:
     if node == "O":
         p = post.object
         names = net.space.object_concepts
+    elif node == "O_n_faces":
+        return f"planar faces\nseen: {net.face_count_observed}"
     elif node in net.leaf_loglik:
         leaf = next(l for l in net.leaves() if l.name == node)
         lik = net.leaf_likelihood(node)
@@ -73,7 +75,7 @@ def draw_network(net, posterior, path, dpi: int = 110) -> None:
     for n in g.nodes:
         if n == "O":
             colors.append("#f4a261")
-        elif n in net.leaf_loglik:
+        elif n in net.leaf_loglik or n == "O_n_faces":
             colors.append("#d9d9d9")
         elif n.startswith("F") and n[1:].isdigit():
             colors.append("#90be6d")

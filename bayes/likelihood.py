@@ -230,7 +230,9 @@ PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
     PropertyModel("dihedral_right", "deg", _dp([0.0, 5.0, 15.0, 55.0, 70.0],
                                                [0.04, 0.16, 0.72, 0.08]),
                   sigma_scale=1.3, sigma_floor=0.05),
-    PropertyModel("planar", "1", _dp([0.0, 0.1, 0.4, 1.0], [0.1, 0.3, 0.6]),
+    # share of an object's points off its planar faces when it is not planar: a
+    # cylinder's side against its cap (0.5-0.9), a sphere (0.9-1)
+    PropertyModel("planar", "1", _dp([0.15, 0.5, 0.9, 1.0], [0.2, 0.45, 0.35]),
                   sigma_scale=1.3, sigma_floor=1e-3),
     # RMS residual of a primitive fitted to points it does not explain: a few per cent
     # to a third of the object's size (a box's corner seen as a cylinder, ...)

@@ -1,0 +1,191 @@
+"""Tests of bayes.engine: end to end on synthesized scans, the JSON contract, lazy imports."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bayes.engine import Engine, result_to_dict
+from concepts.library import FACE_CONCEPTS, OBJECT_CONCEPTS
+from perception.errors import ParameterError, WreathError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ----------------------------------------------------------------------------- the contract
+def _is_num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _vec(x, n=None) -> bool:
+    return isinstance(x, list) and all(_is_num(v) for v in x) and (n is None or len(x) == n)
+
+
+def check_contract(doc: dict) -> list[str]:
+    """Problems of a ``wreath classify --json`` document against DESIGN §2 (empty = valid)."""
+    errs = []
+    if set(doc) != {"scans"} or not isinstance(doc["scans"], list):
+        return ["top level must be {'scans': [...]}"]
+    for i, s in enumerate(doc["scans"]):
+        where = f"scans[{i}]"
+        for k in ("scan", "support", "objects", "timings_ms"):
+            if k not in s:
+                errs.append(f"{where}: missing {k!r}")
+        if errs:
+            continue
+        if s["support"] is not None:
+            sup = s["support"]
+            if not (_vec(sup.get("normal"), 3) and _is_num(sup.get("offset_m"))):
+                errs.append(f"{where}.support: needs normal[3] and offset_m")
+            elif abs(np.linalg.norm(sup["normal"]) - 1) > 1e-3:
+                errs.append(f"{where}.support.normal is not a unit vector")
+        t = s["timings_ms"]
+        if not all(_is_num(t.get(k)) for k in ("perception", "concepts", "bayes")):
+            errs.append(f"{where}.timings_ms: needs perception, concepts, bayes numbers")
+        for j, o in enumerate(s["objects"]):
+            w = f"{where}.objects[{j}]"
+            for k in ("id", "concept", "probabilities", "wreath", "dimensions_m", "centroid_m",
+                      "faces"):
+                if k not in o:
+                    errs.append(f"{w}: missing {k!r}")
+            if any(k not in o for k in ("concept", "probabilities", "faces")):
+                continue
+            if o["concept"] not in OBJECT_CONCEPTS + ("unknown",):
+                errs.append(f"{w}.concept {o['concept']!r} is not a contract name")
+            if sorted(o["probabilities"]) != sorted(OBJECT_CONCEPTS):
+                errs.append(f"{w}.probabilities must cover exactly {OBJECT_CONCEPTS}")
+            elif abs(sum(o["probabilities"].values()) - 1) > 1e-4 or \
+                    not all(_is_num(v) and 0 <= v <= 1 for v in o["probabilities"].values()):
+                errs.append(f"{w}.probabilities must be in [0, 1] and sum to 1")
+            if not isinstance(o.get("wreath"), str):
+                errs.append(f"{w}.wreath must be a string")
+            if not _vec(o.get("dimensions_m")) or not _vec(o.get("centroid_m"), 3):
+                errs.append(f"{w}: dimensions_m / centroid_m[3] must be number lists")
+            for m, f in enumerate(o["faces"]):
+                fw = f"{w}.faces[{m}]"
+                for k in ("id", "concept", "probabilities", "normal", "side_lengths_m",
+                          "angles_deg", "complete"):
+                    if k not in f:
+                        errs.append(f"{fw}: missing {k!r}")
+                if any(k not in f for k in ("concept", "probabilities", "normal", "complete")):
+                    continue
+                if f["concept"] not in FACE_CONCEPTS:
+                    errs.append(f"{fw}.concept {f['concept']!r} is not a contract name")
+                if sorted(f["probabilities"]) != sorted(FACE_CONCEPTS) or \
+                        abs(sum(f["probabilities"].values()) - 1) > 1e-4:
+                    errs.append(f"{fw}.probabilities must cover the face concepts and sum to 1")
+                if not _vec(f["normal"], 3) or abs(np.linalg.norm(f["normal"]) - 1) > 1e-3:
+                    errs.append(f"{fw}.normal must be a unit 3-vector")
+                if not isinstance(f["complete"], bool):
+                    errs.append(f"{fw}.complete must be a bool")
+                if not (_vec(f.get("side_lengths_m")) and _vec(f.get("angles_deg"))):
+                    errs.append(f"{fw}: side_lengths_m / angles_deg must be number lists")
+    return errs
+
+
+def test_contract_checker_catches_violations():
+    good = {"scans": [{"scan": "x", "support": None, "timings_ms": {"perception": 1, "concepts": 1,
+                                                                    "bayes": 1}, "objects": []}]}
+    assert check_contract(good) == []
+    bad = json.loads(json.dumps(good))
+    bad["scans"][0]["objects"] = [{"id": 0, "concept": "cuboid", "probabilities": {"box": 1.0},
+                                   "wreath": "", "dimensions_m": [], "centroid_m": [0, 0, 1],
+                                   "faces": []}]
+    errs = check_contract(bad)
+    assert any("cuboid" in e for e in errs) and any("probabilities" in e for e in errs)
+    assert check_contract({"scan": []})
+
+
+# ----------------------------------------------------------------------------- end to end
+@pytest.fixture(scope="module")
+def engine():
+    return Engine()
+
+
+@pytest.mark.parametrize("kind, concept", [("box", "box"), ("cube", "cube"), ("prism", "prism"),
+                                           ("cylinder", "cylinder"), ("sphere", "sphere")])
+def test_classify_synthesized_objects(engine, synth_factory, kind, concept):
+    sc = synth_factory(kind)
+    res = engine.classify(sc)
+    assert len(res.objects) >= 1
+    obj = max(res.objects, key=lambda o: o.probabilities[o.map_concept])
+    assert obj.concept == concept, (obj.probabilities, [f.concept for f in obj.faces])
+    assert set(res.timings_ms) >= {"perception", "concepts", "bayes"}
+    doc = {"scans": [result_to_dict(res)]}
+    assert check_contract(json.loads(json.dumps(doc, allow_nan=False))) == []
+
+
+def test_faces_of_a_box_and_a_cube(engine, synth_box_clean, synth_cube_clean):
+    box = engine.classify(synth_box_clean).objects[0]
+    assert box.faces and all(f.concept in ("rectangle", "square") for f in box.faces)
+    assert any(f.concept == "rectangle" and f.probabilities["rectangle"] > 0.9 for f in box.faces)
+    cube = engine.classify(synth_cube_clean).objects[0]
+    assert all(f.concept == "square" for f in cube.faces)
+    assert sorted(cube.dimensions_m)[-1] == pytest.approx(0.2, abs=0.03)
+
+
+def test_scene_with_several_objects(engine, synth_scene):
+    res = engine.classify(synth_scene)
+    assert len(res.objects) >= 3
+    doc = result_to_dict(res)
+    assert check_contract({"scans": [doc]}) == []
+    assert len(res.networks) == len(res.objects)
+
+
+def test_empty_table_has_no_objects(engine, synth_plane):
+    res = engine.classify(synth_plane)
+    assert res.objects == ()
+    assert result_to_dict(res)["objects"] == []
+
+
+def test_priors_move_the_posterior(synth_factory):
+    sc = synth_factory("cylinder")
+    base = Engine().classify(sc).objects[0].probabilities
+    tilted = Engine(priors={"object": {"cube": 1, "box": 1, "prism": 1, "cylinder": 1,
+                                       "sphere": 1000}}).classify(sc).objects[0].probabilities
+    assert tilted["sphere"] > base["sphere"]
+
+
+def test_bad_parameters():
+    with pytest.raises(ParameterError, match="params"):
+        Engine(params={"nonsense": 1}).classify(np.zeros((4, 4)))
+    with pytest.raises(ParameterError, match="level"):
+        Engine().predict_proba([{}], level="galaxy")
+    with pytest.raises(WreathError):
+        Engine().classify(42)
+
+
+def test_predict_proba_is_sklearn_like():
+    e = Engine()
+    rows = [{"sides_equal": (0.0005, 0.001), "angles_right": (0.3, 0.5)},
+            {"sides_equal": (0.08, 0.001), "angles_right": (0.3, 0.5)},
+            {}]
+    p = e.predict_proba(rows, scale_m=0.2)
+    assert p.shape == (3, len(e.classes_))
+    assert np.allclose(p.sum(axis=1), 1)
+    assert list(e.predict(rows[:2], scale_m=0.2)) == ["square", "rectangle"]
+    # a row without evidence gets the prior
+    prior = e.space_.face_prior
+    assert np.allclose(p[2], prior / prior.sum())
+    po = e.predict_proba([{"planar": (0.01, 0.05), "dihedral_right": (0.5, 1.0),
+                           "faces_congruent": (0.001, 0.002)}], level="object", scale_m=0.2)
+    assert po.shape == (1, len(e.object_classes_)) and e.object_classes_[po.argmax()] == "cube"
+
+
+def test_classify_never_imports_pymc_arviz_or_pgmpy():
+    code = ("import sys, numpy as np\n"
+            "from perception.synth import render_scene, SynthObject\n"
+            "from bayes.engine import Engine\n"
+            "sc = render_scene([SynthObject('box', (0.3, 0.2, 0.1))], seed=0)\n"
+            "Engine().classify(sc)\n"
+            "bad = [m for m in ('pymc', 'arviz', 'pytensor', 'pgmpy') if m in sys.modules]\n"
+            "print(','.join(bad))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == ""
