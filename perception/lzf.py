@@ -179,12 +179,10 @@ def compress(data: bytes, min_match: int = 4) -> bytes:
         order = np.argsort(key, kind="stable")
         ks = key[order]
         same = ks[1:] == ks[:-1]
-        pos = order[1:][same].astype(np.int64)
-        ref = order[:-1][same].astype(np.int64)  # latest earlier position, same 3 bytes
-        keep = (pos - ref) <= MAX_OFFSET
-        pos, ref = pos[keep], ref[keep]
-        srt = np.argsort(pos, kind="stable")
-        pos, ref = pos[srt], ref[srt]
+        prev = np.full(key.size, -1, dtype=np.int64)  # latest earlier position, same 3 bytes
+        prev[order[1:][same]] = order[:-1][same]
+        pos = np.flatnonzero((prev >= 0) & (np.arange(key.size) - prev <= MAX_OFFSET))
+        ref = prev[pos]
     lengths = _match_lengths(buf, pos, ref)
     use = lengths >= max(3, int(min_match))
     pos, ref, lengths = pos[use], ref[use], lengths[use]
