@@ -304,6 +304,12 @@ def _cmd_segment(args) -> int:
     for path, scan in _progress(scans, total=len(scans), desc="segment"):
         seg = segment_scan(scan)
         doc = segmentation_to_dict(seg, path)
+        try:  # each object's and face's wreath-product notation (concepts layer)
+            from concepts.build import annotate_segment_dict
+            annotate_segment_dict(doc, seg)
+        except Exception:  # never let the notation break segmentation
+            if os.environ.get("WREATH_DEBUG"):
+                raise
         docs.append(doc)
         if args.out:
             if scan.organized:

@@ -23,7 +23,7 @@ statistic under that hypothesis):
 
 * per side and per corner from the outline (``side_sigma_m``, ``angle_sigma_deg``,
   which follow the sensor model), propagated through max − min, max |·| ...
-  by a fixed-seed Monte Carlo of independent normal errors (4000 draws);
+  by a fixed-seed Monte Carlo of independent normal errors (1000 draws, ~2% precision);
 * ``sides_straight``: the outline's ``residual_floor_m`` (what a straight side gives);
 * ``diagonal_axes`` / ``side_axes``: a third of the PRST acceptance tolerance
   ``1 - threshold`` (the threshold allows three boundary sigmas);
@@ -78,15 +78,17 @@ PLANAR_SIGMA = 0.05
 #: Systematic plane-normal error of a depth camera (calibration, depth distortion), deg.
 NORMAL_SYSTEMATIC_DEG = 0.5
 #: A fit error within ``HOLDS_Z`` sigmas counts as "holds" when choosing the structure
-#: (notation) of a built tree.  Probabilities are the Bayesian layer's job.
-HOLDS_Z = 3.0
+#: (notation) of a built tree: about 3 sigmas of the noise as calibrated by the
+#: Bayesian layer (``bayes.likelihood`` widens the outline's sigmas by ~1.3 on Kinect
+#: scans).  Probabilities are the Bayesian layer's job; this only names the structure.
+HOLDS_Z = 4.0
 
-_MC_DRAWS = 4000
+_MC_DRAWS = 1000
 _MC_Z: np.ndarray | None = None
 
 
 def _mc_normals(k: int) -> np.ndarray:
-    """Fixed standard-normal draws (4000, k) for propagating uncertainties."""
+    """Fixed standard-normal draws (1000, k) for propagating uncertainties."""
     global _MC_Z
     if _MC_Z is None or _MC_Z.shape[1] < k:
         _MC_Z = np.random.default_rng(20121).standard_normal((_MC_DRAWS, max(k, 16)))
@@ -184,7 +186,7 @@ def _holds(meas: dict, key: str) -> bool:
 
 def _structure(meas: dict, k: int) -> str:
     """The symmetry found: the face structure whose equalities all hold (3 sigma)."""
-    if k == 0 or (k != 4 and _holds(meas, "radius_constant")):
+    if k < 3:            # the FEP found no corners: a disc (its radius is measured, not decided)
         return "circle"
     if k != 4:
         return "polygon"

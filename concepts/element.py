@@ -15,6 +15,7 @@ Examples
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Optional
 
@@ -28,10 +29,12 @@ __all__ = ["Element"]
 def _tuple3(v, name: str) -> Optional[tuple]:
     if v is None:
         return None
+    if type(v) is tuple and len(v) == 3 and all(type(x) is float for x in v):
+        return v
     a = np.asarray(v, dtype=np.float64).reshape(-1)
     if a.shape != (3,):
         raise ParameterError(f"Element.{name}: expected 3 values, got {np.asarray(v).tolist()}")
-    return tuple(float(x) for x in a)
+    return tuple(a.tolist())
 
 
 @dataclass(frozen=True)
@@ -70,22 +73,26 @@ class Element:
     def __post_init__(self):
         object.__setattr__(self, "position", _tuple3(self.position, "position"))
         if self.normal is not None:
-            n = np.asarray(_tuple3(self.normal, "normal"))
-            ln = float(np.linalg.norm(n))
+            n = _tuple3(self.normal, "normal")
+            ln = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
             if ln < 1e-12:
                 raise ParameterError("Element.normal: zero-length normal")
-            object.__setattr__(self, "normal", tuple(float(x) for x in n / ln) if abs(ln - 1) > 1e-12
-                               else tuple(float(x) for x in n))
+            # keep an already unit normal exactly (JSON round trips)
+            object.__setattr__(self, "normal", n if abs(ln - 1) <= 1e-12 else tuple(x / ln for x in n))
         if self.colour is not None:
             object.__setattr__(self, "colour", _tuple3(self.colour, "colour"))
         if self.grey is not None:
             object.__setattr__(self, "grey", float(self.grey))
         if self.binary is not None:
             object.__setattr__(self, "binary", bool(self.binary))
-        object.__setattr__(self, "textures", tuple(
-            tuple(tuple(float(x) for x in row) for row in np.atleast_2d(np.asarray(t, dtype=np.float64)))
-            for t in self.textures))
-        object.__setattr__(self, "parents", tuple(str(p) for p in self.parents))
+        if self.textures:
+            object.__setattr__(self, "textures", tuple(
+                tuple(tuple(row) for row in np.atleast_2d(np.asarray(t, dtype=np.float64)).tolist())
+                for t in self.textures))
+        else:
+            object.__setattr__(self, "textures", ())
+        if type(self.parents) is not tuple or not all(type(p) is str for p in self.parents):
+            object.__setattr__(self, "parents", tuple(str(p) for p in self.parents))
         if not isinstance(self.properties, dict):
             raise ParameterError("Element.properties: expected a dict")
 
