@@ -376,7 +376,7 @@ class _Parallelepiped(_Shape):
             face = np.where(upd, (2 * k + (nd < 0)).astype(np.int8), face)
             np.minimum(t_out, far, out=t_out)
         hit = (t_in <= t_out) & (t_in > 0)
-        return np.where(hit, t_in, np.inf).astype(d.dtype), face
+        return np.where(hit, t_in, np.inf).astype(d.dtype, copy=False), face
 
     def normals_local(self, p, faces):
         return self.face_normals[faces].T.astype(p.dtype)
@@ -432,7 +432,7 @@ class _Cylinder(_Shape):
         t_out = np.minimum(ts2, far)
         face = np.where(ts1 >= near, 2, np.where(dz < 0, 0, 1)).astype(np.int8)
         hit = (t_in <= t_out) & (t_in > 0)
-        return np.where(hit, t_in, np.inf).astype(d.dtype), face
+        return np.where(hit, t_in, np.inf).astype(d.dtype, copy=False), face
 
     def normals_local(self, p, faces):
         n = np.zeros_like(p)
@@ -467,7 +467,7 @@ class _Sphere(_Shape):
         disc = b * b - 4 * a * c
         t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
         hit = (disc >= 0) & (t > 0)
-        return np.where(hit, t, np.inf).astype(d.dtype), np.zeros(d.shape[1], np.int8)
+        return np.where(hit, t, np.inf).astype(d.dtype, copy=False), np.zeros(d.shape[1], np.int8)
 
     def normals_local(self, p, faces):
         n = p - np.array([[0.0], [0.0], [self.r]], p.dtype)
@@ -490,11 +490,11 @@ class _Table(_Shape):
 
     def cast_local(self, o, d):
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = (-o[2] / d[2]).astype(d.dtype)
+            t = (-o[2] / d[2]).astype(d.dtype, copy=False)
         x = o[0] + t * d[0]
         y = o[1] + t * d[1]
         hit = (t > 0) & (np.abs(x) <= self.size[0] / 2) & (np.abs(y) <= self.size[1] / 2)
-        return np.where(hit, t, np.inf).astype(d.dtype), np.zeros(d.shape[1], np.int8)
+        return np.where(hit, t, np.inf).astype(d.dtype, copy=False), np.zeros(d.shape[1], np.int8)
 
     def normals_local(self, p, faces):
         n = np.zeros_like(p)
@@ -578,41 +578,47 @@ def _cast_grid(shapes, face_base, K, margin, du=None, dv=None, keep=False):
     """
     dirs, (h, w) = _grid_rays(K, margin, du, dv)
     n = dirs.shape[1]
-    t_best = np.full(n, np.inf, np.float32)
-    gface = np.full(n, -1, np.int32)
-    per_shape = []
+    t_best = None
+    gface = None
+    per_shape: list = [None] * len(shapes)
     pad = 1.5 + (_JITTER_CLIP_PX if du is not None else 0.0)
     origin = np.zeros(3)
-    for i, shape in enumerate(shapes):
+    # the table (it covers most of the image) first: its hits fill the empty buffers
+    order = sorted(range(len(shapes)), key=lambda i: not isinstance(shapes[i], _Table))
+    for i in order:
+        shape = shapes[i]
         rect = None if isinstance(shape, _Table) else _pixel_rect(shape, K, origin, pad)
-        if rect is None:
-            idx = None
-        else:
+        idx = None
+        if rect is not None:
             u0 = max(int(math.floor(rect[0])) + margin, 0)
             u1 = min(int(math.ceil(rect[1])) + margin + 1, w)
             v0 = max(int(math.floor(rect[2])) + margin, 0)
             v1 = min(int(math.ceil(rect[3])) + margin + 1, h)
             if u0 >= u1 or v0 >= v1:
-                if keep:
-                    per_shape.append((np.zeros(0, np.int64), np.zeros(0, np.float32),
-                                      np.zeros(0, np.int8)))
+                per_shape[i] = (np.zeros(0, np.int64), np.zeros(0, np.float32), np.zeros(0, np.int8))
                 continue
             idx = (np.arange(v0, v1)[:, None] * w + np.arange(u0, u1)[None, :]).ravel()
+        if t_best is None:
+            t_best = np.full(n, np.inf, np.float32)
+            gface = np.full(n, -1, np.int32)
         d = dirs if idx is None else dirs[:, idx]
         t, f = shape.cast(origin, d)
         if idx is None:
             better = t < t_best
-            t_best = np.where(better, t, t_best)
-            gface = np.where(better, f.astype(np.int32) + np.int32(face_base[i]), gface)
-            if keep:
-                per_shape.append((np.arange(n), t, f))
+            np.copyto(t_best, t, where=better)
+            np.copyto(gface, f.astype(np.int32) + np.int32(face_base[i]), where=better)
+            per_shape[i] = (None, t, f)
             continue
-        if keep:
-            per_shape.append((idx, t, f))
+        per_shape[i] = (idx, t, f)
         better = t < t_best[idx]
         sel = idx[better]
         t_best[sel] = t[better]
         gface[sel] = f[better].astype(np.int32) + np.int32(face_base[i])
+    if t_best is None:
+        t_best = np.full(n, np.inf, np.float32)
+        gface = np.full(n, -1, np.int32)
+    if not keep:
+        per_shape = []
     return dirs, t_best, gface, per_shape, (h, w)
 
 
@@ -831,7 +837,7 @@ def render_scene(objects: Sequence[SynthObject], distance_m: float = 1.0, elevat
     for i, (idx, ti, fi) in enumerate(per_shape[:n_obj]):
         hit = np.isfinite(ti)
         g = face_base[i] + fi[hit].astype(np.int64)
-        inside = core[idx[hit]]
+        inside = core[hit] if idx is None else core[idx[hit]]
         alone_core += np.bincount(g[inside], minlength=n_faces_total)
         alone_band += np.bincount(g[~inside], minlength=n_faces_total)
     for i, o in enumerate(objects):
