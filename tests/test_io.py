@@ -635,3 +635,31 @@ def test_pcd_ascii_rgb_packed_float_and_uint_text(tmp_path):
             + f"0 0 1 {int(bits[0])}\n0 0 2 {float(as_float[1])!r}\n".encode())
     (tmp_path / "a.pcd").write_bytes(text)
     assert load_scan(tmp_path / "a.pcd").colors.tolist() == [[255, 128, 0], [0, 0, 255]]
+
+
+# ------------------------------------------------------------------------------- interop
+@pytest.mark.parametrize("encoding", ENCODINGS_PCD)
+def test_open3d_reads_our_pcd_and_we_read_its(tmp_path, encoding):
+    """A third-party LZF/PCD reader (Open3D, a bench peer) agrees with our writer and reader."""
+    o3d = pytest.importorskip("open3d")
+    rng = np.random.default_rng(12)
+    cloud, _ = _organized(rng, 48, 64)
+    col = rng.integers(0, 256, size=cloud.shape, dtype=np.uint8)
+    path = tmp_path / f"w_{encoding}.pcd"
+    save_pcd(path, cloud, colors=col, encoding=encoding)
+    pc = o3d.io.read_point_cloud(str(path), remove_nan_points=False)
+    ok = np.isfinite(cloud.reshape(-1, 3)).all(axis=1)
+    got = np.asarray(pc.points)
+    assert got.shape == (cloud.shape[0] * cloud.shape[1], 3)
+    np.testing.assert_array_equal(got[ok].astype(np.float32), cloud.reshape(-1, 3)[ok])
+    np.testing.assert_allclose(np.asarray(pc.colors)[ok] * 255, col.reshape(-1, 3)[ok], atol=0.51)
+    theirs = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(_cloud(rng, 300)))
+    theirs.colors = o3d.utility.Vector3dVector(rng.uniform(0, 1, (300, 3)))
+    o3d.io.write_point_cloud(str(tmp_path / "o.pcd"), theirs, write_ascii=encoding == "ascii",
+                             compressed=encoding == "binary_compressed")
+    o3d.io.write_point_cloud(str(tmp_path / "o.ply"), theirs, write_ascii=encoding == "ascii")
+    for name in ("o.pcd", "o.ply"):
+        scan = load_scan(tmp_path / name)
+        tol = 2e-5 if encoding == "ascii" else 1e-6     # Open3D's ascii keeps ~6 digits
+        np.testing.assert_allclose(scan.points_m, np.asarray(theirs.points), atol=tol)
+        np.testing.assert_allclose(scan.colors, np.asarray(theirs.colors) * 255, atol=1.0)
