@@ -223,7 +223,11 @@ def _cmd_synth(args) -> int:
         dims = "x".join(f"{v:g}" for v in obj.size_m)
         angle = f" alpha {obj.angle_deg:g} deg" if kind == "prism" else ""
         what = f"{kind} {dims} m{angle} ({scan.truth['objects'][0]['concept']})"
-    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ParameterError(f"--out {args.out}: cannot create the folder {out.parent} "
+                             f"({err.strerror or type(err).__name__})") from None
     truth_path = out.with_suffix(".truth.json")
     labels_path = out.with_suffix(".labels.png")
     io.save_depth_png(str(out), scan.depth_m, scan.intrinsics, depth_scale=1000.0)
@@ -367,7 +371,18 @@ def _print_segmentation(doc: dict) -> None:
 
 
 def _cmd_figures(args) -> int:
-    raise NotImplementedError("figures")
+    """Segment one scan and write the paper's pictures of it as PNGs into --out."""
+    scan = _load(args.scan, args)          # a bad file fails before any work
+    from perception.pipeline import segment_scan
+    from perception.figures import write_figures
+    seg = segment_scan(scan)
+    files = write_figures(scan, seg, args.out)
+    for f in files:
+        print(f)
+    n_faces = sum(len(o.faces) for o in seg.objects)
+    print(f"{len(files)} figures written to {args.out} ({len(seg.objects)} objects, "
+          f"{n_faces} faces)", file=sys.stderr)
+    return 0
 
 
 def _cmd_concept(args) -> int:

@@ -579,3 +579,12 @@ def test_random_scenes_truth_invariants(seed, n):
     assert counts[n] == s.truth["support"]["pixels"]
     z = s.depth_m[np.isfinite(s.depth_m)]
     assert z.min() >= 0.5 and z.max() <= 4.0
+
+
+def test_cli_synth_unwritable_out(tmp_path, capsys):
+    from bayes.cli import main
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["synth", "box", "--out", str(blocker / "b.png")]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and err.count("\n") == 1
