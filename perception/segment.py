@@ -503,7 +503,7 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
                    + dist * za / focal).astype(np.float32)
             ca = np.abs(NX[a][m] * dx + NY[a][m] * dy + NZ[a][m] * dz)
             cb = np.abs(NX[b][m] * dx + NY[b][m] * dy + NZ[b][m] * dz)
-            cont = (np.fmax(ca, cb) <= tol)  # NaN normals on both ends: False
+            cont = (np.maximum(ca, cb) <= tol)  # a missing normal at either end: False
             if not cont.any():
                 continue
             x, y = la[m][cont].astype(np.int64), lb[m][cont].astype(np.int64)
@@ -517,7 +517,7 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
                 ys, xs = np.nonzero(m)
                 ys = ys[cont] + a[0].start + int(np.sign(ddy)) * (step // 2)
                 xs = xs[cont] + a[1].start + int(np.sign(ddx)) * (step // 2)
-                sm &= ~e_norm[ys, xs]
+                sm &= ~e_norm[ys, xs] & (NX[ys, xs] == NX[ys, xs])  # a real normal there
             smooth.append(sm)
     if not keys:
         return {}
@@ -676,15 +676,22 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         if len(big) == 1 and rcnt[big[0]] > 0.5 * rcnt.sum():
             cand[big[0]] = False
     # Group candidate regions into objects through continuous adjacency.
+    # Only convex contacts join (each segment's centroid lies behind the other's plane):
+    # the faces of a box, a cylinder's side and cap; not a box standing in front of a slab.
     uf = _UnionFind(nreg)
     for (a, b), (tot, _sm) in pairs.items():
-        ra, rb = region_of[a], region_of[b]
-        if ra != rb and cand[ra] and cand[rb] and tot >= 3:
-            uf.union(int(ra), int(rb))
+        ra, rb = int(region_of[a]), int(region_of[b])
+        if ra != rb and cand[ra] and cand[rb] and tot >= 3 and \
+                _convex_contact(reg_planes[ra], reg_planes[rb], focal, noise):
+            uf.union(ra, rb)
     groups: dict = {}
     for r in range(nreg):
         if cand[r]:
             groups.setdefault(uf.find(r), []).append(r)
+    if support is not None:
+        groups = {k: g for k, g in groups.items()
+                  if _rests_on_support(g, labels, reg_planes, is_support, support, cloud,
+                                       focal, noise)}
     # Order objects left to right for stable ids.
     glist = sorted(groups.values(), key=lambda g: min(reg_planes[r].centroid_m[0] /
                                                        max(reg_planes[r].centroid_m[2], 1e-3)
@@ -778,6 +785,62 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             object_ids[object_ids == oid] = len(objects) - 1
     timings["outlines"] = round(t_outline * 1000.0, 3)
     return objects, face_ids, object_ids, lines_map
+
+
+def _convex_contact(a: Plane, b: Plane, focal, noise) -> bool:
+    """True when each plane's centroid is not in front of the other plane (a convex edge)."""
+    if a is None or b is None:
+        return False
+    tol = 3.0 * max(_noise_of(a, focal, noise), _noise_of(b, focal, noise)) + 0.005
+    return bool(a.distance(b.centroid_m[None])[0] <= tol and
+                b.distance(a.centroid_m[None])[0] <= tol)
+
+
+def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, cloud,
+                      focal, noise) -> bool:
+    """Is a group of regions an object on the support rather than background?
+
+    It must reach down to the support plane (its lowest points within a contact
+    distance of 5 cm plus 5 noise sigmas) and the support must be visible
+    behind it: beyond the object's far image boundary (the image direction of
+    the support normal) some support pixels show through.  Walls and cabinets
+    that rise from the floor's far edge have no floor behind them; clutter far
+    away does not touch the support.
+    """
+    h, w = labels.shape
+    m = np.isin(labels, group)
+    ys, xs = np.nonzero(m)
+    if len(ys) == 0:
+        return False
+    pts = cloud[ys, xs].astype(np.float64)
+    d = pts @ support.normal + support.offset_m
+    zc = float(np.median(pts[:, 2]))
+    contact = 0.05 + 5.0 * effective_sigma_m(zc, focal, noise)
+    if np.percentile(d, 2) > contact:
+        return False
+    nxy = np.asarray(support.normal[:2], float)
+    if np.linalg.norm(nxy) < 0.2:  # looking straight down: the support surrounds everything
+        return True
+    step = nxy / np.linalg.norm(nxy)
+    reach = int(np.clip(0.08 * focal / max(zc, 0.1), 6, 60))
+    y0, y1 = max(ys.min() - reach, 0), min(ys.max() + reach + 1, h)
+    x0, x1 = max(xs.min() - reach, 0), min(xs.max() + reach + 1, w)
+    mm = m[y0:y1, x0:x1]
+    sup = np.isin(labels[y0:y1, x0:x1], np.flatnonzero(is_support))
+    behind = np.zeros_like(mm)
+    for k in range(2, reach + 1, 2):
+        dy, dx = int(round(k * step[1])), int(round(k * step[0]))
+        sh = np.zeros_like(mm)
+        hh, ww = mm.shape
+        sy0, sy1 = max(0, -dy), min(hh, hh - dy)
+        sx0, sx1 = max(0, -dx), min(ww, ww - dx)
+        if sy1 <= sy0 or sx1 <= sx0:
+            continue
+        sh[sy0 + dy:sy1 + dy, sx0 + dx:sx1 + dx] = mm[sy0:sy1, sx0:sx1]
+        behind |= sh
+    behind &= ~mm
+    nb = int(behind.sum())
+    return nb > 0 and float((behind & sup).sum()) >= 0.15 * nb
 
 
 def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist, pix, shape):
