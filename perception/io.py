@@ -339,10 +339,10 @@ def _resolve_intrinsics(name: str, given, side: dict | None, shape) -> Intrinsic
         try:
             intr = Intrinsics(side["fx"], side["fy"], side["cx"], side["cy"], width=w, height=h)
         except IntrinsicsError as err:
-            raise IntrinsicsError(f"{side['_source']}: {err}") from None
+            raise IntrinsicsError(f"{side['_label']}: {err}") from None
         sw, sh = side.get("width"), side.get("height")
         if (sw is not None and int(sw) != w) or (sh is not None and int(sh) != h):
-            raise IntrinsicsError(f"{side['_source']}: intrinsics are for a {sw}x{sh} image "
+            raise IntrinsicsError(f"{side['_label']}: intrinsics are for a {sw}x{sh} image "
                                   f"but {name} is {w}x{h}")
     else:
         if (w, h) != (KINECT_V1.width, KINECT_V1.height):
@@ -368,26 +368,30 @@ def _read_sidecar(scan_path: str) -> dict | None:
     sp = sidecar_path(scan_path)
     if not sp.is_file():
         return None
-    doc = read_json(sp)
+    label = f"{sp} (sidecar of {Path(scan_path).name})"
+    try:
+        doc = read_json(sp)
+    except ScanFormatError as err:
+        raise ScanFormatError(f"{label}: {str(err)[len(str(sp)) + 2:]}") from None
     if not isinstance(doc, dict):
-        raise ScanFormatError(f"{sp}: sidecar must be a JSON object with fx, fy, cx, cy, "
+        raise ScanFormatError(f"{label}: sidecar must be a JSON object with fx, fy, cx, cy, "
                               f"depth_scale, got {type(doc).__name__}")
-    out: dict = {"_source": str(sp)}
+    out: dict = {"_source": str(sp), "_label": label}
     present = [k for k in _SIDE_KEYS if k in doc]
     if present and len(present) != 4:
         missing = [k for k in _SIDE_KEYS if k not in doc]
-        raise IntrinsicsError(f"{sp}: sidecar gives {', '.join(present)} but not {', '.join(missing)}")
+        raise IntrinsicsError(f"{label}: sidecar gives {', '.join(present)} but not {', '.join(missing)}")
     for k in list(_SIDE_KEYS) + ["depth_scale", "width", "height"]:
         if k not in doc or doc[k] is None and k in ("width", "height"):
             continue
         v = doc[k]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ScanFormatError(f"{sp}: sidecar key {k!r} must be a number, got {v!r}")
+            raise ScanFormatError(f"{label}: sidecar key {k!r} must be a number, got {v!r}")
         if k in ("width", "height") and (v != int(v) or v <= 0):
-            raise ScanFormatError(f"{sp}: sidecar key {k!r} must be a positive integer, got {v!r}")
+            raise ScanFormatError(f"{label}: sidecar key {k!r} must be a positive integer, got {v!r}")
         out[k] = float(v) if k not in ("width", "height") else int(v)
     if "depth_scale" in out:
-        out["depth_scale"] = _positive_scale(out["depth_scale"], f"{sp}: sidecar depth_scale")
+        out["depth_scale"] = _positive_scale(out["depth_scale"], f"{label}: sidecar depth_scale")
     return out
 
 
@@ -411,31 +415,32 @@ def _read_grabber_xml(scan_path: str) -> dict | None:
     xp = _grabber_xml_path(scan_path)
     if xp is None:
         return None
+    label = f"{xp} (grabber XML of {Path(scan_path).name})"
     try:
         text = xp.read_text(encoding="utf-8", errors="strict")
     except (OSError, UnicodeDecodeError) as err:
-        raise ScanFormatError(f"{xp}: cannot read the grabber XML ({err})") from None
+        raise ScanFormatError(f"{label}: cannot read the grabber XML ({err})") from None
     m = re.search(r"<depth>(.*?)</depth>", text, re.S)
     if m is None:
-        raise ScanFormatError(f"{xp}: grabber XML has no <depth> section")
+        raise ScanFormatError(f"{label}: grabber XML has no <depth> section")
     body = m.group(1)
-    out: dict = {"_source": str(xp)}
+    out: dict = {"_source": str(xp), "_label": label}
     for key, tag in _XML_TAGS.items():
         t = re.search(rf"<{tag}>\s*([^<]*?)\s*</{tag}>", body)
         if t is None:
-            raise ScanFormatError(f"{xp}: grabber XML <depth> lacks <{tag}>")
+            raise ScanFormatError(f"{label}: grabber XML <depth> lacks <{tag}>")
         try:
             out[key] = float(t.group(1))
         except ValueError:
-            raise ScanFormatError(f"{xp}: <{tag}> is not a number: {t.group(1)!r}") from None
+            raise ScanFormatError(f"{label}: <{tag}> is not a number: {t.group(1)!r}") from None
     z = re.search(r"<z_multiplication_factor>\s*([^<]*?)\s*</z_multiplication_factor>", body)
     if z is not None:
         try:
             factor = float(z.group(1))
         except ValueError:
-            raise ScanFormatError(f"{xp}: <z_multiplication_factor> is not a number") from None
+            raise ScanFormatError(f"{label}: <z_multiplication_factor> is not a number") from None
         if not math.isfinite(factor) or factor <= 0:
-            raise ScanFormatError(f"{xp}: <z_multiplication_factor> must be positive, got {factor}")
+            raise ScanFormatError(f"{label}: <z_multiplication_factor> must be positive, got {factor}")
         out["depth_scale"] = 1.0 / factor
     return out
 

@@ -125,7 +125,7 @@ def test_every_bad_input_in_process(cases, capsys):
     for name, (argv, words) in sorted(cases.items()):
         status = main(["segment", *argv])
         out, err = capsys.readouterr()
-        _check(status, err, words, argv[0] if name != "side.png" else "side.json")
+        _check(status, err, words, argv[0])
         assert out == "", name
 
 
