@@ -588,3 +588,36 @@ def test_cli_synth_unwritable_out(tmp_path, capsys):
     assert main(["synth", "box", "--out", str(blocker / "b.png")]) == 2
     err = capsys.readouterr().err
     assert "--out" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("kind", ["plane", "cylinder", "sphere"])
+def test_axial_noise_follows_sigma_z_of_depth_and_incidence(synth_factory, kind):
+    """Lateral jitter and quantisation off: (z - z_exact) / sigma_z(z, theta) is N(0, 1),
+    with theta from the true normal (tilted table, curved sides)."""
+    axial = SensorNoise(lateral_px=0.0, lateral_angle_px=0.0, disparity_step_px=0.0)
+    kw = {"elevation_deg": 40.0} if kind == "plane" else {}
+    noisy = synth_factory(kind, noise=axial, seed=5, **kw)
+    exact = synth_factory(kind, noise="none", **kw)
+    sel = (exact.object_ids == (0 if kind != "plane" else exact.support_id)) \
+        & np.isfinite(noisy.depth_m) & np.isfinite(exact.depth_m)
+    cloud = cloud_from_depth(exact.depth_m, exact.intrinsics)
+    p = cloud[sel].astype(np.float64)
+    if kind == "plane":
+        n = np.broadcast_to(np.array(exact.truth["support"]["normal"]), p.shape)
+    elif kind == "sphere":
+        n = p - np.array(exact.truth["objects"][0]["faces"][0]["center_m"])
+    else:  # side and cap of the cylinder
+        f = {g["name"]: g for g in exact.truth["objects"][0]["faces"]}
+        ax, b = np.array(f["side"]["axis"]), np.array(f["side"]["base_center_m"])
+        v = p - b
+        n = v - np.outer(v @ ax, ax)
+        cap = exact.face_ids[sel] == f["top"]["id"]
+        n[cap] = ax
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    cos_t = np.abs(np.sum(n * p, axis=1)) / np.linalg.norm(p, axis=1)
+    theta = np.arccos(np.clip(cos_t, 0, 1))
+    keep = theta < np.radians(70)  # the grazing rim is dropped by the sensor anyway
+    z = p[keep, 2]
+    r = (noisy.depth_m[sel][keep] - exact.depth_m[sel][keep]) / KINECT_V1_NOISE.sigma_z(z, theta[keep])
+    assert r.size > 3000
+    assert np.std(r) == pytest.approx(1.0, abs=0.05) and abs(np.mean(r)) < 0.05
