@@ -1,6 +1,7 @@
 """Every real scan in shared/data/real loads, with counts and ranges as SOURCES.md states."""
 from __future__ import annotations
 
+import functools
 import hashlib
 import re
 from pathlib import Path
@@ -15,6 +16,12 @@ pytestmark = pytest.mark.skipif(not REAL.is_dir(), reason=f"real scans not found
 
 GRAB = REAL / "pcl" / "grabber_sequences"
 FRAMES = ["20121214T142255.814212", "20121214T142256.068683", "20121214T142256.332395"]
+
+
+@functools.lru_cache(maxsize=None)
+def _scan(path: Path, **kw):
+    """Each big file is read once per session (a Scan is read-only, so sharing is safe)."""
+    return load_scan(path, **kw)
 
 
 def _header(path: Path) -> dict:
@@ -34,7 +41,7 @@ def test_organized_pcl_clouds(name, finite, fx, cx, cy):
     hdr = _header(path)
     assert b"\nDATA binary_compressed\n" in path.read_bytes()[:2000]
     assert int(hdr["POINTS"][0]) == 307_200
-    scan = load_scan(path)
+    scan = _scan(path)
     assert scan.organized and scan.points_m.shape == (int(hdr["HEIGHT"][0]),
                                                       int(hdr["WIDTH"][0]), 3) == (480, 640, 3)
     assert scan.n_valid == finite
@@ -53,7 +60,7 @@ def test_organized_pcl_clouds(name, finite, fx, cx, cy):
 
 
 def test_clorox_scene_depth_range():
-    scan = load_scan(REAL / "pcl" / "milk_cartoon_all_small_clorox.pcd")
+    scan = _scan(REAL / "pcl" / "milk_cartoon_all_small_clorox.pcd")
     z = scan.depth_m
     assert np.nanmin(z) == pytest.approx(0.50, abs=0.01)
     assert np.nanmax(z) == pytest.approx(2.06, abs=0.01)
@@ -105,7 +112,7 @@ def test_grabber_tiff_and_derived_png(ts):
 
 
 def test_grabber_pcd_z_equals_tiff():
-    pcd = load_scan(GRAB / f"frame_{FRAMES[0]}.pcd")
+    pcd = _scan(GRAB / f"frame_{FRAMES[0]}.pcd")
     tif = load_scan(GRAB / f"frame_{FRAMES[0]}_depth.tiff")
     a, b = pcd.depth_m, tif.depth_m
     assert np.array_equal(np.isfinite(a), np.isfinite(b))
@@ -169,7 +176,10 @@ def test_every_real_scan_file_loads():
             continue
         if re.search(r"(_rgb|_color)\.", path.name):
             continue
-        scan = load_scan(path, depth_scale=5000 if "TUM" in path.name else None)
+        if path.suffix == ".pcd" and "milk." not in path.name and "milk_color" not in path.name:
+            scan = _scan(path)           # the 640x480 PCDs: read (once) by the tests above
+        else:
+            scan = load_scan(path, depth_scale=5000 if "TUM" in path.name else None)
         assert scan.n_valid > 1000, path
         seen += 1
     assert seen == 17
