@@ -352,3 +352,60 @@ def test_annotate_segment_dict():
     assert objs[1]["wreath"] == "{e} ≀ SO(2) ≀ ℝ" and objs[1]["faces"][0]["wreath"] == CIRCLE
     assert "wreath" not in objs[2]
     json.dumps(out, allow_nan=False)
+
+
+# ----------------------------------------------------------------------------- synthesized scans
+SYNTH_CASES = [
+    ("cube", ("cube", (0.2,), None), CUBE),
+    ("box", ("box", (0.3, 0.2, 0.1), None), BOX),
+    ("prism", ("prism", (0.2, 0.12, 0.1), 60.0), "prism"),
+    ("prism-rhombus", ("prism", (0.15, 0.15, 0.1), 65.0), "prism"),
+    ("cylinder", ("cylinder", (0.06, 0.15), None), "{e} ≀ SO(2) ≀ ℝ"),
+    ("sphere", ("sphere", (0.1,), None), "{e} ≀ SO(3)"),
+]
+
+
+@pytest.mark.parametrize("name,spec,expected", SYNTH_CASES, ids=[c[0] for c in SYNTH_CASES])
+def test_noiseless_synthesized_scans_give_the_expected_notation(name, spec, expected):
+    synth = pytest.importorskip("perception.synth")
+    pipeline = pytest.importorskip("perception.pipeline")
+    kind, size, angle = spec
+    scan = synth.render_scene([synth.SynthObject(kind, size, angle_deg=angle)], noise="none", seed=0)
+    seg = pipeline.segment_scan(scan.scan())
+    if len(seg.objects) != 1:   # a perception regression, tested in perception's own tests
+        pytest.skip(f"perception found {len(seg.objects)} objects in a noiseless {kind} scan")
+    t = object_tree(seg.objects[0])
+    if expected == "prism":
+        base = RHOMBUS if size[0] == size[1] else RHOMBOID
+        assert t.attrs["structure"] == "prism" and t.notation().endswith(") ≀ (Z2 × Z2)")
+        assert base in [f.notation() for f in t.faces()]
+        assert t.measurements["dihedral_right"].value == pytest.approx(abs(angle - 90), abs=1.0)
+    else:
+        assert t.notation() == expected == lib.template(name).notation
+    # the faces the synthesizer calls squares / rectangles / circles get those structures
+    truth = {f["concept"] for f in scan.truth["objects"][0]["faces"]}
+    for f in t.faces():
+        s = f.attrs["structure"]
+        assert s in truth or (s == "square" and "rectangle" in truth and kind == "prism"), (s, truth)
+    # residuals of the built tree against its own generated points are zero
+    p = t.generate(n=8)
+    assert max(l.max_m for l in t.residuals(p, n=8).values() if l.n_copies) < 1e-9
+
+
+def test_annotate_a_real_segmentation_document():
+    synth = pytest.importorskip("perception.synth")
+    pipeline = pytest.importorskip("perception.pipeline")
+    report = pytest.importorskip("perception.report")
+    scan = synth.render_scene([synth.SynthObject("box", (0.3, 0.2, 0.1), position_m=(-0.25, 0.0)),
+                               synth.SynthObject("cube", (0.15,), position_m=(0.25, 0.0))],
+                              noise="none", seed=0)
+    seg = pipeline.segment_scan(scan.scan())
+    doc = report.segmentation_to_dict(seg, "x.png")
+    annotate_segment_dict(doc, seg)
+    assert len(doc["objects"]) == len(seg.objects) >= 1
+    for od, obj in zip(doc["objects"], seg.objects):
+        assert od["id"] == obj.id and od["wreath"] == object_tree(obj).notation()
+        for fd, f in zip(od["faces"], obj.faces):
+            assert fd["wreath"] == (face_tree(f).notation() if f.outline is not None else None)
+    assert CUBE in [o["wreath"] for o in doc["objects"]]
+    json.dumps(doc, allow_nan=False)
