@@ -14,8 +14,9 @@ grazing incidence, random small holes, and the 0.5-4 m range limits.
 
 Frames
 ------
-*table* (world) frame: origin at the table centre, z up (the table normal),
-the table is the plane z = 0.  *object* frame: origin at the centre of the
+*table* (world) frame: z up (the table normal), the table is the plane z = 0
+and objects' ``position_m`` are (x, y) in it; the table rectangle is centred
+under the scene centre.  *object* frame: origin at the centre of the
 object's footprint on the table, z up, x rotated by ``yaw_deg`` about z.
 *camera* frame: x right, y down, z forward; depth is the camera z.
 
@@ -1030,8 +1031,10 @@ def _truth(objects, shapes, K, C_w, R_wc, target, distance_m, elevation_deg, azi
                    "elevation_deg": elevation_deg, "azimuth_deg": azimuth_deg,
                    "target_m": vec(target), "position_m": vec(C_w),
                    "rotation_table_from_camera": [vec(r) for r in R_wc],
-                   "projector_offset_m": vec([model.baseline_m if model else KINECT_V1_NOISE.baseline_m, 0, 0]),
-                   "frame": "table frame: origin at the table centre, z up; camera x right, y down, z forward"},
+                   "projector_offset_m": vec([(model or KINECT_V1_NOISE).baseline_m, 0, 0]),
+                   "frame": "table frame: the table is the plane z = 0, z up, object position_m "
+                            "in it, the table rectangle centred under target_m; camera x right, "
+                            "y down, z forward"},
         "noise": noise_doc, "support": support, "objects": out_objects}
 
 
