@@ -159,7 +159,9 @@ def prefilter_depth(depth_m: np.ndarray, ksize: int = 5) -> np.ndarray:
     """Edge-preserving NaN-aware median filter of a depth image.
 
     Missing pixels (NaN or <= 0) stay missing; a valid pixel whose window holds
-    so many holes that the median would fall on one keeps its raw value.
+    so many holes that the median would fall on one keeps its raw value.  The
+    median is taken with the holes filled by 0 and by a far value; the mean of
+    the two is unbiased on a sloped surface.
 
     Parameters
     ----------
@@ -178,10 +180,13 @@ def prefilter_depth(depth_m: np.ndarray, ksize: int = 5) -> np.ndarray:
         raise ParameterError(f"prefilter ksize must be 0, 1, 3 or 5, got {ksize}")
     d = np.asarray(depth_m, dtype=np.float32)
     valid = np.isfinite(d) & (d > 0)
-    d0 = np.where(valid, d, np.float32(0.0))
-    med = cv2.medianBlur(d0, ksize)
-    bad = ~valid | (med <= 0)
-    out = np.where(bad, d0, med)
+    # Holes filled once with 0 and once with a far value shift the median k/2 ranks
+    # down and up; their mean is unbiased on a locally linear surface.
+    big = np.float32(1e4)
+    lo = cv2.medianBlur(np.where(valid, d, np.float32(0.0)), ksize)
+    hi = cv2.medianBlur(np.where(valid, d, big), ksize)
+    ok = valid & (lo > 0) & (hi < big)
+    out = np.where(ok, np.float32(0.5) * (lo + hi), d)
     out[~valid] = np.nan
     return out
 

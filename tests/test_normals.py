@@ -1,0 +1,124 @@
+"""Normals of organized clouds (perception.normals) and the normal clustering."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception.camera import KINECT_V1, cloud_from_depth, viewing_rays
+from perception.cluster import cluster_normals, mode_filter, nearest_center
+from perception.errors import ParameterError
+from perception.normals import (depth_jump_threshold_m, estimate_normals, normal_scale,
+                                normals_from_depth, prefilter_depth)
+from perception.sensor import KINECT_V1_NOISE
+
+
+def plane_depth(normal, offset_m, K=KINECT_V1):
+    """Exact depth image of the plane n.x + d = 0 (n towards the camera)."""
+    n = np.asarray(normal, float)
+    n /= np.linalg.norm(n)
+    rays = viewing_rays(K).astype(np.float64)
+    t = -offset_m / (rays @ n)
+    z = np.where(t > 0, t, np.nan)
+    return z.astype(np.float32), n
+
+
+def angles_deg(a, b):
+    c = np.clip(np.sum(a * b, axis=-1), -1, 1)
+    return np.degrees(np.arccos(c))
+
+
+@pytest.mark.parametrize("normal", [(0, 0, -1), (0.3, -0.5, -0.8), (-0.6, 0.2, -0.77)])
+def test_plane_normals_exact_and_facing_camera(normal):
+    z, n = plane_depth(normal, 1.0)
+    cloud = cloud_from_depth(z, KINECT_V1)
+    est = estimate_normals(cloud, KINECT_V1, prefilter=0)
+    ok = np.isfinite(est[..., 0])
+    assert ok.mean() > 0.97
+    err = angles_deg(est[ok], n)
+    assert np.percentile(err, 99) < 0.5
+    assert np.all(np.einsum("ij,ij->i", est[ok], cloud[ok]) < 0)  # towards the camera
+
+
+def test_cross_product_path_matches_depth_path():
+    z, n = plane_depth((0.2, -0.6, -0.77), 1.2)
+    rng = np.random.default_rng(3)
+    z = z + rng.normal(0, 0.002, z.shape).astype(np.float32)
+    cloud = cloud_from_depth(z, KINECT_V1)
+    a = estimate_normals(cloud, KINECT_V1)            # pinhole: derivative formula
+    b = estimate_normals(cloud, None)                 # generic: cross products of tangents
+    ok = np.isfinite(a[..., 0]) & np.isfinite(b[..., 0])
+    assert np.median(angles_deg(a[ok], b[ok])) < 0.5
+
+
+def test_holes_do_not_spread():
+    z, n = plane_depth((0.0, -0.7, -0.7), 1.0)
+    rng = np.random.default_rng(0)
+    holes = rng.random(z.shape) < 0.05
+    z[holes] = np.nan
+    have = np.isfinite(z)
+    for pre, tol in ((0, 0.2), (5, 3.0)):   # the median moves depths next to holes a little
+        est = normals_from_depth(z, KINECT_V1, prefilter=pre)
+        got = np.isfinite(est[..., 0])
+        assert not got[~have].any()                   # never a normal without a point
+        assert got[have].mean() > 0.95                # normals next to holes survive
+        assert np.percentile(angles_deg(est[got], n), 99) < tol
+
+
+def test_kinect_plane_normals_accurate(synth_plane):
+    scan = synth_plane
+    n_true = np.array(scan.truth["support"]["normal"])
+    est = estimate_normals(scan.cloud(), scan.intrinsics)
+    ok = np.isfinite(est[..., 0])
+    assert np.median(angles_deg(est[ok], n_true)) < 3.0
+
+
+def test_prefilter_keeps_holes_and_removes_spikes():
+    z = np.full((40, 40), 1.0, np.float32)
+    z[10, 10] = 1.2
+    z[20:23, 20:23] = np.nan
+    f = prefilter_depth(z, 5)
+    assert np.isnan(f[21, 21]) and np.isfinite(f[19, 19])
+    assert abs(f[10, 10] - 1.0) < 1e-6
+    with pytest.raises(ParameterError):
+        prefilter_depth(z, 7)
+
+
+def test_scale_and_jump_threshold_grow_with_depth():
+    near, far = normal_scale(0.7), normal_scale(2.5)
+    assert (far.radius_px, far.window_px) >= (near.radius_px, near.window_px)
+    t = depth_jump_threshold_m(np.array([0.7, 1.5, 3.0]), 1.0)
+    assert np.all(np.diff(t) > 0) and t[0] > KINECT_V1_NOISE.sigma_z(0.7)
+
+
+def test_bad_shapes_raise():
+    with pytest.raises(ParameterError):
+        estimate_normals(np.zeros((10, 10)))
+    empty = np.full((20, 20, 3), np.nan, np.float32)
+    assert np.isnan(estimate_normals(empty)).all()
+
+
+def test_clusters_found_from_data_and_seeded():
+    rng = np.random.default_rng(1)
+    dirs = np.array([[0, 0, -1.0], [0, -0.7071, -0.7071], [0.7071, 0, -0.7071],
+                     [-0.5, 0.5, -0.7071]])
+    for k in (2, 3, 4):
+        pts = np.vstack([d + 0.03 * rng.normal(size=(800, 3)) for d in dirs[:k]])
+        pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+        cl = cluster_normals(pts.reshape(1, -1, 3), seed=0)
+        assert len(cl.centers) == k
+        again = cluster_normals(pts.reshape(1, -1, 3), seed=0)
+        assert np.array_equal(cl.labels, again.labels)
+    # Near-identical directions (1 deg apart) are merged, not split.
+    pts = np.vstack([dirs[0] + 0.01 * rng.normal(size=(500, 3)),
+                     [0.0175, 0, -1] + 0.01 * rng.normal(size=(500, 3))])
+    pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+    assert len(cluster_normals(pts.reshape(1, -1, 3)).centers) == 1
+
+
+def test_nearest_center_and_mode_filter():
+    c = np.array([[0, 0, -1.0], [0, -1.0, 0.0]])
+    n = np.array([[[0, -0.1, -0.99], [0, -0.9, -0.43], [np.nan] * 3]], np.float32)
+    assert nearest_center(n, c).tolist() == [[0, 1, -1]]
+    lab = np.zeros((9, 9), int)
+    lab[4, 4] = 1
+    assert mode_filter(lab, 2, 3)[4, 4] == 0
