@@ -83,7 +83,8 @@ def _noise_table():
                 c = win.mean(0)
                 n = np.linalg.svd(win - c, full_matrices=False)[2][2]
                 res.append(np.std((win - c) @ n))
-            step = d ** 2 * model.disparity_step_px / (KINECT_V1.fx * model.baseline_m)
+            step = d ** 2 * model.disparity_step_px / (s.truth["noise"]["quantisation_focal_px"]
+                                                       * model.baseline_m)
             want = np.sqrt(model.sigma_z(d) ** 2 + step ** 2 / 12)
             rows.append((d, label, float(np.mean(res)) * 1e3, float(want) * 1e3))
     return rows

@@ -8,7 +8,8 @@ then goes through the Kinect v1 noise model of DESIGN §3
 (:class:`perception.sensor.SensorNoise`): lateral jitter (the ray-cast is
 sampled at jittered pixel positions), axial noise sigma_z(z, theta) with theta
 from the true surface normal, 1/8-px disparity quantisation with the
-projector-camera baseline, no depth in projector shadows (the projector sits
+projector-camera baseline (disparity f b / z with the IR camera's f = 580 px, which
+gives the 2.9 mm steps at 1 m of the real PCL scans), no depth in projector shadows (the projector sits
 ``baseline_m`` along +x of the camera), dropout at depth discontinuities and at
 grazing incidence, random small holes, and the 0.5-4 m range limits.
 
@@ -75,7 +76,7 @@ from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["SynthObject", "SynthScan", "render_scene", "random_objects", "random_scene",
            "demo_scenes", "KINDS", "OBJECT_KINDS", "DEFAULT_SIZES_M", "DEFAULT_PRISM_ANGLE_DEG",
-           "face_concept", "object_concept"]
+           "face_concept", "object_concept", "quantisation_focal_px", "KINECT_IR_FOCAL_PX"]
 
 #: Object kinds that :class:`SynthObject` accepts.
 OBJECT_KINDS = ("box", "cube", "prism", "cylinder", "sphere")
@@ -95,6 +96,16 @@ _NOISE_NAMES = ("kinect", "none")
 _MARGIN_PX = 2          # guard band rendered around the image to see faces cut by the border
 _JITTER_CLIP_PX = 4.0   # lateral jitter is clipped to +-4 px
 _REL_TOL = 1e-6
+#: Focal length (px, at 640 x 480) of the Kinect v1 IR camera, in which the disparity is
+#: measured and quantised.  The real PCL scans show levels of d(1/z) = 0.0029 /m, i.e.
+#: 8 f b = 345 with b = 0.075 m, f = 575 px (DESIGN §3: f = 580), whatever fx the depth
+#: image is registered with (525 there).
+KINECT_IR_FOCAL_PX = 580.0
+
+
+def quantisation_focal_px(intrinsics: Intrinsics) -> float:
+    """Focal length used for disparity quantisation: 580 px scaled to the image width."""
+    return KINECT_IR_FOCAL_PX * intrinsics.width / 640.0
 
 
 # ============================================================================ public types
@@ -898,7 +909,7 @@ def _apply_noise(shapes, face_base, K, model: SensorNoise, rng, dirs, t, gface, 
     z *= model.sigma_z(tjs, theta_j).astype(np.float32)
     z += tjs
     if model.disparity_step_px > 0:   # float32 resolves ~1e-5 px of a ~40 px disparity
-        fb = np.float32(K.fx * model.baseline_m)
+        fb = np.float32(quantisation_focal_px(K) * model.baseline_m)
         step = np.float32(model.disparity_step_px)
         with np.errstate(divide="ignore", invalid="ignore"):
             disp = np.round(fb / z / step) * step
@@ -1025,7 +1036,7 @@ def _truth(objects, shapes, K, C_w, R_wc, target, distance_m, elevation_deg, azi
     noise_doc = {"model": noise_name, "seed": seed, "range_m": vec(range_m)}
     if model is not None:
         noise_doc["params"] = model.to_dict()
-        noise_doc["quantisation_focal_px"] = K.fx
+        noise_doc["quantisation_focal_px"] = quantisation_focal_px(K)
     return {
         "camera": {"intrinsics": K.to_dict(), "distance_m": distance_m,
                    "elevation_deg": elevation_deg, "azimuth_deg": azimuth_deg,

@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from perception.camera import KINECT_V1, cloud_from_depth
 from perception.errors import ParameterError
-from perception.sensor import KINECT_V1_NOISE, SensorNoise
+from perception.sensor import KINECT_V1_NOISE, SensorNoise, quantisation_step_m
 from perception.synth import (SynthObject, demo_scenes, random_objects, random_scene,
                               render_scene)
 
@@ -294,13 +294,14 @@ def test_noise_frontal_plane_with_quantisation(synth_factory, distance):
     """Full Kinect path: axial noise then 1/8-px disparity quantisation.
 
     The model value is sqrt(sigma_z^2 + step^2 / 12) (quantisation error ~ uniform in a step
-    of z^2 / (8 f b), f = fx = 525 px, b = 0.075 m).
+    of z^2 / (8 f b), f = 580 px (the Kinect IR camera), b = 0.075 m).
     """
     res = []
     for seed in (0, 1):
         s, z = _plane_residual_std(synth_factory("plane", seed=seed, distance_m=distance))
         res.append(s)
-    step = distance ** 2 * KINECT_V1_NOISE.disparity_step_px / (KINECT_V1.fx * KINECT_V1_NOISE.baseline_m)
+    step = quantisation_step_m(distance, focal_px=580.0)
+    assert synth_factory("plane", distance_m=distance).truth["noise"]["quantisation_focal_px"] == 580.0
     model = math.sqrt(KINECT_V1_NOISE.sigma_z(distance) ** 2 + step ** 2 / 12)
     assert abs(np.mean(res) / model - 1) < 0.15, (np.mean(res), model)
     # without the quantisation term the measured spread would not fit at 2 m
@@ -319,7 +320,8 @@ def test_noise_frontal_plane_before_quantisation(synth_factory, distance):
 
 def test_disparity_is_quantised(synth_plane):
     z = synth_plane.depth_m[np.isfinite(synth_plane.depth_m)].astype(np.float64)
-    disp8 = 8 * KINECT_V1.fx * KINECT_V1_NOISE.baseline_m / z  # disparity in 1/8 px
+    f = synth_plane.truth["noise"]["quantisation_focal_px"]
+    disp8 = 8 * f * KINECT_V1_NOISE.baseline_m / z  # disparity in 1/8 px
     assert np.max(np.abs(disp8 - np.round(disp8))) < 0.02  # float32 rounding only
     assert len(np.unique(np.round(disp8))) < 12
 
@@ -621,3 +623,22 @@ def test_axial_noise_follows_sigma_z_of_depth_and_incidence(synth_factory, kind)
     r = (noisy.depth_m[sel][keep] - exact.depth_m[sel][keep]) / KINECT_V1_NOISE.sigma_z(z, theta[keep])
     assert r.size > 3000
     assert np.std(r) == pytest.approx(1.0, abs=0.05) and abs(np.mean(r)) < 0.05
+
+
+def test_quantisation_levels_match_a_real_kinect_scan(real_dir, synth_factory):
+    """Depth levels near 1 m: the real OpenNI frame (PCL grabber sequence, mm TIFF) and the
+    synthesizer both step by about 3 mm, i.e. the same disparity lattice d(1/z)."""
+    from perception import io
+    path = real_dir / "pcl" / "grabber_sequences" / "frame_20121214T142255.814212_depth.tiff"
+    if not path.exists():
+        pytest.skip(f"{path} not found")
+
+    def spacing(z):
+        z = z[np.isfinite(z) & (z > 0.9) & (z < 1.1)].astype(np.float64)
+        lv = np.unique(np.round(z, 4))
+        return float(np.median(np.diff(1.0 / lv)[np.abs(np.diff(1.0 / lv)) > 1e-4]))
+
+    real = spacing(io.load_scan(str(path)).depth_m)
+    synth = spacing(synth_factory("plane", distance_m=1.0, elevation_deg=40.0).depth_m)
+    assert abs(real) == pytest.approx(0.0029, rel=0.05)
+    assert abs(synth) == pytest.approx(abs(real), rel=0.05)
