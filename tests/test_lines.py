@@ -1,0 +1,73 @@
+"""Plane fits and plane-intersection lines."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception.errors import ParameterError
+from perception.features import Face
+from perception.lines import face_lines, intersection_line
+from perception.planes import fit_plane, intersect_planes, plane_from_moments
+
+
+def square_patch(rng, origin, u, v, n=600, size=0.2, noise=0.0):
+    a, b = rng.uniform(0, size, (2, n))
+    p = np.asarray(origin) + a[:, None] * u + b[:, None] * v
+    return p + noise * rng.normal(size=p.shape)
+
+
+def test_fit_plane_and_moments_agree_and_face_camera():
+    rng = np.random.default_rng(0)
+    p = square_patch(rng, (0, 0, 1.0), np.array([1, 0, 0.3]), np.array([0, 1, 0.1]),
+                     noise=0.001)
+    pl = fit_plane(p)
+    assert pl.normal @ pl.centroid_m < 0 and pl.offset_m > 0
+    assert pl.rms_m == pytest.approx(0.001, rel=0.15)
+    pm = plane_from_moments(len(p), p.sum(0), p.T @ p)
+    assert np.allclose(pl.normal, pm.normal, atol=1e-9) and pm.offset_m == pytest.approx(pl.offset_m)
+    with pytest.raises(ParameterError):
+        fit_plane(p[:2])
+
+
+def test_intersection_line_of_a_box_edge():
+    rng = np.random.default_rng(1)
+    # faces x = 0.1 (side) and z = 1.0 (front) of a box meet on the line x=0.1, z=1.0
+    front = square_patch(rng, (-0.1, -0.1, 1.0), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
+    side = square_patch(rng, (0.1, -0.1, 1.0), np.array([0, 0, 1.0]), np.array([0, 1.0, 0]))
+    f1 = Face(0, fit_plane(front), front, None, None, True)
+    f2 = Face(1, fit_plane(side), side, None, None, True)
+    u, x0 = intersect_planes(f1.plane, f2.plane)
+    assert abs(abs(u[1]) - 1) < 1e-9
+    assert abs(f1.plane.distance(x0[None])[0]) < 1e-9 and abs(f2.plane.distance(x0[None])[0]) < 1e-9
+    edge = np.c_[np.full(50, 0.1) + rng.normal(0, 0.005, 50), np.linspace(-0.1, 0.1, 50),
+                 np.full(50, 1.0)]
+    far = np.array([[0.0, 0.0, 1.0], [0.1, 0.5, 1.0]])  # 100 mm off; beyond the faces' extent
+    ln = intersection_line(f1, f2, np.vstack([edge, far]), radius_m=0.02)
+    assert ln.angle_deg == pytest.approx(90.0, abs=0.5)
+    assert len(ln.edge_points_m) == 50
+    assert ln.faces == (0, 1)
+
+
+def test_parallel_faces_give_no_line():
+    rng = np.random.default_rng(2)
+    a = square_patch(rng, (0, 0, 1.0), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
+    b = a + [0.3, 0, 0.01]
+    fa = Face(0, fit_plane(a), a, None, None, True)
+    fb = Face(1, fit_plane(b), b, None, None, True)
+    assert intersection_line(fa, fb, a) is None
+    assert face_lines([fa, fb], [(0, 1)], a) == []
+
+
+def test_box_lines_from_segmentation(synth_box_clean):
+    from perception.segment import segment_depth
+    scan = synth_box_clean
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params={"outlines": False})
+    (obj,) = seg.objects
+    assert len(obj.lines) == 3                          # three visible faces, three edges
+    for ln in obj.lines:
+        assert ln.angle_deg == pytest.approx(90.0, abs=1.0)
+        assert len(ln.edge_points_m) > 30
+        # edge points lie on the line within the 20 mm cylinder
+        d = ln.edge_points_m - ln.point_m
+        perp = np.linalg.norm(d - (d @ ln.direction)[:, None] * ln.direction, axis=1)
+        assert perp.max() <= 0.02 + 1e-9
