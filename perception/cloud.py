@@ -343,12 +343,16 @@ def _line_between(f1: Face, f2: Face, radius_m: float = EDGE_RADIUS_M) -> Inters
     dvec = np.array([f1.plane.offset_m, f2.plane.offset_m])
     mid = 0.5 * (f1.plane.centroid_m + f2.plane.centroid_m)
     point = mid - nmat.T @ np.linalg.solve(nmat @ nmat.T, nmat @ mid + dvec)
-    both = np.concatenate([f1.points_m, f2.points_m])
-    w = both - point
-    dist = np.linalg.norm(w - (w @ direction)[:, None] * direction, axis=1)
+    near = []
+    for f in (f1, f2):  # the faces are adjacent when both come close to the line
+        w = f.points_m - point
+        dist = np.linalg.norm(w - (w @ direction)[:, None] * direction, axis=1)
+        near.append(f.points_m[dist < radius_m])
+    if min(len(near[0]), len(near[1])) < 5:
+        return None
     angle = math.degrees(math.acos(float(np.clip(abs(n1 @ n2), -1, 1))))
     return IntersectionLine(faces=(f1.id, f2.id), direction=direction, point_m=point,
-                            edge_points_m=both[dist < radius_m], radius_m=radius_m, angle_deg=angle)
+                            edge_points_m=np.concatenate(near), radius_m=radius_m, angle_deg=angle)
 
 
 def _outline(points: np.ndarray, plane: Plane, noise: SensorNoise, max_points: int = 30_000):
@@ -462,15 +466,10 @@ def segment_cloud(points, normals=None, noise: SensorNoise = KINECT_V1_NOISE, pa
                                             complete=footprint_complete(view, p, None)))
             face_id += 1
         lines = []
-        pos = {i: k for k, i in enumerate(rest)}
-        face_shape = [i for i in sorted(members, key=lambda i: -shapes[i].n_points)
-                      if shapes[i].kind == "plane"]
         for x in range(len(faces)):
             for y in range(x + 1, len(faces)):
-                if not adj[pos[face_shape[x]], pos[face_shape[y]]]:
-                    continue
                 ln = _line_between(faces[x], faces[y])
-                if ln is not None and len(ln.edge_points_m) >= 10:
+                if ln is not None and ln.edge_points_m.shape[0] >= 10:
                     lines.append(ln)
         allp = np.concatenate([f.points_m for f in faces] + [c.points_m for c in curved])
         objects.append(ObjectSegment(id=oid, faces=tuple(faces), curved=tuple(curved),

@@ -120,7 +120,7 @@ class RansacParams:
     subset_size: int = 3000
     batch: int = 512
     max_draws: int = 150_000
-    max_points: int = 120_000
+    max_points: int = 60_000
     max_radius_m: Optional[float] = None
     seed: int = 0
 
@@ -483,7 +483,10 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         spacing, resid = d[:, 1], None
     timings["normals"] = (time.perf_counter() - t1) * 1e3
     prm = default_params(pts, noise, prm, spacing, resid)
-    shapes_local, draws = _detect(pts, nrm, prm)
+    prm_detect = prm
+    if inverse is not None:  # a shape of min_points input points has fewer voxels
+        prm_detect = replace(prm, min_points=max(30, int(prm.min_points * len(pts) / len(pts_all))))
+    shapes_local, draws = _detect(pts, nrm, prm_detect)
     timings["ransac"] = (time.perf_counter() - t1) * 1e3 - timings["normals"]
     lab_local = np.full(len(pts), -1, dtype=np.int64)
     for i, sh in enumerate(shapes_local):
@@ -491,18 +494,17 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if inverse is not None:
         # Every input point takes its voxel's shape if it lies within epsilon of it;
         # each shape is then refitted on all of its points.
-        lab_clean = lab_local[inverse]
+        lab_vox = lab_local[inverse]
+        lab_clean = np.full(len(pts_all), -1, dtype=np.int64)
         nrm_clean = nrm[inverse]
         out = []
         for i, sh in enumerate(shapes_local):
-            cand = np.flatnonzero(lab_clean == i)
+            cand = np.flatnonzero(lab_vox == i)
             dist, _ = S.residuals(sh.kind, sh.params, pts_all[cand], None)
-            near = np.abs(dist) < prm.epsilon_m
-            lab_clean[cand[~near]] = -1
-            idx = cand[near]
-            if len(idx) < MINIMAL_SET + 5:
-                out.append(replace(sh, indices=keep[idx]))
+            idx = cand[np.abs(dist) < prm.epsilon_m]
+            if len(idx) < prm.min_points:
                 continue
+            lab_clean[idx] = len(out)
             out.append(replace(_make_shape(sh.kind, sh.params, idx, pts_all, None), indices=keep[idx]))
         out_shapes = tuple(out)
     else:
@@ -587,18 +589,27 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                     continue
                 cand = cand[good]
                 kid = kind_id[kind]
+                gsets, glev = sets[good], lev[good]
+                # subset scoring in two stages: a small subset ranks every candidate, the
+                # best few are scored again on the larger subset
+                small = subset[:max(200, len(subset) // 8)]
+                sc1 = score_on(small, kid, cand) * (n_alive / len(small))
+                np.add.at(level_score, glev - 1, sc1 / n_alive)
+                top_c = np.argsort(-sc1, kind="stable")[:48]
+                top_c = top_c[sc1[top_c] > 0]
+                if len(top_c) == 0:
+                    continue
+                cand, gsets, glev = cand[top_c], gsets[top_c], glev[top_c]
                 sc = score_on(subset, kid, cand) * (n_alive / len(subset))
-                # a candidate must explain at least its own minimal set's neighbourhood
                 keep_c = sc > 0
                 cpad = np.zeros((int(keep_c.sum()), 7))
                 cpad[:, :cand.shape[1]] = cand[keep_c]
                 pool_kind = np.concatenate([pool_kind, np.full(len(cpad), kid)])
                 pool_params = np.concatenate([pool_params, cpad])
-                pool_sets = np.concatenate([pool_sets, sets[good][keep_c]])
-                pool_level = np.concatenate([pool_level, lev[good][keep_c]])
+                pool_sets = np.concatenate([pool_sets, gsets[keep_c]])
+                pool_level = np.concatenate([pool_level, glev[keep_c]])
                 pool_score = np.concatenate([pool_score, sc[keep_c]])
                 pool_exact = np.concatenate([pool_exact, np.full(len(cpad), -1.0)])
-                np.add.at(level_score, lev[good][keep_c] - 1, sc[keep_c] / n_alive)
             # keep the pool bounded: the best few hundred candidates
             if len(pool_score) > 400:
                 top = np.argsort(-pool_score, kind="stable")[:300]

@@ -219,13 +219,27 @@ def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals:
             cosang = np.abs(normals @ q[:, :3].T)
             out[i:i + step] = np.count_nonzero((np.abs(dist) < eps_m) & (cosang >= cos_alpha), axis=0)
         return out
-    step = max(1, chunk // (3 * m))
+    # Spheres and cylinders also by matrix products (|p - c|^2 = |p|^2 - 2 p.c + |c|^2 ...),
+    # so that scoring C candidates on M points costs a few (M, C) products.
+    pp = np.einsum("ij,ij->i", points, points)[:, None]
+    npnt = np.einsum("ij,ij->i", normals, points)[:, None]
+    step = max(1, chunk // m)
     for i in range(0, len(prm), step):
         q = prm[i:i + step]
-        pts = np.broadcast_to(points, (len(q), m, 3))
-        nrm = np.broadcast_to(normals, (len(q), m, 3))
-        dist, cosang = residuals(kind, q, pts, nrm, batch=True)
-        out[i:i + step] = np.count_nonzero((np.abs(dist) < eps_m) & (cosang >= cos_alpha), axis=1)
+        if kind == "sphere":
+            c, r = q[:, :3], q[:, 3]
+            v2 = np.maximum(pp - 2 * points @ c.T + np.einsum("ij,ij->i", c, c), 0.0)
+            rad = np.sqrt(v2)
+            ndv = np.abs(npnt - normals @ c.T)
+            ok = (np.abs(rad - r) < eps_m) & (ndv >= cos_alpha * rad)
+        else:
+            a, c, r = q[:, :3], q[:, 3:6], q[:, 6]
+            t = points @ a.T - np.einsum("ij,ij->i", c, a)
+            v2 = pp - 2 * points @ c.T + np.einsum("ij,ij->i", c, c)
+            rad = np.sqrt(np.maximum(v2 - t * t, 0.0))
+            ndr = np.abs(npnt - normals @ c.T - t * (normals @ a.T))
+            ok = (np.abs(rad - r) < eps_m) & (ndr >= cos_alpha * rad)
+        out[i:i + step] = np.count_nonzero(ok, axis=0)
     return out
 
 
