@@ -29,8 +29,10 @@ to an organized (H, W, 3) cloud with NaN for missing pixels.  Their
 intrinsics come from the ``intrinsics`` argument (an :class:`Intrinsics` or
 ``"fx,fy,cx,cy"``), else the sidecar JSON of the same stem (``scan.png`` ->
 ``scan.json``), else a PCL grabber XML beside a TIFF (``frame_<ts>_depth.tiff``
--> ``frame_<ts>.xml``), else the Kinect v1 defaults; the image size is always
-taken from the image.  ``depth_scale`` (units per metre) comes from the
+-> ``frame_<ts>.xml``), else the Kinect v1 defaults (640x480 images only); the
+image size is always taken from the image, and intrinsics whose principal
+point lies outside the image or more than a quarter of its size from the
+centre (intrinsics for another resolution) are rejected.  ``depth_scale`` (units per metre) comes from the
 argument, else the sidecar (``depth_scale``; the XML's
 ``z_multiplication_factor`` is metres per unit), else 1000 (millimetres).
 
