@@ -152,16 +152,36 @@ def frieze_expansion(hull_2d, n_angles: int = 720, *, smooth_deg: float = 1.0,
     r_mean = float(r.mean())
     rs = gaussian_filter1d(r, smooth_deg / step, mode="wrap") if smooth_deg > 0 else r
     prom = 0.01 * r_mean if prominence_m is None else float(prominence_m)
-    imax, _ = _circular_peaks(rs, prom)
-    imin, _ = _circular_peaks(-rs, prom)
     perim = float(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1).sum())
     corners, strength, turning = _corner_peaks(theta, r, window_m=0.02 * perim)
+    strong = strength >= np.deg2rad(MIN_CORNER_DEG)
+    imin, imax = _extrema(r, rs, corners[strong], prom)
     total = float(turning.sum())
-    polygonality = float(strength[strength >= np.deg2rad(MIN_CORNER_DEG)].sum() / total) \
-        if total > 0 else 0.0
+    polygonality = float(strength[strong].sum() / total) if total > 0 else 0.0
     return FEP(theta_deg=theta_deg, radius_m=r, minima_deg=theta_deg[np.sort(imin)],
                maxima_deg=theta_deg[np.sort(imax)], radius_rel_std=float(r.std() / r_mean),
                polygonality=min(polygonality, 1.0))
+
+
+def _extrema(r: np.ndarray, rs: np.ndarray, corner_idx: np.ndarray, prominence: float):
+    """FEP extrema: with 3 or more corners, the maxima are the corners (the largest r
+    within a few samples of each) and the minima the smallest r between consecutive
+    corners (one per side); otherwise the prominent extrema of the smoothed r."""
+    m = len(r)
+    ci = np.sort(np.asarray(corner_idx, dtype=int))
+    if len(ci) < 3:
+        imax, _ = _circular_peaks(rs, prominence)
+        imin, _ = _circular_peaks(-rs, prominence)
+        return np.sort(imin), np.sort(imax)
+    hw = max(1, m // 180)
+    off = np.arange(-hw, hw + 1)
+    win = (ci[:, None] + off[None, :]) % m
+    imax = win[np.arange(len(ci)), np.argmax(r[win], axis=1)]
+    imin = []
+    for a, b in zip(ci, np.roll(ci, -1)):
+        span = (np.arange(a, a + ((b - a) % m or m) + 1)) % m
+        imin.append(span[int(np.argmin(rs[span]))])
+    return np.sort(np.array(imin, dtype=int)), np.sort(imax)
 
 
 def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
@@ -244,6 +264,17 @@ def _interior_angles(fits) -> np.ndarray:
     turn = np.arctan2(prev[:, 0] * dirs[:, 1] - prev[:, 1] * dirs[:, 0],
                       np.einsum("ij,ij->i", prev, dirs))
     return 180.0 - np.rad2deg(turn)
+
+
+def _near_hull(corners: np.ndarray, hull: np.ndarray, tol_m: float) -> bool:
+    """Every corner lies within ``tol_m`` outside the hull (a refit gone astray does not)."""
+    e = np.roll(hull, -1, axis=0) - hull
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    ln = np.linalg.norm(n, axis=1)
+    ok = ln > 1e-15
+    n, a = n[ok] / ln[ok, None], hull[ok]
+    d = (corners @ n.T - np.einsum("ij,ij->i", n, a)[None, :]).max(axis=1)
+    return bool(np.all(d <= tol_m))
 
 
 def _valid_polygon(angles: np.ndarray) -> bool:
@@ -468,8 +499,6 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     r_mean = float(r.mean())
     prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
     rs = gaussian_filter1d(r, 1.0 / step, mode="wrap")
-    imax, _ = _circular_peaks(rs, prom)
-    imin, _ = _circular_peaks(-rs, prom)
     perim = float(np.linalg.norm(np.roll(hull, -1, axis=0) - hull, axis=1).sum())
     window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
     cidx, strength, turning = _corner_peaks(theta, r, window_m)
@@ -481,13 +510,18 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         sel = np.nonzero(strength >= min_turn)[0]
     total = float(turning.sum())
     polygonality = float(min(1.0, strength[strength >= min_turn].sum() / total)) if total > 0 else 0.0
-    fep = FEP(theta_deg=theta_deg, radius_m=r, minima_deg=theta_deg[np.sort(imin)],
-              maxima_deg=theta_deg[np.sort(imax)], radius_rel_std=float(r.std() / r_mean),
-              polygonality=polygonality)
     k = len(sel) if len(sel) >= 3 else 0
+
+    def make_fep(corner_idx):
+        imin, imax = _extrema(r, rs, corner_idx, prom)
+        return FEP(theta_deg=theta_deg, radius_m=r, minima_deg=theta_deg[imin],
+                   maxima_deg=theta_deg[imax], radius_rel_std=float(r.std() / r_mean),
+                   polygonality=polygonality)
+
     floor = float(np.hypot(nz.sigma_m, nz.quant_m))
     if k == 0:
-        return _disc_outline(origin, axes, hull, fep, nz, floor)
+        return _disc_outline(origin, axes, hull, make_fep(()), nz, floor)
+    fep = make_fep(cidx[sel])
 
     ci = cidx[sel]
     init = np.stack([r[ci] * np.cos(theta[ci]), r[ci] * np.sin(theta[ci])], axis=1)
@@ -501,11 +535,12 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         mz = nz.band_m * np.maximum(cot, 0.0) + 3.0 * nz.sigma_m + 2.0 * nz.spacing_max_m
         fits2 = [_fit_side(p2, corners[i], corners[(i + 1) % k], nz, (mz[i], mz[(i + 1) % k]))
                  for i in range(k)]
-        if all(f["n"] >= 5 for f in fits2) and _valid_polygon(_interior_angles(fits2)):
+        if all(f["n"] >= 5 for f in fits2) and _valid_polygon(_interior_angles(fits2)) \
+                and _near_hull(_corners_of(fits2), hull, 2.0 * nz.band_m):
             fits = fits2
             corners = _corners_of(fits)
     angles = _interior_angles(fits)
-    if not _valid_polygon(angles):
+    if not (_valid_polygon(angles) and _near_hull(corners, hull, 2.0 * nz.band_m)):
         # refinement failed (a side too short for its band): fall back to the FEP corners
         fits = [dict(point=init[i], dir=(init[(i + 1) % k] - init[i]) /
                      max(np.linalg.norm(init[(i + 1) % k] - init[i]), 1e-15),
@@ -514,7 +549,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         corners = init.copy()
         angles = _interior_angles(fits)
     if n_sides is None and _disc_fits_better(p2, hull, corners, nz):
-        return _disc_outline(origin, axes, hull, fep, nz, floor)
+        return _disc_outline(origin, axes, hull, make_fep(()), nz, floor)
     sides = np.roll(corners, -1, axis=0) - corners
     lengths = np.linalg.norm(sides, axis=1)
     res, counts = [], []
