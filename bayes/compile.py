@@ -35,7 +35,6 @@ from functools import lru_cache
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
-from scipy.special import logsumexp
 
 from perception.errors import ParameterError
 from .likelihood import PROPERTY_MODELS, property_model
@@ -265,8 +264,18 @@ class ObjectEvidence:
     notation: str = ""
 
 
+@lru_cache(maxsize=1024)
 def _safe(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", str(s))
+
+
+def logsumexp(a, axis=None):
+    """``log(sum(exp(a)))`` along ``axis``, stable (numpy only; scipy's is slower on tiny arrays)."""
+    a = np.asarray(a, float)
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    return out.squeeze(axis) if axis is not None else out.reshape(())
 
 
 def _measurement_fields(m) -> tuple[float, float, int, str]:
@@ -485,6 +494,7 @@ class CompiledNetwork:
     leaf_loglik: dict             # leaf name -> ndarray (2,) [log p(e|holds), log p(e|not)]
     object_props: tuple           # property names with object-level leaves
     face_props: tuple             # per face: tuple of property names with leaves
+    leaf_tail: dict = field(default_factory=dict)   # leaf name -> P(E >= e | holds)
 
     # ---------------------------------------------------------------- structure
     @property
@@ -708,11 +718,21 @@ def compile_evidence(evidence: ObjectEvidence, space: HypothesisSpace,
                      models: Mapping | None = None) -> CompiledNetwork:
     """Compile collected evidence into a :class:`CompiledNetwork`."""
     models = PROPERTY_MODELS if models is None else models
-    leaf_ll = {}
+    leaf_ll, leaf_tail = {}, {}
+    by_prop: dict[str, list] = {}
     for leaf in list(evidence.leaves) + [l for f in evidence.faces for l in f.leaves]:
-        m = property_model(leaf.prop, models)
-        scale = leaf.scale_m if leaf.scale_m is not None and np.isfinite(leaf.scale_m) else 0.2
-        leaf_ll[leaf.name] = m.log_likelihood(leaf.value, leaf.sigma, scale)
+        by_prop.setdefault(leaf.prop, []).append(leaf)
+    for prop, leaves in by_prop.items():       # one vectorised call per property
+        m = property_model(prop, models)
+        v = np.array([l.value for l in leaves])
+        sg = np.array([l.sigma for l in leaves])
+        sc = np.array([l.scale_m if l.scale_m is not None and np.isfinite(l.scale_m) else 0.2
+                       for l in leaves])
+        ll = m.log_likelihood(v, sg, sc)
+        tail = m.tail_probability(v, sg)
+        for l, row, t in zip(leaves, ll, tail):
+            leaf_ll[l.name] = row
+            leaf_tail[l.name] = float(t)
     oprops = tuple(dict.fromkeys(l.prop for l in evidence.leaves if l.prop in space.object_props))
     fprops = tuple(tuple(dict.fromkeys(l.prop for l in f.leaves if l.prop in space.face_props))
                    for f in evidence.faces)
@@ -725,7 +745,7 @@ def compile_evidence(evidence: ObjectEvidence, space: HypothesisSpace,
             tuple(FaceEvidence(f.id, tuple(l for l in f.leaves if l.name in keep), f.notation)
                   for f in evidence.faces), evidence.notation)
         leaf_ll = {k: v for k, v in leaf_ll.items() if k in keep}
-    return CompiledNetwork(space, evidence, leaf_ll, oprops, fprops)
+    return CompiledNetwork(space, evidence, leaf_ll, oprops, fprops, leaf_tail)
 
 
 def compile_object(tree, space: HypothesisSpace | None = None, models: Mapping | None = None,

@@ -35,6 +35,7 @@ True
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Mapping
 
 import numpy as np
@@ -118,7 +119,9 @@ class PropertyModel:
         s = np.where(np.isfinite(s), s, self.sigma_floor)
         return self.sigma_scale * np.maximum(s, self.sigma_floor)
 
-    def _edges_weights(self, scale_m, shape) -> tuple[np.ndarray, np.ndarray]:
+    @cached_property
+    def _table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Bin edges (with the tail bins), lower edges, upper edges, and normalised weights."""
         edges = np.asarray(self.not_holds.edges, float)
         w = np.asarray(self.not_holds.weights, float)
         w = (1.0 - _TAIL_MASS) * w / w.sum()
@@ -127,23 +130,25 @@ class PropertyModel:
         top = edges[-1]
         edges = np.concatenate([edges, top * np.array([2.0, 4.0, 8.0, 16.0])])
         w = np.concatenate([w, _TAIL_MASS * np.array([0.4, 0.3, 0.2, 0.1])])
-        if self.not_holds.relative:
-            if scale_m is None:
-                raise ParameterError(f"property {self.name!r} needs a size scale_m for its "
-                                     "relative deviation prior")
-            sc = np.maximum(np.asarray(scale_m, float), 1e-6)[..., None]
-            edges = edges * sc
-        return np.broadcast_to(edges, shape + edges.shape[-1:]), w
+        return edges, w
 
     def _log_core(self, e, s) -> np.ndarray:
         return np.log(_SQRT_2_OVER_PI / s) - 0.5 * (e / s) ** 2
 
     def _log_deviation(self, e, s, scale_m) -> np.ndarray:
-        edges, w = self._edges_weights(scale_m, np.broadcast(e, s).shape)
-        e_, s_ = e[..., None], s[..., None]
+        edges, w = self._table
+        e_, s_ = np.broadcast_arrays(e, s)
+        e_, s_ = e_[..., None], s_[..., None]
+        if self.not_holds.relative:
+            if scale_m is None:
+                raise ParameterError(f"property {self.name!r} needs a size scale_m for its "
+                                     "relative deviation prior")
+            edges = edges * np.maximum(np.asarray(scale_m, float), 1e-6)[..., None]
         a, b = edges[..., :-1], edges[..., 1:]
-        mass = (ndtr((e_ - a) / s_) - ndtr((e_ - b) / s_)
-                + ndtr((-e_ - a) / s_) - ndtr((-e_ - b) / s_))
+        z = np.stack(np.broadcast_arrays((e_ - a) / s_, (e_ - b) / s_,
+                                         (-e_ - a) / s_, (-e_ - b) / s_))
+        c = ndtr(z)
+        mass = c[0] - c[1] + c[2] - c[3]
         dens = np.sum(w * np.maximum(mass, 0.0) / (b - a), axis=-1)
         with np.errstate(divide="ignore"):
             return np.maximum(np.log(dens), _LOG_FLOOR)

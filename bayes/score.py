@@ -90,6 +90,13 @@ def _map_and_factor(post: np.ndarray, loglik: np.ndarray, names) -> tuple[str, s
     return names[best], names[second], float(loglik[best] - loglik[second])
 
 
+def _tail(net: CompiledNetwork, leaf, models) -> float:
+    t = net.leaf_tail.get(leaf.name)
+    if t is None:
+        t = float(property_model(leaf.prop, models).tail_probability(leaf.value, leaf.sigma))
+    return t
+
+
 def _fit_p(net: CompiledNetwork, post: Posterior, models: Mapping) -> np.ndarray:
     """Bonferroni-corrected goodness-of-fit tail probability of each object hypothesis."""
     s = net.space
@@ -99,7 +106,7 @@ def _fit_p(net: CompiledNetwork, post: Posterior, models: Mapping) -> np.ndarray
     counts = np.zeros(n_obj)
     for leaf in net.evidence.leaves:
         row = s.object_holds[s.object_props.index(leaf.prop)]
-        p = float(property_model(leaf.prop, models).tail_probability(leaf.value, leaf.sigma))
+        p = _tail(net, leaf, models)
         asserted = row > 0.5 + 1e-9
         min_p = np.where(asserted, np.minimum(min_p, p), min_p)
         counts += asserted
@@ -112,7 +119,7 @@ def _fit_p(net: CompiledNetwork, post: Posterior, models: Mapping) -> np.ndarray
         fc = np.zeros(len(s.face_concepts))
         for leaf in f.leaves:
             row = s.face_holds[s.face_props.index(leaf.prop)]
-            p = float(property_model(leaf.prop, models).tail_probability(leaf.value, leaf.sigma))
+            p = _tail(net, leaf, models)
             asserted = row > 0.5 + 1e-9
             fp = np.where(asserted, np.minimum(fp, p), fp)
             fc += asserted
