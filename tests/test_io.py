@@ -663,3 +663,131 @@ def test_open3d_reads_our_pcd_and_we_read_its(tmp_path, encoding):
         tol = 2e-5 if encoding == "ascii" else 1e-6     # Open3D's ascii keeps ~6 digits
         np.testing.assert_allclose(scan.points_m, np.asarray(theirs.points), atol=tol)
         np.testing.assert_allclose(scan.colors, np.asarray(theirs.colors) * 255, atol=1.0)
+
+
+# ------------------------------------------------------------------------------- random schemas
+_PLY_T = {"char": "i1", "uchar": "u1", "short": "i2", "ushort": "u2", "int": "i4", "uint": "u4",
+          "float": "f4", "double": "f8", "int8": "i1", "uint8": "u1", "float32": "f4",
+          "float64": "f8"}
+
+
+def _ascii_value(v, t):
+    return repr(float(v)) if t[0] == "f" else str(int(v))
+
+
+@HYP
+@given(n=st.integers(1, 60), coord=st.sampled_from(["float", "double", "float32", "float64"]),
+       extras=st.lists(st.sampled_from(sorted(_PLY_T)), max_size=5),
+       order_seed=st.integers(0, 10 ** 6), colour=st.booleans(),
+       enc=st.sampled_from(ENCODINGS_PLY), faces=st.integers(0, 3), seed=st.integers(0, 999))
+def test_ply_random_schemas(tmp_path, n, coord, extras, order_seed, colour, enc, faces, seed):
+    """Any property types in any order around x y z; faces after the vertices are ignored."""
+    rng = np.random.default_rng(seed)
+    props = [("x", coord), ("y", coord), ("z", coord)] + \
+        [(f"extra{i}", t) for i, t in enumerate(extras)]
+    if colour:
+        props += [("red", "uchar"), ("green", "uchar"), ("blue", "uchar")]
+    order = np.random.default_rng(order_seed).permutation(len(props))
+    props = [props[i] for i in order]
+    endian = {"binary_big_endian": ">"}.get(enc, "<")
+    rec = np.zeros(n, dtype=[(p, endian + _PLY_T[t]) for p, t in props])
+    for p, t in props:
+        info = np.finfo if _PLY_T[t][0] == "f" else np.iinfo
+        lim = info(_PLY_T[t])
+        rec[p] = rng.uniform(max(lim.min, -1e6), min(lim.max, 1e6), n).astype(_PLY_T[t])
+    pts = rng.uniform(-1, 1, (n, 3))
+    pts[:, 2] = rng.uniform(0.5, 3, n)
+    for i, c in enumerate("xyz"):
+        rec[c] = pts[:, i]
+    head = [f"ply", f"format {enc} 1.0", "comment random schema", f"element vertex {n}"]
+    head += [f"property {t} {p}" for p, t in props]
+    if faces:
+        head += [f"element face {faces}", "property list uchar int vertex_indices"]
+    head.append("end_header")
+    if enc == "ascii":
+        body = "".join(" ".join(_ascii_value(r[p], _PLY_T[t]) for p, t in props) + "\n"
+                       for r in rec).encode()
+        body += b"3 0 0 0\n" * faces
+    else:
+        body = rec.tobytes() + (struct.pack(endian + "Biii", 3, 0, 0, 0) * faces)
+    path = tmp_path / "r.ply"
+    path.write_bytes(("\n".join(head) + "\n").encode() + body)
+    scan = load_scan(path)
+    np.testing.assert_array_equal(scan.points_m, np.stack([rec["x"], rec["y"], rec["z"]], 1)
+                                  .astype(np.float32))
+    if colour:
+        assert np.array_equal(scan.colors, np.stack([rec["red"], rec["green"], rec["blue"]], 1))
+
+
+_PCD_T = [("F", 4), ("F", 8), ("I", 1), ("I", 2), ("I", 4), ("I", 8), ("U", 1), ("U", 2),
+          ("U", 4), ("U", 8)]
+
+
+@HYP
+@given(w=st.integers(1, 12), h=st.integers(1, 5), xyz_size=st.sampled_from([4, 8]),
+       extras=st.lists(st.tuples(st.sampled_from(_PCD_T), st.integers(1, 4)), max_size=4),
+       rgb=st.sampled_from([None, "rgb", "rgba"]), order_seed=st.integers(0, 10 ** 6),
+       enc=st.sampled_from(ENCODINGS_PCD), seed=st.integers(0, 999))
+def test_pcd_random_schemas(tmp_path, w, h, xyz_size, extras, rgb, order_seed, enc, seed):
+    """Any TYPE/SIZE/COUNT fields in any order, in all three encodings, organized or not."""
+    rng = np.random.default_rng(seed)
+    n = w * h
+    fields = [("x", ("F", xyz_size), 1), ("y", ("F", xyz_size), 1), ("z", ("F", xyz_size), 1)]
+    fields += [(f"f{i}", ts, c) for i, (ts, c) in enumerate(extras)]
+    if rgb:
+        fields.append((rgb, ("F", 4) if rgb == "rgb" else ("U", 4), 1))
+    order = np.random.default_rng(order_seed).permutation(len(fields))
+    fields = [fields[i] for i in order]
+    dt = lambda ts: {"F": "f", "I": "i", "U": "u"}[ts[0]] + str(ts[1])  # noqa: E731
+    rec = np.zeros(n, dtype=[(f, "<" + dt(ts), (c,)) for f, ts, c in fields])
+    for f, ts, c in fields:
+        if ts[0] == "F":
+            rec[f] = rng.uniform(-100, 100, (n, c))
+        else:
+            info = np.iinfo(dt(ts))
+            rec[f] = rng.integers(max(info.min, -2 ** 31), min(info.max, 2 ** 31), (n, c))
+    pts = rng.uniform(-1, 1, (n, 3))
+    pts[:, 2] = rng.uniform(0.5, 3, n)
+    pts[rng.random(n) < 0.2] = np.nan
+    pts[0] = (0.0, 0.0, 1.0)
+    for i, c in enumerate("xyz"):
+        rec[c] = pts[:, i:i + 1]
+    colours = rng.integers(0, 256, (n, 3), dtype=np.uint32)
+    if rgb:
+        packed = (np.uint32(255 if rgb == "rgba" else 0) << 24) | (colours[:, 0] << 16) \
+            | (colours[:, 1] << 8) | colours[:, 2]
+        rec[rgb] = (packed.view(np.float32) if rgb == "rgb" else packed)[:, None]
+    head = ("# random\nVERSION 0.7\nFIELDS " + " ".join(f for f, _, _ in fields)
+            + "\nSIZE " + " ".join(str(ts[1]) for _, ts, _ in fields)
+            + "\nTYPE " + " ".join(ts[0] for _, ts, _ in fields)
+            + "\nCOUNT " + " ".join(str(c) for _, _, c in fields)
+            + f"\nWIDTH {w}\nHEIGHT {h}\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {enc}\n")
+    if enc == "binary":
+        body = rec.tobytes()
+    elif enc == "binary_compressed":
+        raw = b"".join(np.ascontiguousarray(rec[f]).tobytes() for f, _, _ in fields)
+        packed_block = lzf.compress(raw)
+        body = struct.pack("<II", len(packed_block), len(raw)) + packed_block
+    else:
+        def cell(f, ts, v):
+            if f == "rgb":                       # PCL writes the bits of a float rgb as uint32
+                return str(int(np.float32(v).view(np.uint32)))
+            return ("nan" if np.isnan(v) else repr(float(v))) if ts[0] == "F" else str(int(v))
+        body = "".join(" ".join(cell(f, ts, v) for f, ts, _ in fields for v in r[f]) + "\n"
+                       for r in rec).encode()
+    path = tmp_path / "r.pcd"
+    path.write_bytes(head.encode() + body)
+    scan = load_scan(path)
+    want = np.stack([rec["x"][:, 0], rec["y"][:, 0], rec["z"][:, 0]], 1).astype(np.float32)
+    if h > 1:
+        np.testing.assert_array_equal(scan.points_m.reshape(-1, 3), want)
+    else:
+        np.testing.assert_array_equal(scan.points_m, want[np.isfinite(want).all(axis=1)])
+    if rgb:
+        got = scan.colors.reshape(-1, 3)
+        expect = colours.astype(np.uint8)
+        if h == 1:
+            expect = expect[np.isfinite(want).all(axis=1)]
+        assert np.array_equal(got, expect)
+    else:
+        assert scan.colors is None
