@@ -193,6 +193,12 @@ def residuals(kind: str, params: np.ndarray, points: np.ndarray, normals: np.nda
     raise ValueError(f"unknown shape kind {kind!r}")
 
 
+def _outer3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b.T`` for (M, 3) and (C, 3) without BLAS (whose threads cost more than they
+    give for an inner dimension of 3)."""
+    return (a[:, 0:1] * b[:, 0]) + (a[:, 1:2] * b[:, 1]) + (a[:, 2:3] * b[:, 2])
+
+
 def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals: np.ndarray,
                      eps_m: float, cos_alpha: float, chunk: int = 2_000_000) -> np.ndarray:
     """Number of points within ``eps_m`` of each shape whose normal deviates less than alpha.
@@ -215,8 +221,8 @@ def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals:
         step = max(1, chunk // m)
         for i in range(0, len(prm), step):
             q = prm[i:i + step]
-            dist = points @ q[:, :3].T + q[:, 3]
-            cosang = np.abs(normals @ q[:, :3].T)
+            dist = _outer3(points, q[:, :3]) + q[:, 3]
+            cosang = np.abs(_outer3(normals, q[:, :3]))
             out[i:i + step] = np.count_nonzero((np.abs(dist) < eps_m) & (cosang >= cos_alpha), axis=0)
         return out
     # Spheres and cylinders also by matrix products (|p - c|^2 = |p|^2 - 2 p.c + |c|^2 ...),
@@ -228,16 +234,16 @@ def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals:
         q = prm[i:i + step]
         if kind == "sphere":
             c, r = q[:, :3], q[:, 3]
-            v2 = np.maximum(pp - 2 * points @ c.T + np.einsum("ij,ij->i", c, c), 0.0)
+            v2 = np.maximum(pp - 2 * _outer3(points, c) + np.einsum("ij,ij->i", c, c), 0.0)
             rad = np.sqrt(v2)
-            ndv = np.abs(npnt - normals @ c.T)
+            ndv = np.abs(npnt - _outer3(normals, c))
             ok = (np.abs(rad - r) < eps_m) & (ndv >= cos_alpha * rad)
         else:
             a, c, r = q[:, :3], q[:, 3:6], q[:, 6]
-            t = points @ a.T - np.einsum("ij,ij->i", c, a)
-            v2 = pp - 2 * points @ c.T + np.einsum("ij,ij->i", c, c)
+            t = _outer3(points, a) - np.einsum("ij,ij->i", c, a)
+            v2 = pp - 2 * _outer3(points, c) + np.einsum("ij,ij->i", c, c)
             rad = np.sqrt(np.maximum(v2 - t * t, 0.0))
-            ndr = np.abs(npnt - normals @ c.T - t * (normals @ a.T))
+            ndr = np.abs(npnt - _outer3(normals, c) - t * _outer3(normals, a))
             ok = (np.abs(rad - r) < eps_m) & (ndr >= cos_alpha * rad)
         out[i:i + step] = np.count_nonzero(ok, axis=0)
     return out
