@@ -16,7 +16,7 @@ from perception.io import (FRAME_CAMERA, FRAME_FLIPPED, Scan, fit_intrinsics, lo
                            load_scan, read_json, save_depth_png, save_labels_png, save_pcd,
                            save_ply, scan_from_array, sidecar_path, write_json)
 
-HYP = settings(max_examples=25, deadline=None,
+HYP = settings(max_examples=25, deadline=None, derandomize=True, database=None,
                suppress_health_check=[HealthCheck.function_scoped_fixture,
                                       HealthCheck.too_slow])
 
@@ -35,7 +35,7 @@ def _organized(rng, h=24, w=32, holes=0.3, intr=None):
 
 
 # ------------------------------------------------------------------------------- LZF
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)
 @given(st.binary(max_size=3000))
 def test_lzf_round_trip_random_bytes(data):
     packed = lzf.compress(data)
@@ -43,7 +43,7 @@ def test_lzf_round_trip_random_bytes(data):
     assert len(packed) <= len(data) + len(data) // 32 + 1
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
 @given(st.lists(st.sampled_from([b"\x00\x00\xc0\x7f", b"ab", b"xyz", b"\x01"]), max_size=800),
        st.integers(3, 6))
 def test_lzf_round_trip_repetitive(chunks, min_match):
