@@ -319,12 +319,24 @@ def _cmd_segment(args) -> int:
             if scan.organized:
                 raise ParameterError(f"--out writes a labelled point cloud; {path} is an "
                                      "organized scan (use 'wreath figures' for its pictures)")
-            # Unorganized clouds: the point-cloud engineer's writer (labelled PLY + picture).
-            from perception import ransac as _ransac
-            writer = getattr(_ransac, "write_labelled", None)
-            if writer is None:
-                raise WreathError("--out for point clouds is not available in this build")
-            writer(args.out, scan, seg)
+            # Unorganized clouds: the cloud with a label per point (shape index, -1 none)
+            # and beside it a PNG of the points coloured by shape (the paper's Fig. 12).
+            out = Path(args.out)
+            if out.suffix.lower() != ".ply":
+                raise ParameterError(f"--out must name a .ply file, got {args.out!r}")
+            if not out.parent.is_dir():
+                raise ParameterError(f"--out: folder {str(out.parent)!r} does not exist")
+            from perception.io import save_ply
+            from perception.cloud_figures import cloud_figure
+            pts = scan.points_m.reshape(-1, 3)
+            labels = seg.maps.get("point_labels")
+            if labels is None or len(labels) != len(pts):
+                raise WreathError(f"{path}: the segmentation holds no label per point")
+            save_ply(out, pts, normals=scan.normals, colors=scan.colors, labels=labels)
+            kinds = seg.maps.get("shape_kinds")
+            cloud_figure(pts, labels, out.with_suffix(".png"), kinds=kinds,
+                         title=f"{Path(path).name}: {len(kinds or ())} shapes, "
+                               f"{len(seg.objects)} objects")
         if not args.json:
             _print_segmentation(doc)
     if args.json:
