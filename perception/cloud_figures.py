@@ -67,17 +67,18 @@ def cloud_figure(points, labels, path, kinds=None, title: str | None = None,
         if e2 @ [0.0, 1.0, 0.0] < 0:
             v = -v
         none = lab < 0
-        ax.scatter(u[none], v[none], s=0.3, c="0.82", linewidths=0, rasterized=True)
-        cmap = plt.get_cmap("tab20")
+        size = float(np.clip(30_000 / max(len(p), 1), 0.3, 4.0))  # dense clouds, small dots
+        ax.scatter(u[none], v[none], s=size * 0.6, c="0.82", linewidths=0, rasterized=True)
+        cmap = plt.get_cmap("tab10" if len(np.unique(lab[~none])) <= 10 else "tab20")
         for k in np.unique(lab[~none]):
             m = lab == k
             name = f"{k}"
             if kinds is not None and 0 <= k < len(kinds):
                 name = f"{k}: {kinds[k]}"
-            ax.scatter(u[m], v[m], s=0.6, color=cmap(int(k) % 20), linewidths=0, label=name,
+            ax.scatter(u[m], v[m], s=size, color=cmap(int(k) % cmap.N), linewidths=0, label=name,
                        rasterized=True)
         if (~none).any() and len(np.unique(lab[~none])) <= 20:
-            ax.legend(markerscale=12, fontsize=7, loc="upper right", framealpha=0.7)
+            ax.legend(markerscale=max(2.0, 6.0 / size ** 0.5), fontsize=7, loc="upper right", framealpha=0.7)
         ax.invert_yaxis()
     ax.set_aspect("equal")
     ax.set_xlabel("x / z")
