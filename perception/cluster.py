@@ -179,7 +179,7 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
                     points: np.ndarray | None = None, noise_deg: float | None = None,
                     spread_factor: float = 2.5, min_bound_deg: float = 3.0,
                     merge_deg: float | None = None, max_k: int = 16,
-                    min_fraction: float = 0.004, max_samples: int = 12000,
+                    min_fraction: float = 0.0015, max_samples: int = 12000,
                     seed: int = 0) -> NormalClusters:
     """Cluster unit normals by k-means with k chosen from the data.
 

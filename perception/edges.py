@@ -49,7 +49,7 @@ def _slices(dy: int, dx: int, h: int, w: int):
     return (ay, ax), (by, bx)
 
 
-def edge_score(normals: np.ndarray, steps: int = 3) -> np.ndarray:
+def edge_score(normals: np.ndarray, steps: int = 3, stride: int = 1) -> np.ndarray:
     """Ückermann's edge score ``min_d (1/steps) sum_i n(x) . n(x + i d)``.
 
     Parameters
@@ -58,6 +58,10 @@ def edge_score(normals: np.ndarray, steps: int = 3) -> np.ndarray:
         Unit normals, NaN where missing.
     steps : int
         Number of neighbours per direction (3 in the paper).
+    stride : int
+        Pixels between the neighbours (1 in the paper).  Normals averaged over a
+        window change gradually across a crease; a stride that makes the
+        neighbours reach past that transition keeps moderate creases visible.
 
     Returns
     -------
@@ -69,6 +73,8 @@ def edge_score(normals: np.ndarray, steps: int = 3) -> np.ndarray:
         raise ParameterError(f"normals must have shape (H, W, 3), got {n.shape}")
     if steps < 1:
         raise ParameterError(f"edge steps must be >= 1, got {steps}")
+    if stride < 1:
+        raise ParameterError(f"edge stride must be >= 1, got {stride}")
     h, w = n.shape[:2]
     valid = np.isfinite(n[..., 0])
     # Normals quantised to 1/100 in int16: a dot product is at most 10^4 and a sum of
@@ -84,7 +90,7 @@ def edge_score(normals: np.ndarray, steps: int = 3) -> np.ndarray:
         plus = np.full((h, w), full, dtype=np.int16)
         minus = np.full((h, w), full, dtype=np.int16)
         for i in range(1, steps + 1):
-            a, b = _slices(i * dy, i * dx, h, w)
+            a, b = _slices(i * stride * dy, i * stride * dx, h, w)
             dot = ch[0][a] * ch[0][b]
             dot += ch[1][a] * ch[1][b]
             dot += ch[2][a] * ch[2][b]
@@ -99,7 +105,7 @@ def edge_score(normals: np.ndarray, steps: int = 3) -> np.ndarray:
 
 
 def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
-                 return_score: bool = False):
+                 return_score: bool = False, stride: int = 1):
     """Normal edges: pixels whose :func:`edge_score` is below ``tau``.
 
     Parameters
@@ -111,6 +117,8 @@ def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
     steps : int
     return_score : bool
         Also return the score image.
+    stride : int
+        Pixels between neighbours (see :func:`edge_score`).
 
     Returns
     -------
@@ -119,7 +127,7 @@ def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
     """
     if not -1.0 < float(tau) < 1.0:
         raise ParameterError(f"edge threshold tau must lie in (-1, 1), got {tau}")
-    score = edge_score(normals, steps)
+    score = edge_score(normals, steps, stride)
     edges = score < np.float32(tau)  # NaN compares False
     return (edges, score) if return_score else edges
 

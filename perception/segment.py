@@ -92,11 +92,11 @@ class SegmentParams:
     prefilter: int = 5
     normal_target_deg: float = 6.0
     jump_sigma: float = 3.0
-    max_clusters: int = 16
+    max_clusters: int = 24
     min_face_m: float = 0.02
     grow_sigma: float = 3.0
     curved_factor: float = 2.5
-    smooth_fraction: float = 0.25
+    smooth_fraction: float = 0.5
     coplanar_deg: float | None = None
     line_radius_m: float = 0.02
     support_min_fraction: float = 0.05
@@ -288,10 +288,13 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     lap("normals")
 
     # 2. raw edges -------------------------------------------------------------------------
-    e_norm = normal_edges(normals, p.tau, p.edge_steps)
+    # Normals are box-averaged over (2 r + w - 1) px across a crease: neighbours 1/3 of
+    # that apart reach past the transition, as the paper's raw neighbours do.
+    stride = max(1, int(round((2 * ninfo.radius_px + ninfo.window_px - 1) / 3.0)))
+    e_norm = normal_edges(normals, p.tau, p.edge_steps, stride=stride)
     zmed = float(np.nanmedian(z[::4, ::4])) if np.isfinite(z[::4, ::4]).any() else 1.0
     # A crease of the smallest face draws a band min_face long and 2 steps wide.
-    speck_px = 0.5 * (p.min_face_m * focal / max(zmed, 0.1)) * 2 * p.edge_steps
+    speck_px = 0.5 * (p.min_face_m * focal / max(zmed, 0.1)) * 2 * p.edge_steps * stride
     e_norm = remove_specks(e_norm, speck_px)
     e_depth = depth_edges(z, focal, noise, p.jump_sigma)
     e_raw = e_norm | e_depth
@@ -339,7 +342,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # 4b. planes, growth into the edge bands -------------------------------------------------
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
     planes = _planes_from(cnt, s1, s2, range(nseg))
-    grow_px = int(2 * (ninfo.radius_px + ninfo.window_px // 2) + p.edge_steps + 2)
+    grow_px = int(stride * p.edge_steps + ninfo.radius_px + ninfo.window_px // 2 + 2)
     seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px)
     # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
     # normals are all edge band) that a plane explains become segments of their own.
@@ -556,6 +559,16 @@ def _is_curved(plane: Plane, focal, noise, p) -> bool:
     return plane.rms_m > p.curved_factor * _noise_of(plane, focal, noise)
 
 
+def _width(n, s1, s2) -> float:
+    """In-plane width of a segment across its long axis, metres (2 sqrt(3) x middle std)."""
+    if n < 3:
+        return 0.0
+    mean = s1 / n
+    cov = s2 / n - np.outer(mean, mean)
+    ev = np.linalg.eigvalsh(cov)
+    return float(2.0 * np.sqrt(3.0 * max(ev[1], 0.0)))
+
+
 def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise):
     """Union coplanar neighbours and smooth neighbours; classify planar vs curved."""
     uf = _UnionFind(nseg)
@@ -578,8 +591,18 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
             continue
         # Smooth joins link neighbours in normal space (the arcs of a cylinder, the
         # patches of a sphere), never faces that meet at a crease.
+        # Smooth joins: no raw normal edge along the contact, and an angle between the
+        # pieces that one smooth surface can make: pieces of width w that are flat to
+        # within s (noise or their own RMS) lie on a surface of radius R >= w^2 / (16 s),
+        # which turns by at most d / R between centroids d apart.  Big flat walls whose
+        # crease draws no edge (grazing views) fail this; arcs of a cylinder pass.
+        s_eff = max(_noise_of(pa, focal, noise), _noise_of(pb, focal, noise),
+                    pa.rms_m, pb.rms_m)
+        wmin = min(_width(mc[ra], ms1[ra], ms2[ra]), _width(mc[rb], ms1[rb], ms2[rb]))
+        dcent = float(np.linalg.norm(pa.centroid_m - pb.centroid_m))
+        max_rad = min(np.deg2rad(70.0), 16.0 * s_eff * dcent / max(wmin, 1e-3) ** 2)
         smooth = (sm >= (1.0 - p.smooth_fraction) * tot
-                  and float(pa.normal @ pb.normal) >= np.cos(np.deg2rad(70.0)))
+                  and float(pa.normal @ pb.normal) >= np.cos(max_rad))
         merged = plane_from_moments(int(mc[ra] + mc[rb]), ms1[ra] + ms1[rb], ms2[ra] + ms2[rb])
         flat_ok = not _is_curved(merged, focal, noise, p)
         close = float(pa.normal @ pb.normal) >= np.cos(np.deg2rad(coplanar_deg))

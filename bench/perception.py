@@ -1,0 +1,229 @@
+"""Benchmark of the depth-image perception: speed per stage and accuracy on random scenes.
+
+Run from the repository root::
+
+    .venv/bin/python bench/perception.py            # full: 20 timing runs, 100 + 50 scenes
+    .venv/bin/python bench/perception.py --quick    # 5 runs, 20 + 10 scenes
+
+Prints
+
+1. per-stage median milliseconds of :func:`perception.segment.segment_depth` on a
+   640x480 Kinect-noise box scan, on one core (``cv2.setNumThreads(1)``), and in
+   the same run Open3D's ``estimate_normals`` on the same points (time ratio and
+   normal accuracy against the ray-cast truth) when ``open3d`` is importable;
+2. on random single-object scenes (:func:`perception.synth.random_scene`, 0.7-1.5 m,
+   Kinect noise and noise-free): the fraction with the support, the number of
+   objects and the number of faces right, and the face-normal errors.
+
+A truth face is *countable* when its measured pixels hold a disc of 5 px radius
+(a strip at least 10 px wide) and at least 400 px: narrower faces lie entirely
+inside the edge bands of their neighbours (3 edge steps plus the normal window on
+each side) and no image-based segmentation can keep them apart.  Faces that are
+not countable are neither required nor held against a result.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from perception.edges import depth_edges, normal_edges  # noqa: E402
+from perception.normals import estimate_normals  # noqa: E402
+from perception.segment import segment_depth  # noqa: E402
+from perception.synth import SynthObject, random_scene, render_scene  # noqa: E402
+
+COMMAND = "python bench/perception.py"
+
+
+def countable(mask: np.ndarray, min_radius_px: float = 5.0, min_px: int = 400) -> bool:
+    """A face (measured-pixel mask) wide and large enough to be segmented."""
+    if mask.sum() < min_px:
+        return False
+    d = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 3)
+    return float(d.max()) >= min_radius_px
+
+
+def evaluate(scan, seg) -> dict:
+    """Compare a segmentation with the scan's ground truth."""
+    truth = scan.truth
+    measured = np.isfinite(scan.depth_m)
+    fid = seg.maps.get("face_ids")
+    oid = seg.maps.get("objects")
+    faces = {f.id: f for o in seg.objects for f in o.faces}
+    ns = np.asarray(truth["support"]["normal"])
+    support_ok = seg.support is not None and \
+        np.degrees(np.arccos(np.clip(seg.support.normal @ ns, -1, 1))) < 2.0
+    n_obj_ok = len(seg.objects) == len(truth["objects"])
+    faces_ok = True
+    errors = []
+    for o in truth["objects"]:
+        om = (scan.object_ids == o["id"]) & measured
+        ids, cnt = np.unique(oid[om][oid[om] >= 0], return_counts=True)
+        det = seg.objects[int(ids[np.argmax(cnt)])] if len(ids) else None
+        want_planar = want_curved = 0
+        for tf in o["faces"]:
+            m = (scan.face_ids == tf["id"]) & measured
+            if not countable(m):
+                continue
+            if tf["concept"] in ("cylinder_side", "sphere"):
+                want_curved += 1
+                continue
+            want_planar += 1
+            ids, cnt = np.unique(fid[m][fid[m] >= 0], return_counts=True)
+            f = faces.get(int(ids[np.argmax(cnt)])) if len(ids) else None
+            if f is not None:
+                ang = np.degrees(np.arccos(np.clip(f.normal @ np.asarray(tf["normal"]), -1, 1)))
+                errors.append(float(ang))
+        if det is None:
+            faces_ok = False
+            continue
+        got_planar = sum(1 for f in det.faces if countable(_face_mask(f, scan.depth_m.shape)))
+        if got_planar != want_planar or (want_curved > 0) != (len(det.curved) > 0):
+            faces_ok = False
+    return {"support": support_ok, "objects": n_obj_ok, "faces": faces_ok,
+            "all": support_ok and n_obj_ok and faces_ok, "errors": errors}
+
+
+def _face_mask(face, shape) -> np.ndarray:
+    m = np.zeros(int(np.prod(shape)), bool)
+    if face.pixels is not None:
+        m[face.pixels] = True
+    return m.reshape(shape)
+
+
+def bench_speed(runs: int) -> list:
+    cv2.setNumThreads(1)
+    scan = render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=10.0)], distance_m=1.0,
+                        noise="kinect", seed=0)
+    cloud, K = scan.cloud(), scan.intrinsics
+    rows = []
+    t_ne = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        n = estimate_normals(cloud, K)
+        normal_edges(n)
+        depth_edges(scan.depth_m, K.fx)
+        t_ne.append((time.perf_counter() - t0) * 1000)
+    stages: dict = {}
+    for outlines in (False, True):
+        for _ in range(runs if not outlines else max(3, runs // 4)):
+            seg = segment_depth(cloud, K, params={"outlines": outlines})
+            for k, v in seg.timings_ms.items():
+                stages.setdefault((outlines, k), []).append(v)
+    rows.append(("normals + edges (direct calls)", float(np.median(t_ne)), "<= 15"))
+    for k in ("normals", "edges", "clusters", "components", "grow", "merge", "support",
+              "objects"):
+        rows.append((f"  stage {k}", float(np.median(stages[(False, k)])), ""))
+    rows.append(("segmentation without outlines", float(np.median(stages[(False, "total")])),
+                 "<= 60"))
+    rows.append(("  FEP outlines + FIO (perception.fep/fio)",
+                 float(np.median(stages[(True, "outlines")])), ""))
+    rows.append(("segmentation with outlines", float(np.median(stages[(True, "total")])), ""))
+    peer = bench_open3d(cloud, K, scan, runs, n)
+    return rows, peer
+
+
+def bench_open3d(cloud, K, scan, runs, ours):
+    try:
+        import open3d as o3d
+    except Exception as err:  # noqa: BLE001 - any import failure means: no peer
+        return f"open3d not importable ({type(err).__name__}: {err}); peer comparison skipped"
+    valid = np.isfinite(cloud).all(axis=2)
+    pts = cloud[valid].astype(np.float64)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    t_o3d, t_ours = [], []
+    for _ in range(max(3, runs // 2)):
+        t0 = time.perf_counter()
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=30))
+        pc.orient_normals_towards_camera_location(np.zeros(3))
+        t_o3d.append((time.perf_counter() - t0) * 1000)
+        t0 = time.perf_counter()
+        estimate_normals(cloud, K)
+        t_ours.append((time.perf_counter() - t0) * 1000)
+    n_o3d = np.asarray(pc.normals)
+    # truth normal per pixel from the ray-cast face ids
+    tn = np.full(cloud.shape, np.nan)
+    for o in scan.truth["objects"]:
+        for f in o["faces"]:
+            tn[scan.face_ids == f["id"]] = f["normal"]
+    tn[scan.face_ids == scan.truth["support"]["face_id"]] = scan.truth["support"]["normal"]
+    t_valid = tn[valid]
+    ok = np.isfinite(t_valid[:, 0])
+    o = ours[valid]
+    okb = ok & np.isfinite(o[:, 0])
+    e_o3d = np.degrees(np.arccos(np.clip(np.abs(np.sum(n_o3d[ok] * t_valid[ok], 1)), 0, 1)))
+    e_ours = np.degrees(np.arccos(np.clip(np.sum(o[okb] * t_valid[okb], 1), -1, 1)))
+    return (f"Open3D {o3d.__version__} estimate_normals(KNN 30) + orient on the same "
+            f"{len(pts)} points: {np.median(t_o3d):.1f} ms, ours {np.median(t_ours):.1f} ms "
+            f"(ratio Open3D/ours {np.median(t_o3d) / np.median(t_ours):.1f}x); "
+            f"median normal error vs truth: Open3D {np.median(e_o3d):.2f} deg, "
+            f"ours {np.median(e_ours):.2f} deg; 90th pct: Open3D {np.percentile(e_o3d, 90):.2f}, "
+            f"ours {np.percentile(e_ours, 90):.2f} deg")
+
+
+def bench_accuracy(n: int, noise: str, n_objects: int = 1, seed0: int = 1000) -> dict:
+    res = []
+    fails = []
+    for i in range(n):
+        scan = random_scene(seed0 + i, n_objects=n_objects, distance_m=(0.7, 1.5), noise=noise)
+        seg = segment_depth(scan.cloud(), scan.intrinsics, params={"outlines": False})
+        r = evaluate(scan, seg)
+        res.append(r)
+        if not r["all"]:
+            fails.append((seed0 + i, [o["kind"] for o in scan.truth["objects"]],
+                          {k: r[k] for k in ("support", "objects", "faces")}))
+    errs = np.concatenate([r["errors"] for r in res]) if res else np.zeros(0)
+    return {"n": n, "noise": noise, "n_objects": n_objects,
+            "support": np.mean([r["support"] for r in res]),
+            "objects": np.mean([r["objects"] for r in res]),
+            "faces": np.mean([r["faces"] for r in res]),
+            "all": np.mean([r["all"] for r in res]),
+            "err_median": float(np.median(errs)) if len(errs) else float("nan"),
+            "err_p95": float(np.percentile(errs, 95)) if len(errs) else float("nan"),
+            "n_faces": int(len(errs)), "fails": fails}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer runs and scenes")
+    ap.add_argument("--runs", type=int, default=None)
+    ap.add_argument("--scenes", type=int, default=None)
+    ap.add_argument("--skip-speed", action="store_true")
+    ap.add_argument("--skip-accuracy", action="store_true")
+    a = ap.parse_args(argv)
+    runs = a.runs or (5 if a.quick else 20)
+    scenes = a.scenes or (20 if a.quick else 100)
+    print(f"# bench/perception.py  (cv2 threads 1, python {sys.version.split()[0]}, "
+          f"opencv {cv2.__version__}, load average {os.getloadavg()[0]:.2f})")
+    if not a.skip_speed:
+        rows, peer = bench_speed(runs)
+        print(f"\n## speed, 640x480 Kinect box scan, median of {runs} runs (outlines: "
+              f"{max(3, runs // 4)} runs)")
+        print(f"{'stage':46s} {'median ms':>10s} {'target':>8s}")
+        for name, ms, target in rows:
+            print(f"{name:46s} {ms:10.1f} {target:>8s}")
+        print(peer)
+    if not a.skip_accuracy:
+        print("\n## accuracy on random scenes, 0.7-1.5 m (random_scene seeds 1000+)")
+        print(f"{'scenes':>7s} {'noise':>7s} {'objs':>5s} {'support':>8s} {'#objects':>9s} "
+              f"{'#faces':>7s} {'all':>6s} {'normal err median / p95 (deg)':>31s} {'faces':>6s}")
+        for noise, n, k in (("kinect", scenes, 1), ("none", max(10, scenes // 2), 1)):
+            r = bench_accuracy(n, noise, k)
+            print(f"{r['n']:7d} {noise:>7s} {k:5d} {r['support']:8.0%} {r['objects']:9.0%} "
+                  f"{r['faces']:7.0%} {r['all']:6.0%} {r['err_median']:14.2f} / "
+                  f"{r['err_p95']:5.2f}        {r['n_faces']:6d}")
+            for f in r["fails"][:10]:
+                print(f"    failed: seed {f[0]} {f[1]} {f[2]}")
+    print(f"\nreproduce: {COMMAND}" + (" --quick" if a.quick else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
