@@ -29,8 +29,6 @@ Examples
 """
 from __future__ import annotations
 
-import bisect
-
 import numpy as np
 
 __all__ = ["compress", "decompress", "LZFError", "MAX_OFFSET", "MAX_LENGTH"]
@@ -174,50 +172,80 @@ def compress(data: bytes, min_match: int = 4) -> bytes:
     pos = np.zeros(0, dtype=np.int64)
     ref = np.zeros(0, dtype=np.int64)
     if n >= 3:
+        # stable sort by the 3-byte key as two radix passes (16-bit low part, then 8-bit
+        # high part): equal keys stay in position order, so each one's predecessor in the
+        # sorted order is its latest earlier occurrence
+        low = (buf[1:-1].astype(np.uint16) << 8) | buf[2:]
+        order = np.argsort(low, kind="stable")
+        order = order[np.argsort(buf[:-2][order], kind="stable")]
         b = buf.astype(np.int32)
         key = (b[:-2] << 16) | (b[1:-1] << 8) | b[2:]
-        order = np.argsort(key, kind="stable")
         ks = key[order]
         same = ks[1:] == ks[:-1]
-        prev = np.full(key.size, -1, dtype=np.int64)  # latest earlier position, same 3 bytes
+        prev = np.full(key.size, -1, dtype=np.int64)
         prev[order[1:][same]] = order[:-1][same]
         pos = np.flatnonzero((prev >= 0) & (np.arange(key.size) - prev <= MAX_OFFSET))
         ref = prev[pos]
+    min_len = max(3, int(min_match))
+    if min_len > 3 and pos.size:
+        # a pair whose 4th byte differs is a length-3 match: drop it before measuring
+        # (it never continues another pair's diagonal, so the chains stay intact)
+        ok = pos + 3 < n
+        ok[ok] = buf[pos[ok] + 3] == buf[ref[ok] + 3]
+        pos, ref = pos[ok], ref[ok]
     lengths = _match_lengths(buf, pos, ref)
-    use = lengths >= max(3, int(min_match))
+    use = lengths >= min_len
     pos, ref, lengths = pos[use], ref[use], lengths[use]
 
-    pieces: list[bytes] = []
-
-    def literals(a: int, b_: int) -> None:
-        while a < b_:
-            run = min(_MAX_LITERAL, b_ - a)
-            pieces.append(bytes((run - 1,)))
-            pieces.append(raw[a:a + run])
-            a += run
-
-    pos_l = pos.tolist()
-    ref_l = ref.tolist()
-    len_l = lengths.tolist()
-    m = len(pos_l)
+    # greedy parse: take the first match at or after the cursor, jump past it
+    m = pos.size
+    nxt = np.searchsorted(pos, pos + lengths).tolist()  # first candidate past each match
+    chosen = []
     j = 0
-    i = 0
-    while i < n:
-        if j < m and pos_l[j] < i:
-            j = bisect.bisect_left(pos_l, i, j)
-        if j >= m:
-            literals(i, n)
-            break
-        c = pos_l[j]
-        if c > i:
-            literals(i, c)
-        length = min(len_l[j], n - c)
-        off = c - ref_l[j] - 1
+    while j < m:
+        chosen.append(j)
+        j = nxt[j]
+    sel = np.asarray(chosen, dtype=np.int64)
+    return _assemble(buf, pos[sel], ref[sel], lengths[sel])
+
+
+def _assemble(buf: np.ndarray, c: np.ndarray, r: np.ndarray, length: np.ndarray) -> bytes:
+    """Write the LZF tokens for matches at ``c`` (from ``r``, ``length`` bytes), literals between.
+
+    Vectorised: every literal stretch is cut into runs of at most 32 bytes,
+    each behind its control byte, and followed by its match token (2 bytes,
+    or 3 for lengths of 9 and more).
+    """
+    n = buf.size
+    starts = np.concatenate(([0], c + length))          # literal stretches [starts, ends)
+    ends = np.concatenate((c, [n]))
+    lit = ends - starts
+    chunks = (lit + _MAX_LITERAL - 1) // _MAX_LITERAL
+    tok = np.concatenate((np.where(length - 2 < 7, 2, 3), [0]))
+    seg = lit + chunks + tok
+    seg_start = np.concatenate(([0], np.cumsum(seg)[:-1]))
+    out = np.empty(int(seg.sum()), dtype=np.uint8)
+    # literal bytes: byte t of stretch s lands after t // 32 + 1 control bytes
+    total_lit = int(lit.sum())
+    if total_lit:
+        sid = np.repeat(np.arange(lit.size), lit)
+        first = np.concatenate(([0], np.cumsum(lit)[:-1]))
+        t = np.arange(total_lit) - first[sid]
+        out[seg_start[sid] + t + t // _MAX_LITERAL + 1] = buf[starts[sid] + t]
+        # control bytes: chunk q of stretch s
+        cid = np.repeat(np.arange(lit.size), chunks)
+        cfirst = np.concatenate(([0], np.cumsum(chunks)[:-1]))
+        q = np.arange(int(chunks.sum())) - cfirst[cid]
+        run = np.minimum(_MAX_LITERAL, lit[cid] - q * _MAX_LITERAL)
+        out[seg_start[cid] + q * (_MAX_LITERAL + 1)] = run - 1
+    # match tokens
+    if c.size:
+        at = seg_start[:-1] + lit[:-1] + chunks[:-1]
+        off = c - r - 1
         enc = length - 2
-        if enc < 7:
-            pieces.append(bytes(((enc << 5) | (off >> 8), off & 0xFF)))
-        else:
-            pieces.append(bytes(((7 << 5) | (off >> 8), enc - 7, off & 0xFF)))
-        i = c + length
-        j += 1
-    return b"".join(pieces)
+        short = enc < 7
+        out[at] = np.where(short, enc << 5, 7 << 5) | (off >> 8)
+        out[at[short] + 1] = off[short] & 0xFF
+        out[at[~short] + 1] = enc[~short] - 7
+        out[at[~short] + 2] = off[~short] & 0xFF
+    return out.tobytes()
