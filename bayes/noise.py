@@ -226,42 +226,84 @@ class PlaneResiduals:
 
 
 def _plane_axial_residuals(pts: np.ndarray, noise: SensorNoise, max_angle_rad: float,
+                           patch_m: float | None = 0.1, min_patch_points: int = 30,
                            trim: float = 5.0, iterations: int = 2):
-    """Least-squares plane of ``pts``; axial residuals, depths and incidence angles of its inliers.
+    """Axial residuals of points from least-squares planes fitted to patches of a planar face.
 
-    A point's depth error dz moves it along its ray, and its distance from the plane
-    by ``d = dz |n . p| / z``; so ``dz = d z / |n . p|``.  Points whose residual,
+    The face is cut into square patches of ``patch_m`` in its own plane and a
+    plane is fitted to each patch (``patch_m=None``: one plane for the face), so
+    that low-frequency unflatness (real tables and floors, the Kinect's own depth
+    distortion at range) does not pass for noise.  A point's depth error dz moves
+    it along its ray and its distance from the plane by ``d = dz |n . p| / z``, so
+    ``dz = d z / |n . p|``; residuals are scaled by ``sqrt(m / (m - 3))`` for a
+    patch of m points to undo the variance the fit absorbs.  Points whose residual,
     relative to the noise model, lies beyond ``trim`` robust standard deviations
-    (mixed pixels at edges, other surfaces) are dropped and the plane refitted.
+    (mixed pixels at edges, other surfaces) are dropped and the planes refitted.
+
+    Returns
+    -------
+    (z_m, dz_m, theta_rad) of the points kept, or None when no patch is large enough.
     """
+    c0 = pts.mean(axis=0)
+    q = pts - c0
+    if patch_m:
+        _, _, vt = np.linalg.svd(q[:: max(1, len(q) // 5000)], full_matrices=False)
+        uv = np.floor(q @ vt[:2].T / patch_m).astype(np.int64)
+        _, cell = np.unique(uv, axis=0, return_inverse=True)
+        cell = cell.ravel()
+    else:
+        cell = np.zeros(len(pts), np.int64)
     keep = np.ones(len(pts), bool)
-    for _ in range(iterations + 1):
-        q = pts[keep]
-        if len(q) < 10:
+    for it in range(iterations + 1):
+        w = keep.astype(np.float64)
+        k = int(cell.max()) + 1
+        cnt = np.bincount(cell, weights=w, minlength=k)
+        good = cnt >= min_patch_points
+        if not good.any():
             return None
-        c = q.mean(axis=0)
-        _, _, vt = np.linalg.svd(q - c, full_matrices=False)
-        n = vt[2]
-        if n @ c > 0:        # towards the camera
-            n = -n
-        npd = np.abs(pts @ n)                       # |n . p|, about the plane's offset
-        rng_ = np.linalg.norm(pts, axis=1)
-        theta = np.arccos(np.clip(npd / np.maximum(rng_, 1e-9), 0.0, 1.0))
+        safe = np.maximum(cnt, 1.0)
+        mean = np.stack([np.bincount(cell, weights=w * q[:, i], minlength=k)
+                         for i in range(3)], axis=1) / safe[:, None]
+        cov = np.empty((k, 3, 3))
+        for i in range(3):
+            for j in range(i, 3):
+                cij = np.bincount(cell, weights=w * q[:, i] * q[:, j], minlength=k) / safe \
+                    - mean[:, i] * mean[:, j]
+                cov[:, i, j] = cov[:, j, i] = cij
+        cov[~good] = np.eye(3)
+        _, vecs = np.linalg.eigh(cov)
+        normal = vecs[:, :, 0]                       # smallest eigenvalue
+        flip = np.einsum("ij,ij->i", normal, mean + c0) > 0
+        normal[flip] *= -1.0                         # towards the camera
+        n_pt = normal[cell]
+        npd = np.abs(np.einsum("ij,ij->i", pts, n_pt))
+        theta = np.arccos(np.clip(npd / np.maximum(np.linalg.norm(pts, axis=1), 1e-9), 0, 1))
         z = pts[:, 2]
-        dz = ((pts - c) @ n) * z / np.maximum(npd, 1e-9)
+        m = cnt[cell]
+        dof = np.sqrt(np.maximum(m, 4.0) / np.maximum(m - 3.0, 1.0))
+        d = np.einsum("ij,ij->i", q - mean[cell], n_pt)
+        dz = d * z / np.maximum(npd, 1e-9) * dof
+        usable = good[cell] & (theta <= max_angle_rad)
+        if it == iterations:
+            break
         u = dz / noise.sigma_z(z, theta)
-        mad = 1.4826 * np.median(np.abs(u[keep] - np.median(u[keep])))
+        ref = keep & usable
+        if not ref.any():
+            return None
+        mad = 1.4826 * np.median(np.abs(u[ref] - np.median(u[ref])))
         new = (np.abs(u) <= trim * max(mad, 1e-6)) & (theta <= max_angle_rad)
         if np.array_equal(new, keep):
             break
         keep = new
-    return z[keep], dz[keep], theta[keep]
+    sel = keep & usable
+    return z[sel], dz[sel], theta[sel]
 
 
 def plane_residuals(segmentation, scan_points_m=None, *, noise: SensorNoise = KINECT_V1_NOISE,
                     min_face_points: int = 50, support_band_sigma: float = 8.0,
                     support_band_min_m: float = 0.015, max_angle_deg: float = 80.0,
-                    max_support_points: int = 50000, seed: int = 0) -> PlaneResiduals:
+                    max_support_points: int = 50000, patch_m: float | None = 0.1,
+                    seed: int = 0) -> PlaneResiduals:
     """Axial residuals of every planar face (and the support) of a segmentation.
 
     Parameters
@@ -281,6 +323,9 @@ def plane_residuals(segmentation, scan_points_m=None, *, noise: SensorNoise = KI
         Points seen more obliquely are dropped.
     max_support_points : int
         The support contributes at most this many points (a seeded subsample).
+    patch_m : float or None
+        Side of the square patches, in the face's plane, each fitted with its own
+        plane (None: one plane per face); see :func:`_plane_axial_residuals`.
     seed : int
         Seeds that subsample.
 
@@ -301,7 +346,7 @@ def plane_residuals(segmentation, scan_points_m=None, *, noise: SensorNoise = KI
             used_pts.append(pts)
             if len(pts) < min_face_points:
                 continue
-            out = _plane_axial_residuals(pts, noise, max_th)
+            out = _plane_axial_residuals(pts, noise, max_th, patch_m)
             if out is None or len(out[0]) < min_face_points:
                 continue
             zs.append(out[0]); rs.append(out[1]); ts.append(out[2])
@@ -338,7 +383,7 @@ def plane_residuals(segmentation, scan_points_m=None, *, noise: SensorNoise = KI
             rng = np.random.default_rng(seed)
             pts = pts[np.sort(rng.choice(len(pts), max_support_points, replace=False))]
         if len(pts) >= min_face_points:
-            out = _plane_axial_residuals(pts, noise, max_th)
+            out = _plane_axial_residuals(pts, noise, max_th, patch_m)
             if out is not None and len(out[0]) >= min_face_points:
                 zs.append(out[0]); rs.append(out[1]); ts.append(out[2])
                 n_faces += 1

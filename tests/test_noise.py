@@ -273,3 +273,20 @@ def test_cli_calibrate_bad_options(tmp_path, capsys, argv, match):
     status = main(["calibrate", "x.png", *argv])
     err = capsys.readouterr().err
     assert status == 2 and match in err
+
+
+def test_patch_planes_keep_unflatness_out_of_the_noise():
+    """A 1.5 m floor with a 6 mm low-frequency wave: patch planes see the 2 mm noise, one plane does not."""
+    from perception.features import Face, ObjectSegment, Plane, Segmentation
+    rng = np.random.default_rng(7)
+    x, y = rng.uniform(-0.75, 0.75, (2, 40000))
+    z_true = 1.5 + 0.3 * y + 0.006 * np.sin(2 * np.pi * x / 1.0)
+    z = z_true + rng.normal(0.0, 0.002, x.size)
+    pts = np.stack([x * z / 1.5, y * z / 1.5, z], axis=1)  # rays through the true surface
+    face = Face(0, Plane(np.array([0.0, 0.3, -1.0]) / np.hypot(0.3, 1.0), 0.0, pts.mean(0),
+                         len(pts), 0.0), pts, None, None, True)
+    seg = Segmentation(None, (ObjectSegment(0, (face,), (), (), pts.mean(0)),))
+    patched = N.plane_residuals(seg, patch_m=0.1)
+    single = N.plane_residuals(seg, patch_m=None)
+    assert np.std(patched.residual_m) == pytest.approx(0.002, rel=0.1)
+    assert np.std(single.residual_m) > 0.003
