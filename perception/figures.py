@@ -196,8 +196,10 @@ def _image_figures(out: Path, points: np.ndarray, maps: dict, seg, intr) -> list
             files.append(_imsave(out / name, rgb))
     files.append(_imsave(out / "segments.png", _segments_rgb(maps, depth, h, w)))
     if intr is not None:
-        files.append(_lines_figure(out / "lines.png", depth, seg, intr, w, h))
-        files.append(_translations_figure(out / "translations.png", depth, seg, intr, w, h))
+        # faint segments under the overlays
+        back = 0.45 * _segments_rgb(maps, depth, h, w) / 255.0 + 0.55 * _gray(depth)
+        files.append(_lines_figure(out / "lines.png", back, seg, intr, w, h))
+        files.append(_translations_figure(out / "translations.png", back, seg, intr, w, h))
     return files
 
 
@@ -238,10 +240,10 @@ def _zoom(ax, seg, intr, w, h) -> None:
     ax.set_ylim(cv + half_h, cv - half_h)
 
 
-def _lines_figure(path: Path, depth, seg, intr, w, h) -> Path:
+def _lines_figure(path: Path, back, seg, intr, w, h) -> Path:
     fig = _figure(w, h)
     ax = _image_axes(fig, w, h)
-    ax.imshow(_gray(depth), interpolation="nearest")
+    ax.imshow(back, interpolation="nearest")
     _zoom(ax, seg, intr, w, h)
     pal = _palette() / 255.0
     k = 0
@@ -265,10 +267,10 @@ def _lines_figure(path: Path, depth, seg, intr, w, h) -> Path:
     return _save(fig, path)
 
 
-def _translations_figure(path: Path, depth, seg, intr, w, h) -> Path:
+def _translations_figure(path: Path, back, seg, intr, w, h) -> Path:
     fig = _figure(w, h)
     ax = _image_axes(fig, w, h)
-    ax.imshow(_gray(depth), interpolation="nearest")
+    ax.imshow(back, interpolation="nearest")
     _zoom(ax, seg, intr, w, h)
     for obj in seg.objects:
         for face in obj.faces:
@@ -287,7 +289,7 @@ def _draw_translation(ax, tr, proj) -> None:
     p = np.asarray(tr.path_m, np.float64).reshape(-1, 3)
     if not len(p):
         return
-    col = "#00c853" if tr.is_line else "#ff6d00"
+    col = "#00c853" if tr.is_line else "#d500f9"
     x, y = proj(p)
     ax.plot(x, y, "o", ms=2.5, color=col)
     if tr.is_line and tr.length_m > 0:
@@ -394,7 +396,7 @@ def _face_figure(path: Path, face, object_id: int) -> Path:
     first = True
     for tr in face.translations:
         q = to_plane(np.asarray(tr.path_m), o.origin_m, o.axes) * 1000.0
-        col = "#00c853" if tr.is_line else "#ff6d00"
+        col = "#00c853" if tr.is_line else "#d500f9"
         ax2.plot(q[:, 0], q[:, 1], "o-", ms=3, lw=0.8, color=col,
                  label="FIO paths (green: ℝ)" if first else None)
         first = False

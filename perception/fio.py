@@ -78,7 +78,7 @@ def _walk(tree, pts, seed, d0, step, radius, tol, threshold, max_turn, n_dir, ma
     path = []
     p = np.asarray(seed, dtype=np.float64)
     d = d0
-    offsets = np.deg2rad(np.linspace(-max_turn, max_turn, max(3, n_dir // 8) | 1))
+    offsets = np.deg2rad(np.linspace(-max_turn, max_turn, 5))
     visited = [p]
     for _ in range(max_steps):
         a0 = np.arctan2(d[1], d[0])

@@ -156,16 +156,41 @@ def reflection_scores(points_2d, axes_deg) -> np.ndarray:
         Intersection over union of the face and its mirror image, in [0, 1].
     """
     theta, r, _ = _profile(points_2d)
-    axes = np.deg2rad(np.atleast_1d(np.asarray(axes_deg, dtype=np.float64)))
+    axes = np.atleast_1d(np.asarray(axes_deg, dtype=np.float64))
     if not np.isfinite(axes).all():
         raise ParameterError(f"axes_deg must be finite, got {axes_deg!r}")
-    two_pi = 2 * np.pi
-    # mirrored profile r(2a - theta) by periodic interpolation
-    refl = np.mod(2 * axes[:, None] - theta[None, :], two_pi)
-    rp = np.concatenate([r, r[:1]])
-    tp = np.concatenate([theta, [two_pi]])
-    r_m = np.interp(refl.ravel(), tp, rp).reshape(refl.shape)
-    return np.clip(_iou_polar(r[None, :], r_m), 0.0, 1.0)
+    return _reflection_scores_profile(theta, r, axes)
+
+
+def _reflection_scores_profile(theta: np.ndarray, r: np.ndarray, axes_deg: np.ndarray) -> np.ndarray:
+    """Scores of axes for a sampled profile r(theta) (theta = k 2 pi / M)."""
+    m = len(r)
+    r2 = r * r
+    total = r2.sum()
+    # mirror index: theta_j = 2a - theta_i  ->  j = 2a M / 360 - i
+    shift = 2.0 * np.mod(axes_deg, 180.0) * m / 360.0
+    on_grid = np.abs(shift - np.round(shift)) < 1e-9
+    out = np.empty(len(axes_deg))
+    rev = r2[::-1]
+    windows = np.lib.stride_tricks.sliding_window_view(np.concatenate([rev, rev]), m)
+    for chunk in np.array_split(np.arange(len(axes_deg)), max(1, len(axes_deg) // 64)):
+        if not len(chunk):
+            continue
+        grid = chunk[on_grid[chunk]]
+        if len(grid):
+            # r2[(k - i) mod m] over i is a contiguous window of the reversed, doubled profile
+            start = (m - 1 - np.round(shift[grid]).astype(np.int64)) % m
+            mirrored = windows[start]
+            lo = np.minimum(r2[None, :], mirrored).sum(axis=1)
+            out[grid] = lo / np.maximum(2 * total - lo, 1e-300)
+        off = chunk[~on_grid[chunk]]
+        if len(off):
+            two_pi = 2 * np.pi
+            refl = np.mod(np.deg2rad(2 * axes_deg[off])[:, None] - theta[None, :], two_pi)
+            r_m = np.interp(refl.ravel(), np.concatenate([theta, [two_pi]]),
+                            np.concatenate([r, r[:1]])).reshape(refl.shape)
+            out[off] = _iou_polar(r[None, :], r_m)
+    return np.clip(out, 0.0, 1.0)
 
 
 def reflection_score(points_2d, axis_deg: float) -> float:
@@ -274,7 +299,8 @@ def symmetry_axes(points_2d, candidate_axes=None, threshold: float | None = None
         out_a, out_s = axes[keep][order], s[keep][order]
     else:
         axes = np.arange(0.0, 180.0, step_deg)
-        s = reflection_scores(points_2d, axes)
+        theta, r, _ = _profile(points_2d)
+        s = _reflection_scores_profile(theta, r, axes)
         prev, nxt = np.roll(s, 1), np.roll(s, -1)
         peak = (s >= prev) & (s > nxt) & (s >= thr)
         idx = np.nonzero(peak)[0]
