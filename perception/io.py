@@ -352,6 +352,12 @@ def _resolve_intrinsics(name: str, given, side: dict | None, shape) -> Intrinsic
                 f"{name}: no intrinsics given for a {w}x{h} image and the Kinect v1 defaults "
                 f"are for 640x480; pass --intrinsics fx,fy,cx,cy or a sidecar {sidecar_path(name).name}")
         intr = KINECT_V1
+    _check_fit(intr, h, w, name)
+    return intr
+
+
+def _check_fit(intr: Intrinsics, h: int, w: int, name: str) -> None:
+    """Principal point inside the image and within a quarter of its size from the centre."""
     intr.check_image((h, w), name)
     dx, dy = abs(intr.cx - (w - 1) / 2), abs(intr.cy - (h - 1) / 2)
     if dx > _MAX_CENTRE_OFFSET * w or dy > _MAX_CENTRE_OFFSET * h:
@@ -359,7 +365,6 @@ def _resolve_intrinsics(name: str, given, side: dict | None, shape) -> Intrinsic
             f"{name}: intrinsics do not fit the {w}x{h} image: principal point "
             f"cx={intr.cx:g}, cy={intr.cy:g} lies {dx:.0f}, {dy:.0f} px from the image centre "
             f"(more than a quarter of the image size; intrinsics for another resolution?)")
-    return intr
 
 
 _SIDE_KEYS = ("fx", "fy", "cx", "cy")
@@ -1258,7 +1263,7 @@ def _check_intrinsics_for(intrinsics, shape, what) -> Intrinsics:
         intrinsics = parse_intrinsics(intrinsics, width=w, height=h)
     if not isinstance(intrinsics, Intrinsics):
         raise IntrinsicsError(f"{what}: intrinsics must be an Intrinsics or 'fx,fy,cx,cy'")
-    intrinsics.check_image((h, w), what)
+    _check_fit(intrinsics, h, w, what)   # what load_scan would refuse is not written
     return intrinsics
 
 

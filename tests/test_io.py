@@ -791,3 +791,10 @@ def test_pcd_random_schemas(tmp_path, w, h, xyz_size, extras, rgb, order_seed, e
         assert np.array_equal(got, expect)
     else:
         assert scan.colors is None
+
+
+def test_what_cannot_be_read_is_not_written(tmp_path):
+    off_centre = Intrinsics(525, 525, 50.0, 239.5)          # principal point far left
+    with pytest.raises(IntrinsicsError, match="centre"):
+        save_depth_png(tmp_path / "x.png", np.ones((480, 640)), off_centre)
+    assert not (tmp_path / "x.png").exists() and not (tmp_path / "x.json").exists()
