@@ -619,7 +619,8 @@ def _cmd_calibrate(args) -> int:
     _noise.save_noise_model(out, fit, scans=[str(p) for p in args.scans])
     print(f"wrote {out}")
     if args.plots:
-        for p in _noise.plot_noise(fit, args.plots, data.depth_m, data.residual_m):
+        for p in _noise.plot_noise(fit, args.plots, data.depth_m, data.residual_m,
+                                   data.angle_rad):
             print(f"wrote {p}")
     return EXIT_OK
 
