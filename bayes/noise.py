@@ -603,7 +603,8 @@ def summary_text(fit: NoiseFit) -> str:
     return table.to_string()
 
 
-def plot_noise(fit: NoiseFit, out_dir, depths_m=None, residuals_m=None) -> list[Path]:
+def plot_noise(fit: NoiseFit, out_dir, depths_m=None, residuals_m=None,
+               angles_rad=None) -> list[Path]:
     """Write ArviZ trace and posterior plots (and sigma(z) against binned residuals) as PNGs.
 
     Parameters
@@ -613,6 +614,9 @@ def plot_noise(fit: NoiseFit, out_dir, depths_m=None, residuals_m=None) -> list[
         Created if missing.
     depths_m, residuals_m : array_like, optional
         The data, for ``noise_sigma_z.png`` (binned RMS residual vs. the fitted curve).
+    angles_rad : array_like, optional
+        Incidence angles of the data: the plot then also shows the RMS that the fit
+        predicts for each bin's points (the angle term included).
 
     Returns
     -------
@@ -646,8 +650,10 @@ def plot_noise(fit: NoiseFit, out_dir, depths_m=None, residuals_m=None) -> list[
     if depths_m is not None and residuals_m is not None:
         z = np.asarray(depths_m, float).ravel()
         r = np.asarray(residuals_m, float).ravel()
-        ok = np.isfinite(z) & np.isfinite(r)
-        z, r = z[ok], r[ok]
+        th = (np.zeros_like(z) if angles_rad is None
+              else np.asarray(angles_rad, float).ravel())
+        ok = np.isfinite(z) & np.isfinite(r) & np.isfinite(th)
+        z, r, th = z[ok], r[ok], th[ok]
         edges = np.linspace(z.min(), z.max(), 13)
         which = np.clip(np.digitize(z, edges) - 1, 0, len(edges) - 2)
         cnt = np.bincount(which, minlength=len(edges) - 1)
@@ -656,10 +662,14 @@ def plot_noise(fit: NoiseFit, out_dir, depths_m=None, residuals_m=None) -> list[
         mid = 0.5 * (edges[:-1] + edges[1:])
         fig, ax = plt.subplots(figsize=(6, 4))
         ax.plot(mid[keep], 1000 * np.sqrt(ms[keep] / cnt[keep]), "o", label="RMS residual (binned)")
+        if angles_rad is not None and fit.angle_term:
+            pred = np.bincount(which, weights=fit.sigma_z(z, th) ** 2, minlength=len(edges) - 1)
+            ax.plot(mid[keep], 1000 * np.sqrt(pred[keep] / cnt[keep]), "x",
+                    label="fit's RMS for the bin's points (with angle term)")
         zz = np.linspace(z.min(), z.max(), 200)
         ax.plot(zz, 1000 * (fit.a_m + fit.b_per_m * (zz - fit.z0_m) ** 2), "-",
-                label=f"fit: a={fit.a_m * 1e3:.2f} mm, b={fit.b_per_m * 1e3:.2f} mm/m²")
-        ax.plot(zz, 1000 * KINECT_V1_NOISE.sigma_z(zz), "--", label="Nguyen et al. 2012")
+                label=f"fit, frontal: a={fit.a_m * 1e3:.2f} mm, b={fit.b_per_m * 1e3:.2f} mm/m²")
+        ax.plot(zz, 1000 * KINECT_V1_NOISE.sigma_z(zz), "--", label="Nguyen et al. 2012, frontal")
         ax.set_xlabel("depth z (m)")
         ax.set_ylabel("axial sigma (mm)")
         ax.legend()
