@@ -290,3 +290,22 @@ def test_patch_planes_keep_unflatness_out_of_the_noise():
     single = N.plane_residuals(seg, patch_m=None)
     assert np.std(patched.residual_m) == pytest.approx(0.002, rel=0.1)
     assert np.std(single.residual_m) > 0.003
+
+
+def test_plane_residuals_of_a_real_kinect_frame_have_kinect_size():
+    """Real OpenNI frame (box on a carpet): residuals near 1 m are Kinect-sized (1-4 mm RMS)."""
+    from pathlib import Path
+    real = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+    frame = real / "pcl" / "grabber_sequences" / "derived_png" / \
+        "frame_20121214T142255.814212_depth.png"
+    if not frame.is_file():
+        pytest.skip(f"real scans not found at {real}")
+    from perception.io import load_scan
+    from perception.pipeline import segment_scan
+    scan = load_scan(frame, intrinsics="525,525,320,240")
+    part = N.plane_residuals(segment_scan(scan), scan.points_m)
+    assert part.n_faces >= 2 and part.depth_m.size >= N.MIN_CALIBRATION_POINTS
+    near = (part.depth_m > 0.8) & (part.depth_m < 1.2) & (part.angle_rad < np.deg2rad(45))
+    assert near.sum() > 1000
+    rms = float(np.sqrt(np.mean(part.residual_m[near] ** 2)))
+    assert 1e-3 < rms < 4e-3
