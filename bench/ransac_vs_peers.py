@@ -83,9 +83,14 @@ def match_planes(found, truth, max_deg=5.0, max_off_m=0.02):
 
 
 # ----------------------------------------------------------------------------- methods
-def ours_planes(pts, seed, min_points):
-    det = detect_shapes(pts, params=RansacParams(kinds=("plane",), seed=seed, min_points=min_points))
-    return [(s.params[:3], s.params[3]) for s in det.shapes], det.params.epsilon_m
+def ours_planes(pts, seed, min_points, max_points=60_000, merge=False):
+    det = detect_shapes(pts, params=RansacParams(kinds=("plane",), seed=seed, min_points=min_points,
+                                                 max_points=max_points))
+    shapes = det.shapes
+    if merge:  # segment_cloud's merge of nearly parallel adjacent strips (bent faces)
+        from perception.cloud import merge_planes
+        shapes = merge_planes(shapes, np.asarray(pts, float), det.params.epsilon_m, det.params.beta_m)
+    return [(s.params[:3], s.params[3]) for s in shapes], det.params.epsilon_m
 
 
 def open3d_planes(pts, seed, eps_m, min_points, max_planes=20):
@@ -129,13 +134,75 @@ def ours_best(pts, seed, kind):
 
 
 # ----------------------------------------------------------------------------- runner
-def median_time(fn, runs):
-    ts, outs = [], []
+CPU_MS: dict = {}
+
+
+def median_time(fn, runs, key=None):
+    """Median wall time (ms) of ``runs`` calls ``fn(seed)``; the CPU time goes to ``CPU_MS[key]``."""
+    ts, cs, outs = [], [], []
     for r in range(runs):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         outs.append(fn(r))
         ts.append(time.perf_counter() - t)
+        cs.append(time.process_time() - c)
+    if key is not None:
+        CPU_MS[key] = float(np.median(cs)) * 1e3
     return float(np.median(ts)) * 1e3, outs
+
+
+def sweep(n_scenes: int, seed0: int = 100):
+    """Random synthesized scenes (1-2 objects, 0.7-1.5 m, Kinect noise): every true shape of
+    >= 500 pixels found? and its parameter errors."""
+    from perception.cloud import segment_cloud
+    from perception.synth import random_scene
+    stats = {"plane": [], "cyl_r": [], "cyl_axis": [], "sph_r": [], "missed": [], "n": 0, "ms": []}
+    for k in range(n_scenes):
+        scan = random_scene(seed0 + k, n_objects=1 + k % 2, distance_m=(0.7, 1.5))
+        pts = cloud_from_depth(scan.depth_m, scan.intrinsics).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        t = time.perf_counter()
+        seg = segment_cloud(pts, params={"seed": k})
+        stats["ms"].append((time.perf_counter() - t) * 1e3)
+        faces = [f for o in seg.objects for f in o.faces] + ([] if seg.support is None else [seg.support])
+        normals = [f.normal if hasattr(f, "plane") else f.normal for f in faces]
+        cyls = [c.cylinder for o in seg.objects for c in o.curved if c.cylinder is not None]
+        sphs = [c.sphere for o in seg.objects for c in o.curved if c.sphere is not None]
+        truths = [("plane", np.array(scan.truth["support"]["normal"]), scan.truth["support"]["pixels"], None)]
+        for o in scan.truth["objects"]:
+            for f in o["faces"]:
+                if f.get("concept") == "cylinder_side":
+                    truths.append(("cylinder", f, f["pixels"], o))
+                elif o["kind"] == "sphere":
+                    truths.append(("sphere", f, f["pixels"], o))
+                elif f.get("normal") is not None:
+                    truths.append(("plane", np.array(f["normal"]), f["pixels"], o))
+        for kind, t_, px, o in truths:
+            if px < 500:
+                continue
+            stats["n"] += 1
+            if kind == "plane":
+                errs = [angle_deg(n, t_) for n in normals]
+                if not errs or min(errs) > 5:
+                    stats["missed"].append(f"scene {seed0 + k}: plane {px} px")
+                else:
+                    stats["plane"].append(min(errs))
+            elif kind == "cylinder":
+                r = t_["radius_m"]
+                c = [c for c in cyls if angle_deg(c.axis, t_["axis"]) < 10 and abs(c.radius_m - r) < 0.3 * r]
+                if not c:
+                    stats["missed"].append(f"scene {seed0 + k}: cylinder r={r:.3f} {px} px")
+                else:
+                    c = min(c, key=lambda c: abs(c.radius_m - r))
+                    stats["cyl_r"].append(abs(c.radius_m - r) / r * 100)
+                    stats["cyl_axis"].append(angle_deg(c.axis, t_["axis"]))
+            else:
+                r = o["dimensions_m"][0]
+                c = [c for c in sphs if abs(c.radius_m - r) < 0.3 * r]
+                if not c:
+                    stats["missed"].append(f"scene {seed0 + k}: sphere r={r:.3f} {px} px")
+                else:
+                    stats["sph_r"].append(min(abs(c.radius_m - r) / r * 100 for c in c))
+    return stats
 
 
 def fmt_row(cols, widths):
@@ -146,10 +213,19 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="fewer cases (smoke test)")
+    ap.add_argument("--sweep", type=int, default=20, help="random synthesized scenes for the accuracy sweep")
     args = ap.parse_args(argv)
+    # warm-up: imports and first-call costs stay out of the timings
+    warm, _ = synth_cloud([SynthObject("cube", (0.2,))], 1.0)
+    detect_shapes(warm[:20000])
+    import open3d  # noqa: F401
+    import pyransac3d  # noqa: F401
     runs = args.runs
     rows = []
-    head = ["case", "method", "median ms", "peer/ours", "result", "error"]
+    head = ["case", "method", "median ms", "cpu ms", "peer/ours", "result", "error"]
+
+    def add(case, method, ms, key, ratio, result, error):
+        rows.append([case, method, f"{ms:.0f}", f"{CPU_MS.get(key, float('nan')):.0f}", ratio, result, error])
 
     # ---- multi-plane extraction
     plane_cases = [("synth box on table, 1.0 m", [SynthObject("box", (0.3, 0.2, 0.1))], 1.0),
@@ -160,51 +236,57 @@ def main(argv=None):
         pts, truth = synth_cloud(objs, dist)
         tp = truth_planes(truth)
         min_pts = 250
-        t_ours, res = median_time(lambda r: ours_planes(pts, r, min_pts), runs)
+        t_ours, res = median_time(lambda r: ours_planes(pts, r, min_pts), runs, name + "ours")
+        t_25, res_25 = median_time(lambda r: ours_planes(pts, r, min_pts, 25_000), runs, name + "ours25")
         eps = res[0][1]
-        t_o3d, res_o3d = median_time(lambda r: open3d_planes(pts, r, eps, min_pts), runs)
-        t_py, res_py = median_time(lambda r: pyrsc_planes(pts, r, eps, min_pts), 1)
-        for meth, t, outs in (("ours (planes)", t_ours, [o[0] for o in res]),
-                              ("open3d segment_plane loop", t_o3d, res_o3d),
-                              ("pyransac3d Plane loop (1 run)", t_py, res_py)):
+        t_o3d, res_o3d = median_time(lambda r: open3d_planes(pts, r, eps, min_pts), runs, name + "o3d")
+        t_py, res_py = median_time(lambda r: pyrsc_planes(pts, r, eps, min_pts), 1, name + "py")
+        for meth, key, t, outs in (("ours (planes)", "ours", t_ours, [o[0] for o in res]),
+                                   ("ours (planes, max_points=25k)", "ours25", t_25, [o[0] for o in res_25]),
+                                   ("open3d segment_plane loop", "o3d", t_o3d, res_o3d),
+                                   ("pyransac3d Plane loop (1 run)", "py", t_py, res_py)):
             m = [match_planes(o, tp) for o in outs]
             err = np.median([np.median(e) if e else np.nan for e, _, _ in m])
             spur = int(np.median([s for _, s, _ in m]))
             miss = int(np.median([x for _, _, x in m]))
-            rows.append([f"{name} ({len(pts)} pts, {len(tp)} true planes)", meth, f"{t:.0f}",
-                         "1.0" if meth.startswith("ours") else f"{t / t_ours:.1f}",
-                         f"{int(np.median([len(o) for o in outs]))} planes, {spur} spurious, {miss} missed",
-                         f"normal {err:.2f} deg"])
+            add(f"{name} ({len(pts)} pts, {len(tp)} true planes)", meth, t, name + key,
+                "1.0" if key == "ours" else f"{t / t_ours:.2f}",
+                f"{int(np.median([len(o) for o in outs]))} planes, {spur} spurious, {miss} missed",
+                f"normal {err:.2f} deg")
 
     # ---- real multi-plane: the printer box (3 faces visible)
     path = REAL / "pyransac3d" / "caixa.ply"
     if path.exists():
         from perception.io import load_scan
         pts = load_scan(path).points_m.reshape(-1, 3)
-        t_ours, res = median_time(lambda r: ours_planes(pts, r, 250), runs)
+        t_ours, res = median_time(lambda r: ours_planes(pts, r, 250, merge=True), runs, "caixa-ours")
         eps = res[0][1]
-        t_o3d, res_o3d = median_time(lambda r: open3d_planes(pts, r, eps, 250), runs)
+        t_o3d, res_o3d = median_time(lambda r: open3d_planes(pts, r, eps, 250), runs, "caixa-o3d")
 
         def describe(planes):
             big = planes[:3]
             dih = [angle_deg(big[i][0], big[j][0]) for i in range(len(big)) for j in range(i + 1, len(big))]
             return f"{len(planes)} planes; first 3 dihedrals " + ", ".join(f"{d:.0f}" for d in dih)
-        rows.append([f"real caixa.ply ({len(pts)} pts, 3 faces)", "ours (planes)", f"{t_ours:.0f}", "1.0",
-                     describe(res[0][0]), "-"])
-        rows.append([f"real caixa.ply ({len(pts)} pts, 3 faces)", "open3d segment_plane loop", f"{t_o3d:.0f}",
-                     f"{t_o3d / t_ours:.1f}", describe(res_o3d[0]), "-"])
+        case = f"real caixa.ply ({len(pts)} pts, 3 faces)"
+        add(case, "ours (planes + strip merge)", t_ours, "caixa-ours", "1.0", describe(res[0][0]), "-")
+        add(case, "open3d segment_plane loop", t_o3d, "caixa-o3d", f"{t_o3d / t_ours:.1f}",
+            describe(res_o3d[0]), "-")
 
     # ---- cylinder and sphere (cut-out objects) against pyransac3d
     import pyransac3d as pyrsc
-    curved = [("synth cylinder r=60 mm, 1.0 m (cut out)", [SynthObject("cylinder", (0.06, 0.2))], 1.0, "cylinder"),
-              ("synth sphere r=100 mm, 1.0 m (cut out)", [SynthObject("sphere", (0.1,))], 1.0, "sphere")]
-    for name, objs, dist, kind in curved:
-        pts, truth = synth_cloud(objs, dist, cut_out=True)
+    curved = [("synth cylinder r=60 mm, 1.0 m (cut out)", [SynthObject("cylinder", (0.06, 0.2))], 1.0, "cylinder", True),
+              ("synth sphere r=100 mm, 1.0 m (cut out)", [SynthObject("sphere", (0.1,))], 1.0, "sphere", True),
+              ("synth cylinder r=60 mm on table, 1.0 m", [SynthObject("cylinder", (0.06, 0.2))], 1.0, "cylinder", False),
+              ("synth sphere r=100 mm on table, 1.0 m", [SynthObject("sphere", (0.1,))], 1.0, "sphere", False)]
+    if args.quick:
+        curved = curved[:2]
+    for name, objs, dist, kind, cut in curved:
+        pts, truth = synth_cloud(objs, dist, cut_out=cut)
         obj = truth["objects"][0]
         r_true = obj["dimensions_m"][0]
         side = [f for f in obj["faces"] if f["concept"] in ("cylinder_side",)]
         axis_true = np.array(side[0]["axis"]) if side else None
-        t_ours, res = median_time(lambda r: ours_best(pts, r, kind), runs)
+        t_ours, res = median_time(lambda r: ours_best(pts, r, kind), runs, name + "ours")
         eps = res[0][1]
 
         def py_fit(r):
@@ -215,7 +297,7 @@ def main(argv=None):
                 return np.asarray(a, float), float(rad)
             c, rad, inl = pyrsc.Sphere().fit(pts, thresh=eps, maxIteration=1000)
             return None, float(rad)
-        t_py, res_py = median_time(py_fit, runs)
+        t_py, res_py = median_time(py_fit, runs, name + "py")
         ours_r = [s.params[6] if kind == "cylinder" else s.params[3] for s, _ in res if s is not None]
         ours_err = np.median([abs(x - r_true) / r_true * 100 for x in ours_r]) if ours_r else float("nan")
         py_err = np.median([abs(x - r_true) / r_true * 100 for _, x in res_py])
@@ -225,10 +307,10 @@ def main(argv=None):
             ax_p = np.median([angle_deg(a, axis_true) for a, _ in res_py])
             e_ours += f", axis {ax_o:.2f} deg"
             e_py += f", axis {ax_p:.1f} deg"
-        rows.append([f"{name} ({len(pts)} pts)", "ours (all kinds)", f"{t_ours:.0f}", "1.0",
-                     f"{len(ours_r)}/{runs} found", e_ours])
-        rows.append([f"{name} ({len(pts)} pts)", f"pyransac3d {kind.capitalize()} (1000 it)", f"{t_py:.0f}",
-                     f"{t_py / t_ours:.1f}", "1 shape", e_py])
+        add(f"{name} ({len(pts)} pts)", "ours (all kinds)", t_ours, name + "ours", "1.0",
+            f"{len(ours_r)}/{runs} found", e_ours)
+        add(f"{name} ({len(pts)} pts)", f"pyransac3d {kind.capitalize()} (1000 it)", t_py, name + "py",
+            f"{t_py / t_ours:.1f}", "1 shape", e_py)
 
     # ---- 300k points on one core
     from tests.test_ransac import cylinder_patch, plane_patch, sphere_cap  # generated clouds
@@ -236,16 +318,16 @@ def main(argv=None):
     big = np.concatenate([plane_patch(rng, [0, 0.25, 1.3], [0, -0.6, -0.8], (0.5, 0.4), 240_000),
                           cylinder_patch(rng, [0.25, 0.0, 1.0], [0, 1, 0.3], 0.05, 0.2, 30_000),
                           sphere_cap(rng, [-0.25, 0.0, 1.0], 0.08, 30_000)])
-    t_all, res = median_time(lambda r: detect_shapes(big, params=RansacParams(seed=r)), runs)
+    t_all, res = median_time(lambda r: detect_shapes(big, params=RansacParams(seed=r)), runs, "big")
     kinds = sorted(s.kind for s in res[0].shapes)
     nrm = res[0].normals
-    t_given, _ = median_time(lambda r: detect_shapes(big, normals=nrm, params=RansacParams(seed=r)), runs)
+    t_given, _ = median_time(lambda r: detect_shapes(big, normals=nrm, params=RansacParams(seed=r)), runs,
+                             "big-n")
     tm = res[0].timings_ms
-    rows.append([f"generated plane+cylinder+sphere ({len(big)} pts)", "ours, PCA normals included",
-                 f"{t_all:.0f}", "-", ",".join(kinds),
-                 f"normals {tm.get('normals', 0):.0f} ms, ransac {tm.get('ransac', 0):.0f} ms"])
-    rows.append([f"generated plane+cylinder+sphere ({len(big)} pts)", "ours, normals given",
-                 f"{t_given:.0f}", "-", ",".join(kinds), "target <= 1500 ms"])
+    case = f"generated plane+cylinder+sphere ({len(big)} pts)"
+    add(case, "ours, PCA normals included", t_all, "big", "-", ",".join(kinds),
+        f"normals {tm.get('normals', 0):.0f} ms, ransac {tm.get('ransac', 0):.0f} ms")
+    add(case, "ours, normals given", t_given, "big-n", "-", ",".join(kinds), "target <= 1500 ms")
 
     widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
     print(fmt_row(head, widths))
@@ -253,7 +335,21 @@ def main(argv=None):
     for r in rows:
         print(fmt_row(r, widths))
     print(f"\n(one core: OMP/BLAS threads = 1; median of {runs} runs, seeds 0..{runs - 1}; "
-          f"pyransac3d planes 1 run; reproduce: .venv/bin/python bench/ransac_vs_peers.py --runs {runs})")
+          f"pyransac3d planes 1 run; 'cpu ms' = process time, less sensitive to a loaded machine)")
+
+    if args.sweep:
+        st = sweep(args.sweep)
+        print(f"\nAccuracy sweep: {args.sweep} random synthesized scenes (1-2 objects, 0.7-1.5 m, Kinect noise), "
+              f"{st['n']} true shapes of >= 500 px; median segment_cloud {np.median(st['ms']):.0f} ms")
+        for key, label, unit in (("plane", "plane normal", "deg"), ("cyl_r", "cylinder radius", "%"),
+                                 ("cyl_axis", "cylinder axis", "deg"), ("sph_r", "sphere radius", "%")):
+            v = np.asarray(st[key])
+            if len(v):
+                print(f"  {label:16s} n={len(v):3d}  median {np.median(v):.3f} {unit}  "
+                      f"95th pct {np.percentile(v, 95):.3f} {unit}  max {v.max():.3f} {unit}")
+        print(f"  found {st['n'] - len(st['missed'])}/{st['n']}" +
+              ("" if not st["missed"] else "; missed: " + "; ".join(st["missed"])))
+    print(f"\nreproduce: .venv/bin/python bench/ransac_vs_peers.py --runs {runs} --sweep {args.sweep}")
 
 
 if __name__ == "__main__":
