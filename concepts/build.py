@@ -67,7 +67,8 @@ from concepts import library as lib
 from concepts.wreath import Measurement, WreathProduct
 
 __all__ = ["face_tree", "object_tree", "face_measurements", "annotate_segment_dict",
-           "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "HOLDS_Z"]
+           "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "HOLDS_Z",
+           "DECISION_FLOORS", "CURVED_FRACTION"]
 
 #: Tolerance of the ``four_corners`` fit error (|corners - 4| + 1 - polygonality): a
 #: polygon's FEP loses up to ~0.1 of its turning to rounded, noisy corners.
@@ -75,13 +76,21 @@ FOUR_CORNERS_SIGMA = 0.1
 #: Tolerance of ``planar`` (1 - fraction of points on planes): points on edges and
 #: in small unsegmented patches.
 PLANAR_SIGMA = 0.05
+#: Fraction of an object's points a fitted cylinder / sphere must hold to shape its tree
+#: (``{e} ≀ SO(2) ≀ ℝ`` / ``{e} ≀ SO(3)``) when the object also has outlined planar faces.
+CURVED_FRACTION = 0.25
 #: Systematic plane-normal error of a depth camera (calibration, depth distortion), deg.
 NORMAL_SYSTEMATIC_DEG = 0.5
-#: A fit error within ``HOLDS_Z`` sigmas counts as "holds" when choosing the structure
-#: (notation) of a built tree: about 3 sigmas of the noise as calibrated by the
-#: Bayesian layer (``bayes.likelihood`` widens the outline's sigmas by ~1.3 on Kinect
-#: scans).  Probabilities are the Bayesian layer's job; this only names the structure.
-HOLDS_Z = 4.0
+#: A fit error counts as "holds" when choosing the structure (notation) of a built tree
+#: when it is within ``HOLDS_Z`` of its sigma widened by :data:`DECISION_FLOORS` in
+#: quadrature.  Probabilities are the Bayesian layer's job; this only names the structure.
+HOLDS_Z = 3.0
+#: Systematic errors of outlines that the per-point noise model does not carry (edge
+#: dropout, disparity quantisation along a side, corner rounding), used only to name a
+#: built tree's structure, never in the reported :class:`Measurement` sigmas.
+DECISION_FLOORS = {"sides_equal": 0.002, "opposite_sides_equal": 0.002, "angles_right": 1.5,
+                   "opposite_sides_parallel": 1.5, "faces_congruent": 0.003,
+                   "dihedral_right": 1.0}
 
 _MC_DRAWS = 1000
 _MC_Z: np.ndarray | None = None
@@ -180,8 +189,12 @@ def face_measurements(outline: Outline) -> dict:
 
 
 def _holds(meas: dict, key: str) -> bool:
+    """Whether a measured property holds for naming a structure (see :data:`HOLDS_Z`)."""
     m = meas.get(key)
-    return m is not None and m.value <= HOLDS_Z * max(m.sigma, 1e-12)
+    if m is None or not math.isfinite(m.value):
+        return False
+    s = math.hypot(_finite(m.sigma, 0.0), DECISION_FLOORS.get(key, 0.0))
+    return m.value <= HOLDS_Z * max(s, 1e-12)
 
 
 def _structure(meas: dict, k: int) -> str:
@@ -311,6 +324,7 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
     tree.attrs = {"level": "face", "face_id": int(face.id), "structure": structure,
                   "complete": bool(face.complete),
                   "side_lengths_m": [float(x) for x in L], "angles_deg": [float(x) for x in A],
+                  "reflection_axes_deg": [float(x) for x in np.asarray(o.reflection_axes_deg).reshape(-1)],
                   "distance_m": _finite(face.distance_m, float(np.asarray(o.origin_m)[2]))}
     tree.label = f"face {face.id}: {tree.label}"
     _attach_paths(tree, face, normal)
@@ -450,7 +464,11 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
     """The wreath-product tree of an object: its face trees under the group they show,
     or the tree of its cylinder or sphere fit.
 
-    Control group of planar objects (3 sigma decisions on the measured errors):
+    A cylinder or sphere fit shapes the tree when the object has no outlined face or
+    its curved points are at least :data:`CURVED_FRACTION` of the object's points;
+    otherwise its fit error is kept as a measurement of the planar tree.
+
+    Control group of planar objects (:data:`HOLDS_Z` sigma decisions on the measured errors):
     all faces square, congruent and at right dihedrals -> the cube's rotations ``O``;
     right dihedrals -> the box's rotations ``D2``; a parallelogram face or a
     non-right dihedral -> the prism's ``Z2 × Z2`` (half-turn about the axis × the
@@ -491,7 +509,9 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
     attrs = {"level": "object", "object_id": int(obj.id), "complete": bool(obj.complete)}
 
     curved_main = None
-    if cyls or sphs:
+    # a fitted primitive shapes the tree when it explains a good part of the object (a
+    # cylinder seen from above still shows most of its side), not a sliver on a box's edge
+    if (cyls or sphs) and (not trees or n_curved >= CURVED_FRACTION * max(total, 1)):
         # the primitive that explains more points (relative to its noise) shapes the tree
         cand = [("cylinder", c, len(c.points_m), meas["cylinder_fit"]) for c in cyls[:1]] + \
                [("sphere", c, len(c.points_m), meas["sphere_fit"]) for c in sphs[:1]]
