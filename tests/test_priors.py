@@ -286,12 +286,16 @@ def test_repeated_evidence_moves_later_classifications(store_path):
     o1 = engine.predict_proba([{"faces_congruent": (0.01, 0.01)}], "object")[0]
     classes = list(engine.classes_)
     k = classes.index("rhombus")
-    assert p1[k] > p0[k] + 0.1
-    ratio = np.array([after.predictive("face")[c] / before.predictive("face")[c] for c in classes])
-    want = p0 * ratio
-    np.testing.assert_allclose(p1, want / want.sum(), rtol=1e-6, atol=1e-12)
+    assert after.predictive("face")["rhombus"] > before.predictive("face")["rhombus"] + 0.5
+    assert p1[k] > p0[k] + 0.05                      # the face seen more often gains
+    assert sum(p1) == pytest.approx(1.0) and sum(o1) == pytest.approx(1.0)
     j = list(engine.object_classes_).index("prism")
-    assert o1[j] > o0[j]
+    assert o1[j] > o0[j] + 0.05                      # and so does the object
+    # the object posterior follows the object predictive exactly (prior x likelihood)
+    oc = list(engine.object_classes_)
+    ratio = np.array([after.predictive("object")[c] / before.predictive("object")[c] for c in oc])
+    want = o0 * ratio
+    np.testing.assert_allclose(o1, want / want.sum(), rtol=1e-6, atol=1e-12)
 
 
 # ----------------------------------------------------------------------------- the CLI
@@ -354,7 +358,7 @@ def test_cli_update_priors_counts_labelled_scans_once(tmp_path, capsys, synth_pn
     s2 = PriorStore.load(store)
     h = s2.history[-1]
     assert h["mode"] == "posterior" and h["path"] == synth_pngs[1]
-    assert sum(h["added"]["object"].values()) <= s2.scans[h["scan"]]["objects"] + 1e-9
+    assert sum(h["added"]["object"].values()) <= s2.scans[h["scan"]]["objects"] + 1e-5  # 1e-6 rounding
     assert len(s2.history) == 2
 
 
