@@ -249,6 +249,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
         For a cloud that is not (H, W, 3) or bad parameters.
     """
     p = SegmentParams.from_any(params)
+    noise_in = noise
     cloud = np.asarray(cloud_hw3, dtype=np.float32)
     if cloud.ndim != 3 or cloud.shape[2] != 3:
         raise ParameterError(f"segment_depth needs an organized (H, W, 3) cloud, got shape "
@@ -347,7 +348,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
     # normals are all edge band) that a plane explains become segments of their own.
     e_jump = remove_specks(e_depth, speck_px)
-    seg, nseg = _leftovers(seg, nseg, valid & ~e_jump, chans, focal, noise, p)
+    seg, nseg = _leftovers(seg, nseg, valid & ~e_jump, normals, chans, focal, noise, p)
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
     planes = _planes_from(cnt, s1, s2, range(nseg))
     seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px)
@@ -356,6 +357,10 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     lap("grow")
 
     # 4c. adjacency, merging of coplanar and smoothly joined segments ------------------------
+    # The noise the data really has: the largest segments (the support, big faces) are
+    # planar, so their RMS against the model's prediction scales the model for the
+    # flat-or-curved decisions (noise-free synthetic scans: ~0; noisier real sensors: > 1).
+    noise = _scaled_noise(noise, planes, cnt, focal)
     nchans = tuple(np.ascontiguousarray(a) for a in cv2.split(normals))
     pairs = _adjacency(seg, chans, nchans, e_norm, focal, noise, grow_px)
     coplanar_deg = p.coplanar_deg if p.coplanar_deg is not None else clusters.bound_deg
@@ -442,10 +447,23 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px):
     return out.reshape(h, w)
 
 
-def _leftovers(seg, nseg, allowed, chans, focal, noise, p):
-    """Add planar connected blobs of unlabelled pixels as new segments."""
+def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
+    """Add planar connected blobs of unlabelled pixels as new segments.
+
+    The unlabelled pixels are clustered by normal on their own (narrow faces lie
+    wholly inside edge bands, so the main clustering never learnt their
+    orientation) and cut where that clustering changes.
+    """
     h, w = seg.shape
-    free = (allowed & (seg < 0)).astype(np.uint8)
+    free_b = allowed & (seg < 0)
+    if free_b.sum() < 20:
+        return seg, nseg
+    cl = cluster_normals(normals, free_b, max_k=p.max_clusters, seed=p.seed)
+    lab2 = np.where(free_b, cl.labels, -1)
+    cut = np.zeros_like(free_b)
+    cut[:, 1:] |= lab2[:, 1:] != lab2[:, :-1]
+    cut[1:, :] |= lab2[1:, :] != lab2[:-1, :]
+    free = (free_b & ~cut & (lab2 >= 0)).astype(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(free, 8, cv2.CV_32S)
     if n <= 1:
         return seg, nseg
@@ -533,6 +551,18 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
             for k, t, s in zip(uk, tot, sm)}
 
 
+def _scaled_noise(noise: SensorNoise, planes, cnt, focal, n_big: int = 3) -> SensorNoise:
+    """The noise model scaled by the smallest RMS/prediction ratio of the largest segments."""
+    idx = [i for i in np.argsort(-np.asarray(cnt)) if planes[i] is not None][:n_big]
+    if not idx:
+        return noise
+    ratios = [planes[i].rms_m / max(_noise_of(planes[i], focal, noise), 1e-9) for i in idx]
+    k = float(np.clip(min(ratios), 0.35, 4.0))
+    return replace(noise, a_m=noise.a_m * k, b_per_m=noise.b_per_m * k, c_m=noise.c_m * k,
+                   lateral_px=noise.lateral_px * k, lateral_angle_px=noise.lateral_angle_px * k,
+                   disparity_step_px=noise.disparity_step_px * k)
+
+
 def _noise_of(plane: Plane, focal, noise) -> float:
     """Expected point-to-plane noise of a plane's points (axial + quantisation), metres."""
     c = np.asarray(plane.centroid_m)
@@ -601,7 +631,11 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
         wmin = min(_width(mc[ra], ms1[ra], ms2[ra]), _width(mc[rb], ms1[rb], ms2[rb]))
         dcent = float(np.linalg.norm(pa.centroid_m - pb.centroid_m))
         max_rad = min(np.deg2rad(70.0), 16.0 * s_eff * dcent / max(wmin, 1e-3) ** 2)
-        smooth = (sm >= (1.0 - p.smooth_fraction) * tot
+        # Highly curved small surfaces (a 6 cm sphere) draw Ückermann edges everywhere;
+        # two pieces that both show their curvature in the plane RMS may join anyway.
+        bent = (pa.rms_m >= 1.5 * _noise_of(pa, focal, noise)
+                and pb.rms_m >= 1.5 * _noise_of(pb, focal, noise))
+        smooth = ((sm >= (1.0 - p.smooth_fraction) * tot or bent)
                   and float(pa.normal @ pb.normal) >= np.cos(max_rad))
         merged = plane_from_moments(int(mc[ra] + mc[rb]), ms1[ra] + ms1[rb], ms2[ra] + ms2[rb])
         flat_ok = not _is_curved(merged, focal, noise, p)
@@ -685,7 +719,9 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         if pl is None or is_support[r]:
             continue
         zmean[r] = pl.centroid_m[2]
-        min_px = max((p.min_face_m * focal / max(zmean[r], 0.1)) ** 2, 20.0)
+        # a curved surface worth reporting spans at least twice the smallest face
+        side = p.min_face_m * (2.0 if reg_curved[r] else 1.0)
+        min_px = max((side * focal / max(zmean[r], 0.1)) ** 2, 20.0)
         if rcnt[r] < min_px:
             continue
         if support is not None:
@@ -823,8 +859,8 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
                       focal, noise) -> bool:
     """Is a group of regions an object on the support rather than background?
 
-    It must reach down to the support plane (its lowest points within a contact
-    distance of 5 cm plus 5 noise sigmas) and the support must be visible
+    It must reach down to the support plane (its lowest points within 3 cm plus
+    0.3 times its height plus 5 noise sigmas) and the support must be visible
     behind it: beyond the object's far image boundary (the image direction of
     the support normal) some support pixels show through.  Walls and cabinets
     that rise from the floor's far edge have no floor behind them; clutter far
@@ -838,8 +874,11 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     pts = cloud[ys, xs].astype(np.float64)
     d = pts @ support.normal + support.offset_m
     zc = float(np.median(pts[:, 2]))
-    contact = 0.05 + 5.0 * effective_sigma_m(zc, focal, noise)
-    if np.percentile(d, 2) > contact:
+    lo, hi = np.percentile(d, [2, 98])
+    # The lowest visible point of a convex object on the support lies up to about a
+    # third of its height above it (a sphere seen from above); plus noise and dropouts.
+    contact = 0.03 + 0.3 * max(hi - lo, 0.0) + 5.0 * effective_sigma_m(zc, focal, noise)
+    if lo > contact:
         return False
     nxy = np.asarray(support.normal[:2], float)
     if np.linalg.norm(nxy) < 0.2:  # looking straight down: the support surrounds everything
