@@ -745,6 +745,13 @@ class DirectProduct(_Finite):
         for f in factors:
             if not f.finite:
                 raise ParameterError(f"DirectProduct: factor {f.symbol} is not finite")
+        for i, f in enumerate(factors):
+            for g in factors[i + 1:]:
+                for a in f.elements():
+                    for b in g.elements():
+                        if np.max(np.abs(a @ b - b @ a)) > 1e-9:
+                            raise ParameterError(f"DirectProduct: factors {f.symbol} and {g.symbol} "
+                                                 f"do not commute (not a direct product)")
         self.factors = tuple(factors)
 
     @property

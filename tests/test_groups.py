@@ -133,6 +133,8 @@ def test_bad_parameters_raise_wreath_errors():
         group_from_dict({"type": "Cyclic", "n": 4})
     with pytest.raises(ParameterError):
         DirectProduct(SO2(), Reflection())
+    with pytest.raises(ParameterError, match="commute"):   # mirrors at 60 deg generate D3
+        DirectProduct(Reflection((1, 0, 0)), Reflection((0.5, math.sqrt(3) / 2, 0)))
     with pytest.raises(TypeError):
         SO2().elements()
 
