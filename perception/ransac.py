@@ -491,6 +491,10 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     lab_local = np.full(len(pts), -1, dtype=np.int64)
     for i, sh in enumerate(shapes_local):
         lab_local[sh.indices] = i
+    if shapes_local:
+        lab_local = _fill_edges(pts, lab_local, shapes_local, prm.epsilon_m, prm.beta_m)
+        shapes_local = [replace(sh, indices=np.flatnonzero(lab_local == i))
+                        for i, sh in enumerate(shapes_local)]
     if inverse is not None:
         # Every input point takes its voxel's shape if it lies within epsilon of it;
         # each shape is then refitted on all of its points.
@@ -679,6 +683,39 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             m = pool_kind == kid
             pool_score[m] = score_on(subset, kid, pool_params[m]) * (len(alive_idx) / len(subset))
     return shapes, total_draws
+
+
+def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radius_m: float,
+                rounds: int = 3) -> np.ndarray:
+    """Give unassigned points next to a shape to that shape when they lie within ``eps_m`` of it.
+
+    Near an edge the PCA normals blend the two faces, so the normal test leaves a
+    band of points to nobody; those still on a shape's surface are its points.
+    Grown ``rounds`` times from the shapes' inliers, neighbours within ``radius_m``.
+    """
+    from scipy.spatial import cKDTree
+    lab = labels.copy()
+    for _ in range(rounds):
+        free = np.flatnonzero(lab < 0)
+        taken = np.flatnonzero(lab >= 0)
+        if len(free) == 0 or len(taken) == 0:
+            break
+        # only free points near some taken point matter: query the free ones
+        tree = cKDTree(pts[taken])
+        dist, nb = tree.query(pts[free], k=1, distance_upper_bound=radius_m)
+        near = np.isfinite(dist)
+        if not near.any():
+            break
+        cand, owner = free[near], lab[taken[nb[near]]]
+        ok = np.zeros(len(cand), dtype=bool)
+        for i in np.unique(owner):
+            m = owner == i
+            d, _ = S.residuals(shapes[i].kind, shapes[i].params, pts[cand[m]], None)
+            ok[m] = np.abs(d) < eps_m
+        if not ok.any():
+            break
+        lab[cand[ok]] = owner[ok]
+    return lab
 
 
 def _nearly_flat(p: np.ndarray, lsq, eps_m: float) -> bool:
