@@ -73,27 +73,41 @@ def _unit(a):
     return np.stack([np.cos(a), np.sin(a)], axis=-1)
 
 
-def _walk(tree, pts, seed, d0, step, radius, tol, threshold, max_turn, n_dir, max_steps):
-    """Walk from ``seed`` starting along about ``d0``; returns positions after the seed."""
+def _walk(tree, pts, seed, d0, step, radius, tol, threshold, max_turn, n_dir, max_steps,
+          patience: int = 1):
+    """Walk from ``seed`` starting along about ``d0``; returns positions after the seed.
+
+    A measure below ``threshold`` ends the walk unless it recovers within
+    ``patience`` further steps straight ahead (a noisy patch, not a corner).
+    A position without boundary points within 0.75 steps is moved to the
+    nearest boundary point within the neighbourhood radius; without one, the
+    data ends.
+    """
     path = []
     p = np.asarray(seed, dtype=np.float64)
     d = d0
     offsets = np.deg2rad(np.linspace(-max_turn, max_turn, 5))
     visited = [p]
+    pending: list = []
     for _ in range(max_steps):
         a0 = np.arctan2(d[1], d[0])
         cand = _unit(a0 + offsets)
         t = translational_symmetry(tree, pts, p, cand, step, radius, tol)
         j = int(np.argmax(t))
-        if t[j] < threshold:
-            break
+        weak = bool(t[j] < threshold)
+        if weak:
+            if len(pending) >= patience:
+                break
+            j = len(offsets) // 2                              # look straight ahead
         q = p + step * cand[j]
-        near = tree.query_ball_point(q, 0.5 * step)
+        near = tree.query_ball_point(q, 0.75 * step)
         if len(near) == 0:
-            break                                            # the data ends
+            dist, k = tree.query(q, distance_upper_bound=radius)
+            if not np.isfinite(dist):
+                break                                        # the data ends
+            near = [int(k)]
         q = pts[near].mean(axis=0)
-        mv = q - p
-        if np.linalg.norm(mv) < 0.25 * step:
+        if np.linalg.norm(q - p) < 0.25 * step:
             break
         if len(visited) > 2:
             prev = np.asarray(visited[:-2])
@@ -101,14 +115,19 @@ def _walk(tree, pts, seed, d0, step, radius, tol, threshold, max_turn, n_dir, ma
                 break                                        # closed loop
         d = cand[j]            # snapping corrects the position, not the direction
         p = q
-        path.append(p)
         visited.append(p)
+        if weak:
+            pending.append(p)
+        else:
+            path.extend(pending)
+            pending = []
+            path.append(p)
     return path
 
 
 def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = None,
                    tol_m: float | None = None, threshold: float = 0.75, n_directions: int = 72,
-                   max_turn_deg: float = 20.0, max_steps: int = 400,
+                   max_turn_deg: float = 10.0, max_steps: int = 400,
                    line_tol_m: float | None = None, frame=None) -> Translation:
     """Run the focal interest operator from ``seed`` over boundary points.
 
