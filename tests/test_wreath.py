@@ -177,6 +177,20 @@ def trees(draw):
     for node in t.walk():
         node.measurements = draw(measurements())
         node.attrs["note"] = draw(st.text(max_size=5))
+    # {e} elements with the paper's properties on a leaf (e.g. an FIO path)
+    leaf_node = next(n for n in t.walk() if isinstance(n.fibers[0], Identity))
+    leaf = leaf_node.fibers[0]
+    path = tuple(Element(position=(draw(coord), draw(coord), draw(coord)),
+                         normal=draw(st.one_of(st.none(), unit_vec)),
+                         colour=draw(st.one_of(st.none(), st.tuples(*[st.integers(0, 255)] * 3))),
+                         grey=draw(st.one_of(st.none(), st.floats(0, 255))),
+                         binary=draw(st.one_of(st.none(), st.booleans())),
+                         textures=draw(st.lists(st.lists(st.lists(st.floats(0, 1), min_size=2, max_size=2),
+                                                         min_size=2, max_size=2), max_size=1)),
+                         parents=(leaf_node.control.symbol,),
+                         properties={"k": draw(st.integers(-5, 5))})
+                 for _ in range(draw(st.integers(0, 3))))
+    leaf_node.fibers = (Identity(leaf.element, path=path),) + leaf_node.fibers[1:]
     if draw(st.booleans()):
         t = WreathProduct([t, lib.square_tree(draw(pos))], Identity(), label=draw(st.text(max_size=8)))
     return t
