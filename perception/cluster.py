@@ -159,19 +159,14 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray) -> np.ndarray:
 
 
 def _spread(x: np.ndarray, labels: np.ndarray, k: int):
-    centers = np.zeros((k, 3), np.float64)
-    spread = np.zeros(k)
-    counts = np.zeros(k, int)
-    for j in range(k):
-        m = x[labels == j]
-        counts[j] = len(m)
-        if len(m) == 0:
-            continue
-        c = m.sum(0)
-        c /= max(np.linalg.norm(c), 1e-12)
-        centers[j] = c
-        cosang = np.clip(m @ c, -1.0, 1.0)
-        spread[j] = np.rad2deg(np.sqrt(np.mean(np.arccos(cosang) ** 2)))
+    """Unit mean, RMS angle (deg) and size of each cluster (vectorised with bincount)."""
+    counts = np.bincount(labels, minlength=k)
+    sums = np.stack([np.bincount(labels, x[:, i], minlength=k) for i in range(3)], 1)
+    norm = np.linalg.norm(sums, axis=1)
+    centers = sums / np.maximum(norm, 1e-12)[:, None]
+    cosang = np.clip(np.einsum("ij,ij->i", x, centers[labels]), -1.0, 1.0)
+    sq = np.bincount(labels, np.arccos(cosang) ** 2, minlength=k)
+    spread = np.rad2deg(np.sqrt(sq / np.maximum(counts, 1)))
     return centers, spread, counts
 
 
@@ -179,7 +174,7 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
                     points: np.ndarray | None = None, noise_deg: float | None = None,
                     spread_factor: float = 2.5, min_bound_deg: float = 3.0,
                     merge_deg: float | None = None, max_k: int = 16,
-                    min_fraction: float = 0.0015, max_samples: int = 12000,
+                    min_fraction: float = 0.0015, max_samples: int = 8000,
                     seed: int = 0) -> NormalClusters:
     """Cluster unit normals by k-means with k chosen from the data.
 
@@ -259,7 +254,7 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
         lab[sel[sub == 1]] = k
         k += 1
         # A few global Lloyd steps on the unit sphere keep the partition consistent.
-        for _ in range(3):
+        for _ in range(2):
             centers, spread, counts = _spread(xd, lab, k)
             lab = np.argmax(xd @ centers.T, axis=1).astype(np.int32)
         centers, spread, counts = _spread(xd, lab, k)

@@ -180,6 +180,11 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
                 steps: int = 3) -> np.ndarray:
     """Edges of a cluster-label image, computed on the cluster-mean normals.
 
+    The same score as :func:`normal_edges` of the image ``centers[labels]``, with
+    a missing label neutral; since the image is piecewise constant it is only
+    evaluated within ``steps`` pixels of a label change, from a k x k table of
+    centre dot products.
+
     Parameters
     ----------
     labels : ndarray (H, W) int
@@ -190,13 +195,43 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
     Returns
     -------
     ndarray (H, W) bool
-        :func:`normal_edges` of the image ``centers[labels]``.
     """
-    lab = np.asarray(labels)
-    c = np.asarray(centers, dtype=np.float32).reshape(-1, 3)
-    table = np.vstack([c, np.full((1, 3), np.nan, np.float32)])
-    img = table[np.where(lab >= 0, lab, len(c))]
-    return normal_edges(img, tau, steps)
+    lab = np.asarray(labels).astype(np.int32)
+    h, w = lab.shape
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    k = len(c)
+    out = np.zeros((h, w), bool)
+    if k < 2:
+        return out
+    # table of dot products with a neutral row/column (1.0) for "missing" (index k)
+    g = np.ones((k + 1, k + 1))
+    g[:k, :k] = c @ c.T
+    change = np.zeros((h, w), np.uint8)
+    change[:, 1:] |= lab[:, 1:] != lab[:, :-1]
+    change[:, :-1] |= lab[:, 1:] != lab[:, :-1]
+    change[1:, :] |= lab[1:, :] != lab[:-1, :]
+    change[:-1, :] |= lab[1:, :] != lab[:-1, :]
+    near = cv2.dilate(change, np.ones((2 * steps + 1, 2 * steps + 1), np.uint8)) > 0
+    near &= lab >= 0
+    ys, xs = np.nonzero(near)
+    if len(ys) == 0:
+        return out
+    li = lab[ys, xs]
+    labx = np.where(lab >= 0, lab, k)
+    best = np.full(len(ys), np.inf)
+    for dy, dx in DIRECTIONS:
+        for sgn in (1, -1):
+            acc = np.zeros(len(ys))
+            for i in range(1, steps + 1):
+                yy = ys + sgn * i * dy
+                xx = xs + sgn * i * dx
+                inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
+                lj = np.full(len(ys), k)
+                lj[inside] = labx[yy[inside], xx[inside]]
+                acc += g[li, lj]
+            np.minimum(best, acc / steps, out=best)
+    out[ys, xs] = best < tau
+    return out
 
 
 def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:

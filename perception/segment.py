@@ -163,20 +163,21 @@ class _UnionFind:
         return np.array([self.find(i) for i in range(len(self.p))], dtype=np.int64)
 
 
-def _moments(labels_flat: np.ndarray, chans: tuple, k: int):
+def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     """Count, sums and sums of outer products of the points of each label (>= 0).
 
-    ``chans`` are the contiguous flat x, y, z channels of the cloud.
+    ``chans`` are the contiguous flat x, y, z channels of the cloud; ``step`` > 1
+    uses every step-th pixel only (for the provisional planes that steer growth).
     """
-    sel = np.flatnonzero(labels_flat >= 0)
-    lab = labels_flat[sel]
-    c = [ch[sel].astype(np.float64) for ch in chans]
-    cnt = np.bincount(lab, minlength=k).astype(np.int64)
-    s = np.stack([np.bincount(lab, c[i], minlength=k) for i in range(3)], 1)
+    lab = labels_flat[::step].astype(np.int64) + 1      # -1 -> bin 0, dropped below
+    c = [ch[::step].astype(np.float64) for ch in chans]
+    n = k + 1
+    cnt = np.bincount(lab, minlength=n)[1:].astype(np.int64)
+    s = np.stack([np.bincount(lab, c[i], minlength=n)[1:] for i in range(3)], 1)
     so = np.zeros((k, 3, 3))
     for i in range(3):
         for j in range(i, 3):
-            v = np.bincount(lab, c[i] * c[j], minlength=k)
+            v = np.bincount(lab, c[i] * c[j], minlength=n)[1:]
             so[:, i, j] = v
             so[:, j, i] = v
     return cnt, s, so
@@ -341,7 +342,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     maps["segments"] = seg.copy()
 
     # 4b. planes, growth into the edge bands -------------------------------------------------
-    cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
+    cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg, step=3)
     planes = _planes_from(cnt, s1, s2, range(nseg))
     grow_px = int(stride * p.edge_steps + ninfo.radius_px + ninfo.window_px // 2 + 2)
     seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px)
@@ -349,7 +350,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # normals are all edge band) that a plane explains become segments of their own.
     e_jump = remove_specks(e_depth, speck_px)
     seg, nseg = _leftovers(seg, nseg, valid & ~e_jump, normals, chans, focal, noise, p)
-    cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
+    cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg, step=3)
     planes = _planes_from(cnt, s1, s2, range(nseg))
     seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px)
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
@@ -448,22 +449,9 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px):
 
 
 def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
-    """Add planar connected blobs of unlabelled pixels as new segments.
-
-    The unlabelled pixels are clustered by normal on their own (narrow faces lie
-    wholly inside edge bands, so the main clustering never learnt their
-    orientation) and cut where that clustering changes.
-    """
+    """Add planar connected blobs of unlabelled pixels as new segments."""
     h, w = seg.shape
-    free_b = allowed & (seg < 0)
-    if free_b.sum() < 20:
-        return seg, nseg
-    cl = cluster_normals(normals, free_b, max_k=p.max_clusters, seed=p.seed)
-    lab2 = np.where(free_b, cl.labels, -1)
-    cut = np.zeros_like(free_b)
-    cut[:, 1:] |= lab2[:, 1:] != lab2[:, :-1]
-    cut[1:, :] |= lab2[1:, :] != lab2[:-1, :]
-    free = (free_b & ~cut & (lab2 >= 0)).astype(np.uint8)
+    free = (allowed & (seg < 0)).astype(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(free, 8, cv2.CV_32S)
     if n <= 1:
         return seg, nseg
@@ -495,7 +483,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
 def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
     """Adjacent segment pairs that touch on a continuous surface.
 
-    Pixel pairs (x, x') 1, 2, ``gap/2`` and ``gap`` pixels apart with different
+    Pixel pairs (x, x') 1 and ``gap`` pixels apart with different
     segments count when the step ``P(x') - P(x)`` lies in the tangent planes of
     both pixels (``|n . dP|`` within 3 sqrt2 sigma plus one pixel footprint per
     step): a crease or a smooth join, not an occlusion.
@@ -507,38 +495,44 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
         pairs with no raw normal edge at either end or the midpoint.
     """
     h, w = seg.shape
-    X, Y, Z = (c.reshape(h, w) for c in chans)
-    NX, NY, NZ = nchans
+    X, Y, Z = chans                      # flat, contiguous
+    NX, NY, NZ = (np.ascontiguousarray(c).reshape(-1) for c in nchans)
+    ef = e_norm.reshape(-1)
+    sf = seg.reshape(-1)
     keys, smooth = [], []
-    for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
+    k3 = np.float32(3.0 * np.sqrt(2.0))
+    for step in sorted({1, gap_px}):
         for a, b, dist in _shift_pairs(seg, step):
             la, lb = seg[a], seg[b]
-            m = (la >= 0) & (lb >= 0) & (la != lb)
-            if not m.any():
+            m = (la != lb) & (la >= 0) & (lb >= 0)
+            ys, xs = np.nonzero(m)
+            if len(ys) == 0:
                 continue
-            dx = X[b][m] - X[a][m]
-            dy = Y[b][m] - Y[a][m]
-            dz = Z[b][m] - Z[a][m]
-            za = Z[a][m]
-            tol = (3.0 * np.sqrt(2.0) * effective_sigma_m(za, focal, noise)
-                   + dist * za / focal).astype(np.float32)
-            ca = np.abs(NX[a][m] * dx + NY[a][m] * dy + NZ[a][m] * dz)
-            cb = np.abs(NX[b][m] * dx + NY[b][m] * dy + NZ[b][m] * dz)
-            cont = (np.maximum(ca, cb) <= tol)  # a missing normal at either end: False
+            ia = (ys + a[0].start) * w + (xs + a[1].start)
+            off = (b[0].start - a[0].start) * w + (b[1].start - a[1].start)
+            ib = ia + off
+            dx = X[ib] - X[ia]
+            dy = Y[ib] - Y[ia]
+            dz = Z[ib] - Z[ia]
+            za = Z[ia]
+            tol = k3 * effective_sigma_m(za, focal, noise).astype(np.float32) \
+                + np.float32(dist / focal) * za
+            ca = np.abs(NX[ia] * dx + NY[ia] * dy + NZ[ia] * dz)
+            cb = np.abs(NX[ib] * dx + NY[ib] * dy + NZ[ib] * dz)
+            cont = np.maximum(ca, cb) <= tol  # a missing normal at either end: False
             if not cont.any():
                 continue
-            x, y = la[m][cont].astype(np.int64), lb[m][cont].astype(np.int64)
+            ia, ib = ia[cont], ib[cont]
+            x, y = sf[ia].astype(np.int64), sf[ib].astype(np.int64)
             lo, hi = np.minimum(x, y), np.maximum(x, y)
             keys.append(lo * (1 << 31) + hi)
             # smooth: neither end nor the midpoint is a raw normal edge
-            sm = ~(e_norm[a][m][cont] | e_norm[b][m][cont])
+            sm = ~(ef[ia] | ef[ib])
             if step > 1:
-                ddy = b[0].start - a[0].start
-                ddx = b[1].start - a[1].start
-                ys, xs = np.nonzero(m)
-                ys = ys[cont] + a[0].start + int(np.sign(ddy)) * (step // 2)
-                xs = xs[cont] + a[1].start + int(np.sign(ddx)) * (step // 2)
-                sm &= ~e_norm[ys, xs] & (NX[ys, xs] == NX[ys, xs])  # a real normal there
+                ddy = int(np.sign(b[0].start - a[0].start)) * (step // 2)
+                ddx = int(np.sign(b[1].start - a[1].start)) * (step // 2)
+                im = ia + ddy * w + ddx
+                sm &= ~ef[im] & (NX[im] == NX[im])  # a real normal there
             smooth.append(sm)
     if not keys:
         return {}
