@@ -393,7 +393,7 @@ def plane_residuals(segmentation, scan_points_m=None, *, noise: SensorNoise = KI
 
 
 def fit_noise(depths_m, residuals_m, angles_rad=None, draws: int = 500, seed: int = 0, *,
-              tune: int | None = None, chains: int = 2, max_points: int = 20000,
+              tune: int | None = None, chains: int = 2, max_points: int = 10000,
               z0_m: float = 0.4, angle_term: bool | None = None) -> NoiseFit:
     """Fit sigma_z(z, theta) = a + b (z - z0)^2 [+ c theta^2/(pi/2-theta)^2/sqrt(z)] with PyMC.
 

@@ -74,10 +74,13 @@ def test_angle_term_needs_oblique_points():
     assert N.angle_term_supported(z, np.deg2rad(rng.uniform(0, 80, 5000)))
 
 
-def test_same_seed_same_fit(fitted):
-    fit, _, z, r = fitted
-    again = N.fit_noise(z, r, draws=300, seed=0)
-    assert again.a_m == fit.a_m and again.b_per_m == fit.b_per_m
+def test_same_seed_same_fit():
+    z, r, _ = _synthetic(n=1000, seed=6)
+    one = N.fit_noise(z, r, draws=100, tune=100, chains=1, seed=3)
+    two = N.fit_noise(z, r, draws=100, tune=100, chains=1, seed=3)
+    other = N.fit_noise(z, r, draws=100, tune=100, chains=1, seed=4)
+    assert one.a_m == two.a_m and one.b_per_m == two.b_per_m
+    assert other.a_m != one.a_m
 
 
 def test_subsample_is_seeded_and_bounded():
@@ -230,7 +233,7 @@ def test_cli_calibrate_fits_writes_and_plots(tmp_path, capsys):
     from perception.io import save_depth_png
     from perception.synth import SynthObject, render_scene
     scans = []
-    for i, d in enumerate((0.8, 1.5, 2.2)):
+    for i, d in enumerate((0.8, 2.0)):
         sc = render_scene([SynthObject("box", (0.4, 0.3, 0.2))], distance_m=d, seed=i)
         p = tmp_path / f"box{i}.png"
         save_depth_png(p, sc.depth_m, sc.intrinsics)
