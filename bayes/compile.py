@@ -39,23 +39,33 @@ import numpy as np
 from perception.errors import ParameterError
 from .likelihood import PROPERTY_MODELS, property_model
 
-__all__ = ["HypothesisSpace", "Leaf", "FaceEvidence", "ObjectEvidence", "CompiledNetwork",
+__all__ = ["OK_SUFFIX", "FACE_COUNT", "HypothesisSpace", "Leaf", "FaceEvidence", "ObjectEvidence", "CompiledNetwork",
            "Posterior", "compile_object", "compile_evidence", "evidence_from_tree",
            "face_evidence_from_measurements", "pgmpy_marginals", "hypothesis_space",
            "DEFAULT_PARAMS", "to_dot", "describe"]
 
-#: Compiler parameters: ``eps`` = P(holds) when a template asserts the property's
-#: negation (and 1 - eps when it asserts it); ``base_rate`` = P(holds) when it
+#: Compiler parameters: ``eps`` = P(holds) when a face template asserts the
+#: property's negation (and 1 - eps when a template asserts it);
+#: ``eps_not_object`` = the same for object templates' negations, larger because a
+#: view may hide what violates the property (a prism seen from where only a
+#: base and one side show has right dihedrals); ``base_rate`` = P(holds) when it
 #: makes no claim; ``face_smoothing`` = weight given to face concepts that an
 #: object template does not list; ``faces_expected`` / ``faces_unexpected`` =
 #: P(number of planar faces seen = 0, 1, 2, 3, >= 4) for an object whose template
 #: has face concepts (a polyhedron, a cylinder's cap) / has none (a sphere: any
-#: planar face is a segmentation artefact).
-DEFAULT_PARAMS: dict = {"eps": 0.005, "base_rate": 0.5, "face_smoothing": 0.005,
+#: planar face is a segmentation artefact); ``face_corrupt`` = prior probability
+#: that a face was mis-segmented (merged, cut, leaking), so that its measurements
+#: say nothing about its concept; ``corrupt_holds`` = P(holds) of every property of
+#: such a face (its measurements are mostly large errors).
+DEFAULT_PARAMS: dict = {"eps": 0.005, "eps_not_object": 0.25, "base_rate": 0.5,
+                        "face_smoothing": 0.05, "face_corrupt": 0.2, "corrupt_holds": 0.15,
                         "faces_expected": (0.05, 0.25, 0.35, 0.25, 0.10),
                         "faces_unexpected": (0.85, 0.10, 0.03, 0.015, 0.005)}
 
 STATES = ("holds", "not")
+#: Hidden per-face node: was the face segmented correctly?
+OK_SUFFIX = "_segmented"
+OK_STATES = ("ok", "corrupt")
 #: Node observing the number of planar faces of the object (its tree's face fibers).
 FACE_COUNT = "O_n_faces"
 LEAF_STATES = ("observed", "other")
@@ -92,6 +102,9 @@ class HypothesisSpace:
     face_asserts: dict = field(default_factory=dict)
     object_asserts: dict = field(default_factory=dict)
     face_count: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    face_prior_ref: np.ndarray | None = None
+    face_corrupt: float = 0.0
+    corrupt_holds: float = 0.5
 
     @classmethod
     def from_templates(cls, face_templates: Sequence, object_templates: Sequence,
@@ -123,13 +136,16 @@ class HypothesisSpace:
         oprops = tuple(dict.fromkeys([k for t in object_templates for k in t.asserts]
                                      + list(extra_object_props)))
 
-        def table(props, names, asserts):
+        def table(props, names, asserts, eps_not):
             out = np.full((len(props), len(names)), base)
             for j, n in enumerate(names):
                 for i, k in enumerate(props):
                     if k in asserts[n]:
-                        out[i, j] = 1 - eps if asserts[n][k] else eps
+                        out[i, j] = 1 - eps if asserts[n][k] else eps_not
             return out
+        eps_not_obj = float(p["eps_not_object"])
+        if not (0 < eps_not_obj < 0.5):
+            raise ParameterError(f"compiler eps_not_object must be in (0, 0.5), got {eps_not_obj}")
 
         fgo = np.zeros((len(fc), len(oc)))
         smooth = float(p["face_smoothing"])
@@ -157,11 +173,23 @@ class HypothesisSpace:
                                  "probability vectors of the same length")
         count = np.stack([exp_ / exp_.sum() if getattr(t, "face_concepts", None) else
                           unexp / unexp.sum() for t in object_templates], axis=1)
-        return cls(fc, oc, fprops, oprops, table(fprops, fc, fa), table(oprops, oc, oa), fgo,
-                   prior(fc, face_prior), prior(oc, object_prior), fa, oa, count)
+        rho = float(p["face_corrupt"])
+        if not (0 <= rho < 1):
+            raise ParameterError(f"compiler face_corrupt must be in [0, 1), got {rho}")
+        return cls(fc, oc, fprops, oprops, table(fprops, fc, fa, eps),
+                   table(oprops, oc, oa, eps_not_obj), fgo,
+                   prior(fc, face_prior), prior(oc, object_prior), fa, oa, count, None,
+                   rho, float(p["corrupt_holds"]))
 
-    def with_priors(self, face_prior=None, object_prior=None) -> "HypothesisSpace":
-        """A copy with other hypothesis priors (mappings concept -> probability)."""
+    def with_priors(self, face_prior=None, object_prior=None,
+                    face_prior_ref=None) -> "HypothesisSpace":
+        """A copy with other hypothesis priors (mappings concept -> probability).
+
+        ``face_prior_ref`` is the face prior that the templates' ``face_concepts``
+        weights already stand for (the default store's); ``P(F | O)`` is tilted by
+        ``face_prior / face_prior_ref`` so that only *changes* of the face
+        occurrence statistics move it (the weights are not counted twice).
+        """
         def norm(names, given, old):
             if given is None:
                 return old
@@ -172,7 +200,9 @@ class HypothesisSpace:
                                self.face_given_object,
                                norm(self.face_concepts, face_prior, self.face_prior),
                                norm(self.object_concepts, object_prior, self.object_prior),
-                               self.face_asserts, self.object_asserts, self.face_count)
+                               self.face_asserts, self.object_asserts, self.face_count,
+                               norm(self.face_concepts, face_prior_ref, self.face_prior_ref),
+                               self.face_corrupt, self.corrupt_holds)
 
     def face_count_state(self, n_faces: int) -> int:
         """State of the face-count node for ``n_faces`` planar faces (the last is ">= K")."""
@@ -184,8 +214,10 @@ class HypothesisSpace:
         return tuple(str(i) for i in range(k - 1)) + (f">={k - 1}",)
 
     def face_prior_given_objects(self) -> np.ndarray:
-        """``P(F | O)`` re-weighted by the face prior: ``P(f|o) pi(f) / sum_f'``; (n_face, n_object)."""
-        w = self.face_given_object * self.face_prior[:, None]
+        """``P(F | O)``: the templates' weights tilted by the face prior's change against
+        its reference, ``w_o(f) pi(f) / pi_ref(f)``, normalised; (n_face, n_object)."""
+        ref = self.face_prior if self.face_prior_ref is None else self.face_prior_ref
+        w = self.face_given_object * (self.face_prior / ref)[:, None]
         return w / w.sum(axis=0, keepdims=True)
 
 
@@ -199,8 +231,10 @@ def _library_space(params_key: tuple) -> HypothesisSpace:
         extra_object_props=[k for k, v in library.PROPERTIES.items() if v.level == "object"])
 
 
-def hypothesis_space(face_prior=None, object_prior=None, params=None) -> HypothesisSpace:
-    """The :class:`HypothesisSpace` of the concept library (cached), with the given priors."""
+def hypothesis_space(face_prior=None, object_prior=None, params=None,
+                     face_prior_ref=None) -> HypothesisSpace:
+    """The :class:`HypothesisSpace` of the concept library (cached), with the given priors
+    (see :meth:`HypothesisSpace.with_priors` for ``face_prior_ref``)."""
     bad = set(params or {}) - set(DEFAULT_PARAMS)
     if bad:
         raise ParameterError(f"compiler parameter(s) {sorted(bad)} unknown; "
@@ -208,9 +242,9 @@ def hypothesis_space(face_prior=None, object_prior=None, params=None) -> Hypothe
     key = tuple((k, tuple(v) if isinstance(v, (list, tuple, np.ndarray)) else v)
                 for k, v in sorted({**DEFAULT_PARAMS, **(params or {})}.items()))
     space = _library_space(key)
-    if face_prior is None and object_prior is None:
+    if face_prior is None and object_prior is None and face_prior_ref is None:
         return space
-    return space.with_priors(face_prior, object_prior)
+    return space.with_priors(face_prior, object_prior, face_prior_ref)
 
 
 # ============================================================================ evidence
@@ -262,6 +296,7 @@ class ObjectEvidence:
     leaves: tuple
     faces: tuple
     notation: str = ""
+    faces_observed: bool = True     # False: the number of planar faces is not known
 
 
 @lru_cache(maxsize=1024)
@@ -504,6 +539,8 @@ class CompiledNetwork:
             [f"O_{_safe(p)}" for p in self.object_props]
         for f, props in zip(self.evidence.faces, self.face_props):
             out.append(f"F{f.id}")
+            if self.has_corrupt and props:
+                out.append(f"F{f.id}{OK_SUFFIX}")
             out += [f"F{f.id}_{_safe(p)}" for p in props]
         out += list(self.leaf_loglik)
         return out
@@ -516,6 +553,8 @@ class CompiledNetwork:
         for f, props in zip(self.evidence.faces, self.face_props):
             e.append(("O", f"F{f.id}"))
             e += [(f"F{f.id}", f"F{f.id}_{_safe(p)}") for p in props]
+            if self.has_corrupt:
+                e += [(f"F{f.id}{OK_SUFFIX}", f"F{f.id}_{_safe(p)}") for p in props]
         for leaf in self.evidence.leaves:
             e.append((f"O_{_safe(leaf.prop)}", leaf.name))
         for f in self.evidence.faces:
@@ -523,9 +562,15 @@ class CompiledNetwork:
         return e
 
     @property
+    def has_corrupt(self) -> bool:
+        """Whether each face has a hidden "segmented correctly" node."""
+        return self.space.face_corrupt > 0
+
+    @property
     def has_face_count(self) -> bool:
         """Whether the network observes the number of planar faces (the tree's face fibers)."""
-        return self.space.face_count.size > 0 and len(self.space.object_concepts) > 1
+        return (self.space.face_count.size > 0 and len(self.space.object_concepts) > 1
+                and self.evidence.faces_observed)
 
     @property
     def face_count_observed(self) -> str:
@@ -537,6 +582,8 @@ class CompiledNetwork:
             return self.space.object_concepts
         if node == FACE_COUNT:
             return self.space.face_count_states
+        if node.endswith(OK_SUFFIX):
+            return OK_STATES
         if node in self.leaf_loglik:
             return LEAF_STATES
         if re.fullmatch(r"F\d+", node):
@@ -558,6 +605,8 @@ class CompiledNetwork:
             return s.object_prior[:, None].copy(), []
         if node == FACE_COUNT:
             return s.face_count.copy(), ["O"]
+        if node.endswith(OK_SUFFIX):
+            return np.array([[1.0 - s.face_corrupt], [s.face_corrupt]]), []
         if re.fullmatch(r"F\d+", node):
             return s.face_prior_given_objects(), ["O"]
         if node in self.leaf_loglik:
@@ -575,6 +624,10 @@ class CompiledNetwork:
             props = self.face_props[i]
             prop = props[[_safe(p) for p in props].index(m.group(2))]
             h = s.face_holds[s.face_props.index(prop)]
+            if self.has_corrupt:
+                # columns (f, ok), (f, corrupt), ... : the last parent varies fastest
+                hh = np.stack([h, np.full_like(h, s.corrupt_holds)], axis=1).ravel()
+                return np.vstack([hh, 1 - hh]), [face, face + OK_SUFFIX]
             return np.vstack([h, 1 - h]), [face]
         raise ParameterError(f"no node {node!r} in the network")
 
@@ -600,17 +653,27 @@ class CompiledNetwork:
             msg = np.logaddexp(np.log(h) + lam[0], np.log1p(-h) + lam[1])   # (no,)
             o_msgs[prop] = (h, lam, msg)
             o_ll += msg
-        # faces
+        # faces: a mixture of "segmented ok" (the concept's assertions) and "corrupt"
+        # (every property at the base rate)
+        rho, hb = s.face_corrupt, s.corrupt_holds
         f_ll = np.zeros((len(self.evidence.faces), len(s.face_concepts)))
+        f_ok = np.zeros_like(f_ll)          # log p(leaves | f, ok)
+        f_bad = np.zeros(len(self.evidence.faces))    # log p(leaves | corrupt)
         f_msgs = []
         for i, f in enumerate(self.evidence.faces):
             msgs = {}
             for prop, lam in self._prop_loglik(f.leaves).items():
                 h = s.face_holds[s.face_props.index(prop)]
                 msg = np.logaddexp(np.log(h) + lam[0], np.log1p(-h) + lam[1])  # (nf,)
-                msgs[prop] = (h, lam, msg)
-                f_ll[i] += msg
+                bad = float(np.logaddexp(np.log(hb) + lam[0], np.log1p(-hb) + lam[1]))
+                msgs[prop] = (h, lam, msg, bad)
+                f_ok[i] += msg
+                f_bad[i] += bad
             f_msgs.append(msgs)
+            if rho > 0 and msgs:
+                f_ll[i] = np.logaddexp(np.log1p(-rho) + f_ok[i], np.log(rho) + f_bad[i])
+            else:
+                f_ll[i] = f_ok[i]
         # face -> object messages
         mu = logsumexp(log_fgo[None, :, :] + f_ll[:, :, None], axis=1)      # (n_faces, no)
         log_joint_o = np.log(s.object_prior) + o_ll + mu.sum(axis=0)
@@ -626,10 +689,20 @@ class CompiledNetwork:
         for prop, (h, lam, msg) in o_msgs.items():
             w = post_o * np.exp(np.log(h) + lam[0] - msg)
             prop_post[f"O_{_safe(prop)}"] = float(w.sum())
+        p_ok = np.ones(len(self.evidence.faces))
         for i, f in enumerate(self.evidence.faces):
-            for prop, (h, lam, msg) in f_msgs[i].items():
-                w = faces[i] * np.exp(np.log(h) + lam[0] - msg)
+            if rho > 0 and f_msgs[i]:
+                ok_f = np.exp(np.log1p(-rho) + f_ok[i] - f_ll[i])      # P(ok | f, e)
+            else:
+                ok_f = np.ones(len(s.face_concepts))
+            p_ok[i] = float(np.sum(faces[i] * ok_f))
+            for prop, (h, lam, msg, bad) in f_msgs[i].items():
+                good = np.exp(np.log(h) + lam[0] - msg)
+                worse = float(np.exp(np.log(hb) + lam[0] - bad))
+                w = faces[i] * (ok_f * good + (1 - ok_f) * worse)
                 prop_post[f"F{f.id}_{_safe(prop)}"] = float(w.sum())
+            if rho > 0 and f_msgs[i]:
+                prop_post[f"F{f.id}{OK_SUFFIX}"] = p_ok[i]
         return Posterior(post_o, faces, log_ev, o_ll + mu.sum(axis=0), f_ll, prop_post)
 
     # ---------------------------------------------------------------- pgmpy
@@ -743,7 +816,7 @@ def compile_evidence(evidence: ObjectEvidence, space: HypothesisSpace,
         evidence = ObjectEvidence(
             evidence.id, tuple(l for l in evidence.leaves if l.name in keep),
             tuple(FaceEvidence(f.id, tuple(l for l in f.leaves if l.name in keep), f.notation)
-                  for f in evidence.faces), evidence.notation)
+                  for f in evidence.faces), evidence.notation, evidence.faces_observed)
         leaf_ll = {k: v for k, v in leaf_ll.items() if k in keep}
     return CompiledNetwork(space, evidence, leaf_ll, oprops, fprops, leaf_tail)
 
@@ -802,7 +875,8 @@ def to_dot(net: CompiledNetwork, posterior: Posterior | None = None) -> str:
         else:
             label, color = n, "#ffffff"
             if post is not None and n in post.properties:
-                label += f"\nP(holds) = {post.properties[n]:.3f}"
+                what = "ok" if n.endswith(OK_SUFFIX) else "holds"
+                label += f"\nP({what}) = {post.properties[n]:.3f}"
         lines.append(f"  {_dot_quote(n)} [label={_dot_quote(label)}, fillcolor={_dot_quote(color)}];")
     for a, b in net.edges:
         lines.append(f"  {_dot_quote(a)} -> {_dot_quote(b)};")
@@ -844,7 +918,10 @@ def describe(net: CompiledNetwork, posterior: Posterior | None = None) -> str:
         out.append(f"  F{f.id}: " + ", ".join(f"{c} {p:.4f}" for c, p in
                                                zip(net.space.face_concepts, post.faces[i])))
     for n, p in post.properties.items():
-        out.append(f"  {n}: holds {p:.4f}, not {1 - p:.4f}")
+        if n.endswith(OK_SUFFIX):
+            out.append(f"  {n}: ok {p:.4f}, corrupt {1 - p:.4f}")
+        else:
+            out.append(f"  {n}: holds {p:.4f}, not {1 - p:.4f}")
     out.append("  leaves: observed (evidence)")
     if net.has_face_count:
         out.append(f"  {FACE_COUNT}: observed {net.face_count_observed} planar face(s)")

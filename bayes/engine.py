@@ -27,7 +27,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from perception.errors import ParameterError, WreathError
+from perception.errors import GroupAxiomError, ParameterError, WreathError
 from perception.sensor import KINECT_V1_NOISE, SensorNoise
 from .compile import (CompiledNetwork, FaceEvidence, HypothesisSpace, Leaf, ObjectEvidence,
                       compile_evidence, evidence_from_tree, face_evidence_from_measurements,
@@ -305,7 +305,9 @@ class Engine:
         self.models_ = with_overrides(params.get("likelihood"))
         self.perception_params_ = params.get("perception")
         face_p, obj_p = self._load_priors()
-        self.space_ = hypothesis_space(face_p, obj_p, params.get("compile"))
+        from .priors import PriorStore
+        ref = PriorStore.default().predictive("face")
+        self.space_ = hypothesis_space(face_p, obj_p, params.get("compile"), face_prior_ref=ref)
         self.noise_ = self._load_noise()
         self.classes_ = np.array(self.space_.face_concepts)
         self.object_classes_ = np.array(self.space_.object_concepts)
@@ -314,7 +316,14 @@ class Engine:
     def _load_priors(self):
         pri = self.priors
         if isinstance(pri, Mapping):
-            return pri.get("face"), pri.get("object")
+            bad = set(pri) - {"face", "object"}
+            if bad:
+                raise ParameterError(f"Engine priors: unknown level(s) {sorted(bad)}; "
+                                     "give 'face' and/or 'object'")
+            from .priors import PriorStore
+            d = PriorStore.default()
+            return (pri.get("face") or d.predictive("face"),
+                    pri.get("object") or d.predictive("object"))
         if hasattr(pri, "predictive"):
             return pri.predictive("face"), pri.predictive("object")
         from .priors import PriorStore
@@ -428,8 +437,10 @@ class Engine:
         obj_scale = max(dims) if dims else None
         try:
             tree = object_tree(obj, self.noise_)
-        except ParameterError:
-            tree = None       # neither an outlined face nor a fitted primitive: no evidence
+        except (ParameterError, GroupAxiomError):
+            # neither an outlined face nor a fitted primitive, or symmetries that form
+            # no group: no tree, no evidence (the object comes out unknown)
+            tree = None
         if tree is None:
             ev = ObjectEvidence(int(obj.id), (), ())
         else:
@@ -549,7 +560,8 @@ class Engine:
                 leaves = tuple(l.__class__(f"O_{l.name[3:]}", *[getattr(l, a) for a in
                                ("prop", "value", "sigma", "n", "unit", "scale_m", "source")])
                                for l in fe.leaves)
-                net = compile_evidence(ObjectEvidence(0, leaves, ()), self.space_, self.models_)
+                net = compile_evidence(ObjectEvidence(0, leaves, (), faces_observed=False),
+                                       self.space_, self.models_)
                 out.append(net.posterior().object)
         return np.array(out).reshape(len(rows), -1)
 
@@ -564,10 +576,11 @@ class Engine:
         sp = self.__dict__.get("_face_space")
         if sp is None:
             s = self.space_
-            fgo = np.full((len(s.face_concepts), 1), 1.0 / len(s.face_concepts))
+            fgo = (s.face_prior / s.face_prior.sum())[:, None]
             sp = HypothesisSpace(s.face_concepts, ("any",), s.face_props, (), s.face_holds,
                                  np.zeros((0, 1)), fgo, s.face_prior, np.ones(1),
-                                 s.face_asserts, {})
+                                 s.face_asserts, {}, face_corrupt=s.face_corrupt,
+                                 corrupt_holds=s.corrupt_holds)
             self.__dict__["_face_space"] = sp
         return sp
 

@@ -43,7 +43,9 @@ def _label(net, post, node: str) -> str:
         p = post.faces[i]
         names = net.space.face_concepts
     else:
-        return f"{node.split('_', 1)[1]}\nP(holds)={post.properties.get(node, float('nan')):.2f}"
+        what = "ok" if node.endswith("_segmented") else "holds"
+        return (f"{node.split('_', 1)[1]}\n"
+                f"P({what})={post.properties.get(node, float('nan')):.2f}")
     top = np.argsort(-p)[:2]
     return f"{node}\n" + "\n".join(f"{names[j]} {p[j]:.2f}" for j in top)
 

@@ -199,54 +199,57 @@ def _dp(edges, weights, relative=False) -> DeviationPrior:
 
 #: The likelihood model of every property the concept library names.  The
 #: not-holds deviation ranges describe the objects Wreath meets (boxes from
-#: 1:1.15 to 1:5 aspect, parallelogram corners of 35-80 deg, ...); the
-#: ``sigma_scale`` values come from the holds-residuals measured by
-#: ``bench/accuracy.py --calibrate``.
+#: 1:1.15 to 1:5 aspect, parallelogram corners of 35-80 deg, ...).  The
+#: ``sigma_scale`` values (the measured errors' spread relative to their stated
+#: sigma, median / 0.674) and the object-level gross-error rates come from the
+#: holds-residuals of 300 synthesized Kinect scenes (``bench/accuracy.py
+#: --calibrate``); face-level gross errors are mostly whole mis-segmented faces,
+#: which the compiler's ``face_corrupt`` node models, so they keep 2 % here.
 PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
     # --- face level
     PropertyModel("sides_straight", "m", _dp([0.005, 0.03, 0.15], [0.5, 0.5], True),
-                  sigma_scale=1.5, sigma_floor=2e-5),
+                  sigma_scale=1.2, outlier_weight=0.02, sigma_floor=2e-5),
     # a rectangle's |a - b| / max(a, b) over the aspect ratios of real boxes (sides of
     # 8-35 cm drawn independently): flat to 0.45, then falling
     PropertyModel("sides_equal", "m", _dp([0.0, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8],
                                           [0.08, 0.08, 0.155, 0.15, 0.22, 0.19, 0.125], True),
-                  sigma_scale=1.3, sigma_floor=2e-5),
+                  sigma_scale=2.1, outlier_weight=0.02, sigma_floor=2e-5),
     PropertyModel("opposite_sides_equal", "m", _dp([0.0, 0.1, 0.6], [0.4, 0.6], True),
-                  sigma_scale=1.3, sigma_floor=2e-5),
+                  sigma_scale=1.6, outlier_weight=0.02, sigma_floor=2e-5),
     PropertyModel("angles_right", "deg", _dp([0.0, 5.0, 15.0, 55.0, 70.0],
                                              [0.04, 0.16, 0.72, 0.08]),
-                  sigma_scale=1.3, sigma_floor=0.05),
+                  sigma_scale=1.7, outlier_weight=0.02, sigma_floor=0.05),
     PropertyModel("opposite_sides_parallel", "deg", _dp([0.0, 5.0, 20.0, 60.0],
                                                         [0.2, 0.4, 0.4]),
-                  sigma_scale=1.3, sigma_floor=0.05),
+                  sigma_scale=1.2, outlier_weight=0.02, sigma_floor=0.05),
     PropertyModel("diagonal_axes", "1", _dp([0.0, 0.05, 0.2, 0.6], [0.15, 0.45, 0.4]),
-                  sigma_scale=1.3, sigma_floor=1e-3),
+                  sigma_scale=2.3, outlier_weight=0.02, sigma_floor=1e-3),
     PropertyModel("side_axes", "1", _dp([0.0, 0.05, 0.2, 0.6], [0.15, 0.45, 0.4]),
-                  sigma_scale=1.3, sigma_floor=1e-3),
+                  sigma_scale=1.6, outlier_weight=0.02, sigma_floor=1e-3),
     PropertyModel("four_corners", "1", _dp([0.0, 0.5, 2.0, 8.0], [0.2, 0.5, 0.3]),
-                  sigma_scale=1.0, sigma_floor=0.02),
+                  sigma_scale=1.0, outlier_weight=0.02, sigma_floor=0.02),
     PropertyModel("radius_constant", "1", _dp([0.0, 0.04, 0.12, 0.5], [0.1, 0.5, 0.4]),
-                  sigma_scale=1.3, sigma_floor=1e-3),
+                  sigma_scale=1.0, outlier_weight=0.02, sigma_floor=1e-3),
     # --- object level
     PropertyModel("faces_congruent", "m", _dp([0.0, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8],
                                               [0.08, 0.08, 0.155, 0.15, 0.22, 0.19, 0.125],
                                               True),
-                  sigma_scale=1.3, sigma_floor=2e-5),
+                  sigma_scale=2.8, outlier_weight=0.02, sigma_floor=2e-5),
     PropertyModel("dihedral_right", "deg", _dp([0.0, 5.0, 15.0, 55.0, 70.0],
                                                [0.04, 0.16, 0.72, 0.08]),
-                  sigma_scale=1.3, sigma_floor=0.05),
+                  sigma_scale=1.0, outlier_weight=0.08, sigma_floor=0.05),
     # share of an object's points off its planar faces when it is not planar: a
     # cylinder's side against its cap (0.5-0.9), a sphere (0.9-1)
     PropertyModel("planar", "1", _dp([0.15, 0.5, 0.9, 1.0], [0.2, 0.45, 0.35]),
-                  sigma_scale=1.3, sigma_floor=1e-3),
+                  sigma_scale=1.0, outlier_weight=0.12, sigma_floor=1e-3),
     # RMS residual of a primitive fitted to points it does not explain: a few per cent
     # to a third of the object's size (a box's corner seen as a cylinder, ...)
     PropertyModel("cylinder_fit", "m", _dp([0.0, 0.01, 0.05, 0.15, 0.5], [0.1, 0.35, 0.4, 0.15],
                                           True),
-                  sigma_scale=1.5, sigma_floor=2e-5),
+                  sigma_scale=1.2, outlier_weight=0.02, sigma_floor=2e-5),
     PropertyModel("sphere_fit", "m", _dp([0.0, 0.01, 0.05, 0.15, 0.5], [0.1, 0.35, 0.4, 0.15],
                                         True),
-                  sigma_scale=1.5, sigma_floor=2e-5),
+                  sigma_scale=1.2, outlier_weight=0.02, sigma_floor=2e-5),
 )}
 
 #: Fallback for a property that the library knows but this table does not:

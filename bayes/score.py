@@ -4,8 +4,8 @@
 :class:`~bayes.compile.CompiledNetwork` into :class:`ObjectScore` /
 :class:`FaceScore` records.  An object is ``unknown`` when no hypothesis
 explains its measurements: for every object hypothesis, the fit errors of the
-properties it asserts (and those of the best face concept it allows, per face)
-are tested against the noise they should show if the hypothesis were true
+properties it asserts (and, when the compiler does not model mis-segmented
+faces, those of the best face concept it allows, per face) are tested against the noise they should show if the hypothesis were true
 (a tail probability under the half-normal "holds" distribution, Bonferroni
 corrected); when even the best hypothesis has a tail probability below
 ``alpha`` the object is ``unknown``.  Objects without any measurement are
@@ -110,7 +110,10 @@ def _fit_p(net: CompiledNetwork, post: Posterior, models: Mapping) -> np.ndarray
         asserted = row > 0.5 + 1e-9
         min_p = np.where(asserted, np.minimum(min_p, p), min_p)
         counts += asserted
-    # faces: the best face concept each object hypothesis allows
+    # faces: the best face concept each object hypothesis allows (unless faces may be
+    # mis-segmented: a corrupt face explains any measurement)
+    if s.face_corrupt > 0:
+        return np.minimum(1.0, min_p * np.maximum(counts, 1))
     fgo = s.face_given_object
     allowed = fgo > 2 * fgo.min(axis=0, keepdims=True)
     allowed |= ~allowed.any(axis=0, keepdims=True)

@@ -323,6 +323,9 @@ def main(argv=None) -> int:
     ap.add_argument("--calibrate", action="store_true",
                     help="print the z = error / sigma quantiles of properties that hold")
     ap.add_argument("--json", metavar="PATH", help="write the metrics as JSON")
+    ap.add_argument("--store-priors", action="store_true",
+                    help="score with the default priors store instead of the benchmark's "
+                         "uniform object prior")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", category=RuntimeWarning)
     t0 = time.perf_counter()
@@ -333,7 +336,10 @@ def main(argv=None) -> int:
         if args.save:
             Path(args.save).write_text(json.dumps(recs))
     t1 = time.perf_counter()
-    engine = Engine()
+    # the scenes draw the five kinds uniformly: score them with that prior (the
+    # default store's prior describes a household, not this benchmark)
+    engine = Engine() if args.store_priors else \
+        Engine(priors={"object": {c: 1.0 for c in OBJECT_CONCEPTS}})
     scored = score(recs, engine)
     errors = [r for r in recs if "error" in r]
     print(f"bench/accuracy.py: {len(recs)} scenes (seeds {recs[0]['seed']}..{recs[-1]['seed']}), "

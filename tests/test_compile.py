@@ -14,6 +14,7 @@ from concepts import library
 from concepts.groups import Identity
 from concepts.wreath import Measurement, WreathProduct
 from perception.errors import ParameterError
+from perception.sensor import KINECT_V1_NOISE, SensorNoise
 
 FACE = list(library.FACE_CONCEPTS)
 OBJ = list(library.OBJECT_CONCEPTS)
@@ -201,7 +202,12 @@ def test_evidence_from_tree_routes_levels():
 
 
 # ----------------------------------------------------------------- noiseless faces through the builder
-def _face_from_corners(corners_2d, z=1.0, spacing=0.0019, fid=0):
+#: A (nearly) noiseless depth sensor for the noiseless faces: 0.1 mm axial, 0.05 px lateral.
+QUIET = SensorNoise(a_m=1e-4, b_per_m=0.0, c_m=0.0, lateral_px=0.05, lateral_angle_px=0.0,
+                    disparity_step_px=0.0)
+
+
+def _face_from_corners(corners_2d, z=1.0, spacing=0.0019, fid=0, noise=None):
     from matplotlib.path import Path as MPath
     from concepts.build import face_tree
     from perception.features import Face, Plane
@@ -215,8 +221,9 @@ def _face_from_corners(corners_2d, z=1.0, spacing=0.0019, fid=0):
     p = p[MPath(c).contains_points(p, radius=1e-9)]
     pts = np.column_stack([p, np.full(len(p), z)])
     plane = Plane(np.array([0.0, 0.0, -1.0]), z, pts.mean(0), len(pts), 0.0)
-    face = Face(fid, plane, pts, None, outline_face(pts, plane), True, distance_m=z)
-    return face_tree(face)
+    noise = QUIET if noise is None else noise
+    face = Face(fid, plane, pts, None, outline_face(pts, plane, noise=noise), True, distance_m=z)
+    return face_tree(face, noise)
 
 
 def _parallelogram(a, b, angle_deg):
@@ -234,3 +241,7 @@ def test_noiseless_faces_are_recognised(corners, concept):
     tree = _face_from_corners(corners)
     p = Engine().predict_proba([tree])[0]
     assert p[FACE.index(concept)] > 0.99, dict(zip(FACE, p.round(4)))
+    # the same exact points judged with the Kinect's noise at 1 m: still the MAP
+    pk = Engine().predict_proba([_face_from_corners(corners, noise=KINECT_V1_NOISE)])[0]
+    assert FACE[int(np.argmax(pk))] == concept and pk.max() > 0.9
+    assert pk.max() <= p.max() + 1e-12

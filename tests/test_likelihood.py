@@ -37,7 +37,8 @@ def test_small_error_favours_holds_large_error_favours_not(name):
     lh0, ln0 = log_likelihood(name, 0.0, s, 0.2)
     lh1, ln1 = log_likelihood(name, big, s, 0.2)
     assert lh0 > ln0
-    assert lh1 < ln1 - 3
+    # far outside the noise only the gross-error rate keeps "holds" alive
+    assert lh1 - ln1 < np.log(m.outlier_weight) + 0.5 < 0
 
 
 @settings(max_examples=60, deadline=None)
@@ -65,15 +66,17 @@ def test_more_noise_means_weaker_evidence():
     # weak at sigma 1.5
     lo = log_likelihood("angles_right", 2.0, 0.3)
     hi = log_likelihood("angles_right", 2.0, 1.5)
-    assert (lo[0] - lo[1]) < (hi[0] - hi[1])
-    assert abs(hi[0] - hi[1]) < abs(lo[0] - lo[1])
+    assert (lo[0] - lo[1]) < 0 < (hi[0] - hi[1])
+    # an exact zero error is weaker evidence for "holds" the noisier the sensor
+    lr0 = [np.subtract(*log_likelihood("angles_right", 0.0, s)) for s in (0.2, 0.5, 1.0, 2.0)]
+    assert np.all(np.diff(lr0) < 0)
 
 
 def test_tail_probability():
     p = holds_tail_probability("angles_right", np.array([0.0, 1.0, 10.0]), 1.0)
     assert p[0] == pytest.approx(1.0)
     assert p[0] > p[1] > p[2]
-    assert p[2] < 1e-10
+    assert p[2] < 1e-6
 
 
 def test_overrides_and_bad_parameters():
