@@ -1,14 +1,23 @@
 """Accuracy and speed of face outlines (perception.fep) on synthesized scans.
 
 For random single-object scenes (perception.synth.random_scene: boxes, cubes,
-prisms at 0.7-1.5 m) the scan is segmented (perception.pipeline.segment_scan),
-each measured face is matched to its true face by pixel overlap, and the side
-lengths and corner angles are compared with the truth (both sorted; faces at
-least 40 px across, complete, with as many corners as the truth).  Prints the
-median and 90th percentile of the errors with Kinect noise and without.
+prisms at 0.7-1.5 m) two measurements:
+
+- ``truth pixels``: outline_face on each true face's own pixels (a plane fitted
+  to them by SVD) -- the accuracy of the outline stage alone;
+- ``pipeline``: the scan is segmented (perception.pipeline.segment_scan), each
+  measured face is matched to its true face by pixel overlap -- end to end,
+  including the segmentation's pixel assignment near the edges.
+
+Side lengths and corner angles are compared with the truth (both sorted;
+complete faces at least 40 px across, with as many corners as the truth).
+Prints the median and 90th percentile of the errors with Kinect noise and without.
 
     .venv/bin/python bench/outline.py            # 40 scenes per noise setting
-    .venv/bin/python bench/outline.py --scenes 100
+    .venv/bin/python bench/outline.py --scenes 100 --mode truth
+
+(``ms/face`` for the pipeline rows is the segmenter's "outlines" stage --
+outline_face plus face_translations -- per matched face.)
 """
 from __future__ import annotations
 
@@ -30,6 +39,52 @@ def _faces(truth):
     for obj in truth["objects"]:
         for f in obj.get("faces", []):
             yield f
+
+
+def _plane(pts):
+    from perception.features import Plane
+    mu = pts.mean(axis=0)
+    n = np.linalg.svd(pts - mu, full_matrices=False)[2][2]
+    n = -n if n @ mu > 0 else n
+    d = -float(n @ mu)
+    return Plane(n, d, mu, len(pts), float(np.sqrt(np.mean((pts @ n + d) ** 2))))
+
+
+def evaluate_truth_pixels(n_scenes: int, noise: str, seed0: int = 0):
+    from perception.fep import outline_face
+    eL, eA, ms, kinds = [], [], [], {"matched": 0, "k_wrong": 0, "small": 0}
+    for i in range(n_scenes):
+        sc = random_scene(seed0 + i, kinds=("box", "cube", "prism"), noise=noise)
+        cloud = sc.cloud().reshape(-1, 3)
+        fid = sc.face_ids.reshape(-1)
+        sup = sc.truth["support"].get("id")
+        for obj in sc.truth["objects"]:
+            if obj.get("id") == sup:
+                continue
+            for t in obj.get("faces", []):
+                if not t.get("complete", True) or not t.get("side_lengths_m"):
+                    continue
+                pix = np.nonzero(fid == int(t["id"]))[0]
+                pts = cloud[pix]
+                pts = pts[np.isfinite(pts).all(axis=1)].astype(np.float64)
+                if len(pts) < 50:
+                    continue
+                ys, xs = np.divmod(pix, sc.depth_m.shape[1])
+                if min(np.ptp(xs), np.ptp(ys)) < 40:
+                    kinds["small"] += 1
+                    continue
+                t0 = time.perf_counter()
+                o = outline_face(pts, _plane(pts), intrinsics=sc.intrinsics,
+                                 distance_m=float(np.median(pts[:, 2])))
+                ms.append((time.perf_counter() - t0) * 1000)
+                L, A = np.sort(t["side_lengths_m"]), np.sort(t["angles_deg"])
+                if len(o.side_lengths_m) != len(L):
+                    kinds["k_wrong"] += 1
+                    continue
+                kinds["matched"] += 1
+                eL += list(np.abs(np.sort(o.side_lengths_m) - L))
+                eA += list(np.abs(np.sort(o.angles_deg) - A))
+    return np.array(eL), np.array(eA), np.array(ms), kinds
 
 
 def evaluate(n_scenes: int, noise: str, seed0: int = 0):
@@ -72,19 +127,27 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--mode", choices=["both", "truth", "pipeline"], default="both")
     a = ap.parse_args(argv)
-    print(f"{'noise':8s} {'faces':>5s} {'K wrong':>7s} {'side med mm':>11s} {'side p90 mm':>11s} "
-          f"{'angle med':>9s} {'angle p90':>9s} {'outlines ms/scan':>16s}")
-    for noise in ("kinect", "none"):
-        t = time.perf_counter()
-        eL, eA, ms, k = evaluate(a.scenes, noise, a.seed)
-        if not len(eL):
-            print(f"{noise:8s} no faces matched")
+    print(f"{'faces from':14s} {'noise':7s} {'faces':>5s} {'K wrong':>7s} {'side med mm':>11s} "
+          f"{'side p90 mm':>11s} {'angle med':>9s} {'angle p90':>9s} {'ms/face':>8s}")
+    for mode, fn in (("truth pixels", evaluate_truth_pixels), ("pipeline", evaluate)):
+        if a.mode not in ("both", mode.split()[0]):
             continue
-        print(f"{noise:8s} {k['matched']:5d} {k['k_wrong']:7d} {np.median(eL) * 1e3:11.2f} "
-              f"{np.percentile(eL, 90) * 1e3:11.2f} {np.median(eA):9.2f} {np.percentile(eA, 90):9.2f} "
-              f"{np.nanmedian(ms):16.1f}   ({time.perf_counter() - t:.0f} s)")
-    print(f"command: .venv/bin/python bench/outline.py --scenes {a.scenes} --seed {a.seed}")
+        for noise in ("kinect", "none"):
+            t = time.perf_counter()
+            eL, eA, ms, k = fn(a.scenes, noise, a.seed)
+            if not len(eL):
+                print(f"{mode:14s} {noise:7s} no faces matched")
+                continue
+            per_face = np.nanmedian(ms) if mode != "pipeline" else \
+                np.nanmedian(ms) / max(1.0, k["matched"] / max(a.scenes, 1))
+            print(f"{mode:14s} {noise:7s} {k['matched']:5d} {k['k_wrong']:7d} "
+                  f"{np.median(eL) * 1e3:11.2f} {np.percentile(eL, 90) * 1e3:11.2f} "
+                  f"{np.median(eA):9.2f} {np.percentile(eA, 90):9.2f} {per_face:8.1f}"
+                  f"   ({time.perf_counter() - t:.0f} s)")
+    print(f"command: .venv/bin/python bench/outline.py --scenes {a.scenes} --seed {a.seed} "
+          f"--mode {a.mode}")
 
 
 if __name__ == "__main__":

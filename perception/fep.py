@@ -464,6 +464,10 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     n_angles : int
         Angular samples of the FEP.
 
+    Points farther from the plane than four robust sigmas of their distances
+    (and three axial noise sigmas) are left out: flying pixels and a
+    neighbour's pixels would otherwise spike the hull.
+
     Returns
     -------
     Outline
@@ -482,8 +486,18 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     normal = np.asarray(plane.normal, dtype=np.float64)
     normal = normal / np.linalg.norm(normal)
     axes = plane_frame(normal)
+    # drop points off the plane (flying pixels, a neighbour's pixels): beyond four
+    # robust sigmas of the plane distances and three axial noise sigmas
+    dist = p @ normal + float(plane.offset_m)
+    z_med = float(np.median(p[:, 2])) if distance_m is None else float(distance_m)
+    mad = 1.4826 * float(np.median(np.abs(dist - np.median(dist))))
+    cos_i = abs(float(normal @ (p.mean(axis=0) / max(np.linalg.norm(p.mean(axis=0)), 1e-12))))
+    sig_z = float(noise.sigma_z(abs(z_med), np.arccos(np.clip(cos_i, 0.0, 1.0))))
+    keep = np.abs(dist - np.median(dist)) <= max(4.0 * mad, 3.0 * sig_z)
+    if keep.sum() >= 3:
+        p, dist = p[keep], dist[keep]
     # project onto the plane
-    on_plane = p - (p @ normal + float(plane.offset_m))[:, None] * normal[None, :]
+    on_plane = p - dist[:, None] * normal[None, :]
     o0 = on_plane.mean(axis=0)
     p2 = to_plane(on_plane, o0, axes)
     hull0 = convex_polygon(p2)
