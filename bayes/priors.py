@@ -532,6 +532,8 @@ def update_priors(path: str | os.PathLike | None, entries: Iterable[ScanEntry | 
                                  f"digest, got {e.content_hash!r}")
     if not p.parent.is_dir():
         raise PriorStoreError(f"priors store {p}: directory {p.parent} does not exist")
+    if p.is_dir():
+        raise PriorStoreError(f"priors store {p}: is a directory, expected a JSON file")
     with _locked(p):
         created = not p.exists()
         store = PriorStore.default() if created else PriorStore.load(p)

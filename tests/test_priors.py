@@ -160,6 +160,10 @@ def test_missing_store_is_created_from_the_defaults(store_path):
 def test_missing_directory_is_refused(tmp_path):
     with pytest.raises(PriorStoreError, match="does not exist"):
         update_priors(tmp_path / "nope" / "p.json", [_entry(1)], label="cube")
+    (tmp_path / "adir").mkdir()
+    with pytest.raises(PriorStoreError, match="is a directory"):
+        update_priors(tmp_path / "adir", [_entry(1)], label="cube")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir"]
 
 
 def test_bad_label_and_bad_posteriors_leave_the_store_untouched(store_path):
