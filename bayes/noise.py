@@ -37,7 +37,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import os
 import warnings
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
