@@ -96,7 +96,7 @@ class SegmentParams:
     min_face_m: float = 0.02
     grow_sigma: float = 3.0
     curved_factor: float = 2.5
-    smooth_fraction: float = 0.5
+    smooth_fraction: float = 0.75
     coplanar_deg: float | None = None
     line_radius_m: float = 0.02
     support_min_fraction: float = 0.05
@@ -483,7 +483,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
 def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
     """Adjacent segment pairs that touch on a continuous surface.
 
-    Pixel pairs (x, x') 1 and ``gap`` pixels apart with different
+    Pixel pairs (x, x') 1, 2, ``gap/2`` and ``gap`` pixels apart with different
     segments count when the step ``P(x') - P(x)`` lies in the tangent planes of
     both pixels (``|n . dP|`` within 3 sqrt2 sigma plus one pixel footprint per
     step): a crease or a smooth join, not an occlusion.
@@ -501,7 +501,7 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
     sf = seg.reshape(-1)
     keys, smooth = [], []
     k3 = np.float32(3.0 * np.sqrt(2.0))
-    for step in sorted({1, gap_px}):
+    for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
         for a, b, dist in _shift_pairs(seg, step):
             la, lb = seg[a], seg[b]
             m = (la != lb) & (la >= 0) & (lb >= 0)
@@ -634,7 +634,8 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
         merged = plane_from_moments(int(mc[ra] + mc[rb]), ms1[ra] + ms1[rb], ms2[ra] + ms2[rb])
         flat_ok = not _is_curved(merged, focal, noise, p)
         close = float(pa.normal @ pb.normal) >= np.cos(np.deg2rad(coplanar_deg))
-        if (close and flat_ok) or smooth:
+        # near-parallel pieces join only if the merged plane fits; others only smoothly
+        if (flat_ok if close else smooth):
             uf.union(ra, rb)
             r = uf.find(ra)
             o = rb if r == ra else ra
