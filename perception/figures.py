@@ -407,5 +407,5 @@ def _face_figure(path: Path, face, object_id: int) -> Path:
     ax2.set_xlabel("u [mm]")
     ax2.set_ylabel("v [mm]")
     ax2.legend(loc="upper right", fontsize=7)
-    ax2.set_title("outline, reflection axes, translations", fontsize=10)
+    ax2.set_title("outline (sides mm, angles deg), reflection axes, translations", fontsize=10)
     return _save(fig, path)
