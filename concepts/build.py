@@ -64,6 +64,7 @@ from concepts.element import Element
 from concepts.groups import (BoxRotations, CubeRotations, DirectProduct, HalfTurn, Identity,
                              Reflection, Translation)
 from concepts import library as lib
+from concepts.axioms import data_group
 from concepts.wreath import Measurement, WreathProduct
 
 __all__ = ["face_tree", "object_tree", "face_measurements", "annotate_segment_dict",
@@ -266,8 +267,10 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
     WreathProduct
         In the camera frame; ``attrs`` hold ``level="face"``, ``face_id``,
         ``structure`` (square / rectangle / rhombus / rhomboid / quadrilateral /
-        polygon / circle), ``complete``, the measured ``side_lengths_m`` and
-        ``angles_deg``, ``distance_m``.
+        polygon / circle), ``data_group`` (the group the corners' own symmetries
+        generate, :func:`concepts.axioms.data_group`: D4 for a square, D2 for a
+        rectangle or rhombus, Z2 for a rhomboid, {e} for none), ``complete``, the
+        measured ``side_lengths_m``, ``angles_deg`` and ``reflection_axes_deg``, ``distance_m``.
 
     Raises
     ------
@@ -321,7 +324,14 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
     if straight is not None:
         side_nodes = [n for n in tree.walk() if isinstance(n.control, Translation)]
         (side_nodes[0] if side_nodes else tree).measurements["sides_straight"] = straight
+    if k >= 3:
+        sig = float(np.median(np.asarray(o.side_sigma_m, dtype=np.float64)))
+        tol = HOLDS_Z * math.hypot(_finite(sig, 0.0), 5e-4)     # corner position tolerance
+        data_sym = data_group(corners2, tol, check=False)[1]
+    else:
+        data_sym = "SO(2)"
     tree.attrs = {"level": "face", "face_id": int(face.id), "structure": structure,
+                  "data_group": data_sym,
                   "complete": bool(face.complete),
                   "side_lengths_m": [float(x) for x in L], "angles_deg": [float(x) for x in A],
                   "reflection_axes_deg": [float(x) for x in np.asarray(o.reflection_axes_deg).reshape(-1)],

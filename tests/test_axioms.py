@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from perception.errors import GroupAxiomError, ParameterError
-from concepts.axioms import AXIOMS, check_group, generate_group, require_group
+from concepts.axioms import (AXIOMS, check_group, data_group, generate_group, group_symbol,
+                             require_group, symmetries_2d)
 from concepts.groups import (BoxRotations, CubeRotations, Cyclic, Dihedral, SO2, Translation,
                              reflection_matrix, rotation_matrix, translation_matrix)
 
@@ -133,3 +134,29 @@ def test_generated_cyclic_and_dihedral_groups_hold(n, ax, ay, az, mirror):
     # dropping one non-identity element breaks the group
     if len(els) > 2:
         assert not check_group(els[:-1]).is_group
+
+
+@pytest.mark.parametrize("corners,symbol,order", [
+    ([[0, 0], [1, 0], [1, 1], [0, 1]], "D4", 8),                    # square
+    ([[0, 0], [2, 0], [2, 1], [0, 1]], "D2", 4),                    # rectangle
+    ([[0, 0], [1, 0.6], [0, 1.2], [-1, 0.6]], "D2", 4),             # rhombus
+    ([[0, 0], [2, 0], [2.5, 1], [0.5, 1]], "Z2", 2),                # rhomboid: the half-turn
+    ([[0, 0], [2, 0], [1.5, 1], [0.5, 1]], "Z2", 2),                # isosceles trapezoid: a mirror
+    ([[0, 0], [2, 0.1], [1.7, 1], [0.2, 0.8]], "{e}", 1),           # no symmetry
+    ([[np.cos(a), np.sin(a)] for a in np.arange(6) * np.pi / 3], "D6", 12),
+])
+def test_the_group_of_a_shape_from_its_data(corners, symbol, order):
+    els, sym, rep = data_group(corners, tol=1e-6)
+    assert sym == symbol and len(els) == order and rep.is_group
+
+
+def test_data_group_tolerates_measurement_noise():
+    rng = np.random.default_rng(3)
+    sq = np.array([[0, 0], [0.2, 0], [0.2, 0.2], [0, 0.2]]) + rng.normal(0, 5e-4, (4, 2))
+    assert data_group(sq, tol=3e-3)[1] == "D4"
+    assert data_group(sq, tol=1e-5)[1] in ("{e}", "Z2")
+    assert group_symbol(symmetries_2d(sq, tol=3e-3)) == "D4"
+    with pytest.raises(ParameterError):
+        symmetries_2d([[0, 0]], tol=1e-3)
+    with pytest.raises(ParameterError):
+        symmetries_2d(sq, tol=0.0)

@@ -450,6 +450,10 @@ def test_built_structure_follows_known_parallelograms(a, ratio, alpha, tilt_deg,
               else "rhomboid")
     assert t.attrs["structure"] == expect
     assert t.notation() == lib.template(expect).notation
+    # the group the corners' own symmetries generate agrees (shapes well above the tolerance)
+    if b >= 0.05:
+        assert t.attrs["data_group"] == {"square": "D4", "rectangle": "D2", "rhombus": "D2",
+                                         "rhomboid": "Z2"}[expect]
     ms = t.all_measurements()
     assert ms["angles_right"].value == pytest.approx(abs(alpha - 90.0), abs=1e-9)
     assert ms["sides_equal"].value == pytest.approx(a - b, abs=1e-12)
