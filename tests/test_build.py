@@ -434,6 +434,34 @@ def test_known_outlines_measure_exactly():
     assert face_tree(known_face(0, radius=0.05)).notation() == CIRCLE
 
 
+def test_polygons_other_than_quadrilaterals():
+    tri = known_face(0, [[0, 0], [0.1, 0], [0.05, 0.08]])
+    t = face_tree(tri)
+    assert t.attrs["structure"] == "polygon" and len(t.fibers) == 3
+    assert t.notation() == "({e} ≀ ℝ_1 ⊕ {e} ≀ ℝ_2 ⊕ {e} ≀ ℝ_3) ≀ {e}"
+    ms = t.all_measurements()
+    assert "opposite_sides_equal" not in ms and ms["four_corners"].value == pytest.approx(1.0)
+    hexagon = known_face(0, [[0.05 * math.cos(a), 0.05 * math.sin(a)] for a in np.arange(6) * math.pi / 3])
+    t = face_tree(hexagon)
+    assert t.attrs["data_group"] == "D6" and t.all_measurements()["four_corners"].value == 2.0
+    # a regular hexagon's adjacent angles sum to 240, as a regular polygon's should
+    assert t.all_measurements()["opposite_sides_parallel"].value == pytest.approx(0.0, abs=1e-9)
+    assert t.residuals(hexagon.outline.corners_m)["0"].max_m < 1e-12
+
+
+def test_incomplete_faces_are_kept_but_not_used_for_congruence():
+    R = view_rotation()
+    c = np.array([0.0, 0.0, 1.0])
+    x, y, z = R[:, 0], R[:, 1], R[:, 2]
+    faces = (known_face(0, parallelogram2(0.1, 0.1, 90), c + 0.05 * x, y, z),
+             known_face(1, parallelogram2(0.1, 0.1, 90), c + 0.05 * y, x, z),
+             known_face(2, parallelogram2(0.1, 0.06, 90), c + 0.05 * z, x, y, complete=False))
+    t = object_tree(ObjectSegment(0, faces, (), (), c))
+    assert t.measurements["faces_congruent"].n == 2
+    assert t.measurements["faces_congruent"].value < 1e-9
+    assert [f.attrs["complete"] for f in t.faces()] == [True, True, False]
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.floats(0.05, 0.3), st.sampled_from([1.0, 1.5, 2.5]),
        st.sampled_from([90.0, 45.0, 60.0, 75.0, 105.0, 130.0]), st.floats(-60, 60),
