@@ -33,7 +33,12 @@ def kinect_face(poly2d, distance_m=1.0, tilt_deg=30.0, yaw_deg=10.0, spin_deg=0.
     a = np.deg2rad(spin_deg)
     poly = np.asarray(poly2d, float) @ np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])
     o = np.array([0, 0, distance_m])
-    uu, vv = np.meshgrid(np.arange(K.width, dtype=float), np.arange(K.height, dtype=float))
+    # only the pixels around the polygon's image (the rest sees nothing of it)
+    c3 = o + poly @ np.stack([u, v])
+    pu, pv = K.fx * c3[:, 0] / c3[:, 2] + K.cx, K.fy * c3[:, 1] / c3[:, 2] + K.cy
+    u0, u1 = max(int(pu.min()) - 6, 0), min(int(pu.max()) + 7, K.width)
+    v0, v1 = max(int(pv.min()) - 6, 0), min(int(pv.max()) + 7, K.height)
+    uu, vv = np.meshgrid(np.arange(u0, u1, dtype=float), np.arange(v0, v1, dtype=float))
     theta = np.arccos(abs(n[2]))
     if noise:
         sl = KINECT_V1_NOISE.sigma_lateral_px(theta)
@@ -123,13 +128,13 @@ def _errors(shapes, distances, noise, n_seeds):
 
 
 def test_noiseless_sides_within_1mm_and_angles_within_half_degree():
-    eL, eA, _ = _errors([RECT, SQUARE, RHOMBUS], [0.7, 1.2], False, 2)
+    eL, eA, _ = _errors([RECT, SQUARE, RHOMBUS], [0.7, 1.2], False, 4)
     assert np.median(eL) < 0.001 and np.median(eA) < 0.5
     assert np.percentile(eL, 90) < 0.003
 
 
 def test_kinect_noise_sides_within_5mm_and_angles_within_3_degrees():
-    eL, eA, z = _errors([RECT, SQUARE, RHOMBOID], [0.7, 1.1, 1.5], True, 2)
+    eL, eA, z = _errors([RECT, SQUARE, RHOMBOID], [0.7, 1.1, 1.5], True, 4)
     assert np.median(eL) < 0.005 and np.median(eA) < 3.0
     assert np.median(eL) < 0.0025          # what we measure: about 1-2 mm
     # the stated uncertainty is the right size: errors mostly within 3 sigma
@@ -185,7 +190,7 @@ def test_prst_of_measured_faces():
 @pytest.mark.parametrize("noise", [False, True])
 @pytest.mark.parametrize("distance", [0.8, 1.4])
 def test_circle_gives_no_corners(noise, distance):
-    pts, plane, _ = kinect_face(ngon(200, 0.06), distance, noise=noise, seed=2, spin_deg=7)
+    pts, plane, _ = kinect_face(ngon(64, 0.06), distance, noise=noise, seed=2, spin_deg=7)
     o = outline_face(pts, plane, intrinsics=KINECT_V1)
     assert len(o.corners_2d) == 0 and o.corners_2d.shape == (0, 2)
     assert len(o.side_lengths_m) == 0
