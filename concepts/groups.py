@@ -795,3 +795,8 @@ def group_from_dict(d: dict) -> Group:
         return GROUP_TYPES[d["type"]].from_params(params)
     except KeyError as err:
         raise ParameterError(f"group {d['type']}: missing parameter {err}") from None
+    except ParameterError:
+        raise
+    except (TypeError, ValueError, IndexError, AttributeError) as err:
+        raise ParameterError(f"group {d['type']}: bad parameters ({type(err).__name__}: {err})") \
+            from None

@@ -40,6 +40,7 @@ Examples
 """
 from __future__ import annotations
 
+import copy
 import json
 import math
 from dataclasses import dataclass
@@ -336,7 +337,7 @@ class WreathProduct:
         self.control = control
         self.label = str(label)
         self.measurements = meas
-        self.attrs = dict(attrs or {})
+        self.attrs = copy.deepcopy(dict(attrs or {}))
 
     # -- structure
     @property
@@ -436,7 +437,7 @@ class WreathProduct:
                 "control": self.control.to_dict(),
                 "fibers": [f.to_dict() for f in self.fibers],
                 "measurements": {k: v.to_dict() for k, v in self.measurements.items()},
-                "attrs": self.attrs,
+                "attrs": copy.deepcopy(self.attrs),
                 "notation": self.notation()}
 
     @classmethod
@@ -451,11 +452,20 @@ class WreathProduct:
         if not isinstance(d, dict) or "control" not in d or "fibers" not in d:
             raise ParameterError(f"wreath tree: expected a dict with 'control' and 'fibers', "
                                  f"got {str(d)[:80]!r}")
-        fibers = [cls.from_dict(f) if isinstance(f, dict) and "control" in f else group_from_dict(f)
-                  for f in d["fibers"]]
-        meas = {k: Measurement.from_dict(v) for k, v in d.get("measurements", {}).items()}
-        return cls(fibers, group_from_dict(d["control"]), label=d.get("label", ""),
-                   measurements=meas, attrs=d.get("attrs", {}))
+        try:
+            if not isinstance(d["fibers"], list) or not isinstance(d.get("measurements", {}), dict) \
+                    or not isinstance(d.get("attrs", {}), dict):
+                raise TypeError("'fibers' must be a list, 'measurements' and 'attrs' dicts")
+            fibers = [cls.from_dict(f) if isinstance(f, dict) and "control" in f
+                      else group_from_dict(f) for f in d["fibers"]]
+            meas = {str(k): Measurement.from_dict(v) for k, v in d.get("measurements", {}).items()}
+            return cls(fibers, group_from_dict(d["control"]), label=str(d.get("label", "")),
+                       measurements=meas, attrs=d.get("attrs", {}))
+        except ParameterError:
+            raise
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as err:
+            raise ParameterError(f"wreath tree: malformed document ({type(err).__name__}: {err})") \
+                from None
 
     def to_json(self, indent: int | None = None) -> str:
         """The tree as JSON text; ``from_json(to_json())`` is exact."""

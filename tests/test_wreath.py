@@ -221,3 +221,36 @@ def test_residuals_of_own_generated_points_are_zero(t):
             assert math.isnan(s) or s <= 1e-9 * scale
         for d in lvl.length_deviation_m:
             assert math.isnan(d) or abs(d) <= 1e-9 * scale
+
+
+json_values = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.integers(-3, 3), st.floats(-2, 2), st.text(max_size=4)),
+    lambda kids: st.one_of(st.lists(kids, max_size=4), st.dictionaries(st.text(max_size=6), kids, max_size=4)),
+    max_leaves=12)
+
+
+@st.composite
+def mutated_documents(draw):
+    """A valid tree document with one value somewhere replaced by junk."""
+    doc = lib.template(draw(st.sampled_from(lib.CONCEPTS))).tree.to_dict()
+    node = doc
+    for _ in range(draw(st.integers(0, 4))):
+        kids = [v for v in (node.values() if isinstance(node, dict) else node)
+                if isinstance(v, (dict, list)) and v]
+        if not kids:
+            break
+        node = draw(st.sampled_from(kids))
+    if isinstance(node, dict) and node:
+        node[draw(st.sampled_from(sorted(node)))] = draw(json_values)
+    elif isinstance(node, list) and node:
+        node[draw(st.integers(0, len(node) - 1))] = draw(json_values)
+    return doc
+
+
+@settings(max_examples=150, deadline=None)
+@given(mutated_documents())
+def test_malformed_tree_documents_raise_parameter_errors(doc):
+    try:
+        WreathProduct.from_dict(doc)
+    except ParameterError:
+        pass
