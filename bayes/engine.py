@@ -5,11 +5,11 @@ Examples
 >>> import numpy as np
 >>> from bayes.engine import Engine
 >>> engine = Engine()
->>> list(engine.classes_)
+>>> engine.classes_.tolist()
 ['square', 'rectangle', 'rhombus', 'rhomboid', 'quadrilateral', 'circle']
 >>> p = engine.predict_proba([{"sides_equal": (0.0005, 0.001), "angles_right": (0.3, 0.5),
 ...                            "diagonal_axes": (0.005, 0.01), "side_axes": (0.005, 0.01)}])
->>> engine.classes_[int(np.argmax(p[0]))], round(float(p.sum()), 9)
+>>> str(engine.classes_[int(np.argmax(p[0]))]), round(float(p.sum()), 9)
 ('square', 1.0)
 
 An engine loads its priors, noise model and hypotheses once; classifying many

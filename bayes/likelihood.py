@@ -29,7 +29,7 @@ Examples
 >>> bool(lh > ln)
 True
 >>> lh, ln = log_likelihood("angles_right", 25.0, 1.0)    # a 65 deg rhombus corner
->>> bool(lh < ln - 4)       # capped by the gross-error rate
+>>> bool(lh < ln - 3)       # capped by the 5 % gross-error rate of corner angles
 True
 """
 from __future__ import annotations
