@@ -103,7 +103,8 @@ _P = [
     Property("radius_constant", "face", "1",
              "relative std of the FEP radius (constant distance to the edge: a circle)"),
     Property("faces_congruent", "object", "m",
-             "max - min of the faces' mean side lengths (all faces congruent)"),
+             "max - min over the faces of their (shorter, longer) mean opposite-side "
+             "lengths (all faces congruent)"),
     Property("dihedral_right", "object", "deg",
              "max |dihedral angle - 90| between adjacent faces (right dihedrals)"),
     Property("planar", "object", "1",
