@@ -464,14 +464,13 @@ def _print_classification(doc: dict) -> None:
           f"{'dimensions (m)':<20} wreath")
     for o in doc["objects"]:
         probs = sorted(o["probabilities"].items(), key=lambda kv: -kv[1])
-        p_top = o["probabilities"].get(o["concept"], probs[0][1])
-        ru = probs[1] if o["concept"] == probs[0][0] or o["concept"] == "unknown" else probs[0]
-        if o["concept"] == "unknown":
-            ru = probs[0]
-            p_top = float("nan")
+        if o["concept"] == "unknown":      # nothing fits: show the best guess as runner-up
+            p_txt, ru = "     -", probs[0]
+        else:
+            p_txt, ru = f"{o['probabilities'][o['concept']]:6.3f}", probs[1]
         dims = " x ".join(f"{d:.3f}" for d in o["dimensions_m"]) or "-"
         lbf = o.get("log_bayes_factor")
-        print(f"  {o['id']:>3}  {o['concept']:<9} {p_top:6.3f}  {ru[0] + f' {ru[1]:.3f}':<16} "
+        print(f"  {o['id']:>3}  {o['concept']:<9} {p_txt}  {ru[0] + f' {ru[1]:.3f}':<16} "
               f"{(lbf if lbf is not None else float('inf')):6.1f}  {dims:<20} {o['wreath']}")
         for f in o["faces"]:
             fp = sorted(f["probabilities"].items(), key=lambda kv: -kv[1])
