@@ -68,3 +68,25 @@ def test_missing_scan_is_a_usage_error(tmp_path, capsys):
     assert main(["figures", str(tmp_path / "nope.png"), "--out", str(tmp_path / "o")]) == 2
     assert "Traceback" not in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_figures_of_the_real_box_scan(real_dir, tmp_path):
+    """The PCL grabber frame (a box on carpet): pictures written, the box faces outlined."""
+    from perception.figures import write_figures
+    from perception.io import load_scan
+    from perception.pipeline import segment_scan
+    path = real_dir / "pcl" / "grabber_sequences" / "derived_png" / \
+        "frame_20121214T142255.814212_depth.png"
+    if not path.exists():
+        pytest.skip(f"{path} not found")
+    scan = load_scan(path)
+    seg = segment_scan(scan)
+    files = write_figures(scan, seg, tmp_path)
+    names = {f.name for f in files}
+    assert IMAGE_FIGURES <= names
+    assert _png_size(tmp_path / "translations.png")[:2] == scan.points_m.shape[1::-1]
+    # the big box's faces are quadrilaterals with near-right angles and straight sides
+    quads = [f.outline for o in seg.objects for f in o.faces
+             if f.outline is not None and len(f.outline.corners_2d) == 4 and len(f.points_m) > 5000]
+    assert quads
+    assert any(np.max(np.abs(q.angles_deg - 90)) < 6 for q in quads)
