@@ -76,3 +76,11 @@ def test_help_is_fast():
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "classify" in r.stdout
     assert time.perf_counter() - t0 < 2.0
+
+
+def test_classify_bad_noise_model_is_one_line(synth_box_png, tmp_path, capsys):
+    bad = tmp_path / "noise.json"
+    bad.write_text('{"format": "something-else"}')
+    assert main(["classify", str(synth_box_png / "box.png"), "--noise-model", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "noise.json" in err[0]
