@@ -246,3 +246,32 @@ def test_bad_inputs_raise_parameter_errors():
         outline_face(pts, plane, n_sides=2)
     with pytest.raises(ParameterError):
         frieze_expansion(RECT, n_angles=5)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=15, deadline=None)
+@given(w=st.floats(0.06, 0.2), h=st.floats(0.06, 0.2), spin=st.floats(0, 180),
+       shear=st.floats(-0.5, 0.5), dx=st.floats(-0.2, 0.2))
+def test_parallelograms_on_a_pixel_lattice(w, h, spin, shear, dx):
+    """Any parallelogram sampled on a 2 mm lattice: 4 corners, sides within two lattice
+    spacings (the worst case of an edge along the lattice: where between two rows it
+    lies is unknown), angles within 2 deg, opposite sides parallel."""
+    a = np.deg2rad(spin)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    base = np.array([[0, 0], [w, 0], [w + shear * h, h], [shear * h, h]])
+    poly = (base - base.mean(0)) @ rot.T
+    lo, hi = poly.min(0) - 0.004, poly.max(0) + 0.004
+    g = np.mgrid[lo[0]:hi[0]:0.002, lo[1]:hi[1]:0.002].reshape(2, -1).T + 0.0007
+    e = np.roll(poly, -1, 0) - poly
+    nn = np.stack([e[:, 1], -e[:, 0]], 1)
+    g = g[(g @ nn.T - np.einsum("ij,ij->i", nn, poly)).max(1) <= 0]
+    pts = np.c_[g[:, 0] + dx, -g[:, 1], np.full(len(g), 1.0)]
+    plane = Plane(np.array([0, 0, -1.0]), 1.0, pts.mean(0), len(pts), 0.0)
+    o = outline_face(pts, plane, noise=KINECT_V1_NOISE)
+    L, A = truth(poly)
+    assert len(o.corners_2d) == 4
+    assert np.max(np.abs(np.sort(o.side_lengths_m) - np.sort(L))) < 0.004
+    assert np.max(np.abs(np.sort(o.angles_deg) - np.sort(A))) < 2.0
+    assert np.all(np.abs(o.angles_deg + np.roll(o.angles_deg, -1) - 180) < 3.0)
