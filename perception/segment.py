@@ -344,6 +344,11 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # 4b. planes, growth into the edge bands -------------------------------------------------
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg, step=3)
     planes = _planes_from(cnt, s1, s2, range(nseg))
+    # The noise the data really has: the largest seed segments (edge-free interiors of
+    # the support and big faces) are planar, so their RMS against the model's
+    # prediction scales the model for growth and the flat-or-curved decisions
+    # (noise-free synthetic scans: 0.35, the floor; noisier real sensors: > 1).
+    noise = _scaled_noise(noise, planes, cnt, focal)
     grow_px = int(stride * p.edge_steps + ninfo.radius_px + ninfo.window_px // 2 + 2)
     seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px)
     # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
@@ -358,10 +363,6 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     lap("grow")
 
     # 4c. adjacency, merging of coplanar and smoothly joined segments ------------------------
-    # The noise the data really has: the largest segments (the support, big faces) are
-    # planar, so their RMS against the model's prediction scales the model for the
-    # flat-or-curved decisions (noise-free synthetic scans: ~0; noisier real sensors: > 1).
-    noise = _scaled_noise(noise, planes, cnt, focal)
     nchans = tuple(np.ascontiguousarray(a) for a in cv2.split(normals))
     pairs = _adjacency(seg, chans, nchans, e_norm, focal, noise, grow_px)
     coplanar_deg = p.coplanar_deg if p.coplanar_deg is not None else clusters.bound_deg
@@ -603,6 +604,7 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
         return plane_from_moments(int(mc[i]), ms1[i], ms2[i]) if mc[i] >= 3 else None
 
     order = sorted(pairs.items(), key=lambda kv: -kv[1][0])
+    n_total = float(cnt.sum())
     min_contact = 3
     for (a, b), (tot, sm) in order:
         if tot < min_contact:
@@ -616,24 +618,34 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
         # Smooth joins link neighbours in normal space (the arcs of a cylinder, the
         # patches of a sphere), never faces that meet at a crease.
         # Smooth joins: no raw normal edge along the contact, and an angle between the
-        # pieces that one smooth surface can make: pieces of width w that are flat to
+        # pieces that one smooth surface can make: pieces of width w flat to
         # within s (noise or their own RMS) lie on a surface of radius R >= w^2 / (16 s),
         # which turns by at most d / R between centroids d apart.  Big flat walls whose
         # crease draws no edge (grazing views) fail this; arcs of a cylinder pass.
         s_eff = max(_noise_of(pa, focal, noise), _noise_of(pb, focal, noise),
                     pa.rms_m, pb.rms_m)
-        wmin = min(_width(mc[ra], ms1[ra], ms2[ra]), _width(mc[rb], ms1[rb], ms2[rb]))
+        # every piece that is flat (RMS within 1.2 noise) bounds the curvature by its
+        # width; a piece already curved does not (a table, metres wide and flat to
+        # millimetres, joins nothing smoothly; the arcs of a cylinder do)
+        widths = [_width(mc[r_], ms1[r_], ms2[r_]) for r_, pl_ in ((ra, pa), (rb, pb))
+                  if pl_.rms_m <= 1.2 * _noise_of(pl_, focal, noise)]
         dcent = float(np.linalg.norm(pa.centroid_m - pb.centroid_m))
-        max_rad = min(np.deg2rad(70.0), 16.0 * s_eff * dcent / max(wmin, 1e-3) ** 2)
+        max_rad = np.deg2rad(70.0)
+        if widths:
+            max_rad = min(max_rad, 16.0 * s_eff * dcent / max(max(widths), 1e-3) ** 2)
         # Highly curved small surfaces (a 6 cm sphere) draw Ückermann edges everywhere;
         # two pieces that both show their curvature in the plane RMS may join anyway.
         bent = (pa.rms_m >= 1.5 * _noise_of(pa, focal, noise)
                 and pb.rms_m >= 1.5 * _noise_of(pb, focal, noise))
-        smooth = ((sm >= (1.0 - p.smooth_fraction) * tot or bent)
+        # a piece holding a quarter of the scan is the support or a wall: never curved
+        huge = max(mc[ra], mc[rb]) > 0.25 * n_total
+        smooth = ((sm >= (1.0 - p.smooth_fraction) * tot or bent) and not huge
                   and float(pa.normal @ pb.normal) >= np.cos(max_rad))
         merged = plane_from_moments(int(mc[ra] + mc[rb]), ms1[ra] + ms1[rb], ms2[ra] + ms2[rb])
         flat_ok = not _is_curved(merged, focal, noise, p)
         close = float(pa.normal @ pb.normal) >= np.cos(np.deg2rad(coplanar_deg))
+        if close:  # parallel is not enough: each centroid must lie on the other's plane
+            flat_ok = flat_ok and _coplanar(pa, pb, coplanar_deg, focal, noise, p)
         # near-parallel pieces join only if the merged plane fits; others only smoothly
         if (flat_ok if close else smooth):
             uf.union(ra, rb)
@@ -854,7 +866,7 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
                       focal, noise) -> bool:
     """Is a group of regions an object on the support rather than background?
 
-    It must reach down to the support plane (its lowest points within 3 cm plus
+    It must reach down to the support plane (its lowest points within 10 cm plus
     0.3 times its height plus 5 noise sigmas) and the support must be visible
     behind it: beyond the object's far image boundary (the image direction of
     the support normal) some support pixels show through.  Walls and cabinets
@@ -872,7 +884,7 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     lo, hi = np.percentile(d, [2, 98])
     # The lowest visible point of a convex object on the support lies up to about a
     # third of its height above it (a sphere seen from above); plus noise and dropouts.
-    contact = 0.03 + 0.3 * max(hi - lo, 0.0) + 5.0 * effective_sigma_m(zc, focal, noise)
+    contact = 0.10 + 0.3 * max(hi - lo, 0.0) + 5.0 * effective_sigma_m(zc, focal, noise)
     if lo > contact:
         return False
     nxy = np.asarray(support.normal[:2], float)
@@ -964,6 +976,7 @@ def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> 
     with np.errstate(divide="ignore", invalid="ignore"):
         zp = -plane.offset_m / denom
     zr = zr[ok].astype(np.float64)
-    thr = depth_jump_threshold_m(zr, ring_px, focal, noise, p.jump_sigma)
+    # the plane's own extension predicts the depth: noise plus a pixel footprint per ring px
+    thr = p.jump_sigma * np.sqrt(2.0) * effective_sigma_m(zr, focal, noise) + ring_px * zr / focal
     occl = np.isfinite(zp) & (zp > 0) & (zr < zp - thr)
     return not (int(occl.sum()) >= max(3, int(0.03 * nring)))
