@@ -900,8 +900,11 @@ def describe(net: CompiledNetwork, posterior: Posterior | None = None) -> str:
         if n in leaves:
             continue
         table, parents = net.cpd(n)
-        cols = net.states(parents[0]) if parents else ("-",)
-        out.append(f"  P({n}" + (f" | {parents[0]})" if parents else ")"))
+        cols = [("-",)]
+        for par in parents:      # the last parent varies fastest (pgmpy's column order)
+            cols = [c + (st,) for c in cols for st in net.states(par)]
+        cols = ["/".join(c[1:]) if len(c) > 1 else "-" for c in cols]
+        out.append(f"  P({n}" + (f" | {', '.join(parents)})" if parents else ")"))
         out.append("    " + " " * 16 + "".join(f"{c[:11]:>12}" for c in cols))
         for s, row in zip(net.states(n), table):
             out.append(f"    {s[:15]:<16}" + "".join(f"{v:12.4f}" for v in row))
