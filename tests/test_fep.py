@@ -275,3 +275,51 @@ def test_parallelograms_on_a_pixel_lattice(w, h, spin, shear, dx):
     assert np.max(np.abs(np.sort(o.side_lengths_m) - np.sort(L))) < 0.004
     assert np.max(np.abs(np.sort(o.angles_deg) - np.sort(A))) < 2.0
     assert np.all(np.abs(o.angles_deg + np.roll(o.angles_deg, -1) - 180) < 3.0)
+
+
+def _truth_face_outlines(sc, min_px=40, max_incidence_deg=65.0):
+    """outline_face on each complete true face's own pixels of a SynthScan
+    (faces at least ``min_px`` across, seen less obliquely than ``max_incidence_deg``)."""
+    cloud = sc.cloud().reshape(-1, 3)
+    fid = sc.face_ids.reshape(-1)
+    out = []
+    for obj in sc.truth["objects"]:
+        for t in obj["faces"]:
+            if not t["complete"] or t["concept"] == "cylinder_side":
+                continue
+            pix = np.nonzero(fid == int(t["id"]))[0]
+            ys, xs = np.divmod(pix, sc.depth_m.shape[1])
+            if len(pix) < 100 or min(np.ptp(xs), np.ptp(ys)) < min_px:
+                continue
+            pts = cloud[pix].astype(np.float64)
+            pts = pts[np.isfinite(pts).all(axis=1)]
+            mu = pts.mean(0)
+            cos_i = abs(np.asarray(t["normal"]) @ (mu / np.linalg.norm(mu)))
+            if np.rad2deg(np.arccos(cos_i)) > max_incidence_deg:
+                continue
+            n = np.linalg.svd(pts - mu, full_matrices=False)[2][2]
+            n = -n if n @ mu > 0 else n
+            plane = Plane(n, -float(n @ mu), mu, len(pts), 0.0)
+            out.append((t, outline_face(pts, plane, intrinsics=sc.intrinsics,
+                                        distance_m=float(np.median(pts[:, 2])))))
+    return out
+
+
+@pytest.mark.parametrize("fixture", ["synth_box", "synth_prism", "synth_rhomboid", "synth_cube"])
+def test_outlines_of_synthesized_scans(fixture, request):
+    """Faces of perception.synth scans (Kinect noise): sides within 5 mm, angles within 3 deg."""
+    sc = request.getfixturevalue(fixture)
+    eL, eA = [], []
+    for t, o in _truth_face_outlines(sc):
+        assert len(o.corners_2d) == len(t["side_lengths_m"])
+        eL += list(np.abs(np.sort(o.side_lengths_m) - np.sort(t["side_lengths_m"])))
+        eA += list(np.abs(np.sort(o.angles_deg) - np.sort(t["angles_deg"])))
+    assert len(eL) >= 4
+    assert np.median(eL) < 0.005 and np.median(eA) < 3.0
+
+
+def test_cylinder_top_of_a_synthesized_scan_is_a_disc(synth_cylinder):
+    faces = [(t, o) for t, o in _truth_face_outlines(synth_cylinder) if t["concept"] == "circle"]
+    assert faces
+    for t, o in faces:
+        assert len(o.corners_2d) == 0 and o.prst_scores["continuous"]
