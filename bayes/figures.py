@@ -12,19 +12,46 @@ __all__ = ["draw_network", "network_layout"]
 
 
 def network_layout(net) -> dict:
-    """Layered positions: the object node on top, faces and object properties below, leaves last."""
-    layers: dict[int, list[str]] = {}
-    depth = {"O": 0}
-    for parent, child in net.edges:
-        depth[child] = depth.get(parent, 0) + 1
+    """Layered positions: the object on top; its properties, the face-count node and the
+    faces (each beside its "segmented" node) below; face properties; leaves at the bottom.
+    Leaves are spread evenly; every other node sits above the middle of its children."""
+    children: dict[str, list[str]] = {}
+    for a, b in net.edges:
+        children.setdefault(a, []).append(b)
+    leaves = {l.name for l in net.leaves()}
+    pos: dict[str, tuple] = {}
+    x = 0.0
+
+    def place_leafy(node, depth):
+        nonlocal x
+        kids = [c for c in children.get(node, []) if c in leaves]
+        xs = []
+        for c in kids:
+            pos[c] = (x, -3.0)
+            xs.append(x)
+            x += 1.0
+        if not xs:
+            xs = [x]
+            x += 1.0
+        pos[node] = (float(np.mean(xs)), -float(depth))
+        return pos[node][0]
+
+    top = []
     for n in net.nodes:
-        layers.setdefault(depth.get(n, 0), []).append(n)
-    pos = {}
-    width = max(len(v) for v in layers.values())
-    for d, names in layers.items():
-        xs = np.linspace(0, width, len(names) + 2)[1:-1]
-        for x, n in zip(xs, names):
-            pos[n] = (float(x), -float(d))
+        if n.startswith("O_") and n not in leaves:
+            top.append(place_leafy(n, 1 if n == "O_n_faces" else 2))
+            if n != "O_n_faces":
+                pos[n] = (pos[n][0], -2.0)
+    for f in net.evidence.faces:
+        face = f"F{f.id}"
+        xs = [place_leafy(c, 2) for c in children.get(face, [])]
+        fx = float(np.mean(xs)) if xs else (x, x := x + 1.0)[0]
+        pos[face] = (fx, -1.0)
+        ok = f"{face}_segmented"
+        if ok in net.nodes:
+            pos[ok] = (fx + 0.8, -1.35)
+        top.append(fx)
+    pos["O"] = (float(np.mean(top)) if top else 0.0, 0.0)
     return pos
 
 
