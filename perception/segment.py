@@ -600,8 +600,12 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
     # members' moments per root are recomputed after each union to test fits
     mc, ms1, ms2 = cnt.astype(np.int64).copy(), s1.copy(), s2.copy()
 
+    cache: dict = {}
+
     def fit(i):
-        return plane_from_moments(int(mc[i]), ms1[i], ms2[i]) if mc[i] >= 3 else None
+        if i not in cache:
+            cache[i] = plane_from_moments(int(mc[i]), ms1[i], ms2[i]) if mc[i] >= 3 else None
+        return cache[i]
 
     order = sorted(pairs.items(), key=lambda kv: -kv[1][0])
     n_total = float(cnt.sum())
@@ -654,6 +658,8 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
             mc[r] += mc[o]
             ms1[r] += ms1[o]
             ms2[r] += ms2[o]
+            cache.pop(r, None)
+            cache.pop(o, None)
     roots = uf.roots()
     uniq, region_of = np.unique(roots, return_inverse=True)
     nreg = len(uniq)
@@ -867,11 +873,12 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     """Is a group of regions an object on the support rather than background?
 
     It must reach down to the support plane (its lowest points within 10 cm plus
-    0.3 times its height plus 5 noise sigmas) and the support must be visible
-    behind it: beyond the object's far image boundary (the image direction of
-    the support normal) some support pixels show through.  Walls and cabinets
-    that rise from the floor's far edge have no floor behind them; clutter far
-    away does not touch the support.
+    0.3 times its height plus 5 noise sigmas), and either the support is visible
+    behind it (beyond the object's far image boundary, in the image direction of
+    the support normal, some support pixels show through) or it lies wholly
+    inside the image.  Walls and cabinets that rise from the floor's far edge and
+    run out of the image have no floor behind them; clutter far away does not
+    touch the support.
     """
     h, w = labels.shape
     m = np.isin(labels, group)
@@ -909,7 +916,16 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
         behind |= sh
     behind &= ~mm
     nb = int(behind.sum())
-    return nb > 0 and float((behind & sup).sum()) >= 0.15 * nb
+    if nb > 0 and float((behind & sup).sum()) >= 0.15 * nb:
+        return True
+    # No support behind it: background (a wall, a cabinet) when it runs out of the
+    # image; an object in front of other furniture when it lies wholly inside.
+    # the frame of valid data (Kinect images have an invalid band at their edges)
+    vr = np.flatnonzero(np.isfinite(cloud[:, ::8, 2]).any(axis=1))
+    vc = np.flatnonzero(np.isfinite(cloud[::8, :, 2]).any(axis=0))
+    margin = 3
+    return not (ys.min() < vr[0] + margin or xs.min() < vc[0] + margin
+                or ys.max() > vr[-1] - margin or xs.max() > vc[-1] - margin)
 
 
 def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist, pix, shape):
