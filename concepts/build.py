@@ -532,6 +532,11 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
         if kind == "cylinder":
             node, cap = _cylinder_node(obj, seg, trees)
             rest = [t for t in trees if t is not cap]
+            if rest and cap is not None:
+                # other faces too: every face tree must be a direct fiber of the object
+                # (the Bayesian layer reads them there), so the side sweeps the fitted rim
+                node, _ = _cylinder_node(obj, seg, [])
+                rest = list(trees)
             attrs["radius_m"] = float(seg.cylinder.radius_m)
             attrs["radius_sigma_m"] = _finite(seg.cylinder.radius_sigma_m, float("nan"))
         else:

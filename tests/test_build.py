@@ -394,6 +394,17 @@ def test_cylinder_object_tree_sweeps_its_cap():
     assert res["0"].rms_m < 1e-3
 
 
+def test_cylinder_with_other_faces_keeps_every_face_a_direct_fiber():
+    cyl = cylinder_object(0.05, 0.12)
+    extra = known_face(5, parallelogram2(0.03, 0.02, 90), (0.1, 0.0, 1.0), (1, 0, 0), (0, 1, 0))
+    ob = ObjectSegment(0, cyl.faces + (extra,), cyl.curved, (), cyl.centroid_m)
+    t = object_tree(ob)
+    assert t.attrs["structure"] == "cylinder" and t.control.symbol == "{e}"
+    assert [f.attrs.get("face_id") for f in t.fibers if f.level == "face"] == [0, 5]
+    assert t.fibers[0].notation() == "{e} ≀ SO(2) ≀ ℝ"
+    assert t.attrs["face_ids"] == [0, 5]
+
+
 def test_cylinder_without_cap_and_sphere():
     ob = cylinder_object(0.04, 0.1)
     bare = ObjectSegment(0, (), ob.curved, (), ob.centroid_m)
