@@ -465,8 +465,8 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         Angular samples of the FEP.
 
     Points farther from the plane than four robust sigmas of their distances
-    (and three axial noise sigmas) are left out: flying pixels and a
-    neighbour's pixels would otherwise spike the hull.
+    (and three sigmas of the axial noise's normal part, ``sigma_z cos(incidence)``)
+    are left out: flying pixels and a neighbour's pixels would otherwise spike the hull.
 
     Returns
     -------
@@ -493,7 +493,9 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     mad = 1.4826 * float(np.median(np.abs(dist - np.median(dist))))
     cos_i = abs(float(normal @ (p.mean(axis=0) / max(np.linalg.norm(p.mean(axis=0)), 1e-12))))
     sig_z = float(noise.sigma_z(abs(z_med), np.arccos(np.clip(cos_i, 0.0, 1.0))))
-    keep = np.abs(dist - np.median(dist)) <= max(4.0 * mad, 3.0 * sig_z)
+    # axial noise moves a point along its ray: off the plane by sigma_z cos(incidence)
+    sig_n = sig_z * max(cos_i, 0.2)
+    keep = np.abs(dist - np.median(dist)) <= max(4.0 * mad, 3.0 * sig_n)
     if keep.sum() >= 3:
         p, dist = p[keep], dist[keep]
     # project onto the plane
