@@ -323,3 +323,31 @@ def test_cylinder_top_of_a_synthesized_scan_is_a_disc(synth_cylinder):
     assert faces
     for t, o in faces:
         assert len(o.corners_2d) == 0 and o.prst_scores["continuous"]
+
+
+def test_degenerate_point_sets_raise_only_wreath_errors():
+    """Tiny, collinear, duplicated or off-plane point sets: an outline or a ParameterError."""
+    from perception.errors import WreathError
+    from perception.fio import face_translations
+    rng = np.random.default_rng(0)
+    for i in range(80):
+        n = int(rng.integers(3, 40))
+        kind = i % 4
+        if kind == 0:
+            p = rng.normal(0, 0.05, (n, 3)) + [0, 0, 1]
+        elif kind == 1:
+            p = np.c_[rng.uniform(-.1, .1, (n, 2)), np.ones(n)]
+        elif kind == 2:
+            p = np.c_[rng.uniform(-.1, .1, n), np.zeros(n), np.ones(n)] + rng.normal(0, 1e-9, (n, 3))
+        else:
+            p = np.c_[rng.uniform(-.1, .1, (n, 2)), np.ones(n)]
+            p[: n // 2] = p[0]
+        nn = np.array([0, 0, -1.0]) if kind == 1 else rng.normal(size=3)
+        nn /= np.linalg.norm(nn)
+        plane = Plane(nn, -float(nn @ p.mean(0)), p.mean(0), n, 0.0)
+        try:
+            o = outline_face(p, plane)
+        except WreathError:
+            continue
+        assert len(o.side_lengths_m) == len(o.corners_2d)
+        face_translations(p, plane, o)
