@@ -354,9 +354,9 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
     # normals are all edge band) that a plane explains become segments of their own.
     e_jump = remove_specks(e_depth, speck_px)
-    seg, nseg = _leftovers(seg, nseg, valid & ~e_jump, normals, chans, focal, noise, p)
-    cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg, step=3)
-    planes = _planes_from(cnt, s1, s2, range(nseg))
+    seg, nseg, new_planes = _leftovers(seg, nseg, valid & ~e_jump, normals, chans, focal,
+                                       noise, p)
+    planes = list(planes) + new_planes
     seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px)
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
     planes = _planes_from(cnt, s1, s2, range(nseg))
@@ -450,12 +450,12 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px):
 
 
 def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
-    """Add planar connected blobs of unlabelled pixels as new segments."""
+    """Add planar connected blobs of unlabelled pixels as new segments (and their planes)."""
     h, w = seg.shape
     free = (allowed & (seg < 0)).astype(np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(free, 8, cv2.CV_32S)
     if n <= 1:
-        return seg, nseg
+        return seg, nseg, []
     labf = lab.reshape(-1) - 1
     area = stats[1:, cv2.CC_STAT_AREA]
     zs = np.bincount(labf[labf >= 0], chans[2][labf >= 0], minlength=n - 1)
@@ -463,21 +463,30 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
     big = np.flatnonzero(area >= min_px)
     if len(big) == 0:
-        return seg, nseg
+        return seg, nseg, []
     sub = np.full(n - 1, -1, np.int64)
     sub[big] = np.arange(len(big))
-    l2 = np.where(labf >= 0, sub[np.maximum(labf, 0)], -1)
-    cnt, s1, s2 = _moments(l2, chans, len(big))
+    idx = np.flatnonzero(labf >= 0)
+    l2 = sub[labf[idx]]
+    keep = l2 >= 0
+    idx, l2 = idx[keep], l2[keep]
+    cnt, s1, s2 = _moments(l2, tuple(c[idx] for c in chans), len(big))
     out = seg.reshape(-1).copy()
+    new_planes = []
+    relabel = np.full(len(big), -1, np.int64)
     for j in range(len(big)):
         if cnt[j] < 3:
             continue
         pl = plane_from_moments(int(cnt[j]), s1[j], s2[j])
         if _is_curved(pl, focal, noise, p):
             continue
-        out[l2 == j] = nseg
+        relabel[j] = nseg
+        new_planes.append(pl)
         nseg += 1
-    return out.reshape(h, w), nseg
+    lab_new = relabel[l2]
+    ok = lab_new >= 0
+    out[idx[ok]] = lab_new[ok]
+    return out.reshape(h, w), nseg, new_planes
 
 
 # ============================================================================ adjacency
