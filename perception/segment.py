@@ -769,6 +769,11 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     for r in range(nreg):
         if cand[r]:
             groups.setdefault(uf.find(r), []).append(r)
+    # An object spans at least twice the smallest face (a 4 cm patch by default).
+    def big_enough(g):
+        zg = float(np.median([reg_planes[r].centroid_m[2] for r in g]))
+        return sum(rcnt[r] for r in g) >= (2 * p.min_face_m * focal / max(zg, 0.1)) ** 2
+    groups = {k: g for k, g in groups.items() if big_enough(g)}
     if support is not None:
         groups = {k: g for k, g in groups.items()
                   if _rests_on_support(g, labels, reg_planes, is_support, support, cloud,
