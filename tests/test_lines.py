@@ -71,3 +71,24 @@ def test_box_lines_from_segmentation(synth_box_clean):
         d = ln.edge_points_m - ln.point_m
         perp = np.linalg.norm(d - (d @ ln.direction)[:, None] * ln.direction, axis=1)
         assert perp.max() <= 0.02 + 1e-9
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(-0.9, 0.9), st.floats(-0.9, 0.9), st.floats(0.5, 3.0), st.integers(0, 10_000))
+def test_fit_plane_recovers_random_planes_facing_camera(nx, ny, offset, seed):
+    rng = np.random.default_rng(seed)
+    n = np.array([nx, ny, -1.0])
+    n /= np.linalg.norm(n)
+    # points on n.x + offset = 0 around the foot of the camera's perpendicular
+    u = np.cross(n, [1.0, 0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    a, b = rng.uniform(-0.2, 0.2, (2, 300))
+    p = -offset * n + a[:, None] * u + b[:, None] * v
+    pl = fit_plane(p)
+    assert pl.normal @ n > 0.999999
+    assert pl.offset_m == pytest.approx(offset, abs=1e-9)
+    assert pl.rms_m < 1e-9
