@@ -74,15 +74,17 @@ def _unit(a):
 
 
 def _walk(tree, pts, seed, d0, step, radius, tol, threshold, max_turn, n_dir, max_steps,
-          patience: int = 1):
+          patience: int = 1, stops=None, stop_radius: float = 0.0):
     """Walk from ``seed`` starting along about ``d0``; returns positions after the seed.
 
     A measure below ``threshold`` ends the walk unless it recovers within
     ``patience`` further steps straight ahead (a noisy patch, not a corner).
     A position without boundary points within 0.75 steps is moved to the
     nearest boundary point within the neighbourhood radius; without one, the
-    data ends.
+    data ends.  With ``stops`` (points, e.g. the outline's corners) the walk
+    also ends within ``stop_radius`` of one of them.
     """
+    stops = None if stops is None or not len(stops) else np.asarray(stops, dtype=np.float64)
     path = []
     p = np.asarray(seed, dtype=np.float64)
     d = d0
@@ -103,16 +105,20 @@ def _walk(tree, pts, seed, d0, step, radius, tol, threshold, max_turn, n_dir, ma
         near = tree.query_ball_point(q, 0.75 * step)
         if len(near) == 0:
             dist, k = tree.query(q, distance_upper_bound=radius)
-            if not np.isfinite(dist):
+            if weak or not np.isfinite(dist):
                 break                                        # the data ends
             near = [int(k)]
         q = pts[near].mean(axis=0)
-        if np.linalg.norm(q - p) < 0.25 * step:
-            break
+        mv = q - p
+        step_len = float(np.linalg.norm(mv))
+        if step_len < 0.25 * step or mv @ cand[j] < np.cos(np.deg2rad(30.0)) * step_len:
+            break                                            # snapped off the line: a corner
         if len(visited) > 2:
             prev = np.asarray(visited[:-2])
             if np.min(np.linalg.norm(prev - q, axis=1)) < 0.5 * step:
                 break                                        # closed loop
+        if stops is not None and np.min(np.linalg.norm(stops - q, axis=1)) < stop_radius:
+            break                                            # reached a corner
         d = cand[j]            # snapping corrects the position, not the direction
         p = q
         visited.append(p)
@@ -128,7 +134,8 @@ def _walk(tree, pts, seed, d0, step, radius, tol, threshold, max_turn, n_dir, ma
 def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = None,
                    tol_m: float | None = None, threshold: float = 0.75, n_directions: int = 72,
                    max_turn_deg: float = 10.0, max_steps: int = 400,
-                   line_tol_m: float | None = None, frame=None) -> Translation:
+                   line_tol_m: float | None = None, stop_points=None,
+                   stop_radius_m: float | None = None, frame=None) -> Translation:
     """Run the focal interest operator from ``seed`` over boundary points.
 
     Parameters
@@ -153,6 +160,10 @@ def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = N
         Largest number of steps in each direction.
     line_tol_m : float, optional
         Largest RMS line residual of a path accepted as a line (ℝ); default ``tol_m``.
+    stop_points : array (S, 2), optional
+        Points where the walk ends (e.g. the outline's corners, the FEP maxima).
+    stop_radius_m : float, optional
+        Distance from a stop point that ends the walk; default ``radius_m``.
     frame : (origin_m (3,), axes (2, 3)), optional
         Plane frame to map the result into the camera frame; default: the
         plane coordinates with z = 0.
@@ -190,10 +201,11 @@ def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = N
     path2 = [p0]
     if t0.max() >= threshold:
         d0 = dirs[int(np.argmax(t0))]
+        sr = radius if stop_radius_m is None else float(stop_radius_m)
         fwd = _walk(tree, pts, p0, d0, step_m, radius, tol, threshold, max_turn_deg,
-                    n_directions, max_steps)
+                    n_directions, max_steps, stops=stop_points, stop_radius=sr)
         back = _walk(tree, pts, p0, -d0, step_m, radius, tol, threshold, max_turn_deg,
-                     n_directions, max_steps)
+                     n_directions, max_steps, stops=stop_points, stop_radius=sr)
         path2 = back[::-1] + [p0] + fwd
     path2 = np.asarray(path2)
     mu = path2.mean(axis=0)
@@ -248,7 +260,10 @@ def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
 
     The operator is seeded at each side's midpoint (the FEP minima; for a face
     without corners, at the FEP minima or at angle 0) and run over the face's
-    outermost points.
+    boundary points; besides the symmetry measure's drop, a walk ends within
+    one and a half steps of an outline corner (the FEP maxima), so that an
+    obtuse corner, where the measure drops only slowly, does not carry it onto
+    the next side.
 
     Parameters
     ----------
@@ -289,5 +304,7 @@ def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
     for sd in seeds:
         out.append(focal_interest(bnd, sd, step_m=step, radius_m=1.5 * step, tol_m=tol,
                                   threshold=threshold, line_tol_m=line_tol,
+                                  stop_points=outline.corners_2d if k >= 3 else None,
+                                  stop_radius_m=1.5 * step,
                                   frame=(outline.origin_m, outline.axes)))
     return tuple(out)
