@@ -110,3 +110,18 @@ def test_bad_parameters():
         focal_interest(pts[:, :1], [0.1, 0], step_m=0.01)
     with pytest.raises(ParameterError):
         focal_interest(pts, [0.1, 0], step_m=0.01, threshold=0)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_rhombus_sides_are_lines_despite_obtuse_corners(seed):
+    rh = np.array([[0, -0.07], [0.11, 0], [0, 0.07], [-0.11, 0]], float)
+    pts, plane = _grid_face(rh, noise=0.0008, seed=seed)
+    o = outline_face(pts, plane)
+    assert len(o.corners_2d) == 4
+    trs = face_translations(pts, plane, o)
+    assert len(trs) == 4 and all(t.is_line for t in trs)
+    # each line runs along its side
+    c = o.corners_m
+    for i, t in enumerate(trs):
+        side = c[(i + 1) % 4] - c[i]
+        assert abs(t.direction @ side) / np.linalg.norm(side) > 0.99
