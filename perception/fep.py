@@ -126,18 +126,29 @@ def frieze_expansion(hull_2d, n_angles: int = 720, *, smooth_deg: float = 1.0,
     smooth_deg : float
         Gaussian smoothing of r(theta) before the extrema are picked, degrees.
     prominence_m : float, optional
-        Minimum prominence of an extremum, metres; default 1 % of the mean radius.
+        Minimum prominence of an extremum of an outline without corners, metres;
+        default 1 % of the mean radius.
     centre : array (2,), optional
         Centre of the expansion; default the hull's area centroid.
 
     Returns
     -------
     FEP
-        ``radius_m`` is the unsmoothed distance to the hull; ``minima_deg`` the
-        side midpoints, ``maxima_deg`` the corners; ``polygonality`` the share
-        of the boundary's turning that happens at corners (exterior angle of at
-        least :data:`MIN_CORNER_DEG` within a few degrees), ``radius_rel_std``
+        ``radius_m`` is the unsmoothed distance to the hull.  With three or more
+        corners (exterior angle of at least :data:`MIN_CORNER_DEG` within 2 % of
+        the perimeter) ``maxima_deg`` are the corners and ``minima_deg`` the
+        smallest r between consecutive corners (one per side: the foot of the
+        perpendicular from the centroid, the midpoint of a regular polygon's
+        side); otherwise they are the extrema of the smoothed r(theta) more
+        prominent than ``prominence_m``.  ``polygonality`` is the share of the
+        boundary's turning that happens at corners, ``radius_rel_std``
         std(r)/mean(r).
+
+    Examples
+    --------
+    >>> fep = frieze_expansion(np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float))
+    >>> fep.maxima_deg.tolist(), fep.minima_deg.tolist()
+    ([45.0, 135.0, 225.0, 315.0], [0.0, 90.0, 180.0, 270.0])
     """
     if not (isinstance(n_angles, (int, np.integer)) and 36 <= n_angles <= 100000):
         raise ParameterError(f"n_angles must be an integer in [36, 100000], got {n_angles!r}")
