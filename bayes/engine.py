@@ -224,7 +224,7 @@ def _primitive_fit_error(seg, kind: str, noise: SensorNoise):
     pts = pts[ok]
     if len(pts) < 30:
         return None
-    step = max(1, len(pts) // 1500)
+    step = max(1, len(pts) // 400)      # 400 points pin an RMS residual to ~4 %
     pts = pts[::step]
     try:
         if kind == "sphere":
