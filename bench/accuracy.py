@@ -6,8 +6,10 @@ random elevation, azimuth, yaw and sizes; Kinect v1 noise), runs the whole
 engine (perception -> trees -> networks -> posteriors) and prints, overall and
 by distance band:
 
-* object accuracy and top-face accuracy (the visible planar face with most
-  pixels, matched to a detected face by its normal), with confusion matrices;
+* object accuracy and top-face accuracy (the object's top face -- a box's lid, a
+  prism's parallelogram base, a cylinder's cap -- when at least 200 of its pixels
+  are seen, else its planar face with most pixels; matched to a detected face by
+  its normal), with confusion matrices;
 * expected calibration error (10 equal-width bins of the MAP probability) and the
   multi-class Brier score;
 * in the same run, a hard-threshold baseline on the same measurements (fixed
@@ -73,8 +75,12 @@ def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True) -> list[dict]:
                "kind": truth["kind"], "detected": False}
         planar = [f for f in truth["faces"] if f.get("concept") in FACE_CONCEPTS
                   and f.get("normal") is not None and f.get("pixels", 0) > 0]
-        top = max(planar, key=lambda f: f["pixels"]) if planar else None
+        # the top face (a box's lid, a prism's parallelogram base, a cylinder's cap)
+        # when it is seen, else the planar face with the most pixels
+        named = [f for f in planar if f.get("name") == "top" and f["pixels"] >= 200]
+        top = named[0] if named else (max(planar, key=lambda f: f["pixels"]) if planar else None)
         rec["top_face"] = top["concept"] if top else None
+        rec["top_face_is_top"] = bool(named)
         try:
             res = engine.classify(sc)
         except Exception as err:  # a crash of a stage is a miss, reported
