@@ -104,28 +104,33 @@ def bench_speed(runs: int) -> list:
                         noise="kinect", seed=0)
     cloud, K = scan.cloud(), scan.intrinsics
     rows = []
-    t_ne = []
+    t_ne, c_ne = [], []
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         n = estimate_normals(cloud, K)
         normal_edges(n)
         depth_edges(scan.depth_m, K.fx)
         t_ne.append((time.perf_counter() - t0) * 1000)
+        c_ne.append((time.process_time() - c0) * 1000)
     stages: dict = {}
+    cpu: dict = {False: [], True: []}
     for outlines in (False, True):
         for _ in range(runs if not outlines else max(3, runs // 4)):
+            c0 = time.process_time()
             seg = segment_depth(cloud, K, params={"outlines": outlines})
+            cpu[outlines].append((time.process_time() - c0) * 1000)
             for k, v in seg.timings_ms.items():
                 stages.setdefault((outlines, k), []).append(v)
-    rows.append(("normals + edges (direct calls)", float(np.median(t_ne)), "<= 15"))
+    med = lambda v: float(np.median(v))  # noqa: E731
+    rows.append(("normals + edges (direct calls)", med(t_ne), med(c_ne), "<= 15"))
     for k in ("normals", "edges", "clusters", "components", "grow", "merge", "support",
               "objects"):
-        rows.append((f"  stage {k}", float(np.median(stages[(False, k)])), ""))
-    rows.append(("segmentation without outlines", float(np.median(stages[(False, "total")])),
+        rows.append((f"  stage {k}", med(stages[(False, k)]), None, ""))
+    rows.append(("segmentation without outlines", med(stages[(False, "total")]), med(cpu[False]),
                  "<= 60"))
-    rows.append(("  FEP outlines + FIO (perception.fep/fio)",
-                 float(np.median(stages[(True, "outlines")])), ""))
-    rows.append(("segmentation with outlines", float(np.median(stages[(True, "total")])), ""))
+    rows.append(("  FEP outlines + FIO (perception.fep/fio)", med(stages[(True, "outlines")]),
+                 None, ""))
+    rows.append(("segmentation with outlines", med(stages[(True, "total")]), med(cpu[True]), ""))
     peer = bench_open3d(cloud, K, scan, runs, n)
     return rows, peer
 
@@ -206,9 +211,11 @@ def main(argv=None) -> int:
         rows, peer = bench_speed(runs)
         print(f"\n## speed, 640x480 Kinect box scan, median of {runs} runs (outlines: "
               f"{max(3, runs // 4)} runs)")
-        print(f"{'stage':46s} {'median ms':>10s} {'target':>8s}")
-        for name, ms, target in rows:
-            print(f"{name:46s} {ms:10.1f} {target:>8s}")
+        print("(wall = elapsed time, shared machine; cpu = this process's CPU time, one core)")
+        print(f"{'stage':46s} {'wall ms':>9s} {'cpu ms':>8s} {'target':>8s}")
+        for name, ms, cms, target in rows:
+            c = "" if cms is None else f"{cms:8.1f}"
+            print(f"{name:46s} {ms:9.1f} {c:>8s} {target:>8s}")
         print(peer)
     if not a.skip_accuracy:
         print("\n## accuracy on random scenes, 0.7-1.5 m (random_scene seeds 1000+)")

@@ -39,7 +39,7 @@ from .edges import depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
 from .normals import depth_jump_threshold_m, effective_sigma_m, estimate_normals
-from .planes import plane_from_moments
+from .planes import fit_plane, plane_from_moments
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["SegmentParams", "segment_depth"]
@@ -486,6 +486,28 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     lab_new = relabel[l2]
     ok = lab_new >= 0
     out[idx[ok]] = lab_new[ok]
+    # Blobs that one plane does not explain (a narrow face joined to bits of edge band):
+    # keep the plane's inliers after a few reweighted refits when they are most of it.
+    order = np.argsort(l2, kind="stable")
+    starts = np.searchsorted(l2[order], np.arange(len(big) + 1))
+    for j in np.flatnonzero(relabel < 0):
+        sel = idx[order[starts[j]:starts[j + 1]]]
+        if len(sel) < 3:
+            continue
+        pts = np.stack([c[sel] for c in chans], 1).astype(np.float64)
+        inl = np.ones(len(pts), bool)
+        for _ in range(3):
+            if inl.sum() < 3:
+                break
+            pl = fit_plane(pts[inl])
+            tol = 2.5 * _noise_of(pl, focal, noise)
+            inl = np.abs(pts @ pl.normal + pl.offset_m) <= tol
+        if inl.sum() >= max(min_px[big[j]], 0.5 * len(pts)) and inl.sum() >= 3:
+            pl = fit_plane(pts[inl])
+            if not _is_curved(pl, focal, noise, p):
+                out[sel[inl]] = nseg
+                new_planes.append(pl)
+                nseg += 1
     return out.reshape(h, w), nseg, new_planes
 
 
@@ -934,12 +956,19 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
         return True
     # No support behind it: background (a wall, a cabinet) when it runs out of the
     # image; an object in front of other furniture when it lies wholly inside.
-    # the frame of valid data (Kinect images have an invalid band at their edges)
+    # the sensor's frame: the image minus the thin invalid bands at its edges (a Kinect
+    # v1 depth image has stripes of 8-32 px without depth); wide empty areas (beyond the
+    # table) are scene, not frame
     vr = np.flatnonzero(np.isfinite(cloud[:, ::8, 2]).any(axis=1))
     vc = np.flatnonzero(np.isfinite(cloud[::8, :, 2]).any(axis=0))
+    band = 40
+    top = vr[0] if vr[0] <= band else 0
+    bottom = vr[-1] if vr[-1] >= h - 1 - band else h - 1
+    left = vc[0] if vc[0] <= band else 0
+    right = vc[-1] if vc[-1] >= w - 1 - band else w - 1
     margin = 3
-    return not (ys.min() < vr[0] + margin or xs.min() < vc[0] + margin
-                or ys.max() > vr[-1] - margin or xs.max() > vc[-1] - margin)
+    return not (ys.min() < top + margin or xs.min() < left + margin
+                or ys.max() > bottom - margin or xs.max() > right - margin)
 
 
 def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist, pix, shape):
