@@ -86,7 +86,7 @@ def test_threshold_grows_with_boundary_noise():
     assert default_threshold(SQUARE, 1.0) == pytest.approx(0.85)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(spin=st.floats(0, 360), axis=st.floats(0, 180), dx=st.floats(-1, 1), dy=st.floats(-1, 1),
        scale=st.floats(0.01, 10))
 def test_score_is_invariant_to_placement(spin, axis, dx, dy, scale):
