@@ -350,14 +350,14 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # (noise-free synthetic scans: 0.35, the floor; noisier real sensors: > 1).
     noise = _scaled_noise(noise, planes, cnt, focal)
     grow_px = int(stride * p.edge_steps + ninfo.radius_px + ninfo.window_px // 2 + 2)
-    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px)
+    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals)
     # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
     # normals are all edge band) that a plane explains become segments of their own.
     e_jump = remove_specks(e_depth, speck_px)
     seg, nseg, new_planes = _leftovers(seg, nseg, valid & ~e_jump, normals, chans, focal,
                                        noise, p)
     planes = list(planes) + new_planes
-    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px)
+    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals)
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
     planes = _planes_from(cnt, s1, s2, range(nseg))
     lap("grow")
@@ -422,7 +422,7 @@ def _blank_maps(h, w, keep_keys=None) -> dict:
 
 
 # ============================================================================ growth
-def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px):
+def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None):
     """Give unlabelled valid pixels near a segment to it when they lie on its plane."""
     h, w = seg.shape
     free = valid & (seg < 0)
@@ -444,6 +444,13 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px):
     zz = pts[:, 2]
     thr = grow_sigma * effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
     ok = d <= thr
+    if normals is not None:
+        # a pixel whose own normal turns away from the plane by more than 45 deg belongs
+        # to another face (a narrow one wholly inside the edge band), not to this plane
+        nn = normals.reshape(-1, 3)[ci].astype(np.float64)
+        cosn = np.einsum("ij,ij->i", nn, nrm[near])
+        ok &= ~(cosn < np.cos(np.deg2rad(45.0)))   # NaN normals do not veto
+    
     out = seg.copy().reshape(-1)
     out[ci[ok]] = near[ok]
     return out.reshape(h, w)
@@ -486,28 +493,46 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     lab_new = relabel[l2]
     ok = lab_new >= 0
     out[idx[ok]] = lab_new[ok]
-    # Blobs that one plane does not explain (a narrow face joined to bits of edge band):
-    # keep the plane's inliers after a few reweighted refits when they are most of it.
+    # Blobs that one plane does not explain (narrow faces of a small box joined through
+    # their crease bands): take planes out of them by RANSAC (seeded), largest first.
     order = np.argsort(l2, kind="stable")
     starts = np.searchsorted(l2[order], np.arange(len(big) + 1))
+    rng = np.random.default_rng(p.seed)
     for j in np.flatnonzero(relabel < 0):
         sel = idx[order[starts[j]:starts[j + 1]]]
-        if len(sel) < 3:
-            continue
         pts = np.stack([c[sel] for c in chans], 1).astype(np.float64)
-        inl = np.ones(len(pts), bool)
+        rest = np.ones(len(pts), bool)
+        need = int(min_px[big[j]])
         for _ in range(3):
-            if inl.sum() < 3:
+            cand = np.flatnonzero(rest)
+            if len(cand) < max(need, 3):
+                break
+            best, best_n = None, 0
+            tol = 2.5 * effective_sigma_m(float(np.median(pts[cand, 2])), focal, noise)
+            for _t in range(40):
+                a, b, c3 = pts[rng.choice(cand, 3, replace=False)]
+                nrm = np.cross(b - a, c3 - a)
+                nn = np.linalg.norm(nrm)
+                if nn < 1e-12:
+                    continue
+                nrm /= nn
+                inl = rest & (np.abs((pts - a) @ nrm) <= tol)
+                k = int(inl.sum())
+                if k > best_n:
+                    best, best_n = inl, k
+            if best is None or best_n < max(need, 3):
+                break
+            pl = fit_plane(pts[best])
+            inl = rest & (np.abs(pts @ pl.normal + pl.offset_m) <= tol)
+            if inl.sum() < max(need, 3):
                 break
             pl = fit_plane(pts[inl])
-            tol = 2.5 * _noise_of(pl, focal, noise)
-            inl = np.abs(pts @ pl.normal + pl.offset_m) <= tol
-        if inl.sum() >= max(min_px[big[j]], 0.5 * len(pts)) and inl.sum() >= 3:
-            pl = fit_plane(pts[inl])
-            if not _is_curved(pl, focal, noise, p):
-                out[sel[inl]] = nseg
-                new_planes.append(pl)
-                nseg += 1
+            rest &= ~inl
+            if _is_curved(pl, focal, noise, p):
+                continue
+            out[sel[inl]] = nseg
+            new_planes.append(pl)
+            nseg += 1
     return out.reshape(h, w), nseg, new_planes
 
 
