@@ -151,8 +151,8 @@ def median_time(fn, runs, key=None):
 
 
 def sweep(n_scenes: int, seed0: int = 100):
-    """Random synthesized scenes (1-2 objects, 0.7-1.5 m, Kinect noise): every true shape of
-    >= 500 pixels found? and its parameter errors."""
+    """Random synthesized scenes (1-2 objects, 0.7-1.5 m, Kinect noise): every true shape with
+    >= 500 measured points (valid depth pixels) found? and its parameter errors."""
     from perception.cloud import segment_cloud
     from perception.synth import random_scene
     stats = {"plane": [], "cyl_r": [], "cyl_axis": [], "sph_r": [], "missed": [], "n": 0, "ms": []}
@@ -167,15 +167,20 @@ def sweep(n_scenes: int, seed0: int = 100):
         normals = [f.normal if hasattr(f, "plane") else f.normal for f in faces]
         cyls = [c.cylinder for o in seg.objects for c in o.curved if c.cylinder is not None]
         sphs = [c.sphere for o in seg.objects for c in o.curved if c.sphere is not None]
-        truths = [("plane", np.array(scan.truth["support"]["normal"]), scan.truth["support"]["pixels"], None)]
+        valid = np.isfinite(scan.depth_m)
+        ids, cnt = np.unique(scan.face_ids[valid], return_counts=True)
+        measured = dict(zip(ids.tolist(), cnt.tolist()))  # measured points per true face
+        sup = scan.truth["support"]
+        truths = [("plane", np.array(sup["normal"]), measured.get(sup["face_id"], 0), None)]
         for o in scan.truth["objects"]:
             for f in o["faces"]:
+                px = measured.get(f["id"], 0)
                 if f.get("concept") == "cylinder_side":
-                    truths.append(("cylinder", f, f["pixels"], o))
+                    truths.append(("cylinder", f, px, o))
                 elif o["kind"] == "sphere":
-                    truths.append(("sphere", f, f["pixels"], o))
+                    truths.append(("sphere", f, px, o))
                 elif f.get("normal") is not None:
-                    truths.append(("plane", np.array(f["normal"]), f["pixels"], o))
+                    truths.append(("plane", np.array(f["normal"]), px, o))
         for kind, t_, px, o in truths:
             if px < 500:
                 continue
@@ -209,12 +214,29 @@ def fmt_row(cols, widths):
     return " | ".join(str(c).ljust(w) for c, w in zip(cols, widths))
 
 
+def print_sweep(n):
+    st = sweep(n)
+    print(f"\nAccuracy sweep: {n} random synthesized scenes (1-2 objects, 0.7-1.5 m, Kinect noise), "
+          f"{st['n']} true shapes with >= 500 measured points; median segment_cloud {np.median(st['ms']):.0f} ms")
+    for key, label, unit in (("plane", "plane normal", "deg"), ("cyl_r", "cylinder radius", "%"),
+                             ("cyl_axis", "cylinder axis", "deg"), ("sph_r", "sphere radius", "%")):
+        v = np.asarray(st[key])
+        if len(v):
+            print(f"  {label:16s} n={len(v):3d}  median {np.median(v):.3f} {unit}  "
+                  f"95th pct {np.percentile(v, 95):.3f} {unit}  max {v.max():.3f} {unit}")
+    print(f"  found {st['n'] - len(st['missed'])}/{st['n']}" +
+          ("" if not st["missed"] else "; missed: " + "; ".join(st["missed"])))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="fewer cases (smoke test)")
     ap.add_argument("--sweep", type=int, default=20, help="random synthesized scenes for the accuracy sweep")
+    ap.add_argument("--sweep-only", action="store_true", help="only the accuracy sweep")
     args = ap.parse_args(argv)
+    if args.sweep_only:
+        return print_sweep(args.sweep)
     # warm-up: imports and first-call costs stay out of the timings
     warm, _ = synth_cloud([SynthObject("cube", (0.2,))], 1.0)
     detect_shapes(warm[:20000])
@@ -338,17 +360,7 @@ def main(argv=None):
           f"pyransac3d planes 1 run; 'cpu ms' = process time, less sensitive to a loaded machine)")
 
     if args.sweep:
-        st = sweep(args.sweep)
-        print(f"\nAccuracy sweep: {args.sweep} random synthesized scenes (1-2 objects, 0.7-1.5 m, Kinect noise), "
-              f"{st['n']} true shapes of >= 500 px; median segment_cloud {np.median(st['ms']):.0f} ms")
-        for key, label, unit in (("plane", "plane normal", "deg"), ("cyl_r", "cylinder radius", "%"),
-                                 ("cyl_axis", "cylinder axis", "deg"), ("sph_r", "sphere radius", "%")):
-            v = np.asarray(st[key])
-            if len(v):
-                print(f"  {label:16s} n={len(v):3d}  median {np.median(v):.3f} {unit}  "
-                      f"95th pct {np.percentile(v, 95):.3f} {unit}  max {v.max():.3f} {unit}")
-        print(f"  found {st['n'] - len(st['missed'])}/{st['n']}" +
-              ("" if not st["missed"] else "; missed: " + "; ".join(st["missed"])))
+        print_sweep(args.sweep)
     print(f"\nreproduce: .venv/bin/python bench/ransac_vs_peers.py --runs {runs} --sweep {args.sweep}")
 
 

@@ -302,6 +302,9 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
     normals : ndarray (N, 3)
     spacing_m, residual_m : ndarray (N,)
         Only when ``return_spacing``.
+    normal_noise_deg : float
+        Only when ``return_spacing``: the normals' own angular noise, from the
+        median angle between neighbouring normals.
     """
     from scipy.spatial import cKDTree
     from .octree import cell_keys
@@ -332,17 +335,27 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
     out_n = np.empty_like(normals)
     out_n[order] = normals
     if return_spacing:
+        # The cloud's own normal noise: the angle between a point's normal and its k-th
+        # neighbour's.  Each normal's tilt is Rayleigh with scale sigma; the two
+        # neighbourhoods share about 40 % of their points, so the angle between them has
+        # median ~ 1.18 sqrt(2 x 0.6) sigma = 1.29 sigma on smooth surfaces (edges and
+        # curvature barely move a median).
+        cosn = np.abs(np.einsum("ij,ij->i", normals, normals[nb[:, -1]]))
+        noise_deg = float(np.degrees(np.median(np.arccos(np.clip(cosn, 0.0, 1.0))))) / 1.29
         sp = np.empty(n)
         sp[order] = dist[:, 1] if k > 1 else 0.0
         rs = np.empty(n)
         rs[order] = resid
-        return out_n, sp, rs
+        return out_n, sp, rs, noise_deg
     return out_n
 
 
 def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
                    params: RansacParams | None = None, spacing_m: np.ndarray | None = None,
-                   plane_residual_m: np.ndarray | None = None) -> RansacParams:
+                   plane_residual_m: np.ndarray | None = None,
+                   normal_noise_deg: float | None = None) -> RansacParams:
+    # ``normal_noise_deg`` (the normals' own noise, measured) is accepted for reference;
+    # alpha stays with the noise model, which keeps noisy cylinders' candidates alive.
     """Resolve the data-dependent defaults of ``params`` (see :class:`RansacParams`)."""
     prm = params or RansacParams()
     p = np.asarray(points_m)
@@ -474,15 +487,15 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         return empty
     t1 = time.perf_counter()
     if nrm_all is None or inverse is not None:
-        nrm, spacing, resid = estimate_normals(pts, prm.k_normals, return_spacing=True)
+        nrm, spacing, resid, nnoise = estimate_normals(pts, prm.k_normals, return_spacing=True)
     else:
         nrm = nrm_all
         from scipy.spatial import cKDTree
         sub = pts[np.random.default_rng(prm.seed).choice(len(pts), min(len(pts), 20000), replace=False)]
         d, _ = cKDTree(pts).query(sub, k=2)
-        spacing, resid = d[:, 1], None
+        spacing, resid, nnoise = d[:, 1], None, None
     timings["normals"] = (time.perf_counter() - t1) * 1e3
-    prm = default_params(pts, noise, prm, spacing, resid)
+    prm = default_params(pts, noise, prm, spacing, resid, nnoise)
     prm_detect = prm
     if inverse is not None:  # a shape of min_points input points has fewer voxels
         prm_detect = replace(prm, min_points=max(30, int(prm.min_points * len(pts) / len(pts_all))))
@@ -661,6 +674,9 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             new_p, comp, lsq = _refine("plane", S.fit_plane(pts[alive_idx[comp]]).params,
                                        pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=2)
         comp_idx = alive_idx[comp]
+        if kind != "plane" and len(comp_idx) >= prm.min_points and \
+                _has_planar_part(kind, new_p, pts[comp_idx], nrm[comp_idx], prm, rng):
+            comp_idx = comp_idx[:0]  # a curved candidate bridging flat faces: reject it
         if len(comp_idx) < prm.min_points:
             keepm = np.ones(len(pool_score), dtype=bool)
             keepm[best] = False
@@ -716,6 +732,30 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
             break
         lab[cand[ok]] = owner[ok]
     return lab
+
+
+def _has_planar_part(kind: str, params: np.ndarray, p: np.ndarray, n: np.ndarray,
+                     prm: RansacParams, rng, n_dirs: int = 200, max_pts: int = 4000) -> bool:
+    """True when a flat part holding 40 % of a curved shape's inliers hides in it: their
+    normals agree within alpha/2 and a plane explains them clearly better (RMS below
+    0.8 times) than the curved shape does -- on a true cylinder's strip the plane can only
+    do worse.  A cylinder or sphere through two faces of a prism is like that; a true one
+    spreads its normals over its arc.
+    """
+    if len(p) > max_pts:
+        pick = rng.choice(len(p), max_pts, replace=False)
+        p, n = p[pick], n[pick]
+    dirs = n[rng.choice(len(n), min(n_dirs, len(n)), replace=False)]
+    cos_half = math.cos(math.radians(prm.alpha_deg / 2))
+    agree = np.abs(S._outer3(n, dirs)) >= cos_half
+    frac = agree.mean(axis=0)
+    best = int(np.argmax(frac))
+    if frac[best] < 0.4 or agree[:, best].sum() < 8:
+        return False
+    part = p[agree[:, best]]
+    curved_rms = float(np.sqrt(np.mean(S.residuals(kind, params, part, None)[0] ** 2)))
+    plane_rms = S.fit_plane(part).rms_m
+    return bool(plane_rms < prm.epsilon_m / 2 and plane_rms < 0.8 * curved_rms)
 
 
 def _nearly_flat(p: np.ndarray, lsq, eps_m: float) -> bool:

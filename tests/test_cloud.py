@@ -57,8 +57,9 @@ def test_every_shape_of_500_points_found_and_accurate(synth_case):
     kind, size, scan, seg = synth_case
     obj = seg.objects[0]
     truth = scan.truth["objects"][0]
+    valid = np.isfinite(scan.depth_m)
     for tf in truth["faces"]:
-        if tf["pixels"] < 500:
+        if np.count_nonzero(valid & (scan.face_ids == tf["id"])) < 500:  # measured points
             continue
         if tf["concept"] == "cylinder_side":
             cyl = [c.cylinder for c in obj.curved if c.cylinder is not None]
@@ -201,3 +202,33 @@ def test_real_mug_on_table_as_unorganized_cloud():
     mug = max(cyl, key=lambda c: c.n_points)
     assert 0.03 < mug.radius_m < 0.05 and 0.06 < mug.height_m < 0.14
     assert angle_deg(mug.axis, seg.support.normal) < 10  # standing on the table
+
+
+# ----------------------------------------------------------------------------- CLI
+def test_cli_segment_out_writes_labelled_ply_and_picture(tmp_path, capsys):
+    from bayes.cli import main
+    from perception.io import save_ply
+    rng = np.random.default_rng(0)
+    from tests.test_ransac import plane_patch, sphere_cap
+    pts = np.concatenate([plane_patch(rng, [0, 0.1, 1.1], [0, -0.7, -0.7], (0.3, 0.3), 6000),
+                          sphere_cap(rng, [0.0, 0.0, 0.95], 0.06, 3000)])
+    src = tmp_path / "cloud.ply"
+    save_ply(src, pts)
+    out = tmp_path / "labelled.ply"
+    assert main(["segment", str(src), "--out", str(out)]) == 0
+    assert out.exists() and out.with_suffix(".png").stat().st_size > 1000
+    data = out.read_bytes()
+    head = data[:data.index(b"end_header")].decode()
+    assert "property int label" in head and f"element vertex {len(pts)}" in head
+    types = {"float": "<f4", "double": "<f8", "int": "<i4", "uchar": "u1"}
+    props = [ln.split() for ln in head.splitlines() if ln.startswith("property")]
+    body = np.frombuffer(data[data.index(b"end_header\n") + 11:],
+                         dtype=[(name, types[t]) for _, t, name in props])
+    labels = body["label"]
+    assert set(np.unique(labels)) <= {-1, 0, 1} and (labels >= 0).mean() > 0.9
+    # the sphere's points carry one label, the plane's the other
+    assert len(np.unique(labels[6000:][labels[6000:] >= 0])) == 1
+    capsys.readouterr()
+    assert main(["segment", str(src), "--out", str(tmp_path / "x.pcd")]) == 2
+    assert "--out must name a .ply file" in capsys.readouterr().err
+    assert main(["segment", str(src), "--out", str(tmp_path / "no" / "x.ply")]) == 2

@@ -239,7 +239,7 @@ def test_given_normals_are_used_and_oriented():
 def test_estimate_normals_towards_origin_and_spacing():
     rng = np.random.default_rng(0)
     pts = plane_patch(rng, [0, 0, 1.0], [0, 0.3, -1], (0.2, 0.2), 5000, sigma=0.0)
-    nrm, spacing, resid = estimate_normals(pts, 12, return_spacing=True)
+    nrm, spacing, resid, noise_deg = estimate_normals(pts, 12, return_spacing=True)
     assert np.all(np.einsum("ij,ij->i", nrm, -pts) > 0)
     ref = np.array([0, 0.3, -1]) / np.linalg.norm([0, 0.3, -1])
     assert np.degrees(np.arccos(np.clip(nrm @ ref, -1, 1))).max() < 1e-3
