@@ -809,8 +809,10 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     uf = _UnionFind(nreg)
     for (a, b), (tot, _sm) in pairs.items():
         ra, rb = int(region_of[a]), int(region_of[b])
+        # a curved region's plane is only its chord: any continuous contact joins it
         if ra != rb and cand[ra] and cand[rb] and tot >= 3 and \
-                _convex_contact(reg_planes[ra], reg_planes[rb], focal, noise):
+                (reg_curved[ra] or reg_curved[rb] or
+                 _convex_contact(reg_planes[ra], reg_planes[rb], focal, noise)):
             uf.union(ra, rb)
     groups: dict = {}
     for r in range(nreg):
