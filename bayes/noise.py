@@ -64,6 +64,10 @@ MIN_CALIBRATION_POINTS = 1000
 _MAX_THETA = np.deg2rad(85.0)
 #: Half-normal prior scales, millimetres (a, c) and millimetres per metre squared (b).
 PRIOR_SCALES_MM = {"a": 5.0, "b": 10.0, "c": 1.0}
+#: Largest parameter means :func:`load_noise_model` accepts (a, c in m; b in m per m^2):
+#: 100x the priors' scales, far beyond any depth sensor (Kinect v1: a 1.2 mm, b 1.9 mm/m^2),
+#: so that a corrupt file cannot silently make every plane look like noise.
+_MAX_PARAMETER = {"a_m": 0.5, "b_per_m": 1.0, "c_m": 0.1}
 #: Names of the sampled variables (millimetres) and of the reported parameters (metres).
 _VARS = {"a": ("a_mm", "a_m"), "b": ("b_mm", "b_per_m"), "c": ("c_mm", "c_m")}
 
@@ -555,6 +559,8 @@ def load_noise_model(path) -> SensorNoise:
     """
     from perception.io import read_json
     where = f"noise model {path}"
+    if Path(path).is_dir():
+        raise PriorStoreError(f"{where}: is a directory, expected a JSON file")
     if not Path(path).is_file():
         raise PriorStoreError(f"{where}: no such file")
     try:
@@ -581,11 +587,15 @@ def load_noise_model(path) -> SensorNoise:
                 or not math.isfinite(mean) or mean < 0:
             raise PriorStoreError(f"{where}: parameters.{name}.mean must be a finite number "
                                   f">= 0, got {mean!r}")
+        if mean > _MAX_PARAMETER[name]:
+            raise PriorStoreError(f"{where}: parameters.{name}.mean = {mean!r} is implausible "
+                                  f"for a depth sensor (must be <= {_MAX_PARAMETER[name]:g})")
         values[name] = float(mean)
     if values["a_m"] <= 0:
         raise PriorStoreError(f"{where}: parameters.a_m.mean must be > 0, got {values['a_m']}")
     z0 = doc.get("z0_m", KINECT_V1_NOISE.z0_m)
-    if not isinstance(z0, (int, float)) or not math.isfinite(z0) or z0 < 0:
+    if not isinstance(z0, (int, float)) or isinstance(z0, bool) or not math.isfinite(z0) \
+            or z0 < 0:
         raise PriorStoreError(f"{where}: z0_m must be a finite number >= 0, got {z0!r}")
     fields = KINECT_V1_NOISE.to_dict()
     fields.update(values, z0_m=float(z0))

@@ -131,6 +131,11 @@ def test_noise_model_round_trip(fitted, tmp_path):
     ('{"format": "wreath-noise", "version": 1, "parameters": {"a_m": {"mean": 0.001}}}', "b_per_m"),
     ('{"format": "wreath-noise", "version": 1, "parameters": '
      '{"a_m": {"mean": -1}, "b_per_m": {"mean": 0.001}}}', "a_m"),
+    # regression: an absurd b made every plane look like noise (classify found no object)
+    ('{"format": "wreath-noise", "version": 1, "parameters": '
+     '{"a_m": {"mean": 0.001}, "b_per_m": {"mean": 1000000.0}}}', "b_per_m.mean .* implausible"),
+    ('{"format": "wreath-noise", "version": 1, "z0_m": true, "parameters": '
+     '{"a_m": {"mean": 0.001}, "b_per_m": {"mean": 0.002}}}', "z0_m"),
 ])
 def test_bad_noise_files_are_prior_store_errors(tmp_path, content, match):
     path = tmp_path / "noise.json"
@@ -140,6 +145,8 @@ def test_bad_noise_files_are_prior_store_errors(tmp_path, content, match):
     assert str(path) in str(e.value)
     with pytest.raises(PriorStoreError, match="no such file"):
         N.load_noise_model(tmp_path / "absent.json")
+    with pytest.raises(PriorStoreError, match="is a directory"):
+        N.load_noise_model(tmp_path)
 
 
 def test_summary_and_plots(fitted, tmp_path):
