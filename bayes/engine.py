@@ -32,7 +32,7 @@ from perception.sensor import KINECT_V1_NOISE, SensorNoise
 from .compile import (CompiledNetwork, FaceEvidence, HypothesisSpace, Leaf, ObjectEvidence,
                       compile_evidence, evidence_from_tree, face_evidence_from_measurements,
                       hypothesis_space)
-from .likelihood import with_overrides
+from .likelihood import load_calibration, with_overrides
 from .score import DEFAULT_ALPHA, UNKNOWN, ObjectScore, score_network
 
 __all__ = ["Engine", "ScanResult", "ObjectResult", "FaceResult", "result_to_dict",
@@ -269,8 +269,11 @@ class Engine:
     params : mapping or None
         Expert parameters: ``"compile"`` (see :data:`bayes.compile.DEFAULT_PARAMS`),
         ``"likelihood"`` (``{property: {field: value}}``, see
-        :class:`bayes.likelihood.PropertyModel`), ``"alpha"`` (goodness-of-fit level
-        for ``unknown``), ``"perception"`` (passed to ``segment_scan``).
+        :class:`bayes.likelihood.PropertyModel`), ``"calibration"`` (a likelihood
+        calibration file; None = none; default ``bayes/data/likelihood.json``, the
+        noise scales that ``bench/accuracy.py --write-calibration`` fitted to the
+        residuals of the pipeline), ``"alpha"`` (goodness-of-fit level for
+        ``unknown``), ``"perception"`` (passed to ``segment_scan``).
 
     Attributes
     ----------
@@ -295,14 +298,22 @@ class Engine:
         if self._ready:
             return
         params = dict(self.params or {})
-        unknown = set(params) - {"compile", "likelihood", "alpha", "perception"}
+        unknown = set(params) - {"compile", "likelihood", "alpha", "perception", "calibration"}
         if unknown:
             raise ParameterError(f"Engine params: unknown key(s) {sorted(unknown)}; "
-                                 "allowed: compile, likelihood, alpha, perception")
+                                 "allowed: compile, likelihood, alpha, perception, calibration")
         self.alpha_ = float(params.get("alpha", DEFAULT_ALPHA))
         if not (0.0 <= self.alpha_ < 1.0):
             raise ParameterError(f"Engine params['alpha'] must be in [0, 1), got {self.alpha_}")
-        self.models_ = with_overrides(params.get("likelihood"))
+        # calibrated noise scales (bayes/data/likelihood.json, written by
+        # bench/accuracy.py) under the caller's own overrides
+        cal = params.get("calibration", "default")
+        lik = {k: dict(v) for k, v in
+               (load_calibration() if cal == "default" else
+                {} if cal is None else load_calibration(cal)).items()}
+        for k, v in (params.get("likelihood") or {}).items():
+            lik.setdefault(k, {}).update(v)
+        self.models_ = with_overrides(lik)
         self.perception_params_ = params.get("perception")
         face_p, obj_p = self._load_priors()
         from .priors import PriorStore

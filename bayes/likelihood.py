@@ -36,6 +36,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from functools import cached_property
+from pathlib import Path
 from typing import Mapping
 
 import numpy as np
@@ -44,7 +45,8 @@ from scipy.special import ndtr
 from perception.errors import ParameterError
 
 __all__ = ["DeviationPrior", "PropertyModel", "PROPERTY_MODELS", "log_likelihood",
-           "likelihood_vector", "holds_tail_probability", "property_model", "with_overrides"]
+           "likelihood_vector", "holds_tail_probability", "property_model", "with_overrides",
+           "CALIBRATION", "load_calibration", "calibration_document"]
 
 _LOG_FLOOR = -700.0
 _SQRT_2_OVER_PI = float(np.sqrt(2.0 / np.pi))
@@ -325,3 +327,57 @@ def likelihood_vector(name: str, value, sigma, scale_m=None, models=None) -> np.
 def holds_tail_probability(name: str, value, sigma, models=None) -> np.ndarray:
     """``P(E >= e | holds)`` of a fit error (small = the noise does not explain it)."""
     return property_model(name, models).tail_probability(value, sigma)
+
+
+# ----------------------------------------------------------------------------- calibration
+#: Noise scales and gross-error rates fitted to the residuals that the current
+#: perception and builders show on synthesized Kinect scenes
+#: (``bench/accuracy.py --write-calibration``); applied over the defaults above.
+CALIBRATION = Path(__file__).resolve().parent / "data" / "likelihood.json"
+_CAL_FORMAT = "wreath-likelihood-calibration"
+_CAL_FIELDS = ("sigma_scale", "outlier_weight")
+
+
+def calibration_document(overrides: Mapping[str, Mapping], source: str = "") -> dict:
+    """The JSON document of a likelihood calibration (``{property: {field: value}}``)."""
+    for name, fields in overrides.items():
+        bad = set(fields) - set(_CAL_FIELDS)
+        if bad:
+            raise ParameterError(f"likelihood calibration: fields {sorted(bad)} of {name!r} "
+                                 f"are not calibrated (only {', '.join(_CAL_FIELDS)})")
+    return {"format": _CAL_FORMAT, "version": 1, "source": source,
+            "properties": {k: {f: float(v) for f, v in d.items()} for k, d in overrides.items()}}
+
+
+def load_calibration(path=None) -> dict:
+    """Overrides ``{property: {field: value}}`` from a calibration file; {} when absent.
+
+    Raises
+    ------
+    ParameterError
+        For a file that is not a Wreath likelihood calibration or has bad values.
+    """
+    p = CALIBRATION if path is None else Path(path)
+    if not p.is_file():
+        if path is None:
+            return {}
+        raise ParameterError(f"{p}: likelihood calibration file not found")
+    from perception.io import read_json
+    doc = read_json(p)
+    if not isinstance(doc, dict) or doc.get("format") != _CAL_FORMAT or \
+            not isinstance(doc.get("properties"), dict):
+        raise ParameterError(f"{p}: not a Wreath likelihood calibration "
+                             f"(format {_CAL_FORMAT!r} expected)")
+    out = {}
+    for name, fields in doc["properties"].items():
+        if not isinstance(fields, dict):
+            raise ParameterError(f"{p}: entry {name!r} must be an object")
+        f = {}
+        for k, v in fields.items():
+            if k not in _CAL_FIELDS or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise ParameterError(f"{p}: {name}.{k} = {v!r} is not a calibrated number")
+            if (k == "sigma_scale" and v <= 0) or (k == "outlier_weight" and not 0 <= v < 1):
+                raise ParameterError(f"{p}: {name}.{k} = {v} is out of range")
+            f[k] = float(v)
+        out[str(name)] = f
+    return out

@@ -290,7 +290,15 @@ def report(scored: list[dict], title: str = "") -> dict:
     return out
 
 
-def calibration_table(recs: list[dict]) -> None:
+#: Largest noise scale a calibration may set: beyond it a property would stop
+#: telling concepts apart (its residuals are then a perception problem to fix).
+SIGMA_SCALE_CAP = 6.0
+#: ``planar``'s "holds" residuals are segmentation failures (curved labels on
+#: boxes), not noise: its width stays the builder's.
+NOT_CALIBRATED = ("planar",)
+
+
+def calibration_table(recs: list[dict]) -> dict:
     """Quantiles of z = value / sigma of each property where the truth says it holds."""
     from concepts.library import template
     zs: dict = {}
@@ -313,11 +321,24 @@ def calibration_table(recs: list[dict]) -> None:
                     zs.setdefault(l["prop"], []).append(l["value"] / l["sigma"])
     print("\nz = fit error / sigma where the property holds (half-normal: RMS 1, median 0.67, "
           "q95 1.96):")
-    print(f"{'property':<26}{'n':>5}{'RMS':>8}{'median':>8}{'q90':>8}{'q95':>8}{'max':>8}")
+    print(f"{'property':<26}{'n':>5}{'RMS':>8}{'median':>8}{'q90':>8}{'q95':>8}{'max':>8}"
+          f"{'k':>7}{'gross':>7}")
+    suggest = {}
     for k, v in sorted(zs.items()):
         v = np.asarray(v)
+        # k: the half-normal scale the errors show (median / 0.674); gross: share of
+        # errors beyond 4 k (what the outlier weight stands for)
+        kk = min(SIGMA_SCALE_CAP, max(1.0, float(np.median(v)) / 0.674))
+        gross = float(np.mean(v > 4 * kk))
+        if k not in NOT_CALIBRATED:
+            suggest[k] = {"sigma_scale": round(kk, 2),
+                          "outlier_weight": round(max(gross, 0.01), 3)}
         print(f"{k:<26}{len(v):>5}{np.sqrt(np.mean(v ** 2)):8.2f}{np.median(v):8.2f}"
-              f"{np.quantile(v, 0.9):8.2f}{np.quantile(v, 0.95):8.2f}{v.max():8.2f}")
+              f"{np.quantile(v, 0.9):8.2f}{np.quantile(v, 0.95):8.2f}{v.max():8.2f}"
+              f"{kk:7.2f}{gross:7.3f}")
+    print("\nsuggested likelihood overrides, Engine(params={'likelihood': ...}):")
+    print(json.dumps(suggest))
+    return suggest
 
 
 def main(argv=None) -> int:
@@ -329,6 +350,9 @@ def main(argv=None) -> int:
     ap.add_argument("--calibrate", action="store_true",
                     help="print the z = error / sigma quantiles of properties that hold")
     ap.add_argument("--json", metavar="PATH", help="write the metrics as JSON")
+    ap.add_argument("--write-calibration", metavar="JSON",
+                    help="fit the likelihood noise scales to these scenes and write them "
+                         "(bayes/data/likelihood.json is what the engine loads)")
     ap.add_argument("--store-priors", action="store_true",
                     help="score with the default priors store instead of the benchmark's "
                          "uniform object prior")
@@ -354,11 +378,19 @@ def main(argv=None) -> int:
     for r in errors[:5]:
         print(f"  seed {r['seed']}: {r['error']}")
     metrics = report(scored, "Wreath vs hard-threshold baseline")
-    if args.calibrate:
-        calibration_table(recs)
+    if args.calibrate or args.write_calibration:
+        suggest = calibration_table(recs)
+        if args.write_calibration:
+            from bayes.likelihood import calibration_document
+            from perception.io import write_json
+            seeds = f"seeds {recs[0]['seed']}..{recs[-1]['seed']}"
+            write_json(args.write_calibration, calibration_document(
+                suggest, f"bench/accuracy.py, {len(recs)} synthesized scenes, {seeds}"))
+            print(f"wrote {args.write_calibration}")
     if args.json:
         Path(args.json).write_text(json.dumps(metrics, indent=2, default=float))
-    print(f"\nreproduce: .venv/bin/python bench/accuracy.py --n {len(recs)} --seed {args.seed}")
+    print(f"\nreproduce: .venv/bin/python bench/accuracy.py --n {len(recs)} "
+          f"--seed {recs[0]['seed']}")
     return 0
 
 

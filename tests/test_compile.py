@@ -239,9 +239,15 @@ def _parallelogram(a, b, angle_deg):
 def test_noiseless_faces_are_recognised(corners, concept):
     from bayes.engine import Engine
     tree = _face_from_corners(corners)
-    p = Engine().predict_proba([tree])[0]
+    # judged by the sigmas the measurements state (no pipeline calibration: its noise
+    # scales widen the Kinect pipeline's residuals, which exact points do not have)
+    exact = Engine(params={"calibration": None})
+    p = exact.predict_proba([tree])[0]
     assert p[FACE.index(concept)] > 0.99, dict(zip(FACE, p.round(4)))
     # the same exact points judged with the Kinect's noise at 1 m: still the MAP
-    pk = Engine().predict_proba([_face_from_corners(corners, noise=KINECT_V1_NOISE)])[0]
+    pk = exact.predict_proba([_face_from_corners(corners, noise=KINECT_V1_NOISE)])[0]
     assert FACE[int(np.argmax(pk))] == concept and pk.max() > 0.9
     assert pk.max() <= p.max() + 1e-12
+    # and the calibrated engine of the pipeline agrees on the MAP
+    pc = Engine().predict_proba([tree])[0]
+    assert FACE[int(np.argmax(pc))] == concept

@@ -94,3 +94,26 @@ def test_overrides_and_bad_parameters():
 def test_unknown_property_gets_a_generic_model():
     ll = log_likelihood("some_new_property", 0.0, 0.01)
     assert np.all(np.isfinite(ll))
+
+
+def test_calibration_file_round_trip_and_bad_files(tmp_path):
+    from bayes.likelihood import CALIBRATION, calibration_document, load_calibration
+    from perception.io import write_json
+    doc = calibration_document({"angles_right": {"sigma_scale": 2.5, "outlier_weight": 0.03}},
+                               "test")
+    p = tmp_path / "cal.json"
+    write_json(p, doc)
+    assert load_calibration(p) == {"angles_right": {"sigma_scale": 2.5, "outlier_weight": 0.03}}
+    bad = tmp_path / "bad.json"
+    write_json(bad, {"format": "other"})
+    with pytest.raises(ParameterError, match="bad.json"):
+        load_calibration(bad)
+    write_json(bad, calibration_document({"angles_right": {"sigma_scale": 1.0}}) |
+               {"properties": {"angles_right": {"sigma_scale": -1}}})
+    with pytest.raises(ParameterError, match="out of range"):
+        load_calibration(bad)
+    with pytest.raises(ParameterError, match="not calibrated"):
+        calibration_document({"angles_right": {"weight": 2}})
+    # the shipped calibration loads and only widens (never narrows) the stated noise
+    for fields in load_calibration(CALIBRATION).values():
+        assert fields["sigma_scale"] >= 1.0
