@@ -2,8 +2,8 @@
 
 Run from the repository root::
 
-    .venv/bin/python bench/perception.py            # full: 20 timing runs, 100 + 50 scenes
-    .venv/bin/python bench/perception.py --quick    # 5 runs, 20 + 10 scenes
+    .venv/bin/python bench/perception.py            # full: 20 timing runs, 100 + 50 + 33 scenes
+    .venv/bin/python bench/perception.py --quick    # 5 runs, 20 + 10 + 10 scenes
 
 Prints
 
@@ -12,8 +12,9 @@ Prints
    the same run Open3D's ``estimate_normals`` on the same points (time ratio and
    normal accuracy against the ray-cast truth) when ``open3d`` is importable;
 2. on random single-object scenes (:func:`perception.synth.random_scene`, 0.7-1.5 m,
-   Kinect noise and noise-free): the fraction with the support, the number of
-   objects and the number of faces right, and the face-normal errors.
+   Kinect noise and noise-free) and on three-object scenes (Kinect noise): the
+   fraction with the support, the number of objects and the number of faces
+   right, and the face-normal errors.
 
 A truth face is *countable* when its measured pixels hold a disc of 5 px radius
 (a strip at least 10 px wide) and at least 400 px: narrower faces lie entirely
@@ -221,7 +222,8 @@ def main(argv=None) -> int:
         print("\n## accuracy on random scenes, 0.7-1.5 m (random_scene seeds 1000+)")
         print(f"{'scenes':>7s} {'noise':>7s} {'objs':>5s} {'support':>8s} {'#objects':>9s} "
               f"{'#faces':>7s} {'all':>6s} {'normal err median / p95 (deg)':>31s} {'faces':>6s}")
-        for noise, n, k in (("kinect", scenes, 1), ("none", max(10, scenes // 2), 1)):
+        for noise, n, k in (("kinect", scenes, 1), ("none", max(10, scenes // 2), 1),
+                            ("kinect", max(10, scenes // 3), 3)):
             r = bench_accuracy(n, noise, k)
             print(f"{r['n']:7d} {noise:>7s} {k:5d} {r['support']:8.0%} {r['objects']:9.0%} "
                   f"{r['faces']:7.0%} {r['all']:6.0%} {r['err_median']:14.2f} / "
