@@ -678,9 +678,10 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
         # Smooth joins link neighbours in normal space (the arcs of a cylinder, the
         # patches of a sphere), never faces that meet at a crease.
         # Smooth joins: no raw normal edge along the contact, and an angle between the
-        # pieces that one smooth surface can make: pieces of width w flat to
-        # within s (noise or their own RMS) lie on a surface of radius R >= w^2 / (16 s),
-        # which turns by at most d / R between centroids d apart.  Big flat walls whose
+        # pieces that one smooth surface can make: an arc of chord w on radius R has a
+        # sagitta w^2 / (8 R) and a plane RMS of 0.3 sagitta, so a piece flat to within s
+        # (noise or its own RMS) lies on a radius R >= w^2 / (27 s), which turns by at
+        # most d / R between centroids d apart.  Big flat walls whose
         # crease draws no edge (grazing views) fail this; arcs of a cylinder pass.
         s_eff = max(_noise_of(pa, focal, noise), _noise_of(pb, focal, noise),
                     pa.rms_m, pb.rms_m)
@@ -692,7 +693,7 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
         dcent = float(np.linalg.norm(pa.centroid_m - pb.centroid_m))
         max_rad = np.deg2rad(70.0)
         if widths:
-            max_rad = min(max_rad, 16.0 * s_eff * dcent / max(max(widths), 1e-3) ** 2)
+            max_rad = min(max_rad, 27.0 * s_eff * dcent / max(max(widths), 1e-3) ** 2)
         # Highly curved small surfaces (a 6 cm sphere) draw Ückermann edges everywhere;
         # two pieces that both show their curvature in the plane RMS may join anyway.
         bent = (pa.rms_m >= 1.5 * _noise_of(pa, focal, noise)
