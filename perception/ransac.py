@@ -674,9 +674,13 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             new_p, comp, lsq = _refine("plane", S.fit_plane(pts[alive_idx[comp]]).params,
                                        pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=2)
         comp_idx = alive_idx[comp]
-        if kind != "plane" and len(comp_idx) >= prm.min_points and \
-                _has_planar_part(kind, new_p, pts[comp_idx], nrm[comp_idx], prm, rng):
-            comp_idx = comp_idx[:0]  # a curved candidate bridging flat faces: reject it
+        if kind != "plane" and len(comp_idx) >= prm.min_points:
+            flat = _has_planar_part(kind, new_p, pts[comp_idx], nrm[comp_idx], prm, rng)
+            if flat is not None:  # a curved candidate bridging flat faces: take the face
+                kind = "plane"
+                new_p, comp, lsq = _refine("plane", flat, pts[alive_idx], nrm[alive_idx], prm, cos_a,
+                                           rounds=2)
+                comp_idx = alive_idx[comp]
         if len(comp_idx) < prm.min_points:
             keepm = np.ones(len(pool_score), dtype=bool)
             keepm[best] = False
@@ -735,12 +739,13 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
 
 
 def _has_planar_part(kind: str, params: np.ndarray, p: np.ndarray, n: np.ndarray,
-                     prm: RansacParams, rng, n_dirs: int = 200, max_pts: int = 4000) -> bool:
-    """True when a flat part holding 40 % of a curved shape's inliers hides in it: their
-    normals agree within alpha/2 and a plane explains them clearly better (RMS below
-    0.8 times) than the curved shape does -- on a true cylinder's strip the plane can only
-    do worse.  A cylinder or sphere through two faces of a prism is like that; a true one
-    spreads its normals over its arc.
+                     prm: RansacParams, rng, n_dirs: int = 200, max_pts: int = 4000):
+    """The plane ``[n, d]`` of a flat part hiding in a curved shape's inliers, or None.
+
+    A flat part holds 40 % of the inliers, their normals agree within alpha/2, and a
+    plane explains them clearly better (RMS below 0.8 times) than the curved shape does
+    -- on a true cylinder's strip a plane can only do worse.  A cylinder or sphere
+    through two faces of a prism is like that; the caller extracts the plane instead.
     """
     if len(p) > max_pts:
         pick = rng.choice(len(p), max_pts, replace=False)
@@ -751,11 +756,13 @@ def _has_planar_part(kind: str, params: np.ndarray, p: np.ndarray, n: np.ndarray
     frac = agree.mean(axis=0)
     best = int(np.argmax(frac))
     if frac[best] < 0.4 or agree[:, best].sum() < 8:
-        return False
+        return None
     part = p[agree[:, best]]
     curved_rms = float(np.sqrt(np.mean(S.residuals(kind, params, part, None)[0] ** 2)))
-    plane_rms = S.fit_plane(part).rms_m
-    return bool(plane_rms < prm.epsilon_m / 2 and plane_rms < 0.8 * curved_rms)
+    plane = S.fit_plane(part)
+    if plane.rms_m < prm.epsilon_m / 2 and plane.rms_m < 0.8 * curved_rms:
+        return plane.params
+    return None
 
 
 def _nearly_flat(p: np.ndarray, lsq, eps_m: float) -> bool:
