@@ -927,6 +927,10 @@ def _convex_contact(a: Plane, b: Plane, focal, noise) -> bool:
     """True when each plane's centroid is not in front of the other plane (a convex edge)."""
     if a is None or b is None:
         return False
+    # two faces of one convex object meet at an edge: (nearly) parallel planes that
+    # touch in the image are two objects side by side, not one
+    if float(a.normal @ b.normal) > np.cos(np.deg2rad(10.0)):
+        return False
     tol = 3.0 * max(_noise_of(a, focal, noise), _noise_of(b, focal, noise)) + 0.005
     return bool(a.distance(b.centroid_m[None])[0] <= tol and
                 b.distance(a.centroid_m[None])[0] <= tol)
