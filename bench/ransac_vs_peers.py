@@ -319,7 +319,7 @@ def main(argv=None):
                 return np.asarray(a, float), float(rad)
             c, rad, inl = pyrsc.Sphere().fit(pts, thresh=eps, maxIteration=1000)
             return None, float(rad)
-        t_py, res_py = median_time(py_fit, runs, name + "py")
+        t_py, res_py = median_time(py_fit, runs if cut else 1, name + "py")  # in-scene: minutes a run
         ours_r = [s.params[6] if kind == "cylinder" else s.params[3] for s, _ in res if s is not None]
         ours_err = np.median([abs(x - r_true) / r_true * 100 for x in ours_r]) if ours_r else float("nan")
         py_err = np.median([abs(x - r_true) / r_true * 100 for _, x in res_py])
@@ -331,7 +331,8 @@ def main(argv=None):
             e_py += f", axis {ax_p:.1f} deg"
         add(f"{name} ({len(pts)} pts)", "ours (all kinds)", t_ours, name + "ours", "1.0",
             f"{len(ours_r)}/{runs} found", e_ours)
-        add(f"{name} ({len(pts)} pts)", f"pyransac3d {kind.capitalize()} (1000 it)", t_py, name + "py",
+        add(f"{name} ({len(pts)} pts)", f"pyransac3d {kind.capitalize()} (1000 it{'' if cut else ', 1 run'})",
+            t_py, name + "py",
             f"{t_py / t_ours:.1f}", "1 shape", e_py)
 
     # ---- 300k points on one core
@@ -357,7 +358,8 @@ def main(argv=None):
     for r in rows:
         print(fmt_row(r, widths))
     print(f"\n(one core: OMP/BLAS threads = 1; median of {runs} runs, seeds 0..{runs - 1}; "
-          f"pyransac3d planes 1 run; 'cpu ms' = process time, less sensitive to a loaded machine)")
+          f"pyransac3d planes and in-scene fits 1 run; 'cpu ms' = process time, less sensitive to a "
+          f"loaded machine)")
 
     if args.sweep:
         print_sweep(args.sweep)
