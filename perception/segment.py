@@ -813,7 +813,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         # a curved region's plane is only its chord: any continuous contact joins it
         if ra != rb and cand[ra] and cand[rb] and tot >= 3 and \
                 (reg_curved[ra] or reg_curved[rb] or
-                 _convex_contact(reg_planes[ra], reg_planes[rb], focal, noise)):
+                 (_convex_contact(reg_planes[ra], reg_planes[rb], focal, noise) and
+                  _crease_contact(labels, ra, rb, reg_planes, cloud, focal, noise))):
             uf.union(ra, rb)
     groups: dict = {}
     for r in range(nreg):
@@ -934,6 +935,34 @@ def _convex_contact(a: Plane, b: Plane, focal, noise) -> bool:
     tol = 3.0 * max(_noise_of(a, focal, noise), _noise_of(b, focal, noise)) + 0.005
     return bool(a.distance(b.centroid_m[None])[0] <= tol and
                 b.distance(a.centroid_m[None])[0] <= tol)
+
+
+def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 3) -> bool:
+    """Do two planar regions meet on their planes' intersection (a crease)?
+
+    The pixels of each region within ``ring_px`` of the other must lie on the other's
+    plane (median distance within 3 noise sigmas plus the ring's footprint).  Where
+    one object only occludes another, the pixels on either side of the contact are
+    a depth gap apart.
+    """
+    h, w = labels.shape
+    ma, mb = labels == ra, labels == rb
+    ys, xs = np.nonzero(ma | mb)
+    y0, y1 = max(ys.min() - ring_px, 0), min(ys.max() + ring_px + 1, h)
+    x0, x1 = max(xs.min() - ring_px, 0), min(xs.max() + ring_px + 1, w)
+    ma, mb = ma[y0:y1, x0:x1], mb[y0:y1, x0:x1]
+    k = np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8)
+    pts = cloud[y0:y1, x0:x1]
+    for m_self, m_other, other in ((mb, ma, planes[ra]), (ma, mb, planes[rb])):
+        near = (cv2.dilate(m_other.astype(np.uint8), k) > 0) & m_self
+        if not near.any():
+            return False
+        q = pts[near].astype(np.float64)
+        zc = float(np.median(q[:, 2]))
+        tol = 3.0 * _noise_of(other, focal, noise) + 2 * ring_px * zc / focal
+        if np.median(np.abs(q @ other.normal + other.offset_m)) > tol:
+            return False
+    return True
 
 
 def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, cloud,
