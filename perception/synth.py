@@ -803,6 +803,8 @@ def render_scene(objects: Sequence[SynthObject], distance_m: float = 1.0, elevat
         seed = int(seed)
     except (TypeError, ValueError):
         raise ParameterError(f"seed must be an integer, got {seed!r}")
+    if seed < 0:
+        raise ParameterError(f"seed must be a non-negative integer, got {seed}")
     tsize = tuple(_check_number("table_size_m", s, 0.0, 100.0, lo_open=True)
                   for s in _pair("table_size_m", table_size_m))
     r_lo, r_hi = (_check_number("range_m", r, 0.0) for r in _pair("range_m", range_m))
@@ -1106,9 +1108,13 @@ def _as_rng(seed):
     if isinstance(seed, np.random.Generator):
         return seed
     try:
-        return np.random.default_rng(int(seed))
+        seed = int(seed)
     except (TypeError, ValueError):
         raise ParameterError(f"seed must be an integer or a numpy Generator, got {seed!r}")
+    if seed < 0:
+        raise ParameterError(f"seed must be a non-negative integer or a numpy Generator, "
+                             f"got {seed}")
+    return np.random.default_rng(seed)
 
 
 def _check_kinds(kinds):

@@ -442,6 +442,9 @@ def test_random_objects_do_not_overlap():
     lambda: render_scene([SynthObject("box")], table_size_m=(2.0, -1.0)),
     lambda: render_scene(["box"]),
     lambda: render_scene([SynthObject("box")], seed="x"),
+    lambda: render_scene([SynthObject("box")], seed=-1),     # was a ValueError (exit 1)
+    lambda: random_scene(-3),
+    lambda: demo_scenes(-1),
 ])
 def test_bad_parameters_raise_parameter_error(make):
     with pytest.raises(ParameterError) as err:
@@ -520,6 +523,8 @@ def test_cli_synth_box(tmp_path, capsys):
     ["synth", "box", "--noise", "gauss"],
     ["synth", "pyramid"],
     ["synth", "box", "--intrinsics", "1,2"],
+    ["synth", "box", "--seed", "-1"],
+    ["synth", "scene", "--seed", "-1"],
 ])
 def test_cli_synth_bad_options_exit_2(tmp_path, capsys, argv):
     from bayes.cli import main
