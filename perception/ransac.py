@@ -469,6 +469,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         return empty
     # Bounded memory: voxel-downsample very large clouds.
     inverse = None
+    given_normals = None
     pts = pts_all
     if len(pts_all) > prm.max_points:
         ext = np.maximum(np.ptp(pts_all, axis=0), 1e-6)
@@ -479,14 +480,19 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             if 0.6 * prm.max_points <= len(pts) <= prm.max_points:
                 break
             voxel *= math.sqrt(len(pts) / (0.85 * prm.max_points))
-        nrm_all = None  # normals are re-estimated on the reduced cloud
+        given_normals = nrm_all
+        if nrm_all is not None:  # given normals: their mean per voxel
+            vn = np.stack([np.bincount(inverse, weights=nrm_all[:, j], minlength=len(pts))
+                           for j in range(3)], axis=1)
+            ln = np.linalg.norm(vn, axis=1, keepdims=True)
+            nrm_all = vn / ln if np.all(ln > 1e-9) else None
     # All points duplicated or on one line: no surface can be fitted.
     cov = np.cov((pts - pts.mean(axis=0)).T)
     ev = np.linalg.eigvalsh(cov)
     if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
         return empty
     t1 = time.perf_counter()
-    if nrm_all is None or inverse is not None:
+    if nrm_all is None:
         nrm, spacing, resid, nnoise = estimate_normals(pts, prm.k_normals, return_spacing=True)
     else:
         nrm = nrm_all
@@ -528,7 +534,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         lab_clean, nrm_clean = lab_local, nrm
         out_shapes = tuple(replace(sh, indices=keep[sh.indices]) for sh in shapes_local)
     labels_in[keep] = lab_clean
-    normals_in[keep] = nrm_clean
+    normals_in[keep] = nrm_clean if given_normals is None else given_normals
     timings["total"] = (time.perf_counter() - t0) * 1e3
     return Detection(out_shapes, labels_in, normals_in, prm, draws, timings)
 

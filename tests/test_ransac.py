@@ -289,3 +289,17 @@ def test_largest_component_joins_across_the_cylinder_seam():
     keep = (ang > 0.3) & (ang < 5.9) & ~((ang > 3.0) & (ang < 3.3))
     mask = S.largest_component(uv[keep], 0.002, period_m=2 * np.pi * 0.05)
     assert 0.3 < mask.mean() < 0.7
+
+
+def test_given_normals_survive_downsampling():
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([plane_patch(rng, [0, 0.1, 1.2], [0, -0.6, -0.8], (0.4, 0.3), 60_000),
+                          sphere_cap(rng, [0.0, 0.0, 1.0], 0.08, 12_000)])
+    n_plane = np.tile(np.array([0, -0.6, -0.8]), (60_000, 1))
+    d = pts[60_000:] - [0.0, 0.0, 1.0]
+    normals = np.concatenate([n_plane, d / np.linalg.norm(d, axis=1, keepdims=True)])
+    det = detect_shapes(pts, normals=normals, params=RansacParams(max_points=20_000), seed=0)
+    assert sorted(s.kind for s in det.shapes) == ["plane", "sphere"]
+    flip = np.einsum("ij,ij->i", normals, pts) > 0
+    expect = np.where(flip[:, None], -normals, normals)
+    np.testing.assert_allclose(det.normals, expect, atol=1e-12)  # the given ones, oriented
