@@ -582,12 +582,24 @@ def _assemble_cloud(name: str, pts, normals=None, colors=None, labels=None, *,
                 labels=labels, notes=tuple(notes))
 
 
+#: Largest depth a depth image may hold, metres (Kinect-class sensors stop near 10 m; a
+#: wrong ``depth_scale`` gives absurd depths that only waste the segmentation's time).
+MAX_DEPTH_M = 1000.0
+
+
 def _depth_scan(name: str, depth_m: np.ndarray, intrinsics, side, *, depth_scale,
                 content_hash: str, path: str | None, notes=()) -> Scan:
     depth = np.asarray(depth_m, dtype=np.float32)
     valid = np.isfinite(depth) & (depth > 0)
     if not valid.any():
         _fail(name, f"all {depth.size} pixels are missing (0 or NaN): no depth at all")
+    far = float(depth[valid].max())
+    if far > MAX_DEPTH_M:
+        how = (f"is the depth scale right? (read with depth_scale {depth_scale:g} units per "
+               f"metre; set --depth-scale)" if depth_scale is not None
+               else "float depth must be in metres")
+        _fail(name, f"depths reach {far:.3g} m, beyond any depth sensor (> {MAX_DEPTH_M:g} m): "
+                    f"{how}")
     intr = _resolve_intrinsics(name, intrinsics, side, depth.shape)
     depth = np.where(valid, depth, np.float32(np.nan))
     cloud = cloud_from_depth(depth, intr)

@@ -798,3 +798,18 @@ def test_what_cannot_be_read_is_not_written(tmp_path):
     with pytest.raises(IntrinsicsError, match="centre"):
         save_depth_png(tmp_path / "x.png", np.ones((480, 640)), off_centre)
     assert not (tmp_path / "x.png").exists() and not (tmp_path / "x.json").exists()
+
+
+def test_absurd_depths_are_refused_not_segmented(tmp_path):
+    """Regression: --depth-scale 1e-30 made depths of 1e33 m and the segmentation hung."""
+    from perception.errors import ScanFormatError
+    from perception.io import MAX_DEPTH_M
+    png = tmp_path / "d.png"
+    save_depth_png(png, np.full((480, 640), 1.0, np.float32), KINECT_V1)
+    with pytest.raises(ScanFormatError, match=r"d\.png: depths reach .* depth_scale 1e-30"):
+        load_scan(png, depth_scale=1e-30)
+    far = tmp_path / "far.npy"
+    np.save(far, np.full((48, 64), 2 * MAX_DEPTH_M, np.float32))
+    with pytest.raises(ScanFormatError, match=r"far\.npy: depths reach 2e\+03 m.*metres"):
+        load_scan(far, intrinsics="50,50,31.5,23.5")
+    assert np.nanmax(load_scan(png, depth_scale=5000.0).depth_m) == pytest.approx(0.2)
