@@ -180,15 +180,26 @@ def prefilter_depth(depth_m: np.ndarray, ksize: int = 5) -> np.ndarray:
         raise ParameterError(f"prefilter ksize must be 0, 1, 3 or 5, got {ksize}")
     d = np.asarray(depth_m, dtype=np.float32)
     valid = np.isfinite(d) & (d > 0)
+    out = _filtered_z0(d, valid, ksize)
+    out[~valid] = np.nan
+    return out
+
+
+def _filtered_z0(d: np.ndarray, valid: np.ndarray, ksize: int) -> np.ndarray:
+    """:func:`prefilter_depth` with 0 (not NaN) at the missing pixels."""
     # Holes filled once with 0 and once with a far value shift the median k/2 ranks
     # down and up; their mean is unbiased on a locally linear surface.
     big = np.float32(1e4)
-    lo = cv2.medianBlur(np.where(valid, d, np.float32(0.0)), ksize)
+    z0 = np.where(valid, d, np.float32(0.0))
+    if ksize in (0, 1):
+        return z0
+    lo = cv2.medianBlur(z0, ksize)
     hi = cv2.medianBlur(np.where(valid, d, big), ksize)
     ok = valid & (lo > 0) & (hi < big)
-    out = np.where(ok, np.float32(0.5) * (lo + hi), d)
-    out[~valid] = np.nan
-    return out
+    lo += hi
+    lo *= np.float32(0.5)
+    np.copyto(z0, lo, where=ok)
+    return z0
 
 
 def orient_towards_camera(normals: np.ndarray, points_m: np.ndarray) -> np.ndarray:
@@ -362,11 +373,15 @@ def normals_from_depth(depth_m: np.ndarray, intrinsics: Intrinsics,
 
 def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
                     noise: SensorNoise, prefilter: int, r: int, win: int) -> np.ndarray:
+    # float32 throughout, cropped to the rows/columns that have both neighbours, and
+    # in-place arithmetic; the NaN border is added once at the end (copyMakeBorder).
     h, w = z.shape
-    zf = prefilter_depth(z, prefilter) if prefilter else z
-    z0 = np.where(valid, zf, np.float32(0.0))
-    thr = depth_jump_threshold_m(np.where(valid, zf, np.float32(1.0))[r:-r, r:-r], 2 * r,
-                                 float(intrinsics.fx), noise)
+    f32 = np.float32
+    z0 = _filtered_z0(z, valid, prefilter) if prefilter else np.where(valid, z, f32(0.0))
+    inner = (slice(r, h - r), slice(r, w - r))
+    zt = z0[inner].copy()
+    zt[~valid[inner]] = 1.0
+    thr = depth_jump_threshold_m(zt, 2 * r, float(intrinsics.fx), noise)
     box = dict(ddepth=-1, ksize=(win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
     der = []
     for axis in (1, 0):
@@ -376,25 +391,32 @@ def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
         else:
             d = cv2.subtract(z0[2 * r:, r:-r], z0[:-2 * r, r:-r])
             both = valid[2 * r:, r:-r] & valid[:-2 * r, r:-r]
-        okf = (both & (cv2.absdiff(d, 0.0) <= thr)).astype(np.float32)
-        sd = cv2.boxFilter(cv2.multiply(d, okf), **box)
-        cnt = cv2.boxFilter(okf, **box)
-        der.append((sd, cnt))
+        both &= cv2.absdiff(d, 0.0) <= thr
+        okf = both.view(np.uint8).astype(f32)
+        d *= okf
+        der.append((cv2.boxFilter(d, **box), cv2.boxFilter(okf, **box)))
     (su, cu), (sv, cv_) = der
-    good = valid[r:-r, r:-r] & (cu > 0.5) & (cv_ > 0.5)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        zu = su / (np.float32(2 * r) * cu)
-        zv = sv / (np.float32(2 * r) * cv_)
-    uc = (np.arange(r, w - r, dtype=np.float32) - np.float32(intrinsics.cx))[None, :]
-    vc = (np.arange(r, h - r, dtype=np.float32) - np.float32(intrinsics.cy))[:, None]
-    zc = z0[r:-r, r:-r]
-    nx = zu * np.float32(intrinsics.fx)
-    ny = zv * np.float32(intrinsics.fy)
-    nz = -(zc + uc * zu + vc * zv)
+    good = valid[inner] & (cu > 0.5) & (cv_ > 0.5)
+    cu *= f32(2 * r)
+    cv_ *= f32(2 * r)
+    zu = cv2.divide(su, cu)  # 0 where the count is 0; those pixels are not ``good``
+    zv = cv2.divide(sv, cv_)
+    uc = (np.arange(r, w - r, dtype=f32) - f32(intrinsics.cx))[None, :]
+    vc = (np.arange(r, h - r, dtype=f32) - f32(intrinsics.cy))[:, None]
+    nz = uc * zu
+    nz += z0[inner]
+    nz += vc * zv
+    np.negative(nz, out=nz)
+    nx = zu
+    nx *= f32(intrinsics.fx)
+    ny = zv
+    ny *= f32(intrinsics.fy)
     mag = cv2.magnitude(cv2.magnitude(nx, ny), nz)
     good &= mag > 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        inv = np.where(good, np.float32(1.0) / mag, np.float32(np.nan))
-    out = np.full((h, w, 3), np.nan, dtype=np.float32)
-    out[r:-r, r:-r] = cv2.merge([nx * inv, ny * inv, nz * inv])
-    return out
+    inv = cv2.divide(1.0, mag)
+    inv[~good] = np.nan
+    nx *= inv
+    ny *= inv
+    nz *= inv
+    return cv2.copyMakeBorder(cv2.merge([nx, ny, nz]), r, r, r, r, cv2.BORDER_CONSTANT,
+                              value=(np.nan,) * 4)
