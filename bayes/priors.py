@@ -48,13 +48,13 @@ import json
 import math
 import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 from perception.errors import ParameterError, PriorStoreError
+from perception.io import atomic_write
 
 __all__ = ["DEFAULT_PRIORS", "REPO_PRIORS", "PACKAGED_PRIORS", "FORMAT", "VERSION", "LEVELS",
            "PriorStore", "ScanEntry", "ScanUpdate", "SkippedScan", "UpdateReport",
@@ -464,36 +464,7 @@ def _locked(path: Path):
 
 def _atomic_write(path: Path, text: str) -> None:
     """Write ``text`` to a temp file beside ``path``, fsync it, and replace ``path`` atomically."""
-    data = text.encode("utf-8")
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as err:
-        raise PriorStoreError(f"priors store {path}: cannot write in {path.parent} "
-                              f"({err.strerror or err})") from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        try:
-            os.chmod(tmp, path.stat().st_mode & 0o777 if path.exists() else 0o644)
-        except OSError:
-            pass
-        os.replace(tmp, path)
-    except OSError as err:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise PriorStoreError(f"priors store {path}: cannot write ({err.strerror or err})") from None
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    with contextlib.suppress(OSError):   # make the rename itself durable
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
+    atomic_write(path, text.encode("utf-8"), error=PriorStoreError, what=f"priors store {path}")
 
 
 def update_priors(path: str | os.PathLike | None, entries: Iterable[ScanEntry | Mapping],

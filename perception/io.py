@@ -85,7 +85,7 @@ from .camera import KINECT_V1, Intrinsics, cloud_from_depth, parse_intrinsics
 from .errors import IntrinsicsError, ParameterError, ScanFormatError, WreathError
 from . import lzf as _lzf
 
-__all__ = ["Scan", "load_scan", "scan_from_array", "fit_intrinsics", "save_depth_png",
+__all__ = ["Scan", "atomic_write", "load_scan", "scan_from_array", "fit_intrinsics", "save_depth_png",
            "save_labels_png", "load_labels_png", "save_ply", "save_pcd", "write_json",
            "read_json", "sidecar_path", "SCAN_EXTENSIONS", "FRAME_CAMERA", "FRAME_FLIPPED"]
 
@@ -282,27 +282,58 @@ def read_json(path) -> Any:
         _fail(name, f"is not valid JSON ({err})")
 
 
-def _atomic_write(path, data: bytes) -> None:
+def atomic_write(path, data: bytes, error: type = ScanFormatError, what: str = "") -> None:
+    """Replace ``path`` by ``data`` atomically and durably.
+
+    Writes a temporary file in the same folder, fsyncs it, gives it the mode of
+    the file it replaces (else 0644 less the umask), renames it over ``path``
+    and fsyncs the folder, so a reader sees the old or the new file, never a
+    part of one.
+
+    Parameters
+    ----------
+    path : path-like
+    data : bytes
+    error : WreathError subclass
+        Raised, with a one-line message, when the file cannot be written.
+    what : str
+        Names the file in that message (default: the path).
+    """
     p = Path(path)
     folder = p.parent if str(p.parent) else Path(".")
+    label = what or str(p)
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=folder)
     except OSError as err:
-        raise ScanFormatError(f"{p}: cannot write ({err.strerror or err})") from None
+        raise error(f"{label}: cannot write in {folder} ({err.strerror or err})") from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
+        if p.exists():
+            mode = p.stat().st_mode & 0o777
+        else:
+            umask = os.umask(0)
+            os.umask(umask)
+            mode = 0o666 & ~umask
+        with contextlib.suppress(OSError):
+            os.chmod(tmp, mode)
         os.replace(tmp, p)
     except OSError as err:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
-        raise ScanFormatError(f"{p}: cannot write ({err.strerror or err})") from None
+        raise error(f"{label}: cannot write ({err.strerror or err})") from None
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+    with contextlib.suppress(OSError):   # make the rename itself durable
+        dfd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
 
 
 def write_json(path, doc) -> None:
@@ -319,7 +350,7 @@ def write_json(path, doc) -> None:
         text = json.dumps(doc, indent=2, allow_nan=False)
     except (TypeError, ValueError) as err:
         raise ParameterError(f"{path}: document cannot be written as strict JSON ({err})") from None
-    _atomic_write(path, (text + "\n").encode("utf-8"))
+    atomic_write(path, (text + "\n").encode("utf-8"))
 
 
 # ============================================================================ intrinsics
@@ -1316,7 +1347,7 @@ def save_depth_png(path, depth_m, intrinsics, depth_scale: float = 1000.0) -> No
         raise ScanFormatError(f"{p}: PNG encoding failed")
     side = {"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy, "depth_scale": scale,
             "width": int(depth.shape[1]), "height": int(depth.shape[0])}
-    _atomic_write(p, buf.tobytes())
+    atomic_write(p, buf.tobytes())
     write_json(sidecar_path(p), side)
 
 
@@ -1349,7 +1380,7 @@ def save_labels_png(path, object_ids, face_ids) -> None:
     ok, buf = cv2.imencode(".png", value.astype(np.uint16))
     if not ok:  # pragma: no cover
         raise ScanFormatError(f"{p}: PNG encoding failed")
-    _atomic_write(p, buf.tobytes())
+    atomic_write(p, buf.tobytes())
 
 
 def load_labels_png(path) -> tuple[np.ndarray, np.ndarray]:
@@ -1456,7 +1487,7 @@ def save_ply(path, points, normals=None, colors=None, labels=None,
         body = _ascii_rows(rec, fields)
     else:
         body = rec.tobytes()
-    _atomic_write(p, head + body)
+    atomic_write(p, head + body)
 
 
 def _ascii_rows(rec: np.ndarray, fields) -> bytes:
@@ -1526,4 +1557,4 @@ def save_pcd(path, points, colors=None, encoding: str = "binary_compressed",
         raw = b"".join(np.ascontiguousarray(rec[f]).tobytes() for f, _ in fields)
         packed = _lzf.compress(raw)
         body = struct.pack("<II", len(packed), len(raw)) + packed
-    _atomic_write(p, head + body)
+    atomic_write(p, head + body)
