@@ -57,7 +57,7 @@ __all__ = ["OK_SUFFIX", "FACE_COUNT", "HypothesisSpace", "Leaf", "FaceEvidence",
 #: that a face was mis-segmented (merged, cut, leaking), so that its measurements
 #: say nothing about its concept; ``corrupt_holds`` = P(holds) of every property of
 #: such a face (its measurements are mostly large errors).
-DEFAULT_PARAMS: dict = {"eps": 0.005, "eps_not_object": 0.25, "base_rate": 0.5,
+DEFAULT_PARAMS: dict = {"eps": 0.005, "eps_not_object": 0.1, "base_rate": 0.5,
                         "face_smoothing": 0.05, "face_corrupt": 0.1, "corrupt_holds": 0.1,
                         "faces_expected": (0.05, 0.25, 0.35, 0.25, 0.10),
                         "faces_unexpected": (0.85, 0.10, 0.03, 0.015, 0.005)}

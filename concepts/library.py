@@ -379,10 +379,12 @@ _ASSERTS = {
     "circle": {"radius_constant": _T, "four_corners": _F},
     "cube": {"faces_congruent": _T, "dihedral_right": _T, "planar": _T,
              "cylinder_fit": _F, "sphere_fit": _F},
-    "box": {"faces_congruent": _F, "dihedral_right": _T, "planar": _T,
-            "cylinder_fit": _F, "sphere_fit": _F},
-    "prism": {"faces_congruent": _F, "dihedral_right": _F, "planar": _T,
-              "cylinder_fit": _F, "sphere_fit": _F},
+    # a box's visible faces can be congruent (two w x h sides of a w x w x h box) and
+    # half the views of a prism show a base meeting its sides at 90 deg: neither
+    # ``faces_congruent`` of a box or prism nor ``dihedral_right`` of a prism is
+    # the same in all views, so they make no claim (the base rate)
+    "box": {"dihedral_right": _T, "planar": _T, "cylinder_fit": _F, "sphere_fit": _F},
+    "prism": {"planar": _T, "cylinder_fit": _F, "sphere_fit": _F},
     "cylinder": {"cylinder_fit": _T, "sphere_fit": _F, "planar": _F},
     "sphere": {"sphere_fit": _T, "cylinder_fit": _F, "planar": _F},
 }

@@ -172,8 +172,11 @@ def test_predict_proba_is_sklearn_like():
     # a row without evidence gets the prior
     prior = e.space_.face_prior
     assert np.allclose(p[2], prior / prior.sum())
-    po = e.predict_proba([{"planar": (0.01, 0.05), "dihedral_right": (0.5, 1.0),
-                           "faces_congruent": (0.001, 0.002)}], level="object", scale_m=0.2)
+    # congruent faces at right dihedrals: a cube (a box's faces may be congruent too,
+    # so the evidence is a factor ~2, shown here under a uniform object prior)
+    eu = Engine(priors={"object": {c: 1.0 for c in e.object_classes_}})
+    po = eu.predict_proba([{"planar": (0.01, 0.05), "dihedral_right": (0.5, 1.0),
+                            "faces_congruent": (0.001, 0.002)}], level="object", scale_m=0.2)
     assert po.shape == (1, len(e.object_classes_)) and e.object_classes_[po.argmax()] == "cube"
 
 

@@ -64,8 +64,8 @@ EXPECTED = {
     "quadrilateral": dict(four_corners=True, opposite_sides_parallel=False),
     "circle": dict(radius_constant=True, four_corners=False),
     "cube": dict(faces_congruent=True, dihedral_right=True, planar=True),
-    "box": dict(dihedral_right=True, faces_congruent=False),
-    "prism": dict(dihedral_right=False),
+    "box": dict(dihedral_right=True, planar=True),
+    "prism": dict(planar=True, cylinder_fit=False),
     "cylinder": dict(cylinder_fit=True),
     "sphere": dict(sphere_fit=True),
 }
@@ -76,6 +76,14 @@ def test_assertions_match_the_brief(name):
     t = template(name)
     for k, v in EXPECTED[name].items():
         assert t.asserts[k] is v, (name, k)
+
+
+def test_view_dependent_properties_make_no_claim():
+    # a prism's base meets its sides at 90 deg (half its views show right dihedrals
+    # only); a box's visible faces may be congruent (a w x w x h box's two sides)
+    assert "dihedral_right" not in template("prism").asserts
+    assert "faces_congruent" not in template("prism").asserts
+    assert "faces_congruent" not in template("box").asserts
 
 
 def test_every_pair_of_face_concepts_differs_in_some_assertion():
