@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from .errors import ParameterError
-from .normals import depth_jump_threshold_m
+from .normals import _jump_coeffs, depth_jump_threshold_m
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["DIRECTIONS", "edge_score", "normal_edges", "depth_edges", "label_edges",
@@ -76,30 +76,46 @@ def edge_score(normals: np.ndarray, steps: int = 3, stride: int = 1) -> np.ndarr
     if stride < 1:
         raise ParameterError(f"edge stride must be >= 1, got {stride}")
     h, w = n.shape[:2]
-    valid = np.isfinite(n[..., 0])
     # Normals quantised to 1/100 in int16: a dot product is at most 10^4 and a sum of
     # ``steps`` of them stays inside int16 for steps <= 3 (4x faster than float32).
+    # OpenCV's int16 arithmetic writes into the shifted views in place (numpy's
+    # in-place ops on strided views are 2x slower).
     scale = 100 if steps <= 3 else 50
-    q = np.nan_to_num(n * np.float32(scale), nan=0.0)
-    ch = cv2.split(np.rint(q, out=q).astype(np.int16))
+    chans = cv2.split(n)
+    valid = chans[0] == chans[0]
+    ch = []
+    for c in chans:
+        cv2.patchNaNs(c, 0.0)
+        c *= np.float32(scale)
+        ch.append(np.rint(c, out=c).astype(np.int16))
     unit = np.int16(scale * scale)
-    vs = valid.astype(np.int16) * unit
+    vs = valid.view(np.uint8).astype(np.int16)
+    vs *= unit
     full = np.int16(steps) * unit
     score = np.full((h, w), full, dtype=np.int16)
+    plus = np.empty((h, w), np.int16)
+    minus = np.empty((h, w), np.int16)
     for dy, dx in DIRECTIONS:
-        plus = np.full((h, w), full, dtype=np.int16)
-        minus = np.full((h, w), full, dtype=np.int16)
+        plus.fill(full)
+        minus.fill(full)
         for i in range(1, steps + 1):
             a, b = _slices(i * stride * dy, i * stride * dx, h, w)
-            dot = ch[0][a] * ch[0][b]
-            dot += ch[1][a] * ch[1][b]
-            dot += ch[2][a] * ch[2][b]
+            if a[0].start >= a[0].stop or a[1].start >= a[1].stop:
+                continue
+            dot = cv2.multiply(ch[0][a], ch[0][b])
+            cv2.add(dot, cv2.multiply(ch[1][a], ch[1][b]), dst=dot)
+            cv2.add(dot, cv2.multiply(ch[2][a], ch[2][b]), dst=dot)
             # dot - 1 for a valid neighbour, 0 for a missing one (neutral)
-            plus[a] += dot - vs[b]
-            minus[b] += dot - vs[a]
+            pa, mb = plus[a], minus[b]
+            # (subtract first: OpenCV saturates where numpy would wrap around)
+            cv2.subtract(pa, vs[b], dst=pa)
+            cv2.add(pa, dot, dst=pa)
+            cv2.subtract(mb, vs[a], dst=mb)
+            cv2.add(mb, dot, dst=mb)
         np.minimum(score, plus, out=score)
         np.minimum(score, minus, out=score)
-    out = score.astype(np.float32) * np.float32(1.0 / (int(full)))
+    out = score.astype(np.float32)
+    out *= np.float32(1.0 / int(full))
     out[~valid] = np.nan
     return out
 
@@ -161,18 +177,49 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
         raise ParameterError(f"depth_m must be 2-D, got shape {z.shape}")
     h, w = z.shape
     valid = np.isfinite(z) & (z > 0)
+    if not valid.any():
+        return np.zeros((h, w), dtype=bool)
+    zmin = np.float32(np.min(z[valid]))
+    pairs = [(step, dy, dx) for step in range(1, max_step_px + 1) for dy, dx in DIRECTIONS]
+    dists = sorted({step * (2 ** 0.5 if dy and dx else 1.0) for step, dy, dx in pairs})
+    coeffs = {d: _jump_coeffs(d, focal_px, noise, k_sigma) for d in dists}
+    # The threshold (c2 z + c1) z + c0 rises with z where c2 z + c1 >= 0 (rounding keeps
+    # that in float32), so thr(min(za, zb)) = min(thr(za), thr(zb)): one threshold image
+    # per distance instead of one per pixel pair.
+    if all(c2 * zmin + c1 >= 0 for _, c1, c2 in coeffs.values()):
+        zn = z if np.array_equal(valid, np.isfinite(z)) else np.where(valid, z, np.float32(np.nan))
+        thr = {}
+        for d, (c0, c1, c2) in coeffs.items():
+            t = zn * c2
+            t += c1
+            t *= zn
+            t += c0
+            thr[d] = t
+        out = np.zeros((h, w), dtype=np.uint8)
+        for step, dy, dx in pairs:
+            a, b = _slices(step * dy, step * dx, h, w)
+            if a[0].start >= a[0].stop or a[1].start >= a[1].stop:
+                continue
+            t = thr[step * (2 ** 0.5 if dy and dx else 1.0)]
+            # NaN (a missing pixel) compares False
+            jump = cv2.compare(cv2.absdiff(zn[a], zn[b]), cv2.min(t[a], t[b]), cv2.CMP_GT)
+            oa, ob = out[a], out[b]
+            cv2.bitwise_or(oa, jump, dst=oa)
+            cv2.bitwise_or(ob, jump, dst=ob)
+        return out.astype(bool)
     z0 = np.where(valid, z, np.float32(0.0))
     out = np.zeros((h, w), dtype=bool)
-    for step in range(1, max_step_px + 1):
-        for dy, dx in DIRECTIONS:
-            a, b = _slices(step * dy, step * dx, h, w)
-            dist = step * (2 ** 0.5 if dy and dx else 1.0)
-            za, zb = z0[a], z0[b]
-            near = np.minimum(za, zb)
-            thr = depth_jump_threshold_m(near, dist, focal_px, noise, k_sigma)
-            jump = (cv2.absdiff(za, zb) > thr) & valid[a] & valid[b]
-            out[a] |= jump
-            out[b] |= jump
+    for step, dy, dx in pairs:
+        a, b = _slices(step * dy, step * dx, h, w)
+        if a[0].start >= a[0].stop or a[1].start >= a[1].stop:
+            continue
+        dist = step * (2 ** 0.5 if dy and dx else 1.0)
+        za, zb = z0[a], z0[b]
+        near = np.minimum(za, zb)
+        thr = depth_jump_threshold_m(near, dist, focal_px, noise, k_sigma)
+        jump = (cv2.absdiff(za, zb) > thr) & valid[a] & valid[b]
+        out[a] |= jump
+        out[b] |= jump
     return out
 
 

@@ -142,6 +142,13 @@ def depth_jump_threshold_m(z_m, step_px: float, focal_px: float = 525.0,
         Distance between the two compared pixels, pixels.
     """
     z = np.asarray(z_m, dtype=np.float32)
+    c0, c1, c2 = _jump_coeffs(step_px, focal_px, noise, k_sigma, max_incidence_deg)
+    return (c2 * z + c1) * z + c0
+
+
+def _jump_coeffs(step_px: float, focal_px: float, noise: SensorNoise, k_sigma: float = 3.0,
+                 max_incidence_deg: float = MAX_INCIDENCE_DEG):
+    """float32 ``(c0, c1, c2)`` of :func:`depth_jump_threshold_m` = ``(c2 z + c1) z + c0``."""
     # slope z + k sqrt2 (a + b (z - z0)^2 + sigma_L tan(theta) z / f) + z^2 step / (f b),
     # as c0 + c1 z + c2 z^2; the lateral jitter at the steepest slope moves depth too.
     tan_t = np.tan(np.deg2rad(max_incidence_deg))
@@ -152,7 +159,7 @@ def depth_jump_threshold_m(z_m, step_px: float, focal_px: float = 525.0,
     c0 = k * (noise.a_m + noise.b_per_m * noise.z0_m ** 2)
     c1 = slope - 2.0 * k * noise.b_per_m * noise.z0_m
     c2 = k * noise.b_per_m + noise.disparity_step_px / (focal_px * noise.baseline_m)
-    return (np.float32(c2) * z + np.float32(c1)) * z + np.float32(c0)
+    return np.float32(c0), np.float32(c1), np.float32(c2)
 
 
 def prefilter_depth(depth_m: np.ndarray, ksize: int = 5) -> np.ndarray:
