@@ -260,25 +260,31 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
     change[:-1, :] |= lab[1:, :] != lab[:-1, :]
     near = cv2.dilate(change, np.ones((2 * steps + 1, 2 * steps + 1), np.uint8)) > 0
     near &= lab >= 0
-    ys, xs = np.nonzero(near)
-    if len(ys) == 0:
+    # Labels padded by ``steps`` with the neutral index k: neighbours are flat offsets,
+    # gathered without bounds checks; the pair (li, lj) is one index into the table.
+    labp = cv2.copyMakeBorder(np.where(lab >= 0, lab, k).astype(np.int32), steps, steps, steps,
+                              steps, cv2.BORDER_CONSTANT, value=k)
+    wp = w + 2 * steps
+    near_p = np.zeros(labp.shape, bool)
+    near_p[steps:steps + h, steps:steps + w] = near
+    idx = np.flatnonzero(near_p)
+    if len(idx) == 0:
         return out
-    li = lab[ys, xs]
-    labx = np.where(lab >= 0, lab, k)
-    best = np.full(len(ys), np.inf)
+    flat = labp.reshape(-1)
+    gf = g.reshape(-1)
+    row = flat[idx] * (k + 1)
+    best = np.full(len(idx), np.inf)
     for dy, dx in DIRECTIONS:
         for sgn in (1, -1):
-            acc = np.zeros(len(ys))
+            acc = np.zeros(len(idx))
+            off = sgn * (dy * wp + dx)
             for i in range(1, steps + 1):
-                yy = ys + sgn * i * dy
-                xx = xs + sgn * i * dx
-                inside = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
-                lj = np.full(len(ys), k)
-                lj[inside] = labx[yy[inside], xx[inside]]
-                acc += g[li, lj]
-            np.minimum(best, acc / steps, out=best)
-    out[ys, xs] = best < tau
-    return out
+                acc += gf[row + flat[idx + i * off]]
+            acc /= steps
+            np.minimum(best, acc, out=best)
+    out_p = np.zeros(labp.shape, bool)
+    out_p.reshape(-1)[idx] = best < tau
+    return out_p[steps:steps + h, steps:steps + w].copy()
 
 
 def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
