@@ -390,6 +390,12 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
         tot = (rcnt[is_support].sum(), reg_moments[1][is_support].sum(0),
                reg_moments[2][is_support].sum(0))
         support_plane = plane_from_moments(int(tot[0]), tot[1], tot[2])
+    # 5b. curved surfaces split into flat shards join where one cylinder or sphere fits
+    labels, region_of, reg_planes, reg_curved, reg_moments = _curved_join(
+        labels, region_of, reg_planes, reg_curved, reg_moments, is_support, pairs, cloud,
+        normals, focal, noise, p, grow_px)
+    rcnt = reg_moments[0]
+    maps["labels"] = labels
     support_mask = is_support[np.maximum(labels, 0)] & (labels >= 0)
     maps["support"] = support_mask
     lap("support")
@@ -734,6 +740,178 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
     return regions, region_of, reg_planes, np.array(reg_curved, bool), (rc, r1, r2)
 
 
+# ============================================================================ curved shards
+def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
+    """Pixel-pair counts of candidate regions that touch in the image without a depth jump.
+
+    Pairs 1, 2, ``gap/2`` and ``gap`` pixels apart (the edge bands between pieces)
+    with different candidate labels count when their depths differ by at most
+    ``3 sqrt2`` noise sigmas plus three pixel footprints per step (surfaces up to
+    about 70 deg from the image plane).
+
+    Returns
+    -------
+    dict
+        ``{(a, b): count}`` with a < b.
+    """
+    h, w = labels.shape
+    ok = np.zeros(labels.shape, bool)
+    lab = np.where(labels >= 0, labels, 0)
+    ok = (labels >= 0) & cand[lab] & np.isfinite(z)
+    keys = []
+    for step in sorted({1, 2, max(2, gap_px // 2), max(2, gap_px)}):
+        for a, b, dist in _shift_pairs(labels, step):
+            la, lb = labels[a], labels[b]
+            m = ok[a] & ok[b] & (la != lb)
+            if not m.any():
+                continue
+            za, zb = z[a][m].astype(np.float64), z[b][m].astype(np.float64)
+            tol = 3.0 * np.sqrt(2.0) * effective_sigma_m(za, focal, noise) + 3.0 * dist * za / focal
+            c = np.abs(zb - za) <= tol
+            x, y = la[m][c].astype(np.int64), lb[m][c].astype(np.int64)
+            keys.append(np.minimum(x, y) * (1 << 31) + np.maximum(x, y))
+    if not keys:
+        return {}
+    uk, cnt = np.unique(np.concatenate(keys), return_counts=True)
+    return {(int(k >> 31), int(k & ((1 << 31) - 1))): int(c) for k, c in zip(uk, cnt) if c >= 3}
+
+
+def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_support, pairs,
+                 cloud, normals, focal, noise, p, gap_px: int, max_fit_points: int = 1500):
+    """Join adjacent object regions whose union one cylinder or sphere explains.
+
+    A small curved object (a 5 cm sphere at 1.4 m) draws normal edges all over and
+    is cut into pieces that are each flat within the noise.  Two adjacent
+    non-support regions are joined into one curved region when their union is not
+    a plane (plane RMS above ``curved_factor`` noise sigmas) but the better of a
+    cylinder and a sphere (:func:`perception.ransac.fit_curved`) fits it within
+    ``1.5`` times the larger of the pieces' expected noise and their own plane RMS
+    (two faces of a box meeting at a crease leave a residual of a fraction of their
+    width).  Pairs are tried by contact length, largest first, until nothing joins.
+
+    Returns
+    -------
+    tuple
+        ``labels, region_of, reg_planes, reg_curved, reg_moments`` updated; a
+        joined region keeps the smaller index, the other is left empty (count 0,
+        plane None).
+    """
+    fit_curved = _optional("perception.ransac", "fit_curved")
+    nreg = len(reg_planes)
+    if fit_curved is None or nreg < 2:
+        return labels, region_of, reg_planes, reg_curved, reg_moments
+    rc, r1, r2 = (np.array(m, copy=True) for m in reg_moments)
+    reg_planes = list(reg_planes)
+    reg_curved = np.array(reg_curved, bool).copy()
+    cand = np.array([pl is not None and not is_support[r] for r, pl in enumerate(reg_planes)])
+    contact = _depth_contact(labels, cand, cloud[..., 2], focal, noise, gap_px)
+    if not contact:
+        return labels, region_of, reg_planes, reg_curved, reg_moments
+    h, w = labels.shape
+    lab_flat = labels.reshape(-1)
+    order = np.argsort(lab_flat, kind="stable")
+    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
+    pix = {r: order[starts[r]:starts[r + 1]] for r in range(nreg) if cand[r]}
+    pts_all = cloud.reshape(-1, 3)
+    nrm_all = normals.reshape(-1, 3)
+    rng = np.random.default_rng(p.seed)
+    owner = np.arange(nreg)
+
+    def root(r):
+        while owner[r] != r:
+            r = owner[r]
+        return r
+
+    def scale(r):
+        return _noise_of(reg_planes[r], focal, noise)
+
+    curved_rms: dict = {}
+
+    def own_rms(r):
+        # a piece's own model residual: its plane's, or for a curved piece its
+        # primitive's (a curved piece's plane RMS is its curvature, not its misfit)
+        if not reg_curved[r]:
+            return reg_planes[r].rms_m
+        if r not in curved_rms:
+            curved_rms[r] = scale(r)      # curved from _merge without a fit: the noise
+        return curved_rms[r]
+
+    changed = True
+    tried: set = set()
+    while changed:
+        changed = False
+        agg: dict = {}
+        for (a, b), v in contact.items():
+            ra, rb = root(a), root(b)
+            if ra != rb:
+                key = (min(ra, rb), max(ra, rb))
+                agg[key] = agg.get(key, 0) + v
+        for (a, b), _v in sorted(agg.items(), key=lambda kv: -kv[1]):
+            if (a, b, rc[a], rc[b]) in tried:     # retried once either piece has grown
+                continue
+            tried.add((a, b, rc[a], rc[b]))
+            n_ab = int(rc[a] + rc[b])
+            merged = plane_from_moments(n_ab, r1[a] + r1[b], r2[a] + r2[b])
+            if not _is_curved(merged, focal, noise, p):
+                continue
+            # Pieces flat within the noise bound the radius (sagitta, as in _merge): an arc
+            # of chord w flat to s has R >= w^2 / (27 s), so its normals turn by at most
+            # 27 s d / w^2 between centroids d apart (box faces at a crease turn more).
+            pa, pb = reg_planes[a], reg_planes[b]
+            s_eff = max(scale(a), scale(b))
+            widths = [_width(rc[r_], r1[r_], r2[r_]) for r_ in (a, b)
+                      if not reg_curved[r_] and reg_planes[r_].rms_m <= 1.2 * scale(r_)]
+            if widths:
+                dcent = float(np.linalg.norm(pa.centroid_m - pb.centroid_m))
+                turn = float(np.arccos(np.clip(pa.normal @ pb.normal, -1.0, 1.0)))
+                if turn > 27.0 * s_eff * dcent / max(max(widths), 1e-3) ** 2:
+                    continue
+            sel = np.concatenate([pix[a], pix[b]])
+            if len(sel) > max_fit_points:
+                sel = rng.choice(sel, max_fit_points, replace=False)
+            q = pts_all[sel].astype(np.float64)
+            nn = nrm_all[sel].astype(np.float64)
+            okp = np.isfinite(q).all(1) & np.isfinite(nn).all(1)
+            if okp.sum() < 30:
+                continue
+            cs = CurvedSegment(id=-1, points_m=q[okp], normals=nn[okp], pixels=None)
+            try:
+                cs = fit_curved(cs, noise)
+            except WreathError:
+                continue
+            fit = cs.sphere if cs.sphere is not None else cs.cylinder
+            if fit is None:
+                continue
+            # the curved model (4-5 parameters) must explain the union at least as well
+            # as the two pieces' own planes (6 parameters) or the noise, whichever is larger
+            pooled = np.sqrt((rc[a] * own_rms(a) ** 2 + rc[b] * own_rms(b) ** 2) / max(n_ab, 1))
+            if fit.rms_m > max(1.5 * max(scale(a), scale(b)), pooled):
+                continue
+            # join b into a
+            owner[b] = a
+            rc[a] += rc[b]
+            r1[a] += r1[b]
+            r2[a] += r2[b]
+            rc[b] = 0
+            r1[b] = 0.0
+            r2[b] = 0.0
+            reg_planes[a] = merged
+            reg_planes[b] = None
+            reg_curved[a] = True
+            curved_rms[a] = fit.rms_m
+            reg_curved[b] = False
+            pix[a] = np.concatenate([pix[a], pix[b]])
+            del pix[b]
+            changed = True
+            break
+    if not (owner != np.arange(nreg)).any():
+        return labels, region_of, reg_planes, reg_curved, reg_moments
+    final = np.array([root(r) for r in range(nreg)])
+    region_of = final[region_of]
+    labels = np.where(labels >= 0, final[np.maximum(labels, 0)], -1).astype(np.int32)
+    return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
+
+
 # ============================================================================ support
 def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
     """Index of the support region, or None.
@@ -812,7 +990,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         ra, rb = int(region_of[a]), int(region_of[b])
         # a curved region's plane is only its chord: any continuous contact joins it
         if ra != rb and cand[ra] and cand[rb] and tot >= 3 and \
-                (reg_curved[ra] or reg_curved[rb] or
+                (_curved_contact(reg_planes[ra], reg_curved[ra], reg_planes[rb],
+                                 reg_curved[rb], focal, noise) or
                  (_convex_contact(reg_planes[ra], reg_planes[rb], focal, noise) and
                   _crease_contact(labels, ra, rb, reg_planes, cloud, focal, noise))):
             uf.union(ra, rb)
@@ -922,6 +1101,23 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             object_ids[object_ids == oid] = len(objects) - 1
     timings["outlines"] = round(t_outline * 1000.0, 3)
     return objects, face_ids, object_ids, lines_map
+
+
+def _curved_contact(a: Plane, a_curved: bool, b: Plane, b_curved: bool, focal, noise) -> bool:
+    """Does a curved region join its continuous neighbour as one object?
+
+    A curved region's plane is only its chord.  Two curved regions in continuous
+    contact join; a curved region and a planar one join when the curved region lies
+    behind the planar one's plane (a cylinder's side below its cap), not in front of
+    it (a ball or a can standing before a box face, touching it in the image).
+    """
+    if a is None or b is None or not (a_curved or b_curved):
+        return False
+    if a_curved and b_curved:
+        return True
+    flat, curved = (b, a) if a_curved else (a, b)
+    tol = 3.0 * _noise_of(flat, focal, noise) + 0.005
+    return bool(flat.distance(curved.centroid_m[None])[0] <= tol)
 
 
 def _convex_contact(a: Plane, b: Plane, focal, noise) -> bool:
