@@ -56,8 +56,11 @@ __all__ = ["OK_SUFFIX", "FACE_COUNT", "HypothesisSpace", "Leaf", "FaceEvidence",
 #: planar face is a segmentation artefact); ``face_corrupt`` = prior probability
 #: that a face was mis-segmented (merged, cut, leaking), so that its measurements
 #: say nothing about its concept; ``corrupt_holds`` = P(holds) of every property of
-#: such a face (its measurements are mostly large errors).
-DEFAULT_PARAMS: dict = {"eps": 0.005, "eps_not_object": 0.1, "base_rate": 0.5,
+#: such a face (its measurements are mostly large errors); ``face_count`` =
+#: ``{object concept: P(planar faces seen = 0, 1, 2, 3, >= 4)}`` measured for the
+#: current perception (``bench/accuracy.py --write-calibration``), overriding the two
+#: generic vectors for the concepts it names (None: the generic ones).
+DEFAULT_PARAMS: dict = {"face_count": None, "eps": 0.005, "eps_not_object": 0.1, "base_rate": 0.5,
                         "face_smoothing": 0.05, "face_corrupt": 0.1, "corrupt_holds": 0.1,
                         "faces_expected": (0.05, 0.25, 0.35, 0.25, 0.10),
                         "faces_unexpected": (0.85, 0.10, 0.03, 0.015, 0.005)}
@@ -173,6 +176,16 @@ class HypothesisSpace:
                                  "probability vectors of the same length")
         count = np.stack([exp_ / exp_.sum() if getattr(t, "face_concepts", None) else
                           unexp / unexp.sum() for t in object_templates], axis=1)
+        measured = dict(p.get("face_count") or {})
+        for j, t in enumerate(object_templates):
+            v = measured.get(t.name)
+            if v is None:
+                continue
+            v = np.asarray(v, float)
+            if v.shape != (count.shape[0],) or np.any(~np.isfinite(v)) or np.any(v <= 0):
+                raise ParameterError(f"compiler face_count[{t.name!r}] must be {count.shape[0]} "
+                                     f"positive probabilities, got {v.tolist()}")
+            count[:, j] = v / v.sum()
         rho = float(p["face_corrupt"])
         if not (0 <= rho < 1):
             raise ParameterError(f"compiler face_corrupt must be in [0, 1), got {rho}")
@@ -239,8 +252,13 @@ def hypothesis_space(face_prior=None, object_prior=None, params=None,
     if bad:
         raise ParameterError(f"compiler parameter(s) {sorted(bad)} unknown; "
                              f"known: {', '.join(DEFAULT_PARAMS)}")
-    key = tuple((k, tuple(v) if isinstance(v, (list, tuple, np.ndarray)) else v)
-                for k, v in sorted({**DEFAULT_PARAMS, **(params or {})}.items()))
+    def hashable(v):
+        if isinstance(v, Mapping):
+            return tuple(sorted((str(a), hashable(b)) for a, b in v.items()))
+        if isinstance(v, (list, tuple, np.ndarray)):
+            return tuple(float(x) for x in np.asarray(v, float).ravel())
+        return v
+    key = tuple((k, hashable(v)) for k, v in sorted({**DEFAULT_PARAMS, **(params or {})}.items()))
     space = _library_space(key)
     if face_prior is None and object_prior is None and face_prior_ref is None:
         return space

@@ -32,7 +32,7 @@ from perception.sensor import KINECT_V1_NOISE, SensorNoise
 from .compile import (CompiledNetwork, FaceEvidence, HypothesisSpace, Leaf, ObjectEvidence,
                       compile_evidence, evidence_from_tree, face_evidence_from_measurements,
                       hypothesis_space)
-from .likelihood import load_calibration, with_overrides
+from .likelihood import load_calibration, load_face_count, with_overrides
 from .score import DEFAULT_ALPHA, UNKNOWN, ObjectScore, score_network
 
 __all__ = ["Engine", "ScanResult", "ObjectResult", "FaceResult", "result_to_dict",
@@ -210,46 +210,65 @@ def _dimensions_m(obj) -> tuple:
     return _tuple(sorted(ext, reverse=True), 4)
 
 
-def _primitive_fit_error(seg, kind: str, noise: SensorNoise):
-    """``(rms_m, sigma_m, n)`` of a sphere or cylinder fitted to a curved segment's points.
+#: Relative uncertainty of the sensor model's noise level (depth calibration, the
+#: noise model's fit): the RMS residual of the right primitive is ``sigma (1 +- this)``.
+NOISE_LEVEL_REL = 0.1
 
-    ``sigma_m`` is the RMS of the sensor's axial noise at each point's depth and
-    incidence on the fitted surface (what the RMS residual is when the primitive
-    is right).  None when the points do not allow a fit.
+
+def excess_residual(rms_m: float, sigma_m: float) -> tuple[float, float]:
+    """The fit residual in excess of the sensor noise and its uncertainty, metres.
+
+    A primitive that explains its points leaves the sensor noise: an RMS residual
+    ``rms ~ sigma`` (to ``1 / sqrt(2 n)`` and the noise model's own accuracy
+    :data:`NOISE_LEVEL_REL`), whatever the shape.  What a wrong primitive adds is
+    ``delta = sqrt(rms^2 - sigma^2)``; under "the primitive holds" ``delta`` is at most
+    ``sigma sqrt(2 tau + tau^2)`` (``tau`` = NOISE_LEVEL_REL), its standard uncertainty.
+    """
+    tau = NOISE_LEVEL_REL
+    return (float(np.sqrt(max(rms_m ** 2 - sigma_m ** 2, 0.0))),
+            float(sigma_m * np.sqrt(2 * tau + tau ** 2)))
+
+
+def _primitive_fits(seg, noise: SensorNoise) -> dict:
+    """``{kind: (rms_m, sigma_m, n)}`` of a sphere and a cylinder fitted to the SAME
+    points of a curved segment (at most 400 of them, the same subsample for both).
+
+    ``sigma_m`` is the RMS over the points of the sensor noise along the fitted
+    surface's normal (:func:`concepts.build._curved_fit_measurement`: axial noise
+    times cos(theta), lateral footprint times sin(theta)), what the RMS residual is
+    when the primitive is right.  A primitive whose fit fails is left out.
     """
     from perception import shapes
     from perception.ransac import estimate_normals
+    from concepts.build import _curved_fit_measurement
     pts = np.asarray(seg.points_m, float).reshape(-1, 3)
     ok = np.all(np.isfinite(pts), axis=1)
     pts = pts[ok]
     if len(pts) < 30:
-        return None
+        return {}
     step = max(1, len(pts) // 400)      # 400 points pin an RMS residual to ~4 %
     pts = pts[::step]
-    try:
-        if kind == "sphere":
-            f = shapes.fit_sphere(pts)
-            nrm = pts - f.center_m
-        else:
-            nn = None
-            if getattr(seg, "normals", None) is not None:
-                nn = np.asarray(seg.normals, float).reshape(-1, 3)
-                nn = nn[ok][::step] if len(nn) == len(ok) else None
-            if nn is None or not np.all(np.isfinite(nn)):
-                nn = estimate_normals(pts, k=min(16, len(pts)))
-            f = shapes.fit_cylinder(pts, shapes.cylinder_init_from_normals(pts, nn))
-            a = np.asarray(f.axis, float) / np.linalg.norm(f.axis)
-            d = pts - np.asarray(f.point_m, float)
-            nrm = d - np.outer(d @ a, a)
-    except (np.linalg.LinAlgError, ValueError, WreathError):
-        return None
-    if not np.isfinite(f.rms_m):
-        return None
-    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    ray = pts / np.maximum(np.linalg.norm(pts, axis=1, keepdims=True), 1e-12)
-    theta = np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", nrm, ray)), 0.0, 1.0))
-    sig = float(np.sqrt(np.mean(np.asarray(noise.sigma_z(pts[:, 2], theta)) ** 2)))
-    return float(f.rms_m), sig, int(len(pts))
+    out = {}
+    for kind in ("sphere", "cylinder"):
+        try:
+            if kind == "sphere":
+                f = shapes.fit_sphere(pts)
+            else:
+                nn = None
+                if getattr(seg, "normals", None) is not None:
+                    nn = np.asarray(seg.normals, float).reshape(-1, 3)
+                    nn = nn[ok][::step] if len(nn) == len(ok) else None
+                if nn is None or not np.all(np.isfinite(nn)):
+                    nn = estimate_normals(pts, k=min(16, len(pts)))
+                f = shapes.fit_cylinder(pts, shapes.cylinder_init_from_normals(pts, nn))
+        except (np.linalg.LinAlgError, ValueError, WreathError):
+            continue
+        if not np.isfinite(f.rms_m):
+            continue
+        m = _curved_fit_measurement(pts, f, kind, noise)
+        if np.isfinite(m.value) and m.sigma > 0:
+            out[kind] = (float(m.value), float(m.sigma), int(len(pts)))
+    return out
 
 
 # ============================================================================ engine
@@ -318,7 +337,12 @@ class Engine:
         face_p, obj_p = self._load_priors()
         from .priors import PriorStore
         ref = PriorStore.default().predictive("face")
-        self.space_ = hypothesis_space(face_p, obj_p, params.get("compile"), face_prior_ref=ref)
+        comp = dict(params.get("compile") or {})
+        if "face_count" not in comp and cal is not None:
+            # how many planar faces the current perception shows of each concept
+            comp["face_count"] = (load_face_count() if cal == "default" else
+                                  load_face_count(cal)) or None
+        self.space_ = hypothesis_space(face_p, obj_p, comp, face_prior_ref=ref)
         self.noise_ = self._load_noise()
         self.classes_ = np.array(self.space_.face_concepts)
         self.object_classes_ = np.array(self.space_.object_concepts)
@@ -466,26 +490,30 @@ class Engine:
         return tree, ev
 
     def _with_competing_fit(self, obj, ev: ObjectEvidence, scale_m) -> ObjectEvidence:
-        """Add the fit error of the primitive perception did not choose.
+        """Measure the cylinder and the sphere on the same points.
 
-        Perception keeps a curved segment's better primitive (cylinder or sphere)
-        only; the fit error of the other is the evidence that tells the two
-        hypotheses apart, so it is measured here on the same points.
+        Perception fits a curved segment's better primitive and the tree keeps its
+        residual; whether a sphere or a cylinder explains the points is told by both
+        fits' residuals on the same points with the same noise model.  Both are
+        refitted here on the largest curved segment, and the ``cylinder_fit`` /
+        ``sphere_fit`` leaves become each fit's residual in excess of the sensor noise
+        (:func:`excess_residual`; a primitive that holds leaves ~0).
         """
-        props = {l.prop for l in ev.leaves}
-        have_c, have_s = "cylinder_fit" in props, "sphere_fit" in props
-        if have_c == have_s:
+        segs = [c for c in getattr(obj, "curved", ())
+                if getattr(c, "cylinder", None) is not None or getattr(c, "sphere", None) is not None]
+        if not segs:
             return ev
-        seg = next((c for c in getattr(obj, "curved", ())
-                    if getattr(c, "cylinder" if have_c else "sphere", None) is not None), None)
-        if seg is None:
+        seg = max(segs, key=lambda c: len(c.points_m))
+        fits = _primitive_fits(seg, self.noise_)
+        if not fits:
             return ev
-        m = _primitive_fit_error(seg, "sphere" if have_c else "cylinder", self.noise_)
-        if m is None:
-            return ev
-        prop = "sphere_fit" if have_c else "cylinder_fit"
-        leaf = Leaf(f"O_{prop}_e0", prop, m[0], m[1], m[2], "m", scale_m, "competing fit")
-        return ObjectEvidence(ev.id, ev.leaves + (leaf,), ev.faces, ev.notation)
+        leaves = tuple(l for l in ev.leaves if l.prop not in ("cylinder_fit", "sphere_fit"))
+        for kind, (rms, sig, n) in fits.items():
+            prop = f"{kind}_fit"
+            val, vsig = excess_residual(rms, sig)
+            leaves += (Leaf(f"O_{prop}_e0", prop, val, vsig, n, "m", scale_m,
+                            f"{kind} refit, excess over noise"),)
+        return ObjectEvidence(ev.id, leaves, ev.faces, ev.notation)
 
     def compile(self, obj) -> CompiledNetwork:
         """The compiled network of one :class:`~perception.features.ObjectSegment`."""

@@ -46,7 +46,7 @@ from perception.errors import ParameterError
 
 __all__ = ["DeviationPrior", "PropertyModel", "PROPERTY_MODELS", "log_likelihood",
            "likelihood_vector", "holds_tail_probability", "property_model", "with_overrides",
-           "CALIBRATION", "load_calibration", "calibration_document"]
+           "CALIBRATION", "load_calibration", "calibration_document", "load_face_count"]
 
 _LOG_FLOOR = -700.0
 _SQRT_2_OVER_PI = float(np.sqrt(2.0 / np.pi))
@@ -338,15 +338,46 @@ _CAL_FORMAT = "wreath-likelihood-calibration"
 _CAL_FIELDS = ("sigma_scale", "outlier_weight")
 
 
-def calibration_document(overrides: Mapping[str, Mapping], source: str = "") -> dict:
-    """The JSON document of a likelihood calibration (``{property: {field: value}}``)."""
+def calibration_document(overrides: Mapping[str, Mapping], source: str = "",
+                         face_count: Mapping[str, list] | None = None) -> dict:
+    """The JSON document of a likelihood calibration (``{property: {field: value}}``;
+    ``face_count``: ``{object concept: P(planar faces seen = 0, 1, 2, 3, >= 4)}``)."""
     for name, fields in overrides.items():
         bad = set(fields) - set(_CAL_FIELDS)
         if bad:
             raise ParameterError(f"likelihood calibration: fields {sorted(bad)} of {name!r} "
                                  f"are not calibrated (only {', '.join(_CAL_FIELDS)})")
-    return {"format": _CAL_FORMAT, "version": 1, "source": source,
-            "properties": {k: {f: float(v) for f, v in d.items()} for k, d in overrides.items()}}
+    doc = {"format": _CAL_FORMAT, "version": 1, "source": source,
+           "properties": {k: {f: float(v) for f, v in d.items()} for k, d in overrides.items()}}
+    if face_count:
+        doc["face_count"] = {k: [round(float(x), 4) for x in v] for k, v in face_count.items()}
+    return doc
+
+
+def load_face_count(path=None) -> dict:
+    """``{object concept: [P(0), ..., P(>= 4) planar faces seen]}`` of a calibration file
+    ({} when the file or the entry is absent).
+
+    Raises
+    ------
+    ParameterError
+        For an entry that is not a list of positive numbers.
+    """
+    p = CALIBRATION if path is None else Path(path)
+    if not p.is_file():
+        return {}
+    load_calibration(p)                 # validates the document
+    from perception.io import read_json
+    fc = read_json(p).get("face_count") or {}
+    if not isinstance(fc, dict):
+        raise ParameterError(f"{p}: face_count must be an object concept -> probabilities")
+    out = {}
+    for k, v in fc.items():
+        if not isinstance(v, list) or not v or not all(
+                isinstance(x, (int, float)) and np.isfinite(x) and x > 0 for x in v):
+            raise ParameterError(f"{p}: face_count.{k} = {v!r} must be positive probabilities")
+        out[str(k)] = [float(x) for x in v]
+    return out
 
 
 def load_calibration(path=None) -> dict:

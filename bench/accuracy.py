@@ -336,6 +336,17 @@ def calibration_table(recs: list[dict]) -> dict:
         print(f"{k:<26}{len(v):>5}{np.sqrt(np.mean(v ** 2)):8.2f}{np.median(v):8.2f}"
               f"{np.quantile(v, 0.9):8.2f}{np.quantile(v, 0.95):8.2f}{v.max():8.2f}"
               f"{kk:7.2f}{gross:7.3f}")
+    # how many planar faces perception shows of each object concept (the network's
+    # face-count node), Dirichlet(1) smoothed
+    counts = {c: np.ones(5) for c in OBJECT_CONCEPTS}
+    for rec in recs:
+        if rec["detected"]:
+            counts[rec["truth"]][min(len(rec["faces"]), 4)] += 1
+    face_count = {c: (v / v.sum()).round(4).tolist() for c, v in counts.items()}
+    print("\nP(planar faces seen = 0, 1, 2, 3, >=4 | concept):")
+    for c, v in face_count.items():
+        print(f"  {c:<10}" + "".join(f"{x:7.3f}" for x in v))
+    suggest["__face_count__"] = face_count
     print("\nsuggested likelihood overrides, Engine(params={'likelihood': ...}):")
     print(json.dumps(suggest))
     return suggest
@@ -384,8 +395,9 @@ def main(argv=None) -> int:
             from bayes.likelihood import calibration_document
             from perception.io import write_json
             seeds = f"seeds {recs[0]['seed']}..{recs[-1]['seed']}"
+            fc = suggest.pop("__face_count__")
             write_json(args.write_calibration, calibration_document(
-                suggest, f"bench/accuracy.py, {len(recs)} synthesized scenes, {seeds}"))
+                suggest, f"bench/accuracy.py, {len(recs)} synthesized scenes, {seeds}", fc))
             print(f"wrote {args.write_calibration}")
     if args.json:
         Path(args.json).write_text(json.dumps(metrics, indent=2, default=float))

@@ -549,12 +549,15 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
         node.attrs = {}
         if rest:
             root = WreathProduct([node] + rest, Identity(), label=f"object {obj.id}")
-            attrs["face_ids"] = [t.attrs["face_id"] for t in root.fibers if t.level == "face"]
+            attrs["face_ids"] = [int(t.attrs["face_id"]) for t in root.fibers
+                                 if isinstance(t, WreathProduct) and t.level == "face"
+                                 and "face_id" in t.attrs]
         else:
             root = node
             root.label = f"object {obj.id}: {kind}"
-            attrs["face_ids"] = [t.attrs["face_id"] for t in root.fibers
-                                 if isinstance(t, WreathProduct) and t.level == "face"]
+            attrs["face_ids"] = [int(t.attrs["face_id"]) for t in root.fibers
+                                 if isinstance(t, WreathProduct) and t.level == "face"
+                                 and "face_id" in t.attrs]
         root.measurements = meas
         root.attrs = attrs
         return root

@@ -251,3 +251,15 @@ def test_noiseless_faces_are_recognised(corners, concept):
     # and the calibrated engine of the pipeline agrees on the MAP
     pc = Engine().predict_proba([tree])[0]
     assert FACE[int(np.argmax(pc))] == concept
+
+
+def test_measured_face_count_overrides_the_generic_vectors():
+    base = hypothesis_space()
+    fc = {"cylinder": [0.2, 0.7, 0.05, 0.03, 0.02]}
+    sp = hypothesis_space(params={"face_count": fc})
+    j = sp.object_concepts.index("cylinder")
+    assert np.allclose(sp.face_count[:, j], np.array(fc["cylinder"]) / sum(fc["cylinder"]))
+    k = sp.object_concepts.index("box")
+    assert np.allclose(sp.face_count[:, k], base.face_count[:, k])
+    with pytest.raises(ParameterError):
+        hypothesis_space(params={"face_count": {"cylinder": [0.5, -0.1, 0.2, 0.2, 0.2]}})

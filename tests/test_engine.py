@@ -192,3 +192,12 @@ def test_classify_never_imports_pymc_arviz_or_pgmpy():
                          timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == ""
+
+
+def test_excess_residual_is_zero_at_the_noise_and_grows_with_misfit():
+    from bayes.engine import excess_residual
+    v0, s0 = excess_residual(0.002, 0.002)
+    assert v0 == 0.0 and 0 < s0 < 0.002
+    v1, _ = excess_residual(0.002 * 1.05, 0.002)
+    v3, _ = excess_residual(0.006, 0.002)
+    assert v1 < s0 < v3 and v3 == pytest.approx(np.sqrt(0.006 ** 2 - 0.002 ** 2))

@@ -117,3 +117,17 @@ def test_calibration_file_round_trip_and_bad_files(tmp_path):
     # the shipped calibration loads and only widens (never narrows) the stated noise
     for fields in load_calibration(CALIBRATION).values():
         assert fields["sigma_scale"] >= 1.0
+
+
+def test_face_count_round_trips_through_a_calibration_file(tmp_path):
+    import json
+    from bayes.likelihood import calibration_document, load_face_count
+    doc = calibration_document({"angles_right": {"sigma_scale": 2.0}}, "test",
+                               {"sphere": [0.5, 0.2, 0.1, 0.1, 0.1]})
+    p = tmp_path / "cal.json"
+    p.write_text(json.dumps(doc))
+    assert load_face_count(p) == {"sphere": [0.5, 0.2, 0.1, 0.1, 0.1]}
+    doc["face_count"] = {"sphere": [0.5, "x"]}
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ParameterError):
+        load_face_count(p)
