@@ -129,33 +129,53 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray) -> np.ndarray:
     shape = n.shape[:-1]
     c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     # contiguous channels: strided access to (N, 3) arrays is an order of magnitude slower
-    nx, ny, nz = (np.ascontiguousarray(a).reshape(-1) for a in cv2.split(n.reshape(-1, 1, 3)))
+    nx, ny, nz = (a.reshape(-1) for a in cv2.split(np.ascontiguousarray(n.reshape(-1, 1, 3))))
     have = nx == nx
     if len(c) == 0:
         return np.full(shape, -1, np.int32)
     if len(c) == 1:
         return np.where(have, 0, -1).astype(np.int32).reshape(shape)
     m = _LUT_STEPS
-    g = (np.arange(m) + 0.5) / m * 2.0 - 1.0
-    gx, gy = np.meshgrid(g, g, indexing="ij")
-    gz = -np.sqrt(np.clip(1.0 - gx ** 2 - gy ** 2, 0.0, None))
-    grid = np.stack([gx, gy, gz], -1).reshape(-1, 3)
-    lut = np.argmax(grid @ c.T, axis=1).astype(np.int32)
+    lut = np.argmax(_lut_grid() @ c.T, axis=1).astype(np.int32)
+    # Back-facing normals (nz > 0; NaN compares False) are compared directly below.
+    back = np.flatnonzero(nz > 0)
+    pb = np.stack([nx[back], ny[back], nz[back]], 1).astype(np.float64) if len(back) else None
+    # In place on the split channels: ((n + 1) m / 2) truncated, missing -> 0.
     half = np.float32(m / 2.0)
-    zero = np.float32(0.0)
-    ix = ((np.where(have, nx, zero) + np.float32(1.0)) * half).astype(np.int32)
-    iy = ((np.where(have, ny, zero) + np.float32(1.0)) * half).astype(np.int32)
-    np.clip(ix, 0, m - 1, out=ix)
-    np.clip(iy, 0, m - 1, out=iy)
+    cells = []
+    for a in (nx, ny):
+        cv2.patchNaNs(a, 0.0)
+        a += np.float32(1.0)
+        a *= half
+        cells.append(np.clip(a.astype(np.int32), 0, m - 1))
+    ix, iy = cells
     ix *= m
     ix += iy
     out = lut[ix]
     out[~have] = -1
-    back = np.flatnonzero(have & (nz > 0))
-    if len(back):
-        pb = np.stack([nx[back], ny[back], nz[back]], 1).astype(np.float64)
+    if pb is not None:
         out[back] = np.argmax(pb @ c.T, axis=1)
     return out.reshape(shape)
+
+
+_GRID: list = []
+
+
+def _lut_grid() -> np.ndarray:
+    """Unit normals facing the camera at the centres of the (nx, ny) lookup cells (cached)."""
+    if not _GRID:
+        m = _LUT_STEPS
+        g = (np.arange(m) + 0.5) / m * 2.0 - 1.0
+        gx, gy = np.meshgrid(g, g, indexing="ij")
+        gz = -np.sqrt(np.clip(1.0 - gx ** 2 - gy ** 2, 0.0, None))
+        _GRID.append(np.stack([gx, gy, gz], -1).reshape(-1, 3))
+    return _GRID[0]
+
+
+def _centers(x: np.ndarray, labels: np.ndarray, k: int) -> np.ndarray:
+    """Unit mean of each cluster (as in :func:`_spread`, without the spread)."""
+    sums = np.stack([np.bincount(labels, x[:, i], minlength=k) for i in range(3)], 1)
+    return sums / np.maximum(np.linalg.norm(sums, axis=1), 1e-12)[:, None]
 
 
 def _spread(x: np.ndarray, labels: np.ndarray, k: int):
@@ -255,8 +275,7 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
         k += 1
         # A few global Lloyd steps on the unit sphere keep the partition consistent.
         for _ in range(2):
-            centers, spread, counts = _spread(xd, lab, k)
-            lab = np.argmax(xd @ centers.T, axis=1).astype(np.int32)
+            lab = np.argmax(xd @ _centers(xd, lab, k).T, axis=1).astype(np.int32)
         centers, spread, counts = _spread(xd, lab, k)
         keep = counts > 0
         if not keep.all():
