@@ -261,7 +261,8 @@ def estimate_normals(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None
         raise ParameterError(f"cloud_hw3 must have shape (H, W, 3), got {cloud.shape}")
     h, w = cloud.shape[:2]
     focal = float(intrinsics.fx) if intrinsics is not None else 525.0
-    z = cloud[..., 2]
+    # a contiguous depth channel: every later pass over a strided view costs twice as much
+    z = np.ascontiguousarray(cloud[..., 2])
     valid = np.isfinite(z) & (z > 0)
     zmed = _median_depth(z, valid)
     info = normal_scale(zmed, focal, noise, target_deg)
@@ -386,9 +387,12 @@ def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     f32 = np.float32
     z0 = _filtered_z0(z, valid, prefilter) if prefilter else np.where(valid, z, f32(0.0))
     inner = (slice(r, h - r), slice(r, w - r))
-    zt = z0[inner].copy()
-    zt[~valid[inner]] = 1.0
-    thr = depth_jump_threshold_m(zt, 2 * r, float(intrinsics.fx), noise)
+    zt = np.where(valid[inner], z0[inner], f32(1.0))
+    c0, c1, c2 = _jump_coeffs(2 * r, float(intrinsics.fx), noise)
+    thr = zt * c2  # depth_jump_threshold_m in place: (c2 z + c1) z + c0
+    thr += c1
+    thr *= zt
+    thr += c0
     box = dict(ddepth=-1, ksize=(win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
     der = []
     for axis in (1, 0):
