@@ -608,11 +608,15 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
             for k, t, s in zip(uk, tot, sm)}
 
 
-def _scaled_noise(noise: SensorNoise, planes, cnt, focal, n_big: int = 3) -> SensorNoise:
+def _scaled_noise(noise: SensorNoise, planes, cnt, focal, n_big: int = 3,
+                  min_points: int = 50) -> SensorNoise:
     """The noise model scaled by the smallest RMS/prediction ratio of the largest segments."""
     idx = [i for i in np.argsort(-np.asarray(cnt)) if planes[i] is not None][:n_big]
     if not idx:
         return noise
+    # an RMS from n points is known to 1/sqrt(2n): segments of fewer than min_points
+    # (10 %) do not scale the model (a 45-point patch once cut it to 0.4 of the truth)
+    idx = [i for i in idx if cnt[i] >= min_points] or idx[:1]
     ratios = [planes[i].rms_m / max(_noise_of(planes[i], focal, noise), 1e-9) for i in idx]
     k = float(np.clip(min(ratios), 0.35, 4.0))
     return replace(noise, a_m=noise.a_m * k, b_per_m=noise.b_per_m * k, c_m=noise.c_m * k,
@@ -620,16 +624,36 @@ def _scaled_noise(noise: SensorNoise, planes, cnt, focal, n_big: int = 3) -> Sen
                    disparity_step_px=noise.disparity_step_px * k)
 
 
-def _noise_of(plane: Plane, focal, noise) -> float:
-    """Expected point-to-plane noise of a plane's points (axial + quantisation), metres."""
+def _noise_of(plane: Plane, focal, noise, z_std_m: float = 0.0) -> float:
+    """Expected point-to-plane noise of a plane's points (axial + quantisation), metres.
+
+    ``z_std_m`` is the spread of the points' depths: the noise grows with depth, so
+    the expected RMS of a plane that spans metres (a table seen at a slant) is
+    ``sqrt(E[sigma(z)^2])``, taken by 3-point Gauss quadrature over a uniform depth
+    range of that standard deviation.
+    """
     c = np.asarray(plane.centroid_m)
     zc = max(float(c[2]), 0.1)
     ray = c / max(np.linalg.norm(c), 1e-9)
     theta = float(np.arccos(np.clip(abs(ray @ plane.normal), 0.0, 1.0)))
+    if z_std_m > 0.0:
+        half = np.sqrt(3.0) * z_std_m
+        zs = np.maximum(zc + half * np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)]), 0.1)
+        wts = np.array([5.0, 8.0, 5.0]) / 18.0
+    else:
+        zs, wts = np.array([zc]), np.array([1.0])
     # along the normal: an axial error counts cos(theta), a lateral one sin(theta) z / f
-    ax = effective_sigma_m(zc, focal, noise, theta) * np.cos(theta)
-    lat = float(noise.sigma_lateral_px(theta)) * zc / focal * np.sin(theta)
-    return float(np.hypot(ax, lat))
+    ax = effective_sigma_m(zs, focal, noise, theta) * np.cos(theta)
+    lat = float(noise.sigma_lateral_px(theta)) * zs / focal * np.sin(theta)
+    return float(np.sqrt(np.sum(wts * (ax ** 2 + lat ** 2))))
+
+
+def _zstd(n, s1, s2) -> float:
+    """Standard deviation of the depths from a segment's moments, metres."""
+    if n < 2:
+        return 0.0
+    zm = s1[2] / n
+    return float(np.sqrt(max(s2[2, 2] / n - zm * zm, 0.0)))
 
 
 def _coplanar(a: Plane, b: Plane, deg, focal, noise, p) -> bool:
@@ -642,8 +666,8 @@ def _coplanar(a: Plane, b: Plane, deg, focal, noise, p) -> bool:
         abs(b.distance(a.centroid_m[None])[0]) <= tol
 
 
-def _is_curved(plane: Plane, focal, noise, p) -> bool:
-    return plane.rms_m > p.curved_factor * _noise_of(plane, focal, noise)
+def _is_curved(plane: Plane, focal, noise, p, z_std_m: float = 0.0) -> bool:
+    return plane.rms_m > p.curved_factor * _noise_of(plane, focal, noise, z_std_m)
 
 
 def _width(n, s1, s2) -> float:
@@ -709,7 +733,8 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
         smooth = ((sm >= (1.0 - p.smooth_fraction) * tot or bent) and not huge
                   and float(pa.normal @ pb.normal) >= np.cos(max_rad))
         merged = plane_from_moments(int(mc[ra] + mc[rb]), ms1[ra] + ms1[rb], ms2[ra] + ms2[rb])
-        flat_ok = not _is_curved(merged, focal, noise, p)
+        flat_ok = not _is_curved(merged, focal, noise, p,
+                                 _zstd(mc[ra] + mc[rb], ms1[ra] + ms1[rb], ms2[ra] + ms2[rb]))
         close = float(pa.normal @ pb.normal) >= np.cos(np.deg2rad(coplanar_deg))
         if close:  # parallel is not enough: each centroid must lie on the other's plane
             flat_ok = flat_ok and _coplanar(pa, pb, coplanar_deg, focal, noise, p)
@@ -735,7 +760,8 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
     for r in range(nreg):
         pl = plane_from_moments(int(rc[r]), r1[r], r2[r]) if rc[r] >= 3 else None
         reg_planes.append(pl)
-        reg_curved.append(bool(pl is not None and _is_curved(pl, focal, noise, p)))
+        reg_curved.append(bool(pl is not None and
+                               _is_curved(pl, focal, noise, p, _zstd(rc[r], r1[r], r2[r]))))
     regions = [np.flatnonzero(region_of == r) for r in range(nreg)]
     return regions, region_of, reg_planes, np.array(reg_curved, bool), (rc, r1, r2)
 
@@ -986,15 +1012,38 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     # Only convex contacts join (each segment's centroid lies behind the other's plane):
     # the faces of a box, a cylinder's side and cap; not a box standing in front of a slab.
     uf = _UnionFind(nreg)
-    for (a, b), (tot, _sm) in pairs.items():
+    members = {r: [r] for r in range(nreg)}
+
+    def convex_union(ra, rb):
+        # The objects are convex: every member of one group lies behind (or on) the
+        # plane of every planar member of the other.  A single accidental contact
+        # (a sliver face between a box and the one behind it) cannot chain two
+        # objects into one.
+        ga, gb = members[uf.find(ra)], members[uf.find(rb)]
+        for g1, g2 in ((ga, gb), (gb, ga)):
+            for r1_ in g1:
+                pl = reg_planes[r1_]
+                if reg_curved[r1_] or pl is None:
+                    continue
+                tol = 3.0 * _noise_of(pl, focal, noise) + 0.005
+                c2 = np.array([reg_planes[r2_].centroid_m for r2_ in g2])
+                if (pl.distance(c2) > tol).any():
+                    return False
+        return True
+
+    for (a, b), (tot, _sm) in sorted(pairs.items(), key=lambda kv: -kv[1][0]):
         ra, rb = int(region_of[a]), int(region_of[b])
+        if uf.find(ra) == uf.find(rb):
+            continue
         # a curved region's plane is only its chord: any continuous contact joins it
-        if ra != rb and cand[ra] and cand[rb] and tot >= 3 and \
+        if ra != rb and cand[ra] and cand[rb] and tot >= 3 and convex_union(ra, rb) and \
                 (_curved_contact(reg_planes[ra], reg_curved[ra], reg_planes[rb],
                                  reg_curved[rb], focal, noise) or
                  (_convex_contact(reg_planes[ra], reg_planes[rb], focal, noise) and
                   _crease_contact(labels, ra, rb, reg_planes, cloud, focal, noise))):
+            ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
             uf.union(ra, rb)
+            members[uf.find(ra)] = ga + gb
     groups: dict = {}
     for r in range(nreg):
         if cand[r]:
