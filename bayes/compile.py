@@ -61,7 +61,7 @@ __all__ = ["OK_SUFFIX", "FACE_COUNT", "HypothesisSpace", "Leaf", "FaceEvidence",
 #: current perception (``bench/accuracy.py --write-calibration``), overriding the two
 #: generic vectors for the concepts it names (None: the generic ones).
 DEFAULT_PARAMS: dict = {"face_count": None, "eps": 0.005, "eps_not_object": 0.1, "base_rate": 0.5,
-                        "face_smoothing": 0.05, "face_corrupt": 0.1, "corrupt_holds": 0.1,
+                        "face_smoothing": 0.05, "face_corrupt": 0.3, "corrupt_holds": 0.1,
                         "faces_expected": (0.05, 0.25, 0.35, 0.25, 0.10),
                         "faces_unexpected": (0.85, 0.10, 0.03, 0.015, 0.005)}
 
