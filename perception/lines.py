@@ -56,22 +56,36 @@ def intersection_line(f1: Face, f2: Face, edge_points_m: np.ndarray,
     """
     if radius_m <= 0:
         raise ParameterError(f"radius_m must be > 0, got {radius_m}")
+    e = np.asarray(edge_points_m, dtype=np.float64).reshape(-1, 3)
+    return _intersection_line(f1, f2, e[np.isfinite(e).all(axis=1)], radius_m, min_angle_deg)
+
+
+def _intersection_line(f1: Face, f2: Face, e: np.ndarray, radius_m: float,
+                       min_angle_deg: float) -> IntersectionLine | None:
+    """:func:`intersection_line` on finite float64 edge points ``e`` (E, 3)."""
     angle = angle_between_deg(f1.plane.normal, f2.plane.normal)
     if angle < min_angle_deg or angle > 180.0 - min_angle_deg:
         return None
     u, x0 = intersect_planes(f1.plane, f2.plane)
     if u is None:
         return None
-    e = np.asarray(edge_points_m, dtype=np.float64).reshape(-1, 3)
-    e = e[np.isfinite(e).all(axis=1)]
-    # Extent of the two faces along the line.
-    t_faces = np.concatenate([(np.asarray(f.points_m) - x0) @ u for f in (f1, f2)])
-    lo, hi = (np.min(t_faces) - radius_m, np.max(t_faces) + radius_m) if len(t_faces) else (0, 0)
+    # Extent of the two faces along the line (projections p . u, offset by x0 . u once).
+    tx = float(x0 @ u)
+    ext = [(float(t.min()), float(t.max())) for t in
+           (np.asarray(f.points_m, dtype=np.float64).reshape(-1, 3) @ u for f in (f1, f2))
+           if len(t)]
+    if ext:
+        lo = min(a for a, _ in ext) - tx - radius_m
+        hi = max(b for _, b in ext) - tx + radius_m
+    else:
+        lo = hi = 0.0
     if len(e):
         d = e - x0
         t = d @ u
-        perp = np.linalg.norm(d - t[:, None] * u, axis=1)
-        sel = (perp <= radius_m) & (t >= lo) & (t <= hi)
+        # squared distance to the line, |d|^2 - t^2 (no (E, 3) temporary for d - t u)
+        perp2 = np.einsum("ij,ij->i", d, d)
+        perp2 -= t * t
+        sel = (perp2 <= radius_m * radius_m) & (t >= lo) & (t <= hi)
         pts = e[sel]
     else:
         pts = np.zeros((0, 3))
@@ -99,12 +113,16 @@ def face_lines(faces, adjacent, edge_points_m: np.ndarray,
     list of IntersectionLine
         Pairs whose planes are nearly parallel are left out.
     """
+    if radius_m <= 0:
+        raise ParameterError(f"radius_m must be > 0, got {radius_m}")
     by_id = {f.id: f for f in faces}
+    e = np.asarray(edge_points_m, dtype=np.float64).reshape(-1, 3)
+    e = e[np.isfinite(e).all(axis=1)]  # once for all pairs
     out = []
     for a, b in sorted({(min(a, b), max(a, b)) for a, b in adjacent}):
         if a == b or a not in by_id or b not in by_id:
             continue
-        ln = intersection_line(by_id[a], by_id[b], edge_points_m, radius_m)
+        ln = _intersection_line(by_id[a], by_id[b], e, radius_m, 10.0)
         if ln is not None:
             out.append(ln)
     return out
