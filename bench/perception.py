@@ -124,6 +124,8 @@ def bench_speed(runs: int) -> list:
                 stages.setdefault((outlines, k), []).append(v)
     med = lambda v: float(np.median(v))  # noqa: E731
     rows.append(("normals + edges (direct calls)", med(t_ne), med(c_ne), "<= 15"))
+    for name, (tw, tc) in _direct_stages(cloud, K, scan.depth_m, n, runs).items():
+        rows.append((f"  {name}", med(tw), med(tc), ""))
     for k in ("normals", "edges", "clusters", "components", "grow", "merge", "support",
               "objects"):
         rows.append((f"  stage {k}", med(stages[(False, k)]), None, ""))
@@ -134,6 +136,34 @@ def bench_speed(runs: int) -> list:
     rows.append(("segmentation with outlines", med(stages[(True, "total")]), med(cpu[True]), ""))
     peer = bench_open3d(cloud, K, scan, runs, n)
     return rows, peer
+
+
+def _direct_stages(cloud, K, depth_m, normals, runs) -> dict:
+    """Wall and CPU milliseconds of each normals/edges/cluster function, called directly."""
+    from perception.cluster import cluster_normals, mode_filter
+    from perception.edges import label_edges
+    e_raw = normal_edges(normals, stride=3) | depth_edges(depth_m, K.fx)
+    learn = np.isfinite(normals[..., 0]) & ~e_raw
+    cl = cluster_normals(normals, learn, seed=0)
+    clab = mode_filter(cl.labels, len(cl.centers), 5, mask=~e_raw)
+    calls = {
+        "estimate_normals": lambda: estimate_normals(cloud, K),
+        "normal_edges (stride 3)": lambda: normal_edges(normals, stride=3),
+        "depth_edges": lambda: depth_edges(depth_m, K.fx),
+        "cluster_normals": lambda: cluster_normals(normals, learn, seed=0),
+        "mode_filter": lambda: mode_filter(cl.labels, len(cl.centers), 5, mask=~e_raw),
+        "label_edges": lambda: label_edges(clab, cl.centers),
+    }
+    out = {}
+    for name, fn in calls.items():
+        tw, tc = [], []
+        for _ in range(runs):
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            tw.append((time.perf_counter() - t0) * 1000)
+            tc.append((time.process_time() - c0) * 1000)
+        out[name] = (tw, tc)
+    return out
 
 
 def bench_open3d(cloud, K, scan, runs, ours):
