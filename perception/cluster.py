@@ -330,14 +330,19 @@ def mode_filter(labels: np.ndarray, k: int, ksize: int = 5,
     if k <= 1 or ksize <= 1:
         return lab.astype(np.int32)
     vote = (lab >= 0) if mask is None else (lab >= 0) & np.asarray(mask, bool)
-    best = np.zeros(lab.shape, np.float32)
+    # Votes are counted in uint8 (unnormalised box sums up to ksize^2), exact and faster
+    # than float32; ksize above 15 would overflow and uses float32.
+    dt = np.uint8 if ksize * ksize <= 255 else np.float32
+    lab32 = lab.astype(np.int32, copy=False)
+    best = np.zeros(lab.shape, dt)
     out = np.full(lab.shape, -1, np.int32)
     for j in range(k):
-        m = ((lab == j) & vote).astype(np.float32)
-        c = cv2.boxFilter(m, -1, (ksize, ksize), normalize=False,
-                          borderType=cv2.BORDER_CONSTANT)
+        m = (lab32 == j)
+        m &= vote
+        c = cv2.boxFilter(m.view(np.uint8) if dt is np.uint8 else m.astype(dt), -1,
+                          (ksize, ksize), normalize=False, borderType=cv2.BORDER_CONSTANT)
         better = c > best
-        out[better] = j
-        best = np.maximum(best, c)
+        np.copyto(out, np.int32(j), where=better)
+        np.maximum(best, c, out=best)
     out[lab < 0] = -1
     return out
