@@ -851,6 +851,9 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     def scale(r):
         return _noise_of(reg_planes[r], focal, noise)
 
+    def face_px(r):
+        return (p.min_face_m * focal / max(float(reg_planes[r].centroid_m[2]), 0.1)) ** 2
+
     curved_rms: dict = {}
 
     def own_rms(r):
@@ -876,6 +879,11 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             if (a, b, rc[a], rc[b]) in tried:     # retried once either piece has grown
                 continue
             tried.add((a, b, rc[a], rc[b]))
+            # two flat pieces become a curved surface only when each is at least a
+            # smallest-face patch; a sliver of a fold band is too small to show a curve
+            if not (reg_curved[a] or reg_curved[b]) and (rc[a] < face_px(a) or
+                                                          rc[b] < face_px(b)):
+                continue
             n_ab = int(rc[a] + rc[b])
             merged = plane_from_moments(n_ab, r1[a] + r1[b], r2[a] + r2[b])
             if not _is_curved(merged, focal, noise, p):
@@ -909,9 +917,10 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             if fit is None:
                 continue
             # the curved model (4-5 parameters) must explain the union at least as well
-            # as the two pieces' own planes (6 parameters) or the noise, whichever is larger
+            # as the two pieces' own models (planes: 6 parameters), up to the scatter of
+            # an RMS estimate (1 / sqrt(2 n), 3 sigma)
             pooled = np.sqrt((rc[a] * own_rms(a) ** 2 + rc[b] * own_rms(b) ** 2) / max(n_ab, 1))
-            if fit.rms_m > max(1.5 * max(scale(a), scale(b)), pooled):
+            if fit.rms_m > pooled * (1.0 + 3.0 / np.sqrt(2.0 * min(n_ab, max_fit_points))):
                 continue
             # join b into a
             owner[b] = a
