@@ -237,7 +237,8 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
         from .normals import orient_towards_camera
         n = orient_towards_camera(n, points)
     flat = n.reshape(-1, 3)
-    have = np.isfinite(np.ascontiguousarray(cv2.extractChannel(flat.reshape(-1, 1, 3), 0))).reshape(-1)
+    have = np.isfinite(np.ascontiguousarray(cv2.extractChannel(flat.reshape(-1, 1, 3), 0)))
+    have = have.reshape(-1)
     learn = have if mask is None else have & np.asarray(mask, bool).reshape(-1)
     if noise_deg is None:
         noise_deg = estimate_normal_noise_deg(n, mask) if n.ndim == 3 else 1.0
