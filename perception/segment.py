@@ -1243,9 +1243,11 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     # The lowest visible point of a convex object on the support lies up to about a
     # third of its height above it (a sphere seen from above); plus noise and dropouts.
     contact = 0.10 + 0.3 * max(hi - lo, 0.0) + 5.0 * effective_sigma_m(zc, focal, noise)
-    if lo > contact:
-        return False
     nxy = np.asarray(support.normal[:2], float)
+    if lo > contact and not (np.linalg.norm(nxy) >= 0.2 and
+                             _occluded_below(m, ys, xs, cloud, labels, is_support, nxy, zc,
+                                             focal, noise)):
+        return False
     if np.linalg.norm(nxy) < 0.2:  # looking straight down: the support surrounds everything
         return True
     step = nxy / np.linalg.norm(nxy)
@@ -1284,6 +1286,42 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     margin = 3
     return not (ys.min() < top + margin or xs.min() < left + margin
                 or ys.max() > bottom - margin or xs.max() > right - margin)
+
+
+def _occluded_below(m, ys, xs, cloud, labels, is_support, nxy, zc, focal, noise) -> bool:
+    """Is the part of a region towards the support hidden by something nearer?
+
+    The pixels just beyond the region's boundary on the support's side (image
+    direction ``-nxy``, 2-8 cm at the region's depth) are mostly valid and nearer
+    than the region by more than 3 sqrt2 noise sigmas and not the support (which
+    also comes nearer below an object): an object standing behind another one,
+    whose contact with the support is out of sight.
+    """
+    h, w = m.shape
+    step = -np.asarray(nxy, float) / np.linalg.norm(nxy)
+    px_m = focal / max(zc, 0.1)
+    k0, k1 = max(2, int(round(0.02 * px_m))), max(3, int(round(0.08 * px_m)))
+    y0, y1 = max(ys.min() - k1, 0), min(ys.max() + k1 + 1, h)
+    x0, x1 = max(xs.min() - k1, 0), min(xs.max() + k1 + 1, w)
+    mm = m[y0:y1, x0:x1]
+    hh, ww = mm.shape
+    band = np.zeros_like(mm)
+    for k in range(k0, k1 + 1, max(1, (k1 - k0) // 6)):
+        dy, dx = int(round(k * step[1])), int(round(k * step[0]))
+        sy0, sy1 = max(0, -dy), min(hh, hh - dy)
+        sx0, sx1 = max(0, -dx), min(ww, ww - dx)
+        if sy1 > sy0 and sx1 > sx0:
+            band[sy0 + dy:sy1 + dy, sx0 + dx:sx1 + dx] |= mm[sy0:sy1, sx0:sx1]
+    band &= ~mm
+    lab = labels[y0:y1, x0:x1]
+    sup = (lab >= 0) & is_support[np.maximum(lab, 0)]
+    zw = cloud[y0:y1, x0:x1, 2]
+    ok = band & np.isfinite(zw)
+    if ok.sum() < 10:
+        return False
+    thr = 3.0 * np.sqrt(2.0) * effective_sigma_m(zc, focal, noise)
+    near = ok & ~sup & (zw < zc - thr)
+    return bool(near.sum() >= 0.5 * ok.sum())
 
 
 def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist, pix, shape):
