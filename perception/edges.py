@@ -49,6 +49,15 @@ def _slices(dy: int, dx: int, h: int, w: int):
     return (ay, ax), (by, bx)
 
 
+def _valid_box(valid: np.ndarray):
+    """``(y0, y1, x0, x1)`` bounding the True pixels (end exclusive), None if there are none."""
+    rows = np.flatnonzero(valid.any(axis=1))
+    if len(rows) == 0:
+        return None
+    cols = np.flatnonzero(valid[rows[0]:rows[-1] + 1].any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
 def edge_score(normals: np.ndarray, steps: int = 3, stride: int = 1) -> np.ndarray:
     """Ückermann's edge score ``min_d (1/steps) sum_i n(x) . n(x + i d)``.
 
@@ -76,6 +85,14 @@ def edge_score(normals: np.ndarray, steps: int = 3, stride: int = 1) -> np.ndarr
     if stride < 1:
         raise ParameterError(f"edge stride must be >= 1, got {stride}")
     h, w = n.shape[:2]
+    # Missing and outside neighbours are both neutral: work on the box of valid pixels.
+    box = _valid_box(n[..., 0] == n[..., 0])
+    if box is None or box != (0, h, 0, w):
+        out = np.full((h, w), np.nan, dtype=np.float32)
+        if box is not None:
+            y0, y1, x0, x1 = box
+            out[y0:y1, x0:x1] = edge_score(n[y0:y1, x0:x1], steps, stride)
+        return out
     # Normals quantised to 1/100 in int16: a dot product is at most 10^4 and a sum of
     # ``steps`` of them stays inside int16 for steps <= 3 (4x faster than float32).
     # OpenCV's int16 arithmetic writes into the shifted views in place (numpy's
@@ -177,8 +194,15 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
         raise ParameterError(f"depth_m must be 2-D, got shape {z.shape}")
     h, w = z.shape
     valid = np.isfinite(z) & (z > 0)
-    if not valid.any():
-        return np.zeros((h, w), dtype=bool)
+    box = _valid_box(valid)
+    if box is None or box != (0, h, 0, w):
+        # a missing pixel never makes a jump: work on the box of valid pixels
+        out = np.zeros((h, w), dtype=bool)
+        if box is not None:
+            y0, y1, x0, x1 = box
+            out[y0:y1, x0:x1] = depth_edges(z[y0:y1, x0:x1], focal_px, noise, k_sigma,
+                                            max_step_px)
+        return out
     zmin = np.float32(np.min(z[valid]))
     pairs = [(step, dy, dx) for step in range(1, max_step_px + 1) for dy, dx in DIRECTIONS]
     dists = sorted({step * (2 ** 0.5 if dy and dx else 1.0) for step, dy, dx in pairs})

@@ -91,3 +91,57 @@ def test_box_edges_lie_on_box_borders(synth_box_clean):
     near = cv2.dilate(change, np.ones((13, 13), np.uint8)) > 0
     assert e.sum() > 300
     assert (e & ~near).sum() <= 0.01 * e.sum()
+
+
+def _reference_score(n, steps, stride):
+    """Direct float64 Ückermann score (per-pixel sums over the 8 directions)."""
+    h, w = n.shape[:2]
+    valid = np.isfinite(n[..., 0])
+    out = np.full((h, w), np.nan)
+    for y, x in zip(*np.nonzero(valid)):
+        best = np.inf
+        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1), (0, -1), (-1, 0), (-1, -1), (-1, 1)):
+            acc = 0.0
+            for i in range(1, steps + 1):
+                yy, xx = y + i * stride * dy, x + i * stride * dx
+                inside = 0 <= yy < h and 0 <= xx < w
+                acc += float(n[y, x] @ n[yy, xx]) if inside and valid[yy, xx] else 1.0
+            best = min(best, acc / steps)
+        out[y, x] = best
+    return out
+
+
+@pytest.mark.parametrize("steps,stride", [(3, 1), (3, 3), (2, 2)])
+def test_edge_score_matches_direct_sums_with_holes_and_borders(steps, stride):
+    # random unit normals facing the camera with holes and an all-missing band (the
+    # score is computed on the box of valid pixels; the band must not change it)
+    rng = np.random.default_rng(7)
+    n = rng.normal(size=(24, 30, 3)) * 0.3
+    n[..., 2] = -1.0
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    n = n.astype(np.float32)
+    n[rng.random((24, 30)) < 0.1] = np.nan
+    n[:5] = np.nan
+    n[:, -3:] = np.nan
+    got = edge_score(n, steps, stride)
+    ref = _reference_score(n, steps, stride)
+    assert np.array_equal(np.isnan(got), np.isnan(ref))
+    assert np.nanmax(np.abs(got - ref)) < 0.03    # int16 quantisation to 1/100
+
+
+def test_edge_score_tiny_and_empty_images():
+    flat = np.zeros((3, 4, 3), np.float32)
+    flat[..., 2] = -1.0
+    assert np.array_equal(edge_score(flat, 3, 3), np.ones((3, 4), np.float32))
+    assert np.isnan(edge_score(np.full((5, 5, 3), np.nan, np.float32))).all()
+    assert not depth_edges(np.full((4, 4), np.nan, np.float32)).any()
+
+
+def test_depth_edges_ignore_a_missing_band():
+    z = np.full((40, 50), 1.0, np.float32)
+    z[:, 25:] = 1.3                       # a 30 cm step at column 25
+    band = z.copy()
+    band[:8] = np.nan
+    e_full, e_band = depth_edges(z), depth_edges(band)
+    assert e_full[:, 24:26].all() and not e_full[:, :23].any()
+    assert np.array_equal(e_band[8:], e_full[8:]) and not e_band[:8].any()
