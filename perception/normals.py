@@ -381,8 +381,29 @@ def normals_from_depth(depth_m: np.ndarray, intrinsics: Intrinsics,
 
 def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
                     noise: SensorNoise, prefilter: int, r: int, win: int) -> np.ndarray:
+    # Only the bounding box of the valid pixels plus a margin (differences, window and
+    # median reach) is computed: outside it every pixel is missing, so nothing changes.
+    h, w = z.shape
+    margin = 2 * r + win + 4
+    rows = np.flatnonzero(valid.any(axis=1))
+    cols = np.flatnonzero(valid[rows[0]:rows[-1] + 1].any(axis=0))
+    y0, y1 = max(int(rows[0]) - margin, 0), min(int(rows[-1]) + 1 + margin, h)
+    x0, x1 = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, w)
+    if (y1 - y0) * (x1 - x0) > 0.9 * h * w or min(y1 - y0, x1 - x0) <= 2 * r:
+        return _normals_box(z, valid, intrinsics, noise, prefilter, r, win, 0, 0)
+    out = np.full((h, w, 3), np.nan, dtype=np.float32)
+    out[y0:y1, x0:x1] = _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
+                                     np.ascontiguousarray(valid[y0:y1, x0:x1]), intrinsics,
+                                     noise, prefilter, r, win, y0, x0)
+    return out
+
+
+def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
+                 noise: SensorNoise, prefilter: int, r: int, win: int, v0: int,
+                 u0: int) -> np.ndarray:
     # float32 throughout, cropped to the rows/columns that have both neighbours, and
     # in-place arithmetic; the NaN border is added once at the end (copyMakeBorder).
+    # (v0, u0): image position of z[0, 0].
     h, w = z.shape
     f32 = np.float32
     z0 = _filtered_z0(z, valid, prefilter) if prefilter else np.where(valid, z, f32(0.0))
@@ -412,8 +433,8 @@ def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     cv_ *= f32(2 * r)
     zu = cv2.divide(su, cu)  # 0 where the count is 0; those pixels are not ``good``
     zv = cv2.divide(sv, cv_)
-    uc = (np.arange(r, w - r, dtype=f32) - f32(intrinsics.cx))[None, :]
-    vc = (np.arange(r, h - r, dtype=f32) - f32(intrinsics.cy))[:, None]
+    uc = (np.arange(u0 + r, u0 + w - r, dtype=f32) - f32(intrinsics.cx))[None, :]
+    vc = (np.arange(v0 + r, v0 + h - r, dtype=f32) - f32(intrinsics.cy))[:, None]
     nz = uc * zu
     nz += z0[inner]
     nz += vc * zv

@@ -122,3 +122,27 @@ def test_nearest_center_and_mode_filter():
     lab = np.zeros((9, 9), int)
     lab[4, 4] = 1
     assert mode_filter(lab, 2, 3)[4, 4] == 0
+
+
+def test_missing_band_does_not_change_the_normals_beside_it():
+    # Normals are computed on the box of valid pixels only; next to an all-missing band
+    # they must be those of the image cut at the band (shifted principal point).
+    from dataclasses import replace
+    rng = np.random.default_rng(3)
+    z = plane_depth(np.array([0.3, -0.5, -0.81]), 1.0)[0]
+    z += rng.normal(0, 0.002, z.shape).astype(np.float32)
+    z[rng.random(z.shape) < 0.05] = np.nan
+    band = z.copy()
+    band[:, :200] = np.nan
+    band[400:] = np.nan
+    kw = dict(radius_px=2, window_px=5)
+    n_band = estimate_normals(cloud_from_depth(band, KINECT_V1), KINECT_V1, **kw)
+    K_cut = replace(KINECT_V1, cx=KINECT_V1.cx - 200, width=440, height=400)
+    n_cut = estimate_normals(cloud_from_depth(np.ascontiguousarray(z[:400, 200:]), K_cut), K_cut,
+                             **kw)
+    m = 2 * 2 + 5 // 2 + 2                  # reach of differences, window and median
+    a, b = n_band[m:400 - m, 200 + m:-m], n_cut[m:-m, m:-m]
+    assert np.isfinite(a[..., 0]).mean() > 0.8
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    assert np.nanmax(np.abs(a - b)) < 1e-5
+    assert np.isnan(n_band[:, :200]).all() and np.isnan(n_band[400:]).all()
