@@ -564,13 +564,29 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
     sf = seg.reshape(-1)
     keys, smooth = [], []
     k3 = np.float32(3.0 * np.sqrt(2.0))
+    # Every pair involves a segment other than the largest (the support, mostly): the
+    # pairs lie within gap_px of the bounding box of the other segments' pixels.
+    nseg = int(seg.max()) + 1
+    if nseg < 2:
+        return {}
+    big = int(np.argmax(np.bincount(sf[sf >= 0], minlength=nseg)))
+    other = (seg >= 0) & (seg != big)
+    rows = np.flatnonzero(other.any(axis=1))
+    cols = np.flatnonzero(other.any(axis=0))
+    if len(rows) == 0:
+        return {}
+    oy = max(int(rows[0]) - gap_px, 0)
+    ox = max(int(cols[0]) - gap_px, 0)
+    crop = seg[oy:min(int(rows[-1]) + gap_px + 1, h), ox:min(int(cols[-1]) + gap_px + 1, w)]
     for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
-        for a, b, dist in _shift_pairs(seg, step):
-            la, lb = seg[a], seg[b]
+        for a, b, dist in _shift_pairs(crop, step):
+            la, lb = crop[a], crop[b]
             m = (la != lb) & (la >= 0) & (lb >= 0)
             ys, xs = np.nonzero(m)
             if len(ys) == 0:
                 continue
+            ys = ys + oy
+            xs = xs + ox
             ia = (ys + a[0].start) * w + (xs + a[1].start)
             off = (b[0].start - a[0].start) * w + (b[1].start - a[1].start)
             ib = ia + off
@@ -781,9 +797,14 @@ def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
         ``{(a, b): count}`` with a < b.
     """
     h, w = labels.shape
-    ok = np.zeros(labels.shape, bool)
-    lab = np.where(labels >= 0, labels, 0)
-    ok = (labels >= 0) & cand[lab] & np.isfinite(z)
+    ok = (labels >= 0) & cand[np.maximum(labels, 0)] & np.isfinite(z)
+    rows = np.flatnonzero(ok.any(axis=1))
+    cols = np.flatnonzero(ok.any(axis=0))
+    if len(rows) == 0:
+        return {}
+    # pairs of candidate pixels lie within the candidates' bounding box
+    win = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
+    labels, ok, z = labels[win], ok[win], z[win]
     keys = []
     for step in sorted({1, 2, max(2, gap_px // 2), max(2, gap_px)}):
         for a, b, dist in _shift_pairs(labels, step):
