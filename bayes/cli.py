@@ -576,6 +576,8 @@ def _cmd_calibrate(args) -> int:
     out = Path(args.out)
     if not out.parent.is_dir():
         raise ParameterError(f"--out {out}: directory {out.parent} does not exist")
+    if out.is_dir():   # found out only after the fit otherwise
+        raise ParameterError(f"--out {out}: is a directory; name the noise model's JSON file")
     loader = globals().get("_load")
     if loader is None:  # until the IO helper lands: the same call it makes
         from perception import io as _io
