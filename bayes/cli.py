@@ -578,6 +578,15 @@ def _cmd_calibrate(args) -> int:
         raise ParameterError(f"--out {out}: directory {out.parent} does not exist")
     if out.is_dir():   # found out only after the fit otherwise
         raise ParameterError(f"--out {out}: is a directory; name the noise model's JSON file")
+    if args.plots:     # likewise: a bad --plots must not fail after the model is written
+        plots = Path(args.plots)
+        if plots.exists() and not plots.is_dir():
+            raise ParameterError(f"--plots {plots}: exists and is not a directory")
+        try:
+            plots.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ParameterError(f"--plots {plots}: cannot create directory "
+                                 f"({err.strerror or err})") from None
     loader = globals().get("_load")
     if loader is None:  # until the IO helper lands: the same call it makes
         from perception import io as _io

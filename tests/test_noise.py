@@ -278,6 +278,7 @@ def test_cli_calibrate_refuses_scans_with_too_few_planar_points(tmp_path, capsys
     (["--draws", "10"], "--draws"),
     (["--out", "/no/such/dir/noise.json"], "does not exist"),
     (["--out", "/"], "is a directory"),      # was refused only after a 30 s PyMC fit
+    (["--plots", "/proc/no/plots"], "--plots"),  # was refused after noise.json was written
 ])
 def test_cli_calibrate_bad_options(tmp_path, capsys, argv, match):
     from bayes.cli import main
