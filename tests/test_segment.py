@@ -265,3 +265,46 @@ def test_real_grabber_box_on_carpet(real_dir):
     assert 2 <= len(big) <= 3
     assert any(angle_deg(f.normal, floor) < 5 for f in big)
     assert any(abs(angle_deg(f.normal, floor) - 90) < 5 for f in big)
+
+
+def test_small_sphere_far_away_is_one_curved_segment():
+    # a 6 cm ball at 1.34 m draws normal edges all over and used to come out as five
+    # flat shards; the shards join where one sphere fits them better than their planes
+    from perception.synth import random_scene
+    scan = random_scene(1001, noise="kinect")
+    assert scan.truth["objects"][0]["kind"] == "sphere"
+    seg = seg_of(scan)
+    (obj,) = seg.objects
+    assert len(obj.curved) == 1 and not obj.faces
+    if obj.curved[0].sphere is not None:
+        r = scan.truth["objects"][0]["dimensions_m"][0]
+        assert obj.curved[0].sphere.radius_m == pytest.approx(r, rel=0.25)
+
+
+def test_curved_join_leaves_box_faces_planar():
+    # two faces of a box meeting at a crease are not one curved surface
+    from perception.synth import random_scene
+    for seed in (1000, 1003):
+        scan = random_scene(seed, kinds=["box", "cube"], noise="kinect")
+        seg = seg_of(scan)
+        assert len(seg.objects) == 1
+        assert not seg.objects[0].curved, seed
+
+
+def test_object_hidden_at_its_foot_and_touching_boxes_apart():
+    # seed 1008: a ball behind a cube (its contact with the table hidden);
+    # seed 1002: a cylinder touching a cube in the image
+    from perception.synth import random_scene
+    for seed in (1008, 1002):
+        scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+        seg = seg_of(scan)
+        assert len(seg.objects) == 3, seed
+        oid = seg.maps["objects"]
+        measured = np.isfinite(scan.depth_m)
+        owners = set()
+        for o in scan.truth["objects"]:
+            m = (scan.object_ids == o["id"]) & measured
+            ids, cnt = np.unique(oid[m][oid[m] >= 0], return_counts=True)
+            assert len(ids), (seed, o["kind"])
+            owners.add(int(ids[np.argmax(cnt)]))
+        assert len(owners) == 3, seed
