@@ -229,6 +229,33 @@ def excess_residual(rms_m: float, sigma_m: float) -> tuple[float, float]:
             float(sigma_m * np.sqrt(2 * tau + tau ** 2)))
 
 
+def _rms_residual(pts: np.ndarray, fit, kind: str) -> float:
+    """RMS distance (m) of ``pts`` from a fitted sphere or cylinder surface."""
+    try:
+        if kind == "sphere":
+            r = np.linalg.norm(pts - np.asarray(fit.center_m, float), axis=1) - float(fit.radius_m)
+        else:
+            a = np.asarray(fit.axis, float)
+            a = a / np.linalg.norm(a)
+            d = pts - np.asarray(fit.point_m, float)
+            r = np.linalg.norm(d - np.outer(d @ a, a), axis=1) - float(fit.radius_m)
+    except (AttributeError, TypeError, ValueError):
+        return float("nan")
+    return float(np.sqrt(np.mean(r ** 2)))
+
+
+class _Fit:
+    """A fit's parameters with its RMS residual on other points."""
+
+    def __init__(self, fit, rms_m: float):
+        self._fit = fit
+        self.rms_m = rms_m
+        self.n_points = 0
+
+    def __getattr__(self, name):
+        return getattr(self._fit, name)
+
+
 def _primitive_fits(seg, noise: SensorNoise) -> dict:
     """``{kind: (rms_m, sigma_m, n)}`` of a sphere and a cylinder fitted to the SAME
     points of a curved segment (at most 400 of them, the same subsample for both).
@@ -236,7 +263,9 @@ def _primitive_fits(seg, noise: SensorNoise) -> dict:
     ``sigma_m`` is the RMS over the points of the sensor noise along the fitted
     surface's normal (:func:`concepts.build._curved_fit_measurement`: axial noise
     times cos(theta), lateral footprint times sin(theta)), what the RMS residual is
-    when the primitive is right.  A primitive whose fit fails is left out.
+    when the primitive is right.  Perception's own fit of a primitive competes with
+    the refit: the parameters with the smaller residual on these points count.  A
+    primitive whose fit fails is left out.
     """
     from perception import shapes
     from perception.ransac import estimate_normals
@@ -262,8 +291,15 @@ def _primitive_fits(seg, noise: SensorNoise) -> dict:
                     nn = estimate_normals(pts, k=min(16, len(pts)))
                 f = shapes.fit_cylinder(pts, shapes.cylinder_init_from_normals(pts, nn))
         except (np.linalg.LinAlgError, ValueError, WreathError):
-            continue
-        if not np.isfinite(f.rms_m):
+            f = None
+        if f is not None and not np.isfinite(f.rms_m):
+            f = None
+        given = getattr(seg, kind, None)    # perception's fit of this primitive, if any
+        if given is not None:
+            r_given = _rms_residual(pts, given, kind)
+            if np.isfinite(r_given) and (f is None or r_given < f.rms_m):
+                f = _Fit(given, r_given)    # the better parameters on the same points
+        if f is None:
             continue
         m = _curved_fit_measurement(pts, f, kind, noise)
         if np.isfinite(m.value) and m.sigma > 0:

@@ -298,17 +298,40 @@ SIGMA_SCALE_CAP = 6.0
 NOT_CALIBRATED = ("planar",)
 
 
+def _fit_holds_mixture(prop: str, items: list) -> tuple[float, float]:
+    """ML ``(sigma_scale, outlier_weight)`` of property ``prop``'s "holds" likelihood
+    (:meth:`bayes.likelihood.PropertyModel.log_holds`) for ``(value, sigma, scale_m)``
+    measurements where the property holds; grid k in [1, 6], weight in [0.01, 0.5]."""
+    from dataclasses import replace
+    from bayes.likelihood import property_model
+    v, sg, sc = (np.array(x, float) for x in zip(*items))
+    base = property_model(prop)
+    best, arg = -np.inf, (1.0, 0.01)
+    for kk in np.round(np.exp(np.linspace(0.0, np.log(SIGMA_SCALE_CAP), 25)), 2):
+        for eta in (0.01, 0.02, 0.03, 0.05, 0.08, 0.12, 0.18, 0.25, 0.35, 0.5):
+            m = replace(base, sigma_scale=float(kk), outlier_weight=eta, weight=1.0)
+            ll = float(np.sum(m.log_holds(v, sg, sc)))
+            if ll > best:
+                best, arg = ll, (float(kk), eta)
+    return arg
+
+
 def calibration_table(recs: list[dict]) -> dict:
     """Quantiles of z = value / sigma of each property where the truth says it holds."""
     from concepts.library import template
     zs: dict = {}
+    held: dict = {}      # property -> [(value, sigma, scale_m)] where it holds
+
+    def keep(l):
+        zs.setdefault(l["prop"], []).append(l["value"] / l["sigma"])
+        held.setdefault(l["prop"], []).append((l["value"], l["sigma"], l.get("scale_m") or 0.2))
     for rec in recs:
         if not rec["detected"]:
             continue
         ot = template(rec["truth"]).asserts
         for l in rec["object_leaves"]:
             if ot.get(l["prop"]) is True and l["sigma"] > 0:
-                zs.setdefault(l["prop"], []).append(l["value"] / l["sigma"])
+                keep(l)
         fid = rec.get("top_face_id")
         if fid is None or rec["top_face"] is None:
             continue
@@ -318,7 +341,7 @@ def calibration_table(recs: list[dict]) -> dict:
                 continue
             for l in f["leaves"]:
                 if ft.get(l["prop"]) is True and l["sigma"] > 0:
-                    zs.setdefault(l["prop"], []).append(l["value"] / l["sigma"])
+                    keep(l)
     print("\nz = fit error / sigma where the property holds (half-normal: RMS 1, median 0.67, "
           "q95 1.96):")
     print(f"{'property':<26}{'n':>5}{'RMS':>8}{'median':>8}{'q90':>8}{'q95':>8}{'max':>8}"
@@ -326,13 +349,11 @@ def calibration_table(recs: list[dict]) -> dict:
     suggest = {}
     for k, v in sorted(zs.items()):
         v = np.asarray(v)
-        # k: the half-normal scale the errors show (median / 0.674); gross: share of
-        # errors beyond 4 k (what the outlier weight stands for)
-        kk = min(SIGMA_SCALE_CAP, max(1.0, float(np.median(v)) / 0.674))
-        gross = float(np.mean(v > 4 * kk))
+        # k and the gross-error rate: maximum likelihood of the "holds" mixture
+        # (half-normal k sigma, gross errors distributed like deviations) on a grid
+        kk, gross = _fit_holds_mixture(k, held[k])
         if k not in NOT_CALIBRATED:
-            suggest[k] = {"sigma_scale": round(kk, 2),
-                          "outlier_weight": round(max(gross, 0.01), 3)}
+            suggest[k] = {"sigma_scale": round(kk, 2), "outlier_weight": round(gross, 3)}
         print(f"{k:<26}{len(v):>5}{np.sqrt(np.mean(v ** 2)):8.2f}{np.median(v):8.2f}"
               f"{np.quantile(v, 0.9):8.2f}{np.quantile(v, 0.95):8.2f}{v.max():8.2f}"
               f"{kk:7.2f}{gross:7.3f}")

@@ -392,12 +392,17 @@ def _object_face_measurements(faces: list, trees: list) -> dict:
             return np.max(e.max(axis=1) - e.min(axis=1), axis=1)
 
         out["faces_congruent"] = Measurement(val, _rms_under_holds(stat, sig.reshape(-1)), F, "m")
-    if len(faces) >= 2:
-        ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in faces]
-        sg = [_normal_sigma_deg(f) for f in faces]
+    # dihedrals between the faces outlined with four corners: every face of a cube, box
+    # or parallelogram prism has four; a triangle or pentagon is a fragment (a strip of
+    # mixed pixels along an edge, a piece cut off by the segmentation), whose plane
+    # meets the real faces at any angle
+    quads = [f for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) == 4]
+    if len(quads) >= 2:
+        ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in quads]
+        sg = [_normal_sigma_deg(f) for f in quads]
         devs, sigs = [], []
-        for i in range(len(faces)):
-            for j in range(i + 1, len(faces)):
+        for i in range(len(quads)):
+            for j in range(i + 1, len(quads)):
                 ang = math.degrees(math.acos(float(np.clip(ns[i] @ ns[j], -1.0, 1.0))))
                 if ang < 20.0 or ang > 160.0:
                     continue                # (nearly) parallel planes: not adjacent faces
