@@ -526,9 +526,26 @@ def _cmd_update_priors(args) -> int:
     return EXIT_OK
 
 
+def _output_file(path: str, option: str, suffixes: tuple[str, ...]) -> Path:
+    """Check an output path before the work that fills it (one-line ParameterError)."""
+    out = Path(path)
+    if out.is_dir():
+        raise ParameterError(f"{option} {out}: is a directory; name the output file")
+    if not (out.parent if str(out.parent) else Path(".")).is_dir():
+        raise ParameterError(f"{option} {out}: directory {out.parent} does not exist")
+    if out.suffix.lower() not in suffixes:
+        raise ParameterError(f"{option} {out}: the file name must end in "
+                             f"{' or '.join(suffixes)}")
+    return out
+
+
 def _cmd_inspect(args) -> int:
     from bayes.compile import describe, pgmpy_marginals, to_dot
     from bayes.engine import Engine
+    if args.out:
+        _output_file(args.out, "--out", (".png",))
+    if args.dot:
+        _output_file(args.dot, "--dot", (".dot", ".gv"))
     scan = _load(args.scan, args)
     engine = Engine(priors=args.priors)
     res = engine.classify(scan)
