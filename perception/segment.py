@@ -194,6 +194,8 @@ def _shift_pairs(img: np.ndarray, step: int):
     """Yield (A, B) views of ``img`` and its shift by ``step`` in 4 directions."""
     h, w = img.shape[:2]
     for dy, dx in ((0, step), (step, 0), (step, step), (step, -step)):
+        if dy >= h or abs(dx) >= w:      # an image (crop) narrower than the step
+            continue
         ay = slice(0, h - dy)
         by = slice(dy, h)
         ax = slice(max(0, -dx), w - max(0, dx))

@@ -308,3 +308,17 @@ def test_object_hidden_at_its_foot_and_touching_boxes_apart():
             assert len(ids), (seed, o["kind"])
             owners.add(int(ids[np.argmax(cnt)]))
         assert len(owners) == 3, seed
+
+
+def test_contacts_in_a_crop_narrower_than_the_gap():
+    # the candidate crop of a tiny object can be narrower than the largest step:
+    # steps that do not fit are skipped, not a broadcasting error
+    from perception.segment import _depth_contact, _shift_pairs
+    from perception.sensor import KINECT_V1_NOISE
+    lab = np.array([[0, 0, 1, 1]] * 3, np.int32)
+    assert list(_shift_pairs(lab, 5)) == []
+    z = np.full(lab.shape, 1.0, np.float32)
+    got = _depth_contact(lab, np.array([True, True]), z, 525.0, KINECT_V1_NOISE, 12)
+    assert got == {(0, 1): 17}
+    z[:, 2:] = 1.5                                   # a depth jump: no contact
+    assert _depth_contact(lab, np.array([True, True]), z, 525.0, KINECT_V1_NOISE, 12) == {}
