@@ -189,6 +189,75 @@ def face_measurements(outline: Outline) -> dict:
     return out
 
 
+#: A side shorter than this fraction of the median side of a five-cornered outline is
+#: a cut-off corner: the FEP rounds an acute corner (a 40-60 deg rhombus corner) into
+#: a short fifth side.
+CUT_CORNER_FRACTION = 0.25
+
+
+def _repair_cut_corner(o: Outline) -> tuple[Outline, float]:
+    """A five-cornered outline with one very short side as the quadrilateral it cut:
+    the short side's neighbours are extended to their intersection.
+
+    Returns the outline (unchanged when there is nothing to repair) and the short
+    side's length as a fraction of the median side (0 when unchanged), which is
+    added to ``four_corners`` (a corner cut by a side of fraction f counts f).
+    """
+    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    L = np.asarray(o.side_lengths_m, dtype=np.float64)
+    if len(c) != 5 or len(L) != 5 or not np.all(np.isfinite(L)):
+        return o, 0.0
+    i = int(np.argmin(L))                       # side i runs from corner i to corner i+1
+    frac = float(L[i] / max(np.median(L), 1e-12))
+    if frac >= CUT_CORNER_FRACTION:
+        return o, 0.0
+    p0, p1 = c[(i - 1) % 5], c[i]               # side i-1 extended beyond corner i
+    q0, q1 = c[(i + 2) % 5], c[(i + 1) % 5]     # side i+1 extended back beyond corner i+1
+    d1, d2 = p1 - p0, q1 - q0
+    den = d1[0] * d2[1] - d1[1] * d2[0]
+    if abs(den) < 1e-12 * max(np.linalg.norm(d1) * np.linalg.norm(d2), 1e-24):
+        return o, 0.0
+    t = ((q0[0] - p0[0]) * d2[1] - (q0[1] - p0[1]) * d2[0]) / den
+    x = p0 + t * d1
+    keep = [j for j in range(5) if j not in (i, (i + 1) % 5)]
+    # the new corner takes the place of corners i and i+1 (counter-clockwise order kept)
+    order = sorted(keep + [i])
+    new_c = np.array([x if j == i else c[j] for j in order])
+    if i == 4:                                  # corners 4 and 0 merged: new corner first
+        new_c = np.array([x] + [c[j] for j in (1, 2, 3)])
+    k = len(new_c)
+    nxt, prv = np.roll(new_c, -1, axis=0), np.roll(new_c, 1, axis=0)
+    new_L = np.linalg.norm(nxt - new_c, axis=1)
+    u, v = prv - new_c, nxt - new_c
+    cosang = np.einsum("ij,ij->i", u, v) / np.maximum(
+        np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-12)
+    new_A = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+    # per side / corner uncertainties: sides keep theirs (the short one goes); the new
+    # corner's angle combines the two corners it replaces
+    sL = np.asarray(o.side_sigma_m, dtype=np.float64)
+    sA = np.asarray(o.angle_sigma_deg, dtype=np.float64)
+    res = np.asarray(o.side_residuals_m, dtype=np.float64)
+    cnt = np.asarray(o.side_counts)
+    # old index of each new corner (None: the intersection) and of each new side (a
+    # side is named by its start corner; the intersection starts the old side i+1)
+    old_of = {tuple(np.round(c[j], 12)): j for j in range(5)}
+    corner_old = [old_of.get(tuple(np.round(q, 12))) for q in new_c]
+    side_map = [(i + 1) % 5 if j is None else j for j in corner_old]
+    # the new corner's angle is that of two long sides, measured like any other
+    # corner's: its uncertainty is the other corners' (the two it replaces were
+    # measured on the short side and are far less certain)
+    kept = [float(sA[j]) for j in corner_old if j is not None]
+    corner_sig = [float(np.median(kept)) if j is None else float(sA[j]) for j in corner_old]
+    from dataclasses import replace
+    try:
+        out = replace(o, corners_2d=new_c, side_lengths_m=new_L, angles_deg=new_A,
+                      side_sigma_m=sL[side_map], angle_sigma_deg=np.array(corner_sig),
+                      side_residuals_m=res[side_map], side_counts=cnt[side_map])
+    except (TypeError, ValueError, IndexError):
+        return o, 0.0
+    return out, frac
+
+
 def _holds(meas: dict, key: str) -> bool:
     """Whether a measured property holds for naming a structure (see :data:`HOLDS_Z`)."""
     m = meas.get(key)
@@ -282,7 +351,11 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
     o = face.outline
     if o is None:
         raise ParameterError(f"face_tree: face {face.id} has no outline (too small)")
+    o, cut = _repair_cut_corner(o)
     meas = face_measurements(o)
+    if cut > 0 and "four_corners" in meas:
+        fc = meas["four_corners"]
+        meas["four_corners"] = Measurement(fc.value + cut, fc.sigma, fc.n, fc.unit)
     corners2 = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
     k = len(corners2)
     L = np.asarray(o.side_lengths_m, dtype=np.float64)
@@ -332,7 +405,7 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
         data_sym = "SO(2)"
     tree.attrs = {"level": "face", "face_id": int(face.id), "structure": structure,
                   "data_group": data_sym,
-                  "complete": bool(face.complete),
+                  "complete": bool(face.complete), "cut_corner": round(float(cut), 4),
                   "side_lengths_m": [float(x) for x in L], "angles_deg": [float(x) for x in A],
                   "reflection_axes_deg": [float(x) for x in np.asarray(o.reflection_axes_deg).reshape(-1)],
                   "distance_m": _finite(face.distance_m, float(np.asarray(o.origin_m)[2]))}

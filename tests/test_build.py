@@ -619,3 +619,34 @@ def test_annotate_a_real_segmentation_document():
             assert fd["wreath"] == (face_tree(f).notation() if f.outline is not None else None)
     assert CUBE in [o["wreath"] for o in doc["objects"]]
     json.dumps(doc, allow_nan=False)
+
+
+def test_a_cut_off_acute_corner_is_repaired_into_the_quadrilateral():
+    from dataclasses import replace
+    from concepts.build import _repair_cut_corner
+    al = math.radians(50.0)
+    rh = np.array([[0.0, 0.0], [0.2, 0.0], [0.2 + 0.2 * math.cos(al), 0.2 * math.sin(al)],
+                   [0.2 * math.cos(al), 0.2 * math.sin(al)]])
+    rh -= rh.mean(axis=0)
+    face = make_face(0, polygon_points(rh), (0.0, 0.0, 1.0), (1, 0, 0), (0, 1, 0))
+    o = face.outline
+    for i in range(4):   # cut each corner in turn: the acute ones are 0 and 2
+        c = np.asarray(o.corners_2d, float)
+        a, p, b = c[i - 1], c[i], c[(i + 1) % 4]
+        cut = [p + 0.01 * (a - p) / np.linalg.norm(a - p), p + 0.01 * (b - p) / np.linalg.norm(b - p)]
+        five = np.array([q for j in range(4) for q in ([c[j]] if j != i else cut)])
+        L = np.linalg.norm(np.roll(five, -1, axis=0) - five, axis=1)
+        five_o = replace(o, corners_2d=five, side_lengths_m=L, angles_deg=np.full(5, 108.0),
+                         side_sigma_m=np.full(5, 1e-3), angle_sigma_deg=np.full(5, 0.5),
+                         side_residuals_m=np.full(5, 1e-4), side_counts=np.full(5, 50))
+        r, frac = _repair_cut_corner(five_o)
+        assert 0 < frac < 0.25
+        assert len(r.corners_2d) == 4 and np.allclose(np.sort(r.side_lengths_m), np.sort(o.side_lengths_m), atol=1e-9)
+        assert np.allclose(np.sort(r.angles_deg), np.sort(o.angles_deg), atol=1e-6)
+        assert np.all(np.asarray(r.angle_sigma_deg) == 0.5)
+    # a pentagon without a short side is left alone
+    reg = np.array([[math.cos(t), math.sin(t)] for t in np.linspace(0, 2 * math.pi, 6)[:-1]]) * 0.1
+    L = np.linalg.norm(np.roll(reg, -1, axis=0) - reg, axis=1)
+    same, frac = _repair_cut_corner(replace(o, corners_2d=reg, side_lengths_m=L,
+                                            angles_deg=np.full(5, 108.0)))
+    assert frac == 0.0 and len(same.corners_2d) == 5
