@@ -52,8 +52,6 @@ Examples
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
-from scipy.signal import find_peaks
 from scipy.spatial import cKDTree
 
 from .camera import Intrinsics
@@ -95,13 +93,65 @@ def to_plane(points_m, origin_m, axes) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- FEP
-def _circular_peaks(x: np.ndarray, prominence: float, distance: int = 1):
+def _gaussian_wrap(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing of a periodic signal, in samples: the same kernel as
+    ``scipy.ndimage.gaussian_filter1d(x, sigma, mode="wrap")`` (truncated at 4 sigma),
+    without importing scipy.ndimage (about 0.25 s)."""
+    radius = int(4.0 * float(sigma) + 0.5)
+    k = np.arange(-radius, radius + 1, dtype=np.float64)
+    w = np.exp(-0.5 / (sigma * sigma) * k * k)
+    w /= w.sum()
+    m = len(x)
+    xp = np.concatenate([x[-radius:] if radius else x[:0], x, x[:radius]]) if radius <= m else \
+        np.take(x, np.arange(-radius, m + radius), mode="wrap")
+    return np.convolve(xp, w[::-1], mode="valid")
+
+def _find_peaks_prom(x: np.ndarray, prominence: float):
+    """Peaks of ``x`` at least ``prominence`` prominent: indices and prominences.
+
+    The same as ``scipy.signal.find_peaks(x, prominence=prominence)`` (plateaus
+    give their middle sample; a peak's prominence is its height above the higher
+    of the lowest points on each side before a higher sample or the end), without
+    importing scipy.signal (about 0.7 s, most of fep's import time).
+    """
+    x = np.asarray(x, dtype=np.float64)
+    n = len(x)
+    if n < 3:
+        return np.zeros(0, np.int64), np.zeros(0)
+    dx = np.diff(x)
+    # plateau-aware local maxima as in scipy's _local_maxima_1d
+    up = np.nonzero(dx > 0)[0]           # x[i] < x[i+1]
+    cand = []
+    nz = np.nonzero(dx)[0]               # positions where value changes
+    # for each rise at i (x[i] < x[i+1]), the plateau starting at i+1 ends at the next change
+    j = np.searchsorted(nz, up + 1)      # next change index >= i+1
+    ok = j < len(nz)
+    up, j = up[ok], j[ok]
+    nxt = nz[j]                          # x[nxt] != x[nxt+1], plateau i+1..nxt
+    fall = dx[nxt] < 0
+    left, right = up[fall] + 1, nxt[fall]
+    peaks = (left + right) // 2
+    if not len(peaks):
+        return peaks.astype(np.int64), np.zeros(0)
+    prom = np.empty(len(peaks))
+    for k, p in enumerate(peaks):
+        v = x[p]
+        hl = np.nonzero(x[:p] > v)[0]
+        lo = hl[-1] + 1 if len(hl) else 0
+        hr = np.nonzero(x[p + 1:] > v)[0]
+        hi = p + 1 + hr[0] if len(hr) else n
+        prom[k] = v - max(x[lo:p + 1].min(), x[p:hi].min())
+    keep = prom >= prominence
+    return peaks[keep].astype(np.int64), prom[keep]
+
+
+def _circular_peaks(x: np.ndarray, prominence: float):
     """Peaks of a periodic signal: indices in [0, len) and their prominences."""
     m = len(x)
     xp = np.concatenate([x, x, x])
-    idx, props = find_peaks(xp, prominence=prominence, distance=max(1, int(distance)))
+    idx, prom = _find_peaks_prom(xp, prominence)
     keep = (idx >= m) & (idx < 2 * m)
-    return idx[keep] - m, props["prominences"][keep]
+    return idx[keep] - m, prom[keep]
 
 
 def _turning(theta: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -161,7 +211,7 @@ def frieze_expansion(hull_2d, n_angles: int = 720, *, smooth_deg: float = 1.0,
     theta = np.deg2rad(theta_deg)
     r = radial_profile(poly, theta, c)
     r_mean = float(r.mean())
-    rs = gaussian_filter1d(r, smooth_deg / step, mode="wrap") if smooth_deg > 0 else r
+    rs = _gaussian_wrap(r, smooth_deg / step) if smooth_deg > 0 else r
     prom = 0.01 * r_mean if prominence_m is None else float(prominence_m)
     perim = float(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1).sum())
     corners, strength, turning = _corner_peaks(theta, r, window_m=0.02 * perim)
@@ -525,7 +575,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     r = radial_profile(hull, theta, np.zeros(2))
     r_mean = float(r.mean())
     prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
-    rs = gaussian_filter1d(r, 1.0 / step, mode="wrap")
+    rs = _gaussian_wrap(r, 1.0 / step)
     perim = float(np.linalg.norm(np.roll(hull, -1, axis=0) - hull, axis=1).sum())
     window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
     cidx, strength, turning = _corner_peaks(theta, r, window_m)
