@@ -57,8 +57,8 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (convex_polygon, polygon_centroid, radial_profile, reflection_scores,
-                   rotation_score, symmetry_axes, default_threshold)
+from .prst import (_axes_profile, _profile, _reflection_scores_profile, _rotation_score_profile,
+                   _threshold_polygon, convex_polygon, polygon_centroid, radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["outline_face", "frieze_expansion", "plane_frame", "to_plane", "boundary_band",
@@ -400,7 +400,7 @@ class _Noise:
     def __init__(self, p2: np.ndarray, normal: np.ndarray, centroid_m: np.ndarray,
                  noise: SensorNoise, intrinsics: Intrinsics | None, distance_m: float | None):
         n = len(p2)
-        tree = cKDTree(p2)
+        tree = cKDTree(p2, balanced_tree=False, compact_nodes=False)   # faster build, same queries
         stride = max(1, n // 4000)
         d, _ = tree.query(p2[::stride], k=2)
         spacing = float(np.median(d[:, 1]))
@@ -648,11 +648,11 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     next_err = np.roll(prev_err, -1)      # corner i+1 by the error of line i+1
     side_sig = np.hypot(prev_err, next_err)
     boundary_sigma = float(np.median(sig_off))
-    prst = _prst(corners, boundary_sigma)
+    prst, (th_p, r_p) = _prst(corners, boundary_sigma)
     prst["radius_rel_std"] = fep.radius_rel_std
     prst["polygonality"] = polygonality
     thr = prst["threshold"]
-    axes_deg = symmetry_axes(corners, threshold=thr)
+    axes_deg = _axes_profile(th_p, r_p, thr)[0]
     return Outline(origin_m=origin, axes=axes, hull_2d=hull, corners_2d=corners,
                    side_lengths_m=lengths, angles_deg=angles, side_residuals_m=np.array(res),
                    side_counts=counts, side_sigma_m=side_sig, angle_sigma_deg=ang_sig, fep=fep,
@@ -681,29 +681,33 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float) -> dict:
     else:
         diag = [_axis_deg(corners[i] - c) for i in range(k)]
         bis = [np.mod(d + 90.0, 180.0) for d in side_dirs]
-    diag_s = reflection_scores(corners, diag)
-    bis_s = reflection_scores(corners, bis)
-    scan = reflection_scores(corners, np.arange(0.0, 180.0, 1.0))
+    # one hull and one radial profile of the corners serve every score
+    theta, r, poly = _profile(corners)
+    diag_s = _reflection_scores_profile(theta, r, np.asarray(diag, dtype=np.float64))
+    bis_s = _reflection_scores_profile(theta, r, np.asarray(bis, dtype=np.float64))
+    scan = _reflection_scores_profile(theta, r, np.arange(0.0, 180.0, 1.0))
     return {"diagonals": [float(x) for x in diag_s],
             "side_bisectors": [float(x) for x in bis_s],
             "diagonal_axes_deg": [float(x) for x in diag],
             "side_bisector_axes_deg": [float(x) for x in bis],
-            "half_turn": rotation_score(corners, 180.0),
-            "quarter_turn": rotation_score(corners, 90.0),
+            "half_turn": _rotation_score_profile(theta, r, 180.0),
+            "quarter_turn": _rotation_score_profile(theta, r, 90.0),
             "all_axes_min": float(scan.min()), "all_axes_max": float(scan.max()),
-            "threshold": default_threshold(corners, boundary_sigma_m)}
+            "threshold": _threshold_polygon(poly, boundary_sigma_m)}, (theta, r)
 
 
 def _disc_outline(origin, axes, hull, fep: FEP, nz: _Noise, floor: float) -> Outline:
     """Outline of a face without corners (a disc): PRST of the hull, no sides."""
     sigma = float(np.hypot(nz.sigma_m, nz.quant_m))
-    thr = default_threshold(hull, sigma)
-    scan = reflection_scores(hull, np.arange(0.0, 180.0, 1.0))
+    theta, r, poly = _profile(hull)          # one hull and profile for every score
+    thr = _threshold_polygon(poly, sigma)
+    scan = _reflection_scores_profile(theta, r, np.arange(0.0, 180.0, 1.0))
     continuous = bool(scan.min() >= thr)
-    axes_deg = np.zeros(0) if continuous else symmetry_axes(hull, threshold=thr)
+    axes_deg = np.zeros(0) if continuous else _axes_profile(theta, r, thr)[0]
     prst = {"diagonals": [], "side_bisectors": [], "diagonal_axes_deg": [],
-            "side_bisector_axes_deg": [], "half_turn": rotation_score(hull, 180.0),
-            "quarter_turn": rotation_score(hull, 90.0), "all_axes_min": float(scan.min()),
+            "side_bisector_axes_deg": [], "half_turn": _rotation_score_profile(theta, r, 180.0),
+            "quarter_turn": _rotation_score_profile(theta, r, 90.0),
+            "all_axes_min": float(scan.min()),
             "all_axes_max": float(scan.max()), "threshold": thr, "continuous": continuous,
             "radius_rel_std": fep.radius_rel_std, "polygonality": fep.polygonality}
     e2, e1 = np.zeros((0, 2)), np.zeros(0)

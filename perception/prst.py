@@ -226,6 +226,11 @@ def rotation_score(points_2d, angle_deg: float) -> float:
     theta, r, _ = _profile(points_2d)
     if not np.isfinite(angle_deg):
         raise ParameterError(f"angle_deg must be finite, got {angle_deg!r}")
+    return _rotation_score_profile(theta, r, angle_deg)
+
+
+def _rotation_score_profile(theta: np.ndarray, r: np.ndarray, angle_deg: float) -> float:
+    """:func:`rotation_score` of a sampled profile r(theta)."""
     two_pi = 2 * np.pi
     rot = np.mod(theta + np.deg2rad(angle_deg), two_pi)
     r_r = np.interp(rot, np.concatenate([theta, [two_pi]]), np.concatenate([r, r[:1]]))
@@ -246,7 +251,11 @@ def default_threshold(points_2d, boundary_sigma_m: float = 0.0) -> float:
     threshold : float
         Scores above it are accepted as symmetries.
     """
-    poly = convex_polygon(points_2d)
+    return _threshold_polygon(convex_polygon(points_2d), boundary_sigma_m)
+
+
+def _threshold_polygon(poly: np.ndarray, boundary_sigma_m: float) -> float:
+    """:func:`default_threshold` of a convex CCW polygon."""
     area = abs(_signed_area(poly))
     perim = float(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1).sum())
     sigma = max(float(boundary_sigma_m), 0.0)
@@ -298,20 +307,26 @@ def symmetry_axes(points_2d, candidate_axes=None, threshold: float | None = None
         order = np.argsort(axes[keep])
         out_a, out_s = axes[keep][order], s[keep][order]
     else:
-        axes = np.arange(0.0, 180.0, step_deg)
         theta, r, _ = _profile(points_2d)
-        s = _reflection_scores_profile(theta, r, axes)
-        prev, nxt = np.roll(s, 1), np.roll(s, -1)
-        peak = (s >= prev) & (s > nxt) & (s >= thr)
-        idx = np.nonzero(peak)[0]
-        denom = prev[idx] - 2 * s[idx] + nxt[idx]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            shift = np.where(denom < 0, 0.5 * (prev[idx] - nxt[idx]) / denom, 0.0)
-        shift = np.clip(np.nan_to_num(shift), -0.5, 0.5)
-        out_a = np.mod(axes[idx] + shift * step_deg, 180.0)
-        out_s = s[idx]
-        out_a = np.where(out_a >= 180.0 - 1e-9, 0.0, out_a)
-        order = np.argsort(out_a)
-        out_a, out_s = out_a[order], out_s[order]
-        out_a = np.where(np.abs(out_a) < 1e-9, 0.0, out_a)
+        out_a, out_s = _axes_profile(theta, r, thr, step_deg)
     return (out_a, out_s) if return_scores else out_a
+
+
+def _axes_profile(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0.5):
+    """Scan of :func:`symmetry_axes` (no candidates) on a sampled profile: axes, scores."""
+    axes = np.arange(0.0, 180.0, step_deg)
+    s = _reflection_scores_profile(theta, r, axes)
+    prev, nxt = np.roll(s, 1), np.roll(s, -1)
+    peak = (s >= prev) & (s > nxt) & (s >= thr)
+    idx = np.nonzero(peak)[0]
+    denom = prev[idx] - 2 * s[idx] + nxt[idx]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shift = np.where(denom < 0, 0.5 * (prev[idx] - nxt[idx]) / denom, 0.0)
+    shift = np.clip(np.nan_to_num(shift), -0.5, 0.5)
+    out_a = np.mod(axes[idx] + shift * step_deg, 180.0)
+    out_s = s[idx]
+    out_a = np.where(out_a >= 180.0 - 1e-9, 0.0, out_a)
+    order = np.argsort(out_a)
+    out_a, out_s = out_a[order], out_s[order]
+    out_a = np.where(np.abs(out_a) < 1e-9, 0.0, out_a)
+    return out_a, out_s
