@@ -123,12 +123,50 @@ def evaluate(n_scenes: int, noise: str, seed0: int = 0):
     return np.array(eL), np.array(eA), np.array(ms), kinds
 
 
+def bench_speed(runs: int) -> None:
+    """CPU ms per face of outline_face and face_translations on the 640x480 Kinect box scan
+    of bench/perception.py (faces from segment_scan), median of ``runs``; plus the import time."""
+    t0 = time.process_time()
+    from perception.fep import outline_face
+    from perception.fio import face_translations
+    t_imp = (time.process_time() - t0) * 1e3
+    from perception.synth import SynthObject, render_scene
+    sc = render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=10.0)], distance_m=1.0,
+                      noise="kinect", seed=0)
+    seg = segment_scan(sc.scan())
+    faces = [f for o in seg.objects for f in o.faces if f.outline is not None]
+    to, tt = [], []
+    for _ in range(runs):
+        a = b = 0.0
+        for f in faces:
+            c = time.process_time()
+            o = outline_face(f.points_m, f.plane, intrinsics=sc.intrinsics, distance_m=f.distance_m)
+            a += time.process_time() - c
+            c = time.process_time()
+            face_translations(f.points_m, f.plane, o, intrinsics=sc.intrinsics,
+                              distance_m=f.distance_m)
+            b += time.process_time() - c
+        to.append(a * 1e3 / len(faces))
+        tt.append(b * 1e3 / len(faces))
+    print(f"outline speed, 640x480 Kinect box scan, {len(faces)} faces, CPU ms per face, "
+          f"median of {runs} runs: outline_face {np.median(to):.1f}, face_translations "
+          f"{np.median(tt):.1f}, sum {np.median(to) + np.median(tt):.1f}; "
+          f"import perception.fep+fio {t_imp:.0f} ms CPU")
+    print(f"command: .venv/bin/python bench/outline.py --speed --runs {runs}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--mode", choices=["both", "truth", "pipeline"], default="both")
+    ap.add_argument("--speed", action="store_true",
+                    help="only the CPU time of outline_face + face_translations per face")
+    ap.add_argument("--runs", type=int, default=20)
     a = ap.parse_args(argv)
+    if a.speed:
+        bench_speed(a.runs)
+        return
     print(f"{'faces from':14s} {'noise':7s} {'faces':>5s} {'K wrong':>7s} {'side med mm':>11s} "
           f"{'side p90 mm':>11s} {'angle med':>9s} {'angle p90':>9s} {'ms/face':>8s}")
     for mode, fn in (("truth pixels", evaluate_truth_pixels), ("pipeline", evaluate)):
