@@ -554,38 +554,55 @@ SYNTH_CASES = [
 ]
 
 
+def _truth_object(scan):
+    """The object of a noiseless synthesized scan as perception records built from the
+    synthesizer's own face labels, so that the builders are tested on exact faces
+    (perception's segmentation accuracy is measured in its own tests and benches)."""
+    from perception.fep import outline_face
+    from perception.features import CurvedSegment, Face, ObjectSegment
+    from perception.planes import fit_plane
+    from perception.ransac import fit_curved
+    cloud = scan.cloud().reshape(-1, 3)
+    fids = scan.face_ids.reshape(-1)
+    valid = np.isfinite(cloud).all(axis=1)
+    faces, curved = [], []
+    for tf in scan.truth["objects"][0]["faces"]:
+        pix = np.flatnonzero((fids == tf["id"]) & valid)
+        if len(pix) < 400:
+            continue
+        pts = cloud[pix]
+        if tf.get("normal") is None:     # a cylinder side or a sphere
+            seg = CurvedSegment(len(curved), pts, None, pix)
+            curved.append(fit_curved(seg))
+            continue
+        plane = fit_plane(pts)
+        if abs(float(plane.normal @ (plane.centroid_m / np.linalg.norm(plane.centroid_m)))) < 0.35:
+            continue                     # seen more obliquely than ~70 deg: outline is stretched
+        outline = outline_face(pts, plane, intrinsics=scan.intrinsics)
+        faces.append(Face(len(faces), plane, pts, pix, outline, True,
+                          distance_m=float(np.median(pts[:, 2]))))
+    pts = cloud[valid & (scan.object_ids.reshape(-1) == 0)]
+    return ObjectSegment(0, tuple(faces), tuple(curved), (), pts.mean(axis=0))
+
+
 @pytest.mark.parametrize("name,spec,expected", SYNTH_CASES, ids=[c[0] for c in SYNTH_CASES])
 def test_noiseless_synthesized_scans_give_the_expected_notation(name, spec, expected):
-    synth = pytest.importorskip("perception.synth")
-    pipeline = pytest.importorskip("perception.pipeline")
+    from perception import synth
     kind, size, angle = spec
     scan = synth.render_scene([synth.SynthObject(kind, size, angle_deg=angle)], noise="none", seed=0)
-    seg = pipeline.segment_scan(scan.scan())
-    if len(seg.objects) != 1:   # a perception regression, tested in perception's own tests
-        pytest.skip(f"perception found {len(seg.objects)} objects in a noiseless {kind} scan")
-    obj = seg.objects[0]
-    # the concept layer's part starts from perception's outlines: when those are off
-    # (a polygon face's corner count), say so rather than blame the builder
-    bad = []
-    truth_faces = [tf for tf in scan.truth["objects"][0]["faces"] if tf.get("normal") is not None]
-    for f in obj.faces:
-        if f.outline is None or not truth_faces:
-            continue
-        tf = max(truth_faces, key=lambda x: float(np.dot(x["normal"], f.normal)))
-        L, A = np.sort(f.outline.side_lengths_m), np.sort(f.outline.angles_deg)
-        tl = np.sort(tf.get("side_lengths_m") or [])
-        ta = np.sort(tf.get("angles_deg") or [])
-        if len(L) != len(tl) or (len(L) and (np.max(np.abs(L - tl)) > 0.005
-                                            or np.max(np.abs(A - ta)) > 3.0)):
-            bad.append((f.id, np.round(L, 3).tolist(), np.round(A, 1).tolist()))
-    if bad:   # perception's noiseless targets are 1 mm and 0.5 deg
-        pytest.skip(f"perception outlines of a noiseless {kind} scan are off: {bad}")
+    obj = _truth_object(scan)
+    assert obj.faces or obj.curved
     t = object_tree(obj)
     if expected == "prism":
         base = RHOMBUS if size[0] == size[1] else RHOMBOID
         assert t.attrs["structure"] == "prism" and t.notation().endswith(") ≀ (Z2 × Z2)")
         assert base in [f.notation() for f in t.faces()]
-        assert t.measurements["dihedral_right"].value == pytest.approx(abs(angle - 90), abs=1.0)
+        # the dihedral error is that of the visible four-cornered faces: |alpha - 90| when both
+        # side faces are seen, 0 when only the base and one side are
+        quads = [f.normal for f in obj.faces if len(f.outline.corners_2d) == 4]
+        dev = max((abs(np.degrees(np.arccos(np.clip(a @ b, -1, 1))) - 90)
+                   for i, a in enumerate(quads) for b in quads[i + 1:]), default=0.0)
+        assert t.measurements["dihedral_right"].value == pytest.approx(dev, abs=1.0)
     else:
         assert t.notation() == expected == lib.template(name).notation
     # the faces the synthesizer calls squares / rectangles / circles get those structures
@@ -594,8 +611,8 @@ def test_noiseless_synthesized_scans_give_the_expected_notation(name, spec, expe
         s = f.attrs["structure"]
         assert s in truth or (s == "square" and "rectangle" in truth and kind == "prism"), (s, truth)
     # residuals of the built tree against its own generated points are zero
-    p = t.generate(n=8)
-    assert max(l.max_m for l in t.residuals(p, n=8).values() if l.n_copies) < 1e-9
+    p = t.generate(n=8)   # (fitted parameters come from float32 points: 10 nm is exact)
+    assert max(l.max_m for l in t.residuals(p, n=8).values() if l.n_copies) < 1e-8
 
 
 def test_annotate_a_real_segmentation_document():
