@@ -109,7 +109,6 @@ del _kind
 def synth_box_png(tmp_path_factory) -> Path:
     """A folder with ``box.png`` (+ ``box.json``, ``box.truth.json``, ``box.labels.png``)
     written by ``wreath synth box --size 0.3 0.2 0.1 --distance 1.0 --seed 0``."""
-    pytest.importorskip("perception.io")
     from bayes.cli import main
     d = tmp_path_factory.mktemp("synth_box_png")
     status = main(["synth", "box", "--size", "0.3", "0.2", "0.1", "--distance", "1.0",

@@ -521,10 +521,8 @@ def test_object_tree_json_round_trip_and_networkx():
 
 
 def test_trees_compile_in_the_bayes_layer():
-    compile_ = pytest.importorskip("bayes.compile")
-    if not hasattr(compile_, "evidence_from_tree"):
-        pytest.skip("bayes.compile.evidence_from_tree not available")
-    ev = compile_.evidence_from_tree(object_tree(box_object(0.1, 0.1, 0.1)))
+    from bayes.compile import evidence_from_tree
+    ev = evidence_from_tree(object_tree(box_object(0.1, 0.1, 0.1)))
     assert len(ev.faces) == 3
 
 
@@ -616,9 +614,7 @@ def test_noiseless_synthesized_scans_give_the_expected_notation(name, spec, expe
 
 
 def test_annotate_a_real_segmentation_document():
-    synth = pytest.importorskip("perception.synth")
-    pipeline = pytest.importorskip("perception.pipeline")
-    report = pytest.importorskip("perception.report")
+    from perception import pipeline, report, synth
     scan = synth.render_scene([synth.SynthObject("box", (0.3, 0.2, 0.1), position_m=(-0.25, 0.0)),
                                synth.SynthObject("cube", (0.15,), position_m=(0.25, 0.0))],
                               noise="none", seed=0)

@@ -551,7 +551,6 @@ def test_cli_synth_scene(tmp_path, capsys):
 
 
 def test_synth_scan_as_scan(synth_box):
-    pytest.importorskip("perception.io")
     scan = synth_box.scan()
     assert scan.organized and scan.points_m.shape == (480, 640, 3)
     assert np.array_equal(np.isfinite(scan.depth_m), np.isfinite(synth_box.depth_m))
