@@ -271,8 +271,13 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
         timings[name] = round((t - t0) * 1000.0, 3)
         t0 = t
 
-    z = np.ascontiguousarray(cloud[..., 2])
-    valid = np.isfinite(z) & (z > 0) & np.isfinite(cloud).all(axis=2)
+    # One split gives the contiguous channels for the validity test (a per-channel
+    # isfinite, much cheaper than np.isfinite(cloud).all(axis=2) on the interleaved
+    # cloud, with the same result) and for the moments below.
+    xyz = (cv2.split(cloud) if cloud.size else
+           tuple(np.ascontiguousarray(cloud[..., i]) for i in range(3)))
+    z = xyz[2]
+    valid = np.isfinite(z) & (z > 0) & np.isfinite(xyz[0]) & np.isfinite(xyz[1])
     z = np.where(valid, z, np.float32(np.nan))
     maps: dict = {"depth": z}
     n_valid = int(valid.sum())
@@ -282,7 +287,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
         timings["total"] = round((time.perf_counter() - t_all) * 1000.0, 3)
         return _empty((h, w), maps, timings)
     pts_flat = cloud.reshape(-1, 3)
-    chans = tuple(np.ascontiguousarray(a).reshape(-1) for a in cv2.split(cloud))
+    chans = tuple(np.ascontiguousarray(a).reshape(-1) for a in xyz)
 
     # 1. normals ---------------------------------------------------------------------------
     normals, ninfo = estimate_normals(cloud, intrinsics, noise, prefilter=p.prefilter,
