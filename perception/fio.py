@@ -69,6 +69,55 @@ def translational_symmetry(tree: cKDTree, points_2d: np.ndarray, focal, directio
     return hit.mean(axis=1)
 
 
+def _symmetry_all_directions(tree: cKDTree, points_2d: np.ndarray, focal, n_dir: int,
+                             step_m: float, radius_m: float, tol_m: float) -> np.ndarray:
+    """:func:`translational_symmetry` for the ``n_dir`` directions ``k 2 pi / n_dir``, at once.
+
+    A patch point ``q`` shifted by ``step d`` lands within ``tol`` of a boundary
+    point ``x`` exactly when ``v = x - q`` lies in the annulus
+    ``| |v| - step | < tol`` and the angle between ``d`` and ``v`` is below
+    ``alpha = arccos((step^2 + |v|^2 - tol^2) / (2 step |v|))``: each such pair
+    covers an arc of directions, and the measure of a direction is the share of
+    patch points with a pair whose arc covers it.  One k-d tree query for the
+    neighbourhood instead of one per shifted point; equal to the shifted-point
+    test up to rounding at the arcs' ends.
+    """
+    f = np.asarray(focal, dtype=np.float64)
+    idx = tree.query_ball_point(f, radius_m)
+    if len(idx) < 3:
+        return np.zeros(n_dir)
+    patch = points_2d[idx]
+    near = points_2d[tree.query_ball_point(f, radius_m + step_m + tol_m)]
+    vx = near[None, :, 0] - patch[:, 0:1]
+    vy = near[None, :, 1] - patch[:, 1:2]
+    rho2 = vx * vx + vy * vy
+    lo = max(step_m - tol_m, 0.0)
+    ii, jj = np.nonzero((rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2))
+    n_p = len(idx)
+    if not len(ii):
+        return np.zeros(n_dir)
+    vx, vy = vx[ii, jj], vy[ii, jj]
+    rho = np.sqrt(rho2[ii, jj])
+    c = (step_m * step_m + rho * rho - tol_m * tol_m) / (2.0 * step_m * rho)
+    alpha = np.arccos(np.clip(c, -1.0, 1.0))
+    th = np.arctan2(vy, vx)
+    dk = 2.0 * np.pi / n_dir
+    k_lo = np.ceil((th - alpha) / dk).astype(np.int64)
+    k_hi = np.floor((th + alpha) / dk).astype(np.int64)
+    ok = k_hi >= k_lo
+    ii, k_lo, k_hi = ii[ok], k_lo[ok], k_hi[ok]
+    full = (k_hi - k_lo + 1) >= n_dir
+    k_lo = np.where(full, 0, k_lo)
+    k_hi = np.where(full, n_dir - 1, k_hi)
+    w = 3 * n_dir
+    cnt = np.zeros(n_p * w + 1, dtype=np.int64)
+    np.add.at(cnt, ii * w + k_lo + n_dir, 1)
+    np.add.at(cnt, ii * w + k_hi + 1 + n_dir, -1)
+    cover = np.cumsum(cnt[:-1].reshape(n_p, w), axis=1)
+    cover = cover[:, :n_dir] + cover[:, n_dir:2 * n_dir] + cover[:, 2 * n_dir:]
+    return (cover > 0).mean(axis=0)
+
+
 def _unit(a):
     return np.stack([np.cos(a), np.sin(a)], axis=-1)
 
@@ -197,7 +246,7 @@ def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = N
     _, i0 = tree.query(s)
     p0 = pts[i0]
     dirs = _unit(np.arange(n_directions) * (2 * np.pi / n_directions))
-    t0 = translational_symmetry(tree, pts, p0, dirs, step_m, radius, tol)
+    t0 = _symmetry_all_directions(tree, pts, p0, n_directions, step_m, radius, tol)
     path2 = [p0]
     if t0.max() >= threshold:
         d0 = dirs[int(np.argmax(t0))]

@@ -125,3 +125,27 @@ def test_rhombus_sides_are_lines_despite_obtuse_corners(seed):
     for i, t in enumerate(trs):
         side = c[(i + 1) % 4] - c[i]
         assert abs(t.direction @ side) / np.linalg.norm(side) > 0.99
+
+
+def test_all_direction_scan_equals_shifted_point_test():
+    """The seed's arc-covering scan of all directions gives the same measure as shifting
+    every patch point and querying the k-d tree (random noisy boundaries: edges, corners, arcs,
+    dense and sparse relative to the step)."""
+    from scipy.spatial import cKDTree
+    from perception.fio import _symmetry_all_directions, _unit
+    rng = np.random.default_rng(3)
+    for trial in range(12):
+        n = int(rng.integers(40, 600))
+        t = rng.uniform(0, 1, n)
+        sq = np.where(t[:, None] < 0.5, np.c_[t * 0.4, np.zeros(n)], np.c_[np.full(n, 0.2), (t - 0.5) * 0.4])
+        arc = 0.1 * np.c_[np.cos(6 * t), np.sin(6 * t)]
+        pts = (sq if trial % 2 else arc) + rng.normal(0, 0.001 * (trial % 3), (n, 2))
+        step = float(rng.uniform(0.003, 0.03))
+        tol = step * float(rng.uniform(0.2, 0.6))
+        tree = cKDTree(pts)
+        nd = int(rng.choice([8, 36, 72]))
+        dirs = _unit(np.arange(nd) * (2 * np.pi / nd))
+        for p in pts[:: max(1, n // 15)]:
+            a = translational_symmetry(tree, pts, p, dirs, step, 1.5 * step, tol)
+            b = _symmetry_all_directions(tree, pts, p, nd, step, 1.5 * step, tol)
+            np.testing.assert_allclose(b, a, atol=1e-12)
