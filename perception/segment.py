@@ -252,6 +252,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
         For a cloud that is not (H, W, 3) or bad parameters.
     """
     p = SegmentParams.from_any(params)
+    _NOISE_CACHE.clear()
     noise_in = noise
     cloud = np.asarray(cloud_hw3, dtype=np.float32)
     if cloud.ndim != 3 or cloud.shape[2] != 3:
@@ -647,6 +648,12 @@ def _scaled_noise(noise: SensorNoise, planes, cnt, focal, n_big: int = 3,
                    disparity_step_px=noise.disparity_step_px * k)
 
 
+# _noise_of results of the current scan, keyed by the identities of plane and noise
+# (both kept in the entry, so an id cannot be reused while its entry lives); cleared at
+# the start of every segment_depth call.  A hit returns the value the same code gave.
+_NOISE_CACHE: dict = {}
+
+
 def _noise_of(plane: Plane, focal, noise, z_std_m: float = 0.0) -> float:
     """Expected point-to-plane noise of a plane's points (axial + quantisation), metres.
 
@@ -655,6 +662,18 @@ def _noise_of(plane: Plane, focal, noise, z_std_m: float = 0.0) -> float:
     ``sqrt(E[sigma(z)^2])``, taken by 3-point Gauss quadrature over a uniform depth
     range of that standard deviation.
     """
+    key = (id(plane), id(noise), float(focal), float(z_std_m))
+    hit = _NOISE_CACHE.get(key)
+    if hit is not None and hit[0] is plane and hit[1] is noise:
+        return hit[2]
+    value = _noise_of_uncached(plane, focal, noise, z_std_m)
+    if len(_NOISE_CACHE) > 4096:
+        _NOISE_CACHE.clear()
+    _NOISE_CACHE[key] = (plane, noise, value)
+    return value
+
+
+def _noise_of_uncached(plane: Plane, focal, noise, z_std_m: float = 0.0) -> float:
     c = np.asarray(plane.centroid_m)
     zc = max(float(c[2]), 0.1)
     ray = c / max(np.linalg.norm(c), 1e-9)
