@@ -332,15 +332,17 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     cc = cc - 1  # -1 background
     ccf = cc.reshape(-1)
     zf = z.reshape(-1)
-    cnt = np.bincount(ccf[ccf >= 0], minlength=max(ncc - 1, 0))
-    zsum = np.bincount(ccf[ccf >= 0], zf[ccf >= 0], minlength=max(ncc - 1, 0))
+    in_cc = ccf >= 0
+    cc_in = ccf[in_cc]
+    cnt = np.bincount(cc_in, minlength=max(ncc - 1, 0))
+    zsum = np.bincount(cc_in, zf[in_cc], minlength=max(ncc - 1, 0))
     with np.errstate(invalid="ignore", divide="ignore"):
         zmean = zsum / np.maximum(cnt, 1)
     min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2 * 0.5, 12.0)
     keep = cnt >= min_px
     remap = np.full(max(ncc - 1, 0) + 1, -1, np.int64)
     remap[:-1][keep] = np.arange(int(keep.sum()))
-    seg = remap[np.where(ccf >= 0, ccf, -1)].reshape(h, w).astype(np.int32)
+    seg = remap[ccf].reshape(h, w).astype(np.int32)    # ccf = -1 -> remap[-1] = -1
     nseg = int(keep.sum())
     lap("components")
     if nseg == 0:
@@ -586,10 +588,11 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
     oy = max(int(rows[0]) - gap_px, 0)
     ox = max(int(cols[0]) - gap_px, 0)
     crop = seg[oy:min(int(rows[-1]) + gap_px + 1, h), ox:min(int(cols[-1]) + gap_px + 1, w)]
+    labelled = crop >= 0
     for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
         for a, b, dist in _shift_pairs(crop, step):
             la, lb = crop[a], crop[b]
-            m = (la != lb) & (la >= 0) & (lb >= 0)
+            m = (la != lb) & labelled[a] & labelled[b]
             ys, xs = np.nonzero(m)
             if len(ys) == 0:
                 continue
