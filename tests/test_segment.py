@@ -322,3 +322,20 @@ def test_contacts_in_a_crop_narrower_than_the_gap():
     assert got == {(0, 1): 17}
     z[:, 2:] = 1.5                                   # a depth jump: no contact
     assert _depth_contact(lab, np.array([True, True]), z, 525.0, KINECT_V1_NOISE, 12) == {}
+
+
+def test_point_with_a_non_finite_x_or_y_is_missing(synth_box):
+    """A pixel is valid only when all three coordinates are finite, not just z."""
+    cloud = synth_box.cloud().copy()
+    ys, xs = np.nonzero(np.isfinite(cloud[..., 2]))
+    (y0, x0), (y1, x1) = (ys[100], xs[100]), (ys[-100], xs[-100])
+    cloud[y0, x0, 0] = np.nan
+    cloud[y1, x1, 1] = np.inf
+    seg = segment_depth(cloud, synth_box.intrinsics, params=NO_OUTLINES)
+    depth = seg.maps["depth"]
+    assert np.isnan(depth[y0, x0]) and np.isnan(depth[y1, x1])
+    assert seg.maps["labels"][y0, x0] == -1 and seg.maps["labels"][y1, x1] == -1
+    assert int(np.isfinite(depth).sum()) == int(np.isfinite(synth_box.depth_m).sum()) - 2
+    # repeated runs give the same result (the per-scan noise cache is reset per call)
+    again = segment_depth(cloud, synth_box.intrinsics, params=NO_OUTLINES)
+    assert np.array_equal(again.maps["labels"], seg.maps["labels"])
