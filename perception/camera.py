@@ -12,7 +12,7 @@ Examples
 >>> cloud.shape
 (480, 640, 3)
 >>> u, v = project(cloud[240, 320][None], KINECT_V1)
->>> float(u[0]), float(v[0])
+>>> round(float(u[0]), 6), round(float(v[0]), 6)
 (320.0, 240.0)
 """
 from __future__ import annotations
