@@ -42,6 +42,7 @@ from bayes.compile import FaceEvidence, Leaf, ObjectEvidence, compile_evidence  
 from bayes.engine import Engine  # noqa: E402
 from bayes.score import UNKNOWN, score_network  # noqa: E402
 from concepts.library import FACE_CONCEPTS, OBJECT_CONCEPTS  # noqa: E402
+from concepts.build import quadrilateral_concept  # noqa: E402
 
 BANDS = [(0.6, 1.0), (1.0, 1.5), (1.5, 2.0)]
 
@@ -176,15 +177,7 @@ def baseline_face(m: dict) -> str:
     right = right is not None and right < TOL["angles_right"]
     opp = opp is not None and opp < TOL["opposite_sides_equal_rel"]
     par = par is not None and par < TOL["opposite_sides_parallel"]
-    if eq and right:
-        return "square"
-    if right and opp:
-        return "rectangle"
-    if eq and par:
-        return "rhombus"
-    if opp and par:
-        return "rhomboid"
-    return "quadrilateral"
+    return quadrilateral_concept(eq, right, opp, par)
 
 
 def baseline_object(rec: dict) -> str:

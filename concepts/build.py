@@ -273,15 +273,30 @@ def _structure(meas: dict, k: int) -> str:
         return "circle"
     if k != 4:
         return "polygon"
-    eq, right = _holds(meas, "sides_equal"), _holds(meas, "angles_right")
-    opp, par = _holds(meas, "opposite_sides_equal"), _holds(meas, "opposite_sides_parallel")
-    if eq and right:
+    return quadrilateral_concept(
+        sides_equal=_holds(meas, "sides_equal"), angles_right=_holds(meas, "angles_right"),
+        opposite_sides_equal=_holds(meas, "opposite_sides_equal"),
+        opposite_sides_parallel=_holds(meas, "opposite_sides_parallel"))
+
+
+def quadrilateral_concept(sides_equal: bool, angles_right: bool, opposite_sides_equal: bool,
+                          opposite_sides_parallel: bool) -> str:
+    """The most specific four-sided face concept whose equalities all hold.
+
+    Examples
+    --------
+    >>> quadrilateral_concept(True, True, True, True)
+    'square'
+    >>> quadrilateral_concept(False, False, True, True)
+    'rhomboid'
+    """
+    if sides_equal and angles_right:
         return "square"
-    if right and opp:
+    if angles_right and opposite_sides_equal:
         return "rectangle"
-    if eq and par:
+    if sides_equal and opposite_sides_parallel:
         return "rhombus"
-    if opp and par:
+    if opposite_sides_equal and opposite_sides_parallel:
         return "rhomboid"
     return "quadrilateral"
 
