@@ -37,19 +37,10 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import Outline, Plane, Translation
+from .prst import check_points_2d
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["focal_interest", "translational_symmetry", "face_translations", "boundary_points"]
-
-
-def _check_2d(points_2d, name="points_2d") -> np.ndarray:
-    p = np.asarray(points_2d, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 2:
-        raise ParameterError(f"{name} must be an (N, 2) array, got shape {p.shape}")
-    p = p[np.isfinite(p).all(axis=1)]
-    if len(p) < 2:
-        raise ParameterError(f"{name} needs at least 2 finite points, got {len(p)}")
-    return p
 
 
 def translational_symmetry(tree: cKDTree, points_2d: np.ndarray, focal, directions,
@@ -227,7 +218,7 @@ def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = N
     ParameterError
         Bad points, seed or parameters.
     """
-    pts = _check_2d(points_2d)
+    pts = check_points_2d(points_2d, min_points=2)
     s = np.asarray(seed, dtype=np.float64).reshape(-1)
     if s.shape != (2,) or not np.isfinite(s).all():
         raise ParameterError(f"seed must be a finite 2-vector, got {seed!r}")

@@ -39,20 +39,32 @@ from scipy.spatial import ConvexHull, QhullError
 
 from .errors import ParameterError
 
-__all__ = ["convex_polygon", "polygon_centroid", "radial_profile", "reflection_score",
+__all__ = ["check_points_2d", "convex_polygon", "polygon_centroid", "radial_profile", "reflection_score",
            "reflection_scores", "rotation_score", "symmetry_axes", "default_threshold"]
 
 #: Angular samples of the radial profile used for scoring (0.25 deg).
 _N_PROFILE = 1440
 
 
-def _check_points_2d(points_2d, name: str = "points_2d") -> np.ndarray:
+def check_points_2d(points_2d, name: str = "points_2d", min_points: int = 3) -> np.ndarray:
+    """Validate plane coordinates: an (N, 2) float64 array of its finite rows.
+
+    Raises
+    ------
+    ParameterError
+        If the shape is not (N, 2) or fewer than ``min_points`` rows are finite.
+
+    Examples
+    --------
+    >>> check_points_2d([[0, 0], [1, 0], [0, 1], [float("nan"), 0]]).shape
+    (3, 2)
+    """
     p = np.asarray(points_2d, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 2:
         raise ParameterError(f"{name} must be an (N, 2) array of plane coordinates, got shape {p.shape}")
     p = p[np.isfinite(p).all(axis=1)]
-    if len(p) < 3:
-        raise ParameterError(f"{name} needs at least 3 finite points, got {len(p)}")
+    if len(p) < min_points:
+        raise ParameterError(f"{name} needs at least {min_points} finite points, got {len(p)}")
     return p
 
 
@@ -64,7 +76,7 @@ def convex_polygon(points_2d) -> np.ndarray:
     ParameterError
         If there are fewer than 3 points or they are collinear.
     """
-    p = _check_points_2d(points_2d)
+    p = check_points_2d(points_2d)
     try:
         hull = ConvexHull(p)
     except QhullError as err:
