@@ -699,24 +699,31 @@ def _orthonormal_axes(normals: np.ndarray) -> np.ndarray:
     return r
 
 
+def _sides_along(faces, direction) -> list:
+    """Lengths (m) of the outline sides of ``faces`` that run along ``direction``
+    (|cos| > 0.9): an object's extent along a face normal or a prism axis."""
+    out = []
+    for f in faces:
+        o = f.outline
+        if o is None:
+            continue
+        c2 = np.asarray(o.corners_2d, dtype=np.float64)
+        if len(c2) < 3:
+            continue
+        d3 = (np.roll(c2, -1, axis=0) - c2) @ np.asarray(o.axes)
+        ln = np.linalg.norm(d3, axis=1)
+        par = np.abs((d3 / np.maximum(ln[:, None], 1e-12)) @ direction) > 0.9
+        out.extend(ln[par].tolist())
+    return out
+
+
 def _box_center(faces, trees, normals) -> np.ndarray:
     """Centre of a box: each face's centre moved inwards by half the object's depth
     along its normal (the length of the other faces' sides parallel to it)."""
     cs = []
     for i, (f, t) in enumerate(zip(faces, trees)):
         ni = normals[i]
-        depth = []
-        for j, (fj, tj) in enumerate(zip(faces, trees)):
-            if j == i or fj.outline is None:
-                continue
-            o = fj.outline
-            c2 = np.asarray(o.corners_2d, dtype=np.float64)
-            if len(c2) < 3:
-                continue
-            d3 = (np.roll(c2, -1, axis=0) - c2) @ np.asarray(o.axes)
-            ln = np.linalg.norm(d3, axis=1)
-            par = np.abs((d3 / np.maximum(ln[:, None], 1e-12)) @ ni) > 0.9
-            depth.extend(ln[par].tolist())
+        depth = _sides_along([fj for j, fj in enumerate(faces) if j != i], ni)
         h = float(np.mean(depth)) if depth else float(np.mean(t.attrs["side_lengths_m"] or [0.0]))
         c = np.asarray(f.outline.origin_m, dtype=np.float64)
         cs.append(c - ni * h / 2.0)
@@ -730,18 +737,7 @@ def _prism_axis(faces, trees, normals, structures):
         i = base[0]
         axis = normals[i]
         # half height: the other faces' sides parallel to the axis
-        hs = []
-        for j, f in enumerate(faces):
-            if j == i:
-                continue
-            o = f.outline
-            c2 = np.asarray(o.corners_2d, dtype=np.float64)
-            if len(c2) < 3:
-                continue
-            d3 = (np.roll(c2, -1, axis=0) - c2) @ np.asarray(o.axes)
-            ln = np.linalg.norm(d3, axis=1)
-            par = np.abs((d3 / np.maximum(ln[:, None], 1e-12)) @ axis) > 0.9
-            hs.extend(ln[par].tolist())
+        hs = _sides_along([f for j, f in enumerate(faces) if j != i], axis)
         h = float(np.mean(hs)) if hs else 0.0
         center = np.asarray(faces[i].outline.origin_m, dtype=np.float64) - axis * h / 2.0
         return axis, center
