@@ -168,19 +168,58 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
 
     ``chans`` are the contiguous flat x, y, z channels of the cloud; ``step`` > 1
     uses every step-th pixel only (for the provisional planes that steer growth).
+
+    Labels come in runs along the image rows: the float64 sums are taken per run
+    (``np.add.reduceat``) and then gathered per label.  Ten ``np.bincount`` passes
+    over the pixels cost 3x more (accumulating a long run into one bin is a serial
+    dependency chain); the pixels go through a cache-sized buffer in chunks.
     """
-    lab = labels_flat[::step].astype(np.int64) + 1      # -1 -> bin 0, dropped below
-    c = [ch[::step].astype(np.float64) for ch in chans]
-    n = k + 1
-    cnt = np.bincount(lab, minlength=n)[1:].astype(np.int64)
-    s = np.stack([np.bincount(lab, c[i], minlength=n)[1:] for i in range(3)], 1)
+    lab = np.asarray(labels_flat)[::step]
+    n_px = len(lab)
+    cnt = np.zeros(k, np.int64)
+    s = np.zeros((k, 3))
     so = np.zeros((k, 3, 3))
+    if n_px == 0 or k == 0:
+        return cnt, s, so
+    chunk = _MOMENT_CHUNK
+    # run starts, plus the chunk boundaries (a run never crosses a chunk)
+    starts = np.union1d(np.flatnonzero(lab[1:] != lab[:-1]) + 1, np.arange(0, n_px, chunk))
+    run_lab = lab[starts].astype(np.int64)
+    run_len = np.diff(np.append(starts, n_px))
+    sums = np.empty((9, len(starts)))
+    buf = np.empty((9, min(chunk, n_px)))
+    cuts = np.searchsorted(starts, np.arange(0, n_px, chunk))
+    cuts = np.append(cuts, len(starts))
+    for ci, c0 in enumerate(range(0, n_px, chunk)):
+        c1 = min(c0 + chunk, n_px)
+        m = c1 - c0
+        f = buf[:, :m]
+        for i in range(3):
+            f[i] = chans[i][c0 * step:c1 * step:step] if step > 1 else chans[i][c0:c1]
+        row = 3
+        for i in range(3):
+            for j in range(i, 3):
+                np.multiply(f[i], f[j], out=f[row])
+                row += 1
+        a, b = cuts[ci], cuts[ci + 1]
+        sums[:, a:b] = np.add.reduceat(f, starts[a:b] - c0, axis=1)
+    mine = run_lab >= 0
+    rl = run_lab[mine]
+    sums = sums[:, mine]
+    cnt[:] = np.bincount(rl, run_len[mine], minlength=k)[:k].astype(np.int64)
+    per = np.stack([np.bincount(rl, sums[i], minlength=k)[:k] for i in range(9)])
+    s[:] = per[:3].T
+    row = 3
     for i in range(3):
         for j in range(i, 3):
-            v = np.bincount(lab, c[i] * c[j], minlength=n)[1:]
-            so[:, i, j] = v
-            so[:, j, i] = v
+            so[:, i, j] = per[row]
+            so[:, j, i] = per[row]
+            row += 1
     return cnt, s, so
+
+
+#: Pixels per chunk of :func:`_moments` (9 float64 rows of this length stay in cache).
+_MOMENT_CHUNK = 1 << 15
 
 
 def _planes_from(cnt, s, so, idx) -> list:
