@@ -77,6 +77,27 @@ def edge_score(normals: np.ndarray, steps: int = 3, stride: int = 1) -> np.ndarr
     score : ndarray (H, W) float32
         In [-1, 1]; 1 on flat surfaces; NaN where the normal is missing.
     """
+    h, w = np.shape(normals)[:2]
+    out = np.full((h, w), np.nan, dtype=np.float32)
+    res = _score_int(normals, steps, stride)
+    if res is None:
+        return out
+    score, valid, full, (y0, y1, x0, x1) = res
+    sc = score.astype(np.float32)
+    sc *= np.float32(1.0 / full)
+    np.copyto(out[y0:y1, x0:x1], sc, where=valid)
+    return out
+
+
+def _score_int(normals, steps: int, stride: int):
+    """The edge score in integers on the box of valid pixels.
+
+    Returns
+    -------
+    None when no normal is valid, else ``(score, valid, full, box)``: the int16 score
+    (``full`` = steps x 10^4 at scale 100 means 1.0) and the valid mask within
+    ``box = (y0, y1, x0, x1)``.
+    """
     n = np.asarray(normals, dtype=np.float32)
     if n.ndim != 3 or n.shape[2] != 3:
         raise ParameterError(f"normals must have shape (H, W, 3), got {n.shape}")
@@ -84,57 +105,77 @@ def edge_score(normals: np.ndarray, steps: int = 3, stride: int = 1) -> np.ndarr
         raise ParameterError(f"edge steps must be >= 1, got {steps}")
     if stride < 1:
         raise ParameterError(f"edge stride must be >= 1, got {stride}")
-    h, w = n.shape[:2]
     # Missing and outside neighbours are both neutral: work on the box of valid pixels.
-    box = _valid_box(n[..., 0] == n[..., 0])
-    if box is None or box != (0, h, 0, w):
-        out = np.full((h, w), np.nan, dtype=np.float32)
-        if box is not None:
-            y0, y1, x0, x1 = box
-            out[y0:y1, x0:x1] = edge_score(n[y0:y1, x0:x1], steps, stride)
-        return out
+    c0 = cv2.extractChannel(n, 0) if n.size else n[..., 0]
+    valid = c0 == c0
+    box = _valid_box(valid)
+    if box is None:
+        return None
+    y0, y1, x0, x1 = box
+    n = n[y0:y1, x0:x1]
+    valid = valid[y0:y1, x0:x1]
+    h, w = valid.shape
     # Normals quantised to 1/100 in int16: a dot product is at most 10^4 and a sum of
     # ``steps`` of them stays inside int16 for steps <= 3 (4x faster than float32).
-    # OpenCV's int16 arithmetic writes into the shifted views in place (numpy's
-    # in-place ops on strided views are 2x slower).
+    # For each direction d the neighbours' normals are summed once,
+    # S_d(x) = sum_i n(x + i d), so that the ``+d`` score is n(x) . S_d(x) and the ``-d``
+    # score n(x) . S_d(x - (steps + 1) d), one shared sum for both.  The arithmetic is
+    # exact in integers (|n(x) . S| <= steps 10^4 by Cauchy-Schwarz, also for the partial
+    # sums over two components).  A missing or outside neighbour has normal 0 and adds
+    # ``unit`` (a dot of 1, neutral) through the image ``miss``; the images are padded
+    # by (steps + 1) stride pixels.
     scale = 100 if steps <= 3 else 50
-    chans = cv2.split(n)
-    valid = chans[0] == chans[0]
-    ch = []
-    for c in chans:
-        cv2.patchNaNs(c, 0.0)
-        c *= np.float32(scale)
-        ch.append(np.rint(c, out=c).astype(np.int16))
-    unit = np.int16(scale * scale)
-    vs = valid.view(np.uint8).astype(np.int16)
-    vs *= unit
-    full = np.int16(steps) * unit
-    score = np.full((h, w), full, dtype=np.int16)
-    plus = np.empty((h, w), np.int16)
-    minus = np.empty((h, w), np.int16)
+    unit = scale * scale
+    pad = stride * (steps + 1)
+    border = dict(top=pad, bottom=pad, left=pad, right=pad, borderType=cv2.BORDER_CONSTANT)
+    # rounded to int16 in one pass; NaN saturates to 32767 and is set to 0 (no normal)
+    q = cv2.multiply(n, (float(scale),) * 3 + (0.0,), dtype=cv2.CV_16S)
+    cp = list(cv2.split(cv2.copyMakeBorder(q, value=(0, 0, 0, 0), **border)))
+    for c in cp:
+        cv2.threshold(c, 32766, 0, cv2.THRESH_TOZERO_INV, dst=c)
+    miss = (~valid).view(np.uint8).astype(np.int16)
+    miss *= np.int16(unit)
+    cp.append(cv2.copyMakeBorder(miss, value=unit, **border))
+    ctr = [a[pad:pad + h, pad:pad + w] for a in cp[:3]]
+    score = np.full((h, w), steps * unit, dtype=np.int16)
+    acc = np.empty((h, w), np.int16)
+    tmp = np.empty((h, w), np.int16)
+    back = (steps + 1) * stride
+    bufs = [np.empty((h + back, w + back), np.int16) for _ in cp]
     for dy, dx in DIRECTIONS:
-        plus.fill(full)
-        minus.fill(full)
-        for i in range(1, steps + 1):
-            a, b = _slices(i * stride * dy, i * stride * dx, h, w)
-            if a[0].start >= a[0].stop or a[1].start >= a[1].stop:
-                continue
-            dot = cv2.multiply(ch[0][a], ch[0][b])
-            cv2.add(dot, cv2.multiply(ch[1][a], ch[1][b]), dst=dot)
-            cv2.add(dot, cv2.multiply(ch[2][a], ch[2][b]), dst=dot)
-            # dot - 1 for a valid neighbour, 0 for a missing one (neutral)
-            pa, mb = plus[a], minus[b]
-            # (subtract first: OpenCV saturates where numpy would wrap around)
-            cv2.subtract(pa, vs[b], dst=pa)
-            cv2.add(pa, dot, dst=pa)
-            cv2.subtract(mb, vs[a], dst=mb)
-            cv2.add(mb, dot, dst=mb)
-        np.minimum(score, plus, out=score)
-        np.minimum(score, minus, out=score)
-    out = score.astype(np.float32)
-    out *= np.float32(1.0 / int(full))
-    out[~valid] = np.nan
-    return out
+        oy, ox = stride * dy, stride * dx
+        back_y, back_x = (steps + 1) * oy, (steps + 1) * ox
+        # S is needed at the image pixels (+d) and at them shifted by -(steps + 1) d (-d)
+        ry0, ry1 = pad + min(0, -back_y), pad + h + max(0, -back_y)
+        rx0, rx1 = pad + min(0, -back_x), pad + w + max(0, -back_x)
+        sums = []
+        for a, buf in zip(cp, bufs):
+            v = [a[ry0 + i * oy:ry1 + i * oy, rx0 + i * ox:rx1 + i * ox]
+                 for i in range(1, steps + 1)]
+            s = buf[:ry1 - ry0, :rx1 - rx0]
+            if steps == 1:
+                s[...] = v[0]
+            else:
+                cv2.add(v[0], v[1], dst=s)
+            for vi in v[2:]:
+                cv2.add(s, vi, dst=s)
+            sums.append(s)
+        for sy, sx in ((pad - ry0, pad - rx0), (pad - back_y - ry0, pad - back_x - rx0)):
+            at = (slice(sy, sy + h), slice(sx, sx + w))
+            cv2.multiply(ctr[0], sums[0][at], dst=acc)
+            cv2.add(acc, cv2.multiply(ctr[1], sums[1][at], dst=tmp), dst=acc)
+            cv2.add(acc, cv2.multiply(ctr[2], sums[2][at], dst=tmp), dst=acc)
+            cv2.add(acc, sums[3][at], dst=acc)
+            cv2.min(score, acc, dst=score)
+    return score, valid, steps * unit, box
+
+
+def _int_cutoff(tau: float, full: int) -> int:
+    """Smallest integer score s with ``float32(s) / full >= float32(tau)`` as edge_score computes it."""
+    s = np.arange(-full - 1, full + 2, dtype=np.int32)
+    sc = s.astype(np.float32) * np.float32(1.0 / full)
+    above = np.flatnonzero(sc >= np.float32(tau))
+    return int(s[above[0]]) if len(above) else full + 2
 
 
 def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
@@ -160,9 +201,20 @@ def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
     """
     if not -1.0 < float(tau) < 1.0:
         raise ParameterError(f"edge threshold tau must lie in (-1, 1), got {tau}")
-    score = edge_score(normals, steps, stride)
-    edges = score < np.float32(tau)  # NaN compares False
-    return (edges, score) if return_score else edges
+    if return_score:
+        score = edge_score(normals, steps, stride)
+        return score < np.float32(tau), score  # NaN compares False
+    h, w = np.shape(normals)[:2]
+    edges = np.zeros((h, w), bool)
+    res = _score_int(normals, steps, stride)
+    if res is None:
+        return edges
+    score, valid, full, (y0, y1, x0, x1) = res
+    # the integer threshold that gives the float32 comparison's decisions exactly
+    e = score < np.int16(_int_cutoff(float(tau), full))
+    e &= valid
+    edges[y0:y1, x0:x1] = e
+    return edges
 
 
 def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
