@@ -109,7 +109,8 @@ def estimate_normal_noise_deg(normals: np.ndarray, mask: np.ndarray | None = Non
 _LUT_STEPS = 256
 
 
-def nearest_center(normals: np.ndarray, centers: np.ndarray) -> np.ndarray:
+def nearest_center(normals: np.ndarray, centers: np.ndarray,
+                   channels: tuple | None = None) -> np.ndarray:
     """Index of the nearest centre (largest dot product) for every normal, -1 if missing.
 
     Normals facing the camera (``nz <= 0``) are looked up in a table over
@@ -120,6 +121,10 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray) -> np.ndarray:
     ----------
     normals : ndarray (..., 3)
     centers : ndarray (K, 3)
+    channels : tuple of 3 ndarrays or None
+        The x, y, z channels of ``normals`` as contiguous float32 arrays of shape
+        ``normals.shape[:-1]``, when the caller has them (saves splitting; they are
+        not modified).
 
     Returns
     -------
@@ -128,34 +133,51 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray) -> np.ndarray:
     n = np.asarray(normals, dtype=np.float32)
     shape = n.shape[:-1]
     c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
-    # contiguous channels: strided access to (N, 3) arrays is an order of magnitude slower
-    nx, ny, nz = (a.reshape(-1) for a in cv2.split(np.ascontiguousarray(n.reshape(-1, 1, 3))))
+    if channels is None:
+        # contiguous channels: strided access to (N, 3) arrays is an order of magnitude slower
+        nx, ny, nz = (a.reshape(-1) for a in cv2.split(np.ascontiguousarray(n.reshape(-1, 1, 3))))
+    else:
+        nx, ny, nz = (np.ascontiguousarray(a, dtype=np.float32).reshape(-1) for a in channels)
     have = nx == nx
     if len(c) == 0:
         return np.full(shape, -1, np.int32)
     if len(c) == 1:
         return np.where(have, 0, -1).astype(np.int32).reshape(shape)
     m = _LUT_STEPS
-    lut = np.argmax(_lut_grid() @ c.T, axis=1).astype(np.int32)
+    # uint8 table (K <= 255): a quarter of the memory an int32 gather reads
+    lut = np.argmax(_lut_grid() @ c.T, axis=1).astype(np.uint8 if len(c) < 256 else np.int32)
     # Back-facing normals (nz > 0; NaN compares False) are compared directly below.
     back = np.flatnonzero(nz > 0)
     pb = np.stack([nx[back], ny[back], nz[back]], 1).astype(np.float64) if len(back) else None
-    # In place on the split channels: ((n + 1) m / 2) truncated, missing -> 0.
+    # ((n + 1) m / 2) truncated into [0, m - 1] (missing -> 0; it is overwritten below)
     half = np.float32(m / 2.0)
     cells = []
     for a in (nx, ny):
-        cv2.patchNaNs(a, 0.0)
-        a += np.float32(1.0)
-        a *= half
-        cells.append(np.clip(a.astype(np.int32), 0, m - 1))
+        t = a + np.float32(1.0)
+        t *= half
+        cv2.patchNaNs(t, 0.0)
+        np.minimum(t, np.float32(m - 1), out=t)   # >= 0 for unit normals; truncation below
+        cells.append(t.astype(np.int32))           # rounds (-1, 0) to 0 as the clip did
     ix, iy = cells
     ix *= m
     ix += iy
-    out = lut[ix]
+    out = lut[ix].astype(np.int32)
     out[~have] = -1
     if pb is not None:
         out[back] = np.argmax(pb @ c.T, axis=1)
     return out.reshape(shape)
+
+
+def _label_counts(labels: np.ndarray, k: int) -> np.ndarray:
+    """Pixels per label 0..k-1 of an int label image (-1 ignored)."""
+    if 0 < k <= 32:
+        # one comparison and count per label on uint8 labels (-1 -> 255): a bincount
+        # over long runs of one label is a serial chain of increments, 5x slower
+        u8 = labels.reshape(-1).astype(np.uint8)
+        return np.array([cv2.countNonZero(cv2.compare(u8, j, cv2.CMP_EQ)) for j in range(k)],
+                        np.int64)
+    lab = labels.reshape(-1)
+    return np.bincount(lab[lab >= 0], minlength=k)
 
 
 _GRID: list = []
@@ -195,7 +217,7 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
                     spread_factor: float = 2.5, min_bound_deg: float = 3.0,
                     merge_deg: float | None = None, max_k: int = 16,
                     min_fraction: float = 0.0015, max_samples: int = 8000,
-                    seed: int = 0) -> NormalClusters:
+                    seed: int = 0, channels: tuple | None = None) -> NormalClusters:
     """Cluster unit normals by k-means with k chosen from the data.
 
     Parameters
@@ -222,6 +244,9 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
     max_samples : int
     seed : int
         Seeds OpenCV's k-means and the subsample.
+    channels : tuple of 3 ndarrays or None
+        The x, y, z channels of ``normals`` (contiguous float32, shape
+        ``normals.shape[:-1]``) when the caller has them; ignored with ``points``.
 
     Returns
     -------
@@ -236,9 +261,14 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
     if points is not None:
         from .normals import orient_towards_camera
         n = orient_towards_camera(n, points)
+    if points is not None:
+        channels = None
     flat = n.reshape(-1, 3)
-    have = np.isfinite(np.ascontiguousarray(cv2.extractChannel(flat.reshape(-1, 1, 3), 0)))
-    have = have.reshape(-1)
+    if channels is not None:
+        have = np.isfinite(np.asarray(channels[0])).reshape(-1)
+    else:
+        have = np.isfinite(np.ascontiguousarray(cv2.extractChannel(flat.reshape(-1, 1, 3), 0)))
+        have = have.reshape(-1)
     learn = have if mask is None else have & np.asarray(mask, bool).reshape(-1)
     if noise_deg is None:
         noise_deg = estimate_normal_noise_deg(n, mask) if n.ndim == 3 else 1.0
@@ -304,8 +334,9 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
     k = len(groups)
     centers, spread, _ = _spread(xd, lab, k)
     # Label every pixel with a normal by its nearest centre.
-    labels_full = nearest_center(flat, centers)
-    counts = np.bincount(labels_full[labels_full >= 0], minlength=k)
+    labels_full = nearest_center(flat, centers, None if channels is None else
+                                 tuple(np.asarray(ch).reshape(-1) for ch in channels))
+    counts = _label_counts(labels_full, k)
     return NormalClusters(centers, labels_full.reshape(shape), spread, counts,
                           float(noise_deg), bound)
 

@@ -256,14 +256,28 @@ def estimate_normals(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None
     info : NormalInfo
         Only with ``return_info``.
     """
+    out, info, _ = _normals_channels(cloud_hw3, intrinsics, noise, prefilter, radius_px,
+                                     window_px, target_deg)
+    return (out, info) if return_info else out
+
+
+def _normals_channels(cloud_hw3, intrinsics, noise, prefilter, radius_px, window_px,
+                      target_deg, z=None, valid=None):
+    """:func:`estimate_normals` plus its three contiguous channels (or None).
+
+    ``z`` (contiguous depth channel of the cloud) and ``valid`` (``isfinite(z) & (z >
+    0)``) may be passed when the caller has them already.  The channels are returned
+    whenever they come for free (the pinhole path); ``None`` otherwise.
+    """
     cloud = np.asarray(cloud_hw3, dtype=np.float32)
     if cloud.ndim != 3 or cloud.shape[2] != 3:
         raise ParameterError(f"cloud_hw3 must have shape (H, W, 3), got {cloud.shape}")
     h, w = cloud.shape[:2]
     focal = float(intrinsics.fx) if intrinsics is not None else 525.0
-    # a contiguous depth channel: every later pass over a strided view costs twice as much
-    z = np.ascontiguousarray(cloud[..., 2])
-    valid = np.isfinite(z) & (z > 0)
+    if z is None:
+        # a contiguous depth channel: every later pass over a strided view costs twice as much
+        z = np.ascontiguousarray(cloud[..., 2])
+        valid = np.isfinite(z) & (z > 0)
     zmed = _median_depth(z, valid)
     info = normal_scale(zmed, focal, noise, target_deg)
     r = int(radius_px) if radius_px is not None else info.radius_px
@@ -273,11 +287,12 @@ def estimate_normals(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None
     info = NormalInfo(r, win, info.depth_m, info.sigma_deg)
     if h <= 2 * r or w <= 2 * r or not valid.any():
         out = np.full(cloud.shape, np.nan, dtype=np.float32)
-        return (out, info) if return_info else out
+        return out, info, None
 
     if intrinsics is not None and _is_pinhole(cloud, valid, intrinsics):
-        out = _normals_from_z(z, valid, intrinsics, noise, prefilter, r, win)
-        return (out, info) if return_info else out
+        out, chans = _normals_from_z(z, valid, intrinsics, noise, prefilter, r, win,
+                                     channels=True)
+        return out, info, chans
     fill = np.float32(0.0)
     if prefilter:
         zf = prefilter_depth(z, prefilter)
@@ -316,7 +331,7 @@ def estimate_normals(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None
                        np.float32(np.nan))
     out = np.full(cloud.shape, np.nan, dtype=np.float32)
     out[r:-r, r:-r] = cv2.merge([nx * inv, ny * inv, nz * inv])
-    return (out, info) if return_info else out
+    return out, info, None
 
 
 def _median_depth(z: np.ndarray, valid: np.ndarray) -> float:
@@ -380,7 +395,9 @@ def normals_from_depth(depth_m: np.ndarray, intrinsics: Intrinsics,
 
 
 def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
-                    noise: SensorNoise, prefilter: int, r: int, win: int) -> np.ndarray:
+                    noise: SensorNoise, prefilter: int, r: int, win: int,
+                    channels: bool = False):
+    """Normals from the depth; with ``channels`` also their contiguous x, y, z images."""
     # Only the bounding box of the valid pixels plus a margin (differences, window and
     # median reach) is computed: outside it every pixel is missing, so nothing changes.
     h, w = z.shape
@@ -390,20 +407,26 @@ def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     y0, y1 = max(int(rows[0]) - margin, 0), min(int(rows[-1]) + 1 + margin, h)
     x0, x1 = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, w)
     if (y1 - y0) * (x1 - x0) > 0.9 * h * w or min(y1 - y0, x1 - x0) <= 2 * r:
-        return _normals_box(z, valid, intrinsics, noise, prefilter, r, win, 0, 0)
-    out = np.full((h, w, 3), np.nan, dtype=np.float32)
-    out[y0:y1, x0:x1] = _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
-                                     np.ascontiguousarray(valid[y0:y1, x0:x1]), intrinsics,
-                                     noise, prefilter, r, win, y0, x0)
-    return out
+        chans = _normals_box(z, valid, intrinsics, noise, prefilter, r, win, 0, 0)
+    else:
+        inner = _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
+                             np.ascontiguousarray(valid[y0:y1, x0:x1]), intrinsics,
+                             noise, prefilter, r, win, y0, x0)
+        chans = []
+        for c in inner:
+            full = np.full((h, w), np.nan, dtype=np.float32)
+            full[y0:y1, x0:x1] = c
+            chans.append(full)
+    out = cv2.merge(chans)
+    return (out, chans) if channels else out
 
 
 def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
                  noise: SensorNoise, prefilter: int, r: int, win: int, v0: int,
-                 u0: int) -> np.ndarray:
+                 u0: int) -> list:
     # float32 throughout, cropped to the rows/columns that have both neighbours, and
     # in-place arithmetic; the NaN border is added once at the end (copyMakeBorder).
-    # (v0, u0): image position of z[0, 0].
+    # (v0, u0): image position of z[0, 0].  Returns the x, y, z channels of the normals.
     h, w = z.shape
     f32 = np.float32
     z0 = _filtered_z0(z, valid, prefilter) if prefilter else np.where(valid, z, f32(0.0))
@@ -450,5 +473,5 @@ def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     nx *= inv
     ny *= inv
     nz *= inv
-    return cv2.copyMakeBorder(cv2.merge([nx, ny, nz]), r, r, r, r, cv2.BORDER_CONSTANT,
-                              value=(np.nan,) * 4)
+    return [cv2.copyMakeBorder(c, r, r, r, r, cv2.BORDER_CONSTANT, value=np.nan)
+            for c in (nx, ny, nz)]

@@ -38,7 +38,7 @@ from .cluster import cluster_normals, mode_filter
 from .edges import depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
-from .normals import depth_jump_threshold_m, effective_sigma_m, estimate_normals
+from .normals import _normals_channels, depth_jump_threshold_m, effective_sigma_m
 from .planes import fit_plane, plane_from_moments
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
@@ -317,7 +317,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     xyz = (cv2.split(cloud) if cloud.size else
            tuple(np.ascontiguousarray(cloud[..., i]) for i in range(3)))
     z = xyz[2]
-    valid = np.isfinite(z) & (z > 0) & np.isfinite(xyz[0]) & np.isfinite(xyz[1])
+    zvalid = np.isfinite(z) & (z > 0)          # the normals' validity (depth only)
+    valid = zvalid & np.isfinite(xyz[0]) & np.isfinite(xyz[1])
     z = np.where(valid, z, np.float32(np.nan))
     maps: dict = {"depth": z}
     n_valid = int(valid.sum())
@@ -330,9 +331,14 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     chans = tuple(np.ascontiguousarray(a).reshape(-1) for a in xyz)
 
     # 1. normals ---------------------------------------------------------------------------
-    normals, ninfo = estimate_normals(cloud, intrinsics, noise, prefilter=p.prefilter,
-                                      target_deg=p.normal_target_deg, return_info=True)
-    nvalid = np.isfinite(normals[..., 0])
+    # the depth channel and its validity are shared with the normals, and their
+    # contiguous x, y, z channels come back with them (clustering and adjacency use them)
+    normals, ninfo, nchans = _normals_channels(cloud, intrinsics, noise, p.prefilter, None,
+                                               None, p.normal_target_deg, z=xyz[2],
+                                               valid=zvalid)
+    if nchans is None:
+        nchans = tuple(np.ascontiguousarray(a) for a in cv2.split(normals))
+    nvalid = np.isfinite(nchans[0])
     maps["normals"] = normals
     lap("normals")
 
@@ -354,7 +360,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
 
     # 3. clusters and clean edges ----------------------------------------------------------
     clusters = cluster_normals(normals, nvalid & ~e_raw, noise_deg=None,
-                               max_k=p.max_clusters, seed=p.seed)
+                               max_k=p.max_clusters, seed=p.seed, channels=nchans)
     clab = mode_filter(clusters.labels, len(clusters.centers), 5, mask=~e_raw)
     maps["clusters"] = clab
     e_clean = label_edges(clab, clusters.centers, p.tau, p.edge_steps) | e_depth
@@ -412,7 +418,6 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     lap("grow")
 
     # 4c. adjacency, merging of coplanar and smoothly joined segments ------------------------
-    nchans = tuple(np.ascontiguousarray(a) for a in cv2.split(normals))
     pairs = _adjacency(seg, chans, nchans, e_norm, focal, noise, grow_px)
     coplanar_deg = p.coplanar_deg if p.coplanar_deg is not None else clusters.bound_deg
     regions, region_of, reg_planes, reg_curved, reg_moments = _merge(
