@@ -35,7 +35,7 @@ import numpy as np
 
 from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import cluster_normals, mode_filter
-from .edges import depth_edges, label_edges, normal_edges, remove_specks
+from .edges import _cc_stats, depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
 from .normals import _normals_channels, depth_jump_threshold_m, effective_sigma_m
@@ -222,6 +222,27 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
 _MOMENT_CHUNK = 1 << 15
 
 
+def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
+    """Count and float64 sum of ``weights`` per label 0..k-1 (labels < 0 ignored).
+
+    Sums per run of equal labels (``np.add.reduceat``), then per label: see
+    :func:`_moments` for why this beats ``np.bincount`` on label images.
+    """
+    lab = np.asarray(labels_flat)
+    if len(lab) == 0 or k == 0:
+        return np.zeros(k, np.int64), np.zeros(k)
+    starts = np.flatnonzero(lab[1:] != lab[:-1])
+    starts += 1
+    starts = np.concatenate(([0], starts))
+    run_lab = lab[starts].astype(np.int64)
+    run_len = np.diff(np.append(starts, len(lab)))
+    run_sum = np.add.reduceat(np.asarray(weights, np.float64), starts)
+    mine = run_lab >= 0
+    rl = run_lab[mine]
+    cnt = np.bincount(rl, run_len[mine], minlength=k)[:k].astype(np.int64)
+    return cnt, np.bincount(rl, run_sum[mine], minlength=k)[:k]
+
+
 def _planes_from(cnt, s, so, idx) -> list:
     out = []
     for i in idx:
@@ -374,20 +395,15 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     cut[1:, :] |= clab[1:, :] != clab[:-1, :]
     seeds &= ~cut
     ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    cc = cc - 1  # -1 background
-    ccf = cc.reshape(-1)
-    zf = z.reshape(-1)
-    in_cc = ccf >= 0
-    cc_in = ccf[in_cc]
-    cnt = np.bincount(cc_in, minlength=max(ncc - 1, 0))
-    zsum = np.bincount(cc_in, zf[in_cc], minlength=max(ncc - 1, 0))
+    cnt, zsum = _label_sums(cc.reshape(-1), z.reshape(-1), ncc)
+    cnt, zsum = cnt[1:], zsum[1:]                        # component 0 is the background
     with np.errstate(invalid="ignore", divide="ignore"):
         zmean = zsum / np.maximum(cnt, 1)
     min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2 * 0.5, 12.0)
     keep = cnt >= min_px
-    remap = np.full(max(ncc - 1, 0) + 1, -1, np.int64)
-    remap[:-1][keep] = np.arange(int(keep.sum()))
-    seg = remap[ccf].reshape(h, w).astype(np.int32)    # ccf = -1 -> remap[-1] = -1
+    remap = np.full(max(ncc, 1), -1, np.int32)
+    remap[1:][keep] = np.arange(int(keep.sum()))
+    seg = remap[cc]
     nseg = int(keep.sum())
     lap("components")
     if nseg == 0:
@@ -520,7 +536,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     """Add planar connected blobs of unlabelled pixels as new segments (and their planes)."""
     h, w = seg.shape
     free = (allowed & (seg < 0)).astype(np.uint8)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(free, 8, cv2.CV_32S)
+    n, lab, stats, _ = _cc_stats(free, 8)
     if n <= 1:
         return seg, nseg, []
     labf = lab.reshape(-1) - 1
@@ -1432,8 +1448,7 @@ def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist, pix, sh
 def _holes(valid, focal, z, p):
     """Label image of missing-data holes bigger than noise dropouts (0 = none)."""
     inval = (~valid).view(np.uint8) if valid.dtype == bool else (~valid).astype(np.uint8)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(np.ascontiguousarray(inval), 8,
-                                                        cv2.CV_32S)
+    n, lab, stats, _ = _cc_stats(np.ascontiguousarray(inval), 8)
     zmed = float(np.nanmedian(z[::4, ::4])) if np.isfinite(z[::4, ::4]).any() else 1.0
     dropout_px = max((0.5 * p.min_face_m * focal / max(zmed, 0.1)) ** 2, 9.0)
     big = np.zeros(n, bool)
