@@ -264,6 +264,31 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     # per distance instead of one per pixel pair.
     if all(c2 * zmin + c1 >= 0 for _, c1, c2 in coeffs.values()):
         zn = z if np.array_equal(valid, np.isfinite(z)) else np.where(valid, z, np.float32(np.nan))
+        # A pair can only jump where the valid depths within max_step_px span more
+        # than the smallest threshold at the nearest of them (the shortest distance's;
+        # thresholds rise with distance and depth): a min and a max filter find the
+        # box of such pixels, and the pairs are tested there only (both ends of a
+        # jump lie in it).
+        ker = np.ones((2 * max_step_px + 1, 2 * max_step_px + 1), np.uint8)
+        near = cv2.erode(np.where(valid, z, np.float32(1e4)), ker)
+        spread = cv2.dilate(np.where(valid, z, np.float32(0.0)), ker)
+        spread -= near
+        c0, c1, c2 = coeffs[dists[0]]
+        t_low = near * c2                       # (c2 z + c1) z + c0, 0.1 % below
+        t_low += c1
+        t_low *= near
+        t_low += c0
+        t_low *= np.float32(0.999)
+        cand = cv2.compare(spread, t_low, cv2.CMP_GT)
+        out_full = np.zeros((h, w), dtype=bool)
+        cbox = _valid_box(cand.view(bool))
+        if cbox is None:
+            return out_full
+        m = max_step_px
+        y0, y1 = max(cbox[0] - m, 0), min(cbox[1] + m, h)
+        x0, x1 = max(cbox[2] - m, 0), min(cbox[3] + m, w)
+        zn = zn[y0:y1, x0:x1]
+        h, w = zn.shape
         thr = {}
         for d, (c0, c1, c2) in coeffs.items():
             t = zn * c2
@@ -282,7 +307,8 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
             oa, ob = out[a], out[b]
             cv2.bitwise_or(oa, jump, dst=oa)
             cv2.bitwise_or(ob, jump, dst=ob)
-        return out.astype(bool)
+        out_full[y0:y1, x0:x1] = out.view(bool)
+        return out_full
     z0 = np.where(valid, z, np.float32(0.0))
     out = np.zeros((h, w), dtype=bool)
     for step, dy, dx in pairs:

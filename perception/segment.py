@@ -434,7 +434,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     lap("grow")
 
     # 4c. adjacency, merging of coplanar and smoothly joined segments ------------------------
-    pairs = _adjacency(seg, chans, nchans, e_norm, focal, noise, grow_px)
+    pairs = _adjacency(seg, chans, nchans, e_norm, focal, noise, grow_px, counts=cnt)
     coplanar_deg = p.coplanar_deg if p.coplanar_deg is not None else clusters.bound_deg
     regions, region_of, reg_planes, reg_curved, reg_moments = _merge(
         seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
@@ -613,13 +613,14 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
 
 
 # ============================================================================ adjacency
-def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
+def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
     """Adjacent segment pairs that touch on a continuous surface.
 
     Pixel pairs (x, x') 1, 2, ``gap/2`` and ``gap`` pixels apart with different
     segments count when the step ``P(x') - P(x)`` lies in the tangent planes of
     both pixels (``|n . dP|`` within 3 sqrt2 sigma plus one pixel footprint per
-    step): a crease or a smooth join, not an occlusion.
+    step): a crease or a smooth join, not an occlusion.  ``counts`` (pixels per
+    segment), when given, saves counting them again.
 
     Returns
     -------
@@ -636,10 +637,12 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px):
     k3 = np.float32(3.0 * np.sqrt(2.0))
     # Every pair involves a segment other than the largest (the support, mostly): the
     # pairs lie within gap_px of the bounding box of the other segments' pixels.
-    nseg = int(seg.max()) + 1
+    nseg = int(seg.max()) + 1 if counts is None else len(counts)
     if nseg < 2:
         return {}
-    big = int(np.argmax(np.bincount(sf[sf >= 0], minlength=nseg)))
+    if counts is None:
+        counts = np.bincount(sf[sf >= 0], minlength=nseg)
+    big = int(np.argmax(counts))
     other = (seg >= 0) & (seg != big)
     rows = np.flatnonzero(other.any(axis=1))
     cols = np.flatnonzero(other.any(axis=0))
