@@ -355,12 +355,24 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
     # table of dot products with a neutral row/column (1.0) for "missing" (index k)
     g = np.ones((k + 1, k + 1))
     g[:k, :k] = c @ c.T
-    change = np.zeros((h, w), np.uint8)
-    change[:, 1:] |= lab[:, 1:] != lab[:, :-1]
-    change[:, :-1] |= lab[:, 1:] != lab[:, :-1]
-    change[1:, :] |= lab[1:, :] != lab[:-1, :]
-    change[:-1, :] |= lab[1:, :] != lab[:-1, :]
-    near = cv2.dilate(change, np.ones((2 * steps + 1, 2 * steps + 1), np.uint8)) > 0
+    ker = np.ones((2 * steps + 1, 2 * steps + 1), np.uint8)
+    if k < 255:
+        # Only a pixel with another valid label within ``steps`` (a missing neighbour is
+        # neutral) can score below 1: the largest and smallest valid label in its
+        # window (uint8 max/min filters, labels + 1, missing 0 resp. 255) tell.
+        hi = (lab + 1).astype(np.uint8)              # -1 -> 0
+        lo = hi.copy()
+        lo[lab < 0] = 255
+        near = cv2.compare(cv2.dilate(hi, ker), hi, cv2.CMP_NE)
+        cv2.bitwise_or(near, cv2.compare(cv2.erode(lo, ker), hi, cv2.CMP_NE), dst=near)
+        near = near.view(bool)
+    else:
+        change = np.zeros((h, w), np.uint8)
+        change[:, 1:] |= lab[:, 1:] != lab[:, :-1]
+        change[:, :-1] |= lab[:, 1:] != lab[:, :-1]
+        change[1:, :] |= lab[1:, :] != lab[:-1, :]
+        change[:-1, :] |= lab[1:, :] != lab[:-1, :]
+        near = cv2.dilate(change, ker) > 0
     near &= lab >= 0
     # Labels padded by ``steps`` with the neutral index k: neighbours are flat offsets,
     # gathered without bounds checks; the pair (li, lj) is one index into the table.

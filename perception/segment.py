@@ -368,7 +368,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # that apart reach past the transition, as the paper's raw neighbours do.
     stride = max(1, int(round((2 * ninfo.radius_px + ninfo.window_px - 1) / 3.0)))
     e_norm = normal_edges(normals, p.tau, p.edge_steps, stride=stride)
-    zmed = float(np.nanmedian(z[::4, ::4])) if np.isfinite(z[::4, ::4]).any() else 1.0
+    zmed = _median_finite(z[::4, ::4])
     # A crease of the smallest face draws a band min_face long and 2 steps wide.
     speck_px = 0.5 * (p.min_face_m * focal / max(zmed, 0.1)) * 2 * p.edge_steps * stride
     e_norm = remove_specks(e_norm, speck_px)
@@ -438,7 +438,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     coplanar_deg = p.coplanar_deg if p.coplanar_deg is not None else clusters.bound_deg
     regions, region_of, reg_planes, reg_curved, reg_moments = _merge(
         seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
-    labels = np.where(seg >= 0, region_of[np.maximum(seg, 0)], -1).astype(np.int32)
+    # one table lookup; index -1 (unlabelled) reads the appended -1
+    labels = np.append(region_of, -1).astype(np.int32)[seg]
     maps["labels"] = labels
     lap("merge")
 
@@ -466,7 +467,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
         normals, focal, noise, p, grow_px)
     rcnt = reg_moments[0]
     maps["labels"] = labels
-    support_mask = is_support[np.maximum(labels, 0)] & (labels >= 0)
+    support_mask = np.append(is_support, False)[labels]     # label -1 reads False
     maps["support"] = support_mask
     lap("support")
 
@@ -1452,11 +1453,18 @@ def _holes(valid, focal, z, p):
     """Label image of missing-data holes bigger than noise dropouts (0 = none)."""
     inval = (~valid).view(np.uint8) if valid.dtype == bool else (~valid).astype(np.uint8)
     n, lab, stats, _ = _cc_stats(np.ascontiguousarray(inval), 8)
-    zmed = float(np.nanmedian(z[::4, ::4])) if np.isfinite(z[::4, ::4]).any() else 1.0
+    zmed = _median_finite(z[::4, ::4])
     dropout_px = max((0.5 * p.min_face_m * focal / max(zmed, 0.1)) ** 2, 9.0)
-    big = np.zeros(n, bool)
-    big[1:] = stats[1:, cv2.CC_STAT_AREA] > dropout_px
-    return np.where(big[lab], lab, 0).astype(np.int32), stats
+    # one int32 table lookup: a big hole keeps its label, a dropout becomes 0
+    keep = np.arange(n, dtype=np.int32)
+    keep[1:][stats[1:, cv2.CC_STAT_AREA] <= dropout_px] = 0
+    return keep[lab], stats
+
+
+def _median_finite(a: np.ndarray, default: float = 1.0) -> float:
+    """``np.nanmedian`` of the finite values (same value, a third of the time); default if none."""
+    f = a[np.isfinite(a)]
+    return float(np.median(f)) if len(f) else default
 
 
 def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> bool:
