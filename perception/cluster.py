@@ -71,7 +71,7 @@ class NormalClusters:
 
 
 def estimate_normal_noise_deg(normals: np.ndarray, mask: np.ndarray | None = None,
-                              step_px: int = 6) -> float:
+                              step_px: int = 6, channels: tuple | None = None) -> float:
     """Per-component normal noise from the data, degrees.
 
     The angle between normals ``step_px`` apart (far enough to be nearly
@@ -85,15 +85,25 @@ def estimate_normal_noise_deg(normals: np.ndarray, mask: np.ndarray | None = Non
     mask : ndarray (H, W) bool or None
         Pixels to use (e.g. non-edge pixels).
     step_px : int
+    channels : tuple of 3 ndarrays or None
+        The (H, W) x, y, z channels of ``normals``, when the caller has them.
 
     Returns
     -------
     float
         sigma in degrees (1.0 when there are too few pixels).
     """
-    n = np.asarray(normals, dtype=np.float32)
-    a, b = n[:, :-step_px:2][::2], n[:, step_px::2][::2]
-    d = np.einsum("...i,...i->...", a, b)
+    if channels is not None:
+        # the same dot products on the contiguous channels (x*x' + y*y' + z*z')
+        ca = [np.asarray(c)[:, :-step_px:2][::2] for c in channels]
+        cb = [np.asarray(c)[:, step_px::2][::2] for c in channels]
+        d = ca[0] * cb[0]
+        d += ca[1] * cb[1]
+        d += ca[2] * cb[2]
+    else:
+        n = np.asarray(normals, dtype=np.float32)
+        a, b = n[:, :-step_px:2][::2], n[:, step_px::2][::2]
+        d = np.einsum("...i,...i->...", a, b)
     ok = np.isfinite(d)
     if mask is not None:
         m = np.asarray(mask, bool)
@@ -157,7 +167,7 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray,
         t *= half
         cv2.patchNaNs(t, 0.0)
         np.minimum(t, np.float32(m - 1), out=t)   # >= 0 for unit normals; truncation below
-        cells.append(t.astype(np.int32))           # rounds (-1, 0) to 0 as the clip did
+        cells.append(t.astype(np.intp))   # rounds (-1, 0) to 0 as the clip did; intp: fast gather
     ix, iy = cells
     ix *= m
     ix += iy
@@ -271,7 +281,8 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
         have = have.reshape(-1)
     learn = have if mask is None else have & np.asarray(mask, bool).reshape(-1)
     if noise_deg is None:
-        noise_deg = estimate_normal_noise_deg(n, mask) if n.ndim == 3 else 1.0
+        noise_deg = estimate_normal_noise_deg(n, mask, channels=channels) if n.ndim == 3 \
+            else 1.0
     bound = max(float(min_bound_deg), spread_factor * np.sqrt(2.0) * float(noise_deg))
     merge = bound if merge_deg is None else float(merge_deg)
     labels_full = np.full(flat.shape[0], -1, np.int32)
@@ -284,7 +295,10 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
     rng = np.random.default_rng(seed)
     if len(idx) > max_samples:
         idx = np.sort(rng.choice(idx, max_samples, replace=False))
-    x = flat[idx].astype(np.float32)
+    if channels is not None:
+        x = np.stack([np.asarray(c).reshape(-1)[idx] for c in channels], 1).astype(np.float32)
+    else:
+        x = flat[idx].astype(np.float32)
     cv2.setRNGSeed(int(seed))
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 1e-4)
     lab = np.zeros(len(x), np.int32)
