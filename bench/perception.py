@@ -7,8 +7,9 @@ Run from the repository root::
 
 Prints
 
-1. per-stage median milliseconds of :func:`perception.segment.segment_depth` on a
-   640x480 Kinect-noise box scan, on one core (``cv2.setNumThreads(1)``), and in
+1. per-stage median milliseconds (wall and this process's CPU time) of
+   :func:`perception.segment.segment_depth` on a 640x480 Kinect-noise box scan, on
+   one core (``cv2.setNumThreads(1)``), and in
    the same run Open3D's ``estimate_normals`` on the same points (time ratio and
    normal accuracy against the ray-cast truth) when ``open3d`` is importable;
 2. on random single-object scenes (:func:`perception.synth.random_scene`, 0.7-1.5 m,
@@ -100,16 +101,20 @@ def _face_mask(face, shape) -> np.ndarray:
 
 
 def bench_speed(runs: int) -> list:
+    """Rows (name, wall ms, cpu ms, target) and the Open3D comparison line."""
+    import perception.segment as segment_mod
     cv2.setNumThreads(1)
     scan = render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=10.0)], distance_m=1.0,
                         noise="kinect", seed=0)
     cloud, K = scan.cloud(), scan.intrinsics
+    # the edge stride segment_depth uses for these normals
+    stride = segment_mod._edge_stride(estimate_normals(cloud, K, return_info=True)[1])
     rows = []
     t_ne, c_ne = [], []
     for _ in range(runs):
         t0, c0 = time.perf_counter(), time.process_time()
         n = estimate_normals(cloud, K)
-        normal_edges(n)
+        normal_edges(n, stride=stride)
         depth_edges(scan.depth_m, K.fx)
         t_ne.append((time.perf_counter() - t0) * 1000)
         c_ne.append((time.process_time() - c0) * 1000)
@@ -122,13 +127,24 @@ def bench_speed(runs: int) -> list:
             cpu[outlines].append((time.process_time() - c0) * 1000)
             for k, v in seg.timings_ms.items():
                 stages.setdefault((outlines, k), []).append(v)
+    # the same stages timed with the process's CPU clock (a shared machine inflates wall)
+    stage_cpu: dict = {}
+    segment_mod._STAGE_CLOCK = time.process_time
+    try:
+        for _ in range(runs):
+            seg = segment_depth(cloud, K, params={"outlines": False})
+            for k, v in seg.timings_ms.items():
+                stage_cpu.setdefault(k, []).append(v)
+    finally:
+        segment_mod._STAGE_CLOCK = time.perf_counter
     med = lambda v: float(np.median(v))  # noqa: E731
-    rows.append(("normals + edges (direct calls)", med(t_ne), med(c_ne), "<= 15"))
-    for name, (tw, tc) in _direct_stages(cloud, K, scan.depth_m, n, runs).items():
+    rows.append((f"normals + edges (direct calls, stride {stride})", med(t_ne), med(c_ne),
+                 "<= 15"))
+    for name, (tw, tc) in _direct_stages(cloud, K, scan.depth_m, n, runs, stride).items():
         rows.append((f"  {name}", med(tw), med(tc), ""))
     for k in ("normals", "edges", "clusters", "components", "grow", "merge", "support",
               "objects"):
-        rows.append((f"  stage {k}", med(stages[(False, k)]), None, ""))
+        rows.append((f"  stage {k}", med(stages[(False, k)]), med(stage_cpu[k]), ""))
     rows.append(("segmentation without outlines", med(stages[(False, "total")]), med(cpu[False]),
                  "<= 60"))
     rows.append(("  FEP outlines + FIO (perception.fep/fio)", med(stages[(True, "outlines")]),
@@ -138,17 +154,17 @@ def bench_speed(runs: int) -> list:
     return rows, peer
 
 
-def _direct_stages(cloud, K, depth_m, normals, runs) -> dict:
+def _direct_stages(cloud, K, depth_m, normals, runs, stride: int = 3) -> dict:
     """Wall and CPU milliseconds of each normals/edges/cluster function, called directly."""
     from perception.cluster import cluster_normals, mode_filter
     from perception.edges import label_edges
-    e_raw = normal_edges(normals, stride=3) | depth_edges(depth_m, K.fx)
+    e_raw = normal_edges(normals, stride=stride) | depth_edges(depth_m, K.fx)
     learn = np.isfinite(normals[..., 0]) & ~e_raw
     cl = cluster_normals(normals, learn, seed=0)
     clab = mode_filter(cl.labels, len(cl.centers), 5, mask=~e_raw)
     calls = {
         "estimate_normals": lambda: estimate_normals(cloud, K),
-        "normal_edges (stride 3)": lambda: normal_edges(normals, stride=3),
+        f"normal_edges (stride {stride})": lambda: normal_edges(normals, stride=stride),
         "depth_edges": lambda: depth_edges(depth_m, K.fx),
         "cluster_normals": lambda: cluster_normals(normals, learn, seed=0),
         "mode_filter": lambda: mode_filter(cl.labels, len(cl.centers), 5, mask=~e_raw),

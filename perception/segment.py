@@ -263,6 +263,20 @@ def _shift_pairs(img: np.ndarray, step: int):
         yield (ay, ax), (by, bx), float(np.hypot(dy, dx))
 
 
+#: Clock of the per-stage ``timings_ms`` of :func:`segment_depth` (wall time; the
+#: benchmark swaps in ``time.process_time`` for CPU milliseconds per stage).
+_STAGE_CLOCK = time.perf_counter
+
+
+def _edge_stride(ninfo) -> int:
+    """Pixels between the edge score's neighbours for normals of :class:`NormalInfo` ``ninfo``.
+
+    Normals are box-averaged over (2 r + w - 1) px across a crease: neighbours 1/3 of
+    that apart reach past the transition, as the paper's raw neighbours do.
+    """
+    return max(1, int(round((2 * ninfo.radius_px + ninfo.window_px - 1) / 3.0)))
+
+
 def _optional(module: str, name: str):
     """``module.name`` if that module exists and defines it, else None."""
     try:
@@ -323,12 +337,13 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
         intrinsics = KINECT_V1.with_size(w, h) if (w, h) != (640, 480) else KINECT_V1
     focal = float(intrinsics.fx)
     timings: dict = {}
-    t_all = time.perf_counter()
+    clock = _STAGE_CLOCK
+    t_all = clock()
     t0 = t_all
 
     def lap(name):
         nonlocal t0
-        t = time.perf_counter()
+        t = clock()
         timings[name] = round((t - t0) * 1000.0, 3)
         t0 = t
 
@@ -346,7 +361,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     min_px_global = 30
     if n_valid < min_px_global:
         maps.update(_blank_maps(h, w))
-        timings["total"] = round((time.perf_counter() - t_all) * 1000.0, 3)
+        timings["total"] = round((clock() - t_all) * 1000.0, 3)
         return _empty((h, w), maps, timings)
     pts_flat = cloud.reshape(-1, 3)
     chans = tuple(np.ascontiguousarray(a).reshape(-1) for a in xyz)
@@ -364,9 +379,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     lap("normals")
 
     # 2. raw edges -------------------------------------------------------------------------
-    # Normals are box-averaged over (2 r + w - 1) px across a crease: neighbours 1/3 of
-    # that apart reach past the transition, as the paper's raw neighbours do.
-    stride = max(1, int(round((2 * ninfo.radius_px + ninfo.window_px - 1) / 3.0)))
+    stride = _edge_stride(ninfo)
     e_norm = normal_edges(normals, p.tau, p.edge_steps, stride=stride)
     zmed = _median_finite(z[::4, ::4])
     # A crease of the smallest face draws a band min_face long and 2 steps wide.
@@ -408,7 +421,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     lap("components")
     if nseg == 0:
         maps.update(_blank_maps(h, w, keep_keys=maps))
-        timings["total"] = round((time.perf_counter() - t_all) * 1000.0, 3)
+        timings["total"] = round((clock() - t_all) * 1000.0, 3)
         return _empty((h, w), maps, timings)
     maps["segments"] = seg.copy()
 
@@ -479,7 +492,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     maps["objects"] = object_ids
     maps["lines"] = lines_map
     lap("objects")
-    timings["total"] = round((time.perf_counter() - t_all) * 1000.0, 3)
+    timings["total"] = round((clock() - t_all) * 1000.0, 3)
     return Segmentation(support=support_plane, objects=tuple(objects), shape=(h, w), maps=maps,
                         timings_ms=timings)
 
