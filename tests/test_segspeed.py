@@ -1,0 +1,244 @@
+"""The fast paths of the segmentation give what their direct definitions give.
+
+Each speed-up of perception.normals / edges / cluster / segment (integer thresholds,
+run sums instead of bincounts, candidate boxes, shared channels, Grana's labelling)
+is compared here with a plain implementation of the same definition, on seeded
+random inputs with holes and borders, and on rendered scans.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from perception.camera import KINECT_V1
+from perception.cluster import cluster_normals, nearest_center
+from perception.edges import (DIRECTIONS, _cc_stats, depth_edges, edge_score, label_edges,
+                              normal_edges, remove_specks)
+from perception.normals import (_normals_channels, depth_jump_threshold_m, effective_sigma_m,
+                                estimate_normals)
+from perception.segment import _label_sums, _moments, segment_depth
+from perception.sensor import KINECT_V1_NOISE, quantisation_step_m
+from perception.synth import SynthObject, random_scene, render_scene
+
+
+def _blob_labels(rng, shape, k, missing=0.15, sigma=2.0):
+    """Label image with runs and blobs (smoothed noise, argmax), -1 on a fraction."""
+    f = np.stack([cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), sigma)
+                  for _ in range(k)])
+    lab = np.argmax(f, axis=0).astype(np.int32)
+    hole = cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), sigma)
+    lab[hole < np.quantile(hole, missing)] = -1
+    return lab
+
+
+def _unit_normals(rng, shape, missing=0.1):
+    n = rng.normal(size=shape + (3,)).astype(np.float32)
+    n[..., 2] = -np.abs(n[..., 2]) - 0.5
+    n = np.stack([cv2.GaussianBlur(n[..., i], (0, 0), 1.5) for i in range(3)], -1)
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    n[rng.random(shape) < missing] = np.nan
+    return n
+
+
+@pytest.fixture(scope="module")
+def box_scan():
+    return render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=10.0)], distance_m=1.0,
+                        noise="kinect", seed=0)
+
+
+# --------------------------------------------------------------------------- segment sums
+@pytest.mark.parametrize("step", [1, 3])
+def test_moments_match_bincount_definition(step):
+    rng = np.random.default_rng(3)
+    lab = _blob_labels(rng, (97, 131), 7).reshape(-1)
+    chans = tuple(rng.normal(1.0, 0.3, lab.size).astype(np.float32) for _ in range(3))
+    k = 9                                  # two labels without pixels
+    cnt, s, so = _moments(lab, chans, k, step)
+    ls = lab[::step]
+    c = [ch[::step].astype(np.float64) for ch in chans]
+    m = ls >= 0
+    want_cnt = np.bincount(ls[m], minlength=k)
+    want_s = np.stack([np.bincount(ls[m], c[i][m], minlength=k) for i in range(3)], 1)
+    want_so = np.array([[np.bincount(ls[m], (c[i] * c[j])[m], minlength=k) for j in range(3)]
+                        for i in range(3)]).transpose(2, 0, 1)
+    assert np.array_equal(cnt, want_cnt)
+    assert np.allclose(s, want_s, rtol=1e-12, atol=1e-9)
+    assert np.allclose(so, want_so, rtol=1e-12, atol=1e-9)
+
+
+def test_moments_and_label_sums_of_empty_and_all_missing():
+    chans = tuple(np.ones(10, np.float32) for _ in range(3))
+    cnt, s, so = _moments(np.full(10, -1, np.int32), chans, 2)
+    assert cnt.tolist() == [0, 0] and not s.any() and not so.any()
+    assert _moments(np.zeros(0, np.int32), tuple(np.zeros(0, np.float32) for _ in range(3)),
+                    3)[0].tolist() == [0, 0, 0]
+    cnt, tot = _label_sums(np.array([2, 2, -1, 0, 2], np.int32), np.arange(5.0), 4)
+    assert cnt.tolist() == [1, 0, 3, 0] and tot.tolist() == [3.0, 0.0, 5.0, 0.0]
+
+
+# --------------------------------------------------------------------------- edges
+@pytest.mark.parametrize("steps,stride", [(1, 1), (2, 2), (3, 1), (3, 3), (4, 2)])
+@pytest.mark.parametrize("tau", [0.85, 0.5, 0.97, -0.2])
+def test_normal_edges_integer_threshold_equals_float_score(steps, stride, tau):
+    rng = np.random.default_rng(steps * 10 + stride)
+    n = _unit_normals(rng, (41, 57))
+    n[:, :5] = np.nan                                # a missing band at the border
+    score = edge_score(n, steps, stride)
+    e = normal_edges(n, tau, steps, stride=stride)
+    assert np.array_equal(e, score < np.float32(tau))
+    e2, s2 = normal_edges(n, tau, steps, return_score=True, stride=stride)
+    assert np.array_equal(e2, e) and np.array_equal(s2, score, equal_nan=True)
+
+
+def _depth_edges_direct(z, focal, k_sigma=3.0, max_step=2):
+    """Depth-jump edges straight from the definition (every pair, threshold at the nearer)."""
+    z = np.asarray(z, np.float32)
+    h, w = z.shape
+    valid = np.isfinite(z) & (z > 0)
+    out = np.zeros((h, w), bool)
+    for step in range(1, max_step + 1):
+        for dy, dx in DIRECTIONS:
+            oy, ox = step * dy, step * dx
+            dist = step * (2 ** 0.5 if dy and dx else 1.0)
+            ay = slice(max(0, -oy), h - max(0, oy))
+            by = slice(max(0, oy), h - max(0, -oy))
+            ax = slice(max(0, -ox), w - max(0, ox))
+            bx = slice(max(0, ox), w - max(0, -ox))
+            za, zb = z[ay, ax], z[by, bx]
+            ok = valid[ay, ax] & valid[by, bx]
+            near = np.where(ok, np.minimum(za, zb), np.float32(1.0))
+            thr = depth_jump_threshold_m(near, dist, focal, KINECT_V1_NOISE, k_sigma)
+            jump = ok & (np.abs(za - zb) > thr)
+            out[ay, ax] |= jump
+            out[by, bx] |= jump
+    return out
+
+
+@pytest.mark.parametrize("seed", [1000, 1001, 1003])
+def test_depth_edges_candidate_box_equals_definition(seed):
+    scan = random_scene(seed, n_objects=1 + 2 * (seed % 2), distance_m=(0.7, 1.5),
+                        noise="kinect")
+    z = scan.depth_m.copy()
+    z[:40, :90] = np.nan                              # a hole next to the border
+    for max_step in (1, 2):
+        got = depth_edges(z, KINECT_V1.fx, max_step_px=max_step)
+        want = _depth_edges_direct(z, KINECT_V1.fx, max_step=max_step)
+        assert np.array_equal(got, want)
+
+
+def test_depth_edges_far_jump_outside_the_object_box():
+    # a step far from the nearest depth (where the smallest threshold is lowest) is found
+    z = np.full((60, 80), 0.8, np.float32)
+    z[:, 60:] = 2.5
+    z[5:15, 5:15] = 0.6
+    got = depth_edges(z, 525.0)
+    assert np.array_equal(got, _depth_edges_direct(z, 525.0))
+    assert got[:, 59].all() and got[:, 60].all()
+
+
+def _label_edges_direct(lab, centers, tau, steps):
+    h, w = lab.shape
+    k = len(centers)
+    nimg = np.where((lab >= 0)[..., None], centers[np.maximum(lab, 0)], np.nan)
+    best = np.full((h, w), np.inf)
+    for dy, dx in DIRECTIONS:
+        for sgn in (1, -1):
+            acc = np.zeros((h, w))
+            for i in range(1, steps + 1):
+                oy, ox = sgn * i * dy, sgn * i * dx
+                nb = np.full((h, w, 3), np.nan)
+                ys, yd = slice(max(0, oy), h + min(0, oy)), slice(max(0, -oy), h + min(0, -oy))
+                xs, xd = slice(max(0, ox), w + min(0, ox)), slice(max(0, -ox), w + min(0, -ox))
+                nb[yd, xd] = nimg[ys, xs]
+                d = np.einsum("ijk,ijk->ij", nimg, nb)
+                acc += np.where(np.isnan(d), 1.0, d)
+            best = np.minimum(best, acc / steps)
+    return (best < tau) & (lab >= 0) & (k >= 2)
+
+
+@pytest.mark.parametrize("k", [2, 5])
+@pytest.mark.parametrize("steps", [1, 3])
+def test_label_edges_equal_definition(k, steps):
+    rng = np.random.default_rng(k + steps)
+    lab = _blob_labels(rng, (48, 64), k, sigma=3.0)
+    c = rng.normal(size=(k, 3))
+    c /= np.linalg.norm(c, axis=1)[:, None]
+    assert np.array_equal(label_edges(lab, c, 0.85, steps), _label_edges_direct(lab, c, 0.85,
+                                                                                 steps))
+
+
+def test_grana_components_number_like_opencv_default():
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        img = (cv2.GaussianBlur(rng.random((90, 120)).astype(np.float32), (0, 0),
+                                rng.uniform(0.7, 3.0)) > 0.5).astype(np.uint8)
+        n0, l0, s0, _ = cv2.connectedComponentsWithStats(img, 8, cv2.CV_32S)
+        n1, l1, s1, _ = _cc_stats(img, 8)
+        assert n0 == n1 and np.array_equal(l0, l1) and np.array_equal(s0, s1)
+
+
+def test_remove_specks_equals_full_image_components():
+    rng = np.random.default_rng(11)
+    e = np.zeros((80, 100), bool)
+    e[20:60, 30:70] = rng.random((40, 40)) < 0.3
+    e[40, 35:65] = True
+    n, lab, st, _ = cv2.connectedComponentsWithStats(e.view(np.uint8), 8, cv2.CV_32S)
+    for area in (2, 5, 20):
+        keep = st[:, cv2.CC_STAT_AREA] >= area
+        keep[0] = False
+        assert np.array_equal(remove_specks(e, area), keep[lab])
+
+
+# --------------------------------------------------------------------------- normals, noise
+def test_effective_sigma_head_on_fast_path_is_the_model():
+    z = np.random.default_rng(0).uniform(0.0, 6.0, 500).astype(np.float32)
+    for focal in (525.0, 580.0):
+        want = np.sqrt(np.asarray(KINECT_V1_NOISE.sigma_z(z), np.float64) ** 2
+                       + np.asarray(quantisation_step_m(z, focal), np.float64) ** 2 / 12.0)
+        assert np.array_equal(effective_sigma_m(z, focal), want)
+        scalar = np.sqrt(KINECT_V1_NOISE.sigma_z(1.2) ** 2
+                         + quantisation_step_m(1.2, focal) ** 2 / 12.0)
+        assert effective_sigma_m(1.2, focal) == float(scalar)
+
+
+def test_normal_channels_match_estimate_normals(box_scan):
+    cloud = box_scan.cloud()
+    z = np.ascontiguousarray(cloud[..., 2])
+    valid = np.isfinite(z) & (z > 0)
+    n, info, ch = _normals_channels(cloud, box_scan.intrinsics, KINECT_V1_NOISE, 5, None, None,
+                                    6.0, z=z, valid=valid)
+    ref, ref_info = estimate_normals(cloud, box_scan.intrinsics, return_info=True)
+    assert info == ref_info
+    assert np.allclose(n, ref, atol=1e-5, equal_nan=True)
+    assert all(np.array_equal(c, s, equal_nan=True) for c, s in zip(ch, cv2.split(n)))
+
+
+def test_clustering_with_channels_equals_without(box_scan):
+    n = estimate_normals(box_scan.cloud(), box_scan.intrinsics)
+    mask = np.isfinite(n[..., 0]) & ~normal_edges(n, stride=3)
+    ch = tuple(np.ascontiguousarray(c) for c in cv2.split(n))
+    a = cluster_normals(n, mask, seed=0)
+    b = cluster_normals(n, mask, seed=0, channels=ch)
+    assert np.array_equal(a.labels, b.labels) and np.array_equal(a.counts, b.counts)
+    assert np.array_equal(a.centers, b.centers) and a.noise_deg == b.noise_deg
+    assert np.array_equal(a.counts, np.bincount(a.labels[a.labels >= 0], minlength=len(a.counts)))
+    direct = np.argmax(np.nan_to_num(n.reshape(-1, 3)) @ a.centers.T, axis=1)
+    got = nearest_center(n, a.centers, ch).reshape(-1)
+    have = np.isfinite(n[..., 0]).reshape(-1)
+    # the lookup table is within its 0.008 resolution of the direct argmax
+    assert np.mean(got[have] == direct[have]) > 0.999 and (got[~have] == -1).all()
+    assert all(np.array_equal(c, s, equal_nan=True) for c, s in zip(ch, cv2.split(n)))
+
+
+def test_segmentation_unchanged_by_stage_clock(box_scan):
+    import time
+    import perception.segment as seg_mod
+    a = segment_depth(box_scan.cloud(), box_scan.intrinsics, params={"outlines": False})
+    seg_mod._STAGE_CLOCK = time.process_time
+    try:
+        b = segment_depth(box_scan.cloud(), box_scan.intrinsics, params={"outlines": False})
+    finally:
+        seg_mod._STAGE_CLOCK = time.perf_counter
+    assert np.array_equal(a.maps["labels"], b.maps["labels"])
+    assert all(v >= 0 for v in b.timings_ms.values())
