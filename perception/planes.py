@@ -21,7 +21,8 @@ import numpy as np
 from .errors import ParameterError
 from .features import Plane
 
-__all__ = ["fit_plane", "plane_from_moments", "angle_between_deg", "intersect_planes"]
+__all__ = ["fit_plane", "plane_from_moments", "planes_from_moments", "angle_between_deg",
+           "intersect_planes"]
 
 
 def _plane_from_scatter(mean: np.ndarray, scatter: np.ndarray, n: int) -> Plane:
@@ -87,6 +88,43 @@ def plane_from_moments(n: int, sum_m: np.ndarray, sum_outer_m2: np.ndarray) -> P
     mean = np.asarray(sum_m, np.float64) / n
     scatter = np.asarray(sum_outer_m2, np.float64) - n * np.outer(mean, mean)
     return _plane_from_scatter(mean, scatter, n)
+
+
+def planes_from_moments(cnt: np.ndarray, sum_m: np.ndarray, sum_outer_m2: np.ndarray) -> list:
+    """:func:`plane_from_moments` of many segments at once (one batched eigensolver call).
+
+    Parameters
+    ----------
+    cnt : ndarray (K,)
+        Points per segment.
+    sum_m : ndarray (K, 3)
+    sum_outer_m2 : ndarray (K, 3, 3)
+
+    Returns
+    -------
+    list of Plane or None
+        The same planes as :func:`plane_from_moments` segment by segment; None for a
+        segment with fewer than 3 points.
+    """
+    cnt = np.asarray(cnt)
+    out: list = [None] * len(cnt)
+    idx = np.flatnonzero(cnt >= 3)
+    if len(idx) == 0:
+        return out
+    n = cnt[idx].astype(np.float64)
+    mean = np.asarray(sum_m, np.float64)[idx] / n[:, None]
+    scatter = np.asarray(sum_outer_m2, np.float64)[idx] - \
+        n[:, None, None] * (mean[:, :, None] * mean[:, None, :])
+    w, v = np.linalg.eigh(scatter)
+    for j, i in enumerate(idx):
+        normal = v[j][:, 0]
+        m = mean[j]
+        if normal @ m > 0:
+            normal = -normal
+        rms = float(np.sqrt(max(w[j, 0], 0.0) / max(int(cnt[i]), 1)))
+        out[i] = Plane(normal=normal, offset_m=-float(normal @ m), centroid_m=m,
+                       n_points=int(cnt[i]), rms_m=rms)
+    return out
 
 
 def angle_between_deg(n1: np.ndarray, n2: np.ndarray) -> float:

@@ -39,7 +39,7 @@ from .edges import _cc_stats, depth_edges, label_edges, normal_edges, remove_spe
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
 from .normals import _normals_channels, depth_jump_threshold_m, effective_sigma_m
-from .planes import fit_plane, plane_from_moments
+from .planes import fit_plane, plane_from_moments, planes_from_moments
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["SegmentParams", "segment_depth"]
@@ -244,10 +244,9 @@ def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
 
 
 def _planes_from(cnt, s, so, idx) -> list:
-    out = []
-    for i in idx:
-        out.append(plane_from_moments(int(cnt[i]), s[i], so[i]) if cnt[i] >= 3 else None)
-    return out
+    idx = np.asarray(list(idx), np.int64)
+    return planes_from_moments(np.asarray(cnt)[idx], np.asarray(s)[idx], np.asarray(so)[idx]) \
+        if len(idx) else []
 
 
 def _shift_pairs(img: np.ndarray, step: int):
@@ -878,10 +877,9 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
     r2 = np.zeros((nreg, 3, 3))
     np.add.at(r1, region_of, s1)
     np.add.at(r2, region_of, s2)
-    reg_planes, reg_curved = [], []
+    reg_planes, reg_curved = planes_from_moments(rc, r1, r2), []
     for r in range(nreg):
-        pl = plane_from_moments(int(rc[r]), r1[r], r2[r]) if rc[r] >= 3 else None
-        reg_planes.append(pl)
+        pl = reg_planes[r]
         reg_curved.append(bool(pl is not None and
                                _is_curved(pl, focal, noise, p, _zstd(rc[r], r1[r], r2[r]))))
     regions = [np.flatnonzero(region_of == r) for r in range(nreg)]

@@ -242,3 +242,24 @@ def test_segmentation_unchanged_by_stage_clock(box_scan):
         seg_mod._STAGE_CLOCK = time.perf_counter
     assert np.array_equal(a.maps["labels"], b.maps["labels"])
     assert all(v >= 0 for v in b.timings_ms.values())
+
+
+def test_batched_planes_equal_one_by_one():
+    from perception.planes import plane_from_moments, planes_from_moments
+    rng = np.random.default_rng(5)
+    lab = _blob_labels(rng, (60, 80), 6).reshape(-1)
+    xyz = rng.normal(0.0, 0.2, (lab.size, 3)) + (0.0, 0.0, 1.2)
+    xyz[:, 2] += 0.3 * xyz[:, 0]
+    chans = tuple(np.ascontiguousarray(xyz[:, i], np.float32) for i in range(3))
+    cnt, s, so = _moments(lab, chans, 8)
+    cnt[1] = 2                                          # too few points: None
+    got = planes_from_moments(cnt, s, so)
+    for i in range(8):
+        want = plane_from_moments(int(cnt[i]), s[i], so[i]) if cnt[i] >= 3 else None
+        if want is None:
+            assert got[i] is None
+            continue
+        assert np.array_equal(got[i].normal, want.normal)
+        assert got[i].offset_m == want.offset_m and got[i].rms_m == want.rms_m
+        assert np.array_equal(got[i].centroid_m, want.centroid_m)
+        assert got[i].n_points == want.n_points
