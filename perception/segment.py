@@ -191,6 +191,10 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     cuts = np.searchsorted(starts, np.arange(0, n_px, chunk))
     cuts = np.append(cuts, len(starts))
     for ci, c0 in enumerate(range(0, n_px, chunk)):
+        a, b = cuts[ci], cuts[ci + 1]
+        if run_lab[b - 1] < 0 and a + 1 >= b:
+            sums[:, a:b] = 0.0                   # one unlabelled run: nothing to sum
+            continue
         c1 = min(c0 + chunk, n_px)
         m = c1 - c0
         f = buf[:, :m]
@@ -201,7 +205,6 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
             for j in range(i, 3):
                 np.multiply(f[i], f[j], out=f[row])
                 row += 1
-        a, b = cuts[ci], cuts[ci + 1]
         sums[:, a:b] = np.add.reduceat(f, starts[a:b] - c0, axis=1)
     mine = run_lab >= 0
     rl = run_lab[mine]
