@@ -89,8 +89,11 @@ def edge_score(normals: np.ndarray, steps: int = 3, stride: int = 1) -> np.ndarr
     return out
 
 
-def _score_int(normals, steps: int, stride: int):
+def _score_int(normals, steps: int, stride: int, channels=None):
     """The edge score in integers on the box of valid pixels.
+
+    ``channels`` (the contiguous x, y, z images of ``normals``), when the caller has
+    them, save the channel split.
 
     Returns
     -------
@@ -106,7 +109,10 @@ def _score_int(normals, steps: int, stride: int):
     if stride < 1:
         raise ParameterError(f"edge stride must be >= 1, got {stride}")
     # Missing and outside neighbours are both neutral: work on the box of valid pixels.
-    c0 = cv2.extractChannel(n, 0) if n.size else n[..., 0]
+    if channels is not None:
+        c0 = np.asarray(channels[0], np.float32)
+    else:
+        c0 = cv2.extractChannel(n, 0) if n.size else n[..., 0]
     valid = c0 == c0
     box = _valid_box(valid)
     if box is None:
@@ -129,8 +135,16 @@ def _score_int(normals, steps: int, stride: int):
     pad = stride * (steps + 1)
     border = dict(top=pad, bottom=pad, left=pad, right=pad, borderType=cv2.BORDER_CONSTANT)
     # rounded to int16 in one pass; NaN saturates to 32767 and is set to 0 (no normal)
-    q = cv2.multiply(n, (float(scale),) * 3 + (0.0,), dtype=cv2.CV_16S)
-    cp = list(cv2.split(cv2.copyMakeBorder(q, value=(0, 0, 0, 0), **border)))
+    if channels is not None:
+        cp = []
+        for ch in channels:                    # straight into the padded images
+            c = np.zeros((h + 2 * pad, w + 2 * pad), np.int16)
+            cv2.multiply(np.asarray(ch, np.float32)[y0:y1, x0:x1], float(scale),
+                         dst=c[pad:pad + h, pad:pad + w], dtype=cv2.CV_16S)
+            cp.append(c)
+    else:
+        q = cv2.multiply(n, (float(scale),) * 3 + (0.0,), dtype=cv2.CV_16S)
+        cp = list(cv2.split(cv2.copyMakeBorder(q, value=(0, 0, 0, 0), **border)))
     for c in cp:
         cv2.threshold(c, 32766, 0, cv2.THRESH_TOZERO_INV, dst=c)
     miss = (~valid).view(np.uint8).astype(np.int16)
@@ -179,7 +193,7 @@ def _int_cutoff(tau: float, full: int) -> int:
 
 
 def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
-                 return_score: bool = False, stride: int = 1):
+                 return_score: bool = False, stride: int = 1, channels: tuple | None = None):
     """Normal edges: pixels whose :func:`edge_score` is below ``tau``.
 
     Parameters
@@ -193,6 +207,9 @@ def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
         Also return the score image.
     stride : int
         Pixels between neighbours (see :func:`edge_score`).
+    channels : tuple of 3 ndarrays or None
+        The contiguous (H, W) x, y, z channels of ``normals``, when the caller has
+        them (saves splitting).
 
     Returns
     -------
@@ -206,7 +223,7 @@ def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
         return score < np.float32(tau), score  # NaN compares False
     h, w = np.shape(normals)[:2]
     edges = np.zeros((h, w), bool)
-    res = _score_int(normals, steps, stride)
+    res = _score_int(normals, steps, stride, channels)
     if res is None:
         return edges
     score, valid, full, (y0, y1, x0, x1) = res

@@ -352,8 +352,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # One split gives the contiguous channels for the validity test (a per-channel
     # isfinite, much cheaper than np.isfinite(cloud).all(axis=2) on the interleaved
     # cloud, with the same result) and for the moments below.
-    xyz = (cv2.split(cloud) if cloud.size else
-           tuple(np.ascontiguousarray(cloud[..., i]) for i in range(3)))
+    xyz = tuple(np.ascontiguousarray(cloud.reshape(-1, 3).T).reshape(3, h, w))
     z = xyz[2]
     zvalid = np.isfinite(z) & (z > 0)          # the normals' validity (depth only)
     valid = zvalid & np.isfinite(xyz[0]) & np.isfinite(xyz[1])
@@ -382,7 +381,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
 
     # 2. raw edges -------------------------------------------------------------------------
     stride = _edge_stride(ninfo)
-    e_norm = normal_edges(normals, p.tau, p.edge_steps, stride=stride)
+    e_norm = normal_edges(normals, p.tau, p.edge_steps, stride=stride, channels=nchans)
     zmed = _median_finite(z[::4, ::4])
     # A crease of the smallest face draws a band min_face long and 2 steps wide.
     speck_px = 0.5 * (p.min_face_m * focal / max(zmed, 0.1)) * 2 * p.edge_steps * stride

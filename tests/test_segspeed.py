@@ -263,3 +263,14 @@ def test_batched_planes_equal_one_by_one():
         assert got[i].offset_m == want.offset_m and got[i].rms_m == want.rms_m
         assert np.array_equal(got[i].centroid_m, want.centroid_m)
         assert got[i].n_points == want.n_points
+
+
+@pytest.mark.parametrize("stride", [1, 3])
+def test_normal_edges_with_channels_equal_without(stride):
+    rng = np.random.default_rng(stride)
+    n = _unit_normals(rng, (50, 70))
+    n[:3] = np.nan
+    ch = tuple(np.ascontiguousarray(c) for c in cv2.split(n))
+    assert np.array_equal(normal_edges(n, stride=stride, channels=ch),
+                          normal_edges(n, stride=stride))
+    assert all(np.array_equal(c, s, equal_nan=True) for c, s in zip(ch, cv2.split(n)))
