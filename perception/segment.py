@@ -671,11 +671,12 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
         for a, b, dist in _shift_pairs(crop, step):
             la, lb = crop[a], crop[b]
             m = (la != lb) & labelled[a] & labelled[b]
-            ys, xs = np.nonzero(m)
-            if len(ys) == 0:
+            nz = cv2.findNonZero(m.view(np.uint8))     # (x, y), raster order like np.nonzero
+            if nz is None:
                 continue
-            ys = ys + oy
-            xs = xs + ox
+            nz = nz.reshape(-1, 2).astype(np.int64)
+            ys = nz[:, 1] + oy
+            xs = nz[:, 0] + ox
             ia = (ys + a[0].start) * w + (xs + a[1].start)
             off = (b[0].start - a[0].start) * w + (b[1].start - a[1].start)
             ib = ia + off
