@@ -221,8 +221,8 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     return cnt, s, so
 
 
-#: Pixels per chunk of :func:`_moments` (9 float64 rows of this length stay in cache).
-_MOMENT_CHUNK = 1 << 15
+#: Pixels per chunk of :func:`_moments` (9 float64 rows of this length, 1.2 MB, stay in L2).
+_MOMENT_CHUNK = 1 << 14
 
 
 def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
@@ -349,9 +349,9 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
         timings[name] = round((t - t0) * 1000.0, 3)
         t0 = t
 
-    # One split gives the contiguous channels for the validity test (a per-channel
-    # isfinite, much cheaper than np.isfinite(cloud).all(axis=2) on the interleaved
-    # cloud, with the same result) and for the moments below.
+    # One transpose copy gives the contiguous channels for the validity test (a
+    # per-channel isfinite, much cheaper than np.isfinite(cloud).all(axis=2) on the
+    # interleaved cloud, with the same result) and for the normals and moments below.
     xyz = tuple(np.ascontiguousarray(cloud.reshape(-1, 3).T).reshape(3, h, w))
     z = xyz[2]
     zvalid = np.isfinite(z) & (z > 0)          # the normals' validity (depth only)
