@@ -271,8 +271,7 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
     if points is not None:
         from .normals import orient_towards_camera
         n = orient_towards_camera(n, points)
-    if points is not None:
-        channels = None
+        channels = None                  # the flipped normals are not those channels
     flat = n.reshape(-1, 3)
     if channels is not None:
         have = np.isfinite(np.asarray(channels[0])).reshape(-1)

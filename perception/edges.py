@@ -77,7 +77,8 @@ def edge_score(normals: np.ndarray, steps: int = 3, stride: int = 1) -> np.ndarr
     score : ndarray (H, W) float32
         In [-1, 1]; 1 on flat surfaces; NaN where the normal is missing.
     """
-    h, w = np.shape(normals)[:2]
+    normals = _as_normals(normals)
+    h, w = normals.shape[:2]
     out = np.full((h, w), np.nan, dtype=np.float32)
     res = _score_int(normals, steps, stride)
     if res is None:
@@ -87,6 +88,14 @@ def edge_score(normals: np.ndarray, steps: int = 3, stride: int = 1) -> np.ndarr
     sc *= np.float32(1.0 / full)
     np.copyto(out[y0:y1, x0:x1], sc, where=valid)
     return out
+
+
+def _as_normals(normals) -> np.ndarray:
+    """``normals`` as a float32 (H, W, 3) array, or ParameterError."""
+    n = np.asarray(normals, dtype=np.float32)
+    if n.ndim != 3 or n.shape[2] != 3:
+        raise ParameterError(f"normals must have shape (H, W, 3), got {n.shape}")
+    return n
 
 
 def _score_int(normals, steps: int, stride: int, channels=None):
@@ -101,9 +110,7 @@ def _score_int(normals, steps: int, stride: int, channels=None):
     (``full`` = steps x 10^4 at scale 100 means 1.0) and the valid mask within
     ``box = (y0, y1, x0, x1)``.
     """
-    n = np.asarray(normals, dtype=np.float32)
-    if n.ndim != 3 or n.shape[2] != 3:
-        raise ParameterError(f"normals must have shape (H, W, 3), got {n.shape}")
+    n = _as_normals(normals)
     if steps < 1:
         raise ParameterError(f"edge steps must be >= 1, got {steps}")
     if stride < 1:
@@ -221,7 +228,8 @@ def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
     if return_score:
         score = edge_score(normals, steps, stride)
         return score < np.float32(tau), score  # NaN compares False
-    h, w = np.shape(normals)[:2]
+    normals = _as_normals(normals)
+    h, w = normals.shape[:2]
     edges = np.zeros((h, w), bool)
     res = _score_int(normals, steps, stride, channels)
     if res is None:
