@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CellOctree", "cell_keys"]
+__all__ = ["CellOctree", "cell_keys", "morton_codes"]
 
 _BITS = 21  # 3 x 21 bits fit an int64 key
 
@@ -48,6 +48,27 @@ def cell_keys(points_m: np.ndarray, origin_m: np.ndarray, cell_m: float) -> np.n
     return idx[:, 0] | (idx[:, 1] << _BITS) | (idx[:, 2] << (2 * _BITS))
 
 
+def _spread3(v: np.ndarray) -> np.ndarray:
+    """Spread the low 21 bits of ``v`` to every third bit (for Morton codes)."""
+    v = v & 0x1FFFFF
+    v = (v | (v << 32)) & 0x1F00000000FFFF
+    v = (v | (v << 16)) & 0x1F0000FF0000FF
+    v = (v | (v << 8)) & 0x100F00F00F00F00F
+    v = (v | (v << 4)) & 0x10C30C30C30C30C3
+    v = (v | (v << 2)) & 0x1249249249249249
+    return v
+
+
+def morton_codes(ijk: np.ndarray) -> np.ndarray:
+    """Morton (Z-order) codes of integer cell coordinates ``(N, 3)`` in ``[0, 2**21)``.
+
+    Sorting by the code sorts the cells of every coarser octree level into
+    contiguous runs: the level-``l`` cell of a code is ``code >> 3 (d - l)``.
+    """
+    c = np.asarray(ijk, dtype=np.int64)
+    return _spread3(c[:, 0]) | (_spread3(c[:, 1]) << 1) | (_spread3(c[:, 2]) << 2)
+
+
 class CellOctree:
     """Octree levels ``1 .. levels`` over a point set, as sorted cell runs.
 
@@ -61,7 +82,8 @@ class CellOctree:
     Attributes
     ----------
     order : ndarray (levels, N) int32
-        Point indices sorted by cell key, per level.
+        Point indices in Morton order of the cells (the same order serves every
+        level, a read-only broadcast view).
     start, count : ndarray (levels, N) int32
         For every point, the start of its cell's run in ``order`` and the
         number of points in that cell.
@@ -70,18 +92,24 @@ class CellOctree:
     def __init__(self, points_m: np.ndarray, levels: int):
         pts = np.asarray(points_m, dtype=np.float64)
         n = len(pts)
-        self.levels = int(max(1, levels))
+        self.levels = int(max(1, min(levels, _BITS)))
         lo = pts.min(axis=0) if n else np.zeros(3)
         hi = pts.max(axis=0) if n else np.ones(3)
         self.size_m = float(max(np.max(hi - lo), 1e-9)) * (1 + 1e-9)
         self.origin_m = lo
-        self.order = np.empty((self.levels, n), dtype=np.int32)
+        # One sort serves every level: in Morton (bit-interleaved) order of the deepest
+        # level's cells, each cell of every coarser level is a contiguous run too.
+        deep = self.levels
+        idx = np.floor((pts - lo) / (self.size_m / 2 ** deep)).astype(np.int64)
+        np.clip(idx, 0, (1 << deep) - 1, out=idx)
+        code = morton_codes(idx)
+        order = np.argsort(code, kind="stable")
+        sc = code[order]
+        self.order = np.broadcast_to(order.astype(np.int32), (self.levels, n))
         self.start = np.empty((self.levels, n), dtype=np.int32)
         self.count = np.empty((self.levels, n), dtype=np.int32)
         for li in range(self.levels):
-            keys = cell_keys(pts, lo, self.size_m / 2 ** (li + 1))
-            order = np.argsort(keys, kind="stable")
-            sk = keys[order]
+            sk = sc >> (3 * (deep - li - 1))
             new = np.ones(n, dtype=bool)
             new[1:] = sk[1:] != sk[:-1]
             run_start = np.flatnonzero(new)
@@ -91,7 +119,6 @@ class CellOctree:
             ct = np.empty(n, dtype=np.int32)
             st[order] = run_start[run_id]
             ct[order] = run_len[run_id]
-            self.order[li] = order
             self.start[li] = st
             self.count[li] = ct
 

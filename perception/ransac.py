@@ -4,7 +4,8 @@ The method, as implemented here:
 
 1. **Normals** by PCA over the ``k`` nearest neighbours (``scipy.spatial.cKDTree``,
    batched covariances with ``einsum``) when the cloud has none, oriented towards
-   the sensor at the origin.
+   the sensor at the origin (or, with ``normal_method="grid"``, over the 3 x 3 x 3
+   voxel block around each point's voxel, :func:`grid_normals`).
 2. **Localised sampling** (§4.3): a minimal set of three oriented points is a random
    point plus two points drawn from its cell at a random level of an octree
    (:class:`perception.octree.CellOctree`); levels that produced good
@@ -58,7 +59,7 @@ from .octree import CellOctree
 from .sensor import KINECT_V1_NOISE, SensorNoise
 from . import shapes as S
 
-__all__ = ["RansacParams", "Shape", "Detection", "estimate_normals", "default_params",
+__all__ = ["RansacParams", "Shape", "Detection", "estimate_normals", "grid_normals", "default_params",
            "detect_shapes", "fit_cylinder", "fit_sphere", "fit_plane", "fit_curved",
            "voxel_downsample", "segment_cloud", "clean_points"]
 
@@ -93,6 +94,13 @@ class RansacParams:
         Primitives to look for, from ``("plane", "sphere", "cylinder")``.
     k_normals : int
         Neighbours of the PCA normals.
+    normal_method : str
+        ``"knn"`` (default): PCA over the ``k_normals`` nearest neighbours from a
+        kd-tree (:func:`estimate_normals`); ``"grid"``: PCA over 3 x 3 x 3 voxel
+        blocks of about ``k_normals`` points (:func:`grid_normals`, about half the
+        time on 60k points, but in the accuracy sweep of ``bench/ransac_vs_peers.py``
+        it missed one small cylinder and fitted another with 9 % radius error, so it
+        is not the default).
     subset_size : int
         Points in the random scoring subset.
     batch : int
@@ -117,6 +125,7 @@ class RansacParams:
     probability: float = 0.99
     kinds: tuple = ("plane", "sphere", "cylinder")
     k_normals: int = 16
+    normal_method: str = "knn"
     subset_size: int = 3000
     batch: int = 512
     max_draws: int = 150_000
@@ -139,6 +148,9 @@ class RansacParams:
             v = getattr(self, name)
             if int(v) != v or v < lo:
                 raise ParameterError(f"RansacParams.{name} must be an integer >= {lo}, got {v!r}")
+        if self.normal_method not in ("grid", "knn"):
+            raise ParameterError(f"RansacParams.normal_method must be 'grid' or 'knn', "
+                                 f"got {self.normal_method!r}")
         bad = [k for k in self.kinds if k not in S.KINDS]
         if bad or not self.kinds:
             raise ParameterError(f"RansacParams.kinds must be a non-empty subset of {S.KINDS}, "
@@ -350,6 +362,120 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
     return out_n
 
 
+def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int = 1500,
+                 max_cells: int = 1 << 25):
+    """Unit normals by PCA over voxel blocks, oriented towards the origin, with the cloud's spacing.
+
+    The same estimator as :func:`estimate_normals` (the smallest principal axis of a
+    neighbourhood of about ``k`` points) with the neighbourhoods taken from a voxel
+    grid instead of a kd-tree: the points fall into cubic voxels of edge ``h``; the
+    first and second moments of each voxel are summed over its 3 x 3 x 3 block, and
+    the block's covariance gives the normal of every point in the voxel.  ``h`` is
+    chosen so that a block holds about ``k`` points of a surface: ``h = 0.54 r_k``,
+    with ``r_k`` the median distance to the ``k``-th neighbour of a random sample
+    of ``sample`` points (a surface of density ``k / (pi r_k^2)`` puts ``~10.8 h^2``
+    of its area, ``k`` points, into a block).  Points whose block holds fewer than
+    ``k / 2`` points (sparse or isolated parts) get their normal from their ``k``
+    nearest neighbours instead.  Memory and time are linear in the number of points
+    (a few array passes and 27 look-ups per voxel), several times cheaper than the
+    kd-tree query of ``N k`` neighbours.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3), finite
+    k : int
+        Target neighbourhood size (points).
+    seed : int
+        Seed of the spacing sample.
+    sample : int
+        Points whose ``k`` nearest neighbours give the spacing, residual and density.
+    max_cells : int
+        Largest dense voxel look-up table; bigger grids use sorted-key search.
+
+    Returns
+    -------
+    normals : ndarray (N, 3)
+    spacing_m, residual_m : ndarray (S,)
+        Nearest-neighbour distance and local-plane residual ``sqrt(lambda_min)`` of the
+        ``k`` nearest neighbours of the sampled points.
+    normal_noise_deg : float
+        The normals' angular noise (median angle between a sampled point's normal and
+        its ``k``-th neighbour's, / 1.29; see :func:`estimate_normals`).
+    """
+    from scipy.spatial import cKDTree
+    p = np.asarray(points_m, dtype=np.float64)
+    n = len(p)
+    k = int(max(3, min(k, n)))
+    tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(n, min(sample, n), replace=False) if n > sample else np.arange(n)
+    dist, nb = tree.query(p[pick], k=k)
+    q = p[nb]
+    q = q - q.mean(axis=1, keepdims=True)
+    x, y, z = q[..., 0], q[..., 1], q[..., 2]
+    lam_s, _ = _smallest_eigvec((x * x).mean(1), (x * y).mean(1), (x * z).mean(1),
+                                (y * y).mean(1), (y * z).mean(1), (z * z).mean(1))
+    spacing = dist[:, 1]
+    resid = np.sqrt(lam_s)
+    r_k = float(np.median(dist[:, -1]))
+    h = max(0.54 * r_k, 1e-9)
+    # --- voxels and their moments (coordinates relative to the grid corner)
+    lo = p.min(axis=0) - h
+    ijk = np.floor((p - lo) / h).astype(np.int64)
+    dims = ijk.max(axis=0) + 2
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    uniq, inv = np.unique(key, return_inverse=True)
+    inv = inv.ravel()
+    v = len(uniq)
+    r = p - lo
+    mom = np.empty((v, 10))
+    mom[:, 0] = np.bincount(inv, minlength=v)
+    cols = ((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    for c, ax in enumerate(cols, start=1):
+        w = r[:, ax[0]] if len(ax) == 1 else r[:, ax[0]] * r[:, ax[1]]
+        mom[:, c] = np.bincount(inv, weights=w, minlength=v)
+    # --- sums over the 3 x 3 x 3 block of every voxel: a sparse (V x V) neighbour matrix
+    # times the moments.  The dense look-up table is allocated zeroed (calloc: only the
+    # pages next to occupied voxels are ever touched); id + 1, 0 = empty.
+    offs = np.array([(a * dims[1] + b) * dims[2] + c
+                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
+    total = int(np.prod(dims))
+    nk = uniq[None, :] + offs[:, None]                                   # (27, V)
+    if total <= max_cells:
+        table = np.zeros(total, dtype=np.int32)
+        table[uniq] = np.arange(1, v + 1, dtype=np.int32)
+        ids = table[nk].astype(np.int64) - 1
+    else:
+        ids = np.minimum(np.searchsorted(uniq, nk), v - 1)
+        ids[uniq[ids] != nk] = -1
+    ids = ids.T                                                         # (V, 27), row order
+    hit = ids >= 0
+    from scipy.sparse import csr_matrix
+    indptr = np.concatenate([[0], np.cumsum(hit.sum(axis=1))])
+    adj = csr_matrix((np.ones(int(indptr[-1])), ids[hit], indptr), shape=(v, v))
+    block = adj @ mom
+    cnt = block[:, 0]
+    safe = np.maximum(cnt, 1.0)
+    mx, my, mz = block[:, 1] / safe, block[:, 2] / safe, block[:, 3] / safe
+    _, vn = _smallest_eigvec(block[:, 4] / safe - mx * mx, block[:, 5] / safe - mx * my,
+                             block[:, 6] / safe - mx * mz, block[:, 7] / safe - my * my,
+                             block[:, 8] / safe - my * mz, block[:, 9] / safe - mz * mz)
+    normals = vn[inv]
+    sparse = np.flatnonzero(cnt[inv] < max(k // 2, 3))
+    if len(sparse):  # thin parts: the k nearest neighbours
+        _, nb2 = tree.query(p[sparse], k=k)
+        q = p[nb2]
+        q = q - q.mean(axis=1, keepdims=True)
+        x, y, z = q[..., 0], q[..., 1], q[..., 2]
+        _, normals[sparse] = _smallest_eigvec((x * x).mean(1), (x * y).mean(1), (x * z).mean(1),
+                                              (y * y).mean(1), (y * z).mean(1), (z * z).mean(1))
+    flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
+    normals[flip] *= -1
+    cosn = np.abs(np.einsum("ij,ij->i", normals[pick], normals[nb[:, -1]]))
+    noise_deg = float(np.degrees(np.median(np.arccos(np.clip(cosn, 0.0, 1.0))))) / 1.29
+    return normals, spacing, resid, noise_deg
+
+
 def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
                    params: RansacParams | None = None, spacing_m: np.ndarray | None = None,
                    plane_residual_m: np.ndarray | None = None,
@@ -493,7 +619,10 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         return empty
     t1 = time.perf_counter()
     if nrm_all is None:
-        nrm, spacing, resid, nnoise = estimate_normals(pts, prm.k_normals, return_spacing=True)
+        if prm.normal_method == "grid":
+            nrm, spacing, resid, nnoise = grid_normals(pts, prm.k_normals, seed=prm.seed)
+        else:
+            nrm, spacing, resid, nnoise = estimate_normals(pts, prm.k_normals, return_spacing=True)
     else:
         nrm = nrm_all
         from scipy.spatial import cKDTree
@@ -745,7 +874,7 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
 
 
 def _has_planar_part(kind: str, params: np.ndarray, p: np.ndarray, n: np.ndarray,
-                     prm: RansacParams, rng, n_dirs: int = 200, max_pts: int = 4000):
+                     prm: RansacParams, rng, n_dirs: int = 64, max_pts: int = 1500):
     """The plane ``[n, d]`` of a flat part hiding in a curved shape's inliers, or None.
 
     A flat part holds 40 % of the inliers, their normals agree within alpha/2, and a

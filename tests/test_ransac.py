@@ -303,3 +303,43 @@ def test_given_normals_survive_downsampling():
     flip = np.einsum("ij,ij->i", normals, pts) > 0
     expect = np.where(flip[:, None], -normals, normals)
     np.testing.assert_allclose(det.normals, expect, atol=1e-12)  # the given ones, oriented
+
+
+def test_grid_normals_match_knn_normals_and_spacing():
+    """The voxel-block normals (opt-in) agree with the kd-tree ones on a noisy plane and a
+    sphere, point towards the origin, and report the same spacing and residual."""
+    from perception.ransac import grid_normals
+    rng = np.random.default_rng(3)
+    ref = np.array([0, 0.3, -1]) / np.linalg.norm([0, 0.3, -1])
+    pts = plane_patch(rng, [0, 0, 1.0], ref, (0.2, 0.2), 8000)
+    g, sp_g, rs_g, _ = grid_normals(pts, 16)
+    k, sp_k, rs_k, _ = estimate_normals(pts, 16, return_spacing=True)
+    assert np.all(np.einsum("ij,ij->i", g, -pts) > 0)
+    err_g = np.degrees(np.arccos(np.clip(g @ ref, -1, 1)))
+    err_k = np.degrees(np.arccos(np.clip(k @ ref, -1, 1)))
+    assert np.median(err_g) < 1.3 * np.median(err_k) + 0.2
+    assert abs(np.median(sp_g) / np.median(sp_k) - 1) < 0.1
+    assert abs(np.median(rs_g) / np.median(rs_k) - 1) < 0.15
+    c = np.array([0.1, 0.0, 0.9])
+    sph = sphere_cap(rng, c, 0.1, 6000, sigma=0.0005)
+    g = grid_normals(sph, 16)[0]
+    true = (sph - c) / np.linalg.norm(sph - c, axis=1, keepdims=True)
+    assert np.median(np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", g, true)), 0, 1)))) < 5
+    det = detect_shapes(sph, params=RansacParams(normal_method="grid", seed=0))
+    assert [s.kind for s in det.shapes] == ["sphere"]
+    with pytest.raises(ParameterError, match="normal_method"):
+        RansacParams(normal_method="octree")
+
+
+def test_octree_levels_share_one_morton_order():
+    from perception.octree import morton_codes
+    assert morton_codes(np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [3, 3, 3]])).tolist() == [1, 2, 4, 63]
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(0, 1, (3000, 3))
+    tree = CellOctree(pts, levels=5)
+    for lv in range(1, 6):
+        keys = cell_keys(pts, tree.origin_m, tree.cell_size_m(lv))
+        _, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
+        assert np.array_equal(tree.cell_count(lv, np.arange(3000)), cnt[inv.ravel()])
+        runs = tree.order[lv - 1][tree.start[lv - 1][:, None] + np.arange(1)[None, :]][:, 0]
+        assert np.all(keys[runs] == keys)
