@@ -14,8 +14,12 @@ case for clouds:
   background and dropped.
 * **objects**: connected groups of the remaining shapes, adjacency by inlier
   proximity (k nearest neighbours within twice the cluster distance beta).
+* adjacent planes of one object bent against each other by 8-70 deg that one cylinder
+  explains better (Schnabel's score) become that cylinder (:func:`facets_to_cylinder`).
 * planar shapes become :class:`~perception.features.Face` records with outlines
-  from :func:`perception.fep.outline_face`; cylinders and spheres become
+  from :func:`perception.fep.outline_face` and FIO translations
+  (:func:`perception.fio.face_translations`, run on the outline's boundary band, as
+  for depth faces); cylinders and spheres become
   :class:`~perception.features.CurvedSegment` with their fits; adjacent faces
   get an :class:`~perception.features.IntersectionLine`.
 * ``complete`` is False for a face cut by the boundary of the cloud (its
@@ -52,7 +56,7 @@ from .ransac import Detection, RansacParams, Shape, detect_shapes
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["segment_cloud", "choose_support", "shape_adjacency", "footprint_complete", "merge_planes",
-           "EDGE_RADIUS_M"]
+           "facets_to_cylinder", "EDGE_RADIUS_M", "FACET_ANGLES_DEG"]
 
 #: Radius of the cylinder around a plane-intersection line holding its edge points (paper: 20 mm).
 EDGE_RADIUS_M = 0.02
@@ -355,6 +359,105 @@ def _line_between(f1: Face, f2: Face, radius_m: float = EDGE_RADIUS_M) -> Inters
                             edge_points_m=np.concatenate(near), radius_m=radius_m, angle_deg=angle)
 
 
+#: Facets bent against each other by this range of angles (deg) may be one curved surface.
+FACET_ANGLES_DEG = (8.0, 70.0)
+
+
+def facets_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray, adj: np.ndarray,
+                       eps_m: float, alpha_deg: float, max_radius_m: float):
+    """A cylinder that replaces adjacent planar facets of one curved surface, or None.
+
+    RANSAC may cut a wide, slightly irregular curved side (a tub, a can seen close) into
+    planar strips bent against each other by :data:`FACET_ANGLES_DEG`: two-point
+    cylinder candidates get their axis from two noisy normals, and on a wide side of
+    low curvature few minimal sets give a good one, so a facet plane wins first.  The
+    largest adjacent group of such planes is refitted as one cylinder (axis from the
+    normals, geometric least squares).  The cylinder replaces the facets when, by
+    Schnabel's score (points within ``eps_m`` whose normals agree within
+    ``alpha_deg``), it scores higher than the best facet -- the candidate RANSAC would
+    have extracted first -- and holds at least 75 % of the facets' points; every facet
+    must keep 70 % of its points within ``2 eps_m``, and the radius must lie below
+    ``max_radius_m`` and the group's extent (no huge-radius fit through flat faces).
+    The cylinder takes the facets' points within ``eps_m`` and is refitted on them.
+    Faces of a box (right dihedrals) or of a prism (a flat face holds far more points
+    than any cylinder through it and its neighbour) are never merged.
+
+    Parameters
+    ----------
+    shapes : sequence of Shape
+    members : list of int
+        The object's shapes (indices into ``shapes``); ``adj`` is their adjacency, in order.
+    points, normals : ndarray (N, 3)
+    adj : ndarray (M, M) bool
+    eps_m, alpha_deg, max_radius_m : float
+        The detection's inlier distance, normal deviation and largest radius.
+
+    Returns
+    -------
+    (group, Shape) or None
+        The replaced plane indices and the new cylinder shape.
+    """
+    from scipy.sparse.csgraph import connected_components
+    from . import shapes as S
+    from .ransac import Shape as _Shape
+    pl = [k for k, i in enumerate(members) if shapes[i].kind == "plane"]
+    if len(pl) < 2:
+        return None
+    lo, hi = (math.cos(math.radians(a)) for a in FACET_ANGLES_DEG)
+    bent = np.zeros((len(pl), len(pl)), dtype=bool)
+    for x in range(len(pl)):
+        for y in range(x + 1, len(pl)):
+            if adj[pl[x], pl[y]]:
+                c = abs(float(shapes[members[pl[x]]].params[:3] @ shapes[members[pl[y]]].params[:3]))
+                bent[x, y] = bent[y, x] = hi < c < lo
+    if not bent.any():
+        return None
+    _, lab = connected_components(bent, directed=False)
+    sizes = {g: sum(shapes[members[pl[k]]].n_points for k in np.flatnonzero(lab == g))
+             for g in np.unique(lab) if np.sum(lab == g) >= 2}
+    if not sizes:
+        return None
+    g = max(sizes, key=sizes.get)
+    group = [members[pl[k]] for k in np.flatnonzero(lab == g)]
+    idx = np.concatenate([shapes[i].indices for i in group])
+    q, nq = points[idx], normals[idx]
+    ok = np.all(np.isfinite(nq), axis=1)
+    if ok.sum() < 20:
+        return None
+    try:
+        lsq = S.fit_cylinder(q, S.cylinder_init_from_normals(q[ok], nq[ok]))
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    extent = float(np.max(np.ptp(q, axis=0)))
+    if not (np.isfinite(lsq.radius_m) and 2 * eps_m < lsq.radius_m < min(max_radius_m, extent)):
+        return None
+    res = np.abs(S.residuals("cylinder", lsq.params, q, None)[0])
+    start = 0
+    for i in group:
+        part = res[start:start + shapes[i].n_points]
+        start += shapes[i].n_points
+        if np.mean(part < 2 * eps_m) < 0.7:
+            return None
+    # Schnabel's score (points within eps whose normals agree within alpha): the cylinder
+    # replaces the facets when it scores higher than the best of them -- the candidate
+    # RANSAC would have extracted first, had a minimal set produced it (noisy normals
+    # make the axis of two-point cylinder candidates poor on a wide, low-curvature side)
+    cos_a = math.cos(math.radians(alpha_deg))
+    d, cosang = S.residuals("cylinder", lsq.params, q[ok], nq[ok])
+    held = int(np.sum((np.abs(d) < eps_m) & (cosang >= cos_a)))
+    best = 0
+    for i in group:
+        qi, ni = points[shapes[i].indices], normals[shapes[i].indices]
+        di, ci = S.residuals("plane", shapes[i].params, qi, ni)
+        best = max(best, int(np.sum((np.abs(di) < eps_m) & (ci >= cos_a))))
+    if held <= best or held < 0.75 * ok.sum():
+        return None
+    on = np.abs(S.residuals("cylinder", lsq.params, q, None)[0]) < eps_m
+    keep = np.sort(idx[on])
+    lsq = S.fit_cylinder(points[keep], lsq.params)
+    return group, _Shape("cylinder", lsq.params, keep, lsq.rms_m, lsq.radius_sigma_m, lsq.height_m)
+
+
 def _outline(points: np.ndarray, plane: Plane, noise: SensorNoise, max_points: int = 30_000):
     if len(points) > max_points:  # the outline needs the boundary, not every interior point
         points = points[np.random.default_rng(0).choice(len(points), max_points, replace=False)]
@@ -366,6 +469,31 @@ def _outline(points: np.ndarray, plane: Plane, noise: SensorNoise, max_points: i
         return outline_face(points, plane, noise=noise)
     except (WreathError, ValueError, np.linalg.LinAlgError):
         return None
+
+
+def _translations(points: np.ndarray, plane: Plane, outline, noise: SensorNoise, band_m: float,
+                  distance_m: float | None = None) -> tuple:
+    """FIO translations of a cloud face (:func:`perception.fio.face_translations`), run on
+    the points within ``band_m`` of its outline only (the operator walks the boundary;
+    the interior would only cost time)."""
+    if outline is None:
+        return ()
+    try:
+        from .fep import boundary_band, to_plane
+        from .fio import face_translations
+    except ImportError:
+        return ()
+    poly = outline.corners_2d if len(outline.corners_2d) >= 3 else outline.hull_2d
+    if len(poly) < 3:
+        return ()
+    p2 = to_plane(points, outline.origin_m, outline.axes)
+    band = points[boundary_band(p2, poly, band_m)]
+    if len(band) < 6:
+        return ()
+    try:
+        return tuple(face_translations(band, plane, outline, noise=noise, distance_m=distance_m))
+    except (WreathError, ValueError, np.linalg.LinAlgError):
+        return ()
 
 
 def segment_cloud(points, normals=None, noise: SensorNoise = KINECT_V1_NOISE, params=None
@@ -429,6 +557,29 @@ def segment_cloud(points, normals=None, noise: SensorNoise = KINECT_V1_NOISE, pa
     adj = shape_adjacency(shapes, rest, pts, 2.0 * prm.beta_m, seed=prm.seed)
     from scipy.sparse.csgraph import connected_components
     ncomp, comp = connected_components(adj, directed=False) if len(rest) else (0, np.zeros(0, int))
+    # facets of one curved surface -> one cylinder (per object)
+    merged, dead = list(shapes), set()
+    for g in range(ncomp):
+        jj = np.flatnonzero(comp == g)
+        res = facets_to_cylinder(merged, [rest[j] for j in jj], pts, det.normals, adj[np.ix_(jj, jj)],
+                                 eps, float(prm.alpha_deg), float(prm.max_radius_m))
+        if res is not None:
+            dead.update(res[0])
+            merged.append(res[1])
+    if dead:
+        keep = [i for i in range(len(merged)) if i not in dead]
+        new_of = {old: new for new, old in enumerate(keep)}
+        rest = [new_of[i] for i in rest if i not in dead] + \
+            [new_of[i] for i in range(len(shapes), len(merged))]
+        isup = None if isup is None else new_of[isup]
+        shapes = tuple(merged[i] for i in keep)
+        labels = np.full(len(pts), -1, dtype=np.int64)
+        for i, sh in enumerate(shapes):
+            labels[sh.indices] = i
+        maps["point_labels"] = labels
+        maps["shape_kinds"] = tuple(s.kind for s in shapes)
+        adj = shape_adjacency(shapes, rest, pts, 2.0 * prm.beta_m, seed=prm.seed)
+        ncomp, comp = connected_components(adj, directed=False) if len(rest) else (0, np.zeros(0, int))
     finite = np.all(np.isfinite(pts), axis=1)
     view = _View(pts[finite], prm.beta_m / 3.0, eps, occluders=point_objects[finite] != -2)
     objects = []
@@ -445,9 +596,11 @@ def segment_cloud(points, normals=None, noise: SensorNoise = KINECT_V1_NOISE, pa
             nrm = det.normals[sh.indices]
             if sh.kind == "plane":
                 plane = _plane_of(sh, p)
-                faces.append(Face(id=face_id, plane=plane, points_m=p, pixels=None,
-                                  outline=_outline(p, plane, noise),
+                outline = _outline(p, plane, noise)
+                faces.append(Face(id=face_id, plane=plane, points_m=p, pixels=None, outline=outline,
                                   complete=footprint_complete(view, p, plane),
+                                  translations=_translations(p, plane, outline, noise,
+                                                             3.0 * prm.beta_m),
                                   distance_m=float(np.median(np.abs(p @ view.d))) if view.valid
                                   else float(np.median(np.linalg.norm(p, axis=1)))))
             else:

@@ -8,7 +8,7 @@ import pytest
 from perception.camera import cloud_from_depth
 from perception.cloud import segment_cloud
 from perception.features import Segmentation
-from perception.ransac import RansacParams
+from perception.ransac import RansacParams, detect_shapes
 from perception.synth import SynthObject, render_scene
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
@@ -232,3 +232,111 @@ def test_cli_segment_out_writes_labelled_ply_and_picture(tmp_path, capsys):
     assert main(["segment", str(src), "--out", str(tmp_path / "x.pcd")]) == 2
     assert "--out must name a .ply file" in capsys.readouterr().err
     assert main(["segment", str(src), "--out", str(tmp_path / "no" / "x.ply")]) == 2
+
+
+# ----------------------------------------------------------------------------- issue 6 follow-ups
+def test_cloud_faces_report_fio_translations_along_their_sides():
+    """Cloud faces get FIO translations like depth faces: straight walks along the outline's
+    sides, in the face's plane."""
+    scan = render_scene([SynthObject("box", (0.3, 0.2, 0.1))], distance_m=0.7, azimuth_deg=30.0,
+                        noise="kinect", seed=3)
+    seg = segment_cloud(cloud_of(scan))
+    faces = [f for o in seg.objects for f in o.faces if f.outline is not None]
+    assert len(faces) >= 3
+    for f in faces:
+        lines = [t for t in f.translations if t.is_line and t.length_m > 0.02]
+        assert len(lines) >= 2, f"face {f.id}: {len(lines)} translations"
+        c = f.outline.corners_2d
+        sides = (np.roll(c, -1, axis=0) - c) @ f.outline.axes
+        for t in lines:
+            assert abs(float(t.direction @ f.plane.normal)) < 0.1          # in the plane
+            assert min(angle_deg(t.direction, s) for s in sides) < 8        # along a side
+
+
+def _facet_cloud(rng, r=0.07, n=6000, sigma=0.0015):
+    """A wide cylindrical side (axis vertical, 1 m away) with a ripple the size of the noise:
+    RANSAC cuts such sides into facets now and then."""
+    th = rng.uniform(-1.2, 1.2, n)
+    y = rng.uniform(-0.1, 0.1, n)
+    rr = r + 0.002 * np.sin(7 * th) + rng.normal(0, sigma, n)
+    return np.column_stack([rr * np.sin(th), y, 1.0 - rr * np.cos(th)])
+
+
+def test_facets_of_one_curved_side_become_one_cylinder():
+    from perception.cloud import facets_to_cylinder, shape_adjacency
+    from perception.ransac import Shape, estimate_normals
+    from perception.shapes import fit_plane
+    rng = np.random.default_rng(0)
+    pts = _facet_cloud(rng)
+    nrm = estimate_normals(pts, 16)
+    th = np.arctan2(pts[:, 0], 1.0 - pts[:, 2])
+    shapes = []
+    for lo, hi in ((-1.2, -0.4), (-0.4, 0.4), (0.4, 1.2)):  # three facets of 46 deg each
+        idx = np.flatnonzero((th >= lo) & (th < hi))
+        f = fit_plane(pts[idx])
+        shapes.append(Shape("plane", f.params, idx, f.rms_m))
+    adj = shape_adjacency(shapes, [0, 1, 2], pts, 0.01)
+    out = facets_to_cylinder(shapes, [0, 1, 2], pts, nrm, adj, eps_m=0.0045, alpha_deg=25.0,
+                             max_radius_m=0.5)
+    assert out is not None
+    group, cyl = out
+    assert sorted(group) == [0, 1, 2] and cyl.kind == "cylinder"
+    assert abs(cyl.params[6] - 0.07) < 0.004 and angle_deg(cyl.params[:3], [0, 1, 0]) < 3
+    assert cyl.n_points > 0.9 * len(pts)
+
+
+def test_box_faces_are_never_merged_into_a_cylinder():
+    from perception.cloud import facets_to_cylinder, shape_adjacency
+    from perception.ransac import Shape, estimate_normals
+    from perception.shapes import fit_plane
+    rng = np.random.default_rng(1)
+    # two faces of a box corner at 90 deg, and a flat face with a 30-deg bevel strip
+    u = rng.uniform(0, 0.2, (2, 4000))
+    a = np.column_stack([u[0], u[1] - 0.1, np.full(4000, 1.0)])
+    b = np.column_stack([np.zeros(4000), u[1] - 0.1, 1.0 + u[0]])
+    c30 = np.array([math.cos(math.radians(30)), 0, math.sin(math.radians(30))])
+    s = rng.uniform(0, 0.03, 600)
+    bevel = np.column_stack([0.2 + s * c30[0], rng.uniform(-0.1, 0.1, 600), 1.0 + s * c30[2]])
+    for parts in ((a, b), (a, bevel)):
+        pts = np.concatenate(parts) + rng.normal(0, 0.001, (sum(len(x) for x in parts), 3))
+        shapes, start = [], 0
+        for x in parts:
+            idx = np.arange(start, start + len(x))
+            start += len(x)
+            f = fit_plane(pts[idx])
+            shapes.append(Shape("plane", f.params, idx, f.rms_m))
+        adj = shape_adjacency(shapes, [0, 1], pts, 0.01)
+        assert facets_to_cylinder(shapes, [0, 1], pts, estimate_normals(pts, 16), adj, 0.004, 25.0,
+                                  0.5) is None
+
+
+def test_real_tub_side_is_one_cylinder():
+    """caixa6.ply: a round container (about 0.24 m tall, 0.13 m wide, open at the top):
+    its side is one cylinder, not a fan of planes."""
+    scan = _load("pyransac3d/caixa6.ply")
+    seg = segment_cloud(scan.points_m, scan.normals)
+    obj = max(seg.objects, key=lambda o: sum(len(f.points_m) for f in o.faces) +
+              sum(len(c.points_m) for c in o.curved))
+    cyl = [c.cylinder for c in obj.curved if c.cylinder is not None]
+    assert cyl
+    side = max(cyl, key=lambda c: c.n_points)
+    n_obj = sum(len(f.points_m) for f in obj.faces) + sum(len(c.points_m) for c in obj.curved)
+    assert side.n_points > 0.5 * n_obj
+    assert 0.05 < side.radius_m < 0.1 and 0.17 < side.height_m < 0.26
+    assert angle_deg(side.axis, [0, 1, 0]) < 20  # standing (y is the image's vertical)
+
+
+def test_detect_shapes_finds_the_mug_in_the_organized_cloud():
+    """PCL's cylinder-segmentation input: detect_shapes takes the organized (H, W, 3) cloud
+    as it is and finds the table plane and the mug's cylinder (r about 40 mm)."""
+    scan = _load("pcl/table_scene_mug_stereo_textured.pcd")
+    assert scan.points_m.ndim == 3
+    det = detect_shapes(scan.points_m, params=RansacParams(seed=0))
+    assert det.labels.shape == (scan.points_m.shape[0] * scan.points_m.shape[1],)
+    planes = [s for s in det.shapes if s.kind == "plane"]
+    table = max(planes, key=lambda s: s.n_points)
+    cyl = [s for s in det.shapes if s.kind == "cylinder" and 0.03 < s.params[6] < 0.05]
+    assert cyl, [(s.kind, s.n_points, s.params[-1]) for s in det.shapes]
+    mug = max(cyl, key=lambda s: s.n_points)
+    assert mug.n_points > 2000 and 0.06 < mug.height_m < 0.14
+    assert angle_deg(mug.params[:3], table.params[:3]) < 10
