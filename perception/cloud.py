@@ -452,6 +452,15 @@ def facets_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
         best = max(best, int(np.sum((np.abs(di) < eps_m) & (ci >= cos_a))))
     if held <= best or held < 0.75 * ok.sum():
         return None
+    # The points' normals must follow the cylinder better than their facets' planes: on
+    # facets of a curved side they turn across each facet, on the flat sides of a prism
+    # (which a wide cylinder can also hold within eps) they do not.
+    dev_cyl = np.degrees(np.arccos(np.clip(cosang, 0.0, 1.0)))
+    dev_pl = np.concatenate([np.degrees(np.arccos(np.clip(S.residuals(
+        "plane", shapes[i].params, points[shapes[i].indices], normals[shapes[i].indices])[1], 0.0, 1.0)))
+        for i in group])[ok]
+    if not np.median(dev_cyl) < np.median(dev_pl):
+        return None
     on = np.abs(S.residuals("cylinder", lsq.params, q, None)[0]) < eps_m
     keep = np.sort(idx[on])
     lsq = S.fit_cylinder(points[keep], lsq.params)

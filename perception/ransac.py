@@ -780,13 +780,30 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                     best_est < prm.min_points:
                 break
             continue
-        top = order[:4]
-        for ci in top:
+        # exact scores (largest component on all remaining points) of the best few, in
+        # order of their estimates, until the best exact score reaches the next
+        # candidate's estimate less two binomial sigmas of the subset estimate (the
+        # rest cannot be clearly better; the least squares refinement that follows
+        # makes near-equal candidates the same shape)
+        cands = order[:4]
+        top = []
+        for pos, ci in enumerate(cands):
             if pool_exact[ci] < 0:
                 kind = S.KINDS[pool_kind[ci]]
                 prms = pool_params[ci, :S.N_PARAMS[kind]]
                 _, comp, _ = _refine(kind, prms, pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=0)
                 pool_exact[ci] = len(comp)
+            top.append(ci)
+            if pos + 1 < len(cands):
+                nxt = cands[pos + 1]
+                if pool_exact[nxt] >= 0:
+                    bound = pool_exact[nxt]
+                else:
+                    bound = pool_score[nxt] - 2.0 * math.sqrt(max(pool_score[nxt], 1.0)
+                                                             * n_alive / len(subset))
+                if max(pool_exact[top]) >= bound:
+                    break
+        top = np.asarray(top)
         best = top[int(np.argmax(pool_exact[top]))]
         if pool_exact[best] < prm.min_points:
             if pool_exact[best] < best_est:

@@ -340,3 +340,17 @@ def test_detect_shapes_finds_the_mug_in_the_organized_cloud():
     mug = max(cyl, key=lambda s: s.n_points)
     assert mug.n_points > 2000 and 0.06 < mug.height_m < 0.14
     assert angle_deg(mug.params[:3], table.params[:3]) < 10
+
+
+@pytest.mark.parametrize("seed", [106, 110])
+def test_prism_sides_stay_planes(seed):
+    """A parallelogram prism's sides meet at 60 / 120 deg; a wide cylinder can hold both
+    within eps at 1.5 m, but their normals do not turn across them: they stay planes
+    (random_scene seeds 106 and 110 of the accuracy sweep once became cylinders)."""
+    from perception.synth import random_scene
+    scan = random_scene(seed, n_objects=1, distance_m=(0.7, 1.5))
+    assert scan.truth["objects"][0]["kind"] == "prism"
+    seg = segment_cloud(cloud_of(scan), params={"seed": seed - 100})
+    obj = max(seg.objects, key=lambda o: sum(f.plane.n_points for f in o.faces))
+    assert not [c for c in obj.curved if c.cylinder is not None]
+    assert sum(f.plane.n_points > 2500 for f in obj.faces) >= 2
