@@ -28,7 +28,10 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+
+cv2.setNumThreads(1)  # our connected components and morphology on one thread too
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -83,9 +86,9 @@ def match_planes(found, truth, max_deg=5.0, max_off_m=0.02):
 
 
 # ----------------------------------------------------------------------------- methods
-def ours_planes(pts, seed, min_points, max_points=60_000, merge=False):
+def ours_planes(pts, seed, min_points, max_points=60_000, merge=False, normal_method="knn"):
     det = detect_shapes(pts, params=RansacParams(kinds=("plane",), seed=seed, min_points=min_points,
-                                                 max_points=max_points))
+                                                 max_points=max_points, normal_method=normal_method))
     shapes = det.shapes
     if merge:  # segment_cloud's merge of nearly parallel adjacent strips (bent faces)
         from perception.cloud import merge_planes
@@ -95,6 +98,7 @@ def ours_planes(pts, seed, min_points, max_points=60_000, merge=False):
 
 def open3d_planes(pts, seed, eps_m, min_points, max_planes=20):
     import open3d as o3d
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     o3d.utility.random.seed(seed)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     out = []
@@ -260,11 +264,14 @@ def main(argv=None):
         min_pts = 250
         t_ours, res = median_time(lambda r: ours_planes(pts, r, min_pts), runs, name + "ours")
         t_25, res_25 = median_time(lambda r: ours_planes(pts, r, min_pts, 25_000), runs, name + "ours25")
+        t_gr, res_gr = median_time(lambda r: ours_planes(pts, r, min_pts, normal_method="grid"), runs,
+                                   name + "oursgrid")
         eps = res[0][1]
         t_o3d, res_o3d = median_time(lambda r: open3d_planes(pts, r, eps, min_pts), runs, name + "o3d")
         t_py, res_py = median_time(lambda r: pyrsc_planes(pts, r, eps, min_pts), 1, name + "py")
         for meth, key, t, outs in (("ours (planes)", "ours", t_ours, [o[0] for o in res]),
                                    ("ours (planes, max_points=25k)", "ours25", t_25, [o[0] for o in res_25]),
+                                   ("ours (planes, grid normals)", "oursgrid", t_gr, [o[0] for o in res_gr]),
                                    ("open3d segment_plane loop", "o3d", t_o3d, res_o3d),
                                    ("pyransac3d Plane loop (1 run)", "py", t_py, res_py)):
             m = [match_planes(o, tp) for o in outs]
@@ -293,6 +300,51 @@ def main(argv=None):
         add(case, "ours (planes + strip merge)", t_ours, "caixa-ours", "1.0", describe(res[0][0]), "-")
         add(case, "open3d segment_plane loop", t_o3d, "caixa-o3d", f"{t_o3d / t_ours:.1f}",
             describe(res_o3d[0]), "-")
+
+    # ---- real curved: the pyransac3d tub (caixa6) and the PCL mug scene
+    tub = REAL / "pyransac3d" / "caixa6.ply"
+    if tub.exists() and not args.quick:
+        import pyransac3d as pyrsc
+        from perception.cloud import segment_cloud
+        from perception.io import load_scan
+        pts = load_scan(tub).points_m.reshape(-1, 3)
+
+        def ours_tub(r):
+            seg = segment_cloud(pts, params={"seed": r})
+            c = [c.cylinder for o in seg.objects for c in o.curved if c.cylinder is not None]
+            return max(c, key=lambda c: c.n_points) if c else None
+        t_ours, res = median_time(ours_tub, runs, "tub-ours")
+        eps = detect_shapes(pts[:2000]).params.epsilon_m
+
+        def py_tub(r):
+            random.seed(r)
+            np.random.seed(r)
+            c, a, rad, inl = pyrsc.Cylinder().fit(pts, thresh=eps, maxIteration=1000)
+            return float(rad), len(inl)
+        t_py, res_py = median_time(py_tub, runs, "tub-py")
+        found = [c for c in res if c is not None]
+        case = f"real caixa6.ply tub ({len(pts)} pts, ~0.13 m wide)"
+        add(case, "ours (segment_cloud)", t_ours, "tub-ours", "1.0",
+            f"{len(found)}/{runs} cylinder", "r " + ", ".join(f"{c.radius_m * 1e3:.0f}" for c in found)
+            + " mm; pts " + ", ".join(str(c.n_points) for c in found))
+        add(case, "pyransac3d Cylinder (1000 it)", t_py, "tub-py", f"{t_py / t_ours:.1f}", "1 shape",
+            "r " + ", ".join(f"{x * 1e3:.0f}" for x, _ in res_py) + " mm; pts "
+            + ", ".join(str(n) for _, n in res_py))
+    mug = REAL / "pcl" / "table_scene_mug_stereo_textured.pcd"
+    if mug.exists() and not args.quick:
+        from perception.io import load_scan
+        org = load_scan(mug).points_m
+
+        def ours_mug(r):
+            det = detect_shapes(org, params=RansacParams(seed=r))
+            c = [s for s in det.shapes if s.kind == "cylinder"]
+            return max(c, key=lambda s: s.n_points) if c else None
+        t_ours, res = median_time(ours_mug, runs, "mug-ours")
+        found = [c for c in res if c is not None]
+        add(f"real PCL mug scene, organized ({int(np.isfinite(org[..., 2]).sum())} finite pts)",
+            "ours (detect_shapes, all kinds)", t_ours, "mug-ours", "-", f"{len(found)}/{runs} cylinder",
+            "r " + ", ".join(f"{c.params[6] * 1e3:.1f}" for c in found) + " mm, h "
+            + ", ".join(f"{c.height_m * 1e3:.0f}" for c in found) + " mm")
 
     # ---- cylinder and sphere (cut-out objects) against pyransac3d
     import pyransac3d as pyrsc
