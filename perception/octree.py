@@ -1,11 +1,11 @@
 """An array-based octree for localised sampling of minimal sets (Schnabel et al. 2007, §4.3).
 
-The octree is stored level by level as integer cell keys: at level ``l`` the
-bounding cube of the cloud is divided into ``2**l`` cells per axis and every
-point gets the key of the cell it falls in.  Sorting the points by key makes
-each cell a contiguous run of the sorted order, so drawing further points of
-a minimal set "from the cell of the first point" is two array look-ups,
-vectorised over a whole batch of candidates.
+At level ``l`` the bounding cube of the cloud is divided into ``2**l`` cells per
+axis.  The points are sorted once by the Morton (Z-order) code of their cell at
+the deepest level; in that order every cell of every level is a contiguous run,
+so the octree is one permutation plus, per level, each point's run start and
+length.  Drawing further points of a minimal set "from the cell of the first
+point" is two array look-ups, vectorised over a whole batch of candidates.
 
 Examples
 --------

@@ -17,7 +17,8 @@ The method, as implemented here:
    < alpha), the score extrapolated to all points; the best few are then scored
    on all remaining points as the largest connected component of their inliers
    on a bitmap of the shape's domain with cell size ``beta_m`` (§4.4), so that
-   coplanar but separate patches stay apart.
+   coplanar but separate patches stay apart -- in order of their estimates, until
+   the best exact score reaches the next estimate less two binomial sigmas.
 4. **Probabilistic stopping** (§4.2): the best candidate of size ``n`` is accepted
    once the probability of having missed a better one,
    ``(1 - n / (N d 2^(k-1)))^s`` for ``s`` minimal sets drawn so far, ``N``
