@@ -291,6 +291,21 @@ def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
     return np.maximum(lam, 0.0), v
 
 
+def _neighbourhood_pca(p: np.ndarray, nb: np.ndarray, centre: np.ndarray):
+    """Smallest eigenvalue and eigenvector of the covariance of each neighbourhood ``p[nb]``
+    (coordinates taken relative to ``centre``, one point per row, so that no precision is
+    lost; the covariance does not depend on the reference point)."""
+    q = p[nb] - centre[:, None, :]
+    k = q.shape[1]
+    x, y, z = q[..., 0], q[..., 1], q[..., 2]
+    mx, my, mz = x.mean(1), y.mean(1), z.mean(1)
+
+    def m2(a, b):
+        return np.einsum("nk,nk->n", a, b) / k
+    return _smallest_eigvec(m2(x, x) - mx * mx, m2(x, y) - mx * my, m2(x, z) - mx * mz,
+                            m2(y, y) - my * my, m2(y, z) - my * mz, m2(z, z) - mz * mz)
+
+
 def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
                      return_spacing: bool = False):
     """Unit normals by PCA over the ``k`` nearest neighbours, oriented towards the origin.
@@ -336,11 +351,7 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
     resid = np.empty(n)
     step = 100_000
     for i in range(0, n, step):
-        q = p[nb[i:i + step]]
-        q = q - q.mean(axis=1, keepdims=True)
-        x, y, z = q[..., 0], q[..., 1], q[..., 2]
-        lam, v = _smallest_eigvec((x * x).mean(1), (x * y).mean(1), (x * z).mean(1),
-                                  (y * y).mean(1), (y * z).mean(1), (z * z).mean(1))
+        lam, v = _neighbourhood_pca(p, nb[i:i + step], p[i:i + step])
         normals[i:i + step] = v
         resid[i:i + step] = np.sqrt(lam)
     flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
@@ -411,11 +422,7 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
     rng = np.random.default_rng(seed)
     pick = rng.choice(n, min(sample, n), replace=False) if n > sample else np.arange(n)
     dist, nb = tree.query(p[pick], k=k)
-    q = p[nb]
-    q = q - q.mean(axis=1, keepdims=True)
-    x, y, z = q[..., 0], q[..., 1], q[..., 2]
-    lam_s, _ = _smallest_eigvec((x * x).mean(1), (x * y).mean(1), (x * z).mean(1),
-                                (y * y).mean(1), (y * z).mean(1), (z * z).mean(1))
+    lam_s, _ = _neighbourhood_pca(p, nb, p[pick])
     spacing = dist[:, 1]
     resid = np.sqrt(lam_s)
     r_k = float(np.median(dist[:, -1]))
@@ -465,11 +472,7 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
     sparse = np.flatnonzero(cnt[inv] < max(k // 2, 3))
     if len(sparse):  # thin parts: the k nearest neighbours
         _, nb2 = tree.query(p[sparse], k=k)
-        q = p[nb2]
-        q = q - q.mean(axis=1, keepdims=True)
-        x, y, z = q[..., 0], q[..., 1], q[..., 2]
-        _, normals[sparse] = _smallest_eigvec((x * x).mean(1), (x * y).mean(1), (x * z).mean(1),
-                                              (y * y).mean(1), (y * z).mean(1), (z * z).mean(1))
+        _, normals[sparse] = _neighbourhood_pca(p, nb2, p[sparse])
     flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
     normals[flip] *= -1
     cosn = np.abs(np.einsum("ij,ij->i", normals[pick], normals[nb[:, -1]]))
