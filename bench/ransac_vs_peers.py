@@ -3,9 +3,10 @@
 Peers: Open3D ``PointCloud.segment_plane`` (looped with inlier removal for several
 planes; Open3D has no cylinders or spheres) and pyransac3d 0.7 (``Plane``,
 ``Cylinder``, ``Sphere``; pure-Python iterations over numpy).  Each case runs
-``--runs`` times (seeds 0, 1, ...); the table shows the median wall time, the
-ratio of the peer's time to ours, and the median parameter error against the
-synthesizer's ground truth (real clouds: what was found).
+``--runs`` times (seeds 0, 1, ...); the table shows the median wall and CPU
+(process) time, the ratios of the peer's times to ours (judge by CPU: the machine
+may be shared), and the median parameter error against the synthesizer's ground
+truth (real clouds: what was found).
 
 Usage::
 
@@ -248,10 +249,14 @@ def main(argv=None):
     import pyransac3d  # noqa: F401
     runs = args.runs
     rows = []
-    head = ["case", "method", "median ms", "cpu ms", "peer/ours", "result", "error"]
+    head = ["case", "method", "median ms", "cpu ms", "peer/ours wall", "peer/ours cpu", "result", "error"]
+    first_key = {}  # the first row of a case is ours: the CPU ratio's reference
 
     def add(case, method, ms, key, ratio, result, error):
-        rows.append([case, method, f"{ms:.0f}", f"{CPU_MS.get(key, float('nan')):.0f}", ratio, result, error])
+        ref = first_key.setdefault(case, key)
+        cpu = CPU_MS.get(key, float("nan"))
+        cpu_ratio = "-" if ratio == "-" else f"{cpu / CPU_MS.get(ref, float('nan')):.2f}"
+        rows.append([case, method, f"{ms:.0f}", f"{cpu:.0f}", ratio, cpu_ratio, result, error])
 
     # ---- multi-plane extraction
     plane_cases = [("synth box on table, 1.0 m", [SynthObject("box", (0.3, 0.2, 0.1))], 1.0),
@@ -409,9 +414,9 @@ def main(argv=None):
     print("-+-".join("-" * w for w in widths))
     for r in rows:
         print(fmt_row(r, widths))
-    print(f"\n(one core: OMP/BLAS threads = 1; median of {runs} runs, seeds 0..{runs - 1}; "
+    print(f"\n(one core: OMP/BLAS/OpenCV threads = 1; median of {runs} runs, seeds 0..{runs - 1}; "
           f"pyransac3d planes and in-scene fits 1 run; 'cpu ms' = process time, less sensitive to a "
-          f"loaded machine)")
+          f"loaded machine; 'peer/ours cpu' is the ratio to judge speed by)")
 
     if args.sweep:
         print_sweep(args.sweep)
