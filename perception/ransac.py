@@ -389,8 +389,11 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
     of its area, ``k`` points, into a block).  Points whose block holds fewer than
     ``k / 2`` points (sparse or isolated parts) get their normal from their ``k``
     nearest neighbours instead.  Memory and time are linear in the number of points
-    (a few array passes and 27 look-ups per voxel), several times cheaper than the
-    kd-tree query of ``N k`` neighbours.
+    (a few array passes and 27 look-ups per voxel): about half the CPU time of
+    :func:`estimate_normals` on 60k points.  All points of a voxel share one normal,
+    which makes two-point cylinder and sphere candidates rarer (their axis or centre
+    comes from two normals): the accuracy sweep of ``bench/ransac_vs_peers.py`` lost a
+    small cylinder with it, so :func:`detect_shapes` uses it only on request.
 
     Parameters
     ----------
