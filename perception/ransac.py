@@ -4,7 +4,8 @@ The method, as implemented here:
 
 1. **Normals** by PCA over the ``k`` nearest neighbours (``scipy.spatial.cKDTree``,
    batched covariances with ``einsum``) when the cloud has none, oriented towards
-   the sensor at the origin.
+   the sensor at the origin (or, with ``normal_method="grid"``, over the 3 x 3 x 3
+   voxel block around each point's voxel, :func:`grid_normals`).
 2. **Localised sampling** (§4.3): a minimal set of three oriented points is a random
    point plus two points drawn from its cell at a random level of an octree
    (:class:`perception.octree.CellOctree`); levels that produced good
@@ -16,7 +17,8 @@ The method, as implemented here:
    < alpha), the score extrapolated to all points; the best few are then scored
    on all remaining points as the largest connected component of their inliers
    on a bitmap of the shape's domain with cell size ``beta_m`` (§4.4), so that
-   coplanar but separate patches stay apart.
+   coplanar but separate patches stay apart -- in order of their estimates, until
+   the best exact score reaches the next estimate less two binomial sigmas.
 4. **Probabilistic stopping** (§4.2): the best candidate of size ``n`` is accepted
    once the probability of having missed a better one,
    ``(1 - n / (N d 2^(k-1)))^s`` for ``s`` minimal sets drawn so far, ``N``
@@ -58,7 +60,7 @@ from .octree import CellOctree
 from .sensor import KINECT_V1_NOISE, SensorNoise
 from . import shapes as S
 
-__all__ = ["RansacParams", "Shape", "Detection", "estimate_normals", "default_params",
+__all__ = ["RansacParams", "Shape", "Detection", "estimate_normals", "grid_normals", "default_params",
            "detect_shapes", "fit_cylinder", "fit_sphere", "fit_plane", "fit_curved",
            "voxel_downsample", "segment_cloud", "clean_points"]
 
@@ -93,6 +95,13 @@ class RansacParams:
         Primitives to look for, from ``("plane", "sphere", "cylinder")``.
     k_normals : int
         Neighbours of the PCA normals.
+    normal_method : str
+        ``"knn"`` (default): PCA over the ``k_normals`` nearest neighbours from a
+        kd-tree (:func:`estimate_normals`); ``"grid"``: PCA over 3 x 3 x 3 voxel
+        blocks of about ``k_normals`` points (:func:`grid_normals`, about half the
+        time on 60k points, but in the accuracy sweep of ``bench/ransac_vs_peers.py``
+        it missed one small cylinder and fitted another with 9 % radius error, so it
+        is not the default).
     subset_size : int
         Points in the random scoring subset.
     batch : int
@@ -117,6 +126,7 @@ class RansacParams:
     probability: float = 0.99
     kinds: tuple = ("plane", "sphere", "cylinder")
     k_normals: int = 16
+    normal_method: str = "knn"
     subset_size: int = 3000
     batch: int = 512
     max_draws: int = 150_000
@@ -139,6 +149,9 @@ class RansacParams:
             v = getattr(self, name)
             if int(v) != v or v < lo:
                 raise ParameterError(f"RansacParams.{name} must be an integer >= {lo}, got {v!r}")
+        if self.normal_method not in ("grid", "knn"):
+            raise ParameterError(f"RansacParams.normal_method must be 'grid' or 'knn', "
+                                 f"got {self.normal_method!r}")
         bad = [k for k in self.kinds if k not in S.KINDS]
         if bad or not self.kinds:
             raise ParameterError(f"RansacParams.kinds must be a non-empty subset of {S.KINDS}, "
@@ -278,6 +291,21 @@ def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
     return np.maximum(lam, 0.0), v
 
 
+def _neighbourhood_pca(p: np.ndarray, nb: np.ndarray, centre: np.ndarray):
+    """Smallest eigenvalue and eigenvector of the covariance of each neighbourhood ``p[nb]``
+    (coordinates taken relative to ``centre``, one point per row, so that no precision is
+    lost; the covariance does not depend on the reference point)."""
+    q = p[nb] - centre[:, None, :]
+    k = q.shape[1]
+    x, y, z = q[..., 0], q[..., 1], q[..., 2]
+    mx, my, mz = x.mean(1), y.mean(1), z.mean(1)
+
+    def m2(a, b):
+        return np.einsum("nk,nk->n", a, b) / k
+    return _smallest_eigvec(m2(x, x) - mx * mx, m2(x, y) - mx * my, m2(x, z) - mx * mz,
+                            m2(y, y) - my * my, m2(y, z) - my * mz, m2(z, z) - mz * mz)
+
+
 def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
                      return_spacing: bool = False):
     """Unit normals by PCA over the ``k`` nearest neighbours, oriented towards the origin.
@@ -323,11 +351,7 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
     resid = np.empty(n)
     step = 100_000
     for i in range(0, n, step):
-        q = p[nb[i:i + step]]
-        q = q - q.mean(axis=1, keepdims=True)
-        x, y, z = q[..., 0], q[..., 1], q[..., 2]
-        lam, v = _smallest_eigvec((x * x).mean(1), (x * y).mean(1), (x * z).mean(1),
-                                  (y * y).mean(1), (y * z).mean(1), (z * z).mean(1))
+        lam, v = _neighbourhood_pca(p, nb[i:i + step], p[i:i + step])
         normals[i:i + step] = v
         resid[i:i + step] = np.sqrt(lam)
     flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
@@ -348,6 +372,115 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
         rs[order] = resid
         return out_n, sp, rs, noise_deg
     return out_n
+
+
+def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int = 1500,
+                 max_cells: int = 1 << 25):
+    """Unit normals by PCA over voxel blocks, oriented towards the origin, with the cloud's spacing.
+
+    The same estimator as :func:`estimate_normals` (the smallest principal axis of a
+    neighbourhood of about ``k`` points) with the neighbourhoods taken from a voxel
+    grid instead of a kd-tree: the points fall into cubic voxels of edge ``h``; the
+    first and second moments of each voxel are summed over its 3 x 3 x 3 block, and
+    the block's covariance gives the normal of every point in the voxel.  ``h`` is
+    chosen so that a block holds about ``k`` points of a surface: ``h = 0.54 r_k``,
+    with ``r_k`` the median distance to the ``k``-th neighbour of a random sample
+    of ``sample`` points (a surface of density ``k / (pi r_k^2)`` puts ``~10.8 h^2``
+    of its area, ``k`` points, into a block).  Points whose block holds fewer than
+    ``k / 2`` points (sparse or isolated parts) get their normal from their ``k``
+    nearest neighbours instead.  Memory and time are linear in the number of points
+    (a few array passes and 27 look-ups per voxel): about half the CPU time of
+    :func:`estimate_normals` on 60k points.  All points of a voxel share one normal,
+    which makes two-point cylinder and sphere candidates rarer (their axis or centre
+    comes from two normals): the accuracy sweep of ``bench/ransac_vs_peers.py`` lost a
+    small cylinder with it, so :func:`detect_shapes` uses it only on request.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3), finite
+    k : int
+        Target neighbourhood size (points).
+    seed : int
+        Seed of the spacing sample.
+    sample : int
+        Points whose ``k`` nearest neighbours give the spacing, residual and density.
+    max_cells : int
+        Largest dense voxel look-up table; bigger grids use sorted-key search.
+
+    Returns
+    -------
+    normals : ndarray (N, 3)
+    spacing_m, residual_m : ndarray (S,)
+        Nearest-neighbour distance and local-plane residual ``sqrt(lambda_min)`` of the
+        ``k`` nearest neighbours of the sampled points.
+    normal_noise_deg : float
+        The normals' angular noise (median angle between a sampled point's normal and
+        its ``k``-th neighbour's, / 1.29; see :func:`estimate_normals`).
+    """
+    from scipy.spatial import cKDTree
+    p = np.asarray(points_m, dtype=np.float64)
+    n = len(p)
+    k = int(max(3, min(k, n)))
+    tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(n, min(sample, n), replace=False) if n > sample else np.arange(n)
+    dist, nb = tree.query(p[pick], k=k)
+    lam_s, _ = _neighbourhood_pca(p, nb, p[pick])
+    spacing = dist[:, 1]
+    resid = np.sqrt(lam_s)
+    r_k = float(np.median(dist[:, -1]))
+    h = max(0.54 * r_k, 1e-9)
+    # --- voxels and their moments (coordinates relative to the grid corner)
+    lo = p.min(axis=0) - h
+    ijk = np.floor((p - lo) / h).astype(np.int64)
+    dims = ijk.max(axis=0) + 2
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    uniq, inv = np.unique(key, return_inverse=True)
+    inv = inv.ravel()
+    v = len(uniq)
+    r = p - lo
+    mom = np.empty((v, 10))
+    mom[:, 0] = np.bincount(inv, minlength=v)
+    cols = ((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    for c, ax in enumerate(cols, start=1):
+        w = r[:, ax[0]] if len(ax) == 1 else r[:, ax[0]] * r[:, ax[1]]
+        mom[:, c] = np.bincount(inv, weights=w, minlength=v)
+    # --- sums over the 3 x 3 x 3 block of every voxel: a sparse (V x V) neighbour matrix
+    # times the moments.  The dense look-up table is allocated zeroed (calloc: only the
+    # pages next to occupied voxels are ever touched); id + 1, 0 = empty.
+    offs = np.array([(a * dims[1] + b) * dims[2] + c
+                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
+    total = int(np.prod(dims))
+    nk = uniq[None, :] + offs[:, None]                                   # (27, V)
+    if total <= max_cells:
+        table = np.zeros(total, dtype=np.int32)
+        table[uniq] = np.arange(1, v + 1, dtype=np.int32)
+        ids = table[nk].astype(np.int64) - 1
+    else:
+        ids = np.minimum(np.searchsorted(uniq, nk), v - 1)
+        ids[uniq[ids] != nk] = -1
+    ids = ids.T                                                         # (V, 27), row order
+    hit = ids >= 0
+    from scipy.sparse import csr_matrix
+    indptr = np.concatenate([[0], np.cumsum(hit.sum(axis=1))])
+    adj = csr_matrix((np.ones(int(indptr[-1])), ids[hit], indptr), shape=(v, v))
+    block = adj @ mom
+    cnt = block[:, 0]
+    safe = np.maximum(cnt, 1.0)
+    mx, my, mz = block[:, 1] / safe, block[:, 2] / safe, block[:, 3] / safe
+    _, vn = _smallest_eigvec(block[:, 4] / safe - mx * mx, block[:, 5] / safe - mx * my,
+                             block[:, 6] / safe - mx * mz, block[:, 7] / safe - my * my,
+                             block[:, 8] / safe - my * mz, block[:, 9] / safe - mz * mz)
+    normals = vn[inv]
+    sparse = np.flatnonzero(cnt[inv] < max(k // 2, 3))
+    if len(sparse):  # thin parts: the k nearest neighbours
+        _, nb2 = tree.query(p[sparse], k=k)
+        _, normals[sparse] = _neighbourhood_pca(p, nb2, p[sparse])
+    flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
+    normals[flip] *= -1
+    cosn = np.abs(np.einsum("ij,ij->i", normals[pick], normals[nb[:, -1]]))
+    noise_deg = float(np.degrees(np.median(np.arccos(np.clip(cosn, 0.0, 1.0))))) / 1.29
+    return normals, spacing, resid, noise_deg
 
 
 def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
@@ -493,7 +626,10 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         return empty
     t1 = time.perf_counter()
     if nrm_all is None:
-        nrm, spacing, resid, nnoise = estimate_normals(pts, prm.k_normals, return_spacing=True)
+        if prm.normal_method == "grid":
+            nrm, spacing, resid, nnoise = grid_normals(pts, prm.k_normals, seed=prm.seed)
+        else:
+            nrm, spacing, resid, nnoise = estimate_normals(pts, prm.k_normals, return_spacing=True)
     else:
         nrm = nrm_all
         from scipy.spatial import cKDTree
@@ -651,13 +787,30 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                     best_est < prm.min_points:
                 break
             continue
-        top = order[:4]
-        for ci in top:
+        # exact scores (largest component on all remaining points) of the best few, in
+        # order of their estimates, until the best exact score reaches the next
+        # candidate's estimate less two binomial sigmas of the subset estimate (the
+        # rest cannot be clearly better; the least squares refinement that follows
+        # makes near-equal candidates the same shape)
+        cands = order[:4]
+        top = []
+        for pos, ci in enumerate(cands):
             if pool_exact[ci] < 0:
                 kind = S.KINDS[pool_kind[ci]]
                 prms = pool_params[ci, :S.N_PARAMS[kind]]
                 _, comp, _ = _refine(kind, prms, pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=0)
                 pool_exact[ci] = len(comp)
+            top.append(ci)
+            if pos + 1 < len(cands):
+                nxt = cands[pos + 1]
+                if pool_exact[nxt] >= 0:
+                    bound = pool_exact[nxt]
+                else:
+                    bound = pool_score[nxt] - 2.0 * math.sqrt(max(pool_score[nxt], 1.0)
+                                                             * n_alive / len(subset))
+                if max(pool_exact[top]) >= bound:
+                    break
+        top = np.asarray(top)
         best = top[int(np.argmax(pool_exact[top]))]
         if pool_exact[best] < prm.min_points:
             if pool_exact[best] < best_est:
@@ -745,7 +898,7 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
 
 
 def _has_planar_part(kind: str, params: np.ndarray, p: np.ndarray, n: np.ndarray,
-                     prm: RansacParams, rng, n_dirs: int = 200, max_pts: int = 4000):
+                     prm: RansacParams, rng, n_dirs: int = 64, max_pts: int = 1500):
     """The plane ``[n, d]`` of a flat part hiding in a curved shape's inliers, or None.
 
     A flat part holds 40 % of the inliers, their normals agree within alpha/2, and a
