@@ -113,6 +113,9 @@ class Outline:
     residual_floor_m : float
         Side residual expected of a perfectly straight side under the noise model and the
         sampling (what ``side_residuals_m`` is compared against), metres.
+    point_spacing_m : float
+        Median nearest-neighbour distance of the face points in the plane, metres
+        (reused by :func:`perception.fio.face_translations`); NaN when unknown.
     """
 
     origin_m: np.ndarray
@@ -129,6 +132,7 @@ class Outline:
     reflection_axes_deg: np.ndarray
     prst_scores: dict = field(default_factory=dict)
     residual_floor_m: float = float("nan")
+    point_spacing_m: float = float("nan")
 
     @property
     def corners_m(self) -> np.ndarray:

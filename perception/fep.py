@@ -394,16 +394,81 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
     return s.max(axis=1) >= -float(width_m)
 
 
+#: Largest number of points whose nearest-neighbour distances give the point spacing.
+_SPACING_QUERIES = 1000
+
+
+def point_spacing(p2: np.ndarray) -> float:
+    """Median nearest-neighbour distance of plane points, metres.
+
+    At most :data:`_SPACING_QUERIES` points are queried, against a k-d tree of
+    the points in a disc around the centroid holding about three times as many
+    (all points when there are few): the spacing of a face's pixels varies
+    slowly over the face, so a central sample measures it as well as all points.
+    """
+    p2 = np.asarray(p2, dtype=np.float64)
+    n = len(p2)
+    if n < 2:
+        return 1e-9
+    pool, queries = p2, p2
+    if n > 3 * _SPACING_QUERIES:
+        c = p2.mean(axis=0)
+        d2 = ((p2 - c) ** 2).sum(axis=1)
+        # radius of the disc holding 3 Q points, and of the 1 Q query points inside it
+        r2_pool = float(np.partition(d2, 3 * _SPACING_QUERIES)[3 * _SPACING_QUERIES])
+        pool = p2[d2 <= r2_pool]
+        dq = d2[d2 <= r2_pool]
+        queries = pool[dq <= float(np.partition(dq, _SPACING_QUERIES)[_SPACING_QUERIES])]
+    elif n > _SPACING_QUERIES:
+        queries = p2[:: max(1, n // _SPACING_QUERIES)]
+    tree = cKDTree(pool, balanced_tree=False, compact_nodes=False)   # faster build, same queries
+    d, _ = tree.query(queries, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def _hull_candidates(p2: np.ndarray) -> np.ndarray:
+    """Points that may be convex-hull vertices (the hull of them is the hull of all).
+
+    The extreme points in 8 directions (along u, v and the diagonals) span a
+    convex polygon inside the hull; points strictly inside it cannot be hull
+    vertices (Akl-Toussaint), which leaves qhull a few hundred points.
+    """
+    if len(p2) <= 64:
+        return p2
+    x, y = p2[:, 0], p2[:, 1]
+    s, d = x + y, x - y
+    ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
+                    x.argmin(), s.argmin(), y.argmin(), d.argmax()])
+    ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
+    if len(ext) > 1 and ext[0] == ext[-1]:
+        ext = ext[:-1]
+    if len(ext) < 3:
+        return p2
+    inner = p2[ext]
+    e = np.roll(inner, -1, axis=0) - inner
+    nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    off = np.einsum("ij,ij->i", nrm, inner)
+    tol = 1e-9 * float(np.abs(inner).max()) * np.linalg.norm(nrm, axis=1)
+    outside = np.zeros(len(p2), bool)
+    for k in range(len(inner)):           # <= 8 edges, one vector pass each
+        outside |= nrm[k, 0] * x + nrm[k, 1] * y - off[k] > -tol[k]
+    outside[ext] = True
+    return p2[outside]
+
+
+def _band_subset(p2: np.ndarray, polygon: np.ndarray, width_m: float) -> np.ndarray:
+    """The points outside a convex polygon or within ``width_m`` inside its boundary."""
+    return p2[boundary_band(p2, polygon, width_m)]
+
+
 class _Noise:
     """In-plane noise and sampling of a face, metres."""
 
     def __init__(self, p2: np.ndarray, normal: np.ndarray, centroid_m: np.ndarray,
-                 noise: SensorNoise, intrinsics: Intrinsics | None, distance_m: float | None):
-        n = len(p2)
-        tree = cKDTree(p2, balanced_tree=False, compact_nodes=False)   # faster build, same queries
-        stride = max(1, n // 4000)
-        d, _ = tree.query(p2[::stride], k=2)
-        spacing = float(np.median(d[:, 1]))
+                 noise: SensorNoise, intrinsics: Intrinsics | None, distance_m: float | None,
+                 spacing_m: float | None = None):
+        spacing = float(spacing_m) if spacing_m is not None and np.isfinite(spacing_m) \
+            and spacing_m > 0 else point_spacing(p2)
         z = float(distance_m) if distance_m is not None and np.isfinite(distance_m) \
             else float(centroid_m[2])
         z = max(abs(z), 1e-3)
@@ -559,11 +624,11 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     keep = np.abs(dist - np.median(dist)) <= max(4.0 * mad, 3.0 * sig_n)
     if keep.sum() >= 3:
         p, dist = p[keep], dist[keep]
-    # project onto the plane
-    on_plane = p - dist[:, None] * normal[None, :]
-    o0 = on_plane.mean(axis=0)
-    p2 = to_plane(on_plane, o0, axes)
-    hull0 = convex_polygon(p2)
+    # project onto the plane (the in-plane coordinates do not depend on the distance)
+    mu = p.mean(axis=0)
+    o0 = mu - float(dist.mean()) * normal
+    p2 = (p - mu) @ axes.T
+    hull0 = convex_polygon(_hull_candidates(p2))
     c = polygon_centroid(hull0)
     origin = o0 + c @ axes
     p2 = p2 - c
@@ -602,6 +667,10 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
 
     ci = cidx[sel]
     init = np.stack([r[ci] * np.cos(theta[ci]), r[ci] * np.sin(theta[ci])], axis=1)
+    # the side fits only see points near the boundary: those within a few band widths
+    # inside the polygon of the FEP corners (its sides are chords of the hull)
+    up = 3.0 * nz.sigma_m + nz.spacing_max_m
+    p2 = _band_subset(p2, init, 3.0 * nz.band_m + 2.0 * up)
     fits = [_fit_side(p2, init[i], init[(i + 1) % k], nz) for i in range(k)]
     corners = _corners_of(fits)
     # second pass from the refined corners: leave out only the corner zone where the
@@ -656,7 +725,8 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     return Outline(origin_m=origin, axes=axes, hull_2d=hull, corners_2d=corners,
                    side_lengths_m=lengths, angles_deg=angles, side_residuals_m=np.array(res),
                    side_counts=counts, side_sigma_m=side_sig, angle_sigma_deg=ang_sig, fep=fep,
-                   reflection_axes_deg=axes_deg, prst_scores=prst, residual_floor_m=floor)
+                   reflection_axes_deg=axes_deg, prst_scores=prst, residual_floor_m=floor,
+                   point_spacing_m=nz.spacing_m)
 
 
 def _axis_deg(vec) -> float:
@@ -714,4 +784,5 @@ def _disc_outline(origin, axes, hull, fep: FEP, nz: _Noise, floor: float) -> Out
     return Outline(origin_m=origin, axes=axes, hull_2d=hull, corners_2d=e2, side_lengths_m=e1,
                    angles_deg=e1, side_residuals_m=e1, side_counts=np.zeros(0, np.int64),
                    side_sigma_m=e1, angle_sigma_deg=e1, fep=fep, reflection_axes_deg=axes_deg,
-                   prst_scores=prst, residual_floor_m=floor)
+                   prst_scores=prst, residual_floor_m=floor,
+                   point_spacing_m=nz.spacing_m)

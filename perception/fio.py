@@ -113,62 +113,234 @@ def _unit(a):
     return np.stack([np.cos(a), np.sin(a)], axis=-1)
 
 
-def _walk(tree, pts, seed, d0, step, radius, tol, threshold, max_turn, n_dir, max_steps,
-          patience: int = 1, stops=None, stop_radius: float = 0.0):
-    """Walk from ``seed`` starting along about ``d0``; returns positions after the seed.
+def _direction_grid(n_dir: int, max_turn_deg: float) -> int:
+    """Number of grid directions over 360 deg holding the seed's ``n_dir`` directions, their
+    opposites and every turn of the walk (multiples of ``max_turn_deg / 2``): even, at most 7200."""
+    from fractions import Fraction
+    from math import gcd
+    a = Fraction(360, int(n_dir))
+    b = Fraction(float(max_turn_deg)).limit_denominator(1000) / 2
+    g = Fraction(gcd(a.numerator * b.denominator, b.numerator * a.denominator),
+                 a.denominator * b.denominator) if b else a
+    n = Fraction(360) / g
+    if n.denominator != 1 or n > 7200:
+        return 7200
+    n = int(n)
+    return n if n % 2 == 0 else 2 * n
 
-    A measure below ``threshold`` ends the walk unless it recovers within
-    ``patience`` further steps straight ahead (a noisy patch, not a corner).
-    A position without boundary points within 0.75 steps is moved to the
-    nearest boundary point within the neighbourhood radius; without one, the
-    data ends.  With ``stops`` (points, e.g. the outline's corners) the walk
-    also ends within ``stop_radius`` of one of them.
+
+def _cover_matrix(tree: cKDTree, pts: np.ndarray, n_grid: int, step_m: float,
+                  tol_m: float) -> np.ndarray:
+    """Which boundary points have a match after a shift: ``(B, n_grid)`` booleans.
+
+    Entry ``(i, k)`` is true when ``pts[i] + step (cos, sin)(2 pi k / n_grid)``
+    lies within ``tol`` of a boundary point -- the test of
+    :func:`translational_symmetry` for one patch point.  As in
+    :func:`_symmetry_all_directions`, each pair of points at a distance in
+    ``(step - tol, step + tol)`` covers an arc of directions; the pairs come
+    from one k-d tree query, so the walk then only averages rows of this table.
     """
+    b = len(pts)
+    cover = np.zeros((b, n_grid), dtype=bool)
+    pairs = tree.query_pairs(step_m + tol_m, output_type="ndarray")
+    if not len(pairs):
+        return cover
+    ii = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    jj = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    v = pts[jj] - pts[ii]
+    rho2 = np.einsum("ij,ij->i", v, v)
+    lo = max(step_m - tol_m, 0.0)
+    ok = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
+    ii, v, rho2 = ii[ok], v[ok], rho2[ok]
+    if not len(ii):
+        return cover
+    rho = np.sqrt(rho2)
+    c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * rho)
+    alpha = np.arccos(np.clip(c, -1.0, 1.0))
+    th = np.arctan2(v[:, 1], v[:, 0])
+    dk = 2.0 * np.pi / n_grid
+    k_lo = np.ceil((th - alpha) / dk).astype(np.int64)
+    k_hi = np.floor((th + alpha) / dk).astype(np.int64)
+    width = np.minimum(k_hi - k_lo, n_grid - 1)
+    keep = width >= 0
+    ii, k_lo, width = ii[keep], k_lo[keep], width[keep]
+    flat = cover.reshape(-1)
+    base = ii * n_grid
+    for j in range(int(width.max()) + 1 if len(width) else 0):
+        m = width >= j
+        flat[base[m] + (k_lo[m] + j) % n_grid] = True
+    return cover
+
+
+def _group_sums(values: np.ndarray, lens: np.ndarray) -> np.ndarray:
+    """Sums of consecutive groups of rows of ``values`` with the given lengths (empty: 0)."""
+    out = np.zeros((len(lens),) + values.shape[1:])
+    nz = lens > 0
+    if nz.any():
+        starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
+        out[nz] = np.add.reduceat(values, starts[nz], axis=0)
+    return out
+
+
+def _ball(tree: cKDTree, q: np.ndarray, r: float):
+    """Indices (concatenated) and counts of the points within ``r`` of each row of ``q``."""
+    lists = tree.query_ball_point(q, r)
+    lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+    idx = np.fromiter((i for x in lists for i in x), dtype=np.int64, count=int(lens.sum()))
+    return idx, lens
+
+
+def _walk_all(tree, pts, cover, starts, k0, n_grid, off_idx, step, radius, threshold,
+              max_steps, stops=None, stop_radius: float = 0.0, patience: int = 1):
+    """Walks of the focal point, all at once (one per row of ``starts``).
+
+    Walker ``w`` starts at ``starts[w]`` heading along grid direction ``k0[w]``
+    (of ``n_grid``); each step tries the headings ``k + off_idx`` and moves
+    ``step`` along the one whose neighbourhood (points within ``radius``) is
+    most translation-symmetric.  A measure below ``threshold`` ends the walk
+    unless it recovers within ``patience`` further steps straight ahead (a
+    noisy patch, not a corner).  The new position is the mean of the boundary
+    points within 0.75 steps (without one, the nearest within ``radius``;
+    without that, the data ends).  A walk also ends where the snapped step is
+    short or turns by more than 30 deg (a corner), where it comes back within
+    half a step of its earlier path (a closed loop), and within ``stop_radius``
+    of one of ``stops``.
+
+    Returns
+    -------
+    list of ndarray (S_w, 2)
+        Each walker's positions after its start, up to its last strong step.
+    """
+    n_w = len(starts)
+    ug = np.stack([np.cos(np.arange(n_grid) * (2 * np.pi / n_grid)),
+                   np.sin(np.arange(n_grid) * (2 * np.pi / n_grid))], axis=1)
     stops = None if stops is None or not len(stops) else np.asarray(stops, dtype=np.float64)
-    path = []
-    p = np.asarray(seed, dtype=np.float64)
-    d = d0
-    offsets = np.deg2rad(np.linspace(-max_turn, max_turn, 5))
-    visited = [p]
-    pending: list = []
+    pos = np.asarray(starts, dtype=np.float64).copy()
+    kd = np.asarray(k0, dtype=np.int64).copy()
+    vis = np.full((n_w, max_steps + 1, 2), np.inf)
+    vis[:, 0] = pos
+    nv = np.ones(n_w, dtype=np.int64)
+    last_strong = np.zeros(n_w, dtype=np.int64)
+    npend = np.zeros(n_w, dtype=np.int64)
+    active = np.ones(n_w, dtype=bool)
+    centre = len(off_idx) // 2
+    cos30 = np.cos(np.deg2rad(30.0))
     for _ in range(max_steps):
-        a0 = np.arctan2(d[1], d[0])
-        cand = _unit(a0 + offsets)
-        t = translational_symmetry(tree, pts, p, cand, step, radius, tol)
-        j = int(np.argmax(t))
-        weak = bool(t[j] < threshold)
-        if weak:
-            if len(pending) >= patience:
-                break
-            j = len(offsets) // 2                              # look straight ahead
-        q = p + step * cand[j]
-        near = tree.query_ball_point(q, 0.75 * step)
-        if len(near) == 0:
-            dist, k = tree.query(q, distance_upper_bound=radius)
-            if weak or not np.isfinite(dist):
-                break                                        # the data ends
-            near = [int(k)]
-        q = pts[near].mean(axis=0)
-        mv = q - p
-        step_len = float(np.linalg.norm(mv))
-        if step_len < 0.25 * step or mv @ cand[j] < np.cos(np.deg2rad(30.0)) * step_len:
-            break                                            # snapped off the line: a corner
-        if len(visited) > 2:
-            prev = np.asarray(visited[:-2])
-            if np.min(np.linalg.norm(prev - q, axis=1)) < 0.5 * step:
-                break                                        # closed loop
-        if stops is not None and np.min(np.linalg.norm(stops - q, axis=1)) < stop_radius:
-            break                                            # reached a corner
-        d = cand[j]            # snapping corrects the position, not the direction
-        p = q
-        visited.append(p)
-        if weak:
-            pending.append(p)
-        else:
-            path.extend(pending)
-            pending = []
-            path.append(p)
-    return path
+        a = np.nonzero(active)[0]
+        if not len(a):
+            break
+        na = len(a)
+        rows = np.arange(na)
+        pa = pos[a]
+        # the measure of each candidate heading: the share of the patch's points with a match
+        idx, lens = _ball(tree, pa, radius)
+        kc = (kd[a][:, None] + off_idx[None, :]) % n_grid
+        wid = np.repeat(rows, lens)
+        t = _group_sums(cover[idx[:, None], kc[wid]].astype(np.float64), lens)
+        t = np.where((lens >= 3)[:, None], t / np.maximum(lens, 1)[:, None], 0.0)
+        j = np.argmax(t, axis=1)
+        weak = t[rows, j] < threshold
+        stop = weak & (npend[a] >= patience)
+        j = np.where(weak, centre, j)
+        kn = kc[rows, j]
+        q = pa + step * ug[kn]
+        # snap onto the boundary points
+        idx, lens = _ball(tree, q, 0.75 * step)
+        wid = np.repeat(rows, lens)
+        qs = _group_sums(pts[idx], lens) / np.maximum(lens, 1)[:, None]
+        empty = np.nonzero(lens == 0)[0]
+        if len(empty):
+            dist, k = tree.query(q[empty], distance_upper_bound=radius)
+            fin = np.isfinite(dist)
+            stop[empty] |= weak[empty] | ~fin
+            qs[empty[fin]] = pts[k[fin]]
+            qs[empty[~fin]] = q[empty[~fin]]
+        mv = qs - pa
+        sl = np.hypot(mv[:, 0], mv[:, 1])
+        stop |= (sl < 0.25 * step) | (np.einsum("ij,ij->i", mv, ug[kn]) < cos30 * sl)
+        # a closed loop: back within half a step of the path before the last two positions
+        width = int(nv[a].max())
+        if width > 2:
+            dv = vis[a, :width] - qs[:, None, :]
+            dd = np.einsum("ijk,ijk->ij", dv, dv)
+            dd[np.arange(width)[None, :] >= (nv[a] - 2)[:, None]] = np.inf
+            stop |= dd.min(axis=1) < (0.5 * step) ** 2
+        if stops is not None:
+            ds = qs[:, None, :] - stops[None, :, :]
+            stop |= np.einsum("ijk,ijk->ij", ds, ds).min(axis=1) < stop_radius ** 2
+        go = ~stop
+        g = a[go]
+        pos[g] = qs[go]
+        kd[g] = kn[go]
+        vis[g, nv[g]] = qs[go]
+        nv[g] += 1
+        strong = g[~weak[go]]
+        last_strong[strong] = nv[strong] - 1
+        npend[strong] = 0
+        npend[g[weak[go]]] += 1
+        active[a[stop]] = False
+        active &= nv <= max_steps
+    return [vis[w, 1:last_strong[w] + 1].copy() for w in range(n_w)]
+
+
+def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, max_turn_deg,
+               max_steps, stop_points, stop_radius_m):
+    """The focal interest operator from each seed: each seed's path (P, 2), back to front."""
+    tree = cKDTree(pts)
+    n_grid = _direction_grid(n_directions, max_turn_deg)
+    cover = _cover_matrix(tree, pts, n_grid, step_m, tol_m)
+    off_deg = np.linspace(-max_turn_deg, max_turn_deg, 5)
+    off_idx = np.round(off_deg * n_grid / 360.0).astype(np.int64)
+    seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
+    _, i0 = tree.query(seeds)
+    p0 = pts[i0]
+    # the seed's measure over all n_directions headings
+    idx, lens = _ball(tree, p0, radius_m)
+    ratio = n_grid // n_directions if n_grid % n_directions == 0 else None
+    if ratio is not None:
+        t0 = _group_sums(cover[idx][:, ::ratio].astype(np.float64), lens)
+        t0 = np.where((lens >= 3)[:, None], t0 / np.maximum(lens, 1)[:, None], 0.0)
+    else:
+        t0 = np.array([_symmetry_all_directions(tree, pts, p, n_directions, step_m, radius_m, tol_m)
+                       for p in p0])
+    go = np.nonzero(t0.max(axis=1) >= threshold)[0]
+    paths = [p0[i:i + 1] for i in range(len(seeds))]
+    if not len(go):
+        return paths
+    kbest = np.argmax(t0[go], axis=1)
+    k0 = np.round(kbest * (n_grid / n_directions)).astype(np.int64) % n_grid
+    starts = np.concatenate([p0[go], p0[go]])
+    heads = np.concatenate([k0, (k0 + n_grid // 2) % n_grid])
+    walks = _walk_all(tree, pts, cover, starts, heads, n_grid, off_idx, step_m, radius_m,
+                      threshold, max_steps, stops=stop_points, stop_radius=stop_radius_m)
+    for n, i in enumerate(go):
+        fwd, back = walks[n], walks[n + len(go)]
+        paths[i] = np.concatenate([back[::-1], p0[i:i + 1], fwd])
+    return paths
+
+
+def _translation(path2: np.ndarray, line_tol: float, frame) -> Translation:
+    """The Translation of a plane-frame path: its TLS line, length, residual, camera frame."""
+    mu = path2.mean(axis=0)
+    if len(path2) >= 2:
+        q = path2 - mu
+        _, vec = np.linalg.eigh(q.T @ q)
+        d2 = vec[:, 1]
+        along = q @ d2
+        perp = q @ np.array([-d2[1], d2[0]])
+        length = float(along.max() - along.min())
+        resid = float(np.sqrt(np.mean(perp ** 2)))
+    else:
+        d2, length, resid = np.array([1.0, 0.0]), 0.0, 0.0
+    is_line = bool(len(path2) >= 3 and resid <= line_tol)
+    if frame is None:
+        origin, axes = np.zeros(3), np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    else:
+        origin, axes = np.asarray(frame[0], float), np.asarray(frame[1], float)
+    d3 = d2 @ axes
+    d3 = d3 / np.linalg.norm(d3)
+    return Translation(path_m=origin + path2 @ axes, direction=d3, point_m=origin + mu @ axes,
+                       length_m=length, residual_m=resid, is_line=is_line)
 
 
 def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = None,
@@ -233,41 +405,16 @@ def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = N
     radius = 3.0 * step_m if radius_m is None else float(radius_m)
     tol = step_m / 3.0 if tol_m is None else float(tol_m)
     line_tol = tol if line_tol_m is None else float(line_tol_m)
-    tree = cKDTree(pts)
-    _, i0 = tree.query(s)
-    p0 = pts[i0]
-    dirs = _unit(np.arange(n_directions) * (2 * np.pi / n_directions))
-    t0 = _symmetry_all_directions(tree, pts, p0, n_directions, step_m, radius, tol)
-    path2 = [p0]
-    if t0.max() >= threshold:
-        d0 = dirs[int(np.argmax(t0))]
-        sr = radius if stop_radius_m is None else float(stop_radius_m)
-        fwd = _walk(tree, pts, p0, d0, step_m, radius, tol, threshold, max_turn_deg,
-                    n_directions, max_steps, stops=stop_points, stop_radius=sr)
-        back = _walk(tree, pts, p0, -d0, step_m, radius, tol, threshold, max_turn_deg,
-                     n_directions, max_steps, stops=stop_points, stop_radius=sr)
-        path2 = back[::-1] + [p0] + fwd
-    path2 = np.asarray(path2)
-    mu = path2.mean(axis=0)
-    if len(path2) >= 2:
-        q = path2 - mu
-        _, vec = np.linalg.eigh(q.T @ q)
-        d2 = vec[:, 1]
-        along = q @ d2
-        perp = q @ np.array([-d2[1], d2[0]])
-        length = float(along.max() - along.min())
-        resid = float(np.sqrt(np.mean(perp ** 2)))
-    else:
-        d2, length, resid = np.array([1.0, 0.0]), 0.0, 0.0
-    is_line = bool(len(path2) >= 3 and resid <= line_tol)
-    if frame is None:
-        origin, axes = np.zeros(3), np.array([[1.0, 0, 0], [0, 1.0, 0]])
-    else:
-        origin, axes = np.asarray(frame[0], float), np.asarray(frame[1], float)
-    d3 = d2 @ axes
-    d3 = d3 / np.linalg.norm(d3)
-    return Translation(path_m=origin + path2 @ axes, direction=d3, point_m=origin + mu @ axes,
-                       length_m=length, residual_m=resid, is_line=is_line)
+    if not (np.isfinite(max_turn_deg) and 0 <= max_turn_deg <= 90):
+        raise ParameterError(f"max_turn_deg must be in [0, 90], got {max_turn_deg!r}")
+    if not (isinstance(max_steps, (int, np.integer)) and max_steps >= 1):
+        raise ParameterError(f"max_steps must be an integer >= 1, got {max_steps!r}")
+    sr = radius if stop_radius_m is None else float(stop_radius_m)
+    path2 = _run_seeds(pts, s[None, :], step_m=float(step_m), radius_m=radius, tol_m=tol,
+                       threshold=threshold, n_directions=int(n_directions),
+                       max_turn_deg=float(max_turn_deg), max_steps=int(max_steps),
+                       stop_points=stop_points, stop_radius_m=sr)[0]
+    return _translation(path2, line_tol, frame)
 
 
 def boundary_points(points_m, outline: Outline, noise: SensorNoise = KINECT_V1_NOISE,
@@ -287,7 +434,8 @@ def boundary_points(points_m, outline: Outline, noise: SensorNoise = KINECT_V1_N
     p = p[np.isfinite(p).all(axis=1)]
     normal = np.cross(outline.axes[0], outline.axes[1])
     p2 = to_plane(p, outline.origin_m, outline.axes)
-    nz = _Noise(p2, normal, outline.origin_m, noise, intrinsics, distance_m)
+    nz = _Noise(p2, normal, outline.origin_m, noise, intrinsics, distance_m,
+                spacing_m=getattr(outline, "point_spacing_m", None))
     poly = outline.corners_2d if len(outline.corners_2d) >= 3 else outline.hull_2d
     width = nz.spacing_max_m + 2.0 * nz.sigma_m
     return p2[boundary_band(p2, poly, width)], width, nz
@@ -340,11 +488,9 @@ def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
         th = np.deg2rad(outline.fep.minima_deg) if len(outline.fep.minima_deg) else np.zeros(1)
         r = np.interp(np.rad2deg(th), outline.fep.theta_deg, outline.fep.radius_m, period=360.0)
         seeds = np.stack([r * np.cos(th), r * np.sin(th)], axis=1)
-    out = []
-    for sd in seeds:
-        out.append(focal_interest(bnd, sd, step_m=step, radius_m=1.5 * step, tol_m=tol,
-                                  threshold=threshold, line_tol_m=line_tol,
-                                  stop_points=outline.corners_2d if k >= 3 else None,
-                                  stop_radius_m=1.5 * step,
-                                  frame=(outline.origin_m, outline.axes)))
-    return tuple(out)
+    stops = outline.corners_2d if k >= 3 else None
+    paths = _run_seeds(bnd, seeds, step_m=step, radius_m=1.5 * step, tol_m=tol,
+                       threshold=threshold, n_directions=72, max_turn_deg=10.0, max_steps=400,
+                       stop_points=stops, stop_radius_m=1.5 * step)
+    frame = (outline.origin_m, outline.axes)
+    return tuple(_translation(p, line_tol, frame) for p in paths)

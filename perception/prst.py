@@ -133,6 +133,19 @@ def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.n
     keep = ln > 1e-15
     n, a = n[keep] / ln[keep, None], a[keep]
     off = np.einsum("ij,ij->i", n, a)                      # > 0 when c is inside
+    theta_rad = np.asarray(theta_rad, dtype=np.float64)
+    if len(a) >= 3 and np.all(off > 1e-12 * np.abs(a).max()):
+        # centre strictly inside: each ray leaves through the one edge whose vertex
+        # angles bracket it (the vertex angles of a convex CCW polygon increase)
+        va = np.arctan2(a[:, 1], a[:, 0])
+        i0 = int(np.argmin(va))
+        order = np.roll(np.arange(len(a)), -i0)
+        vs = va[order]
+        if np.all(np.diff(vs) > 0):
+            j = np.searchsorted(vs, np.mod(theta_rad - vs[0], 2 * np.pi) + vs[0], side="right") - 1
+            ed = order[np.mod(j, len(a))]
+            nd = np.cos(theta_rad) * n[ed, 0] + np.sin(theta_rad) * n[ed, 1]
+            return off[ed] / nd
     d = np.stack([np.cos(theta_rad), np.sin(theta_rad)], axis=1)
     nd = d @ n.T                                            # (M, H)
     with np.errstate(divide="ignore", invalid="ignore"):
