@@ -57,7 +57,7 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_axes_profile, _profile, _reflection_scores_profile, _rotation_score_profile,
+from .prst import (_axes_scan, _profile, _reflection_scores_profile, _rotation_score_profile,
                    _threshold_polygon, convex_polygon, polygon_centroid, radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
@@ -297,11 +297,15 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
 
 # ----------------------------------------------------------------------------- side fits
 def _tls(p: np.ndarray):
+    """Total-least-squares line of 2-D points: their mean and the unit major axis
+    (closed form of the 2x2 scatter matrix's leading eigenvector)."""
     mu = p.mean(axis=0)
     q = p - mu
-    cov = q.T @ q
-    w, vec = np.linalg.eigh(cov)
-    return mu, vec[:, 1]
+    sxx = float(q[:, 0] @ q[:, 0])
+    syy = float(q[:, 1] @ q[:, 1])
+    sxy = float(q[:, 0] @ q[:, 1])
+    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return mu, np.array([np.cos(phi), np.sin(phi)])
 
 
 def _intersect(p1, d1, p2, d2):
@@ -394,35 +398,22 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
     return s.max(axis=1) >= -float(width_m)
 
 
-#: Largest number of points whose nearest-neighbour distances give the point spacing.
-_SPACING_QUERIES = 1000
+#: Number of points whose nearest-neighbour distances give the point spacing.
+_SPACING_QUERIES = 500
 
 
 def point_spacing(p2: np.ndarray) -> float:
     """Median nearest-neighbour distance of plane points, metres.
 
-    At most :data:`_SPACING_QUERIES` points are queried, against a k-d tree of
-    the points in a disc around the centroid holding about three times as many
-    (all points when there are few): the spacing of a face's pixels varies
-    slowly over the face, so a central sample measures it as well as all points.
+    The nearest neighbours (among all points) of an evenly strided sample of
+    :data:`_SPACING_QUERIES` points (all points when there are fewer).
     """
     p2 = np.asarray(p2, dtype=np.float64)
     n = len(p2)
     if n < 2:
         return 1e-9
-    pool, queries = p2, p2
-    if n > 3 * _SPACING_QUERIES:
-        c = p2.mean(axis=0)
-        d2 = ((p2 - c) ** 2).sum(axis=1)
-        # radius of the disc holding 3 Q points, and of the 1 Q query points inside it
-        r2_pool = float(np.partition(d2, 3 * _SPACING_QUERIES)[3 * _SPACING_QUERIES])
-        pool = p2[d2 <= r2_pool]
-        dq = d2[d2 <= r2_pool]
-        queries = pool[dq <= float(np.partition(dq, _SPACING_QUERIES)[_SPACING_QUERIES])]
-    elif n > _SPACING_QUERIES:
-        queries = p2[:: max(1, n // _SPACING_QUERIES)]
-    tree = cKDTree(pool, balanced_tree=False, compact_nodes=False)   # faster build, same queries
-    d, _ = tree.query(queries, k=2)
+    tree = cKDTree(p2, balanced_tree=False, compact_nodes=False)   # faster build, same queries
+    d, _ = tree.query(p2[:: max(1, n // _SPACING_QUERIES)], k=2)
     return float(np.median(d[:, 1]))
 
 
@@ -488,54 +479,107 @@ class _Noise:
         self.incidence_deg = float(np.rad2deg(theta))
 
 
-def _fit_side(p2, c0, c1, nz: _Noise, margins=None):
-    """Refit the side from corner c0 to c1 (CCW) to its boundary band.
+def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
+    """Refit each side from corner ``c0s[i]`` to ``c1s[i]`` (CCW) to its boundary band.
 
-    ``margins`` (m0, m1): lengths at the two ends left out of the fit (default 1.5 band widths).
+    The band of a side is the points along it (less ``margins`` (m0, m1) at the two
+    ends, default 1.5 band widths each) from ``w`` inside to ``3 sigma + spacing``
+    outside its current line; the line is the band's total-least-squares line
+    moved out by ``w/2``, iterated (at most 6 times) until the band is stable or
+    holds fewer than 5 points.  All sides iterate together.
+
+    Returns
+    -------
+    list of dict
+        Per side: the line (``point``, ``dir``), the band's points ``band_pts`` and
+        count ``n``, the band's perpendicular variance ``perp_var`` and the fitted
+        length ``fit_len``.
     """
+    c0s = np.asarray(c0s, dtype=np.float64)
+    c1s = np.asarray(c1s, dtype=np.float64)
+    k = len(c0s)
     w = nz.band_m
     up = 3.0 * nz.sigma_m + nz.spacing_max_m
-    t = c1 - c0
-    length = float(np.linalg.norm(t))
-    t = t / max(length, 1e-15)
-    nrm = np.array([t[1], -t[0]])
+    tv = c1s - c0s
+    length = np.linalg.norm(tv, axis=1)
+    t = tv / np.maximum(length, 1e-15)[:, None]
+    nrm = np.stack([t[:, 1], -t[:, 0]], axis=1)
     if margins is None:
-        margins = (1.5 * w, 1.5 * w)
-    m0 = min(float(margins[0]), 0.3 * length)
-    m1 = min(float(margins[1]), 0.3 * length)
+        m0 = m1 = np.full(k, 1.5 * w)
+    else:
+        m0, m1 = (np.asarray(m, dtype=np.float64) for m in margins)
+    m0 = np.minimum(m0, 0.3 * length)
+    m1 = np.minimum(m1, 0.3 * length)
     margin = 0.5 * (m0 + m1)
-    point = c0.copy()
-    e = 0.0
-    band = None
+    # the points each side's refits can reach: along the side (a little beyond its ends,
+    # for the line's turn) and not deeper inside than one and a half bands (the line
+    # moves out from the chord between the corners towards the edge)
+    x, y = p2[:, 0], p2[:, 1]
+    qx = x[None, :] - c0s[:, 0:1]
+    qy = y[None, :] - c0s[:, 1:2]
+    a_all = qx * t[:, 0:1] + qy * t[:, 1:2]
+    s_all = qx * nrm[:, 0:1] + qy * nrm[:, 1:2]
+    slack = (w + 0.02 * length)[:, None]
+    near = (a_all >= m0[:, None] - slack) & (a_all <= (length - m1)[:, None] + slack) \
+        & (s_all >= -(1.5 * w + up) - slack)
+    sid, pid = np.nonzero(near)                  # grouped by side
+    X, Y = x[pid], y[pid]
+    point = c0s.copy()
+    band = np.zeros(len(sid), dtype=bool)
+    has_band = np.zeros(k, dtype=bool)
+    active = np.ones(k, dtype=bool)
     for _ in range(6):
-        q = p2 - point
-        s = q @ nrm
-        a = q @ t
-        a0 = (c0 - point) @ t
-        sel = (a >= a0 + m0) & (a <= a0 + length - m1) & (s >= e - w) & (s <= e + up)
-        if sel.sum() < 5:
+        dx = X - point[sid, 0]
+        dy = Y - point[sid, 1]
+        sd = dx * nrm[sid, 0] + dy * nrm[sid, 1]
+        ad = dx * t[sid, 0] + dy * t[sid, 1]
+        a0 = np.einsum("ij,ij->i", c0s - point, t)
+        sel = (ad >= (a0 + m0)[sid]) & (ad <= (a0 + length - m1)[sid]) & (sd >= -w) & (sd <= up)
+        cnt = np.bincount(sid, weights=sel, minlength=k)
+        changed = np.bincount(sid, weights=sel != band, minlength=k)
+        active &= (cnt >= 5) & ~(has_band & (changed == 0))
+        if not active.any():
             break
-        if band is not None and np.array_equal(sel, band):
-            break
-        band = sel
-        mu, d = _tls(p2[sel])
-        if d @ t < 0:
-            d = -d
-        t, nrm = d, np.array([d[1], -d[0]])
-        point = mu + 0.5 * w * nrm
-        e = 0.0
-    if band is None:
-        return dict(point=c0, dir=(c1 - c0) / max(length, 1e-15), n=0, band=np.zeros(len(p2), bool),
-                    perp_var=w * w / 12 + nz.sigma_m ** 2, fit_len=length)
-    return dict(point=point, dir=t, n=int(band.sum()), band=band,
-                perp_var=w * w / 12 + nz.sigma_m ** 2, fit_len=max(length - 2 * margin, 1e-9))
+        on = active[sid]
+        band = np.where(on, sel, band)
+        has_band |= active
+        wt = (sel & on).astype(np.float64)
+        nn = np.maximum(cnt, 1)
+        mx = np.bincount(sid, weights=wt * X, minlength=k) / nn
+        my = np.bincount(sid, weights=wt * Y, minlength=k) / nn
+        ex, ey = X - mx[sid], Y - my[sid]
+        sxx = np.bincount(sid, weights=wt * ex * ex, minlength=k)
+        syy = np.bincount(sid, weights=wt * ey * ey, minlength=k)
+        sxy = np.bincount(sid, weights=wt * ex * ey, minlength=k)
+        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+        d = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+        d = np.where((np.einsum("ij,ij->i", d, t) < 0)[:, None], -d, d)
+        nd = np.stack([d[:, 1], -d[:, 0]], axis=1)
+        act = active[:, None]
+        t = np.where(act, d, t)
+        nrm = np.where(act, nd, nrm)
+        point = np.where(act, np.stack([mx, my], axis=1) + 0.5 * w * nd, point)
+    perp_var = w * w / 12 + nz.sigma_m ** 2
+    out = []
+    bx, by = X[band], Y[band]
+    bs = sid[band]
+    for i in range(k):
+        if not has_band[i]:
+            out.append(dict(point=c0s[i].copy(), dir=tv[i] / max(length[i], 1e-15), n=0,
+                            band_pts=np.zeros((0, 2)), perp_var=perp_var, fit_len=length[i]))
+            continue
+        m = bs == i
+        out.append(dict(point=point[i], dir=t[i], n=int(m.sum()),
+                        band_pts=np.stack([bx[m], by[m]], axis=1), perp_var=perp_var,
+                        fit_len=max(length[i] - 2 * margin[i], 1e-9)))
+    return out
 
 
-def _side_residual(p2, band, point, d, nz: _Noise):
+def _side_residual(band_pts, point, d, nz: _Noise):
     """RMS of the outermost band point per bin about their own line, and the bin count."""
-    if band.sum() < 3:
+    if len(band_pts) < 3:
         return float("nan"), 0
-    q = p2[band] - point
+    q = band_pts - point
     a = q @ d
     s = q @ np.array([d[1], -d[0]])
     binw = 2.0 * nz.spacing_max_m
@@ -671,7 +715,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     # inside the polygon of the FEP corners (its sides are chords of the hull)
     up = 3.0 * nz.sigma_m + nz.spacing_max_m
     p2 = _band_subset(p2, init, 3.0 * nz.band_m + 2.0 * up)
-    fits = [_fit_side(p2, init[i], init[(i + 1) % k], nz) for i in range(k)]
+    fits = _fit_sides(p2, init, np.roll(init, -1, axis=0), nz)
     corners = _corners_of(fits)
     # second pass from the refined corners: leave out only the corner zone where the
     # band strip leaves the face (w cot(angle) for acute corners) plus the noise rounding
@@ -679,8 +723,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     if np.all((ang > 10.0) & (ang < 170.0)):
         cot = 1.0 / np.tan(np.deg2rad(ang))
         mz = nz.band_m * np.maximum(cot, 0.0) + 3.0 * nz.sigma_m + 2.0 * nz.spacing_max_m
-        fits2 = [_fit_side(p2, corners[i], corners[(i + 1) % k], nz, (mz[i], mz[(i + 1) % k]))
-                 for i in range(k)]
+        fits2 = _fit_sides(p2, corners, np.roll(corners, -1, axis=0), nz, (mz, np.roll(mz, -1)))
         if all(f["n"] >= 5 for f in fits2) and _valid_polygon(_interior_angles(fits2)) \
                 and _near_hull(_corners_of(fits2), hull, 2.0 * nz.band_m):
             fits = fits2
@@ -690,7 +733,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         # refinement failed (a side too short for its band): fall back to the FEP corners
         fits = [dict(point=init[i], dir=(init[(i + 1) % k] - init[i]) /
                      max(np.linalg.norm(init[(i + 1) % k] - init[i]), 1e-15),
-                     n=f["n"], band=f["band"], perp_var=f["perp_var"], fit_len=f["fit_len"])
+                     n=f["n"], band_pts=f["band_pts"], perp_var=f["perp_var"], fit_len=f["fit_len"])
                 for i, f in enumerate(fits)]
         corners = init.copy()
         angles = _interior_angles(fits)
@@ -700,7 +743,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     lengths = np.linalg.norm(sides, axis=1)
     res, counts = [], []
     for f in fits:
-        rr, _nb = _side_residual(p2, f["band"], f["point"], f["dir"], nz)
+        rr, _nb = _side_residual(f["band_pts"], f["point"], f["dir"], nz)
         res.append(rr)
         counts.append(f["n"])
     counts = np.array(counts, dtype=np.int64)
@@ -717,11 +760,9 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     next_err = np.roll(prev_err, -1)      # corner i+1 by the error of line i+1
     side_sig = np.hypot(prev_err, next_err)
     boundary_sigma = float(np.median(sig_off))
-    prst, (th_p, r_p) = _prst(corners, boundary_sigma)
+    prst, axes_deg = _prst(corners, boundary_sigma)
     prst["radius_rel_std"] = fep.radius_rel_std
     prst["polygonality"] = polygonality
-    thr = prst["threshold"]
-    axes_deg = _axes_profile(th_p, r_p, thr)[0]
     return Outline(origin_m=origin, axes=axes, hull_2d=hull, corners_2d=corners,
                    side_lengths_m=lengths, angles_deg=angles, side_residuals_m=np.array(res),
                    side_counts=counts, side_sigma_m=side_sig, angle_sigma_deg=ang_sig, fep=fep,
@@ -739,8 +780,8 @@ def _mean_axis(a_deg: float, b_deg: float) -> float:
     return float(np.mod(np.rad2deg(np.angle(z)) / 2.0, 180.0))
 
 
-def _prst(corners: np.ndarray, boundary_sigma_m: float) -> dict:
-    """Named PRST scores of a polygon outline."""
+def _prst(corners: np.ndarray, boundary_sigma_m: float):
+    """Named PRST scores of a polygon outline, and its accepted reflection axes (degrees)."""
     k = len(corners)
     c = polygon_centroid(corners)
     side_dirs = [_axis_deg(corners[(i + 1) % k] - corners[i]) for i in range(k)]
@@ -755,15 +796,15 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float) -> dict:
     theta, r, poly = _profile(corners)
     diag_s = _reflection_scores_profile(theta, r, np.asarray(diag, dtype=np.float64))
     bis_s = _reflection_scores_profile(theta, r, np.asarray(bis, dtype=np.float64))
-    scan = _reflection_scores_profile(theta, r, np.arange(0.0, 180.0, 1.0))
+    thr = _threshold_polygon(poly, boundary_sigma_m)
+    axes_deg, _, s_min, s_max = _axes_scan(theta, r, thr)
     return {"diagonals": [float(x) for x in diag_s],
             "side_bisectors": [float(x) for x in bis_s],
             "diagonal_axes_deg": [float(x) for x in diag],
             "side_bisector_axes_deg": [float(x) for x in bis],
             "half_turn": _rotation_score_profile(theta, r, 180.0),
             "quarter_turn": _rotation_score_profile(theta, r, 90.0),
-            "all_axes_min": float(scan.min()), "all_axes_max": float(scan.max()),
-            "threshold": _threshold_polygon(poly, boundary_sigma_m)}, (theta, r)
+            "all_axes_min": s_min, "all_axes_max": s_max, "threshold": thr}, axes_deg
 
 
 def _disc_outline(origin, axes, hull, fep: FEP, nz: _Noise, floor: float) -> Outline:
@@ -771,14 +812,15 @@ def _disc_outline(origin, axes, hull, fep: FEP, nz: _Noise, floor: float) -> Out
     sigma = float(np.hypot(nz.sigma_m, nz.quant_m))
     theta, r, poly = _profile(hull)          # one hull and profile for every score
     thr = _threshold_polygon(poly, sigma)
-    scan = _reflection_scores_profile(theta, r, np.arange(0.0, 180.0, 1.0))
-    continuous = bool(scan.min() >= thr)
-    axes_deg = np.zeros(0) if continuous else _axes_profile(theta, r, thr)[0]
+    axes_deg, _, s_min, s_max = _axes_scan(theta, r, thr)
+    continuous = bool(s_min >= thr)
+    if continuous:
+        axes_deg = np.zeros(0)
     prst = {"diagonals": [], "side_bisectors": [], "diagonal_axes_deg": [],
             "side_bisector_axes_deg": [], "half_turn": _rotation_score_profile(theta, r, 180.0),
             "quarter_turn": _rotation_score_profile(theta, r, 90.0),
-            "all_axes_min": float(scan.min()),
-            "all_axes_max": float(scan.max()), "threshold": thr, "continuous": continuous,
+            "all_axes_min": s_min,
+            "all_axes_max": s_max, "threshold": thr, "continuous": continuous,
             "radius_rel_std": fep.radius_rel_std, "polygonality": fep.polygonality}
     e2, e1 = np.zeros((0, 2)), np.zeros(0)
     return Outline(origin_m=origin, axes=axes, hull_2d=hull, corners_2d=e2, side_lengths_m=e1,

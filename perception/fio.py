@@ -31,6 +31,8 @@ Examples
 """
 from __future__ import annotations
 
+from itertools import chain
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -145,31 +147,38 @@ def _cover_matrix(tree: cKDTree, pts: np.ndarray, n_grid: int, step_m: float,
     pairs = tree.query_pairs(step_m + tol_m, output_type="ndarray")
     if not len(pairs):
         return cover
-    ii = np.concatenate([pairs[:, 0], pairs[:, 1]])
-    jj = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    v = pts[jj] - pts[ii]
-    rho2 = np.einsum("ij,ij->i", v, v)
+    i, j = pairs[:, 0], pairs[:, 1]
+    px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+    vx = px[j] - px[i]
+    vy = py[j] - py[i]
+    rho2 = vx * vx + vy * vy
     lo = max(step_m - tol_m, 0.0)
     ok = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
-    ii, v, rho2 = ii[ok], v[ok], rho2[ok]
-    if not len(ii):
+    if not ok.any():
         return cover
-    rho = np.sqrt(rho2)
-    c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * rho)
+    i, j, vx, vy, rho2 = i[ok], j[ok], vx[ok], vy[ok], rho2[ok]
+    c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * np.sqrt(rho2))
     alpha = np.arccos(np.clip(c, -1.0, 1.0))
-    th = np.arctan2(v[:, 1], v[:, 0])
+    th = np.arctan2(vy, vx)
+    # each unordered pair gives two arcs: i towards j (about th), j towards i (th + pi)
     dk = 2.0 * np.pi / n_grid
-    k_lo = np.ceil((th - alpha) / dk).astype(np.int64)
-    k_hi = np.floor((th + alpha) / dk).astype(np.int64)
-    width = np.minimum(k_hi - k_lo, n_grid - 1)
+    rows = np.concatenate([i, j])
+    th2 = np.concatenate([th, th + np.pi])
+    a2 = np.concatenate([alpha, alpha])
+    k_lo = np.ceil((th2 - a2) / dk).astype(np.int64)
+    width = np.floor((th2 + a2) / dk).astype(np.int64) - k_lo
     keep = width >= 0
-    ii, k_lo, width = ii[keep], k_lo[keep], width[keep]
-    flat = cover.reshape(-1)
-    base = ii * n_grid
-    for j in range(int(width.max()) + 1 if len(width) else 0):
-        m = width >= j
-        flat[base[m] + (k_lo[m] + j) % n_grid] = True
-    return cover
+    rows, k_lo, width = rows[keep], np.mod(k_lo[keep], n_grid), np.minimum(width[keep], n_grid - 1)
+    if not len(rows):
+        return cover
+    # arcs as +1 at their first and -1 after their last grid direction, summed along
+    # each row over two turns (an arc starting in [0, n_grid) ends within the second,
+    # so every row's marks sum to zero and one running sum serves all rows)
+    w2 = 2 * n_grid
+    start = rows * w2 + k_lo
+    marks = np.bincount(start, minlength=b * w2) - np.bincount(start + width + 1, minlength=b * w2)
+    run = np.cumsum(marks).reshape(b, w2)
+    return (run[:, :n_grid] + run[:, n_grid:]) > 0
 
 
 def _group_sums(values: np.ndarray, lens: np.ndarray) -> np.ndarray:
@@ -185,8 +194,8 @@ def _group_sums(values: np.ndarray, lens: np.ndarray) -> np.ndarray:
 def _ball(tree: cKDTree, q: np.ndarray, r: float):
     """Indices (concatenated) and counts of the points within ``r`` of each row of ``q``."""
     lists = tree.query_ball_point(q, r)
-    lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-    idx = np.fromiter((i for x in lists for i in x), dtype=np.int64, count=int(lens.sum()))
+    lens = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
+    idx = np.fromiter(chain.from_iterable(lists), dtype=np.int64, count=int(lens.sum()))
     return idx, lens
 
 

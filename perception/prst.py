@@ -339,10 +339,59 @@ def symmetry_axes(points_2d, candidate_axes=None, threshold: float | None = None
 
 def _axes_profile(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0.5):
     """Scan of :func:`symmetry_axes` (no candidates) on a sampled profile: axes, scores."""
-    axes = np.arange(0.0, 180.0, step_deg)
-    s = _reflection_scores_profile(theta, r, axes)
+    return _axes_scan(theta, r, thr, step_deg)[:2]
+
+
+#: Coarse-scan margin below the threshold: a coarse local maximum this far below it may
+#: still be a symmetry at full resolution (the 1-degree profile scores differ by < 0.01).
+_COARSE_MARGIN = 0.03
+
+
+def _axes_scan(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0.5):
+    """Accepted axes and their scores, and the lowest and highest score on the 1-degree grid.
+
+    The local maxima of the score over ``step_deg`` steps at or above ``thr``,
+    refined by a parabola through their neighbours.  For the default 0.5-degree
+    step and a profile of a multiple of 4 samples the scan runs coarse to fine:
+    every 1-degree axis is scored on every 4th profile sample, and only the
+    axes within 1.5 degrees of the coarse local maxima (down to ``thr`` less
+    :data:`_COARSE_MARGIN`), of the coarse minimum and of the maximum are
+    scored on the full profile -- a quarter of the work of the full scan, with
+    the same result wherever the coarse and full scores differ by less than
+    the margin.
+
+    Returns
+    -------
+    axes_deg, scores : ndarray
+    min_1deg, max_1deg : float
+    """
+    m = len(r)
+    if step_deg != 0.5 or m % 4 or m < 360:
+        axes = np.arange(0.0, 180.0, step_deg)
+        sfull = _reflection_scores_profile(theta, r, axes)
+        grid1 = np.abs(np.mod(axes, 1.0)) < 1e-9
+        out_a, out_s = _peaks(axes, sfull, np.ones(len(axes), bool), thr, step_deg)
+        return out_a, out_s, float(sfull[grid1].min()), float(sfull[grid1].max())
+    sc = _reflection_scores_profile(theta[::4], r[::4], np.arange(0.0, 180.0, 1.0))
+    pc, nc = np.roll(sc, 1), np.roll(sc, -1)
+    cand = np.nonzero((sc >= pc) & (sc >= nc) & (sc >= thr - _COARSE_MARGIN))[0]
+    cand = np.concatenate([cand, [int(np.argmin(sc)), int(np.argmax(sc))]])
+    idx = np.unique((2 * cand[:, None] + np.arange(-3, 4)[None, :]) % 360)
+    s = np.full(360, np.nan)
+    s[idx] = _reflection_scores_profile(theta, r, idx * 0.5)
+    known = np.isfinite(s)
+    s1 = s[::2][known[::2]]
+    out_a, out_s = _peaks(np.arange(360) * 0.5, s, known, thr, 0.5)
+    return out_a, out_s, float(s1.min()), float(s1.max())
+
+
+def _peaks(axes: np.ndarray, s: np.ndarray, known: np.ndarray, thr: float, step_deg: float):
+    """Circular local maxima of scores ``s`` (where they and both neighbours are ``known``)
+    at or above ``thr``, refined by a parabola: axes (sorted) and scores."""
     prev, nxt = np.roll(s, 1), np.roll(s, -1)
-    peak = (s >= prev) & (s > nxt) & (s >= thr)
+    ok = known & np.roll(known, 1) & np.roll(known, -1)
+    with np.errstate(invalid="ignore"):
+        peak = ok & (s >= prev) & (s > nxt) & (s >= thr)
     idx = np.nonzero(peak)[0]
     denom = prev[idx] - 2 * s[idx] + nxt[idx]
     with np.errstate(divide="ignore", invalid="ignore"):
