@@ -51,6 +51,8 @@ Examples
 """
 from __future__ import annotations
 
+from bisect import bisect_left, bisect_right
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -276,19 +278,32 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     hi = np.searchsorted(s3, s + h, side="right")
     wsum = cs[hi] - cs[lo]
     order = np.argsort(-wsum, kind="stable")
-    taken = np.zeros(m, bool)
+    # greedy thinning, strongest first: scalar work per kept candidate (s is sorted)
+    taken = bytearray(m)
+    wl, sl = wsum.tolist(), s.tolist()
+    cml, lol, hil = cm.tolist(), lo.tolist(), hi.tolist()
     kept_idx, kept_str = [], []
-    for i in order:
-        if taken[i] or wsum[i] <= 1e-6:
+    for i in order.tolist():
+        if taken[i] or wl[i] <= 1e-6:
             continue
-        # turning-weighted centre of the window
-        centre = (cm[hi[i]] - cm[lo[i]]) / wsum[i]
-        j = int(np.argmin(np.abs(((s - centre) + perim / 2) % perim - perim / 2)))
-        kept_idx.append(j)
-        kept_str.append(wsum[i])
-        # suppress every sample whose window overlaps this one
-        d = np.abs(((s - s[i]) + perim / 2) % perim - perim / 2)
-        taken |= d <= 2 * h
+        # turning-weighted centre of the window, and the sample nearest to it (circularly)
+        centre = (cml[hil[i]] - cml[lol[i]]) / wl[i]
+        c = centre % perim
+        k = bisect_left(sl, c)
+        best, bd = 0, np.inf
+        for jj in (k - 1, k):
+            jm = jj % m
+            dj = abs(((sl[jm] - centre) + perim / 2) % perim - perim / 2)
+            if dj < bd or (dj == bd and jm < best):
+                best, bd = jm, dj
+        kept_idx.append(best)
+        kept_str.append(wl[i])
+        # suppress every sample whose window overlaps this one (arc distance <= 2h)
+        for off in (-perim, 0.0, perim):
+            lo_i = bisect_left(sl, sl[i] - 2 * h + off)
+            hi_i = bisect_right(sl, sl[i] + 2 * h + off)
+            if hi_i > lo_i:
+                taken[lo_i:hi_i] = b"\x01" * (hi_i - lo_i)
     idx = np.array(kept_idx, dtype=int)
     strength = np.array(kept_str, dtype=np.float64)
     o = np.argsort(idx)
@@ -318,9 +333,14 @@ def _intersect(p1, d1, p2, d2):
 
 
 def _corners_of(fits) -> np.ndarray:
-    k = len(fits)
-    return np.array([_intersect(fits[i - 1]["point"], fits[i - 1]["dir"],
-                                fits[i]["point"], fits[i]["dir"]) for i in range(k)])
+    """Corner i: the intersection of side lines i-1 and i (their midpoint if parallel)."""
+    p = np.array([f["point"] for f in fits], dtype=np.float64)
+    d = np.array([f["dir"] for f in fits], dtype=np.float64)
+    p1, d1 = np.roll(p, 1, axis=0), np.roll(d, 1, axis=0)
+    det = -d1[:, 0] * d[:, 1] + d[:, 0] * d1[:, 1]
+    r = p - p1
+    s = (-r[:, 0] * d[:, 1] + d[:, 0] * r[:, 1]) / np.where(np.abs(det) < 1e-12, 1.0, det)
+    return np.where((np.abs(det) < 1e-12)[:, None], 0.5 * (p1 + p), p1 + s[:, None] * d1)
 
 
 def _interior_angles(fits) -> np.ndarray:
@@ -348,10 +368,47 @@ def _valid_polygon(angles: np.ndarray) -> bool:
                 and abs(angles.sum() - 180.0 * (k - 2)) < 1.0)
 
 
+def _edge_distances(poly: np.ndarray) -> np.ndarray:
+    """Distances from the origin to the edge lines of a convex CCW polygon around it."""
+    e = np.roll(poly, -1, axis=0) - poly
+    nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 1e-15
+    return np.einsum("ij,ij->i", nrm[ok] / ln[ok, None], poly[ok])
+
+
+def _hull_candidates_polygon(hull: np.ndarray):
+    """The convex polygon of a hull's extreme vertices along u, v and the diagonals (CCW),
+    inside the hull; None when it degenerates."""
+    x, y = hull[:, 0], hull[:, 1]
+    s, d = x + y, x - y
+    ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
+                    x.argmin(), s.argmin(), y.argmin(), d.argmax()])
+    ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
+    if len(ext) > 1 and ext[0] == ext[-1]:
+        ext = ext[:-1]
+    return hull[ext] if len(ext) >= 3 else None
+
+
 def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise") -> np.ndarray:
-    """The outermost face point per angular bin around the centroid (the boundary)."""
-    band = boundary_band(p2, hull, nz.band_m)
-    q = p2[band]
+    """The outermost face point per angular bin around the centroid (the boundary).
+
+    Only the points within a band width ``w`` of the hull count (``boundary_band``).
+    The hull scaled about the centroid by ``1 - w / h`` (``h`` the centroid's
+    smallest distance to a hull edge line) lies a band width inside every edge,
+    and so does the same scaling of the polygon of the hull's extreme vertices in
+    8 directions: points inside that octagon are dropped first, so the band test
+    against all hull edges runs on the points near the boundary only.
+    """
+    q = p2
+    h_min = _edge_distances(hull).min() if len(hull) >= 3 else 0.0
+    lam = 1.0 - nz.band_m / h_min if h_min > 0 else 0.0
+    if lam > 0.2 and len(q) > 256:
+        oct8 = _hull_candidates_polygon(hull)
+        if oct8 is not None:
+            q = q[boundary_band(q, lam * oct8, 0.0)]
+    band = boundary_band(q, hull, nz.band_m)
+    q = q[band]
     ang = np.arctan2(q[:, 1], q[:, 0])
     rad = np.hypot(q[:, 0], q[:, 1])
     r_med = float(np.median(rad)) if len(rad) else 1.0
@@ -394,8 +451,14 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
     ln = np.linalg.norm(n, axis=1)
     keep = ln > 1e-15
     n, a = n[keep] / ln[keep, None], a[keep]
-    s = points_2d @ n.T - np.einsum("ij,ij->i", n, a)[None, :]   # outward signed distance
-    return s.max(axis=1) >= -float(width_m)
+    off = np.einsum("ij,ij->i", n, a)
+    # largest outward signed distance over the edge lines, one vector pass per edge
+    x = np.ascontiguousarray(points_2d[:, 0])
+    y = np.ascontiguousarray(points_2d[:, 1])
+    s = np.full(len(x), -np.inf)
+    for k in range(len(n)):
+        np.maximum(s, n[k, 0] * x + n[k, 1] * y - off[k], out=s)
+    return s >= -float(width_m)
 
 
 #: Number of points whose nearest-neighbour distances give the point spacing.
@@ -523,55 +586,58 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     near = (a_all >= m0[:, None] - slack) & (a_all <= (length - m1)[:, None] + slack) \
         & (s_all >= -(1.5 * w + up) - slack)
     sid, pid = np.nonzero(near)                  # grouped by side
-    X, Y = x[pid], y[pid]
-    point = c0s.copy()
+    # each side works in its chord frame: A along t, S along nrm (from c0); the current
+    # line has direction cd t + sd nrm and normal -sd t + cd nrm, through (pa, ps)
+    A, S = a_all[sid, pid], s_all[sid, pid]
+    # per-side sums of the band's moments as one product with the side indicator
+    mom = np.stack([np.ones_like(A), A, S, A * A, S * S, A * S])
+    onehot = np.zeros((len(sid), k))
+    onehot[np.arange(len(sid)), sid] = 1.0
+    lo_a, hi_a = m0[sid], (length - m1)[sid]
+    have = np.bincount(sid, minlength=k) > 0
+    cd, sd_, pa, ps = np.ones(k), np.zeros(k), np.zeros(k), np.zeros(k)
     band = np.zeros(len(sid), dtype=bool)
     has_band = np.zeros(k, dtype=bool)
-    active = np.ones(k, dtype=bool)
+    active = have.copy()
     for _ in range(6):
-        dx = X - point[sid, 0]
-        dy = Y - point[sid, 1]
-        sd = dx * nrm[sid, 0] + dy * nrm[sid, 1]
-        ad = dx * t[sid, 0] + dy * t[sid, 1]
-        a0 = np.einsum("ij,ij->i", c0s - point, t)
-        sel = (ad >= (a0 + m0)[sid]) & (ad <= (a0 + length - m1)[sid]) & (sd >= -w) & (sd <= up)
-        cnt = np.bincount(sid, weights=sel, minlength=k)
-        changed = np.bincount(sid, weights=sel != band, minlength=k)
+        c_, s_ = cd[sid], sd_[sid]
+        ad = A * c_ + S * s_
+        sdist = S * c_ - A * s_ - (ps * cd - pa * sd_)[sid]
+        sel = (ad >= lo_a) & (ad <= hi_a) & (sdist >= -w) & (sdist <= up)
+        m = (mom * sel) @ onehot                  # (6, k)
+        changed = (sel != band).astype(np.float64) @ onehot
+        cnt = m[0]
         active &= (cnt >= 5) & ~(has_band & (changed == 0))
         if not active.any():
             break
-        on = active[sid]
-        band = np.where(on, sel, band)
+        band = np.where(active[sid], sel, band)
         has_band |= active
-        wt = (sel & on).astype(np.float64)
         nn = np.maximum(cnt, 1)
-        mx = np.bincount(sid, weights=wt * X, minlength=k) / nn
-        my = np.bincount(sid, weights=wt * Y, minlength=k) / nn
-        ex, ey = X - mx[sid], Y - my[sid]
-        sxx = np.bincount(sid, weights=wt * ex * ex, minlength=k)
-        syy = np.bincount(sid, weights=wt * ey * ey, minlength=k)
-        sxy = np.bincount(sid, weights=wt * ex * ey, minlength=k)
-        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-        d = np.stack([np.cos(phi), np.sin(phi)], axis=1)
-        d = np.where((np.einsum("ij,ij->i", d, t) < 0)[:, None], -d, d)
-        nd = np.stack([d[:, 1], -d[:, 0]], axis=1)
-        act = active[:, None]
-        t = np.where(act, d, t)
-        nrm = np.where(act, nd, nrm)
-        point = np.where(act, np.stack([mx, my], axis=1) + 0.5 * w * nd, point)
+        ma, ms = m[1] / nn, m[2] / nn
+        caa = m[3] - nn * ma * ma
+        css = m[4] - nn * ms * ms
+        cas = m[5] - nn * ma * ms
+        phi = 0.5 * np.arctan2(2.0 * cas, caa - css)
+        dc, ds = np.cos(phi), np.sin(phi)
+        flip = dc * cd + ds * sd_ < 0
+        dc, ds = np.where(flip, -dc, dc), np.where(flip, -ds, ds)
+        cd, sd_ = np.where(active, dc, cd), np.where(active, ds, sd_)
+        pa = np.where(active, ma - 0.5 * w * sd_, pa)
+        ps = np.where(active, ms + 0.5 * w * cd, ps)
     perp_var = w * w / 12 + nz.sigma_m ** 2
+    dirs = cd[:, None] * t + sd_[:, None] * nrm
+    points = c0s + pa[:, None] * t + ps[:, None] * nrm
     out = []
-    bx, by = X[band], Y[band]
+    bp = p2[pid[band]]
     bs = sid[band]
     for i in range(k):
         if not has_band[i]:
             out.append(dict(point=c0s[i].copy(), dir=tv[i] / max(length[i], 1e-15), n=0,
                             band_pts=np.zeros((0, 2)), perp_var=perp_var, fit_len=length[i]))
             continue
-        m = bs == i
-        out.append(dict(point=point[i], dir=t[i], n=int(m.sum()),
-                        band_pts=np.stack([bx[m], by[m]], axis=1), perp_var=perp_var,
-                        fit_len=max(length[i] - 2 * margin[i], 1e-9)))
+        pts_i = bp[bs == i]
+        out.append(dict(point=points[i], dir=dirs[i], n=len(pts_i), band_pts=pts_i,
+                        perp_var=perp_var, fit_len=max(length[i] - 2 * margin[i], 1e-9)))
     return out
 
 
