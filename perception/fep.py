@@ -91,7 +91,24 @@ def plane_frame(normal) -> np.ndarray:
 
 def to_plane(points_m, origin_m, axes) -> np.ndarray:
     """Plane-frame coordinates (N, 2) of camera-frame points (orthogonal projection)."""
-    return (np.asarray(points_m, dtype=np.float64) - origin_m) @ np.asarray(axes).T
+    ax = np.asarray(axes, dtype=np.float64)
+    return np.asarray(points_m, dtype=np.float64) @ np.ascontiguousarray(ax.T) \
+        - np.asarray(origin_m, dtype=np.float64) @ ax.T
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a NaN-free 1-D array (by partition; the same value)."""
+    n = len(x)
+    h = n // 2
+    if n % 2:
+        return float(np.partition(x, h)[h])
+    part = np.partition(x, [h - 1, h])
+    return float((part[h - 1] + part[h]) / 2.0)
+
+
+def _mean_rows(p: np.ndarray) -> np.ndarray:
+    """Mean of the rows of an (N, 3) array (one matrix-vector product)."""
+    return np.ones(len(p)) @ p / len(p)
 
 
 # ----------------------------------------------------------------------------- FEP
@@ -668,7 +685,9 @@ def _check_inputs(points_m, plane):
     p = np.asarray(points_m, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ParameterError(f"points_m must be an (N, 3) array, got shape {p.shape}")
-    p = p[np.isfinite(p).all(axis=1)]
+    fin = np.isfinite(p @ np.ones(3))      # a NaN or inf in any coordinate
+    if not fin.all():
+        p = p[fin]
     if len(p) < 3:
         raise ParameterError(f"points_m needs at least 3 finite points for an outline, got {len(p)}")
     if not isinstance(plane, Plane):
@@ -725,19 +744,23 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     # drop points off the plane (flying pixels, a neighbour's pixels): beyond four
     # robust sigmas of the plane distances and three axial noise sigmas
     dist = p @ normal + float(plane.offset_m)
-    z_med = float(np.median(p[:, 2])) if distance_m is None else float(distance_m)
-    mad = 1.4826 * float(np.median(np.abs(dist - np.median(dist))))
-    cos_i = abs(float(normal @ (p.mean(axis=0) / max(np.linalg.norm(p.mean(axis=0)), 1e-12))))
+    z_med = _median(p[:, 2]) if distance_m is None else float(distance_m)
+    dev = np.abs(dist - _median(dist))
+    mad = 1.4826 * _median(dev)
+    mean0 = _mean_rows(p)
+    cos_i = abs(float(normal @ (mean0 / max(np.linalg.norm(mean0), 1e-12))))
     sig_z = float(noise.sigma_z(abs(z_med), np.arccos(np.clip(cos_i, 0.0, 1.0))))
     # axial noise moves a point along its ray: off the plane by sigma_z cos(incidence)
     sig_n = sig_z * max(cos_i, 0.2)
-    keep = np.abs(dist - np.median(dist)) <= max(4.0 * mad, 3.0 * sig_n)
-    if keep.sum() >= 3:
+    keep = dev <= max(4.0 * mad, 3.0 * sig_n)
+    n_keep = int(np.count_nonzero(keep))
+    if 3 <= n_keep < len(p):
         p, dist = p[keep], dist[keep]
+        mean0 = _mean_rows(p)
     # project onto the plane (the in-plane coordinates do not depend on the distance)
-    mu = p.mean(axis=0)
+    mu = mean0
     o0 = mu - float(dist.mean()) * normal
-    p2 = (p - mu) @ axes.T
+    p2 = p @ np.ascontiguousarray(axes.T) - mu @ axes.T
     hull0 = convex_polygon(_hull_candidates(p2))
     c = polygon_centroid(hull0)
     origin = o0 + c @ axes

@@ -131,53 +131,58 @@ def _direction_grid(n_dir: int, max_turn_deg: float) -> int:
     return n if n % 2 == 0 else 2 * n
 
 
-def _cover_matrix(tree: cKDTree, pts: np.ndarray, n_grid: int, step_m: float,
-                  tol_m: float) -> np.ndarray:
-    """Which boundary points have a match after a shift: ``(B, n_grid)`` booleans.
+def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
+                 tol_m: float) -> np.ndarray:
+    """Which patch points have a match after a shift: ``(len(rows), n_grid)`` booleans.
 
-    Entry ``(i, k)`` is true when ``pts[i] + step (cos, sin)(2 pi k / n_grid)``
-    lies within ``tol`` of a boundary point -- the test of
-    :func:`translational_symmetry` for one patch point.  As in
-    :func:`_symmetry_all_directions`, each pair of points at a distance in
-    ``(step - tol, step + tol)`` covers an arc of directions; the pairs come
-    from one k-d tree query, so the walk then only averages rows of this table.
+    Entry ``(r, k)`` is true when ``p + step (cos, sin)(2 pi k / n_grid)``, for the
+    boundary point ``p = tree.data[rows[r]]``, lies within ``tol`` of a boundary
+    point -- the test of :func:`translational_symmetry` for one patch point.  As
+    in :func:`_symmetry_all_directions`, each pair of points at a distance in
+    ``(step - tol, step + tol)`` covers an arc of directions; the pairs come from
+    one k-d tree query, so the walks then only average rows of this table.
     """
-    b = len(pts)
-    cover = np.zeros((b, n_grid), dtype=bool)
+    pts = tree.data
+    nr = len(rows)
+    table = np.zeros((nr, n_grid), dtype=bool)
+    row_of = np.full(len(pts), -1, dtype=np.int64)
+    row_of[rows] = np.arange(nr)
     pairs = tree.query_pairs(step_m + tol_m, output_type="ndarray")
     if not len(pairs):
-        return cover
+        return table
     i, j = pairs[:, 0], pairs[:, 1]
     px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
-    vx = px[j] - px[i]
-    vy = py[j] - py[i]
+    vx, vy = px[j] - px[i], py[j] - py[i]
     rho2 = vx * vx + vy * vy
     lo = max(step_m - tol_m, 0.0)
     ok = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
+    ri, rj = row_of[i], row_of[j]
+    ok &= (ri >= 0) | (rj >= 0)
     if not ok.any():
-        return cover
-    i, j, vx, vy, rho2 = i[ok], j[ok], vx[ok], vy[ok], rho2[ok]
+        return table
+    ri, rj, vx, vy, rho2 = ri[ok], rj[ok], vx[ok], vy[ok], rho2[ok]
     c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * np.sqrt(rho2))
     alpha = np.arccos(np.clip(c, -1.0, 1.0))
     th = np.arctan2(vy, vx)
-    # each unordered pair gives two arcs: i towards j (about th), j towards i (th + pi)
+    # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
+    fi, fj = ri >= 0, rj >= 0
+    rr = np.concatenate([ri[fi], rj[fj]])
+    th2 = np.concatenate([th[fi], th[fj] + np.pi])
+    a2 = np.concatenate([alpha[fi], alpha[fj]])
     dk = 2.0 * np.pi / n_grid
-    rows = np.concatenate([i, j])
-    th2 = np.concatenate([th, th + np.pi])
-    a2 = np.concatenate([alpha, alpha])
     k_lo = np.ceil((th2 - a2) / dk).astype(np.int64)
     width = np.floor((th2 + a2) / dk).astype(np.int64) - k_lo
     keep = width >= 0
-    rows, k_lo, width = rows[keep], np.mod(k_lo[keep], n_grid), np.minimum(width[keep], n_grid - 1)
-    if not len(rows):
-        return cover
+    rr, k_lo, width = rr[keep], np.mod(k_lo[keep], n_grid), np.minimum(width[keep], n_grid - 1)
+    if not len(rr):
+        return table
     # arcs as +1 at their first and -1 after their last grid direction, summed along
     # each row over two turns (an arc starting in [0, n_grid) ends within the second,
     # so every row's marks sum to zero and one running sum serves all rows)
     w2 = 2 * n_grid
-    start = rows * w2 + k_lo
-    marks = np.bincount(start, minlength=b * w2) - np.bincount(start + width + 1, minlength=b * w2)
-    run = np.cumsum(marks).reshape(b, w2)
+    start = rr * w2 + k_lo
+    marks = np.bincount(start, minlength=nr * w2) - np.bincount(start + width + 1, minlength=nr * w2)
+    run = np.cumsum(marks).reshape(nr, w2)
     return (run[:, :n_grid] + run[:, n_grid:]) > 0
 
 
@@ -199,7 +204,7 @@ def _ball(tree: cKDTree, q: np.ndarray, r: float):
     return idx, lens
 
 
-def _walk_all(tree, pts, cover, starts, k0, n_grid, off_idx, step, radius, threshold,
+def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius, threshold,
               max_steps, stops=None, stop_radius: float = 0.0, patience: int = 1):
     """Walks of the focal point, all at once (one per row of ``starts``).
 
@@ -242,7 +247,7 @@ def _walk_all(tree, pts, cover, starts, k0, n_grid, off_idx, step, radius, thres
         rows = np.arange(na)
         pa = pos[a]
         # the measure of each candidate heading: the share of the patch's points with a match
-        idx, lens = _ball(tree, pa, radius)
+        idx, lens = _ball(ptree, pa, radius)
         kc = (kd[a][:, None] + off_idx[None, :]) % n_grid
         wid = np.repeat(rows, lens)
         t = _group_sums(cover[idx[:, None], kc[wid]].astype(np.float64), lens)
@@ -297,14 +302,21 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     """The focal interest operator from each seed: each seed's path (P, 2), back to front."""
     tree = cKDTree(pts)
     n_grid = _direction_grid(n_directions, max_turn_deg)
-    cover = _cover_matrix(tree, pts, n_grid, step_m, tol_m)
+    # the patches' points: the boundary points thinned to one per square of half the match
+    # tolerance (the measure is a share of them; a denser patch only repeats its matches)
+    cell = 0.5 * tol_m
+    key = np.floor((pts - pts.min(axis=0)) / cell).astype(np.int64)
+    _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
+    rep = np.sort(first)
+    cover = _match_table(tree, rep, n_grid, step_m, tol_m)
+    ptree = cKDTree(pts[rep])
     off_deg = np.linspace(-max_turn_deg, max_turn_deg, 5)
     off_idx = np.round(off_deg * n_grid / 360.0).astype(np.int64)
     seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
     _, i0 = tree.query(seeds)
     p0 = pts[i0]
     # the seed's measure over all n_directions headings
-    idx, lens = _ball(tree, p0, radius_m)
+    idx, lens = _ball(ptree, p0, radius_m)
     ratio = n_grid // n_directions if n_grid % n_directions == 0 else None
     if ratio is not None:
         t0 = _group_sums(cover[idx][:, ::ratio].astype(np.float64), lens)
@@ -320,7 +332,7 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     k0 = np.round(kbest * (n_grid / n_directions)).astype(np.int64) % n_grid
     starts = np.concatenate([p0[go], p0[go]])
     heads = np.concatenate([k0, (k0 + n_grid // 2) % n_grid])
-    walks = _walk_all(tree, pts, cover, starts, heads, n_grid, off_idx, step_m, radius_m,
+    walks = _walk_all(tree, ptree, pts, cover, starts, heads, n_grid, off_idx, step_m, radius_m,
                       threshold, max_steps, stops=stop_points, stop_radius=stop_radius_m)
     for n, i in enumerate(go):
         fwd, back = walks[n], walks[n + len(go)]
@@ -440,7 +452,9 @@ def boundary_points(points_m, outline: Outline, noise: SensorNoise = KINECT_V1_N
     """
     from .fep import _Noise, boundary_band, to_plane
     p = np.asarray(points_m, dtype=np.float64)
-    p = p[np.isfinite(p).all(axis=1)]
+    fin = np.isfinite(p @ np.ones(p.shape[1])) if p.ndim == 2 else np.zeros(0, bool)
+    if not fin.all():
+        p = p[fin]
     normal = np.cross(outline.axes[0], outline.axes[1])
     p2 = to_plane(p, outline.origin_m, outline.axes)
     nz = _Noise(p2, normal, outline.origin_m, noise, intrinsics, distance_m,

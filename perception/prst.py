@@ -77,6 +77,8 @@ def convex_polygon(points_2d) -> np.ndarray:
         If there are fewer than 3 points or they are collinear.
     """
     p = check_points_2d(points_2d)
+    if 3 <= len(p) <= 64 and _strictly_convex_ccw(p):
+        return p.copy()             # already a convex CCW polygon (an outline's corners)
     try:
         hull = ConvexHull(p)
     except QhullError as err:
@@ -86,6 +88,18 @@ def convex_polygon(points_2d) -> np.ndarray:
     if _signed_area(poly) < 0:
         poly = poly[::-1]
     return poly
+
+
+def _strictly_convex_ccw(p: np.ndarray) -> bool:
+    """The points, in order, turn left at every vertex and wind around once."""
+    e = np.roll(p, -1, axis=0) - p
+    en = np.roll(e, -1, axis=0)
+    cross = e[:, 0] * en[:, 1] - e[:, 1] * en[:, 0]
+    scale = float(np.abs(e).max()) ** 2
+    if not (scale > 0 and np.all(cross > 1e-12 * scale)):
+        return False
+    turn = np.arctan2(cross, np.einsum("ij,ij->i", e, en)).sum()
+    return bool(abs(turn - 2 * np.pi) < 1e-6)
 
 
 def _signed_area(poly: np.ndarray) -> float:
@@ -355,8 +369,8 @@ def _axes_scan(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0
     step and a profile of a multiple of 4 samples the scan runs coarse to fine:
     every 1-degree axis is scored on every 4th profile sample, and only the
     axes within 1.5 degrees of the coarse local maxima (down to ``thr`` less
-    :data:`_COARSE_MARGIN`), of the coarse minimum and of the maximum are
-    scored on the full profile -- a quarter of the work of the full scan, with
+    :data:`_COARSE_MARGIN`) and of the maximum, and the 1-degree axes next to
+    the coarse minimum, are scored on the full profile -- a quarter of the work of the full scan, with
     the same result wherever the coarse and full scores differ by less than
     the margin.
 
@@ -375,8 +389,10 @@ def _axes_scan(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0
     sc = _reflection_scores_profile(theta[::4], r[::4], np.arange(0.0, 180.0, 1.0))
     pc, nc = np.roll(sc, 1), np.roll(sc, -1)
     cand = np.nonzero((sc >= pc) & (sc >= nc) & (sc >= thr - _COARSE_MARGIN))[0]
-    cand = np.concatenate([cand, [int(np.argmin(sc)), int(np.argmax(sc))]])
-    idx = np.unique((2 * cand[:, None] + np.arange(-3, 4)[None, :]) % 360)
+    cand = np.concatenate([cand, [int(np.argmax(sc))]])
+    # the peaks' neighbourhoods on the 0.5-degree grid; the minimum's on the 1-degree grid
+    idx = np.unique(np.concatenate([(2 * cand[:, None] + np.arange(-3, 4)[None, :]).ravel(),
+                                    2 * int(np.argmin(sc)) + np.array([-2, 0, 2])]) % 360)
     s = np.full(360, np.nan)
     s[idx] = _reflection_scores_profile(theta, r, idx * 0.5)
     known = np.isfinite(s)
