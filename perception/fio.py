@@ -260,7 +260,6 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
         q = pa + step * ug[kn]
         # snap onto the boundary points
         idx, lens = _ball(tree, q, 0.75 * step)
-        wid = np.repeat(rows, lens)
         qs = _group_sums(pts[idx], lens) / np.maximum(lens, 1)[:, None]
         empty = np.nonzero(lens == 0)[0]
         if len(empty):
@@ -405,6 +404,16 @@ def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = N
     -------
     Translation
         Path through the seed in both directions, its TLS line, length and residual.
+
+    Notes
+    -----
+    The headings tried are multiples of ``360 / n_directions`` and
+    ``max_turn_deg / 2`` degrees, so the measure of every patch point for every
+    heading comes from one table (:func:`_match_table`, one k-d tree pair query);
+    the patch is the boundary points within ``radius_m``, thinned to one per
+    square of side ``tol_m / 2`` (the measure is the share of them with a match;
+    a denser patch repeats the same matches).  Both walks -- and, in
+    :func:`face_translations`, the walks of every side -- run in lockstep.
 
     Raises
     ------
