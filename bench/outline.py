@@ -15,6 +15,7 @@ Prints the median and 90th percentile of the errors with Kinect noise and withou
 
     .venv/bin/python bench/outline.py            # 40 scenes per noise setting
     .venv/bin/python bench/outline.py --scenes 100 --mode truth
+    .venv/bin/python bench/outline.py --speed     # CPU ms per face: box scan, random scenes
 
 (``ms/face`` for the pipeline rows is the segmenter's "outlines" stage --
 outline_face plus face_translations -- per matched face.)
@@ -155,6 +156,33 @@ def bench_speed(runs: int) -> None:
     print(f"command: .venv/bin/python bench/outline.py --speed --runs {runs}")
 
 
+def bench_speed_scenes(n_scenes: int, seed0: int = 0, reps: int = 3) -> None:
+    """CPU ms per face of outline_face + face_translations over the faces of random
+    single-object Kinect scenes (faces from segment_scan; each face the median of ``reps``):
+    the median and 90th percentile over faces."""
+    from perception.fep import outline_face
+    from perception.fio import face_translations
+    per_face, sizes = [], []
+    for i in range(n_scenes):
+        sc = random_scene(seed0 + i, kinds=("box", "cube", "prism", "cylinder"), noise="kinect")
+        seg = segment_scan(sc.scan())
+        for f in (f for o in seg.objects for f in o.faces if f.outline is not None):
+            ts = []
+            for _ in range(reps):
+                c = time.process_time()
+                o = outline_face(f.points_m, f.plane, intrinsics=sc.intrinsics, distance_m=f.distance_m)
+                face_translations(f.points_m, f.plane, o, intrinsics=sc.intrinsics,
+                                  distance_m=f.distance_m)
+                ts.append(time.process_time() - c)
+            per_face.append(np.median(ts) * 1e3)
+            sizes.append(len(f.points_m))
+    pf = np.array(per_face)
+    print(f"outline speed, faces of {n_scenes} random Kinect scenes (seeds {seed0}..), {len(pf)} faces "
+          f"({int(np.median(sizes))} points median): outline_face + face_translations CPU ms per face "
+          f"median {np.median(pf):.1f}, p90 {np.percentile(pf, 90):.1f}")
+    print(f"command: .venv/bin/python bench/outline.py --speed --scenes {n_scenes} --seed {seed0}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=40)
@@ -166,6 +194,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.speed:
         bench_speed(a.runs)
+        bench_speed_scenes(min(a.scenes, 20), a.seed)
         return
     print(f"{'faces from':14s} {'noise':7s} {'faces':>5s} {'K wrong':>7s} {'side med mm':>11s} "
           f"{'side p90 mm':>11s} {'angle med':>9s} {'angle p90':>9s} {'ms/face':>8s}")
