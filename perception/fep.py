@@ -59,7 +59,7 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_axes_scan, _profile, _reflection_scores_profile, _rotation_score_profile,
+from .prst import (_axes_scan, _next, _prev, _profile, _reflection_scores_profile, _rotation_score_profile,
                    _threshold_polygon, convex_polygon, polygon_centroid, radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
@@ -176,9 +176,9 @@ def _circular_peaks(x: np.ndarray, prominence: float):
 def _turning(theta: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Turning of the boundary b(theta) at each sample, radians (sums to 2 pi)."""
     b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
-    seg = np.roll(b, -1, axis=0) - b
+    seg = _next(b) - b
     phi = np.arctan2(seg[:, 1], seg[:, 0])
-    t = np.angle(np.exp(1j * (phi - np.roll(phi, 1))))
+    t = np.angle(np.exp(1j * (phi - _prev(phi))))
     return t
 
 
@@ -232,7 +232,7 @@ def frieze_expansion(hull_2d, n_angles: int = 720, *, smooth_deg: float = 1.0,
     r_mean = float(r.mean())
     rs = _gaussian_wrap(r, smooth_deg / step) if smooth_deg > 0 else r
     prom = 0.01 * r_mean if prominence_m is None else float(prominence_m)
-    perim = float(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1).sum())
+    perim = float(np.linalg.norm(_next(poly) - poly, axis=1).sum())
     corners, strength, turning = _corner_peaks(theta, r, window_m=0.02 * perim)
     strong = strength >= np.deg2rad(MIN_CORNER_DEG)
     imin, imax = _extrema(r, rs, corners[strong], prom)
@@ -258,7 +258,7 @@ def _extrema(r: np.ndarray, rs: np.ndarray, corner_idx: np.ndarray, prominence: 
     win = (ci[:, None] + off[None, :]) % m
     imax = win[np.arange(len(ci)), np.argmax(r[win], axis=1)]
     imin = []
-    for a, b in zip(ci, np.roll(ci, -1)):
+    for a, b in zip(ci, _next(ci)):
         span = (np.arange(a, a + ((b - a) % m or m) + 1)) % m
         imin.append(span[int(np.argmin(rs[span]))])
     return np.sort(np.array(imin, dtype=int)), np.sort(imax)
@@ -283,7 +283,7 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     m = len(theta)
     t = _turning(theta, r)
     b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
-    seg = np.linalg.norm(np.roll(b, -1, axis=0) - b, axis=1)
+    seg = np.linalg.norm(_next(b) - b, axis=1)
     perim = float(seg.sum())
     s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])            # arc position of sample i
     s3 = np.concatenate([s - perim, s, s + perim])
@@ -353,7 +353,7 @@ def _corners_of(fits) -> np.ndarray:
     """Corner i: the intersection of side lines i-1 and i (their midpoint if parallel)."""
     p = np.array([f["point"] for f in fits], dtype=np.float64)
     d = np.array([f["dir"] for f in fits], dtype=np.float64)
-    p1, d1 = np.roll(p, 1, axis=0), np.roll(d, 1, axis=0)
+    p1, d1 = _prev(p), _prev(d)
     det = -d1[:, 0] * d[:, 1] + d[:, 0] * d1[:, 1]
     r = p - p1
     s = (-r[:, 0] * d[:, 1] + d[:, 0] * r[:, 1]) / np.where(np.abs(det) < 1e-12, 1.0, det)
@@ -362,7 +362,7 @@ def _corners_of(fits) -> np.ndarray:
 
 def _interior_angles(fits) -> np.ndarray:
     dirs = np.array([f["dir"] for f in fits])
-    prev = np.roll(dirs, 1, axis=0)
+    prev = _prev(dirs)
     turn = np.arctan2(prev[:, 0] * dirs[:, 1] - prev[:, 1] * dirs[:, 0],
                       np.einsum("ij,ij->i", prev, dirs))
     return 180.0 - np.rad2deg(turn)
@@ -370,7 +370,7 @@ def _interior_angles(fits) -> np.ndarray:
 
 def _near_hull(corners: np.ndarray, hull: np.ndarray, tol_m: float) -> bool:
     """Every corner lies within ``tol_m`` outside the hull (a refit gone astray does not)."""
-    e = np.roll(hull, -1, axis=0) - hull
+    e = _next(hull) - hull
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
     ln = np.linalg.norm(n, axis=1)
     ok = ln > 1e-15
@@ -387,7 +387,7 @@ def _valid_polygon(angles: np.ndarray) -> bool:
 
 def _edge_distances(poly: np.ndarray) -> np.ndarray:
     """Distances from the origin to the edge lines of a convex CCW polygon around it."""
-    e = np.roll(poly, -1, axis=0) - poly
+    e = _next(poly) - poly
     nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
     ln = np.linalg.norm(nrm, axis=1)
     ok = ln > 1e-15
@@ -443,7 +443,7 @@ def _disc_fits_better(p2, hull, corners, nz) -> bool:
     if len(q) < 12:
         return False
     # polygon: signed distance to the convex polygon (max over its edge lines)
-    e = np.roll(corners, -1, axis=0) - corners
+    e = _next(corners) - corners
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
     n /= np.maximum(np.linalg.norm(n, axis=1), 1e-15)[:, None]
     d_poly = (q @ n.T - np.einsum("ij,ij->i", n, corners)[None, :]).max(axis=1)
@@ -463,7 +463,7 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
     """Mask of the points within ``width_m`` inside the boundary of a convex polygon."""
     poly = np.asarray(polygon, dtype=np.float64)
     a = poly
-    e = np.roll(a, -1, axis=0) - a
+    e = _next(a) - a
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
     ln = np.linalg.norm(n, axis=1)
     keep = ln > 1e-15
@@ -516,7 +516,7 @@ def _hull_candidates(p2: np.ndarray) -> np.ndarray:
     if len(ext) < 3:
         return p2
     inner = p2[ext]
-    e = np.roll(inner, -1, axis=0) - inner
+    e = _next(inner) - inner
     nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
     off = np.einsum("ij,ij->i", nrm, inner)
     tol = 1e-9 * float(np.abs(inner).max()) * np.linalg.norm(nrm, axis=1)
@@ -774,7 +774,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     r_mean = float(r.mean())
     prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
     rs = _gaussian_wrap(r, 1.0 / step)
-    perim = float(np.linalg.norm(np.roll(hull, -1, axis=0) - hull, axis=1).sum())
+    perim = float(np.linalg.norm(_next(hull) - hull, axis=1).sum())
     window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
     cidx, strength, turning = _corner_peaks(theta, r, window_m)
     min_turn = np.deg2rad(MIN_CORNER_DEG)
@@ -804,7 +804,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     # inside the polygon of the FEP corners (its sides are chords of the hull)
     up = 3.0 * nz.sigma_m + nz.spacing_max_m
     p2 = _band_subset(p2, init, 3.0 * nz.band_m + 2.0 * up)
-    fits = _fit_sides(p2, init, np.roll(init, -1, axis=0), nz)
+    fits = _fit_sides(p2, init, _next(init), nz)
     corners = _corners_of(fits)
     # second pass from the refined corners: leave out only the corner zone where the
     # band strip leaves the face (w cot(angle) for acute corners) plus the noise rounding
@@ -812,7 +812,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     if np.all((ang > 10.0) & (ang < 170.0)):
         cot = 1.0 / np.tan(np.deg2rad(ang))
         mz = nz.band_m * np.maximum(cot, 0.0) + 3.0 * nz.sigma_m + 2.0 * nz.spacing_max_m
-        fits2 = _fit_sides(p2, corners, np.roll(corners, -1, axis=0), nz, (mz, np.roll(mz, -1)))
+        fits2 = _fit_sides(p2, corners, _next(corners), nz, (mz, _next(mz)))
         if all(f["n"] >= 5 for f in fits2) and _valid_polygon(_interior_angles(fits2)) \
                 and _near_hull(_corners_of(fits2), hull, 2.0 * nz.band_m):
             fits = fits2
@@ -828,7 +828,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         angles = _interior_angles(fits)
     if n_sides is None and _disc_fits_better(p2, hull, corners, nz):
         return _disc_outline(origin, axes, hull, make_fep(()), nz, floor)
-    sides = np.roll(corners, -1, axis=0) - corners
+    sides = _next(corners) - corners
     lengths = np.linalg.norm(sides, axis=1)
     res, counts = [], []
     for f in fits:
@@ -842,11 +842,11 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     fit_len = np.array([f["fit_len"] for f in fits])
     sig_off = np.sqrt(perp_var / n_eff + nz.quant_m ** 2)
     sig_dir = np.sqrt(12.0 * perp_var / n_eff) / fit_len          # rad
-    ang_sig = np.rad2deg(np.hypot(sig_dir, np.roll(sig_dir, 1)))
+    ang_sig = np.rad2deg(np.hypot(sig_dir, _prev(sig_dir)))
     sin_a = np.maximum(np.sin(np.deg2rad(angles)), 0.2)
     # corner i moves along side i by the error of line i-1 (offset and lever arm)
-    prev_err = np.hypot(np.roll(sig_off, 1), np.roll(sig_dir * lengths / 2, 1)) / sin_a
-    next_err = np.roll(prev_err, -1)      # corner i+1 by the error of line i+1
+    prev_err = np.hypot(_prev(sig_off), _prev(sig_dir * lengths / 2)) / sin_a
+    next_err = _next(prev_err)      # corner i+1 by the error of line i+1
     side_sig = np.hypot(prev_err, next_err)
     boundary_sigma = float(np.median(sig_off))
     prst, axes_deg = _prst(corners, boundary_sigma)

@@ -39,7 +39,7 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import Outline, Plane, Translation
-from .prst import check_points_2d
+from .prst import _next, check_points_2d
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["focal_interest", "translational_symmetry", "face_translations", "boundary_points"]
@@ -515,7 +515,7 @@ def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
     k = len(outline.corners_2d)
     if k >= 3:
         c = outline.corners_2d
-        seeds = 0.5 * (c + np.roll(c, -1, axis=0))
+        seeds = 0.5 * (c + _next(c))
     else:
         th = np.deg2rad(outline.fep.minima_deg) if len(outline.fep.minima_deg) else np.zeros(1)
         r = np.interp(np.rad2deg(th), outline.fep.theta_deg, outline.fep.radius_m, period=360.0)

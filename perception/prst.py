@@ -46,6 +46,16 @@ __all__ = ["check_points_2d", "convex_polygon", "polygon_centroid", "radial_prof
 _N_PROFILE = 1440
 
 
+def _next(x: np.ndarray) -> np.ndarray:
+    """``np.roll(x, -1, axis=0)``: element i + 1 (cyclically) at position i."""
+    return np.concatenate((x[1:], x[:1]))
+
+
+def _prev(x: np.ndarray) -> np.ndarray:
+    """``np.roll(x, 1, axis=0)``: element i - 1 (cyclically) at position i."""
+    return np.concatenate((x[-1:], x[:-1]))
+
+
 def check_points_2d(points_2d, name: str = "points_2d", min_points: int = 3) -> np.ndarray:
     """Validate plane coordinates: an (N, 2) float64 array of its finite rows.
 
@@ -92,8 +102,8 @@ def convex_polygon(points_2d) -> np.ndarray:
 
 def _strictly_convex_ccw(p: np.ndarray) -> bool:
     """The points, in order, turn left at every vertex and wind around once."""
-    e = np.roll(p, -1, axis=0) - p
-    en = np.roll(e, -1, axis=0)
+    e = _next(p) - p
+    en = _next(e)
     cross = e[:, 0] * en[:, 1] - e[:, 1] * en[:, 0]
     scale = float(np.abs(e).max()) ** 2
     if not (scale > 0 and np.all(cross > 1e-12 * scale)):
@@ -104,14 +114,14 @@ def _strictly_convex_ccw(p: np.ndarray) -> bool:
 
 def _signed_area(poly: np.ndarray) -> float:
     x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    return 0.5 * float(np.dot(x, _next(y)) - np.dot(_next(x), y))
 
 
 def polygon_centroid(poly: np.ndarray) -> np.ndarray:
     """Area centroid of a simple polygon (H, 2)."""
     poly = np.asarray(poly, dtype=np.float64)
     x, y = poly[:, 0], poly[:, 1]
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    x1, y1 = _next(x), _next(y)
     cross = x * y1 - x1 * y
     a = cross.sum() / 2.0
     if abs(a) < 1e-30:
@@ -139,7 +149,7 @@ def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.n
     poly = np.asarray(poly, dtype=np.float64)
     c = polygon_centroid(poly) if centre is None else np.asarray(centre, dtype=np.float64)
     a = poly - c
-    b = np.roll(a, -1, axis=0)
+    b = _next(a)
     e = b - a
     # outward normal of a CCW edge is (ey, -ex); half-plane n.x <= n.a
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
@@ -296,7 +306,7 @@ def default_threshold(points_2d, boundary_sigma_m: float = 0.0) -> float:
 def _threshold_polygon(poly: np.ndarray, boundary_sigma_m: float) -> float:
     """:func:`default_threshold` of a convex CCW polygon."""
     area = abs(_signed_area(poly))
-    perim = float(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1).sum())
+    perim = float(np.linalg.norm(_next(poly) - poly, axis=1).sum())
     sigma = max(float(boundary_sigma_m), 0.0)
     tol = 3.0 * sigma * perim / max(area, 1e-300)
     return 1.0 - float(np.clip(tol, 0.02, 0.15))
@@ -387,7 +397,7 @@ def _axes_scan(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0
         out_a, out_s = _peaks(axes, sfull, np.ones(len(axes), bool), thr, step_deg)
         return out_a, out_s, float(sfull[grid1].min()), float(sfull[grid1].max())
     sc = _reflection_scores_profile(theta[::4], r[::4], np.arange(0.0, 180.0, 1.0))
-    pc, nc = np.roll(sc, 1), np.roll(sc, -1)
+    pc, nc = _prev(sc), _next(sc)
     cand = np.nonzero((sc >= pc) & (sc >= nc) & (sc >= thr - _COARSE_MARGIN))[0]
     cand = np.concatenate([cand, [int(np.argmax(sc))]])
     # the peaks' neighbourhoods on the 0.5-degree grid; the minimum's on the 1-degree grid
@@ -404,8 +414,8 @@ def _axes_scan(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0
 def _peaks(axes: np.ndarray, s: np.ndarray, known: np.ndarray, thr: float, step_deg: float):
     """Circular local maxima of scores ``s`` (where they and both neighbours are ``known``)
     at or above ``thr``, refined by a parabola: axes (sorted) and scores."""
-    prev, nxt = np.roll(s, 1), np.roll(s, -1)
-    ok = known & np.roll(known, 1) & np.roll(known, -1)
+    prev, nxt = _prev(s), _next(s)
+    ok = known & _prev(known) & _next(known)
     with np.errstate(invalid="ignore"):
         peak = ok & (s >= prev) & (s > nxt) & (s >= thr)
     idx = np.nonzero(peak)[0]
