@@ -51,6 +51,7 @@ Examples
 """
 from __future__ import annotations
 
+import math
 from bisect import bisect_left, bisect_right
 
 import numpy as np
@@ -566,7 +567,9 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     ends, default 1.5 band widths each) from ``w`` inside to ``3 sigma + spacing``
     outside its current line; the line is the band's total-least-squares line
     moved out by ``w/2``, iterated (at most 6 times) until the band is stable or
-    holds fewer than 5 points.  All sides iterate together.
+    holds fewer than 5 points.  The points a side's refits can reach are cut out
+    once, in the chord frame of the side (along and across it), and the band's
+    moments are one matrix-vector product per iteration.
 
     Returns
     -------
@@ -606,41 +609,39 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     # each side works in its chord frame: A along t, S along nrm (from c0); the current
     # line has direction cd t + sd nrm and normal -sd t + cd nrm, through (pa, ps)
     A, S = a_all[sid, pid], s_all[sid, pid]
-    # per-side sums of the band's moments as one product with the side indicator
     mom = np.stack([np.ones_like(A), A, S, A * A, S * S, A * S])
-    onehot = np.zeros((len(sid), k))
-    onehot[np.arange(len(sid)), sid] = 1.0
-    lo_a, hi_a = m0[sid], (length - m1)[sid]
-    have = np.bincount(sid, minlength=k) > 0
+    bounds = np.searchsorted(sid, np.arange(k + 1))
     cd, sd_, pa, ps = np.ones(k), np.zeros(k), np.zeros(k), np.zeros(k)
     band = np.zeros(len(sid), dtype=bool)
     has_band = np.zeros(k, dtype=bool)
-    active = have.copy()
-    for _ in range(6):
-        c_, s_ = cd[sid], sd_[sid]
-        ad = A * c_ + S * s_
-        sdist = S * c_ - A * s_ - (ps * cd - pa * sd_)[sid]
-        sel = (ad >= lo_a) & (ad <= hi_a) & (sdist >= -w) & (sdist <= up)
-        m = (mom * sel) @ onehot                  # (6, k)
-        changed = (sel != band).astype(np.float64) @ onehot
-        cnt = m[0]
-        active &= (cnt >= 5) & ~(has_band & (changed == 0))
-        if not active.any():
-            break
-        band = np.where(active[sid], sel, band)
-        has_band |= active
-        nn = np.maximum(cnt, 1)
-        ma, ms = m[1] / nn, m[2] / nn
-        caa = m[3] - nn * ma * ma
-        css = m[4] - nn * ms * ms
-        cas = m[5] - nn * ma * ms
-        phi = 0.5 * np.arctan2(2.0 * cas, caa - css)
-        dc, ds = np.cos(phi), np.sin(phi)
-        flip = dc * cd + ds * sd_ < 0
-        dc, ds = np.where(flip, -dc, dc), np.where(flip, -ds, ds)
-        cd, sd_ = np.where(active, dc, cd), np.where(active, ds, sd_)
-        pa = np.where(active, ma - 0.5 * w * sd_, pa)
-        ps = np.where(active, ms + 0.5 * w * cd, ps)
+    for i in range(k):
+        # side i alone: contiguous slices and scalar line parameters
+        lo_i, hi_i = int(bounds[i]), int(bounds[i + 1])
+        Ai, Si, mi = A[lo_i:hi_i], S[lo_i:hi_i], mom[:, lo_i:hi_i]
+        amin, amax = float(m0[i]), float(length[i] - m1[i])
+        c_, s_, a_, b_ = 1.0, 0.0, 0.0, 0.0
+        cur = None
+        for _ in range(6):
+            ad = Ai * c_ + Si * s_
+            sdist = Si * c_ - Ai * s_ - (b_ * c_ - a_ * s_)
+            sel = (ad >= amin) & (ad <= amax) & (sdist >= -w) & (sdist <= up)
+            mm = mi @ sel.astype(np.float64)
+            if mm[0] < 5 or (cur is not None and np.array_equal(sel, cur)):
+                break
+            cur = sel
+            n_i = mm[0]
+            ma, ms = mm[1] / n_i, mm[2] / n_i
+            phi = 0.5 * math.atan2(2.0 * (mm[5] - n_i * ma * ms),
+                                   (mm[3] - n_i * ma * ma) - (mm[4] - n_i * ms * ms))
+            dc, ds = math.cos(phi), math.sin(phi)
+            if dc * c_ + ds * s_ < 0:
+                dc, ds = -dc, -ds
+            c_, s_ = dc, ds
+            a_, b_ = ma - 0.5 * w * s_, ms + 0.5 * w * c_
+        if cur is not None:
+            band[lo_i:hi_i] = cur
+            has_band[i] = True
+            cd[i], sd_[i], pa[i], ps[i] = c_, s_, a_, b_
     perp_var = w * w / 12 + nz.sigma_m ** 2
     dirs = cd[:, None] * t + sd_[:, None] * nrm
     points = c0s + pa[:, None] * t + ps[:, None] * nrm
