@@ -176,14 +176,19 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     rr, k_lo, width = rr[keep], np.mod(k_lo[keep], n_grid), np.minimum(width[keep], n_grid - 1)
     if not len(rr):
         return table
-    # arcs as +1 at their first and -1 after their last grid direction, summed along
-    # each row over two turns (an arc starting in [0, n_grid) ends within the second,
-    # so every row's marks sum to zero and one running sum serves all rows)
-    w2 = 2 * n_grid
-    start = rr * w2 + k_lo
-    marks = np.bincount(start, minlength=nr * w2) - np.bincount(start + width + 1, minlength=nr * w2)
-    run = np.cumsum(marks).reshape(nr, w2)
-    return (run[:, :n_grid] + run[:, n_grid:]) > 0
+    # arcs as +1 at their first and -1 after their last grid direction in rows of
+    # n_grid + the widest arc (an arc starting in [0, n_grid) ends within its row, so
+    # every row's marks sum to zero and one running sum serves all rows); the part
+    # past n_grid wraps round to the row's start
+    mw = int(width.max()) + 1
+    w = n_grid + mw
+    start = rr * w + k_lo
+    marks = np.bincount(start, minlength=nr * w)
+    marks -= np.bincount(start + width + 1, minlength=nr * w)
+    run = np.cumsum(marks.astype(np.int32)).reshape(nr, w) > 0
+    table = run[:, :n_grid].copy()
+    table[:, :mw] |= run[:, n_grid:]
+    return table
 
 
 def _group_sums(values: np.ndarray, lens: np.ndarray) -> np.ndarray:
