@@ -193,10 +193,13 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
 
 def _group_sums(values: np.ndarray, lens: np.ndarray) -> np.ndarray:
     """Sums of consecutive groups of rows of ``values`` with the given lengths (empty: 0)."""
+    starts = np.zeros(len(lens), dtype=np.int64)
+    np.cumsum(lens[:-1], out=starts[1:])
+    if len(lens) and lens.all():
+        return np.add.reduceat(values, starts, axis=0)
     out = np.zeros((len(lens),) + values.shape[1:])
     nz = lens > 0
     if nz.any():
-        starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
         out[nz] = np.add.reduceat(values, starts[nz], axis=0)
     return out
 
