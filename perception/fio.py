@@ -352,8 +352,9 @@ def _translation(path2: np.ndarray, line_tol: float, frame) -> Translation:
     mu = path2.mean(axis=0)
     if len(path2) >= 2:
         q = path2 - mu
-        _, vec = np.linalg.eigh(q.T @ q)
-        d2 = vec[:, 1]
+        sxx, syy, sxy = float(q[:, 0] @ q[:, 0]), float(q[:, 1] @ q[:, 1]), float(q[:, 0] @ q[:, 1])
+        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)       # major axis of the scatter matrix
+        d2 = np.array([np.cos(phi), np.sin(phi)])
         along = q @ d2
         perp = q @ np.array([-d2[1], d2[0]])
         length = float(along.max() - along.min())
