@@ -341,15 +341,6 @@ def _tls(p: np.ndarray):
     return mu, np.array([np.cos(phi), np.sin(phi)])
 
 
-def _intersect(p1, d1, p2, d2):
-    a = np.array([[d1[0], -d2[0]], [d1[1], -d2[1]]])
-    det = np.linalg.det(a)
-    if abs(det) < 1e-12:
-        return 0.5 * (p1 + p2)
-    s, _ = np.linalg.solve(a, p2 - p1)
-    return p1 + s * d1
-
-
 def _corners_of(fits) -> np.ndarray:
     """Corner i: the intersection of side lines i-1 and i (their midpoint if parallel)."""
     p = np.array([f["point"] for f in fits], dtype=np.float64)

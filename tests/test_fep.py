@@ -352,3 +352,91 @@ def test_degenerate_point_sets_raise_only_wreath_errors():
             continue
         assert len(o.side_lengths_m) == len(o.corners_2d)
         face_translations(p, plane, o)
+
+
+# ----------------------------------------------------------------------------- fast paths
+def test_hull_candidates_keep_every_hull_vertex():
+    from perception.fep import _hull_candidates
+    from perception.prst import convex_polygon
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        n = int(rng.integers(70, 3000))
+        p = rng.normal(size=(n, 2)) * rng.uniform(0.01, 0.3, 2)
+        if trial % 3 == 0:                               # a pixel grid with jitter
+            g = np.mgrid[0:40, 0:25].reshape(2, -1).T * 0.002
+            p = g + rng.normal(0, 0.0003 * (trial % 2), g.shape)
+        full = convex_polygon(p)
+        fast = convex_polygon(_hull_candidates(p))
+        key = lambda q: sorted(map(tuple, np.round(q, 12)))
+        assert key(fast) == key(full)
+
+
+def _reference_fit_side(p2, c0, c1, nz, margins=None):
+    """The per-side band refit on all points, as first written (the reference)."""
+    w = nz.band_m
+    up = 3.0 * nz.sigma_m + nz.spacing_max_m
+    t = c1 - c0
+    length = float(np.linalg.norm(t))
+    t = t / max(length, 1e-15)
+    nrm = np.array([t[1], -t[0]])
+    if margins is None:
+        margins = (1.5 * w, 1.5 * w)
+    m0 = min(float(margins[0]), 0.3 * length)
+    m1 = min(float(margins[1]), 0.3 * length)
+    point, band = c0.copy(), None
+    for _ in range(6):
+        q = p2 - point
+        s, a = q @ nrm, q @ t
+        a0 = (c0 - point) @ t
+        sel = (a >= a0 + m0) & (a <= a0 + length - m1) & (s >= -w) & (s <= up)
+        if sel.sum() < 5 or (band is not None and np.array_equal(sel, band)):
+            break
+        band = sel
+        mu = p2[sel].mean(axis=0)
+        _, vec = np.linalg.eigh((p2[sel] - mu).T @ (p2[sel] - mu))
+        d = vec[:, 1] if vec[:, 1] @ t >= 0 else -vec[:, 1]
+        t, nrm = d, np.array([d[1], -d[0]])
+        point = mu + 0.5 * w * nrm
+    return point, t, (0 if band is None else int(band.sum()))
+
+
+@pytest.mark.parametrize("shape,seed", [(RECT, 0), (SQUARE, 1), (RHOMBUS, 2), (RHOMBOID, 3)])
+def test_side_refits_equal_the_per_side_reference(shape, seed):
+    """_fit_sides (all sides, chord-frame slices of the boundary strip) gives the lines and
+    band counts of the plain per-side refit on all points."""
+    from perception.fep import _Noise, _fit_sides, plane_frame
+    pts, plane, poly = kinect_face(shape, 1.2, tilt_deg=25, yaw_deg=-15, spin_deg=10 * seed,
+                                   seed=seed)
+    axes = plane_frame(plane.normal)
+    p2 = (pts - pts.mean(0)) @ axes.T
+    nz = _Noise(p2, plane.normal, pts.mean(0), KINECT_V1_NOISE, KINECT_V1, 1.2)
+    rng = np.random.default_rng(seed)
+    from perception.prst import convex_polygon
+    hull = convex_polygon(p2)
+    # rough corners: the hull vertices nearest the true corners' directions
+    c = np.array([hull[np.argmax(hull @ (v / np.linalg.norm(v)))] for v in
+                  poly @ np.array([[np.cos(np.deg2rad(10 * seed)), 0], [0, 1.0]])])
+    c = c[np.argsort(np.arctan2(c[:, 1], c[:, 0]))] + rng.normal(0, 0.001, (4, 2))
+    for margins in (None, (np.full(4, 0.004), np.full(4, 0.006))):
+        fits = _fit_sides(p2, c, np.roll(c, -1, 0), nz, margins)
+        for i, f in enumerate(fits):
+            mg = None if margins is None else (margins[0][i], margins[1][i])
+            point, d, n = _reference_fit_side(p2, c[i], c[(i + 1) % 4], nz, mg)
+            assert f["n"] == n
+            np.testing.assert_allclose(f["dir"], d, atol=1e-9)
+            np.testing.assert_allclose(f["point"] + ((point - f["point"]) @ d) * d, point,
+                                       atol=1e-9)
+
+
+def test_point_spacing_is_the_median_nearest_neighbour_distance():
+    from scipy.spatial import cKDTree
+    from perception.fep import point_spacing
+    rng = np.random.default_rng(2)
+    g = np.mgrid[0:30, 0:20].reshape(2, -1).T * np.array([0.002, 0.003])
+    assert point_spacing(g) == pytest.approx(0.002)
+    p = g + rng.normal(0, 0.0002, g.shape)                # fewer points than the sample: exact
+    d, _ = cKDTree(p).query(p, k=2)
+    assert point_spacing(p) == pytest.approx(float(np.median(d[:, 1])))
+    big = np.mgrid[0:120, 0:90].reshape(2, -1).T * 0.002 + rng.normal(0, 0.0002, (10800, 2))
+    d, _ = cKDTree(big).query(big, k=2)
+    assert point_spacing(big) == pytest.approx(float(np.median(d[:, 1])), rel=0.03)

@@ -149,3 +149,38 @@ def test_all_direction_scan_equals_shifted_point_test():
             a = translational_symmetry(tree, pts, p, dirs, step, 1.5 * step, tol)
             b = _symmetry_all_directions(tree, pts, p, nd, step, 1.5 * step, tol)
             np.testing.assert_allclose(b, a, atol=1e-12)
+
+
+def test_match_table_equals_shifted_point_test():
+    """Every row of the shared match table is the shifted-point test of its point
+    (random noisy boundaries; rows a thinned subset of the points)."""
+    from scipy.spatial import cKDTree
+    from perception.fio import _match_table, _unit
+    rng = np.random.default_rng(9)
+    for trial in range(8):
+        n = int(rng.integers(60, 500))
+        t = rng.uniform(0, 1, n)
+        sq = np.where(t[:, None] < 0.5, np.c_[t * 0.4, np.zeros(n)],
+                      np.c_[np.full(n, 0.2), (t - 0.5) * 0.4])
+        arc = 0.1 * np.c_[np.cos(6 * t), np.sin(6 * t)]
+        pts = (sq if trial % 2 else arc) + rng.normal(0, 0.001 * (trial % 3), (n, 2))
+        step = float(rng.uniform(0.004, 0.03))
+        tol = step * float(rng.uniform(0.2, 0.6))
+        tree = cKDTree(pts)
+        rows = np.sort(rng.choice(n, size=n // 2, replace=False))
+        n_grid = int(rng.choice([36, 72, 144]))
+        table = _match_table(tree, rows, n_grid, step, tol)
+        dirs = _unit(np.arange(n_grid) * (2 * np.pi / n_grid))
+        shifted = pts[rows][:, None, :] + step * dirs[None, :, :]
+        dist, _ = tree.query(shifted.reshape(-1, 2), distance_upper_bound=tol)
+        expect = np.isfinite(dist).reshape(len(rows), n_grid)
+        # equal up to the rounding of an arc's end exactly on a grid direction
+        assert (table != expect).mean() < 1e-3
+
+
+def test_direction_grid_holds_every_heading():
+    from perception.fio import _direction_grid
+    assert _direction_grid(72, 10.0) == 72
+    assert _direction_grid(72, 7.0) % 72 == 0 and (_direction_grid(72, 7.0) * 3.5 / 360) % 1 == 0
+    assert _direction_grid(8, 0.0) == 8
+    assert _direction_grid(9, 10.0) % 2 == 0

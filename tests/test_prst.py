@@ -116,3 +116,56 @@ def test_bad_parameters():
         symmetry_axes(SQUARE, threshold=1.5)
     with pytest.raises(ParameterError):
         symmetry_axes(SQUARE, step_deg=0)
+
+
+def test_radial_profile_matches_the_nearest_edge_hit():
+    """The O(M log H) profile (the edge between the bracketing vertex angles) equals the
+    smallest positive ray parameter over all edges, for random convex polygons."""
+    from perception.prst import radial_profile
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        pts = rng.normal(size=(int(rng.integers(3, 150)), 2)) * rng.uniform(0.01, 1.0, 2)
+        poly = convex_polygon(pts)
+        c = polygon_centroid(poly)
+        th = rng.uniform(-7.0, 7.0, 400)
+        th[: len(poly)] = np.arctan2(poly[:, 1] - c[1], poly[:, 0] - c[0])   # rays through vertices
+        a = poly - c
+        e = np.roll(a, -1, 0) - a
+        n = np.stack([e[:, 1], -e[:, 0]], 1)
+        n /= np.linalg.norm(n, axis=1)[:, None]
+        off = (n * a).sum(1)
+        nd = np.stack([np.cos(th), np.sin(th)], 1) @ n.T
+        ref = np.where(nd > 1e-12, off / np.where(nd > 1e-12, nd, 1.0), np.inf).min(1)
+        np.testing.assert_allclose(radial_profile(poly, th), ref, rtol=1e-9)
+
+
+def test_convex_polygon_keeps_a_convex_ccw_input_and_hulls_the_rest():
+    sq = _rot(SQUARE, 12.0)
+    assert np.array_equal(convex_polygon(sq), sq)                 # already convex, CCW
+    cw = convex_polygon(sq[::-1])                                 # clockwise: reordered CCW
+    assert len(cw) == 4 and polygon_centroid(cw) == pytest.approx(polygon_centroid(sq))
+    dent = np.vstack([sq, polygon_centroid(sq)])                  # an interior point: dropped
+    assert len(convex_polygon(dent)) == 4
+    collinear = np.array([[0, 0], [0.05, 0], [0.1, 0], [0.1, 0.1], [0, 0.1]], float)
+    assert len(convex_polygon(collinear)) == 4                    # a straight-angle vertex: qhull
+
+
+def test_coarse_to_fine_axis_scan_equals_the_full_scan():
+    """symmetry_axes' coarse-to-fine scan finds the same axes (and nearly the same lowest
+    and highest score) as scoring every 0.5-degree axis on the full profile."""
+    from perception.prst import _axes_scan, _peaks, _profile, _reflection_scores_profile
+    rng = np.random.default_rng(11)
+    shapes = [SQUARE, RECT, RHOMBUS, RHOMBOID]
+    for trial in range(24):
+        base = shapes[trial % 4]
+        poly = _rot(base + rng.normal(0, 0.0015 * (trial // 4 % 3), base.shape), rng.uniform(0, 180))
+        theta, r, pp = _profile(poly)
+        thr = default_threshold(pp, 0.0005 * (trial % 3))
+        axes = np.arange(0.0, 180.0, 0.5)
+        full = _reflection_scores_profile(theta, r, axes)
+        ref_a, ref_s = _peaks(axes, full, np.ones(len(axes), bool), thr, 0.5)
+        a, s, lo, hi = _axes_scan(theta, r, thr)
+        np.testing.assert_allclose(a, ref_a, atol=1e-9)
+        np.testing.assert_allclose(s, ref_s, atol=1e-12)
+        assert lo == pytest.approx(full[::2].min(), abs=2e-3)
+        assert hi == pytest.approx(full[::2].max(), abs=1e-12)
