@@ -471,7 +471,7 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
 
 
 #: Number of points whose nearest-neighbour distances give the point spacing.
-_SPACING_QUERIES = 500
+_SPACING_QUERIES = 2000
 
 
 def point_spacing(p2: np.ndarray) -> float:
