@@ -155,20 +155,19 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     vx, vy = px[j] - px[i], py[j] - py[i]
     rho2 = vx * vx + vy * vy
     lo = max(step_m - tol_m, 0.0)
-    ok = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
+    ann = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
     ri, rj = row_of[i], row_of[j]
-    ok &= (ri >= 0) | (rj >= 0)
-    if not ok.any():
+    sel_i, sel_j = ann & (ri >= 0), ann & (rj >= 0)
+    if not (sel_i.any() or sel_j.any()):
         return table
-    ri, rj, vx, vy, rho2 = ri[ok], rj[ok], vx[ok], vy[ok], rho2[ok]
-    c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * np.sqrt(rho2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * np.sqrt(rho2))
     alpha = np.arccos(np.clip(c, -1.0, 1.0))
     th = np.arctan2(vy, vx)
     # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
-    fi, fj = ri >= 0, rj >= 0
-    rr = np.concatenate([ri[fi], rj[fj]])
-    th2 = np.concatenate([th[fi], th[fj] + np.pi])
-    a2 = np.concatenate([alpha[fi], alpha[fj]])
+    rr = np.concatenate([ri[sel_i], rj[sel_j]])
+    th2 = np.concatenate([th[sel_i], th[sel_j] + np.pi])
+    a2 = np.concatenate([alpha[sel_i], alpha[sel_j]])
     dk = 2.0 * np.pi / n_grid
     k_lo = np.ceil((th2 - a2) / dk).astype(np.int64)
     width = np.floor((th2 + a2) / dk).astype(np.int64) - k_lo
