@@ -875,8 +875,8 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float):
         bis = [np.mod(d + 90.0, 180.0) for d in side_dirs]
     # one hull and one radial profile of the corners serve every score
     theta, r, poly = _profile(corners)
-    diag_s = _reflection_scores_profile(theta, r, np.asarray(diag, dtype=np.float64))
-    bis_s = _reflection_scores_profile(theta, r, np.asarray(bis, dtype=np.float64))
+    both = _reflection_scores_profile(theta, r, np.asarray(diag + bis, dtype=np.float64))
+    diag_s, bis_s = both[:len(diag)], both[len(diag):]
     thr = _threshold_polygon(poly, boundary_sigma_m)
     axes_deg, _, s_min, s_max = _axes_scan(theta, r, thr)
     return {"diagonals": [float(x) for x in diag_s],

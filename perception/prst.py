@@ -222,7 +222,9 @@ def _reflection_scores_profile(theta: np.ndarray, r: np.ndarray, axes_deg: np.nd
     out = np.empty(len(axes_deg))
     rev = r2[::-1]
     windows = np.lib.stride_tricks.sliding_window_view(np.concatenate([rev, rev]), m)
-    for chunk in np.array_split(np.arange(len(axes_deg)), max(1, len(axes_deg) // 64)):
+    chunks = [np.arange(len(axes_deg))] if len(axes_deg) <= 128 else \
+        np.array_split(np.arange(len(axes_deg)), len(axes_deg) // 64)
+    for chunk in chunks:
         if not len(chunk):
             continue
         grid = chunk[on_grid[chunk]]
