@@ -221,7 +221,10 @@ def _reflection_scores_profile(theta: np.ndarray, r: np.ndarray, axes_deg: np.nd
     on_grid = np.abs(shift - np.round(shift)) < 1e-9
     out = np.empty(len(axes_deg))
     rev = r2[::-1]
-    windows = np.lib.stride_tricks.sliding_window_view(np.concatenate([rev, rev]), m)
+    rr = np.concatenate([rev, rev])
+    # row s is rr[s:s + m] (a read-only strided view, as sliding_window_view gives)
+    windows = np.lib.stride_tricks.as_strided(rr, shape=(m + 1, m), strides=(rr.strides[0],) * 2,
+                                              writeable=False)
     chunks = [np.arange(len(axes_deg))] if len(axes_deg) <= 128 else \
         np.array_split(np.arange(len(axes_deg)), len(axes_deg) // 64)
     for chunk in chunks:
