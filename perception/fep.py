@@ -51,13 +51,16 @@ Examples
 """
 from __future__ import annotations
 
+import math
+from bisect import bisect_left, bisect_right
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_axes_profile, _profile, _reflection_scores_profile, _rotation_score_profile,
+from .prst import (_axes_scan, _next, _prev, _profile, _reflection_scores_profile, _rotation_score_profile,
                    _threshold_polygon, convex_polygon, polygon_centroid, radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
@@ -89,7 +92,24 @@ def plane_frame(normal) -> np.ndarray:
 
 def to_plane(points_m, origin_m, axes) -> np.ndarray:
     """Plane-frame coordinates (N, 2) of camera-frame points (orthogonal projection)."""
-    return (np.asarray(points_m, dtype=np.float64) - origin_m) @ np.asarray(axes).T
+    ax = np.asarray(axes, dtype=np.float64)
+    return np.asarray(points_m, dtype=np.float64) @ np.ascontiguousarray(ax.T) \
+        - np.asarray(origin_m, dtype=np.float64) @ ax.T
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a NaN-free 1-D array (by partition; the same value)."""
+    n = len(x)
+    h = n // 2
+    if n % 2:
+        return float(np.partition(x, h)[h])
+    part = np.partition(x, [h - 1, h])
+    return float((part[h - 1] + part[h]) / 2.0)
+
+
+def _mean_rows(p: np.ndarray) -> np.ndarray:
+    """Mean of the rows of an (N, 3) array (one matrix-vector product)."""
+    return np.ones(len(p)) @ p / len(p)
 
 
 # ----------------------------------------------------------------------------- FEP
@@ -157,9 +177,9 @@ def _circular_peaks(x: np.ndarray, prominence: float):
 def _turning(theta: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Turning of the boundary b(theta) at each sample, radians (sums to 2 pi)."""
     b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
-    seg = np.roll(b, -1, axis=0) - b
+    seg = _next(b) - b
     phi = np.arctan2(seg[:, 1], seg[:, 0])
-    t = np.angle(np.exp(1j * (phi - np.roll(phi, 1))))
+    t = np.angle(np.exp(1j * (phi - _prev(phi))))
     return t
 
 
@@ -213,7 +233,7 @@ def frieze_expansion(hull_2d, n_angles: int = 720, *, smooth_deg: float = 1.0,
     r_mean = float(r.mean())
     rs = _gaussian_wrap(r, smooth_deg / step) if smooth_deg > 0 else r
     prom = 0.01 * r_mean if prominence_m is None else float(prominence_m)
-    perim = float(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1).sum())
+    perim = float(np.linalg.norm(_next(poly) - poly, axis=1).sum())
     corners, strength, turning = _corner_peaks(theta, r, window_m=0.02 * perim)
     strong = strength >= np.deg2rad(MIN_CORNER_DEG)
     imin, imax = _extrema(r, rs, corners[strong], prom)
@@ -239,7 +259,7 @@ def _extrema(r: np.ndarray, rs: np.ndarray, corner_idx: np.ndarray, prominence: 
     win = (ci[:, None] + off[None, :]) % m
     imax = win[np.arange(len(ci)), np.argmax(r[win], axis=1)]
     imin = []
-    for a, b in zip(ci, np.roll(ci, -1)):
+    for a, b in zip(ci, _next(ci)):
         span = (np.arange(a, a + ((b - a) % m or m) + 1)) % m
         imin.append(span[int(np.argmin(rs[span]))])
     return np.sort(np.array(imin, dtype=int)), np.sort(imax)
@@ -264,7 +284,7 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     m = len(theta)
     t = _turning(theta, r)
     b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
-    seg = np.linalg.norm(np.roll(b, -1, axis=0) - b, axis=1)
+    seg = np.linalg.norm(_next(b) - b, axis=1)
     perim = float(seg.sum())
     s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])            # arc position of sample i
     s3 = np.concatenate([s - perim, s, s + perim])
@@ -276,19 +296,32 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     hi = np.searchsorted(s3, s + h, side="right")
     wsum = cs[hi] - cs[lo]
     order = np.argsort(-wsum, kind="stable")
-    taken = np.zeros(m, bool)
+    # greedy thinning, strongest first: scalar work per kept candidate (s is sorted)
+    taken = bytearray(m)
+    wl, sl = wsum.tolist(), s.tolist()
+    cml, lol, hil = cm.tolist(), lo.tolist(), hi.tolist()
     kept_idx, kept_str = [], []
-    for i in order:
-        if taken[i] or wsum[i] <= 1e-6:
+    for i in order.tolist():
+        if taken[i] or wl[i] <= 1e-6:
             continue
-        # turning-weighted centre of the window
-        centre = (cm[hi[i]] - cm[lo[i]]) / wsum[i]
-        j = int(np.argmin(np.abs(((s - centre) + perim / 2) % perim - perim / 2)))
-        kept_idx.append(j)
-        kept_str.append(wsum[i])
-        # suppress every sample whose window overlaps this one
-        d = np.abs(((s - s[i]) + perim / 2) % perim - perim / 2)
-        taken |= d <= 2 * h
+        # turning-weighted centre of the window, and the sample nearest to it (circularly)
+        centre = (cml[hil[i]] - cml[lol[i]]) / wl[i]
+        c = centre % perim
+        k = bisect_left(sl, c)
+        best, bd = 0, np.inf
+        for jj in (k - 1, k):
+            jm = jj % m
+            dj = abs(((sl[jm] - centre) + perim / 2) % perim - perim / 2)
+            if dj < bd or (dj == bd and jm < best):
+                best, bd = jm, dj
+        kept_idx.append(best)
+        kept_str.append(wl[i])
+        # suppress every sample whose window overlaps this one (arc distance <= 2h)
+        for off in (-perim, 0.0, perim):
+            lo_i = bisect_left(sl, sl[i] - 2 * h + off)
+            hi_i = bisect_right(sl, sl[i] + 2 * h + off)
+            if hi_i > lo_i:
+                taken[lo_i:hi_i] = b"\x01" * (hi_i - lo_i)
     idx = np.array(kept_idx, dtype=int)
     strength = np.array(kept_str, dtype=np.float64)
     o = np.argsort(idx)
@@ -297,31 +330,31 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
 
 # ----------------------------------------------------------------------------- side fits
 def _tls(p: np.ndarray):
+    """Total-least-squares line of 2-D points: their mean and the unit major axis
+    (closed form of the 2x2 scatter matrix's leading eigenvector)."""
     mu = p.mean(axis=0)
     q = p - mu
-    cov = q.T @ q
-    w, vec = np.linalg.eigh(cov)
-    return mu, vec[:, 1]
-
-
-def _intersect(p1, d1, p2, d2):
-    a = np.array([[d1[0], -d2[0]], [d1[1], -d2[1]]])
-    det = np.linalg.det(a)
-    if abs(det) < 1e-12:
-        return 0.5 * (p1 + p2)
-    s, _ = np.linalg.solve(a, p2 - p1)
-    return p1 + s * d1
+    sxx = float(q[:, 0] @ q[:, 0])
+    syy = float(q[:, 1] @ q[:, 1])
+    sxy = float(q[:, 0] @ q[:, 1])
+    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return mu, np.array([np.cos(phi), np.sin(phi)])
 
 
 def _corners_of(fits) -> np.ndarray:
-    k = len(fits)
-    return np.array([_intersect(fits[i - 1]["point"], fits[i - 1]["dir"],
-                                fits[i]["point"], fits[i]["dir"]) for i in range(k)])
+    """Corner i: the intersection of side lines i-1 and i (their midpoint if parallel)."""
+    p = np.array([f["point"] for f in fits], dtype=np.float64)
+    d = np.array([f["dir"] for f in fits], dtype=np.float64)
+    p1, d1 = _prev(p), _prev(d)
+    det = -d1[:, 0] * d[:, 1] + d[:, 0] * d1[:, 1]
+    r = p - p1
+    s = (-r[:, 0] * d[:, 1] + d[:, 0] * r[:, 1]) / np.where(np.abs(det) < 1e-12, 1.0, det)
+    return np.where((np.abs(det) < 1e-12)[:, None], 0.5 * (p1 + p), p1 + s[:, None] * d1)
 
 
 def _interior_angles(fits) -> np.ndarray:
     dirs = np.array([f["dir"] for f in fits])
-    prev = np.roll(dirs, 1, axis=0)
+    prev = _prev(dirs)
     turn = np.arctan2(prev[:, 0] * dirs[:, 1] - prev[:, 1] * dirs[:, 0],
                       np.einsum("ij,ij->i", prev, dirs))
     return 180.0 - np.rad2deg(turn)
@@ -329,7 +362,7 @@ def _interior_angles(fits) -> np.ndarray:
 
 def _near_hull(corners: np.ndarray, hull: np.ndarray, tol_m: float) -> bool:
     """Every corner lies within ``tol_m`` outside the hull (a refit gone astray does not)."""
-    e = np.roll(hull, -1, axis=0) - hull
+    e = _next(hull) - hull
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
     ln = np.linalg.norm(n, axis=1)
     ok = ln > 1e-15
@@ -344,10 +377,47 @@ def _valid_polygon(angles: np.ndarray) -> bool:
                 and abs(angles.sum() - 180.0 * (k - 2)) < 1.0)
 
 
+def _edge_distances(poly: np.ndarray) -> np.ndarray:
+    """Distances from the origin to the edge lines of a convex CCW polygon around it."""
+    e = _next(poly) - poly
+    nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 1e-15
+    return np.einsum("ij,ij->i", nrm[ok] / ln[ok, None], poly[ok])
+
+
+def _hull_candidates_polygon(hull: np.ndarray):
+    """The convex polygon of a hull's extreme vertices along u, v and the diagonals (CCW),
+    inside the hull; None when it degenerates."""
+    x, y = hull[:, 0], hull[:, 1]
+    s, d = x + y, x - y
+    ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
+                    x.argmin(), s.argmin(), y.argmin(), d.argmax()])
+    ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
+    if len(ext) > 1 and ext[0] == ext[-1]:
+        ext = ext[:-1]
+    return hull[ext] if len(ext) >= 3 else None
+
+
 def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise") -> np.ndarray:
-    """The outermost face point per angular bin around the centroid (the boundary)."""
-    band = boundary_band(p2, hull, nz.band_m)
-    q = p2[band]
+    """The outermost face point per angular bin around the centroid (the boundary).
+
+    Only the points within a band width ``w`` of the hull count (``boundary_band``).
+    The hull scaled about the centroid by ``1 - w / h`` (``h`` the centroid's
+    smallest distance to a hull edge line) lies a band width inside every edge,
+    and so does the same scaling of the polygon of the hull's extreme vertices in
+    8 directions: points inside that octagon are dropped first, so the band test
+    against all hull edges runs on the points near the boundary only.
+    """
+    q = p2
+    h_min = _edge_distances(hull).min() if len(hull) >= 3 else 0.0
+    lam = 1.0 - nz.band_m / h_min if h_min > 0 else 0.0
+    if lam > 0.2 and len(q) > 256:
+        oct8 = _hull_candidates_polygon(hull)
+        if oct8 is not None:
+            q = q[boundary_band(q, lam * oct8, 0.0)]
+    band = boundary_band(q, hull, nz.band_m)
+    q = q[band]
     ang = np.arctan2(q[:, 1], q[:, 0])
     rad = np.hypot(q[:, 0], q[:, 1])
     r_med = float(np.median(rad)) if len(rad) else 1.0
@@ -365,7 +435,7 @@ def _disc_fits_better(p2, hull, corners, nz) -> bool:
     if len(q) < 12:
         return False
     # polygon: signed distance to the convex polygon (max over its edge lines)
-    e = np.roll(corners, -1, axis=0) - corners
+    e = _next(corners) - corners
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
     n /= np.maximum(np.linalg.norm(n, axis=1), 1e-15)[:, None]
     d_poly = (q @ n.T - np.einsum("ij,ij->i", n, corners)[None, :]).max(axis=1)
@@ -385,25 +455,83 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
     """Mask of the points within ``width_m`` inside the boundary of a convex polygon."""
     poly = np.asarray(polygon, dtype=np.float64)
     a = poly
-    e = np.roll(a, -1, axis=0) - a
+    e = _next(a) - a
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
     ln = np.linalg.norm(n, axis=1)
     keep = ln > 1e-15
     n, a = n[keep] / ln[keep, None], a[keep]
-    s = points_2d @ n.T - np.einsum("ij,ij->i", n, a)[None, :]   # outward signed distance
-    return s.max(axis=1) >= -float(width_m)
+    off = np.einsum("ij,ij->i", n, a)
+    # largest outward signed distance over the edge lines, one vector pass per edge
+    x = np.ascontiguousarray(points_2d[:, 0])
+    y = np.ascontiguousarray(points_2d[:, 1])
+    s = np.full(len(x), -np.inf)
+    for k in range(len(n)):
+        np.maximum(s, n[k, 0] * x + n[k, 1] * y - off[k], out=s)
+    return s >= -float(width_m)
+
+
+#: Number of points whose nearest-neighbour distances give the point spacing.
+_SPACING_QUERIES = 2000
+
+
+def point_spacing(p2: np.ndarray) -> float:
+    """Median nearest-neighbour distance of plane points, metres.
+
+    The nearest neighbours (among all points) of an evenly strided sample of
+    :data:`_SPACING_QUERIES` points (all points when there are fewer).
+    """
+    p2 = np.asarray(p2, dtype=np.float64)
+    n = len(p2)
+    if n < 2:
+        return 1e-9
+    tree = cKDTree(p2, balanced_tree=False, compact_nodes=False)   # faster build, same queries
+    d, _ = tree.query(p2[:: max(1, n // _SPACING_QUERIES)], k=2)
+    return float(np.median(d[:, 1]))
+
+
+def _hull_candidates(p2: np.ndarray) -> np.ndarray:
+    """Points that may be convex-hull vertices (the hull of them is the hull of all).
+
+    The extreme points in 8 directions (along u, v and the diagonals) span a
+    convex polygon inside the hull; points strictly inside it cannot be hull
+    vertices (Akl-Toussaint), which leaves qhull a few hundred points.
+    """
+    if len(p2) <= 64:
+        return p2
+    x, y = p2[:, 0], p2[:, 1]
+    s, d = x + y, x - y
+    ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
+                    x.argmin(), s.argmin(), y.argmin(), d.argmax()])
+    ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
+    if len(ext) > 1 and ext[0] == ext[-1]:
+        ext = ext[:-1]
+    if len(ext) < 3:
+        return p2
+    inner = p2[ext]
+    e = _next(inner) - inner
+    nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    off = np.einsum("ij,ij->i", nrm, inner)
+    tol = 1e-9 * float(np.abs(inner).max()) * np.linalg.norm(nrm, axis=1)
+    outside = np.zeros(len(p2), bool)
+    for k in range(len(inner)):           # <= 8 edges, one vector pass each
+        outside |= nrm[k, 0] * x + nrm[k, 1] * y - off[k] > -tol[k]
+    outside[ext] = True
+    return p2[outside]
+
+
+def _band_subset(p2: np.ndarray, polygon: np.ndarray, width_m: float) -> np.ndarray:
+    """The points outside a convex polygon or within ``width_m`` inside its boundary."""
+    return p2[boundary_band(p2, polygon, width_m)]
 
 
 class _Noise:
     """In-plane noise and sampling of a face, metres."""
 
     def __init__(self, p2: np.ndarray, normal: np.ndarray, centroid_m: np.ndarray,
-                 noise: SensorNoise, intrinsics: Intrinsics | None, distance_m: float | None):
-        n = len(p2)
-        tree = cKDTree(p2, balanced_tree=False, compact_nodes=False)   # faster build, same queries
-        stride = max(1, n // 4000)
-        d, _ = tree.query(p2[::stride], k=2)
-        spacing = float(np.median(d[:, 1]))
+                 noise: SensorNoise, intrinsics: Intrinsics | None, distance_m: float | None,
+                 spacing_m: float | None = None):
+        spacing = float(spacing_m) if spacing_m is not None and np.isfinite(spacing_m) \
+            and spacing_m > 0 else point_spacing(p2)
         z = float(distance_m) if distance_m is not None and np.isfinite(distance_m) \
             else float(centroid_m[2])
         z = max(abs(z), 1e-3)
@@ -423,54 +551,110 @@ class _Noise:
         self.incidence_deg = float(np.rad2deg(theta))
 
 
-def _fit_side(p2, c0, c1, nz: _Noise, margins=None):
-    """Refit the side from corner c0 to c1 (CCW) to its boundary band.
+def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
+    """Refit each side from corner ``c0s[i]`` to ``c1s[i]`` (CCW) to its boundary band.
 
-    ``margins`` (m0, m1): lengths at the two ends left out of the fit (default 1.5 band widths).
+    The band of a side is the points along it (less ``margins`` (m0, m1) at the two
+    ends, default 1.5 band widths each) from ``w`` inside to ``3 sigma + spacing``
+    outside its current line; the line is the band's total-least-squares line
+    moved out by ``w/2``, iterated (at most 6 times) until the band is stable or
+    holds fewer than 5 points.  The points a side's refits can reach are cut out
+    once, in the chord frame of the side (along and across it), and the band's
+    moments are one matrix-vector product per iteration.
+
+    Returns
+    -------
+    list of dict
+        Per side: the line (``point``, ``dir``), the band's points ``band_pts`` and
+        count ``n``, the band's perpendicular variance ``perp_var`` and the fitted
+        length ``fit_len``.
     """
+    c0s = np.asarray(c0s, dtype=np.float64)
+    c1s = np.asarray(c1s, dtype=np.float64)
+    k = len(c0s)
     w = nz.band_m
     up = 3.0 * nz.sigma_m + nz.spacing_max_m
-    t = c1 - c0
-    length = float(np.linalg.norm(t))
-    t = t / max(length, 1e-15)
-    nrm = np.array([t[1], -t[0]])
+    tv = c1s - c0s
+    length = np.linalg.norm(tv, axis=1)
+    t = tv / np.maximum(length, 1e-15)[:, None]
+    nrm = np.stack([t[:, 1], -t[:, 0]], axis=1)
     if margins is None:
-        margins = (1.5 * w, 1.5 * w)
-    m0 = min(float(margins[0]), 0.3 * length)
-    m1 = min(float(margins[1]), 0.3 * length)
+        m0 = m1 = np.full(k, 1.5 * w)
+    else:
+        m0, m1 = (np.asarray(m, dtype=np.float64) for m in margins)
+    m0 = np.minimum(m0, 0.3 * length)
+    m1 = np.minimum(m1, 0.3 * length)
     margin = 0.5 * (m0 + m1)
-    point = c0.copy()
-    e = 0.0
-    band = None
-    for _ in range(6):
-        q = p2 - point
-        s = q @ nrm
-        a = q @ t
-        a0 = (c0 - point) @ t
-        sel = (a >= a0 + m0) & (a <= a0 + length - m1) & (s >= e - w) & (s <= e + up)
-        if sel.sum() < 5:
-            break
-        if band is not None and np.array_equal(sel, band):
-            break
-        band = sel
-        mu, d = _tls(p2[sel])
-        if d @ t < 0:
-            d = -d
-        t, nrm = d, np.array([d[1], -d[0]])
-        point = mu + 0.5 * w * nrm
-        e = 0.0
-    if band is None:
-        return dict(point=c0, dir=(c1 - c0) / max(length, 1e-15), n=0, band=np.zeros(len(p2), bool),
-                    perp_var=w * w / 12 + nz.sigma_m ** 2, fit_len=length)
-    return dict(point=point, dir=t, n=int(band.sum()), band=band,
-                perp_var=w * w / 12 + nz.sigma_m ** 2, fit_len=max(length - 2 * margin, 1e-9))
+    # the points each side's refits can reach: along the side (a little beyond its ends,
+    # for the line's turn) and not deeper inside than one and a half bands (the line
+    # moves out from the chord between the corners towards the edge)
+    x, y = p2[:, 0], p2[:, 1]
+    qx = x[None, :] - c0s[:, 0:1]
+    qy = y[None, :] - c0s[:, 1:2]
+    a_all = qx * t[:, 0:1] + qy * t[:, 1:2]
+    s_all = qx * nrm[:, 0:1] + qy * nrm[:, 1:2]
+    slack = (w + 0.02 * length)[:, None]
+    near = (a_all >= m0[:, None] - slack) & (a_all <= (length - m1)[:, None] + slack) \
+        & (s_all >= -(1.5 * w + up) - slack)
+    sid, pid = np.nonzero(near)                  # grouped by side
+    # each side works in its chord frame: A along t, S along nrm (from c0); the current
+    # line has direction cd t + sd nrm and normal -sd t + cd nrm, through (pa, ps)
+    A, S = a_all[sid, pid], s_all[sid, pid]
+    mom = np.stack([np.ones_like(A), A, S, A * A, S * S, A * S])
+    bounds = np.searchsorted(sid, np.arange(k + 1))
+    cd, sd_, pa, ps = np.ones(k), np.zeros(k), np.zeros(k), np.zeros(k)
+    band = np.zeros(len(sid), dtype=bool)
+    has_band = np.zeros(k, dtype=bool)
+    for i in range(k):
+        # side i alone: contiguous slices and scalar line parameters
+        lo_i, hi_i = int(bounds[i]), int(bounds[i + 1])
+        Ai, Si, mi = A[lo_i:hi_i], S[lo_i:hi_i], mom[:, lo_i:hi_i]
+        amin, amax = float(m0[i]), float(length[i] - m1[i])
+        c_, s_, a_, b_ = 1.0, 0.0, 0.0, 0.0
+        cur = None
+        for _ in range(6):
+            ad = Ai * c_ + Si * s_
+            sdist = Si * c_ - Ai * s_ - (b_ * c_ - a_ * s_)
+            sel = (ad >= amin) & (ad <= amax) & (sdist >= -w) & (sdist <= up)
+            mm = mi @ sel.astype(np.float64)
+            if mm[0] < 5 or (cur is not None and np.array_equal(sel, cur)):
+                break
+            cur = sel
+            n_i = mm[0]
+            ma, ms = mm[1] / n_i, mm[2] / n_i
+            phi = 0.5 * math.atan2(2.0 * (mm[5] - n_i * ma * ms),
+                                   (mm[3] - n_i * ma * ma) - (mm[4] - n_i * ms * ms))
+            dc, ds = math.cos(phi), math.sin(phi)
+            if dc * c_ + ds * s_ < 0:
+                dc, ds = -dc, -ds
+            c_, s_ = dc, ds
+            a_, b_ = ma - 0.5 * w * s_, ms + 0.5 * w * c_
+        if cur is not None:
+            band[lo_i:hi_i] = cur
+            has_band[i] = True
+            cd[i], sd_[i], pa[i], ps[i] = c_, s_, a_, b_
+    perp_var = w * w / 12 + nz.sigma_m ** 2
+    dirs = cd[:, None] * t + sd_[:, None] * nrm
+    points = c0s + pa[:, None] * t + ps[:, None] * nrm
+    out = []
+    bp = p2[pid[band]]
+    bs = sid[band]
+    for i in range(k):
+        if not has_band[i]:
+            out.append(dict(point=c0s[i].copy(), dir=tv[i] / max(length[i], 1e-15), n=0,
+                            band_pts=np.zeros((0, 2)), perp_var=perp_var, fit_len=length[i]))
+            continue
+        pts_i = bp[bs == i]
+        out.append(dict(point=points[i], dir=dirs[i], n=len(pts_i), band_pts=pts_i,
+                        perp_var=perp_var, fit_len=max(length[i] - 2 * margin[i], 1e-9)))
+    return out
 
 
-def _side_residual(p2, band, point, d, nz: _Noise):
+def _side_residual(band_pts, point, d, nz: _Noise):
     """RMS of the outermost band point per bin about their own line, and the bin count."""
-    if band.sum() < 3:
+    if len(band_pts) < 3:
         return float("nan"), 0
-    q = p2[band] - point
+    q = band_pts - point
     a = q @ d
     s = q @ np.array([d[1], -d[0]])
     binw = 2.0 * nz.spacing_max_m
@@ -493,7 +677,9 @@ def _check_inputs(points_m, plane):
     p = np.asarray(points_m, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ParameterError(f"points_m must be an (N, 3) array, got shape {p.shape}")
-    p = p[np.isfinite(p).all(axis=1)]
+    fin = np.isfinite(p @ np.ones(3))      # a NaN or inf in any coordinate
+    if not fin.all():
+        p = p[fin]
     if len(p) < 3:
         raise ParameterError(f"points_m needs at least 3 finite points for an outline, got {len(p)}")
     if not isinstance(plane, Plane):
@@ -550,20 +736,24 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     # drop points off the plane (flying pixels, a neighbour's pixels): beyond four
     # robust sigmas of the plane distances and three axial noise sigmas
     dist = p @ normal + float(plane.offset_m)
-    z_med = float(np.median(p[:, 2])) if distance_m is None else float(distance_m)
-    mad = 1.4826 * float(np.median(np.abs(dist - np.median(dist))))
-    cos_i = abs(float(normal @ (p.mean(axis=0) / max(np.linalg.norm(p.mean(axis=0)), 1e-12))))
+    z_med = _median(p[:, 2]) if distance_m is None else float(distance_m)
+    dev = np.abs(dist - _median(dist))
+    mad = 1.4826 * _median(dev)
+    mean0 = _mean_rows(p)
+    cos_i = abs(float(normal @ (mean0 / max(np.linalg.norm(mean0), 1e-12))))
     sig_z = float(noise.sigma_z(abs(z_med), np.arccos(np.clip(cos_i, 0.0, 1.0))))
     # axial noise moves a point along its ray: off the plane by sigma_z cos(incidence)
     sig_n = sig_z * max(cos_i, 0.2)
-    keep = np.abs(dist - np.median(dist)) <= max(4.0 * mad, 3.0 * sig_n)
-    if keep.sum() >= 3:
+    keep = dev <= max(4.0 * mad, 3.0 * sig_n)
+    n_keep = int(np.count_nonzero(keep))
+    if 3 <= n_keep < len(p):
         p, dist = p[keep], dist[keep]
-    # project onto the plane
-    on_plane = p - dist[:, None] * normal[None, :]
-    o0 = on_plane.mean(axis=0)
-    p2 = to_plane(on_plane, o0, axes)
-    hull0 = convex_polygon(p2)
+        mean0 = _mean_rows(p)
+    # project onto the plane (the in-plane coordinates do not depend on the distance)
+    mu = mean0
+    o0 = mu - float(dist.mean()) * normal
+    p2 = p @ np.ascontiguousarray(axes.T) - mu @ axes.T
+    hull0 = convex_polygon(_hull_candidates(p2))
     c = polygon_centroid(hull0)
     origin = o0 + c @ axes
     p2 = p2 - c
@@ -576,7 +766,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     r_mean = float(r.mean())
     prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
     rs = _gaussian_wrap(r, 1.0 / step)
-    perim = float(np.linalg.norm(np.roll(hull, -1, axis=0) - hull, axis=1).sum())
+    perim = float(np.linalg.norm(_next(hull) - hull, axis=1).sum())
     window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
     cidx, strength, turning = _corner_peaks(theta, r, window_m)
     min_turn = np.deg2rad(MIN_CORNER_DEG)
@@ -602,7 +792,11 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
 
     ci = cidx[sel]
     init = np.stack([r[ci] * np.cos(theta[ci]), r[ci] * np.sin(theta[ci])], axis=1)
-    fits = [_fit_side(p2, init[i], init[(i + 1) % k], nz) for i in range(k)]
+    # the side fits only see points near the boundary: those within a few band widths
+    # inside the polygon of the FEP corners (its sides are chords of the hull)
+    up = 3.0 * nz.sigma_m + nz.spacing_max_m
+    p2 = _band_subset(p2, init, 3.0 * nz.band_m + 2.0 * up)
+    fits = _fit_sides(p2, init, _next(init), nz)
     corners = _corners_of(fits)
     # second pass from the refined corners: leave out only the corner zone where the
     # band strip leaves the face (w cot(angle) for acute corners) plus the noise rounding
@@ -610,8 +804,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     if np.all((ang > 10.0) & (ang < 170.0)):
         cot = 1.0 / np.tan(np.deg2rad(ang))
         mz = nz.band_m * np.maximum(cot, 0.0) + 3.0 * nz.sigma_m + 2.0 * nz.spacing_max_m
-        fits2 = [_fit_side(p2, corners[i], corners[(i + 1) % k], nz, (mz[i], mz[(i + 1) % k]))
-                 for i in range(k)]
+        fits2 = _fit_sides(p2, corners, _next(corners), nz, (mz, _next(mz)))
         if all(f["n"] >= 5 for f in fits2) and _valid_polygon(_interior_angles(fits2)) \
                 and _near_hull(_corners_of(fits2), hull, 2.0 * nz.band_m):
             fits = fits2
@@ -621,17 +814,17 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         # refinement failed (a side too short for its band): fall back to the FEP corners
         fits = [dict(point=init[i], dir=(init[(i + 1) % k] - init[i]) /
                      max(np.linalg.norm(init[(i + 1) % k] - init[i]), 1e-15),
-                     n=f["n"], band=f["band"], perp_var=f["perp_var"], fit_len=f["fit_len"])
+                     n=f["n"], band_pts=f["band_pts"], perp_var=f["perp_var"], fit_len=f["fit_len"])
                 for i, f in enumerate(fits)]
         corners = init.copy()
         angles = _interior_angles(fits)
     if n_sides is None and _disc_fits_better(p2, hull, corners, nz):
         return _disc_outline(origin, axes, hull, make_fep(()), nz, floor)
-    sides = np.roll(corners, -1, axis=0) - corners
+    sides = _next(corners) - corners
     lengths = np.linalg.norm(sides, axis=1)
     res, counts = [], []
     for f in fits:
-        rr, _nb = _side_residual(p2, f["band"], f["point"], f["dir"], nz)
+        rr, _nb = _side_residual(f["band_pts"], f["point"], f["dir"], nz)
         res.append(rr)
         counts.append(f["n"])
     counts = np.array(counts, dtype=np.int64)
@@ -641,22 +834,21 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     fit_len = np.array([f["fit_len"] for f in fits])
     sig_off = np.sqrt(perp_var / n_eff + nz.quant_m ** 2)
     sig_dir = np.sqrt(12.0 * perp_var / n_eff) / fit_len          # rad
-    ang_sig = np.rad2deg(np.hypot(sig_dir, np.roll(sig_dir, 1)))
+    ang_sig = np.rad2deg(np.hypot(sig_dir, _prev(sig_dir)))
     sin_a = np.maximum(np.sin(np.deg2rad(angles)), 0.2)
     # corner i moves along side i by the error of line i-1 (offset and lever arm)
-    prev_err = np.hypot(np.roll(sig_off, 1), np.roll(sig_dir * lengths / 2, 1)) / sin_a
-    next_err = np.roll(prev_err, -1)      # corner i+1 by the error of line i+1
+    prev_err = np.hypot(_prev(sig_off), _prev(sig_dir * lengths / 2)) / sin_a
+    next_err = _next(prev_err)      # corner i+1 by the error of line i+1
     side_sig = np.hypot(prev_err, next_err)
     boundary_sigma = float(np.median(sig_off))
-    prst, (th_p, r_p) = _prst(corners, boundary_sigma)
+    prst, axes_deg = _prst(corners, boundary_sigma)
     prst["radius_rel_std"] = fep.radius_rel_std
     prst["polygonality"] = polygonality
-    thr = prst["threshold"]
-    axes_deg = _axes_profile(th_p, r_p, thr)[0]
     return Outline(origin_m=origin, axes=axes, hull_2d=hull, corners_2d=corners,
                    side_lengths_m=lengths, angles_deg=angles, side_residuals_m=np.array(res),
                    side_counts=counts, side_sigma_m=side_sig, angle_sigma_deg=ang_sig, fep=fep,
-                   reflection_axes_deg=axes_deg, prst_scores=prst, residual_floor_m=floor)
+                   reflection_axes_deg=axes_deg, prst_scores=prst, residual_floor_m=floor,
+                   point_spacing_m=nz.spacing_m)
 
 
 def _axis_deg(vec) -> float:
@@ -669,8 +861,8 @@ def _mean_axis(a_deg: float, b_deg: float) -> float:
     return float(np.mod(np.rad2deg(np.angle(z)) / 2.0, 180.0))
 
 
-def _prst(corners: np.ndarray, boundary_sigma_m: float) -> dict:
-    """Named PRST scores of a polygon outline."""
+def _prst(corners: np.ndarray, boundary_sigma_m: float):
+    """Named PRST scores of a polygon outline, and its accepted reflection axes (degrees)."""
     k = len(corners)
     c = polygon_centroid(corners)
     side_dirs = [_axis_deg(corners[(i + 1) % k] - corners[i]) for i in range(k)]
@@ -683,17 +875,17 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float) -> dict:
         bis = [np.mod(d + 90.0, 180.0) for d in side_dirs]
     # one hull and one radial profile of the corners serve every score
     theta, r, poly = _profile(corners)
-    diag_s = _reflection_scores_profile(theta, r, np.asarray(diag, dtype=np.float64))
-    bis_s = _reflection_scores_profile(theta, r, np.asarray(bis, dtype=np.float64))
-    scan = _reflection_scores_profile(theta, r, np.arange(0.0, 180.0, 1.0))
+    both = _reflection_scores_profile(theta, r, np.asarray(diag + bis, dtype=np.float64))
+    diag_s, bis_s = both[:len(diag)], both[len(diag):]
+    thr = _threshold_polygon(poly, boundary_sigma_m)
+    axes_deg, _, s_min, s_max = _axes_scan(theta, r, thr)
     return {"diagonals": [float(x) for x in diag_s],
             "side_bisectors": [float(x) for x in bis_s],
             "diagonal_axes_deg": [float(x) for x in diag],
             "side_bisector_axes_deg": [float(x) for x in bis],
             "half_turn": _rotation_score_profile(theta, r, 180.0),
             "quarter_turn": _rotation_score_profile(theta, r, 90.0),
-            "all_axes_min": float(scan.min()), "all_axes_max": float(scan.max()),
-            "threshold": _threshold_polygon(poly, boundary_sigma_m)}, (theta, r)
+            "all_axes_min": s_min, "all_axes_max": s_max, "threshold": thr}, axes_deg
 
 
 def _disc_outline(origin, axes, hull, fep: FEP, nz: _Noise, floor: float) -> Outline:
@@ -701,17 +893,19 @@ def _disc_outline(origin, axes, hull, fep: FEP, nz: _Noise, floor: float) -> Out
     sigma = float(np.hypot(nz.sigma_m, nz.quant_m))
     theta, r, poly = _profile(hull)          # one hull and profile for every score
     thr = _threshold_polygon(poly, sigma)
-    scan = _reflection_scores_profile(theta, r, np.arange(0.0, 180.0, 1.0))
-    continuous = bool(scan.min() >= thr)
-    axes_deg = np.zeros(0) if continuous else _axes_profile(theta, r, thr)[0]
+    axes_deg, _, s_min, s_max = _axes_scan(theta, r, thr)
+    continuous = bool(s_min >= thr)
+    if continuous:
+        axes_deg = np.zeros(0)
     prst = {"diagonals": [], "side_bisectors": [], "diagonal_axes_deg": [],
             "side_bisector_axes_deg": [], "half_turn": _rotation_score_profile(theta, r, 180.0),
             "quarter_turn": _rotation_score_profile(theta, r, 90.0),
-            "all_axes_min": float(scan.min()),
-            "all_axes_max": float(scan.max()), "threshold": thr, "continuous": continuous,
+            "all_axes_min": s_min,
+            "all_axes_max": s_max, "threshold": thr, "continuous": continuous,
             "radius_rel_std": fep.radius_rel_std, "polygonality": fep.polygonality}
     e2, e1 = np.zeros((0, 2)), np.zeros(0)
     return Outline(origin_m=origin, axes=axes, hull_2d=hull, corners_2d=e2, side_lengths_m=e1,
                    angles_deg=e1, side_residuals_m=e1, side_counts=np.zeros(0, np.int64),
                    side_sigma_m=e1, angle_sigma_deg=e1, fep=fep, reflection_axes_deg=axes_deg,
-                   prst_scores=prst, residual_floor_m=floor)
+                   prst_scores=prst, residual_floor_m=floor,
+                   point_spacing_m=nz.spacing_m)

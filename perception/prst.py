@@ -46,6 +46,16 @@ __all__ = ["check_points_2d", "convex_polygon", "polygon_centroid", "radial_prof
 _N_PROFILE = 1440
 
 
+def _next(x: np.ndarray) -> np.ndarray:
+    """``np.roll(x, -1, axis=0)``: element i + 1 (cyclically) at position i."""
+    return np.concatenate((x[1:], x[:1]))
+
+
+def _prev(x: np.ndarray) -> np.ndarray:
+    """``np.roll(x, 1, axis=0)``: element i - 1 (cyclically) at position i."""
+    return np.concatenate((x[-1:], x[:-1]))
+
+
 def check_points_2d(points_2d, name: str = "points_2d", min_points: int = 3) -> np.ndarray:
     """Validate plane coordinates: an (N, 2) float64 array of its finite rows.
 
@@ -77,6 +87,8 @@ def convex_polygon(points_2d) -> np.ndarray:
         If there are fewer than 3 points or they are collinear.
     """
     p = check_points_2d(points_2d)
+    if 3 <= len(p) <= 64 and _strictly_convex_ccw(p):
+        return p.copy()             # already a convex CCW polygon (an outline's corners)
     try:
         hull = ConvexHull(p)
     except QhullError as err:
@@ -88,16 +100,28 @@ def convex_polygon(points_2d) -> np.ndarray:
     return poly
 
 
+def _strictly_convex_ccw(p: np.ndarray) -> bool:
+    """The points, in order, turn left at every vertex and wind around once."""
+    e = _next(p) - p
+    en = _next(e)
+    cross = e[:, 0] * en[:, 1] - e[:, 1] * en[:, 0]
+    scale = float(np.abs(e).max()) ** 2
+    if not (scale > 0 and np.all(cross > 1e-12 * scale)):
+        return False
+    turn = np.arctan2(cross, np.einsum("ij,ij->i", e, en)).sum()
+    return bool(abs(turn - 2 * np.pi) < 1e-6)
+
+
 def _signed_area(poly: np.ndarray) -> float:
     x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    return 0.5 * float(np.dot(x, _next(y)) - np.dot(_next(x), y))
 
 
 def polygon_centroid(poly: np.ndarray) -> np.ndarray:
     """Area centroid of a simple polygon (H, 2)."""
     poly = np.asarray(poly, dtype=np.float64)
     x, y = poly[:, 0], poly[:, 1]
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    x1, y1 = _next(x), _next(y)
     cross = x * y1 - x1 * y
     a = cross.sum() / 2.0
     if abs(a) < 1e-30:
@@ -125,7 +149,7 @@ def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.n
     poly = np.asarray(poly, dtype=np.float64)
     c = polygon_centroid(poly) if centre is None else np.asarray(centre, dtype=np.float64)
     a = poly - c
-    b = np.roll(a, -1, axis=0)
+    b = _next(a)
     e = b - a
     # outward normal of a CCW edge is (ey, -ex); half-plane n.x <= n.a
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
@@ -133,6 +157,19 @@ def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.n
     keep = ln > 1e-15
     n, a = n[keep] / ln[keep, None], a[keep]
     off = np.einsum("ij,ij->i", n, a)                      # > 0 when c is inside
+    theta_rad = np.asarray(theta_rad, dtype=np.float64)
+    if len(a) >= 3 and np.all(off > 1e-12 * np.abs(a).max()):
+        # centre strictly inside: each ray leaves through the one edge whose vertex
+        # angles bracket it (the vertex angles of a convex CCW polygon increase)
+        va = np.arctan2(a[:, 1], a[:, 0])
+        i0 = int(np.argmin(va))
+        order = np.roll(np.arange(len(a)), -i0)
+        vs = va[order]
+        if np.all(np.diff(vs) > 0):
+            j = np.searchsorted(vs, np.mod(theta_rad - vs[0], 2 * np.pi) + vs[0], side="right") - 1
+            ed = order[np.mod(j, len(a))]
+            nd = np.cos(theta_rad) * n[ed, 0] + np.sin(theta_rad) * n[ed, 1]
+            return off[ed] / nd
     d = np.stack([np.cos(theta_rad), np.sin(theta_rad)], axis=1)
     nd = d @ n.T                                            # (M, H)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -184,8 +221,13 @@ def _reflection_scores_profile(theta: np.ndarray, r: np.ndarray, axes_deg: np.nd
     on_grid = np.abs(shift - np.round(shift)) < 1e-9
     out = np.empty(len(axes_deg))
     rev = r2[::-1]
-    windows = np.lib.stride_tricks.sliding_window_view(np.concatenate([rev, rev]), m)
-    for chunk in np.array_split(np.arange(len(axes_deg)), max(1, len(axes_deg) // 64)):
+    rr = np.concatenate([rev, rev])
+    # row s is rr[s:s + m] (a read-only strided view, as sliding_window_view gives)
+    windows = np.lib.stride_tricks.as_strided(rr, shape=(m + 1, m), strides=(rr.strides[0],) * 2,
+                                              writeable=False)
+    chunks = [np.arange(len(axes_deg))] if len(axes_deg) <= 128 else \
+        np.array_split(np.arange(len(axes_deg)), len(axes_deg) // 64)
+    for chunk in chunks:
         if not len(chunk):
             continue
         grid = chunk[on_grid[chunk]]
@@ -269,7 +311,7 @@ def default_threshold(points_2d, boundary_sigma_m: float = 0.0) -> float:
 def _threshold_polygon(poly: np.ndarray, boundary_sigma_m: float) -> float:
     """:func:`default_threshold` of a convex CCW polygon."""
     area = abs(_signed_area(poly))
-    perim = float(np.linalg.norm(np.roll(poly, -1, axis=0) - poly, axis=1).sum())
+    perim = float(np.linalg.norm(_next(poly) - poly, axis=1).sum())
     sigma = max(float(boundary_sigma_m), 0.0)
     tol = 3.0 * sigma * perim / max(area, 1e-300)
     return 1.0 - float(np.clip(tol, 0.02, 0.15))
@@ -326,10 +368,61 @@ def symmetry_axes(points_2d, candidate_axes=None, threshold: float | None = None
 
 def _axes_profile(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0.5):
     """Scan of :func:`symmetry_axes` (no candidates) on a sampled profile: axes, scores."""
-    axes = np.arange(0.0, 180.0, step_deg)
-    s = _reflection_scores_profile(theta, r, axes)
-    prev, nxt = np.roll(s, 1), np.roll(s, -1)
-    peak = (s >= prev) & (s > nxt) & (s >= thr)
+    return _axes_scan(theta, r, thr, step_deg)[:2]
+
+
+#: Coarse-scan margin below the threshold: a coarse local maximum this far below it may
+#: still be a symmetry at full resolution (the 1-degree profile scores differ by < 0.01).
+_COARSE_MARGIN = 0.03
+
+
+def _axes_scan(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0.5):
+    """Accepted axes and their scores, and the lowest and highest score on the 1-degree grid.
+
+    The local maxima of the score over ``step_deg`` steps at or above ``thr``,
+    refined by a parabola through their neighbours.  For the default 0.5-degree
+    step and a profile of a multiple of 4 samples the scan runs coarse to fine:
+    every 1-degree axis is scored on every 4th profile sample, and only the
+    axes within 1.5 degrees of the coarse local maxima (down to ``thr`` less
+    :data:`_COARSE_MARGIN`) and of the maximum, and the 1-degree axes next to
+    the coarse minimum, are scored on the full profile -- a quarter of the work of the full scan, with
+    the same result wherever the coarse and full scores differ by less than
+    the margin.
+
+    Returns
+    -------
+    axes_deg, scores : ndarray
+    min_1deg, max_1deg : float
+    """
+    m = len(r)
+    if step_deg != 0.5 or m % 4 or m < 360:
+        axes = np.arange(0.0, 180.0, step_deg)
+        sfull = _reflection_scores_profile(theta, r, axes)
+        grid1 = np.abs(np.mod(axes, 1.0)) < 1e-9
+        out_a, out_s = _peaks(axes, sfull, np.ones(len(axes), bool), thr, step_deg)
+        return out_a, out_s, float(sfull[grid1].min()), float(sfull[grid1].max())
+    sc = _reflection_scores_profile(theta[::4], r[::4], np.arange(0.0, 180.0, 1.0))
+    pc, nc = _prev(sc), _next(sc)
+    cand = np.nonzero((sc >= pc) & (sc >= nc) & (sc >= thr - _COARSE_MARGIN))[0]
+    cand = np.concatenate([cand, [int(np.argmax(sc))]])
+    # the peaks' neighbourhoods on the 0.5-degree grid; the minimum's on the 1-degree grid
+    idx = np.unique(np.concatenate([(2 * cand[:, None] + np.arange(-3, 4)[None, :]).ravel(),
+                                    2 * int(np.argmin(sc)) + np.array([-2, 0, 2])]) % 360)
+    s = np.full(360, np.nan)
+    s[idx] = _reflection_scores_profile(theta, r, idx * 0.5)
+    known = np.isfinite(s)
+    s1 = s[::2][known[::2]]
+    out_a, out_s = _peaks(np.arange(360) * 0.5, s, known, thr, 0.5)
+    return out_a, out_s, float(s1.min()), float(s1.max())
+
+
+def _peaks(axes: np.ndarray, s: np.ndarray, known: np.ndarray, thr: float, step_deg: float):
+    """Circular local maxima of scores ``s`` (where they and both neighbours are ``known``)
+    at or above ``thr``, refined by a parabola: axes (sorted) and scores."""
+    prev, nxt = _prev(s), _next(s)
+    ok = known & _prev(known) & _next(known)
+    with np.errstate(invalid="ignore"):
+        peak = ok & (s >= prev) & (s > nxt) & (s >= thr)
     idx = np.nonzero(peak)[0]
     denom = prev[idx] - 2 * s[idx] + nxt[idx]
     with np.errstate(divide="ignore", invalid="ignore"):
