@@ -492,12 +492,21 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
             sc = _tree_scale_m(ft)
         items = [(k, m, _node_label(n)) for n in _walk(ft) for k, m in n.measurements.items()
                  if is_face_key(k)]
+        if attrs.get("structure") == "polygon":
+            # an outline of 3 or 5+ corners (a fragment, or a face that lost or gained
+            # corners): its side and corner statistics compare the wrong sides, so only
+            # the properties of any outline are evidence
+            items = [it for it in items if it[0] in ANY_OUTLINE_PROPS]
         faces.append(FaceEvidence(fid, _leaves(f"F{fid}_", items, sc), _notation(ft)))
     obj_items = [(k, m, _node_label(n)) for n in _walk(tree) for k, m in n.measurements.items()
                  if not is_face_key(k)]
     return ObjectEvidence(int(object_id), _leaves("O_", obj_items, object_scale_m),
                           tuple(faces), _notation(tree))
 
+
+#: Face properties that mean the same for an outline of any number of corners (the
+#: others compare the four sides and corners of a quadrilateral).
+ANY_OUTLINE_PROPS = frozenset({"sides_straight", "four_corners", "radius_constant"})
 
 _FACE_KEYS = {"sides_straight", "sides_equal", "opposite_sides_equal", "angles_right",
               "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners",

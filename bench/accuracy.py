@@ -61,10 +61,37 @@ def _angle_deg(a, b) -> float:
 
 
 
-def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True) -> list[dict]:
-    """Run perception + concepts on ``n`` random scenes; return per-object records."""
+def _segment(engine: Engine, sc, seed: int, d: float, cache: str | None):
+    """Perception's segmentation of scene ``sc``, from the pickle cache ``cache``
+    (a folder) when present there, else computed (and stored when ``cache`` is set).
+
+    The cache lets changes of the concept and Bayes layers be measured on the same
+    segmentations in seconds per scene; it is keyed by seed and distance only, so
+    clear it after changing perception.
+    """
+    import pickle
+    f = Path(cache) / f"seg_{seed}_{d:.6f}.pkl" if cache else None
+    if f is not None and f.is_file():
+        return pickle.loads(f.read_bytes())
+    from perception.pipeline import segment_scan
+    seg = segment_scan(engine._scan(sc), engine.noise_, engine.perception_params_)
+    if f is not None:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        tmp = f.with_suffix(".tmp")
+        tmp.write_bytes(pickle.dumps(seg, protocol=pickle.HIGHEST_PROTOCOL))
+        tmp.replace(f)
+    return seg
+
+
+def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True,
+            cache: str | None = None) -> list[dict]:
+    """Run perception + concepts on ``n`` random scenes; return per-object records.
+
+    ``cache``: a folder of pickled segmentations (see :func:`_segment`).
+    """
     from perception import synth
     engine = Engine()
+    engine._setup()
     rng = np.random.default_rng(seed)
     recs = []
     t0 = time.perf_counter()
@@ -83,7 +110,8 @@ def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True) -> list[dict]:
         rec["top_face"] = top["concept"] if top else None
         rec["top_face_is_top"] = bool(named)
         try:
-            res = engine.classify(sc)
+            seg = _segment(engine, sc, seed + i, d, cache)
+            res = engine.classify_segmentation(seg)
         except Exception as err:  # a crash of a stage is a miss, reported
             rec["error"] = f"{type(err).__name__}: {err}"[:200]
             recs.append(rec)
@@ -100,6 +128,19 @@ def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True) -> list[dict]:
                 rec["faces"] = [{"id": f.id, "leaves": [_leaf_rec(l) for l in f.leaves]}
                                 for f in net.evidence.faces]
                 rec["face_normals"] = {str(f.id): list(f.normal) for f in o.faces}
+                seg_obj = next((so for so in seg.objects if so.id == o.id), None)
+                if seg_obj is not None:     # what perception gave (for studying failures)
+                    rec["seg_faces"] = [
+                        {"id": int(f.id), "n_points": int(len(f.points_m)),
+                         "complete": bool(f.complete),
+                         "corners": (int(len(f.outline.side_lengths_m))
+                                     if f.outline is not None else None)}
+                        for f in seg_obj.faces]
+                    rec["seg_curved"] = [
+                        {"n_points": int(len(c.points_m)),
+                         "fit": ("cylinder" if c.cylinder is not None else
+                                 "sphere" if c.sphere is not None else None)}
+                        for c in seg_obj.curved]
                 rec["top_face_id"] = None
                 if top is not None and o.faces:
                     ang = [_angle_deg(f.normal, top["normal"]) for f in o.faces]
@@ -375,6 +416,9 @@ def main(argv=None) -> int:
     ap.add_argument("--calibrate", action="store_true",
                     help="print the z = error / sigma quantiles of properties that hold")
     ap.add_argument("--json", metavar="PATH", help="write the metrics as JSON")
+    ap.add_argument("--seg-cache", metavar="DIR",
+                    help="cache perception's segmentations in DIR (pickles keyed by seed "
+                         "and distance; clear it after changing perception)")
     ap.add_argument("--write-calibration", metavar="JSON",
                     help="fit the likelihood noise scales to these scenes and write them "
                          "(bayes/data/likelihood.json is what the engine loads)")
@@ -387,7 +431,7 @@ def main(argv=None) -> int:
     if args.rescore:
         recs = json.loads(Path(args.rescore).read_text())
     else:
-        recs = collect(args.n, args.seed)
+        recs = collect(args.n, args.seed, cache=args.seg_cache)
         if args.save:
             Path(args.save).write_text(json.dumps(recs))
     t1 = time.perf_counter()

@@ -189,73 +189,136 @@ def face_measurements(outline: Outline) -> dict:
     return out
 
 
-#: A side shorter than this fraction of the median side of a five-cornered outline is
-#: a cut-off corner: the FEP rounds an acute corner (a 40-60 deg rhombus corner) into
-#: a short fifth side.
-CUT_CORNER_FRACTION = 0.25
+#: Largest share of a quadrilateral's area that the corners cut off an outline may
+#: miss: the FEP rounds an acute corner (a 40-60 deg rhombus corner) or a corner lost
+#: in edge noise into a short extra side, which cuts a thin triangle off the
+#: quadrilateral (a cut side of a quarter of a 50 deg corner's sides misses ~1 %; the
+#: side of a regular pentagon would have to miss 45 %).
+CUT_AREA_FRACTION = 0.12
 
 
-def _repair_cut_corner(o: Outline) -> tuple[Outline, float]:
-    """A five-cornered outline with one very short side as the quadrilateral it cut:
-    the short side's neighbours are extended to their intersection.
+def _polygon_area(c: np.ndarray) -> float:
+    x, y = c[:, 0], c[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
-    Returns the outline (unchanged when there is nothing to repair) and the short
-    side's length as a fraction of the median side (0 when unchanged), which is
-    added to ``four_corners`` (a corner cut by a side of fraction f counts f).
-    """
-    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
-    L = np.asarray(o.side_lengths_m, dtype=np.float64)
-    if len(c) != 5 or len(L) != 5 or not np.all(np.isfinite(L)):
-        return o, 0.0
-    i = int(np.argmin(L))                       # side i runs from corner i to corner i+1
-    frac = float(L[i] / max(np.median(L), 1e-12))
-    if frac >= CUT_CORNER_FRACTION:
-        return o, 0.0
-    p0, p1 = c[(i - 1) % 5], c[i]               # side i-1 extended beyond corner i
-    q0, q1 = c[(i + 2) % 5], c[(i + 1) % 5]     # side i+1 extended back beyond corner i+1
+
+def _side_cut(c: np.ndarray, i: int):
+    """The corner where the neighbours of side ``i`` (corner i -> i+1) meet when
+    extended beyond it, and the area of the triangle it adds; None when they diverge."""
+    k = len(c)
+    p0, p1 = c[(i - 1) % k], c[i]               # side i-1 extended beyond corner i
+    q0, q1 = c[(i + 2) % k], c[(i + 1) % k]     # side i+1 extended back beyond corner i+1
     d1, d2 = p1 - p0, q1 - q0
     den = d1[0] * d2[1] - d1[1] * d2[0]
     if abs(den) < 1e-12 * max(np.linalg.norm(d1) * np.linalg.norm(d2), 1e-24):
-        return o, 0.0
+        return None
     t = ((q0[0] - p0[0]) * d2[1] - (q0[1] - p0[1]) * d2[0]) / den
+    u = ((q0[0] - p0[0]) * d1[1] - (q0[1] - p0[1]) * d1[0]) / den
+    if not (t > 1.0 and u > 1.0):               # the extensions meet behind the side
+        return None
     x = p0 + t * d1
-    keep = [j for j in range(5) if j not in (i, (i + 1) % 5)]
+    return x, _polygon_area(np.array([p1, x, q1]))
+
+
+def _without_side(o: Outline, i: int, x: np.ndarray) -> Outline:
+    """Outline ``o`` with side ``i`` replaced by the corner ``x`` where its neighbours meet."""
+    from dataclasses import replace
+    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    k = len(c)
     # the new corner takes the place of corners i and i+1 (counter-clockwise order kept)
-    order = sorted(keep + [i])
-    new_c = np.array([x if j == i else c[j] for j in order])
-    if i == 4:                                  # corners 4 and 0 merged: new corner first
-        new_c = np.array([x] + [c[j] for j in (1, 2, 3)])
-    k = len(new_c)
+    if i == k - 1:                              # corners k-1 and 0 merged: new corner first
+        corner_old = [None] + list(range(1, k - 1))
+    else:
+        corner_old = list(range(i)) + [None] + list(range(i + 2, k))
+    new_c = np.array([x if j is None else c[j] for j in corner_old])
     nxt, prv = np.roll(new_c, -1, axis=0), np.roll(new_c, 1, axis=0)
     new_L = np.linalg.norm(nxt - new_c, axis=1)
-    u, v = prv - new_c, nxt - new_c
-    cosang = np.einsum("ij,ij->i", u, v) / np.maximum(
-        np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-12)
+    uu, vv = prv - new_c, nxt - new_c
+    cosang = np.einsum("ij,ij->i", uu, vv) / np.maximum(
+        np.linalg.norm(uu, axis=1) * np.linalg.norm(vv, axis=1), 1e-12)
     new_A = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
-    # per side / corner uncertainties: sides keep theirs (the short one goes); the new
-    # corner's angle combines the two corners it replaces
+    # per side / corner uncertainties: sides keep theirs (the cut one goes; a side is
+    # named by its start corner, the new corner starts the old side i+1); the new
+    # corner's angle is that of two long sides, measured like any other corner's: its
+    # uncertainty is the other corners' (the two it replaces were measured on the short
+    # side and are far less certain)
     sL = np.asarray(o.side_sigma_m, dtype=np.float64)
     sA = np.asarray(o.angle_sigma_deg, dtype=np.float64)
     res = np.asarray(o.side_residuals_m, dtype=np.float64)
     cnt = np.asarray(o.side_counts)
-    # old index of each new corner (None: the intersection) and of each new side (a
-    # side is named by its start corner; the intersection starts the old side i+1)
-    old_of = {tuple(np.round(c[j], 12)): j for j in range(5)}
-    corner_old = [old_of.get(tuple(np.round(q, 12))) for q in new_c]
-    side_map = [(i + 1) % 5 if j is None else j for j in corner_old]
-    # the new corner's angle is that of two long sides, measured like any other
-    # corner's: its uncertainty is the other corners' (the two it replaces were
-    # measured on the short side and are far less certain)
+    side_map = [(i + 1) % k if j is None else j for j in corner_old]
     kept = [float(sA[j]) for j in corner_old if j is not None]
     corner_sig = [float(np.median(kept)) if j is None else float(sA[j]) for j in corner_old]
-    from dataclasses import replace
+    return replace(o, corners_2d=new_c, side_lengths_m=new_L, angles_deg=new_A,
+                   side_sigma_m=sL[side_map], angle_sigma_deg=np.array(corner_sig),
+                   side_residuals_m=res[side_map], side_counts=cnt[side_map])
+
+
+def _repair_cut_corner(o: Outline) -> tuple[Outline, float]:
+    """An outline of five or six corners as the quadrilateral whose corners it cut.
+
+    Repeatedly, the side whose neighbours, extended to their intersection, add the
+    least area is replaced by that intersection, while the added area stays within
+    :data:`CUT_AREA_FRACTION` of the quadrilateral's.
+
+    Returns the outline (unchanged when it cannot be repaired so) and the cut sides'
+    total length as a fraction of the repaired quadrilateral's median side (0 when
+    unchanged), which is added to ``four_corners``.
+    """
+    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    L = np.asarray(o.side_lengths_m, dtype=np.float64)
+    k = len(c)
+    if k not in (5, 6) or len(L) != k or not np.all(np.isfinite(c)) or not np.all(np.isfinite(L)):
+        return o, 0.0
+    cur, cut_len, added = o, 0.0, 0.0
     try:
-        out = replace(o, corners_2d=new_c, side_lengths_m=new_L, angles_deg=new_A,
-                      side_sigma_m=sL[side_map], angle_sigma_deg=np.array(corner_sig),
-                      side_residuals_m=res[side_map], side_counts=cnt[side_map])
+        while len(cur.corners_2d) > 4:
+            cc = np.asarray(cur.corners_2d, dtype=np.float64)
+            best = None
+            for i in range(len(cc)):
+                r = _side_cut(cc, i)
+                if r is not None and (best is None or r[1] < best[2]):
+                    best = (i, r[0], r[1])
+            if best is None:
+                return o, 0.0
+            i, x, a = best
+            cut_len += float(np.linalg.norm(cc[(i + 1) % len(cc)] - cc[i]))
+            added += a
+            cur = _without_side(cur, i, x)
     except (TypeError, ValueError, IndexError):
         return o, 0.0
-    return out, frac
+    quad = _polygon_area(np.asarray(cur.corners_2d, dtype=np.float64))
+    if not quad > 0 or added > CUT_AREA_FRACTION * quad:
+        return o, 0.0
+    cur = _with_quadrilateral_prst(cur)
+    return cur, cut_len / max(float(np.median(cur.side_lengths_m)), 1e-12)
+
+
+def _line_deg(v) -> float:
+    return float(np.mod(np.degrees(np.arctan2(v[1], v[0])), 180.0))
+
+
+def _with_quadrilateral_prst(o: Outline) -> Outline:
+    """``o`` with the PRST scores of its (repaired) quadrilateral's diagonals and side
+    bisectors: the outline's own scores are of the axes of the polygon it was
+    (a pentagon's corner and side axes), not of the quadrilateral's."""
+    from dataclasses import replace
+    from perception.prst import reflection_scores
+    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    dirs = [_line_deg(c[(i + 1) % 4] - c[i]) for i in range(4)]
+    diag = [_line_deg(c[i + 2] - c[i]) for i in range(2)]
+    bis = []
+    for i in range(2):      # the mean direction of opposite sides i, i + 2, turned by 90 deg
+        z = np.exp(2j * np.radians(dirs[i])) + np.exp(2j * np.radians(dirs[i + 2]))
+        bis.append(float(np.mod(np.degrees(np.angle(z)) / 2.0 + 90.0, 180.0)))
+    try:
+        sc = reflection_scores(c, np.array(diag + bis))
+    except (ParameterError, ValueError):
+        return o
+    ps = dict(o.prst_scores or {})
+    ps.update({"diagonals": [float(x) for x in sc[:2]], "side_bisectors": [float(x) for x in sc[2:]],
+               "diagonal_axes_deg": diag, "side_bisector_axes_deg": bis})
+    return replace(o, prst_scores=ps)
 
 
 def _holds(meas: dict, key: str) -> bool:
