@@ -141,6 +141,19 @@ def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True,
                          "fit": ("cylinder" if c.cylinder is not None else
                                  "sphere" if c.sphere is not None else None)}
                         for c in seg_obj.curved]
+                # every seen planar face of the truth (200+ pixels): the detected face
+                # with most points within 15 deg of its normal gets its concept (for the
+                # calibration of the face properties)
+                rec["face_truth"] = {}
+                npts = {int(f.id): int(len(f.points_m)) for f in
+                        (seg_obj.faces if seg_obj is not None else ())}
+                for tf in planar:
+                    if tf["pixels"] < 200:
+                        continue
+                    near = [f for f in o.faces if _angle_deg(f.normal, tf["normal"]) < 15.0]
+                    if near:
+                        best = max(near, key=lambda f: npts.get(int(f.id), 0))
+                        rec["face_truth"][str(int(best.id))] = tf["concept"]
                 rec["top_face_id"] = None
                 if top is not None and o.faces:
                     ang = [_angle_deg(f.normal, top["normal"]) for f in o.faces]
@@ -351,7 +364,9 @@ def _fit_holds_mixture(prop: str, items: list) -> tuple[float, float]:
 
 
 def calibration_table(recs: list[dict]) -> dict:
-    """Quantiles of z = value / sigma of each property where the truth says it holds."""
+    """Quantiles of z = value / sigma of each property where the truth says it holds
+    (object properties of every detected object; face properties of every detected face
+    matched to a seen face of the truth, see :func:`collect`)."""
     from concepts.library import template
     zs: dict = {}
     held: dict = {}      # property -> [(value, sigma, scale_m)] where it holds
@@ -366,13 +381,16 @@ def calibration_table(recs: list[dict]) -> dict:
         for l in rec["object_leaves"]:
             if ot.get(l["prop"]) is True and l["sigma"] > 0:
                 keep(l)
-        fid = rec.get("top_face_id")
-        if fid is None or rec["top_face"] is None:
-            continue
-        ft = template(rec["top_face"]).asserts
+        # the faces matched to a seen face of the truth (older records: the top face)
+        named = rec.get("face_truth")
+        if named is None:
+            fid = rec.get("top_face_id")
+            named = {} if fid is None or rec["top_face"] is None else {str(fid): rec["top_face"]}
         for f in rec["faces"]:
-            if f["id"] != fid:
+            concept = named.get(str(f["id"]))
+            if concept is None:
                 continue
+            ft = template(concept).asserts
             for l in f["leaves"]:
                 if ft.get(l["prop"]) is True and l["sigma"] > 0:
                     keep(l)

@@ -179,7 +179,7 @@ def face_measurements(outline: Outline) -> dict:
         float(np.max(np.abs(A + A[nxt] - target))),
         _rms_under_holds(lambda e: np.max(np.abs(e + e[:, nxt]), axis=1), sA), k, "deg")
     thr = _finite(ps.get("threshold", float("nan")), 0.9)
-    psig = max((1.0 - thr) / 3.0, 1e-3)
+    psig = math.hypot(max((1.0 - thr) / 3.0, 1e-3), _prst_corner_sigma(o, sL))
     diag = [float(x) for x in ps.get("diagonals", []) if np.isfinite(x)]
     bis = [float(x) for x in ps.get("side_bisectors", []) if np.isfinite(x)]
     if diag:
@@ -187,6 +187,29 @@ def face_measurements(outline: Outline) -> dict:
     if bis:
         out["side_axes"] = Measurement(max(0.0, 1.0 - min(bis)), psig, len(bis), "1")
     return out
+
+
+#: ``1 - PRST score`` of a symmetric polygon whose corners move by ``sigma_c``: the
+#: symmetric difference of the shape and its mirror image is about the perimeter times
+#: the corner error, so its RMS is ``PRST_KAPPA sigma_c perimeter / area``; a Monte
+#: Carlo of noisy squares, 2:1 to 4:1 rectangles and 40-55 deg rhombi gives 0.6-1.7
+#: (``tests/test_build.py``).
+PRST_KAPPA = 1.0
+
+
+def _prst_corner_sigma(o: Outline, side_sigma_m: np.ndarray) -> float:
+    """RMS of ``1 - PRST score`` of an axis of symmetry that the corner noise alone
+    gives (see :data:`PRST_KAPPA`); a corner moves by ``side_sigma / sqrt(2)`` (a
+    side's length error is the difference of its two corners' errors)."""
+    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    if len(c) < 3:
+        return 0.0
+    area = _polygon_area(c)
+    per = float(np.sum(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)))
+    sig_c = float(np.median(side_sigma_m)) / math.sqrt(2.0)
+    if not (area > 0 and math.isfinite(sig_c)):
+        return 0.0
+    return PRST_KAPPA * sig_c * per / area
 
 
 #: Largest share of a quadrilateral's area that the corners cut off an outline may
