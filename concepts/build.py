@@ -80,6 +80,10 @@ PLANAR_SIGMA = 0.05
 #: Fraction of an object's points a fitted cylinder / sphere must hold to shape its tree
 #: (``{e} ≀ SO(2) ≀ ℝ`` / ``{e} ≀ SO(3)``) when the object also has outlined planar faces.
 CURVED_FRACTION = 0.25
+#: Faces with fewer points than this share of the object's largest face are left out of
+#: ``dihedral_right``: strips of mixed pixels along a fold have planes between those of
+#: the faces they join (and a real face seen that obliquely has a poor normal anyway).
+DIHEDRAL_MIN_SHARE = 0.1
 #: Systematic plane-normal error of a depth camera (calibration, depth distortion), deg.
 NORMAL_SYSTEMATIC_DEG = 0.5
 #: A fit error counts as "holds" when choosing the structure (notation) of a built tree
@@ -569,8 +573,11 @@ def _object_face_measurements(faces: list, trees: list) -> dict:
     # dihedrals between the faces outlined with four corners: every face of a cube, box
     # or parallelogram prism has four; a triangle or pentagon is a fragment (a strip of
     # mixed pixels along an edge, a piece cut off by the segmentation), whose plane
-    # meets the real faces at any angle
-    quads = [f for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) == 4]
+    # meets the real faces at any angle; so does a face of less than
+    # DIHEDRAL_MIN_SHARE of the largest face's points (a strip along a fold)
+    most = max((len(f.points_m) for f in faces), default=0)
+    quads = [f for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) == 4
+             and len(f.points_m) >= DIHEDRAL_MIN_SHARE * most]
     if len(quads) >= 2:
         ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in quads]
         sg = [_normal_sigma_deg(f) for f in quads]
