@@ -506,11 +506,11 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
 
 #: Face properties that mean the same for an outline of any number of corners (the
 #: others compare the four sides and corners of a quadrilateral).
-ANY_OUTLINE_PROPS = frozenset({"sides_straight", "four_corners", "radius_constant"})
+ANY_OUTLINE_PROPS = frozenset({"sides_straight", "four_corners", "radius_constant", "flat"})
 
 _FACE_KEYS = {"sides_straight", "sides_equal", "opposite_sides_equal", "angles_right",
               "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners",
-              "radius_constant"}
+              "radius_constant", "flat"}
 
 
 # ============================================================================ network

@@ -236,6 +236,10 @@ PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
     PropertyModel("radius_constant", "1", _dp([0.0, 0.07, 0.12, 0.3, 0.6],
                                           [0.03, 0.47, 0.4, 0.1]),
                   sigma_scale=1.0, outlier_weight=0.02, sigma_floor=1e-3),
+    # the excess plane residual of a patch of a cylinder or sphere segmented as a face:
+    # a few millimetres over a 5-30 cm face
+    PropertyModel("flat", "m", _dp([0.0, 0.01, 0.03, 0.1, 0.3], [0.2, 0.45, 0.3, 0.05], True),
+                  sigma_scale=1.0, outlier_weight=0.02, sigma_floor=2e-5),
     # --- object level
     PropertyModel("faces_congruent", "m", _dp([0.0, 0.02, 0.05, 0.1, 0.3, 0.8],
                                           [0.02, 0.05, 0.07, 0.3, 0.56], True),

@@ -67,7 +67,8 @@ from concepts import library as lib
 from concepts.axioms import data_group
 from concepts.wreath import Measurement, WreathProduct
 
-__all__ = ["face_tree", "object_tree", "face_measurements", "annotate_segment_dict",
+__all__ = ["face_tree", "object_tree", "face_measurements", "flat_measurement", "FLAT_NOISE_REL",
+           "plane_noise_sigma_m", "annotate_segment_dict",
            "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "HOLDS_Z",
            "DECISION_FLOORS", "CURVED_FRACTION"]
 
@@ -458,6 +459,9 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
         raise ParameterError(f"face_tree: face {face.id} has no outline (too small)")
     o, cut = _repair_cut_corner(o)
     meas = face_measurements(o)
+    flat = flat_measurement(face, noise)
+    if flat is not None:
+        meas["flat"] = flat
     if cut > 0 and "four_corners" in meas:
         fc = meas["four_corners"]
         meas["four_corners"] = Measurement(fc.value + cut, fc.sigma, fc.n, fc.unit)
@@ -517,6 +521,52 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
     tree.label = f"face {face.id}: {tree.label}"
     _attach_paths(tree, face, normal)
     return tree
+
+
+#: Relative uncertainty of the sensor model's noise level (depth calibration, the noise
+#: model's own fit): a plane that explains its points leaves an RMS residual of
+#: ``sigma (1 +- this)``.
+FLAT_NOISE_REL = 0.1
+
+
+def plane_noise_sigma_m(points_m: np.ndarray, normal, noise: SensorNoise = KINECT_V1_NOISE) -> float:
+    """RMS over the points of the sensor noise along a plane's normal, metres: axial noise
+    times cos(theta), the lateral footprint times sin(theta), and the disparity
+    quantisation step (uniform, step / sqrt(12)) times cos(theta), at each point's depth
+    and incidence ``theta``."""
+    from perception.sensor import quantisation_step_m
+    p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) == 0:
+        return float("nan")
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / max(np.linalg.norm(n), 1e-12)
+    ray = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
+    cos_t = np.clip(np.abs(ray @ n), 0.0, 1.0)
+    theta = np.arccos(cos_t)
+    ax = np.asarray(noise.sigma_z(p[:, 2], theta)) * cos_t
+    lat = np.asarray(noise.sigma_lateral_px(theta)) * p[:, 2] / KINECT_V1.fx * np.sin(theta)
+    q = np.asarray(quantisation_step_m(p[:, 2], KINECT_V1.fx, noise)) * cos_t / math.sqrt(12.0)
+    return float(np.sqrt(np.mean(ax ** 2 + lat ** 2 + q ** 2)))
+
+
+def flat_measurement(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> Measurement | None:
+    """A face's plane-fit RMS residual in excess of the sensor noise (metres),
+    ``sqrt(rms^2 - sigma^2)`` with ``sigma`` = :func:`plane_noise_sigma_m`; its sigma
+    ``sigma sqrt(2 tau + tau^2)`` (``tau`` = :data:`FLAT_NOISE_REL`) is the most that a
+    plane which explains the points leaves.  A patch of a cylinder's side or of a sphere
+    segmented as a face leaves more (:func:`object_tree` counts its points as curved in
+    ``planar``).  None when the face has fewer than 10 points."""
+    pts = np.asarray(face.points_m, dtype=np.float64).reshape(-1, 3)
+    rms = _finite(getattr(face.plane, "rms_m", float("nan")), float("nan"))
+    if len(pts) < 10 or not math.isfinite(rms):
+        return None
+    sig = plane_noise_sigma_m(pts, face.plane.normal, noise)
+    if not (math.isfinite(sig) and sig > 0):
+        return None
+    tau = FLAT_NOISE_REL
+    return Measurement(float(math.sqrt(max(rms ** 2 - sig ** 2, 0.0))),
+                       float(sig * math.sqrt(2 * tau + tau ** 2)), int(len(pts)), "m")
 
 
 # ----------------------------------------------------------------------------- objects
@@ -695,7 +745,15 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
     n_curved = sum(len(c.points_m) for c in obj.curved)
     total = n_face_pts + n_curved
     if total:
-        meas["planar"] = Measurement(n_curved / total, PLANAR_SIGMA, total, "1")
+        # the points of a "face" that no plane explains (a patch of a cylinder's side or
+        # of a sphere segmented as a face: its residual exceeds the noise by HOLDS_Z
+        # sigma) are not on a planar face either
+        n_bent = 0
+        for f in obj.faces:
+            m = flat_measurement(f, noise)
+            if m is not None and m.value > HOLDS_Z * m.sigma:
+                n_bent += len(f.points_m)
+        meas["planar"] = Measurement((n_curved + n_bent) / total, PLANAR_SIGMA, total, "1")
     cyls = [c for c in obj.curved if getattr(c, "cylinder", None) is not None]
     sphs = [c for c in obj.curved if getattr(c, "sphere", None) is not None]
     for c in cyls[:1]:

@@ -102,6 +102,9 @@ _P = [
              "|corners - 4| plus the FEP's lack of polygonality (the outline has 4 corners)"),
     Property("radius_constant", "face", "1",
              "relative std of the FEP radius (constant distance to the edge: a circle)"),
+    Property("flat", "face", "m",
+             "RMS plane-fit residual in excess of the sensor noise (the face is a plane, "
+             "not a patch of a curved surface)"),
     Property("faces_congruent", "object", "m",
              "max - min over the faces of their (shorter, longer) mean opposite-side "
              "lengths (all faces congruent)"),
@@ -364,19 +367,19 @@ _F = False
 _ASSERTS = {
     "square": {"sides_straight": _T, "sides_equal": _T, "opposite_sides_equal": _T,
                "angles_right": _T, "opposite_sides_parallel": _T, "diagonal_axes": _T,
-               "side_axes": _T, "four_corners": _T, "radius_constant": _F},
+               "side_axes": _T, "four_corners": _T, "radius_constant": _F, "flat": _T},
     "rectangle": {"sides_straight": _T, "sides_equal": _F, "opposite_sides_equal": _T,
                   "angles_right": _T, "opposite_sides_parallel": _T, "diagonal_axes": _F,
-                  "side_axes": _T, "four_corners": _T, "radius_constant": _F},
+                  "side_axes": _T, "four_corners": _T, "radius_constant": _F, "flat": _T},
     "rhombus": {"sides_straight": _T, "sides_equal": _T, "opposite_sides_equal": _T,
                 "angles_right": _F, "opposite_sides_parallel": _T, "diagonal_axes": _T,
-                "side_axes": _F, "four_corners": _T, "radius_constant": _F},
+                "side_axes": _F, "four_corners": _T, "radius_constant": _F, "flat": _T},
     "rhomboid": {"sides_straight": _T, "sides_equal": _F, "opposite_sides_equal": _T,
                  "angles_right": _F, "opposite_sides_parallel": _T, "diagonal_axes": _F,
-                 "side_axes": _F, "four_corners": _T, "radius_constant": _F},
+                 "side_axes": _F, "four_corners": _T, "radius_constant": _F, "flat": _T},
     "quadrilateral": {"sides_straight": _T, "four_corners": _T, "opposite_sides_parallel": _F,
-                      "radius_constant": _F},
-    "circle": {"radius_constant": _T, "four_corners": _F},
+                      "radius_constant": _F, "flat": _T},
+    "circle": {"radius_constant": _T, "four_corners": _F, "flat": _T},
     "cube": {"faces_congruent": _T, "dihedral_right": _T, "planar": _T,
              "cylinder_fit": _F, "sphere_fit": _F},
     # a box's visible faces can be congruent (two w x h sides of a w x w x h box) and
@@ -391,8 +394,9 @@ _ASSERTS = {
 _FACE_CONCEPTS_OF = {
     "cube": {"square": 1.0},
     "box": {"rectangle": 0.85, "square": 0.15},
-    # 2 parallelogram bases and 4 rectangular sides; a view shows about one base and two sides
-    "prism": {"rectangle": 0.6, "rhomboid": 0.25, "rhombus": 0.15},
+    # 2 parallelogram bases and 4 rectangular sides; a view shows about one base and two
+    # sides; a side a x h looks square as often as a box's faces do
+    "prism": {"rectangle": 0.5, "square": 0.1, "rhomboid": 0.25, "rhombus": 0.15},
     "cylinder": {"circle": 1.0},
     "sphere": {},
 }

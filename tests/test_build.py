@@ -263,7 +263,7 @@ def test_face_measurements_are_property_records(kind):
         assert lib.PROPERTIES[k].level == "face" and m.unit == lib.PROPERTIES[k].unit
         assert m.value >= 0 and m.sigma > 0 and m.n >= 1
     if kind == "circle":
-        assert set(ms) == {"four_corners", "radius_constant"}
+        assert set(ms) == {"four_corners", "radius_constant", "flat"}
         assert ms["radius_constant"].value < 3 * ms["radius_constant"].sigma
     else:
         assert set(ms) == set(lib.FACE_PROPERTIES)
@@ -663,3 +663,110 @@ def test_a_cut_off_acute_corner_is_repaired_into_the_quadrilateral():
     same, frac = _repair_cut_corner(replace(o, corners_2d=reg, side_lengths_m=L,
                                             angles_deg=np.full(5, 108.0)))
     assert frac == 0.0 and len(same.corners_2d) == 5
+
+
+# ----------------------------------------------------------------------------- robust evidence
+def test_a_corner_cut_by_a_long_side_is_repaired_and_its_symmetry_rescored():
+    """A 50 deg rhombus whose acute corner the outline cut with a side of 0.3 of its
+    sides (too long for a 'short side' rule): the least-area repair restores the
+    rhombus, and its PRST scores are those of the rhombus's own diagonals."""
+    from dataclasses import replace
+    from concepts.build import _repair_cut_corner
+    al = math.radians(50.0)
+    rh = np.array([[0.0, 0.0], [0.2, 0.0], [0.2 + 0.2 * math.cos(al), 0.2 * math.sin(al)],
+                   [0.2 * math.cos(al), 0.2 * math.sin(al)]])
+    rh -= rh.mean(axis=0)
+    o = make_face(0, polygon_points(rh), (0.0, 0.0, 1.0), (1, 0, 0), (0, 1, 0)).outline
+    c = np.asarray(o.corners_2d, float)
+    i = int(np.argmin(o.angles_deg))                   # an acute corner
+    a, p, b = c[i - 1], c[i], c[(i + 1) % 4]
+    cut = [p + 0.06 * (a - p) / np.linalg.norm(a - p), p + 0.06 * (b - p) / np.linalg.norm(b - p)]
+    five = np.array([q for j in range(4) for q in ([c[j]] if j != i else cut)])
+    L = np.linalg.norm(np.roll(five, -1, axis=0) - five, axis=1)
+    bad_prst = dict(o.prst_scores, diagonals=[0.3] * 5, side_bisectors=[0.3] * 5)
+    five_o = replace(o, corners_2d=five, side_lengths_m=L, angles_deg=np.full(5, 108.0),
+                     side_sigma_m=np.full(5, 1e-3), angle_sigma_deg=np.full(5, 0.5),
+                     side_residuals_m=np.full(5, 1e-4), side_counts=np.full(5, 50),
+                     prst_scores=bad_prst)
+    r, frac = _repair_cut_corner(five_o)
+    assert len(r.corners_2d) == 4 and frac > 0.25
+    assert np.allclose(np.sort(r.side_lengths_m), np.sort(o.side_lengths_m), atol=1e-9)
+    assert min(r.prst_scores["diagonals"]) > 0.97 and max(r.prst_scores["side_bisectors"]) < 0.9
+    m = face_measurements(r)
+    assert m["diagonal_axes"].value < m["diagonal_axes"].sigma < m["side_axes"].value
+
+
+def test_prst_sigma_follows_the_corner_noise():
+    """The corner-noise term of the PRST sigma is within a factor 2 of a Monte Carlo of
+    1 - PRST score of the symmetry axes of noisy squares, rectangles and rhombi."""
+    from perception.prst import reflection_scores
+    from concepts.build import _prst_corner_sigma, _with_quadrilateral_prst
+    rng = np.random.default_rng(5)
+    for a, b, ang, which in [(0.1, 0.1, 90, "side_bisectors"), (0.2, 0.1, 90, "side_bisectors"),
+                             (0.15, 0.15, 50, "diagonals")]:
+        al = math.radians(ang)
+        q = np.array([[0, 0], [a, 0], [a + b * math.cos(al), b * math.sin(al)],
+                      [b * math.cos(al), b * math.sin(al)]])
+        q -= q.mean(axis=0)
+        o = make_face(0, polygon_points(q), (0.0, 0.0, 1.0), (1, 0, 0), (0, 1, 0)).outline
+        sig_c = 0.003
+        side_sigma = np.full(4, sig_c * math.sqrt(2.0))
+        from dataclasses import replace
+        errs = []
+        for _ in range(60):
+            noisy = replace(o, corners_2d=q + rng.normal(0.0, sig_c, q.shape))
+            errs.append(1.0 - min(_with_quadrilateral_prst(noisy).prst_scores[which]))
+        mc = float(np.sqrt(np.mean(np.square(errs))))
+        model = _prst_corner_sigma(replace(o, corners_2d=q), side_sigma)
+        assert 0.5 < model / mc < 2.0, (a, b, ang, model, mc)
+
+
+def _plane_face(fid, pts, complete=True):
+    c = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - c)
+    n = vt[2] if vt[2] @ c < 0 else -vt[2]
+    rms = float(np.sqrt(np.mean(((pts - c) @ n) ** 2)))
+    plane = Plane(n, float(-n @ c), c, len(pts), rms)
+    return Face(fid, plane, pts, None, outline_face(pts, plane), complete, (), float(c[2]))
+
+
+def test_a_curved_patch_segmented_as_a_face_is_not_flat():
+    from perception.sensor import KINECT_V1_NOISE
+    from concepts.build import flat_measurement, plane_noise_sigma_m
+    rng = np.random.default_rng(3)
+    g = np.mgrid[-0.08:0.08:0.004, -0.08:0.08:0.004].reshape(2, -1).T
+    flat = np.c_[g, np.full(len(g), 1.5)]
+    sig = plane_noise_sigma_m(flat, (0, 0, -1.0), KINECT_V1_NOISE)
+    assert 0.002 < sig < 0.006                      # Kinect at 1.5 m, facing the camera
+    flat = flat + np.c_[np.zeros((len(g), 2)), rng.normal(0, sig, len(g))]
+    m = flat_measurement(_plane_face(0, flat))
+    assert m.unit == "m" and m.value < 3 * m.sigma
+    # a patch of a cylinder of radius 6 cm around the y axis (its side seen as a plane)
+    r = 0.06
+    x = np.clip(g[:, 0], -0.05, 0.05)
+    bent = np.c_[x, g[:, 1], 1.5 - np.sqrt(r ** 2 - x ** 2) + r]
+    bent = bent + np.c_[np.zeros((len(g), 2)), rng.normal(0, sig, len(g))]
+    mb = flat_measurement(_plane_face(1, bent))
+    assert mb.value > 3 * mb.sigma
+    # the object's "planar" counts the bent face's points as curved
+    obj = ObjectSegment(0, (_plane_face(0, flat), _plane_face(1, bent + [0.3, 0, 0])), (), (),
+                        np.array([0.15, 0.0, 1.5]))
+    planar = object_tree(obj).measurements["planar"]
+    assert planar.value == pytest.approx(len(bent) / (len(flat) + len(bent)))
+
+
+def test_dihedrals_leave_out_strips_along_the_folds():
+    R = view_rotation()
+    c = np.array([0.0, 0.0, 1.0])
+    x, y, z = R[:, 0], R[:, 1], R[:, 2]
+    faces = [known_face(0, parallelogram2(0.2, 0.2, 90), c + 0.1 * x, y, z),
+             known_face(1, parallelogram2(0.2, 0.2, 90), c + 0.1 * y, x, z),
+             known_face(2, parallelogram2(0.2, 0.2, 90), c + 0.1 * z, x, y)]
+    d = (x + y) / np.linalg.norm(x + y)                # a strip between faces 0 and 1
+    strip = known_face(3, parallelogram2(0.05, 0.02, 90), c + 0.14 * d, z, np.cross(d, z))
+    good = object_tree(ObjectSegment(0, tuple(faces), (), (), c))
+    with_strip = object_tree(ObjectSegment(0, tuple(faces) + (strip,), (), (), c))
+    assert len(strip.points_m) < build.DIHEDRAL_MIN_SHARE * len(faces[0].points_m)
+    dr = good.measurements["dihedral_right"]
+    assert with_strip.measurements["dihedral_right"].value == pytest.approx(dr.value)
+    assert dr.value < 3 * dr.sigma

@@ -29,7 +29,8 @@ def square_meas(noise=1.0, **changes):
          "opposite_sides_equal": M(0.0, 0.001 * noise, "m"), "angles_right": M(0.0, 0.5 * noise, "deg"),
          "opposite_sides_parallel": M(0.0, 0.5 * noise, "deg"),
          "diagonal_axes": M(0.005, 0.01 * noise), "side_axes": M(0.005, 0.01 * noise),
-         "four_corners": M(0.0, 0.05 * noise), "radius_constant": M(0.11, 0.005 * noise)}
+         "four_corners": M(0.0, 0.05 * noise), "radius_constant": M(0.11, 0.005 * noise),
+         "flat": M(0.0002, 0.0005 * noise, "m")}
     d.update(changes)
     return d
 
@@ -82,7 +83,7 @@ def test_structure_mirrors_the_tree():
         parents.setdefault(b, []).append(a)
     for leaf in net.leaf_loglik:
         assert len(parents[leaf]) == 1 and "_" in parents[leaf][0]
-    assert len(net.leaf_loglik) == 2 * 9 + 3
+    assert len(net.leaf_loglik) == 2 * len(square_meas()) + 3
 
 
 def test_exact_posterior_matches_pgmpy_both_ways():

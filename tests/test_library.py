@@ -28,7 +28,8 @@ def test_names_levels_and_order():
 
 def test_properties_are_well_formed():
     face = {"sides_straight", "sides_equal", "opposite_sides_equal", "angles_right",
-            "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners", "radius_constant"}
+            "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners", "radius_constant",
+            "flat"}
     obj = {"faces_congruent", "dihedral_right", "planar", "cylinder_fit", "sphere_fit"}
     assert {k for k, p in PROPERTIES.items() if p.level == "face"} == face
     assert {k for k, p in PROPERTIES.items() if p.level == "object"} == obj
@@ -220,3 +221,14 @@ def test_cli_unknown_concept_is_one_line_exit_2(capsys):
     assert main(["concept", "hexagon"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "hexagon" in err and "Traceback" not in err
+
+
+def test_a_prism_side_may_look_square_as_a_box_face_may():
+    """A prism's a x h side is a rectangle of any aspect: near-square sides must not
+    make a cube of a prism (the square weight is the box's share of its rectangles)."""
+    box, prism = template("box").face_concepts, template("prism").face_concepts
+    assert prism["square"] > 0
+    ratio_box = box["square"] / (box["square"] + box["rectangle"])
+    ratio_prism = prism["square"] / (prism["square"] + prism["rectangle"])
+    assert ratio_prism == pytest.approx(ratio_box, rel=0.2)
+    assert prism["rhomboid"] + prism["rhombus"] > prism["square"]
