@@ -59,8 +59,11 @@ __all__ = ["OK_SUFFIX", "FACE_COUNT", "HypothesisSpace", "Leaf", "FaceEvidence",
 #: such a face (its measurements are mostly large errors); ``face_count`` =
 #: ``{object concept: P(planar faces seen = 0, 1, 2, 3, >= 4)}`` measured for the
 #: current perception (``bench/accuracy.py --write-calibration``), overriding the two
-#: generic vectors for the concepts it names (None: the generic ones).
-DEFAULT_PARAMS: dict = {"face_count": None, "eps": 0.005, "eps_not_object": 0.1, "base_rate": 0.5,
+#: generic vectors for the concepts it names (None: the generic ones);
+#: ``holds_rates`` = ``{object concept: {property: P(holds)}}`` measured the same way
+#: for the object properties a template makes no claim about (a prism's dihedrals are
+#: right in the views that show one side only), instead of ``base_rate``.
+DEFAULT_PARAMS: dict = {"face_count": None, "holds_rates": None, "eps": 0.005, "eps_not_object": 0.1, "base_rate": 0.5,
                         "face_smoothing": 0.05, "face_corrupt": 0.3, "corrupt_holds": 0.1,
                         "faces_expected": (0.05, 0.25, 0.35, 0.25, 0.10),
                         "faces_unexpected": (0.85, 0.10, 0.03, 0.015, 0.005)}
@@ -139,12 +142,18 @@ class HypothesisSpace:
         oprops = tuple(dict.fromkeys([k for t in object_templates for k in t.asserts]
                                      + list(extra_object_props)))
 
-        def table(props, names, asserts, eps_not):
+        def table(props, names, asserts, eps_not, rates=None):
             out = np.full((len(props), len(names)), base)
             for j, n in enumerate(names):
                 for i, k in enumerate(props):
                     if k in asserts[n]:
                         out[i, j] = 1 - eps if asserts[n][k] else eps_not
+                    elif rates and k in (rates.get(n) or {}):
+                        r = float(rates[n][k])
+                        if not (np.isfinite(r) and 0.0 <= r <= 1.0):
+                            raise ParameterError(f"compiler holds_rates[{n!r}][{k!r}] must be "
+                                                 f"a probability, got {r}")
+                        out[i, j] = min(max(r, eps), 1 - eps)
             return out
         eps_not_obj = float(p["eps_not_object"])
         if not (0 < eps_not_obj < 0.5):
@@ -190,7 +199,9 @@ class HypothesisSpace:
         if not (0 <= rho < 1):
             raise ParameterError(f"compiler face_corrupt must be in [0, 1), got {rho}")
         return cls(fc, oc, fprops, oprops, table(fprops, fc, fa, eps),
-                   table(oprops, oc, oa, eps_not_obj), fgo,
+                   table(oprops, oc, oa, eps_not_obj,
+                         {str(c): dict(d) for c, d in dict(p.get("holds_rates") or {}).items()}),
+                   fgo,
                    prior(fc, face_prior), prior(oc, object_prior), fa, oa, count, None,
                    rho, float(p["corrupt_holds"]))
 

@@ -32,7 +32,7 @@ from perception.sensor import KINECT_V1_NOISE, SensorNoise
 from .compile import (CompiledNetwork, FaceEvidence, HypothesisSpace, Leaf, ObjectEvidence,
                       compile_evidence, evidence_from_tree, face_evidence_from_measurements,
                       hypothesis_space)
-from .likelihood import load_calibration, load_face_count, with_overrides
+from .likelihood import load_calibration, load_face_count, load_holds_rates, with_overrides
 from .score import DEFAULT_ALPHA, UNKNOWN, ObjectScore, score_network
 
 __all__ = ["Engine", "ScanResult", "ObjectResult", "FaceResult", "result_to_dict",
@@ -378,6 +378,10 @@ class Engine:
             # how many planar faces the current perception shows of each concept
             comp["face_count"] = (load_face_count() if cal == "default" else
                                   load_face_count(cal)) or None
+        if "holds_rates" not in comp and cal is not None:
+            # how often the properties a template makes no claim about hold in its views
+            comp["holds_rates"] = (load_holds_rates() if cal == "default" else
+                                   load_holds_rates(cal)) or None
         self.space_ = hypothesis_space(face_p, obj_p, comp, face_prior_ref=ref)
         self.noise_ = self._load_noise()
         self.classes_ = np.array(self.space_.face_concepts)

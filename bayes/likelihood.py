@@ -46,7 +46,8 @@ from perception.errors import ParameterError
 
 __all__ = ["DeviationPrior", "PropertyModel", "PROPERTY_MODELS", "log_likelihood",
            "likelihood_vector", "holds_tail_probability", "property_model", "with_overrides",
-           "CALIBRATION", "load_calibration", "calibration_document", "load_face_count"]
+           "CALIBRATION", "load_calibration", "calibration_document", "load_face_count",
+           "load_holds_rates"]
 
 _LOG_FLOOR = -700.0
 _SQRT_2_OVER_PI = float(np.sqrt(2.0 / np.pi))
@@ -343,9 +344,12 @@ _CAL_FIELDS = ("sigma_scale", "outlier_weight")
 
 
 def calibration_document(overrides: Mapping[str, Mapping], source: str = "",
-                         face_count: Mapping[str, list] | None = None) -> dict:
+                         face_count: Mapping[str, list] | None = None,
+                         holds_rates: Mapping[str, Mapping] | None = None) -> dict:
     """The JSON document of a likelihood calibration (``{property: {field: value}}``;
-    ``face_count``: ``{object concept: P(planar faces seen = 0, 1, 2, 3, >= 4)}``)."""
+    ``face_count``: ``{object concept: P(planar faces seen = 0, 1, 2, 3, >= 4)}``;
+    ``holds_rates``: ``{object concept: {property: P(holds)}}`` for the properties its
+    template makes no claim about)."""
     for name, fields in overrides.items():
         bad = set(fields) - set(_CAL_FIELDS)
         if bad:
@@ -355,7 +359,37 @@ def calibration_document(overrides: Mapping[str, Mapping], source: str = "",
            "properties": {k: {f: float(v) for f, v in d.items()} for k, d in overrides.items()}}
     if face_count:
         doc["face_count"] = {k: [round(float(x), 4) for x in v] for k, v in face_count.items()}
+    if holds_rates:
+        doc["holds_rates"] = {c: {k: round(float(x), 4) for k, x in d.items()}
+                              for c, d in holds_rates.items()}
     return doc
+
+
+def load_holds_rates(path=None) -> dict:
+    """``{object concept: {property: P(holds)}}`` of a calibration file ({} when the file
+    or the entry is absent).
+
+    Raises
+    ------
+    ParameterError
+        For an entry that is not a mapping of probabilities.
+    """
+    p = CALIBRATION if path is None else Path(path)
+    if not p.is_file():
+        return {}
+    load_calibration(p)                 # validates the document
+    from perception.io import read_json
+    hr = read_json(p).get("holds_rates") or {}
+    if not isinstance(hr, dict):
+        raise ParameterError(f"{p}: holds_rates must be an object concept -> rates")
+    out = {}
+    for c, d in hr.items():
+        if not isinstance(d, dict) or not all(
+                isinstance(x, (int, float)) and np.isfinite(x) and 0 <= x <= 1 for x in d.values()):
+            raise ParameterError(f"{p}: holds_rates.{c} = {d!r} must map properties to "
+                                 f"probabilities")
+        out[str(c)] = {str(k): float(x) for k, x in d.items()}
+    return out
 
 
 def load_face_count(path=None) -> dict:

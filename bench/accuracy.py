@@ -420,8 +420,36 @@ def calibration_table(recs: list[dict]) -> dict:
     for c, v in face_count.items():
         print(f"  {c:<10}" + "".join(f"{x:7.3f}" for x in v))
     suggest["__face_count__"] = face_count
+    # how often each object property that a concept's template makes no claim about
+    # holds in its views: the mixing weight of the property's holds / not-holds
+    # likelihoods (with the noise scales fitted above), by EM, Beta(1, 1) smoothed
+    from bayes.likelihood import with_overrides
+    from concepts.library import OBJECT_PROPERTIES
+    models = with_overrides({k: v for k, v in suggest.items() if not k.startswith("__")})
+    rates: dict = {}
+    print("\nP(property holds | concept) where the template makes no claim (EM):")
+    for c in OBJECT_CONCEPTS:
+        claims = template(c).asserts
+        for k in OBJECT_PROPERTIES:
+            if k in claims:
+                continue
+            items = [(l["value"], l["sigma"], l.get("scale_m") or 0.2) for rec in recs
+                     if rec["detected"] and rec["truth"] == c
+                     for l in rec["object_leaves"] if l["prop"] == k and l["sigma"] > 0]
+            if len(items) < 5:
+                continue
+            v, sg, sc = (np.array(x, float) for x in zip(*items))
+            ll = models[k].log_likelihood(v, sg, sc)
+            lr = np.exp(np.clip(ll[:, 0] - ll[:, 1], -50, 50))
+            pi = 0.5
+            for _ in range(200):
+                resp = pi * lr / (pi * lr + 1.0 - pi)
+                pi = (resp.sum() + 1.0) / (len(resp) + 2.0)
+            rates.setdefault(c, {})[k] = round(float(pi), 3)
+            print(f"  {c:<10}{k:<18} n {len(items):>3}  P(holds) {pi:.3f}")
+    suggest["__holds_rates__"] = rates
     print("\nsuggested likelihood overrides, Engine(params={'likelihood': ...}):")
-    print(json.dumps(suggest))
+    print(json.dumps({k: v for k, v in suggest.items() if not k.startswith("__")}))
     return suggest
 
 
@@ -472,8 +500,9 @@ def main(argv=None) -> int:
             from perception.io import write_json
             seeds = f"seeds {recs[0]['seed']}..{recs[-1]['seed']}"
             fc = suggest.pop("__face_count__")
+            hr = suggest.pop("__holds_rates__")
             write_json(args.write_calibration, calibration_document(
-                suggest, f"bench/accuracy.py, {len(recs)} synthesized scenes, {seeds}", fc))
+                suggest, f"bench/accuracy.py, {len(recs)} synthesized scenes, {seeds}", fc, hr))
             print(f"wrote {args.write_calibration}")
     if args.json:
         Path(args.json).write_text(json.dumps(metrics, indent=2, default=float))

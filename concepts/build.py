@@ -81,10 +81,35 @@ PLANAR_SIGMA = 0.05
 #: Fraction of an object's points a fitted cylinder / sphere must hold to shape its tree
 #: (``{e} ≀ SO(2) ≀ ℝ`` / ``{e} ≀ SO(3)``) when the object also has outlined planar faces.
 CURVED_FRACTION = 0.25
-#: Faces with fewer points than this share of the object's largest face are left out of
-#: ``dihedral_right``: strips of mixed pixels along a fold have planes between those of
-#: the faces they join (and a real face seen that obliquely has a poor normal anyway).
-DIHEDRAL_MIN_SHARE = 0.1
+#: A face of fewer points than this share of the object's largest face is left out of
+#: ``dihedral_right`` (a speck of mixed pixels; a real face seen at a grazing angle keeps
+#: a few per cent).
+DIHEDRAL_MIN_SHARE = 0.03
+#: A face whose normal lies on the arc between the normals of two larger faces, within
+#: this many degrees, and at least this far from both, is a strip of mixed pixels along
+#: their fold (its plane is between theirs): it is left out of ``dihedral_right``.
+FOLD_STRIP_DEG = 8.0
+
+
+def _fold_strips(faces) -> set:
+    """Ids of the faces whose normal lies between those of two larger faces of the
+    object (see :data:`FOLD_STRIP_DEG`): strips of mixed pixels along a fold.  A real
+    face seen at a grazing angle (a prism's side beyond the one facing the camera) has a
+    normal off that arc."""
+    out = set()
+    n = [np.asarray(f.plane.normal, dtype=np.float64) for f in faces]
+    size = [len(f.points_m) for f in faces]
+
+    def ang(a, b):
+        return math.degrees(math.acos(float(np.clip(a @ b, -1.0, 1.0))))
+    for k, f in enumerate(faces):
+        big = [i for i in range(len(faces)) if size[i] > size[k]]
+        for ii, i in enumerate(big):
+            for j in big[ii + 1:]:
+                a, b, ab = ang(n[i], n[k]), ang(n[k], n[j]), ang(n[i], n[j])
+                if min(a, b) >= FOLD_STRIP_DEG and a + b - ab < FOLD_STRIP_DEG:
+                    out.add(f.id)
+    return out
 #: Systematic plane-normal error of a depth camera (calibration, depth distortion), deg.
 NORMAL_SYSTEMATIC_DEG = 0.5
 #: A fit error counts as "holds" when choosing the structure (notation) of a built tree
@@ -623,11 +648,13 @@ def _object_face_measurements(faces: list, trees: list) -> dict:
     # dihedrals between the faces outlined with four corners: every face of a cube, box
     # or parallelogram prism has four; a triangle or pentagon is a fragment (a strip of
     # mixed pixels along an edge, a piece cut off by the segmentation), whose plane
-    # meets the real faces at any angle; so does a face of less than
-    # DIHEDRAL_MIN_SHARE of the largest face's points (a strip along a fold)
+    # meets the real faces at any angle; so does a strip of mixed pixels along a fold
+    # (:func:`_fold_strips`), and a speck of DIHEDRAL_MIN_SHARE
+    strips = _fold_strips(faces)
     most = max((len(f.points_m) for f in faces), default=0)
+    strips |= {f.id for f in faces if len(f.points_m) < DIHEDRAL_MIN_SHARE * most}
     quads = [f for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) == 4
-             and len(f.points_m) >= DIHEDRAL_MIN_SHARE * most]
+             and f.id not in strips]
     if len(quads) >= 2:
         ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in quads]
         sg = [_normal_sigma_deg(f) for f in quads]
@@ -749,8 +776,9 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
         # of a sphere segmented as a face: its residual exceeds the noise by HOLDS_Z
         # sigma) are not on a planar face either
         n_bent = 0
+        measured = {id(f): t.measurements.get("flat") for f, t in zip(faces, trees)}
         for f in obj.faces:
-            m = flat_measurement(f, noise)
+            m = measured[id(f)] if id(f) in measured else flat_measurement(f, noise)
             if m is not None and m.value > HOLDS_Z * m.sigma:
                 n_bent += len(f.points_m)
         meas["planar"] = Measurement((n_curved + n_bent) / total, PLANAR_SIGMA, total, "1")

@@ -770,3 +770,20 @@ def test_dihedrals_leave_out_strips_along_the_folds():
     dr = good.measurements["dihedral_right"]
     assert with_strip.measurements["dihedral_right"].value == pytest.approx(dr.value)
     assert dr.value < 3 * dr.sigma
+
+
+def test_a_grazing_prism_side_is_not_a_fold_strip():
+    """A small prism side at 60 deg to the big one keeps its (non-right) dihedral: its
+    normal is off the arc between the base's and the big side's normals."""
+    from concepts.build import _fold_strips
+    R = view_rotation()
+    c = np.array([0.0, 0.0, 1.0])
+    x, y, z = R[:, 0], R[:, 1], R[:, 2]
+    a = math.radians(60.0)
+    s2 = math.cos(a) * x + math.sin(a) * y          # the second side's normal
+    faces = [known_face(0, parallelogram2(0.2, 0.2, 60), c + 0.06 * z, x, y),
+             known_face(1, parallelogram2(0.2, 0.12, 90), c + 0.1 * x, y, z),
+             known_face(2, parallelogram2(0.06, 0.04, 90), c + 0.1 * s2, z, np.cross(s2, z))]
+    assert _fold_strips(faces) == set()
+    t = object_tree(ObjectSegment(0, tuple(faces), (), (), c))
+    assert t.measurements["dihedral_right"].value > 20.0

@@ -131,3 +131,28 @@ def test_face_count_round_trips_through_a_calibration_file(tmp_path):
     p.write_text(json.dumps(doc))
     with pytest.raises(ParameterError):
         load_face_count(p)
+
+
+def test_holds_rates_round_trip_and_replace_the_base_rate(tmp_path):
+    import json
+    from bayes.compile import hypothesis_space
+    from bayes.likelihood import calibration_document, load_holds_rates
+    doc = calibration_document({"angles_right": {"sigma_scale": 2.0}}, "test", None,
+                               {"prism": {"dihedral_right": 0.35}})
+    p = tmp_path / "cal.json"
+    p.write_text(json.dumps(doc))
+    rates = load_holds_rates(p)
+    assert rates == {"prism": {"dihedral_right": 0.35}}
+    sp = hypothesis_space(params={"holds_rates": rates})
+    base = hypothesis_space()
+    i, j = sp.object_props.index("dihedral_right"), sp.object_concepts.index("prism")
+    assert sp.object_holds[i, j] == pytest.approx(0.35) and base.object_holds[i, j] == 0.5
+    # a template's own claims are not overridden
+    box = sp.object_concepts.index("box")
+    assert sp.object_holds[i, box] == base.object_holds[i, box] > 0.99
+    doc["holds_rates"] = {"prism": {"dihedral_right": 1.5}}
+    p.write_text(json.dumps(doc))
+    with pytest.raises(ParameterError):
+        load_holds_rates(p)
+    with pytest.raises(ParameterError):
+        hypothesis_space(params={"holds_rates": {"prism": {"dihedral_right": -0.1}}})
