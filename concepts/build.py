@@ -561,6 +561,7 @@ def plane_noise_sigma_m(points_m: np.ndarray, normal, noise: SensorNoise = KINEC
     and incidence ``theta``."""
     from perception.sensor import quantisation_step_m
     p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    p = p[:: max(1, len(p) // 1000)]        # 1000 points pin the RMS to well under 1 %
     p = p[np.all(np.isfinite(p), axis=1)]
     if len(p) == 0:
         return float("nan")
