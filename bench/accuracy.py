@@ -61,10 +61,37 @@ def _angle_deg(a, b) -> float:
 
 
 
-def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True) -> list[dict]:
-    """Run perception + concepts on ``n`` random scenes; return per-object records."""
+def _segment(engine: Engine, sc, seed: int, d: float, cache: str | None):
+    """Perception's segmentation of scene ``sc``, from the pickle cache ``cache``
+    (a folder) when present there, else computed (and stored when ``cache`` is set).
+
+    The cache lets changes of the concept and Bayes layers be measured on the same
+    segmentations in seconds per scene; it is keyed by seed and distance only, so
+    clear it after changing perception.
+    """
+    import pickle
+    f = Path(cache) / f"seg_{seed}_{d:.6f}.pkl" if cache else None
+    if f is not None and f.is_file():
+        return pickle.loads(f.read_bytes())
+    from perception.pipeline import segment_scan
+    seg = segment_scan(engine._scan(sc), engine.noise_, engine.perception_params_)
+    if f is not None:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        tmp = f.with_suffix(".tmp")
+        tmp.write_bytes(pickle.dumps(seg, protocol=pickle.HIGHEST_PROTOCOL))
+        tmp.replace(f)
+    return seg
+
+
+def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True,
+            cache: str | None = None) -> list[dict]:
+    """Run perception + concepts on ``n`` random scenes; return per-object records.
+
+    ``cache``: a folder of pickled segmentations (see :func:`_segment`).
+    """
     from perception import synth
     engine = Engine()
+    engine._setup()
     rng = np.random.default_rng(seed)
     recs = []
     t0 = time.perf_counter()
@@ -83,7 +110,8 @@ def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True) -> list[dict]:
         rec["top_face"] = top["concept"] if top else None
         rec["top_face_is_top"] = bool(named)
         try:
-            res = engine.classify(sc)
+            seg = _segment(engine, sc, seed + i, d, cache)
+            res = engine.classify_segmentation(seg)
         except Exception as err:  # a crash of a stage is a miss, reported
             rec["error"] = f"{type(err).__name__}: {err}"[:200]
             recs.append(rec)
@@ -100,6 +128,32 @@ def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True) -> list[dict]:
                 rec["faces"] = [{"id": f.id, "leaves": [_leaf_rec(l) for l in f.leaves]}
                                 for f in net.evidence.faces]
                 rec["face_normals"] = {str(f.id): list(f.normal) for f in o.faces}
+                seg_obj = next((so for so in seg.objects if so.id == o.id), None)
+                if seg_obj is not None:     # what perception gave (for studying failures)
+                    rec["seg_faces"] = [
+                        {"id": int(f.id), "n_points": int(len(f.points_m)),
+                         "complete": bool(f.complete),
+                         "corners": (int(len(f.outline.side_lengths_m))
+                                     if f.outline is not None else None)}
+                        for f in seg_obj.faces]
+                    rec["seg_curved"] = [
+                        {"n_points": int(len(c.points_m)),
+                         "fit": ("cylinder" if c.cylinder is not None else
+                                 "sphere" if c.sphere is not None else None)}
+                        for c in seg_obj.curved]
+                # every seen planar face of the truth (200+ pixels): the detected face
+                # with most points within 15 deg of its normal gets its concept (for the
+                # calibration of the face properties)
+                rec["face_truth"] = {}
+                npts = {int(f.id): int(len(f.points_m)) for f in
+                        (seg_obj.faces if seg_obj is not None else ())}
+                for tf in planar:
+                    if tf["pixels"] < 200:
+                        continue
+                    near = [f for f in o.faces if _angle_deg(f.normal, tf["normal"]) < 15.0]
+                    if near:
+                        best = max(near, key=lambda f: npts.get(int(f.id), 0))
+                        rec["face_truth"][str(int(best.id))] = tf["concept"]
                 rec["top_face_id"] = None
                 if top is not None and o.faces:
                     ang = [_angle_deg(f.normal, top["normal"]) for f in o.faces]
@@ -310,7 +364,9 @@ def _fit_holds_mixture(prop: str, items: list) -> tuple[float, float]:
 
 
 def calibration_table(recs: list[dict]) -> dict:
-    """Quantiles of z = value / sigma of each property where the truth says it holds."""
+    """Quantiles of z = value / sigma of each property where the truth says it holds
+    (object properties of every detected object; face properties of every detected face
+    matched to a seen face of the truth, see :func:`collect`)."""
     from concepts.library import template
     zs: dict = {}
     held: dict = {}      # property -> [(value, sigma, scale_m)] where it holds
@@ -325,13 +381,16 @@ def calibration_table(recs: list[dict]) -> dict:
         for l in rec["object_leaves"]:
             if ot.get(l["prop"]) is True and l["sigma"] > 0:
                 keep(l)
-        fid = rec.get("top_face_id")
-        if fid is None or rec["top_face"] is None:
-            continue
-        ft = template(rec["top_face"]).asserts
+        # the faces matched to a seen face of the truth (older records: the top face)
+        named = rec.get("face_truth")
+        if named is None:
+            fid = rec.get("top_face_id")
+            named = {} if fid is None or rec["top_face"] is None else {str(fid): rec["top_face"]}
         for f in rec["faces"]:
-            if f["id"] != fid:
+            concept = named.get(str(f["id"]))
+            if concept is None:
                 continue
+            ft = template(concept).asserts
             for l in f["leaves"]:
                 if ft.get(l["prop"]) is True and l["sigma"] > 0:
                     keep(l)
@@ -361,8 +420,36 @@ def calibration_table(recs: list[dict]) -> dict:
     for c, v in face_count.items():
         print(f"  {c:<10}" + "".join(f"{x:7.3f}" for x in v))
     suggest["__face_count__"] = face_count
+    # how often each object property that a concept's template makes no claim about
+    # holds in its views: the mixing weight of the property's holds / not-holds
+    # likelihoods (with the noise scales fitted above), by EM, Beta(1, 1) smoothed
+    from bayes.likelihood import with_overrides
+    from concepts.library import OBJECT_PROPERTIES
+    models = with_overrides({k: v for k, v in suggest.items() if not k.startswith("__")})
+    rates: dict = {}
+    print("\nP(property holds | concept) where the template makes no claim (EM):")
+    for c in OBJECT_CONCEPTS:
+        claims = template(c).asserts
+        for k in OBJECT_PROPERTIES:
+            if k in claims:
+                continue
+            items = [(l["value"], l["sigma"], l.get("scale_m") or 0.2) for rec in recs
+                     if rec["detected"] and rec["truth"] == c
+                     for l in rec["object_leaves"] if l["prop"] == k and l["sigma"] > 0]
+            if len(items) < 5:
+                continue
+            v, sg, sc = (np.array(x, float) for x in zip(*items))
+            ll = models[k].log_likelihood(v, sg, sc)
+            lr = np.exp(np.clip(ll[:, 0] - ll[:, 1], -50, 50))
+            pi = 0.5
+            for _ in range(200):
+                resp = pi * lr / (pi * lr + 1.0 - pi)
+                pi = (resp.sum() + 1.0) / (len(resp) + 2.0)
+            rates.setdefault(c, {})[k] = round(float(pi), 3)
+            print(f"  {c:<10}{k:<18} n {len(items):>3}  P(holds) {pi:.3f}")
+    suggest["__holds_rates__"] = rates
     print("\nsuggested likelihood overrides, Engine(params={'likelihood': ...}):")
-    print(json.dumps(suggest))
+    print(json.dumps({k: v for k, v in suggest.items() if not k.startswith("__")}))
     return suggest
 
 
@@ -375,6 +462,9 @@ def main(argv=None) -> int:
     ap.add_argument("--calibrate", action="store_true",
                     help="print the z = error / sigma quantiles of properties that hold")
     ap.add_argument("--json", metavar="PATH", help="write the metrics as JSON")
+    ap.add_argument("--seg-cache", metavar="DIR",
+                    help="cache perception's segmentations in DIR (pickles keyed by seed "
+                         "and distance; clear it after changing perception)")
     ap.add_argument("--write-calibration", metavar="JSON",
                     help="fit the likelihood noise scales to these scenes and write them "
                          "(bayes/data/likelihood.json is what the engine loads)")
@@ -387,7 +477,7 @@ def main(argv=None) -> int:
     if args.rescore:
         recs = json.loads(Path(args.rescore).read_text())
     else:
-        recs = collect(args.n, args.seed)
+        recs = collect(args.n, args.seed, cache=args.seg_cache)
         if args.save:
             Path(args.save).write_text(json.dumps(recs))
     t1 = time.perf_counter()
@@ -410,8 +500,9 @@ def main(argv=None) -> int:
             from perception.io import write_json
             seeds = f"seeds {recs[0]['seed']}..{recs[-1]['seed']}"
             fc = suggest.pop("__face_count__")
+            hr = suggest.pop("__holds_rates__")
             write_json(args.write_calibration, calibration_document(
-                suggest, f"bench/accuracy.py, {len(recs)} synthesized scenes, {seeds}", fc))
+                suggest, f"bench/accuracy.py, {len(recs)} synthesized scenes, {seeds}", fc, hr))
             print(f"wrote {args.write_calibration}")
     if args.json:
         Path(args.json).write_text(json.dumps(metrics, indent=2, default=float))

@@ -67,7 +67,8 @@ from concepts import library as lib
 from concepts.axioms import data_group
 from concepts.wreath import Measurement, WreathProduct
 
-__all__ = ["face_tree", "object_tree", "face_measurements", "annotate_segment_dict",
+__all__ = ["face_tree", "object_tree", "face_measurements", "flat_measurement", "FLAT_NOISE_REL",
+           "plane_noise_sigma_m", "annotate_segment_dict",
            "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "HOLDS_Z",
            "DECISION_FLOORS", "CURVED_FRACTION"]
 
@@ -80,6 +81,35 @@ PLANAR_SIGMA = 0.05
 #: Fraction of an object's points a fitted cylinder / sphere must hold to shape its tree
 #: (``{e} ≀ SO(2) ≀ ℝ`` / ``{e} ≀ SO(3)``) when the object also has outlined planar faces.
 CURVED_FRACTION = 0.25
+#: A face of fewer points than this share of the object's largest face is left out of
+#: ``dihedral_right`` (a speck of mixed pixels; a real face seen at a grazing angle keeps
+#: a few per cent).
+DIHEDRAL_MIN_SHARE = 0.03
+#: A face whose normal lies on the arc between the normals of two larger faces, within
+#: this many degrees, and at least this far from both, is a strip of mixed pixels along
+#: their fold (its plane is between theirs): it is left out of ``dihedral_right``.
+FOLD_STRIP_DEG = 8.0
+
+
+def _fold_strips(faces) -> set:
+    """Ids of the faces whose normal lies between those of two larger faces of the
+    object (see :data:`FOLD_STRIP_DEG`): strips of mixed pixels along a fold.  A real
+    face seen at a grazing angle (a prism's side beyond the one facing the camera) has a
+    normal off that arc."""
+    out = set()
+    n = [np.asarray(f.plane.normal, dtype=np.float64) for f in faces]
+    size = [len(f.points_m) for f in faces]
+
+    def ang(a, b):
+        return math.degrees(math.acos(float(np.clip(a @ b, -1.0, 1.0))))
+    for k, f in enumerate(faces):
+        big = [i for i in range(len(faces)) if size[i] > size[k]]
+        for ii, i in enumerate(big):
+            for j in big[ii + 1:]:
+                a, b, ab = ang(n[i], n[k]), ang(n[k], n[j]), ang(n[i], n[j])
+                if min(a, b) >= FOLD_STRIP_DEG and a + b - ab < FOLD_STRIP_DEG:
+                    out.add(f.id)
+    return out
 #: Systematic plane-normal error of a depth camera (calibration, depth distortion), deg.
 NORMAL_SYSTEMATIC_DEG = 0.5
 #: A fit error counts as "holds" when choosing the structure (notation) of a built tree
@@ -179,7 +209,7 @@ def face_measurements(outline: Outline) -> dict:
         float(np.max(np.abs(A + A[nxt] - target))),
         _rms_under_holds(lambda e: np.max(np.abs(e + e[:, nxt]), axis=1), sA), k, "deg")
     thr = _finite(ps.get("threshold", float("nan")), 0.9)
-    psig = max((1.0 - thr) / 3.0, 1e-3)
+    psig = math.hypot(max((1.0 - thr) / 3.0, 1e-3), _prst_corner_sigma(o, sL))
     diag = [float(x) for x in ps.get("diagonals", []) if np.isfinite(x)]
     bis = [float(x) for x in ps.get("side_bisectors", []) if np.isfinite(x)]
     if diag:
@@ -189,73 +219,159 @@ def face_measurements(outline: Outline) -> dict:
     return out
 
 
-#: A side shorter than this fraction of the median side of a five-cornered outline is
-#: a cut-off corner: the FEP rounds an acute corner (a 40-60 deg rhombus corner) into
-#: a short fifth side.
-CUT_CORNER_FRACTION = 0.25
+#: ``1 - PRST score`` of a symmetric polygon whose corners move by ``sigma_c``: the
+#: symmetric difference of the shape and its mirror image is about the perimeter times
+#: the corner error, so its RMS is ``PRST_KAPPA sigma_c perimeter / area``; a Monte
+#: Carlo of noisy squares, 2:1 to 4:1 rectangles and 40-55 deg rhombi gives 0.6-1.7
+#: (``tests/test_build.py``).
+PRST_KAPPA = 1.0
 
 
-def _repair_cut_corner(o: Outline) -> tuple[Outline, float]:
-    """A five-cornered outline with one very short side as the quadrilateral it cut:
-    the short side's neighbours are extended to their intersection.
-
-    Returns the outline (unchanged when there is nothing to repair) and the short
-    side's length as a fraction of the median side (0 when unchanged), which is
-    added to ``four_corners`` (a corner cut by a side of fraction f counts f).
-    """
+def _prst_corner_sigma(o: Outline, side_sigma_m: np.ndarray) -> float:
+    """RMS of ``1 - PRST score`` of an axis of symmetry that the corner noise alone
+    gives (see :data:`PRST_KAPPA`); a corner moves by ``side_sigma / sqrt(2)`` (a
+    side's length error is the difference of its two corners' errors)."""
     c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
-    L = np.asarray(o.side_lengths_m, dtype=np.float64)
-    if len(c) != 5 or len(L) != 5 or not np.all(np.isfinite(L)):
-        return o, 0.0
-    i = int(np.argmin(L))                       # side i runs from corner i to corner i+1
-    frac = float(L[i] / max(np.median(L), 1e-12))
-    if frac >= CUT_CORNER_FRACTION:
-        return o, 0.0
-    p0, p1 = c[(i - 1) % 5], c[i]               # side i-1 extended beyond corner i
-    q0, q1 = c[(i + 2) % 5], c[(i + 1) % 5]     # side i+1 extended back beyond corner i+1
+    if len(c) < 3:
+        return 0.0
+    area = _polygon_area(c)
+    per = float(np.sum(np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)))
+    sig_c = float(np.median(side_sigma_m)) / math.sqrt(2.0)
+    if not (area > 0 and math.isfinite(sig_c)):
+        return 0.0
+    return PRST_KAPPA * sig_c * per / area
+
+
+#: Largest share of a quadrilateral's area that the corners cut off an outline may
+#: miss: the FEP rounds an acute corner (a 40-60 deg rhombus corner) or a corner lost
+#: in edge noise into a short extra side, which cuts a thin triangle off the
+#: quadrilateral (a cut side of a quarter of a 50 deg corner's sides misses ~1 %; the
+#: side of a regular pentagon would have to miss 45 %).
+CUT_AREA_FRACTION = 0.12
+
+
+def _polygon_area(c: np.ndarray) -> float:
+    x, y = c[:, 0], c[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _side_cut(c: np.ndarray, i: int):
+    """The corner where the neighbours of side ``i`` (corner i -> i+1) meet when
+    extended beyond it, and the area of the triangle it adds; None when they diverge."""
+    k = len(c)
+    p0, p1 = c[(i - 1) % k], c[i]               # side i-1 extended beyond corner i
+    q0, q1 = c[(i + 2) % k], c[(i + 1) % k]     # side i+1 extended back beyond corner i+1
     d1, d2 = p1 - p0, q1 - q0
     den = d1[0] * d2[1] - d1[1] * d2[0]
     if abs(den) < 1e-12 * max(np.linalg.norm(d1) * np.linalg.norm(d2), 1e-24):
-        return o, 0.0
+        return None
     t = ((q0[0] - p0[0]) * d2[1] - (q0[1] - p0[1]) * d2[0]) / den
+    u = ((q0[0] - p0[0]) * d1[1] - (q0[1] - p0[1]) * d1[0]) / den
+    if not (t > 1.0 and u > 1.0):               # the extensions meet behind the side
+        return None
     x = p0 + t * d1
-    keep = [j for j in range(5) if j not in (i, (i + 1) % 5)]
+    return x, _polygon_area(np.array([p1, x, q1]))
+
+
+def _without_side(o: Outline, i: int, x: np.ndarray) -> Outline:
+    """Outline ``o`` with side ``i`` replaced by the corner ``x`` where its neighbours meet."""
+    from dataclasses import replace
+    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    k = len(c)
     # the new corner takes the place of corners i and i+1 (counter-clockwise order kept)
-    order = sorted(keep + [i])
-    new_c = np.array([x if j == i else c[j] for j in order])
-    if i == 4:                                  # corners 4 and 0 merged: new corner first
-        new_c = np.array([x] + [c[j] for j in (1, 2, 3)])
-    k = len(new_c)
+    if i == k - 1:                              # corners k-1 and 0 merged: new corner first
+        corner_old = [None] + list(range(1, k - 1))
+    else:
+        corner_old = list(range(i)) + [None] + list(range(i + 2, k))
+    new_c = np.array([x if j is None else c[j] for j in corner_old])
     nxt, prv = np.roll(new_c, -1, axis=0), np.roll(new_c, 1, axis=0)
     new_L = np.linalg.norm(nxt - new_c, axis=1)
-    u, v = prv - new_c, nxt - new_c
-    cosang = np.einsum("ij,ij->i", u, v) / np.maximum(
-        np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-12)
+    uu, vv = prv - new_c, nxt - new_c
+    cosang = np.einsum("ij,ij->i", uu, vv) / np.maximum(
+        np.linalg.norm(uu, axis=1) * np.linalg.norm(vv, axis=1), 1e-12)
     new_A = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
-    # per side / corner uncertainties: sides keep theirs (the short one goes); the new
-    # corner's angle combines the two corners it replaces
+    # per side / corner uncertainties: sides keep theirs (the cut one goes; a side is
+    # named by its start corner, the new corner starts the old side i+1); the new
+    # corner's angle is that of two long sides, measured like any other corner's: its
+    # uncertainty is the other corners' (the two it replaces were measured on the short
+    # side and are far less certain)
     sL = np.asarray(o.side_sigma_m, dtype=np.float64)
     sA = np.asarray(o.angle_sigma_deg, dtype=np.float64)
     res = np.asarray(o.side_residuals_m, dtype=np.float64)
     cnt = np.asarray(o.side_counts)
-    # old index of each new corner (None: the intersection) and of each new side (a
-    # side is named by its start corner; the intersection starts the old side i+1)
-    old_of = {tuple(np.round(c[j], 12)): j for j in range(5)}
-    corner_old = [old_of.get(tuple(np.round(q, 12))) for q in new_c]
-    side_map = [(i + 1) % 5 if j is None else j for j in corner_old]
-    # the new corner's angle is that of two long sides, measured like any other
-    # corner's: its uncertainty is the other corners' (the two it replaces were
-    # measured on the short side and are far less certain)
+    side_map = [(i + 1) % k if j is None else j for j in corner_old]
     kept = [float(sA[j]) for j in corner_old if j is not None]
     corner_sig = [float(np.median(kept)) if j is None else float(sA[j]) for j in corner_old]
-    from dataclasses import replace
+    return replace(o, corners_2d=new_c, side_lengths_m=new_L, angles_deg=new_A,
+                   side_sigma_m=sL[side_map], angle_sigma_deg=np.array(corner_sig),
+                   side_residuals_m=res[side_map], side_counts=cnt[side_map])
+
+
+def _repair_cut_corner(o: Outline) -> tuple[Outline, float]:
+    """An outline of five or six corners as the quadrilateral whose corners it cut.
+
+    Repeatedly, the side whose neighbours, extended to their intersection, add the
+    least area is replaced by that intersection, while the added area stays within
+    :data:`CUT_AREA_FRACTION` of the quadrilateral's.
+
+    Returns the outline (unchanged when it cannot be repaired so) and the cut sides'
+    total length as a fraction of the repaired quadrilateral's median side (0 when
+    unchanged), which is added to ``four_corners``.
+    """
+    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    L = np.asarray(o.side_lengths_m, dtype=np.float64)
+    k = len(c)
+    if k not in (5, 6) or len(L) != k or not np.all(np.isfinite(c)) or not np.all(np.isfinite(L)):
+        return o, 0.0
+    cur, cut_len, added = o, 0.0, 0.0
     try:
-        out = replace(o, corners_2d=new_c, side_lengths_m=new_L, angles_deg=new_A,
-                      side_sigma_m=sL[side_map], angle_sigma_deg=np.array(corner_sig),
-                      side_residuals_m=res[side_map], side_counts=cnt[side_map])
+        while len(cur.corners_2d) > 4:
+            cc = np.asarray(cur.corners_2d, dtype=np.float64)
+            best = None
+            for i in range(len(cc)):
+                r = _side_cut(cc, i)
+                if r is not None and (best is None or r[1] < best[2]):
+                    best = (i, r[0], r[1])
+            if best is None:
+                return o, 0.0
+            i, x, a = best
+            cut_len += float(np.linalg.norm(cc[(i + 1) % len(cc)] - cc[i]))
+            added += a
+            cur = _without_side(cur, i, x)
     except (TypeError, ValueError, IndexError):
         return o, 0.0
-    return out, frac
+    quad = _polygon_area(np.asarray(cur.corners_2d, dtype=np.float64))
+    if not quad > 0 or added > CUT_AREA_FRACTION * quad:
+        return o, 0.0
+    cur = _with_quadrilateral_prst(cur)
+    return cur, cut_len / max(float(np.median(cur.side_lengths_m)), 1e-12)
+
+
+def _line_deg(v) -> float:
+    return float(np.mod(np.degrees(np.arctan2(v[1], v[0])), 180.0))
+
+
+def _with_quadrilateral_prst(o: Outline) -> Outline:
+    """``o`` with the PRST scores of its (repaired) quadrilateral's diagonals and side
+    bisectors: the outline's own scores are of the axes of the polygon it was
+    (a pentagon's corner and side axes), not of the quadrilateral's."""
+    from dataclasses import replace
+    from perception.prst import reflection_scores
+    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    dirs = [_line_deg(c[(i + 1) % 4] - c[i]) for i in range(4)]
+    diag = [_line_deg(c[i + 2] - c[i]) for i in range(2)]
+    bis = []
+    for i in range(2):      # the mean direction of opposite sides i, i + 2, turned by 90 deg
+        z = np.exp(2j * np.radians(dirs[i])) + np.exp(2j * np.radians(dirs[i + 2]))
+        bis.append(float(np.mod(np.degrees(np.angle(z)) / 2.0 + 90.0, 180.0)))
+    try:
+        sc = reflection_scores(c, np.array(diag + bis))
+    except (ParameterError, ValueError):
+        return o
+    ps = dict(o.prst_scores or {})
+    ps.update({"diagonals": [float(x) for x in sc[:2]], "side_bisectors": [float(x) for x in sc[2:]],
+               "diagonal_axes_deg": diag, "side_bisector_axes_deg": bis})
+    return replace(o, prst_scores=ps)
 
 
 def _holds(meas: dict, key: str) -> bool:
@@ -368,6 +484,9 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
         raise ParameterError(f"face_tree: face {face.id} has no outline (too small)")
     o, cut = _repair_cut_corner(o)
     meas = face_measurements(o)
+    flat = flat_measurement(face, noise)
+    if flat is not None:
+        meas["flat"] = flat
     if cut > 0 and "four_corners" in meas:
         fc = meas["four_corners"]
         meas["four_corners"] = Measurement(fc.value + cut, fc.sigma, fc.n, fc.unit)
@@ -429,6 +548,53 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
     return tree
 
 
+#: Relative uncertainty of the sensor model's noise level (depth calibration, the noise
+#: model's own fit): a plane that explains its points leaves an RMS residual of
+#: ``sigma (1 +- this)``.
+FLAT_NOISE_REL = 0.1
+
+
+def plane_noise_sigma_m(points_m: np.ndarray, normal, noise: SensorNoise = KINECT_V1_NOISE) -> float:
+    """RMS over the points of the sensor noise along a plane's normal, metres: axial noise
+    times cos(theta), the lateral footprint times sin(theta), and the disparity
+    quantisation step (uniform, step / sqrt(12)) times cos(theta), at each point's depth
+    and incidence ``theta``."""
+    from perception.sensor import quantisation_step_m
+    p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    p = p[:: max(1, len(p) // 1000)]        # 1000 points pin the RMS to well under 1 %
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) == 0:
+        return float("nan")
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / max(np.linalg.norm(n), 1e-12)
+    ray = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
+    cos_t = np.clip(np.abs(ray @ n), 0.0, 1.0)
+    theta = np.arccos(cos_t)
+    ax = np.asarray(noise.sigma_z(p[:, 2], theta)) * cos_t
+    lat = np.asarray(noise.sigma_lateral_px(theta)) * p[:, 2] / KINECT_V1.fx * np.sin(theta)
+    q = np.asarray(quantisation_step_m(p[:, 2], KINECT_V1.fx, noise)) * cos_t / math.sqrt(12.0)
+    return float(np.sqrt(np.mean(ax ** 2 + lat ** 2 + q ** 2)))
+
+
+def flat_measurement(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> Measurement | None:
+    """A face's plane-fit RMS residual in excess of the sensor noise (metres),
+    ``sqrt(rms^2 - sigma^2)`` with ``sigma`` = :func:`plane_noise_sigma_m`; its sigma
+    ``sigma sqrt(2 tau + tau^2)`` (``tau`` = :data:`FLAT_NOISE_REL`) is the most that a
+    plane which explains the points leaves.  A patch of a cylinder's side or of a sphere
+    segmented as a face leaves more (:func:`object_tree` counts its points as curved in
+    ``planar``).  None when the face has fewer than 10 points."""
+    pts = np.asarray(face.points_m, dtype=np.float64).reshape(-1, 3)
+    rms = _finite(getattr(face.plane, "rms_m", float("nan")), float("nan"))
+    if len(pts) < 10 or not math.isfinite(rms):
+        return None
+    sig = plane_noise_sigma_m(pts, face.plane.normal, noise)
+    if not (math.isfinite(sig) and sig > 0):
+        return None
+    tau = FLAT_NOISE_REL
+    return Measurement(float(math.sqrt(max(rms ** 2 - sig ** 2, 0.0))),
+                       float(sig * math.sqrt(2 * tau + tau ** 2)), int(len(pts)), "m")
+
+
 # ----------------------------------------------------------------------------- objects
 def _normal_sigma_deg(face: Face) -> float:
     """Standard uncertainty of a face's plane normal, degrees (noise + systematic floor)."""
@@ -483,8 +649,13 @@ def _object_face_measurements(faces: list, trees: list) -> dict:
     # dihedrals between the faces outlined with four corners: every face of a cube, box
     # or parallelogram prism has four; a triangle or pentagon is a fragment (a strip of
     # mixed pixels along an edge, a piece cut off by the segmentation), whose plane
-    # meets the real faces at any angle
-    quads = [f for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) == 4]
+    # meets the real faces at any angle; so does a strip of mixed pixels along a fold
+    # (:func:`_fold_strips`), and a speck of DIHEDRAL_MIN_SHARE
+    strips = _fold_strips(faces)
+    most = max((len(f.points_m) for f in faces), default=0)
+    strips |= {f.id for f in faces if len(f.points_m) < DIHEDRAL_MIN_SHARE * most}
+    quads = [f for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) == 4
+             and f.id not in strips]
     if len(quads) >= 2:
         ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in quads]
         sg = [_normal_sigma_deg(f) for f in quads]
@@ -602,7 +773,16 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
     n_curved = sum(len(c.points_m) for c in obj.curved)
     total = n_face_pts + n_curved
     if total:
-        meas["planar"] = Measurement(n_curved / total, PLANAR_SIGMA, total, "1")
+        # the points of a "face" that no plane explains (a patch of a cylinder's side or
+        # of a sphere segmented as a face: its residual exceeds the noise by HOLDS_Z
+        # sigma) are not on a planar face either
+        n_bent = 0
+        measured = {id(f): t.measurements.get("flat") for f, t in zip(faces, trees)}
+        for f in obj.faces:
+            m = measured[id(f)] if id(f) in measured else flat_measurement(f, noise)
+            if m is not None and m.value > HOLDS_Z * m.sigma:
+                n_bent += len(f.points_m)
+        meas["planar"] = Measurement((n_curved + n_bent) / total, PLANAR_SIGMA, total, "1")
     cyls = [c for c in obj.curved if getattr(c, "cylinder", None) is not None]
     sphs = [c for c in obj.curved if getattr(c, "sphere", None) is not None]
     for c in cyls[:1]:
