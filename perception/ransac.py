@@ -983,13 +983,15 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
     ev = np.linalg.eigvalsh(np.cov(pts.T))
     if ev[1] <= 1e-6 * max(ev[2], 1e-30):
         return segment
-    nrm = None
+    nrm, npts = None, pts
     if segment.normals is not None:
         nn = np.asarray(segment.normals, dtype=np.float64).reshape(-1, 3)
         if len(nn) == len(np.asarray(segment.points_m).reshape(-1, 3)):
             nn = nn[keep]
-            if np.all(np.isfinite(nn)):
-                nrm = nn
+            ok = np.isfinite(nn).all(axis=1)
+            # the depth path leaves no normal at edge pixels: the axis comes from the others
+            if ok.sum() >= max(8, len(nn) // 2):
+                nrm, npts = (nn, pts) if ok.all() else (nn[ok], pts[ok])
     if nrm is None:
         nrm = estimate_normals(pts, k=min(16, len(pts)))
     extent = float(np.max(np.ptp(pts, axis=0)))
@@ -1001,7 +1003,7 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
                 f = S.fit_sphere(pts)
                 res = np.linalg.norm(pts - f.center_m, axis=1) - f.radius_m
             else:
-                f = S.fit_cylinder(pts, S.cylinder_init_from_normals(pts, nrm))
+                f = S.fit_cylinder(pts, S.cylinder_init_from_normals(npts, nrm))
                 res = S.residuals("cylinder", f.params, pts, None)[0]
             inl = np.abs(res) < 3 * max(sigma, f.rms_m)
             if MINIMAL_SET + 5 <= inl.sum() < len(pts):
