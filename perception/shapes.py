@@ -438,8 +438,28 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000)
         radial = w - (w @ a)[:, None] * a
         return np.linalg.norm(radial, axis=1) - r
 
+    def jac(x):
+        # analytic: with w = p - q, s = w.a, rho = w - s a, d = |rho| and rho _|_ a,
+        # d d / d q = -rho / d and d d / d a = -s rho / d
+        b = a0 + x[0] * u + x[1] * v
+        nb = np.linalg.norm(b)
+        a = b / nb
+        w = p - (pt0 + x[2] * u + x[3] * v)
+        s = w @ a
+        rho = w - s[:, None] * a
+        g = rho / np.maximum(np.linalg.norm(rho, axis=1), _TINY)[:, None]
+        da_u = (u - (u @ a) * a) / nb
+        da_v = (v - (v @ a) * a) / nb
+        out = np.empty((len(p), 5))
+        out[:, 0] = -s * (g @ da_u)
+        out[:, 1] = -s * (g @ da_v)
+        out[:, 2] = -(g @ u)
+        out[:, 3] = -(g @ v)
+        out[:, 4] = -1.0
+        return out
+
     x0 = np.array([0.0, 0.0, 0.0, 0.0, float(init[6])])
-    sol = least_squares(fun, x0, method="lm", xtol=1e-10, ftol=1e-10, x_scale="jac")
+    sol = least_squares(fun, x0, jac=jac, method="lm", xtol=1e-10, ftol=1e-10, x_scale="jac")
     a, q, r = unpack(sol.x)
     if r < 0:
         r = -r
