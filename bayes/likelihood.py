@@ -252,6 +252,10 @@ PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
     # cylinder's side against its cap (0.5-0.9), a sphere (0.9-1)
     PropertyModel("planar", "1", _dp([0.15, 0.5, 0.9, 1.0], [0.2, 0.45, 0.35]),
                   sigma_scale=1.0, outlier_weight=0.12, sigma_floor=1e-3),
+    # share of an object's points on planar faces when it is not curved all over: a
+    # cylinder's cap (0.1-0.7), a polyhedron with a false curved strip (0.6-1)
+    PropertyModel("curved", "1", _dp([0.0, 0.1, 0.5, 0.9, 1.0], [0.1, 0.3, 0.3, 0.3]),
+                  sigma_scale=1.0, outlier_weight=0.05, sigma_floor=1e-3),
     # RMS residual of a primitive fitted to points it does not explain: a few per cent
     # to a third of the object's size (a box's corner seen as a cylinder, ...)
     PropertyModel("cylinder_fit", "m", _dp([0.0, 0.005, 0.02, 0.08, 0.3],

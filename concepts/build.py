@@ -35,7 +35,7 @@ statistic under that hypothesis):
   the points of the sensor noise along the surface normal at each point's depth and
   incidence ``theta``: ``sqrt((sigma_z cos theta)^2 + (sigma_L z / f sin theta)^2)``
   (Kinect v1 focal length ``f`` = 525 px);
-* ``planar``: :data:`PLANAR_SIGMA`.
+* ``planar``, ``curved`` (its complement): :data:`PLANAR_SIGMA`.
 
 Examples
 --------
@@ -783,6 +783,9 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
             if m is not None and m.value > HOLDS_Z * m.sigma:
                 n_bent += len(f.points_m)
         meas["planar"] = Measurement((n_curved + n_bent) / total, PLANAR_SIGMA, total, "1")
+        # the complement: a sphere has no planar part, while a flat object's false
+        # curved segments and a cylinder's cap leave a good share of it on planes
+        meas["curved"] = Measurement(1.0 - (n_curved + n_bent) / total, PLANAR_SIGMA, total, "1")
     cyls = [c for c in obj.curved if getattr(c, "cylinder", None) is not None]
     sphs = [c for c in obj.curved if getattr(c, "sphere", None) is not None]
     for c in cyls[:1]:

@@ -112,6 +112,9 @@ _P = [
              "max |dihedral angle - 90| between adjacent faces (right dihedrals)"),
     Property("planar", "object", "1",
              "1 - fraction of the object's points on planar faces (the object is planar)"),
+    Property("curved", "object", "1",
+             "fraction of the object's points on planar faces (the object is curved all over, "
+             "as a sphere: no planar part)"),
     Property("cylinder_fit", "object", "m",
              "RMS residual of a cylinder fit to the curved points; sigma the noise (a cylinder explains them)"),
     Property("sphere_fit", "object", "m",
@@ -389,7 +392,10 @@ _ASSERTS = {
     "box": {"dihedral_right": _T, "planar": _T, "cylinder_fit": _F, "sphere_fit": _F},
     "prism": {"planar": _T, "cylinder_fit": _F, "sphere_fit": _F},
     "cylinder": {"cylinder_fit": _T, "sphere_fit": _F, "planar": _F},
-    "sphere": {"sphere_fit": _T, "cylinder_fit": _F, "planar": _F},
+    # a sphere is curved all over; a cylinder shows its cap in most views and a flat
+    # object's false curved segments (fold strips) are a small part of it: neither
+    # template makes a claim about ``curved`` (the measured rate)
+    "sphere": {"sphere_fit": _T, "cylinder_fit": _F, "planar": _F, "curved": _T},
 }
 _FACE_CONCEPTS_OF = {
     "cube": {"square": 1.0},

@@ -338,9 +338,9 @@ def test_cube_object_tree():
     assert t.attrs["structure"] == "cube" and t.attrs["face_ids"] == [0, 1, 2]
     assert [f.level for f in t.fibers] == ["face"] * 3 and len(t.faces()) == 3
     m = t.measurements
-    assert set(m) == {"faces_congruent", "dihedral_right", "planar"}
+    assert set(m) == {"faces_congruent", "dihedral_right", "planar", "curved"}
     assert m["faces_congruent"].value < 1e-3 and m["dihedral_right"].value < 0.5
-    assert m["planar"].value == 0.0
+    assert m["planar"].value == 0.0 and m["curved"].value == 1.0
     # the cube's rotation group regenerates all 12 edges of the true cube
     segs = [(a, b) for kind, a, b in (p for p in t.primitives(8) if p[0] == "segment")]
     mids = np.array([(a + b) / 2 for a, b in segs])

@@ -264,3 +264,26 @@ def test_measured_face_count_overrides_the_generic_vectors():
     assert np.allclose(sp.face_count[:, k], base.face_count[:, k])
     with pytest.raises(ParameterError):
         hypothesis_space(params={"face_count": {"cylinder": [0.5, -0.1, 0.2, 0.2, 0.2]}})
+
+
+def test_curved_share_separates_a_sphere_from_a_flat_object_with_a_curved_strip():
+    # three square faces at right dihedrals plus a curved strip a sphere fits to 3 sigma,
+    # a third of the points: "curved" (0.65 of the points on planes) rules out the sphere
+    def obj(curved_share, **extra):
+        faces = [square_meas() for _ in range(3)]
+        meas = {"faces_congruent": M(0.001, 0.005, "m"), "dihedral_right": M(1.0, 1.0, "deg"),
+                "planar": M(curved_share, 0.05), "sphere_fit": M(0.005, 0.0017, "m"),
+                "cylinder_fit": M(0.007, 0.0017, "m"), **extra}
+        return object_tree_with(faces, meas)
+    p_with = score_network(compile_object(obj(0.35, curved=M(0.65, 0.05)), object_scale_m=0.2))
+    p_without = score_network(compile_object(obj(0.35), object_scale_m=0.2))
+    assert p_with.concept == "cube"
+    assert p_with.probabilities["sphere"] < p_without.probabilities["sphere"]
+    # a sphere's points are all curved: "curved" holds and favours the sphere
+    sph = object_tree_with([], {"planar": M(1.0, 0.05), "curved": M(0.0, 0.05),
+                                "sphere_fit": M(0.002, 0.002, "m"), "cylinder_fit": M(0.004, 0.002, "m")})
+    no = object_tree_with([], {"planar": M(1.0, 0.05), "sphere_fit": M(0.002, 0.002, "m"),
+                               "cylinder_fit": M(0.004, 0.002, "m")})
+    ps = score_network(compile_object(sph, object_scale_m=0.2)).probabilities["sphere"]
+    pn = score_network(compile_object(no, object_scale_m=0.2)).probabilities["sphere"]
+    assert ps > pn and ps > 0.5
