@@ -78,6 +78,11 @@ FOUR_CORNERS_SIGMA = 0.1
 #: Tolerance of ``planar`` (1 - fraction of points on planes): points on edges and
 #: in small unsegmented patches.
 PLANAR_SIGMA = 0.05
+#: A face whose plane residual exceeds the sensor noise by HOLDS_Z sigma counts towards
+#: the object's curved share in proportion to the excess, fully from HOLDS_Z + this many
+#: sigma (a patch of a cylinder's side seen as a face: 4.3-4.7 sigma in the benchmark; a
+#: real box face warped by a few millimetres: 3.1 sigma)
+BENT_RAMP_Z = 1.5
 #: Fraction of an object's points a fitted cylinder / sphere must hold to shape its tree
 #: (``{e} ≀ SO(2) ≀ ℝ`` / ``{e} ≀ SO(3)``) when the object also has outlined planar faces.
 CURVED_FRACTION = 0.25
@@ -775,13 +780,20 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
     if total:
         # the points of a "face" that no plane explains (a patch of a cylinder's side or
         # of a sphere segmented as a face: its residual exceeds the noise by HOLDS_Z
-        # sigma) are not on a planar face either
+        # sigma) are not on a planar face either -- unless its outline has 3 or 5+
+        # corners: such a fragment is a strip of mixed pixels along an edge, whose
+        # residual the mixed pixels inflate (in the benchmark, 48 of the 75 faces over
+        # 3 sigma were such strips of boxes, cubes and prisms, 1 a patch of a sphere)
         n_bent = 0
         measured = {id(f): t.measurements.get("flat") for f, t in zip(faces, trees)}
+        fragment = {id(f) for f, t in zip(faces, trees) if t.attrs.get("structure") == "polygon"}
         for f in obj.faces:
             m = measured[id(f)] if id(f) in measured else flat_measurement(f, noise)
-            if m is not None and m.value > HOLDS_Z * m.sigma:
-                n_bent += len(f.points_m)
+            if m is not None and m.sigma > 0 and id(f) not in fragment:
+                # in proportion to the evidence: from none at HOLDS_Z sigma to all of
+                # the face's points at HOLDS_Z + BENT_RAMP_Z sigma
+                w = min(max((m.value / m.sigma - HOLDS_Z) / BENT_RAMP_Z, 0.0), 1.0)
+                n_bent += w * len(f.points_m)
         meas["planar"] = Measurement((n_curved + n_bent) / total, PLANAR_SIGMA, total, "1")
         # the complement: a sphere has no planar part, while a flat object's false
         # curved segments and a cylinder's cap leave a good share of it on planes
