@@ -70,7 +70,7 @@ from concepts.wreath import Measurement, WreathProduct
 __all__ = ["face_tree", "object_tree", "face_measurements", "flat_measurement", "FLAT_NOISE_REL",
            "plane_noise_sigma_m", "annotate_segment_dict",
            "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "HOLDS_Z",
-           "DECISION_FLOORS", "CURVED_FRACTION"]
+           "DECISION_FLOORS", "CURVED_FRACTION", "BENT_RAMP_Z"]
 
 #: Tolerance of the ``four_corners`` fit error (|corners - 4| + 1 - polygonality): a
 #: polygon's FEP loses up to ~0.1 of its turning to rounded, noisy corners.

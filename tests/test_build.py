@@ -787,3 +787,32 @@ def test_a_grazing_prism_side_is_not_a_fold_strip():
     assert _fold_strips(faces) == set()
     t = object_tree(ObjectSegment(0, tuple(faces), (), (), c))
     assert t.measurements["dihedral_right"].value > 20.0
+
+
+def test_a_slightly_bent_face_counts_in_proportion_to_its_excess_residual():
+    # a face 3-4.5 sigma off its plane (a cylinder patch of radius 8 cm, or a real box
+    # face warped by a few millimetres) counts towards "planar" in proportion to the
+    # evidence, not all or nothing
+    from perception.sensor import KINECT_V1_NOISE
+    from concepts.build import BENT_RAMP_Z, HOLDS_Z, plane_noise_sigma_m
+    rng = np.random.default_rng(3)
+    g = np.mgrid[-0.08:0.08:0.004, -0.08:0.08:0.004].reshape(2, -1).T
+    flat = np.c_[g, np.full(len(g), 1.5)]
+    sig = plane_noise_sigma_m(flat, (0, 0, -1.0), KINECT_V1_NOISE)
+    flat = flat + np.c_[np.zeros((len(g), 2)), rng.normal(0, sig, len(g))]
+    r = 0.08
+    x = np.clip(g[:, 0], -0.05, 0.05)
+    bent = np.c_[x, g[:, 1], 1.5 - np.sqrt(r ** 2 - x ** 2) + r]
+    bent = bent + np.c_[np.zeros((len(g), 2)), rng.normal(0, sig, len(g))]
+    face = _plane_face(1, bent + [0.3, 0, 0])
+    obj = ObjectSegment(0, (_plane_face(0, flat), face), (), (), np.array([0.15, 0.0, 1.5]))
+    t = object_tree(obj)
+    mb = next(f for f in t.faces() if f.attrs.get("face_id") == 1).measurements["flat"]
+    z = mb.value / mb.sigma
+    assert HOLDS_Z < z < HOLDS_Z + BENT_RAMP_Z
+    m = t.measurements
+    share = len(bent) / (len(flat) + len(bent))
+    w = (z - HOLDS_Z) / BENT_RAMP_Z
+    assert m["planar"].value == pytest.approx(w * share, rel=1e-6)
+    assert 0 < m["planar"].value < share
+    assert m["curved"].value == pytest.approx(1.0 - m["planar"].value)
