@@ -1003,9 +1003,12 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
 
     Candidates are planar regions with at least ``support_min_fraction`` of the
     valid pixels (counting coplanar regions together) that have at least 90 % of
-    the other regions' points on their camera side; among them the one that
-    faces most upwards in the image (normal y most negative: the camera looks
-    down onto a table or floor), weighted by size.
+    the points of the other regions that face the same way (normals within 45
+    deg: a lower table, the floor under a box top) on their camera side; among
+    them the one that faces most upwards in the image (normal y most negative:
+    the camera looks down onto a table or floor), weighted by size.  Steep
+    surfaces beyond the plane do not count against it: the wall or shelf behind a
+    table, seen past the table's far edge, lies below the table's extended plane.
     """
     nreg = len(planes)
     idx = [r for r in range(nreg) if planes[r] is not None and not curved[r]]
@@ -1013,6 +1016,8 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
         return None
     cents = np.array([planes[r].centroid_m if planes[r] is not None else (np.nan,) * 3
                       for r in range(nreg)])
+    nrms = np.array([planes[r].normal if planes[r] is not None else (np.nan,) * 3
+                     for r in range(nreg)])
     best, best_score = None, -np.inf
     total = float(cnt.sum())
     for r in sorted(idx, key=lambda i: -cnt[i])[:8]:
@@ -1027,7 +1032,8 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
         if others.any():
             tol = 3.0 * _noise_of(pl, focal, noise) + 0.005
             dist = cents[others] @ pl.normal + pl.offset_m
-            below = float(cnt[others][dist < -tol].sum())
+            same_way = np.abs(nrms[others] @ pl.normal) >= np.cos(np.deg2rad(45.0))
+            below = float(cnt[others][(dist < -tol) & same_way].sum())
             if below > 0.1 * float(cnt[others].sum()) and below > 0.02 * total:
                 continue
         score = size * (0.5 + max(0.0, -float(pl.normal[1])))
@@ -1096,8 +1102,9 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             continue
         # a curved region's plane is only its chord: any continuous contact joins it
         if ra != rb and cand[ra] and cand[rb] and tot >= 3 and convex_union(ra, rb) and \
-                (_curved_contact(reg_planes[ra], reg_curved[ra], reg_planes[rb],
-                                 reg_curved[rb], focal, noise) or
+                ((_curved_contact(reg_planes[ra], reg_curved[ra], reg_planes[rb],
+                                  reg_curved[rb], focal, noise) and
+                  _surface_contact(labels, ra, rb, reg_curved, cloud, focal, noise)) or
                  (_convex_contact(reg_planes[ra], reg_planes[rb], focal, noise) and
                   _crease_contact(labels, ra, rb, reg_planes, cloud, focal, noise))):
             ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
@@ -1226,6 +1233,48 @@ def _curved_contact(a: Plane, a_curved: bool, b: Plane, b_curved: bool, focal, n
     flat, curved = (b, a) if a_curved else (a, b)
     tol = 3.0 * _noise_of(flat, focal, noise) + 0.005
     return bool(flat.distance(curved.centroid_m[None])[0] <= tol)
+
+
+def _surface_contact(labels, ra, rb, curved, cloud, focal, noise, ring_px: int = 3) -> bool:
+    """Do a curved region and its neighbour meet on one surface, not at an occlusion?
+
+    Where a cylinder's side meets its cap, or two pieces of one ball meet, the
+    surface is continuous in depth: the curved region's pixels within ``ring_px``
+    of the neighbour have the depth of the nearest neighbour pixel (median within
+    3 sqrt2 noise sigmas plus three pixel footprints per pixel of separation,
+    surfaces up to about 70 deg from the image plane); for two curved regions
+    this holds both ways.  A ball or a can seen in front of, or behind, another
+    object touches it in the image across a depth gap (a plane through a grazing
+    face passes close to whatever lies behind it, so the test is on depth, not on
+    the neighbour's plane).
+    """
+    h, w = labels.shape
+    ma, mb = labels == ra, labels == rb
+    ys, xs = np.nonzero(ma | mb)
+    if len(ys) == 0:
+        return False
+    y0, y1 = max(ys.min() - ring_px, 0), min(ys.max() + ring_px + 1, h)
+    x0, x1 = max(xs.min() - ring_px, 0), min(xs.max() + ring_px + 1, w)
+    ma, mb = ma[y0:y1, x0:x1], mb[y0:y1, x0:x1]
+    pts = cloud[y0:y1, x0:x1]
+    zw = pts[..., 2]
+    for m_self, m_other, r_self in ((ma, mb, ra), (mb, ma, rb)):
+        if not curved[r_self]:
+            continue                 # a planar side is tested through the curved one
+        dist, lab = cv2.distanceTransformWithLabels((~m_other).view(np.uint8), cv2.DIST_L2, 3,
+                                                    labelType=cv2.DIST_LABEL_PIXEL)
+        near = m_self & (dist <= ring_px) & np.isfinite(zw)
+        if not near.any():
+            return False
+        zs = zw[near].astype(np.float64)
+        zc = float(np.median(zs))
+        sig = 3.0 * np.sqrt(2.0) * float(effective_sigma_m(zc, focal, noise))
+        # nearest pixel of the other region (the labels number its pixels in scan order)
+        idx = np.flatnonzero(m_other.reshape(-1))[lab[near] - 1]
+        dz = np.abs(zs - zw.reshape(-1)[idx].astype(np.float64))
+        if np.median(dz - (sig + 3.0 * dist[near] * zc / focal)) > 0:
+            return False
+    return True
 
 
 def _convex_contact(a: Plane, b: Plane, focal, noise) -> bool:
