@@ -2,8 +2,9 @@
 
 Run from the repository root::
 
-    .venv/bin/python bench/perception.py            # full: 20 timing runs, 100 + 50 + 33 scenes
-    .venv/bin/python bench/perception.py --quick    # 5 runs, 20 + 10 + 10 scenes
+    .venv/bin/python bench/perception.py            # full: 20 timing runs, 100 + 50 + 100 + 100 scenes
+    .venv/bin/python bench/perception.py --quick    # 5 runs, 20 + 10 + 10 + 10 scenes
+    .venv/bin/python bench/perception.py --skip-speed --multi 200   # 200 two- and 200 three-object scenes
 
 Prints
 
@@ -12,7 +13,8 @@ Prints
    the same run Open3D's ``estimate_normals`` on the same points (time ratio and
    normal accuracy against the ray-cast truth) when ``open3d`` is importable;
 2. on random single-object scenes (:func:`perception.synth.random_scene`, 0.7-1.5 m,
-   Kinect noise and noise-free) and on three-object scenes (Kinect noise): the
+   Kinect noise and noise-free) and on two- and three-object scenes (Kinect noise,
+   ``--multi N`` of each, seeds 1000+): the
    fraction with the support, the number of objects and the number of faces
    right, and the face-normal errors.
 
@@ -64,10 +66,14 @@ def evaluate(scan, seg) -> dict:
     n_obj_ok = len(seg.objects) == len(truth["objects"])
     faces_ok = True
     errors = []
+    causes = [] if support_ok else ["support"]
+    owner: dict = {}
     for o in truth["objects"]:
         om = (scan.object_ids == o["id"]) & measured
         ids, cnt = np.unique(oid[om][oid[om] >= 0], return_counts=True)
         det = seg.objects[int(ids[np.argmax(cnt)])] if len(ids) else None
+        if det is not None:
+            owner.setdefault(det.id, []).append(o["kind"])
         want_planar = want_curved = 0
         for tf in o["faces"]:
             m = (scan.face_ids == tf["id"]) & measured
@@ -84,12 +90,28 @@ def evaluate(scan, seg) -> dict:
                 errors.append(float(ang))
         if det is None:
             faces_ok = False
+            causes.append(f"missed {o['kind']}")
             continue
         got_planar = sum(1 for f in det.faces if countable(_face_mask(f, scan.depth_m.shape)))
         if got_planar != want_planar or (want_curved > 0) != (len(det.curved) > 0):
             faces_ok = False
+            causes.append(f"{o['kind']} faces {got_planar}+{len(det.curved)}c, want "
+                          f"{want_planar}+{want_curved}c")
+    causes += [f"joined {'+'.join(k)}" for k in owner.values() if len(k) > 1]
+    causes += ["extra object"] * (len(seg.objects) - len(owner))
     return {"support": support_ok, "objects": n_obj_ok, "faces": faces_ok,
-            "all": support_ok and n_obj_ok and faces_ok, "errors": errors}
+            "all": support_ok and n_obj_ok and faces_ok, "errors": errors, "causes": causes}
+
+
+def failure_kind(cause: str) -> str:
+    """The class of a failure cause of :func:`evaluate` (for the summary line)."""
+    if cause.startswith("joined"):
+        return "objects joined"
+    if cause.startswith(("cylinder faces", "sphere faces")):
+        return "curved object's segments"
+    if " faces " in cause:
+        return "planar object's faces"
+    return cause.split(" ")[0]
 
 
 def _face_mask(face, shape) -> np.ndarray:
@@ -214,7 +236,7 @@ def bench_accuracy(n: int, noise: str, n_objects: int = 1, seed0: int = 1000) ->
         res.append(r)
         if not r["all"]:
             fails.append((seed0 + i, [o["kind"] for o in scan.truth["objects"]],
-                          {k: r[k] for k in ("support", "objects", "faces")}))
+                          "; ".join(r["causes"])))
     errs = np.concatenate([r["errors"] for r in res]) if res else np.zeros(0)
     return {"n": n, "noise": noise, "n_objects": n_objects,
             "support": np.mean([r["support"] for r in res]),
@@ -223,7 +245,17 @@ def bench_accuracy(n: int, noise: str, n_objects: int = 1, seed0: int = 1000) ->
             "all": np.mean([r["all"] for r in res]),
             "err_median": float(np.median(errs)) if len(errs) else float("nan"),
             "err_p95": float(np.percentile(errs, 95)) if len(errs) else float("nan"),
-            "n_faces": int(len(errs)), "fails": fails}
+            "n_faces": int(len(errs)), "fails": fails,
+            "kinds": _count_kinds(r["causes"] for r in res if not r["all"])}
+
+
+def _count_kinds(cause_lists) -> dict:
+    """Failed scenes per failure class (a scene may count in several)."""
+    out: dict = {}
+    for causes in cause_lists:
+        for kind in sorted({failure_kind(c) for c in causes}):
+            out[kind] = out.get(kind, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
 def main(argv=None) -> int:
@@ -231,11 +263,15 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer runs and scenes")
     ap.add_argument("--runs", type=int, default=None)
     ap.add_argument("--scenes", type=int, default=None)
+    ap.add_argument("--multi", type=int, default=None, metavar="N",
+                    help="multi-object scenes per object count (2 and 3 objects); default "
+                         "100 (--quick: 10)")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
     a = ap.parse_args(argv)
     runs = a.runs or (5 if a.quick else 20)
     scenes = a.scenes or (20 if a.quick else 100)
+    multi = a.multi or (10 if a.quick else 100)
     print(f"# bench/perception.py  (cv2 threads 1, python {sys.version.split()[0]}, "
           f"opencv {cv2.__version__}, load average {os.getloadavg()[0]:.2f})")
     if not a.skip_speed:
@@ -253,14 +289,18 @@ def main(argv=None) -> int:
         print(f"{'scenes':>7s} {'noise':>7s} {'objs':>5s} {'support':>8s} {'#objects':>9s} "
               f"{'#faces':>7s} {'all':>6s} {'normal err median / p95 (deg)':>31s} {'faces':>6s}")
         for noise, n, k in (("kinect", scenes, 1), ("none", max(10, scenes // 2), 1),
-                            ("kinect", max(10, scenes // 3), 3)):
+                            ("kinect", multi, 2), ("kinect", multi, 3)):
             r = bench_accuracy(n, noise, k)
             print(f"{r['n']:7d} {noise:>7s} {k:5d} {r['support']:8.0%} {r['objects']:9.0%} "
                   f"{r['faces']:7.0%} {r['all']:6.0%} {r['err_median']:14.2f} / "
                   f"{r['err_p95']:5.2f}        {r['n_faces']:6d}")
+            if r["kinds"]:
+                print("    failures by cause (scenes): " +
+                      ", ".join(f"{k} {v}" for k, v in r["kinds"].items()))
             for f in r["fails"][:10]:
-                print(f"    failed: seed {f[0]} {f[1]} {f[2]}")
-    print(f"\nreproduce: {COMMAND}" + (" --quick" if a.quick else ""))
+                print(f"    failed: seed {f[0]} {f[1]}: {f[2]}")
+    args = list(sys.argv[1:] if argv is None else argv)
+    print(f"\nreproduce: {COMMAND}" + "".join(f" {x}" for x in args))
     return 0
 
 
