@@ -37,7 +37,7 @@ from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import cluster_normals, mode_filter
 from .edges import depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError, WreathError
-from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
+from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation, SphereFit
 from .normals import depth_jump_threshold_m, effective_sigma_m, estimate_normals
 from .planes import fit_plane, plane_from_moments
 from .sensor import KINECT_V1_NOISE, SensorNoise
@@ -403,7 +403,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # 5b. curved surfaces split into flat shards join where one cylinder or sphere fits
     labels, region_of, reg_planes, reg_curved, reg_moments = _curved_join(
         labels, region_of, reg_planes, reg_curved, reg_moments, is_support, pairs, cloud,
-        normals, focal, noise, p, grow_px)
+        normals, focal, noise, p, grow_px, seg=seg)
+    is_support = np.concatenate([is_support, np.zeros(len(reg_planes) - nreg, bool)])
     rcnt = reg_moments[0]
     maps["labels"] = labels
     support_mask = is_support[np.maximum(labels, 0)] & (labels >= 0)
@@ -852,8 +853,119 @@ def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
     return {(int(k >> 31), int(k & ((1 << 31) - 1))): int(c) for k, c in zip(uk, cnt) if c >= 3}
 
 
+def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moments, is_support,
+                      cloud, focal, noise, p, min_share: float = 0.5):
+    """Split curved regions whose segments form depth-separated groups (occlusions).
+
+    Two balls, or a ball and a can, seen one behind the other can be joined into one
+    curved region when a few pixel pairs along their image contact look smooth.  The
+    segments of a curved region are linked where the pixel pairs 1 and 2 px apart
+    across their contact are mostly (``min_share``) continuous in depth (within 3
+    sqrt2 noise sigmas plus three pixel footprints per pixel); a group of linked
+    segments with at least a curved surface's area (twice the smallest face) that
+    is not linked to the rest becomes a region of its own (the smaller groups stay
+    with the largest).
+
+    Returns
+    -------
+    tuple
+        ``labels, region_of, reg_planes, reg_curved, reg_moments``, the new regions
+        appended.
+    """
+    nreg = len(reg_planes)
+    cand = np.array([pl is not None and bool(reg_curved[r]) and not is_support[r]
+                     for r, pl in enumerate(reg_planes)])
+    nseg = len(region_of)
+    segs_of = {r: np.flatnonzero(region_of == r) for r in np.flatnonzero(cand)}
+    segs_of = {r: v for r, v in segs_of.items() if len(v) >= 2}
+    if not segs_of:
+        return labels, region_of, reg_planes, reg_curved, reg_moments
+    in_cand = np.zeros(nseg + 1, bool)
+    for v in segs_of.values():
+        in_cand[v] = True
+    ok = in_cand[seg] & (seg >= 0)               # seg -1 -> in_cand[-1], the spare slot
+    rows = np.flatnonzero(ok.any(axis=1))
+    cols = np.flatnonzero(ok.any(axis=0))
+    win = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
+    sw, okw, zw = seg[win], ok[win], cloud[win][..., 2]
+    keys, cont = [], []
+    for step in (1, 2):
+        for a, b, dist in _shift_pairs(sw, step):
+            la, lb = sw[a], sw[b]
+            m = okw[a] & okw[b] & (la != lb)
+            m[m] = region_of[la[m]] == region_of[lb[m]]
+            if not m.any():
+                continue
+            za, zb = zw[a][m].astype(np.float64), zw[b][m].astype(np.float64)
+            tol = 3.0 * np.sqrt(2.0) * effective_sigma_m(za, focal, noise) + 3.0 * dist * za / focal
+            x, y = la[m].astype(np.int64), lb[m].astype(np.int64)
+            keys.append(np.minimum(x, y) * (1 << 31) + np.maximum(x, y))
+            cont.append(np.abs(zb - za) <= tol)
+    if not keys:
+        return labels, region_of, reg_planes, reg_curved, reg_moments
+    uk, inv = np.unique(np.concatenate(keys), return_inverse=True)
+    tot = np.bincount(inv)
+    good = np.bincount(inv, np.concatenate(cont).astype(np.float64))
+    scnt = np.bincount(seg[seg >= 0], minlength=nseg)
+    zs = np.array([max(float(reg_planes[region_of[x]].centroid_m[2]), 0.1) for x in range(nseg)])
+    small = scnt < (p.min_face_m * focal / zs) ** 2
+    # Segments of at least a smallest face link first; a smaller one (a sliver where
+    # two balls touch) then joins the group it shares the most continuous pairs with,
+    # so that it cannot chain two objects into one.
+    uf = _UnionFind(nseg)
+    links = [(int(k >> 31), int(k & ((1 << 31) - 1)), g) for k, t, g in zip(uk, tot, good)
+             if g >= 3 and g >= min_share * t]
+    for a, b, _g in links:
+        if not (small[a] or small[b]):
+            uf.union(a, b)
+    best: dict = {}
+    for a, b, g in links:
+        for x, y in ((a, b), (b, a)):
+            if small[x] and not small[y] and g > best.get(x, (0, -1))[0]:
+                best[x] = (g, y)
+    for x, (_g, y) in best.items():
+        uf.union(x, y)
+    rc, r1, r2 = (np.array(m, copy=True) for m in reg_moments)
+    reg_planes, reg_curved = list(reg_planes), list(np.asarray(reg_curved, bool))
+    region_of = region_of.copy()
+    new_moments = []
+    for r, segs in segs_of.items():
+        roots = np.array([uf.find(int(x)) for x in segs])
+        groups = {g: segs[roots == g] for g in np.unique(roots)}
+        if len(groups) < 2:
+            continue
+        z_r = max(float(reg_planes[r].centroid_m[2]), 0.1)
+        min_px = (2.0 * p.min_face_m * focal / z_r) ** 2
+        size = {g: int(scnt[v].sum()) for g, v in groups.items()}
+        big = [g for g in sorted(groups, key=lambda g: -size[g]) if size[g] >= min_px]
+        if len(big) < 2:
+            continue
+        for g in big[1:]:
+            region_of[groups[g]] = nreg + len(new_moments)
+            new_moments.append(groups[g])
+    if not new_moments:
+        return labels, region_of, reg_planes, reg_curved, reg_moments
+    labels = np.where(seg >= 0, region_of[np.maximum(seg, 0)], -1).astype(np.int32)
+    chans = tuple(np.ascontiguousarray(cloud[..., i]).reshape(-1) for i in range(3))
+    touched = sorted(set(segs_of) | set(range(nreg, nreg + len(new_moments))))
+    cnt, s1, s2 = _moments(labels.reshape(-1), chans, nreg + len(new_moments))
+    rc = np.concatenate([rc, np.zeros(len(new_moments), rc.dtype)])
+    r1 = np.concatenate([r1, np.zeros((len(new_moments), 3))])
+    r2 = np.concatenate([r2, np.zeros((len(new_moments), 3, 3))])
+    reg_planes += [None] * len(new_moments)
+    reg_curved += [False] * len(new_moments)
+    for r in touched:
+        rc[r], r1[r], r2[r] = cnt[r], s1[r], s2[r]
+        pl = plane_from_moments(int(cnt[r]), s1[r], s2[r]) if cnt[r] >= 3 else None
+        reg_planes[r] = pl
+        reg_curved[r] = bool(pl is not None and
+                             _is_curved(pl, focal, noise, p, _zstd(cnt[r], s1[r], s2[r])))
+    return labels, region_of, reg_planes, np.array(reg_curved, bool), (rc, r1, r2)
+
+
 def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_support, pairs,
-                 cloud, normals, focal, noise, p, gap_px: int, max_fit_points: int = 1500):
+                 cloud, normals, focal, noise, p, gap_px: int, max_fit_points: int = 1500,
+                 seg=None):
     """Join adjacent object regions whose union one cylinder or sphere explains.
 
     A small curved object (a 5 cm sphere at 1.4 m) draws normal edges all over and
@@ -865,13 +977,22 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     (two faces of a box meeting at a crease leave a residual of a fraction of their
     width).  Pairs are tried by contact length, largest first, until nothing joins.
 
+    First (given the segment labels ``seg``), curved regions that are two
+    objects, one seen behind the other, are split (:func:`_split_occlusions`).
+
     Returns
     -------
     tuple
         ``labels, region_of, reg_planes, reg_curved, reg_moments`` updated; a
         joined region keeps the smaller index, the other is left empty (count 0,
-        plane None).
+        plane None); split-off regions are appended (indices from the input count).
     """
+    if seg is not None:
+        labels, region_of, reg_planes, reg_curved, reg_moments = _split_occlusions(
+            seg, labels, region_of, reg_planes, reg_curved, reg_moments, is_support, cloud,
+            focal, noise, p)
+        is_support = np.concatenate([is_support,
+                                     np.zeros(len(reg_planes) - len(is_support), bool)])
     fit_curved = _optional("perception.ransac", "fit_curved")
     nreg = len(reg_planes)
     if fit_curved is None or nreg < 2:
@@ -1046,7 +1167,7 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
 def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support, pairs,
              region_of, cloud, z, valid, normals, e_raw, focal, intrinsics, noise, p, timings):
     h, w = labels.shape
-    nreg = len(regions)
+    nreg = len(reg_planes)
     face_ids = np.full((h, w), -1, np.int32)
     object_ids = np.full((h, w), -1, np.int32)
     lines_map = np.zeros((h, w), bool)
@@ -1096,6 +1217,53 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                     return False
         return True
 
+    fit_curved = _optional("perception.ransac", "fit_curved")
+    pts_all = cloud.reshape(-1, 3)
+    nrm_all = normals.reshape(-1, 3)
+    lab_flat = labels.reshape(-1)
+    order = np.argsort(lab_flat, kind="stable")
+    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
+    fits: dict = {}
+
+    def primitive(r):
+        # the curved region's cylinder or sphere (kept for its CurvedSegment below)
+        if r not in fits:
+            pix = order[starts[r]:starts[r + 1]]
+            cs = CurvedSegment(id=-1, points_m=pts_all[pix].astype(np.float64),
+                               normals=nrm_all[pix], pixels=pix)
+            if fit_curved is not None:
+                try:
+                    cs = fit_curved(cs, noise)
+                except WreathError:
+                    pass
+            fits[r] = cs
+        cs = fits[r]
+        return cs.sphere if cs.sphere is not None else cs.cylinder
+
+    def curved_fits(ra, rb):
+        # A planar face of the curved surface's object lies within the primitive's
+        # radius (a cylinder's cap, the flat cut of a dome), and so does a second
+        # curved region of it (a mug's inside seen over the rim); a can or a ball
+        # standing next to another object does not.  Without a primitive the contact
+        # must be continuous in depth.
+        if reg_curved[ra] and reg_curved[rb] and \
+                (primitive(ra) is None or primitive(rb) is None):
+            return _surface_contact(labels, ra, rb, reg_curved, cloud, focal, noise)
+        if not (reg_curved[ra] and reg_curved[rb]) and \
+                not _surface_contact(labels, ra, rb, reg_curved, cloud, focal, noise):
+            return False
+        for rc_, ro in ((ra, rb), (rb, ra)):
+            if not reg_curved[rc_]:
+                continue
+            prim = primitive(rc_)
+            if prim is None:
+                return True
+            q = pts_all[order[starts[ro]:starts[ro + 1]]].astype(np.float64)
+            tol = 3.0 * _noise_of(reg_planes[ro], focal, noise)
+            if _within_radius(prim, q, tol):
+                return True
+        return False
+
     for (a, b), (tot, _sm) in sorted(pairs.items(), key=lambda kv: -kv[1][0]):
         ra, rb = int(region_of[a]), int(region_of[b])
         if uf.find(ra) == uf.find(rb):
@@ -1103,8 +1271,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         # a curved region's plane is only its chord: any continuous contact joins it
         if ra != rb and cand[ra] and cand[rb] and tot >= 3 and convex_union(ra, rb) and \
                 ((_curved_contact(reg_planes[ra], reg_curved[ra], reg_planes[rb],
-                                  reg_curved[rb], focal, noise) and
-                  _surface_contact(labels, ra, rb, reg_curved, cloud, focal, noise)) or
+                                  reg_curved[rb], focal, noise) and curved_fits(ra, rb)) or
                  (_convex_contact(reg_planes[ra], reg_planes[rb], focal, noise) and
                   _crease_contact(labels, ra, rb, reg_planes, cloud, focal, noise))):
             ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
@@ -1129,12 +1296,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                                                        for r in g))
     outline_face = _optional("perception.fep", "outline_face") if p.outlines else None
     face_translations = _optional("perception.fio", "face_translations") if p.outlines else None
-    fit_curved = _optional("perception.ransac", "fit_curved")
     from .lines import face_lines
-    pts_all = cloud.reshape(-1, 3)
-    lab_flat = labels.reshape(-1)
-    order = np.argsort(lab_flat, kind="stable")
-    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
     holes = _holes(valid, focal, z, p)
     rays = viewing_rays(intrinsics) if (intrinsics.width, intrinsics.height) == (w, h) else None
     t_outline = 0.0
@@ -1154,14 +1316,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             face_ids.reshape(-1)[pix] = fid
             object_ids.reshape(-1)[pix] = oid
             if reg_curved[r]:
-                cs = CurvedSegment(id=fid, points_m=pts, normals=normals.reshape(-1, 3)[pix],
-                                   pixels=pix, complete=complete)
-                if fit_curved is not None:
-                    try:
-                        cs = fit_curved(cs, noise)
-                    except WreathError:
-                        pass
-                curved.append(cs)
+                primitive(r)
+                curved.append(replace(fits[r], id=fid, complete=complete))
                 continue
             plane = reg_planes[r]
             dist = float(np.median(pts[:, 2]))
@@ -1216,6 +1372,20 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             object_ids[object_ids == oid] = len(objects) - 1
     timings["outlines"] = round(t_outline * 1000.0, 3)
     return objects, face_ids, object_ids, lines_map
+
+
+def _within_radius(prim, q: np.ndarray, tol_m: float, share: float = 50.0) -> bool:
+    """Do most (``share`` percent) of the points ``q`` lie within a primitive's radius?
+
+    Distances to a cylinder's axis or a sphere's centre, against 1.15 times the
+    radius plus ``tol_m`` (metres).
+    """
+    if isinstance(prim, SphereFit):
+        d = np.linalg.norm(q - prim.center_m, axis=1)
+    else:
+        v = q - prim.point_m
+        d = np.linalg.norm(v - np.outer(v @ prim.axis, prim.axis), axis=1)
+    return bool(np.percentile(d, share) <= 1.15 * prim.radius_m + tol_m)
 
 
 def _curved_contact(a: Plane, a_curved: bool, b: Plane, b_curved: bool, focal, noise) -> bool:

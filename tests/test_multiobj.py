@@ -45,14 +45,33 @@ def test_table_under_the_mug_is_the_support_not_the_wall(real_dir):
     assert abs(float(np.dot(cyl.axis, seg.support.normal))) > np.cos(np.deg2rad(20))
 
 
-@pytest.mark.parametrize("seed", [1077])
-def test_ball_before_a_can_is_its_own_object(seed):
-    # a ball standing in front of a cylinder touches it in the image across a depth gap:
-    # two curved regions in image contact are one object only on a continuous surface
+@pytest.mark.parametrize("seed, kinds", [
+    (1077, ["cylinder", "sphere"]),   # a ball in front of a can, touching it in the image
+    (1041, ["sphere", "sphere"]),     # two balls, one partly behind the other: one region
+    (1025, ["cylinder", "sphere"]),   # a ball behind a can's cap, 1 cm from the can
+])
+def test_curved_objects_touching_in_the_image_stay_apart(seed, kinds):
+    # Curved regions in image contact are one object only on one surface: the
+    # contact continuous in depth, a cap or a second wall within the primitive's
+    # radius; a curved region of two depth-separated groups is split first.
     scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
-    kinds = sorted(o["kind"] for o in scan.truth["objects"])
-    assert kinds == ["cylinder", "sphere"]
+    assert sorted(o["kind"] for o in scan.truth["objects"]) == kinds
     seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
     got = owners(scan, seg)
     assert None not in got and len(set(got)) == 2
     assert len(seg.objects) == 2
+    for o in seg.objects:
+        assert len(o.curved) == 1
+        prim = o.curved[0].sphere or o.curved[0].cylinder
+        assert prim is not None
+
+
+def test_a_can_keeps_its_cap():
+    # the cap lies within the side's cylinder radius: one object, a face and a side
+    scan = random_scene(1025, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    (can,) = [o for o in seg.objects if o.curved and o.curved[0].cylinder is not None]
+    assert len(can.faces) == 1
+    cap = can.faces[0]
+    axis = can.curved[0].cylinder.axis
+    assert abs(float(np.dot(cap.normal, axis))) > np.cos(np.deg2rad(10))
