@@ -1171,8 +1171,12 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     face_ids = np.full((h, w), -1, np.int32)
     object_ids = np.full((h, w), -1, np.int32)
     lines_map = np.zeros((h, w), bool)
+    lab_flat = labels.reshape(-1)
+    order = np.argsort(lab_flat, kind="stable")
+    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
     # Which regions are object parts: not support, on the camera side of the support.
     cand = np.zeros(nreg, bool)
+    strip = np.zeros(nreg, bool)
     zmean = np.zeros(nreg)
     for r in range(nreg):
         pl = reg_planes[r]
@@ -1188,6 +1192,12 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             tol = 3.0 * _noise_of(support, focal, noise) + 0.005
             if support.distance(pl.centroid_m[None])[0] <= tol:
                 continue
+        # and is at least a smallest face across: a strip narrower than that (a box
+        # face at grazing incidence, all edge band and mixed normals) shows no curve;
+        # it still links its object to the support but is reported as no segment
+        if reg_curved[r] and _half_width_px(order[starts[r]:starts[r + 1]], (h, w)) < \
+                0.5 * p.min_face_m * focal / max(zmean[r], 0.1):
+            strip[r] = True
         cand[r] = True
     if support is None:
         # Without a support there is no "above": the largest region is background.
@@ -1220,9 +1230,6 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     fit_curved = _optional("perception.ransac", "fit_curved")
     pts_all = cloud.reshape(-1, 3)
     nrm_all = normals.reshape(-1, 3)
-    lab_flat = labels.reshape(-1)
-    order = np.argsort(lab_flat, kind="stable")
-    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
     fits: dict = {}
 
     def primitive(r):
@@ -1308,6 +1315,9 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         for r in sorted(g, key=lambda r: -rcnt[r]):
             pix = order[starts[r]:starts[r + 1]]
             pts = pts_all[pix].astype(np.float64)
+            if strip[r]:
+                object_ids.reshape(-1)[pix] = oid
+                continue
             complete = _complete(pix, labels, r, reg_planes[r], z, valid, holes, rays,
                                  focal, noise, p)
             fid = next_face
@@ -1337,6 +1347,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             faces.append(Face(id=fid, plane=plane, points_m=pts, pixels=pix, outline=outline,
                               complete=complete, translations=trans, distance_m=dist))
         if not faces and not curved:
+            object_ids[object_ids == oid] = -1       # only strips: no object
             continue
         # Intersection lines of adjacent faces, with the raw edge points near them.
         face_of_region = {r: fid for r, fid in region_face.items() if fid in
@@ -1372,6 +1383,17 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             object_ids[object_ids == oid] = len(objects) - 1
     timings["outlines"] = round(t_outline * 1000.0, 3)
     return objects, face_ids, object_ids, lines_map
+
+
+def _half_width_px(pix: np.ndarray, shape) -> float:
+    """Radius of the largest disc inside a region given by its flat pixel indices, pixels."""
+    if len(pix) == 0:
+        return 0.0
+    ys, xs = np.divmod(pix, shape[1])
+    y0, x0 = int(ys.min()), int(xs.min())
+    m = np.zeros((int(ys.max()) - y0 + 3, int(xs.max()) - x0 + 3), np.uint8)
+    m[ys - y0 + 1, xs - x0 + 1] = 1
+    return float(cv2.distanceTransform(m, cv2.DIST_L2, 3).max())
 
 
 def _within_radius(prim, q: np.ndarray, tol_m: float, share: float = 50.0) -> bool:

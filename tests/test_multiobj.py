@@ -75,3 +75,16 @@ def test_a_can_keeps_its_cap():
     cap = can.faces[0]
     axis = can.curved[0].cylinder.axis
     assert abs(float(np.dot(cap.normal, axis))) > np.cos(np.deg2rad(10))
+
+
+@pytest.mark.parametrize("seed", [1046, 1095])
+def test_grazing_box_face_is_no_curved_segment(seed):
+    # a box face seen at grazing incidence is a strip a few pixels wide, all edge band,
+    # whose plane RMS exceeds the noise: it is no curved surface (no extra object, no
+    # curved segment on the box)
+    scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
+    assert all(o["kind"] in ("box", "cube", "prism") for o in scan.truth["objects"])
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    assert len(seg.objects) == 2
+    assert not any(o.curved for o in seg.objects)
+    assert len(set(owners(scan, seg))) == 2
