@@ -971,7 +971,9 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     A small curved object (a 5 cm sphere at 1.4 m) draws normal edges all over and
     is cut into pieces that are each flat within the noise.  Two adjacent
     non-support regions are joined into one curved region when their union is not
-    a plane (plane RMS above ``curved_factor`` noise sigmas) but the better of a
+    a plane (plane RMS above ``curved_factor`` noise sigmas, or, for two flat
+    pieces, a primitive RMS below 0.75 times the union's plane RMS and a radius
+    within the union's width) but the better of a
     cylinder and a sphere (:func:`perception.ransac.fit_curved`) fits it within
     ``1.5`` times the larger of the pieces' expected noise and their own plane RMS
     (two faces of a box meeting at a crease leave a residual of a fraction of their
@@ -1057,7 +1059,10 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
                 continue
             n_ab = int(rc[a] + rc[b])
             merged = plane_from_moments(n_ab, r1[a] + r1[b], r2[a] + r2[b])
-            if not _is_curved(merged, focal, noise, p):
+            # two flat shards whose union is flat within the curved bound (a 4 cm can at
+            # 1.4 m) still join when the primitive clearly beats their common plane
+            bent = _is_curved(merged, focal, noise, p)
+            if not bent and (reg_curved[a] or reg_curved[b]):
                 continue
             # Pieces flat within the noise bound the radius (sagitta, as in _merge): an arc
             # of chord w flat to s has R >= w^2 / (27 s), so its normals turn by at most
@@ -1092,6 +1097,12 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             # an RMS estimate (1 / sqrt(2 n), 3 sigma)
             pooled = np.sqrt((rc[a] * own_rms(a) ** 2 + rc[b] * own_rms(b) ** 2) / max(n_ab, 1))
             if fit.rms_m > pooled * (1.0 + 3.0 / np.sqrt(2.0 * min(n_ab, max_fit_points))):
+                continue
+            # ... and only when the curve is tight (radius within the union's width, a
+            # sagitta of at least an eighth of it): a wide radius bending a box face
+            # onto a sliver of its neighbour beats the plane through the crease
+            if not bent and (fit.rms_m > 0.75 * merged.rms_m or
+                             fit.radius_m > _width(n_ab, r1[a] + r1[b], r2[a] + r2[b])):
                 continue
             # join b into a
             owner[b] = a

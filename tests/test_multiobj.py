@@ -88,3 +88,31 @@ def test_grazing_box_face_is_no_curved_segment(seed):
     assert len(seg.objects) == 2
     assert not any(o.curved for o in seg.objects)
     assert len(set(owners(scan, seg))) == 2
+
+
+@pytest.mark.parametrize("seed", [1031, 1022])
+def test_small_can_side_is_one_curved_segment_not_flat_shards(seed):
+    # a 3-4 cm can at 1.2-1.4 m: its side comes as flat shards whose union is still
+    # flat within the curved bound; a tight cylinder clearly beats their common plane
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    cans = [k for k, o in enumerate(scan.truth["objects"]) if o["kind"] == "cylinder"]
+    i = min(cans, key=lambda k: scan.truth["objects"][k]["dimensions_m"][0])   # the smallest
+    can = seg.objects[got[i]]
+    assert len(can.curved) == 1
+    cyl = can.curved[0].cylinder
+    r = scan.truth["objects"][i]["dimensions_m"][0]
+    assert cyl is not None and cyl.radius_m == pytest.approx(r, rel=0.3)
+    assert len(seg.objects) == 3
+
+
+def test_box_face_and_a_sliver_of_its_neighbour_stay_planar():
+    # the same relaxed join must not bend a box face onto a sliver across the crease
+    for seed, k in ((1030, 2), (1070, 2), (1030, 3)):
+        scan = random_scene(seed, n_objects=k, distance_m=(0.7, 1.5), noise="kinect")
+        seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+        got = owners(scan, seg)
+        for o, g in zip(scan.truth["objects"], got):
+            if o["kind"] in ("box", "cube", "prism"):
+                assert not seg.objects[g].curved, (seed, o["kind"])
