@@ -1286,11 +1286,13 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         ra, rb = int(region_of[a]), int(region_of[b])
         if uf.find(ra) == uf.find(rb):
             continue
-        # a curved region's plane is only its chord: any continuous contact joins it
+        # a curved region's plane is only its chord: it joins through _curved_contact
+        # and curved_fits only, never through a crease test on that chord
         if ra != rb and cand[ra] and cand[rb] and tot >= 3 and convex_union(ra, rb) and \
                 ((_curved_contact(reg_planes[ra], reg_curved[ra], reg_planes[rb],
                                   reg_curved[rb], focal, noise) and curved_fits(ra, rb)) or
-                 (_convex_contact(reg_planes[ra], reg_planes[rb], focal, noise) and
+                 (not (reg_curved[ra] or reg_curved[rb]) and
+                  _convex_contact(reg_planes[ra], reg_planes[rb], focal, noise) and
                   _crease_contact(labels, ra, rb, reg_planes, cloud, focal, noise))):
             ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
             uf.union(ra, rb)
