@@ -37,7 +37,7 @@ from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import cluster_normals, mode_filter
 from .edges import depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError, WreathError
-from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation, SphereFit
+from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
 from .normals import depth_jump_threshold_m, effective_sigma_m, estimate_normals
 from .planes import fit_plane, plane_from_moments
 from .sensor import KINECT_V1_NOISE, SensorNoise
@@ -1415,7 +1415,7 @@ def _within_radius(prim, q: np.ndarray, tol_m: float, share: float = 50.0) -> bo
     Distances to a cylinder's axis or a sphere's centre, against 1.15 times the
     radius plus ``tol_m`` (metres).
     """
-    if isinstance(prim, SphereFit):
+    if getattr(prim, "center_m", None) is not None:
         d = np.linalg.norm(q - prim.center_m, axis=1)
     else:
         v = q - prim.point_m
