@@ -1135,12 +1135,14 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
 
     Candidates are planar regions with at least ``support_min_fraction`` of the
     valid pixels (counting coplanar regions together) that have at least 90 % of
-    the points of the other regions that face the same way (normals within 45
-    deg: a lower table, the floor under a box top) on their camera side; among
-    them the one that faces most upwards in the image (normal y most negative:
-    the camera looks down onto a table or floor), weighted by size.  Steep
-    surfaces beyond the plane do not count against it: the wall or shelf behind a
-    table, seen past the table's far edge, lies below the table's extended plane.
+    the other regions' points on their camera side; among them the one that faces
+    most upwards in the image (normal y most negative: the camera looks down onto
+    a table or floor), weighted by size.  For a plane facing up in the image,
+    steep surfaces (normals more than 45 deg from the plane's) farther from the
+    camera than its centroid do not count against it: the wall or shelf behind a
+    table, seen past the table's far edge, lies below the table's extended plane
+    (the sides of a box under its top face are nearer than the top's centroid and
+    do count; a box's side face, facing down in the image, gets no such excuse).
     """
     nreg = len(planes)
     idx = [r for r in range(nreg) if planes[r] is not None and not curved[r]]
@@ -1164,8 +1166,12 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
         if others.any():
             tol = 3.0 * _noise_of(pl, focal, noise) + 0.005
             dist = cents[others] @ pl.normal + pl.offset_m
-            same_way = np.abs(nrms[others] @ pl.normal) >= np.cos(np.deg2rad(45.0))
-            below = float(cnt[others][(dist < -tol) & same_way].sum())
+            # a steep surface beyond the centroid (farther from the camera) of a plane
+            # that faces up in the image is the wall behind a table; one nearer is the
+            # side of a box under its top face
+            counts = (np.abs(nrms[others] @ pl.normal) >= np.cos(np.deg2rad(45.0))) | \
+                (cents[others][:, 2] <= pl.centroid_m[2]) | (pl.normal[1] >= 0.0)
+            below = float(cnt[others][(dist < -tol) & counts].sum())
             if below > 0.1 * float(cnt[others].sum()) and below > 0.02 * total:
                 continue
         score = size * (0.5 + max(0.0, -float(pl.normal[1])))
