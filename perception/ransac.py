@@ -62,7 +62,7 @@ from . import shapes as S
 
 __all__ = ["RansacParams", "Shape", "Detection", "estimate_normals", "grid_normals", "default_params",
            "detect_shapes", "fit_cylinder", "fit_sphere", "fit_plane", "fit_curved",
-           "voxel_downsample", "segment_cloud", "clean_points"]
+           "voxel_downsample", "voxel_downsample_normals", "segment_cloud", "clean_points"]
 
 fit_plane = S.fit_plane
 fit_sphere = S.fit_sphere
@@ -262,6 +262,109 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
     return sums / counts[:, None], inverse
 
 
+def _voxel_grid(p: np.ndarray, voxel_m: float):
+    """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
+    ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``."""
+    lo = p.min(axis=0) - voxel_m
+    ijk = ((p - lo) * (1.0 / voxel_m)).astype(np.int64)  # >= 1: truncation is floor
+    dims = ijk.max(axis=0) + 2
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    return lo, dims, uniq, inverse.ravel(), counts
+
+
+def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16):
+    """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
+
+    The normal of a voxel is the smallest principal axis of every input point in its
+    3 x 3 x 3 voxel block (first and second moments summed per voxel, then over the
+    block), oriented towards the sensor at the origin.  On a surface a block holds
+    about nine voxels' points, so the normals of a downsampled cloud cost a few array
+    passes over the input instead of a kd-tree over the voxels, and they average more
+    points than ``k`` nearest voxels would.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3), finite
+    voxel_m : float
+        Voxel edge, metres.
+    grid : tuple or None
+        ``_voxel_grid(points_m, voxel_m)`` when already computed.
+    k_edges : int
+        Voxels whose block residual exceeds 1.4 times the median (edges) or is below half
+        of it (quantized depth steps) get the PCA normal of their ``k_edges`` nearest
+        voxels instead (0: never).
+
+    Returns
+    -------
+    reduced : ndarray (V, 3)
+        Mean point of every occupied voxel.
+    inverse : ndarray (N,) int
+        Voxel index of every input point.
+    normals : ndarray (V, 3)
+        Unit normal of every voxel.
+    """
+    p = np.asarray(points_m, dtype=np.float64)
+    lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
+    v = len(uniq)
+    r = p - (lo + 0.5 * voxel_m * dims)  # centred coordinates: no precision lost in the moments
+    mom = np.empty((v, 10))
+    mom[:, 0] = counts
+    for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
+        w = r[:, ax[0]] if len(ax) == 1 else r[:, ax[0]] * r[:, ax[1]]
+        mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
+    reduced = mom[:, 1:4] / counts[:, None] + (lo + 0.5 * voxel_m * dims)
+    block = _block_sums(uniq, dims, mom)
+    cnt = np.maximum(block[:, 0], 1.0)
+    mx, my, mz = block[:, 1] / cnt, block[:, 2] / cnt, block[:, 3] / cnt
+    lam, normals = _smallest_eigvec(block[:, 4] / cnt - mx * mx, block[:, 5] / cnt - mx * my,
+                                    block[:, 6] / cnt - mx * mz, block[:, 7] / cnt - my * my,
+                                    block[:, 8] / cnt - my * mz, block[:, 9] / cnt - mz * mz)
+    if k_edges and v > k_edges:
+        # Blocks across an edge (local-plane residual above 1.4 times the median) blend the
+        # faces over a block's width, and blocks whose points are all but coplanar
+        # (residual below half the median: one step of a quantized depth far away, whose
+        # "plane" faces the sensor) mislead too: those voxels take the PCA normal of their
+        # k_edges nearest voxels (voxel means smooth the steps) instead.
+        med = np.median(lam)
+        edge = np.flatnonzero((lam > 2.0 * med) | (lam < 0.25 * med))
+        if len(edge):
+            from scipy.spatial import cKDTree
+            _, nb = cKDTree(reduced, balanced_tree=False, compact_nodes=False).query(reduced[edge], k=k_edges)
+            normals[edge] = _neighbourhood_pca(reduced, nb, reduced[edge])[1]
+    flip = np.einsum("ij,ij->i", normals, reduced) > 0  # towards the sensor at the origin
+    normals[flip] *= -1
+    return reduced, inverse, normals
+
+
+def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25) -> np.ndarray:
+    """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel.
+
+    ``uniq`` are the sorted linear keys of the occupied voxels of a grid of ``dims``
+    (with a free layer on every side); a sparse (V x V) neighbour matrix times the
+    moments.  The dense look-up table is allocated zeroed (calloc: only the pages
+    next to occupied voxels are ever touched); id + 1, 0 = empty.
+    """
+    v = len(uniq)
+    offs = np.array([(a * dims[1] + b) * dims[2] + c
+                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
+    total = int(np.prod(dims))
+    nk = uniq[None, :] + offs[:, None]                                   # (27, V)
+    if total <= max_cells:
+        table = np.zeros(total, dtype=np.int32)
+        table[uniq] = np.arange(1, v + 1, dtype=np.int32)
+        ids = table[nk].astype(np.int64) - 1
+    else:
+        ids = np.minimum(np.searchsorted(uniq, nk), v - 1)
+        ids[uniq[ids] != nk] = -1
+    ids = ids.T                                                         # (V, 27), row order
+    hit = ids >= 0
+    from scipy.sparse import csr_matrix
+    indptr = np.concatenate([[0], np.cumsum(hit.sum(axis=1))])
+    adj = csr_matrix((np.ones(int(indptr[-1])), ids[hit], indptr), shape=(v, v))
+    return adj @ mom
+
+
 def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
     """Smallest eigenvalue and its unit eigenvector of many symmetric 3x3 matrices (closed form)."""
     m = (cxx + cyy + czz) / 3.0
@@ -445,26 +548,7 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
     for c, ax in enumerate(cols, start=1):
         w = r[:, ax[0]] if len(ax) == 1 else r[:, ax[0]] * r[:, ax[1]]
         mom[:, c] = np.bincount(inv, weights=w, minlength=v)
-    # --- sums over the 3 x 3 x 3 block of every voxel: a sparse (V x V) neighbour matrix
-    # times the moments.  The dense look-up table is allocated zeroed (calloc: only the
-    # pages next to occupied voxels are ever touched); id + 1, 0 = empty.
-    offs = np.array([(a * dims[1] + b) * dims[2] + c
-                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
-    total = int(np.prod(dims))
-    nk = uniq[None, :] + offs[:, None]                                   # (27, V)
-    if total <= max_cells:
-        table = np.zeros(total, dtype=np.int32)
-        table[uniq] = np.arange(1, v + 1, dtype=np.int32)
-        ids = table[nk].astype(np.int64) - 1
-    else:
-        ids = np.minimum(np.searchsorted(uniq, nk), v - 1)
-        ids[uniq[ids] != nk] = -1
-    ids = ids.T                                                         # (V, 27), row order
-    hit = ids >= 0
-    from scipy.sparse import csr_matrix
-    indptr = np.concatenate([[0], np.cumsum(hit.sum(axis=1))])
-    adj = csr_matrix((np.ones(int(indptr[-1])), ids[hit], indptr), shape=(v, v))
-    block = adj @ mom
+    block = _block_sums(uniq, dims, mom, max_cells)
     cnt = block[:, 0]
     safe = np.maximum(cnt, 1.0)
     mx, my, mz = block[:, 1] / safe, block[:, 2] / safe, block[:, 3] / safe
@@ -603,16 +687,21 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     # Bounded memory: voxel-downsample very large clouds.
     inverse = None
     given_normals = None
+    vox_nrm = None
     pts = pts_all
     if len(pts_all) > prm.max_points:
         ext = np.maximum(np.ptp(pts_all, axis=0), 1e-6)
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / prm.max_points), 1e-6)  # a surface's share
-        for _ in range(10):
-            pts, inverse = voxel_downsample(pts_all, voxel)
-            if 0.6 * prm.max_points <= len(pts) <= prm.max_points:
+        for it in range(10):
+            grid = _voxel_grid(pts_all, voxel)
+            if 0.6 * prm.max_points <= len(grid[2]) <= prm.max_points:
                 break
-            voxel *= math.sqrt(len(pts) / (0.85 * prm.max_points))
+            voxel *= math.sqrt(len(grid[2]) / (0.85 * prm.max_points))
+        pts, inverse, vox_nrm = voxel_downsample_normals(pts_all, voxel, grid,
+                                                          prm.k_normals if nrm_all is None else 0)
+        if nrm_all is not None:
+            vox_nrm = None
         given_normals = nrm_all
         if nrm_all is not None:  # given normals: their mean per voxel
             vn = np.stack([np.bincount(inverse, weights=nrm_all[:, j], minlength=len(pts))
@@ -625,7 +714,17 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
         return empty
     t1 = time.perf_counter()
-    if nrm_all is None:
+    if nrm_all is None and vox_nrm is not None:
+        # downsampled: the voxels' block normals; spacing and local-plane residual from
+        # the k nearest voxels of a sample
+        from scipy.spatial import cKDTree
+        nrm = vox_nrm
+        pick = np.random.default_rng(prm.seed).choice(len(pts), min(len(pts), 2000), replace=False)
+        d, nb = cKDTree(pts, balanced_tree=False, compact_nodes=False).query(pts[pick], k=prm.k_normals)
+        spacing = d[:, 1]
+        resid = np.sqrt(_neighbourhood_pca(pts, nb, pts[pick])[0])
+        nnoise = None
+    elif nrm_all is None:
         if prm.normal_method == "grid":
             nrm, spacing, resid, nnoise = grid_normals(pts, prm.k_normals, seed=prm.seed)
         else:
