@@ -110,9 +110,16 @@ class RansacParams:
         Hard cap on minimal sets drawn in total (bounds the run time on clutter).
     max_points : int
         Clouds with more points are voxel-downsampled to between 0.6 and 1 times this
-        many for the detection (memory and time stay bounded); every input point is
+        many (or the ``shape_voxels`` target) for the detection (memory and time stay bounded); every input point is
         then labelled by its voxel's shape (when within epsilon of it) and the shapes
         are refitted on all their points.
+    shape_voxels : int
+        Dense clouds without given normals are detected on voxels too (with the voxel
+        block normals): when a cloud has more than 1.5 times
+        ``N shape_voxels / min_points`` points (but at least 1000 voxels), it is
+        voxel-downsampled to about that many, so that a shape of ``min_points`` input
+        points keeps about ``shape_voxels`` voxels (0: only above ``max_points``).
+        About 2.5x less CPU on an 8k-point sphere and on the 46k-point caixa.ply scan.
     max_radius_m : float or None
         Largest sphere/cylinder radius; default half the cloud's extent.
     seed : int
@@ -131,6 +138,7 @@ class RansacParams:
     batch: int = 512
     max_draws: int = 150_000
     max_points: int = 60_000
+    shape_voxels: int = 60
     max_radius_m: Optional[float] = None
     seed: int = 0
 
@@ -145,7 +153,7 @@ class RansacParams:
         if not 0 < self.probability < 1:
             raise ParameterError(f"RansacParams.probability must be in (0, 1), got {self.probability}")
         for name, lo in (("min_points", MINIMAL_SET), ("k_normals", 3), ("subset_size", 50),
-                         ("batch", 1), ("max_draws", 1), ("max_points", 1000)):
+                         ("batch", 1), ("max_draws", 1), ("max_points", 1000), ("shape_voxels", 0)):
             v = getattr(self, name)
             if int(v) != v or v < lo:
                 raise ParameterError(f"RansacParams.{name} must be an integer >= {lo}, got {v!r}")
@@ -273,7 +281,8 @@ def _voxel_grid(p: np.ndarray, voxel_m: float):
     return lo, dims, uniq, inverse.ravel(), counts
 
 
-def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16):
+def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
+                             return_residual: bool = False):
     """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
 
     The normal of a voxel is the smallest principal axis of every input point in its
@@ -294,6 +303,9 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         Voxels whose block residual exceeds 1.4 times the median (edges) or is below half
         of it (quantized depth steps) get the PCA normal of their ``k_edges`` nearest
         voxels instead (0: never).
+    return_residual : bool
+        Also return the local-plane residual ``sqrt(lambda_min)`` of every voxel's block
+        (of the input points, metres).
 
     Returns
     -------
@@ -303,6 +315,8 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         Voxel index of every input point.
     normals : ndarray (V, 3)
         Unit normal of every voxel.
+    residual_m : ndarray (V,)
+        Only when ``return_residual``.
     """
     p = np.asarray(points_m, dtype=np.float64)
     lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
@@ -334,6 +348,8 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
             normals[edge] = _neighbourhood_pca(reduced, nb, reduced[edge])[1]
     flip = np.einsum("ij,ij->i", normals, reduced) > 0  # towards the sensor at the origin
     normals[flip] *= -1
+    if return_residual:
+        return reduced, inverse, normals, np.sqrt(lam)
     return reduced, inverse, normals
 
 
@@ -570,10 +586,16 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
 def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
                    params: RansacParams | None = None, spacing_m: np.ndarray | None = None,
                    plane_residual_m: np.ndarray | None = None,
-                   normal_noise_deg: float | None = None) -> RansacParams:
+                   normal_noise_deg: float | None = None,
+                   cluster_spacing_m: np.ndarray | None = None) -> RansacParams:
     # ``normal_noise_deg`` (the normals' own noise, measured) is accepted for reference;
     # alpha stays with the noise model, which keeps noisy cylinders' candidates alive.
-    """Resolve the data-dependent defaults of ``params`` (see :class:`RansacParams`)."""
+    """Resolve the data-dependent defaults of ``params`` (see :class:`RansacParams`).
+
+    ``spacing_m`` and ``plane_residual_m`` (metres, per point) set epsilon and alpha;
+    ``cluster_spacing_m``, when given (the spacing of the voxels that the detection runs
+    on), sets beta instead of ``spacing_m``.
+    """
     prm = params or RansacParams()
     p = np.asarray(points_m)
     rng_m = float(np.median(np.linalg.norm(p, axis=1))) if len(p) else 1.0
@@ -591,6 +613,8 @@ def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
     radius = spacing * math.sqrt(prm.k_normals / math.pi)
     sig_theta = math.degrees(math.atan(2 * sigma / (radius * math.sqrt(prm.k_normals))))
     alpha = prm.alpha_deg if prm.alpha_deg is not None else float(np.clip(3 * sig_theta, 10.0, 45.0))
+    if cluster_spacing_m is not None and len(cluster_spacing_m):
+        spacing = max(float(np.median(cluster_spacing_m)), 1e-6)
     beta = prm.beta_m if prm.beta_m is not None else 3.0 * spacing
     extent = float(np.max(np.ptp(p, axis=0))) if len(p) else 1.0
     rmax = prm.max_radius_m if prm.max_radius_m is not None else max(0.5 * extent, 4 * eps)
@@ -684,22 +708,33 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     empty = Detection((), labels_in, normals_in, prm, 0, timings)
     if len(pts_all) < max(MINIMAL_SET, prm.min_points):
         return empty
+    # All points duplicated or on one line: no surface can be fitted (checked on every
+    # point of a stride that keeps at most about 50k).
+    chk = pts_all[::max(1, len(pts_all) // 50_000)]
+    cov = np.cov((chk - chk.mean(axis=0)).T)
+    ev = np.linalg.eigvalsh(cov)
+    if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
+        return empty
     # Bounded memory: voxel-downsample very large clouds.
     inverse = None
     given_normals = None
     vox_nrm = None
+    cluster_spacing = None
     pts = pts_all
-    if len(pts_all) > prm.max_points:
+    target = prm.max_points
+    if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
+        target = min(target, max(1000, int(len(pts_all) * prm.shape_voxels / prm.min_points)))
+    if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
         ext = np.maximum(np.ptp(pts_all, axis=0), 1e-6)
         e = np.sort(ext)
-        voxel = max(math.sqrt(e[1] * e[2] * 2.0 / prm.max_points), 1e-6)  # a surface's share
+        voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
             grid = _voxel_grid(pts_all, voxel)
-            if 0.6 * prm.max_points <= len(grid[2]) <= prm.max_points:
+            if 0.6 * target <= len(grid[2]) <= target:
                 break
-            voxel *= math.sqrt(len(grid[2]) / (0.85 * prm.max_points))
-        pts, inverse, vox_nrm = voxel_downsample_normals(pts_all, voxel, grid,
-                                                          prm.k_normals if nrm_all is None else 0)
+            voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
+        pts, inverse, vox_nrm, vox_res = voxel_downsample_normals(
+            pts_all, voxel, grid, prm.k_normals if nrm_all is None else 0, return_residual=True)
         if nrm_all is not None:
             vox_nrm = None
         given_normals = nrm_all
@@ -708,21 +743,25 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                            for j in range(3)], axis=1)
             ln = np.linalg.norm(vn, axis=1, keepdims=True)
             nrm_all = vn / ln if np.all(ln > 1e-9) else None
-    # All points duplicated or on one line: no surface can be fitted.
-    cov = np.cov((pts - pts.mean(axis=0)).T)
-    ev = np.linalg.eigvalsh(cov)
-    if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
-        return empty
     t1 = time.perf_counter()
     if nrm_all is None and vox_nrm is not None:
-        # downsampled: the voxels' block normals; spacing and local-plane residual from
-        # the k nearest voxels of a sample
+        # downsampled: the voxels' block normals.  The noise (hence epsilon) is that of
+        # the input points, the blocks' local-plane residual; beta follows the voxels'
+        # spacing.  Alpha: clouds of up to max_points (downsampled for shape_voxels only)
+        # keep the alpha of a full-resolution detection, from the input's spacing (the
+        # voxels' over the square root of the points per voxel; with the voxels' spacing
+        # the noisy real caixa scans split into more planes and cylinder pieces); larger
+        # clouds keep the voxels' (the input's spacing lost 6 of 87 shapes in the
+        # accuracy sweep of bench/ransac_vs_peers.py).
         from scipy.spatial import cKDTree
         nrm = vox_nrm
         pick = np.random.default_rng(prm.seed).choice(len(pts), min(len(pts), 2000), replace=False)
-        d, nb = cKDTree(pts, balanced_tree=False, compact_nodes=False).query(pts[pick], k=prm.k_normals)
+        d, _ = cKDTree(pts, balanced_tree=False, compact_nodes=False).query(pts[pick], k=2)
         spacing = d[:, 1]
-        resid = np.sqrt(_neighbourhood_pca(pts, nb, pts[pick])[0])
+        if len(pts_all) <= prm.max_points:
+            cluster_spacing = spacing
+            spacing = spacing / math.sqrt(len(pts_all) / len(pts))
+        resid = vox_res
         nnoise = None
     elif nrm_all is None:
         if prm.normal_method == "grid":
@@ -736,7 +775,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         d, _ = cKDTree(pts).query(sub, k=2)
         spacing, resid, nnoise = d[:, 1], None, None
     timings["normals"] = (time.perf_counter() - t1) * 1e3
-    prm = default_params(pts, noise, prm, spacing, resid, nnoise)
+    prm = default_params(pts, noise, prm, spacing, resid, nnoise, cluster_spacing)
     prm_detect = prm
     if inverse is not None:  # a shape of min_points input points has fewer voxels
         prm_detect = replace(prm, min_points=max(30, int(prm.min_points * len(pts) / len(pts_all))))
