@@ -93,8 +93,8 @@ class CellOctree:
         pts = np.asarray(points_m, dtype=np.float64)
         n = len(pts)
         self.levels = int(max(1, min(levels, _BITS)))
-        lo = pts.min(axis=0) if n else np.zeros(3)
-        hi = pts.max(axis=0) if n else np.ones(3)
+        lo = np.array([pts[:, j].min() for j in range(3)]) if n else np.zeros(3)
+        hi = np.array([pts[:, j].max() for j in range(3)]) if n else np.ones(3)
         self.size_m = float(max(np.max(hi - lo), 1e-9)) * (1 + 1e-9)
         self.origin_m = lo
         # One sort serves every level: in Morton (bit-interleaved) order of the deepest

@@ -226,6 +226,22 @@ class Detection:
     timings_ms: dict = field(default_factory=dict)
 
 
+def _cmin(a: np.ndarray) -> np.ndarray:
+    """Column minima of an (N, C) array (column by column: several times faster than
+    ``a.min(axis=0)`` on C-ordered rows of three)."""
+    return np.array([a[:, j].min() for j in range(a.shape[1])])
+
+
+def _cmax(a: np.ndarray) -> np.ndarray:
+    """Column maxima of an (N, C) array (see :func:`_cmin`)."""
+    return np.array([a[:, j].max() for j in range(a.shape[1])])
+
+
+def _cptp(a: np.ndarray) -> np.ndarray:
+    """Column ranges of an (N, C) array (see :func:`_cmin`)."""
+    return _cmax(a) - _cmin(a)
+
+
 # ----------------------------------------------------------------------------- input
 def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray]:
     """Validate a cloud: returns ``(finite points (M, 3) float64, indices of them)``.
@@ -243,7 +259,7 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
         p = p.reshape(-1, 3)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ParameterError(f"{name}: expected an (N, 3) array, got shape {p.shape}")
-    ok = np.all(np.isfinite(p), axis=1)
+    ok = np.isfinite(p[:, 0] + p[:, 1] + p[:, 2])  # a NaN or an infinity spoils the sum
     idx = np.flatnonzero(ok)
     return p[idx], idx
 
@@ -258,9 +274,9 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
         Voxel index of every input point (to carry labels back).
     """
     p = np.asarray(points_m, dtype=np.float64)
-    lo = p.min(axis=0)
+    lo = _cmin(p)
     idx = np.floor((p - lo) / voxel_m).astype(np.int64)
-    dims = idx.max(axis=0) + 1
+    dims = _cmax(idx) + 1
     key = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
@@ -273,9 +289,9 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
 def _voxel_grid(p: np.ndarray, voxel_m: float):
     """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
     ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``."""
-    lo = p.min(axis=0) - voxel_m
+    lo = _cmin(p) - voxel_m
     ijk = ((p - lo) * (1.0 / voxel_m)).astype(np.int64)  # >= 1: truncation is floor
-    dims = ijk.max(axis=0) + 2
+    dims = _cmax(ijk) + 2
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
     uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     return lo, dims, uniq, inverse.ravel(), counts
@@ -458,8 +474,8 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
     p_in = np.asarray(points_m, dtype=np.float64)
     n = len(p_in)
     k = int(max(1, min(k, n)))
-    lo = p_in.min(axis=0)
-    cell = max(float(np.max(np.ptp(p_in, axis=0))) / 64.0, 1e-9)
+    lo = _cmin(p_in)
+    cell = max(float(np.max(_cptp(p_in))) / 64.0, 1e-9)
     order = np.argsort(cell_keys(p_in, lo, cell), kind="stable")
     p = p_in[order]
     tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
@@ -550,9 +566,9 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
     r_k = float(np.median(dist[:, -1]))
     h = max(0.54 * r_k, 1e-9)
     # --- voxels and their moments (coordinates relative to the grid corner)
-    lo = p.min(axis=0) - h
+    lo = _cmin(p) - h
     ijk = np.floor((p - lo) / h).astype(np.int64)
-    dims = ijk.max(axis=0) + 2
+    dims = _cmax(ijk) + 2
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
     uniq, inv = np.unique(key, return_inverse=True)
     inv = inv.ravel()
@@ -616,7 +632,7 @@ def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
     if cluster_spacing_m is not None and len(cluster_spacing_m):
         spacing = max(float(np.median(cluster_spacing_m)), 1e-6)
     beta = prm.beta_m if prm.beta_m is not None else 3.0 * spacing
-    extent = float(np.max(np.ptp(p, axis=0))) if len(p) else 1.0
+    extent = float(np.max(_cptp(p))) if len(p) else 1.0
     rmax = prm.max_radius_m if prm.max_radius_m is not None else max(0.5 * extent, 4 * eps)
     return replace(prm, epsilon_m=float(eps), alpha_deg=float(alpha), beta_m=float(beta),
                    max_radius_m=float(rmax))
@@ -725,7 +741,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
         target = min(target, max(1000, int(len(pts_all) * prm.shape_voxels / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
-        ext = np.maximum(np.ptp(pts_all, axis=0), 1e-6)
+        ext = np.maximum(_cptp(pts_all), 1e-6)
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
@@ -819,7 +835,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     n = len(pts)
     eps, cos_a = prm.epsilon_m, math.cos(math.radians(prm.alpha_deg))
     spacing = prm.beta_m / 3.0
-    extent = float(np.max(np.ptp(pts, axis=0)))
+    extent = float(np.max(_cptp(pts)))
     depth = int(np.clip(math.floor(math.log2(max(extent / (4 * spacing), 2.0))), 1, 12))
     alive = np.ones(n, dtype=bool)
     alive_idx = np.arange(n)
@@ -1130,7 +1146,7 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
                 nrm = nn
     if nrm is None:
         nrm = estimate_normals(pts, k=min(16, len(pts)))
-    extent = float(np.max(np.ptp(pts, axis=0)))
+    extent = float(np.max(_cptp(pts)))
     sigma = float(noise.sigma_z(float(np.median(np.linalg.norm(pts, axis=1)))))
     fits = {}
     for kind in ("sphere", "cylinder"):
