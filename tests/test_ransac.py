@@ -343,3 +343,47 @@ def test_octree_levels_share_one_morton_order():
         assert np.array_equal(tree.cell_count(lv, np.arange(3000)), cnt[inv.ravel()])
         runs = tree.order[lv - 1][tree.start[lv - 1][:, None] + np.arange(1)[None, :]][:, 0]
         assert np.all(keys[runs] == keys)
+
+
+def test_voxel_block_normals_match_the_surfaces():
+    """voxel_downsample_normals: voxel means within their voxel, normals of the input
+    points' 3 x 3 x 3 blocks within a few degrees of the true ones (towards the sensor),
+    and the blocks' residual about the noise."""
+    from perception.ransac import voxel_downsample_normals
+    rng = np.random.default_rng(3)
+    n_plane = np.array([0.0, -0.6, -0.8])
+    pts = np.concatenate([plane_patch(rng, [0, 0.25, 1.3], n_plane, (0.4, 0.3), 60000),
+                          sphere_cap(rng, [-0.25, 0.0, 1.0], 0.08, 20000)])
+    red, inv, nrm, res = voxel_downsample_normals(pts, 0.01, return_residual=True)
+    assert inv.shape == (len(pts),) and len(red) == inv.max() + 1 < len(pts) / 3
+    assert np.all(np.abs(red[inv] - pts) <= 0.01 + 1e-9)
+    assert np.allclose(np.linalg.norm(nrm, axis=1), 1.0)
+    assert np.all(np.einsum("ij,ij->i", nrm, red) < 0)  # towards the origin
+    on_plane = np.abs((red - [0, 0.25, 1.3]) @ (n_plane / np.linalg.norm(n_plane))) < 0.005
+    err_p = np.degrees(np.arccos(np.clip(np.abs(nrm[on_plane] @ (n_plane / np.linalg.norm(n_plane))), 0, 1)))
+    radial = red - [-0.25, 0.0, 1.0]
+    on_sph = np.abs(np.linalg.norm(radial, axis=1) - 0.08) < 0.005
+    radial = radial[on_sph] / np.linalg.norm(radial[on_sph], axis=1, keepdims=True)
+    err_s = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", nrm[on_sph], radial)), 0, 1)))
+    assert np.median(err_p) < 2.0 and np.percentile(err_p, 90) < 5.0
+    assert np.median(err_s) < 4.0
+    assert 0.5 * SIGMA < np.median(res[on_plane]) < 1.5 * SIGMA
+
+
+def test_dense_small_cloud_detected_on_voxels_as_accurately():
+    """shape_voxels: an 8k-point sphere cap is detected on its voxels, every input point of
+    the sphere labelled, and the radius as accurate as at full resolution; shape_voxels=0
+    (full resolution) gives the same shape."""
+    rng = np.random.default_rng(5)
+    pts = sphere_cap(rng, [0.0, 0.0, 1.0], 0.1, 8000)
+    fast = detect_shapes(pts, params=RansacParams(seed=0))
+    full = detect_shapes(pts, params=RansacParams(seed=0, shape_voxels=0))
+    for det in (fast, full):
+        sph = [s for s in det.shapes if s.kind == "sphere"]
+        assert len(sph) == 1 and abs(sph[0].params[3] - 0.1) < 0.002
+        assert sph[0].n_points > 0.95 * len(pts)
+        assert np.linalg.norm(sph[0].params[:3] - [0, 0, 1.0]) < 0.003
+    assert fast.params.beta_m > 1.5 * full.params.beta_m  # clustered at the voxels' spacing
+    assert fast.params.alpha_deg == pytest.approx(full.params.alpha_deg, rel=0.3)
+    with pytest.raises(ParameterError, match="shape_voxels"):
+        RansacParams(shape_voxels=-1)
