@@ -381,18 +381,18 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     offs = np.array([(a * dims[1] + b) * dims[2] + c
                      for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
     total = int(np.prod(dims))
-    nk = uniq[None, :] + offs[:, None]                                   # (27, V)
+    nk = uniq[:, None] + offs[None, :]                                   # (V, 27), row order
     if total <= max_cells:
         table = np.zeros(total, dtype=np.int32)
         table[uniq] = np.arange(1, v + 1, dtype=np.int32)
-        ids = table[nk].astype(np.int64) - 1
+        ids = table[nk] - 1
     else:
         ids = np.minimum(np.searchsorted(uniq, nk), v - 1)
         ids[uniq[ids] != nk] = -1
-    ids = ids.T                                                         # (V, 27), row order
     hit = ids >= 0
     from scipy.sparse import csr_matrix
-    indptr = np.concatenate([[0], np.cumsum(hit.sum(axis=1))])
+    indptr = np.zeros(v + 1, dtype=np.int64)
+    np.cumsum(np.count_nonzero(hit, axis=1), out=indptr[1:])
     adj = csr_matrix((np.ones(int(indptr[-1])), ids[hit], indptr), shape=(v, v))
     return adj @ mom
 
