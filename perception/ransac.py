@@ -5,7 +5,11 @@ The method, as implemented here:
 1. **Normals** by PCA over the ``k`` nearest neighbours (``scipy.spatial.cKDTree``,
    batched covariances with ``einsum``) when the cloud has none, oriented towards
    the sensor at the origin (or, with ``normal_method="grid"``, over the 3 x 3 x 3
-   voxel block around each point's voxel, :func:`grid_normals`).
+   voxel block around each point's voxel, :func:`grid_normals`).  Large clouds (over
+   ``max_points``) and dense ones (over 1.5 x ``N shape_voxels / min_points``) are
+   detected on their voxel means instead, each voxel's normal from every input point
+   in its 3 x 3 x 3 voxel block (:func:`voxel_downsample_normals`; kNN over the voxels
+   at edges); the shapes are then labelled and refitted on all input points.
 2. **Localised sampling** (§4.3): a minimal set of three oriented points is a random
    point plus two points drawn from its cell at a random level of an octree
    (:class:`perception.octree.CellOctree`); levels that produced good
@@ -823,8 +827,12 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     else:
         lab_clean, nrm_clean = lab_local, nrm
         out_shapes = tuple(replace(sh, indices=keep[sh.indices]) for sh in shapes_local)
-    labels_in[keep] = lab_clean
-    normals_in[keep] = nrm_clean if given_normals is None else given_normals
+    nrm_clean = nrm_clean if given_normals is None else given_normals
+    if len(keep) == n_in:  # every input point finite: no scatter needed
+        labels_in, normals_in = lab_clean, np.ascontiguousarray(nrm_clean, dtype=np.float64)
+    else:
+        labels_in[keep] = lab_clean
+        normals_in[keep] = nrm_clean
     timings["total"] = (time.perf_counter() - t0) * 1e3
     return Detection(out_shapes, labels_in, normals_in, prm, draws, timings)
 
