@@ -753,10 +753,13 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             if 0.6 * target <= len(grid[2]) <= target:
                 break
             voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
-        pts, inverse, vox_nrm, vox_res = voxel_downsample_normals(
-            pts_all, voxel, grid, prm.k_normals if nrm_all is None else 0, return_residual=True)
-        if nrm_all is not None:
-            vox_nrm = None
+        if nrm_all is None:
+            pts, inverse, vox_nrm, vox_res = voxel_downsample_normals(
+                pts_all, voxel, grid, prm.k_normals, return_residual=True)
+        else:  # given normals: the voxel means only
+            inverse, counts = grid[3], grid[4]
+            pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
+                            for j in range(3)], axis=1) / counts[:, None]
         given_normals = nrm_all
         if nrm_all is not None:  # given normals: their mean per voxel
             vn = np.stack([np.bincount(inverse, weights=nrm_all[:, j], minlength=len(pts))
