@@ -5,7 +5,11 @@ The method, as implemented here:
 1. **Normals** by PCA over the ``k`` nearest neighbours (``scipy.spatial.cKDTree``,
    batched covariances with ``einsum``) when the cloud has none, oriented towards
    the sensor at the origin (or, with ``normal_method="grid"``, over the 3 x 3 x 3
-   voxel block around each point's voxel, :func:`grid_normals`).
+   voxel block around each point's voxel, :func:`grid_normals`).  Large clouds (over
+   ``max_points``) and dense ones (over 1.5 x ``N shape_voxels / min_points``) are
+   detected on their voxel means instead, each voxel's normal from every input point
+   in its 3 x 3 x 3 voxel block (:func:`voxel_downsample_normals`; kNN over the voxels
+   at edges); the shapes are then labelled and refitted on all input points.
 2. **Localised sampling** (§4.3): a minimal set of three oriented points is a random
    point plus two points drawn from its cell at a random level of an octree
    (:class:`perception.octree.CellOctree`); levels that produced good
@@ -62,7 +66,7 @@ from . import shapes as S
 
 __all__ = ["RansacParams", "Shape", "Detection", "estimate_normals", "grid_normals", "default_params",
            "detect_shapes", "fit_cylinder", "fit_sphere", "fit_plane", "fit_curved",
-           "voxel_downsample", "segment_cloud", "clean_points"]
+           "voxel_downsample", "voxel_downsample_normals", "segment_cloud", "clean_points"]
 
 fit_plane = S.fit_plane
 fit_sphere = S.fit_sphere
@@ -110,9 +114,16 @@ class RansacParams:
         Hard cap on minimal sets drawn in total (bounds the run time on clutter).
     max_points : int
         Clouds with more points are voxel-downsampled to between 0.6 and 1 times this
-        many for the detection (memory and time stay bounded); every input point is
+        many (or the ``shape_voxels`` target) for the detection (memory and time stay bounded); every input point is
         then labelled by its voxel's shape (when within epsilon of it) and the shapes
         are refitted on all their points.
+    shape_voxels : int
+        Dense clouds without given normals are detected on voxels too (with the voxel
+        block normals): when a cloud has more than 1.5 times
+        ``N shape_voxels / min_points`` points (but at least 1000 voxels), it is
+        voxel-downsampled to about that many, so that a shape of ``min_points`` input
+        points keeps about ``shape_voxels`` voxels (0: only above ``max_points``).
+        About 2.5x less CPU on an 8k-point sphere and on the 46k-point caixa.ply scan.
     max_radius_m : float or None
         Largest sphere/cylinder radius; default half the cloud's extent.
     seed : int
@@ -131,6 +142,7 @@ class RansacParams:
     batch: int = 512
     max_draws: int = 150_000
     max_points: int = 60_000
+    shape_voxels: int = 60
     max_radius_m: Optional[float] = None
     seed: int = 0
 
@@ -145,7 +157,7 @@ class RansacParams:
         if not 0 < self.probability < 1:
             raise ParameterError(f"RansacParams.probability must be in (0, 1), got {self.probability}")
         for name, lo in (("min_points", MINIMAL_SET), ("k_normals", 3), ("subset_size", 50),
-                         ("batch", 1), ("max_draws", 1), ("max_points", 1000)):
+                         ("batch", 1), ("max_draws", 1), ("max_points", 1000), ("shape_voxels", 0)):
             v = getattr(self, name)
             if int(v) != v or v < lo:
                 raise ParameterError(f"RansacParams.{name} must be an integer >= {lo}, got {v!r}")
@@ -218,6 +230,22 @@ class Detection:
     timings_ms: dict = field(default_factory=dict)
 
 
+def _cmin(a: np.ndarray) -> np.ndarray:
+    """Column minima of an (N, C) array (column by column: several times faster than
+    ``a.min(axis=0)`` on C-ordered rows of three)."""
+    return np.array([a[:, j].min() for j in range(a.shape[1])])
+
+
+def _cmax(a: np.ndarray) -> np.ndarray:
+    """Column maxima of an (N, C) array (see :func:`_cmin`)."""
+    return np.array([a[:, j].max() for j in range(a.shape[1])])
+
+
+def _cptp(a: np.ndarray) -> np.ndarray:
+    """Column ranges of an (N, C) array (see :func:`_cmin`)."""
+    return _cmax(a) - _cmin(a)
+
+
 # ----------------------------------------------------------------------------- input
 def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray]:
     """Validate a cloud: returns ``(finite points (M, 3) float64, indices of them)``.
@@ -235,7 +263,7 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
         p = p.reshape(-1, 3)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ParameterError(f"{name}: expected an (N, 3) array, got shape {p.shape}")
-    ok = np.all(np.isfinite(p), axis=1)
+    ok = np.isfinite(p[:, 0] + p[:, 1] + p[:, 2])  # a NaN or an infinity spoils the sum
     idx = np.flatnonzero(ok)
     return p[idx], idx
 
@@ -250,9 +278,9 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
         Voxel index of every input point (to carry labels back).
     """
     p = np.asarray(points_m, dtype=np.float64)
-    lo = p.min(axis=0)
+    lo = _cmin(p)
     idx = np.floor((p - lo) / voxel_m).astype(np.int64)
-    dims = idx.max(axis=0) + 1
+    dims = _cmax(idx) + 1
     key = (idx[:, 0] * dims[1] + idx[:, 1]) * dims[2] + idx[:, 2]
     _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
@@ -260,6 +288,117 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
     for j in range(3):
         sums[:, j] = np.bincount(inverse, weights=p[:, j], minlength=len(counts))
     return sums / counts[:, None], inverse
+
+
+def _voxel_grid(p: np.ndarray, voxel_m: float):
+    """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
+    ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``."""
+    lo = _cmin(p) - voxel_m
+    ijk = ((p - lo) * (1.0 / voxel_m)).astype(np.int64)  # >= 1: truncation is floor
+    dims = _cmax(ijk) + 2
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    return lo, dims, uniq, inverse.ravel(), counts
+
+
+def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
+                             return_residual: bool = False):
+    """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
+
+    The normal of a voxel is the smallest principal axis of every input point in its
+    3 x 3 x 3 voxel block (first and second moments summed per voxel, then over the
+    block), oriented towards the sensor at the origin.  On a surface a block holds
+    about nine voxels' points, so the normals of a downsampled cloud cost a few array
+    passes over the input instead of a kd-tree over the voxels, and they average more
+    points than ``k`` nearest voxels would.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3), finite
+    voxel_m : float
+        Voxel edge, metres.
+    grid : tuple or None
+        ``_voxel_grid(points_m, voxel_m)`` when already computed.
+    k_edges : int
+        Voxels whose block residual exceeds 1.4 times the median (edges) or is below half
+        of it (quantized depth steps) get the PCA normal of their ``k_edges`` nearest
+        voxels instead (0: never).
+    return_residual : bool
+        Also return the local-plane residual ``sqrt(lambda_min)`` of every voxel's block
+        (of the input points, metres).
+
+    Returns
+    -------
+    reduced : ndarray (V, 3)
+        Mean point of every occupied voxel.
+    inverse : ndarray (N,) int
+        Voxel index of every input point.
+    normals : ndarray (V, 3)
+        Unit normal of every voxel.
+    residual_m : ndarray (V,)
+        Only when ``return_residual``.
+    """
+    p = np.asarray(points_m, dtype=np.float64)
+    lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
+    v = len(uniq)
+    r = p - (lo + 0.5 * voxel_m * dims)  # centred coordinates: no precision lost in the moments
+    mom = np.empty((v, 10))
+    mom[:, 0] = counts
+    for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
+        w = r[:, ax[0]] if len(ax) == 1 else r[:, ax[0]] * r[:, ax[1]]
+        mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
+    reduced = mom[:, 1:4] / counts[:, None] + (lo + 0.5 * voxel_m * dims)
+    block = _block_sums(uniq, dims, mom)
+    cnt = np.maximum(block[:, 0], 1.0)
+    mx, my, mz = block[:, 1] / cnt, block[:, 2] / cnt, block[:, 3] / cnt
+    lam, normals = _smallest_eigvec(block[:, 4] / cnt - mx * mx, block[:, 5] / cnt - mx * my,
+                                    block[:, 6] / cnt - mx * mz, block[:, 7] / cnt - my * my,
+                                    block[:, 8] / cnt - my * mz, block[:, 9] / cnt - mz * mz)
+    if k_edges and v > k_edges:
+        # Blocks across an edge (local-plane residual above 1.4 times the median) blend the
+        # faces over a block's width, and blocks whose points are all but coplanar
+        # (residual below half the median: one step of a quantized depth far away, whose
+        # "plane" faces the sensor) mislead too: those voxels take the PCA normal of their
+        # k_edges nearest voxels (voxel means smooth the steps) instead.
+        med = np.median(lam)
+        edge = np.flatnonzero((lam > 2.0 * med) | (lam < 0.25 * med))
+        if len(edge):
+            from scipy.spatial import cKDTree
+            _, nb = cKDTree(reduced, balanced_tree=False, compact_nodes=False).query(reduced[edge], k=k_edges)
+            normals[edge] = _neighbourhood_pca(reduced, nb, reduced[edge])[1]
+    flip = np.einsum("ij,ij->i", normals, reduced) > 0  # towards the sensor at the origin
+    normals[flip] *= -1
+    if return_residual:
+        return reduced, inverse, normals, np.sqrt(lam)
+    return reduced, inverse, normals
+
+
+def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25) -> np.ndarray:
+    """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel.
+
+    ``uniq`` are the sorted linear keys of the occupied voxels of a grid of ``dims``
+    (with a free layer on every side); a sparse (V x V) neighbour matrix times the
+    moments.  The dense look-up table is allocated zeroed (calloc: only the pages
+    next to occupied voxels are ever touched); id + 1, 0 = empty.
+    """
+    v = len(uniq)
+    offs = np.array([(a * dims[1] + b) * dims[2] + c
+                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
+    total = int(np.prod(dims))
+    nk = uniq[:, None] + offs[None, :]                                   # (V, 27), row order
+    if total <= max_cells:
+        table = np.zeros(total, dtype=np.int32)
+        table[uniq] = np.arange(1, v + 1, dtype=np.int32)
+        ids = table[nk] - 1
+    else:
+        ids = np.minimum(np.searchsorted(uniq, nk), v - 1)
+        ids[uniq[ids] != nk] = -1
+    hit = ids >= 0
+    from scipy.sparse import csr_matrix
+    indptr = np.zeros(v + 1, dtype=np.int64)
+    np.cumsum(np.count_nonzero(hit, axis=1), out=indptr[1:])
+    adj = csr_matrix((np.ones(int(indptr[-1])), ids[hit], indptr), shape=(v, v))
+    return adj @ mom
 
 
 def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
@@ -339,8 +478,8 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
     p_in = np.asarray(points_m, dtype=np.float64)
     n = len(p_in)
     k = int(max(1, min(k, n)))
-    lo = p_in.min(axis=0)
-    cell = max(float(np.max(np.ptp(p_in, axis=0))) / 64.0, 1e-9)
+    lo = _cmin(p_in)
+    cell = max(float(np.max(_cptp(p_in))) / 64.0, 1e-9)
     order = np.argsort(cell_keys(p_in, lo, cell), kind="stable")
     p = p_in[order]
     tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
@@ -431,9 +570,9 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
     r_k = float(np.median(dist[:, -1]))
     h = max(0.54 * r_k, 1e-9)
     # --- voxels and their moments (coordinates relative to the grid corner)
-    lo = p.min(axis=0) - h
+    lo = _cmin(p) - h
     ijk = np.floor((p - lo) / h).astype(np.int64)
-    dims = ijk.max(axis=0) + 2
+    dims = _cmax(ijk) + 2
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
     uniq, inv = np.unique(key, return_inverse=True)
     inv = inv.ravel()
@@ -445,26 +584,7 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
     for c, ax in enumerate(cols, start=1):
         w = r[:, ax[0]] if len(ax) == 1 else r[:, ax[0]] * r[:, ax[1]]
         mom[:, c] = np.bincount(inv, weights=w, minlength=v)
-    # --- sums over the 3 x 3 x 3 block of every voxel: a sparse (V x V) neighbour matrix
-    # times the moments.  The dense look-up table is allocated zeroed (calloc: only the
-    # pages next to occupied voxels are ever touched); id + 1, 0 = empty.
-    offs = np.array([(a * dims[1] + b) * dims[2] + c
-                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
-    total = int(np.prod(dims))
-    nk = uniq[None, :] + offs[:, None]                                   # (27, V)
-    if total <= max_cells:
-        table = np.zeros(total, dtype=np.int32)
-        table[uniq] = np.arange(1, v + 1, dtype=np.int32)
-        ids = table[nk].astype(np.int64) - 1
-    else:
-        ids = np.minimum(np.searchsorted(uniq, nk), v - 1)
-        ids[uniq[ids] != nk] = -1
-    ids = ids.T                                                         # (V, 27), row order
-    hit = ids >= 0
-    from scipy.sparse import csr_matrix
-    indptr = np.concatenate([[0], np.cumsum(hit.sum(axis=1))])
-    adj = csr_matrix((np.ones(int(indptr[-1])), ids[hit], indptr), shape=(v, v))
-    block = adj @ mom
+    block = _block_sums(uniq, dims, mom, max_cells)
     cnt = block[:, 0]
     safe = np.maximum(cnt, 1.0)
     mx, my, mz = block[:, 1] / safe, block[:, 2] / safe, block[:, 3] / safe
@@ -486,10 +606,16 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
 def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
                    params: RansacParams | None = None, spacing_m: np.ndarray | None = None,
                    plane_residual_m: np.ndarray | None = None,
-                   normal_noise_deg: float | None = None) -> RansacParams:
+                   normal_noise_deg: float | None = None,
+                   cluster_spacing_m: np.ndarray | None = None) -> RansacParams:
     # ``normal_noise_deg`` (the normals' own noise, measured) is accepted for reference;
     # alpha stays with the noise model, which keeps noisy cylinders' candidates alive.
-    """Resolve the data-dependent defaults of ``params`` (see :class:`RansacParams`)."""
+    """Resolve the data-dependent defaults of ``params`` (see :class:`RansacParams`).
+
+    ``spacing_m`` and ``plane_residual_m`` (metres, per point) set epsilon and alpha;
+    ``cluster_spacing_m``, when given (the spacing of the voxels that the detection runs
+    on), sets beta instead of ``spacing_m``.
+    """
     prm = params or RansacParams()
     p = np.asarray(points_m)
     rng_m = float(np.median(np.linalg.norm(p, axis=1))) if len(p) else 1.0
@@ -507,8 +633,10 @@ def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
     radius = spacing * math.sqrt(prm.k_normals / math.pi)
     sig_theta = math.degrees(math.atan(2 * sigma / (radius * math.sqrt(prm.k_normals))))
     alpha = prm.alpha_deg if prm.alpha_deg is not None else float(np.clip(3 * sig_theta, 10.0, 45.0))
+    if cluster_spacing_m is not None and len(cluster_spacing_m):
+        spacing = max(float(np.median(cluster_spacing_m)), 1e-6)
     beta = prm.beta_m if prm.beta_m is not None else 3.0 * spacing
-    extent = float(np.max(np.ptp(p, axis=0))) if len(p) else 1.0
+    extent = float(np.max(_cptp(p))) if len(p) else 1.0
     rmax = prm.max_radius_m if prm.max_radius_m is not None else max(0.5 * extent, 4 * eps)
     return replace(prm, epsilon_m=float(eps), alpha_deg=float(alpha), beta_m=float(beta),
                    max_radius_m=float(rmax))
@@ -600,32 +728,65 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     empty = Detection((), labels_in, normals_in, prm, 0, timings)
     if len(pts_all) < max(MINIMAL_SET, prm.min_points):
         return empty
+    # All points duplicated or on one line: no surface can be fitted (checked on every
+    # point of a stride that keeps at most about 50k).
+    chk = pts_all[::max(1, len(pts_all) // 50_000)]
+    cov = np.cov((chk - chk.mean(axis=0)).T)
+    ev = np.linalg.eigvalsh(cov)
+    if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
+        return empty
     # Bounded memory: voxel-downsample very large clouds.
     inverse = None
     given_normals = None
+    vox_nrm = None
+    cluster_spacing = None
     pts = pts_all
-    if len(pts_all) > prm.max_points:
-        ext = np.maximum(np.ptp(pts_all, axis=0), 1e-6)
+    target = prm.max_points
+    if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
+        target = min(target, max(1000, int(len(pts_all) * prm.shape_voxels / prm.min_points)))
+    if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
+        ext = np.maximum(_cptp(pts_all), 1e-6)
         e = np.sort(ext)
-        voxel = max(math.sqrt(e[1] * e[2] * 2.0 / prm.max_points), 1e-6)  # a surface's share
-        for _ in range(10):
-            pts, inverse = voxel_downsample(pts_all, voxel)
-            if 0.6 * prm.max_points <= len(pts) <= prm.max_points:
+        voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
+        for it in range(10):
+            grid = _voxel_grid(pts_all, voxel)
+            if 0.6 * target <= len(grid[2]) <= target:
                 break
-            voxel *= math.sqrt(len(pts) / (0.85 * prm.max_points))
+            voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
+        if nrm_all is None:
+            pts, inverse, vox_nrm, vox_res = voxel_downsample_normals(
+                pts_all, voxel, grid, prm.k_normals, return_residual=True)
+        else:  # given normals: the voxel means only
+            inverse, counts = grid[3], grid[4]
+            pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
+                            for j in range(3)], axis=1) / counts[:, None]
         given_normals = nrm_all
         if nrm_all is not None:  # given normals: their mean per voxel
             vn = np.stack([np.bincount(inverse, weights=nrm_all[:, j], minlength=len(pts))
                            for j in range(3)], axis=1)
             ln = np.linalg.norm(vn, axis=1, keepdims=True)
             nrm_all = vn / ln if np.all(ln > 1e-9) else None
-    # All points duplicated or on one line: no surface can be fitted.
-    cov = np.cov((pts - pts.mean(axis=0)).T)
-    ev = np.linalg.eigvalsh(cov)
-    if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
-        return empty
     t1 = time.perf_counter()
-    if nrm_all is None:
+    if nrm_all is None and vox_nrm is not None:
+        # downsampled: the voxels' block normals.  The noise (hence epsilon) is that of
+        # the input points, the blocks' local-plane residual; beta follows the voxels'
+        # spacing.  Alpha: clouds of up to max_points (downsampled for shape_voxels only)
+        # keep the alpha of a full-resolution detection, from the input's spacing (the
+        # voxels' over the square root of the points per voxel; with the voxels' spacing
+        # the noisy real caixa scans split into more planes and cylinder pieces); larger
+        # clouds keep the voxels' (the input's spacing lost 6 of 87 shapes in the
+        # accuracy sweep of bench/ransac_vs_peers.py).
+        from scipy.spatial import cKDTree
+        nrm = vox_nrm
+        pick = np.random.default_rng(prm.seed).choice(len(pts), min(len(pts), 2000), replace=False)
+        d, _ = cKDTree(pts, balanced_tree=False, compact_nodes=False).query(pts[pick], k=2)
+        spacing = d[:, 1]
+        if len(pts_all) <= prm.max_points:
+            cluster_spacing = spacing
+            spacing = spacing / math.sqrt(len(pts_all) / len(pts))
+        resid = vox_res
+        nnoise = None
+    elif nrm_all is None:
         if prm.normal_method == "grid":
             nrm, spacing, resid, nnoise = grid_normals(pts, prm.k_normals, seed=prm.seed)
         else:
@@ -637,7 +798,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         d, _ = cKDTree(pts).query(sub, k=2)
         spacing, resid, nnoise = d[:, 1], None, None
     timings["normals"] = (time.perf_counter() - t1) * 1e3
-    prm = default_params(pts, noise, prm, spacing, resid, nnoise)
+    prm = default_params(pts, noise, prm, spacing, resid, nnoise, cluster_spacing)
     prm_detect = prm
     if inverse is not None:  # a shape of min_points input points has fewer voxels
         prm_detect = replace(prm, min_points=max(30, int(prm.min_points * len(pts) / len(pts_all))))
@@ -669,8 +830,12 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     else:
         lab_clean, nrm_clean = lab_local, nrm
         out_shapes = tuple(replace(sh, indices=keep[sh.indices]) for sh in shapes_local)
-    labels_in[keep] = lab_clean
-    normals_in[keep] = nrm_clean if given_normals is None else given_normals
+    nrm_clean = nrm_clean if given_normals is None else given_normals
+    if len(keep) == n_in:  # every input point finite: no scatter needed
+        labels_in, normals_in = lab_clean, np.ascontiguousarray(nrm_clean, dtype=np.float64)
+    else:
+        labels_in[keep] = lab_clean
+        normals_in[keep] = nrm_clean
     timings["total"] = (time.perf_counter() - t0) * 1e3
     return Detection(out_shapes, labels_in, normals_in, prm, draws, timings)
 
@@ -681,7 +846,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     n = len(pts)
     eps, cos_a = prm.epsilon_m, math.cos(math.radians(prm.alpha_deg))
     spacing = prm.beta_m / 3.0
-    extent = float(np.max(np.ptp(pts, axis=0)))
+    extent = float(np.max(_cptp(pts)))
     depth = int(np.clip(math.floor(math.log2(max(extent / (4 * spacing), 2.0))), 1, 12))
     alive = np.ones(n, dtype=bool)
     alive_idx = np.arange(n)
@@ -994,7 +1159,7 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
                 nrm, npts = (nn, pts) if ok.all() else (nn[ok], pts[ok])
     if nrm is None:
         nrm = estimate_normals(pts, k=min(16, len(pts)))
-    extent = float(np.max(np.ptp(pts, axis=0)))
+    extent = float(np.max(_cptp(pts)))
     sigma = float(noise.sigma_z(float(np.median(np.linalg.norm(pts, axis=1)))))
     fits = {}
     for kind in ("sphere", "cylinder"):
