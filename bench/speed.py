@@ -22,6 +22,9 @@ import time
 import warnings
 from pathlib import Path
 
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one core: BLAS worker threads would spin on small products
+
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
