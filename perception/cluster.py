@@ -155,7 +155,7 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray,
         return np.where(have, 0, -1).astype(np.int32).reshape(shape)
     m = _LUT_STEPS
     # uint8 table (K <= 255): a quarter of the memory an int32 gather reads
-    lut = np.argmax(_lut_grid() @ c.T, axis=1).astype(np.uint8 if len(c) < 256 else np.int32)
+    lut = _argmax_dot(_lut_grid_cols(), c).astype(np.uint8 if len(c) < 256 else np.int32)
     # Back-facing normals (nz > 0; NaN compares False) are compared directly below.
     back = np.flatnonzero(nz > 0)
     pb = np.stack([nx[back], ny[back], nz[back]], 1).astype(np.float64) if len(back) else None
@@ -174,7 +174,7 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray,
     out = lut[ix].astype(np.int32)
     out[~have] = -1
     if pb is not None:
-        out[back] = np.argmax(pb @ c.T, axis=1)
+        out[back] = _argmax_dot(tuple(pb.T), c)
     return out.reshape(shape)
 
 
@@ -190,7 +190,59 @@ def _label_counts(labels: np.ndarray, k: int) -> np.ndarray:
     return np.bincount(lab[lab >= 0], minlength=k)
 
 
+def _argmax_dot(cols: tuple, centers: np.ndarray) -> np.ndarray:
+    """Index of the largest dot product with ``centers`` for every vector, int32.
+
+    The same result as ``np.argmax(x @ centers.T, axis=1)`` (the first centre wins
+    a tie) without a BLAS product: OpenBLAS spreads an (N, 3) x (3, K) product of
+    this size over its worker threads, whose spinning costs several times the
+    product's own CPU time (cylinder scan, K = 7: 30 ms instead of 1.5 ms), and an
+    argmax along a short last axis is slow as well.
+
+    Parameters
+    ----------
+    cols : tuple of 3 ndarrays (N,)
+        The x, y, z components of the vectors (contiguous float64 is fastest).
+    centers : ndarray (K, 3)
+
+    Returns
+    -------
+    ndarray (N,) int32
+    """
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    x, y, z = cols
+    n = len(x)
+    lab = np.zeros(n, np.int32)
+    if len(c) == 0:
+        return lab
+    best = x * c[0, 0]
+    best += y * c[0, 1]
+    best += z * c[0, 2]
+    d = np.empty_like(best)
+    better = np.empty(n, bool)
+    tmp = np.empty_like(best)
+    for j in range(1, len(c)):
+        np.multiply(x, c[j, 0], out=d)
+        np.multiply(y, c[j, 1], out=tmp)
+        d += tmp
+        np.multiply(z, c[j, 2], out=tmp)
+        d += tmp
+        np.greater(d, best, out=better)
+        lab[better] = j
+        np.maximum(best, d, out=best)
+    return lab
+
+
 _GRID: list = []
+_GRID_COLS: list = []
+
+
+def _lut_grid_cols() -> tuple:
+    """The x, y, z columns of :func:`_lut_grid` as contiguous arrays (cached)."""
+    if not _GRID_COLS:
+        g = _lut_grid()
+        _GRID_COLS.append(tuple(np.ascontiguousarray(g[:, i]) for i in range(3)))
+    return _GRID_COLS[0]
 
 
 def _lut_grid() -> np.ndarray:
@@ -303,6 +355,7 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
     lab = np.zeros(len(x), np.int32)
     k = 1
     xd = x.astype(np.float64)
+    xcols = tuple(np.ascontiguousarray(xd[:, i]) for i in range(3))
     centers, spread, counts = _spread(xd, lab, k)
     min_count = max(10, int(min_fraction * len(x)))
     while k < max_k:
@@ -319,7 +372,7 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
         k += 1
         # A few global Lloyd steps on the unit sphere keep the partition consistent.
         for _ in range(2):
-            lab = np.argmax(xd @ _centers(xd, lab, k).T, axis=1).astype(np.int32)
+            lab = _argmax_dot(xcols, _centers(xd, lab, k))
         centers, spread, counts = _spread(xd, lab, k)
         keep = counts > 0
         if not keep.all():

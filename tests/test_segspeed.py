@@ -274,3 +274,44 @@ def test_normal_edges_with_channels_equal_without(stride):
     assert np.array_equal(normal_edges(n, stride=stride, channels=ch),
                           normal_edges(n, stride=stride))
     assert all(np.array_equal(c, s, equal_nan=True) for c, s in zip(ch, cv2.split(n)))
+
+
+@pytest.mark.parametrize("k", [1, 2, 7, 16])
+def test_argmax_dot_equals_blas_argmax(k):
+    from perception.cluster import _argmax_dot
+    rng = np.random.default_rng(k)
+    x = rng.normal(size=(5000, 3))
+    c = rng.normal(size=(k, 3))
+    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    got = _argmax_dot(tuple(np.ascontiguousarray(x[:, i]) for i in range(3)), c)
+    assert got.dtype == np.int32
+    assert np.array_equal(got, np.argmax(x @ c.T, axis=1))
+    # ties go to the first centre, as with argmax
+    twin = np.vstack([c, c])
+    assert np.array_equal(_argmax_dot(tuple(x.T), twin), got)
+
+
+def test_cylinder_clustering_spawns_no_blas_threads():
+    """Clustering a curved scan (K = 7) costs no CPU in other threads (BLAS workers)."""
+    import os
+    import threading
+    if not os.path.isdir("/proc/self/task") or threading.active_count() > 1:
+        pytest.skip("needs Linux /proc and a single Python thread")
+    sc = render_scene([SynthObject("cylinder", (0.08, 0.2))], distance_m=1.0, seed=2)
+    n = estimate_normals(sc.cloud(), sc.intrinsics)
+    mask = np.isfinite(n[..., 0]) & ~normal_edges(n, stride=3)
+
+    def other_ticks():
+        me, tot = str(os.getpid()), 0
+        for t in os.listdir("/proc/self/task"):
+            if t != me:
+                with open(f"/proc/self/task/{t}/stat") as f:
+                    fl = f.read().rsplit(")", 1)[1].split()
+                tot += int(fl[11]) + int(fl[12])
+        return tot
+    cluster_normals(n, mask, seed=0)
+    before = other_ticks()
+    for _ in range(5):
+        cl = cluster_normals(n, mask, seed=0)
+    assert len(cl.centers) >= 3
+    assert other_ticks() - before <= 1      # clock ticks (10 ms), not the 30 ms per call of BLAS
