@@ -598,19 +598,8 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
             cand = np.flatnonzero(rest)
             if len(cand) < max(need, 3):
                 break
-            best, best_n = None, 0
             tol = 2.5 * effective_sigma_m(float(np.median(pts[cand, 2])), focal, noise)
-            for _t in range(40):
-                a, b, c3 = pts[rng.choice(cand, 3, replace=False)]
-                nrm = np.cross(b - a, c3 - a)
-                nn = np.linalg.norm(nrm)
-                if nn < 1e-12:
-                    continue
-                nrm /= nn
-                inl = rest & (np.abs((pts - a) @ nrm) <= tol)
-                k = int(inl.sum())
-                if k > best_n:
-                    best, best_n = inl, k
+            best, best_n = _ransac_best(pts, rest, cand, tol, rng, 40)
             if best is None or best_n < max(need, 3):
                 break
             pl = fit_plane(pts[best])
@@ -625,6 +614,56 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
             new_planes.append(pl)
             nseg += 1
     return out.reshape(h, w), nseg, new_planes
+
+
+def _ransac_best(pts, rest, cand, tol, rng, trials):
+    """The largest inlier set of ``trials`` random 3-point planes (all trials at once).
+
+    Trial ``t`` draws ``rng.choice(cand, 3, replace=False)`` (the same draws, in
+    the same order, as one trial at a time); its inliers are the ``rest`` points
+    within ``tol`` metres of the plane through the three; degenerate triples
+    (normal shorter than 1e-12) count no inliers.  Ties go to the earliest trial.
+
+    Returns
+    -------
+    best : ndarray (N,) bool or None
+        Inliers of the best trial (None when no trial has any).
+    best_n : int
+    """
+    tri = pts[np.array([rng.choice(cand, 3, replace=False) for _t in range(trials)])]
+    a = tri[:, 0]
+    u, v = tri[:, 1] - a, tri[:, 2] - a
+    nrm = np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
+                    u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+                    u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], 1)
+    nn = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+    good = nn >= 1e-12
+    nrm[good] /= nn[good, None]
+    n = len(pts)
+    counts = np.full(trials, -1, np.int64)
+    # (trials x points) distance blocks of at most ~1M entries, rows contiguous
+    step = max(1, min(trials, 1_000_000 // max(n, 1)))
+    rows = [np.ascontiguousarray(pts[:, i]) for i in range(3)]
+    for t0 in range(0, trials, step):
+        sl = slice(t0, min(trials, t0 + step))
+        d = rows[0] - a[sl, 0:1]
+        d *= nrm[sl, 0:1]
+        for i in (1, 2):
+            tmp = rows[i] - a[sl, i:i + 1]
+            tmp *= nrm[sl, i:i + 1]
+            d += tmp
+        np.abs(d, out=d)
+        inl = d <= tol
+        inl &= rest
+        counts[sl] = np.where(good[sl], np.count_nonzero(inl, axis=1), -1)
+    t = int(np.argmax(counts))
+    if counts[t] <= 0:
+        return None, 0
+    # the winner's inliers exactly as a one-trial-at-a-time loop computes them
+    nt = np.cross(u[t], v[t])
+    nt /= np.linalg.norm(nt)
+    best = rest & (np.abs((pts - a[t]) @ nt) <= tol)
+    return best, int(best.sum())
 
 
 # ============================================================================ adjacency

@@ -315,3 +315,36 @@ def test_cylinder_clustering_spawns_no_blas_threads():
         cl = cluster_normals(n, mask, seed=0)
     assert len(cl.centers) >= 3
     assert other_ticks() - before <= 1      # clock ticks (10 ms), not the 30 ms per call of BLAS
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ransac_best_equals_one_trial_at_a_time(seed):
+    from perception.segment import _ransac_best
+    rng = np.random.default_rng(seed)
+    n = 1500
+    pts = rng.normal(scale=0.05, size=(n, 3))
+    pts[: n // 2, 2] = 1.0 + 0.001 * rng.normal(size=n // 2)     # half on a plane z = 1
+    pts[n // 2: n // 2 + 5] = pts[0]                             # duplicates: degenerate triples
+    rest = rng.random(n) > 0.2
+    cand = np.flatnonzero(rest)
+    tol = 0.003
+
+    def loop(r):
+        best, best_n = None, 0
+        for _t in range(40):
+            a, b, c3 = pts[r.choice(cand, 3, replace=False)]
+            nrm = np.cross(b - a, c3 - a)
+            nn = np.linalg.norm(nrm)
+            if nn < 1e-12:
+                continue
+            nrm /= nn
+            inl = rest & (np.abs((pts - a) @ nrm) <= tol)
+            k = int(inl.sum())
+            if k > best_n:
+                best, best_n = inl, k
+        return best, best_n
+    r1, r2 = np.random.default_rng(seed + 10), np.random.default_rng(seed + 10)
+    want, want_n = loop(r1)
+    got, got_n = _ransac_best(pts, rest, cand, tol, r2, 40)
+    assert got_n == want_n > 0 and np.array_equal(got, want)
+    assert r1.integers(1 << 30) == r2.integers(1 << 30)        # the same draws were used
