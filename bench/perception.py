@@ -4,6 +4,7 @@ Run from the repository root::
 
     .venv/bin/python bench/perception.py            # full: 20 timing runs, 100 + 50 + 33 scenes
     .venv/bin/python bench/perception.py --quick    # 5 runs, 20 + 10 + 10 scenes
+    .venv/bin/python bench/perception.py --only-scans --e2e   # stages on box, cylinder, 3 objects
 
 Prints
 
@@ -154,6 +155,67 @@ def bench_speed(runs: int) -> list:
     return rows, peer
 
 
+#: The scans of the per-scan speed table: the box of :func:`bench_speed` as the
+#: end-to-end figures use it (yaw 20 deg, seed 1), a cylinder (curved: more normal
+#: clusters, fit_curved) and a three-object scene (curved joins, several supports).
+SPEED_SCANS = {
+    "box": lambda: render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=20)],
+                                distance_m=1.0, seed=1),
+    "cylinder": lambda: render_scene([SynthObject("cylinder", (0.08, 0.2))], distance_m=1.0,
+                                     seed=2),
+    "3 objects": lambda: random_scene(3, n_objects=3),
+}
+
+
+def bench_scans(runs: int, e2e: bool = False) -> tuple:
+    """CPU milliseconds per stage of segment_depth (with outlines) on each SPEED_SCANS scan.
+
+    Returns
+    -------
+    names : list of str
+        Stage names (rows).
+    table : dict
+        ``{scan: {stage: median cpu ms}}``; with ``e2e`` also the row
+        ``Engine().classify`` (median CPU ms of the whole scan, models loaded once).
+    """
+    import perception.segment as segment_mod
+    cv2.setNumThreads(1)
+    engine = None
+    if e2e:
+        from bayes.engine import Engine          # bench only: the layers stay one-way
+        from perception.io import scan_from_array
+        engine = Engine()
+    names = ["normals", "edges", "clusters", "components", "grow", "merge", "support",
+             "outlines", "objects", "total"]
+    table: dict = {}
+    segment_mod._STAGE_CLOCK = time.process_time
+    try:
+        for label, make in SPEED_SCANS.items():
+            scan = make()
+            cloud, K = scan.cloud(), scan.intrinsics
+            segment_depth(cloud, K)                          # warm-up (imports, caches)
+            st: dict = {}
+            for _ in range(runs):
+                seg = segment_depth(cloud, K)
+                for k, v in seg.timings_ms.items():
+                    st.setdefault(k, []).append(v)
+            table[label] = {k: float(np.median(st[k])) for k in names if k in st}
+            if engine is not None:
+                arr = scan_from_array(scan.depth_m, intrinsics=K)
+                engine.classify(arr)
+                ts = []
+                for _ in range(runs):
+                    c0 = time.process_time()
+                    engine.classify(arr)
+                    ts.append((time.process_time() - c0) * 1000)
+                table[label]["Engine().classify"] = float(np.median(ts))
+    finally:
+        segment_mod._STAGE_CLOCK = time.perf_counter
+    if engine is not None:
+        names = names + ["Engine().classify"]
+    return names, table
+
+
 def _direct_stages(cloud, K, depth_m, normals, runs, stride: int = 3) -> dict:
     """Wall and CPU milliseconds of each normals/edges/cluster function, called directly."""
     from perception.cluster import cluster_normals, mode_filter
@@ -249,11 +311,29 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", type=int, default=None)
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
+    ap.add_argument("--scans", action="store_true",
+                    help="also time every stage on the box, cylinder and 3-object scans")
+    ap.add_argument("--e2e", action="store_true",
+                    help="with --scans: also Engine().classify end to end (imports bayes)")
+    ap.add_argument("--only-scans", action="store_true",
+                    help="only the per-scan table (implies --scans)")
     a = ap.parse_args(argv)
     runs = a.runs or (5 if a.quick else 20)
     scenes = a.scenes or (20 if a.quick else 100)
     print(f"# bench/perception.py  (cv2 threads 1, python {sys.version.split()[0]}, "
           f"opencv {cv2.__version__}, load average {os.getloadavg()[0]:.2f})")
+    if a.scans or a.only_scans or a.e2e:
+        names, table = bench_scans(runs, e2e=a.e2e)
+        print(f"\n## speed per scan: segment_depth stages with outlines (and Engine().classify "
+              f"with --e2e), CPU ms of this process, median of {runs} runs, one core")
+        print(f"{'stage':22s}" + "".join(f"{k:>12s}" for k in table))
+        for name in names:
+            print(f"{name:22s}" + "".join(f"{table[k].get(name, float('nan')):12.1f}"
+                                          for k in table))
+        print("(outlines: FEP outlines + FIO translations, part of objects, timed by _objects "
+              "with the wall clock; total: the whole segment_depth)")
+        if a.only_scans:
+            a.skip_speed = a.skip_accuracy = True
     if not a.skip_speed:
         rows, peer = bench_speed(runs)
         print(f"\n## speed, 640x480 Kinect box scan, median of {runs} runs (outlines: "
