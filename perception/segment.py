@@ -843,6 +843,45 @@ def _width(n, s1, s2) -> float:
     return float(2.0 * np.sqrt(3.0 * max(ev[1], 0.0)))
 
 
+def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths, focal,
+                 noise, p) -> bool:
+    """Whether two pieces that are not near-parallel join as one smooth surface.
+
+    Smooth joins link neighbours in normal space (the arcs of a cylinder, the
+    patches of a sphere), never faces that meet at a crease: no raw normal edge
+    along the contact, and an angle between the pieces that one smooth surface can
+    make.  An arc of chord w on radius R has a sagitta w^2 / (8 R) and a plane RMS
+    of 0.3 sagitta, so a piece flat to within s (noise or its own RMS) lies on a
+    radius R >= w^2 / (27 s), which turns by at most d / R between centroids d
+    apart.  Big flat walls whose crease draws no edge (grazing views) fail this;
+    arcs of a cylinder pass.  ``widths`` caches :func:`_width` per root.
+    """
+    # a piece holding a quarter of the scan is the support or a wall: never curved
+    if max(mc[ra], mc[rb]) > 0.25 * n_total:
+        return False
+    na, nb = _noise_of(pa, focal, noise), _noise_of(pb, focal, noise)
+    # Highly curved small surfaces (a 6 cm sphere) draw Ückermann edges everywhere;
+    # two pieces that both show their curvature in the plane RMS may join anyway.
+    bent = pa.rms_m >= 1.5 * na and pb.rms_m >= 1.5 * nb
+    if not (sm >= (1.0 - p.smooth_fraction) * tot or bent):
+        return False
+    s_eff = max(na, nb, pa.rms_m, pb.rms_m)
+    # every piece that is flat (RMS within 1.2 noise) bounds the curvature by its
+    # width; a piece already curved does not (a table, metres wide and flat to
+    # millimetres, joins nothing smoothly; the arcs of a cylinder do)
+    ws = []
+    for r_, pl_, n_ in ((ra, pa, na), (rb, pb, nb)):
+        if pl_.rms_m <= 1.2 * n_:
+            if r_ not in widths:
+                widths[r_] = _width(mc[r_], ms1[r_], ms2[r_])
+            ws.append(widths[r_])
+    max_rad = np.deg2rad(70.0)
+    if ws:
+        dcent = float(np.linalg.norm(pa.centroid_m - pb.centroid_m))
+        max_rad = min(max_rad, 27.0 * s_eff * dcent / max(max(ws), 1e-3) ** 2)
+    return cos_ab >= np.cos(max_rad)
+
+
 def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise):
     """Union coplanar neighbours and smooth neighbours; classify planar vs curved."""
     uf = _UnionFind(nseg)
@@ -850,6 +889,7 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
     mc, ms1, ms2 = cnt.astype(np.int64).copy(), s1.copy(), s2.copy()
 
     cache: dict = {}
+    widths: dict = {}          # _width of a root's moments, dropped with the root's fit
 
     def fit(i):
         if i not in cache:
@@ -868,41 +908,19 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
         pa, pb = fit(ra), fit(rb)
         if pa is None or pb is None:
             continue
-        # Smooth joins link neighbours in normal space (the arcs of a cylinder, the
-        # patches of a sphere), never faces that meet at a crease.
-        # Smooth joins: no raw normal edge along the contact, and an angle between the
-        # pieces that one smooth surface can make: an arc of chord w on radius R has a
-        # sagitta w^2 / (8 R) and a plane RMS of 0.3 sagitta, so a piece flat to within s
-        # (noise or its own RMS) lies on a radius R >= w^2 / (27 s), which turns by at
-        # most d / R between centroids d apart.  Big flat walls whose
-        # crease draws no edge (grazing views) fail this; arcs of a cylinder pass.
-        s_eff = max(_noise_of(pa, focal, noise), _noise_of(pb, focal, noise),
-                    pa.rms_m, pb.rms_m)
-        # every piece that is flat (RMS within 1.2 noise) bounds the curvature by its
-        # width; a piece already curved does not (a table, metres wide and flat to
-        # millimetres, joins nothing smoothly; the arcs of a cylinder do)
-        widths = [_width(mc[r_], ms1[r_], ms2[r_]) for r_, pl_ in ((ra, pa), (rb, pb))
-                  if pl_.rms_m <= 1.2 * _noise_of(pl_, focal, noise)]
-        dcent = float(np.linalg.norm(pa.centroid_m - pb.centroid_m))
-        max_rad = np.deg2rad(70.0)
-        if widths:
-            max_rad = min(max_rad, 27.0 * s_eff * dcent / max(max(widths), 1e-3) ** 2)
-        # Highly curved small surfaces (a 6 cm sphere) draw Ückermann edges everywhere;
-        # two pieces that both show their curvature in the plane RMS may join anyway.
-        bent = (pa.rms_m >= 1.5 * _noise_of(pa, focal, noise)
-                and pb.rms_m >= 1.5 * _noise_of(pb, focal, noise))
-        # a piece holding a quarter of the scan is the support or a wall: never curved
-        huge = max(mc[ra], mc[rb]) > 0.25 * n_total
-        smooth = ((sm >= (1.0 - p.smooth_fraction) * tot or bent) and not huge
-                  and float(pa.normal @ pb.normal) >= np.cos(max_rad))
-        merged = plane_from_moments(int(mc[ra] + mc[rb]), ms1[ra] + ms1[rb], ms2[ra] + ms2[rb])
-        flat_ok = not _is_curved(merged, focal, noise, p,
-                                 _zstd(mc[ra] + mc[rb], ms1[ra] + ms1[rb], ms2[ra] + ms2[rb]))
-        close = float(pa.normal @ pb.normal) >= np.cos(np.deg2rad(coplanar_deg))
+        # Near-parallel pieces join only if the merged plane fits, others only smoothly:
+        # each test is computed only on its side (the decision is the same).
+        cos_ab = float(pa.normal @ pb.normal)
+        close = cos_ab >= np.cos(np.deg2rad(coplanar_deg))
         if close:  # parallel is not enough: each centroid must lie on the other's plane
-            flat_ok = flat_ok and _coplanar(pa, pb, coplanar_deg, focal, noise, p)
-        # near-parallel pieces join only if the merged plane fits; others only smoothly
-        if (flat_ok if close else smooth):
+            n_m, s1_m, s2_m = int(mc[ra] + mc[rb]), ms1[ra] + ms1[rb], ms2[ra] + ms2[rb]
+            merged = plane_from_moments(n_m, s1_m, s2_m)
+            join = (not _is_curved(merged, focal, noise, p, _zstd(n_m, s1_m, s2_m))
+                    and _coplanar(pa, pb, coplanar_deg, focal, noise, p))
+        else:
+            join = _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total,
+                                widths, focal, noise, p)
+        if join:
             uf.union(ra, rb)
             r = uf.find(ra)
             o = rb if r == ra else ra
@@ -911,6 +929,8 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
             ms2[r] += ms2[o]
             cache.pop(r, None)
             cache.pop(o, None)
+            widths.pop(r, None)
+            widths.pop(o, None)
     roots = uf.roots()
     uniq, region_of = np.unique(roots, return_inverse=True)
     nreg = len(uniq)
