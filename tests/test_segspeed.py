@@ -348,3 +348,19 @@ def test_ransac_best_equals_one_trial_at_a_time(seed):
     got, got_n = _ransac_best(pts, rest, cand, tol, r2, 40)
     assert got_n == want_n > 0 and np.array_equal(got, want)
     assert r1.integers(1 << 30) == r2.integers(1 << 30)        # the same draws were used
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_pair_counts_equal_unique_and_bincount(seed):
+    from perception.segment import _pair_counts
+    rng = np.random.default_rng(seed)
+    lo = rng.integers(0, 300, 20000)
+    keys = lo * (1 << 31) + lo + rng.integers(1, 9, 20000)
+    smooth = rng.random(20000) < 0.3
+    uk, inv = np.unique(keys, return_inverse=True)
+    got = _pair_counts(keys, smooth)
+    assert np.array_equal(got[0], uk)
+    assert np.array_equal(got[1], np.bincount(inv))
+    assert np.array_equal(got[2], np.bincount(inv, smooth.astype(float)).astype(np.int64))
+    empty = _pair_counts(keys[:0], smooth[:0])
+    assert all(len(e) == 0 for e in empty)
