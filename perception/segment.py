@@ -478,7 +478,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # 5b. curved surfaces split into flat shards join where one cylinder or sphere fits
     labels, region_of, reg_planes, reg_curved, reg_moments = _curved_join(
         labels, region_of, reg_planes, reg_curved, reg_moments, is_support, pairs, cloud,
-        normals, focal, noise, p, grow_px)
+        normals, focal, noise, p, grow_px, seg=seg)
+    is_support = np.concatenate([is_support, np.zeros(len(reg_planes) - nreg, bool)])
     rcnt = reg_moments[0]
     maps["labels"] = labels
     support_mask = np.append(is_support, False)[labels.astype(np.intp)]  # -1 reads False
@@ -1021,26 +1022,148 @@ def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
     return {(int(k >> 31), int(k & ((1 << 31) - 1))): int(c) for k, c in zip(uk, cnt) if c >= 3}
 
 
+def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moments, is_support,
+                      cloud, focal, noise, p, min_share: float = 0.5):
+    """Split curved regions whose segments form depth-separated groups (occlusions).
+
+    Two balls, or a ball and a can, seen one behind the other can be joined into one
+    curved region when a few pixel pairs along their image contact look smooth.  The
+    segments of a curved region are linked where the pixel pairs 1 and 2 px apart
+    across their contact are mostly (``min_share``) continuous in depth (within 3
+    sqrt2 noise sigmas plus three pixel footprints per pixel); a group of linked
+    segments with at least a curved surface's area (twice the smallest face) that
+    is not linked to the rest becomes a region of its own (the smaller groups stay
+    with the largest).
+
+    Returns
+    -------
+    tuple
+        ``labels, region_of, reg_planes, reg_curved, reg_moments``, the new regions
+        appended.
+    """
+    nreg = len(reg_planes)
+    cand = np.array([pl is not None and bool(reg_curved[r]) and not is_support[r]
+                     for r, pl in enumerate(reg_planes)])
+    nseg = len(region_of)
+    segs_of = {r: np.flatnonzero(region_of == r) for r in np.flatnonzero(cand)}
+    segs_of = {r: v for r, v in segs_of.items() if len(v) >= 2}
+    if not segs_of:
+        return labels, region_of, reg_planes, reg_curved, reg_moments
+    in_cand = np.zeros(nseg + 1, bool)
+    for v in segs_of.values():
+        in_cand[v] = True
+    ok = in_cand[seg] & (seg >= 0)               # seg -1 -> in_cand[-1], the spare slot
+    rows = np.flatnonzero(ok.any(axis=1))
+    cols = np.flatnonzero(ok.any(axis=0))
+    win = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
+    sw, okw, zw = seg[win], ok[win], cloud[win][..., 2]
+    keys, cont = [], []
+    for step in (1, 2):
+        for a, b, dist in _shift_pairs(sw, step):
+            la, lb = sw[a], sw[b]
+            m = okw[a] & okw[b] & (la != lb)
+            m[m] = region_of[la[m]] == region_of[lb[m]]
+            if not m.any():
+                continue
+            za, zb = zw[a][m].astype(np.float64), zw[b][m].astype(np.float64)
+            tol = 3.0 * np.sqrt(2.0) * effective_sigma_m(za, focal, noise) + 3.0 * dist * za / focal
+            x, y = la[m].astype(np.int64), lb[m].astype(np.int64)
+            keys.append(np.minimum(x, y) * (1 << 31) + np.maximum(x, y))
+            cont.append(np.abs(zb - za) <= tol)
+    if not keys:
+        return labels, region_of, reg_planes, reg_curved, reg_moments
+    uk, inv = np.unique(np.concatenate(keys), return_inverse=True)
+    tot = np.bincount(inv)
+    good = np.bincount(inv, np.concatenate(cont).astype(np.float64))
+    scnt = np.bincount(seg[seg >= 0], minlength=nseg)
+    zs = np.array([max(float(reg_planes[region_of[x]].centroid_m[2]), 0.1) for x in range(nseg)])
+    small = scnt < (p.min_face_m * focal / zs) ** 2
+    # Segments of at least a smallest face link first; a smaller one (a sliver where
+    # two balls touch) then joins the group it shares the most continuous pairs with,
+    # so that it cannot chain two objects into one.
+    uf = _UnionFind(nseg)
+    links = [(int(k >> 31), int(k & ((1 << 31) - 1)), g) for k, t, g in zip(uk, tot, good)
+             if g >= 3 and g >= min_share * t]
+    for a, b, _g in links:
+        if not (small[a] or small[b]):
+            uf.union(a, b)
+    best: dict = {}
+    for a, b, g in links:
+        for x, y in ((a, b), (b, a)):
+            if small[x] and not small[y] and g > best.get(x, (0, -1))[0]:
+                best[x] = (g, y)
+    for x, (_g, y) in best.items():
+        uf.union(x, y)
+    rc, r1, r2 = (np.array(m, copy=True) for m in reg_moments)
+    reg_planes, reg_curved = list(reg_planes), list(np.asarray(reg_curved, bool))
+    region_of = region_of.copy()
+    new_moments = []
+    for r, segs in segs_of.items():
+        roots = np.array([uf.find(int(x)) for x in segs])
+        groups = {g: segs[roots == g] for g in np.unique(roots)}
+        if len(groups) < 2:
+            continue
+        z_r = max(float(reg_planes[r].centroid_m[2]), 0.1)
+        min_px = (2.0 * p.min_face_m * focal / z_r) ** 2
+        size = {g: int(scnt[v].sum()) for g, v in groups.items()}
+        big = [g for g in sorted(groups, key=lambda g: -size[g]) if size[g] >= min_px]
+        if len(big) < 2:
+            continue
+        for g in big[1:]:
+            region_of[groups[g]] = nreg + len(new_moments)
+            new_moments.append(groups[g])
+    if not new_moments:
+        return labels, region_of, reg_planes, reg_curved, reg_moments
+    labels = np.where(seg >= 0, region_of[np.maximum(seg, 0)], -1).astype(np.int32)
+    chans = tuple(np.ascontiguousarray(cloud[..., i]).reshape(-1) for i in range(3))
+    touched = sorted(set(segs_of) | set(range(nreg, nreg + len(new_moments))))
+    cnt, s1, s2 = _moments(labels.reshape(-1), chans, nreg + len(new_moments))
+    rc = np.concatenate([rc, np.zeros(len(new_moments), rc.dtype)])
+    r1 = np.concatenate([r1, np.zeros((len(new_moments), 3))])
+    r2 = np.concatenate([r2, np.zeros((len(new_moments), 3, 3))])
+    reg_planes += [None] * len(new_moments)
+    reg_curved += [False] * len(new_moments)
+    for r in touched:
+        rc[r], r1[r], r2[r] = cnt[r], s1[r], s2[r]
+        pl = plane_from_moments(int(cnt[r]), s1[r], s2[r]) if cnt[r] >= 3 else None
+        reg_planes[r] = pl
+        reg_curved[r] = bool(pl is not None and
+                             _is_curved(pl, focal, noise, p, _zstd(cnt[r], s1[r], s2[r])))
+    return labels, region_of, reg_planes, np.array(reg_curved, bool), (rc, r1, r2)
+
+
 def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_support, pairs,
-                 cloud, normals, focal, noise, p, gap_px: int, max_fit_points: int = 1500):
+                 cloud, normals, focal, noise, p, gap_px: int, max_fit_points: int = 1500,
+                 seg=None):
     """Join adjacent object regions whose union one cylinder or sphere explains.
 
     A small curved object (a 5 cm sphere at 1.4 m) draws normal edges all over and
     is cut into pieces that are each flat within the noise.  Two adjacent
     non-support regions are joined into one curved region when their union is not
-    a plane (plane RMS above ``curved_factor`` noise sigmas) but the better of a
+    a plane (plane RMS above ``curved_factor`` noise sigmas, or, for two flat
+    pieces, a primitive RMS below 0.75 times the union's plane RMS and a radius
+    within the union's width) but the better of a
     cylinder and a sphere (:func:`perception.ransac.fit_curved`) fits it within
     ``1.5`` times the larger of the pieces' expected noise and their own plane RMS
     (two faces of a box meeting at a crease leave a residual of a fraction of their
     width).  Pairs are tried by contact length, largest first, until nothing joins.
+
+    First (given the segment labels ``seg``), curved regions that are two
+    objects, one seen behind the other, are split (:func:`_split_occlusions`).
 
     Returns
     -------
     tuple
         ``labels, region_of, reg_planes, reg_curved, reg_moments`` updated; a
         joined region keeps the smaller index, the other is left empty (count 0,
-        plane None).
+        plane None); split-off regions are appended (indices from the input count).
     """
+    if seg is not None:
+        labels, region_of, reg_planes, reg_curved, reg_moments = _split_occlusions(
+            seg, labels, region_of, reg_planes, reg_curved, reg_moments, is_support, cloud,
+            focal, noise, p)
+        is_support = np.concatenate([is_support,
+                                     np.zeros(len(reg_planes) - len(is_support), bool)])
     fit_curved = _optional("perception.ransac", "fit_curved")
     nreg = len(reg_planes)
     if fit_curved is None or nreg < 2:
@@ -1105,7 +1228,10 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
                 continue
             n_ab = int(rc[a] + rc[b])
             merged = plane_from_moments(n_ab, r1[a] + r1[b], r2[a] + r2[b])
-            if not _is_curved(merged, focal, noise, p):
+            # two flat shards whose union is flat within the curved bound (a 4 cm can at
+            # 1.4 m) still join when the primitive clearly beats their common plane
+            bent = _is_curved(merged, focal, noise, p)
+            if not bent and (reg_curved[a] or reg_curved[b]):
                 continue
             # Pieces flat within the noise bound the radius (sagitta, as in _merge): an arc
             # of chord w flat to s has R >= w^2 / (27 s), so its normals turn by at most
@@ -1141,6 +1267,12 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             pooled = np.sqrt((rc[a] * own_rms(a) ** 2 + rc[b] * own_rms(b) ** 2) / max(n_ab, 1))
             if fit.rms_m > pooled * (1.0 + 3.0 / np.sqrt(2.0 * min(n_ab, max_fit_points))):
                 continue
+            # ... and only when the curve is tight (radius within the union's width, a
+            # sagitta of at least an eighth of it): a wide radius bending a box face
+            # onto a sliver of its neighbour beats the plane through the crease
+            if not bent and (fit.rms_m > 0.75 * merged.rms_m or
+                             fit.radius_m > _width(n_ab, r1[a] + r1[b], r2[a] + r2[b])):
+                continue
             # join b into a
             owner[b] = a
             rc[a] += rc[b]
@@ -1172,9 +1304,14 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
 
     Candidates are planar regions with at least ``support_min_fraction`` of the
     valid pixels (counting coplanar regions together) that have at least 90 % of
-    the other regions' points on their camera side; among them the one that
-    faces most upwards in the image (normal y most negative: the camera looks
-    down onto a table or floor), weighted by size.
+    the other regions' points on their camera side; among them the one that faces
+    most upwards in the image (normal y most negative: the camera looks down onto
+    a table or floor), weighted by size.  For a plane facing up in the image,
+    steep surfaces (normals more than 45 deg from the plane's) farther from the
+    camera than its centroid do not count against it: the wall or shelf behind a
+    table, seen past the table's far edge, lies below the table's extended plane
+    (the sides of a box under its top face are nearer than the top's centroid and
+    do count; a box's side face, facing down in the image, gets no such excuse).
     """
     nreg = len(planes)
     idx = [r for r in range(nreg) if planes[r] is not None and not curved[r]]
@@ -1182,6 +1319,8 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
         return None
     cents = np.array([planes[r].centroid_m if planes[r] is not None else (np.nan,) * 3
                       for r in range(nreg)])
+    nrms = np.array([planes[r].normal if planes[r] is not None else (np.nan,) * 3
+                     for r in range(nreg)])
     best, best_score = None, -np.inf
     total = float(cnt.sum())
     for r in sorted(idx, key=lambda i: -cnt[i])[:8]:
@@ -1196,7 +1335,12 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
         if others.any():
             tol = 3.0 * _noise_of(pl, focal, noise) + 0.005
             dist = cents[others] @ pl.normal + pl.offset_m
-            below = float(cnt[others][dist < -tol].sum())
+            # a steep surface beyond the centroid (farther from the camera) of a plane
+            # that faces up in the image is the wall behind a table; one nearer is the
+            # side of a box under its top face
+            counts = (np.abs(nrms[others] @ pl.normal) >= np.cos(np.deg2rad(45.0))) | \
+                (cents[others][:, 2] <= pl.centroid_m[2]) | (pl.normal[1] >= 0.0)
+            below = float(cnt[others][(dist < -tol) & counts].sum())
             if below > 0.1 * float(cnt[others].sum()) and below > 0.02 * total:
                 continue
         score = size * (0.5 + max(0.0, -float(pl.normal[1])))
@@ -1209,12 +1353,16 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
 def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support, pairs,
              region_of, cloud, z, valid, normals, e_raw, focal, intrinsics, noise, p, timings):
     h, w = labels.shape
-    nreg = len(regions)
+    nreg = len(reg_planes)
     face_ids = np.full((h, w), -1, np.int32)
     object_ids = np.full((h, w), -1, np.int32)
     lines_map = np.zeros((h, w), bool)
+    lab_flat = labels.reshape(-1)
+    order = np.argsort(lab_flat, kind="stable")
+    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
     # Which regions are object parts: not support, on the camera side of the support.
     cand = np.zeros(nreg, bool)
+    strip = np.zeros(nreg, bool)
     zmean = np.zeros(nreg)
     for r in range(nreg):
         pl = reg_planes[r]
@@ -1230,6 +1378,12 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             tol = 3.0 * _noise_of(support, focal, noise) + 0.005
             if support.distance(pl.centroid_m[None])[0] <= tol:
                 continue
+        # and is at least a smallest face across: a strip narrower than that (a box
+        # face at grazing incidence, all edge band and mixed normals) shows no curve;
+        # it still links its object to the support but is reported as no segment
+        if reg_curved[r] and _half_width_px(order[starts[r]:starts[r + 1]], (h, w)) < \
+                0.5 * p.min_face_m * focal / max(zmean[r], 0.1):
+            strip[r] = True
         cand[r] = True
     if support is None:
         # Without a support there is no "above": the largest region is background.
@@ -1259,15 +1413,61 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                     return False
         return True
 
+    fit_curved = _optional("perception.ransac", "fit_curved")
+    pts_all = cloud.reshape(-1, 3)
+    nrm_all = normals.reshape(-1, 3)
+    fits: dict = {}
+
+    def primitive(r):
+        # the curved region's cylinder or sphere (kept for its CurvedSegment below)
+        if r not in fits:
+            pix = order[starts[r]:starts[r + 1]]
+            cs = CurvedSegment(id=-1, points_m=pts_all[pix].astype(np.float64),
+                               normals=nrm_all[pix], pixels=pix)
+            if fit_curved is not None:
+                try:
+                    cs = fit_curved(cs, noise)
+                except WreathError:
+                    pass
+            fits[r] = cs
+        cs = fits[r]
+        return cs.sphere if cs.sphere is not None else cs.cylinder
+
+    def curved_fits(ra, rb):
+        # A planar face of the curved surface's object lies within the primitive's
+        # radius (a cylinder's cap, the flat cut of a dome), and so does a second
+        # curved region of it (a mug's inside seen over the rim); a can or a ball
+        # standing next to another object does not.  Without a primitive the contact
+        # must be continuous in depth.
+        if reg_curved[ra] and reg_curved[rb] and \
+                (primitive(ra) is None or primitive(rb) is None):
+            return _surface_contact(labels, ra, rb, reg_curved, cloud, focal, noise)
+        if not (reg_curved[ra] and reg_curved[rb]) and \
+                not _surface_contact(labels, ra, rb, reg_curved, cloud, focal, noise):
+            return False
+        for rc_, ro in ((ra, rb), (rb, ra)):
+            if not reg_curved[rc_]:
+                continue
+            prim = primitive(rc_)
+            if prim is None:
+                return True
+            q = pts_all[order[starts[ro]:starts[ro + 1]]].astype(np.float64)
+            tol = 3.0 * _noise_of(reg_planes[ro], focal, noise)
+            if _within_radius(prim, q, tol):
+                return True
+        return False
+
     for (a, b), (tot, _sm) in sorted(pairs.items(), key=lambda kv: -kv[1][0]):
         ra, rb = int(region_of[a]), int(region_of[b])
         if uf.find(ra) == uf.find(rb):
             continue
-        # a curved region's plane is only its chord: any continuous contact joins it
+        # a curved region's plane is only its chord: it joins through _curved_contact
+        # and curved_fits only, never through a crease test on that chord
         if ra != rb and cand[ra] and cand[rb] and tot >= 3 and convex_union(ra, rb) and \
-                (_curved_contact(reg_planes[ra], reg_curved[ra], reg_planes[rb],
-                                 reg_curved[rb], focal, noise) or
-                 (_convex_contact(reg_planes[ra], reg_planes[rb], focal, noise) and
+                ((_curved_contact(reg_planes[ra], reg_curved[ra], reg_planes[rb],
+                                  reg_curved[rb], focal, noise) and curved_fits(ra, rb)) or
+                 (not (reg_curved[ra] or reg_curved[rb]) and
+                  _convex_contact(reg_planes[ra], reg_planes[rb], focal, noise) and
                   _crease_contact(labels, ra, rb, reg_planes, cloud, focal, noise))):
             ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
             uf.union(ra, rb)
@@ -1291,12 +1491,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                                                        for r in g))
     outline_face = _optional("perception.fep", "outline_face") if p.outlines else None
     face_translations = _optional("perception.fio", "face_translations") if p.outlines else None
-    fit_curved = _optional("perception.ransac", "fit_curved")
     from .lines import face_lines
-    pts_all = cloud.reshape(-1, 3)
-    lab_flat = labels.reshape(-1)
-    order = np.argsort(lab_flat, kind="stable")
-    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
     holes = _holes(valid, focal, z, p)
     rays = viewing_rays(intrinsics) if (intrinsics.width, intrinsics.height) == (w, h) else None
     t_outline = 0.0
@@ -1308,6 +1503,9 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         for r in sorted(g, key=lambda r: -rcnt[r]):
             pix = order[starts[r]:starts[r + 1]]
             pts = pts_all[pix].astype(np.float64)
+            if strip[r]:
+                object_ids.reshape(-1)[pix] = oid
+                continue
             complete = _complete(pix, labels, r, reg_planes[r], z, valid, holes, rays,
                                  focal, noise, p)
             fid = next_face
@@ -1316,14 +1514,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             face_ids.reshape(-1)[pix] = fid
             object_ids.reshape(-1)[pix] = oid
             if reg_curved[r]:
-                cs = CurvedSegment(id=fid, points_m=pts, normals=normals.reshape(-1, 3)[pix],
-                                   pixels=pix, complete=complete)
-                if fit_curved is not None:
-                    try:
-                        cs = fit_curved(cs, noise)
-                    except WreathError:
-                        pass
-                curved.append(cs)
+                primitive(r)
+                curved.append(replace(fits[r], id=fid, complete=complete))
                 continue
             plane = reg_planes[r]
             dist = float(np.median(pts[:, 2]))
@@ -1343,6 +1535,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             faces.append(Face(id=fid, plane=plane, points_m=pts, pixels=pix, outline=outline,
                               complete=complete, translations=trans, distance_m=dist))
         if not faces and not curved:
+            object_ids[object_ids == oid] = -1       # only strips: no object
             continue
         # Intersection lines of adjacent faces, with the raw edge points near them.
         face_of_region = {r: fid for r, fid in region_face.items() if fid in
@@ -1380,6 +1573,31 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     return objects, face_ids, object_ids, lines_map
 
 
+def _half_width_px(pix: np.ndarray, shape) -> float:
+    """Radius of the largest disc inside a region given by its flat pixel indices, pixels."""
+    if len(pix) == 0:
+        return 0.0
+    ys, xs = np.divmod(pix, shape[1])
+    y0, x0 = int(ys.min()), int(xs.min())
+    m = np.zeros((int(ys.max()) - y0 + 3, int(xs.max()) - x0 + 3), np.uint8)
+    m[ys - y0 + 1, xs - x0 + 1] = 1
+    return float(cv2.distanceTransform(m, cv2.DIST_L2, 3).max())
+
+
+def _within_radius(prim, q: np.ndarray, tol_m: float, share: float = 50.0) -> bool:
+    """Do most (``share`` percent) of the points ``q`` lie within a primitive's radius?
+
+    Distances to a cylinder's axis or a sphere's centre, against 1.15 times the
+    radius plus ``tol_m`` (metres).
+    """
+    if getattr(prim, "center_m", None) is not None:
+        d = np.linalg.norm(q - prim.center_m, axis=1)
+    else:
+        v = q - prim.point_m
+        d = np.linalg.norm(v - np.outer(v @ prim.axis, prim.axis), axis=1)
+    return bool(np.percentile(d, share) <= 1.15 * prim.radius_m + tol_m)
+
+
 def _curved_contact(a: Plane, a_curved: bool, b: Plane, b_curved: bool, focal, noise) -> bool:
     """Does a curved region join its continuous neighbour as one object?
 
@@ -1395,6 +1613,48 @@ def _curved_contact(a: Plane, a_curved: bool, b: Plane, b_curved: bool, focal, n
     flat, curved = (b, a) if a_curved else (a, b)
     tol = 3.0 * _noise_of(flat, focal, noise) + 0.005
     return bool(flat.distance(curved.centroid_m[None])[0] <= tol)
+
+
+def _surface_contact(labels, ra, rb, curved, cloud, focal, noise, ring_px: int = 3) -> bool:
+    """Do a curved region and its neighbour meet on one surface, not at an occlusion?
+
+    Where a cylinder's side meets its cap, or two pieces of one ball meet, the
+    surface is continuous in depth: the curved region's pixels within ``ring_px``
+    of the neighbour have the depth of the nearest neighbour pixel (median within
+    3 sqrt2 noise sigmas plus three pixel footprints per pixel of separation,
+    surfaces up to about 70 deg from the image plane); for two curved regions
+    this holds both ways.  A ball or a can seen in front of, or behind, another
+    object touches it in the image across a depth gap (a plane through a grazing
+    face passes close to whatever lies behind it, so the test is on depth, not on
+    the neighbour's plane).
+    """
+    h, w = labels.shape
+    ma, mb = labels == ra, labels == rb
+    ys, xs = np.nonzero(ma | mb)
+    if len(ys) == 0:
+        return False
+    y0, y1 = max(ys.min() - ring_px, 0), min(ys.max() + ring_px + 1, h)
+    x0, x1 = max(xs.min() - ring_px, 0), min(xs.max() + ring_px + 1, w)
+    ma, mb = ma[y0:y1, x0:x1], mb[y0:y1, x0:x1]
+    pts = cloud[y0:y1, x0:x1]
+    zw = pts[..., 2]
+    for m_self, m_other, r_self in ((ma, mb, ra), (mb, ma, rb)):
+        if not curved[r_self]:
+            continue                 # a planar side is tested through the curved one
+        dist, lab = cv2.distanceTransformWithLabels((~m_other).view(np.uint8), cv2.DIST_L2, 3,
+                                                    labelType=cv2.DIST_LABEL_PIXEL)
+        near = m_self & (dist <= ring_px) & np.isfinite(zw)
+        if not near.any():
+            return False
+        zs = zw[near].astype(np.float64)
+        zc = float(np.median(zs))
+        sig = 3.0 * np.sqrt(2.0) * float(effective_sigma_m(zc, focal, noise))
+        # nearest pixel of the other region (the labels number its pixels in scan order)
+        idx = np.flatnonzero(m_other.reshape(-1))[lab[near] - 1]
+        dz = np.abs(zs - zw.reshape(-1)[idx].astype(np.float64))
+        if np.median(dz - (sig + 3.0 * dist[near] * zc / focal)) > 0:
+            return False
+    return True
 
 
 def _convex_contact(a: Plane, b: Plane, focal, noise) -> bool:

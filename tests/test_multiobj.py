@@ -1,0 +1,118 @@
+"""Multi-object scenes and the support choice: objects apart, curved contacts, the table under a mug."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perception.pipeline import segment_scan
+from perception.segment import segment_depth
+from perception.synth import random_scene
+
+NO_OUTLINES = {"outlines": False}
+
+
+def owners(scan, seg) -> list:
+    """The detected object holding most of each truth object's measured pixels (None: none)."""
+    oid = seg.maps["objects"]
+    measured = np.isfinite(scan.depth_m)
+    out = []
+    for o in scan.truth["objects"]:
+        m = (scan.object_ids == o["id"]) & measured
+        ids, cnt = np.unique(oid[m][oid[m] >= 0], return_counts=True)
+        out.append(int(ids[np.argmax(cnt)]) if len(ids) else None)
+    return out
+
+
+def test_table_under_the_mug_is_the_support_not_the_wall(real_dir):
+    # PCL's cylinder-segmentation input: a mug on a table, a wall and shelf behind.
+    # The wall lies below the table's extended plane (seen past the table's far edge);
+    # it must not disqualify the table, and the mug is one object with a curved side.
+    from perception.io import load_scan
+    path = real_dir / "pcl" / "table_scene_mug_stereo_textured.pcd"
+    if not path.exists():
+        pytest.skip(f"{path} missing")
+    seg = segment_scan(load_scan(path), params=NO_OUTLINES)
+    assert seg.support is not None
+    assert seg.support.normal[1] < -0.7                    # the table faces up
+    assert seg.support.n_points > 80_000
+    mugs = [o for o in seg.objects if o.curved]
+    assert len(mugs) == 1
+    (mug,) = mugs
+    cyl = max(mug.curved, key=lambda c: len(c.points_m)).cylinder
+    assert cyl is not None
+    assert 0.025 < cyl.radius_m < 0.06                     # a mug, about 8 cm across
+    # it stands on the table: its axis is along the table normal
+    assert abs(float(np.dot(cyl.axis, seg.support.normal))) > np.cos(np.deg2rad(20))
+
+
+@pytest.mark.parametrize("seed, kinds", [
+    (1077, ["cylinder", "sphere"]),   # a ball in front of a can, touching it in the image
+    (1041, ["sphere", "sphere"]),     # two balls, one partly behind the other: one region
+    (1025, ["cylinder", "sphere"]),   # a ball behind a can's cap, 1 cm from the can
+])
+def test_curved_objects_touching_in_the_image_stay_apart(seed, kinds):
+    # Curved regions in image contact are one object only on one surface: the
+    # contact continuous in depth, a cap or a second wall within the primitive's
+    # radius; a curved region of two depth-separated groups is split first.
+    scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
+    assert sorted(o["kind"] for o in scan.truth["objects"]) == kinds
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    assert None not in got and len(set(got)) == 2
+    assert len(seg.objects) == 2
+    for o in seg.objects:
+        assert len(o.curved) == 1
+        prim = o.curved[0].sphere or o.curved[0].cylinder
+        assert prim is not None
+
+
+def test_a_can_keeps_its_cap():
+    # the cap lies within the side's cylinder radius: one object, a face and a side
+    scan = random_scene(1025, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    (can,) = [o for o in seg.objects if o.curved and o.curved[0].cylinder is not None]
+    assert len(can.faces) == 1
+    cap = can.faces[0]
+    axis = can.curved[0].cylinder.axis
+    assert abs(float(np.dot(cap.normal, axis))) > np.cos(np.deg2rad(10))
+
+
+@pytest.mark.parametrize("seed", [1046, 1095])
+def test_grazing_box_face_is_no_curved_segment(seed):
+    # a box face seen at grazing incidence is a strip a few pixels wide, all edge band,
+    # whose plane RMS exceeds the noise: it is no curved surface (no extra object, no
+    # curved segment on the box)
+    scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
+    assert all(o["kind"] in ("box", "cube", "prism") for o in scan.truth["objects"])
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    assert len(seg.objects) == 2
+    assert not any(o.curved for o in seg.objects)
+    assert len(set(owners(scan, seg))) == 2
+
+
+@pytest.mark.parametrize("seed", [1031, 1022])
+def test_small_can_side_is_one_curved_segment_not_flat_shards(seed):
+    # a 3-4 cm can at 1.2-1.4 m: its side comes as flat shards whose union is still
+    # flat within the curved bound; a tight cylinder clearly beats their common plane
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    cans = [k for k, o in enumerate(scan.truth["objects"]) if o["kind"] == "cylinder"]
+    i = min(cans, key=lambda k: scan.truth["objects"][k]["dimensions_m"][0])   # the smallest
+    can = seg.objects[got[i]]
+    assert len(can.curved) == 1
+    cyl = can.curved[0].cylinder
+    r = scan.truth["objects"][i]["dimensions_m"][0]
+    assert cyl is not None and cyl.radius_m == pytest.approx(r, rel=0.3)
+    assert len(seg.objects) == 3
+
+
+def test_box_face_and_a_sliver_of_its_neighbour_stay_planar():
+    # the same relaxed join must not bend a box face onto a sliver across the crease
+    for seed, k in ((1030, 2), (1070, 2), (1030, 3)):
+        scan = random_scene(seed, n_objects=k, distance_m=(0.7, 1.5), noise="kinect")
+        seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+        got = owners(scan, seg)
+        for o, g in zip(scan.truth["objects"], got):
+            if o["kind"] in ("box", "cube", "prism"):
+                assert not seg.objects[g].curved, (seed, o["kind"])
