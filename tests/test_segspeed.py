@@ -274,3 +274,93 @@ def test_normal_edges_with_channels_equal_without(stride):
     assert np.array_equal(normal_edges(n, stride=stride, channels=ch),
                           normal_edges(n, stride=stride))
     assert all(np.array_equal(c, s, equal_nan=True) for c, s in zip(ch, cv2.split(n)))
+
+
+@pytest.mark.parametrize("k", [1, 2, 7, 16])
+def test_argmax_dot_equals_blas_argmax(k):
+    from perception.cluster import _argmax_dot
+    rng = np.random.default_rng(k)
+    x = rng.normal(size=(5000, 3))
+    c = rng.normal(size=(k, 3))
+    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    got = _argmax_dot(tuple(np.ascontiguousarray(x[:, i]) for i in range(3)), c)
+    assert got.dtype == np.int32
+    assert np.array_equal(got, np.argmax(x @ c.T, axis=1))
+    # ties go to the first centre, as with argmax
+    twin = np.vstack([c, c])
+    assert np.array_equal(_argmax_dot(tuple(x.T), twin), got)
+
+
+def test_cylinder_clustering_spawns_no_blas_threads():
+    """Clustering a curved scan (K = 7) costs no CPU in other threads (BLAS workers)."""
+    import os
+    import threading
+    if not os.path.isdir("/proc/self/task") or threading.active_count() > 1:
+        pytest.skip("needs Linux /proc and a single Python thread")
+    sc = render_scene([SynthObject("cylinder", (0.08, 0.2))], distance_m=1.0, seed=2)
+    n = estimate_normals(sc.cloud(), sc.intrinsics)
+    mask = np.isfinite(n[..., 0]) & ~normal_edges(n, stride=3)
+
+    def other_ticks():
+        me, tot = str(os.getpid()), 0
+        for t in os.listdir("/proc/self/task"):
+            if t != me:
+                with open(f"/proc/self/task/{t}/stat") as f:
+                    fl = f.read().rsplit(")", 1)[1].split()
+                tot += int(fl[11]) + int(fl[12])
+        return tot
+    cluster_normals(n, mask, seed=0)
+    before = other_ticks()
+    for _ in range(5):
+        cl = cluster_normals(n, mask, seed=0)
+    assert len(cl.centers) >= 3
+    assert other_ticks() - before <= 1      # clock ticks (10 ms), not the 30 ms per call of BLAS
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ransac_best_equals_one_trial_at_a_time(seed):
+    from perception.segment import _ransac_best
+    rng = np.random.default_rng(seed)
+    n = 1500
+    pts = rng.normal(scale=0.05, size=(n, 3))
+    pts[: n // 2, 2] = 1.0 + 0.001 * rng.normal(size=n // 2)     # half on a plane z = 1
+    pts[n // 2: n // 2 + 5] = pts[0]                             # duplicates: degenerate triples
+    rest = rng.random(n) > 0.2
+    cand = np.flatnonzero(rest)
+    tol = 0.003
+
+    def loop(r):
+        best, best_n = None, 0
+        for _t in range(40):
+            a, b, c3 = pts[r.choice(cand, 3, replace=False)]
+            nrm = np.cross(b - a, c3 - a)
+            nn = np.linalg.norm(nrm)
+            if nn < 1e-12:
+                continue
+            nrm /= nn
+            inl = rest & (np.abs((pts - a) @ nrm) <= tol)
+            k = int(inl.sum())
+            if k > best_n:
+                best, best_n = inl, k
+        return best, best_n
+    r1, r2 = np.random.default_rng(seed + 10), np.random.default_rng(seed + 10)
+    want, want_n = loop(r1)
+    got, got_n = _ransac_best(pts, rest, cand, tol, r2, 40)
+    assert got_n == want_n > 0 and np.array_equal(got, want)
+    assert r1.integers(1 << 30) == r2.integers(1 << 30)        # the same draws were used
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_pair_counts_equal_unique_and_bincount(seed):
+    from perception.segment import _pair_counts
+    rng = np.random.default_rng(seed)
+    lo = rng.integers(0, 300, 20000)
+    keys = lo * (1 << 31) + lo + rng.integers(1, 9, 20000)
+    smooth = rng.random(20000) < 0.3
+    uk, inv = np.unique(keys, return_inverse=True)
+    got = _pair_counts(keys, smooth)
+    assert np.array_equal(got[0], uk)
+    assert np.array_equal(got[1], np.bincount(inv))
+    assert np.array_equal(got[2], np.bincount(inv, smooth.astype(float)).astype(np.int64))
+    empty = _pair_counts(keys[:0], smooth[:0])
+    assert all(len(e) == 0 for e in empty)
