@@ -1165,11 +1165,16 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
     for kind in ("sphere", "cylinder"):
         try:
             if kind == "sphere":
-                f = S.fit_sphere(pts)
+                c0, r0 = S._sphere_algebraic(pts)
+                if not r0 < 20.0 * max(extent, 1e-6):  # a nearly flat patch: no sphere to refine
+                    continue
+                f = S.fit_sphere(pts, init=np.append(c0, r0))
                 res = np.linalg.norm(pts - f.center_m, axis=1) - f.radius_m
             else:
                 f = S.fit_cylinder(pts, S.cylinder_init_from_normals(npts, nrm))
                 res = S.residuals("cylinder", f.params, pts, None)[0]
+            if not (np.isfinite(f.radius_m) and 0 < f.radius_m < 5 * max(extent, 1e-6)):
+                continue  # rejected below anyway; its inlier refit would run to its limit
             inl = np.abs(res) < 3 * max(sigma, f.rms_m)
             if MINIMAL_SET + 5 <= inl.sum() < len(pts):
                 f = S.fit_sphere(pts[inl], init=f.params) if kind == "sphere" \
