@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -36,7 +36,7 @@ from .likelihood import load_calibration, load_face_count, load_holds_rates, wit
 from .score import DEFAULT_ALPHA, UNKNOWN, ObjectScore, score_network
 
 __all__ = ["Engine", "ScanResult", "ObjectResult", "FaceResult", "result_to_dict",
-           "DEFAULT_NOISE_MODEL"]
+           "DEFAULT_NOISE_MODEL", "noise_scale", "scaled_noise"]
 
 #: The calibrated noise model that ``classify`` uses when present (``wreath calibrate``).
 DEFAULT_NOISE_MODEL = Path(__file__).resolve().parents[1] / "priors" / "noise.json"
@@ -130,6 +130,10 @@ class ScanResult:
     networks : tuple of CompiledNetwork
         One per object, for inspection.
     content_hash : str or None
+    noise_scale : float
+        The factor by which the scan's noise exceeds the sensor model
+        (:func:`noise_scale`); the trees and fits were judged against the model's
+        noise times this factor.
     """
 
     path: str | None
@@ -139,6 +143,7 @@ class ScanResult:
     segmentation: Any = None
     networks: tuple = ()
     content_hash: str | None = None
+    noise_scale: float = 1.0
 
 
 # ============================================================================ helpers
@@ -305,6 +310,81 @@ def _primitive_fits(seg, noise: SensorNoise) -> dict:
         if np.isfinite(m.value) and m.sigma > 0:
             out[kind] = (float(m.value), float(m.sigma), int(len(pts)))
     return out
+
+
+# ============================================================================ noise scale
+#: Planes that measure a scan's noise: at least this many points (a plane's RMS from
+#: n points is known to 1/sqrt(2n), and a small patch sees little of a real sensor's
+#: low-frequency warp, so it reads less noisy than the large faces it belongs to) ...
+NOISE_SCALE_MIN_POINTS = 500
+#: ... and at least this share of the largest object face's points (fragments, strips).
+NOISE_SCALE_MIN_SHARE = 0.1
+#: The largest object faces that may set the scale.
+NOISE_SCALE_N_BIG = 3
+#: Bounds of the scale.  Below 1 never: the likelihood widths were calibrated with
+#: the model at its own level (bayes/data/likelihood.json), their systematic floors do
+#: not scale, and a scan less noisy than the model is judged conservatively against it.
+#: Above 4 the scan is too noisy for any flat/curved distinction (perception's own
+#: ``_scaled_noise`` clips there too).
+NOISE_SCALE_BOUNDS = (1.0, 4.0)
+
+
+def noise_scale(seg, noise: SensorNoise = KINECT_V1_NOISE) -> float:
+    """How many times noisier than the sensor model a scan is, from its segmentation.
+
+    Each trustworthy plane gives the ratio of its plane-fit RMS residual to the
+    model's prediction for its points (:func:`concepts.build.plane_noise_sigma_m`:
+    axial, lateral and quantisation noise at each point's depth and incidence):
+    the support plane (predicted at its centroid) and the
+    :data:`NOISE_SCALE_N_BIG` largest planar faces of the objects that have at least
+    :data:`NOISE_SCALE_MIN_POINTS` points and :data:`NOISE_SCALE_MIN_SHARE` of the
+    largest face's.  The scale is the SMALLEST ratio: a warped or bent face, a patch
+    of a curved surface segmented as a plane or a slanted support spanning metres of
+    depth reads noisier than the sensor is, never less noisy, so one flat plane
+    suffices and no bent one can inflate the scale.  Clipped to
+    :data:`NOISE_SCALE_BOUNDS`; 1 when no plane qualifies.
+
+    Parameters
+    ----------
+    seg : perception.features.Segmentation
+    noise : SensorNoise
+        The sensor model the scan is judged against.
+
+    Returns
+    -------
+    float
+        Dimensionless factor >= 1.
+    """
+    from concepts.build import plane_noise_sigma_m
+    ratios = []
+    sup = getattr(seg, "support", None)
+    if sup is not None and int(sup.n_points) >= NOISE_SCALE_MIN_POINTS:
+        sig = plane_noise_sigma_m(np.asarray(sup.centroid_m, float)[None], sup.normal, noise)
+        if np.isfinite(sig) and sig > 0 and np.isfinite(sup.rms_m):
+            ratios.append(float(sup.rms_m) / sig)
+    faces = [f for o in getattr(seg, "objects", ()) for f in getattr(o, "faces", ())
+             if getattr(f, "plane", None) is not None]
+    counts = [len(np.asarray(f.points_m).reshape(-1, 3)) for f in faces]
+    most = max(counts, default=0)
+    big = [f for n, f in sorted(zip(counts, faces), key=lambda t: -t[0])
+           if n >= max(NOISE_SCALE_MIN_POINTS, NOISE_SCALE_MIN_SHARE * most)]
+    for f in big[:NOISE_SCALE_N_BIG]:
+        sig = plane_noise_sigma_m(f.points_m, f.plane.normal, noise)
+        if np.isfinite(sig) and sig > 0 and np.isfinite(f.plane.rms_m):
+            ratios.append(float(f.plane.rms_m) / sig)
+    if not ratios:
+        return 1.0
+    return float(np.clip(min(ratios), *NOISE_SCALE_BOUNDS))
+
+
+def scaled_noise(noise: SensorNoise, k: float) -> SensorNoise:
+    """The sensor model with every noise term (axial, lateral, quantisation) times ``k``;
+    the same model for ``k == 1``."""
+    if k == 1.0:
+        return noise
+    return replace(noise, a_m=noise.a_m * k, b_per_m=noise.b_per_m * k, c_m=noise.c_m * k,
+                   lateral_px=noise.lateral_px * k, lateral_angle_px=noise.lateral_angle_px * k,
+                   disparity_step_px=noise.disparity_step_px * k)
 
 
 # ============================================================================ engine
@@ -476,13 +556,21 @@ class Engine:
 
     def classify_segmentation(self, seg, path: str | None = None,
                               content_hash: str | None = None) -> ScanResult:
-        """Classify the objects of a :class:`perception.features.Segmentation`."""
+        """Classify the objects of a :class:`perception.features.Segmentation`.
+
+        The trees and fits are judged against the engine's noise model scaled by the
+        scan's own noise level (:func:`noise_scale`, kept in ``ScanResult.noise_scale``).
+        """
         self._setup()
         t_c = t_b = 0.0
         objects, nets = [], []
+        t0 = time.perf_counter()
+        k = noise_scale(seg, self.noise_)
+        noise = scaled_noise(self.noise_, k)
+        t_c += time.perf_counter() - t0
         for obj in seg.objects:
             t0 = time.perf_counter()
-            tree, evidence = self.evidence(obj)
+            tree, evidence = self.evidence(obj, noise)
             t1 = time.perf_counter()
             net = compile_evidence(evidence, self.space_, self.models_)
             score = score_network(net, alpha=self.alpha_, models=self.models_)
@@ -495,23 +583,26 @@ class Engine:
                    if getattr(seg, "timings_ms", None) else 0.0,
                    "concepts": round(t_c * 1e3, 3), "bayes": round(t_b * 1e3, 3)}
         return ScanResult(path, seg.support, tuple(objects), timings, seg, tuple(nets),
-                          content_hash)
+                          content_hash, round(k, 4))
 
     # ---------------------------------------------------------------- objects
-    def evidence(self, obj) -> tuple[Any, ObjectEvidence]:
+    def evidence(self, obj, noise: SensorNoise | None = None) -> tuple[Any, ObjectEvidence]:
         """The object's wreath-product tree (None when nothing could be built) and the
         evidence collected from it.
 
         Faces that have no outline (too small) join the network without leaves, so
-        their posterior is what the object's posterior implies.
+        their posterior is what the object's posterior implies.  ``noise``: the noise
+        model to judge the fits against (default the engine's, :attr:`noise_`;
+        :meth:`classify_segmentation` passes it scaled to the scan).
         """
         self._setup()
+        noise = self.noise_ if noise is None else noise
         from concepts.build import object_tree
         faces = list(getattr(obj, "faces", ()))
         dims = _dimensions_m(obj)
         obj_scale = max(dims) if dims else None
         try:
-            tree = object_tree(obj, self.noise_)
+            tree = object_tree(obj, noise)
         except (ParameterError, GroupAxiomError):
             # neither an outlined face nor a fitted primitive, or symmetries that form
             # no group: no tree, no evidence (the object comes out unknown)
@@ -522,14 +613,15 @@ class Engine:
             ev = evidence_from_tree(tree, object_id=obj.id,
                                     face_scales_m={f.id: _face_scale_m(f) for f in faces},
                                     object_scale_m=obj_scale)
-        ev = self._with_competing_fit(obj, ev, obj_scale)
+        ev = self._with_competing_fit(obj, ev, obj_scale, noise)
         have = {f.id for f in ev.faces}
         missing = tuple(FaceEvidence(int(f.id), ()) for f in faces if f.id not in have)
         if missing:
             ev = ObjectEvidence(ev.id, ev.leaves, ev.faces + missing, ev.notation)
         return tree, ev
 
-    def _with_competing_fit(self, obj, ev: ObjectEvidence, scale_m) -> ObjectEvidence:
+    def _with_competing_fit(self, obj, ev: ObjectEvidence, scale_m,
+                            noise: SensorNoise | None = None) -> ObjectEvidence:
         """Measure the cylinder and the sphere on the same points.
 
         Perception fits a curved segment's better primitive and the tree keeps its
@@ -544,7 +636,7 @@ class Engine:
         if not segs:
             return ev
         seg = max(segs, key=lambda c: len(c.points_m))
-        fits = _primitive_fits(seg, self.noise_)
+        fits = _primitive_fits(seg, self.noise_ if noise is None else noise)
         if not fits:
             return ev
         leaves = tuple(l for l in ev.leaves if l.prop not in ("cylinder_fit", "sphere_fit"))
@@ -685,7 +777,8 @@ def result_to_dict(result: ScanResult) -> dict:
     ``dimensions_m``, ``centroid_m``, ``faces`` with ``id``, ``concept``,
     ``probabilities`` over all face concepts, ``normal``, ``side_lengths_m``,
     ``angles_deg``, ``complete``; plus ``map_concept``, ``log_bayes_factor``,
-    ``fit_p``), ``timings_ms`` (``perception``, ``concepts``, ``bayes``).
+    ``fit_p``), ``timings_ms`` (``perception``, ``concepts``, ``bayes``), and
+    ``noise_scale`` (:attr:`ScanResult.noise_scale`, an extra key DESIGN §2 allows).
     """
     objs = []
     for o in result.objects:
@@ -708,4 +801,5 @@ def result_to_dict(result: ScanResult) -> dict:
     t = result.timings_ms
     return {"scan": result.path, "support": _plane_dict(result.support), "objects": objs,
             "timings_ms": {k: round(float(t.get(k, 0.0)), 3)
-                           for k in ("perception", "concepts", "bayes")}}
+                           for k in ("perception", "concepts", "bayes")},
+            "noise_scale": round(float(getattr(result, "noise_scale", 1.0)), 4)}
