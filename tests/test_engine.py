@@ -201,3 +201,76 @@ def test_excess_residual_is_zero_at_the_noise_and_grows_with_misfit():
     v1, _ = excess_residual(0.002 * 1.05, 0.002)
     v3, _ = excess_residual(0.006, 0.002)
     assert v1 < s0 < v3 and v3 == pytest.approx(np.sqrt(0.006 ** 2 - 0.002 ** 2))
+
+
+# ----------------------------------------------------------------------------- noise scale
+def _box_scan(k: float, distance_m: float, seed: int = 0):
+    from bayes.engine import scaled_noise
+    from perception.sensor import KINECT_V1_NOISE
+    from perception.synth import SynthObject, render_scene
+    return render_scene([SynthObject("box", (0.3, 0.2, 0.12), yaw_deg=25.0)],
+                        distance_m=distance_m, noise=scaled_noise(KINECT_V1_NOISE, k), seed=seed)
+
+
+def _segment(engine, sc):
+    from perception.pipeline import segment_scan
+    return segment_scan(engine._scan(sc), engine.noise_, engine.perception_params_)
+
+
+def test_scaled_noise_scales_every_term():
+    from bayes.engine import scaled_noise
+    from perception.sensor import KINECT_V1_NOISE as N
+    assert scaled_noise(N, 1.0) is N
+    s = scaled_noise(N, 2.5)
+    for z in (0.8, 1.5, 2.0):
+        assert float(s.sigma_z(z)) == pytest.approx(2.5 * float(N.sigma_z(z)), rel=1e-9)
+    assert float(s.sigma_lateral_px(0.7)) == pytest.approx(2.5 * float(N.sigma_lateral_px(0.7)))
+    assert s.disparity_step_px == pytest.approx(2.5 * N.disparity_step_px)
+
+
+@pytest.mark.parametrize("k", [1.0, 2.0, 3.0])
+def test_noise_scale_is_the_scans_noise_over_the_model(engine, k):
+    from bayes.engine import noise_scale
+    seg = _segment(engine, _box_scan(k, 1.2))
+    est = noise_scale(seg, engine.noise_)
+    # the smallest of the largest planes' ratios: ~0.93 k on these boxes, never below 1
+    assert max(1.0, 0.85 * k) <= est <= 1.1 * k
+    res = engine.classify_segmentation(seg)
+    assert res.noise_scale == pytest.approx(est, abs=1e-4)
+    assert result_to_dict(res)["noise_scale"] == pytest.approx(est, abs=1e-4)
+
+
+def test_noise_scale_ignores_bent_faces_and_small_patches(engine):
+    from dataclasses import replace as dc_replace
+    from bayes.engine import noise_scale
+    seg = _segment(engine, _box_scan(1.0, 1.2))
+    obj = seg.objects[0]
+    big = max(obj.faces, key=lambda f: len(f.points_m))
+    # one face 10x too rough (a warped or curved patch): the other planes keep the scale
+    bent = dc_replace(big, plane=dc_replace(big.plane, rms_m=10 * big.plane.rms_m))
+    faces = tuple(bent if f is big else f for f in obj.faces)
+    seg2 = dc_replace(seg, support=None, objects=(dc_replace(obj, faces=faces),))
+    assert sum(len(f.points_m) >= 500 for f in faces) >= 2
+    assert noise_scale(seg2, engine.noise_) < 1.2
+    # ... and the rough face alone would have scaled the model up
+    alone = dc_replace(seg, support=None, objects=(dc_replace(obj, faces=(bent,)),))
+    assert noise_scale(alone, engine.noise_) > 4 - 1e-9
+    # no plane of 500 points: nothing to measure, the model's own level
+    tiny = dc_replace(seg, support=None, objects=(dc_replace(
+        obj, faces=tuple(dc_replace(f, points_m=f.points_m[:400]) for f in obj.faces)),))
+    assert noise_scale(tiny, engine.noise_) == 1.0
+
+
+def test_a_noisier_than_model_box_is_a_box_only_with_the_scan_noise_scale(engine):
+    from bayes.compile import compile_evidence
+    from bayes.score import score_network
+    seg = _segment(engine, _box_scan(3.0, 1.5, seed=0))
+    res = engine.classify_segmentation(seg)
+    assert res.noise_scale > 2.5
+    assert res.objects[0].concept == "box"
+    # the same trees judged against the unscaled Kinect model read the faces as bent
+    _, ev = engine.evidence(seg.objects[0])
+    s0 = score_network(compile_evidence(ev, engine.space_, engine.models_), alpha=engine.alpha_,
+                       models=engine.models_)
+    assert s0.concept != "box"
+    assert res.objects[0].probabilities["box"] > s0.probabilities["box"] + 0.2
