@@ -335,7 +335,7 @@ def noise_scale(seg, noise: SensorNoise = KINECT_V1_NOISE) -> float:
     Each trustworthy plane gives the ratio of its plane-fit RMS residual to the
     model's prediction for its points (:func:`concepts.build.plane_noise_sigma_m`:
     axial, lateral and quantisation noise at each point's depth and incidence):
-    the support plane (predicted at its centroid) and the
+    the support plane (over its depth range, :func:`_support_points`) and the
     :data:`NOISE_SCALE_N_BIG` largest planar faces of the objects that have at least
     :data:`NOISE_SCALE_MIN_POINTS` points and :data:`NOISE_SCALE_MIN_SHARE` of the
     largest face's.  The scale is the SMALLEST ratio: a warped or bent face, a patch
@@ -359,7 +359,7 @@ def noise_scale(seg, noise: SensorNoise = KINECT_V1_NOISE) -> float:
     ratios = []
     sup = getattr(seg, "support", None)
     if sup is not None and int(sup.n_points) >= NOISE_SCALE_MIN_POINTS:
-        sig = plane_noise_sigma_m(np.asarray(sup.centroid_m, float)[None], sup.normal, noise)
+        sig = plane_noise_sigma_m(_support_points(seg), sup.normal, noise)
         if np.isfinite(sig) and sig > 0 and np.isfinite(sup.rms_m):
             ratios.append(float(sup.rms_m) / sig)
     faces = [f for o in getattr(seg, "objects", ()) for f in getattr(o, "faces", ())
@@ -375,6 +375,22 @@ def noise_scale(seg, noise: SensorNoise = KINECT_V1_NOISE) -> float:
     if not ratios:
         return 1.0
     return float(np.clip(min(ratios), *NOISE_SCALE_BOUNDS))
+
+
+def _support_points(seg) -> np.ndarray:
+    """Stand-ins for the support's points, metres: at the depths of its pixels (maps
+    ``depth`` and ``support`` of a depth scan, every 50th pixel) on the ray through its
+    centroid, so that the predicted noise covers the support's depth range (a table seen
+    at a slant spans metres, and the noise grows with depth) at the centroid's
+    incidence; the centroid alone without those maps."""
+    c = np.asarray(seg.support.centroid_m, dtype=np.float64)
+    maps = getattr(seg, "maps", None) or {}
+    z, m = maps.get("depth"), maps.get("support")
+    if z is None or m is None or np.shape(z) != np.shape(m) or not c[2] > 0:
+        return c[None]
+    zs = np.asarray(z, dtype=np.float64)[np.asarray(m, dtype=bool)][::50]
+    zs = zs[np.isfinite(zs) & (zs > 0)]
+    return (c / c[2])[None] * zs[:, None] if len(zs) else c[None]
 
 
 def scaled_noise(noise: SensorNoise, k: float) -> SensorNoise:
