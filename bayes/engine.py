@@ -379,16 +379,16 @@ def noise_scale(seg, noise: SensorNoise = KINECT_V1_NOISE) -> float:
 
 def _support_points(seg) -> np.ndarray:
     """Stand-ins for the support's points, metres: at the depths of its pixels (maps
-    ``depth`` and ``support`` of a depth scan, every 50th pixel) on the ray through its
+    ``depth`` and ``support`` of a depth scan, one pixel in 5 x 10) on the ray through its
     centroid, so that the predicted noise covers the support's depth range (a table seen
     at a slant spans metres, and the noise grows with depth) at the centroid's
     incidence; the centroid alone without those maps."""
     c = np.asarray(seg.support.centroid_m, dtype=np.float64)
     maps = getattr(seg, "maps", None) or {}
     z, m = maps.get("depth"), maps.get("support")
-    if z is None or m is None or np.shape(z) != np.shape(m) or not c[2] > 0:
+    if z is None or m is None or np.ndim(z) != 2 or np.shape(z) != np.shape(m) or not c[2] > 0:
         return c[None]
-    zs = np.asarray(z, dtype=np.float64)[np.asarray(m, dtype=bool)][::50]
+    zs = np.asarray(z)[::5, ::10][np.asarray(m, dtype=bool)[::5, ::10]].astype(np.float64)
     zs = zs[np.isfinite(zs) & (zs > 0)]
     return (c / c[2])[None] * zs[:, None] if len(zs) else c[None]
 
