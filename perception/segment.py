@@ -1520,7 +1520,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             plane = reg_planes[r]
             dist = float(np.median(pts[:, 2]))
             outline = None
-            t1 = time.perf_counter()
+            t1 = _STAGE_CLOCK()
             if outline_face is not None:
                 try:
                     outline = outline_face(pts, plane, noise=noise, intrinsics=intrinsics,
@@ -1531,7 +1531,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             if face_translations is not None and outline is not None:
                 trans = _call_translations(face_translations, pts, plane, outline, noise,
                                            intrinsics, dist, pix, (h, w))
-            t_outline += time.perf_counter() - t1
+            t_outline += _STAGE_CLOCK() - t1
             faces.append(Face(id=fid, plane=plane, points_m=pts, pixels=pix, outline=outline,
                               complete=complete, translations=trans, distance_m=dist))
         if not faces and not curved:
