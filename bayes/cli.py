@@ -456,6 +456,8 @@ def _print_classification(doc: dict) -> None:
     print(f"{doc['scan']}: {len(doc['objects'])} object(s); support "
           + (f"n=({', '.join(f'{v:+.2f}' for v in sup['normal'])}) at {sup['offset_m']:.3f} m"
              if sup else "none")
+          + (f"; noise {doc['noise_scale']:.2f}x the sensor model"
+             if doc.get("noise_scale", 1.0) > 1.0 else "")
           + f"; perception {t['perception']:.0f} ms, concepts {t['concepts']:.1f} ms, "
             f"bayes {t['bayes']:.1f} ms")
     if not doc["objects"]:

@@ -84,3 +84,18 @@ def test_classify_bad_noise_model_is_one_line(synth_box_png, tmp_path, capsys):
     assert main(["classify", str(synth_box_png / "box.png"), "--noise-model", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "noise.json" in err[0]
+
+
+def test_classify_table_names_a_noise_level_above_the_model(tmp_path, capsys):
+    from bayes.engine import scaled_noise
+    from perception.io import save_depth_png
+    from perception.sensor import KINECT_V1_NOISE
+    from perception.synth import SynthObject, render_scene
+    for k in (1.0, 3.0):
+        sc = render_scene([SynthObject("box", (0.3, 0.2, 0.12), yaw_deg=25.0)], distance_m=1.2,
+                          noise=scaled_noise(KINECT_V1_NOISE, k), seed=0)
+        path = tmp_path / f"box{k:.0f}.png"
+        save_depth_png(path, sc.depth_m, sc.intrinsics)
+        assert main(["classify", str(path)]) == 0
+        head = capsys.readouterr().out.splitlines()[0]
+        assert ("x the sensor model" in head) == (k > 1.0), head
