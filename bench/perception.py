@@ -34,6 +34,9 @@ import sys
 import time
 from pathlib import Path
 
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one core: BLAS worker threads would spin on small products
+
 import cv2
 import numpy as np
 
