@@ -250,6 +250,9 @@ def _cptp(a: np.ndarray) -> np.ndarray:
 def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray]:
     """Validate a cloud: returns ``(finite points (M, 3) float64, indices of them)``.
 
+    When every point is finite the points are the input itself (as float64; not copied):
+    treat them as read-only.
+
     Raises
     ------
     WreathError
@@ -264,6 +267,8 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
     if p.ndim != 2 or p.shape[1] != 3:
         raise ParameterError(f"{name}: expected an (N, 3) array, got shape {p.shape}")
     ok = np.isfinite(p[:, 0] + p[:, 1] + p[:, 2])  # a NaN or an infinity spoils the sum
+    if ok.all():  # nothing to drop: no copy (the result may share memory with the input)
+        return p, np.arange(len(p))
     idx = np.flatnonzero(ok)
     return p[idx], idx
 
@@ -297,12 +302,22 @@ def _voxel_grid(p: np.ndarray, voxel_m: float):
     ijk = ((p - lo) * (1.0 / voxel_m)).astype(np.int64)  # >= 1: truncation is floor
     dims = _cmax(ijk) + 2
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    return lo, dims, uniq, inverse.ravel(), counts
+    # np.unique(return_inverse, return_counts) by hand: one sort of the keys
+    order = np.argsort(key)
+    sk = key[order]
+    new = np.empty(len(sk), dtype=bool)
+    new[:1] = True
+    np.not_equal(sk[1:], sk[:-1], out=new[1:])
+    starts = np.flatnonzero(new)
+    uniq = sk[starts]
+    inverse = np.empty(len(sk), dtype=np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    counts = np.diff(np.append(starts, len(sk)))
+    return lo, dims, uniq, inverse, counts
 
 
 def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
-                             return_residual: bool = False):
+                             return_residual: bool = False, tree_out: list | None = None):
     """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
 
     The normal of a voxel is the smallest principal axis of every input point in its
@@ -326,6 +341,9 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     return_residual : bool
         Also return the local-plane residual ``sqrt(lambda_min)`` of every voxel's block
         (of the input points, metres).
+    tree_out : list or None
+        When a list, the kd-tree of the voxel means built for the edge normals (or None
+        when none was needed) is appended to it, for the caller to reuse.
 
     Returns
     -------
@@ -354,6 +372,7 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     lam, normals = _smallest_eigvec(block[:, 4] / cnt - mx * mx, block[:, 5] / cnt - mx * my,
                                     block[:, 6] / cnt - mx * mz, block[:, 7] / cnt - my * my,
                                     block[:, 8] / cnt - my * mz, block[:, 9] / cnt - mz * mz)
+    tree = None
     if k_edges and v > k_edges:
         # Blocks across an edge (local-plane residual above 1.4 times the median) blend the
         # faces over a block's width, and blocks whose points are all but coplanar
@@ -364,10 +383,13 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         edge = np.flatnonzero((lam > 2.0 * med) | (lam < 0.25 * med))
         if len(edge):
             from scipy.spatial import cKDTree
-            _, nb = cKDTree(reduced, balanced_tree=False, compact_nodes=False).query(reduced[edge], k=k_edges)
+            tree = cKDTree(reduced, balanced_tree=False, compact_nodes=False)
+            _, nb = tree.query(reduced[edge], k=k_edges)
             normals[edge] = _neighbourhood_pca(reduced, nb, reduced[edge])[1]
     flip = np.einsum("ij,ij->i", normals, reduced) > 0  # towards the sensor at the origin
     normals[flip] *= -1
+    if tree_out is not None:
+        tree_out.append(tree)
     if return_residual:
         return reduced, inverse, normals, np.sqrt(lam)
     return reduced, inverse, normals
@@ -740,6 +762,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     given_normals = None
     vox_nrm = None
     cluster_spacing = None
+    vox_tree: list = []
     pts = pts_all
     target = prm.max_points
     if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
@@ -755,7 +778,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
         if nrm_all is None:
             pts, inverse, vox_nrm, vox_res = voxel_downsample_normals(
-                pts_all, voxel, grid, prm.k_normals, return_residual=True)
+                pts_all, voxel, grid, prm.k_normals, return_residual=True, tree_out=vox_tree)
         else:  # given normals: the voxel means only
             inverse, counts = grid[3], grid[4]
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
@@ -767,6 +790,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             ln = np.linalg.norm(vn, axis=1, keepdims=True)
             nrm_all = vn / ln if np.all(ln > 1e-9) else None
     t1 = time.perf_counter()
+    timings["voxels"] = (t1 - t0) * 1e3
     if nrm_all is None and vox_nrm is not None:
         # downsampled: the voxels' block normals.  The noise (hence epsilon) is that of
         # the input points, the blocks' local-plane residual; beta follows the voxels'
@@ -779,7 +803,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         from scipy.spatial import cKDTree
         nrm = vox_nrm
         pick = np.random.default_rng(prm.seed).choice(len(pts), min(len(pts), 2000), replace=False)
-        d, _ = cKDTree(pts, balanced_tree=False, compact_nodes=False).query(pts[pick], k=2)
+        vt = vox_tree[0] if vox_tree and vox_tree[0] is not None else \
+            cKDTree(pts, balanced_tree=False, compact_nodes=False)
+        d, _ = vt.query(pts[pick], k=2)
         spacing = d[:, 1]
         if len(pts_all) <= prm.max_points:
             cluster_spacing = spacing
@@ -804,6 +830,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         prm_detect = replace(prm, min_points=max(30, int(prm.min_points * len(pts) / len(pts_all))))
     shapes_local, draws = _detect(pts, nrm, prm_detect)
     timings["ransac"] = (time.perf_counter() - t1) * 1e3 - timings["normals"]
+    t2 = time.perf_counter()
     lab_local = np.full(len(pts), -1, dtype=np.int64)
     for i, sh in enumerate(shapes_local):
         lab_local[sh.indices] = i
@@ -811,6 +838,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         lab_local = _fill_edges(pts, lab_local, shapes_local, prm.epsilon_m, prm.beta_m)
         shapes_local = [replace(sh, indices=np.flatnonzero(lab_local == i))
                         for i, sh in enumerate(shapes_local)]
+    timings["fill"] = (time.perf_counter() - t2) * 1e3
     if inverse is not None:
         # Every input point takes its voxel's shape if it lies within epsilon of it;
         # each shape is then refitted on all of its points.
@@ -818,15 +846,26 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         lab_clean = np.full(len(pts_all), -1, dtype=np.int64)
         nrm_clean = nrm[inverse]
         out = []
+        # the points of every voxel label, by one stable sort of the labels
+        small_lab = lab_vox.astype(np.int16) if len(shapes_local) < 32000 else lab_vox
+        by_lab = np.argsort(small_lab, kind="stable")  # radix sort on int16
+        bounds = np.searchsorted(lab_vox[by_lab], np.arange(-1, len(shapes_local) + 1))
         for i, sh in enumerate(shapes_local):
-            cand = np.flatnonzero(lab_vox == i)
-            dist, _ = S.residuals(sh.kind, sh.params, pts_all[cand], None)
-            idx = cand[np.abs(dist) < prm.epsilon_m]
+            cand = by_lab[bounds[i + 1]:bounds[i + 2]]
+            pc = pts_all[cand]
+            if sh.kind == "plane":
+                dist = pc @ sh.params[:3] + sh.params[3]
+            else:
+                dist, _ = S.residuals(sh.kind, sh.params, pc, None)
+            ok = np.abs(dist) < prm.epsilon_m
+            idx = cand[ok]
             if len(idx) < prm.min_points:
                 continue
             lab_clean[idx] = len(out)
-            out.append(replace(_make_shape(sh.kind, sh.params, idx, pts_all, None), indices=keep[idx]))
+            pin = pc[ok]
+            out.append(replace(_make_shape(sh.kind, sh.params, None, pin, None), indices=keep[idx]))
         out_shapes = tuple(out)
+        timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
     else:
         lab_clean, nrm_clean = lab_local, nrm
         out_shapes = tuple(replace(sh, indices=keep[sh.indices]) for sh in shapes_local)
@@ -1039,18 +1078,26 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
     """
     from scipy.spatial import cKDTree
     lab = labels.copy()
+    free = np.flatnonzero(lab < 0)
+    taken = np.flatnonzero(lab >= 0)
+    if len(free) == 0 or len(taken) == 0:
+        return lab
+    # The nearest taken point of every free point, kept over the rounds: each round only
+    # the points taken in the previous one are new, so only they get a (small) kd-tree.
+    best_d = np.full(len(free), np.inf)
+    best_own = np.full(len(free), -1, dtype=np.int64)
     for _ in range(rounds):
-        free = np.flatnonzero(lab < 0)
-        taken = np.flatnonzero(lab >= 0)
         if len(free) == 0 or len(taken) == 0:
             break
-        # only free points near some taken point matter: query the free ones
-        tree = cKDTree(pts[taken])
-        dist, nb = tree.query(pts[free], k=1, distance_upper_bound=radius_m)
-        near = np.isfinite(dist)
-        if not near.any():
+        dist, nb = cKDTree(pts[taken], balanced_tree=False, compact_nodes=False).query(
+            pts[free], k=1, distance_upper_bound=radius_m)
+        closer = dist < best_d
+        best_d[closer] = dist[closer]
+        best_own[closer] = lab[taken[nb[closer]]]
+        near = np.flatnonzero(np.isfinite(best_d))
+        if len(near) == 0:
             break
-        cand, owner = free[near], lab[taken[nb[near]]]
+        cand, owner = free[near], best_own[near]
         ok = np.zeros(len(cand), dtype=bool)
         for i in np.unique(owner):
             m = owner == i
@@ -1059,6 +1106,10 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
         if not ok.any():
             break
         lab[cand[ok]] = owner[ok]
+        taken = cand[ok]
+        still = np.ones(len(free), dtype=bool)
+        still[near[ok]] = False
+        free, best_d, best_own = free[still], best_d[still], best_own[still]
     return lab
 
 
@@ -1097,8 +1148,10 @@ def _nearly_flat(p: np.ndarray, lsq, eps_m: float) -> bool:
     return bool(rms_plane < 2.0 * max(rms_shape, 1e-9) or rms_plane < eps_m / 3.0)
 
 
-def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray, pts: np.ndarray, lsq) -> Shape:
-    p = pts[idx]
+def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray | None, pts: np.ndarray, lsq) -> Shape:
+    """The shape of the points ``pts[idx]`` (``idx`` None: all of ``pts``; the shape's
+    indices are then None for the caller to set), least-squares refitted unless ``lsq``."""
+    p = pts if idx is None else pts[idx]
     if kind == "plane":
         lsq = S.fit_plane(p)
         return Shape("plane", lsq.params, idx, lsq.rms_m)

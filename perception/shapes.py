@@ -295,18 +295,30 @@ class CylinderLSQ:
 
 
 def fit_plane(points_m: np.ndarray) -> PlaneLSQ:
-    """Total least-squares plane (SVD of the centred points), normal towards the origin."""
+    """Total least-squares plane (eigenvectors of the scatter matrix), normal towards the origin.
+
+    The scatter matrix comes from moments about the first point (one BLAS product, no
+    centred copy of the points); the RMS distance is the square root of its smallest
+    eigenvalue over the count (the same as the RMS of the centred points' distances).
+    """
     p = np.asarray(points_m, dtype=np.float64)
-    # column by column: several times faster than p.mean(axis=0) on rows of three
-    c = np.array([p[:, j].mean() for j in range(3)]) if len(p) else np.full(3, np.nan)
-    q = p - c
-    _, _, vt = np.linalg.svd(q.T @ q)
-    n = vt[2]
+    m = len(p)
+    if m == 0:
+        return PlaneLSQ(np.array([0.0, 0.0, 1.0]), float("nan"), np.full(3, np.nan), float("nan"), 0)
+    o = p[0].copy()
+    s1 = np.ones(m) @ p - m * o                      # sum of (p - o), BLAS
+    s2 = p.T @ p - np.outer(o, s1) - np.outer(s1, o) - m * np.outer(o, o)  # sum of (p - o)(p - o)^T
+    c_rel = s1 / m
+    scatter = s2 - m * np.outer(c_rel, c_rel)
+    scatter = 0.5 * (scatter + scatter.T)
+    w, v = np.linalg.eigh(scatter)
+    n = v[:, 0]
+    c = o + c_rel
     d = -float(n @ c)
     if d < 0:
         n, d = -n, -d
-    rms = float(np.sqrt(np.mean((q @ n) ** 2))) if len(p) else float("nan")
-    return PlaneLSQ(n, d, c, rms, len(p))
+    rms = float(np.sqrt(max(w[0], 0.0) / m))
+    return PlaneLSQ(n, d, c, rms, m)
 
 
 def _subsample(p: np.ndarray, n_max: int, rng_seed: int = 0) -> np.ndarray:
