@@ -359,13 +359,15 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     p = np.asarray(points_m, dtype=np.float64)
     lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
     v = len(uniq)
-    r = p - (lo + 0.5 * voxel_m * dims)  # centred coordinates: no precision lost in the moments
+    centre = lo + 0.5 * voxel_m * dims
+    # centred coordinates (no precision lost in the moments), one contiguous column each
+    r = [p[:, j] - centre[j] for j in range(3)]
     mom = np.empty((v, 10))
     mom[:, 0] = counts
     for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
-        w = r[:, ax[0]] if len(ax) == 1 else r[:, ax[0]] * r[:, ax[1]]
+        w = r[ax[0]] if len(ax) == 1 else r[ax[0]] * r[ax[1]]
         mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
-    reduced = mom[:, 1:4] / counts[:, None] + (lo + 0.5 * voxel_m * dims)
+    reduced = mom[:, 1:4] / counts[:, None] + centre
     block = _block_sums(uniq, dims, mom)
     cnt = np.maximum(block[:, 0], 1.0)
     mx, my, mz = block[:, 1] / cnt, block[:, 2] / cnt, block[:, 3] / cnt
@@ -434,18 +436,31 @@ def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
         r = np.clip(np.where(sp > 0, q / np.maximum(sp, 1e-300) ** 3, 0.0), -1.0, 1.0)
     phi = np.arccos(r) / 3.0
     lam = m + 2 * sp * np.cos(phi + 2 * np.pi / 3)  # the smallest of the three
-    r0 = np.stack([cxx - lam, cxy, cxz], axis=1)
-    r1 = np.stack([cxy, cyy - lam, cyz], axis=1)
-    r2 = np.stack([cxz, cyz, czz - lam], axis=1)
-    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=1)
-    nrm = np.linalg.norm(cands, axis=2)
-    best = np.argmax(nrm, axis=1)
-    rows = np.arange(len(best))
-    v = cands[rows, best]
-    ln = nrm[rows, best]
+    # rows of (C - lam I); the eigenvector is the longest of their pairwise cross products
+    # (component by component: no (V, 3, 3) stacks)
+    a0, b1, c2 = cxx - lam, cyy - lam, czz - lam
+    # r0 = (a0, cxy, cxz), r1 = (cxy, b1, cyz), r2 = (cxz, cyz, c2)
+    x01, y01, z01 = cxy * cyz - cxz * b1, cxz * cxy - a0 * cyz, a0 * b1 - cxy * cxy
+    x02, y02, z02 = cxy * c2 - cxz * cyz, cxz * cxz - a0 * c2, a0 * cyz - cxy * cxz
+    x12, y12, z12 = b1 * c2 - cyz * cyz, cyz * cxz - cxy * c2, cxy * cyz - b1 * cxz
+    n01 = x01 * x01 + y01 * y01 + z01 * z01
+    n02 = x02 * x02 + y02 * y02 + z02 * z02
+    n12 = x12 * x12 + y12 * y12 + z12 * z12
+    use02 = n02 > n01  # argmax over (01, 02, 12), the first on ties
+    bx, by, bz, bn = (np.where(use02, x02, x01), np.where(use02, y02, y01),
+                      np.where(use02, z02, z01), np.where(use02, n02, n01))
+    use12 = n12 > bn
+    v = np.empty((len(lam), 3))
+    v[:, 0] = np.where(use12, x12, bx)
+    v[:, 1] = np.where(use12, y12, by)
+    v[:, 2] = np.where(use12, z12, bz)
+    ln = np.sqrt(np.where(use12, n12, bn))
     bad = ln < 1e-300
-    v = v / np.where(bad, 1.0, ln)[:, None]
+    v /= np.where(bad, 1.0, ln)[:, None]
     if bad.any():  # isotropic or degenerate neighbourhoods: fall back to eigh
+        r0 = np.stack([a0, cxy, cxz], axis=1)
+        r1 = np.stack([cxy, b1, cyz], axis=1)
+        r2 = np.stack([cxz, cyz, c2], axis=1)
         cov = np.stack([r0 + lam[:, None] * [1, 0, 0], r1 + lam[:, None] * [0, 1, 0],
                         r2 + lam[:, None] * [0, 0, 1]], axis=1)[bad]
         v[bad] = np.linalg.eigh(cov)[1][:, :, 0]
