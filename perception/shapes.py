@@ -169,6 +169,11 @@ def residuals(kind: str, params: np.ndarray, points: np.ndarray, normals: np.nda
                          None if normals is None else np.asarray(normals)[None], batch=True)
         return d[0], (None if c is None else c[0])
     if kind == "plane":
+        if prm.shape[0] == 1:  # one shape: BLAS matrix-vector products
+            n1 = prm[0, :3]
+            dist = (points[0] @ n1 + prm[0, 3])[None]
+            cosang = None if normals is None else np.abs(normals[0] @ n1)[None]
+            return dist, cosang
         n = prm[:, None, :3]
         dist = np.einsum("cmi,cmi->cm", points, np.broadcast_to(n, points.shape)) + prm[:, 3:4]
         cosang = None if normals is None else np.abs(np.einsum(
@@ -507,7 +512,7 @@ def domain_coords(kind: str, params: np.ndarray, points: np.ndarray) -> tuple[np
     p = np.asarray(points, dtype=np.float64)
     if kind == "plane":
         u, v = orthonormal_basis(prm[:3])
-        return np.stack([p @ u, p @ v], axis=1), None
+        return p @ np.stack([u, v], axis=1), None
     if kind == "cylinder":
         a, q, r = prm[:3], prm[3:6], max(prm[6], _TINY)
         u, v = orthonormal_basis(a)
@@ -550,8 +555,9 @@ def largest_component(uv: np.ndarray, cell_m: float, period_m: float | None = No
     m = len(uv)
     if m == 0:
         return np.zeros(0, dtype=bool)
-    lo = uv.min(axis=0)
-    span = uv.max(axis=0) - lo
+    u0, u1 = uv[:, 0], uv[:, 1]
+    lo = np.array([u0.min(), u1.min()])  # column by column: faster than axis=0 on rows of two
+    span = np.array([u0.max(), u1.max()]) - lo
     cell = float(cell_m)
     if period_m is not None:
         span = np.array([period_m, span[1]])
@@ -563,15 +569,16 @@ def largest_component(uv: np.ndarray, cell_m: float, period_m: float | None = No
         col = np.floor(np.mod(uv[:, 0], period_m) / period_m * ncol).astype(np.int64) % ncol
     else:
         ncol = int(np.floor(span[0] / cell)) + 1
-        col = np.floor((uv[:, 0] - lo[0]) / cell).astype(np.int64)
+        col = ((u0 - lo[0]) / cell).astype(np.int64)  # >= 0: truncation is floor
     nrow = int(np.floor(span[1] / cell)) + 1
-    row = np.floor((uv[:, 1] - lo[1]) / cell).astype(np.int64)
+    row = ((u1 - lo[1]) / cell).astype(np.int64)
     np.clip(col, 0, ncol - 1, out=col)
     np.clip(row, 0, nrow - 1, out=row)
+    flat = row * ncol + col
     img = np.zeros((nrow, ncol), dtype=np.uint8)
-    img[row, col] = 1
+    img.ravel()[flat] = 1
     nlab, lab = cv2.connectedComponents(img, connectivity=8)
-    plab = lab[row, col]
+    plab = lab.ravel()[flat]
     if period_m is not None and ncol > 2 and nlab > 2:
         # join labels across the seam (column 0 touches the last column, 8-connected)
         from scipy.sparse import coo_matrix
