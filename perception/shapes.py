@@ -200,8 +200,9 @@ def residuals(kind: str, params: np.ndarray, points: np.ndarray, normals: np.nda
 
 def _outer3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a @ b.T`` for (M, 3) and (C, 3) without BLAS (whose threads cost more than they
-    give for an inner dimension of 3)."""
-    return (a[:, 0:1] * b[:, 0]) + (a[:, 1:2] * b[:, 1]) + (a[:, 2:3] * b[:, 2])
+    give for an inner dimension of 3): einsum's own loop over a contiguous ``b.T``,
+    several times faster than three broadcast products (no (M, C) temporaries)."""
+    return np.einsum("ij,jk->ik", a, np.ascontiguousarray(np.asarray(b).T))
 
 
 def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals: np.ndarray,
@@ -239,10 +240,18 @@ def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals:
         q = prm[i:i + step]
         if kind == "sphere":
             c, r = q[:, :3], q[:, 3]
-            v2 = np.maximum(pp - 2 * _outer3(points, c) + np.einsum("ij,ij->i", c, c), 0.0)
-            rad = np.sqrt(v2)
-            ndv = np.abs(npnt - _outer3(normals, c))
-            ok = (np.abs(rad - r) < eps_m) & (ndv >= cos_alpha * rad)
+            rad = _outer3(points, c)  # in place: |p - c| = sqrt(|p|^2 - 2 p.c + |c|^2)
+            rad *= -2.0
+            rad += pp
+            rad += np.einsum("ij,ij->i", c, c)
+            np.maximum(rad, 0.0, out=rad)
+            np.sqrt(rad, out=rad)
+            ndv = _outer3(normals, c)  # |n.(p - c)|
+            np.subtract(npnt, ndv, out=ndv)
+            np.abs(ndv, out=ndv)
+            ok = np.abs(rad - r) < eps_m
+            rad *= cos_alpha
+            ok &= ndv >= rad
         else:
             a, c, r = q[:, :3], q[:, 3:6], q[:, 6]
             t = _outer3(points, a) - np.einsum("ij,ij->i", c, a)
