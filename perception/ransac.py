@@ -402,8 +402,9 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
 
     ``uniq`` are the sorted linear keys of the occupied voxels of a grid of ``dims``
     (with a free layer on every side); a sparse (V x V) neighbour matrix times the
-    moments.  The dense look-up table is allocated zeroed (calloc: only the pages
-    next to occupied voxels are ever touched); id + 1, 0 = empty.
+    moments (27 stored entries a row, zeros for empty neighbours).  The dense look-up
+    table is allocated zeroed (calloc: only the pages next to occupied voxels are ever
+    touched); id + 1, 0 = empty.
     """
     v = len(uniq)
     offs = np.array([(a * dims[1] + b) * dims[2] + c
@@ -417,11 +418,14 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     else:
         ids = np.minimum(np.searchsorted(uniq, nk), v - 1)
         ids[uniq[ids] != nk] = -1
-    hit = ids >= 0
     from scipy.sparse import csr_matrix
-    indptr = np.zeros(v + 1, dtype=np.int64)
-    np.cumsum(np.count_nonzero(hit, axis=1), out=indptr[1:])
-    adj = csr_matrix((np.ones(int(indptr[-1])), ids[hit], indptr), shape=(v, v))
+    # all 27 entries of every row, empty neighbours as explicit zeros: no compaction of
+    # the (V, 27) arrays (their boolean indexing cost more than the zeros' products)
+    data = (ids >= 0).astype(np.float64).ravel()
+    np.maximum(ids, 0, out=ids)
+    itype = np.int32 if 27 * v < 2 ** 31 else np.int64
+    indptr = np.arange(0, 27 * v + 1, 27, dtype=itype)
+    adj = csr_matrix((data, ids.astype(itype, copy=False).ravel(), indptr), shape=(v, v))
     return adj @ mom
 
 
