@@ -311,9 +311,11 @@ class CylinderLSQ:
 def fit_plane(points_m: np.ndarray) -> PlaneLSQ:
     """Total least-squares plane (eigenvectors of the scatter matrix), normal towards the origin.
 
-    The scatter matrix comes from moments about the first point (one BLAS product, no
-    centred copy of the points); the RMS distance is the square root of its smallest
-    eigenvalue over the count (the same as the RMS of the centred points' distances).
+    The scatter matrix comes from the raw second moments ``p.T @ p`` (one BLAS product,
+    no centred copy of the points), shifted to the first point and then to the mean;
+    the RMS distance is the square root of its smallest eigenvalue over the count (the
+    RMS of the centred points' distances).  The cancellation leaves an RMS floor of
+    about ``sqrt(1e-15) |p|`` (0.2 um at 5 m), far below any sensor's noise.
     """
     p = np.asarray(points_m, dtype=np.float64)
     m = len(p)

@@ -387,3 +387,84 @@ def test_dense_small_cloud_detected_on_voxels_as_accurately():
     assert fast.params.alpha_deg == pytest.approx(full.params.alpha_deg, rel=0.3)
     with pytest.raises(ParameterError, match="shape_voxels"):
         RansacParams(shape_voxels=-1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fit_plane_from_moments_matches_svd_far_from_origin(seed):
+    # raw moments: the normal and centroid as precise as the SVD's, the RMS within 1 um
+    # (cancellation floor) for a plane 5 m away with 1 mm noise, and exactly 3 points
+    rng = np.random.default_rng(seed)
+    n_true = rng.normal(size=3)
+    n_true /= np.linalg.norm(n_true)
+    u, v = S.orthonormal_basis(n_true)
+    for m in (3, 50, 20000):
+        ab = rng.uniform(-0.3, 0.3, (m, 2))
+        p = 5.0 * n_true + ab[:, :1] * u + ab[:, 1:] * v + rng.normal(0, 0.001, (m, 1)) * n_true
+        fit = S.fit_plane(p)
+        c = p.mean(axis=0)
+        q = p - c
+        ref = np.linalg.svd(q, full_matrices=False)[2][2]
+        assert abs(abs(float(fit.normal @ ref)) - 1.0) < 1e-9
+        assert np.allclose(fit.centroid_m, c, atol=1e-12)
+        assert fit.rms_m == pytest.approx(float(np.sqrt(np.mean((q @ ref) ** 2))), rel=1e-6, abs=1e-6)
+        assert fit.offset_m >= 0 and abs(float(fit.normal @ c) + fit.offset_m) < 1e-12
+
+
+def test_outer3_is_the_matrix_product():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(500, 3)), rng.normal(size=(37, 3))
+    assert np.allclose(S._outer3(a, b), a @ b.T, rtol=0, atol=1e-12)
+    assert S._outer3(a, b[:1]).shape == (500, 1)
+
+
+def test_voxel_grid_and_block_sums_match_brute_force():
+    from perception.ransac import _block_sums, _voxel_grid
+    rng = np.random.default_rng(4)
+    p = rng.uniform(0, 0.1, (3000, 3))
+    lo, dims, uniq, inverse, counts = _voxel_grid(p, 0.01)
+    ijk = ((p - lo) / 0.01).astype(np.int64)
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    u2, i2, c2 = np.unique(key, return_inverse=True, return_counts=True)
+    assert np.array_equal(uniq, u2) and np.array_equal(inverse, i2.ravel()) and np.array_equal(counts, c2)
+    mom = rng.normal(size=(len(uniq), 4))
+    cell = np.stack(np.unravel_index(uniq, dims), axis=1)
+    near = np.abs(cell[:, None, :] - cell[None, :, :]).max(axis=2) <= 1
+    ref = near.astype(float) @ mom
+    for max_cells in (1 << 25, 10):  # dense look-up table, and sorted search
+        assert np.allclose(_block_sums(uniq, dims, mom, max_cells=max_cells), ref, atol=1e-12)
+
+
+def test_fill_edges_gives_free_points_to_the_nearest_taken_shape():
+    # reference: every round, a kd-tree over all taken points (the incremental version
+    # keeps each free point's nearest taken point and queries only the newly taken ones)
+    from scipy.spatial import cKDTree
+    from perception.ransac import Shape, _fill_edges
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-0.2, 0.2, 4000)
+    y = rng.uniform(-0.1, 0.1, 4000)
+    pts = np.column_stack([x, y, 1.0 + np.where(x < 0, 0.0, 0.5 * x) + rng.normal(0, 0.001, 4000)])
+    shapes = [Shape("plane", np.array([0.0, 0.0, -1.0, 1.0]), np.zeros(0, int), 0.001),
+              Shape("plane", np.array([0.5, 0.0, -1.0, 1.0]) / math.hypot(0.5, 1.0), np.zeros(0, int), 0.001)]
+    lab = np.full(4000, -1)
+    lab[x < -0.05] = 0
+    lab[x > 0.05] = 1
+    lab[rng.random(4000) < 0.1] = -1
+
+    def reference(lab, eps, radius, rounds=3):
+        lab = lab.copy()
+        for _ in range(rounds):
+            free, taken = np.flatnonzero(lab < 0), np.flatnonzero(lab >= 0)
+            dist, nb = cKDTree(pts[taken]).query(pts[free], k=1, distance_upper_bound=radius)
+            near = np.isfinite(dist)
+            cand, owner = free[near], lab[taken[nb[near]]]
+            ok = np.zeros(len(cand), bool)
+            for i in np.unique(owner):
+                m = owner == i
+                ok[m] = np.abs(S.residuals("plane", shapes[i].params, pts[cand[m]], None)[0]) < eps
+            if not ok.any():
+                break
+            lab[cand[ok]] = owner[ok]
+        return lab
+    got = _fill_edges(pts, lab, shapes, 0.004, 0.006)
+    assert np.array_equal(got, reference(lab, 0.004, 0.006))
+    assert (got >= 0).sum() > (lab >= 0).sum()
