@@ -169,6 +169,11 @@ def residuals(kind: str, params: np.ndarray, points: np.ndarray, normals: np.nda
                          None if normals is None else np.asarray(normals)[None], batch=True)
         return d[0], (None if c is None else c[0])
     if kind == "plane":
+        if prm.shape[0] == 1:  # one shape: BLAS matrix-vector products
+            n1 = prm[0, :3]
+            dist = (points[0] @ n1 + prm[0, 3])[None]
+            cosang = None if normals is None else np.abs(normals[0] @ n1)[None]
+            return dist, cosang
         n = prm[:, None, :3]
         dist = np.einsum("cmi,cmi->cm", points, np.broadcast_to(n, points.shape)) + prm[:, 3:4]
         cosang = None if normals is None else np.abs(np.einsum(
@@ -195,8 +200,9 @@ def residuals(kind: str, params: np.ndarray, points: np.ndarray, normals: np.nda
 
 def _outer3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a @ b.T`` for (M, 3) and (C, 3) without BLAS (whose threads cost more than they
-    give for an inner dimension of 3)."""
-    return (a[:, 0:1] * b[:, 0]) + (a[:, 1:2] * b[:, 1]) + (a[:, 2:3] * b[:, 2])
+    give for an inner dimension of 3): einsum's own loop over a contiguous ``b.T``,
+    several times faster than three broadcast products (no (M, C) temporaries)."""
+    return np.einsum("ij,jk->ik", a, np.ascontiguousarray(np.asarray(b).T))
 
 
 def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals: np.ndarray,
@@ -234,10 +240,18 @@ def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals:
         q = prm[i:i + step]
         if kind == "sphere":
             c, r = q[:, :3], q[:, 3]
-            v2 = np.maximum(pp - 2 * _outer3(points, c) + np.einsum("ij,ij->i", c, c), 0.0)
-            rad = np.sqrt(v2)
-            ndv = np.abs(npnt - _outer3(normals, c))
-            ok = (np.abs(rad - r) < eps_m) & (ndv >= cos_alpha * rad)
+            rad = _outer3(points, c)  # in place: |p - c| = sqrt(|p|^2 - 2 p.c + |c|^2)
+            rad *= -2.0
+            rad += pp
+            rad += np.einsum("ij,ij->i", c, c)
+            np.maximum(rad, 0.0, out=rad)
+            np.sqrt(rad, out=rad)
+            ndv = _outer3(normals, c)  # |n.(p - c)|
+            np.subtract(npnt, ndv, out=ndv)
+            np.abs(ndv, out=ndv)
+            ok = np.abs(rad - r) < eps_m
+            rad *= cos_alpha
+            ok &= ndv >= rad
         else:
             a, c, r = q[:, :3], q[:, 3:6], q[:, 6]
             t = _outer3(points, a) - np.einsum("ij,ij->i", c, a)
@@ -295,18 +309,32 @@ class CylinderLSQ:
 
 
 def fit_plane(points_m: np.ndarray) -> PlaneLSQ:
-    """Total least-squares plane (SVD of the centred points), normal towards the origin."""
+    """Total least-squares plane (eigenvectors of the scatter matrix), normal towards the origin.
+
+    The scatter matrix comes from the raw second moments ``p.T @ p`` (one BLAS product,
+    no centred copy of the points), shifted to the first point and then to the mean;
+    the RMS distance is the square root of its smallest eigenvalue over the count (the
+    RMS of the centred points' distances).  The cancellation leaves an RMS floor of
+    about ``sqrt(1e-15) |p|`` (0.2 um at 5 m), far below any sensor's noise.
+    """
     p = np.asarray(points_m, dtype=np.float64)
-    # column by column: several times faster than p.mean(axis=0) on rows of three
-    c = np.array([p[:, j].mean() for j in range(3)]) if len(p) else np.full(3, np.nan)
-    q = p - c
-    _, _, vt = np.linalg.svd(q.T @ q)
-    n = vt[2]
+    m = len(p)
+    if m == 0:
+        return PlaneLSQ(np.array([0.0, 0.0, 1.0]), float("nan"), np.full(3, np.nan), float("nan"), 0)
+    o = p[0].copy()
+    s1 = np.ones(m) @ p - m * o                      # sum of (p - o), BLAS
+    s2 = p.T @ p - np.outer(o, s1) - np.outer(s1, o) - m * np.outer(o, o)  # sum of (p - o)(p - o)^T
+    c_rel = s1 / m
+    scatter = s2 - m * np.outer(c_rel, c_rel)
+    scatter = 0.5 * (scatter + scatter.T)
+    w, v = np.linalg.eigh(scatter)
+    n = v[:, 0]
+    c = o + c_rel
     d = -float(n @ c)
     if d < 0:
         n, d = -n, -d
-    rms = float(np.sqrt(np.mean((q @ n) ** 2))) if len(p) else float("nan")
-    return PlaneLSQ(n, d, c, rms, len(p))
+    rms = float(np.sqrt(max(w[0], 0.0) / m))
+    return PlaneLSQ(n, d, c, rms, m)
 
 
 def _subsample(p: np.ndarray, n_max: int, rng_seed: int = 0) -> np.ndarray:
@@ -495,7 +523,7 @@ def domain_coords(kind: str, params: np.ndarray, points: np.ndarray) -> tuple[np
     p = np.asarray(points, dtype=np.float64)
     if kind == "plane":
         u, v = orthonormal_basis(prm[:3])
-        return np.stack([p @ u, p @ v], axis=1), None
+        return p @ np.stack([u, v], axis=1), None
     if kind == "cylinder":
         a, q, r = prm[:3], prm[3:6], max(prm[6], _TINY)
         u, v = orthonormal_basis(a)
@@ -538,8 +566,9 @@ def largest_component(uv: np.ndarray, cell_m: float, period_m: float | None = No
     m = len(uv)
     if m == 0:
         return np.zeros(0, dtype=bool)
-    lo = uv.min(axis=0)
-    span = uv.max(axis=0) - lo
+    u0, u1 = uv[:, 0], uv[:, 1]
+    lo = np.array([u0.min(), u1.min()])  # column by column: faster than axis=0 on rows of two
+    span = np.array([u0.max(), u1.max()]) - lo
     cell = float(cell_m)
     if period_m is not None:
         span = np.array([period_m, span[1]])
@@ -551,15 +580,16 @@ def largest_component(uv: np.ndarray, cell_m: float, period_m: float | None = No
         col = np.floor(np.mod(uv[:, 0], period_m) / period_m * ncol).astype(np.int64) % ncol
     else:
         ncol = int(np.floor(span[0] / cell)) + 1
-        col = np.floor((uv[:, 0] - lo[0]) / cell).astype(np.int64)
+        col = ((u0 - lo[0]) / cell).astype(np.int64)  # >= 0: truncation is floor
     nrow = int(np.floor(span[1] / cell)) + 1
-    row = np.floor((uv[:, 1] - lo[1]) / cell).astype(np.int64)
+    row = ((u1 - lo[1]) / cell).astype(np.int64)
     np.clip(col, 0, ncol - 1, out=col)
     np.clip(row, 0, nrow - 1, out=row)
+    flat = row * ncol + col
     img = np.zeros((nrow, ncol), dtype=np.uint8)
-    img[row, col] = 1
+    img.ravel()[flat] = 1
     nlab, lab = cv2.connectedComponents(img, connectivity=8)
-    plab = lab[row, col]
+    plab = lab.ravel()[flat]
     if period_m is not None and ncol > 2 and nlab > 2:
         # join labels across the seam (column 0 touches the last column, 8-connected)
         from scipy.sparse import coo_matrix
