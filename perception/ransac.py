@@ -6,7 +6,7 @@ The method, as implemented here:
    batched covariances with ``einsum``) when the cloud has none, oriented towards
    the sensor at the origin (or, with ``normal_method="grid"``, over the 3 x 3 x 3
    voxel block around each point's voxel, :func:`grid_normals`).  Large clouds (over
-   ``max_points``) and dense ones (over 1.5 x ``N shape_voxels / min_points``) are
+   ``max_points``) and, with ``shape_voxels``, dense ones (over 1.5 x ``N shape_voxels / min_points``) are
    detected on their voxel means instead, each voxel's normal from every input point
    in its 3 x 3 x 3 voxel block (:func:`voxel_downsample_normals`; kNN over the voxels
    at edges); the shapes are then labelled and refitted on all input points.
@@ -123,7 +123,10 @@ class RansacParams:
         ``N shape_voxels / min_points`` points (but at least 1000 voxels), it is
         voxel-downsampled to about that many, so that a shape of ``min_points`` input
         points keeps about ``shape_voxels`` voxels (0: only above ``max_points``).
-        About 2.5x less CPU on an 8k-point sphere and on the 46k-point caixa.ply scan.
+        About 2.5x less CPU on an 8k-point sphere and 3.7x on the 46k-point caixa.ply
+        scan, with the same accuracy on synthesized clouds, but on the noisy RealSense
+        caixa scans it splits faces into more planes (the tub caixa6/7 then reads as
+        prism/box, caixa8 as prism), so the default is 0; 60 is the fast setting.
     max_radius_m : float or None
         Largest sphere/cylinder radius; default half the cloud's extent.
     seed : int
@@ -142,7 +145,7 @@ class RansacParams:
     batch: int = 512
     max_draws: int = 150_000
     max_points: int = 60_000
-    shape_voxels: int = 60
+    shape_voxels: int = 0
     max_radius_m: Optional[float] = None
     seed: int = 0
 

@@ -376,8 +376,8 @@ def test_dense_small_cloud_detected_on_voxels_as_accurately():
     (full resolution) gives the same shape."""
     rng = np.random.default_rng(5)
     pts = sphere_cap(rng, [0.0, 0.0, 1.0], 0.1, 8000)
-    fast = detect_shapes(pts, params=RansacParams(seed=0))
-    full = detect_shapes(pts, params=RansacParams(seed=0, shape_voxels=0))
+    fast = detect_shapes(pts, params=RansacParams(seed=0, shape_voxels=60))
+    full = detect_shapes(pts, params=RansacParams(seed=0))  # the default: full resolution
     for det in (fast, full):
         sph = [s for s in det.shapes if s.kind == "sphere"]
         assert len(sph) == 1 and abs(sph[0].params[3] - 0.1) < 0.002
