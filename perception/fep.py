@@ -389,14 +389,21 @@ def _edge_distances(poly: np.ndarray) -> np.ndarray:
 def _hull_candidates_polygon(hull: np.ndarray):
     """The convex polygon of a hull's extreme vertices along u, v and the diagonals (CCW),
     inside the hull; None when it degenerates."""
-    x, y = hull[:, 0], hull[:, 1]
+    ext = _octagon_indices(hull)
+    return hull[ext] if len(ext) >= 3 else None
+
+
+def _octagon_indices(p2: np.ndarray) -> np.ndarray:
+    """Indices of the extreme points along u, v and the two diagonals, in CCW order,
+    consecutive repeats removed."""
+    x, y = p2[:, 0], p2[:, 1]
     s, d = x + y, x - y
     ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
                     x.argmin(), s.argmin(), y.argmin(), d.argmax()])
     ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
     if len(ext) > 1 and ext[0] == ext[-1]:
         ext = ext[:-1]
-    return hull[ext] if len(ext) >= 3 else None
+    return ext
 
 
 def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise") -> np.ndarray:
@@ -498,16 +505,11 @@ def _hull_candidates(p2: np.ndarray) -> np.ndarray:
     """
     if len(p2) <= 64:
         return p2
-    x, y = p2[:, 0], p2[:, 1]
-    s, d = x + y, x - y
-    ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
-                    x.argmin(), s.argmin(), y.argmin(), d.argmax()])
-    ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
-    if len(ext) > 1 and ext[0] == ext[-1]:
-        ext = ext[:-1]
+    ext = _octagon_indices(p2)
     if len(ext) < 3:
         return p2
     inner = p2[ext]
+    x, y = p2[:, 0], p2[:, 1]
     e = _next(inner) - inner
     nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
     off = np.einsum("ij,ij->i", nrm, inner)
