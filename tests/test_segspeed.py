@@ -294,9 +294,10 @@ def test_argmax_dot_equals_blas_argmax(k):
 def test_cylinder_clustering_spawns_no_blas_threads():
     """Clustering a curved scan (K = 7) costs no CPU in other threads (BLAS workers)."""
     import os
-    import threading
-    if not os.path.isdir("/proc/self/task") or threading.active_count() > 1:
-        pytest.skip("needs Linux /proc and a single Python thread")
+    if not os.path.isdir("/proc/self/task"):
+        pytest.skip("needs Linux /proc")
+    # other threads (idle ones that earlier tests left, e.g. tqdm's monitor) are allowed:
+    # only the CPU they burn while clustering counts
     sc = render_scene([SynthObject("cylinder", (0.08, 0.2))], distance_m=1.0, seed=2)
     n = estimate_normals(sc.cloud(), sc.intrinsics)
     mask = np.isfinite(n[..., 0]) & ~normal_edges(n, stride=3)
