@@ -381,9 +381,7 @@ def load_holds_rates(path=None) -> dict:
     p = CALIBRATION if path is None else Path(path)
     if not p.is_file():
         return {}
-    load_calibration(p)                 # validates the document
-    from perception.io import read_json
-    hr = read_json(p).get("holds_rates") or {}
+    hr = _read_calibration(p)[0].get("holds_rates") or {}
     if not isinstance(hr, dict):
         raise ParameterError(f"{p}: holds_rates must be an object concept -> rates")
     out = {}
@@ -408,9 +406,7 @@ def load_face_count(path=None) -> dict:
     p = CALIBRATION if path is None else Path(path)
     if not p.is_file():
         return {}
-    load_calibration(p)                 # validates the document
-    from perception.io import read_json
-    fc = read_json(p).get("face_count") or {}
+    fc = _read_calibration(p)[0].get("face_count") or {}
     if not isinstance(fc, dict):
         raise ParameterError(f"{p}: face_count must be an object concept -> probabilities")
     out = {}
@@ -435,6 +431,11 @@ def load_calibration(path=None) -> dict:
         if path is None:
             return {}
         raise ParameterError(f"{p}: likelihood calibration file not found")
+    return _read_calibration(p)[1]
+
+
+def _read_calibration(p: Path) -> tuple[dict, dict]:
+    """The validated document of an existing calibration file and its property overrides."""
     from perception.io import read_json
     doc = read_json(p)
     if not isinstance(doc, dict) or doc.get("format") != _CAL_FORMAT or \
@@ -453,4 +454,4 @@ def load_calibration(path=None) -> dict:
                 raise ParameterError(f"{p}: {name}.{k} = {v} is out of range")
             f[k] = float(v)
         out[str(name)] = f
-    return out
+    return doc, out

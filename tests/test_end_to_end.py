@@ -36,6 +36,14 @@ def _unit(v) -> bool:
         and abs(math.sqrt(sum(x * x for x in v)) - 1) < 1e-3
 
 
+def _has_keys(errs: list, where: str, d: dict, keys: set, scored: bool) -> bool:
+    """Whether ``d`` has ``keys`` (plus concept and probabilities when scored); else an error."""
+    missing = (keys | ({"concept", "probabilities"} if scored else set())) - set(d)
+    if missing:
+        errs.append(f"{where}: missing {sorted(missing)}")
+    return not missing
+
+
 def schema_errors(doc, scored: bool = True, strict_z: bool = False) -> list[str]:
     """Problems of a ``classify --json`` (scored) or ``segment --json`` document.
 
@@ -72,10 +80,8 @@ def schema_errors(doc, scored: bool = True, strict_z: bool = False) -> list[str]
             continue
         for j, o in enumerate(s["objects"]):
             ow = f"{w}.objects[{j}]"
-            keys = {"id", "wreath", "dimensions_m", "centroid_m", "faces"}
-            keys |= {"concept", "probabilities"} if scored else set()
-            if keys - set(o):
-                errs.append(f"{ow}: missing {sorted(keys - set(o))}")
+            if not _has_keys(errs, ow, o, {"id", "wreath", "dimensions_m", "centroid_m", "faces"},
+                             scored):
                 continue
             if not isinstance(o["id"], int) or not isinstance(o["wreath"], str):
                 errs.append(f"{ow}: id int, wreath str")
@@ -102,10 +108,8 @@ def schema_errors(doc, scored: bool = True, strict_z: bool = False) -> list[str]
                 errs.append(f"{ow}: face ids repeat")
             for m, f in enumerate(o["faces"]):
                 fw = f"{ow}.faces[{m}]"
-                keys = {"id", "normal", "side_lengths_m", "angles_deg", "complete"}
-                keys |= {"concept", "probabilities"} if scored else set()
-                if keys - set(f):
-                    errs.append(f"{fw}: missing {sorted(keys - set(f))}")
+                if not _has_keys(errs, fw, f, {"id", "normal", "side_lengths_m", "angles_deg",
+                                               "complete"}, scored):
                     continue
                 if scored:
                     if f["concept"] not in FACES:
