@@ -32,15 +32,11 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # one core: BLAS worker threads would spin on small products
+from common import speed_scans, time_runs  # first: one core, the repository on sys.path
 
-import cv2
-import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
 from perception.edges import depth_edges, normal_edges  # noqa: E402
 from perception.normals import estimate_normals  # noqa: E402
@@ -183,17 +179,8 @@ def bench_speed(runs: int) -> list:
 #: The scans of the per-scan speed table: the box of :func:`bench_speed` as the
 #: end-to-end figures use it (yaw 20 deg, seed 1), a cylinder (curved: more normal
 #: clusters, fit_curved) and a three-object scene (curved joins, several supports).
-SPEED_SCANS = {
-    "box": lambda: render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=20)],
-                                distance_m=1.0, seed=1),
-    "cylinder": lambda: render_scene([SynthObject("cylinder", (0.08, 0.2))], distance_m=1.0,
-                                     seed=2),
-    "3 objects": lambda: random_scene(3, n_objects=3),
-}
-
-
 def bench_scans(runs: int, e2e: bool = False) -> tuple:
-    """CPU milliseconds per stage of segment_depth (with outlines) on each SPEED_SCANS scan.
+    """CPU milliseconds per stage of segment_depth (with outlines) on each scan of :func:`common.speed_scans`.
 
     Returns
     -------
@@ -215,8 +202,7 @@ def bench_scans(runs: int, e2e: bool = False) -> tuple:
     table: dict = {}
     segment_mod._STAGE_CLOCK = time.process_time
     try:
-        for label, make in SPEED_SCANS.items():
-            scan = make()
+        for label, scan in speed_scans().items():
             cloud, K = scan.cloud(), scan.intrinsics
             segment_depth(cloud, K)                          # warm-up (imports, caches)
             st: dict = {}
@@ -257,16 +243,7 @@ def _direct_stages(cloud, K, depth_m, normals, runs, stride: int = 3) -> dict:
         "mode_filter": lambda: mode_filter(cl.labels, len(cl.centers), 5, mask=~e_raw),
         "label_edges": lambda: label_edges(clab, cl.centers),
     }
-    out = {}
-    for name, fn in calls.items():
-        tw, tc = [], []
-        for _ in range(runs):
-            t0, c0 = time.perf_counter(), time.process_time()
-            fn()
-            tw.append((time.perf_counter() - t0) * 1000)
-            tc.append((time.process_time() - c0) * 1000)
-        out[name] = (tw, tc)
-    return out
+    return {name: time_runs(lambda _r, fn=fn: fn(), runs)[:2] for name, fn in calls.items()}
 
 
 def bench_open3d(cloud, K, scan, runs, ours):
@@ -370,7 +347,7 @@ def main(argv=None) -> int:
             print(f"{name:22s}" + "".join(f"{table[k].get(name, float('nan')):12.1f}"
                                           for k in table))
         print("(outlines: FEP outlines + FIO translations, part of objects, timed by _objects "
-              "with the wall clock; total: the whole segment_depth)")
+              "with the stage clock; total: the whole segment_depth)")
         if a.only_scans:
             a.skip_speed = a.skip_accuracy = True
     if not a.skip_speed:

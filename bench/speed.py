@@ -20,15 +20,8 @@ import subprocess
 import sys
 import time
 import warnings
-from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # one core: BLAS worker threads would spin on small products
-
-import numpy as np
-
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from common import REPO, speed_scans, time_runs  # first: one core, the repository on sys.path
 
 
 _CPU: dict = {}
@@ -37,12 +30,7 @@ _CPU: dict = {}
 def _median_ms(fn, reps: int) -> float:
     """Median wall-clock milliseconds of ``fn()``; the median CPU time goes to ``_CPU[fn]``
     (on a shared machine the CPU time is what one free core would take)."""
-    ts, cs = [], []
-    for _ in range(reps):
-        t0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        ts.append((time.perf_counter() - t0) * 1e3)
-        cs.append((time.process_time() - c0) * 1e3)
+    ts, cs, _ = time_runs(lambda _r: fn(), reps)
     _CPU["last"] = statistics.median(cs)
     return statistics.median(ts)
 
@@ -56,17 +44,11 @@ def main(argv=None) -> int:
     from bayes.engine import Engine
     from bayes.score import score_network
     from concepts.build import object_tree
-    from perception import synth
     from perception.pipeline import segment_scan
 
     engine = Engine()
     rows = []
-    # one box scene (3 faces), one cylinder, one 3-object scene
-    scenes = {"box": synth.render_scene([synth.SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=20)],
-                                        distance_m=1.0, seed=1),
-              "cylinder": synth.render_scene([synth.SynthObject("cylinder", (0.08, 0.2))],
-                                             distance_m=1.0, seed=2),
-              "scene": synth.random_scene(3, n_objects=3)}
+    scenes = speed_scans()
     for name, sc in scenes.items():
         scan = engine._scan(sc)
         seg = segment_scan(scan, engine.noise_)

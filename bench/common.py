@@ -1,0 +1,41 @@
+"""What the benchmarks share: one core, the timing loop, the speed scans.
+
+Import this module before numpy, OpenCV or Open3D: it pins OpenMP and BLAS to one
+thread (the targets are for one core, and BLAS worker threads started by small
+products keep spinning and charge their CPU time to the process) and puts the
+repository root first on ``sys.path`` (``bench/perception.py`` would shadow the
+``perception`` package otherwise).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def time_runs(fn, runs: int) -> tuple[list, list, list]:
+    """Wall and CPU milliseconds of ``runs`` calls ``fn(r)`` (r = 0, 1, ...), and their results."""
+    wall, cpu, outs = [], [], []
+    for r in range(runs):
+        t0, c0 = time.perf_counter(), time.process_time()
+        outs.append(fn(r))
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+    return wall, cpu, outs
+
+
+def speed_scans() -> dict:
+    """The speed benchmarks' 640x480 Kinect scans: a box (3 faces), a cylinder, three objects."""
+    from perception.synth import SynthObject, random_scene, render_scene
+    return {"box": render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=20)],
+                                distance_m=1.0, seed=1),
+            "cylinder": render_scene([SynthObject("cylinder", (0.08, 0.2))], distance_m=1.0,
+                                     seed=2),
+            "3 objects": random_scene(3, n_objects=3)}
