@@ -328,6 +328,11 @@ class ObjectEvidence:
     faces_observed: bool = True     # False: the number of planar faces is not known
 
 
+def _own(props) -> tuple:
+    """The properties measured on a face's own outline (see :data:`ADJACENT_PROPS`)."""
+    return tuple(p for p in props if p not in ADJACENT_PROPS)
+
+
 @lru_cache(maxsize=1024)
 def _safe(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", str(s))
@@ -517,11 +522,15 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
 
 #: Face properties that mean the same for an outline of any number of corners (the
 #: others compare the four sides and corners of a quadrilateral).
-ANY_OUTLINE_PROPS = frozenset({"sides_straight", "four_corners", "radius_constant", "flat"})
+ANY_OUTLINE_PROPS = frozenset({"sides_straight", "four_corners", "radius_constant", "flat",
+                               "sides_equal_adjacent"})
+#: Face properties measured on the adjacent faces, not on the face's own outline: a
+#: mis-segmented face (its hidden "segmented" node) does not corrupt them.
+ADJACENT_PROPS = frozenset({"sides_equal_adjacent"})
 
 _FACE_KEYS = {"sides_straight", "sides_equal", "opposite_sides_equal", "angles_right",
               "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners",
-              "radius_constant", "flat"}
+              "radius_constant", "flat", "sides_equal_adjacent"}
 
 
 # ============================================================================ network
@@ -577,7 +586,7 @@ class CompiledNetwork:
             [f"O_{_safe(p)}" for p in self.object_props]
         for f, props in zip(self.evidence.faces, self.face_props):
             out.append(f"F{f.id}")
-            if self.has_corrupt and props:
+            if self.has_corrupt and _own(props):
                 out.append(f"F{f.id}{OK_SUFFIX}")
             out += [f"F{f.id}_{_safe(p)}" for p in props]
         out += list(self.leaf_loglik)
@@ -592,7 +601,7 @@ class CompiledNetwork:
             e.append(("O", f"F{f.id}"))
             e += [(f"F{f.id}", f"F{f.id}_{_safe(p)}") for p in props]
             if self.has_corrupt:
-                e += [(f"F{f.id}{OK_SUFFIX}", f"F{f.id}_{_safe(p)}") for p in props]
+                e += [(f"F{f.id}{OK_SUFFIX}", f"F{f.id}_{_safe(p)}") for p in _own(props)]
         for leaf in self.evidence.leaves:
             e.append((f"O_{_safe(leaf.prop)}", leaf.name))
         for f in self.evidence.faces:
@@ -662,7 +671,7 @@ class CompiledNetwork:
             props = self.face_props[i]
             prop = props[[_safe(p) for p in props].index(m.group(2))]
             h = s.face_holds[s.face_props.index(prop)]
-            if self.has_corrupt:
+            if self.has_corrupt and prop not in ADJACENT_PROPS:
                 # columns (f, ok), (f, corrupt), ... : the last parent varies fastest
                 hh = np.stack([h, np.full_like(h, s.corrupt_holds)], axis=1).ravel()
                 return np.vstack([hh, 1 - hh]), [face, face + OK_SUFFIX]
@@ -697,21 +706,29 @@ class CompiledNetwork:
         f_ll = np.zeros((len(self.evidence.faces), len(s.face_concepts)))
         f_ok = np.zeros_like(f_ll)          # log p(leaves | f, ok)
         f_bad = np.zeros(len(self.evidence.faces))    # log p(leaves | corrupt)
+        f_adj = np.zeros_like(f_ll)         # log p(adjacent faces' leaves | f)
+        f_mix = np.zeros_like(f_ll)         # log p(own leaves | f)
         f_msgs = []
         for i, f in enumerate(self.evidence.faces):
             msgs = {}
             for prop, lam in self._prop_loglik(f.leaves).items():
                 h = s.face_holds[s.face_props.index(prop)]
                 msg = np.logaddexp(np.log(h) + lam[0], np.log1p(-h) + lam[1])  # (nf,)
+                if prop in ADJACENT_PROPS:      # measured on the neighbours: never corrupt
+                    msgs[prop] = (h, lam, msg, None)
+                    f_adj[i] += msg
+                    continue
                 bad = float(np.logaddexp(np.log(hb) + lam[0], np.log1p(-hb) + lam[1]))
                 msgs[prop] = (h, lam, msg, bad)
                 f_ok[i] += msg
                 f_bad[i] += bad
             f_msgs.append(msgs)
-            if rho > 0 and msgs:
-                f_ll[i] = np.logaddexp(np.log1p(-rho) + f_ok[i], np.log(rho) + f_bad[i])
+            own = any(b is not None for *_, b in msgs.values())
+            if rho > 0 and own:
+                f_mix[i] = np.logaddexp(np.log1p(-rho) + f_ok[i], np.log(rho) + f_bad[i])
             else:
-                f_ll[i] = f_ok[i]
+                f_mix[i] = f_ok[i]
+            f_ll[i] = f_mix[i] + f_adj[i]
         # face -> object messages
         mu = logsumexp(log_fgo[None, :, :] + f_ll[:, :, None], axis=1)      # (n_faces, no)
         log_joint_o = np.log(s.object_prior) + o_ll + mu.sum(axis=0)
@@ -729,17 +746,21 @@ class CompiledNetwork:
             prop_post[f"O_{_safe(prop)}"] = float(w.sum())
         p_ok = np.ones(len(self.evidence.faces))
         for i, f in enumerate(self.evidence.faces):
-            if rho > 0 and f_msgs[i]:
-                ok_f = np.exp(np.log1p(-rho) + f_ok[i] - f_ll[i])      # P(ok | f, e)
+            own = any(b is not None for *_, b in f_msgs[i].values())
+            if rho > 0 and own:
+                ok_f = np.exp(np.log1p(-rho) + f_ok[i] - f_mix[i])     # P(ok | f, e)
             else:
                 ok_f = np.ones(len(s.face_concepts))
             p_ok[i] = float(np.sum(faces[i] * ok_f))
             for prop, (h, lam, msg, bad) in f_msgs[i].items():
                 good = np.exp(np.log(h) + lam[0] - msg)
-                worse = float(np.exp(np.log(hb) + lam[0] - bad))
-                w = faces[i] * (ok_f * good + (1 - ok_f) * worse)
+                if bad is None:
+                    w = faces[i] * good
+                else:
+                    worse = float(np.exp(np.log(hb) + lam[0] - bad))
+                    w = faces[i] * (ok_f * good + (1 - ok_f) * worse)
                 prop_post[f"F{f.id}_{_safe(prop)}"] = float(w.sum())
-            if rho > 0 and f_msgs[i]:
+            if rho > 0 and own:
                 prop_post[f"F{f.id}{OK_SUFFIX}"] = p_ok[i]
         return Posterior(post_o, faces, log_ev, o_ll + mu.sum(axis=0), f_ll, prop_post)
 

@@ -217,6 +217,11 @@ PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
     PropertyModel("sides_equal", "m", _dp([0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.85],
                                           [0.02, 0.05, 0.07, 0.15, 0.15, 0.21, 0.2, 0.15], True),
                   sigma_scale=2.1, outlier_weight=0.02, sigma_floor=2e-5),
+    # the same deviations, measured on the adjacent faces' shared edges
+    PropertyModel("sides_equal_adjacent", "m",
+                  _dp([0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.85],
+                      [0.02, 0.05, 0.07, 0.15, 0.15, 0.21, 0.2, 0.15], True),
+                  sigma_scale=2.0, outlier_weight=0.05, sigma_floor=2e-5),
     PropertyModel("opposite_sides_equal", "m", _dp([0.0, 0.1, 0.6], [0.4, 0.6], True),
                   sigma_scale=1.6, outlier_weight=0.02, sigma_floor=2e-5),
     PropertyModel("angles_right", "deg", _dp([0.0, 3.0, 10.0, 20.0, 50.0, 70.0],

@@ -546,6 +546,8 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
                   "data_group": data_sym,
                   "complete": bool(face.complete), "cut_corner": round(float(cut), 4),
                   "side_lengths_m": [float(x) for x in L], "angles_deg": [float(x) for x in A],
+                  "corners_m": [[float(v) for v in c] for c in _lift(o, corners2)] if k else [],
+                  "side_sigma_m": [float(x) for x in np.asarray(o.side_sigma_m, dtype=np.float64)],
                   "reflection_axes_deg": [float(x) for x in np.asarray(o.reflection_axes_deg).reshape(-1)],
                   "distance_m": _finite(face.distance_m, float(np.asarray(o.origin_m)[2]))}
     tree.label = f"face {face.id}: {tree.label}"
@@ -634,6 +636,68 @@ def _dims_sigma(face: Face) -> np.ndarray:
     return np.full(2, float("nan"))
 
 
+#: Adjacent faces whose planes meet at less than this angle (or more than 180 minus it),
+#: degrees, are taken as parallel (not adjacent: opposite faces, or a fold strip).
+ADJACENT_MIN_DEG = 20.0
+#: A side of an adjacent face runs along the edge it shares with a face when its
+#: direction is within this angle of the line where their planes meet, degrees.
+EDGE_ALONG_DEG = 12.0
+
+
+def _edge_along(tree: WreathProduct, direction: np.ndarray) -> tuple[float, float] | None:
+    """Mean length (m) and its uncertainty of the sides of a four-cornered face tree that
+    run along ``direction`` (within :data:`EDGE_ALONG_DEG`): the edge a face shares with
+    an adjacent face and the side opposite it; None when it has no such side."""
+    c = np.asarray(tree.attrs.get("corners_m", []), dtype=np.float64).reshape(-1, 3)
+    sg = np.asarray(tree.attrs.get("side_sigma_m", []), dtype=np.float64)
+    if len(c) != 4 or len(sg) != 4:
+        return None
+    d = np.roll(c, -1, axis=0) - c
+    ln = np.linalg.norm(d, axis=1)
+    along = np.abs((d / np.maximum(ln[:, None], 1e-12)) @ direction) > math.cos(math.radians(EDGE_ALONG_DEG))
+    if not along.any():
+        return None
+    s = np.where(np.isfinite(sg) & (sg > 0), sg, np.nan)[along]
+    s = float(np.sqrt(np.nanmean(s ** 2)) / math.sqrt(along.sum())) if np.isfinite(s).any() else 1e-3
+    return float(ln[along].mean()), s
+
+
+def _neighbour_sides(faces: list, trees: list, quads: list) -> None:
+    """``sides_equal_adjacent`` of every face that meets two adjacent four-cornered faces
+    along two different edge directions: the face's two side lengths as measured on the
+    adjacent faces' outlines (each adjacent face's sides along the shared edge), their
+    difference as the fit error.  It is independent of the face's own outline, so a
+    prism's base whose own corners are lost still shows whether it is a rhombus (its
+    sides' widths equal) or a rhomboid; stored on the face tree's measurements."""
+    qi = [i for i, f in enumerate(faces) if f.id in quads]
+    ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in faces]
+    pts = [len(f.points_m) for f in faces]
+    cos_adj = math.cos(math.radians(ADJACENT_MIN_DEG))
+    for i, (f, t) in enumerate(zip(faces, trees)):
+        found = []              # (points of the adjacent face, edge direction, length, sigma)
+        for j in qi:
+            if j == i or abs(float(ns[i] @ ns[j])) > cos_adj:
+                continue
+            u = np.cross(ns[i], ns[j])
+            u /= max(np.linalg.norm(u), 1e-12)
+            e = _edge_along(trees[j], u)
+            if e is not None:
+                found.append((pts[j], bool(faces[j].complete), u, e[0], e[1]))
+        found.sort(key=lambda x: (not x[1], -x[0]))
+        pair = None
+        for a in range(len(found)):
+            for b in range(a + 1, len(found)):
+                if abs(float(found[a][2] @ found[b][2])) < cos_adj:
+                    pair = (found[a], found[b])
+                    break
+            if pair:
+                break
+        if pair is None:
+            continue
+        (_, _, _, la, sa), (_, _, _, lb, sb) = pair
+        t.measurements["sides_equal_adjacent"] = Measurement(abs(la - lb), math.hypot(sa, sb), 2, "m")
+
+
 def _object_face_measurements(faces: list, trees: list) -> dict:
     out: dict = {}
     polys = [(f, t) for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) >= 3]
@@ -661,6 +725,7 @@ def _object_face_measurements(faces: list, trees: list) -> dict:
     strips |= {f.id for f in faces if len(f.points_m) < DIHEDRAL_MIN_SHARE * most}
     quads = [f for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) == 4
              and f.id not in strips]
+    _neighbour_sides(faces, trees, {f.id for f in quads})
     if len(quads) >= 2:
         ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in quads]
         sg = [_normal_sigma_deg(f) for f in quads]

@@ -88,6 +88,9 @@ _P = [
              "RMS distance of the boundary points from their side's fitted line (ℝ: a side is straight)"),
     Property("sides_equal", "face", "m",
              "max - min of the side lengths (all sides equal)"),
+    Property("sides_equal_adjacent", "face", "m",
+             "|a - b| of the face's two side lengths as measured on two adjacent faces "
+             "(their sides along the shared edges): all sides equal, seen from the neighbours"),
     Property("opposite_sides_equal", "face", "m",
              "max(|L0 - L2|, |L1 - L3|) (opposite sides equal)"),
     Property("angles_right", "face", "deg",
@@ -368,16 +371,16 @@ def sphere_tree(radius_m: float = 0.5, center_m=(0.0, 0.0, 0.0)) -> WreathProduc
 _T = True
 _F = False
 _ASSERTS = {
-    "square": {"sides_straight": _T, "sides_equal": _T, "opposite_sides_equal": _T,
+    "square": {"sides_straight": _T, "sides_equal": _T, "sides_equal_adjacent": _T, "opposite_sides_equal": _T,
                "angles_right": _T, "opposite_sides_parallel": _T, "diagonal_axes": _T,
                "side_axes": _T, "four_corners": _T, "radius_constant": _F, "flat": _T},
-    "rectangle": {"sides_straight": _T, "sides_equal": _F, "opposite_sides_equal": _T,
+    "rectangle": {"sides_straight": _T, "sides_equal": _F, "sides_equal_adjacent": _F, "opposite_sides_equal": _T,
                   "angles_right": _T, "opposite_sides_parallel": _T, "diagonal_axes": _F,
                   "side_axes": _T, "four_corners": _T, "radius_constant": _F, "flat": _T},
-    "rhombus": {"sides_straight": _T, "sides_equal": _T, "opposite_sides_equal": _T,
+    "rhombus": {"sides_straight": _T, "sides_equal": _T, "sides_equal_adjacent": _T, "opposite_sides_equal": _T,
                 "angles_right": _F, "opposite_sides_parallel": _T, "diagonal_axes": _T,
                 "side_axes": _F, "four_corners": _T, "radius_constant": _F, "flat": _T},
-    "rhomboid": {"sides_straight": _T, "sides_equal": _F, "opposite_sides_equal": _T,
+    "rhomboid": {"sides_straight": _T, "sides_equal": _F, "sides_equal_adjacent": _F, "opposite_sides_equal": _T,
                  "angles_right": _F, "opposite_sides_parallel": _T, "diagonal_axes": _F,
                  "side_axes": _F, "four_corners": _T, "radius_constant": _F, "flat": _T},
     "quadrilateral": {"sides_straight": _T, "four_corners": _T, "opposite_sides_parallel": _F,
