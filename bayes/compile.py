@@ -62,11 +62,15 @@ __all__ = ["OK_SUFFIX", "FACE_COUNT", "HypothesisSpace", "Leaf", "FaceEvidence",
 #: generic vectors for the concepts it names (None: the generic ones);
 #: ``holds_rates`` = ``{object concept: {property: P(holds)}}`` measured the same way
 #: for the object properties a template makes no claim about (a prism's dihedrals are
-#: right in the views that show one side only), instead of ``base_rate``.
+#: right in the views that show one side only), instead of ``base_rate``;
+#: ``base_hidden`` = P(no face of the object in view is a base) for objects whose
+#: template gives its faces roles (``face_roles``: a prism), the rest being shared
+#: evenly by its faces.
 DEFAULT_PARAMS: dict = {"face_count": None, "holds_rates": None, "eps": 0.005, "eps_not_object": 0.1, "base_rate": 0.5,
                         "face_smoothing": 0.05, "face_corrupt": 0.3, "corrupt_holds": 0.1,
                         "faces_expected": (0.05, 0.25, 0.35, 0.25, 0.10),
-                        "faces_unexpected": (0.85, 0.10, 0.03, 0.015, 0.005)}
+                        "faces_unexpected": (0.85, 0.10, 0.03, 0.015, 0.005),
+                        "base_hidden": 0.1}
 
 STATES = ("holds", "not")
 #: Hidden per-face node: was the face segmented correctly?
@@ -74,6 +78,11 @@ OK_SUFFIX = "_segmented"
 OK_STATES = ("ok", "corrupt")
 #: Node observing the number of planar faces of the object (its tree's face fibers).
 FACE_COUNT = "O_n_faces"
+#: Suffix of a holds rate measured where a property compares three or more faces.
+MANY = ":many"
+#: Role node: which face of the object, if any, is a base (objects whose template gives
+#: its faces roles, a prism); states ``none``, ``F<id>``...
+BASE = "O_base"
 LEAF_STATES = ("observed", "other")
 
 
@@ -111,6 +120,26 @@ class HypothesisSpace:
     face_prior_ref: np.ndarray | None = None
     face_corrupt: float = 0.0
     corrupt_holds: float = 0.5
+    #: ``P(F | O, role)`` (2, n_face, n_object) for the roles (base, side); None: no
+    #: object gives its faces roles.  Objects without roles have both equal to
+    #: ``face_given_object``.
+    face_given_role: np.ndarray | None = None
+    #: (n_object,) whether the object's faces have roles
+    has_roles: np.ndarray | None = None
+    #: (n_object,) P(a side's adjacent dihedrals are all right) (a view shows one side)
+    side_right_rate: np.ndarray | None = None
+    base_hidden: float = 0.1
+    #: ``object_holds`` for a measurement over several pairs of faces (``n > 1``: three
+    #: or more faces compared), from the ``"<prop>:many"`` holds rates
+    object_holds_many: np.ndarray | None = None
+
+    def object_holds_for(self, prop: str, leaves=()) -> np.ndarray:
+        """``P(prop holds | O)`` (n_object,) for the given leaves of the property: the
+        rates measured over several pairs of faces when a leaf compares several."""
+        i = self.object_props.index(prop)
+        if self.object_holds_many is not None and any(getattr(l, "n", 0) > 1 for l in leaves):
+            return self.object_holds_many[i]
+        return self.object_holds[i]
 
     @classmethod
     def from_templates(cls, face_templates: Sequence, object_templates: Sequence,
@@ -198,12 +227,42 @@ class HypothesisSpace:
         rho = float(p["face_corrupt"])
         if not (0 <= rho < 1):
             raise ParameterError(f"compiler face_corrupt must be in [0, 1), got {rho}")
-        return cls(fc, oc, fprops, oprops, table(fprops, fc, fa, eps),
-                   table(oprops, oc, oa, eps_not_obj,
-                         {str(c): dict(d) for c, d in dict(p.get("holds_rates") or {}).items()}),
-                   fgo,
+        q0 = float(p["base_hidden"])
+        if not (0 < q0 < 1):
+            raise ParameterError(f"compiler base_hidden must be in (0, 1), got {q0}")
+        rates = {str(c): dict(d) for c, d in dict(p.get("holds_rates") or {}).items()}
+        ohold = table(oprops, oc, oa, eps_not_obj, rates)
+        # rates measured where three or more faces are compared ("<prop>:many"): a
+        # prism's dihedrals are all right when a view shows its base and one side,
+        # never when it shows three faces
+        many = {c: {k[:-len(MANY)]: v for k, v in d.items() if k.endswith(MANY)}
+                for c, d in rates.items()}
+        ohold_many = table(oprops, oc, oa, eps_not_obj,
+                           {c: {**{k: v for k, v in rates[c].items() if not k.endswith(MANY)},
+                                **many[c]} for c in rates})
+        # faces by role: P(F | O, base), P(F | O, side)
+        fgr = np.stack([fgo, fgo])
+        roles = np.zeros(len(oc), bool)
+        for j, t in enumerate(object_templates):
+            fr = dict(getattr(t, "face_roles", {}) or {})
+            if not fr:
+                continue
+            if set(fr) != {"base", "side"}:
+                raise ParameterError(f"template {t.name!r}: face_roles must name 'base' and "
+                                     f"'side', got {sorted(fr)}")
+            roles[j] = True
+            for r, name in enumerate(("base", "side")):
+                col = np.array([max(float(fr[name].get(f, 0.0)), 0.0) for f in fc])
+                if col.sum() <= 0:
+                    raise ParameterError(f"template {t.name!r}: face_roles[{name!r}] gives "
+                                         f"no weight to any of {fc}")
+                fgr[r, :, j] = (1 - smooth) * col / col.sum() + smooth / len(fc)
+        rate = (ohold[oprops.index("dihedral_right")] if "dihedral_right" in oprops
+                else np.full(len(oc), base))
+        return cls(fc, oc, fprops, oprops, table(fprops, fc, fa, eps), ohold, fgo,
                    prior(fc, face_prior), prior(oc, object_prior), fa, oa, count, None,
-                   rho, float(p["corrupt_holds"]))
+                   rho, float(p["corrupt_holds"]), fgr if roles.any() else None, roles,
+                   np.clip(rate, eps, 1 - eps), q0, ohold_many)
 
     def with_priors(self, face_prior=None, object_prior=None,
                     face_prior_ref=None) -> "HypothesisSpace":
@@ -214,19 +273,16 @@ class HypothesisSpace:
         ``face_prior / face_prior_ref`` so that only *changes* of the face
         occurrence statistics move it (the weights are not counted twice).
         """
+        from dataclasses import replace
+
         def norm(names, given, old):
             if given is None:
                 return old
             v = np.maximum(np.array([float(given.get(n, 0.0)) for n in names]), 1e-9)
             return v / v.sum()
-        return HypothesisSpace(self.face_concepts, self.object_concepts, self.face_props,
-                               self.object_props, self.face_holds, self.object_holds,
-                               self.face_given_object,
-                               norm(self.face_concepts, face_prior, self.face_prior),
-                               norm(self.object_concepts, object_prior, self.object_prior),
-                               self.face_asserts, self.object_asserts, self.face_count,
-                               norm(self.face_concepts, face_prior_ref, self.face_prior_ref),
-                               self.face_corrupt, self.corrupt_holds)
+        return replace(self, face_prior=norm(self.face_concepts, face_prior, self.face_prior),
+                       object_prior=norm(self.object_concepts, object_prior, self.object_prior),
+                       face_prior_ref=norm(self.face_concepts, face_prior_ref, self.face_prior_ref))
 
     def face_count_state(self, n_faces: int) -> int:
         """State of the face-count node for ``n_faces`` planar faces (the last is ">= K")."""
@@ -244,6 +300,19 @@ class HypothesisSpace:
         w = self.face_given_object * (self.face_prior / ref)[:, None]
         return w / w.sum(axis=0, keepdims=True)
 
+    def face_prior_given_roles(self) -> np.ndarray | None:
+        """``P(F | O, role)`` (2, n_face, n_object) for the roles (base, side), tilted like
+        :meth:`face_prior_given_objects`; None when no object gives its faces roles."""
+        if self.face_given_role is None:
+            return None
+        ref = self.face_prior if self.face_prior_ref is None else self.face_prior_ref
+        w = self.face_given_role * (self.face_prior / ref)[None, :, None]
+        return w / w.sum(axis=1, keepdims=True)
+
+    @property
+    def roles_active(self) -> bool:
+        return self.face_given_role is not None and bool(np.any(self.has_roles))
+
 
 @lru_cache(maxsize=8)
 def _library_space(params_key: tuple) -> HypothesisSpace:
@@ -251,7 +320,8 @@ def _library_space(params_key: tuple) -> HypothesisSpace:
     params = dict(params_key)
     return HypothesisSpace.from_templates(
         library.templates("face"), library.templates("object"), params=params,
-        extra_face_props=[k for k, v in library.PROPERTIES.items() if v.level == "face"],
+        extra_face_props=[k for k, v in library.PROPERTIES.items() if v.level == "face"
+                          and k not in ROLE_PROPS],
         extra_object_props=[k for k, v in library.PROPERTIES.items() if v.level == "object"])
 
 
@@ -523,14 +593,17 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
 #: Face properties that mean the same for an outline of any number of corners (the
 #: others compare the four sides and corners of a quadrilateral).
 ANY_OUTLINE_PROPS = frozenset({"sides_straight", "four_corners", "radius_constant", "flat",
-                               "sides_equal_adjacent"})
+                               "sides_equal_adjacent", "adjacent_right"})
 #: Face properties measured on the adjacent faces, not on the face's own outline: a
 #: mis-segmented face (its hidden "segmented" node) does not corrupt them.
 ADJACENT_PROPS = frozenset({"sides_equal_adjacent"})
+#: Face properties that tell the face's role in its object (base or side), not its
+#: concept (:data:`concepts.library.ROLE_PROPERTIES`).
+ROLE_PROPS = frozenset({"adjacent_right"})
 
 _FACE_KEYS = {"sides_straight", "sides_equal", "opposite_sides_equal", "angles_right",
               "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners",
-              "radius_constant", "flat", "sides_equal_adjacent"}
+              "radius_constant", "flat", "sides_equal_adjacent", "adjacent_right"}
 
 
 # ============================================================================ network
@@ -552,6 +625,9 @@ class Posterior:
         ``log p(face i's leaves | F_i = f)``.
     properties : dict
         Node name -> ``P(holds | evidence)`` for every property node.
+    base : ndarray (n_faces + 1,)
+        ``P(role node | evidence)``: no base in view, or face i the base (``[1.0]``
+        when the network has no role node).
     """
 
     object: np.ndarray
@@ -560,6 +636,7 @@ class Posterior:
     object_loglik: np.ndarray
     face_loglik: np.ndarray
     properties: dict
+    base: np.ndarray = field(default_factory=lambda: np.ones(1))
 
 
 @dataclass(frozen=True, eq=False)
@@ -577,13 +654,15 @@ class CompiledNetwork:
     object_props: tuple           # property names with object-level leaves
     face_props: tuple             # per face: tuple of property names with leaves
     leaf_tail: dict = field(default_factory=dict)   # leaf name -> P(E >= e | holds)
+    #: role evidence: ((face index, Leaf, [log p(e|holds), log p(e|not)]), ...)
+    role_leaves: tuple = ()
 
     # ---------------------------------------------------------------- structure
     @property
     def nodes(self) -> list[str]:
         """All node names, parents before children."""
         out = ["O"] + ([FACE_COUNT] if self.has_face_count else []) + \
-            [f"O_{_safe(p)}" for p in self.object_props]
+            ([BASE] if self.has_roles else []) + [f"O_{_safe(p)}" for p in self.object_props]
         for f, props in zip(self.evidence.faces, self.face_props):
             out.append(f"F{f.id}")
             if self.has_corrupt and _own(props):
@@ -596,9 +675,12 @@ class CompiledNetwork:
     def edges(self) -> list[tuple[str, str]]:
         """Directed edges (parent, child)."""
         e = [("O", FACE_COUNT)] if self.has_face_count else []
+        e += [("O", BASE)] if self.has_roles else []
         e += [("O", f"O_{_safe(p)}") for p in self.object_props]
         for f, props in zip(self.evidence.faces, self.face_props):
             e.append(("O", f"F{f.id}"))
+            if self.has_roles:
+                e.append((BASE, f"F{f.id}"))
             e += [(f"F{f.id}", f"F{f.id}_{_safe(p)}") for p in props]
             if self.has_corrupt:
                 e += [(f"F{f.id}{OK_SUFFIX}", f"F{f.id}_{_safe(p)}") for p in _own(props)]
@@ -607,6 +689,46 @@ class CompiledNetwork:
         for f in self.evidence.faces:
             e += [(f"F{f.id}_{_safe(leaf.prop)}", leaf.name) for leaf in f.leaves]
         return e
+
+    @property
+    def has_roles(self) -> bool:
+        """Whether the network has the role node (which face, if any, is a base)."""
+        return self.space.roles_active and len(self.evidence.faces) > 0
+
+    @property
+    def base_states(self) -> tuple:
+        """States of the role node: no base in view, or the face that is the base."""
+        return ("none",) + tuple(f"F{f.id}" for f in self.evidence.faces)
+
+    def role_weights(self) -> np.ndarray:
+        """``P(base = none, F_0, ... | O)`` (n_faces + 1, n_object): the role node's CPD.
+
+        Given an object with face roles, no base is in view with probability
+        ``base_hidden``; else one face is the base, each in proportion to how well its
+        dihedrals with the adjacent faces fit the role (``adjacent_right``: a base is
+        perpendicular to every side; a side is too only in a view that shows one side,
+        at the object's measured rate ``side_right_rate``).  The dihedrals only say
+        *which* face is the base: they compare the faces within an object, not objects
+        (``dihedral_right`` does that) nor whether a base is in view, so they are
+        normalised over the faces.  Objects without roles: ``none`` with probability 1
+        (their faces are alike).
+        """
+        s = self.space
+        n = len(self.evidence.faces)
+        no = len(s.object_concepts)
+        lw = np.full((n + 1, no), -np.inf)
+        lw[0] = 0.0
+        if not self.has_roles:
+            return np.exp(lw)
+        rho = np.zeros((n, no))          # log λ(base) - log λ(side) per face and object
+        r = s.side_right_rate
+        for i, _leaf, ll in self.role_leaves:
+            rho[i] += ll[0] - np.logaddexp(np.log(r) + ll[0], np.log1p(-r) + ll[1])
+        roles = s.has_roles
+        lw[0, roles] = np.log(s.base_hidden)
+        lw[1:, roles] = rho[:, roles] - logsumexp(rho[:, roles], axis=0)[None, :] + \
+            np.log1p(-s.base_hidden)
+        return np.exp(lw)
 
     @property
     def has_corrupt(self) -> bool:
@@ -631,6 +753,8 @@ class CompiledNetwork:
             return self.space.face_count_states
         if node.endswith(OK_SUFFIX):
             return OK_STATES
+        if node == BASE:
+            return self.base_states
         if node in self.leaf_loglik:
             return LEAF_STATES
         if re.fullmatch(r"F\d+", node):
@@ -654,7 +778,17 @@ class CompiledNetwork:
             return s.face_count.copy(), ["O"]
         if node.endswith(OK_SUFFIX):
             return np.array([[1.0 - s.face_corrupt], [s.face_corrupt]]), []
+        if node == BASE:
+            return self.role_weights(), ["O"]
         if re.fullmatch(r"F\d+", node):
+            if self.has_roles:
+                # columns (o, none), (o, F_0), ...: the last parent varies fastest
+                i = [f"F{f.id}" for f in self.evidence.faces].index(node)
+                fgr = s.face_prior_given_roles()
+                k = len(self.base_states)
+                cols = [fgr[0 if r == i + 1 else 1][:, j] for j in range(len(s.object_concepts))
+                        for r in range(k)]
+                return np.stack(cols, axis=1), ["O", BASE]
             return s.face_prior_given_objects(), ["O"]
         if node in self.leaf_loglik:
             lik = self.leaf_likelihood(node)
@@ -662,7 +796,7 @@ class CompiledNetwork:
             return np.vstack([lik, 1.0 - lik]), [parent]
         if node.startswith("O_"):
             prop = self.object_props[[f"O_{_safe(p)}" for p in self.object_props].index(node)]
-            h = s.object_holds[s.object_props.index(prop)]
+            h = s.object_holds_for(prop, [l for l in self.evidence.leaves if l.prop == prop])
             return np.vstack([h, 1 - h]), ["O"]
         m = re.fullmatch(r"(F\d+)_(.+)", node)
         if m:
@@ -696,7 +830,7 @@ class CompiledNetwork:
         prop_post: dict[str, float] = {}
         o_msgs = {}
         for prop, lam in self._prop_loglik(self.evidence.leaves).items():
-            h = s.object_holds[s.object_props.index(prop)]
+            h = s.object_holds_for(prop, [l for l in self.evidence.leaves if l.prop == prop])
             msg = np.logaddexp(np.log(h) + lam[0], np.log1p(-h) + lam[1])   # (no,)
             o_msgs[prop] = (h, lam, msg)
             o_ll += msg
@@ -730,16 +864,39 @@ class CompiledNetwork:
                 f_mix[i] = f_ok[i]
             f_ll[i] = f_mix[i] + f_adj[i]
         # face -> object messages
-        mu = logsumexp(log_fgo[None, :, :] + f_ll[:, :, None], axis=1)      # (n_faces, no)
-        log_joint_o = np.log(s.object_prior) + o_ll + mu.sum(axis=0)
+        n = len(self.evidence.faces)
+        if self.has_roles:
+            # sum over the role node: no base (every face a side), or face k the base
+            fgr = np.log(s.face_prior_given_roles())                       # (2, nf, no)
+            mr = logsumexp(fgr[:, None, :, :] + f_ll[None, :, :, None], axis=2)  # (2, n, no)
+            with np.errstate(divide="ignore"):
+                lw = np.log(self.role_weights())                           # (n + 1, no)
+            sides = mr[1].sum(axis=0)
+            terms = np.concatenate([lw[:1] + sides, lw[1:] + sides - mr[1] + mr[0]])
+            msg_f = logsumexp(terms, axis=0)                               # (no,)
+            p_base = np.exp(terms - msg_f[None, :])                        # P(base | o, e)
+        else:
+            fgr = None
+            mu = logsumexp(log_fgo[None, :, :] + f_ll[:, :, None], axis=1)  # (n_faces, no)
+            msg_f = mu.sum(axis=0)
+        log_joint_o = np.log(s.object_prior) + o_ll + msg_f
         log_ev = float(logsumexp(log_joint_o))
         post_o = np.exp(log_joint_o - log_ev)
-        # face marginals: sum_o P(o|e) P(f|o) m_i(f) / mu_i(o)
+        # face marginals: sum_o P(o|e) sum_role P(role_i|o,e) P(f|o,role) m_i(f) / mu_i(o,role)
         faces = np.zeros_like(f_ll)
-        for i in range(len(self.evidence.faces)):
-            lw = (np.log(np.maximum(post_o, 1e-300)) - mu[i])[None, :] + log_fgo + f_ll[i][:, None]
-            lf = logsumexp(lw, axis=1)
-            faces[i] = np.exp(lf - logsumexp(lf))
+        for i in range(n):
+            if fgr is None:
+                lw_i = (np.log(np.maximum(post_o, 1e-300)) - mu[i])[None, :] + log_fgo + \
+                    f_ll[i][:, None]
+                lf = logsumexp(lw_i, axis=1)
+                faces[i] = np.exp(lf - logsumexp(lf))
+                continue
+            pb = p_base[1 + i]
+            acc = np.zeros(len(s.face_concepts))
+            for r, pr in ((0, pb), (1, 1.0 - pb)):
+                cond = np.exp(fgr[r] + f_ll[i][:, None] - mr[r, i][None, :])  # P(f | o, r, e_i)
+                acc += cond @ (post_o * pr)
+            faces[i] = acc / acc.sum()
         # property marginals
         for prop, (h, lam, msg) in o_msgs.items():
             w = post_o * np.exp(np.log(h) + lam[0] - msg)
@@ -762,7 +919,8 @@ class CompiledNetwork:
                 prop_post[f"F{f.id}_{_safe(prop)}"] = float(w.sum())
             if rho > 0 and own:
                 prop_post[f"F{f.id}{OK_SUFFIX}"] = p_ok[i]
-        return Posterior(post_o, faces, log_ev, o_ll + mu.sum(axis=0), f_ll, prop_post)
+        base = (p_base @ post_o) if self.has_roles else np.ones(1)
+        return Posterior(post_o, faces, log_ev, o_ll + msg_f, f_ll, prop_post, base)
 
     # ---------------------------------------------------------------- pgmpy
     def to_pgmpy(self):
@@ -865,6 +1023,9 @@ def compile_evidence(evidence: ObjectEvidence, space: HypothesisSpace,
         for l, row, t in zip(leaves, ll, tail):
             leaf_ll[l.name] = row
             leaf_tail[l.name] = float(t)
+    # the leaves that tell a face's role (base or side) weigh the roles, not the concepts
+    role_leaves = tuple((i, l, leaf_ll[l.name]) for i, f in enumerate(evidence.faces)
+                        for l in f.leaves if l.prop in ROLE_PROPS) if space.roles_active else ()
     oprops = tuple(dict.fromkeys(l.prop for l in evidence.leaves if l.prop in space.object_props))
     fprops = tuple(tuple(dict.fromkeys(l.prop for l in f.leaves if l.prop in space.face_props))
                    for f in evidence.faces)
@@ -877,7 +1038,7 @@ def compile_evidence(evidence: ObjectEvidence, space: HypothesisSpace,
             tuple(FaceEvidence(f.id, tuple(l for l in f.leaves if l.name in keep), f.notation)
                   for f in evidence.faces), evidence.notation, evidence.faces_observed)
         leaf_ll = {k: v for k, v in leaf_ll.items() if k in keep}
-    return CompiledNetwork(space, evidence, leaf_ll, oprops, fprops, leaf_tail)
+    return CompiledNetwork(space, evidence, leaf_ll, oprops, fprops, leaf_tail, role_leaves)
 
 
 def compile_object(tree, space: HypothesisSpace | None = None, models: Mapping | None = None,

@@ -253,6 +253,11 @@ PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
     PropertyModel("dihedral_right", "deg", _dp([0.0, 5.0, 15.0, 55.0, 70.0],
                                                [0.04, 0.16, 0.72, 0.08]),
                   sigma_scale=1.0, outlier_weight=0.08, sigma_floor=0.05),
+    # the same dihedral deviations, between one face and its adjacent faces (a face's
+    # role in its object: a prism's base is perpendicular to every side)
+    PropertyModel("adjacent_right", "deg", _dp([0.0, 5.0, 15.0, 55.0, 70.0],
+                                               [0.04, 0.16, 0.72, 0.08]),
+                  sigma_scale=1.0, outlier_weight=0.08, sigma_floor=0.05),
     # share of an object's points off its planar faces when it is not planar: a
     # cylinder's side against its cap (0.5-0.9), a sphere (0.9-1)
     PropertyModel("planar", "1", _dp([0.15, 0.5, 0.9, 1.0], [0.2, 0.45, 0.35]),

@@ -38,10 +38,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bayes.compile import FaceEvidence, Leaf, ObjectEvidence, compile_evidence  # noqa: E402
+from bayes.compile import MANY, FaceEvidence, Leaf, ObjectEvidence, compile_evidence  # noqa: E402
 from bayes.engine import Engine  # noqa: E402
 from bayes.score import UNKNOWN, score_network  # noqa: E402
-from concepts.library import FACE_CONCEPTS, OBJECT_CONCEPTS  # noqa: E402
+from concepts.library import FACE_CONCEPTS, OBJECT_CONCEPTS, ROLE_PROPERTIES  # noqa: E402
 from concepts.build import quadrilateral_concept  # noqa: E402
 
 BANDS = [(0.6, 1.0), (1.0, 1.5), (1.5, 2.0)]
@@ -125,8 +125,10 @@ def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True,
                 rec["detected"] = True
                 rec["n_objects"] = len(res.objects)
                 rec["object_leaves"] = [_leaf_rec(l) for l in net.evidence.leaves]
-                rec["faces"] = [{"id": f.id, "leaves": [_leaf_rec(l) for l in f.leaves]}
-                                for f in net.evidence.faces]
+                # the faces' own leaves and those that weigh their roles (base or side)
+                rec["faces"] = [{"id": f.id, "leaves": [_leaf_rec(l) for l in f.leaves] +
+                                 [_leaf_rec(l) for j, l, _ in net.role_leaves if j == i]}
+                                for i, f in enumerate(net.evidence.faces)]
                 rec["face_normals"] = {str(f.id): list(f.normal) for f in o.faces}
                 seg_obj = next((so for so in seg.objects if so.id == o.id), None)
                 if seg_obj is not None:     # what perception gave (for studying failures)
@@ -391,8 +393,13 @@ def calibration_table(recs: list[dict]) -> dict:
             if concept is None:
                 continue
             ft = template(concept).asserts
+            # a face's role: every face of a box or cube, and a prism's parallelogram
+            # base, is perpendicular to its adjacent faces
+            base_like = rec["truth"] in ("box", "cube") or (
+                rec["truth"] == "prism" and concept in ("rhombus", "rhomboid"))
             for l in f["leaves"]:
-                if ft.get(l["prop"]) is True and l["sigma"] > 0:
+                if l["sigma"] > 0 and (ft.get(l["prop"]) is True or
+                                       (l["prop"] in ROLE_PROPERTIES and base_like)):
                     keep(l)
     print("\nz = fit error / sigma where the property holds (half-normal: RMS 1, median 0.67, "
           "q95 1.96):")
@@ -433,20 +440,23 @@ def calibration_table(recs: list[dict]) -> dict:
         for k in OBJECT_PROPERTIES:
             if k in claims:
                 continue
-            items = [(l["value"], l["sigma"], l.get("scale_m") or 0.2) for rec in recs
-                     if rec["detected"] and rec["truth"] == c
-                     for l in rec["object_leaves"] if l["prop"] == k and l["sigma"] > 0]
-            if len(items) < 5:
-                continue
-            v, sg, sc = (np.array(x, float) for x in zip(*items))
-            ll = models[k].log_likelihood(v, sg, sc)
-            lr = np.exp(np.clip(ll[:, 0] - ll[:, 1], -50, 50))
-            pi = 0.5
-            for _ in range(200):
-                resp = pi * lr / (pi * lr + 1.0 - pi)
-                pi = (resp.sum() + 1.0) / (len(resp) + 2.0)
-            rates.setdefault(c, {})[k] = round(float(pi), 3)
-            print(f"  {c:<10}{k:<18} n {len(items):>3}  P(holds) {pi:.3f}")
+            leaves = [l for rec in recs if rec["detected"] and rec["truth"] == c
+                      for l in rec["object_leaves"] if l["prop"] == k and l["sigma"] > 0]
+            # all views, and those where the property compares three or more faces
+            # (n > 1 pairs: a prism's dihedrals are right only when two faces show)
+            for key, sel in ((k, leaves), (k + MANY, [l for l in leaves if l["n"] > 1])):
+                if len(sel) < 5 or (key != k and len(sel) == len(leaves)):
+                    continue
+                v, sg, sc = (np.array(x, float) for x in zip(
+                    *[(l["value"], l["sigma"], l.get("scale_m") or 0.2) for l in sel]))
+                ll = models[k].log_likelihood(v, sg, sc)
+                lr = np.exp(np.clip(ll[:, 0] - ll[:, 1], -50, 50))
+                pi = 0.5
+                for _ in range(200):
+                    resp = pi * lr / (pi * lr + 1.0 - pi)
+                    pi = (resp.sum() + 1.0) / (len(resp) + 2.0)
+                rates.setdefault(c, {})[key] = round(float(pi), 3)
+                print(f"  {c:<10}{key:<24} n {len(sel):>3}  P(holds) {pi:.3f}")
     suggest["__holds_rates__"] = rates
     print("\nsuggested likelihood overrides, Engine(params={'likelihood': ...}):")
     print(json.dumps({k: v for k, v in suggest.items() if not k.startswith("__")}))

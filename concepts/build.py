@@ -663,7 +663,9 @@ def _edge_along(tree: WreathProduct, direction: np.ndarray) -> tuple[float, floa
 
 
 def _neighbour_sides(faces: list, trees: list, quads: list) -> None:
-    """``sides_equal_adjacent`` of every face that meets two adjacent four-cornered faces
+    """``adjacent_right`` of every face that meets an adjacent four-cornered face (the
+    largest deviation of their dihedrals from 90 deg), and
+    ``sides_equal_adjacent`` of every face that meets two adjacent four-cornered faces
     along two different edge directions: the face's two side lengths as measured on the
     adjacent faces' outlines (each adjacent face's sides along the shared edge), their
     difference as the fit error.  It is independent of the face's own outline, so a
@@ -683,6 +685,19 @@ def _neighbour_sides(faces: list, trees: list, quads: list) -> None:
             e = _edge_along(trees[j], u)
             if e is not None:
                 found.append((pts[j], bool(faces[j].complete), u, e[0], e[1]))
+        # the face's role: its dihedrals with the adjacent four-cornered faces
+        devs, sigs = [], []
+        for j in qi:
+            if j == i:
+                continue
+            ang = math.degrees(math.acos(float(np.clip(ns[i] @ ns[j], -1.0, 1.0))))
+            if ADJACENT_MIN_DEG <= ang <= 180.0 - ADJACENT_MIN_DEG:
+                devs.append(abs(ang - 90.0))
+                sigs.append(math.hypot(_normal_sigma_deg(f), _normal_sigma_deg(faces[j])))
+        if devs:
+            t.measurements["adjacent_right"] = Measurement(
+                float(max(devs)), _rms_under_holds(lambda e: np.max(np.abs(e), axis=1),
+                                                   np.array(sigs)), len(devs), "deg")
         found.sort(key=lambda x: (not x[1], -x[0]))
         pair = None
         for a in range(len(found)):

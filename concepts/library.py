@@ -53,7 +53,7 @@ from concepts.groups import (BoxRotations, CubeRotations, Cyclic, DirectProduct,
 from concepts.wreath import WreathProduct
 
 __all__ = ["FACE_CONCEPTS", "OBJECT_CONCEPTS", "CONCEPTS", "PROPERTIES", "FACE_PROPERTIES",
-           "OBJECT_PROPERTIES", "Property", "Template", "template", "templates",
+           "OBJECT_PROPERTIES", "ROLE_PROPERTIES", "Property", "Template", "template", "templates",
            "square_tree", "rectangle_tree", "rhombus_tree", "rhomboid_tree", "parallelogram_tree",
            "quadrilateral_tree", "circle_tree", "cube_tree", "box_tree", "prism_tree",
            "cylinder_tree", "sphere_tree", "side_tree"]
@@ -105,6 +105,10 @@ _P = [
              "|corners - 4| plus the FEP's lack of polygonality (the outline has 4 corners)"),
     Property("radius_constant", "face", "1",
              "relative std of the FEP radius (constant distance to the edge: a circle)"),
+    Property("adjacent_right", "face", "deg",
+             "max |dihedral angle - 90| between the face and its adjacent four-cornered faces "
+             "(the face's role: a prism's base is perpendicular to all its sides, a side "
+             "meets the next side at the base's corner angle)"),
     Property("flat", "face", "m",
              "RMS plane-fit residual in excess of the sensor noise (the face is a plane, "
              "not a patch of a curved surface)"),
@@ -148,6 +152,10 @@ class Template:
     tree : WreathProduct
         The group structure with default parameters (unit size).
     description : str
+    face_roles : dict[str, dict[str, float]]
+        Object templates whose faces play different roles: ``{"base": weights, "side":
+        weights}`` of the face concepts by role (a prism: one parallelogram base in
+        view, rectangular sides); empty when every face is alike (``face_concepts``).
     """
 
     name: str
@@ -157,10 +165,12 @@ class Template:
     face_concepts: dict
     tree: WreathProduct = field(compare=False)
     description: str = ""
+    face_roles: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "level": self.level, "notation": self.notation,
                 "asserts": dict(self.asserts), "face_concepts": dict(self.face_concepts),
+                "face_roles": {k: dict(v) for k, v in self.face_roles.items()},
                 "description": self.description, "tree": self.tree.to_dict()}
 
 
@@ -409,6 +419,17 @@ _FACE_CONCEPTS_OF = {
     "cylinder": {"circle": 1.0},
     "sphere": {},
 }
+#: Face concepts by the role a face plays in its object: a prism has two congruent
+#: parallel parallelogram bases (a view shows at most one) joined by rectangular sides
+#: (a side a x h looks square as often as a box's faces do); the weights within a role
+#: are those of ``face_concepts``.
+_FACE_ROLES = {
+    "prism": {"base": {"rhomboid": 0.625, "rhombus": 0.375},
+              "side": {"rectangle": 0.833, "square": 0.167}},
+}
+#: Properties that tell a face's role in its object, not its concept: no face template
+#: makes a claim about them (the compiler weighs the roles with them).
+ROLE_PROPERTIES = ("adjacent_right",)
 _DESCRIPTIONS = {
     "square": "a point translated along ℝ draws a side; Z4 rotates it into the four sides",
     "rectangle": "two sides of lengths a and b under the reflections about the side bisectors (Fig. 11)",
@@ -443,7 +464,8 @@ def _make(name: str) -> Template:
     tree = _TREES[name]()
     return Template(name=name, level=level, notation=tree.notation(), asserts=dict(_ASSERTS[name]),
                     face_concepts=dict(_FACE_CONCEPTS_OF.get(name, {})), tree=tree,
-                    description=_DESCRIPTIONS[name])
+                    description=_DESCRIPTIONS[name],
+                    face_roles={k: dict(v) for k, v in _FACE_ROLES.get(name, {}).items()})
 
 
 _TEMPLATES: dict = {}

@@ -266,8 +266,9 @@ def test_face_measurements_are_property_records(kind):
         assert set(ms) == {"four_corners", "radius_constant", "flat"}
         assert ms["radius_constant"].value < 3 * ms["radius_constant"].sigma
     else:
-        # sides_equal_adjacent is measured on the adjacent faces (object_tree), not here
-        assert set(ms) == set(lib.FACE_PROPERTIES) - {"sides_equal_adjacent"}
+        # sides_equal_adjacent and adjacent_right are measured against the adjacent
+        # faces (object_tree), not here
+        assert set(ms) == set(lib.FACE_PROPERTIES) - {"sides_equal_adjacent", "adjacent_right"}
         # sides_straight sits on the ℝ node, the rest on the face root
         side = next(n for n in t.walk() if isinstance(n.control, Translation))
         assert "sides_straight" in side.measurements and "sides_straight" not in t.measurements
