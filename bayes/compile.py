@@ -80,6 +80,8 @@ OK_STATES = ("ok", "corrupt")
 FACE_COUNT = "O_n_faces"
 #: Suffix of a holds rate measured where a property compares three or more faces.
 MANY = ":many"
+#: ... where it compares two faces.
+ONE = ":one"
 #: Role node: which face of the object, if any, is a base (objects whose template gives
 #: its faces roles, a prism); states ``none``, ``F<id>``...
 BASE = "O_base"
@@ -132,13 +134,19 @@ class HypothesisSpace:
     #: ``object_holds`` for a measurement over several pairs of faces (``n > 1``: three
     #: or more faces compared), from the ``"<prop>:many"`` holds rates
     object_holds_many: np.ndarray | None = None
+    #: the same for a measurement over one pair of faces (``"<prop>:one"``)
+    object_holds_one: np.ndarray | None = None
 
     def object_holds_for(self, prop: str, leaves=()) -> np.ndarray:
         """``P(prop holds | O)`` (n_object,) for the given leaves of the property: the
-        rates measured over several pairs of faces when a leaf compares several."""
+        rates measured over several pairs of faces when a leaf compares several, over
+        one pair when every leaf compares one pair (two faces), else over all views."""
         i = self.object_props.index(prop)
-        if self.object_holds_many is not None and any(getattr(l, "n", 0) > 1 for l in leaves):
+        ns = [getattr(l, "n", 0) for l in leaves]
+        if self.object_holds_many is not None and any(n > 1 for n in ns):
             return self.object_holds_many[i]
+        if self.object_holds_one is not None and ns and all(n == 1 for n in ns):
+            return self.object_holds_one[i]
         return self.object_holds[i]
 
     @classmethod
@@ -235,11 +243,13 @@ class HypothesisSpace:
         # rates measured where three or more faces are compared ("<prop>:many"): a
         # prism's dihedrals are all right when a view shows its base and one side,
         # never when it shows three faces
-        many = {c: {k[:-len(MANY)]: v for k, v in d.items() if k.endswith(MANY)}
-                for c, d in rates.items()}
-        ohold_many = table(oprops, oc, oa, eps_not_obj,
-                           {c: {**{k: v for k, v in rates[c].items() if not k.endswith(MANY)},
-                                **many[c]} for c in rates})
+        # ... and where two faces are ("<prop>:one")
+        def by(suffix):
+            return table(oprops, oc, oa, eps_not_obj,
+                         {c: {**{k: v for k, v in d.items() if ":" not in k},
+                              **{k[:-len(suffix)]: v for k, v in d.items() if k.endswith(suffix)}}
+                          for c, d in rates.items()})
+        ohold_many, ohold_one = by(MANY), by(ONE)
         # faces by role: P(F | O, base), P(F | O, side)
         fgr = np.stack([fgo, fgo])
         roles = np.zeros(len(oc), bool)
@@ -262,7 +272,7 @@ class HypothesisSpace:
         return cls(fc, oc, fprops, oprops, table(fprops, fc, fa, eps), ohold, fgo,
                    prior(fc, face_prior), prior(oc, object_prior), fa, oa, count, None,
                    rho, float(p["corrupt_holds"]), fgr if roles.any() else None, roles,
-                   np.clip(rate, eps, 1 - eps), q0, ohold_many)
+                   np.clip(rate, eps, 1 - eps), q0, ohold_many, ohold_one)
 
     def with_priors(self, face_prior=None, object_prior=None,
                     face_prior_ref=None) -> "HypothesisSpace":

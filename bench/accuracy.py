@@ -38,7 +38,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bayes.compile import MANY, FaceEvidence, Leaf, ObjectEvidence, compile_evidence  # noqa: E402
+from bayes.compile import MANY, ONE, FaceEvidence, Leaf, ObjectEvidence, compile_evidence  # noqa: E402
 from bayes.engine import Engine  # noqa: E402
 from bayes.score import UNKNOWN, score_network  # noqa: E402
 from concepts.library import FACE_CONCEPTS, OBJECT_CONCEPTS, ROLE_PROPERTIES  # noqa: E402
@@ -442,9 +442,10 @@ def calibration_table(recs: list[dict]) -> dict:
                 continue
             leaves = [l for rec in recs if rec["detected"] and rec["truth"] == c
                       for l in rec["object_leaves"] if l["prop"] == k and l["sigma"] > 0]
-            # all views, and those where the property compares three or more faces
-            # (n > 1 pairs: a prism's dihedrals are right only when two faces show)
-            for key, sel in ((k, leaves), (k + MANY, [l for l in leaves if l["n"] > 1])):
+            # all views, those where the property compares three or more faces (n > 1
+            # pairs: a prism's dihedrals are right only when two faces show) and two
+            for key, sel in ((k, leaves), (k + MANY, [l for l in leaves if l["n"] > 1]),
+                             (k + ONE, [l for l in leaves if l["n"] == 1])):
                 if len(sel) < 5 or (key != k and len(sel) == len(leaves)):
                     continue
                 v, sg, sc = (np.array(x, float) for x in zip(

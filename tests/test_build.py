@@ -818,3 +818,28 @@ def test_a_slightly_bent_face_counts_in_proportion_to_its_excess_residual():
     assert m["planar"].value == pytest.approx(w * share, rel=1e-6)
     assert 0 < m["planar"].value < share
     assert m["curved"].value == pytest.approx(1.0 - m["planar"].value)
+
+
+@pytest.mark.parametrize("b", [0.16, 0.24])
+def test_a_prism_base_measured_on_its_sides(b):
+    """The base of a noiseless prism is perpendicular to its sides (``adjacent_right``)
+    and its two side lengths, read on the sides' outlines, are equal for a rhombus base
+    (a = b) and differ by |a - b| for a rhomboid (``sides_equal_adjacent``)."""
+    from perception.pipeline import segment_scan
+    from perception.synth import SynthObject, render_scene
+    a = 0.16
+    sc = render_scene([SynthObject("prism", (a, b, 0.12), angle_deg=55.0, yaw_deg=20.0)],
+                      distance_m=0.9, elevation_deg=45.0, azimuth_deg=100.0, noise="none", seed=1)
+    seg = segment_scan(sc.scan())
+    tree = object_tree(seg.objects[0])
+    faces = {t.attrs["face_id"]: t for t in tree.walk() if t.level == "face"}
+    top = next(f for f in sc.truth["objects"][0]["faces"] if f["name"] == "top")
+    base_id = max(faces, key=lambda i: abs(float(np.dot(
+        next(f.plane.normal for f in seg.objects[0].faces if f.id == i), top["normal"]))))
+    base = faces[base_id].measurements
+    assert base["adjacent_right"].value < 3 * base["adjacent_right"].sigma + 1.0
+    assert base["sides_equal_adjacent"].value == pytest.approx(abs(a - b), abs=0.012)
+    # a side meets the other side at the base's corner angle (55 or 125 deg)
+    sides = [t.measurements["adjacent_right"].value for i, t in faces.items()
+             if i != base_id and "adjacent_right" in t.measurements]
+    assert sides and max(sides) == pytest.approx(35.0, abs=4.0)

@@ -290,3 +290,77 @@ def test_curved_share_separates_a_sphere_from_a_flat_object_with_a_curved_strip(
     ps = score_network(compile_object(sph, object_scale_m=0.2)).probabilities["sphere"]
     pn = score_network(compile_object(no, object_scale_m=0.2)).probabilities["sphere"]
     assert ps > pn and ps > 0.5
+
+
+# ----------------------------------------------------------------------------- face roles
+def _prism_evidence(base_meas, side_meas=None, base_right=0.3, side_right=30.0, n_pairs=3):
+    """A prism seen from above: a weak base face (only the properties of any outline)
+    and two clear rectangular sides meeting at an oblique dihedral."""
+    side = side_meas or square_meas(sides_equal=M(0.08, 0.001, "m"), diagonal_axes=M(0.3, 0.01),
+                                    sides_equal_adjacent=M(0.08, 0.001, "m"))
+    faces = [face_evidence_from_measurements({**base_meas, "adjacent_right": M(base_right, 0.7, "deg")},
+                                             0, 0.2),
+             face_evidence_from_measurements({**side, "adjacent_right": M(side_right, 0.7, "deg")}, 1, 0.2),
+             face_evidence_from_measurements({**side, "adjacent_right": M(side_right, 0.7, "deg")}, 2, 0.2)]
+    obj = (Leaf("O_dihedral_right_e0", "dihedral_right", side_right, 0.7, n_pairs, "deg", 0.3),
+           Leaf("O_planar_e0", "planar", 0.0, 0.05, 5000, "1", 0.3))
+    return ObjectEvidence(0, obj, tuple(faces))
+
+
+def test_a_prism_base_is_a_parallelogram_because_its_sides_are_rectangles():
+    # the base's own outline says nothing (a fragment): its role does
+    weak = {"four_corners": M(1.2, 0.1), "flat": M(0.0002, 0.0005, "m")}
+    net = compile_evidence(_prism_evidence(weak), hypothesis_space())
+    post = net.posterior()
+    assert net.has_roles and "O_base" in net.nodes
+    assert OBJ[int(np.argmax(post.object))] == "prism"
+    base = post.faces[0]
+    # a prism's faces are 40 % parallelograms (face_concepts); as its base, ~90 %
+    assert base[FACE.index("rhombus")] + base[FACE.index("rhomboid")] > 0.6
+    assert all(FACE[int(np.argmax(post.faces[i]))] == "rectangle" for i in (1, 2))
+    # the base role goes to the face perpendicular to both others
+    assert post.base[1] > 0.7 and post.base[1] > 100 * post.base[2:].max()
+    assert post.base.sum() == pytest.approx(1.0)
+    # seen from the neighbours, its sides are equal: a rhombus
+    eq = compile_evidence(_prism_evidence({**weak, "sides_equal_adjacent": M(0.0, 0.002, "m")}),
+                          hypothesis_space()).posterior()
+    assert FACE[int(np.argmax(eq.faces[0]))] == "rhombus"
+    uneq = compile_evidence(_prism_evidence({**weak, "sides_equal_adjacent": M(0.06, 0.002, "m")}),
+                            hypothesis_space()).posterior()
+    assert FACE[int(np.argmax(uneq.faces[0]))] == "rhomboid"
+
+
+def test_the_role_network_matches_pgmpy():
+    weak = {"four_corners": M(1.2, 0.1), "flat": M(0.0002, 0.0005, "m"),
+            "sides_equal_adjacent": M(0.01, 0.002, "m")}
+    net = compile_evidence(_prism_evidence(weak), hypothesis_space())
+    post = net.posterior()
+    model = net.to_pgmpy()
+    assert model.check_model()
+    table, parents = net.cpd("O_base")
+    assert parents == ["O"] and np.allclose(table.sum(axis=0), 1.0)
+    pm = pgmpy_marginals(net, ["O", "F0", "F1", "F2", "O_base"])
+    assert np.allclose(pm["O"], post.object, atol=1e-9)
+    for i in range(3):
+        assert np.allclose(pm[f"F{i}"], post.faces[i], atol=1e-9)
+    assert np.allclose(pm["O_base"], post.base, atol=1e-9)
+    assert "O_base" in describe(net) and '"O_base"' in to_dot(net, post)
+
+
+def test_dihedral_rates_by_the_number_of_faces_compared():
+    # a prism's dihedrals are right when a view shows its base and one side, not when
+    # it shows three faces: the holds rate of the leaf follows how many pairs it compares
+    space = hypothesis_space(params={"holds_rates": {"prism": {
+        "dihedral_right": 0.4, "dihedral_right:many": 0.05, "dihedral_right:one": 0.9}}})
+    j = OBJ.index("prism")
+    one = [Leaf("a", "dihedral_right", 0.5, 1.0, 1, "deg", 0.3)]
+    many = [Leaf("a", "dihedral_right", 0.5, 1.0, 3, "deg", 0.3)]
+    assert space.object_holds_for("dihedral_right", one)[j] == pytest.approx(0.9)
+    assert space.object_holds_for("dihedral_right", many)[j] == pytest.approx(0.05)
+    assert space.object_holds_for("dihedral_right", [])[j] == pytest.approx(0.4)
+    # three faces at right dihedrals: a box, not a prism; two faces: undecided by them
+    ev3 = ObjectEvidence(0, tuple(many), ())
+    ev1 = ObjectEvidence(0, tuple(one), ())
+    p3 = compile_evidence(ev3, space).posterior().object
+    p1 = compile_evidence(ev1, space).posterior().object
+    assert p3[OBJ.index("box")] / p3[j] > 10 > p1[OBJ.index("box")] / p1[j]
