@@ -12,6 +12,15 @@ One generic compiler serves every concept: the library's templates
                |                   CPD from each face template's ``asserts``)
                `-- leaves         (one per measured fit error in the face's subtree)
 
+Objects whose template gives their faces roles (``face_roles``: a prism's one
+parallelogram base in view and its rectangular sides) add a role node
+``O_base`` (child of ``O``, parent of every ``F_i``: no base in view, or which face is
+the base), so that ``P(F_i | O, O_base)`` is the base's or a side's concept weights and
+the object evidence (prism against box) and the faces inform each other.  Its CPD is
+the prior of a base being in view with each face weighed by how well its dihedrals
+with the adjacent faces fit the base role (``adjacent_right``, see
+:meth:`CompiledNetwork.role_weights`).
+
 A property node's CPD is ``P(holds | concept) = 1 - eps`` when the template
 asserts the property, ``eps`` when it asserts its negation and a base rate when it
 makes no claim.  Each leaf is a binary node whose CPD is the normalised
@@ -1144,9 +1153,17 @@ def describe(net: CompiledNetwork, posterior: Posterior | None = None) -> str:
         ll = net.leaf_loglik[n]
         out.append(f"  {n:<30} {l.prop:<24} {l.value:.4g} ± {l.sigma:.3g} {l.unit:<3} n={l.n:<5}"
                    f" L(holds)={lik[0]:.4g} L(not)={lik[1]:.4g}  log LR={ll[0] - ll[1]:+.2f}")
+    if net.role_leaves:
+        out.append("role evidence (weighs which face is a base, folded into P(O_base | O)):")
+        for i, l, ll in net.role_leaves:
+            out.append(f"  F{net.evidence.faces[i].id:<3} {l.prop:<24} {l.value:.4g} ± {l.sigma:.3g} "
+                       f"{l.unit:<3} n={l.n:<5} log LR(perpendicular)={ll[0] - ll[1]:+.2f}")
     out.append("posterior marginals:")
     out.append("  O: " + ", ".join(f"{c} {p:.4f}" for c, p in
                                    zip(net.space.object_concepts, post.object)))
+    if net.has_roles:
+        out.append(f"  {BASE}: " + ", ".join(f"{st} {p:.4f}" for st, p in
+                                              zip(net.base_states, post.base)))
     for i, f in enumerate(net.evidence.faces):
         out.append(f"  F{f.id}: " + ", ".join(f"{c} {p:.4f}" for c, p in
                                                zip(net.space.face_concepts, post.faces[i])))
