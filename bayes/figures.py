@@ -65,6 +65,11 @@ def _label(net, post, node: str) -> str:
         leaf = next(l for l in net.leaves() if l.name == node)
         lik = net.leaf_likelihood(node)
         return f"{leaf.prop}\n{leaf.value:.3g}±{leaf.sigma:.2g} {leaf.unit}\nL={lik[0]:.2g}:{lik[1]:.2g}"
+    elif node == "O_base":
+        ids = ["none"] + [f"F{f.id}" for f in net.evidence.faces]
+        top = np.argsort(-post.base)[:2]
+        return "base face\n" + "\n".join(f"{ids[j]} {post.base[j]:.2f}" for j in top
+                                         if j < len(ids))
     elif node.startswith("F") and node[1:].isdigit():
         i = [f"F{f.id}" for f in net.evidence.faces].index(node)
         p = post.faces[i]
