@@ -1192,15 +1192,25 @@ def _bic(rss: float, n: int, k: int) -> float:
 
 
 def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
-               min_points: int = 30) -> CurvedSegment:
+               min_points: int = 30, first_fit_points: int = 1500, max_fit_points: int = 4000,
+               reject_rss_ratio: float = 2.0) -> CurvedSegment:
     """Fit a cylinder or a sphere to a curved segment, whichever explains it better.
 
     Both primitives are fitted by geometric least squares (a cylinder from the
     normals' least-present direction as axis, a sphere from the algebraic fit),
     each refitted once without the points beyond ``3 max(sigma_z, rms)``; the one
     with the lower Bayesian information criterion ``n ln(RSS/n) + p ln n``
-    (cylinder p = 5, sphere p = 4) is kept.  Fits whose radius exceeds five
-    times the segment's extent (a nearly flat patch) are rejected.
+    (cylinder p = 5, sphere p = 4; RSS over all points, each residual capped at
+    ``3 max(sigma_z, rms)``) is kept.  Fits whose radius exceeds five times the
+    segment's extent (a nearly flat patch) are rejected; a sphere's refinement
+    stops as soon as its radius runs past ten times the extent.
+
+    Speed: the first fits use a random subsample of at most ``first_fit_points``
+    points, the refit (always done, from the first fit: a few iterations) one of
+    ``max_fit_points`` (fixed seeds; RMS, RSS and inliers are over all points); a
+    primitive whose first fit leaves a capped RSS above ``reject_rss_ratio`` times
+    the other's is dropped before its refit -- on the synthesized scenes the refit
+    never reversed a first-fit verdict that clear.
 
     Parameters
     ----------
@@ -1210,6 +1220,12 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
         Sets the outlier distance at the segment's median range.
     min_points : int
         Segments with fewer finite points are returned unchanged.
+    first_fit_points, max_fit_points : int
+        Points behind the first and the final least-squares refinement (a
+        subsample when more).
+    reject_rss_ratio : float
+        Capped-RSS ratio of the two first fits beyond which the worse primitive is
+        not refitted (``inf``: always refit both).
 
     Returns
     -------
@@ -1234,33 +1250,61 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
                 nrm, npts = (nn, pts) if ok.all() else (nn[ok], pts[ok])
     if nrm is None:
         nrm = estimate_normals(pts, k=min(16, len(pts)))
-    extent = float(np.max(_cptp(pts)))
+    n_fit = max(int(first_fit_points), MINIMAL_SET + 5)
+    if len(npts) > n_fit:                 # the cylinder's start: a subsample suffices
+        pick = np.random.default_rng(0).choice(len(npts), n_fit, replace=False)
+        npts, nrm = npts[pick], nrm[pick]
+    extent = max(float(np.max(_cptp(pts))), 1e-6)
     sigma = float(noise.sigma_z(float(np.median(np.linalg.norm(pts, axis=1)))))
-    fits = {}
+
+    def first_fit(kind):
+        if kind == "sphere":
+            c0, r0 = S._sphere_algebraic(S._subsample(pts, n_fit))
+            if not r0 < 20.0 * extent:    # a nearly flat patch: no sphere to refine
+                return None
+            return S.fit_sphere(pts, init=np.append(c0, r0), max_points=n_fit,
+                                max_radius_m=10.0 * extent)
+        return S.fit_cylinder(pts, S.cylinder_init_from_normals(npts, nrm), max_points=n_fit,
+                              max_radius_m=10.0 * extent)
+
+    def scored(kind, f):
+        res = S.residuals(kind, f.params, pts, None)[0]
+        cap = 3.0 * max(sigma, f.rms_m)
+        rss = float(np.sum(np.minimum(res ** 2, cap * cap)))
+        return res, rss, _bic(rss, len(pts), 4 if kind == "sphere" else 5)
+
+    def usable(f):
+        return np.isfinite(f.radius_m) and 0 < f.radius_m < 5 * extent
+
+    first = {}
     for kind in ("sphere", "cylinder"):
         try:
-            if kind == "sphere":
-                c0, r0 = S._sphere_algebraic(pts)
-                if not r0 < 20.0 * max(extent, 1e-6):  # a nearly flat patch: no sphere to refine
-                    continue
-                f = S.fit_sphere(pts, init=np.append(c0, r0))
-                res = np.linalg.norm(pts - f.center_m, axis=1) - f.radius_m
-            else:
-                f = S.fit_cylinder(pts, S.cylinder_init_from_normals(npts, nrm))
-                res = S.residuals("cylinder", f.params, pts, None)[0]
-            if not (np.isfinite(f.radius_m) and 0 < f.radius_m < 5 * max(extent, 1e-6)):
-                continue  # rejected below anyway; its inlier refit would run to its limit
-            inl = np.abs(res) < 3 * max(sigma, f.rms_m)
-            if MINIMAL_SET + 5 <= inl.sum() < len(pts):
-                f = S.fit_sphere(pts[inl], init=f.params) if kind == "sphere" \
-                    else S.fit_cylinder(pts[inl], f.params)
-                res = S.residuals(kind, f.params, pts, None)[0]
+            f = first_fit(kind)
         except (np.linalg.LinAlgError, ValueError):
             continue
-        if not (np.isfinite(f.radius_m) and 0 < f.radius_m < 5 * max(extent, 1e-6)):
-            continue
-        fits[kind] = (f, _bic(float(np.sum(np.minimum(res ** 2, 9 * max(sigma, f.rms_m) ** 2))),
-                              len(pts), 4 if kind == "sphere" else 5))
+        if f is None or not usable(f):
+            continue                      # rejected below anyway; its inlier refit would run to its limit
+        first[kind] = (f, *scored(kind, f))
+    if len(first) == 2 and np.isfinite(reject_rss_ratio):
+        (ka, (_, _, rss_a, _)), (kb, (_, _, rss_b, _)) = first.items()
+        if rss_a > reject_rss_ratio * rss_b:
+            del first[ka]
+        elif rss_b > reject_rss_ratio * rss_a:
+            del first[kb]
+    fits = {}
+    for kind, (f, res, _rss, bic) in first.items():
+        inl = np.abs(res) < 3 * max(sigma, f.rms_m)
+        if inl.sum() >= MINIMAL_SET + 5:
+            sel = pts[inl] if inl.sum() < len(pts) else pts
+            try:
+                f = S.fit_sphere(sel, init=f.params, max_points=max_fit_points) if kind == "sphere" \
+                    else S.fit_cylinder(sel, f.params, max_points=max_fit_points)
+            except (np.linalg.LinAlgError, ValueError):
+                continue
+            if not usable(f):
+                continue
+            bic = scored(kind, f)[2]
+        fits[kind] = (f, bic)
     if not fits:
         return segment
     kind = min(fits, key=lambda k: fits[k][1])

@@ -338,6 +338,7 @@ def fit_plane(points_m: np.ndarray) -> PlaneLSQ:
 
 
 def _subsample(p: np.ndarray, n_max: int, rng_seed: int = 0) -> np.ndarray:
+    """At most ``n_max`` rows of ``p``, a random choice with a fixed seed (``p`` itself when short)."""
     if len(p) <= n_max:
         return p
     idx = np.random.default_rng(rng_seed).choice(len(p), n_max, replace=False)
@@ -361,6 +362,104 @@ def _param_sigma(jac: np.ndarray, res: np.ndarray, n_total: int, index: int) -> 
     return float(np.sqrt(max(cov[index, index], 0.0)))
 
 
+def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_iter: int = 100, xtol: float = 1e-8,
+                         ftol: float = 1e-10, sigma_tol: float = 0.01,
+                         stop=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Minimise ``|r(x)|^2`` by Levenberg-Marquardt on the normal equations.
+
+    A few parameters (4-5) and a thousand residuals: the ``k x k`` normal equations
+    ``(J^T J + lambda D) dx = -J^T r`` (``D`` the diagonal of ``J^T J``, Marquardt's
+    scale invariance, as scipy's ``x_scale="jac"``) cost less than MINPACK's QR of
+    ``J`` and its per-call overhead.  Stops when the step is below ``xtol`` relative
+    to ``x`` (scaled by ``D``), when the cost falls by less than ``ftol`` relative,
+    when the step is below ``sigma_tol`` standard errors (its Mahalanobis length
+    ``sqrt(dx^T J^T J dx / s^2)``, ``s^2 = |r|^2 / (m - k)``: parameters that are
+    still creeping along an ill-conditioned valley have long been within a
+    fraction of their uncertainty), after ``max_iter`` accepted steps, or when
+    ``stop(x)`` is true after a step.
+
+    Parameters
+    ----------
+    fun_jac : callable
+        ``x -> (r (m,), J (m, k))``.
+    x0 : ndarray (k,)
+    stop : callable or None
+        ``x -> bool``: end early (a sphere's radius running away on a flat patch).
+
+    Returns
+    -------
+    x : ndarray (k,)
+    r, jac : ndarray
+        Residuals and Jacobian at ``x``.
+    n_eval : int
+        Evaluations of ``fun_jac``.
+    """
+    x = np.asarray(x0, dtype=np.float64).copy()
+    r, jac = fun_jac(x)
+    cost = float(r @ r)
+    n_eval = 1
+    lam = 1e-3
+    prev = None
+    for _ in range(max_iter):
+        a = jac.T @ jac
+        g = jac.T @ r
+        dg = np.maximum(a.diagonal(), _TINY)
+        k = len(dg)
+        done = False
+        while True:
+            damped = a.copy()
+            damped.flat[::k + 1] += lam * dg
+            try:
+                step = np.linalg.solve(damped, -g)
+            except np.linalg.LinAlgError:
+                step = None
+            if step is None or not np.all(np.isfinite(step)):
+                lam *= 10.0
+                if lam > 1e12:
+                    return x, r, jac, n_eval
+                continue
+            xn = x + step
+            rn, jn = fun_jac(xn)
+            n_eval += 1
+            cn = float(rn @ rn)
+            if np.isfinite(cn) and cn <= cost:
+                small_step = float(np.sqrt(dg @ step ** 2)) <= xtol * (float(np.sqrt(dg @ x ** 2)) + xtol)
+                small_gain = cost - cn <= ftol * cost
+                s2 = cost / max(len(r) - len(x), 1)
+                small_step |= float(step @ a @ step) <= sigma_tol * sigma_tol * s2
+                # Along a narrow valley (a short arc's radius against its centre's depth)
+                # Gauss-Newton creeps: successive steps point the same way and shrink by
+                # a steady ratio rho.  Aitken's extrapolation jumps the geometric tail,
+                # rho / (1 - rho) more steps, kept only when it lowers the cost.
+                t = 0.0
+                if prev is not None and not (small_step or small_gain):
+                    sn = float(np.sqrt(dg @ step ** 2))
+                    sp = float(np.sqrt(dg @ prev ** 2))
+                    cosang = float(dg @ (step * prev)) / max(sn * sp, _TINY)
+                    rho = sn / max(sp, _TINY)
+                    if cosang > 0.9 and 0.3 < rho < 0.99:
+                        t = min(rho / (1.0 - rho), 30.0)
+                prev = step
+                if t > 0.0:
+                    xt = xn + t * step
+                    rt, jt = fun_jac(xt)
+                    n_eval += 1
+                    ct = float(rt @ rt)
+                    if np.isfinite(ct) and ct < cn:
+                        xn, rn, jn, cn = xt, rt, jt, ct
+                        prev = None
+                x, r, jac, cost = xn, rn, jn, cn
+                lam = max(lam * 0.2, 1e-12)
+                done = small_step or small_gain or (stop is not None and bool(stop(x)))
+                break
+            lam *= 10.0
+            if lam > 1e12:
+                return x, r, jac, n_eval
+        if done:
+            break
+    return x, r, jac, n_eval
+
+
 def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
     a = np.concatenate([2 * p, np.ones((len(p), 1))], axis=1)
     b = np.einsum("ij,ij->i", p, p)
@@ -370,7 +469,8 @@ def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
     return c, r
 
 
-def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points: int = 4000) -> SphereLSQ:
+def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points: int = 4000,
+               max_radius_m: float = float("inf")) -> SphereLSQ:
     """Sphere by algebraic least squares, refined by geometric Gauss-Newton (Levenberg-Marquardt).
 
     Parameters
@@ -381,8 +481,10 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
     max_points : int
         The refinement uses a random subsample of at most this many points
         (fixed seed); the radius uncertainty is scaled to all ``N``.
+    max_radius_m : float
+        The refinement ends once the radius exceeds this (a flat patch's sphere
+        grows without bound); the caller rejects such a fit.
     """
-    from scipy.optimize import least_squares
     p_all = np.asarray(points_m, dtype=np.float64)
     p = _subsample(p_all, max_points)
     if init is None:
@@ -391,20 +493,20 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
     else:
         x0 = np.asarray(init, dtype=np.float64)
 
-    def fun(x):
-        return np.linalg.norm(p - x[:3], axis=1) - x[3]
-
-    def jac(x):
+    def fun_jac(x):
         v = p - x[:3]
-        rad = np.maximum(np.linalg.norm(v, axis=1, keepdims=True), _TINY)
-        return np.concatenate([-v / rad, -np.ones((len(p), 1))], axis=1)
+        rad = np.sqrt(np.einsum("ij,ij->i", v, v))
+        jac = np.empty((len(p), 4))
+        np.divide(v, -np.maximum(rad, _TINY)[:, None], out=jac[:, :3])
+        jac[:, 3] = -1.0
+        return rad - x[3], jac
 
-    sol = least_squares(fun, x0, jac=jac, method="lm", xtol=1e-10, ftol=1e-10)
-    x = sol.x
+    x, res, jac, _ = _levenberg_marquardt(fun_jac, x0, stop=lambda x: abs(x[3]) > max_radius_m)
     if x[3] < 0:
         x[3] = -x[3]
-    res_all = np.linalg.norm(p_all - x[:3], axis=1) - x[3]
-    sig = _param_sigma(jac(x), fun(x), len(p_all), 3)
+    v = p_all - x[:3]
+    res_all = np.sqrt(np.einsum("ij,ij->i", v, v)) - x[3]
+    sig = _param_sigma(jac, res, len(p_all), 3)
     return SphereLSQ(x[:3].copy(), float(x[3]), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all))
 
 
@@ -430,7 +532,63 @@ def cylinder_init_from_normals(points_m: np.ndarray, normals: np.ndarray) -> np.
     return np.concatenate([a, c + c2[0] * u + c2[1] * v, [r]])
 
 
-def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000) -> CylinderLSQ:
+def _cylinder_solve(p: np.ndarray, a0: np.ndarray, pt0: np.ndarray, r0: float,
+                    max_radius_m: float, may_tilt: bool = True):
+    """Levenberg-Marquardt of a cylinder in the frame of a start axis ``a0`` through ``pt0``.
+
+    The parameters are the axis tilt ``(x0, x1)`` along the frame's ``u, v`` (the axis
+    is ``(a0 + x0 u + x1 v) / |.|``), the axis point's shift ``(x2, x3)`` and the radius.
+    Returns ``a, q, r, res, jac, tilted``: axis, axis point, radius, the residuals and
+    Jacobian at the solution (for the radius uncertainty), and whether the solve stopped
+    because the axis tilted past 30 deg (with ``may_tilt``), for the caller to restart
+    in the new axis's frame.
+    """
+    u, v = orthonormal_basis(a0)
+    # the points in the frame (u, v, a0) about pt0, one contiguous row per axis
+    loc = np.ascontiguousarray((np.stack([u, v, a0]) @ (p - pt0).T))
+    px, py, pz = loc[0], loc[1], loc[2]
+    pp = np.einsum("ij,ij->j", loc, loc)
+    tan2 = np.tan(np.radians(30.0)) ** 2
+
+    def fun_jac(x):
+        # The axis is b = (x0, x1, 1), a = b / |b|, and the axis point (x2, x3, 0).
+        # With w = p - q, s = w.a and rho = w - s a, the distance d = |rho| has
+        # d d / d q = -rho / d and d d / d a = -s rho / d; as rho _|_ a,
+        # d a / d x0 = (e_u - a a_u) / |b| contributes only rho_u / |b|: analytic and cheap.
+        nb = float(np.sqrt(x[0] * x[0] + x[1] * x[1] + 1.0))
+        a_u, a_v, a_w = x[0] / nb, x[1] / nb, 1.0 / nb
+        wx = px - x[2]
+        wy = py - x[3]
+        s = wx * a_u + wy * a_v + pz * a_w
+        d2 = pp - 2.0 * (x[2] * px + x[3] * py) + (x[2] * x[2] + x[3] * x[3]) - s * s
+        d = np.sqrt(np.maximum(d2, 0.0))
+        inv = 1.0 / np.maximum(d, _TINY)
+        gx = (wx - s * a_u) * inv
+        gy = (wy - s * a_v) * inv
+        out = np.empty((5, len(px)))
+        np.multiply(s, gx, out=out[0])
+        out[0] *= -1.0 / nb
+        np.multiply(s, gy, out=out[1])
+        out[1] *= -1.0 / nb
+        np.negative(gx, out=out[2])
+        np.negative(gy, out=out[3])
+        out[4] = -1.0
+        return d - x[4], out.T
+
+    def stop(x):
+        return abs(x[4]) > max_radius_m or (may_tilt and x[0] * x[0] + x[1] * x[1] > tan2)
+
+    x, res, jac, _ = _levenberg_marquardt(fun_jac, np.array([0.0, 0.0, 0.0, 0.0, float(r0)]),
+                                          stop=stop)
+    a = a0 + x[0] * u + x[1] * v
+    a = a / np.linalg.norm(a)
+    q = pt0 + x[2] * u + x[3] * v
+    tilted = may_tilt and x[0] * x[0] + x[1] * x[1] > tan2 and abs(x[4]) <= max_radius_m
+    return a, q, float(x[4]), res, jac, bool(tilted)
+
+
+def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
+                 max_radius_m: float = float("inf")) -> CylinderLSQ:
     """Cylinder by geometric least squares on (axis, axis point, radius).
 
     The residual of a point is its distance from the axis minus the radius (not
@@ -445,51 +603,25 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000)
         :func:`cylinder_init_from_normals`).
     max_points : int
         Refinement on a random subsample of at most this many points (fixed seed).
+    max_radius_m : float
+        The refinement ends once the radius exceeds this; the caller rejects such a fit.
     """
-    from scipy.optimize import least_squares
     p_all = np.asarray(points_m, dtype=np.float64)
     p = _subsample(p_all, max_points)
     a0 = np.asarray(init[:3], dtype=np.float64)
     a0 = a0 / np.linalg.norm(a0)
-    u, v = orthonormal_basis(a0)
     cen = p.mean(axis=0)
     pt0 = np.asarray(init[3:6], dtype=np.float64)
-    pt0 = pt0 + ((cen - pt0) @ a0) * a0  # axis point nearest the centroid
-
-    def unpack(x):
-        a = a0 + x[0] * u + x[1] * v
-        a = a / np.linalg.norm(a)
-        return a, pt0 + x[2] * u + x[3] * v, x[4]
-
-    def fun(x):
-        a, q, r = unpack(x)
-        w = p - q
-        radial = w - (w @ a)[:, None] * a
-        return np.linalg.norm(radial, axis=1) - r
-
-    def jac(x):
-        # analytic: with w = p - q, s = w.a, rho = w - s a, d = |rho| and rho _|_ a,
-        # d d / d q = -rho / d and d d / d a = -s rho / d
-        b = a0 + x[0] * u + x[1] * v
-        nb = np.linalg.norm(b)
-        a = b / nb
-        w = p - (pt0 + x[2] * u + x[3] * v)
-        s = w @ a
-        rho = w - s[:, None] * a
-        g = rho / np.maximum(np.linalg.norm(rho, axis=1), _TINY)[:, None]
-        da_u = (u - (u @ a) * a) / nb
-        da_v = (v - (v @ a) * a) / nb
-        out = np.empty((len(p), 5))
-        out[:, 0] = -s * (g @ da_u)
-        out[:, 1] = -s * (g @ da_v)
-        out[:, 2] = -(g @ u)
-        out[:, 3] = -(g @ v)
-        out[:, 4] = -1.0
-        return out
-
-    x0 = np.array([0.0, 0.0, 0.0, 0.0, float(init[6])])
-    sol = least_squares(fun, x0, jac=jac, method="lm", xtol=1e-10, ftol=1e-10, x_scale="jac")
-    a, q, r = unpack(sol.x)
+    r = float(init[6])
+    # The axis is parameterised as a tilt (x0, x1) of the start's axis a0: when the fit
+    # turns the axis far from it (a poor start), that frame degenerates (the tilt runs
+    # to infinity) and the solve restarts in the frame of the current axis.
+    for frame in range(4):
+        a, q, r, res, jac, tilted = _cylinder_solve(p, a0, pt0 + ((cen - pt0) @ a0) * a0, r,
+                                                    max_radius_m, may_tilt=frame < 3)
+        if not tilted:
+            break
+        a0, pt0 = a, q
     if r < 0:
         r = -r
     if a[1] > 0 or (a[1] == 0 and a[2] > 0):  # axis "up" in the camera frame (y down)
@@ -500,7 +632,7 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000)
     t_all = t_all - np.mean(t_all)
     radial = w_all - (w_all @ a)[:, None] * a
     res_all = np.linalg.norm(radial, axis=1) - r
-    sig = _param_sigma(sol.jac, sol.fun, len(p_all), 4)
+    sig = _param_sigma(jac, res, len(p_all), 4)
     height = float(np.percentile(t_all, 99.5) - np.percentile(t_all, 0.5)) if len(t_all) else 0.0
     return CylinderLSQ(a, q, float(r), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all), height)
 
