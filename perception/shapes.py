@@ -393,10 +393,17 @@ def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_iter: int = 100, xtol: flo
         Residuals and Jacobian at ``x``.
     n_eval : int
         Evaluations of ``fun_jac``.
+
+    Raises
+    ------
+    ValueError
+        Non-finite start or residuals there (as scipy's ``least_squares``).
     """
     x = np.asarray(x0, dtype=np.float64).copy()
     r, jac = fun_jac(x)
     cost = float(r @ r)
+    if not (np.isfinite(cost) and np.all(np.isfinite(x))):
+        raise ValueError("least squares: residuals are not finite at the start")
     n_eval = 1
     lam = 1e-3
     prev = None

@@ -42,3 +42,94 @@ def test_cylinder_fit_with_analytic_jacobian_matches_finite_differences(seed):
     # the radius sigma comes from the Jacobian at the solution: same as the numeric one
     num = S._param_sigma(sol.jac, sol.fun, len(p), 4)
     assert fit.radius_sigma_m == pytest.approx(num, rel=1e-3)
+
+
+def _sphere_points(seed, r=0.07, n=1500, noise=0.0015, cap_deg=60.0):
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(4 * n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 2] < -np.cos(np.radians(cap_deg))][:n]       # the cap facing the camera
+    c = np.array([0.05, 0.02, 1.1])
+    return c + r * d + rng.normal(0, noise, (len(d), 3)), c
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_sphere_fit_matches_scipy_least_squares(seed):
+    from scipy.optimize import least_squares
+    p, c = _sphere_points(seed)
+    fit = S.fit_sphere(p)
+    c0, r0 = S._sphere_algebraic(p)
+    sol = least_squares(lambda x: np.linalg.norm(p - x[:3], axis=1) - x[3], np.append(c0, r0),
+                        method="lm", xtol=1e-12, ftol=1e-12)
+    assert abs(fit.radius_m - sol.x[3]) < 1e-7
+    assert np.linalg.norm(fit.center_m - sol.x[:3]) < 1e-7
+    assert abs(fit.radius_m - 0.07) < 0.002
+    num = S._param_sigma(sol.jac, sol.fun, len(p), 3)
+    assert fit.radius_sigma_m == pytest.approx(num, rel=1e-3)
+
+
+def test_short_arc_cylinder_reaches_the_minimum_within_a_fraction_of_its_uncertainty():
+    """A short noisy arc: radius and centre depth trade off along a narrow valley where
+    Gauss-Newton creeps; the solver must still end at the least-squares minimum."""
+    from scipy.optimize import least_squares
+    p, a_true, nrm = _cylinder_points(3, r=0.05, arc=0.9, n=1500, noise=0.002)
+    init = S.cylinder_init_from_normals(p, nrm)
+    fit = S.fit_cylinder(p, init)
+    a0 = init[:3] / np.linalg.norm(init[:3])
+    u, v = S.orthonormal_basis(a0)
+    pt0 = init[3:6] + ((p.mean(0) - init[3:6]) @ a0) * a0
+
+    def fun(x):
+        a = a0 + x[0] * u + x[1] * v
+        a = a / np.linalg.norm(a)
+        w = p - (pt0 + x[2] * u + x[3] * v)
+        return np.linalg.norm(w - (w @ a)[:, None] * a, axis=1) - x[4]
+
+    sol = least_squares(fun, np.array([0, 0, 0, 0, init[6]], float), method="lm",
+                        xtol=1e-14, ftol=1e-14, x_scale="jac", max_nfev=5000)
+    assert abs(fit.radius_m - abs(sol.x[4])) < 0.05 * fit.radius_sigma_m
+    assert float(np.sum(fun(sol.x) ** 2)) <= fit.rms_m ** 2 * len(p) * (1 + 1e-9)
+
+
+def test_cylinder_fit_recovers_from_a_start_axis_far_off():
+    """A start axis 88 deg off the true one (a poor normal-based start): the solve
+    restarts in the frame of the turned axis instead of running its tilt towards
+    infinity (in the start's frame it stalls 2 deg off)."""
+    p, a_true, _ = _cylinder_points(4, r=0.06, arc=3.0, n=2000, noise=0.001)
+    u, _ = S.orthonormal_basis(a_true)
+    a_bad = np.cos(np.radians(88)) * a_true + np.sin(np.radians(88)) * u
+    c = p.mean(axis=0)
+    fit = S.fit_cylinder(p, np.concatenate([a_bad, c, [0.08]]))
+    assert np.degrees(np.arccos(min(1.0, abs(fit.axis @ a_true)))) < 0.5
+    assert abs(fit.radius_m - 0.06) < 0.002
+
+
+def test_runaway_sphere_on_a_flat_patch_stops_at_max_radius():
+    rng = np.random.default_rng(5)
+    g = rng.uniform(-0.1, 0.1, (1500, 2))
+    p = np.c_[g, 1.0 + rng.normal(0, 0.001, len(g))]
+    fit = S.fit_sphere(p, init=np.array([0.0, 0.0, 1.2, 0.2]), max_radius_m=1.0)
+    assert fit.radius_m > 1.0          # stopped once past the bound (the caller rejects it)
+    assert fit.radius_m < 1e3          # ... not after running off to a plane
+
+
+@pytest.mark.parametrize("kind", ["cylinder", "sphere"])
+def test_fit_curved_early_rejection_and_subsample_keep_the_verdict(kind):
+    """Dropping the clearly worse primitive before its refit, and the first fits on a
+    subsample, give the same primitive and (nearly) the same parameters as refitting both
+    on all points."""
+    from perception.features import CurvedSegment
+    from perception.ransac import fit_curved
+    if kind == "cylinder":
+        p, _, nrm = _cylinder_points(6, r=0.045, arc=2.2, n=5000, noise=0.0015)
+    else:
+        p, _ = _sphere_points(6, r=0.08, n=5000)
+        nrm = None
+    seg = CurvedSegment(0, p, nrm, None)
+    fast = fit_curved(seg)
+    full = fit_curved(seg, first_fit_points=10 ** 6, reject_rss_ratio=float("inf"))
+    f_fast, f_full = getattr(fast, kind), getattr(full, kind)
+    assert f_fast is not None and f_full is not None
+    assert (fast.sphere is None) == (full.sphere is None)
+    assert abs(f_fast.radius_m - f_full.radius_m) < 2 * f_full.radius_sigma_m + 1e-6
+    assert f_fast.rms_m == pytest.approx(f_full.rms_m, rel=0.02)
