@@ -640,7 +640,11 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
     radial = w_all - (w_all @ a)[:, None] * a
     res_all = np.linalg.norm(radial, axis=1) - r
     sig = _param_sigma(jac, res, len(p_all), 4)
-    height = float(np.percentile(t_all, 99.5) - np.percentile(t_all, 0.5)) if len(t_all) else 0.0
+    if len(t_all):
+        lo, hi = np.percentile(t_all, [0.5, 99.5])
+        height = float(hi - lo)
+    else:
+        height = 0.0
     return CylinderLSQ(a, q, float(r), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all), height)
 
 
