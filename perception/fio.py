@@ -151,13 +151,20 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     if not len(pairs):
         return table
     i, j = pairs[:, 0], pairs[:, 1]
+    ri, rj = row_of[i], row_of[j]
+    # only pairs with a patch point at one end give arcs: the others are dropped
+    # before any arithmetic (a thinned patch keeps a third to nine tenths of the points)
+    some = (ri >= 0) | (rj >= 0)
+    if not some.all():
+        i, j, ri, rj = i[some], j[some], ri[some], rj[some]
     px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
     vx, vy = px[j] - px[i], py[j] - py[i]
     rho2 = vx * vx + vy * vy
     lo = max(step_m - tol_m, 0.0)
     ann = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
-    ri, rj = row_of[i], row_of[j]
-    sel_i, sel_j = ann & (ri >= 0), ann & (rj >= 0)
+    if not ann.all():
+        vx, vy, rho2, ri, rj = vx[ann], vy[ann], rho2[ann], ri[ann], rj[ann]
+    sel_i, sel_j = ri >= 0, rj >= 0
     if not (sel_i.any() or sel_j.any()):
         return table
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -184,7 +191,7 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     start = rr * w + k_lo
     marks = np.bincount(start, minlength=nr * w)
     marks -= np.bincount(start + width + 1, minlength=nr * w)
-    run = np.cumsum(marks.astype(np.int32)).reshape(nr, w) > 0
+    run = np.cumsum(marks, dtype=np.int32).reshape(nr, w) > 0
     table = run[:, :n_grid].copy()
     table[:, :mw] |= run[:, n_grid:]
     return table
