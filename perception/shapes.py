@@ -376,13 +376,21 @@ def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_iter: int = 100, xtol: flo
     ``sqrt(dx^T J^T J dx / s^2)``, ``s^2 = |r|^2 / (m - k)``: parameters that are
     still creeping along an ill-conditioned valley have long been within a
     fraction of their uncertainty), after ``max_iter`` accepted steps, or when
-    ``stop(x)`` is true after a step.
+    ``stop(x)`` is true after a step.  Where successive steps point the same way
+    and shrink by a steady ratio ``rho`` (Gauss-Newton creeping along such a
+    valley), Aitken's extrapolation tries ``rho / (1 - rho)`` more of the step and
+    keeps it when it lowers the cost.
 
     Parameters
     ----------
     fun_jac : callable
         ``x -> (r (m,), J (m, k))``.
     x0 : ndarray (k,)
+    max_iter : int
+        Largest number of accepted steps.
+    xtol, ftol, sigma_tol : float
+        Stopping tolerances (relative step, relative cost decrease, step in
+        standard errors).
     stop : callable or None
         ``x -> bool``: end early (a sphere's radius running away on a flat patch).
 
