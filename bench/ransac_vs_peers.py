@@ -223,6 +223,45 @@ def sweep(n_scenes: int, seed0: int = 100):
     return stats
 
 
+#: Unorganized real scans and what they show (../shared/data/real/SOURCES.md; a box
+#: counts as right when read as box or cube).
+REAL_CLOUDS = (("pyransac3d/caixa.ply", "box"), ("pyransac3d/caixa3.ply", "box"),
+               ("pyransac3d/caixa5.ply", "box"), ("pyransac3d/caixa6.ply", "cylinder"),
+               ("pyransac3d/caixa7.ply", "cylinder"), ("pyransac3d/caixa8.ply", "box"),
+               ("pcl/milk.pcd", "box"), ("pcl/milk_color.pcd", "box"))
+
+
+def real_seed_table(n_seeds: int, settings=(("default", {}), ("shape_voxels=60", {"shape_voxels": 60}))):
+    """``wreath classify`` on every unorganized real scan with RANSAC seeds 0..n_seeds-1, per
+    setting: how often the largest object gets the concept the scan shows.  One seed's
+    answer is one draw: on the noisy RealSense scans it changes with the seed."""
+    from bayes.engine import Engine, result_to_dict
+    from perception.io import load_scan
+    scans = [(rel, truth, load_scan(REAL / rel)) for rel, truth in REAL_CLOUDS if (REAL / rel).exists()]
+    if not scans:
+        return
+    print(f"\nReal scans over RANSAC seeds 0..{n_seeds - 1} (wreath classify; * = the concept the scan shows)")
+    totals = {}
+    for label, extra in settings:
+        engines = [Engine(params={"perception": {"ransac": dict(extra, seed=s)}}) for s in range(n_seeds)]
+        right_all = 0
+        for rel, truth, scan in scans:
+            answers, right = [], 0
+            for eng in engines:
+                objs = result_to_dict(eng.classify(scan))["objects"]
+                if not objs:
+                    answers.append("none")
+                    continue
+                o = max(objs, key=lambda o: float(np.prod(o["dimensions_m"])))  # the largest object
+                ok = o["concept"] in (("box", "cube") if truth == "box" else (truth,))
+                right += ok
+                answers.append(f"{o['concept']} {o['probabilities'][o['concept']]:.2f}" + ("*" if ok else ""))
+            right_all += right
+            print(f"  {label:16s} {Path(rel).name:16s} ({truth:8s}) {right}/{n_seeds}: " + ", ".join(answers))
+        totals[label] = right_all
+    print("  right answers: " + "; ".join(f"{k} {v}/{len(scans) * n_seeds}" for k, v in totals.items()))
+
+
 def fmt_row(cols, widths):
     return " | ".join(str(c).ljust(w) for c, w in zip(cols, widths))
 
@@ -247,7 +286,13 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="fewer cases (smoke test)")
     ap.add_argument("--sweep", type=int, default=20, help="random synthesized scenes for the accuracy sweep")
     ap.add_argument("--sweep-only", action="store_true", help="only the accuracy sweep")
+    ap.add_argument("--real-seeds", type=int, default=0,
+                    help="also classify the unorganized real scans with this many RANSAC seeds, "
+                         "default against shape_voxels=60")
+    ap.add_argument("--real-only", action="store_true", help="only the real-scan seed table")
     args = ap.parse_args(argv)
+    if args.real_only:
+        return real_seed_table(args.real_seeds or 5)
     if args.sweep_only:
         return print_sweep(args.sweep)
     # warm-up: imports and first-call costs stay out of the timings
@@ -428,7 +473,10 @@ def main(argv=None):
 
     if args.sweep:
         print_sweep(args.sweep)
-    print(f"\nreproduce: .venv/bin/python bench/ransac_vs_peers.py --runs {runs} --sweep {args.sweep}")
+    if args.real_seeds:
+        real_seed_table(args.real_seeds)
+    print(f"\nreproduce: .venv/bin/python bench/ransac_vs_peers.py --runs {runs} --sweep {args.sweep}"
+          + (f" --real-seeds {args.real_seeds}" if args.real_seeds else ""))
 
 
 if __name__ == "__main__":
