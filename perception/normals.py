@@ -338,7 +338,7 @@ def _normals_channels(cloud_hw3, intrinsics, noise, prefilter, radius_px, window
     nx = cv2.subtract(cv2.multiply(uy, vz), cv2.multiply(uz, vy))
     ny = cv2.subtract(cv2.multiply(uz, vx), cv2.multiply(ux, vz))
     nz = cv2.subtract(cv2.multiply(ux, vy), cv2.multiply(uy, vx))
-    norm = cv2.magnitude(cv2.magnitude(nx, ny), nz)
+    norm = _norm3(nx, ny, nz)
     # Orient towards the camera: n . P < 0.
     s = nx * X[r:-r, r:-r] + ny * Y[r:-r, r:-r] + nz * Z[r:-r, r:-r]
     good = valid[r:-r, r:-r] & (cu > 0.5) & (cv_ > 0.5) & (norm > 0)
@@ -348,6 +348,22 @@ def _normals_channels(cloud_hw3, intrinsics, noise, prefilter, radius_px, window
     out = np.full(cloud.shape, np.nan, dtype=np.float32)
     out[r:-r, r:-r] = cv2.merge([nx * inv, ny * inv, nz * inv])
     return out, info, None
+
+
+def _norm3(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``sqrt(x^2 + y^2 + z^2)`` per pixel, float32, the same bits on every run.
+
+    ``cv2.magnitude`` is not used: its SIMD body and its scalar head and tail round
+    differently, and where that split falls depends on the address of the arrays
+    (malloc's), so the same scan gave normals a few ulp apart from run to run (and,
+    rarely, other labels).  numpy's multiply, add and sqrt round each element alike.
+    """
+    out = np.multiply(x, x)
+    sq = np.multiply(y, y)
+    out += sq
+    np.multiply(z, z, out=sq)
+    out += sq
+    return np.sqrt(out, out=out)
 
 
 def _median_depth(z: np.ndarray, valid: np.ndarray) -> float:
@@ -482,7 +498,7 @@ def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     nx *= f32(intrinsics.fx)
     ny = zv
     ny *= f32(intrinsics.fy)
-    mag = cv2.magnitude(cv2.magnitude(nx, ny), nz)
+    mag = _norm3(nx, ny, nz)
     good &= mag > 0
     inv = cv2.divide(1.0, mag)
     inv[~good] = np.nan
