@@ -166,12 +166,15 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray,
         t = a + np.float32(1.0)
         t *= half
         cv2.patchNaNs(t, 0.0)
-        np.minimum(t, np.float32(m - 1), out=t)   # >= 0 for unit normals; truncation below
-        cells.append(t.astype(np.intp))   # rounds (-1, 0) to 0 as the clip did; intp: fast gather
+        np.minimum(t, np.float32(m - 1), out=t)   # >= 0 for unit normals
+        np.trunc(t, out=t)                # rounds (-1, 0) to 0 as the clip did
+        cells.append(t)
+    # the cell index trunc(x) m + trunc(y) in float32 (exact: integers below 2^24), then
+    # one conversion to intp (a fast gather) instead of two and two int64 passes
     ix, iy = cells
-    ix *= m
+    ix *= np.float32(m)
     ix += iy
-    out = lut[ix].astype(np.int32)
+    out = lut[ix.astype(np.intp)].astype(np.int32)
     out[~have] = -1
     if pb is not None:
         out[back] = _argmax_dot(tuple(pb.T), c)

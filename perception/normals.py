@@ -438,27 +438,25 @@ def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     cols = np.flatnonzero(valid[rows[0]:rows[-1] + 1].any(axis=0))
     y0, y1 = max(int(rows[0]) - margin, 0), min(int(rows[-1]) + 1 + margin, h)
     x0, x1 = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, w)
+    # the channels are written straight into NaN images of the full size
+    chans = [np.full((h, w), np.nan, dtype=np.float32) for _ in range(3)]
     if (y1 - y0) * (x1 - x0) > 0.9 * h * w or min(y1 - y0, x1 - x0) <= 2 * r:
-        chans = _normals_box(z, valid, intrinsics, noise, prefilter, r, win, 0, 0)
+        _normals_box(z, valid, intrinsics, noise, prefilter, r, win, 0, 0, chans)
     else:
-        inner = _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
-                             np.ascontiguousarray(valid[y0:y1, x0:x1]), intrinsics,
-                             noise, prefilter, r, win, y0, x0)
-        chans = []
-        for c in inner:
-            full = np.full((h, w), np.nan, dtype=np.float32)
-            full[y0:y1, x0:x1] = c
-            chans.append(full)
+        _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
+                     np.ascontiguousarray(valid[y0:y1, x0:x1]), intrinsics, noise,
+                     prefilter, r, win, y0, x0, chans)
     out = cv2.merge(chans)
     return (out, chans) if channels else out
 
 
 def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
                  noise: SensorNoise, prefilter: int, r: int, win: int, v0: int,
-                 u0: int) -> list:
+                 u0: int, out: list) -> None:
     # float32 throughout, cropped to the rows/columns that have both neighbours, and
-    # in-place arithmetic; the NaN border is added once at the end (copyMakeBorder).
-    # (v0, u0): image position of z[0, 0].  Returns the x, y, z channels of the normals.
+    # in-place arithmetic.  (v0, u0): image position of z[0, 0]; ``out``: the x, y, z
+    # channel images (full size, NaN-filled) that receive the normals of the pixels
+    # with both neighbours, ``out[c][v0 + r:v0 + h - r, u0 + r:u0 + w - r]``.
     h, w = z.shape
     f32 = np.float32
     z0 = _filtered_z0(z, valid, prefilter) if prefilter else np.where(valid, z, f32(0.0))
@@ -502,8 +500,6 @@ def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     good &= mag > 0
     inv = cv2.divide(1.0, mag)
     inv[~good] = np.nan
-    nx *= inv
-    ny *= inv
-    nz *= inv
-    return [cv2.copyMakeBorder(c, r, r, r, r, cv2.BORDER_CONSTANT, value=np.nan)
-            for c in (nx, ny, nz)]
+    at = (slice(v0 + r, v0 + h - r), slice(u0 + r, u0 + w - r))
+    for c, dst in zip((nx, ny, nz), out):
+        np.multiply(c, inv, out=dst[at])

@@ -182,8 +182,12 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     if n_px == 0 or k == 0:
         return cnt, s, so
     chunk = _MOMENT_CHUNK
-    # run starts, plus the chunk boundaries (a run never crosses a chunk)
-    starts = np.union1d(np.flatnonzero(lab[1:] != lab[:-1]) + 1, np.arange(0, n_px, chunk))
+    # run starts, plus the chunk boundaries (a run never crosses a chunk): one mask and
+    # one flatnonzero (sorted and unique by construction; np.union1d sorts them again)
+    first = np.empty(n_px, bool)
+    np.not_equal(lab[1:], lab[:-1], out=first[1:])
+    first[::chunk] = True
+    starts = np.flatnonzero(first)
     run_lab = lab[starts].astype(np.int64)
     run_len = np.diff(np.append(starts, n_px))
     sums = np.empty((9, len(starts)))
