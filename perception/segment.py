@@ -229,6 +229,51 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
 _MOMENT_CHUNK = 1 << 14
 
 
+def _label_index(labels: np.ndarray, k: int):
+    """The pixels of each label 0..k-1 in raster order: ``order[starts[r]:starts[r + 1]]``.
+
+    The same slices as ``order = np.argsort(labels.reshape(-1), kind="stable")`` with
+    ``starts = np.searchsorted(labels.reshape(-1)[order], np.arange(k + 1))``, but the
+    runs of equal labels along the rows are sorted instead of the pixels (a few
+    thousand runs, not 300k pixels) and then expanded; the pixels of negative
+    labels are left out (``starts[0]`` is 0).
+
+    Parameters
+    ----------
+    labels : ndarray (H, W) or (N,) int
+        Labels in [-1, k); -1 (or any negative) for none.
+    k : int
+
+    Returns
+    -------
+    order : ndarray (M,) int64
+        Flat pixel indices, grouped by label, ascending within each label.
+    starts : ndarray (k + 1,) int64
+    """
+    lab = np.asarray(labels).reshape(-1)
+    n = len(lab)
+    if n == 0 or k <= 0:
+        return np.zeros(0, np.int64), np.zeros(max(k, 0) + 1, np.int64)
+    first = np.empty(n, bool)
+    first[0] = True
+    np.not_equal(lab[1:], lab[:-1], out=first[1:])
+    run0 = np.flatnonzero(first)
+    run_lab = lab[run0].astype(np.int64)
+    run_len = np.diff(np.append(run0, n))
+    mine = (run_lab >= 0) & (run_lab < k)
+    run0, run_lab, run_len = run0[mine], run_lab[mine], run_len[mine]
+    starts = np.zeros(k + 1, np.int64)
+    np.cumsum(np.bincount(run_lab, run_len, minlength=k)[:k].astype(np.int64), out=starts[1:])
+    by = np.argsort(run_lab, kind="stable")
+    run0, run_len = run0[by], run_len[by]
+    total = int(starts[-1])
+    # order[j] = run0[run] + (j - first j of the run): a repeat of the offsets plus a ramp
+    out_start = np.cumsum(run_len) - run_len
+    order = np.repeat(run0 - out_start, run_len)
+    order += np.arange(total, dtype=np.int64)
+    return order, starts
+
+
 def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
     """Count and float64 sum of ``weights`` per label 0..k-1 (labels < 0 ignored).
 
@@ -1361,9 +1406,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     face_ids = np.full((h, w), -1, np.int32)
     object_ids = np.full((h, w), -1, np.int32)
     lines_map = np.zeros((h, w), bool)
-    lab_flat = labels.reshape(-1)
-    order = np.argsort(lab_flat, kind="stable")
-    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
+    order, starts = _label_index(labels, nreg)     # each region's pixels, raster order
     # Which regions are object parts: not support, on the camera side of the support.
     cand = np.zeros(nreg, bool)
     strip = np.zeros(nreg, bool)

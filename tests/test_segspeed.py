@@ -17,7 +17,7 @@ from perception.edges import (DIRECTIONS, _cc_stats, depth_edges, edge_score, la
                               normal_edges, remove_specks)
 from perception.normals import (_normals_channels, depth_jump_threshold_m, effective_sigma_m,
                                 estimate_normals)
-from perception.segment import _label_sums, _moments, segment_depth
+from perception.segment import _label_index, _label_sums, _moments, segment_depth
 from perception.sensor import KINECT_V1_NOISE, quantisation_step_m
 from perception.synth import SynthObject, random_scene, render_scene
 
@@ -75,6 +75,32 @@ def test_moments_and_label_sums_of_empty_and_all_missing():
                     3)[0].tolist() == [0, 0, 0]
     cnt, tot = _label_sums(np.array([2, 2, -1, 0, 2], np.int32), np.arange(5.0), 4)
     assert cnt.tolist() == [1, 0, 3, 0] and tot.tolist() == [3.0, 0.0, 5.0, 0.0]
+
+
+@pytest.mark.parametrize("k,missing", [(7, 0.15), (1, 0.0), (40, 0.5)])
+def test_label_index_matches_stable_argsort(k, missing):
+    rng = np.random.default_rng(11 + k)
+    lab = _blob_labels(rng, (61, 83), k, missing=missing)
+    if k > 2:
+        lab[lab == k - 1] = -1                 # a label without pixels
+    flat = lab.reshape(-1)
+    want = np.argsort(flat, kind="stable")
+    want_starts = np.searchsorted(flat[want], np.arange(k + 1))
+    order, starts = _label_index(lab, k)
+    assert starts[0] == 0 and starts[-1] == np.count_nonzero(flat >= 0)
+    for r in range(k):
+        assert np.array_equal(order[starts[r]:starts[r + 1]],
+                              want[want_starts[r]:want_starts[r + 1]]), r
+
+
+def test_label_index_of_empty_and_all_missing():
+    order, starts = _label_index(np.full((3, 4), -1, np.int32), 2)
+    assert len(order) == 0 and starts.tolist() == [0, 0, 0]
+    order, starts = _label_index(np.zeros(0, np.int32), 3)
+    assert len(order) == 0 and starts.tolist() == [0, 0, 0, 0]
+    order, starts = _label_index(np.array([1, 1, 0, -1, 1, 0], np.int32), 3)
+    assert starts.tolist() == [0, 2, 5, 5]
+    assert order[:2].tolist() == [2, 5] and order[2:5].tolist() == [0, 1, 4]
 
 
 # --------------------------------------------------------------------------- edges
