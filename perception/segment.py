@@ -566,18 +566,20 @@ def _blank_maps(h, w, keep_keys=None) -> dict:
 def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None):
     """Give unlabelled valid pixels near a segment to it when they lie on its plane."""
     h, w = seg.shape
-    free = valid & (seg < 0)
+    unl = seg < 0
+    free = valid & unl
     if not free.any():
         return seg
-    src = (seg < 0).astype(np.uint8)
-    dist, lab = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 3,
+    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
                                                 labelType=cv2.DIST_LABEL_PIXEL)
-    zero_idx = np.flatnonzero(src.reshape(-1) == 0)
+    # DIST_LABEL_PIXEL numbers the labelled (zero) pixels 1, 2, ... in raster order:
+    # their segments in that order are the lookup table
+    seg_of_zero = seg.reshape(-1)[~unl.reshape(-1)]
     cand = free & (dist <= grow_px)
     ci = np.flatnonzero(cand.reshape(-1))
-    if len(ci) == 0 or len(zero_idx) == 0:
+    if len(ci) == 0 or len(seg_of_zero) == 0:
         return seg
-    near = seg.reshape(-1)[zero_idx[lab.reshape(-1)[ci] - 1]]
+    near = seg_of_zero[lab.reshape(-1)[ci] - 1]
     nrm = np.array([pl.normal if pl is not None else (np.nan,) * 3 for pl in planes])
     off = np.array([pl.offset_m if pl is not None else np.nan for pl in planes])
     pts = cloud.reshape(-1, 3)[ci].astype(np.float64)
@@ -591,7 +593,6 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, norma
         nn = normals.reshape(-1, 3)[ci].astype(np.float64)
         cosn = np.einsum("ij,ij->i", nn, nrm[near])
         ok &= ~(cosn < np.cos(np.deg2rad(45.0)))   # NaN normals do not veto
-    
     out = seg.copy().reshape(-1)
     out[ci[ok]] = near[ok]
     return out.reshape(h, w)
@@ -755,12 +756,16 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
     oy = max(int(rows[0]) - gap_px, 0)
     ox = max(int(cols[0]) - gap_px, 0)
     crop = seg[oy:min(int(rows[-1]) + gap_px + 1, h), ox:min(int(cols[-1]) + gap_px + 1, w)]
-    labelled = crop >= 0
+    # the pair masks with OpenCV on uint8 / int16 images (half the bytes of int32, and
+    # no bool temporaries): different segments, both labelled
+    labelled = (crop >= 0).view(np.uint8)
+    crop_c = crop.astype(np.int16) if nseg < 32767 else crop
     for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
         for a, b, dist in _shift_pairs(crop, step):
-            la, lb = crop[a], crop[b]
-            m = (la != lb) & labelled[a] & labelled[b]
-            nz = cv2.findNonZero(m.view(np.uint8))     # (x, y), raster order like np.nonzero
+            m = cv2.compare(crop_c[a], crop_c[b], cv2.CMP_NE)
+            cv2.bitwise_and(m, labelled[a], dst=m)
+            cv2.bitwise_and(m, labelled[b], dst=m)
+            nz = cv2.findNonZero(m)     # (x, y), raster order like np.nonzero
             if nz is None:
                 continue
             nz = nz.reshape(-1, 2).astype(np.int64)
