@@ -601,13 +601,15 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, norma
 def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     """Add planar connected blobs of unlabelled pixels as new segments (and their planes)."""
     h, w = seg.shape
-    free = (allowed & (seg < 0)).astype(np.uint8)
+    free = (allowed & (seg < 0)).view(np.uint8)
     n, lab, stats, _ = _cc_stats(free, 8)
     if n <= 1:
         return seg, nseg, []
-    labf = lab.reshape(-1) - 1
+    # the blobs' pixels (raster order) and their blob index 0..n-2, found once
+    idx = np.flatnonzero(lab)
+    labf = lab.reshape(-1)[idx] - 1
     area = stats[1:, cv2.CC_STAT_AREA]
-    zs = np.bincount(labf[labf >= 0], chans[2][labf >= 0], minlength=n - 1)
+    zs = np.bincount(labf, chans[2][idx], minlength=n - 1)
     zmean = zs / np.maximum(area, 1)
     min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
     big = np.flatnonzero(area >= min_px)
@@ -615,8 +617,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
         return seg, nseg, []
     sub = np.full(n - 1, -1, np.int64)
     sub[big] = np.arange(len(big))
-    idx = np.flatnonzero(labf >= 0)
-    l2 = sub[labf[idx]]
+    l2 = sub[labf]
     keep = l2 >= 0
     idx, l2 = idx[keep], l2[keep]
     cnt, s1, s2 = _moments(l2, tuple(c[idx] for c in chans), len(big))
