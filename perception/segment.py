@@ -1868,15 +1868,25 @@ def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist, pix, sh
 
 # ============================================================================ completeness
 def _holes(valid, focal, z, p):
-    """Label image of missing-data holes bigger than noise dropouts (0 = none)."""
+    """Missing-data holes bigger than noise dropouts, for :func:`_complete`.
+
+    Returns
+    -------
+    tuple
+        ``(lab, stats, keep)``: the 8-connected components of the missing pixels
+        (int32 labels, 0 = valid), their ``cv2.connectedComponentsWithStats``
+        statistics, and the table ``keep`` (int32) that maps a big hole's label to
+        itself and a dropout's to 0; the hole image is ``keep[lab]``, looked up only
+        in the windows :func:`_complete` reads (a full-image gather cost more than
+        all of them).
+    """
     inval = (~valid).view(np.uint8) if valid.dtype == bool else (~valid).astype(np.uint8)
     n, lab, stats, _ = _cc_stats(np.ascontiguousarray(inval), 8)
     zmed = _median_finite(z[::4, ::4])
     dropout_px = max((0.5 * p.min_face_m * focal / max(zmed, 0.1)) ** 2, 9.0)
-    # one int32 table lookup: a big hole keeps its label, a dropout becomes 0
     keep = np.arange(n, dtype=np.int32)
     keep[1:][stats[1:, cv2.CC_STAT_AREA] <= dropout_px] = 0
-    return keep[lab.astype(np.intp)], stats     # intp: a 4x faster gather than int32
+    return lab, stats, keep
 
 
 def _median_finite(a: np.ndarray, default: float = 1.0) -> float:
@@ -1905,13 +1915,15 @@ def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> 
         return True
     # Holes: a big hole whose boundary is (nearly) all this face lies inside the face;
     # holes shared with other faces or the background are creases and silhouettes.
-    holes, hstats = holes
-    hl = holes[y0:y1, x0:x1][ring]
+    hlab, hstats, keep = holes
+    hl = keep[hlab[y0:y1, x0:x1][ring]]
     for hid in np.unique(hl[hl > 0]):
         bx, by, bw, bh = (int(v) for v in hstats[hid, :4])
         hy0, hy1 = max(by - ring_px, 0), min(by + bh + ring_px, h)
         hx0, hx1 = max(bx - ring_px, 0), min(bx + bw + ring_px, w)
-        hm = (holes[hy0:hy1, hx0:hx1] == hid).astype(np.uint8)
+        # keep[hid] == hid > 0 and keep maps no other label to hid: keep[lab] == hid
+        # exactly where lab == hid
+        hm = (hlab[hy0:hy1, hx0:hx1] == hid).astype(np.uint8)
         hring = (cv2.dilate(hm, k) > 0) & (hm == 0) & valid[hy0:hy1, hx0:hx1]
         own = float((hring & (labels[hy0:hy1, hx0:hx1] == r)).sum())
         if hring.sum() > 0 and own >= 0.8 * float(hring.sum()):

@@ -391,3 +391,23 @@ def test_pair_counts_equal_unique_and_bincount(seed):
     assert np.array_equal(got[2], np.bincount(inv, smooth.astype(float)).astype(np.int64))
     empty = _pair_counts(keys[:0], smooth[:0])
     assert all(len(e) == 0 for e in empty)
+
+
+def test_holes_keep_table_gives_the_big_holes():
+    from perception.segment import SegmentParams, _holes
+    rng = np.random.default_rng(5)
+    valid = rng.random((120, 160)) > 0.02                  # single-pixel dropouts
+    valid[30:50, 40:70] = False                            # a big hole
+    valid[90:93, 10:12] = False                            # a small one (6 px)
+    z = np.where(valid, 1.0, np.nan).astype(np.float32)
+    lab, stats, keep = _holes(valid, 525.0, z, SegmentParams())
+    img = keep[lab]
+    big = img[40, 50]
+    assert big > 0 and np.array_equal(img == big, ~valid & (lab == lab[40, 50]))
+    assert img[91, 11] == 0 and np.count_nonzero(img) == np.count_nonzero(lab == lab[40, 50]) >= 600
+    # the hole image as a full-image lookup gave it: big holes keep their label
+    n, lab2, st2, _ = cv2.connectedComponentsWithStats((~valid).astype(np.uint8), 8, cv2.CV_32S)
+    dropout = max((0.5 * 0.02 * 525.0 / 1.0) ** 2, 9.0)
+    want = np.where(st2[lab2, cv2.CC_STAT_AREA] > dropout, lab2, 0)
+    want[lab2 == 0] = 0
+    assert np.array_equal(img > 0, want > 0)
