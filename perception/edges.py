@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from .errors import ParameterError
-from .normals import _jump_coeffs, depth_jump_threshold_m
+from .normals import _jump_coeffs, _where_f32, depth_jump_threshold_m
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["DIRECTIONS", "edge_score", "normal_edges", "depth_edges", "label_edges",
@@ -295,8 +295,8 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
         # box of such pixels, and the pairs are tested there only (both ends of a
         # jump lie in it).
         ker = np.ones((2 * max_step_px + 1, 2 * max_step_px + 1), np.uint8)
-        near = cv2.erode(np.where(valid, z, np.float32(1e4)), ker)
-        spread = cv2.dilate(np.where(valid, z, np.float32(0.0)), ker)
+        near = cv2.erode(_where_f32(valid, z, 1e4), ker)
+        spread = cv2.dilate(_where_f32(valid, z, 0.0), ker)
         spread -= near
         c0, c1, c2 = coeffs[dists[0]]
         t_low = near * c2                       # (c2 z + c1) z + c0, 0.1 % below

@@ -38,7 +38,7 @@ from .cluster import cluster_normals, mode_filter
 from .edges import _cc_stats, depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
-from .normals import _normals_channels, depth_jump_threshold_m, effective_sigma_m
+from .normals import _normals_channels, _where_f32, depth_jump_threshold_m, effective_sigma_m
 from .planes import fit_plane, plane_from_moments, planes_from_moments
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
@@ -405,7 +405,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     z = xyz[2]
     zvalid = np.isfinite(z) & (z > 0)          # the normals' validity (depth only)
     valid = zvalid & np.isfinite(xyz[0]) & np.isfinite(xyz[1])
-    z = np.where(valid, z, np.float32(np.nan))
+    z = _where_f32(valid, z, np.nan)
     maps: dict = {"depth": z}
     n_valid = int(valid.sum())
     min_px_global = 30

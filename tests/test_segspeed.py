@@ -411,3 +411,18 @@ def test_holes_keep_table_gives_the_big_holes():
     want = np.where(st2[lab2, cv2.CC_STAT_AREA] > dropout, lab2, 0)
     want[lab2 == 0] = 0
     assert np.array_equal(img > 0, want > 0)
+
+
+@pytest.mark.parametrize("fill", [0.0, -0.0, 1.0, 1e4, np.nan])
+def test_where_f32_gives_np_where_bits(fill):
+    from perception.normals import _where_f32
+    rng = np.random.default_rng(9)
+    a = rng.normal(1.0, 0.5, (70, 90)).astype(np.float32)
+    a[rng.random(a.shape) < 0.1] = np.nan
+    a[rng.random(a.shape) < 0.05] = -0.0
+    mask = rng.random(a.shape) < 0.7
+    for arr, m in ((a, mask), (a[3:-4, 5:-2], mask[3:-4, 5:-2])):    # contiguous and views
+        got = _where_f32(m, arr, fill)
+        want = np.where(m, arr, np.float32(fill))
+        assert got.dtype == np.float32 and got.shape == want.shape
+        assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
