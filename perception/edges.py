@@ -426,6 +426,31 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
     return out_p[steps:steps + h, steps:steps + w].copy()
 
 
+#: Table types that :func:`_lookup` sends through ``cv2.LUT`` (no 64-bit integers there).
+_LUT_TYPES = tuple(np.dtype(t) for t in (bool, np.uint8, np.int8, np.uint16, np.int16,
+                                         np.int32, np.float32, np.float64))
+
+
+def _lookup(table: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """``table[labels]`` for int labels in [-1, len(table) - 1) (-1 reads ``table[-1]``).
+
+    With at most 255 labels (the usual segment and region counts) the labels go
+    to uint8 (-1 wraps to 255) and through ``cv2.LUT``, 3x faster than numpy's
+    gather with an intp index; more labels (or a table type not in
+    :data:`_LUT_TYPES`, those ``cv2.LUT`` keeps) use the gather.
+    """
+    table = np.asarray(table)
+    n = len(table) - 1                       # labels 0..n-1, and -1
+    if 0 <= n <= 255 and table.dtype in _LUT_TYPES:
+        dt = np.uint8 if table.dtype == bool else table.dtype
+        t = np.zeros(256, dt)
+        t[:n] = table[:n]
+        t[255] = table[-1]
+        out = cv2.LUT(np.asarray(labels).astype(np.uint8), t)
+        return out.view(bool) if table.dtype == bool else out
+    return table[np.asarray(labels).astype(np.intp)]   # intp: a 4x faster gather than int32
+
+
 def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
     """Drop connected edge blobs smaller than ``min_area_px`` (noise on grazing surfaces).
 
@@ -450,7 +475,7 @@ def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
     n, lab, stats, _ = _cc_stats(np.ascontiguousarray(e[y0:y1, x0:x1]).view(np.uint8), 8)
     keep = stats[:, cv2.CC_STAT_AREA] >= min_area_px
     keep[0] = False
-    out[y0:y1, x0:x1] = keep[lab.astype(np.intp)]   # intp: a 4x faster gather than int32
+    out[y0:y1, x0:x1] = _lookup(np.append(keep, False), lab)   # lab >= 0
     return out
 
 

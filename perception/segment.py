@@ -35,7 +35,7 @@ import numpy as np
 
 from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import cluster_normals, mode_filter
-from .edges import _cc_stats, depth_edges, label_edges, normal_edges, remove_specks
+from .edges import _cc_stats, _lookup, depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
 from .normals import _normals_channels, _where_f32, depth_jump_threshold_m, effective_sigma_m
@@ -466,7 +466,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     keep = cnt >= min_px
     remap = np.full(max(ncc, 1), -1, np.int32)
     remap[1:][keep] = np.arange(int(keep.sum()))
-    seg = remap[cc.astype(np.intp)]       # an intp index gathers 4x faster than int32
+    seg = _lookup(np.append(remap, np.int32(-1)), cc)   # cc >= 0: the appended -1 is not read
     nseg = int(keep.sum())
     lap("components")
     if nseg == 0:
@@ -502,7 +502,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     regions, region_of, reg_planes, reg_curved, reg_moments = _merge(
         seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
     # one table lookup; index -1 (unlabelled) reads the appended -1
-    labels = np.append(region_of, -1).astype(np.int32)[seg.astype(np.intp)]
+    labels = _lookup(np.append(region_of, -1).astype(np.int32), seg)
     maps["labels"] = labels
     lap("merge")
 
@@ -531,7 +531,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     is_support = np.concatenate([is_support, np.zeros(len(reg_planes) - nreg, bool)])
     rcnt = reg_moments[0]
     maps["labels"] = labels
-    support_mask = np.append(is_support, False)[labels.astype(np.intp)]  # -1 reads False
+    support_mask = _lookup(np.append(is_support, False), labels)  # -1 reads False
     maps["support"] = support_mask
     lap("support")
 

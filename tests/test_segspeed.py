@@ -426,3 +426,16 @@ def test_where_f32_gives_np_where_bits(fill):
         want = np.where(m, arr, np.float32(fill))
         assert got.dtype == np.float32 and got.shape == want.shape
         assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
+
+
+@pytest.mark.parametrize("n", [1, 20, 255, 256, 400])
+@pytest.mark.parametrize("dt", [bool, np.int32, np.int64, np.float32])
+def test_lookup_matches_numpy_indexing(n, dt):
+    from perception.edges import _lookup
+    rng = np.random.default_rng(n)
+    lab = rng.integers(-1, n, (47, 53)).astype(np.int32)      # -1 reads the last entry
+    table = rng.normal(0, 100, n + 1).astype(dt)
+    got = _lookup(table, lab)
+    want = table[lab]
+    assert got.dtype == want.dtype and got.shape == lab.shape
+    assert np.array_equal(got, want)
