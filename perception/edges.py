@@ -280,7 +280,10 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
             out[y0:y1, x0:x1] = depth_edges(z[y0:y1, x0:x1], focal_px, noise, k_sigma,
                                             max_step_px)
         return out
-    zmin = np.float32(np.min(z[valid]))
+    # no missing pixel but NaN (the usual case): the smallest valid depth is the NaN-ignoring
+    # minimum, without gathering the valid pixels
+    nan_only = np.array_equal(valid, np.isfinite(z))
+    zmin = np.float32(np.fmin.reduce(z, axis=None) if nan_only else np.min(z[valid]))
     pairs = [(step, dy, dx) for step in range(1, max_step_px + 1) for dy, dx in DIRECTIONS]
     dists = sorted({step * (2 ** 0.5 if dy and dx else 1.0) for step, dy, dx in pairs})
     coeffs = {d: _jump_coeffs(d, focal_px, noise, k_sigma) for d in dists}
@@ -288,7 +291,7 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     # that in float32), so thr(min(za, zb)) = min(thr(za), thr(zb)): one threshold image
     # per distance instead of one per pixel pair.
     if all(c2 * zmin + c1 >= 0 for _, c1, c2 in coeffs.values()):
-        zn = z if np.array_equal(valid, np.isfinite(z)) else np.where(valid, z, np.float32(np.nan))
+        zn = z if nan_only else np.where(valid, z, np.float32(np.nan))
         # A pair can only jump where the valid depths within max_step_px span more
         # than the smallest threshold at the nearest of them (the shortest distance's;
         # thresholds rise with distance and depth): a min and a max filter find the
