@@ -496,15 +496,18 @@ def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
         d *= okf
         der.append((cv2.boxFilter(d, **box), cv2.boxFilter(okf, **box)))
     (su, cu), (sv, cv_) = der
-    good = valid[inner] & (cu > 0.5) & (cv_ > 0.5)
+    # A normal is undefined where a count is 0, the centre is missing or the vector is 0:
+    # IEEE arithmetic makes those NaN by itself (0 / 0 in the slopes, a NaN centre depth,
+    # 1 / 0 = inf times 0), with the same values everywhere else as explicit masks.
     cu *= f32(2 * r)
     cv_ *= f32(2 * r)
-    zu = cv2.divide(su, cu)  # 0 where the count is 0; those pixels are not ``good``
-    zv = cv2.divide(sv, cv_)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zu = np.divide(su, cu, out=su)
+        zv = np.divide(sv, cv_, out=sv)
     uc = (np.arange(u0 + r, u0 + w - r, dtype=f32) - f32(intrinsics.cx))[None, :]
     vc = (np.arange(v0 + r, v0 + h - r, dtype=f32) - f32(intrinsics.cy))[:, None]
     nz = uc * zu
-    nz += z0[inner]
+    nz += _where_f32(valid[inner], z0[inner], np.nan)
     nz += vc * zv
     np.negative(nz, out=nz)
     nx = zu
@@ -512,9 +515,9 @@ def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     ny = zv
     ny *= f32(intrinsics.fy)
     mag = _norm3(nx, ny, nz)
-    good &= mag > 0
-    inv = cv2.divide(1.0, mag)
-    inv[~good] = np.nan
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.divide(f32(1.0), mag, out=mag)
     at = (slice(v0 + r, v0 + h - r), slice(u0 + r, u0 + w - r))
-    for c, dst in zip((nx, ny, nz), out):
-        np.multiply(c, inv, out=dst[at])
+    with np.errstate(invalid="ignore"):
+        for c, dst in zip((nx, ny, nz), out):
+            np.multiply(c, inv, out=dst[at])
