@@ -439,3 +439,28 @@ def test_lookup_matches_numpy_indexing(n, dt):
     want = table[lab]
     assert got.dtype == want.dtype and got.shape == lab.shape
     assert np.array_equal(got, want)
+
+
+def test_normal_length_does_not_depend_on_array_addresses():
+    # cv2.magnitude rounds its SIMD body and its unaligned head differently, so the
+    # same normals came out a few ulp apart when malloc placed the temporaries
+    # elsewhere; _norm3 rounds every element alike wherever the arrays lie
+    from perception.normals import _norm3
+    rng = np.random.default_rng(4)
+    n = 4099
+    base = [rng.normal(0, 1, n + 8).astype(np.float32) for _ in range(3)]
+    want = None
+    for off in range(8):                     # 0..28 bytes past the allocation
+        x, y, z = (np.ascontiguousarray(b[:n]) for b in base)
+        shifted = []
+        for c in (x, y, z):
+            buf = np.empty(n + 8, np.float32)
+            v = buf[off:off + n]
+            v[...] = c
+            shifted.append(v)
+        got = _norm3(*shifted)
+        ref = np.sqrt(x * x + y * y + z * z)
+        assert np.array_equal(got.view(np.uint32), ref.view(np.uint32))
+        if want is None:
+            want = got.copy()
+        assert np.array_equal(got.view(np.uint32), want.view(np.uint32)), off
