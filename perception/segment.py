@@ -473,7 +473,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
         maps.update(_blank_maps(h, w, keep_keys=maps))
         timings["total"] = round((clock() - t_all) * 1000.0, 3)
         return _empty((h, w), maps, timings)
-    maps["segments"] = seg.copy()
+    maps["segments"] = seg      # never written in place below (growth makes new arrays)
 
     # 4b. planes, growth into the edge bands -------------------------------------------------
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg, step=3)
