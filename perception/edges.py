@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from .errors import ParameterError
-from .normals import _jump_coeffs, depth_jump_threshold_m
+from .normals import _jump_coeffs, _where_f32, depth_jump_threshold_m
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["DIRECTIONS", "edge_score", "normal_edges", "depth_edges", "label_edges",
@@ -280,7 +280,10 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
             out[y0:y1, x0:x1] = depth_edges(z[y0:y1, x0:x1], focal_px, noise, k_sigma,
                                             max_step_px)
         return out
-    zmin = np.float32(np.min(z[valid]))
+    # no missing pixel but NaN (the usual case): the smallest valid depth is the NaN-ignoring
+    # minimum, without gathering the valid pixels
+    nan_only = np.array_equal(valid, np.isfinite(z))
+    zmin = np.float32(np.fmin.reduce(z, axis=None) if nan_only else np.min(z[valid]))
     pairs = [(step, dy, dx) for step in range(1, max_step_px + 1) for dy, dx in DIRECTIONS]
     dists = sorted({step * (2 ** 0.5 if dy and dx else 1.0) for step, dy, dx in pairs})
     coeffs = {d: _jump_coeffs(d, focal_px, noise, k_sigma) for d in dists}
@@ -288,15 +291,15 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     # that in float32), so thr(min(za, zb)) = min(thr(za), thr(zb)): one threshold image
     # per distance instead of one per pixel pair.
     if all(c2 * zmin + c1 >= 0 for _, c1, c2 in coeffs.values()):
-        zn = z if np.array_equal(valid, np.isfinite(z)) else np.where(valid, z, np.float32(np.nan))
+        zn = z if nan_only else np.where(valid, z, np.float32(np.nan))
         # A pair can only jump where the valid depths within max_step_px span more
         # than the smallest threshold at the nearest of them (the shortest distance's;
         # thresholds rise with distance and depth): a min and a max filter find the
         # box of such pixels, and the pairs are tested there only (both ends of a
         # jump lie in it).
         ker = np.ones((2 * max_step_px + 1, 2 * max_step_px + 1), np.uint8)
-        near = cv2.erode(np.where(valid, z, np.float32(1e4)), ker)
-        spread = cv2.dilate(np.where(valid, z, np.float32(0.0)), ker)
+        near = cv2.erode(_where_f32(valid, z, 1e4), ker)
+        spread = cv2.dilate(_where_f32(valid, z, 0.0), ker)
         spread -= near
         c0, c1, c2 = coeffs[dists[0]]
         t_low = near * c2                       # (c2 z + c1) z + c0, 0.1 % below
@@ -426,6 +429,31 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
     return out_p[steps:steps + h, steps:steps + w].copy()
 
 
+#: Table types that :func:`_lookup` sends through ``cv2.LUT`` (no 64-bit integers there).
+_LUT_TYPES = tuple(np.dtype(t) for t in (bool, np.uint8, np.int8, np.uint16, np.int16,
+                                         np.int32, np.float32, np.float64))
+
+
+def _lookup(table: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """``table[labels]`` for int labels in [-1, len(table) - 1) (-1 reads ``table[-1]``).
+
+    With at most 255 labels (the usual segment and region counts) the labels go
+    to uint8 (-1 wraps to 255) and through ``cv2.LUT``, 3x faster than numpy's
+    gather with an intp index; more labels (or a table type not in
+    :data:`_LUT_TYPES`, those ``cv2.LUT`` keeps) use the gather.
+    """
+    table = np.asarray(table)
+    n = len(table) - 1                       # labels 0..n-1, and -1
+    if 0 <= n <= 255 and table.dtype in _LUT_TYPES:
+        dt = np.uint8 if table.dtype == bool else table.dtype
+        t = np.zeros(256, dt)
+        t[:n] = table[:n]
+        t[255] = table[-1]
+        out = cv2.LUT(np.asarray(labels).astype(np.uint8), t)
+        return out.view(bool) if table.dtype == bool else out
+    return table[np.asarray(labels).astype(np.intp)]   # intp: a 4x faster gather than int32
+
+
 def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
     """Drop connected edge blobs smaller than ``min_area_px`` (noise on grazing surfaces).
 
@@ -450,7 +478,7 @@ def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
     n, lab, stats, _ = _cc_stats(np.ascontiguousarray(e[y0:y1, x0:x1]).view(np.uint8), 8)
     keep = stats[:, cv2.CC_STAT_AREA] >= min_area_px
     keep[0] = False
-    out[y0:y1, x0:x1] = keep[lab.astype(np.intp)]   # intp: a 4x faster gather than int32
+    out[y0:y1, x0:x1] = _lookup(np.append(keep, False), lab)   # lab >= 0
     return out
 
 

@@ -208,16 +208,31 @@ def prefilter_depth(depth_m: np.ndarray, ksize: int = 5) -> np.ndarray:
     return out
 
 
+def _where_f32(mask: np.ndarray, a: np.ndarray, fill: float) -> np.ndarray:
+    """``np.where(mask, a, np.float32(fill))`` for a 2-D float32 ``a`` and bool ``mask``.
+
+    The same bits, by OpenCV's masked copy (a fresh masked ``bitwise_and`` is 0.0
+    outside the mask; other fills go into a filled image): 40 % faster than
+    ``np.where`` with a bool condition on a 640x480 image.
+    """
+    m = mask.view(np.uint8)
+    if fill == 0.0 and np.copysign(1.0, fill) > 0:
+        return cv2.bitwise_and(a, a, mask=m)
+    out = np.full(a.shape, fill, np.float32)
+    cv2.copyTo(a, m, out)
+    return out
+
+
 def _filtered_z0(d: np.ndarray, valid: np.ndarray, ksize: int) -> np.ndarray:
     """:func:`prefilter_depth` with 0 (not NaN) at the missing pixels."""
     # Holes filled once with 0 and once with a far value shift the median k/2 ranks
     # down and up; their mean is unbiased on a locally linear surface.
     big = np.float32(1e4)
-    z0 = np.where(valid, d, np.float32(0.0))
+    z0 = _where_f32(valid, d, 0.0)
     if ksize in (0, 1):
         return z0
     lo = cv2.medianBlur(z0, ksize)
-    hi = cv2.medianBlur(np.where(valid, d, big), ksize)
+    hi = cv2.medianBlur(_where_f32(valid, d, big), ksize)
     ok = valid & (lo > 0) & (hi < big)
     lo += hi
     lo *= np.float32(0.5)
@@ -338,7 +353,7 @@ def _normals_channels(cloud_hw3, intrinsics, noise, prefilter, radius_px, window
     nx = cv2.subtract(cv2.multiply(uy, vz), cv2.multiply(uz, vy))
     ny = cv2.subtract(cv2.multiply(uz, vx), cv2.multiply(ux, vz))
     nz = cv2.subtract(cv2.multiply(ux, vy), cv2.multiply(uy, vx))
-    norm = cv2.magnitude(cv2.magnitude(nx, ny), nz)
+    norm = _norm3(nx, ny, nz)
     # Orient towards the camera: n . P < 0.
     s = nx * X[r:-r, r:-r] + ny * Y[r:-r, r:-r] + nz * Z[r:-r, r:-r]
     good = valid[r:-r, r:-r] & (cu > 0.5) & (cv_ > 0.5) & (norm > 0)
@@ -348,6 +363,22 @@ def _normals_channels(cloud_hw3, intrinsics, noise, prefilter, radius_px, window
     out = np.full(cloud.shape, np.nan, dtype=np.float32)
     out[r:-r, r:-r] = cv2.merge([nx * inv, ny * inv, nz * inv])
     return out, info, None
+
+
+def _norm3(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``sqrt(x^2 + y^2 + z^2)`` per pixel, float32, the same bits on every run.
+
+    ``cv2.magnitude`` is not used: its SIMD body and its scalar head and tail round
+    differently, and where that split falls depends on the address of the arrays
+    (malloc's), so the same scan gave normals a few ulp apart from run to run (and,
+    rarely, other labels).  numpy's multiply, add and sqrt round each element alike.
+    """
+    out = np.multiply(x, x)
+    sq = np.multiply(y, y)
+    out += sq
+    np.multiply(z, z, out=sq)
+    out += sq
+    return np.sqrt(out, out=out)
 
 
 def _median_depth(z: np.ndarray, valid: np.ndarray) -> float:
@@ -422,32 +453,30 @@ def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     cols = np.flatnonzero(valid[rows[0]:rows[-1] + 1].any(axis=0))
     y0, y1 = max(int(rows[0]) - margin, 0), min(int(rows[-1]) + 1 + margin, h)
     x0, x1 = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, w)
+    # the channels are written straight into NaN images of the full size
+    chans = [np.full((h, w), np.nan, dtype=np.float32) for _ in range(3)]
     if (y1 - y0) * (x1 - x0) > 0.9 * h * w or min(y1 - y0, x1 - x0) <= 2 * r:
-        chans = _normals_box(z, valid, intrinsics, noise, prefilter, r, win, 0, 0)
+        _normals_box(z, valid, intrinsics, noise, prefilter, r, win, 0, 0, chans)
     else:
-        inner = _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
-                             np.ascontiguousarray(valid[y0:y1, x0:x1]), intrinsics,
-                             noise, prefilter, r, win, y0, x0)
-        chans = []
-        for c in inner:
-            full = np.full((h, w), np.nan, dtype=np.float32)
-            full[y0:y1, x0:x1] = c
-            chans.append(full)
+        _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
+                     np.ascontiguousarray(valid[y0:y1, x0:x1]), intrinsics, noise,
+                     prefilter, r, win, y0, x0, chans)
     out = cv2.merge(chans)
     return (out, chans) if channels else out
 
 
 def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
                  noise: SensorNoise, prefilter: int, r: int, win: int, v0: int,
-                 u0: int) -> list:
+                 u0: int, out: list) -> None:
     # float32 throughout, cropped to the rows/columns that have both neighbours, and
-    # in-place arithmetic; the NaN border is added once at the end (copyMakeBorder).
-    # (v0, u0): image position of z[0, 0].  Returns the x, y, z channels of the normals.
+    # in-place arithmetic.  (v0, u0): image position of z[0, 0]; ``out``: the x, y, z
+    # channel images (full size, NaN-filled) that receive the normals of the pixels
+    # with both neighbours, ``out[c][v0 + r:v0 + h - r, u0 + r:u0 + w - r]``.
     h, w = z.shape
     f32 = np.float32
-    z0 = _filtered_z0(z, valid, prefilter) if prefilter else np.where(valid, z, f32(0.0))
+    z0 = _filtered_z0(z, valid, prefilter) if prefilter else _where_f32(valid, z, 0.0)
     inner = (slice(r, h - r), slice(r, w - r))
-    zt = np.where(valid[inner], z0[inner], f32(1.0))
+    zt = _where_f32(valid[inner], z0[inner], 1.0)
     c0, c1, c2 = _jump_coeffs(2 * r, float(intrinsics.fx), noise)
     thr = zt * c2  # depth_jump_threshold_m in place: (c2 z + c1) z + c0
     thr += c1
@@ -467,27 +496,28 @@ def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
         d *= okf
         der.append((cv2.boxFilter(d, **box), cv2.boxFilter(okf, **box)))
     (su, cu), (sv, cv_) = der
-    good = valid[inner] & (cu > 0.5) & (cv_ > 0.5)
+    # A normal is undefined where a count is 0, the centre is missing or the vector is 0:
+    # IEEE arithmetic makes those NaN by itself (0 / 0 in the slopes, a NaN centre depth,
+    # 1 / 0 = inf times 0), with the same values everywhere else as explicit masks.
     cu *= f32(2 * r)
     cv_ *= f32(2 * r)
-    zu = cv2.divide(su, cu)  # 0 where the count is 0; those pixels are not ``good``
-    zv = cv2.divide(sv, cv_)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zu = np.divide(su, cu, out=su)
+        zv = np.divide(sv, cv_, out=sv)
     uc = (np.arange(u0 + r, u0 + w - r, dtype=f32) - f32(intrinsics.cx))[None, :]
     vc = (np.arange(v0 + r, v0 + h - r, dtype=f32) - f32(intrinsics.cy))[:, None]
     nz = uc * zu
-    nz += z0[inner]
+    nz += _where_f32(valid[inner], z0[inner], np.nan)
     nz += vc * zv
     np.negative(nz, out=nz)
     nx = zu
     nx *= f32(intrinsics.fx)
     ny = zv
     ny *= f32(intrinsics.fy)
-    mag = cv2.magnitude(cv2.magnitude(nx, ny), nz)
-    good &= mag > 0
-    inv = cv2.divide(1.0, mag)
-    inv[~good] = np.nan
-    nx *= inv
-    ny *= inv
-    nz *= inv
-    return [cv2.copyMakeBorder(c, r, r, r, r, cv2.BORDER_CONSTANT, value=np.nan)
-            for c in (nx, ny, nz)]
+    mag = _norm3(nx, ny, nz)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = np.divide(f32(1.0), mag, out=mag)
+    at = (slice(v0 + r, v0 + h - r), slice(u0 + r, u0 + w - r))
+    with np.errstate(invalid="ignore"):
+        for c, dst in zip((nx, ny, nz), out):
+            np.multiply(c, inv, out=dst[at])

@@ -35,10 +35,10 @@ import numpy as np
 
 from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import cluster_normals, mode_filter
-from .edges import _cc_stats, depth_edges, label_edges, normal_edges, remove_specks
+from .edges import _cc_stats, _lookup, depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
-from .normals import _normals_channels, depth_jump_threshold_m, effective_sigma_m
+from .normals import _normals_channels, _where_f32, depth_jump_threshold_m, effective_sigma_m
 from .planes import fit_plane, plane_from_moments, planes_from_moments
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
@@ -182,8 +182,12 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     if n_px == 0 or k == 0:
         return cnt, s, so
     chunk = _MOMENT_CHUNK
-    # run starts, plus the chunk boundaries (a run never crosses a chunk)
-    starts = np.union1d(np.flatnonzero(lab[1:] != lab[:-1]) + 1, np.arange(0, n_px, chunk))
+    # run starts, plus the chunk boundaries (a run never crosses a chunk): one mask and
+    # one flatnonzero (sorted and unique by construction; np.union1d sorts them again)
+    first = np.empty(n_px, bool)
+    np.not_equal(lab[1:], lab[:-1], out=first[1:])
+    first[::chunk] = True
+    starts = np.flatnonzero(first)
     run_lab = lab[starts].astype(np.int64)
     run_len = np.diff(np.append(starts, n_px))
     sums = np.empty((9, len(starts)))
@@ -223,6 +227,51 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
 
 #: Pixels per chunk of :func:`_moments` (9 float64 rows of this length, 1.2 MB, stay in L2).
 _MOMENT_CHUNK = 1 << 14
+
+
+def _label_index(labels: np.ndarray, k: int):
+    """The pixels of each label 0..k-1 in raster order: ``order[starts[r]:starts[r + 1]]``.
+
+    The same slices as ``order = np.argsort(labels.reshape(-1), kind="stable")`` with
+    ``starts = np.searchsorted(labels.reshape(-1)[order], np.arange(k + 1))``, but the
+    runs of equal labels along the rows are sorted instead of the pixels (a few
+    thousand runs, not 300k pixels) and then expanded; the pixels of negative
+    labels are left out (``starts[0]`` is 0).
+
+    Parameters
+    ----------
+    labels : ndarray (H, W) or (N,) int
+        Labels in [-1, k); -1 (or any negative) for none.
+    k : int
+
+    Returns
+    -------
+    order : ndarray (M,) int64
+        Flat pixel indices, grouped by label, ascending within each label.
+    starts : ndarray (k + 1,) int64
+    """
+    lab = np.asarray(labels).reshape(-1)
+    n = len(lab)
+    if n == 0 or k <= 0:
+        return np.zeros(0, np.int64), np.zeros(max(k, 0) + 1, np.int64)
+    first = np.empty(n, bool)
+    first[0] = True
+    np.not_equal(lab[1:], lab[:-1], out=first[1:])
+    run0 = np.flatnonzero(first)
+    run_lab = lab[run0].astype(np.int64)
+    run_len = np.diff(np.append(run0, n))
+    mine = (run_lab >= 0) & (run_lab < k)
+    run0, run_lab, run_len = run0[mine], run_lab[mine], run_len[mine]
+    starts = np.zeros(k + 1, np.int64)
+    np.cumsum(np.bincount(run_lab, run_len, minlength=k)[:k].astype(np.int64), out=starts[1:])
+    by = np.argsort(run_lab, kind="stable")
+    run0, run_len = run0[by], run_len[by]
+    total = int(starts[-1])
+    # order[j] = run0[run] + (j - first j of the run): a repeat of the offsets plus a ramp
+    out_start = np.cumsum(run_len) - run_len
+    order = np.repeat(run0 - out_start, run_len)
+    order += np.arange(total, dtype=np.int64)
+    return order, starts
 
 
 def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
@@ -356,7 +405,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     z = xyz[2]
     zvalid = np.isfinite(z) & (z > 0)          # the normals' validity (depth only)
     valid = zvalid & np.isfinite(xyz[0]) & np.isfinite(xyz[1])
-    z = np.where(valid, z, np.float32(np.nan))
+    z = _where_f32(valid, z, np.nan)
     maps: dict = {"depth": z}
     n_valid = int(valid.sum())
     min_px_global = 30
@@ -417,14 +466,14 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     keep = cnt >= min_px
     remap = np.full(max(ncc, 1), -1, np.int32)
     remap[1:][keep] = np.arange(int(keep.sum()))
-    seg = remap[cc.astype(np.intp)]       # an intp index gathers 4x faster than int32
+    seg = _lookup(np.append(remap, np.int32(-1)), cc)   # cc >= 0: the appended -1 is not read
     nseg = int(keep.sum())
     lap("components")
     if nseg == 0:
         maps.update(_blank_maps(h, w, keep_keys=maps))
         timings["total"] = round((clock() - t_all) * 1000.0, 3)
         return _empty((h, w), maps, timings)
-    maps["segments"] = seg.copy()
+    maps["segments"] = seg      # never written in place below (growth makes new arrays)
 
     # 4b. planes, growth into the edge bands -------------------------------------------------
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg, step=3)
@@ -453,7 +502,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     regions, region_of, reg_planes, reg_curved, reg_moments = _merge(
         seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
     # one table lookup; index -1 (unlabelled) reads the appended -1
-    labels = np.append(region_of, -1).astype(np.int32)[seg.astype(np.intp)]
+    labels = _lookup(np.append(region_of, -1).astype(np.int32), seg)
     maps["labels"] = labels
     lap("merge")
 
@@ -482,7 +531,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     is_support = np.concatenate([is_support, np.zeros(len(reg_planes) - nreg, bool)])
     rcnt = reg_moments[0]
     maps["labels"] = labels
-    support_mask = np.append(is_support, False)[labels.astype(np.intp)]  # -1 reads False
+    support_mask = _lookup(np.append(is_support, False), labels)  # -1 reads False
     maps["support"] = support_mask
     lap("support")
 
@@ -517,18 +566,20 @@ def _blank_maps(h, w, keep_keys=None) -> dict:
 def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None):
     """Give unlabelled valid pixels near a segment to it when they lie on its plane."""
     h, w = seg.shape
-    free = valid & (seg < 0)
+    unl = seg < 0
+    free = valid & unl
     if not free.any():
         return seg
-    src = (seg < 0).astype(np.uint8)
-    dist, lab = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 3,
+    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
                                                 labelType=cv2.DIST_LABEL_PIXEL)
-    zero_idx = np.flatnonzero(src.reshape(-1) == 0)
+    # DIST_LABEL_PIXEL numbers the labelled (zero) pixels 1, 2, ... in raster order:
+    # their segments in that order are the lookup table
+    seg_of_zero = seg.reshape(-1)[~unl.reshape(-1)]
     cand = free & (dist <= grow_px)
     ci = np.flatnonzero(cand.reshape(-1))
-    if len(ci) == 0 or len(zero_idx) == 0:
+    if len(ci) == 0 or len(seg_of_zero) == 0:
         return seg
-    near = seg.reshape(-1)[zero_idx[lab.reshape(-1)[ci] - 1]]
+    near = seg_of_zero[lab.reshape(-1)[ci] - 1]
     nrm = np.array([pl.normal if pl is not None else (np.nan,) * 3 for pl in planes])
     off = np.array([pl.offset_m if pl is not None else np.nan for pl in planes])
     pts = cloud.reshape(-1, 3)[ci].astype(np.float64)
@@ -542,7 +593,6 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, norma
         nn = normals.reshape(-1, 3)[ci].astype(np.float64)
         cosn = np.einsum("ij,ij->i", nn, nrm[near])
         ok &= ~(cosn < np.cos(np.deg2rad(45.0)))   # NaN normals do not veto
-    
     out = seg.copy().reshape(-1)
     out[ci[ok]] = near[ok]
     return out.reshape(h, w)
@@ -551,13 +601,15 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, norma
 def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     """Add planar connected blobs of unlabelled pixels as new segments (and their planes)."""
     h, w = seg.shape
-    free = (allowed & (seg < 0)).astype(np.uint8)
+    free = (allowed & (seg < 0)).view(np.uint8)
     n, lab, stats, _ = _cc_stats(free, 8)
     if n <= 1:
         return seg, nseg, []
-    labf = lab.reshape(-1) - 1
+    # the blobs' pixels (raster order) and their blob index 0..n-2, found once
+    idx = np.flatnonzero(lab)
+    labf = lab.reshape(-1)[idx] - 1
     area = stats[1:, cv2.CC_STAT_AREA]
-    zs = np.bincount(labf[labf >= 0], chans[2][labf >= 0], minlength=n - 1)
+    zs = np.bincount(labf, chans[2][idx], minlength=n - 1)
     zmean = zs / np.maximum(area, 1)
     min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
     big = np.flatnonzero(area >= min_px)
@@ -565,8 +617,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
         return seg, nseg, []
     sub = np.full(n - 1, -1, np.int64)
     sub[big] = np.arange(len(big))
-    idx = np.flatnonzero(labf >= 0)
-    l2 = sub[labf[idx]]
+    l2 = sub[labf]
     keep = l2 >= 0
     idx, l2 = idx[keep], l2[keep]
     cnt, s1, s2 = _moments(l2, tuple(c[idx] for c in chans), len(big))
@@ -706,12 +757,16 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
     oy = max(int(rows[0]) - gap_px, 0)
     ox = max(int(cols[0]) - gap_px, 0)
     crop = seg[oy:min(int(rows[-1]) + gap_px + 1, h), ox:min(int(cols[-1]) + gap_px + 1, w)]
-    labelled = crop >= 0
+    # the pair masks with OpenCV on uint8 / int16 images (half the bytes of int32, and
+    # no bool temporaries): different segments, both labelled
+    labelled = (crop >= 0).view(np.uint8)
+    crop_c = crop.astype(np.int16) if nseg < 32767 else crop
     for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
         for a, b, dist in _shift_pairs(crop, step):
-            la, lb = crop[a], crop[b]
-            m = (la != lb) & labelled[a] & labelled[b]
-            nz = cv2.findNonZero(m.view(np.uint8))     # (x, y), raster order like np.nonzero
+            m = cv2.compare(crop_c[a], crop_c[b], cv2.CMP_NE)
+            cv2.bitwise_and(m, labelled[a], dst=m)
+            cv2.bitwise_and(m, labelled[b], dst=m)
+            nz = cv2.findNonZero(m)     # (x, y), raster order like np.nonzero
             if nz is None:
                 continue
             nz = nz.reshape(-1, 2).astype(np.int64)
@@ -1357,9 +1412,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     face_ids = np.full((h, w), -1, np.int32)
     object_ids = np.full((h, w), -1, np.int32)
     lines_map = np.zeros((h, w), bool)
-    lab_flat = labels.reshape(-1)
-    order = np.argsort(lab_flat, kind="stable")
-    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
+    order, starts = _label_index(labels, nreg)     # each region's pixels, raster order
     # Which regions are object parts: not support, on the camera side of the support.
     cand = np.zeros(nreg, bool)
     strip = np.zeros(nreg, bool)
@@ -1815,15 +1868,25 @@ def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist, pix, sh
 
 # ============================================================================ completeness
 def _holes(valid, focal, z, p):
-    """Label image of missing-data holes bigger than noise dropouts (0 = none)."""
+    """Missing-data holes bigger than noise dropouts, for :func:`_complete`.
+
+    Returns
+    -------
+    tuple
+        ``(lab, stats, keep)``: the 8-connected components of the missing pixels
+        (int32 labels, 0 = valid), their ``cv2.connectedComponentsWithStats``
+        statistics, and the table ``keep`` (int32) that maps a big hole's label to
+        itself and a dropout's to 0; the hole image is ``keep[lab]``, looked up only
+        in the windows :func:`_complete` reads (a full-image gather cost more than
+        all of them).
+    """
     inval = (~valid).view(np.uint8) if valid.dtype == bool else (~valid).astype(np.uint8)
     n, lab, stats, _ = _cc_stats(np.ascontiguousarray(inval), 8)
     zmed = _median_finite(z[::4, ::4])
     dropout_px = max((0.5 * p.min_face_m * focal / max(zmed, 0.1)) ** 2, 9.0)
-    # one int32 table lookup: a big hole keeps its label, a dropout becomes 0
     keep = np.arange(n, dtype=np.int32)
     keep[1:][stats[1:, cv2.CC_STAT_AREA] <= dropout_px] = 0
-    return keep[lab.astype(np.intp)], stats     # intp: a 4x faster gather than int32
+    return lab, stats, keep
 
 
 def _median_finite(a: np.ndarray, default: float = 1.0) -> float:
@@ -1852,13 +1915,15 @@ def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> 
         return True
     # Holes: a big hole whose boundary is (nearly) all this face lies inside the face;
     # holes shared with other faces or the background are creases and silhouettes.
-    holes, hstats = holes
-    hl = holes[y0:y1, x0:x1][ring]
+    hlab, hstats, keep = holes
+    hl = keep[hlab[y0:y1, x0:x1][ring]]
     for hid in np.unique(hl[hl > 0]):
         bx, by, bw, bh = (int(v) for v in hstats[hid, :4])
         hy0, hy1 = max(by - ring_px, 0), min(by + bh + ring_px, h)
         hx0, hx1 = max(bx - ring_px, 0), min(bx + bw + ring_px, w)
-        hm = (holes[hy0:hy1, hx0:hx1] == hid).astype(np.uint8)
+        # keep[hid] == hid > 0 and keep maps no other label to hid: keep[lab] == hid
+        # exactly where lab == hid
+        hm = (hlab[hy0:hy1, hx0:hx1] == hid).astype(np.uint8)
         hring = (cv2.dilate(hm, k) > 0) & (hm == 0) & valid[hy0:hy1, hx0:hx1]
         own = float((hring & (labels[hy0:hy1, hx0:hx1] == r)).sum())
         if hring.sum() > 0 and own >= 0.8 * float(hring.sum()):

@@ -17,7 +17,7 @@ from perception.edges import (DIRECTIONS, _cc_stats, depth_edges, edge_score, la
                               normal_edges, remove_specks)
 from perception.normals import (_normals_channels, depth_jump_threshold_m, effective_sigma_m,
                                 estimate_normals)
-from perception.segment import _label_sums, _moments, segment_depth
+from perception.segment import _label_index, _label_sums, _moments, segment_depth
 from perception.sensor import KINECT_V1_NOISE, quantisation_step_m
 from perception.synth import SynthObject, random_scene, render_scene
 
@@ -75,6 +75,32 @@ def test_moments_and_label_sums_of_empty_and_all_missing():
                     3)[0].tolist() == [0, 0, 0]
     cnt, tot = _label_sums(np.array([2, 2, -1, 0, 2], np.int32), np.arange(5.0), 4)
     assert cnt.tolist() == [1, 0, 3, 0] and tot.tolist() == [3.0, 0.0, 5.0, 0.0]
+
+
+@pytest.mark.parametrize("k,missing", [(7, 0.15), (1, 0.0), (40, 0.5)])
+def test_label_index_matches_stable_argsort(k, missing):
+    rng = np.random.default_rng(11 + k)
+    lab = _blob_labels(rng, (61, 83), k, missing=missing)
+    if k > 2:
+        lab[lab == k - 1] = -1                 # a label without pixels
+    flat = lab.reshape(-1)
+    want = np.argsort(flat, kind="stable")
+    want_starts = np.searchsorted(flat[want], np.arange(k + 1))
+    order, starts = _label_index(lab, k)
+    assert starts[0] == 0 and starts[-1] == np.count_nonzero(flat >= 0)
+    for r in range(k):
+        assert np.array_equal(order[starts[r]:starts[r + 1]],
+                              want[want_starts[r]:want_starts[r + 1]]), r
+
+
+def test_label_index_of_empty_and_all_missing():
+    order, starts = _label_index(np.full((3, 4), -1, np.int32), 2)
+    assert len(order) == 0 and starts.tolist() == [0, 0, 0]
+    order, starts = _label_index(np.zeros(0, np.int32), 3)
+    assert len(order) == 0 and starts.tolist() == [0, 0, 0, 0]
+    order, starts = _label_index(np.array([1, 1, 0, -1, 1, 0], np.int32), 3)
+    assert starts.tolist() == [0, 2, 5, 5]
+    assert order[:2].tolist() == [2, 5] and order[2:5].tolist() == [0, 1, 4]
 
 
 # --------------------------------------------------------------------------- edges
@@ -365,3 +391,76 @@ def test_pair_counts_equal_unique_and_bincount(seed):
     assert np.array_equal(got[2], np.bincount(inv, smooth.astype(float)).astype(np.int64))
     empty = _pair_counts(keys[:0], smooth[:0])
     assert all(len(e) == 0 for e in empty)
+
+
+def test_holes_keep_table_gives_the_big_holes():
+    from perception.segment import SegmentParams, _holes
+    rng = np.random.default_rng(5)
+    valid = rng.random((120, 160)) > 0.02                  # single-pixel dropouts
+    valid[30:50, 40:70] = False                            # a big hole
+    valid[90:93, 10:12] = False                            # a small one (6 px)
+    z = np.where(valid, 1.0, np.nan).astype(np.float32)
+    lab, stats, keep = _holes(valid, 525.0, z, SegmentParams())
+    img = keep[lab]
+    big = img[40, 50]
+    assert big > 0 and np.array_equal(img == big, ~valid & (lab == lab[40, 50]))
+    assert img[91, 11] == 0 and np.count_nonzero(img) == np.count_nonzero(lab == lab[40, 50]) >= 600
+    # the hole image as a full-image lookup gave it: big holes keep their label
+    n, lab2, st2, _ = cv2.connectedComponentsWithStats((~valid).astype(np.uint8), 8, cv2.CV_32S)
+    dropout = max((0.5 * 0.02 * 525.0 / 1.0) ** 2, 9.0)
+    want = np.where(st2[lab2, cv2.CC_STAT_AREA] > dropout, lab2, 0)
+    want[lab2 == 0] = 0
+    assert np.array_equal(img > 0, want > 0)
+
+
+@pytest.mark.parametrize("fill", [0.0, -0.0, 1.0, 1e4, np.nan])
+def test_where_f32_gives_np_where_bits(fill):
+    from perception.normals import _where_f32
+    rng = np.random.default_rng(9)
+    a = rng.normal(1.0, 0.5, (70, 90)).astype(np.float32)
+    a[rng.random(a.shape) < 0.1] = np.nan
+    a[rng.random(a.shape) < 0.05] = -0.0
+    mask = rng.random(a.shape) < 0.7
+    for arr, m in ((a, mask), (a[3:-4, 5:-2], mask[3:-4, 5:-2])):    # contiguous and views
+        got = _where_f32(m, arr, fill)
+        want = np.where(m, arr, np.float32(fill))
+        assert got.dtype == np.float32 and got.shape == want.shape
+        assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
+
+
+@pytest.mark.parametrize("n", [1, 20, 255, 256, 400])
+@pytest.mark.parametrize("dt", [bool, np.int32, np.int64, np.float32])
+def test_lookup_matches_numpy_indexing(n, dt):
+    from perception.edges import _lookup
+    rng = np.random.default_rng(n)
+    lab = rng.integers(-1, n, (47, 53)).astype(np.int32)      # -1 reads the last entry
+    table = rng.normal(0, 100, n + 1).astype(dt)
+    got = _lookup(table, lab)
+    want = table[lab]
+    assert got.dtype == want.dtype and got.shape == lab.shape
+    assert np.array_equal(got, want)
+
+
+def test_normal_length_does_not_depend_on_array_addresses():
+    # cv2.magnitude rounds its SIMD body and its unaligned head differently, so the
+    # same normals came out a few ulp apart when malloc placed the temporaries
+    # elsewhere; _norm3 rounds every element alike wherever the arrays lie
+    from perception.normals import _norm3
+    rng = np.random.default_rng(4)
+    n = 4099
+    base = [rng.normal(0, 1, n + 8).astype(np.float32) for _ in range(3)]
+    want = None
+    for off in range(8):                     # 0..28 bytes past the allocation
+        x, y, z = (np.ascontiguousarray(b[:n]) for b in base)
+        shifted = []
+        for c in (x, y, z):
+            buf = np.empty(n + 8, np.float32)
+            v = buf[off:off + n]
+            v[...] = c
+            shifted.append(v)
+        got = _norm3(*shifted)
+        ref = np.sqrt(x * x + y * y + z * z)
+        assert np.array_equal(got.view(np.uint32), ref.view(np.uint32))
+        if want is None:
+            want = got.copy()
+        assert np.array_equal(got.view(np.uint32), want.view(np.uint32)), off
