@@ -270,6 +270,36 @@ def ece(conf: np.ndarray, correct: np.ndarray, bins: int = 10) -> float:
     return float(e)
 
 
+def ece_floor(conf: np.ndarray, bins: int = 10, draws: int = 2000,
+              seed: int = 0) -> tuple[float, float]:
+    """Sampling floor of :func:`ece`: what a perfectly calibrated predictor shows.
+
+    Each MAP probability ``conf`` is right with exactly that probability
+    (Bernoulli draws, ``draws`` times); with 50-100 objects a band the 10-bin ECE
+    of such a predictor is 0.03-0.06, so a band's ECE is only evidence of
+    miscalibration when it is well above this floor.
+
+    Returns
+    -------
+    mean : float
+        Mean ECE of the calibrated predictor (the floor).
+    q90 : float
+        Its 90th percentile (an observed ECE above it is miscalibrated at the 10 % level).
+    """
+    conf = np.asarray(conf, float)
+    if len(conf) == 0:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    edges = np.linspace(0, 1, bins + 1)
+    idx = np.clip(np.digitize(conf, edges[1:-1]), 0, bins - 1)
+    hit = (rng.random((draws, len(conf))) < conf).astype(float)
+    onehot = np.zeros((len(conf), bins))
+    onehot[np.arange(len(conf)), idx] = 1.0
+    gap = np.abs((conf @ onehot)[None, :] - hit @ onehot)      # |sum conf - sum hits| a bin
+    e = gap.sum(axis=1) / len(conf)
+    return float(e.mean()), float(np.quantile(e, 0.9))
+
+
 def brier(p: np.ndarray, truth_idx: np.ndarray) -> float:
     if len(p) == 0:
         return float("nan")
@@ -316,6 +346,8 @@ def report(scored: list[dict], title: str = "") -> dict:
              "object_brier": brier(P, ti), "faces": len(fsel), "face_acc": acc_f,
              "face_baseline_acc": base_f, "face_ece": ece(fconf, fcorr), "face_brier": brier(FP, fti),
              "unknown": sum(r["concept"] == UNKNOWN for r in det)}
+        m["object_ece_floor"], m["object_ece_q90"] = ece_floor(conf)
+        m["face_ece_floor"], m["face_ece_q90"] = ece_floor(fconf)
         out[name] = m
         rows.append((name, m))
     hdr = (f"{'band':<10} {'n':>4} {'det':>4} {'obj acc':>8} {'(det)':>6} {'base':>6} {'ECE':>6} "
@@ -326,6 +358,13 @@ def report(scored: list[dict], title: str = "") -> dict:
               f"{m['object_acc_detected']:6.3f} {m['object_baseline_acc']:6.3f} {m['object_ece']:6.3f} "
               f"{m['object_brier']:6.3f} {m['unknown']:>4} | {m['faces']:>5} {m['face_acc']:8.3f} "
               f"{m['face_baseline_acc']:6.3f} {m['face_ece']:6.3f} {m['face_brier']:6.3f}")
+    print("\nECE against its sampling floor (what a perfectly calibrated predictor with the "
+          "same MAP probabilities shows: mean, 90th percentile):")
+    print(f"{'band':<10} {'obj ECE':>8} {'floor':>6} {'q90':>6} | {'face ECE':>8} {'floor':>6} {'q90':>6}")
+    for name, m in rows:
+        print(f"{name:<10} {m['object_ece']:8.3f} {m['object_ece_floor']:6.3f} "
+              f"{m['object_ece_q90']:6.3f} | {m['face_ece']:8.3f} {m['face_ece_floor']:6.3f} "
+              f"{m['face_ece_q90']:6.3f}")
     det = [r for r in scored if r["detected"]]
     print("\nobject confusion (Wreath):")
     print(confusion([r["truth"] for r in det], [r["concept"] for r in det], list(OBJECT_CONCEPTS)))

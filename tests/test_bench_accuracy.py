@@ -1,0 +1,36 @@
+"""Tests of bench/accuracy.py's calibration metrics (the ECE and its sampling floor)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.accuracy import ece, ece_floor
+
+
+def test_ece_floor_of_certain_predictions_is_zero():
+    mean, q90 = ece_floor(np.ones(50))
+    assert mean == 0.0 and q90 == 0.0
+
+
+def test_ece_floor_of_one_prediction_matches_the_bernoulli_mean():
+    # one MAP probability c: the ECE is |c - hit|, whose mean is 2 c (1 - c)
+    mean, _ = ece_floor(np.array([0.7]), draws=20000)
+    assert mean == pytest.approx(2 * 0.7 * 0.3, abs=0.01)
+
+
+def test_ece_floor_falls_with_the_number_of_predictions_and_bounds_calibrated_draws():
+    rng = np.random.default_rng(3)
+    small, big = rng.uniform(0.5, 1.0, 60), rng.uniform(0.5, 1.0, 2000)
+    f_small, q_small = ece_floor(small)
+    f_big, _ = ece_floor(big)
+    assert f_big < 0.5 * f_small
+    # calibrated predictions of the small set: their ECE exceeds q90 about 10 % of the time
+    over = np.mean([ece(small, (rng.random(60) < small).astype(float)) > q_small
+                    for _ in range(400)])
+    assert 0.04 < over < 0.18
+    # an overconfident predictor (right only half the time at p ~ 0.75) is far above it
+    assert ece(small, (rng.random(60) < 0.5).astype(float)) > q_small
+
+
+def test_ece_floor_empty():
+    assert all(np.isnan(ece_floor(np.zeros(0))))
