@@ -47,7 +47,8 @@ from perception.errors import ParameterError
 __all__ = ["DeviationPrior", "PropertyModel", "PROPERTY_MODELS", "log_likelihood",
            "likelihood_vector", "holds_tail_probability", "property_model", "with_overrides",
            "CALIBRATION", "load_calibration", "calibration_document", "load_face_count",
-           "load_holds_rates"]
+           "load_holds_rates", "CORNER_SYSTEMATIC_DEG",
+           "PARALLEL_SYSTEMATIC_DEG", "AXES_SYSTEMATIC"]
 
 _LOG_FLOOR = -700.0
 _SQRT_2_OVER_PI = float(np.sqrt(2.0 / np.pi))
@@ -106,6 +107,12 @@ class PropertyModel:
     weight : float
         Exponent on the likelihood (1 = independent evidence; < 1 tempers
         measurements that are correlated with others of the same face).
+    systematic : float
+        Systematic error of a real camera, in the measurement's unit, combined in
+        quadrature with the scaled random error: the width is
+        ``hypot(k * sigma, systematic)``.  Synthesized scenes have exact intrinsics
+        and no depth distortion, so the calibration fits ``k`` without it
+        (``bench/accuracy.py``) and it is set from real scans.
     """
 
     name: str
@@ -115,12 +122,14 @@ class PropertyModel:
     outlier_weight: float = 0.005
     sigma_floor: float = 1e-6
     weight: float = 1.0
+    systematic: float = 0.0
 
     # ------------------------------------------------------------------ densities
     def _sigma(self, sigma) -> np.ndarray:
         s = np.asarray(sigma, float)
         s = np.where(np.isfinite(s), s, self.sigma_floor)
-        return self.sigma_scale * np.maximum(s, self.sigma_floor)
+        s = self.sigma_scale * np.maximum(s, self.sigma_floor)
+        return np.hypot(s, self.systematic) if self.systematic > 0 else s
 
     @cached_property
     def _table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -200,6 +209,15 @@ def _dp(edges, weights, relative=False) -> DeviationPrior:
                           relative)
 
 
+#: Systematic error of a real camera's corner-angle statistic ``angles_right``,
+#: degrees (see :attr:`PropertyModel.systematic`) ...
+CORNER_SYSTEMATIC_DEG = 1.0
+#: ... and of ``opposite_sides_parallel`` (a shear keeps sides parallel), degrees.
+PARALLEL_SYSTEMATIC_DEG = 0.5
+#: Systematic error of the mirror-axis statistics (``diagonal_axes``, ``side_axes``:
+#: ``1 - PRST score``) that the same camera shear gives, dimensionless.
+AXES_SYSTEMATIC = 0.03
+
 #: The likelihood model of every property the concept library names.  The
 #: not-holds deviation ranges describe the objects Wreath meets (boxes from
 #: 1:1.15 to 1:5 aspect, parallelogram corners of 35-80 deg, ...).  The
@@ -224,18 +242,30 @@ PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
                   sigma_scale=2.0, outlier_weight=0.05, sigma_floor=2e-5),
     PropertyModel("opposite_sides_equal", "m", _dp([0.0, 0.1, 0.6], [0.4, 0.6], True),
                   sigma_scale=1.6, outlier_weight=0.02, sigma_floor=2e-5),
+    # corner angles: besides the random error of the fitted edge lines, a real camera's
+    # nominal intrinsics and depth distortion shear an obliquely seen face -- the right
+    # corners of real boxes in the PCL Kinect scans read 2.5-3 deg off (the grabber
+    # frames' shoebox lid and laptop lid 2.8 deg, the milk carton's side 2.5 deg) where
+    # the outline's random error is 0.15-0.9 deg: a systematic 1 deg on the statistic;
+    # a shear keeps opposite sides parallel (only perspective and distortion do not)
     PropertyModel("angles_right", "deg", _dp([0.0, 3.0, 10.0, 20.0, 50.0, 70.0],
                                           [0.02, 0.05, 0.15, 0.68, 0.1]),
-                  sigma_scale=1.7, outlier_weight=0.02, sigma_floor=0.05),
+                  sigma_scale=1.7, outlier_weight=0.02, sigma_floor=0.05,
+                  systematic=CORNER_SYSTEMATIC_DEG),
     PropertyModel("opposite_sides_parallel", "deg", _dp([0.0, 5.0, 20.0, 60.0],
                                                         [0.2, 0.4, 0.4]),
-                  sigma_scale=1.2, outlier_weight=0.02, sigma_floor=0.05),
+                  sigma_scale=1.2, outlier_weight=0.02, sigma_floor=0.05,
+                  systematic=PARALLEL_SYSTEMATIC_DEG),
+    # the same shear breaks a face's mirror symmetry: ``1 - PRST score`` of about
+    # (short / long side) tan(shear), 0.03-0.07 on the grabber frames' laptop lid
     PropertyModel("diagonal_axes", "1", _dp([0.0, 0.03, 0.1, 0.3, 0.6, 0.85],
                                           [0.02, 0.08, 0.17, 0.53, 0.2]),
-                  sigma_scale=2.3, outlier_weight=0.02, sigma_floor=1e-3),
+                  sigma_scale=2.3, outlier_weight=0.02, sigma_floor=1e-3,
+                  systematic=AXES_SYSTEMATIC),
     PropertyModel("side_axes", "1", _dp([0.0, 0.1, 0.3, 0.6, 0.9],
                                           [0.03, 0.1, 0.67, 0.2]),
-                  sigma_scale=1.6, outlier_weight=0.02, sigma_floor=1e-3),
+                  sigma_scale=1.6, outlier_weight=0.02, sigma_floor=1e-3,
+                  systematic=AXES_SYSTEMATIC),
     PropertyModel("four_corners", "1", _dp([0.0, 1.0, 3.0, 5.0, 8.0],
                                           [0.03, 0.1, 0.82, 0.05]),
                   sigma_scale=1.0, outlier_weight=0.02, sigma_floor=0.02),

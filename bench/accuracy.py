@@ -389,7 +389,8 @@ NOT_CALIBRATED = ("planar",)
 def _fit_holds_mixture(prop: str, items: list) -> tuple[float, float]:
     """ML ``(sigma_scale, outlier_weight)`` of property ``prop``'s "holds" likelihood
     (:meth:`bayes.likelihood.PropertyModel.log_holds`) for ``(value, sigma, scale_m)``
-    measurements where the property holds; grid k in [1, 6], weight in [0.01, 0.5]."""
+    measurements where the property holds; grid k in [1, 6], weight in [0.01, 0.5].
+    A real camera's systematic error (``PropertyModel.systematic``) is left out."""
     from dataclasses import replace
     from bayes.likelihood import property_model
     v, sg, sc = (np.array(x, float) for x in zip(*items))
@@ -397,7 +398,9 @@ def _fit_holds_mixture(prop: str, items: list) -> tuple[float, float]:
     best, arg = -np.inf, (1.0, 0.01)
     for kk in np.round(np.exp(np.linspace(0.0, np.log(SIGMA_SCALE_CAP), 25)), 2):
         for eta in (0.01, 0.02, 0.03, 0.05, 0.08, 0.12, 0.18, 0.25, 0.35, 0.5):
-            m = replace(base, sigma_scale=float(kk), outlier_weight=eta, weight=1.0)
+            # synthesized scenes have exact intrinsics: the random part only
+            m = replace(base, sigma_scale=float(kk), outlier_weight=eta, weight=1.0,
+                        systematic=0.0)
             ll = float(np.sum(m.log_holds(v, sg, sc)))
             if ll > best:
                 best, arg = ll, (float(kk), eta)

@@ -62,11 +62,16 @@ def test_likelihood_vector_is_virtual_evidence():
 
 
 def test_more_noise_means_weaker_evidence():
-    # the same 2 deg corner error is strong evidence against right angles at sigma 0.3,
-    # weak at sigma 1.5
-    lo = log_likelihood("angles_right", 2.0, 0.3)
-    hi = log_likelihood("angles_right", 2.0, 1.5)
+    # the same 4 deg corner error is evidence against right angles at sigma 0.3, weak
+    # at sigma 1.5 (beyond the camera's systematic 1 deg, see the next test)
+    lo = log_likelihood("angles_right", 4.0, 0.3)
+    hi = log_likelihood("angles_right", 4.0, 1.5)
     assert (lo[0] - lo[1]) < 0 < (hi[0] - hi[1])
+    # without the systematic term, so is a 2 deg error
+    models = with_overrides({"angles_right": {"systematic": 0.0}})
+    lo = log_likelihood("angles_right", 2.0, 0.3, models=models)
+    hi = log_likelihood("angles_right", 2.0, 1.5, models=models)
+    assert (lo[0] - lo[1]) < -2 and 0 < (hi[0] - hi[1])
     # an exact zero error is weaker evidence for "holds" the noisier the sensor
     lr0 = [np.subtract(*log_likelihood("angles_right", 0.0, s)) for s in (0.2, 0.5, 1.0, 2.0)]
     assert np.all(np.diff(lr0) < 0)
@@ -156,3 +161,25 @@ def test_holds_rates_round_trip_and_replace_the_base_rate(tmp_path):
         load_holds_rates(p)
     with pytest.raises(ParameterError):
         hypothesis_space(params={"holds_rates": {"prism": {"dihedral_right": -0.1}}})
+
+
+def test_corner_systematic_error_widens_small_random_errors_only():
+    """A real camera's corners read 2-3 deg off even where the edge lines' random error
+    is 0.15 deg (the PCL grabber frames' laptop lid): the systematic term keeps such a
+    corner from denying a rectangle, adds nothing where the random error dominates, and
+    a rhombus corner (25 deg off) stays decisive."""
+    from bayes.likelihood import (AXES_SYSTEMATIC, CORNER_SYSTEMATIC_DEG, PROPERTY_MODELS,
+                                  PARALLEL_SYSTEMATIC_DEG)
+    m = PROPERTY_MODELS["angles_right"]
+    assert m.systematic == CORNER_SYSTEMATIC_DEG > PARALLEL_SYSTEMATIC_DEG > 0
+    assert PROPERTY_MODELS["opposite_sides_parallel"].systematic == PARALLEL_SYSTEMATIC_DEG
+    assert PROPERTY_MODELS["side_axes"].systematic == AXES_SYSTEMATIC > 0
+    bare = with_overrides({"angles_right": {"systematic": 0.0}})
+    lr = lambda e, s, models=None: float(np.subtract(*log_likelihood("angles_right", e, s,
+                                                                      models=models)))
+    assert lr(2.8, 0.15, bare) < -3 < 0 < lr(2.8, 0.15)
+    # widths combine in quadrature: k sigma = 10 deg is barely changed
+    big = m.sigma_scale * 10.0
+    assert float(m._sigma(10.0)) == pytest.approx(np.hypot(big, CORNER_SYSTEMATIC_DEG))
+    assert float(m._sigma(10.0)) < 1.01 * big
+    assert lr(25.0, 0.15) < -3
