@@ -34,3 +34,16 @@ def test_ece_floor_falls_with_the_number_of_predictions_and_bounds_calibrated_dr
 
 def test_ece_floor_empty():
     assert all(np.isnan(ece_floor(np.zeros(0))))
+
+
+def test_calibration_fits_the_random_width_without_the_cameras_systematic_error():
+    """Synthesized scenes have exact intrinsics: k is fitted on the random part alone, so
+    a half-normal of 2 sigma (0.2 deg, far below the 1 deg systematic term) gives k ~ 2."""
+    from bench.accuracy import _fit_holds_mixture
+    from bayes.likelihood import PROPERTY_MODELS
+    assert PROPERTY_MODELS["angles_right"].systematic > 0
+    rng = np.random.default_rng(5)
+    sigma = np.full(400, 0.1)
+    value = np.abs(rng.normal(0.0, 2.0 * sigma))
+    k, eta = _fit_holds_mixture("angles_right", list(zip(value, sigma, np.full(400, 0.2))))
+    assert 1.7 <= k <= 2.4 and eta <= 0.03
