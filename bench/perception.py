@@ -324,6 +324,13 @@ def main(argv=None) -> int:
     ap.add_argument("--multi", type=int, default=None, metavar="N",
                     help="multi-object scenes per object count (2 and 3 objects); default "
                          "100 (--quick: 10)")
+    ap.add_argument("--seed0", type=int, default=1000,
+                    help="first random_scene seed of the accuracy scenes (default 1000; "
+                         "tune on one range, report held-out ranges such as 2000, 5000)")
+    ap.add_argument("--only-multi", action="store_true",
+                    help="accuracy on the two- and three-object scenes only")
+    ap.add_argument("--show-fails", type=int, default=10, metavar="K",
+                    help="failed scenes listed per row (default 10)")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-accuracy", action="store_true")
     ap.add_argument("--scans", action="store_true",
@@ -361,19 +368,20 @@ def main(argv=None) -> int:
             print(f"{name:46s} {ms:9.1f} {c:>8s} {target:>8s}")
         print(peer)
     if not a.skip_accuracy:
-        print("\n## accuracy on random scenes, 0.7-1.5 m (random_scene seeds 1000+)")
+        print(f"\n## accuracy on random scenes, 0.7-1.5 m (random_scene seeds {a.seed0}+)")
         print(f"{'scenes':>7s} {'noise':>7s} {'objs':>5s} {'support':>8s} {'#objects':>9s} "
               f"{'#faces':>7s} {'all':>6s} {'normal err median / p95 (deg)':>31s} {'faces':>6s}")
-        for noise, n, k in (("kinect", scenes, 1), ("none", max(10, scenes // 2), 1),
-                            ("kinect", multi, 2), ("kinect", multi, 3)):
-            r = bench_accuracy(n, noise, k)
+        sets = (("kinect", scenes, 1), ("none", max(10, scenes // 2), 1),
+                ("kinect", multi, 2), ("kinect", multi, 3))
+        for noise, n, k in (sets[2:] if a.only_multi else sets):
+            r = bench_accuracy(n, noise, k, seed0=a.seed0)
             print(f"{r['n']:7d} {noise:>7s} {k:5d} {r['support']:8.0%} {r['objects']:9.0%} "
                   f"{r['faces']:7.0%} {r['all']:6.0%} {r['err_median']:14.2f} / "
                   f"{r['err_p95']:5.2f}        {r['n_faces']:6d}")
             if r["kinds"]:
                 print("    failures by cause (scenes): " +
                       ", ".join(f"{k} {v}" for k, v in r["kinds"].items()))
-            for f in r["fails"][:10]:
+            for f in r["fails"][:a.show_fails]:
                 print(f"    failed: seed {f[0]} {f[1]}: {f[2]}")
     args = list(sys.argv[1:] if argv is None else argv)
     print(f"\nreproduce: {COMMAND}" + "".join(f" {x}" for x in args))

@@ -1173,9 +1173,6 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     reg_curved = np.array(reg_curved, bool).copy()
     cand = np.array([pl is not None and not is_support[r] for r, pl in enumerate(reg_planes)])
     contact = _depth_contact(labels, cand, cloud[..., 2], focal, noise, gap_px)
-    if not contact:
-        return labels, region_of, reg_planes, reg_curved, reg_moments
-    h, w = labels.shape
     lab_flat = labels.reshape(-1)
     order = np.argsort(lab_flat, kind="stable")
     starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
@@ -1184,6 +1181,10 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     nrm_all = normals.reshape(-1, 3)
     rng = np.random.default_rng(p.seed)
     owner = np.arange(nreg)
+    if not contact:
+        _curved_alone(pix, reg_planes, reg_curved, (rc, r1, r2), pts_all, nrm_all, fit_curved,
+                      focal, noise, p, max_fit_points)
+        return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
 
     def root(r):
         while owner[r] != r:
@@ -1290,12 +1291,78 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             del pix[b]
             changed = True
             break
+    # the regions still flat after the joins: one primitive may explain a region alone
+    _curved_alone(pix, reg_planes, reg_curved, (rc, r1, r2), pts_all, nrm_all, fit_curved,
+                  focal, noise, p, max_fit_points)
     if not (owner != np.arange(nreg)).any():
-        return labels, region_of, reg_planes, reg_curved, reg_moments
+        return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
     final = np.array([root(r) for r in range(nreg)])
     region_of = final[region_of]
     labels = np.where(labels >= 0, final[np.maximum(labels, 0)], -1).astype(np.int32)
     return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
+
+
+def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_curved, focal,
+                  noise, p, max_fit_points: int = 1500) -> dict:
+    """Mark single flat-looking regions curved where a cylinder or sphere clearly fits them.
+
+    A small can or ball (4-9 cm at 1.2-1.5 m) can come out of the merging as one
+    region whose plane RMS stays below ``curved_factor`` noise sigmas (its sagitta
+    is a few noise sigmas).  A region of at least a reportable curved surface (twice
+    the smallest face across) whose plane RMS exceeds 1.1 noise sigmas is fitted
+    (:func:`perception.ransac.fit_curved`) when the misfit is spread over it (robust
+    scatter, 1.4826 times the median absolute plane residual, at least 0.85 times
+    the RMS; a sliver of a neighbouring face across a crease concentrates it in a
+    few pixels); it becomes curved when the primitive
+    explains it within the noise (RMS at most 1.1 sigmas), clearly beats the plane
+    (at most 0.8 times its RMS) and is tight (radius at most 2.5 times the region's
+    width: a sagitta of at least a fiftieth of the width).  ``reg_curved`` is
+    updated in place.  :func:`_curved_join` calls it after its joins, on the
+    regions ``pix`` (``{region: flat pixel indices}``) that are still flat.
+
+    Returns
+    -------
+    dict
+        ``{region: primitive RMS}`` of the regions marked curved.
+    """
+    out: dict = {}
+    if fit_curved is None:
+        return out
+    rng = np.random.default_rng(p.seed)
+    rc, r1, r2 = moments
+    for r, px in pix.items():
+        pl = reg_planes[r]
+        if pl is None or reg_curved[r]:
+            continue
+        zr = max(float(pl.centroid_m[2]), 0.1)
+        if rc[r] < (2.0 * p.min_face_m * focal / zr) ** 2:
+            continue
+        sig = _noise_of(pl, focal, noise)
+        if pl.rms_m < 1.1 * sig:
+            continue
+        sel = px if len(px) <= max_fit_points else rng.choice(px, max_fit_points, replace=False)
+        q = pts_all[sel].astype(np.float64)
+        nn = nrm_all[sel].astype(np.float64)
+        okp = np.isfinite(q).all(1) & np.isfinite(nn).all(1)
+        if okp.sum() < 30:
+            continue
+        # a bend spreads the plane's misfit over the region (robust scatter near the
+        # RMS); a sliver of a neighbouring face across a crease puts it in a few pixels
+        if 1.4826 * float(np.median(np.abs(q[okp] @ pl.normal + pl.offset_m))) < 0.85 * pl.rms_m:
+            continue
+        try:
+            cs = fit_curved(CurvedSegment(id=-1, points_m=q[okp], normals=nn[okp], pixels=None),
+                            noise)
+        except WreathError:
+            continue
+        fit = cs.sphere if cs.sphere is not None else cs.cylinder
+        if fit is None:
+            continue
+        if fit.rms_m <= 1.1 * sig and fit.rms_m <= 0.8 * pl.rms_m and \
+                fit.radius_m <= 2.5 * _width(rc[r], r1[r], r2[r]):
+            reg_curved[r] = True
+            out[r] = fit.rms_m
+    return out
 
 
 # ============================================================================ support
