@@ -1247,8 +1247,10 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
                 if turn > 27.0 * s_eff * dcent / max(max(widths), 1e-3) ** 2:
                     continue
             sel = np.concatenate([pix[a], pix[b]])
+            in_a = np.arange(len(sel)) < len(pix[a])
             if len(sel) > max_fit_points:
-                sel = rng.choice(sel, max_fit_points, replace=False)
+                k = rng.choice(len(sel), max_fit_points, replace=False)
+                sel, in_a = sel[k], in_a[k]
             q = pts_all[sel].astype(np.float64)
             nn = nrm_all[sel].astype(np.float64)
             okp = np.isfinite(q).all(1) & np.isfinite(nn).all(1)
@@ -1273,6 +1275,11 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             # onto a sliver of its neighbour beats the plane through the crease
             if not bent and (fit.rms_m > 0.75 * merged.rms_m or
                              fit.radius_m > _width(n_ab, r1[a] + r1[b], r2[a] + r2[b])):
+                continue
+            # ... and each flat piece lies on the primitive about as well as on its own
+            # plane: a cylinder's cap is a disc inside the cylinder, which a union fit
+            # can pass near only when the side's own (plane) RMS is its curvature
+            if not _pieces_fit(fit, q[okp], in_a[okp], (a, b), reg_planes, reg_curved, scale):
                 continue
             # join b into a
             owner[b] = a
@@ -1300,6 +1307,38 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     region_of = final[region_of]
     labels = np.where(labels >= 0, final[np.maximum(labels, 0)], -1).astype(np.int32)
     return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
+
+
+#: A flat piece of a curved join may lie this many times its own plane RMS (or the
+#: noise, if larger) from the joint primitive.
+_PIECE_FIT_FACTOR = 1.5
+
+
+def _pieces_fit(prim, q: np.ndarray, in_a: np.ndarray, ab, reg_planes, reg_curved, scale) -> bool:
+    """Does a primitive fitted to two pieces explain each flat piece about as well as its plane?
+
+    ``q`` are the fitted points, ``in_a`` marks those of piece ``ab[0]`` (the rest
+    belong to ``ab[1]``).  A flat piece's RMS distance from the primitive's surface
+    must be at most :data:`_PIECE_FIT_FACTOR` times the larger of its plane RMS and
+    its expected noise ``scale(piece)``; curved pieces are not tested here (the
+    union's RMS bounds them).
+    """
+    d = _surface_distance(prim, q)
+    for piece, mine in ((ab[0], in_a), (ab[1], ~in_a)):
+        if reg_curved[piece] or not mine.any():
+            continue
+        bound = _PIECE_FIT_FACTOR * max(reg_planes[piece].rms_m, scale(piece))
+        if float(np.sqrt(np.mean(d[mine] ** 2))) > bound:
+            return False
+    return True
+
+
+def _surface_distance(prim, q: np.ndarray) -> np.ndarray:
+    """Distances of the points ``q`` (N, 3) from a sphere's or a cylinder's surface, metres."""
+    if getattr(prim, "center_m", None) is not None:
+        return np.abs(np.linalg.norm(q - prim.center_m, axis=1) - prim.radius_m)
+    v = q - prim.point_m
+    return np.abs(np.linalg.norm(v - np.outer(v @ prim.axis, prim.axis), axis=1) - prim.radius_m)
 
 
 def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_curved, focal,
