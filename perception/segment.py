@@ -1321,11 +1321,12 @@ def _pieces_fit(prim, q: np.ndarray, in_a: np.ndarray, ab, reg_planes, reg_curve
     belong to ``ab[1]``).  A flat piece's RMS distance from the primitive's surface
     must be at most :data:`_PIECE_FIT_FACTOR` times the larger of its plane RMS and
     its expected noise ``scale(piece)``; curved pieces are not tested here (the
-    union's RMS bounds them).
+    union's RMS bounds them), nor pieces of less than a tenth of the points (a
+    sliver of edge band along the boundary cannot pull the fit off the rest).
     """
     d = _surface_distance(prim, q)
     for piece, mine in ((ab[0], in_a), (ab[1], ~in_a)):
-        if reg_curved[piece] or not mine.any():
+        if reg_curved[piece] or mine.sum() < 0.1 * len(q):
             continue
         bound = _PIECE_FIT_FACTOR * max(reg_planes[piece].rms_m, scale(piece))
         if float(np.sqrt(np.mean(d[mine] ** 2))) > bound:
