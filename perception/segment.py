@@ -1210,6 +1210,7 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
 
     changed = True
     tried: set = set()
+    failed: dict = {}        # (a, b) -> (points, SSE) of the last fit that missed its bound
     while changed:
         changed = False
         agg: dict = {}
@@ -1256,6 +1257,13 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             okp = np.isfinite(q).all(1) & np.isfinite(nn).all(1)
             if okp.sum() < 30:
                 continue
+            # the curved model (4-5 parameters) must explain the union at least as well
+            # as the two pieces' own models (planes: 6 parameters), up to the scatter of
+            # an RMS estimate (1 / sqrt(2 n), 3 sigma)
+            pooled = np.sqrt((rc[a] * own_rms(a) ** 2 + rc[b] * own_rms(b) ** 2) / max(n_ab, 1))
+            bound = pooled * (1.0 + 3.0 / np.sqrt(2.0 * min(n_ab, max_fit_points)))
+            if _join_hopeless(failed.get((a, b)), n_ab, bound):
+                continue
             cs = CurvedSegment(id=-1, points_m=q[okp], normals=nn[okp], pixels=None)
             try:
                 cs = fit_curved(cs, noise)
@@ -1264,11 +1272,9 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             fit = cs.sphere if cs.sphere is not None else cs.cylinder
             if fit is None:
                 continue
-            # the curved model (4-5 parameters) must explain the union at least as well
-            # as the two pieces' own models (planes: 6 parameters), up to the scatter of
-            # an RMS estimate (1 / sqrt(2 n), 3 sigma)
-            pooled = np.sqrt((rc[a] * own_rms(a) ** 2 + rc[b] * own_rms(b) ** 2) / max(n_ab, 1))
-            if fit.rms_m > pooled * (1.0 + 3.0 / np.sqrt(2.0 * min(n_ab, max_fit_points))):
+            if fit.rms_m > bound:
+                # remembered: the pair's union only grows, and so does its best fit's SSE
+                failed[(a, b)] = (n_ab, fit.rms_m ** 2 * n_ab)
                 continue
             # ... and only when the curve is tight (radius within the union's width, a
             # sagitta of at least an eighth of it): a wide radius bending a box face
@@ -1281,7 +1287,15 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             # can pass near only when the side's own (plane) RMS is its curvature
             if not _pieces_fit(fit, q[okp], in_a[okp], (a, b), reg_planes, reg_curved, scale):
                 continue
-            # join b into a
+            # join b into a (a failed fit of b with x bounds the fits of a with x)
+            for (x, y) in [k_ for k_ in failed if b in k_ or a in k_]:
+                n0, sse0 = failed.pop((x, y))
+                o = x if y in (a, b) else y
+                if o in (a, b):
+                    continue
+                key = (min(o, a), max(o, a))
+                if key not in failed or failed[key][1] < sse0:
+                    failed[key] = (n0, sse0)
             owner[b] = a
             rc[a] += rc[b]
             r1[a] += r1[b]
@@ -1307,6 +1321,26 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     region_of = final[region_of]
     labels = np.where(labels >= 0, final[np.maximum(labels, 0)], -1).astype(np.int32)
     return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
+
+
+def _join_hopeless(prev, n_ab: int, bound_m: float, grown: float = 0.8,
+                   margin: float = 1.5) -> bool:
+    """Can a curved join that failed before not succeed now?
+
+    ``prev`` is ``(points, SSE)`` of the pair's last fit that missed its RMS bound
+    (None: never failed).  The pieces only grow between tries, and the best fit's
+    sum of squared residuals over a superset of points is at least that over the
+    subset, so the RMS now is at least ``sqrt(SSE / n_ab)``.  The retry is skipped
+    when the union grew by less than ``1 / grown`` since then and that lower bound
+    exceeds ``margin`` times the RMS bound ``bound_m`` (the margin covers the
+    subsampled fits' scatter and their inlier refits).  Real clutter (a wall
+    taking slivers one at a time) otherwise refits the same hopeless pair after
+    every join.
+    """
+    if prev is None:
+        return False
+    n0, sse0 = prev
+    return n0 >= grown * n_ab and sse0 / max(n_ab, 1) > (margin * bound_m) ** 2
 
 
 #: A flat piece of a curved join may lie this many times its own plane RMS (or the

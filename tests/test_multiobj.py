@@ -116,3 +116,71 @@ def test_box_face_and_a_sliver_of_its_neighbour_stay_planar():
         for o, g in zip(scan.truth["objects"], got):
             if o["kind"] in ("box", "cube", "prism"):
                 assert not seg.objects[g].curved, (seed, o["kind"])
+
+
+@pytest.mark.parametrize("seed, kind", [(3000, "cylinder"), (3003, "sphere"), (3010, "sphere")])
+def test_small_curved_object_in_one_flat_looking_region_is_curved(seed, kind):
+    # a 5-9 cm can or ball at 1.2-1.6 m comes out of the merging as one region whose
+    # plane RMS is below the curved bound; one primitive explains it within the noise
+    scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    (i,) = [k for k, o in enumerate(scan.truth["objects"]) if o["kind"] == kind]
+    obj = seg.objects[got[i]]
+    assert len(obj.curved) == 1
+    prim = obj.curved[0].sphere or obj.curved[0].cylinder
+    r = scan.truth["objects"][i]["dimensions_m"][0]
+    assert prim is not None and prim.radius_m == pytest.approx(r, rel=0.35)
+    # the boxes and prisms next to it stay planar
+    for o, g in zip(scan.truth["objects"], got):
+        if o["kind"] in ("box", "cube", "prism"):
+            assert not seg.objects[g].curved
+
+
+def test_cap_does_not_join_a_side_whose_plane_rms_is_its_curvature():
+    # a thin can (3.3 cm) at 1.3 m: its side's plane RMS is 2.4x the noise, so the
+    # pooled RMS of cap and side would let a cylinder through both pass; the cap's own
+    # points lie 4x their plane RMS from that cylinder, so it stays a face
+    scan = random_scene(3072, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    (i,) = [k for k, o in enumerate(scan.truth["objects"]) if o["kind"] == "cylinder"]
+    can = seg.objects[got[i]]
+    assert len(can.curved) == 1 and can.curved[0].cylinder is not None
+    assert len(can.faces) == 1
+    axis = can.curved[0].cylinder.axis
+    assert abs(float(np.dot(can.faces[0].normal, axis))) > np.cos(np.deg2rad(15))
+
+
+def test_hopeless_join_retry_is_skipped_only_with_a_proof():
+    from perception.segment import _join_hopeless
+    assert not _join_hopeless(None, 1000, 0.002)
+    # SSE 1000 * (5 mm)^2 over 1010 points: RMS >= 4.98 mm > 1.5 * 2 mm
+    assert _join_hopeless((1000, 1000 * 0.005 ** 2), 1010, 0.002)
+    # close to the bound: retried (fits scatter, inlier refits)
+    assert not _join_hopeless((1000, 1000 * 0.0028 ** 2), 1010, 0.002)
+    # the union doubled since: retried
+    assert not _join_hopeless((1000, 1000 * 0.005 ** 2), 2000, 0.002)
+
+
+def test_pieces_fit_rejects_a_flat_piece_off_the_primitive():
+    from types import SimpleNamespace
+
+    from perception.segment import _pieces_fit
+    rng = np.random.default_rng(0)
+    # a cylinder of radius 3 cm along y and a disc (its cap) of 3 cm at y = 0.1
+    t = rng.uniform(-1.2, 1.2, 600)
+    side = np.c_[0.03 * np.sin(t), rng.uniform(-0.1, 0.1, 600), 1.0 - 0.03 * np.cos(t)]
+    rr, ang = 0.03 * np.sqrt(rng.uniform(0, 1, 200)), rng.uniform(0, 2 * np.pi, 200)
+    cap = np.c_[rr * np.cos(ang), np.full(200, 0.1), 1.0 + rr * np.sin(ang)]
+    cyl = SimpleNamespace(point_m=np.array([0.0, 0.0, 1.0]), axis=np.array([0.0, 1.0, 0.0]),
+                          radius_m=0.03)
+    planes = [SimpleNamespace(rms_m=0.002), SimpleNamespace(rms_m=0.01)]
+    q = np.vstack([cap, side])
+    in_a = np.arange(len(q)) < len(cap)
+    scale = lambda r: 0.002  # noqa: E731
+    assert not _pieces_fit(cyl, q, in_a, (0, 1), planes, [False, False], scale)
+    # the side alone against its own cylinder passes; a sliver below a tenth is not tested
+    assert _pieces_fit(cyl, side, np.arange(600) < 300, (1, 1), planes, [False, False], scale)
+    q2 = np.vstack([cap[:40], side])
+    assert _pieces_fit(cyl, q2, np.arange(len(q2)) < 40, (0, 1), planes, [False, False], scale)
