@@ -16,9 +16,10 @@ Prints
    normal accuracy against the ray-cast truth) when ``open3d`` is importable;
 2. on random single-object scenes (:func:`perception.synth.random_scene`, 0.7-1.5 m,
    Kinect noise and noise-free) and on two- and three-object scenes (Kinect noise,
-   ``--multi N`` of each, seeds 1000+): the
+   ``--multi N`` of each, seeds ``--seed0``+, default 1000): the
    fraction with the support, the number of objects and the number of faces
-   right, and the face-normal errors.
+   right, and the face-normal errors; ``all*``: the same with the faces matched
+   by pixels (:func:`faces_matched`) instead of counted on each side.
 
 A truth face is *countable* when its measured pixels hold a disc of 5 px radius
 (a strip at least 10 px wide) and at least 400 px: narrower faces lie entirely
@@ -100,8 +101,63 @@ def evaluate(scan, seg) -> dict:
                           f"{want_planar}+{want_curved}c")
     causes += [f"joined {'+'.join(k)}" for k in owner.values() if len(k) > 1]
     causes += ["extra object"] * (len(seg.objects) - len(owner))
+    matched = faces_matched(scan, seg)
     return {"support": support_ok, "objects": n_obj_ok, "faces": faces_ok,
-            "all": support_ok and n_obj_ok and faces_ok, "errors": errors, "causes": causes}
+            "all": support_ok and n_obj_ok and faces_ok, "errors": errors, "causes": causes,
+            "faces_matched": matched, "all_matched": support_ok and n_obj_ok and matched}
+
+
+def faces_matched(scan, seg) -> bool:
+    """Faces right by matching pixels rather than by counting each side's countable faces.
+
+    :func:`evaluate` counts the detected faces that are countable by their own pixels
+    against the countable truth faces; a face near the 400 px / 5 px-radius bound can
+    fall on the other side of it after segmentation (edge bands go to the neighbours,
+    or growth widens a strip), which that count holds against a right result.  Here
+    every countable truth planar face must hold, as its majority detected face, a
+    planar face of its object's detected object, no two of them the same face (no
+    merge); a countable detected planar face whose majority truth face is another
+    countable face's match (a split), the support, another object or nothing is an
+    extra; one whose majority truth face is a face that is not countable is neither
+    required nor held against the result.  Curved segments: as in :func:`evaluate`.
+    """
+    measured = np.isfinite(scan.depth_m)
+    fid, oid = seg.maps.get("face_ids"), seg.maps.get("objects")
+    tfid = np.where(measured, scan.face_ids, -1)
+    for o in scan.truth["objects"]:
+        om = (scan.object_ids == o["id"]) & measured
+        ids, cnt = np.unique(oid[om][oid[om] >= 0], return_counts=True)
+        if not len(ids):
+            return False
+        det = seg.objects[int(ids[np.argmax(cnt)])]
+        mine = {f.id for f in det.faces}
+        countable_truth, want_curved = set(), 0
+        matched = {}
+        for tf in o["faces"]:
+            m = (scan.face_ids == tf["id"]) & measured
+            if not countable(m):
+                continue
+            if tf["concept"] in ("cylinder_side", "sphere"):
+                want_curved += 1
+                continue
+            countable_truth.add(tf["id"])
+            ids, cnt = np.unique(fid[m][fid[m] >= 0], return_counts=True)
+            f = int(ids[np.argmax(cnt)]) if len(ids) else None
+            if f is None or f not in mine or f in matched.values():
+                return False
+            matched[tf["id"]] = f
+        if (want_curved > 0) != (len(det.curved) > 0):
+            return False
+        face_ids_of_obj = {tf["id"] for tf in o["faces"]}
+        for f in det.faces:
+            if f.id in matched.values() or not countable(_face_mask(f, scan.depth_m.shape)):
+                continue
+            t = tfid.reshape(-1)[f.pixels]
+            ids, cnt = np.unique(t[t >= 0], return_counts=True)
+            tmaj = int(ids[np.argmax(cnt)]) if len(ids) else None
+            if tmaj is None or tmaj not in face_ids_of_obj or tmaj in countable_truth:
+                return False
+    return True
 
 
 def failure_kind(cause: str) -> str:
@@ -301,6 +357,7 @@ def bench_accuracy(n: int, noise: str, n_objects: int = 1, seed0: int = 1000) ->
             "objects": np.mean([r["objects"] for r in res]),
             "faces": np.mean([r["faces"] for r in res]),
             "all": np.mean([r["all"] for r in res]),
+            "all_matched": np.mean([r["all_matched"] for r in res]),
             "err_median": float(np.median(errs)) if len(errs) else float("nan"),
             "err_p95": float(np.percentile(errs, 95)) if len(errs) else float("nan"),
             "n_faces": int(len(errs)), "fails": fails,
@@ -370,14 +427,15 @@ def main(argv=None) -> int:
     if not a.skip_accuracy:
         print(f"\n## accuracy on random scenes, 0.7-1.5 m (random_scene seeds {a.seed0}+)")
         print(f"{'scenes':>7s} {'noise':>7s} {'objs':>5s} {'support':>8s} {'#objects':>9s} "
-              f"{'#faces':>7s} {'all':>6s} {'normal err median / p95 (deg)':>31s} {'faces':>6s}")
+              f"{'#faces':>7s} {'all':>6s} {'normal err median / p95 (deg)':>31s} {'faces':>6s} "
+              f"{'all*':>6s}")
         sets = (("kinect", scenes, 1), ("none", max(10, scenes // 2), 1),
                 ("kinect", multi, 2), ("kinect", multi, 3))
         for noise, n, k in (sets[2:] if a.only_multi else sets):
             r = bench_accuracy(n, noise, k, seed0=a.seed0)
             print(f"{r['n']:7d} {noise:>7s} {k:5d} {r['support']:8.0%} {r['objects']:9.0%} "
                   f"{r['faces']:7.0%} {r['all']:6.0%} {r['err_median']:14.2f} / "
-                  f"{r['err_p95']:5.2f}        {r['n_faces']:6d}")
+                  f"{r['err_p95']:5.2f}        {r['n_faces']:6d} {r['all_matched']:6.0%}")
             if r["kinds"]:
                 print("    failures by cause (scenes): " +
                       ", ".join(f"{k} {v}" for k, v in r["kinds"].items()))
