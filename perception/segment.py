@@ -1228,9 +1228,6 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     reg_curved = np.array(reg_curved, bool).copy()
     cand = np.array([pl is not None and not is_support[r] for r, pl in enumerate(reg_planes)])
     contact = _depth_contact(labels, cand, cloud[..., 2], focal, noise, gap_px)
-    if not contact:
-        return labels, region_of, reg_planes, reg_curved, reg_moments
-    h, w = labels.shape
     lab_flat = labels.reshape(-1)
     order = np.argsort(lab_flat, kind="stable")
     starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
@@ -1239,6 +1236,10 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     nrm_all = normals.reshape(-1, 3)
     rng = np.random.default_rng(p.seed)
     owner = np.arange(nreg)
+    if not contact:
+        _curved_alone(pix, reg_planes, reg_curved, (rc, r1, r2), pts_all, nrm_all, fit_curved,
+                      focal, noise, p, max_fit_points)
+        return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
 
     def root(r):
         while owner[r] != r:
@@ -1264,6 +1265,7 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
 
     changed = True
     tried: set = set()
+    failed: dict = {}        # (a, b) -> (points, SSE) of the last fit that missed its bound
     while changed:
         changed = False
         agg: dict = {}
@@ -1301,12 +1303,21 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
                 if turn > 27.0 * s_eff * dcent / max(max(widths), 1e-3) ** 2:
                     continue
             sel = np.concatenate([pix[a], pix[b]])
+            in_a = np.arange(len(sel)) < len(pix[a])
             if len(sel) > max_fit_points:
-                sel = rng.choice(sel, max_fit_points, replace=False)
+                k = rng.choice(len(sel), max_fit_points, replace=False)
+                sel, in_a = sel[k], in_a[k]
             q = pts_all[sel].astype(np.float64)
             nn = nrm_all[sel].astype(np.float64)
             okp = np.isfinite(q).all(1) & np.isfinite(nn).all(1)
             if okp.sum() < 30:
+                continue
+            # the curved model (4-5 parameters) must explain the union at least as well
+            # as the two pieces' own models (planes: 6 parameters), up to the scatter of
+            # an RMS estimate (1 / sqrt(2 n), 3 sigma)
+            pooled = np.sqrt((rc[a] * own_rms(a) ** 2 + rc[b] * own_rms(b) ** 2) / max(n_ab, 1))
+            bound = pooled * (1.0 + 3.0 / np.sqrt(2.0 * min(n_ab, max_fit_points)))
+            if _join_hopeless(failed.get((a, b)), n_ab, bound):
                 continue
             cs = CurvedSegment(id=-1, points_m=q[okp], normals=nn[okp], pixels=None)
             try:
@@ -1316,11 +1327,9 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             fit = cs.sphere if cs.sphere is not None else cs.cylinder
             if fit is None:
                 continue
-            # the curved model (4-5 parameters) must explain the union at least as well
-            # as the two pieces' own models (planes: 6 parameters), up to the scatter of
-            # an RMS estimate (1 / sqrt(2 n), 3 sigma)
-            pooled = np.sqrt((rc[a] * own_rms(a) ** 2 + rc[b] * own_rms(b) ** 2) / max(n_ab, 1))
-            if fit.rms_m > pooled * (1.0 + 3.0 / np.sqrt(2.0 * min(n_ab, max_fit_points))):
+            if fit.rms_m > bound:
+                # remembered: the pair's union only grows, and so does its best fit's SSE
+                failed[(a, b)] = (n_ab, fit.rms_m ** 2 * n_ab)
                 continue
             # ... and only when the curve is tight (radius within the union's width, a
             # sagitta of at least an eighth of it): a wide radius bending a box face
@@ -1328,7 +1337,20 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             if not bent and (fit.rms_m > 0.75 * merged.rms_m or
                              fit.radius_m > _width(n_ab, r1[a] + r1[b], r2[a] + r2[b])):
                 continue
-            # join b into a
+            # ... and each flat piece lies on the primitive about as well as on its own
+            # plane: a cylinder's cap is a disc inside the cylinder, which a union fit
+            # can pass near only when the side's own (plane) RMS is its curvature
+            if not _pieces_fit(fit, q[okp], in_a[okp], (a, b), reg_planes, reg_curved, scale):
+                continue
+            # join b into a (a failed fit of b with x bounds the fits of a with x)
+            for (x, y) in [k_ for k_ in failed if b in k_ or a in k_]:
+                n0, sse0 = failed.pop((x, y))
+                o = x if y in (a, b) else y
+                if o in (a, b):
+                    continue
+                key = (min(o, a), max(o, a))
+                if key not in failed or failed[key][1] < sse0:
+                    failed[key] = (n0, sse0)
             owner[b] = a
             rc[a] += rc[b]
             r1[a] += r1[b]
@@ -1345,12 +1367,131 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             del pix[b]
             changed = True
             break
+    # the regions still flat after the joins: one primitive may explain a region alone
+    _curved_alone(pix, reg_planes, reg_curved, (rc, r1, r2), pts_all, nrm_all, fit_curved,
+                  focal, noise, p, max_fit_points)
     if not (owner != np.arange(nreg)).any():
-        return labels, region_of, reg_planes, reg_curved, reg_moments
+        return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
     final = np.array([root(r) for r in range(nreg)])
     region_of = final[region_of]
     labels = np.where(labels >= 0, final[np.maximum(labels, 0)], -1).astype(np.int32)
     return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
+
+
+def _join_hopeless(prev, n_ab: int, bound_m: float, grown: float = 0.8,
+                   margin: float = 1.5) -> bool:
+    """Can a curved join that failed before not succeed now?
+
+    ``prev`` is ``(points, SSE)`` of the pair's last fit that missed its RMS bound
+    (None: never failed).  The pieces only grow between tries, and the best fit's
+    sum of squared residuals over a superset of points is at least that over the
+    subset, so the RMS now is at least ``sqrt(SSE / n_ab)``.  The retry is skipped
+    when the union grew by less than ``1 / grown`` since then and that lower bound
+    exceeds ``margin`` times the RMS bound ``bound_m`` (the margin covers the
+    subsampled fits' scatter and their inlier refits).  Real clutter (a wall
+    taking slivers one at a time) otherwise refits the same hopeless pair after
+    every join.
+    """
+    if prev is None:
+        return False
+    n0, sse0 = prev
+    return n0 >= grown * n_ab and sse0 / max(n_ab, 1) > (margin * bound_m) ** 2
+
+
+#: A flat piece of a curved join may lie this many times its own plane RMS (or the
+#: noise, if larger) from the joint primitive.
+_PIECE_FIT_FACTOR = 1.5
+
+
+def _pieces_fit(prim, q: np.ndarray, in_a: np.ndarray, ab, reg_planes, reg_curved, scale) -> bool:
+    """Does a primitive fitted to two pieces explain each flat piece about as well as its plane?
+
+    ``q`` are the fitted points, ``in_a`` marks those of piece ``ab[0]`` (the rest
+    belong to ``ab[1]``).  A flat piece's RMS distance from the primitive's surface
+    must be at most :data:`_PIECE_FIT_FACTOR` times the larger of its plane RMS and
+    its expected noise ``scale(piece)``; curved pieces are not tested here (the
+    union's RMS bounds them), nor pieces of less than a tenth of the points (a
+    sliver of edge band along the boundary cannot pull the fit off the rest).
+    """
+    d = _surface_distance(prim, q)
+    for piece, mine in ((ab[0], in_a), (ab[1], ~in_a)):
+        if reg_curved[piece] or mine.sum() < 0.1 * len(q):
+            continue
+        bound = _PIECE_FIT_FACTOR * max(reg_planes[piece].rms_m, scale(piece))
+        if float(np.sqrt(np.mean(d[mine] ** 2))) > bound:
+            return False
+    return True
+
+
+def _surface_distance(prim, q: np.ndarray) -> np.ndarray:
+    """Distances of the points ``q`` (N, 3) from a sphere's or a cylinder's surface, metres."""
+    if getattr(prim, "center_m", None) is not None:
+        return np.abs(np.linalg.norm(q - prim.center_m, axis=1) - prim.radius_m)
+    v = q - prim.point_m
+    return np.abs(np.linalg.norm(v - np.outer(v @ prim.axis, prim.axis), axis=1) - prim.radius_m)
+
+
+def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_curved, focal,
+                  noise, p, max_fit_points: int = 1500) -> dict:
+    """Mark single flat-looking regions curved where a cylinder or sphere clearly fits them.
+
+    A small can or ball (4-9 cm at 1.2-1.5 m) can come out of the merging as one
+    region whose plane RMS stays below ``curved_factor`` noise sigmas (its sagitta
+    is a few noise sigmas).  A region of at least a reportable curved surface (twice
+    the smallest face across) whose plane RMS exceeds 1.1 noise sigmas is fitted
+    (:func:`perception.ransac.fit_curved`) when the misfit is spread over it (robust
+    scatter, 1.4826 times the median absolute plane residual, at least 0.85 times
+    the RMS; a sliver of a neighbouring face across a crease concentrates it in a
+    few pixels); it becomes curved when the primitive
+    explains it within the noise (RMS at most 1.1 sigmas), clearly beats the plane
+    (at most 0.8 times its RMS) and is tight (radius at most 2.5 times the region's
+    width: a sagitta of at least a fiftieth of the width).  ``reg_curved`` is
+    updated in place.  :func:`_curved_join` calls it after its joins, on the
+    regions ``pix`` (``{region: flat pixel indices}``) that are still flat.
+
+    Returns
+    -------
+    dict
+        ``{region: primitive RMS}`` of the regions marked curved.
+    """
+    out: dict = {}
+    if fit_curved is None:
+        return out
+    rng = np.random.default_rng(p.seed)
+    rc, r1, r2 = moments
+    for r, px in pix.items():
+        pl = reg_planes[r]
+        if pl is None or reg_curved[r]:
+            continue
+        zr = max(float(pl.centroid_m[2]), 0.1)
+        if rc[r] < (2.0 * p.min_face_m * focal / zr) ** 2:
+            continue
+        sig = _noise_of(pl, focal, noise)
+        if pl.rms_m < 1.1 * sig:
+            continue
+        sel = px if len(px) <= max_fit_points else rng.choice(px, max_fit_points, replace=False)
+        q = pts_all[sel].astype(np.float64)
+        nn = nrm_all[sel].astype(np.float64)
+        okp = np.isfinite(q).all(1) & np.isfinite(nn).all(1)
+        if okp.sum() < 30:
+            continue
+        # a bend spreads the plane's misfit over the region (robust scatter near the
+        # RMS); a sliver of a neighbouring face across a crease puts it in a few pixels
+        if 1.4826 * float(np.median(np.abs(q[okp] @ pl.normal + pl.offset_m))) < 0.85 * pl.rms_m:
+            continue
+        try:
+            cs = fit_curved(CurvedSegment(id=-1, points_m=q[okp], normals=nn[okp], pixels=None),
+                            noise)
+        except WreathError:
+            continue
+        fit = cs.sphere if cs.sphere is not None else cs.cylinder
+        if fit is None:
+            continue
+        if fit.rms_m <= 1.1 * sig and fit.rms_m <= 0.8 * pl.rms_m and \
+                fit.radius_m <= 2.5 * _width(rc[r], r1[r], r2[r]):
+            reg_curved[r] = True
+            out[r] = fit.rms_m
+    return out
 
 
 # ============================================================================ support
