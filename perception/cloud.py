@@ -141,21 +141,28 @@ def merge_planes(shapes, points: np.ndarray, eps_m: float, beta_m: float, max_an
                     key=lambda i: -shapes[i].n_points)
     if len(planes) < 2:
         return tuple(shapes)
-    adj = shape_adjacency(shapes, planes, points, 2.0 * beta_m, seed=seed)
     target = {i: i for i in planes}
     cos_max = math.cos(math.radians(max_angle_deg))
+    # the geometric tests first: the adjacency (a kd-tree over every plane's inliers) is
+    # computed only when some pair passes them -- on most clouds none does
+    offset_ok: dict = {}
+    for b_pos in range(1, len(planes)):
+        j = planes[b_pos]
+        for a_pos in range(b_pos):
+            ni, di = shapes[planes[a_pos]].params[:3], shapes[planes[a_pos]].params[3]
+            if abs(float(ni @ shapes[j].params[:3])) >= cos_max:
+                offset_ok[a_pos, b_pos] = abs(float(np.median(points[shapes[j].indices] @ ni + di))) < 3 * eps_m
+    if not any(offset_ok.values()):
+        return tuple(shapes)
+    adj = shape_adjacency(shapes, planes, points, 2.0 * beta_m, seed=seed)
     for b_pos in range(1, len(planes)):
         j = planes[b_pos]
         for a_pos in range(b_pos):
             i = planes[a_pos]
-            if target[i] != i or not adj[a_pos, b_pos]:
+            if target[i] != i or not adj[a_pos, b_pos] or not offset_ok.get((a_pos, b_pos), False):
                 continue
-            ni, di = shapes[i].params[:3], shapes[i].params[3]
-            if abs(float(ni @ shapes[j].params[:3])) < cos_max:
-                continue
-            if abs(float(np.median(points[shapes[j].indices] @ ni + di))) < 3 * eps_m:
-                target[j] = i
-                break
+            target[j] = i
+            break
     out = []
     for k, sh in enumerate(shapes):
         if sh.kind == "plane" and target[k] != k:
@@ -172,6 +179,44 @@ def _is_background(sh: Shape, support: Shape, points: np.ndarray, eps_m: float) 
     n, d = support.params[:3], support.params[3]
     dist = points[sh.indices] @ n + d
     return bool(np.mean(dist < -2 * eps_m) > 0.5 or np.percentile(dist, 5) < -max(6 * eps_m, 0.03))
+
+
+def _mixed_label_points(p: np.ndarray, lab: np.ndarray, cell_m: float) -> np.ndarray:
+    """Indices of the points ``p`` whose cell of edge ``cell_m`` has points of more than one
+    label ``lab`` in its 3 x 3 x 3 block of cells (every point within ``cell_m`` of a point
+    lies in that block), in increasing order."""
+    n = len(p)
+    if n == 0 or not cell_m > 0:
+        return np.arange(n)
+    lo = p.min(axis=0)
+    ijk = np.floor((p - lo) / cell_m).astype(np.int64) + 1  # a free layer of cells around
+    dims = ijk.max(axis=0) + 2
+    if float(np.prod(dims.astype(np.float64))) >= 2.0 ** 62:
+        return np.arange(n)
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    new = np.empty(n, dtype=bool)
+    new[0] = True
+    np.not_equal(sk[1:], sk[:-1], out=new[1:])
+    starts = np.flatnonzero(new)
+    uniq = sk[starts]
+    ls = lab[order]
+    cmin, cmax = np.minimum.reduceat(ls, starts), np.maximum.reduceat(ls, starts)
+    bmin, bmax = cmin.copy(), cmax.copy()
+    for a in (-1, 0, 1):
+        for b in (-1, 0, 1):
+            for c in (-1, 0, 1):
+                off = (a * dims[1] + b) * dims[2] + c
+                if off == 0:
+                    continue
+                pos = np.minimum(np.searchsorted(uniq, uniq + off), len(uniq) - 1)
+                hit = np.flatnonzero(uniq[pos] == uniq + off)
+                bmin[hit] = np.minimum(bmin[hit], cmin[pos[hit]])
+                bmax[hit] = np.maximum(bmax[hit], cmax[pos[hit]])
+    mixed_cell = bmin < bmax
+    cell_of = np.cumsum(new) - 1  # cell of every sorted point
+    return np.sort(order[mixed_cell[cell_of]])
 
 
 def shape_adjacency(shapes, idx_list, points: np.ndarray, radius_m: float, k: int = 8,
@@ -206,9 +251,13 @@ def shape_adjacency(shapes, idx_list, points: np.ndarray, radius_m: float, k: in
         lab, ind = lab[pick], ind[pick]
     p = points[ind]
     tree = cKDTree(p)
-    dist, nb = tree.query(p, k=min(k, len(p)), distance_upper_bound=radius_m)
+    # Only points with another shape's point within radius_m can pair with it: those
+    # whose cell (edge radius_m) has two labels in its 3 x 3 x 3 block.  The others'
+    # neighbours are all of their own shape, so leaving them out changes no count.
+    q = _mixed_label_points(p, lab, radius_m * (1.0 + 1e-9))
+    dist, nb = tree.query(p[q], k=min(k, len(p)), distance_upper_bound=radius_m)
     ok = np.isfinite(dist) & (nb < len(p))
-    a = np.broadcast_to(lab[:, None], nb.shape)[ok]
+    a = np.broadcast_to(lab[q][:, None], nb.shape)[ok]
     b = lab[np.where(ok, nb, 0)][ok]
     diff = a != b
     if diff.any():

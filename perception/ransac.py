@@ -933,9 +933,19 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         m = min(prm.subset_size, len(alive_idx))
         return rng.choice(alive_idx, m, replace=False)
 
-    def score_on(idx_pts, kid, prms):
+    # the points and normals of the scoring subsets and of the remaining points, gathered
+    # once each time those change (not once per scoring call)
+    gathered: dict = {}
+
+    def gather(key, idx):
+        if key not in gathered:
+            gathered[key] = (pts[idx], nrm[idx])
+        return gathered[key]
+
+    def score_on(key, idx_pts, kid, prms):
+        p_sub, n_sub = gather(key, idx_pts)
         return S.count_compatible(S.KINDS[kid], prms[:, :S.N_PARAMS[S.KINDS[kid]]],
-                                  pts[idx_pts], nrm[idx_pts], eps, cos_a)
+                                  p_sub, n_sub, eps, cos_a)
 
     def prob_found(size, draws, n_alive):
         p1 = size / (n_alive * depth * 2 ** (MINIMAL_SET - 1))
@@ -978,14 +988,14 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 # subset scoring in two stages: a small subset ranks every candidate, the
                 # best few are scored again on the larger subset
                 small = subset[:max(200, len(subset) // 8)]
-                sc1 = score_on(small, kid, cand) * (n_alive / len(small))
+                sc1 = score_on("small", small, kid, cand) * (n_alive / len(small))
                 np.add.at(level_score, glev - 1, sc1 / n_alive)
                 top_c = np.argsort(-sc1, kind="stable")[:48]
                 top_c = top_c[sc1[top_c] > 0]
                 if len(top_c) == 0:
                     continue
                 cand, gsets, glev = cand[top_c], gsets[top_c], glev[top_c]
-                sc = score_on(subset, kid, cand) * (n_alive / len(subset))
+                sc = score_on("subset", subset, kid, cand) * (n_alive / len(subset))
                 keep_c = sc > 0
                 cpad = np.zeros((int(keep_c.sum()), 7))
                 cpad[:, :cand.shape[1]] = cand[keep_c]
@@ -1024,7 +1034,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             if pool_exact[ci] < 0:
                 kind = S.KINDS[pool_kind[ci]]
                 prms = pool_params[ci, :S.N_PARAMS[kind]]
-                _, comp, _ = _refine(kind, prms, pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=0)
+                _, comp, _ = _refine(kind, prms, *gather("alive", alive_idx), prm, cos_a, rounds=0)
                 pool_exact[ci] = len(comp)
             top.append(ci)
             if pos + 1 < len(cands):
@@ -1052,18 +1062,19 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         # --- accept: refine with least squares on the component, remove its points
         kind = S.KINDS[pool_kind[best]]
         prms = pool_params[best, :S.N_PARAMS[kind]]
-        new_p, comp, lsq = _refine(kind, prms, pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=2)
+        p_alive, n_alive_nrm = gather("alive", alive_idx)
+        new_p, comp, lsq = _refine(kind, prms, p_alive, n_alive_nrm, prm, cos_a, rounds=2)
         if kind != "plane" and len(comp) >= prm.min_points and _nearly_flat(pts[alive_idx[comp]], lsq, eps):
             # a huge-radius cylinder or sphere through a flat patch: it is a plane
             kind = "plane"
             new_p, comp, lsq = _refine("plane", S.fit_plane(pts[alive_idx[comp]]).params,
-                                       pts[alive_idx], nrm[alive_idx], prm, cos_a, rounds=2)
+                                       p_alive, n_alive_nrm, prm, cos_a, rounds=2)
         comp_idx = alive_idx[comp]
         if kind != "plane" and len(comp_idx) >= prm.min_points:
             flat = _has_planar_part(kind, new_p, pts[comp_idx], nrm[comp_idx], prm, rng)
             if flat is not None:  # a curved candidate bridging flat faces: take the face
                 kind = "plane"
-                new_p, comp, lsq = _refine("plane", flat, pts[alive_idx], nrm[alive_idx], prm, cos_a,
+                new_p, comp, lsq = _refine("plane", flat, p_alive, n_alive_nrm, prm, cos_a,
                                            rounds=2)
                 comp_idx = alive_idx[comp]
         if len(comp_idx) < prm.min_points:
@@ -1083,10 +1094,11 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         if len(alive_idx) < prm.min_points:
             break
         subset = new_subset()
+        gathered.clear()
         pool_exact = np.full(len(pool_score), -1.0)
         for kid in np.unique(pool_kind):
             m = pool_kind == kid
-            pool_score[m] = score_on(subset, kid, pool_params[m]) * (len(alive_idx) / len(subset))
+            pool_score[m] = score_on("subset", subset, kid, pool_params[m]) * (len(alive_idx) / len(subset))
     return shapes, total_draws
 
 

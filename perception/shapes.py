@@ -227,9 +227,14 @@ def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals:
         step = max(1, chunk // m)
         for i in range(0, len(prm), step):
             q = prm[i:i + step]
-            dist = _outer3(points, q[:, :3]) + q[:, 3]
-            cosang = np.abs(_outer3(normals, q[:, :3]))
-            out[i:i + step] = np.count_nonzero((np.abs(dist) < eps_m) & (cosang >= cos_alpha), axis=0)
+            dist = _outer3(points, q[:, :3])  # in place: no (M, C) temporaries
+            dist += q[:, 3]
+            np.abs(dist, out=dist)
+            ok = dist < eps_m
+            cosang = _outer3(normals, q[:, :3])
+            np.abs(cosang, out=cosang)
+            ok &= cosang >= cos_alpha
+            out[i:i + step] = np.count_nonzero(ok, axis=0)
         return out
     # Spheres and cylinders also by matrix products (|p - c|^2 = |p|^2 - 2 p.c + |c|^2 ...),
     # so that scoring C candidates on M points costs a few (M, C) products.
