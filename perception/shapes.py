@@ -257,13 +257,29 @@ def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals:
             ok = np.abs(rad - r) < eps_m
             rad *= cos_alpha
             ok &= ndv >= rad
-        else:
+        else:  # in place, in the order of the expressions in the comments (same values)
             a, c, r = q[:, :3], q[:, 3:6], q[:, 6]
-            t = _outer3(points, a) - np.einsum("ij,ij->i", c, a)
-            v2 = pp - 2 * _outer3(points, c) + np.einsum("ij,ij->i", c, c)
-            rad = np.sqrt(np.maximum(v2 - t * t, 0.0))
-            ndr = np.abs(npnt - _outer3(normals, c) - t * _outer3(normals, a))
-            ok = (np.abs(rad - r) < eps_m) & (ndr >= cos_alpha * rad)
+            t = _outer3(points, a)  # t = p.a - c.a
+            t -= np.einsum("ij,ij->i", c, a)
+            v2 = _outer3(points, c)  # v2 = |p|^2 - 2 p.c + |c|^2
+            v2 *= 2.0
+            np.subtract(pp, v2, out=v2)
+            v2 += np.einsum("ij,ij->i", c, c)
+            rad = t * t  # rad = sqrt(max(v2 - t^2, 0))
+            np.subtract(v2, rad, out=rad)
+            np.maximum(rad, 0.0, out=rad)
+            np.sqrt(rad, out=rad)
+            ndr = _outer3(normals, c)  # ndr = |n.p - n.c - t n.a|
+            np.subtract(npnt, ndr, out=ndr)
+            na = _outer3(normals, a)
+            na *= t
+            ndr -= na
+            np.abs(ndr, out=ndr)
+            ok = np.subtract(rad, r, out=v2)  # |rad - r| < eps (v2 no longer needed)
+            np.abs(ok, out=ok)
+            ok = ok < eps_m
+            rad *= cos_alpha
+            ok &= ndr >= rad
         out[i:i + step] = np.count_nonzero(ok, axis=0)
     return out
 
