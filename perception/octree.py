@@ -86,7 +86,9 @@ class CellOctree:
         level, a read-only broadcast view).
     start, count : ndarray (levels, N) int32
         For every point, the start of its cell's run in ``order`` and the
-        number of points in that cell.
+        number of points in that cell (computed on first access; sampling and
+        :meth:`cell_count` find the runs of the points they need by binary search
+        in the sorted codes instead).
     """
 
     def __init__(self, points_m: np.ndarray, levels: int):
@@ -104,23 +106,36 @@ class CellOctree:
         np.clip(idx, 0, (1 << deep) - 1, out=idx)
         code = morton_codes(idx)
         order = np.argsort(code, kind="stable")
-        sc = code[order]
+        self._codes = code[order].view(np.uint64)  # sorted; unsigned: no overflow below
+        self._rank = np.empty(n, dtype=np.int64)
+        self._rank[order] = np.arange(n)
         self.order = np.broadcast_to(order.astype(np.int32), (self.levels, n))
-        self.start = np.empty((self.levels, n), dtype=np.int32)
-        self.count = np.empty((self.levels, n), dtype=np.int32)
-        for li in range(self.levels):
-            sk = sc >> (3 * (deep - li - 1))
-            new = np.ones(n, dtype=bool)
-            new[1:] = sk[1:] != sk[:-1]
-            run_start = np.flatnonzero(new)
-            run_id = np.cumsum(new) - 1
-            run_len = np.diff(np.append(run_start, n))
-            st = np.empty(n, dtype=np.int32)
-            ct = np.empty(n, dtype=np.int32)
-            st[order] = run_start[run_id]
-            ct[order] = run_len[run_id]
-            self.start[li] = st
-            self.count[li] = ct
+        self._start = self._count = None
+
+    def _runs(self, li: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Start in ``order`` and length of the level-``li + 1`` cell run of each point ``idx``."""
+        shift = (3 * (self.levels - 1 - np.asarray(li, dtype=np.int64))).astype(np.uint64)
+        key = self._codes[self._rank[idx]] >> shift
+        first = np.searchsorted(self._codes, key << shift, side="left")
+        end = np.searchsorted(self._codes, (key + np.uint64(1)) << shift, side="left")
+        return first.astype(np.int64), (end - first).astype(np.int64)
+
+    def _tables(self):
+        if self._start is None:
+            n = len(self._rank)
+            lv = np.repeat(np.arange(self.levels), n)
+            st, ct = self._runs(lv, np.tile(np.arange(n), self.levels))
+            self._start = st.astype(np.int32).reshape(self.levels, n)
+            self._count = ct.astype(np.int32).reshape(self.levels, n)
+        return self._start, self._count
+
+    @property
+    def start(self) -> np.ndarray:
+        return self._tables()[0]
+
+    @property
+    def count(self) -> np.ndarray:
+        return self._tables()[1]
 
     def cell_size_m(self, level: int) -> float:
         """Edge length of the cells at ``level`` (1-based), metres."""
@@ -128,7 +143,8 @@ class CellOctree:
 
     def cell_count(self, level: int, idx: np.ndarray) -> np.ndarray:
         """Number of points in the level-``level`` cell of each point ``idx``."""
-        return self.count[level - 1, idx]
+        idx = np.asarray(idx)
+        return self._runs(np.full(idx.shape, level - 1), idx)[1].astype(np.int32)
 
     def sample_in_cells(self, first: np.ndarray, level: np.ndarray, k: int,
                         rng: np.random.Generator) -> np.ndarray:
@@ -151,8 +167,7 @@ class CellOctree:
             callers reject such sets).
         """
         li = np.asarray(level) - 1
-        st = self.start[li, first].astype(np.int64)
-        ct = self.count[li, first].astype(np.int64)
+        st, ct = self._runs(li, first)
         off = (rng.random((len(first), k)) * ct[:, None]).astype(np.int64)
         drawn = self.order[li[:, None], st[:, None] + off]
         return np.concatenate([np.asarray(first)[:, None], drawn], axis=1)
