@@ -354,3 +354,70 @@ def test_prism_sides_stay_planes(seed):
     obj = max(seg.objects, key=lambda o: sum(f.plane.n_points for f in o.faces))
     assert not [c for c in obj.curved if c.cylinder is not None]
     assert sum(f.plane.n_points > 2500 for f in obj.faces) >= 2
+
+
+def _adjacency_all_points(shapes, idx_list, points, radius_m, k=8, min_pairs=3):
+    """Reference for shape_adjacency: the k nearest neighbours of every inlier queried."""
+    from scipy.spatial import cKDTree
+    m = len(idx_list)
+    lab = np.concatenate([np.full(shapes[i].n_points, j) for j, i in enumerate(idx_list)])
+    p = points[np.concatenate([shapes[i].indices for i in idx_list])]
+    dist, nb = cKDTree(p).query(p, k=min(k, len(p)), distance_upper_bound=radius_m)
+    ok = np.isfinite(dist) & (nb < len(p))
+    a = np.broadcast_to(lab[:, None], nb.shape)[ok]
+    b = lab[np.where(ok, nb, 0)][ok]
+    d = a != b
+    cnt = np.bincount(np.minimum(a[d], b[d]) * m + np.maximum(a[d], b[d]), minlength=m * m).reshape(m, m)
+    adj = (cnt + cnt.T) >= min_pairs
+    np.fill_diagonal(adj, False)
+    return adj
+
+
+def test_shape_adjacency_equals_the_all_points_query():
+    """shape_adjacency queries only points whose cell block holds two labels; the matrix is
+    the one of querying every inlier (labelled strips, random blobs, a flat sheet, a point
+    exactly radius_m from another shape's point)."""
+    from perception.cloud import shape_adjacency
+    from perception.ransac import Shape
+    rng = np.random.default_rng(5)
+    for t in range(60):
+        n, m = int(rng.integers(20, 3000)), int(rng.integers(2, 7))
+        pts = rng.uniform(0, rng.uniform(0.05, 1.0), (n, 3))
+        if t % 3 == 0:
+            pts[:, 2] = 0.0
+        lab = rng.integers(0, m, n) if t % 2 else \
+            np.minimum((pts[:, 0] / pts[:, 0].max() * m).astype(int), m - 1)
+        shapes = [Shape("plane", np.zeros(4), np.flatnonzero(lab == j), 0.0) for j in range(m)]
+        shapes = [s for s in shapes if s.n_points] or shapes[:1]
+        r = float(rng.uniform(0.005, 0.1))
+        idx = list(range(len(shapes)))
+        assert np.array_equal(shape_adjacency(shapes, idx, pts, r),
+                              _adjacency_all_points(shapes, idx, pts, r))
+    line = np.column_stack([np.arange(8) * 0.01, np.zeros(8), np.zeros(8)])
+    shapes = [Shape("plane", np.zeros(4), np.arange(4), 0.0), Shape("plane", np.zeros(4), np.arange(4, 8), 0.0)]
+    for r in (0.0099, 0.01, 0.0101, 0.03):
+        assert np.array_equal(shape_adjacency(shapes, [0, 1], line, r, min_pairs=1),
+                              _adjacency_all_points(shapes, [0, 1], line, r, min_pairs=1))
+
+
+def test_merge_planes_joins_coplanar_adjacent_strips_only():
+    """Two halves of one plane merge; a parallel plane 5 cm behind and a perpendicular one
+    stay (the adjacency is only computed when some pair passes the geometric tests)."""
+    from perception.cloud import merge_planes
+    from perception.ransac import Shape
+    from perception.shapes import fit_plane
+    rng = np.random.default_rng(2)
+    a = np.column_stack([rng.uniform(-0.2, 0.0, 3000), rng.uniform(-0.1, 0.1, 3000), np.full(3000, 1.0)])
+    b = np.column_stack([rng.uniform(0.0, 0.2, 2000), rng.uniform(-0.1, 0.1, 2000), np.full(2000, 1.0)])
+    c = np.column_stack([rng.uniform(-0.2, 0.2, 1000), rng.uniform(-0.1, 0.1, 1000), np.full(1000, 1.05)])
+    d = np.column_stack([np.full(1500, 0.3), rng.uniform(-0.1, 0.1, 1500), rng.uniform(1.0, 1.2, 1500)])
+    pts = np.concatenate([a, b, c, d]) + rng.normal(0, 0.0005, (7500, 3))
+    bounds = np.cumsum([0, 3000, 2000, 1000, 1500])
+    shapes = []
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        f = fit_plane(pts[lo:hi])
+        shapes.append(Shape("plane", f.params, np.arange(lo, hi), f.rms_m))
+    out = merge_planes(shapes, pts, eps_m=0.003, beta_m=0.01)
+    assert sorted(s.n_points for s in out) == [1000, 1500, 5000]
+    alone = merge_planes([shapes[0], shapes[2], shapes[3]], pts, eps_m=0.003, beta_m=0.01)
+    assert [s.n_points for s in alone] == [3000, 1000, 1500]

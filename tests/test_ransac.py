@@ -468,3 +468,27 @@ def test_fill_edges_gives_free_points_to_the_nearest_taken_shape():
     got = _fill_edges(pts, lab, shapes, 0.004, 0.006)
     assert np.array_equal(got, reference(lab, 0.004, 0.006))
     assert (got >= 0).sum() > (lab >= 0).sum()
+
+
+def test_octree_runs_by_binary_search_at_every_depth():
+    """The cell runs found by binary search in the sorted Morton codes: samples stay in the
+    first point's cell at every level up to the deepest (21: codes of 63 bits), and the
+    start/count tables agree with np.unique per level."""
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(0, 1, (4000, 3)) ** 3  # uneven density: full and sparse cells
+    for levels in (1, 6, 21):
+        tree = CellOctree(pts, levels=levels)
+        first = rng.integers(0, len(pts), 400)
+        level = rng.integers(1, levels + 1, 400)
+        sets = tree.sample_in_cells(first, level, 2, rng)
+        for lv in np.unique(level):
+            m = level == lv
+            keys = cell_keys(pts, tree.origin_m, tree.cell_size_m(int(lv)))
+            if lv <= 20:  # cell_keys holds 21 bits per axis
+                assert np.all(keys[sets[m]] == keys[sets[m][:, :1]])
+        for lv in range(1, min(levels, 8) + 1):
+            keys = cell_keys(pts, tree.origin_m, tree.cell_size_m(lv))
+            _, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
+            assert np.array_equal(tree.count[lv - 1], cnt[inv.ravel()])
+            assert np.array_equal(tree.cell_count(lv, np.arange(len(pts))), cnt[inv.ravel()])
+            assert np.all(keys[tree.order[lv - 1][tree.start[lv - 1]]] == keys)
