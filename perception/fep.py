@@ -61,7 +61,8 @@ from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
 from .prst import (_axes_scan, _next, _prev, _profile, _reflection_scores_profile, _rotation_score_profile,
-                   _threshold_polygon, convex_polygon, polygon_centroid, radial_profile)
+                   _row_norms, _threshold_polygon, _vec_norm, convex_polygon, polygon_centroid,
+                   radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["outline_face", "frieze_expansion", "plane_frame", "to_plane", "boundary_band",
@@ -85,7 +86,7 @@ def plane_frame(normal) -> np.ndarray:
     n = n / nn
     ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = ref - (ref @ n) * n
-    u /= np.linalg.norm(u)
+    u /= _vec_norm(u)
     v = np.cross(n, u)
     return np.stack([u, v])
 
@@ -233,7 +234,7 @@ def frieze_expansion(hull_2d, n_angles: int = 720, *, smooth_deg: float = 1.0,
     r_mean = float(r.mean())
     rs = _gaussian_wrap(r, smooth_deg / step) if smooth_deg > 0 else r
     prom = 0.01 * r_mean if prominence_m is None else float(prominence_m)
-    perim = float(np.linalg.norm(_next(poly) - poly, axis=1).sum())
+    perim = float(_row_norms(_next(poly) - poly).sum())
     corners, strength, turning = _corner_peaks(theta, r, window_m=0.02 * perim)
     strong = strength >= np.deg2rad(MIN_CORNER_DEG)
     imin, imax = _extrema(r, rs, corners[strong], prom)
@@ -284,7 +285,7 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     m = len(theta)
     t = _turning(theta, r)
     b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
-    seg = np.linalg.norm(_next(b) - b, axis=1)
+    seg = _row_norms(_next(b) - b)
     perim = float(seg.sum())
     s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])            # arc position of sample i
     s3 = np.concatenate([s - perim, s, s + perim])
@@ -364,7 +365,7 @@ def _near_hull(corners: np.ndarray, hull: np.ndarray, tol_m: float) -> bool:
     """Every corner lies within ``tol_m`` outside the hull (a refit gone astray does not)."""
     e = _next(hull) - hull
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    ln = np.linalg.norm(n, axis=1)
+    ln = _row_norms(n)
     ok = ln > 1e-15
     n, a = n[ok] / ln[ok, None], hull[ok]
     d = (corners @ n.T - np.einsum("ij,ij->i", n, a)[None, :]).max(axis=1)
@@ -381,7 +382,7 @@ def _edge_distances(poly: np.ndarray) -> np.ndarray:
     """Distances from the origin to the edge lines of a convex CCW polygon around it."""
     e = _next(poly) - poly
     nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    ln = np.linalg.norm(nrm, axis=1)
+    ln = _row_norms(nrm)
     ok = ln > 1e-15
     return np.einsum("ij,ij->i", nrm[ok] / ln[ok, None], poly[ok])
 
@@ -444,7 +445,7 @@ def _disc_fits_better(p2, hull, corners, nz) -> bool:
     # polygon: signed distance to the convex polygon (max over its edge lines)
     e = _next(corners) - corners
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    n /= np.maximum(np.linalg.norm(n, axis=1), 1e-15)[:, None]
+    n /= np.maximum(_row_norms(n), 1e-15)[:, None]
     d_poly = (q @ n.T - np.einsum("ij,ij->i", n, corners)[None, :]).max(axis=1)
     # circle: algebraic (Kasa) fit
     a = np.c_[2 * q, np.ones(len(q))]
@@ -464,7 +465,7 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
     a = poly
     e = _next(a) - a
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    ln = np.linalg.norm(n, axis=1)
+    ln = _row_norms(n)
     keep = ln > 1e-15
     n, a = n[keep] / ln[keep, None], a[keep]
     off = np.einsum("ij,ij->i", n, a)
@@ -472,8 +473,13 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
     x = np.ascontiguousarray(points_2d[:, 0])
     y = np.ascontiguousarray(points_2d[:, 1])
     s = np.full(len(x), -np.inf)
-    for k in range(len(n)):
-        np.maximum(s, n[k, 0] * x + n[k, 1] * y - off[k], out=s)
+    t, u = np.empty_like(s), np.empty_like(s)
+    for nxk, nyk, ok in zip(n[:, 0].tolist(), n[:, 1].tolist(), off.tolist()):
+        np.multiply(x, nxk, out=t)
+        np.multiply(y, nyk, out=u)
+        t += u
+        t -= ok
+        np.maximum(s, t, out=s)
     return s >= -float(width_m)
 
 
@@ -513,7 +519,7 @@ def _hull_candidates(p2: np.ndarray) -> np.ndarray:
     e = _next(inner) - inner
     nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
     off = np.einsum("ij,ij->i", nrm, inner)
-    tol = 1e-9 * float(np.abs(inner).max()) * np.linalg.norm(nrm, axis=1)
+    tol = 1e-9 * float(np.abs(inner).max()) * _row_norms(nrm)
     outside = np.zeros(len(p2), bool)
     for k in range(len(inner)):           # <= 8 edges, one vector pass each
         outside |= nrm[k, 0] * x + nrm[k, 1] * y - off[k] > -tol[k]
@@ -537,7 +543,7 @@ class _Noise:
         z = float(distance_m) if distance_m is not None and np.isfinite(distance_m) \
             else float(centroid_m[2])
         z = max(abs(z), 1e-3)
-        ray = centroid_m / max(np.linalg.norm(centroid_m), 1e-12)
+        ray = centroid_m / max(_vec_norm(centroid_m), 1e-12)
         cos_t = float(np.clip(abs(ray @ normal), 0.05, 1.0))
         theta = float(np.arccos(cos_t))
         foot = z / intrinsics.fx if intrinsics is not None else spacing
@@ -577,7 +583,7 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     w = nz.band_m
     up = 3.0 * nz.sigma_m + nz.spacing_max_m
     tv = c1s - c0s
-    length = np.linalg.norm(tv, axis=1)
+    length = _row_norms(tv)
     t = tv / np.maximum(length, 1e-15)[:, None]
     nrm = np.stack([t[:, 1], -t[:, 0]], axis=1)
     if margins is None:
@@ -614,12 +620,16 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
         amin, amax = float(m0[i]), float(length[i] - m1[i])
         c_, s_, a_, b_ = 1.0, 0.0, 0.0, 0.0
         cur = None
-        for _ in range(6):
-            ad = Ai * c_ + Si * s_
-            sdist = Si * c_ - Ai * s_ - (b_ * c_ - a_ * s_)
+        ad, sdist = Ai, Si               # the chord frame itself (c = 1, s = a = b = 0)
+        for it in range(6):
+            if it:
+                ad = Ai * c_ + Si * s_
+                sdist = Si * c_ - Ai * s_ - (b_ * c_ - a_ * s_)
             sel = (ad >= amin) & (ad <= amax) & (sdist >= -w) & (sdist <= up)
-            mm = mi @ sel.astype(np.float64)
-            if mm[0] < 5 or (cur is not None and np.array_equal(sel, cur)):
+            if cur is not None and not (sel ^ cur).any():
+                break                    # the band is stable
+            mm = (mi @ sel.astype(np.float64)).tolist()
+            if mm[0] < 5:
                 break
             cur = sel
             n_i = mm[0]
@@ -733,7 +743,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     if n_sides is not None and not (isinstance(n_sides, (int, np.integer)) and 3 <= n_sides <= 64):
         raise ParameterError(f"n_sides must be an integer in [3, 64] or None, got {n_sides!r}")
     normal = np.asarray(plane.normal, dtype=np.float64)
-    normal = normal / np.linalg.norm(normal)
+    normal = normal / _vec_norm(normal)
     axes = plane_frame(normal)
     # drop points off the plane (flying pixels, a neighbour's pixels): beyond four
     # robust sigmas of the plane distances and three axial noise sigmas
@@ -742,7 +752,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     dev = np.abs(dist - _median(dist))
     mad = 1.4826 * _median(dev)
     mean0 = _mean_rows(p)
-    cos_i = abs(float(normal @ (mean0 / max(np.linalg.norm(mean0), 1e-12))))
+    cos_i = abs(float(normal @ (mean0 / max(_vec_norm(mean0), 1e-12))))
     sig_z = float(noise.sigma_z(abs(z_med), np.arccos(np.clip(cos_i, 0.0, 1.0))))
     # axial noise moves a point along its ray: off the plane by sigma_z cos(incidence)
     sig_n = sig_z * max(cos_i, 0.2)
@@ -768,7 +778,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     r_mean = float(r.mean())
     prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
     rs = _gaussian_wrap(r, 1.0 / step)
-    perim = float(np.linalg.norm(_next(hull) - hull, axis=1).sum())
+    perim = float(_row_norms(_next(hull) - hull).sum())
     window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
     cidx, strength, turning = _corner_peaks(theta, r, window_m)
     min_turn = np.deg2rad(MIN_CORNER_DEG)
@@ -815,7 +825,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     if not (_valid_polygon(angles) and _near_hull(corners, hull, 2.0 * nz.band_m)):
         # refinement failed (a side too short for its band): fall back to the FEP corners
         fits = [dict(point=init[i], dir=(init[(i + 1) % k] - init[i]) /
-                     max(np.linalg.norm(init[(i + 1) % k] - init[i]), 1e-15),
+                     max(_vec_norm(init[(i + 1) % k] - init[i]), 1e-15),
                      n=f["n"], band_pts=f["band_pts"], perp_var=f["perp_var"], fit_len=f["fit_len"])
                 for i, f in enumerate(fits)]
         corners = init.copy()
@@ -823,7 +833,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     if n_sides is None and _disc_fits_better(p2, hull, corners, nz):
         return _disc_outline(origin, axes, hull, make_fep(()), nz, floor)
     sides = _next(corners) - corners
-    lengths = np.linalg.norm(sides, axis=1)
+    lengths = _row_norms(sides)
     res, counts = [], []
     for f in fits:
         rr, _nb = _side_residual(f["band_pts"], f["point"], f["dir"], nz)

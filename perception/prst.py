@@ -34,6 +34,8 @@ array([ 0., 90.])
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
@@ -54,6 +56,17 @@ def _next(x: np.ndarray) -> np.ndarray:
 def _prev(x: np.ndarray) -> np.ndarray:
     """``np.roll(x, 1, axis=0)``: element i - 1 (cyclically) at position i."""
     return np.concatenate((x[-1:], x[:-1]))
+
+
+def _row_norms(v: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(v, axis=1)`` of an (N, 2) array (the same values, fewer calls)."""
+    x, y = v[:, 0], v[:, 1]
+    return np.sqrt(x * x + y * y)
+
+
+def _vec_norm(v: np.ndarray) -> float:
+    """``np.linalg.norm(v)`` of a 1-D array (the same value, fewer calls)."""
+    return math.sqrt(float(v.dot(v)))
 
 
 def check_points_2d(points_2d, name: str = "points_2d", min_points: int = 3) -> np.ndarray:
@@ -153,7 +166,7 @@ def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.n
     e = b - a
     # outward normal of a CCW edge is (ey, -ex); half-plane n.x <= n.a
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    ln = np.linalg.norm(n, axis=1)
+    ln = _row_norms(n)
     keep = ln > 1e-15
     n, a = n[keep] / ln[keep, None], a[keep]
     off = np.einsum("ij,ij->i", n, a)                      # > 0 when c is inside
@@ -311,7 +324,7 @@ def default_threshold(points_2d, boundary_sigma_m: float = 0.0) -> float:
 def _threshold_polygon(poly: np.ndarray, boundary_sigma_m: float) -> float:
     """:func:`default_threshold` of a convex CCW polygon."""
     area = abs(_signed_area(poly))
-    perim = float(np.linalg.norm(_next(poly) - poly, axis=1).sum())
+    perim = float(_row_norms(_next(poly) - poly).sum())
     sigma = max(float(boundary_sigma_m), 0.0)
     tol = 3.0 * sigma * perim / max(area, 1e-300)
     return 1.0 - float(np.clip(tol, 0.02, 0.15))
