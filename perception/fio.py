@@ -154,7 +154,7 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     ri, rj = row_of[i], row_of[j]
     # only pairs with a patch point at one end give arcs: the others are dropped
     # before any arithmetic (a thinned patch keeps a third to nine tenths of the points)
-    some = (ri >= 0) | (rj >= 0)
+    some = np.maximum(ri, rj) >= 0
     if not some.all():
         i, j, ri, rj = i[some], j[some], ri[some], rj[some]
     px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
@@ -182,18 +182,18 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     rr, k_lo, width = rr[keep], np.mod(k_lo[keep], n_grid), np.minimum(width[keep], n_grid - 1)
     if not len(rr):
         return table
-    # arcs as +1 at their first and -1 after their last grid direction in rows of
-    # n_grid + the widest arc (an arc starting in [0, n_grid) ends within its row, so
-    # every row's marks sum to zero and one running sum serves all rows); the part
-    # past n_grid wraps round to the row's start
+    # arcs as +1 at their first and -1 after their last grid direction in columns of
+    # n_grid + the widest arc (an arc starting in [0, n_grid) ends within its column),
+    # one column per row: the running sums down the columns add whole rows of the
+    # (directions, rows) array at a time; the part past n_grid wraps round to the start
     mw = int(width.max()) + 1
     w = n_grid + mw
-    start = rr * w + k_lo
+    start = k_lo * nr + rr
     marks = np.bincount(start, minlength=nr * w)
-    marks -= np.bincount(start + width + 1, minlength=nr * w)
-    run = np.cumsum(marks, dtype=np.int32).reshape(nr, w) > 0
-    table = run[:, :n_grid].copy()
-    table[:, :mw] |= run[:, n_grid:]
+    marks -= np.bincount(start + (width + 1) * nr, minlength=nr * w)
+    run = np.cumsum(marks.reshape(w, nr), axis=0) > 0
+    table = np.ascontiguousarray(run[:n_grid].T)
+    table[:, :mw] |= run[n_grid:].T
     return table
 
 
