@@ -265,17 +265,23 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
         kc = (kd[a][:, None] + off_idx[None, :]) % n_grid
         wid = np.repeat(rows, lens)
         t = _group_sums(cover[idx[:, None], kc[wid]].astype(np.float64), lens)
-        t = np.where((lens >= 3)[:, None], t / np.maximum(lens, 1)[:, None], 0.0)
+        t /= np.maximum(lens, 1)[:, None]
+        if (lens < 3).any():
+            t[lens < 3] = 0.0
         j = np.argmax(t, axis=1)
         weak = t[rows, j] < threshold
-        stop = weak & (npend[a] >= patience)
-        j = np.where(weak, centre, j)
+        any_weak = bool(weak.any())
+        if any_weak:
+            stop = weak & (npend[a] >= patience)
+            j[weak] = centre
+        else:
+            stop = np.zeros(na, dtype=bool)
         kn = kc[rows, j]
         q = pa + step * ug[kn]
         # snap onto the boundary points
         idx, lens = _ball(tree, q, 0.75 * step)
         qs = _group_sums(pts[idx], lens) / np.maximum(lens, 1)[:, None]
-        empty = np.nonzero(lens == 0)[0]
+        empty = np.nonzero(lens == 0)[0] if not lens.all() else ()
         if len(empty):
             dist, k = tree.query(q[empty], distance_upper_bound=radius)
             fin = np.isfinite(dist)
@@ -295,17 +301,23 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
         if stops is not None:
             ds = qs[:, None, :] - stops[None, :, :]
             stop |= np.einsum("ijk,ijk->ij", ds, ds).min(axis=1) < stop_radius ** 2
-        go = ~stop
-        g = a[go]
-        pos[g] = qs[go]
-        kd[g] = kn[go]
-        vis[g, nv[g]] = qs[go]
+        if stop.any():
+            go = ~stop
+            g, qg, kg, wg = a[go], qs[go], kn[go], weak[go]
+            active[a[stop]] = False
+        else:                       # every walker moves on (the common step)
+            g, qg, kg, wg = a, qs, kn, weak
+        pos[g] = qg
+        kd[g] = kg
+        vis[g, nv[g]] = qg
         nv[g] += 1
-        strong = g[~weak[go]]
+        if any_weak and wg.any():
+            strong = g[~wg]
+            npend[g[wg]] += 1
+        else:
+            strong = g
         last_strong[strong] = nv[strong] - 1
         npend[strong] = 0
-        npend[g[weak[go]]] += 1
-        active[a[stop]] = False
         active &= nv <= max_steps
     return [vis[w, 1:last_strong[w] + 1].copy() for w in range(n_w)]
 
