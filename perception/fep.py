@@ -302,8 +302,8 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     wl, sl = wsum.tolist(), s.tolist()
     cml, lol, hil = cm.tolist(), lo.tolist(), hi.tolist()
     kept_idx, kept_str = [], []
-    for i in order.tolist():
-        if taken[i] or wl[i] <= 1e-6:
+    for i in order[wsum[order] > 1e-6].tolist():
+        if taken[i]:
             continue
         # turning-weighted centre of the window, and the sample nearest to it (circularly)
         centre = (cml[hil[i]] - cml[lol[i]]) / wl[i]

@@ -247,8 +247,8 @@ def _reflection_scores_profile(theta: np.ndarray, r: np.ndarray, axes_deg: np.nd
         if len(grid):
             # r2[(k - i) mod m] over i is a contiguous window of the reversed, doubled profile
             start = (m - 1 - np.round(shift[grid]).astype(np.int64)) % m
-            mirrored = windows[start]
-            lo = np.minimum(r2[None, :], mirrored).sum(axis=1)
+            mirrored = windows[start]                     # a copy: minimum in place
+            lo = np.minimum(mirrored, r2[None, :], out=mirrored).sum(axis=1)
             out[grid] = lo / np.maximum(2 * total - lo, 1e-300)
         off = chunk[~on_grid[chunk]]
         if len(off):
