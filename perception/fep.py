@@ -423,9 +423,9 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise") -> np.ndarray:
     if lam > 0.2 and len(q) > 256:
         oct8 = _hull_candidates_polygon(hull)
         if oct8 is not None:
-            q = q[boundary_band(q, lam * oct8, 0.0)]
+            q = np.compress(boundary_band(q, lam * oct8, 0.0), q, axis=0)
     band = boundary_band(q, hull, nz.band_m)
-    q = q[band]
+    q = np.compress(band, q, axis=0)
     ang = np.arctan2(q[:, 1], q[:, 0])
     rad = np.hypot(q[:, 0], q[:, 1])
     r_med = float(np.median(rad)) if len(rad) else 1.0
@@ -524,12 +524,13 @@ def _hull_candidates(p2: np.ndarray) -> np.ndarray:
     for k in range(len(inner)):           # <= 8 edges, one vector pass each
         outside |= nrm[k, 0] * x + nrm[k, 1] * y - off[k] > -tol[k]
     outside[ext] = True
-    return p2[outside]
+    return np.compress(outside, p2, axis=0)
 
 
 def _band_subset(p2: np.ndarray, polygon: np.ndarray, width_m: float) -> np.ndarray:
     """The points outside a convex polygon or within ``width_m`` inside its boundary."""
-    return p2[boundary_band(p2, polygon, width_m)]
+    # np.compress: the rows of a boolean mask, several times cheaper than p2[mask]
+    return np.compress(boundary_band(p2, polygon, width_m), p2, axis=0)
 
 
 class _Noise:
@@ -649,14 +650,14 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     dirs = cd[:, None] * t + sd_[:, None] * nrm
     points = c0s + pa[:, None] * t + ps[:, None] * nrm
     out = []
-    bp = p2[pid[band]]
-    bs = sid[band]
+    bp = p2[np.compress(band, pid)]
+    bs = np.compress(band, sid)
     for i in range(k):
         if not has_band[i]:
             out.append(dict(point=c0s[i].copy(), dir=tv[i] / max(length[i], 1e-15), n=0,
                             band_pts=np.zeros((0, 2)), perp_var=perp_var, fit_len=length[i]))
             continue
-        pts_i = bp[bs == i]
+        pts_i = np.compress(bs == i, bp, axis=0)
         out.append(dict(point=points[i], dir=dirs[i], n=len(pts_i), band_pts=pts_i,
                         perp_var=perp_var, fit_len=max(length[i] - 2 * margin[i], 1e-9)))
     return out
@@ -759,7 +760,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     keep = dev <= max(4.0 * mad, 3.0 * sig_n)
     n_keep = int(np.count_nonzero(keep))
     if 3 <= n_keep < len(p):
-        p, dist = p[keep], dist[keep]
+        p, dist = np.compress(keep, p, axis=0), dist[keep]
         mean0 = _mean_rows(p)
     # project onto the plane (the in-plane coordinates do not depend on the distance)
     mu = mean0

@@ -156,14 +156,15 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     # before any arithmetic (a thinned patch keeps a third to nine tenths of the points)
     some = np.maximum(ri, rj) >= 0
     if not some.all():
-        i, j, ri, rj = i[some], j[some], ri[some], rj[some]
+        # np.compress: a boolean mask's elements, several times cheaper than x[mask]
+        i, j, ri, rj = (np.compress(some, x) for x in (i, j, ri, rj))
     px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
     vx, vy = px[j] - px[i], py[j] - py[i]
     rho2 = vx * vx + vy * vy
     lo = max(step_m - tol_m, 0.0)
     ann = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
     if not ann.all():
-        vx, vy, rho2, ri, rj = vx[ann], vy[ann], rho2[ann], ri[ann], rj[ann]
+        vx, vy, rho2, ri, rj = (np.compress(ann, x) for x in (vx, vy, rho2, ri, rj))
     sel_i, sel_j = ri >= 0, rj >= 0
     if not (sel_i.any() or sel_j.any()):
         return table
@@ -172,14 +173,15 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     alpha = np.arccos(np.clip(c, -1.0, 1.0))
     th = np.arctan2(vy, vx)
     # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
-    rr = np.concatenate([ri[sel_i], rj[sel_j]])
-    th2 = np.concatenate([th[sel_i], th[sel_j] + np.pi])
-    a2 = np.concatenate([alpha[sel_i], alpha[sel_j]])
+    rr = np.concatenate([np.compress(sel_i, ri), np.compress(sel_j, rj)])
+    th2 = np.concatenate([np.compress(sel_i, th), np.compress(sel_j, th) + np.pi])
+    a2 = np.concatenate([np.compress(sel_i, alpha), np.compress(sel_j, alpha)])
     dk = 2.0 * np.pi / n_grid
     k_lo = np.ceil((th2 - a2) / dk).astype(np.int64)
     width = np.floor((th2 + a2) / dk).astype(np.int64) - k_lo
     keep = width >= 0
-    rr, k_lo, width = rr[keep], np.mod(k_lo[keep], n_grid), np.minimum(width[keep], n_grid - 1)
+    rr, k_lo, width = (np.compress(keep, rr), np.mod(np.compress(keep, k_lo), n_grid),
+                       np.minimum(np.compress(keep, width), n_grid - 1))
     if not len(rr):
         return table
     # arcs as +1 at their first and -1 after their last grid direction in columns of
@@ -497,7 +499,7 @@ def boundary_points(points_m, outline: Outline, noise: SensorNoise = KINECT_V1_N
                 spacing_m=getattr(outline, "point_spacing_m", None))
     poly = outline.corners_2d if len(outline.corners_2d) >= 3 else outline.hull_2d
     width = nz.spacing_max_m + 2.0 * nz.sigma_m
-    return p2[boundary_band(p2, poly, width)], width, nz
+    return np.compress(boundary_band(p2, poly, width), p2, axis=0), width, nz
 
 
 def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
