@@ -434,7 +434,7 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise") -> np.ndarray:
     order = np.lexsort((-rad, b))
     first = np.ones(len(order), bool)
     first[1:] = b[order][1:] != b[order][:-1]
-    return q[order[first]]
+    return q.take(np.compress(first, order), axis=0)
 
 
 def _disc_fits_better(p2, hull, corners, nz) -> bool:
@@ -608,7 +608,8 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     sid, pid = np.nonzero(near)                  # grouped by side
     # each side works in its chord frame: A along t, S along nrm (from c0); the current
     # line has direction cd t + sd nrm and normal -sd t + cd nrm, through (pa, ps)
-    A, S = a_all[sid, pid], s_all[sid, pid]
+    flat = sid * a_all.shape[1] + pid
+    A, S = a_all.ravel().take(flat), s_all.ravel().take(flat)
     mom = np.stack([np.ones_like(A), A, S, A * A, S * S, A * S])
     bounds = np.searchsorted(sid, np.arange(k + 1))
     cd, sd_, pa, ps = np.ones(k), np.zeros(k), np.zeros(k), np.zeros(k)
@@ -650,7 +651,7 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     dirs = cd[:, None] * t + sd_[:, None] * nrm
     points = c0s + pa[:, None] * t + ps[:, None] * nrm
     out = []
-    bp = p2[np.compress(band, pid)]
+    bp = p2.take(np.compress(band, pid), axis=0)
     bs = np.compress(band, sid)
     for i in range(k):
         if not has_band[i]:

@@ -261,12 +261,13 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
             break
         na = len(a)
         rows = np.arange(na)
-        pa = pos[a]
+        pa = pos.take(a, axis=0)     # rows by take: several times cheaper than pos[a]
         # the measure of each candidate heading: the share of the patch's points with a match
         idx, lens = _ball(ptree, pa, radius)
         kc = (kd[a][:, None] + off_idx[None, :]) % n_grid
         wid = np.repeat(rows, lens)
-        t = _group_sums(cover[idx[:, None], kc[wid]].astype(np.float64), lens)
+        t = _group_sums(cover.take(idx[:, None] * n_grid + kc.take(wid, axis=0)).astype(np.float64),
+                        lens)
         t /= np.maximum(lens, 1)[:, None]
         if (lens < 3).any():
             t[lens < 3] = 0.0
@@ -279,10 +280,11 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
         else:
             stop = np.zeros(na, dtype=bool)
         kn = kc[rows, j]
-        q = pa + step * ug[kn]
+        ugk = ug.take(kn, axis=0)
+        q = pa + step * ugk
         # snap onto the boundary points
         idx, lens = _ball(tree, q, 0.75 * step)
-        qs = _group_sums(pts[idx], lens) / np.maximum(lens, 1)[:, None]
+        qs = _group_sums(pts.take(idx, axis=0), lens) / np.maximum(lens, 1)[:, None]
         empty = np.nonzero(lens == 0)[0] if not lens.all() else ()
         if len(empty):
             dist, k = tree.query(q[empty], distance_upper_bound=radius)
@@ -292,7 +294,7 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
             qs[empty[~fin]] = q[empty[~fin]]
         mv = qs - pa
         sl = np.hypot(mv[:, 0], mv[:, 1])
-        stop |= (sl < 0.25 * step) | (np.einsum("ij,ij->i", mv, ug[kn]) < cos30 * sl)
+        stop |= (sl < 0.25 * step) | (np.einsum("ij,ij->i", mv, ugk) < cos30 * sl)
         # a closed loop: back within half a step of the path before the last two positions
         width = int(nv[a].max())
         if width > 2:
@@ -336,7 +338,7 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
     rep = np.sort(first)
     cover = _match_table(tree, rep, n_grid, step_m, tol_m)
-    ptree = cKDTree(pts[rep])
+    ptree = cKDTree(pts.take(rep, axis=0))
     off_deg = np.linspace(-max_turn_deg, max_turn_deg, 5)
     off_idx = np.round(off_deg * n_grid / 360.0).astype(np.int64)
     seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
@@ -346,7 +348,7 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     idx, lens = _ball(ptree, p0, radius_m)
     ratio = n_grid // n_directions if n_grid % n_directions == 0 else None
     if ratio is not None:
-        t0 = _group_sums(cover[idx][:, ::ratio].astype(np.float64), lens)
+        t0 = _group_sums(cover.take(idx, axis=0)[:, ::ratio].astype(np.float64), lens)
         t0 = np.where((lens >= 3)[:, None], t0 / np.maximum(lens, 1)[:, None], 0.0)
     else:
         t0 = np.array([_symmetry_all_directions(tree, pts, p, n_directions, step_m, radius_m, tol_m)
