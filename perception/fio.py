@@ -156,15 +156,17 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     # before any arithmetic (a thinned patch keeps a third to nine tenths of the points)
     some = np.maximum(ri, rj) >= 0
     if not some.all():
-        # np.compress: a boolean mask's elements, several times cheaper than x[mask]
-        i, j, ri, rj = (np.compress(some, x) for x in (i, j, ri, rj))
+        # a mask's elements by take at its indices: several times cheaper than x[mask]
+        ks = np.flatnonzero(some)
+        i, j, ri, rj = i.take(ks), j.take(ks), ri.take(ks), rj.take(ks)
     px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
     vx, vy = px[j] - px[i], py[j] - py[i]
     rho2 = vx * vx + vy * vy
     lo = max(step_m - tol_m, 0.0)
     ann = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
     if not ann.all():
-        vx, vy, rho2, ri, rj = (np.compress(ann, x) for x in (vx, vy, rho2, ri, rj))
+        ks = np.flatnonzero(ann)
+        vx, vy, rho2, ri, rj = vx.take(ks), vy.take(ks), rho2.take(ks), ri.take(ks), rj.take(ks)
     sel_i, sel_j = ri >= 0, rj >= 0
     if not (sel_i.any() or sel_j.any()):
         return table
@@ -173,15 +175,16 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     alpha = np.arccos(np.clip(c, -1.0, 1.0))
     th = np.arctan2(vy, vx)
     # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
-    rr = np.concatenate([np.compress(sel_i, ri), np.compress(sel_j, rj)])
-    th2 = np.concatenate([np.compress(sel_i, th), np.compress(sel_j, th) + np.pi])
-    a2 = np.concatenate([np.compress(sel_i, alpha), np.compress(sel_j, alpha)])
+    ki, kj = np.flatnonzero(sel_i), np.flatnonzero(sel_j)
+    rr = np.concatenate([ri.take(ki), rj.take(kj)])
+    th2 = np.concatenate([th.take(ki), th.take(kj) + np.pi])
+    a2 = np.concatenate([alpha.take(ki), alpha.take(kj)])
     dk = 2.0 * np.pi / n_grid
     k_lo = np.ceil((th2 - a2) / dk).astype(np.int64)
     width = np.floor((th2 + a2) / dk).astype(np.int64) - k_lo
     keep = width >= 0
-    rr, k_lo, width = (np.compress(keep, rr), np.mod(np.compress(keep, k_lo), n_grid),
-                       np.minimum(np.compress(keep, width), n_grid - 1))
+    ks = np.flatnonzero(keep)
+    rr, k_lo, width = rr.take(ks), np.mod(k_lo.take(ks), n_grid), np.minimum(width.take(ks), n_grid - 1)
     if not len(rr):
         return table
     # arcs as +1 at their first and -1 after their last grid direction in columns of
