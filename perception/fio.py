@@ -301,7 +301,7 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
         # a closed loop: back within half a step of the path before the last two positions
         width = int(nv[a].max())
         if width > 2:
-            dv = vis[a, :width] - qs[:, None, :]
+            dv = vis[:, :width].take(a, axis=0) - qs[:, None, :]
             dd = np.einsum("ijk,ijk->ij", dv, dv)
             dd[np.arange(width)[None, :] >= (nv[a] - 2)[:, None]] = np.inf
             stop |= dd.min(axis=1) < (0.5 * step) ** 2
