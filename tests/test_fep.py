@@ -440,3 +440,26 @@ def test_point_spacing_is_the_median_nearest_neighbour_distance():
     big = np.mgrid[0:120, 0:90].reshape(2, -1).T * 0.002 + rng.normal(0, 0.0002, (10800, 2))
     d, _ = cKDTree(big).query(big, k=2)
     assert point_spacing(big) == pytest.approx(float(np.median(d[:, 1])), rel=0.03)
+
+
+def test_boundary_band_equals_the_all_edges_reference():
+    """boundary_band (one buffered pass per edge) keeps exactly the points whose largest
+    signed distance over the edge lines, computed for all edges at once, is >= -width;
+    points inside, on and outside hulls of 3 to 40 edges."""
+    from perception.fep import boundary_band
+    from perception.prst import convex_polygon
+    rng = np.random.default_rng(5)
+    for n_edges in (3, 4, 8, 40):
+        ang = np.sort(rng.uniform(0, 2 * np.pi, n_edges))
+        poly = convex_polygon(np.c_[np.cos(ang), np.sin(ang)] * 0.1)
+        pts = rng.uniform(-0.12, 0.12, size=(3000, 2))
+        for width in (0.0, 0.005, 0.03):
+            e = np.roll(poly, -1, axis=0) - poly
+            n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+            n = n / np.linalg.norm(n, axis=1)[:, None]
+            off = np.einsum("ij,ij->i", n, poly)
+            ref = (pts[:, :1] * n[:, 0] + pts[:, 1:] * n[:, 1] - off).max(axis=1) >= -width
+            got = boundary_band(pts, poly, width)
+            assert got.dtype == bool and np.array_equal(got, ref)
+            assert got.any()
+        assert not boundary_band(pts, poly, 0.0).all()      # the inside is left out

@@ -169,3 +169,16 @@ def test_coarse_to_fine_axis_scan_equals_the_full_scan():
         np.testing.assert_allclose(s, ref_s, atol=1e-12)
         assert lo == pytest.approx(full[::2].min(), abs=2e-3)
         assert hi == pytest.approx(full[::2].max(), abs=1e-12)
+
+
+def test_row_and_vector_norms_equal_numpys_bit_for_bit():
+    """The outline code's cheap norms give np.linalg.norm's values exactly (the outlines
+    must not change by a rounding)."""
+    from perception.prst import _row_norms, _vec_norm
+    rng = np.random.default_rng(3)
+    for scale in (1e-4, 1.0, 1e4):
+        v = rng.normal(size=(5000, 2)) * scale
+        assert np.array_equal(_row_norms(v), np.linalg.norm(v, axis=1))
+        for w in rng.normal(size=(50, 3)) * scale:
+            assert _vec_norm(w) == np.linalg.norm(w)
+    assert _row_norms(np.zeros((0, 2))).shape == (0,)
