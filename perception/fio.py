@@ -31,6 +31,7 @@ Examples
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from itertools import chain
 
 import numpy as np
@@ -115,6 +116,7 @@ def _unit(a):
     return np.stack([np.cos(a), np.sin(a)], axis=-1)
 
 
+@lru_cache(maxsize=64)
 def _direction_grid(n_dir: int, max_turn_deg: float) -> int:
     """Number of grid directions over 360 deg holding the seed's ``n_dir`` directions, their
     opposites and every turn of the walk (multiples of ``max_turn_deg / 2``): even, at most 7200."""
@@ -129,6 +131,14 @@ def _direction_grid(n_dir: int, max_turn_deg: float) -> int:
         return 7200
     n = int(n)
     return n if n % 2 == 0 else 2 * n
+
+
+@lru_cache(maxsize=64)
+def _heading_offsets(n_grid: int, max_turn_deg: float) -> np.ndarray:
+    """Grid offsets of the 5 headings a step tries, ``-max_turn_deg .. max_turn_deg`` (read-only)."""
+    off = np.round(np.linspace(-max_turn_deg, max_turn_deg, 5) * n_grid / 360.0).astype(np.int64)
+    off.flags.writeable = False
+    return off
 
 
 def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
@@ -342,8 +352,7 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     rep = np.sort(first)
     cover = _match_table(tree, rep, n_grid, step_m, tol_m)
     ptree = cKDTree(pts.take(rep, axis=0))
-    off_deg = np.linspace(-max_turn_deg, max_turn_deg, 5)
-    off_idx = np.round(off_deg * n_grid / 360.0).astype(np.int64)
+    off_idx = _heading_offsets(n_grid, max_turn_deg)
     seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
     _, i0 = tree.query(seeds)
     p0 = pts[i0]
