@@ -31,6 +31,7 @@ Examples
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from itertools import chain
 
 import numpy as np
@@ -115,6 +116,7 @@ def _unit(a):
     return np.stack([np.cos(a), np.sin(a)], axis=-1)
 
 
+@lru_cache(maxsize=64)
 def _direction_grid(n_dir: int, max_turn_deg: float) -> int:
     """Number of grid directions over 360 deg holding the seed's ``n_dir`` directions, their
     opposites and every turn of the walk (multiples of ``max_turn_deg / 2``): even, at most 7200."""
@@ -129,6 +131,14 @@ def _direction_grid(n_dir: int, max_turn_deg: float) -> int:
         return 7200
     n = int(n)
     return n if n % 2 == 0 else 2 * n
+
+
+@lru_cache(maxsize=64)
+def _heading_offsets(n_grid: int, max_turn_deg: float) -> np.ndarray:
+    """Grid offsets of the 5 headings a step tries, ``-max_turn_deg .. max_turn_deg`` (read-only)."""
+    off = np.round(np.linspace(-max_turn_deg, max_turn_deg, 5) * n_grid / 360.0).astype(np.int64)
+    off.flags.writeable = False
+    return off
 
 
 def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
@@ -154,16 +164,19 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     ri, rj = row_of[i], row_of[j]
     # only pairs with a patch point at one end give arcs: the others are dropped
     # before any arithmetic (a thinned patch keeps a third to nine tenths of the points)
-    some = (ri >= 0) | (rj >= 0)
+    some = np.maximum(ri, rj) >= 0
     if not some.all():
-        i, j, ri, rj = i[some], j[some], ri[some], rj[some]
+        # a mask's elements by take at its indices: several times cheaper than x[mask]
+        ks = np.flatnonzero(some)
+        i, j, ri, rj = i.take(ks), j.take(ks), ri.take(ks), rj.take(ks)
     px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
     vx, vy = px[j] - px[i], py[j] - py[i]
     rho2 = vx * vx + vy * vy
     lo = max(step_m - tol_m, 0.0)
     ann = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
     if not ann.all():
-        vx, vy, rho2, ri, rj = vx[ann], vy[ann], rho2[ann], ri[ann], rj[ann]
+        ks = np.flatnonzero(ann)
+        vx, vy, rho2, ri, rj = vx.take(ks), vy.take(ks), rho2.take(ks), ri.take(ks), rj.take(ks)
     sel_i, sel_j = ri >= 0, rj >= 0
     if not (sel_i.any() or sel_j.any()):
         return table
@@ -172,28 +185,30 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     alpha = np.arccos(np.clip(c, -1.0, 1.0))
     th = np.arctan2(vy, vx)
     # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
-    rr = np.concatenate([ri[sel_i], rj[sel_j]])
-    th2 = np.concatenate([th[sel_i], th[sel_j] + np.pi])
-    a2 = np.concatenate([alpha[sel_i], alpha[sel_j]])
+    ki, kj = np.flatnonzero(sel_i), np.flatnonzero(sel_j)
+    rr = np.concatenate([ri.take(ki), rj.take(kj)])
+    th2 = np.concatenate([th.take(ki), th.take(kj) + np.pi])
+    a2 = np.concatenate([alpha.take(ki), alpha.take(kj)])
     dk = 2.0 * np.pi / n_grid
     k_lo = np.ceil((th2 - a2) / dk).astype(np.int64)
     width = np.floor((th2 + a2) / dk).astype(np.int64) - k_lo
     keep = width >= 0
-    rr, k_lo, width = rr[keep], np.mod(k_lo[keep], n_grid), np.minimum(width[keep], n_grid - 1)
+    ks = np.flatnonzero(keep)
+    rr, k_lo, width = rr.take(ks), np.mod(k_lo.take(ks), n_grid), np.minimum(width.take(ks), n_grid - 1)
     if not len(rr):
         return table
-    # arcs as +1 at their first and -1 after their last grid direction in rows of
-    # n_grid + the widest arc (an arc starting in [0, n_grid) ends within its row, so
-    # every row's marks sum to zero and one running sum serves all rows); the part
-    # past n_grid wraps round to the row's start
+    # arcs as +1 at their first and -1 after their last grid direction in columns of
+    # n_grid + the widest arc (an arc starting in [0, n_grid) ends within its column),
+    # one column per row: the running sums down the columns add whole rows of the
+    # (directions, rows) array at a time; the part past n_grid wraps round to the start
     mw = int(width.max()) + 1
     w = n_grid + mw
-    start = rr * w + k_lo
+    start = k_lo * nr + rr
     marks = np.bincount(start, minlength=nr * w)
-    marks -= np.bincount(start + width + 1, minlength=nr * w)
-    run = np.cumsum(marks, dtype=np.int32).reshape(nr, w) > 0
-    table = run[:, :n_grid].copy()
-    table[:, :mw] |= run[:, n_grid:]
+    marks -= np.bincount(start + (width + 1) * nr, minlength=nr * w)
+    run = np.cumsum(marks.reshape(w, nr), axis=0) > 0
+    table = np.ascontiguousarray(run[:n_grid].T)
+    table[:, :mw] |= run[n_grid:].T
     return table
 
 
@@ -259,23 +274,31 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
             break
         na = len(a)
         rows = np.arange(na)
-        pa = pos[a]
+        pa = pos.take(a, axis=0)     # rows by take: several times cheaper than pos[a]
         # the measure of each candidate heading: the share of the patch's points with a match
         idx, lens = _ball(ptree, pa, radius)
         kc = (kd[a][:, None] + off_idx[None, :]) % n_grid
         wid = np.repeat(rows, lens)
-        t = _group_sums(cover[idx[:, None], kc[wid]].astype(np.float64), lens)
-        t = np.where((lens >= 3)[:, None], t / np.maximum(lens, 1)[:, None], 0.0)
+        t = _group_sums(cover.take(idx[:, None] * n_grid + kc.take(wid, axis=0)).astype(np.float64),
+                        lens)
+        t /= np.maximum(lens, 1)[:, None]
+        if (lens < 3).any():
+            t[lens < 3] = 0.0
         j = np.argmax(t, axis=1)
         weak = t[rows, j] < threshold
-        stop = weak & (npend[a] >= patience)
-        j = np.where(weak, centre, j)
+        any_weak = bool(weak.any())
+        if any_weak:
+            stop = weak & (npend[a] >= patience)
+            j[weak] = centre
+        else:
+            stop = np.zeros(na, dtype=bool)
         kn = kc[rows, j]
-        q = pa + step * ug[kn]
+        ugk = ug.take(kn, axis=0)
+        q = pa + step * ugk
         # snap onto the boundary points
         idx, lens = _ball(tree, q, 0.75 * step)
-        qs = _group_sums(pts[idx], lens) / np.maximum(lens, 1)[:, None]
-        empty = np.nonzero(lens == 0)[0]
+        qs = _group_sums(pts.take(idx, axis=0), lens) / np.maximum(lens, 1)[:, None]
+        empty = np.nonzero(lens == 0)[0] if not lens.all() else ()
         if len(empty):
             dist, k = tree.query(q[empty], distance_upper_bound=radius)
             fin = np.isfinite(dist)
@@ -284,28 +307,34 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
             qs[empty[~fin]] = q[empty[~fin]]
         mv = qs - pa
         sl = np.hypot(mv[:, 0], mv[:, 1])
-        stop |= (sl < 0.25 * step) | (np.einsum("ij,ij->i", mv, ug[kn]) < cos30 * sl)
+        stop |= (sl < 0.25 * step) | (np.einsum("ij,ij->i", mv, ugk) < cos30 * sl)
         # a closed loop: back within half a step of the path before the last two positions
         width = int(nv[a].max())
         if width > 2:
-            dv = vis[a, :width] - qs[:, None, :]
+            dv = vis[:, :width].take(a, axis=0) - qs[:, None, :]
             dd = np.einsum("ijk,ijk->ij", dv, dv)
             dd[np.arange(width)[None, :] >= (nv[a] - 2)[:, None]] = np.inf
             stop |= dd.min(axis=1) < (0.5 * step) ** 2
         if stops is not None:
             ds = qs[:, None, :] - stops[None, :, :]
             stop |= np.einsum("ijk,ijk->ij", ds, ds).min(axis=1) < stop_radius ** 2
-        go = ~stop
-        g = a[go]
-        pos[g] = qs[go]
-        kd[g] = kn[go]
-        vis[g, nv[g]] = qs[go]
+        if stop.any():
+            go = ~stop
+            g, qg, kg, wg = a[go], qs[go], kn[go], weak[go]
+            active[a[stop]] = False
+        else:                       # every walker moves on (the common step)
+            g, qg, kg, wg = a, qs, kn, weak
+        pos[g] = qg
+        kd[g] = kg
+        vis[g, nv[g]] = qg
         nv[g] += 1
-        strong = g[~weak[go]]
+        if any_weak and wg.any():
+            strong = g[~wg]
+            npend[g[wg]] += 1
+        else:
+            strong = g
         last_strong[strong] = nv[strong] - 1
         npend[strong] = 0
-        npend[g[weak[go]]] += 1
-        active[a[stop]] = False
         active &= nv <= max_steps
     return [vis[w, 1:last_strong[w] + 1].copy() for w in range(n_w)]
 
@@ -322,9 +351,8 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
     rep = np.sort(first)
     cover = _match_table(tree, rep, n_grid, step_m, tol_m)
-    ptree = cKDTree(pts[rep])
-    off_deg = np.linspace(-max_turn_deg, max_turn_deg, 5)
-    off_idx = np.round(off_deg * n_grid / 360.0).astype(np.int64)
+    ptree = cKDTree(pts.take(rep, axis=0))
+    off_idx = _heading_offsets(n_grid, max_turn_deg)
     seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
     _, i0 = tree.query(seeds)
     p0 = pts[i0]
@@ -332,7 +360,7 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     idx, lens = _ball(ptree, p0, radius_m)
     ratio = n_grid // n_directions if n_grid % n_directions == 0 else None
     if ratio is not None:
-        t0 = _group_sums(cover[idx][:, ::ratio].astype(np.float64), lens)
+        t0 = _group_sums(cover.take(idx, axis=0)[:, ::ratio].astype(np.float64), lens)
         t0 = np.where((lens >= 3)[:, None], t0 / np.maximum(lens, 1)[:, None], 0.0)
     else:
         t0 = np.array([_symmetry_all_directions(tree, pts, p, n_directions, step_m, radius_m, tol_m)
@@ -485,7 +513,7 @@ def boundary_points(points_m, outline: Outline, noise: SensorNoise = KINECT_V1_N
                 spacing_m=getattr(outline, "point_spacing_m", None))
     poly = outline.corners_2d if len(outline.corners_2d) >= 3 else outline.hull_2d
     width = nz.spacing_max_m + 2.0 * nz.sigma_m
-    return p2[boundary_band(p2, poly, width)], width, nz
+    return np.compress(boundary_band(p2, poly, width), p2, axis=0), width, nz
 
 
 def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
