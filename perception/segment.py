@@ -1317,6 +1317,10 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             # an RMS estimate (1 / sqrt(2 n), 3 sigma)
             pooled = np.sqrt((rc[a] * own_rms(a) ** 2 + rc[b] * own_rms(b) ** 2) / max(n_ab, 1))
             bound = pooled * (1.0 + 3.0 / np.sqrt(2.0 * min(n_ab, max_fit_points)))
+            # ... and within the noise: pieces that already hold a crease (two faces of a
+            # prism merged, plane RMS 2 sigmas) inflate the pooled bound, and a cylinder
+            # through two such pieces leaves 1.4-2 sigmas (a real surface's fit <= 1.36)
+            bound = min(bound, _JOIN_NOISE_FACTOR * min(scale(a), scale(b)))
             if _join_hopeless(failed.get((a, b)), n_ab, bound):
                 continue
             cs = CurvedSegment(id=-1, points_m=q[okp], normals=nn[okp], pixels=None)
@@ -1397,6 +1401,12 @@ def _join_hopeless(prev, n_ab: int, bound_m: float, grown: float = 0.8,
     n0, sse0 = prev
     return n0 >= grown * n_ab and sse0 / max(n_ab, 1) > (margin * bound_m) ** 2
 
+
+#: A curved join's primitive may leave at most this many noise sigmas (the smaller
+#: of the two pieces' expected noise) RMS: fits of real cylinders and balls split
+#: into shards leave <= 1.36 sigmas on tuning scenes (seeds 1000+, 7000+), crease
+#: joins of box and prism faces 1.44-1.95 (_curved_alone's bound for one region is 1.1).
+_JOIN_NOISE_FACTOR = 1.4
 
 #: A flat piece of a curved join may lie this many times its own plane RMS (or the
 #: noise, if larger) from the joint primitive.

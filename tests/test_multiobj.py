@@ -118,6 +118,18 @@ def test_box_face_and_a_sliver_of_its_neighbour_stay_planar():
                 assert not seg.objects[g].curved, (seed, o["kind"])
 
 
+@pytest.mark.parametrize("seed", [7000, 7015, 3039])
+def test_prism_faces_holding_a_crease_do_not_join_as_a_cylinder(seed):
+    # two prism pieces that each already hold a crease (plane RMS ~2 noise sigmas)
+    # inflate the pooled bound of a curved join; the cylinder through them leaves
+    # 1.4-2 sigmas, more than any real shard join: the prism keeps no curved segment
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    prisms = [g for o, g in zip(scan.truth["objects"], got) if o["kind"] == "prism"]
+    assert prisms and all(g is not None and not seg.objects[g].curved for g in prisms)
+
+
 @pytest.mark.parametrize("seed, kind", [(3000, "cylinder"), (3003, "sphere"), (3010, "sphere")])
 def test_small_curved_object_in_one_flat_looking_region_is_curved(seed, kind):
     # a 5-9 cm can or ball at 1.2-1.6 m comes out of the merging as one region whose
