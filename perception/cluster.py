@@ -159,23 +159,34 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray,
     # Back-facing normals (nz > 0; NaN compares False) are compared directly below.
     back = np.flatnonzero(nz > 0)
     pb = np.stack([nx[back], ny[back], nz[back]], 1).astype(np.float64) if len(back) else None
-    # ((n + 1) m / 2) truncated into [0, m - 1] (missing -> 0; it is overwritten below)
+    # ((n + 1) m / 2) truncated into [0, m - 1]; a missing nx goes to the cell -1, off the table
     half = np.float32(m / 2.0)
     cells = []
-    for a in (nx, ny):
+    for a, nan_cell in ((nx, -1.0), (ny, 0.0)):
         t = a + np.float32(1.0)
         t *= half
-        cv2.patchNaNs(t, 0.0)
+        cv2.patchNaNs(t, nan_cell)
         np.minimum(t, np.float32(m - 1), out=t)   # >= 0 for unit normals
         np.trunc(t, out=t)                # rounds (-1, 0) to 0 as the clip did
         cells.append(t)
-    # the cell index trunc(x) m + trunc(y) in float32 (exact: integers below 2^24), then
-    # one conversion to intp (a fast gather) instead of two and two int64 passes
-    ix, iy = cells
-    ix *= np.float32(m)
-    ix += iy
-    out = lut[ix.astype(np.intp)].astype(np.int32)
-    out[~have] = -1
+    # remap wants a 2-D map below 2^15 on each side
+    grid = shape if len(shape) == 2 else (1, len(nx))
+    if len(c) < 128 and max(grid) < 32767:
+        # The (nx, ny) table as an m x m image read by one nearest-neighbour remap at the
+        # integer cells (exact: no rounding happens), 3x cheaper than an intp conversion
+        # and a gather; off the table (missing normals) it reads the border value 255,
+        # which is -1 as int8.
+        table = lut.reshape(m, m).astype(np.uint8)
+        out = cv2.remap(table, cells[1].reshape(grid), cells[0].reshape(grid), cv2.INTER_NEAREST,
+                        borderMode=cv2.BORDER_CONSTANT, borderValue=255)
+        out = out.reshape(-1).view(np.int8).astype(np.int32)
+    else:
+        ix, iy = cells
+        np.maximum(ix, np.float32(0.0), out=ix)
+        ix *= np.float32(m)
+        ix += iy
+        out = lut[ix.astype(np.intp)].astype(np.int32)
+        out[~have] = -1
     if pb is not None:
         out[back] = _argmax_dot(tuple(pb.T), c)
     return out.reshape(shape)
@@ -403,8 +414,8 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
     k = len(groups)
     centers, spread, _ = _spread(xd, lab, k)
     # Label every pixel with a normal by its nearest centre.
-    labels_full = nearest_center(flat, centers, None if channels is None else
-                                 tuple(np.asarray(ch).reshape(-1) for ch in channels))
+    # on the image (not the flat list): the table lookup is one remap of the image's shape
+    labels_full = nearest_center(n, centers, channels).reshape(-1)
     counts = _label_counts(labels_full, k)
     return NormalClusters(centers, labels_full.reshape(shape), spread, counts,
                           float(noise_deg), bound)

@@ -464,3 +464,30 @@ def test_normal_length_does_not_depend_on_array_addresses():
         if want is None:
             want = got.copy()
         assert np.array_equal(got.view(np.uint32), want.view(np.uint32)), off
+
+
+@pytest.mark.parametrize("k", [2, 5, 24, 130])
+def test_nearest_center_remap_equals_table_gather(k):
+    # An image is looked up by one remap of the (nx, ny) table, a flat list longer than
+    # remap's 2^15 limit (and k >= 128) by the gather: the labels must be identical,
+    # missing normals -1 and back-facing ones compared directly.
+    rng = np.random.default_rng(k)
+    v = rng.normal(size=(200, 300, 3)).astype(np.float32)
+    v[:100, :, 2] = -np.abs(v[:100, :, 2])        # the rest faces either way
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    v[rng.random(v.shape[:2]) < 0.1] = np.nan
+    v[0, :4] = [[-1, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0]]
+    c = rng.normal(size=(k, 3))
+    c[:, 2] = -np.abs(c[:, 2])
+    c /= np.linalg.norm(c, axis=1)[:, None]
+    img = nearest_center(v, c)
+    flat = nearest_center(v.reshape(-1, 3), c)
+    assert img.shape == v.shape[:2] and img.dtype == np.int32
+    assert np.array_equal(img.reshape(-1), flat)
+    have = np.isfinite(v[..., 0])
+    assert (img[~have] == -1).all() and (img[have] >= 0).all() and (img < k).all()
+    direct = np.argmax(np.nan_to_num(v.reshape(-1, 3)) @ c.T, axis=1).reshape(v.shape[:2])
+    back = v[..., 2] > 0
+    assert back.sum() > 1000 and np.array_equal(img[back], direct[back])
+    # elsewhere the table (0.008 cells; coarser in nz near the rim) mostly agrees
+    assert np.mean(img[have] == direct[have]) > 0.95
