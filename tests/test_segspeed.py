@@ -491,3 +491,16 @@ def test_nearest_center_remap_equals_table_gather(k):
     assert back.sum() > 1000 and np.array_equal(img[back], direct[back])
     # elsewhere the table (0.008 cells; coarser in nz near the rim) mostly agrees
     assert np.mean(img[have] == direct[have]) > 0.95
+
+
+def test_noise_median_equals_numpy_median():
+    from perception.cluster import _median_finite
+    rng = np.random.default_rng(3)
+    for n in list(range(1, 40)) + [1000, 1001, 61234, 61235]:
+        d = (1.0 - np.abs(rng.normal(0.0, 0.01, n))).astype(np.float32)
+        if n % 3 == 0:
+            d = np.round(d, 3).astype(np.float32)        # ties
+        a, b = np.median(d), _median_finite(d)
+        assert a == b and type(a) is type(b)
+        a64 = np.median(d.astype(np.float64))
+        assert a64 == _median_finite(d.astype(np.float64))
