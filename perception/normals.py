@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 
 from .camera import Intrinsics
+from .cluster import _median_finite as _median_1d
 from .errors import ParameterError
 from .sensor import KINECT_V1_NOISE, SensorNoise, quantisation_step_m
 
@@ -386,7 +387,7 @@ def _median_depth(z: np.ndarray, valid: np.ndarray) -> float:
     sub = z[::4, ::4][valid[::4, ::4]]
     if len(sub) < 100:
         sub = z[valid]
-    return float(np.median(sub)) if len(sub) else 1.0
+    return float(_median_1d(sub)) if len(sub) else 1.0
 
 
 def _is_pinhole(cloud: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics) -> bool:

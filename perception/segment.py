@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from .camera import KINECT_V1, Intrinsics, viewing_rays
+from .cluster import _median_finite as _median_1d
 from .cluster import cluster_normals, mode_filter
 from .edges import _cc_stats, _lookup, depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError, WreathError
@@ -2033,7 +2034,7 @@ def _holes(valid, focal, z, p):
 def _median_finite(a: np.ndarray, default: float = 1.0) -> float:
     """``np.nanmedian`` of the finite values (same value, a third of the time); default if none."""
     f = a[np.isfinite(a)]
-    return float(np.median(f)) if len(f) else default
+    return float(_median_1d(f)) if len(f) else default
 
 
 def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> bool:
