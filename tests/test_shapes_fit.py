@@ -17,13 +17,11 @@ def _cylinder_points(seed, r=0.06, arc=2.5, n=2000, noise=0.001):
     return p + rng.normal(0, noise, p.shape), a, np.cos(th)[:, None] * u + np.sin(th)[:, None] * v
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_cylinder_fit_with_analytic_jacobian_matches_finite_differences(seed):
+def _scipy_cylinder(p, init, tol, max_nfev=None):
+    """scipy's least_squares (LM, finite-difference Jacobian) from ``init`` in the
+    parameterisation of :func:`perception.shapes.fit_cylinder`: its solution (radius
+    ``abs(sol.x[4])``) and the residual function."""
     from scipy.optimize import least_squares
-    p, a_true, nrm = _cylinder_points(seed)
-    init = S.cylinder_init_from_normals(p, nrm)
-    fit = S.fit_cylinder(p, init)
-    # the same parameterisation solved with scipy's finite-difference Jacobian
     a0 = init[:3] / np.linalg.norm(init[:3])
     u, v = S.orthonormal_basis(a0)
     pt0 = init[3:6] + ((p.mean(0) - init[3:6]) @ a0) * a0
@@ -35,7 +33,17 @@ def test_cylinder_fit_with_analytic_jacobian_matches_finite_differences(seed):
         return np.linalg.norm(w - (w @ a)[:, None] * a, axis=1) - x[4]
 
     sol = least_squares(fun, np.array([0, 0, 0, 0, init[6]], float), method="lm",
-                        xtol=1e-10, ftol=1e-10, x_scale="jac")
+                        xtol=tol, ftol=tol, x_scale="jac", max_nfev=max_nfev)
+    return sol, fun
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_cylinder_fit_with_analytic_jacobian_matches_finite_differences(seed):
+    p, a_true, nrm = _cylinder_points(seed)
+    init = S.cylinder_init_from_normals(p, nrm)
+    fit = S.fit_cylinder(p, init)
+    # the same parameterisation solved with scipy's finite-difference Jacobian
+    sol, _ = _scipy_cylinder(p, init, 1e-10)
     assert abs(fit.radius_m - abs(sol.x[4])) < 1e-7
     assert abs(fit.radius_m - 0.06) < 0.002
     assert np.degrees(np.arccos(min(1.0, abs(fit.axis @ a_true)))) < 0.5
@@ -71,22 +79,10 @@ def test_sphere_fit_matches_scipy_least_squares(seed):
 def test_short_arc_cylinder_reaches_the_minimum_within_a_fraction_of_its_uncertainty():
     """A short noisy arc: radius and centre depth trade off along a narrow valley where
     Gauss-Newton creeps; the solver must still end at the least-squares minimum."""
-    from scipy.optimize import least_squares
     p, a_true, nrm = _cylinder_points(3, r=0.05, arc=0.9, n=1500, noise=0.002)
     init = S.cylinder_init_from_normals(p, nrm)
     fit = S.fit_cylinder(p, init)
-    a0 = init[:3] / np.linalg.norm(init[:3])
-    u, v = S.orthonormal_basis(a0)
-    pt0 = init[3:6] + ((p.mean(0) - init[3:6]) @ a0) * a0
-
-    def fun(x):
-        a = a0 + x[0] * u + x[1] * v
-        a = a / np.linalg.norm(a)
-        w = p - (pt0 + x[2] * u + x[3] * v)
-        return np.linalg.norm(w - (w @ a)[:, None] * a, axis=1) - x[4]
-
-    sol = least_squares(fun, np.array([0, 0, 0, 0, init[6]], float), method="lm",
-                        xtol=1e-14, ftol=1e-14, x_scale="jac", max_nfev=5000)
+    sol, fun = _scipy_cylinder(p, init, 1e-14, max_nfev=5000)
     assert abs(fit.radius_m - abs(sol.x[4])) < 0.05 * fit.radius_sigma_m
     assert float(np.sum(fun(sol.x) ** 2)) <= fit.rms_m ** 2 * len(p) * (1 + 1e-9)
 
