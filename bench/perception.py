@@ -55,6 +55,20 @@ def countable(mask: np.ndarray, min_radius_px: float = 5.0, min_px: int = 400) -
     return float(d.max()) >= min_radius_px
 
 
+def _majority(labels: np.ndarray):
+    """The most frequent non-negative label, or None when there is none."""
+    ids, cnt = np.unique(labels[labels >= 0], return_counts=True)
+    return int(ids[np.argmax(cnt)]) if len(ids) else None
+
+
+def _countable_faces(o, scan, measured):
+    """(truth face, its measured pixels, curved?) for each countable face of truth object o."""
+    for tf in o["faces"]:
+        m = (scan.face_ids == tf["id"]) & measured
+        if countable(m):
+            yield tf, m, tf["concept"] in ("cylinder_side", "sphere")
+
+
 def evaluate(scan, seg) -> dict:
     """Compare a segmentation with the scan's ground truth."""
     truth = scan.truth
@@ -71,22 +85,17 @@ def evaluate(scan, seg) -> dict:
     causes = [] if support_ok else ["support"]
     owner: dict = {}
     for o in truth["objects"]:
-        om = (scan.object_ids == o["id"]) & measured
-        ids, cnt = np.unique(oid[om][oid[om] >= 0], return_counts=True)
-        det = seg.objects[int(ids[np.argmax(cnt)])] if len(ids) else None
+        o_id = _majority(oid[(scan.object_ids == o["id"]) & measured])
+        det = seg.objects[o_id] if o_id is not None else None
         if det is not None:
             owner.setdefault(det.id, []).append(o["kind"])
         want_planar = want_curved = 0
-        for tf in o["faces"]:
-            m = (scan.face_ids == tf["id"]) & measured
-            if not countable(m):
-                continue
-            if tf["concept"] in ("cylinder_side", "sphere"):
+        for tf, m, curved in _countable_faces(o, scan, measured):
+            if curved:
                 want_curved += 1
                 continue
             want_planar += 1
-            ids, cnt = np.unique(fid[m][fid[m] >= 0], return_counts=True)
-            f = faces.get(int(ids[np.argmax(cnt)])) if len(ids) else None
+            f = faces.get(_majority(fid[m]))
             if f is not None:
                 ang = np.degrees(np.arccos(np.clip(f.normal @ np.asarray(tf["normal"]), -1, 1)))
                 errors.append(float(ang))
@@ -125,24 +134,19 @@ def faces_matched(scan, seg) -> bool:
     fid, oid = seg.maps.get("face_ids"), seg.maps.get("objects")
     tfid = np.where(measured, scan.face_ids, -1)
     for o in scan.truth["objects"]:
-        om = (scan.object_ids == o["id"]) & measured
-        ids, cnt = np.unique(oid[om][oid[om] >= 0], return_counts=True)
-        if not len(ids):
+        o_id = _majority(oid[(scan.object_ids == o["id"]) & measured])
+        if o_id is None:
             return False
-        det = seg.objects[int(ids[np.argmax(cnt)])]
+        det = seg.objects[o_id]
         mine = {f.id for f in det.faces}
         countable_truth, want_curved = set(), 0
         matched = {}
-        for tf in o["faces"]:
-            m = (scan.face_ids == tf["id"]) & measured
-            if not countable(m):
-                continue
-            if tf["concept"] in ("cylinder_side", "sphere"):
+        for tf, m, curved in _countable_faces(o, scan, measured):
+            if curved:
                 want_curved += 1
                 continue
             countable_truth.add(tf["id"])
-            ids, cnt = np.unique(fid[m][fid[m] >= 0], return_counts=True)
-            f = int(ids[np.argmax(cnt)]) if len(ids) else None
+            f = _majority(fid[m])
             if f is None or f not in mine or f in matched.values():
                 return False
             matched[tf["id"]] = f
@@ -152,9 +156,7 @@ def faces_matched(scan, seg) -> bool:
         for f in det.faces:
             if f.id in matched.values() or not countable(_face_mask(f, scan.depth_m.shape)):
                 continue
-            t = tfid.reshape(-1)[f.pixels]
-            ids, cnt = np.unique(t[t >= 0], return_counts=True)
-            tmaj = int(ids[np.argmax(cnt)]) if len(ids) else None
+            tmaj = _majority(tfid.reshape(-1)[f.pixels])
             if tmaj is None or tmaj not in face_ids_of_obj or tmaj in countable_truth:
                 return False
     return True
