@@ -478,9 +478,9 @@ def _neighbourhood_pca(p: np.ndarray, nb: np.ndarray, centre: np.ndarray):
     """Smallest eigenvalue and eigenvector of the covariance of each neighbourhood ``p[nb]``
     (coordinates taken relative to ``centre``, one point per row, so that no precision is
     lost; the covariance does not depend on the reference point)."""
-    q = p[nb] - centre[:, None, :]
-    k = q.shape[1]
-    x, y, z = q[..., 0], q[..., 1], q[..., 2]
+    # one contiguous (n, k) gather per coordinate (faster than strided views of p[nb])
+    k = nb.shape[1]
+    x, y, z = (np.take(np.ascontiguousarray(p[:, j]), nb) - centre[:, j:j + 1] for j in range(3))
     mx, my, mz = x.mean(1), y.mean(1), z.mean(1)
 
     def m2(a, b):
