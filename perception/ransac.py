@@ -249,6 +249,13 @@ def _cptp(a: np.ndarray) -> np.ndarray:
     return _cmax(a) - _cmin(a)
 
 
+def _rows(a: np.ndarray, idx) -> np.ndarray:
+    """``a[idx]`` for row indices: ``np.take(..., axis=0)`` copies whole rows (about 3 times
+    faster than fancy indexing of (N, 3) rows); boolean masks go the ordinary way."""
+    idx = np.asarray(idx)
+    return a[idx] if idx.dtype == bool else np.take(a, idx, axis=0)
+
+
 # ----------------------------------------------------------------------------- input
 def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray]:
     """Validate a cloud: returns ``(finite points (M, 3) float64, indices of them)``.
@@ -701,17 +708,17 @@ def _refine(kind: str, params: np.ndarray, pts: np.ndarray, nrm: np.ndarray, prm
         inl = np.flatnonzero((np.abs(dist) < eps) & (cosang >= cos_alpha))
         if len(inl) < MINIMAL_SET + 2:
             return params, inl, lsq
-        uv, period = S.domain_coords(kind, params, pts[inl])
+        uv, period = S.domain_coords(kind, params, _rows(pts, inl))
         comp = inl[S.largest_component(uv, prm.beta_m, period)]
         if it == rounds or len(comp) < 8:
             break
         try:
             if kind == "plane":
-                lsq = S.fit_plane(pts[comp])
+                lsq = S.fit_plane(_rows(pts, comp))
             elif kind == "sphere":
-                lsq = S.fit_sphere(pts[comp], init=params)
+                lsq = S.fit_sphere(_rows(pts, comp), init=params)
             else:
-                lsq = S.fit_cylinder(pts[comp], init=params)
+                lsq = S.fit_cylinder(_rows(pts, comp), init=params)
         except (np.linalg.LinAlgError, ValueError):
             break
         new = lsq.params
@@ -755,8 +762,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         prm = replace(prm, seed=int(seed))
     pts_all, keep = clean_points(points_m)
     n_in = int(np.asarray(points_m).reshape(-1, 3).shape[0]) if np.asarray(points_m).size else 0
-    labels_in = np.full(n_in, -1, dtype=np.int64)
-    normals_in = np.full((n_in, 3), np.nan)
+
+    def unlabelled():  # labels -1 and NaN normals of every input point (built when needed)
+        return np.full(n_in, -1, dtype=np.int64), np.full((n_in, 3), np.nan)
     nrm_all = None
     if normals is not None:
         nn = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
@@ -769,16 +777,15 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         flip = np.einsum("ij,ij->i", nrm_all, pts_all) > 0
         nrm_all[flip] *= -1
     timings = {}
-    empty = Detection((), labels_in, normals_in, prm, 0, timings)
     if len(pts_all) < max(MINIMAL_SET, prm.min_points):
-        return empty
+        return Detection((), *unlabelled(), prm, 0, timings)
     # All points duplicated or on one line: no surface can be fitted (checked on every
     # point of a stride that keeps at most about 50k).
     chk = pts_all[::max(1, len(pts_all) // 50_000)]
     cov = np.cov((chk - chk.mean(axis=0)).T)
     ev = np.linalg.eigvalsh(cov)
     if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
-        return empty
+        return Detection((), *unlabelled(), prm, 0, timings)
     # Bounded memory: voxel-downsample very large clouds.
     inverse = None
     given_normals = None
@@ -866,7 +873,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         # each shape is then refitted on all of its points.
         lab_vox = lab_local[inverse]
         lab_clean = np.full(len(pts_all), -1, dtype=np.int64)
-        nrm_clean = nrm[inverse]
+        nrm_clean = _rows(nrm, inverse)
         out = []
         # the points of every voxel label, by one stable sort of the labels
         small_lab = lab_vox.astype(np.int16) if len(shapes_local) < 32000 else lab_vox
@@ -874,17 +881,18 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         bounds = np.searchsorted(lab_vox[by_lab], np.arange(-1, len(shapes_local) + 1))
         for i, sh in enumerate(shapes_local):
             cand = by_lab[bounds[i + 1]:bounds[i + 2]]
-            pc = pts_all[cand]
+            pc = _rows(pts_all, cand)
             if sh.kind == "plane":
                 dist = pc @ sh.params[:3] + sh.params[3]
             else:
                 dist, _ = S.residuals(sh.kind, sh.params, pc, None)
             ok = np.abs(dist) < prm.epsilon_m
-            idx = cand[ok]
+            sel = np.flatnonzero(ok)
+            idx = cand[sel]
             if len(idx) < prm.min_points:
                 continue
             lab_clean[idx] = len(out)
-            pin = pc[ok]
+            pin = np.take(pc, sel, axis=0)
             out.append(replace(_make_shape(sh.kind, sh.params, None, pin, None), indices=keep[idx]))
         out_shapes = tuple(out)
         timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
@@ -895,6 +903,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if len(keep) == n_in:  # every input point finite: no scatter needed
         labels_in, normals_in = lab_clean, np.ascontiguousarray(nrm_clean, dtype=np.float64)
     else:
+        labels_in, normals_in = unlabelled()
         labels_in[keep] = lab_clean
         normals_in[keep] = nrm_clean
     timings["total"] = (time.perf_counter() - t0) * 1e3
@@ -939,7 +948,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
 
     def gather(key, idx):
         if key not in gathered:
-            gathered[key] = (pts[idx], nrm[idx])
+            gathered[key] = (_rows(pts, idx), _rows(nrm, idx))
         return gathered[key]
 
     def score_on(key, idx_pts, kid, prms):
@@ -957,7 +966,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         n_alive = len(alive_idx)
         # --- draw a batch of minimal sets, localised in octree cells
         if len(tree_index) > 1.6 * n_alive:  # many dead points in the cells: rebuild
-            tree = CellOctree(pts[alive_idx], depth)
+            tree = CellOctree(_rows(pts, alive_idx), depth)
             tree_index = alive_idx
         b = prm.batch
         w = level_score / level_draws
@@ -972,7 +981,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         sets, lev = sets[ok], lev[ok]
         np.add.at(level_draws, lev - 1, 1.0)
         if len(sets):
-            p3, n3 = pts[sets], nrm[sets]
+            p3, n3 = _rows(pts, sets), _rows(nrm, sets)
             for kind in kinds:
                 if kind == "plane":
                     cand, good = S.plane_candidates(p3, n3, cos_a)
@@ -1071,7 +1080,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                                        p_alive, n_alive_nrm, prm, cos_a, rounds=2)
         comp_idx = alive_idx[comp]
         if kind != "plane" and len(comp_idx) >= prm.min_points:
-            flat = _has_planar_part(kind, new_p, pts[comp_idx], nrm[comp_idx], prm, rng)
+            flat = _has_planar_part(kind, new_p, _rows(pts, comp_idx), _rows(nrm, comp_idx), prm, rng)
             if flat is not None:  # a curved candidate bridging flat faces: take the face
                 kind = "plane"
                 new_p, comp, lsq = _refine("plane", flat, p_alive, n_alive_nrm, prm, cos_a,
@@ -1123,8 +1132,8 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
     for _ in range(rounds):
         if len(free) == 0 or len(taken) == 0:
             break
-        dist, nb = cKDTree(pts[taken], balanced_tree=False, compact_nodes=False).query(
-            pts[free], k=1, distance_upper_bound=radius_m)
+        dist, nb = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
+            _rows(pts, free), k=1, distance_upper_bound=radius_m)
         closer = dist < best_d
         best_d[closer] = dist[closer]
         best_own[closer] = lab[taken[nb[closer]]]
@@ -1185,7 +1194,7 @@ def _nearly_flat(p: np.ndarray, lsq, eps_m: float) -> bool:
 def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray | None, pts: np.ndarray, lsq) -> Shape:
     """The shape of the points ``pts[idx]`` (``idx`` None: all of ``pts``; the shape's
     indices are then None for the caller to set), least-squares refitted unless ``lsq``."""
-    p = pts if idx is None else pts[idx]
+    p = pts if idx is None else _rows(pts, idx)
     if kind == "plane":
         lsq = S.fit_plane(p)
         return Shape("plane", lsq.params, idx, lsq.rms_m)
