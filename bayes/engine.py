@@ -211,8 +211,9 @@ def _dimensions_m(obj) -> tuple:
                 v = v - (v @ a) * a
             if np.linalg.norm(v) > 0.5 and len(axes) < 3:
                 axes.append(v / np.linalg.norm(v))
-    ext = [float(np.percentile(C @ a, 99.5) - np.percentile(C @ a, 0.5)) for a in axes]
-    return _tuple(sorted(ext, reverse=True), 4)
+    # one partition pass per axis for both percentiles
+    lo, hi = np.percentile(C @ np.array(axes).T, [0.5, 99.5], axis=0)
+    return _tuple(sorted((hi - lo).tolist(), reverse=True), 4)
 
 
 #: Relative uncertainty of the sensor model's noise level (depth calibration, the
