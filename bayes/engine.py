@@ -587,14 +587,15 @@ class Engine:
         t_c += time.perf_counter() - t0
         for obj in seg.objects:
             t0 = time.perf_counter()
-            tree, evidence = self.evidence(obj, noise)
+            dims = _dimensions_m(obj)      # once: the evidence's scale and the result's extents
+            tree, evidence = self._evidence(obj, noise, dims)
             t1 = time.perf_counter()
             net = compile_evidence(evidence, self.space_, self.models_)
             score = score_network(net, alpha=self.alpha_, models=self.models_)
             t2 = time.perf_counter()
             t_c += t1 - t0
             t_b += t2 - t1
-            objects.append(self._object_result(obj, tree, score))
+            objects.append(self._object_result(obj, tree, score, dims, evidence.notation))
             nets.append(net)
         timings = {"perception": float(seg.timings_ms.get("total", 0.0))
                    if getattr(seg, "timings_ms", None) else 0.0,
@@ -613,10 +614,13 @@ class Engine:
         :meth:`classify_segmentation` passes it scaled to the scan).
         """
         self._setup()
-        noise = self.noise_ if noise is None else noise
+        return self._evidence(obj, self.noise_ if noise is None else noise, _dimensions_m(obj))
+
+    def _evidence(self, obj, noise: SensorNoise, dims: tuple) -> tuple[Any, ObjectEvidence]:
+        """:meth:`evidence` with the object's extents ``dims`` (:func:`_dimensions_m`,
+        metres) already measured."""
         from concepts.build import object_tree
         faces = list(getattr(obj, "faces", ()))
-        dims = _dimensions_m(obj)
         obj_scale = max(dims) if dims else None
         try:
             tree = object_tree(obj, noise)
@@ -669,7 +673,11 @@ class Engine:
         _, ev = self.evidence(obj)
         return compile_evidence(ev, self.space_, self.models_)
 
-    def _object_result(self, obj, tree, score: ObjectScore) -> ObjectResult:
+    def _object_result(self, obj, tree, score: ObjectScore, dims: tuple | None = None,
+                       notation: str = "") -> ObjectResult:
+        """``dims``: the object's extents (:func:`_dimensions_m`) and ``notation``: the
+        tree's notation (the evidence's, :func:`bayes.compile.evidence_from_tree`), when
+        already computed."""
         by_id = {f.id: f for f in score.faces}
         faces = []
         for f in getattr(obj, "faces", ()):
@@ -682,10 +690,14 @@ class Engine:
                 _tuple(out.side_lengths_m) if out is not None else (),
                 _tuple(out.angles_deg, 3) if out is not None else (),
                 bool(f.complete), ""))
-        notation = str(tree.notation()) if tree is not None else ""
+        if tree is None:
+            notation = ""
+        elif not notation:
+            notation = str(tree.notation())
         return ObjectResult(obj.id, score.concept, score.probabilities, score.map_concept,
                             score.log_bayes_factor, score.runner_up, score.fit_p, notation,
-                            _dimensions_m(obj), _tuple(obj.centroid_m), tuple(faces),
+                            _dimensions_m(obj) if dims is None else dims,
+                            _tuple(obj.centroid_m), tuple(faces),
                             bool(getattr(obj, "complete", True)))
 
     # ---------------------------------------------------------------- arrays

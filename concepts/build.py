@@ -445,14 +445,17 @@ def _attach_paths(tree: WreathProduct, face: Face, normal) -> None:
              and len(n.fibers) == 1 and isinstance(n.fibers[0], Identity)]
     if not sides:
         return
+    # positions and the normal as tuples of floats: Element's fast path (same values)
+    normal = None if normal is None else tuple(np.asarray(normal, dtype=np.float64).reshape(-1).tolist())
     for t in trs:
         d = np.asarray(t.direction, dtype=np.float64)
         best = max(sides, key=lambda s: abs(float(d @ s.control.direction)))
         leaf = best.fibers[0]
         parents = (best.control.symbol,)
-        new = tuple(Element(position=p, normal=normal, parents=parents,
-                            properties={"is_line": bool(t.is_line)})
-                    for p in np.asarray(t.path_m, dtype=np.float64).reshape(-1, 3))
+        line = bool(t.is_line)
+        new = tuple(Element(position=tuple(p), normal=normal, parents=parents,
+                            properties={"is_line": line})
+                    for p in np.asarray(t.path_m, dtype=np.float64).reshape(-1, 3).tolist())
         best.fibers = (Identity(leaf.element, path=leaf.path + new),)
 
 
