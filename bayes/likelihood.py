@@ -409,6 +409,18 @@ def calibration_document(overrides: Mapping[str, Mapping], source: str = "",
     return doc
 
 
+def _calibration_entry(path, key: str, what: str) -> tuple[Path, dict]:
+    """The calibration file's path and its ``key`` entry, an object concept -> ``what``
+    mapping ({} when the file or the entry is absent)."""
+    p = CALIBRATION if path is None else Path(path)
+    if not p.is_file():
+        return p, {}
+    entry = _read_calibration(p)[0].get(key) or {}
+    if not isinstance(entry, dict):
+        raise ParameterError(f"{p}: {key} must be an object concept -> {what}")
+    return p, entry
+
+
 def load_holds_rates(path=None) -> dict:
     """``{object concept: {property: P(holds)}}`` of a calibration file ({} when the file
     or the entry is absent).
@@ -418,12 +430,7 @@ def load_holds_rates(path=None) -> dict:
     ParameterError
         For an entry that is not a mapping of probabilities.
     """
-    p = CALIBRATION if path is None else Path(path)
-    if not p.is_file():
-        return {}
-    hr = _read_calibration(p)[0].get("holds_rates") or {}
-    if not isinstance(hr, dict):
-        raise ParameterError(f"{p}: holds_rates must be an object concept -> rates")
+    p, hr = _calibration_entry(path, "holds_rates", "rates")
     out = {}
     for c, d in hr.items():
         if not isinstance(d, dict) or not all(
@@ -443,12 +450,7 @@ def load_face_count(path=None) -> dict:
     ParameterError
         For an entry that is not a list of positive numbers.
     """
-    p = CALIBRATION if path is None else Path(path)
-    if not p.is_file():
-        return {}
-    fc = _read_calibration(p)[0].get("face_count") or {}
-    if not isinstance(fc, dict):
-        raise ParameterError(f"{p}: face_count must be an object concept -> probabilities")
+    p, fc = _calibration_entry(path, "face_count", "probabilities")
     out = {}
     for k, v in fc.items():
         if not isinstance(v, list) or not v or not all(
