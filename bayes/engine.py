@@ -673,11 +673,11 @@ class Engine:
         _, ev = self.evidence(obj)
         return compile_evidence(ev, self.space_, self.models_)
 
-    def _object_result(self, obj, tree, score: ObjectScore, dims: tuple | None = None,
-                       notation: str = "") -> ObjectResult:
+    def _object_result(self, obj, tree, score: ObjectScore, dims: tuple,
+                       notation: str) -> ObjectResult:
         """``dims``: the object's extents (:func:`_dimensions_m`) and ``notation``: the
-        tree's notation (the evidence's, :func:`bayes.compile.evidence_from_tree`), when
-        already computed."""
+        tree's notation as the evidence holds it (:func:`bayes.compile.evidence_from_tree`;
+        recomputed only if that came out empty)."""
         by_id = {f.id: f for f in score.faces}
         faces = []
         for f in getattr(obj, "faces", ()):
@@ -696,8 +696,7 @@ class Engine:
             notation = str(tree.notation())
         return ObjectResult(obj.id, score.concept, score.probabilities, score.map_concept,
                             score.log_bayes_factor, score.runner_up, score.fit_p, notation,
-                            _dimensions_m(obj) if dims is None else dims,
-                            _tuple(obj.centroid_m), tuple(faces),
+                            dims, _tuple(obj.centroid_m), tuple(faces),
                             bool(getattr(obj, "complete", True)))
 
     # ---------------------------------------------------------------- arrays
