@@ -1229,18 +1229,12 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     reg_curved = np.array(reg_curved, bool).copy()
     cand = np.array([pl is not None and not is_support[r] for r, pl in enumerate(reg_planes)])
     contact = _depth_contact(labels, cand, cloud[..., 2], focal, noise, gap_px)
-    lab_flat = labels.reshape(-1)
-    order = np.argsort(lab_flat, kind="stable")
-    starts = np.searchsorted(lab_flat[order], np.arange(nreg + 1))
+    order, starts = _label_index(labels, nreg)
     pix = {r: order[starts[r]:starts[r + 1]] for r in range(nreg) if cand[r]}
     pts_all = cloud.reshape(-1, 3)
     nrm_all = normals.reshape(-1, 3)
     rng = np.random.default_rng(p.seed)
     owner = np.arange(nreg)
-    if not contact:
-        _curved_alone(pix, reg_planes, reg_curved, (rc, r1, r2), pts_all, nrm_all, fit_curved,
-                      focal, noise, p, max_fit_points)
-        return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
 
     def root(r):
         while owner[r] != r:
@@ -1348,10 +1342,10 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             if not _pieces_fit(fit, q[okp], in_a[okp], (a, b), reg_planes, reg_curved, scale):
                 continue
             # join b into a (a failed fit of b with x bounds the fits of a with x)
-            for (x, y) in [k_ for k_ in failed if b in k_ or a in k_]:
+            for (x, y) in [k_ for k_ in failed if b in k_]:
                 n0, sse0 = failed.pop((x, y))
-                o = x if y in (a, b) else y
-                if o in (a, b):
+                o = x if y == b else y
+                if o == a:
                     continue
                 key = (min(o, a), max(o, a))
                 if key not in failed or failed[key][1] < sse0:
