@@ -148,10 +148,13 @@ def merge_planes(shapes, points: np.ndarray, eps_m: float, beta_m: float, max_an
     offset_ok: dict = {}
     for b_pos in range(1, len(planes)):
         j = planes[b_pos]
+        pj = None                    # plane j's inliers, gathered once when first needed
         for a_pos in range(b_pos):
             ni, di = shapes[planes[a_pos]].params[:3], shapes[planes[a_pos]].params[3]
             if abs(float(ni @ shapes[j].params[:3])) >= cos_max:
-                offset_ok[a_pos, b_pos] = abs(float(np.median(points[shapes[j].indices] @ ni + di))) < 3 * eps_m
+                if pj is None:
+                    pj = points[shapes[j].indices]
+                offset_ok[a_pos, b_pos] = abs(float(np.median(pj @ ni + di))) < 3 * eps_m
     if not any(offset_ok.values()):
         return tuple(shapes)
     adj = shape_adjacency(shapes, planes, points, 2.0 * beta_m, seed=seed)

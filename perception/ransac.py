@@ -1073,11 +1073,13 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         prms = pool_params[best, :S.N_PARAMS[kind]]
         p_alive, n_alive_nrm = gather("alive", alive_idx)
         new_p, comp, lsq = _refine(kind, prms, p_alive, n_alive_nrm, prm, cos_a, rounds=2)
-        if kind != "plane" and len(comp) >= prm.min_points and _nearly_flat(pts[alive_idx[comp]], lsq, eps):
-            # a huge-radius cylinder or sphere through a flat patch: it is a plane
-            kind = "plane"
-            new_p, comp, lsq = _refine("plane", S.fit_plane(pts[alive_idx[comp]]).params,
-                                       p_alive, n_alive_nrm, prm, cos_a, rounds=2)
+        if kind != "plane" and len(comp) >= prm.min_points:
+            pc = _rows(p_alive, comp)
+            if _nearly_flat(pc, lsq, eps):
+                # a huge-radius cylinder or sphere through a flat patch: it is a plane
+                kind = "plane"
+                new_p, comp, lsq = _refine("plane", S.fit_plane(pc).params,
+                                           p_alive, n_alive_nrm, prm, cos_a, rounds=2)
         comp_idx = alive_idx[comp]
         if kind != "plane" and len(comp_idx) >= prm.min_points:
             flat = _has_planar_part(kind, new_p, _rows(pts, comp_idx), _rows(nrm, comp_idx), prm, rng)
