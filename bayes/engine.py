@@ -588,14 +588,14 @@ class Engine:
         for obj in seg.objects:
             t0 = time.perf_counter()
             dims = _dimensions_m(obj)      # once: the evidence's scale and the result's extents
-            tree, evidence = self._evidence(obj, noise, dims)
+            _, evidence = self._evidence(obj, noise, dims)
             t1 = time.perf_counter()
             net = compile_evidence(evidence, self.space_, self.models_)
             score = score_network(net, alpha=self.alpha_, models=self.models_)
             t2 = time.perf_counter()
             t_c += t1 - t0
             t_b += t2 - t1
-            objects.append(self._object_result(obj, tree, score, dims, evidence.notation))
+            objects.append(self._object_result(obj, score, dims, evidence.notation))
             nets.append(net)
         timings = {"perception": float(seg.timings_ms.get("total", 0.0))
                    if getattr(seg, "timings_ms", None) else 0.0,
@@ -673,11 +673,11 @@ class Engine:
         _, ev = self.evidence(obj)
         return compile_evidence(ev, self.space_, self.models_)
 
-    def _object_result(self, obj, tree, score: ObjectScore, dims: tuple,
+    def _object_result(self, obj, score: ObjectScore, dims: tuple,
                        notation: str) -> ObjectResult:
         """``dims``: the object's extents (:func:`_dimensions_m`) and ``notation``: the
         tree's notation as the evidence holds it (:func:`bayes.compile.evidence_from_tree`;
-        recomputed only if that came out empty)."""
+        "" without a tree)."""
         by_id = {f.id: f for f in score.faces}
         faces = []
         for f in getattr(obj, "faces", ()):
@@ -690,10 +690,6 @@ class Engine:
                 _tuple(out.side_lengths_m) if out is not None else (),
                 _tuple(out.angles_deg, 3) if out is not None else (),
                 bool(f.complete), ""))
-        if tree is None:
-            notation = ""
-        elif not notation:
-            notation = str(tree.notation())
         return ObjectResult(obj.id, score.concept, score.probabilities, score.map_concept,
                             score.log_bayes_factor, score.runner_up, score.fit_p, notation,
                             dims, _tuple(obj.centroid_m), tuple(faces),
