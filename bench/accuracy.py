@@ -256,12 +256,18 @@ def baseline_object(rec: dict) -> str:
 
 
 # ----------------------------------------------------------------------------- metrics
+def _bin_index(conf: np.ndarray, bins: int) -> np.ndarray:
+    """Index of each MAP probability's equal-width bin, 0..bins-1 (shared by
+    :func:`ece` and :func:`ece_floor`, so the floor uses the ECE's own bins)."""
+    edges = np.linspace(0, 1, bins + 1)
+    return np.clip(np.digitize(conf, edges[1:-1]), 0, bins - 1)
+
+
 def ece(conf: np.ndarray, correct: np.ndarray, bins: int = 10) -> float:
     """Expected calibration error with ``bins`` equal-width bins of the MAP probability."""
     if len(conf) == 0:
         return float("nan")
-    edges = np.linspace(0, 1, bins + 1)
-    idx = np.clip(np.digitize(conf, edges[1:-1]), 0, bins - 1)
+    idx = _bin_index(conf, bins)
     e = 0.0
     for b in range(bins):
         sel = idx == b
@@ -290,8 +296,7 @@ def ece_floor(conf: np.ndarray, bins: int = 10, draws: int = 2000,
     if len(conf) == 0:
         return float("nan"), float("nan")
     rng = np.random.default_rng(seed)
-    edges = np.linspace(0, 1, bins + 1)
-    idx = np.clip(np.digitize(conf, edges[1:-1]), 0, bins - 1)
+    idx = _bin_index(conf, bins)
     hit = (rng.random((draws, len(conf))) < conf).astype(float)
     onehot = np.zeros((len(conf), bins))
     onehot[np.arange(len(conf)), idx] = 1.0
@@ -438,7 +443,7 @@ def calibration_table(recs: list[dict]) -> dict:
             # a face's role: every face of a box or cube, and a prism's parallelogram
             # base, is perpendicular to its adjacent faces
             base_like = rec["truth"] in ("box", "cube") or (
-                rec["truth"] == "prism" and concept in ("rhombus", "rhomboid"))
+                concept in template(rec["truth"]).face_roles.get("base", {}))
             for l in f["leaves"]:
                 if l["sigma"] > 0 and (ft.get(l["prop"]) is True or
                                        (l["prop"] in ROLE_PROPERTIES and base_like)):
