@@ -154,54 +154,45 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     """
     pts = tree.data
     nr = len(rows)
-    table = np.zeros((nr, n_grid), dtype=bool)
     row_of = np.full(len(pts), -1, dtype=np.int64)
     row_of[rows] = np.arange(nr)
     pairs = tree.query_pairs(step_m + tol_m, output_type="ndarray")
     if not len(pairs):
-        return table
-    i, j = pairs[:, 0], pairs[:, 1]
-    ri, rj = row_of[i], row_of[j]
-    # only pairs with a patch point at one end give arcs: the others are dropped
-    # before any arithmetic (a thinned patch keeps a third to nine tenths of the points)
-    some = np.maximum(ri, rj) >= 0
-    if not some.all():
-        # a mask's elements by take at its indices: several times cheaper than x[mask]
-        ks = np.flatnonzero(some)
-        i, j, ri, rj = i.take(ks), j.take(ks), ri.take(ks), rj.take(ks)
-    px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
-    vx, vy = px[j] - px[i], py[j] - py[i]
+        return np.zeros((nr, n_grid), dtype=bool)
+    i, j = np.ascontiguousarray(pairs.T)          # contiguous: faster gathers
+    ri, rj = row_of.take(i), row_of.take(j)
+    px, py = pts.T
+    vx = px.take(j) - px.take(i)
+    vy = py.take(j) - py.take(i)
     rho2 = vx * vx + vy * vy
     lo = max(step_m - tol_m, 0.0)
-    ann = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
-    if not ann.all():
-        ks = np.flatnonzero(ann)
-        vx, vy, rho2, ri, rj = vx.take(ks), vy.take(ks), rho2.take(ks), ri.take(ks), rj.take(ks)
-    sel_i, sel_j = ri >= 0, rj >= 0
-    if not (sel_i.any() or sel_j.any()):
-        return table
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * np.sqrt(rho2))
+    # the pairs in the annulus with a patch point at one end or both: one selection
+    ks = np.flatnonzero((rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2) & (np.maximum(ri, rj) >= 0))
+    if not len(ks):
+        return np.zeros((nr, n_grid), dtype=bool)
+    vx, vy, rho2, ri, rj = vx.take(ks), vy.take(ks), rho2.take(ks), ri.take(ks), rj.take(ks)
+    c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * np.sqrt(rho2))
     alpha = np.arccos(np.clip(c, -1.0, 1.0))
     th = np.arctan2(vy, vx)
     # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
-    ki, kj = np.flatnonzero(sel_i), np.flatnonzero(sel_j)
+    ki, kj = np.flatnonzero(ri >= 0), np.flatnonzero(rj >= 0)
     rr = np.concatenate([ri.take(ki), rj.take(kj)])
     th2 = np.concatenate([th.take(ki), th.take(kj) + np.pi])
     a2 = np.concatenate([alpha.take(ki), alpha.take(kj)])
     dk = 2.0 * np.pi / n_grid
     k_lo = np.ceil((th2 - a2) / dk).astype(np.int64)
+    # an arc between two grid directions (width -1) marks +1 and -1 at one place: no effect
     width = np.floor((th2 + a2) / dk).astype(np.int64) - k_lo
-    keep = width >= 0
-    ks = np.flatnonzero(keep)
-    rr, k_lo, width = rr.take(ks), np.mod(k_lo.take(ks), n_grid), np.minimum(width.take(ks), n_grid - 1)
-    if not len(rr):
-        return table
+    np.clip(width, -1, n_grid - 1, out=width)
+    # k_lo mod n_grid (k_lo lies in [-n_grid, n_grid]: th in [-pi, 2 pi], alpha in [0, pi]);
+    # two compares, cheaper than an integer modulo
+    k_lo += n_grid * (k_lo < 0)
+    k_lo -= n_grid * (k_lo >= n_grid)
     # arcs as +1 at their first and -1 after their last grid direction in columns of
     # n_grid + the widest arc (an arc starting in [0, n_grid) ends within its column),
     # one column per row: the running sums down the columns add whole rows of the
     # (directions, rows) array at a time; the part past n_grid wraps round to the start
-    mw = int(width.max()) + 1
+    mw = max(int(width.max()) + 1, 1)
     w = n_grid + mw
     start = k_lo * nr + rr
     marks = np.bincount(start, minlength=nr * w)
