@@ -492,13 +492,44 @@ def point_spacing(p2: np.ndarray) -> float:
 
     The nearest neighbours (among all points) of an evenly strided sample of
     :data:`_SPACING_QUERIES` points (all points when there are fewer).
+
+    Notes
+    -----
+    Only the median is needed, so the k-d tree search is bounded: each sample
+    point's distance to the points just before and after it in the array is an
+    upper bound of its nearest-neighbour distance, and at least half of the
+    samples have a bound no larger than the median bound ``b``.  A search
+    limited to ``b`` returns every distance up to ``b`` exactly (and none
+    beyond), so the middle order statistics, which lie below ``b``, are the
+    same as with an unbounded search; the search only prunes faster.  (Points
+    from a depth image come in raster order, so ``b`` is close to the spacing;
+    in any other order the bound is merely loose.)
     """
     p2 = np.asarray(p2, dtype=np.float64)
     n = len(p2)
     if n < 2:
         return 1e-9
-    tree = cKDTree(p2, balanced_tree=False, compact_nodes=False)   # faster build, same queries
-    d, _ = tree.query(p2[:: max(1, n // _SPACING_QUERIES)], k=2)
+    stride = max(1, n // _SPACING_QUERIES)
+    q = p2[::stride]
+    nq = len(q)
+    tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)  # faster build, same queries
+    # distance of sample i (point i * stride) to point i * stride + 1 and to point i * stride - 1
+    nxt = p2[1::stride]
+    dv = nxt - q[:len(nxt)]
+    ub = np.full(nq, np.inf)
+    ub[:len(nxt)] = np.sqrt(dv[:, 0] * dv[:, 0] + dv[:, 1] * dv[:, 1])
+    prv = p2[stride - 1::stride][:nq - 1]
+    dv = q[1:len(prv) + 1] - prv
+    np.minimum(ub[1:len(prv) + 1], np.sqrt(dv[:, 0] * dv[:, 0] + dv[:, 1] * dv[:, 1]),
+               out=ub[1:len(prv) + 1])
+    h = nq // 2
+    bound = float(np.partition(ub, h)[h])
+    if np.isfinite(bound) and bound > 0:
+        d, _ = tree.query(q, k=2, distance_upper_bound=bound * (1.0 + 1e-9))
+        med = _median(d[:, 1])
+        if np.isfinite(med):
+            return med
+    d, _ = tree.query(q, k=2)
     return float(np.median(d[:, 1]))
 
 

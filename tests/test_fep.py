@@ -442,6 +442,29 @@ def test_point_spacing_is_the_median_nearest_neighbour_distance():
     assert point_spacing(big) == pytest.approx(float(np.median(d[:, 1])), rel=0.03)
 
 
+def test_point_spacing_bounded_search_equals_the_unbounded_median():
+    """point_spacing bounds its k-d tree search by the sample's distances to its array
+    neighbours: the median is exactly that of the unbounded search, for points in raster
+    order, shuffled (loose bounds), with duplicates (zero distances) and small sets."""
+    from scipy.spatial import cKDTree
+    from perception.fep import _SPACING_QUERIES, point_spacing
+    rng = np.random.default_rng(11)
+
+    def reference(p):
+        stride = max(1, len(p) // _SPACING_QUERIES)
+        d, _ = cKDTree(p).query(p[::stride], k=2)
+        return float(np.median(d[:, 1]))
+
+    grid = np.mgrid[0:150, 0:70].reshape(2, -1).T * 0.0015
+    cases = [grid + rng.normal(0, 0.0003, grid.shape),              # raster order, 10500 points
+             rng.permutation(grid + rng.normal(0, 0.0003, grid.shape)),   # any order
+             np.repeat(grid[:3000], 2, axis=0),                      # every point twice: spacing 0
+             grid[:4001] + rng.normal(0, 0.0001, (4001, 2)),        # odd sample count
+             rng.uniform(0, 0.1, size=(7, 2)), grid[:2]]
+    for p in cases:
+        assert point_spacing(p) == reference(p)
+
+
 def test_boundary_band_equals_the_all_edges_reference():
     """boundary_band (one buffered pass per edge) keeps exactly the points whose largest
     signed distance over the edge lines, computed for all edges at once, is >= -width;
