@@ -216,12 +216,37 @@ def _group_sums(values: np.ndarray, lens: np.ndarray) -> np.ndarray:
     return out
 
 
-def _ball(tree: cKDTree, q: np.ndarray, r: float):
-    """Indices (concatenated) and counts of the points within ``r`` of each row of ``q``."""
-    lists = tree.query_ball_point(q, r)
+def _ball(tree: cKDTree, q: np.ndarray, r: float, ordered: bool = True):
+    """Indices (concatenated) and counts of the points within ``r`` of each row of ``q``;
+    each row's indices ascending, or in the tree's order without ``ordered`` (enough
+    for counts)."""
+    lists = tree.query_ball_point(q, r, return_sorted=ordered)
     lens = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
     idx = np.fromiter(chain.from_iterable(lists), dtype=np.int64, count=int(lens.sum()))
     return idx, lens
+
+
+def _patch_measure(ptree: cKDTree, cover: np.ndarray, q: np.ndarray, radius: float,
+                   cols: np.ndarray) -> np.ndarray:
+    """The translational-symmetry measure of the patch around each row of ``q`` for some
+    headings: the share of the patch's points (those of ``ptree`` within ``radius``) whose
+    row of the match table ``cover`` is true in that heading's column; 0 for a patch of
+    fewer than 3 points (the data ends).
+
+    ``cols`` is (C,) -- the same headings for every row -- or (len(q), C).  The shares
+    are counts over counts, so the order of the patch's points does not matter.
+    """
+    idx, lens = _ball(ptree, q, radius, ordered=False)
+    if cols.ndim == 1:
+        hits = cover.take(idx, axis=0)[:, cols]
+    else:
+        wid = np.repeat(np.arange(len(q)), lens)
+        hits = cover.take(idx[:, None] * cover.shape[1] + cols.take(wid, axis=0))
+    t = _group_sums(hits.astype(np.float64), lens)
+    t /= np.maximum(lens, 1)[:, None]
+    if (lens < 3).any():
+        t[lens < 3] = 0.0
+    return t
 
 
 def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius, threshold,
@@ -267,14 +292,8 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
         rows = np.arange(na)
         pa = pos.take(a, axis=0)     # rows by take: several times cheaper than pos[a]
         # the measure of each candidate heading: the share of the patch's points with a match
-        idx, lens = _ball(ptree, pa, radius)
-        kc = (kd[a][:, None] + off_idx[None, :]) % n_grid
-        wid = np.repeat(rows, lens)
-        t = _group_sums(cover.take(idx[:, None] * n_grid + kc.take(wid, axis=0)).astype(np.float64),
-                        lens)
-        t /= np.maximum(lens, 1)[:, None]
-        if (lens < 3).any():
-            t[lens < 3] = 0.0
+        kc = (kd.take(a)[:, None] + off_idx[None, :]) % n_grid
+        t = _patch_measure(ptree, cover, pa, radius, kc)
         j = np.argmax(t, axis=1)
         weak = t[rows, j] < threshold
         any_weak = bool(weak.any())
@@ -348,11 +367,9 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     _, i0 = tree.query(seeds)
     p0 = pts[i0]
     # the seed's measure over all n_directions headings
-    idx, lens = _ball(ptree, p0, radius_m)
     ratio = n_grid // n_directions if n_grid % n_directions == 0 else None
     if ratio is not None:
-        t0 = _group_sums(cover.take(idx, axis=0)[:, ::ratio].astype(np.float64), lens)
-        t0 = np.where((lens >= 3)[:, None], t0 / np.maximum(lens, 1)[:, None], 0.0)
+        t0 = _patch_measure(ptree, cover, p0, radius_m, np.arange(0, n_grid, ratio))
     else:
         t0 = np.array([_symmetry_all_directions(tree, pts, p, n_directions, step_m, radius_m, tol_m)
                        for p in p0])
