@@ -60,7 +60,7 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_axes_scan, _next, _prev, _profile, _reflection_scores_profile, _rotation_score_profile,
+from .prst import (_axes_scan, _half_quarter_turns, _next, _prev, _profile, _reflection_scores_profile,
                    _row_norms, _threshold_polygon, _vec_norm, convex_polygon, polygon_centroid,
                    radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
@@ -175,10 +175,12 @@ def _circular_peaks(x: np.ndarray, prominence: float):
     return idx[keep] - m, prom[keep]
 
 
-def _turning(theta: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Turning of the boundary b(theta) at each sample, radians (sums to 2 pi)."""
-    b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
-    seg = _next(b) - b
+def _turning(theta: np.ndarray, r: np.ndarray, seg: np.ndarray | None = None) -> np.ndarray:
+    """Turning of the boundary b(theta) at each sample, radians (sums to 2 pi);
+    ``seg`` the boundary's segments ``b(theta_{i+1}) - b(theta_i)`` when known."""
+    if seg is None:
+        b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+        seg = _next(b) - b
     phi = np.arctan2(seg[:, 1], seg[:, 0])
     t = np.angle(np.exp(1j * (phi - _prev(phi))))
     return t
@@ -283,9 +285,10 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
         Turning at each sample, radians.
     """
     m = len(theta)
-    t = _turning(theta, r)
     b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
-    seg = _row_norms(_next(b) - b)
+    d = _next(b) - b                     # the boundary's segments: turning and arc length
+    t = _turning(theta, r, d)
+    seg = _row_norms(d)
     perim = float(seg.sum())
     s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])            # arc position of sample i
     s3 = np.concatenate([s - perim, s, s + perim])
@@ -300,13 +303,15 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     # greedy thinning, strongest first: scalar work per kept candidate (s is sorted)
     taken = bytearray(m)
     wl, sl = wsum.tolist(), s.tolist()
-    cml, lol, hil = cm.tolist(), lo.tolist(), hi.tolist()
+    # the turning-weighted centre of every window (only the kept ones are read)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        centres = ((cm[hi] - cm[lo]) / wsum).tolist()
     kept_idx, kept_str = [], []
     for i in order[wsum[order] > 1e-6].tolist():
         if taken[i]:
             continue
         # turning-weighted centre of the window, and the sample nearest to it (circularly)
-        centre = (cml[hil[i]] - cml[lol[i]]) / wl[i]
+        centre = centres[i]
         c = centre % perim
         k = bisect_left(sl, c)
         best, bd = 0, np.inf
@@ -924,12 +929,12 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float):
     diag_s, bis_s = both[:len(diag)], both[len(diag):]
     thr = _threshold_polygon(poly, boundary_sigma_m)
     axes_deg, _, s_min, s_max = _axes_scan(theta, r, thr)
+    half, quarter = _half_quarter_turns(theta, r)
     return {"diagonals": [float(x) for x in diag_s],
             "side_bisectors": [float(x) for x in bis_s],
             "diagonal_axes_deg": [float(x) for x in diag],
             "side_bisector_axes_deg": [float(x) for x in bis],
-            "half_turn": _rotation_score_profile(theta, r, 180.0),
-            "quarter_turn": _rotation_score_profile(theta, r, 90.0),
+            "half_turn": half, "quarter_turn": quarter,
             "all_axes_min": s_min, "all_axes_max": s_max, "threshold": thr}, axes_deg
 
 
@@ -942,9 +947,9 @@ def _disc_outline(origin, axes, hull, fep: FEP, nz: _Noise, floor: float) -> Out
     continuous = bool(s_min >= thr)
     if continuous:
         axes_deg = np.zeros(0)
+    half, quarter = _half_quarter_turns(theta, r)
     prst = {"diagonals": [], "side_bisectors": [], "diagonal_axes_deg": [],
-            "side_bisector_axes_deg": [], "half_turn": _rotation_score_profile(theta, r, 180.0),
-            "quarter_turn": _rotation_score_profile(theta, r, 90.0),
+            "side_bisector_axes_deg": [], "half_turn": half, "quarter_turn": quarter,
             "all_axes_min": s_min,
             "all_axes_max": s_max, "threshold": thr, "continuous": continuous,
             "radius_rel_std": fep.radius_rel_std, "polygonality": fep.polygonality}

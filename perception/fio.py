@@ -134,6 +134,15 @@ def _direction_grid(n_dir: int, max_turn_deg: float) -> int:
 
 
 @lru_cache(maxsize=64)
+def _grid_units(n_grid: int) -> np.ndarray:
+    """Unit vectors (n_grid, 2) of the grid directions ``k 2 pi / n_grid`` (read-only)."""
+    ug = np.stack([np.cos(np.arange(n_grid) * (2 * np.pi / n_grid)),
+                   np.sin(np.arange(n_grid) * (2 * np.pi / n_grid))], axis=1)
+    ug.flags.writeable = False
+    return ug
+
+
+@lru_cache(maxsize=64)
 def _heading_offsets(n_grid: int, max_turn_deg: float) -> np.ndarray:
     """Grid offsets of the 5 headings a step tries, ``-max_turn_deg .. max_turn_deg`` (read-only)."""
     off = np.round(np.linspace(-max_turn_deg, max_turn_deg, 5) * n_grid / 360.0).astype(np.int64)
@@ -271,8 +280,7 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
         Each walker's positions after its start, up to its last strong step.
     """
     n_w = len(starts)
-    ug = np.stack([np.cos(np.arange(n_grid) * (2 * np.pi / n_grid)),
-                   np.sin(np.arange(n_grid) * (2 * np.pi / n_grid))], axis=1)
+    ug = _grid_units(n_grid)
     stops = None if stops is None or not len(stops) else np.asarray(stops, dtype=np.float64)
     pos = np.asarray(starts, dtype=np.float64).copy()
     kd = np.asarray(k0, dtype=np.int64).copy()

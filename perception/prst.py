@@ -233,13 +233,17 @@ def _reflection_scores_profile(theta: np.ndarray, r: np.ndarray, axes_deg: np.nd
     shift = 2.0 * np.mod(axes_deg, 180.0) * m / 360.0
     on_grid = np.abs(shift - np.round(shift)) < 1e-9
     out = np.empty(len(axes_deg))
-    rev = r2[::-1]
-    rr = np.concatenate([rev, rev])
-    # row s is rr[s:s + m] (a read-only strided view, as sliding_window_view gives)
-    windows = np.lib.stride_tricks.as_strided(rr, shape=(m + 1, m), strides=(rr.strides[0],) * 2,
-                                              writeable=False)
-    chunks = [np.arange(len(axes_deg))] if len(axes_deg) <= 128 else \
-        np.array_split(np.arange(len(axes_deg)), len(axes_deg) // 64)
+    windows = None
+    if on_grid.any():
+        rev = r2[::-1]
+        rr = np.concatenate([rev, rev])
+        # row s is rr[s:s + m] (a read-only strided view, as sliding_window_view gives)
+        windows = np.lib.stride_tricks.as_strided(rr, shape=(m + 1, m), strides=(rr.strides[0],) * 2,
+                                                  writeable=False)
+    # chunks of at most 2^17 scores x samples (the mirrored copies of a chunk); each axis's
+    # score is computed on its own, so the chunking does not change a value
+    chunks = [np.arange(len(axes_deg))] if len(axes_deg) <= 128 or len(axes_deg) * m <= 1 << 17 \
+        else np.array_split(np.arange(len(axes_deg)), len(axes_deg) // 64)
     for chunk in chunks:
         if not len(chunk):
             continue
@@ -302,6 +306,16 @@ def _rotation_score_profile(theta: np.ndarray, r: np.ndarray, angle_deg: float) 
     rot = np.mod(theta + np.deg2rad(angle_deg), two_pi)
     r_r = np.interp(rot, np.concatenate([theta, [two_pi]]), np.concatenate([r, r[:1]]))
     return float(np.clip(_iou_polar(r, r_r), 0.0, 1.0))
+
+
+def _half_quarter_turns(theta: np.ndarray, r: np.ndarray) -> tuple:
+    """``_rotation_score_profile`` for 180 and 90 degrees (one interpolation): floats."""
+    two_pi = 2 * np.pi
+    rot = np.mod(theta[None, :] + np.deg2rad(np.array([180.0, 90.0]))[:, None], two_pi)
+    r_r = np.interp(rot.ravel(), np.concatenate([theta, [two_pi]]),
+                    np.concatenate([r, r[:1]])).reshape(rot.shape)
+    half, quarter = np.clip(_iou_polar(r[None, :], r_r), 0.0, 1.0).tolist()
+    return half, quarter
 
 
 def default_threshold(points_2d, boundary_sigma_m: float = 0.0) -> float:
