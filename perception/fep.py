@@ -412,28 +412,47 @@ def _octagon_indices(p2: np.ndarray) -> np.ndarray:
     return ext
 
 
-def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise") -> np.ndarray:
+def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None) -> np.ndarray:
     """The outermost face point per angular bin around the centroid (the boundary).
 
     Only the points within a band width ``w`` of the hull count (``boundary_band``).
-    The hull scaled about the centroid by ``1 - w / h`` (``h`` the centroid's
-    smallest distance to a hull edge line) lies a band width inside every edge,
-    and so does the same scaling of the polygon of the hull's extreme vertices in
-    8 directions: points inside that octagon are dropped first, so the band test
-    against all hull edges runs on the points near the boundary only.
+    The points that certainly lie deeper are dropped first, so the band test
+    against all hull edges runs on the points near the boundary only: with
+    ``inner``, a convex polygon inside the hull (e.g. of points on the hull's
+    boundary, such as the FEP corners), the points deeper than ``w`` inside it
+    (less 1 nm for rounding) -- a point farther than ``w`` from the boundary of
+    a polygon inside the hull is farther than ``w`` from the hull's boundary;
+    otherwise those inside the polygon of the hull's extreme vertices in 8
+    directions scaled about the centroid by ``1 - w / h`` (``h`` the centroid's
+    smallest distance to a hull edge line), which lies a band width inside every
+    hull edge.
     """
     q = p2
-    h_min = _edge_distances(hull).min() if len(hull) >= 3 else 0.0
-    lam = 1.0 - nz.band_m / h_min if h_min > 0 else 0.0
-    if lam > 0.2 and len(q) > 256:
-        oct8 = _hull_candidates_polygon(hull)
-        if oct8 is not None:
-            q = np.compress(boundary_band(q, lam * oct8, 0.0), q, axis=0)
-    band = boundary_band(q, hull, nz.band_m)
+    w = nz.band_m
+    if inner is not None and len(inner) >= 3 and len(q) > 256:
+        # the hull reaches at most g beyond each edge line of the inner polygon, so a
+        # point at depth d inside that polygon (or outside it: d <= 0) lies at most
+        # d + g inside the hull: with d + g <= w it is in the band for sure; only the
+        # points between (depth w - g .. w) are tested against every hull edge
+        s_in = _edge_excess(q, inner)
+        g = float(max(_edge_excess(hull, inner).max(), 0.0))
+        keep = s_in >= -(w + 1e-9)
+        sure = s_in >= g - w + 1e-9
+        test = np.flatnonzero(keep & ~sure)
+        band = sure
+        band[test] = boundary_band(q.take(test, axis=0), hull, w)
+    else:
+        h_min = _edge_distances(hull).min() if len(hull) >= 3 else 0.0
+        lam = 1.0 - w / h_min if h_min > 0 else 0.0
+        if lam > 0.2 and len(q) > 256:
+            oct8 = _hull_candidates_polygon(hull)
+            if oct8 is not None:
+                q = np.compress(boundary_band(q, lam * oct8, 0.0), q, axis=0)
+        band = boundary_band(q, hull, w)
     q = np.compress(band, q, axis=0)
     ang = np.arctan2(q[:, 1], q[:, 0])
     rad = np.hypot(q[:, 0], q[:, 1])
-    r_med = float(np.median(rad)) if len(rad) else 1.0
+    r_med = _median(rad) if len(rad) else 1.0
     nb = int(np.clip(2 * np.pi * r_med / (2.0 * nz.spacing_max_m), 12, 2000))
     b = np.floor((ang + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
     order = np.lexsort((-rad, b))
@@ -442,9 +461,10 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise") -> np.ndarray:
     return q.take(np.compress(first, order), axis=0)
 
 
-def _disc_fits_better(p2, hull, corners, nz) -> bool:
-    """Model choice: does a circle explain the face boundary better than the polygon?"""
-    q = _outer_points(p2, hull, nz)
+def _disc_fits_better(p2, hull, corners, nz, inner=None) -> bool:
+    """Model choice: does a circle explain the face boundary better than the polygon?
+    (``inner``: a convex polygon inside the hull, for :func:`_outer_points`.)"""
+    q = _outer_points(p2, hull, nz, inner)
     if len(q) < 12:
         return False
     # polygon: signed distance to the convex polygon (max over its edge lines)
@@ -466,6 +486,12 @@ def _disc_fits_better(p2, hull, corners, nz) -> bool:
 
 def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) -> np.ndarray:
     """Mask of the points within ``width_m`` inside the boundary of a convex polygon."""
+    return _edge_excess(points_2d, polygon) >= -float(width_m)
+
+
+def _edge_excess(points_2d: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Largest outward signed distance of each point over the edge lines of a convex CCW
+    polygon, metres (minus the distance to the boundary inside it)."""
     poly = np.asarray(polygon, dtype=np.float64)
     a = poly
     e = _next(a) - a
@@ -485,7 +511,7 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
         t += u
         t -= ok
         np.maximum(s, t, out=s)
-    return s >= -float(width_m)
+    return s
 
 
 #: Number of points whose nearest-neighbour distances give the point spacing.
@@ -868,7 +894,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
                 for i, f in enumerate(fits)]
         corners = init.copy()
         angles = _interior_angles(fits)
-    if n_sides is None and _disc_fits_better(p2, hull, corners, nz):
+    if n_sides is None and _disc_fits_better(p2, hull, corners, nz, init):
         return _disc_outline(origin, axes, hull, make_fep(()), nz, floor)
     sides = _next(corners) - corners
     lengths = _row_norms(sides)
