@@ -465,6 +465,37 @@ def test_point_spacing_bounded_search_equals_the_unbounded_median():
         assert point_spacing(p) == reference(p)
 
 
+def test_outer_points_with_an_inner_polygon_are_the_octagon_path_ones():
+    """_outer_points prunes the band test by a polygon inside the hull (points on the hull's
+    boundary, as the FEP corners are): the same boundary points as the octagon path, for
+    noisy rectangles, a hexagon and a disc, narrow and wide bands."""
+    from types import SimpleNamespace
+    from perception.fep import _outer_points
+    from perception.prst import convex_polygon, radial_profile
+    rng = np.random.default_rng(3)
+    shapes = [np.mgrid[-0.1:0.1:0.0015, -0.04:0.04:0.0015].reshape(2, -1).T,
+              np.mgrid[-0.06:0.06:0.002, -0.06:0.06:0.002].reshape(2, -1).T]
+    ang = np.linspace(0, 2 * np.pi, 6, endpoint=False)
+    g = np.mgrid[-0.1:0.1:0.002, -0.1:0.1:0.002].reshape(2, -1).T
+    hexagon = np.c_[np.cos(ang), np.sin(ang)] * 0.09
+    e = np.roll(hexagon, -1, axis=0) - hexagon
+    inside = ((g - hexagon[:, None, :])[..., 0] * e[:, None, 1]
+              - (g - hexagon[:, None, :])[..., 1] * e[:, None, 0] <= 0).all(axis=0)
+    shapes += [g[inside], g[np.hypot(g[:, 0], g[:, 1]) < 0.08]]
+    for pts in shapes:
+        p = pts + rng.normal(0, 0.0006, pts.shape)
+        p = p - p.mean(axis=0)
+        hull = convex_polygon(p)
+        for n_inner in (3, 4, 7):
+            th = np.sort(rng.uniform(0, 2 * np.pi, n_inner))
+            inner = np.c_[np.cos(th), np.sin(th)] * radial_profile(hull, th, np.zeros(2))[:, None]
+            for band in (0.004, 0.012, 0.03):
+                nz = SimpleNamespace(band_m=band, spacing_max_m=0.002)
+                ref = _outer_points(p, hull, nz)
+                got = _outer_points(p, hull, nz, inner)
+                assert len(ref) > 12 and np.array_equal(got, ref)
+
+
 def test_boundary_band_equals_the_all_edges_reference():
     """boundary_band (one buffered pass per edge) keeps exactly the points whose largest
     signed distance over the edge lines, computed for all edges at once, is >= -width;
