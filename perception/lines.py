@@ -27,6 +27,7 @@ import numpy as np
 
 from .errors import ParameterError
 from .features import Face, IntersectionLine
+from .fep import _median
 from .planes import angle_between_deg, intersect_planes
 
 __all__ = ["intersection_line", "face_lines", "PAPER_RADIUS_M"]
@@ -80,18 +81,27 @@ def _intersection_line(f1: Face, f2: Face, e: np.ndarray, radius_m: float,
     else:
         lo = hi = 0.0
     if len(e):
-        d = e - x0
+        # only the edge points in the axis-aligned box of the cylinder (the segment's
+        # ends widened by the radius and 1 um for rounding) can lie in it: the exact
+        # test runs on those (each point's own arithmetic, the same values)
+        ends = x0 + np.outer([lo, hi], u)
+        box_lo = ends.min(axis=0) - (radius_m + 1e-6)
+        box_hi = ends.max(axis=0) + (radius_m + 1e-6)
+        inb = (e[:, 0] >= box_lo[0]) & (e[:, 0] <= box_hi[0]) & (e[:, 1] >= box_lo[1]) \
+            & (e[:, 1] <= box_hi[1]) & (e[:, 2] >= box_lo[2]) & (e[:, 2] <= box_hi[2])
+        ec = e.take(np.flatnonzero(inb), axis=0)
+        d = ec - x0
         t = d @ u
         # squared distance to the line, |d|^2 - t^2 (no (E, 3) temporary for d - t u)
         perp2 = np.einsum("ij,ij->i", d, d)
         perp2 -= t * t
         sel = (perp2 <= radius_m * radius_m) & (t >= lo) & (t <= hi)
-        pts = e[sel]
+        pts = np.compress(sel, ec, axis=0)
     else:
         pts = np.zeros((0, 3))
     # Report the point of the line at the middle of the supporting points.
     if len(pts):
-        x0 = x0 + float(np.median((pts - x0) @ u)) * u
+        x0 = x0 + _median((pts - x0) @ u) * u
     return IntersectionLine(faces=(int(f1.id), int(f2.id)), direction=u, point_m=x0,
                             edge_points_m=pts, radius_m=float(radius_m), angle_deg=float(angle))
 
