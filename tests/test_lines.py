@@ -92,3 +92,42 @@ def test_fit_plane_recovers_random_planes_facing_camera(nx, ny, offset, seed):
     assert pl.normal @ n > 0.999999
     assert pl.offset_m == pytest.approx(offset, abs=1e-9)
     assert pl.rms_m < 1e-9
+
+
+def test_intersection_line_edge_points_are_those_in_the_cylinder():
+    """The line's edge points (found after a box prefilter) are exactly the candidates whose
+    distance to the line is at most the radius and whose position along it lies within the
+    faces' extent plus the radius, in their order, for lines in general directions and
+    points scattered across the cylinder's boundary."""
+    rng = np.random.default_rng(7)
+    for k in range(6):
+        a, b = rng.normal(size=3), rng.normal(size=3)
+        n1 = a / np.linalg.norm(a)
+        n2 = b - (b @ n1) * n1 * 0.5
+        n2 /= np.linalg.norm(n2)
+        c = np.array([0.0, 0.0, 1.5])
+        u1 = np.cross(n1, rng.normal(size=3))
+        u1 /= np.linalg.norm(u1)
+        u2 = np.cross(n2, rng.normal(size=3))
+        u2 /= np.linalg.norm(u2)
+        p1 = square_patch(rng, c, u1, np.cross(n1, u1), n=400, size=0.3) - 0.15 * (u1 + np.cross(n1, u1))
+        p2 = square_patch(rng, c, u2, np.cross(n2, u2), n=400, size=0.3) - 0.15 * (u2 + np.cross(n2, u2))
+        f1 = Face(0, fit_plane(p1), p1, None, None, True)
+        f2 = Face(1, fit_plane(p2), p2, None, None, True)
+        u, x0 = intersect_planes(f1.plane, f2.plane)
+        if u is None:
+            continue
+        radius = 0.02
+        e = x0 + rng.uniform(-0.5, 0.5, (5000, 1)) * u + rng.normal(0, 0.02, (5000, 3))
+        ln = intersection_line(f1, f2, e, radius_m=radius)
+        if ln is None:
+            continue
+        tx = float(x0 @ u)
+        lo = min(float((p @ u).min()) for p in (p1, p2)) - tx - radius
+        hi = max(float((p @ u).max()) for p in (p1, p2)) - tx + radius
+        d = e - x0
+        t = d @ u
+        perp2 = np.einsum("ij,ij->i", d, d) - t * t
+        ref = e[(perp2 <= radius * radius) & (t >= lo) & (t <= hi)]
+        assert 0 < len(ref) < len(e)
+        assert np.array_equal(ln.edge_points_m, ref)
