@@ -15,7 +15,8 @@ Prints the median and 90th percentile of the errors with Kinect noise and withou
 
     .venv/bin/python bench/outline.py            # 40 scenes per noise setting
     .venv/bin/python bench/outline.py --scenes 100 --mode truth
-    .venv/bin/python bench/outline.py --speed     # CPU ms per face: box scan, random scenes
+    .venv/bin/python bench/outline.py --speed     # CPU ms per face: box scan, the three speed
+                                                  # scans' outline stage, random scenes
 
 (``ms/face`` for the pipeline rows is the segmenter's "outlines" stage --
 outline_face plus face_translations -- per matched face.)
@@ -27,7 +28,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import speed_scans  # noqa: E402  first: one core, the repository on sys.path
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -156,6 +160,37 @@ def bench_speed(runs: int) -> None:
     print(f"command: .venv/bin/python bench/outline.py --speed --runs {runs}")
 
 
+def bench_speed_stage(runs: int) -> None:
+    """CPU ms of the outline stage (outline_face + face_translations of every planar face)
+    on the three speed scans of bench/perception.py (:func:`common.speed_scans`): per scan
+    the minimum and median over ``runs`` of the sum over its faces, and per face the
+    minimum over runs (median and largest over the faces of the three scans)."""
+    import cv2
+    from perception.fep import outline_face
+    from perception.fio import face_translations
+    from perception.segment import segment_depth
+    cv2.setNumThreads(1)
+    rows, per_face = [], []
+    for label, sc in speed_scans().items():
+        seg = segment_depth(sc.cloud(), sc.intrinsics)
+        faces = [f for o in seg.objects for f in o.faces if f.outline is not None]
+        t = np.zeros((runs, len(faces)))
+        for r in range(runs):
+            for i, f in enumerate(faces):
+                c = time.process_time()
+                o = outline_face(f.points_m, f.plane, intrinsics=sc.intrinsics, distance_m=f.distance_m)
+                face_translations(f.points_m, f.plane, o, intrinsics=sc.intrinsics,
+                                  distance_m=f.distance_m)
+                t[r, i] = (time.process_time() - c) * 1e3
+        tot = t.sum(axis=1)
+        rows.append(f"{label} ({len(faces)} faces) min {tot.min():.1f} median {np.median(tot):.1f}")
+        per_face += list(t.min(axis=0))
+    pf = np.array(per_face)
+    print(f"outline stage, CPU ms per scan over {runs} runs: " + "; ".join(rows)
+          + f"; per face (min over runs) median {np.median(pf):.1f}, max {pf.max():.1f}")
+    print(f"command: .venv/bin/python bench/outline.py --speed --runs {runs}")
+
+
 def bench_speed_scenes(n_scenes: int, seed0: int = 0, reps: int = 3) -> None:
     """CPU ms per face of outline_face + face_translations over the faces of random
     single-object Kinect scenes (faces from segment_scan; each face the median of ``reps``):
@@ -194,6 +229,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.speed:
         bench_speed(a.runs)
+        bench_speed_stage(a.runs)
         bench_speed_scenes(min(a.scenes, 20), a.seed)
         return
     print(f"{'faces from':14s} {'noise':7s} {'faces':>5s} {'K wrong':>7s} {'side med mm':>11s} "
