@@ -577,14 +577,21 @@ def _hull_candidates(p2: np.ndarray) -> np.ndarray:
     if len(ext) < 3:
         return p2
     inner = p2[ext]
-    x, y = p2[:, 0], p2[:, 1]
+    x, y = np.ascontiguousarray(p2[:, 0]), np.ascontiguousarray(p2[:, 1])
     e = _next(inner) - inner
     nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
     off = np.einsum("ij,ij->i", nrm, inner)
     tol = 1e-9 * float(np.abs(inner).max()) * _row_norms(nrm)
     outside = np.zeros(len(p2), bool)
-    for k in range(len(inner)):           # <= 8 edges, one vector pass each
-        outside |= nrm[k, 0] * x + nrm[k, 1] * y - off[k] > -tol[k]
+    t, u, hit = np.empty(len(p2)), np.empty(len(p2)), np.empty(len(p2), bool)
+    for nxk, nyk, ok, tk in zip(nrm[:, 0].tolist(), nrm[:, 1].tolist(), off.tolist(),
+                                (-tol).tolist()):     # <= 8 edges, one buffered pass each
+        np.multiply(x, nxk, out=t)
+        np.multiply(y, nyk, out=u)
+        t += u
+        t -= ok
+        np.greater(t, tk, out=hit)
+        outside |= hit
     outside[ext] = True
     return np.compress(outside, p2, axis=0)
 
@@ -659,20 +666,31 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     # the points each side's refits can reach: along the side (a little beyond its ends,
     # for the line's turn) and not deeper inside than one and a half bands (the line
     # moves out from the chord between the corners towards the edge)
-    x, y = p2[:, 0], p2[:, 1]
+    x, y = np.ascontiguousarray(p2[:, 0]), np.ascontiguousarray(p2[:, 1])
     qx = x[None, :] - c0s[:, 0:1]
     qy = y[None, :] - c0s[:, 1:2]
-    a_all = qx * t[:, 0:1] + qy * t[:, 1:2]
-    s_all = qx * nrm[:, 0:1] + qy * nrm[:, 1:2]
+    # a = qx t_x + qy t_y and s = qx n_x + qy n_y, with one scratch array for the products
+    a_all = qx * t[:, 0:1]
+    tmp = np.multiply(qy, t[:, 1:2])
+    a_all += tmp
+    s_all = qx * nrm[:, 0:1]
+    np.multiply(qy, nrm[:, 1:2], out=tmp)
+    s_all += tmp
     slack = (w + 0.02 * length)[:, None]
-    near = (a_all >= m0[:, None] - slack) & (a_all <= (length - m1)[:, None] + slack) \
-        & (s_all >= -(1.5 * w + up) - slack)
+    near = a_all >= m0[:, None] - slack
+    near &= a_all <= (length - m1)[:, None] + slack
+    near &= s_all >= -(1.5 * w + up) - slack
     sid, pid = np.nonzero(near)                  # grouped by side
     # each side works in its chord frame: A along t, S along nrm (from c0); the current
     # line has direction cd t + sd nrm and normal -sd t + cd nrm, through (pa, ps)
     flat = sid * a_all.shape[1] + pid
-    A, S = a_all.ravel().take(flat), s_all.ravel().take(flat)
-    mom = np.stack([np.ones_like(A), A, S, A * A, S * S, A * S])
+    # the moment rows 1, A, S, A^2, S^2, A S of every reachable point, written in place
+    mom = np.empty((6, len(flat)))
+    mom[0] = 1.0
+    A, S = a_all.ravel().take(flat, out=mom[1]), s_all.ravel().take(flat, out=mom[2])
+    np.multiply(A, A, out=mom[3])
+    np.multiply(S, S, out=mom[4])
+    np.multiply(A, S, out=mom[5])
     bounds = np.searchsorted(sid, np.arange(k + 1))
     cd, sd_, pa, ps = np.ones(k), np.zeros(k), np.zeros(k), np.zeros(k)
     band = np.zeros(len(sid), dtype=bool)
@@ -685,11 +703,19 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
         c_, s_, a_, b_ = 1.0, 0.0, 0.0, 0.0
         cur = None
         ad, sdist = Ai, Si               # the chord frame itself (c = 1, s = a = b = 0)
+        tmp = np.empty(len(Ai))
         for it in range(6):
             if it:
-                ad = Ai * c_ + Si * s_
-                sdist = Si * c_ - Ai * s_ - (b_ * c_ - a_ * s_)
-            sel = (ad >= amin) & (ad <= amax) & (sdist >= -w) & (sdist <= up)
+                # ad = A c + S s, sdist = S c - A s - (b c - a s), with one scratch array
+                ad = Ai * c_
+                ad += np.multiply(Si, s_, out=tmp)
+                sdist = Si * c_
+                sdist -= np.multiply(Ai, s_, out=tmp)
+                sdist -= b_ * c_ - a_ * s_
+            sel = ad >= amin
+            sel &= ad <= amax
+            sel &= sdist >= -w
+            sel &= sdist <= up
             if cur is not None and not (sel ^ cur).any():
                 break                    # the band is stable
             mm = (mi @ sel.astype(np.float64)).tolist()
