@@ -616,6 +616,13 @@ ANY_OUTLINE_PROPS = frozenset({"sides_straight", "four_corners", "radius_constan
 #: Face properties measured on the adjacent faces, not on the face's own outline: a
 #: mis-segmented face (its hidden "segmented" node) does not corrupt them.
 ADJACENT_PROPS = frozenset({"sides_equal_adjacent"})
+#: Object properties whose evidence the number of planar faces holds when it is 0: the
+#: share of the points on planar faces (``curved``) is then 0 for every object, and what
+#: the templates make of it -- a sphere asserts it, the others' rates measure how often
+#: they show no planar face -- is what the face-count node says already; with no face
+#: seen the leaf is dropped (counted twice, it made a real bottle seen without its cap a
+#: sphere).  ``planar`` stays: it tells a curved segment from planar points.
+IMPLIED_BY_NO_FACES = frozenset({"curved"})
 #: Face properties that tell the face's role in its object (base or side), not its
 #: concept (:data:`concepts.library.ROLE_PROPERTIES`).
 ROLE_PROPS = frozenset({"adjacent_right"})
@@ -1045,7 +1052,12 @@ def compile_evidence(evidence: ObjectEvidence, space: HypothesisSpace,
     # the leaves that tell a face's role (base or side) weigh the roles, not the concepts
     role_leaves = tuple((i, l, leaf_ll[l.name]) for i, f in enumerate(evidence.faces)
                         for l in f.leaves if l.prop in ROLE_PROPS) if space.roles_active else ()
-    oprops = tuple(dict.fromkeys(l.prop for l in evidence.leaves if l.prop in space.object_props))
+    # with no planar face seen, the share of the points on planar faces is 0 whatever the
+    # object: the face-count node already holds all that ``planar`` / ``curved`` say
+    implied = (IMPLIED_BY_NO_FACES if not evidence.faces and evidence.faces_observed
+               and space.face_count.size > 0 and len(space.object_concepts) > 1 else frozenset())
+    oprops = tuple(dict.fromkeys(l.prop for l in evidence.leaves if l.prop in space.object_props
+                                 and l.prop not in implied))
     fprops = tuple(tuple(dict.fromkeys(l.prop for l in f.leaves if l.prop in space.face_props))
                    for f in evidence.faces)
     # leaves of properties no template mentions carry no information: drop them

@@ -282,14 +282,46 @@ def test_curved_share_separates_a_sphere_from_a_flat_object_with_a_curved_strip(
     p_without = score_network(compile_object(obj(0.35), object_scale_m=0.2))
     assert p_with.concept == "cube"
     assert p_with.probabilities["sphere"] < p_without.probabilities["sphere"]
-    # a sphere's points are all curved: "curved" holds and favours the sphere
-    sph = object_tree_with([], {"planar": M(1.0, 0.05), "curved": M(0.0, 0.05),
-                                "sphere_fit": M(0.002, 0.002, "m"), "cylinder_fit": M(0.004, 0.002, "m")})
-    no = object_tree_with([], {"planar": M(1.0, 0.05), "sphere_fit": M(0.002, 0.002, "m"),
-                               "cylinder_fit": M(0.004, 0.002, "m")})
+    # a sphere's points are all curved: "curved" holds and favours the sphere (here with
+    # a small planar speck beside the curved points)
+    speck = [{"four_corners": M(1.2, 0.1), "flat": M(0.0002, 0.0005, "m")}]
+    fits = {"sphere_fit": M(0.002, 0.002, "m"), "cylinder_fit": M(0.004, 0.002, "m")}
+    sph = object_tree_with(speck, {"planar": M(0.97, 0.05), "curved": M(0.03, 0.05), **fits})
+    no = object_tree_with(speck, {"planar": M(0.97, 0.05), **fits})
     ps = score_network(compile_object(sph, object_scale_m=0.2)).probabilities["sphere"]
     pn = score_network(compile_object(no, object_scale_m=0.2)).probabilities["sphere"]
-    assert ps > pn and ps > 0.5
+    assert ps > pn
+
+
+def test_no_planar_face_is_counted_once():
+    # regression (the PCL clorox scene's largest bottle, seen without its cap, was a
+    # sphere 0.78): with no planar face, "curved" is 0 for any object and the face-count
+    # node already weighs that; its leaf is dropped, so the fits decide
+    fits = {"planar": M(1.0, 0.05), "sphere_fit": M(0.0051, 0.00059, "m"),
+            "cylinder_fit": M(0.0022, 0.00059, "m")}
+    with_curved = ObjectEvidence(0, _leaves_of({**fits, "curved": M(0.0, 0.05)}), ())
+    without = ObjectEvidence(0, _leaves_of(fits), ())
+    space = hypothesis_space()
+    net = compile_evidence(with_curved, space)
+    assert not any(l.prop == "curved" for l in net.leaves())
+    assert "O_curved" not in net.nodes
+    p = net.posterior().object
+    assert np.allclose(p, compile_evidence(without, space).posterior().object)
+    # with a face in view the share is evidence again
+    face = (face_evidence_from_measurements({"four_corners": M(1.2, 0.1)}, 0, 0.05),)
+    net_f = compile_evidence(ObjectEvidence(0, with_curved.leaves, face), space)
+    assert any(l.prop == "curved" for l in net_f.leaves())
+    # pgmpy agrees on the network without the leaf
+    assert np.allclose(pgmpy_marginals(net, ["O"])["O"], p, atol=1e-9)
+    # with no face, a sphere that its fit explains is still a sphere
+    sph = ObjectEvidence(0, _leaves_of({"planar": M(1.0, 0.05), "curved": M(0.0, 0.05),
+                                        "sphere_fit": M(0.002, 0.002, "m"),
+                                        "cylinder_fit": M(0.004, 0.002, "m")}), ())
+    assert score_network(compile_evidence(sph, space)).probabilities["sphere"] > 0.5
+
+
+def _leaves_of(meas: dict) -> tuple:
+    return tuple(Leaf(f"O_{k}_e0", k, m.value, m.sigma, m.n, m.unit, 0.2) for k, m in meas.items())
 
 
 # ----------------------------------------------------------------------------- face roles
