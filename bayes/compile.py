@@ -145,6 +145,11 @@ class HypothesisSpace:
     object_holds_many: np.ndarray | None = None
     #: the same for a measurement over one pair of faces (``"<prop>:one"``)
     object_holds_one: np.ndarray | None = None
+    #: ``{property: (2, n_object)}``: ``P(holds | O)`` of an object property measured
+    #: between pairs of faces when every pair compared includes the base (row 0) and when
+    #: a pair joins two faces that are not the base (row 1), from the templates'
+    #: ``role_asserts``; NaN for objects whose template makes no such claim
+    object_role_holds: dict = field(default_factory=dict)
 
     def object_holds_for(self, prop: str, leaves=()) -> np.ndarray:
         """``P(prop holds | O)`` (n_object,) for the given leaves of the property: the
@@ -278,10 +283,22 @@ class HypothesisSpace:
                 fgr[r, :, j] = (1 - smooth) * col / col.sum() + smooth / len(fc)
         rate = (ohold[oprops.index("dihedral_right")] if "dihedral_right" in oprops
                 else np.full(len(oc), base))
+        # object properties whose truth depends on the faces' roles
+        role_holds: dict = {}
+        for j, t in enumerate(object_templates):
+            ra = dict(getattr(t, "role_asserts", {}) or {})
+            if ra and not roles[j]:
+                raise ParameterError(f"template {t.name!r}: role_asserts need face_roles")
+            for prop, d in ra.items():
+                if prop not in oprops or set(d) != {"base", "sides"}:
+                    raise ParameterError(f"template {t.name!r}: role_asserts[{prop!r}] must be "
+                                         f"an object property with 'base' and 'sides', got {d!r}")
+                tab = role_holds.setdefault(prop, np.full((2, len(oc)), np.nan))
+                tab[:, j] = [1 - eps if d[r] else eps_not_obj for r in ("base", "sides")]
         return cls(fc, oc, fprops, oprops, table(fprops, fc, fa, eps), ohold, fgo,
                    prior(fc, face_prior), prior(oc, object_prior), fa, oa, count, None,
                    rho, float(p["corrupt_holds"]), fgr if roles.any() else None, roles,
-                   np.clip(rate, eps, 1 - eps), q0, ohold_many, ohold_one)
+                   np.clip(rate, eps, 1 - eps), q0, ohold_many, ohold_one, role_holds)
 
     def with_priors(self, face_prior=None, object_prior=None,
                     face_prior_ref=None) -> "HypothesisSpace":
@@ -415,6 +432,9 @@ class ObjectEvidence:
     faces: tuple
     notation: str = ""
     faces_observed: bool = True     # False: the number of planar faces is not known
+    #: ``{object property: ((face id, face id), ...)}``: the pairs of faces a measurement
+    #: compares (``dihedral_right``), for properties whose truth depends on the roles
+    face_pairs: Mapping = field(default_factory=dict)
 
 
 def _own(props) -> tuple:
@@ -605,8 +625,11 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
         faces.append(FaceEvidence(fid, _leaves(f"F{fid}_", items, sc), _notation(ft)))
     obj_items = [(k, m, _node_label(n)) for n in _walk(tree) for k, m in n.measurements.items()
                  if not is_face_key(k)]
+    attrs = getattr(tree, "attrs", {}) or {}
+    pairs = {"dihedral_right": tuple((int(a), int(b)) for a, b in attrs["dihedral_pairs"])} \
+        if attrs.get("dihedral_pairs") else {}
     return ObjectEvidence(int(object_id), _leaves("O_", obj_items, object_scale_m),
-                          tuple(faces), _notation(tree))
+                          tuple(faces), _notation(tree), face_pairs=pairs)
 
 
 #: Face properties that mean the same for an outline of any number of corners (the
@@ -703,6 +726,7 @@ class CompiledNetwork:
         e = [("O", FACE_COUNT)] if self.has_face_count else []
         e += [("O", BASE)] if self.has_roles else []
         e += [("O", f"O_{_safe(p)}") for p in self.object_props]
+        e += [(BASE, f"O_{_safe(p)}") for p in self.role_props]
         for f, props in zip(self.evidence.faces, self.face_props):
             e.append(("O", f"F{f.id}"))
             if self.has_roles:
@@ -720,6 +744,29 @@ class CompiledNetwork:
     def has_roles(self) -> bool:
         """Whether the network has the role node (which face, if any, is a base)."""
         return self.space.roles_active and len(self.evidence.faces) > 0
+
+    @property
+    def role_props(self) -> tuple:
+        """Object properties whose CPD depends on the role node too (a template's
+        ``role_asserts``, measured between known pairs of faces)."""
+        if not self.has_roles:
+            return ()
+        return tuple(p for p in self.object_props if p in self.space.object_role_holds
+                     and self.evidence.face_pairs.get(p))
+
+    def role_holds(self, prop: str) -> np.ndarray:
+        """``P(prop holds | O, O_base)`` (n_faces + 1, n_object) of a :attr:`role_props`
+        property: for a template's ``role_asserts``, its "base" rate when every pair of
+        faces the measurement compares includes the base face, else (no base in view,
+        or a pair of two sides) its "sides" rate; other objects: their usual rate."""
+        s = self.space
+        usual = s.object_holds_for(prop, [l for l in self.evidence.leaves if l.prop == prop])
+        tab = s.object_role_holds[prop]
+        pairs = self.evidence.face_pairs.get(prop, ())
+        ids = [f.id for f in self.evidence.faces]
+        with_base = np.array([False] + [all(k in pr for pr in pairs) for k in ids])
+        out = np.where(with_base[:, None], tab[0][None, :], tab[1][None, :])
+        return np.where(np.isnan(out), usual[None, :], out)
 
     @property
     def base_states(self) -> tuple:
@@ -822,6 +869,10 @@ class CompiledNetwork:
             return np.vstack([lik, 1.0 - lik]), [parent]
         if node.startswith("O_"):
             prop = self.object_props[[f"O_{_safe(p)}" for p in self.object_props].index(node)]
+            if prop in self.role_props:
+                # columns (o, none), (o, F_0), ...: the last parent varies fastest
+                h = self.role_holds(prop).T.ravel()
+                return np.vstack([h, 1 - h]), ["O", BASE]
             h = s.object_holds_for(prop, [l for l in self.evidence.leaves if l.prop == prop])
             return np.vstack([h, 1 - h]), ["O"]
         m = re.fullmatch(r"(F\d+)_(.+)", node)
@@ -855,7 +906,13 @@ class CompiledNetwork:
             o_ll += np.log(s.face_count[s.face_count_state(len(self.evidence.faces))])
         prop_post: dict[str, float] = {}
         o_msgs = {}
+        role_props = self.role_props
+        r_msgs = {}     # role-dependent object properties: messages (n_faces + 1, no)
         for prop, lam in self._prop_loglik(self.evidence.leaves).items():
+            if prop in role_props:
+                h = self.role_holds(prop)
+                r_msgs[prop] = (h, lam, np.logaddexp(np.log(h) + lam[0], np.log1p(-h) + lam[1]))
+                continue
             h = s.object_holds_for(prop, [l for l in self.evidence.leaves if l.prop == prop])
             msg = np.logaddexp(np.log(h) + lam[0], np.log1p(-h) + lam[1])   # (no,)
             o_msgs[prop] = (h, lam, msg)
@@ -899,6 +956,8 @@ class CompiledNetwork:
                 lw = np.log(self.role_weights())                           # (n + 1, no)
             sides = mr[1].sum(axis=0)
             terms = np.concatenate([lw[:1] + sides, lw[1:] + sides - mr[1] + mr[0]])
+            for _h, _lam, rm in r_msgs.values():
+                terms = terms + rm
             msg_f = logsumexp(terms, axis=0)                               # (no,)
             p_base = np.exp(terms - msg_f[None, :])                        # P(base | o, e)
         else:
@@ -926,6 +985,9 @@ class CompiledNetwork:
         # property marginals
         for prop, (h, lam, msg) in o_msgs.items():
             w = post_o * np.exp(np.log(h) + lam[0] - msg)
+            prop_post[f"O_{_safe(prop)}"] = float(w.sum())
+        for prop, (h, lam, rm) in r_msgs.items():      # sum over the role node too
+            w = p_base * np.exp(np.log(h) + lam[0] - rm) * post_o[None, :]
             prop_post[f"O_{_safe(prop)}"] = float(w.sum())
         p_ok = np.ones(len(self.evidence.faces))
         for i, f in enumerate(self.evidence.faces):
@@ -1067,7 +1129,8 @@ def compile_evidence(evidence: ObjectEvidence, space: HypothesisSpace,
         evidence = ObjectEvidence(
             evidence.id, tuple(l for l in evidence.leaves if l.name in keep),
             tuple(FaceEvidence(f.id, tuple(l for l in f.leaves if l.name in keep), f.notation)
-                  for f in evidence.faces), evidence.notation, evidence.faces_observed)
+                  for f in evidence.faces), evidence.notation, evidence.faces_observed,
+            evidence.face_pairs)
         leaf_ll = {k: v for k, v in leaf_ll.items() if k in keep}
     return CompiledNetwork(space, evidence, leaf_ll, oprops, fprops, leaf_tail, role_leaves)
 

@@ -638,7 +638,7 @@ class Engine:
         have = {f.id for f in ev.faces}
         missing = tuple(FaceEvidence(int(f.id), ()) for f in faces if f.id not in have)
         if missing:
-            ev = ObjectEvidence(ev.id, ev.leaves, ev.faces + missing, ev.notation)
+            ev = replace(ev, faces=ev.faces + missing)
         return tree, ev
 
     def _with_competing_fit(self, obj, ev: ObjectEvidence, scale_m,
@@ -666,7 +666,7 @@ class Engine:
             val, vsig = excess_residual(rms, sig)
             leaves += (Leaf(f"O_{prop}_e0", prop, val, vsig, n, "m", scale_m,
                             f"{kind} refit, excess over noise"),)
-        return ObjectEvidence(ev.id, leaves, ev.faces, ev.notation)
+        return replace(ev, leaves=leaves)
 
     def compile(self, obj) -> CompiledNetwork:
         """The compiled network of one :class:`~perception.features.ObjectSegment`."""

@@ -125,6 +125,8 @@ def collect(n: int, seed: int, dist=(0.6, 2.0), progress=True,
                 rec["detected"] = True
                 rec["n_objects"] = len(res.objects)
                 rec["object_leaves"] = [_leaf_rec(l) for l in net.evidence.leaves]
+                rec["face_pairs"] = {k: [list(p) for p in v]
+                                     for k, v in net.evidence.face_pairs.items()}
                 # the faces' own leaves and those that weigh their roles (base or side)
                 rec["faces"] = [{"id": f.id, "leaves": [_leaf_rec(l) for l in f.leaves] +
                                  [_leaf_rec(l) for j, l, _ in net.role_leaves if j == i]}
@@ -180,7 +182,8 @@ def _evidence(rec: dict) -> ObjectEvidence:
                             it["n"], it["unit"], it["scale_m"]))
         return tuple(out)
     faces = tuple(FaceEvidence(f["id"], leaves(f"F{f['id']}_", f["leaves"])) for f in rec["faces"])
-    return ObjectEvidence(0, leaves("O_", rec["object_leaves"]), faces)
+    pairs = {k: tuple(tuple(p) for p in v) for k, v in rec.get("face_pairs", {}).items()}
+    return ObjectEvidence(0, leaves("O_", rec["object_leaves"]), faces, face_pairs=pairs)
 
 
 def score(recs: list[dict], engine: Engine) -> list[dict]:

@@ -716,7 +716,10 @@ def _neighbour_sides(faces: list, trees: list, quads: list) -> None:
         t.measurements["sides_equal_adjacent"] = Measurement(abs(la - lb), math.hypot(sa, sb), 2, "m")
 
 
-def _object_face_measurements(faces: list, trees: list) -> dict:
+def _object_face_measurements(faces: list, trees: list) -> tuple[dict, list]:
+    """The object-level measurements of its faces (``faces_congruent``,
+    ``dihedral_right``; the faces' ``adjacent_right`` and ``sides_equal_adjacent`` go on
+    their trees) and the ``(id, id)`` pairs of faces that ``dihedral_right`` compares."""
     out: dict = {}
     polys = [(f, t) for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) >= 3]
     use = [(f, t) for f, t in polys if f.complete]
@@ -744,6 +747,7 @@ def _object_face_measurements(faces: list, trees: list) -> dict:
     quads = [f for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) == 4
              and f.id not in strips]
     _neighbour_sides(faces, trees, {f.id for f in quads})
+    pairs = []
     if len(quads) >= 2:
         ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in quads]
         sg = [_normal_sigma_deg(f) for f in quads]
@@ -755,11 +759,12 @@ def _object_face_measurements(faces: list, trees: list) -> dict:
                     continue                # (nearly) parallel planes: not adjacent faces
                 devs.append(abs(ang - 90.0))
                 sigs.append(math.hypot(sg[i], sg[j]))
+                pairs.append((int(quads[i].id), int(quads[j].id)))
         if devs:
             out["dihedral_right"] = Measurement(
                 float(max(devs)), _rms_under_holds(lambda e: np.max(np.abs(e), axis=1), np.array(sigs)),
                 len(devs), "deg")
-    return out
+    return out, pairs
 
 
 def _curved_fit_measurement(points: np.ndarray, fit, kind: str, noise: SensorNoise) -> Measurement:
@@ -856,7 +861,7 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
         raise ParameterError(f"object_tree: expected an ObjectSegment, got {type(obj).__name__}")
     faces = [f for f in obj.faces if getattr(f, "outline", None) is not None]
     trees = [face_tree(f, noise) for f in faces]
-    meas = _object_face_measurements(faces, trees)
+    meas, dihedral_pairs = _object_face_measurements(faces, trees)
     n_face_pts = sum(len(f.points_m) for f in obj.faces)
     n_curved = sum(len(c.points_m) for c in obj.curved)
     total = n_face_pts + n_curved
@@ -888,6 +893,10 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
     for c in sphs[:1]:
         meas["sphere_fit"] = _curved_fit_measurement(c.points_m, c.sphere, "sphere", noise)
     attrs = {"level": "object", "object_id": int(obj.id), "complete": bool(obj.complete)}
+    if "dihedral_right" in meas:
+        # the faces each dihedral compares: which of them is a prism's base tells whether
+        # they should meet at 90 deg (a base and a side) or not (two sides)
+        attrs["dihedral_pairs"] = [list(p) for p in dihedral_pairs]
 
     curved_main = None
     # a fitted primitive shapes the tree when it explains a good part of the object (a

@@ -156,6 +156,12 @@ class Template:
         Object templates whose faces play different roles: ``{"base": weights, "side":
         weights}`` of the face concepts by role (a prism: one parallelogram base in
         view, rectangular sides); empty when every face is alike (``face_concepts``).
+    role_asserts : dict[str, dict[str, bool]]
+        Object properties measured between pairs of faces whose truth depends on the
+        faces' roles: ``{property: {"base": holds when every pair compared includes the
+        base, "sides": holds when a pair joins two faces that are not the base}}`` (a
+        prism: its base meets every side at 90 deg, two sides meet at the base's corner
+        angle); empty when the roles do not matter.
     """
 
     name: str
@@ -166,11 +172,13 @@ class Template:
     tree: WreathProduct = field(compare=False)
     description: str = ""
     face_roles: dict = field(default_factory=dict)
+    role_asserts: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "level": self.level, "notation": self.notation,
                 "asserts": dict(self.asserts), "face_concepts": dict(self.face_concepts),
                 "face_roles": {k: dict(v) for k, v in self.face_roles.items()},
+                "role_asserts": {k: dict(v) for k, v in self.role_asserts.items()},
                 "description": self.description, "tree": self.tree.to_dict()}
 
 
@@ -427,6 +435,12 @@ _FACE_ROLES = {
     "prism": {"base": {"rhomboid": 0.625, "rhombus": 0.375},
               "side": {"rectangle": 0.833, "square": 0.167}},
 }
+#: Object properties whose truth depends on which face is the base (see
+#: :attr:`Template.role_asserts`): a prism's dihedrals between its base and a side are
+#: right, between two sides they are the base's corner angle (40-80 deg or its supplement)
+_ROLE_ASSERTS = {
+    "prism": {"dihedral_right": {"base": True, "sides": False}},
+}
 #: Properties that tell a face's role in its object, not its concept: no face template
 #: makes a claim about them (the compiler weighs the roles with them).
 ROLE_PROPERTIES = ("adjacent_right",)
@@ -465,7 +479,8 @@ def _make(name: str) -> Template:
     return Template(name=name, level=level, notation=tree.notation(), asserts=dict(_ASSERTS[name]),
                     face_concepts=dict(_FACE_CONCEPTS_OF.get(name, {})), tree=tree,
                     description=_DESCRIPTIONS[name],
-                    face_roles={k: dict(v) for k, v in _FACE_ROLES.get(name, {}).items()})
+                    face_roles={k: dict(v) for k, v in _FACE_ROLES.get(name, {}).items()},
+                    role_asserts={k: dict(v) for k, v in _ROLE_ASSERTS.get(name, {}).items()})
 
 
 _TEMPLATES: dict = {}

@@ -396,3 +396,41 @@ def test_dihedral_rates_by_the_number_of_faces_compared():
     p3 = compile_evidence(ev3, space).posterior().object
     p1 = compile_evidence(ev1, space).posterior().object
     assert p3[OBJ.index("box")] / p3[j] > 10 > p1[OBJ.index("box")] / p1[j]
+
+
+def test_a_dihedral_between_two_sides_says_prism_when_the_base_is_a_fragment():
+    # a prism seen from above whose base outline is a fragment (3 corners: not among the
+    # faces the dihedrals compare): its two sides meet at 45 deg.  With the pairs known,
+    # the prism explains that (two sides meet at the base's corner angle); before, one
+    # pair read as "a base and a side", right 83 % of the time, and box ~ prism
+    weak = {"four_corners": M(1.2, 0.1), "flat": M(0.0002, 0.0005, "m"),
+            "sides_equal_adjacent": M(0.06, 0.002, "m")}
+    ev = _prism_evidence(weak, side_right=45.0, n_pairs=1)
+    space = hypothesis_space(params={"holds_rates": {"prism": {
+        "dihedral_right": 0.35, "dihedral_right:many": 0.05, "dihedral_right:one": 0.83}}})
+    from dataclasses import replace
+    known = replace(ev, face_pairs={"dihedral_right": ((1, 2),)})
+    net = compile_evidence(known, space)
+    assert net.role_props == ("dihedral_right",)
+    assert ("O_base", "O_dihedral_right") in net.edges
+    p_known = net.posterior()
+    p_unknown = compile_evidence(ev, space).posterior()
+    j, b = OBJ.index("prism"), OBJ.index("box")
+    assert p_known.object[j] / p_known.object[b] > 3 * p_unknown.object[j] / p_unknown.object[b]
+    assert p_known.object[j] > 0.8
+    assert FACE[int(np.argmax(p_known.faces[0]))] == "rhomboid"
+    # the CPD: a pair that includes the base is right, two sides are not
+    h = net.role_holds("dihedral_right")
+    assert h[2, j] > 0.9 and h[0, j] < 0.2 and h[1, j] < 0.2     # base F1 / none / F0
+    assert np.allclose(h[:, b], h[0, b])                          # a box: every row alike
+    table, parents = net.cpd("O_dihedral_right")
+    assert parents == ["O", "O_base"] and table.shape == (2, len(OBJ) * 4)
+    pm = pgmpy_marginals(net, ["O", "F0", "O_base"])
+    assert np.allclose(pm["O"], p_known.object, atol=1e-9)
+    assert np.allclose(pm["F0"], p_known.faces[0], atol=1e-9)
+    assert np.allclose(pm["O_base"], p_known.base, atol=1e-9)
+    # base + one side, both outlined (the pair includes the base): no case against a box
+    two = ObjectEvidence(0, (Leaf("O_dihedral_right_e0", "dihedral_right", 0.4, 0.7, 1, "deg", 0.3),),
+                         ev.faces[:2], face_pairs={"dihedral_right": ((0, 1),)})
+    p2 = compile_evidence(two, space).posterior().object
+    assert p2[b] > 0.2 * p2[j]
