@@ -137,8 +137,6 @@ class HypothesisSpace:
     face_given_role: np.ndarray | None = None
     #: (n_object,) whether the object's faces have roles
     has_roles: np.ndarray | None = None
-    #: (n_object,) P(a side's adjacent dihedrals are all right) (a view shows one side)
-    side_right_rate: np.ndarray | None = None
     base_hidden: float = 0.1
     #: ``object_holds`` for a measurement over several pairs of faces (``n > 1``: three
     #: or more faces compared), from the ``"<prop>:many"`` holds rates
@@ -150,6 +148,15 @@ class HypothesisSpace:
     #: a pair joins two faces that are not the base (row 1), from the templates'
     #: ``role_asserts``; NaN for objects whose template makes no such claim
     object_role_holds: dict = field(default_factory=dict)
+
+    @property
+    def side_right_rate(self) -> np.ndarray:
+        """(n_object,) P(a side's adjacent dihedrals are all right) (a view shows one
+        side): the object's ``dihedral_right`` rate over all views (0.5 when no template
+        names that property)."""
+        if "dihedral_right" not in self.object_props:
+            return np.full(len(self.object_concepts), 0.5)
+        return self.object_holds[self.object_props.index("dihedral_right")]
 
     def object_holds_for(self, prop: str, leaves=()) -> np.ndarray:
         """``P(prop holds | O)`` (n_object,) for the given leaves of the property: the
@@ -281,8 +288,6 @@ class HypothesisSpace:
                     raise ParameterError(f"template {t.name!r}: face_roles[{name!r}] gives "
                                          f"no weight to any of {fc}")
                 fgr[r, :, j] = (1 - smooth) * col / col.sum() + smooth / len(fc)
-        rate = (ohold[oprops.index("dihedral_right")] if "dihedral_right" in oprops
-                else np.full(len(oc), base))
         # object properties whose truth depends on the faces' roles
         role_holds: dict = {}
         for j, t in enumerate(object_templates):
@@ -298,7 +303,7 @@ class HypothesisSpace:
         return cls(fc, oc, fprops, oprops, table(fprops, fc, fa, eps), ohold, fgo,
                    prior(fc, face_prior), prior(oc, object_prior), fa, oa, count, None,
                    rho, float(p["corrupt_holds"]), fgr if roles.any() else None, roles,
-                   np.clip(rate, eps, 1 - eps), q0, ohold_many, ohold_one, role_holds)
+                   q0, ohold_many, ohold_one, role_holds)
 
     def with_priors(self, face_prior=None, object_prior=None,
                     face_prior_ref=None) -> "HypothesisSpace":
@@ -635,6 +640,7 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
 #: Face properties that mean the same for an outline of any number of corners (the
 #: others compare the four sides and corners of a quadrilateral).
 ANY_OUTLINE_PROPS = frozenset({"sides_straight", "four_corners", "radius_constant", "flat",
+                               "side_families_right", "side_families_equal",
                                "sides_equal_adjacent", "adjacent_right"})
 #: Face properties measured on the adjacent faces, not on the face's own outline: a
 #: mis-segmented face (its hidden "segmented" node) does not corrupt them.
@@ -650,7 +656,7 @@ IMPLIED_BY_NO_FACES = frozenset({"curved"})
 #: concept (:data:`concepts.library.ROLE_PROPERTIES`).
 ROLE_PROPS = frozenset({"adjacent_right"})
 
-_FACE_KEYS = {"sides_straight", "sides_equal", "opposite_sides_equal", "angles_right",
+_FACE_KEYS = {"sides_straight", "side_families_right", "side_families_equal", "sides_equal", "opposite_sides_equal", "angles_right",
               "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners",
               "radius_constant", "flat", "sides_equal_adjacent", "adjacent_right"}
 

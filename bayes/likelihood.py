@@ -240,6 +240,16 @@ PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
                   _dp([0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.85],
                       [0.02, 0.05, 0.07, 0.15, 0.15, 0.21, 0.2, 0.15], True),
                   sigma_scale=2.0, outlier_weight=0.05, sigma_floor=2e-5),
+    # the corner angle and the side lengths of an outline of 5+ corners, from its two
+    # direction families: the deviations of angles_right and sides_equal
+    PropertyModel("side_families_right", "deg", _dp([0.0, 3.0, 10.0, 20.0, 50.0, 70.0],
+                                                    [0.02, 0.05, 0.15, 0.68, 0.1]),
+                  sigma_scale=1.7, outlier_weight=0.02, sigma_floor=0.05,
+                  systematic=CORNER_SYSTEMATIC_DEG),
+    PropertyModel("side_families_equal", "m",
+                  _dp([0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.85],
+                      [0.02, 0.05, 0.07, 0.15, 0.15, 0.21, 0.2, 0.15], True),
+                  sigma_scale=2.0, outlier_weight=0.02, sigma_floor=2e-5),
     PropertyModel("opposite_sides_equal", "m", _dp([0.0, 0.1, 0.6], [0.4, 0.6], True),
                   sigma_scale=1.6, outlier_weight=0.02, sigma_floor=2e-5),
     # corner angles: besides the random error of the fitted edge lines, a real camera's

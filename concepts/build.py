@@ -67,7 +67,7 @@ from concepts import library as lib
 from concepts.axioms import data_group
 from concepts.wreath import Measurement, WreathProduct
 
-__all__ = ["face_tree", "object_tree", "face_measurements", "flat_measurement", "FLAT_NOISE_REL",
+__all__ = ["face_tree", "object_tree", "face_measurements", "side_family_measurements", "flat_measurement", "FLAT_NOISE_REL",
            "plane_noise_sigma_m", "annotate_segment_dict",
            "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "HOLDS_Z",
            "DECISION_FLOORS", "CURVED_FRACTION", "BENT_RAMP_Z"]
@@ -352,6 +352,69 @@ def _repair_cut_corner(o: Outline) -> tuple[Outline, float]:
     return cur, cut_len / max(float(np.median(cur.side_lengths_m)), 1e-12)
 
 
+#: A side belongs to a direction family when its direction is within this angle of the
+#: family's longest side, degrees; the second family's longest side is at least
+#: :data:`FAMILY_SPLIT_DEG` from the first's.
+FAMILY_DEG = 15.0
+FAMILY_SPLIT_DEG = 25.0
+
+
+def side_family_measurements(outline: Outline) -> dict:
+    """``side_families_right`` and ``side_families_equal`` of an outline of five or more
+    corners, from the directions of its sides (empty for fewer corners).
+
+    A parallelogram's sides run along two directions.  An outline that gained corners
+    (a corner clipped by the image border or an occlusion, or rounded into a short
+    side) keeps them: its sides fall into two direction families (each within
+    :data:`FAMILY_DEG` of the family's longest side) and a few short cuts.  The angle
+    between the two families is the corner angle whichever corner was cut, and each
+    family's longest side is a whole side of the quadrilateral when a cut took one
+    corner; so ``|angle - 90|`` (degrees) and the difference of the two longest sides
+    (metres) tell a rectangle from a parallelogram and equal sides from unequal ones
+    without choosing the corner to restore.
+
+    Uncertainties: a side's direction error is its corners' angle error over sqrt(2)
+    (median over the outline), a family's direction the length-weighted mean of its
+    sides' (error over sqrt(members)); the two longest sides' length errors in quadrature.
+    """
+    o = outline
+    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    k = len(c)
+    L = np.asarray(o.side_lengths_m, dtype=np.float64)
+    if k < 5 or len(L) != k or not np.all(np.isfinite(c)) or not np.all(np.isfinite(L)):
+        return {}
+    d = np.roll(c, -1, axis=0) - c
+    ang = np.mod(np.degrees(np.arctan2(d[:, 1], d[:, 0])), 180.0)
+
+    def sep(a, b):                      # angle between two undirected lines, 0..90 deg
+        x = np.abs(np.mod(a - b, 180.0))
+        return np.minimum(x, 180.0 - x)
+    order = np.argsort(-L, kind="stable")
+    a0 = int(order[0])
+    far = [int(i) for i in order if sep(ang[i], ang[a0]) >= FAMILY_SPLIT_DEG]
+    if not far:
+        return {}
+    b0 = far[0]
+    fam_a = sep(ang, ang[a0]) <= FAMILY_DEG
+    fam_b = (sep(ang, ang[b0]) <= FAMILY_DEG) & ~fam_a
+
+    def mean_dir(m):                    # length-weighted mean direction (mod 180)
+        z = np.sum(L[m] * np.exp(2j * np.radians(ang[m])))
+        return float(np.mod(np.degrees(np.angle(z)) / 2.0, 180.0))
+    theta = float(sep(mean_dir(fam_a), mean_dir(fam_b)))
+    sA = np.asarray(o.angle_sigma_deg, dtype=np.float64)
+    sA = sA[np.isfinite(sA) & (sA > 0)]
+    s_dir = (float(np.median(sA)) if len(sA) else 1.0) / math.sqrt(2.0)
+    s_theta = s_dir * math.sqrt(1.0 / fam_a.sum() + 1.0 / fam_b.sum())
+    sL = np.asarray(o.side_sigma_m, dtype=np.float64)
+    floor = _finite(getattr(o, "residual_floor_m", float("nan")), 1e-3)
+    sL = np.where(np.isfinite(sL) & (sL > 0), sL, floor)
+    n = int(fam_a.sum() + fam_b.sum())
+    return {"side_families_right": Measurement(abs(90.0 - theta), max(s_theta, 1e-3), n, "deg"),
+            "side_families_equal": Measurement(abs(float(L[a0] - L[b0])),
+                                               float(math.hypot(sL[a0], sL[b0])), n, "m")}
+
+
 def _line_deg(v) -> float:
     return float(np.mod(np.degrees(np.arctan2(v[1], v[0])), 180.0))
 
@@ -490,8 +553,10 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
     o = face.outline
     if o is None:
         raise ParameterError(f"face_tree: face {face.id} has no outline (too small)")
+    families = side_family_measurements(o)     # of the outline as found (5+ corners)
     o, cut = _repair_cut_corner(o)
     meas = face_measurements(o)
+    meas.update(families)
     flat = flat_measurement(face, noise)
     if flat is not None:
         meas["flat"] = flat
@@ -647,6 +712,14 @@ ADJACENT_MIN_DEG = 20.0
 EDGE_ALONG_DEG = 12.0
 
 
+def _adjacent_dihedral_deg(n_i: np.ndarray, n_j: np.ndarray) -> float | None:
+    """The angle between two faces' unit normals, degrees, when their planes can be
+    adjacent faces of an object (at least :data:`ADJACENT_MIN_DEG` from parallel); None
+    for (nearly) parallel planes: opposite faces, or a strip along a fold."""
+    ang = math.degrees(math.acos(float(np.clip(n_i @ n_j, -1.0, 1.0))))
+    return ang if ADJACENT_MIN_DEG <= ang <= 180.0 - ADJACENT_MIN_DEG else None
+
+
 def _edge_along(tree: WreathProduct, direction: np.ndarray) -> tuple[float, float] | None:
     """Mean length (m) and its uncertainty of the sides of a four-cornered face tree that
     run along ``direction`` (within :data:`EDGE_ALONG_DEG`): the edge a face shares with
@@ -680,23 +753,18 @@ def _neighbour_sides(faces: list, trees: list, quads: list) -> None:
     cos_adj = math.cos(math.radians(ADJACENT_MIN_DEG))
     for i, (f, t) in enumerate(zip(faces, trees)):
         found = []              # (points of the adjacent face, edge direction, length, sigma)
+        devs, sigs = [], []     # the face's role: its dihedrals with the adjacent quads
         for j in qi:
-            if j == i or abs(float(ns[i] @ ns[j])) > cos_adj:
+            ang = None if j == i else _adjacent_dihedral_deg(ns[i], ns[j])
+            if ang is None:
                 continue
+            devs.append(abs(ang - 90.0))
+            sigs.append(math.hypot(_normal_sigma_deg(f), _normal_sigma_deg(faces[j])))
             u = np.cross(ns[i], ns[j])
             u /= max(np.linalg.norm(u), 1e-12)
             e = _edge_along(trees[j], u)
             if e is not None:
                 found.append((pts[j], bool(faces[j].complete), u, e[0], e[1]))
-        # the face's role: its dihedrals with the adjacent four-cornered faces
-        devs, sigs = [], []
-        for j in qi:
-            if j == i:
-                continue
-            ang = math.degrees(math.acos(float(np.clip(ns[i] @ ns[j], -1.0, 1.0))))
-            if ADJACENT_MIN_DEG <= ang <= 180.0 - ADJACENT_MIN_DEG:
-                devs.append(abs(ang - 90.0))
-                sigs.append(math.hypot(_normal_sigma_deg(f), _normal_sigma_deg(faces[j])))
         if devs:
             t.measurements["adjacent_right"] = Measurement(
                 float(max(devs)), _rms_under_holds(lambda e: np.max(np.abs(e), axis=1),
@@ -754,8 +822,8 @@ def _object_face_measurements(faces: list, trees: list) -> tuple[dict, list]:
         devs, sigs = [], []
         for i in range(len(quads)):
             for j in range(i + 1, len(quads)):
-                ang = math.degrees(math.acos(float(np.clip(ns[i] @ ns[j], -1.0, 1.0))))
-                if ang < 20.0 or ang > 160.0:
+                ang = _adjacent_dihedral_deg(ns[i], ns[j])
+                if ang is None:
                     continue                # (nearly) parallel planes: not adjacent faces
                 devs.append(abs(ang - 90.0))
                 sigs.append(math.hypot(sg[i], sg[j]))

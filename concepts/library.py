@@ -91,6 +91,12 @@ _P = [
     Property("sides_equal_adjacent", "face", "m",
              "|a - b| of the face's two side lengths as measured on two adjacent faces "
              "(their sides along the shared edges): all sides equal, seen from the neighbours"),
+    Property("side_families_right", "face", "deg",
+             "|angle - 90| between the two direction families of an outline of 5+ corners "
+             "(the sides run along two perpendicular directions, whichever corner was cut)"),
+    Property("side_families_equal", "face", "m",
+             "|a - b| of the longest sides of the two direction families of an outline of "
+             "5+ corners (all sides equal, whichever corner was cut)"),
     Property("opposite_sides_equal", "face", "m",
              "max(|L0 - L2|, |L1 - L3|) (opposite sides equal)"),
     Property("angles_right", "face", "deg",
@@ -389,16 +395,16 @@ def sphere_tree(radius_m: float = 0.5, center_m=(0.0, 0.0, 0.0)) -> WreathProduc
 _T = True
 _F = False
 _ASSERTS = {
-    "square": {"sides_straight": _T, "sides_equal": _T, "sides_equal_adjacent": _T, "opposite_sides_equal": _T,
+    "square": {"sides_straight": _T, "side_families_right": _T, "side_families_equal": _T, "sides_equal": _T, "sides_equal_adjacent": _T, "opposite_sides_equal": _T,
                "angles_right": _T, "opposite_sides_parallel": _T, "diagonal_axes": _T,
                "side_axes": _T, "four_corners": _T, "radius_constant": _F, "flat": _T},
-    "rectangle": {"sides_straight": _T, "sides_equal": _F, "sides_equal_adjacent": _F, "opposite_sides_equal": _T,
+    "rectangle": {"sides_straight": _T, "side_families_right": _T, "side_families_equal": _F, "sides_equal": _F, "sides_equal_adjacent": _F, "opposite_sides_equal": _T,
                   "angles_right": _T, "opposite_sides_parallel": _T, "diagonal_axes": _F,
                   "side_axes": _T, "four_corners": _T, "radius_constant": _F, "flat": _T},
-    "rhombus": {"sides_straight": _T, "sides_equal": _T, "sides_equal_adjacent": _T, "opposite_sides_equal": _T,
+    "rhombus": {"sides_straight": _T, "side_families_right": _F, "side_families_equal": _T, "sides_equal": _T, "sides_equal_adjacent": _T, "opposite_sides_equal": _T,
                 "angles_right": _F, "opposite_sides_parallel": _T, "diagonal_axes": _T,
                 "side_axes": _F, "four_corners": _T, "radius_constant": _F, "flat": _T},
-    "rhomboid": {"sides_straight": _T, "sides_equal": _F, "sides_equal_adjacent": _F, "opposite_sides_equal": _T,
+    "rhomboid": {"sides_straight": _T, "side_families_right": _F, "side_families_equal": _F, "sides_equal": _F, "sides_equal_adjacent": _F, "opposite_sides_equal": _T,
                  "angles_right": _F, "opposite_sides_parallel": _T, "diagonal_axes": _F,
                  "side_axes": _F, "four_corners": _T, "radius_constant": _F, "flat": _T},
     "quadrilateral": {"sides_straight": _T, "four_corners": _T, "opposite_sides_parallel": _F,

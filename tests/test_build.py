@@ -268,7 +268,9 @@ def test_face_measurements_are_property_records(kind):
     else:
         # sides_equal_adjacent and adjacent_right are measured against the adjacent
         # faces (object_tree), not here
-        assert set(ms) == set(lib.FACE_PROPERTIES) - {"sides_equal_adjacent", "adjacent_right"}
+        # ... and side_families_* only on outlines of five or more corners
+        assert set(ms) == set(lib.FACE_PROPERTIES) - {"sides_equal_adjacent", "adjacent_right",
+                                                      "side_families_right", "side_families_equal"}
         # sides_straight sits on the ℝ node, the rest on the face root
         side = next(n for n in t.walk() if isinstance(n.control, Translation))
         assert "sides_straight" in side.measurements and "sides_straight" not in t.measurements
@@ -843,3 +845,30 @@ def test_a_prism_base_measured_on_its_sides(b):
     sides = [t.measurements["adjacent_right"].value for i, t in faces.items()
              if i != base_id and "adjacent_right" in t.measurements]
     assert sides and max(sides) == pytest.approx(35.0, abs=4.0)
+
+
+@pytest.mark.parametrize("a, b, alpha", [(0.2, 0.2, 55.0), (0.22, 0.12, 62.0), (0.2, 0.12, 90.0),
+                                         (0.16, 0.16, 90.0)])
+def test_side_families_of_a_clipped_parallelogram(a, b, alpha):
+    # a parallelogram with one corner clipped (5 corners) or two (6): the two direction
+    # families give its corner angle whichever corner was cut, and its two side lengths
+    # when one corner was
+    p = parallelogram2(a, b, alpha)
+    for cut in ((2,), (1, 3)):
+        corners = []
+        for i in range(4):
+            if i in cut:    # replace corner i by the two points 20 % along its sides
+                corners += [p[i] + 0.2 * (p[i - 1] - p[i]), p[i] + 0.2 * (p[(i + 1) % 4] - p[i])]
+            else:
+                corners.append(p[i])
+        t = face_tree(known_face(0, corners))
+        ms = t.all_measurements()
+        assert len(t.attrs["side_lengths_m"]) in (4, 4 + len(cut))
+        assert ms["side_families_right"].value == pytest.approx(abs(90.0 - alpha), abs=1e-6)
+        if len(cut) == 1:   # one corner cut: each family keeps a whole side
+            assert ms["side_families_equal"].value == pytest.approx(abs(a - b), abs=1e-9)
+        else:               # two opposite corners cut: all four sides shortened by 20 %
+            assert ms["side_families_equal"].value == pytest.approx(0.8 * abs(a - b), abs=1e-9)
+        assert ms["side_families_right"].sigma > 0 and ms["side_families_equal"].sigma > 0
+    # four corners: not measured (the outline's own corners are)
+    assert "side_families_right" not in face_tree(known_face(0, p)).all_measurements()

@@ -166,13 +166,17 @@ ASSERTING = {p: [c for c in FACE if library.template(c).asserts.get(p) is True]
 def test_posteriors_move_the_right_way_as_a_fit_error_grows(prop, z, base):
     """P(concepts asserting the property) falls, P(concepts asserting its negation) rises."""
     # the face's sides as the adjacent faces measure them agree with its own outline
-    start = square_meas(sides_equal_adjacent=M(0.0, 0.001, "m"))
+    # (and so do its sides' direction families, as an outline of 5+ corners shows them)
+    fam = {"side_families_right": M(0.0, 0.5, "deg"), "side_families_equal": M(0.0, 0.001, "m")}
+    start = square_meas(sides_equal_adjacent=M(0.0, 0.001, "m"), **fam)
     if base == "rectangle":
         start = square_meas(sides_equal=M(0.08, 0.001, "m"), diagonal_axes=M(0.3, 0.01),
-                            sides_equal_adjacent=M(0.08, 0.001, "m"))
+                            sides_equal_adjacent=M(0.08, 0.001, "m"),
+                            **{**fam, "side_families_equal": M(0.08, 0.001, "m")})
     elif base == "rhombus":
         start = square_meas(angles_right=M(25.0, 0.5, "deg"), side_axes=M(0.3, 0.01),
-                            sides_equal_adjacent=M(0.0, 0.001, "m"))
+                            sides_equal_adjacent=M(0.0, 0.001, "m"),
+                            **{**fam, "side_families_right": M(25.0, 0.5, "deg")})
     sigma = start[prop].sigma
     yes = [FACE.index(c) for c in ASSERTING[prop]]
     no = [FACE.index(c) for c in FACE if library.template(c).asserts.get(prop) is False]

@@ -29,7 +29,8 @@ def test_names_levels_and_order():
 def test_properties_are_well_formed():
     face = {"sides_straight", "sides_equal", "opposite_sides_equal", "angles_right",
             "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners", "radius_constant",
-            "flat", "sides_equal_adjacent", "adjacent_right"}
+            "flat", "sides_equal_adjacent", "adjacent_right", "side_families_right",
+            "side_families_equal"}
     obj = {"faces_congruent", "dihedral_right", "planar", "curved", "cylinder_fit", "sphere_fit"}
     assert {k for k, p in PROPERTIES.items() if p.level == "face"} == face
     assert {k for k, p in PROPERTIES.items() if p.level == "object"} == obj
