@@ -872,3 +872,21 @@ def test_side_families_of_a_clipped_parallelogram(a, b, alpha):
         assert ms["side_families_right"].sigma > 0 and ms["side_families_equal"].sigma > 0
     # four corners: not measured (the outline's own corners are)
     assert "side_families_right" not in face_tree(known_face(0, p)).all_measurements()
+
+
+def test_the_tree_names_the_faces_each_dihedral_compares():
+    # every pair of adjacent four-cornered faces, by id: base-side pairs meet at 90 deg,
+    # the side-side pair at the base's angle (the compiler weighs them by role)
+    from bayes.compile import evidence_from_tree, compile_evidence, hypothesis_space
+    obj = prism_object(0.2, 0.12, 60.0, 0.13)
+    t = object_tree(obj)
+    assert sorted(map(tuple, t.attrs["dihedral_pairs"])) == [(0, 1), (0, 2), (1, 2)]
+    ev = evidence_from_tree(t, object_id=0)
+    assert set(ev.face_pairs["dihedral_right"]) == {(0, 1), (0, 2), (1, 2)}
+    net = compile_evidence(ev, hypothesis_space())
+    assert net.role_props == ("dihedral_right",)
+    # without the base face in the tree, the two sides' pair is all that is compared
+    sides = ObjectSegment(0, obj.faces[1:], (), (), obj.centroid_m)
+    assert [tuple(p) for p in object_tree(sides).attrs["dihedral_pairs"]] == [(1, 2)]
+    # a box's dihedrals are recorded too (its template makes no role claim)
+    assert len(object_tree(box_object(0.3, 0.2, 0.1)).attrs["dihedral_pairs"]) == 3
