@@ -19,7 +19,12 @@ the base), so that ``P(F_i | O, O_base)`` is the base's or a side's concept weig
 the object evidence (prism against box) and the faces inform each other.  Its CPD is
 the prior of a base being in view with each face weighed by how well its dihedrals
 with the adjacent faces fit the base role (``adjacent_right``, see
-:meth:`CompiledNetwork.role_weights`).
+:meth:`CompiledNetwork.role_weights`).  An object property whose truth depends on the
+roles (a template's ``role_asserts``: a prism's dihedrals are right between its base and
+a side, not between two sides) is a child of ``O_base`` too, given which faces each
+measurement compares (``ObjectEvidence.face_pairs``; :meth:`CompiledNetwork.role_holds`).
+With no planar face seen, the ``curved`` leaf is dropped: the face-count node already
+holds what it says (:data:`IMPLIED_BY_NO_FACES`).
 
 A property node's CPD is ``P(holds | concept) = 1 - eps`` when the template
 asserts the property, ``eps`` when it asserts its negation and a base rate when it
