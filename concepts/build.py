@@ -333,8 +333,14 @@ def _repair_cut_corner(o: Outline) -> tuple[Outline, float]:
         while len(cur.corners_2d) > 4:
             cc = np.asarray(cur.corners_2d, dtype=np.float64)
             best = None
-            for i in range(len(cc)):
-                r = _side_cut(cc, i)
+            # the side to cut runs along neither direction family of the outline (the
+            # quadrilateral's sides do): a clipped corner's cut, not a shortened side
+            fam = _direction_families(cc)
+            cand = range(len(cc))
+            if fam is not None and not np.all(fam[0] | fam[1]):
+                cand = np.flatnonzero(~(fam[0] | fam[1]))
+            for i in cand:
+                r = _side_cut(cc, int(i))
                 if r is not None and (best is None or r[1] < best[2]):
                     best = (i, r[0], r[1])
             if best is None:
@@ -383,20 +389,16 @@ def side_family_measurements(outline: Outline) -> dict:
     L = np.asarray(o.side_lengths_m, dtype=np.float64)
     if k < 5 or len(L) != k or not np.all(np.isfinite(c)) or not np.all(np.isfinite(L)):
         return {}
+    fam = _direction_families(c)
+    if fam is None:
+        return {}
+    fam_a, fam_b, a0, b0 = fam
     d = np.roll(c, -1, axis=0) - c
     ang = np.mod(np.degrees(np.arctan2(d[:, 1], d[:, 0])), 180.0)
 
     def sep(a, b):                      # angle between two undirected lines, 0..90 deg
         x = np.abs(np.mod(a - b, 180.0))
         return np.minimum(x, 180.0 - x)
-    order = np.argsort(-L, kind="stable")
-    a0 = int(order[0])
-    far = [int(i) for i in order if sep(ang[i], ang[a0]) >= FAMILY_SPLIT_DEG]
-    if not far:
-        return {}
-    b0 = far[0]
-    fam_a = sep(ang, ang[a0]) <= FAMILY_DEG
-    fam_b = (sep(ang, ang[b0]) <= FAMILY_DEG) & ~fam_a
 
     def mean_dir(m):                    # length-weighted mean direction (mod 180)
         z = np.sum(L[m] * np.exp(2j * np.radians(ang[m])))
@@ -413,6 +415,29 @@ def side_family_measurements(outline: Outline) -> dict:
     return {"side_families_right": Measurement(abs(90.0 - theta), max(s_theta, 1e-3), n, "deg"),
             "side_families_equal": Measurement(abs(float(L[a0] - L[b0])),
                                                float(math.hypot(sL[a0], sL[b0])), n, "m")}
+
+
+def _direction_families(c: np.ndarray):
+    """The two direction families of a polygon's sides (corners ``c`` (K, 2), side i from
+    corner i to i + 1): boolean masks of the sides within :data:`FAMILY_DEG` of the
+    longest side and of the longest side at least :data:`FAMILY_SPLIT_DEG` from it, and
+    those two sides' indices; None when every side runs along one direction."""
+    d = np.roll(c, -1, axis=0) - c
+    L = np.linalg.norm(d, axis=1)
+    ang = np.mod(np.degrees(np.arctan2(d[:, 1], d[:, 0])), 180.0)
+
+    def sep(a, b):
+        x = np.abs(np.mod(a - b, 180.0))
+        return np.minimum(x, 180.0 - x)
+    order = np.argsort(-L, kind="stable")
+    a0 = int(order[0])
+    far = [int(i) for i in order if sep(ang[i], ang[a0]) >= FAMILY_SPLIT_DEG]
+    if not far:
+        return None
+    b0 = far[0]
+    fam_a = sep(ang, ang[a0]) <= FAMILY_DEG
+    fam_b = (sep(ang, ang[b0]) <= FAMILY_DEG) & ~fam_a
+    return fam_a, fam_b, a0, b0
 
 
 def _line_deg(v) -> float:

@@ -867,6 +867,10 @@ def test_side_families_of_a_clipped_parallelogram(a, b, alpha):
         assert ms["side_families_right"].value == pytest.approx(abs(90.0 - alpha), abs=1e-6)
         if len(cut) == 1:   # one corner cut: each family keeps a whole side
             assert ms["side_families_equal"].value == pytest.approx(abs(a - b), abs=1e-9)
+            # ... and the repair restores the corner (the cut runs along neither family)
+            assert sorted(t.attrs["side_lengths_m"]) == pytest.approx(sorted([a, a, b, b]), abs=1e-9)
+            assert sorted(t.attrs["angles_deg"]) == pytest.approx(
+                sorted([alpha, alpha, 180 - alpha, 180 - alpha]), abs=1e-6)
         else:               # two opposite corners cut: all four sides shortened by 20 %
             assert ms["side_families_equal"].value == pytest.approx(0.8 * abs(a - b), abs=1e-9)
         assert ms["side_families_right"].sigma > 0 and ms["side_families_equal"].sigma > 0
