@@ -19,7 +19,12 @@ the base), so that ``P(F_i | O, O_base)`` is the base's or a side's concept weig
 the object evidence (prism against box) and the faces inform each other.  Its CPD is
 the prior of a base being in view with each face weighed by how well its dihedrals
 with the adjacent faces fit the base role (``adjacent_right``, see
-:meth:`CompiledNetwork.role_weights`).
+:meth:`CompiledNetwork.role_weights`).  An object property whose truth depends on the
+roles (a template's ``role_asserts``: a prism's dihedrals are right between its base and
+a side, not between two sides) is a child of ``O_base`` too, given which faces each
+measurement compares (``ObjectEvidence.face_pairs``; :meth:`CompiledNetwork.role_holds`).
+With no planar face seen, the ``curved`` leaf is dropped: the face-count node already
+holds what it says (:data:`IMPLIED_BY_NO_FACES`).
 
 A property node's CPD is ``P(holds | concept) = 1 - eps`` when the template
 asserts the property, ``eps`` when it asserts its negation and a base rate when it
@@ -137,14 +142,26 @@ class HypothesisSpace:
     face_given_role: np.ndarray | None = None
     #: (n_object,) whether the object's faces have roles
     has_roles: np.ndarray | None = None
-    #: (n_object,) P(a side's adjacent dihedrals are all right) (a view shows one side)
-    side_right_rate: np.ndarray | None = None
     base_hidden: float = 0.1
     #: ``object_holds`` for a measurement over several pairs of faces (``n > 1``: three
     #: or more faces compared), from the ``"<prop>:many"`` holds rates
     object_holds_many: np.ndarray | None = None
     #: the same for a measurement over one pair of faces (``"<prop>:one"``)
     object_holds_one: np.ndarray | None = None
+    #: ``{property: (2, n_object)}``: ``P(holds | O)`` of an object property measured
+    #: between pairs of faces when every pair compared includes the base (row 0) and when
+    #: a pair joins two faces that are not the base (row 1), from the templates'
+    #: ``role_asserts``; NaN for objects whose template makes no such claim
+    object_role_holds: dict = field(default_factory=dict)
+
+    @property
+    def side_right_rate(self) -> np.ndarray:
+        """(n_object,) P(a side's adjacent dihedrals are all right) (a view shows one
+        side): the object's ``dihedral_right`` rate over all views (0.5 when no template
+        names that property)."""
+        if "dihedral_right" not in self.object_props:
+            return np.full(len(self.object_concepts), 0.5)
+        return self.object_holds[self.object_props.index("dihedral_right")]
 
     def object_holds_for(self, prop: str, leaves=()) -> np.ndarray:
         """``P(prop holds | O)`` (n_object,) for the given leaves of the property: the
@@ -276,12 +293,22 @@ class HypothesisSpace:
                     raise ParameterError(f"template {t.name!r}: face_roles[{name!r}] gives "
                                          f"no weight to any of {fc}")
                 fgr[r, :, j] = (1 - smooth) * col / col.sum() + smooth / len(fc)
-        rate = (ohold[oprops.index("dihedral_right")] if "dihedral_right" in oprops
-                else np.full(len(oc), base))
+        # object properties whose truth depends on the faces' roles
+        role_holds: dict = {}
+        for j, t in enumerate(object_templates):
+            ra = dict(getattr(t, "role_asserts", {}) or {})
+            if ra and not roles[j]:
+                raise ParameterError(f"template {t.name!r}: role_asserts need face_roles")
+            for prop, d in ra.items():
+                if prop not in oprops or set(d) != {"base", "sides"}:
+                    raise ParameterError(f"template {t.name!r}: role_asserts[{prop!r}] must be "
+                                         f"an object property with 'base' and 'sides', got {d!r}")
+                tab = role_holds.setdefault(prop, np.full((2, len(oc)), np.nan))
+                tab[:, j] = [1 - eps if d[r] else eps_not_obj for r in ("base", "sides")]
         return cls(fc, oc, fprops, oprops, table(fprops, fc, fa, eps), ohold, fgo,
                    prior(fc, face_prior), prior(oc, object_prior), fa, oa, count, None,
                    rho, float(p["corrupt_holds"]), fgr if roles.any() else None, roles,
-                   np.clip(rate, eps, 1 - eps), q0, ohold_many, ohold_one)
+                   q0, ohold_many, ohold_one, role_holds)
 
     def with_priors(self, face_prior=None, object_prior=None,
                     face_prior_ref=None) -> "HypothesisSpace":
@@ -415,6 +442,9 @@ class ObjectEvidence:
     faces: tuple
     notation: str = ""
     faces_observed: bool = True     # False: the number of planar faces is not known
+    #: ``{object property: ((face id, face id), ...)}``: the pairs of faces a measurement
+    #: compares (``dihedral_right``), for properties whose truth depends on the roles
+    face_pairs: Mapping = field(default_factory=dict)
 
 
 def _own(props) -> tuple:
@@ -605,22 +635,33 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
         faces.append(FaceEvidence(fid, _leaves(f"F{fid}_", items, sc), _notation(ft)))
     obj_items = [(k, m, _node_label(n)) for n in _walk(tree) for k, m in n.measurements.items()
                  if not is_face_key(k)]
+    attrs = getattr(tree, "attrs", {}) or {}
+    pairs = {"dihedral_right": tuple((int(a), int(b)) for a, b in attrs["dihedral_pairs"])} \
+        if attrs.get("dihedral_pairs") else {}
     return ObjectEvidence(int(object_id), _leaves("O_", obj_items, object_scale_m),
-                          tuple(faces), _notation(tree))
+                          tuple(faces), _notation(tree), face_pairs=pairs)
 
 
 #: Face properties that mean the same for an outline of any number of corners (the
 #: others compare the four sides and corners of a quadrilateral).
 ANY_OUTLINE_PROPS = frozenset({"sides_straight", "four_corners", "radius_constant", "flat",
+                               "side_families_right", "side_families_equal",
                                "sides_equal_adjacent", "adjacent_right"})
 #: Face properties measured on the adjacent faces, not on the face's own outline: a
 #: mis-segmented face (its hidden "segmented" node) does not corrupt them.
 ADJACENT_PROPS = frozenset({"sides_equal_adjacent"})
+#: Object properties whose evidence the number of planar faces holds when it is 0: the
+#: share of the points on planar faces (``curved``) is then 0 for every object, and what
+#: the templates make of it -- a sphere asserts it, the others' rates measure how often
+#: they show no planar face -- is what the face-count node says already; with no face
+#: seen the leaf is dropped (counted twice, it made a real bottle seen without its cap a
+#: sphere).  ``planar`` stays: it tells a curved segment from planar points.
+IMPLIED_BY_NO_FACES = frozenset({"curved"})
 #: Face properties that tell the face's role in its object (base or side), not its
 #: concept (:data:`concepts.library.ROLE_PROPERTIES`).
 ROLE_PROPS = frozenset({"adjacent_right"})
 
-_FACE_KEYS = {"sides_straight", "sides_equal", "opposite_sides_equal", "angles_right",
+_FACE_KEYS = {"sides_straight", "side_families_right", "side_families_equal", "sides_equal", "opposite_sides_equal", "angles_right",
               "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners",
               "radius_constant", "flat", "sides_equal_adjacent", "adjacent_right"}
 
@@ -696,6 +737,7 @@ class CompiledNetwork:
         e = [("O", FACE_COUNT)] if self.has_face_count else []
         e += [("O", BASE)] if self.has_roles else []
         e += [("O", f"O_{_safe(p)}") for p in self.object_props]
+        e += [(BASE, f"O_{_safe(p)}") for p in self.role_props]
         for f, props in zip(self.evidence.faces, self.face_props):
             e.append(("O", f"F{f.id}"))
             if self.has_roles:
@@ -713,6 +755,29 @@ class CompiledNetwork:
     def has_roles(self) -> bool:
         """Whether the network has the role node (which face, if any, is a base)."""
         return self.space.roles_active and len(self.evidence.faces) > 0
+
+    @property
+    def role_props(self) -> tuple:
+        """Object properties whose CPD depends on the role node too (a template's
+        ``role_asserts``, measured between known pairs of faces)."""
+        if not self.has_roles:
+            return ()
+        return tuple(p for p in self.object_props if p in self.space.object_role_holds
+                     and self.evidence.face_pairs.get(p))
+
+    def role_holds(self, prop: str) -> np.ndarray:
+        """``P(prop holds | O, O_base)`` (n_faces + 1, n_object) of a :attr:`role_props`
+        property: for a template's ``role_asserts``, its "base" rate when every pair of
+        faces the measurement compares includes the base face, else (no base in view,
+        or a pair of two sides) its "sides" rate; other objects: their usual rate."""
+        s = self.space
+        usual = s.object_holds_for(prop, [l for l in self.evidence.leaves if l.prop == prop])
+        tab = s.object_role_holds[prop]
+        pairs = self.evidence.face_pairs.get(prop, ())
+        ids = [f.id for f in self.evidence.faces]
+        with_base = np.array([False] + [all(k in pr for pr in pairs) for k in ids])
+        out = np.where(with_base[:, None], tab[0][None, :], tab[1][None, :])
+        return np.where(np.isnan(out), usual[None, :], out)
 
     @property
     def base_states(self) -> tuple:
@@ -815,6 +880,10 @@ class CompiledNetwork:
             return np.vstack([lik, 1.0 - lik]), [parent]
         if node.startswith("O_"):
             prop = self.object_props[[f"O_{_safe(p)}" for p in self.object_props].index(node)]
+            if prop in self.role_props:
+                # columns (o, none), (o, F_0), ...: the last parent varies fastest
+                h = self.role_holds(prop).T.ravel()
+                return np.vstack([h, 1 - h]), ["O", BASE]
             h = s.object_holds_for(prop, [l for l in self.evidence.leaves if l.prop == prop])
             return np.vstack([h, 1 - h]), ["O"]
         m = re.fullmatch(r"(F\d+)_(.+)", node)
@@ -848,7 +917,13 @@ class CompiledNetwork:
             o_ll += np.log(s.face_count[s.face_count_state(len(self.evidence.faces))])
         prop_post: dict[str, float] = {}
         o_msgs = {}
+        role_props = self.role_props
+        r_msgs = {}     # role-dependent object properties: messages (n_faces + 1, no)
         for prop, lam in self._prop_loglik(self.evidence.leaves).items():
+            if prop in role_props:
+                h = self.role_holds(prop)
+                r_msgs[prop] = (h, lam, np.logaddexp(np.log(h) + lam[0], np.log1p(-h) + lam[1]))
+                continue
             h = s.object_holds_for(prop, [l for l in self.evidence.leaves if l.prop == prop])
             msg = np.logaddexp(np.log(h) + lam[0], np.log1p(-h) + lam[1])   # (no,)
             o_msgs[prop] = (h, lam, msg)
@@ -892,6 +967,8 @@ class CompiledNetwork:
                 lw = np.log(self.role_weights())                           # (n + 1, no)
             sides = mr[1].sum(axis=0)
             terms = np.concatenate([lw[:1] + sides, lw[1:] + sides - mr[1] + mr[0]])
+            for _h, _lam, rm in r_msgs.values():
+                terms = terms + rm
             msg_f = logsumexp(terms, axis=0)                               # (no,)
             p_base = np.exp(terms - msg_f[None, :])                        # P(base | o, e)
         else:
@@ -919,6 +996,9 @@ class CompiledNetwork:
         # property marginals
         for prop, (h, lam, msg) in o_msgs.items():
             w = post_o * np.exp(np.log(h) + lam[0] - msg)
+            prop_post[f"O_{_safe(prop)}"] = float(w.sum())
+        for prop, (h, lam, rm) in r_msgs.items():      # sum over the role node too
+            w = p_base * np.exp(np.log(h) + lam[0] - rm) * post_o[None, :]
             prop_post[f"O_{_safe(prop)}"] = float(w.sum())
         p_ok = np.ones(len(self.evidence.faces))
         for i, f in enumerate(self.evidence.faces):
@@ -1045,7 +1125,12 @@ def compile_evidence(evidence: ObjectEvidence, space: HypothesisSpace,
     # the leaves that tell a face's role (base or side) weigh the roles, not the concepts
     role_leaves = tuple((i, l, leaf_ll[l.name]) for i, f in enumerate(evidence.faces)
                         for l in f.leaves if l.prop in ROLE_PROPS) if space.roles_active else ()
-    oprops = tuple(dict.fromkeys(l.prop for l in evidence.leaves if l.prop in space.object_props))
+    # with no planar face seen, the share of the points on planar faces is 0 whatever the
+    # object: the face-count node already holds all that ``planar`` / ``curved`` say
+    implied = (IMPLIED_BY_NO_FACES if not evidence.faces and evidence.faces_observed
+               and space.face_count.size > 0 and len(space.object_concepts) > 1 else frozenset())
+    oprops = tuple(dict.fromkeys(l.prop for l in evidence.leaves if l.prop in space.object_props
+                                 and l.prop not in implied))
     fprops = tuple(tuple(dict.fromkeys(l.prop for l in f.leaves if l.prop in space.face_props))
                    for f in evidence.faces)
     # leaves of properties no template mentions carry no information: drop them
@@ -1055,7 +1140,8 @@ def compile_evidence(evidence: ObjectEvidence, space: HypothesisSpace,
         evidence = ObjectEvidence(
             evidence.id, tuple(l for l in evidence.leaves if l.name in keep),
             tuple(FaceEvidence(f.id, tuple(l for l in f.leaves if l.name in keep), f.notation)
-                  for f in evidence.faces), evidence.notation, evidence.faces_observed)
+                  for f in evidence.faces), evidence.notation, evidence.faces_observed,
+            evidence.face_pairs)
         leaf_ll = {k: v for k, v in leaf_ll.items() if k in keep}
     return CompiledNetwork(space, evidence, leaf_ll, oprops, fprops, leaf_tail, role_leaves)
 

@@ -67,7 +67,7 @@ from concepts import library as lib
 from concepts.axioms import data_group
 from concepts.wreath import Measurement, WreathProduct
 
-__all__ = ["face_tree", "object_tree", "face_measurements", "flat_measurement", "FLAT_NOISE_REL",
+__all__ = ["face_tree", "object_tree", "face_measurements", "side_family_measurements", "flat_measurement", "FLAT_NOISE_REL",
            "plane_noise_sigma_m", "annotate_segment_dict",
            "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "HOLDS_Z",
            "DECISION_FLOORS", "CURVED_FRACTION", "BENT_RAMP_Z"]
@@ -333,8 +333,14 @@ def _repair_cut_corner(o: Outline) -> tuple[Outline, float]:
         while len(cur.corners_2d) > 4:
             cc = np.asarray(cur.corners_2d, dtype=np.float64)
             best = None
-            for i in range(len(cc)):
-                r = _side_cut(cc, i)
+            # the side to cut runs along neither direction family of the outline (the
+            # quadrilateral's sides do): a clipped corner's cut, not a shortened side
+            fam = _direction_families(cc)
+            cand = range(len(cc))
+            if fam is not None and not np.all(fam[0] | fam[1]):
+                cand = np.flatnonzero(~(fam[0] | fam[1]))
+            for i in cand:
+                r = _side_cut(cc, int(i))
                 if r is not None and (best is None or r[1] < best[2]):
                     best = (i, r[0], r[1])
             if best is None:
@@ -350,6 +356,88 @@ def _repair_cut_corner(o: Outline) -> tuple[Outline, float]:
         return o, 0.0
     cur = _with_quadrilateral_prst(cur)
     return cur, cut_len / max(float(np.median(cur.side_lengths_m)), 1e-12)
+
+
+#: A side belongs to a direction family when its direction is within this angle of the
+#: family's longest side, degrees; the second family's longest side is at least
+#: :data:`FAMILY_SPLIT_DEG` from the first's.
+FAMILY_DEG = 15.0
+FAMILY_SPLIT_DEG = 25.0
+
+
+def side_family_measurements(outline: Outline) -> dict:
+    """``side_families_right`` and ``side_families_equal`` of an outline of five or more
+    corners, from the directions of its sides (empty for fewer corners).
+
+    A parallelogram's sides run along two directions.  An outline that gained corners
+    (a corner clipped by the image border or an occlusion, or rounded into a short
+    side) keeps them: its sides fall into two direction families (each within
+    :data:`FAMILY_DEG` of the family's longest side) and a few short cuts.  The angle
+    between the two families is the corner angle whichever corner was cut, and each
+    family's longest side is a whole side of the quadrilateral when a cut took one
+    corner; so ``|angle - 90|`` (degrees) and the difference of the two longest sides
+    (metres) tell a rectangle from a parallelogram and equal sides from unequal ones
+    without choosing the corner to restore.
+
+    Uncertainties: a side's direction error is its corners' angle error over sqrt(2)
+    (median over the outline), a family's direction the length-weighted mean of its
+    sides' (error over sqrt(members)); the two longest sides' length errors in quadrature.
+    """
+    o = outline
+    c = np.asarray(o.corners_2d, dtype=np.float64).reshape(-1, 2)
+    k = len(c)
+    L = np.asarray(o.side_lengths_m, dtype=np.float64)
+    if k < 5 or len(L) != k or not np.all(np.isfinite(c)) or not np.all(np.isfinite(L)):
+        return {}
+    fam = _direction_families(c)
+    if fam is None:
+        return {}
+    fam_a, fam_b, a0, b0 = fam
+    d = np.roll(c, -1, axis=0) - c
+    ang = np.mod(np.degrees(np.arctan2(d[:, 1], d[:, 0])), 180.0)
+
+    def sep(a, b):                      # angle between two undirected lines, 0..90 deg
+        x = np.abs(np.mod(a - b, 180.0))
+        return np.minimum(x, 180.0 - x)
+
+    def mean_dir(m):                    # length-weighted mean direction (mod 180)
+        z = np.sum(L[m] * np.exp(2j * np.radians(ang[m])))
+        return float(np.mod(np.degrees(np.angle(z)) / 2.0, 180.0))
+    theta = float(sep(mean_dir(fam_a), mean_dir(fam_b)))
+    sA = np.asarray(o.angle_sigma_deg, dtype=np.float64)
+    sA = sA[np.isfinite(sA) & (sA > 0)]
+    s_dir = (float(np.median(sA)) if len(sA) else 1.0) / math.sqrt(2.0)
+    s_theta = s_dir * math.sqrt(1.0 / fam_a.sum() + 1.0 / fam_b.sum())
+    sL = np.asarray(o.side_sigma_m, dtype=np.float64)
+    floor = _finite(getattr(o, "residual_floor_m", float("nan")), 1e-3)
+    sL = np.where(np.isfinite(sL) & (sL > 0), sL, floor)
+    n = int(fam_a.sum() + fam_b.sum())
+    return {"side_families_right": Measurement(abs(90.0 - theta), max(s_theta, 1e-3), n, "deg"),
+            "side_families_equal": Measurement(abs(float(L[a0] - L[b0])),
+                                               float(math.hypot(sL[a0], sL[b0])), n, "m")}
+
+
+def _direction_families(c: np.ndarray):
+    """The two direction families of a polygon's sides (corners ``c`` (K, 2), side i from
+    corner i to i + 1): boolean masks of the sides within :data:`FAMILY_DEG` of the
+    longest side and of the longest side at least :data:`FAMILY_SPLIT_DEG` from it, and
+    those two sides' indices; None when every side runs along one direction."""
+    d = np.roll(c, -1, axis=0) - c
+    L = np.linalg.norm(d, axis=1)
+    ang = np.mod(np.degrees(np.arctan2(d[:, 1], d[:, 0])), 180.0)
+
+    def sep(a, b):
+        x = np.abs(np.mod(a - b, 180.0))
+        return np.minimum(x, 180.0 - x)
+    order = np.argsort(-L, kind="stable")
+    a0 = int(order[0])
+    far = [int(i) for i in order if sep(ang[i], ang[a0]) >= FAMILY_SPLIT_DEG]
+    if not far:
+        return None
+    b0 = far[0]
+    fam_a = sep(ang, ang[a0]) <= FAMILY_DEG
+    fam_b = (sep(ang, ang[b0]) <= FAMILY_DEG) & ~fam_a
+    return fam_a, fam_b, a0, b0
 
 
 def _line_deg(v) -> float:
@@ -490,8 +578,10 @@ def face_tree(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> WreathProduct
     o = face.outline
     if o is None:
         raise ParameterError(f"face_tree: face {face.id} has no outline (too small)")
+    families = side_family_measurements(o)     # of the outline as found (5+ corners)
     o, cut = _repair_cut_corner(o)
     meas = face_measurements(o)
+    meas.update(families)
     flat = flat_measurement(face, noise)
     if flat is not None:
         meas["flat"] = flat
@@ -647,6 +737,14 @@ ADJACENT_MIN_DEG = 20.0
 EDGE_ALONG_DEG = 12.0
 
 
+def _adjacent_dihedral_deg(n_i: np.ndarray, n_j: np.ndarray) -> float | None:
+    """The angle between two faces' unit normals, degrees, when their planes can be
+    adjacent faces of an object (at least :data:`ADJACENT_MIN_DEG` from parallel); None
+    for (nearly) parallel planes: opposite faces, or a strip along a fold."""
+    ang = math.degrees(math.acos(float(np.clip(n_i @ n_j, -1.0, 1.0))))
+    return ang if ADJACENT_MIN_DEG <= ang <= 180.0 - ADJACENT_MIN_DEG else None
+
+
 def _edge_along(tree: WreathProduct, direction: np.ndarray) -> tuple[float, float] | None:
     """Mean length (m) and its uncertainty of the sides of a four-cornered face tree that
     run along ``direction`` (within :data:`EDGE_ALONG_DEG`): the edge a face shares with
@@ -680,23 +778,18 @@ def _neighbour_sides(faces: list, trees: list, quads: list) -> None:
     cos_adj = math.cos(math.radians(ADJACENT_MIN_DEG))
     for i, (f, t) in enumerate(zip(faces, trees)):
         found = []              # (points of the adjacent face, edge direction, length, sigma)
+        devs, sigs = [], []     # the face's role: its dihedrals with the adjacent quads
         for j in qi:
-            if j == i or abs(float(ns[i] @ ns[j])) > cos_adj:
+            ang = None if j == i else _adjacent_dihedral_deg(ns[i], ns[j])
+            if ang is None:
                 continue
+            devs.append(abs(ang - 90.0))
+            sigs.append(math.hypot(_normal_sigma_deg(f), _normal_sigma_deg(faces[j])))
             u = np.cross(ns[i], ns[j])
             u /= max(np.linalg.norm(u), 1e-12)
             e = _edge_along(trees[j], u)
             if e is not None:
                 found.append((pts[j], bool(faces[j].complete), u, e[0], e[1]))
-        # the face's role: its dihedrals with the adjacent four-cornered faces
-        devs, sigs = [], []
-        for j in qi:
-            if j == i:
-                continue
-            ang = math.degrees(math.acos(float(np.clip(ns[i] @ ns[j], -1.0, 1.0))))
-            if ADJACENT_MIN_DEG <= ang <= 180.0 - ADJACENT_MIN_DEG:
-                devs.append(abs(ang - 90.0))
-                sigs.append(math.hypot(_normal_sigma_deg(f), _normal_sigma_deg(faces[j])))
         if devs:
             t.measurements["adjacent_right"] = Measurement(
                 float(max(devs)), _rms_under_holds(lambda e: np.max(np.abs(e), axis=1),
@@ -716,7 +809,10 @@ def _neighbour_sides(faces: list, trees: list, quads: list) -> None:
         t.measurements["sides_equal_adjacent"] = Measurement(abs(la - lb), math.hypot(sa, sb), 2, "m")
 
 
-def _object_face_measurements(faces: list, trees: list) -> dict:
+def _object_face_measurements(faces: list, trees: list) -> tuple[dict, list]:
+    """The object-level measurements of its faces (``faces_congruent``,
+    ``dihedral_right``; the faces' ``adjacent_right`` and ``sides_equal_adjacent`` go on
+    their trees) and the ``(id, id)`` pairs of faces that ``dihedral_right`` compares."""
     out: dict = {}
     polys = [(f, t) for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) >= 3]
     use = [(f, t) for f, t in polys if f.complete]
@@ -744,22 +840,24 @@ def _object_face_measurements(faces: list, trees: list) -> dict:
     quads = [f for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) == 4
              and f.id not in strips]
     _neighbour_sides(faces, trees, {f.id for f in quads})
+    pairs = []
     if len(quads) >= 2:
         ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in quads]
         sg = [_normal_sigma_deg(f) for f in quads]
         devs, sigs = [], []
         for i in range(len(quads)):
             for j in range(i + 1, len(quads)):
-                ang = math.degrees(math.acos(float(np.clip(ns[i] @ ns[j], -1.0, 1.0))))
-                if ang < 20.0 or ang > 160.0:
+                ang = _adjacent_dihedral_deg(ns[i], ns[j])
+                if ang is None:
                     continue                # (nearly) parallel planes: not adjacent faces
                 devs.append(abs(ang - 90.0))
                 sigs.append(math.hypot(sg[i], sg[j]))
+                pairs.append((int(quads[i].id), int(quads[j].id)))
         if devs:
             out["dihedral_right"] = Measurement(
                 float(max(devs)), _rms_under_holds(lambda e: np.max(np.abs(e), axis=1), np.array(sigs)),
                 len(devs), "deg")
-    return out
+    return out, pairs
 
 
 def _curved_fit_measurement(points: np.ndarray, fit, kind: str, noise: SensorNoise) -> Measurement:
@@ -856,7 +954,7 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
         raise ParameterError(f"object_tree: expected an ObjectSegment, got {type(obj).__name__}")
     faces = [f for f in obj.faces if getattr(f, "outline", None) is not None]
     trees = [face_tree(f, noise) for f in faces]
-    meas = _object_face_measurements(faces, trees)
+    meas, dihedral_pairs = _object_face_measurements(faces, trees)
     n_face_pts = sum(len(f.points_m) for f in obj.faces)
     n_curved = sum(len(c.points_m) for c in obj.curved)
     total = n_face_pts + n_curved
@@ -888,6 +986,10 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
     for c in sphs[:1]:
         meas["sphere_fit"] = _curved_fit_measurement(c.points_m, c.sphere, "sphere", noise)
     attrs = {"level": "object", "object_id": int(obj.id), "complete": bool(obj.complete)}
+    if "dihedral_right" in meas:
+        # the faces each dihedral compares: which of them is a prism's base tells whether
+        # they should meet at 90 deg (a base and a side) or not (two sides)
+        attrs["dihedral_pairs"] = [list(p) for p in dihedral_pairs]
 
     curved_main = None
     # a fitted primitive shapes the tree when it explains a good part of the object (a

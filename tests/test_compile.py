@@ -166,13 +166,17 @@ ASSERTING = {p: [c for c in FACE if library.template(c).asserts.get(p) is True]
 def test_posteriors_move_the_right_way_as_a_fit_error_grows(prop, z, base):
     """P(concepts asserting the property) falls, P(concepts asserting its negation) rises."""
     # the face's sides as the adjacent faces measure them agree with its own outline
-    start = square_meas(sides_equal_adjacent=M(0.0, 0.001, "m"))
+    # (and so do its sides' direction families, as an outline of 5+ corners shows them)
+    fam = {"side_families_right": M(0.0, 0.5, "deg"), "side_families_equal": M(0.0, 0.001, "m")}
+    start = square_meas(sides_equal_adjacent=M(0.0, 0.001, "m"), **fam)
     if base == "rectangle":
         start = square_meas(sides_equal=M(0.08, 0.001, "m"), diagonal_axes=M(0.3, 0.01),
-                            sides_equal_adjacent=M(0.08, 0.001, "m"))
+                            sides_equal_adjacent=M(0.08, 0.001, "m"),
+                            **{**fam, "side_families_equal": M(0.08, 0.001, "m")})
     elif base == "rhombus":
         start = square_meas(angles_right=M(25.0, 0.5, "deg"), side_axes=M(0.3, 0.01),
-                            sides_equal_adjacent=M(0.0, 0.001, "m"))
+                            sides_equal_adjacent=M(0.0, 0.001, "m"),
+                            **{**fam, "side_families_right": M(25.0, 0.5, "deg")})
     sigma = start[prop].sigma
     yes = [FACE.index(c) for c in ASSERTING[prop]]
     no = [FACE.index(c) for c in FACE if library.template(c).asserts.get(prop) is False]
@@ -282,14 +286,46 @@ def test_curved_share_separates_a_sphere_from_a_flat_object_with_a_curved_strip(
     p_without = score_network(compile_object(obj(0.35), object_scale_m=0.2))
     assert p_with.concept == "cube"
     assert p_with.probabilities["sphere"] < p_without.probabilities["sphere"]
-    # a sphere's points are all curved: "curved" holds and favours the sphere
-    sph = object_tree_with([], {"planar": M(1.0, 0.05), "curved": M(0.0, 0.05),
-                                "sphere_fit": M(0.002, 0.002, "m"), "cylinder_fit": M(0.004, 0.002, "m")})
-    no = object_tree_with([], {"planar": M(1.0, 0.05), "sphere_fit": M(0.002, 0.002, "m"),
-                               "cylinder_fit": M(0.004, 0.002, "m")})
+    # a sphere's points are all curved: "curved" holds and favours the sphere (here with
+    # a small planar speck beside the curved points)
+    speck = [{"four_corners": M(1.2, 0.1), "flat": M(0.0002, 0.0005, "m")}]
+    fits = {"sphere_fit": M(0.002, 0.002, "m"), "cylinder_fit": M(0.004, 0.002, "m")}
+    sph = object_tree_with(speck, {"planar": M(0.97, 0.05), "curved": M(0.03, 0.05), **fits})
+    no = object_tree_with(speck, {"planar": M(0.97, 0.05), **fits})
     ps = score_network(compile_object(sph, object_scale_m=0.2)).probabilities["sphere"]
     pn = score_network(compile_object(no, object_scale_m=0.2)).probabilities["sphere"]
-    assert ps > pn and ps > 0.5
+    assert ps > pn
+
+
+def test_no_planar_face_is_counted_once():
+    # regression (the PCL clorox scene's largest bottle, seen without its cap, was a
+    # sphere 0.78): with no planar face, "curved" is 0 for any object and the face-count
+    # node already weighs that; its leaf is dropped, so the fits decide
+    fits = {"planar": M(1.0, 0.05), "sphere_fit": M(0.0051, 0.00059, "m"),
+            "cylinder_fit": M(0.0022, 0.00059, "m")}
+    with_curved = ObjectEvidence(0, _leaves_of({**fits, "curved": M(0.0, 0.05)}), ())
+    without = ObjectEvidence(0, _leaves_of(fits), ())
+    space = hypothesis_space()
+    net = compile_evidence(with_curved, space)
+    assert not any(l.prop == "curved" for l in net.leaves())
+    assert "O_curved" not in net.nodes
+    p = net.posterior().object
+    assert np.allclose(p, compile_evidence(without, space).posterior().object)
+    # with a face in view the share is evidence again
+    face = (face_evidence_from_measurements({"four_corners": M(1.2, 0.1)}, 0, 0.05),)
+    net_f = compile_evidence(ObjectEvidence(0, with_curved.leaves, face), space)
+    assert any(l.prop == "curved" for l in net_f.leaves())
+    # pgmpy agrees on the network without the leaf
+    assert np.allclose(pgmpy_marginals(net, ["O"])["O"], p, atol=1e-9)
+    # with no face, a sphere that its fit explains is still a sphere
+    sph = ObjectEvidence(0, _leaves_of({"planar": M(1.0, 0.05), "curved": M(0.0, 0.05),
+                                        "sphere_fit": M(0.002, 0.002, "m"),
+                                        "cylinder_fit": M(0.004, 0.002, "m")}), ())
+    assert score_network(compile_evidence(sph, space)).probabilities["sphere"] > 0.5
+
+
+def _leaves_of(meas: dict) -> tuple:
+    return tuple(Leaf(f"O_{k}_e0", k, m.value, m.sigma, m.n, m.unit, 0.2) for k, m in meas.items())
 
 
 # ----------------------------------------------------------------------------- face roles
@@ -364,3 +400,41 @@ def test_dihedral_rates_by_the_number_of_faces_compared():
     p3 = compile_evidence(ev3, space).posterior().object
     p1 = compile_evidence(ev1, space).posterior().object
     assert p3[OBJ.index("box")] / p3[j] > 10 > p1[OBJ.index("box")] / p1[j]
+
+
+def test_a_dihedral_between_two_sides_says_prism_when_the_base_is_a_fragment():
+    # a prism seen from above whose base outline is a fragment (3 corners: not among the
+    # faces the dihedrals compare): its two sides meet at 45 deg.  With the pairs known,
+    # the prism explains that (two sides meet at the base's corner angle); before, one
+    # pair read as "a base and a side", right 83 % of the time, and box ~ prism
+    weak = {"four_corners": M(1.2, 0.1), "flat": M(0.0002, 0.0005, "m"),
+            "sides_equal_adjacent": M(0.06, 0.002, "m")}
+    ev = _prism_evidence(weak, side_right=45.0, n_pairs=1)
+    space = hypothesis_space(params={"holds_rates": {"prism": {
+        "dihedral_right": 0.35, "dihedral_right:many": 0.05, "dihedral_right:one": 0.83}}})
+    from dataclasses import replace
+    known = replace(ev, face_pairs={"dihedral_right": ((1, 2),)})
+    net = compile_evidence(known, space)
+    assert net.role_props == ("dihedral_right",)
+    assert ("O_base", "O_dihedral_right") in net.edges
+    p_known = net.posterior()
+    p_unknown = compile_evidence(ev, space).posterior()
+    j, b = OBJ.index("prism"), OBJ.index("box")
+    assert p_known.object[j] / p_known.object[b] > 3 * p_unknown.object[j] / p_unknown.object[b]
+    assert p_known.object[j] > 0.8
+    assert FACE[int(np.argmax(p_known.faces[0]))] == "rhomboid"
+    # the CPD: a pair that includes the base is right, two sides are not
+    h = net.role_holds("dihedral_right")
+    assert h[2, j] > 0.9 and h[0, j] < 0.2 and h[1, j] < 0.2     # base F1 / none / F0
+    assert np.allclose(h[:, b], h[0, b])                          # a box: every row alike
+    table, parents = net.cpd("O_dihedral_right")
+    assert parents == ["O", "O_base"] and table.shape == (2, len(OBJ) * 4)
+    pm = pgmpy_marginals(net, ["O", "F0", "O_base"])
+    assert np.allclose(pm["O"], p_known.object, atol=1e-9)
+    assert np.allclose(pm["F0"], p_known.faces[0], atol=1e-9)
+    assert np.allclose(pm["O_base"], p_known.base, atol=1e-9)
+    # base + one side, both outlined (the pair includes the base): no case against a box
+    two = ObjectEvidence(0, (Leaf("O_dihedral_right_e0", "dihedral_right", 0.4, 0.7, 1, "deg", 0.3),),
+                         ev.faces[:2], face_pairs={"dihedral_right": ((0, 1),)})
+    p2 = compile_evidence(two, space).posterior().object
+    assert p2[b] > 0.2 * p2[j]
