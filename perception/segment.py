@@ -1080,7 +1080,7 @@ def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
 
 def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moments, is_support,
                       cloud, focal, noise, p, min_share: float = 0.5):
-    """Split curved regions whose segments form depth-separated groups (occlusions).
+    """Split object regions whose segments form separated groups (occlusions, gaps).
 
     Two balls, or a ball and a can, seen one behind the other can be joined into one
     curved region when a few pixel pairs along their image contact look smooth.  The
@@ -1091,6 +1091,13 @@ def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moment
     is not linked to the rest becomes a region of its own (the smaller groups stay
     with the largest).
 
+    The tops of two objects of the same height, one behind the other, lie on one
+    plane and count as adjacent across the strip of the far object's front face
+    between them (``_adjacency`` pairs pixels up to the edge-band width apart), so
+    :func:`_merge` joins them.  Two segments of one planar face touch (growth fills
+    the edge bands between them), so the segments of a planar object region are
+    linked by at least 3 pixel pairs 1 or 2 px apart, and split the same way.
+
     Returns
     -------
     tuple
@@ -1098,8 +1105,7 @@ def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moment
         appended.
     """
     nreg = len(reg_planes)
-    cand = np.array([pl is not None and bool(reg_curved[r]) and not is_support[r]
-                     for r, pl in enumerate(reg_planes)])
+    cand = np.array([pl is not None and not is_support[r] for r, pl in enumerate(reg_planes)])
     nseg = len(region_of)
     segs_of = {r: np.flatnonzero(region_of == r) for r in np.flatnonzero(cand)}
     segs_of = {r: v for r, v in segs_of.items() if len(v) >= 2}
@@ -1108,6 +1114,7 @@ def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moment
     in_cand = np.zeros(nseg + 1, bool)
     for v in segs_of.values():
         in_cand[v] = True
+    curved_of = np.asarray(reg_curved, bool)[region_of]     # per segment: its region's
     ok = in_cand[seg] & (seg >= 0)               # seg -1 -> in_cand[-1], the spare slot
     rows = np.flatnonzero(ok.any(axis=1))
     cols = np.flatnonzero(ok.any(axis=0))
@@ -1125,7 +1132,8 @@ def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moment
             tol = 3.0 * np.sqrt(2.0) * effective_sigma_m(za, focal, noise) + 3.0 * dist * za / focal
             x, y = la[m].astype(np.int64), lb[m].astype(np.int64)
             keys.append(np.minimum(x, y) * (1 << 31) + np.maximum(x, y))
-            cont.append(np.abs(zb - za) <= tol)
+            # planar regions: the contact itself links (the depth test is for curved ones)
+            cont.append((np.abs(zb - za) <= tol) | ~curved_of[x])
     if not keys:
         return labels, region_of, reg_planes, reg_curved, reg_moments
     uk, inv = np.unique(np.concatenate(keys), return_inverse=True)

@@ -218,3 +218,35 @@ def test_bench_matched_faces_forgive_the_countable_bound_only():
         seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
         r = mod.evaluate(scan, seg)
         assert (r["all"], r["all_matched"]) == (strict, matched), (seed, r["causes"])
+
+
+@pytest.mark.parametrize("seed, kinds", [
+    (1064, ["cube", "prism", "sphere"]),   # a cube's top and a prism's top, one plane
+    (3065, ["box", "prism", "sphere"]),    # a prism's top and a box's top: were one object
+])
+def test_tops_of_the_same_height_one_behind_the_other_stay_apart(seed, kinds):
+    # Two objects of the same height seen one behind the other: their tops lie on one
+    # plane and pair up across the far object's front strip; each top stays a face of
+    # its own object (not one face of two objects).
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    assert sorted(o["kind"] for o in scan.truth["objects"]) == kinds
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    assert None not in got and len(set(got)) == 3
+    assert len(seg.objects) == 3
+    measured = np.isfinite(scan.depth_m)
+    fid = seg.maps["face_ids"]
+    tops = []
+    for o, det in zip(scan.truth["objects"], got):
+        if o["kind"] == "sphere":
+            continue
+        # the truth face seen facing up (normal along the support's; the bottom has the
+        # same camera-facing normal and no pixels)
+        ns = np.asarray(scan.truth["support"]["normal"])
+        up = max(o["faces"], key=lambda f: (round(float(np.dot(f["normal"], ns)), 2), f["pixels"]))
+        m = (scan.face_ids == up["id"]) & measured
+        ids, cnt = np.unique(fid[m][fid[m] >= 0], return_counts=True)
+        top = int(ids[np.argmax(cnt)])
+        assert top in {f.id for f in seg.objects[det].faces}
+        tops.append(top)
+    assert len(set(tops)) == 2
