@@ -933,7 +933,7 @@ def _width(n, s1, s2) -> float:
 
 
 def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths, focal,
-                 noise, p) -> bool:
+                 noise, p, pieces=None) -> bool:
     """Whether two pieces that are not near-parallel join as one smooth surface.
 
     Smooth joins link neighbours in normal space (the arcs of a cylinder, the
@@ -944,6 +944,8 @@ def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths,
     radius R >= w^2 / (27 s), which turns by at most d / R between centroids d
     apart.  Big flat walls whose crease draws no edge (grazing views) fail this;
     arcs of a cylinder pass.  ``widths`` caches :func:`_width` per root.
+    ``pieces``: the planes of the two segments whose contact this is (the roots'
+    planes ``pa``, ``pb`` are their unions so far).
     """
     # a piece holding a quarter of the scan is the support or a wall: never curved
     if max(mc[ra], mc[rb]) > 0.25 * n_total:
@@ -951,7 +953,13 @@ def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths,
     na, nb = _noise_of(pa, focal, noise), _noise_of(pb, focal, noise)
     # Highly curved small surfaces (a 6 cm sphere) draw Ückermann edges everywhere;
     # two pieces that both show their curvature in the plane RMS may join anyway.
+    # The contact's own two segments must show it too: two unions of many shards (a
+    # whole can side, a whole ball) are curved by their size, and a few pixel pairs
+    # where the ball touches the can would join them.
     bent = pa.rms_m >= 1.5 * na and pb.rms_m >= 1.5 * nb
+    if bent and pieces is not None:
+        bent = all(q is not None and q.rms_m >= 1.5 * _noise_of(q, focal, noise)
+                   for q in pieces)
     if not (sm >= (1.0 - p.smooth_fraction) * tot or bent):
         return False
     s_eff = max(na, nb, pa.rms_m, pb.rms_m)
@@ -1008,7 +1016,7 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
                     and _coplanar(pa, pb, coplanar_deg, focal, noise, p))
         else:
             join = _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total,
-                                widths, focal, noise, p)
+                                widths, focal, noise, p, pieces=(planes[a], planes[b]))
         if join:
             uf.union(ra, rb)
             r = uf.find(ra)

@@ -201,7 +201,7 @@ def test_pieces_fit_rejects_a_flat_piece_off_the_primitive():
 def test_bench_matched_faces_forgive_the_countable_bound_only():
     # bench/perception.py: a face found but with 303 px after segmentation (truth 413 px,
     # countable) fails the count on each side and passes the pixel matching; two objects
-    # joined fail both
+    # joined fail both (seed 3083: two boxes; 3008, a can and a ball, is no longer joined)
     import importlib.util
     import sys
     from pathlib import Path
@@ -213,7 +213,7 @@ def test_bench_matched_faces_forgive_the_countable_bound_only():
         spec.loader.exec_module(mod)
     finally:
         sys.path.remove(str(bench))
-    for seed, strict, matched in ((1055, False, True), (3008, False, False), (1000, True, True)):
+    for seed, strict, matched in ((1055, False, True), (3083, False, False), (1000, True, True)):
         scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
         seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
         r = mod.evaluate(scan, seg)
@@ -250,3 +250,21 @@ def test_tops_of_the_same_height_one_behind_the_other_stay_apart(seed, kinds):
         assert top in {f.id for f in seg.objects[det].faces}
         tops.append(top)
     assert len(set(tops)) == 2
+
+
+@pytest.mark.parametrize("seed, kinds", [
+    (7071, ["cylinder", "sphere", "sphere"]),   # a ball against a can: 5 pixel pairs
+    (7058, ["sphere", "sphere", "sphere"]),     # two balls touching in the image
+])
+def test_curved_unions_do_not_join_at_a_few_folded_pixels(seed, kinds):
+    # Two unions of shards (a whole can side, a whole ball) are curved by their size;
+    # a smooth join past the raw edges needs the two segments at the contact to be
+    # curved themselves, so a can and a ball touching at a few pixels stay apart.
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    assert sorted(o["kind"] for o in scan.truth["objects"]) == kinds
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    assert None not in got and len(set(got)) == 3
+    assert len(seg.objects) == 3
+    for o in seg.objects:
+        assert len(o.curved) == 1
