@@ -1142,11 +1142,12 @@ def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moment
             keys.append(np.minimum(x, y) * (1 << 31) + np.maximum(x, y))
             # planar regions: the contact itself links (the depth test is for curved ones)
             cont.append((np.abs(zb - za) <= tol) | ~curved_of[x])
-    if not keys:
-        return labels, region_of, reg_planes, reg_curved, reg_moments
-    uk, inv = np.unique(np.concatenate(keys), return_inverse=True)
-    tot = np.bincount(inv)
-    good = np.bincount(inv, np.concatenate(cont).astype(np.float64))
+    # no pixel pairs at all: every segment is a group of its own
+    uk, inv = np.unique(np.concatenate(keys) if keys else np.zeros(0, np.int64),
+                        return_inverse=True)
+    tot = np.bincount(inv, minlength=len(uk))
+    good = np.bincount(inv, np.concatenate(cont).astype(np.float64) if cont else None,
+                       minlength=len(uk))
     scnt = np.bincount(seg[seg >= 0], minlength=nseg)
     zs = np.array([max(float(reg_planes[region_of[x]].centroid_m[2]), 0.1) for x in range(nseg)])
     small = scnt < (p.min_face_m * focal / zs) ** 2
