@@ -1335,12 +1335,7 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             bound = min(bound, _JOIN_NOISE_FACTOR * min(scale(a), scale(b)))
             if _join_hopeless(failed.get((a, b)), n_ab, bound):
                 continue
-            cs = CurvedSegment(id=-1, points_m=q[okp], normals=nn[okp], pixels=None)
-            try:
-                cs = fit_curved(cs, noise)
-            except WreathError:
-                continue
-            fit = cs.sphere if cs.sphere is not None else cs.cylinder
+            fit = _primitive_of(q[okp], nn[okp], fit_curved, noise)
             if fit is None:
                 continue
             if fit.rms_m > bound:
@@ -1453,6 +1448,20 @@ def _surface_distance(prim, q: np.ndarray) -> np.ndarray:
     return np.abs(np.linalg.norm(v - np.outer(v @ prim.axis, prim.axis), axis=1) - prim.radius_m)
 
 
+def _primitive_of(q: np.ndarray, nn: np.ndarray, fit_curved, noise):
+    """The better of a sphere and a cylinder through points ``q`` with normals ``nn``.
+
+    :func:`perception.ransac.fit_curved` on finite points (metres) and unit normals;
+    its sphere when it has one, else its cylinder; None when it fits neither or
+    raises a :class:`~perception.errors.WreathError` (too few or degenerate points).
+    """
+    try:
+        cs = fit_curved(CurvedSegment(id=-1, points_m=q, normals=nn, pixels=None), noise)
+    except WreathError:
+        return None
+    return cs.sphere if cs.sphere is not None else cs.cylinder
+
+
 def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_curved, focal,
                   noise, p, max_fit_points: int = 1500) -> dict:
     """Mark single flat-looking regions curved where a cylinder or sphere clearly fits them.
@@ -1501,12 +1510,7 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
         # RMS); a sliver of a neighbouring face across a crease puts it in a few pixels
         if 1.4826 * float(np.median(np.abs(q[okp] @ pl.normal + pl.offset_m))) < 0.85 * pl.rms_m:
             continue
-        try:
-            cs = fit_curved(CurvedSegment(id=-1, points_m=q[okp], normals=nn[okp], pixels=None),
-                            noise)
-        except WreathError:
-            continue
-        fit = cs.sphere if cs.sphere is not None else cs.cylinder
+        fit = _primitive_of(q[okp], nn[okp], fit_curved, noise)
         if fit is None:
             continue
         if fit.rms_m <= 1.1 * sig and fit.rms_m <= 0.8 * pl.rms_m and \
