@@ -1221,8 +1221,9 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     (two faces of a box meeting at a crease leave a residual of a fraction of their
     width).  Pairs are tried by contact length, largest first, until nothing joins.
 
-    First (given the segment labels ``seg``), curved regions that are two
-    objects, one seen behind the other, are split (:func:`_split_occlusions`).
+    First (given the segment labels ``seg``), object regions that are two
+    objects, one seen behind the other (two balls; two tops on one plane), are
+    split (:func:`_split_occlusions`).
 
     Returns
     -------
