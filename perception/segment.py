@@ -933,7 +933,7 @@ def _width(n, s1, s2) -> float:
 
 
 def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths, focal,
-                 noise, p) -> bool:
+                 noise, p, pieces=None) -> bool:
     """Whether two pieces that are not near-parallel join as one smooth surface.
 
     Smooth joins link neighbours in normal space (the arcs of a cylinder, the
@@ -944,6 +944,8 @@ def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths,
     radius R >= w^2 / (27 s), which turns by at most d / R between centroids d
     apart.  Big flat walls whose crease draws no edge (grazing views) fail this;
     arcs of a cylinder pass.  ``widths`` caches :func:`_width` per root.
+    ``pieces``: the planes of the two segments whose contact this is (the roots'
+    planes ``pa``, ``pb`` are their unions so far).
     """
     # a piece holding a quarter of the scan is the support or a wall: never curved
     if max(mc[ra], mc[rb]) > 0.25 * n_total:
@@ -951,7 +953,13 @@ def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths,
     na, nb = _noise_of(pa, focal, noise), _noise_of(pb, focal, noise)
     # Highly curved small surfaces (a 6 cm sphere) draw Ückermann edges everywhere;
     # two pieces that both show their curvature in the plane RMS may join anyway.
+    # The contact's own two segments must show it too: two unions of many shards (a
+    # whole can side, a whole ball) are curved by their size, and a few pixel pairs
+    # where the ball touches the can would join them.
     bent = pa.rms_m >= 1.5 * na and pb.rms_m >= 1.5 * nb
+    if bent and pieces is not None:
+        bent = all(q is not None and q.rms_m >= 1.5 * _noise_of(q, focal, noise)
+                   for q in pieces)
     if not (sm >= (1.0 - p.smooth_fraction) * tot or bent):
         return False
     s_eff = max(na, nb, pa.rms_m, pb.rms_m)
@@ -1008,7 +1016,7 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
                     and _coplanar(pa, pb, coplanar_deg, focal, noise, p))
         else:
             join = _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total,
-                                widths, focal, noise, p)
+                                widths, focal, noise, p, pieces=(planes[a], planes[b]))
         if join:
             uf.union(ra, rb)
             r = uf.find(ra)
@@ -1080,7 +1088,7 @@ def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
 
 def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moments, is_support,
                       cloud, focal, noise, p, min_share: float = 0.5):
-    """Split curved regions whose segments form depth-separated groups (occlusions).
+    """Split object regions whose segments form separated groups (occlusions, gaps).
 
     Two balls, or a ball and a can, seen one behind the other can be joined into one
     curved region when a few pixel pairs along their image contact look smooth.  The
@@ -1091,6 +1099,13 @@ def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moment
     is not linked to the rest becomes a region of its own (the smaller groups stay
     with the largest).
 
+    The tops of two objects of the same height, one behind the other, lie on one
+    plane and count as adjacent across the strip of the far object's front face
+    between them (``_adjacency`` pairs pixels up to the edge-band width apart), so
+    :func:`_merge` joins them.  Two segments of one planar face touch (growth fills
+    the edge bands between them), so the segments of a planar object region are
+    linked by at least 3 pixel pairs 1 or 2 px apart, and split the same way.
+
     Returns
     -------
     tuple
@@ -1098,8 +1113,7 @@ def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moment
         appended.
     """
     nreg = len(reg_planes)
-    cand = np.array([pl is not None and bool(reg_curved[r]) and not is_support[r]
-                     for r, pl in enumerate(reg_planes)])
+    cand = np.array([pl is not None and not is_support[r] for r, pl in enumerate(reg_planes)])
     nseg = len(region_of)
     segs_of = {r: np.flatnonzero(region_of == r) for r in np.flatnonzero(cand)}
     segs_of = {r: v for r, v in segs_of.items() if len(v) >= 2}
@@ -1108,6 +1122,7 @@ def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moment
     in_cand = np.zeros(nseg + 1, bool)
     for v in segs_of.values():
         in_cand[v] = True
+    curved_of = np.asarray(reg_curved, bool)[region_of]     # per segment: its region's
     ok = in_cand[seg] & (seg >= 0)               # seg -1 -> in_cand[-1], the spare slot
     rows = np.flatnonzero(ok.any(axis=1))
     cols = np.flatnonzero(ok.any(axis=0))
@@ -1125,12 +1140,14 @@ def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moment
             tol = 3.0 * np.sqrt(2.0) * effective_sigma_m(za, focal, noise) + 3.0 * dist * za / focal
             x, y = la[m].astype(np.int64), lb[m].astype(np.int64)
             keys.append(np.minimum(x, y) * (1 << 31) + np.maximum(x, y))
-            cont.append(np.abs(zb - za) <= tol)
-    if not keys:
-        return labels, region_of, reg_planes, reg_curved, reg_moments
-    uk, inv = np.unique(np.concatenate(keys), return_inverse=True)
-    tot = np.bincount(inv)
-    good = np.bincount(inv, np.concatenate(cont).astype(np.float64))
+            # planar regions: the contact itself links (the depth test is for curved ones)
+            cont.append((np.abs(zb - za) <= tol) | ~curved_of[x])
+    # no pixel pairs at all: every segment is a group of its own
+    uk, inv = np.unique(np.concatenate(keys) if keys else np.zeros(0, np.int64),
+                        return_inverse=True)
+    tot = np.bincount(inv, minlength=len(uk))
+    good = np.bincount(inv, np.concatenate(cont).astype(np.float64) if cont else None,
+                       minlength=len(uk))
     scnt = np.bincount(seg[seg >= 0], minlength=nseg)
     zs = np.array([max(float(reg_planes[region_of[x]].centroid_m[2]), 0.1) for x in range(nseg)])
     small = scnt < (p.min_face_m * focal / zs) ** 2
@@ -1204,8 +1221,9 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     (two faces of a box meeting at a crease leave a residual of a fraction of their
     width).  Pairs are tried by contact length, largest first, until nothing joins.
 
-    First (given the segment labels ``seg``), curved regions that are two
-    objects, one seen behind the other, are split (:func:`_split_occlusions`).
+    First (given the segment labels ``seg``), object regions that are two
+    objects, one seen behind the other (two balls; two tops on one plane), are
+    split (:func:`_split_occlusions`).
 
     Returns
     -------
@@ -1318,12 +1336,7 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             bound = min(bound, _JOIN_NOISE_FACTOR * min(scale(a), scale(b)))
             if _join_hopeless(failed.get((a, b)), n_ab, bound):
                 continue
-            cs = CurvedSegment(id=-1, points_m=q[okp], normals=nn[okp], pixels=None)
-            try:
-                cs = fit_curved(cs, noise)
-            except WreathError:
-                continue
-            fit = cs.sphere if cs.sphere is not None else cs.cylinder
+            fit = _primitive_of(q[okp], nn[okp], fit_curved, noise)
             if fit is None:
                 continue
             if fit.rms_m > bound:
@@ -1436,6 +1449,20 @@ def _surface_distance(prim, q: np.ndarray) -> np.ndarray:
     return np.abs(np.linalg.norm(v - np.outer(v @ prim.axis, prim.axis), axis=1) - prim.radius_m)
 
 
+def _primitive_of(q: np.ndarray, nn: np.ndarray, fit_curved, noise):
+    """The better of a sphere and a cylinder through points ``q`` with normals ``nn``.
+
+    :func:`perception.ransac.fit_curved` on finite points (metres) and unit normals;
+    its sphere when it has one, else its cylinder; None when it fits neither or
+    raises a :class:`~perception.errors.WreathError` (too few or degenerate points).
+    """
+    try:
+        cs = fit_curved(CurvedSegment(id=-1, points_m=q, normals=nn, pixels=None), noise)
+    except WreathError:
+        return None
+    return cs.sphere if cs.sphere is not None else cs.cylinder
+
+
 def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_curved, focal,
                   noise, p, max_fit_points: int = 1500) -> dict:
     """Mark single flat-looking regions curved where a cylinder or sphere clearly fits them.
@@ -1484,12 +1511,7 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
         # RMS); a sliver of a neighbouring face across a crease puts it in a few pixels
         if 1.4826 * float(np.median(np.abs(q[okp] @ pl.normal + pl.offset_m))) < 0.85 * pl.rms_m:
             continue
-        try:
-            cs = fit_curved(CurvedSegment(id=-1, points_m=q[okp], normals=nn[okp], pixels=None),
-                            noise)
-        except WreathError:
-            continue
-        fit = cs.sphere if cs.sphere is not None else cs.cylinder
+        fit = _primitive_of(q[okp], nn[okp], fit_curved, noise)
         if fit is None:
             continue
         if fit.rms_m <= 1.1 * sig and fit.rms_m <= 0.8 * pl.rms_m and \

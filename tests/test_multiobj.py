@@ -201,7 +201,7 @@ def test_pieces_fit_rejects_a_flat_piece_off_the_primitive():
 def test_bench_matched_faces_forgive_the_countable_bound_only():
     # bench/perception.py: a face found but with 303 px after segmentation (truth 413 px,
     # countable) fails the count on each side and passes the pixel matching; two objects
-    # joined fail both
+    # joined fail both (seed 3083: two boxes; 3008, a can and a ball, is no longer joined)
     import importlib.util
     import sys
     from pathlib import Path
@@ -213,8 +213,58 @@ def test_bench_matched_faces_forgive_the_countable_bound_only():
         spec.loader.exec_module(mod)
     finally:
         sys.path.remove(str(bench))
-    for seed, strict, matched in ((1055, False, True), (3008, False, False), (1000, True, True)):
+    for seed, strict, matched in ((1055, False, True), (3083, False, False), (1000, True, True)):
         scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
         seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
         r = mod.evaluate(scan, seg)
         assert (r["all"], r["all_matched"]) == (strict, matched), (seed, r["causes"])
+
+
+@pytest.mark.parametrize("seed, kinds", [
+    (1064, ["cube", "prism", "sphere"]),   # a cube's top and a prism's top, one plane
+    (3065, ["box", "prism", "sphere"]),    # a prism's top and a box's top: were one object
+])
+def test_tops_of_the_same_height_one_behind_the_other_stay_apart(seed, kinds):
+    # Two objects of the same height seen one behind the other: their tops lie on one
+    # plane and pair up across the far object's front strip; each top stays a face of
+    # its own object (not one face of two objects).
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    assert sorted(o["kind"] for o in scan.truth["objects"]) == kinds
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    assert None not in got and len(set(got)) == 3
+    assert len(seg.objects) == 3
+    measured = np.isfinite(scan.depth_m)
+    fid = seg.maps["face_ids"]
+    tops = []
+    for o, det in zip(scan.truth["objects"], got):
+        if o["kind"] == "sphere":
+            continue
+        # the truth face seen facing up (normal along the support's; the bottom has the
+        # same camera-facing normal and no pixels)
+        ns = np.asarray(scan.truth["support"]["normal"])
+        up = max(o["faces"], key=lambda f: (round(float(np.dot(f["normal"], ns)), 2), f["pixels"]))
+        m = (scan.face_ids == up["id"]) & measured
+        ids, cnt = np.unique(fid[m][fid[m] >= 0], return_counts=True)
+        top = int(ids[np.argmax(cnt)])
+        assert top in {f.id for f in seg.objects[det].faces}
+        tops.append(top)
+    assert len(set(tops)) == 2
+
+
+@pytest.mark.parametrize("seed, kinds", [
+    (7071, ["cylinder", "sphere", "sphere"]),   # a ball against a can: 5 pixel pairs
+    (7058, ["sphere", "sphere", "sphere"]),     # two balls touching in the image
+])
+def test_curved_unions_do_not_join_at_a_few_folded_pixels(seed, kinds):
+    # Two unions of shards (a whole can side, a whole ball) are curved by their size;
+    # a smooth join past the raw edges needs the two segments at the contact to be
+    # curved themselves, so a can and a ball touching at a few pixels stay apart.
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    assert sorted(o["kind"] for o in scan.truth["objects"]) == kinds
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    assert None not in got and len(set(got)) == 3
+    assert len(seg.objects) == 3
+    for o in seg.objects:
+        assert len(o.curved) == 1
