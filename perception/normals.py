@@ -448,15 +448,24 @@ def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     """Normals from the depth; with ``channels`` also their contiguous x, y, z images."""
     # Only the bounding box of the valid pixels plus a margin (differences, window and
     # median reach) is computed: outside it every pixel is missing, so nothing changes.
+    # The rows are always cut to the box (whole rows are a contiguous view, no copy);
+    # the columns only when that saves a tenth of the width (a column crop is a copy).
     h, w = z.shape
     margin = 2 * r + win + 4
     rows = np.flatnonzero(valid.any(axis=1))
-    cols = np.flatnonzero(valid[rows[0]:rows[-1] + 1].any(axis=0))
     y0, y1 = max(int(rows[0]) - margin, 0), min(int(rows[-1]) + 1 + margin, h)
+    cols = np.flatnonzero(valid[y0:y1].any(axis=0))
     x0, x1 = max(int(cols[0]) - margin, 0), min(int(cols[-1]) + 1 + margin, w)
-    # the channels are written straight into NaN images of the full size
-    chans = [np.full((h, w), np.nan, dtype=np.float32) for _ in range(3)]
-    if (y1 - y0) * (x1 - x0) > 0.9 * h * w or min(y1 - y0, x1 - x0) <= 2 * r:
+    if (x1 - x0) > 0.9 * w:
+        x0, x1 = 0, w
+    if min(y1 - y0, x1 - x0) <= 2 * r:
+        y0, y1, x0, x1 = 0, h, 0, w
+    # The channels are written straight into full-size images; only the pixels the
+    # normals do not reach (r px inside the computed box, and outside it) are set to NaN.
+    chans = [np.empty((h, w), dtype=np.float32) for _ in range(3)]
+    for c in chans:
+        _fill_outside(c, y0 + r, y1 - r, x0 + r, x1 - r, np.nan)
+    if (y0, y1, x0, x1) == (0, h, 0, w):
         _normals_box(z, valid, intrinsics, noise, prefilter, r, win, 0, 0, chans)
     else:
         _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
@@ -464,6 +473,20 @@ def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
                      prefilter, r, win, y0, x0, chans)
     out = cv2.merge(chans)
     return (out, chans) if channels else out
+
+
+def _fill_outside(img: np.ndarray, y0: int, y1: int, x0: int, x1: int, value) -> None:
+    """Set ``img`` to ``value`` outside the box ``[y0, y1) x [x0, x1)`` (in place)."""
+    h, w = img.shape[:2]
+    y0, y1 = min(max(y0, 0), h), min(max(y1, 0), h)
+    x0, x1 = min(max(x0, 0), w), min(max(x1, 0), w)
+    if y1 <= y0 or x1 <= x0:
+        img[...] = value
+        return
+    img[:y0] = value
+    img[y1:] = value
+    img[y0:y1, :x0] = value
+    img[y0:y1, x1:] = value
 
 
 def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
