@@ -740,7 +740,6 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
     NX, NY, NZ = (np.ascontiguousarray(c).reshape(-1) for c in nchans)
     ef = e_norm.reshape(-1)
     sf = seg.reshape(-1)
-    keys, smooth = [], []
     k3 = np.float32(3.0 * np.sqrt(2.0))
     # Every pair involves a segment other than the largest (the support, mostly): the
     # pairs lie within gap_px of the bounding box of the other segments' pixels.
@@ -762,6 +761,10 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
     # no bool temporaries): different segments, both labelled
     labelled = (crop >= 0).view(np.uint8)
     crop_c = crop.astype(np.int16) if nseg < 32767 else crop
+    # The pixel pairs of all steps and directions are gathered first (flat indices of
+    # both ends, the step's length and the midpoint offset), in the loop's order, and
+    # tested together: the same element-wise arithmetic in a few long passes.
+    ias, offs, dists, mids = [], [], [], []
     for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
         for a, b, dist in _shift_pairs(crop, step):
             m = cv2.compare(crop_c[a], crop_c[b], cv2.CMP_NE)
@@ -771,37 +774,46 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
             if nz is None:
                 continue
             nz = nz.reshape(-1, 2).astype(np.int64)
-            ys = nz[:, 1] + oy
-            xs = nz[:, 0] + ox
-            ia = (ys + a[0].start) * w + (xs + a[1].start)
-            off = (b[0].start - a[0].start) * w + (b[1].start - a[1].start)
-            ib = ia + off
-            dx = X[ib] - X[ia]
-            dy = Y[ib] - Y[ia]
-            dz = Z[ib] - Z[ia]
-            za = Z[ia]
-            tol = k3 * effective_sigma_m(za, focal, noise).astype(np.float32) \
-                + np.float32(dist / focal) * za
-            ca = np.abs(NX[ia] * dx + NY[ia] * dy + NZ[ia] * dz)
-            cb = np.abs(NX[ib] * dx + NY[ib] * dy + NZ[ib] * dz)
-            cont = np.maximum(ca, cb) <= tol  # a missing normal at either end: False
-            if not cont.any():
-                continue
-            ia, ib = ia[cont], ib[cont]
-            x, y = sf[ia].astype(np.int64), sf[ib].astype(np.int64)
-            lo, hi = np.minimum(x, y), np.maximum(x, y)
-            keys.append(lo * (1 << 31) + hi)
-            # smooth: neither end nor the midpoint is a raw normal edge
-            sm = ~(ef[ia] | ef[ib])
+            ia = nz[:, 1] + (oy + a[0].start)
+            ia *= w
+            ia += nz[:, 0] + (ox + a[1].start)
+            ias.append(ia)
+            offs.append((b[0].start - a[0].start) * w + (b[1].start - a[1].start))
+            dists.append(np.float32(dist / focal))
+            # the midpoint of a longer step (adjacent pixels have none)
             if step > 1:
                 ddy = int(np.sign(b[0].start - a[0].start)) * (step // 2)
                 ddx = int(np.sign(b[1].start - a[1].start)) * (step // 2)
-                im = ia + ddy * w + ddx
-                sm &= ~ef[im] & (NX[im] == NX[im])  # a real normal there
-            smooth.append(sm)
-    if not keys:
+                mids.append(ddy * w + ddx)
+            else:
+                mids.append(None)
+    if not ias:
         return {}
-    uk, tot, sm = _pair_counts(np.concatenate(keys), np.concatenate(smooth))
+    lens = [len(v) for v in ias]
+    ia = np.concatenate(ias)
+    ib = ia + np.repeat(np.array(offs, np.int64), lens)
+    dx = X[ib] - X[ia]
+    dy = Y[ib] - Y[ia]
+    dz = Z[ib] - Z[ia]
+    za = Z[ia]
+    tol = k3 * effective_sigma_m(za, focal, noise).astype(np.float32) \
+        + np.repeat(np.array(dists, np.float32), lens) * za
+    ca = np.abs(NX[ia] * dx + NY[ia] * dy + NZ[ia] * dz)
+    cb = np.abs(NX[ib] * dx + NY[ib] * dy + NZ[ib] * dz)
+    cont = np.maximum(ca, cb) <= tol  # a missing normal at either end: False
+    has_mid = np.repeat(np.array([m_ is not None for m_ in mids]), lens)
+    mid_off = np.repeat(np.array([0 if m_ is None else m_ for m_ in mids], np.int64), lens)
+    ia, ib, has_mid, mid_off = ia[cont], ib[cont], has_mid[cont], mid_off[cont]
+    if len(ia) == 0:
+        return {}
+    x, y = sf[ia].astype(np.int64), sf[ib].astype(np.int64)
+    lo, hi = np.minimum(x, y), np.maximum(x, y)
+    keys = lo * (1 << 31) + hi
+    # smooth: neither end nor the midpoint is a raw normal edge
+    sm = ~(ef[ia] | ef[ib])
+    im = (ia + mid_off)[has_mid]
+    sm[has_mid] &= ~ef[im] & (NX[im] == NX[im])  # a real normal there
+    uk, tot, sm = _pair_counts(keys, sm)
     return {(int(k >> 31), int(k & ((1 << 31) - 1))): (int(t), int(s))
             for k, t, s in zip(uk, tot, sm)}
 

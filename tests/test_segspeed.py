@@ -504,3 +504,60 @@ def test_noise_median_equals_numpy_median():
         assert a == b and type(a) is type(b)
         a64 = np.median(d.astype(np.float64))
         assert a64 == _median_finite(d.astype(np.float64))
+
+
+def _adjacency_per_step(seg, chans, nchans, e_norm, focal, noise, gap_px):
+    """:func:`perception.segment._adjacency`'s definition, one shift at a time on the image."""
+    from perception.segment import _shift_pairs
+    h, w = seg.shape
+    X, Y, Z = chans
+    NX, NY, NZ = (np.ascontiguousarray(c).reshape(-1) for c in nchans)
+    ef, sf = e_norm.reshape(-1), seg.reshape(-1)
+    flat = np.arange(h * w).reshape(h, w)
+    k3 = np.float32(3.0 * np.sqrt(2.0))
+    out: dict = {}
+    for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
+        for a, b, dist in _shift_pairs(seg, step):
+            m = (seg[a] != seg[b]) & (seg[a] >= 0) & (seg[b] >= 0)
+            ia, ib = flat[a][m], flat[b][m]
+            dx, dy, dz = X[ib] - X[ia], Y[ib] - Y[ia], Z[ib] - Z[ia]
+            za = Z[ia]
+            tol = k3 * effective_sigma_m(za, focal, noise).astype(np.float32) \
+                + np.float32(dist / focal) * za
+            ca = np.abs(NX[ia] * dx + NY[ia] * dy + NZ[ia] * dz)
+            cb = np.abs(NX[ib] * dx + NY[ib] * dy + NZ[ib] * dz)
+            cont = np.maximum(ca, cb) <= tol
+            ia, ib = ia[cont], ib[cont]
+            sm = ~(ef[ia] | ef[ib])
+            if step > 1:
+                im = ia + int(np.sign(b[0].start - a[0].start)) * (step // 2) * w \
+                    + int(np.sign(b[1].start - a[1].start)) * (step // 2)
+                sm &= ~ef[im] & np.isfinite(NX[im])
+            for x, y, s in zip(sf[ia], sf[ib], sm):
+                key = (int(min(x, y)), int(max(x, y)))
+                t, c = out.get(key, (0, 0))
+                out[key] = (t + 1, c + int(s))
+    return out
+
+
+@pytest.mark.parametrize("scene", [0, 1])
+def test_adjacency_batched_equals_per_step(scene, box_scan):
+    """All shifts' pixel pairs tested in one pass give the per-shift loop's counts."""
+    import perception.segment as seg_mod
+    scan = box_scan if scene == 0 else random_scene(3, n_objects=3)
+    got, args = [], []
+    orig = seg_mod._adjacency
+
+    def spy(*a, **k):
+        args.append(a)
+        got.append(orig(*a, **k))
+        return got[-1]
+
+    seg_mod._adjacency = spy
+    try:
+        segment_depth(scan.cloud(), scan.intrinsics, params={"outlines": False})
+    finally:
+        seg_mod._adjacency = orig
+    seg, chans, nchans, e_norm, focal, noise, gap = args[0][:7]
+    want = _adjacency_per_step(seg, chans, nchans, e_norm, focal, noise, gap)
+    assert len(want) >= 3 and got[0] == want
