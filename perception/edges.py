@@ -244,7 +244,7 @@ def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
 
 def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
                 noise: SensorNoise = KINECT_V1_NOISE, k_sigma: float = 3.0,
-                max_step_px: int = 2) -> np.ndarray:
+                max_step_px: int = 2, valid: np.ndarray | None = None) -> np.ndarray:
     """Depth-jump edges: both sides of every depth difference a surface cannot make.
 
     Pixels x, x + d (|d| up to ``max_step_px`` in the 4 axis and diagonal
@@ -261,6 +261,9 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     k_sigma : float
         How many noise standard deviations a jump must exceed.
     max_step_px : int
+    valid : ndarray (H, W) bool or None
+        ``isfinite(depth_m) & (depth_m > 0)`` when the caller has it already (it is
+        not checked).
 
     Returns
     -------
@@ -270,7 +273,8 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     if z.ndim != 2:
         raise ParameterError(f"depth_m must be 2-D, got shape {z.shape}")
     h, w = z.shape
-    valid = np.isfinite(z) & (z > 0)
+    if valid is None or valid.shape != z.shape:
+        valid = np.isfinite(z) & (z > 0)
     box = _valid_box(valid)
     if box is None or box != (0, h, 0, w):
         # a missing pixel never makes a jump: work on the box of valid pixels
@@ -278,7 +282,7 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
         if box is not None:
             y0, y1, x0, x1 = box
             out[y0:y1, x0:x1] = depth_edges(z[y0:y1, x0:x1], focal_px, noise, k_sigma,
-                                            max_step_px)
+                                            max_step_px, valid=valid[y0:y1, x0:x1])
         return out
     # no missing pixel but NaN (the usual case): the smallest valid depth is the NaN-ignoring
     # minimum, without gathering the valid pixels

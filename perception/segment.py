@@ -379,6 +379,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     """
     p = SegmentParams.from_any(params)
     _NOISE_CACHE.clear()
+    _DEPTH_MEDIAN.clear()
     noise_in = noise
     cloud = np.asarray(cloud_hw3, dtype=np.float32)
     if cloud.ndim != 3 or cloud.shape[2] != 3:
@@ -432,11 +433,11 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # 2. raw edges -------------------------------------------------------------------------
     stride = _edge_stride(ninfo)
     e_norm = normal_edges(normals, p.tau, p.edge_steps, stride=stride, channels=nchans)
-    zmed = _median_finite(z[::4, ::4])
+    zmed = _depth_median(z)
     # A crease of the smallest face draws a band min_face long and 2 steps wide.
     speck_px = 0.5 * (p.min_face_m * focal / max(zmed, 0.1)) * 2 * p.edge_steps * stride
     e_norm = remove_specks(e_norm, speck_px)
-    e_depth = depth_edges(z, focal, noise, p.jump_sigma)
+    e_depth = depth_edges(z, focal, noise, p.jump_sigma, valid=valid)
     e_raw = e_norm | e_depth
     maps["edges"] = e_raw
     maps["edges_normal"] = e_norm
@@ -543,6 +544,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     maps["face_ids"] = face_ids
     maps["objects"] = object_ids
     maps["lines"] = lines_map
+    _DEPTH_MEDIAN.clear()
     lap("objects")
     timings["total"] = round((clock() - t_all) * 1000.0, 3)
     return Segmentation(support=support_plane, objects=tuple(objects), shape=(h, w), maps=maps,
@@ -607,7 +609,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     if n <= 1:
         return seg, nseg, []
     # the blobs' pixels (raster order) and their blob index 0..n-2, found once
-    idx = np.flatnonzero(lab)
+    idx = np.flatnonzero(free)               # the pixels with lab > 0, raster order
     labf = lab.reshape(-1)[idx] - 1
     area = stats[1:, cv2.CC_STAT_AREA]
     zs = np.bincount(labf, chans[2][idx], minlength=n - 1)
@@ -2040,11 +2042,29 @@ def _holes(valid, focal, z, p):
     """
     inval = (~valid).view(np.uint8) if valid.dtype == bool else (~valid).astype(np.uint8)
     n, lab, stats, _ = _cc_stats(np.ascontiguousarray(inval), 8)
-    zmed = _median_finite(z[::4, ::4])
+    zmed = _depth_median(z)
     dropout_px = max((0.5 * p.min_face_m * focal / max(zmed, 0.1)) ** 2, 9.0)
     keep = np.arange(n, dtype=np.int32)
     keep[1:][stats[1:, cv2.CC_STAT_AREA] <= dropout_px] = 0
     return lab, stats, keep
+
+
+#: The last :func:`_depth_median`: ``[depth image, value]`` (segment_depth's edge stage
+#: and :func:`_holes` take the same one); emptied at the start and end of segment_depth.
+_DEPTH_MEDIAN: list = []
+
+
+def _depth_median(z: np.ndarray) -> float:
+    """Median of the finite depths of every 4th row and column of ``z`` (metres, 1.0 if none).
+
+    The value for the image taken last is kept (compared by identity; the entry holds the
+    image, so its id cannot be reused while it lives).
+    """
+    if _DEPTH_MEDIAN and _DEPTH_MEDIAN[0] is z:
+        return _DEPTH_MEDIAN[1]
+    value = _median_finite(z[::4, ::4])
+    _DEPTH_MEDIAN[:] = [z, value]
+    return value
 
 
 def _median_finite(a: np.ndarray, default: float = 1.0) -> float:

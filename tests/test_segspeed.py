@@ -561,3 +561,27 @@ def test_adjacency_batched_equals_per_step(scene, box_scan):
     seg, chans, nchans, e_norm, focal, noise, gap = args[0][:7]
     want = _adjacency_per_step(seg, chans, nchans, e_norm, focal, noise, gap)
     assert len(want) >= 3 and got[0] == want
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_depth_edges_with_the_callers_valid_mask_equal_without(seed):
+    rng = np.random.default_rng(seed)
+    z = (1.0 + 0.2 * rng.random((90, 120))).astype(np.float32)
+    z[30:50, 40:80] -= 0.3                                   # a step: jumps
+    z[rng.random(z.shape) < 0.05] = np.nan
+    z[:7] = np.nan                                           # a missing band: the box path
+    z[60, 5] = 0.0                                           # missing as 0 (not NaN)
+    valid = np.isfinite(z) & (z > 0)
+    want = depth_edges(z, 525.0)
+    assert want.any() and np.array_equal(depth_edges(z, 525.0, valid=valid), want)
+
+
+def test_depth_median_is_kept_for_the_same_image_only():
+    from perception.segment import _DEPTH_MEDIAN, _depth_median, _median_finite
+    a = np.full((40, 40), 2.0, np.float32)
+    b = np.full((40, 40), 3.0, np.float32)
+    assert _depth_median(a) == 2.0 and _depth_median(b) == 3.0 and _depth_median(a) == 2.0
+    assert _DEPTH_MEDIAN[0] is a
+    _DEPTH_MEDIAN.clear()
+    assert _depth_median(np.full((8, 8), np.nan, np.float32)) == _median_finite(np.zeros(0)) == 1.0
+    _DEPTH_MEDIAN.clear()
