@@ -585,16 +585,18 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, norma
     near = seg_of_zero[lab.reshape(-1)[ci] - 1]
     nrm = np.array([pl.normal if pl is not None else (np.nan,) * 3 for pl in planes])
     off = np.array([pl.offset_m if pl is not None else np.nan for pl in planes])
-    pts = cloud.reshape(-1, 3)[ci].astype(np.float64)
-    d = np.abs(np.einsum("ij,ij->i", pts, nrm[near]) + off[near])
+    # (N, 3) row gathers by take (3x faster than fancy indexing, the same rows)
+    nrm_near = nrm.take(near, axis=0)
+    pts = cloud.reshape(-1, 3).take(ci, axis=0).astype(np.float64)
+    d = np.abs(np.einsum("ij,ij->i", pts, nrm_near) + off[near])
     zz = pts[:, 2]
     thr = grow_sigma * effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
     ok = d <= thr
     if normals is not None:
         # a pixel whose own normal turns away from the plane by more than 45 deg belongs
         # to another face (a narrow one wholly inside the edge band), not to this plane
-        nn = normals.reshape(-1, 3)[ci].astype(np.float64)
-        cosn = np.einsum("ij,ij->i", nn, nrm[near])
+        nn = normals.reshape(-1, 3).take(ci, axis=0).astype(np.float64)
+        cosn = np.einsum("ij,ij->i", nn, nrm_near)
         ok &= ~(cosn < np.cos(np.deg2rad(45.0)))   # NaN normals do not veto
     out = seg.copy().reshape(-1)
     out[ci[ok]] = near[ok]
