@@ -377,16 +377,13 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
     -------
     ndarray (H, W) bool
     """
-    lab = np.asarray(labels).astype(np.int32)
+    lab = np.asarray(labels).astype(np.int32, copy=False)
     h, w = lab.shape
     c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     k = len(c)
     out = np.zeros((h, w), bool)
     if k < 2:
         return out
-    # table of dot products with a neutral row/column (1.0) for "missing" (index k)
-    g = np.ones((k + 1, k + 1))
-    g[:k, :k] = c @ c.T
     ker = np.ones((2 * steps + 1, 2 * steps + 1), np.uint8)
     if k < 255:
         # Only a pixel with another valid label within ``steps`` (a missing neighbour is
@@ -398,6 +395,11 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
         near = cv2.compare(cv2.dilate(hi, ker), hi, cv2.CMP_NE)
         cv2.bitwise_or(near, cv2.compare(cv2.erode(lo, ker), hi, cv2.CMP_NE), dst=near)
         near = near.view(bool)
+        near &= lab >= 0
+        # the labels + 1 (0 = missing) are the table index: the neutral row/column is 0
+        g = np.ones((k + 1, k + 1))
+        g[1:, 1:] = c @ c.T
+        labp = cv2.copyMakeBorder(hi, steps, steps, steps, steps, cv2.BORDER_CONSTANT, value=0)
     else:
         change = np.zeros((h, w), np.uint8)
         change[:, 1:] |= lab[:, 1:] != lab[:, :-1]
@@ -405,20 +407,22 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
         change[1:, :] |= lab[1:, :] != lab[:-1, :]
         change[:-1, :] |= lab[1:, :] != lab[:-1, :]
         near = cv2.dilate(change, ker) > 0
-    near &= lab >= 0
-    # Labels padded by ``steps`` with the neutral index k: neighbours are flat offsets,
+        near &= lab >= 0
+        # table of dot products with a neutral row/column (1.0) for "missing" (index k)
+        g = np.ones((k + 1, k + 1))
+        g[:k, :k] = c @ c.T
+        labp = cv2.copyMakeBorder(np.where(lab >= 0, lab, k).astype(np.int32), steps, steps,
+                                  steps, steps, cv2.BORDER_CONSTANT, value=k)
+    # Labels padded by ``steps`` with the neutral index: neighbours are flat offsets,
     # gathered without bounds checks; the pair (li, lj) is one index into the table.
-    labp = cv2.copyMakeBorder(np.where(lab >= 0, lab, k).astype(np.int32), steps, steps, steps,
-                              steps, cv2.BORDER_CONSTANT, value=k)
     wp = w + 2 * steps
-    near_p = np.zeros(labp.shape, bool)
-    near_p[steps:steps + h, steps:steps + w] = near
-    idx = np.flatnonzero(near_p)
-    if len(idx) == 0:
+    idx0 = np.flatnonzero(near)
+    if len(idx0) == 0:
         return out
+    idx = idx0 + (idx0 // w) * (2 * steps) + (steps * wp + steps)   # padded flat index
     flat = labp.reshape(-1)
     gf = g.reshape(-1)
-    row = flat[idx] * (k + 1)
+    row = flat[idx].astype(np.int64) * (k + 1)
     best = np.full(len(idx), np.inf)
     for dy, dx in DIRECTIONS:
         for sgn in (1, -1):
@@ -428,9 +432,8 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
                 acc += gf[row + flat[idx + i * off]]
             acc /= steps
             np.minimum(best, acc, out=best)
-    out_p = np.zeros(labp.shape, bool)
-    out_p.reshape(-1)[idx] = best < tau
-    return out_p[steps:steps + h, steps:steps + w].copy()
+    out.reshape(-1)[idx0] = best < tau
+    return out
 
 
 #: Table types that :func:`_lookup` sends through ``cv2.LUT`` (no 64-bit integers there).

@@ -183,7 +183,7 @@ def _label_edges_direct(lab, centers, tau, steps):
     return (best < tau) & (lab >= 0) & (k >= 2)
 
 
-@pytest.mark.parametrize("k", [2, 5])
+@pytest.mark.parametrize("k", [2, 5, 300])
 @pytest.mark.parametrize("steps", [1, 3])
 def test_label_edges_equal_definition(k, steps):
     rng = np.random.default_rng(k + steps)
