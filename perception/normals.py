@@ -508,15 +508,17 @@ def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     thr += c0
     box = dict(ddepth=-1, ksize=(win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
     der = []
+    vu8 = valid.view(np.uint8)
     for axis in (1, 0):
+        # 1 where both ends are valid (uint8 AND of the 0/1 masks) and |d| <= thr (255/0)
         if axis == 1:
             d = cv2.subtract(z0[r:-r, 2 * r:], z0[r:-r, :-2 * r])
-            both = valid[r:-r, 2 * r:] & valid[r:-r, :-2 * r]
+            ok = cv2.bitwise_and(vu8[r:-r, 2 * r:], vu8[r:-r, :-2 * r])
         else:
             d = cv2.subtract(z0[2 * r:, r:-r], z0[:-2 * r, r:-r])
-            both = valid[2 * r:, r:-r] & valid[:-2 * r, r:-r]
-        both &= cv2.absdiff(d, 0.0) <= thr
-        okf = both.view(np.uint8).astype(f32)
+            ok = cv2.bitwise_and(vu8[2 * r:, r:-r], vu8[:-2 * r, r:-r])
+        cv2.bitwise_and(ok, cv2.compare(cv2.absdiff(d, 0.0), thr, cv2.CMP_LE), dst=ok)
+        okf = ok.astype(f32)
         d *= okf
         der.append((cv2.boxFilter(d, **box), cv2.boxFilter(okf, **box)))
     (su, cu), (sv, cv_) = der
