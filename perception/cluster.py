@@ -297,7 +297,7 @@ def _spread(x: np.ndarray, labels: np.ndarray, k: int):
     sums = np.stack([np.bincount(labels, x[:, i], minlength=k) for i in range(3)], 1)
     norm = np.linalg.norm(sums, axis=1)
     centers = sums / np.maximum(norm, 1e-12)[:, None]
-    cosang = np.clip(np.einsum("ij,ij->i", x, centers[labels]), -1.0, 1.0)
+    cosang = np.clip(np.einsum("ij,ij->i", x, centers.take(labels, axis=0)), -1.0, 1.0)
     sq = np.bincount(labels, np.arccos(cosang) ** 2, minlength=k)
     spread = np.rad2deg(np.sqrt(sq / np.maximum(counts, 1)))
     return centers, spread, counts
