@@ -116,10 +116,14 @@ def _score_int(normals, steps: int, stride: int, channels=None):
     if stride < 1:
         raise ParameterError(f"edge stride must be >= 1, got {stride}")
     # Missing and outside neighbours are both neutral: work on the box of valid pixels.
+    if channels is None and n.size:
+        # the channel images are cheaper to quantise and pad one by one than the
+        # interleaved normals are as a whole (the same integers)
+        channels = cv2.split(np.ascontiguousarray(n))
     if channels is not None:
         c0 = np.asarray(channels[0], np.float32)
     else:
-        c0 = cv2.extractChannel(n, 0) if n.size else n[..., 0]
+        c0 = n[..., 0]
     valid = c0 == c0
     box = _valid_box(valid)
     if box is None:
