@@ -2051,21 +2051,22 @@ def _holes(valid, focal, z, p):
     return lab, stats, keep
 
 
-#: The last :func:`_depth_median`: ``[depth image, value]`` (segment_depth's edge stage
-#: and :func:`_holes` take the same one); emptied at the start and end of segment_depth.
-_DEPTH_MEDIAN: list = []
+#: :func:`_depth_median` values of the current scan, ``{id(z): (z, value)}`` (segment_depth's
+#: edge stage and :func:`_holes` take the same one); emptied at the start and end of
+#: segment_depth.  The entry holds the image, so its id cannot be reused while it lives.
+_DEPTH_MEDIAN: dict = {}
 
 
 def _depth_median(z: np.ndarray) -> float:
     """Median of the finite depths of every 4th row and column of ``z`` (metres, 1.0 if none).
 
-    The value for the image taken last is kept (compared by identity; the entry holds the
-    image, so its id cannot be reused while it lives).
+    Taken once per depth image of the current scan (the image is compared by identity).
     """
-    if _DEPTH_MEDIAN and _DEPTH_MEDIAN[0] is z:
-        return _DEPTH_MEDIAN[1]
+    hit = _DEPTH_MEDIAN.get(id(z))
+    if hit is not None and hit[0] is z:
+        return hit[1]
     value = _median_finite(z[::4, ::4])
-    _DEPTH_MEDIAN[:] = [z, value]
+    _DEPTH_MEDIAN[id(z)] = (z, value)
     return value
 
 

@@ -581,7 +581,10 @@ def test_depth_median_is_kept_for_the_same_image_only():
     a = np.full((40, 40), 2.0, np.float32)
     b = np.full((40, 40), 3.0, np.float32)
     assert _depth_median(a) == 2.0 and _depth_median(b) == 3.0 and _depth_median(a) == 2.0
-    assert _DEPTH_MEDIAN[0] is a
+    assert _DEPTH_MEDIAN[id(a)][0] is a
+    a[:] = 5.0                               # the same image: its value is kept
+    assert _depth_median(a) == 2.0
     _DEPTH_MEDIAN.clear()
+    assert _depth_median(a) == 5.0
     assert _depth_median(np.full((8, 8), np.nan, np.float32)) == _median_finite(np.zeros(0)) == 1.0
     _DEPTH_MEDIAN.clear()
