@@ -765,10 +765,21 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
     # no bool temporaries): different segments, both labelled
     labelled = (crop >= 0).view(np.uint8)
     crop_c = crop.astype(np.int16) if nseg < 32767 else crop
-    # The pixel pairs of all steps and directions are gathered first (flat indices of
-    # both ends, the step's length and the midpoint offset), in the loop's order, and
-    # tested together: the same element-wise arithmetic in a few long passes.
-    ias, offs, dists, mids = [], [], [], []
+    # The pixel pairs of several shifts are gathered (flat indices of both ends, the
+    # step's length and the midpoint offset) and tested together in batches of about
+    # _PAIR_BATCH pairs: the same element-wise arithmetic in fewer, longer passes that
+    # still stay in the cache (one batch of the million pairs of a cluttered real scan
+    # would not).
+    batch: list = []
+    n_batch = 0
+    keys_l, smooth_l = [], []
+
+    def flush():
+        k_, s_ = _adjacent_pairs(batch, X, Y, Z, NX, NY, NZ, ef, sf, k3, focal, noise)
+        keys_l.append(k_)
+        smooth_l.append(s_)
+        batch.clear()
+
     for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
         for a, b, dist in _shift_pairs(crop, step):
             m = cv2.compare(crop_c[a], crop_c[b], cv2.CMP_NE)
@@ -781,45 +792,65 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
             ia = nz[:, 1] + (oy + a[0].start)
             ia *= w
             ia += nz[:, 0] + (ox + a[1].start)
-            ias.append(ia)
-            offs.append((b[0].start - a[0].start) * w + (b[1].start - a[1].start))
-            dists.append(np.float32(dist / focal))
+            off = (b[0].start - a[0].start) * w + (b[1].start - a[1].start)
             # the midpoint of a longer step (adjacent pixels have none)
+            mid = None
             if step > 1:
                 ddy = int(np.sign(b[0].start - a[0].start)) * (step // 2)
                 ddx = int(np.sign(b[1].start - a[1].start)) * (step // 2)
-                mids.append(ddy * w + ddx)
-            else:
-                mids.append(None)
-    if not ias:
+                mid = ddy * w + ddx
+            for s0 in range(0, len(ia), _PAIR_BATCH):
+                part = ia[s0:s0 + _PAIR_BATCH]
+                batch.append((part, off, np.float32(dist / focal), mid))
+                n_batch += len(part)
+                if n_batch >= _PAIR_BATCH:
+                    flush()
+                    n_batch = 0
+    if batch:
+        flush()
+    keys = np.concatenate(keys_l) if keys_l else np.zeros(0, np.int64)
+    if len(keys) == 0:
         return {}
-    lens = [len(v) for v in ias]
-    ia = np.concatenate(ias)
-    ib = ia + np.repeat(np.array(offs, np.int64), lens)
+    sm = np.concatenate(smooth_l)
+    uk, tot, sm = _pair_counts(keys, sm)
+    return {(int(k >> 31), int(k & ((1 << 31) - 1))): (int(t), int(s))
+            for k, t, s in zip(uk, tot, sm)}
+
+
+#: Pixel pairs tested together by :func:`_adjacency` (int64 / float32 arrays of this
+#: length stay in the L2 cache).
+_PAIR_BATCH = 1 << 15
+
+
+def _adjacent_pairs(batch, X, Y, Z, NX, NY, NZ, ef, sf, k3, focal, noise):
+    """Pair keys and smooth flags of the continuous pairs in ``batch`` (see :func:`_adjacency`).
+
+    ``batch`` holds ``(ia, off, dist / focal, mid)`` per shift: the flat indices of the
+    first ends, the flat offset to the second ends, the step length over the focal
+    length (float32) and the flat offset of the midpoint (None for adjacent pixels).
+    """
+    lens = [len(v[0]) for v in batch]
+    ia = np.concatenate([v[0] for v in batch])
+    ib = ia + np.repeat(np.array([v[1] for v in batch], np.int64), lens)
     dx = X[ib] - X[ia]
     dy = Y[ib] - Y[ia]
     dz = Z[ib] - Z[ia]
     za = Z[ia]
     tol = k3 * effective_sigma_m(za, focal, noise).astype(np.float32) \
-        + np.repeat(np.array(dists, np.float32), lens) * za
+        + np.repeat(np.array([v[2] for v in batch], np.float32), lens) * za
     ca = np.abs(NX[ia] * dx + NY[ia] * dy + NZ[ia] * dz)
     cb = np.abs(NX[ib] * dx + NY[ib] * dy + NZ[ib] * dz)
     cont = np.maximum(ca, cb) <= tol  # a missing normal at either end: False
-    has_mid = np.repeat(np.array([m_ is not None for m_ in mids]), lens)
-    mid_off = np.repeat(np.array([0 if m_ is None else m_ for m_ in mids], np.int64), lens)
+    has_mid = np.repeat(np.array([v[3] is not None for v in batch]), lens)
+    mid_off = np.repeat(np.array([0 if v[3] is None else v[3] for v in batch], np.int64), lens)
     ia, ib, has_mid, mid_off = ia[cont], ib[cont], has_mid[cont], mid_off[cont]
-    if len(ia) == 0:
-        return {}
     x, y = sf[ia].astype(np.int64), sf[ib].astype(np.int64)
-    lo, hi = np.minimum(x, y), np.maximum(x, y)
-    keys = lo * (1 << 31) + hi
+    keys = np.minimum(x, y) * (1 << 31) + np.maximum(x, y)
     # smooth: neither end nor the midpoint is a raw normal edge
     sm = ~(ef[ia] | ef[ib])
     im = (ia + mid_off)[has_mid]
     sm[has_mid] &= ~ef[im] & (NX[im] == NX[im])  # a real normal there
-    uk, tot, sm = _pair_counts(keys, sm)
-    return {(int(k >> 31), int(k & ((1 << 31) - 1))): (int(t), int(s))
-            for k, t, s in zip(uk, tot, sm)}
+    return keys, sm
 
 
 def _pair_counts(keys: np.ndarray, smooth: np.ndarray):
