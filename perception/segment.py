@@ -569,20 +569,9 @@ def _blank_maps(h, w, keep_keys=None) -> dict:
 def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None):
     """Give unlabelled valid pixels near a segment to it when they lie on its plane."""
     h, w = seg.shape
-    unl = seg < 0
-    free = valid & unl
-    if not free.any():
+    ci, near = _nearest_segment(seg, valid, grow_px)
+    if len(ci) == 0:
         return seg
-    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
-                                                labelType=cv2.DIST_LABEL_PIXEL)
-    # DIST_LABEL_PIXEL numbers the labelled (zero) pixels 1, 2, ... in raster order:
-    # their segments in that order are the lookup table
-    seg_of_zero = seg.reshape(-1)[~unl.reshape(-1)]
-    cand = free & (dist <= grow_px)
-    ci = np.flatnonzero(cand.reshape(-1))
-    if len(ci) == 0 or len(seg_of_zero) == 0:
-        return seg
-    near = seg_of_zero[lab.reshape(-1)[ci] - 1]
     nrm = np.array([pl.normal if pl is not None else (np.nan,) * 3 for pl in planes])
     off = np.array([pl.offset_m if pl is not None else np.nan for pl in planes])
     # (N, 3) row gathers by take (3x faster than fancy indexing, the same rows)
@@ -601,6 +590,54 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, norma
     out = seg.copy().reshape(-1)
     out[ci[ok]] = near[ok]
     return out.reshape(h, w)
+
+
+def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
+    """Unlabelled valid pixels within ``max_px`` of a segment, and that segment.
+
+    The nearest labelled pixel is OpenCV's (``distanceTransformWithLabels``, L2 3x3
+    chamfer, ``DIST_LABEL_PIXEL``), taken on the box of the unlabelled valid pixels
+    plus a margin: every chamfer step costs at least 0.955 and moves one pixel (two
+    for the 5x5 entries, at 2.197), so a path of length <= ``max_px`` from such a
+    pixel stays within ``ceil(max_px / 0.955)`` pixels of it, and the passes give
+    every pixel within that length of a labelled pixel the same distance and label as
+    on the whole image (the box's edge is as far as the image's).
+
+    Returns
+    -------
+    ci : ndarray (N,) int64
+        Flat indices of the pixels, ascending.
+    near : ndarray (N,)
+        The segment of each one's nearest labelled pixel.
+    """
+    h, w = seg.shape
+    unl = seg < 0
+    free = valid & unl
+    rows = np.flatnonzero(free.any(axis=1))
+    if len(rows) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    cols = np.flatnonzero(free[rows[0]:rows[-1] + 1].any(axis=0))
+    reach = int(np.ceil(max_px / 0.955)) + 3
+    y0, y1 = max(int(rows[0]) - reach, 0), min(int(rows[-1]) + 1 + reach, h)
+    x0, x1 = max(int(cols[0]) - reach, 0), min(int(cols[-1]) + 1 + reach, w)
+    if (y0, y1, x0, x1) != (0, h, 0, w):
+        unl = np.ascontiguousarray(unl[y0:y1, x0:x1])
+        free = free[y0:y1, x0:x1]
+        seg = seg[y0:y1, x0:x1]
+    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    # DIST_LABEL_PIXEL numbers the labelled (zero) pixels 1, 2, ... in raster order:
+    # their segments in that order are the lookup table
+    seg_of_zero = seg[~unl]
+    cand = free & (dist <= max_px)
+    ci = np.flatnonzero(cand)
+    if len(ci) == 0 or len(seg_of_zero) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    near = seg_of_zero[lab.reshape(-1)[ci] - 1]
+    ww = x1 - x0
+    if ww != w or y0:
+        ci = (ci // ww + y0) * w + (ci % ww + x0)
+    return ci, near
 
 
 def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):

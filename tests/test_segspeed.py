@@ -588,3 +588,30 @@ def test_depth_median_is_kept_for_the_same_image_only():
     assert _depth_median(a) == 5.0
     assert _depth_median(np.full((8, 8), np.nan, np.float32)) == _median_finite(np.zeros(0)) == 1.0
     _DEPTH_MEDIAN.clear()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nearest_segment_on_the_free_box_equals_whole_image(seed):
+    """The distance transform on the box of the free pixels gives the whole image's answer."""
+    from perception.segment import _nearest_segment
+    rng = np.random.default_rng(seed)
+    h, w = 120, 160
+    seg = _blob_labels(rng, (h, w), 5, missing=0.3, sigma=4.0)
+    valid = rng.random((h, w)) > 0.1
+    if seed == 1:                      # free pixels only in a corner: a small box
+        seg[seg < 0] = 0
+        seg[90:100, 120:135] = -1
+    if seed == 2:                      # free pixels along the image border
+        seg[seg < 0] = 1
+        seg[:, :3] = -1
+        seg[-2:] = -1
+    for max_px in (3.0, 7.5, 15.0):
+        unl = seg < 0
+        dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
+                                                    labelType=cv2.DIST_LABEL_PIXEL)
+        ci = np.flatnonzero((valid & unl & (dist <= max_px)).reshape(-1))
+        near = seg.reshape(-1)[~unl.reshape(-1)][lab.reshape(-1)[ci] - 1]
+        got_ci, got_near = _nearest_segment(seg, valid, max_px)
+        assert len(ci) > 0
+        assert np.array_equal(got_ci, ci) and np.array_equal(got_near, near)
+    assert len(_nearest_segment(np.zeros((8, 8), np.int32), np.ones((8, 8), bool), 5.0)[0]) == 0
