@@ -116,10 +116,14 @@ def _score_int(normals, steps: int, stride: int, channels=None):
     if stride < 1:
         raise ParameterError(f"edge stride must be >= 1, got {stride}")
     # Missing and outside neighbours are both neutral: work on the box of valid pixels.
+    if channels is None and n.size:
+        # the channel images are cheaper to quantise and pad one by one than the
+        # interleaved normals are as a whole (the same integers)
+        channels = cv2.split(np.ascontiguousarray(n))
     if channels is not None:
         c0 = np.asarray(channels[0], np.float32)
     else:
-        c0 = cv2.extractChannel(n, 0) if n.size else n[..., 0]
+        c0 = n[..., 0]
     valid = c0 == c0
     box = _valid_box(valid)
     if box is None:
@@ -244,7 +248,7 @@ def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
 
 def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
                 noise: SensorNoise = KINECT_V1_NOISE, k_sigma: float = 3.0,
-                max_step_px: int = 2) -> np.ndarray:
+                max_step_px: int = 2, valid: np.ndarray | None = None) -> np.ndarray:
     """Depth-jump edges: both sides of every depth difference a surface cannot make.
 
     Pixels x, x + d (|d| up to ``max_step_px`` in the 4 axis and diagonal
@@ -261,6 +265,9 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     k_sigma : float
         How many noise standard deviations a jump must exceed.
     max_step_px : int
+    valid : ndarray (H, W) bool or None
+        ``isfinite(depth_m) & (depth_m > 0)`` when the caller has it already (it is
+        not checked).
 
     Returns
     -------
@@ -270,7 +277,8 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     if z.ndim != 2:
         raise ParameterError(f"depth_m must be 2-D, got shape {z.shape}")
     h, w = z.shape
-    valid = np.isfinite(z) & (z > 0)
+    if valid is None or valid.shape != z.shape:
+        valid = np.isfinite(z) & (z > 0)
     box = _valid_box(valid)
     if box is None or box != (0, h, 0, w):
         # a missing pixel never makes a jump: work on the box of valid pixels
@@ -278,7 +286,7 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
         if box is not None:
             y0, y1, x0, x1 = box
             out[y0:y1, x0:x1] = depth_edges(z[y0:y1, x0:x1], focal_px, noise, k_sigma,
-                                            max_step_px)
+                                            max_step_px, valid=valid[y0:y1, x0:x1])
         return out
     # no missing pixel but NaN (the usual case): the smallest valid depth is the NaN-ignoring
     # minimum, without gathering the valid pixels
@@ -373,16 +381,13 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
     -------
     ndarray (H, W) bool
     """
-    lab = np.asarray(labels).astype(np.int32)
+    lab = np.asarray(labels).astype(np.int32, copy=False)
     h, w = lab.shape
     c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
     k = len(c)
     out = np.zeros((h, w), bool)
     if k < 2:
         return out
-    # table of dot products with a neutral row/column (1.0) for "missing" (index k)
-    g = np.ones((k + 1, k + 1))
-    g[:k, :k] = c @ c.T
     ker = np.ones((2 * steps + 1, 2 * steps + 1), np.uint8)
     if k < 255:
         # Only a pixel with another valid label within ``steps`` (a missing neighbour is
@@ -394,6 +399,11 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
         near = cv2.compare(cv2.dilate(hi, ker), hi, cv2.CMP_NE)
         cv2.bitwise_or(near, cv2.compare(cv2.erode(lo, ker), hi, cv2.CMP_NE), dst=near)
         near = near.view(bool)
+        near &= lab >= 0
+        # the labels + 1 (0 = missing) are the table index: the neutral row/column is 0
+        g = np.ones((k + 1, k + 1))
+        g[1:, 1:] = c @ c.T
+        labp = cv2.copyMakeBorder(hi, steps, steps, steps, steps, cv2.BORDER_CONSTANT, value=0)
     else:
         change = np.zeros((h, w), np.uint8)
         change[:, 1:] |= lab[:, 1:] != lab[:, :-1]
@@ -401,20 +411,22 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
         change[1:, :] |= lab[1:, :] != lab[:-1, :]
         change[:-1, :] |= lab[1:, :] != lab[:-1, :]
         near = cv2.dilate(change, ker) > 0
-    near &= lab >= 0
-    # Labels padded by ``steps`` with the neutral index k: neighbours are flat offsets,
+        near &= lab >= 0
+        # table of dot products with a neutral row/column (1.0) for "missing" (index k)
+        g = np.ones((k + 1, k + 1))
+        g[:k, :k] = c @ c.T
+        labp = cv2.copyMakeBorder(np.where(lab >= 0, lab, k).astype(np.int32), steps, steps,
+                                  steps, steps, cv2.BORDER_CONSTANT, value=k)
+    # Labels padded by ``steps`` with the neutral index: neighbours are flat offsets,
     # gathered without bounds checks; the pair (li, lj) is one index into the table.
-    labp = cv2.copyMakeBorder(np.where(lab >= 0, lab, k).astype(np.int32), steps, steps, steps,
-                              steps, cv2.BORDER_CONSTANT, value=k)
     wp = w + 2 * steps
-    near_p = np.zeros(labp.shape, bool)
-    near_p[steps:steps + h, steps:steps + w] = near
-    idx = np.flatnonzero(near_p)
-    if len(idx) == 0:
+    idx0 = np.flatnonzero(near)
+    if len(idx0) == 0:
         return out
+    idx = idx0 + (idx0 // w) * (2 * steps) + (steps * wp + steps)   # padded flat index
     flat = labp.reshape(-1)
     gf = g.reshape(-1)
-    row = flat[idx] * (k + 1)
+    row = flat[idx].astype(np.int64) * (k + 1)
     best = np.full(len(idx), np.inf)
     for dy, dx in DIRECTIONS:
         for sgn in (1, -1):
@@ -424,9 +436,8 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
                 acc += gf[row + flat[idx + i * off]]
             acc /= steps
             np.minimum(best, acc, out=best)
-    out_p = np.zeros(labp.shape, bool)
-    out_p.reshape(-1)[idx] = best < tau
-    return out_p[steps:steps + h, steps:steps + w].copy()
+    out.reshape(-1)[idx0] = best < tau
+    return out
 
 
 #: Table types that :func:`_lookup` sends through ``cv2.LUT`` (no 64-bit integers there).

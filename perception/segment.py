@@ -379,6 +379,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     """
     p = SegmentParams.from_any(params)
     _NOISE_CACHE.clear()
+    _DEPTH_MEDIAN.clear()
     noise_in = noise
     cloud = np.asarray(cloud_hw3, dtype=np.float32)
     if cloud.ndim != 3 or cloud.shape[2] != 3:
@@ -432,11 +433,11 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # 2. raw edges -------------------------------------------------------------------------
     stride = _edge_stride(ninfo)
     e_norm = normal_edges(normals, p.tau, p.edge_steps, stride=stride, channels=nchans)
-    zmed = _median_finite(z[::4, ::4])
+    zmed = _depth_median(z)
     # A crease of the smallest face draws a band min_face long and 2 steps wide.
     speck_px = 0.5 * (p.min_face_m * focal / max(zmed, 0.1)) * 2 * p.edge_steps * stride
     e_norm = remove_specks(e_norm, speck_px)
-    e_depth = depth_edges(z, focal, noise, p.jump_sigma)
+    e_depth = depth_edges(z, focal, noise, p.jump_sigma, valid=valid)
     e_raw = e_norm | e_depth
     maps["edges"] = e_raw
     maps["edges_normal"] = e_norm
@@ -543,6 +544,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     maps["face_ids"] = face_ids
     maps["objects"] = object_ids
     maps["lines"] = lines_map
+    _DEPTH_MEDIAN.clear()
     lap("objects")
     timings["total"] = round((clock() - t_all) * 1000.0, 3)
     return Segmentation(support=support_plane, objects=tuple(objects), shape=(h, w), maps=maps,
@@ -567,36 +569,75 @@ def _blank_maps(h, w, keep_keys=None) -> dict:
 def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None):
     """Give unlabelled valid pixels near a segment to it when they lie on its plane."""
     h, w = seg.shape
-    unl = seg < 0
-    free = valid & unl
-    if not free.any():
+    ci, near = _nearest_segment(seg, valid, grow_px)
+    if len(ci) == 0:
         return seg
-    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
-                                                labelType=cv2.DIST_LABEL_PIXEL)
-    # DIST_LABEL_PIXEL numbers the labelled (zero) pixels 1, 2, ... in raster order:
-    # their segments in that order are the lookup table
-    seg_of_zero = seg.reshape(-1)[~unl.reshape(-1)]
-    cand = free & (dist <= grow_px)
-    ci = np.flatnonzero(cand.reshape(-1))
-    if len(ci) == 0 or len(seg_of_zero) == 0:
-        return seg
-    near = seg_of_zero[lab.reshape(-1)[ci] - 1]
     nrm = np.array([pl.normal if pl is not None else (np.nan,) * 3 for pl in planes])
     off = np.array([pl.offset_m if pl is not None else np.nan for pl in planes])
-    pts = cloud.reshape(-1, 3)[ci].astype(np.float64)
-    d = np.abs(np.einsum("ij,ij->i", pts, nrm[near]) + off[near])
+    # (N, 3) row gathers by take (3x faster than fancy indexing, the same rows)
+    nrm_near = nrm.take(near, axis=0)
+    pts = cloud.reshape(-1, 3).take(ci, axis=0).astype(np.float64)
+    d = np.abs(np.einsum("ij,ij->i", pts, nrm_near) + off[near])
     zz = pts[:, 2]
     thr = grow_sigma * effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
     ok = d <= thr
     if normals is not None:
         # a pixel whose own normal turns away from the plane by more than 45 deg belongs
         # to another face (a narrow one wholly inside the edge band), not to this plane
-        nn = normals.reshape(-1, 3)[ci].astype(np.float64)
-        cosn = np.einsum("ij,ij->i", nn, nrm[near])
+        nn = normals.reshape(-1, 3).take(ci, axis=0).astype(np.float64)
+        cosn = np.einsum("ij,ij->i", nn, nrm_near)
         ok &= ~(cosn < np.cos(np.deg2rad(45.0)))   # NaN normals do not veto
     out = seg.copy().reshape(-1)
     out[ci[ok]] = near[ok]
     return out.reshape(h, w)
+
+
+def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
+    """Unlabelled valid pixels within ``max_px`` of a segment, and that segment.
+
+    The nearest labelled pixel is OpenCV's (``distanceTransformWithLabels``, L2 3x3
+    chamfer, ``DIST_LABEL_PIXEL``), taken on the box of the unlabelled valid pixels
+    plus a margin: every chamfer step costs at least 0.955 and moves one pixel (two
+    for the 5x5 entries, at 2.197), so a path of length <= ``max_px`` from such a
+    pixel stays within ``ceil(max_px / 0.955)`` pixels of it, and the passes give
+    every pixel within that length of a labelled pixel the same distance and label as
+    on the whole image (the box's edge is as far as the image's).
+
+    Returns
+    -------
+    ci : ndarray (N,) int64
+        Flat indices of the pixels, ascending.
+    near : ndarray (N,)
+        The segment of each one's nearest labelled pixel.
+    """
+    h, w = seg.shape
+    unl = seg < 0
+    free = valid & unl
+    rows = np.flatnonzero(free.any(axis=1))
+    if len(rows) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    cols = np.flatnonzero(free[rows[0]:rows[-1] + 1].any(axis=0))
+    reach = int(np.ceil(max_px / 0.955)) + 3
+    y0, y1 = max(int(rows[0]) - reach, 0), min(int(rows[-1]) + 1 + reach, h)
+    x0, x1 = max(int(cols[0]) - reach, 0), min(int(cols[-1]) + 1 + reach, w)
+    if (y0, y1, x0, x1) != (0, h, 0, w):
+        unl = np.ascontiguousarray(unl[y0:y1, x0:x1])
+        free = free[y0:y1, x0:x1]
+        seg = seg[y0:y1, x0:x1]
+    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    # DIST_LABEL_PIXEL numbers the labelled (zero) pixels 1, 2, ... in raster order:
+    # their segments in that order are the lookup table
+    seg_of_zero = seg[~unl]
+    cand = free & (dist <= max_px)
+    ci = np.flatnonzero(cand)
+    if len(ci) == 0 or len(seg_of_zero) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    near = seg_of_zero[lab.reshape(-1)[ci] - 1]
+    ww = x1 - x0
+    if ww != w or y0:
+        ci = (ci // ww + y0) * w + (ci % ww + x0)
+    return ci, near
 
 
 def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
@@ -607,7 +648,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     if n <= 1:
         return seg, nseg, []
     # the blobs' pixels (raster order) and their blob index 0..n-2, found once
-    idx = np.flatnonzero(lab)
+    idx = np.flatnonzero(free)               # the pixels with lab > 0, raster order
     labf = lab.reshape(-1)[idx] - 1
     area = stats[1:, cv2.CC_STAT_AREA]
     zs = np.bincount(labf, chans[2][idx], minlength=n - 1)
@@ -740,7 +781,6 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
     NX, NY, NZ = (np.ascontiguousarray(c).reshape(-1) for c in nchans)
     ef = e_norm.reshape(-1)
     sf = seg.reshape(-1)
-    keys, smooth = [], []
     k3 = np.float32(3.0 * np.sqrt(2.0))
     # Every pair involves a segment other than the largest (the support, mostly): the
     # pairs lie within gap_px of the bounding box of the other segments' pixels.
@@ -762,6 +802,21 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
     # no bool temporaries): different segments, both labelled
     labelled = (crop >= 0).view(np.uint8)
     crop_c = crop.astype(np.int16) if nseg < 32767 else crop
+    # The pixel pairs of several shifts are gathered (flat indices of both ends, the
+    # step's length and the midpoint offset) and tested together in batches of about
+    # _PAIR_BATCH pairs: the same element-wise arithmetic in fewer, longer passes that
+    # still stay in the cache (one batch of the million pairs of a cluttered real scan
+    # would not).
+    batch: list = []
+    n_batch = 0
+    keys_l, smooth_l = [], []
+
+    def flush():
+        k_, s_ = _adjacent_pairs(batch, X, Y, Z, NX, NY, NZ, ef, sf, k3, focal, noise)
+        keys_l.append(k_)
+        smooth_l.append(s_)
+        batch.clear()
+
     for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
         for a, b, dist in _shift_pairs(crop, step):
             m = cv2.compare(crop_c[a], crop_c[b], cv2.CMP_NE)
@@ -771,39 +826,68 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
             if nz is None:
                 continue
             nz = nz.reshape(-1, 2).astype(np.int64)
-            ys = nz[:, 1] + oy
-            xs = nz[:, 0] + ox
-            ia = (ys + a[0].start) * w + (xs + a[1].start)
+            ia = nz[:, 1] + (oy + a[0].start)
+            ia *= w
+            ia += nz[:, 0] + (ox + a[1].start)
             off = (b[0].start - a[0].start) * w + (b[1].start - a[1].start)
-            ib = ia + off
-            dx = X[ib] - X[ia]
-            dy = Y[ib] - Y[ia]
-            dz = Z[ib] - Z[ia]
-            za = Z[ia]
-            tol = k3 * effective_sigma_m(za, focal, noise).astype(np.float32) \
-                + np.float32(dist / focal) * za
-            ca = np.abs(NX[ia] * dx + NY[ia] * dy + NZ[ia] * dz)
-            cb = np.abs(NX[ib] * dx + NY[ib] * dy + NZ[ib] * dz)
-            cont = np.maximum(ca, cb) <= tol  # a missing normal at either end: False
-            if not cont.any():
-                continue
-            ia, ib = ia[cont], ib[cont]
-            x, y = sf[ia].astype(np.int64), sf[ib].astype(np.int64)
-            lo, hi = np.minimum(x, y), np.maximum(x, y)
-            keys.append(lo * (1 << 31) + hi)
-            # smooth: neither end nor the midpoint is a raw normal edge
-            sm = ~(ef[ia] | ef[ib])
+            # the midpoint of a longer step (adjacent pixels have none)
+            mid = None
             if step > 1:
                 ddy = int(np.sign(b[0].start - a[0].start)) * (step // 2)
                 ddx = int(np.sign(b[1].start - a[1].start)) * (step // 2)
-                im = ia + ddy * w + ddx
-                sm &= ~ef[im] & (NX[im] == NX[im])  # a real normal there
-            smooth.append(sm)
-    if not keys:
+                mid = ddy * w + ddx
+            for s0 in range(0, len(ia), _PAIR_BATCH):
+                part = ia[s0:s0 + _PAIR_BATCH]
+                batch.append((part, off, np.float32(dist / focal), mid))
+                n_batch += len(part)
+                if n_batch >= _PAIR_BATCH:
+                    flush()
+                    n_batch = 0
+    if batch:
+        flush()
+    keys = np.concatenate(keys_l) if keys_l else np.zeros(0, np.int64)
+    if len(keys) == 0:
         return {}
-    uk, tot, sm = _pair_counts(np.concatenate(keys), np.concatenate(smooth))
+    sm = np.concatenate(smooth_l)
+    uk, tot, sm = _pair_counts(keys, sm)
     return {(int(k >> 31), int(k & ((1 << 31) - 1))): (int(t), int(s))
             for k, t, s in zip(uk, tot, sm)}
+
+
+#: Pixel pairs tested together by :func:`_adjacency` (int64 / float32 arrays of this
+#: length stay in the L2 cache).
+_PAIR_BATCH = 1 << 15
+
+
+def _adjacent_pairs(batch, X, Y, Z, NX, NY, NZ, ef, sf, k3, focal, noise):
+    """Pair keys and smooth flags of the continuous pairs in ``batch`` (see :func:`_adjacency`).
+
+    ``batch`` holds ``(ia, off, dist / focal, mid)`` per shift: the flat indices of the
+    first ends, the flat offset to the second ends, the step length over the focal
+    length (float32) and the flat offset of the midpoint (None for adjacent pixels).
+    """
+    lens = [len(v[0]) for v in batch]
+    ia = np.concatenate([v[0] for v in batch])
+    ib = ia + np.repeat(np.array([v[1] for v in batch], np.int64), lens)
+    dx = X[ib] - X[ia]
+    dy = Y[ib] - Y[ia]
+    dz = Z[ib] - Z[ia]
+    za = Z[ia]
+    tol = k3 * effective_sigma_m(za, focal, noise).astype(np.float32) \
+        + np.repeat(np.array([v[2] for v in batch], np.float32), lens) * za
+    ca = np.abs(NX[ia] * dx + NY[ia] * dy + NZ[ia] * dz)
+    cb = np.abs(NX[ib] * dx + NY[ib] * dy + NZ[ib] * dz)
+    cont = np.maximum(ca, cb) <= tol  # a missing normal at either end: False
+    has_mid = np.repeat(np.array([v[3] is not None for v in batch]), lens)
+    mid_off = np.repeat(np.array([0 if v[3] is None else v[3] for v in batch], np.int64), lens)
+    ia, ib, has_mid, mid_off = ia[cont], ib[cont], has_mid[cont], mid_off[cont]
+    x, y = sf[ia].astype(np.int64), sf[ib].astype(np.int64)
+    keys = np.minimum(x, y) * (1 << 31) + np.maximum(x, y)
+    # smooth: neither end nor the midpoint is a raw normal edge
+    sm = ~(ef[ia] | ef[ib])
+    im = (ia + mid_off)[has_mid]
+    sm[has_mid] &= ~ef[im] & (NX[im] == NX[im])  # a real normal there
+    return keys, sm
 
 
 def _pair_counts(keys: np.ndarray, smooth: np.ndarray):
@@ -2050,11 +2134,30 @@ def _holes(valid, focal, z, p):
     """
     inval = (~valid).view(np.uint8) if valid.dtype == bool else (~valid).astype(np.uint8)
     n, lab, stats, _ = _cc_stats(np.ascontiguousarray(inval), 8)
-    zmed = _median_finite(z[::4, ::4])
+    zmed = _depth_median(z)
     dropout_px = max((0.5 * p.min_face_m * focal / max(zmed, 0.1)) ** 2, 9.0)
     keep = np.arange(n, dtype=np.int32)
     keep[1:][stats[1:, cv2.CC_STAT_AREA] <= dropout_px] = 0
     return lab, stats, keep
+
+
+#: :func:`_depth_median` values of the current scan, ``{id(z): (z, value)}`` (segment_depth's
+#: edge stage and :func:`_holes` take the same one); emptied at the start and end of
+#: segment_depth.  The entry holds the image, so its id cannot be reused while it lives.
+_DEPTH_MEDIAN: dict = {}
+
+
+def _depth_median(z: np.ndarray) -> float:
+    """Median of the finite depths of every 4th row and column of ``z`` (metres, 1.0 if none).
+
+    Taken once per depth image of the current scan (the image is compared by identity).
+    """
+    hit = _DEPTH_MEDIAN.get(id(z))
+    if hit is not None and hit[0] is z:
+        return hit[1]
+    value = _median_finite(z[::4, ::4])
+    _DEPTH_MEDIAN[id(z)] = (z, value)
+    return value
 
 
 def _median_finite(a: np.ndarray, default: float = 1.0) -> float:

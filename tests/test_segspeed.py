@@ -183,7 +183,7 @@ def _label_edges_direct(lab, centers, tau, steps):
     return (best < tau) & (lab >= 0) & (k >= 2)
 
 
-@pytest.mark.parametrize("k", [2, 5])
+@pytest.mark.parametrize("k", [2, 5, 300])
 @pytest.mark.parametrize("steps", [1, 3])
 def test_label_edges_equal_definition(k, steps):
     rng = np.random.default_rng(k + steps)
@@ -504,3 +504,114 @@ def test_noise_median_equals_numpy_median():
         assert a == b and type(a) is type(b)
         a64 = np.median(d.astype(np.float64))
         assert a64 == _median_finite(d.astype(np.float64))
+
+
+def _adjacency_per_step(seg, chans, nchans, e_norm, focal, noise, gap_px):
+    """:func:`perception.segment._adjacency`'s definition, one shift at a time on the image."""
+    from perception.segment import _shift_pairs
+    h, w = seg.shape
+    X, Y, Z = chans
+    NX, NY, NZ = (np.ascontiguousarray(c).reshape(-1) for c in nchans)
+    ef, sf = e_norm.reshape(-1), seg.reshape(-1)
+    flat = np.arange(h * w).reshape(h, w)
+    k3 = np.float32(3.0 * np.sqrt(2.0))
+    out: dict = {}
+    for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
+        for a, b, dist in _shift_pairs(seg, step):
+            m = (seg[a] != seg[b]) & (seg[a] >= 0) & (seg[b] >= 0)
+            ia, ib = flat[a][m], flat[b][m]
+            dx, dy, dz = X[ib] - X[ia], Y[ib] - Y[ia], Z[ib] - Z[ia]
+            za = Z[ia]
+            tol = k3 * effective_sigma_m(za, focal, noise).astype(np.float32) \
+                + np.float32(dist / focal) * za
+            ca = np.abs(NX[ia] * dx + NY[ia] * dy + NZ[ia] * dz)
+            cb = np.abs(NX[ib] * dx + NY[ib] * dy + NZ[ib] * dz)
+            cont = np.maximum(ca, cb) <= tol
+            ia, ib = ia[cont], ib[cont]
+            sm = ~(ef[ia] | ef[ib])
+            if step > 1:
+                im = ia + int(np.sign(b[0].start - a[0].start)) * (step // 2) * w \
+                    + int(np.sign(b[1].start - a[1].start)) * (step // 2)
+                sm &= ~ef[im] & np.isfinite(NX[im])
+            for x, y, s in zip(sf[ia], sf[ib], sm):
+                key = (int(min(x, y)), int(max(x, y)))
+                t, c = out.get(key, (0, 0))
+                out[key] = (t + 1, c + int(s))
+    return out
+
+
+@pytest.mark.parametrize("scene", [0, 1])
+def test_adjacency_batched_equals_per_step(scene, box_scan):
+    """All shifts' pixel pairs tested in one pass give the per-shift loop's counts."""
+    import perception.segment as seg_mod
+    scan = box_scan if scene == 0 else random_scene(3, n_objects=3)
+    got, args = [], []
+    orig = seg_mod._adjacency
+
+    def spy(*a, **k):
+        args.append(a)
+        got.append(orig(*a, **k))
+        return got[-1]
+
+    seg_mod._adjacency = spy
+    try:
+        segment_depth(scan.cloud(), scan.intrinsics, params={"outlines": False})
+    finally:
+        seg_mod._adjacency = orig
+    seg, chans, nchans, e_norm, focal, noise, gap = args[0][:7]
+    want = _adjacency_per_step(seg, chans, nchans, e_norm, focal, noise, gap)
+    assert len(want) >= 3 and got[0] == want
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_depth_edges_with_the_callers_valid_mask_equal_without(seed):
+    rng = np.random.default_rng(seed)
+    z = (1.0 + 0.2 * rng.random((90, 120))).astype(np.float32)
+    z[30:50, 40:80] -= 0.3                                   # a step: jumps
+    z[rng.random(z.shape) < 0.05] = np.nan
+    z[:7] = np.nan                                           # a missing band: the box path
+    z[60, 5] = 0.0                                           # missing as 0 (not NaN)
+    valid = np.isfinite(z) & (z > 0)
+    want = depth_edges(z, 525.0)
+    assert want.any() and np.array_equal(depth_edges(z, 525.0, valid=valid), want)
+
+
+def test_depth_median_is_kept_for_the_same_image_only():
+    from perception.segment import _DEPTH_MEDIAN, _depth_median, _median_finite
+    a = np.full((40, 40), 2.0, np.float32)
+    b = np.full((40, 40), 3.0, np.float32)
+    assert _depth_median(a) == 2.0 and _depth_median(b) == 3.0 and _depth_median(a) == 2.0
+    assert _DEPTH_MEDIAN[id(a)][0] is a
+    a[:] = 5.0                               # the same image: its value is kept
+    assert _depth_median(a) == 2.0
+    _DEPTH_MEDIAN.clear()
+    assert _depth_median(a) == 5.0
+    assert _depth_median(np.full((8, 8), np.nan, np.float32)) == _median_finite(np.zeros(0)) == 1.0
+    _DEPTH_MEDIAN.clear()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_nearest_segment_on_the_free_box_equals_whole_image(seed):
+    """The distance transform on the box of the free pixels gives the whole image's answer."""
+    from perception.segment import _nearest_segment
+    rng = np.random.default_rng(seed)
+    h, w = 120, 160
+    seg = _blob_labels(rng, (h, w), 5, missing=0.3, sigma=4.0)
+    valid = rng.random((h, w)) > 0.1
+    if seed == 1:                      # free pixels only in a corner: a small box
+        seg[seg < 0] = 0
+        seg[90:100, 120:135] = -1
+    if seed == 2:                      # free pixels along the image border
+        seg[seg < 0] = 1
+        seg[:, :3] = -1
+        seg[-2:] = -1
+    for max_px in (3.0, 7.5, 15.0):
+        unl = seg < 0
+        dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
+                                                    labelType=cv2.DIST_LABEL_PIXEL)
+        ci = np.flatnonzero((valid & unl & (dist <= max_px)).reshape(-1))
+        near = seg.reshape(-1)[~unl.reshape(-1)][lab.reshape(-1)[ci] - 1]
+        got_ci, got_near = _nearest_segment(seg, valid, max_px)
+        assert len(ci) > 0
+        assert np.array_equal(got_ci, ci) and np.array_equal(got_near, near)
+    assert len(_nearest_segment(np.zeros((8, 8), np.int32), np.ones((8, 8), bool), 5.0)[0]) == 0
