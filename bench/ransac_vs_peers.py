@@ -255,7 +255,9 @@ def real_seed_table(n_seeds: int, settings=(("default", {}), ("shape_voxels=60",
                 o = max(objs, key=lambda o: float(np.prod(o["dimensions_m"])))  # the largest object
                 ok = o["concept"] in (("box", "cube") if truth == "box" else (truth,))
                 right += ok
-                answers.append(f"{o['concept']} {o['probabilities'][o['concept']]:.2f}" + ("*" if ok else ""))
+                # "unknown" (no hypothesis fits) is a wrong answer; its MAP's probability shown
+                prob = o["probabilities"].get(o["concept"], o["probabilities"].get(o.get("map_concept"), 0.0))
+                answers.append(f"{o['concept']} {prob:.2f}" + ("*" if ok else ""))
             right_all += right
             print(f"  {label:16s} {Path(rel).name:16s} ({truth:8s}) {right}/{n_seeds}: " + ", ".join(answers))
         totals[label] = right_all

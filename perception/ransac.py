@@ -305,6 +305,22 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
     return sums / counts[:, None], inverse
 
 
+def _sort_keys(key: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(sorted keys, order)`` of non-negative int64 keys below ``n_keys``; points of equal
+    keys in ascending index order."""
+    n = len(key)
+    bits = max(1, int(n - 1).bit_length())
+    if int(max(n_keys - 1, 1)).bit_length() + bits <= 63:
+        packed = key << bits
+        packed |= np.arange(n, dtype=np.int64)
+        packed.sort()
+        order = packed & ((1 << bits) - 1)
+        packed >>= bits
+        return packed, order
+    order = np.argsort(key, kind="stable")
+    return key[order], order
+
+
 def _voxel_grid(p: np.ndarray, voxel_m: float):
     """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
     ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``."""
@@ -312,9 +328,10 @@ def _voxel_grid(p: np.ndarray, voxel_m: float):
     ijk = ((p - lo) * (1.0 / voxel_m)).astype(np.int64)  # >= 1: truncation is floor
     dims = _cmax(ijk) + 2
     key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    # np.unique(return_inverse, return_counts) by hand: one sort of the keys
-    order = np.argsort(key)
-    sk = key[order]
+    # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
+    # (the key shifted up with the point's index below it: about 2.5 times faster than
+    # an argsort) when both fit into 63 bits
+    sk, order = _sort_keys(key, int(np.prod(dims)))
     new = np.empty(len(sk), dtype=bool)
     new[:1] = True
     np.not_equal(sk[1:], sk[:-1], out=new[1:])
@@ -695,8 +712,11 @@ def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
 
 # ----------------------------------------------------------------------------- detection
 def _refine(kind: str, params: np.ndarray, pts: np.ndarray, nrm: np.ndarray, prm: RansacParams,
-            cos_alpha: float, rounds: int = 2):
+            cos_alpha: float, rounds: int = 2, first=None):
     """Inliers on all points -> largest component -> least squares, ``rounds`` times.
+
+    ``first``, when given, is the component of ``params`` itself on these points, as a
+    ``rounds=0`` call returned it (its first pass is then not repeated).
 
     Returns ``(params, component indices into pts, lsq result or None)``.
     """
@@ -704,12 +724,17 @@ def _refine(kind: str, params: np.ndarray, pts: np.ndarray, nrm: np.ndarray, prm
     lsq = None
     comp = np.zeros(0, dtype=np.int64)
     for it in range(rounds + 1):
-        dist, cosang = S.residuals(kind, params, pts, nrm)
-        inl = np.flatnonzero((np.abs(dist) < eps) & (cosang >= cos_alpha))
-        if len(inl) < MINIMAL_SET + 2:
-            return params, inl, lsq
-        uv, period = S.domain_coords(kind, params, _rows(pts, inl))
-        comp = inl[S.largest_component(uv, prm.beta_m, period)]
+        if it == 0 and first is not None:
+            comp = first
+            if len(comp) < MINIMAL_SET + 2:  # the inliers themselves (see below)
+                return params, comp, lsq
+        else:
+            dist, cosang = S.residuals(kind, params, pts, nrm)
+            inl = np.flatnonzero((np.abs(dist) < eps) & (cosang >= cos_alpha))
+            if len(inl) < MINIMAL_SET + 2:
+                return params, inl, lsq
+            uv, period = S.domain_coords(kind, params, _rows(pts, inl))
+            comp = inl[S.largest_component(uv, prm.beta_m, period)]
         if it == rounds or len(comp) < 8:
             break
         try:
@@ -945,6 +970,9 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     # the points and normals of the scoring subsets and of the remaining points, gathered
     # once each time those change (not once per scoring call)
     gathered: dict = {}
+    # the exact components of the candidates scored on the remaining points (kind and
+    # parameters -> indices into them), until those change
+    exact_comp: dict = {}
 
     def gather(key, idx):
         if key not in gathered:
@@ -1045,6 +1073,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 prms = pool_params[ci, :S.N_PARAMS[kind]]
                 _, comp, _ = _refine(kind, prms, *gather("alive", alive_idx), prm, cos_a, rounds=0)
                 pool_exact[ci] = len(comp)
+                exact_comp[(int(pool_kind[ci]), prms.tobytes())] = comp
             top.append(ci)
             if pos + 1 < len(cands):
                 nxt = cands[pos + 1]
@@ -1072,7 +1101,8 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         kind = S.KINDS[pool_kind[best]]
         prms = pool_params[best, :S.N_PARAMS[kind]]
         p_alive, n_alive_nrm = gather("alive", alive_idx)
-        new_p, comp, lsq = _refine(kind, prms, p_alive, n_alive_nrm, prm, cos_a, rounds=2)
+        new_p, comp, lsq = _refine(kind, prms, p_alive, n_alive_nrm, prm, cos_a, rounds=2,
+                                   first=exact_comp.get((int(pool_kind[best]), prms.tobytes())))
         if kind != "plane" and len(comp) >= prm.min_points:
             pc = _rows(p_alive, comp)
             if _nearly_flat(pc, lsq, eps):
@@ -1106,6 +1136,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             break
         subset = new_subset()
         gathered.clear()
+        exact_comp.clear()
         pool_exact = np.full(len(pool_score), -1.0)
         for kid in np.unique(pool_kind):
             m = pool_kind == kid
