@@ -187,39 +187,28 @@ def _is_background(sh: Shape, support: Shape, points: np.ndarray, eps_m: float) 
 def _mixed_label_points(p: np.ndarray, lab: np.ndarray, cell_m: float) -> np.ndarray:
     """Indices of the points ``p`` whose cell of edge ``cell_m`` has points of more than one
     label ``lab`` in its 3 x 3 x 3 block of cells (every point within ``cell_m`` of a point
-    lies in that block), in increasing order."""
+    lies in that block), in increasing order.
+
+    The cells are :func:`perception.ransac._voxel_grid`'s; per cell the count, sum and sum
+    of squares of the (non-negative integer) labels are summed over the block
+    (:func:`perception.ransac._block_sums`), exactly in float64: a block holds two labels
+    when ``count * sum(l^2) > sum(l)^2`` (Cauchy-Schwarz, equality only when all agree).
+    """
+    from .ransac import _block_sums, _cptp, _voxel_grid
     n = len(p)
     if n == 0 or not cell_m > 0:
         return np.arange(n)
-    lo = p.min(axis=0)
-    ijk = np.floor((p - lo) / cell_m).astype(np.int64) + 1  # a free layer of cells around
-    dims = ijk.max(axis=0) + 2
-    if float(np.prod(dims.astype(np.float64))) >= 2.0 ** 62:
+    if float(np.prod(_cptp(p) / cell_m + 3.0)) >= 2.0 ** 62:
         return np.arange(n)
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    order = np.argsort(key, kind="stable")
-    sk = key[order]
-    new = np.empty(n, dtype=bool)
-    new[0] = True
-    np.not_equal(sk[1:], sk[:-1], out=new[1:])
-    starts = np.flatnonzero(new)
-    uniq = sk[starts]
-    ls = lab[order]
-    cmin, cmax = np.minimum.reduceat(ls, starts), np.maximum.reduceat(ls, starts)
-    bmin, bmax = cmin.copy(), cmax.copy()
-    for a in (-1, 0, 1):
-        for b in (-1, 0, 1):
-            for c in (-1, 0, 1):
-                off = (a * dims[1] + b) * dims[2] + c
-                if off == 0:
-                    continue
-                pos = np.minimum(np.searchsorted(uniq, uniq + off), len(uniq) - 1)
-                hit = np.flatnonzero(uniq[pos] == uniq + off)
-                bmin[hit] = np.minimum(bmin[hit], cmin[pos[hit]])
-                bmax[hit] = np.maximum(bmax[hit], cmax[pos[hit]])
-    mixed_cell = bmin < bmax
-    cell_of = np.cumsum(new) - 1  # cell of every sorted point
-    return np.sort(order[mixed_cell[cell_of]])
+    lo, dims, uniq, inverse, counts = _voxel_grid(p, cell_m)
+    lv = (lab - lab.min()).astype(np.float64)
+    mom = np.empty((len(uniq), 3))
+    mom[:, 0] = counts
+    mom[:, 1] = np.bincount(inverse, weights=lv, minlength=len(uniq))
+    mom[:, 2] = np.bincount(inverse, weights=lv * lv, minlength=len(uniq))
+    block = _block_sums(uniq, dims, mom)
+    mixed_cell = block[:, 0] * block[:, 2] > block[:, 1] * block[:, 1]
+    return np.flatnonzero(mixed_cell[inverse])
 
 
 def shape_adjacency(shapes, idx_list, points: np.ndarray, radius_m: float, k: int = 8,

@@ -805,8 +805,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if len(pts_all) < max(MINIMAL_SET, prm.min_points):
         return Detection((), *unlabelled(), prm, 0, timings)
     # All points duplicated or on one line: no surface can be fitted (checked on every
-    # point of a stride that keeps at most about 50k).
-    chk = pts_all[::max(1, len(pts_all) // 50_000)]
+    # point of a stride that keeps at most about 10k).
+    chk = pts_all[::max(1, len(pts_all) // 10_000)]
     cov = np.cov((chk - chk.mean(axis=0)).T)
     ev = np.linalg.eigvalsh(cov)
     if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
@@ -975,9 +975,12 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     exact_comp: dict = {}
 
     def gather(key, idx):
-        if key not in gathered:
-            gathered[key] = (_rows(pts, idx), _rows(nrm, idx))
-        return gathered[key]
+        # keyed by name and checked by identity: a new index array (a new subset, the
+        # remaining points after a removal) is gathered again, never served stale rows
+        hit = gathered.get(key)
+        if hit is None or hit[0] is not idx:
+            hit = gathered[key] = (idx, _rows(pts, idx), _rows(nrm, idx))
+        return hit[1], hit[2]
 
     def score_on(key, idx_pts, kid, prms):
         p_sub, n_sub = gather(key, idx_pts)
@@ -990,6 +993,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         return 1.0 - (1.0 - p1) ** draws
 
     subset = new_subset()
+    small = subset[:max(200, len(subset) // 8)]  # the first-stage scoring subset
     while len(alive_idx) >= prm.min_points and total_draws < prm.max_draws:
         n_alive = len(alive_idx)
         # --- draw a batch of minimal sets, localised in octree cells
@@ -1024,7 +1028,6 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 gsets, glev = sets[good], lev[good]
                 # subset scoring in two stages: a small subset ranks every candidate, the
                 # best few are scored again on the larger subset
-                small = subset[:max(200, len(subset) // 8)]
                 sc1 = score_on("small", small, kid, cand) * (n_alive / len(small))
                 np.add.at(level_score, glev - 1, sc1 / n_alive)
                 top_c = np.argsort(-sc1, kind="stable")[:48]
@@ -1135,6 +1138,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         if len(alive_idx) < prm.min_points:
             break
         subset = new_subset()
+        small = subset[:max(200, len(subset) // 8)]
         gathered.clear()
         exact_comp.clear()
         pool_exact = np.full(len(pool_score), -1.0)
