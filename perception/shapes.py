@@ -206,13 +206,18 @@ def _outer3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals: np.ndarray,
-                     eps_m: float, cos_alpha: float, chunk: int = 2_000_000) -> np.ndarray:
+                     eps_m: float, cos_alpha: float, chunk: int = 32_768) -> np.ndarray:
     """Number of points within ``eps_m`` of each shape whose normal deviates less than alpha.
 
     Parameters
     ----------
     params : ndarray (C, P)
     points, normals : ndarray (M, 3)
+    chunk : int
+        Candidates are scored in groups of about ``chunk / M`` (at least one), so that the
+        (M, group) temporaries stay in the core's cache: 32k elements (256 kB a float64
+        array) score 48 candidates on 3000 points about 1.3 times faster than one group
+        of all (the counts do not depend on it).
 
     Returns
     -------
