@@ -492,3 +492,68 @@ def test_octree_runs_by_binary_search_at_every_depth():
             assert np.array_equal(tree.count[lv - 1], cnt[inv.ravel()])
             assert np.array_equal(tree.cell_count(lv, np.arange(len(pts))), cnt[inv.ravel()])
             assert np.all(keys[tree.order[lv - 1][tree.start[lv - 1]]] == keys)
+
+
+def test_sort_keys_packed_and_fallback_match_a_stable_argsort():
+    from perception.ransac import _sort_keys
+    rng = np.random.default_rng(11)
+    for n, hi in ((1, 5), (2, 2), (1000, 50), (5000, 1 << 20), (3000, 1 << 60)):
+        key = rng.integers(0, hi, n, dtype=np.int64)
+        sk, order = _sort_keys(key, hi)       # 1 << 60 keys: no room for the index, argsort
+        ref = np.argsort(key, kind="stable")
+        assert np.array_equal(order, ref) and np.array_equal(sk, key[ref])
+
+
+def test_count_compatible_does_not_depend_on_the_candidate_groups():
+    rng = np.random.default_rng(12)
+    pts = rng.normal(size=(3000, 3)) * 0.05 + [0, 0, 1]
+    nrm = rng.normal(size=(3000, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    c = 37
+    prms = {"plane": np.column_stack([np.tile([0, 0, 1.0], (c, 1)) + rng.normal(0, 0.1, (c, 3)),
+                                      rng.normal(-1.0, 0.02, c)]),
+            "sphere": np.column_stack([rng.normal(0, 0.01, (c, 3)) + [0, 0, 1], rng.uniform(0.03, 0.08, c)]),
+            "cylinder": np.column_stack([np.tile([0, 1, 0.0], (c, 1)), rng.normal(0, 0.01, (c, 3)) + [0, 0, 1],
+                                         rng.uniform(0.03, 0.08, c)])}
+    for kind, prm in prms.items():
+        ref = S.count_compatible(kind, prm, pts, nrm, 0.005, 0.8, chunk=10 ** 9)  # one group
+        assert ref.sum() > 0
+        for chunk in (1, 3000, 10_000, 32_768):
+            assert np.array_equal(S.count_compatible(kind, prm, pts, nrm, 0.005, 0.8, chunk=chunk), ref)
+
+
+def test_refine_from_a_known_first_component_is_the_full_refinement(scene):
+    from perception.ransac import _refine
+    pts, det, _ = scene
+    nrm, prm = det.normals, det.params
+    cos_a = math.cos(math.radians(prm.alpha_deg))
+    for kind, start in (("sphere", np.array([-0.25, 0.0, 1.0, 0.08])),
+                        ("cylinder", np.array([0, 1, 0.3, 0.25, 0.0, 1.0, 0.05]))):
+        start = start.copy()
+        if kind == "cylinder":
+            start[:3] /= np.linalg.norm(start[:3])
+        _, first, _ = _refine(kind, start, pts, nrm, prm, cos_a, rounds=0)
+        assert len(first) > 100
+        a = _refine(kind, start, pts, nrm, prm, cos_a, rounds=2)
+        b = _refine(kind, start, pts, nrm, prm, cos_a, rounds=2, first=first)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+        tiny = first[:4]   # a first pass that found almost nothing returns it as is
+        assert np.array_equal(_refine(kind, start, pts, nrm, prm, cos_a, first=tiny)[1], tiny)
+
+
+def test_mixed_label_points_are_those_with_two_labels_in_their_cell_block():
+    from perception.cloud import _mixed_label_points
+    from perception.ransac import _voxel_grid
+    rng = np.random.default_rng(13)
+    for t in range(20):
+        n = int(rng.integers(5, 1500))
+        p = rng.uniform(0, rng.uniform(0.02, 0.5), (n, 3))
+        lab = rng.integers(0, int(rng.integers(1, 4)), n) if t % 2 else (p[:, 0] > p[:, 0].mean()).astype(int)
+        cell = float(rng.uniform(0.005, 0.05))
+        lo, dims, uniq, inverse, _ = _voxel_grid(p, cell)
+        ijk = np.stack(np.unravel_index(uniq[inverse], dims), axis=1)
+        near = np.abs(ijk[:, None, :] - ijk[None, :, :]).max(axis=2) <= 1       # same block
+        two = (near & (lab[:, None] != lab[None, :])).any(axis=0)              # a point of another label
+        cell_of_two = np.zeros(len(uniq), bool)
+        np.logical_or.at(cell_of_two, inverse, two)
+        assert np.array_equal(_mixed_label_points(p, lab, cell), np.flatnonzero(cell_of_two[inverse]))
