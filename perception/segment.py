@@ -230,6 +230,14 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
 _MOMENT_CHUNK = 1 << 14
 
 
+#: :func:`_label_index` results of the current scan, ``{(id(labels), k): (labels, order,
+#: starts)}``; filled only while :func:`segment_depth` runs (it puts the key ``"on"`` at its
+#: start and empties the dict at its start and end).  _curved_join and _objects index the
+#: same label image when no join changed it.  The entry holds the image, so its id
+#: cannot be reused while it lives; segment_depth never writes a label image in place.
+_LABEL_INDEX: dict = {}
+
+
 def _label_index(labels: np.ndarray, k: int):
     """The pixels of each label 0..k-1 in raster order: ``order[starts[r]:starts[r + 1]]``.
 
@@ -250,7 +258,25 @@ def _label_index(labels: np.ndarray, k: int):
     order : ndarray (M,) int64
         Flat pixel indices, grouped by label, ascending within each label.
     starts : ndarray (k + 1,) int64
+
+    Within :func:`segment_depth` the result is kept per label image (compared by
+    identity) and returned read only to every later call on the same image.
     """
+    cache = "on" in _LABEL_INDEX
+    if cache:
+        hit = _LABEL_INDEX.get((id(labels), k))
+        if hit is not None and hit[0] is labels:
+            return hit[1], hit[2]
+    order, starts = _label_index_uncached(labels, k)
+    if cache:
+        order.setflags(write=False)      # shared by the callers of this scan: read only
+        starts.setflags(write=False)
+        _LABEL_INDEX[(id(labels), k)] = (labels, order, starts)
+    return order, starts
+
+
+def _label_index_uncached(labels: np.ndarray, k: int):
+    """:func:`_label_index` computed."""
     lab = np.asarray(labels).reshape(-1)
     n = len(lab)
     if n == 0 or k <= 0:
@@ -377,6 +403,17 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     ParameterError
         For a cloud that is not (H, W, 3) or bad parameters.
     """
+    # _label_index keeps its results for the label images of this scan only
+    _LABEL_INDEX.clear()
+    _LABEL_INDEX["on"] = True
+    try:
+        return _segment_depth(cloud_hw3, intrinsics, noise, params)
+    finally:
+        _LABEL_INDEX.clear()
+
+
+def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
+    """:func:`segment_depth` (the caller switches the per-scan label index cache on)."""
     p = SegmentParams.from_any(params)
     _NOISE_CACHE.clear()
     _DEPTH_MEDIAN.clear()
