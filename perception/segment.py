@@ -465,6 +465,12 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
         nchans = tuple(np.ascontiguousarray(a) for a in cv2.split(normals))
     nvalid = np.isfinite(nchans[0])
     maps["normals"] = normals
+    # The normals took the median of the same depths (every 4th row and column, where
+    # the depth is valid): when no pixel with a depth lacks x or y there, it is
+    # _depth_median's value (the same partition of the same values).
+    sv = valid[::4, ::4]
+    if np.array_equal(sv, zvalid[::4, ::4]) and np.count_nonzero(sv) >= 100:
+        _DEPTH_MEDIAN[id(z)] = (z, ninfo.depth_m)
     lap("normals")
 
     # 2. raw edges -------------------------------------------------------------------------

@@ -653,3 +653,24 @@ def test_label_index_kept_within_segment_depth_only(box_scan, monkeypatch):
     o2, s2 = sm._label_index(lab, 2)
     assert np.array_equal(s1, [0, 2, 5]) and np.array_equal(s2, [0, 1, 5])
     assert o1.flags.writeable and sm._LABEL_INDEX == {}
+
+
+@pytest.mark.parametrize("x_holes", [False, True])
+def test_depth_median_from_the_normals_equals_its_definition(box_scan, monkeypatch, x_holes):
+    """segment_depth reuses the normals' depth median only where it is _depth_median's value."""
+    import perception.segment as sm
+    cloud = box_scan.cloud().copy()
+    if x_holes:                 # depths whose x is missing: the two medians see other pixels
+        cloud[100:300:3, 50:600:2, 0] = np.nan
+    seen = []
+    real = sm._depth_median
+
+    def spy(z):
+        v = real(z)
+        seen.append((v, sm._median_finite(z[::4, ::4])))
+        return v
+
+    monkeypatch.setattr(sm, "_depth_median", spy)
+    sm.segment_depth(cloud, box_scan.intrinsics, params={"outlines": False})
+    assert len(seen) >= 2
+    assert all(v == want for v, want in seen)
