@@ -29,8 +29,9 @@ statistic under that hypothesis):
   ``1 - threshold`` (the threshold allows three boundary sigmas);
 * ``radius_constant``: the boundary noise floor over the mean radius;
 * ``four_corners``: :data:`FOUR_CORNERS_SIGMA`;
-* ``dihedral_right``: plane-normal uncertainty ``sqrt(12) rms / (sqrt(n) L)`` of each
-  face, combined with :data:`NORMAL_SYSTEMATIC_DEG` in quadrature;
+* ``dihedral_right``, ``adjacent_right``: plane-normal uncertainty
+  ``sqrt(12) rms / (sqrt(n) L)`` of each face, combined in quadrature with the boundary
+  pixels' tilt ``NORMAL_FOOTPRINT_K z / (f L)`` and :data:`NORMAL_SYSTEMATIC_DEG`;
 * ``cylinder_fit`` / ``sphere_fit``: value = the fit's RMS residual; sigma = the RMS over
   the points of the sensor noise along the surface normal at each point's depth and
   incidence ``theta``: ``sqrt((sigma_z cos theta)^2 + (sigma_L z / f sin theta)^2)``
@@ -69,7 +70,7 @@ from concepts.wreath import Measurement, WreathProduct
 
 __all__ = ["face_tree", "object_tree", "face_measurements", "side_family_measurements", "flat_measurement", "FLAT_NOISE_REL",
            "plane_noise_sigma_m", "annotate_segment_dict",
-           "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "HOLDS_Z",
+           "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "NORMAL_FOOTPRINT_K", "HOLDS_Z",
            "DECISION_FLOORS", "CURVED_FRACTION", "BENT_RAMP_Z"]
 
 #: Tolerance of the ``four_corners`` fit error (|corners - 4| + 1 - polygonality): a
@@ -116,7 +117,15 @@ def _fold_strips(faces) -> set:
                     out.add(f.id)
     return out
 #: Systematic plane-normal error of a depth camera (calibration, depth distortion), deg.
-NORMAL_SYSTEMATIC_DEG = 0.5
+NORMAL_SYSTEMATIC_DEG = 0.1
+#: Tilt of a fitted plane's normal by the pixels along its boundary that mix the face with
+#: what lies beside or behind it, in units of the pixel footprint over the face's extent
+#: (``z / (f L)`` rad): it does not average out with the number of points, and grows with
+#: the distance where the random part shrinks with the point count.  Fitted on the holds
+#: residuals of dihedrals of synthesized Kinect scenes at 0.6-2 m (seeds 31000.., 61000..):
+#: a constant 0.5 deg floor instead made the near dihedrals 2-3x too wide and the far ones
+#: too narrow (median z / k 0.14 at 0.6-1 m, 0.83 at 1.5-2 m; q90 0.5 and 6.9).
+NORMAL_FOOTPRINT_K = 1.5
 #: A fit error counts as "holds" when choosing the structure (notation) of a built tree
 #: when it is within ``HOLDS_Z`` of its sigma widened by :data:`DECISION_FLOORS` in
 #: quadrature.  Probabilities are the Bayesian layer's job; this only names the structure.
@@ -697,15 +706,21 @@ def flat_measurement(face: Face, noise: SensorNoise = KINECT_V1_NOISE) -> Measur
 
 # ----------------------------------------------------------------------------- objects
 def _normal_sigma_deg(face: Face) -> float:
-    """Standard uncertainty of a face's plane normal, degrees (noise + systematic floor)."""
+    """Standard uncertainty of a face's plane normal, degrees: the random error of the
+    fit, the boundary pixels' tilt (:data:`NORMAL_FOOTPRINT_K`) and the camera's
+    systematic floor, in quadrature."""
     pl = face.plane
     o = face.outline
     ext = float(np.max(o.side_lengths_m)) if o is not None and len(o.side_lengths_m) else \
         (2.0 * float(np.mean(o.fep.radius_m)) if o is not None and len(o.fep.radius_m) else 0.05)
+    ext = max(ext, 1e-3)
     n = max(int(pl.n_points), 3)
     rms = _finite(pl.rms_m, 1e-3)
-    s = math.degrees(math.sqrt(12.0) * rms / (math.sqrt(n) * max(ext, 1e-3)))
-    return float(math.hypot(s, NORMAL_SYSTEMATIC_DEG))
+    s = math.degrees(math.sqrt(12.0) * rms / (math.sqrt(n) * ext))
+    pts = np.asarray(face.points_m, dtype=np.float64).reshape(-1, 3)
+    z = _finite(face.distance_m, float(np.median(pts[:, 2])) if len(pts) else 1.0)
+    foot = NORMAL_FOOTPRINT_K * math.degrees(z / (KINECT_V1.fx * ext))
+    return float(math.hypot(s, foot, NORMAL_SYSTEMATIC_DEG))
 
 
 def _face_dims(tree: WreathProduct) -> tuple:

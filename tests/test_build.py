@@ -894,3 +894,27 @@ def test_the_tree_names_the_faces_each_dihedral_compares():
     assert [tuple(p) for p in object_tree(sides).attrs["dihedral_pairs"]] == [(1, 2)]
     # a box's dihedrals are recorded too (its template makes no role claim)
     assert len(object_tree(box_object(0.3, 0.2, 0.1)).attrs["dihedral_pairs"]) == 3
+
+
+def test_normal_sigma_follows_the_pixel_footprint():
+    # an exact plane (no residual): what is left is the boundary pixels' tilt, the pixel
+    # footprint z / f over the face's extent, and the camera's floor; it grows linearly
+    # with the distance and falls with the size of the face
+    from concepts.build import NORMAL_FOOTPRINT_K, NORMAL_SYSTEMATIC_DEG, _normal_sigma_deg
+    got = {}
+    for z in (0.8, 1.6):
+        for side in (0.1, 0.2):
+            f = known_face(0, parallelogram2(side, side, 90.0), origin=(0.0, 0.0, z))
+            foot = NORMAL_FOOTPRINT_K * math.degrees(z / (525.0 * side))
+            got[z, side] = _normal_sigma_deg(f)
+            assert got[z, side] == pytest.approx(math.hypot(foot, NORMAL_SYSTEMATIC_DEG), rel=1e-9)
+    assert got[1.6, 0.1] > got[0.8, 0.1] > got[0.8, 0.2]
+    # the random error of the fit adds in quadrature
+    f = known_face(0, parallelogram2(0.1, 0.1, 90.0), origin=(0.0, 0.0, 0.8))
+    noisy = replace_plane_rms(f, 0.004)
+    assert _normal_sigma_deg(noisy) > got[0.8, 0.1]
+
+
+def replace_plane_rms(face, rms_m):
+    from dataclasses import replace
+    return replace(face, plane=replace(face.plane, rms_m=rms_m))
