@@ -1628,7 +1628,10 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 pl = reg_planes[r1_]
                 if reg_curved[r1_] or pl is None:
                     continue
-                tol = 3.0 * _noise_of(pl, focal, noise) + 0.005
+                # a plane is known to its residual: a region mixed across an edge
+                # (a ball's shard with some support, a face with a strip of its
+                # neighbour) has a tilted plane that bounds nothing tighter
+                tol = 3.0 * max(_noise_of(pl, focal, noise), pl.rms_m) + 0.005
                 c2 = np.array([reg_planes[r2_].centroid_m for r2_ in g2])
                 if (pl.distance(c2) > tol).any():
                     return False
