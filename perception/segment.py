@@ -1581,6 +1581,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     object_ids = np.full((h, w), -1, np.int32)
     lines_map = np.zeros((h, w), bool)
     order, starts = _label_index(labels, nreg)     # each region's pixels, raster order
+    pts_all = cloud.reshape(-1, 3)
     # Which regions are object parts: not support, on the camera side of the support.
     cand = np.zeros(nreg, bool)
     strip = np.zeros(nreg, bool)
@@ -1606,6 +1607,13 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 0.5 * p.min_face_m * focal / max(zmean[r], 0.1):
             strip[r] = True
         cand[r] = True
+    # the planes the grouping tests use: a planar region mixed across an edge (a
+    # ball's shard with a rim of the support, a face with a strip of its neighbour)
+    # is tested on the plane of its majority surface, not on the tilted compromise
+    grp = list(reg_planes)
+    for r in np.flatnonzero(cand & ~np.asarray(reg_curved, bool)):
+        grp[r] = _majority_plane(pts_all[order[starts[r]:starts[r + 1]]], reg_planes[r],
+                                 focal, noise)
     if support is None:
         # Without a support there is no "above": the largest region is background.
         big = [r for r in range(nreg) if cand[r]]
@@ -1625,20 +1633,19 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         ga, gb = members[uf.find(ra)], members[uf.find(rb)]
         for g1, g2 in ((ga, gb), (gb, ga)):
             for r1_ in g1:
-                pl = reg_planes[r1_]
+                pl = grp[r1_]
                 if reg_curved[r1_] or pl is None:
                     continue
                 # a plane is known to its residual: a region mixed across an edge
                 # (a ball's shard with some support, a face with a strip of its
                 # neighbour) has a tilted plane that bounds nothing tighter
                 tol = 3.0 * max(_noise_of(pl, focal, noise), pl.rms_m) + 0.005
-                c2 = np.array([reg_planes[r2_].centroid_m for r2_ in g2])
+                c2 = np.array([grp[r2_].centroid_m for r2_ in g2])
                 if (pl.distance(c2) > tol).any():
                     return False
         return True
 
     fit_curved = _optional("perception.ransac", "fit_curved")
-    pts_all = cloud.reshape(-1, 3)
     nrm_all = normals.reshape(-1, 3)
     fits: dict = {}
 
@@ -1688,11 +1695,13 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         # a curved region's plane is only its chord: it joins through _curved_contact
         # and curved_fits only, never through a crease test on that chord
         if ra != rb and cand[ra] and cand[rb] and tot >= 3 and convex_union(ra, rb) and \
-                ((_curved_contact(reg_planes[ra], reg_curved[ra], reg_planes[rb],
+                ((_curved_contact(grp[ra], reg_curved[ra], grp[rb],
                                   reg_curved[rb], focal, noise) and curved_fits(ra, rb)) or
                  (not (reg_curved[ra] or reg_curved[rb]) and
-                  _convex_contact(reg_planes[ra], reg_planes[rb], focal, noise) and
-                  _crease_contact(labels, ra, rb, reg_planes, cloud, focal, noise))):
+                  (_convex_contact(grp[ra], grp[rb], focal, noise) or
+                   (grp[ra] is not reg_planes[ra] or grp[rb] is not reg_planes[rb]) and
+                   _coplanar(grp[ra], grp[rb], p.coplanar_deg or 10.0, focal, noise, p)) and
+                  _crease_contact(labels, ra, rb, grp, cloud, focal, noise))):
             ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
             uf.union(ra, rb)
             members[uf.find(ra)] = ga + gb
@@ -1722,10 +1731,29 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     region_face: dict = {}
     objects = []
     next_face = 0
+    region_pix = {}
+    for g in glist:
+        for rc_ in g:
+            if not reg_curved[rc_] or strip[rc_]:
+                continue
+            prim = primitive(rc_)
+            if prim is None or not hasattr(prim, "axis"):
+                continue                # a can's cap: the face across the axis
+            for rf in g:
+                if reg_curved[rf] or strip[rf] or reg_planes[rf] is None or \
+                        abs(float(reg_planes[rf].normal @ prim.axis)) < np.cos(np.deg2rad(20.0)):
+                    continue
+                cpix = region_pix.get(rc_, order[starts[rc_]:starts[rc_ + 1]])
+                move = _rim_pixels(cpix, order[starts[rf]:starts[rf + 1]], reg_planes[rf],
+                                   pts_all, nrm_all, (h, w), focal, noise)
+                if move.any():
+                    region_pix[rc_] = cpix[~move]
+                    region_pix[rf] = np.sort(np.concatenate(
+                        [region_pix.get(rf, order[starts[rf]:starts[rf + 1]]), cpix[move]]))
     for oid, g in enumerate(glist):
         faces, curved = [], []
         for r in sorted(g, key=lambda r: -rcnt[r]):
-            pix = order[starts[r]:starts[r + 1]]
+            pix = region_pix.get(r, order[starts[r]:starts[r + 1]])
             pts = pts_all[pix].astype(np.float64)
             if strip[r]:
                 object_ids.reshape(-1)[pix] = oid
@@ -1739,7 +1767,10 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             object_ids.reshape(-1)[pix] = oid
             if reg_curved[r]:
                 primitive(r)
-                curved.append(replace(fits[r], id=fid, complete=complete))
+                cs = fits[r]
+                if r in region_pix:
+                    cs = replace(cs, points_m=pts.copy(), normals=nrm_all[pix], pixels=pix)
+                curved.append(replace(cs, id=fid, complete=complete))
                 continue
             plane = reg_planes[r]
             dist = float(np.median(pts[:, 2]))
@@ -1795,6 +1826,92 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             object_ids[object_ids == oid] = len(objects) - 1
     timings["outlines"] = round(t_outline * 1000.0, 3)
     return objects, face_ids, object_ids, lines_map
+
+
+def _majority_plane(q: np.ndarray, plane: Plane, focal, noise, iters: int = 3,
+                    share: float = 0.6) -> Plane:
+    """The plane of the surface most of a planar region's points lie on.
+
+    A region whose residual exceeds 1.2 noise sigmas may straddle an edge (a
+    strip of a neighbouring face or of the support came with it): its points
+    within 2.5 sigmas of the fit are refitted ``iters`` times.  The refit is
+    kept when it holds at least ``share`` of the points, else ``plane``.
+
+    Parameters
+    ----------
+    q : ndarray (N, 3)
+        The region's points, metres.
+    plane : Plane
+        The region's least-squares plane.
+    focal : float
+        Focal length, pixels.
+    noise : SensorNoise
+        Depth-noise model.
+    """
+    sig = _noise_of(plane, focal, noise)
+    if plane.rms_m <= 1.2 * sig or len(q) < 20:
+        return plane
+    q = q.astype(np.float64)
+    q = q[np.isfinite(q).all(axis=1)]
+    pl = plane
+    for _ in range(iters):
+        keep = np.abs(pl.distance(q)) <= 2.5 * sig
+        if keep.sum() < max(share * len(q), 3):
+            return plane
+        pl = fit_plane(q[keep])
+    return pl
+
+
+def _rim_pixels(cpix, fpix, plane: Plane, pts_all, nrm_all, shape, focal, noise,
+                near_px: int = 6, deg: float = 45.0) -> np.ndarray:
+    """Which pixels of a curved segment belong to a flat face of its object.
+
+    The normal window blurs the rim where a can's side meets its cap, and the
+    side's region takes the cap's rim band: a pixel of the curved segment within
+    ``near_px`` of the face, on the face's plane (2.5 noise sigmas) and with its
+    normal within ``deg`` of the face's (closer to the cap than to the side, which
+    is perpendicular to it) is the face's.
+
+    Parameters
+    ----------
+    cpix, fpix : ndarray of int
+        Flat pixel indices of the curved segment and of the face.
+    plane : Plane
+        The face's plane.
+    pts_all, nrm_all : ndarray (H*W, 3)
+        Points (metres) and unit normals of the scan.
+    shape : tuple
+        Image (height, width).
+    focal : float
+        Focal length, pixels.
+    noise : SensorNoise
+        Depth-noise model.
+
+    Returns
+    -------
+    ndarray of bool
+        Per pixel of ``cpix``: moves to the face.
+    """
+    h, w = shape
+    out = np.zeros(len(cpix), bool)
+    if len(cpix) == 0 or len(fpix) == 0:
+        return out
+    q = pts_all[cpix].astype(np.float64)
+    cand = (np.abs(plane.distance(q)) <= 2.5 * _noise_of(plane, focal, noise)) & \
+        (nrm_all[cpix] @ plane.normal >= np.cos(np.deg2rad(deg)))
+    if not cand.any():
+        return out
+    ys, xs = np.divmod(np.concatenate([cpix[cand], fpix]), w)
+    y0, x0 = max(ys.min() - near_px, 0), max(xs.min() - near_px, 0)
+    y1, x1 = min(ys.max() + near_px + 1, h), min(xs.max() + near_px + 1, w)
+    fm = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    fy, fx = np.divmod(fpix, w)
+    fm[fy - y0, fx - x0] = 1
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * near_px + 1, 2 * near_px + 1))
+    near = cv2.dilate(fm, k) > 0
+    cy, cx = np.divmod(cpix[cand], w)
+    out[np.flatnonzero(cand)] = near[cy - y0, cx - x0]
+    return out
 
 
 def _half_width_px(pix: np.ndarray, shape) -> float:

@@ -339,3 +339,58 @@ def test_point_with_a_non_finite_x_or_y_is_missing(synth_box):
     # repeated runs give the same result (the per-scan noise cache is reset per call)
     again = segment_depth(cloud, synth_box.intrinsics, params=NO_OUTLINES)
     assert np.array_equal(again.maps["labels"], seg.maps["labels"])
+
+
+def test_majority_plane_refits_a_region_mixed_across_an_edge():
+    # a face at 1 m with a strip of a perpendicular neighbour (10 % of the points):
+    # the least-squares plane is tilted, the majority plane is the face's
+    from perception.planes import fit_plane
+    from perception.segment import _majority_plane, _noise_of
+    from perception.sensor import KINECT_V1_NOISE
+    rng = np.random.default_rng(3)
+    u, v = rng.uniform(-0.05, 0.05, (2, 900))
+    face = np.c_[u, v, 1.0 + 0.002 * rng.standard_normal(900)]
+    strip = np.c_[rng.uniform(0.05, 0.06, 100), rng.uniform(-0.05, 0.05, 100),
+                  1.0 - rng.uniform(0.0, 0.03, 100)]
+    mixed = fit_plane(np.vstack([face, strip]))
+    focal = KINECT_V1.fx
+    assert mixed.rms_m > 1.2 * _noise_of(mixed, focal, KINECT_V1_NOISE)
+    maj = _majority_plane(np.vstack([face, strip]), mixed, focal, KINECT_V1_NOISE)
+    assert angle_deg(maj.normal, [0.0, 0.0, -1.0]) < 1.0 < angle_deg(mixed.normal, [0, 0, -1])
+    # a clean face is returned as it is
+    clean = fit_plane(face)
+    assert _majority_plane(face, clean, focal, KINECT_V1_NOISE) is clean
+
+
+def test_rim_pixels_move_only_cap_pixels_next_to_the_cap():
+    # a 40 x 40 image: cap (plane z = 1 m, normal towards the camera) on the left,
+    # the curved segment on the right; its first columns lie on the cap's plane with
+    # cap-like normals (the rim band), the rest is off the plane or turned away
+    from perception.planes import fit_plane
+    from perception.segment import _rim_pixels
+    from perception.sensor import KINECT_V1_NOISE
+    h = w = 40
+    yy, xx = np.mgrid[0:h, 0:w]
+    pts = np.stack([(xx - 20) * 0.002, (yy - 20) * 0.002, np.ones((h, w))], -1)
+    nrm = np.zeros((h, w, 3))
+    nrm[..., 2] = -1.0
+    side = xx >= 20
+    off = xx >= 24
+    pts[..., 2] = np.where(off, 1.0 + 0.01 * (xx - 23), 1.0)
+    turned = (xx >= 22) & (xx < 24)
+    nrm[turned] = [np.sin(np.deg2rad(60)), 0.0, -np.cos(np.deg2rad(60))]
+    cap = ~side
+    fpix = np.flatnonzero(cap)
+    cpix = np.flatnonzero(side)
+    plane = fit_plane(pts.reshape(-1, 3)[fpix])
+    move = _rim_pixels(cpix, fpix, plane, pts.reshape(-1, 3), nrm.reshape(-1, 3), (h, w),
+                       KINECT_V1.fx, KINECT_V1_NOISE)
+    moved = np.zeros(h * w, bool)
+    moved[cpix[move]] = True
+    moved = moved.reshape(h, w)
+    assert moved[:, 20:22].all()                       # the rim band goes to the cap
+    assert not moved[:, 22:].any()                     # turned normals, off the plane
+    # nothing moves when the face is far away in the image
+    far = np.flatnonzero(cap & (xx < 5))
+    assert not _rim_pixels(cpix, far, plane, pts.reshape(-1, 3), nrm.reshape(-1, 3), (h, w),
+                           KINECT_V1.fx, KINECT_V1_NOISE).any()
