@@ -1612,8 +1612,9 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     # is tested on the plane of its majority surface, not on the tilted compromise
     grp = list(reg_planes)
     for r in np.flatnonzero(cand & ~np.asarray(reg_curved, bool)):
-        grp[r] = _majority_plane(pts_all[order[starts[r]:starts[r + 1]]], reg_planes[r],
-                                 focal, noise)
+        if reg_planes[r].rms_m > 1.2 * _noise_of(reg_planes[r], focal, noise):
+            grp[r] = _majority_plane(pts_all[order[starts[r]:starts[r + 1]]], reg_planes[r],
+                                     focal, noise)
     if support is None:
         # Without a support there is no "above": the largest region is background.
         big = [r for r in range(nreg) if cand[r]]
