@@ -1186,27 +1186,69 @@ def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
     dict
         ``{(a, b): count}`` with a < b.
     """
-    h, w = labels.shape
-    ok = (labels >= 0) & cand[np.maximum(labels, 0)] & np.isfinite(z)
+    ok = _lookup(np.append(np.asarray(cand, bool), False), labels)  # label -1 reads False
     rows = np.flatnonzero(ok.any(axis=1))
-    cols = np.flatnonzero(ok.any(axis=0))
     if len(rows) == 0:
         return {}
+    cols = np.flatnonzero(ok.any(axis=0))
     # pairs of candidate pixels lie within the candidates' bounding box
-    win = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
-    labels, ok, z = labels[win], ok[win], z[win]
-    keys = []
+    y0, y1, x0, x1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    lab = np.ascontiguousarray(labels[y0:y1, x0:x1], dtype=np.int32)
+    zc = np.ascontiguousarray(z[y0:y1, x0:x1], dtype=np.float32)
+    ok = ok[y0:y1, x0:x1] & np.isfinite(zc)
+    oku8 = ok.view(np.uint8)
+    ww = lab.shape[1]
+    labf, zf = lab.reshape(-1), zc.reshape(-1)
+    # The pairs of several shifts (flat indices of the first ends in the box, offset to
+    # the second ends, step length) are found with OpenCV masks and tested together in
+    # batches of about _PAIR_BATCH pairs (as in _adjacency).
+    batch: list = []
+    keys: list = []
+
+    def flush():
+        lens = [len(v[0]) for v in batch]
+        ia = np.concatenate([v[0] for v in batch])
+        ib = ia + np.repeat(np.array([v[1] for v in batch], np.int64), lens)
+        za, zb = zf[ia].astype(np.float64), zf[ib].astype(np.float64)
+        # |zb - za| <= 3 sqrt2 sigma(za) + 3 dist za / focal; the noise term (>= 0) only
+        # adds, so the pairs within the footprint term pass without it
+        tol = 3.0 * np.repeat(np.array([v[2] for v in batch]), lens) * za / focal
+        dz = np.abs(zb - za)
+        c = dz <= tol
+        rest = np.flatnonzero(~c)
+        if len(rest):
+            c[rest] = dz[rest] <= 3.0 * np.sqrt(2.0) * effective_sigma_m(za[rest], focal, noise) \
+                + tol[rest]
+        x, y = labf[ia[c]].astype(np.int64), labf[ib[c]].astype(np.int64)
+        keys.append(np.minimum(x, y) * (1 << 31) + np.maximum(x, y))
+        batch.clear()
+
+    n_batch = 0
     for step in sorted({1, 2, max(2, gap_px // 2), max(2, gap_px)}):
-        for a, b, dist in _shift_pairs(labels, step):
-            la, lb = labels[a], labels[b]
-            m = ok[a] & ok[b] & (la != lb)
-            if not m.any():
+        for a, b, dist in _shift_pairs(lab, step):
+            # different labels, both candidates
+            m = cv2.compare(lab[a], lab[b], cv2.CMP_NE)
+            cv2.bitwise_and(m, oku8[a], dst=m)
+            cv2.bitwise_and(m, oku8[b], dst=m)
+            nz = cv2.findNonZero(m)              # (x, y)
+            if nz is None:
                 continue
-            za, zb = z[a][m].astype(np.float64), z[b][m].astype(np.float64)
-            tol = 3.0 * np.sqrt(2.0) * effective_sigma_m(za, focal, noise) + 3.0 * dist * za / focal
-            c = np.abs(zb - za) <= tol
-            x, y = la[m][c].astype(np.int64), lb[m][c].astype(np.int64)
-            keys.append(np.minimum(x, y) * (1 << 31) + np.maximum(x, y))
+            nz = nz.reshape(-1, 2)
+            ia = nz[:, 1].astype(np.int64)
+            ia += a[0].start
+            ia *= ww
+            ia += nz[:, 0]
+            ia += a[1].start
+            off = (b[0].start - a[0].start) * ww + (b[1].start - a[1].start)
+            for s0 in range(0, len(ia), _PAIR_BATCH):
+                part = ia[s0:s0 + _PAIR_BATCH]
+                batch.append((part, off, dist))
+                n_batch += len(part)
+                if n_batch >= _PAIR_BATCH:
+                    flush()
+                    n_batch = 0
+    if batch:
+        flush()
     if not keys:
         return {}
     uk, cnt = np.unique(np.concatenate(keys), return_counts=True)
@@ -1829,7 +1871,9 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                   (_convex_contact(grp[ra], grp[rb], focal, noise) or
                    (grp[ra] is not reg_planes[ra] or grp[rb] is not reg_planes[rb]) and
                    _coplanar(grp[ra], grp[rb], p.coplanar_deg or 10.0, focal, noise, p)) and
-                  _crease_contact(labels, ra, rb, grp, cloud, focal, noise))):
+                  _crease_contact(labels, ra, rb, grp, cloud, focal, noise,
+                                  pix=(order[starts[ra]:starts[ra + 1]],
+                                       order[starts[rb]:starts[rb + 1]])))):
             ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
             uf.union(ra, rb)
             members[uf.find(ra)] = ga + gb
@@ -1854,7 +1898,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     face_translations = _optional("perception.fio", "face_translations") if p.outlines else None
     from .lines import face_lines
     holes = _holes(valid, focal, z, p)
-    rays = viewing_rays(intrinsics) if (intrinsics.width, intrinsics.height) == (w, h) else None
+    rays = _rays_of(intrinsics) if (intrinsics.width, intrinsics.height) == (w, h) else None
     t_outline = 0.0
     region_face: dict = {}
     objects = []
@@ -2139,7 +2183,8 @@ def _convex_contact(a: Plane, b: Plane, focal, noise) -> bool:
                 b.distance(a.centroid_m[None])[0] <= tol)
 
 
-def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 3) -> bool:
+def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 3,
+                    pix=None) -> bool:
     """Do two planar regions meet on their planes' intersection (a crease)?
 
     The pixels of each region within ``ring_px`` of the other must lie on the other's
@@ -2148,11 +2193,14 @@ def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 
     a depth gap apart.
     """
     h, w = labels.shape
-    ma, mb = labels == ra, labels == rb
-    ys, xs = np.nonzero(ma | mb)
+    if pix is None:
+        ys, xs = np.nonzero((labels == ra) | (labels == rb))
+    else:                                   # the two regions' pixels (flat indices)
+        ys, xs = np.divmod(np.concatenate(pix), w)
     y0, y1 = max(ys.min() - ring_px, 0), min(ys.max() + ring_px + 1, h)
     x0, x1 = max(xs.min() - ring_px, 0), min(xs.max() + ring_px + 1, w)
-    ma, mb = ma[y0:y1, x0:x1], mb[y0:y1, x0:x1]
+    lw = labels[y0:y1, x0:x1]
+    ma, mb = lw == ra, lw == rb
     k = np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8)
     pts = cloud[y0:y1, x0:x1]
     for m_self, m_other, other in ((mb, ma, planes[ra]), (ma, mb, planes[rb])):
@@ -2180,11 +2228,16 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     touch the support.
     """
     h, w = labels.shape
-    m = np.isin(labels, group)
-    ys, xs = np.nonzero(m)
-    if len(ys) == 0:
+    grp = np.asarray(list(group), np.int64)
+    tab = np.zeros(max(int(labels.max()), int(grp.max(initial=0))) + 2, bool)
+    tab[grp] = True
+    tab[-1] = False
+    m = _lookup(tab, labels)                         # np.isin(labels, group)
+    flat = np.flatnonzero(m)
+    if len(flat) == 0:
         return False
-    pts = cloud[ys, xs].astype(np.float64)
+    ys, xs = np.divmod(flat, w)
+    pts = cloud.reshape(-1, 3).take(flat, axis=0).astype(np.float64)
     d = pts @ support.normal + support.offset_m
     zc = float(np.median(pts[:, 2]))
     lo, hi = np.percentile(d, [2, 98])
@@ -2377,3 +2430,17 @@ def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> 
     thr = p.jump_sigma * np.sqrt(2.0) * effective_sigma_m(zr, focal, noise) + ring_px * zr / focal
     occl = np.isfinite(zp) & (zp > 0) & (zr < zp - thr)
     return not (int(occl.sum()) >= max(3, int(0.03 * nring)))
+
+
+_RAYS: dict = {}
+
+
+def _rays_of(intrinsics):
+    """viewing_rays(intrinsics), kept for the last intrinsics (read only)."""
+    r = _RAYS.get(intrinsics)
+    if r is None:
+        r = viewing_rays(intrinsics)
+        r.setflags(write=False)
+        _RAYS.clear()
+        _RAYS[intrinsics] = r
+    return r
