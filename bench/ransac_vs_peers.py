@@ -231,16 +231,27 @@ REAL_CLOUDS = (("pyransac3d/caixa.ply", "box"), ("pyransac3d/caixa3.ply", "box")
                ("pcl/milk.pcd", "box"), ("pcl/milk_color.pcd", "box"))
 
 
-def real_seed_table(n_seeds: int, settings=(("default", {}), ("shape_voxels=60", {"shape_voxels": 60}))):
+def real_seed_table(n_seeds: int, settings=(("default", {}), ("shape_voxels=60", {"shape_voxels": 60})),
+                    permute: int | None = None):
     """``wreath classify`` on every unorganized real scan with RANSAC seeds 0..n_seeds-1, per
     setting: how often the largest object gets the concept the scan shows.  One seed's
-    answer is one draw: on the noisy RealSense scans it changes with the seed."""
+    answer is one draw: on the noisy RealSense scans it changes with the seed.  With
+    ``permute``, every scan's rows are shuffled first (that seed): the same scans, so
+    the same answers unless the path depends on the point order."""
+    import dataclasses
     from bayes.engine import Engine, result_to_dict
     from perception.io import load_scan
     scans = [(rel, truth, load_scan(REAL / rel)) for rel, truth in REAL_CLOUDS if (REAL / rel).exists()]
     if not scans:
         return
-    print(f"\nReal scans over RANSAC seeds 0..{n_seeds - 1} (wreath classify; * = the concept the scan shows)")
+    if permute is not None:
+        def shuffled(scan):
+            perm = np.random.default_rng(permute).permutation(len(scan.points_m))
+            return dataclasses.replace(scan, **{f: getattr(scan, f)[perm] for f in ("points_m", "normals", "colors")
+                                                if getattr(scan, f) is not None})
+        scans = [(rel, truth, shuffled(scan)) for rel, truth, scan in scans]
+    print(f"\nReal scans over RANSAC seeds 0..{n_seeds - 1} (wreath classify; * = the concept the scan shows)"
+          + ("" if permute is None else f"; rows shuffled with seed {permute}"))
     totals = {}
     for label, extra in settings:
         engines = [Engine(params={"perception": {"ransac": dict(extra, seed=s)}}) for s in range(n_seeds)]
@@ -292,9 +303,15 @@ def main(argv=None):
                     help="also classify the unorganized real scans with this many RANSAC seeds, "
                          "default against shape_voxels=60")
     ap.add_argument("--real-only", action="store_true", help="only the real-scan seed table")
+    ap.add_argument("--real-permute", type=int, default=None,
+                    help="shuffle the real scans' rows with this seed first (point-order robustness)")
+    ap.add_argument("--real-default-only", action="store_true",
+                    help="the real-scan seed table for the default setting only")
     args = ap.parse_args(argv)
     if args.real_only:
-        return real_seed_table(args.real_seeds or 5)
+        settings = (("default", {}),) if args.real_default_only else \
+            (("default", {}), ("shape_voxels=60", {"shape_voxels": 60}))
+        return real_seed_table(args.real_seeds or 5, settings, args.real_permute)
     if args.sweep_only:
         return print_sweep(args.sweep)
     # warm-up: imports and first-call costs stay out of the timings

@@ -52,7 +52,7 @@ import numpy as np
 from .errors import WreathError
 from .features import (CurvedSegment, CylinderFit, Face, IntersectionLine, ObjectSegment, Plane,
                        Segmentation, SphereFit)
-from .ransac import Detection, RansacParams, Shape, detect_shapes
+from .ransac import Detection, RansacParams, Shape, canonical_order, detect_shapes
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["segment_cloud", "choose_support", "shape_adjacency", "footprint_complete", "merge_planes",
@@ -572,6 +572,29 @@ def segment_cloud(points, normals=None, noise: SensorNoise = KINECT_V1_NOISE, pa
     WreathError
         If ``points`` is not an array of 3-D points.
     """
+    arr = np.asarray(points)
+    if arr.ndim >= 2 and arr.shape[-1] == 3 and arr.size and np.issubdtype(arr.dtype, np.number):
+        # Canonical point order: every step (kd-tree, RANSAC draws, subsamples of the
+        # merge, the adjacency and the outlines) sees the same cloud whatever the order
+        # of the input rows; the point maps are returned in the input order.
+        pts = np.asarray(arr, dtype=np.float64).reshape(-1, 3)
+        order = canonical_order(pts)
+        if order is not None:
+            nn = None if normals is None else np.asarray(normals)
+            if nn is not None and nn.size == pts.size:
+                nn = nn.reshape(-1, 3)[order]
+            seg = _segment_cloud(pts[order], nn, noise, params)
+            maps = dict(seg.maps)
+            for key in ("point_labels", "point_objects"):
+                m = np.empty_like(maps[key])
+                m[order] = maps[key]
+                maps[key] = m
+            return replace(seg, maps=maps)
+    return _segment_cloud(points, normals, noise, params)
+
+
+def _segment_cloud(points, normals, noise: SensorNoise, params) -> Segmentation:
+    """:func:`segment_cloud` on points in their given order."""
     t0 = time.perf_counter()
     det: Detection = detect_shapes(points, normals, noise=noise, params=_ransac_params(params))
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)

@@ -66,7 +66,8 @@ from . import shapes as S
 
 __all__ = ["RansacParams", "Shape", "Detection", "estimate_normals", "grid_normals", "default_params",
            "detect_shapes", "fit_cylinder", "fit_sphere", "fit_plane", "fit_curved",
-           "voxel_downsample", "voxel_downsample_normals", "segment_cloud", "clean_points"]
+           "voxel_downsample", "voxel_downsample_normals", "segment_cloud", "clean_points",
+           "canonical_order"]
 
 fit_plane = S.fit_plane
 fit_sphere = S.fit_sphere
@@ -281,6 +282,31 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
         return p, np.arange(len(p))
     idx = np.flatnonzero(ok)
     return p[idx], idx
+
+
+def canonical_order(points_m: np.ndarray) -> np.ndarray | None:
+    """The permutation that sorts points lexicographically by x, then y, then z.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3)
+        Points, metres (NaN rows go last, in their input order).
+
+    Returns
+    -------
+    ndarray (N,) int or None
+        The row order, or None when the rows are in that order already (one O(N) check).
+    """
+    p = np.asarray(points_m)
+    if len(p) < 2:
+        return None
+    a, b = p[:-1], p[1:]
+    with np.errstate(invalid="ignore"):
+        eq_x, eq_y = a[:, 0] == b[:, 0], a[:, 1] == b[:, 1]
+        ok = (a[:, 0] < b[:, 0]) | (eq_x & ((a[:, 1] < b[:, 1]) | (eq_y & (a[:, 2] <= b[:, 2]))))
+    if ok.all():
+        return None
+    return np.lexsort((p[:, 2], p[:, 1], p[:, 0]))
 
 
 def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -513,6 +539,73 @@ def _neighbourhood_pca(p: np.ndarray, nb: np.ndarray, centre: np.ndarray):
                             m2(y, y) - my * my, m2(y, z) - my * mz, m2(z, z) - mz * mz)
 
 
+def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
+    """PCA of the ``k`` nearest neighbours of every query point with every point tied
+    with the ``k``-th included.
+
+    On quantised clouds (depth steps, grids) the ``k``-th and the next neighbours are
+    often equidistant, and which of them a kd-tree returns depends on its build (point
+    order, leaf size, the library).  Each neighbourhood here is the set of the points
+    within the ``k``-th distance ``d_k`` (times ``1 + 1e-9``), which is the same set
+    whatever the tie order: the ``k + 1``-th neighbour tells which rows are tied, and
+    those rows are queried again with more neighbours until the last one lies beyond
+    ``d_k``.
+
+    Parameters
+    ----------
+    tree : scipy.spatial.cKDTree
+        Tree of ``p``.
+    p : ndarray (N, 3)
+        The points, metres.
+    q : ndarray (M, 3)
+        Query points, metres.
+    k : int
+        Neighbourhood size (including the point itself), ``k < N``.
+    workers : int
+        Threads of the kd-tree query.
+
+    Returns
+    -------
+    lam : ndarray (M,)
+        Smallest eigenvalue of each neighbourhood's covariance, m^2.
+    v : ndarray (M, 3)
+        Its unit eigenvector (not oriented).
+    dist : ndarray (M, k)
+        Distances of the ``k`` nearest neighbours, metres (ascending).
+    nb : ndarray (M, k)
+        Their indices (ties in the tree's order).
+    """
+    dist1, nb1 = tree.query(q, k=k + 1, workers=workers)
+    dist, nb = dist1[:, :k], nb1[:, :k]
+    r = dist[:, -1] * (1.0 + 1e-9) + 1e-15
+    tied = np.flatnonzero(dist1[:, k] <= r)
+    lam = np.empty(len(q))
+    v = np.empty((len(q), 3))
+    step = 100_000
+    for i in range(0, len(q), step):  # every row (the few tied ones are redone below)
+        lam[i:i + step], v[i:i + step] = _neighbourhood_pca(p, nb[i:i + step], q[i:i + step])
+    kk = k
+    while len(tied):
+        # the tied rows again with more neighbours (k + 8, then twice as many), those
+        # within r weighted 1
+        kk = min(k + 8 if kk == k else 2 * kk, len(p))
+        dt, nt = tree.query(q[tied], k=kk, workers=workers)
+        done = (dt[:, -1] > r[tied]) | (kk == len(p))
+        rows, dt, nt = tied[done], dt[done], nt[done]
+        w = (dt <= r[rows, None]).astype(np.float64)
+        cnt = w.sum(1)
+        x, y, z = ((np.take(np.ascontiguousarray(p[:, j]), nt) - q[rows, j:j + 1]) * w for j in range(3))
+        mx, my, mz = x.sum(1) / cnt, y.sum(1) / cnt, z.sum(1) / cnt
+
+        def m2(a, b):
+            return np.einsum("nk,nk->n", a, b) / cnt  # a, b are zero outside the set
+        lam[rows], v[rows] = _smallest_eigvec(m2(x, x) - mx * mx, m2(x, y) - mx * my,
+                                              m2(x, z) - mx * mz, m2(y, y) - my * my,
+                                              m2(y, z) - my * mz, m2(z, z) - mz * mz)
+        tied = tied[~done]
+    return lam, v, dist, nb
+
+
 def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
                      return_spacing: bool = False):
     """Unit normals by PCA over the ``k`` nearest neighbours, oriented towards the origin.
@@ -551,16 +644,14 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
     order = np.argsort(cell_keys(p_in, lo, cell), kind="stable")
     p = p_in[order]
     tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
-    dist, nb = tree.query(p, k=k, workers=workers)
-    if k == 1:
-        nb, dist = nb[:, None], dist[:, None]
-    normals = np.empty((n, 3))
-    resid = np.empty(n)
-    step = 100_000
-    for i in range(0, n, step):
-        lam, v = _neighbourhood_pca(p, nb[i:i + step], p[i:i + step])
-        normals[i:i + step] = v
-        resid[i:i + step] = np.sqrt(lam)
+    if k < n:  # every point tied with the k-th neighbour in the PCA (tie order free)
+        lam, normals, dist, nb = _tied_knn_pca(tree, p, p, k, workers)
+    else:
+        dist, nb = tree.query(p, k=k, workers=workers)
+        if k == 1:
+            nb, dist = nb[:, None], dist[:, None]
+        lam, normals = _neighbourhood_pca(p, nb, p)
+    resid = np.sqrt(lam)
     flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
     normals[flip] *= -1
     out_n = np.empty_like(normals)
@@ -843,6 +934,16 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                            for j in range(3)], axis=1)
             ln = np.linalg.norm(vn, axis=1, keepdims=True)
             nrm_all = vn / ln if np.all(ln > 1e-9) else None
+    else:
+        # Canonical point order (lexicographic in x, y, z): the kd-tree, the octree and
+        # the RANSAC draws then see the same cloud whatever the order of the input rows,
+        # so a permuted cloud gets the same shapes.  (Voxel means are in voxel-key order.)
+        order = canonical_order(pts_all)
+        if order is not None:
+            pts_all, keep = np.take(pts_all, order, axis=0), keep[order]
+            if nrm_all is not None:
+                nrm_all = np.take(nrm_all, order, axis=0)
+            pts = pts_all
     t1 = time.perf_counter()
     timings["voxels"] = (t1 - t0) * 1e3
     if nrm_all is None and vox_nrm is not None:
@@ -923,9 +1024,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
     else:
         lab_clean, nrm_clean = lab_local, nrm
-        out_shapes = tuple(replace(sh, indices=keep[sh.indices]) for sh in shapes_local)
+        out_shapes = tuple(replace(sh, indices=np.sort(keep[sh.indices])) for sh in shapes_local)
     nrm_clean = nrm_clean if given_normals is None else given_normals
-    if len(keep) == n_in:  # every input point finite: no scatter needed
+    if len(keep) == n_in and inverse is not None:  # every input point finite, input order
         labels_in, normals_in = lab_clean, np.ascontiguousarray(nrm_clean, dtype=np.float64)
     else:
         labels_in, normals_in = unlabelled()

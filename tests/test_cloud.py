@@ -421,3 +421,47 @@ def test_merge_planes_joins_coplanar_adjacent_strips_only():
     assert sorted(s.n_points for s in out) == [1000, 1500, 5000]
     alone = merge_planes([shapes[0], shapes[2], shapes[3]], pts, eps_m=0.003, beta_m=0.01)
     assert [s.n_points for s in alone] == [3000, 1000, 1500]
+
+
+REAL_UNORGANIZED = ("pyransac3d/caixa.ply", "pyransac3d/caixa3.ply", "pyransac3d/caixa5.ply",
+                    "pyransac3d/caixa6.ply", "pyransac3d/caixa7.ply", "pyransac3d/caixa8.ply",
+                    "pcl/milk.pcd", "pcl/milk_color.pcd")
+
+
+@pytest.mark.parametrize("rel", REAL_UNORGANIZED)
+def test_real_segmentation_does_not_depend_on_the_point_order(rel):
+    # The same cloud with its rows shuffled is the same scan: the segmentation (shapes,
+    # faces, curved segments and point maps) must be the same, not another RANSAC draw.
+    scan = _load(rel)
+    pts = np.asarray(scan.points_m, float).reshape(-1, 3)
+    perm = np.random.default_rng(11).permutation(len(pts))
+    a = segment_cloud(pts, params={"seed": 1})
+    b = segment_cloud(pts[perm], params={"seed": 1})
+    assert a.maps["shape_kinds"] == b.maps["shape_kinds"]
+    for key in ("point_labels", "point_objects"):
+        assert np.array_equal(a.maps[key][perm], b.maps[key])
+    assert (a.support is None) == (b.support is None)
+    if a.support is not None:
+        assert np.allclose(a.support.normal, b.support.normal, atol=1e-12)
+    assert len(a.objects) == len(b.objects)
+    for oa, ob in zip(a.objects, b.objects):
+        assert len(oa.faces) == len(ob.faces) and len(oa.curved) == len(ob.curved)
+        for fa, fb in zip(oa.faces, ob.faces):
+            assert np.array_equal(fa.points_m, fb.points_m)
+            assert np.allclose(fa.plane.normal, fb.plane.normal, atol=1e-12)
+        for ca, cb in zip(oa.curved, ob.curved):
+            assert np.array_equal(ca.points_m, cb.points_m)
+
+
+def test_real_answer_does_not_depend_on_the_point_order():
+    # end to end (wreath classify) on the tub scan, whose answer flipped with the row order
+    import dataclasses
+    from bayes.engine import Engine, result_to_dict
+    scan = _load("pyransac3d/caixa6.ply")
+    perm = np.random.default_rng(1).permutation(len(scan.points_m))
+    shuffled = dataclasses.replace(scan, points_m=scan.points_m[perm])
+    for seed in (0, 1):
+        eng = Engine(params={"perception": {"ransac": {"seed": seed}}})
+        a, b = (result_to_dict(eng.classify(s))["objects"] for s in (scan, shuffled))
+        assert [o["concept"] for o in a] == [o["concept"] for o in b]
+        assert [o["probabilities"] for o in a] == [o["probabilities"] for o in b]

@@ -557,3 +557,44 @@ def test_mixed_label_points_are_those_with_two_labels_in_their_cell_block():
         cell_of_two = np.zeros(len(uniq), bool)
         np.logical_or.at(cell_of_two, inverse, two)
         assert np.array_equal(_mixed_label_points(p, lab, cell), np.flatnonzero(cell_of_two[inverse]))
+
+
+def test_tied_neighbours_make_normals_independent_of_the_tree_order():
+    # A quantized surface (a tilted grid of depth steps): the 16th and the 17th
+    # neighbours tie on many rows.  The tie-inclusive PCA takes the points within
+    # the 16th distance, the same set whatever order the kd-tree was built in.
+    from scipy.spatial import cKDTree
+    from perception.ransac import _tied_knn_pca
+    g = np.arange(40) * 0.004
+    x, y = np.meshgrid(g, g)
+    p = np.column_stack([x.ravel(), y.ravel(), np.round((1.0 + 0.3 * x.ravel()) / 0.002) * 0.002])
+    k = 16
+    lam0, v0, d0, _ = _tied_knn_pca(cKDTree(p), p, p, k)
+    d_all = np.linalg.norm(p[:, None] - p[None], axis=2)
+    dk = np.sort(d_all, axis=1)[:, k - 1]
+    assert np.mean(np.sort(d_all, axis=1)[:, k] <= dk * (1 + 1e-9)) > 0.2  # ties are common here
+    for perm_seed in (1, 2):
+        perm = np.random.default_rng(perm_seed).permutation(len(p))
+        lam1, v1, d1, _ = _tied_knn_pca(cKDTree(p[perm], leafsize=4), p[perm], p, k)
+        assert np.allclose(lam1, lam0, rtol=1e-9, atol=1e-18)
+        assert np.all(np.abs(np.einsum("ij,ij->i", v0, v1)) > 1 - 1e-9)
+        assert np.allclose(d1, d0)
+    # brute force: the covariance of every point within the k-th distance
+    for i in (0, 41, 500, 1599):
+        nb = p[d_all[i] <= dk[i] * (1 + 1e-9)]
+        w, e = np.linalg.eigh(np.cov(nb.T, bias=True))
+        assert np.isclose(lam0[i], w[0], rtol=1e-6, atol=1e-15)
+        assert abs(float(e[:, 0] @ v0[i])) > 1 - 1e-6
+
+
+def test_detection_does_not_depend_on_the_point_order(scene):
+    pts = scene[0] if isinstance(scene, tuple) else scene
+    pts = np.asarray(pts, float).reshape(-1, 3)
+    a = detect_shapes(pts, seed=2)
+    perm = np.random.default_rng(5).permutation(len(pts))
+    b = detect_shapes(pts[perm], seed=2)
+    assert [s.kind for s in a.shapes] == [s.kind for s in b.shapes]
+    assert np.array_equal(a.labels[perm], b.labels)
+    for sa, sb in zip(a.shapes, b.shapes):
+        assert np.array_equal(np.sort(perm[sb.indices]), sa.indices)
+        assert np.allclose(sa.params, sb.params, rtol=1e-9, atol=1e-12)
