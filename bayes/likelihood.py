@@ -48,7 +48,7 @@ __all__ = ["DeviationPrior", "PropertyModel", "PROPERTY_MODELS", "log_likelihood
            "likelihood_vector", "holds_tail_probability", "property_model", "with_overrides",
            "CALIBRATION", "load_calibration", "calibration_document", "load_face_count",
            "load_holds_rates", "CORNER_SYSTEMATIC_DEG",
-           "PARALLEL_SYSTEMATIC_DEG", "AXES_SYSTEMATIC"]
+           "PARALLEL_SYSTEMATIC_DEG", "AXES_SYSTEMATIC", "DIHEDRAL_SYSTEMATIC_DEG"]
 
 _LOG_FLOOR = -700.0
 _SQRT_2_OVER_PI = float(np.sqrt(2.0 / np.pi))
@@ -214,6 +214,14 @@ def _dp(edges, weights, relative=False) -> DeviationPrior:
 CORNER_SYSTEMATIC_DEG = 1.0
 #: ... and of ``opposite_sides_parallel`` (a shear keeps sides parallel), degrees.
 PARALLEL_SYSTEMATIC_DEG = 0.5
+#: ... and of the dihedral statistics ``dihedral_right``, ``adjacent_right``, degrees: the
+#: same nominal intrinsics and depth distortion tilt the fitted planes of a real box's
+#: faces -- the faces of real boxes in the PCL Kinect scans meet 1.5-2.5 deg off 90
+#: (the grabber frames' shoebox 1.5 / 2.0 / 1.6 deg, the milk carton's sides 2.4 deg,
+#: the clorox scene's carton 2.5 deg at a random width of 0.9 deg), and the random
+#: width of a dihedral between large near faces falls to 0.3-0.5 deg; like the
+#: corners, 1 deg on the statistic.
+DIHEDRAL_SYSTEMATIC_DEG = 1.0
 #: Systematic error of the mirror-axis statistics (``diagonal_axes``, ``side_axes``:
 #: ``1 - PRST score``) that the same camera shear gives, dimensionless.
 AXES_SYSTEMATIC = 0.03
@@ -292,12 +300,14 @@ PROPERTY_MODELS: dict[str, PropertyModel] = {m.name: m for m in (
                   sigma_scale=2.8, outlier_weight=0.02, sigma_floor=2e-5),
     PropertyModel("dihedral_right", "deg", _dp([0.0, 5.0, 15.0, 55.0, 70.0],
                                                [0.04, 0.16, 0.72, 0.08]),
-                  sigma_scale=1.0, outlier_weight=0.08, sigma_floor=0.05),
+                  sigma_scale=1.0, outlier_weight=0.08, sigma_floor=0.05,
+                  systematic=DIHEDRAL_SYSTEMATIC_DEG),
     # the same dihedral deviations, between one face and its adjacent faces (a face's
     # role in its object: a prism's base is perpendicular to every side)
     PropertyModel("adjacent_right", "deg", _dp([0.0, 5.0, 15.0, 55.0, 70.0],
                                                [0.04, 0.16, 0.72, 0.08]),
-                  sigma_scale=1.0, outlier_weight=0.08, sigma_floor=0.05),
+                  sigma_scale=1.0, outlier_weight=0.08, sigma_floor=0.05,
+                  systematic=DIHEDRAL_SYSTEMATIC_DEG),
     # share of an object's points off its planar faces when it is not planar: a
     # cylinder's side against its cap (0.5-0.9), a sphere (0.9-1)
     PropertyModel("planar", "1", _dp([0.15, 0.5, 0.9, 1.0], [0.2, 0.45, 0.35]),

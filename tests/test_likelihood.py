@@ -183,3 +183,23 @@ def test_corner_systematic_error_widens_small_random_errors_only():
     assert float(m._sigma(10.0)) == pytest.approx(np.hypot(big, CORNER_SYSTEMATIC_DEG))
     assert float(m._sigma(10.0)) < 1.01 * big
     assert lr(25.0, 0.15) < -3
+
+
+def test_dihedral_systematic_error_keeps_a_real_boxs_faces_perpendicular():
+    """The faces of real boxes in the PCL Kinect scans meet 1.5-2.5 deg off 90 (the
+    milk carton's sides 2.4 deg) where the random width of the dihedral is 0.5-1.6 deg:
+    the camera's systematic term keeps such a dihedral from denying a right angle (on
+    both dihedral statistics), adds little where the random width dominates, and a
+    prism's 30 deg stays decisive."""
+    from bayes.likelihood import DIHEDRAL_SYSTEMATIC_DEG, PROPERTY_MODELS
+    for prop in ("dihedral_right", "adjacent_right"):
+        m = PROPERTY_MODELS[prop]
+        assert m.systematic == DIHEDRAL_SYSTEMATIC_DEG > 0
+        bare = with_overrides({prop: {"systematic": 0.0}})
+        lr = lambda e, s, models=None: float(np.subtract(*log_likelihood(prop, e, s, models=models)))
+        assert lr(2.4, 0.5, bare) < -2 < 0 < lr(2.4, 0.5)
+        big = m.sigma_scale * 8.0
+        assert float(m._sigma(8.0)) == pytest.approx(np.hypot(big, DIHEDRAL_SYSTEMATIC_DEG))
+        assert float(m._sigma(8.0)) < 1.01 * big
+        assert lr(30.0, 0.5) < -2
+
