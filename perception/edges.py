@@ -26,6 +26,8 @@ Examples
 """
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -161,8 +163,32 @@ def _score_int(normals, steps: int, stride: int, channels=None):
     miss = (~valid).view(np.uint8).astype(np.int16)
     miss *= np.int16(unit)
     cp.append(cv2.copyMakeBorder(miss, value=unit, **border))
+    score = np.empty((h, w), dtype=np.int16)
+    # Row strips of the box, each with all four directions: a strip's images stay in the
+    # core's cache between the passes (the same integers as one pass over the box).
+    rows = max(8, _STRIP_PX // max(w, 1))
+    for r0 in range(0, h, rows):
+        r1 = min(r0 + rows, h)
+        _score_strip([a[r0:r1 + 2 * pad] for a in cp], score[r0:r1], steps, stride,
+                     steps * unit)
+    return score, valid, steps * unit, box
+
+
+#: Pixels per row strip of :func:`_score_int` (a strip's int16 images fit the L2 cache).
+_STRIP_PX = 65536
+
+
+def _score_strip(cp: list, score: np.ndarray, steps: int, stride: int, full: int) -> None:
+    """The integer edge score of one row strip (see :func:`_score_int`), into ``score``.
+
+    ``cp``: the x, y, z and ``miss`` images of the strip's rows padded by
+    ``pad = stride (steps + 1)`` (rows and columns), so ``score`` is (len - 2 pad) x
+    (width - 2 pad).
+    """
+    h, w = score.shape
+    pad = stride * (steps + 1)
     ctr = [a[pad:pad + h, pad:pad + w] for a in cp[:3]]
-    score = np.full((h, w), steps * unit, dtype=np.int16)
+    score[...] = full
     acc = np.empty((h, w), np.int16)
     tmp = np.empty((h, w), np.int16)
     back = (steps + 1) * stride
@@ -192,9 +218,9 @@ def _score_int(normals, steps: int, stride: int, channels=None):
             cv2.add(acc, cv2.multiply(ctr[2], sums[2][at], dst=tmp), dst=acc)
             cv2.add(acc, sums[3][at], dst=acc)
             cv2.min(score, acc, dst=score)
-    return score, valid, steps * unit, box
 
 
+@functools.lru_cache(maxsize=64)
 def _int_cutoff(tau: float, full: int) -> int:
     """Smallest integer score s with ``float32(s) / full >= float32(tau)`` as edge_score computes it."""
     s = np.arange(-full - 1, full + 2, dtype=np.int32)
@@ -276,21 +302,34 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     z = np.asarray(depth_m, dtype=np.float32)
     if z.ndim != 2:
         raise ParameterError(f"depth_m must be 2-D, got shape {z.shape}")
-    h, w = z.shape
+    nan_only = None
     if valid is None or valid.shape != z.shape:
-        valid = np.isfinite(z) & (z > 0)
+        fin = np.isfinite(z)
+        valid = fin & (z > 0)
+        nan_only = np.array_equal(valid, fin)
+    return _depth_edges(z, focal_px, noise, k_sigma, max_step_px, valid, nan_only)
+
+
+def _depth_edges(z, focal_px, noise, k_sigma, max_step_px, valid, nan_only):
+    """:func:`depth_edges` of the float32 depth ``z`` with its ``valid`` mask.
+
+    ``nan_only``: whether every missing pixel is NaN (``valid == isfinite(z)``), None
+    when not known yet.
+    """
+    h, w = z.shape
     box = _valid_box(valid)
     if box is None or box != (0, h, 0, w):
         # a missing pixel never makes a jump: work on the box of valid pixels
         out = np.zeros((h, w), dtype=bool)
         if box is not None:
             y0, y1, x0, x1 = box
-            out[y0:y1, x0:x1] = depth_edges(z[y0:y1, x0:x1], focal_px, noise, k_sigma,
-                                            max_step_px, valid=valid[y0:y1, x0:x1])
+            out[y0:y1, x0:x1] = _depth_edges(z[y0:y1, x0:x1], focal_px, noise, k_sigma,
+                                             max_step_px, valid[y0:y1, x0:x1], nan_only)
         return out
     # no missing pixel but NaN (the usual case): the smallest valid depth is the NaN-ignoring
     # minimum, without gathering the valid pixels
-    nan_only = np.array_equal(valid, np.isfinite(z))
+    if nan_only is None:
+        nan_only = np.array_equal(valid, np.isfinite(z))
     zmin = np.float32(np.fmin.reduce(z, axis=None) if nan_only else np.min(z[valid]))
     pairs = [(step, dy, dx) for step in range(1, max_step_px + 1) for dy, dx in DIRECTIONS]
     dists = sorted({step * (2 ** 0.5 if dy and dx else 1.0) for step, dy, dx in pairs})
@@ -308,13 +347,13 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
         ker = np.ones((2 * max_step_px + 1, 2 * max_step_px + 1), np.uint8)
         near = cv2.erode(_where_f32(valid, z, 1e4), ker)
         spread = cv2.dilate(_where_f32(valid, z, 0.0), ker)
-        spread -= near
-        c0, c1, c2 = coeffs[dists[0]]
-        t_low = near * c2                       # (c2 z + c1) z + c0, 0.1 % below
-        t_low += c1
+        # spread - 0.999 c0 > ((0.999 c2) z + 0.999 c1) z: the threshold 0.1 % below, with
+        # c0 folded into the spread (one addWeighted for the subtraction and the offset)
+        c0, c1, c2 = (float(c) * 0.999 for c in coeffs[dists[0]])
+        spread = cv2.addWeighted(spread, 1.0, near, -1.0, -c0)
+        t_low = near * np.float32(c2)
+        t_low += np.float32(c1)
         t_low *= near
-        t_low += c0
-        t_low *= np.float32(0.999)
         cand = cv2.compare(spread, t_low, cv2.CMP_GT)
         out_full = np.zeros((h, w), dtype=bool)
         cbox = _valid_box(cand.view(bool))
