@@ -471,7 +471,13 @@ def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
         _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
                      np.ascontiguousarray(valid[y0:y1, x0:x1]), intrinsics, noise,
                      prefilter, r, win, y0, x0, chans)
-    out = cv2.merge(chans)
+    # rows outside the computed box are NaN in every channel: merged only within it
+    ya, yb = min(y0 + r, h), max(min(y1 - r, h), min(y0 + r, h))
+    out = np.empty((h, w, 3), dtype=np.float32)
+    out[:ya] = np.nan
+    out[yb:] = np.nan
+    if yb > ya:
+        cv2.merge([c[ya:yb] for c in chans], out[ya:yb])
     return (out, chans) if channels else out
 
 
