@@ -129,6 +129,30 @@ def test_edge_score_matches_direct_sums_with_holes_and_borders(steps, stride):
     assert np.nanmax(np.abs(got - ref)) < 0.03    # int16 quantisation to 1/100
 
 
+@pytest.mark.parametrize("steps,stride", [(3, 3), (1, 2)])
+def test_edge_score_row_strips_match_one_pass(monkeypatch, steps, stride):
+    # the integer score is computed in row strips (cache-sized): strips of 8 rows
+    # (shorter than the neighbours' reach) give the same scores as one strip and the
+    # direct sums
+    import perception.edges as edges_mod
+    rng = np.random.default_rng(11)
+    n = rng.normal(size=(53, 37, 3)) * 0.5
+    n[..., 2] = -1.0
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    n = n.astype(np.float32)
+    n[rng.random((53, 37)) < 0.15] = np.nan
+    n[20:26, 5:30] = np.nan
+    monkeypatch.setattr(edges_mod, "_STRIP_PX", 10 ** 9)
+    one = edge_score(n, steps, stride)
+    one_e = normal_edges(n, 0.9, steps, stride=stride)
+    monkeypatch.setattr(edges_mod, "_STRIP_PX", 1)
+    strips = edge_score(n, steps, stride)
+    assert np.array_equal(one, strips, equal_nan=True)
+    assert np.array_equal(one_e, normal_edges(n, 0.9, steps, stride=stride))
+    ref = _reference_score(n, steps, stride)
+    assert np.nanmax(np.abs(strips - ref)) < 0.03
+
+
 def test_edge_score_tiny_and_empty_images():
     flat = np.zeros((3, 4, 3), np.float32)
     flat[..., 2] = -1.0
