@@ -850,15 +850,14 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
     # _PAIR_BATCH pairs: the same element-wise arithmetic in fewer, longer passes that
     # still stay in the cache (one batch of the million pairs of a cluttered real scan
     # would not).
-    batch: list = []
-    n_batch = 0
     keys_l, smooth_l = [], []
 
-    def flush():
+    def flush(batch):
         k_, s_ = _adjacent_pairs(batch, X, Y, Z, NX, NY, NZ, ef, sf, k3, focal, noise)
         keys_l.append(k_)
         smooth_l.append(s_)
-        batch.clear()
+
+    batches = _PairBatches(flush)
 
     for step in sorted({1, 2, max(2, gap_px // 2), gap_px}):
         for a, b, dist in _shift_pairs(crop, step):
@@ -879,15 +878,8 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
                 ddy = int(np.sign(b[0].start - a[0].start)) * (step // 2)
                 ddx = int(np.sign(b[1].start - a[1].start)) * (step // 2)
                 mid = ddy * w + ddx
-            for s0 in range(0, len(ia), _PAIR_BATCH):
-                part = ia[s0:s0 + _PAIR_BATCH]
-                batch.append((part, off, np.float32(dist / focal), mid))
-                n_batch += len(part)
-                if n_batch >= _PAIR_BATCH:
-                    flush()
-                    n_batch = 0
-    if batch:
-        flush()
+            batches.add(ia, off, np.float32(dist / focal), mid)
+    batches.close()
     keys = np.concatenate(keys_l) if keys_l else np.zeros(0, np.int64)
     if len(keys) == 0:
         return {}
@@ -900,6 +892,31 @@ def _adjacency(seg, chans, nchans, e_norm, focal, noise, gap_px, counts=None):
 #: Pixel pairs tested together by :func:`_adjacency` (int64 / float32 arrays of this
 #: length stay in the L2 cache).
 _PAIR_BATCH = 1 << 15
+
+
+class _PairBatches:
+    """Pixel pairs gathered shift by shift, handed on in batches of about _PAIR_BATCH.
+
+    ``add(ia, *extra)`` appends ``(chunk, *extra)`` for chunks of at most _PAIR_BATCH
+    of the first ends' flat indices ``ia``; once the gathered pairs reach _PAIR_BATCH
+    they go to ``flush(batch)`` (a list of those tuples); ``close()`` flushes the rest.
+    """
+
+    def __init__(self, flush):
+        self._flush, self._batch, self._n = flush, [], 0
+
+    def add(self, ia: np.ndarray, *extra) -> None:
+        for s0 in range(0, len(ia), _PAIR_BATCH):
+            part = ia[s0:s0 + _PAIR_BATCH]
+            self._batch.append((part, *extra))
+            self._n += len(part)
+            if self._n >= _PAIR_BATCH:
+                self.close()
+
+    def close(self) -> None:
+        if self._batch:
+            self._flush(self._batch)
+        self._batch, self._n = [], 0
 
 
 def _adjacent_pairs(batch, X, Y, Z, NX, NY, NZ, ef, sf, k3, focal, noise):
@@ -1202,10 +1219,9 @@ def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
     # The pairs of several shifts (flat indices of the first ends in the box, offset to
     # the second ends, step length) are found with OpenCV masks and tested together in
     # batches of about _PAIR_BATCH pairs (as in _adjacency).
-    batch: list = []
     keys: list = []
 
-    def flush():
+    def flush(batch):
         lens = [len(v[0]) for v in batch]
         ia = np.concatenate([v[0] for v in batch])
         ib = ia + np.repeat(np.array([v[1] for v in batch], np.int64), lens)
@@ -1221,9 +1237,8 @@ def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
                 + tol[rest]
         x, y = labf[ia[c]].astype(np.int64), labf[ib[c]].astype(np.int64)
         keys.append(np.minimum(x, y) * (1 << 31) + np.maximum(x, y))
-        batch.clear()
 
-    n_batch = 0
+    batches = _PairBatches(flush)
     for step in sorted({1, 2, max(2, gap_px // 2), max(2, gap_px)}):
         for a, b, dist in _shift_pairs(lab, step):
             # different labels, both candidates
@@ -1240,15 +1255,8 @@ def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
             ia += nz[:, 0]
             ia += a[1].start
             off = (b[0].start - a[0].start) * ww + (b[1].start - a[1].start)
-            for s0 in range(0, len(ia), _PAIR_BATCH):
-                part = ia[s0:s0 + _PAIR_BATCH]
-                batch.append((part, off, dist))
-                n_batch += len(part)
-                if n_batch >= _PAIR_BATCH:
-                    flush()
-                    n_batch = 0
-    if batch:
-        flush()
+            batches.add(ia, off, dist)
+    batches.close()
     if not keys:
         return {}
     uk, cnt = np.unique(np.concatenate(keys), return_counts=True)
