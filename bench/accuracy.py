@@ -67,18 +67,21 @@ def _segment(engine: Engine, sc, seed: int, d: float, cache: str | None):
 
     The cache lets changes of the concept and Bayes layers be measured on the same
     segmentations in seconds per scene; it is keyed by seed and distance only, so
-    clear it after changing perception.
+    clear it after changing perception.  Each entry is a zlib-compressed pickle
+    (level 1: ≈ 2.8 MB instead of ≈ 13 MB a scene — the label and normal images
+    are mostly NaN or constant — for ≈ 40 ms more per scene read).
     """
     import pickle
-    f = Path(cache) / f"seg_{seed}_{d:.6f}.pkl" if cache else None
+    import zlib
+    f = Path(cache) / f"seg_{seed}_{d:.6f}.pkl.z" if cache else None
     if f is not None and f.is_file():
-        return pickle.loads(f.read_bytes())
+        return pickle.loads(zlib.decompress(f.read_bytes()))
     from perception.pipeline import segment_scan
     seg = segment_scan(engine._scan(sc), engine.noise_, engine.perception_params_)
     if f is not None:
         f.parent.mkdir(parents=True, exist_ok=True)
-        tmp = f.with_suffix(".tmp")
-        tmp.write_bytes(pickle.dumps(seg, protocol=pickle.HIGHEST_PROTOCOL))
+        tmp = f.with_name(f.name + ".tmp")
+        tmp.write_bytes(zlib.compress(pickle.dumps(seg, protocol=pickle.HIGHEST_PROTOCOL), 1))
         tmp.replace(f)
     return seg
 
@@ -524,8 +527,9 @@ def main(argv=None) -> int:
                     help="print the z = error / sigma quantiles of properties that hold")
     ap.add_argument("--json", metavar="PATH", help="write the metrics as JSON")
     ap.add_argument("--seg-cache", metavar="DIR",
-                    help="cache perception's segmentations in DIR (pickles keyed by seed "
-                         "and distance; clear it after changing perception)")
+                    help="cache perception's segmentations in DIR (zlib-compressed pickles, "
+                         "≈ 2.8 MB a scene, keyed by seed and distance; clear it after "
+                         "changing perception)")
     ap.add_argument("--write-calibration", metavar="JSON",
                     help="fit the likelihood noise scales to these scenes and write them "
                          "(bayes/data/likelihood.json is what the engine loads)")

@@ -47,3 +47,25 @@ def test_calibration_fits_the_random_width_without_the_cameras_systematic_error(
     value = np.abs(rng.normal(0.0, 2.0 * sigma))
     k, eta = _fit_holds_mixture("angles_right", list(zip(value, sigma, np.full(400, 0.2))))
     assert 1.7 <= k <= 2.4 and eta <= 0.03
+
+
+def test_segmentation_cache_is_compressed_and_gives_back_the_same_segmentation(tmp_path):
+    import pickle
+
+    from bayes.engine import Engine
+    from bench.accuracy import _segment
+    from perception.synth import SynthObject, render_scene
+
+    engine = Engine()
+    engine._setup()
+    sc = render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=20)], distance_m=1.0, seed=1)
+    seg = _segment(engine, sc, 7, 1.0, str(tmp_path))
+    (entry,) = tmp_path.iterdir()
+    assert entry.name == "seg_7_1.000000.pkl.z"
+    assert entry.stat().st_size < 0.5 * len(pickle.dumps(seg, protocol=pickle.HIGHEST_PROTOCOL))
+    again = _segment(engine, sc, 7, 1.0, str(tmp_path))   # read back, not recomputed
+    assert again is not seg
+    assert len(again.objects) == len(seg.objects) == 1
+    assert [f.plane.normal.tolist() for f in again.objects[0].faces] == \
+        [f.plane.normal.tolist() for f in seg.objects[0].faces]
+    assert np.array_equal(again.maps["labels"], seg.maps["labels"])
