@@ -341,7 +341,10 @@ def test_cylinder_clustering_spawns_no_blas_threads():
     for _ in range(5):
         cl = cluster_normals(n, mask, seed=0)
     assert len(cl.centers) >= 3
-    assert other_ticks() - before <= 1      # clock ticks (10 ms), not the 30 ms per call of BLAS
+    # clock ticks (10 ms): BLAS workers would burn about 30 ms per call, 15 ticks over the
+    # five calls; other idle threads of the test process (left by earlier tests) woke for
+    # 2 ticks once in CI, so a few ticks are allowed
+    assert other_ticks() - before <= 4
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
