@@ -111,16 +111,22 @@ def _reference_score(n, steps, stride):
     return out
 
 
+def _camera_facing_normals(rng, h, w, spread, holes):
+    """(h, w, 3) float32 random unit normals facing the camera (z = -1 before
+    normalising, x and y ~ N(0, spread)), a share ``holes`` of them NaN."""
+    n = rng.normal(size=(h, w, 3)) * spread
+    n[..., 2] = -1.0
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
+    n = n.astype(np.float32)
+    n[rng.random((h, w)) < holes] = np.nan
+    return n
+
+
 @pytest.mark.parametrize("steps,stride", [(3, 1), (3, 3), (2, 2)])
 def test_edge_score_matches_direct_sums_with_holes_and_borders(steps, stride):
     # random unit normals facing the camera with holes and an all-missing band (the
     # score is computed on the box of valid pixels; the band must not change it)
-    rng = np.random.default_rng(7)
-    n = rng.normal(size=(24, 30, 3)) * 0.3
-    n[..., 2] = -1.0
-    n /= np.linalg.norm(n, axis=2, keepdims=True)
-    n = n.astype(np.float32)
-    n[rng.random((24, 30)) < 0.1] = np.nan
+    n = _camera_facing_normals(np.random.default_rng(7), 24, 30, 0.3, 0.1)
     n[:5] = np.nan
     n[:, -3:] = np.nan
     got = edge_score(n, steps, stride)
@@ -135,12 +141,7 @@ def test_edge_score_row_strips_match_one_pass(monkeypatch, steps, stride):
     # (shorter than the neighbours' reach) give the same scores as one strip and the
     # direct sums
     import perception.edges as edges_mod
-    rng = np.random.default_rng(11)
-    n = rng.normal(size=(53, 37, 3)) * 0.5
-    n[..., 2] = -1.0
-    n /= np.linalg.norm(n, axis=2, keepdims=True)
-    n = n.astype(np.float32)
-    n[rng.random((53, 37)) < 0.15] = np.nan
+    n = _camera_facing_normals(np.random.default_rng(11), 53, 37, 0.5, 0.15)
     n[20:26, 5:30] = np.nan
     monkeypatch.setattr(edges_mod, "_STRIP_PX", 10 ** 9)
     one = edge_score(n, steps, stride)

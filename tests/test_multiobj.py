@@ -45,6 +45,20 @@ def test_table_under_the_mug_is_the_support_not_the_wall(real_dir):
     assert abs(float(np.dot(cyl.axis, seg.support.normal))) > np.cos(np.deg2rad(20))
 
 
+def _curved_objects_apart(seed, n_objects, kinds):
+    """Segment random scene ``seed`` (Kinect noise, 0.7-1.5 m) of curved ``kinds`` and
+    check that each comes out as an object of its own with one curved segment."""
+    scan = random_scene(seed, n_objects=n_objects, distance_m=(0.7, 1.5), noise="kinect")
+    assert sorted(o["kind"] for o in scan.truth["objects"]) == kinds
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    assert None not in got and len(set(got)) == n_objects
+    assert len(seg.objects) == n_objects
+    for o in seg.objects:
+        assert len(o.curved) == 1
+    return seg
+
+
 @pytest.mark.parametrize("seed, kinds", [
     (1077, ["cylinder", "sphere"]),   # a ball in front of a can, touching it in the image
     (1041, ["sphere", "sphere"]),     # two balls, one partly behind the other: one region
@@ -54,14 +68,8 @@ def test_curved_objects_touching_in_the_image_stay_apart(seed, kinds):
     # Curved regions in image contact are one object only on one surface: the
     # contact continuous in depth, a cap or a second wall within the primitive's
     # radius; a curved region of two depth-separated groups is split first.
-    scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
-    assert sorted(o["kind"] for o in scan.truth["objects"]) == kinds
-    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
-    got = owners(scan, seg)
-    assert None not in got and len(set(got)) == 2
-    assert len(seg.objects) == 2
+    seg = _curved_objects_apart(seed, 2, kinds)
     for o in seg.objects:
-        assert len(o.curved) == 1
         prim = o.curved[0].sphere or o.curved[0].cylinder
         assert prim is not None
 
@@ -260,11 +268,4 @@ def test_curved_unions_do_not_join_at_a_few_folded_pixels(seed, kinds):
     # Two unions of shards (a whole can side, a whole ball) are curved by their size;
     # a smooth join past the raw edges needs the two segments at the contact to be
     # curved themselves, so a can and a ball touching at a few pixels stay apart.
-    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
-    assert sorted(o["kind"] for o in scan.truth["objects"]) == kinds
-    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
-    got = owners(scan, seg)
-    assert None not in got and len(set(got)) == 3
-    assert len(seg.objects) == 3
-    for o in seg.objects:
-        assert len(o.curved) == 1
+    _curved_objects_apart(seed, 3, kinds)
