@@ -52,7 +52,8 @@ import numpy as np
 from .errors import WreathError
 from .features import (CurvedSegment, CylinderFit, Face, IntersectionLine, ObjectSegment, Plane,
                        Segmentation, SphereFit)
-from .ransac import Detection, RansacParams, Shape, canonical_order, detect_shapes
+from .ransac import (Detection, RansacParams, Shape, _block_sums, _cptp, _voxel_grid,
+                     canonical_order, detect_shapes)
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["segment_cloud", "choose_support", "shape_adjacency", "footprint_complete", "merge_planes",
@@ -194,7 +195,6 @@ def _mixed_label_points(p: np.ndarray, lab: np.ndarray, cell_m: float) -> np.nda
     (:func:`perception.ransac._block_sums`), exactly in float64: a block holds two labels
     when ``count * sum(l^2) > sum(l)^2`` (Cauchy-Schwarz, equality only when all agree).
     """
-    from .ransac import _block_sums, _cptp, _voxel_grid
     n = len(p)
     if n == 0 or not cell_m > 0:
         return np.arange(n)

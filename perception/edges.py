@@ -438,7 +438,6 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
         near = cv2.compare(cv2.dilate(hi, ker), hi, cv2.CMP_NE)
         cv2.bitwise_or(near, cv2.compare(cv2.erode(lo, ker), hi, cv2.CMP_NE), dst=near)
         near = near.view(bool)
-        near &= lab >= 0
         # the labels + 1 (0 = missing) are the table index: the neutral row/column is 0
         g = np.ones((k + 1, k + 1))
         g[1:, 1:] = c @ c.T
@@ -450,12 +449,12 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
         change[1:, :] |= lab[1:, :] != lab[:-1, :]
         change[:-1, :] |= lab[1:, :] != lab[:-1, :]
         near = cv2.dilate(change, ker) > 0
-        near &= lab >= 0
         # table of dot products with a neutral row/column (1.0) for "missing" (index k)
         g = np.ones((k + 1, k + 1))
         g[:k, :k] = c @ c.T
         labp = cv2.copyMakeBorder(np.where(lab >= 0, lab, k).astype(np.int32), steps, steps,
                                   steps, steps, cv2.BORDER_CONSTANT, value=k)
+    near &= lab >= 0
     # Labels padded by ``steps`` with the neutral index: neighbours are flat offsets,
     # gathered without bounds checks; the pair (li, lj) is one index into the table.
     wp = w + 2 * steps

@@ -548,11 +548,10 @@ def point_spacing(p2: np.ndarray) -> float:
     nxt = p2[1::stride]
     dv = nxt - q[:len(nxt)]
     ub = np.full(nq, np.inf)
-    ub[:len(nxt)] = np.sqrt(dv[:, 0] * dv[:, 0] + dv[:, 1] * dv[:, 1])
+    ub[:len(nxt)] = _row_norms(dv)
     prv = p2[stride - 1::stride][:nq - 1]
     dv = q[1:len(prv) + 1] - prv
-    np.minimum(ub[1:len(prv) + 1], np.sqrt(dv[:, 0] * dv[:, 0] + dv[:, 1] * dv[:, 1]),
-               out=ub[1:len(prv) + 1])
+    np.minimum(ub[1:len(prv) + 1], _row_norms(dv), out=ub[1:len(prv) + 1])
     h = nq // 2
     bound = float(np.partition(ub, h)[h])
     if np.isfinite(bound) and bound > 0:

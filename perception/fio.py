@@ -136,8 +136,7 @@ def _direction_grid(n_dir: int, max_turn_deg: float) -> int:
 @lru_cache(maxsize=64)
 def _grid_units(n_grid: int) -> np.ndarray:
     """Unit vectors (n_grid, 2) of the grid directions ``k 2 pi / n_grid`` (read-only)."""
-    ug = np.stack([np.cos(np.arange(n_grid) * (2 * np.pi / n_grid)),
-                   np.sin(np.arange(n_grid) * (2 * np.pi / n_grid))], axis=1)
+    ug = _unit(np.arange(n_grid) * (2 * np.pi / n_grid))
     ug.flags.writeable = False
     return ug
 

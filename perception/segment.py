@@ -36,7 +36,8 @@ import numpy as np
 from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import _median_finite as _median_1d
 from .cluster import cluster_normals, mode_filter
-from .edges import _cc_stats, _lookup, depth_edges, label_edges, normal_edges, remove_specks
+from .edges import (_cc_stats, _lookup, _valid_box, depth_edges, label_edges, normal_edges,
+                    remove_specks)
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
 from .normals import _normals_channels, _where_f32, depth_jump_threshold_m, effective_sigma_m
@@ -656,13 +657,12 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
     h, w = seg.shape
     unl = seg < 0
     free = valid & unl
-    rows = np.flatnonzero(free.any(axis=1))
-    if len(rows) == 0:
+    box = _valid_box(free)
+    if box is None:
         return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
-    cols = np.flatnonzero(free[rows[0]:rows[-1] + 1].any(axis=0))
     reach = int(np.ceil(max_px / 0.955)) + 3
-    y0, y1 = max(int(rows[0]) - reach, 0), min(int(rows[-1]) + 1 + reach, h)
-    x0, x1 = max(int(cols[0]) - reach, 0), min(int(cols[-1]) + 1 + reach, w)
+    y0, y1 = max(box[0] - reach, 0), min(box[1] + reach, h)
+    x0, x1 = max(box[2] - reach, 0), min(box[3] + reach, w)
     if (y0, y1, x0, x1) != (0, h, 0, w):
         unl = np.ascontiguousarray(unl[y0:y1, x0:x1])
         free = free[y0:y1, x0:x1]
@@ -1204,12 +1204,11 @@ def _depth_contact(labels, cand, z, focal, noise, gap_px) -> dict:
         ``{(a, b): count}`` with a < b.
     """
     ok = _lookup(np.append(np.asarray(cand, bool), False), labels)  # label -1 reads False
-    rows = np.flatnonzero(ok.any(axis=1))
-    if len(rows) == 0:
+    box = _valid_box(ok)
+    if box is None:
         return {}
-    cols = np.flatnonzero(ok.any(axis=0))
     # pairs of candidate pixels lie within the candidates' bounding box
-    y0, y1, x0, x1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    y0, y1, x0, x1 = box
     lab = np.ascontiguousarray(labels[y0:y1, x0:x1], dtype=np.int32)
     zc = np.ascontiguousarray(z[y0:y1, x0:x1], dtype=np.float32)
     ok = ok[y0:y1, x0:x1] & np.isfinite(zc)
@@ -1641,7 +1640,7 @@ def _primitive_of(q: np.ndarray, nn: np.ndarray, fit_curved, noise):
 
 
 def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_curved, focal,
-                  noise, p, max_fit_points: int = 1500) -> dict:
+                  noise, p, max_fit_points: int = 1500) -> None:
     """Mark single flat-looking regions curved where a cylinder or sphere clearly fits them.
 
     A small can or ball (4-9 cm at 1.2-1.5 m) can come out of the merging as one
@@ -1657,15 +1656,9 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
     width: a sagitta of at least a fiftieth of the width).  ``reg_curved`` is
     updated in place.  :func:`_curved_join` calls it after its joins, on the
     regions ``pix`` (``{region: flat pixel indices}``) that are still flat.
-
-    Returns
-    -------
-    dict
-        ``{region: primitive RMS}`` of the regions marked curved.
     """
-    out: dict = {}
     if fit_curved is None:
-        return out
+        return
     rng = np.random.default_rng(p.seed)
     rc, r1, r2 = moments
     for r, px in pix.items():
@@ -1694,8 +1687,6 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
         if fit.rms_m <= 1.1 * sig and fit.rms_m <= 0.8 * pl.rms_m and \
                 fit.radius_m <= 2.5 * _width(rc[r], r1[r], r2[r]):
             reg_curved[r] = True
-            out[r] = fit.rms_m
-    return out
 
 
 # ============================================================================ support
