@@ -717,8 +717,10 @@ def _normal_sigma_deg(face: Face) -> float:
     n = max(int(pl.n_points), 3)
     rms = _finite(pl.rms_m, 1e-3)
     s = math.degrees(math.sqrt(12.0) * rms / (math.sqrt(n) * ext))
-    pts = np.asarray(face.points_m, dtype=np.float64).reshape(-1, 3)
-    z = _finite(face.distance_m, float(np.median(pts[:, 2])) if len(pts) else 1.0)
+    z = float(face.distance_m)
+    if not math.isfinite(z):        # the points' median depth only when none is given
+        pts = np.asarray(face.points_m, dtype=np.float64).reshape(-1, 3)
+        z = float(np.median(pts[:, 2])) if len(pts) else 1.0
     foot = NORMAL_FOOTPRINT_K * math.degrees(z / (KINECT_V1.fx * ext))
     return float(math.hypot(s, foot, NORMAL_SYSTEMATIC_DEG))
 
