@@ -231,7 +231,11 @@ REAL_CLOUDS = (("pyransac3d/caixa.ply", "box"), ("pyransac3d/caixa3.ply", "box")
                ("pcl/milk.pcd", "box"), ("pcl/milk_color.pcd", "box"))
 
 
-def real_seed_table(n_seeds: int, settings=(("default", {}), ("shape_voxels=60", {"shape_voxels": 60})),
+#: The RansacParams settings of the real-scan seed table: the default first.
+REAL_SETTINGS = (("default", {}), ("shape_voxels=60", {"shape_voxels": 60}))
+
+
+def real_seed_table(n_seeds: int, settings=REAL_SETTINGS,
                     permute: int | None = None):
     """``wreath classify`` on every unorganized real scan with RANSAC seeds 0..n_seeds-1, per
     setting: how often the largest object gets the concept the scan shows.  One seed's
@@ -309,8 +313,7 @@ def main(argv=None):
                     help="the real-scan seed table for the default setting only")
     args = ap.parse_args(argv)
     if args.real_only:
-        settings = (("default", {}),) if args.real_default_only else \
-            (("default", {}), ("shape_voxels=60", {"shape_voxels": 60}))
+        settings = REAL_SETTINGS[:1] if args.real_default_only else REAL_SETTINGS
         return real_seed_table(args.real_seeds or 5, settings, args.real_permute)
     if args.sweep_only:
         return print_sweep(args.sweep)

@@ -464,7 +464,8 @@ def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_iter: int = 100, xtol: flo
             n_eval += 1
             cn = float(rn @ rn)
             if np.isfinite(cn) and cn <= cost:
-                small_step = float(np.sqrt(dg @ step ** 2)) <= xtol * (float(np.sqrt(dg @ x ** 2)) + xtol)
+                sn = float(np.sqrt(dg @ step ** 2))      # the step's scaled length
+                small_step = sn <= xtol * (float(np.sqrt(dg @ x ** 2)) + xtol)
                 small_gain = cost - cn <= ftol * cost
                 s2 = cost / max(len(r) - len(x), 1)
                 small_step |= float(step @ a @ step) <= sigma_tol * sigma_tol * s2
@@ -474,7 +475,6 @@ def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_iter: int = 100, xtol: flo
                 # rho / (1 - rho) more steps, kept only when it lowers the cost.
                 t = 0.0
                 if prev is not None and not (small_step or small_gain):
-                    sn = float(np.sqrt(dg @ step ** 2))
                     sp = float(np.sqrt(dg @ prev ** 2))
                     cosang = float(dg @ (step * prev)) / max(sn * sp, _TINY)
                     rho = sn / max(sp, _TINY)
