@@ -937,6 +937,7 @@ class CompiledNetwork:
         f_adj = np.zeros_like(f_ll)         # log p(adjacent faces' leaves | f)
         f_mix = np.zeros_like(f_ll)         # log p(own leaves | f)
         f_msgs = []
+        f_own = np.zeros(len(f_ll), bool)   # a face with leaves of its own (not adjacent)
         for i, f in enumerate(self.evidence.faces):
             msgs = {}
             for prop, lam in self._prop_loglik(f.leaves).items():
@@ -951,8 +952,8 @@ class CompiledNetwork:
                 f_ok[i] += msg
                 f_bad[i] += bad
             f_msgs.append(msgs)
-            own = any(b is not None for *_, b in msgs.values())
-            if rho > 0 and own:
+            f_own[i] = any(b is not None for *_, b in msgs.values())
+            if rho > 0 and f_own[i]:
                 f_mix[i] = np.logaddexp(np.log1p(-rho) + f_ok[i], np.log(rho) + f_bad[i])
             else:
                 f_mix[i] = f_ok[i]
@@ -1002,8 +1003,7 @@ class CompiledNetwork:
             prop_post[f"O_{_safe(prop)}"] = float(w.sum())
         p_ok = np.ones(len(self.evidence.faces))
         for i, f in enumerate(self.evidence.faces):
-            own = any(b is not None for *_, b in f_msgs[i].values())
-            if rho > 0 and own:
+            if rho > 0 and f_own[i]:
                 ok_f = np.exp(np.log1p(-rho) + f_ok[i] - f_mix[i])     # P(ok | f, e)
             else:
                 ok_f = np.ones(len(s.face_concepts))
@@ -1016,7 +1016,7 @@ class CompiledNetwork:
                     worse = float(np.exp(np.log(hb) + lam[0] - bad))
                     w = faces[i] * (ok_f * good + (1 - ok_f) * worse)
                 prop_post[f"F{f.id}_{_safe(prop)}"] = float(w.sum())
-            if rho > 0 and own:
+            if rho > 0 and f_own[i]:
                 prop_post[f"F{f.id}{OK_SUFFIX}"] = p_ok[i]
         base = (p_base @ post_o) if self.has_roles else np.ones(1)
         return Posterior(post_o, faces, log_ev, o_ll + msg_f, f_ll, prop_post, base)
