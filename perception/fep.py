@@ -60,7 +60,7 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_axes_scan, _half_quarter_turns, _next, _prev, _profile, _reflection_scores_profile,
+from .prst import (_axes_scan, _next, _prev, _profile, _reflection_scores_profile, _rotation_scores_profile,
                    _row_norms, _threshold_polygon, _vec_norm, convex_polygon, polygon_centroid,
                    radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
@@ -980,7 +980,7 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float):
     diag_s, bis_s = both[:len(diag)], both[len(diag):]
     thr = _threshold_polygon(poly, boundary_sigma_m)
     axes_deg, _, s_min, s_max = _axes_scan(theta, r, thr)
-    half, quarter = _half_quarter_turns(theta, r)
+    half, quarter = _rotation_scores_profile(theta, r, [180.0, 90.0]).tolist()
     return {"diagonals": [float(x) for x in diag_s],
             "side_bisectors": [float(x) for x in bis_s],
             "diagonal_axes_deg": [float(x) for x in diag],
@@ -998,7 +998,7 @@ def _disc_outline(origin, axes, hull, fep: FEP, nz: _Noise, floor: float) -> Out
     continuous = bool(s_min >= thr)
     if continuous:
         axes_deg = np.zeros(0)
-    half, quarter = _half_quarter_turns(theta, r)
+    half, quarter = _rotation_scores_profile(theta, r, [180.0, 90.0]).tolist()
     prst = {"diagonals": [], "side_bisectors": [], "diagonal_axes_deg": [],
             "side_bisector_axes_deg": [], "half_turn": half, "quarter_turn": quarter,
             "all_axes_min": s_min,

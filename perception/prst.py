@@ -297,25 +297,18 @@ def rotation_score(points_2d, angle_deg: float) -> float:
     theta, r, _ = _profile(points_2d)
     if not np.isfinite(angle_deg):
         raise ParameterError(f"angle_deg must be finite, got {angle_deg!r}")
-    return _rotation_score_profile(theta, r, angle_deg)
+    return float(_rotation_scores_profile(theta, r, [angle_deg])[0])
 
 
-def _rotation_score_profile(theta: np.ndarray, r: np.ndarray, angle_deg: float) -> float:
-    """:func:`rotation_score` of a sampled profile r(theta)."""
+def _rotation_scores_profile(theta: np.ndarray, r: np.ndarray, angles_deg) -> np.ndarray:
+    """:func:`rotation_score` of a sampled profile r(theta) for several angles (one
+    interpolation): array (A,) in [0, 1]."""
     two_pi = 2 * np.pi
-    rot = np.mod(theta + np.deg2rad(angle_deg), two_pi)
-    r_r = np.interp(rot, np.concatenate([theta, [two_pi]]), np.concatenate([r, r[:1]]))
-    return float(np.clip(_iou_polar(r, r_r), 0.0, 1.0))
-
-
-def _half_quarter_turns(theta: np.ndarray, r: np.ndarray) -> tuple:
-    """``_rotation_score_profile`` for 180 and 90 degrees (one interpolation): floats."""
-    two_pi = 2 * np.pi
-    rot = np.mod(theta[None, :] + np.deg2rad(np.array([180.0, 90.0]))[:, None], two_pi)
+    rot = np.mod(theta[None, :] + np.deg2rad(np.asarray(angles_deg, dtype=np.float64))[:, None],
+                 two_pi)
     r_r = np.interp(rot.ravel(), np.concatenate([theta, [two_pi]]),
                     np.concatenate([r, r[:1]])).reshape(rot.shape)
-    half, quarter = np.clip(_iou_polar(r[None, :], r_r), 0.0, 1.0).tolist()
-    return half, quarter
+    return np.clip(_iou_polar(r[None, :], r_r), 0.0, 1.0)
 
 
 def default_threshold(points_2d, boundary_sigma_m: float = 0.0) -> float:
