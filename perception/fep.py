@@ -412,7 +412,8 @@ def _octagon_indices(p2: np.ndarray) -> np.ndarray:
     return ext
 
 
-def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None) -> np.ndarray:
+def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
+                  inner_excess=None) -> np.ndarray:
     """The outermost face point per angular bin around the centroid (the boundary).
 
     Only the points within a band width ``w`` of the hull count (``boundary_band``).
@@ -425,7 +426,8 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None) ->
     otherwise those inside the polygon of the hull's extreme vertices in 8
     directions scaled about the centroid by ``1 - w / h`` (``h`` the centroid's
     smallest distance to a hull edge line), which lies a band width inside every
-    hull edge.
+    hull edge. ``inner_excess``: the points' :func:`_edge_excess` over ``inner``,
+    if the caller has it.
     """
     q = p2
     w = nz.band_m
@@ -434,7 +436,7 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None) ->
         # point at depth d inside that polygon (or outside it: d <= 0) lies at most
         # d + g inside the hull: with d + g <= w it is in the band for sure; only the
         # points between (depth w - g .. w) are tested against every hull edge
-        s_in = _edge_excess(q, inner)
+        s_in = _edge_excess(q, inner) if inner_excess is None else inner_excess
         g = float(max(_edge_excess(hull, inner).max(), 0.0))
         keep = s_in >= -(w + 1e-9)
         sure = s_in >= g - w + 1e-9
@@ -461,10 +463,11 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None) ->
     return q.take(np.compress(first, order), axis=0)
 
 
-def _disc_fits_better(p2, hull, corners, nz, inner=None) -> bool:
+def _disc_fits_better(p2, hull, corners, nz, inner=None, inner_excess=None) -> bool:
     """Model choice: does a circle explain the face boundary better than the polygon?
-    (``inner``: a convex polygon inside the hull, for :func:`_outer_points`.)"""
-    q = _outer_points(p2, hull, nz, inner)
+    (``inner``: a convex polygon inside the hull, and ``inner_excess`` the points'
+    :func:`_edge_excess` over it if known, for :func:`_outer_points`.)"""
+    q = _outer_points(p2, hull, nz, inner, inner_excess)
     if len(q) < 12:
         return False
     # polygon: signed distance to the convex polygon (max over its edge lines)
@@ -595,10 +598,13 @@ def _hull_candidates(p2: np.ndarray) -> np.ndarray:
     return np.compress(outside, p2, axis=0)
 
 
-def _band_subset(p2: np.ndarray, polygon: np.ndarray, width_m: float) -> np.ndarray:
-    """The points outside a convex polygon or within ``width_m`` inside its boundary."""
+def _band_subset(p2: np.ndarray, polygon: np.ndarray, width_m: float) -> tuple:
+    """The points outside a convex polygon or within ``width_m`` inside its boundary, and
+    their :func:`_edge_excess` over the polygon."""
+    ex = _edge_excess(p2, polygon)
+    keep = ex >= -float(width_m)
     # np.compress: the rows of a boolean mask, several times cheaper than p2[mask]
-    return np.compress(boundary_band(p2, polygon, width_m), p2, axis=0)
+    return np.compress(keep, p2, axis=0), np.compress(keep, ex)
 
 
 class _Noise:
@@ -896,7 +902,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     # the side fits only see points near the boundary: those within a few band widths
     # inside the polygon of the FEP corners (its sides are chords of the hull)
     up = 3.0 * nz.sigma_m + nz.spacing_max_m
-    p2 = _band_subset(p2, init, 3.0 * nz.band_m + 2.0 * up)
+    p2, ex_init = _band_subset(p2, init, 3.0 * nz.band_m + 2.0 * up)
     fits = _fit_sides(p2, init, _next(init), nz)
     corners = _corners_of(fits)
     # second pass from the refined corners: leave out only the corner zone where the
@@ -919,7 +925,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
                 for i, f in enumerate(fits)]
         corners = init.copy()
         angles = _interior_angles(fits)
-    if n_sides is None and _disc_fits_better(p2, hull, corners, nz, init):
+    if n_sides is None and _disc_fits_better(p2, hull, corners, nz, init, ex_init):
         return _disc_outline(origin, axes, hull, make_fep(()), nz, floor)
     sides = _next(corners) - corners
     lengths = _row_norms(sides)
