@@ -51,6 +51,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from perception.errors import ParameterError
+from concepts.library import ROLE_PROPERTIES
 from .likelihood import PROPERTY_MODELS, property_model
 
 __all__ = ["OK_SUFFIX", "FACE_COUNT", "HypothesisSpace", "Leaf", "FaceEvidence", "ObjectEvidence", "CompiledNetwork",
@@ -658,8 +659,8 @@ ADJACENT_PROPS = frozenset({"sides_equal_adjacent"})
 #: sphere).  ``planar`` stays: it tells a curved segment from planar points.
 IMPLIED_BY_NO_FACES = frozenset({"curved"})
 #: Face properties that tell the face's role in its object (base or side), not its
-#: concept (:data:`concepts.library.ROLE_PROPERTIES`).
-ROLE_PROPS = frozenset({"adjacent_right"})
+#: concept: the library's :data:`concepts.library.ROLE_PROPERTIES`.
+ROLE_PROPS = frozenset(ROLE_PROPERTIES)
 
 _FACE_KEYS = {"sides_straight", "side_families_right", "side_families_equal", "sides_equal", "opposite_sides_equal", "angles_right",
               "opposite_sides_parallel", "diagonal_axes", "side_axes", "four_corners",

@@ -401,18 +401,12 @@ def side_family_measurements(outline: Outline) -> dict:
     fam = _direction_families(c)
     if fam is None:
         return {}
-    fam_a, fam_b, a0, b0 = fam
-    d = np.roll(c, -1, axis=0) - c
-    ang = np.mod(np.degrees(np.arctan2(d[:, 1], d[:, 0])), 180.0)
-
-    def sep(a, b):                      # angle between two undirected lines, 0..90 deg
-        x = np.abs(np.mod(a - b, 180.0))
-        return np.minimum(x, 180.0 - x)
+    fam_a, fam_b, a0, b0, ang = fam
 
     def mean_dir(m):                    # length-weighted mean direction (mod 180)
         z = np.sum(L[m] * np.exp(2j * np.radians(ang[m])))
         return float(np.mod(np.degrees(np.angle(z)) / 2.0, 180.0))
-    theta = float(sep(mean_dir(fam_a), mean_dir(fam_b)))
+    theta = float(_line_sep_deg(mean_dir(fam_a), mean_dir(fam_b)))
     sA = np.asarray(o.angle_sigma_deg, dtype=np.float64)
     sA = sA[np.isfinite(sA) & (sA > 0)]
     s_dir = (float(np.median(sA)) if len(sA) else 1.0) / math.sqrt(2.0)
@@ -426,27 +420,31 @@ def side_family_measurements(outline: Outline) -> dict:
                                                float(math.hypot(sL[a0], sL[b0])), n, "m")}
 
 
+def _line_sep_deg(a, b):
+    """Angle between undirected lines of directions ``a`` and ``b`` (degrees mod 180),
+    0..90 degrees."""
+    x = np.abs(np.mod(a - b, 180.0))
+    return np.minimum(x, 180.0 - x)
+
+
 def _direction_families(c: np.ndarray):
     """The two direction families of a polygon's sides (corners ``c`` (K, 2), side i from
     corner i to i + 1): boolean masks of the sides within :data:`FAMILY_DEG` of the
-    longest side and of the longest side at least :data:`FAMILY_SPLIT_DEG` from it, and
-    those two sides' indices; None when every side runs along one direction."""
+    longest side and of the longest side at least :data:`FAMILY_SPLIT_DEG` from it,
+    those two sides' indices, and every side's direction (degrees mod 180); None when
+    every side runs along one direction."""
     d = np.roll(c, -1, axis=0) - c
     L = np.linalg.norm(d, axis=1)
     ang = np.mod(np.degrees(np.arctan2(d[:, 1], d[:, 0])), 180.0)
-
-    def sep(a, b):
-        x = np.abs(np.mod(a - b, 180.0))
-        return np.minimum(x, 180.0 - x)
     order = np.argsort(-L, kind="stable")
     a0 = int(order[0])
-    far = [int(i) for i in order if sep(ang[i], ang[a0]) >= FAMILY_SPLIT_DEG]
+    far = [int(i) for i in order if _line_sep_deg(ang[i], ang[a0]) >= FAMILY_SPLIT_DEG]
     if not far:
         return None
     b0 = far[0]
-    fam_a = sep(ang, ang[a0]) <= FAMILY_DEG
-    fam_b = (sep(ang, ang[b0]) <= FAMILY_DEG) & ~fam_a
-    return fam_a, fam_b, a0, b0
+    fam_a = _line_sep_deg(ang, ang[a0]) <= FAMILY_DEG
+    fam_b = (_line_sep_deg(ang, ang[b0]) <= FAMILY_DEG) & ~fam_a
+    return fam_a, fam_b, a0, b0, ang
 
 
 def _line_deg(v) -> float:
@@ -792,6 +790,8 @@ def _neighbour_sides(faces: list, trees: list, quads: list) -> None:
     qi = [i for i, f in enumerate(faces) if f.id in quads]
     ns = [np.asarray(f.plane.normal, dtype=np.float64) for f in faces]
     pts = [len(f.points_m) for f in faces]
+    # each face's normal uncertainty once (it was evaluated twice per face pair)
+    sg = [_normal_sigma_deg(f) for f in faces]
     cos_adj = math.cos(math.radians(ADJACENT_MIN_DEG))
     for i, (f, t) in enumerate(zip(faces, trees)):
         found = []              # (points of the adjacent face, edge direction, length, sigma)
@@ -801,7 +801,7 @@ def _neighbour_sides(faces: list, trees: list, quads: list) -> None:
             if ang is None:
                 continue
             devs.append(abs(ang - 90.0))
-            sigs.append(math.hypot(_normal_sigma_deg(f), _normal_sigma_deg(faces[j])))
+            sigs.append(math.hypot(sg[i], sg[j]))
             u = np.cross(ns[i], ns[j])
             u /= max(np.linalg.norm(u), 1e-12)
             e = _edge_along(trees[j], u)

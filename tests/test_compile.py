@@ -438,3 +438,12 @@ def test_a_dihedral_between_two_sides_says_prism_when_the_base_is_a_fragment():
                          ev.faces[:2], face_pairs={"dihedral_right": ((0, 1),)})
     p2 = compile_evidence(two, space).posterior().object
     assert p2[b] > 0.2 * p2[j]
+
+
+def test_role_properties_are_the_librarys():
+    """The compiler's role leaves are exactly the library's role properties, and each is
+    a face property the compiler reads."""
+    from bayes.compile import ROLE_PROPS, _FACE_KEYS
+    assert ROLE_PROPS == frozenset(library.ROLE_PROPERTIES)
+    assert ROLE_PROPS and ROLE_PROPS <= _FACE_KEYS
+    assert all(library.PROPERTIES[p].level == "face" for p in ROLE_PROPS)
