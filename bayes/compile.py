@@ -100,6 +100,9 @@ ONE = ":one"
 #: Role node: which face of the object, if any, is a base (objects whose template gives
 #: its faces roles, a prism); states ``none``, ``F<id>``...
 BASE = "O_base"
+#: Key of :attr:`ObjectEvidence.face_pairs` that lists the pairs of faces whose planes
+#: are parallel: when one is the base, so are the others (pieces of one base).
+PARALLEL = "parallel"
 LEAF_STATES = ("observed", "other")
 
 
@@ -444,7 +447,9 @@ class ObjectEvidence:
     notation: str = ""
     faces_observed: bool = True     # False: the number of planar faces is not known
     #: ``{object property: ((face id, face id), ...)}``: the pairs of faces a measurement
-    #: compares (``dihedral_right``), for properties whose truth depends on the roles
+    #: compares (``dihedral_right``), for properties whose truth depends on the roles;
+    #: and under :data:`PARALLEL` the pairs of faces whose planes are parallel (they
+    #: share the base role: the pieces of a split base)
     face_pairs: Mapping = field(default_factory=dict)
 
 
@@ -639,6 +644,8 @@ def evidence_from_tree(tree, object_id: int = 0, face_ids: Sequence[int] | None 
     attrs = getattr(tree, "attrs", {}) or {}
     pairs = {"dihedral_right": tuple((int(a), int(b)) for a, b in attrs["dihedral_pairs"])} \
         if attrs.get("dihedral_pairs") else {}
+    if attrs.get("parallel_pairs"):
+        pairs[PARALLEL] = tuple((int(a), int(b)) for a, b in attrs["parallel_pairs"])
     return ObjectEvidence(int(object_id), _leaves("O_", obj_items, object_scale_m),
                           tuple(faces), _notation(tree), face_pairs=pairs)
 
@@ -776,9 +783,27 @@ class CompiledNetwork:
         tab = s.object_role_holds[prop]
         pairs = self.evidence.face_pairs.get(prop, ())
         ids = [f.id for f in self.evidence.faces]
-        with_base = np.array([False] + [all(k in pr for pr in pairs) for k in ids])
+        members = self.base_members
+        with_base = np.array([False] + [
+            all(any(members[1 + k, ids.index(x)] for x in pr if x in ids) for pr in pairs)
+            for k in range(len(ids))])
         out = np.where(with_base[:, None], tab[0][None, :], tab[1][None, :])
         return np.where(np.isnan(out), usual[None, :], out)
+
+    @property
+    def base_members(self) -> np.ndarray:
+        """``(n_faces + 1, n_faces)`` booleans: the faces that play the base role in each
+        state of the role node -- none in ``none``; in ``F<k>`` face k and the faces
+        parallel to it (:data:`PARALLEL`: the pieces of a base the segmentation split)."""
+        ids = [f.id for f in self.evidence.faces]
+        n = len(ids)
+        m = np.zeros((n + 1, n), bool)
+        m[np.arange(1, n + 1), np.arange(n)] = True
+        idx = {fid: i for i, fid in enumerate(ids)}
+        for a, b in self.evidence.face_pairs.get(PARALLEL, ()):
+            if a in idx and b in idx and a != b:
+                m[1 + idx[a], idx[b]] = m[1 + idx[b], idx[a]] = True
+        return m
 
     @property
     def base_states(self) -> tuple:
@@ -871,7 +896,8 @@ class CompiledNetwork:
                 i = [f"F{f.id}" for f in self.evidence.faces].index(node)
                 fgr = s.face_prior_given_roles()
                 k = len(self.base_states)
-                cols = [fgr[0 if r == i + 1 else 1][:, j] for j in range(len(s.object_concepts))
+                members = self.base_members
+                cols = [fgr[0 if members[r, i] else 1][:, j] for j in range(len(s.object_concepts))
                         for r in range(k)]
                 return np.stack(cols, axis=1), ["O", BASE]
             return s.face_prior_given_objects(), ["O"]
@@ -968,11 +994,14 @@ class CompiledNetwork:
             with np.errstate(divide="ignore"):
                 lw = np.log(self.role_weights())                           # (n + 1, no)
             sides = mr[1].sum(axis=0)
-            terms = np.concatenate([lw[:1] + sides, lw[1:] + sides - mr[1] + mr[0]])
+            members = self.base_members                                    # (n + 1, n)
+            gain = np.where(members[:, :, None], (mr[0] - mr[1])[None, :, :], 0.0).sum(axis=1)
+            terms = lw + sides[None, :] + gain
             for _h, _lam, rm in r_msgs.values():
                 terms = terms + rm
             msg_f = logsumexp(terms, axis=0)                               # (no,)
             p_base = np.exp(terms - msg_f[None, :])                        # P(base | o, e)
+            p_role = members.T.astype(np.float64) @ p_base     # P(face i in the base role | o, e)
         else:
             fgr = None
             mu = logsumexp(log_fgo[None, :, :] + f_ll[:, :, None], axis=1)  # (n_faces, no)
@@ -989,7 +1018,7 @@ class CompiledNetwork:
                 lf = logsumexp(lw_i, axis=1)
                 faces[i] = np.exp(lf - logsumexp(lf))
                 continue
-            pb = p_base[1 + i]
+            pb = p_role[i]
             acc = np.zeros(len(s.face_concepts))
             for r, pr in ((0, pb), (1, 1.0 - pb)):
                 cond = np.exp(fgr[r] + f_ll[i][:, None] - mr[r, i][None, :])  # P(f | o, r, e_i)

@@ -71,7 +71,7 @@ from concepts.wreath import Measurement, WreathProduct
 __all__ = ["face_tree", "object_tree", "face_measurements", "side_family_measurements", "flat_measurement", "FLAT_NOISE_REL",
            "plane_noise_sigma_m", "annotate_segment_dict",
            "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "NORMAL_FOOTPRINT_K", "HOLDS_Z",
-           "DECISION_FLOORS", "CURVED_FRACTION", "BENT_RAMP_Z"]
+           "DECISION_FLOORS", "CURVED_FRACTION", "BENT_RAMP_Z", "DIHEDRAL_ANY_OUTLINE_SHARE"]
 
 #: Tolerance of the ``four_corners`` fit error (|corners - 4| + 1 - polygonality): a
 #: polygon's FEP loses up to ~0.1 of its turning to rounded, noisy corners.
@@ -95,6 +95,13 @@ DIHEDRAL_MIN_SHARE = 0.03
 #: this many degrees, and at least this far from both, is a strip of mixed pixels along
 #: their fold (its plane is between theirs): it is left out of ``dihedral_right``.
 FOLD_STRIP_DEG = 8.0
+#: A face outlined with other than four corners (its corners lost or gained by the
+#: outline, or a fragment) joins the dihedral statistics (``dihedral_right``,
+#: ``adjacent_right``) when it holds at least this share of the points of the object's
+#: largest face: a fragment -- a strip of mixed pixels along an edge, a piece cut off by
+#: the segmentation -- is small and its plane meets the real faces at any angle, while a
+#: large face's plane is as well determined whatever corners its outline found.
+DIHEDRAL_ANY_OUTLINE_SHARE = 0.25
 
 
 def _fold_strips(faces) -> set:
@@ -760,6 +767,19 @@ def _adjacent_dihedral_deg(n_i: np.ndarray, n_j: np.ndarray) -> float | None:
     return ang if ADJACENT_MIN_DEG <= ang <= 180.0 - ADJACENT_MIN_DEG else None
 
 
+def _parallel_pairs(faces: list) -> list:
+    """``(id, id)`` pairs of an object's faces whose planes are parallel (within
+    :data:`ADJACENT_MIN_DEG`): pieces of one face that the segmentation split (a
+    prism's base and a fragment of it), or opposite faces."""
+    ns = np.array([np.asarray(f.plane.normal, dtype=np.float64) for f in faces]).reshape(-1, 3)
+    if len(ns) < 2:
+        return []
+    c = np.abs(ns @ ns.T)
+    cut = math.cos(math.radians(ADJACENT_MIN_DEG))
+    return [(int(faces[i].id), int(faces[j].id)) for i in range(len(faces))
+            for j in range(i + 1, len(faces)) if c[i, j] > cut]
+
+
 def _edge_along(tree: WreathProduct, direction: np.ndarray) -> tuple[float, float] | None:
     """Mean length (m) and its uncertainty of the sides of a four-cornered face tree that
     run along ``direction`` (within :data:`EDGE_ALONG_DEG`): the edge a face shares with
@@ -847,15 +867,17 @@ def _object_face_measurements(faces: list, trees: list) -> tuple[dict, list]:
 
         out["faces_congruent"] = Measurement(val, _rms_under_holds(stat, sig.reshape(-1)), F, "m")
     # dihedrals between the faces outlined with four corners: every face of a cube, box
-    # or parallelogram prism has four; a triangle or pentagon is a fragment (a strip of
-    # mixed pixels along an edge, a piece cut off by the segmentation), whose plane
-    # meets the real faces at any angle; so does a strip of mixed pixels along a fold
-    # (:func:`_fold_strips`), and a speck of DIHEDRAL_MIN_SHARE
+    # or parallelogram prism has four; a small triangle or pentagon is a fragment (a
+    # strip of mixed pixels along an edge, a piece cut off by the segmentation), whose
+    # plane meets the real faces at any angle -- a large face whose outline lost or
+    # gained corners is not (DIHEDRAL_ANY_OUTLINE_SHARE); so does a strip of mixed
+    # pixels along a fold (:func:`_fold_strips`), and a speck of DIHEDRAL_MIN_SHARE
     strips = _fold_strips(faces)
     most = max((len(f.points_m) for f in faces), default=0)
     strips |= {f.id for f in faces if len(f.points_m) < DIHEDRAL_MIN_SHARE * most}
-    quads = [f for f, t in zip(faces, trees) if len(t.attrs.get("side_lengths_m", [])) == 4
-             and f.id not in strips]
+    quads = [f for f, t in zip(faces, trees) if f.id not in strips and (
+             len(t.attrs.get("side_lengths_m", [])) == 4 or
+             len(f.points_m) >= DIHEDRAL_ANY_OUTLINE_SHARE * most)]
     _neighbour_sides(faces, trees, {f.id for f in quads})
     pairs = []
     if len(quads) >= 2:
@@ -1007,6 +1029,11 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
         # the faces each dihedral compares: which of them is a prism's base tells whether
         # they should meet at 90 deg (a base and a side) or not (two sides)
         attrs["dihedral_pairs"] = [list(p) for p in dihedral_pairs]
+    parallel = _parallel_pairs(faces)
+    if parallel:
+        # faces whose planes are parallel play the same role: the pieces of a prism's
+        # base that the segmentation split share the base role
+        attrs["parallel_pairs"] = [list(p) for p in parallel]
 
     curved_main = None
     # a fitted primitive shapes the tree when it explains a good part of the object (a

@@ -918,3 +918,48 @@ def test_normal_sigma_follows_the_pixel_footprint():
 def replace_plane_rms(face, rms_m):
     from dataclasses import replace
     return replace(face, plane=replace(face.plane, rms_m=rms_m))
+
+
+def test_the_tree_names_the_faces_whose_planes_are_parallel():
+    # a prism whose base the segmentation split: the fragment is parallel to the base
+    # (within ADJACENT_MIN_DEG), the sides are not; the compiler gives them one role
+    from concepts.build import ADJACENT_MIN_DEG
+    from bayes.compile import evidence_from_tree, compile_evidence, hypothesis_space
+    obj = prism_object(0.2, 0.12, 60.0, 0.13)
+    assert "parallel_pairs" not in object_tree(obj).attrs
+    R = view_rotation()
+    tilt = math.radians(ADJACENT_MIN_DEG / 2)
+    u = R[:, 0]
+    v = math.cos(tilt) * R[:, 1] + math.sin(tilt) * R[:, 2]
+    frag = known_face(7, parallelogram2(0.04, 0.03, 90), np.array([0.0, 0.0, 1.0]) + 0.09 * R[:, 2], u, v)
+    split = ObjectSegment(0, obj.faces + (frag,), (), (), obj.centroid_m)
+    t = object_tree(split)
+    assert [tuple(p) for p in t.attrs["parallel_pairs"]] == [(0, 7)]
+    ev = evidence_from_tree(t, object_id=0)
+    assert ev.face_pairs["parallel"] == ((0, 7),)
+    net = compile_evidence(ev, hypothesis_space())
+    ids = [f.id for f in ev.faces]
+    assert net.base_members[1 + ids.index(0)].tolist() == [i in (0, 7) for i in ids]
+
+
+def test_a_large_face_without_corners_joins_the_dihedrals():
+    # a prism side whose outline found no corners (a disc outline) is still a plane of
+    # the object: when large it is compared with the other faces (its sides meet at the
+    # base's angle: a prism), when small (a fragment) it is not
+    from concepts.build import DIHEDRAL_ANY_OUTLINE_SHARE
+    obj = prism_object(0.2, 0.12, 60.0, 0.13)
+    side = obj.faces[2]
+    o = side.outline
+    u, v = np.asarray(o.axes[0]), np.asarray(o.axes[1])
+    most = max(len(f.points_m) for f in obj.faces)
+    for radius, joins in ((0.06, True), (0.015, False)):
+        disc = known_face(2, None, np.asarray(side.plane.centroid_m), u, v, radius=radius)
+        assert (len(disc.points_m) >= DIHEDRAL_ANY_OUTLINE_SHARE * most) == joins
+        t = object_tree(ObjectSegment(0, (obj.faces[0], obj.faces[1], disc), (), (), obj.centroid_m))
+        pairs = sorted(map(tuple, t.attrs.get("dihedral_pairs", [])))
+        if joins:
+            assert pairs == [(0, 1), (0, 2), (1, 2)]
+            # the two sides meet at the base's 60 deg corner
+            assert t.measurements["dihedral_right"].value == pytest.approx(30.0, abs=0.5)
+        else:
+            assert pairs == [(0, 1)]

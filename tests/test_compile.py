@@ -447,3 +447,32 @@ def test_role_properties_are_the_librarys():
     assert ROLE_PROPS == frozenset(library.ROLE_PROPERTIES)
     assert ROLE_PROPS and ROLE_PROPS <= _FACE_KEYS
     assert all(library.PROPERTIES[p].level == "face" for p in ROLE_PROPS)
+
+
+def test_the_pieces_of_a_split_base_share_the_base_role():
+    # the segmentation split a prism's base into a face and a fragment parallel to it:
+    # both are base-like, and with the parallel pair known the base role is theirs
+    # together -- the larger piece reads as a parallelogram whichever of them the role
+    # node names -- instead of being shared out between them as competitors
+    from dataclasses import replace
+    weak = {"four_corners": M(4.1, 0.1), "flat": M(0.0002, 0.0005, "m"),
+            "sides_equal_adjacent": M(0.06, 0.002, "m")}
+    ev = _prism_evidence(weak, side_right=25.0, n_pairs=1)
+    frag = face_evidence_from_measurements({**weak, "adjacent_right": M(0.5, 3.0, "deg")}, 3, 0.05)
+    ev = replace(ev, faces=ev.faces + (frag,), face_pairs={"dihedral_right": ((1, 2),)})
+    split = replace(ev, face_pairs={**ev.face_pairs, "parallel": ((0, 3),)})
+    alone = compile_evidence(ev, hypothesis_space()).posterior()
+    net = compile_evidence(split, hypothesis_space())
+    together = net.posterior()
+    para = lambda p: p[FACE.index("rhombus")] + p[FACE.index("rhomboid")]
+    assert net.base_members[1].tolist() == [True, False, False, True]
+    assert net.base_members[0].tolist() == [False] * 4
+    assert para(together.faces[0]) > para(alone.faces[0]) + 0.1
+    assert para(together.faces[0]) > 0.6
+    assert para(together.faces[3]) > 0.6
+    # the same network in pgmpy
+    pm = pgmpy_marginals(net, ["O", "F0", "F3", "O_base"])
+    assert np.allclose(pm["O"], together.object, atol=1e-9)
+    assert np.allclose(pm["F0"], together.faces[0], atol=1e-9)
+    assert np.allclose(pm["F3"], together.faces[3], atol=1e-9)
+    assert np.allclose(pm["O_base"], together.base, atol=1e-9)
