@@ -105,9 +105,14 @@ def _fit_p(net: CompiledNetwork, post: Posterior, models: Mapping) -> np.ndarray
     min_p = np.ones(n_obj)
     counts = np.zeros(n_obj)
     for leaf in net.evidence.leaves:
-        row = s.object_holds[s.object_props.index(leaf.prop)]
         p = _tail(net, leaf, models)
-        asserted = row > 0.5 + 1e-9
+        if s.object_asserts:
+            # what the templates assert, not the rates measured where they make no claim
+            # (a cylinder's cap meets a planar patch of its side at 90 deg in 70 % of views)
+            asserted = np.array([s.object_asserts.get(c, {}).get(leaf.prop) is True
+                                 for c in s.object_concepts])
+        else:
+            asserted = s.object_holds[s.object_props.index(leaf.prop)] > 0.5 + 1e-9
         min_p = np.where(asserted, np.minimum(min_p, p), min_p)
         counts += asserted
     # faces: the best face concept each object hypothesis allows (unless faces may be
