@@ -476,3 +476,21 @@ def test_the_pieces_of_a_split_base_share_the_base_role():
     assert np.allclose(pm["F0"], together.faces[0], atol=1e-9)
     assert np.allclose(pm["F3"], together.faces[3], atol=1e-9)
     assert np.allclose(pm["O_base"], together.base, atol=1e-9)
+
+
+def test_goodness_of_fit_tests_what_templates_assert_not_measured_rates():
+    # a cylinder with its cap and a planar patch of its side that meet far from 90 deg;
+    # a measured rate of right dihedrals above 0.5 for cylinders (no template claim) must
+    # not turn the dihedral into a goodness-of-fit test: the cylinder fit explains it
+    meas = {"planar": M(0.8, 0.02), "cylinder_fit": M(0.002, 0.002, "m"),
+            "sphere_fit": M(0.02, 0.002, "m"), "dihedral_right": M(60.0, 3.0, "deg")}
+    tree = object_tree_with([], meas)
+    for rate in (0.3, 0.7, 0.95):
+        space = hypothesis_space(params={"holds_rates": {"cylinder": {"dihedral_right": rate}}})
+        sc = score_network(compile_object(tree, space, object_scale_m=0.2))
+        assert sc.map_concept == "cylinder" and sc.concept == "cylinder", rate
+    # an asserted property still is one: a box's dihedral 60 deg off fails the box
+    box = object_tree_with([square_meas(), square_meas()],
+                           {"planar": M(0.0, 0.05), "dihedral_right": M(60.0, 0.5, "deg")})
+    fit = score_network(compile_object(box, object_scale_m=0.2)).fit_p
+    assert fit["box"] < 1e-6 and fit["cube"] < 1e-6
