@@ -438,3 +438,59 @@ def test_a_dihedral_between_two_sides_says_prism_when_the_base_is_a_fragment():
                          ev.faces[:2], face_pairs={"dihedral_right": ((0, 1),)})
     p2 = compile_evidence(two, space).posterior().object
     assert p2[b] > 0.2 * p2[j]
+
+
+def test_role_properties_are_the_librarys():
+    """The compiler's role leaves are exactly the library's role properties, and each is
+    a face property the compiler reads."""
+    from bayes.compile import ROLE_PROPS, _FACE_KEYS
+    assert ROLE_PROPS == frozenset(library.ROLE_PROPERTIES)
+    assert ROLE_PROPS and ROLE_PROPS <= _FACE_KEYS
+    assert all(library.PROPERTIES[p].level == "face" for p in ROLE_PROPS)
+
+
+def test_the_pieces_of_a_split_base_share_the_base_role():
+    # the segmentation split a prism's base into a face and a fragment parallel to it:
+    # both are base-like, and with the parallel pair known the base role is theirs
+    # together -- the larger piece reads as a parallelogram whichever of them the role
+    # node names -- instead of being shared out between them as competitors
+    from dataclasses import replace
+    weak = {"four_corners": M(4.1, 0.1), "flat": M(0.0002, 0.0005, "m"),
+            "sides_equal_adjacent": M(0.06, 0.002, "m")}
+    ev = _prism_evidence(weak, side_right=25.0, n_pairs=1)
+    frag = face_evidence_from_measurements({**weak, "adjacent_right": M(0.5, 3.0, "deg")}, 3, 0.05)
+    ev = replace(ev, faces=ev.faces + (frag,), face_pairs={"dihedral_right": ((1, 2),)})
+    split = replace(ev, face_pairs={**ev.face_pairs, "parallel": ((0, 3),)})
+    alone = compile_evidence(ev, hypothesis_space()).posterior()
+    net = compile_evidence(split, hypothesis_space())
+    together = net.posterior()
+    para = lambda p: p[FACE.index("rhombus")] + p[FACE.index("rhomboid")]
+    assert net.base_members[1].tolist() == [True, False, False, True]
+    assert net.base_members[0].tolist() == [False] * 4
+    assert para(together.faces[0]) > para(alone.faces[0]) + 0.1
+    assert para(together.faces[0]) > 0.6
+    assert para(together.faces[3]) > 0.6
+    # the same network in pgmpy
+    pm = pgmpy_marginals(net, ["O", "F0", "F3", "O_base"])
+    assert np.allclose(pm["O"], together.object, atol=1e-9)
+    assert np.allclose(pm["F0"], together.faces[0], atol=1e-9)
+    assert np.allclose(pm["F3"], together.faces[3], atol=1e-9)
+    assert np.allclose(pm["O_base"], together.base, atol=1e-9)
+
+
+def test_goodness_of_fit_tests_what_templates_assert_not_measured_rates():
+    # a cylinder with its cap and a planar patch of its side that meet far from 90 deg;
+    # a measured rate of right dihedrals above 0.5 for cylinders (no template claim) must
+    # not turn the dihedral into a goodness-of-fit test: the cylinder fit explains it
+    meas = {"planar": M(0.8, 0.02), "cylinder_fit": M(0.002, 0.002, "m"),
+            "sphere_fit": M(0.02, 0.002, "m"), "dihedral_right": M(60.0, 3.0, "deg")}
+    tree = object_tree_with([], meas)
+    for rate in (0.3, 0.7, 0.95):
+        space = hypothesis_space(params={"holds_rates": {"cylinder": {"dihedral_right": rate}}})
+        sc = score_network(compile_object(tree, space, object_scale_m=0.2))
+        assert sc.map_concept == "cylinder" and sc.concept == "cylinder", rate
+    # an asserted property still is one: a box's dihedral 60 deg off fails the box
+    box = object_tree_with([square_meas(), square_meas()],
+                           {"planar": M(0.0, 0.05), "dihedral_right": M(60.0, 0.5, "deg")})
+    fit = score_network(compile_object(box, object_scale_m=0.2)).fit_p
+    assert fit["box"] < 1e-6 and fit["cube"] < 1e-6
