@@ -465,19 +465,18 @@ def _normals_from_z(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
     chans = [np.empty((h, w), dtype=np.float32) for _ in range(3)]
     for c in chans:
         _fill_outside(c, y0 + r, y1 - r, x0 + r, x1 - r, np.nan)
-    if (y0, y1, x0, x1) == (0, h, 0, w):
-        _normals_box(z, valid, intrinsics, noise, prefilter, r, win, 0, 0, chans)
-    else:
-        _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
-                     np.ascontiguousarray(valid[y0:y1, x0:x1]), intrinsics, noise,
-                     prefilter, r, win, y0, x0, chans)
-    # rows outside the computed box are NaN in every channel: merged only within it
+    # rows outside the computed box are NaN in every channel; the box's rows are merged
+    # strip by strip (while they are in the cache)
     ya, yb = min(y0 + r, h), max(min(y1 - r, h), min(y0 + r, h))
     out = np.empty((h, w, 3), dtype=np.float32)
     out[:ya] = np.nan
     out[yb:] = np.nan
-    if yb > ya:
-        cv2.merge([c[ya:yb] for c in chans], out[ya:yb])
+    if (y0, y1, x0, x1) == (0, h, 0, w):
+        _normals_box(z, valid, intrinsics, noise, prefilter, r, win, 0, 0, chans, out)
+    else:
+        _normals_box(np.ascontiguousarray(z[y0:y1, x0:x1]),
+                     np.ascontiguousarray(valid[y0:y1, x0:x1]), intrinsics, noise,
+                     prefilter, r, win, y0, x0, chans, out)
     return (out, chans) if channels else out
 
 
@@ -495,24 +494,68 @@ def _fill_outside(img: np.ndarray, y0: int, y1: int, x0: int, x1: int, value) ->
     img[y0:y1, x1:] = value
 
 
+#: Output pixels per row strip of :func:`_normals_box` (a strip's float32 images, about a
+#: dozen of them, stay in the core's L2 cache between the passes).
+_NORMAL_STRIP_PX = 65536
+
+
 def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
                  noise: SensorNoise, prefilter: int, r: int, win: int, v0: int,
-                 u0: int, out: list) -> None:
+                 u0: int, out: list, merged: np.ndarray) -> None:
     # float32 throughout, cropped to the rows/columns that have both neighbours, and
     # in-place arithmetic.  (v0, u0): image position of z[0, 0]; ``out``: the x, y, z
-    # channel images (full size, NaN-filled) that receive the normals of the pixels
-    # with both neighbours, ``out[c][v0 + r:v0 + h - r, u0 + r:u0 + w - r]``.
+    # channel images (full size, NaN outside the box's inner part) that receive the
+    # normals of the pixels with both neighbours, ``out[c][v0 + r:v0 + h - r, u0 + r:u0 +
+    # w - r]``; ``merged``: the (H, W, 3) image that receives the full rows
+    # ``v0 + r:v0 + h - r`` of the three channels.
+    # The box is done in row strips of the output, each from the rows it reaches (the
+    # median's, the differences' and the window's halo): every pass of a strip stays in
+    # the cache.  Each pixel gets the same operations on the same values as in one pass
+    # over the box: the median is an order statistic, the differences, tests and the
+    # normal arithmetic are per pixel, and the window sums are exact (OpenCV sums float32
+    # in float64, and these sums of at most ``win`` x ``win`` depth differences need far
+    # fewer than 53 bits), so a strip's rows come out bit for bit as before.
     h, w = z.shape
-    f32 = np.float32
-    z0 = _filtered_z0(z, valid, prefilter) if prefilter else _where_f32(valid, z, 0.0)
-    inner = (slice(r, h - r), slice(r, w - r))
-    zt = _where_f32(valid[inner], z0[inner], 1.0)
+    hi, wi = h - 2 * r, w - 2 * r               # the output (inner) box
+    hw = win // 2
+    kh = prefilter // 2 if prefilter else 0
+    rows = max(8, _NORMAL_STRIP_PX // max(wi, 1))
     c0, c1, c2 = _jump_coeffs(2 * r, float(intrinsics.fx), noise)
+    f32 = np.float32
+    fx, fy, two_r = f32(intrinsics.fx), f32(intrinsics.fy), f32(2 * r)
+    uc = (np.arange(u0 + r, u0 + w - r, dtype=f32) - f32(intrinsics.cx))[None, :]
+    vc_all = np.arange(v0 + r, v0 + h - r, dtype=f32) - f32(intrinsics.cy)
+    box = dict(ksize=(win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    for a in range(0, hi, rows):
+        b = min(a + rows, hi)
+        # inner rows [da, db) of differences the window sums of rows [a, b) read; box rows
+        # [da, db + 2 r) of filtered depth they take; depth rows [ma, mb) of the median
+        da, db = max(a - hw, 0), min(b + hw, hi)
+        ma, mb = max(da - kh, 0), min(db + 2 * r + kh, h)
+        zs, vs = z[ma:mb], valid[ma:mb]
+        z0 = _filtered_z0(zs, vs, prefilter) if prefilter else _where_f32(vs, zs, 0.0)
+        z0 = z0[da - ma:db + 2 * r - ma]        # box rows [da, db + 2 r)
+        vs = vs[da - ma:db + 2 * r - ma]
+        _normals_strip(z0, vs, r, (c0, c1, c2), box, a - da, b - da, fx, fy, two_r, uc,
+                       vc_all[a:b, None],
+                       [o[v0 + r + a:v0 + r + b, u0 + r:u0 + w - r] for o in out])
+        cv2.merge([o[v0 + r + a:v0 + r + b] for o in out], merged[v0 + r + a:v0 + r + b])
+
+
+def _normals_strip(z0, valid, r, coeffs, box, a, b, fx, fy, two_r, uc, vc, dst) -> None:
+    """Normals of the inner rows ``[a, b)`` of the filtered depth rows ``z0`` into ``dst``.
+
+    ``z0``, ``valid``: box rows (the first is inner row 0 of this strip's differences);
+    the window sums run over all the strip's difference rows and rows ``[a, b)`` are kept.
+    """
+    f32 = np.float32
+    c0, c1, c2 = coeffs
+    inner = (slice(r, -r), slice(r, -r))
+    zt = _where_f32(valid[inner], z0[inner], 1.0)
     thr = zt * c2  # depth_jump_threshold_m in place: (c2 z + c1) z + c0
     thr += c1
     thr *= zt
     thr += c0
-    box = dict(ddepth=-1, ksize=(win, win), normalize=False, borderType=cv2.BORDER_CONSTANT)
     der = []
     vu8 = valid.view(np.uint8)
     for axis in (1, 0):
@@ -524,32 +567,30 @@ def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
             d = cv2.subtract(z0[2 * r:, r:-r], z0[:-2 * r, r:-r])
             ok = cv2.bitwise_and(vu8[2 * r:, r:-r], vu8[:-2 * r, r:-r])
         cv2.bitwise_and(ok, cv2.compare(cv2.absdiff(d, 0.0), thr, cv2.CMP_LE), dst=ok)
-        okf = ok.astype(f32)
-        d *= okf
-        der.append((cv2.boxFilter(d, **box), cv2.boxFilter(okf, **box)))
+        d *= ok.astype(f32)
+        # the counts from the 0/1 bytes: integer window sums, the same floats
+        der.append((cv2.boxFilter(d, -1, **box)[a:b], cv2.boxFilter(ok, cv2.CV_32F, **box)[a:b]))
     (su, cu), (sv, cv_) = der
     # A normal is undefined where a count is 0, the centre is missing or the vector is 0:
     # IEEE arithmetic makes those NaN by itself (0 / 0 in the slopes, a NaN centre depth,
     # 1 / 0 = inf times 0), with the same values everywhere else as explicit masks.
-    cu *= f32(2 * r)
-    cv_ *= f32(2 * r)
+    cu *= two_r
+    cv_ *= two_r
     with np.errstate(invalid="ignore", divide="ignore"):
         zu = np.divide(su, cu, out=su)
         zv = np.divide(sv, cv_, out=sv)
-    uc = (np.arange(u0 + r, u0 + w - r, dtype=f32) - f32(intrinsics.cx))[None, :]
-    vc = (np.arange(v0 + r, v0 + h - r, dtype=f32) - f32(intrinsics.cy))[:, None]
+    ctr = (slice(r + a, r + b), slice(r, -r))
     nz = uc * zu
-    nz += _where_f32(valid[inner], z0[inner], np.nan)
+    nz += _where_f32(valid[ctr], z0[ctr], np.nan)
     nz += vc * zv
     np.negative(nz, out=nz)
     nx = zu
-    nx *= f32(intrinsics.fx)
+    nx *= fx
     ny = zv
-    ny *= f32(intrinsics.fy)
+    ny *= fy
     mag = _norm3(nx, ny, nz)
     with np.errstate(invalid="ignore", divide="ignore"):
         inv = np.divide(f32(1.0), mag, out=mag)
-    at = (slice(v0 + r, v0 + h - r), slice(u0 + r, u0 + w - r))
     with np.errstate(invalid="ignore"):
-        for c, dst in zip((nx, ny, nz), out):
-            np.multiply(c, inv, out=dst[at])
+        for c, o in zip((nx, ny, nz), dst):
+            np.multiply(c, inv, out=o)

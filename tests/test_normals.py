@@ -146,3 +146,30 @@ def test_missing_band_does_not_change_the_normals_beside_it():
     assert np.array_equal(np.isnan(a), np.isnan(b))
     assert np.nanmax(np.abs(a - b)) < 1e-5
     assert np.isnan(n_band[:, :200]).all() and np.isnan(n_band[400:]).all()
+
+
+@pytest.mark.parametrize("prefilter,radius,window", [(5, None, None), (3, 1, 3), (0, 4, 7),
+                                                     (5, 3, 5)])
+def test_normal_row_strips_match_one_pass(monkeypatch, prefilter, radius, window):
+    # the normals are computed in row strips of the valid box, each from the rows its
+    # median, differences and window reach: strips of 8 rows give the same bits (NaN
+    # where undefined) as one pass, next to holes, a missing band and the image border
+    import perception.normals as normals_mod
+    z, _ = plane_depth((0.25, -0.6, -0.76), 1.1)
+    rng = np.random.default_rng(5)
+    z = z + rng.normal(0, 0.003, z.shape).astype(np.float32)
+    z[rng.random(z.shape) < 0.04] = np.nan
+    z[200:211, 100:500] = np.nan
+    z[:, :3] = np.nan
+    z[400:, 300:] = 2.5                                  # a depth jump across strips
+    cloud = cloud_from_depth(z, KINECT_V1)
+    kw = dict(prefilter=prefilter, radius_px=radius, window_px=window)
+    monkeypatch.setattr(normals_mod, "_NORMAL_STRIP_PX", 10 ** 9)
+    one = estimate_normals(cloud, KINECT_V1, **kw)
+    one_d = normals_from_depth(z[:300, 50:400], KINECT_V1, **kw)
+    monkeypatch.setattr(normals_mod, "_NORMAL_STRIP_PX", 1)
+    strips = estimate_normals(cloud, KINECT_V1, **kw)
+    assert np.isfinite(one[..., 0]).mean() > 0.8
+    assert np.array_equal(one, strips, equal_nan=True)
+    assert np.array_equal(one_d, normals_from_depth(z[:300, 50:400], KINECT_V1, **kw),
+                          equal_nan=True)
