@@ -438,10 +438,11 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
         timings[name] = round((t - t0) * 1000.0, 3)
         t0 = t
 
-    # One transpose copy gives the contiguous channels for the validity test (a
+    # One de-interleaving copy gives the contiguous channels for the validity test (a
     # per-channel isfinite, much cheaper than np.isfinite(cloud).all(axis=2) on the
-    # interleaved cloud, with the same result) and for the normals and moments below.
-    xyz = tuple(np.ascontiguousarray(cloud.reshape(-1, 3).T).reshape(3, h, w))
+    # interleaved cloud, with the same result) and for the normals and moments below
+    # (cv2.mixChannels: the same bits as a transpose copy, in a third of its time).
+    xyz = tuple(_channels_of(cloud))
     z = xyz[2]
     zvalid = np.isfinite(z) & (z > 0)          # the normals' validity (depth only)
     valid = zvalid & np.isfinite(xyz[0]) & np.isfinite(xyz[1])
@@ -593,6 +594,16 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
     timings["total"] = round((clock() - t_all) * 1000.0, 3)
     return Segmentation(support=support_plane, objects=tuple(objects), shape=(h, w), maps=maps,
                         timings_ms=timings)
+
+
+def _channels_of(cloud: np.ndarray) -> np.ndarray:
+    """The x, y, z channels of an (H, W, 3) float32 cloud as one contiguous (3, H, W) array."""
+    h, w = cloud.shape[:2]
+    out = np.empty((3, h, w), np.float32)
+    if h and w:
+        cv2.mixChannels([np.ascontiguousarray(cloud)], [out[0], out[1], out[2]],
+                        [0, 0, 1, 1, 2, 2])
+    return out
 
 
 def _blank_maps(h, w, keep_keys=None) -> dict:

@@ -677,3 +677,21 @@ def test_depth_median_from_the_normals_equals_its_definition(box_scan, monkeypat
     sm.segment_depth(cloud, box_scan.intrinsics, params={"outlines": False})
     assert len(seen) >= 2
     assert all(v == want for v, want in seen)
+
+
+@pytest.mark.parametrize("shape", [(37, 53), (1, 5), (0, 4)])
+def test_cloud_channels_equal_a_transpose_copy(shape):
+    # segment_depth de-interleaves the cloud with cv2.mixChannels: the same bits as the
+    # transpose copy, NaN payloads included
+    from perception.segment import _channels_of
+    rng = np.random.default_rng(2)
+    cloud = rng.normal(size=shape + (3,)).astype(np.float32)
+    cloud[rng.random(shape) < 0.2] = np.nan
+    cloud.reshape(-1)[::7] = -np.float32(np.nan)
+    got = _channels_of(cloud)
+    ref = np.ascontiguousarray(cloud.reshape(-1, 3).T).reshape((3,) + shape)
+    assert got.shape == ref.shape and got.dtype == np.float32
+    assert np.array_equal(got.view(np.uint32), ref.view(np.uint32))
+    half = cloud[:, ::2]                              # a strided view
+    ref = np.ascontiguousarray(half.reshape(-1, 3).T).reshape((3,) + half.shape[:2])
+    assert np.array_equal(_channels_of(half).view(np.uint32), ref.view(np.uint32))
