@@ -456,6 +456,11 @@ def mode_filter(labels: np.ndarray, k: int, ksize: int = 5,
     lab = np.asarray(labels)
     if k <= 1 or ksize <= 1:
         return lab.astype(np.int32)
+    if k < 128 and ksize * ksize <= 255 and lab.ndim == 2 and lab.size and \
+            lab.dtype == np.int32:
+        lo, hi = cv2.minMaxLoc(lab)[:2]
+        if lo >= -1 and hi < k:
+            return _mode_filter_u8(lab, k, ksize, mask)
     vote = (lab >= 0) if mask is None else (lab >= 0) & np.asarray(mask, bool)
     # Votes are counted in uint8 (unnormalised box sums up to ksize^2), exact and faster
     # than float32; ksize above 15 would overflow and uses float32.
@@ -473,3 +478,34 @@ def mode_filter(labels: np.ndarray, k: int, ksize: int = 5,
         np.maximum(best, c, out=best)
     out[lab < 0] = -1
     return out
+
+
+def _mode_filter_u8(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
+    """:func:`mode_filter` of int32 labels in [-1, k), k < 128, windows of at most 255 px.
+
+    The same votes and decisions on uint8 images with OpenCV: the labels as bytes
+    (-1 -> 255), each label's 0/1 votes by a byte compare and AND, the winning label
+    kept as a byte (255 = none, -1 as int8) and widened to int32 once.
+    """
+    l8 = lab.astype(np.uint8)                     # labels in [-1, k): -1 -> 255
+    vote = cv2.compare(l8, 255, cv2.CMP_NE)       # 255 where labelled
+    if mask is not None:
+        cv2.bitwise_and(vote, np.asarray(mask, bool).view(np.uint8), dst=vote)   # 0/1
+    else:
+        vote //= 255
+    best = np.zeros(lab.shape, np.uint8)
+    out = np.full(lab.shape, 255, np.uint8)
+    m = np.empty(lab.shape, np.uint8)
+    better = np.empty(lab.shape, np.uint8)
+    fill = np.empty(lab.shape, np.uint8)
+    for j in range(k):
+        cv2.compare(l8, j, cv2.CMP_EQ, dst=m)
+        cv2.bitwise_and(m, vote, dst=m)           # 0/1 votes of label j
+        c = cv2.boxFilter(m, -1, (ksize, ksize), normalize=False,
+                          borderType=cv2.BORDER_CONSTANT)
+        cv2.compare(c, best, cv2.CMP_GT, dst=better)
+        fill[...] = j
+        cv2.copyTo(fill, better, out)             # out = j where label j has more votes
+        cv2.max(best, c, dst=best)
+    cv2.bitwise_or(out, cv2.compare(l8, 255, cv2.CMP_EQ), dst=out)   # unlabelled: 255
+    return out.view(np.int8).astype(np.int32)

@@ -173,3 +173,21 @@ def test_normal_row_strips_match_one_pass(monkeypatch, prefilter, radius, window
     assert np.array_equal(one, strips, equal_nan=True)
     assert np.array_equal(one_d, normals_from_depth(z[:300, 50:400], KINECT_V1, **kw),
                           equal_nan=True)
+
+
+@pytest.mark.parametrize("k,ksize,masked", [(2, 5, True), (7, 3, False), (120, 5, True),
+                                            (4, 15, True)])
+def test_mode_filter_byte_path_equals_general_path(k, ksize, masked):
+    # int32 labels in [-1, k), k < 128, take the uint8 OpenCV path; int64 labels the
+    # general one: the same winners, ties to the lower label, -1 kept
+    import cv2
+    rng = np.random.default_rng(k + ksize)
+    f = cv2.GaussianBlur(rng.random((45, 61)).astype(np.float32), (0, 0), 2.0)
+    lab = np.minimum((f / f.max() * (k + 1)).astype(np.int32) - 1, k - 1)
+    lab[rng.random(lab.shape) < 0.1] = rng.integers(-1, k)
+    mask = rng.random(lab.shape) < 0.7 if masked else None
+    fast = mode_filter(lab, k, ksize, mask=mask)
+    ref = mode_filter(lab.astype(np.int64), k, ksize, mask=mask)
+    assert fast.dtype == ref.dtype == np.int32
+    assert np.array_equal(fast, ref)
+    assert (fast[lab < 0] == -1).all() and len(np.unique(fast)) > 1
