@@ -356,10 +356,13 @@ def _depth_edges(z, focal_px, noise, k_sigma, max_step_px, valid, nan_only):
         t_low *= near
         cand = cv2.compare(spread, t_low, cv2.CMP_GT)
         out_full = np.zeros((h, w), dtype=bool)
-        cbox = _valid_box(cand.view(bool))
-        if cbox is None:
+        n_cand = cv2.countNonZero(cand)
+        if n_cand == 0:
             return out_full
         m = max_step_px
+        if n_cand <= _SPARSE_CANDIDATES * h * w:
+            return _sparse_jumps(zn, cand, pairs, coeffs, m, out_full)
+        cbox = _valid_box(cand.view(bool))
         y0, y1 = max(cbox[0] - m, 0), min(cbox[1] + m, h)
         x0, x1 = max(cbox[2] - m, 0), min(cbox[3] + m, w)
         zn = zn[y0:y1, x0:x1]
@@ -397,6 +400,49 @@ def _depth_edges(z, focal_px, noise, k_sigma, max_step_px, valid, nan_only):
         jump = (cv2.absdiff(za, zb) > thr) & valid[a] & valid[b]
         out[a] |= jump
         out[b] |= jump
+    return out
+
+
+#: Largest fraction of candidate pixels for which :func:`_depth_edges` tests the pairs of
+#: the candidates only (gathers) instead of whole shifted images.
+_SPARSE_CANDIDATES = 0.08
+
+
+def _sparse_jumps(zn, cand, pairs, coeffs, m, out):
+    """The depth-jump pixels among the candidates ``cand`` (uint8 mask), into ``out`` (bool).
+
+    Both ends of a jump are candidates, so every jumping pair is a candidate and its
+    partner ``step (dy, dx)`` ahead (``pairs``, one sign): the same per-pair test as the
+    whole-image pass of :func:`_depth_edges` -- ``|za - zb| > min(thr(za), thr(zb))``
+    in float32, each threshold ``(c2 z + c1) z + c0`` from ``coeffs`` of its distance,
+    NaN (missing, or outside the image: the depth is padded by ``m`` = max step px of
+    NaN) comparing False -- marking both ends.
+    """
+    h, w = zn.shape
+    wp = w + 2 * m
+    zp = cv2.copyMakeBorder(zn, m, m, m, m, cv2.BORDER_CONSTANT, value=float("nan"))
+    zflat = zp.reshape(-1)
+    pts = cv2.findNonZero(cand).reshape(-1, 2)          # (x, y)
+    p = (pts[:, 1].astype(np.int64) + m) * wp + (pts[:, 0] + m)
+    za = zflat[p]
+
+    def thr(zv, c):
+        t = zv * c[2]
+        t += c[1]
+        t *= zv
+        t += c[0]
+        return t
+
+    ta = {d: thr(za, c) for d, c in coeffs.items()}
+    hit = np.zeros(zflat.shape, np.uint8)     # 255 = jump, the bytes of the image path
+    for step, dy, dx in pairs:
+        d = step * (2 ** 0.5 if dy and dx else 1.0)
+        q = p + step * (dy * wp + dx)
+        zb = zflat[q]
+        jump = np.abs(za - zb) > np.minimum(ta[d], thr(zb, coeffs[d]))
+        hit[p[jump]] = 255
+        hit[q[jump]] = 255
+    out[...] = hit.reshape(h + 2 * m, wp)[m:m + h, m:m + w].view(bool)
     return out
 
 

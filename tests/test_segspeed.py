@@ -695,3 +695,23 @@ def test_cloud_channels_equal_a_transpose_copy(shape):
     half = cloud[:, ::2]                              # a strided view
     ref = np.ascontiguousarray(half.reshape(-1, 3).T).reshape((3,) + half.shape[:2])
     assert np.array_equal(_channels_of(half).view(np.uint32), ref.view(np.uint32))
+
+
+@pytest.mark.parametrize("seed", [1002, 1005])
+def test_depth_edges_sparse_candidates_equal_image_pass(monkeypatch, seed):
+    # few candidates: their pairs are tested by gathers; many: by shifted images.  Both
+    # give the same bytes (255 = jump) and the definition, at holes, the border, steps 1-3
+    import perception.edges as edges_mod
+    scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
+    z = scan.depth_m.copy()
+    z[:30, :70] = np.nan
+    z[-2:, 100:200] = 3.0                             # a jump along the bottom border
+    z[200:203, -1] = 0.5                              # and at the right border
+    for max_step in (1, 2, 3):
+        monkeypatch.setattr(edges_mod, "_SPARSE_CANDIDATES", 1.0)
+        sparse = depth_edges(z, KINECT_V1.fx, max_step_px=max_step)
+        monkeypatch.setattr(edges_mod, "_SPARSE_CANDIDATES", 0.0)
+        dense = depth_edges(z, KINECT_V1.fx, max_step_px=max_step)
+        assert sparse.any()
+        assert np.array_equal(sparse.view(np.uint8), dense.view(np.uint8))
+        assert np.array_equal(sparse, _depth_edges_direct(z, KINECT_V1.fx, max_step=max_step))
