@@ -417,7 +417,6 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
     """:func:`segment_depth` (the caller switches the per-scan label index cache on)."""
     p = SegmentParams.from_any(params)
     _NOISE_CACHE.clear()
-    _DEPTH_MEDIAN.clear()
     noise_in = noise
     cloud = np.asarray(cloud_hw3, dtype=np.float32)
     if cloud.ndim != 3 or cloud.shape[2] != 3:
@@ -467,18 +466,20 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
         nchans = tuple(np.ascontiguousarray(a) for a in cv2.split(normals))
     nvalid = np.isfinite(nchans[0])
     maps["normals"] = normals
-    # The normals took the median of the same depths (every 4th row and column, where
-    # the depth is valid): when no pixel with a depth lacks x or y there, it is
+    # The scan's depth median (the edge stage and the holes of the object stage take it):
+    # the normals took the median of the same depths (every 4th row and column, where
+    # the depth is valid); when no pixel with a depth lacks x or y there, it is
     # _depth_median's value (the same partition of the same values).
     sv = valid[::4, ::4]
     if np.array_equal(sv, zvalid[::4, ::4]) and np.count_nonzero(sv) >= 100:
-        _DEPTH_MEDIAN[id(z)] = (z, ninfo.depth_m)
+        zmed = ninfo.depth_m
+    else:
+        zmed = _depth_median(z)
     lap("normals")
 
     # 2. raw edges -------------------------------------------------------------------------
     stride = _edge_stride(ninfo)
     e_norm = normal_edges(normals, p.tau, p.edge_steps, stride=stride, channels=nchans)
-    zmed = _depth_median(z)
     # A crease of the smallest face draws a band min_face long and 2 steps wide.
     speck_px = 0.5 * (p.min_face_m * focal / max(zmed, 0.1)) * 2 * p.edge_steps * stride
     e_norm = remove_specks(e_norm, speck_px)
@@ -585,11 +586,11 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
     # 6. objects ---------------------------------------------------------------------------
     objects, face_ids, object_ids, lines_map = _objects(
         labels, regions, reg_planes, reg_curved, rcnt, is_support, support_plane, pairs,
-        region_of, cloud, z, valid, normals, e_raw, focal, intrinsics, noise, p, timings)
+        region_of, cloud, z, valid, normals, e_raw, focal, intrinsics, noise, p, timings,
+        depth_median_m=zmed)
     maps["face_ids"] = face_ids
     maps["objects"] = object_ids
     maps["lines"] = lines_map
-    _DEPTH_MEDIAN.clear()
     lap("objects")
     timings["total"] = round((clock() - t_all) * 1000.0, 3)
     return Segmentation(support=support_plane, objects=tuple(objects), shape=(h, w), maps=maps,
@@ -1753,7 +1754,8 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
 
 # ============================================================================ objects
 def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support, pairs,
-             region_of, cloud, z, valid, normals, e_raw, focal, intrinsics, noise, p, timings):
+             region_of, cloud, z, valid, normals, e_raw, focal, intrinsics, noise, p, timings,
+             depth_median_m=None):
     h, w = labels.shape
     nreg = len(reg_planes)
     face_ids = np.full((h, w), -1, np.int32)
@@ -1907,7 +1909,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     outline_face = _optional("perception.fep", "outline_face") if p.outlines else None
     face_translations = _optional("perception.fio", "face_translations") if p.outlines else None
     from .lines import face_lines
-    holes = _holes(valid, focal, z, p)
+    holes = _holes(valid, focal, _depth_median(z) if depth_median_m is None else depth_median_m,
+                   p)
     rays = _rays_of(intrinsics) if (intrinsics.width, intrinsics.height) == (w, h) else None
     t_outline = 0.0
     region_face: dict = {}
@@ -2346,8 +2349,18 @@ def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist, pix, sh
 
 
 # ============================================================================ completeness
-def _holes(valid, focal, z, p):
+def _holes(valid, focal, zmed_m: float, p):
     """Missing-data holes bigger than noise dropouts, for :func:`_complete`.
+
+    Parameters
+    ----------
+    valid : ndarray (H, W) bool
+        Pixels with a point.
+    focal : float
+        Focal length, pixels.
+    zmed_m : float
+        The scan's depth median (:func:`_depth_median`), metres: it sets the dropout size.
+    p : SegmentParams
 
     Returns
     -------
@@ -2361,30 +2374,19 @@ def _holes(valid, focal, z, p):
     """
     inval = (~valid).view(np.uint8) if valid.dtype == bool else (~valid).astype(np.uint8)
     n, lab, stats, _ = _cc_stats(np.ascontiguousarray(inval), 8)
-    zmed = _depth_median(z)
-    dropout_px = max((0.5 * p.min_face_m * focal / max(zmed, 0.1)) ** 2, 9.0)
+    dropout_px = max((0.5 * p.min_face_m * focal / max(zmed_m, 0.1)) ** 2, 9.0)
     keep = np.arange(n, dtype=np.int32)
     keep[1:][stats[1:, cv2.CC_STAT_AREA] <= dropout_px] = 0
     return lab, stats, keep
 
 
-#: :func:`_depth_median` values of the current scan, ``{id(z): (z, value)}`` (segment_depth's
-#: edge stage and :func:`_holes` take the same one); emptied at the start and end of
-#: segment_depth.  The entry holds the image, so its id cannot be reused while it lives.
-_DEPTH_MEDIAN: dict = {}
-
-
 def _depth_median(z: np.ndarray) -> float:
     """Median of the finite depths of every 4th row and column of ``z`` (metres, 1.0 if none).
 
-    Taken once per depth image of the current scan (the image is compared by identity).
+    :func:`segment_depth` takes it once per scan (or the normals' equal value) and passes
+    it on (edge specks, :func:`_holes`).
     """
-    hit = _DEPTH_MEDIAN.get(id(z))
-    if hit is not None and hit[0] is z:
-        return hit[1]
-    value = _median_finite(z[::4, ::4])
-    _DEPTH_MEDIAN[id(z)] = (z, value)
-    return value
+    return _median_finite(z[::4, ::4])
 
 
 def _median_finite(a: np.ndarray, default: float = 1.0) -> float:

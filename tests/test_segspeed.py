@@ -397,13 +397,13 @@ def test_pair_counts_equal_unique_and_bincount(seed):
 
 
 def test_holes_keep_table_gives_the_big_holes():
-    from perception.segment import SegmentParams, _holes
+    from perception.segment import SegmentParams, _depth_median, _holes
     rng = np.random.default_rng(5)
     valid = rng.random((120, 160)) > 0.02                  # single-pixel dropouts
     valid[30:50, 40:70] = False                            # a big hole
     valid[90:93, 10:12] = False                            # a small one (6 px)
     z = np.where(valid, 1.0, np.nan).astype(np.float32)
-    lab, stats, keep = _holes(valid, 525.0, z, SegmentParams())
+    lab, stats, keep = _holes(valid, 525.0, _depth_median(z), SegmentParams())
     img = keep[lab]
     big = img[40, 50]
     assert big > 0 and np.array_equal(img == big, ~valid & (lab == lab[40, 50]))
@@ -579,18 +579,18 @@ def test_depth_edges_with_the_callers_valid_mask_equal_without(seed):
     assert want.any() and np.array_equal(depth_edges(z, 525.0, valid=valid), want)
 
 
-def test_depth_median_is_kept_for_the_same_image_only():
-    from perception.segment import _DEPTH_MEDIAN, _depth_median, _median_finite
+def test_depth_median_is_the_subsampled_median_and_keeps_nothing():
+    import perception.segment as sm
+    from perception.segment import _depth_median, _median_finite
     a = np.full((40, 40), 2.0, np.float32)
-    b = np.full((40, 40), 3.0, np.float32)
-    assert _depth_median(a) == 2.0 and _depth_median(b) == 3.0 and _depth_median(a) == 2.0
-    assert _DEPTH_MEDIAN[id(a)][0] is a
-    a[:] = 5.0                               # the same image: its value is kept
-    assert _depth_median(a) == 2.0
-    _DEPTH_MEDIAN.clear()
+    a[::4, ::4][3:, 5:] = 7.0
+    a[::4, ::4][:2] = np.nan
+    assert _depth_median(a) == float(np.nanmedian(a[::4, ::4]))
+    a[:] = 5.0                               # the same image changed: its new value
     assert _depth_median(a) == 5.0
     assert _depth_median(np.full((8, 8), np.nan, np.float32)) == _median_finite(np.zeros(0)) == 1.0
-    _DEPTH_MEDIAN.clear()
+    assert not any(isinstance(v, dict) and k.isupper() and "MEDIAN" in k
+                   for k, v in vars(sm).items())   # no module-level per-scan cache
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -660,23 +660,22 @@ def test_label_index_kept_within_segment_depth_only(box_scan, monkeypatch):
 
 @pytest.mark.parametrize("x_holes", [False, True])
 def test_depth_median_from_the_normals_equals_its_definition(box_scan, monkeypatch, x_holes):
-    """segment_depth reuses the normals' depth median only where it is _depth_median's value."""
+    """segment_depth reuses the normals' depth median only where it is _depth_median's
+    value, and hands that value to the holes of the object stage."""
     import perception.segment as sm
     cloud = box_scan.cloud().copy()
     if x_holes:                 # depths whose x is missing: the two medians see other pixels
         cloud[100:300:3, 50:600:2, 0] = np.nan
     seen = []
-    real = sm._depth_median
-
-    def spy(z):
-        v = real(z)
-        seen.append((v, sm._median_finite(z[::4, ::4])))
-        return v
-
-    monkeypatch.setattr(sm, "_depth_median", spy)
-    sm.segment_depth(cloud, box_scan.intrinsics, params={"outlines": False})
-    assert len(seen) >= 2
-    assert all(v == want for v, want in seen)
+    real_holes, real_median = sm._holes, sm._depth_median
+    monkeypatch.setattr(sm, "_holes", lambda valid, focal, zmed_m, p:
+                        seen.append(zmed_m) or real_holes(valid, focal, zmed_m, p))
+    calls = []
+    monkeypatch.setattr(sm, "_depth_median", lambda z: calls.append(1) or real_median(z))
+    seg = sm.segment_depth(cloud, box_scan.intrinsics, params={"outlines": False})
+    z = seg.maps["depth"]
+    assert len(seen) == 1 and seen[0] == sm._median_finite(z[::4, ::4])
+    assert len(calls) == (1 if x_holes else 0)       # computed again only when it differs
 
 
 @pytest.mark.parametrize("shape", [(37, 53), (1, 5), (0, 4)])
