@@ -486,6 +486,20 @@ def _mode_filter_u8(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
     The same votes and decisions on uint8 images with OpenCV: the labels as bytes
     (-1 -> 255), each label's 0/1 votes by a byte compare and AND, the winning label
     kept as a byte (255 = none, -1 as int8) and widened to int32 once.
+
+    Parameters
+    ----------
+    lab : ndarray (H, W) int32
+        Labels in [-1, k).
+    k : int
+    ksize : int
+        Window side, pixels (``ksize ** 2 <= 255``).
+    mask : ndarray (H, W) bool or None
+        Pixels that vote (None: all labelled ones).
+
+    Returns
+    -------
+    ndarray (H, W) int32
     """
     l8 = lab.astype(np.uint8)                     # labels in [-1, k): -1 -> 255
     vote = cv2.compare(l8, 255, cv2.CMP_NE)       # 255 where labelled

@@ -408,15 +408,36 @@ def _depth_edges(z, focal_px, noise, k_sigma, max_step_px, valid, nan_only):
 _SPARSE_CANDIDATES = 0.08
 
 
-def _sparse_jumps(zn, cand, pairs, coeffs, m, out):
-    """The depth-jump pixels among the candidates ``cand`` (uint8 mask), into ``out`` (bool).
+def _sparse_jumps(zn: np.ndarray, cand: np.ndarray, pairs: list, coeffs: dict, m: int,
+                  out: np.ndarray) -> np.ndarray:
+    """The depth-jump pixels among the candidates, tested by gathers.
 
     Both ends of a jump are candidates, so every jumping pair is a candidate and its
-    partner ``step (dy, dx)`` ahead (``pairs``, one sign): the same per-pair test as the
-    whole-image pass of :func:`_depth_edges` -- ``|za - zb| > min(thr(za), thr(zb))``
-    in float32, each threshold ``(c2 z + c1) z + c0`` from ``coeffs`` of its distance,
-    NaN (missing, or outside the image: the depth is padded by ``m`` = max step px of
-    NaN) comparing False -- marking both ends.
+    partner ``step (dy, dx)`` ahead (one sign of each direction): the same per-pair test
+    as the whole-image pass of :func:`_depth_edges` -- ``|za - zb| > min(thr(za),
+    thr(zb))`` in float32, NaN (missing, or outside the image: the depth is padded by
+    ``m`` pixels of NaN) comparing False -- marking both ends.
+
+    Parameters
+    ----------
+    zn : ndarray (H, W) float32
+        Depth, metres, NaN where missing.
+    cand : ndarray (H, W) uint8
+        Non-zero at the candidate pixels.
+    pairs : list of (int, int, int)
+        ``(step, dy, dx)`` of the tested pairs, steps in pixels.
+    coeffs : dict
+        float32 ``(c0, c1, c2)`` of the threshold ``(c2 z + c1) z + c0`` (metres) per pair
+        distance (pixels).
+    m : int
+        The largest step, pixels.
+    out : ndarray (H, W) bool
+        Zeros; receives the jump pixels (as bytes 255, those of the image pass).
+
+    Returns
+    -------
+    ndarray (H, W) bool
+        ``out``.
     """
     h, w = zn.shape
     wp = w + 2 * m

@@ -542,11 +542,34 @@ def _normals_box(z: np.ndarray, valid: np.ndarray, intrinsics: Intrinsics,
         cv2.merge([o[v0 + r + a:v0 + r + b] for o in out], merged[v0 + r + a:v0 + r + b])
 
 
-def _normals_strip(z0, valid, r, coeffs, box, a, b, fx, fy, two_r, uc, vc, dst) -> None:
-    """Normals of the inner rows ``[a, b)`` of the filtered depth rows ``z0`` into ``dst``.
+def _normals_strip(z0: np.ndarray, valid: np.ndarray, r: int, coeffs: tuple, box: dict,
+                   a: int, b: int, fx, fy, two_r, uc: np.ndarray, vc: np.ndarray,
+                   dst: list) -> None:
+    """Normals of the inner rows ``[a, b)`` of one strip of :func:`_normals_box`, into ``dst``.
 
-    ``z0``, ``valid``: box rows (the first is inner row 0 of this strip's differences);
-    the window sums run over all the strip's difference rows and rows ``[a, b)`` are kept.
+    Parameters
+    ----------
+    z0 : ndarray (n + 2 r, W) float32
+        Filtered depth of the strip's box rows, metres, 0 where missing; its inner row
+        0 (``z0[r]``) is the first row whose differences the window sums read.
+    valid : ndarray (n + 2 r, W) bool
+        The rows' validity.
+    r : int
+        Difference radius, pixels.
+    coeffs : tuple
+        float32 ``(c0, c1, c2)`` of the depth-jump threshold over ``2 r`` pixels.
+    box : dict
+        ``cv2.boxFilter`` keywords of the window (size, unnormalised, constant border).
+    a, b : int
+        The inner rows kept (the window sums run over all ``n`` difference rows).
+    fx, fy, two_r : float32
+        Focal lengths (pixels) and the baseline ``2 r``.
+    uc : ndarray (1, W - 2 r) float32
+        Column offsets ``u - cx`` of the inner columns, pixels.
+    vc : ndarray (b - a, 1) float32
+        Row offsets ``v - cy`` of rows ``[a, b)``, pixels.
+    dst : list of 3 ndarray (b - a, W - 2 r) float32
+        Receive the x, y, z components (NaN where undefined).
     """
     f32 = np.float32
     c0, c1, c2 = coeffs

@@ -598,7 +598,18 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
 
 
 def _channels_of(cloud: np.ndarray) -> np.ndarray:
-    """The x, y, z channels of an (H, W, 3) float32 cloud as one contiguous (3, H, W) array."""
+    """The x, y, z channels of an organized cloud as one contiguous array.
+
+    Parameters
+    ----------
+    cloud : ndarray (H, W, 3) float32
+        Points, metres.
+
+    Returns
+    -------
+    ndarray (3, H, W) float32
+        ``out[c]`` is channel c, bit for bit (NaN payloads included).
+    """
     h, w = cloud.shape[:2]
     out = np.empty((3, h, w), np.float32)
     if h and w:
