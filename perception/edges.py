@@ -120,8 +120,9 @@ def _score_int(normals, steps: int, stride: int, channels=None):
     # Missing and outside neighbours are both neutral: work on the box of valid pixels.
     if channels is None and n.size:
         # the channel images are cheaper to quantise and pad one by one than the
-        # interleaved normals are as a whole (the same integers)
-        channels = cv2.split(np.ascontiguousarray(n))
+        # interleaved normals are as a whole (the same integers); numpy's strided copies
+        # split them faster than cv2.split
+        channels = [np.ascontiguousarray(n[..., i]) for i in range(3)]
     if channels is not None:
         c0 = np.asarray(channels[0], np.float32)
     else:
