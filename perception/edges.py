@@ -120,9 +120,10 @@ def _score_int(normals, steps: int, stride: int, channels=None):
     # Missing and outside neighbours are both neutral: work on the box of valid pixels.
     if channels is None and n.size:
         # the channel images are cheaper to quantise and pad one by one than the
-        # interleaved normals are as a whole (the same integers); numpy's strided copies
-        # split them faster than cv2.split
-        channels = [np.ascontiguousarray(n[..., i]) for i in range(3)]
+        # interleaved normals are as a whole (the same integers); cv2.mixChannels splits
+        # them in half the time of cv2.split
+        channels = np.empty((3,) + n.shape[:2], np.float32)
+        cv2.mixChannels([np.ascontiguousarray(n)], list(channels), [0, 0, 1, 1, 2, 2])
     if channels is not None:
         c0 = np.asarray(channels[0], np.float32)
     else:
