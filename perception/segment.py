@@ -1625,6 +1625,32 @@ def _surface_distance(prim, q: np.ndarray) -> np.ndarray:
     return np.abs(np.linalg.norm(v - np.outer(v @ prim.axis, prim.axis), axis=1) - prim.radius_m)
 
 
+def _normal_misfit_deg(prim, q: np.ndarray, nn: np.ndarray, plane: Plane):
+    """Median angles of the pixel normals ``nn`` from a primitive's and from a plane's normals.
+
+    The primitive's normal at each point ``q`` (N, 3) is the radial direction from
+    the sphere's centre or the cylinder's axis; angles ignore the sign, degrees.
+    A curved surface's normals turn with it (they follow the primitive and spread
+    about the plane's normal); a flat face's stay about one direction, whichever
+    way a cylinder through its noisy points bends.
+
+    Returns
+    -------
+    (float, float)
+        Median angle from the primitive's normals, from the plane's normal.
+    """
+    if getattr(prim, "center_m", None) is not None:
+        v = q - prim.center_m
+    else:
+        v = q - prim.point_m
+        v = v - np.outer(v @ prim.axis, prim.axis)
+    v = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+    c_prim = np.abs(np.einsum("ij,ij->i", v, nn))
+    c_plane = np.abs(nn @ plane.normal)
+    return (float(np.degrees(np.arccos(min(float(np.median(c_prim)), 1.0)))),
+            float(np.degrees(np.arccos(min(float(np.median(c_plane)), 1.0)))))
+
+
 def _primitive_of(q: np.ndarray, nn: np.ndarray, fit_curved, noise):
     """The better of a sphere and a cylinder through points ``q`` with normals ``nn``.
 
@@ -1651,9 +1677,12 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
     scatter, 1.4826 times the median absolute plane residual, at least 0.85 times
     the RMS; a sliver of a neighbouring face across a crease concentrates it in a
     few pixels); it becomes curved when the primitive
-    explains it within the noise (RMS at most 1.1 sigmas), clearly beats the plane
-    (at most 0.8 times its RMS) and is tight (radius at most 2.5 times the region's
-    width: a sagitta of at least a fiftieth of the width).  ``reg_curved`` is
+    explains it within the noise (RMS at most :data:`_ALONE_NOISE_FACTOR` sigmas),
+    clearly beats the plane (at most :data:`_ALONE_PLANE_FACTOR` times its RMS), is
+    tight (radius at most 2.5 times the region's width: a sagitta of at least a
+    fiftieth of the width) and its normals agree with the pixel normals better
+    than the plane's (median angle at most :data:`_ALONE_NORMAL_FACTOR` times the
+    plane's, :func:`_normal_misfit_deg`).  ``reg_curved`` is
     updated in place.  :func:`_curved_join` calls it after its joins, on the
     regions ``pix`` (``{region: flat pixel indices}``) that are still flat.
     """
@@ -1684,9 +1713,25 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
         fit = _primitive_of(q[okp], nn[okp], fit_curved, noise)
         if fit is None:
             continue
-        if fit.rms_m <= 1.1 * sig and fit.rms_m <= 0.8 * pl.rms_m and \
-                fit.radius_m <= 2.5 * _width(rc[r], r1[r], r2[r]):
+        if not (fit.rms_m <= _ALONE_NOISE_FACTOR * sig and
+                fit.rms_m <= _ALONE_PLANE_FACTOR * pl.rms_m and
+                fit.radius_m <= 2.5 * _width(rc[r], r1[r], r2[r])):
+            continue
+        # ... and the pixel normals turn with the primitive: a flat face whose points a
+        # cylinder bends through (lateral jitter at its rim) keeps its normals
+        d_prim, d_plane = _normal_misfit_deg(fit, q[okp], nn[okp], pl)
+        if d_prim <= _ALONE_NORMAL_FACTOR * d_plane:
             reg_curved[r] = True
+
+
+#: :func:`_curved_alone`: the primitive's RMS at most this many noise sigmas, at most
+#: this fraction of the plane's RMS, and its normals' median misfit at most this
+#: fraction of the plane's (tuning seeds 1000+, 3000+, 7000+, 8000+: small cans' sides
+#: fit within 0.98-1.12 sigmas and 0.76-0.85 of the plane with normal ratios 0.38-0.66;
+#: the flat faces that passed the first two bounds without the normal test, 0.9-2.2).
+_ALONE_NOISE_FACTOR = 1.15
+_ALONE_PLANE_FACTOR = 0.85
+_ALONE_NORMAL_FACTOR = 0.7
 
 
 # ============================================================================ support
@@ -1886,9 +1931,14 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         return sum(rcnt[r] for r in g) >= (2 * p.min_face_m * focal / max(zg, 0.1)) ** 2
     groups = {k: g for k, g in groups.items() if big_enough(g)}
     if support is not None:
+        def spheres_of(g):
+            # the group's fitted spheres (cached: the objects' curved segments reuse them)
+            return lambda: [pr for pr in (primitive(r) for r in g if reg_curved[r] and
+                                          not strip[r])
+                            if pr is not None and getattr(pr, "center_m", None) is not None]
         groups = {k: g for k, g in groups.items()
                   if _rests_on_support(g, labels, reg_planes, is_support, support, cloud,
-                                       focal, noise)}
+                                       focal, noise, spheres=spheres_of(g))}
     # Order objects left to right for stable ids.
     glist = sorted(groups.values(), key=lambda g: min(reg_planes[r].centroid_m[0] /
                                                        max(reg_planes[r].centroid_m[2], 1e-3)
@@ -2215,11 +2265,15 @@ def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 
 
 
 def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, cloud,
-                      focal, noise) -> bool:
+                      focal, noise, spheres=None) -> bool:
     """Is a group of regions an object on the support rather than background?
 
     It must reach down to the support plane (its lowest points within 10 cm plus
-    0.3 times its height plus 5 noise sigmas), and either the support is visible
+    0.3 times its height plus 5 noise sigmas, or the bottom of one of its fitted
+    spheres, ``spheres()`` -> list of :class:`SphereFit`, on the support within
+    :func:`_sphere_on_support`'s bound: a big ball seen from above, or with its
+    lower half behind a nearer object, shows only points far above the support),
+    and either the support is visible
     behind it (beyond the object's far image boundary, in the image direction of
     the support normal, some support pixels show through) or it lies wholly
     inside the image.  Walls and cabinets that rise from the floor's far edge and
@@ -2246,7 +2300,9 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     nxy = np.asarray(support.normal[:2], float)
     if lo > contact and not (np.linalg.norm(nxy) >= 0.2 and
                              _occluded_below(m, ys, xs, cloud, labels, is_support, nxy, zc,
-                                             focal, noise)):
+                                             focal, noise)) and \
+            not (spheres is not None and any(_sphere_on_support(sp, support, focal, noise)
+                                             for sp in spheres())):
         return False
     if np.linalg.norm(nxy) < 0.2:  # looking straight down: the support surrounds everything
         return True
@@ -2286,6 +2342,21 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     margin = 3
     return not (ys.min() < top + margin or xs.min() < left + margin
                 or ys.max() > bottom - margin or xs.max() > right - margin)
+
+
+def _sphere_on_support(sphere, support: Plane, focal, noise) -> bool:
+    """Does a fitted sphere touch the support plane (its bottom within 1 cm + 3 sigmas of it)?
+
+    The bottom is the centre's distance from the plane minus the radius; the bound
+    is 1 cm plus 3 times the fit's radius sigma plus 5 noise sigmas at the centre's
+    depth (balls resting on the table fit to within 3 mm of it on tuning scenes; a
+    sphere fitted to a few shards of a small ball can be off by centimetres).
+    """
+    r_sig = float(sphere.radius_sigma_m) if np.isfinite(sphere.radius_sigma_m) else 0.0
+    tol = 0.01 + 3.0 * r_sig + 5.0 * effective_sigma_m(max(float(sphere.center_m[2]), 0.1),
+                                                        focal, noise)
+    bottom = float(support.distance(sphere.center_m[None])[0]) - float(sphere.radius_m)
+    return abs(bottom) <= tol
 
 
 def _occluded_below(m, ys, xs, cloud, labels, is_support, nxy, zc, focal, noise) -> bool:
