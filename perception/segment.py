@@ -1813,6 +1813,10 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             tol = 3.0 * _noise_of(support, focal, noise) + 0.005
             if support.distance(pl.centroid_m[None])[0] <= tol:
                 continue
+            # a region mostly on the support plane is a piece of it mixed with an
+            # object's rim (edge bands, shadows), not an object part of its own
+            if _mostly_support(pts_all[order[starts[r]:starts[r + 1]]], support, focal, noise):
+                continue
         # and is at least a smallest face across: a strip narrower than that (a box
         # face at grazing incidence, all edge band and mixed normals) shows no curve;
         # it still links its object to the support but is reported as no segment
@@ -2342,6 +2346,25 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     margin = 3
     return not (ys.min() < top + margin or xs.min() < left + margin
                 or ys.max() > bottom - margin or xs.max() > right - margin)
+
+
+def _mostly_support(q: np.ndarray, support: Plane, focal, noise, share: float = 0.5) -> bool:
+    """Do at least ``share`` of the points ``q`` (N, 3) lie on the support plane?
+
+    On the plane: within 3 noise sigmas plus half a pixel footprint at each
+    point's depth.  A region of edge-band pixels around an object's foot, most of
+    them table, fits a plane that leans off the table (its centroid clears the
+    support by a centimetre) and would become an object of its own; an object's
+    own faces have only their lowest rim on the support.
+    """
+    q = np.asarray(q, np.float64)
+    q = q[np.isfinite(q).all(1)]
+    if len(q) == 0:
+        return False
+    zz = np.maximum(q[:, 2], 0.1)
+    near = np.abs(support.distance(q)) <= 3.0 * effective_sigma_m(zz, focal, noise) + \
+        0.5 * zz / focal
+    return bool(np.count_nonzero(near) >= share * len(q))
 
 
 def _sphere_on_support(sphere, support: Plane, focal, noise) -> bool:

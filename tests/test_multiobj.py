@@ -269,3 +269,120 @@ def test_curved_unions_do_not_join_at_a_few_folded_pixels(seed, kinds):
     # a smooth join past the raw edges needs the two segments at the contact to be
     # curved themselves, so a can and a ball touching at a few pixels stay apart.
     _curved_objects_apart(seed, 3, kinds)
+
+
+@pytest.mark.parametrize("seed", [3072, 9021, 9022])
+def test_big_ball_seen_over_a_nearer_object_rests_on_the_support(seed):
+    # a 13-15 cm ball whose lower half is hidden behind a nearer object shows only
+    # points 15 cm and more above the table; its fitted sphere's bottom touches it
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    assert None not in got and len(set(got)) == 3 and len(seg.objects) == 3
+    (i,) = [k for k, o in enumerate(scan.truth["objects"]) if o["kind"] == "sphere"]
+    ball = seg.objects[got[i]]
+    assert len(ball.curved) == 1 and ball.curved[0].sphere is not None
+    r = scan.truth["objects"][i]["dimensions_m"][0]
+    assert ball.curved[0].sphere.radius_m == pytest.approx(r, rel=0.05)
+
+
+def test_sphere_on_support_is_the_fitted_bottom_on_the_plane():
+    from perception.features import Plane, SphereFit
+    from perception.segment import _sphere_on_support
+    from perception.sensor import KINECT_V1_NOISE
+    n = np.array([0.0, -0.6, -0.8])
+    table = Plane(normal=n, offset_m=1.0, centroid_m=-1.0 * n, n_points=10_000, rms_m=0.002)
+
+    def ball(height_m, r=0.12, sigma=0.0005):
+        # centre height_m above the table (towards the camera, along n)
+        c = table.centroid_m + height_m * n + np.array([0.1, 0.0, 0.0])
+        return SphereFit(center_m=c, radius_m=r, n_points=5000, rms_m=0.002,
+                         radius_sigma_m=sigma)
+
+    assert _sphere_on_support(ball(0.12), table, 525.0, KINECT_V1_NOISE)
+    assert _sphere_on_support(ball(0.125), table, 525.0, KINECT_V1_NOISE)
+    assert not _sphere_on_support(ball(0.20), table, 525.0, KINECT_V1_NOISE)   # 8 cm up
+    assert not _sphere_on_support(ball(0.04), table, 525.0, KINECT_V1_NOISE)   # sunk in
+    # an uncertain radius widens the bound
+    assert _sphere_on_support(ball(0.16, sigma=0.015), table, 525.0, KINECT_V1_NOISE)
+
+
+@pytest.mark.parametrize("seed", [1037, 7029, 8024, 9064])
+def test_table_pixels_around_an_objects_foot_are_no_object(seed):
+    # edge-band pixels around an object's foot, most of them on the table, fit a
+    # plane that leans a centimetre off it: a region mostly on the support plane
+    # is no object part of its own (it was reported as an extra object)
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    assert len(seg.objects) == 3
+    got = owners(scan, seg)
+    assert None not in got and len(set(got)) == 3
+
+
+def test_mostly_support_counts_the_points_on_the_plane():
+    from perception.features import Plane
+    from perception.segment import _mostly_support
+    from perception.sensor import KINECT_V1_NOISE
+    rng = np.random.default_rng(0)
+    n = np.array([0.0, -0.6, -0.8])
+    table = Plane(normal=n, offset_m=1.0, centroid_m=-1.0 * n, n_points=10_000, rms_m=0.002)
+    # points on the table (with 2 mm noise) and points 3-10 cm above it
+    u = np.cross(n, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    base = table.centroid_m + rng.uniform(-0.1, 0.1, (400, 1)) * u + \
+        rng.uniform(-0.1, 0.1, (400, 1)) * np.array([1.0, 0.0, 0.0])
+    on = base + rng.normal(0, 0.002, (400, 1)) * n
+    above = base + rng.uniform(0.03, 0.10, (400, 1)) * n
+    assert _mostly_support(np.vstack([on[:300], above[:100]]), table, 525.0, KINECT_V1_NOISE)
+    assert not _mostly_support(np.vstack([on[:100], above[:300]]), table, 525.0,
+                               KINECT_V1_NOISE)
+    assert not _mostly_support(np.full((5, 3), np.nan), table, 525.0, KINECT_V1_NOISE)
+
+
+@pytest.mark.parametrize("seed", [3029, 3066])
+def test_small_can_seen_as_a_strip_of_its_side_is_curved(seed):
+    # a 7-9 cm can at 1.3-1.5 m whose side is one flat-looking region of ~500 px:
+    # its cylinder beats the plane by 15-25 % and its normals turn with the cylinder
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    cans = [k for k, o in enumerate(scan.truth["objects"]) if o["kind"] == "cylinder"]
+    for i in cans:
+        can = seg.objects[got[i]]
+        assert len(can.curved) == 1 and can.curved[0].cylinder is not None
+        r = scan.truth["objects"][i]["dimensions_m"][0]
+        assert can.curved[0].cylinder.radius_m == pytest.approx(r, rel=0.25)
+
+
+@pytest.mark.parametrize("seed", [7061, 9017])
+def test_flat_face_bent_by_its_rim_is_no_curved_segment(seed):
+    # a prism face whose rim pixels let a cylinder beat its plane (RMS 0.74-0.8 of
+    # it) keeps its normals about one direction: it stays a face
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    for o, g in zip(scan.truth["objects"], got):
+        if o["kind"] in ("box", "cube", "prism"):
+            assert g is not None and not seg.objects[g].curved, o["kind"]
+
+
+def test_normal_misfit_follows_the_surface():
+    from perception.features import CylinderFit, Plane
+    from perception.segment import _normal_misfit_deg
+    rng = np.random.default_rng(1)
+    # a 5 cm can's visible side, 1.2 m away, axis along image y
+    th = rng.uniform(-1.2, 1.2, 600)
+    yy = rng.uniform(-0.05, 0.05, 600)
+    c = np.array([0.0, 0.0, 1.2])
+    q = c + np.stack([0.05 * np.sin(th), yy, -0.05 * np.cos(th)], 1)
+    nrm = np.stack([np.sin(th), np.zeros_like(th), -np.cos(th)], 1)
+    cyl = CylinderFit(point_m=c, axis=np.array([0.0, 1.0, 0.0]), radius_m=0.05,
+                      height_m=0.1, n_points=600, rms_m=0.001)
+    plane = Plane(normal=np.array([0.0, 0.0, -1.0]), offset_m=1.16,
+                  centroid_m=q.mean(0), n_points=600, rms_m=0.01)
+    d_prim, d_plane = _normal_misfit_deg(cyl, q, nrm, plane)
+    assert d_prim < 1.0 and d_plane > 25.0
+    # a flat patch: its normals are the plane's, not the cylinder's
+    flat = c + np.stack([0.05 * np.sin(th), yy, np.full_like(th, -0.05)], 1)
+    d_prim, d_plane = _normal_misfit_deg(cyl, flat, np.tile([0.0, 0.0, -1.0], (600, 1)), plane)
+    assert d_plane < 1.0 and d_prim > 25.0
