@@ -1391,7 +1391,8 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     non-support regions are joined into one curved region when their union is not
     a plane (plane RMS above ``curved_factor`` noise sigmas, or, for two flat
     pieces, a primitive RMS below 0.75 times the union's plane RMS and a radius
-    within the union's width) but the better of a
+    within the union's width; for any pair a radius within
+    :data:`_BENT_RADIUS_WIDTHS` widths) but the better of a
     cylinder and a sphere (:func:`perception.ransac.fit_curved`) fits it within
     ``1.5`` times the larger of the pieces' expected noise and their own plane RMS
     (two faces of a box meeting at a crease leave a residual of a fraction of their
@@ -1522,8 +1523,13 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             # ... and only when the curve is tight (radius within the union's width, a
             # sagitta of at least an eighth of it): a wide radius bending a box face
             # onto a sliver of its neighbour beats the plane through the crease
-            if not bent and (fit.rms_m > 0.75 * merged.rms_m or
-                             fit.radius_m > _width(n_ab, r1[a] + r1[b], r2[a] + r2[b])):
+            w_ab = _width(n_ab, r1[a] + r1[b], r2[a] + r2[b])
+            if not bent and (fit.rms_m > 0.75 * merged.rms_m or fit.radius_m > w_ab):
+                continue
+            # a bent union is curved by its plane RMS, but its primitive must still bend
+            # over it (sagitta at least 1/40 of the width): a can's cap with a sliver off
+            # its plane fits a sphere of metres through the cap's own flat points
+            if fit.radius_m > _BENT_RADIUS_WIDTHS * w_ab:
                 continue
             # ... and each flat piece lies on the primitive about as well as on its own
             # plane: a cylinder's cap is a disc inside the cylinder, which a union fit
@@ -1589,8 +1595,12 @@ def _join_hopeless(prev, n_ab: int, bound_m: float, grown: float = 0.8,
 #: A curved join's primitive may leave at most this many noise sigmas (the smaller
 #: of the two pieces' expected noise) RMS: fits of real cylinders and balls split
 #: into shards leave <= 1.36 sigmas on tuning scenes (seeds 1000+, 7000+), crease
-#: joins of box and prism faces 1.44-1.95 (_curved_alone's bound for one region is 1.1).
+#: joins of box and prism faces 1.44-1.95 (_curved_alone's bound for one region is 1.15).
 _JOIN_NOISE_FACTOR = 1.4
+
+#: A curved join's primitive radius is at most this many times the union's width
+#: (:func:`_width`): a sagitta of at least 1/40 of it.
+_BENT_RADIUS_WIDTHS = 5.0
 
 #: A flat piece of a curved join may lie this many times its own plane RMS (or the
 #: noise, if larger) from the joint primitive.

@@ -386,3 +386,22 @@ def test_normal_misfit_follows_the_surface():
     flat = c + np.stack([0.05 * np.sin(th), yy, np.full_like(th, -0.05)], 1)
     d_prim, d_plane = _normal_misfit_deg(cyl, flat, np.tile([0.0, 0.0, -1.0], (600, 1)), plane)
     assert d_plane < 1.0 and d_prim > 25.0
+
+
+def test_cap_with_a_sliver_off_its_plane_is_no_sphere():
+    # a 12 cm can's cap and a sliver of edge band off its plane: their union's plane
+    # RMS is above the curved bound, and a sphere of 2.5 m radius fits the cap's flat
+    # points within the noise; a join's primitive must bend over the union (radius
+    # within 5 widths), so the cap stays a face
+    scan = random_scene(3073, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    got = owners(scan, seg)
+    for i, o in enumerate(scan.truth["objects"]):
+        if o["kind"] != "cylinder":
+            continue
+        can = seg.objects[got[i]]
+        caps = [f for f in can.faces if len(f.pixels) >= 400]    # the sliver may stay
+        assert len(caps) == 1 and len(can.curved) == 1
+        assert can.curved[0].cylinder is not None
+        assert abs(float(np.dot(caps[0].normal, can.curved[0].cylinder.axis))) > \
+            np.cos(np.deg2rad(15))
