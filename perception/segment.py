@@ -2367,14 +2367,27 @@ def _mostly_support(q: np.ndarray, support: Plane, focal, noise, share: float = 
     support by a centimetre) and would become an object of its own; an object's
     own faces have only their lowest rim on the support.
     """
-    q = np.asarray(q, np.float64)
-    q = q[np.isfinite(q).all(1)]
-    if len(q) == 0:
+    q = np.asarray(q)
+    d = q @ support.normal                          # float64; NaN where a coordinate is
+    d += support.offset_m
+    np.abs(d, out=d)
+    fin = np.isfinite(d)
+    n = int(np.count_nonzero(fin))
+    if n == 0:
         return False
-    zz = np.maximum(q[:, 2], 0.1)
-    near = np.abs(support.distance(q)) <= 3.0 * effective_sigma_m(zz, focal, noise) + \
-        0.5 * zz / focal
-    return bool(np.count_nonzero(near) >= share * len(q))
+    zz = np.maximum(q[:, 2].astype(np.float64), 0.1)
+    # beyond the sensor's z0 the bound grows with the depth: at most its value at the
+    # region's largest depth, so a region with too few points even within that is
+    # decided without the per-point bound (the same answer)
+    z0 = getattr(noise, "z0_m", None)
+    zf = zz[fin] if n < len(d) else zz
+    zmin, zmax = float(zf.min()), float(zf.max())
+    if z0 is not None and zmin >= z0:
+        hi = 3.0 * effective_sigma_m(zmax, focal, noise) + 0.5 * zmax / focal
+        if np.count_nonzero(d <= hi) < share * n:
+            return False
+    near = d <= 3.0 * effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
+    return bool(np.count_nonzero(near) >= share * n)
 
 
 def _sphere_on_support(sphere, support: Plane, focal, noise) -> bool:
