@@ -1414,7 +1414,8 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     non-support regions are joined into one curved region when their union is not
     a plane (plane RMS above ``curved_factor`` noise sigmas, or, for two flat
     pieces, a primitive RMS below 0.75 times the union's plane RMS and a radius
-    within the union's width) but the better of a
+    within the union's width; for any pair a radius within
+    :data:`_BENT_RADIUS_WIDTHS` widths) but the better of a
     cylinder and a sphere (:func:`perception.ransac.fit_curved`) fits it within
     ``1.5`` times the larger of the pieces' expected noise and their own plane RMS
     (two faces of a box meeting at a crease leave a residual of a fraction of their
@@ -1545,8 +1546,13 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             # ... and only when the curve is tight (radius within the union's width, a
             # sagitta of at least an eighth of it): a wide radius bending a box face
             # onto a sliver of its neighbour beats the plane through the crease
-            if not bent and (fit.rms_m > 0.75 * merged.rms_m or
-                             fit.radius_m > _width(n_ab, r1[a] + r1[b], r2[a] + r2[b])):
+            w_ab = _width(n_ab, r1[a] + r1[b], r2[a] + r2[b])
+            if not bent and (fit.rms_m > 0.75 * merged.rms_m or fit.radius_m > w_ab):
+                continue
+            # a bent union is curved by its plane RMS, but its primitive must still bend
+            # over it (sagitta at least 1/40 of the width): a can's cap with a sliver off
+            # its plane fits a sphere of metres through the cap's own flat points
+            if fit.radius_m > _BENT_RADIUS_WIDTHS * w_ab:
                 continue
             # ... and each flat piece lies on the primitive about as well as on its own
             # plane: a cylinder's cap is a disc inside the cylinder, which a union fit
@@ -1612,8 +1618,12 @@ def _join_hopeless(prev, n_ab: int, bound_m: float, grown: float = 0.8,
 #: A curved join's primitive may leave at most this many noise sigmas (the smaller
 #: of the two pieces' expected noise) RMS: fits of real cylinders and balls split
 #: into shards leave <= 1.36 sigmas on tuning scenes (seeds 1000+, 7000+), crease
-#: joins of box and prism faces 1.44-1.95 (_curved_alone's bound for one region is 1.1).
+#: joins of box and prism faces 1.44-1.95 (_curved_alone's bound for one region is 1.15).
 _JOIN_NOISE_FACTOR = 1.4
+
+#: A curved join's primitive radius is at most this many times the union's width
+#: (:func:`_width`): a sagitta of at least 1/40 of it.
+_BENT_RADIUS_WIDTHS = 5.0
 
 #: A flat piece of a curved join may lie this many times its own plane RMS (or the
 #: noise, if larger) from the joint primitive.
@@ -1648,6 +1658,32 @@ def _surface_distance(prim, q: np.ndarray) -> np.ndarray:
     return np.abs(np.linalg.norm(v - np.outer(v @ prim.axis, prim.axis), axis=1) - prim.radius_m)
 
 
+def _normal_misfit_deg(prim, q: np.ndarray, nn: np.ndarray, plane: Plane):
+    """Median angles of the pixel normals ``nn`` from a primitive's and from a plane's normals.
+
+    The primitive's normal at each point ``q`` (N, 3) is the radial direction from
+    the sphere's centre or the cylinder's axis; angles ignore the sign, degrees.
+    A curved surface's normals turn with it (they follow the primitive and spread
+    about the plane's normal); a flat face's stay about one direction, whichever
+    way a cylinder through its noisy points bends.
+
+    Returns
+    -------
+    (float, float)
+        Median angle from the primitive's normals, from the plane's normal.
+    """
+    if getattr(prim, "center_m", None) is not None:
+        v = q - prim.center_m
+    else:
+        v = q - prim.point_m
+        v = v - np.outer(v @ prim.axis, prim.axis)
+    v = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+    c_prim = np.abs(np.einsum("ij,ij->i", v, nn))
+    c_plane = np.abs(nn @ plane.normal)
+    return (float(np.degrees(np.arccos(min(float(np.median(c_prim)), 1.0)))),
+            float(np.degrees(np.arccos(min(float(np.median(c_plane)), 1.0)))))
+
+
 def _primitive_of(q: np.ndarray, nn: np.ndarray, fit_curved, noise):
     """The better of a sphere and a cylinder through points ``q`` with normals ``nn``.
 
@@ -1674,9 +1710,12 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
     scatter, 1.4826 times the median absolute plane residual, at least 0.85 times
     the RMS; a sliver of a neighbouring face across a crease concentrates it in a
     few pixels); it becomes curved when the primitive
-    explains it within the noise (RMS at most 1.1 sigmas), clearly beats the plane
-    (at most 0.8 times its RMS) and is tight (radius at most 2.5 times the region's
-    width: a sagitta of at least a fiftieth of the width).  ``reg_curved`` is
+    explains it within the noise (RMS at most :data:`_ALONE_NOISE_FACTOR` sigmas),
+    clearly beats the plane (at most :data:`_ALONE_PLANE_FACTOR` times its RMS), is
+    tight (radius at most 2.5 times the region's width: a sagitta of at least a
+    fiftieth of the width) and its normals agree with the pixel normals better
+    than the plane's (median angle at most :data:`_ALONE_NORMAL_FACTOR` times the
+    plane's, :func:`_normal_misfit_deg`).  ``reg_curved`` is
     updated in place.  :func:`_curved_join` calls it after its joins, on the
     regions ``pix`` (``{region: flat pixel indices}``) that are still flat.
     """
@@ -1707,9 +1746,25 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
         fit = _primitive_of(q[okp], nn[okp], fit_curved, noise)
         if fit is None:
             continue
-        if fit.rms_m <= 1.1 * sig and fit.rms_m <= 0.8 * pl.rms_m and \
-                fit.radius_m <= 2.5 * _width(rc[r], r1[r], r2[r]):
+        if not (fit.rms_m <= _ALONE_NOISE_FACTOR * sig and
+                fit.rms_m <= _ALONE_PLANE_FACTOR * pl.rms_m and
+                fit.radius_m <= 2.5 * _width(rc[r], r1[r], r2[r])):
+            continue
+        # ... and the pixel normals turn with the primitive: a flat face whose points a
+        # cylinder bends through (lateral jitter at its rim) keeps its normals
+        d_prim, d_plane = _normal_misfit_deg(fit, q[okp], nn[okp], pl)
+        if d_prim <= _ALONE_NORMAL_FACTOR * d_plane:
             reg_curved[r] = True
+
+
+#: :func:`_curved_alone`: the primitive's RMS at most this many noise sigmas, at most
+#: this fraction of the plane's RMS, and its normals' median misfit at most this
+#: fraction of the plane's (tuning seeds 1000+, 3000+, 7000+, 8000+: small cans' sides
+#: fit within 0.98-1.12 sigmas and 0.76-0.85 of the plane with normal ratios 0.38-0.66;
+#: the flat faces that passed the first two bounds without the normal test, 0.9-2.2).
+_ALONE_NOISE_FACTOR = 1.15
+_ALONE_PLANE_FACTOR = 0.85
+_ALONE_NORMAL_FACTOR = 0.7
 
 
 # ============================================================================ support
@@ -1791,6 +1846,10 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         if support is not None:
             tol = 3.0 * _noise_of(support, focal, noise) + 0.005
             if support.distance(pl.centroid_m[None])[0] <= tol:
+                continue
+            # a region mostly on the support plane is a piece of it mixed with an
+            # object's rim (edge bands, shadows), not an object part of its own
+            if _mostly_support(pts_all[order[starts[r]:starts[r + 1]]], support, focal, noise):
                 continue
         # and is at least a smallest face across: a strip narrower than that (a box
         # face at grazing incidence, all edge band and mixed normals) shows no curve;
@@ -1910,9 +1969,14 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         return sum(rcnt[r] for r in g) >= (2 * p.min_face_m * focal / max(zg, 0.1)) ** 2
     groups = {k: g for k, g in groups.items() if big_enough(g)}
     if support is not None:
+        def spheres_of(g):
+            # the group's fitted spheres (cached: the objects' curved segments reuse them)
+            return lambda: [pr for pr in (primitive(r) for r in g if reg_curved[r] and
+                                          not strip[r])
+                            if pr is not None and getattr(pr, "center_m", None) is not None]
         groups = {k: g for k, g in groups.items()
                   if _rests_on_support(g, labels, reg_planes, is_support, support, cloud,
-                                       focal, noise)}
+                                       focal, noise, spheres=spheres_of(g))}
     # Order objects left to right for stable ids.
     glist = sorted(groups.values(), key=lambda g: min(reg_planes[r].centroid_m[0] /
                                                        max(reg_planes[r].centroid_m[2], 1e-3)
@@ -2240,11 +2304,15 @@ def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 
 
 
 def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, cloud,
-                      focal, noise) -> bool:
+                      focal, noise, spheres=None) -> bool:
     """Is a group of regions an object on the support rather than background?
 
     It must reach down to the support plane (its lowest points within 10 cm plus
-    0.3 times its height plus 5 noise sigmas), and either the support is visible
+    0.3 times its height plus 5 noise sigmas, or the bottom of one of its fitted
+    spheres, ``spheres()`` -> list of :class:`SphereFit`, on the support within
+    :func:`_sphere_on_support`'s bound: a big ball seen from above, or with its
+    lower half behind a nearer object, shows only points far above the support),
+    and either the support is visible
     behind it (beyond the object's far image boundary, in the image direction of
     the support normal, some support pixels show through) or it lies wholly
     inside the image.  Walls and cabinets that rise from the floor's far edge and
@@ -2271,7 +2339,9 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     nxy = np.asarray(support.normal[:2], float)
     if lo > contact and not (np.linalg.norm(nxy) >= 0.2 and
                              _occluded_below(m, ys, xs, cloud, labels, is_support, nxy, zc,
-                                             focal, noise)):
+                                             focal, noise)) and \
+            not (spheres is not None and any(_sphere_on_support(sp, support, focal, noise)
+                                             for sp in spheres())):
         return False
     if np.linalg.norm(nxy) < 0.2:  # looking straight down: the support surrounds everything
         return True
@@ -2311,6 +2381,53 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     margin = 3
     return not (ys.min() < top + margin or xs.min() < left + margin
                 or ys.max() > bottom - margin or xs.max() > right - margin)
+
+
+def _mostly_support(q: np.ndarray, support: Plane, focal, noise, share: float = 0.5) -> bool:
+    """Do at least ``share`` of the points ``q`` (N, 3) lie on the support plane?
+
+    On the plane: within 3 noise sigmas plus half a pixel footprint at each
+    point's depth.  A region of edge-band pixels around an object's foot, most of
+    them table, fits a plane that leans off the table (its centroid clears the
+    support by a centimetre) and would become an object of its own; an object's
+    own faces have only their lowest rim on the support.
+    """
+    q = np.asarray(q)
+    d = q @ support.normal                          # float64; NaN where a coordinate is
+    d += support.offset_m
+    np.abs(d, out=d)
+    fin = np.isfinite(d)
+    n = int(np.count_nonzero(fin))
+    if n == 0:
+        return False
+    zz = np.maximum(q[:, 2].astype(np.float64), 0.1)
+    # beyond the sensor's z0 the bound grows with the depth: at most its value at the
+    # region's largest depth, so a region with too few points even within that is
+    # decided without the per-point bound (the same answer)
+    z0 = getattr(noise, "z0_m", None)
+    zf = zz[fin] if n < len(d) else zz
+    zmin, zmax = float(zf.min()), float(zf.max())
+    if z0 is not None and zmin >= z0:
+        hi = 3.0 * effective_sigma_m(zmax, focal, noise) + 0.5 * zmax / focal
+        if np.count_nonzero(d <= hi) < share * n:
+            return False
+    near = d <= 3.0 * effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
+    return bool(np.count_nonzero(near) >= share * n)
+
+
+def _sphere_on_support(sphere, support: Plane, focal, noise) -> bool:
+    """Does a fitted sphere touch the support plane (its bottom within 1 cm + 3 sigmas of it)?
+
+    The bottom is the centre's distance from the plane minus the radius; the bound
+    is 1 cm plus 3 times the fit's radius sigma plus 5 noise sigmas at the centre's
+    depth (balls resting on the table fit to within 3 mm of it on tuning scenes; a
+    sphere fitted to a few shards of a small ball can be off by centimetres).
+    """
+    r_sig = float(sphere.radius_sigma_m) if np.isfinite(sphere.radius_sigma_m) else 0.0
+    tol = 0.01 + 3.0 * r_sig + 5.0 * effective_sigma_m(max(float(sphere.center_m[2]), 0.1),
+                                                        focal, noise)
+    bottom = float(support.distance(sphere.center_m[None])[0]) - float(sphere.radius_m)
+    return abs(bottom) <= tol
 
 
 def _occluded_below(m, ys, xs, cloud, labels, is_support, nxy, zc, focal, noise) -> bool:
