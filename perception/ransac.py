@@ -524,22 +524,64 @@ def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
     return np.maximum(lam, 0.0), v
 
 
-def _neighbourhood_pca(p: np.ndarray, nb: np.ndarray, centre: np.ndarray):
+def _neighbourhood_pca(p: np.ndarray, nb: np.ndarray, centre: np.ndarray, w: np.ndarray | None = None):
     """Smallest eigenvalue and eigenvector of the covariance of each neighbourhood ``p[nb]``
     (coordinates taken relative to ``centre``, one point per row, so that no precision is
-    lost; the covariance does not depend on the reference point)."""
+    lost; the covariance does not depend on the reference point).  With weights ``w``
+    (0 or 1, shaped like ``nb``) only the neighbours of weight 1 count."""
     # one contiguous (n, k) gather per coordinate (faster than strided views of p[nb])
     k = nb.shape[1]
     x, y, z = (np.take(np.ascontiguousarray(p[:, j]), nb) - centre[:, j:j + 1] for j in range(3))
-    mx, my, mz = x.mean(1), y.mean(1), z.mean(1)
+    if w is None:
+        mx, my, mz = x.mean(1), y.mean(1), z.mean(1)
 
-    def m2(a, b):
-        return np.einsum("nk,nk->n", a, b) / k
+        def m2(a, b):
+            return np.einsum("nk,nk->n", a, b) / k
+    else:
+        x, y, z = x * w, y * w, z * w
+        cnt = w.sum(1)
+        mx, my, mz = x.sum(1) / cnt, y.sum(1) / cnt, z.sum(1) / cnt
+
+        def m2(a, b):
+            return np.einsum("nk,nk->n", a, b) / cnt  # a, b are zero outside the set
     return _smallest_eigvec(m2(x, x) - mx * mx, m2(x, y) - mx * my, m2(x, z) - mx * mz,
                             m2(y, y) - my * my, m2(y, z) - my * mz, m2(z, z) - mz * mz)
 
 
-def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
+def _canonical_ties(dist: np.ndarray, nb: np.ndarray) -> None:
+    """Order every row's neighbours by distance and, among equal distances, by index (in place).
+
+    A kd-tree returns its neighbours sorted by distance, but equidistant ones in an order
+    that depends on its build (leaf size, compaction, point order) and on the query (a
+    distance bound); only rows that hold equal distances are re-sorted, so that sums
+    over a row (the PCA) are the same to the last bit whatever tree produced it.
+    """
+    k = dist.shape[1]
+    if k < 2:
+        return
+    eq = dist[:, 1:] == dist[:, :-1]  # (n, k - 1): runs of equal distances are contiguous
+    rows = np.flatnonzero(eq.any(axis=1))
+    if len(rows) == 0:
+        return
+    sub, eq = nb[rows], eq[rows]
+    # odd-even transposition sort restricted to equal neighbours (runs are short: a few
+    # passes; k passes at most)
+    for _ in range(k):
+        changed = False
+        for par in (0, 1):
+            a, b, e = sub[:, par:k - 1:2], sub[:, par + 1:k:2], eq[:, par:k - 1:2]
+            s = e & (b < a)
+            if s.any():
+                changed = True
+                lo_, hi_ = np.where(s, b, a), np.where(s, a, b)
+                sub[:, par:k - 1:2], sub[:, par + 1:k:2] = lo_, hi_
+        if not changed:
+            break
+    nb[rows] = sub
+
+
+def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1,
+                  bound_m: float | None = None):
     """PCA of the ``k`` nearest neighbours of every query point with every point tied
     with the ``k``-th included.
 
@@ -549,7 +591,9 @@ def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
     within the ``k``-th distance ``d_k`` (times ``1 + 1e-9``), which is the same set
     whatever the tie order: the ``k + 1``-th neighbour tells which rows are tied, and
     those rows are queried again with more neighbours until the last one lies beyond
-    ``d_k``.
+    ``d_k``.  Equidistant neighbours are summed in the order of their indices
+    (:func:`_canonical_ties`), so the results do not depend on the tree or on
+    ``bound_m`` even in the last bit.
 
     Parameters
     ----------
@@ -563,6 +607,10 @@ def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
         Neighbourhood size (including the point itself), ``k < N``.
     workers : int
         Threads of the kd-tree query.
+    bound_m : float or None
+        Distance bound of the first query, metres (a kd-tree query that may stop at
+        it is faster); rows whose ``k + 1``-th neighbour lies beyond it are queried
+        again without it.  It changes nothing but the time.
 
     Returns
     -------
@@ -573,10 +621,17 @@ def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
     dist : ndarray (M, k)
         Distances of the ``k`` nearest neighbours, metres (ascending).
     nb : ndarray (M, k)
-        Their indices (ties in the tree's order).
+        Their indices (equidistant ones in ascending index order).
     """
-    dist1, nb1 = tree.query(q, k=k + 1, workers=workers)
-    dist, nb = dist1[:, :k], nb1[:, :k]
+    if bound_m is None:
+        dist1, nb1 = tree.query(q, k=k + 1, workers=workers)
+    else:
+        dist1, nb1 = tree.query(q, k=k + 1, workers=workers, distance_upper_bound=bound_m)
+        far = np.flatnonzero(~np.isfinite(dist1[:, k]))
+        if len(far):
+            dist1[far], nb1[far] = tree.query(q[far], k=k + 1, workers=workers)
+    dist, nb = dist1[:, :k], np.ascontiguousarray(nb1[:, :k])
+    _canonical_ties(dist, nb)
     r = dist[:, -1] * (1.0 + 1e-9) + 1e-15
     tied = np.flatnonzero(dist1[:, k] <= r)
     lam = np.empty(len(q))
@@ -592,18 +647,21 @@ def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
         dt, nt = tree.query(q[tied], k=kk, workers=workers)
         done = (dt[:, -1] > r[tied]) | (kk == len(p))
         rows, dt, nt = tied[done], dt[done], nt[done]
+        _canonical_ties(dt, nt)
         w = (dt <= r[rows, None]).astype(np.float64)
-        cnt = w.sum(1)
-        x, y, z = ((np.take(np.ascontiguousarray(p[:, j]), nt) - q[rows, j:j + 1]) * w for j in range(3))
-        mx, my, mz = x.sum(1) / cnt, y.sum(1) / cnt, z.sum(1) / cnt
-
-        def m2(a, b):
-            return np.einsum("nk,nk->n", a, b) / cnt  # a, b are zero outside the set
-        lam[rows], v[rows] = _smallest_eigvec(m2(x, x) - mx * mx, m2(x, y) - mx * my,
-                                              m2(x, z) - mx * mz, m2(y, y) - my * my,
-                                              m2(y, z) - my * mz, m2(z, z) - mz * mz)
+        lam[rows], v[rows] = _neighbourhood_pca(p, nt, q[rows], w)
         tied = tied[~done]
     return lam, v, dist, nb
+
+
+def _knn_bound(tree, p: np.ndarray, k: int, workers: int = 1, sample: int = 256,
+               quantile: float = 0.95) -> float:
+    """A distance bound for the ``k + 1``-nearest-neighbour query of every point of ``p``:
+    the ``quantile`` of the ``k + 1``-th neighbour distances of about ``sample`` points
+    (every ``N // sample``-th), metres.  The points beyond it are queried again without
+    a bound, so it changes the time only."""
+    d, _ = tree.query(p[::max(1, len(p) // sample)], k=k + 1, workers=workers)
+    return float(np.quantile(d[:, -1], quantile)) * (1.0 + 1e-9)
 
 
 def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
@@ -643,9 +701,11 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
     cell = max(float(np.max(_cptp(p_in))) / 64.0, 1e-9)
     order = np.argsort(cell_keys(p_in, lo, cell), kind="stable")
     p = p_in[order]
-    tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+    # compacted nodes query faster (the neighbourhoods do not depend on the tree's build,
+    # see _tied_knn_pca)
+    tree = cKDTree(p, balanced_tree=False)
     if k < n:  # every point tied with the k-th neighbour in the PCA (tie order free)
-        lam, normals, dist, nb = _tied_knn_pca(tree, p, p, k, workers)
+        lam, normals, dist, nb = _tied_knn_pca(tree, p, p, k, workers, _knn_bound(tree, p, k, workers))
     else:
         dist, nb = tree.query(p, k=k, workers=workers)
         if k == 1:

@@ -587,6 +587,41 @@ def test_tied_neighbours_make_normals_independent_of_the_tree_order():
         assert abs(float(e[:, 0] @ v0[i])) > 1 - 1e-6
 
 
+def test_tied_neighbourhood_pca_is_the_same_to_the_last_bit_for_any_tree_and_bound():
+    # Equidistant neighbours are summed in index order, so another kd-tree build (leaf
+    # size, compaction) or a distance bound on the query (rows beyond it are queried
+    # again) gives the same normals bit for bit, not only to rounding.
+    from scipy.spatial import cKDTree
+    from perception.ransac import _canonical_ties, _tied_knn_pca
+    g = np.arange(40) * 0.004
+    x, y = np.meshgrid(g, g)
+    p = np.column_stack([x.ravel(), y.ravel(), np.round((1.0 + 0.3 * x.ravel()) / 0.002) * 0.002])
+    k = 16
+    lam0, v0, d0, nb0 = _tied_knn_pca(cKDTree(p, balanced_tree=False, compact_nodes=False), p, p, k)
+    eq = d0[:, 1:] == d0[:, :-1]
+    assert eq.any(axis=1).mean() > 0.5  # equidistant neighbours inside most rows
+    assert np.all(~eq | (nb0[:, 1:] > nb0[:, :-1]))  # ... in ascending index order
+    d_all = np.sort(np.linalg.norm(p[:, None] - p[None], axis=2), axis=1)
+    untied = d_all[:, k] > d_all[:, k - 1] * (1 + 1e-9)
+    assert 0.02 < untied.mean() < 0.5  # most rows tie at the k-th here
+    bound = float(np.median(d0[:, -1]))
+    for tree, b in ((cKDTree(p), None), (cKDTree(p, leafsize=4), bound), (cKDTree(p, leafsize=3), 1e-9),
+                    (cKDTree(p, balanced_tree=False), bound * 2)):
+        lam1, v1, d1, nb1 = _tied_knn_pca(tree, p, p, k, bound_m=b)
+        assert np.array_equal(lam1, lam0) and np.array_equal(v1, v0)
+        assert np.array_equal(d1, d0)
+        assert np.array_equal(nb1[untied], nb0[untied])  # (which of the k-th's equals: any)
+    # the tie sort itself: by distance, then index
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        kk = int(rng.integers(2, 30))
+        dist = np.sort(rng.integers(0, 5, (40, kk)).astype(float), axis=1)
+        nb = rng.integers(0, 99, (40, kk))
+        ref = np.take_along_axis(nb, np.lexsort((nb, dist), axis=-1), 1)
+        _canonical_ties(dist, nb)
+        assert np.array_equal(nb, ref)
+
+
 def test_detection_does_not_depend_on_the_point_order(scene):
     pts = scene[0] if isinstance(scene, tuple) else scene
     pts = np.asarray(pts, float).reshape(-1, 3)
