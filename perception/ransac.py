@@ -515,12 +515,14 @@ def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
     bad = ln < 1e-300
     v /= np.where(bad, 1.0, ln)[:, None]
     if bad.any():  # isotropic or degenerate neighbourhoods: fall back to eigh
-        r0 = np.stack([a0, cxy, cxz], axis=1)
-        r1 = np.stack([cxy, b1, cyz], axis=1)
-        r2 = np.stack([cxz, cyz, c2], axis=1)
-        cov = np.stack([r0 + lam[:, None] * [1, 0, 0], r1 + lam[:, None] * [0, 1, 0],
-                        r2 + lam[:, None] * [0, 0, 1]], axis=1)[bad]
-        v[bad] = np.linalg.eigh(cov)[1][:, :, 0]
+        # (the matrices of those rows only: (C - lam I) + lam I, entry by entry as before)
+        i = np.flatnonzero(bad)
+        li = lam[i][:, None]
+        r0 = np.stack([a0[i], cxy[i], cxz[i]], axis=1)
+        r1 = np.stack([cxy[i], b1[i], cyz[i]], axis=1)
+        r2 = np.stack([cxz[i], cyz[i], c2[i]], axis=1)
+        cov = np.stack([r0 + li * [1, 0, 0], r1 + li * [0, 1, 0], r2 + li * [0, 0, 1]], axis=1)
+        v[i] = np.linalg.eigh(cov)[1][:, :, 0]
     return np.maximum(lam, 0.0), v
 
 

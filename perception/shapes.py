@@ -48,10 +48,16 @@ def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def orthonormal_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors ``u, v`` with ``(u, v, n)`` right-handed and orthonormal."""
     n = np.asarray(n, dtype=np.float64)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(n, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(n, u)
+    n0, n1, n2 = float(n[0]), float(n[1]), float(n[2])
+    # np.cross's products and differences written out for one vector (its broadcasting
+    # costs tens of microseconds a call; the same float operations, the same bits)
+    if abs(n0) < 0.9:  # n x (1, 0, 0)
+        u = np.array([n1 * 0.0 - n2 * 0.0, n2 * 1.0 - n0 * 0.0, n0 * 0.0 - n1 * 1.0])
+    else:  # n x (0, 1, 0)
+        u = np.array([n1 * 0.0 - n2 * 1.0, n2 * 0.0 - n0 * 0.0, n0 * 1.0 - n1 * 0.0])
+    u /= np.sqrt(u.dot(u))  # np.linalg.norm of a vector
+    u0, u1, u2 = float(u[0]), float(u[1]), float(u[2])
+    return u, np.array([n1 * u2 - n2 * u1, n2 * u0 - n0 * u2, n0 * u1 - n1 * u0])
 
 
 # ----------------------------------------------------------------------------- candidates
