@@ -1157,6 +1157,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
 
     subset = new_subset()
     small = subset[:max(200, len(subset) // 8)]  # the first-stage scoring subset
+    rest = subset[len(small):]  # the subset beyond it (small's counts are reused)
     while len(alive_idx) >= prm.min_points and total_draws < prm.max_draws:
         n_alive = len(alive_idx)
         # --- draw a batch of minimal sets, localised in octree cells
@@ -1191,14 +1192,19 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 gsets, glev = sets[good], lev[good]
                 # subset scoring in two stages: a small subset ranks every candidate, the
                 # best few are scored again on the larger subset
-                sc1 = score_on("small", small, kid, cand) * (n_alive / len(small))
+                raw1 = score_on("small", small, kid, cand)
+                sc1 = raw1 * (n_alive / len(small))
                 np.add.at(level_score, glev - 1, sc1 / n_alive)
                 top_c = np.argsort(-sc1, kind="stable")[:48]
                 top_c = top_c[sc1[top_c] > 0]
                 if len(top_c) == 0:
                     continue
                 cand, gsets, glev = cand[top_c], gsets[top_c], glev[top_c]
-                sc = score_on("subset", subset, kid, cand) * (n_alive / len(subset))
+                # the count on the subset: small's (its first points) plus the rest's
+                raw = raw1[top_c]
+                if len(rest):
+                    raw = raw + score_on("rest", rest, kid, cand)
+                sc = raw * (n_alive / len(subset))
                 keep_c = sc > 0
                 cpad = np.zeros((int(keep_c.sum()), 7))
                 cpad[:, :cand.shape[1]] = cand[keep_c]
@@ -1302,6 +1308,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             break
         subset = new_subset()
         small = subset[:max(200, len(subset) // 8)]
+        rest = subset[len(small):]
         gathered.clear()
         exact_comp.clear()
         pool_exact = np.full(len(pool_score), -1.0)

@@ -129,3 +129,33 @@ def test_fit_curved_early_rejection_and_subsample_keep_the_verdict(kind):
     assert (fast.sphere is None) == (full.sphere is None)
     assert abs(f_fast.radius_m - f_full.radius_m) < 2 * f_full.radius_sigma_m + 1e-6
     assert f_fast.rms_m == pytest.approx(f_full.rms_m, rel=0.02)
+
+
+@pytest.mark.parametrize("kind", ["plane", "sphere", "cylinder"])
+def test_compatible_counts_add_over_a_split_of_the_points(kind):
+    # _detect scores the best candidates on its subset as the first-stage counts (the
+    # subset's first points) plus the counts on the rest: that is exact only if each
+    # point's test does not depend on the other points or on how the candidates are
+    # grouped (count_compatible's chunks depend on the number of points).
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-0.2, 0.2, (3000, 3)) + [0, 0, 1.0]
+    n = rng.normal(size=(3000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    if kind == "plane":
+        prm = np.column_stack([np.tile([0.0, 0.0, -1.0], (60, 1)), rng.uniform(0.9, 1.1, 60)])
+    elif kind == "sphere":
+        prm = np.column_stack([rng.uniform(-0.1, 0.1, (60, 2)), rng.uniform(1.0, 1.3, 60),
+                               rng.uniform(0.05, 0.3, 60)])
+    else:
+        a = rng.normal(size=(60, 3))
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        prm = np.column_stack([a, rng.uniform(-0.1, 0.1, (60, 2)), rng.uniform(1.0, 1.2, 60),
+                               rng.uniform(0.05, 0.3, 60)])
+    eps, cos_a = 0.02, np.cos(np.radians(40.0))
+    whole = S.count_compatible(kind, prm, p, n, eps, cos_a)
+    assert whole.min() >= 0 and whole.max() > 0
+    for cut in (200, 375, 2999):
+        parts = (S.count_compatible(kind, prm, p[:cut], n[:cut], eps, cos_a)
+                 + S.count_compatible(kind, prm, p[cut:], n[cut:], eps, cos_a))
+        assert np.array_equal(parts, whole)
+    assert np.array_equal(S.count_compatible(kind, prm, p, n, eps, cos_a, chunk=1), whole)
