@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CellOctree", "cell_keys", "morton_codes"]
+__all__ = ["CellOctree", "cell_keys", "cell_order", "morton_codes"]
 
 _BITS = 21  # 3 x 21 bits fit an int64 key
 
@@ -48,6 +48,23 @@ def cell_keys(points_m: np.ndarray, origin_m: np.ndarray, cell_m: float) -> np.n
     return idx[:, 0] | (idx[:, 1] << _BITS) | (idx[:, 2] << (2 * _BITS))
 
 
+def cell_order(points_m: np.ndarray, origin_m: np.ndarray, cell_m: float) -> np.ndarray:
+    """The stable order of :func:`cell_keys` (``np.argsort(cell_keys(...), kind="stable")``)
+    by one sort of compact keys: the cells in the same (z, y, x) order, ties in index order.
+
+    Returns
+    -------
+    order : ndarray (N,) int64
+    """
+    idx = np.floor((np.asarray(points_m) - origin_m) / cell_m).astype(np.int64)
+    np.clip(idx, 0, (1 << _BITS) - 1, out=idx)
+    if len(idx) == 0:
+        return np.zeros(0, dtype=np.int64)
+    dx, dy, dz = (int(idx[:, j].max()) + 1 for j in range(3))
+    key = (idx[:, 2] * dy + idx[:, 1]) * dx + idx[:, 0]
+    return _sort_keys(key, dx * dy * dz)[1]
+
+
 def _spread3(v: np.ndarray) -> np.ndarray:
     """Spread the low 21 bits of ``v`` to every third bit (for Morton codes)."""
     v = v & 0x1FFFFF
@@ -67,6 +84,22 @@ def morton_codes(ijk: np.ndarray) -> np.ndarray:
     """
     c = np.asarray(ijk, dtype=np.int64)
     return _spread3(c[:, 0]) | (_spread3(c[:, 1]) << 1) | (_spread3(c[:, 2]) << 2)
+
+
+def _sort_keys(key: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(sorted keys, order)`` of non-negative int64 keys below ``n_keys``; points of equal
+    keys in ascending index order."""
+    n = len(key)
+    bits = max(1, int(n - 1).bit_length())
+    if int(max(n_keys - 1, 1)).bit_length() + bits <= 63:
+        packed = key << bits
+        packed |= np.arange(n, dtype=np.int64)
+        packed.sort()
+        order = packed & ((1 << bits) - 1)
+        packed >>= bits
+        return packed, order
+    order = np.argsort(key, kind="stable")
+    return key[order], order
 
 
 class CellOctree:
@@ -105,8 +138,9 @@ class CellOctree:
         idx = np.floor((pts - lo) / (self.size_m / 2 ** deep)).astype(np.int64)
         np.clip(idx, 0, (1 << deep) - 1, out=idx)
         code = morton_codes(idx)
-        order = np.argsort(code, kind="stable")
-        self._codes = code[order].view(np.uint64)  # sorted; unsigned: no overflow below
+        # stable order of the codes (ties by index) by one sort of code|index values
+        sk, order = _sort_keys(code, 1 << (3 * deep))
+        self._codes = sk.view(np.uint64)  # sorted; unsigned: no overflow below
         self._rank = np.empty(n, dtype=np.int64)
         self._rank[order] = np.arange(n)
         self.order = np.broadcast_to(order.astype(np.int32), (self.levels, n))

@@ -60,7 +60,7 @@ import numpy as np
 
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, CylinderFit, SphereFit
-from .octree import CellOctree
+from .octree import CellOctree, _sort_keys
 from .sensor import KINECT_V1_NOISE, SensorNoise
 from . import shapes as S
 
@@ -329,22 +329,6 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
     for j in range(3):
         sums[:, j] = np.bincount(inverse, weights=p[:, j], minlength=len(counts))
     return sums / counts[:, None], inverse
-
-
-def _sort_keys(key: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(sorted keys, order)`` of non-negative int64 keys below ``n_keys``; points of equal
-    keys in ascending index order."""
-    n = len(key)
-    bits = max(1, int(n - 1).bit_length())
-    if int(max(n_keys - 1, 1)).bit_length() + bits <= 63:
-        packed = key << bits
-        packed |= np.arange(n, dtype=np.int64)
-        packed.sort()
-        order = packed & ((1 << bits) - 1)
-        packed >>= bits
-        return packed, order
-    order = np.argsort(key, kind="stable")
-    return key[order], order
 
 
 def _voxel_grid(p: np.ndarray, voxel_m: float):
@@ -695,13 +679,13 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
         median angle between neighbouring normals.
     """
     from scipy.spatial import cKDTree
-    from .octree import cell_keys
+    from .octree import cell_order
     p_in = np.asarray(points_m, dtype=np.float64)
     n = len(p_in)
     k = int(max(1, min(k, n)))
     lo = _cmin(p_in)
     cell = max(float(np.max(_cptp(p_in))) / 64.0, 1e-9)
-    order = np.argsort(cell_keys(p_in, lo, cell), kind="stable")
+    order = cell_order(p_in, lo, cell)  # = np.argsort(cell_keys(...), kind="stable")
     p = p_in[order]
     # compacted nodes query faster (the neighbourhoods do not depend on the tree's build,
     # see _tied_knn_pca)

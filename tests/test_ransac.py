@@ -345,6 +345,22 @@ def test_octree_levels_share_one_morton_order():
         assert np.all(keys[runs] == keys)
 
 
+def test_octree_order_and_cell_order_are_the_stable_argsorts():
+    # CellOctree and estimate_normals sort code|index values instead of a stable argsort:
+    # the same permutation, ties (points of one cell) in index order.
+    from perception.octree import cell_order, morton_codes
+    rng = np.random.default_rng(4)
+    for n, scale, rnd in ((3000, 1.0, None), (5000, 0.3, 2), (1, 1.0, None), (40, 1e-3, 5)):
+        pts = rng.normal(0, scale, (n, 3))
+        if rnd is not None:
+            pts = np.round(pts, rnd)  # many points per cell
+        tree = CellOctree(pts, levels=6)
+        idx = np.clip(np.floor((pts - tree.origin_m) / tree.cell_size_m(6)).astype(np.int64), 0, 63)
+        assert np.array_equal(tree.order[0], np.argsort(morton_codes(idx), kind="stable"))
+        lo, cell = pts.min(axis=0), max(float(np.ptp(pts, axis=0).max()) / 64, 1e-9)
+        assert np.array_equal(cell_order(pts, lo, cell), np.argsort(cell_keys(pts, lo, cell), kind="stable"))
+
+
 def test_voxel_block_normals_match_the_surfaces():
     """voxel_downsample_normals: voxel means within their voxel, normals of the input
     points' 3 x 3 x 3 blocks within a few degrees of the true ones (towards the sensor),
