@@ -331,13 +331,20 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
     return sums / counts[:, None], inverse
 
 
-def _voxel_grid(p: np.ndarray, voxel_m: float):
+def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None):
     """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
-    ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``."""
-    lo = _cmin(p) - voxel_m
-    ijk = ((p - lo) * (1.0 / voxel_m)).astype(np.int64)  # >= 1: truncation is floor
-    dims = _cmax(ijk) + 2
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``.
+    ``p_min_m``: the column minima of ``p`` when known (metres)."""
+    lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
+    inv = 1.0 / voxel_m
+    # one contiguous column at a time (p is (N, 3) rows): >= 1, truncation is floor
+    i, j, k = (((p[:, c] - lo[c]) * inv).astype(np.int64) for c in range(3))
+    dims = np.array([i.max(), j.max(), k.max()]) + 2
+    key = i  # (i * dims[1] + j) * dims[2] + k, in place
+    key *= dims[1]
+    key += j
+    key *= dims[2]
+    key += k
     # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
     # (the key shifted up with the point's index below it: about 2.5 times faster than
     # an argsort) when both fit into 63 bits
@@ -959,11 +966,12 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
         target = min(target, max(1000, int(len(pts_all) * prm.shape_voxels / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
-        ext = np.maximum(_cptp(pts_all), 1e-6)
+        p_min = _cmin(pts_all)
+        ext = np.maximum(_cmax(pts_all) - p_min, 1e-6)
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
-            grid = _voxel_grid(pts_all, voxel)
+            grid = _voxel_grid(pts_all, voxel, p_min)
             if 0.6 * target <= len(grid[2]) <= target:
                 break
             voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
