@@ -60,7 +60,7 @@ import numpy as np
 
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, CylinderFit, SphereFit
-from .octree import CellOctree
+from .octree import CellOctree, _sort_keys
 from .sensor import KINECT_V1_NOISE, SensorNoise
 from . import shapes as S
 
@@ -331,29 +331,20 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
     return sums / counts[:, None], inverse
 
 
-def _sort_keys(key: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(sorted keys, order)`` of non-negative int64 keys below ``n_keys``; points of equal
-    keys in ascending index order."""
-    n = len(key)
-    bits = max(1, int(n - 1).bit_length())
-    if int(max(n_keys - 1, 1)).bit_length() + bits <= 63:
-        packed = key << bits
-        packed |= np.arange(n, dtype=np.int64)
-        packed.sort()
-        order = packed & ((1 << bits) - 1)
-        packed >>= bits
-        return packed, order
-    order = np.argsort(key, kind="stable")
-    return key[order], order
-
-
-def _voxel_grid(p: np.ndarray, voxel_m: float):
+def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None):
     """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
-    ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``."""
-    lo = _cmin(p) - voxel_m
-    ijk = ((p - lo) * (1.0 / voxel_m)).astype(np.int64)  # >= 1: truncation is floor
-    dims = _cmax(ijk) + 2
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``.
+    ``p_min_m``: the column minima of ``p`` when known (metres)."""
+    lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
+    inv = 1.0 / voxel_m
+    # one contiguous column at a time (p is (N, 3) rows): >= 1, truncation is floor
+    i, j, k = (((p[:, c] - lo[c]) * inv).astype(np.int64) for c in range(3))
+    dims = np.array([i.max(), j.max(), k.max()]) + 2
+    key = i  # (i * dims[1] + j) * dims[2] + k, in place
+    key *= dims[1]
+    key += j
+    key *= dims[2]
+    key += k
     # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
     # (the key shifted up with the point's index below it: about 2.5 times faster than
     # an argsort) when both fit into 63 bits
@@ -515,31 +506,75 @@ def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
     bad = ln < 1e-300
     v /= np.where(bad, 1.0, ln)[:, None]
     if bad.any():  # isotropic or degenerate neighbourhoods: fall back to eigh
-        r0 = np.stack([a0, cxy, cxz], axis=1)
-        r1 = np.stack([cxy, b1, cyz], axis=1)
-        r2 = np.stack([cxz, cyz, c2], axis=1)
-        cov = np.stack([r0 + lam[:, None] * [1, 0, 0], r1 + lam[:, None] * [0, 1, 0],
-                        r2 + lam[:, None] * [0, 0, 1]], axis=1)[bad]
-        v[bad] = np.linalg.eigh(cov)[1][:, :, 0]
+        # (the matrices of those rows only: (C - lam I) + lam I, entry by entry as before)
+        i = np.flatnonzero(bad)
+        li = lam[i][:, None]
+        r0 = np.stack([a0[i], cxy[i], cxz[i]], axis=1)
+        r1 = np.stack([cxy[i], b1[i], cyz[i]], axis=1)
+        r2 = np.stack([cxz[i], cyz[i], c2[i]], axis=1)
+        cov = np.stack([r0 + li * [1, 0, 0], r1 + li * [0, 1, 0], r2 + li * [0, 0, 1]], axis=1)
+        v[i] = np.linalg.eigh(cov)[1][:, :, 0]
     return np.maximum(lam, 0.0), v
 
 
-def _neighbourhood_pca(p: np.ndarray, nb: np.ndarray, centre: np.ndarray):
+def _neighbourhood_pca(p: np.ndarray, nb: np.ndarray, centre: np.ndarray, w: np.ndarray | None = None):
     """Smallest eigenvalue and eigenvector of the covariance of each neighbourhood ``p[nb]``
     (coordinates taken relative to ``centre``, one point per row, so that no precision is
-    lost; the covariance does not depend on the reference point)."""
+    lost; the covariance does not depend on the reference point).  With weights ``w``
+    (0 or 1, shaped like ``nb``) only the neighbours of weight 1 count."""
     # one contiguous (n, k) gather per coordinate (faster than strided views of p[nb])
     k = nb.shape[1]
     x, y, z = (np.take(np.ascontiguousarray(p[:, j]), nb) - centre[:, j:j + 1] for j in range(3))
-    mx, my, mz = x.mean(1), y.mean(1), z.mean(1)
+    if w is None:
+        mx, my, mz = x.mean(1), y.mean(1), z.mean(1)
 
-    def m2(a, b):
-        return np.einsum("nk,nk->n", a, b) / k
+        def m2(a, b):
+            return np.einsum("nk,nk->n", a, b) / k
+    else:
+        x, y, z = x * w, y * w, z * w
+        cnt = w.sum(1)
+        mx, my, mz = x.sum(1) / cnt, y.sum(1) / cnt, z.sum(1) / cnt
+
+        def m2(a, b):
+            return np.einsum("nk,nk->n", a, b) / cnt  # a, b are zero outside the set
     return _smallest_eigvec(m2(x, x) - mx * mx, m2(x, y) - mx * my, m2(x, z) - mx * mz,
                             m2(y, y) - my * my, m2(y, z) - my * mz, m2(z, z) - mz * mz)
 
 
-def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
+def _canonical_ties(dist: np.ndarray, nb: np.ndarray) -> None:
+    """Order every row's neighbours by distance and, among equal distances, by index (in place).
+
+    A kd-tree returns its neighbours sorted by distance, but equidistant ones in an order
+    that depends on its build (leaf size, compaction, point order) and on the query (a
+    distance bound); only rows that hold equal distances are re-sorted, so that sums
+    over a row (the PCA) are the same to the last bit whatever tree produced it.
+    """
+    k = dist.shape[1]
+    if k < 2:
+        return
+    eq = dist[:, 1:] == dist[:, :-1]  # (n, k - 1): runs of equal distances are contiguous
+    rows = np.flatnonzero(eq.any(axis=1))
+    if len(rows) == 0:
+        return
+    sub, eq = nb[rows], eq[rows]
+    # odd-even transposition sort restricted to equal neighbours (runs are short: a few
+    # passes; k passes at most)
+    for _ in range(k):
+        changed = False
+        for par in (0, 1):
+            a, b, e = sub[:, par:k - 1:2], sub[:, par + 1:k:2], eq[:, par:k - 1:2]
+            s = e & (b < a)
+            if s.any():
+                changed = True
+                lo_, hi_ = np.where(s, b, a), np.where(s, a, b)
+                sub[:, par:k - 1:2], sub[:, par + 1:k:2] = lo_, hi_
+        if not changed:
+            break
+    nb[rows] = sub
+
+
+def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1,
+                  bound_m: float | None = None):
     """PCA of the ``k`` nearest neighbours of every query point with every point tied
     with the ``k``-th included.
 
@@ -549,7 +584,9 @@ def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
     within the ``k``-th distance ``d_k`` (times ``1 + 1e-9``), which is the same set
     whatever the tie order: the ``k + 1``-th neighbour tells which rows are tied, and
     those rows are queried again with more neighbours until the last one lies beyond
-    ``d_k``.
+    ``d_k``.  Equidistant neighbours are summed in the order of their indices
+    (:func:`_canonical_ties`), so the results do not depend on the tree or on
+    ``bound_m`` even in the last bit.
 
     Parameters
     ----------
@@ -563,6 +600,10 @@ def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
         Neighbourhood size (including the point itself), ``k < N``.
     workers : int
         Threads of the kd-tree query.
+    bound_m : float or None
+        Distance bound of the first query, metres (a kd-tree query that may stop at
+        it is faster); rows whose ``k + 1``-th neighbour lies beyond it are queried
+        again without it.  It changes nothing but the time.
 
     Returns
     -------
@@ -573,10 +614,17 @@ def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
     dist : ndarray (M, k)
         Distances of the ``k`` nearest neighbours, metres (ascending).
     nb : ndarray (M, k)
-        Their indices (ties in the tree's order).
+        Their indices (equidistant ones in ascending index order).
     """
-    dist1, nb1 = tree.query(q, k=k + 1, workers=workers)
-    dist, nb = dist1[:, :k], nb1[:, :k]
+    if bound_m is None:
+        dist1, nb1 = tree.query(q, k=k + 1, workers=workers)
+    else:
+        dist1, nb1 = tree.query(q, k=k + 1, workers=workers, distance_upper_bound=bound_m)
+        far = np.flatnonzero(~np.isfinite(dist1[:, k]))
+        if len(far):
+            dist1[far], nb1[far] = tree.query(q[far], k=k + 1, workers=workers)
+    dist, nb = dist1[:, :k], np.ascontiguousarray(nb1[:, :k])
+    _canonical_ties(dist, nb)
     r = dist[:, -1] * (1.0 + 1e-9) + 1e-15
     tied = np.flatnonzero(dist1[:, k] <= r)
     lam = np.empty(len(q))
@@ -592,18 +640,21 @@ def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1):
         dt, nt = tree.query(q[tied], k=kk, workers=workers)
         done = (dt[:, -1] > r[tied]) | (kk == len(p))
         rows, dt, nt = tied[done], dt[done], nt[done]
+        _canonical_ties(dt, nt)
         w = (dt <= r[rows, None]).astype(np.float64)
-        cnt = w.sum(1)
-        x, y, z = ((np.take(np.ascontiguousarray(p[:, j]), nt) - q[rows, j:j + 1]) * w for j in range(3))
-        mx, my, mz = x.sum(1) / cnt, y.sum(1) / cnt, z.sum(1) / cnt
-
-        def m2(a, b):
-            return np.einsum("nk,nk->n", a, b) / cnt  # a, b are zero outside the set
-        lam[rows], v[rows] = _smallest_eigvec(m2(x, x) - mx * mx, m2(x, y) - mx * my,
-                                              m2(x, z) - mx * mz, m2(y, y) - my * my,
-                                              m2(y, z) - my * mz, m2(z, z) - mz * mz)
+        lam[rows], v[rows] = _neighbourhood_pca(p, nt, q[rows], w)
         tied = tied[~done]
     return lam, v, dist, nb
+
+
+def _knn_bound(tree, p: np.ndarray, k: int, workers: int = 1, sample: int = 256,
+               quantile: float = 0.95) -> float:
+    """A distance bound for the ``k + 1``-nearest-neighbour query of every point of ``p``:
+    the ``quantile`` of the ``k + 1``-th neighbour distances of about ``sample`` points
+    (every ``N // sample``-th), metres.  The points beyond it are queried again without
+    a bound, so it changes the time only."""
+    d, _ = tree.query(p[::max(1, len(p) // sample)], k=k + 1, workers=workers)
+    return float(np.quantile(d[:, -1], quantile)) * (1.0 + 1e-9)
 
 
 def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
@@ -635,17 +686,19 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
         median angle between neighbouring normals.
     """
     from scipy.spatial import cKDTree
-    from .octree import cell_keys
+    from .octree import cell_order
     p_in = np.asarray(points_m, dtype=np.float64)
     n = len(p_in)
     k = int(max(1, min(k, n)))
     lo = _cmin(p_in)
     cell = max(float(np.max(_cptp(p_in))) / 64.0, 1e-9)
-    order = np.argsort(cell_keys(p_in, lo, cell), kind="stable")
+    order = cell_order(p_in, lo, cell)  # = np.argsort(cell_keys(...), kind="stable")
     p = p_in[order]
-    tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+    # compacted nodes query faster (the neighbourhoods do not depend on the tree's build,
+    # see _tied_knn_pca)
+    tree = cKDTree(p, balanced_tree=False)
     if k < n:  # every point tied with the k-th neighbour in the PCA (tie order free)
-        lam, normals, dist, nb = _tied_knn_pca(tree, p, p, k, workers)
+        lam, normals, dist, nb = _tied_knn_pca(tree, p, p, k, workers, _knn_bound(tree, p, k, workers))
     else:
         dist, nb = tree.query(p, k=k, workers=workers)
         if k == 1:
@@ -913,11 +966,12 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
         target = min(target, max(1000, int(len(pts_all) * prm.shape_voxels / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
-        ext = np.maximum(_cptp(pts_all), 1e-6)
+        p_min = _cmin(pts_all)
+        ext = np.maximum(_cmax(pts_all) - p_min, 1e-6)
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
-            grid = _voxel_grid(pts_all, voxel)
+            grid = _voxel_grid(pts_all, voxel, p_min)
             if 0.6 * target <= len(grid[2]) <= target:
                 break
             voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
@@ -1095,6 +1149,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
 
     subset = new_subset()
     small = subset[:max(200, len(subset) // 8)]  # the first-stage scoring subset
+    rest = subset[len(small):]  # the subset beyond it (small's counts are reused)
     while len(alive_idx) >= prm.min_points and total_draws < prm.max_draws:
         n_alive = len(alive_idx)
         # --- draw a batch of minimal sets, localised in octree cells
@@ -1129,14 +1184,19 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 gsets, glev = sets[good], lev[good]
                 # subset scoring in two stages: a small subset ranks every candidate, the
                 # best few are scored again on the larger subset
-                sc1 = score_on("small", small, kid, cand) * (n_alive / len(small))
+                raw1 = score_on("small", small, kid, cand)
+                sc1 = raw1 * (n_alive / len(small))
                 np.add.at(level_score, glev - 1, sc1 / n_alive)
                 top_c = np.argsort(-sc1, kind="stable")[:48]
                 top_c = top_c[sc1[top_c] > 0]
                 if len(top_c) == 0:
                     continue
                 cand, gsets, glev = cand[top_c], gsets[top_c], glev[top_c]
-                sc = score_on("subset", subset, kid, cand) * (n_alive / len(subset))
+                # the count on the subset: small's (its first points) plus the rest's
+                raw = raw1[top_c]
+                if len(rest):
+                    raw = raw + score_on("rest", rest, kid, cand)
+                sc = raw * (n_alive / len(subset))
                 keep_c = sc > 0
                 cpad = np.zeros((int(keep_c.sum()), 7))
                 cpad[:, :cand.shape[1]] = cand[keep_c]
@@ -1240,6 +1300,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             break
         subset = new_subset()
         small = subset[:max(200, len(subset) // 8)]
+        rest = subset[len(small):]
         gathered.clear()
         exact_comp.clear()
         pool_exact = np.full(len(pool_score), -1.0)

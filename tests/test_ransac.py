@@ -345,6 +345,22 @@ def test_octree_levels_share_one_morton_order():
         assert np.all(keys[runs] == keys)
 
 
+def test_octree_order_and_cell_order_are_the_stable_argsorts():
+    # CellOctree and estimate_normals sort code|index values instead of a stable argsort:
+    # the same permutation, ties (points of one cell) in index order.
+    from perception.octree import cell_order, morton_codes
+    rng = np.random.default_rng(4)
+    for n, scale, rnd in ((3000, 1.0, None), (5000, 0.3, 2), (1, 1.0, None), (40, 1e-3, 5)):
+        pts = rng.normal(0, scale, (n, 3))
+        if rnd is not None:
+            pts = np.round(pts, rnd)  # many points per cell
+        tree = CellOctree(pts, levels=6)
+        idx = np.clip(np.floor((pts - tree.origin_m) / tree.cell_size_m(6)).astype(np.int64), 0, 63)
+        assert np.array_equal(tree.order[0], np.argsort(morton_codes(idx), kind="stable"))
+        lo, cell = pts.min(axis=0), max(float(np.ptp(pts, axis=0).max()) / 64, 1e-9)
+        assert np.array_equal(cell_order(pts, lo, cell), np.argsort(cell_keys(pts, lo, cell), kind="stable"))
+
+
 def test_voxel_block_normals_match_the_surfaces():
     """voxel_downsample_normals: voxel means within their voxel, normals of the input
     points' 3 x 3 x 3 blocks within a few degrees of the true ones (towards the sensor),
@@ -585,6 +601,41 @@ def test_tied_neighbours_make_normals_independent_of_the_tree_order():
         w, e = np.linalg.eigh(np.cov(nb.T, bias=True))
         assert np.isclose(lam0[i], w[0], rtol=1e-6, atol=1e-15)
         assert abs(float(e[:, 0] @ v0[i])) > 1 - 1e-6
+
+
+def test_tied_neighbourhood_pca_is_the_same_to_the_last_bit_for_any_tree_and_bound():
+    # Equidistant neighbours are summed in index order, so another kd-tree build (leaf
+    # size, compaction) or a distance bound on the query (rows beyond it are queried
+    # again) gives the same normals bit for bit, not only to rounding.
+    from scipy.spatial import cKDTree
+    from perception.ransac import _canonical_ties, _tied_knn_pca
+    g = np.arange(40) * 0.004
+    x, y = np.meshgrid(g, g)
+    p = np.column_stack([x.ravel(), y.ravel(), np.round((1.0 + 0.3 * x.ravel()) / 0.002) * 0.002])
+    k = 16
+    lam0, v0, d0, nb0 = _tied_knn_pca(cKDTree(p, balanced_tree=False, compact_nodes=False), p, p, k)
+    eq = d0[:, 1:] == d0[:, :-1]
+    assert eq.any(axis=1).mean() > 0.5  # equidistant neighbours inside most rows
+    assert np.all(~eq | (nb0[:, 1:] > nb0[:, :-1]))  # ... in ascending index order
+    d_all = np.sort(np.linalg.norm(p[:, None] - p[None], axis=2), axis=1)
+    untied = d_all[:, k] > d_all[:, k - 1] * (1 + 1e-9)
+    assert 0.02 < untied.mean() < 0.5  # most rows tie at the k-th here
+    bound = float(np.median(d0[:, -1]))
+    for tree, b in ((cKDTree(p), None), (cKDTree(p, leafsize=4), bound), (cKDTree(p, leafsize=3), 1e-9),
+                    (cKDTree(p, balanced_tree=False), bound * 2)):
+        lam1, v1, d1, nb1 = _tied_knn_pca(tree, p, p, k, bound_m=b)
+        assert np.array_equal(lam1, lam0) and np.array_equal(v1, v0)
+        assert np.array_equal(d1, d0)
+        assert np.array_equal(nb1[untied], nb0[untied])  # (which of the k-th's equals: any)
+    # the tie sort itself: by distance, then index
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        kk = int(rng.integers(2, 30))
+        dist = np.sort(rng.integers(0, 5, (40, kk)).astype(float), axis=1)
+        nb = rng.integers(0, 99, (40, kk))
+        ref = np.take_along_axis(nb, np.lexsort((nb, dist), axis=-1), 1)
+        _canonical_ties(dist, nb)
+        assert np.array_equal(nb, ref)
 
 
 def test_detection_does_not_depend_on_the_point_order(scene):
