@@ -57,7 +57,7 @@ from .ransac import (Detection, RansacParams, Shape, _block_sums, _cptp, _voxel_
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["segment_cloud", "choose_support", "shape_adjacency", "footprint_complete", "merge_planes",
-           "facets_to_cylinder", "EDGE_RADIUS_M", "FACET_ANGLES_DEG"]
+           "facets_to_cylinder", "strips_to_cylinder", "EDGE_RADIUS_M", "FACET_ANGLES_DEG"]
 
 #: Radius of the cylinder around a plane-intersection line holding its edge points (paper: 20 mm).
 EDGE_RADIUS_M = 0.02
@@ -508,6 +508,99 @@ def facets_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
     return group, _Shape("cylinder", lsq.params, keep, lsq.rms_m, lsq.radius_sigma_m, lsq.height_m)
 
 
+def strips_to_cylinder(shapes, members, points: np.ndarray, adj: np.ndarray, eps_m: float,
+                       alpha_deg: float, max_radius_m: float):
+    """The largest cylinder of an object with the planar strips of its own side taken in, or None.
+
+    On a real, slightly irregular curved side (the RealSense tubs caixa6/7: rounder at
+    the silhouette, flatter in front) RANSAC extracts the cylinder first and leaves
+    planar strips along it that it cannot take: part of their points lie 1-2 ``eps_m``
+    off the cylinder, and at the grazing silhouette the PCA normals face the sensor
+    rather than the surface, so the normal test fails.  Reported as faces they make
+    the tub a box of strips.  A plane is such a strip when
+
+    * it is adjacent to the cylinder and the same surface direction: its normal is
+      a normal of the cylinder within ``alpha_deg`` (``|n . axis| < sin alpha``;
+      caps and faces across the axis are not strips),
+    * it holds fewer points than the cylinder (the side is the cylinder, not the plane),
+    * it is too narrow across the axis for distances to tell it from the cylinder: over
+      its width ``w`` the cylinder (refitted on both) departs from a plane by its
+      sagitta ``w^2 / (8 r)``, which must stay below ``eps_m`` -- so the plane won only
+      on the points' normals, and those are unreliable on such a strip;
+    * the refit (geometric least squares from the cylinder) keeps 70 % of the
+      cylinder's points and 70 % of the strip's within ``2 eps_m`` -- the tolerance of
+      :func:`facets_to_cylinder`'s facets -- with its radius below ``max_radius_m``.
+
+    A face beside a can, a lid, a prism side or a flat face of a cut profile fails one
+    of these (a flat face wider than ``sqrt(8 r eps_m)`` stays a face even where it
+    continues along the tangent, where a larger cylinder would hold it within the noise).
+
+    Strips are tried largest first, each against the cylinder as refitted so far; the
+    cylinder then holds its and the strips' points within ``eps_m`` of the final
+    refit (the others become unlabelled) and is refitted on them.
+
+    Parameters
+    ----------
+    shapes : sequence of Shape
+    members : list of int
+        The object's shapes (indices into ``shapes``); ``adj`` is their adjacency, in order.
+    points : ndarray (N, 3)
+    adj : ndarray (M, M) bool
+    eps_m, alpha_deg, max_radius_m : float
+        The detection's inlier distance, normal deviation and largest radius.
+
+    Returns
+    -------
+    (cylinder index, strip indices, Shape) or None
+        Indices into ``shapes``; the new cylinder replaces the old one and the strips.
+    """
+    from . import shapes as S
+    from .ransac import Shape as _Shape
+    cyl = [k for k, i in enumerate(members) if shapes[i].kind == "cylinder"]
+    if not cyl:
+        return None
+    kc = max(cyl, key=lambda k: (shapes[members[k]].n_points, -k))
+    c = shapes[members[kc]]
+    sin_a = math.sin(math.radians(alpha_deg))
+    cand = [k for k, i in enumerate(members) if shapes[i].kind == "plane" and adj[kc, k]
+            and shapes[i].n_points < c.n_points
+            and abs(float(shapes[i].params[:3] @ c.params[:3])) < sin_a]
+    if not cand:
+        return None
+    cand.sort(key=lambda k: (-shapes[members[k]].n_points, k))
+    params, taken = np.asarray(c.params, dtype=np.float64), []
+    for k in cand:
+        parts = [c.indices] + [shapes[members[j]].indices for j in taken + [k]]
+        idx = np.concatenate(parts)
+        try:
+            lsq = S.fit_cylinder(points[np.sort(idx)], params)
+        except (np.linalg.LinAlgError, ValueError):
+            continue
+        if not (np.all(np.isfinite(lsq.params)) and 2 * eps_m < lsq.radius_m < max_radius_m):
+            continue
+        # the strip's width across the axis: its sagitta on the refit must stay below eps
+        q = points[shapes[members[k]].indices]
+        u = np.cross(lsq.params[:3], shapes[members[k]].params[:3])
+        width = float(np.ptp(q @ (u / max(np.linalg.norm(u), 1e-12))))
+        if width * width / (8.0 * lsq.radius_m) >= eps_m:
+            continue
+        if all(np.mean(np.abs(S.residuals("cylinder", lsq.params, points[part], None)[0]) < 2 * eps_m)
+               >= 0.7 for part in parts):
+            params, taken = lsq.params, taken + [k]
+    if not taken:
+        return None
+    idx = np.sort(np.concatenate([c.indices] + [shapes[members[j]].indices for j in taken]))
+    keep = idx[np.abs(S.residuals("cylinder", params, points[idx], None)[0]) < eps_m]
+    try:
+        lsq = S.fit_cylinder(points[keep], params)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    if not (np.all(np.isfinite(lsq.params)) and 2 * eps_m < lsq.radius_m < max_radius_m):
+        return None
+    return (members[kc], [members[j] for j in taken],
+            _Shape("cylinder", lsq.params, keep, lsq.rms_m, lsq.radius_sigma_m, lsq.height_m))
+
+
 def _outline(points: np.ndarray, plane: Plane, noise: SensorNoise, max_points: int = 30_000):
     if len(points) > max_points:  # the outline needs the boundary, not every interior point
         points = points[np.random.default_rng(0).choice(len(points), max_points, replace=False)]
@@ -630,16 +723,27 @@ def _segment_cloud(points, normals, noise: SensorNoise, params) -> Segmentation:
     adj = shape_adjacency(shapes, rest, pts, 2.0 * prm.beta_m, seed=prm.seed)
     from scipy.sparse.csgraph import connected_components
     ncomp, comp = connected_components(adj, directed=False) if len(rest) else (0, np.zeros(0, int))
-    # facets of one curved surface -> one cylinder (per object)
-    merged, dead = list(shapes), set()
-    for g in range(ncomp):
-        jj = np.flatnonzero(comp == g)
-        res = facets_to_cylinder(merged, [rest[j] for j in jj], pts, det.normals, adj[np.ix_(jj, jj)],
-                                 eps, float(prm.alpha_deg), float(prm.max_radius_m))
-        if res is not None:
-            dead.update(res[0])
-            merged.append(res[1])
-    if dead:
+    # facets of one curved surface -> one cylinder, then the planar strips of a cylinder's
+    # own side -> that cylinder (per object)
+    for step in ("facets", "strips"):
+        merged, dead = list(shapes), set()
+        for g in range(ncomp):
+            jj = np.flatnonzero(comp == g)
+            sub = [rest[j] for j in jj]
+            if step == "facets":
+                res = facets_to_cylinder(merged, sub, pts, det.normals, adj[np.ix_(jj, jj)],
+                                         eps, float(prm.alpha_deg), float(prm.max_radius_m))
+                if res is not None:
+                    dead.update(res[0])
+                    merged.append(res[1])
+            else:
+                res = strips_to_cylinder(merged, sub, pts, adj[np.ix_(jj, jj)], eps,
+                                         float(prm.alpha_deg), float(prm.max_radius_m))
+                if res is not None:
+                    dead.update([res[0]] + res[1])
+                    merged.append(res[2])
+        if not dead:
+            continue
         keep = [i for i in range(len(merged)) if i not in dead]
         new_of = {old: new for new, old in enumerate(keep)}
         rest = [new_of[i] for i in rest if i not in dead] + \
