@@ -15,7 +15,9 @@ case for clouds:
 * **objects**: connected groups of the remaining shapes, adjacency by inlier
   proximity (k nearest neighbours within twice the cluster distance beta).
 * adjacent planes of one object bent against each other by 8-70 deg that one cylinder
-  explains better (Schnabel's score) become that cylinder (:func:`facets_to_cylinder`).
+  explains better (Schnabel's score) become that cylinder (:func:`facets_to_cylinder`);
+  then narrow planar strips along an object's cylinder, too narrow for distances to
+  tell them from it, join it (:func:`strips_to_cylinder`).
 * planar shapes become :class:`~perception.features.Face` records with outlines
   from :func:`perception.fep.outline_face` and FIO translations
   (:func:`perception.fio.face_translations`, run on the outline's boundary band, as
@@ -508,8 +510,8 @@ def facets_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
     return group, _Shape("cylinder", lsq.params, keep, lsq.rms_m, lsq.radius_sigma_m, lsq.height_m)
 
 
-def strips_to_cylinder(shapes, members, points: np.ndarray, adj: np.ndarray, eps_m: float,
-                       alpha_deg: float, max_radius_m: float):
+def strips_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray, adj: np.ndarray,
+                       eps_m: float, alpha_deg: float, max_radius_m: float):
     """The largest cylinder of an object with the planar strips of its own side taken in, or None.
 
     On a real, slightly irregular curved side (the RealSense tubs caixa6/7: rounder at
@@ -520,16 +522,19 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, adj: np.ndarray, eps
     the tub a box of strips.  A plane is such a strip when
 
     * it is adjacent to the cylinder and the same surface direction: its normal is
-      a normal of the cylinder within ``alpha_deg`` (``|n . axis| < sin alpha``;
-      caps and faces across the axis are not strips),
+      a normal of the cylinder within ``alpha_deg`` (``|n . axis| < sin alpha``, for
+      the cylinder and for its refit on both; caps and faces across the axis are not
+      strips),
     * it holds fewer points than the cylinder (the side is the cylinder, not the plane),
     * it is too narrow across the axis for distances to tell it from the cylinder: over
       its width ``w`` the cylinder (refitted on both) departs from a plane by its
       sagitta ``w^2 / (8 r)``, which must stay below ``eps_m`` -- so the plane won only
       on the points' normals, and those are unreliable on such a strip;
-    * the refit (geometric least squares from the cylinder) keeps 70 % of the
-      cylinder's points and 70 % of the strip's within ``2 eps_m`` -- the tolerance of
-      :func:`facets_to_cylinder`'s facets -- with its radius below ``max_radius_m``.
+    * the refit (geometric least squares from the cylinder) is still the cylinder: 70 %
+      of the cylinder's points stay its inliers by Schnabel's test (within ``eps_m``,
+      normals within ``alpha_deg``), and it holds 70 % of the strip's points within
+      ``2 eps_m`` -- the tolerance of :func:`facets_to_cylinder`'s facets -- with its
+      radius below ``max_radius_m``.
 
     A face beside a can, a lid, a prism side or a flat face of a cut profile fails one
     of these (a flat face wider than ``sqrt(8 r eps_m)`` stays a face even where it
@@ -544,7 +549,7 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, adj: np.ndarray, eps
     shapes : sequence of Shape
     members : list of int
         The object's shapes (indices into ``shapes``); ``adj`` is their adjacency, in order.
-    points : ndarray (N, 3)
+    points, normals : ndarray (N, 3)
     adj : ndarray (M, M) bool
     eps_m, alpha_deg, max_radius_m : float
         The detection's inlier distance, normal deviation and largest radius.
@@ -561,7 +566,8 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, adj: np.ndarray, eps
         return None
     kc = max(cyl, key=lambda k: (shapes[members[k]].n_points, -k))
     c = shapes[members[kc]]
-    sin_a = math.sin(math.radians(alpha_deg))
+    sin_a, cos_a = math.sin(math.radians(alpha_deg)), math.cos(math.radians(alpha_deg))
+    pc, nc = points[c.indices], normals[c.indices]
     cand = [k for k, i in enumerate(members) if shapes[i].kind == "plane" and adj[kc, k]
             and shapes[i].n_points < c.n_points
             and abs(float(shapes[i].params[:3] @ c.params[:3])) < sin_a]
@@ -570,22 +576,27 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, adj: np.ndarray, eps
     cand.sort(key=lambda k: (-shapes[members[k]].n_points, k))
     params, taken = np.asarray(c.params, dtype=np.float64), []
     for k in cand:
-        parts = [c.indices] + [shapes[members[j]].indices for j in taken + [k]]
-        idx = np.concatenate(parts)
+        strips = [shapes[members[j]].indices for j in taken + [k]]
+        idx = np.concatenate([c.indices] + strips)
         try:
             lsq = S.fit_cylinder(points[np.sort(idx)], params)
         except (np.linalg.LinAlgError, ValueError):
             continue
         if not (np.all(np.isfinite(lsq.params)) and 2 * eps_m < lsq.radius_m < max_radius_m):
             continue
+        if any(abs(float(shapes[members[j]].params[:3] @ lsq.params[:3])) >= sin_a for j in taken + [k]):
+            continue                 # the refit turned away from the strips: not their side
         # the strip's width across the axis: its sagitta on the refit must stay below eps
         q = points[shapes[members[k]].indices]
         u = np.cross(lsq.params[:3], shapes[members[k]].params[:3])
         width = float(np.ptp(q @ (u / max(np.linalg.norm(u), 1e-12))))
         if width * width / (8.0 * lsq.radius_m) >= eps_m:
             continue
+        d, cosang = S.residuals("cylinder", lsq.params, pc, nc)
+        if np.mean((np.abs(d) < eps_m) & (cosang >= cos_a)) < 0.7:
+            continue
         if all(np.mean(np.abs(S.residuals("cylinder", lsq.params, points[part], None)[0]) < 2 * eps_m)
-               >= 0.7 for part in parts):
+               >= 0.7 for part in strips):
             params, taken = lsq.params, taken + [k]
     if not taken:
         return None
@@ -737,7 +748,7 @@ def _segment_cloud(points, normals, noise: SensorNoise, params) -> Segmentation:
                     dead.update(res[0])
                     merged.append(res[1])
             else:
-                res = strips_to_cylinder(merged, sub, pts, adj[np.ix_(jj, jj)], eps,
+                res = strips_to_cylinder(merged, sub, pts, det.normals, adj[np.ix_(jj, jj)], eps,
                                          float(prm.alpha_deg), float(prm.max_radius_m))
                 if res is not None:
                     dead.update([res[0]] + res[1])

@@ -53,7 +53,7 @@ def test_strip_along_the_side_joins_the_cylinder():
     shapes = _shapes(pts, (6000, 1000), ("cylinder", "plane"))
     adj = shape_adjacency(shapes, [0, 1], pts, 0.01)
     assert adj[0, 1]
-    out = strips_to_cylinder(shapes, [0, 1], pts, adj, EPS, ALPHA, 0.5)
+    out = strips_to_cylinder(shapes, [0, 1], pts, estimate_normals(pts, 16), adj, EPS, ALPHA, 0.5)
     assert out is not None
     old, strips, cyl = out
     assert old == 0 and strips == [1] and cyl.kind == "cylinder"
@@ -90,7 +90,7 @@ def test_flat_faces_beside_a_cylinder_stay_planes():
         shapes = _shapes(pts, (len(arc), len(other)), ("cylinder", "plane"))
         adj = shape_adjacency(shapes, [0, 1], pts, 0.012)
         assert adj[0, 1]
-        assert strips_to_cylinder(shapes, [0, 1], pts, adj, EPS, ALPHA, 0.5) is None
+        assert strips_to_cylinder(shapes, [0, 1], pts, estimate_normals(pts, 16), adj, EPS, ALPHA, 0.5) is None
 
 
 def _load(rel):
