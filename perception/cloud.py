@@ -517,15 +517,18 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
     On a real, slightly irregular curved side (the RealSense tubs caixa6/7: rounder at
     the silhouette, flatter in front) RANSAC extracts the cylinder first and leaves
     planar strips along it that it cannot take: part of their points lie 1-2 ``eps_m``
-    off the cylinder, and at the grazing silhouette the PCA normals face the sensor
-    rather than the surface, so the normal test fails.  Reported as faces they make
+    off the cylinder, and the narrow bands near the silhouette face the sensor more than
+    the side does (their points' normals 40-70 deg off the cylinder's), so the normal
+    test fails.  Reported as faces they make
     the tub a box of strips.  A plane is such a strip when
 
     * it is adjacent to the cylinder and the same surface direction: its normal is
       a normal of the cylinder within ``alpha_deg`` (``|n . axis| < sin alpha``, for
       the cylinder and for its refit on both; caps and faces across the axis are not
       strips),
-    * it holds fewer points than the cylinder (the side is the cylinder, not the plane),
+    * the cylinder is the object's largest shape (the object is the curved side with its
+      pieces; a wide spurious cylinder across two faces of a box, which RANSAC sometimes
+      fits within eps, is smaller than the box's largest face and takes nothing),
     * it is too narrow across the axis for distances to tell it from the cylinder: over
       its width ``w`` the cylinder (refitted on both) departs from a plane by its
       sagitta ``w^2 / (8 r)``, which must stay below ``eps_m`` -- so the plane won only
@@ -566,10 +569,11 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
         return None
     kc = max(cyl, key=lambda k: (shapes[members[k]].n_points, -k))
     c = shapes[members[kc]]
+    if any(shapes[i].n_points >= c.n_points for k, i in enumerate(members) if k != kc):
+        return None                  # not the object's own side: a box's faces outweigh it
     sin_a, cos_a = math.sin(math.radians(alpha_deg)), math.cos(math.radians(alpha_deg))
     pc, nc = points[c.indices], normals[c.indices]
     cand = [k for k, i in enumerate(members) if shapes[i].kind == "plane" and adj[kc, k]
-            and shapes[i].n_points < c.n_points
             and abs(float(shapes[i].params[:3] @ c.params[:3])) < sin_a]
     if not cand:
         return None

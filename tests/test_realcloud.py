@@ -60,6 +60,17 @@ def test_strip_along_the_side_joins_the_cylinder():
     assert abs(cyl.params[6] - 0.07) < 0.002 and _angle_deg(cyl.params[:3], [0, 1, 0]) < 2
     assert cyl.n_points > 0.95 * len(pts)
     assert np.all(np.abs(residuals("cylinder", cyl.params, pts[cyl.indices], None)[0]) < EPS)
+    # the same side and strip in an object whose largest shape is a plane (a wide spurious
+    # cylinder across a box's faces is like that): the cylinder takes nothing
+    xy = rng.uniform(-0.15, 0.15, (7000, 2))
+    big = np.column_stack([xy[:, 0] + 0.2, xy[:, 1], np.full(7000, 0.93)])
+    allp = np.concatenate([pts, big])
+    shapes3 = shapes + _shapes(allp[len(pts):], (7000,), ("plane",))
+    shapes3[2] = Shape("plane", shapes3[2].params, shapes3[2].indices + len(pts), shapes3[2].rms_m)
+    adj3 = shape_adjacency(shapes3, [0, 1, 2], allp, 0.01)
+    nrm3 = estimate_normals(allp, 16)
+    assert strips_to_cylinder(shapes3, [0, 1, 2], allp, nrm3, adj3, EPS, ALPHA, 0.5) is None
+    assert strips_to_cylinder(shapes3, [0, 1], allp, nrm3, adj3[:2, :2], EPS, ALPHA, 0.5) is not None
 
 
 def test_flat_faces_beside_a_cylinder_stay_planes():
