@@ -447,7 +447,7 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
     valid = zvalid & np.isfinite(xyz[0]) & np.isfinite(xyz[1])
     z = _where_f32(valid, z, np.nan)
     maps: dict = {"depth": z}
-    n_valid = int(valid.sum())
+    n_valid = int(np.count_nonzero(valid))
     min_px_global = 30
     if n_valid < min_px_global:
         maps.update(_blank_maps(h, w))
@@ -491,16 +491,18 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
     lap("edges")
 
     # 3. clusters and clean edges ----------------------------------------------------------
-    clusters = cluster_normals(normals, nvalid & ~e_raw, noise_deg=None,
+    no_edge = ~e_raw
+    learn = nvalid & no_edge          # the clusters' samples; the components' seeds below
+    clusters = cluster_normals(normals, learn, noise_deg=None,
                                max_k=p.max_clusters, seed=p.seed, channels=nchans)
-    clab = mode_filter(clusters.labels, len(clusters.centers), 5, mask=~e_raw)
+    clab = mode_filter(clusters.labels, len(clusters.centers), 5, mask=no_edge)
     maps["clusters"] = clab
     e_clean = label_edges(clab, clusters.centers, p.tau, p.edge_steps) | e_depth
     maps["edges_clustered"] = e_clean
     lap("clusters")
 
     # 4a. connected components within each cluster minus the edges --------------------------
-    seeds = nvalid & ~e_raw & ~e_clean
+    seeds = learn & ~e_clean
     cut = np.zeros_like(seeds)
     cut[:, 1:] |= clab[:, 1:] != clab[:, :-1]
     cut[1:, :] |= clab[1:, :] != clab[:-1, :]
