@@ -342,8 +342,15 @@ def noise_scale(seg, noise: SensorNoise = KINECT_V1_NOISE) -> float:
     largest face's.  The scale is the SMALLEST ratio: a warped or bent face, a patch
     of a curved surface segmented as a plane or a slanted support spanning metres of
     depth reads noisier than the sensor is, never less noisy, so one flat plane
-    suffices and no bent one can inflate the scale.  Clipped to
-    :data:`NOISE_SCALE_BOUNDS`; 1 when no plane qualifies.
+    suffices and no bent one can inflate the scale.  When no plane qualifies (a
+    cloud with no support whose object is mostly curved: a tub's side takes all but
+    a few hundred points), the largest curved segments with a fitted cylinder or
+    sphere take the planes' place under the same size rules and the same smallest-ratio
+    rule: the RMS residual of the fitted primitive over the model's prediction along
+    the primitive's own normal at each point (:func:`_curved_noise_ratio`); a wrong
+    primitive, like a bent plane, only reads noisier.  Clipped to
+    :data:`NOISE_SCALE_BOUNDS`; 1 when neither a plane nor a fitted curved segment
+    qualifies.
 
     Parameters
     ----------
@@ -374,8 +381,66 @@ def noise_scale(seg, noise: SensorNoise = KINECT_V1_NOISE) -> float:
         if np.isfinite(sig) and sig > 0 and np.isfinite(f.plane.rms_m):
             ratios.append(float(f.plane.rms_m) / sig)
     if not ratios:
+        ratios = _curved_noise_ratios(seg, noise)
+    if not ratios:
         return 1.0
     return float(np.clip(min(ratios), *NOISE_SCALE_BOUNDS))
+
+
+def _curved_noise_ratios(seg, noise: SensorNoise) -> list:
+    """Noise ratios of the :data:`NOISE_SCALE_N_BIG` largest curved segments of the
+    objects that carry a fitted cylinder or sphere and have at least
+    :data:`NOISE_SCALE_MIN_POINTS` points and :data:`NOISE_SCALE_MIN_SHARE` of the
+    largest such segment's (:func:`_curved_noise_ratio`; a segment with both
+    primitives gives its smaller ratio).  Dimensionless; empty when none qualifies."""
+    segs = [c for o in getattr(seg, "objects", ()) for c in getattr(o, "curved", ())
+            if getattr(c, "cylinder", None) is not None or getattr(c, "sphere", None) is not None]
+    counts = [len(np.asarray(c.points_m).reshape(-1, 3)) for c in segs]
+    most = max(counts, default=0)
+    big = [c for n, c in sorted(zip(counts, segs), key=lambda t: -t[0])
+           if n >= max(NOISE_SCALE_MIN_POINTS, NOISE_SCALE_MIN_SHARE * most)]
+    ratios = []
+    for c in big[:NOISE_SCALE_N_BIG]:
+        r = [_curved_noise_ratio(c.points_m, fit, kind, noise)
+             for kind, fit in (("cylinder", c.cylinder), ("sphere", c.sphere)) if fit is not None]
+        r = [x for x in r if np.isfinite(x)]
+        if r:
+            ratios.append(min(r))
+    return ratios
+
+
+def _curved_noise_ratio(points_m: np.ndarray, fit, kind: str, noise: SensorNoise) -> float:
+    """A fitted cylinder's or sphere's RMS residual ``fit.rms_m`` over the sensor model's
+    RMS noise along the primitive's normal at its points: the terms of
+    :func:`concepts.build.plane_noise_sigma_m` (axial noise times cos(theta), the
+    lateral footprint times sin(theta), the disparity step / sqrt(12) times cos(theta))
+    with ``theta`` each point's incidence on the fitted surface (the radial direction
+    from the axis or the centre).  Dimensionless; NaN when the fit, its residual or the
+    points do not give one."""
+    from perception.camera import KINECT_V1
+    from perception.sensor import quantisation_step_m
+    rms = float(getattr(fit, "rms_m", float("nan")))
+    p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    p = p[:: max(1, len(p) // 1000)]        # 1000 points pin the RMS to well under 1 %
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if not (np.isfinite(rms) and rms > 0) or len(p) == 0:
+        return float("nan")
+    if kind == "cylinder":
+        a = np.asarray(fit.axis, dtype=np.float64)
+        a = a / max(float(np.linalg.norm(a)), 1e-12)
+        d = p - np.asarray(fit.point_m, dtype=np.float64)
+        nrm = d - np.outer(d @ a, a)
+    else:
+        nrm = p - np.asarray(fit.center_m, dtype=np.float64)
+    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    ray = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
+    cos_t = np.clip(np.abs(np.einsum("ij,ij->i", nrm, ray)), 0.0, 1.0)
+    theta = np.arccos(cos_t)
+    ax = np.asarray(noise.sigma_z(p[:, 2], theta)) * cos_t
+    lat = np.asarray(noise.sigma_lateral_px(theta)) * p[:, 2] / KINECT_V1.fx * np.sin(theta)
+    q = np.asarray(quantisation_step_m(p[:, 2], KINECT_V1.fx, noise)) * cos_t / np.sqrt(12.0)
+    sig = float(np.sqrt(np.mean(ax ** 2 + lat ** 2 + q ** 2)))
+    return rms / sig if np.isfinite(sig) and sig > 0 else float("nan")
 
 
 def _support_points(seg) -> np.ndarray:
