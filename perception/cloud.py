@@ -510,6 +510,11 @@ def facets_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
     return group, _Shape("cylinder", lsq.params, keep, lsq.rms_m, lsq.radius_sigma_m, lsq.height_m)
 
 
+#: A strip joins a cylinder only while the refit's RMS residual on the cylinder's own
+#: points stays below this many times the cylinder's own (:func:`strips_to_cylinder`).
+STRIP_OWN_RMS_GROWTH = 1.2
+
+
 def strips_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray, adj: np.ndarray,
                        eps_m: float, alpha_deg: float, max_radius_m: float):
     """The largest cylinder of an object with the planar strips of its own side taken in, or None.
@@ -537,7 +542,12 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
       of the cylinder's points stay its inliers by Schnabel's test (within ``eps_m``,
       normals within ``alpha_deg``), and it holds 70 % of the strip's points within
       ``2 eps_m`` -- the tolerance of :func:`facets_to_cylinder`'s facets -- with its
-      radius below ``max_radius_m``.
+      radius below ``max_radius_m``; and its RMS residual on the cylinder's own points is
+      at most :data:`STRIP_OWN_RMS_GROWTH` times the cylinder's.  A strip of the side
+      leaves the side's fit as it was (the tubs' strips: at most 1.15 times, the refit
+      absorbs the strip within the noise); a narrow box face touching a can, whose
+      points pass the distance tests near the contact, drags the refit off the can's
+      own points (1.23-2.35 times on synthetic clouds, its radius 12-37 % larger).
 
     A face beside a can, a lid, a prism side or a flat face of a cut profile fails one
     of these (a flat face wider than ``sqrt(8 r eps_m)`` stays a face even where it
@@ -573,6 +583,7 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
         return None                  # not the object's own side: a box's faces outweigh it
     sin_a, cos_a = math.sin(math.radians(alpha_deg)), math.cos(math.radians(alpha_deg))
     pc, nc = points[c.indices], normals[c.indices]
+    rms_c = float(np.sqrt(np.mean(S.residuals("cylinder", c.params, pc, None)[0] ** 2)))
     cand = [k for k, i in enumerate(members) if shapes[i].kind == "plane" and adj[kc, k]
             and abs(float(shapes[i].params[:3] @ c.params[:3])) < sin_a]
     if not cand:
@@ -599,6 +610,8 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
         d, cosang = S.residuals("cylinder", lsq.params, pc, nc)
         if np.mean((np.abs(d) < eps_m) & (cosang >= cos_a)) < 0.7:
             continue
+        if np.sqrt(np.mean(d ** 2)) > STRIP_OWN_RMS_GROWTH * rms_c:
+            continue                 # dragged off its own points: a face beside the side
         if all(np.mean(np.abs(S.residuals("cylinder", lsq.params, points[part], None)[0]) < 2 * eps_m)
                >= 0.7 for part in strips):
             params, taken = lsq.params, taken + [k]

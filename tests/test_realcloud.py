@@ -164,3 +164,35 @@ def test_real_tubs_read_as_cylinders_over_seeds():
             o = max(objs, key=lambda o: float(np.prod(o["dimensions_m"])))
             right += o["concept"] == "cylinder"
     assert right >= 8
+
+
+@pytest.mark.parametrize("theta_deg,box", [(90.0, (0.025, 0.025, 0.12)), (90.0, (0.06, 0.02, 0.12)),
+                                           (120.0, (0.025, 0.015, 0.12))])
+def test_narrow_box_touching_a_can_stays_a_face(theta_deg, box):
+    """A box (one face 15-25 mm deep) touching a can (r 50 mm) with its face beside the can's
+    side, synthesized (perception.synth) and segmented as a cloud: the box's narrow face is
+    a plane of its own and the can keeps its radius -- the strip rule took the face into
+    the can (its refit dragged to r 56-66 mm, 40-70 % of the box's points) before the
+    refit had to keep the RMS on the can's own points (STRIP_OWN_RMS_GROWTH)."""
+    from scipy.spatial import cKDTree
+    from perception.synth import SynthObject, render_scene
+    r = 0.05
+    th = math.radians(theta_deg)
+    m = np.array([math.cos(th), math.sin(th)])
+    centre = (r * 1.0087 + 0.0005 + box[1] / 2) * m     # its face on the can's 24-gon
+    sc = render_scene([SynthObject("cylinder", (r, 0.15)),
+                       SynthObject("box", box, position_m=tuple(centre), yaw_deg=theta_deg - 90.0)],
+                      distance_m=0.9, azimuth_deg=0.0, seed=0)
+    pts, ids = sc.cloud().reshape(-1, 3), sc.object_ids.reshape(-1)
+    ok = np.all(np.isfinite(pts), axis=1)
+    pts, ids = pts[ok], ids[ok]
+    tree = cKDTree(pts)
+    n_box = int(np.sum(ids == 1))
+    seg = segment_cloud(pts, None, params={"seed": 0})
+    cyls = [c for o in seg.objects for c in o.curved if c.cylinder is not None]
+    can = max(cyls, key=lambda c: len(c.points_m))
+    assert abs(can.cylinder.radius_m - r) < 0.005
+    assert np.sum(ids[tree.query(can.points_m)[1]] == 1) < 0.15 * n_box
+    box_faces = [f for o in seg.objects for f in o.faces
+                 if np.mean(ids[tree.query(f.points_m)[1]] == 1) > 0.9]
+    assert box_faces and max(len(f.points_m) for f in box_faces) > 0.3 * n_box
