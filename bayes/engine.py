@@ -186,7 +186,8 @@ def _dimensions_m(obj) -> tuple:
     if not pts:
         return ()
     P = np.concatenate(pts)
-    P = P[np.all(np.isfinite(P), axis=1)]
+    if not np.isfinite(P).all():        # (a copy of the finite rows only when one is not)
+        P = P[np.all(np.isfinite(P), axis=1)]
     if len(P) < 3:
         return ()
     # an orthonormal frame from the face normals (largest faces first)

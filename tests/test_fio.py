@@ -178,6 +178,52 @@ def test_match_table_equals_shifted_point_test():
         assert (table != expect).mean() < 1e-3
 
 
+def _match_table_all_pairs(tree, rows, n_grid, step_m, tol_m):
+    """The match table from every pair's arcs (the patch rows chosen after the arithmetic)."""
+    pts = tree.data
+    nr = len(rows)
+    row_of = np.full(len(pts), -1, dtype=np.int64)
+    row_of[rows] = np.arange(nr)
+    i, j = tree.query_pairs(step_m + tol_m, output_type="ndarray").T
+    v = pts[j] - pts[i]
+    rho2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
+    lo = max(step_m - tol_m, 0.0)
+    ok = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
+    c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * np.sqrt(rho2))
+    alpha = np.arccos(np.clip(c, -1.0, 1.0))
+    th = np.arctan2(v[:, 1], v[:, 0])
+    dk = 2.0 * np.pi / n_grid
+    table = np.zeros((nr, n_grid), dtype=bool)
+    for end, centre in ((i, th), (j, th + np.pi)):
+        sel = ok & (row_of[end] >= 0)
+        k_lo = np.ceil((centre[sel] - alpha[sel]) / dk).astype(np.int64)
+        k_hi = np.floor((centre[sel] + alpha[sel]) / dk).astype(np.int64)
+        for r, a, b in zip(row_of[end][sel], k_lo, k_hi):
+            if b >= a:
+                table[r, np.arange(a, min(b, a + n_grid - 1) + 1) % n_grid] = True
+    return table
+
+
+def test_match_table_equals_all_pairs_arcs():
+    """The pairs without a patch point are dropped before the arithmetic: the table is
+    the one of every pair's arcs, entry for entry (rows: none, some or all points)."""
+    from scipy.spatial import cKDTree
+    from perception.fio import _match_table
+    rng = np.random.default_rng(17)
+    for trial in range(9):
+        n = int(rng.integers(40, 300))
+        t = rng.uniform(0, 1, n)
+        pts = 0.1 * np.c_[np.cos(6 * t), np.sin(6 * t)] + rng.normal(0, 0.002, (n, 2))
+        step = float(rng.uniform(0.005, 0.03))
+        tol = step * float(rng.uniform(0.2, 0.6))
+        tree = cKDTree(pts)
+        share = (0.1, 0.5, 1.0)[trial % 3]
+        rows = np.sort(rng.choice(n, size=max(1, int(share * n)), replace=False))
+        n_grid = int(rng.choice([36, 72]))
+        np.testing.assert_array_equal(_match_table(tree, rows, n_grid, step, tol),
+                                      _match_table_all_pairs(tree, rows, n_grid, step, tol))
+
+
 def test_direction_grid_holds_every_heading():
     from perception.fio import _direction_grid
     assert _direction_grid(72, 10.0) == 72
