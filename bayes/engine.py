@@ -412,35 +412,15 @@ def _curved_noise_ratios(seg, noise: SensorNoise) -> list:
 
 def _curved_noise_ratio(points_m: np.ndarray, fit, kind: str, noise: SensorNoise) -> float:
     """A fitted cylinder's or sphere's RMS residual ``fit.rms_m`` over the sensor model's
-    RMS noise along the primitive's normal at its points: the terms of
-    :func:`concepts.build.plane_noise_sigma_m` (axial noise times cos(theta), the
-    lateral footprint times sin(theta), the disparity step / sqrt(12) times cos(theta))
-    with ``theta`` each point's incidence on the fitted surface (the radial direction
-    from the axis or the centre).  Dimensionless; NaN when the fit, its residual or the
-    points do not give one."""
-    from perception.camera import KINECT_V1
-    from perception.sensor import quantisation_step_m
+    RMS noise along the primitive's normal at its points
+    (:func:`concepts.build.surface_noise_sigma_m` with the radial direction from the axis
+    or the centre).  Dimensionless; NaN when the fit, its residual or the points do not
+    give one."""
+    from concepts.build import primitive_normal_at, surface_noise_sigma_m
     rms = float(getattr(fit, "rms_m", float("nan")))
-    p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-    p = p[:: max(1, len(p) // 1000)]        # 1000 points pin the RMS to well under 1 %
-    p = p[np.all(np.isfinite(p), axis=1)]
-    if not (np.isfinite(rms) and rms > 0) or len(p) == 0:
+    if not (np.isfinite(rms) and rms > 0):
         return float("nan")
-    if kind == "cylinder":
-        a = np.asarray(fit.axis, dtype=np.float64)
-        a = a / max(float(np.linalg.norm(a)), 1e-12)
-        d = p - np.asarray(fit.point_m, dtype=np.float64)
-        nrm = d - np.outer(d @ a, a)
-    else:
-        nrm = p - np.asarray(fit.center_m, dtype=np.float64)
-    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    ray = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
-    cos_t = np.clip(np.abs(np.einsum("ij,ij->i", nrm, ray)), 0.0, 1.0)
-    theta = np.arccos(cos_t)
-    ax = np.asarray(noise.sigma_z(p[:, 2], theta)) * cos_t
-    lat = np.asarray(noise.sigma_lateral_px(theta)) * p[:, 2] / KINECT_V1.fx * np.sin(theta)
-    q = np.asarray(quantisation_step_m(p[:, 2], KINECT_V1.fx, noise)) * cos_t / np.sqrt(12.0)
-    sig = float(np.sqrt(np.mean(ax ** 2 + lat ** 2 + q ** 2)))
+    sig = surface_noise_sigma_m(points_m, primitive_normal_at(fit, kind), noise)
     return rms / sig if np.isfinite(sig) and sig > 0 else float("nan")
 
 

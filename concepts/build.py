@@ -69,7 +69,7 @@ from concepts.axioms import data_group
 from concepts.wreath import Measurement, WreathProduct
 
 __all__ = ["face_tree", "object_tree", "face_measurements", "side_family_measurements", "flat_measurement", "FLAT_NOISE_REL",
-           "plane_noise_sigma_m", "annotate_segment_dict",
+           "plane_noise_sigma_m", "surface_noise_sigma_m", "primitive_normal_at", "annotate_segment_dict",
            "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "NORMAL_FOOTPRINT_K", "HOLDS_Z",
            "DECISION_FLOORS", "CURVED_FRACTION", "BENT_RAMP_Z", "DIHEDRAL_ANY_OUTLINE_SHARE"]
 
@@ -672,17 +672,54 @@ def plane_noise_sigma_m(points_m: np.ndarray, normal, noise: SensorNoise = KINEC
     """RMS over the points of the sensor noise along a plane's normal, metres: axial noise
     times cos(theta), the lateral footprint times sin(theta), and the disparity
     quantisation step (uniform, step / sqrt(12)) times cos(theta), at each point's depth
-    and incidence ``theta``."""
+    and incidence ``theta`` (:func:`surface_noise_sigma_m` with one normal)."""
+    return surface_noise_sigma_m(points_m, normal, noise)
+
+
+def surface_noise_sigma_m(points_m: np.ndarray, normal_at, noise: SensorNoise = KINECT_V1_NOISE) -> float:
+    """RMS over the points of the sensor noise along a surface's normal, metres.
+
+    The terms of :func:`plane_noise_sigma_m` at each point's depth and incidence on the
+    surface, over every ``len // 1000``-th finite point.
+
+    Parameters
+    ----------
+    points_m : ndarray (N, 3)
+        Points in the camera frame, metres.
+    normal_at : array (3,) or callable
+        A plane's normal, or a function from points (M, 3) to their surface normals
+        (M, 3), e.g. the radial directions of a fitted cylinder or sphere (any length,
+        any sign).
+    noise : SensorNoise
+
+    Returns
+    -------
+    float
+        Metres; NaN without finite points.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> p = np.c_[np.zeros(5), np.zeros(5), np.linspace(0.8, 1.2, 5)]
+    >>> bool(np.isclose(surface_noise_sigma_m(p, [0, 0, 1]),
+    ...                 surface_noise_sigma_m(p, lambda q: np.tile([0, 0, -2.0], (len(q), 1)))))
+    True
+    """
     from perception.sensor import quantisation_step_m
     p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
     p = p[:: max(1, len(p) // 1000)]        # 1000 points pin the RMS to well under 1 %
     p = p[np.all(np.isfinite(p), axis=1)]
     if len(p) == 0:
         return float("nan")
-    n = np.asarray(normal, dtype=np.float64)
-    n = n / max(np.linalg.norm(n), 1e-12)
     ray = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
-    cos_t = np.clip(np.abs(ray @ n), 0.0, 1.0)
+    if callable(normal_at):
+        nrm = np.asarray(normal_at(p), dtype=np.float64).reshape(-1, 3)
+        nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        cos_t = np.clip(np.abs(np.einsum("ij,ij->i", nrm, ray)), 0.0, 1.0)
+    else:
+        n = np.asarray(normal_at, dtype=np.float64)
+        n = n / max(np.linalg.norm(n), 1e-12)
+        cos_t = np.clip(np.abs(ray @ n), 0.0, 1.0)
     theta = np.arccos(cos_t)
     ax = np.asarray(noise.sigma_z(p[:, 2], theta)) * cos_t
     lat = np.asarray(noise.sigma_lateral_px(theta)) * p[:, 2] / KINECT_V1.fx * np.sin(theta)
@@ -899,19 +936,33 @@ def _object_face_measurements(faces: list, trees: list) -> tuple[dict, list]:
     return out, pairs
 
 
+def primitive_normal_at(fit, kind: str):
+    """The surface-normal function of a fitted cylinder (``kind`` "cylinder": ``axis``,
+    ``point_m``) or sphere (``center_m``): points (M, 3) -> their radial directions
+    (M, 3), not normalised, in the fit's frame (camera, metres)."""
+    if kind == "cylinder":
+        a = np.asarray(fit.axis, dtype=np.float64)
+        a = a / max(float(np.linalg.norm(a)), 1e-12)
+        c = np.asarray(fit.point_m, dtype=np.float64)
+
+        def normal_at(p):
+            d = p - c
+            return d - np.outer(d @ a, a)
+    else:
+        c = np.asarray(fit.center_m, dtype=np.float64)
+
+        def normal_at(p):
+            return p - c
+    return normal_at
+
+
 def _curved_fit_measurement(points: np.ndarray, fit, kind: str, noise: SensorNoise) -> Measurement:
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     p = p[np.all(np.isfinite(p), axis=1)]
     if len(p) == 0:
         sig = float(noise.sigma_z(1.0))
     else:
-        if kind == "cylinder":
-            a = np.asarray(fit.axis, dtype=np.float64)
-            a = a / np.linalg.norm(a)
-            d = p - np.asarray(fit.point_m, dtype=np.float64)
-            nrm = d - np.outer(d @ a, a)
-        else:
-            nrm = p - np.asarray(fit.center_m, dtype=np.float64)
+        nrm = primitive_normal_at(fit, kind)(p)
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
         ray = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
         cos_t = np.clip(np.abs(np.einsum("ij,ij->i", nrm, ray)), 0.0, 1.0)
