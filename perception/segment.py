@@ -2352,18 +2352,21 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     y0, y1 = max(ys.min() - reach, 0), min(ys.max() + reach + 1, h)
     x0, x1 = max(xs.min() - reach, 0), min(xs.max() + reach + 1, w)
     mm = m[y0:y1, x0:x1]
-    sup = np.isin(labels[y0:y1, x0:x1], np.flatnonzero(is_support))
+    # np.isin(labels, support regions) as one table lookup: labels beyond is_support
+    # and -1 (the table's last entry, past every label) read False
+    sup_tab = np.zeros(max(int(labels.max()) + 2, len(is_support) + 1), bool)
+    sup_tab[:len(is_support)] = is_support
+    sup = _lookup(sup_tab, labels[y0:y1, x0:x1])
     behind = np.zeros_like(mm)
+    hh, ww = mm.shape
     for k in range(2, reach + 1, 2):
         dy, dx = int(round(k * step[1])), int(round(k * step[0]))
-        sh = np.zeros_like(mm)
-        hh, ww = mm.shape
         sy0, sy1 = max(0, -dy), min(hh, hh - dy)
         sx0, sx1 = max(0, -dx), min(ww, ww - dx)
         if sy1 <= sy0 or sx1 <= sx0:
             continue
-        sh[sy0 + dy:sy1 + dy, sx0 + dx:sx1 + dx] = mm[sy0:sy1, sx0:sx1]
-        behind |= sh
+        # the mask shifted by (dy, dx), ORed in place (no shifted copy)
+        behind[sy0 + dy:sy1 + dy, sx0 + dx:sx1 + dx] |= mm[sy0:sy1, sx0:sx1]
     behind &= ~mm
     nb = int(behind.sum())
     if nb > 0 and float((behind & sup).sum()) >= 0.15 * nb:
