@@ -716,7 +716,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     if n <= 1:
         return seg, nseg, []
     # the blobs' pixels (raster order) and their blob index 0..n-2, found once
-    idx = np.flatnonzero(free)               # the pixels with lab > 0, raster order
+    idx = np.flatnonzero(free.view(bool))    # lab > 0, raster order (bool: 2x faster than uint8)
     labf = lab.reshape(-1)[idx] - 1
     area = stats[1:, cv2.CC_STAT_AREA]
     zs = np.bincount(labf, chans[2][idx], minlength=n - 1)
