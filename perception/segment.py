@@ -231,14 +231,6 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
 _MOMENT_CHUNK = 1 << 14
 
 
-#: :func:`_label_index` results of the current scan, ``{(id(labels), k): (labels, order,
-#: starts)}``; filled only while :func:`segment_depth` runs (it puts the key ``"on"`` at its
-#: start and empties the dict at its start and end).  _curved_join and _objects index the
-#: same label image when no join changed it.  The entry holds the image, so its id
-#: cannot be reused while it lives; segment_depth never writes a label image in place.
-_LABEL_INDEX: dict = {}
-
-
 def _label_index(labels: np.ndarray, k: int):
     """The pixels of each label 0..k-1 in raster order: ``order[starts[r]:starts[r + 1]]``.
 
@@ -259,25 +251,7 @@ def _label_index(labels: np.ndarray, k: int):
     order : ndarray (M,) int64
         Flat pixel indices, grouped by label, ascending within each label.
     starts : ndarray (k + 1,) int64
-
-    Within :func:`segment_depth` the result is kept per label image (compared by
-    identity) and returned read only to every later call on the same image.
     """
-    cache = "on" in _LABEL_INDEX
-    if cache:
-        hit = _LABEL_INDEX.get((id(labels), k))
-        if hit is not None and hit[0] is labels:
-            return hit[1], hit[2]
-    order, starts = _label_index_uncached(labels, k)
-    if cache:
-        order.setflags(write=False)      # shared by the callers of this scan: read only
-        starts.setflags(write=False)
-        _LABEL_INDEX[(id(labels), k)] = (labels, order, starts)
-    return order, starts
-
-
-def _label_index_uncached(labels: np.ndarray, k: int):
-    """:func:`_label_index` computed."""
     lab = np.asarray(labels).reshape(-1)
     n = len(lab)
     if n == 0 or k <= 0:
@@ -404,17 +378,6 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     ParameterError
         For a cloud that is not (H, W, 3) or bad parameters.
     """
-    # _label_index keeps its results for the label images of this scan only
-    _LABEL_INDEX.clear()
-    _LABEL_INDEX["on"] = True
-    try:
-        return _segment_depth(cloud_hw3, intrinsics, noise, params)
-    finally:
-        _LABEL_INDEX.clear()
-
-
-def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
-    """:func:`segment_depth` (the caller switches the per-scan label index cache on)."""
     p = SegmentParams.from_any(params)
     _NOISE_CACHE.clear()
     noise_in = noise
@@ -575,7 +538,7 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
                reg_moments[2][is_support].sum(0))
         support_plane = plane_from_moments(int(tot[0]), tot[1], tot[2])
     # 5b. curved surfaces split into flat shards join where one cylinder or sphere fits
-    labels, region_of, reg_planes, reg_curved, reg_moments = _curved_join(
+    labels, region_of, reg_planes, reg_curved, reg_moments, label_index = _curved_join(
         labels, region_of, reg_planes, reg_curved, reg_moments, is_support, pairs, cloud,
         normals, focal, noise, p, grow_px, seg=seg)
     is_support = np.concatenate([is_support, np.zeros(len(reg_planes) - nreg, bool)])
@@ -589,7 +552,7 @@ def _segment_depth(cloud_hw3, intrinsics, noise, params) -> Segmentation:
     objects, face_ids, object_ids, lines_map = _objects(
         labels, regions, reg_planes, reg_curved, rcnt, is_support, support_plane, pairs,
         region_of, cloud, z, valid, normals, e_raw, focal, intrinsics, noise, p, timings,
-        depth_median_m=zmed)
+        depth_median_m=zmed, label_index=label_index)
     maps["face_ids"] = face_ids
     maps["objects"] = object_ids
     maps["lines"] = lines_map
@@ -1432,7 +1395,9 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     tuple
         ``labels, region_of, reg_planes, reg_curved, reg_moments`` updated; a
         joined region keeps the smaller index, the other is left empty (count 0,
-        plane None); split-off regions are appended (indices from the input count).
+        plane None); split-off regions are appended (indices from the input count);
+        and ``label_index``, the :func:`_label_index` of the returned labels when no
+        join changed them (None otherwise), for :func:`_objects` to reuse.
     """
     if seg is not None:
         labels, region_of, reg_planes, reg_curved, reg_moments = _split_occlusions(
@@ -1443,7 +1408,7 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     fit_curved = _optional("perception.ransac", "fit_curved")
     nreg = len(reg_planes)
     if fit_curved is None or nreg < 2:
-        return labels, region_of, reg_planes, reg_curved, reg_moments
+        return labels, region_of, reg_planes, reg_curved, reg_moments, None
     rc, r1, r2 = (np.array(m, copy=True) for m in reg_moments)
     reg_planes = list(reg_planes)
     reg_curved = np.array(reg_curved, bool).copy()
@@ -1590,11 +1555,11 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     _curved_alone(pix, reg_planes, reg_curved, (rc, r1, r2), pts_all, nrm_all, fit_curved,
                   focal, noise, p, max_fit_points)
     if not (owner != np.arange(nreg)).any():
-        return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
+        return labels, region_of, reg_planes, reg_curved, (rc, r1, r2), (order, starts)
     final = np.array([root(r) for r in range(nreg)])
     region_of = final[region_of]
     labels = np.where(labels >= 0, final[np.maximum(labels, 0)], -1).astype(np.int32)
-    return labels, region_of, reg_planes, reg_curved, (rc, r1, r2)
+    return labels, region_of, reg_planes, reg_curved, (rc, r1, r2), None
 
 
 def _join_hopeless(prev, n_ab: int, bound_m: float, grown: float = 0.8,
@@ -1823,13 +1788,18 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
 # ============================================================================ objects
 def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support, pairs,
              region_of, cloud, z, valid, normals, e_raw, focal, intrinsics, noise, p, timings,
-             depth_median_m=None):
+             depth_median_m=None, label_index=None):
     h, w = labels.shape
     nreg = len(reg_planes)
     face_ids = np.full((h, w), -1, np.int32)
     object_ids = np.full((h, w), -1, np.int32)
     lines_map = np.zeros((h, w), bool)
-    order, starts = _label_index(labels, nreg)     # each region's pixels, raster order
+    # each region's pixels, raster order (``label_index``: _curved_join's, when it left the
+    # labels as they were)
+    if label_index is not None and len(label_index[1]) == nreg + 1:
+        order, starts = label_index
+    else:
+        order, starts = _label_index(labels, nreg)
     pts_all = cloud.reshape(-1, 3)
     # Which regions are object parts: not support, on the camera side of the support.
     cand = np.zeros(nreg, bool)

@@ -620,42 +620,32 @@ def test_nearest_segment_on_the_free_box_equals_whole_image(seed):
     assert len(_nearest_segment(np.zeros((8, 8), np.int32), np.ones((8, 8), bool), 5.0)[0]) == 0
 
 
-def test_label_index_kept_within_segment_depth_only(box_scan, monkeypatch):
-    """Inside segment_depth the same label image is indexed once (read-only result, the
-    computed slices); outside it nothing is kept, and the cache is empty afterwards."""
+def test_objects_reuse_the_label_index_of_curved_join(box_scan, monkeypatch):
+    """When no curved join changed the labels, _objects takes _curved_join's label index
+    (one computation per scan) and it is the index of the labels _objects gets."""
     import perception.segment as sm
+    real = sm._label_index
     calls = []
-    real = sm._label_index_uncached
 
     def counting(labels, k):
-        calls.append((id(labels), k))
+        calls.append((labels, k))
         return real(labels, k)
 
-    monkeypatch.setattr(sm, "_label_index_uncached", counting)
-    got = []
-    wrapped = sm._label_index
+    monkeypatch.setattr(sm, "_label_index", counting)
+    seen = []
+    real_objects = sm._objects
 
-    def spy(labels, k):
-        order, starts = wrapped(labels, k)
-        got.append((labels, k, order, starts))
-        return order, starts
+    def spy(labels, regions, reg_planes, *args, label_index=None, **kw):
+        seen.append((labels, len(reg_planes), label_index))
+        return real_objects(labels, regions, reg_planes, *args, label_index=label_index, **kw)
 
-    monkeypatch.setattr(sm, "_label_index", spy)
+    monkeypatch.setattr(sm, "_objects", spy)
     seg = sm.segment_depth(box_scan.cloud(), box_scan.intrinsics, params={"outlines": False})
-    assert len(seg.objects) >= 1 and len(got) >= 2
-    assert len(calls) < len(got)                 # _curved_join and _objects share one
-    for labels, k, order, starts in got:
-        want_o, want_s = real(labels, k)
-        assert np.array_equal(order, want_o) and np.array_equal(starts, want_s)
-        assert not order.flags.writeable and not starts.flags.writeable
-    assert sm._LABEL_INDEX == {}
-    # outside segment_depth: an image changed in place is indexed afresh
-    lab = np.array([[0, 1, 1], [-1, 0, 1]], np.int32)
-    o1, s1 = sm._label_index(lab, 2)
-    lab[0, 0] = 1
-    o2, s2 = sm._label_index(lab, 2)
-    assert np.array_equal(s1, [0, 2, 5]) and np.array_equal(s2, [0, 1, 5])
-    assert o1.flags.writeable and sm._LABEL_INDEX == {}
+    assert len(seg.objects) >= 1 and len(seen) == 1
+    labels, nreg, index = seen[0]
+    assert index is not None and len(calls) == 1          # computed once, in _curved_join
+    want_o, want_s = real(labels, nreg)
+    assert np.array_equal(index[0], want_o) and np.array_equal(index[1], want_s)
 
 
 @pytest.mark.parametrize("x_holes", [False, True])
