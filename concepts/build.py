@@ -836,9 +836,11 @@ def _edge_along(tree: WreathProduct, direction: np.ndarray) -> tuple[float, floa
 
 
 def _neighbour_sides(faces: list, trees: list, quads: list) -> None:
-    """``adjacent_right`` of every face that meets an adjacent four-cornered face (the
-    largest deviation of their dihedrals from 90 deg), and
-    ``sides_equal_adjacent`` of every face that meets two adjacent four-cornered faces
+    """``adjacent_right`` of every face that meets an adjacent face of ``quads`` (the
+    four-cornered faces and the large faces of any outline,
+    :data:`DIHEDRAL_ANY_OUTLINE_SHARE`; the largest deviation of their dihedrals from
+    90 deg), and ``sides_equal_adjacent`` of every face that meets two adjacent
+    four-cornered faces
     along two different edge directions: the face's two side lengths as measured on the
     adjacent faces' outlines (each adjacent face's sides along the shared edge), their
     difference as the fit error.  It is independent of the face's own outline, so a

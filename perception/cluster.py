@@ -461,7 +461,9 @@ def mode_filter(labels: np.ndarray, k: int, ksize: int = 5,
     lab = np.asarray(labels)
     if k <= 1 or ksize <= 1:
         return lab.astype(np.int32)
-    if k < 128 and ksize * ksize <= 255 and lab.ndim == 2 and lab.size and \
+    # (OpenCV's bindings read an array of 1 or 4 elements in an (n, 1) shape as a scalar,
+    # so tiny images take the general path)
+    if k < 128 and ksize * ksize <= 255 and lab.ndim == 2 and min(lab.shape) > 1 and \
             lab.dtype == np.int32:
         lo, hi = cv2.minMaxLoc(lab)[:2]
         if lo >= -1 and hi < k:

@@ -585,8 +585,9 @@ def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1,
     whatever the tie order: the ``k + 1``-th neighbour tells which rows are tied, and
     those rows are queried again with more neighbours until the last one lies beyond
     ``d_k``.  Equidistant neighbours are summed in the order of their indices
-    (:func:`_canonical_ties`), so the results do not depend on the tree or on
-    ``bound_m`` even in the last bit.
+    (:func:`_canonical_ties`), so ``lam``, ``v`` and ``dist`` do not depend on the tree
+    or on ``bound_m`` even in the last bit; in a row tied at the ``k``-th distance,
+    which of the tied points is ``nb[:, -1]`` still does.
 
     Parameters
     ----------

@@ -191,3 +191,13 @@ def test_mode_filter_byte_path_equals_general_path(k, ksize, masked):
     assert fast.dtype == ref.dtype == np.int32
     assert np.array_equal(fast, ref)
     assert (fast[lab < 0] == -1).all() and len(np.unique(fast)) > 1
+
+
+def test_mode_filter_of_tiny_images_equals_general_path():
+    # OpenCV's bindings read arrays of 1 or 4 elements shaped (n, 1) as scalars: tiny
+    # label images must still get the general path's answer ((4, 1) and (1, 1) failed)
+    rng = np.random.default_rng(5)
+    for h in range(1, 7):
+        for w in range(1, 7):
+            lab = rng.integers(-1, 3, size=(h, w)).astype(np.int32)
+            assert np.array_equal(mode_filter(lab, 3, 5), mode_filter(lab.astype(np.int64), 3, 5)), (h, w)
