@@ -794,15 +794,19 @@ class CompiledNetwork:
     def base_members(self) -> np.ndarray:
         """``(n_faces + 1, n_faces)`` booleans: the faces that play the base role in each
         state of the role node -- none in ``none``; in ``F<k>`` face k and the faces
-        parallel to it (:data:`PARALLEL`: the pieces of a base the segmentation split)."""
+        parallel to it (:data:`PARALLEL`: the pieces of a base the segmentation split),
+        closed over chains of parallel pairs, so every state of one group names the same
+        faces."""
         ids = [f.id for f in self.evidence.faces]
         n = len(ids)
-        m = np.zeros((n + 1, n), bool)
-        m[np.arange(1, n + 1), np.arange(n)] = True
+        group = np.arange(n)
         idx = {fid: i for i, fid in enumerate(ids)}
         for a, b in self.evidence.face_pairs.get(PARALLEL, ()):
             if a in idx and b in idx and a != b:
-                m[1 + idx[a], idx[b]] = m[1 + idx[b], idx[a]] = True
+                ga, gb = group[idx[a]], group[idx[b]]
+                group[group == max(ga, gb)] = min(ga, gb)
+        m = np.zeros((n + 1, n), bool)
+        m[1:] = group[:, None] == group[None, :]
         return m
 
     @property
@@ -820,8 +824,10 @@ class CompiledNetwork:
         at the object's measured rate ``side_right_rate``).  The dihedrals only say
         *which* face is the base: they compare the faces within an object, not objects
         (``dihedral_right`` does that) nor whether a base is in view, so they are
-        normalised over the faces.  Objects without roles: ``none`` with probability 1
-        (their faces are alike).
+        normalised over the faces; the faces of a base split into ``g`` parallel pieces
+        (:attr:`base_members`) are ``g`` states naming the same faces, each weighted
+        ``1/g``.  Objects without roles: ``none`` with probability 1 (their faces are
+        alike).
         """
         s = self.space
         n = len(self.evidence.faces)
@@ -834,6 +840,9 @@ class CompiledNetwork:
         r = s.side_right_rate
         for i, _leaf, ll in self.role_leaves:
             rho[i] += ll[0] - np.logaddexp(np.log(r) + ll[0], np.log1p(-r) + ll[1])
+        # a base split into g parallel pieces is g states that name the same faces: each
+        # counts 1/g, so the split base is as likely a priori as an unsplit face
+        rho = rho - np.log(self.base_members[1:].sum(axis=1))[:, None]
         roles = s.has_roles
         lw[0, roles] = np.log(s.base_hidden)
         lw[1:, roles] = rho[:, roles] - logsumexp(rho[:, roles], axis=0)[None, :] + \

@@ -478,6 +478,28 @@ def test_the_pieces_of_a_split_base_share_the_base_role():
     assert np.allclose(pm["O_base"], together.base, atol=1e-9)
 
 
+def test_a_split_base_counts_once_in_the_role_prior():
+    # four alike faces, two of them the pieces of one split base: the role node has a
+    # state for each piece, but together they are as likely a base as one unsplit face
+    # (each piece's state weighs 1/2); chains of parallel pairs form one group
+    from dataclasses import replace
+    meas = {"four_corners": M(4.0, 0.1), "flat": M(0.0002, 0.0005, "m"),
+            "adjacent_right": M(0.5, 0.7, "deg")}
+    faces = tuple(face_evidence_from_measurements(meas, i, 0.2) for i in range(4))
+    ev = _prism_evidence({"four_corners": M(4.0, 0.1)})
+    ev = replace(ev, faces=faces, face_pairs={"parallel": ((0, 3),)})
+    net = compile_evidence(ev, hypothesis_space())
+    w = net.role_weights()[:, OBJ.index("prism")]
+    assert np.isclose(w[1], w[4]) and np.isclose(w[2], w[3])
+    assert np.isclose(w[1] + w[4], w[2]) and np.isclose(w.sum(), 1.0)
+    chain = compile_evidence(replace(ev, face_pairs={"parallel": ((0, 1), (1, 2))}), hypothesis_space())
+    m = chain.base_members
+    assert m[1].tolist() == m[2].tolist() == m[3].tolist() == [True, True, True, False]
+    assert m[4].tolist() == [False, False, False, True] and not m[0].any()
+    wc = chain.role_weights()[:, OBJ.index("prism")]
+    assert np.isclose(wc[1] + wc[2] + wc[3], wc[4])
+
+
 def test_goodness_of_fit_tests_what_templates_assert_not_measured_rates():
     # a cylinder with its cap and a planar patch of its side that meet far from 90 deg;
     # a measured rate of right dihedrals above 0.5 for cylinders (no template claim) must
