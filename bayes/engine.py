@@ -236,16 +236,11 @@ def excess_residual(rms_m: float, sigma_m: float) -> tuple[float, float]:
             float(sigma_m * np.sqrt(2 * tau + tau ** 2)))
 
 
-def _rms_residual(pts: np.ndarray, fit, kind: str) -> float:
+def _rms_residual(pts: np.ndarray, fit) -> float:
     """RMS distance (m) of ``pts`` from a fitted sphere or cylinder surface."""
+    from perception.features import radial_m
     try:
-        if kind == "sphere":
-            r = np.linalg.norm(pts - np.asarray(fit.center_m, float), axis=1) - float(fit.radius_m)
-        else:
-            a = np.asarray(fit.axis, float)
-            a = a / np.linalg.norm(a)
-            d = pts - np.asarray(fit.point_m, float)
-            r = np.linalg.norm(d - np.outer(d @ a, a), axis=1) - float(fit.radius_m)
+        r = np.linalg.norm(radial_m(fit, pts), axis=1) - float(fit.radius_m)
     except (AttributeError, TypeError, ValueError):
         return float("nan")
     return float(np.sqrt(np.mean(r ** 2)))
@@ -303,12 +298,12 @@ def _primitive_fits(seg, noise: SensorNoise) -> dict:
             f = None
         given = getattr(seg, kind, None)    # perception's fit of this primitive, if any
         if given is not None:
-            r_given = _rms_residual(pts, given, kind)
+            r_given = _rms_residual(pts, given)
             if np.isfinite(r_given) and (f is None or r_given < f.rms_m):
                 f = _Fit(given, r_given)    # the better parameters on the same points
         if f is None:
             continue
-        m = _curved_fit_measurement(pts, f, kind, noise)
+        m = _curved_fit_measurement(pts, f, noise)
         if np.isfinite(m.value) and m.sigma > 0:
             out[kind] = (float(m.value), float(m.sigma), int(len(pts)))
     return out
@@ -402,25 +397,26 @@ def _curved_noise_ratios(seg, noise: SensorNoise) -> list:
            if n >= max(NOISE_SCALE_MIN_POINTS, NOISE_SCALE_MIN_SHARE * most)]
     ratios = []
     for c in big[:NOISE_SCALE_N_BIG]:
-        r = [_curved_noise_ratio(c.points_m, fit, kind, noise)
-             for kind, fit in (("cylinder", c.cylinder), ("sphere", c.sphere)) if fit is not None]
+        r = [_curved_noise_ratio(c.points_m, fit, noise) for fit in (c.cylinder, c.sphere)
+             if fit is not None]
         r = [x for x in r if np.isfinite(x)]
         if r:
             ratios.append(min(r))
     return ratios
 
 
-def _curved_noise_ratio(points_m: np.ndarray, fit, kind: str, noise: SensorNoise) -> float:
+def _curved_noise_ratio(points_m: np.ndarray, fit, noise: SensorNoise) -> float:
     """A fitted cylinder's or sphere's RMS residual ``fit.rms_m`` over the sensor model's
     RMS noise along the primitive's normal at its points
     (:func:`concepts.build.surface_noise_sigma_m` with the radial direction from the axis
     or the centre).  Dimensionless; NaN when the fit, its residual or the points do not
     give one."""
-    from concepts.build import primitive_normal_at, surface_noise_sigma_m
+    from concepts.build import surface_noise_sigma_m
+    from perception.features import radial_m
     rms = float(getattr(fit, "rms_m", float("nan")))
     if not (np.isfinite(rms) and rms > 0):
         return float("nan")
-    sig = surface_noise_sigma_m(points_m, primitive_normal_at(fit, kind), noise)
+    sig = surface_noise_sigma_m(points_m, lambda q: radial_m(fit, q), noise)
     return rms / sig if np.isfinite(sig) and sig > 0 else float("nan")
 
 

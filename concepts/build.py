@@ -59,7 +59,7 @@ import numpy as np
 
 from perception.camera import KINECT_V1
 from perception.errors import ParameterError
-from perception.features import Face, ObjectSegment, Outline
+from perception.features import Face, ObjectSegment, Outline, radial_m
 from perception.sensor import KINECT_V1_NOISE, SensorNoise
 from concepts.element import Element
 from concepts.groups import (BoxRotations, CubeRotations, DirectProduct, HalfTurn, Identity,
@@ -69,7 +69,7 @@ from concepts.axioms import data_group
 from concepts.wreath import Measurement, WreathProduct
 
 __all__ = ["face_tree", "object_tree", "face_measurements", "side_family_measurements", "flat_measurement", "FLAT_NOISE_REL",
-           "plane_noise_sigma_m", "surface_noise_sigma_m", "primitive_normal_at", "annotate_segment_dict",
+           "plane_noise_sigma_m", "surface_noise_sigma_m", "annotate_segment_dict",
            "FOUR_CORNERS_SIGMA", "PLANAR_SIGMA", "NORMAL_SYSTEMATIC_DEG", "NORMAL_FOOTPRINT_K", "HOLDS_Z",
            "DECISION_FLOORS", "CURVED_FRACTION", "BENT_RAMP_Z", "DIHEDRAL_ANY_OUTLINE_SHARE"]
 
@@ -688,8 +688,8 @@ def surface_noise_sigma_m(points_m: np.ndarray, normal_at, noise: SensorNoise = 
         Points in the camera frame, metres.
     normal_at : array (3,) or callable
         A plane's normal, or a function from points (M, 3) to their surface normals
-        (M, 3), e.g. the radial directions of a fitted cylinder or sphere (any length,
-        any sign).
+        (M, 3), e.g. ``lambda q: perception.features.radial_m(fit, q)`` of a fitted cylinder
+        or sphere (any length, any sign).
     noise : SensorNoise
 
     Returns
@@ -938,33 +938,13 @@ def _object_face_measurements(faces: list, trees: list) -> tuple[dict, list]:
     return out, pairs
 
 
-def primitive_normal_at(fit, kind: str):
-    """The surface-normal function of a fitted cylinder (``kind`` "cylinder": ``axis``,
-    ``point_m``) or sphere (``center_m``): points (M, 3) -> their radial directions
-    (M, 3), not normalised, in the fit's frame (camera, metres)."""
-    if kind == "cylinder":
-        a = np.asarray(fit.axis, dtype=np.float64)
-        a = a / max(float(np.linalg.norm(a)), 1e-12)
-        c = np.asarray(fit.point_m, dtype=np.float64)
-
-        def normal_at(p):
-            d = p - c
-            return d - np.outer(d @ a, a)
-    else:
-        c = np.asarray(fit.center_m, dtype=np.float64)
-
-        def normal_at(p):
-            return p - c
-    return normal_at
-
-
-def _curved_fit_measurement(points: np.ndarray, fit, kind: str, noise: SensorNoise) -> Measurement:
+def _curved_fit_measurement(points: np.ndarray, fit, noise: SensorNoise) -> Measurement:
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     p = p[np.all(np.isfinite(p), axis=1)]
     if len(p) == 0:
         sig = float(noise.sigma_z(1.0))
     else:
-        nrm = primitive_normal_at(fit, kind)(p)
+        nrm = radial_m(fit, p)
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
         ray = p / np.maximum(np.linalg.norm(p, axis=1, keepdims=True), 1e-12)
         cos_t = np.clip(np.abs(np.einsum("ij,ij->i", nrm, ray)), 0.0, 1.0)
@@ -1074,9 +1054,9 @@ def object_tree(obj: ObjectSegment, noise: SensorNoise = KINECT_V1_NOISE) -> Wre
     cyls = [c for c in obj.curved if getattr(c, "cylinder", None) is not None]
     sphs = [c for c in obj.curved if getattr(c, "sphere", None) is not None]
     for c in cyls[:1]:
-        meas["cylinder_fit"] = _curved_fit_measurement(c.points_m, c.cylinder, "cylinder", noise)
+        meas["cylinder_fit"] = _curved_fit_measurement(c.points_m, c.cylinder, noise)
     for c in sphs[:1]:
-        meas["sphere_fit"] = _curved_fit_measurement(c.points_m, c.sphere, "sphere", noise)
+        meas["sphere_fit"] = _curved_fit_measurement(c.points_m, c.sphere, noise)
     attrs = {"level": "object", "object_id": int(obj.id), "complete": bool(obj.complete)}
     if "dihedral_right" in meas:
         # the faces each dihedral compares: which of them is a prism's base tells whether

@@ -17,7 +17,7 @@ from typing import Optional
 import numpy as np
 
 __all__ = ["Plane", "FEP", "Outline", "Translation", "Face", "IntersectionLine",
-           "CurvedSegment", "CylinderFit", "SphereFit", "ObjectSegment", "Segmentation"]
+           "CurvedSegment", "CylinderFit", "SphereFit", "ObjectSegment", "Segmentation", "radial_m"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,6 +251,31 @@ class SphereFit:
     n_points: int
     rms_m: float
     radius_sigma_m: float = float("nan")
+
+
+def radial_m(fit, points_m: np.ndarray) -> np.ndarray:
+    """Vectors from a fitted primitive's axis or centre to the points ``(N, 3)``, metres.
+
+    ``fit`` is a sphere (anything with ``center_m``: :class:`SphereFit`,
+    ``shapes.SphereLSQ``) or a cylinder (``point_m`` and ``axis``, normalised here:
+    :class:`CylinderFit`, ``shapes.CylinderLSQ``).  The vectors' lengths are the
+    points' distances from the centre or the axis, their directions the surface
+    normals at the points.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> c = CylinderFit(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.1, 0.2, 0, 0.0)
+    >>> radial_m(c, np.array([[0.1, 0.0, 0.5]])).tolist()
+    [[0.1, 0.0, 0.0]]
+    """
+    q = np.asarray(points_m, dtype=np.float64)
+    if getattr(fit, "center_m", None) is not None:
+        return q - fit.center_m
+    a = np.asarray(fit.axis, dtype=np.float64)
+    a = a / max(float(np.linalg.norm(a)), 1e-12)
+    v = q - fit.point_m
+    return v - np.outer(v @ a, a)
 
 
 @dataclass(frozen=True, eq=False)

@@ -39,7 +39,7 @@ from .cluster import cluster_normals, mode_filter
 from .edges import (_cc_stats, _lookup, _valid_box, depth_edges, label_edges, normal_edges,
                     remove_specks)
 from .errors import ParameterError, WreathError
-from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation
+from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation, radial_m
 from .normals import _normals_channels, _where_f32, depth_jump_threshold_m, effective_sigma_m
 from .planes import fit_plane, plane_from_moments, planes_from_moments
 from .sensor import KINECT_V1_NOISE, SensorNoise
@@ -1619,10 +1619,7 @@ def _pieces_fit(prim, q: np.ndarray, in_a: np.ndarray, ab, reg_planes, reg_curve
 
 def _surface_distance(prim, q: np.ndarray) -> np.ndarray:
     """Distances of the points ``q`` (N, 3) from a sphere's or a cylinder's surface, metres."""
-    if getattr(prim, "center_m", None) is not None:
-        return np.abs(np.linalg.norm(q - prim.center_m, axis=1) - prim.radius_m)
-    v = q - prim.point_m
-    return np.abs(np.linalg.norm(v - np.outer(v @ prim.axis, prim.axis), axis=1) - prim.radius_m)
+    return np.abs(np.linalg.norm(radial_m(prim, q), axis=1) - prim.radius_m)
 
 
 def _normal_misfit_deg(prim, q: np.ndarray, nn: np.ndarray, plane: Plane):
@@ -1639,11 +1636,7 @@ def _normal_misfit_deg(prim, q: np.ndarray, nn: np.ndarray, plane: Plane):
     (float, float)
         Median angle from the primitive's normals, from the plane's normal.
     """
-    if getattr(prim, "center_m", None) is not None:
-        v = q - prim.center_m
-    else:
-        v = q - prim.point_m
-        v = v - np.outer(v @ prim.axis, prim.axis)
+    v = radial_m(prim, q)
     v = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
     c_prim = np.abs(np.einsum("ij,ij->i", v, nn))
     c_plane = np.abs(nn @ plane.normal)
@@ -2163,11 +2156,7 @@ def _within_radius(prim, q: np.ndarray, tol_m: float, share: float = 50.0) -> bo
     Distances to a cylinder's axis or a sphere's centre, against 1.15 times the
     radius plus ``tol_m`` (metres).
     """
-    if getattr(prim, "center_m", None) is not None:
-        d = np.linalg.norm(q - prim.center_m, axis=1)
-    else:
-        v = q - prim.point_m
-        d = np.linalg.norm(v - np.outer(v @ prim.axis, prim.axis), axis=1)
+    d = np.linalg.norm(radial_m(prim, q), axis=1)
     return bool(np.percentile(d, share) <= 1.15 * prim.radius_m + tol_m)
 
 

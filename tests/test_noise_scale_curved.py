@@ -87,6 +87,5 @@ def test_curved_prediction_is_the_plane_prediction_on_a_flat_patch():
     fit = CylinderFit(point_m=c0 - R * n, axis=v, radius_m=R, height_m=0.1, n_points=2000,
                       rms_m=0.002)
     sig = plane_noise_sigma_m(pts, n, KINECT_V1_NOISE)
-    assert _curved_noise_ratio(pts, fit, "cylinder", KINECT_V1_NOISE) == pytest.approx(0.002 / sig, rel=1e-3)
-    assert np.isnan(_curved_noise_ratio(pts, dc_replace(fit, rms_m=float("nan")), "cylinder",
-                                        KINECT_V1_NOISE))
+    assert _curved_noise_ratio(pts, fit, KINECT_V1_NOISE) == pytest.approx(0.002 / sig, rel=1e-3)
+    assert np.isnan(_curved_noise_ratio(pts, dc_replace(fit, rms_m=float("nan")), KINECT_V1_NOISE))
