@@ -593,11 +593,8 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
     for k in cand:
         strips = [shapes[members[j]].indices for j in taken + [k]]
         idx = np.concatenate([c.indices] + strips)
-        try:
-            lsq = S.fit_cylinder(points[np.sort(idx)], params)
-        except (np.linalg.LinAlgError, ValueError):
-            continue
-        if not (np.all(np.isfinite(lsq.params)) and 2 * eps_m < lsq.radius_m < max_radius_m):
+        lsq = _refit_cylinder(points[np.sort(idx)], params, eps_m, max_radius_m)
+        if lsq is None:
             continue
         if any(abs(float(shapes[members[j]].params[:3] @ lsq.params[:3])) >= sin_a for j in taken + [k]):
             continue                 # the refit turned away from the strips: not their side
@@ -619,14 +616,24 @@ def strips_to_cylinder(shapes, members, points: np.ndarray, normals: np.ndarray,
         return None
     idx = np.sort(np.concatenate([c.indices] + [shapes[members[j]].indices for j in taken]))
     keep = idx[np.abs(S.residuals("cylinder", params, points[idx], None)[0]) < eps_m]
+    lsq = _refit_cylinder(points[keep], params, eps_m, max_radius_m)
+    if lsq is None:
+        return None
+    return (members[kc], [members[j] for j in taken],
+            _Shape("cylinder", lsq.params, keep, lsq.rms_m, lsq.radius_sigma_m, lsq.height_m))
+
+
+def _refit_cylinder(points_m: np.ndarray, init, eps_m: float, max_radius_m: float):
+    """:func:`perception.shapes.fit_cylinder` from ``init``, or None when it fails or
+    its radius is not between ``2 eps_m`` and ``max_radius_m`` (metres)."""
+    from . import shapes as S
     try:
-        lsq = S.fit_cylinder(points[keep], params)
+        lsq = S.fit_cylinder(points_m, init)
     except (np.linalg.LinAlgError, ValueError):
         return None
     if not (np.all(np.isfinite(lsq.params)) and 2 * eps_m < lsq.radius_m < max_radius_m):
         return None
-    return (members[kc], [members[j] for j in taken],
-            _Shape("cylinder", lsq.params, keep, lsq.rms_m, lsq.radius_sigma_m, lsq.height_m))
+    return lsq
 
 
 def _outline(points: np.ndarray, plane: Plane, noise: SensorNoise, max_points: int = 30_000):
