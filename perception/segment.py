@@ -2357,9 +2357,7 @@ def _mostly_support(q: np.ndarray, support: Plane, focal, noise, share: float = 
     own faces have only their lowest rim on the support.
     """
     q = np.asarray(q)
-    d = q @ support.normal                          # float64; NaN where a coordinate is
-    d += support.offset_m
-    np.abs(d, out=d)
+    d = np.abs(support.distance(q))                 # NaN where a coordinate is
     fin = np.isfinite(d)
     n = int(np.count_nonzero(fin))
     if n == 0:
