@@ -368,11 +368,7 @@ def noise_scale(seg, noise: SensorNoise = KINECT_V1_NOISE) -> float:
             ratios.append(float(sup.rms_m) / sig)
     faces = [f for o in getattr(seg, "objects", ()) for f in getattr(o, "faces", ())
              if getattr(f, "plane", None) is not None]
-    counts = [len(np.asarray(f.points_m).reshape(-1, 3)) for f in faces]
-    most = max(counts, default=0)
-    big = [f for n, f in sorted(zip(counts, faces), key=lambda t: -t[0])
-           if n >= max(NOISE_SCALE_MIN_POINTS, NOISE_SCALE_MIN_SHARE * most)]
-    for f in big[:NOISE_SCALE_N_BIG]:
+    for f in _largest_segments(faces):
         sig = plane_noise_sigma_m(f.points_m, f.plane.normal, noise)
         if np.isfinite(sig) and sig > 0 and np.isfinite(f.plane.rms_m):
             ratios.append(float(f.plane.rms_m) / sig)
@@ -383,6 +379,16 @@ def noise_scale(seg, noise: SensorNoise = KINECT_V1_NOISE) -> float:
     return float(np.clip(min(ratios), *NOISE_SCALE_BOUNDS))
 
 
+def _largest_segments(segments: list) -> list:
+    """The :data:`NOISE_SCALE_N_BIG` largest of ``segments`` (faces or curved segments)
+    with at least :data:`NOISE_SCALE_MIN_POINTS` points and :data:`NOISE_SCALE_MIN_SHARE`
+    of the largest one's, largest first."""
+    counts = [len(np.asarray(x.points_m).reshape(-1, 3)) for x in segments]
+    most = max(counts, default=0)
+    return [x for n, x in sorted(zip(counts, segments), key=lambda t: -t[0])
+            if n >= max(NOISE_SCALE_MIN_POINTS, NOISE_SCALE_MIN_SHARE * most)][:NOISE_SCALE_N_BIG]
+
+
 def _curved_noise_ratios(seg, noise: SensorNoise) -> list:
     """Noise ratios of the :data:`NOISE_SCALE_N_BIG` largest curved segments of the
     objects that carry a fitted cylinder or sphere and have at least
@@ -391,12 +397,8 @@ def _curved_noise_ratios(seg, noise: SensorNoise) -> list:
     primitives gives its smaller ratio).  Dimensionless; empty when none qualifies."""
     segs = [c for o in getattr(seg, "objects", ()) for c in getattr(o, "curved", ())
             if getattr(c, "cylinder", None) is not None or getattr(c, "sphere", None) is not None]
-    counts = [len(np.asarray(c.points_m).reshape(-1, 3)) for c in segs]
-    most = max(counts, default=0)
-    big = [c for n, c in sorted(zip(counts, segs), key=lambda t: -t[0])
-           if n >= max(NOISE_SCALE_MIN_POINTS, NOISE_SCALE_MIN_SHARE * most)]
     ratios = []
-    for c in big[:NOISE_SCALE_N_BIG]:
+    for c in _largest_segments(segs):
         r = [_curved_noise_ratio(c.points_m, fit, noise) for fit in (c.cylinder, c.sphere)
              if fit is not None]
         r = [x for x in r if np.isfinite(x)]
