@@ -23,7 +23,8 @@ for exact depth (``noise="none"``), e.g. ``synth_box_clean``.
 ``synth_factory(kind, noise="kinect", seed=0, **render_kwargs)`` makes (and
 caches) other variants of these scenes; ``real_dir`` is the folder of real
 scans (``../shared/data/real`` beside the repository) and skips the test when
-it is absent; ``synth_box_png`` is a directory holding ``box.png`` with its
+it is absent; ``real_scan(rel)`` loads one real scan below it (skipping
+likewise); ``synth_box_png`` is a directory holding ``box.png`` with its
 sidecar ``box.json``, ``box.truth.json`` and ``box.labels.png`` written by
 ``wreath synth box``.
 """
@@ -43,6 +44,23 @@ def real_dir() -> Path:
     if not REAL_DIR.is_dir():
         pytest.skip(f"real scans not found at {REAL_DIR}")
     return REAL_DIR
+
+
+@pytest.fixture(scope="session")
+def real_scan():
+    """Loader of one real scan by its path below the real-scan folder.
+
+    ``real_scan("pcl/milk.pcd")`` returns :func:`perception.io.load_scan` of
+    that file and skips the test when the file is not there.
+    """
+    from perception.io import load_scan
+
+    def load(rel: str):
+        path = REAL_DIR / rel
+        if not path.exists():
+            pytest.skip(f"real data not present: {path}")
+        return load_scan(path)
+    return load
 
 
 def _objects(kind: str):

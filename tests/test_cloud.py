@@ -1,6 +1,5 @@
 """Tests of perception.cloud.segment_cloud on synthesized scans (back-projected) and real clouds."""
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +10,6 @@ from perception.features import Segmentation
 from perception.ransac import RansacParams, detect_shapes
 from perception.synth import SynthObject, render_scene
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
 
 
 def angle_deg(a, b):
@@ -157,21 +155,13 @@ def test_params_accept_dict_and_organized_input():
 
 
 # ----------------------------------------------------------------------------- real clouds
-def _load(rel):
-    path = REAL / rel
-    if not path.exists():
-        pytest.skip(f"real data not present: {path}")
-    from perception.io import load_scan
-    return load_scan(path)
-
-
 def _dihedrals(faces):
     return [angle_deg(faces[i].normal, faces[j].normal)
             for i in range(len(faces)) for j in range(i + 1, len(faces))]
 
 
-def test_real_printer_box_three_perpendicular_faces():
-    scan = _load("pyransac3d/caixa.ply")
+def test_real_printer_box_three_perpendicular_faces(real_scan):
+    scan = real_scan("pyransac3d/caixa.ply")
     seg = segment_cloud(scan.points_m, scan.normals)
     assert seg.support is None  # cut out: no table
     obj = max(seg.objects, key=lambda o: sum(f.plane.n_points for f in o.faces))
@@ -180,8 +170,8 @@ def test_real_printer_box_three_perpendicular_faces():
     assert all(abs(d - 90) < 10 for d in _dihedrals(big))
 
 
-def test_real_milk_carton_two_perpendicular_sides():
-    scan = _load("pcl/milk.pcd")
+def test_real_milk_carton_two_perpendicular_sides(real_scan):
+    scan = real_scan("pcl/milk.pcd")
     seg = segment_cloud(scan.points_m)
     obj = max(seg.objects, key=lambda o: sum(f.plane.n_points for f in o.faces))
     big = sorted(obj.faces, key=lambda f: -f.plane.n_points)[:2]
@@ -192,8 +182,8 @@ def test_real_milk_carton_two_perpendicular_sides():
         assert f.outline is not None and 0.17 < max(f.outline.side_lengths_m) < 0.23
 
 
-def test_real_mug_on_table_as_unorganized_cloud():
-    scan = _load("pcl/table_scene_mug_stereo_textured.pcd")
+def test_real_mug_on_table_as_unorganized_cloud(real_scan):
+    scan = real_scan("pcl/table_scene_mug_stereo_textured.pcd")
     pts = scan.points_m.reshape(-1, 3)
     seg = segment_cloud(pts[np.all(np.isfinite(pts), axis=1)])
     assert seg.support is not None and seg.support.n_points > 80_000
@@ -310,10 +300,10 @@ def test_box_faces_are_never_merged_into_a_cylinder():
                                   0.5) is None
 
 
-def test_real_tub_side_is_one_cylinder():
+def test_real_tub_side_is_one_cylinder(real_scan):
     """caixa6.ply: a round container (about 0.24 m tall, 0.13 m wide, open at the top):
     its side is one cylinder, not a fan of planes."""
-    scan = _load("pyransac3d/caixa6.ply")
+    scan = real_scan("pyransac3d/caixa6.ply")
     seg = segment_cloud(scan.points_m, scan.normals)
     obj = max(seg.objects, key=lambda o: sum(len(f.points_m) for f in o.faces) +
               sum(len(c.points_m) for c in o.curved))
@@ -326,10 +316,10 @@ def test_real_tub_side_is_one_cylinder():
     assert angle_deg(side.axis, [0, 1, 0]) < 20  # standing (y is the image's vertical)
 
 
-def test_detect_shapes_finds_the_mug_in_the_organized_cloud():
+def test_detect_shapes_finds_the_mug_in_the_organized_cloud(real_scan):
     """PCL's cylinder-segmentation input: detect_shapes takes the organized (H, W, 3) cloud
     as it is and finds the table plane and the mug's cylinder (r about 40 mm)."""
-    scan = _load("pcl/table_scene_mug_stereo_textured.pcd")
+    scan = real_scan("pcl/table_scene_mug_stereo_textured.pcd")
     assert scan.points_m.ndim == 3
     det = detect_shapes(scan.points_m, params=RansacParams(seed=0))
     assert det.labels.shape == (scan.points_m.shape[0] * scan.points_m.shape[1],)
@@ -429,10 +419,10 @@ REAL_UNORGANIZED = ("pyransac3d/caixa.ply", "pyransac3d/caixa3.ply", "pyransac3d
 
 
 @pytest.mark.parametrize("rel", REAL_UNORGANIZED)
-def test_real_segmentation_does_not_depend_on_the_point_order(rel):
+def test_real_segmentation_does_not_depend_on_the_point_order(rel, real_scan):
     # The same cloud with its rows shuffled is the same scan: the segmentation (shapes,
     # faces, curved segments and point maps) must be the same, not another RANSAC draw.
-    scan = _load(rel)
+    scan = real_scan(rel)
     pts = np.asarray(scan.points_m, float).reshape(-1, 3)
     perm = np.random.default_rng(11).permutation(len(pts))
     a = segment_cloud(pts, params={"seed": 1})
@@ -453,11 +443,11 @@ def test_real_segmentation_does_not_depend_on_the_point_order(rel):
             assert np.array_equal(ca.points_m, cb.points_m)
 
 
-def test_real_answer_does_not_depend_on_the_point_order():
+def test_real_answer_does_not_depend_on_the_point_order(real_scan):
     # end to end (wreath classify) on the tub scan, whose answer flipped with the row order
     import dataclasses
     from bayes.engine import Engine, result_to_dict
-    scan = _load("pyransac3d/caixa6.ply")
+    scan = real_scan("pyransac3d/caixa6.ply")
     perm = np.random.default_rng(1).permutation(len(scan.points_m))
     shuffled = dataclasses.replace(scan, points_m=scan.points_m[perm])
     for seed in (0, 1):

@@ -1,7 +1,6 @@
 """Planar strips of a curved side (perception.cloud.strips_to_cylinder): the RealSense tubs
 caixa6/7 read as one cylinder side whatever the RANSAC seed, flat faces beside a cylinder stay."""
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,8 +8,6 @@ import pytest
 from perception.cloud import segment_cloud, shape_adjacency, strips_to_cylinder
 from perception.ransac import Shape, estimate_normals
 from perception.shapes import cylinder_init_from_normals, fit_cylinder, fit_plane, residuals
-
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
 
 
 def _angle_deg(a, b):
@@ -104,14 +101,6 @@ def test_flat_faces_beside_a_cylinder_stay_planes():
         assert strips_to_cylinder(shapes, [0, 1], pts, estimate_normals(pts, 16), adj, EPS, ALPHA, 0.5) is None
 
 
-def _load(rel):
-    path = REAL / rel
-    if not path.exists():
-        pytest.skip(f"real data not present: {path}")
-    from perception.io import load_scan
-    return load_scan(path)
-
-
 def _tub(seg):
     obj = max(seg.objects, key=lambda o: sum(len(f.points_m) for f in o.faces) +
               sum(len(c.points_m) for c in o.curved))
@@ -123,13 +112,13 @@ TUBS = ["pyransac3d/caixa6.ply", "pyransac3d/caixa7.ply"]
 
 
 @pytest.mark.parametrize("rel", TUBS)
-def test_real_tubs_side_is_one_cylinder_without_strips(rel):
+def test_real_tubs_side_is_one_cylinder_without_strips(rel, real_scan):
     """caixa6/7 (a round container, about 0.22 m tall, 0.13 m wide): over RANSAC seeds the
     side is one cylinder, and no planar face of the tub is a strip of it (along the axis,
     narrower than its sagitta allows, 70 % of its points within 2 eps of the side) --
     those made the tub a box of strips in half the seeds."""
     from perception.ransac import RansacParams, detect_shapes
-    scan = _load(rel)
+    scan = real_scan(rel)
     prm = detect_shapes(scan.points_m, scan.normals, params=RansacParams(seed=0)).params
     eps, sin_a = prm.epsilon_m, math.sin(math.radians(prm.alpha_deg))   # the same every seed
     for seed in range(5):
@@ -151,11 +140,11 @@ def test_real_tubs_side_is_one_cylinder_without_strips(rel):
                 (seed, len(f.points_m))
 
 
-def test_real_tubs_read_as_cylinders_over_seeds():
+def test_real_tubs_read_as_cylinders_over_seeds(real_scan):
     """End to end (wreath classify, the largest object): the tubs read cylinder in at least
     8 of the 10 answers of seeds 0-4 (9 now; 5 before the strips were taken in)."""
     from bayes.engine import Engine, result_to_dict
-    scans = [_load(rel) for rel in TUBS]
+    scans = [real_scan(rel) for rel in TUBS]
     right = 0
     for seed in range(5):
         eng = Engine(params={"perception": {"ransac": {"seed": seed}}})
