@@ -755,7 +755,7 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
         Inliers of the best trial (None when no trial has any).
     best_n : int
     """
-    tri = pts[np.array([rng.choice(cand, 3, replace=False) for _t in range(trials)])]
+    tri = pts[np.asarray(cand)[_choice3(rng, len(cand), trials)]]
     a = tri[:, 0]
     u, v = tri[:, 1] - a, tri[:, 2] - a
     nrm = np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
@@ -789,6 +789,45 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     nt /= np.linalg.norm(nt)
     best = rest & (np.abs((pts - a[t]) @ nt) <= tol)
     return best, int(best.sum())
+
+
+def _choice3(rng: np.random.Generator, n: int, trials: int) -> np.ndarray:
+    """``trials`` rows of ``rng.choice(n, 3, replace=False)``, the same draws in one call.
+
+    NumPy's ``Generator.choice`` without replacement takes three from ``n >= 3`` by
+    Floyd's algorithm (bounded draws in ``[0, n - 3]``, ``[0, n - 2]``, ``[0, n - 1]``;
+    a value already taken is replaced by the draw's upper bound) and then shuffles the
+    three (draws in ``[0, 2]`` and ``[0, 1]``, each swapped with position 2 and 1).  The
+    five bounded draws of every trial come from one ``rng.integers`` call over the
+    upper bounds in that order (the same bounded-integer routine, one draw each), so
+    the rows and the generator's state afterwards are those of ``trials`` calls
+    (tested over sizes and seeds); 40 calls cost ~8x more in their Python overhead.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    n : int
+        Population size, >= 3.
+    trials : int
+
+    Returns
+    -------
+    ndarray (trials, 3) int64
+        Indices into the population, each row three distinct ones.
+    """
+    highs = np.array([n - 3, n - 2, n - 1, 2, 1], np.int64)
+    dr = rng.integers(0, np.tile(highs, trials), endpoint=True).reshape(trials, 5)
+    v0, v1, v2, s2, s1 = dr.T
+    v1 = np.where(v1 == v0, n - 2, v1)
+    v2 = np.where((v2 == v0) | (v2 == v1), n - 1, v2)
+    d = np.stack([v0, v1, v2], 1)
+    rows = np.arange(trials)
+    for i, s in ((2, s2), (1, s1)):                # swap position i with position s
+        a = d[rows, s]
+        b = d[:, i].copy()
+        d[rows, s] = b
+        d[:, i] = a
+    return d
 
 
 # ============================================================================ adjacency

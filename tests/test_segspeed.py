@@ -704,3 +704,16 @@ def test_depth_edges_sparse_candidates_equal_image_pass(monkeypatch, seed):
         assert sparse.any()
         assert np.array_equal(sparse.view(np.uint8), dense.view(np.uint8))
         assert np.array_equal(sparse, _depth_edges_direct(z, KINECT_V1.fx, max_step=max_step))
+
+
+@pytest.mark.parametrize("n", [3, 4, 5, 7, 100, 2386, 10000, 10001, 300000])
+def test_choice3_equals_generator_choice(n):
+    from perception.segment import _choice3
+    for seed in range(6):
+        r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
+        r1.random(seed)
+        r2.random(seed)
+        want = np.array([r1.choice(n, 3, replace=False) for _ in range(40)])
+        got = _choice3(r2, n, 40)
+        assert np.array_equal(got, want)
+        assert r1.bit_generator.state == r2.bit_generator.state   # the same draws were used
