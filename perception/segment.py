@@ -766,21 +766,29 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     nrm[good] /= nn[good, None]
     n = len(pts)
     counts = np.full(trials, -1, np.int64)
-    # (trials x points) distance blocks of at most ~1M entries, rows contiguous
-    step = max(1, min(trials, 1_000_000 // max(n, 1)))
+    # (trials x points) distance blocks of at most _RANSAC_BLOCK entries, rows contiguous,
+    # in buffers allocated once: blocks that stay in the L2 cache (40 x 3500 float64
+    # temporaries, 1.1 MB each, took 3x longer); each row is one trial's own arithmetic
+    step = max(1, min(trials, _RANSAC_BLOCK // max(n, 1)))
     rows = [np.ascontiguousarray(pts[:, i]) for i in range(3)]
+    d_buf, t_buf = np.empty((2, step, n))
+    in_buf = np.empty((step, n), bool)
     for t0 in range(0, trials, step):
         sl = slice(t0, min(trials, t0 + step))
-        d = rows[0] - a[sl, 0:1]
+        m = sl.stop - t0
+        d, tmp, inl = d_buf[:m], t_buf[:m], in_buf[:m]
+        np.subtract(rows[0], a[sl, 0:1], out=d)
         d *= nrm[sl, 0:1]
         for i in (1, 2):
-            tmp = rows[i] - a[sl, i:i + 1]
+            np.subtract(rows[i], a[sl, i:i + 1], out=tmp)
             tmp *= nrm[sl, i:i + 1]
             d += tmp
         np.abs(d, out=d)
-        inl = d <= tol
+        np.less_equal(d, tol, out=inl)
         inl &= rest
-        counts[sl] = np.where(good[sl], np.count_nonzero(inl, axis=1), -1)
+        # one count per row (count_nonzero along an axis sums a cast copy, 3x slower)
+        cnt = np.array([np.count_nonzero(r) for r in inl], np.int64)
+        counts[sl] = np.where(good[sl], cnt, -1)
     t = int(np.argmax(counts))
     if counts[t] <= 0:
         return None, 0
@@ -789,6 +797,11 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     nt /= np.linalg.norm(nt)
     best = rest & (np.abs((pts - a[t]) @ nt) <= tol)
     return best, int(best.sum())
+
+
+#: Entries per (trials x points) distance block of :func:`_ransac_best` (float64 blocks
+#: of 512 kB: two of them and the bool block stay in the L2 cache).
+_RANSAC_BLOCK = 1 << 16
 
 
 def _choice3(rng: np.random.Generator, n: int, trials: int) -> np.ndarray:
