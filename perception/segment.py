@@ -651,6 +651,9 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
     reach = int(np.ceil(max_px / 0.955)) + 3
     y0, y1 = max(box[0] - reach, 0), min(box[1] + reach, h)
     x0, x1 = max(box[2] - reach, 0), min(box[3] + reach, w)
+    tiles = _free_tiles(free, reach, (y1 - y0) * (x1 - x0))
+    if tiles is not None:
+        return _nearest_in_tiles(seg, unl, free, tiles, reach, max_px)
     if (y0, y1, x0, x1) != (0, h, 0, w):
         unl = np.ascontiguousarray(unl[y0:y1, x0:x1])
         free = free[y0:y1, x0:x1]
@@ -669,6 +672,94 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
     if ww != w or y0:
         ci = (ci // ww + y0) * w + (ci % ww + x0)
     return ci, near
+
+
+#: Tile side of :func:`_free_tiles`, pixels.
+_GROW_TILE = 64
+
+
+def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5):
+    """Boxes of the free pixels per tile, when their crops cost well under the whole box.
+
+    The image is cut into ``_GROW_TILE`` square tiles; each tile holding free pixels
+    gives the bounding box of those pixels.  When that box plus ``reach`` on every side,
+    summed over the tiles, covers less than ``share`` of ``box_area`` (the free pixels'
+    box with the same margin), the boxes are returned (in raster order of the tiles),
+    else None (dense free pixels: one distance transform over the box is cheaper).
+
+    Parameters
+    ----------
+    free : ndarray (H, W) bool
+    reach : int
+        Margin of every crop, pixels.
+    box_area : int
+        Pixels of the single crop, for the comparison.
+    share : float
+
+    Returns
+    -------
+    list of (y0, y1, x0, x1) or None
+    """
+    h, w = free.shape
+    t = _GROW_TILE
+    nh, nw = -(-h // t), -(-w // t)
+    pts = cv2.findNonZero(free.view(np.uint8)) if min(h, w) > 1 else None
+    if pts is None or len(pts) > share * box_area:
+        return None
+    x, y = pts.reshape(-1, 2).T.astype(np.int64)
+    tid = (y // t) * nw + x // t
+    order = np.argsort(tid, kind="stable")
+    tid = tid[order]
+    first = np.empty(len(tid), bool)
+    first[0] = True
+    np.not_equal(tid[1:], tid[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    if len(starts) > share * nh * nw:
+        return None
+    y, x = y[order], x[order]
+    y0, y1 = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts) + 1
+    x0, x1 = np.minimum.reduceat(x, starts), np.maximum.reduceat(x, starts) + 1
+    area = (np.minimum(y1 + reach, h) - np.maximum(y0 - reach, 0)) * \
+        (np.minimum(x1 + reach, w) - np.maximum(x0 - reach, 0))
+    if int(area.sum()) >= share * box_area:
+        return None
+    return list(zip(y0.tolist(), y1.tolist(), x0.tolist(), x1.tolist()))
+
+
+def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
+    """:func:`_nearest_segment` by one distance transform per tile box of :func:`_free_tiles`.
+
+    Each box of a tile's free pixels is transformed on its crop with ``reach`` pixels
+    of margin, the same margin :func:`_nearest_segment` gives the box of all free
+    pixels: a pixel within ``max_px`` of a labelled pixel has the same distance and
+    label on any crop that holds its ``reach`` neighbourhood (see there).  Each tile
+    reads its own free pixels only; the tiles are disjoint, so the pixels are sorted
+    back into raster order.
+    """
+    h, w = seg.shape
+    ci_l, near_l = [], []
+    for ty0, ty1, tx0, tx1 in tiles:
+        y0, y1 = max(ty0 - reach, 0), min(ty1 + reach, h)
+        x0, x1 = max(tx0 - reach, 0), min(tx1 + reach, w)
+        u = np.ascontiguousarray(unl[y0:y1, x0:x1])
+        seg_of_zero = seg[y0:y1, x0:x1][~u]
+        if len(seg_of_zero) == 0:
+            continue              # no labelled pixel within reach of the tile's pixels
+        dist, lab = cv2.distanceTransformWithLabels(u.view(np.uint8), cv2.DIST_L2, 3,
+                                                    labelType=cv2.DIST_LABEL_PIXEL)
+        at = (slice(ty0 - y0, ty1 - y0), slice(tx0 - x0, tx1 - x0))
+        cand = free[ty0:ty1, tx0:tx1] & (dist[at] <= max_px)
+        yy, xx = np.nonzero(cand)
+        if len(yy) == 0:
+            continue
+        near_l.append(seg_of_zero[lab[at][yy, xx] - 1])
+        ci_l.append((yy + ty0).astype(np.int64) * w + (xx + tx0))
+    if not ci_l:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    ci = np.concatenate(ci_l)
+    near = np.concatenate(near_l)
+    order = np.argsort(ci, kind="stable")
+    return ci[order], near[order]
 
 
 def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):

@@ -717,3 +717,48 @@ def test_choice3_equals_generator_choice(n):
         got = _choice3(r2, n, 40)
         assert np.array_equal(got, want)
         assert r1.bit_generator.state == r2.bit_generator.state   # the same draws were used
+
+
+def _nearest_whole_image(seg, valid, max_px):
+    """_nearest_segment's definition: one distance transform over the whole image."""
+    unl = seg < 0
+    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    ci = np.flatnonzero(valid & unl & (dist <= max_px))
+    seg_of_zero = seg[~unl]
+    if len(ci) == 0 or len(seg_of_zero) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    return ci, seg_of_zero[lab.reshape(-1)[ci] - 1]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_nearest_segment_tiles_equal_the_whole_image(seed):
+    """Sparse free pixels go through the per-tile crops: the same pixels and segments."""
+    from perception import segment as sm
+    rng = np.random.default_rng(seed)
+    h, w = 420 + 11 * seed, 600 + 7 * seed
+    seg = _blob_labels(rng, (h, w), 5, missing=0.0).astype(np.int32)
+    valid = rng.random((h, w)) > 0.05
+    # sparse unlabelled specks and short bands, a large hole (invalid and unlabelled)
+    free = np.zeros((h, w), bool)
+    for _ in range(6 + seed):
+        y, x = rng.integers(0, h), rng.integers(0, w)
+        free[y:y + rng.integers(1, 30), x:x + rng.integers(1, 6)] = True
+    seg[free] = -1
+    y, x = rng.integers(0, h - 40), rng.integers(0, w - 40)
+    seg[y:y + 40, x:x + 40] = -1
+    valid[y + 5:y + 35, x + 5:x + 35] = False
+    if seed >= 4:
+        # free pixels amid a large missing region: no labelled pixel within reach
+        seg[:100, :100] = -1
+        valid[:100, :100] = False
+        valid[48:52, 48:52] = True
+    free = valid & (seg < 0)
+    reach = int(np.ceil(15 / 0.955)) + 3
+    tiles = sm._free_tiles(free, reach, h * w)
+    assert tiles is not None                          # the tiled path is the one tested
+    want = _nearest_whole_image(seg, valid, 15)
+    got = sm._nearest_in_tiles(seg, seg < 0, free, tiles, reach, 15)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    got = sm._nearest_segment(seg, valid, 15)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
