@@ -34,7 +34,7 @@ import numpy as np
 from .errors import ParameterError
 
 __all__ = ["NormalClusters", "estimate_normal_noise_deg", "cluster_normals", "nearest_center",
-           "mode_filter"]
+           "mode_filter", "mode_filter_bytes"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -488,6 +488,33 @@ def mode_filter(labels: np.ndarray, k: int, ksize: int = 5,
 
 
 def _mode_filter_u8(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
+    """:func:`_mode_filter_bytes` widened to int32 (255 -> -1)."""
+    return _mode_filter_bytes(lab, k, ksize, mask).view(np.int8).astype(np.int32)
+
+
+def mode_filter_bytes(labels: np.ndarray, k: int, ksize: int = 5,
+                      mask: np.ndarray | None = None):
+    """:func:`mode_filter` and, when it ran on bytes, its result as bytes (-1 is 255).
+
+    Returns
+    -------
+    labels : ndarray (H, W) int32
+        ``mode_filter(labels, k, ksize, mask)``.
+    labels_u8 : ndarray (H, W) uint8 or None
+        ``labels.astype(np.uint8)`` (every label in [-1, 127)), or None when the
+        general path ran.
+    """
+    lab = np.asarray(labels)
+    if k > 1 and ksize > 1 and k < 128 and ksize * ksize <= 255 and lab.ndim == 2 and \
+            min(lab.shape) > 1 and lab.dtype == np.int32:
+        lo, hi = cv2.minMaxLoc(lab)[:2]
+        if lo >= -1 and hi < k:
+            b = _mode_filter_bytes(lab, k, ksize, mask)
+            return b.view(np.int8).astype(np.int32), b
+    return mode_filter(labels, k, ksize, mask), None
+
+
+def _mode_filter_bytes(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
     """:func:`mode_filter` of int32 labels in [-1, k), k < 128, windows of at most 255 px.
 
     The same votes and decisions on uint8 images with OpenCV: the labels as bytes
@@ -506,7 +533,8 @@ def _mode_filter_u8(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
 
     Returns
     -------
-    ndarray (H, W) int32
+    ndarray (H, W) uint8
+        The winning label per pixel, 255 for none (-1 as int8).
     """
     l8 = lab.astype(np.uint8)                     # labels in [-1, k): -1 -> 255
     vote = cv2.compare(l8, 255, cv2.CMP_NE)       # 255 where labelled
@@ -529,4 +557,4 @@ def _mode_filter_u8(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
         cv2.copyTo(fill, better, out)             # out = j where label j has more votes
         cv2.max(best, c, dst=best)
     cv2.bitwise_or(out, cv2.compare(l8, 255, cv2.CMP_EQ), dst=out)   # unlabelled: 255
-    return out.view(np.int8).astype(np.int32)
+    return out

@@ -470,7 +470,7 @@ def _sparse_jumps(zn: np.ndarray, cand: np.ndarray, pairs: list, coeffs: dict, m
 
 
 def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
-                steps: int = 3) -> np.ndarray:
+                steps: int = 3, labels_u8: np.ndarray | None = None) -> np.ndarray:
     """Edges of a cluster-label image, computed on the cluster-mean normals.
 
     The same score as :func:`normal_edges` of the image ``centers[labels]``, with
@@ -484,6 +484,11 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
         Cluster index per pixel, -1 where missing.
     centers : ndarray (K, 3)
         Unit mean normal of each cluster.
+    tau, steps
+        As in :func:`normal_edges`.
+    labels_u8 : ndarray (H, W) uint8 or None
+        ``labels`` as bytes (``labels.astype(np.uint8)``: -1 is 255), when the caller
+        has them and every label lies in [-128, 127] (saves the conversions).
 
     Returns
     -------
@@ -501,11 +506,18 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
         # Only a pixel with another valid label within ``steps`` (a missing neighbour is
         # neutral) can score below 1: the largest and smallest valid label in its
         # window (uint8 max/min filters, labels + 1, missing 0 resp. 255) tell.
-        hi = (lab + 1).astype(np.uint8)              # -1 -> 0
-        lo = hi.copy()
-        lo[lab < 0] = 255
+        # hi = (labels + 1) as bytes (-1 -> 0), lo = hi with 255 at negative labels; the
+        # byte image's wrap-around gives the same bytes (labels + 1 = bytes + 1 mod 256)
+        if labels_u8 is not None:
+            hi = np.add(labels_u8, np.uint8(1), dtype=np.uint8)
+            neg = cv2.compare(labels_u8, 127, cv2.CMP_GT)      # int8 < 0: 255
+        else:
+            hi = (lab + 1).astype(np.uint8)
+            neg = cv2.compare(lab, 0, cv2.CMP_LT)
+        lo = cv2.bitwise_or(hi, neg)
         near = cv2.compare(cv2.dilate(hi, ker), hi, cv2.CMP_NE)
         cv2.bitwise_or(near, cv2.compare(cv2.erode(lo, ker), hi, cv2.CMP_NE), dst=near)
+        cv2.bitwise_and(near, cv2.bitwise_not(neg), dst=near)    # only valid labels
         near = near.view(bool)
         # the labels + 1 (0 = missing) are the table index: the neutral row/column is 0
         g = np.ones((k + 1, k + 1))
@@ -518,12 +530,12 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
         change[1:, :] |= lab[1:, :] != lab[:-1, :]
         change[:-1, :] |= lab[1:, :] != lab[:-1, :]
         near = cv2.dilate(change, ker) > 0
+        near &= lab >= 0
         # table of dot products with a neutral row/column (1.0) for "missing" (index k)
         g = np.ones((k + 1, k + 1))
         g[:k, :k] = c @ c.T
         labp = cv2.copyMakeBorder(np.where(lab >= 0, lab, k).astype(np.int32), steps, steps,
                                   steps, steps, cv2.BORDER_CONSTANT, value=k)
-    near &= lab >= 0
     # Labels padded by ``steps`` with the neutral index: neighbours are flat offsets,
     # gathered without bounds checks; the pair (li, lj) is one index into the table.
     wp = w + 2 * steps

@@ -35,7 +35,7 @@ import numpy as np
 
 from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import _median_finite as _median_1d
-from .cluster import cluster_normals, mode_filter
+from .cluster import cluster_normals, mode_filter_bytes
 from .edges import (_cc_stats, _lookup, _valid_box, depth_edges, label_edges, normal_edges,
                     remove_specks)
 from .errors import ParameterError, WreathError
@@ -458,17 +458,20 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     learn = nvalid & no_edge          # the clusters' samples; the components' seeds below
     clusters = cluster_normals(normals, learn, noise_deg=None,
                                max_k=p.max_clusters, seed=p.seed, channels=nchans)
-    clab = mode_filter(clusters.labels, len(clusters.centers), 5, mask=no_edge)
+    # the filtered labels also as bytes (-1 is 255) when the filter ran on bytes: the
+    # clean edges and the cuts below read them (the same decisions, a quarter the bytes)
+    clab, clab8 = mode_filter_bytes(clusters.labels, len(clusters.centers), 5, mask=no_edge)
     maps["clusters"] = clab
-    e_clean = label_edges(clab, clusters.centers, p.tau, p.edge_steps) | e_depth
+    e_clean = label_edges(clab, clusters.centers, p.tau, p.edge_steps, labels_u8=clab8) | e_depth
     maps["edges_clustered"] = e_clean
     lap("clusters")
 
     # 4a. connected components within each cluster minus the edges --------------------------
     seeds = learn & ~e_clean
     cut = np.zeros_like(seeds)
-    cut[:, 1:] |= clab[:, 1:] != clab[:, :-1]
-    cut[1:, :] |= clab[1:, :] != clab[:-1, :]
+    cl = clab if clab8 is None else clab8          # bytes: one-to-one with the labels
+    cut[:, 1:] |= cl[:, 1:] != cl[:, :-1]
+    cut[1:, :] |= cl[1:, :] != cl[:-1, :]
     seeds &= ~cut
     ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
     cnt, zsum = _label_sums(cc.reshape(-1), z.reshape(-1), ncc)

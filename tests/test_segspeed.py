@@ -762,3 +762,61 @@ def test_nearest_segment_tiles_equal_the_whole_image(seed):
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
     got = sm._nearest_segment(seg, valid, 15)
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+def _label_edges_before(labels, centers, tau, steps):
+    """label_edges as it was before the byte path (masks by numpy), the reference."""
+    from perception.edges import DIRECTIONS as dirs
+    lab = labels.astype(np.int32)
+    h, w = lab.shape
+    c = np.asarray(centers, np.float64)
+    k = len(c)
+    ker = np.ones((2 * steps + 1, 2 * steps + 1), np.uint8)
+    hi = (lab + 1).astype(np.uint8)
+    lo = hi.copy()
+    lo[lab < 0] = 255
+    near = cv2.compare(cv2.dilate(hi, ker), hi, cv2.CMP_NE)
+    cv2.bitwise_or(near, cv2.compare(cv2.erode(lo, ker), hi, cv2.CMP_NE), dst=near)
+    near = near.view(bool) & (lab >= 0)
+    g = np.ones((k + 1, k + 1))
+    g[1:, 1:] = c @ c.T
+    labp = cv2.copyMakeBorder(hi, steps, steps, steps, steps, cv2.BORDER_CONSTANT, value=0)
+    wp = w + 2 * steps
+    idx0 = np.flatnonzero(near)
+    out = np.zeros((h, w), bool)
+    idx = idx0 + (idx0 // w) * (2 * steps) + (steps * wp + steps)
+    flat, gf = labp.reshape(-1), g.reshape(-1)
+    row = flat[idx].astype(np.int64) * (k + 1)
+    best = np.full(len(idx), np.inf)
+    for dy, dx in dirs:
+        for sgn in (1, -1):
+            acc = np.zeros(len(idx))
+            off = sgn * (dy * wp + dx)
+            for i in range(1, steps + 1):
+                acc += gf[row + flat[idx + i * off]]
+            acc /= steps
+            np.minimum(best, acc, out=best)
+    out.reshape(-1)[idx0] = best < tau
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_mode_filter_bytes_and_label_edges_from_bytes(seed):
+    """The byte labels give the int32 path's filtered labels and clean edges."""
+    from perception.cluster import mode_filter, mode_filter_bytes
+    rng = np.random.default_rng(seed)
+    k = 3 + seed
+    lab = _blob_labels(rng, (90 + seed, 130), k, missing=0.2)
+    mask = rng.random(lab.shape) > 0.1
+    want = mode_filter(lab, k, 5, mask=mask)
+    got, b = mode_filter_bytes(lab, k, 5, mask=mask)
+    assert got.dtype == np.int32 and np.array_equal(got, want)
+    assert b is not None and np.array_equal(b, want.astype(np.uint8))
+    c = rng.normal(size=(k, 3))
+    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    e = label_edges(want, c, 0.85, 3)
+    assert np.array_equal(label_edges(want, c, 0.85, 3, labels_u8=b), e)
+    assert np.array_equal(e, _label_edges_before(want, c, 0.85, 3))
+    # the general path (k >= 128 labels) gives no bytes and the same filter
+    big, nb = mode_filter_bytes(lab, 200, 5, mask=mask)
+    assert nb is None and np.array_equal(big, mode_filter(lab, 200, 5, mask=mask))
