@@ -765,16 +765,34 @@ def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
     return ci[order], near[order]
 
 
+def _even_box(mask: np.ndarray):
+    """:func:`_valid_box` of ``mask`` with its first row and column rounded down to even."""
+    box = _valid_box(mask)
+    if box is None:
+        return None
+    return box[0] - box[0] % 2, box[1], box[2] - box[2] % 2, box[3]
+
+
 def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     """Add planar connected blobs of unlabelled pixels as new segments (and their planes)."""
     h, w = seg.shape
-    free = (allowed & (seg < 0)).view(np.uint8)
-    n, lab, stats, _ = _cc_stats(free, 8)
+    free = allowed & (seg < 0)
+    box = _even_box(free)
+    if box is None:
+        return seg, nseg, []
+    # The blobs on the box of the free pixels, its corner at even coordinates: Grana's
+    # labelling scans 2 x 2 blocks, and on the same block grid the blocks outside the box
+    # hold no pixel, so the blobs are numbered as on the whole image.
+    y0, y1, x0, x1 = box
+    sub = np.ascontiguousarray(free[y0:y1, x0:x1])
+    n, lab, stats, _ = _cc_stats(sub.view(np.uint8), 8)
     if n <= 1:
         return seg, nseg, []
     # the blobs' pixels (raster order) and their blob index 0..n-2, found once
-    idx = np.flatnonzero(free.view(bool))    # lab > 0, raster order (bool: 2x faster than uint8)
-    labf = lab.reshape(-1)[idx] - 1
+    loc = np.flatnonzero(sub)                # lab > 0, raster order (bool: 2x faster than uint8)
+    labf = lab.reshape(-1)[loc] - 1
+    bw = x1 - x0
+    idx = loc if (bw, y0) == (w, 0) else (loc // bw + y0) * w + (loc % bw + x0)
     area = stats[1:, cv2.CC_STAT_AREA]
     zs = np.bincount(labf, chans[2][idx], minlength=n - 1)
     zmean = zs / np.maximum(area, 1)

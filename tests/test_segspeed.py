@@ -820,3 +820,22 @@ def test_mode_filter_bytes_and_label_edges_from_bytes(seed):
     # the general path (k >= 128 labels) gives no bytes and the same filter
     big, nb = mode_filter_bytes(lab, 200, 5, mask=mask)
     assert nb is None and np.array_equal(big, mode_filter(lab, 200, 5, mask=mask))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_grana_labels_on_the_even_box_equal_the_whole_image(seed):
+    """_leftovers labels the free pixels' box (corner at even coordinates): the same blobs."""
+    from perception.segment import _even_box
+    rng = np.random.default_rng(seed)
+    h, w = 121 + seed, 160 + 3 * seed
+    m = np.zeros((h, w), bool)
+    y0, x0 = 7 + seed, 5 + 2 * seed                       # odd and even corners
+    blob = cv2.GaussianBlur(rng.random((60, 90)).astype(np.float32), (0, 0), 1.2)
+    m[y0:y0 + 60, x0:x0 + 90] = blob > np.quantile(blob, 0.7)
+    n, lab, st, _ = _cc_stats(m.view(np.uint8), 8)
+    b = _even_box(m)
+    assert b[0] % 2 == 0 and b[2] % 2 == 0
+    n2, lab2, st2, _ = _cc_stats(np.ascontiguousarray(m[b[0]:b[1], b[2]:b[3]]).view(np.uint8), 8)
+    assert n2 == n > 3
+    assert np.array_equal(lab2, lab[b[0]:b[1], b[2]:b[3]])
+    assert np.array_equal(st2[1:, cv2.CC_STAT_AREA], st[1:, cv2.CC_STAT_AREA])
