@@ -876,13 +876,15 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     nn = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
     good = nn >= 1e-12
     nrm[good] /= nn[good, None]
-    n = len(pts)
     counts = np.full(trials, -1, np.int64)
-    # (trials x points) distance blocks of at most _RANSAC_BLOCK entries, rows contiguous,
-    # in buffers allocated once: blocks that stay in the L2 cache (40 x 3500 float64
-    # temporaries, 1.1 MB each, took 3x longer); each row is one trial's own arithmetic
+    # Only the rest points can count: the distances are taken of them alone (the same
+    # per-point arithmetic), in (trials x points) blocks of at most _RANSAC_BLOCK entries,
+    # rows contiguous, in buffers allocated once: blocks that stay in the L2 cache (40 x
+    # 3500 float64 temporaries, 1.1 MB each, took 3x longer)
+    live = np.flatnonzero(rest)
+    n = len(live)
     step = max(1, min(trials, _RANSAC_BLOCK // max(n, 1)))
-    rows = [np.ascontiguousarray(pts[:, i]) for i in range(3)]
+    rows = [np.ascontiguousarray(pts[live, i]) for i in range(3)]
     d_buf, t_buf = np.empty((2, step, n))
     in_buf = np.empty((step, n), bool)
     for t0 in range(0, trials, step):
@@ -897,7 +899,6 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
             d += tmp
         np.abs(d, out=d)
         np.less_equal(d, tol, out=inl)
-        inl &= rest
         # one count per row (count_nonzero along an axis sums a cast copy, 3x slower)
         cnt = np.array([np.count_nonzero(r) for r in inl], np.int64)
         counts[sl] = np.where(good[sl], cnt, -1)
