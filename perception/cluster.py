@@ -155,6 +155,28 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray,
     -------
     ndarray (...) int32
     """
+    return _nearest_center_bytes(normals, centers, channels)[0]
+
+
+#: Pixels per row strip of the cell computation and remap of :func:`_nearest_center_bytes`
+#: (the strip's two float32 cell images stay in the L2 cache).
+_CELL_STRIP_PX = 32768
+
+
+def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
+                          channels: tuple | None = None):
+    """:func:`nearest_center` and, on its table path, the labels as bytes (-1 is 255).
+
+    The table path computes the cells and reads the table in row strips of about
+    ``_CELL_STRIP_PX`` pixels (each pixel's arithmetic and lookup are its own, so the
+    strips give the same labels as one pass).
+
+    Returns
+    -------
+    labels : ndarray (...) int32
+    labels_u8 : ndarray (...) uint8 or None
+        ``labels.astype(np.uint8)`` (K < 128), or None off the table path.
+    """
     n = np.asarray(normals, dtype=np.float32)
     shape = n.shape[:-1]
     c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
@@ -170,9 +192,9 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray,
         nx, ny, nz = (np.ascontiguousarray(a, dtype=np.float32).reshape(-1) for a in channels)
     have = nx == nx
     if len(c) == 0:
-        return np.full(shape, -1, np.int32)
+        return np.full(shape, -1, np.int32), None
     if len(c) == 1:
-        return np.where(have, 0, -1).astype(np.int32).reshape(shape)
+        return np.where(have, 0, -1).astype(np.int32).reshape(shape), None
     m = _LUT_STEPS
     # uint8 table (K <= 255): a quarter of the memory an int32 gather reads
     lut = _argmax_dot(_lut_grid_cols(), c).astype(np.uint8 if len(c) < 256 else np.int32)
@@ -181,27 +203,40 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray,
     pb = np.stack([nx[back], ny[back], nz[back]], 1).astype(np.float64) if len(back) else None
     # ((n + 1) m / 2) truncated into [0, m - 1]; a missing nx goes to the cell -1, off the table
     half = np.float32(m / 2.0)
-    cells = []
-    for a, nan_cell in ((nx, -1.0), (ny, 0.0)):
-        t = a + np.float32(1.0)
+
+    def cell(a, nan_cell, t):
+        np.add(a, np.float32(1.0), out=t)
         t *= half
         cv2.patchNaNs(t, nan_cell)
         np.minimum(t, np.float32(m - 1), out=t)   # >= 0 for unit normals
         np.trunc(t, out=t)                # rounds (-1, 0) to 0 as the clip did
-        cells.append(t)
+        return t
+
     # remap wants a 2-D map below 2^15 on each side
     grid = shape if len(shape) == 2 else (1, len(nx))
+    b8 = None
     if len(c) < 128 and max(grid) < 32767:
         # The (nx, ny) table as an m x m image read by one nearest-neighbour remap at the
         # integer cells (exact: no rounding happens), 3x cheaper than an intp conversion
         # and a gather; off the table (missing normals) it reads the border value 255,
         # which is -1 as int8.
         table = lut.reshape(m, m).astype(np.uint8)
-        out = cv2.remap(table, cells[1].reshape(grid), cells[0].reshape(grid), cv2.INTER_NEAREST,
-                        borderMode=cv2.BORDER_CONSTANT, borderValue=255)
-        out = out.reshape(-1).view(np.int8).astype(np.int32)
+        gh, gw = grid
+        nx2, ny2 = nx.reshape(grid), ny.reshape(grid)
+        b8 = np.empty(grid, np.uint8)
+        rows = max(1, _CELL_STRIP_PX // max(gw, 1))
+        tx, ty = np.empty((2, min(rows, gh), gw), np.float32)
+        for r0 in range(0, gh, rows):
+            r1 = min(r0 + rows, gh)
+            cx = cell(nx2[r0:r1], -1.0, tx[:r1 - r0])
+            cy = cell(ny2[r0:r1], 0.0, ty[:r1 - r0])
+            b8[r0:r1] = cv2.remap(table, cy, cx, cv2.INTER_NEAREST,
+                                  borderMode=cv2.BORDER_CONSTANT, borderValue=255)
+        b8 = b8.reshape(-1)
+        out = b8.view(np.int8).astype(np.int32)
     else:
-        ix, iy = cells
+        ix = cell(nx, -1.0, np.empty_like(nx))
+        iy = cell(ny, 0.0, np.empty_like(ny))
         np.maximum(ix, np.float32(0.0), out=ix)
         ix *= np.float32(m)
         ix += iy
@@ -209,15 +244,18 @@ def nearest_center(normals: np.ndarray, centers: np.ndarray,
         out[~have] = -1
     if pb is not None:
         out[back] = _argmax_dot(tuple(pb.T), c)
-    return out.reshape(shape)
+        if b8 is not None:
+            b8[back] = out[back].astype(np.uint8)
+    return out.reshape(shape), (None if b8 is None else b8.reshape(shape))
 
 
-def _label_counts(labels: np.ndarray, k: int) -> np.ndarray:
-    """Pixels per label 0..k-1 of an int label image (-1 ignored)."""
+def _label_counts(labels: np.ndarray, k: int, labels_u8: np.ndarray | None = None) -> np.ndarray:
+    """Pixels per label 0..k-1 of an int label image (-1 ignored; ``labels_u8``: its bytes)."""
     if 0 < k <= 32:
         # one comparison and count per label on uint8 labels (-1 -> 255): a bincount
         # over long runs of one label is a serial chain of increments, 5x slower
-        u8 = labels.reshape(-1).astype(np.uint8)
+        u8 = labels.reshape(-1).astype(np.uint8) if labels_u8 is None else \
+            labels_u8.reshape(-1)
         return np.array([cv2.countNonZero(cv2.compare(u8, j, cv2.CMP_EQ)) for j in range(k)],
                         np.int64)
     lab = labels.reshape(-1)
@@ -348,6 +386,23 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
     -------
     NormalClusters
     """
+    return _cluster_normals(normals, mask, points=points, noise_deg=noise_deg,
+                            spread_factor=spread_factor, min_bound_deg=min_bound_deg,
+                            merge_deg=merge_deg, max_k=max_k, min_fraction=min_fraction,
+                            max_samples=max_samples, seed=seed, channels=channels)[0]
+
+
+def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_factor=2.5,
+                     min_bound_deg=3.0, merge_deg=None, max_k=16, min_fraction=0.0015,
+                     max_samples=8000, seed=0, channels=None):
+    """:func:`cluster_normals` and its labels as bytes (-1 is 255) when the table made them.
+
+    Returns
+    -------
+    clusters : NormalClusters
+    labels_u8 : ndarray (H, W) uint8 or None
+        ``clusters.labels.astype(np.uint8)`` from :func:`_nearest_center_bytes`, or None.
+    """
     if max_k < 1:
         raise ParameterError(f"max_k must be >= 1, got {max_k}")
     n = np.asarray(normals, dtype=np.float32)
@@ -376,7 +431,7 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
         idx = np.flatnonzero(have)
     if len(idx) == 0:
         return NormalClusters(np.zeros((0, 3)), labels_full.reshape(shape), np.zeros(0),
-                              np.zeros(0, int), float(noise_deg), bound)
+                              np.zeros(0, int), float(noise_deg), bound), None
     rng = np.random.default_rng(seed)
     if len(idx) > max_samples:
         idx = np.sort(rng.choice(idx, max_samples, replace=False))
@@ -435,10 +490,11 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
     centers, spread, _ = _spread(xd, lab, k)
     # Label every pixel with a normal by its nearest centre.
     # on the image (not the flat list): the table lookup is one remap of the image's shape
-    labels_full = nearest_center(n, centers, channels).reshape(-1)
-    counts = _label_counts(labels_full, k)
+    labels_full, b8 = _nearest_center_bytes(n, centers, channels)
+    labels_full = labels_full.reshape(-1)
+    counts = _label_counts(labels_full, k, b8)
     return NormalClusters(centers, labels_full.reshape(shape), spread, counts,
-                          float(noise_deg), bound)
+                          float(noise_deg), bound), b8
 
 
 def mode_filter(labels: np.ndarray, k: int, ksize: int = 5,
@@ -493,8 +549,12 @@ def _mode_filter_u8(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
 
 
 def mode_filter_bytes(labels: np.ndarray, k: int, ksize: int = 5,
-                      mask: np.ndarray | None = None):
+                      mask: np.ndarray | None = None, labels_u8: np.ndarray | None = None):
     """:func:`mode_filter` and, when it ran on bytes, its result as bytes (-1 is 255).
+
+    ``labels_u8``: ``labels.astype(np.uint8)`` when the caller has it and every label
+    lies in [-1, k) (as :func:`_cluster_normals` gives them; saves the range check and
+    the conversion).
 
     Returns
     -------
@@ -507,14 +567,19 @@ def mode_filter_bytes(labels: np.ndarray, k: int, ksize: int = 5,
     lab = np.asarray(labels)
     if k > 1 and ksize > 1 and k < 128 and ksize * ksize <= 255 and lab.ndim == 2 and \
             min(lab.shape) > 1 and lab.dtype == np.int32:
-        lo, hi = cv2.minMaxLoc(lab)[:2]
-        if lo >= -1 and hi < k:
-            b = _mode_filter_bytes(lab, k, ksize, mask)
+        if labels_u8 is None:
+            lo, hi = cv2.minMaxLoc(lab)[:2]
+            ok = lo >= -1 and hi < k
+        else:
+            ok = True
+        if ok:
+            b = _mode_filter_bytes(lab, k, ksize, mask, labels_u8)
             return b.view(np.int8).astype(np.int32), b
     return mode_filter(labels, k, ksize, mask), None
 
 
-def _mode_filter_bytes(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
+def _mode_filter_bytes(lab: np.ndarray, k: int, ksize: int, mask,
+                       l8: np.ndarray | None = None) -> np.ndarray:
     """:func:`mode_filter` of int32 labels in [-1, k), k < 128, windows of at most 255 px.
 
     The same votes and decisions on uint8 images with OpenCV: the labels as bytes
@@ -536,7 +601,8 @@ def _mode_filter_bytes(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
     ndarray (H, W) uint8
         The winning label per pixel, 255 for none (-1 as int8).
     """
-    l8 = lab.astype(np.uint8)                     # labels in [-1, k): -1 -> 255
+    if l8 is None:
+        l8 = lab.astype(np.uint8)                 # labels in [-1, k): -1 -> 255
     vote = cv2.compare(l8, 255, cv2.CMP_NE)       # 255 where labelled
     if mask is not None:
         cv2.bitwise_and(vote, np.asarray(mask, bool).view(np.uint8), dst=vote)   # 0/1

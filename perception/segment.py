@@ -35,7 +35,7 @@ import numpy as np
 
 from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import _median_finite as _median_1d
-from .cluster import cluster_normals, mode_filter_bytes
+from .cluster import _cluster_normals, mode_filter_bytes
 from .edges import (_cc_stats, _lookup, _valid_box, depth_edges, label_edges, normal_edges,
                     remove_specks)
 from .errors import ParameterError, WreathError
@@ -456,11 +456,12 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # 3. clusters and clean edges ----------------------------------------------------------
     no_edge = ~e_raw
     learn = nvalid & no_edge          # the clusters' samples; the components' seeds below
-    clusters = cluster_normals(normals, learn, noise_deg=None,
-                               max_k=p.max_clusters, seed=p.seed, channels=nchans)
-    # the filtered labels also as bytes (-1 is 255) when the filter ran on bytes: the
-    # clean edges and the cuts below read them (the same decisions, a quarter the bytes)
-    clab, clab8 = mode_filter_bytes(clusters.labels, len(clusters.centers), 5, mask=no_edge)
+    # the labels also as bytes (-1 is 255) when the cluster table and the mode filter made
+    # them: the filter, the clean edges and the cuts below read them (the same decisions)
+    clusters, lab8 = _cluster_normals(normals, learn, noise_deg=None,
+                                      max_k=p.max_clusters, seed=p.seed, channels=nchans)
+    clab, clab8 = mode_filter_bytes(clusters.labels, len(clusters.centers), 5, mask=no_edge,
+                                    labels_u8=lab8)
     maps["clusters"] = clab
     e_clean = label_edges(clab, clusters.centers, p.tau, p.edge_steps, labels_u8=clab8) | e_depth
     maps["edges_clustered"] = e_clean

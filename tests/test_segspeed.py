@@ -839,3 +839,36 @@ def test_grana_labels_on_the_even_box_equal_the_whole_image(seed):
     assert n2 == n > 3
     assert np.array_equal(lab2, lab[b[0]:b[1], b[2]:b[3]])
     assert np.array_equal(st2[1:, cv2.CC_STAT_AREA], st[1:, cv2.CC_STAT_AREA])
+
+
+@pytest.mark.parametrize("k", [2, 5, 24])
+def test_cluster_label_bytes_equal_the_labels(k):
+    """The table path's byte labels (several row strips, back-facing normals patched) are
+    the int32 labels as bytes, and the mode filter reads them as it reads the labels."""
+    from perception.cluster import _cluster_normals, _nearest_center_bytes, mode_filter_bytes
+    rng = np.random.default_rng(k)
+    v = rng.normal(size=(230, 310, 3)).astype(np.float32)
+    v[:120, :, 2] = -np.abs(v[:120, :, 2])
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    v[rng.random(v.shape[:2]) < 0.1] = np.nan
+    c = rng.normal(size=(k, 3))
+    c[:, 2] = -np.abs(c[:, 2])
+    c /= np.linalg.norm(c, axis=1)[:, None]
+    lab, b8 = _nearest_center_bytes(v, c)
+    assert np.array_equal(lab, nearest_center(v, c))
+    assert b8 is not None and np.array_equal(b8, lab.astype(np.uint8))
+    assert (v[..., 2] > 0).sum() > 1000                 # back-facing ones were patched
+    mask = rng.random(lab.shape) > 0.2
+    assert all(np.array_equal(x, y) for x, y in zip(
+        mode_filter_bytes(lab, k, 5, mask, labels_u8=b8), mode_filter_bytes(lab, k, 5, mask)))
+    n = np.zeros((160, 220, 3), np.float32)
+    n[:, :110] = (0.0, 0.0, -1.0)
+    n[:, 110:] = (0.0, -0.7071, -0.7071)
+    n[80:, :] = (0.7071, 0.0, -0.7071)
+    n += 0.03 * rng.normal(size=n.shape).astype(np.float32)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    n[rng.random(n.shape[:2]) < 0.05] = np.nan
+    cl, nb = _cluster_normals(n, seed=0)
+    assert len(cl.centers) >= 3
+    assert np.array_equal(cl.labels, cluster_normals(n, seed=0).labels)
+    assert nb is not None and np.array_equal(nb, cl.labels.astype(np.uint8))
