@@ -681,6 +681,9 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
 #: Tile side of :func:`_free_tiles`, pixels.
 _GROW_TILE = 64
 
+#: Largest share of free pixels in their box for which :func:`_free_tiles` tries tiles.
+_SPARSE_FREE = 0.02
+
 
 def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5):
     """Boxes of the free pixels per tile, when their crops cost well under the whole box.
@@ -707,8 +710,12 @@ def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5)
     h, w = free.shape
     t = _GROW_TILE
     nh, nw = -(-h // t), -(-w // t)
-    pts = cv2.findNonZero(free.view(np.uint8)) if min(h, w) > 1 else None
-    if pts is None or len(pts) > share * box_area:
+    # free pixels over 2 % of the box (edge bands all over the first growth pass): dense,
+    # one transform; the count costs a fraction of the tiles' test
+    if min(h, w) < 2 or cv2.countNonZero(free.view(np.uint8)) > _SPARSE_FREE * box_area:
+        return None
+    pts = cv2.findNonZero(free.view(np.uint8))
+    if pts is None:
         return None
     x, y = pts.reshape(-1, 2).T.astype(np.int64)
     tid = (y // t) * nw + x // t
