@@ -35,7 +35,7 @@ import numpy as np
 
 from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import _median_finite as _median_1d
-from .cluster import cluster_normals, mode_filter
+from .cluster import _cluster_normals, mode_filter_bytes
 from .edges import (_cc_stats, _lookup, _valid_box, depth_edges, label_edges, normal_edges,
                     remove_specks)
 from .errors import ParameterError, WreathError
@@ -456,19 +456,23 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # 3. clusters and clean edges ----------------------------------------------------------
     no_edge = ~e_raw
     learn = nvalid & no_edge          # the clusters' samples; the components' seeds below
-    clusters = cluster_normals(normals, learn, noise_deg=None,
-                               max_k=p.max_clusters, seed=p.seed, channels=nchans)
-    clab = mode_filter(clusters.labels, len(clusters.centers), 5, mask=no_edge)
+    # the labels also as bytes (-1 is 255) when the cluster table and the mode filter made
+    # them: the filter, the clean edges and the cuts below read them (the same decisions)
+    clusters, lab8 = _cluster_normals(normals, learn, noise_deg=None,
+                                      max_k=p.max_clusters, seed=p.seed, channels=nchans)
+    clab, clab8 = mode_filter_bytes(clusters.labels, len(clusters.centers), 5, mask=no_edge,
+                                    labels_u8=lab8)
     maps["clusters"] = clab
-    e_clean = label_edges(clab, clusters.centers, p.tau, p.edge_steps) | e_depth
+    e_clean = label_edges(clab, clusters.centers, p.tau, p.edge_steps, labels_u8=clab8) | e_depth
     maps["edges_clustered"] = e_clean
     lap("clusters")
 
     # 4a. connected components within each cluster minus the edges --------------------------
     seeds = learn & ~e_clean
     cut = np.zeros_like(seeds)
-    cut[:, 1:] |= clab[:, 1:] != clab[:, :-1]
-    cut[1:, :] |= clab[1:, :] != clab[:-1, :]
+    cl = clab if clab8 is None else clab8          # bytes: one-to-one with the labels
+    cut[:, 1:] |= cl[:, 1:] != cl[:, :-1]
+    cut[1:, :] |= cl[1:, :] != cl[:-1, :]
     seeds &= ~cut
     ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
     cnt, zsum = _label_sums(cc.reshape(-1), z.reshape(-1), ncc)
@@ -651,6 +655,9 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
     reach = int(np.ceil(max_px / 0.955)) + 3
     y0, y1 = max(box[0] - reach, 0), min(box[1] + reach, h)
     x0, x1 = max(box[2] - reach, 0), min(box[3] + reach, w)
+    tiles = _free_tiles(free, reach, (y1 - y0) * (x1 - x0))
+    if tiles is not None:
+        return _nearest_in_tiles(seg, unl, free, tiles, reach, max_px)
     if (y0, y1, x0, x1) != (0, h, 0, w):
         unl = np.ascontiguousarray(unl[y0:y1, x0:x1])
         free = free[y0:y1, x0:x1]
@@ -671,16 +678,129 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
     return ci, near
 
 
+#: Tile side of :func:`_free_tiles`, pixels.
+_GROW_TILE = 64
+
+#: Largest share of free pixels in their box for which :func:`_free_tiles` tries tiles.
+_SPARSE_FREE = 0.02
+
+
+def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5):
+    """Boxes of the free pixels per tile, when their crops cost well under the whole box.
+
+    The image is cut into ``_GROW_TILE`` square tiles; each tile holding free pixels
+    gives the bounding box of those pixels.  When that box plus ``reach`` on every side,
+    summed over the tiles, covers less than ``share`` of ``box_area`` (the free pixels'
+    box with the same margin), the boxes are returned (in raster order of the tiles),
+    else None (dense free pixels: one distance transform over the box is cheaper).
+
+    Parameters
+    ----------
+    free : ndarray (H, W) bool
+    reach : int
+        Margin of every crop, pixels.
+    box_area : int
+        Pixels of the single crop, for the comparison.
+    share : float
+
+    Returns
+    -------
+    list of (y0, y1, x0, x1) or None
+    """
+    h, w = free.shape
+    t = _GROW_TILE
+    nh, nw = -(-h // t), -(-w // t)
+    # free pixels over 2 % of the box (edge bands all over the first growth pass): dense,
+    # one transform; the count costs a fraction of the tiles' test
+    if min(h, w) < 2 or cv2.countNonZero(free.view(np.uint8)) > _SPARSE_FREE * box_area:
+        return None
+    pts = cv2.findNonZero(free.view(np.uint8))
+    if pts is None:
+        return None
+    x, y = pts.reshape(-1, 2).T.astype(np.int64)
+    tid = (y // t) * nw + x // t
+    order = np.argsort(tid, kind="stable")
+    tid = tid[order]
+    first = np.empty(len(tid), bool)
+    first[0] = True
+    np.not_equal(tid[1:], tid[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    if len(starts) > share * nh * nw:
+        return None
+    y, x = y[order], x[order]
+    y0, y1 = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts) + 1
+    x0, x1 = np.minimum.reduceat(x, starts), np.maximum.reduceat(x, starts) + 1
+    area = (np.minimum(y1 + reach, h) - np.maximum(y0 - reach, 0)) * \
+        (np.minimum(x1 + reach, w) - np.maximum(x0 - reach, 0))
+    if int(area.sum()) >= share * box_area:
+        return None
+    return list(zip(y0.tolist(), y1.tolist(), x0.tolist(), x1.tolist()))
+
+
+def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
+    """:func:`_nearest_segment` by one distance transform per tile box of :func:`_free_tiles`.
+
+    Each box of a tile's free pixels is transformed on its crop with ``reach`` pixels
+    of margin, the same margin :func:`_nearest_segment` gives the box of all free
+    pixels: a pixel within ``max_px`` of a labelled pixel has the same distance and
+    label on any crop that holds its ``reach`` neighbourhood (see there).  Each tile
+    reads its own free pixels only; the tiles are disjoint, so the pixels are sorted
+    back into raster order.
+    """
+    h, w = seg.shape
+    ci_l, near_l = [], []
+    for ty0, ty1, tx0, tx1 in tiles:
+        y0, y1 = max(ty0 - reach, 0), min(ty1 + reach, h)
+        x0, x1 = max(tx0 - reach, 0), min(tx1 + reach, w)
+        u = np.ascontiguousarray(unl[y0:y1, x0:x1])
+        seg_of_zero = seg[y0:y1, x0:x1][~u]
+        if len(seg_of_zero) == 0:
+            continue              # no labelled pixel within reach of the tile's pixels
+        dist, lab = cv2.distanceTransformWithLabels(u.view(np.uint8), cv2.DIST_L2, 3,
+                                                    labelType=cv2.DIST_LABEL_PIXEL)
+        at = (slice(ty0 - y0, ty1 - y0), slice(tx0 - x0, tx1 - x0))
+        cand = free[ty0:ty1, tx0:tx1] & (dist[at] <= max_px)
+        yy, xx = np.nonzero(cand)
+        if len(yy) == 0:
+            continue
+        near_l.append(seg_of_zero[lab[at][yy, xx] - 1])
+        ci_l.append((yy + ty0).astype(np.int64) * w + (xx + tx0))
+    if not ci_l:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    ci = np.concatenate(ci_l)
+    near = np.concatenate(near_l)
+    order = np.argsort(ci, kind="stable")
+    return ci[order], near[order]
+
+
+def _even_box(mask: np.ndarray):
+    """:func:`_valid_box` of ``mask`` with its first row and column rounded down to even."""
+    box = _valid_box(mask)
+    if box is None:
+        return None
+    return box[0] - box[0] % 2, box[1], box[2] - box[2] % 2, box[3]
+
+
 def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     """Add planar connected blobs of unlabelled pixels as new segments (and their planes)."""
     h, w = seg.shape
-    free = (allowed & (seg < 0)).view(np.uint8)
-    n, lab, stats, _ = _cc_stats(free, 8)
+    free = allowed & (seg < 0)
+    box = _even_box(free)
+    if box is None:
+        return seg, nseg, []
+    # The blobs on the box of the free pixels, its corner at even coordinates: Grana's
+    # labelling scans 2 x 2 blocks, and on the same block grid the blocks outside the box
+    # hold no pixel, so the blobs are numbered as on the whole image.
+    y0, y1, x0, x1 = box
+    sub = np.ascontiguousarray(free[y0:y1, x0:x1])
+    n, lab, stats, _ = _cc_stats(sub.view(np.uint8), 8)
     if n <= 1:
         return seg, nseg, []
     # the blobs' pixels (raster order) and their blob index 0..n-2, found once
-    idx = np.flatnonzero(free.view(bool))    # lab > 0, raster order (bool: 2x faster than uint8)
-    labf = lab.reshape(-1)[idx] - 1
+    loc = np.flatnonzero(sub)                # lab > 0, raster order (bool: 2x faster than uint8)
+    labf = lab.reshape(-1)[loc] - 1
+    bw = x1 - x0
+    idx = loc if (bw, y0) == (w, 0) else (loc // bw + y0) * w + (loc % bw + x0)
     area = stats[1:, cv2.CC_STAT_AREA]
     zs = np.bincount(labf, chans[2][idx], minlength=n - 1)
     zmean = zs / np.maximum(area, 1)
@@ -755,7 +875,7 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
         Inliers of the best trial (None when no trial has any).
     best_n : int
     """
-    tri = pts[np.array([rng.choice(cand, 3, replace=False) for _t in range(trials)])]
+    tri = pts[np.asarray(cand)[_choice3(rng, len(cand), trials)]]
     a = tri[:, 0]
     u, v = tri[:, 1] - a, tri[:, 2] - a
     nrm = np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
@@ -764,23 +884,32 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     nn = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
     good = nn >= 1e-12
     nrm[good] /= nn[good, None]
-    n = len(pts)
     counts = np.full(trials, -1, np.int64)
-    # (trials x points) distance blocks of at most ~1M entries, rows contiguous
-    step = max(1, min(trials, 1_000_000 // max(n, 1)))
-    rows = [np.ascontiguousarray(pts[:, i]) for i in range(3)]
+    # Only the rest points can count: the distances are taken of them alone (the same
+    # per-point arithmetic), in (trials x points) blocks of at most _RANSAC_BLOCK entries,
+    # rows contiguous, in buffers allocated once: blocks that stay in the L2 cache (40 x
+    # 3500 float64 temporaries, 1.1 MB each, took 3x longer)
+    live = np.flatnonzero(rest)
+    n = len(live)
+    step = max(1, min(trials, _RANSAC_BLOCK // max(n, 1)))
+    rows = [np.ascontiguousarray(pts[live, i]) for i in range(3)]
+    d_buf, t_buf = np.empty((2, step, n))
+    in_buf = np.empty((step, n), bool)
     for t0 in range(0, trials, step):
         sl = slice(t0, min(trials, t0 + step))
-        d = rows[0] - a[sl, 0:1]
+        m = sl.stop - t0
+        d, tmp, inl = d_buf[:m], t_buf[:m], in_buf[:m]
+        np.subtract(rows[0], a[sl, 0:1], out=d)
         d *= nrm[sl, 0:1]
         for i in (1, 2):
-            tmp = rows[i] - a[sl, i:i + 1]
+            np.subtract(rows[i], a[sl, i:i + 1], out=tmp)
             tmp *= nrm[sl, i:i + 1]
             d += tmp
         np.abs(d, out=d)
-        inl = d <= tol
-        inl &= rest
-        counts[sl] = np.where(good[sl], np.count_nonzero(inl, axis=1), -1)
+        np.less_equal(d, tol, out=inl)
+        # one count per row (count_nonzero along an axis sums a cast copy, 3x slower)
+        cnt = np.array([np.count_nonzero(r) for r in inl], np.int64)
+        counts[sl] = np.where(good[sl], cnt, -1)
     t = int(np.argmax(counts))
     if counts[t] <= 0:
         return None, 0
@@ -789,6 +918,50 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     nt /= np.linalg.norm(nt)
     best = rest & (np.abs((pts - a[t]) @ nt) <= tol)
     return best, int(best.sum())
+
+
+#: Entries per (trials x points) distance block of :func:`_ransac_best` (float64 blocks
+#: of 512 kB: two of them and the bool block stay in the L2 cache).
+_RANSAC_BLOCK = 1 << 16
+
+
+def _choice3(rng: np.random.Generator, n: int, trials: int) -> np.ndarray:
+    """``trials`` rows of ``rng.choice(n, 3, replace=False)``, the same draws in one call.
+
+    NumPy's ``Generator.choice`` without replacement takes three from ``n >= 3`` by
+    Floyd's algorithm (bounded draws in ``[0, n - 3]``, ``[0, n - 2]``, ``[0, n - 1]``;
+    a value already taken is replaced by the draw's upper bound) and then shuffles the
+    three (draws in ``[0, 2]`` and ``[0, 1]``, each swapped with position 2 and 1).  The
+    five bounded draws of every trial come from one ``rng.integers`` call over the
+    upper bounds in that order (the same bounded-integer routine, one draw each), so
+    the rows and the generator's state afterwards are those of ``trials`` calls
+    (tested over sizes and seeds); 40 calls cost ~8x more in their Python overhead.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    n : int
+        Population size, >= 3.
+    trials : int
+
+    Returns
+    -------
+    ndarray (trials, 3) int64
+        Indices into the population, each row three distinct ones.
+    """
+    highs = np.array([n - 3, n - 2, n - 1, 2, 1], np.int64)
+    dr = rng.integers(0, np.tile(highs, trials), endpoint=True).reshape(trials, 5)
+    v0, v1, v2, s2, s1 = dr.T
+    v1 = np.where(v1 == v0, n - 2, v1)
+    v2 = np.where((v2 == v0) | (v2 == v1), n - 1, v2)
+    d = np.stack([v0, v1, v2], 1)
+    rows = np.arange(trials)
+    for i, s in ((2, s2), (1, s1)):                # swap position i with position s
+        a = d[rows, s]
+        b = d[:, i].copy()
+        d[rows, s] = b
+        d[:, i] = a
+    return d
 
 
 # ============================================================================ adjacency

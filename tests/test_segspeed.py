@@ -704,3 +704,171 @@ def test_depth_edges_sparse_candidates_equal_image_pass(monkeypatch, seed):
         assert sparse.any()
         assert np.array_equal(sparse.view(np.uint8), dense.view(np.uint8))
         assert np.array_equal(sparse, _depth_edges_direct(z, KINECT_V1.fx, max_step=max_step))
+
+
+@pytest.mark.parametrize("n", [3, 4, 5, 7, 100, 2386, 10000, 10001, 300000])
+def test_choice3_equals_generator_choice(n):
+    from perception.segment import _choice3
+    for seed in range(6):
+        r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
+        r1.random(seed)
+        r2.random(seed)
+        want = np.array([r1.choice(n, 3, replace=False) for _ in range(40)])
+        got = _choice3(r2, n, 40)
+        assert np.array_equal(got, want)
+        assert r1.bit_generator.state == r2.bit_generator.state   # the same draws were used
+
+
+def _nearest_whole_image(seg, valid, max_px):
+    """_nearest_segment's definition: one distance transform over the whole image."""
+    unl = seg < 0
+    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    ci = np.flatnonzero(valid & unl & (dist <= max_px))
+    seg_of_zero = seg[~unl]
+    if len(ci) == 0 or len(seg_of_zero) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    return ci, seg_of_zero[lab.reshape(-1)[ci] - 1]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_nearest_segment_tiles_equal_the_whole_image(seed):
+    """Sparse free pixels go through the per-tile crops: the same pixels and segments."""
+    from perception import segment as sm
+    rng = np.random.default_rng(seed)
+    h, w = 420 + 11 * seed, 600 + 7 * seed
+    seg = _blob_labels(rng, (h, w), 5, missing=0.0).astype(np.int32)
+    valid = rng.random((h, w)) > 0.05
+    # sparse unlabelled specks and short bands, a large hole (invalid and unlabelled)
+    free = np.zeros((h, w), bool)
+    for _ in range(6 + seed):
+        y, x = rng.integers(0, h), rng.integers(0, w)
+        free[y:y + rng.integers(1, 30), x:x + rng.integers(1, 6)] = True
+    seg[free] = -1
+    y, x = rng.integers(0, h - 40), rng.integers(0, w - 40)
+    seg[y:y + 40, x:x + 40] = -1
+    valid[y + 5:y + 35, x + 5:x + 35] = False
+    if seed >= 4:
+        # free pixels amid a large missing region: no labelled pixel within reach
+        seg[:100, :100] = -1
+        valid[:100, :100] = False
+        valid[48:52, 48:52] = True
+    free = valid & (seg < 0)
+    reach = int(np.ceil(15 / 0.955)) + 3
+    tiles = sm._free_tiles(free, reach, h * w)
+    assert tiles is not None                          # the tiled path is the one tested
+    want = _nearest_whole_image(seg, valid, 15)
+    got = sm._nearest_in_tiles(seg, seg < 0, free, tiles, reach, 15)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    got = sm._nearest_segment(seg, valid, 15)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+def _label_edges_before(labels, centers, tau, steps):
+    """label_edges as it was before the byte path (masks by numpy), the reference."""
+    from perception.edges import DIRECTIONS as dirs
+    lab = labels.astype(np.int32)
+    h, w = lab.shape
+    c = np.asarray(centers, np.float64)
+    k = len(c)
+    ker = np.ones((2 * steps + 1, 2 * steps + 1), np.uint8)
+    hi = (lab + 1).astype(np.uint8)
+    lo = hi.copy()
+    lo[lab < 0] = 255
+    near = cv2.compare(cv2.dilate(hi, ker), hi, cv2.CMP_NE)
+    cv2.bitwise_or(near, cv2.compare(cv2.erode(lo, ker), hi, cv2.CMP_NE), dst=near)
+    near = near.view(bool) & (lab >= 0)
+    g = np.ones((k + 1, k + 1))
+    g[1:, 1:] = c @ c.T
+    labp = cv2.copyMakeBorder(hi, steps, steps, steps, steps, cv2.BORDER_CONSTANT, value=0)
+    wp = w + 2 * steps
+    idx0 = np.flatnonzero(near)
+    out = np.zeros((h, w), bool)
+    idx = idx0 + (idx0 // w) * (2 * steps) + (steps * wp + steps)
+    flat, gf = labp.reshape(-1), g.reshape(-1)
+    row = flat[idx].astype(np.int64) * (k + 1)
+    best = np.full(len(idx), np.inf)
+    for dy, dx in dirs:
+        for sgn in (1, -1):
+            acc = np.zeros(len(idx))
+            off = sgn * (dy * wp + dx)
+            for i in range(1, steps + 1):
+                acc += gf[row + flat[idx + i * off]]
+            acc /= steps
+            np.minimum(best, acc, out=best)
+    out.reshape(-1)[idx0] = best < tau
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_mode_filter_bytes_and_label_edges_from_bytes(seed):
+    """The byte labels give the int32 path's filtered labels and clean edges."""
+    from perception.cluster import mode_filter, mode_filter_bytes
+    rng = np.random.default_rng(seed)
+    k = 3 + seed
+    lab = _blob_labels(rng, (90 + seed, 130), k, missing=0.2)
+    mask = rng.random(lab.shape) > 0.1
+    want = mode_filter(lab, k, 5, mask=mask)
+    got, b = mode_filter_bytes(lab, k, 5, mask=mask)
+    assert got.dtype == np.int32 and np.array_equal(got, want)
+    assert b is not None and np.array_equal(b, want.astype(np.uint8))
+    c = rng.normal(size=(k, 3))
+    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    e = label_edges(want, c, 0.85, 3)
+    assert np.array_equal(label_edges(want, c, 0.85, 3, labels_u8=b), e)
+    assert np.array_equal(e, _label_edges_before(want, c, 0.85, 3))
+    # the general path (k >= 128 labels) gives no bytes and the same filter
+    big, nb = mode_filter_bytes(lab, 200, 5, mask=mask)
+    assert nb is None and np.array_equal(big, mode_filter(lab, 200, 5, mask=mask))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_grana_labels_on_the_even_box_equal_the_whole_image(seed):
+    """_leftovers labels the free pixels' box (corner at even coordinates): the same blobs."""
+    from perception.segment import _even_box
+    rng = np.random.default_rng(seed)
+    h, w = 121 + seed, 160 + 3 * seed
+    m = np.zeros((h, w), bool)
+    y0, x0 = 7 + seed, 5 + 2 * seed                       # odd and even corners
+    blob = cv2.GaussianBlur(rng.random((60, 90)).astype(np.float32), (0, 0), 1.2)
+    m[y0:y0 + 60, x0:x0 + 90] = blob > np.quantile(blob, 0.7)
+    n, lab, st, _ = _cc_stats(m.view(np.uint8), 8)
+    b = _even_box(m)
+    assert b[0] % 2 == 0 and b[2] % 2 == 0
+    n2, lab2, st2, _ = _cc_stats(np.ascontiguousarray(m[b[0]:b[1], b[2]:b[3]]).view(np.uint8), 8)
+    assert n2 == n > 3
+    assert np.array_equal(lab2, lab[b[0]:b[1], b[2]:b[3]])
+    assert np.array_equal(st2[1:, cv2.CC_STAT_AREA], st[1:, cv2.CC_STAT_AREA])
+
+
+@pytest.mark.parametrize("k", [2, 5, 24])
+def test_cluster_label_bytes_equal_the_labels(k):
+    """The table path's byte labels (several row strips, back-facing normals patched) are
+    the int32 labels as bytes, and the mode filter reads them as it reads the labels."""
+    from perception.cluster import _cluster_normals, _nearest_center_bytes, mode_filter_bytes
+    rng = np.random.default_rng(k)
+    v = rng.normal(size=(230, 310, 3)).astype(np.float32)
+    v[:120, :, 2] = -np.abs(v[:120, :, 2])
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    v[rng.random(v.shape[:2]) < 0.1] = np.nan
+    c = rng.normal(size=(k, 3))
+    c[:, 2] = -np.abs(c[:, 2])
+    c /= np.linalg.norm(c, axis=1)[:, None]
+    lab, b8 = _nearest_center_bytes(v, c)
+    assert np.array_equal(lab, nearest_center(v, c))
+    assert b8 is not None and np.array_equal(b8, lab.astype(np.uint8))
+    assert (v[..., 2] > 0).sum() > 1000                 # back-facing ones were patched
+    mask = rng.random(lab.shape) > 0.2
+    assert all(np.array_equal(x, y) for x, y in zip(
+        mode_filter_bytes(lab, k, 5, mask, labels_u8=b8), mode_filter_bytes(lab, k, 5, mask)))
+    n = np.zeros((160, 220, 3), np.float32)
+    n[:, :110] = (0.0, 0.0, -1.0)
+    n[:, 110:] = (0.0, -0.7071, -0.7071)
+    n[80:, :] = (0.7071, 0.0, -0.7071)
+    n += 0.03 * rng.normal(size=n.shape).astype(np.float32)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    n[rng.random(n.shape[:2]) < 0.05] = np.nan
+    cl, nb = _cluster_normals(n, seed=0)
+    assert len(cl.centers) >= 3
+    assert np.array_equal(cl.labels, cluster_normals(n, seed=0).labels)
+    assert nb is not None and np.array_equal(nb, cl.labels.astype(np.uint8))
