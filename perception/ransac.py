@@ -553,24 +553,19 @@ def _canonical_ties(dist: np.ndarray, nb: np.ndarray) -> None:
     if k < 2:
         return
     eq = dist[:, 1:] == dist[:, :-1]  # (n, k - 1): runs of equal distances are contiguous
-    rows = np.flatnonzero(eq.any(axis=1))
+    # only rows with an equal pair out of index order change
+    rows = np.flatnonzero((eq & (nb[:, 1:] < nb[:, :-1])).any(axis=1))
     if len(rows) == 0:
         return
-    sub, eq = nb[rows], eq[rows]
-    # odd-even transposition sort restricted to equal neighbours (runs are short: a few
-    # passes; k passes at most)
-    for _ in range(k):
-        changed = False
-        for par in (0, 1):
-            a, b, e = sub[:, par:k - 1:2], sub[:, par + 1:k:2], eq[:, par:k - 1:2]
-            s = e & (b < a)
-            if s.any():
-                changed = True
-                lo_, hi_ = np.where(s, b, a), np.where(s, a, b)
-                sub[:, par:k - 1:2], sub[:, par + 1:k:2] = lo_, hi_
-        if not changed:
-            break
-    nb[rows] = sub
+    # sort each such row by (run of equal distances, index): the runs ascend with the
+    # distances, so one integer sort of run * n + index per row orders every run by index
+    n = int(nb[rows].max()) + 1
+    key = np.zeros((len(rows), k), dtype=np.int64)
+    np.cumsum(~eq[rows], axis=1, out=key[:, 1:])
+    key *= n
+    key += nb[rows]
+    key.sort(axis=1)
+    nb[rows] = key % n
 
 
 def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1,

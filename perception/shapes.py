@@ -251,13 +251,15 @@ def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals:
     # so that scoring C candidates on M points costs a few (M, C) products.
     pp = np.einsum("ij,ij->i", points, points)[:, None]
     npnt = np.einsum("ij,ij->i", normals, points)[:, None]
+    # -2 p (spheres) or 2 p (cylinders): (+-2 p).c is +-2 (p.c) to the last bit (a power
+    # of two scales every product and sum exactly), one pass over (M, C) less
+    p2 = points * (-2.0 if kind == "sphere" else 2.0)
     step = max(1, chunk // m)
     for i in range(0, len(prm), step):
         q = prm[i:i + step]
         if kind == "sphere":
             c, r = q[:, :3], q[:, 3]
-            rad = _outer3(points, c)  # in place: |p - c| = sqrt(|p|^2 - 2 p.c + |c|^2)
-            rad *= -2.0
+            rad = _outer3(p2, c)  # in place: |p - c| = sqrt(|p|^2 - 2 p.c + |c|^2)
             rad += pp
             rad += np.einsum("ij,ij->i", c, c)
             np.maximum(rad, 0.0, out=rad)
@@ -265,15 +267,16 @@ def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals:
             ndv = _outer3(normals, c)  # |n.(p - c)|
             np.subtract(npnt, ndv, out=ndv)
             np.abs(ndv, out=ndv)
-            ok = np.abs(rad - r) < eps_m
+            dr = np.subtract(rad, r)  # |rad - r| < eps
+            np.abs(dr, out=dr)
+            ok = dr < eps_m
             rad *= cos_alpha
             ok &= ndv >= rad
         else:  # in place, in the order of the expressions in the comments (same values)
             a, c, r = q[:, :3], q[:, 3:6], q[:, 6]
             t = _outer3(points, a)  # t = p.a - c.a
             t -= np.einsum("ij,ij->i", c, a)
-            v2 = _outer3(points, c)  # v2 = |p|^2 - 2 p.c + |c|^2
-            v2 *= 2.0
+            v2 = _outer3(p2, c)  # v2 = |p|^2 - 2 p.c + |c|^2
             np.subtract(pp, v2, out=v2)
             v2 += np.einsum("ij,ij->i", c, c)
             rad = t * t  # rad = sqrt(max(v2 - t^2, 0))
