@@ -18,7 +18,9 @@ The method, as implemented here:
    agree within ``epsilon_m`` and ``alpha_deg``.
 3. **Subset scoring** (§4.5): candidates are scored on a random subset of the
    remaining points (compatible points: distance < epsilon and normal deviation
-   < alpha), the score extrapolated to all points; the best few are then scored
+   < alpha), the score extrapolated to all points -- first on its first eighth, then
+   on all of it for the candidates whose confidence interval (two binomial sigmas)
+   overlaps the best candidate's; the best few are then scored
    on all remaining points as the largest connected component of their inliers
    on a bitmap of the shape's domain with cell size ``beta_m`` (§4.4), so that
    coplanar but separate patches stay apart -- in order of their estimates, until
@@ -75,6 +77,11 @@ fit_cylinder = S.fit_cylinder
 
 #: Size of the minimal sets (three oriented points for every primitive).
 MINIMAL_SET = 3
+
+#: Binomial sigmas on either side of the small-subset estimates: a candidate is scored on
+#: the larger subset only when its estimate plus this many sigmas reaches the best one's
+#: less this many (``inf``: every ranked candidate is).
+_REFINE_SIGMAS = 2.0
 
 
 @dataclass(frozen=True)
@@ -1166,6 +1173,19 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         np.add.at(level_draws, lev - 1, 1.0)
         if len(sets):
             p3, n3 = _rows(pts, sets), _rows(nrm, sets)
+            # subset scoring in two stages: a small subset ranks every candidate, the best
+            # few are scored again on the larger subset -- only those whose small-subset
+            # estimate plus two binomial sigmas reaches the best lower bound known (of this
+            # batch's estimates less two sigmas, and of the pool's), as Schnabel et al.
+            # refine only candidates whose confidence interval overlaps the best one's; the
+            # others enter the pool with the small subset's estimate (rescored on a new
+            # subset after every extraction)
+            staged = []
+            best_lo = 0.0
+            if len(pool_score):
+                lo_pool = np.where(pool_exact >= 0, pool_exact, pool_score - _REFINE_SIGMAS * np.sqrt(
+                    np.maximum(pool_score, 1.0) * n_alive / len(subset)))
+                best_lo = float(lo_pool.max())
             for kind in kinds:
                 if kind == "plane":
                     cand, good = S.plane_candidates(p3, n3, cos_a)
@@ -1178,8 +1198,6 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 cand = cand[good]
                 kid = kind_id[kind]
                 gsets, glev = sets[good], lev[good]
-                # subset scoring in two stages: a small subset ranks every candidate, the
-                # best few are scored again on the larger subset
                 raw1 = score_on("small", small, kid, cand)
                 sc1 = raw1 * (n_alive / len(small))
                 np.add.at(level_score, glev - 1, sc1 / n_alive)
@@ -1187,12 +1205,17 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 top_c = top_c[sc1[top_c] > 0]
                 if len(top_c) == 0:
                     continue
-                cand, gsets, glev = cand[top_c], gsets[top_c], glev[top_c]
-                # the count on the subset: small's (its first points) plus the rest's
-                raw = raw1[top_c]
+                sig1 = _REFINE_SIGMAS * np.sqrt(np.maximum(sc1[top_c], 1.0) * n_alive / len(small))
+                best_lo = max(best_lo, float(np.max(sc1[top_c] - sig1)))
+                staged.append((kid, cand[top_c], gsets[top_c], glev[top_c], raw1[top_c], sc1[top_c], sig1))
+            for kid, cand, gsets, glev, raw1, sc1, sig1 in staged:
+                sc = sc1.copy()
                 if len(rest):
-                    raw = raw + score_on("rest", rest, kid, cand)
-                sc = raw * (n_alive / len(subset))
+                    near = np.flatnonzero(sc1 + sig1 >= best_lo)
+                    if len(near):
+                        # the count on the subset: small's (its first points) plus the rest's
+                        raw = raw1[near] + score_on("rest", rest, kid, cand[near])
+                        sc[near] = raw * (n_alive / len(subset))
                 keep_c = sc > 0
                 cpad = np.zeros((int(keep_c.sum()), 7))
                 cpad[:, :cand.shape[1]] = cand[keep_c]

@@ -649,3 +649,31 @@ def test_detection_does_not_depend_on_the_point_order(scene):
     for sa, sb in zip(a.shapes, b.shapes):
         assert np.array_equal(np.sort(perm[sb.indices]), sa.indices)
         assert np.allclose(sa.params, sb.params, rtol=1e-9, atol=1e-12)
+
+
+def test_count_compatible_prescaled_products_are_the_scaled_products():
+    # count_compatible takes (+-2 p).c for +-2 (p.c): a power of two scales every product
+    # and sum exactly, so the counts are those of the scaled product to the last bit
+    rng = np.random.default_rng(14)
+    for m, c in ((1, 1), (7, 3), (3000, 48), (375, 150)):
+        p = rng.normal([0, 0, 1], 0.3, (m, 3))
+        q = rng.normal([0, 0, 1], 0.3, (c, 3))
+        for f in (-2.0, 2.0):
+            assert np.array_equal(S._outer3(p * f, q), f * S._outer3(p, q))
+
+
+def test_larger_subset_only_for_candidates_near_the_best_finds_the_same_shapes(scene, monkeypatch):
+    # Candidates whose small-subset interval misses the best one's skip the larger subset
+    # (they enter the pool with the small subset's estimate); scoring every ranked
+    # candidate on it (sigmas = inf) finds the same shapes.
+    import perception.ransac as R
+    pts = scene[0]
+    a = detect_shapes(pts, seed=3)
+    monkeypatch.setattr(R, "_REFINE_SIGMAS", float("inf"))
+    b = detect_shapes(pts, seed=3)
+    assert sorted(s.kind for s in a.shapes) == sorted(s.kind for s in b.shapes)
+    for sa in a.shapes:
+        sb = min((s for s in b.shapes if s.kind == sa.kind),
+                 key=lambda s: float(np.abs(s.params - sa.params).sum()))
+        assert np.allclose(sa.params, sb.params, atol=2e-3)
+        assert abs(sa.n_points - sb.n_points) <= 0.02 * sb.n_points
