@@ -1323,9 +1323,20 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         gathered.clear()
         exact_comp.clear()
         pool_exact = np.full(len(pool_score), -1.0)
+        # the pool on the new subset, in the same two stages as a batch: every candidate on
+        # its first eighth, the larger subset for those whose interval overlaps the best's
+        n_alive = len(alive_idx)
+        raw1 = np.zeros(len(pool_score))
         for kid in np.unique(pool_kind):
-            m = pool_kind == kid
-            pool_score[m] = score_on("subset", subset, kid, pool_params[m]) * (len(alive_idx) / len(subset))
+            m = np.flatnonzero(pool_kind == kid)
+            raw1[m] = score_on("small", small, kid, pool_params[m])
+        pool_score = raw1 * (n_alive / len(small))
+        if len(rest) and len(pool_score):
+            sig1 = _REFINE_SIGMAS * np.sqrt(np.maximum(pool_score, 1.0) * n_alive / len(small))
+            near = pool_score + sig1 >= float(np.max(pool_score - sig1))
+            for kid in np.unique(pool_kind[near]):
+                m = np.flatnonzero(near & (pool_kind == kid))
+                pool_score[m] = (raw1[m] + score_on("rest", rest, kid, pool_params[m])) * (n_alive / len(subset))
     return shapes, total_draws
 
 
