@@ -18,7 +18,7 @@ pyransac3d with our epsilon as ``thresh`` and ``maxIteration=1000`` (its default
 
 Usage::
 
-    .venv/bin/python bench/ransac_vs_peers.py [--runs 3] [--quick]
+    .venv/bin/python bench/ransac_vs_peers.py [--runs 3] [--quick] [--cut-out-only]
 
 Needs the ``bench`` extra (``pip install -e '.[bench]'``); Open3D 0.20 imports
 only with Debian's ``libusb-1.0-0`` installed (``apt-get install libusb-1.0-0``).
@@ -297,6 +297,17 @@ def print_sweep(n):
           ("" if not st["missed"] else "; missed: " + "; ".join(st["missed"])))
 
 
+def print_table(rows, head, runs):
+    widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
+    print(fmt_row(head, widths))
+    print("-+-".join("-" * w for w in widths))
+    for r in rows:
+        print(fmt_row(r, widths))
+    print(f"\n(one core: OMP/BLAS/OpenCV threads = 1; median of {runs} runs, seeds 0..{runs - 1}; "
+          f"pyransac3d planes and in-scene fits 1 run; 'cpu ms' = process time, less sensitive to a "
+          f"loaded machine; 'peer/ours cpu' is the ratio to judge speed by)")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=3)
@@ -311,6 +322,8 @@ def main(argv=None):
                     help="shuffle the real scans' rows with this seed first (point-order robustness)")
     ap.add_argument("--real-default-only", action="store_true",
                     help="the real-scan seed table for the default setting only")
+    ap.add_argument("--cut-out-only", action="store_true",
+                    help="only the cut-out cylinder and sphere rows against pyransac3d (no sweep)")
     args = ap.parse_args(argv)
     if args.real_only:
         settings = REAL_SETTINGS[:1] if args.real_default_only else REAL_SETTINGS
@@ -338,6 +351,8 @@ def main(argv=None):
                    ("synth cube on table, 1.4 m", [SynthObject("cube", (0.2,))], 1.4)]
     if args.quick:
         plane_cases = plane_cases[:1]
+    if args.cut_out_only:
+        plane_cases = []
     for name, objs, dist in plane_cases:
         pts, truth = synth_cloud(objs, dist)
         tp = truth_planes(truth)
@@ -365,7 +380,7 @@ def main(argv=None):
 
     # ---- real multi-plane: the printer box (3 faces visible)
     path = REAL / "pyransac3d" / "caixa.ply"
-    if path.exists():
+    if path.exists() and not args.cut_out_only:
         from perception.io import load_scan
         pts = load_scan(path).points_m.reshape(-1, 3)
         t_ours, res = median_time(lambda r: ours_planes(pts, r, 250, merge=True), runs, "caixa-ours")
@@ -383,7 +398,7 @@ def main(argv=None):
 
     # ---- real curved: the pyransac3d tub (caixa6) and the PCL mug scene
     tub = REAL / "pyransac3d" / "caixa6.ply"
-    if tub.exists() and not args.quick:
+    if tub.exists() and not (args.quick or args.cut_out_only):
         import pyransac3d as pyrsc
         from perception.cloud import segment_cloud
         from perception.io import load_scan
@@ -411,7 +426,7 @@ def main(argv=None):
             "r " + ", ".join(f"{x * 1e3:.0f}" for x, _ in res_py) + " mm; pts "
             + ", ".join(str(n) for _, n in res_py))
     mug = REAL / "pcl" / "table_scene_mug_stereo_textured.pcd"
-    if mug.exists() and not args.quick:
+    if mug.exists() and not (args.quick or args.cut_out_only):
         from perception.io import load_scan
         org = load_scan(mug).points_m
 
@@ -432,7 +447,7 @@ def main(argv=None):
               ("synth sphere r=100 mm, 1.0 m (cut out)", [SynthObject("sphere", (0.1,))], 1.0, "sphere", True),
               ("synth cylinder r=60 mm on table, 1.0 m", [SynthObject("cylinder", (0.06, 0.2))], 1.0, "cylinder", False),
               ("synth sphere r=100 mm on table, 1.0 m", [SynthObject("sphere", (0.1,))], 1.0, "sphere", False)]
-    if args.quick:
+    if args.quick or args.cut_out_only:
         curved = curved[:2]
     for name, objs, dist, kind, cut in curved:
         pts, truth = synth_cloud(objs, dist, cut_out=cut)
@@ -468,6 +483,8 @@ def main(argv=None):
             f"{t_py / t_ours:.1f}", "1 shape", e_py)
 
     # ---- 300k points on one core
+    if args.cut_out_only:
+        return print_table(rows, head, runs)
     from tests.test_ransac import cylinder_patch, plane_patch, sphere_cap  # generated clouds
     rng = np.random.default_rng(0)
     big = np.concatenate([plane_patch(rng, [0, 0.25, 1.3], [0, -0.6, -0.8], (0.5, 0.4), 240_000),
@@ -484,14 +501,7 @@ def main(argv=None):
         f"normals {tm.get('normals', 0):.0f} ms, ransac {tm.get('ransac', 0):.0f} ms")
     add(case, "ours, normals given", t_given, "big-n", "-", ",".join(kinds), "target <= 1500 ms")
 
-    widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
-    print(fmt_row(head, widths))
-    print("-+-".join("-" * w for w in widths))
-    for r in rows:
-        print(fmt_row(r, widths))
-    print(f"\n(one core: OMP/BLAS/OpenCV threads = 1; median of {runs} runs, seeds 0..{runs - 1}; "
-          f"pyransac3d planes and in-scene fits 1 run; 'cpu ms' = process time, less sensitive to a "
-          f"loaded machine; 'peer/ours cpu' is the ratio to judge speed by)")
+    print_table(rows, head, runs)
 
     if args.sweep:
         print_sweep(args.sweep)
