@@ -547,7 +547,9 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
         v = p - x[:3]
         rad = np.sqrt(np.einsum("ij,ij->i", v, v))
         jac = np.empty((len(p), 4))
-        np.divide(v, -np.maximum(rad, _TINY)[:, None], out=jac[:, :3])
+        m = -np.maximum(rad, _TINY)
+        for j in range(3):  # column by column: the same quotients, without a broadcast loop of three
+            np.divide(v[:, j], m, out=jac[:, j])
         jac[:, 3] = -1.0
         return rad - x[3], jac
 
