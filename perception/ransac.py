@@ -18,7 +18,9 @@ The method, as implemented here:
    agree within ``epsilon_m`` and ``alpha_deg``.
 3. **Subset scoring** (§4.5): candidates are scored on a random subset of the
    remaining points (compatible points: distance < epsilon and normal deviation
-   < alpha), the score extrapolated to all points; the best few are then scored
+   < alpha), the score extrapolated to all points -- first on its first eighth, then
+   on all of it for the candidates whose confidence interval (two binomial sigmas)
+   overlaps the best candidate's; the best few are then scored
    on all remaining points as the largest connected component of their inliers
    on a bitmap of the shape's domain with cell size ``beta_m`` (§4.4), so that
    coplanar but separate patches stay apart -- in order of their estimates, until
@@ -75,6 +77,11 @@ fit_cylinder = S.fit_cylinder
 
 #: Size of the minimal sets (three oriented points for every primitive).
 MINIMAL_SET = 3
+
+#: Binomial sigmas on either side of the small-subset estimates: a candidate is scored on
+#: the larger subset only when its estimate plus this many sigmas reaches the best one's
+#: less this many (``inf``: every ranked candidate is).
+_REFINE_SIGMAS = 2.0
 
 
 @dataclass(frozen=True)
@@ -553,24 +560,19 @@ def _canonical_ties(dist: np.ndarray, nb: np.ndarray) -> None:
     if k < 2:
         return
     eq = dist[:, 1:] == dist[:, :-1]  # (n, k - 1): runs of equal distances are contiguous
-    rows = np.flatnonzero(eq.any(axis=1))
+    # only rows with an equal pair out of index order change
+    rows = np.flatnonzero((eq & (nb[:, 1:] < nb[:, :-1])).any(axis=1))
     if len(rows) == 0:
         return
-    sub, eq = nb[rows], eq[rows]
-    # odd-even transposition sort restricted to equal neighbours (runs are short: a few
-    # passes; k passes at most)
-    for _ in range(k):
-        changed = False
-        for par in (0, 1):
-            a, b, e = sub[:, par:k - 1:2], sub[:, par + 1:k:2], eq[:, par:k - 1:2]
-            s = e & (b < a)
-            if s.any():
-                changed = True
-                lo_, hi_ = np.where(s, b, a), np.where(s, a, b)
-                sub[:, par:k - 1:2], sub[:, par + 1:k:2] = lo_, hi_
-        if not changed:
-            break
-    nb[rows] = sub
+    # sort each such row by (run of equal distances, index): the runs ascend with the
+    # distances, so one integer sort of run * n + index per row orders every run by index
+    n = int(nb[rows].max()) + 1
+    key = np.zeros((len(rows), k), dtype=np.int64)
+    np.cumsum(~eq[rows], axis=1, out=key[:, 1:])
+    key *= n
+    key += nb[rows]
+    key.sort(axis=1)
+    nb[rows] = key % n
 
 
 def _tied_knn_pca(tree, p: np.ndarray, q: np.ndarray, k: int, workers: int = 1,
@@ -1171,6 +1173,19 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         np.add.at(level_draws, lev - 1, 1.0)
         if len(sets):
             p3, n3 = _rows(pts, sets), _rows(nrm, sets)
+            # subset scoring in two stages: a small subset ranks every candidate, the best
+            # few are scored again on the larger subset -- only those whose small-subset
+            # estimate plus two binomial sigmas reaches the best lower bound known (of this
+            # batch's estimates less two sigmas, and of the pool's), as Schnabel et al.
+            # refine only candidates whose confidence interval overlaps the best one's; the
+            # others enter the pool with the small subset's estimate (rescored on a new
+            # subset after every extraction)
+            staged = []
+            best_lo = 0.0
+            if len(pool_score):
+                lo_pool = np.where(pool_exact >= 0, pool_exact, pool_score - _REFINE_SIGMAS * np.sqrt(
+                    np.maximum(pool_score, 1.0) * n_alive / len(subset)))
+                best_lo = float(lo_pool.max())
             for kind in kinds:
                 if kind == "plane":
                     cand, good = S.plane_candidates(p3, n3, cos_a)
@@ -1183,8 +1198,6 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 cand = cand[good]
                 kid = kind_id[kind]
                 gsets, glev = sets[good], lev[good]
-                # subset scoring in two stages: a small subset ranks every candidate, the
-                # best few are scored again on the larger subset
                 raw1 = score_on("small", small, kid, cand)
                 sc1 = raw1 * (n_alive / len(small))
                 np.add.at(level_score, glev - 1, sc1 / n_alive)
@@ -1192,12 +1205,17 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 top_c = top_c[sc1[top_c] > 0]
                 if len(top_c) == 0:
                     continue
-                cand, gsets, glev = cand[top_c], gsets[top_c], glev[top_c]
-                # the count on the subset: small's (its first points) plus the rest's
-                raw = raw1[top_c]
+                sig1 = _REFINE_SIGMAS * np.sqrt(np.maximum(sc1[top_c], 1.0) * n_alive / len(small))
+                best_lo = max(best_lo, float(np.max(sc1[top_c] - sig1)))
+                staged.append((kid, cand[top_c], gsets[top_c], glev[top_c], raw1[top_c], sc1[top_c], sig1))
+            for kid, cand, gsets, glev, raw1, sc1, sig1 in staged:
+                sc = sc1.copy()
                 if len(rest):
-                    raw = raw + score_on("rest", rest, kid, cand)
-                sc = raw * (n_alive / len(subset))
+                    near = np.flatnonzero(sc1 + sig1 >= best_lo)
+                    if len(near):
+                        # the count on the subset: small's (its first points) plus the rest's
+                        raw = raw1[near] + score_on("rest", rest, kid, cand[near])
+                        sc[near] = raw * (n_alive / len(subset))
                 keep_c = sc > 0
                 cpad = np.zeros((int(keep_c.sum()), 7))
                 cpad[:, :cand.shape[1]] = cand[keep_c]
@@ -1305,9 +1323,20 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         gathered.clear()
         exact_comp.clear()
         pool_exact = np.full(len(pool_score), -1.0)
+        # the pool on the new subset, in the same two stages as a batch: every candidate on
+        # its first eighth, the larger subset for those whose interval overlaps the best's
+        n_alive = len(alive_idx)
+        raw1 = np.zeros(len(pool_score))
         for kid in np.unique(pool_kind):
-            m = pool_kind == kid
-            pool_score[m] = score_on("subset", subset, kid, pool_params[m]) * (len(alive_idx) / len(subset))
+            m = np.flatnonzero(pool_kind == kid)
+            raw1[m] = score_on("small", small, kid, pool_params[m])
+        pool_score = raw1 * (n_alive / len(small))
+        if len(rest) and len(pool_score):
+            sig1 = _REFINE_SIGMAS * np.sqrt(np.maximum(pool_score, 1.0) * n_alive / len(small))
+            near = pool_score + sig1 >= float(np.max(pool_score - sig1))
+            for kid in np.unique(pool_kind[near]):
+                m = np.flatnonzero(near & (pool_kind == kid))
+                pool_score[m] = (raw1[m] + score_on("rest", rest, kid, pool_params[m])) * (n_alive / len(subset))
     return shapes, total_draws
 
 
