@@ -331,10 +331,14 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
     return sums / counts[:, None], inverse
 
 
-def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None):
+def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
+                max_cells: int = 1 << 25):
     """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
     ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``.
-    ``p_min_m``: the column minima of ``p`` when known (metres)."""
+    ``p_min_m``: the column minima of ``p`` when known (metres).  Grids of up to
+    ``max_cells`` cells are indexed through a dense occupancy table (one scatter, one
+    scan, one gather: no sort); larger ones by one sort of the keys.  Both give the
+    same arrays."""
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
     inv = 1.0 / voxel_m
     # one contiguous column at a time (p is (N, 3) rows): >= 1, truncation is floor
@@ -345,10 +349,26 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
     key += j
     key *= dims[2]
     key += k
+    total = int(np.prod(dims))
+    if total <= max_cells:
+        # np.unique(return_inverse, return_counts) through the table: the occupied cells
+        # in key order are the set entries of a boolean table (zeroed on allocation: only
+        # the pages of occupied cells are touched); a table of their ranks, read at every
+        # point's key, is the inverse (its other entries are never read)
+        occ = np.zeros(total, dtype=bool)
+        occ[key] = True
+        uniq = np.flatnonzero(occ)
+        del occ
+        rank = np.empty(total, dtype=np.int64)
+        rank[uniq] = np.arange(len(uniq))
+        inverse = rank[key]
+        del rank
+        counts = np.bincount(inverse, minlength=len(uniq))
+        return lo, dims, uniq, inverse, counts
     # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
     # (the key shifted up with the point's index below it: about 2.5 times faster than
     # an argsort) when both fit into 63 bits
-    sk, order = _sort_keys(key, int(np.prod(dims)))
+    sk, order = _sort_keys(key, total)
     new = np.empty(len(sk), dtype=bool)
     new[:1] = True
     np.not_equal(sk[1:], sk[:-1], out=new[1:])
@@ -408,8 +428,9 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     r = [p[:, j] - centre[j] for j in range(3)]
     mom = np.empty((v, 10))
     mom[:, 0] = counts
+    buf = np.empty(len(p))  # one buffer for the products
     for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
-        w = r[ax[0]] if len(ax) == 1 else r[ax[0]] * r[ax[1]]
+        w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
         mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
     reduced = mom[:, 1:4] / counts[:, None] + centre
     block = _block_sums(uniq, dims, mom)
@@ -441,35 +462,48 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     return reduced, inverse, normals
 
 
-def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25) -> np.ndarray:
+def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25,
+                chunk: int = 4096) -> np.ndarray:
     """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel.
 
     ``uniq`` are the sorted linear keys of the occupied voxels of a grid of ``dims``
     (with a free layer on every side); a sparse (V x V) neighbour matrix times the
     moments (27 stored entries a row, zeros for empty neighbours).  The dense look-up
     table is allocated zeroed (calloc: only the pages next to occupied voxels are ever
-    touched); id + 1, 0 = empty.
+    touched); id + 1, 0 = empty.  The matrix's index and value arrays are filled
+    ``chunk`` voxels at a time (the temporaries stay in cache).
     """
     v = len(uniq)
     offs = np.array([(a * dims[1] + b) * dims[2] + c
                      for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
     total = int(np.prod(dims))
-    nk = uniq[:, None] + offs[None, :]                                   # (V, 27), row order
+    itype = np.int32 if 27 * v < 2 ** 31 else np.int64
+    # all 27 entries of every row, empty neighbours as explicit zeros: no compaction of
+    # the (V, 27) arrays (their boolean indexing cost more than the zeros' products)
+    ids = np.empty((v, 27), dtype=itype)
+    data = np.empty((v, 27))
+    table = None
     if total <= max_cells:
         table = np.zeros(total, dtype=np.int32)
         table[uniq] = np.arange(1, v + 1, dtype=np.int32)
-        ids = table[nk] - 1
-    else:
-        ids = np.minimum(np.searchsorted(uniq, nk), v - 1)
-        ids[uniq[ids] != nk] = -1
+    for c0 in range(0, v, chunk):
+        nk = uniq[c0:c0 + chunk, None] + offs[None, :]                   # (c, 27), row order
+        if table is not None:
+            t = table[nk]
+            np.not_equal(t, 0, out=data[c0:c0 + chunk])
+            t -= 1
+        else:
+            t = np.minimum(np.searchsorted(uniq, nk), v - 1)
+            ok = uniq[t] == nk
+            data[c0:c0 + chunk] = ok
+            t[~ok] = 0
+            t += 1
+            t -= 1
+        np.maximum(t, 0, out=ids[c0:c0 + chunk])
+    del table
     from scipy.sparse import csr_matrix
-    # all 27 entries of every row, empty neighbours as explicit zeros: no compaction of
-    # the (V, 27) arrays (their boolean indexing cost more than the zeros' products)
-    data = (ids >= 0).astype(np.float64).ravel()
-    np.maximum(ids, 0, out=ids)
-    itype = np.int32 if 27 * v < 2 ** 31 else np.int64
     indptr = np.arange(0, 27 * v + 1, 27, dtype=itype)
-    adj = csr_matrix((data, ids.astype(itype, copy=False).ravel(), indptr), shape=(v, v))
+    adj = csr_matrix((data.ravel(), ids.ravel(), indptr), shape=(v, v))
     return adj @ mom
 
 
@@ -1052,14 +1086,16 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if inverse is not None:
         # Every input point takes its voxel's shape if it lies within epsilon of it;
         # each shape is then refitted on all of its points.
-        lab_vox = lab_local[inverse]
         lab_clean = np.full(len(pts_all), -1, dtype=np.int64)
         nrm_clean = _rows(nrm, inverse)
         out = []
-        # the points of every voxel label, by one stable sort of the labels
-        small_lab = lab_vox.astype(np.int16) if len(shapes_local) < 32000 else lab_vox
-        by_lab = np.argsort(small_lab, kind="stable")  # radix sort on int16
-        bounds = np.searchsorted(lab_vox[by_lab], np.arange(-1, len(shapes_local) + 1))
+        # the points of every voxel label, by one stable sort of the labels (a radix sort
+        # on int16), each label's run from the label counts
+        lab_vox = (lab_local.astype(np.int16) if len(shapes_local) < 32000 else lab_local)[inverse]
+        by_lab = np.argsort(lab_vox, kind="stable")
+        bounds = np.zeros(len(shapes_local) + 2, dtype=np.int64)
+        np.cumsum(np.bincount(lab_vox + 1, minlength=len(shapes_local) + 1), out=bounds[1:])
+        identity = len(keep) == n_in  # keep is then arange(n_in)
         for i, sh in enumerate(shapes_local):
             cand = by_lab[bounds[i + 1]:bounds[i + 2]]
             pc = _rows(pts_all, cand)
@@ -1074,7 +1110,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                 continue
             lab_clean[idx] = len(out)
             pin = np.take(pc, sel, axis=0)
-            out.append(replace(_make_shape(sh.kind, sh.params, None, pin, None), indices=keep[idx]))
+            out.append(replace(_make_shape(sh.kind, sh.params, None, pin, None),
+                               indices=idx if identity else keep[idx]))
         out_shapes = tuple(out)
         timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
     else:
