@@ -381,7 +381,8 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
 
 
 def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
-                             return_residual: bool = False, tree_out: list | None = None):
+                             return_residual: bool = False, tree_out: list | None = None,
+                             block_out: list | None = None):
     """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
 
     The normal of a voxel is the smallest principal axis of every input point in its
@@ -408,6 +409,8 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     tree_out : list or None
         When a list, the kd-tree of the voxel means built for the edge normals (or None
         when none was needed) is appended to it, for the caller to reuse.
+    block_out : list or None
+        When a list, the voxels' block matrix (:func:`_block_matrix`) is appended to it.
 
     Returns
     -------
@@ -433,7 +436,11 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
         mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
     reduced = mom[:, 1:4] / counts[:, None] + centre
-    block = _block_sums(uniq, dims, mom)
+    adj = _block_matrix(uniq, dims)
+    block = adj @ mom
+    if block_out is not None:
+        block_out.append(adj)
+    del adj
     cnt = np.maximum(block[:, 0], 1.0)
     mx, my, mz = block[:, 1] / cnt, block[:, 2] / cnt, block[:, 3] / cnt
     lam, normals = _smallest_eigvec(block[:, 4] / cnt - mx * mx, block[:, 5] / cnt - mx * my,
@@ -464,7 +471,13 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
 
 def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25,
                 chunk: int = 4096) -> np.ndarray:
-    """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel.
+    """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel
+    (:func:`_block_matrix` times ``mom``)."""
+    return _block_matrix(uniq, dims, max_cells, chunk) @ mom
+
+
+def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, chunk: int = 4096):
+    """The (V x V) 0/1 matrix of the 3 x 3 x 3 voxel blocks (scipy CSR, 27 entries a row).
 
     ``uniq`` are the sorted linear keys of the occupied voxels of a grid of ``dims``
     (with a free layer on every side); a sparse (V x V) neighbour matrix times the
@@ -503,8 +516,7 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     del table
     from scipy.sparse import csr_matrix
     indptr = np.arange(0, 27 * v + 1, 27, dtype=itype)
-    adj = csr_matrix((data.ravel(), ids.ravel(), indptr), shape=(v, v))
-    return adj @ mom
+    return csr_matrix((data.ravel(), ids.ravel(), indptr), shape=(v, v))
 
 
 def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
@@ -996,10 +1008,15 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     vox_nrm = None
     cluster_spacing = None
     vox_tree: list = []
+    vox_block: list = []
     pts = pts_all
     target = prm.max_points
     if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
         target = min(target, max(1000, int(len(pts_all) * prm.shape_voxels / prm.min_points)))
+    if set(prm.kinds) == {"plane"} and nrm_all is None and len(pts_all) > prm.max_points:
+        # planes only: a voxel block's normal does not blur with the voxel size on a
+        # plane, so the voxels need only keep PLANE_SHAPE_VOXELS of a smallest shape
+        target = min(target, max(1000, int(len(pts_all) * PLANE_SHAPE_VOXELS / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
         p_min = _cmin(pts_all)
         ext = np.maximum(_cmax(pts_all) - p_min, 1e-6)
@@ -1012,7 +1029,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
         if nrm_all is None:
             pts, inverse, vox_nrm, vox_res = voxel_downsample_normals(
-                pts_all, voxel, grid, prm.k_normals, return_residual=True, tree_out=vox_tree)
+                pts_all, voxel, grid, prm.k_normals, return_residual=True, tree_out=vox_tree,
+                block_out=vox_block)
         else:  # given normals: the voxel means only
             inverse, counts = grid[3], grid[4]
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
@@ -1086,32 +1104,12 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if inverse is not None:
         # Every input point takes its voxel's shape if it lies within epsilon of it;
         # each shape is then refitted on all of its points.
-        lab_clean = np.full(len(pts_all), -1, dtype=np.int64)
         nrm_clean = _rows(nrm, inverse)
-        out = []
-        # the points of every voxel label, by one stable sort of the labels (a radix sort
-        # on int16), each label's run from the label counts
-        lab_vox = (lab_local.astype(np.int16) if len(shapes_local) < 32000 else lab_local)[inverse]
-        by_lab = np.argsort(lab_vox, kind="stable")
-        bounds = np.zeros(len(shapes_local) + 2, dtype=np.int64)
-        np.cumsum(np.bincount(lab_vox + 1, minlength=len(shapes_local) + 1), out=bounds[1:])
         identity = len(keep) == n_in  # keep is then arange(n_in)
-        for i, sh in enumerate(shapes_local):
-            cand = by_lab[bounds[i + 1]:bounds[i + 2]]
-            pc = _rows(pts_all, cand)
-            if sh.kind == "plane":
-                dist = pc @ sh.params[:3] + sh.params[3]
-            else:
-                dist, _ = S.residuals(sh.kind, sh.params, pc, None)
-            ok = np.abs(dist) < prm.epsilon_m
-            sel = np.flatnonzero(ok)
-            idx = cand[sel]
-            if len(idx) < prm.min_points:
-                continue
-            lab_clean[idx] = len(out)
-            pin = np.take(pc, sel, axis=0)
-            out.append(replace(_make_shape(sh.kind, sh.params, None, pin, None),
-                               indices=idx if identity else keep[idx]))
+        lab_clean, kept = _label_points(pts_all, inverse, lab_local, shapes_local, prm.epsilon_m,
+                                        prm.min_points, vox_block[0] if vox_block and NEAREST_AT_EDGES else None)
+        out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None),
+                       indices=idx if identity else keep[idx]) for i, idx, pin in kept]
         out_shapes = tuple(out)
         timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
     else:
@@ -1126,6 +1124,140 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         normals_in[keep] = nrm_clean
     timings["total"] = (time.perf_counter() - t0) * 1e3
     return Detection(out_shapes, labels_in, normals_in, prm, draws, timings)
+
+
+#: Full-resolution labelling of voxel detections: the points of voxels next to another
+#: plane's voxels go to the nearest plane (see :func:`_label_points`).
+NEAREST_AT_EDGES = True
+
+#: Plane-only detections (``kinds=("plane",)``) of clouds over ``max_points`` run on
+#: voxels such that a shape of ``min_points`` input points keeps about this many (the
+#: smallest shape the voxel detection reports is 30 voxels); with curved kinds the
+#: voxels stay at ``max_points`` (coarser voxels blur the block normals of a 30 mm
+#: cylinder: the accuracy sweep lost it at 25k voxels).
+PLANE_SHAPE_VOXELS = 30
+
+
+def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
+                  min_points: int, block=None):
+    """Labels of the input points of a detection on voxels, and the shapes' points.
+
+    Every point takes its voxel's shape when it lies within ``eps_m`` of it; shapes left
+    with fewer than ``min_points`` points are dropped.  With ``block`` (the voxels'
+    :func:`_block_matrix`), the points of plane voxels whose 3 x 3 x 3 block holds voxels
+    of two kept planes go to the nearest of the kept planes in their block instead (when
+    within ``eps_m`` of it): an edge voxel holds points of both faces, and its own
+    plane's epsilon band takes the other face's points along the edge, which tilts the
+    refit; planes that fall below ``min_points`` then are dropped too.  Curved shapes
+    keep their points (reassigning them between a cylinder and its support made the
+    accuracy sweep's cylinder fits worse).
+
+    Parameters
+    ----------
+    pts : ndarray (N, 3)
+        Input points, metres.
+    inverse : ndarray (N,) int
+        Voxel of every point.
+    lab_vox : ndarray (V,) int
+        Shape of every voxel (-1 none).
+    shapes : sequence of Shape
+        The voxel detection's shapes.
+    eps_m : float
+    min_points : int
+    block : scipy.sparse.csr_matrix or None
+
+    Returns
+    -------
+    labels : ndarray (N,) int
+        Index into ``kept`` of every point, -1 none.
+    kept : list of (int, ndarray, ndarray)
+        Per kept shape: its index in ``shapes``, its point indices (ascending) and
+        those points.
+    """
+    n_sh = len(shapes)
+
+    def groups(lab):  # the points of every label, ascending (one stable radix sort)
+        small = (lab.astype(np.int16) if n_sh < 32000 else lab)
+        order = np.argsort(small, kind="stable")
+        bounds = np.zeros(n_sh + 2, dtype=np.int64)
+        np.cumsum(np.bincount(small + 1, minlength=n_sh + 1), out=bounds[1:])
+        return order, bounds
+
+    def dist_to(sh, p):
+        if sh.kind == "plane":
+            return p @ sh.params[:3] + sh.params[3]
+        return S.residuals(sh.kind, sh.params, p, None)[0]
+
+    by_lab, bounds = groups(lab_vox[inverse])
+    labels = np.full(len(pts), -1, dtype=np.int64)
+    kept, pins = [], []
+    for i, sh in enumerate(shapes):
+        cand = by_lab[bounds[i + 1]:bounds[i + 2]]
+        pc = _rows(pts, cand)
+        sel = np.flatnonzero(np.abs(dist_to(sh, pc)) < eps_m)
+        if len(sel) < min_points:
+            continue
+        idx = cand[sel]
+        labels[idx] = len(kept)
+        kept.append((i, idx))
+        pins.append((pc, sel))
+
+    def result():  # the kept shapes with their points, gathered once
+        return labels, [(i, idx, np.take(pc, sel, axis=0)) for (i, idx), (pc, sel) in zip(kept, pins)]
+    if block is None or len(kept) < 2:
+        return result()
+    nk = len(kept)
+    # kept shape of every voxel; voxels whose block holds two kept shapes (the block's
+    # label variance, exact in float64 for these small integers)
+    to_kept = np.full(n_sh + 1, -1, dtype=np.int64)
+    planes = [j for j, (i, _) in enumerate(kept) if shapes[i].kind == "plane"]
+    if len(planes) < 2:
+        return result()
+    to_kept[[kept[j][0] + 1 for j in planes]] = planes   # curved shapes keep their points
+    vk = to_kept[lab_vox + 1]
+    has = (vk >= 0).astype(np.float64)
+    kf = np.where(vk >= 0, vk, 0).astype(np.float64)
+    bs = block @ np.stack([has, kf, kf * kf], axis=1)
+    mixed_v = np.flatnonzero((vk >= 0) & (bs[:, 0] * bs[:, 2] - bs[:, 1] * bs[:, 1] > 0.5))
+    if len(mixed_v) == 0:
+        return result()
+    # the kept shapes present in each mixed voxel's block
+    v = len(lab_vox)
+    nbr = block.indices.reshape(v, 27)[mixed_v]
+    nlab = np.where(block.data.reshape(v, 27)[mixed_v] > 0, vk[nbr], -1)
+    pres = np.zeros((len(mixed_v), nk + 1), dtype=bool)
+    pres[np.repeat(np.arange(len(mixed_v)), 27), nlab.ravel() + 1] = True
+    is_mixed = np.zeros(v, dtype=bool)
+    is_mixed[mixed_v] = True
+    pm = np.flatnonzero(is_mixed[inverse])              # their points, ascending
+    row = np.searchsorted(mixed_v, inverse[pm])
+    pr = pres[row, 1:]
+    pp = _rows(pts, pm)
+    d = np.full((len(pm), nk), np.inf)
+    for j in planes:
+        m = np.flatnonzero(pr[:, j])
+        d[m, j] = np.abs(dist_to(shapes[kept[j][0]], _rows(pp, m)))
+    best = np.argmin(d, axis=1)
+    new = np.where(d[np.arange(len(pm)), best] < eps_m, best, -1)
+    if np.array_equal(new, labels[pm]):
+        return result()
+    # every kept shape: its points outside the mixed voxels, merged with the mixed
+    # voxels' points it is nearest to (two ascending runs: a linear merge)
+    in_pm = np.zeros(len(pts), dtype=bool)
+    in_pm[pm] = True
+    labels[pm] = new
+    out = []
+    for j, (i, idx) in enumerate(kept):
+        idx = np.sort(np.concatenate([idx[~in_pm[idx]], pm[new == j]]), kind="stable")
+        if len(idx) < min_points:
+            labels[idx] = -1
+            continue
+        out.append((i, idx))
+    if len(out) < nk:  # shapes dropped: renumber the labels of the rest
+        labels.fill(-1)
+        for j, (_, idx) in enumerate(out):
+            labels[idx] = j
+    return labels, [(i, idx, _rows(pts, idx)) for i, idx in out]
 
 
 def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, int]:

@@ -1,0 +1,193 @@
+"""The large-cloud path of perception.ransac: voxel grid, block sums, full-resolution labelling."""
+import math
+
+import numpy as np
+import pytest
+
+import perception.ransac as R
+from perception.camera import cloud_from_depth
+from perception.ransac import RansacParams, Shape, detect_shapes
+from perception.synth import SynthObject, render_scene
+
+
+def _angle_deg(a, b):
+    a = np.asarray(a, float) / np.linalg.norm(a)
+    b = np.asarray(b, float) / np.linalg.norm(b)
+    return math.degrees(math.acos(min(1.0, abs(float(a @ b)))))
+
+
+def _box_cloud():
+    scan = render_scene([SynthObject("box", (0.3, 0.2, 0.1))], distance_m=1.0, azimuth_deg=30.0,
+                        noise="kinect", seed=0)
+    pts = cloud_from_depth(scan.depth_m, scan.intrinsics).reshape(-1, 3)
+    fid = scan.face_ids.reshape(-1)
+    ok = np.all(np.isfinite(pts), axis=1)
+    truth = {scan.truth["support"]["face_id"]: np.array(scan.truth["support"]["normal"])}
+    for o in scan.truth["objects"]:
+        for f in o["faces"]:
+            if f.get("normal") is not None:
+                truth[f["id"]] = np.array(f["normal"])
+    return pts[ok], fid[ok], truth
+
+
+@pytest.fixture(scope="module")
+def box_cloud():
+    return _box_cloud()
+
+
+def test_voxel_grid_dense_table_and_sorted_keys_give_the_same_grid():
+    rng = np.random.default_rng(21)
+    for t in range(12):
+        n = int(rng.integers(1, 5000))
+        p = rng.uniform(-0.5, rng.uniform(0.01, 1.0), (n, 3)) + [0.0, 0.0, 1.0]
+        if t % 3 == 0:                                  # duplicated points
+            p = np.concatenate([p, p[: n // 2]])
+        h = float(rng.uniform(0.002, 0.05))
+        dense = R._voxel_grid(p, h)
+        srt = R._voxel_grid(p, h, max_cells=0)          # every grid through the sort
+        for a, b in zip(dense, srt):
+            assert np.array_equal(a, b)
+        lo, dims, uniq, inverse, counts = dense
+        key = np.ravel_multi_index(tuple(((p - lo) / h).astype(np.int64).T), tuple(dims))
+        u2, i2, c2 = np.unique(key, return_inverse=True, return_counts=True)
+        assert np.array_equal(uniq, u2) and np.array_equal(inverse, i2.ravel()) and np.array_equal(counts, c2)
+        assert inverse.dtype == np.int64
+
+
+def test_block_matrix_is_the_27_neighbourhood_whatever_the_chunk_and_lookup():
+    rng = np.random.default_rng(5)
+    p = rng.uniform(0, 0.08, (2500, 3))
+    lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.01)
+    mom = rng.normal(size=(len(uniq), 5))
+    ref = R._block_sums(uniq, dims, mom)
+    for kw in ({"chunk": 7}, {"chunk": 1}, {"max_cells": 10}, {"max_cells": 10, "chunk": 13}):
+        assert np.array_equal(R._block_sums(uniq, dims, mom, **kw), ref)   # same sums, same order
+    adj = R._block_matrix(uniq, dims)
+    dense = adj.toarray()
+    cell = np.stack(np.unravel_index(uniq, dims), axis=1)
+    near = np.abs(cell[:, None, :] - cell[None, :, :]).max(axis=2) <= 1
+    assert np.array_equal(dense, near.astype(float))
+    assert np.all(np.diff(adj.indptr) == 27)
+
+
+def _edge_cloud(rng, n=40_000, sigma=0.0015):
+    """Two faces meeting at 90 deg along the y axis at 1 m (a box edge seen from the origin)."""
+    a = rng.uniform(0.0, 0.15, n)
+    b = rng.uniform(-0.15, 0.15, n)
+    face_a = np.stack([-a, b, 1.0 + rng.normal(0, sigma, n)], axis=1)                # z = 1, x <= 0
+    face_b = np.stack([rng.normal(0, sigma, n), b, 1.0 + a], axis=1)                 # x = 0, z >= 1
+    pts = np.concatenate([face_a, face_b])
+    truth = np.repeat([0, 1], n)
+    planes = [np.array([0.0, 0.0, -1.0, 1.0]), np.array([-1.0, 0.0, 0.0, 0.0])]
+    return pts, truth, planes
+
+
+def test_label_points_gives_an_edge_voxels_points_to_the_nearer_plane():
+    rng = np.random.default_rng(3)
+    pts, truth, planes = _edge_cloud(rng)
+    eps = 0.0045
+    lo, dims, uniq, inverse, counts = R._voxel_grid(pts, 0.012)
+    # voxel labels as a voxel detection leaves them: every voxel to its mean's nearer plane
+    mean = np.stack([np.bincount(inverse, weights=pts[:, j]) for j in range(3)], axis=1) / counts[:, None]
+    d = np.abs(np.stack([mean @ q[:3] + q[3] for q in planes], axis=1))
+    lab_vox = np.argmin(d, axis=1)
+    shapes = [Shape("plane", q, np.flatnonzero(lab_vox == i), 0.0) for i, q in enumerate(planes)]
+    block = R._block_matrix(uniq, dims)
+    lab0, kept0 = R._label_points(pts, inverse, lab_vox, shapes, eps, 250)
+    lab1, kept1 = R._label_points(pts, inverse, lab_vox, shapes, eps, 250, block)
+    assert len(kept0) == len(kept1) == 2
+    for lab, kept in ((lab0, kept0), (lab1, kept1)):
+        for j, (i, idx, pin) in enumerate(kept):
+            assert np.all(np.diff(idx) > 0) and np.array_equal(np.flatnonzero(lab == j), idx)
+            assert np.array_equal(pin, pts[idx])
+            assert np.all(np.abs(pts[idx] @ planes[i][:3] + planes[i][3]) < eps)
+    # the wrong face's points: along the edge every point within eps of both planes
+    wrong0 = sum(int(np.sum(truth[idx] != i)) for i, idx, _ in kept0)
+    wrong1 = sum(int(np.sum(truth[idx] != i)) for i, idx, _ in kept1)
+    assert wrong1 < 0.7 * wrong0
+    # with the block every point of a mixed voxel is with the nearer of the two planes
+    dist = np.abs(np.stack([pts @ q[:3] + q[3] for q in planes], axis=1))
+    for i, idx, _ in kept1:
+        assert np.all(dist[idx, i] <= dist[idx, 1 - i])
+    # without a block the voxel's own plane keeps them: the old labelling
+    for i, idx, _ in kept0:
+        cand = np.flatnonzero(lab_vox[inverse] == i)
+        assert np.array_equal(idx, cand[dist[cand, i] < eps])
+
+
+def test_label_points_leaves_curved_shapes_alone():
+    rng = np.random.default_rng(8)
+    pts, truth, planes = _edge_cloud(rng, n=20_000)
+    lo, dims, uniq, inverse, counts = R._voxel_grid(pts, 0.012)
+    mean = np.stack([np.bincount(inverse, weights=pts[:, j]) for j in range(3)], axis=1) / counts[:, None]
+    lab_vox = (mean[:, 0] > -0.006).astype(np.int64)   # face b's voxels as a (huge) "cylinder"
+    cyl = np.array([0.0, 1.0, 0.0, 50.0, 0.0, 1.0, 50.0])    # axis y through x = 50 m: x ~ 0 near the origin
+    shapes = [Shape("plane", planes[0], np.flatnonzero(lab_vox == 0), 0.0),
+              Shape("cylinder", cyl, np.flatnonzero(lab_vox == 1), 0.0)]
+    block = R._block_matrix(uniq, dims)
+    lab0, kept0 = R._label_points(pts, inverse, lab_vox, shapes, 0.0045, 250)
+    lab1, kept1 = R._label_points(pts, inverse, lab_vox, shapes, 0.0045, 250, block)
+    assert np.array_equal(lab0, lab1)                     # one plane only: nothing to choose between
+    assert all(np.array_equal(a[1], b[1]) for a, b in zip(kept0, kept1))
+
+
+def test_plane_only_large_cloud_finds_the_box_faces_on_coarser_voxels(box_cloud, monkeypatch):
+    pts, fid, truth = box_cloud
+    sizes = []
+    grid = R._voxel_grid
+
+    def recording(p, h, *a, **kw):
+        g = grid(p, h, *a, **kw)
+        sizes.append(len(g[2]))
+        return g
+    monkeypatch.setattr(R, "_voxel_grid", recording)
+    det = detect_shapes(pts, params=RansacParams(kinds=("plane",), seed=0, min_points=250))
+    # a smallest shape (min_points input points) keeps about PLANE_SHAPE_VOXELS voxels
+    assert sizes[-1] <= len(pts) * R.PLANE_SHAPE_VOXELS / 250
+    assert sizes[-1] >= 0.6 * len(pts) * R.PLANE_SHAPE_VOXELS / 250
+    assert len(det.shapes) == 4
+    mains = set()
+    for i, s in enumerate(det.shapes):
+        assert np.all(np.diff(s.indices) > 0)
+        assert np.array_equal(np.flatnonzero(det.labels == i), s.indices)
+        ids, cnt = np.unique(fid[s.indices], return_counts=True)
+        main = int(ids[np.argmax(cnt)])
+        mains.add(main)
+        assert cnt.max() >= 0.9 * s.n_points                      # one face each
+        assert cnt.max() >= 0.9 * np.sum(fid == main)             # most of it
+        # (the labelling before nearest-plane edges: 0.30-0.32 deg on the 4288-point face)
+        assert _angle_deg(s.params[:3], truth[main]) < 0.15
+    assert len(mains) == 4
+
+
+def test_all_kinds_keep_max_points_voxels(box_cloud, monkeypatch):
+    pts, _, _ = box_cloud
+    sizes = []
+    grid = R._voxel_grid
+
+    def recording(p, h, *a, **kw):
+        g = grid(p, h, *a, **kw)
+        sizes.append(len(g[2]))
+        return g
+    monkeypatch.setattr(R, "_voxel_grid", recording)
+    prm = RansacParams(seed=0, max_draws=2000)
+    detect_shapes(pts, params=prm)
+    assert 0.6 * prm.max_points <= sizes[-1] <= prm.max_points
+
+
+def test_nearest_at_edges_sharpens_the_box_faces(box_cloud, monkeypatch):
+    # the refit of the small faces takes fewer points of their neighbours
+    pts, fid, truth = box_cloud
+
+    def other_face_points(flag):
+        monkeypatch.setattr(R, "NEAREST_AT_EDGES", flag)
+        det = detect_shapes(pts, params=RansacParams(kinds=("plane",), seed=1, min_points=250))
+        out = 0
+        for s in det.shapes:
+            ids, cnt = np.unique(fid[s.indices], return_counts=True)
+            out += s.n_points - int(cnt.max())
+        return out, len(det.shapes)
+    off, n_off = other_face_points(False)
+    on, n_on = other_face_points(True)
+    assert n_off == n_on == 4
+    assert on < off
