@@ -9,7 +9,10 @@ The method, as implemented here:
    ``max_points``) and, with ``shape_voxels``, dense ones (over 1.5 x ``N shape_voxels / min_points``) are
    detected on their voxel means instead, each voxel's normal from every input point
    in its 3 x 3 x 3 voxel block (:func:`voxel_downsample_normals`; kNN over the voxels
-   at edges); the shapes are then labelled and refitted on all input points.
+   at edges); the shapes are then labelled and refitted on all input points (the points
+   of voxels next to another plane's voxels go to the nearer plane, :func:`_label_points`).
+   Plane-only detections of large clouds use coarser voxels: a shape of ``min_points``
+   input points keeps ``PLANE_SHAPE_VOXELS`` = 30 voxels.
 2. **Localised sampling** (§4.3): a minimal set of three oriented points is a random
    point plus two points drawn from its cell at a random level of an octree
    (:class:`perception.octree.CellOctree`); levels that produced good
@@ -115,9 +118,11 @@ class RansacParams:
         Hard cap on minimal sets drawn in total (bounds the run time on clutter).
     max_points : int
         Clouds with more points are voxel-downsampled to between 0.6 and 1 times this
-        many (or the ``shape_voxels`` target) for the detection (memory and time stay bounded); every input point is
-        then labelled by its voxel's shape (when within epsilon of it) and the shapes
-        are refitted on all their points.
+        many (or the ``shape_voxels`` target; with ``kinds=("plane",)`` the
+        ``PLANE_SHAPE_VOXELS`` one, ``N x 30 / min_points``, when smaller) for the
+        detection (memory and time stay bounded); every input point is then labelled by
+        its voxel's shape (when within epsilon of it; in voxels next to another plane's,
+        by the nearer plane) and the shapes are refitted on all their points.
     shape_voxels : int
         Dense clouds without given normals are detected on voxels too (with the voxel
         block normals): when a cloud has more than 1.5 times
@@ -510,8 +515,6 @@ def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, 
             ok = uniq[t] == nk
             data[c0:c0 + chunk] = ok
             t[~ok] = 0
-            t += 1
-            t -= 1
         np.maximum(t, 0, out=ids[c0:c0 + chunk])
     del table
     from scipy.sparse import csr_matrix
@@ -1102,8 +1105,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                         for i, sh in enumerate(shapes_local)]
     timings["fill"] = (time.perf_counter() - t2) * 1e3
     if inverse is not None:
-        # Every input point takes its voxel's shape if it lies within epsilon of it;
-        # each shape is then refitted on all of its points.
+        # Every input point takes its voxel's shape if it lies within epsilon of it (next
+        # to another plane's voxels: the nearer plane's); each shape is then refitted on
+        # all of its points.
         nrm_clean = _rows(nrm, inverse)
         identity = len(keep) == n_in  # keep is then arange(n_in)
         lab_clean, kept = _label_points(pts_all, inverse, lab_local, shapes_local, prm.epsilon_m,
@@ -1176,8 +1180,10 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     """
     n_sh = len(shapes)
 
+    small_t = np.int8 if n_sh < 127 else np.int16 if n_sh < 32000 else np.int64
+
     def groups(lab):  # the points of every label, ascending (one stable radix sort)
-        small = (lab.astype(np.int16) if n_sh < 32000 else lab)
+        small = lab.astype(small_t, copy=False)
         order = np.argsort(small, kind="stable")
         bounds = np.zeros(n_sh + 2, dtype=np.int64)
         np.cumsum(np.bincount(small + 1, minlength=n_sh + 1), out=bounds[1:])
@@ -1188,7 +1194,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
             return p @ sh.params[:3] + sh.params[3]
         return S.residuals(sh.kind, sh.params, p, None)[0]
 
-    by_lab, bounds = groups(lab_vox[inverse])
+    by_lab, bounds = groups(lab_vox.astype(small_t)[inverse])
     labels = np.full(len(pts), -1, dtype=np.int64)
     kept, pins = [], []
     for i, sh in enumerate(shapes):
