@@ -12,7 +12,7 @@ The method, as implemented here:
    at edges); the shapes are then labelled and refitted on all input points (the points
    of voxels next to another plane's voxels go to the nearer plane, :func:`_label_points`).
    Plane-only detections of large clouds use coarser voxels: a shape of ``min_points``
-   input points keeps ``PLANE_SHAPE_VOXELS`` = 30 voxels.
+   input points keeps 18-30 voxels (``PLANE_SHAPE_VOXELS``).
 2. **Localised sampling** (§4.3): a minimal set of three oriented points is a random
    point plus two points drawn from its cell at a random level of an octree
    (:class:`perception.octree.CellOctree`); levels that produced good
@@ -1135,10 +1135,11 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
 NEAREST_AT_EDGES = True
 
 #: Plane-only detections (``kinds=("plane",)``) of clouds over ``max_points`` run on
-#: voxels such that a shape of ``min_points`` input points keeps about this many (the
-#: smallest shape the voxel detection reports is 30 voxels); with curved kinds the
-#: voxels stay at ``max_points`` (coarser voxels blur the block normals of a 30 mm
-#: cylinder: the accuracy sweep lost it at 25k voxels).
+#: ``N x PLANE_SHAPE_VOXELS / min_points`` voxels (0.6-1 times that: a shape of
+#: ``min_points`` input points keeps 18-30 voxels; as with any voxel detection the
+#: smallest shape reported is 30 voxels, so planes under about 1.7 ``min_points`` input
+#: points can be missed); with curved kinds the voxels stay at ``max_points`` (coarser
+#: voxels blur the block normals of a 30 mm cylinder: the accuracy sweep lost it at 25k).
 PLANE_SHAPE_VOXELS = 30
 
 
