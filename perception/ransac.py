@@ -347,7 +347,11 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
     inv = 1.0 / voxel_m
     # one contiguous column at a time (p is (N, 3) rows): >= 1, truncation is floor
-    i, j, k = (((p[:, c] - lo[c]) * inv).astype(np.int64) for c in range(3))
+    def cell(c):
+        t = p[:, c] - lo[c]
+        t *= inv
+        return t.astype(np.int64)
+    i, j, k = cell(0), cell(1), cell(2)
     dims = np.array([i.max(), j.max(), k.max()]) + 2
     key = i  # (i * dims[1] + j) * dims[2] + k, in place
     key *= dims[1]
