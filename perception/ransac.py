@@ -9,7 +9,10 @@ The method, as implemented here:
    ``max_points``) and, with ``shape_voxels``, dense ones (over 1.5 x ``N shape_voxels / min_points``) are
    detected on their voxel means instead, each voxel's normal from every input point
    in its 3 x 3 x 3 voxel block (:func:`voxel_downsample_normals`; kNN over the voxels
-   at edges); the shapes are then labelled and refitted on all input points.
+   at edges); the shapes are then labelled and refitted on all input points (the points
+   of voxels next to another plane's voxels go to the nearer plane, :func:`_label_points`).
+   Plane-only detections of large clouds use coarser voxels: a shape of ``min_points``
+   input points keeps 18-30 voxels (``PLANE_SHAPE_VOXELS``).
 2. **Localised sampling** (§4.3): a minimal set of three oriented points is a random
    point plus two points drawn from its cell at a random level of an octree
    (:class:`perception.octree.CellOctree`); levels that produced good
@@ -122,9 +125,11 @@ class RansacParams:
         Hard cap on minimal sets drawn in total (bounds the run time on clutter).
     max_points : int
         Clouds with more points are voxel-downsampled to between 0.6 and 1 times this
-        many (or the ``shape_voxels`` target) for the detection (memory and time stay bounded); every input point is
-        then labelled by its voxel's shape (when within epsilon of it) and the shapes
-        are refitted on all their points.
+        many (or the ``shape_voxels`` target; with ``kinds=("plane",)`` the
+        ``PLANE_SHAPE_VOXELS`` one, ``N x 30 / min_points``, when smaller) for the
+        detection (memory and time stay bounded); every input point is then labelled by
+        its voxel's shape (when within epsilon of it; in voxels next to another plane's,
+        by the nearer plane) and the shapes are refitted on all their points.
     shape_voxels : int
         Dense clouds without given normals are detected on voxels too (with the voxel
         block normals): when a cloud has more than 1.5 times
@@ -338,24 +343,48 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
     return sums / counts[:, None], inverse
 
 
-def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None):
+def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
+                max_cells: int = 1 << 25):
     """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
     ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``.
-    ``p_min_m``: the column minima of ``p`` when known (metres)."""
+    ``p_min_m``: the column minima of ``p`` when known (metres).  Grids of up to
+    ``max_cells`` cells are indexed through a dense occupancy table (one scatter, one
+    scan, one gather: no sort); larger ones by one sort of the keys.  Both give the
+    same arrays."""
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
     inv = 1.0 / voxel_m
     # one contiguous column at a time (p is (N, 3) rows): >= 1, truncation is floor
-    i, j, k = (((p[:, c] - lo[c]) * inv).astype(np.int64) for c in range(3))
+    def cell(c):
+        t = p[:, c] - lo[c]
+        t *= inv
+        return t.astype(np.int64)
+    i, j, k = cell(0), cell(1), cell(2)
     dims = np.array([i.max(), j.max(), k.max()]) + 2
     key = i  # (i * dims[1] + j) * dims[2] + k, in place
     key *= dims[1]
     key += j
     key *= dims[2]
     key += k
+    total = int(np.prod(dims))
+    if total <= max_cells:
+        # np.unique(return_inverse, return_counts) through the table: the occupied cells
+        # in key order are the set entries of a boolean table (zeroed on allocation: only
+        # the pages of occupied cells are touched); a table of their ranks, read at every
+        # point's key, is the inverse (its other entries are never read)
+        occ = np.zeros(total, dtype=bool)
+        occ[key] = True
+        uniq = np.flatnonzero(occ)
+        del occ
+        rank = np.empty(total, dtype=np.int64)
+        rank[uniq] = np.arange(len(uniq))
+        inverse = rank[key]
+        del rank
+        counts = np.bincount(inverse, minlength=len(uniq))
+        return lo, dims, uniq, inverse, counts
     # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
     # (the key shifted up with the point's index below it: about 2.5 times faster than
     # an argsort) when both fit into 63 bits
-    sk, order = _sort_keys(key, int(np.prod(dims)))
+    sk, order = _sort_keys(key, total)
     new = np.empty(len(sk), dtype=bool)
     new[:1] = True
     np.not_equal(sk[1:], sk[:-1], out=new[1:])
@@ -368,7 +397,8 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
 
 
 def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
-                             return_residual: bool = False, tree_out: list | None = None):
+                             return_residual: bool = False, tree_out: list | None = None,
+                             block_out: list | None = None):
     """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
 
     The normal of a voxel is the smallest principal axis of every input point in its
@@ -395,6 +425,8 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     tree_out : list or None
         When a list, the kd-tree of the voxel means built for the edge normals (or None
         when none was needed) is appended to it, for the caller to reuse.
+    block_out : list or None
+        When a list, the voxels' block matrix (:func:`_block_matrix`) is appended to it.
 
     Returns
     -------
@@ -415,11 +447,16 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     r = [p[:, j] - centre[j] for j in range(3)]
     mom = np.empty((v, 10))
     mom[:, 0] = counts
+    buf = np.empty(len(p))  # one buffer for the products
     for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
-        w = r[ax[0]] if len(ax) == 1 else r[ax[0]] * r[ax[1]]
+        w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
         mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
     reduced = mom[:, 1:4] / counts[:, None] + centre
-    block = _block_sums(uniq, dims, mom)
+    adj = _block_matrix(uniq, dims)
+    block = adj @ mom
+    if block_out is not None:
+        block_out.append(adj)
+    del adj
     cnt = np.maximum(block[:, 0], 1.0)
     mx, my, mz = block[:, 1] / cnt, block[:, 2] / cnt, block[:, 3] / cnt
     lam, normals = _smallest_eigvec(block[:, 4] / cnt - mx * mx, block[:, 5] / cnt - mx * my,
@@ -448,36 +485,52 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     return reduced, inverse, normals
 
 
-def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25) -> np.ndarray:
-    """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel.
+def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25,
+                chunk: int = 4096) -> np.ndarray:
+    """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel
+    (:func:`_block_matrix` times ``mom``)."""
+    return _block_matrix(uniq, dims, max_cells, chunk) @ mom
+
+
+def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, chunk: int = 4096):
+    """The (V x V) 0/1 matrix of the 3 x 3 x 3 voxel blocks (scipy CSR, 27 entries a row).
 
     ``uniq`` are the sorted linear keys of the occupied voxels of a grid of ``dims``
     (with a free layer on every side); a sparse (V x V) neighbour matrix times the
     moments (27 stored entries a row, zeros for empty neighbours).  The dense look-up
     table is allocated zeroed (calloc: only the pages next to occupied voxels are ever
-    touched); id + 1, 0 = empty.
+    touched); id + 1, 0 = empty.  The matrix's index and value arrays are filled
+    ``chunk`` voxels at a time (the temporaries stay in cache).
     """
     v = len(uniq)
     offs = np.array([(a * dims[1] + b) * dims[2] + c
                      for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
     total = int(np.prod(dims))
-    nk = uniq[:, None] + offs[None, :]                                   # (V, 27), row order
+    itype = np.int32 if 27 * v < 2 ** 31 else np.int64
+    # all 27 entries of every row, empty neighbours as explicit zeros: no compaction of
+    # the (V, 27) arrays (their boolean indexing cost more than the zeros' products)
+    ids = np.empty((v, 27), dtype=itype)
+    data = np.empty((v, 27))
+    table = None
     if total <= max_cells:
         table = np.zeros(total, dtype=np.int32)
         table[uniq] = np.arange(1, v + 1, dtype=np.int32)
-        ids = table[nk] - 1
-    else:
-        ids = np.minimum(np.searchsorted(uniq, nk), v - 1)
-        ids[uniq[ids] != nk] = -1
+    for c0 in range(0, v, chunk):
+        nk = uniq[c0:c0 + chunk, None] + offs[None, :]                   # (c, 27), row order
+        if table is not None:
+            t = table[nk]
+            np.not_equal(t, 0, out=data[c0:c0 + chunk])
+            t -= 1
+        else:
+            t = np.minimum(np.searchsorted(uniq, nk), v - 1)
+            ok = uniq[t] == nk
+            data[c0:c0 + chunk] = ok
+            t[~ok] = 0
+        np.maximum(t, 0, out=ids[c0:c0 + chunk])
+    del table
     from scipy.sparse import csr_matrix
-    # all 27 entries of every row, empty neighbours as explicit zeros: no compaction of
-    # the (V, 27) arrays (their boolean indexing cost more than the zeros' products)
-    data = (ids >= 0).astype(np.float64).ravel()
-    np.maximum(ids, 0, out=ids)
-    itype = np.int32 if 27 * v < 2 ** 31 else np.int64
     indptr = np.arange(0, 27 * v + 1, 27, dtype=itype)
-    adj = csr_matrix((data, ids.astype(itype, copy=False).ravel(), indptr), shape=(v, v))
-    return adj @ mom
+    return csr_matrix((data.ravel(), ids.ravel(), indptr), shape=(v, v))
 
 
 def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
@@ -964,10 +1017,15 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     vox_nrm = None
     cluster_spacing = None
     vox_tree: list = []
+    vox_block: list = []
     pts = pts_all
     target = prm.max_points
     if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
         target = min(target, max(1000, int(len(pts_all) * prm.shape_voxels / prm.min_points)))
+    if set(prm.kinds) == {"plane"} and nrm_all is None and len(pts_all) > prm.max_points:
+        # planes only: a voxel block's normal does not blur with the voxel size on a
+        # plane, so the voxels need only keep PLANE_SHAPE_VOXELS of a smallest shape
+        target = min(target, max(1000, int(len(pts_all) * PLANE_SHAPE_VOXELS / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
         p_min = _cmin(pts_all)
         ext = np.maximum(_cmax(pts_all) - p_min, 1e-6)
@@ -980,7 +1038,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
         if nrm_all is None:
             pts, inverse, vox_nrm, vox_res = voxel_downsample_normals(
-                pts_all, voxel, grid, prm.k_normals, return_residual=True, tree_out=vox_tree)
+                pts_all, voxel, grid, prm.k_normals, return_residual=True, tree_out=vox_tree,
+                block_out=vox_block)
         else:  # given normals: the voxel means only
             inverse, counts = grid[3], grid[4]
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
@@ -1052,31 +1111,15 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                         for i, sh in enumerate(shapes_local)]
     timings["fill"] = (time.perf_counter() - t2) * 1e3
     if inverse is not None:
-        # Every input point takes its voxel's shape if it lies within epsilon of it;
-        # each shape is then refitted on all of its points.
-        lab_vox = lab_local[inverse]
-        lab_clean = np.full(len(pts_all), -1, dtype=np.int64)
+        # Every input point takes its voxel's shape if it lies within epsilon of it (next
+        # to another plane's voxels: the nearer plane's); each shape is then refitted on
+        # all of its points.
         nrm_clean = _rows(nrm, inverse)
-        out = []
-        # the points of every voxel label, by one stable sort of the labels
-        small_lab = lab_vox.astype(np.int16) if len(shapes_local) < 32000 else lab_vox
-        by_lab = np.argsort(small_lab, kind="stable")  # radix sort on int16
-        bounds = np.searchsorted(lab_vox[by_lab], np.arange(-1, len(shapes_local) + 1))
-        for i, sh in enumerate(shapes_local):
-            cand = by_lab[bounds[i + 1]:bounds[i + 2]]
-            pc = _rows(pts_all, cand)
-            if sh.kind == "plane":
-                dist = pc @ sh.params[:3] + sh.params[3]
-            else:
-                dist, _ = S.residuals(sh.kind, sh.params, pc, None)
-            ok = np.abs(dist) < prm.epsilon_m
-            sel = np.flatnonzero(ok)
-            idx = cand[sel]
-            if len(idx) < prm.min_points:
-                continue
-            lab_clean[idx] = len(out)
-            pin = np.take(pc, sel, axis=0)
-            out.append(replace(_make_shape(sh.kind, sh.params, None, pin, None), indices=keep[idx]))
+        identity = len(keep) == n_in  # keep is then arange(n_in)
+        lab_clean, kept = _label_points(pts_all, inverse, lab_local, shapes_local, prm.epsilon_m,
+                                        prm.min_points, vox_block[0] if vox_block and NEAREST_AT_EDGES else None)
+        out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None),
+                       indices=idx if identity else keep[idx]) for i, idx, pin in kept]
         out_shapes = tuple(out)
         timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
     else:
@@ -1091,6 +1134,143 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         normals_in[keep] = nrm_clean
     timings["total"] = (time.perf_counter() - t0) * 1e3
     return Detection(out_shapes, labels_in, normals_in, prm, draws, timings)
+
+
+#: Full-resolution labelling of voxel detections: the points of voxels next to another
+#: plane's voxels go to the nearest plane (see :func:`_label_points`).
+NEAREST_AT_EDGES = True
+
+#: Plane-only detections (``kinds=("plane",)``) of clouds over ``max_points`` run on
+#: ``N x PLANE_SHAPE_VOXELS / min_points`` voxels (0.6-1 times that: a shape of
+#: ``min_points`` input points keeps 18-30 voxels; as with any voxel detection the
+#: smallest shape reported is 30 voxels, so planes under about 1.7 ``min_points`` input
+#: points can be missed); with curved kinds the voxels stay at ``max_points`` (coarser
+#: voxels blur the block normals of a 30 mm cylinder: the accuracy sweep lost it at 25k).
+PLANE_SHAPE_VOXELS = 30
+
+
+def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
+                  min_points: int, block=None):
+    """Labels of the input points of a detection on voxels, and the shapes' points.
+
+    Every point takes its voxel's shape when it lies within ``eps_m`` of it; shapes left
+    with fewer than ``min_points`` points are dropped.  With ``block`` (the voxels'
+    :func:`_block_matrix`), the points of plane voxels whose 3 x 3 x 3 block holds voxels
+    of two kept planes go to the nearest of the kept planes in their block instead (when
+    within ``eps_m`` of it): an edge voxel holds points of both faces, and its own
+    plane's epsilon band takes the other face's points along the edge, which tilts the
+    refit; planes that fall below ``min_points`` then are dropped too.  Curved shapes
+    keep their points (reassigning them between a cylinder and its support made the
+    accuracy sweep's cylinder fits worse).
+
+    Parameters
+    ----------
+    pts : ndarray (N, 3)
+        Input points, metres.
+    inverse : ndarray (N,) int
+        Voxel of every point.
+    lab_vox : ndarray (V,) int
+        Shape of every voxel (-1 none).
+    shapes : sequence of Shape
+        The voxel detection's shapes.
+    eps_m : float
+    min_points : int
+    block : scipy.sparse.csr_matrix or None
+
+    Returns
+    -------
+    labels : ndarray (N,) int
+        Index into ``kept`` of every point, -1 none.
+    kept : list of (int, ndarray, ndarray)
+        Per kept shape: its index in ``shapes``, its point indices (ascending) and
+        those points.
+    """
+    n_sh = len(shapes)
+
+    small_t = np.int8 if n_sh < 127 else np.int16 if n_sh < 32000 else np.int64
+
+    def groups(lab):  # the points of every label, ascending (one stable radix sort)
+        small = lab.astype(small_t, copy=False)
+        order = np.argsort(small, kind="stable")
+        bounds = np.zeros(n_sh + 2, dtype=np.int64)
+        np.cumsum(np.bincount(small + 1, minlength=n_sh + 1), out=bounds[1:])
+        return order, bounds
+
+    def dist_to(sh, p):
+        if sh.kind == "plane":
+            return p @ sh.params[:3] + sh.params[3]
+        return S.residuals(sh.kind, sh.params, p, None)[0]
+
+    by_lab, bounds = groups(lab_vox.astype(small_t)[inverse])
+    labels = np.full(len(pts), -1, dtype=np.int64)
+    kept, pins = [], []
+    for i, sh in enumerate(shapes):
+        cand = by_lab[bounds[i + 1]:bounds[i + 2]]
+        pc = _rows(pts, cand)
+        sel = np.flatnonzero(np.abs(dist_to(sh, pc)) < eps_m)
+        if len(sel) < min_points:
+            continue
+        idx = cand[sel]
+        labels[idx] = len(kept)
+        kept.append((i, idx))
+        pins.append((pc, sel))
+
+    def result():  # the kept shapes with their points, gathered once
+        return labels, [(i, idx, np.take(pc, sel, axis=0)) for (i, idx), (pc, sel) in zip(kept, pins)]
+    if block is None or len(kept) < 2:
+        return result()
+    nk = len(kept)
+    # kept shape of every voxel; voxels whose block holds two kept shapes (the block's
+    # label variance, exact in float64 for these small integers)
+    to_kept = np.full(n_sh + 1, -1, dtype=np.int64)
+    planes = [j for j, (i, _) in enumerate(kept) if shapes[i].kind == "plane"]
+    if len(planes) < 2:
+        return result()
+    to_kept[[kept[j][0] + 1 for j in planes]] = planes   # curved shapes keep their points
+    vk = to_kept[lab_vox + 1]
+    has = (vk >= 0).astype(np.float64)
+    kf = np.where(vk >= 0, vk, 0).astype(np.float64)
+    bs = block @ np.stack([has, kf, kf * kf], axis=1)
+    mixed_v = np.flatnonzero((vk >= 0) & (bs[:, 0] * bs[:, 2] - bs[:, 1] * bs[:, 1] > 0.5))
+    if len(mixed_v) == 0:
+        return result()
+    # the kept shapes present in each mixed voxel's block
+    v = len(lab_vox)
+    nbr = block.indices.reshape(v, 27)[mixed_v]
+    nlab = np.where(block.data.reshape(v, 27)[mixed_v] > 0, vk[nbr], -1)
+    pres = np.zeros((len(mixed_v), nk + 1), dtype=bool)
+    pres[np.repeat(np.arange(len(mixed_v)), 27), nlab.ravel() + 1] = True
+    is_mixed = np.zeros(v, dtype=bool)
+    is_mixed[mixed_v] = True
+    pm = np.flatnonzero(is_mixed[inverse])              # their points, ascending
+    row = np.searchsorted(mixed_v, inverse[pm])
+    pr = pres[row, 1:]
+    pp = _rows(pts, pm)
+    d = np.full((len(pm), nk), np.inf)
+    for j in planes:
+        m = np.flatnonzero(pr[:, j])
+        d[m, j] = np.abs(dist_to(shapes[kept[j][0]], _rows(pp, m)))
+    best = np.argmin(d, axis=1)
+    new = np.where(d[np.arange(len(pm)), best] < eps_m, best, -1)
+    if np.array_equal(new, labels[pm]):
+        return result()
+    # every kept shape: its points outside the mixed voxels, merged with the mixed
+    # voxels' points it is nearest to (two ascending runs: a linear merge)
+    in_pm = np.zeros(len(pts), dtype=bool)
+    in_pm[pm] = True
+    labels[pm] = new
+    out = []
+    for j, (i, idx) in enumerate(kept):
+        idx = np.sort(np.concatenate([idx[~in_pm[idx]], pm[new == j]]), kind="stable")
+        if len(idx) < min_points:
+            labels[idx] = -1
+            continue
+        out.append((i, idx))
+    if len(out) < nk:  # shapes dropped: renumber the labels of the rest
+        labels.fill(-1)
+        for j, (_, idx) in enumerate(out):
+            labels[idx] = j
+    return labels, [(i, idx, _rows(pts, idx)) for i, idx in out]
 
 
 def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, int]:
