@@ -11,8 +11,6 @@ The method, as implemented here:
    in its 3 x 3 x 3 voxel block (:func:`voxel_downsample_normals`; kNN over the voxels
    at edges); the shapes are then labelled and refitted on all input points (the points
    of voxels next to another plane's voxels go to the nearer plane, :func:`_label_points`).
-   Plane-only detections of large clouds use coarser voxels: a shape of ``min_points``
-   input points keeps 18-30 voxels (``PLANE_SHAPE_VOXELS``).
 2. **Localised sampling** (§4.3): a minimal set of three oriented points is a random
    point plus two points drawn from its cell at a random level of an octree
    (:class:`perception.octree.CellOctree`); levels that produced good
@@ -125,8 +123,7 @@ class RansacParams:
         Hard cap on minimal sets drawn in total (bounds the run time on clutter).
     max_points : int
         Clouds with more points are voxel-downsampled to between 0.6 and 1 times this
-        many (or the ``shape_voxels`` target; with ``kinds=("plane",)`` the
-        ``PLANE_SHAPE_VOXELS`` one, ``N x 30 / min_points``, when smaller) for the
+        many (or the ``shape_voxels`` target) for the
         detection (memory and time stay bounded); every input point is then labelled by
         its voxel's shape (when within epsilon of it; in voxels next to another plane's,
         by the nearer plane) and the shapes are refitted on all their points.
@@ -1022,10 +1019,6 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     target = prm.max_points
     if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
         target = min(target, max(1000, int(len(pts_all) * prm.shape_voxels / prm.min_points)))
-    if set(prm.kinds) == {"plane"} and nrm_all is None and len(pts_all) > prm.max_points:
-        # planes only: a voxel block's normal does not blur with the voxel size on a
-        # plane, so the voxels need only keep PLANE_SHAPE_VOXELS of a smallest shape
-        target = min(target, max(1000, int(len(pts_all) * PLANE_SHAPE_VOXELS / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
         p_min = _cmin(pts_all)
         ext = np.maximum(_cmax(pts_all) - p_min, 1e-6)
@@ -1139,15 +1132,6 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
 #: Full-resolution labelling of voxel detections: the points of voxels next to another
 #: plane's voxels go to the nearest plane (see :func:`_label_points`).
 NEAREST_AT_EDGES = True
-
-#: Plane-only detections (``kinds=("plane",)``) of clouds over ``max_points`` run on
-#: ``N x PLANE_SHAPE_VOXELS / min_points`` voxels (0.6-1 times that: a shape of
-#: ``min_points`` input points keeps 18-30 voxels; as with any voxel detection the
-#: smallest shape reported is 30 voxels, so planes under about 1.7 ``min_points`` input
-#: points can be missed); with curved kinds the voxels stay at ``max_points`` (coarser
-#: voxels blur the block normals of a 30 mm cylinder: the accuracy sweep lost it at 25k).
-PLANE_SHAPE_VOXELS = 30
-
 
 def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
                   min_points: int, block=None):

@@ -131,7 +131,7 @@ def test_label_points_leaves_curved_shapes_alone():
     assert all(np.array_equal(a[1], b[1]) for a, b in zip(kept0, kept1))
 
 
-def test_plane_only_large_cloud_finds_the_box_faces_on_coarser_voxels(box_cloud, monkeypatch):
+def test_plane_only_large_cloud_finds_the_box_faces(box_cloud, monkeypatch):
     pts, fid, truth = box_cloud
     sizes = []
     grid = R._voxel_grid
@@ -142,9 +142,8 @@ def test_plane_only_large_cloud_finds_the_box_faces_on_coarser_voxels(box_cloud,
         return g
     monkeypatch.setattr(R, "_voxel_grid", recording)
     det = detect_shapes(pts, params=RansacParams(kinds=("plane",), seed=0, min_points=250))
-    # a smallest shape (min_points input points) keeps about PLANE_SHAPE_VOXELS voxels
-    assert sizes[-1] <= len(pts) * R.PLANE_SHAPE_VOXELS / 250
-    assert sizes[-1] >= 0.6 * len(pts) * R.PLANE_SHAPE_VOXELS / 250
+    # plane-only detections keep max_points voxels, as any kinds do
+    assert 0.6 * RansacParams().max_points <= sizes[-1] <= RansacParams().max_points
     assert len(det.shapes) == 4
     mains = set()
     for i, s in enumerate(det.shapes):
