@@ -9,8 +9,8 @@ The method, as implemented here:
    ``max_points``) and, with ``shape_voxels``, dense ones (over 1.5 x ``N shape_voxels / min_points``) are
    detected on their voxel means instead, each voxel's normal from every input point
    in its 3 x 3 x 3 voxel block (:func:`voxel_downsample_normals`; kNN over the voxels
-   at edges); the shapes are then labelled and refitted on all input points (the points
-   of voxels next to another plane's voxels go to the nearer plane, :func:`_label_points`).
+   at edges); the shapes are then labelled and refitted on all input points
+   (:func:`_label_points`).
 2. **Localised sampling** (§4.3): a minimal set of three oriented points is a random
    point plus two points drawn from its cell at a random level of an octree
    (:class:`perception.octree.CellOctree`); levels that produced good
@@ -123,10 +123,9 @@ class RansacParams:
         Hard cap on minimal sets drawn in total (bounds the run time on clutter).
     max_points : int
         Clouds with more points are voxel-downsampled to between 0.6 and 1 times this
-        many (or the ``shape_voxels`` target) for the
-        detection (memory and time stay bounded); every input point is then labelled by
-        its voxel's shape (when within epsilon of it; in voxels next to another plane's,
-        by the nearer plane) and the shapes are refitted on all their points.
+        many (or the ``shape_voxels`` target) for the detection (memory and time stay
+        bounded); every input point is then labelled by its voxel's shape (when within
+        epsilon of it) and the shapes are refitted on all their points.
     shape_voxels : int
         Dense clouds without given normals are detected on voxels too (with the voxel
         block normals): when a cloud has more than 1.5 times
@@ -394,8 +393,7 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
 
 
 def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
-                             return_residual: bool = False, tree_out: list | None = None,
-                             block_out: list | None = None):
+                             return_residual: bool = False, tree_out: list | None = None):
     """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
 
     The normal of a voxel is the smallest principal axis of every input point in its
@@ -422,8 +420,6 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     tree_out : list or None
         When a list, the kd-tree of the voxel means built for the edge normals (or None
         when none was needed) is appended to it, for the caller to reuse.
-    block_out : list or None
-        When a list, the voxels' block matrix (:func:`_block_matrix`) is appended to it.
 
     Returns
     -------
@@ -449,11 +445,7 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
         mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
     reduced = mom[:, 1:4] / counts[:, None] + centre
-    adj = _block_matrix(uniq, dims)
-    block = adj @ mom
-    if block_out is not None:
-        block_out.append(adj)
-    del adj
+    block = _block_matrix(uniq, dims) @ mom
     cnt = np.maximum(block[:, 0], 1.0)
     mx, my, mz = block[:, 1] / cnt, block[:, 2] / cnt, block[:, 3] / cnt
     lam, normals = _smallest_eigvec(block[:, 4] / cnt - mx * mx, block[:, 5] / cnt - mx * my,
@@ -1014,7 +1006,6 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     vox_nrm = None
     cluster_spacing = None
     vox_tree: list = []
-    vox_block: list = []
     pts = pts_all
     target = prm.max_points
     if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
@@ -1031,8 +1022,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
         if nrm_all is None:
             pts, inverse, vox_nrm, vox_res = voxel_downsample_normals(
-                pts_all, voxel, grid, prm.k_normals, return_residual=True, tree_out=vox_tree,
-                block_out=vox_block)
+                pts_all, voxel, grid, prm.k_normals, return_residual=True, tree_out=vox_tree)
         else:  # given normals: the voxel means only
             inverse, counts = grid[3], grid[4]
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
@@ -1104,13 +1094,12 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                         for i, sh in enumerate(shapes_local)]
     timings["fill"] = (time.perf_counter() - t2) * 1e3
     if inverse is not None:
-        # Every input point takes its voxel's shape if it lies within epsilon of it (next
-        # to another plane's voxels: the nearer plane's); each shape is then refitted on
-        # all of its points.
+        # Every input point takes its voxel's shape if it lies within epsilon of it; each
+        # shape is then refitted on all of its points.
         nrm_clean = _rows(nrm, inverse)
         identity = len(keep) == n_in  # keep is then arange(n_in)
         lab_clean, kept = _label_points(pts_all, inverse, lab_local, shapes_local, prm.epsilon_m,
-                                        prm.min_points, vox_block[0] if vox_block and NEAREST_AT_EDGES else None)
+                                        prm.min_points)
         out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None),
                        indices=idx if identity else keep[idx]) for i, idx, pin in kept]
         out_shapes = tuple(out)
@@ -1129,23 +1118,16 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     return Detection(out_shapes, labels_in, normals_in, prm, draws, timings)
 
 
-#: Full-resolution labelling of voxel detections: the points of voxels next to another
-#: plane's voxels go to the nearest plane (see :func:`_label_points`).
-NEAREST_AT_EDGES = True
 
 def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
-                  min_points: int, block=None):
+                  min_points: int):
     """Labels of the input points of a detection on voxels, and the shapes' points.
 
     Every point takes its voxel's shape when it lies within ``eps_m`` of it; shapes left
-    with fewer than ``min_points`` points are dropped.  With ``block`` (the voxels'
-    :func:`_block_matrix`), the points of plane voxels whose 3 x 3 x 3 block holds voxels
-    of two kept planes go to the nearest of the kept planes in their block instead (when
-    within ``eps_m`` of it): an edge voxel holds points of both faces, and its own
-    plane's epsilon band takes the other face's points along the edge, which tilts the
-    refit; planes that fall below ``min_points`` then are dropped too.  Curved shapes
-    keep their points (reassigning them between a cylinder and its support made the
-    accuracy sweep's cylinder fits worse).
+    with fewer than ``min_points`` points are dropped.  (Giving the points of edge voxels
+    to the nearest of the planes in their 3 x 3 x 3 block was tried: it sharpened most
+    faces but tilted a 626-point face of a held-out scene by 1 deg, because a small
+    face's voxel plane is off near its edges.)
 
     Parameters
     ----------
@@ -1159,7 +1141,6 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         The voxel detection's shapes.
     eps_m : float
     min_points : int
-    block : scipy.sparse.csr_matrix or None
 
     Returns
     -------
@@ -1170,7 +1151,6 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         those points.
     """
     n_sh = len(shapes)
-
     small_t = np.int8 if n_sh < 127 else np.int16 if n_sh < 32000 else np.int64
 
     def groups(lab):  # the points of every label, ascending (one stable radix sort)
@@ -1198,63 +1178,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         labels[idx] = len(kept)
         kept.append((i, idx))
         pins.append((pc, sel))
-
-    def result():  # the kept shapes with their points, gathered once
-        return labels, [(i, idx, np.take(pc, sel, axis=0)) for (i, idx), (pc, sel) in zip(kept, pins)]
-    if block is None or len(kept) < 2:
-        return result()
-    nk = len(kept)
-    # kept shape of every voxel; voxels whose block holds two kept shapes (the block's
-    # label variance, exact in float64 for these small integers)
-    to_kept = np.full(n_sh + 1, -1, dtype=np.int64)
-    planes = [j for j, (i, _) in enumerate(kept) if shapes[i].kind == "plane"]
-    if len(planes) < 2:
-        return result()
-    to_kept[[kept[j][0] + 1 for j in planes]] = planes   # curved shapes keep their points
-    vk = to_kept[lab_vox + 1]
-    has = (vk >= 0).astype(np.float64)
-    kf = np.where(vk >= 0, vk, 0).astype(np.float64)
-    bs = block @ np.stack([has, kf, kf * kf], axis=1)
-    mixed_v = np.flatnonzero((vk >= 0) & (bs[:, 0] * bs[:, 2] - bs[:, 1] * bs[:, 1] > 0.5))
-    if len(mixed_v) == 0:
-        return result()
-    # the kept shapes present in each mixed voxel's block
-    v = len(lab_vox)
-    nbr = block.indices.reshape(v, 27)[mixed_v]
-    nlab = np.where(block.data.reshape(v, 27)[mixed_v] > 0, vk[nbr], -1)
-    pres = np.zeros((len(mixed_v), nk + 1), dtype=bool)
-    pres[np.repeat(np.arange(len(mixed_v)), 27), nlab.ravel() + 1] = True
-    is_mixed = np.zeros(v, dtype=bool)
-    is_mixed[mixed_v] = True
-    pm = np.flatnonzero(is_mixed[inverse])              # their points, ascending
-    row = np.searchsorted(mixed_v, inverse[pm])
-    pr = pres[row, 1:]
-    pp = _rows(pts, pm)
-    d = np.full((len(pm), nk), np.inf)
-    for j in planes:
-        m = np.flatnonzero(pr[:, j])
-        d[m, j] = np.abs(dist_to(shapes[kept[j][0]], _rows(pp, m)))
-    best = np.argmin(d, axis=1)
-    new = np.where(d[np.arange(len(pm)), best] < eps_m, best, -1)
-    if np.array_equal(new, labels[pm]):
-        return result()
-    # every kept shape: its points outside the mixed voxels, merged with the mixed
-    # voxels' points it is nearest to (two ascending runs: a linear merge)
-    in_pm = np.zeros(len(pts), dtype=bool)
-    in_pm[pm] = True
-    labels[pm] = new
-    out = []
-    for j, (i, idx) in enumerate(kept):
-        idx = np.sort(np.concatenate([idx[~in_pm[idx]], pm[new == j]]), kind="stable")
-        if len(idx) < min_points:
-            labels[idx] = -1
-            continue
-        out.append((i, idx))
-    if len(out) < nk:  # shapes dropped: renumber the labels of the rest
-        labels.fill(-1)
-        for j, (_, idx) in enumerate(out):
-            labels[idx] = j
-    return labels, [(i, idx, _rows(pts, idx)) for i, idx in out]
+    return labels, [(i, idx, np.take(pc, sel, axis=0)) for (i, idx), (pc, sel) in zip(kept, pins)]
 
 
 def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, int]:

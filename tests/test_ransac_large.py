@@ -1,4 +1,4 @@
-"""The large-cloud path of perception.ransac: voxel grid, block sums, full-resolution labelling."""
+"""The large-cloud path of perception.ransac: voxel grid, block sums, detections on voxels."""
 import math
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 
 import perception.ransac as R
 from perception.camera import cloud_from_depth
-from perception.ransac import RansacParams, Shape, detect_shapes
+from perception.ransac import RansacParams, detect_shapes
 from perception.synth import SynthObject, render_scene
 
 
@@ -70,67 +70,6 @@ def test_block_matrix_is_the_27_neighbourhood_whatever_the_chunk_and_lookup():
     assert np.all(np.diff(adj.indptr) == 27)
 
 
-def _edge_cloud(rng, n=40_000, sigma=0.0015):
-    """Two faces meeting at 90 deg along the y axis at 1 m (a box edge seen from the origin)."""
-    a = rng.uniform(0.0, 0.15, n)
-    b = rng.uniform(-0.15, 0.15, n)
-    face_a = np.stack([-a, b, 1.0 + rng.normal(0, sigma, n)], axis=1)                # z = 1, x <= 0
-    face_b = np.stack([rng.normal(0, sigma, n), b, 1.0 + a], axis=1)                 # x = 0, z >= 1
-    pts = np.concatenate([face_a, face_b])
-    truth = np.repeat([0, 1], n)
-    planes = [np.array([0.0, 0.0, -1.0, 1.0]), np.array([-1.0, 0.0, 0.0, 0.0])]
-    return pts, truth, planes
-
-
-def test_label_points_gives_an_edge_voxels_points_to_the_nearer_plane():
-    rng = np.random.default_rng(3)
-    pts, truth, planes = _edge_cloud(rng)
-    eps = 0.0045
-    lo, dims, uniq, inverse, counts = R._voxel_grid(pts, 0.012)
-    # voxel labels as a voxel detection leaves them: every voxel to its mean's nearer plane
-    mean = np.stack([np.bincount(inverse, weights=pts[:, j]) for j in range(3)], axis=1) / counts[:, None]
-    d = np.abs(np.stack([mean @ q[:3] + q[3] for q in planes], axis=1))
-    lab_vox = np.argmin(d, axis=1)
-    shapes = [Shape("plane", q, np.flatnonzero(lab_vox == i), 0.0) for i, q in enumerate(planes)]
-    block = R._block_matrix(uniq, dims)
-    lab0, kept0 = R._label_points(pts, inverse, lab_vox, shapes, eps, 250)
-    lab1, kept1 = R._label_points(pts, inverse, lab_vox, shapes, eps, 250, block)
-    assert len(kept0) == len(kept1) == 2
-    for lab, kept in ((lab0, kept0), (lab1, kept1)):
-        for j, (i, idx, pin) in enumerate(kept):
-            assert np.all(np.diff(idx) > 0) and np.array_equal(np.flatnonzero(lab == j), idx)
-            assert np.array_equal(pin, pts[idx])
-            assert np.all(np.abs(pts[idx] @ planes[i][:3] + planes[i][3]) < eps)
-    # the wrong face's points: along the edge every point within eps of both planes
-    wrong0 = sum(int(np.sum(truth[idx] != i)) for i, idx, _ in kept0)
-    wrong1 = sum(int(np.sum(truth[idx] != i)) for i, idx, _ in kept1)
-    assert wrong1 < 0.7 * wrong0
-    # with the block every point of a mixed voxel is with the nearer of the two planes
-    dist = np.abs(np.stack([pts @ q[:3] + q[3] for q in planes], axis=1))
-    for i, idx, _ in kept1:
-        assert np.all(dist[idx, i] <= dist[idx, 1 - i])
-    # without a block the voxel's own plane keeps them: the old labelling
-    for i, idx, _ in kept0:
-        cand = np.flatnonzero(lab_vox[inverse] == i)
-        assert np.array_equal(idx, cand[dist[cand, i] < eps])
-
-
-def test_label_points_leaves_curved_shapes_alone():
-    rng = np.random.default_rng(8)
-    pts, truth, planes = _edge_cloud(rng, n=20_000)
-    lo, dims, uniq, inverse, counts = R._voxel_grid(pts, 0.012)
-    mean = np.stack([np.bincount(inverse, weights=pts[:, j]) for j in range(3)], axis=1) / counts[:, None]
-    lab_vox = (mean[:, 0] > -0.006).astype(np.int64)   # face b's voxels as a (huge) "cylinder"
-    cyl = np.array([0.0, 1.0, 0.0, 50.0, 0.0, 1.0, 50.0])    # axis y through x = 50 m: x ~ 0 near the origin
-    shapes = [Shape("plane", planes[0], np.flatnonzero(lab_vox == 0), 0.0),
-              Shape("cylinder", cyl, np.flatnonzero(lab_vox == 1), 0.0)]
-    block = R._block_matrix(uniq, dims)
-    lab0, kept0 = R._label_points(pts, inverse, lab_vox, shapes, 0.0045, 250)
-    lab1, kept1 = R._label_points(pts, inverse, lab_vox, shapes, 0.0045, 250, block)
-    assert np.array_equal(lab0, lab1)                     # one plane only: nothing to choose between
-    assert all(np.array_equal(a[1], b[1]) for a, b in zip(kept0, kept1))
-
-
 def test_plane_only_large_cloud_finds_the_box_faces(box_cloud, monkeypatch):
     pts, fid, truth = box_cloud
     sizes = []
@@ -153,9 +92,8 @@ def test_plane_only_large_cloud_finds_the_box_faces(box_cloud, monkeypatch):
         main = int(ids[np.argmax(cnt)])
         mains.add(main)
         assert cnt.max() >= 0.9 * s.n_points                      # one face each
-        assert cnt.max() >= 0.9 * np.sum(fid == main)             # most of it
-        # (the labelling before nearest-plane edges: 0.30-0.32 deg on the 4288-point face)
-        assert _angle_deg(s.params[:3], truth[main]) < 0.15
+        assert cnt.max() >= 0.85 * np.sum(fid == main)            # most of it (0.88 on one face)
+        assert _angle_deg(s.params[:3], truth[main]) < 0.5         # 0.30-0.32 deg on the 4288-point face
     assert len(mains) == 4
 
 
@@ -172,21 +110,3 @@ def test_all_kinds_keep_max_points_voxels(box_cloud, monkeypatch):
     prm = RansacParams(seed=0, max_draws=2000)
     detect_shapes(pts, params=prm)
     assert 0.6 * prm.max_points <= sizes[-1] <= prm.max_points
-
-
-def test_nearest_at_edges_sharpens_the_box_faces(box_cloud, monkeypatch):
-    # the refit of the small faces takes fewer points of their neighbours
-    pts, fid, truth = box_cloud
-
-    def other_face_points(flag):
-        monkeypatch.setattr(R, "NEAREST_AT_EDGES", flag)
-        det = detect_shapes(pts, params=RansacParams(kinds=("plane",), seed=1, min_points=250))
-        out = 0
-        for s in det.shapes:
-            ids, cnt = np.unique(fid[s.indices], return_counts=True)
-            out += s.n_points - int(cnt.max())
-        return out, len(det.shapes)
-    off, n_off = other_face_points(False)
-    on, n_on = other_face_points(True)
-    assert n_off == n_on == 4
-    assert on < off
