@@ -529,15 +529,17 @@ def point_spacing(p2: np.ndarray) -> float:
 
     Notes
     -----
-    Only the median is needed, so the k-d tree search is bounded: each sample
-    point's distance to the points just before and after it in the array is an
-    upper bound of its nearest-neighbour distance, and at least half of the
-    samples have a bound no larger than the median bound ``b``.  A search
-    limited to ``b`` returns every distance up to ``b`` exactly (and none
-    beyond), so the middle order statistics, which lie below ``b``, are the
-    same as with an unbounded search; the search only prunes faster.  (Points
-    from a depth image come in raster order, so ``b`` is close to the spacing;
-    in any other order the bound is merely loose.)
+    Only the median is needed, so the search is bounded: each sample point's
+    distance to the points just before and after it in the array is an upper
+    bound of its nearest-neighbour distance, and at least half of the samples
+    have a bound no larger than the median bound ``b``.  A search limited to
+    ``b`` returns every distance up to ``b`` exactly, so the middle order
+    statistics, which lie below ``b``, are the same as with an unbounded
+    search.  The bounded search runs on a grid of cells of side about ``b``
+    (:func:`_nn_grid`, the same distance arithmetic as the k-d tree), with a
+    k-d tree where the grid would be too large or crowded.  (Points from a
+    depth image come in raster order, so ``b`` is close to the spacing; in any
+    other order the bound is merely loose.)
     """
     p2 = np.asarray(p2, dtype=np.float64)
     n = len(p2)
@@ -546,7 +548,6 @@ def point_spacing(p2: np.ndarray) -> float:
     stride = max(1, n // _SPACING_QUERIES)
     q = p2[::stride]
     nq = len(q)
-    tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)  # faster build, same queries
     # distance of sample i (point i * stride) to point i * stride + 1 and to point i * stride - 1
     nxt = p2[1::stride]
     dv = nxt - q[:len(nxt)]
@@ -558,12 +559,62 @@ def point_spacing(p2: np.ndarray) -> float:
     h = nq // 2
     bound = float(np.partition(ub, h)[h])
     if np.isfinite(bound) and bound > 0:
-        d, _ = tree.query(q, k=2, distance_upper_bound=bound * (1.0 + 1e-9))
-        med = _median(d[:, 1])
+        d = _nn_grid(p2, stride, nq, bound)
+        if d is None:
+            tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)
+            d = tree.query(q, k=2, distance_upper_bound=bound * (1.0 + 1e-9))[0][:, 1]
+        med = _median(d)
         if np.isfinite(med):
             return med
+    tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)  # faster build, same queries
     d, _ = tree.query(q, k=2)
     return float(np.median(d[:, 1]))
+
+
+def _nn_grid(p2: np.ndarray, stride: int, nq: int, bound: float):
+    """Distance from each sample ``p2[i * stride]`` (``nq`` of them) to its nearest other
+    point of ``p2`` where that is at most ``bound`` (larger values may be anything above
+    ``bound``), by a grid of cells a little wider than ``bound``: a point within ``bound``
+    lies in the 3 x 3 cells around the sample's, i.e. in 3 runs of consecutive cells
+    of the cells sorted by (column, row).  Each distance is ``sqrt(dx^2 + dy^2)`` as the
+    k-d tree computes it, so the values up to ``bound`` are the tree's.  None when the
+    grid would be too large or too crowded (loose bounds): the caller queries a tree.
+    """
+    n = len(p2)
+    cell = bound * 1.001
+    lo = p2.min(axis=0)
+    g = np.floor((p2 - lo) * (1.0 / cell)).astype(np.int64)
+    g += 1                                       # a free cell on every side
+    ny = int(g[:, 1].max()) + 2
+    ncell = (int(g[:, 0].max()) + 2) * ny
+    if ncell > 16 * n + 4096:                  # (so the keys fit in int32)
+        return None
+    key = g[:, 0] * ny
+    key += g[:, 1]
+    order = np.argsort(key.astype(np.int32), kind="stable")
+    first = np.zeros(ncell + 1, dtype=np.int64)
+    np.cumsum(np.bincount(key, minlength=ncell), out=first[1:])
+    qi = np.arange(0, nq * stride, stride)
+    kq = key.take(qi)
+    # the runs of cells (column - 1 .. column + 1) x (row - 1 .. row + 1)
+    a = first.take(kq[:, None] + np.array([-ny - 1, -1, ny - 1]))
+    b = first.take(kq[:, None] + np.array([-ny + 2, 2, ny + 2]))
+    lens = (b - a).ravel()
+    total = int(lens.sum())
+    if total > 48 * nq:
+        return None
+    ends = np.cumsum(lens)
+    pos = np.arange(total) - np.repeat(ends - lens - a.ravel(), lens)
+    cand = order.take(pos)
+    per = lens.reshape(nq, 3).sum(axis=1)        # candidates per sample, its own point among them
+    own = np.repeat(qi, per)
+    x, y = p2[:, 0], p2[:, 1]
+    dx = x.take(cand) - x.take(own)
+    dy = y.take(cand) - y.take(own)
+    d2 = dx * dx
+    d2 += dy * dy
+    d2[cand == own] = np.inf                     # the sample itself (a duplicate counts)
+    return np.sqrt(np.minimum.reduceat(d2, ends[2::3] - per))
 
 
 def _hull_candidates(p2: np.ndarray) -> np.ndarray:
@@ -672,50 +723,48 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     # for the line's turn) and not deeper inside than one and a half bands (the line
     # moves out from the chord between the corners towards the edge)
     x, y = np.ascontiguousarray(p2[:, 0]), np.ascontiguousarray(p2[:, 1])
-    qx = x[None, :] - c0s[:, 0:1]
-    qy = y[None, :] - c0s[:, 1:2]
-    # a = qx t_x + qy t_y and s = qx n_x + qy n_y, with one scratch array for the products
-    a_all = qx * t[:, 0:1]
-    tmp = np.multiply(qy, t[:, 1:2])
-    a_all += tmp
-    s_all = qx * nrm[:, 0:1]
-    np.multiply(qy, nrm[:, 1:2], out=tmp)
-    s_all += tmp
-    slack = (w + 0.02 * length)[:, None]
-    near = a_all >= m0[:, None] - slack
-    near &= a_all <= (length - m1)[:, None] + slack
-    near &= s_all >= -(1.5 * w + up) - slack
-    sid, pid = np.nonzero(near)                  # grouped by side
-    # each side works in its chord frame: A along t, S along nrm (from c0); the current
-    # line has direction cd t + sd nrm and normal -sd t + cd nrm, through (pa, ps)
-    flat = sid * a_all.shape[1] + pid
-    # the moment rows 1, A, S, A^2, S^2, A S of every reachable point, written in place
-    mom = np.empty((6, len(flat)))
-    mom[0] = 1.0
-    A, S = a_all.ravel().take(flat, out=mom[1]), s_all.ravel().take(flat, out=mom[2])
-    np.multiply(A, A, out=mom[3])
-    np.multiply(S, S, out=mom[4])
-    np.multiply(A, S, out=mom[5])
-    bounds = np.searchsorted(sid, np.arange(k + 1))
+    slack = w + 0.02 * length
+    s_min = -(1.5 * w + up) - slack
+    a_lo, a_hi = m0 - slack, (length - m1) + slack
     cd, sd_, pa, ps = np.ones(k), np.zeros(k), np.zeros(k), np.zeros(k)
-    band = np.zeros(len(sid), dtype=bool)
-    has_band = np.zeros(k, dtype=bool)
+    band_idx = [None] * k
+    qx, qy, tmp = np.empty(len(x)), np.empty(len(x)), np.empty(len(x))
     for i in range(k):
-        # side i alone: contiguous slices and scalar line parameters
-        lo_i, hi_i = int(bounds[i]), int(bounds[i + 1])
-        Ai, Si, mi = A[lo_i:hi_i], S[lo_i:hi_i], mom[:, lo_i:hi_i]
+        # side i alone, in its chord frame: A along t, S along nrm (from c0); the
+        # current line has direction cd t + sd nrm and normal -sd t + cd nrm, through
+        # (pa, ps).  The reachable points first by S (one pass over all points), then
+        # by A on those only (each value is the same product sum as over all points)
+        np.subtract(x, c0s[i, 0], out=qx)
+        np.subtract(y, c0s[i, 1], out=qy)
+        s_full = np.multiply(qx, nrm[i, 0])
+        s_full += np.multiply(qy, nrm[i, 1], out=tmp)
+        cand = np.flatnonzero(s_full >= s_min[i])
+        qxc, qyc = qx.take(cand), qy.take(cand)
+        a_c = qxc * t[i, 0]
+        a_c += np.multiply(qyc, t[i, 1], out=qyc)
+        ok = a_c >= a_lo[i]
+        ok &= a_c <= a_hi[i]
+        pid = np.compress(ok, cand)
+        # the moment rows 1, A, S, A^2, S^2, A S of the side's reachable points
+        mi = np.empty((6, len(pid)))
+        mi[0] = 1.0
+        Ai = np.compress(ok, a_c, out=mi[1])
+        Si = s_full.take(pid, out=mi[2])
+        np.multiply(Ai, Ai, out=mi[3])
+        np.multiply(Si, Si, out=mi[4])
+        np.multiply(Ai, Si, out=mi[5])
         amin, amax = float(m0[i]), float(length[i] - m1[i])
         c_, s_, a_, b_ = 1.0, 0.0, 0.0, 0.0
         cur = None
         ad, sdist = Ai, Si               # the chord frame itself (c = 1, s = a = b = 0)
-        tmp = np.empty(len(Ai))
+        tmp_i = np.empty(len(Ai))
         for it in range(6):
             if it:
                 # ad = A c + S s, sdist = S c - A s - (b c - a s), with one scratch array
                 ad = Ai * c_
-                ad += np.multiply(Si, s_, out=tmp)
+                ad += np.multiply(Si, s_, out=tmp_i)
                 sdist = Si * c_
-                sdist -= np.multiply(Ai, s_, out=tmp)
+                sdist -= np.multiply(Ai, s_, out=tmp_i)
                 sdist -= b_ * c_ - a_ * s_
             sel = ad >= amin
             sel &= ad <= amax
@@ -737,21 +786,18 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
             c_, s_ = dc, ds
             a_, b_ = ma - 0.5 * w * s_, ms + 0.5 * w * c_
         if cur is not None:
-            band[lo_i:hi_i] = cur
-            has_band[i] = True
+            band_idx[i] = np.compress(cur, pid)
             cd[i], sd_[i], pa[i], ps[i] = c_, s_, a_, b_
     perp_var = w * w / 12 + nz.sigma_m ** 2
     dirs = cd[:, None] * t + sd_[:, None] * nrm
     points = c0s + pa[:, None] * t + ps[:, None] * nrm
     out = []
-    bp = p2.take(np.compress(band, pid), axis=0)
-    bs = np.compress(band, sid)
     for i in range(k):
-        if not has_band[i]:
+        if band_idx[i] is None:
             out.append(dict(point=c0s[i].copy(), dir=tv[i] / max(length[i], 1e-15), n=0,
                             band_pts=np.zeros((0, 2)), perp_var=perp_var, fit_len=length[i]))
             continue
-        pts_i = np.compress(bs == i, bp, axis=0)
+        pts_i = p2.take(band_idx[i], axis=0)
         out.append(dict(point=points[i], dir=dirs[i], n=len(pts_i), band_pts=pts_i,
                         perp_var=perp_var, fit_len=max(length[i] - 2 * margin[i], 1e-9)))
     return out

@@ -517,3 +517,34 @@ def test_boundary_band_equals_the_all_edges_reference():
             assert got.dtype == bool and np.array_equal(got, ref)
             assert got.any()
         assert not boundary_band(pts, poly, 0.0).all()      # the inside is left out
+
+
+def test_point_spacing_grid_distances_are_the_k_d_trees():
+    """_nn_grid (point_spacing's bounded search) gives each sample's nearest-neighbour
+    distance bit for bit as the k-d tree does wherever it is within the bound, and only
+    values above the bound elsewhere; raster-ordered, shuffled, rounded (ties and
+    duplicates) and two-cluster point sets; None (the k-d tree fallback) for a bound far
+    above the spacing."""
+    from scipy.spatial import cKDTree
+    from perception.fep import _nn_grid
+    rng = np.random.default_rng(23)
+    grid = np.mgrid[0:90, 0:60].reshape(2, -1).T * 0.0017
+    sets = [grid + rng.normal(0, 0.0003, grid.shape), rng.permutation(grid),
+            np.round(grid * [1.0, 0.7] + 0.3, 4), np.repeat(grid[:1500], 2, axis=0),
+            np.concatenate([grid[:2000], grid[:2000] + [0.2, 0.0]])]
+    checked = 0
+    for p in sets:
+        stride = max(1, len(p) // 2000)
+        q = p[::stride]
+        ref = cKDTree(p).query(q, k=2)[0][:, 1]
+        for bound in (0.0012, 0.0017, 0.0025):
+            d = _nn_grid(p, stride, len(q), bound)
+            assert d is not None and d.shape == ref.shape
+            inb = ref <= bound
+            assert np.array_equal(d[inb], ref[inb])
+            assert np.all(d[~inb] > bound)
+            checked += int(inb.sum())
+    assert checked > 20000
+    assert _nn_grid(grid, 1, len(grid), 0.5) is None           # crowded: the tree's job
+    far = np.concatenate([grid, grid + 3.0])
+    assert _nn_grid(far, 2, len(far[::2]), 0.0017) is None     # too many cells: the tree's
