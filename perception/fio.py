@@ -168,19 +168,22 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     if not len(pairs):
         return np.zeros((nr, n_grid), dtype=bool)
     i, j = np.ascontiguousarray(pairs.T)          # contiguous: faster gathers
-    ri, rj = row_of.take(i), row_of.take(j)
-    # only the pairs with a patch point at one end or both count: selected before any
-    # arithmetic (each pair's values are computed on their own, so the same values)
-    ks = np.flatnonzero(np.maximum(ri, rj) >= 0)
-    if len(ks) < len(i):
-        i, j, ri, rj = i.take(ks), j.take(ks), ri.take(ks), rj.take(ks)
-    px, py = pts.T
-    vx = px.take(j) - px.take(i)
-    vy = py.take(j) - py.take(i)
-    rho2 = vx * vx + vy * vy
+    px, py = np.ascontiguousarray(pts.T)
+    vx = px.take(j)
+    vx -= px.take(i)
+    vy = py.take(j)
+    vy -= py.take(i)
+    rho2 = vx * vx
+    rho2 += vy * vy
     lo = max(step_m - tol_m, 0.0)
-    # of those, the pairs in the annulus
-    ks = np.flatnonzero((rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2))
+    # the pairs in the annulus with a patch point at one end or both (most pairs have
+    # one: the test costs less than a selection before the arithmetic; each pair's
+    # values are computed on their own, so the same values)
+    ri, rj = row_of.take(i), row_of.take(j)
+    keep = rho2 > lo * lo
+    keep &= rho2 < (step_m + tol_m) ** 2
+    keep &= np.maximum(ri, rj) >= 0
+    ks = np.flatnonzero(keep)
     if not len(ks):
         return np.zeros((nr, n_grid), dtype=bool)
     vx, vy, rho2, ri, rj = vx.take(ks), vy.take(ks), rho2.take(ks), ri.take(ks), rj.take(ks)
