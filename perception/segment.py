@@ -2507,16 +2507,10 @@ def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> 
     # holes shared with other faces or the background are creases and silhouettes.
     hlab, hstats, keep = holes
     hl = keep[hlab[y0:y1, x0:x1][ring]]
-    for hid in np.unique(hl[hl > 0]):
-        bx, by, bw, bh = (int(v) for v in hstats[hid, :4])
-        hy0, hy1 = max(by - ring_px, 0), min(by + bh + ring_px, h)
-        hx0, hx1 = max(bx - ring_px, 0), min(bx + bw + ring_px, w)
-        # keep[hid] == hid > 0 and keep maps no other label to hid: keep[lab] == hid
-        # exactly where lab == hid
-        hm = (hlab[hy0:hy1, hx0:hx1] == hid).astype(np.uint8)
-        hring = (cv2.dilate(hm, k) > 0) & (hm == 0) & valid[hy0:hy1, hx0:hx1]
-        own = float((hring & (labels[hy0:hy1, hx0:hx1] == r)).sum())
-        if hring.sum() > 0 and own >= 0.8 * float(hring.sum()):
+    for hid in np.unique(hl[hl > 0]).tolist():
+        hy0, hy1, hx0, hx1, hring, n_hring = _hole_ring(holes, hid, valid, k, ring_px)
+        if n_hring > 0 and float((hring & (labels[hy0:hy1, hx0:hx1] == r)).sum()) >= \
+                0.8 * float(n_hring):
             return False
     # Occluders: valid ring pixels nearer than the face's plane along their rays.
     zr = z[y0:y1, x0:x1][ring]
@@ -2532,6 +2526,42 @@ def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> 
     thr = p.jump_sigma * np.sqrt(2.0) * effective_sigma_m(zr, focal, noise) + ring_px * zr / focal
     occl = np.isfinite(zp) & (zp > 0) & (zr < zp - thr)
     return not (int(occl.sum()) >= max(3, int(0.03 * nring)))
+
+
+#: The last scan's big-hole rings (:func:`_hole_ring`): ``(hole labels, valid mask,
+#: {(hole, ring_px): ring})``, the arrays held so that their identity names the scan;
+#: replaced as a whole (a thread keeps the tuple it read).
+_HOLE_RINGS: dict = {"last": None}
+
+
+def _hole_ring(holes, hid: int, valid, kernel, ring_px: int):
+    """The valid pixels next to big hole ``hid`` (within the dilation by ``kernel``, not
+    in the hole): the window ``hy0, hy1, hx0, hx1`` (the hole's box widened by
+    ``ring_px``), the ring mask on it and its pixel count.
+
+    They do not depend on the face, so each hole's ring is computed once per scan
+    (for the hole labels and valid mask last seen) and shared by the faces around it.
+    """
+    hlab, hstats, _keep = holes
+    last = _HOLE_RINGS["last"]
+    if last is None or last[0] is not hlab or last[1] is not valid:
+        last = (hlab, valid, {})
+        _HOLE_RINGS["last"] = last
+    rings = last[2]
+    key = (hid, ring_px)
+    got = rings.get(key)
+    if got is None:
+        h, w = hlab.shape
+        bx, by, bw, bh = (int(v) for v in hstats[hid, :4])
+        hy0, hy1 = max(by - ring_px, 0), min(by + bh + ring_px, h)
+        hx0, hx1 = max(bx - ring_px, 0), min(bx + bw + ring_px, w)
+        # keep[hid] == hid > 0 and keep maps no other label to hid: keep[lab] == hid
+        # exactly where lab == hid
+        hm = (hlab[hy0:hy1, hx0:hx1] == hid).astype(np.uint8)
+        hring = (cv2.dilate(hm, kernel) > 0) & (hm == 0) & valid[hy0:hy1, hx0:hx1]
+        got = (hy0, hy1, hx0, hx1, hring, int(hring.sum()))
+        rings[key] = got
+    return got
 
 
 _RAYS: dict = {}
