@@ -548,3 +548,25 @@ def test_point_spacing_grid_distances_are_the_k_d_trees():
     assert _nn_grid(grid, 1, len(grid), 0.5) is None           # crowded: the tree's job
     far = np.concatenate([grid, grid + 3.0])
     assert _nn_grid(far, 2, len(far[::2]), 0.0017) is None     # too many cells: the tree's
+
+
+def test_top_per_bin_is_the_first_of_each_bin_of_the_lexsort():
+    """_top_per_bin (the outermost point per bin of _outer_points and _side_residual) picks,
+    bins ascending, the index the lexsort by (bin, -value) puts first in each bin: the
+    largest value, the first index on ties (rounded values, +0 and -0), for few and many
+    points and bins beyond 2^16."""
+    from perception.fep import _top_per_bin
+    rng = np.random.default_rng(4)
+    for t in range(300):
+        n = int(rng.integers(0, 4000))
+        b = rng.integers(0, 70000 if t % 10 == 0 else int(rng.integers(1, 500)), n)
+        v = rng.normal(size=n)
+        if t % 3 == 0:
+            v = np.round(v, 1)
+        if t % 4 == 0:
+            v[rng.random(n) < 0.3] = 0.0
+            v[rng.random(n) < 0.2] = -0.0
+        order = np.lexsort((-v, b))
+        first = np.ones(n, bool)
+        first[1:] = b[order][1:] != b[order][:-1]
+        assert np.array_equal(_top_per_bin(b, v), order[first])
