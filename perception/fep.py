@@ -608,7 +608,7 @@ def _nn_grid(p2: np.ndarray, stride: int, nq: int, bound: float):
     """
     n = len(p2)
     cell = bound * 1.001
-    lo = p2.min(axis=0)
+    lo = np.array([p2[:, 0].min(), p2[:, 1].min()])     # (cheaper than min(axis=0))
     g = np.floor((p2 - lo) * (1.0 / cell)).astype(np.int64)
     g += 1                                       # a free cell on every side
     ny = int(g[:, 1].max()) + 2
@@ -617,7 +617,8 @@ def _nn_grid(p2: np.ndarray, stride: int, nq: int, bound: float):
         return None
     key = g[:, 0] * ny
     key += g[:, 1]
-    order = np.argsort(key.astype(np.int32), kind="stable")
+    # a stable sort of the cell keys (a radix sort when they fit in 16 bits)
+    order = np.argsort(key.astype(np.uint16 if ncell <= 1 << 16 else np.int32), kind="stable")
     first = np.zeros(ncell + 1, dtype=np.int64)
     np.cumsum(np.bincount(key, minlength=ncell), out=first[1:])
     qi = np.arange(0, nq * stride, stride)
