@@ -372,7 +372,8 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     # the patches' points: the boundary points thinned to one per square of half the match
     # tolerance (the measure is a share of them; a denser patch only repeats its matches)
     cell = 0.5 * tol_m
-    key = np.floor((pts - pts.min(axis=0)) / cell).astype(np.int64)
+    lo = np.array([pts[:, 0].min(), pts[:, 1].min()])   # = pts.min(axis=0), cheaper
+    key = np.floor((pts - lo) / cell).astype(np.int64)
     _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
     rep = np.sort(first)
     cover = _match_table(tree, rep, n_grid, step_m, tol_m)
