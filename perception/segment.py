@@ -2628,19 +2628,20 @@ def _holes(valid, focal, zmed_m: float, p):
     Returns
     -------
     tuple
-        ``(lab, stats, keep)``: the 8-connected components of the missing pixels
-        (int32 labels, 0 = valid), their ``cv2.connectedComponentsWithStats``
-        statistics, and the table ``keep`` (int32) that maps a big hole's label to
-        itself and a dropout's to 0; the hole image is ``keep[lab]``, looked up only
-        in the windows :func:`_complete` reads (a full-image gather cost more than
-        all of them).
+        ``(lab, stats, keep, rings)``: the 8-connected components of the missing
+        pixels (int32 labels, 0 = valid), their ``cv2.connectedComponentsWithStats``
+        statistics, the table ``keep`` (int32) that maps a big hole's label to
+        itself and a dropout's to 0 (the hole image is ``keep[lab]``, looked up only
+        in the windows :func:`_complete` reads: a full-image gather cost more than
+        all of them), and an empty dict in which :func:`_hole_ring` keeps this
+        scan's hole rings.
     """
     inval = (~valid).view(np.uint8) if valid.dtype == bool else (~valid).astype(np.uint8)
     n, lab, stats, _ = _cc_stats(np.ascontiguousarray(inval), 8)
     dropout_px = max((0.5 * p.min_face_m * focal / max(zmed_m, 0.1)) ** 2, 9.0)
     keep = np.arange(n, dtype=np.int32)
     keep[1:][stats[1:, cv2.CC_STAT_AREA] <= dropout_px] = 0
-    return lab, stats, keep
+    return lab, stats, keep, {}
 
 
 def _depth_median(z: np.ndarray) -> float:
@@ -2678,7 +2679,7 @@ def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> 
         return True
     # Holes: a big hole whose boundary is (nearly) all this face lies inside the face;
     # holes shared with other faces or the background are creases and silhouettes.
-    hlab, hstats, keep = holes
+    hlab, hstats, keep, _ = holes
     hl = keep[hlab[y0:y1, x0:x1][ring]]
     for hid in np.unique(hl[hl > 0]).tolist():
         hy0, hy1, hx0, hx1, hring, n_hring = _hole_ring(holes, hid, valid, k, ring_px)
@@ -2701,26 +2702,16 @@ def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> 
     return not (int(occl.sum()) >= max(3, int(0.03 * nring)))
 
 
-#: The last scan's big-hole rings (:func:`_hole_ring`): ``(hole labels, valid mask,
-#: {(hole, ring_px): ring})``, the arrays held so that their identity names the scan;
-#: replaced as a whole (a thread keeps the tuple it read).
-_HOLE_RINGS: dict = {"last": None}
-
-
 def _hole_ring(holes, hid: int, valid, kernel, ring_px: int):
     """The valid pixels next to big hole ``hid`` (within the dilation by ``kernel``, not
     in the hole): the window ``hy0, hy1, hx0, hx1`` (the hole's box widened by
     ``ring_px``), the ring mask on it and its pixel count.
 
-    They do not depend on the face, so each hole's ring is computed once per scan
-    (for the hole labels and valid mask last seen) and shared by the faces around it.
+    They do not depend on the face, so each hole's ring is computed once per scan and
+    kept in the ``rings`` dict of ``holes`` (:func:`_holes`, made with ``valid``) for the
+    other faces around it.
     """
-    hlab, hstats, _keep = holes
-    last = _HOLE_RINGS["last"]
-    if last is None or last[0] is not hlab or last[1] is not valid:
-        last = (hlab, valid, {})
-        _HOLE_RINGS["last"] = last
-    rings = last[2]
+    hlab, hstats, _keep, rings = holes
     key = (hid, ring_px)
     got = rings.get(key)
     if got is None:

@@ -3,7 +3,6 @@ import numpy as np
 
 from perception.features import Plane
 from perception.segment import SegmentParams, _complete, _holes
-import perception.segment as sm
 
 
 def _scene(hole_inside: bool):
@@ -38,7 +37,7 @@ def test_complete_shares_hole_rings_within_a_scan_only():
         first = _complete(pix, labels, 1, plane, z, valid, holes, None, 100.0, None, p)
         again = _complete(pix, labels, 1, plane, z, valid, holes, None, 100.0, None, p)
         assert first == again
-        sm._HOLE_RINGS["last"] = None                  # the same without the shared rings
+        holes[3].clear()                               # the same without the shared rings
         fresh = _complete(pix, labels, 1, plane, z, valid, holes, None, 100.0, None, p)
         assert first == fresh
         results.append(first)
