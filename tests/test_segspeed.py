@@ -403,8 +403,9 @@ def test_holes_keep_table_gives_the_big_holes():
     valid[30:50, 40:70] = False                            # a big hole
     valid[90:93, 10:12] = False                            # a small one (6 px)
     z = np.where(valid, 1.0, np.nan).astype(np.float32)
-    lab, stats, keep = _holes(valid, 525.0, _depth_median(z), SegmentParams())
+    lab, stats, keep, rings = _holes(valid, 525.0, _depth_median(z), SegmentParams())
     img = keep[lab]
+    assert rings == {}                                     # filled by _complete, per scan
     big = img[40, 50]
     assert big > 0 and np.array_equal(img == big, ~valid & (lab == lab[40, 50]))
     assert img[91, 11] == 0 and np.count_nonzero(img) == np.count_nonzero(lab == lab[40, 50]) >= 600
