@@ -84,6 +84,12 @@ MINIMAL_SET = 3
 _REFINE_SIGMAS = 2.0
 
 
+#: ``RansacParams.shape_voxels=None``: the voxel target of a cloud whose measured noise is the
+#: noise model's, and the least ratio of the voxel blocks' noise to the model's sigma_z.
+_AUTO_SHAPE_VOXELS = 60
+_AUTO_VOXEL_NOISE_RATIO = 0.75
+
+
 @dataclass(frozen=True)
 class RansacParams:
     """Parameters of :func:`detect_shapes`; None means "default from the data and the noise model".
@@ -125,16 +131,29 @@ class RansacParams:
         many (or the ``shape_voxels`` target) for the detection (memory and time stay bounded); every input point is
         then labelled by its voxel's shape (when within epsilon of it) and the shapes
         are refitted on all their points.
-    shape_voxels : int
+    shape_voxels : int or None
         Dense clouds without given normals are detected on voxels too (with the voxel
         block normals): when a cloud has more than 1.5 times
         ``N shape_voxels / min_points`` points (but at least 1000 voxels), it is
         voxel-downsampled to about that many, so that a shape of ``min_points`` input
         points keeps about ``shape_voxels`` voxels (0: only above ``max_points``).
-        About 2.5x less CPU on an 8k-point sphere and 3.7x on the 46k-point caixa.ply
-        scan, with the same accuracy on synthesized clouds, but on the noisy RealSense
-        caixa scans it splits faces into more planes (the tub caixa6/7 then reads as
-        prism/box, caixa8 as prism), so the default is 0; 60 is the fast setting.
+        None (the default) decides from the data: a cloud of 4167 (``1000 min_points / 60``)
+        to ``max_points`` points is detected on the voxels of ``shape_voxels=60`` when its
+        voxel blocks' measured local-plane noise (median block residual x
+        sqrt(k / (k - 3))) is at least 0.75 times the noise model's ``sigma_z`` at the
+        median range, and at full resolution (0) otherwise.  Reason: the voxel path
+        averages the points of a voxel and takes epsilon from the noise model, which
+        describes independent per-point noise; a cloud whose measured noise is far below
+        the model's has deviations from its surfaces that are not such noise (a
+        filtered, smoothed depth map: the RealSense caixa scans measure 0.38-0.53 of the
+        Kinect model, the PCL milk carton 0.53, Kinect-noise clouds of boxes, cylinders
+        and spheres at 0.7-1.5 m 0.97-1.08), and on its voxels faces split into more
+        planes (the tub caixa6/7 then reads as prism/box, caixa8 as prism).  Below 4167
+        points the 1000-voxel floor leaves fewer than ``min_points / 60`` points per voxel
+        (a 12 cm cube at 1.5 m, 2.9k points: all three faces in 5 of 9 noise and RANSAC
+        seeds on voxels, 8 of 9 at full resolution); larger clouds keep the
+        ``max_points`` voxels.  60: about 2.6x less CPU on the 8k-point cut-out sphere
+        (49 -> 19 ms) and 3.7x on the 46k-point caixa.ply scan (when forced).
     max_radius_m : float or None
         Largest sphere/cylinder radius; default half the cloud's extent.
     seed : int
@@ -153,7 +172,7 @@ class RansacParams:
     batch: int = 512
     max_draws: int = 150_000
     max_points: int = 60_000
-    shape_voxels: int = 0
+    shape_voxels: Optional[int] = None
     max_radius_m: Optional[float] = None
     seed: int = 0
 
@@ -170,6 +189,8 @@ class RansacParams:
         for name, lo in (("min_points", MINIMAL_SET), ("k_normals", 3), ("subset_size", 50),
                          ("batch", 1), ("max_draws", 1), ("max_points", 1000), ("shape_voxels", 0)):
             v = getattr(self, name)
+            if v is None and name == "shape_voxels":
+                continue
             if int(v) != v or v < lo:
                 raise ParameterError(f"RansacParams.{name} must be an integer >= {lo}, got {v!r}")
         if self.normal_method not in ("grid", "knn"):
@@ -965,9 +986,20 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     cluster_spacing = None
     vox_tree: list = []
     pts = pts_all
+    # shape_voxels=None: voxels of 60 when the cloud's measured noise is the noise model's
+    # (checked on the voxel blocks below), else full resolution (see RansacParams).
+    auto_vox = (prm.shape_voxels is None and nrm_all is None and len(pts_all) <= prm.max_points
+                and len(pts_all) * _AUTO_SHAPE_VOXELS >= 1000 * prm.min_points)
+    shape_voxels = _AUTO_SHAPE_VOXELS if auto_vox else int(prm.shape_voxels or 0)
+    reordered = False
+    if auto_vox:  # canonical order first: the voxel sums then do not depend on the row order
+        order = canonical_order(pts_all)
+        if order is not None:
+            pts_all, keep, reordered = np.take(pts_all, order, axis=0), keep[order], True
+            pts = pts_all
     target = prm.max_points
-    if prm.shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
-        target = min(target, max(1000, int(len(pts_all) * prm.shape_voxels / prm.min_points)))
+    if shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
+        target = min(target, max(1000, int(len(pts_all) * shape_voxels / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
         p_min = _cmin(pts_all)
         ext = np.maximum(_cmax(pts_all) - p_min, 1e-6)
@@ -991,7 +1023,16 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                            for j in range(3)], axis=1)
             ln = np.linalg.norm(vn, axis=1, keepdims=True)
             nrm_all = vn / ln if np.all(ln > 1e-9) else None
-    else:
+        if auto_vox:
+            k = prm.k_normals
+            sig_blocks = float(np.median(vox_res)) * math.sqrt(k / max(k - 3, 1))
+            rng_m = float(np.median(np.linalg.norm(pts_all[::max(1, len(pts_all) // 2000)], axis=1)))
+            if not sig_blocks >= _AUTO_VOXEL_NOISE_RATIO * float(noise.sigma_z(rng_m)):
+                # not the model's noise: back to full resolution (the voxels are dropped)
+                shape_voxels, pts, inverse, vox_nrm, vox_tree = 0, pts_all, None, None, []
+    if prm.shape_voxels is None:  # the decision, in the returned params
+        prm = replace(prm, shape_voxels=shape_voxels if auto_vox and inverse is not None else 0)
+    if inverse is None:
         # Canonical point order (lexicographic in x, y, z): the kd-tree, the octree and
         # the RANSAC draws then see the same cloud whatever the order of the input rows,
         # so a permuted cloud gets the same shapes.  (Voxel means are in voxel-key order.)
@@ -1082,8 +1123,10 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     else:
         lab_clean, nrm_clean = lab_local, nrm
         out_shapes = tuple(replace(sh, indices=np.sort(keep[sh.indices])) for sh in shapes_local)
+    if reordered and inverse is not None:  # indices in input order, as on the other paths
+        out_shapes = tuple(replace(sh, indices=np.sort(sh.indices)) for sh in out_shapes)
     nrm_clean = nrm_clean if given_normals is None else given_normals
-    if len(keep) == n_in and inverse is not None:  # every input point finite, input order
+    if len(keep) == n_in and inverse is not None and not reordered:  # every input point finite, input order
         labels_in, normals_in = lab_clean, np.ascontiguousarray(nrm_clean, dtype=np.float64)
     else:
         labels_in, normals_in = unlabelled()

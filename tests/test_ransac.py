@@ -393,7 +393,7 @@ def test_dense_small_cloud_detected_on_voxels_as_accurately():
     rng = np.random.default_rng(5)
     pts = sphere_cap(rng, [0.0, 0.0, 1.0], 0.1, 8000)
     fast = detect_shapes(pts, params=RansacParams(seed=0, shape_voxels=60))
-    full = detect_shapes(pts, params=RansacParams(seed=0))  # the default: full resolution
+    full = detect_shapes(pts, params=RansacParams(seed=0, shape_voxels=0))  # full resolution
     for det in (fast, full):
         sph = [s for s in det.shapes if s.kind == "sphere"]
         assert len(sph) == 1 and abs(sph[0].params[3] - 0.1) < 0.002
@@ -403,6 +403,33 @@ def test_dense_small_cloud_detected_on_voxels_as_accurately():
     assert fast.params.alpha_deg == pytest.approx(full.params.alpha_deg, rel=0.3)
     with pytest.raises(ParameterError, match="shape_voxels"):
         RansacParams(shape_voxels=-1)
+
+
+def test_default_detects_on_voxels_only_where_the_noise_is_the_models():
+    """shape_voxels=None: a sphere cap with the noise model's noise (1.5 mm at 1 m, the
+    Kinect model's 1.7 mm) is detected on voxels; the same cap with 0.3 mm (far below the
+    model, like a smoothed depth map) at full resolution, exactly as with shape_voxels=0;
+    both order-free."""
+    rng = np.random.default_rng(5)
+    noisy = sphere_cap(rng, [0.0, 0.0, 1.0], 0.1, 8000)
+    smooth = sphere_cap(np.random.default_rng(5), [0.0, 0.0, 1.0], 0.1, 8000, sigma=0.0003)
+    perm = np.random.default_rng(1).permutation(8000)
+    for pts, used in ((noisy, 60), (smooth, 0)):
+        auto = detect_shapes(pts, params=RansacParams(seed=0))
+        assert auto.params.shape_voxels == used
+        sph = [s for s in auto.shapes if s.kind == "sphere"]
+        assert len(sph) == 1 and abs(sph[0].params[3] - 0.1) < 0.002
+        assert sph[0].n_points > 0.95 * len(pts)
+        fixed = detect_shapes(pts, params=RansacParams(seed=0, shape_voxels=used))
+        assert [s.n_points for s in fixed.shapes] == [s.n_points for s in auto.shapes]
+        shuffled = detect_shapes(pts[perm], params=RansacParams(seed=0))
+        assert np.array_equal(auto.labels[perm], shuffled.labels)
+        assert np.allclose(auto.shapes[0].params, shuffled.shapes[0].params, rtol=1e-9, atol=1e-12)
+        if used == 0:  # exactly the full-resolution detection
+            assert np.array_equal(fixed.labels, auto.labels)
+            assert np.array_equal(fixed.shapes[0].params, auto.shapes[0].params)
+    few = sphere_cap(np.random.default_rng(6), [0.0, 0.0, 1.0], 0.1, 3000)  # < 4167 points
+    assert detect_shapes(few, params=RansacParams(seed=0)).params.shape_voxels == 0
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
