@@ -9,9 +9,10 @@ may be shared), and the median parameter error against the synthesizer's ground
 truth (real clouds: what was found).
 
 Configuration: ours at its defaults (``RansacParams()``: epsilon from the noise model and
-the cloud's own residual, clouds over 60k points or over 1.5 x N x 60 / min_points points
-detected on voxel means with voxel-block normals, then labelled and refitted on every
-point), normals estimated inside the timed call; Open3D ``segment_plane`` with our
+the cloud's own residual, clouds over 60k points, and those of 4167-60k points whose voxel
+blocks' measured noise is at least 0.75 x the noise model's, detected on voxel means with
+voxel-block normals (``shape_voxels=60``), then labelled and refitted on every point),
+normals estimated inside the timed call; Open3D ``segment_plane`` with our
 epsilon as ``distance_threshold``, ``ransac_n=3``, ``num_iterations=1000`` (its default
 probability 0.99999999), looped with inlier removal until a plane has < 250 inliers;
 pyransac3d with our epsilon as ``thresh`` and ``maxIteration=1000`` (its default).

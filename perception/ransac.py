@@ -6,7 +6,8 @@ The method, as implemented here:
    batched covariances with ``einsum``) when the cloud has none, oriented towards
    the sensor at the origin (or, with ``normal_method="grid"``, over the 3 x 3 x 3
    voxel block around each point's voxel, :func:`grid_normals`).  Large clouds (over
-   ``max_points``) and, with ``shape_voxels``, dense ones (over 1.5 x ``N shape_voxels / min_points``) are
+   ``max_points``) and, with ``shape_voxels``, dense ones (over 1.5 x ``N shape_voxels / min_points``;
+   by default those of 4167 points or more whose measured noise is the noise model's) are
    detected on their voxel means instead, each voxel's normal from every input point
    in its 3 x 3 x 3 voxel block (:func:`voxel_downsample_normals`; kNN over the voxels
    at edges); the shapes are then labelled and refitted on all input points.
