@@ -885,26 +885,26 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     good = nn >= 1e-12
     nrm[good] /= nn[good, None]
     counts = np.full(trials, -1, np.int64)
-    # Only the rest points can count: the distances are taken of them alone (the same
-    # per-point arithmetic), in (trials x points) blocks of at most _RANSAC_BLOCK entries,
-    # rows contiguous, in buffers allocated once: blocks that stay in the L2 cache (40 x
-    # 3500 float64 temporaries, 1.1 MB each, took 3x longer)
+    # Only the rest points can count: the distances are taken of them alone, in (trials x
+    # points) blocks of at most _RANSAC_BLOCK entries, rows contiguous, in buffers allocated
+    # once: blocks that stay in the L2 cache (40 x 3500 float64 temporaries, 1.1 MB each,
+    # took 3x longer).  A block is one matrix product n . p minus n . a per trial (twice as
+    # fast as (p - a) . n written out in nine passes; the same distances up to rounding,
+    # which can move a count only for a point within ~1e-16 m of the tolerance; the
+    # winner's inliers below are taken the one-trial way)
     live = np.flatnonzero(rest)
     n = len(live)
     step = max(1, min(trials, _RANSAC_BLOCK // max(n, 1)))
-    rows = [np.ascontiguousarray(pts[live, i]) for i in range(3)]
-    d_buf, t_buf = np.empty((2, step, n))
+    q = np.ascontiguousarray(pts[live].T)          # (3, n)
+    off = np.einsum("ij,ij->i", nrm, a)
+    d_buf = np.empty((step, n))
     in_buf = np.empty((step, n), bool)
     for t0 in range(0, trials, step):
         sl = slice(t0, min(trials, t0 + step))
         m = sl.stop - t0
-        d, tmp, inl = d_buf[:m], t_buf[:m], in_buf[:m]
-        np.subtract(rows[0], a[sl, 0:1], out=d)
-        d *= nrm[sl, 0:1]
-        for i in (1, 2):
-            np.subtract(rows[i], a[sl, i:i + 1], out=tmp)
-            tmp *= nrm[sl, i:i + 1]
-            d += tmp
+        d, inl = d_buf[:m], in_buf[:m]
+        np.matmul(nrm[sl], q, out=d)
+        d -= off[sl, None]
         np.abs(d, out=d)
         np.less_equal(d, tol, out=inl)
         # one count per row (count_nonzero along an axis sums a cast copy, 3x slower)

@@ -380,6 +380,37 @@ def test_ransac_best_equals_one_trial_at_a_time(seed):
     assert r1.integers(1 << 30) == r2.integers(1 << 30)        # the same draws were used
 
 
+@pytest.mark.parametrize("seed, block", [(3, 1 << 16), (4, 7000), (5, 2000)])
+def test_ransac_best_counts_every_trial_like_the_written_out_distances(seed, block,
+                                                                        monkeypatch):
+    # the trials' counts (blocks of the matrix product, also several trials per block and
+    # one trial per block) are those of |(p - a) . n| <= tol trial by trial: the winner and
+    # its count are the loop's
+    import perception.segment as sm
+    monkeypatch.setattr(sm, "_RANSAC_BLOCK", block)
+    rng = np.random.default_rng(seed)
+    n = 2500
+    pts = rng.normal(scale=0.05, size=(n, 3)) + np.array([0.1, -0.2, 1.2])
+    pts[: n // 3, 2] = 1.2 + 0.002 * rng.normal(size=n // 3)      # a third on a plane
+    pts[n // 3: 2 * n // 3, 0] = 0.1 + 0.002 * rng.normal(size=n // 3)   # and another
+    rest = rng.random(n) > 0.3
+    cand = np.flatnonzero(rng.random(n) > 0.1)
+    tol = 0.004
+    tri = pts[cand[sm._choice3(np.random.default_rng(seed), len(cand), 40)]]
+    want = []
+    for a, b, c in tri:
+        nrm = np.cross(b - a, c - a)
+        nrm /= np.linalg.norm(nrm)
+        want.append(int((rest & (np.abs((pts - a) @ nrm) <= tol)).sum()))
+    best, best_n = sm._ransac_best(pts, rest, cand, tol, np.random.default_rng(seed), 40)
+    t = int(np.argmax(want))
+    assert best_n == want[t] > n // 10
+    a, b, c = tri[t]
+    nrm = np.cross(b - a, c - a)
+    nrm /= np.linalg.norm(nrm)
+    assert np.array_equal(best, rest & (np.abs((pts - a) @ nrm) <= tol))
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_pair_counts_equal_unique_and_bincount(seed):
     from perception.segment import _pair_counts
