@@ -893,23 +893,29 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     # which can move a count only for a point within ~1e-16 m of the tolerance; the
     # winner's inliers below are taken the one-trial way)
     live = np.flatnonzero(rest)
-    n = len(live)
-    step = max(1, min(trials, _RANSAC_BLOCK // max(n, 1)))
     q = np.ascontiguousarray(pts[live].T)          # (3, n)
     off = np.einsum("ij,ij->i", nrm, a)
-    d_buf = np.empty((step, n))
-    in_buf = np.empty((step, n), bool)
-    for t0 in range(0, trials, step):
-        sl = slice(t0, min(trials, t0 + step))
-        m = sl.stop - t0
-        d, inl = d_buf[:m], in_buf[:m]
-        np.matmul(nrm[sl], q, out=d)
-        d -= off[sl, None]
-        np.abs(d, out=d)
-        np.less_equal(d, tol, out=inl)
-        # one count per row (count_nonzero along an axis sums a cast copy, 3x slower)
-        cnt = np.array([np.count_nonzero(r) for r in inl], np.int64)
-        counts[sl] = np.where(good[sl], cnt, -1)
+    # points in column chunks of at most _RANSAC_COLS (a longer product starts OpenBLAS's
+    # worker threads)
+    cols = max(1, min(len(live), _RANSAC_COLS))
+    step = max(1, min(trials, _RANSAC_BLOCK // cols))
+    d_buf = np.empty((step, cols))
+    in_buf = np.empty((step, cols), bool)
+    cnt = np.zeros(trials, np.int64)
+    for c0 in range(0, len(live), cols):
+        qc = q[:, c0:c0 + cols]
+        nc = qc.shape[1]
+        for t0 in range(0, trials, step):
+            sl = slice(t0, min(trials, t0 + step))
+            m = sl.stop - t0
+            d, inl = d_buf[:m, :nc], in_buf[:m, :nc]
+            np.matmul(nrm[sl], qc, out=d)
+            d -= off[sl, None]
+            np.abs(d, out=d)
+            np.less_equal(d, tol, out=inl)
+            # one count per row (count_nonzero along an axis sums a cast copy, 3x slower)
+            cnt[sl] += [np.count_nonzero(r) for r in inl]
+    counts[:] = np.where(good, cnt, -1)
     t = int(np.argmax(counts))
     if counts[t] <= 0:
         return None, 0
@@ -923,6 +929,10 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
 #: Entries per (trials x points) distance block of :func:`_ransac_best` (float64 blocks
 #: of 512 kB: two of them and the bool block stay in the L2 cache).
 _RANSAC_BLOCK = 1 << 16
+
+#: Most points per matrix product of :func:`_ransac_best` (a (1 x 3) (3 x 200k) product
+#: ran on OpenBLAS's worker threads; 70k did not).
+_RANSAC_COLS = 1 << 15
 
 
 def _choice3(rng: np.random.Generator, n: int, trials: int) -> np.ndarray:

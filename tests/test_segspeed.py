@@ -380,14 +380,17 @@ def test_ransac_best_equals_one_trial_at_a_time(seed):
     assert r1.integers(1 << 30) == r2.integers(1 << 30)        # the same draws were used
 
 
-@pytest.mark.parametrize("seed, block", [(3, 1 << 16), (4, 7000), (5, 2000)])
-def test_ransac_best_counts_every_trial_like_the_written_out_distances(seed, block,
+@pytest.mark.parametrize("seed, block, cols", [(3, 1 << 16, 1 << 15), (4, 7000, 1 << 15),
+                                              (5, 2000, 1 << 15), (6, 7000, 700),
+                                              (7, 500, 700)])
+def test_ransac_best_counts_every_trial_like_the_written_out_distances(seed, block, cols,
                                                                         monkeypatch):
-    # the trials' counts (blocks of the matrix product, also several trials per block and
-    # one trial per block) are those of |(p - a) . n| <= tol trial by trial: the winner and
-    # its count are the loop's
+    # the trials' counts (blocks of the matrix product: several trials per block, one
+    # trial per block, the points in several column chunks) are those of
+    # |(p - a) . n| <= tol trial by trial: the winner and its count are the loop's
     import perception.segment as sm
     monkeypatch.setattr(sm, "_RANSAC_BLOCK", block)
+    monkeypatch.setattr(sm, "_RANSAC_COLS", cols)
     rng = np.random.default_rng(seed)
     n = 2500
     pts = rng.normal(scale=0.05, size=(n, 3)) + np.array([0.1, -0.2, 1.2])
