@@ -1975,6 +1975,30 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                     region_pix[rc_] = cpix[~move]
                     region_pix[rf] = np.sort(np.concatenate(
                         [region_pix.get(rf, order[starts[rf]:starts[rf + 1]]), cpix[move]]))
+    # a small planar region whose points lie on its neighbouring faces' planes is the
+    # band where they meet (mixed across the edge), not a face: its pixels go to them
+    adj: dict = {}
+    for (a, b), (tot, _sm) in pairs.items():
+        ra, rb = int(region_of[a]), int(region_of[b])
+        if ra != rb and tot >= 3:
+            adj.setdefault(ra, set()).add(rb)
+            adj.setdefault(rb, set()).add(ra)
+    for g in glist:
+        flat = [r for r in g if not reg_curved[r] and not strip[r] and reg_planes[r] is not None]
+        for r in sorted(flat, key=lambda r: rcnt[r]):
+            nbrs = [o for o in flat if o in adj.get(r, ()) and rcnt[o] > rcnt[r]]
+            if not nbrs:
+                continue
+            pix = region_pix.get(r, order[starts[r]:starts[r + 1]])
+            to = _crease_band(pts_all[pix], [reg_planes[o] for o in nbrs], focal, noise, p)
+            if to is None:
+                continue
+            for k, o in enumerate(nbrs):
+                if (to == k).any():
+                    region_pix[o] = np.sort(np.concatenate(
+                        [region_pix.get(o, order[starts[o]:starts[o + 1]]), pix[to == k]]))
+            g.remove(r)
+            flat.remove(r)
     for oid, g in enumerate(glist):
         faces, curved = [], []
         for r in sorted(g, key=lambda r: -rcnt[r]):
@@ -2137,6 +2161,47 @@ def _rim_pixels(cpix, fpix, plane: Plane, pts_all, nrm_all, shape, focal, noise,
     cy, cx = np.divmod(cpix[cand], w)
     out[np.flatnonzero(cand)] = near[cy - y0, cx - x0]
     return out
+
+
+def _crease_band(q: np.ndarray, planes: list, focal, noise, p, share: float = 0.9):
+    """Which of its neighbouring faces' planes each point of a planar region lies on.
+
+    A region that the normal window left between two faces (the band along their
+    edge, its normals turning from one face's to the other's) fits a tilted
+    compromise plane; its points lie on the faces' own planes.  When at least
+    ``share`` of the points lie within ``grow_sigma`` noise sigmas of one of
+    ``planes``, every point goes to the plane it is nearest to (in sigmas).  A real
+    face wider than the edge band lies off its neighbours' planes beyond the band.
+
+    Parameters
+    ----------
+    q : ndarray (N, 3)
+        The region's points, metres.
+    planes : list of Plane
+        The planes of the region's larger planar neighbours in its object.
+    focal : float
+        Focal length, pixels.
+    noise : SensorNoise
+        Depth-noise model.
+    p : SegmentParams
+
+    Returns
+    -------
+    ndarray of int (N,) or None
+        Index into ``planes`` per point, or None when the region is a face.
+    """
+    q = q.astype(np.float64)
+    ok = np.isfinite(q).all(axis=1)
+    if ok.sum() < 3:
+        return None
+    tol = np.array([p.grow_sigma * _noise_of(pl, focal, noise) for pl in planes])
+    ratio = np.abs(np.stack([pl.distance(q) for pl in planes], axis=1)) / tol
+    ratio[~ok] = np.inf
+    best = np.argmin(ratio, axis=1)
+    near = ratio[np.arange(len(q)), best] <= 1.0
+    if near[ok].mean() < share:
+        return None
+    return best
 
 
 def _half_width_px(pix: np.ndarray, shape) -> float:
