@@ -1983,22 +1983,50 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         if ra != rb and tot >= 3:
             adj.setdefault(ra, set()).add(rb)
             adj.setdefault(rb, set()).add(ra)
+    def flat_of(g):
+        return [r for r in g if not reg_curved[r] and not strip[r] and reg_planes[r] is not None]
+
+    def band_of(r, cands):
+        # where region r's pixels go when it is a band of its larger neighbours in cands
+        nbrs = [o for o in cands if o in adj.get(r, ()) and rcnt[o] > rcnt[r]]
+        if not nbrs:
+            return None
+        pix = region_pix.get(r, order[starts[r]:starts[r + 1]])
+        to = _crease_band(pts_all[pix], [reg_planes[o] for o in nbrs], focal, noise, p)
+        return None if to is None else [(o, pix[to == k]) for k, o in enumerate(nbrs)]
+
+    def give(moves):
+        for o, px in moves:
+            if len(px):
+                region_pix[o] = np.sort(np.concatenate(
+                    [region_pix.get(o, order[starts[o]:starts[o + 1]]), px]))
+
     for g in glist:
-        flat = [r for r in g if not reg_curved[r] and not strip[r] and reg_planes[r] is not None]
+        flat = flat_of(g)
         for r in sorted(flat, key=lambda r: rcnt[r]):
-            nbrs = [o for o in flat if o in adj.get(r, ()) and rcnt[o] > rcnt[r]]
-            if not nbrs:
-                continue
-            pix = region_pix.get(r, order[starts[r]:starts[r + 1]])
-            to = _crease_band(pts_all[pix], [reg_planes[o] for o in nbrs], focal, noise, p)
-            if to is None:
-                continue
-            for k, o in enumerate(nbrs):
-                if (to == k).any():
-                    region_pix[o] = np.sort(np.concatenate(
-                        [region_pix.get(o, order[starts[o]:starts[o + 1]]), pix[to == k]]))
-            g.remove(r)
-            flat.remove(r)
+            moves = band_of(r, flat)
+            if moves is not None:
+                give(moves)
+                g.remove(r)
+                flat.remove(r)
+    # ... and a group made of nothing but such bands of another object's faces (the
+    # grouping kept them apart: their compromise planes bound nothing) is that object's
+    gid = {r: i for i, g in enumerate(glist) for r in g}
+    for i in sorted(range(len(glist)), key=lambda i: sum(rcnt[r] for r in glist[i])):
+        g = glist[i]
+        if not g or len(flat_of(g)) != len(g):
+            continue
+        others = sorted({gid[o] for r in g for o in adj.get(r, ()) if gid.get(o, i) != i and
+                         glist[gid[o]]}, key=lambda j: -sum(rcnt[r] for r in glist[j]))
+        for j in others:
+            cands = flat_of(glist[j])
+            moves = [band_of(r, cands) for r in g]
+            if all(m is not None for m in moves):
+                for m in moves:
+                    give(m)
+                g.clear()
+                break
+    glist = [g for g in glist if g]
     for oid, g in enumerate(glist):
         faces, curved = [], []
         for r in sorted(g, key=lambda r: -rcnt[r]):

@@ -405,3 +405,66 @@ def test_cap_with_a_sliver_off_its_plane_is_no_sphere():
         assert can.curved[0].cylinder is not None
         assert abs(float(np.dot(caps[0].normal, can.curved[0].cylinder.axis))) > \
             np.cos(np.deg2rad(15))
+
+
+def test_crease_band_goes_to_the_faces_it_lies_on():
+    from perception.features import Plane
+    from perception.segment import SegmentParams, _crease_band
+    from perception.sensor import KINECT_V1_NOISE
+    rng = np.random.default_rng(2)
+    # two faces of a box 1 m away meeting at a 90 deg edge along image y (x = 0)
+    na, nb = np.array([-0.6, 0.0, -0.8]), np.array([0.8, 0.0, -0.6])
+    edge = np.array([0.0, 0.0, 1.0])
+    da, db = np.cross([0.0, 1.0, 0.0], na), np.cross(nb, [0.0, 1.0, 0.0])   # away from the edge
+
+    def face(n, d, w, m):
+        t = rng.uniform(0.0, w, (m, 1))
+        y = rng.uniform(-0.05, 0.05, (m, 1)) * np.array([0.0, 1.0, 0.0])
+        return edge + t * d + y + rng.normal(0.0, 0.0015, (m, 1)) * n
+
+    def plane(n, pts):
+        return Plane(normal=n, offset_m=-float(n @ edge), centroid_m=pts.mean(0),
+                     n_points=len(pts), rms_m=0.0015)
+
+    pa, pb = plane(na, face(na, da, 0.1, 50)), plane(nb, face(nb, db, 0.1, 50))
+    p = SegmentParams()
+    # the band along the edge: 1 cm of each face
+    band = np.vstack([face(na, da, 0.01, 200), face(nb, db, 0.01, 200)])
+    to = _crease_band(band, [pa, pb], 525.0, KINECT_V1_NOISE, p)
+    assert to is not None
+    # (points within a noise band of the edge lie on both planes: either is right)
+    assert (to[:200] == 0).mean() > 0.75 and (to[200:] == 1).mean() > 0.75
+    # a third face 4 cm wide, tilted 40 deg from face a about the same edge: a face
+    n3 = np.array([-0.6 * np.cos(0.7) + 0.8 * np.sin(0.7), 0.0,
+                   -0.8 * np.cos(0.7) - 0.6 * np.sin(0.7)])
+    n3 /= np.linalg.norm(n3)
+    third = face(n3, np.cross([0.0, 1.0, 0.0], n3), 0.04, 400)
+    assert _crease_band(third, [pa, pb], 525.0, KINECT_V1_NOISE, p) is None
+    assert _crease_band(np.full((5, 3), np.nan), [pa, pb], 525.0, KINECT_V1_NOISE, p) is None
+
+
+def _bench_perception():
+    """bench/perception.py as a module (its evaluate is the benchmark's definition)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    sys.path.insert(0, str(bench))
+    try:
+        spec = importlib.util.spec_from_file_location("bench_perception_b", bench / "perception.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        sys.path.remove(str(bench))
+    return mod
+
+
+@pytest.mark.parametrize("seed", [3064, 3084, 8073, 10080, 10036])
+def test_band_between_two_faces_is_no_face_of_its_own(seed):
+    # a region that the normal window left along a prism's or box's edge (pixels of
+    # both faces, a compromise plane between them; 400-620 px, countable by size) was
+    # reported as one more face, or (10036, two such bands) as an object of its own
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    r = _bench_perception().evaluate(scan, seg)
+    assert r["all"], r["causes"]
