@@ -1986,13 +1986,22 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     def flat_of(g):
         return [r for r in g if not reg_curved[r] and not strip[r] and reg_planes[r] is not None]
 
+    def surface(o):
+        if not reg_curved[o]:
+            return reg_planes[o]
+        prim = primitive(o)
+        return None if prim is None else (prim, reg_planes[o])
+
     def band_of(r, cands):
         # where region r's pixels go when it is a band of its larger neighbours in cands
-        nbrs = [o for o in cands if o in adj.get(r, ()) and rcnt[o] > rcnt[r]]
+        # (and of the support: those pixels are no face's)
+        nbrs = [o for o in cands if o in adj.get(r, ()) and rcnt[o] > rcnt[r] and
+                not strip[o] and surface(o) is not None]
         if not nbrs:
             return None
         pix = region_pix.get(r, order[starts[r]:starts[r + 1]])
-        to = _crease_band(pts_all[pix], [reg_planes[o] for o in nbrs], focal, noise, p)
+        surf = [surface(o) for o in nbrs] + ([support] if support is not None else [])
+        to = _crease_band(pts_all[pix], surf, focal, noise, p)
         return None if to is None else [(o, pix[to == k]) for k, o in enumerate(nbrs)]
 
     def give(moves):
@@ -2004,7 +2013,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     for g in glist:
         flat = flat_of(g)
         for r in sorted(flat, key=lambda r: rcnt[r]):
-            moves = band_of(r, flat)
+            moves = band_of(r, [o for o in g if o != r])
             if moves is not None:
                 give(moves)
                 g.remove(r)
@@ -2019,8 +2028,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         others = sorted({gid[o] for r in g for o in adj.get(r, ()) if gid.get(o, i) != i and
                          glist[gid[o]]}, key=lambda j: -sum(rcnt[r] for r in glist[j]))
         for j in others:
-            cands = flat_of(glist[j])
-            moves = [band_of(r, cands) for r in g]
+            moves = [band_of(r, glist[j]) for r in g]
             if all(m is not None for m in moves):
                 for m in moves:
                     give(m)
@@ -2205,8 +2213,10 @@ def _crease_band(q: np.ndarray, planes: list, focal, noise, p, share: float = 0.
     ----------
     q : ndarray (N, 3)
         The region's points, metres.
-    planes : list of Plane
-        The planes of the region's larger planar neighbours in its object.
+    planes : list of Plane or (primitive, Plane)
+        The planes of the region's larger neighbours (and the support's); a curved
+        neighbour as its cylinder or sphere (surface distance) and its chord plane
+        (the noise).
     focal : float
         Focal length, pixels.
     noise : SensorNoise
@@ -2222,8 +2232,10 @@ def _crease_band(q: np.ndarray, planes: list, focal, noise, p, share: float = 0.
     ok = np.isfinite(q).all(axis=1)
     if ok.sum() < 3:
         return None
-    tol = np.array([p.grow_sigma * _noise_of(pl, focal, noise) for pl in planes])
-    ratio = np.abs(np.stack([pl.distance(q) for pl in planes], axis=1)) / tol
+    tol = np.array([p.grow_sigma * _noise_of(pl[1] if isinstance(pl, tuple) else pl, focal,
+                                              noise) for pl in planes])
+    ratio = np.stack([_surface_distance(pl[0], q) if isinstance(pl, tuple) else
+                      np.abs(pl.distance(q)) for pl in planes], axis=1) / tol
     ratio[~ok] = np.inf
     best = np.argmin(ratio, axis=1)
     near = ratio[np.arange(len(q)), best] <= 1.0
