@@ -2199,7 +2199,7 @@ def _rim_pixels(cpix, fpix, plane: Plane, pts_all, nrm_all, shape, focal, noise,
     return out
 
 
-def _crease_band(q: np.ndarray, planes: list, focal, noise, p, share: float = 0.9):
+def _crease_band(q: np.ndarray, planes: list, focal, noise, p, share: float = 0.85):
     """Which of its neighbouring faces' planes each point of a planar region lies on.
 
     A region that the normal window left between two faces (the band along their

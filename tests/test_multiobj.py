@@ -459,12 +459,12 @@ def _bench_perception():
     return mod
 
 
-@pytest.mark.parametrize("seed", [3064, 3084, 8073, 10080, 10036, 7091])
+@pytest.mark.parametrize("seed", [3064, 3084, 8073, 10080, 10036, 7091, 7065])
 def test_band_between_two_faces_is_no_face_of_its_own(seed):
     # a region that the normal window left along a prism's or box's edge (pixels of
     # both faces, a compromise plane between them; 400-620 px, countable by size) was
     # reported as one more face, or (10036, two such bands; 7091, a band of a cube's
-    # face with some table) as an object of its own
+    # face with some table; 7065, a flat shard of a ball) as an object of its own
     scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
     seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
     r = _bench_perception().evaluate(scan, seg)
