@@ -2001,7 +2001,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             return None
         pix = region_pix.get(r, order[starts[r]:starts[r + 1]])
         surf = [surface(o) for o in nbrs] + ([support] if support is not None else [])
-        to = _crease_band(pts_all[pix], surf, focal, noise, p)
+        to = _crease_band(pts_all[pix], surf, focal, noise, p, own=reg_planes[r])
         return None if to is None else [(o, pix[to == k]) for k, o in enumerate(nbrs)]
 
     def give(moves):
@@ -2199,7 +2199,8 @@ def _rim_pixels(cpix, fpix, plane: Plane, pts_all, nrm_all, shape, focal, noise,
     return out
 
 
-def _crease_band(q: np.ndarray, planes: list, focal, noise, p, share: float = 0.85):
+def _crease_band(q: np.ndarray, planes: list, focal, noise, p, share: float = 0.85,
+                 own: Plane | None = None):
     """Which of its neighbouring faces' planes each point of a planar region lies on.
 
     A region that the normal window left between two faces (the band along their
@@ -2208,6 +2209,10 @@ def _crease_band(q: np.ndarray, planes: list, focal, noise, p, share: float = 0.
     ``share`` of the points lie within ``grow_sigma`` noise sigmas of one of
     ``planes``, every point goes to the plane it is nearest to (in sigmas).  A real
     face wider than the edge band lies off its neighbours' planes beyond the band.
+    The test needs a noise model that holds for the region: one whose own plane
+    (``own``) fits it better than 0.6 noise sigmas (a real desk at many metres,
+    where the model overstates the noise and the tolerance is centimetres) is
+    left a face.
 
     Parameters
     ----------
@@ -2222,12 +2227,18 @@ def _crease_band(q: np.ndarray, planes: list, focal, noise, p, share: float = 0.
     noise : SensorNoise
         Depth-noise model.
     p : SegmentParams
+    share : float
+        Fraction of the points that must lie on the neighbours' surfaces.
+    own : Plane or None
+        The region's own least-squares plane.
 
     Returns
     -------
     ndarray of int (N,) or None
         Index into ``planes`` per point, or None when the region is a face.
     """
+    if own is not None and own.rms_m < 0.6 * _noise_of(own, focal, noise):
+        return None
     q = q.astype(np.float64)
     ok = np.isfinite(q).all(axis=1)
     if ok.sum() < 3:

@@ -441,6 +441,14 @@ def test_crease_band_goes_to_the_faces_it_lies_on():
     third = face(n3, np.cross([0.0, 1.0, 0.0], n3), 0.04, 400)
     assert _crease_band(third, [pa, pb], 525.0, KINECT_V1_NOISE, p) is None
     assert _crease_band(np.full((5, 3), np.nan), [pa, pb], 525.0, KINECT_V1_NOISE, p) is None
+    # the band's own plane: at the noise, the test holds; fitted far below the model's
+    # noise (a distant real scan whose noise the model overstates), the region stays
+    own = Plane(normal=(na + nb) / np.linalg.norm(na + nb), offset_m=0.0,
+                centroid_m=band.mean(0), n_points=len(band), rms_m=0.0015)
+    assert _crease_band(band, [pa, pb], 525.0, KINECT_V1_NOISE, p, own=own) is not None
+    tight = Plane(normal=own.normal, offset_m=0.0, centroid_m=own.centroid_m,
+                  n_points=len(band), rms_m=0.0003)
+    assert _crease_band(band, [pa, pb], 525.0, KINECT_V1_NOISE, p, own=tight) is None
 
 
 def _bench_perception():
