@@ -2158,6 +2158,66 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                     region_pix[rc_] = cpix[~move]
                     region_pix[rf] = np.sort(np.concatenate(
                         [region_pix.get(rf, order[starts[rf]:starts[rf + 1]]), cpix[move]]))
+    # a small planar region whose points lie on its neighbouring faces' planes is the
+    # band where they meet (mixed across the edge), not a face: its pixels go to them
+    adj: dict = {}
+    for (a, b), (tot, _sm) in pairs.items():
+        ra, rb = int(region_of[a]), int(region_of[b])
+        if ra != rb and tot >= 3:
+            adj.setdefault(ra, set()).add(rb)
+            adj.setdefault(rb, set()).add(ra)
+    def flat_of(g):
+        return [r for r in g if not reg_curved[r] and not strip[r] and reg_planes[r] is not None]
+
+    def surface(o):
+        if not reg_curved[o]:
+            return reg_planes[o]
+        prim = primitive(o)
+        return None if prim is None else (prim, reg_planes[o])
+
+    def band_of(r, cands):
+        # where region r's pixels go when it is a band of its larger neighbours in cands
+        # (and of the support: those pixels are no face's)
+        nbrs = [o for o in cands if o in adj.get(r, ()) and rcnt[o] > rcnt[r] and
+                not strip[o] and surface(o) is not None]
+        if not nbrs:
+            return None
+        pix = region_pix.get(r, order[starts[r]:starts[r + 1]])
+        surf = [surface(o) for o in nbrs] + ([support] if support is not None else [])
+        to = _crease_band(pts_all[pix], surf, focal, noise, p, own=reg_planes[r])
+        return None if to is None else [(o, pix[to == k]) for k, o in enumerate(nbrs)]
+
+    def give(moves):
+        for o, px in moves:
+            if len(px):
+                region_pix[o] = np.sort(np.concatenate(
+                    [region_pix.get(o, order[starts[o]:starts[o + 1]]), px]))
+
+    for g in glist:
+        flat = flat_of(g)
+        for r in sorted(flat, key=lambda r: rcnt[r]):
+            moves = band_of(r, [o for o in g if o != r])
+            if moves is not None:
+                give(moves)
+                g.remove(r)
+                flat.remove(r)
+    # ... and a group made of nothing but such bands of another object's faces (the
+    # grouping kept them apart: their compromise planes bound nothing) is that object's
+    gid = {r: i for i, g in enumerate(glist) for r in g}
+    for i in sorted(range(len(glist)), key=lambda i: sum(rcnt[r] for r in glist[i])):
+        g = glist[i]
+        if not g or len(flat_of(g)) != len(g):
+            continue
+        others = sorted({gid[o] for r in g for o in adj.get(r, ()) if gid.get(o, i) != i and
+                         glist[gid[o]]}, key=lambda j: -sum(rcnt[r] for r in glist[j]))
+        for j in others:
+            moves = [band_of(r, glist[j]) for r in g]
+            if all(m is not None for m in moves):
+                for m in moves:
+                    give(m)
+                g.clear()
+                break
+    glist = [g for g in glist if g]
     for oid, g in enumerate(glist):
         faces, curved = [], []
         for r in sorted(g, key=lambda r: -rcnt[r]):
@@ -2320,6 +2380,62 @@ def _rim_pixels(cpix, fpix, plane: Plane, pts_all, nrm_all, shape, focal, noise,
     cy, cx = np.divmod(cpix[cand], w)
     out[np.flatnonzero(cand)] = near[cy - y0, cx - x0]
     return out
+
+
+def _crease_band(q: np.ndarray, planes: list, focal, noise, p, share: float = 0.85,
+                 own: Plane | None = None):
+    """Which of its neighbouring faces' planes each point of a planar region lies on.
+
+    A region that the normal window left between two faces (the band along their
+    edge, its normals turning from one face's to the other's) fits a tilted
+    compromise plane; its points lie on the faces' own planes.  When at least
+    ``share`` of the points lie within ``grow_sigma`` noise sigmas of one of
+    ``planes``, every point goes to the plane it is nearest to (in sigmas).  A real
+    face wider than the edge band lies off its neighbours' planes beyond the band.
+    The test needs a noise model that holds for the region: one whose own plane
+    (``own``) fits it better than 0.6 noise sigmas (a real desk at many metres,
+    where the model overstates the noise and the tolerance is centimetres) is
+    left a face.
+
+    Parameters
+    ----------
+    q : ndarray (N, 3)
+        The region's points, metres.
+    planes : list of Plane or (primitive, Plane)
+        The planes of the region's larger neighbours (and the support's); a curved
+        neighbour as its cylinder or sphere (surface distance) and its chord plane
+        (the noise).
+    focal : float
+        Focal length, pixels.
+    noise : SensorNoise
+        Depth-noise model.
+    p : SegmentParams
+    share : float
+        Fraction of the points that must lie on the neighbours' surfaces.
+    own : Plane or None
+        The region's own least-squares plane.
+
+    Returns
+    -------
+    ndarray of int (N,) or None
+        Index into ``planes`` per point, or None when the region is a face.
+    """
+    if own is not None and own.rms_m < 0.6 * _noise_of(own, focal, noise):
+        return None
+    q = q.astype(np.float64)
+    ok = np.isfinite(q).all(axis=1)
+    if ok.sum() < 3:
+        return None
+    tol = np.array([p.grow_sigma * _noise_of(pl[1] if isinstance(pl, tuple) else pl, focal,
+                                              noise) for pl in planes])
+    ratio = np.stack([_surface_distance(pl[0], q) if isinstance(pl, tuple) else
+                      np.abs(pl.distance(q)) for pl in planes], axis=1) / tol
+    ratio[~ok] = np.inf
+    best = np.argmin(ratio, axis=1)
+    near = ratio[np.arange(len(q)), best] <= 1.0
+    if near[ok].mean() < share:
+        return None
+    return best
 
 
 def _half_width_px(pix: np.ndarray, shape) -> float:
