@@ -1139,18 +1139,16 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         # Every input point takes its voxel's shape if it lies within epsilon of it; each
         # shape is then refitted on all of its points.
         nrm_clean = _rows(nrm, inverse)
-        identity = len(keep) == n_in  # keep is then arange(n_in)
+        identity = len(keep) == n_in and not reordered  # keep is then arange(n_in)
         lab_clean, kept = _label_points(pts_all, inverse, lab_local, shapes_local, prm.epsilon_m,
                                         prm.min_points)
         out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None),
-                       indices=idx if identity else keep[idx]) for i, idx, pin in kept]
+                       indices=idx if identity else np.sort(keep[idx])) for i, idx, pin in kept]
         out_shapes = tuple(out)
         timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
     else:
         lab_clean, nrm_clean = lab_local, nrm
         out_shapes = tuple(replace(sh, indices=np.sort(keep[sh.indices])) for sh in shapes_local)
-    if reordered and inverse is not None:  # indices in input order, as on the other paths
-        out_shapes = tuple(replace(sh, indices=np.sort(sh.indices)) for sh in out_shapes)
     nrm_clean = nrm_clean if given_normals is None else given_normals
     if len(keep) == n_in and inverse is not None and not reordered:  # every input point finite, input order
         labels_in, normals_in = lab_clean, np.ascontiguousarray(nrm_clean, dtype=np.float64)

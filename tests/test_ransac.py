@@ -424,6 +424,13 @@ def test_default_detects_on_voxels_only_where_the_noise_is_the_models():
         assert [s.n_points for s in fixed.shapes] == [s.n_points for s in auto.shapes]
         shuffled = detect_shapes(pts[perm], params=RansacParams(seed=0))
         assert np.array_equal(auto.labels[perm], shuffled.labels)
+        for det, q in ((auto, pts), (shuffled, pts[perm])):  # indices of the input rows
+            for i, sh in enumerate(det.shapes):
+                assert np.array_equal(sh.indices, np.flatnonzero(det.labels == i))
+                c = sh.params[:3]
+                assert np.max(np.abs(np.linalg.norm(q[sh.indices] - c, axis=1) - sh.params[3])) \
+                    < det.params.epsilon_m + 1e-9 if sh.kind == "sphere" else True
+        assert np.array_equal(np.sort(perm[shuffled.shapes[0].indices]), auto.shapes[0].indices)
         assert np.allclose(auto.shapes[0].params, shuffled.shapes[0].params, rtol=1e-9, atol=1e-12)
         if used == 0:  # exactly the full-resolution detection
             assert np.array_equal(fixed.labels, auto.labels)
