@@ -1245,6 +1245,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     pool_level = np.zeros(0, dtype=np.int64)
     pool_score = np.zeros(0)
     pool_exact = np.zeros(0)  # exact component size, -1 unknown
+    pool_n = np.zeros(0)  # points of the subset behind each pool score (small or subset)
     kinds = [k for k in S.KINDS if k in prm.kinds]
     kind_id = {k: i for i, k in enumerate(S.KINDS)}
     shapes: list[Shape] = []
@@ -1314,7 +1315,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             best_lo = 0.0
             if len(pool_score):
                 lo_pool = np.where(pool_exact >= 0, pool_exact, pool_score - _REFINE_SIGMAS * np.sqrt(
-                    np.maximum(pool_score, 1.0) * n_alive / len(subset)))
+                    np.maximum(pool_score, 1.0) * n_alive / pool_n))
                 best_lo = float(lo_pool.max())
             for kind in kinds:
                 if kind == "plane":
@@ -1340,12 +1341,14 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 staged.append((kid, cand[top_c], gsets[top_c], glev[top_c], raw1[top_c], sc1[top_c], sig1))
             for kid, cand, gsets, glev, raw1, sc1, sig1 in staged:
                 sc = sc1.copy()
+                n_sc = np.full(len(sc), float(len(small)))
                 if len(rest):
                     near = np.flatnonzero(sc1 + sig1 >= best_lo)
                     if len(near):
                         # the count on the subset: small's (its first points) plus the rest's
                         raw = raw1[near] + score_on("rest", rest, kid, cand[near])
                         sc[near] = raw * (n_alive / len(subset))
+                        n_sc[near] = len(subset)
                 keep_c = sc > 0
                 cpad = np.zeros((int(keep_c.sum()), 7))
                 cpad[:, :cand.shape[1]] = cand[keep_c]
@@ -1355,11 +1358,13 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 pool_level = np.concatenate([pool_level, glev[keep_c]])
                 pool_score = np.concatenate([pool_score, sc[keep_c]])
                 pool_exact = np.concatenate([pool_exact, np.full(len(cpad), -1.0)])
+                pool_n = np.concatenate([pool_n, n_sc[keep_c]])
             # keep the pool bounded: the best few hundred candidates
             if len(pool_score) > 400:
                 top = np.argsort(-pool_score, kind="stable")[:300]
                 pool_kind, pool_params, pool_sets = pool_kind[top], pool_params[top], pool_sets[top]
                 pool_level, pool_score, pool_exact = pool_level[top], pool_score[top], pool_exact[top]
+                pool_n = pool_n[top]
         s_valid = len(sets_drawn)
         if len(pool_score) == 0:
             if prob_found(prm.min_points, s_valid, n_alive) > prm.probability:
@@ -1393,8 +1398,8 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 if pool_exact[nxt] >= 0:
                     bound = pool_exact[nxt]
                 else:
-                    bound = pool_score[nxt] - 2.0 * math.sqrt(max(pool_score[nxt], 1.0)
-                                                             * n_alive / len(subset))
+                    bound = pool_score[nxt] - _REFINE_SIGMAS * math.sqrt(max(pool_score[nxt], 1.0)
+                                                                         * n_alive / pool_n[nxt])
                 if max(pool_exact[top]) >= bound:
                     break
         top = np.asarray(top)
@@ -1407,6 +1412,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 keepm[drop] = False
                 pool_kind, pool_params, pool_sets = pool_kind[keepm], pool_params[keepm], pool_sets[keepm]
                 pool_level, pool_score, pool_exact = pool_level[keepm], pool_score[keepm], pool_exact[keepm]
+                pool_n = pool_n[keepm]
             if prob_found(prm.min_points, s_valid, n_alive) > prm.probability:
                 break
             continue
@@ -1436,6 +1442,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             keepm[best] = False
             pool_kind, pool_params, pool_sets = pool_kind[keepm], pool_params[keepm], pool_sets[keepm]
             pool_level, pool_score, pool_exact = pool_level[keepm], pool_score[keepm], pool_exact[keepm]
+            pool_n = pool_n[keepm]
             continue
         shapes.append(_make_shape(kind, new_p, comp_idx, pts, lsq))
         alive[comp_idx] = False
@@ -1444,7 +1451,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         sets_drawn = sets_drawn[alive[sets_drawn].all(axis=1)]
         keepm = alive[pool_sets].all(axis=1)
         pool_kind, pool_params, pool_sets = pool_kind[keepm], pool_params[keepm], pool_sets[keepm]
-        pool_level, pool_score = pool_level[keepm], pool_score[keepm]
+        pool_level, pool_score, pool_n = pool_level[keepm], pool_score[keepm], pool_n[keepm]
         if len(alive_idx) < prm.min_points:
             break
         subset = new_subset()
@@ -1461,12 +1468,14 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             m = np.flatnonzero(pool_kind == kid)
             raw1[m] = score_on("small", small, kid, pool_params[m])
         pool_score = raw1 * (n_alive / len(small))
+        pool_n = np.full(len(pool_score), float(len(small)))
         if len(rest) and len(pool_score):
             sig1 = _REFINE_SIGMAS * np.sqrt(np.maximum(pool_score, 1.0) * n_alive / len(small))
             near = pool_score + sig1 >= float(np.max(pool_score - sig1))
             for kid in np.unique(pool_kind[near]):
                 m = np.flatnonzero(near & (pool_kind == kid))
                 pool_score[m] = (raw1[m] + score_on("rest", rest, kid, pool_params[m])) * (n_alive / len(subset))
+                pool_n[m] = len(subset)
     return shapes, total_draws
 
 
