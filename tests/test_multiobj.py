@@ -210,17 +210,7 @@ def test_bench_matched_faces_forgive_the_countable_bound_only():
     # bench/perception.py: a face found but with 303 px after segmentation (truth 413 px,
     # countable) fails the count on each side and passes the pixel matching; two objects
     # joined fail both (seed 3083: two boxes; 3008, a can and a ball, is no longer joined)
-    import importlib.util
-    import sys
-    from pathlib import Path
-    bench = Path(__file__).resolve().parents[1] / "bench"
-    sys.path.insert(0, str(bench))
-    try:
-        spec = importlib.util.spec_from_file_location("bench_perception_t", bench / "perception.py")
-        mod = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mod)
-    finally:
-        sys.path.remove(str(bench))
+    mod = _bench_perception()
     for seed, strict, matched in ((1055, False, True), (3083, False, False), (1000, True, True)):
         scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
         seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)

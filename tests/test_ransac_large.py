@@ -35,6 +35,20 @@ def box_cloud():
     return _box_cloud()
 
 
+@pytest.fixture
+def voxel_counts(monkeypatch):
+    """The number of voxels of every ``_voxel_grid`` call, in call order."""
+    sizes = []
+    grid = R._voxel_grid
+
+    def recording(p, h, *a, **kw):
+        g = grid(p, h, *a, **kw)
+        sizes.append(len(g[2]))
+        return g
+    monkeypatch.setattr(R, "_voxel_grid", recording)
+    return sizes
+
+
 def test_voxel_grid_dense_table_and_sorted_keys_give_the_same_grid():
     rng = np.random.default_rng(21)
     for t in range(12):
@@ -70,16 +84,9 @@ def test_block_matrix_is_the_27_neighbourhood_whatever_the_chunk_and_lookup():
     assert np.all(np.diff(adj.indptr) == 27)
 
 
-def test_plane_only_large_cloud_finds_the_box_faces(box_cloud, monkeypatch):
+def test_plane_only_large_cloud_finds_the_box_faces(box_cloud, voxel_counts):
     pts, fid, truth = box_cloud
-    sizes = []
-    grid = R._voxel_grid
-
-    def recording(p, h, *a, **kw):
-        g = grid(p, h, *a, **kw)
-        sizes.append(len(g[2]))
-        return g
-    monkeypatch.setattr(R, "_voxel_grid", recording)
+    sizes = voxel_counts
     det = detect_shapes(pts, params=RansacParams(kinds=("plane",), seed=0, min_points=250))
     # plane-only detections keep max_points voxels, as any kinds do
     assert 0.6 * RansacParams().max_points <= sizes[-1] <= RansacParams().max_points
@@ -97,16 +104,9 @@ def test_plane_only_large_cloud_finds_the_box_faces(box_cloud, monkeypatch):
     assert len(mains) == 4
 
 
-def test_all_kinds_keep_max_points_voxels(box_cloud, monkeypatch):
+def test_all_kinds_keep_max_points_voxels(box_cloud, voxel_counts):
     pts, _, _ = box_cloud
-    sizes = []
-    grid = R._voxel_grid
-
-    def recording(p, h, *a, **kw):
-        g = grid(p, h, *a, **kw)
-        sizes.append(len(g[2]))
-        return g
-    monkeypatch.setattr(R, "_voxel_grid", recording)
+    sizes = voxel_counts
     prm = RansacParams(seed=0, max_draws=2000)
     detect_shapes(pts, params=prm)
     assert 0.6 * prm.max_points <= sizes[-1] <= prm.max_points
