@@ -655,27 +655,9 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
     reach = int(np.ceil(max_px / 0.955)) + 3
     y0, y1 = max(box[0] - reach, 0), min(box[1] + reach, h)
     x0, x1 = max(box[2] - reach, 0), min(box[3] + reach, w)
-    tiles = _free_tiles(free, reach, (y1 - y0) * (x1 - x0))
-    if tiles is not None:
-        return _nearest_in_tiles(seg, unl, free, tiles, reach, max_px)
-    if (y0, y1, x0, x1) != (0, h, 0, w):
-        unl = np.ascontiguousarray(unl[y0:y1, x0:x1])
-        free = free[y0:y1, x0:x1]
-        seg = seg[y0:y1, x0:x1]
-    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
-                                                labelType=cv2.DIST_LABEL_PIXEL)
-    # DIST_LABEL_PIXEL numbers the labelled (zero) pixels 1, 2, ... in raster order:
-    # their segments in that order are the lookup table
-    seg_of_zero = seg[~unl]
-    cand = free & (dist <= max_px)
-    ci = np.flatnonzero(cand)
-    if len(ci) == 0 or len(seg_of_zero) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
-    near = seg_of_zero[lab.reshape(-1)[ci] - 1]
-    ww = x1 - x0
-    if ww != w or y0:
-        ci = (ci // ww + y0) * w + (ci % ww + x0)
-    return ci, near
+    # sparse free pixels: one transform per tile of them; dense: one over their box
+    tiles = _free_tiles(free, reach, (y1 - y0) * (x1 - x0)) or [box]
+    return _nearest_in_tiles(seg, unl, free, tiles, reach, max_px)
 
 
 #: Tile side of :func:`_free_tiles`, pixels.
@@ -738,7 +720,8 @@ def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5)
 
 
 def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
-    """:func:`_nearest_segment` by one distance transform per tile box of :func:`_free_tiles`.
+    """:func:`_nearest_segment` by one distance transform per tile box of :func:`_free_tiles`
+    (or, for dense free pixels, per the one box of them all).
 
     Each box of a tile's free pixels is transformed on its crop with ``reach`` pixels
     of margin, the same margin :func:`_nearest_segment` gives the box of all free
@@ -767,6 +750,8 @@ def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
         ci_l.append((yy + ty0).astype(np.int64) * w + (xx + tx0))
     if not ci_l:
         return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    if len(ci_l) == 1:  # one tile: already in raster order
+        return ci_l[0], near_l[0]
     ci = np.concatenate(ci_l)
     near = np.concatenate(near_l)
     order = np.argsort(ci, kind="stable")
