@@ -514,16 +514,11 @@ def mode_filter(labels: np.ndarray, k: int, ksize: int = 5,
     -------
     ndarray (H, W) int32
     """
-    lab = np.asarray(labels)
-    if k <= 1 or ksize <= 1:
-        return lab.astype(np.int32)
-    # (OpenCV's bindings read an array of 1 or 4 elements in an (n, 1) shape as a scalar,
-    # so tiny images take the general path)
-    if k < 128 and ksize * ksize <= 255 and lab.ndim == 2 and min(lab.shape) > 1 and \
-            lab.dtype == np.int32:
-        lo, hi = cv2.minMaxLoc(lab)[:2]
-        if lo >= -1 and hi < k:
-            return _mode_filter_u8(lab, k, ksize, mask)
+    return mode_filter_bytes(labels, k, ksize, mask)[0]
+
+
+def _mode_filter_votes(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
+    """:func:`mode_filter` by one box filter of every label's votes (any labels, any window)."""
     vote = (lab >= 0) if mask is None else (lab >= 0) & np.asarray(mask, bool)
     # Votes are counted in uint8 (unnormalised box sums up to ksize^2), exact and faster
     # than float32; ksize above 15 would overflow and uses float32.
@@ -543,11 +538,6 @@ def mode_filter(labels: np.ndarray, k: int, ksize: int = 5,
     return out
 
 
-def _mode_filter_u8(lab: np.ndarray, k: int, ksize: int, mask) -> np.ndarray:
-    """:func:`_mode_filter_bytes` widened to int32 (255 -> -1)."""
-    return _mode_filter_bytes(lab, k, ksize, mask).view(np.int8).astype(np.int32)
-
-
 def mode_filter_bytes(labels: np.ndarray, k: int, ksize: int = 5,
                       mask: np.ndarray | None = None, labels_u8: np.ndarray | None = None):
     """:func:`mode_filter` and, when it ran on bytes, its result as bytes (-1 is 255).
@@ -565,8 +555,12 @@ def mode_filter_bytes(labels: np.ndarray, k: int, ksize: int = 5,
         general path ran.
     """
     lab = np.asarray(labels)
-    if k > 1 and ksize > 1 and k < 128 and ksize * ksize <= 255 and lab.ndim == 2 and \
-            min(lab.shape) > 1 and lab.dtype == np.int32:
+    if k <= 1 or ksize <= 1:
+        return lab.astype(np.int32), None
+    # (OpenCV's bindings read an array of 1 or 4 elements in an (n, 1) shape as a scalar,
+    # so tiny images take the general path)
+    if k < 128 and ksize * ksize <= 255 and lab.ndim == 2 and min(lab.shape) > 1 and \
+            lab.dtype == np.int32:
         if labels_u8 is None:
             lo, hi = cv2.minMaxLoc(lab)[:2]
             ok = lo >= -1 and hi < k
@@ -575,7 +569,7 @@ def mode_filter_bytes(labels: np.ndarray, k: int, ksize: int = 5,
         if ok:
             b = _mode_filter_bytes(lab, k, ksize, mask, labels_u8)
             return b.view(np.int8).astype(np.int32), b
-    return mode_filter(labels, k, ksize, mask), None
+    return _mode_filter_votes(lab, k, ksize, mask), None
 
 
 def _mode_filter_bytes(lab: np.ndarray, k: int, ksize: int, mask,
