@@ -2125,6 +2125,15 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     objects = []
     next_face = 0
     region_pix = {}
+
+    def pix_of(r):  # region r's pixels as moved so far
+        return region_pix.get(r, order[starts[r]:starts[r + 1]])
+
+    def give(moves):  # the pixels px of every (o, px) join region o
+        for o, px in moves:
+            if len(px):
+                region_pix[o] = np.sort(np.concatenate([pix_of(o), px]))
+
     for g in glist:
         for rc_ in g:
             if not reg_curved[rc_] or strip[rc_]:
@@ -2136,13 +2145,12 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 if reg_curved[rf] or strip[rf] or reg_planes[rf] is None or \
                         abs(float(reg_planes[rf].normal @ prim.axis)) < np.cos(np.deg2rad(20.0)):
                     continue
-                cpix = region_pix.get(rc_, order[starts[rc_]:starts[rc_ + 1]])
+                cpix = pix_of(rc_)
                 move = _rim_pixels(cpix, order[starts[rf]:starts[rf + 1]], reg_planes[rf],
                                    pts_all, nrm_all, (h, w), focal, noise)
                 if move.any():
                     region_pix[rc_] = cpix[~move]
-                    region_pix[rf] = np.sort(np.concatenate(
-                        [region_pix.get(rf, order[starts[rf]:starts[rf + 1]]), cpix[move]]))
+                    give([(rf, cpix[move])])
     # a small planar region whose points lie on its neighbouring faces' planes is the
     # band where they meet (mixed across the edge), not a face: its pixels go to them
     adj: dict = {}
@@ -2167,16 +2175,19 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 not strip[o] and surface(o) is not None]
         if not nbrs:
             return None
-        pix = region_pix.get(r, order[starts[r]:starts[r + 1]])
+        pix = pix_of(r)
         surf = [surface(o) for o in nbrs] + ([support] if support is not None else [])
         to = _crease_band(pts_all[pix], surf, focal, noise, p, own=reg_planes[r])
         return None if to is None else [(o, pix[to == k]) for k, o in enumerate(nbrs)]
 
-    def give(moves):
-        for o, px in moves:
-            if len(px):
-                region_pix[o] = np.sort(np.concatenate(
-                    [region_pix.get(o, order[starts[o]:starts[o + 1]]), px]))
+    def bands_of(g, cands):  # band_of of every region of g, None unless all are bands
+        moves = []
+        for r in g:
+            m = band_of(r, cands)
+            if m is None:
+                return None
+            moves.append(m)
+        return moves
 
     for g in glist:
         flat = flat_of(g)
@@ -2196,8 +2207,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         others = sorted({gid[o] for r in g for o in adj.get(r, ()) if gid.get(o, i) != i and
                          glist[gid[o]]}, key=lambda j: -sum(rcnt[r] for r in glist[j]))
         for j in others:
-            moves = [band_of(r, glist[j]) for r in g]
-            if all(m is not None for m in moves):
+            moves = bands_of(g, glist[j])
+            if moves is not None:
                 for m in moves:
                     give(m)
                 g.clear()
@@ -2206,7 +2217,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     for oid, g in enumerate(glist):
         faces, curved = [], []
         for r in sorted(g, key=lambda r: -rcnt[r]):
-            pix = region_pix.get(r, order[starts[r]:starts[r + 1]])
+            pix = pix_of(r)
             pts = pts_all[pix].astype(np.float64)
             if strip[r]:
                 object_ids.reshape(-1)[pix] = oid
