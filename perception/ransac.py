@@ -1194,33 +1194,25 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     """
     n_sh = len(shapes)
     small_t = np.int8 if n_sh < 127 else np.int16 if n_sh < 32000 else np.int64
-
-    def groups(lab):  # the points of every label, ascending (one stable radix sort)
-        small = lab.astype(small_t, copy=False)
-        order = np.argsort(small, kind="stable")
-        bounds = np.zeros(n_sh + 2, dtype=np.int64)
-        np.cumsum(np.bincount(small + 1, minlength=n_sh + 1), out=bounds[1:])
-        return order, bounds
-
-    def dist_to(sh, p):
-        if sh.kind == "plane":
-            return p @ sh.params[:3] + sh.params[3]
-        return S.residuals(sh.kind, sh.params, p, None)[0]
-
-    by_lab, bounds = groups(lab_vox.astype(small_t)[inverse])
+    # the points of every voxel label, ascending (one stable radix sort of small labels)
+    lab = lab_vox.astype(small_t)[inverse]
+    by_lab = np.argsort(lab, kind="stable")
+    bounds = np.zeros(n_sh + 2, dtype=np.int64)
+    np.cumsum(np.bincount(lab + 1, minlength=n_sh + 1), out=bounds[1:])
     labels = np.full(len(pts), -1, dtype=np.int64)
-    kept, pins = [], []
+    kept = []
     for i, sh in enumerate(shapes):
         cand = by_lab[bounds[i + 1]:bounds[i + 2]]
         pc = _rows(pts, cand)
-        sel = np.flatnonzero(np.abs(dist_to(sh, pc)) < eps_m)
+        d = pc @ sh.params[:3] + sh.params[3] if sh.kind == "plane" else \
+            S.residuals(sh.kind, sh.params, pc, None)[0]
+        sel = np.flatnonzero(np.abs(d) < eps_m)
         if len(sel) < min_points:
             continue
         idx = cand[sel]
         labels[idx] = len(kept)
-        kept.append((i, idx))
-        pins.append((pc, sel))
-    return labels, [(i, idx, np.take(pc, sel, axis=0)) for (i, idx), (pc, sel) in zip(kept, pins)]
+        kept.append((i, idx, np.take(pc, sel, axis=0)))
+    return labels, kept
 
 
 def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, int]:
