@@ -362,13 +362,15 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
 
 
 def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
-                max_cells: int = 1 << 25):
+                max_cells: int = 1 << 25, table_out: list | None = None):
     """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
     ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``.
     ``p_min_m``: the column minima of ``p`` when known (metres).  Grids of up to
     ``max_cells`` cells are indexed through a dense occupancy table (one scatter, one
     scan, one gather: no sort); larger ones by one sort of the keys.  Both give the
-    same arrays."""
+    same arrays.  ``table_out``: when a list, the dense table (int32 voxel id + 1 of
+    every cell, 0 empty; :func:`_block_matrix` takes it) is appended to it, or None
+    when the grid went through the sort."""
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
     inv = 1.0 / voxel_m
     # one contiguous column at a time (p is (N, 3) rows): >= 1, truncation is floor
@@ -393,11 +395,14 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
         occ[key] = True
         uniq = np.flatnonzero(occ)
         del occ
-        rank = np.empty(total, dtype=np.int64)
-        rank[uniq] = np.arange(len(uniq))
-        inverse = rank[key]
-        del rank
+        # the ranks + 1 in a zeroed int32 table, which also serves the block look-ups
+        # of _block_matrix (its unoccupied entries are read there: 0 = empty)
+        table = np.zeros(total, dtype=np.int32)
+        table[uniq] = np.arange(1, len(uniq) + 1, dtype=np.int32)
+        inverse = np.subtract(table[key], 1, dtype=np.int64)
         counts = np.bincount(inverse, minlength=len(uniq))
+        if table_out is not None:
+            table_out.append(table)
         return lo, dims, uniq, inverse, counts
     # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
     # (the key shifted up with the point's index below it: about 2.5 times faster than
@@ -411,11 +416,14 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
     inverse = np.empty(len(sk), dtype=np.int64)
     inverse[order] = np.cumsum(new) - 1
     counts = np.diff(np.append(starts, len(sk)))
+    if table_out is not None:
+        table_out.append(None)
     return lo, dims, uniq, inverse, counts
 
 
 def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
-                             return_residual: bool = False, tree_out: list | None = None):
+                             return_residual: bool = False, tree_out: list | None = None,
+                             table: np.ndarray | None = None, accept=None):
     """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
 
     The normal of a voxel is the smallest principal axis of every input point in its
@@ -442,6 +450,12 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     tree_out : list or None
         When a list, the kd-tree of the voxel means built for the edge normals (or None
         when none was needed) is appended to it, for the caller to reuse.
+    table : ndarray or None
+        The dense voxel table of ``grid`` (``_voxel_grid(..., table_out=)``), when built.
+    accept : callable or None
+        Called with the median block residual (metres) before the edge normals; when
+        it returns False the function returns None at once (the caller does not use
+        these voxels: no edge normals are computed for nothing).
 
     Returns
     -------
@@ -453,6 +467,8 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         Unit normal of every voxel.
     residual_m : ndarray (V,)
         Only when ``return_residual``.
+
+    None when ``accept`` rejected the residual.
     """
     p = np.asarray(points_m, dtype=np.float64)
     lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
@@ -467,12 +483,14 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
         mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
     reduced = mom[:, 1:4] / counts[:, None] + centre
-    block = _block_matrix(uniq, dims) @ mom
+    block = _block_matrix(uniq, dims, table=table) @ mom
     cnt = np.maximum(block[:, 0], 1.0)
     mx, my, mz = block[:, 1] / cnt, block[:, 2] / cnt, block[:, 3] / cnt
     lam, normals = _smallest_eigvec(block[:, 4] / cnt - mx * mx, block[:, 5] / cnt - mx * my,
                                     block[:, 6] / cnt - mx * mz, block[:, 7] / cnt - my * my,
                                     block[:, 8] / cnt - my * mz, block[:, 9] / cnt - mz * mz)
+    if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
+        return None
     tree = None
     if k_edges and v > k_edges:
         # Blocks across an edge (local-plane residual above 1.4 times the median) blend the
@@ -503,7 +521,8 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     return _block_matrix(uniq, dims, max_cells, chunk) @ mom
 
 
-def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, chunk: int = 4096):
+def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, chunk: int = 4096,
+                  table: np.ndarray | None = None):
     """The (V x V) 0/1 matrix of the 3 x 3 x 3 voxel blocks (scipy CSR, 27 entries a row).
 
     ``uniq`` are the sorted linear keys of the occupied voxels of a grid of ``dims``
@@ -511,7 +530,8 @@ def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, 
     moments (27 stored entries a row, zeros for empty neighbours).  The dense look-up
     table is allocated zeroed (calloc: only the pages next to occupied voxels are ever
     touched); id + 1, 0 = empty.  The matrix's index and value arrays are filled
-    ``chunk`` voxels at a time (the temporaries stay in cache).
+    ``chunk`` voxels at a time (the temporaries stay in cache).  ``table``: that table
+    when :func:`_voxel_grid` built it (``table_out``), not built again.
     """
     v = len(uniq)
     offs = np.array([(a * dims[1] + b) * dims[2] + c
@@ -522,8 +542,7 @@ def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, 
     # the (V, 27) arrays (their boolean indexing cost more than the zeros' products)
     ids = np.empty((v, 27), dtype=itype)
     data = np.empty((v, 27))
-    table = None
-    if total <= max_cells:
+    if table is None and total <= max_cells:
         table = np.zeros(total, dtype=np.int32)
         table[uniq] = np.arange(1, v + 1, dtype=np.int32)
     for c0 in range(0, v, chunk):
@@ -1049,13 +1068,26 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
-            grid = _voxel_grid(pts_all, voxel, p_min)
+            table: list = []
+            grid = _voxel_grid(pts_all, voxel, p_min, table_out=table)
             if 0.6 * target <= len(grid[2]) <= target:
                 break
             voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
+        accept = None
+        if auto_vox:  # the measured noise decides before the edge normals are computed
+            k = prm.k_normals
+            rng_m = float(np.median(np.linalg.norm(pts_all[::max(1, len(pts_all) // 2000)], axis=1)))
+            floor_m = _AUTO_VOXEL_NOISE_RATIO * float(noise.sigma_z(rng_m))
+
+            def accept(med_res_m):
+                return med_res_m * math.sqrt(k / max(k - 3, 1)) >= floor_m
         if nrm_all is None:
-            pts, inverse, vox_nrm, vox_res = voxel_downsample_normals(
-                pts_all, voxel, grid, prm.k_normals, return_residual=True, tree_out=vox_tree)
+            vox = voxel_downsample_normals(pts_all, voxel, grid, prm.k_normals, return_residual=True,
+                                           tree_out=vox_tree, table=table[0], accept=accept)
+            if vox is None:  # not the model's noise: full resolution (see RansacParams)
+                shape_voxels, vox_tree = 0, []
+            else:
+                pts, inverse, vox_nrm, vox_res = vox
         else:  # given normals: the voxel means only
             inverse, counts = grid[3], grid[4]
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
@@ -1066,13 +1098,6 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                            for j in range(3)], axis=1)
             ln = np.linalg.norm(vn, axis=1, keepdims=True)
             nrm_all = vn / ln if np.all(ln > 1e-9) else None
-        if auto_vox:
-            k = prm.k_normals
-            sig_blocks = float(np.median(vox_res)) * math.sqrt(k / max(k - 3, 1))
-            rng_m = float(np.median(np.linalg.norm(pts_all[::max(1, len(pts_all) // 2000)], axis=1)))
-            if not sig_blocks >= _AUTO_VOXEL_NOISE_RATIO * float(noise.sigma_z(rng_m)):
-                # not the model's noise: back to full resolution (the voxels are dropped)
-                shape_voxels, pts, inverse, vox_nrm, vox_tree = 0, pts_all, None, None, []
     if prm.shape_voxels is None:  # the decision, in the returned params
         prm = replace(prm, shape_voxels=shape_voxels if auto_vox and inverse is not None else 0)
     if inverse is None:
