@@ -1187,7 +1187,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
 
 
 def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
-                  min_points: int):
+                  min_points: int, chunk: int = 1 << 14):
     """Labels of the input points of a detection on voxels, and the shapes' points.
 
     Every point takes its voxel's shape when it lies within ``eps_m`` of it; shapes left
@@ -1208,6 +1208,8 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         The voxel detection's shapes.
     eps_m : float
     min_points : int
+    chunk : int
+        Points tested at a time (their rows and distances stay in cache).
 
     Returns
     -------
@@ -1228,15 +1230,25 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     kept = []
     for i, sh in enumerate(shapes):
         cand = by_lab[bounds[i + 1]:bounds[i + 2]]
-        pc = _rows(pts, cand)
-        d = pc @ sh.params[:3] + sh.params[3] if sh.kind == "plane" else \
-            S.residuals(sh.kind, sh.params, pc, None)[0]
-        sel = np.flatnonzero(np.abs(d) < eps_m)
-        if len(sel) < min_points:
+        # chunk by chunk (the gathered rows and their distances stay in cache), the kept
+        # points and indices written straight into their arrays
+        pin = np.empty((len(cand), 3))
+        idx = np.empty(len(cand), dtype=cand.dtype)
+        m = 0
+        for c0 in range(0, len(cand), chunk):
+            cc = cand[c0:c0 + chunk]
+            pc = _rows(pts, cc)
+            d = pc @ sh.params[:3] + sh.params[3] if sh.kind == "plane" else \
+                S.residuals(sh.kind, sh.params, pc, None)[0]
+            sel = np.flatnonzero(np.abs(d) < eps_m)
+            np.take(pc, sel, axis=0, out=pin[m:m + len(sel)])
+            np.take(cc, sel, out=idx[m:m + len(sel)])
+            m += len(sel)
+        if m < min_points:
             continue
-        idx = cand[sel]
+        idx, pin = idx[:m], pin[:m]
         labels[idx] = len(kept)
-        kept.append((i, idx, np.take(pc, sel, axis=0)))
+        kept.append((i, idx, pin))
     return labels, kept
 
 
