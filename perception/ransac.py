@@ -362,10 +362,11 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
 
 
 def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
-                max_cells: int = 1 << 25, table_out: list | None = None):
+                max_cells: int = 1 << 25, table_out: list | None = None, chunk: int = 1 << 14,
+                p_max_m: np.ndarray | None = None):
     """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
     ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``.
-    ``p_min_m``: the column minima of ``p`` when known (metres).  Grids of up to
+    ``p_min_m``, ``p_max_m``: the column minima and maxima of ``p`` when known (metres).  Grids of up to
     ``max_cells`` cells are indexed through a dense occupancy table (one scatter, one
     scan, one gather: no sort); larger ones by one sort of the keys.  Both give the
     same arrays.  ``table_out``: when a list, the dense table (int32 voxel id + 1 of
@@ -373,19 +374,25 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
     when the grid went through the sort."""
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
     inv = 1.0 / voxel_m
-    # one contiguous column at a time (p is (N, 3) rows): >= 1, truncation is floor
-    def cell(c):
-        t = p[:, c] - lo[c]
-        t *= inv
-        return t.astype(np.int64)
-    i, j, k = cell(0), cell(1), cell(2)
-    dims = np.array([i.max(), j.max(), k.max()]) + 2
-    key = i  # (i * dims[1] + j) * dims[2] + k, in place
-    key *= dims[1]
-    key += j
-    key *= dims[2]
-    key += k
+    # the cell of a coordinate is (x - lo) * inv truncated (>= 1: truncation is floor);
+    # that is monotonic in x, so the largest cell is the column maximum's
+    hi = _cmax(p) if p_max_m is None else np.asarray(p_max_m, dtype=np.float64)
+    dims = ((hi - lo) * inv).astype(np.int64) + 2
     total = int(np.prod(dims))
+    key = np.empty(len(p), dtype=np.int64)
+    # (i * dims[1] + j) * dims[2] + k, a chunk of rows at a time (its three columns and
+    # the temporaries stay in cache)
+    for c0 in range(0, len(p), chunk):
+        pc = p[c0:c0 + chunk]
+        kc = key[c0:c0 + chunk]
+        for c in range(3):
+            t = pc[:, c] - lo[c]
+            t *= inv
+            if c == 0:
+                kc[:] = t
+            else:
+                kc *= dims[c]
+                kc += t.astype(np.int64)
     if total <= max_cells:
         # np.unique(return_inverse, return_counts) through the table: the occupied cells
         # in key order are the set entries of a boolean table (zeroed on allocation: only
@@ -484,11 +491,14 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
     reduced = mom[:, 1:4] / counts[:, None] + centre
     block = _block_matrix(uniq, dims, table=table) @ mom
-    cnt = np.maximum(block[:, 0], 1.0)
-    mx, my, mz = block[:, 1] / cnt, block[:, 2] / cnt, block[:, 3] / cnt
-    lam, normals = _smallest_eigvec(block[:, 4] / cnt - mx * mx, block[:, 5] / cnt - mx * my,
-                                    block[:, 6] / cnt - mx * mz, block[:, 7] / cnt - my * my,
-                                    block[:, 8] / cnt - my * mz, block[:, 9] / cnt - mz * mz)
+    lam, normals = np.empty(v), np.empty((v, 3))
+    for c0 in range(0, v, 4096):  # a chunk of blocks at a time: the temporaries stay in cache
+        b = block[c0:c0 + 4096]
+        cnt = np.maximum(b[:, 0], 1.0)
+        mx, my, mz = b[:, 1] / cnt, b[:, 2] / cnt, b[:, 3] / cnt
+        lam[c0:c0 + 4096], normals[c0:c0 + 4096] = _smallest_eigvec(
+            b[:, 4] / cnt - mx * mx, b[:, 5] / cnt - mx * my, b[:, 6] / cnt - mx * mz,
+            b[:, 7] / cnt - my * my, b[:, 8] / cnt - my * mz, b[:, 9] / cnt - mz * mz)
     if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
         return None
     tree = None
@@ -1063,13 +1073,13 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
         target = min(target, max(1000, int(len(pts_all) * shape_voxels / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
-        p_min = _cmin(pts_all)
-        ext = np.maximum(_cmax(pts_all) - p_min, 1e-6)
+        p_min, p_max = _cmin(pts_all), _cmax(pts_all)
+        ext = np.maximum(p_max - p_min, 1e-6)
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
             table: list = []
-            grid = _voxel_grid(pts_all, voxel, p_min, table_out=table)
+            grid = _voxel_grid(pts_all, voxel, p_min, table_out=table, p_max_m=p_max)
             if 0.6 * target <= len(grid[2]) <= target:
                 break
             voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
