@@ -91,6 +91,9 @@ _REFINE_SIGMAS = 2.0
 _AUTO_SHAPE_VOXELS = 60
 _AUTO_VOXEL_NOISE_RATIO = 0.75
 
+#: Voxel blocks whose covariance and normal are computed at a time (the temporaries stay in cache).
+_EIG_CHUNK = 4096
+
 
 @dataclass(frozen=True)
 class RansacParams:
@@ -307,9 +310,9 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
         p = p.reshape(-1, 3)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ParameterError(f"{name}: expected an (N, 3) array, got shape {p.shape}")
-    ok = np.isfinite(p[:, 0] + p[:, 1] + p[:, 2])  # a NaN or an infinity spoils the sum
-    if ok.all():  # nothing to drop: no copy (the result may share memory with the input)
+    if np.isfinite(p).all():  # nothing to drop: no copy (the result may share memory with the input)
         return p, np.arange(len(p))
+    ok = np.isfinite(p[:, 0] + p[:, 1] + p[:, 2])  # a NaN or an infinity spoils the sum
     idx = np.flatnonzero(ok)
     return p[idx], idx
 
@@ -430,7 +433,8 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
 
 def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
                              return_residual: bool = False, tree_out: list | None = None,
-                             table: np.ndarray | None = None, accept=None):
+                             table: np.ndarray | None = None, accept=None,
+                             moments_out: list | None = None):
     """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
 
     The normal of a voxel is the smallest principal axis of every input point in its
@@ -463,6 +467,10 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         Called with the median block residual (metres) before the edge normals; when
         it returns False the function returns None at once (the caller does not use
         these voxels: no edge normals are computed for nothing).
+    moments_out : list or None
+        When a list, ``(mom, origin_m)`` is appended to it: per voxel (rows) its point
+        count and the sums of ``p - origin_m`` and of the products ``xx, xy, xz, yy, yz,
+        zz`` of those (10 columns; metres, m^2), ``origin_m`` the grid's centre.
 
     Returns
     -------
@@ -481,22 +489,17 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
     v = len(uniq)
     centre = lo + 0.5 * voxel_m * dims
-    # centred coordinates (no precision lost in the moments), one contiguous column each
-    r = [p[:, j] - centre[j] for j in range(3)]
-    mom = np.empty((v, 10))
-    mom[:, 0] = counts
-    buf = np.empty(len(p))  # one buffer for the products
-    for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
-        w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
-        mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
+    mom = _voxel_moments(p, inverse, counts, centre)
     reduced = mom[:, 1:4] / counts[:, None] + centre
+    if moments_out is not None:
+        moments_out.append((mom, centre))
     block = _block_matrix(uniq, dims, table=table) @ mom
     lam, normals = np.empty(v), np.empty((v, 3))
-    for c0 in range(0, v, 4096):  # a chunk of blocks at a time: the temporaries stay in cache
-        b = block[c0:c0 + 4096]
+    for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
+        b = block[c0:c0 + _EIG_CHUNK]
         cnt = np.maximum(b[:, 0], 1.0)
         mx, my, mz = b[:, 1] / cnt, b[:, 2] / cnt, b[:, 3] / cnt
-        lam[c0:c0 + 4096], normals[c0:c0 + 4096] = _smallest_eigvec(
+        lam[c0:c0 + _EIG_CHUNK], normals[c0:c0 + _EIG_CHUNK] = _smallest_eigvec(
             b[:, 4] / cnt - mx * mx, b[:, 5] / cnt - mx * my, b[:, 6] / cnt - mx * mz,
             b[:, 7] / cnt - my * my, b[:, 8] / cnt - my * mz, b[:, 9] / cnt - mz * mz)
     if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
@@ -524,14 +527,61 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     return reduced, inverse, normals
 
 
+def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origin_m: np.ndarray,
+                   chunk: int = 1 << 12, accumulate: bool = True) -> np.ndarray:
+    """Per voxel: the point count and the sums of ``r = p - origin_m`` and of ``xx, xy, xz,
+    yy, yz, zz`` of ``r`` (V x 10; metres, m^2).
+
+    The sums run over the points in their order, each from 0 -- as ``np.bincount(inverse,
+    weights=...)`` adds them, with the same result to the last bit -- but a chunk of
+    points at a time: the ten values of a chunk's points are formed in cache and added
+    to their voxels' rows by scipy's sparse kernel ``csc_matvecs`` (the chunk's
+    point-to-voxel matrix, one 1 per column, times the values), which accumulates into
+    the moments (one pass over the points instead of ten).  ``accumulate=False``, or a
+    scipy without that kernel: one ``np.bincount`` per column.
+    """
+    v = len(counts)
+    csc_matvecs = None
+    if accumulate and inverse.dtype == np.int64:
+        try:  # scipy's compiled sparse kernels (scipy.sparse uses them for every product)
+            from scipy.sparse._sparsetools import csc_matvecs
+        except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
+            csc_matvecs = None
+    if csc_matvecs is None:
+        # centred coordinates (no precision lost in the moments), one contiguous column each
+        r = [p[:, j] - origin_m[j] for j in range(3)]
+        mom = np.empty((v, 10))
+        mom[:, 0] = counts
+        buf = np.empty(len(p))  # one buffer for the products
+        for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
+            w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
+            mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
+        return mom
+    mom = np.zeros((v, 10))
+    vals = np.empty((chunk, 10))
+    ones = np.ones(chunk)
+    ptr = np.arange(chunk + 1, dtype=np.int64)
+    for c0 in range(0, len(p), chunk):
+        pc = p[c0:c0 + chunk]
+        m = len(pc)
+        w = vals[:m]
+        x, y, z = pc[:, 0] - origin_m[0], pc[:, 1] - origin_m[1], pc[:, 2] - origin_m[2]
+        w[:, 0] = 1.0
+        w[:, 1], w[:, 2], w[:, 3] = x, y, z
+        w[:, 4], w[:, 5], w[:, 6] = x * x, x * y, x * z
+        w[:, 7], w[:, 8], w[:, 9] = y * y, y * z, z * z
+        csc_matvecs(v, m, 10, ptr[:m + 1], inverse[c0:c0 + m], ones[:m], w.ravel(), mom.ravel())
+    return mom
+
+
 def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25,
-                chunk: int = 4096) -> np.ndarray:
+                chunk: int = 1024) -> np.ndarray:
     """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel
     (:func:`_block_matrix` times ``mom``)."""
     return _block_matrix(uniq, dims, max_cells, chunk) @ mom
 
 
-def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, chunk: int = 4096,
+def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, chunk: int = 1024,
                   table: np.ndarray | None = None):
     """The (V x V) 0/1 matrix of the 3 x 3 x 3 voxel blocks (scipy CSR, 27 entries a row).
 
@@ -1057,6 +1107,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     vox_nrm = None
     cluster_spacing = None
     vox_tree: list = []
+    vox_mom: list = []  # the voxels' moments, for the planes' refit on all points
     pts = pts_all
     # shape_voxels=None: voxels of 60 when the cloud's measured noise is the noise model's
     # (checked on the voxel blocks below), else full resolution (see RansacParams).
@@ -1093,9 +1144,10 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                 return med_res_m * math.sqrt(k / max(k - 3, 1)) >= floor_m
         if nrm_all is None:
             vox = voxel_downsample_normals(pts_all, voxel, grid, prm.k_normals, return_residual=True,
-                                           tree_out=vox_tree, table=table[0], accept=accept)
+                                           tree_out=vox_tree, table=table[0], accept=accept,
+                                           moments_out=vox_mom)
             if vox is None:  # not the model's noise: full resolution (see RansacParams)
-                shape_voxels, vox_tree = 0, []
+                shape_voxels, vox_tree, vox_mom = 0, [], []
             else:
                 pts, inverse, vox_nrm, vox_res = vox
         else:  # given normals: the voxel means only
@@ -1166,7 +1218,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     for i, sh in enumerate(shapes_local):
         lab_local[sh.indices] = i
     if shapes_local:
-        lab_local = _fill_edges(pts, lab_local, shapes_local, prm.epsilon_m, prm.beta_m)
+        lab_local = _fill_edges(pts, lab_local, shapes_local, prm.epsilon_m, prm.beta_m,
+                                tree=vox_tree[0] if vox_tree else None)
         shapes_local = [replace(sh, indices=np.flatnonzero(lab_local == i))
                         for i, sh in enumerate(shapes_local)]
     timings["fill"] = (time.perf_counter() - t2) * 1e3
@@ -1176,9 +1229,10 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         nrm_clean = _rows(nrm, inverse)
         identity = len(keep) == n_in and not reordered  # keep is then arange(n_in)
         lab_clean, kept = _label_points(pts_all, inverse, lab_local, shapes_local, prm.epsilon_m,
-                                        prm.min_points)
-        out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None),
-                       indices=idx if identity else np.sort(keep[idx])) for i, idx, pin in kept]
+                                        prm.min_points, moments=vox_mom[0] if vox_mom else None)
+        out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None)
+                       if pin is not None else Shape("plane", lsq.params, None, lsq.rms_m),
+                       indices=idx if identity else np.sort(keep[idx])) for i, idx, pin, lsq in kept]
         out_shapes = tuple(out)
         timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
     else:
@@ -1197,7 +1251,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
 
 
 def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
-                  min_points: int, chunk: int = 1 << 14):
+                  min_points: int, chunk: int = 1 << 14, moments=None):
     """Labels of the input points of a detection on voxels, and the shapes' points.
 
     Every point takes its voxel's shape when it lies within ``eps_m`` of it; shapes left
@@ -1220,45 +1274,72 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     min_points : int
     chunk : int
         Points tested at a time (their rows and distances stay in cache).
+    moments : tuple or None
+        ``(mom, origin_m)``: per voxel its point count and the sums of ``p - origin_m``
+        and of its products (the columns of :func:`voxel_downsample_normals`'
+        ``moments_out``).  Planes are then refitted from the moments of their voxels
+        less those of the points that fail the distance test (no copy of their points).
 
     Returns
     -------
     labels : ndarray (N,) int
         Index into ``kept`` of every point, -1 none.
-    kept : list of (int, ndarray, ndarray)
-        Per kept shape: its index in ``shapes``, its point indices (ascending) and
-        those points.
+    kept : list of (int, ndarray, ndarray or None, PlaneLSQ or None)
+        Per kept shape: its index in ``shapes``, its point indices (ascending), and
+        those points -- or, for a plane refitted from ``moments``, None and its
+        least-squares plane.
     """
     n_sh = len(shapes)
     small_t = np.int8 if n_sh < 127 else np.int16 if n_sh < 32000 else np.int64
     # the points of every voxel label, ascending (one stable radix sort of small labels)
     lab = lab_vox.astype(small_t)[inverse]
-    by_lab = np.argsort(lab, kind="stable")
-    bounds = np.zeros(n_sh + 2, dtype=np.int64)
-    np.cumsum(np.bincount(lab + 1, minlength=n_sh + 1), out=bounds[1:])
+    if n_sh > 8:  # many shapes: one stable radix sort groups them all
+        by_lab = np.argsort(lab, kind="stable")
+        bounds = np.zeros(n_sh + 2, dtype=np.int64)
+        np.cumsum(np.bincount(lab + 1, minlength=n_sh + 1), out=bounds[1:])
     labels = np.full(len(pts), -1, dtype=np.int64)
     kept = []
+    vox_sums = None
+    if moments is not None:  # per shape, the moments of all points of its voxels
+        mom, origin = moments
+        vox_sums = np.stack([np.bincount(lab_vox + 1, weights=mom[:, j], minlength=n_sh + 1)
+                             for j in range(mom.shape[1])], axis=1)[1:]
     for i, sh in enumerate(shapes):
-        cand = by_lab[bounds[i + 1]:bounds[i + 2]]
+        # (a few shapes: one scan each, the same ascending indices)
+        cand = by_lab[bounds[i + 1]:bounds[i + 2]] if n_sh > 8 else np.flatnonzero(lab == i)
+        by_moments = vox_sums is not None and sh.kind == "plane"
         # chunk by chunk (the gathered rows and their distances stay in cache), the kept
         # points and indices written straight into their arrays
-        pin = np.empty((len(cand), 3))
+        pin = None if by_moments else np.empty((len(cand), 3))
         idx = np.empty(len(cand), dtype=cand.dtype)
         m = 0
+        out_s1, out_s2 = np.zeros(3), np.zeros((3, 3))  # sums of the points that fail
         for c0 in range(0, len(cand), chunk):
             cc = cand[c0:c0 + chunk]
             pc = _rows(pts, cc)
             d = pc @ sh.params[:3] + sh.params[3] if sh.kind == "plane" else \
                 S.residuals(sh.kind, sh.params, pc, None)[0]
-            sel = np.flatnonzero(np.abs(d) < eps_m)
-            np.take(pc, sel, axis=0, out=pin[m:m + len(sel)])
+            ok = np.abs(d) < eps_m
+            sel = np.flatnonzero(ok)
             np.take(cc, sel, out=idx[m:m + len(sel)])
+            if by_moments:
+                if len(sel) < len(cc):
+                    r = pc[~ok] - origin
+                    out_s1 += r.sum(axis=0)
+                    out_s2 += r.T @ r
+            else:
+                np.take(pc, sel, axis=0, out=pin[m:m + len(sel)])
             m += len(sel)
         if m < min_points:
             continue
-        idx, pin = idx[:m], pin[:m]
+        idx = idx[:m]
         labels[idx] = len(kept)
-        kept.append((i, idx, pin))
+        if by_moments:
+            t = vox_sums[i]
+            s2 = np.array([[t[4], t[5], t[6]], [t[5], t[7], t[8]], [t[6], t[8], t[9]]]) - out_s2
+            kept.append((i, idx, None, S.plane_from_moments(m, t[1:4] - out_s1, s2, origin)))
+        else:
+            kept.append((i, idx, pin[:m], None))
     return labels, kept
 
 
@@ -1519,12 +1600,16 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
 
 
 def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radius_m: float,
-                rounds: int = 3) -> np.ndarray:
+                rounds: int = 3, tree=None, k_tree: int = 8) -> np.ndarray:
     """Give unassigned points next to a shape to that shape when they lie within ``eps_m`` of it.
 
     Near an edge the PCA normals blend the two faces, so the normal test leaves a
     band of points to nobody; those still on a shape's surface are its points.
     Grown ``rounds`` times from the shapes' inliers, neighbours within ``radius_m``.
+    ``tree``: a kd-tree of all of ``pts`` when one exists; the first round then finds
+    a free point's nearest taken point among its ``k_tree`` nearest points (rows
+    whose ``k_tree`` neighbours within ``radius_m`` are all free ask a tree of the
+    taken points, as without it) instead of building that tree.
     """
     from scipy.spatial import cKDTree
     lab = labels.copy()
@@ -1536,14 +1621,34 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
     # the points taken in the previous one are new, so only they get a (small) kd-tree.
     best_d = np.full(len(free), np.inf)
     best_own = np.full(len(free), -1, dtype=np.int64)
-    for _ in range(rounds):
+    for rnd in range(rounds):
         if len(free) == 0 or len(taken) == 0:
             break
-        dist, nb = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
-            _rows(pts, free), k=1, distance_upper_bound=radius_m)
-        closer = dist < best_d
-        best_d[closer] = dist[closer]
-        best_own[closer] = lab[taken[nb[closer]]]
+        if rnd == 0 and tree is not None and len(pts) > k_tree:
+            dk, nk = tree.query(_rows(pts, free), k=k_tree, distance_upper_bound=radius_m)
+            own = lab[np.minimum(nk, len(pts) - 1)]
+            hit = (own >= 0) & np.isfinite(dk)
+            first = np.argmax(hit, axis=1)
+            rows = np.arange(len(free))
+            dist = np.where(hit[rows, first], dk[rows, first], np.inf)
+            owner = np.where(hit[rows, first], own[rows, first], -1)
+            # all k_tree neighbours within the radius free: the nearest taken one is farther
+            again = np.flatnonzero(~hit.any(axis=1) & np.isfinite(dk[:, -1]))
+            if len(again):
+                d2, n2 = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
+                    _rows(pts, free[again]), k=1, distance_upper_bound=radius_m)
+                fin = np.isfinite(d2)
+                dist[again[fin]] = d2[fin]
+                owner[again[fin]] = lab[taken[n2[fin]]]
+            closer = dist < best_d
+            best_d[closer] = dist[closer]
+            best_own[closer] = owner[closer]
+        else:
+            dist, nb = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
+                _rows(pts, free), k=1, distance_upper_bound=radius_m)
+            closer = dist < best_d
+            best_d[closer] = dist[closer]
+            best_own[closer] = lab[taken[nb[closer]]]
         near = np.flatnonzero(np.isfinite(best_d))
         if len(near) == 0:
             break

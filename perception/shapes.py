@@ -33,7 +33,7 @@ import numpy as np
 __all__ = ["KINDS", "N_PARAMS", "plane_candidates", "sphere_candidates", "cylinder_candidates",
            "residuals", "count_compatible", "fit_plane", "fit_sphere", "fit_cylinder",
            "PlaneLSQ", "SphereLSQ", "CylinderLSQ", "domain_coords", "largest_component",
-           "orthonormal_basis"]
+           "orthonormal_basis", "plane_from_moments"]
 
 KINDS = ("plane", "sphere", "cylinder")
 N_PARAMS = {"plane": 4, "sphere": 4, "cylinder": 7}
@@ -359,6 +359,12 @@ def fit_plane(points_m: np.ndarray) -> PlaneLSQ:
     o = p[0].copy()
     s1 = np.ones(m) @ p - m * o                      # sum of (p - o), BLAS
     s2 = p.T @ p - np.outer(o, s1) - np.outer(s1, o) - m * np.outer(o, o)  # sum of (p - o)(p - o)^T
+    return _plane_from_sums(m, s1, s2, o)
+
+
+def _plane_from_sums(m: int, s1: np.ndarray, s2: np.ndarray, o: np.ndarray) -> PlaneLSQ:
+    """The total least-squares plane of ``m`` points from their sums relative to ``o``:
+    ``s1`` = sum of ``(p - o)``, ``s2`` = sum of ``(p - o)(p - o)^T`` (metres, m^2)."""
     c_rel = s1 / m
     scatter = s2 - m * np.outer(c_rel, c_rel)
     scatter = 0.5 * (scatter + scatter.T)
@@ -370,6 +376,32 @@ def fit_plane(points_m: np.ndarray) -> PlaneLSQ:
         n, d = -n, -d
     rms = float(np.sqrt(max(w[0], 0.0) / m))
     return PlaneLSQ(n, d, c, rms, m)
+
+
+def plane_from_moments(count: int, s1: np.ndarray, s2: np.ndarray, origin_m: np.ndarray) -> PlaneLSQ:
+    """:func:`fit_plane` of points known only by their moments.
+
+    Parameters
+    ----------
+    count : int
+        Number of points.
+    s1 : ndarray (3,)
+        Sum of ``p - origin_m`` (metres).
+    s2 : ndarray (3, 3)
+        Sum of ``(p - origin_m)(p - origin_m)^T`` (m^2).
+    origin_m : ndarray (3,)
+        A point near the points (metres; the cancellation in the scatter matrix grows
+        with their distance from it, as in :func:`fit_plane`).
+
+    Returns
+    -------
+    PlaneLSQ
+        The same plane as :func:`fit_plane` of those points, to rounding.
+    """
+    if count <= 0:
+        return PlaneLSQ(np.array([0.0, 0.0, 1.0]), float("nan"), np.full(3, np.nan), float("nan"), 0)
+    return _plane_from_sums(int(count), np.asarray(s1, dtype=np.float64),
+                            np.asarray(s2, dtype=np.float64), np.asarray(origin_m, dtype=np.float64))
 
 
 def _subsample(p: np.ndarray, n_max: int, rng_seed: int = 0) -> np.ndarray:
