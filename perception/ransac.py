@@ -372,7 +372,7 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
     ``p_min_m``, ``p_max_m``: the column minima and maxima of ``p`` when known (metres).  Grids of up to
     ``max_cells`` cells are indexed through a dense occupancy table (one scatter, one
     scan, one gather: no sort); larger ones by one sort of the keys.  Both give the
-    same arrays.  ``table_out``: when a list, the dense table (int32 voxel id + 1 of
+    same arrays.  ``table_out``: when a list, the dense table (int64 voxel id + 1 of
     every cell, 0 empty; :func:`_block_matrix` takes it) is appended to it, or None
     when the grid went through the sort."""
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
@@ -405,11 +405,17 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
         occ[key] = True
         uniq = np.flatnonzero(occ)
         del occ
-        # the ranks + 1 in a zeroed int32 table, which also serves the block look-ups
-        # of _block_matrix (its unoccupied entries are read there: 0 = empty)
-        table = np.zeros(total, dtype=np.int32)
-        table[uniq] = np.arange(1, len(uniq) + 1, dtype=np.int32)
-        inverse = np.subtract(table[key], 1, dtype=np.int64)
+        # the ranks + 1 in a zeroed int64 table, which also serves the block look-ups of
+        # _block_matrix (its unoccupied entries are read there: 0 = empty).  int64, not
+        # a narrower type: the inverse is its entries less one without a conversion, and
+        # a table this large is mapped fresh by glibc (lazily zeroed pages: only those
+        # near occupied cells are touched) and raises its trim threshold above the
+        # call's other temporaries -- with a uint16 table the box scene of
+        # bench/ransac_vs_peers.py took about 3.6k page faults a call (15-20 % CPU).
+        table = np.zeros(total, dtype=np.int64)
+        table[uniq] = np.arange(1, len(uniq) + 1)
+        inverse = table[key]
+        inverse -= 1
         counts = np.bincount(inverse, minlength=len(uniq))
         if table_out is not None:
             table_out.append(table)
@@ -493,7 +499,7 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     reduced = mom[:, 1:4] / counts[:, None] + centre
     if moments_out is not None:
         moments_out.append((mom, centre))
-    block = _block_matrix(uniq, dims, table=table) @ mom
+    block = _block_sums(uniq, dims, mom, table=table)
     lam, normals = np.empty(v), np.empty((v, 3))
     for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
         b = block[c0:c0 + _EIG_CHUNK]
@@ -575,10 +581,63 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
 
 
 def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25,
-                chunk: int = 1024) -> np.ndarray:
+                chunk: int = 1024, table: np.ndarray | None = None) -> np.ndarray:
     """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel
-    (:func:`_block_matrix` times ``mom``)."""
-    return _block_matrix(uniq, dims, max_cells, chunk) @ mom
+    (:func:`_block_matrix` times ``mom``, to the last bit).
+
+    The matrix is never built whole: ``chunk`` of its rows at a time (their index and
+    value arrays stay in cache) go through scipy's sparse kernel ``csr_matvecs``, which
+    writes their sums straight into the result (the whole matrix of 27 entries a voxel
+    would be 12 bytes x 27 x V of freshly mapped memory).  Without that kernel: the
+    matrix product.  ``table``: :func:`_voxel_grid`'s dense table, when it built one.
+    """
+    mom = np.ascontiguousarray(mom, dtype=np.float64)
+    v = len(uniq)
+    try:  # scipy's compiled sparse kernels (scipy.sparse uses them for every product)
+        from scipy.sparse._sparsetools import csr_matvecs
+    except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
+        return _block_matrix(uniq, dims, max_cells, chunk, table) @ mom
+    table, offs, itype = _block_lookup(uniq, dims, max_cells, table)
+    out = np.zeros((v, mom.shape[1]))
+    ptr = np.arange(0, 27 * chunk + 1, 27, dtype=itype)
+    for c0 in range(0, v, chunk):
+        ids, data = _block_rows(uniq, table, offs, itype, c0, chunk)
+        m = len(ids)
+        csr_matvecs(m, v, mom.shape[1], ptr[:m + 1], ids.ravel(), data.ravel(), mom.ravel(),
+                    out[c0:c0 + m].ravel())
+    return out
+
+
+def _block_lookup(uniq: np.ndarray, dims: np.ndarray, max_cells: int, table: np.ndarray | None):
+    """The look-up of the block rows: ``(dense table or None, the 27 key offsets, index dtype)``."""
+    v = len(uniq)
+    offs = np.array([(a * dims[1] + b) * dims[2] + c
+                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
+    total = int(np.prod(dims))
+    itype = np.int32 if 27 * v < 2 ** 31 else np.int64
+    if table is None and total <= max_cells:
+        table = np.zeros(total, dtype=np.int32)
+        table[uniq] = np.arange(1, v + 1, dtype=np.int32)
+    return table, offs, itype
+
+
+def _block_rows(uniq: np.ndarray, table, offs: np.ndarray, itype, c0: int, chunk: int):
+    """Rows ``c0 .. c0 + chunk`` of the block matrix: ``(column ids, 0/1 values)``, (c, 27)
+    each, all 27 entries of every row (empty neighbours as explicit zeros at column 0:
+    no compaction, whose boolean indexing cost more than the zeros' products)."""
+    v = len(uniq)
+    nk = uniq[c0:c0 + chunk, None] + offs[None, :]                   # (c, 27), row order
+    if table is not None:
+        t = table[nk].astype(itype)
+        data = (t != 0).astype(np.float64)
+        t -= 1
+    else:
+        t = np.minimum(np.searchsorted(uniq, nk), v - 1).astype(itype)
+        ok = uniq[t] == nk
+        data = ok.astype(np.float64)
+        t[~ok] = 0
+    np.maximum(t, 0, out=t)
+    return t, data
 
 
 def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, chunk: int = 1024,
@@ -594,30 +653,11 @@ def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, 
     when :func:`_voxel_grid` built it (``table_out``), not built again.
     """
     v = len(uniq)
-    offs = np.array([(a * dims[1] + b) * dims[2] + c
-                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
-    total = int(np.prod(dims))
-    itype = np.int32 if 27 * v < 2 ** 31 else np.int64
-    # all 27 entries of every row, empty neighbours as explicit zeros: no compaction of
-    # the (V, 27) arrays (their boolean indexing cost more than the zeros' products)
+    table, offs, itype = _block_lookup(uniq, dims, max_cells, table)
     ids = np.empty((v, 27), dtype=itype)
     data = np.empty((v, 27))
-    if table is None and total <= max_cells:
-        table = np.zeros(total, dtype=np.int32)
-        table[uniq] = np.arange(1, v + 1, dtype=np.int32)
     for c0 in range(0, v, chunk):
-        nk = uniq[c0:c0 + chunk, None] + offs[None, :]                   # (c, 27), row order
-        if table is not None:
-            t = table[nk]
-            np.not_equal(t, 0, out=data[c0:c0 + chunk])
-            t -= 1
-        else:
-            t = np.minimum(np.searchsorted(uniq, nk), v - 1)
-            ok = uniq[t] == nk
-            data[c0:c0 + chunk] = ok
-            t[~ok] = 0
-        np.maximum(t, 0, out=ids[c0:c0 + chunk])
-    del table
+        ids[c0:c0 + chunk], data[c0:c0 + chunk] = _block_rows(uniq, table, offs, itype, c0, chunk)
     from scipy.sparse import csr_matrix
     indptr = np.arange(0, 27 * v + 1, 27, dtype=itype)
     return csr_matrix((data.ravel(), ids.ravel(), indptr), shape=(v, v))
