@@ -1350,7 +1350,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         by_moments = vox_sums is not None and sh.kind == "plane"
         # chunk by chunk (the gathered rows and their distances stay in cache), the kept
         # points and indices written straight into their arrays
-        pin = None if by_moments else np.empty((len(cand), 3))
+        pin = None if by_moments else np.empty((len(cand), 3), dtype=pts.dtype)
         idx = np.empty(len(cand), dtype=cand.dtype)
         m = 0
         out_s1, out_s2 = np.zeros(3), np.zeros((3, 3))  # sums of the points that fail
@@ -1666,6 +1666,7 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
             break
         if rnd == 0 and tree is not None and len(pts) > k_tree:
             dk, nk = tree.query(_rows(pts, free), k=k_tree, distance_upper_bound=radius_m)
+            dk, nk = dk.reshape(len(free), -1), nk.reshape(len(free), -1)  # (k_tree = 1: 1-D)
             own = lab[np.minimum(nk, len(pts) - 1)]
             hit = (own >= 0) & np.isfinite(dk)
             first = np.argmax(hit, axis=1)

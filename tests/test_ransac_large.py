@@ -110,3 +110,114 @@ def test_all_kinds_keep_max_points_voxels(box_cloud, voxel_counts):
     prm = RansacParams(seed=0, max_draws=2000)
     detect_shapes(pts, params=prm)
     assert 0.6 * prm.max_points <= sizes[-1] <= prm.max_points
+
+
+# ----------------------------------------------------------------------------- session 7
+def test_voxel_moments_are_the_bincount_sums_to_the_last_bit():
+    # the chunked csc_matvecs accumulation adds every voxel's points in their order, as
+    # np.bincount does: the same sums bit for bit, whatever the chunk
+    rng = np.random.default_rng(7)
+    for t in range(8):
+        n = int(rng.integers(1, 30000))
+        p = rng.normal(size=(n, 3)) * rng.uniform(0.01, 1.0) + [0.0, 0.0, 1.5]
+        lo, dims, uniq, inverse, counts = R._voxel_grid(p, float(rng.uniform(0.002, 0.2)))
+        origin = lo + 0.5 * dims * 0.01
+        ref = R._voxel_moments(p, inverse, counts, origin, accumulate=False)
+        for chunk in (1, 37, 4096):
+            assert np.array_equal(R._voxel_moments(p, inverse, counts, origin, chunk=chunk), ref)
+        assert np.array_equal(ref[:, 0], counts)
+        r = p - origin
+        assert np.allclose(ref[:, 1:4], np.stack([np.bincount(inverse, r[:, j]) for j in range(3)], 1))
+
+
+def test_block_sums_by_row_chunks_are_the_block_matrix_product():
+    rng = np.random.default_rng(8)
+    p = rng.uniform(0, 0.3, (20000, 3)) * [1.0, 1.0, 0.05] + [0.0, 0.0, 1.0]   # a thin slab
+    tab = []
+    lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.01, table_out=tab)
+    assert tab[0] is not None and tab[0].dtype == np.int64
+    assert np.array_equal(tab[0][uniq], np.arange(1, len(uniq) + 1))
+    mom = R._voxel_moments(p, inverse, counts, lo)
+    ref = R._block_matrix(uniq, dims) @ mom
+    for kw in ({}, {"table": tab[0]}, {"chunk": 5}, {"max_cells": 10, "chunk": 333}):
+        assert np.array_equal(R._block_sums(uniq, dims, mom, **kw), ref)
+
+
+def test_plane_from_moments_is_fit_plane():
+    from perception.shapes import fit_plane, plane_from_moments
+    rng = np.random.default_rng(9)
+    for t in range(10):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        m = int(rng.integers(3, 5000))
+        c = rng.normal(size=3) + [0, 0, 2.0]
+        p = c + rng.uniform(-0.3, 0.3, (m, 1)) * u + rng.uniform(-0.2, 0.2, (m, 1)) * v \
+            + rng.normal(0, 0.002, (m, 1)) * n
+        o = c + rng.normal(0, 0.2, 3)
+        r = p - o
+        a, b = fit_plane(p), plane_from_moments(m, r.sum(0), r.T @ r, o)
+        assert np.allclose(a.params, b.params, atol=1e-10)
+        assert abs(a.rms_m - b.rms_m) < 1e-10 and b.n_points == m
+        assert np.allclose(a.centroid_m, b.centroid_m, atol=1e-12)
+    assert plane_from_moments(0, np.zeros(3), np.zeros((3, 3)), np.zeros(3)).n_points == 0
+
+
+def test_label_points_from_voxel_moments_is_the_refit_on_the_points(box_cloud):
+    # planes refitted from their voxels' moments (less the points that fail the distance
+    # test): the same points and, to rounding, the same planes as fit_plane on them
+    from perception.shapes import fit_plane
+    pts = np.asarray(box_cloud[0], dtype=np.float64)   # as detect_shapes gives them
+    voxel = 0.0095
+    tab, mom_out = [], []
+    grid = R._voxel_grid(pts, voxel, table_out=tab)
+    red, inverse, nrm = R.voxel_downsample_normals(pts, voxel, grid, 16, table=tab[0], moments_out=mom_out)
+    prm = R.default_params(red, params=RansacParams(kinds=("plane",), seed=0, min_points=38))
+    shapes, _ = R._detect(red, nrm, prm)
+    lab_vox = np.full(len(red), -1, dtype=np.int64)
+    for i, sh in enumerate(shapes):
+        lab_vox[sh.indices] = i
+    lab_a, kept_a = R._label_points(pts, inverse, lab_vox, shapes, prm.epsilon_m, 250)
+    lab_b, kept_b = R._label_points(pts, inverse, lab_vox, shapes, prm.epsilon_m, 250, chunk=1000,
+                                    moments=mom_out[0])
+    assert np.array_equal(lab_a, lab_b) and len(kept_a) == len(kept_b) >= 4
+    for (i, idx, pin, lsq), (j, idx_b, pin_b, lsq_b) in zip(kept_a, kept_b):
+        assert i == j and np.array_equal(idx, idx_b) and pin_b is None and lsq is None
+        assert np.array_equal(pin, pts[idx])
+        ref = fit_plane(pin)
+        assert np.allclose(lsq_b.params, ref.params, atol=1e-9) and abs(lsq_b.rms_m - ref.rms_m) < 1e-9
+
+
+def test_fill_edges_with_the_voxel_tree_gives_the_same_labels():
+    from scipy.spatial import cKDTree
+    rng = np.random.default_rng(10)
+    # two planes meeting at an edge, the points near it unlabelled
+    a = rng.uniform(-0.2, 0.2, (3000, 2))
+    p1 = np.column_stack([a[:, 0], a[:, 1], 1.0 + 0.0 * a[:, 0]]) + rng.normal(0, 0.001, (3000, 3))
+    b = rng.uniform(0.0, 0.2, (1500, 2))
+    p2 = np.column_stack([0.2 + 0.0 * b[:, 0], b[:, 1] - 0.1, 1.0 - b[:, 0]]) + rng.normal(0, 0.001, (1500, 3))
+    pts = np.concatenate([p1, p2])
+    lab = np.concatenate([np.zeros(3000, int), np.ones(1500, int)])
+    lab[(np.abs(pts[:, 0] - 0.2) < 0.03) & (np.abs(pts[:, 2] - 1.0) < 0.03)] = -1
+    lab[rng.random(len(pts)) < 0.05] = -1
+    shapes = [R.Shape("plane", np.array([0.0, 0.0, -1.0, 1.0]), None, 0.001),
+              R.Shape("plane", np.array([-1.0, 0.0, 0.0, 0.2]), None, 0.001)]
+    ref = R._fill_edges(pts, lab, shapes, 0.004, 0.01)
+    for k in (1, 2, 8, 30):
+        got = R._fill_edges(pts, lab, shapes, 0.004, 0.01, tree=cKDTree(pts), k_tree=k)
+        assert np.array_equal(got, ref)
+    assert (ref >= 0).sum() > (lab >= 0).sum()
+
+
+def test_voxel_normals_stop_before_the_edge_normals_when_the_noise_is_rejected():
+    rng = np.random.default_rng(11)
+    p = np.column_stack([rng.uniform(-0.3, 0.3, (20000, 2)), np.full(20000, 1.0)]) \
+        + rng.normal(0, 0.001, (20000, 3))
+    seen = []
+    assert R.voxel_downsample_normals(p, 0.01, accept=lambda r: seen.append(r) or False) is None
+    tree = []
+    red, inv, nrm = R.voxel_downsample_normals(p, 0.01, accept=lambda r: True, tree_out=tree)
+    assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and len(tree) == 1
+    assert np.median(np.abs(nrm[:, 2])) > 0.999   # a plane facing the sensor
