@@ -580,6 +580,25 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     return mom
 
 
+def _row_sums_by_group(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """Sums of the rows of ``values`` (M, C) per group ``group`` (M,) in ``[0, n_groups)``:
+    ``(n_groups, C)``, every group's rows added in their order from 0 -- what one
+    ``np.bincount(group, weights=values[:, j])`` per column gives, to the last bit, in one
+    pass (scipy's ``csc_matvecs`` kernel; bincount of strided columns when it is missing)."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    group = np.ascontiguousarray(group, dtype=np.int64)
+    m, c = values.shape
+    try:
+        from scipy.sparse._sparsetools import csc_matvecs
+    except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
+        return np.stack([np.bincount(group, weights=values[:, j], minlength=n_groups)
+                         for j in range(c)], axis=1)
+    out = np.zeros((n_groups, c))
+    csc_matvecs(n_groups, m, c, np.arange(m + 1, dtype=np.int64), group, np.ones(m), values.ravel(),
+                out.ravel())
+    return out
+
+
 def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25,
                 chunk: int = 1024, table: np.ndarray | None = None) -> np.ndarray:
     """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel
@@ -628,8 +647,9 @@ def _block_rows(uniq: np.ndarray, table, offs: np.ndarray, itype, c0: int, chunk
     v = len(uniq)
     nk = uniq[c0:c0 + chunk, None] + offs[None, :]                   # (c, 27), row order
     if table is not None:
-        t = table[nk].astype(itype)
-        data = (t != 0).astype(np.float64)
+        t = table[nk].astype(itype, copy=False)
+        data = np.empty(t.shape)
+        np.not_equal(t, 0, out=data)
         t -= 1
     else:
         t = np.minimum(np.searchsorted(uniq, nk), v - 1).astype(itype)
@@ -1342,8 +1362,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     vox_sums = None
     if moments is not None:  # per shape, the moments of all points of its voxels
         mom, origin = moments
-        vox_sums = np.stack([np.bincount(lab_vox + 1, weights=mom[:, j], minlength=n_sh + 1)
-                             for j in range(mom.shape[1])], axis=1)[1:]
+        vox_sums = _row_sums_by_group(mom, lab_vox + 1, n_sh + 1)[1:]
     for i, sh in enumerate(shapes):
         # (a few shapes: one scan each, the same ascending indices)
         cand = by_lab[bounds[i + 1]:bounds[i + 2]] if n_sh > 8 else np.flatnonzero(lab == i)
