@@ -91,6 +91,9 @@ _REFINE_SIGMAS = 2.0
 _AUTO_SHAPE_VOXELS = 60
 _AUTO_VOXEL_NOISE_RATIO = 0.75
 
+#: Voxel blocks whose covariance and normal are computed at a time (the temporaries stay in cache).
+_EIG_CHUNK = 4096
+
 
 @dataclass(frozen=True)
 class RansacParams:
@@ -307,9 +310,9 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
         p = p.reshape(-1, 3)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ParameterError(f"{name}: expected an (N, 3) array, got shape {p.shape}")
-    ok = np.isfinite(p[:, 0] + p[:, 1] + p[:, 2])  # a NaN or an infinity spoils the sum
-    if ok.all():  # nothing to drop: no copy (the result may share memory with the input)
+    if np.isfinite(p).all():  # nothing to drop: no copy (the result may share memory with the input)
         return p, np.arange(len(p))
+    ok = np.isfinite(p[:, 0] + p[:, 1] + p[:, 2])  # a NaN or an infinity spoils the sum
     idx = np.flatnonzero(ok)
     return p[idx], idx
 
@@ -362,28 +365,37 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
 
 
 def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
-                max_cells: int = 1 << 25):
+                max_cells: int = 1 << 25, table_out: list | None = None, chunk: int = 1 << 14,
+                p_max_m: np.ndarray | None = None):
     """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
     ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``.
-    ``p_min_m``: the column minima of ``p`` when known (metres).  Grids of up to
+    ``p_min_m``, ``p_max_m``: the column minima and maxima of ``p`` when known (metres).  Grids of up to
     ``max_cells`` cells are indexed through a dense occupancy table (one scatter, one
     scan, one gather: no sort); larger ones by one sort of the keys.  Both give the
-    same arrays."""
+    same arrays.  ``table_out``: when a list, the dense table (int64 voxel id + 1 of
+    every cell, 0 empty; :func:`_block_matrix` takes it) is appended to it, or None
+    when the grid went through the sort."""
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
     inv = 1.0 / voxel_m
-    # one contiguous column at a time (p is (N, 3) rows): >= 1, truncation is floor
-    def cell(c):
-        t = p[:, c] - lo[c]
-        t *= inv
-        return t.astype(np.int64)
-    i, j, k = cell(0), cell(1), cell(2)
-    dims = np.array([i.max(), j.max(), k.max()]) + 2
-    key = i  # (i * dims[1] + j) * dims[2] + k, in place
-    key *= dims[1]
-    key += j
-    key *= dims[2]
-    key += k
+    # the cell of a coordinate is (x - lo) * inv truncated (>= 1: truncation is floor);
+    # that is monotonic in x, so the largest cell is the column maximum's
+    hi = _cmax(p) if p_max_m is None else np.asarray(p_max_m, dtype=np.float64)
+    dims = ((hi - lo) * inv).astype(np.int64) + 2
     total = int(np.prod(dims))
+    key = np.empty(len(p), dtype=np.int64)
+    # (i * dims[1] + j) * dims[2] + k, a chunk of rows at a time (its three columns and
+    # the temporaries stay in cache)
+    for c0 in range(0, len(p), chunk):
+        pc = p[c0:c0 + chunk]
+        kc = key[c0:c0 + chunk]
+        for c in range(3):
+            t = pc[:, c] - lo[c]
+            t *= inv
+            if c == 0:
+                kc[:] = t
+            else:
+                kc *= dims[c]
+                kc += t.astype(np.int64)
     if total <= max_cells:
         # np.unique(return_inverse, return_counts) through the table: the occupied cells
         # in key order are the set entries of a boolean table (zeroed on allocation: only
@@ -393,11 +405,20 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
         occ[key] = True
         uniq = np.flatnonzero(occ)
         del occ
-        rank = np.empty(total, dtype=np.int64)
-        rank[uniq] = np.arange(len(uniq))
-        inverse = rank[key]
-        del rank
+        # the ranks + 1 in a zeroed int64 table, which also serves the block look-ups of
+        # _block_matrix (its unoccupied entries are read there: 0 = empty).  int64, not
+        # a narrower type: the inverse is its entries less one without a conversion, and
+        # a table this large is mapped fresh by glibc (lazily zeroed pages: only those
+        # near occupied cells are touched) and raises its trim threshold above the
+        # call's other temporaries -- with a uint16 table the box scene of
+        # bench/ransac_vs_peers.py took about 3.6k page faults a call (15-20 % CPU).
+        table = np.zeros(total, dtype=np.int64)
+        table[uniq] = np.arange(1, len(uniq) + 1)
+        inverse = table[key]
+        inverse -= 1
         counts = np.bincount(inverse, minlength=len(uniq))
+        if table_out is not None:
+            table_out.append(table)
         return lo, dims, uniq, inverse, counts
     # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
     # (the key shifted up with the point's index below it: about 2.5 times faster than
@@ -411,11 +432,15 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
     inverse = np.empty(len(sk), dtype=np.int64)
     inverse[order] = np.cumsum(new) - 1
     counts = np.diff(np.append(starts, len(sk)))
+    if table_out is not None:
+        table_out.append(None)
     return lo, dims, uniq, inverse, counts
 
 
 def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
-                             return_residual: bool = False, tree_out: list | None = None):
+                             return_residual: bool = False, tree_out: list | None = None,
+                             table: np.ndarray | None = None, accept=None,
+                             moments_out: list | None = None):
     """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
 
     The normal of a voxel is the smallest principal axis of every input point in its
@@ -442,6 +467,16 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     tree_out : list or None
         When a list, the kd-tree of the voxel means built for the edge normals (or None
         when none was needed) is appended to it, for the caller to reuse.
+    table : ndarray or None
+        The dense voxel table of ``grid`` (``_voxel_grid(..., table_out=)``), when built.
+    accept : callable or None
+        Called with the median block residual (metres) before the edge normals; when
+        it returns False the function returns None at once (the caller does not use
+        these voxels: no edge normals are computed for nothing).
+    moments_out : list or None
+        When a list, ``(mom, origin_m)`` is appended to it: per voxel (rows) its point
+        count and the sums of ``p - origin_m`` and of the products ``xx, xy, xz, yy, yz,
+        zz`` of those (10 columns; metres, m^2), ``origin_m`` the grid's centre.
 
     Returns
     -------
@@ -453,26 +488,28 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         Unit normal of every voxel.
     residual_m : ndarray (V,)
         Only when ``return_residual``.
+
+    None when ``accept`` rejected the residual.
     """
     p = np.asarray(points_m, dtype=np.float64)
     lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
     v = len(uniq)
     centre = lo + 0.5 * voxel_m * dims
-    # centred coordinates (no precision lost in the moments), one contiguous column each
-    r = [p[:, j] - centre[j] for j in range(3)]
-    mom = np.empty((v, 10))
-    mom[:, 0] = counts
-    buf = np.empty(len(p))  # one buffer for the products
-    for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
-        w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
-        mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
+    mom = _voxel_moments(p, inverse, counts, centre)
     reduced = mom[:, 1:4] / counts[:, None] + centre
-    block = _block_matrix(uniq, dims) @ mom
-    cnt = np.maximum(block[:, 0], 1.0)
-    mx, my, mz = block[:, 1] / cnt, block[:, 2] / cnt, block[:, 3] / cnt
-    lam, normals = _smallest_eigvec(block[:, 4] / cnt - mx * mx, block[:, 5] / cnt - mx * my,
-                                    block[:, 6] / cnt - mx * mz, block[:, 7] / cnt - my * my,
-                                    block[:, 8] / cnt - my * mz, block[:, 9] / cnt - mz * mz)
+    if moments_out is not None:
+        moments_out.append((mom, centre))
+    block = _block_sums(uniq, dims, mom, table=table)
+    lam, normals = np.empty(v), np.empty((v, 3))
+    for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
+        b = block[c0:c0 + _EIG_CHUNK]
+        cnt = np.maximum(b[:, 0], 1.0)
+        mx, my, mz = b[:, 1] / cnt, b[:, 2] / cnt, b[:, 3] / cnt
+        lam[c0:c0 + _EIG_CHUNK], normals[c0:c0 + _EIG_CHUNK] = _smallest_eigvec(
+            b[:, 4] / cnt - mx * mx, b[:, 5] / cnt - mx * my, b[:, 6] / cnt - mx * mz,
+            b[:, 7] / cnt - my * my, b[:, 8] / cnt - my * mz, b[:, 9] / cnt - mz * mz)
+    if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
+        return None
     tree = None
     if k_edges and v > k_edges:
         # Blocks across an edge (local-plane residual above 1.4 times the median) blend the
@@ -496,14 +533,135 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     return reduced, inverse, normals
 
 
+def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origin_m: np.ndarray,
+                   chunk: int = 1 << 12, accumulate: bool = True) -> np.ndarray:
+    """Per voxel: the point count and the sums of ``r = p - origin_m`` and of ``xx, xy, xz,
+    yy, yz, zz`` of ``r`` (V x 10; metres, m^2).
+
+    The sums run over the points in their order, each from 0 -- as ``np.bincount(inverse,
+    weights=...)`` adds them, with the same result to the last bit -- but a chunk of
+    points at a time: the ten values of a chunk's points are formed in cache and added
+    to their voxels' rows by scipy's sparse kernel ``csc_matvecs`` (the chunk's
+    point-to-voxel matrix, one 1 per column, times the values), which accumulates into
+    the moments (one pass over the points instead of ten).  ``accumulate=False``, or a
+    scipy without that kernel: one ``np.bincount`` per column.
+    """
+    v = len(counts)
+    csc_matvecs = None
+    if accumulate and inverse.dtype == np.int64:
+        try:  # scipy's compiled sparse kernels (scipy.sparse uses them for every product)
+            from scipy.sparse._sparsetools import csc_matvecs
+        except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
+            csc_matvecs = None
+    if csc_matvecs is None:
+        # centred coordinates (no precision lost in the moments), one contiguous column each
+        r = [p[:, j] - origin_m[j] for j in range(3)]
+        mom = np.empty((v, 10))
+        mom[:, 0] = counts
+        buf = np.empty(len(p))  # one buffer for the products
+        for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
+            w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
+            mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
+        return mom
+    mom = np.zeros((v, 10))
+    vals = np.empty((chunk, 10))
+    ones = np.ones(chunk)
+    ptr = np.arange(chunk + 1, dtype=np.int64)
+    for c0 in range(0, len(p), chunk):
+        pc = p[c0:c0 + chunk]
+        m = len(pc)
+        w = vals[:m]
+        x, y, z = pc[:, 0] - origin_m[0], pc[:, 1] - origin_m[1], pc[:, 2] - origin_m[2]
+        w[:, 0] = 1.0
+        w[:, 1], w[:, 2], w[:, 3] = x, y, z
+        w[:, 4], w[:, 5], w[:, 6] = x * x, x * y, x * z
+        w[:, 7], w[:, 8], w[:, 9] = y * y, y * z, z * z
+        csc_matvecs(v, m, 10, ptr[:m + 1], inverse[c0:c0 + m], ones[:m], w.ravel(), mom.ravel())
+    return mom
+
+
+def _row_sums_by_group(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """Sums of the rows of ``values`` (M, C) per group ``group`` (M,) in ``[0, n_groups)``:
+    ``(n_groups, C)``, every group's rows added in their order from 0 -- what one
+    ``np.bincount(group, weights=values[:, j])`` per column gives, to the last bit, in one
+    pass (scipy's ``csc_matvecs`` kernel; bincount of strided columns when it is missing)."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    group = np.ascontiguousarray(group, dtype=np.int64)
+    m, c = values.shape
+    try:
+        from scipy.sparse._sparsetools import csc_matvecs
+    except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
+        return np.stack([np.bincount(group, weights=values[:, j], minlength=n_groups)
+                         for j in range(c)], axis=1)
+    out = np.zeros((n_groups, c))
+    csc_matvecs(n_groups, m, c, np.arange(m + 1, dtype=np.int64), group, np.ones(m), values.ravel(),
+                out.ravel())
+    return out
+
+
 def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25,
-                chunk: int = 4096) -> np.ndarray:
+                chunk: int = 1024, table: np.ndarray | None = None) -> np.ndarray:
     """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel
-    (:func:`_block_matrix` times ``mom``)."""
-    return _block_matrix(uniq, dims, max_cells, chunk) @ mom
+    (:func:`_block_matrix` times ``mom``, to the last bit).
+
+    The matrix is never built whole: ``chunk`` of its rows at a time (their index and
+    value arrays stay in cache) go through scipy's sparse kernel ``csr_matvecs``, which
+    writes their sums straight into the result (the whole matrix of 27 entries a voxel
+    would be 12 bytes x 27 x V of freshly mapped memory).  Without that kernel: the
+    matrix product.  ``table``: :func:`_voxel_grid`'s dense table, when it built one.
+    """
+    mom = np.ascontiguousarray(mom, dtype=np.float64)
+    v = len(uniq)
+    try:  # scipy's compiled sparse kernels (scipy.sparse uses them for every product)
+        from scipy.sparse._sparsetools import csr_matvecs
+    except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
+        return _block_matrix(uniq, dims, max_cells, chunk, table) @ mom
+    table, offs, itype = _block_lookup(uniq, dims, max_cells, table)
+    out = np.zeros((v, mom.shape[1]))
+    ptr = np.arange(0, 27 * chunk + 1, 27, dtype=itype)
+    for c0 in range(0, v, chunk):
+        ids, data = _block_rows(uniq, table, offs, itype, c0, chunk)
+        m = len(ids)
+        csr_matvecs(m, v, mom.shape[1], ptr[:m + 1], ids.ravel(), data.ravel(), mom.ravel(),
+                    out[c0:c0 + m].ravel())
+    return out
 
 
-def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, chunk: int = 4096):
+def _block_lookup(uniq: np.ndarray, dims: np.ndarray, max_cells: int, table: np.ndarray | None):
+    """The look-up of the block rows: ``(dense table or None, the 27 key offsets, index dtype)``."""
+    v = len(uniq)
+    offs = np.array([(a * dims[1] + b) * dims[2] + c
+                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
+    total = int(np.prod(dims))
+    itype = np.int32 if 27 * v < 2 ** 31 else np.int64
+    if table is None and total <= max_cells:
+        table = np.zeros(total, dtype=np.int32)
+        table[uniq] = np.arange(1, v + 1, dtype=np.int32)
+    return table, offs, itype
+
+
+def _block_rows(uniq: np.ndarray, table, offs: np.ndarray, itype, c0: int, chunk: int):
+    """Rows ``c0 .. c0 + chunk`` of the block matrix: ``(column ids, 0/1 values)``, (c, 27)
+    each, all 27 entries of every row (empty neighbours as explicit zeros at column 0:
+    no compaction, whose boolean indexing cost more than the zeros' products)."""
+    v = len(uniq)
+    nk = uniq[c0:c0 + chunk, None] + offs[None, :]                   # (c, 27), row order
+    if table is not None:
+        t = table[nk].astype(itype, copy=False)
+        data = np.empty(t.shape)
+        np.not_equal(t, 0, out=data)
+        t -= 1
+    else:
+        t = np.minimum(np.searchsorted(uniq, nk), v - 1).astype(itype)
+        ok = uniq[t] == nk
+        data = ok.astype(np.float64)
+        t[~ok] = 0
+    np.maximum(t, 0, out=t)
+    return t, data
+
+
+def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, chunk: int = 1024,
+                  table: np.ndarray | None = None):
     """The (V x V) 0/1 matrix of the 3 x 3 x 3 voxel blocks (scipy CSR, 27 entries a row).
 
     ``uniq`` are the sorted linear keys of the occupied voxels of a grid of ``dims``
@@ -511,34 +669,15 @@ def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, 
     moments (27 stored entries a row, zeros for empty neighbours).  The dense look-up
     table is allocated zeroed (calloc: only the pages next to occupied voxels are ever
     touched); id + 1, 0 = empty.  The matrix's index and value arrays are filled
-    ``chunk`` voxels at a time (the temporaries stay in cache).
+    ``chunk`` voxels at a time (the temporaries stay in cache).  ``table``: that table
+    when :func:`_voxel_grid` built it (``table_out``), not built again.
     """
     v = len(uniq)
-    offs = np.array([(a * dims[1] + b) * dims[2] + c
-                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
-    total = int(np.prod(dims))
-    itype = np.int32 if 27 * v < 2 ** 31 else np.int64
-    # all 27 entries of every row, empty neighbours as explicit zeros: no compaction of
-    # the (V, 27) arrays (their boolean indexing cost more than the zeros' products)
+    table, offs, itype = _block_lookup(uniq, dims, max_cells, table)
     ids = np.empty((v, 27), dtype=itype)
     data = np.empty((v, 27))
-    table = None
-    if total <= max_cells:
-        table = np.zeros(total, dtype=np.int32)
-        table[uniq] = np.arange(1, v + 1, dtype=np.int32)
     for c0 in range(0, v, chunk):
-        nk = uniq[c0:c0 + chunk, None] + offs[None, :]                   # (c, 27), row order
-        if table is not None:
-            t = table[nk]
-            np.not_equal(t, 0, out=data[c0:c0 + chunk])
-            t -= 1
-        else:
-            t = np.minimum(np.searchsorted(uniq, nk), v - 1)
-            ok = uniq[t] == nk
-            data[c0:c0 + chunk] = ok
-            t[~ok] = 0
-        np.maximum(t, 0, out=ids[c0:c0 + chunk])
-    del table
+        ids[c0:c0 + chunk], data[c0:c0 + chunk] = _block_rows(uniq, table, offs, itype, c0, chunk)
     from scipy.sparse import csr_matrix
     indptr = np.arange(0, 27 * v + 1, 27, dtype=itype)
     return csr_matrix((data.ravel(), ids.ravel(), indptr), shape=(v, v))
@@ -1028,6 +1167,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     vox_nrm = None
     cluster_spacing = None
     vox_tree: list = []
+    vox_mom: list = []  # the voxels' moments, for the planes' refit on all points
     pts = pts_all
     # shape_voxels=None: voxels of 60 when the cloud's measured noise is the noise model's
     # (checked on the voxel blocks below), else full resolution (see RansacParams).
@@ -1044,18 +1184,32 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
         target = min(target, max(1000, int(len(pts_all) * shape_voxels / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
-        p_min = _cmin(pts_all)
-        ext = np.maximum(_cmax(pts_all) - p_min, 1e-6)
+        p_min, p_max = _cmin(pts_all), _cmax(pts_all)
+        ext = np.maximum(p_max - p_min, 1e-6)
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
-            grid = _voxel_grid(pts_all, voxel, p_min)
+            table: list = []
+            grid = _voxel_grid(pts_all, voxel, p_min, table_out=table, p_max_m=p_max)
             if 0.6 * target <= len(grid[2]) <= target:
                 break
             voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
+        accept = None
+        if auto_vox:  # the measured noise decides before the edge normals are computed
+            k = prm.k_normals
+            rng_m = float(np.median(np.linalg.norm(pts_all[::max(1, len(pts_all) // 2000)], axis=1)))
+            floor_m = _AUTO_VOXEL_NOISE_RATIO * float(noise.sigma_z(rng_m))
+
+            def accept(med_res_m):
+                return med_res_m * math.sqrt(k / max(k - 3, 1)) >= floor_m
         if nrm_all is None:
-            pts, inverse, vox_nrm, vox_res = voxel_downsample_normals(
-                pts_all, voxel, grid, prm.k_normals, return_residual=True, tree_out=vox_tree)
+            vox = voxel_downsample_normals(pts_all, voxel, grid, prm.k_normals, return_residual=True,
+                                           tree_out=vox_tree, table=table[0], accept=accept,
+                                           moments_out=vox_mom)
+            if vox is None:  # not the model's noise: full resolution (see RansacParams)
+                shape_voxels, vox_tree, vox_mom = 0, [], []
+            else:
+                pts, inverse, vox_nrm, vox_res = vox
         else:  # given normals: the voxel means only
             inverse, counts = grid[3], grid[4]
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
@@ -1066,13 +1220,6 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                            for j in range(3)], axis=1)
             ln = np.linalg.norm(vn, axis=1, keepdims=True)
             nrm_all = vn / ln if np.all(ln > 1e-9) else None
-        if auto_vox:
-            k = prm.k_normals
-            sig_blocks = float(np.median(vox_res)) * math.sqrt(k / max(k - 3, 1))
-            rng_m = float(np.median(np.linalg.norm(pts_all[::max(1, len(pts_all) // 2000)], axis=1)))
-            if not sig_blocks >= _AUTO_VOXEL_NOISE_RATIO * float(noise.sigma_z(rng_m)):
-                # not the model's noise: back to full resolution (the voxels are dropped)
-                shape_voxels, pts, inverse, vox_nrm, vox_tree = 0, pts_all, None, None, []
     if prm.shape_voxels is None:  # the decision, in the returned params
         prm = replace(prm, shape_voxels=shape_voxels if auto_vox and inverse is not None else 0)
     if inverse is None:
@@ -1131,7 +1278,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     for i, sh in enumerate(shapes_local):
         lab_local[sh.indices] = i
     if shapes_local:
-        lab_local = _fill_edges(pts, lab_local, shapes_local, prm.epsilon_m, prm.beta_m)
+        lab_local = _fill_edges(pts, lab_local, shapes_local, prm.epsilon_m, prm.beta_m,
+                                tree=vox_tree[0] if vox_tree else None)
         shapes_local = [replace(sh, indices=np.flatnonzero(lab_local == i))
                         for i, sh in enumerate(shapes_local)]
     timings["fill"] = (time.perf_counter() - t2) * 1e3
@@ -1141,9 +1289,10 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         nrm_clean = _rows(nrm, inverse)
         identity = len(keep) == n_in and not reordered  # keep is then arange(n_in)
         lab_clean, kept = _label_points(pts_all, inverse, lab_local, shapes_local, prm.epsilon_m,
-                                        prm.min_points)
-        out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None),
-                       indices=idx if identity else np.sort(keep[idx])) for i, idx, pin in kept]
+                                        prm.min_points, moments=vox_mom[0] if vox_mom else None)
+        out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None)
+                       if pin is not None else Shape("plane", lsq.params, None, lsq.rms_m),
+                       indices=idx if identity else np.sort(keep[idx])) for i, idx, pin, lsq in kept]
         out_shapes = tuple(out)
         timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
     else:
@@ -1162,7 +1311,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
 
 
 def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
-                  min_points: int):
+                  min_points: int, chunk: int = 1 << 14, moments=None):
     """Labels of the input points of a detection on voxels, and the shapes' points.
 
     Every point takes its voxel's shape when it lies within ``eps_m`` of it; shapes left
@@ -1183,35 +1332,73 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         The voxel detection's shapes.
     eps_m : float
     min_points : int
+    chunk : int
+        Points tested at a time (their rows and distances stay in cache).
+    moments : tuple or None
+        ``(mom, origin_m)``: per voxel its point count and the sums of ``p - origin_m``
+        and of its products (the columns of :func:`voxel_downsample_normals`'
+        ``moments_out``).  Planes are then refitted from the moments of their voxels
+        less those of the points that fail the distance test (no copy of their points).
 
     Returns
     -------
     labels : ndarray (N,) int
         Index into ``kept`` of every point, -1 none.
-    kept : list of (int, ndarray, ndarray)
-        Per kept shape: its index in ``shapes``, its point indices (ascending) and
-        those points.
+    kept : list of (int, ndarray, ndarray or None, PlaneLSQ or None)
+        Per kept shape: its index in ``shapes``, its point indices (ascending), and
+        those points -- or, for a plane refitted from ``moments``, None and its
+        least-squares plane.
     """
     n_sh = len(shapes)
     small_t = np.int8 if n_sh < 127 else np.int16 if n_sh < 32000 else np.int64
     # the points of every voxel label, ascending (one stable radix sort of small labels)
     lab = lab_vox.astype(small_t)[inverse]
-    by_lab = np.argsort(lab, kind="stable")
-    bounds = np.zeros(n_sh + 2, dtype=np.int64)
-    np.cumsum(np.bincount(lab + 1, minlength=n_sh + 1), out=bounds[1:])
+    if n_sh > 8:  # many shapes: one stable radix sort groups them all
+        by_lab = np.argsort(lab, kind="stable")
+        bounds = np.zeros(n_sh + 2, dtype=np.int64)
+        np.cumsum(np.bincount(lab + 1, minlength=n_sh + 1), out=bounds[1:])
     labels = np.full(len(pts), -1, dtype=np.int64)
     kept = []
+    vox_sums = None
+    if moments is not None:  # per shape, the moments of all points of its voxels
+        mom, origin = moments
+        vox_sums = _row_sums_by_group(mom, lab_vox + 1, n_sh + 1)[1:]
     for i, sh in enumerate(shapes):
-        cand = by_lab[bounds[i + 1]:bounds[i + 2]]
-        pc = _rows(pts, cand)
-        d = pc @ sh.params[:3] + sh.params[3] if sh.kind == "plane" else \
-            S.residuals(sh.kind, sh.params, pc, None)[0]
-        sel = np.flatnonzero(np.abs(d) < eps_m)
-        if len(sel) < min_points:
+        # (a few shapes: one scan each, the same ascending indices)
+        cand = by_lab[bounds[i + 1]:bounds[i + 2]] if n_sh > 8 else np.flatnonzero(lab == i)
+        by_moments = vox_sums is not None and sh.kind == "plane"
+        # chunk by chunk (the gathered rows and their distances stay in cache), the kept
+        # points and indices written straight into their arrays
+        pin = None if by_moments else np.empty((len(cand), 3), dtype=pts.dtype)
+        idx = np.empty(len(cand), dtype=cand.dtype)
+        m = 0
+        out_s1, out_s2 = np.zeros(3), np.zeros((3, 3))  # sums of the points that fail
+        for c0 in range(0, len(cand), chunk):
+            cc = cand[c0:c0 + chunk]
+            pc = _rows(pts, cc)
+            d = pc @ sh.params[:3] + sh.params[3] if sh.kind == "plane" else \
+                S.residuals(sh.kind, sh.params, pc, None)[0]
+            ok = np.abs(d) < eps_m
+            sel = np.flatnonzero(ok)
+            np.take(cc, sel, out=idx[m:m + len(sel)])
+            if by_moments:
+                if len(sel) < len(cc):
+                    r = pc[~ok] - origin
+                    out_s1 += r.sum(axis=0)
+                    out_s2 += r.T @ r
+            else:
+                np.take(pc, sel, axis=0, out=pin[m:m + len(sel)])
+            m += len(sel)
+        if m < min_points:
             continue
-        idx = cand[sel]
+        idx = idx[:m]
         labels[idx] = len(kept)
-        kept.append((i, idx, np.take(pc, sel, axis=0)))
+        if by_moments:
+            t = vox_sums[i]
+            s2 = np.array([[t[4], t[5], t[6]], [t[5], t[7], t[8]], [t[6], t[8], t[9]]]) - out_s2
+            kept.append((i, idx, None, S.plane_from_moments(m, t[1:4] - out_s1, s2, origin)))
+        else:
+            kept.append((i, idx, pin[:m], None))
     return labels, kept
 
 
@@ -1472,12 +1659,16 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
 
 
 def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radius_m: float,
-                rounds: int = 3) -> np.ndarray:
+                rounds: int = 3, tree=None, k_tree: int = 8) -> np.ndarray:
     """Give unassigned points next to a shape to that shape when they lie within ``eps_m`` of it.
 
     Near an edge the PCA normals blend the two faces, so the normal test leaves a
     band of points to nobody; those still on a shape's surface are its points.
     Grown ``rounds`` times from the shapes' inliers, neighbours within ``radius_m``.
+    ``tree``: a kd-tree of all of ``pts`` when one exists; the first round then finds
+    a free point's nearest taken point among its ``k_tree`` nearest points (rows
+    whose ``k_tree`` neighbours within ``radius_m`` are all free ask a tree of the
+    taken points, as without it) instead of building that tree.
     """
     from scipy.spatial import cKDTree
     lab = labels.copy()
@@ -1489,14 +1680,35 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
     # the points taken in the previous one are new, so only they get a (small) kd-tree.
     best_d = np.full(len(free), np.inf)
     best_own = np.full(len(free), -1, dtype=np.int64)
-    for _ in range(rounds):
+    for rnd in range(rounds):
         if len(free) == 0 or len(taken) == 0:
             break
-        dist, nb = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
-            _rows(pts, free), k=1, distance_upper_bound=radius_m)
-        closer = dist < best_d
-        best_d[closer] = dist[closer]
-        best_own[closer] = lab[taken[nb[closer]]]
+        if rnd == 0 and tree is not None and len(pts) > k_tree:
+            dk, nk = tree.query(_rows(pts, free), k=k_tree, distance_upper_bound=radius_m)
+            dk, nk = dk.reshape(len(free), -1), nk.reshape(len(free), -1)  # (k_tree = 1: 1-D)
+            own = lab[np.minimum(nk, len(pts) - 1)]
+            hit = (own >= 0) & np.isfinite(dk)
+            first = np.argmax(hit, axis=1)
+            rows = np.arange(len(free))
+            dist = np.where(hit[rows, first], dk[rows, first], np.inf)
+            owner = np.where(hit[rows, first], own[rows, first], -1)
+            # all k_tree neighbours within the radius free: the nearest taken one is farther
+            again = np.flatnonzero(~hit.any(axis=1) & np.isfinite(dk[:, -1]))
+            if len(again):
+                d2, n2 = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
+                    _rows(pts, free[again]), k=1, distance_upper_bound=radius_m)
+                fin = np.isfinite(d2)
+                dist[again[fin]] = d2[fin]
+                owner[again[fin]] = lab[taken[n2[fin]]]
+            closer = dist < best_d
+            best_d[closer] = dist[closer]
+            best_own[closer] = owner[closer]
+        else:
+            dist, nb = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
+                _rows(pts, free), k=1, distance_upper_bound=radius_m)
+            closer = dist < best_d
+            best_d[closer] = dist[closer]
+            best_own[closer] = lab[taken[nb[closer]]]
         near = np.flatnonzero(np.isfinite(best_d))
         if len(near) == 0:
             break
