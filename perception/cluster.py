@@ -190,11 +190,10 @@ def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
                             [0, 0, 1, 1, 2, 2])
     else:
         nx, ny, nz = (np.ascontiguousarray(a, dtype=np.float32).reshape(-1) for a in channels)
-    have = nx == nx
     if len(c) == 0:
         return np.full(shape, -1, np.int32), None
     if len(c) == 1:
-        return np.where(have, 0, -1).astype(np.int32).reshape(shape), None
+        return np.where(nx == nx, 0, -1).astype(np.int32).reshape(shape), None
     m = _LUT_STEPS
     # uint8 table (K <= 255): a quarter of the memory an int32 gather reads
     lut = _argmax_dot(_lut_grid_cols(), c).astype(np.uint8 if len(c) < 256 else np.int32)
@@ -241,7 +240,7 @@ def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
         ix *= np.float32(m)
         ix += iy
         out = lut[ix.astype(np.intp)].astype(np.int32)
-        out[~have] = -1
+        out[nx != nx] = -1
     if pb is not None:
         out[back] = _argmax_dot(tuple(pb.T), c)
         if b8 is not None:
@@ -425,12 +424,11 @@ def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_
             else 1.0
     bound = max(float(min_bound_deg), spread_factor * np.sqrt(2.0) * float(noise_deg))
     merge = bound if merge_deg is None else float(merge_deg)
-    labels_full = np.full(flat.shape[0], -1, np.int32)
     idx = np.flatnonzero(learn)
     if len(idx) < 10:
         idx = np.flatnonzero(have)
     if len(idx) == 0:
-        return NormalClusters(np.zeros((0, 3)), labels_full.reshape(shape), np.zeros(0),
+        return NormalClusters(np.zeros((0, 3)), np.full(shape, -1, np.int32), np.zeros(0),
                               np.zeros(0, int), float(noise_deg), bound), None
     rng = np.random.default_rng(seed)
     if len(idx) > max_samples:
