@@ -600,19 +600,32 @@ def _mode_filter_bytes(lab: np.ndarray, k: int, ksize: int, mask,
         cv2.bitwise_and(vote, np.asarray(mask, bool).view(np.uint8), dst=vote)   # 0/1
     else:
         vote //= 255
-    best = np.zeros(lab.shape, np.uint8)
-    out = np.full(lab.shape, 255, np.uint8)
-    m = np.empty(lab.shape, np.uint8)
-    better = np.empty(lab.shape, np.uint8)
-    fill = np.empty(lab.shape, np.uint8)
+    h, w = lab.shape
+    r = ksize // 2
+    best = np.zeros((h, w), np.uint8)
+    out = np.full((h, w), 255, np.uint8)
+    m = np.empty((h, w), np.uint8)
+    better = np.empty((h, w), np.uint8)
+    fill = np.empty((h, w), np.uint8)
     for j in range(k):
         cv2.compare(l8, j, cv2.CMP_EQ, dst=m)
-        cv2.bitwise_and(m, vote, dst=m)           # 0/1 votes of label j
-        c = cv2.boxFilter(m, -1, (ksize, ksize), normalize=False,
+        # Label j has votes only inside the box of its pixels, so its window counts are
+        # 0 (never better) farther than ksize // 2 from that box: the counts and updates
+        # run on the box grown by that much (the constant-0 border stands for the zero
+        # votes around it; the same counts). Most labels cover a small part of the image.
+        x, y, bw, bh = cv2.boundingRect(m)
+        if bw == 0:
+            continue
+        ys = slice(max(y - r, 0), min(y + bh + r, h))
+        xs = slice(max(x - r, 0), min(x + bw + r, w))
+        mj, bj, oj, gj = m[ys, xs], best[ys, xs], out[ys, xs], better[ys, xs]
+        cv2.bitwise_and(mj, vote[ys, xs], dst=mj)   # 0/1 votes of label j
+        c = cv2.boxFilter(mj, -1, (ksize, ksize), normalize=False,
                           borderType=cv2.BORDER_CONSTANT)
-        cv2.compare(c, best, cv2.CMP_GT, dst=better)
-        fill[...] = j
-        cv2.copyTo(fill, better, out)             # out = j where label j has more votes
-        cv2.max(best, c, dst=best)
+        cv2.compare(c, bj, cv2.CMP_GT, dst=gj)
+        fj = fill[ys, xs]
+        fj[...] = j
+        cv2.copyTo(fj, gj, oj)                    # out = j where label j has more votes
+        cv2.max(bj, c, dst=bj)
     cv2.bitwise_or(out, cv2.compare(l8, 255, cv2.CMP_EQ), dst=out)   # unlabelled: 255
     return out

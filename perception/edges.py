@@ -501,6 +501,36 @@ def label_edges(labels: np.ndarray, centers: np.ndarray, tau: float = 0.85,
     out = np.zeros((h, w), bool)
     if k < 2:
         return out
+    if k < 255 and min(h, w) > 1:
+        # Only a pixel within ``steps`` of another valid label can be an edge, and its
+        # score reads labels within ``steps`` of it: everything happens within 2 steps
+        # of the box of the valid pixels whose label is not the most common one (all
+        # other pixels hold that label or none).  The same edges from that box.
+        l8 = labels_u8 if labels_u8 is not None else lab.astype(np.uint8)
+        sub = l8[::8, ::8].reshape(-1)
+        sub = sub[sub != 255]
+        top = int(np.argmax(np.bincount(sub, minlength=1))) if len(sub) else 0
+        other = cv2.compare(l8, top, cv2.CMP_NE)
+        cv2.bitwise_and(other, cv2.compare(l8, 255, cv2.CMP_NE), dst=other)
+        x, y, bw, bh = cv2.boundingRect(other)
+        if bw == 0:
+            return out                    # one label (or none) everywhere: no edge
+        y0, y1 = max(y - 2 * steps, 0), min(y + bh + 2 * steps, h)
+        x0, x1 = max(x - 2 * steps, 0), min(x + bw + 2 * steps, w)
+        if (y1 - y0) * (x1 - x0) < 0.5 * h * w and min(y1 - y0, x1 - x0) > 1:
+            # (the bytes stand for the labels in the box only when each is below 128)
+            b8 = l8[y0:y1, x0:x1] if labels_u8 is not None or k <= 128 else None
+            out[y0:y1, x0:x1] = _label_edges_box(lab[y0:y1, x0:x1], c, tau, steps, b8)
+            return out
+    return _label_edges_box(lab, c, tau, steps, labels_u8)
+
+
+def _label_edges_box(lab: np.ndarray, c: np.ndarray, tau: float, steps: int,
+                     labels_u8: np.ndarray | None) -> np.ndarray:
+    """:func:`label_edges` of the int32 labels ``lab`` with the (K, 3) float64 centres ``c``, K >= 2."""
+    h, w = lab.shape
+    k = len(c)
+    out = np.zeros((h, w), bool)
     ker = np.ones((2 * steps + 1, 2 * steps + 1), np.uint8)
     if k < 255:
         # Only a pixel with another valid label within ``steps`` (a missing neighbour is

@@ -907,3 +907,45 @@ def test_cluster_label_bytes_equal_the_labels(k):
     assert len(cl.centers) >= 3
     assert np.array_equal(cl.labels, cluster_normals(n, seed=0).labels)
     assert nb is not None and np.array_equal(nb, cl.labels.astype(np.uint8))
+
+
+def _patch_labels(rng, shape, k, patches):
+    """One label almost everywhere, a few small patches of others, scattered holes."""
+    h, w = shape
+    lab = np.full(shape, int(rng.integers(0, k)), np.int32)
+    for _ in range(patches):
+        y, x = int(rng.integers(0, h)), int(rng.integers(0, w))
+        lab[y:y + int(rng.integers(1, 12)), x:x + int(rng.integers(1, 12))] = rng.integers(-1, k)
+    lab[rng.random(shape) < 0.05] = -1
+    return lab
+
+
+@pytest.mark.parametrize("k", [2, 7, 127, 200])
+@pytest.mark.parametrize("steps", [1, 3])
+def test_label_edges_on_the_box_of_the_minor_labels_equal_definition(k, steps):
+    # label_edges works on the box (grown by 2 steps) of the pixels whose label is not
+    # the most common one: small patches in one big label, at the borders too, and an
+    # image with one label only (no edge at all)
+    rng = np.random.default_rng(31 * k + steps)
+    for trial in range(12):
+        lab = _patch_labels(rng, (40, 56), k, trial % 4)
+        c = rng.normal(size=(k, 3))
+        c /= np.linalg.norm(c, axis=1)[:, None]
+        ref = _label_edges_direct(lab, c, 0.85, steps)
+        assert np.array_equal(label_edges(lab, c, 0.85, steps), ref)
+        if k <= 128:
+            got = label_edges(lab, c, 0.85, steps, labels_u8=lab.astype(np.uint8))
+            assert np.array_equal(got, ref)
+
+
+@pytest.mark.parametrize("k,ksize", [(2, 5), (7, 3), (40, 5), (5, 15)])
+def test_mode_filter_on_each_labels_box_equals_general_path(k, ksize):
+    # the byte path counts each label's votes on the box of its pixels (grown by
+    # ksize // 2): small patches, patches at the borders, masked votes
+    from perception.cluster import mode_filter
+    rng = np.random.default_rng(7 * k + ksize)
+    for trial in range(10):
+        lab = _patch_labels(rng, (37, 45), k, 1 + trial % 5)
+        mask = rng.random(lab.shape) < 0.8 if trial % 2 else None
+        fast = mode_filter(lab, k, ksize, mask=mask)
+        assert np.array_equal(fast, mode_filter(lab.astype(np.int64), k, ksize, mask=mask))
