@@ -635,11 +635,40 @@ def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
     # only the bounding box of the edge pixels (edges are sparse)
     y0, y1, x0, x1 = _valid_box(e)
     out = np.zeros_like(e)
-    n, lab, stats, _ = _cc_stats(np.ascontiguousarray(e[y0:y1, x0:x1]).view(np.uint8), 8)
-    keep = stats[:, cv2.CC_STAT_AREA] >= min_area_px
+    n, lab, area = _cc_areas(np.ascontiguousarray(e[y0:y1, x0:x1]).view(np.uint8))
+    keep = area >= min_area_px
     keep[0] = False
     out[y0:y1, x0:x1] = _lookup(np.append(keep, False), lab)   # lab >= 0
     return out
+
+
+def _cc_areas(mask_u8: np.ndarray):
+    """8-connected components of a mask and the pixel count of each.
+
+    The labelling without OpenCV's statistics pass (which costs 5-8x the labelling)
+    and the counts by one ``np.bincount`` of the foreground's labels: the same
+    components and areas as :func:`_cc_stats` (their numbering may differ).
+
+    Parameters
+    ----------
+    mask_u8 : ndarray (H, W) uint8
+        Non-zero pixels are foreground.
+
+    Returns
+    -------
+    n : int
+        Number of labels, the background 0 included.
+    labels : ndarray (H, W) int32
+    area : ndarray (n,) int64
+        Pixels per label (``area[0]``: the background).
+    """
+    if hasattr(cv2, "CCL_SPAGHETTI"):
+        n, lab = cv2.connectedComponentsWithAlgorithm(mask_u8, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
+    else:
+        n, lab = cv2.connectedComponents(mask_u8, connectivity=8, ltype=cv2.CV_32S)
+    area = np.bincount(lab[mask_u8 != 0], minlength=n)     # the foreground's labels only
+    area[0] = lab.size - int(area[1:].sum())
+    return n, lab, area
 
 
 def _cc_stats(mask_u8: np.ndarray, connectivity: int = 8):

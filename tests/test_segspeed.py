@@ -949,3 +949,23 @@ def test_mode_filter_on_each_labels_box_equals_general_path(k, ksize):
         mask = rng.random(lab.shape) < 0.8 if trial % 2 else None
         fast = mode_filter(lab, k, ksize, mask=mask)
         assert np.array_equal(fast, mode_filter(lab.astype(np.int64), k, ksize, mask=mask))
+
+
+def test_remove_specks_equals_components_with_stats():
+    # remove_specks labels without OpenCV's statistics pass and counts the areas itself:
+    # the same kept pixels as the areas of connectedComponentsWithStats, for random
+    # masks of any density, sizes down to 1 x 1, and thresholds at exact areas
+    from perception.edges import _cc_areas
+    rng = np.random.default_rng(23)
+    for trial in range(60):
+        h, w = (int(v) for v in rng.integers(1, 70, size=2))
+        e = rng.random((h, w)) < rng.uniform(0.02, 0.8)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(e.view(np.uint8), 8, cv2.CV_32S)
+        area = stats[:, cv2.CC_STAT_AREA]
+        for a in (1.5, float(np.median(area[1:])) if n > 1 else 3.0, 40.0):
+            keep = area >= a
+            keep[0] = False
+            assert np.array_equal(remove_specks(e, a), keep[lab]), (trial, a)
+        n2, lab2, area2 = _cc_areas(e.view(np.uint8))
+        assert n2 == n and sorted(area2[1:]) == sorted(area[1:])
+        assert area2[0] == h * w - e.sum()
