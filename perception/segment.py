@@ -743,11 +743,13 @@ def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
                                                     labelType=cv2.DIST_LABEL_PIXEL)
         at = (slice(ty0 - y0, ty1 - y0), slice(tx0 - x0, tx1 - x0))
         cand = free[ty0:ty1, tx0:tx1] & (dist[at] <= max_px)
-        yy, xx = np.nonzero(cand)
-        if len(yy) == 0:
+        f = np.flatnonzero(cand)             # raster order (2-D np.nonzero: 3x slower)
+        if len(f) == 0:
             continue
+        tw = tx1 - tx0
+        yy, xx = f // tw, f % tw
         near_l.append(seg_of_zero[lab[at][yy, xx] - 1])
-        ci_l.append((yy + ty0).astype(np.int64) * w + (xx + tx0))
+        ci_l.append((yy + ty0) * w + (xx + tx0))
     if not ci_l:
         return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
     if len(ci_l) == 1:  # one tile: already in raster order
@@ -766,6 +768,14 @@ def _even_box(mask: np.ndarray):
     return box[0] - box[0] % 2, box[1], box[2] - box[2] % 2, box[3]
 
 
+def _cc_labels(mask_u8: np.ndarray):
+    """Count and int32 labels of the 8-connected blobs of ``mask_u8``, as :func:`_cc_stats`
+    numbers them (Grana's algorithm when OpenCV has it), without the statistics."""
+    if hasattr(cv2, "CCL_GRANA"):
+        return cv2.connectedComponentsWithAlgorithm(mask_u8, 8, cv2.CV_32S, cv2.CCL_GRANA)
+    return cv2.connectedComponents(mask_u8, connectivity=8, ltype=cv2.CV_32S)
+
+
 def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     """Add planar connected blobs of unlabelled pixels as new segments (and their planes)."""
     h, w = seg.shape
@@ -778,7 +788,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     # hold no pixel, so the blobs are numbered as on the whole image.
     y0, y1, x0, x1 = box
     sub = np.ascontiguousarray(free[y0:y1, x0:x1])
-    n, lab, stats, _ = _cc_stats(sub.view(np.uint8), 8)
+    n, lab = _cc_labels(sub.view(np.uint8))
     if n <= 1:
         return seg, nseg, []
     # the blobs' pixels (raster order) and their blob index 0..n-2, found once
@@ -786,7 +796,9 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
     labf = lab.reshape(-1)[loc] - 1
     bw = x1 - x0
     idx = loc if (bw, y0) == (w, 0) else (loc // bw + y0) * w + (loc % bw + x0)
-    area = stats[1:, cv2.CC_STAT_AREA]
+    # the areas by one count over the blobs' pixels (OpenCV's statistics pass over the
+    # box costs 4x the labelling)
+    area = np.bincount(labf, minlength=n - 1)
     zs = np.bincount(labf, chans[2][idx], minlength=n - 1)
     zmean = zs / np.maximum(area, 1)
     min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
