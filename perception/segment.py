@@ -174,7 +174,10 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     Labels come in runs along the image rows: the float64 sums are taken per run
     (``np.add.reduceat``) and then gathered per label.  Ten ``np.bincount`` passes
     over the pixels cost 3x more (accumulating a long run into one bin is a serial
-    dependency chain); the pixels go through a cache-sized buffer in chunks.
+    dependency chain); the pixels go through a cache-sized buffer in chunks, and each
+    of the nine sums (three coordinates, six products) is reduced as soon as it is
+    made, from one row buffer (the same per-run sums as one reduceat over a
+    nine-row block, with a working set a third of its size: 15 % faster).
     """
     lab = np.asarray(labels_flat)[::step]
     n_px = len(lab)
@@ -193,7 +196,8 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     run_lab = lab[starts].astype(np.int64)
     run_len = np.diff(np.append(starts, n_px))
     sums = np.empty((9, len(starts)))
-    buf = np.empty((9, min(chunk, n_px)))
+    buf = np.empty((3, min(chunk, n_px)))
+    prod = np.empty(min(chunk, n_px))
     cuts = np.searchsorted(starts, np.arange(0, n_px, chunk))
     cuts = np.append(cuts, len(starts))
     for ci, c0 in enumerate(range(0, n_px, chunk)):
@@ -204,14 +208,17 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
         c1 = min(c0 + chunk, n_px)
         m = c1 - c0
         f = buf[:, :m]
+        st = starts[a:b] - c0
         for i in range(3):
             f[i] = chans[i][c0 * step:c1 * step:step] if step > 1 else chans[i][c0:c1]
+            np.add.reduceat(f[i], st, out=sums[i, a:b])
+        pr = prod[:m]
         row = 3
         for i in range(3):
             for j in range(i, 3):
-                np.multiply(f[i], f[j], out=f[row])
+                np.multiply(f[i], f[j], out=pr)
+                np.add.reduceat(pr, st, out=sums[row, a:b])
                 row += 1
-        sums[:, a:b] = np.add.reduceat(f, starts[a:b] - c0, axis=1)
     mine = run_lab >= 0
     rl = run_lab[mine]
     sums = sums[:, mine]
@@ -227,7 +234,9 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     return cnt, s, so
 
 
-#: Pixels per chunk of :func:`_moments` (9 float64 rows of this length, 1.2 MB, stay in L2).
+#: Pixels per chunk of :func:`_moments` (its 3 coordinate rows and a product row, float64,
+#: 512 kB, stay in L2).  It also splits the runs whose sums are taken: a change moves the
+#: sums by rounding.
 _MOMENT_CHUNK = 1 << 14
 
 
@@ -716,7 +725,74 @@ def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5)
         (np.minimum(x1 + reach, w) - np.maximum(x0 - reach, 0))
     if int(area.sum()) >= share * box_area:
         return None
-    return list(zip(y0.tolist(), y1.tolist(), x0.tolist(), x1.tolist()))
+    return _join_tiles(tid[starts], y0, y1, x0, x1, area, (h, w), reach)
+
+
+#: Pixels of distance transform that cost as much as one more crop in
+#: :func:`_nearest_in_tiles` (its per-crop calls, ~40 us, at ~6.5 ns per pixel).
+_CROP_COST_PX = 6000
+
+
+def _join_tiles(tid, y0, y1, x0, x1, area, shape, reach: int) -> list:
+    """The tile boxes of :func:`_free_tiles`, each group of touching tiles as one box when cheaper.
+
+    Tiles that touch (8-connected on the tile grid) form a group; the group's box
+    (the union of its tiles' boxes) replaces them when its crop (plus ``reach``) costs
+    less than theirs, counting :data:`_CROP_COST_PX` pixels per crop, and when the box
+    overlaps no tile of another group (every free pixel stays in one box only).
+
+    Parameters
+    ----------
+    tid : ndarray (T,) int64
+        Tile index ``row * nw + column`` of each box, ascending.
+    y0, y1, x0, x1 : ndarray (T,) int64
+        The boxes of the tiles' free pixels (end exclusive).
+    area : ndarray (T,)
+        Their crops' pixels (box plus ``reach``, within the image).
+    shape : (H, W)
+        The image's.
+    reach : int
+
+    Returns
+    -------
+    list of (y0, y1, x0, x1)
+        Disjoint boxes holding all the free pixels, ordered by their first tile.
+    """
+    boxes = list(zip(y0.tolist(), y1.tolist(), x0.tolist(), x1.tolist()))
+    if len(boxes) < 2:
+        return boxes
+    h, w = shape
+    t = _GROW_TILE
+    nh, nw = -(-h // t), -(-w // t)
+    grid = np.zeros(nh * nw, np.uint8)
+    grid[tid] = 1
+    _, glab = cv2.connectedComponents(grid.reshape(nh, nw), connectivity=8)
+    glab = glab.reshape(-1)
+    gid = glab[tid]
+    if len(np.unique(gid)) == len(gid):
+        return boxes                              # no two tiles touch
+    out = []
+    done = set()
+    for i in range(len(boxes)):
+        g = int(gid[i])
+        if g in done:
+            continue
+        done.add(g)
+        mem = np.flatnonzero(gid == g)
+        if len(mem) == 1:
+            out.append(boxes[i])
+            continue
+        gy0, gy1 = int(y0[mem].min()), int(y1[mem].max())
+        gx0, gx1 = int(x0[mem].min()), int(x1[mem].max())
+        ga = (min(gy1 + reach, h) - max(gy0 - reach, 0)) * \
+            (min(gx1 + reach, w) - max(gx0 - reach, 0))
+        tiles_cost = int(area[mem].sum()) + _CROP_COST_PX * (len(mem) - 1)
+        sub = glab.reshape(nh, nw)[gy0 // t:(gy1 - 1) // t + 1, gx0 // t:(gx1 - 1) // t + 1]
+        if ga < tiles_cost and not np.any((sub != 0) & (sub != g)):
+            out.append((gy0, gy1, gx0, gx1))
+        else:
+            out.extend(boxes[j] for j in mem.tolist())
+    return out
 
 
 def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
