@@ -510,14 +510,21 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # (noise-free synthetic scans: 0.35, the floor; noisier real sensors: > 1).
     noise = _scaled_noise(noise, planes, cnt, focal)
     grow_px = int(stride * p.edge_steps + ninfo.radius_px + ninfo.window_px // 2 + 2)
-    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals)
+    # the unlabelled valid pixels, as one list that every step below shortens (each
+    # labels some of them): no step finds them again by a pass over the image
+    free_idx = np.flatnonzero(valid & (seg < 0))
+    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals,
+                free_idx=free_idx)
+    free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
     # normals are all edge band) that a plane explains become segments of their own.
     e_jump = remove_specks(e_depth, speck_px)
-    seg, nseg, new_planes = _leftovers(seg, nseg, valid & ~e_jump, normals, chans, focal,
-                                       noise, p)
+    seg, nseg, new_planes = _leftovers(seg, nseg, ~e_jump, normals, chans, focal, noise, p,
+                                       free_idx=free_idx)
+    free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     planes = list(planes) + new_planes
-    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals)
+    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals,
+                free_idx=free_idx)
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
     planes = _planes_from(cnt, s1, s2, range(nseg))
     lap("grow")
@@ -611,10 +618,15 @@ def _blank_maps(h, w, keep_keys=None) -> dict:
 
 
 # ============================================================================ growth
-def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None):
-    """Give unlabelled valid pixels near a segment to it when they lie on its plane."""
+def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None,
+          free_idx=None):
+    """Give unlabelled valid pixels near a segment to it when they lie on its plane.
+
+    ``free_idx``, when given, are the flat indices (ascending) of the unlabelled valid
+    pixels (see :func:`_nearest_segment`).
+    """
     h, w = seg.shape
-    ci, near = _nearest_segment(seg, valid, grow_px)
+    ci, near = _nearest_segment(seg, valid, grow_px, free_idx=free_idx)
     if len(ci) == 0:
         return seg
     nrm = np.array([pl.normal if pl is not None else (np.nan,) * 3 for pl in planes])
@@ -637,7 +649,7 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, norma
     return out.reshape(h, w)
 
 
-def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
+def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float, free_idx=None):
     """Unlabelled valid pixels within ``max_px`` of a segment, and that segment.
 
     The nearest labelled pixel is OpenCV's (``distanceTransformWithLabels``, L2 3x3
@@ -648,6 +660,9 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
     every pixel within that length of a labelled pixel the same distance and label as
     on the whole image (the box's edge is as far as the image's).
 
+    ``free_idx``, when given, are the flat indices (ascending) of the unlabelled valid
+    pixels (``valid`` is then not read): no pass over the image finds them again.
+
     Returns
     -------
     ci : ndarray (N,) int64
@@ -656,16 +671,30 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
         The segment of each one's nearest labelled pixel.
     """
     h, w = seg.shape
-    unl = seg < 0
-    free = valid & unl
-    box = _valid_box(free)
+    if free_idx is None:
+        unl = seg < 0
+        free = valid & unl
+        box = _valid_box(free)
+        yx = None
+    else:
+        # the free pixels as a list (the caller's, kept from the previous step): their
+        # mask, box and coordinates without a pass over the image; the unlabelled
+        # pixels are taken per crop
+        unl = None
+        if len(free_idx) == 0:
+            return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+        free = np.zeros(h * w, bool)
+        free[free_idx] = True
+        free = free.reshape(h, w)
+        yx = (free_idx // w, free_idx % w)
+        box = (int(yx[0][0]), int(yx[0][-1]) + 1, int(yx[1].min()), int(yx[1].max()) + 1)
     if box is None:
         return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
     reach = int(np.ceil(max_px / 0.955)) + 3
     y0, y1 = max(box[0] - reach, 0), min(box[1] + reach, h)
     x0, x1 = max(box[2] - reach, 0), min(box[3] + reach, w)
     # sparse free pixels: one transform per tile of them; dense: one over their box
-    tiles = _free_tiles(free, reach, (y1 - y0) * (x1 - x0)) or [box]
+    tiles = _free_tiles(free, reach, (y1 - y0) * (x1 - x0), yx=yx) or [box]
     return _nearest_in_tiles(seg, unl, free, tiles, reach, max_px)
 
 
@@ -676,7 +705,7 @@ _GROW_TILE = 64
 _SPARSE_FREE = 0.02
 
 
-def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5):
+def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5, yx=None):
     """Boxes of the free pixels per tile, when their crops cost well under the whole box.
 
     The image is cut into ``_GROW_TILE`` square tiles; each tile holding free pixels
@@ -693,6 +722,8 @@ def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5)
     box_area : int
         Pixels of the single crop, for the comparison.
     share : float
+    yx : tuple of ndarray or None
+        The free pixels' rows and columns in raster order, when known.
 
     Returns
     -------
@@ -703,12 +734,18 @@ def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5)
     nh, nw = -(-h // t), -(-w // t)
     # free pixels over 2 % of the box (edge bands all over the first growth pass): dense,
     # one transform; the count costs a fraction of the tiles' test
-    if min(h, w) < 2 or cv2.countNonZero(free.view(np.uint8)) > _SPARSE_FREE * box_area:
+    n_free = cv2.countNonZero(free.view(np.uint8)) if yx is None else len(yx[0])
+    if min(h, w) < 2 or n_free > _SPARSE_FREE * box_area:
         return None
-    pts = cv2.findNonZero(free.view(np.uint8))
-    if pts is None:
-        return None
-    x, y = pts.reshape(-1, 2).T.astype(np.int64)
+    if yx is None:
+        pts = cv2.findNonZero(free.view(np.uint8))
+        if pts is None:
+            return None
+        x, y = pts.reshape(-1, 2).T.astype(np.int64)
+    else:
+        y, x = yx
+        if len(y) == 0:
+            return None
     tid = (y // t) * nw + x // t
     order = np.argsort(tid, kind="stable")
     tid = tid[order]
@@ -804,14 +841,15 @@ def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
     pixels: a pixel within ``max_px`` of a labelled pixel has the same distance and
     label on any crop that holds its ``reach`` neighbourhood (see there).  Each tile
     reads its own free pixels only; the tiles are disjoint, so the pixels are sorted
-    back into raster order.
+    back into raster order.  ``unl`` is the unlabelled mask (``seg < 0``) or None to
+    take it per crop.
     """
     h, w = seg.shape
     ci_l, near_l = [], []
     for ty0, ty1, tx0, tx1 in tiles:
         y0, y1 = max(ty0 - reach, 0), min(ty1 + reach, h)
         x0, x1 = max(tx0 - reach, 0), min(tx1 + reach, w)
-        u = np.ascontiguousarray(unl[y0:y1, x0:x1])
+        u = seg[y0:y1, x0:x1] < 0 if unl is None else np.ascontiguousarray(unl[y0:y1, x0:x1])
         seg_of_zero = seg[y0:y1, x0:x1][~u]
         if len(seg_of_zero) == 0:
             continue              # no labelled pixel within reach of the tile's pixels
@@ -852,26 +890,46 @@ def _cc_labels(mask_u8: np.ndarray):
     return cv2.connectedComponents(mask_u8, connectivity=8, ltype=cv2.CV_32S)
 
 
-def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
-    """Add planar connected blobs of unlabelled pixels as new segments (and their planes)."""
+def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p, free_idx=None):
+    """Add planar connected blobs of unlabelled pixels as new segments (and their planes).
+
+    The blobs are of the ``allowed`` unlabelled pixels; ``free_idx``, when given, are
+    the flat indices (ascending) of the unlabelled valid pixels, and ``allowed`` is then
+    the mask that excludes some of them (the depth jumps; None: none excluded), read
+    only there.
+    """
     h, w = seg.shape
-    free = allowed & (seg < 0)
-    box = _even_box(free)
-    if box is None:
-        return seg, nseg, []
+    if free_idx is None:
+        free = allowed & (seg < 0)
+        box = _even_box(free)
+        if box is None:
+            return seg, nseg, []
+    else:
+        idx = free_idx if allowed is None else free_idx[allowed.reshape(-1)[free_idx]]
+        if len(idx) == 0:
+            return seg, nseg, []
+        ys, xs = idx // w, idx % w
+        y0, x0 = int(ys[0]), int(xs.min())
+        box = (y0 - y0 % 2, int(ys[-1]) + 1, x0 - x0 % 2, int(xs.max()) + 1)
     # The blobs on the box of the free pixels, its corner at even coordinates: Grana's
     # labelling scans 2 x 2 blocks, and on the same block grid the blocks outside the box
     # hold no pixel, so the blobs are numbered as on the whole image.
     y0, y1, x0, x1 = box
-    sub = np.ascontiguousarray(free[y0:y1, x0:x1])
+    bw = x1 - x0
+    if free_idx is None:
+        sub = np.ascontiguousarray(free[y0:y1, x0:x1])
+        # the blobs' pixels (raster order), found once
+        loc = np.flatnonzero(sub)            # raster order (bool: 2x faster than uint8)
+        idx = loc if (bw, y0) == (w, 0) else (loc // bw + y0) * w + (loc % bw + x0)
+    else:
+        loc = (ys - y0) * bw + (xs - x0)     # ascending: the box's raster order
+        sub = np.zeros((y1 - y0) * bw, bool)
+        sub[loc] = True
+        sub = sub.reshape(y1 - y0, bw)
     n, lab = _cc_labels(sub.view(np.uint8))
     if n <= 1:
         return seg, nseg, []
-    # the blobs' pixels (raster order) and their blob index 0..n-2, found once
-    loc = np.flatnonzero(sub)                # lab > 0, raster order (bool: 2x faster than uint8)
-    labf = lab.reshape(-1)[loc] - 1
-    bw = x1 - x0
-    idx = loc if (bw, y0) == (w, 0) else (loc // bw + y0) * w + (loc % bw + x0)
+    labf = lab.reshape(-1)[loc] - 1          # blob index 0..n-2 of each pixel
     # the areas by one count over the blobs' pixels (OpenCV's statistics pass over the
     # box costs 4x the labelling)
     area = np.bincount(labf, minlength=n - 1)
