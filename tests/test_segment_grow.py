@@ -1,0 +1,239 @@
+"""Segment growth stages of :func:`perception.segment.segment_depth` (components to support).
+
+The faster forms of the growth helpers must give the same bits as their plain
+definitions: the moments' per-run sums, the nearest segment of every free pixel
+(one distance transform over the whole image), the leftover blobs from the list of
+free pixels, and joined tiles that never read a pixel twice.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from perception import segment as sm
+from perception.edges import _cc_stats
+from perception.segment import SegmentParams
+
+
+def _blob_labels(rng, shape, k, missing=0.15, sigma=2.0):
+    """Label image with runs and blobs (smoothed noise, argmax), -1 on a fraction."""
+    f = np.stack([cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), sigma)
+                  for _ in range(k)])
+    lab = np.argmax(f, axis=0).astype(np.int32)
+    hole = cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), sigma)
+    lab[hole < np.quantile(hole, missing)] = -1
+    return lab
+
+
+def _moments_nine_rows(labels_flat, chans, k, step=1, chunk=sm._MOMENT_CHUNK):
+    """_moments as one reduceat over a nine-row block per chunk (the form before the
+    per-row buffer), the reference for the bits."""
+    lab = np.asarray(labels_flat)[::step]
+    n_px = len(lab)
+    first = np.empty(n_px, bool)
+    first[0] = True
+    np.not_equal(lab[1:], lab[:-1], out=first[1:])
+    first[::chunk] = True
+    starts = np.flatnonzero(first)
+    run_lab = lab[starts].astype(np.int64)
+    run_len = np.diff(np.append(starts, n_px))
+    sums = np.zeros((9, len(starts)))
+    for c0 in range(0, n_px, chunk):
+        c1 = min(c0 + chunk, n_px)
+        a, b = np.searchsorted(starts, [c0, c1])
+        f = np.empty((9, c1 - c0))
+        for i in range(3):
+            f[i] = chans[i][c0 * step:c1 * step:step]
+        row = 3
+        for i in range(3):
+            for j in range(i, 3):
+                f[row] = f[i] * f[j]
+                row += 1
+        sums[:, a:b] = np.add.reduceat(f, starts[a:b] - c0, axis=1)
+    mine = run_lab >= 0
+    rl = run_lab[mine]
+    cnt = np.bincount(rl, run_len[mine], minlength=k)[:k].astype(np.int64)
+    per = np.stack([np.bincount(rl, sums[i, mine], minlength=k)[:k] for i in range(9)])
+    so = np.zeros((k, 3, 3))
+    row = 3
+    for i in range(3):
+        for j in range(i, 3):
+            so[:, i, j] = so[:, j, i] = per[row]
+            row += 1
+    return cnt, per[:3].T.copy(), so
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("step", [1, 3])
+def test_moments_per_row_equal_the_nine_row_block(seed, step):
+    """The per-row sums are the block's to the bit, over chunk boundaries and -1 runs."""
+    rng = np.random.default_rng(seed)
+    h, w = 300 + 17 * seed, 410
+    k = 3 + 4 * seed
+    lab = _blob_labels(rng, (h, w), k, missing=0.2 + 0.1 * seed)
+    if seed == 3:
+        lab[: h // 2] = -1                  # whole chunks of unlabelled pixels
+    chans = tuple((rng.normal(size=h * w) * s + o).astype(np.float32)
+                  for s, o in ((0.2, 0.0), (0.1, 0.05), (0.3, 1.2)))
+    got = sm._moments(lab.reshape(-1), chans, k, step=step)
+    want = _moments_nine_rows(lab.reshape(-1), chans, k, step=step)
+    for g, x in zip(got, want):
+        assert np.array_equal(g, x)
+    # and they are the moments (to rounding) of the labelled pixels
+    sel = np.flatnonzero(lab.reshape(-1)[::step] >= 0)
+    lf = lab.reshape(-1)[::step][sel]
+    pts = np.stack([c[::step][sel] for c in chans], 1).astype(np.float64)
+    assert np.array_equal(got[0], np.bincount(lf, minlength=k))
+    assert np.allclose(got[1][:, 2], np.bincount(lf, pts[:, 2], minlength=k), rtol=1e-12)
+    assert np.allclose(got[2][:, 0, 2], np.bincount(lf, pts[:, 0] * pts[:, 2], minlength=k),
+                       rtol=1e-9, atol=1e-9)
+
+
+def _nearest_whole_image(seg, valid, max_px):
+    """_nearest_segment's definition: one distance transform over the whole image."""
+    unl = seg < 0
+    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    ci = np.flatnonzero(valid & unl & (dist <= max_px))
+    seg_of_zero = seg[~unl]
+    if len(ci) == 0 or len(seg_of_zero) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    return ci, seg_of_zero[lab.reshape(-1)[ci] - 1]
+
+
+def _touching_bands(rng, h, w, n_bands):
+    """Segments with thin free bands that cross tile borders (tiles that touch)."""
+    seg = _blob_labels(rng, (h, w), 4, missing=0.0, sigma=6.0)
+    valid = rng.random((h, w)) > 0.03
+    for _ in range(n_bands):
+        y, x = int(rng.integers(0, h - 80)), int(rng.integers(0, w - 80))
+        if rng.random() < 0.5:
+            seg[y:y + 2, x:x + int(rng.integers(40, 80))] = -1
+        else:
+            seg[y:y + int(rng.integers(40, 80)), x:x + 2] = -1
+    return seg, valid
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_joined_tiles_give_the_whole_image_answer(seed):
+    """Touching tiles joined into one crop: disjoint boxes over all free pixels, and the
+    nearest segments of the whole image's transform."""
+    rng = np.random.default_rng(seed)
+    h, w = 400 + 9 * seed, 560 + 13 * seed
+    seg, valid = _touching_bands(rng, h, w, 3 + seed)
+    free = valid & (seg < 0)
+    reach = int(np.ceil(15 / 0.955)) + 3
+    tiles = sm._free_tiles(free, reach, h * w)
+    assert tiles is not None
+    cover = np.zeros((h, w), np.int32)
+    for y0, y1, x0, x1 in tiles:
+        cover[y0:y1, x0:x1] += 1
+    assert cover.max() == 1                               # disjoint
+    assert np.all(cover[free] == 1)                       # every free pixel in one box
+    n_tiles = len(np.unique((np.nonzero(free)[0] // sm._GROW_TILE) * 100
+                            + np.nonzero(free)[1] // sm._GROW_TILE))
+    joined = len(tiles) < n_tiles
+    want = _nearest_whole_image(seg, valid, 15)
+    got = sm._nearest_segment(seg, valid, 15)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    got = sm._nearest_in_tiles(seg, None, free, tiles, reach, 15)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    if seed == 0:
+        assert joined                                     # the joining path is the one tested
+
+
+def test_join_tiles_keeps_boxes_that_would_cover_another_group():
+    """An L-shaped group whose box holds a tile of another group stays as tiles."""
+    t = sm._GROW_TILE
+    h, w = 6 * t, 6 * t
+    free = np.zeros((h, w), bool)
+    free[t:2 * t - 4, t:4 * t] = True           # a band across tiles (1, 1..3)
+    free[t:4 * t, t:2 * t - 4] = True           # a band down tiles (1..3, 1): one L group
+    free[3 * t + 40, 3 * t + 40] = True         # a lone pixel in tile (3, 3), inside its box
+    reach = 19
+    # its five full tiles cost more than the L's box: joined, were it not for the pixel
+    boxes = [(t, 2 * t - 4, x, x + t) for x in (t, 2 * t, 3 * t)]
+    def crop(b):
+        return (min(b[1] + reach, h) - max(b[0] - reach, 0)) * \
+            (min(b[3] + reach, w) - max(b[2] - reach, 0))
+    assert crop((t, 4 * t, t, 4 * t)) < 5 * crop(boxes[1]) + 4 * sm._CROP_COST_PX
+    tiles = sm._free_tiles(free, reach, 10 ** 8)       # a box area that admits tiles
+    assert tiles is not None
+    cover = np.zeros((h, w), np.int32)
+    for y0, y1, x0, x1 in tiles:
+        cover[y0:y1, x0:x1] += 1
+    assert cover.max() == 1 and np.all(cover[free] == 1)
+    assert (3 * t + 40, 3 * t + 41, 3 * t + 40, 3 * t + 41) in tiles
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_nearest_segment_from_the_free_list(seed):
+    """The list of free pixels gives what the masks give (dense and sparse cases)."""
+    rng = np.random.default_rng(seed)
+    h, w = 240 + seed, 320
+    seg = _blob_labels(rng, (h, w), 5, missing=0.3 if seed % 2 else 0.01, sigma=3.0)
+    valid = rng.random((h, w)) > 0.1
+    free_idx = np.flatnonzero(valid & (seg < 0))
+    for max_px in (3.0, 15.0):
+        want = _nearest_whole_image(seg, valid, max_px)
+        got = sm._nearest_segment(seg, valid, max_px, free_idx=free_idx)
+        assert len(want[0]) > 0
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    empty = sm._nearest_segment(seg, valid, 15.0, free_idx=np.zeros(0, np.int64))
+    assert len(empty[0]) == 0
+
+
+def _leftover_case(seed):
+    rng = np.random.default_rng(seed)
+    h, w = 200, 260
+    seg = np.zeros((h, w), np.int32)
+    seg[:, w // 2:] = 1
+    valid = np.ones((h, w), bool)
+    valid[rng.random((h, w)) < 0.02] = False
+    # unlabelled blobs: a tilted planar patch, a curved one, specks
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    z = 1.0 + 0.0005 * xx
+    z[40 + seed:90, 30:100] = 0.9 + 0.001 * yy[40 + seed:90, 30:100]
+    seg[40 + seed:90, 30:100] = -1
+    bump = ((yy - 150) ** 2 + (xx - 190) ** 2) < 30 ** 2
+    z[bump] = 0.8 + 0.00004 * ((yy[bump] - 150) ** 2 + (xx[bump] - 190) ** 2)
+    seg[bump] = -1
+    seg[rng.random((h, w)) < 0.01] = -1
+    x = (xx - w / 2) * z / 525.0
+    y = (yy - h / 2) * z / 525.0
+    jump = np.zeros((h, w), bool)
+    jump[60:62, 30:100] = True
+    chans = tuple(np.ascontiguousarray(c, np.float32).reshape(-1) for c in (x, y, z))
+    normals = np.zeros((h, w, 3), np.float32)
+    normals[..., 2] = -1.0
+    return seg, valid, jump, chans, normals
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_leftovers_from_the_free_list(seed):
+    """_leftovers on the list of free pixels (jumps excluded there): the same segments."""
+    seg, valid, jump, chans, normals = _leftover_case(seed)
+    p = SegmentParams()
+    noise = sm.KINECT_V1_NOISE
+    want = sm._leftovers(seg, 2, valid & ~jump, normals, chans, 525.0, noise, p)
+    free_idx = np.flatnonzero(valid & (seg < 0))
+    got = sm._leftovers(seg, 2, ~jump, normals, chans, 525.0, noise, p, free_idx=free_idx)
+    assert want[1] > 2                                   # some blob became a segment
+    assert np.array_equal(got[0], want[0]) and got[1] == want[1]
+    assert all(np.array_equal(a.normal, b.normal) and a.offset_m == b.offset_m
+               for a, b in zip(got[2], want[2]))
+    got = sm._leftovers(seg, 2, None, normals, chans, 525.0, noise, p,
+                        free_idx=free_idx[~jump.reshape(-1)[free_idx]])
+    assert np.array_equal(got[0], want[0])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_cc_labels_number_blobs_as_cc_stats(seed):
+    """The labelling without statistics numbers the blobs as _cc_stats; bincount is its area."""
+    rng = np.random.default_rng(seed)
+    m = (cv2.GaussianBlur(rng.random((150, 190)).astype(np.float32), (0, 0), 1.5) > 0.55)
+    n, lab, st, _ = _cc_stats(m.view(np.uint8), 8)
+    n2, lab2 = sm._cc_labels(m.view(np.uint8))
+    assert n2 == n > 5 and np.array_equal(lab2, lab)
+    assert np.array_equal(np.bincount(lab2[m] - 1, minlength=n - 1), st[1:, cv2.CC_STAT_AREA])
