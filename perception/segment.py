@@ -285,25 +285,32 @@ def _label_index(labels: np.ndarray, k: int):
     return order, starts
 
 
-def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
+def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int, runs=None):
     """Count and float64 sum of ``weights`` per label 0..k-1 (labels < 0 ignored).
 
     Sums per run of equal labels (``np.add.reduceat``), then per label: see
-    :func:`_moments` for why this beats ``np.bincount`` on label images.
+    :func:`_moments` for why this beats ``np.bincount`` on label images.  ``runs``
+    are :func:`_label_runs` of the labels when the caller has them.
     """
     lab = np.asarray(labels_flat)
     if len(lab) == 0 or k == 0:
         return np.zeros(k, np.int64), np.zeros(k)
-    starts = np.flatnonzero(lab[1:] != lab[:-1])
-    starts += 1
-    starts = np.concatenate(([0], starts))
-    run_lab = lab[starts].astype(np.int64)
-    run_len = np.diff(np.append(starts, len(lab)))
+    starts, run_lab, run_len = _label_runs(lab) if runs is None else runs
     run_sum = np.add.reduceat(np.asarray(weights, np.float64), starts)
     mine = run_lab >= 0
     rl = run_lab[mine]
     cnt = np.bincount(rl, run_len[mine], minlength=k)[:k].astype(np.int64)
     return cnt, np.bincount(rl, run_sum[mine], minlength=k)[:k]
+
+
+def _label_runs(lab: np.ndarray):
+    """Runs of equal values of the non-empty flat ``lab``: first index, label (int64), length."""
+    starts = np.flatnonzero(lab[1:] != lab[:-1])
+    starts += 1
+    starts = np.concatenate(([0], starts))
+    run_lab = lab[starts].astype(np.int64)
+    run_len = np.diff(np.append(starts, len(lab)))
+    return starts, run_lab, run_len
 
 
 def _planes_from(cnt, s, so, idx) -> list:
@@ -484,7 +491,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     cut[1:, :] |= cl[1:, :] != cl[:-1, :]
     seeds &= ~cut
     ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    cnt, zsum = _label_sums(cc.reshape(-1), z.reshape(-1), ncc)
+    runs = _label_runs(cc.reshape(-1))
+    cnt, zsum = _label_sums(cc.reshape(-1), z.reshape(-1), ncc, runs=runs)
     cnt, zsum = cnt[1:], zsum[1:]                        # component 0 is the background
     with np.errstate(invalid="ignore", divide="ignore"):
         zmean = zsum / np.maximum(cnt, 1)
@@ -492,7 +500,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     keep = cnt >= min_px
     remap = np.full(max(ncc, 1), -1, np.int32)
     remap[1:][keep] = np.arange(int(keep.sum()))
-    seg = _lookup(np.append(remap, np.int32(-1)), cc)   # cc >= 0: the appended -1 is not read
+    # the segments run by run (one repeat: cheaper than a lookup of every pixel)
+    seg = np.repeat(remap[runs[1]], runs[2]).reshape(h, w)
     nseg = int(keep.sum())
     lap("components")
     if nseg == 0:
