@@ -54,7 +54,9 @@ def fit_plane(points_m: np.ndarray) -> Plane:
         With fewer than 3 finite points.
     """
     p = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-    p = p[np.isfinite(p).all(axis=1)]
+    fin = np.isfinite(p).all(axis=1)
+    if not fin.all():                  # (all finite, the usual case: no copy)
+        p = p[fin]
     if len(p) < 3:
         raise ParameterError(f"fit_plane needs at least 3 finite points, got {len(p)}")
     mean = p.mean(axis=0)

@@ -1059,8 +1059,11 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     t = int(np.argmax(counts))
     if counts[t] <= 0:
         return None, 0
-    # the winner's inliers exactly as a one-trial-at-a-time loop computes them
-    nt = np.cross(u[t], v[t])
+    # the winner's inliers exactly as a one-trial-at-a-time loop computes them (np.cross's
+    # products and differences written out: the same bits, without its 40 us of set-up)
+    ut, vt = u[t], v[t]
+    nt = np.array([ut[1] * vt[2] - ut[2] * vt[1], ut[2] * vt[0] - ut[0] * vt[2],
+                   ut[0] * vt[1] - ut[1] * vt[0]])
     nt /= np.linalg.norm(nt)
     best = rest & (np.abs((pts - a[t]) @ nt) <= tol)
     return best, int(best.sum())
