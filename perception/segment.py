@@ -303,6 +303,67 @@ def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int, runs=None)
     return cnt, np.bincount(rl, run_sum[mine], minlength=k)[:k]
 
 
+def _kept_components(runs, z_flat: np.ndarray, ncc: int, face_px: float, finite: bool):
+    """Which components 1..ncc-1 hold at least ``max(0.5 (face_px / zmean)^2, 12)`` pixels.
+
+    ``zmean`` is a component's mean depth (metres, clipped below at 0.1), ``face_px``
+    the smallest face's side at 1 m in pixels.  The count alone decides outside
+    [12, 0.5 (face_px / 0.1)^2): the bound is at most that (the same operations on the
+    clip), so only the components in between need their depths; their sums are the
+    run-by-run sums of :func:`_label_sums` (the same runs, in the same order), of their
+    runs' pixels alone.  ``finite`` says that no component pixel has a NaN depth (a
+    NaN mean fails the test: with ``finite`` False every mean is taken).
+
+    Parameters
+    ----------
+    runs : tuple
+        :func:`_label_runs` of the component labels (0 = background).
+    z_flat : ndarray (H * W,) float32
+    ncc : int
+    face_px : float
+    finite : bool
+
+    Returns
+    -------
+    ndarray (ncc - 1,) bool
+    """
+    starts, run_lab, run_len = runs
+    cnt = np.bincount(run_lab, run_len, minlength=ncc)[:ncc].astype(np.int64)[1:]
+    top = max((face_px / 0.1) ** 2 * 0.5, 12.0)
+    if finite:
+        keep = cnt >= top
+        need = (cnt >= 12.0) & ~keep
+    else:
+        keep = np.zeros(len(cnt), bool)
+        need = np.ones(len(cnt), bool)
+    if not need.any():
+        return keep
+    # the runs of the components in between, their pixels packed run after run
+    mine = run_lab >= 1
+    mine[mine] = need[run_lab[mine] - 1]
+    rl = run_lab[mine]
+    run_sum = _run_sums(z_flat, starts[mine], run_len[mine])
+    zsum = np.bincount(rl, run_sum, minlength=ncc)[:ncc][1:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zmean = zsum[need] / np.maximum(cnt[need], 1)
+    min_px = np.maximum((face_px / np.maximum(zmean, 0.1)) ** 2 * 0.5, 12.0)
+    keep[need] = cnt[need] >= min_px
+    return keep
+
+
+def _run_sums(values: np.ndarray, starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
+    """float64 sums of ``values[starts[i]:starts[i] + lens[i]]`` (lens >= 1, runs ascending
+    and disjoint), as ``np.add.reduceat`` over the whole array gives them: the runs'
+    values are packed one after the other and reduced there (the same values in the same
+    order: the same bits, without converting the values outside the runs)."""
+    if len(starts) == 0:
+        return np.zeros(0)
+    out0 = np.cumsum(lens) - lens
+    px = np.repeat(starts - out0, lens)
+    px += np.arange(int(lens.sum()), dtype=np.int64)
+    return np.add.reduceat(values[px].astype(np.float64), out0)
+
+
 def _label_runs(lab: np.ndarray):
     """Runs of equal values of the non-empty flat ``lab``: first index, label (int64), length."""
     starts = np.flatnonzero(lab[1:] != lab[:-1])
@@ -492,12 +553,10 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     seeds &= ~cut
     ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
     runs = _label_runs(cc.reshape(-1))
-    cnt, zsum = _label_sums(cc.reshape(-1), z.reshape(-1), ncc, runs=runs)
-    cnt, zsum = cnt[1:], zsum[1:]                        # component 0 is the background
-    with np.errstate(invalid="ignore", divide="ignore"):
-        zmean = zsum / np.maximum(cnt, 1)
-    min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2 * 0.5, 12.0)
-    keep = cnt >= min_px
+    # components of a smallest face's pixels at their mean depth (seed pixels all valid:
+    # no NaN depth; else every mean is taken)
+    keep = _kept_components(runs, z.reshape(-1), ncc, p.min_face_m * focal,
+                            np.count_nonzero(seeds > valid) == 0)
     remap = np.full(max(ncc, 1), -1, np.int32)
     remap[1:][keep] = np.arange(int(keep.sum()))
     # the segments run by run (one repeat: cheaper than a lookup of every pixel)

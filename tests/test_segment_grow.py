@@ -237,3 +237,57 @@ def test_cc_labels_number_blobs_as_cc_stats(seed):
     n2, lab2 = sm._cc_labels(m.view(np.uint8))
     assert n2 == n > 5 and np.array_equal(lab2, lab)
     assert np.array_equal(np.bincount(lab2[m] - 1, minlength=n - 1), st[1:, cv2.CC_STAT_AREA])
+
+
+def _kept_before(cc, z, ncc, face_px):
+    """The components' keep test as it was: every component's mean depth by _label_sums."""
+    cnt, zsum = sm._label_sums(cc.reshape(-1), z.reshape(-1), ncc)
+    cnt, zsum = cnt[1:], zsum[1:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zmean = zsum / np.maximum(cnt, 1)
+    return cnt >= np.maximum((face_px / np.maximum(zmean, 0.1)) ** 2 * 0.5, 12.0)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_kept_components_equal_every_mean_taken(seed):
+    """Counts alone decide outside the band where the mean depth matters; inside it the
+    depth sums of the packed runs are _label_sums' to the bit (so the same components)."""
+    rng = np.random.default_rng(seed)
+    h, w = 240, 320
+    m = cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), 1.0 + 0.7 * seed)
+    seeds = m > np.quantile(m, 0.45)
+    ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    z = (0.6 + 1.5 * cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), 9.0))
+    z = z.astype(np.float32)
+    runs = sm._label_runs(cc.reshape(-1))
+    counts = np.bincount(cc.reshape(-1))[1:]
+    for face_px in (2.0, 8.0 + seed, 14.0):
+        want = _kept_before(cc, z, ncc, face_px)
+        got = sm._kept_components(runs, z.reshape(-1), ncc, face_px, True)
+        assert np.array_equal(got, want)
+        top = max((face_px / 0.1) ** 2 * 0.5, 12.0)
+        if face_px == 14.0:                  # some components decided by their depth
+            assert np.any((counts >= 12) & (counts < top) & want)
+            assert np.any((counts >= 12) & (counts < top) & ~want)
+    # a component pixel without a depth: its mean is NaN and it is dropped, as before
+    zn = z.copy()
+    zn[cc == int(np.argmax(counts)) + 1] = np.nan
+    want = _kept_before(cc, zn, ncc, 2.0)
+    got = sm._kept_components(runs, zn.reshape(-1), ncc, 2.0, False)
+    assert np.array_equal(got, want) and not want[int(np.argmax(counts))]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_run_sums_of_packed_runs_equal_reduceat_over_the_image(seed):
+    """The packed runs' sums are those of one reduceat over the whole array, to the bit."""
+    rng = np.random.default_rng(seed)
+    n = 150_000 + 7 * seed
+    v = (rng.random(n) * 3.0 + 0.2).astype(np.float32)
+    cuts = np.unique(np.r_[0, rng.integers(0, n, 40 + 10 * seed), 5, 6])
+    lens = np.diff(np.r_[cuts, n])
+    want = np.add.reduceat(v.astype(np.float64), cuts)
+    pick = rng.random(len(cuts)) < 0.5
+    pick[np.argmax(lens)] = True                      # a run past the pairwise block
+    got = sm._run_sums(v, cuts[pick], lens[pick])
+    assert np.array_equal(got, want[pick]) and lens[pick].max() > 1000
+    assert len(sm._run_sums(v, cuts[:0], lens[:0])) == 0
