@@ -545,12 +545,14 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     lap("clusters")
 
     # 4a. connected components within each cluster minus the edges --------------------------
-    seeds = learn & ~e_clean
-    cut = np.zeros_like(seeds)
+    # seeds: learnt pixels off the clean edges whose cluster is that of their left and
+    # upper neighbours (a change of cluster cuts the components)
     cl = clab if clab8 is None else clab8          # bytes: one-to-one with the labels
-    cut[:, 1:] |= cl[:, 1:] != cl[:, :-1]
-    cut[1:, :] |= cl[1:, :] != cl[:-1, :]
-    seeds &= ~cut
+    seeds = np.empty(cl.shape, bool)
+    seeds[:, 0] = True
+    np.equal(cl[:, 1:], cl[:, :-1], out=seeds[:, 1:])
+    seeds[1:] &= cl[1:] == cl[:-1]
+    seeds &= learn > e_clean                       # learn and not e_clean
     ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
     runs = _label_runs(cc.reshape(-1))
     # components of a smallest face's pixels at their mean depth (seed pixels all valid:
@@ -1304,8 +1306,8 @@ def _adjacent_pairs(batch, X, Y, Z, NX, NY, NZ, ef, sf, k3, focal, noise):
     ib = ia + np.repeat(np.array([v[1] for v in batch], np.int64), lens)
     dx = X[ib] - X[ia]
     dy = Y[ib] - Y[ia]
-    dz = Z[ib] - Z[ia]
     za = Z[ia]
+    dz = Z[ib] - za
     tol = k3 * effective_sigma_m(za, focal, noise).astype(np.float32) \
         + np.repeat(np.array([v[2] for v in batch], np.float32), lens) * za
     ca = np.abs(NX[ia] * dx + NY[ia] * dy + NZ[ia] * dz)
