@@ -618,11 +618,14 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     is_support = np.zeros(nreg, bool)
     if support_idx is not None:
         sp = reg_planes[support_idx]
+        near = _maybe_parallel(np.array([pl.normal if pl is not None else (np.nan,) * 3
+                                         for pl in reg_planes]), sp.normal, coplanar_deg)
         for r in range(nreg):
             pl = reg_planes[r]
             if reg_curved[r] or pl is None:
                 continue
-            if r == support_idx or _coplanar(sp, pl, coplanar_deg, focal, noise, p):
+            if r == support_idx or (near[r] and
+                                    _coplanar(sp, pl, coplanar_deg, focal, noise, p)):
                 is_support[r] = True
         tot = (rcnt[is_support].sum(), reg_moments[1][is_support].sum(0),
                reg_moments[2][is_support].sum(0))
@@ -2115,6 +2118,14 @@ _ALONE_NORMAL_FACTOR = 0.7
 
 
 # ============================================================================ support
+def _maybe_parallel(normals: np.ndarray, n: np.ndarray, deg: float) -> np.ndarray:
+    """Rows of ``normals`` (K, 3; NaN rows for none) that may pass :func:`_coplanar`'s
+    angle test against ``n``: the dot products of one matrix product, with a margin of
+    1e-9 for their rounding against the test's own (a row left out fails the test)."""
+    with np.errstate(invalid="ignore"):
+        return normals @ n >= np.cos(np.deg2rad(deg)) - 1e-9
+
+
 def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
     """Index of the support region, or None.
 
@@ -2139,10 +2150,12 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
                      for r in range(nreg)])
     best, best_score = None, -np.inf
     total = float(cnt.sum())
+    planar = set(idx)
     for r in sorted(idx, key=lambda i: -cnt[i])[:8]:
         pl = planes[r]
-        cop = np.array([r2 == r or (r2 in idx and _coplanar(pl, planes[r2], coplanar_deg,
-                                                            focal, noise, p))
+        near = _maybe_parallel(nrms, pl.normal, coplanar_deg)
+        cop = np.array([r2 == r or (r2 in planar and near[r2] and
+                                    _coplanar(pl, planes[r2], coplanar_deg, focal, noise, p))
                         for r2 in range(nreg)])
         size = float(cnt[cop].sum())
         if size < p.support_min_fraction * n_valid:

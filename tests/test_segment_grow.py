@@ -291,3 +291,29 @@ def test_run_sums_of_packed_runs_equal_reduceat_over_the_image(seed):
     got = sm._run_sums(v, cuts[pick], lens[pick])
     assert np.array_equal(got, want[pick]) and lens[pick].max() > 1000
     assert len(sm._run_sums(v, cuts[:0], lens[:0])) == 0
+
+
+def test_maybe_parallel_leaves_out_only_pairs_that_fail_coplanar():
+    """The matrix-product prefilter of the support's coplanar tests drops only pairs whose
+    angle test fails (also at the angle bound itself); NaN rows (no plane) are dropped."""
+    from perception.features import Plane
+    rng = np.random.default_rng(5)
+    base = np.array([0.1, -0.8, -0.59])
+    base /= np.linalg.norm(base)
+    deg = 12.0
+    # normals at random angles, some within 1e-12 of the bound
+    axis = np.cross(base, [1.0, 0.0, 0.0])
+    axis /= np.linalg.norm(axis)
+    ang = np.r_[rng.uniform(0, 40, 300), deg + rng.normal(0, 1e-12, 50)]
+    rows = np.array([np.cos(np.deg2rad(a)) * base + np.sin(np.deg2rad(a)) * axis for a in ang])
+    rows = np.vstack([rows, np.full(3, np.nan)])
+    near = sm._maybe_parallel(rows, base, deg)
+    assert not near[-1] and near[:-1].sum() > 50 and (~near[:-1]).sum() > 50
+    pl = Plane(normal=base, offset_m=1.0, centroid_m=-base, n_points=100, rms_m=0.001)
+    p = SegmentParams()
+    cosb = np.cos(np.deg2rad(deg))
+    for r in np.flatnonzero(~near[:-1]):
+        other = Plane(normal=rows[r], offset_m=1.0, centroid_m=-rows[r], n_points=100,
+                      rms_m=0.001)
+        assert float(np.clip(pl.normal @ other.normal, -1, 1)) < cosb
+        assert not sm._coplanar(pl, other, deg, 525.0, sm.KINECT_V1_NOISE, p)
