@@ -174,7 +174,10 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     Labels come in runs along the image rows: the float64 sums are taken per run
     (``np.add.reduceat``) and then gathered per label.  Ten ``np.bincount`` passes
     over the pixels cost 3x more (accumulating a long run into one bin is a serial
-    dependency chain); the pixels go through a cache-sized buffer in chunks.
+    dependency chain); the pixels go through a cache-sized buffer in chunks, and each
+    of the nine sums (three coordinates, six products) is reduced as soon as it is
+    made, from one row buffer (the same per-run sums as one reduceat over a
+    nine-row block, with a working set a third of its size: 15 % faster).
     """
     lab = np.asarray(labels_flat)[::step]
     n_px = len(lab)
@@ -193,7 +196,8 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     run_lab = lab[starts].astype(np.int64)
     run_len = np.diff(np.append(starts, n_px))
     sums = np.empty((9, len(starts)))
-    buf = np.empty((9, min(chunk, n_px)))
+    buf = np.empty((3, min(chunk, n_px)))
+    prod = np.empty(min(chunk, n_px))
     cuts = np.searchsorted(starts, np.arange(0, n_px, chunk))
     cuts = np.append(cuts, len(starts))
     for ci, c0 in enumerate(range(0, n_px, chunk)):
@@ -204,14 +208,17 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
         c1 = min(c0 + chunk, n_px)
         m = c1 - c0
         f = buf[:, :m]
+        st = starts[a:b] - c0
         for i in range(3):
             f[i] = chans[i][c0 * step:c1 * step:step] if step > 1 else chans[i][c0:c1]
+            np.add.reduceat(f[i], st, out=sums[i, a:b])
+        pr = prod[:m]
         row = 3
         for i in range(3):
             for j in range(i, 3):
-                np.multiply(f[i], f[j], out=f[row])
+                np.multiply(f[i], f[j], out=pr)
+                np.add.reduceat(pr, st, out=sums[row, a:b])
                 row += 1
-        sums[:, a:b] = np.add.reduceat(f, starts[a:b] - c0, axis=1)
     mine = run_lab >= 0
     rl = run_lab[mine]
     sums = sums[:, mine]
@@ -227,7 +234,9 @@ def _moments(labels_flat: np.ndarray, chans: tuple, k: int, step: int = 1):
     return cnt, s, so
 
 
-#: Pixels per chunk of :func:`_moments` (9 float64 rows of this length, 1.2 MB, stay in L2).
+#: Pixels per chunk of :func:`_moments` (its 3 coordinate rows and a product row, float64,
+#: 512 kB, stay in L2).  It also splits the runs whose sums are taken: a change moves the
+#: sums by rounding.
 _MOMENT_CHUNK = 1 << 14
 
 
@@ -276,25 +285,93 @@ def _label_index(labels: np.ndarray, k: int):
     return order, starts
 
 
-def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
+def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int, runs=None):
     """Count and float64 sum of ``weights`` per label 0..k-1 (labels < 0 ignored).
 
     Sums per run of equal labels (``np.add.reduceat``), then per label: see
-    :func:`_moments` for why this beats ``np.bincount`` on label images.
+    :func:`_moments` for why this beats ``np.bincount`` on label images.  ``runs``
+    are :func:`_label_runs` of the labels when the caller has them.
     """
     lab = np.asarray(labels_flat)
     if len(lab) == 0 or k == 0:
         return np.zeros(k, np.int64), np.zeros(k)
-    starts = np.flatnonzero(lab[1:] != lab[:-1])
-    starts += 1
-    starts = np.concatenate(([0], starts))
-    run_lab = lab[starts].astype(np.int64)
-    run_len = np.diff(np.append(starts, len(lab)))
+    starts, run_lab, run_len = _label_runs(lab) if runs is None else runs
     run_sum = np.add.reduceat(np.asarray(weights, np.float64), starts)
     mine = run_lab >= 0
     rl = run_lab[mine]
     cnt = np.bincount(rl, run_len[mine], minlength=k)[:k].astype(np.int64)
     return cnt, np.bincount(rl, run_sum[mine], minlength=k)[:k]
+
+
+def _kept_components(runs, z_flat: np.ndarray, ncc: int, face_px: float, finite: bool):
+    """Which components 1..ncc-1 hold at least ``max(0.5 (face_px / zmean)^2, 12)`` pixels.
+
+    ``zmean`` is a component's mean depth (metres, clipped below at 0.1), ``face_px``
+    the smallest face's side at 1 m in pixels.  The count alone decides outside
+    [12, 0.5 (face_px / 0.1)^2): the bound is at most that (the same operations on the
+    clip), so only the components in between need their depths; their sums are the
+    run-by-run sums of :func:`_label_sums` (the same runs, in the same order), of their
+    runs' pixels alone.  ``finite`` says that no component pixel has a NaN depth (a
+    NaN mean fails the test: with ``finite`` False every mean is taken).
+
+    Parameters
+    ----------
+    runs : tuple
+        :func:`_label_runs` of the component labels (0 = background).
+    z_flat : ndarray (H * W,) float32
+    ncc : int
+    face_px : float
+    finite : bool
+
+    Returns
+    -------
+    ndarray (ncc - 1,) bool
+    """
+    starts, run_lab, run_len = runs
+    cnt = np.bincount(run_lab, run_len, minlength=ncc)[:ncc].astype(np.int64)[1:]
+    top = max((face_px / 0.1) ** 2 * 0.5, 12.0)
+    if finite:
+        keep = cnt >= top
+        need = (cnt >= 12.0) & ~keep
+    else:
+        keep = np.zeros(len(cnt), bool)
+        need = np.ones(len(cnt), bool)
+    if not need.any():
+        return keep
+    # the runs of the components in between, their pixels packed run after run
+    mine = run_lab >= 1
+    mine[mine] = need[run_lab[mine] - 1]
+    rl = run_lab[mine]
+    run_sum = _run_sums(z_flat, starts[mine], run_len[mine])
+    zsum = np.bincount(rl, run_sum, minlength=ncc)[:ncc][1:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zmean = zsum[need] / np.maximum(cnt[need], 1)
+    min_px = np.maximum((face_px / np.maximum(zmean, 0.1)) ** 2 * 0.5, 12.0)
+    keep[need] = cnt[need] >= min_px
+    return keep
+
+
+def _run_sums(values: np.ndarray, starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
+    """float64 sums of ``values[starts[i]:starts[i] + lens[i]]`` (lens >= 1, runs ascending
+    and disjoint), as ``np.add.reduceat`` over the whole array gives them: the runs'
+    values are packed one after the other and reduced there (the same values in the same
+    order: the same bits, without converting the values outside the runs)."""
+    if len(starts) == 0:
+        return np.zeros(0)
+    out0 = np.cumsum(lens) - lens
+    px = np.repeat(starts - out0, lens)
+    px += np.arange(int(lens.sum()), dtype=np.int64)
+    return np.add.reduceat(values[px].astype(np.float64), out0)
+
+
+def _label_runs(lab: np.ndarray):
+    """Runs of equal values of the non-empty flat ``lab``: first index, label (int64), length."""
+    starts = np.flatnonzero(lab[1:] != lab[:-1])
+    starts += 1
+    starts = np.concatenate(([0], starts))
+    run_lab = lab[starts].astype(np.int64)
+    run_len = np.diff(np.append(starts, len(lab)))
+    return starts, run_lab, run_len
 
 
 def _planes_from(cnt, s, so, idx) -> list:
@@ -469,22 +546,24 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     lap("clusters")
 
     # 4a. connected components within each cluster minus the edges --------------------------
-    seeds = learn & ~e_clean
-    cut = np.zeros_like(seeds)
+    # seeds: learnt pixels off the clean edges whose cluster is that of their left and
+    # upper neighbours (a change of cluster cuts the components)
     cl = clab if clab8 is None else clab8          # bytes: one-to-one with the labels
-    cut[:, 1:] |= cl[:, 1:] != cl[:, :-1]
-    cut[1:, :] |= cl[1:, :] != cl[:-1, :]
-    seeds &= ~cut
+    seeds = np.empty(cl.shape, bool)
+    seeds[:, 0] = True
+    np.equal(cl[:, 1:], cl[:, :-1], out=seeds[:, 1:])
+    seeds[1:] &= cl[1:] == cl[:-1]
+    seeds &= learn > e_clean                       # learn and not e_clean
     ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    cnt, zsum = _label_sums(cc.reshape(-1), z.reshape(-1), ncc)
-    cnt, zsum = cnt[1:], zsum[1:]                        # component 0 is the background
-    with np.errstate(invalid="ignore", divide="ignore"):
-        zmean = zsum / np.maximum(cnt, 1)
-    min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2 * 0.5, 12.0)
-    keep = cnt >= min_px
+    runs = _label_runs(cc.reshape(-1))
+    # components of a smallest face's pixels at their mean depth (seed pixels all valid:
+    # no NaN depth; else every mean is taken)
+    keep = _kept_components(runs, z.reshape(-1), ncc, p.min_face_m * focal,
+                            np.count_nonzero(seeds > valid) == 0)
     remap = np.full(max(ncc, 1), -1, np.int32)
     remap[1:][keep] = np.arange(int(keep.sum()))
-    seg = _lookup(np.append(remap, np.int32(-1)), cc)   # cc >= 0: the appended -1 is not read
+    # the segments run by run (one repeat: cheaper than a lookup of every pixel)
+    seg = np.repeat(remap[runs[1]], runs[2]).reshape(h, w)
     nseg = int(keep.sum())
     lap("components")
     if nseg == 0:
@@ -502,14 +581,21 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # (noise-free synthetic scans: 0.35, the floor; noisier real sensors: > 1).
     noise = _scaled_noise(noise, planes, cnt, focal)
     grow_px = int(stride * p.edge_steps + ninfo.radius_px + ninfo.window_px // 2 + 2)
-    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals)
+    # the unlabelled valid pixels, as one list that every step below shortens (each
+    # labels some of them): no step finds them again by a pass over the image
+    free_idx = np.flatnonzero(valid & (seg < 0))
+    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals,
+                free_idx=free_idx)
+    free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
     # normals are all edge band) that a plane explains become segments of their own.
     e_jump = remove_specks(e_depth, speck_px)
-    seg, nseg, new_planes = _leftovers(seg, nseg, valid & ~e_jump, normals, chans, focal,
-                                       noise, p)
+    seg, nseg, new_planes = _leftovers(seg, nseg, ~e_jump, normals, chans, focal, noise, p,
+                                       free_idx=free_idx)
+    free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     planes = list(planes) + new_planes
-    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals)
+    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals,
+                free_idx=free_idx)
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
     planes = _planes_from(cnt, s1, s2, range(nseg))
     lap("grow")
@@ -533,11 +619,14 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     is_support = np.zeros(nreg, bool)
     if support_idx is not None:
         sp = reg_planes[support_idx]
+        near = _maybe_parallel(np.array([pl.normal if pl is not None else (np.nan,) * 3
+                                         for pl in reg_planes]), sp.normal, coplanar_deg)
         for r in range(nreg):
             pl = reg_planes[r]
             if reg_curved[r] or pl is None:
                 continue
-            if r == support_idx or _coplanar(sp, pl, coplanar_deg, focal, noise, p):
+            if r == support_idx or (near[r] and
+                                    _coplanar(sp, pl, coplanar_deg, focal, noise, p)):
                 is_support[r] = True
         tot = (rcnt[is_support].sum(), reg_moments[1][is_support].sum(0),
                reg_moments[2][is_support].sum(0))
@@ -603,10 +692,15 @@ def _blank_maps(h, w, keep_keys=None) -> dict:
 
 
 # ============================================================================ growth
-def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None):
-    """Give unlabelled valid pixels near a segment to it when they lie on its plane."""
+def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None,
+          free_idx=None):
+    """Give unlabelled valid pixels near a segment to it when they lie on its plane.
+
+    ``free_idx``, when given, are the flat indices (ascending) of the unlabelled valid
+    pixels (see :func:`_nearest_segment`).
+    """
     h, w = seg.shape
-    ci, near = _nearest_segment(seg, valid, grow_px)
+    ci, near = _nearest_segment(seg, valid, grow_px, free_idx=free_idx)
     if len(ci) == 0:
         return seg
     nrm = np.array([pl.normal if pl is not None else (np.nan,) * 3 for pl in planes])
@@ -629,7 +723,7 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, norma
     return out.reshape(h, w)
 
 
-def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
+def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float, free_idx=None):
     """Unlabelled valid pixels within ``max_px`` of a segment, and that segment.
 
     The nearest labelled pixel is OpenCV's (``distanceTransformWithLabels``, L2 3x3
@@ -640,6 +734,9 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
     every pixel within that length of a labelled pixel the same distance and label as
     on the whole image (the box's edge is as far as the image's).
 
+    ``free_idx``, when given, are the flat indices (ascending) of the unlabelled valid
+    pixels (``valid`` is then not read): no pass over the image finds them again.
+
     Returns
     -------
     ci : ndarray (N,) int64
@@ -648,16 +745,30 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float):
         The segment of each one's nearest labelled pixel.
     """
     h, w = seg.shape
-    unl = seg < 0
-    free = valid & unl
-    box = _valid_box(free)
+    if free_idx is None:
+        unl = seg < 0
+        free = valid & unl
+        box = _valid_box(free)
+        yx = None
+    else:
+        # the free pixels as a list (the caller's, kept from the previous step): their
+        # mask, box and coordinates without a pass over the image; the unlabelled
+        # pixels are taken per crop
+        unl = None
+        if len(free_idx) == 0:
+            return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+        free = np.zeros(h * w, bool)
+        free[free_idx] = True
+        free = free.reshape(h, w)
+        yx = (free_idx // w, free_idx % w)
+        box = (int(yx[0][0]), int(yx[0][-1]) + 1, int(yx[1].min()), int(yx[1].max()) + 1)
     if box is None:
         return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
     reach = int(np.ceil(max_px / 0.955)) + 3
     y0, y1 = max(box[0] - reach, 0), min(box[1] + reach, h)
     x0, x1 = max(box[2] - reach, 0), min(box[3] + reach, w)
     # sparse free pixels: one transform per tile of them; dense: one over their box
-    tiles = _free_tiles(free, reach, (y1 - y0) * (x1 - x0)) or [box]
+    tiles = _free_tiles(free, reach, (y1 - y0) * (x1 - x0), yx=yx) or [box]
     return _nearest_in_tiles(seg, unl, free, tiles, reach, max_px)
 
 
@@ -668,7 +779,7 @@ _GROW_TILE = 64
 _SPARSE_FREE = 0.02
 
 
-def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5):
+def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5, yx=None):
     """Boxes of the free pixels per tile, when their crops cost well under the whole box.
 
     The image is cut into ``_GROW_TILE`` square tiles; each tile holding free pixels
@@ -685,6 +796,8 @@ def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5)
     box_area : int
         Pixels of the single crop, for the comparison.
     share : float
+    yx : tuple of ndarray or None
+        The free pixels' rows and columns in raster order, when known.
 
     Returns
     -------
@@ -695,12 +808,18 @@ def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5)
     nh, nw = -(-h // t), -(-w // t)
     # free pixels over 2 % of the box (edge bands all over the first growth pass): dense,
     # one transform; the count costs a fraction of the tiles' test
-    if min(h, w) < 2 or cv2.countNonZero(free.view(np.uint8)) > _SPARSE_FREE * box_area:
+    n_free = cv2.countNonZero(free.view(np.uint8)) if yx is None else len(yx[0])
+    if min(h, w) < 2 or n_free > _SPARSE_FREE * box_area:
         return None
-    pts = cv2.findNonZero(free.view(np.uint8))
-    if pts is None:
-        return None
-    x, y = pts.reshape(-1, 2).T.astype(np.int64)
+    if yx is None:
+        pts = cv2.findNonZero(free.view(np.uint8))
+        if pts is None:
+            return None
+        x, y = pts.reshape(-1, 2).T.astype(np.int64)
+    else:
+        y, x = yx
+        if len(y) == 0:
+            return None
     tid = (y // t) * nw + x // t
     order = np.argsort(tid, kind="stable")
     tid = tid[order]
@@ -717,7 +836,74 @@ def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5)
         (np.minimum(x1 + reach, w) - np.maximum(x0 - reach, 0))
     if int(area.sum()) >= share * box_area:
         return None
-    return list(zip(y0.tolist(), y1.tolist(), x0.tolist(), x1.tolist()))
+    return _join_tiles(tid[starts], y0, y1, x0, x1, area, (h, w), reach)
+
+
+#: Pixels of distance transform that cost as much as one more crop in
+#: :func:`_nearest_in_tiles` (its per-crop calls, ~40 us, at ~6.5 ns per pixel).
+_CROP_COST_PX = 6000
+
+
+def _join_tiles(tid, y0, y1, x0, x1, area, shape, reach: int) -> list:
+    """The tile boxes of :func:`_free_tiles`, each group of touching tiles as one box when cheaper.
+
+    Tiles that touch (8-connected on the tile grid) form a group; the group's box
+    (the union of its tiles' boxes) replaces them when its crop (plus ``reach``) costs
+    less than theirs, counting :data:`_CROP_COST_PX` pixels per crop, and when the box
+    overlaps no tile of another group (every free pixel stays in one box only).
+
+    Parameters
+    ----------
+    tid : ndarray (T,) int64
+        Tile index ``row * nw + column`` of each box, ascending.
+    y0, y1, x0, x1 : ndarray (T,) int64
+        The boxes of the tiles' free pixels (end exclusive).
+    area : ndarray (T,)
+        Their crops' pixels (box plus ``reach``, within the image).
+    shape : (H, W)
+        The image's.
+    reach : int
+
+    Returns
+    -------
+    list of (y0, y1, x0, x1)
+        Disjoint boxes holding all the free pixels, ordered by their first tile.
+    """
+    boxes = list(zip(y0.tolist(), y1.tolist(), x0.tolist(), x1.tolist()))
+    if len(boxes) < 2:
+        return boxes
+    h, w = shape
+    t = _GROW_TILE
+    nh, nw = -(-h // t), -(-w // t)
+    grid = np.zeros(nh * nw, np.uint8)
+    grid[tid] = 1
+    _, glab = cv2.connectedComponents(grid.reshape(nh, nw), connectivity=8)
+    glab = glab.reshape(-1)
+    gid = glab[tid]
+    if len(np.unique(gid)) == len(gid):
+        return boxes                              # no two tiles touch
+    out = []
+    done = set()
+    for i in range(len(boxes)):
+        g = int(gid[i])
+        if g in done:
+            continue
+        done.add(g)
+        mem = np.flatnonzero(gid == g)
+        if len(mem) == 1:
+            out.append(boxes[i])
+            continue
+        gy0, gy1 = int(y0[mem].min()), int(y1[mem].max())
+        gx0, gx1 = int(x0[mem].min()), int(x1[mem].max())
+        ga = (min(gy1 + reach, h) - max(gy0 - reach, 0)) * \
+            (min(gx1 + reach, w) - max(gx0 - reach, 0))
+        tiles_cost = int(area[mem].sum()) + _CROP_COST_PX * (len(mem) - 1)
+        sub = glab.reshape(nh, nw)[gy0 // t:(gy1 - 1) // t + 1, gx0 // t:(gx1 - 1) // t + 1]
+        if ga < tiles_cost and not np.any((sub != 0) & (sub != g)):
+            out.append((gy0, gy1, gx0, gx1))
+        else:
+            out.extend(boxes[j] for j in mem.tolist())
+    return out
 
 
 def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
@@ -729,14 +915,15 @@ def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
     pixels: a pixel within ``max_px`` of a labelled pixel has the same distance and
     label on any crop that holds its ``reach`` neighbourhood (see there).  Each tile
     reads its own free pixels only; the tiles are disjoint, so the pixels are sorted
-    back into raster order.
+    back into raster order.  ``unl`` is the unlabelled mask (``seg < 0``) or None to
+    take it per crop.
     """
     h, w = seg.shape
     ci_l, near_l = [], []
     for ty0, ty1, tx0, tx1 in tiles:
         y0, y1 = max(ty0 - reach, 0), min(ty1 + reach, h)
         x0, x1 = max(tx0 - reach, 0), min(tx1 + reach, w)
-        u = np.ascontiguousarray(unl[y0:y1, x0:x1])
+        u = seg[y0:y1, x0:x1] < 0 if unl is None else np.ascontiguousarray(unl[y0:y1, x0:x1])
         seg_of_zero = seg[y0:y1, x0:x1][~u]
         if len(seg_of_zero) == 0:
             continue              # no labelled pixel within reach of the tile's pixels
@@ -744,11 +931,13 @@ def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
                                                     labelType=cv2.DIST_LABEL_PIXEL)
         at = (slice(ty0 - y0, ty1 - y0), slice(tx0 - x0, tx1 - x0))
         cand = free[ty0:ty1, tx0:tx1] & (dist[at] <= max_px)
-        yy, xx = np.nonzero(cand)
-        if len(yy) == 0:
+        f = np.flatnonzero(cand)             # raster order (2-D np.nonzero: 3x slower)
+        if len(f) == 0:
             continue
+        tw = tx1 - tx0
+        yy, xx = f // tw, f % tw
         near_l.append(seg_of_zero[lab[at][yy, xx] - 1])
-        ci_l.append((yy + ty0).astype(np.int64) * w + (xx + tx0))
+        ci_l.append((yy + ty0) * w + (xx + tx0))
     if not ci_l:
         return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
     if len(ci_l) == 1:  # one tile: already in raster order
@@ -767,27 +956,57 @@ def _even_box(mask: np.ndarray):
     return box[0] - box[0] % 2, box[1], box[2] - box[2] % 2, box[3]
 
 
-def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p):
-    """Add planar connected blobs of unlabelled pixels as new segments (and their planes)."""
+def _cc_labels(mask_u8: np.ndarray):
+    """Count and int32 labels of the 8-connected blobs of ``mask_u8``, as :func:`_cc_stats`
+    numbers them (Grana's algorithm when OpenCV has it), without the statistics."""
+    if hasattr(cv2, "CCL_GRANA"):
+        return cv2.connectedComponentsWithAlgorithm(mask_u8, 8, cv2.CV_32S, cv2.CCL_GRANA)
+    return cv2.connectedComponents(mask_u8, connectivity=8, ltype=cv2.CV_32S)
+
+
+def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p, free_idx=None):
+    """Add planar connected blobs of unlabelled pixels as new segments (and their planes).
+
+    The blobs are of the ``allowed`` unlabelled pixels; ``free_idx``, when given, are
+    the flat indices (ascending) of the unlabelled valid pixels, and ``allowed`` is then
+    the mask that excludes some of them (the depth jumps; None: none excluded), read
+    only there.
+    """
     h, w = seg.shape
-    free = allowed & (seg < 0)
-    box = _even_box(free)
-    if box is None:
-        return seg, nseg, []
+    if free_idx is None:
+        free = allowed & (seg < 0)
+        box = _even_box(free)
+        if box is None:
+            return seg, nseg, []
+    else:
+        idx = free_idx if allowed is None else free_idx[allowed.reshape(-1)[free_idx]]
+        if len(idx) == 0:
+            return seg, nseg, []
+        ys, xs = idx // w, idx % w
+        y0, x0 = int(ys[0]), int(xs.min())
+        box = (y0 - y0 % 2, int(ys[-1]) + 1, x0 - x0 % 2, int(xs.max()) + 1)
     # The blobs on the box of the free pixels, its corner at even coordinates: Grana's
     # labelling scans 2 x 2 blocks, and on the same block grid the blocks outside the box
     # hold no pixel, so the blobs are numbered as on the whole image.
     y0, y1, x0, x1 = box
-    sub = np.ascontiguousarray(free[y0:y1, x0:x1])
-    n, lab, stats, _ = _cc_stats(sub.view(np.uint8), 8)
+    bw = x1 - x0
+    if free_idx is None:
+        sub = np.ascontiguousarray(free[y0:y1, x0:x1])
+        # the blobs' pixels (raster order), found once
+        loc = np.flatnonzero(sub)            # raster order (bool: 2x faster than uint8)
+        idx = loc if (bw, y0) == (w, 0) else (loc // bw + y0) * w + (loc % bw + x0)
+    else:
+        loc = (ys - y0) * bw + (xs - x0)     # ascending: the box's raster order
+        sub = np.zeros((y1 - y0) * bw, bool)
+        sub[loc] = True
+        sub = sub.reshape(y1 - y0, bw)
+    n, lab = _cc_labels(sub.view(np.uint8))
     if n <= 1:
         return seg, nseg, []
-    # the blobs' pixels (raster order) and their blob index 0..n-2, found once
-    loc = np.flatnonzero(sub)                # lab > 0, raster order (bool: 2x faster than uint8)
-    labf = lab.reshape(-1)[loc] - 1
-    bw = x1 - x0
-    idx = loc if (bw, y0) == (w, 0) else (loc // bw + y0) * w + (loc % bw + x0)
-    area = stats[1:, cv2.CC_STAT_AREA]
+    labf = lab.reshape(-1)[loc] - 1          # blob index 0..n-2 of each pixel
+    # the areas by one count over the blobs' pixels (OpenCV's statistics pass over the
+    # box costs 4x the labelling)
+    area = np.bincount(labf, minlength=n - 1)
     zs = np.bincount(labf, chans[2][idx], minlength=n - 1)
     zmean = zs / np.maximum(area, 1)
     min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
@@ -905,8 +1124,11 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     t = int(np.argmax(counts))
     if counts[t] <= 0:
         return None, 0
-    # the winner's inliers exactly as a one-trial-at-a-time loop computes them
-    nt = np.cross(u[t], v[t])
+    # the winner's inliers exactly as a one-trial-at-a-time loop computes them (np.cross's
+    # products and differences written out: the same bits, without its 40 us of set-up)
+    ut, vt = u[t], v[t]
+    nt = np.array([ut[1] * vt[2] - ut[2] * vt[1], ut[2] * vt[0] - ut[0] * vt[2],
+                   ut[0] * vt[1] - ut[1] * vt[0]])
     nt /= np.linalg.norm(nt)
     best = rest & (np.abs((pts - a[t]) @ nt) <= tol)
     return best, int(best.sum())
@@ -1088,8 +1310,8 @@ def _adjacent_pairs(batch, X, Y, Z, NX, NY, NZ, ef, sf, k3, focal, noise):
     ib = ia + np.repeat(np.array([v[1] for v in batch], np.int64), lens)
     dx = X[ib] - X[ia]
     dy = Y[ib] - Y[ia]
-    dz = Z[ib] - Z[ia]
     za = Z[ia]
+    dz = Z[ib] - za
     tol = k3 * effective_sigma_m(za, focal, noise).astype(np.float32) \
         + np.repeat(np.array([v[2] for v in batch], np.float32), lens) * za
     ca = np.abs(NX[ia] * dx + NY[ia] * dy + NZ[ia] * dz)
@@ -1897,6 +2119,14 @@ _ALONE_NORMAL_FACTOR = 0.7
 
 
 # ============================================================================ support
+def _maybe_parallel(normals: np.ndarray, n: np.ndarray, deg: float) -> np.ndarray:
+    """Rows of ``normals`` (K, 3; NaN rows for none) that may pass :func:`_coplanar`'s
+    angle test against ``n``: the dot products of one matrix product, with a margin of
+    1e-9 for their rounding against the test's own (a row left out fails the test)."""
+    with np.errstate(invalid="ignore"):
+        return normals @ n >= np.cos(np.deg2rad(deg)) - 1e-9
+
+
 def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
     """Index of the support region, or None.
 
@@ -1921,10 +2151,12 @@ def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
                      for r in range(nreg)])
     best, best_score = None, -np.inf
     total = float(cnt.sum())
+    planar = set(idx)
     for r in sorted(idx, key=lambda i: -cnt[i])[:8]:
         pl = planes[r]
-        cop = np.array([r2 == r or (r2 in idx and _coplanar(pl, planes[r2], coplanar_deg,
-                                                            focal, noise, p))
+        near = _maybe_parallel(nrms, pl.normal, coplanar_deg)
+        cop = np.array([r2 == r or (r2 in planar and near[r2] and
+                                    _coplanar(pl, planes[r2], coplanar_deg, focal, noise, p))
                         for r2 in range(nreg)])
         size = float(cnt[cop].sum())
         if size < p.support_min_fraction * n_valid:
