@@ -1279,6 +1279,66 @@ def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths,
     return cos_ab >= np.cos(max_rad)
 
 
+#: :func:`_one_plane` takes the RMS scatter of an estimate from at most this many
+#: points (the floor of the test's tolerance, for real surfaces that are not exact planes).
+_ONE_PLANE_POINTS = 1500
+
+
+def _one_plane(merged: Plane, a: Plane, b: Plane, na: int, nb: int) -> bool:
+    """Does one plane explain two pieces about as well as their own planes do?
+
+    Two pieces of one plane leave the union's plane an RMS no larger than the
+    pieces' pooled RMS (their own fits), up to the scatter of an RMS estimate
+    (``1 / sqrt(2 n)``, 3 sigmas, ``n`` at most :data:`_ONE_PLANE_POINTS`).  Two
+    parallel planes a step ``d`` apart add ``fa fb d^2`` to the union's mean
+    square (``fa``, ``fb``: the pieces' shares of the points): the tops of two
+    boxes 5 mm apart in height raise it by half the noise's square, which the
+    per-point tolerance of :func:`_coplanar` (6 noise sigmas) lets pass.
+
+    Parameters
+    ----------
+    merged : Plane
+        The least-squares plane of the union.
+    a, b : Plane
+        The pieces' own planes.
+    na, nb : int
+        The pieces' point counts.
+    """
+    n = max(na + nb, 1)
+    pooled = np.sqrt((na * a.rms_m ** 2 + nb * b.rms_m ** 2) / n)
+    return merged.rms_m <= pooled * (1.0 + 3.0 / np.sqrt(2.0 * min(n, _ONE_PLANE_POINTS)))
+
+
+def _tilt_sigma(plane: Plane, moments) -> float:
+    """Standard error of a fitted plane's normal direction, radians.
+
+    A plane through ``n`` points scattered ``rms`` off it (its own residual: the
+    noise model can overstate the scatter, as on a real scan read at the wrong
+    depth scale), whose in-plane extent has the smaller variance ``lam``
+    (``moments``: count, sums, sums of outer products), tilts by
+    ``rms / sqrt(n lam)`` about its long axis.
+    """
+    n, s1_, s2_ = moments
+    n = float(n)
+    if n < 3:
+        return np.inf
+    mean = s1_ / n
+    ev = np.linalg.eigvalsh(s2_ / n - np.outer(mean, mean))
+    return float(plane.rms_m / np.sqrt(n * max(ev[1], 1e-12)))
+
+
+def _parallel(a: Plane, b: Plane, ma, mb) -> bool:
+    """Are two fitted planes parallel within their normals' standard errors (3 sigmas)?
+
+    Two pieces of one surface that is not quite a plane (a real table, a bent
+    cardboard face) turn against each other by more than their fits resolve; two
+    parallel planes (the tops of two boxes of about one height) do not.
+    ``ma``, ``mb``: the pieces' moments (count, sums, sums of outer products).
+    """
+    ang = float(np.arccos(np.clip(abs(float(a.normal @ b.normal)), -1.0, 1.0)))
+    return ang <= 3.0 * float(np.hypot(_tilt_sigma(a, ma), _tilt_sigma(b, mb)))
+
+
 def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise):
     """Union coplanar neighbours and smooth neighbours; classify planar vs curved."""
     uf = _UnionFind(nseg)
@@ -1314,6 +1374,17 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
             merged = plane_from_moments(n_m, s1_m, s2_m)
             join = (not _is_curved(merged, focal, noise, p, _zstd(n_m, s1_m, s2_m))
                     and _coplanar(pa, pb, coplanar_deg, focal, noise, p))
+            # ... and one plane must explain the two as well as their own planes do: two
+            # parallel planes a step apart (the tops of two objects of about one height)
+            # pass the per-point tolerance, not the residual test; a step that is really
+            # the turn of a smooth surface may still join smoothly
+            # (a test that needs the noise model to hold for the pieces: one fitting its
+            # plane below 0.6 noise sigmas, as in _crease_band, is left to _coplanar)
+            if join and min(pa.rms_m / _noise_of(pa, focal, noise),
+                            pb.rms_m / _noise_of(pb, focal, noise)) >= 0.6 and \
+                    _parallel(pa, pb, (mc[ra], ms1[ra], ms2[ra]), (mc[rb], ms1[rb], ms2[rb])) and \
+                    not _one_plane(merged, pa, pb, int(mc[ra]), int(mc[rb])):
+                join = False
         else:
             join = _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total,
                                 widths, focal, noise, p, pieces=(planes[a], planes[b]))
@@ -1720,8 +1791,11 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             changed = True
             break
     # the regions still flat after the joins: one primitive may explain a region alone
+    sup = np.flatnonzero(np.asarray(is_support, bool)[:len(rc)])
+    support = plane_from_moments(int(rc[sup].sum()), r1[sup].sum(0), r2[sup].sum(0)) \
+        if len(sup) and rc[sup].sum() >= 3 else None
     _curved_alone(pix, reg_planes, reg_curved, (rc, r1, r2), pts_all, nrm_all, fit_curved,
-                  focal, noise, p, max_fit_points)
+                  focal, noise, p, max_fit_points, support=support)
     if not (owner != np.arange(nreg)).any():
         return labels, region_of, reg_planes, reg_curved, (rc, r1, r2), (order, starts)
     final = np.array([root(r) for r in range(nreg)])
@@ -1827,7 +1901,7 @@ def _primitive_of(q: np.ndarray, nn: np.ndarray, fit_curved, noise):
 
 
 def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_curved, focal,
-                  noise, p, max_fit_points: int = 1500) -> None:
+                  noise, p, max_fit_points: int = 1500, support: Plane | None = None) -> None:
     """Mark single flat-looking regions curved where a cylinder or sphere clearly fits them.
 
     A small can or ball (4-9 cm at 1.2-1.5 m) can come out of the merging as one
@@ -1843,7 +1917,11 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
     tight (radius at most 2.5 times the region's width: a sagitta of at least a
     fiftieth of the width) and its normals agree with the pixel normals better
     than the plane's (median angle at most :data:`_ALONE_NORMAL_FACTOR` times the
-    plane's, :func:`_normal_misfit_deg`).  ``reg_curved`` is
+    plane's, :func:`_normal_misfit_deg`).  Points on the ``support`` plane (within
+    3 noise sigmas plus half a pixel footprint, as in :func:`_mostly_support`) are
+    the support's rim around the object's foot, not its surface: they are left out
+    of the fit and of the plane it is compared with (a few of them pull a small
+    can's cylinder off to a radius of metres).  ``reg_curved`` is
     updated in place.  :func:`_curved_join` calls it after its joins, on the
     regions ``pix`` (``{region: flat pixel indices}``) that are still flat.
     """
@@ -1871,7 +1949,15 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
         # RMS); a sliver of a neighbouring face across a crease puts it in a few pixels
         if 1.4826 * float(np.median(np.abs(q[okp] @ pl.normal + pl.offset_m))) < 0.85 * pl.rms_m:
             continue
-        fit = _primitive_of(q[okp], nn[okp], fit_curved, noise)
+        q, nn = q[okp], nn[okp]
+        if support is not None:
+            zz = np.maximum(q[:, 2], 0.1)
+            on = np.abs(support.distance(q)) <= 3.0 * effective_sigma_m(zz, focal, noise) + \
+                0.5 * zz / focal
+            if on.any() and len(q) - int(on.sum()) >= 30:
+                q, nn = q[~on], nn[~on]
+                pl = fit_plane(q)
+        fit = _primitive_of(q, nn, fit_curved, noise)
         if fit is None:
             continue
         if not (fit.rms_m <= _ALONE_NOISE_FACTOR * sig and
@@ -1880,7 +1966,7 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
             continue
         # ... and the pixel normals turn with the primitive: a flat face whose points a
         # cylinder bends through (lateral jitter at its rim) keeps its normals
-        d_prim, d_plane = _normal_misfit_deg(fit, q[okp], nn[okp], pl)
+        d_prim, d_plane = _normal_misfit_deg(fit, q, nn, pl)
         if d_prim <= _ALONE_NORMAL_FACTOR * d_plane:
             reg_curved[r] = True
 

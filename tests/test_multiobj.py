@@ -467,3 +467,52 @@ def test_band_between_two_faces_is_no_face_of_its_own(seed):
     seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
     r = _bench_perception().evaluate(scan, seg)
     assert r["all"], r["causes"]
+
+
+def _moments_of(q):
+    return len(q), q.sum(0), q.T @ q
+
+
+def test_parallel_planes_a_step_apart_are_not_one_plane():
+    from perception.planes import fit_plane, plane_from_moments
+    from perception.segment import _one_plane, _parallel
+    rng = np.random.default_rng(5)
+    sig = 0.0022                                   # Kinect at about 1.2 m
+
+    def top(x0, x1, height, m):
+        # a horizontal patch (z is height here) with depth noise along z
+        xy = np.column_stack([rng.uniform(x0, x1, m), rng.uniform(0.0, 0.15, m)])
+        return np.column_stack([xy, height + rng.normal(0.0, sig, m)])
+
+    def union(qa, qb):
+        ma, mb = _moments_of(qa), _moments_of(qb)
+        merged = plane_from_moments(ma[0] + mb[0], ma[1] + mb[1], ma[2] + mb[2])
+        pa, pb = fit_plane(qa), fit_plane(qb)
+        return pa, pb, ma, mb, merged
+
+    # the tops of two boxes 5 mm apart in height, side by side (8000 and 2000 px)
+    pa, pb, ma, mb, merged = union(top(0.0, 0.2, 0.163, 8000), top(0.21, 0.3, 0.158, 2000))
+    assert _parallel(pa, pb, ma, mb)
+    assert not _one_plane(merged, pa, pb, ma[0], mb[0])
+    # two pieces of one top (an occluder's edge band between them): one plane
+    pa, pb, ma, mb, merged = union(top(0.0, 0.2, 0.163, 8000), top(0.21, 0.3, 0.163, 2000))
+    assert _parallel(pa, pb, ma, mb)
+    assert _one_plane(merged, pa, pb, ma[0], mb[0])
+    # two pieces of a surface bent by 2 deg (a real table, a bulging cardboard face):
+    # their fits resolve the turn, so they are not parallel and the step test is moot
+    qa = top(0.0, 0.2, 0.163, 8000)
+    qb = top(0.21, 0.3, 0.0, 2000)
+    qb[:, 2] += 0.163 + np.tan(np.deg2rad(2.0)) * (qb[:, 0] - 0.205)
+    pa, pb, ma, mb, merged = union(qa, qb)
+    assert not _parallel(pa, pb, ma, mb)
+
+
+@pytest.mark.parametrize("seed", [8069, 9084])
+def test_faces_of_two_objects_a_step_apart_stay_apart(seed):
+    # 9084: a cube's face and a prism's face on parallel planes 8 mm apart were one
+    # region (the per-point coplanar tolerance is 6 noise sigmas); 8069: the same for
+    # two shards, after which a ball and a can were one object
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    r = _bench_perception().evaluate(scan, seg)
+    assert r["all"], r["causes"]
