@@ -1291,9 +1291,12 @@ def _one_plane(merged: Plane, a: Plane, b: Plane, na: int, nb: int) -> bool:
     pieces' pooled RMS (their own fits), up to the scatter of an RMS estimate
     (``1 / sqrt(2 n)``, 3 sigmas, ``n`` at most :data:`_ONE_PLANE_POINTS`).  Two
     parallel planes a step ``d`` apart add ``fa fb d^2`` to the union's mean
-    square (``fa``, ``fb``: the pieces' shares of the points): the tops of two
-    boxes 5 mm apart in height raise it by half the noise's square, which the
-    per-point tolerance of :func:`_coplanar` (6 noise sigmas) lets pass.
+    square (``fa``, ``fb``: the pieces' shares of the points; less what a tilt of
+    the union's plane takes up): the tops of two boxes 5 mm apart in height, with
+    equal shares, raise it by 6 mm^2, more than the square of the 2.2 mm noise at
+    1.2 m, while the per-point tolerance of :func:`_coplanar` (6 noise sigmas)
+    lets them pass.  Only asked of pieces that are :func:`_parallel`: pieces of a
+    real surface that is not quite a plane turn against each other instead.
 
     Parameters
     ----------
@@ -1374,12 +1377,12 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
             merged = plane_from_moments(n_m, s1_m, s2_m)
             join = (not _is_curved(merged, focal, noise, p, _zstd(n_m, s1_m, s2_m))
                     and _coplanar(pa, pb, coplanar_deg, focal, noise, p))
-            # ... and one plane must explain the two as well as their own planes do: two
-            # parallel planes a step apart (the tops of two objects of about one height)
-            # pass the per-point tolerance, not the residual test; a step that is really
-            # the turn of a smooth surface may still join smoothly
-            # (a test that needs the noise model to hold for the pieces: one fitting its
-            # plane below 0.6 noise sigmas, as in _crease_band, is left to _coplanar)
+            # ... and when their fits resolve no turn between them, one plane must explain
+            # the two as well as their own planes do: two parallel planes a step apart
+            # (the tops of two objects of about one height) pass the per-point tolerance,
+            # not the residual test (a test that needs the noise model to hold for the
+            # pieces: one fitting its plane below 0.6 noise sigmas, as in _crease_band,
+            # is left to _coplanar)
             if join and min(pa.rms_m / _noise_of(pa, focal, noise),
                             pb.rms_m / _noise_of(pb, focal, noise)) >= 0.6 and \
                     _parallel(pa, pb, (mc[ra], ms1[ra], ms2[ra]), (mc[rb], ms1[rb], ms2[rb])) and \
