@@ -583,18 +583,20 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # the unlabelled valid pixels, as one list that every step below shortens (each
     # labels some of them): no step finds them again by a pass over the image
     free_idx = np.flatnonzero(valid & (seg < 0))
+    seeds_seg = seg
     seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals,
                 free_idx=free_idx)
     free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
     # normals are all edge band) that a plane explains become segments of their own.
+    # (Once growth has made a new image, the steps below write into it.)
     e_jump = remove_specks(e_depth, speck_px)
     seg, nseg, new_planes = _leftovers(seg, nseg, ~e_jump, normals, chans, focal, noise, p,
-                                       free_idx=free_idx)
+                                       free_idx=free_idx, inplace=seg is not seeds_seg)
     free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     planes = list(planes) + new_planes
     seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals,
-                free_idx=free_idx)
+                free_idx=free_idx, inplace=seg is not seeds_seg)
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
     planes = _planes_from(cnt, s1, s2, range(nseg))
     lap("grow")
@@ -692,11 +694,12 @@ def _blank_maps(h, w, keep_keys=None) -> dict:
 
 # ============================================================================ growth
 def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None,
-          free_idx=None):
+          free_idx=None, inplace: bool = False):
     """Give unlabelled valid pixels near a segment to it when they lie on its plane.
 
     ``free_idx``, when given, are the flat indices (ascending) of the unlabelled valid
-    pixels (see :func:`_nearest_segment`).
+    pixels (see :func:`_nearest_segment`); ``inplace`` writes the grown pixels into
+    ``seg`` (C-contiguous) instead of a copy.
     """
     h, w = seg.shape
     ci, near = _nearest_segment(seg, valid, grow_px, free_idx=free_idx)
@@ -717,7 +720,7 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, norma
         nn = normals.reshape(-1, 3).take(ci, axis=0).astype(np.float64)
         cosn = np.einsum("ij,ij->i", nn, nrm_near)
         ok &= ~(cosn < np.cos(np.deg2rad(45.0)))   # NaN normals do not veto
-    out = seg.copy().reshape(-1)
+    out = seg.reshape(-1) if inplace else seg.copy().reshape(-1)
     out[ci[ok]] = near[ok]
     return out.reshape(h, w)
 
@@ -963,13 +966,29 @@ def _cc_labels(mask_u8: np.ndarray):
     return cv2.connectedComponents(mask_u8, connectivity=8, ltype=cv2.CV_32S)
 
 
-def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p, free_idx=None):
+def _lone_pixels(ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+    """Which of the pixels (rows ``ys`` ascending, columns ``xs``: raster order) have none
+    of the others among their 8 neighbours."""
+    y0, x0 = int(ys[0]), int(xs.min())
+    pw = int(xs.max()) - x0 + 3
+    at = (ys - (y0 - 1)) * pw + (xs - (x0 - 1))     # on the box plus a 1 px margin
+    occ = np.zeros((int(ys[-1]) - y0 + 3) * pw, bool)
+    occ[at] = True
+    lone = np.ones(len(at), bool)
+    for off in (-pw - 1, -pw, -pw + 1, -1, 1, pw - 1, pw, pw + 1):
+        lone &= ~occ[at + off]
+    return lone
+
+
+def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p, free_idx=None,
+               inplace: bool = False):
     """Add planar connected blobs of unlabelled pixels as new segments (and their planes).
 
     The blobs are of the ``allowed`` unlabelled pixels; ``free_idx``, when given, are
     the flat indices (ascending) of the unlabelled valid pixels, and ``allowed`` is then
     the mask that excludes some of them (the depth jumps; None: none excluded), read
-    only there.
+    only there.  ``inplace`` writes the new segments into ``seg`` (C-contiguous)
+    instead of a copy.
     """
     h, w = seg.shape
     if free_idx is None:
@@ -982,6 +1001,16 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p, free_idx=Non
         if len(idx) == 0:
             return seg, nseg, []
         ys, xs = idx // w, idx % w
+        # single free pixels (no free one of their 8 neighbours) are blobs of one pixel,
+        # never big enough: left out, they do not stretch the box over the image (the
+        # other blobs keep their order: Grana's numbering follows their first 2 x 2
+        # block, and a pixel alone shares no block with another blob)
+        lone = _lone_pixels(ys, xs)
+        if lone.any():
+            keep = ~lone
+            idx, ys, xs = idx[keep], ys[keep], xs[keep]
+            if len(idx) == 0:
+                return seg, nseg, []
         y0, x0 = int(ys[0]), int(xs.min())
         box = (y0 - y0 % 2, int(ys[-1]) + 1, x0 - x0 % 2, int(xs.max()) + 1)
     # The blobs on the box of the free pixels, its corner at even coordinates: Grana's
@@ -1018,7 +1047,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p, free_idx=Non
     keep = l2 >= 0
     idx, l2 = idx[keep], l2[keep]
     cnt, s1, s2 = _moments(l2, tuple(c[idx] for c in chans), len(big))
-    out = seg.reshape(-1).copy()
+    out = seg.reshape(-1) if inplace else seg.reshape(-1).copy()
     new_planes = []
     relabel = np.full(len(big), -1, np.int64)
     for j in range(len(big)):

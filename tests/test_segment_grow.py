@@ -317,3 +317,41 @@ def test_maybe_parallel_leaves_out_only_pairs_that_fail_coplanar():
                       rms_m=0.001)
         assert float(np.clip(pl.normal @ other.normal, -1, 1)) < cosb
         assert not sm._coplanar(pl, other, deg, 525.0, sm.KINECT_V1_NOISE, p)
+
+
+def test_lone_pixels_are_the_one_pixel_blobs():
+    """_lone_pixels marks exactly the 8-connected blobs of one pixel."""
+    rng = np.random.default_rng(3)
+    m = rng.random((90, 130)) < 0.06
+    m[40:44, 50:60] = True
+    ys, xs = np.nonzero(m)
+    lone = sm._lone_pixels(ys.astype(np.int64), xs.astype(np.int64))
+    n, lab, st, _ = _cc_stats(m.view(np.uint8), 8)
+    want = st[lab[ys, xs], cv2.CC_STAT_AREA] == 1
+    assert np.array_equal(lone, want) and want.sum() > 100 and (~want).sum() > 100
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_inplace_growth_and_leftovers_equal_the_copies(seed):
+    """inplace=True writes the copies' results into the input; inplace=False leaves it."""
+    seg, valid, jump, chans, normals = _leftover_case(seed)
+    p = SegmentParams()
+    noise = sm.KINECT_V1_NOISE
+    free_idx = np.flatnonzero(valid & (seg < 0))
+    before = seg.copy()
+    want = sm._leftovers(seg, 2, ~jump, normals, chans, 525.0, noise, p, free_idx=free_idx)
+    assert np.array_equal(seg, before)
+    work = seg.copy()
+    got = sm._leftovers(work, 2, ~jump, normals, chans, 525.0, noise, p, free_idx=free_idx,
+                        inplace=True)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(work, want[0])
+    cloud = np.stack([c.reshape(seg.shape) for c in chans], -1)
+    z = cloud[..., 2]
+    planes = sm._planes_from(*sm._moments(want[0].reshape(-1), chans, want[1]),
+                             range(want[1]))
+    seg2 = want[0].copy()
+    grown = sm._grow(seg2, planes, cloud, z, valid, 525.0, noise, p.grow_sigma, 15, normals)
+    assert np.array_equal(seg2, want[0]) and np.count_nonzero(grown != seg2) > 0
+    got = sm._grow(seg2, planes, cloud, z, valid, 525.0, noise, p.grow_sigma, 15, normals,
+                   inplace=True)
+    assert np.array_equal(got, grown) and np.array_equal(seg2, grown)
