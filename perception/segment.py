@@ -285,33 +285,15 @@ def _label_index(labels: np.ndarray, k: int):
     return order, starts
 
 
-def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int, runs=None):
-    """Count and float64 sum of ``weights`` per label 0..k-1 (labels < 0 ignored).
-
-    Sums per run of equal labels (``np.add.reduceat``), then per label: see
-    :func:`_moments` for why this beats ``np.bincount`` on label images.  ``runs``
-    are :func:`_label_runs` of the labels when the caller has them.
-    """
-    lab = np.asarray(labels_flat)
-    if len(lab) == 0 or k == 0:
-        return np.zeros(k, np.int64), np.zeros(k)
-    starts, run_lab, run_len = _label_runs(lab) if runs is None else runs
-    run_sum = np.add.reduceat(np.asarray(weights, np.float64), starts)
-    mine = run_lab >= 0
-    rl = run_lab[mine]
-    cnt = np.bincount(rl, run_len[mine], minlength=k)[:k].astype(np.int64)
-    return cnt, np.bincount(rl, run_sum[mine], minlength=k)[:k]
-
-
 def _kept_components(runs, z_flat: np.ndarray, ncc: int, face_px: float, finite: bool):
     """Which components 1..ncc-1 hold at least ``max(0.5 (face_px / zmean)^2, 12)`` pixels.
 
     ``zmean`` is a component's mean depth (metres, clipped below at 0.1), ``face_px``
     the smallest face's side at 1 m in pixels.  The count alone decides outside
     [12, 0.5 (face_px / 0.1)^2): the bound is at most that (the same operations on the
-    clip), so only the components in between need their depths; their sums are the
-    run-by-run sums of :func:`_label_sums` (the same runs, in the same order), of their
-    runs' pixels alone.  ``finite`` says that no component pixel has a NaN depth (a
+    clip), so only the components in between need their depths; their sums are taken
+    run by run (``np.add.reduceat``'s sums over the same runs, in the same order), of
+    their runs' pixels alone.  ``finite`` says that no component pixel has a NaN depth (a
     NaN mean fails the test: with ``finite`` False every mean is taken).
 
     Parameters

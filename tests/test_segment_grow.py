@@ -14,6 +14,7 @@ import pytest
 from perception import segment as sm
 from perception.edges import _cc_stats
 from perception.segment import SegmentParams
+from tests._reference import _label_sums
 
 
 def _blob_labels(rng, shape, k, missing=0.15, sigma=2.0):
@@ -241,7 +242,7 @@ def test_cc_labels_number_blobs_as_cc_stats(seed):
 
 def _kept_before(cc, z, ncc, face_px):
     """The components' keep test as it was: every component's mean depth by _label_sums."""
-    cnt, zsum = sm._label_sums(cc.reshape(-1), z.reshape(-1), ncc)
+    cnt, zsum = _label_sums(cc.reshape(-1), z.reshape(-1), ncc)
     cnt, zsum = cnt[1:], zsum[1:]
     with np.errstate(invalid="ignore", divide="ignore"):
         zmean = zsum / np.maximum(cnt, 1)

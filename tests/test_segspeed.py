@@ -17,9 +17,10 @@ from perception.edges import (DIRECTIONS, _cc_stats, depth_edges, edge_score, la
                               normal_edges, remove_specks)
 from perception.normals import (_normals_channels, depth_jump_threshold_m, effective_sigma_m,
                                 estimate_normals)
-from perception.segment import _label_index, _label_sums, _moments, segment_depth
+from perception.segment import _label_index, _moments, segment_depth
 from perception.sensor import KINECT_V1_NOISE, quantisation_step_m
 from perception.synth import SynthObject, random_scene, render_scene
+from tests._reference import _label_sums
 
 
 def _blob_labels(rng, shape, k, missing=0.15, sigma=2.0):
