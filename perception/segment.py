@@ -851,7 +851,8 @@ def _join_tiles(tid, y0, y1, x0, x1, area, shape, reach: int) -> list:
     Returns
     -------
     list of (y0, y1, x0, x1)
-        Disjoint boxes holding all the free pixels, ordered by their first tile.
+        Boxes holding every free pixel in exactly one box, ordered by their first tile
+        (two joined groups' boxes may overlap, but only over tiles without free pixels).
     """
     boxes = list(zip(y0.tolist(), y1.tolist(), x0.tolist(), x1.tolist()))
     if len(boxes) < 2:
@@ -897,9 +898,9 @@ def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
     Each box of a tile's free pixels is transformed on its crop with ``reach`` pixels
     of margin, the same margin :func:`_nearest_segment` gives the box of all free
     pixels: a pixel within ``max_px`` of a labelled pixel has the same distance and
-    label on any crop that holds its ``reach`` neighbourhood (see there).  Each tile
-    reads its own free pixels only; the tiles are disjoint, so the pixels are sorted
-    back into raster order.  ``unl`` is the unlabelled mask (``seg < 0``) or None to
+    label on any crop that holds its ``reach`` neighbourhood (see there).  Each box
+    reads its own free pixels only; every free pixel is in exactly one box, so the
+    pixels are sorted back into raster order (each once).  ``unl`` is the unlabelled mask (``seg < 0``) or None to
     take it per crop.
     """
     h, w = seg.shape

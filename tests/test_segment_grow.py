@@ -130,7 +130,7 @@ def test_joined_tiles_give_the_whole_image_answer(seed):
     cover = np.zeros((h, w), np.int32)
     for y0, y1, x0, x1 in tiles:
         cover[y0:y1, x0:x1] += 1
-    assert cover.max() == 1                               # disjoint
+    assert cover[free].max() == 1                         # no free pixel read twice
     assert np.all(cover[free] == 1)                       # every free pixel in one box
     n_tiles = len(np.unique((np.nonzero(free)[0] // sm._GROW_TILE) * 100
                             + np.nonzero(free)[1] // sm._GROW_TILE))
@@ -164,8 +164,38 @@ def test_join_tiles_keeps_boxes_that_would_cover_another_group():
     cover = np.zeros((h, w), np.int32)
     for y0, y1, x0, x1 in tiles:
         cover[y0:y1, x0:x1] += 1
-    assert cover.max() == 1 and np.all(cover[free] == 1)
+    assert cover[free].max() == 1 and np.all(cover[free] == 1)
     assert (3 * t + 40, 3 * t + 41, 3 * t + 40, 3 * t + 41) in tiles
+
+
+def test_joined_boxes_overlap_only_where_no_pixel_is_free():
+    """Two joined groups' boxes may overlap over a tile without free pixels: every free
+    pixel is still in exactly one box, and the crops give the whole image's answer."""
+    t = sm._GROW_TILE
+    h = w = 6 * t
+    free = np.zeros((h, w), bool)
+    def frame(ty, tx):                  # a tile's border of free pixels (its box: the tile)
+        y0, x0 = ty * t, tx * t
+        free[y0, x0:x0 + t] = free[y0 + t - 1, x0:x0 + t] = True
+        free[y0:y0 + t, x0] = free[y0:y0 + t, x0 + t - 1] = True
+    for tile in [(0, 0), (0, 1), (0, 2), (1, 0), (2, 0)] + [(2, 3), (3, 3), (3, 2)]:
+        frame(*tile)                    # an L of five tiles and an L of three: tile (2, 2) empty
+    reach = 19
+    tiles = sm._free_tiles(free, reach, 10 ** 8)
+    assert tiles == [(0, 3 * t, 0, 3 * t), (2 * t, 4 * t, 2 * t, 4 * t)]
+    cover = np.zeros((h, w), np.int32)
+    for y0, y1, x0, x1 in tiles:
+        cover[y0:y1, x0:x1] += 1
+    assert cover.max() == 2                               # the boxes overlap (tile (2, 2))
+    assert cover[free].max() == 1 and np.all(cover[free] == 1)
+    seg = np.zeros((h, w), np.int32)
+    seg[free] = -1
+    seg[::7, ::5] = np.where(free[::7, ::5], -1, 1)       # two segments off the frames
+    valid = np.ones((h, w), bool)
+    want = _nearest_whole_image(seg, valid, 15)
+    got = sm._nearest_in_tiles(seg, None, free, tiles, reach, 15)
+    assert len(want[0]) > 0 and len(np.unique(got[0])) == len(got[0])
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
 
 
 @pytest.mark.parametrize("seed", range(4))
