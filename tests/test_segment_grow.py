@@ -14,17 +14,7 @@ import pytest
 from perception import segment as sm
 from perception.edges import _cc_stats
 from perception.segment import SegmentParams
-from tests._reference import _label_sums
-
-
-def _blob_labels(rng, shape, k, missing=0.15, sigma=2.0):
-    """Label image with runs and blobs (smoothed noise, argmax), -1 on a fraction."""
-    f = np.stack([cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), sigma)
-                  for _ in range(k)])
-    lab = np.argmax(f, axis=0).astype(np.int32)
-    hole = cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), sigma)
-    lab[hole < np.quantile(hole, missing)] = -1
-    return lab
+from tests._reference import _blob_labels, _label_sums, _nearest_whole_image
 
 
 def _moments_nine_rows(labels_flat, chans, k, step=1, chunk=sm._MOMENT_CHUNK):
@@ -89,18 +79,6 @@ def test_moments_per_row_equal_the_nine_row_block(seed, step):
     assert np.allclose(got[1][:, 2], np.bincount(lf, pts[:, 2], minlength=k), rtol=1e-12)
     assert np.allclose(got[2][:, 0, 2], np.bincount(lf, pts[:, 0] * pts[:, 2], minlength=k),
                        rtol=1e-9, atol=1e-9)
-
-
-def _nearest_whole_image(seg, valid, max_px):
-    """_nearest_segment's definition: one distance transform over the whole image."""
-    unl = seg < 0
-    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
-                                                labelType=cv2.DIST_LABEL_PIXEL)
-    ci = np.flatnonzero(valid & unl & (dist <= max_px))
-    seg_of_zero = seg[~unl]
-    if len(ci) == 0 or len(seg_of_zero) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
-    return ci, seg_of_zero[lab.reshape(-1)[ci] - 1]
 
 
 def _touching_bands(rng, h, w, n_bands):

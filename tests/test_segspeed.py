@@ -20,17 +20,7 @@ from perception.normals import (_normals_channels, depth_jump_threshold_m, effec
 from perception.segment import _label_index, _moments, segment_depth
 from perception.sensor import KINECT_V1_NOISE, quantisation_step_m
 from perception.synth import SynthObject, random_scene, render_scene
-from tests._reference import _label_sums
-
-
-def _blob_labels(rng, shape, k, missing=0.15, sigma=2.0):
-    """Label image with runs and blobs (smoothed noise, argmax), -1 on a fraction."""
-    f = np.stack([cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), sigma)
-                  for _ in range(k)])
-    lab = np.argmax(f, axis=0).astype(np.int32)
-    hole = cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), sigma)
-    lab[hole < np.quantile(hole, missing)] = -1
-    return lab
+from tests._reference import _blob_labels, _label_sums, _nearest_whole_image
 
 
 def _unit_normals(rng, shape, missing=0.1):
@@ -753,18 +743,6 @@ def test_choice3_equals_generator_choice(n):
         got = _choice3(r2, n, 40)
         assert np.array_equal(got, want)
         assert r1.bit_generator.state == r2.bit_generator.state   # the same draws were used
-
-
-def _nearest_whole_image(seg, valid, max_px):
-    """_nearest_segment's definition: one distance transform over the whole image."""
-    unl = seg < 0
-    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
-                                                labelType=cv2.DIST_LABEL_PIXEL)
-    ci = np.flatnonzero(valid & unl & (dist <= max_px))
-    seg_of_zero = seg[~unl]
-    if len(ci) == 0 or len(seg_of_zero) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
-    return ci, seg_of_zero[lab.reshape(-1)[ci] - 1]
 
 
 @pytest.mark.parametrize("seed", range(6))
