@@ -285,34 +285,41 @@ def _label_index(labels: np.ndarray, k: int):
     return order, starts
 
 
-def _kept_components(runs, z_flat: np.ndarray, ncc: int, face_px: float, finite: bool):
+def _kept_components(runs, z_flat: np.ndarray, ncc: int, face_px: float,
+                     seed_depths_finite: bool):
     """Which components 1..ncc-1 hold at least ``max(0.5 (face_px / zmean)^2, 12)`` pixels.
 
-    ``zmean`` is a component's mean depth (metres, clipped below at 0.1), ``face_px``
-    the smallest face's side at 1 m in pixels.  The count alone decides outside
-    [12, 0.5 (face_px / 0.1)^2): the bound is at most that (the same operations on the
-    clip), so only the components in between need their depths; their sums are taken
-    run by run (``np.add.reduceat``'s sums over the same runs, in the same order), of
-    their runs' pixels alone.  ``finite`` says that no component pixel has a NaN depth (a
-    NaN mean fails the test: with ``finite`` False every mean is taken).
+    ``zmean`` is a component's mean depth (metres, clipped below at 0.1).  The count
+    alone decides outside [12, 0.5 (face_px / 0.1)^2): the bound is at most that (the
+    same operations on the clip), so only the components in between need their depths;
+    their sums are taken run by run (``np.add.reduceat``'s sums over the same runs, in
+    the same order), of their runs' pixels alone.  A NaN mean fails the test, so when
+    some component pixel may lack a depth (``seed_depths_finite`` False) every mean is
+    taken.
 
     Parameters
     ----------
-    runs : tuple
-        :func:`_label_runs` of the component labels (0 = background).
+    runs : tuple of ndarray
+        :func:`_label_runs` of the flat component labels (0 = background): first
+        index, label (int64) and length of each run.
     z_flat : ndarray (H * W,) float32
+        Depth of every pixel, metres (NaN where missing).
     ncc : int
+        Number of component labels, background included (``connectedComponents``').
     face_px : float
-    finite : bool
+        Side of the smallest face, pixels at 1 m depth (``min_face_m * focal``).
+    seed_depths_finite : bool
+        True when no component pixel has a NaN depth (the counts may then decide alone).
 
     Returns
     -------
     ndarray (ncc - 1,) bool
+        Kept, per component 1..ncc-1.
     """
     starts, run_lab, run_len = runs
     cnt = np.bincount(run_lab, run_len, minlength=ncc)[:ncc].astype(np.int64)[1:]
     top = max((face_px / 0.1) ** 2 * 0.5, 12.0)
-    if finite:
+    if seed_depths_finite:
         keep = cnt >= top
         need = (cnt >= 12.0) & ~keep
     else:
@@ -824,7 +831,9 @@ def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5,
 
 
 #: Pixels of distance transform that cost as much as one more crop in
-#: :func:`_nearest_in_tiles` (its per-crop calls, ~40 us, at ~6.5 ns per pixel).
+#: :func:`_nearest_in_tiles` (its fixed per-crop work: the slices, the transform's set-up
+#: and the gathers): :func:`_join_tiles` weighs a crop as its pixels plus this, so that a
+#: group of small tiles is joined when one box is cheaper than their separate calls.
 _CROP_COST_PX = 6000
 
 
@@ -1136,7 +1145,8 @@ def _ransac_best(pts, rest, cand, tol, rng, trials):
     if counts[t] <= 0:
         return None, 0
     # the winner's inliers exactly as a one-trial-at-a-time loop computes them (np.cross's
-    # products and differences written out: the same bits, without its 40 us of set-up)
+    # products and differences written out: the same bits, without its argument checks
+    # and broadcasting set-up, which outweigh three products on one vector)
     ut, vt = u[t], v[t]
     nt = np.array([ut[1] * vt[2] - ut[2] * vt[1], ut[2] * vt[0] - ut[0] * vt[2],
                    ut[0] * vt[1] - ut[1] * vt[0]])
