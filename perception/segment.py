@@ -573,19 +573,18 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # labels some of them): no step finds them again by a pass over the image
     free_idx = np.flatnonzero(valid & (seg < 0))
     seeds_seg = seg
-    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals,
-                free_idx=free_idx)
+    seg = _grow(seg, planes, cloud, focal, noise, p.grow_sigma, grow_px, normals, free_idx)
     free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
     # normals are all edge band) that a plane explains become segments of their own.
     # (Once growth has made a new image, the steps below write into it.)
     e_jump = remove_specks(e_depth, speck_px)
     seg, nseg, new_planes = _leftovers(seg, nseg, ~e_jump, normals, chans, focal, noise, p,
-                                       free_idx=free_idx, inplace=seg is not seeds_seg)
+                                       free_idx, inplace=seg is not seeds_seg)
     free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     planes = list(planes) + new_planes
-    seg = _grow(seg, planes, cloud, z, valid, focal, noise, p.grow_sigma, grow_px, normals,
-                free_idx=free_idx, inplace=seg is not seeds_seg)
+    seg = _grow(seg, planes, cloud, focal, noise, p.grow_sigma, grow_px, normals, free_idx,
+                inplace=seg is not seeds_seg)
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
     planes = _planes_from(cnt, s1, s2, range(nseg))
     lap("grow")
@@ -682,16 +681,16 @@ def _blank_maps(h, w, keep_keys=None) -> dict:
 
 
 # ============================================================================ growth
-def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, normals=None,
-          free_idx=None, inplace: bool = False):
+def _grow(seg, planes, cloud, focal, noise, grow_sigma, grow_px, normals, free_idx,
+          inplace: bool = False):
     """Give unlabelled valid pixels near a segment to it when they lie on its plane.
 
-    ``free_idx``, when given, are the flat indices (ascending) of the unlabelled valid
-    pixels (see :func:`_nearest_segment`); ``inplace`` writes the grown pixels into
-    ``seg`` (C-contiguous) instead of a copy.
+    ``free_idx`` are the flat indices (ascending) of the unlabelled valid pixels (see
+    :func:`_nearest_segment`); ``normals`` (H, W, 3) or None (no normal test);
+    ``inplace`` writes the grown pixels into ``seg`` (C-contiguous) instead of a copy.
     """
     h, w = seg.shape
-    ci, near = _nearest_segment(seg, valid, grow_px, free_idx=free_idx)
+    ci, near = _nearest_segment(seg, grow_px, free_idx)
     if len(ci) == 0:
         return seg
     nrm = np.array([pl.normal if pl is not None else (np.nan,) * 3 for pl in planes])
@@ -714,7 +713,7 @@ def _grow(seg, planes, cloud, z, valid, focal, noise, grow_sigma, grow_px, norma
     return out.reshape(h, w)
 
 
-def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float, free_idx=None):
+def _nearest_segment(seg: np.ndarray, max_px: float, free_idx: np.ndarray):
     """Unlabelled valid pixels within ``max_px`` of a segment, and that segment.
 
     The nearest labelled pixel is OpenCV's (``distanceTransformWithLabels``, L2 3x3
@@ -725,8 +724,9 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float, free_idx
     every pixel within that length of a labelled pixel the same distance and label as
     on the whole image (the box's edge is as far as the image's).
 
-    ``free_idx``, when given, are the flat indices (ascending) of the unlabelled valid
-    pixels (``valid`` is then not read): no pass over the image finds them again.
+    ``free_idx`` are the flat indices (ascending) of the unlabelled valid pixels (the
+    caller's list, kept from the previous step): their mask, box and coordinates come
+    without a pass over the image; the unlabelled pixels are taken per crop.
 
     Returns
     -------
@@ -736,31 +736,19 @@ def _nearest_segment(seg: np.ndarray, valid: np.ndarray, max_px: float, free_idx
         The segment of each one's nearest labelled pixel.
     """
     h, w = seg.shape
-    if free_idx is None:
-        unl = seg < 0
-        free = valid & unl
-        box = _valid_box(free)
-        yx = None
-    else:
-        # the free pixels as a list (the caller's, kept from the previous step): their
-        # mask, box and coordinates without a pass over the image; the unlabelled
-        # pixels are taken per crop
-        unl = None
-        if len(free_idx) == 0:
-            return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
-        free = np.zeros(h * w, bool)
-        free[free_idx] = True
-        free = free.reshape(h, w)
-        yx = (free_idx // w, free_idx % w)
-        box = (int(yx[0][0]), int(yx[0][-1]) + 1, int(yx[1].min()), int(yx[1].max()) + 1)
-    if box is None:
+    if len(free_idx) == 0:
         return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    free = np.zeros(h * w, bool)
+    free[free_idx] = True
+    free = free.reshape(h, w)
+    yx = (free_idx // w, free_idx % w)
+    box = (int(yx[0][0]), int(yx[0][-1]) + 1, int(yx[1].min()), int(yx[1].max()) + 1)
     reach = int(np.ceil(max_px / 0.955)) + 3
     y0, y1 = max(box[0] - reach, 0), min(box[1] + reach, h)
     x0, x1 = max(box[2] - reach, 0), min(box[3] + reach, w)
     # sparse free pixels: one transform per tile of them; dense: one over their box
-    tiles = _free_tiles(free, reach, (y1 - y0) * (x1 - x0), yx=yx) or [box]
-    return _nearest_in_tiles(seg, unl, free, tiles, reach, max_px)
+    tiles = _free_tiles((h, w), yx, reach, (y1 - y0) * (x1 - x0)) or [box]
+    return _nearest_in_tiles(seg, free, tiles, reach, max_px)
 
 
 #: Tile side of :func:`_free_tiles`, pixels.
@@ -770,7 +758,7 @@ _GROW_TILE = 64
 _SPARSE_FREE = 0.02
 
 
-def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5, yx=None):
+def _free_tiles(shape, yx, reach: int, box_area: int, share: float = 0.5):
     """Boxes of the free pixels per tile, when their crops cost well under the whole box.
 
     The image is cut into ``_GROW_TILE`` square tiles; each tile holding free pixels
@@ -781,36 +769,28 @@ def _free_tiles(free: np.ndarray, reach: int, box_area: int, share: float = 0.5,
 
     Parameters
     ----------
-    free : ndarray (H, W) bool
+    shape : (H, W)
+        The image's.
+    yx : tuple of ndarray (N,) int64
+        The free pixels' rows and columns, in raster order.
     reach : int
         Margin of every crop, pixels.
     box_area : int
         Pixels of the single crop, for the comparison.
     share : float
-    yx : tuple of ndarray or None
-        The free pixels' rows and columns in raster order, when known.
 
     Returns
     -------
     list of (y0, y1, x0, x1) or None
     """
-    h, w = free.shape
+    h, w = shape
     t = _GROW_TILE
     nh, nw = -(-h // t), -(-w // t)
+    y, x = yx
     # free pixels over 2 % of the box (edge bands all over the first growth pass): dense,
-    # one transform; the count costs a fraction of the tiles' test
-    n_free = cv2.countNonZero(free.view(np.uint8)) if yx is None else len(yx[0])
-    if min(h, w) < 2 or n_free > _SPARSE_FREE * box_area:
+    # one transform
+    if min(h, w) < 2 or len(y) == 0 or len(y) > _SPARSE_FREE * box_area:
         return None
-    if yx is None:
-        pts = cv2.findNonZero(free.view(np.uint8))
-        if pts is None:
-            return None
-        x, y = pts.reshape(-1, 2).T.astype(np.int64)
-    else:
-        y, x = yx
-        if len(y) == 0:
-            return None
     tid = (y // t) * nw + x // t
     order = np.argsort(tid, kind="stable")
     tid = tid[order]
@@ -900,7 +880,7 @@ def _join_tiles(tid, y0, y1, x0, x1, area, shape, reach: int) -> list:
     return out
 
 
-def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
+def _nearest_in_tiles(seg, free, tiles, reach: int, max_px: float):
     """:func:`_nearest_segment` by one distance transform per tile box of :func:`_free_tiles`
     (or, for dense free pixels, per the one box of them all).
 
@@ -908,16 +888,16 @@ def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
     of margin, the same margin :func:`_nearest_segment` gives the box of all free
     pixels: a pixel within ``max_px`` of a labelled pixel has the same distance and
     label on any crop that holds its ``reach`` neighbourhood (see there).  Each box
-    reads its own free pixels only; every free pixel is in exactly one box, so the
-    pixels are sorted back into raster order (each once).  ``unl`` is the unlabelled mask (``seg < 0``) or None to
-    take it per crop.
+    reads its own free pixels only (``free``, the mask of the unlabelled valid pixels);
+    every free pixel is in exactly one box, so the pixels are sorted back into raster
+    order (each once).  The unlabelled pixels are taken per crop.
     """
     h, w = seg.shape
     ci_l, near_l = [], []
     for ty0, ty1, tx0, tx1 in tiles:
         y0, y1 = max(ty0 - reach, 0), min(ty1 + reach, h)
         x0, x1 = max(tx0 - reach, 0), min(tx1 + reach, w)
-        u = seg[y0:y1, x0:x1] < 0 if unl is None else np.ascontiguousarray(unl[y0:y1, x0:x1])
+        u = seg[y0:y1, x0:x1] < 0                 # the unlabelled pixels of the crop
         seg_of_zero = seg[y0:y1, x0:x1][~u]
         if len(seg_of_zero) == 0:
             continue              # no labelled pixel within reach of the tile's pixels
@@ -942,14 +922,6 @@ def _nearest_in_tiles(seg, unl, free, tiles, reach: int, max_px: float):
     return ci[order], near[order]
 
 
-def _even_box(mask: np.ndarray):
-    """:func:`_valid_box` of ``mask`` with its first row and column rounded down to even."""
-    box = _valid_box(mask)
-    if box is None:
-        return None
-    return box[0] - box[0] % 2, box[1], box[2] - box[2] % 2, box[3]
-
-
 def _cc_labels(mask_u8: np.ndarray):
     """Count and int32 labels of the 8-connected blobs of ``mask_u8``, as :func:`_cc_stats`
     numbers them (Grana's algorithm when OpenCV has it), without the statistics."""
@@ -972,68 +944,68 @@ def _lone_pixels(ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
     return lone
 
 
-def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p, free_idx=None,
+def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p, free_idx,
                inplace: bool = False):
     """Add planar connected blobs of unlabelled pixels as new segments (and their planes).
 
-    The blobs are of the ``allowed`` unlabelled pixels; ``free_idx``, when given, are
-    the flat indices (ascending) of the unlabelled valid pixels, and ``allowed`` is then
-    the mask that excludes some of them (the depth jumps; None: none excluded), read
-    only there.  ``inplace`` writes the new segments into ``seg`` (C-contiguous)
-    instead of a copy.
+    The blobs (8-connected) are of the unlabelled valid pixels ``free_idx`` (flat
+    indices, ascending) that ``allowed`` admits (a mask that excludes some of them, the
+    depth jumps; None: none excluded), read only there.  ``inplace`` writes the new
+    segments into ``seg`` (C-contiguous) instead of a copy.  See :func:`_blob_segments`.
     """
     h, w = seg.shape
-    if free_idx is None:
-        free = allowed & (seg < 0)
-        box = _even_box(free)
-        if box is None:
-            return seg, nseg, []
-    else:
-        idx = free_idx if allowed is None else free_idx[allowed.reshape(-1)[free_idx]]
+    idx = free_idx if allowed is None else free_idx[allowed.reshape(-1)[free_idx]]
+    if len(idx) == 0:
+        return seg, nseg, []
+    ys, xs = idx // w, idx % w
+    # single free pixels (no free one of their 8 neighbours) are blobs of one pixel,
+    # never big enough: left out, they do not stretch the box over the image (the
+    # other blobs keep their order: Grana's numbering follows their first 2 x 2
+    # block, and a pixel alone shares no block with another blob)
+    lone = _lone_pixels(ys, xs)
+    if lone.any():
+        keep = ~lone
+        idx, ys, xs = idx[keep], ys[keep], xs[keep]
         if len(idx) == 0:
             return seg, nseg, []
-        ys, xs = idx // w, idx % w
-        # single free pixels (no free one of their 8 neighbours) are blobs of one pixel,
-        # never big enough: left out, they do not stretch the box over the image (the
-        # other blobs keep their order: Grana's numbering follows their first 2 x 2
-        # block, and a pixel alone shares no block with another blob)
-        lone = _lone_pixels(ys, xs)
-        if lone.any():
-            keep = ~lone
-            idx, ys, xs = idx[keep], ys[keep], xs[keep]
-            if len(idx) == 0:
-                return seg, nseg, []
-        y0, x0 = int(ys[0]), int(xs.min())
-        box = (y0 - y0 % 2, int(ys[-1]) + 1, x0 - x0 % 2, int(xs.max()) + 1)
     # The blobs on the box of the free pixels, its corner at even coordinates: Grana's
     # labelling scans 2 x 2 blocks, and on the same block grid the blocks outside the box
     # hold no pixel, so the blobs are numbered as on the whole image.
-    y0, y1, x0, x1 = box
+    y0, x0 = int(ys[0]), int(xs.min())
+    y0, y1, x0, x1 = y0 - y0 % 2, int(ys[-1]) + 1, x0 - x0 % 2, int(xs.max()) + 1
     bw = x1 - x0
-    if free_idx is None:
-        sub = np.ascontiguousarray(free[y0:y1, x0:x1])
-        # the blobs' pixels (raster order), found once
-        loc = np.flatnonzero(sub)            # raster order (bool: 2x faster than uint8)
-        idx = loc if (bw, y0) == (w, 0) else (loc // bw + y0) * w + (loc % bw + x0)
-    else:
-        loc = (ys - y0) * bw + (xs - x0)     # ascending: the box's raster order
-        sub = np.zeros((y1 - y0) * bw, bool)
-        sub[loc] = True
-        sub = sub.reshape(y1 - y0, bw)
-    n, lab = _cc_labels(sub.view(np.uint8))
+    loc = (ys - y0) * bw + (xs - x0)         # ascending: the box's raster order
+    sub = np.zeros((y1 - y0) * bw, bool)
+    sub[loc] = True
+    n, lab = _cc_labels(sub.reshape(y1 - y0, bw).view(np.uint8))
     if n <= 1:
         return seg, nseg, []
     labf = lab.reshape(-1)[loc] - 1          # blob index 0..n-2 of each pixel
+    return _blob_segments(seg, nseg, idx, labf, n - 1, chans, focal, noise, p, inplace)
+
+
+def _blob_segments(seg, nseg, idx, labf, n_blobs: int, chans, focal, noise, p,
+                   inplace: bool = False):
+    """The segments and planes of :func:`_leftovers` from its blobs.
+
+    ``idx`` are the blobs' pixels (flat indices, ascending), ``labf`` their blob
+    (0..n_blobs-1, in the order in which Grana's labelling of the whole image numbers
+    them: the order of the new segments and of the RANSAC draws).  A blob of a smallest
+    face's pixels at its mean depth that one plane explains (not curved) becomes a
+    segment; each other big blob gives up to three planes by RANSAC (seeded by
+    ``p.seed``).
+    """
+    h, w = seg.shape
     # the areas by one count over the blobs' pixels (OpenCV's statistics pass over the
     # box costs 4x the labelling)
-    area = np.bincount(labf, minlength=n - 1)
-    zs = np.bincount(labf, chans[2][idx], minlength=n - 1)
+    area = np.bincount(labf, minlength=n_blobs)
+    zs = np.bincount(labf, chans[2][idx], minlength=n_blobs)
     zmean = zs / np.maximum(area, 1)
     min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
     big = np.flatnonzero(area >= min_px)
     if len(big) == 0:
         return seg, nseg, []
-    sub = np.full(n - 1, -1, np.int64)
+    sub = np.full(n_blobs, -1, np.int64)
     sub[big] = np.arange(len(big))
     l2 = sub[labf]
     keep = l2 >= 0

@@ -48,3 +48,32 @@ def _nearest_whole_image(seg, valid, max_px):
     if len(ci) == 0 or len(seg_of_zero) == 0:
         return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
     return ci, seg_of_zero[lab.reshape(-1)[ci] - 1]
+
+
+def _even_box(mask: np.ndarray):
+    """The bounding box (y0, y1, x0, x1) of ``mask`` with its first row and column rounded
+    down to even (the box on which Grana's 2 x 2 blocks fall as on the whole image), or
+    None for an empty mask."""
+    ys, xs = np.nonzero(mask)
+    if len(ys) == 0:
+        return None
+    y0, x0 = int(ys.min()), int(xs.min())
+    return y0 - y0 % 2, int(ys.max()) + 1, x0 - x0 % 2, int(xs.max()) + 1
+
+
+def _free_yx(free: np.ndarray):
+    """Rows and columns (int64, raster order) of the True pixels of ``free``."""
+    idx = np.flatnonzero(free)
+    return idx // free.shape[1], idx % free.shape[1]
+
+
+def _leftovers_whole_image(seg, nseg, allowed, chans, focal, noise, p):
+    """_leftovers' definition from masks: the blobs of the ``allowed`` unlabelled pixels
+    labelled on the whole image (Grana's numbering, one-pixel blobs included)."""
+    free = np.ascontiguousarray(allowed & (seg < 0))
+    n, lab = sm._cc_labels(free.view(np.uint8))
+    if n <= 1:
+        return seg, nseg, []
+    idx = np.flatnonzero(free)
+    return sm._blob_segments(seg, nseg, idx, lab.reshape(-1)[idx] - 1, n - 1, chans, focal,
+                             noise, p)

@@ -14,7 +14,8 @@ import pytest
 from perception import segment as sm
 from perception.edges import _cc_stats
 from perception.segment import SegmentParams
-from tests._reference import _blob_labels, _label_sums, _nearest_whole_image
+from tests._reference import (_blob_labels, _free_yx, _label_sums, _leftovers_whole_image,
+                             _nearest_whole_image)
 
 
 def _moments_nine_rows(labels_flat, chans, k, step=1, chunk=sm._MOMENT_CHUNK):
@@ -103,7 +104,7 @@ def test_joined_tiles_give_the_whole_image_answer(seed):
     seg, valid = _touching_bands(rng, h, w, 3 + seed)
     free = valid & (seg < 0)
     reach = int(np.ceil(15 / 0.955)) + 3
-    tiles = sm._free_tiles(free, reach, h * w)
+    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, h * w)
     assert tiles is not None
     cover = np.zeros((h, w), np.int32)
     for y0, y1, x0, x1 in tiles:
@@ -114,9 +115,9 @@ def test_joined_tiles_give_the_whole_image_answer(seed):
                             + np.nonzero(free)[1] // sm._GROW_TILE))
     joined = len(tiles) < n_tiles
     want = _nearest_whole_image(seg, valid, 15)
-    got = sm._nearest_segment(seg, valid, 15)
+    got = sm._nearest_segment(seg, 15, np.flatnonzero(free))
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
-    got = sm._nearest_in_tiles(seg, None, free, tiles, reach, 15)
+    got = sm._nearest_in_tiles(seg, free, tiles, reach, 15)
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
     if seed == 0:
         assert joined                                     # the joining path is the one tested
@@ -137,7 +138,7 @@ def test_join_tiles_keeps_boxes_that_would_cover_another_group():
         return (min(b[1] + reach, h) - max(b[0] - reach, 0)) * \
             (min(b[3] + reach, w) - max(b[2] - reach, 0))
     assert crop((t, 4 * t, t, 4 * t)) < 5 * crop(boxes[1]) + 4 * sm._CROP_COST_PX
-    tiles = sm._free_tiles(free, reach, 10 ** 8)       # a box area that admits tiles
+    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, 10 ** 8)   # admits tiles
     assert tiles is not None
     cover = np.zeros((h, w), np.int32)
     for y0, y1, x0, x1 in tiles:
@@ -159,7 +160,7 @@ def test_joined_boxes_overlap_only_where_no_pixel_is_free():
     for tile in [(0, 0), (0, 1), (0, 2), (1, 0), (2, 0)] + [(2, 3), (3, 3), (3, 2)]:
         frame(*tile)                    # an L of five tiles and an L of three: tile (2, 2) empty
     reach = 19
-    tiles = sm._free_tiles(free, reach, 10 ** 8)
+    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, 10 ** 8)
     assert tiles == [(0, 3 * t, 0, 3 * t), (2 * t, 4 * t, 2 * t, 4 * t)]
     cover = np.zeros((h, w), np.int32)
     for y0, y1, x0, x1 in tiles:
@@ -171,7 +172,7 @@ def test_joined_boxes_overlap_only_where_no_pixel_is_free():
     seg[::7, ::5] = np.where(free[::7, ::5], -1, 1)       # two segments off the frames
     valid = np.ones((h, w), bool)
     want = _nearest_whole_image(seg, valid, 15)
-    got = sm._nearest_in_tiles(seg, None, free, tiles, reach, 15)
+    got = sm._nearest_in_tiles(seg, free, tiles, reach, 15)
     assert len(want[0]) > 0 and len(np.unique(got[0])) == len(got[0])
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
 
@@ -186,10 +187,10 @@ def test_nearest_segment_from_the_free_list(seed):
     free_idx = np.flatnonzero(valid & (seg < 0))
     for max_px in (3.0, 15.0):
         want = _nearest_whole_image(seg, valid, max_px)
-        got = sm._nearest_segment(seg, valid, max_px, free_idx=free_idx)
+        got = sm._nearest_segment(seg, max_px, free_idx)
         assert len(want[0]) > 0
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
-    empty = sm._nearest_segment(seg, valid, 15.0, free_idx=np.zeros(0, np.int64))
+    empty = sm._nearest_segment(seg, 15.0, np.zeros(0, np.int64))
     assert len(empty[0]) == 0
 
 
@@ -221,19 +222,20 @@ def _leftover_case(seed):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_leftovers_from_the_free_list(seed):
-    """_leftovers on the list of free pixels (jumps excluded there): the same segments."""
+    """_leftovers on the list of free pixels (jumps excluded there, one-pixel blobs left
+    out, blobs labelled on their box): the segments of the whole image's blobs."""
     seg, valid, jump, chans, normals = _leftover_case(seed)
     p = SegmentParams()
     noise = sm.KINECT_V1_NOISE
-    want = sm._leftovers(seg, 2, valid & ~jump, normals, chans, 525.0, noise, p)
+    want = _leftovers_whole_image(seg, 2, valid & ~jump, chans, 525.0, noise, p)
     free_idx = np.flatnonzero(valid & (seg < 0))
-    got = sm._leftovers(seg, 2, ~jump, normals, chans, 525.0, noise, p, free_idx=free_idx)
+    got = sm._leftovers(seg, 2, ~jump, normals, chans, 525.0, noise, p, free_idx)
     assert want[1] > 2                                   # some blob became a segment
     assert np.array_equal(got[0], want[0]) and got[1] == want[1]
     assert all(np.array_equal(a.normal, b.normal) and a.offset_m == b.offset_m
                for a, b in zip(got[2], want[2]))
     got = sm._leftovers(seg, 2, None, normals, chans, 525.0, noise, p,
-                        free_idx=free_idx[~jump.reshape(-1)[free_idx]])
+                        free_idx[~jump.reshape(-1)[free_idx]])
     assert np.array_equal(got[0], want[0])
 
 
@@ -348,19 +350,19 @@ def test_inplace_growth_and_leftovers_equal_the_copies(seed):
     noise = sm.KINECT_V1_NOISE
     free_idx = np.flatnonzero(valid & (seg < 0))
     before = seg.copy()
-    want = sm._leftovers(seg, 2, ~jump, normals, chans, 525.0, noise, p, free_idx=free_idx)
+    want = sm._leftovers(seg, 2, ~jump, normals, chans, 525.0, noise, p, free_idx)
     assert np.array_equal(seg, before)
     work = seg.copy()
-    got = sm._leftovers(work, 2, ~jump, normals, chans, 525.0, noise, p, free_idx=free_idx,
+    got = sm._leftovers(work, 2, ~jump, normals, chans, 525.0, noise, p, free_idx,
                         inplace=True)
     assert np.array_equal(got[0], want[0]) and np.array_equal(work, want[0])
     cloud = np.stack([c.reshape(seg.shape) for c in chans], -1)
-    z = cloud[..., 2]
     planes = sm._planes_from(*sm._moments(want[0].reshape(-1), chans, want[1]),
                              range(want[1]))
     seg2 = want[0].copy()
-    grown = sm._grow(seg2, planes, cloud, z, valid, 525.0, noise, p.grow_sigma, 15, normals)
+    free2 = np.flatnonzero(valid & (seg2 < 0))
+    grown = sm._grow(seg2, planes, cloud, 525.0, noise, p.grow_sigma, 15, normals, free2)
     assert np.array_equal(seg2, want[0]) and np.count_nonzero(grown != seg2) > 0
-    got = sm._grow(seg2, planes, cloud, z, valid, 525.0, noise, p.grow_sigma, 15, normals,
+    got = sm._grow(seg2, planes, cloud, 525.0, noise, p.grow_sigma, 15, normals, free2,
                    inplace=True)
     assert np.array_equal(got, grown) and np.array_equal(seg2, grown)

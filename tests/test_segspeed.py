@@ -20,7 +20,7 @@ from perception.normals import (_normals_channels, depth_jump_threshold_m, effec
 from perception.segment import _label_index, _moments, segment_depth
 from perception.sensor import KINECT_V1_NOISE, quantisation_step_m
 from perception.synth import SynthObject, random_scene, render_scene
-from tests._reference import _blob_labels, _label_sums, _nearest_whole_image
+from tests._reference import _blob_labels, _free_yx, _label_sums, _nearest_whole_image
 
 
 def _unit_normals(rng, shape, missing=0.1):
@@ -640,10 +640,10 @@ def test_nearest_segment_on_the_free_box_equals_whole_image(seed):
                                                     labelType=cv2.DIST_LABEL_PIXEL)
         ci = np.flatnonzero((valid & unl & (dist <= max_px)).reshape(-1))
         near = seg.reshape(-1)[~unl.reshape(-1)][lab.reshape(-1)[ci] - 1]
-        got_ci, got_near = _nearest_segment(seg, valid, max_px)
+        got_ci, got_near = _nearest_segment(seg, max_px, np.flatnonzero(valid & (seg < 0)))
         assert len(ci) > 0
         assert np.array_equal(got_ci, ci) and np.array_equal(got_near, near)
-    assert len(_nearest_segment(np.zeros((8, 8), np.int32), np.ones((8, 8), bool), 5.0)[0]) == 0
+    assert len(_nearest_segment(np.zeros((8, 8), np.int32), 5.0, np.zeros(0, np.int64))[0]) == 0
 
 
 def test_objects_reuse_the_label_index_of_curved_join(box_scan, monkeypatch):
@@ -769,12 +769,12 @@ def test_nearest_segment_tiles_equal_the_whole_image(seed):
         valid[48:52, 48:52] = True
     free = valid & (seg < 0)
     reach = int(np.ceil(15 / 0.955)) + 3
-    tiles = sm._free_tiles(free, reach, h * w)
+    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, h * w)
     assert tiles is not None                          # the tiled path is the one tested
     want = _nearest_whole_image(seg, valid, 15)
-    got = sm._nearest_in_tiles(seg, seg < 0, free, tiles, reach, 15)
+    got = sm._nearest_in_tiles(seg, free, tiles, reach, 15)
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
-    got = sm._nearest_segment(seg, valid, 15)
+    got = sm._nearest_segment(seg, 15, np.flatnonzero(free))
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
 
 
@@ -839,7 +839,7 @@ def test_mode_filter_bytes_and_label_edges_from_bytes(seed):
 @pytest.mark.parametrize("seed", range(6))
 def test_grana_labels_on_the_even_box_equal_the_whole_image(seed):
     """_leftovers labels the free pixels' box (corner at even coordinates): the same blobs."""
-    from perception.segment import _even_box
+    from tests._reference import _even_box
     rng = np.random.default_rng(seed)
     h, w = 121 + seed, 160 + 3 * seed
     m = np.zeros((h, w), bool)
