@@ -579,8 +579,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # normals are all edge band) that a plane explains become segments of their own.
     # (Once growth has made a new image, the steps below write into it.)
     e_jump = remove_specks(e_depth, speck_px)
-    seg, nseg, new_planes = _leftovers(seg, nseg, ~e_jump, normals, chans, focal, noise, p,
-                                       free_idx, inplace=seg is not seeds_seg)
+    seg, nseg, new_planes = _leftovers(seg, nseg, ~e_jump, chans, focal, noise, p, free_idx,
+                                       inplace=seg is not seeds_seg)
     free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     planes = list(planes) + new_planes
     seg = _grow(seg, planes, cloud, focal, noise, p.grow_sigma, grow_px, normals, free_idx,
@@ -944,8 +944,7 @@ def _lone_pixels(ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
     return lone
 
 
-def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p, free_idx,
-               inplace: bool = False):
+def _leftovers(seg, nseg, allowed, chans, focal, noise, p, free_idx, inplace: bool = False):
     """Add planar connected blobs of unlabelled pixels as new segments (and their planes).
 
     The blobs (8-connected) are of the unlabelled valid pixels ``free_idx`` (flat
@@ -953,7 +952,7 @@ def _leftovers(seg, nseg, allowed, normals, chans, focal, noise, p, free_idx,
     depth jumps; None: none excluded), read only there.  ``inplace`` writes the new
     segments into ``seg`` (C-contiguous) instead of a copy.  See :func:`_blob_segments`.
     """
-    h, w = seg.shape
+    w = seg.shape[1]
     idx = free_idx if allowed is None else free_idx[allowed.reshape(-1)[free_idx]]
     if len(idx) == 0:
         return seg, nseg, []

@@ -224,17 +224,17 @@ def _leftover_case(seed):
 def test_leftovers_from_the_free_list(seed):
     """_leftovers on the list of free pixels (jumps excluded there, one-pixel blobs left
     out, blobs labelled on their box): the segments of the whole image's blobs."""
-    seg, valid, jump, chans, normals = _leftover_case(seed)
+    seg, valid, jump, chans, _normals = _leftover_case(seed)
     p = SegmentParams()
     noise = sm.KINECT_V1_NOISE
     want = _leftovers_whole_image(seg, 2, valid & ~jump, chans, 525.0, noise, p)
     free_idx = np.flatnonzero(valid & (seg < 0))
-    got = sm._leftovers(seg, 2, ~jump, normals, chans, 525.0, noise, p, free_idx)
+    got = sm._leftovers(seg, 2, ~jump, chans, 525.0, noise, p, free_idx)
     assert want[1] > 2                                   # some blob became a segment
     assert np.array_equal(got[0], want[0]) and got[1] == want[1]
     assert all(np.array_equal(a.normal, b.normal) and a.offset_m == b.offset_m
                for a, b in zip(got[2], want[2]))
-    got = sm._leftovers(seg, 2, None, normals, chans, 525.0, noise, p,
+    got = sm._leftovers(seg, 2, None, chans, 525.0, noise, p,
                         free_idx[~jump.reshape(-1)[free_idx]])
     assert np.array_equal(got[0], want[0])
 
@@ -350,10 +350,10 @@ def test_inplace_growth_and_leftovers_equal_the_copies(seed):
     noise = sm.KINECT_V1_NOISE
     free_idx = np.flatnonzero(valid & (seg < 0))
     before = seg.copy()
-    want = sm._leftovers(seg, 2, ~jump, normals, chans, 525.0, noise, p, free_idx)
+    want = sm._leftovers(seg, 2, ~jump, chans, 525.0, noise, p, free_idx)
     assert np.array_equal(seg, before)
     work = seg.copy()
-    got = sm._leftovers(work, 2, ~jump, normals, chans, 525.0, noise, p, free_idx,
+    got = sm._leftovers(work, 2, ~jump, chans, 525.0, noise, p, free_idx,
                         inplace=True)
     assert np.array_equal(got[0], want[0]) and np.array_equal(work, want[0])
     cloud = np.stack([c.reshape(seg.shape) for c in chans], -1)
