@@ -14,16 +14,8 @@ import pytest
 from perception import segment as sm
 from perception.edges import _cc_stats
 from perception.segment import SegmentParams
-
-
-def _blob_labels(rng, shape, k, missing=0.15, sigma=2.0):
-    """Label image with runs and blobs (smoothed noise, argmax), -1 on a fraction."""
-    f = np.stack([cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), sigma)
-                  for _ in range(k)])
-    lab = np.argmax(f, axis=0).astype(np.int32)
-    hole = cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), sigma)
-    lab[hole < np.quantile(hole, missing)] = -1
-    return lab
+from tests._reference import (_blob_labels, _free_yx, _label_sums, _leftovers_whole_image,
+                             _nearest_whole_image)
 
 
 def _moments_nine_rows(labels_flat, chans, k, step=1, chunk=sm._MOMENT_CHUNK):
@@ -90,18 +82,6 @@ def test_moments_per_row_equal_the_nine_row_block(seed, step):
                        rtol=1e-9, atol=1e-9)
 
 
-def _nearest_whole_image(seg, valid, max_px):
-    """_nearest_segment's definition: one distance transform over the whole image."""
-    unl = seg < 0
-    dist, lab = cv2.distanceTransformWithLabels(unl.view(np.uint8), cv2.DIST_L2, 3,
-                                                labelType=cv2.DIST_LABEL_PIXEL)
-    ci = np.flatnonzero(valid & unl & (dist <= max_px))
-    seg_of_zero = seg[~unl]
-    if len(ci) == 0 or len(seg_of_zero) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
-    return ci, seg_of_zero[lab.reshape(-1)[ci] - 1]
-
-
 def _touching_bands(rng, h, w, n_bands):
     """Segments with thin free bands that cross tile borders (tiles that touch)."""
     seg = _blob_labels(rng, (h, w), 4, missing=0.0, sigma=6.0)
@@ -124,20 +104,20 @@ def test_joined_tiles_give_the_whole_image_answer(seed):
     seg, valid = _touching_bands(rng, h, w, 3 + seed)
     free = valid & (seg < 0)
     reach = int(np.ceil(15 / 0.955)) + 3
-    tiles = sm._free_tiles(free, reach, h * w)
+    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, h * w)
     assert tiles is not None
     cover = np.zeros((h, w), np.int32)
     for y0, y1, x0, x1 in tiles:
         cover[y0:y1, x0:x1] += 1
-    assert cover.max() == 1                               # disjoint
+    assert cover[free].max() == 1                         # no free pixel read twice
     assert np.all(cover[free] == 1)                       # every free pixel in one box
     n_tiles = len(np.unique((np.nonzero(free)[0] // sm._GROW_TILE) * 100
                             + np.nonzero(free)[1] // sm._GROW_TILE))
     joined = len(tiles) < n_tiles
     want = _nearest_whole_image(seg, valid, 15)
-    got = sm._nearest_segment(seg, valid, 15)
+    got = sm._nearest_segment(seg, 15, np.flatnonzero(free))
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
-    got = sm._nearest_in_tiles(seg, None, free, tiles, reach, 15)
+    got = sm._nearest_in_tiles(seg, free, tiles, reach, 15)
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
     if seed == 0:
         assert joined                                     # the joining path is the one tested
@@ -158,13 +138,43 @@ def test_join_tiles_keeps_boxes_that_would_cover_another_group():
         return (min(b[1] + reach, h) - max(b[0] - reach, 0)) * \
             (min(b[3] + reach, w) - max(b[2] - reach, 0))
     assert crop((t, 4 * t, t, 4 * t)) < 5 * crop(boxes[1]) + 4 * sm._CROP_COST_PX
-    tiles = sm._free_tiles(free, reach, 10 ** 8)       # a box area that admits tiles
+    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, 10 ** 8)   # admits tiles
     assert tiles is not None
     cover = np.zeros((h, w), np.int32)
     for y0, y1, x0, x1 in tiles:
         cover[y0:y1, x0:x1] += 1
-    assert cover.max() == 1 and np.all(cover[free] == 1)
+    assert cover[free].max() == 1 and np.all(cover[free] == 1)
     assert (3 * t + 40, 3 * t + 41, 3 * t + 40, 3 * t + 41) in tiles
+
+
+def test_joined_boxes_overlap_only_where_no_pixel_is_free():
+    """Two joined groups' boxes may overlap over a tile without free pixels: every free
+    pixel is still in exactly one box, and the crops give the whole image's answer."""
+    t = sm._GROW_TILE
+    h = w = 6 * t
+    free = np.zeros((h, w), bool)
+    def frame(ty, tx):                  # a tile's border of free pixels (its box: the tile)
+        y0, x0 = ty * t, tx * t
+        free[y0, x0:x0 + t] = free[y0 + t - 1, x0:x0 + t] = True
+        free[y0:y0 + t, x0] = free[y0:y0 + t, x0 + t - 1] = True
+    for tile in [(0, 0), (0, 1), (0, 2), (1, 0), (2, 0)] + [(2, 3), (3, 3), (3, 2)]:
+        frame(*tile)                    # an L of five tiles and an L of three: tile (2, 2) empty
+    reach = 19
+    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, 10 ** 8)
+    assert tiles == [(0, 3 * t, 0, 3 * t), (2 * t, 4 * t, 2 * t, 4 * t)]
+    cover = np.zeros((h, w), np.int32)
+    for y0, y1, x0, x1 in tiles:
+        cover[y0:y1, x0:x1] += 1
+    assert cover.max() == 2                               # the boxes overlap (tile (2, 2))
+    assert cover[free].max() == 1 and np.all(cover[free] == 1)
+    seg = np.zeros((h, w), np.int32)
+    seg[free] = -1
+    seg[::7, ::5] = np.where(free[::7, ::5], -1, 1)       # two segments off the frames
+    valid = np.ones((h, w), bool)
+    want = _nearest_whole_image(seg, valid, 15)
+    got = sm._nearest_in_tiles(seg, free, tiles, reach, 15)
+    assert len(want[0]) > 0 and len(np.unique(got[0])) == len(got[0])
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -177,10 +187,10 @@ def test_nearest_segment_from_the_free_list(seed):
     free_idx = np.flatnonzero(valid & (seg < 0))
     for max_px in (3.0, 15.0):
         want = _nearest_whole_image(seg, valid, max_px)
-        got = sm._nearest_segment(seg, valid, max_px, free_idx=free_idx)
+        got = sm._nearest_segment(seg, max_px, free_idx)
         assert len(want[0]) > 0
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
-    empty = sm._nearest_segment(seg, valid, 15.0, free_idx=np.zeros(0, np.int64))
+    empty = sm._nearest_segment(seg, 15.0, np.zeros(0, np.int64))
     assert len(empty[0]) == 0
 
 
@@ -212,19 +222,20 @@ def _leftover_case(seed):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_leftovers_from_the_free_list(seed):
-    """_leftovers on the list of free pixels (jumps excluded there): the same segments."""
-    seg, valid, jump, chans, normals = _leftover_case(seed)
+    """_leftovers on the list of free pixels (jumps excluded there, one-pixel blobs left
+    out, blobs labelled on their box): the segments of the whole image's blobs."""
+    seg, valid, jump, chans, _normals = _leftover_case(seed)
     p = SegmentParams()
     noise = sm.KINECT_V1_NOISE
-    want = sm._leftovers(seg, 2, valid & ~jump, normals, chans, 525.0, noise, p)
+    want = _leftovers_whole_image(seg, 2, valid & ~jump, chans, 525.0, noise, p)
     free_idx = np.flatnonzero(valid & (seg < 0))
-    got = sm._leftovers(seg, 2, ~jump, normals, chans, 525.0, noise, p, free_idx=free_idx)
+    got = sm._leftovers(seg, 2, ~jump, chans, 525.0, noise, p, free_idx)
     assert want[1] > 2                                   # some blob became a segment
     assert np.array_equal(got[0], want[0]) and got[1] == want[1]
     assert all(np.array_equal(a.normal, b.normal) and a.offset_m == b.offset_m
                for a, b in zip(got[2], want[2]))
-    got = sm._leftovers(seg, 2, None, normals, chans, 525.0, noise, p,
-                        free_idx=free_idx[~jump.reshape(-1)[free_idx]])
+    got = sm._leftovers(seg, 2, None, chans, 525.0, noise, p,
+                        free_idx[~jump.reshape(-1)[free_idx]])
     assert np.array_equal(got[0], want[0])
 
 
@@ -241,7 +252,7 @@ def test_cc_labels_number_blobs_as_cc_stats(seed):
 
 def _kept_before(cc, z, ncc, face_px):
     """The components' keep test as it was: every component's mean depth by _label_sums."""
-    cnt, zsum = sm._label_sums(cc.reshape(-1), z.reshape(-1), ncc)
+    cnt, zsum = _label_sums(cc.reshape(-1), z.reshape(-1), ncc)
     cnt, zsum = cnt[1:], zsum[1:]
     with np.errstate(invalid="ignore", divide="ignore"):
         zmean = zsum / np.maximum(cnt, 1)
@@ -317,3 +328,41 @@ def test_maybe_parallel_leaves_out_only_pairs_that_fail_coplanar():
                       rms_m=0.001)
         assert float(np.clip(pl.normal @ other.normal, -1, 1)) < cosb
         assert not sm._coplanar(pl, other, deg, 525.0, sm.KINECT_V1_NOISE, p)
+
+
+def test_lone_pixels_are_the_one_pixel_blobs():
+    """_lone_pixels marks exactly the 8-connected blobs of one pixel."""
+    rng = np.random.default_rng(3)
+    m = rng.random((90, 130)) < 0.06
+    m[40:44, 50:60] = True
+    ys, xs = np.nonzero(m)
+    lone = sm._lone_pixels(ys.astype(np.int64), xs.astype(np.int64))
+    n, lab, st, _ = _cc_stats(m.view(np.uint8), 8)
+    want = st[lab[ys, xs], cv2.CC_STAT_AREA] == 1
+    assert np.array_equal(lone, want) and want.sum() > 100 and (~want).sum() > 100
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_inplace_growth_and_leftovers_equal_the_copies(seed):
+    """inplace=True writes the copies' results into the input; inplace=False leaves it."""
+    seg, valid, jump, chans, normals = _leftover_case(seed)
+    p = SegmentParams()
+    noise = sm.KINECT_V1_NOISE
+    free_idx = np.flatnonzero(valid & (seg < 0))
+    before = seg.copy()
+    want = sm._leftovers(seg, 2, ~jump, chans, 525.0, noise, p, free_idx)
+    assert np.array_equal(seg, before)
+    work = seg.copy()
+    got = sm._leftovers(work, 2, ~jump, chans, 525.0, noise, p, free_idx,
+                        inplace=True)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(work, want[0])
+    cloud = np.stack([c.reshape(seg.shape) for c in chans], -1)
+    planes = sm._planes_from(*sm._moments(want[0].reshape(-1), chans, want[1]),
+                             range(want[1]))
+    seg2 = want[0].copy()
+    free2 = np.flatnonzero(valid & (seg2 < 0))
+    grown = sm._grow(seg2, planes, cloud, 525.0, noise, p.grow_sigma, 15, normals, free2)
+    assert np.array_equal(seg2, want[0]) and np.count_nonzero(grown != seg2) > 0
+    got = sm._grow(seg2, planes, cloud, 525.0, noise, p.grow_sigma, 15, normals, free2,
+                   inplace=True)
+    assert np.array_equal(got, grown) and np.array_equal(seg2, grown)
