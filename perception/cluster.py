@@ -165,7 +165,7 @@ _CELL_STRIP_PX = 32768
 
 def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
                           channels: tuple | None = None):
-    """:func:`nearest_center` and, on its table path, the labels as bytes (-1 is 255).
+    """:func:`nearest_center` and, on its table path and for one centre, the labels as bytes (-1 is 255).
 
     The table path computes the cells and reads the table in row strips of about
     ``_CELL_STRIP_PX`` pixels (each pixel's arithmetic and lookup are its own, so the
@@ -175,7 +175,7 @@ def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
     -------
     labels : ndarray (...) int32
     labels_u8 : ndarray (...) uint8 or None
-        ``labels.astype(np.uint8)`` (K < 128), or None off the table path.
+        ``labels.astype(np.uint8)`` (K < 128), or None off the table path (K > 1).
     """
     n = np.asarray(normals, dtype=np.float32)
     shape = n.shape[:-1]
@@ -193,7 +193,10 @@ def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
     if len(c) == 0:
         return np.full(shape, -1, np.int32), None
     if len(c) == 1:
-        return np.where(nx == nx, 0, -1).astype(np.int32).reshape(shape), None
+        # label 0 wherever there is a normal: the bytes 0 / 255 (-1), widened once
+        b8 = (nx != nx).view(np.uint8)
+        b8 *= np.uint8(255)
+        return b8.view(np.int8).astype(np.int32).reshape(shape), b8.reshape(shape)
     m = _LUT_STEPS
     # uint8 table (K <= 255): a quarter of the memory an int32 gather reads
     lut = _argmax_dot(_lut_grid_cols(), c).astype(np.uint8 if len(c) < 256 else np.int32)

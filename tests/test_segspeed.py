@@ -969,3 +969,25 @@ def test_remove_specks_equals_components_with_stats():
         n2, lab2, area2 = _cc_areas(e.view(np.uint8))
         assert n2 == n and sorted(area2[1:]) == sorted(area[1:])
         assert area2[0] == h * w - e.sum()
+
+
+def test_one_cluster_labels_and_bytes():
+    # one centre: label 0 wherever there is a normal, -1 elsewhere, also as bytes (255);
+    # the counts, the mode filter and the clean edges read them as before
+    from perception.cluster import _cluster_normals, _nearest_center_bytes, mode_filter_bytes
+    rng = np.random.default_rng(3)
+    v = np.zeros((50, 70, 3), np.float32)
+    v[..., 2] = -1.0
+    v += 0.01 * rng.normal(size=v.shape).astype(np.float32)
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    v[rng.random(v.shape[:2]) < 0.2] = np.nan
+    have = np.isfinite(v[..., 0])
+    lab, b8 = _nearest_center_bytes(v, np.array([[0.0, 0.0, -1.0]]))
+    assert lab.dtype == np.int32 and np.array_equal(lab, np.where(have, 0, -1))
+    assert np.array_equal(b8, lab.astype(np.uint8))
+    cl, nb = _cluster_normals(v, seed=0)
+    assert len(cl.centers) == 1 and np.array_equal(cl.labels, np.where(have, 0, -1))
+    assert np.array_equal(nb, cl.labels.astype(np.uint8)) and cl.counts[0] == have.sum()
+    got, got8 = mode_filter_bytes(cl.labels, 1, 5, None, labels_u8=nb)
+    assert np.array_equal(got, cl.labels) and got8 is None
+    assert not label_edges(got, cl.centers, 0.85, 3).any()
