@@ -276,7 +276,8 @@ def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
 
 def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
                 noise: SensorNoise = KINECT_V1_NOISE, k_sigma: float = 3.0,
-                max_step_px: int = 2, valid: np.ndarray | None = None) -> np.ndarray:
+                max_step_px: int = 2, valid: np.ndarray | None = None, *,
+                nan_only: bool | None = None) -> np.ndarray:
     """Depth-jump edges: both sides of every depth difference a surface cannot make.
 
     Pixels x, x + d (|d| up to ``max_step_px`` in the 4 axis and diagonal
@@ -296,6 +297,12 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     valid : ndarray (H, W) bool or None
         ``isfinite(depth_m) & (depth_m > 0)`` when the caller has it already (it is
         not checked).
+    nan_only : bool or None
+        With ``valid``: True when every missing pixel is NaN (``valid ==
+        isfinite(depth_m)``, not checked; the smallest valid depth is then the
+        NaN-ignoring minimum and no masked copy of the depth is made), False when some
+        missing pixel is a finite depth <= 0, None to test it. Ignored (tested) when
+        ``valid`` is None or has another shape.
 
     Returns
     -------
@@ -304,7 +311,6 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     z = np.asarray(depth_m, dtype=np.float32)
     if z.ndim != 2:
         raise ParameterError(f"depth_m must be 2-D, got shape {z.shape}")
-    nan_only = None
     if valid is None or valid.shape != z.shape:
         fin = np.isfinite(z)
         valid = fin & (z > 0)

@@ -36,7 +36,7 @@ import numpy as np
 from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import _median_finite as _median_1d
 from .cluster import _cluster_normals, mode_filter_bytes
-from .edges import (_cc_stats, _depth_edges, _lookup, _valid_box, label_edges, normal_edges,
+from .edges import (_cc_stats, _lookup, _valid_box, depth_edges, label_edges, normal_edges,
                     remove_specks)
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation, radial_m
@@ -446,8 +446,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # A crease of the smallest face draws a band min_face long and 2 steps wide.
     speck_px = 0.5 * (p.min_face_m * focal / max(zmed, 0.1)) * 2 * p.edge_steps * stride
     e_norm = remove_specks(e_norm, speck_px)
-    # z is NaN exactly where it is not valid: no missing pixel but NaN (nan_only)
-    e_depth = _depth_edges(z, focal, noise, p.jump_sigma, 2, valid, True)
+    # z is NaN exactly where it is not valid (set above): every missing pixel is NaN
+    e_depth = depth_edges(z, focal, noise, p.jump_sigma, valid=valid, nan_only=True)
     e_raw = e_norm | e_depth
     maps["edges"] = e_raw
     maps["edges_normal"] = e_norm

@@ -612,6 +612,14 @@ def test_depth_edges_with_the_callers_valid_mask_equal_without(seed):
     valid = np.isfinite(z) & (z > 0)
     want = depth_edges(z, 525.0)
     assert want.any() and np.array_equal(depth_edges(z, 525.0, valid=valid), want)
+    assert np.array_equal(depth_edges(z, 525.0, valid=valid, nan_only=False), want)
+    assert np.array_equal(want, _depth_edges_direct(z, 525.0))
+    # segment_depth's call: every missing pixel NaN, told so (nan_only=True)
+    zn = np.where(valid, z, np.float32(np.nan))
+    want_n = depth_edges(zn, 525.0)
+    assert np.array_equal(want_n, _depth_edges_direct(zn, 525.0))
+    for told in (True, False, None):
+        assert np.array_equal(depth_edges(zn, 525.0, valid=valid, nan_only=told), want_n)
 
 
 def test_depth_median_is_the_subsampled_median_and_keeps_nothing():
