@@ -959,6 +959,65 @@ def test_mode_filter_on_each_labels_box_equals_general_path(k, ksize):
         assert np.array_equal(fast, mode_filter(lab.astype(np.int64), k, ksize, mask=mask))
 
 
+def _mode_filter_direct(lab, k, ksize, mask=None):
+    """The mode filter from its definition: per pixel, the label with the most votes
+    (labelled pixels, in ``mask`` if given) in its ksize x ksize window, the smallest
+    label on a tie, -1 without votes or where the pixel's own label is -1."""
+    h, w = lab.shape
+    r = ksize // 2
+    vote = lab >= 0 if mask is None else (lab >= 0) & mask
+    vl = np.pad(np.where(vote, lab, -1), r, constant_values=-1)
+    counts = np.zeros((k, h, w), np.int32)
+    for dy in range(ksize):
+        for dx in range(ksize):
+            win = vl[dy:dy + h, dx:dx + w]
+            counts += win[None] == np.arange(k)[:, None, None]
+    out = np.where(counts.max(0) > 0, np.argmax(counts, axis=0), -1)
+    return np.where(lab >= 0, out, -1).astype(np.int32)
+
+
+@pytest.mark.parametrize("k,ksize", [(2, 5), (7, 3), (40, 5), (5, 15)])
+def test_mode_filter_int32_and_int64_paths_equal_definition(k, ksize, monkeypatch):
+    # int32 labels take the byte path (per-label boxes), int64 ones the general vote
+    # loop: each is checked to have run, and both give the definition's labels
+    import perception.cluster as cm
+    ran = []
+    for name in ("_mode_filter_bytes", "_mode_filter_votes"):
+        fn = getattr(cm, name)
+        monkeypatch.setattr(cm, name, lambda *a, _f=fn, _n=name, **kw: ran.append(_n) or _f(*a, **kw))
+    rng = np.random.default_rng(11 * k + ksize)
+    for trial in range(8):
+        lab = (_patch_labels(rng, (37, 45), k, 1 + trial % 5) if trial % 3 else
+               _blob_labels(rng, (37, 45), k, missing=0.15))
+        mask = rng.random(lab.shape) < 0.8 if trial % 2 else None
+        want = _mode_filter_direct(lab, k, ksize, mask)
+        del ran[:]
+        got32 = cm.mode_filter(lab, k, ksize, mask=mask)
+        assert ran == ["_mode_filter_bytes"] and got32.dtype == np.int32
+        del ran[:]
+        got64 = cm.mode_filter(lab.astype(np.int64), k, ksize, mask=mask)
+        assert ran == ["_mode_filter_votes"] and got64.dtype == np.int32
+        assert np.array_equal(got32, want), trial
+        assert np.array_equal(got64, want), trial
+
+
+def test_remove_specks_without_spaghetti_equals_components_with_stats(monkeypatch):
+    # OpenCV builds without CCL_SPAGHETTI label with connectedComponents: the same kept pixels
+    import perception.edges as em
+    monkeypatch.delattr(em.cv2, "CCL_SPAGHETTI", raising=False)
+    assert not hasattr(em.cv2, "CCL_SPAGHETTI")
+    rng = np.random.default_rng(29)
+    for trial in range(20):
+        h, w = (int(v) for v in rng.integers(1, 60, size=2))
+        e = rng.random((h, w)) < rng.uniform(0.02, 0.8)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(e.view(np.uint8), 8, cv2.CV_32S)
+        area = stats[:, cv2.CC_STAT_AREA]
+        for a in (2.0, 7.0):
+            keep = area >= a
+            keep[0] = False
+            assert np.array_equal(remove_specks(e, a), keep[lab]), (trial, a)
+
+
 def test_remove_specks_equals_components_with_stats():
     # remove_specks labels without OpenCV's statistics pass and counts the areas itself:
     # the same kept pixels as the areas of connectedComponentsWithStats, for random
