@@ -219,9 +219,10 @@ def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
     b8 = None
     if len(c) < 128 and max(grid) < 32767:
         # The (nx, ny) table as an m x m image read by one nearest-neighbour remap at the
-        # integer cells (exact: no rounding happens), 3x cheaper than an intp conversion
-        # and a gather; off the table (missing normals) it reads the border value 255,
-        # which is -1 as int8.
+        # integer cells (exact: no rounding happens): it reads the float32 cells as they
+        # are and writes one byte per pixel, where a gather needs an 8-byte intp index
+        # per pixel written and read first; off the table (missing normals) it reads
+        # the border value 255, which is -1 as int8.
         table = lut.reshape(m, m).astype(np.uint8)
         gh, gw = grid
         nx2, ny2 = nx.reshape(grid), ny.reshape(grid)

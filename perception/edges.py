@@ -604,8 +604,9 @@ def _lookup(table: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """``table[labels]`` for int labels in [-1, len(table) - 1) (-1 reads ``table[-1]``).
 
     With at most 255 labels (the usual segment and region counts) the labels go
-    to uint8 (-1 wraps to 255) and through ``cv2.LUT``, 3x faster than numpy's
-    gather with an intp index; more labels (or a table type not in
+    to uint8 (-1 wraps to 255) and through ``cv2.LUT``: one byte read per pixel from a
+    256-entry table that stays in cache, where numpy's gather first writes and reads
+    an 8-byte intp index per pixel; more labels (or a table type not in
     :data:`_LUT_TYPES`, those ``cv2.LUT`` keeps) use the gather.
     """
     table = np.asarray(table)
@@ -617,7 +618,9 @@ def _lookup(table: np.ndarray, labels: np.ndarray) -> np.ndarray:
         t[255] = table[-1]
         out = cv2.LUT(np.asarray(labels).astype(np.uint8), t)
         return out.view(bool) if table.dtype == bool else out
-    return table[np.asarray(labels).astype(np.intp)]   # intp: a 4x faster gather than int32
+    # intp: numpy's one-index fast path takes only contiguous intp indices (others go
+    # through its buffered, casting index iterator)
+    return table[np.asarray(labels).astype(np.intp)]
 
 
 def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
@@ -651,9 +654,11 @@ def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
 def _cc_areas(mask_u8: np.ndarray):
     """8-connected components of a mask and the pixel count of each.
 
-    The labelling without OpenCV's statistics pass (which costs 5-8x the labelling)
-    and the counts by one ``np.bincount`` of the foreground's labels: the same
-    components and areas as :func:`_cc_stats` (their numbering may differ).
+    The labelling alone (Spaghetti, 8-connected) and the counts by one ``np.bincount``
+    of the foreground's labels: the same components and areas as :func:`_cc_stats`
+    (their numbering may differ).  OpenCV's statistics pass would update a bounding
+    box, an area and two float64 centroid sums for every labelled pixel, of which only
+    the area is read here.
 
     Parameters
     ----------
