@@ -116,11 +116,11 @@ def estimate_normal_noise_deg(normals: np.ndarray, mask: np.ndarray | None = Non
 
 
 def _median_finite(d: np.ndarray):
-    """``np.median`` of a 1-D array without NaN, the same value and type, 5-10x faster.
+    """``np.median`` of a 1-D array without NaN, the same value and type, with less work.
 
-    One ``np.partition`` at the middle; for an even length the lower middle is the
-    maximum of the lower part (``np.median`` partitions at two ranks, which costs as
-    much as the whole median again) and the two are averaged by ``np.mean`` as
+    One ``np.partition`` at the middle: ``np.median`` partitions at the last rank as
+    well (its NaN check) and, for an even length, at two middle ranks.  Here the lower
+    middle is the maximum of the lower part and the two are averaged by ``np.mean`` as
     ``np.median`` does.
     """
     h = len(d) // 2

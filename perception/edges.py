@@ -137,7 +137,8 @@ def _score_int(normals, steps: int, stride: int, channels=None):
     valid = valid[y0:y1, x0:x1]
     h, w = valid.shape
     # Normals quantised to 1/100 in int16: a dot product is at most 10^4 and a sum of
-    # ``steps`` of them stays inside int16 for steps <= 3 (4x faster than float32).
+    # ``steps`` of them stays inside int16 for steps <= 3 (half the bytes of float32 per
+    # value moved, twice the values per SIMD register).
     # For each direction d the neighbours' normals are summed once,
     # S_d(x) = sum_i n(x + i d), so that the ``+d`` score is n(x) . S_d(x) and the ``-d``
     # score n(x) . S_d(x - (steps + 1) d), one shared sum for both.  The arithmetic is
