@@ -116,11 +116,11 @@ def estimate_normal_noise_deg(normals: np.ndarray, mask: np.ndarray | None = Non
 
 
 def _median_finite(d: np.ndarray):
-    """``np.median`` of a 1-D array without NaN, the same value and type, 5-10x faster.
+    """``np.median`` of a 1-D array without NaN, the same value and type, with less work.
 
-    One ``np.partition`` at the middle; for an even length the lower middle is the
-    maximum of the lower part (``np.median`` partitions at two ranks, which costs as
-    much as the whole median again) and the two are averaged by ``np.mean`` as
+    One ``np.partition`` at the middle: ``np.median`` partitions at the last rank as
+    well (its NaN check) and, for an even length, at two middle ranks.  Here the lower
+    middle is the maximum of the lower part and the two are averaged by ``np.mean`` as
     ``np.median`` does.
     """
     h = len(d) // 2
@@ -165,7 +165,7 @@ _CELL_STRIP_PX = 32768
 
 def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
                           channels: tuple | None = None):
-    """:func:`nearest_center` and, on its table path, the labels as bytes (-1 is 255).
+    """:func:`nearest_center` and, on its table path and for one centre, the labels as bytes (-1 is 255).
 
     The table path computes the cells and reads the table in row strips of about
     ``_CELL_STRIP_PX`` pixels (each pixel's arithmetic and lookup are its own, so the
@@ -175,7 +175,7 @@ def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
     -------
     labels : ndarray (...) int32
     labels_u8 : ndarray (...) uint8 or None
-        ``labels.astype(np.uint8)`` (K < 128), or None off the table path.
+        ``labels.astype(np.uint8)`` (K < 128), or None off the table path (K > 1).
     """
     n = np.asarray(normals, dtype=np.float32)
     shape = n.shape[:-1]
@@ -193,7 +193,10 @@ def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
     if len(c) == 0:
         return np.full(shape, -1, np.int32), None
     if len(c) == 1:
-        return np.where(nx == nx, 0, -1).astype(np.int32).reshape(shape), None
+        # label 0 wherever there is a normal: the bytes 0 / 255 (-1), widened once
+        b8 = (nx != nx).view(np.uint8)
+        b8 *= np.uint8(255)
+        return b8.view(np.int8).astype(np.int32).reshape(shape), b8.reshape(shape)
     m = _LUT_STEPS
     # uint8 table (K <= 255): a quarter of the memory an int32 gather reads
     lut = _argmax_dot(_lut_grid_cols(), c).astype(np.uint8 if len(c) < 256 else np.int32)
@@ -216,9 +219,10 @@ def _nearest_center_bytes(normals: np.ndarray, centers: np.ndarray,
     b8 = None
     if len(c) < 128 and max(grid) < 32767:
         # The (nx, ny) table as an m x m image read by one nearest-neighbour remap at the
-        # integer cells (exact: no rounding happens), 3x cheaper than an intp conversion
-        # and a gather; off the table (missing normals) it reads the border value 255,
-        # which is -1 as int8.
+        # integer cells (exact: no rounding happens): it reads the float32 cells as they
+        # are and writes one byte per pixel, where a gather needs an 8-byte intp index
+        # per pixel written and read first; off the table (missing normals) it reads
+        # the border value 255, which is -1 as int8.
         table = lut.reshape(m, m).astype(np.uint8)
         gh, gw = grid
         nx2, ny2 = nx.reshape(grid), ny.reshape(grid)

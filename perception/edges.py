@@ -137,7 +137,8 @@ def _score_int(normals, steps: int, stride: int, channels=None):
     valid = valid[y0:y1, x0:x1]
     h, w = valid.shape
     # Normals quantised to 1/100 in int16: a dot product is at most 10^4 and a sum of
-    # ``steps`` of them stays inside int16 for steps <= 3 (4x faster than float32).
+    # ``steps`` of them stays inside int16 for steps <= 3 (half the bytes of float32 per
+    # value moved, twice the values per SIMD register).
     # For each direction d the neighbours' normals are summed once,
     # S_d(x) = sum_i n(x + i d), so that the ``+d`` score is n(x) . S_d(x) and the ``-d``
     # score n(x) . S_d(x - (steps + 1) d), one shared sum for both.  The arithmetic is
@@ -276,7 +277,8 @@ def normal_edges(normals: np.ndarray, tau: float = 0.85, steps: int = 3,
 
 def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
                 noise: SensorNoise = KINECT_V1_NOISE, k_sigma: float = 3.0,
-                max_step_px: int = 2, valid: np.ndarray | None = None) -> np.ndarray:
+                max_step_px: int = 2, valid: np.ndarray | None = None, *,
+                nan_only: bool | None = None) -> np.ndarray:
     """Depth-jump edges: both sides of every depth difference a surface cannot make.
 
     Pixels x, x + d (|d| up to ``max_step_px`` in the 4 axis and diagonal
@@ -296,6 +298,12 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     valid : ndarray (H, W) bool or None
         ``isfinite(depth_m) & (depth_m > 0)`` when the caller has it already (it is
         not checked).
+    nan_only : bool or None
+        With ``valid``: True when every missing pixel is NaN (``valid ==
+        isfinite(depth_m)``, not checked; the smallest valid depth is then the
+        NaN-ignoring minimum and no masked copy of the depth is made), False when some
+        missing pixel is a finite depth <= 0, None to test it. Ignored (tested) when
+        ``valid`` is None or has another shape.
 
     Returns
     -------
@@ -304,7 +312,6 @@ def depth_edges(depth_m: np.ndarray, focal_px: float = 525.0,
     z = np.asarray(depth_m, dtype=np.float32)
     if z.ndim != 2:
         raise ParameterError(f"depth_m must be 2-D, got shape {z.shape}")
-    nan_only = None
     if valid is None or valid.shape != z.shape:
         fin = np.isfinite(z)
         valid = fin & (z > 0)
@@ -598,8 +605,9 @@ def _lookup(table: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """``table[labels]`` for int labels in [-1, len(table) - 1) (-1 reads ``table[-1]``).
 
     With at most 255 labels (the usual segment and region counts) the labels go
-    to uint8 (-1 wraps to 255) and through ``cv2.LUT``, 3x faster than numpy's
-    gather with an intp index; more labels (or a table type not in
+    to uint8 (-1 wraps to 255) and through ``cv2.LUT``: one byte read per pixel from a
+    256-entry table that stays in cache, where numpy's gather first writes and reads
+    an 8-byte intp index per pixel; more labels (or a table type not in
     :data:`_LUT_TYPES`, those ``cv2.LUT`` keeps) use the gather.
     """
     table = np.asarray(table)
@@ -611,7 +619,9 @@ def _lookup(table: np.ndarray, labels: np.ndarray) -> np.ndarray:
         t[255] = table[-1]
         out = cv2.LUT(np.asarray(labels).astype(np.uint8), t)
         return out.view(bool) if table.dtype == bool else out
-    return table[np.asarray(labels).astype(np.intp)]   # intp: a 4x faster gather than int32
+    # intp: numpy's one-index fast path takes only contiguous intp indices (others go
+    # through its buffered, casting index iterator)
+    return table[np.asarray(labels).astype(np.intp)]
 
 
 def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
@@ -645,9 +655,11 @@ def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
 def _cc_areas(mask_u8: np.ndarray):
     """8-connected components of a mask and the pixel count of each.
 
-    The labelling without OpenCV's statistics pass (which costs 5-8x the labelling)
-    and the counts by one ``np.bincount`` of the foreground's labels: the same
-    components and areas as :func:`_cc_stats` (their numbering may differ).
+    The labelling alone (Spaghetti, 8-connected) and the counts by one ``np.bincount``
+    of the foreground's labels: the same components and areas as :func:`_cc_stats`
+    (their numbering may differ).  OpenCV's statistics pass would update a bounding
+    box, an area and two float64 centroid sums for every labelled pixel, of which only
+    the area is read here.
 
     Parameters
     ----------
