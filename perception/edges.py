@@ -652,14 +652,39 @@ def remove_specks(edges: np.ndarray, min_area_px: float) -> np.ndarray:
     return out
 
 
+def _cc_labels(mask_u8: np.ndarray, algorithm: str = "grana"):
+    """Count and int32 labels of the 8-connected components of a mask, without statistics.
+
+    Parameters
+    ----------
+    mask_u8 : ndarray (H, W) uint8
+        Non-zero pixels are foreground.
+    algorithm : {"grana", "spaghetti"}
+        OpenCV's labelling algorithm: Grana's numbers the components as
+        :func:`_cc_stats` does (raster order of their first pixel); Spaghetti is
+        cheaper where the numbering does not matter.  Without it in OpenCV, the
+        default labelling.
+
+    Returns
+    -------
+    n : int
+        Number of labels, the background 0 included.
+    labels : ndarray (H, W) int32
+    """
+    ccl = getattr(cv2, "CCL_SPAGHETTI" if algorithm == "spaghetti" else "CCL_GRANA", None)
+    if ccl is not None:
+        return cv2.connectedComponentsWithAlgorithm(mask_u8, 8, cv2.CV_32S, ccl)
+    return cv2.connectedComponents(mask_u8, connectivity=8, ltype=cv2.CV_32S)
+
+
 def _cc_areas(mask_u8: np.ndarray):
     """8-connected components of a mask and the pixel count of each.
 
-    The labelling alone (Spaghetti, 8-connected) and the counts by one ``np.bincount``
-    of the foreground's labels: the same components and areas as :func:`_cc_stats`
-    (their numbering may differ).  OpenCV's statistics pass would update a bounding
-    box, an area and two float64 centroid sums for every labelled pixel, of which only
-    the area is read here.
+    The labelling alone (:func:`_cc_labels`, Spaghetti) and the counts by one
+    ``np.bincount`` of the foreground's labels: the same components and areas as
+    :func:`_cc_stats` (their numbering may differ).  OpenCV's statistics pass would
+    update a bounding box, an area and two float64 centroid sums for every labelled
+    pixel, of which only the area is read here.
 
     Parameters
     ----------
@@ -674,10 +699,7 @@ def _cc_areas(mask_u8: np.ndarray):
     area : ndarray (n,) int64
         Pixels per label (``area[0]``: the background).
     """
-    if hasattr(cv2, "CCL_SPAGHETTI"):
-        n, lab = cv2.connectedComponentsWithAlgorithm(mask_u8, 8, cv2.CV_32S, cv2.CCL_SPAGHETTI)
-    else:
-        n, lab = cv2.connectedComponents(mask_u8, connectivity=8, ltype=cv2.CV_32S)
+    n, lab = _cc_labels(mask_u8, "spaghetti")
     area = np.bincount(lab[mask_u8 != 0], minlength=n)     # the foreground's labels only
     area[0] = lab.size - int(area[1:].sum())
     return n, lab, area

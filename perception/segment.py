@@ -36,8 +36,8 @@ import numpy as np
 from .camera import KINECT_V1, Intrinsics, viewing_rays
 from .cluster import _median_finite as _median_1d
 from .cluster import _cluster_normals, mode_filter_bytes
-from .edges import (_cc_stats, _lookup, _valid_box, depth_edges, label_edges, normal_edges,
-                    remove_specks)
+from .edges import (_cc_labels, _cc_stats, _lookup, _valid_box, depth_edges, label_edges,
+                    normal_edges, remove_specks)
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation, radial_m
 from .normals import _normals_channels, _where_f32, depth_jump_threshold_m, effective_sigma_m
@@ -921,14 +921,6 @@ def _nearest_in_tiles(seg, free, tiles, reach: int, max_px: float):
     near = np.concatenate(near_l)
     order = np.argsort(ci, kind="stable")
     return ci[order], near[order]
-
-
-def _cc_labels(mask_u8: np.ndarray):
-    """Count and int32 labels of the 8-connected blobs of ``mask_u8``, as :func:`_cc_stats`
-    numbers them (Grana's algorithm when OpenCV has it), without the statistics."""
-    if hasattr(cv2, "CCL_GRANA"):
-        return cv2.connectedComponentsWithAlgorithm(mask_u8, 8, cv2.CV_32S, cv2.CCL_GRANA)
-    return cv2.connectedComponents(mask_u8, connectivity=8, ltype=cv2.CV_32S)
 
 
 def _lone_pixels(ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
