@@ -2162,6 +2162,35 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 return True
         return False
 
+    inside: dict = {}
+
+    def primitives_hold(ra, rb):
+        # An object with a curved surface is one primitive (a can, a ball, a dome):
+        # every planar face it holds lies within the primitive's radius, as
+        # curved_fits asks of the pair that joins.  A mixed sliver (a ball's rim
+        # with a strip of the box face behind it) passes that pair test on either
+        # side and would chain the ball to the box: the faces of the box are not
+        # within the ball's radius.
+        ga, gb = members[uf.find(ra)], members[uf.find(rb)]
+        for g1, g2 in ((ga, gb), (gb, ga)):
+            for rc_ in g1:
+                if not reg_curved[rc_] or strip[rc_]:
+                    continue
+                prim = primitive(rc_)
+                if prim is None:
+                    continue
+                for rf in g2:
+                    if reg_curved[rf] or strip[rf]:
+                        continue
+                    key = (rc_, rf)
+                    if key not in inside:
+                        q = pts_all[order[starts[rf]:starts[rf + 1]]].astype(np.float64)
+                        inside[key] = _within_radius(
+                            prim, q, 3.0 * _noise_of(reg_planes[rf], focal, noise))
+                    if not inside[key]:
+                        return False
+        return True
+
     for (a, b), (tot, _sm) in sorted(pairs.items(), key=lambda kv: -kv[1][0]):
         ra, rb = int(region_of[a]), int(region_of[b])
         if uf.find(ra) == uf.find(rb):
@@ -2177,7 +2206,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                    _coplanar(grp[ra], grp[rb], p.coplanar_deg or 10.0, focal, noise, p)) and
                   _crease_contact(labels, ra, rb, grp, cloud, focal, noise,
                                   pix=(order[starts[ra]:starts[ra + 1]],
-                                       order[starts[rb]:starts[rb + 1]])))):
+                                       order[starts[rb]:starts[rb + 1]])))) and \
+                primitives_hold(ra, rb):
             ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
             uf.union(ra, rb)
             members[uf.find(ra)] = ga + gb
@@ -2636,13 +2666,19 @@ def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 
     ma, mb = lw == ra, lw == rb
     k = np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8)
     pts = cloud[y0:y1, x0:x1]
-    for m_self, m_other, other in ((mb, ma, planes[ra]), (ma, mb, planes[rb])):
+    for m_self, m_other, own, other in ((mb, ma, planes[rb], planes[ra]),
+                                        (ma, mb, planes[ra], planes[rb])):
         near = (cv2.dilate(m_other.astype(np.uint8), k) > 0) & m_self
         if not near.any():
             return False
         q = pts[near].astype(np.float64)
         zc = float(np.median(q[:, 2]))
-        tol = 3.0 * _noise_of(other, focal, noise) + 2 * ring_px * zc / focal
+        # the ring's footprint on its own surface: a pixel spans z/f across the line
+        # of sight, stretched by 1/cos(incidence) on a face seen obliquely (at most
+        # 3x: 70 deg, beyond which the face is all edge band)
+        ray = own.centroid_m / max(float(np.linalg.norm(own.centroid_m)), 1e-9)
+        stretch = 1.0 / max(abs(float(own.normal @ ray)), 1.0 / 3.0)
+        tol = 3.0 * _noise_of(other, focal, noise) + 2 * ring_px * stretch * zc / focal
         if np.median(np.abs(q @ other.normal + other.offset_m)) > tol:
             return False
     return True

@@ -516,3 +516,22 @@ def test_faces_of_two_objects_a_step_apart_stay_apart(seed):
     seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
     r = _bench_perception().evaluate(scan, seg)
     assert r["all"], r["causes"]
+
+
+@pytest.mark.parametrize("seed", [10072, 1032])
+def test_ball_is_not_chained_to_a_box_through_a_mixed_sliver(seed):
+    # 10072: a sliver holding the ball's rim and a strip of the cube's face behind it
+    # joined both; the cube's faces are not within the ball's radius
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    r = _bench_perception().evaluate(scan, seg)
+    assert r["all"], r["causes"]
+
+
+def test_narrow_oblique_face_joins_its_prism():
+    # 8018: a prism's face seen at 70 deg, 5 px wide, was an object of its own: the
+    # crease test's ring spans 3 px on the image, three times that on such a face
+    scan = random_scene(8018, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    r = _bench_perception().evaluate(scan, seg)
+    assert r["all"], r["causes"]
