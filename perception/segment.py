@@ -1342,6 +1342,23 @@ def _parallel(a: Plane, b: Plane, ma, mb) -> bool:
     return ang <= 3.0 * float(np.hypot(_tilt_sigma(a, ma), _tilt_sigma(b, mb)))
 
 
+def _step_resolved(a: Plane, b: Plane, ma, mb) -> bool:
+    """Do two parallel pieces' fits resolve a step between their planes (3 sigmas)?
+
+    Each piece's plane predicts the other's centroid to within its offset's standard
+    error (``rms / sqrt(n)``) and its tilt's (:func:`_tilt_sigma`) times the lever
+    between the centroids; the tops of two objects a few mm apart in height are
+    that far off each other's plane both ways, pieces of one plane are not.
+    ``ma``, ``mb``: the pieces' moments (count, sums, sums of outer products).
+    """
+    lever = float(np.linalg.norm(a.centroid_m - b.centroid_m))
+    for p_, m_, q in ((a, ma, b), (b, mb, a)):
+        sig = np.hypot(p_.rms_m / np.sqrt(max(float(m_[0]), 1.0)), _tilt_sigma(p_, m_) * lever)
+        if abs(float(p_.distance(q.centroid_m[None])[0])) <= 3.0 * sig:
+            return False
+    return True
+
+
 def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise):
     """Union coplanar neighbours and smooth neighbours; classify planar vs curved."""
     uf = _UnionFind(nseg)
@@ -1383,10 +1400,12 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
             # not the residual test (a test that needs the noise model to hold for the
             # pieces: one fitting its plane below 0.6 noise sigmas, as in _crease_band,
             # is left to _coplanar)
+            ma_, mb_ = (mc[ra], ms1[ra], ms2[ra]), (mc[rb], ms1[rb], ms2[rb])
             if join and min(pa.rms_m / _noise_of(pa, focal, noise),
                             pb.rms_m / _noise_of(pb, focal, noise)) >= 0.6 and \
-                    _parallel(pa, pb, (mc[ra], ms1[ra], ms2[ra]), (mc[rb], ms1[rb], ms2[rb])) and \
-                    not _one_plane(merged, pa, pb, int(mc[ra]), int(mc[rb])):
+                    _parallel(pa, pb, ma_, mb_) and \
+                    (not _one_plane(merged, pa, pb, int(mc[ra]), int(mc[rb])) or
+                     _step_resolved(pa, pb, ma_, mb_)):
                 join = False
         else:
             join = _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total,

@@ -518,6 +518,46 @@ def test_faces_of_two_objects_a_step_apart_stay_apart(seed):
     assert r["all"], r["causes"]
 
 
+def test_a_step_that_the_fits_resolve_splits_parallel_pieces():
+    from perception.planes import fit_plane, plane_from_moments
+    from perception.segment import _one_plane, _parallel, _step_resolved
+    rng = np.random.default_rng(0)
+    sig = 0.0022                                   # Kinect at about 1.2 m
+
+    def top(x0, x1, height, m):
+        xy = np.column_stack([rng.uniform(x0, x1, m), rng.uniform(0.0, 0.15, m)])
+        return np.column_stack([xy, height + rng.normal(0.0, sig, m)])
+
+    def pieces(step):
+        qa, qb = top(0.0, 0.2, 0.163, 2000), top(0.21, 0.3, 0.163 - step, 1000)
+        ma, mb = _moments_of(qa), _moments_of(qb)
+        merged = plane_from_moments(ma[0] + mb[0], ma[1] + mb[1], ma[2] + mb[2])
+        return fit_plane(qa), fit_plane(qb), ma, mb, merged
+
+    # a can's cap and a cube's top 2 mm apart in height: the union's RMS barely
+    # grows (within the RMS test's scatter), but each fit puts the other's centroid
+    # 2 mm off its plane, many standard errors
+    pa, pb, ma, mb, merged = pieces(0.002)
+    assert _parallel(pa, pb, ma, mb) and _one_plane(merged, pa, pb, ma[0], mb[0])
+    assert _step_resolved(pa, pb, ma, mb)
+    # two pieces of one top: no step
+    pa, pb, ma, mb, merged = pieces(0.0)
+    assert not _step_resolved(pa, pb, ma, mb)
+    # a bigger lever with as few points: the tilts' errors grow with it
+    qa, qb = top(0.0, 0.05, 0.163, 300), top(1.0, 1.05, 0.162, 300)
+    ma, mb = _moments_of(qa), _moments_of(qb)
+    assert not _step_resolved(fit_plane(qa), fit_plane(qb), ma, mb)
+
+
+@pytest.mark.parametrize("seed", [9005])
+def test_coplanar_looking_tops_of_a_can_and_a_cube_stay_apart(seed):
+    # a can's cap and a cube's top, 2-3 mm apart in height, were one region
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    r = _bench_perception().evaluate(scan, seg)
+    assert r["all"], r["causes"]
+
+
 @pytest.mark.parametrize("seed", [10072, 1032])
 def test_ball_is_not_chained_to_a_box_through_a_mixed_sliver(seed):
     # 10072: a sliver holding the ball's rim and a strip of the cube's face behind it
