@@ -558,10 +558,12 @@ def test_coplanar_looking_tops_of_a_can_and_a_cube_stay_apart(seed):
     assert r["all"], r["causes"]
 
 
-@pytest.mark.parametrize("seed", [10072, 1032])
+@pytest.mark.parametrize("seed", [10072, 9023, 1032])
 def test_ball_is_not_chained_to_a_box_through_a_mixed_sliver(seed):
     # 10072: a sliver holding the ball's rim and a strip of the cube's face behind it
-    # joined both; the cube's faces are not within the ball's radius
+    # joined both; the cube's faces are not within the ball's radius (9023: a ball
+    # and a can's cap the same way; 1032: a ball by a prism, which the crease test's
+    # oblique footprint alone would join)
     scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
     seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
     r = _bench_perception().evaluate(scan, seg)
