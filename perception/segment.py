@@ -1550,6 +1550,23 @@ def _parallel(a: Plane, b: Plane, ma, mb) -> bool:
     return ang <= 3.0 * float(np.hypot(_tilt_sigma(a, ma), _tilt_sigma(b, mb)))
 
 
+def _step_resolved(a: Plane, b: Plane, ma, mb) -> bool:
+    """Do two parallel pieces' fits resolve a step between their planes (3 sigmas)?
+
+    Each piece's plane predicts the other's centroid to within its offset's standard
+    error (``rms / sqrt(n)``) and its tilt's (:func:`_tilt_sigma`) times the lever
+    between the centroids; the tops of two objects a few mm apart in height are
+    that far off each other's plane both ways, pieces of one plane are not.
+    ``ma``, ``mb``: the pieces' moments (count, sums, sums of outer products).
+    """
+    lever = float(np.linalg.norm(a.centroid_m - b.centroid_m))
+    for p_, m_, q in ((a, ma, b), (b, mb, a)):
+        sig = np.hypot(p_.rms_m / np.sqrt(max(float(m_[0]), 1.0)), _tilt_sigma(p_, m_) * lever)
+        if abs(float(p_.distance(q.centroid_m[None])[0])) <= 3.0 * sig:
+            return False
+    return True
+
+
 def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise):
     """Union coplanar neighbours and smooth neighbours; classify planar vs curved."""
     uf = _UnionFind(nseg)
@@ -1591,10 +1608,12 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
             # not the residual test (a test that needs the noise model to hold for the
             # pieces: one fitting its plane below 0.6 noise sigmas, as in _crease_band,
             # is left to _coplanar)
+            ma_, mb_ = (mc[ra], ms1[ra], ms2[ra]), (mc[rb], ms1[rb], ms2[rb])
             if join and min(pa.rms_m / _noise_of(pa, focal, noise),
                             pb.rms_m / _noise_of(pb, focal, noise)) >= 0.6 and \
-                    _parallel(pa, pb, (mc[ra], ms1[ra], ms2[ra]), (mc[rb], ms1[rb], ms2[rb])) and \
-                    not _one_plane(merged, pa, pb, int(mc[ra]), int(mc[rb])):
+                    _parallel(pa, pb, ma_, mb_) and \
+                    (not _one_plane(merged, pa, pb, int(mc[ra]), int(mc[rb])) or
+                     _step_resolved(pa, pb, ma_, mb_)):
                 join = False
         else:
             join = _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total,
@@ -2380,6 +2399,35 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 return True
         return False
 
+    inside: dict = {}
+
+    def primitives_hold(ra, rb):
+        # An object with a curved surface is one primitive (a can, a ball, a dome):
+        # every planar face it holds lies within the primitive's radius, as
+        # curved_fits asks of the pair that joins.  A mixed sliver (a ball's rim
+        # with a strip of the box face behind it) passes that pair test on either
+        # side and would chain the ball to the box: the faces of the box are not
+        # within the ball's radius.
+        ga, gb = members[uf.find(ra)], members[uf.find(rb)]
+        for g1, g2 in ((ga, gb), (gb, ga)):
+            for rc_ in g1:
+                if not reg_curved[rc_] or strip[rc_]:
+                    continue
+                prim = primitive(rc_)
+                if prim is None:
+                    continue
+                for rf in g2:
+                    if reg_curved[rf] or strip[rf]:
+                        continue
+                    key = (rc_, rf)
+                    if key not in inside:
+                        q = pts_all[order[starts[rf]:starts[rf + 1]]].astype(np.float64)
+                        inside[key] = _within_radius(
+                            prim, q, 3.0 * _noise_of(reg_planes[rf], focal, noise))
+                    if not inside[key]:
+                        return False
+        return True
+
     for (a, b), (tot, _sm) in sorted(pairs.items(), key=lambda kv: -kv[1][0]):
         ra, rb = int(region_of[a]), int(region_of[b])
         if uf.find(ra) == uf.find(rb):
@@ -2395,7 +2443,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                    _coplanar(grp[ra], grp[rb], p.coplanar_deg or 10.0, focal, noise, p)) and
                   _crease_contact(labels, ra, rb, grp, cloud, focal, noise,
                                   pix=(order[starts[ra]:starts[ra + 1]],
-                                       order[starts[rb]:starts[rb + 1]])))):
+                                       order[starts[rb]:starts[rb + 1]])))) and \
+                primitives_hold(ra, rb):
             ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
             uf.union(ra, rb)
             members[uf.find(ra)] = ga + gb
@@ -2854,13 +2903,19 @@ def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 
     ma, mb = lw == ra, lw == rb
     k = np.ones((2 * ring_px + 1, 2 * ring_px + 1), np.uint8)
     pts = cloud[y0:y1, x0:x1]
-    for m_self, m_other, other in ((mb, ma, planes[ra]), (ma, mb, planes[rb])):
+    for m_self, m_other, own, other in ((mb, ma, planes[rb], planes[ra]),
+                                        (ma, mb, planes[ra], planes[rb])):
         near = (cv2.dilate(m_other.astype(np.uint8), k) > 0) & m_self
         if not near.any():
             return False
         q = pts[near].astype(np.float64)
         zc = float(np.median(q[:, 2]))
-        tol = 3.0 * _noise_of(other, focal, noise) + 2 * ring_px * zc / focal
+        # the ring's footprint on its own surface: a pixel spans z/f across the line
+        # of sight, stretched by 1/cos(incidence) on a face seen obliquely (at most
+        # 3x: 70 deg, beyond which the face is all edge band)
+        ray = own.centroid_m / max(float(np.linalg.norm(own.centroid_m)), 1e-9)
+        stretch = 1.0 / max(abs(float(own.normal @ ray)), 1.0 / 3.0)
+        tol = 3.0 * _noise_of(other, focal, noise) + 2 * ring_px * stretch * zc / focal
         if np.median(np.abs(q @ other.normal + other.offset_m)) > tol:
             return False
     return True
