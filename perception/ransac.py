@@ -373,8 +373,8 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
     ``max_cells`` cells are indexed through a dense occupancy table (one scatter, one
     scan, one gather: no sort); larger ones by one sort of the keys.  Both give the
     same arrays.  ``table_out``: when a list, the dense table (int64 voxel id + 1 of
-    every cell, 0 empty; :func:`_block_matrix` takes it) is appended to it, or None
-    when the grid went through the sort."""
+    every cell, 0 empty; :func:`_block_sums` and :func:`_block_matrix` take it) is
+    appended to it, or None when the grid went through the sort."""
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
     inv = 1.0 / voxel_m
     # the cell of a coordinate is (x - lo) * inv truncated (>= 1: truncation is floor);
@@ -406,12 +406,12 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
         uniq = np.flatnonzero(occ)
         del occ
         # the ranks + 1 in a zeroed int64 table, which also serves the block look-ups of
-        # _block_matrix (its unoccupied entries are read there: 0 = empty).  int64, not
-        # a narrower type: the inverse is its entries less one without a conversion, and
-        # a table this large is mapped fresh by glibc (lazily zeroed pages: only those
-        # near occupied cells are touched) and raises its trim threshold above the
-        # call's other temporaries -- with a uint16 table the box scene of
-        # bench/ransac_vs_peers.py took about 3.6k page faults a call (15-20 % CPU).
+        # _block_sums / _block_matrix (its unoccupied entries are read there: 0 = empty).
+        # int64, not a narrower type: the inverse is its entries less one without a
+        # conversion; and measured on the box scene of bench/ransac_vs_peers.py, a
+        # uint16 table made every call take ~3.6k page faults (glibc then trims and
+        # regrows its heap around the call's temporaries; a block this large keeps its
+        # mmap and trim thresholds above them: ~0 faults a call), ~15 % CPU.
         table = np.zeros(total, dtype=np.int64)
         table[uniq] = np.arange(1, len(uniq) + 1)
         inverse = table[key]
