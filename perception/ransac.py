@@ -1310,6 +1310,15 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
 
 
 
+# _label_points refits a plane from voxel moments about the grid centre only while its
+# centroid's squared distance from that centre is at most this many times its points' mean
+# squared distance from the centroid: the moments' cancellation error (~1e-16 x that
+# distance^2 in the scatter) then stays within ~1e4 times fit_plane's own (which shifts to
+# its first point, within the shape's extent).  On the bench clouds and real scans the
+# ratio stays far below it (same shapes as with no fall-back).
+_MOMENTS_FAR = 1e4
+
+
 def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
                   min_points: int, chunk: int = 1 << 14, moments=None):
     """Labels of the input points of a detection on voxels, and the shapes' points.
@@ -1338,7 +1347,10 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         ``(mom, origin_m)``: per voxel its point count and the sums of ``p - origin_m``
         and of its products (the columns of :func:`voxel_downsample_normals`'
         ``moments_out``).  Planes are then refitted from the moments of their voxels
-        less those of the points that fail the distance test (no copy of their points).
+        less those of the points that fail the distance test (no copy of their points),
+        unless the squared distance of a plane's centroid from ``origin_m`` exceeds
+        ``_MOMENTS_FAR`` times the mean squared distance of its points from their
+        centroid: :func:`fit_plane` on its points then.
 
     Returns
     -------
@@ -1395,8 +1407,16 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         labels[idx] = len(kept)
         if by_moments:
             t = vox_sums[i]
+            s1 = t[1:4] - out_s1
             s2 = np.array([[t[4], t[5], t[6]], [t[5], t[7], t[8]], [t[6], t[8], t[9]]]) - out_s2
-            kept.append((i, idx, None, S.plane_from_moments(m, t[1:4] - out_s1, s2, origin)))
+            c_rel = s1 / m
+            spread = (np.trace(s2) - m * float(c_rel @ c_rel)) / m  # mean squared distance to the centroid, m^2
+            if float(c_rel @ c_rel) > _MOMENTS_FAR * max(spread, 0.0):
+                # far from the moments' origin (the grid centre, which one stray point can
+                # move): the cancellation in the scatter would cost more than fit_plane's own
+                kept.append((i, idx, _rows(pts, idx), None))
+            else:
+                kept.append((i, idx, None, S.plane_from_moments(m, s1, s2, origin)))
         else:
             kept.append((i, idx, pin[:m], None))
     return labels, kept

@@ -391,12 +391,18 @@ def plane_from_moments(count: int, s1: np.ndarray, s2: np.ndarray, origin_m: np.
         Sum of ``(p - origin_m)(p - origin_m)^T`` (m^2).
     origin_m : ndarray (3,)
         A point near the points (metres; the cancellation in the scatter matrix grows
-        with their distance from it, as in :func:`fit_plane`).
+        with the square of their distance from it).
 
     Returns
     -------
     PlaneLSQ
-        The same plane as :func:`fit_plane` of those points, to rounding.
+        The plane :func:`fit_plane` gives for those points, up to rounding that grows
+        with that distance: with the voxel grid's centre as origin, the planes of the
+        real scans differ from fit_plane's by up to 2.2e-11 in the parameters (milk.pcd;
+        1.4e-11 on caixa.ply); with the centroid ``d`` from the origin and the points'
+        mean squared distance ``s`` from the centroid, ``d^2 = 1e4 s`` costs up to
+        ~2e-10 in the parameters and ~4e-7 of the RMS (:mod:`perception.ransac` then
+        fits on the points instead).
     """
     if count <= 0:
         return PlaneLSQ(np.array([0.0, 0.0, 1.0]), float("nan"), np.full(3, np.nan), float("nan"), 0)

@@ -162,7 +162,35 @@ def test_plane_from_moments_is_fit_plane():
         assert np.allclose(a.params, b.params, atol=1e-10)
         assert abs(a.rms_m - b.rms_m) < 1e-10 and b.n_points == m
         assert np.allclose(a.centroid_m, b.centroid_m, atol=1e-12)
+        # the far origin: at _label_points' bound (centroid distance^2 = _MOMENTS_FAR x the
+        # points' mean squared distance from it) the cancellation grows with that distance^2;
+        # measured over 200 such draws: params within 1.7e-10, rms within 3.5e-7 relative
+        q = p - p.mean(axis=0)
+        d = rng.normal(size=3)
+        o = p.mean(axis=0) + d / np.linalg.norm(d) * np.sqrt(R._MOMENTS_FAR * (q * q).sum() / m)
+        r = p - o
+        b = plane_from_moments(m, r.sum(0), r.T @ r, o)
+        assert np.allclose(a.params, b.params, atol=1e-9) and abs(b.rms_m / a.rms_m - 1) < 3e-6
     assert plane_from_moments(0, np.zeros(3), np.zeros((3, 3)), np.zeros(3)).n_points == 0
+
+
+def test_voxel_refit_falls_back_to_fit_plane_far_from_the_grid_centre():
+    # one stray point 2 km out moves the grid centre (the moments' origin) ~1 km from a
+    # table: its plane is then fitted on its points (the moments lost 1.6e-4 of its rms)
+    from perception.shapes import fit_plane
+    rng = np.random.default_rng(3)
+    n = 100_000
+    table = np.column_stack([rng.uniform(-0.5, 0.5, (n, 2)), 1 + rng.normal(0, 0.001, n)])
+    for stray in ([0.0, 0.0, 2000.0], [0.1, 0.0, 1.2]):   # far, and near (the moments' refit)
+        pts = np.vstack([table, [stray]])
+        det = detect_shapes(pts, params=RansacParams(seed=0, shape_voxels=60))
+        assert len(det.shapes) == 1 and len(det.shapes[0].indices) > 0.99 * n
+        s = det.shapes[0]
+        ref = fit_plane(pts[s.indices])
+        # (without the fall-back the far case is off by 1.6e-4 in the rms; the near one's
+        # moments refit agrees to 4.3e-9 relative: both sums' rounding over 1e5 points)
+        assert np.allclose(s.params, ref.params, rtol=0, atol=1e-9)
+        assert abs(s.rms_m / ref.rms_m - 1) < 1e-7
 
 
 def test_label_points_from_voxel_moments_is_the_refit_on_the_points(box_cloud):
