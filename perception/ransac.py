@@ -533,6 +533,33 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     return reduced, inverse, normals
 
 
+_SPARSE_KERNELS: dict = {}
+
+
+def _sparse_kernel(name: str):
+    """scipy's compiled sparse product ``csc_matvecs`` or ``csr_matvecs`` (private API of
+    scipy.sparse, which uses them for every product), or None when this scipy lacks it or
+    it does not compute ``y += A X`` as expected.  Resolved once, at the first use (a
+    module import of scipy.sparse would cost ~0.17 s at ``import perception.ransac``),
+    with a 1 x 1 smoke call for both index types; any failure means the public path."""
+    if name not in _SPARSE_KERNELS:
+        fn = None
+        try:
+            from scipy.sparse import _sparsetools
+            cand = getattr(_sparsetools, name)
+            for itype in (np.int32, np.int64):
+                y = np.array([1.0])
+                cand(1, 1, 1, np.array([0, 1], dtype=itype), np.array([0], dtype=itype),
+                     np.array([2.0]), np.array([3.0]), y)
+                if y[0] != 7.0:
+                    raise ValueError(f"{name}: unexpected result {y[0]}")
+            fn = cand
+        except Exception:  # any failure: the public path
+            fn = None
+        _SPARSE_KERNELS[name] = fn
+    return _SPARSE_KERNELS[name]
+
+
 def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origin_m: np.ndarray,
                    chunk: int = 1 << 12, accumulate: bool = True) -> np.ndarray:
     """Per voxel: the point count and the sums of ``r = p - origin_m`` and of ``xx, xy, xz,
@@ -547,12 +574,7 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     scipy without that kernel: one ``np.bincount`` per column.
     """
     v = len(counts)
-    csc_matvecs = None
-    if accumulate and inverse.dtype == np.int64:
-        try:  # scipy's compiled sparse kernels (scipy.sparse uses them for every product)
-            from scipy.sparse._sparsetools import csc_matvecs
-        except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
-            csc_matvecs = None
+    csc_matvecs = _sparse_kernel("csc_matvecs") if accumulate and inverse.dtype == np.int64 else None
     if csc_matvecs is None:
         # centred coordinates (no precision lost in the moments), one contiguous column each
         r = [p[:, j] - origin_m[j] for j in range(3)]
@@ -588,9 +610,8 @@ def _row_sums_by_group(values: np.ndarray, group: np.ndarray, n_groups: int) -> 
     values = np.ascontiguousarray(values, dtype=np.float64)
     group = np.ascontiguousarray(group, dtype=np.int64)
     m, c = values.shape
-    try:
-        from scipy.sparse._sparsetools import csc_matvecs
-    except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
+    csc_matvecs = _sparse_kernel("csc_matvecs")
+    if csc_matvecs is None:
         return np.stack([np.bincount(group, weights=values[:, j], minlength=n_groups)
                          for j in range(c)], axis=1)
     out = np.zeros((n_groups, c))
@@ -612,9 +633,8 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     """
     mom = np.ascontiguousarray(mom, dtype=np.float64)
     v = len(uniq)
-    try:  # scipy's compiled sparse kernels (scipy.sparse uses them for every product)
-        from scipy.sparse._sparsetools import csr_matvecs
-    except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
+    csr_matvecs = _sparse_kernel("csr_matvecs")
+    if csr_matvecs is None:
         return _block_matrix(uniq, dims, max_cells, chunk, table) @ mom
     table, offs, itype = _block_lookup(uniq, dims, max_cells, table)
     out = np.zeros((v, mom.shape[1]))

@@ -249,3 +249,29 @@ def test_voxel_normals_stop_before_the_edge_normals_when_the_noise_is_rejected()
     red, inv, nrm = R.voxel_downsample_normals(p, 0.01, accept=lambda r: True, tree_out=tree)
     assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and len(tree) == 1
     assert np.median(np.abs(nrm[:, 2])) > 0.999   # a plane facing the sensor
+
+
+def test_sparse_kernels_resolved_once_with_a_public_fallback(monkeypatch):
+    # the private scipy kernels are smoke-tested once; a missing or failing one means the
+    # public path (bincount / the block matrix product), with the same sums
+    from scipy.sparse import _sparsetools
+    assert callable(R._sparse_kernel("csc_matvecs")) and callable(R._sparse_kernel("csr_matvecs"))
+    rng = np.random.default_rng(12)
+    p = rng.uniform(0, 0.3, (5000, 3)) * [1.0, 1.0, 0.1] + [0.0, 0.0, 1.0]
+    lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.01)
+    mom = R._voxel_moments(p, inverse, counts, lo)
+    blk = R._block_sums(uniq, dims, mom)
+    grp = rng.integers(0, 7, len(mom))
+    rs = R._row_sums_by_group(mom, grp, 7)
+
+    def broken(*args):
+        raise TypeError("changed signature")
+    monkeypatch.setattr(_sparsetools, "csc_matvecs", broken)
+    monkeypatch.setattr(_sparsetools, "csr_matvecs", lambda *a: None)   # runs, adds nothing
+    monkeypatch.setattr(R, "_SPARSE_KERNELS", {})
+    assert R._sparse_kernel("csc_matvecs") is None and R._sparse_kernel("csr_matvecs") is None
+    monkeypatch.undo()   # (scipy's public products use them too)
+    monkeypatch.setattr(R, "_SPARSE_KERNELS", {"csc_matvecs": None, "csr_matvecs": None})
+    assert np.array_equal(R._voxel_moments(p, inverse, counts, lo), mom)
+    assert np.allclose(R._block_sums(uniq, dims, mom), blk, rtol=1e-13, atol=1e-13)
+    assert np.allclose(R._row_sums_by_group(mom, grp, 7), rs, rtol=1e-13, atol=1e-13)
