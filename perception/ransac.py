@@ -1234,6 +1234,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             inverse, counts = grid[3], grid[4]
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
                             for j in range(3)], axis=1) / counts[:, None]
+        del table  # the dense voxel table (28 MB on the box): not needed past the block sums
         given_normals = nrm_all
         if nrm_all is not None:  # given normals: their mean per voxel
             vn = np.stack([np.bincount(inverse, weights=nrm_all[:, j], minlength=len(pts))
