@@ -474,9 +474,10 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         it returns False the function returns None at once (the caller does not use
         these voxels: no edge normals are computed for nothing).
     moments_out : list or None
-        When a list, ``(mom, origin_m)`` is appended to it: per voxel (rows) its point
-        count and the sums of ``p - origin_m`` and of the products ``xx, xy, xz, yy, yz,
-        zz`` of those (10 columns; metres, m^2), ``origin_m`` the grid's centre.
+        When a list, ``(mom, origin_m)`` is appended to it (unless ``accept`` rejected
+        the residual): per voxel (rows) its point count and the sums of ``p - origin_m``
+        and of the products ``xx, xy, xz, yy, yz, zz`` of those (10 columns; metres,
+        m^2), ``origin_m`` the grid's centre.
 
     Returns
     -------
@@ -497,8 +498,6 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     centre = lo + 0.5 * voxel_m * dims
     mom = _voxel_moments(p, inverse, counts, centre)
     reduced = mom[:, 1:4] / counts[:, None] + centre
-    if moments_out is not None:
-        moments_out.append((mom, centre))
     block = _block_sums(uniq, dims, mom, table=table)
     lam, normals = np.empty(v), np.empty((v, 3))
     for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
@@ -510,6 +509,8 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
             b[:, 7] / cnt - my * my, b[:, 8] / cnt - my * mz, b[:, 9] / cnt - mz * mz)
     if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
         return None
+    if moments_out is not None:
+        moments_out.append((mom, centre))
     tree = None
     if k_edges and v > k_edges:
         # Blocks across an edge (local-plane residual above 1.4 times the median) blend the

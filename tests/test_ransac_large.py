@@ -243,11 +243,14 @@ def test_voxel_normals_stop_before_the_edge_normals_when_the_noise_is_rejected()
     rng = np.random.default_rng(11)
     p = np.column_stack([rng.uniform(-0.3, 0.3, (20000, 2)), np.full(20000, 1.0)]) \
         + rng.normal(0, 0.001, (20000, 3))
-    seen = []
-    assert R.voxel_downsample_normals(p, 0.01, accept=lambda r: seen.append(r) or False) is None
+    p[:, 2] += np.maximum(p[:, 0] - 0.2, 0.0)   # a crease at x = 0.2 m: its voxels need the edge normals
+    seen, mom = [], []
+    assert R.voxel_downsample_normals(p, 0.01, accept=lambda r: seen.append(r) or False,
+                                      moments_out=mom) is None
+    assert mom == []   # nothing appended for a rejected cloud
     tree = []
     red, inv, nrm = R.voxel_downsample_normals(p, 0.01, accept=lambda r: True, tree_out=tree)
-    assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and len(tree) == 1
+    assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and tree[0] is not None
     assert np.median(np.abs(nrm[:, 2])) > 0.999   # a plane facing the sensor
 
 
