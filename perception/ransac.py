@@ -312,7 +312,7 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
         raise ParameterError(f"{name}: expected an (N, 3) array, got shape {p.shape}")
     if np.isfinite(p).all():  # nothing to drop: no copy (the result may share memory with the input)
         return p, np.arange(len(p))
-    ok = np.isfinite(p[:, 0] + p[:, 1] + p[:, 2])  # a NaN or an infinity spoils the sum
+    ok = np.isfinite(p).all(axis=1)  # (not of x + y + z: a finite row's sum can overflow)
     idx = np.flatnonzero(ok)
     return p[idx], idx
 

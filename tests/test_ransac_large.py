@@ -278,3 +278,12 @@ def test_sparse_kernels_resolved_once_with_a_public_fallback(monkeypatch):
     assert np.array_equal(R._voxel_moments(p, inverse, counts, lo), mom)
     assert np.allclose(R._block_sums(uniq, dims, mom), blk, rtol=1e-13, atol=1e-13)
     assert np.allclose(R._row_sums_by_group(mom, grp, 7), rs, rtol=1e-13, atol=1e-13)
+
+
+def test_clean_points_keeps_finite_rows_whose_sum_overflows():
+    big = np.finfo(np.float64).max
+    p = np.array([[big, big, 0.0], [0.0, 0.0, 1.0], [np.nan, 0.0, 1.0], [0.0, -np.inf, 1.0], [1.0, 2.0, 3.0]])
+    pts, idx = R.clean_points(p)
+    assert np.array_equal(idx, [0, 1, 4]) and np.array_equal(pts, p[[0, 1, 4]])
+    pts, idx = R.clean_points(p[[0, 1, 4]])        # all finite: the input itself
+    assert np.array_equal(idx, [0, 1, 2])
