@@ -575,8 +575,7 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     scipy without that kernel: one ``np.bincount`` per column.
     """
     v = len(counts)
-    csc_matvecs = _sparse_kernel("csc_matvecs") if accumulate and inverse.dtype == np.int64 else None
-    if csc_matvecs is None:
+    if not accumulate or _sparse_kernel("csc_matvecs") is None:
         # centred coordinates (no precision lost in the moments), one contiguous column each
         r = [p[:, j] - origin_m[j] for j in range(3)]
         mom = np.empty((v, 10))
@@ -588,8 +587,7 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
         return mom
     mom = np.zeros((v, 10))
     vals = np.empty((chunk, 10))
-    ones = np.ones(chunk)
-    ptr = np.arange(chunk + 1, dtype=np.int64)
+    inverse = np.ascontiguousarray(inverse, dtype=np.int64)
     for c0 in range(0, len(p), chunk):
         pc = p[c0:c0 + chunk]
         m = len(pc)
@@ -599,23 +597,30 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
         w[:, 1], w[:, 2], w[:, 3] = x, y, z
         w[:, 4], w[:, 5], w[:, 6] = x * x, x * y, x * z
         w[:, 7], w[:, 8], w[:, 9] = y * y, y * z, z * z
-        csc_matvecs(v, m, 10, ptr[:m + 1], inverse[c0:c0 + m], ones[:m], w.ravel(), mom.ravel())
+        _row_sums_by_group(w, inverse[c0:c0 + m], v, out=mom)
     return mom
 
 
-def _row_sums_by_group(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+def _row_sums_by_group(values: np.ndarray, group: np.ndarray, n_groups: int,
+                       out: np.ndarray | None = None) -> np.ndarray:
     """Sums of the rows of ``values`` (M, C) per group ``group`` (M,) in ``[0, n_groups)``:
     ``(n_groups, C)``, every group's rows added in their order from 0 -- what one
     ``np.bincount(group, weights=values[:, j])`` per column gives, to the last bit, in one
-    pass (scipy's ``csc_matvecs`` kernel; bincount of strided columns when it is missing)."""
+    pass (scipy's ``csc_matvecs`` kernel; bincount of strided columns when it is missing).
+    ``out``: a C-contiguous float64 (n_groups, C) array the sums are added to (and
+    returned), each group's rows after its value there."""
     values = np.ascontiguousarray(values, dtype=np.float64)
     group = np.ascontiguousarray(group, dtype=np.int64)
     m, c = values.shape
+    if out is None:
+        out = np.zeros((n_groups, c))
+    elif out.dtype != np.float64 or not out.flags.c_contiguous or out.shape != (n_groups, c):
+        raise ValueError("_row_sums_by_group: out must be a C-contiguous float64 (n_groups, C) array")
     csc_matvecs = _sparse_kernel("csc_matvecs")
     if csc_matvecs is None:
-        return np.stack([np.bincount(group, weights=values[:, j], minlength=n_groups)
-                         for j in range(c)], axis=1)
-    out = np.zeros((n_groups, c))
+        for j in range(c):
+            out[:, j] += np.bincount(group, weights=values[:, j], minlength=n_groups)
+        return out
     csc_matvecs(n_groups, m, c, np.arange(m + 1, dtype=np.int64), group, np.ones(m), values.ravel(),
                 out.ravel())
     return out
@@ -1438,7 +1443,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
                 # move): the cancellation in the scatter would cost more than fit_plane's own
                 kept.append((i, idx, _rows(pts, idx), None))
             else:
-                kept.append((i, idx, None, S.plane_from_moments(m, s1, s2, origin)))
+                kept.append((i, idx, None, S.plane_lsq_from_sums(m, s1, s2, origin)))
         else:
             kept.append((i, idx, pin[:m], None))
     return labels, kept

@@ -33,7 +33,7 @@ import numpy as np
 __all__ = ["KINDS", "N_PARAMS", "plane_candidates", "sphere_candidates", "cylinder_candidates",
            "residuals", "count_compatible", "fit_plane", "fit_sphere", "fit_cylinder",
            "PlaneLSQ", "SphereLSQ", "CylinderLSQ", "domain_coords", "largest_component",
-           "orthonormal_basis", "plane_from_moments"]
+           "orthonormal_basis", "plane_lsq_from_sums"]
 
 KINDS = ("plane", "sphere", "cylinder")
 N_PARAMS = {"plane": 4, "sphere": 4, "cylinder": 7}
@@ -378,7 +378,7 @@ def _plane_from_sums(m: int, s1: np.ndarray, s2: np.ndarray, o: np.ndarray) -> P
     return PlaneLSQ(n, d, c, rms, m)
 
 
-def plane_from_moments(count: int, s1: np.ndarray, s2: np.ndarray, origin_m: np.ndarray) -> PlaneLSQ:
+def plane_lsq_from_sums(count: int, s1: np.ndarray, s2: np.ndarray, origin_m: np.ndarray) -> PlaneLSQ:
     """:func:`fit_plane` of points known only by their moments.
 
     Parameters

@@ -143,8 +143,8 @@ def test_block_sums_by_row_chunks_are_the_block_matrix_product():
         assert np.array_equal(R._block_sums(uniq, dims, mom, **kw), ref)
 
 
-def test_plane_from_moments_is_fit_plane():
-    from perception.shapes import fit_plane, plane_from_moments
+def test_plane_lsq_from_sums_is_fit_plane():
+    from perception.shapes import fit_plane, plane_lsq_from_sums
     rng = np.random.default_rng(9)
     for t in range(10):
         n = rng.normal(size=3)
@@ -158,7 +158,7 @@ def test_plane_from_moments_is_fit_plane():
             + rng.normal(0, 0.002, (m, 1)) * n
         o = c + rng.normal(0, 0.2, 3)
         r = p - o
-        a, b = fit_plane(p), plane_from_moments(m, r.sum(0), r.T @ r, o)
+        a, b = fit_plane(p), plane_lsq_from_sums(m, r.sum(0), r.T @ r, o)
         assert np.allclose(a.params, b.params, atol=1e-10)
         assert abs(a.rms_m - b.rms_m) < 1e-10 and b.n_points == m
         assert np.allclose(a.centroid_m, b.centroid_m, atol=1e-12)
@@ -169,9 +169,9 @@ def test_plane_from_moments_is_fit_plane():
         d = rng.normal(size=3)
         o = p.mean(axis=0) + d / np.linalg.norm(d) * np.sqrt(R._MOMENTS_FAR * (q * q).sum() / m)
         r = p - o
-        b = plane_from_moments(m, r.sum(0), r.T @ r, o)
+        b = plane_lsq_from_sums(m, r.sum(0), r.T @ r, o)
         assert np.allclose(a.params, b.params, atol=1e-9) and abs(b.rms_m / a.rms_m - 1) < 3e-6
-    assert plane_from_moments(0, np.zeros(3), np.zeros((3, 3)), np.zeros(3)).n_points == 0
+    assert plane_lsq_from_sums(0, np.zeros(3), np.zeros((3, 3)), np.zeros(3)).n_points == 0
 
 
 def test_voxel_refit_falls_back_to_fit_plane_far_from_the_grid_centre():
@@ -287,3 +287,36 @@ def test_clean_points_keeps_finite_rows_whose_sum_overflows():
     assert np.array_equal(idx, [0, 1, 4]) and np.array_equal(pts, p[[0, 1, 4]])
     pts, idx = R.clean_points(p[[0, 1, 4]])        # all finite: the input itself
     assert np.array_equal(idx, [0, 1, 2])
+
+
+def test_row_sums_by_group_are_the_per_column_bincounts():
+    rng = np.random.default_rng(13)
+    for m, g in ((0, 4), (1, 1), (50, 9), (20000, 300)):
+        vals = rng.normal(size=(m, 10)) * rng.uniform(0.001, 100.0)
+        grp = rng.integers(0, max(g // 2, 1), m)            # the upper half of the groups empty
+        ref = np.stack([np.bincount(grp, weights=vals[:, j], minlength=g) for j in range(10)], axis=1)
+        assert np.array_equal(R._row_sums_by_group(vals, grp, g), ref)
+        acc = np.ones((g, 10))
+        assert R._row_sums_by_group(vals, grp, g, out=acc) is acc
+        assert np.array_equal(acc, 1.0 + ref) if m < 2 else np.allclose(acc, 1.0 + ref)
+    with pytest.raises(ValueError):
+        R._row_sums_by_group(np.ones((3, 2)), np.zeros(3, dtype=int), 1, out=np.zeros((1, 4))[:, ::2])
+
+
+def test_voxel_grid_chunks_and_the_sort_path_are_np_unique():
+    rng = np.random.default_rng(14)
+    p = rng.uniform(-0.4, 0.4, (3001, 3)) + [0.0, 0.0, 1.5]
+    ref = None
+    for kw in ({}, {"chunk": 7}, {"chunk": 1}, {"max_cells": 10}, {"max_cells": 10, "chunk": 7}):
+        tab = []
+        lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.05, table_out=tab, **kw)
+        assert (tab[0] is None) == ("max_cells" in kw)   # the sort path appends None
+        if ref is None:
+            c = ((p - lo) / 0.05).astype(np.int64)
+            keys = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+            u, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
+            assert np.array_equal(uniq, u) and np.array_equal(inverse, inv.ravel())
+            assert np.array_equal(counts, cnt)
+            ref = (lo, dims, uniq, inverse, counts)
+        for a, b in zip((lo, dims, uniq, inverse, counts), ref):
+            assert np.array_equal(a, b)
