@@ -1341,8 +1341,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
 # centroid's squared distance from that centre is at most this many times its points' mean
 # squared distance from the centroid: the moments' cancellation error (~1e-16 x that
 # distance^2 in the scatter) then stays within ~1e4 times fit_plane's own (which shifts to
-# its first point, within the shape's extent).  On the bench clouds and real scans the
-# ratio stays far below it (same shapes as with no fall-back).
+# its first point, within the shape's extent).  Measured on the bench's box and cube and the
+# real scans (2 seeds, also shape_voxels=60): at most 113, 3.5e3 on the PCL mug scene's
+# table (the same shapes as without the fall-back).
 _MOMENTS_FAR = 1e4
 
 

@@ -400,9 +400,9 @@ def plane_lsq_from_sums(count: int, s1: np.ndarray, s2: np.ndarray, origin_m: np
         with that distance: with the voxel grid's centre as origin, the planes of the
         real scans differ from fit_plane's by up to 2.2e-11 in the parameters (milk.pcd;
         1.4e-11 on caixa.ply); with the centroid ``d`` from the origin and the points'
-        mean squared distance ``s`` from the centroid, ``d^2 = 1e4 s`` costs up to
-        ~2e-10 in the parameters and ~4e-7 of the RMS (:mod:`perception.ransac` then
-        fits on the points instead).
+        mean squared distance ``s`` from the centroid, ``d^2 = 1e4 s`` cost up to
+        1.7e-10 in the parameters and 3.5e-7 of the RMS (0.6 x 0.4 m planes, 2 mm
+        noise, 3-5000 points; :mod:`perception.ransac` fits on the points beyond that).
     """
     if count <= 0:
         return PlaneLSQ(np.array([0.0, 0.0, 1.0]), float("nan"), np.full(3, np.nan), float("nan"), 0)
