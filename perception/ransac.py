@@ -587,16 +587,23 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
         return mom
     mom = np.zeros((v, 10))
     vals = np.empty((chunk, 10))
+    vals[:, 0] = 1.0
     inverse = np.ascontiguousarray(inverse, dtype=np.int64)
     for c0 in range(0, len(p), chunk):
         pc = p[c0:c0 + chunk]
         m = len(pc)
         w = vals[:m]
-        x, y, z = pc[:, 0] - origin_m[0], pc[:, 1] - origin_m[1], pc[:, 2] - origin_m[2]
-        w[:, 0] = 1.0
-        w[:, 1], w[:, 2], w[:, 3] = x, y, z
-        w[:, 4], w[:, 5], w[:, 6] = x * x, x * y, x * z
-        w[:, 7], w[:, 8], w[:, 9] = y * y, y * z, z * z
+        # every value written straight into its column (no temporaries, the same operations)
+        x, y, z = w[:, 1], w[:, 2], w[:, 3]
+        np.subtract(pc[:, 0], origin_m[0], out=x)
+        np.subtract(pc[:, 1], origin_m[1], out=y)
+        np.subtract(pc[:, 2], origin_m[2], out=z)
+        np.multiply(x, x, out=w[:, 4])
+        np.multiply(x, y, out=w[:, 5])
+        np.multiply(x, z, out=w[:, 6])
+        np.multiply(y, y, out=w[:, 7])
+        np.multiply(y, z, out=w[:, 8])
+        np.multiply(z, z, out=w[:, 9])
         _row_sums_by_group(w, inverse[c0:c0 + m], v, out=mom)
     return mom
 
