@@ -312,7 +312,7 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
         raise ParameterError(f"{name}: expected an (N, 3) array, got shape {p.shape}")
     if np.isfinite(p).all():  # nothing to drop: no copy (the result may share memory with the input)
         return p, np.arange(len(p))
-    ok = np.isfinite(p[:, 0] + p[:, 1] + p[:, 2])  # a NaN or an infinity spoils the sum
+    ok = np.isfinite(p).all(axis=1)  # (not of x + y + z: a finite row's sum can overflow)
     idx = np.flatnonzero(ok)
     return p[idx], idx
 
@@ -373,8 +373,8 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
     ``max_cells`` cells are indexed through a dense occupancy table (one scatter, one
     scan, one gather: no sort); larger ones by one sort of the keys.  Both give the
     same arrays.  ``table_out``: when a list, the dense table (int64 voxel id + 1 of
-    every cell, 0 empty; :func:`_block_matrix` takes it) is appended to it, or None
-    when the grid went through the sort."""
+    every cell, 0 empty; :func:`_block_sums` and :func:`_block_matrix` take it) is
+    appended to it, or None when the grid went through the sort."""
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
     inv = 1.0 / voxel_m
     # the cell of a coordinate is (x - lo) * inv truncated (>= 1: truncation is floor);
@@ -406,12 +406,12 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
         uniq = np.flatnonzero(occ)
         del occ
         # the ranks + 1 in a zeroed int64 table, which also serves the block look-ups of
-        # _block_matrix (its unoccupied entries are read there: 0 = empty).  int64, not
-        # a narrower type: the inverse is its entries less one without a conversion, and
-        # a table this large is mapped fresh by glibc (lazily zeroed pages: only those
-        # near occupied cells are touched) and raises its trim threshold above the
-        # call's other temporaries -- with a uint16 table the box scene of
-        # bench/ransac_vs_peers.py took about 3.6k page faults a call (15-20 % CPU).
+        # _block_sums / _block_matrix (its unoccupied entries are read there: 0 = empty).
+        # int64, not a narrower type: the inverse is its entries less one without a
+        # conversion; and measured on the box scene of bench/ransac_vs_peers.py, a
+        # uint16 table made every call take ~3.6k page faults (glibc then trims and
+        # regrows its heap around the call's temporaries; a block this large keeps its
+        # mmap and trim thresholds above them: ~0 faults a call), ~15 % CPU.
         table = np.zeros(total, dtype=np.int64)
         table[uniq] = np.arange(1, len(uniq) + 1)
         inverse = table[key]
@@ -474,9 +474,10 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         it returns False the function returns None at once (the caller does not use
         these voxels: no edge normals are computed for nothing).
     moments_out : list or None
-        When a list, ``(mom, origin_m)`` is appended to it: per voxel (rows) its point
-        count and the sums of ``p - origin_m`` and of the products ``xx, xy, xz, yy, yz,
-        zz`` of those (10 columns; metres, m^2), ``origin_m`` the grid's centre.
+        When a list, ``(mom, origin_m)`` is appended to it (unless ``accept`` rejected
+        the residual): per voxel (rows) its point count and the sums of ``p - origin_m``
+        and of the products ``xx, xy, xz, yy, yz, zz`` of those (10 columns; metres,
+        m^2), ``origin_m`` the grid's centre.
 
     Returns
     -------
@@ -497,8 +498,6 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     centre = lo + 0.5 * voxel_m * dims
     mom = _voxel_moments(p, inverse, counts, centre)
     reduced = mom[:, 1:4] / counts[:, None] + centre
-    if moments_out is not None:
-        moments_out.append((mom, centre))
     block = _block_sums(uniq, dims, mom, table=table)
     lam, normals = np.empty(v), np.empty((v, 3))
     for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
@@ -510,6 +509,8 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
             b[:, 7] / cnt - my * my, b[:, 8] / cnt - my * mz, b[:, 9] / cnt - mz * mz)
     if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
         return None
+    if moments_out is not None:
+        moments_out.append((mom, centre))
     tree = None
     if k_edges and v > k_edges:
         # Blocks across an edge (local-plane residual above 1.4 times the median) blend the
@@ -533,6 +534,33 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     return reduced, inverse, normals
 
 
+_SPARSE_KERNELS: dict = {}
+
+
+def _sparse_kernel(name: str):
+    """scipy's compiled sparse product ``csc_matvecs`` or ``csr_matvecs`` (private API of
+    scipy.sparse, which uses them for every product), or None when this scipy lacks it or
+    it does not compute ``y += A X`` as expected.  Resolved once, at the first use (a
+    module import of scipy.sparse would cost ~0.17 s at ``import perception.ransac``),
+    with a 1 x 1 smoke call for both index types; any failure means the public path."""
+    if name not in _SPARSE_KERNELS:
+        fn = None
+        try:
+            from scipy.sparse import _sparsetools
+            cand = getattr(_sparsetools, name)
+            for itype in (np.int32, np.int64):
+                y = np.array([1.0])
+                cand(1, 1, 1, np.array([0, 1], dtype=itype), np.array([0], dtype=itype),
+                     np.array([2.0]), np.array([3.0]), y)
+                if y[0] != 7.0:
+                    raise ValueError(f"{name}: unexpected result {y[0]}")
+            fn = cand
+        except Exception:  # any failure: the public path
+            fn = None
+        _SPARSE_KERNELS[name] = fn
+    return _SPARSE_KERNELS[name]
+
+
 def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origin_m: np.ndarray,
                    chunk: int = 1 << 12, accumulate: bool = True) -> np.ndarray:
     """Per voxel: the point count and the sums of ``r = p - origin_m`` and of ``xx, xy, xz,
@@ -547,13 +575,7 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     scipy without that kernel: one ``np.bincount`` per column.
     """
     v = len(counts)
-    csc_matvecs = None
-    if accumulate and inverse.dtype == np.int64:
-        try:  # scipy's compiled sparse kernels (scipy.sparse uses them for every product)
-            from scipy.sparse._sparsetools import csc_matvecs
-        except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
-            csc_matvecs = None
-    if csc_matvecs is None:
+    if not accumulate or _sparse_kernel("csc_matvecs") is None:
         # centred coordinates (no precision lost in the moments), one contiguous column each
         r = [p[:, j] - origin_m[j] for j in range(3)]
         mom = np.empty((v, 10))
@@ -565,35 +587,47 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
         return mom
     mom = np.zeros((v, 10))
     vals = np.empty((chunk, 10))
-    ones = np.ones(chunk)
-    ptr = np.arange(chunk + 1, dtype=np.int64)
+    vals[:, 0] = 1.0
+    inverse = np.ascontiguousarray(inverse, dtype=np.int64)
     for c0 in range(0, len(p), chunk):
         pc = p[c0:c0 + chunk]
         m = len(pc)
         w = vals[:m]
-        x, y, z = pc[:, 0] - origin_m[0], pc[:, 1] - origin_m[1], pc[:, 2] - origin_m[2]
-        w[:, 0] = 1.0
-        w[:, 1], w[:, 2], w[:, 3] = x, y, z
-        w[:, 4], w[:, 5], w[:, 6] = x * x, x * y, x * z
-        w[:, 7], w[:, 8], w[:, 9] = y * y, y * z, z * z
-        csc_matvecs(v, m, 10, ptr[:m + 1], inverse[c0:c0 + m], ones[:m], w.ravel(), mom.ravel())
+        # every value written straight into its column (no temporaries, the same operations)
+        x, y, z = w[:, 1], w[:, 2], w[:, 3]
+        np.subtract(pc[:, 0], origin_m[0], out=x)
+        np.subtract(pc[:, 1], origin_m[1], out=y)
+        np.subtract(pc[:, 2], origin_m[2], out=z)
+        np.multiply(x, x, out=w[:, 4])
+        np.multiply(x, y, out=w[:, 5])
+        np.multiply(x, z, out=w[:, 6])
+        np.multiply(y, y, out=w[:, 7])
+        np.multiply(y, z, out=w[:, 8])
+        np.multiply(z, z, out=w[:, 9])
+        _row_sums_by_group(w, inverse[c0:c0 + m], v, out=mom)
     return mom
 
 
-def _row_sums_by_group(values: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+def _row_sums_by_group(values: np.ndarray, group: np.ndarray, n_groups: int,
+                       out: np.ndarray | None = None) -> np.ndarray:
     """Sums of the rows of ``values`` (M, C) per group ``group`` (M,) in ``[0, n_groups)``:
     ``(n_groups, C)``, every group's rows added in their order from 0 -- what one
     ``np.bincount(group, weights=values[:, j])`` per column gives, to the last bit, in one
-    pass (scipy's ``csc_matvecs`` kernel; bincount of strided columns when it is missing)."""
+    pass (scipy's ``csc_matvecs`` kernel; bincount of strided columns when it is missing).
+    ``out``: a C-contiguous float64 (n_groups, C) array the sums are added to (and
+    returned), each group's rows after its value there."""
     values = np.ascontiguousarray(values, dtype=np.float64)
     group = np.ascontiguousarray(group, dtype=np.int64)
     m, c = values.shape
-    try:
-        from scipy.sparse._sparsetools import csc_matvecs
-    except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
-        return np.stack([np.bincount(group, weights=values[:, j], minlength=n_groups)
-                         for j in range(c)], axis=1)
-    out = np.zeros((n_groups, c))
+    if out is None:
+        out = np.zeros((n_groups, c))
+    elif out.dtype != np.float64 or not out.flags.c_contiguous or out.shape != (n_groups, c):
+        raise ValueError("_row_sums_by_group: out must be a C-contiguous float64 (n_groups, C) array")
+    csc_matvecs = _sparse_kernel("csc_matvecs")
+    if csc_matvecs is None:
+        for j in range(c):
+            out[:, j] += np.bincount(group, weights=values[:, j], minlength=n_groups)
+        return out
     csc_matvecs(n_groups, m, c, np.arange(m + 1, dtype=np.int64), group, np.ones(m), values.ravel(),
                 out.ravel())
     return out
@@ -612,9 +646,8 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     """
     mom = np.ascontiguousarray(mom, dtype=np.float64)
     v = len(uniq)
-    try:  # scipy's compiled sparse kernels (scipy.sparse uses them for every product)
-        from scipy.sparse._sparsetools import csr_matvecs
-    except ImportError:  # pragma: no cover - every scipy >= 1.8 has it
+    csr_matvecs = _sparse_kernel("csr_matvecs")
+    if csr_matvecs is None:
         return _block_matrix(uniq, dims, max_cells, chunk, table) @ mom
     table, offs, itype = _block_lookup(uniq, dims, max_cells, table)
     out = np.zeros((v, mom.shape[1]))
@@ -1214,6 +1247,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             inverse, counts = grid[3], grid[4]
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
                             for j in range(3)], axis=1) / counts[:, None]
+        del table  # the dense voxel table (28 MB on the box): not needed past the block sums
         given_normals = nrm_all
         if nrm_all is not None:  # given normals: their mean per voxel
             vn = np.stack([np.bincount(inverse, weights=nrm_all[:, j], minlength=len(pts))
@@ -1310,6 +1344,16 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
 
 
 
+# _label_points refits a plane from voxel moments about the grid centre only while its
+# centroid's squared distance from that centre is at most this many times its points' mean
+# squared distance from the centroid: the moments' cancellation error (~1e-16 x that
+# distance^2 in the scatter) then stays within ~1e4 times fit_plane's own (which shifts to
+# its first point, within the shape's extent).  Measured on the bench's box and cube and the
+# real scans (2 seeds, also shape_voxels=60): at most 113, 3.5e3 on the PCL mug scene's
+# table (the same shapes as without the fall-back).
+_MOMENTS_FAR = 1e4
+
+
 def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
                   min_points: int, chunk: int = 1 << 14, moments=None):
     """Labels of the input points of a detection on voxels, and the shapes' points.
@@ -1338,7 +1382,10 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         ``(mom, origin_m)``: per voxel its point count and the sums of ``p - origin_m``
         and of its products (the columns of :func:`voxel_downsample_normals`'
         ``moments_out``).  Planes are then refitted from the moments of their voxels
-        less those of the points that fail the distance test (no copy of their points).
+        less those of the points that fail the distance test (no copy of their points),
+        unless the squared distance of a plane's centroid from ``origin_m`` exceeds
+        ``_MOMENTS_FAR`` times the mean squared distance of its points from their
+        centroid: :func:`fit_plane` on its points then.
 
     Returns
     -------
@@ -1395,8 +1442,16 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         labels[idx] = len(kept)
         if by_moments:
             t = vox_sums[i]
+            s1 = t[1:4] - out_s1
             s2 = np.array([[t[4], t[5], t[6]], [t[5], t[7], t[8]], [t[6], t[8], t[9]]]) - out_s2
-            kept.append((i, idx, None, S.plane_from_moments(m, t[1:4] - out_s1, s2, origin)))
+            c_rel = s1 / m
+            spread = (np.trace(s2) - m * float(c_rel @ c_rel)) / m  # mean squared distance to the centroid, m^2
+            if float(c_rel @ c_rel) > _MOMENTS_FAR * max(spread, 0.0):
+                # far from the moments' origin (the grid centre, which one stray point can
+                # move): the cancellation in the scatter would cost more than fit_plane's own
+                kept.append((i, idx, _rows(pts, idx), None))
+            else:
+                kept.append((i, idx, None, S.plane_lsq_from_sums(m, s1, s2, origin)))
         else:
             kept.append((i, idx, pin[:m], None))
     return labels, kept

@@ -33,7 +33,7 @@ import numpy as np
 __all__ = ["KINDS", "N_PARAMS", "plane_candidates", "sphere_candidates", "cylinder_candidates",
            "residuals", "count_compatible", "fit_plane", "fit_sphere", "fit_cylinder",
            "PlaneLSQ", "SphereLSQ", "CylinderLSQ", "domain_coords", "largest_component",
-           "orthonormal_basis", "plane_from_moments"]
+           "orthonormal_basis", "plane_lsq_from_sums"]
 
 KINDS = ("plane", "sphere", "cylinder")
 N_PARAMS = {"plane": 4, "sphere": 4, "cylinder": 7}
@@ -378,7 +378,7 @@ def _plane_from_sums(m: int, s1: np.ndarray, s2: np.ndarray, o: np.ndarray) -> P
     return PlaneLSQ(n, d, c, rms, m)
 
 
-def plane_from_moments(count: int, s1: np.ndarray, s2: np.ndarray, origin_m: np.ndarray) -> PlaneLSQ:
+def plane_lsq_from_sums(count: int, s1: np.ndarray, s2: np.ndarray, origin_m: np.ndarray) -> PlaneLSQ:
     """:func:`fit_plane` of points known only by their moments.
 
     Parameters
@@ -391,12 +391,18 @@ def plane_from_moments(count: int, s1: np.ndarray, s2: np.ndarray, origin_m: np.
         Sum of ``(p - origin_m)(p - origin_m)^T`` (m^2).
     origin_m : ndarray (3,)
         A point near the points (metres; the cancellation in the scatter matrix grows
-        with their distance from it, as in :func:`fit_plane`).
+        with the square of their distance from it).
 
     Returns
     -------
     PlaneLSQ
-        The same plane as :func:`fit_plane` of those points, to rounding.
+        The plane :func:`fit_plane` gives for those points, up to rounding that grows
+        with that distance: with the voxel grid's centre as origin, the planes of the
+        real scans differ from fit_plane's by up to 2.2e-11 in the parameters (milk.pcd;
+        1.4e-11 on caixa.ply); with the centroid ``d`` from the origin and the points'
+        mean squared distance ``s`` from the centroid, ``d^2 = 1e4 s`` cost up to
+        1.7e-10 in the parameters and 3.5e-7 of the RMS (0.6 x 0.4 m planes, 2 mm
+        noise, 3-5000 points; :mod:`perception.ransac` fits on the points beyond that).
     """
     if count <= 0:
         return PlaneLSQ(np.array([0.0, 0.0, 1.0]), float("nan"), np.full(3, np.nan), float("nan"), 0)

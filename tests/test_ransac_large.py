@@ -143,8 +143,8 @@ def test_block_sums_by_row_chunks_are_the_block_matrix_product():
         assert np.array_equal(R._block_sums(uniq, dims, mom, **kw), ref)
 
 
-def test_plane_from_moments_is_fit_plane():
-    from perception.shapes import fit_plane, plane_from_moments
+def test_plane_lsq_from_sums_is_fit_plane():
+    from perception.shapes import fit_plane, plane_lsq_from_sums
     rng = np.random.default_rng(9)
     for t in range(10):
         n = rng.normal(size=3)
@@ -158,11 +158,39 @@ def test_plane_from_moments_is_fit_plane():
             + rng.normal(0, 0.002, (m, 1)) * n
         o = c + rng.normal(0, 0.2, 3)
         r = p - o
-        a, b = fit_plane(p), plane_from_moments(m, r.sum(0), r.T @ r, o)
+        a, b = fit_plane(p), plane_lsq_from_sums(m, r.sum(0), r.T @ r, o)
         assert np.allclose(a.params, b.params, atol=1e-10)
         assert abs(a.rms_m - b.rms_m) < 1e-10 and b.n_points == m
         assert np.allclose(a.centroid_m, b.centroid_m, atol=1e-12)
-    assert plane_from_moments(0, np.zeros(3), np.zeros((3, 3)), np.zeros(3)).n_points == 0
+        # the far origin: at _label_points' bound (centroid distance^2 = _MOMENTS_FAR x the
+        # points' mean squared distance from it) the cancellation grows with that distance^2;
+        # measured over 200 such draws: params within 1.7e-10, rms within 3.5e-7 relative
+        q = p - p.mean(axis=0)
+        d = rng.normal(size=3)
+        o = p.mean(axis=0) + d / np.linalg.norm(d) * np.sqrt(R._MOMENTS_FAR * (q * q).sum() / m)
+        r = p - o
+        b = plane_lsq_from_sums(m, r.sum(0), r.T @ r, o)
+        assert np.allclose(a.params, b.params, atol=1e-9) and abs(b.rms_m / a.rms_m - 1) < 3e-6
+    assert plane_lsq_from_sums(0, np.zeros(3), np.zeros((3, 3)), np.zeros(3)).n_points == 0
+
+
+def test_voxel_refit_falls_back_to_fit_plane_far_from_the_grid_centre():
+    # one stray point 2 km out moves the grid centre (the moments' origin) ~1 km from a
+    # table: its plane is then fitted on its points (the moments lost 1.6e-4 of its rms)
+    from perception.shapes import fit_plane
+    rng = np.random.default_rng(3)
+    n = 100_000
+    table = np.column_stack([rng.uniform(-0.5, 0.5, (n, 2)), 1 + rng.normal(0, 0.001, n)])
+    for stray in ([0.0, 0.0, 2000.0], [0.1, 0.0, 1.2]):   # far, and near (the moments' refit)
+        pts = np.vstack([table, [stray]])
+        det = detect_shapes(pts, params=RansacParams(seed=0, shape_voxels=60))
+        assert len(det.shapes) == 1 and len(det.shapes[0].indices) > 0.99 * n
+        s = det.shapes[0]
+        ref = fit_plane(pts[s.indices])
+        # (without the fall-back the far case is off by 1.6e-4 in the rms; the near one's
+        # moments refit agrees to 4.3e-9 relative: both sums' rounding over 1e5 points)
+        assert np.allclose(s.params, ref.params, rtol=0, atol=1e-9)
+        assert abs(s.rms_m / ref.rms_m - 1) < 1e-7
 
 
 def test_label_points_from_voxel_moments_is_the_refit_on_the_points(box_cloud):
@@ -215,9 +243,80 @@ def test_voxel_normals_stop_before_the_edge_normals_when_the_noise_is_rejected()
     rng = np.random.default_rng(11)
     p = np.column_stack([rng.uniform(-0.3, 0.3, (20000, 2)), np.full(20000, 1.0)]) \
         + rng.normal(0, 0.001, (20000, 3))
-    seen = []
-    assert R.voxel_downsample_normals(p, 0.01, accept=lambda r: seen.append(r) or False) is None
+    p[:, 2] += np.maximum(p[:, 0] - 0.2, 0.0)   # a crease at x = 0.2 m: its voxels need the edge normals
+    seen, mom = [], []
+    assert R.voxel_downsample_normals(p, 0.01, accept=lambda r: seen.append(r) or False,
+                                      moments_out=mom) is None
+    assert mom == []   # nothing appended for a rejected cloud
     tree = []
     red, inv, nrm = R.voxel_downsample_normals(p, 0.01, accept=lambda r: True, tree_out=tree)
-    assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and len(tree) == 1
+    assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and tree[0] is not None
     assert np.median(np.abs(nrm[:, 2])) > 0.999   # a plane facing the sensor
+
+
+def test_sparse_kernels_resolved_once_with_a_public_fallback(monkeypatch):
+    # the private scipy kernels are smoke-tested once; a missing or failing one means the
+    # public path (bincount / the block matrix product), with the same sums
+    from scipy.sparse import _sparsetools
+    assert callable(R._sparse_kernel("csc_matvecs")) and callable(R._sparse_kernel("csr_matvecs"))
+    rng = np.random.default_rng(12)
+    p = rng.uniform(0, 0.3, (5000, 3)) * [1.0, 1.0, 0.1] + [0.0, 0.0, 1.0]
+    lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.01)
+    mom = R._voxel_moments(p, inverse, counts, lo)
+    blk = R._block_sums(uniq, dims, mom)
+    grp = rng.integers(0, 7, len(mom))
+    rs = R._row_sums_by_group(mom, grp, 7)
+
+    def broken(*args):
+        raise TypeError("changed signature")
+    monkeypatch.setattr(_sparsetools, "csc_matvecs", broken)
+    monkeypatch.setattr(_sparsetools, "csr_matvecs", lambda *a: None)   # runs, adds nothing
+    monkeypatch.setattr(R, "_SPARSE_KERNELS", {})
+    assert R._sparse_kernel("csc_matvecs") is None and R._sparse_kernel("csr_matvecs") is None
+    monkeypatch.undo()   # (scipy's public products use them too)
+    monkeypatch.setattr(R, "_SPARSE_KERNELS", {"csc_matvecs": None, "csr_matvecs": None})
+    assert np.array_equal(R._voxel_moments(p, inverse, counts, lo), mom)
+    assert np.allclose(R._block_sums(uniq, dims, mom), blk, rtol=1e-13, atol=1e-13)
+    assert np.allclose(R._row_sums_by_group(mom, grp, 7), rs, rtol=1e-13, atol=1e-13)
+
+
+def test_clean_points_keeps_finite_rows_whose_sum_overflows():
+    big = np.finfo(np.float64).max
+    p = np.array([[big, big, 0.0], [0.0, 0.0, 1.0], [np.nan, 0.0, 1.0], [0.0, -np.inf, 1.0], [1.0, 2.0, 3.0]])
+    pts, idx = R.clean_points(p)
+    assert np.array_equal(idx, [0, 1, 4]) and np.array_equal(pts, p[[0, 1, 4]])
+    pts, idx = R.clean_points(p[[0, 1, 4]])        # all finite: the input itself
+    assert np.array_equal(idx, [0, 1, 2])
+
+
+def test_row_sums_by_group_are_the_per_column_bincounts():
+    rng = np.random.default_rng(13)
+    for m, g in ((0, 4), (1, 1), (50, 9), (20000, 300)):
+        vals = rng.normal(size=(m, 10)) * rng.uniform(0.001, 100.0)
+        grp = rng.integers(0, max(g // 2, 1), m)            # the upper half of the groups empty
+        ref = np.stack([np.bincount(grp, weights=vals[:, j], minlength=g) for j in range(10)], axis=1)
+        assert np.array_equal(R._row_sums_by_group(vals, grp, g), ref)
+        acc = np.ones((g, 10))
+        assert R._row_sums_by_group(vals, grp, g, out=acc) is acc
+        assert np.array_equal(acc, 1.0 + ref) if m < 2 else np.allclose(acc, 1.0 + ref)
+    with pytest.raises(ValueError):
+        R._row_sums_by_group(np.ones((3, 2)), np.zeros(3, dtype=int), 1, out=np.zeros((1, 4))[:, ::2])
+
+
+def test_voxel_grid_chunks_and_the_sort_path_are_np_unique():
+    rng = np.random.default_rng(14)
+    p = rng.uniform(-0.4, 0.4, (3001, 3)) + [0.0, 0.0, 1.5]
+    ref = None
+    for kw in ({}, {"chunk": 7}, {"chunk": 1}, {"max_cells": 10}, {"max_cells": 10, "chunk": 7}):
+        tab = []
+        lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.05, table_out=tab, **kw)
+        assert (tab[0] is None) == ("max_cells" in kw)   # the sort path appends None
+        if ref is None:
+            c = ((p - lo) / 0.05).astype(np.int64)
+            keys = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+            u, inv, cnt = np.unique(keys, return_inverse=True, return_counts=True)
+            assert np.array_equal(uniq, u) and np.array_equal(inverse, inv.ravel())
+            assert np.array_equal(counts, cnt)
+            ref = (lo, dims, uniq, inverse, counts)
+        for a, b in zip((lo, dims, uniq, inverse, counts), ref):
+            assert np.array_equal(a, b)
