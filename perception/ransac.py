@@ -1721,9 +1721,8 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
     band of points to nobody; those still on a shape's surface are its points.
     Grown ``rounds`` times from the shapes' inliers, neighbours within ``radius_m``.
     ``tree``: a kd-tree of all of ``pts`` when one exists; the first round then finds
-    a free point's nearest taken point among its ``k_tree`` nearest points (rows
-    whose ``k_tree`` neighbours within ``radius_m`` are all free ask a tree of the
-    taken points, as without it) instead of building that tree.
+    a free point's nearest taken point among its ``k_tree`` nearest points
+    (:func:`_nearest_taken_by_tree`) instead of building a tree of the taken points.
     """
     from scipy.spatial import cKDTree
     lab = labels.copy()
@@ -1739,22 +1738,7 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
         if len(free) == 0 or len(taken) == 0:
             break
         if rnd == 0 and tree is not None and len(pts) > k_tree:
-            dk, nk = tree.query(_rows(pts, free), k=k_tree, distance_upper_bound=radius_m)
-            dk, nk = dk.reshape(len(free), -1), nk.reshape(len(free), -1)  # (k_tree = 1: 1-D)
-            own = lab[np.minimum(nk, len(pts) - 1)]
-            hit = (own >= 0) & np.isfinite(dk)
-            first = np.argmax(hit, axis=1)
-            rows = np.arange(len(free))
-            dist = np.where(hit[rows, first], dk[rows, first], np.inf)
-            owner = np.where(hit[rows, first], own[rows, first], -1)
-            # all k_tree neighbours within the radius free: the nearest taken one is farther
-            again = np.flatnonzero(~hit.any(axis=1) & np.isfinite(dk[:, -1]))
-            if len(again):
-                d2, n2 = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
-                    _rows(pts, free[again]), k=1, distance_upper_bound=radius_m)
-                fin = np.isfinite(d2)
-                dist[again[fin]] = d2[fin]
-                owner[again[fin]] = lab[taken[n2[fin]]]
+            dist, owner = _nearest_taken_by_tree(pts, lab, free, taken, tree, radius_m, k_tree)
             closer = dist < best_d
             best_d[closer] = dist[closer]
             best_own[closer] = owner[closer]
@@ -1781,6 +1765,56 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
         still[near[ok]] = False
         free, best_d, best_own = free[still], best_d[still], best_own[still]
     return lab
+
+
+def _nearest_taken_by_tree(pts: np.ndarray, lab: np.ndarray, free: np.ndarray, taken: np.ndarray,
+                           tree, radius_m: float, k_tree: int) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest taken point of every free point within ``radius_m``, through a kd-tree of all of ``pts``.
+
+    A free point's nearest taken point is the first taken one among its ``k_tree``
+    nearest points; rows whose ``k_tree`` neighbours within ``radius_m`` are all free
+    ask a kd-tree of the taken points instead (the nearest taken one is farther).
+
+    Parameters
+    ----------
+    pts : ndarray (N, 3)
+        Points, metres.
+    lab : ndarray (N,) int
+        Shape of every point, -1 free.
+    free, taken : ndarray of int
+        Indices of the free points and of the taken points.
+    tree : scipy.spatial.cKDTree
+        kd-tree of all of ``pts``.
+    radius_m : float
+        Largest distance, metres.
+    k_tree : int
+        Neighbours asked of ``tree``.
+
+    Returns
+    -------
+    dist_m : ndarray (len(free),)
+        Distance to the nearest taken point, metres (inf: none within ``radius_m``).
+    owner : ndarray (len(free),) int
+        Its shape (-1: none).
+    """
+    from scipy.spatial import cKDTree
+    dk, nk = tree.query(_rows(pts, free), k=k_tree, distance_upper_bound=radius_m)
+    dk, nk = dk.reshape(len(free), -1), nk.reshape(len(free), -1)  # (k_tree = 1: 1-D)
+    own = lab[np.minimum(nk, len(pts) - 1)]
+    hit = (own >= 0) & np.isfinite(dk)
+    first = np.argmax(hit, axis=1)
+    rows = np.arange(len(free))
+    dist = np.where(hit[rows, first], dk[rows, first], np.inf)
+    owner = np.where(hit[rows, first], own[rows, first], -1)
+    # all k_tree neighbours within the radius free: the nearest taken one is farther
+    again = np.flatnonzero(~hit.any(axis=1) & np.isfinite(dk[:, -1]))
+    if len(again):
+        d2, n2 = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
+            _rows(pts, free[again]), k=1, distance_upper_bound=radius_m)
+        fin = np.isfinite(d2)
+        dist[again[fin]] = d2[fin]
+        owner[again[fin]] = lab[taken[n2[fin]]]
+    return dist, owner
 
 
 def _has_planar_part(kind: str, params: np.ndarray, p: np.ndarray, n: np.ndarray,
