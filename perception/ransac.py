@@ -58,7 +58,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -364,17 +364,66 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
     return sums / counts[:, None], inverse
 
 
+class _VoxelGrid(NamedTuple):
+    """The occupied voxels of a cloud (:func:`_voxel_grid`)."""
+    lo: np.ndarray
+    """(3,) lower corner of the grid, metres (one free layer below the points)."""
+    dims: np.ndarray
+    """(3,) int64 cells along x, y, z (one free layer above the points too)."""
+    uniq: np.ndarray
+    """(V,) int64 linear key ``(i * dims[1] + j) * dims[2] + k`` of every occupied voxel, ascending."""
+    inverse: np.ndarray
+    """(N,) int64 occupied voxel (index into ``uniq``) of every point."""
+    counts: np.ndarray
+    """(V,) int64 points per occupied voxel."""
+
+
+class _TabledGrid(NamedTuple):
+    """A :class:`_VoxelGrid` and its dense voxel table (:func:`_voxel_grid_table`)."""
+    grid: _VoxelGrid
+    table: np.ndarray | None
+    """(prod(dims),) int64 voxel index + 1 of every cell, 0 empty (what :func:`_block_sums`
+    and :func:`_block_matrix` take); None when the grid went through the sort."""
+
+
 def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
-                max_cells: int = 1 << 25, table_out: list | None = None, chunk: int = 1 << 14,
-                p_max_m: np.ndarray | None = None):
-    """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
-    ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``.
-    ``p_min_m``, ``p_max_m``: the column minima and maxima of ``p`` when known (metres).  Grids of up to
-    ``max_cells`` cells are indexed through a dense occupancy table (one scatter, one
-    scan, one gather: no sort); larger ones by one sort of the keys.  Both give the
-    same arrays.  ``table_out``: when a list, the dense table (int64 voxel id + 1 of
-    every cell, 0 empty; :func:`_block_sums` and :func:`_block_matrix` take it) is
-    appended to it, or None when the grid went through the sort."""
+                max_cells: int = 1 << 25, chunk: int = 1 << 14,
+                p_max_m: np.ndarray | None = None) -> _VoxelGrid:
+    """Occupied voxels of edge ``voxel_m``: :func:`_voxel_grid_table` without the table."""
+    return _voxel_grid_table(p, voxel_m, p_min_m, max_cells, chunk, p_max_m).grid
+
+
+def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
+                      max_cells: int = 1 << 25, chunk: int = 1 << 14,
+                      p_max_m: np.ndarray | None = None) -> _TabledGrid:
+    """Occupied voxels of edge ``voxel_m``, with a free layer of cells around the points.
+
+    Grids of up to ``max_cells`` cells are indexed through a dense occupancy table (one
+    scatter, one scan, one gather: no sort); larger ones by one sort of the keys.  Both
+    give the same grid (that of ``np.unique(key, return_inverse=True, return_counts=True)``).
+
+    Parameters
+    ----------
+    p : ndarray (N, 3), float64, finite
+        Points, metres.
+    voxel_m : float
+        Voxel edge, metres.
+    p_min_m, p_max_m : ndarray (3,) or None
+        The column minima and maxima of ``p`` when known, metres (computed when None).
+    max_cells : int
+        Largest grid (cells) indexed through the dense table.
+    chunk : int
+        Rows whose keys are computed at a time (their temporaries stay in cache).
+
+    Returns
+    -------
+    _TabledGrid
+        ``grid``: the :class:`_VoxelGrid` (lower corner ``lo`` and ``dims``, metres and
+        cells; the sorted keys ``uniq`` of the occupied voxels; the voxel ``inverse`` of
+        every point; the points per voxel ``counts``).  ``table``: the dense voxel table
+        (int64 voxel index + 1 of every cell, 0 empty), None when the grid went through
+        the sort.
+    """
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
     inv = 1.0 / voxel_m
     # the cell of a coordinate is (x - lo) * inv truncated (>= 1: truncation is floor);
@@ -417,9 +466,7 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
         inverse = table[key]
         inverse -= 1
         counts = np.bincount(inverse, minlength=len(uniq))
-        if table_out is not None:
-            table_out.append(table)
-        return lo, dims, uniq, inverse, counts
+        return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), table)
     # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
     # (the key shifted up with the point's index below it: about 2.5 times faster than
     # an argsort) when both fit into 63 bits
@@ -432,9 +479,7 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
     inverse = np.empty(len(sk), dtype=np.int64)
     inverse[order] = np.cumsum(new) - 1
     counts = np.diff(np.append(starts, len(sk)))
-    if table_out is not None:
-        table_out.append(None)
-    return lo, dims, uniq, inverse, counts
+    return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), None)
 
 
 def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
@@ -468,7 +513,7 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
         When a list, the kd-tree of the voxel means built for the edge normals (or None
         when none was needed) is appended to it, for the caller to reuse.
     table : ndarray or None
-        The dense voxel table of ``grid`` (``_voxel_grid(..., table_out=)``), when built.
+        The dense voxel table of ``grid`` (:func:`_voxel_grid_table`), when built.
     accept : callable or None
         Called with the median block residual (metres) before the edge normals; when
         it returns False the function returns None at once (the caller does not use
@@ -703,7 +748,7 @@ def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, 
     table is allocated zeroed (calloc: only the pages next to occupied voxels are ever
     touched); id + 1, 0 = empty.  The matrix's index and value arrays are filled
     ``chunk`` voxels at a time (the temporaries stay in cache).  ``table``: that table
-    when :func:`_voxel_grid` built it (``table_out``), not built again.
+    when :func:`_voxel_grid_table` built it, not built again.
     """
     v = len(uniq)
     table, offs, itype = _block_lookup(uniq, dims, max_cells, table)
@@ -1222,11 +1267,10 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
-            table: list = []
-            grid = _voxel_grid(pts_all, voxel, p_min, table_out=table, p_max_m=p_max)
-            if 0.6 * target <= len(grid[2]) <= target:
+            grid, table = _voxel_grid_table(pts_all, voxel, p_min, p_max_m=p_max)
+            if 0.6 * target <= len(grid.uniq) <= target:
                 break
-            voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
+            voxel *= math.sqrt(len(grid.uniq) / (0.85 * target))
         accept = None
         if auto_vox:  # the measured noise decides before the edge normals are computed
             k = prm.k_normals
@@ -1237,14 +1281,14 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
                 return med_res_m * math.sqrt(k / max(k - 3, 1)) >= floor_m
         if nrm_all is None:
             vox = voxel_downsample_normals(pts_all, voxel, grid, prm.k_normals, return_residual=True,
-                                           tree_out=vox_tree, table=table[0], accept=accept,
+                                           tree_out=vox_tree, table=table, accept=accept,
                                            moments_out=vox_mom)
             if vox is None:  # not the model's noise: full resolution (see RansacParams)
                 shape_voxels, vox_tree, vox_mom = 0, [], []
             else:
                 pts, inverse, vox_nrm, vox_res = vox
         else:  # given normals: the voxel means only
-            inverse, counts = grid[3], grid[4]
+            inverse, counts = grid.inverse, grid.counts
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
                             for j in range(3)], axis=1) / counts[:, None]
         del table  # the dense voxel table (28 MB on the box): not needed past the block sums

@@ -37,15 +37,15 @@ def box_cloud():
 
 @pytest.fixture
 def voxel_counts(monkeypatch):
-    """The number of voxels of every ``_voxel_grid`` call, in call order."""
+    """The number of voxels of every ``_voxel_grid_table`` call (``_voxel_grid``'s too), in call order."""
     sizes = []
-    grid = R._voxel_grid
+    grid = R._voxel_grid_table
 
     def recording(p, h, *a, **kw):
         g = grid(p, h, *a, **kw)
-        sizes.append(len(g[2]))
+        sizes.append(len(g.grid.uniq))
         return g
-    monkeypatch.setattr(R, "_voxel_grid", recording)
+    monkeypatch.setattr(R, "_voxel_grid_table", recording)
     return sizes
 
 
@@ -133,13 +133,12 @@ def test_voxel_moments_are_the_bincount_sums_to_the_last_bit():
 def test_block_sums_by_row_chunks_are_the_block_matrix_product():
     rng = np.random.default_rng(8)
     p = rng.uniform(0, 0.3, (20000, 3)) * [1.0, 1.0, 0.05] + [0.0, 0.0, 1.0]   # a thin slab
-    tab = []
-    lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.01, table_out=tab)
-    assert tab[0] is not None and tab[0].dtype == np.int64
-    assert np.array_equal(tab[0][uniq], np.arange(1, len(uniq) + 1))
+    (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, 0.01)
+    assert table is not None and table.dtype == np.int64
+    assert np.array_equal(table[uniq], np.arange(1, len(uniq) + 1))
     mom = R._voxel_moments(p, inverse, counts, lo)
     ref = R._block_matrix(uniq, dims) @ mom
-    for kw in ({}, {"table": tab[0]}, {"chunk": 5}, {"max_cells": 10, "chunk": 333}):
+    for kw in ({}, {"table": table}, {"chunk": 5}, {"max_cells": 10, "chunk": 333}):
         assert np.array_equal(R._block_sums(uniq, dims, mom, **kw), ref)
 
 
@@ -199,9 +198,9 @@ def test_label_points_from_voxel_moments_is_the_refit_on_the_points(box_cloud):
     from perception.shapes import fit_plane
     pts = np.asarray(box_cloud[0], dtype=np.float64)   # as detect_shapes gives them
     voxel = 0.0095
-    tab, mom_out = [], []
-    grid = R._voxel_grid(pts, voxel, table_out=tab)
-    red, inverse, nrm = R.voxel_downsample_normals(pts, voxel, grid, 16, table=tab[0], moments_out=mom_out)
+    mom_out = []
+    grid, table = R._voxel_grid_table(pts, voxel)
+    red, inverse, nrm = R.voxel_downsample_normals(pts, voxel, grid, 16, table=table, moments_out=mom_out)
     prm = R.default_params(red, params=RansacParams(kinds=("plane",), seed=0, min_points=38))
     shapes, _ = R._detect(red, nrm, prm)
     lab_vox = np.full(len(red), -1, dtype=np.int64)
@@ -308,9 +307,10 @@ def test_voxel_grid_chunks_and_the_sort_path_are_np_unique():
     p = rng.uniform(-0.4, 0.4, (3001, 3)) + [0.0, 0.0, 1.5]
     ref = None
     for kw in ({}, {"chunk": 7}, {"chunk": 1}, {"max_cells": 10}, {"max_cells": 10, "chunk": 7}):
-        tab = []
-        lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.05, table_out=tab, **kw)
-        assert (tab[0] is None) == ("max_cells" in kw)   # the sort path appends None
+        (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, 0.05, **kw)
+        assert (table is None) == ("max_cells" in kw)   # the sort path builds no table
+        assert all(np.array_equal(a, b) for a, b in zip(R._voxel_grid(p, 0.05, **kw),
+                                                         (lo, dims, uniq, inverse, counts)))
         if ref is None:
             c = ((p - lo) / 0.05).astype(np.int64)
             keys = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
