@@ -482,10 +482,8 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
     return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), None)
 
 
-def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
-                             return_residual: bool = False, tree_out: list | None = None,
-                             table: np.ndarray | None = None, accept=None,
-                             moments_out: list | None = None):
+def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, k_edges: int = 16,
+                             return_residual: bool = False):
     """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
 
     The normal of a voxel is the smallest principal axis of every input point in its
@@ -498,10 +496,9 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     Parameters
     ----------
     points_m : ndarray (N, 3), finite
+        Points, metres.
     voxel_m : float
         Voxel edge, metres.
-    grid : tuple or None
-        ``_voxel_grid(points_m, voxel_m)`` when already computed.
     k_edges : int
         Voxels whose block residual exceeds 1.4 times the median (edges) or is below half
         of it (quantized depth steps) get the PCA normal of their ``k_edges`` nearest
@@ -509,35 +506,68 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     return_residual : bool
         Also return the local-plane residual ``sqrt(lambda_min)`` of every voxel's block
         (of the input points, metres).
-    tree_out : list or None
-        When a list, the kd-tree of the voxel means built for the edge normals (or None
-        when none was needed) is appended to it, for the caller to reuse.
-    table : ndarray or None
-        The dense voxel table of ``grid`` (:func:`_voxel_grid_table`), when built.
-    accept : callable or None
-        Called with the median block residual (metres) before the edge normals; when
-        it returns False the function returns None at once (the caller does not use
-        these voxels: no edge normals are computed for nothing).
-    moments_out : list or None
-        When a list, ``(mom, origin_m)`` is appended to it (unless ``accept`` rejected
-        the residual): per voxel (rows) its point count and the sums of ``p - origin_m``
-        and of the products ``xx, xy, xz, yy, yz, zz`` of those (10 columns; metres,
-        m^2), ``origin_m`` the grid's centre.
 
     Returns
     -------
     reduced : ndarray (V, 3)
-        Mean point of every occupied voxel.
+        Mean point of every occupied voxel, metres.
     inverse : ndarray (N,) int
         Voxel index of every input point.
     normals : ndarray (V, 3)
         Unit normal of every voxel.
     residual_m : ndarray (V,)
         Only when ``return_residual``.
-
-    None when ``accept`` rejected the residual.
     """
-    p = np.asarray(points_m, dtype=np.float64)
+    v = _voxel_normals(np.asarray(points_m, dtype=np.float64), voxel_m, k_edges=k_edges)
+    if return_residual:
+        return v.reduced, v.inverse, v.normals, v.residual
+    return v.reduced, v.inverse, v.normals
+
+
+class _VoxelNormals(NamedTuple):
+    """The voxels of :func:`_voxel_normals`."""
+    reduced: np.ndarray
+    """(V, 3) mean point of every occupied voxel, metres."""
+    inverse: np.ndarray
+    """(N,) int voxel index of every input point."""
+    normals: np.ndarray
+    """(V, 3) unit normal of every voxel, towards the sensor at the origin."""
+    residual: np.ndarray
+    """(V,) local-plane residual ``sqrt(lambda_min)`` of every voxel's block, metres."""
+    tree: object
+    """The scipy cKDTree of ``reduced`` built for the edge normals, or None when none was needed."""
+    moments: tuple
+    """``(mom, origin_m)``: per voxel (rows) its point count and the sums of ``p - origin_m``
+    and of the products ``xx, xy, xz, yy, yz, zz`` of those (10 columns; metres, m^2),
+    ``origin_m`` (3,) the grid's centre."""
+
+
+def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None, k_edges: int = 16,
+                   table: np.ndarray | None = None, accept=None) -> _VoxelNormals | None:
+    """:func:`voxel_downsample_normals` with its by-products, for :func:`detect_shapes`.
+
+    Parameters
+    ----------
+    p : ndarray (N, 3), float64, finite
+        Points, metres.
+    voxel_m : float
+        Voxel edge, metres.
+    grid : _VoxelGrid or None
+        ``_voxel_grid(p, voxel_m)`` when already computed.
+    k_edges : int
+        As in :func:`voxel_downsample_normals`.
+    table : ndarray or None
+        The dense voxel table of ``grid`` (:func:`_voxel_grid_table`), when built.
+    accept : callable or None
+        Called with the median block residual (metres) before the edge normals; when
+        it returns False the function returns None at once (the caller does not use
+        these voxels: no edge normals are computed for nothing).
+
+    Returns
+    -------
+    _VoxelNormals or None
+        None when ``accept`` rejected the residual.
+    """
     lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
     v = len(uniq)
     centre = lo + 0.5 * voxel_m * dims
@@ -554,8 +584,6 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
             b[:, 7] / cnt - my * my, b[:, 8] / cnt - my * mz, b[:, 9] / cnt - mz * mz)
     if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
         return None
-    if moments_out is not None:
-        moments_out.append((mom, centre))
     tree = None
     if k_edges and v > k_edges:
         # Blocks across an edge (local-plane residual above 1.4 times the median) blend the
@@ -572,11 +600,7 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
             normals[edge] = _neighbourhood_pca(reduced, nb, reduced[edge])[1]
     flip = np.einsum("ij,ij->i", normals, reduced) > 0  # towards the sensor at the origin
     normals[flip] *= -1
-    if tree_out is not None:
-        tree_out.append(tree)
-    if return_residual:
-        return reduced, inverse, normals, np.sqrt(lam)
-    return reduced, inverse, normals
+    return _VoxelNormals(reduced, inverse, normals, np.sqrt(lam), tree, (mom, centre))
 
 
 _SPARSE_KERNELS: dict = {}
@@ -1244,8 +1268,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     given_normals = None
     vox_nrm = None
     cluster_spacing = None
-    vox_tree: list = []
-    vox_mom: list = []  # the voxels' moments, for the planes' refit on all points
+    vox_tree = None  # the voxel means' kd-tree, when the voxel normals built one
+    vox_mom = None  # the voxels' moments, for the planes' refit on all points
     pts = pts_all
     # shape_voxels=None: voxels of 60 when the cloud's measured noise is the noise model's
     # (checked on the voxel blocks below), else full resolution (see RansacParams).
@@ -1280,13 +1304,12 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             def accept(med_res_m):
                 return med_res_m * math.sqrt(k / max(k - 3, 1)) >= floor_m
         if nrm_all is None:
-            vox = voxel_downsample_normals(pts_all, voxel, grid, prm.k_normals, return_residual=True,
-                                           tree_out=vox_tree, table=table, accept=accept,
-                                           moments_out=vox_mom)
+            vox = _voxel_normals(pts_all, voxel, grid, prm.k_normals, table=table, accept=accept)
             if vox is None:  # not the model's noise: full resolution (see RansacParams)
-                shape_voxels, vox_tree, vox_mom = 0, [], []
+                shape_voxels = 0
             else:
-                pts, inverse, vox_nrm, vox_res = vox
+                pts, inverse, vox_nrm, vox_res = vox.reduced, vox.inverse, vox.normals, vox.residual
+                vox_tree, vox_mom = vox.tree, vox.moments
         else:  # given normals: the voxel means only
             inverse, counts = grid.inverse, grid.counts
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
@@ -1324,8 +1347,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         from scipy.spatial import cKDTree
         nrm = vox_nrm
         pick = np.random.default_rng(prm.seed).choice(len(pts), min(len(pts), 2000), replace=False)
-        vt = vox_tree[0] if vox_tree and vox_tree[0] is not None else \
-            cKDTree(pts, balanced_tree=False, compact_nodes=False)
+        vt = vox_tree if vox_tree is not None else cKDTree(pts, balanced_tree=False, compact_nodes=False)
         d, _ = vt.query(pts[pick], k=2)
         spacing = d[:, 1]
         if len(pts_all) <= prm.max_points:
@@ -1357,7 +1379,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         lab_local[sh.indices] = i
     if shapes_local:
         lab_local = _fill_edges(pts, lab_local, shapes_local, prm.epsilon_m, prm.beta_m,
-                                tree=vox_tree[0] if vox_tree else None)
+                                tree=vox_tree)
         shapes_local = [replace(sh, indices=np.flatnonzero(lab_local == i))
                         for i, sh in enumerate(shapes_local)]
     timings["fill"] = (time.perf_counter() - t2) * 1e3
@@ -1367,7 +1389,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         nrm_clean = _rows(nrm, inverse)
         identity = len(keep) == n_in and not reordered  # keep is then arange(n_in)
         lab_clean, kept = _label_points(pts_all, inverse, lab_local, shapes_local, prm.epsilon_m,
-                                        prm.min_points, moments=vox_mom[0] if vox_mom else None)
+                                        prm.min_points, moments=vox_mom)
         out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None)
                        if pin is not None else Shape("plane", lsq.params, None, lsq.rms_m),
                        indices=idx if identity else np.sort(keep[idx])) for i, idx, pin, lsq in kept]
@@ -1424,8 +1446,8 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         Points tested at a time (their rows and distances stay in cache).
     moments : tuple or None
         ``(mom, origin_m)``: per voxel its point count and the sums of ``p - origin_m``
-        and of its products (the columns of :func:`voxel_downsample_normals`'
-        ``moments_out``).  Planes are then refitted from the moments of their voxels
+        and of its products (the columns of :class:`_VoxelNormals`'
+        ``moments``).  Planes are then refitted from the moments of their voxels
         less those of the points that fail the distance test (no copy of their points),
         unless the squared distance of a plane's centroid from ``origin_m`` exceeds
         ``_MOMENTS_FAR`` times the mean squared distance of its points from their

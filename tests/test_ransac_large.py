@@ -198,9 +198,9 @@ def test_label_points_from_voxel_moments_is_the_refit_on_the_points(box_cloud):
     from perception.shapes import fit_plane
     pts = np.asarray(box_cloud[0], dtype=np.float64)   # as detect_shapes gives them
     voxel = 0.0095
-    mom_out = []
     grid, table = R._voxel_grid_table(pts, voxel)
-    red, inverse, nrm = R.voxel_downsample_normals(pts, voxel, grid, 16, table=table, moments_out=mom_out)
+    vox = R._voxel_normals(pts, voxel, grid, 16, table=table)
+    red, inverse, nrm = vox.reduced, vox.inverse, vox.normals
     prm = R.default_params(red, params=RansacParams(kinds=("plane",), seed=0, min_points=38))
     shapes, _ = R._detect(red, nrm, prm)
     lab_vox = np.full(len(red), -1, dtype=np.int64)
@@ -208,7 +208,7 @@ def test_label_points_from_voxel_moments_is_the_refit_on_the_points(box_cloud):
         lab_vox[sh.indices] = i
     lab_a, kept_a = R._label_points(pts, inverse, lab_vox, shapes, prm.epsilon_m, 250)
     lab_b, kept_b = R._label_points(pts, inverse, lab_vox, shapes, prm.epsilon_m, 250, chunk=1000,
-                                    moments=mom_out[0])
+                                    moments=vox.moments)
     assert np.array_equal(lab_a, lab_b) and len(kept_a) == len(kept_b) >= 4
     for (i, idx, pin, lsq), (j, idx_b, pin_b, lsq_b) in zip(kept_a, kept_b):
         assert i == j and np.array_equal(idx, idx_b) and pin_b is None and lsq is None
@@ -243,13 +243,14 @@ def test_voxel_normals_stop_before_the_edge_normals_when_the_noise_is_rejected()
     p = np.column_stack([rng.uniform(-0.3, 0.3, (20000, 2)), np.full(20000, 1.0)]) \
         + rng.normal(0, 0.001, (20000, 3))
     p[:, 2] += np.maximum(p[:, 0] - 0.2, 0.0)   # a crease at x = 0.2 m: its voxels need the edge normals
-    seen, mom = [], []
-    assert R.voxel_downsample_normals(p, 0.01, accept=lambda r: seen.append(r) or False,
-                                      moments_out=mom) is None
-    assert mom == []   # nothing appended for a rejected cloud
-    tree = []
-    red, inv, nrm = R.voxel_downsample_normals(p, 0.01, accept=lambda r: True, tree_out=tree)
-    assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and tree[0] is not None
+    seen = []
+    assert R._voxel_normals(p, 0.01, accept=lambda r: seen.append(r) or False) is None
+    vox = R._voxel_normals(p, 0.01, accept=lambda r: True)
+    red, inv, nrm = vox.reduced, vox.inverse, vox.normals
+    assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and vox.tree is not None
+    # the public function: the same voxels and normals
+    assert all(np.array_equal(a, b) for a, b in zip(R.voxel_downsample_normals(p, 0.01, return_residual=True),
+                                                     (red, inv, nrm, vox.residual)))
     assert np.median(np.abs(nrm[:, 2])) > 0.999   # a plane facing the sensor
 
 
