@@ -1390,10 +1390,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         identity = len(keep) == n_in and not reordered  # keep is then arange(n_in)
         lab_clean, kept = _label_points(pts_all, inverse, lab_local, shapes_local, prm.epsilon_m,
                                         prm.min_points, moments=vox_mom)
-        out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None)
-                       if pin is not None else Shape("plane", lsq.params, None, lsq.rms_m),
-                       indices=idx if identity else np.sort(keep[idx])) for i, idx, pin, lsq in kept]
-        out_shapes = tuple(out)
+        out_shapes = tuple(replace(k.fitted(shapes_local[k.shape]),
+                                   indices=k.indices if identity else np.sort(keep[k.indices])) for k in kept)
         timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
     else:
         lab_clean, nrm_clean = lab_local, nrm
@@ -1420,8 +1418,27 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
 _MOMENTS_FAR = 1e4
 
 
+class _KeptShape(NamedTuple):
+    """A shape of a voxel detection kept by :func:`_label_points`, and its input points."""
+    shape: int
+    """Its index in the voxel detection's shapes."""
+    indices: np.ndarray
+    """(M,) int indices of its input points, ascending."""
+    points: np.ndarray | None
+    """(M, 3) those points, metres; None when ``plane`` holds its refit."""
+    plane: S.PlaneLSQ | None
+    """A plane's least-squares refit from its voxels' moments, or None (refit on ``points``)."""
+
+    def fitted(self, sh: Shape) -> Shape:
+        """``sh`` (the voxel detection's shape) least-squares refitted on these points;
+        its indices are None, for the caller to set."""
+        if self.plane is not None:
+            return Shape("plane", self.plane.params, None, self.plane.rms_m)
+        return _make_shape(sh.kind, sh.params, None, self.points, None)
+
+
 def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
-                  min_points: int, chunk: int = 1 << 14, moments=None):
+                  min_points: int, chunk: int = 1 << 14, moments=None) -> tuple[np.ndarray, list]:
     """Labels of the input points of a detection on voxels, and the shapes' points.
 
     Every point takes its voxel's shape when it lies within ``eps_m`` of it; shapes left
@@ -1441,7 +1458,10 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     shapes : sequence of Shape
         The voxel detection's shapes.
     eps_m : float
+        Inlier distance, metres: a point keeps its voxel's shape when its distance from
+        the shape's surface is below it.
     min_points : int
+        Fewest input points a kept shape has.
     chunk : int
         Points tested at a time (their rows and distances stay in cache).
     moments : tuple or None
@@ -1457,10 +1477,10 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     -------
     labels : ndarray (N,) int
         Index into ``kept`` of every point, -1 none.
-    kept : list of (int, ndarray, ndarray or None, PlaneLSQ or None)
-        Per kept shape: its index in ``shapes``, its point indices (ascending), and
-        those points -- or, for a plane refitted from ``moments``, None and its
-        least-squares plane.
+    kept : list of _KeptShape
+        Per kept shape, in the order of ``shapes``: its index there, its point indices
+        (ascending), and those points -- or, for a plane refitted from ``moments``, its
+        least-squares plane (:meth:`_KeptShape.fitted` gives the refitted shape).
     """
     n_sh = len(shapes)
     small_t = np.int8 if n_sh < 127 else np.int16 if n_sh < 32000 else np.int64
@@ -1515,11 +1535,11 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
             if float(c_rel @ c_rel) > _MOMENTS_FAR * max(spread, 0.0):
                 # far from the moments' origin (the grid centre, which one stray point can
                 # move): the cancellation in the scatter would cost more than fit_plane's own
-                kept.append((i, idx, _rows(pts, idx), None))
+                kept.append(_KeptShape(i, idx, _rows(pts, idx), None))
             else:
-                kept.append((i, idx, None, S.plane_lsq_from_sums(m, s1, s2, origin)))
+                kept.append(_KeptShape(i, idx, None, S.plane_lsq_from_sums(m, s1, s2, origin)))
         else:
-            kept.append((i, idx, pin[:m], None))
+            kept.append(_KeptShape(i, idx, pin[:m], None))
     return labels, kept
 
 

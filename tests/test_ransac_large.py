@@ -215,6 +215,10 @@ def test_label_points_from_voxel_moments_is_the_refit_on_the_points(box_cloud):
         assert np.array_equal(pin, pts[idx])
         ref = fit_plane(pin)
         assert np.allclose(lsq_b.params, ref.params, atol=1e-9) and abs(lsq_b.rms_m - ref.rms_m) < 1e-9
+    for ka, kb in zip(kept_a, kept_b):   # the refitted shapes: fit_plane's, the moments' plane
+        sa, sb = ka.fitted(shapes[ka.shape]), kb.fitted(shapes[kb.shape])
+        assert sa.kind == sb.kind == "plane" and sa.indices is None and sb.indices is None
+        assert np.array_equal(sa.params, fit_plane(ka.points).params) and np.array_equal(sb.params, kb.plane.params)
 
 
 def test_fill_edges_with_the_voxel_tree_gives_the_same_labels():
