@@ -58,7 +58,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -364,17 +364,66 @@ def voxel_downsample(points_m: np.ndarray, voxel_m: float) -> tuple[np.ndarray, 
     return sums / counts[:, None], inverse
 
 
+class _VoxelGrid(NamedTuple):
+    """The occupied voxels of a cloud (:func:`_voxel_grid`)."""
+    lo: np.ndarray
+    """(3,) lower corner of the grid, metres (one free layer below the points)."""
+    dims: np.ndarray
+    """(3,) int64 cells along x, y, z (one free layer above the points too)."""
+    uniq: np.ndarray
+    """(V,) int64 linear key ``(i * dims[1] + j) * dims[2] + k`` of every occupied voxel, ascending."""
+    inverse: np.ndarray
+    """(N,) int64 occupied voxel (index into ``uniq``) of every point."""
+    counts: np.ndarray
+    """(V,) int64 points per occupied voxel."""
+
+
+class _TabledGrid(NamedTuple):
+    """A :class:`_VoxelGrid` and its dense voxel table (:func:`_voxel_grid_table`)."""
+    grid: _VoxelGrid
+    table: np.ndarray | None
+    """(prod(dims),) int64 voxel index + 1 of every cell, 0 empty (what :func:`_block_sums`
+    and :func:`_block_matrix` take); None when the grid went through the sort."""
+
+
 def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
-                max_cells: int = 1 << 25, table_out: list | None = None, chunk: int = 1 << 14,
-                p_max_m: np.ndarray | None = None):
-    """Occupied voxels of edge ``voxel_m`` (with a free layer around the grid):
-    ``(lower corner, dims, sorted linear keys, voxel of every point, points per voxel)``.
-    ``p_min_m``, ``p_max_m``: the column minima and maxima of ``p`` when known (metres).  Grids of up to
-    ``max_cells`` cells are indexed through a dense occupancy table (one scatter, one
-    scan, one gather: no sort); larger ones by one sort of the keys.  Both give the
-    same arrays.  ``table_out``: when a list, the dense table (int64 voxel id + 1 of
-    every cell, 0 empty; :func:`_block_sums` and :func:`_block_matrix` take it) is
-    appended to it, or None when the grid went through the sort."""
+                max_cells: int = 1 << 25, chunk: int = 1 << 14,
+                p_max_m: np.ndarray | None = None) -> _VoxelGrid:
+    """Occupied voxels of edge ``voxel_m``: :func:`_voxel_grid_table` without the table."""
+    return _voxel_grid_table(p, voxel_m, p_min_m, max_cells, chunk, p_max_m).grid
+
+
+def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
+                      max_cells: int = 1 << 25, chunk: int = 1 << 14,
+                      p_max_m: np.ndarray | None = None) -> _TabledGrid:
+    """Occupied voxels of edge ``voxel_m``, with a free layer of cells around the points.
+
+    Grids of up to ``max_cells`` cells are indexed through a dense occupancy table (one
+    scatter, one scan, one gather: no sort); larger ones by one sort of the keys.  Both
+    give the same grid (that of ``np.unique(key, return_inverse=True, return_counts=True)``).
+
+    Parameters
+    ----------
+    p : ndarray (N, 3), float64, finite
+        Points, metres.
+    voxel_m : float
+        Voxel edge, metres.
+    p_min_m, p_max_m : ndarray (3,) or None
+        The column minima and maxima of ``p`` when known, metres (computed when None).
+    max_cells : int
+        Largest grid (cells) indexed through the dense table.
+    chunk : int
+        Rows whose keys are computed at a time (their temporaries stay in cache).
+
+    Returns
+    -------
+    _TabledGrid
+        ``grid``: the :class:`_VoxelGrid` (lower corner ``lo`` and ``dims``, metres and
+        cells; the sorted keys ``uniq`` of the occupied voxels; the voxel ``inverse`` of
+        every point; the points per voxel ``counts``).  ``table``: the dense voxel table
+        (int64 voxel index + 1 of every cell, 0 empty), None when the grid went through
+        the sort.
+    """
     lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
     inv = 1.0 / voxel_m
     # the cell of a coordinate is (x - lo) * inv truncated (>= 1: truncation is floor);
@@ -417,9 +466,7 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
         inverse = table[key]
         inverse -= 1
         counts = np.bincount(inverse, minlength=len(uniq))
-        if table_out is not None:
-            table_out.append(table)
-        return lo, dims, uniq, inverse, counts
+        return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), table)
     # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
     # (the key shifted up with the point's index below it: about 2.5 times faster than
     # an argsort) when both fit into 63 bits
@@ -432,15 +479,11 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
     inverse = np.empty(len(sk), dtype=np.int64)
     inverse[order] = np.cumsum(new) - 1
     counts = np.diff(np.append(starts, len(sk)))
-    if table_out is not None:
-        table_out.append(None)
-    return lo, dims, uniq, inverse, counts
+    return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), None)
 
 
-def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_edges: int = 16,
-                             return_residual: bool = False, tree_out: list | None = None,
-                             table: np.ndarray | None = None, accept=None,
-                             moments_out: list | None = None):
+def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, k_edges: int = 16,
+                             return_residual: bool = False):
     """Mean point per voxel of edge ``voxel_m`` with a normal from all the points around it.
 
     The normal of a voxel is the smallest principal axis of every input point in its
@@ -453,10 +496,9 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     Parameters
     ----------
     points_m : ndarray (N, 3), finite
+        Points, metres.
     voxel_m : float
         Voxel edge, metres.
-    grid : tuple or None
-        ``_voxel_grid(points_m, voxel_m)`` when already computed.
     k_edges : int
         Voxels whose block residual exceeds 1.4 times the median (edges) or is below half
         of it (quantized depth steps) get the PCA normal of their ``k_edges`` nearest
@@ -464,35 +506,68 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
     return_residual : bool
         Also return the local-plane residual ``sqrt(lambda_min)`` of every voxel's block
         (of the input points, metres).
-    tree_out : list or None
-        When a list, the kd-tree of the voxel means built for the edge normals (or None
-        when none was needed) is appended to it, for the caller to reuse.
-    table : ndarray or None
-        The dense voxel table of ``grid`` (``_voxel_grid(..., table_out=)``), when built.
-    accept : callable or None
-        Called with the median block residual (metres) before the edge normals; when
-        it returns False the function returns None at once (the caller does not use
-        these voxels: no edge normals are computed for nothing).
-    moments_out : list or None
-        When a list, ``(mom, origin_m)`` is appended to it (unless ``accept`` rejected
-        the residual): per voxel (rows) its point count and the sums of ``p - origin_m``
-        and of the products ``xx, xy, xz, yy, yz, zz`` of those (10 columns; metres,
-        m^2), ``origin_m`` the grid's centre.
 
     Returns
     -------
     reduced : ndarray (V, 3)
-        Mean point of every occupied voxel.
+        Mean point of every occupied voxel, metres.
     inverse : ndarray (N,) int
         Voxel index of every input point.
     normals : ndarray (V, 3)
         Unit normal of every voxel.
     residual_m : ndarray (V,)
         Only when ``return_residual``.
-
-    None when ``accept`` rejected the residual.
     """
-    p = np.asarray(points_m, dtype=np.float64)
+    v = _voxel_normals(np.asarray(points_m, dtype=np.float64), voxel_m, k_edges=k_edges)
+    if return_residual:
+        return v.reduced, v.inverse, v.normals, v.residual
+    return v.reduced, v.inverse, v.normals
+
+
+class _VoxelNormals(NamedTuple):
+    """The voxels of :func:`_voxel_normals`."""
+    reduced: np.ndarray
+    """(V, 3) mean point of every occupied voxel, metres."""
+    inverse: np.ndarray
+    """(N,) int voxel index of every input point."""
+    normals: np.ndarray
+    """(V, 3) unit normal of every voxel, towards the sensor at the origin."""
+    residual: np.ndarray
+    """(V,) local-plane residual ``sqrt(lambda_min)`` of every voxel's block, metres."""
+    tree: object
+    """The scipy cKDTree of ``reduced`` built for the edge normals, or None when none was needed."""
+    moments: tuple
+    """``(mom, origin_m)``: per voxel (rows) its point count and the sums of ``p - origin_m``
+    and of the products ``xx, xy, xz, yy, yz, zz`` of those (10 columns; metres, m^2),
+    ``origin_m`` (3,) the grid's centre."""
+
+
+def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None, k_edges: int = 16,
+                   table: np.ndarray | None = None, accept=None) -> _VoxelNormals | None:
+    """:func:`voxel_downsample_normals` with its by-products, for :func:`detect_shapes`.
+
+    Parameters
+    ----------
+    p : ndarray (N, 3), float64, finite
+        Points, metres.
+    voxel_m : float
+        Voxel edge, metres.
+    grid : _VoxelGrid or None
+        ``_voxel_grid(p, voxel_m)`` when already computed.
+    k_edges : int
+        As in :func:`voxel_downsample_normals`.
+    table : ndarray or None
+        The dense voxel table of ``grid`` (:func:`_voxel_grid_table`), when built.
+    accept : callable or None
+        Called with the median block residual (metres) before the edge normals; when
+        it returns False the function returns None at once (the caller does not use
+        these voxels: no edge normals are computed for nothing).
+
+    Returns
+    -------
+    _VoxelNormals or None
+        None when ``accept`` rejected the residual.
+    """
     lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
     v = len(uniq)
     centre = lo + 0.5 * voxel_m * dims
@@ -509,8 +584,6 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
             b[:, 7] / cnt - my * my, b[:, 8] / cnt - my * mz, b[:, 9] / cnt - mz * mz)
     if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
         return None
-    if moments_out is not None:
-        moments_out.append((mom, centre))
     tree = None
     if k_edges and v > k_edges:
         # Blocks across an edge (local-plane residual above 1.4 times the median) blend the
@@ -527,11 +600,7 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, grid=None, k_
             normals[edge] = _neighbourhood_pca(reduced, nb, reduced[edge])[1]
     flip = np.einsum("ij,ij->i", normals, reduced) > 0  # towards the sensor at the origin
     normals[flip] *= -1
-    if tree_out is not None:
-        tree_out.append(tree)
-    if return_residual:
-        return reduced, inverse, normals, np.sqrt(lam)
-    return reduced, inverse, normals
+    return _VoxelNormals(reduced, inverse, normals, np.sqrt(lam), tree, (mom, centre))
 
 
 _SPARSE_KERNELS: dict = {}
@@ -703,7 +772,7 @@ def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, 
     table is allocated zeroed (calloc: only the pages next to occupied voxels are ever
     touched); id + 1, 0 = empty.  The matrix's index and value arrays are filled
     ``chunk`` voxels at a time (the temporaries stay in cache).  ``table``: that table
-    when :func:`_voxel_grid` built it (``table_out``), not built again.
+    when :func:`_voxel_grid_table` built it, not built again.
     """
     v = len(uniq)
     table, offs, itype = _block_lookup(uniq, dims, max_cells, table)
@@ -1199,8 +1268,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     given_normals = None
     vox_nrm = None
     cluster_spacing = None
-    vox_tree: list = []
-    vox_mom: list = []  # the voxels' moments, for the planes' refit on all points
+    vox_tree = None  # the voxel means' kd-tree, when the voxel normals built one
+    vox_mom = None  # the voxels' moments, for the planes' refit on all points
     pts = pts_all
     # shape_voxels=None: voxels of 60 when the cloud's measured noise is the noise model's
     # (checked on the voxel blocks below), else full resolution (see RansacParams).
@@ -1222,11 +1291,10 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
-            table: list = []
-            grid = _voxel_grid(pts_all, voxel, p_min, table_out=table, p_max_m=p_max)
-            if 0.6 * target <= len(grid[2]) <= target:
+            grid, table = _voxel_grid_table(pts_all, voxel, p_min, p_max_m=p_max)
+            if 0.6 * target <= len(grid.uniq) <= target:
                 break
-            voxel *= math.sqrt(len(grid[2]) / (0.85 * target))
+            voxel *= math.sqrt(len(grid.uniq) / (0.85 * target))
         accept = None
         if auto_vox:  # the measured noise decides before the edge normals are computed
             k = prm.k_normals
@@ -1236,15 +1304,14 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             def accept(med_res_m):
                 return med_res_m * math.sqrt(k / max(k - 3, 1)) >= floor_m
         if nrm_all is None:
-            vox = voxel_downsample_normals(pts_all, voxel, grid, prm.k_normals, return_residual=True,
-                                           tree_out=vox_tree, table=table[0], accept=accept,
-                                           moments_out=vox_mom)
+            vox = _voxel_normals(pts_all, voxel, grid, prm.k_normals, table=table, accept=accept)
             if vox is None:  # not the model's noise: full resolution (see RansacParams)
-                shape_voxels, vox_tree, vox_mom = 0, [], []
+                shape_voxels = 0
             else:
-                pts, inverse, vox_nrm, vox_res = vox
+                pts, inverse, vox_nrm, vox_res = vox.reduced, vox.inverse, vox.normals, vox.residual
+                vox_tree, vox_mom = vox.tree, vox.moments
         else:  # given normals: the voxel means only
-            inverse, counts = grid[3], grid[4]
+            inverse, counts = grid.inverse, grid.counts
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
                             for j in range(3)], axis=1) / counts[:, None]
         del table  # the dense voxel table (28 MB on the box): not needed past the block sums
@@ -1280,8 +1347,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         from scipy.spatial import cKDTree
         nrm = vox_nrm
         pick = np.random.default_rng(prm.seed).choice(len(pts), min(len(pts), 2000), replace=False)
-        vt = vox_tree[0] if vox_tree and vox_tree[0] is not None else \
-            cKDTree(pts, balanced_tree=False, compact_nodes=False)
+        vt = vox_tree if vox_tree is not None else cKDTree(pts, balanced_tree=False, compact_nodes=False)
         d, _ = vt.query(pts[pick], k=2)
         spacing = d[:, 1]
         if len(pts_all) <= prm.max_points:
@@ -1313,7 +1379,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         lab_local[sh.indices] = i
     if shapes_local:
         lab_local = _fill_edges(pts, lab_local, shapes_local, prm.epsilon_m, prm.beta_m,
-                                tree=vox_tree[0] if vox_tree else None)
+                                tree=vox_tree)
         shapes_local = [replace(sh, indices=np.flatnonzero(lab_local == i))
                         for i, sh in enumerate(shapes_local)]
     timings["fill"] = (time.perf_counter() - t2) * 1e3
@@ -1323,11 +1389,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         nrm_clean = _rows(nrm, inverse)
         identity = len(keep) == n_in and not reordered  # keep is then arange(n_in)
         lab_clean, kept = _label_points(pts_all, inverse, lab_local, shapes_local, prm.epsilon_m,
-                                        prm.min_points, moments=vox_mom[0] if vox_mom else None)
-        out = [replace(_make_shape(shapes_local[i].kind, shapes_local[i].params, None, pin, None)
-                       if pin is not None else Shape("plane", lsq.params, None, lsq.rms_m),
-                       indices=idx if identity else np.sort(keep[idx])) for i, idx, pin, lsq in kept]
-        out_shapes = tuple(out)
+                                        prm.min_points, moments=vox_mom)
+        out_shapes = tuple(replace(k.fitted(shapes_local[k.shape]),
+                                   indices=k.indices if identity else np.sort(keep[k.indices])) for k in kept)
         timings["full"] = (time.perf_counter() - t2) * 1e3 - timings["fill"]
     else:
         lab_clean, nrm_clean = lab_local, nrm
@@ -1354,8 +1418,27 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
 _MOMENTS_FAR = 1e4
 
 
+class _KeptShape(NamedTuple):
+    """A shape of a voxel detection kept by :func:`_label_points`, and its input points."""
+    shape: int
+    """Its index in the voxel detection's shapes."""
+    indices: np.ndarray
+    """(M,) int indices of its input points, ascending."""
+    points: np.ndarray | None
+    """(M, 3) those points, metres; None when ``plane`` holds its refit."""
+    plane: S.PlaneLSQ | None
+    """A plane's least-squares refit from its voxels' moments, or None (refit on ``points``)."""
+
+    def fitted(self, sh: Shape) -> Shape:
+        """``sh`` (the voxel detection's shape) least-squares refitted on these points;
+        its indices are None, for the caller to set."""
+        if self.plane is not None:
+            return Shape("plane", self.plane.params, None, self.plane.rms_m)
+        return _make_shape(sh.kind, sh.params, None, self.points, None)
+
+
 def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, shapes, eps_m: float,
-                  min_points: int, chunk: int = 1 << 14, moments=None):
+                  min_points: int, chunk: int = 1 << 14, moments=None) -> tuple[np.ndarray, list]:
     """Labels of the input points of a detection on voxels, and the shapes' points.
 
     Every point takes its voxel's shape when it lies within ``eps_m`` of it; shapes left
@@ -1375,13 +1458,16 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     shapes : sequence of Shape
         The voxel detection's shapes.
     eps_m : float
+        Inlier distance, metres: a point keeps its voxel's shape when its distance from
+        the shape's surface is below it.
     min_points : int
+        Fewest input points a kept shape has.
     chunk : int
         Points tested at a time (their rows and distances stay in cache).
     moments : tuple or None
         ``(mom, origin_m)``: per voxel its point count and the sums of ``p - origin_m``
-        and of its products (the columns of :func:`voxel_downsample_normals`'
-        ``moments_out``).  Planes are then refitted from the moments of their voxels
+        and of its products (the columns of :class:`_VoxelNormals`'
+        ``moments``).  Planes are then refitted from the moments of their voxels
         less those of the points that fail the distance test (no copy of their points),
         unless the squared distance of a plane's centroid from ``origin_m`` exceeds
         ``_MOMENTS_FAR`` times the mean squared distance of its points from their
@@ -1391,10 +1477,10 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     -------
     labels : ndarray (N,) int
         Index into ``kept`` of every point, -1 none.
-    kept : list of (int, ndarray, ndarray or None, PlaneLSQ or None)
-        Per kept shape: its index in ``shapes``, its point indices (ascending), and
-        those points -- or, for a plane refitted from ``moments``, None and its
-        least-squares plane.
+    kept : list of _KeptShape
+        Per kept shape, in the order of ``shapes``: its index there, its point indices
+        (ascending), and those points -- or, for a plane refitted from ``moments``, its
+        least-squares plane (:meth:`_KeptShape.fitted` gives the refitted shape).
     """
     n_sh = len(shapes)
     small_t = np.int8 if n_sh < 127 else np.int16 if n_sh < 32000 else np.int64
@@ -1449,11 +1535,11 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
             if float(c_rel @ c_rel) > _MOMENTS_FAR * max(spread, 0.0):
                 # far from the moments' origin (the grid centre, which one stray point can
                 # move): the cancellation in the scatter would cost more than fit_plane's own
-                kept.append((i, idx, _rows(pts, idx), None))
+                kept.append(_KeptShape(i, idx, _rows(pts, idx), None))
             else:
-                kept.append((i, idx, None, S.plane_lsq_from_sums(m, s1, s2, origin)))
+                kept.append(_KeptShape(i, idx, None, S.plane_lsq_from_sums(m, s1, s2, origin)))
         else:
-            kept.append((i, idx, pin[:m], None))
+            kept.append(_KeptShape(i, idx, pin[:m], None))
     return labels, kept
 
 
@@ -1721,9 +1807,8 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
     band of points to nobody; those still on a shape's surface are its points.
     Grown ``rounds`` times from the shapes' inliers, neighbours within ``radius_m``.
     ``tree``: a kd-tree of all of ``pts`` when one exists; the first round then finds
-    a free point's nearest taken point among its ``k_tree`` nearest points (rows
-    whose ``k_tree`` neighbours within ``radius_m`` are all free ask a tree of the
-    taken points, as without it) instead of building that tree.
+    a free point's nearest taken point among its ``k_tree`` nearest points
+    (:func:`_nearest_taken_by_tree`) instead of building a tree of the taken points.
     """
     from scipy.spatial import cKDTree
     lab = labels.copy()
@@ -1739,22 +1824,7 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
         if len(free) == 0 or len(taken) == 0:
             break
         if rnd == 0 and tree is not None and len(pts) > k_tree:
-            dk, nk = tree.query(_rows(pts, free), k=k_tree, distance_upper_bound=radius_m)
-            dk, nk = dk.reshape(len(free), -1), nk.reshape(len(free), -1)  # (k_tree = 1: 1-D)
-            own = lab[np.minimum(nk, len(pts) - 1)]
-            hit = (own >= 0) & np.isfinite(dk)
-            first = np.argmax(hit, axis=1)
-            rows = np.arange(len(free))
-            dist = np.where(hit[rows, first], dk[rows, first], np.inf)
-            owner = np.where(hit[rows, first], own[rows, first], -1)
-            # all k_tree neighbours within the radius free: the nearest taken one is farther
-            again = np.flatnonzero(~hit.any(axis=1) & np.isfinite(dk[:, -1]))
-            if len(again):
-                d2, n2 = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
-                    _rows(pts, free[again]), k=1, distance_upper_bound=radius_m)
-                fin = np.isfinite(d2)
-                dist[again[fin]] = d2[fin]
-                owner[again[fin]] = lab[taken[n2[fin]]]
+            dist, owner = _nearest_taken_by_tree(pts, lab, free, taken, tree, radius_m, k_tree)
             closer = dist < best_d
             best_d[closer] = dist[closer]
             best_own[closer] = owner[closer]
@@ -1781,6 +1851,56 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
         still[near[ok]] = False
         free, best_d, best_own = free[still], best_d[still], best_own[still]
     return lab
+
+
+def _nearest_taken_by_tree(pts: np.ndarray, lab: np.ndarray, free: np.ndarray, taken: np.ndarray,
+                           tree, radius_m: float, k_tree: int) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest taken point of every free point within ``radius_m``, through a kd-tree of all of ``pts``.
+
+    A free point's nearest taken point is the first taken one among its ``k_tree``
+    nearest points; rows whose ``k_tree`` neighbours within ``radius_m`` are all free
+    ask a kd-tree of the taken points instead (the nearest taken one is farther).
+
+    Parameters
+    ----------
+    pts : ndarray (N, 3)
+        Points, metres.
+    lab : ndarray (N,) int
+        Shape of every point, -1 free.
+    free, taken : ndarray of int
+        Indices of the free points and of the taken points.
+    tree : scipy.spatial.cKDTree
+        kd-tree of all of ``pts``.
+    radius_m : float
+        Largest distance, metres.
+    k_tree : int
+        Neighbours asked of ``tree``.
+
+    Returns
+    -------
+    dist_m : ndarray (len(free),)
+        Distance to the nearest taken point, metres (inf: none within ``radius_m``).
+    owner : ndarray (len(free),) int
+        Its shape (-1: none).
+    """
+    from scipy.spatial import cKDTree
+    dk, nk = tree.query(_rows(pts, free), k=k_tree, distance_upper_bound=radius_m)
+    dk, nk = dk.reshape(len(free), -1), nk.reshape(len(free), -1)  # (k_tree = 1: 1-D)
+    own = lab[np.minimum(nk, len(pts) - 1)]
+    hit = (own >= 0) & np.isfinite(dk)
+    first = np.argmax(hit, axis=1)
+    rows = np.arange(len(free))
+    dist = np.where(hit[rows, first], dk[rows, first], np.inf)
+    owner = np.where(hit[rows, first], own[rows, first], -1)
+    # all k_tree neighbours within the radius free: the nearest taken one is farther
+    again = np.flatnonzero(~hit.any(axis=1) & np.isfinite(dk[:, -1]))
+    if len(again):
+        d2, n2 = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
+            _rows(pts, free[again]), k=1, distance_upper_bound=radius_m)
+        fin = np.isfinite(d2)
+        dist[again[fin]] = d2[fin]
+        owner[again[fin]] = lab[taken[n2[fin]]]
+    return dist, owner
 
 
 def _has_planar_part(kind: str, params: np.ndarray, p: np.ndarray, n: np.ndarray,

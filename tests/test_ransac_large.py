@@ -37,15 +37,15 @@ def box_cloud():
 
 @pytest.fixture
 def voxel_counts(monkeypatch):
-    """The number of voxels of every ``_voxel_grid`` call, in call order."""
+    """The number of voxels of every ``_voxel_grid_table`` call (``_voxel_grid``'s too), in call order."""
     sizes = []
-    grid = R._voxel_grid
+    grid = R._voxel_grid_table
 
     def recording(p, h, *a, **kw):
         g = grid(p, h, *a, **kw)
-        sizes.append(len(g[2]))
+        sizes.append(len(g.grid.uniq))
         return g
-    monkeypatch.setattr(R, "_voxel_grid", recording)
+    monkeypatch.setattr(R, "_voxel_grid_table", recording)
     return sizes
 
 
@@ -133,13 +133,12 @@ def test_voxel_moments_are_the_bincount_sums_to_the_last_bit():
 def test_block_sums_by_row_chunks_are_the_block_matrix_product():
     rng = np.random.default_rng(8)
     p = rng.uniform(0, 0.3, (20000, 3)) * [1.0, 1.0, 0.05] + [0.0, 0.0, 1.0]   # a thin slab
-    tab = []
-    lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.01, table_out=tab)
-    assert tab[0] is not None and tab[0].dtype == np.int64
-    assert np.array_equal(tab[0][uniq], np.arange(1, len(uniq) + 1))
+    (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, 0.01)
+    assert table is not None and table.dtype == np.int64
+    assert np.array_equal(table[uniq], np.arange(1, len(uniq) + 1))
     mom = R._voxel_moments(p, inverse, counts, lo)
     ref = R._block_matrix(uniq, dims) @ mom
-    for kw in ({}, {"table": tab[0]}, {"chunk": 5}, {"max_cells": 10, "chunk": 333}):
+    for kw in ({}, {"table": table}, {"chunk": 5}, {"max_cells": 10, "chunk": 333}):
         assert np.array_equal(R._block_sums(uniq, dims, mom, **kw), ref)
 
 
@@ -199,9 +198,9 @@ def test_label_points_from_voxel_moments_is_the_refit_on_the_points(box_cloud):
     from perception.shapes import fit_plane
     pts = np.asarray(box_cloud[0], dtype=np.float64)   # as detect_shapes gives them
     voxel = 0.0095
-    tab, mom_out = [], []
-    grid = R._voxel_grid(pts, voxel, table_out=tab)
-    red, inverse, nrm = R.voxel_downsample_normals(pts, voxel, grid, 16, table=tab[0], moments_out=mom_out)
+    grid, table = R._voxel_grid_table(pts, voxel)
+    vox = R._voxel_normals(pts, voxel, grid, 16, table=table)
+    red, inverse, nrm = vox.reduced, vox.inverse, vox.normals
     prm = R.default_params(red, params=RansacParams(kinds=("plane",), seed=0, min_points=38))
     shapes, _ = R._detect(red, nrm, prm)
     lab_vox = np.full(len(red), -1, dtype=np.int64)
@@ -209,13 +208,17 @@ def test_label_points_from_voxel_moments_is_the_refit_on_the_points(box_cloud):
         lab_vox[sh.indices] = i
     lab_a, kept_a = R._label_points(pts, inverse, lab_vox, shapes, prm.epsilon_m, 250)
     lab_b, kept_b = R._label_points(pts, inverse, lab_vox, shapes, prm.epsilon_m, 250, chunk=1000,
-                                    moments=mom_out[0])
+                                    moments=vox.moments)
     assert np.array_equal(lab_a, lab_b) and len(kept_a) == len(kept_b) >= 4
     for (i, idx, pin, lsq), (j, idx_b, pin_b, lsq_b) in zip(kept_a, kept_b):
         assert i == j and np.array_equal(idx, idx_b) and pin_b is None and lsq is None
         assert np.array_equal(pin, pts[idx])
         ref = fit_plane(pin)
         assert np.allclose(lsq_b.params, ref.params, atol=1e-9) and abs(lsq_b.rms_m - ref.rms_m) < 1e-9
+    for ka, kb in zip(kept_a, kept_b):   # the refitted shapes: fit_plane's, the moments' plane
+        sa, sb = ka.fitted(shapes[ka.shape]), kb.fitted(shapes[kb.shape])
+        assert sa.kind == sb.kind == "plane" and sa.indices is None and sb.indices is None
+        assert np.array_equal(sa.params, fit_plane(ka.points).params) and np.array_equal(sb.params, kb.plane.params)
 
 
 def test_fill_edges_with_the_voxel_tree_gives_the_same_labels():
@@ -244,13 +247,14 @@ def test_voxel_normals_stop_before_the_edge_normals_when_the_noise_is_rejected()
     p = np.column_stack([rng.uniform(-0.3, 0.3, (20000, 2)), np.full(20000, 1.0)]) \
         + rng.normal(0, 0.001, (20000, 3))
     p[:, 2] += np.maximum(p[:, 0] - 0.2, 0.0)   # a crease at x = 0.2 m: its voxels need the edge normals
-    seen, mom = [], []
-    assert R.voxel_downsample_normals(p, 0.01, accept=lambda r: seen.append(r) or False,
-                                      moments_out=mom) is None
-    assert mom == []   # nothing appended for a rejected cloud
-    tree = []
-    red, inv, nrm = R.voxel_downsample_normals(p, 0.01, accept=lambda r: True, tree_out=tree)
-    assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and tree[0] is not None
+    seen = []
+    assert R._voxel_normals(p, 0.01, accept=lambda r: seen.append(r) or False) is None
+    vox = R._voxel_normals(p, 0.01, accept=lambda r: True)
+    red, inv, nrm = vox.reduced, vox.inverse, vox.normals
+    assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and vox.tree is not None
+    # the public function: the same voxels and normals
+    assert all(np.array_equal(a, b) for a, b in zip(R.voxel_downsample_normals(p, 0.01, return_residual=True),
+                                                     (red, inv, nrm, vox.residual)))
     assert np.median(np.abs(nrm[:, 2])) > 0.999   # a plane facing the sensor
 
 
@@ -308,9 +312,10 @@ def test_voxel_grid_chunks_and_the_sort_path_are_np_unique():
     p = rng.uniform(-0.4, 0.4, (3001, 3)) + [0.0, 0.0, 1.5]
     ref = None
     for kw in ({}, {"chunk": 7}, {"chunk": 1}, {"max_cells": 10}, {"max_cells": 10, "chunk": 7}):
-        tab = []
-        lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.05, table_out=tab, **kw)
-        assert (tab[0] is None) == ("max_cells" in kw)   # the sort path appends None
+        (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, 0.05, **kw)
+        assert (table is None) == ("max_cells" in kw)   # the sort path builds no table
+        assert all(np.array_equal(a, b) for a, b in zip(R._voxel_grid(p, 0.05, **kw),
+                                                         (lo, dims, uniq, inverse, counts)))
         if ref is None:
             c = ((p - lo) / 0.05).astype(np.int64)
             keys = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
