@@ -980,35 +980,24 @@ def test_mode_filter_int32_and_int64_paths_equal_definition(k, ksize, monkeypatc
         assert np.array_equal(got64, want), trial
 
 
-def test_remove_specks_without_spaghetti_equals_components_with_stats(monkeypatch):
-    # OpenCV builds without CCL_SPAGHETTI label with connectedComponents: the same kept pixels
-    import perception.edges as em
-    monkeypatch.delattr(em.cv2, "CCL_SPAGHETTI", raising=False)
-    assert not hasattr(em.cv2, "CCL_SPAGHETTI")
-    rng = np.random.default_rng(29)
-    for trial in range(20):
-        h, w = (int(v) for v in rng.integers(1, 60, size=2))
-        e = rng.random((h, w)) < rng.uniform(0.02, 0.8)
-        n, lab, stats, _ = cv2.connectedComponentsWithStats(e.view(np.uint8), 8, cv2.CV_32S)
-        area = stats[:, cv2.CC_STAT_AREA]
-        for a in (2.0, 7.0):
-            keep = area >= a
-            keep[0] = False
-            assert np.array_equal(remove_specks(e, a), keep[lab]), (trial, a)
-
-
-def test_remove_specks_equals_components_with_stats():
+@pytest.mark.parametrize("spaghetti", [True, False])
+def test_remove_specks_equals_components_with_stats(spaghetti, monkeypatch):
     # remove_specks labels without OpenCV's statistics pass and counts the areas itself:
     # the same kept pixels as the areas of connectedComponentsWithStats, for random
-    # masks of any density, sizes down to 1 x 1, and thresholds at exact areas
+    # masks of any density, sizes down to 1 x 1, and thresholds at exact areas; also on
+    # OpenCV builds without CCL_SPAGHETTI (labelled by connectedComponents)
+    import perception.edges as em
     from perception.edges import _cc_areas
-    rng = np.random.default_rng(23)
-    for trial in range(60):
+    if not spaghetti:
+        monkeypatch.delattr(em.cv2, "CCL_SPAGHETTI", raising=False)
+        assert not hasattr(em.cv2, "CCL_SPAGHETTI")
+    rng = np.random.default_rng(23 if spaghetti else 29)
+    for trial in range(60 if spaghetti else 20):
         h, w = (int(v) for v in rng.integers(1, 70, size=2))
         e = rng.random((h, w)) < rng.uniform(0.02, 0.8)
         n, lab, stats, _ = cv2.connectedComponentsWithStats(e.view(np.uint8), 8, cv2.CV_32S)
         area = stats[:, cv2.CC_STAT_AREA]
-        for a in (1.5, float(np.median(area[1:])) if n > 1 else 3.0, 40.0):
+        for a in (1.5, 2.0, 7.0, float(np.median(area[1:])) if n > 1 else 3.0, 40.0):
             keep = area >= a
             keep[0] = False
             assert np.array_equal(remove_specks(e, a), keep[lab]), (trial, a)
