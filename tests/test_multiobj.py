@@ -577,3 +577,55 @@ def test_narrow_oblique_face_joins_its_prism():
     seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
     r = _bench_perception().evaluate(scan, seg)
     assert r["all"], r["causes"]
+
+
+def test_curved_alone_leaves_the_support_rim_out_of_its_fit(monkeypatch):
+    # 1061: a 7.6 cm can 1.24 m away is one flat-looking region (plane RMS 1.4 noise
+    # sigmas) holding its foot and a few pixels of the table around it; those points
+    # pull the cylinder through the region to a radius of 0.69 m (18 radii, beyond
+    # 2.5 widths), the side alone fits the can (3.8 cm radius)
+    import perception.segment as sm
+    from perception.segment import _curved_alone, _primitive_of
+    scan = random_scene(1061, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    can = next(o for o in scan.truth["objects"] if o["kind"] == "cylinder")
+    calls = []
+    real = sm._curved_alone
+
+    def spy(pix, reg_planes, reg_curved, *args, **kw):
+        # the regions' state before the call (it marks reg_curved in place)
+        calls.append(((dict(pix), list(reg_planes), list(reg_curved)) + args, kw))
+        return real(pix, reg_planes, reg_curved, *args, **kw)
+
+    monkeypatch.setattr(sm, "_curved_alone", spy)
+    segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    (pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_curved, focal, noise, p,
+     max_fit), kw = calls[0]
+    support = kw["support"]
+    assert support is not None and fit_curved is not None
+    # the flat regions that one primitive explains only without the support's points
+    flipped = []
+    for r, px in pix.items():
+        if reg_planes[r] is None or reg_curved[r]:
+            continue
+        got = {}
+        for s in (None, support):
+            rc = list(reg_curved)
+            _curved_alone({r: px}, reg_planes, rc, moments, pts_all, nrm_all, fit_curved,
+                          focal, noise, p, max_fit, support=s)
+            got[s is None] = rc[r]
+        if got[False] and not got[True]:
+            flipped.append(r)
+    assert len(flipped) == 1
+    px = pix[flipped[0]]
+    q = pts_all[px].astype(np.float64)
+    nn = nrm_all[px].astype(np.float64)
+    ok = np.isfinite(q).all(1) & np.isfinite(nn).all(1)
+    q, nn = q[ok], nn[ok]
+    zz = np.maximum(q[:, 2], 0.1)
+    on = np.abs(support.distance(q)) <= \
+        3.0 * sm.effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
+    assert 0 < on.sum() < 0.2 * len(q)                     # a few rim points
+    radius = can["dimensions_m"][0]
+    assert _primitive_of(q, nn, fit_curved, noise).radius_m > 10.0 * radius
+    assert _primitive_of(q[~on], nn[~on], fit_curved, noise).radius_m == \
+        pytest.approx(radius, rel=0.2)
