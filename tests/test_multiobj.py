@@ -1,6 +1,7 @@
 """Multi-object scenes and the support choice: objects apart, curved contacts, the table under a mug."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -629,3 +630,52 @@ def test_curved_alone_leaves_the_support_rim_out_of_its_fit(monkeypatch):
     assert _primitive_of(q, nn, fit_curved, noise).radius_m > 10.0 * radius
     assert _primitive_of(q[~on], nn[~on], fit_curved, noise).radius_m == \
         pytest.approx(radius, rel=0.2)
+
+
+def _crease_scene(e_px, shift_m=0.0, incidence_deg=70.0, z_m=1.2, size=40, f=525.0):
+    """Two faces meeting on a vertical crease at the image's middle column, 1.2 m away.
+
+    The left face is seen at ``incidence_deg``, the right one at 20 deg; the right
+    face's region also holds the ``e_px`` columns of the left face next to the crease
+    (its edge band); the left face's region is the 5 columns beyond them.  With
+    ``shift_m`` that region lies that much farther along the rays (nearer when
+    negative): an occlusion, no crease.
+    """
+    from perception.planes import fit_plane
+    v, u = np.mgrid[0:size, 0:size].astype(float)
+    c = size / 2.0
+    ray = np.stack([(u - c) / f, (v - c) / f, np.ones_like(u)], -1)
+    p0 = np.array([0.0, 0.0, z_m])
+    ta_, tb_ = np.deg2rad(incidence_deg), np.deg2rad(20.0)
+    na = np.array([np.sin(ta_), 0.0, -np.cos(ta_)])
+    nb = np.array([-np.sin(tb_), 0.0, -np.cos(tb_)])
+    left = u < c
+    t = np.where(left, (na @ p0) / (ray @ na), (nb @ p0) / (ray @ nb))
+    labels = np.full((size, size), -1, np.int32)
+    labels[(u < c - e_px) & (u >= c - e_px - 5)] = 0
+    labels[u >= c - e_px] = 1
+    t[labels == 0] += shift_m
+    cloud = (t[..., None] * ray).astype(np.float32)
+    planes = [fit_plane(cloud[labels == k].astype(np.float64)) for k in (0, 1)]
+    return labels, cloud, planes, f
+
+
+def test_crease_contact_stretches_the_ring_on_an_oblique_face():
+    # a face seen at 70 deg: the ring's 3 px span three times their footprint across
+    # the line of sight on it, and the ring's median pixel lies that far off the
+    # neighbour's plane; the unstretched footprint would call the crease a depth gap
+    from perception.sensor import KINECT_V1_NOISE
+    from perception.segment import _crease_contact, _noise_of
+    labels, cloud, planes, f = _crease_scene(3)
+    ring = (cv2.dilate((labels == 1).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0) & \
+        (labels == 0)
+    q = cloud[ring].astype(np.float64)
+    zc = float(np.median(q[:, 2]))
+    d = float(np.median(np.abs(planes[1].distance(q))))
+    noise3 = 3.0 * _noise_of(planes[1], f, KINECT_V1_NOISE)
+    assert d > 1.2 * (noise3 + 2 * 3 * zc / f)          # beyond the footprint seen head-on
+    assert d < 0.8 * (noise3 + 2 * 3 * zc / f / np.cos(np.deg2rad(70.0)))
+    assert _crease_contact(labels, 0, 1, planes, cloud, f, KINECT_V1_NOISE)
+    # the oblique face 5 cm nearer along the rays (it occludes the other): no crease
+    labels, cloud, planes, f = _crease_scene(3, shift_m=-0.05)
+    assert not _crease_contact(labels, 0, 1, planes, cloud, f, KINECT_V1_NOISE)
