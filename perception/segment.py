@@ -1514,6 +1514,14 @@ def _one_plane(merged: Plane, a: Plane, b: Plane, na: int, nb: int) -> bool:
         The pieces' own planes.
     na, nb : int
         The pieces' point counts.
+
+    Returns
+    -------
+    bool
+        True when the union's plane RMS (metres) is at most the pooled RMS times
+        ``1 + 3 / sqrt(2 min(na + nb, _ONE_PLANE_POINTS))``: the pieces may be one
+        plane.  False: a step (or another misfit) between them raises the union's RMS
+        beyond an RMS estimate's scatter.
     """
     n = max(na + nb, 1)
     pooled = np.sqrt((na * a.rms_m ** 2 + nb * b.rms_m ** 2) / n)
@@ -1528,6 +1536,20 @@ def _tilt_sigma(plane: Plane, moments) -> float:
     depth scale), whose in-plane extent has the smaller variance ``lam``
     (``moments``: count, sums, sums of outer products), tilts by
     ``rms / sqrt(n lam)`` about its long axis.
+
+    Parameters
+    ----------
+    plane : Plane
+        The fitted plane; its ``rms_m`` (metres) is the points' scatter off it.
+    moments : tuple
+        The points' count, sum (3,) in metres and sum of outer products (3, 3) in
+        square metres.
+
+    Returns
+    -------
+    float
+        The standard error of the normal's direction, radians (``inf`` for fewer
+        than 3 points).
     """
     n, s1_, s2_ = moments
     n = float(n)
@@ -1544,7 +1566,21 @@ def _parallel(a: Plane, b: Plane, ma, mb) -> bool:
     Two pieces of one surface that is not quite a plane (a real table, a bent
     cardboard face) turn against each other by more than their fits resolve; two
     parallel planes (the tops of two boxes of about one height) do not.
-    ``ma``, ``mb``: the pieces' moments (count, sums, sums of outer products).
+
+    Parameters
+    ----------
+    a, b : Plane
+        The pieces' fitted planes.
+    ma, mb : tuple
+        The pieces' moments (count, sums in metres, sums of outer products in square
+        metres), for :func:`_tilt_sigma`.
+
+    Returns
+    -------
+    bool
+        True when the angle between the normals (either sign) is at most 3 times the
+        combined standard error of their directions (radians, :func:`_tilt_sigma`
+        of each, in quadrature): the fits do not resolve a turn between the pieces.
     """
     ang = float(np.arccos(np.clip(abs(float(a.normal @ b.normal)), -1.0, 1.0)))
     return ang <= 3.0 * float(np.hypot(_tilt_sigma(a, ma), _tilt_sigma(b, mb)))
@@ -1557,7 +1593,22 @@ def _step_resolved(a: Plane, b: Plane, ma, mb) -> bool:
     error (``rms / sqrt(n)``) and its tilt's (:func:`_tilt_sigma`) times the lever
     between the centroids; the tops of two objects a few mm apart in height are
     that far off each other's plane both ways, pieces of one plane are not.
-    ``ma``, ``mb``: the pieces' moments (count, sums, sums of outer products).
+
+    Parameters
+    ----------
+    a, b : Plane
+        The pieces' fitted planes.
+    ma, mb : tuple
+        The pieces' moments (count, sums in metres, sums of outer products in square
+        metres).
+
+    Returns
+    -------
+    bool
+        True when each plane misses the other piece's centroid by more than 3
+        standard errors (metres: the offset's ``rms / sqrt(n)`` and the tilt's
+        standard error times the centroids' distance, in quadrature): the two are
+        parallel planes a step apart.  False when either plane passes within them.
     """
     lever = float(np.linalg.norm(a.centroid_m - b.centroid_m))
     for p_, m_, q in ((a, ma, b), (b, mb, a)):
