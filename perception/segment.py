@@ -2450,34 +2450,10 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 return True
         return False
 
-    inside: dict = {}
+    inside: dict = {}               # _primitives_hold's (curved, planar) answers
 
-    def primitives_hold(ra, rb):
-        # An object with a curved surface is one primitive (a can, a ball, a dome):
-        # every planar face it holds lies within the primitive's radius, as
-        # curved_fits asks of the pair that joins.  A mixed sliver (a ball's rim
-        # with a strip of the box face behind it) passes that pair test on either
-        # side and would chain the ball to the box: the faces of the box are not
-        # within the ball's radius.
-        ga, gb = members[uf.find(ra)], members[uf.find(rb)]
-        for g1, g2 in ((ga, gb), (gb, ga)):
-            for rc_ in g1:
-                if not reg_curved[rc_] or strip[rc_]:
-                    continue
-                prim = primitive(rc_)
-                if prim is None:
-                    continue
-                for rf in g2:
-                    if reg_curved[rf] or strip[rf]:
-                        continue
-                    key = (rc_, rf)
-                    if key not in inside:
-                        q = pts_all[order[starts[rf]:starts[rf + 1]]].astype(np.float64)
-                        inside[key] = _within_radius(
-                            prim, q, 3.0 * _noise_of(reg_planes[rf], focal, noise))
-                    if not inside[key]:
-                        return False
-        return True
+    def points_of(r):
+        return pts_all[order[starts[r]:starts[r + 1]]].astype(np.float64)
 
     for (a, b), (tot, _sm) in sorted(pairs.items(), key=lambda kv: -kv[1][0]):
         ra, rb = int(region_of[a]), int(region_of[b])
@@ -2495,7 +2471,9 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                   _crease_contact(labels, ra, rb, grp, cloud, focal, noise,
                                   pix=(order[starts[ra]:starts[ra + 1]],
                                        order[starts[rb]:starts[rb + 1]])))) and \
-                primitives_hold(ra, rb):
+                _primitives_hold(members[uf.find(ra)], members[uf.find(rb)], reg_curved,
+                                 strip, primitive, points_of, reg_planes, focal, noise,
+                                 inside):
             ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
             uf.union(ra, rb)
             members[uf.find(ra)] = ga + gb
@@ -2932,6 +2910,65 @@ def _convex_contact(a: Plane, b: Plane, focal, noise) -> bool:
     tol = 3.0 * max(_noise_of(a, focal, noise), _noise_of(b, focal, noise)) + 0.005
     return bool(a.distance(b.centroid_m[None])[0] <= tol and
                 b.distance(a.centroid_m[None])[0] <= tol)
+
+
+def _primitives_hold(ga, gb, reg_curved, strip, primitive, points_of, reg_planes, focal,
+                     noise, inside: dict | None = None) -> bool:
+    """Does every primitive of one group hold the other group's planar faces?
+
+    An object with a curved surface is one primitive (a can, a ball, a dome): every
+    planar face it holds lies within the primitive's radius (:func:`_within_radius`,
+    3 noise sigmas of the face's plane), as :func:`_objects`' pair test asks of the
+    two regions that join.  A mixed sliver (a ball's rim with a strip of the box
+    face behind it) passes that pair test on either side and would chain the ball
+    to the box: the faces of the box are not within the ball's radius.  Strips
+    (regions narrower than a smallest face) and curved regions without a primitive
+    are not asked, nor asked of.
+
+    Parameters
+    ----------
+    ga, gb : sequence of int
+        The two groups' regions.
+    reg_curved, strip : sequence of bool
+        Per region: curved; a strip.
+    primitive : callable
+        ``primitive(r)`` -> the curved region's cylinder or sphere fit, or None.
+    points_of : callable
+        ``points_of(r)`` -> the region's points ``(N, 3)``, metres.
+    reg_planes : sequence of Plane
+        The regions' planes (their noise is the radius test's tolerance).
+    focal : float
+        Focal length, pixels.
+    noise : SensorNoise
+    inside : dict, optional
+        Cache of answers per (curved region, planar region), filled in place.
+
+    Returns
+    -------
+    bool
+        True when, both ways, every planar non-strip region of one group lies within
+        the radius of every fitted curved non-strip region of the other; False as
+        soon as one does not.
+    """
+    if inside is None:
+        inside = {}
+    for g1, g2 in ((ga, gb), (gb, ga)):
+        for rc_ in g1:
+            if not reg_curved[rc_] or strip[rc_]:
+                continue
+            prim = primitive(rc_)
+            if prim is None:
+                continue
+            for rf in g2:
+                if reg_curved[rf] or strip[rf]:
+                    continue
+                key = (rc_, rf)
+                if key not in inside:
+                    inside[key] = _within_radius(
+                        prim, points_of(rf), 3.0 * _noise_of(reg_planes[rf], focal, noise))
+                if not inside[key]:
+                    return False
+    return True
 
 
 def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 3,

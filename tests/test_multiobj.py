@@ -679,3 +679,41 @@ def test_crease_contact_stretches_the_ring_on_an_oblique_face():
     # the oblique face 5 cm nearer along the rays (it occludes the other): no crease
     labels, cloud, planes, f = _crease_scene(3, shift_m=-0.05)
     assert not _crease_contact(labels, 0, 1, planes, cloud, f, KINECT_V1_NOISE)
+
+
+def test_primitives_hold_asks_every_planar_face_of_the_other_group():
+    from perception.features import Plane, SphereFit
+    from perception.sensor import KINECT_V1_NOISE
+    from perception.segment import _primitives_hold
+    rng = np.random.default_rng(2)
+    ball = SphereFit(center_m=np.array([0.0, 0.0, 1.2]), radius_m=0.05, n_points=500,
+                     rms_m=0.002)
+
+    def patch(c, half=0.02):
+        # a 4 cm square patch facing the camera at c, metres
+        return np.asarray(c) + np.column_stack([rng.uniform(-half, half, (200, 2)),
+                                                np.zeros(200)])
+
+    pts = {0: patch([0.0, 0.0, 1.15]),          # the ball's region (its primitive above)
+           1: patch([0.0, -0.03, 1.16]),        # a face within the ball's radius (a cut)
+           2: patch([0.0, 0.0, 1.30]),          # a box face behind the ball, 10 cm off
+           3: patch([0.08, 0.0, 1.30])}         # a strip: never asked
+    planes = [Plane(normal=np.array([0.0, 0.0, -1.0]), offset_m=float(q[0, 2]),
+                    centroid_m=q.mean(0), n_points=len(q), rms_m=0.002) for q in pts.values()]
+    curved = [True, False, False, False]
+    strip = [False, False, False, True]
+    prims = {0: ball}
+
+    def hold(ga, gb, cache=None):
+        return _primitives_hold(ga, gb, curved, strip, lambda r: prims.get(r), pts.get,
+                                planes, 525.0, KINECT_V1_NOISE, cache)
+
+    assert hold([0], [1]) and hold([1], [0])
+    # the sliver joined the ball to the box: the box's face is not within its radius
+    assert not hold([0, 1], [2]) and not hold([2], [0, 1])
+    assert hold([0], [3])                        # strips are not asked
+    prims[0] = None                              # no primitive: nothing to ask
+    assert hold([0], [2])
+    prims[0] = ball
+    cache: dict = {}
+    assert not hold([0], [1, 2], cache) and cache == {(0, 1): True, (0, 2): False}
