@@ -1514,6 +1514,14 @@ def _one_plane(merged: Plane, a: Plane, b: Plane, na: int, nb: int) -> bool:
         The pieces' own planes.
     na, nb : int
         The pieces' point counts.
+
+    Returns
+    -------
+    bool
+        True when the union's plane RMS (metres) is at most the pooled RMS times
+        ``1 + 3 / sqrt(2 min(na + nb, _ONE_PLANE_POINTS))``: the pieces may be one
+        plane.  False: a step (or another misfit) between them raises the union's RMS
+        beyond an RMS estimate's scatter.
     """
     n = max(na + nb, 1)
     pooled = np.sqrt((na * a.rms_m ** 2 + nb * b.rms_m ** 2) / n)
@@ -1528,6 +1536,20 @@ def _tilt_sigma(plane: Plane, moments) -> float:
     depth scale), whose in-plane extent has the smaller variance ``lam``
     (``moments``: count, sums, sums of outer products), tilts by
     ``rms / sqrt(n lam)`` about its long axis.
+
+    Parameters
+    ----------
+    plane : Plane
+        The fitted plane; its ``rms_m`` (metres) is the points' scatter off it.
+    moments : tuple
+        The points' count, sum (3,) in metres and sum of outer products (3, 3) in
+        square metres.
+
+    Returns
+    -------
+    float
+        The standard error of the normal's direction, radians (``inf`` for fewer
+        than 3 points).
     """
     n, s1_, s2_ = moments
     n = float(n)
@@ -1544,7 +1566,21 @@ def _parallel(a: Plane, b: Plane, ma, mb) -> bool:
     Two pieces of one surface that is not quite a plane (a real table, a bent
     cardboard face) turn against each other by more than their fits resolve; two
     parallel planes (the tops of two boxes of about one height) do not.
-    ``ma``, ``mb``: the pieces' moments (count, sums, sums of outer products).
+
+    Parameters
+    ----------
+    a, b : Plane
+        The pieces' fitted planes.
+    ma, mb : tuple
+        The pieces' moments (count, sums in metres, sums of outer products in square
+        metres), for :func:`_tilt_sigma`.
+
+    Returns
+    -------
+    bool
+        True when the angle between the normals (either sign) is at most 3 times the
+        combined standard error of their directions (radians, :func:`_tilt_sigma`
+        of each, in quadrature): the fits do not resolve a turn between the pieces.
     """
     ang = float(np.arccos(np.clip(abs(float(a.normal @ b.normal)), -1.0, 1.0)))
     return ang <= 3.0 * float(np.hypot(_tilt_sigma(a, ma), _tilt_sigma(b, mb)))
@@ -1557,7 +1593,22 @@ def _step_resolved(a: Plane, b: Plane, ma, mb) -> bool:
     error (``rms / sqrt(n)``) and its tilt's (:func:`_tilt_sigma`) times the lever
     between the centroids; the tops of two objects a few mm apart in height are
     that far off each other's plane both ways, pieces of one plane are not.
-    ``ma``, ``mb``: the pieces' moments (count, sums, sums of outer products).
+
+    Parameters
+    ----------
+    a, b : Plane
+        The pieces' fitted planes.
+    ma, mb : tuple
+        The pieces' moments (count, sums in metres, sums of outer products in square
+        metres).
+
+    Returns
+    -------
+    bool
+        True when each plane misses the other piece's centroid by more than 3
+        standard errors (metres: the offset's ``rms / sqrt(n)`` and the tilt's
+        standard error times the centroids' distance, in quadrature): the two are
+        parallel planes a step apart.  False when either plane passes within them.
     """
     lever = float(np.linalg.norm(a.centroid_m - b.centroid_m))
     for p_, m_, q in ((a, ma, b), (b, mb, a)):
@@ -2399,34 +2450,10 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 return True
         return False
 
-    inside: dict = {}
+    inside: dict = {}               # _primitives_hold's (curved, planar) answers
 
-    def primitives_hold(ra, rb):
-        # An object with a curved surface is one primitive (a can, a ball, a dome):
-        # every planar face it holds lies within the primitive's radius, as
-        # curved_fits asks of the pair that joins.  A mixed sliver (a ball's rim
-        # with a strip of the box face behind it) passes that pair test on either
-        # side and would chain the ball to the box: the faces of the box are not
-        # within the ball's radius.
-        ga, gb = members[uf.find(ra)], members[uf.find(rb)]
-        for g1, g2 in ((ga, gb), (gb, ga)):
-            for rc_ in g1:
-                if not reg_curved[rc_] or strip[rc_]:
-                    continue
-                prim = primitive(rc_)
-                if prim is None:
-                    continue
-                for rf in g2:
-                    if reg_curved[rf] or strip[rf]:
-                        continue
-                    key = (rc_, rf)
-                    if key not in inside:
-                        q = pts_all[order[starts[rf]:starts[rf + 1]]].astype(np.float64)
-                        inside[key] = _within_radius(
-                            prim, q, 3.0 * _noise_of(reg_planes[rf], focal, noise))
-                    if not inside[key]:
-                        return False
-        return True
+    def points_of(r):
+        return pts_all[order[starts[r]:starts[r + 1]]].astype(np.float64)
 
     for (a, b), (tot, _sm) in sorted(pairs.items(), key=lambda kv: -kv[1][0]):
         ra, rb = int(region_of[a]), int(region_of[b])
@@ -2444,7 +2471,9 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                   _crease_contact(labels, ra, rb, grp, cloud, focal, noise,
                                   pix=(order[starts[ra]:starts[ra + 1]],
                                        order[starts[rb]:starts[rb + 1]])))) and \
-                primitives_hold(ra, rb):
+                _primitives_hold(members[uf.find(ra)], members[uf.find(rb)], reg_curved,
+                                 strip, primitive, points_of, reg_planes, focal, noise,
+                                 inside):
             ga, gb = members.pop(uf.find(ra)), members.pop(uf.find(rb))
             uf.union(ra, rb)
             members[uf.find(ra)] = ga + gb
@@ -2881,6 +2910,65 @@ def _convex_contact(a: Plane, b: Plane, focal, noise) -> bool:
     tol = 3.0 * max(_noise_of(a, focal, noise), _noise_of(b, focal, noise)) + 0.005
     return bool(a.distance(b.centroid_m[None])[0] <= tol and
                 b.distance(a.centroid_m[None])[0] <= tol)
+
+
+def _primitives_hold(ga, gb, reg_curved, strip, primitive, points_of, reg_planes, focal,
+                     noise, inside: dict | None = None) -> bool:
+    """Does every primitive of one group hold the other group's planar faces?
+
+    An object with a curved surface is one primitive (a can, a ball, a dome): every
+    planar face it holds lies within the primitive's radius (:func:`_within_radius`,
+    3 noise sigmas of the face's plane), as :func:`_objects`' pair test asks of the
+    two regions that join.  A mixed sliver (a ball's rim with a strip of the box
+    face behind it) passes that pair test on either side and would chain the ball
+    to the box: the faces of the box are not within the ball's radius.  Strips
+    (regions narrower than a smallest face) and curved regions without a primitive
+    are not asked, nor asked of.
+
+    Parameters
+    ----------
+    ga, gb : sequence of int
+        The two groups' regions.
+    reg_curved, strip : sequence of bool
+        Per region: curved; a strip.
+    primitive : callable
+        ``primitive(r)`` -> the curved region's cylinder or sphere fit, or None.
+    points_of : callable
+        ``points_of(r)`` -> the region's points ``(N, 3)``, metres.
+    reg_planes : sequence of Plane
+        The regions' planes (their noise is the radius test's tolerance).
+    focal : float
+        Focal length, pixels.
+    noise : SensorNoise
+    inside : dict, optional
+        Cache of answers per (curved region, planar region), filled in place.
+
+    Returns
+    -------
+    bool
+        True when, both ways, every planar non-strip region of one group lies within
+        the radius of every fitted curved non-strip region of the other; False as
+        soon as one does not.
+    """
+    if inside is None:
+        inside = {}
+    for g1, g2 in ((ga, gb), (gb, ga)):
+        for rc_ in g1:
+            if not reg_curved[rc_] or strip[rc_]:
+                continue
+            prim = primitive(rc_)
+            if prim is None:
+                continue
+            for rf in g2:
+                if reg_curved[rf] or strip[rf]:
+                    continue
+                key = (rc_, rf)
+                if key not in inside:
+                    inside[key] = _within_radius(
+                        prim, points_of(rf), 3.0 * _noise_of(reg_planes[rf], focal, noise))
+                if not inside[key]:
+                    return False
+    return True
 
 
 def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 3,

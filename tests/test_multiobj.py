@@ -1,6 +1,7 @@
 """Multi-object scenes and the support choice: objects apart, curved contacts, the table under a mug."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -577,3 +578,142 @@ def test_narrow_oblique_face_joins_its_prism():
     seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
     r = _bench_perception().evaluate(scan, seg)
     assert r["all"], r["causes"]
+
+
+def test_curved_alone_leaves_the_support_rim_out_of_its_fit(monkeypatch):
+    # 1061: a 7.6 cm can 1.24 m away is one flat-looking region (plane RMS 1.4 noise
+    # sigmas) holding its foot and a few pixels of the table around it; those points
+    # pull the cylinder through the region to a radius of 0.69 m (18 radii, beyond
+    # 2.5 widths), the side alone fits the can (3.8 cm radius)
+    import perception.segment as sm
+    from perception.segment import _curved_alone, _primitive_of
+    scan = random_scene(1061, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    can = next(o for o in scan.truth["objects"] if o["kind"] == "cylinder")
+    calls = []
+    real = sm._curved_alone
+
+    def spy(pix, reg_planes, reg_curved, *args, **kw):
+        # the regions' state before the call (it marks reg_curved in place)
+        calls.append(((dict(pix), list(reg_planes), list(reg_curved)) + args, kw))
+        return real(pix, reg_planes, reg_curved, *args, **kw)
+
+    monkeypatch.setattr(sm, "_curved_alone", spy)
+    segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    (pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_curved, focal, noise, p,
+     max_fit), kw = calls[0]
+    support = kw["support"]
+    assert support is not None and fit_curved is not None
+    # the flat regions that one primitive explains only without the support's points
+    flipped = []
+    for r, px in pix.items():
+        if reg_planes[r] is None or reg_curved[r]:
+            continue
+        got = {}
+        for s in (None, support):
+            rc = list(reg_curved)
+            _curved_alone({r: px}, reg_planes, rc, moments, pts_all, nrm_all, fit_curved,
+                          focal, noise, p, max_fit, support=s)
+            got[s is None] = rc[r]
+        if got[False] and not got[True]:
+            flipped.append(r)
+    assert len(flipped) == 1
+    px = pix[flipped[0]]
+    q = pts_all[px].astype(np.float64)
+    nn = nrm_all[px].astype(np.float64)
+    ok = np.isfinite(q).all(1) & np.isfinite(nn).all(1)
+    q, nn = q[ok], nn[ok]
+    zz = np.maximum(q[:, 2], 0.1)
+    on = np.abs(support.distance(q)) <= \
+        3.0 * sm.effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
+    assert 0 < on.sum() < 0.2 * len(q)                     # a few rim points
+    radius = can["dimensions_m"][0]
+    assert _primitive_of(q, nn, fit_curved, noise).radius_m > 10.0 * radius
+    assert _primitive_of(q[~on], nn[~on], fit_curved, noise).radius_m == \
+        pytest.approx(radius, rel=0.2)
+
+
+def _crease_scene(e_px, shift_m=0.0, incidence_deg=70.0, z_m=1.2, size=40, f=525.0):
+    """Two faces meeting on a vertical crease at the image's middle column, 1.2 m away.
+
+    The left face is seen at ``incidence_deg``, the right one at 20 deg; the right
+    face's region also holds the ``e_px`` columns of the left face next to the crease
+    (its edge band); the left face's region is the 5 columns beyond them.  With
+    ``shift_m`` that region lies that much farther along the rays (nearer when
+    negative): an occlusion, no crease.
+    """
+    from perception.planes import fit_plane
+    v, u = np.mgrid[0:size, 0:size].astype(float)
+    c = size / 2.0
+    ray = np.stack([(u - c) / f, (v - c) / f, np.ones_like(u)], -1)
+    p0 = np.array([0.0, 0.0, z_m])
+    ta_, tb_ = np.deg2rad(incidence_deg), np.deg2rad(20.0)
+    na = np.array([np.sin(ta_), 0.0, -np.cos(ta_)])
+    nb = np.array([-np.sin(tb_), 0.0, -np.cos(tb_)])
+    left = u < c
+    t = np.where(left, (na @ p0) / (ray @ na), (nb @ p0) / (ray @ nb))
+    labels = np.full((size, size), -1, np.int32)
+    labels[(u < c - e_px) & (u >= c - e_px - 5)] = 0
+    labels[u >= c - e_px] = 1
+    t[labels == 0] += shift_m
+    cloud = (t[..., None] * ray).astype(np.float32)
+    planes = [fit_plane(cloud[labels == k].astype(np.float64)) for k in (0, 1)]
+    return labels, cloud, planes, f
+
+
+def test_crease_contact_stretches_the_ring_on_an_oblique_face():
+    # a face seen at 70 deg: the ring's 3 px span three times their footprint across
+    # the line of sight on it, and the ring's median pixel lies that far off the
+    # neighbour's plane; the unstretched footprint would call the crease a depth gap
+    from perception.sensor import KINECT_V1_NOISE
+    from perception.segment import _crease_contact, _noise_of
+    labels, cloud, planes, f = _crease_scene(3)
+    ring = (cv2.dilate((labels == 1).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0) & \
+        (labels == 0)
+    q = cloud[ring].astype(np.float64)
+    zc = float(np.median(q[:, 2]))
+    d = float(np.median(np.abs(planes[1].distance(q))))
+    noise3 = 3.0 * _noise_of(planes[1], f, KINECT_V1_NOISE)
+    assert d > 1.2 * (noise3 + 2 * 3 * zc / f)          # beyond the footprint seen head-on
+    assert d < 0.8 * (noise3 + 2 * 3 * zc / f / np.cos(np.deg2rad(70.0)))
+    assert _crease_contact(labels, 0, 1, planes, cloud, f, KINECT_V1_NOISE)
+    # the oblique face 5 cm nearer along the rays (it occludes the other): no crease
+    labels, cloud, planes, f = _crease_scene(3, shift_m=-0.05)
+    assert not _crease_contact(labels, 0, 1, planes, cloud, f, KINECT_V1_NOISE)
+
+
+def test_primitives_hold_asks_every_planar_face_of_the_other_group():
+    from perception.features import Plane, SphereFit
+    from perception.sensor import KINECT_V1_NOISE
+    from perception.segment import _primitives_hold
+    rng = np.random.default_rng(2)
+    ball = SphereFit(center_m=np.array([0.0, 0.0, 1.2]), radius_m=0.05, n_points=500,
+                     rms_m=0.002)
+
+    def patch(c, half=0.02):
+        # a 4 cm square patch facing the camera at c, metres
+        return np.asarray(c) + np.column_stack([rng.uniform(-half, half, (200, 2)),
+                                                np.zeros(200)])
+
+    pts = {0: patch([0.0, 0.0, 1.15]),          # the ball's region (its primitive above)
+           1: patch([0.0, -0.03, 1.16]),        # a face within the ball's radius (a cut)
+           2: patch([0.0, 0.0, 1.30]),          # a box face behind the ball, 10 cm off
+           3: patch([0.08, 0.0, 1.30])}         # a strip: never asked
+    planes = [Plane(normal=np.array([0.0, 0.0, -1.0]), offset_m=float(q[0, 2]),
+                    centroid_m=q.mean(0), n_points=len(q), rms_m=0.002) for q in pts.values()]
+    curved = [True, False, False, False]
+    strip = [False, False, False, True]
+    prims = {0: ball}
+
+    def hold(ga, gb, cache=None):
+        return _primitives_hold(ga, gb, curved, strip, lambda r: prims.get(r), pts.get,
+                                planes, 525.0, KINECT_V1_NOISE, cache)
+
+    assert hold([0], [1]) and hold([1], [0])
+    # the sliver joined the ball to the box: the box's face is not within its radius
+    assert not hold([0, 1], [2]) and not hold([2], [0, 1])
+    assert hold([0], [3])                        # strips are not asked
+    prims[0] = None                              # no primitive: nothing to ask
+    assert hold([0], [2])
+    prims[0] = ball
+    cache: dict = {}
+    assert not hold([0], [1, 2], cache) and cache == {(0, 1): True, (0, 2): False}
