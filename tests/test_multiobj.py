@@ -1,6 +1,8 @@
 """Multi-object scenes and the support choice: objects apart, curved contacts, the table under a mug."""
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 import pytest
@@ -442,6 +444,7 @@ def test_crease_band_goes_to_the_faces_it_lies_on():
     assert _crease_band(band, [pa, pb], 525.0, KINECT_V1_NOISE, p, own=tight) is None
 
 
+@functools.lru_cache(maxsize=1)
 def _bench_perception():
     """bench/perception.py as a module (its evaluate is the benchmark's definition)."""
     import importlib.util
@@ -458,15 +461,20 @@ def _bench_perception():
     return mod
 
 
+
+def _three_object_result(seed: int) -> dict:
+    """The benchmark's verdict (bench/perception.py's evaluate) on three-object scene ``seed``."""
+    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    return _bench_perception().evaluate(scan, seg)
+
 @pytest.mark.parametrize("seed", [3064, 3084, 8073, 10080, 10036, 7091, 7065])
 def test_band_between_two_faces_is_no_face_of_its_own(seed):
     # a region that the normal window left along a prism's or box's edge (pixels of
     # both faces, a compromise plane between them; 400-620 px, countable by size) was
     # reported as one more face, or (10036, two such bands; 7091, a band of a cube's
     # face with some table; 7065, a flat shard of a ball) as an object of its own
-    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
-    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
-    r = _bench_perception().evaluate(scan, seg)
+    r = _three_object_result(seed)
     assert r["all"], r["causes"]
 
 
@@ -513,9 +521,7 @@ def test_faces_of_two_objects_a_step_apart_stay_apart(seed):
     # 9084: a cube's face and a prism's face on parallel planes 8 mm apart were one
     # region (the per-point coplanar tolerance is 6 noise sigmas); 8069: the same for
     # two shards, after which a ball and a can were one object
-    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
-    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
-    r = _bench_perception().evaluate(scan, seg)
+    r = _three_object_result(seed)
     assert r["all"], r["causes"]
 
 
@@ -553,9 +559,7 @@ def test_a_step_that_the_fits_resolve_splits_parallel_pieces():
 @pytest.mark.parametrize("seed", [9005])
 def test_coplanar_looking_tops_of_a_can_and_a_cube_stay_apart(seed):
     # a can's cap and a cube's top, 2-3 mm apart in height, were one region
-    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
-    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
-    r = _bench_perception().evaluate(scan, seg)
+    r = _three_object_result(seed)
     assert r["all"], r["causes"]
 
 
@@ -565,18 +569,14 @@ def test_ball_is_not_chained_to_a_box_through_a_mixed_sliver(seed):
     # joined both; the cube's faces are not within the ball's radius (9023: a ball
     # and a can's cap the same way; 1032: a ball by a prism, which the crease test's
     # oblique footprint alone would join)
-    scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
-    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
-    r = _bench_perception().evaluate(scan, seg)
+    r = _three_object_result(seed)
     assert r["all"], r["causes"]
 
 
 def test_narrow_oblique_face_joins_its_prism():
     # 8018: a prism's face seen at 70 deg, 5 px wide, was an object of its own: the
     # crease test's ring spans 3 px on the image, three times that on such a face
-    scan = random_scene(8018, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
-    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
-    r = _bench_perception().evaluate(scan, seg)
+    r = _three_object_result(8018)
     assert r["all"], r["causes"]
 
 
