@@ -1566,6 +1566,14 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     pool_score = np.zeros(0)
     pool_exact = np.zeros(0)  # exact component size, -1 unknown
     pool_n = np.zeros(0)  # points of the subset behind each pool score (small or subset)
+
+    def pool_keep(sel):
+        # the candidates ``sel`` (indices or a mask) of every parallel array of the pool
+        nonlocal pool_kind, pool_params, pool_sets, pool_level, pool_score, pool_exact, pool_n
+        pool_kind, pool_params, pool_sets = pool_kind[sel], pool_params[sel], pool_sets[sel]
+        pool_level, pool_score, pool_exact = pool_level[sel], pool_score[sel], pool_exact[sel]
+        pool_n = pool_n[sel]
+
     kinds = [k for k in S.KINDS if k in prm.kinds]
     kind_id = {k: i for i, k in enumerate(S.KINDS)}
     shapes: list[Shape] = []
@@ -1681,10 +1689,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 pool_n = np.concatenate([pool_n, n_sc[keep_c]])
             # keep the pool bounded: the best few hundred candidates
             if len(pool_score) > 400:
-                top = np.argsort(-pool_score, kind="stable")[:300]
-                pool_kind, pool_params, pool_sets = pool_kind[top], pool_params[top], pool_sets[top]
-                pool_level, pool_score, pool_exact = pool_level[top], pool_score[top], pool_exact[top]
-                pool_n = pool_n[top]
+                pool_keep(np.argsort(-pool_score, kind="stable")[:300])
         s_valid = len(sets_drawn)
         if len(pool_score) == 0:
             if prob_found(prm.min_points, s_valid, n_alive) > prm.probability:
@@ -1730,9 +1735,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 drop = top[pool_exact[top] < prm.min_points]
                 keepm = np.ones(len(pool_score), dtype=bool)
                 keepm[drop] = False
-                pool_kind, pool_params, pool_sets = pool_kind[keepm], pool_params[keepm], pool_sets[keepm]
-                pool_level, pool_score, pool_exact = pool_level[keepm], pool_score[keepm], pool_exact[keepm]
-                pool_n = pool_n[keepm]
+                pool_keep(keepm)
             if prob_found(prm.min_points, s_valid, n_alive) > prm.probability:
                 break
             continue
@@ -1760,18 +1763,14 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         if len(comp_idx) < prm.min_points:
             keepm = np.ones(len(pool_score), dtype=bool)
             keepm[best] = False
-            pool_kind, pool_params, pool_sets = pool_kind[keepm], pool_params[keepm], pool_sets[keepm]
-            pool_level, pool_score, pool_exact = pool_level[keepm], pool_score[keepm], pool_exact[keepm]
-            pool_n = pool_n[keepm]
+            pool_keep(keepm)
             continue
         shapes.append(_make_shape(kind, new_p, comp_idx, pts, lsq))
         alive[comp_idx] = False
         alive_idx = np.flatnonzero(alive)
         # discard minimal sets and candidates that touched the removed points
         sets_drawn = sets_drawn[alive[sets_drawn].all(axis=1)]
-        keepm = alive[pool_sets].all(axis=1)
-        pool_kind, pool_params, pool_sets = pool_kind[keepm], pool_params[keepm], pool_sets[keepm]
-        pool_level, pool_score, pool_n = pool_level[keepm], pool_score[keepm], pool_n[keepm]
+        pool_keep(alive[pool_sets].all(axis=1))
         if len(alive_idx) < prm.min_points:
             break
         subset = new_subset()
@@ -1810,7 +1809,6 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
     a free point's nearest taken point among its ``k_tree`` nearest points
     (:func:`_nearest_taken_by_tree`) instead of building a tree of the taken points.
     """
-    from scipy.spatial import cKDTree
     lab = labels.copy()
     free = np.flatnonzero(lab < 0)
     taken = np.flatnonzero(lab >= 0)
@@ -1825,15 +1823,11 @@ def _fill_edges(pts: np.ndarray, labels: np.ndarray, shapes, eps_m: float, radiu
             break
         if rnd == 0 and tree is not None and len(pts) > k_tree:
             dist, owner = _nearest_taken_by_tree(pts, lab, free, taken, tree, radius_m, k_tree)
-            closer = dist < best_d
-            best_d[closer] = dist[closer]
-            best_own[closer] = owner[closer]
         else:
-            dist, nb = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
-                _rows(pts, free), k=1, distance_upper_bound=radius_m)
-            closer = dist < best_d
-            best_d[closer] = dist[closer]
-            best_own[closer] = lab[taken[nb[closer]]]
+            dist, owner = _nearest_taken(pts, lab, free, taken, radius_m)
+        closer = dist < best_d
+        best_d[closer] = dist[closer]
+        best_own[closer] = owner[closer]
         near = np.flatnonzero(np.isfinite(best_d))
         if len(near) == 0:
             break
@@ -1883,7 +1877,6 @@ def _nearest_taken_by_tree(pts: np.ndarray, lab: np.ndarray, free: np.ndarray, t
     owner : ndarray (len(free),) int
         Its shape (-1: none).
     """
-    from scipy.spatial import cKDTree
     dk, nk = tree.query(_rows(pts, free), k=k_tree, distance_upper_bound=radius_m)
     dk, nk = dk.reshape(len(free), -1), nk.reshape(len(free), -1)  # (k_tree = 1: 1-D)
     own = lab[np.minimum(nk, len(pts) - 1)]
@@ -1895,11 +1888,21 @@ def _nearest_taken_by_tree(pts: np.ndarray, lab: np.ndarray, free: np.ndarray, t
     # all k_tree neighbours within the radius free: the nearest taken one is farther
     again = np.flatnonzero(~hit.any(axis=1) & np.isfinite(dk[:, -1]))
     if len(again):
-        d2, n2 = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
-            _rows(pts, free[again]), k=1, distance_upper_bound=radius_m)
-        fin = np.isfinite(d2)
-        dist[again[fin]] = d2[fin]
-        owner[again[fin]] = lab[taken[n2[fin]]]
+        dist[again], owner[again] = _nearest_taken(pts, lab, free[again], taken, radius_m)
+    return dist, owner
+
+
+def _nearest_taken(pts: np.ndarray, lab: np.ndarray, free: np.ndarray, taken: np.ndarray,
+                   radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest taken point of every free point within ``radius_m``, through a kd-tree
+    of the taken points: ``(dist_m, owner)`` as :func:`_nearest_taken_by_tree` returns them
+    (inf and -1 where none is within ``radius_m``)."""
+    from scipy.spatial import cKDTree
+    dist, nb = cKDTree(_rows(pts, taken), balanced_tree=False, compact_nodes=False).query(
+        _rows(pts, free), k=1, distance_upper_bound=radius_m)
+    owner = np.full(len(free), -1, dtype=np.int64)
+    fin = np.isfinite(dist)
+    owner[fin] = lab[taken[nb[fin]]]
     return dist, owner
 
 
