@@ -624,7 +624,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # 5b. curved surfaces split into flat shards join where one cylinder or sphere fits
     labels, region_of, reg_planes, reg_curved, reg_moments, label_index = _curved_join(
         labels, region_of, reg_planes, reg_curved, reg_moments, is_support, pairs, cloud,
-        normals, focal, noise, p, grow_px, seg=seg)
+        normals, focal, noise, p, grow_px, seg=seg, support=support_plane)
     is_support = np.concatenate([is_support, np.zeros(len(reg_planes) - nreg, bool)])
     rcnt = reg_moments[0]
     maps["labels"] = labels
@@ -1891,7 +1891,7 @@ def _split_occlusions(seg, labels, region_of, reg_planes, reg_curved, reg_moment
 
 def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_support, pairs,
                  cloud, normals, focal, noise, p, gap_px: int, max_fit_points: int = 1500,
-                 seg=None):
+                 seg=None, support: Plane | None = None):
     """Join adjacent object regions whose union one cylinder or sphere explains.
 
     A small curved object (a 5 cm sphere at 1.4 m) draws normal edges all over and
@@ -1908,7 +1908,9 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
 
     First (given the segment labels ``seg``), object regions that are two
     objects, one seen behind the other (two balls; two tops on one plane), are
-    split (:func:`_split_occlusions`).
+    split (:func:`_split_occlusions`).  ``support`` is the support plane (fitted to the
+    ``is_support`` regions, which neither the splits nor the joins touch), for
+    :func:`_curved_alone`.
 
     Returns
     -------
@@ -2072,9 +2074,6 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             changed = True
             break
     # the regions still flat after the joins: one primitive may explain a region alone
-    sup = np.flatnonzero(np.asarray(is_support, bool)[:len(rc)])
-    support = plane_from_moments(int(rc[sup].sum()), r1[sup].sum(0), r2[sup].sum(0)) \
-        if len(sup) and rc[sup].sum() >= 3 else None
     _curved_alone(pix, reg_planes, reg_curved, (rc, r1, r2), pts_all, nrm_all, fit_curved,
                   focal, noise, p, max_fit_points, support=support)
     if not (owner != np.arange(nreg)).any():
