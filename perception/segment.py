@@ -2425,6 +2425,11 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         cs = fits[r]
         return cs.sphere if cs.sphere is not None else cs.cylinder
 
+    inside: dict = {}   # (curved region, other region): within the primitive's radius
+
+    def points_of(r):
+        return pts_all[order[starts[r]:starts[r + 1]]].astype(np.float64)
+
     def curved_fits(ra, rb):
         # A planar face of the curved surface's object lies within the primitive's
         # radius (a cylinder's cap, the flat cut of a dome), and so does a second
@@ -2443,16 +2448,9 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             prim = primitive(rc_)
             if prim is None:
                 return True
-            q = pts_all[order[starts[ro]:starts[ro + 1]]].astype(np.float64)
-            tol = 3.0 * _noise_of(reg_planes[ro], focal, noise)
-            if _within_radius(prim, q, tol):
+            if _held_by(prim, rc_, ro, points_of, reg_planes, focal, noise, inside):
                 return True
         return False
-
-    inside: dict = {}               # _primitives_hold's (curved, planar) answers
-
-    def points_of(r):
-        return pts_all[order[starts[r]:starts[r + 1]]].astype(np.float64)
 
     for (a, b), (tot, _sm) in sorted(pairs.items(), key=lambda kv: -kv[1][0]):
         ra, rb = int(region_of[a]), int(region_of[b])
@@ -2961,13 +2959,21 @@ def _primitives_hold(ga, gb, reg_curved, strip, primitive, points_of, reg_planes
             for rf in g2:
                 if reg_curved[rf] or strip[rf]:
                     continue
-                key = (rc_, rf)
-                if key not in inside:
-                    inside[key] = _within_radius(
-                        prim, points_of(rf), 3.0 * _noise_of(reg_planes[rf], focal, noise))
-                if not inside[key]:
+                if not _held_by(prim, rc_, rf, points_of, reg_planes, focal, noise, inside):
                     return False
     return True
+
+
+def _held_by(prim, rc_: int, r: int, points_of, reg_planes, focal, noise, inside: dict) -> bool:
+    """Does region ``r`` lie within the radius of curved region ``rc_``'s primitive ``prim``
+    (:func:`_within_radius`, 3 noise sigmas of ``r``'s plane)?  The answer is kept in
+    ``inside`` under ``(rc_, r)``: :func:`_objects`' pair test and :func:`_primitives_hold`
+    ask the same pairs."""
+    key = (rc_, r)
+    if key not in inside:
+        inside[key] = _within_radius(prim, points_of(r),
+                                     3.0 * _noise_of(reg_planes[r], focal, noise))
+    return inside[key]
 
 
 def _crease_contact(labels, ra, rb, planes, cloud, focal, noise, ring_px: int = 3,
