@@ -2198,7 +2198,7 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
     fiftieth of the width) and its normals agree with the pixel normals better
     than the plane's (median angle at most :data:`_ALONE_NORMAL_FACTOR` times the
     plane's, :func:`_normal_misfit_deg`).  Points on the ``support`` plane (within
-    3 noise sigmas plus half a pixel footprint, as in :func:`_mostly_support`) are
+    :func:`_support_tol_m`, as in :func:`_mostly_support`) are
     the support's rim around the object's foot, not its surface: they are left out
     of the fit and of the plane it is compared with (a few of them pull a small
     can's cylinder off to a radius of metres).  ``reg_curved`` is
@@ -2232,8 +2232,7 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
         q, nn = q[okp], nn[okp]
         if support is not None:
             zz = np.maximum(q[:, 2], 0.1)
-            on = np.abs(support.distance(q)) <= 3.0 * effective_sigma_m(zz, focal, noise) + \
-                0.5 * zz / focal
+            on = np.abs(support.distance(q)) <= _support_tol_m(zz, focal, noise)
             if on.any() and len(q) - int(on.sum()) >= 30:
                 q, nn = q[~on], nn[~on]
                 pl = fit_plane(q)
@@ -3120,11 +3119,17 @@ def _mostly_support(q: np.ndarray, support: Plane, focal, noise, share: float = 
     zf = zz[fin] if n < len(d) else zz
     zmin, zmax = float(zf.min()), float(zf.max())
     if z0 is not None and zmin >= z0:
-        hi = 3.0 * effective_sigma_m(zmax, focal, noise) + 0.5 * zmax / focal
+        hi = _support_tol_m(zmax, focal, noise)
         if np.count_nonzero(d <= hi) < share * n:
             return False
-    near = d <= 3.0 * effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
+    near = d <= _support_tol_m(zz, focal, noise)
     return bool(np.count_nonzero(near) >= share * n)
+
+
+def _support_tol_m(z_m, focal, noise):
+    """How far (metres) a point at depth ``z_m`` (metres, scalar or array) may lie from
+    the support plane and be on it: 3 noise sigmas plus half a pixel footprint."""
+    return 3.0 * effective_sigma_m(z_m, focal, noise) + 0.5 * z_m / focal
 
 
 def _sphere_on_support(sphere, support: Plane, focal, noise) -> bool:
