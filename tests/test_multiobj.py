@@ -482,29 +482,35 @@ def _moments_of(q):
     return len(q), q.sum(0), q.T @ q
 
 
-def test_parallel_planes_a_step_apart_are_not_one_plane():
+def _top_patch(rng, x0, x1, height, m, sig=0.0022):
+    """A horizontal patch (z is height here) of ``m`` points over x0..x1 and y 0..0.15 m,
+    with depth noise ``sig`` along z (Kinect at about 1.2 m), metres."""
+    xy = np.column_stack([rng.uniform(x0, x1, m), rng.uniform(0.0, 0.15, m)])
+    return np.column_stack([xy, height + rng.normal(0.0, sig, m)])
+
+
+def _two_pieces(qa, qb):
+    """The pieces' own planes, their moments and their union's plane: the arguments of
+    segment's _one_plane, _parallel and _step_resolved."""
     from perception.planes import fit_plane, plane_from_moments
+    ma, mb = _moments_of(qa), _moments_of(qb)
+    merged = plane_from_moments(ma[0] + mb[0], ma[1] + mb[1], ma[2] + mb[2])
+    return fit_plane(qa), fit_plane(qb), ma, mb, merged
+
+
+def test_parallel_planes_a_step_apart_are_not_one_plane():
     from perception.segment import _one_plane, _parallel
     rng = np.random.default_rng(5)
-    sig = 0.0022                                   # Kinect at about 1.2 m
 
     def top(x0, x1, height, m):
-        # a horizontal patch (z is height here) with depth noise along z
-        xy = np.column_stack([rng.uniform(x0, x1, m), rng.uniform(0.0, 0.15, m)])
-        return np.column_stack([xy, height + rng.normal(0.0, sig, m)])
-
-    def union(qa, qb):
-        ma, mb = _moments_of(qa), _moments_of(qb)
-        merged = plane_from_moments(ma[0] + mb[0], ma[1] + mb[1], ma[2] + mb[2])
-        pa, pb = fit_plane(qa), fit_plane(qb)
-        return pa, pb, ma, mb, merged
+        return _top_patch(rng, x0, x1, height, m)
 
     # the tops of two boxes 5 mm apart in height, side by side (8000 and 2000 px)
-    pa, pb, ma, mb, merged = union(top(0.0, 0.2, 0.163, 8000), top(0.21, 0.3, 0.158, 2000))
+    pa, pb, ma, mb, merged = _two_pieces(top(0.0, 0.2, 0.163, 8000), top(0.21, 0.3, 0.158, 2000))
     assert _parallel(pa, pb, ma, mb)
     assert not _one_plane(merged, pa, pb, ma[0], mb[0])
     # two pieces of one top (an occluder's edge band between them): one plane
-    pa, pb, ma, mb, merged = union(top(0.0, 0.2, 0.163, 8000), top(0.21, 0.3, 0.163, 2000))
+    pa, pb, ma, mb, merged = _two_pieces(top(0.0, 0.2, 0.163, 8000), top(0.21, 0.3, 0.163, 2000))
     assert _parallel(pa, pb, ma, mb)
     assert _one_plane(merged, pa, pb, ma[0], mb[0])
     # two pieces of a surface bent by 2 deg (a real table, a bulging cardboard face):
@@ -512,7 +518,7 @@ def test_parallel_planes_a_step_apart_are_not_one_plane():
     qa = top(0.0, 0.2, 0.163, 8000)
     qb = top(0.21, 0.3, 0.0, 2000)
     qb[:, 2] += 0.163 + np.tan(np.deg2rad(2.0)) * (qb[:, 0] - 0.205)
-    pa, pb, ma, mb, merged = union(qa, qb)
+    pa, pb, ma, mb, merged = _two_pieces(qa, qb)
     assert not _parallel(pa, pb, ma, mb)
 
 
@@ -526,20 +532,15 @@ def test_faces_of_two_objects_a_step_apart_stay_apart(seed):
 
 
 def test_a_step_that_the_fits_resolve_splits_parallel_pieces():
-    from perception.planes import fit_plane, plane_from_moments
+    from perception.planes import fit_plane
     from perception.segment import _one_plane, _parallel, _step_resolved
     rng = np.random.default_rng(0)
-    sig = 0.0022                                   # Kinect at about 1.2 m
 
     def top(x0, x1, height, m):
-        xy = np.column_stack([rng.uniform(x0, x1, m), rng.uniform(0.0, 0.15, m)])
-        return np.column_stack([xy, height + rng.normal(0.0, sig, m)])
+        return _top_patch(rng, x0, x1, height, m)
 
     def pieces(step):
-        qa, qb = top(0.0, 0.2, 0.163, 2000), top(0.21, 0.3, 0.163 - step, 1000)
-        ma, mb = _moments_of(qa), _moments_of(qb)
-        merged = plane_from_moments(ma[0] + mb[0], ma[1] + mb[1], ma[2] + mb[2])
-        return fit_plane(qa), fit_plane(qb), ma, mb, merged
+        return _two_pieces(top(0.0, 0.2, 0.163, 2000), top(0.21, 0.3, 0.163 - step, 1000))
 
     # a can's cap and a cube's top 2 mm apart in height: the union's RMS barely
     # grows (within the RMS test's scatter), but each fit puts the other's centroid
