@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -33,7 +33,7 @@ from .compile import (CompiledNetwork, FaceEvidence, HypothesisSpace, Leaf, Obje
                       compile_evidence, evidence_from_tree, face_evidence_from_measurements,
                       hypothesis_space)
 from .likelihood import load_calibration, load_face_count, load_holds_rates, with_overrides
-from .score import DEFAULT_ALPHA, UNKNOWN, ObjectScore, score_network
+from .score import DEFAULT_ALPHA, ObjectScore, score_network
 
 __all__ = ["Engine", "ScanResult", "ObjectResult", "FaceResult", "result_to_dict",
            "DEFAULT_NOISE_MODEL", "noise_scale", "scaled_noise"]

@@ -93,7 +93,7 @@ def main(argv=None) -> int:
         res = engine.classify(sc)
         rows.append((f"whole scan end to end, 640x480 ({name}, {len(res.objects)} objects)",
                      t_e2e, None, c_e2e))
-        rows.append((f"  of which perception / concepts / bayes (wall)",
+        rows.append(("  of which perception / concepts / bayes (wall)",
                      None, None, res.timings_ms))
 
     t0 = time.perf_counter()

@@ -53,7 +53,6 @@ Examples
 from __future__ import annotations
 
 import math
-from typing import Sequence
 
 import numpy as np
 

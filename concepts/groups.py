@@ -43,7 +43,7 @@ array([[0., 1., 0.]])
 from __future__ import annotations
 
 import math
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -703,7 +702,6 @@ def test_a_corner_cut_by_a_long_side_is_repaired_and_its_symmetry_rescored():
 def test_prst_sigma_follows_the_corner_noise():
     """The corner-noise term of the PRST sigma is within a factor 2 of a Monte Carlo of
     1 - PRST score of the symmetry axes of noisy squares, rectangles and rhombi."""
-    from perception.prst import reflection_scores
     from concepts.build import _prst_corner_sigma, _with_quadrilateral_prst
     rng = np.random.default_rng(5)
     for a, b, ang, which in [(0.1, 0.1, 90, "side_bisectors"), (0.2, 0.1, 90, "side_bisectors"),

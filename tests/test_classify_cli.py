@@ -7,7 +7,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 
 from bayes.cli import main
 from test_engine import check_contract

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from bayes.compile import (FaceEvidence, HypothesisSpace, Leaf, ObjectEvidence, compile_evidence,
+from bayes.compile import (HypothesisSpace, Leaf, ObjectEvidence, compile_evidence,
                            compile_object, describe, evidence_from_tree,
                            face_evidence_from_measurements, hypothesis_space, pgmpy_marginals,
                            to_dot)

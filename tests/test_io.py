@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from perception import lzf
 from perception.camera import KINECT_V1, Intrinsics, cloud_from_depth
 from perception.errors import IntrinsicsError, ParameterError, ScanFormatError, WreathError
-from perception.io import (FRAME_CAMERA, FRAME_FLIPPED, Scan, fit_intrinsics, load_labels_png,
+from perception.io import (FRAME_CAMERA, FRAME_FLIPPED, fit_intrinsics, load_labels_png,
                            load_scan, read_json, save_depth_png, save_labels_png, save_pcd,
                            save_ply, scan_from_array, sidecar_path, write_json)
 
@@ -699,7 +699,7 @@ def test_ply_random_schemas(tmp_path, n, coord, extras, order_seed, colour, enc,
     pts[:, 2] = rng.uniform(0.5, 3, n)
     for i, c in enumerate("xyz"):
         rec[c] = pts[:, i]
-    head = [f"ply", f"format {enc} 1.0", "comment random schema", f"element vertex {n}"]
+    head = ["ply", f"format {enc} 1.0", "comment random schema", f"element vertex {n}"]
     head += [f"property {t} {p}" for p, t in props]
     if faces:
         head += [f"element face {faces}", "property list uchar int vertex_indices"]

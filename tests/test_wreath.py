@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 from perception.errors import ParameterError
 from concepts import library as lib
 from concepts.element import Element
-from concepts.groups import Cyclic, Identity, SO2, Translation
+from concepts.groups import Cyclic, Identity, Translation
 from concepts.wreath import Measurement, WreathProduct
 
 
