@@ -31,6 +31,7 @@ Examples
 """
 from __future__ import annotations
 
+import threading
 from functools import lru_cache
 from itertools import chain
 
@@ -149,6 +150,34 @@ def _heading_offsets(n_grid: int, max_turn_deg: float) -> np.ndarray:
     return off
 
 
+class _Scratch(threading.local):
+    """Per-thread scratch arrays, reused from call to call.
+
+    A face's match table takes about 40 passes over its pairs (up to 10^5): fresh
+    arrays of that size come from pages the allocator had given back, so they cost
+    a page fault each 4 kB, a third of the table's time.  ``get`` returns a view of
+    ``n`` items of a kept array (grown when too small); arrays above ``_MAX`` items
+    are not kept.  The views never leave the function that asked for them.
+    """
+
+    _MAX = 1 << 20
+
+    def __init__(self):
+        self.bufs = {}
+
+    def get(self, name: str, n: int, dtype=np.float64) -> np.ndarray:
+        a = self.bufs.get(name)
+        if a is None or len(a) < n or a.dtype != dtype:
+            if n > self._MAX:
+                return np.empty(n, dtype)
+            a = np.empty(max(n, 4096, 0 if a is None else int(1.5 * len(a))), dtype)
+            self.bufs[name] = a
+        return a[:n]
+
+
+_SCRATCH = _Scratch()
+
+
 def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
                  tol_m: float) -> np.ndarray:
     """Which patch points have a match after a shift: ``(len(rows), n_grid)`` booleans.
@@ -158,7 +187,8 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     point -- the test of :func:`translational_symmetry` for one patch point.  As
     in :func:`_symmetry_all_directions`, each pair of points at a distance in
     ``(step - tol, step + tol)`` covers an arc of directions; the pairs come from
-    one k-d tree query, so the walks then only average rows of this table.
+    one k-d tree query, so the walks then only average rows of this table.  The
+    passes over the pairs write into this thread's scratch arrays (:class:`_Scratch`).
     """
     pts = tree.data
     nr = len(rows)
@@ -167,52 +197,97 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     pairs = tree.query_pairs(step_m + tol_m, output_type="ndarray")
     if not len(pairs):
         return np.zeros((nr, n_grid), dtype=bool)
-    i, j = np.ascontiguousarray(pairs.T)          # contiguous: faster gathers
+    ws = _SCRATCH
+    n = len(pairs)
+    i, j = ws.get("i", n, np.int64), ws.get("j", n, np.int64)
+    np.copyto(i, pairs[:, 0])                    # contiguous: faster gathers
+    np.copyto(j, pairs[:, 1])
+    del pairs
     px, py = np.ascontiguousarray(pts.T)
-    vx = px.take(j)
-    vx -= px.take(i)
-    vy = py.take(j)
-    vy -= py.take(i)
-    rho2 = vx * vx
-    rho2 += vy * vy
+    # (take with out= and mode="clip": unbuffered; the indices are valid, the same values)
+    t = ws.get("t", n)
+    vx = px.take(j, out=ws.get("vx", n), mode="clip")
+    vx -= px.take(i, out=t, mode="clip")
+    vy = py.take(j, out=ws.get("vy", n), mode="clip")
+    vy -= py.take(i, out=t, mode="clip")
+    rho2 = np.multiply(vx, vx, out=ws.get("rho2", n))
+    rho2 += np.multiply(vy, vy, out=t)
     lo = max(step_m - tol_m, 0.0)
     # the pairs in the annulus with a patch point at one end or both (most pairs have
     # one: the test costs less than a selection before the arithmetic; each pair's
     # values are computed on their own, so the same values)
-    ri, rj = row_of.take(i), row_of.take(j)
-    keep = rho2 > lo * lo
-    keep &= rho2 < (step_m + tol_m) ** 2
-    keep &= np.maximum(ri, rj) >= 0
+    ri = row_of.take(i, out=ws.get("ri", n, np.int64), mode="clip")
+    rj = row_of.take(j, out=ws.get("rj", n, np.int64), mode="clip")
+    keep = np.greater(rho2, lo * lo, out=ws.get("keep", n, np.bool_))
+    b = ws.get("b", n, np.bool_)
+    keep &= np.less(rho2, (step_m + tol_m) ** 2, out=b)
+    m = np.maximum(ri, rj, out=ws.get("m", n, np.int64))
+    keep &= np.greater_equal(m, 0, out=b)
     ks = np.flatnonzero(keep)
-    if not len(ks):
+    nk = len(ks)
+    if not nk:
         return np.zeros((nr, n_grid), dtype=bool)
-    vx, vy, rho2, ri, rj = vx.take(ks), vy.take(ks), rho2.take(ks), ri.take(ks), rj.take(ks)
-    c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * np.sqrt(rho2))
-    alpha = np.arccos(np.clip(c, -1.0, 1.0))
-    th = np.arctan2(vy, vx)
+    vx = vx.take(ks, out=ws.get("kvx", nk), mode="clip")
+    vy = vy.take(ks, out=ws.get("kvy", nk), mode="clip")
+    rho2 = rho2.take(ks, out=ws.get("krho2", nk), mode="clip")
+    ri = ri.take(ks, out=ws.get("kri", nk, np.int64), mode="clip")
+    rj = rj.take(ks, out=ws.get("krj", nk, np.int64), mode="clip")
+    # c = (step^2 + rho2 - tol^2) / (2 step sqrt(rho2)), operation by operation
+    den = np.sqrt(rho2, out=ws.get("den", nk))
+    den *= 2.0 * step_m
+    c = np.add(rho2, step_m * step_m, out=ws.get("c", nk))
+    c -= tol_m * tol_m
+    c /= den
+    np.clip(c, -1.0, 1.0, out=c)
+    alpha = np.arccos(c, out=den)
+    th = np.arctan2(vy, vx, out=c)
     # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
     ki, kj = np.flatnonzero(ri >= 0), np.flatnonzero(rj >= 0)
-    rr = np.concatenate([ri.take(ki), rj.take(kj)])
-    th2 = np.concatenate([th.take(ki), th.take(kj) + np.pi])
-    a2 = np.concatenate([alpha.take(ki), alpha.take(kj)])
+    na, nb = len(ki), len(kj)
+    nab = na + nb
+    rr = ws.get("rr", nab, np.int64)
+    ri.take(ki, out=rr[:na], mode="clip")
+    rj.take(kj, out=rr[na:], mode="clip")
+    th2 = ws.get("th2", nab)
+    th.take(ki, out=th2[:na], mode="clip")
+    th.take(kj, out=th2[na:], mode="clip")
+    th2[na:] += np.pi
+    a2 = ws.get("a2", nab)
+    alpha.take(ki, out=a2[:na], mode="clip")
+    alpha.take(kj, out=a2[na:], mode="clip")
     dk = 2.0 * np.pi / n_grid
-    k_lo = np.ceil((th2 - a2) / dk).astype(np.int64)
+    f = np.subtract(th2, a2, out=ws.get("f", nab))
+    f /= dk
+    np.ceil(f, out=f)
+    k_lo = ws.get("k_lo", nab, np.int64)
+    np.copyto(k_lo, f, casting="unsafe")
     # an arc between two grid directions (width -1) marks +1 and -1 at one place: no effect
-    width = np.floor((th2 + a2) / dk).astype(np.int64) - k_lo
+    np.add(th2, a2, out=f)
+    f /= dk
+    np.floor(f, out=f)
+    width = ws.get("width", nab, np.int64)
+    np.copyto(width, f, casting="unsafe")
+    width -= k_lo
     np.clip(width, -1, n_grid - 1, out=width)
     # k_lo mod n_grid (k_lo lies in [-n_grid, n_grid]: th in [-pi, 2 pi], alpha in [0, pi]);
     # two compares, cheaper than an integer modulo
-    k_lo += n_grid * (k_lo < 0)
-    k_lo -= n_grid * (k_lo >= n_grid)
+    bb = ws.get("bb", nab, np.bool_)
+    np.add(k_lo, n_grid, out=k_lo, where=np.less(k_lo, 0, out=bb))
+    np.subtract(k_lo, n_grid, out=k_lo, where=np.greater_equal(k_lo, n_grid, out=bb))
     # arcs as +1 at their first and -1 after their last grid direction in columns of
     # n_grid + the widest arc (an arc starting in [0, n_grid) ends within its column),
     # one column per row: the running sums down the columns add whole rows of the
     # (directions, rows) array at a time; the part past n_grid wraps round to the start
     mw = max(int(width.max()) + 1, 1)
     w = n_grid + mw
-    start = k_lo * nr + rr
+    start = k_lo
+    start *= nr
+    start += rr
     marks = np.bincount(start, minlength=nr * w)
-    marks -= np.bincount(start + (width + 1) * nr, minlength=nr * w)
+    width += 1
+    width *= nr
+    width += start
+    marks -= np.bincount(width, minlength=nr * w)
     run = np.cumsum(marks.reshape(w, nr), axis=0) > 0
     table = np.ascontiguousarray(run[:n_grid].T)
     table[:, :mw] |= run[n_grid:].T
