@@ -3242,52 +3242,81 @@ def _median_finite(a: np.ndarray, default: float = 1.0) -> float:
 
 
 def _complete(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> bool:
-    """False if the region touches the border, a hole inside it, or a nearer occluder."""
+    """False if the region touches the border, a hole inside it, or a nearer occluder.
+
+    The ring around the region (its dilation by :func:`_ellipse`, less the region) is
+    read as flat pixel indices (``np.nonzero`` order, the order of a boolean mask), and
+    the hole labels, depths and rays at them by ``take``; a big hole's ring
+    (:func:`_hole_ring`) likewise.
+    """
     h, w = labels.shape
     ys, xs = np.divmod(pix, w)
     margin = 2
-    if ys.min() < margin or xs.min() < margin or ys.max() >= h - margin or xs.max() >= w - margin:
+    ymin, ymax, xmin, xmax = int(ys.min()), int(ys.max()), int(xs.min()), int(xs.max())
+    if ymin < margin or xmin < margin or ymax >= h - margin or xmax >= w - margin:
         return False
     ring_px = 3
-    y0, y1 = max(ys.min() - ring_px - 1, 0), min(ys.max() + ring_px + 2, h)
-    x0, x1 = max(xs.min() - ring_px - 1, 0), min(xs.max() + ring_px + 2, w)
+    y0, y1 = max(ymin - ring_px - 1, 0), min(ymax + ring_px + 2, h)
+    x0, x1 = max(xmin - ring_px - 1, 0), min(xmax + ring_px + 2, w)
     m = np.zeros((y1 - y0, x1 - x0), np.uint8)
     m[ys - y0, xs - x0] = 1
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
+    k = _ellipse(ring_px)
     dil = cv2.dilate(m, k)
-    ring = (dil > 0) & (m == 0)
-    nring = int(ring.sum())
+    ry, rx = np.nonzero(dil > m)               # dilated (1) and not the region (0)
+    nring = len(ry)
     if nring == 0:
         return True
+    ring = ry
+    ring += y0
+    ring *= w
+    ring += rx
+    ring += x0                                 # flat indices of the ring pixels
     # Holes: a big hole whose boundary is (nearly) all this face lies inside the face;
     # holes shared with other faces or the background are creases and silhouettes.
     hlab, hstats, keep, _ = holes
-    hl = keep[hlab[y0:y1, x0:x1][ring]]
-    for hid in np.unique(hl[hl > 0]).tolist():
-        hy0, hy1, hx0, hx1, hring, n_hring = _hole_ring(holes, hid, valid, k, ring_px)
-        if n_hring > 0 and float((hring & (labels[hy0:hy1, hx0:hx1] == r)).sum()) >= \
-                0.8 * float(n_hring):
-            return False
+    hl = keep.take(np.ravel(hlab).take(ring))
+    if hl.any():
+        lab_flat = np.ravel(labels)
+        for hid in np.unique(hl[hl > 0]).tolist():
+            hring, n_hring = _hole_ring(holes, hid, valid, k, ring_px)
+            if n_hring > 0 and float(np.count_nonzero(lab_flat.take(hring) == r)) >= \
+                    0.8 * float(n_hring):
+                return False
     # Occluders: valid ring pixels nearer than the face's plane along their rays.
-    zr = z[y0:y1, x0:x1][ring]
+    zr = np.ravel(z).take(ring)
     ok = np.isfinite(zr)
     if rays is None or not ok.any():
         return True
-    ray = rays[y0:y1, x0:x1][ring][ok].astype(np.float64)
+    if not ok.all():
+        ring, zr = ring[ok], zr[ok]
+    ray = rays.reshape(-1, 3).take(ring, axis=0).astype(np.float64)
     denom = ray @ plane.normal
     with np.errstate(divide="ignore", invalid="ignore"):
         zp = -plane.offset_m / denom
-    zr = zr[ok].astype(np.float64)
+    zr = zr.astype(np.float64)
     # the plane's own extension predicts the depth: noise plus a pixel footprint per ring px
     thr = p.jump_sigma * np.sqrt(2.0) * effective_sigma_m(zr, focal, noise) + ring_px * zr / focal
     occl = np.isfinite(zp) & (zp > 0) & (zr < zp - thr)
     return not (int(occl.sum()) >= max(3, int(0.03 * nring)))
 
 
+_ELLIPSES: dict = {}
+
+
+def _ellipse(r: int) -> np.ndarray:
+    """``cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 r + 1, 2 r + 1))``, kept (read only)."""
+    k = _ELLIPSES.get(r)
+    if k is None:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        k.setflags(write=False)
+        _ELLIPSES[r] = k
+    return k
+
+
 def _hole_ring(holes, hid: int, valid, kernel, ring_px: int):
     """The valid pixels next to big hole ``hid`` (within the dilation by ``kernel``, not
-    in the hole): the window ``hy0, hy1, hx0, hx1`` (the hole's box widened by
-    ``ring_px``), the ring mask on it and its pixel count.
+    in the hole), searched in the hole's box widened by ``ring_px``: their flat pixel
+    indices (ascending) and their count.
 
     They do not depend on the face, so each hole's ring is computed once per scan and
     kept in the ``rings`` dict of ``holes`` (:func:`_holes`, made with ``valid``) for the
@@ -3305,7 +3334,9 @@ def _hole_ring(holes, hid: int, valid, kernel, ring_px: int):
         # exactly where lab == hid
         hm = (hlab[hy0:hy1, hx0:hx1] == hid).astype(np.uint8)
         hring = (cv2.dilate(hm, kernel) > 0) & (hm == 0) & valid[hy0:hy1, hx0:hx1]
-        got = (hy0, hy1, hx0, hx1, hring, int(hring.sum()))
+        ry, rx = np.nonzero(hring)
+        idx = (ry + hy0) * w + (rx + hx0)
+        got = (idx, len(idx))
         rings[key] = got
     return got
 
