@@ -77,3 +77,49 @@ def _leftovers_whole_image(seg, nseg, allowed, chans, focal, noise, p):
     idx = np.flatnonzero(free)
     return sm._blob_segments(seg, nseg, idx, lab.reshape(-1)[idx] - 1, n - 1, chans, focal,
                              noise, p)
+
+
+def _complete_masks(pix, labels, r, plane, z, valid, holes, rays, focal, noise, p) -> bool:
+    """segment._complete as boolean masks of windows (e8bedf5): the ring, the hole labels,
+    depths and rays under it, each big hole's ring as a mask of its widened box (computed
+    here on every call, no shared rings)."""
+    from perception.normals import effective_sigma_m
+    h, w = labels.shape
+    ys, xs = np.divmod(pix, w)
+    margin = 2
+    if ys.min() < margin or xs.min() < margin or ys.max() >= h - margin or xs.max() >= w - margin:
+        return False
+    ring_px = 3
+    y0, y1 = max(ys.min() - ring_px - 1, 0), min(ys.max() + ring_px + 2, h)
+    x0, x1 = max(xs.min() - ring_px - 1, 0), min(xs.max() + ring_px + 2, w)
+    m = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    m[ys - y0, xs - x0] = 1
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
+    ring = (cv2.dilate(m, k) > 0) & (m == 0)
+    nring = int(ring.sum())
+    if nring == 0:
+        return True
+    hlab, hstats, keep, _ = holes
+    hl = keep[hlab[y0:y1, x0:x1][ring]]
+    for hid in np.unique(hl[hl > 0]).tolist():
+        bx, by, bw, bh = (int(v) for v in hstats[hid, :4])
+        hy0, hy1 = max(by - ring_px, 0), min(by + bh + ring_px, h)
+        hx0, hx1 = max(bx - ring_px, 0), min(bx + bw + ring_px, w)
+        hm = (hlab[hy0:hy1, hx0:hx1] == hid).astype(np.uint8)
+        hring = (cv2.dilate(hm, k) > 0) & (hm == 0) & valid[hy0:hy1, hx0:hx1]
+        n_hring = int(hring.sum())
+        if n_hring > 0 and float((hring & (labels[hy0:hy1, hx0:hx1] == r)).sum()) >= \
+                0.8 * float(n_hring):
+            return False
+    zr = z[y0:y1, x0:x1][ring]
+    ok = np.isfinite(zr)
+    if rays is None or not ok.any():
+        return True
+    ray = rays[y0:y1, x0:x1][ring][ok].astype(np.float64)
+    denom = ray @ plane.normal
+    with np.errstate(divide="ignore", invalid="ignore"):
+        zp = -plane.offset_m / denom
+    zr = zr[ok].astype(np.float64)
+    thr = p.jump_sigma * np.sqrt(2.0) * effective_sigma_m(zr, focal, noise) + ring_px * zr / focal
+    occl = np.isfinite(zp) & (zp > 0) & (zr < zp - thr)
+    return not (int(occl.sum()) >= max(3, int(0.03 * nring)))

@@ -42,3 +42,46 @@ def test_complete_shares_hole_rings_within_a_scan_only():
         assert first == fresh
         results.append(first)
     assert results == [False, True, False, True]
+
+
+def test_complete_equals_the_mask_form_on_random_scenes():
+    """_complete (flat ring indices, shared hole rings) gives the mask form's answer on
+    random label images with dropouts, big holes inside and between faces, nearer and
+    farther occluders and faces at the border."""
+    from perception.camera import Intrinsics, viewing_rays
+    from perception.sensor import KINECT_V1_NOISE
+    from _reference import _complete_masks
+    p = SegmentParams()
+    rng = np.random.default_rng(23)
+    h, w = 90, 120
+    K = Intrinsics(fx=100.0, fy=100.0, cx=w / 2 - 0.5, cy=h / 2 - 0.5, width=w, height=h)
+    rays = viewing_rays(K)
+    answers = []
+    for trial in range(40):
+        labels = np.full((h, w), -1, np.int32)
+        nf = int(rng.integers(1, 5))
+        for f in range(nf):
+            y, x = int(rng.integers(0, h - 10)), int(rng.integers(0, w - 10))
+            labels[y:y + int(rng.integers(8, 50)), x:x + int(rng.integers(8, 60))] = f
+        valid = rng.random((h, w)) > 0.03 * (trial % 3)       # dropouts
+        for _ in range(int(rng.integers(0, 4))):               # big holes
+            y, x = int(rng.integers(0, h - 8)), int(rng.integers(0, w - 8))
+            valid[y:y + int(rng.integers(4, 14)), x:x + int(rng.integers(4, 14))] = False
+        labels[~valid] = -1
+        z = np.where(valid, rng.uniform(0.9, 1.1, (h, w)), np.nan).astype(np.float32)
+        y, x = int(rng.integers(0, h - 10)), int(rng.integers(0, w - 10))
+        z[y:y + 10, x:x + 10] = 0.5                            # a nearer occluder
+        holes = _holes(valid, 100.0, 1.0, p)
+        plane = Plane(np.array([0.0, 0.0, -1.0]), 1.0, np.array([0.0, 0.0, 1.0]), 100, 0.0)
+        for f in range(nf):
+            pix = np.flatnonzero(labels.reshape(-1) == f)
+            if not len(pix):
+                continue
+            for ry in (rays, None):
+                got = _complete(pix, labels, f, plane, z, valid, holes, ry, 100.0,
+                                KINECT_V1_NOISE, p)
+                want = _complete_masks(pix, labels, f, plane, z, valid, holes, ry, 100.0,
+                                       KINECT_V1_NOISE, p)
+                assert got == want
+                answers.append(got)
+    assert 0 < sum(answers) < len(answers)                # both answers occur

@@ -230,3 +230,47 @@ def test_direction_grid_holds_every_heading():
     assert _direction_grid(72, 7.0) % 72 == 0 and (_direction_grid(72, 7.0) * 3.5 / 360) % 1 == 0
     assert _direction_grid(8, 0.0) == 8
     assert _direction_grid(9, 10.0) % 2 == 0
+
+
+def test_match_table_scratch_arrays_do_not_leak_between_calls_or_threads():
+    """The match table's passes write into reused per-thread scratch arrays: tables of
+    faces of growing and shrinking size, computed in turn and in two threads at once,
+    each equal the every-pair reference entry for entry; arrays above the keep limit are
+    not kept."""
+    import threading
+    from scipy.spatial import cKDTree
+    from perception.fio import _SCRATCH, _Scratch, _match_table
+    rng = np.random.default_rng(31)
+    cases = []
+    for n in (400, 60, 900, 150, 700, 40):
+        t = rng.uniform(0, 1, n)
+        pts = 0.1 * np.c_[np.cos(6 * t), np.sin(6 * t)] + rng.normal(0, 0.002, (n, 2))
+        step = float(rng.uniform(0.005, 0.04))
+        tol = step * float(rng.uniform(0.2, 0.6))
+        rows = np.sort(rng.choice(n, size=max(1, n // 2), replace=False))
+        cases.append((cKDTree(pts), rows, 72, step, tol))
+    want = [_match_table_all_pairs(*c) for c in cases]
+    for c, w in zip(cases, want):
+        np.testing.assert_array_equal(_match_table(*c), w)
+    errors = []
+
+    def run(order):
+        try:
+            for _ in range(3):
+                for i in order:
+                    np.testing.assert_array_equal(_match_table(*cases[i]), want[i])
+        except AssertionError as err:          # reported by the main thread
+            errors.append(err)
+
+    threads = [threading.Thread(target=run, args=(o,)) for o in ([0, 1, 2, 3, 4, 5], [5, 2, 4, 0, 3, 1])]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert not errors
+    assert isinstance(_SCRATCH, _Scratch)
+    s = _Scratch()
+    assert len(s.get("x", 10)) == 10 and len(s.get("x", 5000)) == 5000
+    assert s.get("x", 10).base is s.bufs["x"]              # a view of the kept array
+    big = s.get("y", _Scratch._MAX + 1)
+    assert len(big) == _Scratch._MAX + 1 and "y" not in s.bufs

@@ -131,3 +131,24 @@ def test_intersection_line_edge_points_are_those_in_the_cylinder():
         ref = e[(perp2 <= radius * radius) & (t >= lo) & (t <= hi)]
         assert 0 < len(ref) < len(e)
         assert np.array_equal(ln.edge_points_m, ref)
+
+
+def test_finite_rows_are_the_rows_without_nan_or_inf():
+    """_finite_rows keeps exactly the rows isfinite().all(axis=1) keeps, in order (huge
+    finite values that would overflow a row sum included), and returns the array itself
+    when every row is finite."""
+    from perception.lines import _finite_rows
+    rng = np.random.default_rng(4)
+    for trial in range(30):
+        e = rng.normal(0, 1, (int(rng.integers(0, 400)), 3))
+        if len(e):
+            k = int(rng.integers(0, len(e) + 1))
+            e.flat[rng.choice(e.size, size=k, replace=True)] = rng.choice(
+                [np.nan, np.inf, -np.inf, 1e308, -1e308, 0.0], size=k)
+        got = _finite_rows(e)
+        want = e[np.isfinite(e).all(axis=1)]
+        np.testing.assert_array_equal(got, want)
+        if np.isfinite(e).all():
+            assert got is e
+    big = np.array([[1e308, 1e308, 1e308], [np.inf, 0.0, 0.0], [0.0, -np.inf, np.nan]])
+    np.testing.assert_array_equal(_finite_rows(big), big[:1])
