@@ -160,7 +160,7 @@ class _Scratch(threading.local):
     are not kept.  The views never leave the function that asked for them.
     """
 
-    _MAX = 1 << 20
+    _MAX = 1 << 18
 
     def __init__(self):
         self.bufs = {}
