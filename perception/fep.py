@@ -546,6 +546,10 @@ def _edge_excess(points_2d: np.ndarray, polygon: np.ndarray) -> np.ndarray:
 #: Number of points whose nearest-neighbour distances give the point spacing.
 _SPACING_QUERIES = 2000
 
+#: :func:`point_spacing` first searches this share of its bound (the median of the array
+#: neighbours' distances), which holds the median nearest neighbour of most faces.
+_SPACING_FIRST = 0.6
+
 
 def point_spacing(p2: np.ndarray) -> float:
     """Median nearest-neighbour distance of plane points, metres.
@@ -561,7 +565,11 @@ def point_spacing(p2: np.ndarray) -> float:
     have a bound no larger than the median bound ``b``.  A search limited to
     ``b`` returns every distance up to ``b`` exactly, so the middle order
     statistics, which lie below ``b``, are the same as with an unbounded
-    search.  The bounded search runs on a grid of cells of side about ``b``
+    search.  The search first goes to ``0.6 b`` only (:data:`_SPACING_FIRST`; on
+    a tilted face or a noisy one the array neighbours are often two or three
+    spacings away): if more than half of the samples have a neighbour within it,
+    those distances are exact and the rest larger, so the median is the same;
+    otherwise the search to ``b`` follows.  The bounded search runs on a grid of cells of side about ``b``
     (:func:`_nn_grid`, the same distance arithmetic as the k-d tree), with a
     k-d tree where the grid would be too large or crowded.  (Points from a
     depth image come in raster order, so ``b`` is close to the spacing; in any
@@ -585,7 +593,13 @@ def point_spacing(p2: np.ndarray) -> float:
     h = nq // 2
     bound = float(np.partition(ub, h)[h])
     if np.isfinite(bound) and bound > 0:
-        d = _nn_grid(p2, stride, nq, bound)
+        # first a search limited to 0.6 b (a third of the candidates): its distances up to
+        # 0.6 b are exact and the others larger, so when more than half of the samples
+        # lie within 0.6 b of a neighbour the middle order statistics are already exact
+        small = _SPACING_FIRST * bound
+        d = _nn_grid(p2, stride, nq, small)
+        if d is None or np.count_nonzero(d <= small) <= h:
+            d = _nn_grid(p2, stride, nq, bound)
         if d is None:
             tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)
             d = tree.query(q, k=2, distance_upper_bound=bound * (1.0 + 1e-9))[0][:, 1]

@@ -465,6 +465,39 @@ def test_point_spacing_bounded_search_equals_the_unbounded_median():
         assert point_spacing(p) == reference(p)
 
 
+def test_point_spacing_first_search_to_a_share_of_the_bound_keeps_the_median(monkeypatch):
+    """point_spacing searches to 0.6 of its bound first: where the array neighbours lie
+    two or three spacings away (rows of a tilted face along the array, noise) that search
+    decides the median, elsewhere the full search follows; both give the unbounded
+    search's median exactly."""
+    from scipy.spatial import cKDTree
+    import perception.fep as fep
+    rng = np.random.default_rng(12)
+    calls = []
+    real = fep._nn_grid
+
+    def counting(p2, stride, nq, bound):
+        calls.append(bound)
+        return real(p2, stride, nq, bound)
+
+    monkeypatch.setattr(fep, "_nn_grid", counting)
+
+    def reference(p):
+        stride = max(1, len(p) // fep._SPACING_QUERIES)
+        d, _ = cKDTree(p).query(p[::stride], k=2)
+        return float(np.median(d[:, 1]))
+
+    firsts = []
+    for sx in (1.0, 2.0, 3.0, 4.0):                   # the array step sx spacings long
+        for sigma in (0.0, 0.2, 0.5):
+            g = np.mgrid[0:60, 0:90].reshape(2, -1).T * np.array([0.001, 0.001 * sx])
+            p = g + rng.normal(0, 0.001 * sigma, g.shape)
+            calls.clear()
+            assert fep.point_spacing(p) == reference(p)
+            firsts.append(len(calls) == 1)
+    assert any(firsts) and not all(firsts)            # both paths taken
+
+
 def test_outer_points_with_an_inner_polygon_are_the_octagon_path_ones():
     """_outer_points prunes the band test by a polygon inside the hull (points on the hull's
     boundary, as the FEP corners are): the same boundary points as the octagon path, for
