@@ -60,7 +60,7 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_axes_scan, _next, _prev, _profile, _reflection_scores_profile, _rotation_scores_profile,
+from .prst import (_axes_scan, _cross3, _next, _prev, _profile, _reflection_scores_profile, _rotation_scores_profile,
                    _row_norms, _threshold_polygon, _vec_norm, convex_polygon, polygon_centroid,
                    radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
@@ -80,14 +80,14 @@ def plane_frame(normal) -> np.ndarray:
     the plane is nearly perpendicular to x).
     """
     n = np.asarray(normal, dtype=np.float64)
-    nn = np.linalg.norm(n)
+    nn = _vec_norm(n)
     if not np.isfinite(nn) or nn < 1e-12:
         raise ParameterError(f"plane normal must be a finite non-zero 3-vector, got {normal!r}")
     n = n / nn
     ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = ref - (ref @ n) * n
     u /= _vec_norm(u)
-    v = np.cross(n, u)
+    v = _cross3(n, u)
     return np.stack([u, v])
 
 
@@ -406,7 +406,7 @@ def _octagon_indices(p2: np.ndarray) -> np.ndarray:
     s, d = x + y, x - y
     ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
                     x.argmin(), s.argmin(), y.argmin(), d.argmax()])
-    ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
+    ext = ext[np.concatenate(([True], ext[1:] != ext[:-1]))]
     if len(ext) > 1 and ext[0] == ext[-1]:
         ext = ext[:-1]
     return ext
@@ -502,7 +502,9 @@ def _disc_fits_better(p2, hull, corners, nz, inner=None, inner_excess=None) -> b
     n /= np.maximum(_row_norms(n), 1e-15)[:, None]
     d_poly = (q @ n.T - np.einsum("ij,ij->i", n, corners)[None, :]).max(axis=1)
     # circle: algebraic (Kasa) fit
-    a = np.c_[2 * q, np.ones(len(q))]
+    a = np.empty((len(q), 3))                # np.c_[2 q, 1]
+    np.multiply(q, 2, out=a[:, :2])
+    a[:, 2] = 1.0
     rhs = (q ** 2).sum(axis=1)
     sol, *_ = np.linalg.lstsq(a, rhs, rcond=None)
     cen, c0 = sol[:2], sol[2]
@@ -1031,7 +1033,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     prev_err = np.hypot(_prev(sig_off), _prev(sig_dir * lengths / 2)) / sin_a
     next_err = _next(prev_err)      # corner i+1 by the error of line i+1
     side_sig = np.hypot(prev_err, next_err)
-    boundary_sigma = float(np.median(sig_off))
+    boundary_sigma = _median(sig_off)
     prst, axes_deg = _prst(corners, boundary_sigma)
     prst["radius_rel_std"] = fep.radius_rel_std
     prst["polygonality"] = polygonality

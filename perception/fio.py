@@ -41,7 +41,7 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import Outline, Plane, Translation
-from .prst import _next, check_points_2d
+from .prst import _cross3, _next, _vec_norm, check_points_2d
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["focal_interest", "translational_symmetry", "face_translations", "boundary_points"]
@@ -500,7 +500,7 @@ def _translation(path2: np.ndarray, line_tol: float, frame) -> Translation:
     else:
         origin, axes = np.asarray(frame[0], float), np.asarray(frame[1], float)
     d3 = d2 @ axes
-    d3 = d3 / np.linalg.norm(d3)
+    d3 = d3 / _vec_norm(d3)
     return Translation(path_m=origin + path2 @ axes, direction=d3, point_m=origin + mu @ axes,
                        length_m=length, residual_m=resid, is_line=is_line)
 
@@ -606,7 +606,8 @@ def boundary_points(points_m, outline: Outline, noise: SensorNoise = KINECT_V1_N
     fin = np.isfinite(p @ np.ones(p.shape[1])) if p.ndim == 2 else np.zeros(0, bool)
     if not fin.all():
         p = p[fin]
-    normal = np.cross(outline.axes[0], outline.axes[1])
+    normal = _cross3(np.asarray(outline.axes[0], dtype=np.float64),
+                     np.asarray(outline.axes[1], dtype=np.float64))
     p2 = to_plane(p, outline.origin_m, outline.axes)
     nz = _Noise(p2, normal, outline.origin_m, noise, intrinsics, distance_m,
                 spacing_m=getattr(outline, "point_spacing_m", None))

@@ -69,6 +69,14 @@ def _vec_norm(v: np.ndarray) -> float:
     return math.sqrt(float(v.dot(v)))
 
 
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross(a, b)`` of two 3-vectors: the same products and differences per component,
+    without np.cross's broadcasting set-up."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def check_points_2d(points_2d, name: str = "points_2d", min_points: int = 3) -> np.ndarray:
     """Validate plane coordinates: an (N, 2) float64 array of its finite rows.
 
@@ -447,7 +455,8 @@ def _peaks(axes: np.ndarray, s: np.ndarray, known: np.ndarray, thr: float, step_
     denom = prev[idx] - 2 * s[idx] + nxt[idx]
     with np.errstate(divide="ignore", invalid="ignore"):
         shift = np.where(denom < 0, 0.5 * (prev[idx] - nxt[idx]) / denom, 0.0)
-    shift = np.clip(np.nan_to_num(shift), -0.5, 0.5)
+    # (NaN -> 0, as np.nan_to_num; an infinite shift is clipped as its huge stand-in)
+    shift = np.clip(np.where(np.isnan(shift), 0.0, shift), -0.5, 0.5)
     out_a = np.mod(axes[idx] + shift * step_deg, 180.0)
     out_s = s[idx]
     out_a = np.where(out_a >= 180.0 - 1e-9, 0.0, out_a)
