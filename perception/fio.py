@@ -178,25 +178,17 @@ class _Scratch(threading.local):
 _SCRATCH = _Scratch()
 
 
-def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
-                 tol_m: float) -> np.ndarray:
-    """Which patch points have a match after a shift: ``(len(rows), n_grid)`` booleans.
-
-    Entry ``(r, k)`` is true when ``p + step (cos, sin)(2 pi k / n_grid)``, for the
-    boundary point ``p = tree.data[rows[r]]``, lies within ``tol`` of a boundary
-    point -- the test of :func:`translational_symmetry` for one patch point.  As
-    in :func:`_symmetry_all_directions`, each pair of points at a distance in
-    ``(step - tol, step + tol)`` covers an arc of directions; the pairs come from
-    one k-d tree query, so the walks then only average rows of this table.  The
-    passes over the pairs write into this thread's scratch arrays (:class:`_Scratch`).
-    """
+def _arcs_of_pairs(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float):
+    """The arcs of :func:`_match_table` from all pairs of points (one pair query): each
+    arc's row, centre direction and half-width (radians), views of scratch arrays; None
+    when there is none.  A pair of two patch points gives both rows an arc."""
     pts = tree.data
     nr = len(rows)
     row_of = np.full(len(pts), -1, dtype=np.int64)
     row_of[rows] = np.arange(nr)
     pairs = tree.query_pairs(step_m + tol_m, output_type="ndarray")
     if not len(pairs):
-        return np.zeros((nr, n_grid), dtype=bool)
+        return None
     ws = _SCRATCH
     n = len(pairs)
     i, j = ws.get("i", n, np.int64), ws.get("j", n, np.int64)
@@ -226,7 +218,7 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     ks = np.flatnonzero(keep)
     nk = len(ks)
     if not nk:
-        return np.zeros((nr, n_grid), dtype=bool)
+        return None
     vx = vx.take(ks, out=ws.get("kvx", nk), mode="clip")
     vy = vy.take(ks, out=ws.get("kvy", nk), mode="clip")
     rho2 = rho2.take(ks, out=ws.get("krho2", nk), mode="clip")
@@ -255,6 +247,96 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     a2 = ws.get("a2", nab)
     alpha.take(ki, out=a2[:na], mode="clip")
     alpha.take(kj, out=a2[na:], mode="clip")
+    return rr, th2, a2
+
+
+def _arcs_of_rows(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float,
+                  ptree: cKDTree | None):
+    """The arcs of :func:`_match_table` from the pairs of a patch point with any point:
+    one sparse distance query of the patch points' tree against all points (the
+    pairs without a patch point, most pairs when the patch is thinned, are never
+    formed).  The tree's distances only preselect the annulus (widened by 1e-9
+    relative); each pair's values are computed from its two points in index order,
+    the lower index first, as :func:`_arcs_of_pairs` computes them, and the arc of
+    the higher one turned by pi -- a pair of two patch points gives each row the
+    values of one computation.  Returns as :func:`_arcs_of_pairs`."""
+    pts = tree.data
+    if ptree is None:
+        ptree = cKDTree(pts.take(rows, axis=0))
+    lo = max(step_m - tol_m, 0.0)
+    sdm = ptree.sparse_distance_matrix(tree, (step_m + tol_m) * (1.0 + 1e-9),
+                                       output_type="ndarray")
+    ks = np.flatnonzero(sdm["v"] > lo * (1.0 - 1e-9))
+    n = len(ks)
+    if not n:
+        return None
+    ws = _SCRATCH
+    rr = sdm["i"].take(ks, out=ws.get("rr", n, np.int64), mode="clip")    # the patch point's row
+    q = sdm["j"].take(ks, out=ws.get("q", n, np.int64), mode="clip")      # the other point
+    del sdm
+    p = np.asarray(rows, dtype=np.int64).take(rr, out=ws.get("p", n, np.int64), mode="clip")
+    flip = np.greater(p, q, out=ws.get("flip", n, np.bool_))   # the patch point is the higher
+    i = np.minimum(p, q, out=ws.get("i", n, np.int64))
+    j = np.maximum(p, q, out=p)
+    px, py = np.ascontiguousarray(pts.T)
+    t = ws.get("t", n)
+    vx = px.take(j, out=ws.get("vx", n), mode="clip")
+    vx -= px.take(i, out=t, mode="clip")
+    vy = py.take(j, out=ws.get("vy", n), mode="clip")
+    vy -= py.take(i, out=t, mode="clip")
+    rho2 = np.multiply(vx, vx, out=ws.get("rho2", n))
+    rho2 += np.multiply(vy, vy, out=t)
+    keep = np.greater(rho2, lo * lo, out=ws.get("keep", n, np.bool_))
+    keep &= np.less(rho2, (step_m + tol_m) ** 2, out=ws.get("b", n, np.bool_))
+    if not keep.all():
+        ks = np.flatnonzero(keep)
+        n = len(ks)
+        if not n:
+            return None
+        vx = vx.take(ks, out=ws.get("kvx", n), mode="clip")
+        vy = vy.take(ks, out=ws.get("kvy", n), mode="clip")
+        rho2 = rho2.take(ks, out=ws.get("krho2", n), mode="clip")
+        rr = rr.take(ks, out=ws.get("kri", n, np.int64), mode="clip")
+        flip = flip.take(ks, out=ws.get("kflip", n, np.bool_), mode="clip")
+    # c = (step^2 + rho2 - tol^2) / (2 step sqrt(rho2)), operation by operation
+    den = np.sqrt(rho2, out=ws.get("den", n))
+    den *= 2.0 * step_m
+    c = np.add(rho2, step_m * step_m, out=ws.get("c", n))
+    c -= tol_m * tol_m
+    c /= den
+    np.clip(c, -1.0, 1.0, out=c)
+    a2 = np.arccos(c, out=den)
+    th2 = np.arctan2(vy, vx, out=c)
+    np.add(th2, np.pi, out=th2, where=flip)
+    return rr, th2, a2
+
+
+def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
+                 tol_m: float, ptree: cKDTree | None = None) -> np.ndarray:
+    """Which patch points have a match after a shift: ``(len(rows), n_grid)`` booleans.
+
+    Entry ``(r, k)`` is true when ``p + step (cos, sin)(2 pi k / n_grid)``, for the
+    boundary point ``p = tree.data[rows[r]]``, lies within ``tol`` of a boundary
+    point -- the test of :func:`translational_symmetry` for one patch point.  As
+    in :func:`_symmetry_all_directions`, each pair of points at a distance in
+    ``(step - tol, step + tol)`` covers an arc of directions; the pairs come from
+    one k-d tree query, so the walks then only average rows of this table.  The
+    pairs are all pairs of points (:func:`_arcs_of_pairs`) or, when the patch points
+    are fewer than half of the points, those of a patch point (``ptree``, the tree of
+    ``tree.data[rows]``, built if not given) with any point (:func:`_arcs_of_rows`):
+    the same arcs either way.  The passes over the pairs write into this thread's
+    scratch arrays (:class:`_Scratch`).
+    """
+    nr = len(rows)
+    if 2 * nr < len(tree.data):
+        arcs = _arcs_of_rows(tree, rows, step_m, tol_m, ptree)
+    else:
+        arcs = _arcs_of_pairs(tree, rows, step_m, tol_m)
+    if arcs is None:
+        return np.zeros((nr, n_grid), dtype=bool)
+    rr, th2, a2 = arcs
+    nab = len(rr)
+    ws = _SCRATCH
     dk = 2.0 * np.pi / n_grid
     f = np.subtract(th2, a2, out=ws.get("f", nab))
     f /= dk
@@ -451,8 +533,8 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     key = np.floor((pts - lo) / cell).astype(np.int64)
     _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
     rep = np.sort(first)
-    cover = _match_table(tree, rep, n_grid, step_m, tol_m)
     ptree = cKDTree(pts.take(rep, axis=0))
+    cover = _match_table(tree, rep, n_grid, step_m, tol_m, ptree)
     off_idx = _heading_offsets(n_grid, max_turn_deg)
     seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
     _, i0 = tree.query(seeds)

@@ -220,8 +220,43 @@ def test_match_table_equals_all_pairs_arcs():
         share = (0.1, 0.5, 1.0)[trial % 3]
         rows = np.sort(rng.choice(n, size=max(1, int(share * n)), replace=False))
         n_grid = int(rng.choice([36, 72]))
-        np.testing.assert_array_equal(_match_table(tree, rows, n_grid, step, tol),
-                                      _match_table_all_pairs(tree, rows, n_grid, step, tol))
+        want = _match_table_all_pairs(tree, rows, n_grid, step, tol)
+        np.testing.assert_array_equal(_match_table(tree, rows, n_grid, step, tol), want)
+        ptree = cKDTree(pts[rows])
+        np.testing.assert_array_equal(_match_table(tree, rows, n_grid, step, tol, ptree), want)
+
+
+def test_match_table_both_pair_sources_give_the_same_arcs():
+    """Few patch points (under half): the arcs come from the patch points' pairs with all
+    points (_arcs_of_rows), otherwise from all pairs (_arcs_of_pairs); both give the same
+    arcs as multisets (row, k_lo, width), for random shares of patch points, steps and
+    tolerances, duplicates and points exactly in the annulus's walls included."""
+    from scipy.spatial import cKDTree
+    from perception.fio import _arcs_of_pairs, _arcs_of_rows
+
+    def arcs(a, n_grid=72):
+        rr, th, al = (np.array(x) for x in a)
+        dk = 2.0 * np.pi / n_grid
+        lo = np.ceil((th - al) / dk).astype(np.int64)
+        hi = np.floor((th + al) / dk).astype(np.int64)
+        return sorted(zip(rr.tolist(), lo.tolist(), hi.tolist(), th.tolist(), al.tolist()))
+
+    rng = np.random.default_rng(41)
+    for trial in range(12):
+        n = int(rng.integers(30, 400))
+        pts = rng.uniform(0, 0.1, (n, 2))
+        pts[: n // 10] = pts[n // 10: 2 * (n // 10)]          # duplicates
+        step = float(rng.uniform(0.005, 0.03))
+        tol = step * float(rng.uniform(0.2, 1.2))             # tol > step: lo = 0
+        pts[-1] = pts[0] + np.array([step + tol, 0.0])        # on the outer wall
+        tree = cKDTree(pts)
+        rows = np.sort(rng.choice(n, size=max(1, int(rng.uniform(0.05, 1.0) * n)),
+                                  replace=False))
+        a = _arcs_of_pairs(tree, rows, step, tol)
+        a = arcs(a) if a is not None else []
+        b = _arcs_of_rows(tree, rows, step, tol, None)
+        b = arcs(b) if b is not None else []
+        assert a == b and len(a) > 0
 
 
 def test_direction_grid_holds_every_heading():
