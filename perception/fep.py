@@ -60,7 +60,7 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_axes_scan, _next, _prev, _profile, _reflection_scores_profile, _rotation_scores_profile,
+from .prst import (_axes_scan, _cross3, _next, _prev, _profile, _reflection_scores_profile, _rotation_scores_profile,
                    _row_norms, _threshold_polygon, _vec_norm, convex_polygon, polygon_centroid,
                    radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
@@ -80,14 +80,14 @@ def plane_frame(normal) -> np.ndarray:
     the plane is nearly perpendicular to x).
     """
     n = np.asarray(normal, dtype=np.float64)
-    nn = np.linalg.norm(n)
+    nn = _vec_norm(n)
     if not np.isfinite(nn) or nn < 1e-12:
         raise ParameterError(f"plane normal must be a finite non-zero 3-vector, got {normal!r}")
     n = n / nn
     ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = ref - (ref @ n) * n
     u /= _vec_norm(u)
-    v = np.cross(n, u)
+    v = _cross3(n, u)
     return np.stack([u, v])
 
 
@@ -406,7 +406,7 @@ def _octagon_indices(p2: np.ndarray) -> np.ndarray:
     s, d = x + y, x - y
     ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
                     x.argmin(), s.argmin(), y.argmin(), d.argmax()])
-    ext = ext[np.r_[True, ext[1:] != ext[:-1]]]
+    ext = ext[np.concatenate(([True], ext[1:] != ext[:-1]))]
     if len(ext) > 1 and ext[0] == ext[-1]:
         ext = ext[:-1]
     return ext
@@ -502,7 +502,9 @@ def _disc_fits_better(p2, hull, corners, nz, inner=None, inner_excess=None) -> b
     n /= np.maximum(_row_norms(n), 1e-15)[:, None]
     d_poly = (q @ n.T - np.einsum("ij,ij->i", n, corners)[None, :]).max(axis=1)
     # circle: algebraic (Kasa) fit
-    a = np.c_[2 * q, np.ones(len(q))]
+    a = np.empty((len(q), 3))                # np.c_[2 q, 1]
+    np.multiply(q, 2, out=a[:, :2])
+    a[:, 2] = 1.0
     rhs = (q ** 2).sum(axis=1)
     sol, *_ = np.linalg.lstsq(a, rhs, rcond=None)
     cen, c0 = sol[:2], sol[2]
@@ -546,6 +548,10 @@ def _edge_excess(points_2d: np.ndarray, polygon: np.ndarray) -> np.ndarray:
 #: Number of points whose nearest-neighbour distances give the point spacing.
 _SPACING_QUERIES = 2000
 
+#: :func:`point_spacing` first searches this share of its bound (the median of the array
+#: neighbours' distances), which holds the median nearest neighbour of most faces.
+_SPACING_FIRST = 0.6
+
 
 def point_spacing(p2: np.ndarray) -> float:
     """Median nearest-neighbour distance of plane points, metres.
@@ -561,7 +567,11 @@ def point_spacing(p2: np.ndarray) -> float:
     have a bound no larger than the median bound ``b``.  A search limited to
     ``b`` returns every distance up to ``b`` exactly, so the middle order
     statistics, which lie below ``b``, are the same as with an unbounded
-    search.  The bounded search runs on a grid of cells of side about ``b``
+    search.  The search first goes to ``0.6 b`` only (:data:`_SPACING_FIRST`; on
+    a tilted face or a noisy one the array neighbours are often two or three
+    spacings away): if more than half of the samples have a neighbour within it,
+    those distances are exact and the rest larger, so the median is the same;
+    otherwise the search to ``b`` follows.  The bounded search runs on a grid of cells of side about ``b``
     (:func:`_nn_grid`, the same distance arithmetic as the k-d tree), with a
     k-d tree where the grid would be too large or crowded.  (Points from a
     depth image come in raster order, so ``b`` is close to the spacing; in any
@@ -585,7 +595,13 @@ def point_spacing(p2: np.ndarray) -> float:
     h = nq // 2
     bound = float(np.partition(ub, h)[h])
     if np.isfinite(bound) and bound > 0:
-        d = _nn_grid(p2, stride, nq, bound)
+        # first a search limited to 0.6 b (a third of the candidates): its distances up to
+        # 0.6 b are exact and the others larger, so when more than half of the samples
+        # lie within 0.6 b of a neighbour the middle order statistics are already exact
+        small = _SPACING_FIRST * bound
+        d = _nn_grid(p2, stride, nq, small)
+        if d is None or np.count_nonzero(d <= small) <= h:
+            d = _nn_grid(p2, stride, nq, bound)
         if d is None:
             tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)
             d = tree.query(q, k=2, distance_upper_bound=bound * (1.0 + 1e-9))[0][:, 1]
@@ -1017,7 +1033,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     prev_err = np.hypot(_prev(sig_off), _prev(sig_dir * lengths / 2)) / sin_a
     next_err = _next(prev_err)      # corner i+1 by the error of line i+1
     side_sig = np.hypot(prev_err, next_err)
-    boundary_sigma = float(np.median(sig_off))
+    boundary_sigma = _median(sig_off)
     prst, axes_deg = _prst(corners, boundary_sigma)
     prst["radius_rel_std"] = fep.radius_rel_std
     prst["polygonality"] = polygonality

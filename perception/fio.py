@@ -31,6 +31,7 @@ Examples
 """
 from __future__ import annotations
 
+import threading
 from functools import lru_cache
 from itertools import chain
 
@@ -40,7 +41,7 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import Outline, Plane, Translation
-from .prst import _next, check_points_2d
+from .prst import _cross3, _next, _vec_norm, check_points_2d
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["focal_interest", "translational_symmetry", "face_translations", "boundary_points"]
@@ -149,8 +150,169 @@ def _heading_offsets(n_grid: int, max_turn_deg: float) -> np.ndarray:
     return off
 
 
+class _Scratch(threading.local):
+    """Per-thread scratch arrays, reused from call to call.
+
+    A face's match table takes about 40 passes over its pairs (up to 10^5): fresh
+    arrays of that size come from pages the allocator had given back, so they cost
+    a page fault each 4 kB, a third of the table's time.  ``get`` returns a view of
+    ``n`` items of a kept array (grown when too small); arrays above ``_MAX`` items
+    are not kept.  The views never leave the function that asked for them.
+    """
+
+    _MAX = 1 << 18
+
+    def __init__(self):
+        self.bufs = {}
+
+    def get(self, name: str, n: int, dtype=np.float64) -> np.ndarray:
+        a = self.bufs.get(name)
+        if a is None or len(a) < n or a.dtype != dtype:
+            if n > self._MAX:
+                return np.empty(n, dtype)
+            a = np.empty(max(n, 4096, 0 if a is None else int(1.5 * len(a))), dtype)
+            self.bufs[name] = a
+        return a[:n]
+
+
+_SCRATCH = _Scratch()
+
+
+def _arcs_of_pairs(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float):
+    """The arcs of :func:`_match_table` from all pairs of points (one pair query): each
+    arc's row, centre direction and half-width (radians), views of scratch arrays; None
+    when there is none.  A pair of two patch points gives both rows an arc."""
+    pts = tree.data
+    nr = len(rows)
+    row_of = np.full(len(pts), -1, dtype=np.int64)
+    row_of[rows] = np.arange(nr)
+    pairs = tree.query_pairs(step_m + tol_m, output_type="ndarray")
+    if not len(pairs):
+        return None
+    ws = _SCRATCH
+    n = len(pairs)
+    i, j = ws.get("i", n, np.int64), ws.get("j", n, np.int64)
+    np.copyto(i, pairs[:, 0])                    # contiguous: faster gathers
+    np.copyto(j, pairs[:, 1])
+    del pairs
+    px, py = np.ascontiguousarray(pts.T)
+    # (take with out= and mode="clip": unbuffered; the indices are valid, the same values)
+    t = ws.get("t", n)
+    vx = px.take(j, out=ws.get("vx", n), mode="clip")
+    vx -= px.take(i, out=t, mode="clip")
+    vy = py.take(j, out=ws.get("vy", n), mode="clip")
+    vy -= py.take(i, out=t, mode="clip")
+    rho2 = np.multiply(vx, vx, out=ws.get("rho2", n))
+    rho2 += np.multiply(vy, vy, out=t)
+    lo = max(step_m - tol_m, 0.0)
+    # the pairs in the annulus with a patch point at one end or both (most pairs have
+    # one: the test costs less than a selection before the arithmetic; each pair's
+    # values are computed on their own, so the same values)
+    ri = row_of.take(i, out=ws.get("ri", n, np.int64), mode="clip")
+    rj = row_of.take(j, out=ws.get("rj", n, np.int64), mode="clip")
+    keep = np.greater(rho2, lo * lo, out=ws.get("keep", n, np.bool_))
+    b = ws.get("b", n, np.bool_)
+    keep &= np.less(rho2, (step_m + tol_m) ** 2, out=b)
+    m = np.maximum(ri, rj, out=ws.get("m", n, np.int64))
+    keep &= np.greater_equal(m, 0, out=b)
+    ks = np.flatnonzero(keep)
+    nk = len(ks)
+    if not nk:
+        return None
+    vx = vx.take(ks, out=ws.get("kvx", nk), mode="clip")
+    vy = vy.take(ks, out=ws.get("kvy", nk), mode="clip")
+    rho2 = rho2.take(ks, out=ws.get("krho2", nk), mode="clip")
+    ri = ri.take(ks, out=ws.get("kri", nk, np.int64), mode="clip")
+    rj = rj.take(ks, out=ws.get("krj", nk, np.int64), mode="clip")
+    # c = (step^2 + rho2 - tol^2) / (2 step sqrt(rho2)), operation by operation
+    den = np.sqrt(rho2, out=ws.get("den", nk))
+    den *= 2.0 * step_m
+    c = np.add(rho2, step_m * step_m, out=ws.get("c", nk))
+    c -= tol_m * tol_m
+    c /= den
+    np.clip(c, -1.0, 1.0, out=c)
+    alpha = np.arccos(c, out=den)
+    th = np.arctan2(vy, vx, out=c)
+    # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
+    ki, kj = np.flatnonzero(ri >= 0), np.flatnonzero(rj >= 0)
+    na, nb = len(ki), len(kj)
+    nab = na + nb
+    rr = ws.get("rr", nab, np.int64)
+    ri.take(ki, out=rr[:na], mode="clip")
+    rj.take(kj, out=rr[na:], mode="clip")
+    th2 = ws.get("th2", nab)
+    th.take(ki, out=th2[:na], mode="clip")
+    th.take(kj, out=th2[na:], mode="clip")
+    th2[na:] += np.pi
+    a2 = ws.get("a2", nab)
+    alpha.take(ki, out=a2[:na], mode="clip")
+    alpha.take(kj, out=a2[na:], mode="clip")
+    return rr, th2, a2
+
+
+def _arcs_of_rows(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float,
+                  ptree: cKDTree | None):
+    """The arcs of :func:`_match_table` from the pairs of a patch point with any point:
+    one sparse distance query of the patch points' tree against all points (the
+    pairs without a patch point, most pairs when the patch is thinned, are never
+    formed).  The tree's distances only preselect the annulus (widened by 1e-9
+    relative); each pair's values are computed from its two points in index order,
+    the lower index first, as :func:`_arcs_of_pairs` computes them, and the arc of
+    the higher one turned by pi -- a pair of two patch points gives each row the
+    values of one computation.  Returns as :func:`_arcs_of_pairs`."""
+    pts = tree.data
+    if ptree is None:
+        ptree = cKDTree(pts.take(rows, axis=0))
+    lo = max(step_m - tol_m, 0.0)
+    sdm = ptree.sparse_distance_matrix(tree, (step_m + tol_m) * (1.0 + 1e-9),
+                                       output_type="ndarray")
+    ks = np.flatnonzero(sdm["v"] > lo * (1.0 - 1e-9))
+    n = len(ks)
+    if not n:
+        return None
+    ws = _SCRATCH
+    rr = sdm["i"].take(ks, out=ws.get("rr", n, np.int64), mode="clip")    # the patch point's row
+    q = sdm["j"].take(ks, out=ws.get("q", n, np.int64), mode="clip")      # the other point
+    del sdm
+    p = np.asarray(rows, dtype=np.int64).take(rr, out=ws.get("p", n, np.int64), mode="clip")
+    flip = np.greater(p, q, out=ws.get("flip", n, np.bool_))   # the patch point is the higher
+    i = np.minimum(p, q, out=ws.get("i", n, np.int64))
+    j = np.maximum(p, q, out=p)
+    px, py = np.ascontiguousarray(pts.T)
+    t = ws.get("t", n)
+    vx = px.take(j, out=ws.get("vx", n), mode="clip")
+    vx -= px.take(i, out=t, mode="clip")
+    vy = py.take(j, out=ws.get("vy", n), mode="clip")
+    vy -= py.take(i, out=t, mode="clip")
+    rho2 = np.multiply(vx, vx, out=ws.get("rho2", n))
+    rho2 += np.multiply(vy, vy, out=t)
+    keep = np.greater(rho2, lo * lo, out=ws.get("keep", n, np.bool_))
+    keep &= np.less(rho2, (step_m + tol_m) ** 2, out=ws.get("b", n, np.bool_))
+    if not keep.all():
+        ks = np.flatnonzero(keep)
+        n = len(ks)
+        if not n:
+            return None
+        vx = vx.take(ks, out=ws.get("kvx", n), mode="clip")
+        vy = vy.take(ks, out=ws.get("kvy", n), mode="clip")
+        rho2 = rho2.take(ks, out=ws.get("krho2", n), mode="clip")
+        rr = rr.take(ks, out=ws.get("kri", n, np.int64), mode="clip")
+        flip = flip.take(ks, out=ws.get("kflip", n, np.bool_), mode="clip")
+    # c = (step^2 + rho2 - tol^2) / (2 step sqrt(rho2)), operation by operation
+    den = np.sqrt(rho2, out=ws.get("den", n))
+    den *= 2.0 * step_m
+    c = np.add(rho2, step_m * step_m, out=ws.get("c", n))
+    c -= tol_m * tol_m
+    c /= den
+    np.clip(c, -1.0, 1.0, out=c)
+    a2 = np.arccos(c, out=den)
+    th2 = np.arctan2(vy, vx, out=c)
+    np.add(th2, np.pi, out=th2, where=flip)
+    return rr, th2, a2
+
+
 def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
-                 tol_m: float) -> np.ndarray:
+                 tol_m: float, ptree: cKDTree | None = None) -> np.ndarray:
     """Which patch points have a match after a shift: ``(len(rows), n_grid)`` booleans.
 
     Entry ``(r, k)`` is true when ``p + step (cos, sin)(2 pi k / n_grid)``, for the
@@ -158,61 +320,56 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     point -- the test of :func:`translational_symmetry` for one patch point.  As
     in :func:`_symmetry_all_directions`, each pair of points at a distance in
     ``(step - tol, step + tol)`` covers an arc of directions; the pairs come from
-    one k-d tree query, so the walks then only average rows of this table.
+    one k-d tree query, so the walks then only average rows of this table.  The
+    pairs are all pairs of points (:func:`_arcs_of_pairs`) or, when the patch points
+    are fewer than half of the points, those of a patch point (``ptree``, the tree of
+    ``tree.data[rows]``, built if not given) with any point (:func:`_arcs_of_rows`):
+    the same arcs either way.  The passes over the pairs write into this thread's
+    scratch arrays (:class:`_Scratch`).
     """
-    pts = tree.data
     nr = len(rows)
-    row_of = np.full(len(pts), -1, dtype=np.int64)
-    row_of[rows] = np.arange(nr)
-    pairs = tree.query_pairs(step_m + tol_m, output_type="ndarray")
-    if not len(pairs):
+    if 2 * nr < len(tree.data):
+        arcs = _arcs_of_rows(tree, rows, step_m, tol_m, ptree)
+    else:
+        arcs = _arcs_of_pairs(tree, rows, step_m, tol_m)
+    if arcs is None:
         return np.zeros((nr, n_grid), dtype=bool)
-    i, j = np.ascontiguousarray(pairs.T)          # contiguous: faster gathers
-    px, py = np.ascontiguousarray(pts.T)
-    vx = px.take(j)
-    vx -= px.take(i)
-    vy = py.take(j)
-    vy -= py.take(i)
-    rho2 = vx * vx
-    rho2 += vy * vy
-    lo = max(step_m - tol_m, 0.0)
-    # the pairs in the annulus with a patch point at one end or both (most pairs have
-    # one: the test costs less than a selection before the arithmetic; each pair's
-    # values are computed on their own, so the same values)
-    ri, rj = row_of.take(i), row_of.take(j)
-    keep = rho2 > lo * lo
-    keep &= rho2 < (step_m + tol_m) ** 2
-    keep &= np.maximum(ri, rj) >= 0
-    ks = np.flatnonzero(keep)
-    if not len(ks):
-        return np.zeros((nr, n_grid), dtype=bool)
-    vx, vy, rho2, ri, rj = vx.take(ks), vy.take(ks), rho2.take(ks), ri.take(ks), rj.take(ks)
-    c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * np.sqrt(rho2))
-    alpha = np.arccos(np.clip(c, -1.0, 1.0))
-    th = np.arctan2(vy, vx)
-    # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
-    ki, kj = np.flatnonzero(ri >= 0), np.flatnonzero(rj >= 0)
-    rr = np.concatenate([ri.take(ki), rj.take(kj)])
-    th2 = np.concatenate([th.take(ki), th.take(kj) + np.pi])
-    a2 = np.concatenate([alpha.take(ki), alpha.take(kj)])
+    rr, th2, a2 = arcs
+    nab = len(rr)
+    ws = _SCRATCH
     dk = 2.0 * np.pi / n_grid
-    k_lo = np.ceil((th2 - a2) / dk).astype(np.int64)
+    f = np.subtract(th2, a2, out=ws.get("f", nab))
+    f /= dk
+    np.ceil(f, out=f)
+    k_lo = ws.get("k_lo", nab, np.int64)
+    np.copyto(k_lo, f, casting="unsafe")
     # an arc between two grid directions (width -1) marks +1 and -1 at one place: no effect
-    width = np.floor((th2 + a2) / dk).astype(np.int64) - k_lo
+    np.add(th2, a2, out=f)
+    f /= dk
+    np.floor(f, out=f)
+    width = ws.get("width", nab, np.int64)
+    np.copyto(width, f, casting="unsafe")
+    width -= k_lo
     np.clip(width, -1, n_grid - 1, out=width)
     # k_lo mod n_grid (k_lo lies in [-n_grid, n_grid]: th in [-pi, 2 pi], alpha in [0, pi]);
     # two compares, cheaper than an integer modulo
-    k_lo += n_grid * (k_lo < 0)
-    k_lo -= n_grid * (k_lo >= n_grid)
+    bb = ws.get("bb", nab, np.bool_)
+    np.add(k_lo, n_grid, out=k_lo, where=np.less(k_lo, 0, out=bb))
+    np.subtract(k_lo, n_grid, out=k_lo, where=np.greater_equal(k_lo, n_grid, out=bb))
     # arcs as +1 at their first and -1 after their last grid direction in columns of
     # n_grid + the widest arc (an arc starting in [0, n_grid) ends within its column),
     # one column per row: the running sums down the columns add whole rows of the
     # (directions, rows) array at a time; the part past n_grid wraps round to the start
     mw = max(int(width.max()) + 1, 1)
     w = n_grid + mw
-    start = k_lo * nr + rr
+    start = k_lo
+    start *= nr
+    start += rr
     marks = np.bincount(start, minlength=nr * w)
-    marks -= np.bincount(start + (width + 1) * nr, minlength=nr * w)
+    width += 1
+    width *= nr
+    width += start
+    marks -= np.bincount(width, minlength=nr * w)
     run = np.cumsum(marks.reshape(w, nr), axis=0) > 0
     table = np.ascontiguousarray(run[:n_grid].T)
     table[:, :mw] |= run[n_grid:].T
@@ -376,8 +533,8 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     key = np.floor((pts - lo) / cell).astype(np.int64)
     _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
     rep = np.sort(first)
-    cover = _match_table(tree, rep, n_grid, step_m, tol_m)
     ptree = cKDTree(pts.take(rep, axis=0))
+    cover = _match_table(tree, rep, n_grid, step_m, tol_m, ptree)
     off_idx = _heading_offsets(n_grid, max_turn_deg)
     seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
     _, i0 = tree.query(seeds)
@@ -425,7 +582,7 @@ def _translation(path2: np.ndarray, line_tol: float, frame) -> Translation:
     else:
         origin, axes = np.asarray(frame[0], float), np.asarray(frame[1], float)
     d3 = d2 @ axes
-    d3 = d3 / np.linalg.norm(d3)
+    d3 = d3 / _vec_norm(d3)
     return Translation(path_m=origin + path2 @ axes, direction=d3, point_m=origin + mu @ axes,
                        length_m=length, residual_m=resid, is_line=is_line)
 
@@ -531,7 +688,8 @@ def boundary_points(points_m, outline: Outline, noise: SensorNoise = KINECT_V1_N
     fin = np.isfinite(p @ np.ones(p.shape[1])) if p.ndim == 2 else np.zeros(0, bool)
     if not fin.all():
         p = p[fin]
-    normal = np.cross(outline.axes[0], outline.axes[1])
+    normal = _cross3(np.asarray(outline.axes[0], dtype=np.float64),
+                     np.asarray(outline.axes[1], dtype=np.float64))
     p2 = to_plane(p, outline.origin_m, outline.axes)
     nz = _Noise(p2, normal, outline.origin_m, noise, intrinsics, distance_m,
                 spacing_m=getattr(outline, "point_spacing_m", None))
