@@ -93,10 +93,19 @@ def estimate_normal_noise_deg(normals: np.ndarray, mask: np.ndarray | None = Non
     float
         sigma in degrees (1.0 when there are too few pixels).
     """
+    # pixels (2 i, 2 j) and (2 i, 2 j + step_px): for an even step both are columns of the
+    # every-other-pixel subsample, step_px / 2 apart (one strided copy per image, then
+    # contiguous rows; the same pairs)
+    even = step_px % 2 == 0 and step_px > 0
+    hs = step_px // 2
     if channels is not None:
         # the same dot products on the contiguous channels (x*x' + y*y' + z*z')
-        ca = [np.asarray(c)[:, :-step_px:2][::2] for c in channels]
-        cb = [np.asarray(c)[:, step_px::2][::2] for c in channels]
+        if even:
+            sub = [np.ascontiguousarray(np.asarray(c)[::2, ::2]) for c in channels]
+            ca, cb = [c[:, :-hs] for c in sub], [c[:, hs:] for c in sub]
+        else:
+            ca = [np.asarray(c)[:, :-step_px:2][::2] for c in channels]
+            cb = [np.asarray(c)[:, step_px::2][::2] for c in channels]
         d = ca[0] * cb[0]
         d += ca[1] * cb[1]
         d += ca[2] * cb[2]
@@ -107,7 +116,11 @@ def estimate_normal_noise_deg(normals: np.ndarray, mask: np.ndarray | None = Non
     ok = np.isfinite(d)
     if mask is not None:
         m = np.asarray(mask, bool)
-        ok &= m[:, :-step_px:2][::2] & m[:, step_px::2][::2]
+        if even:
+            ms = np.ascontiguousarray(m[::2, ::2])
+            ok &= ms[:, :-hs] & ms[:, hs:]
+        else:
+            ok &= m[:, :-step_px:2][::2] & m[:, step_px::2][::2]
     d = d[ok]
     if len(d) < 50:
         return 1.0
@@ -303,7 +316,7 @@ def _argmax_dot(cols: tuple, centers: np.ndarray) -> np.ndarray:
         np.multiply(z, c[j, 2], out=tmp)
         d += tmp
         np.greater(d, best, out=better)
-        lab[better] = j
+        np.putmask(lab, better, j)            # lab[better] = j, without the index pass
         np.maximum(best, d, out=best)
     return lab
 
@@ -397,8 +410,10 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
 
 def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_factor=2.5,
                      min_bound_deg=3.0, merge_deg=None, max_k=16, min_fraction=0.0015,
-                     max_samples=8000, seed=0, channels=None):
+                     max_samples=8000, seed=0, channels=None, have=None):
     """:func:`cluster_normals` and its labels as bytes (-1 is 255) when the table made them.
+
+    ``have``: ``np.isfinite(channels[0])`` (H, W) when the caller has it (with ``channels``).
 
     Returns
     -------
@@ -418,7 +433,8 @@ def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_
         channels = None                  # the flipped normals are not those channels
     flat = n.reshape(-1, 3)
     if channels is not None:
-        have = np.isfinite(np.asarray(channels[0])).reshape(-1)
+        have = (np.isfinite(np.asarray(channels[0])) if have is None else
+                np.asarray(have, bool)).reshape(-1)
     else:
         have = np.isfinite(np.ascontiguousarray(cv2.extractChannel(flat.reshape(-1, 1, 3), 0)))
         have = have.reshape(-1)

@@ -526,7 +526,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # the labels also as bytes (-1 is 255) when the cluster table and the mode filter made
     # them: the filter, the clean edges and the cuts below read them (the same decisions)
     clusters, lab8 = _cluster_normals(normals, learn, noise_deg=None,
-                                      max_k=p.max_clusters, seed=p.seed, channels=nchans)
+                                      max_k=p.max_clusters, seed=p.seed, channels=nchans,
+                                      have=nvalid)
     clab, clab8 = mode_filter_bytes(clusters.labels, len(clusters.centers), 5, mask=no_edge,
                                     labels_u8=lab8)
     maps["clusters"] = clab
