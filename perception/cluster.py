@@ -303,22 +303,34 @@ def _argmax_dot(cols: tuple, centers: np.ndarray) -> np.ndarray:
     lab = np.zeros(n, np.int32)
     if len(c) == 0:
         return lab
-    best = x * c[0, 0]
-    best += y * c[0, 1]
-    best += z * c[0, 2]
-    d = np.empty_like(best)
-    better = np.empty(n, bool)
-    tmp = np.empty_like(best)
-    for j in range(1, len(c)):
-        np.multiply(x, c[j, 0], out=d)
-        np.multiply(y, c[j, 1], out=tmp)
-        d += tmp
-        np.multiply(z, c[j, 2], out=tmp)
-        d += tmp
-        np.greater(d, best, out=better)
-        np.putmask(lab, better, j)            # lab[better] = j, without the index pass
-        np.maximum(best, d, out=best)
+    # in chunks of _ARGMAX_CHUNK vectors: the chunk's running best, products and mask stay
+    # in the L2 cache over the K centres (each vector's arithmetic is its own)
+    step = min(n, _ARGMAX_CHUNK)
+    best_b, d_b, tmp_b = np.empty((3, step), np.result_type(x, c))
+    better_b = np.empty(step, bool)
+    for a in range(0, n, step):
+        e = min(a + step, n)
+        xa, ya, za, la = x[a:e], y[a:e], z[a:e], lab[a:e]
+        best, d, tmp, better = best_b[:e - a], d_b[:e - a], tmp_b[:e - a], better_b[:e - a]
+        np.multiply(xa, c[0, 0], out=best)
+        np.multiply(ya, c[0, 1], out=tmp)
+        best += tmp
+        np.multiply(za, c[0, 2], out=tmp)
+        best += tmp
+        for j in range(1, len(c)):
+            np.multiply(xa, c[j, 0], out=d)
+            np.multiply(ya, c[j, 1], out=tmp)
+            d += tmp
+            np.multiply(za, c[j, 2], out=tmp)
+            d += tmp
+            np.greater(d, best, out=better)
+            np.putmask(la, better, j)          # la[better] = j, without the index pass
+            np.maximum(best, d, out=best)
     return lab
+
+
+#: Vectors per chunk of :func:`_argmax_dot` (its float64 buffers, 384 kB, stay in L2).
+_ARGMAX_CHUNK = 1 << 14
 
 
 _GRID: list = []

@@ -59,3 +59,18 @@ def test_cluster_normals_with_the_callers_validity_equal_without():
     assert np.array_equal(a.labels, b.labels) and np.array_equal(a.centers, b.centers)
     assert np.array_equal(a.counts, b.counts) and a.noise_deg == b.noise_deg
     assert (a8 is None and b8 is None) or np.array_equal(a8, b8)
+
+
+@pytest.mark.parametrize("n", [7, 16384, 16385, 2 * 16384 + 7])
+@pytest.mark.parametrize("k", [1, 3, 9])
+def test_argmax_dot_in_chunks_equals_blas_argmax(n, k):
+    rng = np.random.default_rng(n + k)
+    x = rng.normal(size=(n, 3))
+    c = rng.normal(size=(k, 3))
+    c /= np.linalg.norm(c, axis=1, keepdims=True)
+    cols = tuple(np.ascontiguousarray(x[:, i]) for i in range(3))
+    assert np.array_equal(_argmax_dot(cols, c), np.argmax(x @ c.T, axis=1))
+    # float32 vectors are compared in float64, as one pass over them did
+    c32 = tuple(a.astype(np.float32) for a in cols)
+    want = np.argmax(np.stack(c32, 1).astype(np.float64) @ c.T, axis=1)
+    assert np.array_equal(_argmax_dot(c32, c), want)
