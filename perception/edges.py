@@ -353,17 +353,8 @@ def _depth_edges(z, focal_px, noise, k_sigma, max_step_px, valid, nan_only):
         # thresholds rise with distance and depth): a min and a max filter find the
         # box of such pixels, and the pairs are tested there only (both ends of a
         # jump lie in it).
-        ker = np.ones((2 * max_step_px + 1, 2 * max_step_px + 1), np.uint8)
-        near = cv2.erode(_where_f32(valid, z, 1e4), ker)
-        spread = cv2.dilate(_where_f32(valid, z, 0.0), ker)
-        # spread - 0.999 c0 > ((0.999 c2) z + 0.999 c1) z: the threshold 0.1 % below, with
-        # c0 folded into the spread (one addWeighted for the subtraction and the offset)
         c0, c1, c2 = (float(c) * 0.999 for c in coeffs[dists[0]])
-        spread = cv2.addWeighted(spread, 1.0, near, -1.0, -c0)
-        t_low = near * np.float32(c2)
-        t_low += np.float32(c1)
-        t_low *= near
-        cand = cv2.compare(spread, t_low, cv2.CMP_GT)
+        cand = _jump_candidates(z, valid, max_step_px, c0, c1, c2)
         out_full = np.zeros((h, w), dtype=bool)
         n_cand = cv2.countNonZero(cand)
         if n_cand == 0:
@@ -410,6 +401,46 @@ def _depth_edges(z, focal_px, noise, k_sigma, max_step_px, valid, nan_only):
         out[a] |= jump
         out[b] |= jump
     return out
+
+
+def _jump_candidates(z: np.ndarray, valid: np.ndarray, m: int, c0: float, c1: float,
+                     c2: float) -> np.ndarray:
+    """Pixels whose (2 m + 1)^2 window of valid depths spans more than the threshold at its nearest.
+
+    ``spread - c0 > (c2 near + c1) near`` in float32 with ``near`` and ``spread`` the
+    window's smallest and largest valid depth (min and max filters over the depth
+    with 1e4 resp. 0 at the missing pixels; ``c0`` folded into the spread by one
+    ``addWeighted``).  Computed in row strips of about :data:`_JUMP_STRIP_PX` pixels,
+    each filtered with ``m`` rows of the neighbours above and below (every window a
+    strip row reads lies in them; the image's own first and last rows see the same
+    ignored border): the strip's images stay in the L2 cache, the same values.
+
+    Returns
+    -------
+    ndarray (H, W) uint8
+        255 at the candidates.
+    """
+    h, w = z.shape
+    ker = np.ones((2 * m + 1, 2 * m + 1), np.uint8)
+    cand = np.empty((h, w), np.uint8)
+    rows = max(4 * m, _JUMP_STRIP_PX // max(w, 1))
+    fc2, fc1 = np.float32(c2), np.float32(c1)
+    for a in range(0, h, rows):
+        b = min(a + rows, h)
+        ha, hb = max(a - m, 0), min(b + m, h)
+        zs, vs = z[ha:hb], valid[ha:hb]
+        near = cv2.erode(_where_f32(vs, zs, 1e4), ker)
+        spread = cv2.dilate(_where_f32(vs, zs, 0.0), ker)
+        spread = cv2.addWeighted(spread, 1.0, near, -1.0, -c0)
+        t_low = near * fc2
+        t_low += fc1
+        t_low *= near
+        cv2.compare(spread[a - ha:b - ha], t_low[a - ha:b - ha], cv2.CMP_GT, dst=cand[a:b])
+    return cand
+
+
+#: Pixels per row strip of :func:`_jump_candidates`.
+_JUMP_STRIP_PX = 65536
 
 
 #: Largest fraction of candidate pixels for which :func:`_depth_edges` tests the pairs of
