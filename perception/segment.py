@@ -278,11 +278,28 @@ def _label_index(labels: np.ndarray, k: int):
     by = np.argsort(run_lab, kind="stable")
     run0, run_len = run0[by], run_len[by]
     total = int(starts[-1])
-    # order[j] = run0[run] + (j - first j of the run): a repeat of the offsets plus a ramp
+    # order[j] = run0[run] + (j - first j of the run): a repeat of the offsets plus a ramp,
+    # written in pieces of whole runs of about _INDEX_CHUNK pixels (the piece stays in the
+    # L2 cache between the repeat and the addition; the same integers)
     out_start = np.cumsum(run_len) - run_len
-    order = np.repeat(run0 - out_start, run_len)
-    order += np.arange(total, dtype=np.int64)
+    offs = run0 - out_start
+    order = np.empty(total, np.int64)
+    ramp = np.arange(min(total, _INDEX_CHUNK) + int(run_len.max(initial=0)), dtype=np.int64)
+    cut = np.searchsorted(out_start, np.arange(0, total, _INDEX_CHUNK))
+    cut = np.append(cut, len(run0))
+    for i in range(len(cut) - 1):
+        ra, rb = int(cut[i]), int(cut[i + 1])
+        if ra >= rb:
+            continue
+        a = int(out_start[ra])
+        b = int(out_start[rb]) if rb < len(run0) else total
+        # order[j] = (offs[run] + a) + (j - a)
+        np.add(np.repeat(offs[ra:rb] + a, run_len[ra:rb]), ramp[:b - a], out=order[a:b])
     return order, starts
+
+
+#: Pixels per piece of :func:`_label_index`'s expansion (int64: 256 kB).
+_INDEX_CHUNK = 1 << 15
 
 
 def _kept_components(runs, z_flat: np.ndarray, ncc: int, face_px: float,
