@@ -487,11 +487,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # per-channel isfinite, much cheaper than np.isfinite(cloud).all(axis=2) on the
     # interleaved cloud, with the same result) and for the normals and moments below
     # (cv2.mixChannels: the same bits as a transpose copy, in a third of its time).
-    xyz = tuple(_channels_of(cloud))
-    z = xyz[2]
-    zvalid = np.isfinite(z) & (z > 0)          # the normals' validity (depth only)
-    valid = zvalid & np.isfinite(xyz[0]) & np.isfinite(xyz[1])
-    z = _where_f32(valid, z, np.nan)
+    xyz, zvalid, valid, z = _channels_and_validity(cloud)
     maps: dict = {"depth": z}
     n_valid = int(np.count_nonzero(valid))
     min_px_global = 30
@@ -662,6 +658,58 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     timings["total"] = round((clock() - t_all) * 1000.0, 3)
     return Segmentation(support=support_plane, objects=tuple(objects), shape=(h, w), maps=maps,
                         timings_ms=timings)
+
+
+def _channels_and_validity(cloud: np.ndarray):
+    """The contiguous channels of an organized cloud and its validity, in row strips.
+
+    The same arrays as ``xyz = _channels_of(cloud)``, ``zvalid = isfinite(z) & (z > 0)``
+    (the normals' validity, depth only), ``valid = zvalid & isfinite(x) & isfinite(y)``
+    and the depth with NaN where not ``valid``, every one a per-pixel function of
+    the pixel's point: each strip of about :data:`_PROLOGUE_STRIP_PX` pixels is split
+    and tested while its channels are in the L2 cache.
+
+    Parameters
+    ----------
+    cloud : ndarray (H, W, 3) float32
+
+    Returns
+    -------
+    xyz : tuple of 3 ndarray (H, W) float32
+        Views of one (3, H, W) block.
+    zvalid, valid : ndarray (H, W) bool
+    z : ndarray (H, W) float32
+        The depth channel, NaN where not ``valid`` (a new array).
+    """
+    h, w = cloud.shape[:2]
+    out = np.empty((3, h, w), np.float32)
+    zvalid = np.empty((h, w), bool)
+    valid = np.empty((h, w), bool)
+    zn = np.empty((h, w), np.float32)
+    if h and w:
+        src = np.ascontiguousarray(cloud)
+        rows = max(1, _PROLOGUE_STRIP_PX // w)
+        tmp = np.empty((min(rows, h), w), bool)
+        for a in range(0, h, rows):
+            b = min(a + rows, h)
+            x, y, zz = out[0, a:b], out[1, a:b], out[2, a:b]
+            cv2.mixChannels([src[a:b]], [x, y, zz], [0, 0, 1, 1, 2, 2])
+            zv, v, t = zvalid[a:b], valid[a:b], tmp[:b - a]
+            np.isfinite(zz, out=zv)
+            np.greater(zz, 0, out=t)
+            zv &= t
+            np.isfinite(x, out=t)
+            np.logical_and(zv, t, out=v)
+            np.isfinite(y, out=t)
+            v &= t
+            zs = zn[a:b]
+            zs.fill(np.nan)
+            cv2.copyTo(zz, v.view(np.uint8), zs)
+    return (out[0], out[1], out[2]), zvalid, valid, zn
+
+
+#: Pixels per row strip of :func:`_channels_and_validity`.
+_PROLOGUE_STRIP_PX = 32768
 
 
 def _channels_of(cloud: np.ndarray) -> np.ndarray:
