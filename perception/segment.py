@@ -1458,6 +1458,8 @@ def _noise_of(plane: Plane, focal, noise, z_std_m: float = 0.0) -> float:
 
 
 def _noise_of_uncached(plane: Plane, focal, noise, z_std_m: float = 0.0) -> float:
+    if z_std_m <= 0.0 and type(noise) is SensorNoise:
+        return _noise_of_point(plane, float(focal), noise)
     c = np.asarray(plane.centroid_m)
     zc = max(float(c[2]), 0.1)
     ray = c / max(np.linalg.norm(c), 1e-9)
@@ -1472,6 +1474,45 @@ def _noise_of_uncached(plane: Plane, focal, noise, z_std_m: float = 0.0) -> floa
     ax = effective_sigma_m(zs, focal, noise, theta) * np.cos(theta)
     lat = float(noise.sigma_lateral_px(theta)) * zs / focal * np.sin(theta)
     return float(np.sqrt(np.sum(wts * (ax ** 2 + lat ** 2))))
+
+
+#: ``np.deg2rad(85.0)``: :class:`SensorNoise`'s incidence clip.
+_TH_MAX = float(np.deg2rad(85.0))
+
+
+def _noise_of_point(plane: Plane, focal: float, noise: SensorNoise) -> float:
+    """:func:`_noise_of_uncached` without a depth spread, for a :class:`SensorNoise` itself.
+
+    The same value, bit for bit: the same IEEE operations in the same order on Python
+    floats (``SensorNoise.sigma_z``, ``sigma_lateral_px``, ``quantisation_step_m`` and
+    :func:`effective_sigma_m` written out for one depth; an array's ``x ** 2`` is numpy's
+    product ``x * x``, a numpy scalar's is its scalar power, kept as such; square roots
+    are correctly rounded either way), and numpy's own ``arccos``, ``cos`` and ``sin`` on
+    the same scalars, without the one-element arrays' and the wrappers' overhead (~45 us
+    a call, 20-40 calls a scan).
+    """
+    c = np.asarray(plane.centroid_m)
+    zc = max(float(c[2]), 0.1)
+    nrm = c.dot(c)                               # np.linalg.norm's sum for a 1-D array
+    ray = c / max(np.sqrt(nrm), 1e-9)
+    cosr = abs(ray @ plane.normal)
+    # np.clip(x, 0, 1) of a non-negative x (NaN stays NaN)
+    cosr = 1.0 if cosr > 1.0 else cosr
+    theta = float(np.arccos(cosr))
+    # effective_sigma_m(zc, focal, noise, theta) (sigma_z and quantisation_step_m)
+    z = max(zc, 1e-3)
+    th = min(theta, _TH_MAX) if theta > 0.0 else 0.0
+    d = z - noise.z0_m
+    w = np.pi / 2 - th
+    # (sigma_z's incidence is a numpy scalar there: its squares are numpy's scalar powers)
+    th2, w2 = np.float64(th) ** 2, np.float64(w) ** 2
+    sz = noise.a_m + noise.b_per_m * (d * d) + (noise.c_m / np.sqrt(z)) * th2 / w2
+    q = zc * zc * noise.disparity_step_px / (focal * noise.baseline_m)
+    eff = float(np.sqrt(sz * sz + q * q / 12.0))
+    ax = eff * float(np.cos(theta))
+    lat_px = noise.lateral_px + noise.lateral_angle_px * th / (np.pi / 2 - th)
+    lat = lat_px * zc / focal * float(np.sin(theta))
+    return float(np.sqrt(1.0 * (ax * ax + lat * lat)))
 
 
 def _zstd(n, s1, s2) -> float:

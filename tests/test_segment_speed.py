@@ -41,3 +41,44 @@ def test_channels_and_validity_equal_the_whole_image_tests(monkeypatch, strip_px
     assert np.array_equal(zvalid, want_zvalid) and np.array_equal(valid, want_valid)
     want_z = _where_f32(want_valid, np.ascontiguousarray(zz), np.nan)
     assert np.array_equal(z.view(np.uint32), want_z.view(np.uint32))
+
+
+def _noise_of_definition(plane, focal, noise, z_std_m=0.0):
+    """_noise_of as first written: one-element arrays through effective_sigma_m."""
+    from perception.normals import effective_sigma_m
+    c = np.asarray(plane.centroid_m)
+    zc = max(float(c[2]), 0.1)
+    ray = c / max(np.linalg.norm(c), 1e-9)
+    theta = float(np.arccos(np.clip(abs(ray @ plane.normal), 0.0, 1.0)))
+    if z_std_m > 0.0:
+        half = np.sqrt(3.0) * z_std_m
+        zs = np.maximum(zc + half * np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)]), 0.1)
+        wts = np.array([5.0, 8.0, 5.0]) / 18.0
+    else:
+        zs, wts = np.array([zc]), np.array([1.0])
+    ax = effective_sigma_m(zs, focal, noise, theta) * np.cos(theta)
+    lat = float(noise.sigma_lateral_px(theta)) * zs / focal * np.sin(theta)
+    return float(np.sqrt(np.sum(wts * (ax ** 2 + lat ** 2))))
+
+
+def test_noise_of_point_equals_the_array_definition():
+    from dataclasses import replace
+    from perception.features import Plane
+    from perception.sensor import KINECT_V1_NOISE
+    rng = np.random.default_rng(8)
+    noises = [KINECT_V1_NOISE] + [
+        replace(KINECT_V1_NOISE, a_m=KINECT_V1_NOISE.a_m * k, b_per_m=KINECT_V1_NOISE.b_per_m * k,
+                c_m=KINECT_V1_NOISE.c_m * k, lateral_px=KINECT_V1_NOISE.lateral_px * k)
+        for k in rng.uniform(0.35, 4.0, 6)]
+    for i in range(20000):
+        c = rng.normal(0.0, 0.5, 3)
+        c[2] = abs(c[2]) * rng.uniform(0.1, 5.0) if i % 40 else rng.uniform(0.0, 0.15)
+        nv = rng.normal(size=3)
+        nv /= np.linalg.norm(nv)
+        if i % 97 == 0:
+            nv = c / np.linalg.norm(c)             # head-on: incidence 0
+        pl = Plane(normal=nv, offset_m=float(-nv @ c), centroid_m=c, rms_m=1e-3, n_points=100)
+        noise, focal = noises[i % len(noises)], (525.0, 580, 300.5)[i % 3]
+        zstd = 0.0 if i % 5 else 0.05
+        got = sm._noise_of_uncached(pl, focal, noise, zstd)
+        assert got == _noise_of_definition(pl, focal, noise, zstd), (i, c, nv)
