@@ -1458,8 +1458,8 @@ def _noise_of(plane: Plane, focal, noise, z_std_m: float = 0.0) -> float:
 
 
 def _noise_of_uncached(plane: Plane, focal, noise, z_std_m: float = 0.0) -> float:
-    if z_std_m <= 0.0 and type(noise) is SensorNoise:
-        return _noise_of_point(plane, float(focal), noise)
+    if type(noise) is SensorNoise:
+        return _noise_of_point(plane, float(focal), noise, float(z_std_m))
     c = np.asarray(plane.centroid_m)
     zc = max(float(c[2]), 0.1)
     ray = c / max(np.linalg.norm(c), 1e-9)
@@ -1480,16 +1480,18 @@ def _noise_of_uncached(plane: Plane, focal, noise, z_std_m: float = 0.0) -> floa
 _TH_MAX = float(np.deg2rad(85.0))
 
 
-def _noise_of_point(plane: Plane, focal: float, noise: SensorNoise) -> float:
-    """:func:`_noise_of_uncached` without a depth spread, for a :class:`SensorNoise` itself.
+def _noise_of_point(plane: Plane, focal: float, noise: SensorNoise,
+                    z_std_m: float = 0.0) -> float:
+    """:func:`_noise_of_uncached` for a :class:`SensorNoise` itself, on Python floats.
 
     The same value, bit for bit: the same IEEE operations in the same order on Python
     floats (``SensorNoise.sigma_z``, ``sigma_lateral_px``, ``quantisation_step_m`` and
-    :func:`effective_sigma_m` written out for one depth; an array's ``x ** 2`` is numpy's
+    :func:`effective_sigma_m` written out per depth; an array's ``x ** 2`` is numpy's
     product ``x * x``, a numpy scalar's is its scalar power, kept as such; square roots
-    are correctly rounded either way), and numpy's own ``arccos``, ``cos`` and ``sin`` on
-    the same scalars, without the one-element arrays' and the wrappers' overhead (~45 us
-    a call, 20-40 calls a scan).
+    are correctly rounded either way; the three quadrature terms summed left to right,
+    as ``np.sum`` adds three), and numpy's own ``arccos``, ``cos`` and ``sin`` on the
+    same scalars, without the small arrays' and the wrappers' overhead (~45-80 us a
+    call, 20-40 calls a scan).
     """
     c = np.asarray(plane.centroid_m)
     zc = max(float(c[2]), 0.1)
@@ -1499,20 +1501,31 @@ def _noise_of_point(plane: Plane, focal: float, noise: SensorNoise) -> float:
     # np.clip(x, 0, 1) of a non-negative x (NaN stays NaN)
     cosr = 1.0 if cosr > 1.0 else cosr
     theta = float(np.arccos(cosr))
-    # effective_sigma_m(zc, focal, noise, theta) (sigma_z and quantisation_step_m)
-    z = max(zc, 1e-3)
+    if z_std_m > 0.0:
+        half = np.sqrt(3.0) * z_std_m
+        k = float(np.sqrt(0.6))
+        zs = [max(zc + half * -k, 0.1), max(zc + half * 0.0, 0.1), max(zc + half * k, 0.1)]
+        wts = [5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0]
+    else:
+        zs, wts = [zc], [1.0]
+    # sigma_z's incidence clip (np.clip to [0, 85 deg]) and its numpy-scalar squares
     th = min(theta, _TH_MAX) if theta > 0.0 else 0.0
-    d = z - noise.z0_m
     w = np.pi / 2 - th
-    # (sigma_z's incidence is a numpy scalar there: its squares are numpy's scalar powers)
     th2, w2 = np.float64(th) ** 2, np.float64(w) ** 2
-    sz = noise.a_m + noise.b_per_m * (d * d) + (noise.c_m / np.sqrt(z)) * th2 / w2
-    q = zc * zc * noise.disparity_step_px / (focal * noise.baseline_m)
-    eff = float(np.sqrt(sz * sz + q * q / 12.0))
-    ax = eff * float(np.cos(theta))
+    cos_t, sin_t = float(np.cos(theta)), float(np.sin(theta))
     lat_px = noise.lateral_px + noise.lateral_angle_px * th / (np.pi / 2 - th)
-    lat = lat_px * zc / focal * float(np.sin(theta))
-    return float(np.sqrt(1.0 * (ax * ax + lat * lat)))
+    total = None
+    for zi, wi in zip(zs, wts):
+        # effective_sigma_m(zi, focal, noise, theta): sigma_z and quantisation_step_m
+        z = max(zi, 1e-3)
+        d = z - noise.z0_m
+        sz = noise.a_m + noise.b_per_m * (d * d) + (noise.c_m / np.sqrt(z)) * th2 / w2
+        q = zi * zi * noise.disparity_step_px / (focal * noise.baseline_m)
+        ax = float(np.sqrt(sz * sz + q * q / 12.0)) * cos_t
+        lat = lat_px * zi / focal * sin_t
+        term = wi * (ax * ax + lat * lat)
+        total = term if total is None else total + term
+    return float(np.sqrt(total))
 
 
 def _zstd(n, s1, s2) -> float:

@@ -61,7 +61,7 @@ def _noise_of_definition(plane, focal, noise, z_std_m=0.0):
     return float(np.sqrt(np.sum(wts * (ax ** 2 + lat ** 2))))
 
 
-def test_noise_of_point_equals_the_array_definition():
+def test_noise_of_on_floats_equals_the_array_definition():
     from dataclasses import replace
     from perception.features import Plane
     from perception.sensor import KINECT_V1_NOISE
@@ -79,6 +79,6 @@ def test_noise_of_point_equals_the_array_definition():
             nv = c / np.linalg.norm(c)             # head-on: incidence 0
         pl = Plane(normal=nv, offset_m=float(-nv @ c), centroid_m=c, rms_m=1e-3, n_points=100)
         noise, focal = noises[i % len(noises)], (525.0, 580, 300.5)[i % 3]
-        zstd = 0.0 if i % 5 else 0.05
+        zstd = (0.0, 0.0, 0.01, 0.3, 1e-6, 2.0)[i % 6]
         got = sm._noise_of_uncached(pl, focal, noise, zstd)
         assert got == _noise_of_definition(pl, focal, noise, zstd), (i, c, nv)
