@@ -356,16 +356,25 @@ def _lut_grid() -> np.ndarray:
     return _GRID[0]
 
 
-def _centers(x: np.ndarray, labels: np.ndarray, k: int) -> np.ndarray:
-    """Unit mean of each cluster (as in :func:`_spread`, without the spread)."""
-    sums = np.stack([np.bincount(labels, x[:, i], minlength=k) for i in range(3)], 1)
+def _centers(x: np.ndarray, labels: np.ndarray, k: int, cols: tuple | None = None) -> np.ndarray:
+    """Unit mean of each cluster (as in :func:`_spread`, without the spread).
+
+    ``cols``: the columns of ``x`` as contiguous arrays, when the caller has them (the
+    same weights without bincount's copy of each strided column).
+    """
+    cols = cols if cols is not None else tuple(x[:, i] for i in range(3))
+    sums = np.stack([np.bincount(labels, c, minlength=k) for c in cols], 1)
     return sums / np.maximum(np.linalg.norm(sums, axis=1), 1e-12)[:, None]
 
 
-def _spread(x: np.ndarray, labels: np.ndarray, k: int):
-    """Unit mean, RMS angle (deg) and size of each cluster (vectorised with bincount)."""
+def _spread(x: np.ndarray, labels: np.ndarray, k: int, cols: tuple | None = None):
+    """Unit mean, RMS angle (deg) and size of each cluster (vectorised with bincount).
+
+    ``cols`` as in :func:`_centers`.
+    """
     counts = np.bincount(labels, minlength=k)
-    sums = np.stack([np.bincount(labels, x[:, i], minlength=k) for i in range(3)], 1)
+    cols = cols if cols is not None else tuple(x[:, i] for i in range(3))
+    sums = np.stack([np.bincount(labels, c, minlength=k) for c in cols], 1)
     norm = np.linalg.norm(sums, axis=1)
     centers = sums / np.maximum(norm, 1e-12)[:, None]
     cosang = np.clip(np.einsum("ij,ij->i", x, centers.take(labels, axis=0)), -1.0, 1.0)
@@ -475,7 +484,7 @@ def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_
     k = 1
     xd = x.astype(np.float64)
     xcols = tuple(np.ascontiguousarray(xd[:, i]) for i in range(3))
-    centers, spread, counts = _spread(xd, lab, k)
+    centers, spread, counts = _spread(xd, lab, k, xcols)
     min_count = max(10, int(min_fraction * len(x)))
     while k < max_k:
         cand = np.where((spread > bound) & (counts >= 2 * min_count))[0]
@@ -491,14 +500,14 @@ def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_
         k += 1
         # A few global Lloyd steps on the unit sphere keep the partition consistent.
         for _ in range(2):
-            lab = _argmax_dot(xcols, _centers(xd, lab, k))
-        centers, spread, counts = _spread(xd, lab, k)
+            lab = _argmax_dot(xcols, _centers(xd, lab, k, xcols))
+        centers, spread, counts = _spread(xd, lab, k, xcols)
         keep = counts > 0
         if not keep.all():
             remap = np.cumsum(keep) - 1
             lab = remap[lab].astype(np.int32)
             k = int(keep.sum())
-            centers, spread, counts = _spread(xd, lab, k)
+            centers, spread, counts = _spread(xd, lab, k, xcols)
     # Merge clusters whose centres are closer than ``merge`` degrees (largest first).
     order = np.argsort(-counts)
     groups: list[list[int]] = []
@@ -517,7 +526,7 @@ def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_
         remap[g] = gi
     lab = remap[lab]
     k = len(groups)
-    centers, spread, _ = _spread(xd, lab, k)
+    centers, spread, _ = _spread(xd, lab, k, xcols)
     # Label every pixel with a normal by its nearest centre.
     # on the image (not the flat list): the table lookup is one remap of the image's shape
     labels_full, b8 = _nearest_center_bytes(n, centers, channels)
