@@ -93,10 +93,19 @@ def estimate_normal_noise_deg(normals: np.ndarray, mask: np.ndarray | None = Non
     float
         sigma in degrees (1.0 when there are too few pixels).
     """
+    # pixels (2 i, 2 j) and (2 i, 2 j + step_px): for an even step both are columns of the
+    # every-other-pixel subsample, step_px / 2 apart (one strided copy per image, then
+    # contiguous rows; the same pairs)
+    even = step_px % 2 == 0 and step_px > 0
+    hs = step_px // 2
     if channels is not None:
         # the same dot products on the contiguous channels (x*x' + y*y' + z*z')
-        ca = [np.asarray(c)[:, :-step_px:2][::2] for c in channels]
-        cb = [np.asarray(c)[:, step_px::2][::2] for c in channels]
+        if even:
+            sub = [np.ascontiguousarray(np.asarray(c)[::2, ::2]) for c in channels]
+            ca, cb = [c[:, :-hs] for c in sub], [c[:, hs:] for c in sub]
+        else:
+            ca = [np.asarray(c)[:, :-step_px:2][::2] for c in channels]
+            cb = [np.asarray(c)[:, step_px::2][::2] for c in channels]
         d = ca[0] * cb[0]
         d += ca[1] * cb[1]
         d += ca[2] * cb[2]
@@ -107,7 +116,11 @@ def estimate_normal_noise_deg(normals: np.ndarray, mask: np.ndarray | None = Non
     ok = np.isfinite(d)
     if mask is not None:
         m = np.asarray(mask, bool)
-        ok &= m[:, :-step_px:2][::2] & m[:, step_px::2][::2]
+        if even:
+            ms = np.ascontiguousarray(m[::2, ::2])
+            ok &= ms[:, :-hs] & ms[:, hs:]
+        else:
+            ok &= m[:, :-step_px:2][::2] & m[:, step_px::2][::2]
     d = d[ok]
     if len(d) < 50:
         return 1.0
@@ -290,22 +303,34 @@ def _argmax_dot(cols: tuple, centers: np.ndarray) -> np.ndarray:
     lab = np.zeros(n, np.int32)
     if len(c) == 0:
         return lab
-    best = x * c[0, 0]
-    best += y * c[0, 1]
-    best += z * c[0, 2]
-    d = np.empty_like(best)
-    better = np.empty(n, bool)
-    tmp = np.empty_like(best)
-    for j in range(1, len(c)):
-        np.multiply(x, c[j, 0], out=d)
-        np.multiply(y, c[j, 1], out=tmp)
-        d += tmp
-        np.multiply(z, c[j, 2], out=tmp)
-        d += tmp
-        np.greater(d, best, out=better)
-        lab[better] = j
-        np.maximum(best, d, out=best)
+    # in chunks of _ARGMAX_CHUNK vectors: the chunk's running best, products and mask stay
+    # in the L2 cache over the K centres (each vector's arithmetic is its own)
+    step = min(n, _ARGMAX_CHUNK)
+    best_b, d_b, tmp_b = np.empty((3, step), np.result_type(x, c))
+    better_b = np.empty(step, bool)
+    for a in range(0, n, step):
+        e = min(a + step, n)
+        xa, ya, za, la = x[a:e], y[a:e], z[a:e], lab[a:e]
+        best, d, tmp, better = best_b[:e - a], d_b[:e - a], tmp_b[:e - a], better_b[:e - a]
+        np.multiply(xa, c[0, 0], out=best)
+        np.multiply(ya, c[0, 1], out=tmp)
+        best += tmp
+        np.multiply(za, c[0, 2], out=tmp)
+        best += tmp
+        for j in range(1, len(c)):
+            np.multiply(xa, c[j, 0], out=d)
+            np.multiply(ya, c[j, 1], out=tmp)
+            d += tmp
+            np.multiply(za, c[j, 2], out=tmp)
+            d += tmp
+            np.greater(d, best, out=better)
+            np.putmask(la, better, j)          # la[better] = j, without the index pass
+            np.maximum(best, d, out=best)
     return lab
+
+
+#: Vectors per chunk of :func:`_argmax_dot` (its float64 buffers, 384 kB, stay in L2).
+_ARGMAX_CHUNK = 1 << 14
 
 
 _GRID: list = []
@@ -331,16 +356,25 @@ def _lut_grid() -> np.ndarray:
     return _GRID[0]
 
 
-def _centers(x: np.ndarray, labels: np.ndarray, k: int) -> np.ndarray:
-    """Unit mean of each cluster (as in :func:`_spread`, without the spread)."""
-    sums = np.stack([np.bincount(labels, x[:, i], minlength=k) for i in range(3)], 1)
+def _centers(x: np.ndarray, labels: np.ndarray, k: int, cols: tuple | None = None) -> np.ndarray:
+    """Unit mean of each cluster (as in :func:`_spread`, without the spread).
+
+    ``cols``: the columns of ``x`` as contiguous arrays, when the caller has them (the
+    same weights without bincount's copy of each strided column).
+    """
+    cols = cols if cols is not None else tuple(x[:, i] for i in range(3))
+    sums = np.stack([np.bincount(labels, c, minlength=k) for c in cols], 1)
     return sums / np.maximum(np.linalg.norm(sums, axis=1), 1e-12)[:, None]
 
 
-def _spread(x: np.ndarray, labels: np.ndarray, k: int):
-    """Unit mean, RMS angle (deg) and size of each cluster (vectorised with bincount)."""
+def _spread(x: np.ndarray, labels: np.ndarray, k: int, cols: tuple | None = None):
+    """Unit mean, RMS angle (deg) and size of each cluster (vectorised with bincount).
+
+    ``cols`` as in :func:`_centers`.
+    """
     counts = np.bincount(labels, minlength=k)
-    sums = np.stack([np.bincount(labels, x[:, i], minlength=k) for i in range(3)], 1)
+    cols = cols if cols is not None else tuple(x[:, i] for i in range(3))
+    sums = np.stack([np.bincount(labels, c, minlength=k) for c in cols], 1)
     norm = np.linalg.norm(sums, axis=1)
     centers = sums / np.maximum(norm, 1e-12)[:, None]
     cosang = np.clip(np.einsum("ij,ij->i", x, centers.take(labels, axis=0)), -1.0, 1.0)
@@ -397,8 +431,10 @@ def cluster_normals(normals: np.ndarray, mask: np.ndarray | None = None, *,
 
 def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_factor=2.5,
                      min_bound_deg=3.0, merge_deg=None, max_k=16, min_fraction=0.0015,
-                     max_samples=8000, seed=0, channels=None):
+                     max_samples=8000, seed=0, channels=None, have=None):
     """:func:`cluster_normals` and its labels as bytes (-1 is 255) when the table made them.
+
+    ``have``: ``np.isfinite(channels[0])`` (H, W) when the caller has it (with ``channels``).
 
     Returns
     -------
@@ -418,7 +454,8 @@ def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_
         channels = None                  # the flipped normals are not those channels
     flat = n.reshape(-1, 3)
     if channels is not None:
-        have = np.isfinite(np.asarray(channels[0])).reshape(-1)
+        have = (np.isfinite(np.asarray(channels[0])) if have is None else
+                np.asarray(have, bool)).reshape(-1)
     else:
         have = np.isfinite(np.ascontiguousarray(cv2.extractChannel(flat.reshape(-1, 1, 3), 0)))
         have = have.reshape(-1)
@@ -447,7 +484,7 @@ def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_
     k = 1
     xd = x.astype(np.float64)
     xcols = tuple(np.ascontiguousarray(xd[:, i]) for i in range(3))
-    centers, spread, counts = _spread(xd, lab, k)
+    centers, spread, counts = _spread(xd, lab, k, xcols)
     min_count = max(10, int(min_fraction * len(x)))
     while k < max_k:
         cand = np.where((spread > bound) & (counts >= 2 * min_count))[0]
@@ -463,14 +500,14 @@ def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_
         k += 1
         # A few global Lloyd steps on the unit sphere keep the partition consistent.
         for _ in range(2):
-            lab = _argmax_dot(xcols, _centers(xd, lab, k))
-        centers, spread, counts = _spread(xd, lab, k)
+            lab = _argmax_dot(xcols, _centers(xd, lab, k, xcols))
+        centers, spread, counts = _spread(xd, lab, k, xcols)
         keep = counts > 0
         if not keep.all():
             remap = np.cumsum(keep) - 1
             lab = remap[lab].astype(np.int32)
             k = int(keep.sum())
-            centers, spread, counts = _spread(xd, lab, k)
+            centers, spread, counts = _spread(xd, lab, k, xcols)
     # Merge clusters whose centres are closer than ``merge`` degrees (largest first).
     order = np.argsort(-counts)
     groups: list[list[int]] = []
@@ -489,7 +526,7 @@ def _cluster_normals(normals, mask=None, *, points=None, noise_deg=None, spread_
         remap[g] = gi
     lab = remap[lab]
     k = len(groups)
-    centers, spread, _ = _spread(xd, lab, k)
+    centers, spread, _ = _spread(xd, lab, k, xcols)
     # Label every pixel with a normal by its nearest centre.
     # on the image (not the flat list): the table lookup is one remap of the image's shape
     labels_full, b8 = _nearest_center_bytes(n, centers, channels)

@@ -278,11 +278,28 @@ def _label_index(labels: np.ndarray, k: int):
     by = np.argsort(run_lab, kind="stable")
     run0, run_len = run0[by], run_len[by]
     total = int(starts[-1])
-    # order[j] = run0[run] + (j - first j of the run): a repeat of the offsets plus a ramp
+    # order[j] = run0[run] + (j - first j of the run): a repeat of the offsets plus a ramp,
+    # written in pieces of whole runs of about _INDEX_CHUNK pixels (the piece stays in the
+    # L2 cache between the repeat and the addition; the same integers)
     out_start = np.cumsum(run_len) - run_len
-    order = np.repeat(run0 - out_start, run_len)
-    order += np.arange(total, dtype=np.int64)
+    offs = run0 - out_start
+    order = np.empty(total, np.int64)
+    ramp = np.arange(min(total, _INDEX_CHUNK) + int(run_len.max(initial=0)), dtype=np.int64)
+    cut = np.searchsorted(out_start, np.arange(0, total, _INDEX_CHUNK))
+    cut = np.append(cut, len(run0))
+    for i in range(len(cut) - 1):
+        ra, rb = int(cut[i]), int(cut[i + 1])
+        if ra >= rb:
+            continue
+        a = int(out_start[ra])
+        b = int(out_start[rb]) if rb < len(run0) else total
+        # order[j] = (offs[run] + a) + (j - a)
+        np.add(np.repeat(offs[ra:rb] + a, run_len[ra:rb]), ramp[:b - a], out=order[a:b])
     return order, starts
+
+
+#: Pixels per piece of :func:`_label_index`'s expansion (int64: 256 kB).
+_INDEX_CHUNK = 1 << 15
 
 
 def _kept_components(runs, z_flat: np.ndarray, ncc: int, face_px: float,
@@ -470,11 +487,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # per-channel isfinite, much cheaper than np.isfinite(cloud).all(axis=2) on the
     # interleaved cloud, with the same result) and for the normals and moments below
     # (cv2.mixChannels: the same bits as a transpose copy, in a third of its time).
-    xyz = tuple(_channels_of(cloud))
-    z = xyz[2]
-    zvalid = np.isfinite(z) & (z > 0)          # the normals' validity (depth only)
-    valid = zvalid & np.isfinite(xyz[0]) & np.isfinite(xyz[1])
-    z = _where_f32(valid, z, np.nan)
+    xyz, zvalid, valid, z = _channels_and_validity(cloud)
     maps: dict = {"depth": z}
     n_valid = int(np.count_nonzero(valid))
     min_px_global = 30
@@ -526,7 +539,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # the labels also as bytes (-1 is 255) when the cluster table and the mode filter made
     # them: the filter, the clean edges and the cuts below read them (the same decisions)
     clusters, lab8 = _cluster_normals(normals, learn, noise_deg=None,
-                                      max_k=p.max_clusters, seed=p.seed, channels=nchans)
+                                      max_k=p.max_clusters, seed=p.seed, channels=nchans,
+                                      have=nvalid)
     clab, clab8 = mode_filter_bytes(clusters.labels, len(clusters.centers), 5, mask=no_edge,
                                     labels_u8=lab8)
     maps["clusters"] = clab
@@ -644,6 +658,58 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     timings["total"] = round((clock() - t_all) * 1000.0, 3)
     return Segmentation(support=support_plane, objects=tuple(objects), shape=(h, w), maps=maps,
                         timings_ms=timings)
+
+
+def _channels_and_validity(cloud: np.ndarray):
+    """The contiguous channels of an organized cloud and its validity, in row strips.
+
+    The same arrays as ``xyz = _channels_of(cloud)``, ``zvalid = isfinite(z) & (z > 0)``
+    (the normals' validity, depth only), ``valid = zvalid & isfinite(x) & isfinite(y)``
+    and the depth with NaN where not ``valid``, every one a per-pixel function of
+    the pixel's point: each strip of about :data:`_PROLOGUE_STRIP_PX` pixels is split
+    and tested while its channels are in the L2 cache.
+
+    Parameters
+    ----------
+    cloud : ndarray (H, W, 3) float32
+
+    Returns
+    -------
+    xyz : tuple of 3 ndarray (H, W) float32
+        Views of one (3, H, W) block.
+    zvalid, valid : ndarray (H, W) bool
+    z : ndarray (H, W) float32
+        The depth channel, NaN where not ``valid`` (a new array).
+    """
+    h, w = cloud.shape[:2]
+    out = np.empty((3, h, w), np.float32)
+    zvalid = np.empty((h, w), bool)
+    valid = np.empty((h, w), bool)
+    zn = np.empty((h, w), np.float32)
+    if h and w:
+        src = np.ascontiguousarray(cloud)
+        rows = max(1, _PROLOGUE_STRIP_PX // w)
+        tmp = np.empty((min(rows, h), w), bool)
+        for a in range(0, h, rows):
+            b = min(a + rows, h)
+            x, y, zz = out[0, a:b], out[1, a:b], out[2, a:b]
+            cv2.mixChannels([src[a:b]], [x, y, zz], [0, 0, 1, 1, 2, 2])
+            zv, v, t = zvalid[a:b], valid[a:b], tmp[:b - a]
+            np.isfinite(zz, out=zv)
+            np.greater(zz, 0, out=t)
+            zv &= t
+            np.isfinite(x, out=t)
+            np.logical_and(zv, t, out=v)
+            np.isfinite(y, out=t)
+            v &= t
+            zs = zn[a:b]
+            zs.fill(np.nan)
+            cv2.copyTo(zz, v.view(np.uint8), zs)
+    return (out[0], out[1], out[2]), zvalid, valid, zn
+
+
+#: Pixels per row strip of :func:`_channels_and_validity`.
+_PROLOGUE_STRIP_PX = 32768
 
 
 def _channels_of(cloud: np.ndarray) -> np.ndarray:
@@ -1392,6 +1458,8 @@ def _noise_of(plane: Plane, focal, noise, z_std_m: float = 0.0) -> float:
 
 
 def _noise_of_uncached(plane: Plane, focal, noise, z_std_m: float = 0.0) -> float:
+    if type(noise) is SensorNoise:
+        return _noise_of_point(plane, float(focal), noise, float(z_std_m))
     c = np.asarray(plane.centroid_m)
     zc = max(float(c[2]), 0.1)
     ray = c / max(np.linalg.norm(c), 1e-9)
@@ -1406,6 +1474,58 @@ def _noise_of_uncached(plane: Plane, focal, noise, z_std_m: float = 0.0) -> floa
     ax = effective_sigma_m(zs, focal, noise, theta) * np.cos(theta)
     lat = float(noise.sigma_lateral_px(theta)) * zs / focal * np.sin(theta)
     return float(np.sqrt(np.sum(wts * (ax ** 2 + lat ** 2))))
+
+
+#: ``np.deg2rad(85.0)``: :class:`SensorNoise`'s incidence clip.
+_TH_MAX = float(np.deg2rad(85.0))
+
+
+def _noise_of_point(plane: Plane, focal: float, noise: SensorNoise,
+                    z_std_m: float = 0.0) -> float:
+    """:func:`_noise_of_uncached` for a :class:`SensorNoise` itself, on Python floats.
+
+    The same value, bit for bit: the same IEEE operations in the same order on Python
+    floats (``SensorNoise.sigma_z``, ``sigma_lateral_px``, ``quantisation_step_m`` and
+    :func:`effective_sigma_m` written out per depth; an array's ``x ** 2`` is numpy's
+    product ``x * x``, a numpy scalar's is its scalar power, kept as such; square roots
+    are correctly rounded either way; the three quadrature terms summed left to right,
+    as ``np.sum`` adds three), and numpy's own ``arccos``, ``cos`` and ``sin`` on the
+    same scalars, without the small arrays' and the wrappers' overhead (~45-80 us a
+    call, 20-40 calls a scan).
+    """
+    c = np.asarray(plane.centroid_m)
+    zc = max(float(c[2]), 0.1)
+    nrm = c.dot(c)                               # np.linalg.norm's sum for a 1-D array
+    ray = c / max(np.sqrt(nrm), 1e-9)
+    cosr = abs(ray @ plane.normal)
+    # np.clip(x, 0, 1) of a non-negative x (NaN stays NaN)
+    cosr = 1.0 if cosr > 1.0 else cosr
+    theta = float(np.arccos(cosr))
+    if z_std_m > 0.0:
+        half = np.sqrt(3.0) * z_std_m
+        k = float(np.sqrt(0.6))
+        zs = [max(zc + half * -k, 0.1), max(zc + half * 0.0, 0.1), max(zc + half * k, 0.1)]
+        wts = [5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0]
+    else:
+        zs, wts = [zc], [1.0]
+    # sigma_z's incidence clip (np.clip to [0, 85 deg]) and its numpy-scalar squares
+    th = min(theta, _TH_MAX) if theta > 0.0 else 0.0
+    w = np.pi / 2 - th
+    th2, w2 = np.float64(th) ** 2, np.float64(w) ** 2
+    cos_t, sin_t = float(np.cos(theta)), float(np.sin(theta))
+    lat_px = noise.lateral_px + noise.lateral_angle_px * th / (np.pi / 2 - th)
+    total = None
+    for zi, wi in zip(zs, wts):
+        # effective_sigma_m(zi, focal, noise, theta): sigma_z and quantisation_step_m
+        z = max(zi, 1e-3)
+        d = z - noise.z0_m
+        sz = noise.a_m + noise.b_per_m * (d * d) + (noise.c_m / np.sqrt(z)) * th2 / w2
+        q = zi * zi * noise.disparity_step_px / (focal * noise.baseline_m)
+        ax = float(np.sqrt(sz * sz + q * q / 12.0)) * cos_t
+        lat = lat_px * zi / focal * sin_t
+        term = wi * (ax * ax + lat * lat)
+        total = term if total is None else total + term
+    return float(np.sqrt(total))
 
 
 def _zstd(n, s1, s2) -> float:
