@@ -317,6 +317,59 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
     return p[idx], idx
 
 
+class _CleanCloud(NamedTuple):
+    """A validated cloud (:func:`_clean_scan`)."""
+    points: np.ndarray
+    """(M, 3) float64 finite points, metres (the input itself when it is finite float64)."""
+    keep: np.ndarray
+    """(M,) int indices of those points in the input."""
+    p_min: np.ndarray | None
+    """(3,) column minima of ``points``, metres, or None (not computed)."""
+    p_max: np.ndarray | None
+    """(3,) column maxima of ``points``, metres, or None."""
+    sample: np.ndarray | None
+    """Every ``max(1, M // 10_000)``-th row of ``points`` (a copy), or None."""
+
+
+def _clean_scan(points_m, chunk: int = 1 << 14) -> _CleanCloud:
+    """:func:`clean_points` with the column minima and maxima of the points and a strided
+    sample of their rows, in one pass over the input.
+
+    A finite float cloud of shape (N, 3) or (H, W, 3) is converted to float64 (when it is
+    not float64 already) ``chunk`` rows at a time, and each chunk's column minima and
+    maxima and its rows of the sample are taken while it is in cache.  It is finite
+    when those extrema are (``min`` and ``max`` propagate NaN, and an infinity is an
+    extremum); the minima, maxima and rows are those of the whole cloud to the last
+    bit.  Any other input (not float, or not finite) goes through :func:`clean_points`,
+    with ``p_min``, ``p_max`` and ``sample`` None.
+    """
+    a = np.asarray(points_m)
+    if a.ndim == 3 and a.shape[-1] == 3:
+        a = a.reshape(-1, 3)
+    if a.ndim != 2 or a.shape[1] != 3 or a.dtype.kind != "f" or len(a) == 0:
+        p, keep = clean_points(points_m)
+        return _CleanCloud(p, keep, None, None, None)
+    n = len(a)
+    p = a if a.dtype == np.float64 else np.empty((n, 3))
+    step = max(1, n // 10_000)
+    sample = np.empty((len(range(0, n, step)), 3))
+    mins, maxs = np.empty((3, -(-n // chunk))), np.empty((3, -(-n // chunk)))
+    for i, c0 in enumerate(range(0, n, chunk)):
+        pc = p[c0:c0 + chunk]
+        if p is not a:
+            pc[...] = a[c0:c0 + chunk]
+        for j in range(3):
+            col = pc[:, j]
+            mins[j, i], maxs[j, i] = col.min(), col.max()
+        s0 = -(-c0 // step) * step  # the first sampled row of the chunk
+        sample[s0 // step:(s0 // step) + len(range(s0, c0 + len(pc), step))] = pc[s0 - c0::step]
+    if not (np.isfinite(mins).all() and np.isfinite(maxs).all()):
+        p, keep = clean_points(points_m)
+        return _CleanCloud(p, keep, None, None, None)
+    return _CleanCloud(p, np.arange(n), np.array([mins[j].min() for j in range(3)]),
+                       np.array([maxs[j].max() for j in range(3)]), sample)
+
+
 def canonical_order(points_m: np.ndarray) -> np.ndarray | None:
     """The permutation that sorts points lexicographically by x, then y, then z.
 
@@ -787,34 +840,84 @@ def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, 
 
 def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
     """Smallest eigenvalue and its unit eigenvector of many symmetric 3x3 matrices (closed form)."""
-    m = (cxx + cyy + czz) / 3.0
+    # The operations of the expressions in the comments, in their order (the same values
+    # to the last bit), most of them in place: a few buffers instead of ~60 temporaries.
+    m = cxx + cyy  # m = (cxx + cyy + czz) / 3
+    m += czz
+    m /= 3.0
     a, b, c = cxx - m, cyy - m, czz - m
-    q = (a * b * c + 2 * cxy * cyz * cxz - a * cyz ** 2 - b * cxz ** 2 - c * cxy ** 2) / 2.0
-    p = (a * a + b * b + c * c + 2 * (cxy ** 2 + cxz ** 2 + cyz ** 2)) / 6.0
-    sp = np.sqrt(np.maximum(p, 0.0))
+    sxy, sxz, syz = cxy * cxy, cxz * cxz, cyz * cyz  # (x ** 2 is x * x)
+    pxy_yz, pxz_xy, pxz_yz = cxy * cyz, cxz * cxy, cxz * cyz
+    # q = (a b c + 2 cxy cyz cxz - a cyz^2 - b cxz^2 - c cxy^2) / 2
+    q = a * b
+    q *= c
+    t = 2 * cxy
+    t *= cyz
+    t *= cxz
+    q += t
+    q -= np.multiply(a, syz, out=t)
+    q -= np.multiply(b, sxz, out=t)
+    q -= np.multiply(c, sxy, out=t)
+    q /= 2.0
+    # p = (a a + b b + c c + 2 (cxy^2 + cxz^2 + cyz^2)) / 6
+    p = a * a
+    p += np.multiply(b, b, out=t)
+    p += np.multiply(c, c, out=t)
+    np.add(sxy, sxz, out=t)
+    t += syz
+    t *= 2
+    p += t
+    p /= 6.0
+    sp = np.sqrt(np.maximum(p, 0.0, out=p), out=p)
+    # r = clip(where(sp > 0, q / max(sp, 1e-300)^3, 0), -1, 1)
+    np.power(np.maximum(sp, 1e-300, out=t), 3, out=t)
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.clip(np.where(sp > 0, q / np.maximum(sp, 1e-300) ** 3, 0.0), -1.0, 1.0)
-    phi = np.arccos(r) / 3.0
-    lam = m + 2 * sp * np.cos(phi + 2 * np.pi / 3)  # the smallest of the three
+        r = np.divide(q, t, out=q)
+    r[~(sp > 0)] = 0.0
+    np.clip(r, -1.0, 1.0, out=r)
+    # lam = m + 2 sp cos(arccos(r) / 3 + 2 pi / 3), the smallest of the three
+    lam = np.arccos(r, out=r)
+    lam /= 3.0
+    lam += 2 * np.pi / 3
+    np.cos(lam, out=lam)
+    lam *= np.multiply(2, sp, out=t)
+    lam += m
     # rows of (C - lam I); the eigenvector is the longest of their pairwise cross products
     # (component by component: no (V, 3, 3) stacks)
-    a0, b1, c2 = cxx - lam, cyy - lam, czz - lam
+    a0, b1, c2 = np.subtract(cxx, lam, out=a), np.subtract(cyy, lam, out=b), np.subtract(czz, lam, out=c)
     # r0 = (a0, cxy, cxz), r1 = (cxy, b1, cyz), r2 = (cxz, cyz, c2)
-    x01, y01, z01 = cxy * cyz - cxz * b1, cxz * cxy - a0 * cyz, a0 * b1 - cxy * cxy
-    x02, y02, z02 = cxy * c2 - cxz * cyz, cxz * cxz - a0 * c2, a0 * cyz - cxy * cxz
-    x12, y12, z12 = b1 * c2 - cyz * cyz, cyz * cxz - cxy * c2, cxy * cyz - b1 * cxz
-    n01 = x01 * x01 + y01 * y01 + z01 * z01
-    n02 = x02 * x02 + y02 * y02 + z02 * z02
-    n12 = x12 * x12 + y12 * y12 + z12 * z12
+    x01 = pxy_yz - cxz * b1           # cxy cyz - cxz b1
+    y01 = pxz_xy - a0 * cyz           # cxz cxy - a0 cyz
+    z01 = a0 * b1
+    z01 -= sxy                        # a0 b1 - cxy cxy
+    x02 = cxy * c2
+    x02 -= pxz_yz                     # cxy c2 - cxz cyz
+    y02 = sxz - a0 * c2               # cxz cxz - a0 c2
+    z02 = a0 * cyz
+    z02 -= pxz_xy                     # a0 cyz - cxy cxz
+    x12 = b1 * c2
+    x12 -= syz                        # b1 c2 - cyz cyz
+    y12 = pxz_yz - cxy * c2           # cyz cxz - cxy c2
+    z12 = pxy_yz - b1 * cxz           # cxy cyz - b1 cxz
+
+    def sq3(x, y, z, out):  # x x + y y + z z
+        np.multiply(x, x, out=out)
+        out += np.multiply(y, y, out=t)
+        out += np.multiply(z, z, out=t)
+        return out
+    n01 = sq3(x01, y01, z01, sxy)
+    n02 = sq3(x02, y02, z02, sxz)
+    n12 = sq3(x12, y12, z12, syz)
     use02 = n02 > n01  # argmax over (01, 02, 12), the first on ties
-    bx, by, bz, bn = (np.where(use02, x02, x01), np.where(use02, y02, y01),
-                      np.where(use02, z02, z01), np.where(use02, n02, n01))
-    use12 = n12 > bn
+    for best, other in ((x01, x02), (y01, y02), (z01, z02), (n01, n02)):
+        np.copyto(best, other, where=use02)  # best = where(use02, other, best)
+    use12 = n12 > n01
     v = np.empty((len(lam), 3))
-    v[:, 0] = np.where(use12, x12, bx)
-    v[:, 1] = np.where(use12, y12, by)
-    v[:, 2] = np.where(use12, z12, bz)
-    ln = np.sqrt(np.where(use12, n12, bn))
+    v[:, 0] = np.where(use12, x12, x01)
+    v[:, 1] = np.where(use12, y12, y01)
+    v[:, 2] = np.where(use12, z12, z01)
+    np.copyto(n01, n12, where=use12)
+    ln = np.sqrt(n01, out=n01)
     bad = ln < 1e-300
     v /= np.where(bad, 1.0, ln)[:, None]
     if bad.any():  # isotropic or degenerate neighbourhoods: fall back to eigh
@@ -826,7 +929,7 @@ def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
         r2 = np.stack([cxz[i], cyz[i], c2[i]], axis=1)
         cov = np.stack([r0 + li * [1, 0, 0], r1 + li * [0, 1, 0], r2 + li * [0, 0, 1]], axis=1)
         v[i] = np.linalg.eigh(cov)[1][:, :, 0]
-    return np.maximum(lam, 0.0), v
+    return np.maximum(lam, 0.0, out=lam), v
 
 
 def _neighbourhood_pca(p: np.ndarray, nb: np.ndarray, centre: np.ndarray, w: np.ndarray | None = None):
@@ -1237,7 +1340,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     prm = params or RansacParams()
     if seed is not None:
         prm = replace(prm, seed=int(seed))
-    pts_all, keep = clean_points(points_m)
+    cc = _clean_scan(points_m)
+    pts_all, keep, bounds, chk = cc.points, cc.keep, (cc.p_min, cc.p_max), cc.sample
     n_in = int(np.asarray(points_m).reshape(-1, 3).shape[0]) if np.asarray(points_m).size else 0
 
     def unlabelled():  # labels -1 and NaN normals of every input point (built when needed)
@@ -1249,7 +1353,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             raise ParameterError(f"normals: expected {n_in} normals, got {nn.shape[0]}")
         nrm_all = nn[keep]
         good = np.all(np.isfinite(nrm_all), axis=1) & (np.linalg.norm(nrm_all, axis=1) > 0.5)
-        pts_all, keep, nrm_all = pts_all[good], keep[good], nrm_all[good]
+        if not good.all():  # fewer points: their bounds and sample again
+            pts_all, keep, nrm_all = pts_all[good], keep[good], nrm_all[good]
+            bounds, chk = (None, None), None
         nrm_all = nrm_all / np.linalg.norm(nrm_all, axis=1, keepdims=True)
         flip = np.einsum("ij,ij->i", nrm_all, pts_all) > 0
         nrm_all[flip] *= -1
@@ -1258,7 +1364,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         return Detection((), *unlabelled(), prm, 0, timings)
     # All points duplicated or on one line: no surface can be fitted (checked on every
     # point of a stride that keeps at most about 10k).
-    chk = pts_all[::max(1, len(pts_all) // 10_000)]
+    if chk is None:
+        chk = pts_all[::max(1, len(pts_all) // 10_000)]
     cov = np.cov((chk - chk.mean(axis=0)).T)
     ev = np.linalg.eigvalsh(cov)
     if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
@@ -1286,7 +1393,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
         target = min(target, max(1000, int(len(pts_all) * shape_voxels / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
-        p_min, p_max = _cmin(pts_all), _cmax(pts_all)
+        p_min, p_max = bounds if bounds[0] is not None else (_cmin(pts_all), _cmax(pts_all))
         ext = np.maximum(p_max - p_min, 1e-6)
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
