@@ -624,9 +624,10 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
     lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
     v = len(uniq)
     centre = lo + 0.5 * voxel_m * dims
-    mom = _voxel_moments(p, inverse, counts, centre)
+    padded = np.zeros((v + 1, 10))  # a zero row, then the moments (for _block_sums)
+    mom = _voxel_moments(p, inverse, counts, centre, out=padded[1:])
     reduced = mom[:, 1:4] / counts[:, None] + centre
-    block = _block_sums(uniq, dims, mom, table=table)
+    block = _block_sums(uniq, dims, mom, table=table, padded=padded)
     lam, normals = np.empty(v), np.empty((v, 3))
     for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
         b = block[c0:c0 + _EIG_CHUNK]
@@ -684,7 +685,8 @@ def _sparse_kernel(name: str):
 
 
 def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origin_m: np.ndarray,
-                   chunk: int = 1 << 12, accumulate: bool = True) -> np.ndarray:
+                   chunk: int = 1 << 12, accumulate: bool = True,
+                   out: np.ndarray | None = None) -> np.ndarray:
     """Per voxel: the point count and the sums of ``r = p - origin_m`` and of ``xx, xy, xz,
     yy, yz, zz`` of ``r`` (V x 10; metres, m^2).
 
@@ -694,23 +696,29 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     to their voxels' rows by scipy's sparse kernel ``csc_matvecs`` (the chunk's
     point-to-voxel matrix, one 1 per column, times the values), which accumulates into
     the moments (one pass over the points instead of ten).  ``accumulate=False``, or a
-    scipy without that kernel: one ``np.bincount`` per column.
+    scipy without that kernel: one ``np.bincount`` per column.  ``out``: a zeroed
+    C-contiguous float64 (V, 10) array the moments are written into (and returned).
     """
     v = len(counts)
+    if out is not None and (out.shape != (v, 10) or out.dtype != np.float64 or not out.flags.c_contiguous):
+        raise ValueError("_voxel_moments: out must be a C-contiguous float64 (V, 10) array")
     if not accumulate or _sparse_kernel("csc_matvecs") is None:
         # centred coordinates (no precision lost in the moments), one contiguous column each
         r = [p[:, j] - origin_m[j] for j in range(3)]
-        mom = np.empty((v, 10))
+        mom = np.empty((v, 10)) if out is None else out
         mom[:, 0] = counts
         buf = np.empty(len(p))  # one buffer for the products
         for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
             w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
             mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
         return mom
-    mom = np.zeros((v, 10))
+    mom = np.zeros((v, 10)) if out is None else out
     vals = np.empty((chunk, 10))
     vals[:, 0] = 1.0
     inverse = np.ascontiguousarray(inverse, dtype=np.int64)
+    # _row_sums_by_group's kernel call, its column pointers and ones made once
+    csc_matvecs = _sparse_kernel("csc_matvecs")
+    ptr, ones, flat = np.arange(chunk + 1, dtype=np.int64), np.ones(chunk), mom.ravel()
     for c0 in range(0, len(p), chunk):
         pc = p[c0:c0 + chunk]
         m = len(pc)
@@ -726,7 +734,7 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
         np.multiply(y, y, out=w[:, 7])
         np.multiply(y, z, out=w[:, 8])
         np.multiply(z, z, out=w[:, 9])
-        _row_sums_by_group(w, inverse[c0:c0 + m], v, out=mom)
+        csc_matvecs(v, m, 10, ptr[:m + 1], inverse[c0:c0 + m], ones[:m], w.ravel(), flat)
     return mom
 
 
@@ -756,7 +764,8 @@ def _row_sums_by_group(values: np.ndarray, group: np.ndarray, n_groups: int,
 
 
 def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25,
-                chunk: int = 1024, table: np.ndarray | None = None) -> np.ndarray:
+                chunk: int = 1024, table: np.ndarray | None = None,
+                padded: np.ndarray | None = None) -> np.ndarray:
     """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel
     (:func:`_block_matrix` times ``mom``, to the last bit).
 
@@ -765,6 +774,13 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     writes their sums straight into the result (the whole matrix of 27 entries a voxel
     would be 12 bytes x 27 x V of freshly mapped memory).  Without that kernel: the
     matrix product.  ``table``: :func:`_voxel_grid`'s dense table, when it built one.
+
+    With a dense table, every row's 27 entries are 1s at the table's entries (voxel
+    index + 1, 0 empty) into ``mom`` below a zero row: an empty neighbour adds that
+    row's zeros, as the matrix's explicit zero entries add zero products (each sum is
+    the same to the last bit), and the entries need no mask, shift or clip.
+    ``padded``: that ``(V + 1, C)`` array (row 0 zero, ``mom`` the rest), when the
+    caller built ``mom`` as its view; else it is made from ``mom``.
     """
     mom = np.ascontiguousarray(mom, dtype=np.float64)
     v = len(uniq)
@@ -772,14 +788,84 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     if csr_matvecs is None:
         return _block_matrix(uniq, dims, max_cells, chunk, table) @ mom
     table, offs, itype = _block_lookup(uniq, dims, max_cells, table)
-    out = np.zeros((v, mom.shape[1]))
+    c = mom.shape[1]
+    out = np.zeros((v, c))
+    if table is None:  # sorted keys (a grid too large for the table): masked entries
+        ptr = np.arange(0, 27 * chunk + 1, 27, dtype=itype)
+        for c0 in range(0, v, chunk):
+            ids, data = _block_rows(uniq, table, offs, itype, c0, chunk)
+            m = len(ids)
+            csr_matvecs(m, v, c, ptr[:m + 1], ids.ravel(), data.ravel(), mom.ravel(),
+                        out[c0:c0 + m].ravel())
+        return out
+    if padded is None or padded.shape != (v + 1, c) or not padded.flags.c_contiguous:
+        padded = np.empty((v + 1, c))
+        padded[0] = 0.0
+        padded[1:] = mom
+    itype = table.dtype  # the table's entries are the column ids (< 2^31 for an int32 table)
     ptr = np.arange(0, 27 * chunk + 1, 27, dtype=itype)
+    ones = np.ones(27 * chunk)
+    nk = np.empty((min(chunk, v), 27), dtype=np.int64)
+    ids = np.empty((min(chunk, v), 27), dtype=itype)
     for c0 in range(0, v, chunk):
-        ids, data = _block_rows(uniq, table, offs, itype, c0, chunk)
-        m = len(ids)
-        csr_matvecs(m, v, mom.shape[1], ptr[:m + 1], ids.ravel(), data.ravel(), mom.ravel(),
+        m = min(chunk, v - c0)
+        np.add(uniq[c0:c0 + m, None], offs[None, :], out=nk[:m])  # (m, 27), row order
+        np.take(table, nk[:m], out=ids[:m])
+        csr_matvecs(m, v + 1, c, ptr[:m + 1], ids[:m].ravel(), ones[:27 * m], padded.ravel(),
                     out[c0:c0 + m].ravel())
     return out
+
+
+def _voxel_spacing(reduced: np.ndarray, seed: int, grid: _VoxelGrid | None, table: np.ndarray | None,
+                   voxel_m: float | None, tree) -> np.ndarray:
+    """Nearest-neighbour distances of 2000 random voxel means (all when fewer), metres: the
+    spacing behind the defaults of a voxel detection.  Through the dense voxel ``table``
+    when given (:func:`_voxel_nn_dist`), else (and for the rows it cannot settle) the
+    kd-tree ``tree`` of ``reduced`` (built when None)."""
+    pick = np.random.default_rng(seed).choice(len(reduced), min(len(reduced), 2000), replace=False)
+
+    def tree_fn():
+        if tree is not None:
+            return tree
+        from scipy.spatial import cKDTree
+        return cKDTree(reduced, balanced_tree=False, compact_nodes=False)
+    if table is None:
+        return tree_fn().query(_rows(reduced, pick), k=2)[0][:, 1]
+    return _voxel_nn_dist(reduced, pick, grid, table, voxel_m, tree_fn)
+
+
+def _voxel_nn_dist(reduced: np.ndarray, idx: np.ndarray, grid: _VoxelGrid, table: np.ndarray,
+                   voxel_m: float, tree_fn) -> np.ndarray:
+    """Distance from each voxel mean ``reduced[idx]`` to the nearest other voxel mean, metres:
+    ``tree.query(reduced[idx], k=2)[0][:, 1]`` of a kd-tree of ``reduced``, to the last bit.
+
+    A voxel's mean lies in its cell, so a mean nearer than ``voxel_m`` lies in its
+    3 x 3 x 3 block: the 26 neighbour cells' means are looked up in the dense voxel
+    ``table`` (voxel index + 1, 0 empty) and their distances computed as the kd-tree
+    computes them (``sqrt((dx^2 + dy^2) + dz^2)``; a distance is the same whichever of
+    equidistant neighbours a tree returns).  Rows whose nearest block neighbour is not
+    clearly nearer than ``voxel_m`` ask the kd-tree ``tree_fn()`` instead.
+    """
+    dims = grid.dims
+    offs = np.array([(a * dims[1] + b) * dims[2] + c for a in (-1, 0, 1) for b in (-1, 0, 1)
+                     for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)], dtype=np.int64)
+    ids = np.take(table, grid.uniq[idx][:, None] + offs[None, :])  # (M, 26)
+    q = _rows(reduced, idx)
+    cand = np.take(reduced, np.maximum(ids - 1, 0), axis=0)  # (M, 26, 3)
+    d2 = np.empty(ids.shape)
+    t = np.empty(ids.shape)
+    for j in range(3):  # ((dx^2 + dy^2) + dz^2), d = q - neighbour (as the kd-tree)
+        np.subtract(q[:, j:j + 1], cand[:, :, j], out=t)
+        if j == 0:
+            np.multiply(t, t, out=d2)
+        else:
+            d2 += np.multiply(t, t, out=t)
+    d2[ids == 0] = np.inf
+    dist = np.sqrt(d2.min(axis=1))
+    far = np.flatnonzero(~(dist < voxel_m * (1.0 - 1e-9)))
+    if len(far):
+        dist[far] = tree_fn().query(q[far], k=2)[0][:, 1]
+    return dist
 
 
 def _block_lookup(uniq: np.ndarray, dims: np.ndarray, max_cells: int, table: np.ndarray | None):
@@ -1377,6 +1463,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     cluster_spacing = None
     vox_tree = None  # the voxel means' kd-tree, when the voxel normals built one
     vox_mom = None  # the voxels' moments, for the planes' refit on all points
+    vox_spacing = None  # the voxels' nearest-neighbour distances (_voxel_spacing), when taken
     pts = pts_all
     # shape_voxels=None: voxels of 60 when the cloud's measured noise is the noise model's
     # (checked on the voxel blocks below), else full resolution (see RansacParams).
@@ -1417,6 +1504,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             else:
                 pts, inverse, vox_nrm, vox_res = vox.reduced, vox.inverse, vox.normals, vox.residual
                 vox_tree, vox_mom = vox.tree, vox.moments
+                if table is not None:  # the voxels' spacing (below) from the voxel table
+                    vox_spacing = _voxel_spacing(pts, prm.seed, grid, table, voxel, vox_tree)
         else:  # given normals: the voxel means only
             inverse, counts = grid.inverse, grid.counts
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
@@ -1451,12 +1540,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         # the noisy real caixa scans split into more planes and cylinder pieces); larger
         # clouds keep the voxels' (the input's spacing lost 6 of 87 shapes in the
         # accuracy sweep of bench/ransac_vs_peers.py).
-        from scipy.spatial import cKDTree
         nrm = vox_nrm
-        pick = np.random.default_rng(prm.seed).choice(len(pts), min(len(pts), 2000), replace=False)
-        vt = vox_tree if vox_tree is not None else cKDTree(pts, balanced_tree=False, compact_nodes=False)
-        d, _ = vt.query(pts[pick], k=2)
-        spacing = d[:, 1]
+        spacing = vox_spacing if vox_spacing is not None else _voxel_spacing(pts, prm.seed, None, None,
+                                                                             None, vox_tree)
         if len(pts_all) <= prm.max_points:
             cluster_spacing = spacing
             spacing = spacing / math.sqrt(len(pts_all) / len(pts))
