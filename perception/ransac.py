@@ -426,7 +426,8 @@ class _VoxelGrid(NamedTuple):
     uniq: np.ndarray
     """(V,) int64 linear key ``(i * dims[1] + j) * dims[2] + k`` of every occupied voxel, ascending."""
     inverse: np.ndarray
-    """(N,) int64 occupied voxel (index into ``uniq``) of every point."""
+    """(N,) int32 (int64 for 2^31 - 1 voxels or more, or through the sort) occupied voxel
+    (index into ``uniq``) of every point."""
     counts: np.ndarray
     """(V,) int64 points per occupied voxel."""
 
@@ -435,15 +436,18 @@ class _TabledGrid(NamedTuple):
     """A :class:`_VoxelGrid` and its dense voxel table (:func:`_voxel_grid_table`)."""
     grid: _VoxelGrid
     table: np.ndarray | None
-    """(prod(dims),) int64 voxel index + 1 of every cell, 0 empty (what :func:`_block_sums`
+    """(prod(dims),) int32 (int64 for 2^31 - 1 voxels or more) voxel index + 1 of every
+    cell, 0 empty (what :func:`_block_sums`
     and :func:`_block_matrix` take); None when the grid went through the sort."""
 
 
 def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
                 max_cells: int = 1 << 25, chunk: int = 1 << 14,
                 p_max_m: np.ndarray | None = None) -> _VoxelGrid:
-    """Occupied voxels of edge ``voxel_m``: :func:`_voxel_grid_table` without the table."""
-    return _voxel_grid_table(p, voxel_m, p_min_m, max_cells, chunk, p_max_m).grid
+    """Occupied voxels of edge ``voxel_m``: :func:`_voxel_grid_table` without the table (and
+    the inverse int64)."""
+    g = _voxel_grid_table(p, voxel_m, p_min_m, max_cells, chunk, p_max_m).grid
+    return g._replace(inverse=g.inverse.astype(np.int64, copy=False))
 
 
 def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
@@ -507,15 +511,16 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
         occ[key] = True
         uniq = np.flatnonzero(occ)
         del occ
-        # the ranks + 1 in a zeroed int64 table, which also serves the block look-ups of
-        # _block_sums / _block_matrix (its unoccupied entries are read there: 0 = empty).
-        # int64, not a narrower type: the inverse is its entries less one without a
-        # conversion; and measured on the box scene of bench/ransac_vs_peers.py, a
-        # uint16 table made every call take ~3.6k page faults (glibc then trims and
-        # regrows its heap around the call's temporaries; a block this large keeps its
-        # mmap and trim thresholds above them: ~0 faults a call), ~15 % CPU.
-        table = np.zeros(total, dtype=np.int64)
-        table[uniq] = np.arange(1, len(uniq) + 1)
+        # the ranks + 1 in a zeroed int32 table, which also serves the block look-ups of
+        # _block_sums / _block_matrix (its unoccupied entries are read there: 0 = empty)
+        # as their column ids, and whose entries less one are the inverse (int32: the
+        # moments' and block sums' sparse kernels take int32 indices, and half the
+        # int64 table's zeroing; 14 MB on the box scene of bench/ransac_vs_peers.py,
+        # ~0 page faults a call -- a uint16 table made every call take ~3.6k page faults,
+        # glibc trimming and regrowing its heap around the call's temporaries, ~15 % CPU)
+        itype = np.int32 if len(uniq) < 2 ** 31 - 1 else np.int64
+        table = np.zeros(total, dtype=itype)
+        table[uniq] = np.arange(1, len(uniq) + 1, dtype=itype)
         inverse = table[key]
         inverse -= 1
         counts = np.bincount(inverse, minlength=len(uniq))
@@ -572,9 +577,10 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, k_edges: int 
         Only when ``return_residual``.
     """
     v = _voxel_normals(np.asarray(points_m, dtype=np.float64), voxel_m, k_edges=k_edges)
+    inverse = v.inverse.astype(np.int64, copy=False)
     if return_residual:
-        return v.reduced, v.inverse, v.normals, v.residual
-    return v.reduced, v.inverse, v.normals
+        return v.reduced, inverse, v.normals, v.residual
+    return v.reduced, inverse, v.normals
 
 
 class _VoxelNormals(NamedTuple):
@@ -715,10 +721,10 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     mom = np.zeros((v, 10)) if out is None else out
     vals = np.empty((chunk, 10))
     vals[:, 0] = 1.0
-    inverse = np.ascontiguousarray(inverse, dtype=np.int64)
+    inverse = np.ascontiguousarray(inverse, dtype=np.int32 if inverse.dtype == np.int32 else np.int64)
     # _row_sums_by_group's kernel call, its column pointers and ones made once
     csc_matvecs = _sparse_kernel("csc_matvecs")
-    ptr, ones, flat = np.arange(chunk + 1, dtype=np.int64), np.ones(chunk), mom.ravel()
+    ptr, ones, flat = np.arange(chunk + 1, dtype=inverse.dtype), np.ones(chunk), mom.ravel()
     for c0 in range(0, len(p), chunk):
         pc = p[c0:c0 + chunk]
         m = len(pc)

@@ -134,7 +134,7 @@ def test_block_sums_by_row_chunks_are_the_block_matrix_product():
     rng = np.random.default_rng(8)
     p = rng.uniform(0, 0.3, (20000, 3)) * [1.0, 1.0, 0.05] + [0.0, 0.0, 1.0]   # a thin slab
     (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, 0.01)
-    assert table is not None and table.dtype == np.int64
+    assert table is not None and table.dtype == np.int32   # int32 entries: the sparse kernels take them as column ids
     assert np.array_equal(table[uniq], np.arange(1, len(uniq) + 1))
     mom = R._voxel_moments(p, inverse, counts, lo)
     ref = R._block_matrix(uniq, dims) @ mom
