@@ -76,13 +76,34 @@ def _spread3(v: np.ndarray) -> np.ndarray:
     return v
 
 
+_SPREAD_LUT_BITS = 12
+_SPREAD_LUT: list = []
+
+
+def _spread_lut() -> np.ndarray:
+    """:func:`_spread3` of ``0 .. 2**12 - 1`` (made once, 32 kB)."""
+    if not _SPREAD_LUT:
+        _SPREAD_LUT.append(_spread3(np.arange(1 << _SPREAD_LUT_BITS, dtype=np.int64)))
+    return _SPREAD_LUT[0]
+
+
 def morton_codes(ijk: np.ndarray) -> np.ndarray:
     """Morton (Z-order) codes of integer cell coordinates ``(N, 3)`` in ``[0, 2**21)``.
 
     Sorting by the code sorts the cells of every coarser octree level into
     contiguous runs: the level-``l`` cell of a code is ``code >> 3 (d - l)``.
+    Coordinates below ``2**12`` (octrees of up to 12 levels) take their spread bits from
+    a table (one gather a column instead of eleven array operations; the same codes).
     """
     c = np.asarray(ijk, dtype=np.int64)
+    if len(c) and 0 <= int(c.min()) and int(c.max()) < (1 << _SPREAD_LUT_BITS):
+        lut = _spread_lut()
+        code = np.take(lut, c[:, 2])
+        code <<= 1
+        code |= np.take(lut, c[:, 1])
+        code <<= 1
+        code |= np.take(lut, c[:, 0])
+        return code
     return _spread3(c[:, 0]) | (_spread3(c[:, 1]) << 1) | (_spread3(c[:, 2]) << 2)
 
 
@@ -111,6 +132,9 @@ class CellOctree:
         Finite points, metres.
     levels : int
         Depth ``d`` of the octree (level ``l`` has cells of edge ``size / 2**l``).
+    bounds : tuple of two ndarray (3,) or None
+        The column minima and maxima of ``points_m`` when the caller has them, metres
+        (they must be those exactly; computed when None).
 
     Attributes
     ----------
@@ -124,12 +148,15 @@ class CellOctree:
         in the sorted codes instead).
     """
 
-    def __init__(self, points_m: np.ndarray, levels: int):
+    def __init__(self, points_m: np.ndarray, levels: int, bounds=None):
         pts = np.asarray(points_m, dtype=np.float64)
         n = len(pts)
         self.levels = int(max(1, min(levels, _BITS)))
-        lo = np.array([pts[:, j].min() for j in range(3)]) if n else np.zeros(3)
-        hi = np.array([pts[:, j].max() for j in range(3)]) if n else np.ones(3)
+        if bounds is not None and n:  # the caller's column minima and maxima of the points
+            lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        else:
+            lo = np.array([pts[:, j].min() for j in range(3)]) if n else np.zeros(3)
+            hi = np.array([pts[:, j].max() for j in range(3)]) if n else np.ones(3)
         self.size_m = float(max(np.max(hi - lo), 1e-9)) * (1 + 1e-9)
         self.origin_m = lo
         # One sort serves every level: in Morton (bit-interleaved) order of the deepest

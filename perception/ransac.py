@@ -816,7 +816,7 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     for c0 in range(0, v, chunk):
         m = min(chunk, v - c0)
         np.add(uniq[c0:c0 + m, None], offs[None, :], out=nk[:m])  # (m, 27), row order
-        np.take(table, nk[:m], out=ids[:m])
+        np.take(table, nk[:m], out=ids[:m], mode="clip")  # (in range: "clip" is not buffered)
         csr_matvecs(m, v + 1, c, ptr[:m + 1], ids[:m].ravel(), ones[:27 * m], padded.ravel(),
                     out[c0:c0 + m].ravel())
     return out
@@ -1712,14 +1712,14 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
                 S.residuals(sh.kind, sh.params, pc, None)[0]
             ok = np.abs(d) < eps_m
             sel = np.flatnonzero(ok)
-            np.take(cc, sel, out=idx[m:m + len(sel)])
+            np.take(cc, sel, out=idx[m:m + len(sel)], mode="clip")  # (in range; unbuffered)
             if by_moments:
                 if len(sel) < len(cc):
                     r = pc[~ok] - origin
                     out_s1 += r.sum(axis=0)
                     out_s2 += r.T @ r
             else:
-                np.take(pc, sel, axis=0, out=pin[m:m + len(sel)])
+                np.take(pc, sel, axis=0, out=pin[m:m + len(sel)], mode="clip")
             m += len(sel)
         if m < min_points:
             continue
@@ -1748,11 +1748,12 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     n = len(pts)
     eps, cos_a = prm.epsilon_m, math.cos(math.radians(prm.alpha_deg))
     spacing = prm.beta_m / 3.0
-    extent = float(np.max(_cptp(pts)))
+    lo, hi = _cmin(pts), _cmax(pts)
+    extent = float(np.max(hi - lo))
     depth = int(np.clip(math.floor(math.log2(max(extent / (4 * spacing), 2.0))), 1, 12))
     alive = np.ones(n, dtype=bool)
     alive_idx = np.arange(n)
-    tree = CellOctree(pts, depth)
+    tree = CellOctree(pts, depth, bounds=(lo, hi))
     tree_index = np.arange(n)
     level_score = np.ones(depth)
     level_draws = np.ones(depth)
