@@ -320,7 +320,8 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
 class _CleanCloud(NamedTuple):
     """A validated cloud (:func:`_clean_scan`)."""
     points: np.ndarray
-    """(M, 3) float64 finite points, metres (the input itself when it is finite float64)."""
+    """(M, 3) finite points, metres: float64, or the input itself when it is finite float64
+    or float32 (see :func:`_clean_scan`)."""
     keep: np.ndarray
     """(M,) int indices of those points in the input."""
     p_min: np.ndarray | None
@@ -335,13 +336,16 @@ def _clean_scan(points_m, chunk: int = 1 << 14) -> _CleanCloud:
     """:func:`clean_points` with the column minima and maxima of the points and a strided
     sample of their rows, in one pass over the input.
 
-    A finite float cloud of shape (N, 3) or (H, W, 3) is converted to float64 (when it is
-    not float64 already) ``chunk`` rows at a time, and each chunk's column minima and
-    maxima and its rows of the sample are taken while it is in cache.  It is finite
-    when those extrema are (``min`` and ``max`` propagate NaN, and an infinity is an
-    extremum); the minima, maxima and rows are those of the whole cloud to the last
-    bit.  Any other input (not float, or not finite) goes through :func:`clean_points`,
-    with ``p_min``, ``p_max`` and ``sample`` None.
+    A finite float cloud of shape (N, 3) or (H, W, 3) is read ``chunk`` rows at a time,
+    and each chunk's column minima and maxima and its rows of the sample (float64) are
+    taken while it is in cache.  It is finite when those extrema are (``min`` and ``max``
+    propagate NaN, and an infinity is an extremum); the minima, maxima and rows are those
+    of the whole cloud (as float64) to the last bit.  A float64 or float32 cloud is
+    returned as it is (float32 converts to float64 exactly: the voxel path of
+    :func:`detect_shapes` converts its rows chunk by chunk where it reads them, and the
+    rest converts it whole); other float types are converted to float64 chunk by chunk.
+    Any other input (not float, or not finite) goes through :func:`clean_points`, with
+    ``p_min``, ``p_max`` and ``sample`` None.
     """
     a = np.asarray(points_m)
     if a.ndim == 3 and a.shape[-1] == 3:
@@ -350,7 +354,7 @@ def _clean_scan(points_m, chunk: int = 1 << 14) -> _CleanCloud:
         p, keep = clean_points(points_m)
         return _CleanCloud(p, keep, None, None, None)
     n = len(a)
-    p = a if a.dtype == np.float64 else np.empty((n, 3))
+    p = a if a.dtype in (np.float64, np.float32) else np.empty((n, 3))
     step = max(1, n // 10_000)
     sample = np.empty((len(range(0, n, step)), 3))
     mins, maxs = np.empty((3, -(-n // chunk))), np.empty((3, -(-n // chunk)))
@@ -461,7 +465,7 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
 
     Parameters
     ----------
-    p : ndarray (N, 3), float64, finite
+    p : ndarray (N, 3), float64 or float32, finite
         Points, metres.
     voxel_m : float
         Voxel edge, metres.
@@ -481,18 +485,18 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
         (int64 voxel index + 1 of every cell, 0 empty), None when the grid went through
         the sort.
     """
-    lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
+    lo = np.asarray(_cmin(p) if p_min_m is None else p_min_m, dtype=np.float64) - voxel_m
     inv = 1.0 / voxel_m
     # the cell of a coordinate is (x - lo) * inv truncated (>= 1: truncation is floor);
     # that is monotonic in x, so the largest cell is the column maximum's
-    hi = _cmax(p) if p_max_m is None else np.asarray(p_max_m, dtype=np.float64)
+    hi = np.asarray(_cmax(p) if p_max_m is None else p_max_m, dtype=np.float64)
     dims = ((hi - lo) * inv).astype(np.int64) + 2
     total = int(np.prod(dims))
     key = np.empty(len(p), dtype=np.int64)
     # (i * dims[1] + j) * dims[2] + k, a chunk of rows at a time (its three columns and
     # the temporaries stay in cache)
     for c0 in range(0, len(p), chunk):
-        pc = p[c0:c0 + chunk]
+        pc = np.asarray(p[c0:c0 + chunk], dtype=np.float64)  # (a float32 cloud's chunk as float64)
         kc = key[c0:c0 + chunk]
         for c in range(3):
             t = pc[:, c] - lo[c]
@@ -607,7 +611,7 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
 
     Parameters
     ----------
-    p : ndarray (N, 3), float64, finite
+    p : ndarray (N, 3), float64 or float32, finite
         Points, metres.
     voxel_m : float
         Voxel edge, metres.
@@ -710,7 +714,7 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
         raise ValueError("_voxel_moments: out must be a C-contiguous float64 (V, 10) array")
     if not accumulate or _sparse_kernel("csc_matvecs") is None:
         # centred coordinates (no precision lost in the moments), one contiguous column each
-        r = [p[:, j] - origin_m[j] for j in range(3)]
+        r = [np.subtract(p[:, j], origin_m[j], dtype=np.float64) for j in range(3)]
         mom = np.empty((v, 10)) if out is None else out
         mom[:, 0] = counts
         buf = np.empty(len(p))  # one buffer for the products
@@ -726,7 +730,7 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     csc_matvecs = _sparse_kernel("csc_matvecs")
     ptr, ones, flat = np.arange(chunk + 1, dtype=inverse.dtype), np.ones(chunk), mom.ravel()
     for c0 in range(0, len(p), chunk):
-        pc = p[c0:c0 + chunk]
+        pc = np.asarray(p[c0:c0 + chunk], dtype=np.float64)  # (a float32 cloud's chunk as float64)
         m = len(pc)
         w = vals[:m]
         # every value written straight into its column (no temporaries, the same operations)
@@ -1440,6 +1444,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         return np.full(n_in, -1, dtype=np.int64), np.full((n_in, 3), np.nan)
     nrm_all = None
     if normals is not None:
+        pts_all = np.asarray(pts_all, dtype=np.float64)  # (a float32 cloud: float64 here)
         nn = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
         if nn.shape[0] != n_in:
             raise ParameterError(f"normals: expected {n_in} normals, got {nn.shape[0]}")
@@ -1498,7 +1503,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         accept = None
         if auto_vox:  # the measured noise decides before the edge normals are computed
             k = prm.k_normals
-            rng_m = float(np.median(np.linalg.norm(pts_all[::max(1, len(pts_all) // 2000)], axis=1)))
+            rng_m = float(np.median(np.linalg.norm(np.asarray(pts_all[::max(1, len(pts_all) // 2000)],
+                                                              dtype=np.float64), axis=1)))
             floor_m = _AUTO_VOXEL_NOISE_RATIO * float(noise.sigma_z(rng_m))
 
             def accept(med_res_m):
@@ -1526,6 +1532,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if prm.shape_voxels is None:  # the decision, in the returned params
         prm = replace(prm, shape_voxels=shape_voxels if auto_vox and inverse is not None else 0)
     if inverse is None:
+        # full resolution: float64 points (a float32 cloud was read as it is until here)
+        pts_all = np.asarray(pts_all, dtype=np.float64)
+        pts = pts_all
         # Canonical point order (lexicographic in x, y, z): the kd-tree, the octree and
         # the RANSAC draws then see the same cloud whatever the order of the input rows,
         # so a permuted cloud gets the same shapes.  (Voxel means are in voxel-key order.)
@@ -1648,7 +1657,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
 
     Parameters
     ----------
-    pts : ndarray (N, 3)
+    pts : ndarray (N, 3), float64 or float32
         Input points, metres.
     inverse : ndarray (N,) int
         Voxel of every point.
@@ -1701,13 +1710,13 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         by_moments = vox_sums is not None and sh.kind == "plane"
         # chunk by chunk (the gathered rows and their distances stay in cache), the kept
         # points and indices written straight into their arrays
-        pin = None if by_moments else np.empty((len(cand), 3), dtype=pts.dtype)
+        pin = None if by_moments else np.empty((len(cand), 3))
         idx = np.empty(len(cand), dtype=cand.dtype)
         m = 0
         out_s1, out_s2 = np.zeros(3), np.zeros((3, 3))  # sums of the points that fail
         for c0 in range(0, len(cand), chunk):
             cc = cand[c0:c0 + chunk]
-            pc = _rows(pts, cc)
+            pc = np.asarray(_rows(pts, cc), dtype=np.float64)  # (a float32 cloud's rows as float64)
             d = pc @ sh.params[:3] + sh.params[3] if sh.kind == "plane" else \
                 S.residuals(sh.kind, sh.params, pc, None)[0]
             ok = np.abs(d) < eps_m
@@ -1734,7 +1743,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
             if float(c_rel @ c_rel) > _MOMENTS_FAR * max(spread, 0.0):
                 # far from the moments' origin (the grid centre, which one stray point can
                 # move): the cancellation in the scatter would cost more than fit_plane's own
-                kept.append(_KeptShape(i, idx, _rows(pts, idx), None))
+                kept.append(_KeptShape(i, idx, np.asarray(_rows(pts, idx), dtype=np.float64), None))
             else:
                 kept.append(_KeptShape(i, idx, None, S.plane_lsq_from_sums(m, s1, s2, origin)))
         else:

@@ -1,5 +1,6 @@
 """The large-cloud path of perception.ransac: voxel grid, block sums, detections on voxels."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -325,3 +326,33 @@ def test_voxel_grid_chunks_and_the_sort_path_are_np_unique():
             ref = (lo, dims, uniq, inverse, counts)
         for a, b in zip((lo, dims, uniq, inverse, counts), ref):
             assert np.array_equal(a, b)
+
+
+def _same_detection(a, b):
+    assert len(a.shapes) == len(b.shapes)
+    for s, t in zip(a.shapes, b.shapes):
+        assert s.kind == t.kind and np.array_equal(s.params, t.params) and np.array_equal(s.indices, t.indices)
+        assert s.rms_m == t.rms_m
+    assert np.array_equal(a.labels, b.labels) and np.array_equal(a.normals, b.normals, equal_nan=True)
+    assert a.params == b.params and a.draws == b.draws
+
+
+@pytest.mark.parametrize("case", ["voxels", "auto", "full", "nan"])
+def test_float32_cloud_is_detected_as_its_float64_copy(box_cloud, case):
+    # a float32 cloud is read as it is on the voxel path (its rows converted chunk by chunk
+    # where they are read): the detection is that of the same cloud as float64, to the bit
+    pts = box_cloud[0].astype(np.float32)
+    prm = RansacParams(kinds=("plane",), seed=1, min_points=250)
+    if case == "auto":      # shape_voxels=None on a cloud below max_points: the measured-noise decision
+        pts = pts[::5]
+    elif case == "full":    # full resolution (no voxels): converted whole
+        pts, prm = pts[::5], replace(prm, shape_voxels=0)
+    elif case == "nan":     # not finite: clean_points' path
+        pts = pts.copy()
+        pts[::7] = np.nan
+    assert pts.dtype == np.float32
+    det = detect_shapes(pts, params=prm)
+    _same_detection(det, detect_shapes(pts.astype(np.float64), params=prm))
+    assert len(det.shapes) >= 3
+    assert det.params.shape_voxels == {"voxels": 0, "auto": 60, "full": 0, "nan": 0}[case]
+    assert (len(pts) > prm.max_points) == (case in ("voxels", "nan"))
