@@ -642,10 +642,11 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
     for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
         b = block[c0:c0 + _EIG_CHUNK]
         cnt = np.maximum(b[:, 0], 1.0)
-        mx, my, mz = b[:, 1] / cnt, b[:, 2] / cnt, b[:, 3] / cnt
+        e = b[:, 1:] / cnt[:, None]  # the nine means (one division of every entry by its count)
+        mx, my, mz = e[:, 0], e[:, 1], e[:, 2]
         lam[c0:c0 + _EIG_CHUNK], normals[c0:c0 + _EIG_CHUNK] = _smallest_eigvec(
-            b[:, 4] / cnt - mx * mx, b[:, 5] / cnt - mx * my, b[:, 6] / cnt - mx * mz,
-            b[:, 7] / cnt - my * my, b[:, 8] / cnt - my * mz, b[:, 9] / cnt - mz * mz)
+            e[:, 3] - mx * mx, e[:, 4] - mx * my, e[:, 5] - mx * mz,
+            e[:, 6] - my * my, e[:, 7] - my * mz, e[:, 8] - mz * mz)
     if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
         return None
     tree = None

@@ -61,6 +61,21 @@ def orthonormal_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- candidates
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of (B, 3) float64 rows: its products and differences written out (the
+    same float operations, the same bits, without its broadcasting set-up)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    cp = np.empty((len(a), 3))
+    np.multiply(a1, b2, out=cp[:, 0])
+    cp[:, 0] -= a2 * b1
+    np.multiply(a2, b0, out=cp[:, 1])
+    cp[:, 1] -= a0 * b2
+    np.multiply(a0, b1, out=cp[:, 2])
+    cp[:, 2] -= a1 * b0
+    return cp
+
+
 def plane_candidates(p: np.ndarray, nrm: np.ndarray, cos_alpha: float) -> tuple[np.ndarray, np.ndarray]:
     """Planes through point triples, verified by the normals of the three points.
 
@@ -76,7 +91,7 @@ def plane_candidates(p: np.ndarray, nrm: np.ndarray, cos_alpha: float) -> tuple[
     params : ndarray (B, 4)
     ok : ndarray (B,) bool
     """
-    n, ln = _unit(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+    n, ln = _unit(_cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
     d = -np.einsum("bi,bi->b", n, p[:, 0])
     flip = d < 0  # normal towards the origin (the sensor)
     n[flip] *= -1
@@ -122,7 +137,7 @@ def cylinder_candidates(p: np.ndarray, nrm: np.ndarray, eps_m: float, cos_alpha:
     Returns ``params (B, 7)`` and ``ok (B,)``.
     """
     p0, p1, n0, n1 = p[:, 0], p[:, 1], nrm[:, 0], nrm[:, 1]
-    a, la = _unit(np.cross(n0, n1))
+    a, la = _unit(_cross(n0, n1))
     good = la > 0.05
     # Project onto the plane across the axis and intersect the two normal lines there.
     def perp(v):
@@ -809,8 +824,9 @@ def largest_component(uv: np.ndarray, cell_m: float, period_m: float | None = No
         col = ((u0 - lo[0]) / cell).astype(np.int64)  # >= 0: truncation is floor
     nrow = int(np.floor(span[1] / cell)) + 1
     row = ((u1 - lo[1]) / cell).astype(np.int64)
-    np.clip(col, 0, ncol - 1, out=col)
-    np.clip(row, 0, nrow - 1, out=row)
+    # (both >= 0 already: the offsets from the minima, or a modulo; only the top is clipped)
+    np.minimum(col, ncol - 1, out=col)
+    np.minimum(row, nrow - 1, out=row)
     flat = row * ncol + col
     img = np.zeros((nrow, ncol), dtype=np.uint8)
     img.ravel()[flat] = 1
