@@ -1814,6 +1814,24 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         return S.count_compatible(S.KINDS[kid], prms[:, :S.N_PARAMS[S.KINDS[kid]]],
                                   p_sub, n_sub, eps, cos_a)
 
+    def sigmas(score, n_sub):
+        # _REFINE_SIGMAS binomial sigmas of subset estimates ``score`` from ``n_sub`` points
+        return _REFINE_SIGMAS * np.sqrt(np.maximum(score, 1.0) * n_alive / n_sub)
+
+    def second_stage(kid, cand, raw1, sc1, sig1, best_lo):
+        # the larger subset for the candidates (of one kind) whose small-subset estimate
+        # ``sc1`` (counts ``raw1``) plus ``sig1`` reaches ``best_lo``: their count there is
+        # small's (its first points) plus the rest's.  Returns (estimates, subset sizes).
+        sc = sc1.copy()
+        n_sc = np.full(len(sc), float(len(small)))
+        if len(rest):
+            near = np.flatnonzero(sc1 + sig1 >= best_lo)
+            if len(near):
+                raw = raw1[near] + score_on("rest", rest, kid, cand[near])
+                sc[near] = raw * (n_alive / len(subset))
+                n_sc[near] = len(subset)
+        return sc, n_sc
+
     def prob_found(size, draws, n_alive):
         p1 = size / (n_alive * depth * 2 ** (MINIMAL_SET - 1))
         p1 = min(max(p1, 0.0), 1.0)
@@ -1852,8 +1870,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             staged = []
             best_lo = 0.0
             if len(pool_score):
-                lo_pool = np.where(pool_exact >= 0, pool_exact, pool_score - _REFINE_SIGMAS * np.sqrt(
-                    np.maximum(pool_score, 1.0) * n_alive / pool_n))
+                lo_pool = np.where(pool_exact >= 0, pool_exact, pool_score - sigmas(pool_score, pool_n))
                 best_lo = float(lo_pool.max())
             for kind in kinds:
                 if kind == "plane":
@@ -1874,19 +1891,11 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 top_c = top_c[sc1[top_c] > 0]
                 if len(top_c) == 0:
                     continue
-                sig1 = _REFINE_SIGMAS * np.sqrt(np.maximum(sc1[top_c], 1.0) * n_alive / len(small))
+                sig1 = sigmas(sc1[top_c], len(small))
                 best_lo = max(best_lo, float(np.max(sc1[top_c] - sig1)))
                 staged.append((kid, cand[top_c], gsets[top_c], glev[top_c], raw1[top_c], sc1[top_c], sig1))
             for kid, cand, gsets, glev, raw1, sc1, sig1 in staged:
-                sc = sc1.copy()
-                n_sc = np.full(len(sc), float(len(small)))
-                if len(rest):
-                    near = np.flatnonzero(sc1 + sig1 >= best_lo)
-                    if len(near):
-                        # the count on the subset: small's (its first points) plus the rest's
-                        raw = raw1[near] + score_on("rest", rest, kid, cand[near])
-                        sc[near] = raw * (n_alive / len(subset))
-                        n_sc[near] = len(subset)
+                sc, n_sc = second_stage(kid, cand, raw1, sc1, sig1, best_lo)
                 keep_c = sc > 0
                 cpad = np.zeros((int(keep_c.sum()), 7))
                 cpad[:, :cand.shape[1]] = cand[keep_c]
@@ -1991,20 +2000,20 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         pool_exact = np.full(len(pool_score), -1.0)
         # the pool on the new subset, in the same two stages as a batch: every candidate on
         # its first eighth, the larger subset for those whose interval overlaps the best's
+        # (second_stage with the best lower bound of the whole pool)
         n_alive = len(alive_idx)
         raw1 = np.zeros(len(pool_score))
-        for kid in np.unique(pool_kind):
-            m = np.flatnonzero(pool_kind == kid)
+        by_kind = [(kid, np.flatnonzero(pool_kind == kid)) for kid in np.unique(pool_kind)]
+        for kid, m in by_kind:
             raw1[m] = score_on("small", small, kid, pool_params[m])
         pool_score = raw1 * (n_alive / len(small))
         pool_n = np.full(len(pool_score), float(len(small)))
-        if len(rest) and len(pool_score):
-            sig1 = _REFINE_SIGMAS * np.sqrt(np.maximum(pool_score, 1.0) * n_alive / len(small))
-            near = pool_score + sig1 >= float(np.max(pool_score - sig1))
-            for kid in np.unique(pool_kind[near]):
-                m = np.flatnonzero(near & (pool_kind == kid))
-                pool_score[m] = (raw1[m] + score_on("rest", rest, kid, pool_params[m])) * (n_alive / len(subset))
-                pool_n[m] = len(subset)
+        if len(pool_score):
+            sig1 = sigmas(pool_score, len(small))
+            best_lo = float(np.max(pool_score - sig1))
+            for kid, m in by_kind:
+                pool_score[m], pool_n[m] = second_stage(kid, pool_params[m], raw1[m], pool_score[m],
+                                                        sig1[m], best_lo)
     return shapes, total_draws
 
 
