@@ -525,7 +525,7 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
         itype = np.int32 if len(uniq) < 2 ** 31 - 1 else np.int64
         table = np.zeros(total, dtype=itype)
         table[uniq] = np.arange(1, len(uniq) + 1, dtype=itype)
-        inverse = table[key]
+        inverse = np.take(table, key)
         inverse -= 1
         counts = np.bincount(inverse, minlength=len(uniq))
         return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), table)
@@ -1694,7 +1694,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     n_sh = len(shapes)
     small_t = np.int8 if n_sh < 127 else np.int16 if n_sh < 32000 else np.int64
     # the points of every voxel label, ascending (one stable radix sort of small labels)
-    lab = lab_vox.astype(small_t)[inverse]
+    lab = np.take(lab_vox.astype(small_t), inverse)  # (np.take: faster than fancy indexing)
     if n_sh > 8:  # many shapes: one stable radix sort groups them all
         by_lab = np.argsort(lab, kind="stable")
         bounds = np.zeros(n_sh + 2, dtype=np.int64)
