@@ -664,7 +664,7 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
             _, nb = tree.query(reduced[edge], k=k_edges)
             normals[edge] = _neighbourhood_pca(reduced, nb, reduced[edge])[1]
     flip = np.einsum("ij,ij->i", normals, reduced) > 0  # towards the sensor at the origin
-    normals[flip] *= -1
+    np.multiply(normals, -1, out=normals, where=flip[:, None])  # (normals[flip] *= -1 in place)
     return _VoxelNormals(reduced, inverse, normals, np.sqrt(lam), tree, (mom, centre))
 
 
@@ -1214,7 +1214,7 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
         lam, normals = _neighbourhood_pca(p, nb, p)
     resid = np.sqrt(lam)
     flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
-    normals[flip] *= -1
+    np.multiply(normals, -1, out=normals, where=flip[:, None])  # (normals[flip] *= -1 in place)
     out_n = np.empty_like(normals)
     out_n[order] = normals
     if return_spacing:
@@ -1317,7 +1317,7 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
         _, nb2 = tree.query(p[sparse], k=k)
         _, normals[sparse] = _neighbourhood_pca(p, nb2, p[sparse])
     flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
-    normals[flip] *= -1
+    np.multiply(normals, -1, out=normals, where=flip[:, None])  # (normals[flip] *= -1 in place)
     cosn = np.abs(np.einsum("ij,ij->i", normals[pick], normals[nb[:, -1]]))
     noise_deg = float(np.degrees(np.median(np.arccos(np.clip(cosn, 0.0, 1.0))))) / 1.29
     return normals, spacing, resid, noise_deg
