@@ -356,3 +356,42 @@ def test_float32_cloud_is_detected_as_its_float64_copy(box_cloud, case):
     assert len(det.shapes) >= 3
     assert det.params.shape_voxels == {"voxels": 0, "auto": 60, "full": 0, "nan": 0}[case]
     assert (len(pts) > prm.max_points) == (case in ("voxels", "nan"))
+
+
+def test_clean_scan_is_clean_points_with_bounds_and_sample():
+    rng = np.random.default_rng(31)
+    for n in (3, 100, 16384, 16385, 50001):
+        for dt in (np.float16, np.float32, np.float64):
+            a = (rng.normal(size=(n, 3)) * 2.0).astype(dt)
+            c = R._clean_scan(a)
+            p, keep = R.clean_points(a)
+            assert np.array_equal(np.asarray(c.points, dtype=np.float64), p) and np.array_equal(c.keep, keep)
+            assert c.points.dtype == (np.float64 if dt == np.float16 else dt)
+            assert np.array_equal(c.p_min, p.min(axis=0)) and np.array_equal(c.p_max, p.max(axis=0))
+            assert c.sample.dtype == np.float64 and np.array_equal(c.sample, p[::max(1, n // 10_000)])
+            for bad in (np.nan, np.inf, -np.inf):           # not finite: clean_points' rows, no bounds
+                b = a.copy()
+                b[n // 2, n % 3] = bad
+                c = R._clean_scan(b)
+                assert c.p_min is None and c.sample is None and len(c.points) == n - 1
+                assert np.array_equal(c.points, R.clean_points(b)[0])
+    c = R._clean_scan(rng.normal(size=(40, 50, 3)))         # organized
+    assert c.points.shape == (2000, 3) and c.p_min is not None
+
+
+def test_voxel_spacing_from_the_table_is_the_kd_tree_distance(box_cloud):
+    # the nearest-neighbour distance of voxel means from their 3 x 3 x 3 table blocks is
+    # the kd-tree's to the bit (rows beyond a voxel go to the kd-tree), also on coarse grids
+    from scipy.spatial import cKDTree
+    pts = box_cloud[0].astype(np.float64)
+    for h in (0.006, 0.0095, 0.02):
+        g, table = R._voxel_grid_table(pts, h)
+        red = R._voxel_normals(pts, h, g, table=table, k_edges=0).reduced
+        tree = cKDTree(red, balanced_tree=False, compact_nodes=False)
+        calls = []
+        idx = np.arange(len(red))
+        d = R._voxel_nn_dist(red, idx, g, table, h, lambda: calls.append(1) or tree)
+        assert np.array_equal(d, tree.query(red, k=2)[0][:, 1])
+        assert calls                                         # some rows did need the tree
+        assert np.array_equal(R._voxel_spacing(red, 3, g, table, h, tree),
+                              R._voxel_spacing(red, 3, None, None, None, None))

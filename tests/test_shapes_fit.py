@@ -159,3 +159,13 @@ def test_compatible_counts_add_over_a_split_of_the_points(kind):
                  + S.count_compatible(kind, prm, p[cut:], n[cut:], eps, cos_a))
         assert np.array_equal(parts, whole)
     assert np.array_equal(S.count_compatible(kind, prm, p, n, eps, cos_a, chunk=1), whole)
+
+
+def test_cross_is_np_cross_to_the_bit():
+    from perception.shapes import _cross
+    rng = np.random.default_rng(12)
+    for n in (1, 7, 512):
+        a = rng.normal(size=(n, 3)) * 10.0 ** rng.uniform(-6, 3, (n, 1))
+        b = rng.normal(size=(n, 3))
+        assert np.array_equal(_cross(a, b), np.cross(a, b))
+        assert np.array_equal(_cross(a[:, ::-1], b), np.cross(a[:, ::-1], b))   # strided rows
