@@ -317,6 +317,63 @@ def clean_points(points_m, name: str = "points") -> tuple[np.ndarray, np.ndarray
     return p[idx], idx
 
 
+class _CleanCloud(NamedTuple):
+    """A validated cloud (:func:`_clean_scan`)."""
+    points: np.ndarray
+    """(M, 3) finite points, metres: float64, or the input itself when it is finite float64
+    or float32 (see :func:`_clean_scan`)."""
+    keep: np.ndarray
+    """(M,) int indices of those points in the input."""
+    p_min: np.ndarray | None
+    """(3,) column minima of ``points``, metres, or None (not computed)."""
+    p_max: np.ndarray | None
+    """(3,) column maxima of ``points``, metres, or None."""
+    sample: np.ndarray | None
+    """Every ``max(1, M // 10_000)``-th row of ``points`` (a copy), or None."""
+
+
+def _clean_scan(points_m, chunk: int = 1 << 14) -> _CleanCloud:
+    """:func:`clean_points` with the column minima and maxima of the points and a strided
+    sample of their rows, in one pass over the input.
+
+    A finite float cloud of shape (N, 3) or (H, W, 3) is read ``chunk`` rows at a time,
+    and each chunk's column minima and maxima and its rows of the sample (float64) are
+    taken while it is in cache.  It is finite when those extrema are (``min`` and ``max``
+    propagate NaN, and an infinity is an extremum); the minima, maxima and rows are those
+    of the whole cloud (as float64) to the last bit.  A float64 or float32 cloud is
+    returned as it is (float32 converts to float64 exactly: the voxel path of
+    :func:`detect_shapes` converts its rows chunk by chunk where it reads them, and the
+    rest converts it whole); other float types are converted to float64 chunk by chunk.
+    Any other input (not float, or not finite) goes through :func:`clean_points`, with
+    ``p_min``, ``p_max`` and ``sample`` None.
+    """
+    a = np.asarray(points_m)
+    if a.ndim == 3 and a.shape[-1] == 3:
+        a = a.reshape(-1, 3)
+    if a.ndim != 2 or a.shape[1] != 3 or a.dtype.kind != "f" or len(a) == 0:
+        p, keep = clean_points(points_m)
+        return _CleanCloud(p, keep, None, None, None)
+    n = len(a)
+    p = a if a.dtype in (np.float64, np.float32) else np.empty((n, 3))
+    step = max(1, n // 10_000)
+    sample = np.empty((len(range(0, n, step)), 3))
+    mins, maxs = np.empty((3, -(-n // chunk))), np.empty((3, -(-n // chunk)))
+    for i, c0 in enumerate(range(0, n, chunk)):
+        pc = p[c0:c0 + chunk]
+        if p is not a:
+            pc[...] = a[c0:c0 + chunk]
+        for j in range(3):
+            col = pc[:, j]
+            mins[j, i], maxs[j, i] = col.min(), col.max()
+        s0 = -(-c0 // step) * step  # the first sampled row of the chunk
+        sample[s0 // step:(s0 // step) + len(range(s0, c0 + len(pc), step))] = pc[s0 - c0::step]
+    if not (np.isfinite(mins).all() and np.isfinite(maxs).all()):
+        p, keep = clean_points(points_m)
+        return _CleanCloud(p, keep, None, None, None)
+    return _CleanCloud(p, np.arange(n), np.array([mins[j].min() for j in range(3)]),
+                       np.array([maxs[j].max() for j in range(3)]), sample)
+
+
 def canonical_order(points_m: np.ndarray) -> np.ndarray | None:
     """The permutation that sorts points lexicographically by x, then y, then z.
 
@@ -373,7 +430,8 @@ class _VoxelGrid(NamedTuple):
     uniq: np.ndarray
     """(V,) int64 linear key ``(i * dims[1] + j) * dims[2] + k`` of every occupied voxel, ascending."""
     inverse: np.ndarray
-    """(N,) int64 occupied voxel (index into ``uniq``) of every point."""
+    """(N,) int32 (int64 for 2^31 - 1 voxels or more, or through the sort) occupied voxel
+    (index into ``uniq``) of every point."""
     counts: np.ndarray
     """(V,) int64 points per occupied voxel."""
 
@@ -382,15 +440,18 @@ class _TabledGrid(NamedTuple):
     """A :class:`_VoxelGrid` and its dense voxel table (:func:`_voxel_grid_table`)."""
     grid: _VoxelGrid
     table: np.ndarray | None
-    """(prod(dims),) int64 voxel index + 1 of every cell, 0 empty (what :func:`_block_sums`
+    """(prod(dims),) int32 (int64 for 2^31 - 1 voxels or more) voxel index + 1 of every
+    cell, 0 empty (what :func:`_block_sums`
     and :func:`_block_matrix` take); None when the grid went through the sort."""
 
 
 def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
                 max_cells: int = 1 << 25, chunk: int = 1 << 14,
                 p_max_m: np.ndarray | None = None) -> _VoxelGrid:
-    """Occupied voxels of edge ``voxel_m``: :func:`_voxel_grid_table` without the table."""
-    return _voxel_grid_table(p, voxel_m, p_min_m, max_cells, chunk, p_max_m).grid
+    """Occupied voxels of edge ``voxel_m``: :func:`_voxel_grid_table` without the table (and
+    the inverse int64)."""
+    g = _voxel_grid_table(p, voxel_m, p_min_m, max_cells, chunk, p_max_m).grid
+    return g._replace(inverse=g.inverse.astype(np.int64, copy=False))
 
 
 def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
@@ -404,7 +465,7 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
 
     Parameters
     ----------
-    p : ndarray (N, 3), float64, finite
+    p : ndarray (N, 3), float64 or float32, finite
         Points, metres.
     voxel_m : float
         Voxel edge, metres.
@@ -424,18 +485,18 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
         (int64 voxel index + 1 of every cell, 0 empty), None when the grid went through
         the sort.
     """
-    lo = (_cmin(p) if p_min_m is None else np.asarray(p_min_m, dtype=np.float64)) - voxel_m
+    lo = np.asarray(_cmin(p) if p_min_m is None else p_min_m, dtype=np.float64) - voxel_m
     inv = 1.0 / voxel_m
     # the cell of a coordinate is (x - lo) * inv truncated (>= 1: truncation is floor);
     # that is monotonic in x, so the largest cell is the column maximum's
-    hi = _cmax(p) if p_max_m is None else np.asarray(p_max_m, dtype=np.float64)
+    hi = np.asarray(_cmax(p) if p_max_m is None else p_max_m, dtype=np.float64)
     dims = ((hi - lo) * inv).astype(np.int64) + 2
     total = int(np.prod(dims))
     key = np.empty(len(p), dtype=np.int64)
     # (i * dims[1] + j) * dims[2] + k, a chunk of rows at a time (its three columns and
     # the temporaries stay in cache)
     for c0 in range(0, len(p), chunk):
-        pc = p[c0:c0 + chunk]
+        pc = np.asarray(p[c0:c0 + chunk], dtype=np.float64)  # (a float32 cloud's chunk as float64)
         kc = key[c0:c0 + chunk]
         for c in range(3):
             t = pc[:, c] - lo[c]
@@ -454,16 +515,17 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
         occ[key] = True
         uniq = np.flatnonzero(occ)
         del occ
-        # the ranks + 1 in a zeroed int64 table, which also serves the block look-ups of
-        # _block_sums / _block_matrix (its unoccupied entries are read there: 0 = empty).
-        # int64, not a narrower type: the inverse is its entries less one without a
-        # conversion; and measured on the box scene of bench/ransac_vs_peers.py, a
-        # uint16 table made every call take ~3.6k page faults (glibc then trims and
-        # regrows its heap around the call's temporaries; a block this large keeps its
-        # mmap and trim thresholds above them: ~0 faults a call), ~15 % CPU.
-        table = np.zeros(total, dtype=np.int64)
-        table[uniq] = np.arange(1, len(uniq) + 1)
-        inverse = table[key]
+        # the ranks + 1 in a zeroed int32 table, which also serves the block look-ups of
+        # _block_sums / _block_matrix (its unoccupied entries are read there: 0 = empty)
+        # as their column ids, and whose entries less one are the inverse (int32: the
+        # moments' and block sums' sparse kernels take int32 indices, and half the
+        # int64 table's zeroing; 14 MB on the box scene of bench/ransac_vs_peers.py,
+        # ~0 page faults a call -- a uint16 table made every call take ~3.6k page faults,
+        # glibc trimming and regrowing its heap around the call's temporaries, ~15 % CPU)
+        itype = np.int32 if len(uniq) < 2 ** 31 - 1 else np.int64
+        table = np.zeros(total, dtype=itype)
+        table[uniq] = np.arange(1, len(uniq) + 1, dtype=itype)
+        inverse = np.take(table, key)
         inverse -= 1
         counts = np.bincount(inverse, minlength=len(uniq))
         return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), table)
@@ -519,9 +581,10 @@ def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, k_edges: int 
         Only when ``return_residual``.
     """
     v = _voxel_normals(np.asarray(points_m, dtype=np.float64), voxel_m, k_edges=k_edges)
+    inverse = v.inverse.astype(np.int64, copy=False)
     if return_residual:
-        return v.reduced, v.inverse, v.normals, v.residual
-    return v.reduced, v.inverse, v.normals
+        return v.reduced, inverse, v.normals, v.residual
+    return v.reduced, inverse, v.normals
 
 
 class _VoxelNormals(NamedTuple):
@@ -548,7 +611,7 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
 
     Parameters
     ----------
-    p : ndarray (N, 3), float64, finite
+    p : ndarray (N, 3), float64 or float32, finite
         Points, metres.
     voxel_m : float
         Voxel edge, metres.
@@ -571,17 +634,19 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
     lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
     v = len(uniq)
     centre = lo + 0.5 * voxel_m * dims
-    mom = _voxel_moments(p, inverse, counts, centre)
+    padded = np.zeros((v + 1, 10))  # a zero row, then the moments (for _block_sums)
+    mom = _voxel_moments(p, inverse, counts, centre, out=padded[1:])
     reduced = mom[:, 1:4] / counts[:, None] + centre
-    block = _block_sums(uniq, dims, mom, table=table)
+    block = _block_sums(uniq, dims, mom, table=table, padded=padded)
     lam, normals = np.empty(v), np.empty((v, 3))
     for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
         b = block[c0:c0 + _EIG_CHUNK]
         cnt = np.maximum(b[:, 0], 1.0)
-        mx, my, mz = b[:, 1] / cnt, b[:, 2] / cnt, b[:, 3] / cnt
+        e = b[:, 1:] / cnt[:, None]  # the nine means (one division of every entry by its count)
+        mx, my, mz = e[:, 0], e[:, 1], e[:, 2]
         lam[c0:c0 + _EIG_CHUNK], normals[c0:c0 + _EIG_CHUNK] = _smallest_eigvec(
-            b[:, 4] / cnt - mx * mx, b[:, 5] / cnt - mx * my, b[:, 6] / cnt - mx * mz,
-            b[:, 7] / cnt - my * my, b[:, 8] / cnt - my * mz, b[:, 9] / cnt - mz * mz)
+            e[:, 3] - mx * mx, e[:, 4] - mx * my, e[:, 5] - mx * mz,
+            e[:, 6] - my * my, e[:, 7] - my * mz, e[:, 8] - mz * mz)
     if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
         return None
     tree = None
@@ -599,7 +664,7 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
             _, nb = tree.query(reduced[edge], k=k_edges)
             normals[edge] = _neighbourhood_pca(reduced, nb, reduced[edge])[1]
     flip = np.einsum("ij,ij->i", normals, reduced) > 0  # towards the sensor at the origin
-    normals[flip] *= -1
+    np.multiply(normals, -1, out=normals, where=flip[:, None])  # (normals[flip] *= -1 in place)
     return _VoxelNormals(reduced, inverse, normals, np.sqrt(lam), tree, (mom, centre))
 
 
@@ -631,7 +696,8 @@ def _sparse_kernel(name: str):
 
 
 def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origin_m: np.ndarray,
-                   chunk: int = 1 << 12, accumulate: bool = True) -> np.ndarray:
+                   chunk: int = 1 << 12, accumulate: bool = True,
+                   out: np.ndarray | None = None) -> np.ndarray:
     """Per voxel: the point count and the sums of ``r = p - origin_m`` and of ``xx, xy, xz,
     yy, yz, zz`` of ``r`` (V x 10; metres, m^2).
 
@@ -641,25 +707,31 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     to their voxels' rows by scipy's sparse kernel ``csc_matvecs`` (the chunk's
     point-to-voxel matrix, one 1 per column, times the values), which accumulates into
     the moments (one pass over the points instead of ten).  ``accumulate=False``, or a
-    scipy without that kernel: one ``np.bincount`` per column.
+    scipy without that kernel: one ``np.bincount`` per column.  ``out``: a zeroed
+    C-contiguous float64 (V, 10) array the moments are written into (and returned).
     """
     v = len(counts)
+    if out is not None and (out.shape != (v, 10) or out.dtype != np.float64 or not out.flags.c_contiguous):
+        raise ValueError("_voxel_moments: out must be a C-contiguous float64 (V, 10) array")
     if not accumulate or _sparse_kernel("csc_matvecs") is None:
         # centred coordinates (no precision lost in the moments), one contiguous column each
-        r = [p[:, j] - origin_m[j] for j in range(3)]
-        mom = np.empty((v, 10))
+        r = [np.subtract(p[:, j], origin_m[j], dtype=np.float64) for j in range(3)]
+        mom = np.empty((v, 10)) if out is None else out
         mom[:, 0] = counts
         buf = np.empty(len(p))  # one buffer for the products
         for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
             w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
             mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
         return mom
-    mom = np.zeros((v, 10))
+    mom = np.zeros((v, 10)) if out is None else out
     vals = np.empty((chunk, 10))
     vals[:, 0] = 1.0
-    inverse = np.ascontiguousarray(inverse, dtype=np.int64)
+    inverse = np.ascontiguousarray(inverse, dtype=np.int32 if inverse.dtype == np.int32 else np.int64)
+    # _row_sums_by_group's kernel call, its column pointers and ones made once
+    csc_matvecs = _sparse_kernel("csc_matvecs")
+    ptr, ones, flat = np.arange(chunk + 1, dtype=inverse.dtype), np.ones(chunk), mom.ravel()
     for c0 in range(0, len(p), chunk):
-        pc = p[c0:c0 + chunk]
+        pc = np.asarray(p[c0:c0 + chunk], dtype=np.float64)  # (a float32 cloud's chunk as float64)
         m = len(pc)
         w = vals[:m]
         # every value written straight into its column (no temporaries, the same operations)
@@ -673,7 +745,7 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
         np.multiply(y, y, out=w[:, 7])
         np.multiply(y, z, out=w[:, 8])
         np.multiply(z, z, out=w[:, 9])
-        _row_sums_by_group(w, inverse[c0:c0 + m], v, out=mom)
+        csc_matvecs(v, m, 10, ptr[:m + 1], inverse[c0:c0 + m], ones[:m], w.ravel(), flat)
     return mom
 
 
@@ -703,7 +775,8 @@ def _row_sums_by_group(values: np.ndarray, group: np.ndarray, n_groups: int,
 
 
 def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25,
-                chunk: int = 1024, table: np.ndarray | None = None) -> np.ndarray:
+                chunk: int = 1024, table: np.ndarray | None = None,
+                padded: np.ndarray | None = None) -> np.ndarray:
     """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel
     (:func:`_block_matrix` times ``mom``, to the last bit).
 
@@ -712,6 +785,13 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     writes their sums straight into the result (the whole matrix of 27 entries a voxel
     would be 12 bytes x 27 x V of freshly mapped memory).  Without that kernel: the
     matrix product.  ``table``: :func:`_voxel_grid`'s dense table, when it built one.
+
+    With a dense table, every row's 27 entries are 1s at the table's entries (voxel
+    index + 1, 0 empty) into ``mom`` below a zero row: an empty neighbour adds that
+    row's zeros, as the matrix's explicit zero entries add zero products (each sum is
+    the same to the last bit), and the entries need no mask, shift or clip.
+    ``padded``: that ``(V + 1, C)`` array (row 0 zero, ``mom`` the rest), when the
+    caller built ``mom`` as its view; else it is made from ``mom``.
     """
     mom = np.ascontiguousarray(mom, dtype=np.float64)
     v = len(uniq)
@@ -719,14 +799,84 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     if csr_matvecs is None:
         return _block_matrix(uniq, dims, max_cells, chunk, table) @ mom
     table, offs, itype = _block_lookup(uniq, dims, max_cells, table)
-    out = np.zeros((v, mom.shape[1]))
+    c = mom.shape[1]
+    out = np.zeros((v, c))
+    if table is None:  # sorted keys (a grid too large for the table): masked entries
+        ptr = np.arange(0, 27 * chunk + 1, 27, dtype=itype)
+        for c0 in range(0, v, chunk):
+            ids, data = _block_rows(uniq, table, offs, itype, c0, chunk)
+            m = len(ids)
+            csr_matvecs(m, v, c, ptr[:m + 1], ids.ravel(), data.ravel(), mom.ravel(),
+                        out[c0:c0 + m].ravel())
+        return out
+    if padded is None or padded.shape != (v + 1, c) or not padded.flags.c_contiguous:
+        padded = np.empty((v + 1, c))
+        padded[0] = 0.0
+        padded[1:] = mom
+    itype = table.dtype  # the table's entries are the column ids (< 2^31 for an int32 table)
     ptr = np.arange(0, 27 * chunk + 1, 27, dtype=itype)
+    ones = np.ones(27 * chunk)
+    nk = np.empty((min(chunk, v), 27), dtype=np.int64)
+    ids = np.empty((min(chunk, v), 27), dtype=itype)
     for c0 in range(0, v, chunk):
-        ids, data = _block_rows(uniq, table, offs, itype, c0, chunk)
-        m = len(ids)
-        csr_matvecs(m, v, mom.shape[1], ptr[:m + 1], ids.ravel(), data.ravel(), mom.ravel(),
+        m = min(chunk, v - c0)
+        np.add(uniq[c0:c0 + m, None], offs[None, :], out=nk[:m])  # (m, 27), row order
+        np.take(table, nk[:m], out=ids[:m], mode="clip")  # (in range: "clip" is not buffered)
+        csr_matvecs(m, v + 1, c, ptr[:m + 1], ids[:m].ravel(), ones[:27 * m], padded.ravel(),
                     out[c0:c0 + m].ravel())
     return out
+
+
+def _voxel_spacing(reduced: np.ndarray, seed: int, grid: _VoxelGrid | None, table: np.ndarray | None,
+                   voxel_m: float | None, tree) -> np.ndarray:
+    """Nearest-neighbour distances of 2000 random voxel means (all when fewer), metres: the
+    spacing behind the defaults of a voxel detection.  Through the dense voxel ``table``
+    when given (:func:`_voxel_nn_dist`), else (and for the rows it cannot settle) the
+    kd-tree ``tree`` of ``reduced`` (built when None)."""
+    pick = np.random.default_rng(seed).choice(len(reduced), min(len(reduced), 2000), replace=False)
+
+    def tree_fn():
+        if tree is not None:
+            return tree
+        from scipy.spatial import cKDTree
+        return cKDTree(reduced, balanced_tree=False, compact_nodes=False)
+    if table is None:
+        return tree_fn().query(_rows(reduced, pick), k=2)[0][:, 1]
+    return _voxel_nn_dist(reduced, pick, grid, table, voxel_m, tree_fn)
+
+
+def _voxel_nn_dist(reduced: np.ndarray, idx: np.ndarray, grid: _VoxelGrid, table: np.ndarray,
+                   voxel_m: float, tree_fn) -> np.ndarray:
+    """Distance from each voxel mean ``reduced[idx]`` to the nearest other voxel mean, metres:
+    ``tree.query(reduced[idx], k=2)[0][:, 1]`` of a kd-tree of ``reduced``, to the last bit.
+
+    A voxel's mean lies in its cell, so a mean nearer than ``voxel_m`` lies in its
+    3 x 3 x 3 block: the 26 neighbour cells' means are looked up in the dense voxel
+    ``table`` (voxel index + 1, 0 empty) and their distances computed as the kd-tree
+    computes them (``sqrt((dx^2 + dy^2) + dz^2)``; a distance is the same whichever of
+    equidistant neighbours a tree returns).  Rows whose nearest block neighbour is not
+    clearly nearer than ``voxel_m`` ask the kd-tree ``tree_fn()`` instead.
+    """
+    dims = grid.dims
+    offs = np.array([(a * dims[1] + b) * dims[2] + c for a in (-1, 0, 1) for b in (-1, 0, 1)
+                     for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)], dtype=np.int64)
+    ids = np.take(table, grid.uniq[idx][:, None] + offs[None, :])  # (M, 26)
+    q = _rows(reduced, idx)
+    cand = np.take(reduced, np.maximum(ids - 1, 0), axis=0)  # (M, 26, 3)
+    d2 = np.empty(ids.shape)
+    t = np.empty(ids.shape)
+    for j in range(3):  # ((dx^2 + dy^2) + dz^2), d = q - neighbour (as the kd-tree)
+        np.subtract(q[:, j:j + 1], cand[:, :, j], out=t)
+        if j == 0:
+            np.multiply(t, t, out=d2)
+        else:
+            d2 += np.multiply(t, t, out=t)
+    d2[ids == 0] = np.inf
+    dist = np.sqrt(d2.min(axis=1))
+    far = np.flatnonzero(~(dist < voxel_m * (1.0 - 1e-9)))
+    if len(far):
+        dist[far] = tree_fn().query(q[far], k=2)[0][:, 1]
+    return dist
 
 
 def _block_lookup(uniq: np.ndarray, dims: np.ndarray, max_cells: int, table: np.ndarray | None):
@@ -787,34 +937,84 @@ def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, 
 
 def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
     """Smallest eigenvalue and its unit eigenvector of many symmetric 3x3 matrices (closed form)."""
-    m = (cxx + cyy + czz) / 3.0
+    # The operations of the expressions in the comments, in their order (the same values
+    # to the last bit), most of them in place: a few buffers instead of ~60 temporaries.
+    m = cxx + cyy  # m = (cxx + cyy + czz) / 3
+    m += czz
+    m /= 3.0
     a, b, c = cxx - m, cyy - m, czz - m
-    q = (a * b * c + 2 * cxy * cyz * cxz - a * cyz ** 2 - b * cxz ** 2 - c * cxy ** 2) / 2.0
-    p = (a * a + b * b + c * c + 2 * (cxy ** 2 + cxz ** 2 + cyz ** 2)) / 6.0
-    sp = np.sqrt(np.maximum(p, 0.0))
+    sxy, sxz, syz = cxy * cxy, cxz * cxz, cyz * cyz  # (x ** 2 is x * x)
+    pxy_yz, pxz_xy, pxz_yz = cxy * cyz, cxz * cxy, cxz * cyz
+    # q = (a b c + 2 cxy cyz cxz - a cyz^2 - b cxz^2 - c cxy^2) / 2
+    q = a * b
+    q *= c
+    t = 2 * cxy
+    t *= cyz
+    t *= cxz
+    q += t
+    q -= np.multiply(a, syz, out=t)
+    q -= np.multiply(b, sxz, out=t)
+    q -= np.multiply(c, sxy, out=t)
+    q /= 2.0
+    # p = (a a + b b + c c + 2 (cxy^2 + cxz^2 + cyz^2)) / 6
+    p = a * a
+    p += np.multiply(b, b, out=t)
+    p += np.multiply(c, c, out=t)
+    np.add(sxy, sxz, out=t)
+    t += syz
+    t *= 2
+    p += t
+    p /= 6.0
+    sp = np.sqrt(np.maximum(p, 0.0, out=p), out=p)
+    # r = clip(where(sp > 0, q / max(sp, 1e-300)^3, 0), -1, 1)
+    np.power(np.maximum(sp, 1e-300, out=t), 3, out=t)
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.clip(np.where(sp > 0, q / np.maximum(sp, 1e-300) ** 3, 0.0), -1.0, 1.0)
-    phi = np.arccos(r) / 3.0
-    lam = m + 2 * sp * np.cos(phi + 2 * np.pi / 3)  # the smallest of the three
+        r = np.divide(q, t, out=q)
+    r[~(sp > 0)] = 0.0
+    np.clip(r, -1.0, 1.0, out=r)
+    # lam = m + 2 sp cos(arccos(r) / 3 + 2 pi / 3), the smallest of the three
+    lam = np.arccos(r, out=r)
+    lam /= 3.0
+    lam += 2 * np.pi / 3
+    np.cos(lam, out=lam)
+    lam *= np.multiply(2, sp, out=t)
+    lam += m
     # rows of (C - lam I); the eigenvector is the longest of their pairwise cross products
     # (component by component: no (V, 3, 3) stacks)
-    a0, b1, c2 = cxx - lam, cyy - lam, czz - lam
+    a0, b1, c2 = np.subtract(cxx, lam, out=a), np.subtract(cyy, lam, out=b), np.subtract(czz, lam, out=c)
     # r0 = (a0, cxy, cxz), r1 = (cxy, b1, cyz), r2 = (cxz, cyz, c2)
-    x01, y01, z01 = cxy * cyz - cxz * b1, cxz * cxy - a0 * cyz, a0 * b1 - cxy * cxy
-    x02, y02, z02 = cxy * c2 - cxz * cyz, cxz * cxz - a0 * c2, a0 * cyz - cxy * cxz
-    x12, y12, z12 = b1 * c2 - cyz * cyz, cyz * cxz - cxy * c2, cxy * cyz - b1 * cxz
-    n01 = x01 * x01 + y01 * y01 + z01 * z01
-    n02 = x02 * x02 + y02 * y02 + z02 * z02
-    n12 = x12 * x12 + y12 * y12 + z12 * z12
+    x01 = pxy_yz - cxz * b1           # cxy cyz - cxz b1
+    y01 = pxz_xy - a0 * cyz           # cxz cxy - a0 cyz
+    z01 = a0 * b1
+    z01 -= sxy                        # a0 b1 - cxy cxy
+    x02 = cxy * c2
+    x02 -= pxz_yz                     # cxy c2 - cxz cyz
+    y02 = sxz - a0 * c2               # cxz cxz - a0 c2
+    z02 = a0 * cyz
+    z02 -= pxz_xy                     # a0 cyz - cxy cxz
+    x12 = b1 * c2
+    x12 -= syz                        # b1 c2 - cyz cyz
+    y12 = pxz_yz - cxy * c2           # cyz cxz - cxy c2
+    z12 = pxy_yz - b1 * cxz           # cxy cyz - b1 cxz
+
+    def sq3(x, y, z, out):  # x x + y y + z z
+        np.multiply(x, x, out=out)
+        out += np.multiply(y, y, out=t)
+        out += np.multiply(z, z, out=t)
+        return out
+    n01 = sq3(x01, y01, z01, sxy)
+    n02 = sq3(x02, y02, z02, sxz)
+    n12 = sq3(x12, y12, z12, syz)
     use02 = n02 > n01  # argmax over (01, 02, 12), the first on ties
-    bx, by, bz, bn = (np.where(use02, x02, x01), np.where(use02, y02, y01),
-                      np.where(use02, z02, z01), np.where(use02, n02, n01))
-    use12 = n12 > bn
+    for best, other in ((x01, x02), (y01, y02), (z01, z02), (n01, n02)):
+        np.copyto(best, other, where=use02)  # best = where(use02, other, best)
+    use12 = n12 > n01
     v = np.empty((len(lam), 3))
-    v[:, 0] = np.where(use12, x12, bx)
-    v[:, 1] = np.where(use12, y12, by)
-    v[:, 2] = np.where(use12, z12, bz)
-    ln = np.sqrt(np.where(use12, n12, bn))
+    v[:, 0] = np.where(use12, x12, x01)
+    v[:, 1] = np.where(use12, y12, y01)
+    v[:, 2] = np.where(use12, z12, z01)
+    np.copyto(n01, n12, where=use12)
+    ln = np.sqrt(n01, out=n01)
     bad = ln < 1e-300
     v /= np.where(bad, 1.0, ln)[:, None]
     if bad.any():  # isotropic or degenerate neighbourhoods: fall back to eigh
@@ -826,7 +1026,7 @@ def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
         r2 = np.stack([cxz[i], cyz[i], c2[i]], axis=1)
         cov = np.stack([r0 + li * [1, 0, 0], r1 + li * [0, 1, 0], r2 + li * [0, 0, 1]], axis=1)
         v[i] = np.linalg.eigh(cov)[1][:, :, 0]
-    return np.maximum(lam, 0.0), v
+    return np.maximum(lam, 0.0, out=lam), v
 
 
 def _neighbourhood_pca(p: np.ndarray, nb: np.ndarray, centre: np.ndarray, w: np.ndarray | None = None):
@@ -1014,7 +1214,7 @@ def estimate_normals(points_m: np.ndarray, k: int = 16, workers: int = 1,
         lam, normals = _neighbourhood_pca(p, nb, p)
     resid = np.sqrt(lam)
     flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
-    normals[flip] *= -1
+    np.multiply(normals, -1, out=normals, where=flip[:, None])  # (normals[flip] *= -1 in place)
     out_n = np.empty_like(normals)
     out_n[order] = normals
     if return_spacing:
@@ -1117,7 +1317,7 @@ def grid_normals(points_m: np.ndarray, k: int = 16, seed: int = 0, sample: int =
         _, nb2 = tree.query(p[sparse], k=k)
         _, normals[sparse] = _neighbourhood_pca(p, nb2, p[sparse])
     flip = np.einsum("ij,ij->i", normals, p) > 0  # towards the sensor at the origin
-    normals[flip] *= -1
+    np.multiply(normals, -1, out=normals, where=flip[:, None])  # (normals[flip] *= -1 in place)
     cosn = np.abs(np.einsum("ij,ij->i", normals[pick], normals[nb[:, -1]]))
     noise_deg = float(np.degrees(np.median(np.arccos(np.clip(cosn, 0.0, 1.0))))) / 1.29
     return normals, spacing, resid, noise_deg
@@ -1237,19 +1437,23 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     prm = params or RansacParams()
     if seed is not None:
         prm = replace(prm, seed=int(seed))
-    pts_all, keep = clean_points(points_m)
+    cc = _clean_scan(points_m)
+    pts_all, keep, bounds, chk = cc.points, cc.keep, (cc.p_min, cc.p_max), cc.sample
     n_in = int(np.asarray(points_m).reshape(-1, 3).shape[0]) if np.asarray(points_m).size else 0
 
     def unlabelled():  # labels -1 and NaN normals of every input point (built when needed)
         return np.full(n_in, -1, dtype=np.int64), np.full((n_in, 3), np.nan)
     nrm_all = None
     if normals is not None:
+        pts_all = np.asarray(pts_all, dtype=np.float64)  # (a float32 cloud: float64 here)
         nn = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
         if nn.shape[0] != n_in:
             raise ParameterError(f"normals: expected {n_in} normals, got {nn.shape[0]}")
         nrm_all = nn[keep]
         good = np.all(np.isfinite(nrm_all), axis=1) & (np.linalg.norm(nrm_all, axis=1) > 0.5)
-        pts_all, keep, nrm_all = pts_all[good], keep[good], nrm_all[good]
+        if not good.all():  # fewer points: their bounds and sample again
+            pts_all, keep, nrm_all = pts_all[good], keep[good], nrm_all[good]
+            bounds, chk = (None, None), None
         nrm_all = nrm_all / np.linalg.norm(nrm_all, axis=1, keepdims=True)
         flip = np.einsum("ij,ij->i", nrm_all, pts_all) > 0
         nrm_all[flip] *= -1
@@ -1258,7 +1462,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         return Detection((), *unlabelled(), prm, 0, timings)
     # All points duplicated or on one line: no surface can be fitted (checked on every
     # point of a stride that keeps at most about 10k).
-    chk = pts_all[::max(1, len(pts_all) // 10_000)]
+    if chk is None:
+        chk = pts_all[::max(1, len(pts_all) // 10_000)]
     cov = np.cov((chk - chk.mean(axis=0)).T)
     ev = np.linalg.eigvalsh(cov)
     if not np.all(np.isfinite(ev)) or ev[1] <= (1e-6 * max(ev[2], 1e-30)) or ev[2] < 1e-14:
@@ -1270,6 +1475,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     cluster_spacing = None
     vox_tree = None  # the voxel means' kd-tree, when the voxel normals built one
     vox_mom = None  # the voxels' moments, for the planes' refit on all points
+    vox_spacing = None  # the voxels' nearest-neighbour distances (_voxel_spacing), when taken
     pts = pts_all
     # shape_voxels=None: voxels of 60 when the cloud's measured noise is the noise model's
     # (checked on the voxel blocks below), else full resolution (see RansacParams).
@@ -1286,7 +1492,7 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if shape_voxels and nrm_all is None:  # dense: detect on voxels, min_points -> shape_voxels
         target = min(target, max(1000, int(len(pts_all) * shape_voxels / prm.min_points)))
     if len(pts_all) > 1.5 * target or len(pts_all) > prm.max_points:
-        p_min, p_max = _cmin(pts_all), _cmax(pts_all)
+        p_min, p_max = bounds if bounds[0] is not None else (_cmin(pts_all), _cmax(pts_all))
         ext = np.maximum(p_max - p_min, 1e-6)
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
@@ -1298,7 +1504,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         accept = None
         if auto_vox:  # the measured noise decides before the edge normals are computed
             k = prm.k_normals
-            rng_m = float(np.median(np.linalg.norm(pts_all[::max(1, len(pts_all) // 2000)], axis=1)))
+            rng_m = float(np.median(np.linalg.norm(np.asarray(pts_all[::max(1, len(pts_all) // 2000)],
+                                                              dtype=np.float64), axis=1)))
             floor_m = _AUTO_VOXEL_NOISE_RATIO * float(noise.sigma_z(rng_m))
 
             def accept(med_res_m):
@@ -1310,6 +1517,8 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
             else:
                 pts, inverse, vox_nrm, vox_res = vox.reduced, vox.inverse, vox.normals, vox.residual
                 vox_tree, vox_mom = vox.tree, vox.moments
+                if table is not None:  # the voxels' spacing (below) from the voxel table
+                    vox_spacing = _voxel_spacing(pts, prm.seed, grid, table, voxel, vox_tree)
         else:  # given normals: the voxel means only
             inverse, counts = grid.inverse, grid.counts
             pts = np.stack([np.bincount(inverse, weights=pts_all[:, j], minlength=len(counts))
@@ -1324,6 +1533,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
     if prm.shape_voxels is None:  # the decision, in the returned params
         prm = replace(prm, shape_voxels=shape_voxels if auto_vox and inverse is not None else 0)
     if inverse is None:
+        # full resolution: float64 points (a float32 cloud was read as it is until here)
+        pts_all = np.asarray(pts_all, dtype=np.float64)
+        pts = pts_all
         # Canonical point order (lexicographic in x, y, z): the kd-tree, the octree and
         # the RANSAC draws then see the same cloud whatever the order of the input rows,
         # so a permuted cloud gets the same shapes.  (Voxel means are in voxel-key order.)
@@ -1344,12 +1556,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         # the noisy real caixa scans split into more planes and cylinder pieces); larger
         # clouds keep the voxels' (the input's spacing lost 6 of 87 shapes in the
         # accuracy sweep of bench/ransac_vs_peers.py).
-        from scipy.spatial import cKDTree
         nrm = vox_nrm
-        pick = np.random.default_rng(prm.seed).choice(len(pts), min(len(pts), 2000), replace=False)
-        vt = vox_tree if vox_tree is not None else cKDTree(pts, balanced_tree=False, compact_nodes=False)
-        d, _ = vt.query(pts[pick], k=2)
-        spacing = d[:, 1]
+        spacing = vox_spacing if vox_spacing is not None else _voxel_spacing(pts, prm.seed, None, None,
+                                                                             None, vox_tree)
         if len(pts_all) <= prm.max_points:
             cluster_spacing = spacing
             spacing = spacing / math.sqrt(len(pts_all) / len(pts))
@@ -1449,7 +1658,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
 
     Parameters
     ----------
-    pts : ndarray (N, 3)
+    pts : ndarray (N, 3), float64 or float32
         Input points, metres.
     inverse : ndarray (N,) int
         Voxel of every point.
@@ -1485,7 +1694,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
     n_sh = len(shapes)
     small_t = np.int8 if n_sh < 127 else np.int16 if n_sh < 32000 else np.int64
     # the points of every voxel label, ascending (one stable radix sort of small labels)
-    lab = lab_vox.astype(small_t)[inverse]
+    lab = np.take(lab_vox.astype(small_t), inverse)  # (np.take: faster than fancy indexing)
     if n_sh > 8:  # many shapes: one stable radix sort groups them all
         by_lab = np.argsort(lab, kind="stable")
         bounds = np.zeros(n_sh + 2, dtype=np.int64)
@@ -1502,25 +1711,25 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
         by_moments = vox_sums is not None and sh.kind == "plane"
         # chunk by chunk (the gathered rows and their distances stay in cache), the kept
         # points and indices written straight into their arrays
-        pin = None if by_moments else np.empty((len(cand), 3), dtype=pts.dtype)
+        pin = None if by_moments else np.empty((len(cand), 3))
         idx = np.empty(len(cand), dtype=cand.dtype)
         m = 0
         out_s1, out_s2 = np.zeros(3), np.zeros((3, 3))  # sums of the points that fail
         for c0 in range(0, len(cand), chunk):
             cc = cand[c0:c0 + chunk]
-            pc = _rows(pts, cc)
+            pc = np.asarray(_rows(pts, cc), dtype=np.float64)  # (a float32 cloud's rows as float64)
             d = pc @ sh.params[:3] + sh.params[3] if sh.kind == "plane" else \
                 S.residuals(sh.kind, sh.params, pc, None)[0]
             ok = np.abs(d) < eps_m
             sel = np.flatnonzero(ok)
-            np.take(cc, sel, out=idx[m:m + len(sel)])
+            np.take(cc, sel, out=idx[m:m + len(sel)], mode="clip")  # (in range; unbuffered)
             if by_moments:
                 if len(sel) < len(cc):
                     r = pc[~ok] - origin
                     out_s1 += r.sum(axis=0)
                     out_s2 += r.T @ r
             else:
-                np.take(pc, sel, axis=0, out=pin[m:m + len(sel)])
+                np.take(pc, sel, axis=0, out=pin[m:m + len(sel)], mode="clip")
             m += len(sel)
         if m < min_points:
             continue
@@ -1535,7 +1744,7 @@ def _label_points(pts: np.ndarray, inverse: np.ndarray, lab_vox: np.ndarray, sha
             if float(c_rel @ c_rel) > _MOMENTS_FAR * max(spread, 0.0):
                 # far from the moments' origin (the grid centre, which one stray point can
                 # move): the cancellation in the scatter would cost more than fit_plane's own
-                kept.append(_KeptShape(i, idx, _rows(pts, idx), None))
+                kept.append(_KeptShape(i, idx, np.asarray(_rows(pts, idx), dtype=np.float64), None))
             else:
                 kept.append(_KeptShape(i, idx, None, S.plane_lsq_from_sums(m, s1, s2, origin)))
         else:
@@ -1549,11 +1758,12 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     n = len(pts)
     eps, cos_a = prm.epsilon_m, math.cos(math.radians(prm.alpha_deg))
     spacing = prm.beta_m / 3.0
-    extent = float(np.max(_cptp(pts)))
+    lo, hi = _cmin(pts), _cmax(pts)
+    extent = float(np.max(hi - lo))
     depth = int(np.clip(math.floor(math.log2(max(extent / (4 * spacing), 2.0))), 1, 12))
     alive = np.ones(n, dtype=bool)
     alive_idx = np.arange(n)
-    tree = CellOctree(pts, depth)
+    tree = CellOctree(pts, depth, bounds=(lo, hi))
     tree_index = np.arange(n)
     level_score = np.ones(depth)
     level_draws = np.ones(depth)
@@ -1604,6 +1814,24 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         return S.count_compatible(S.KINDS[kid], prms[:, :S.N_PARAMS[S.KINDS[kid]]],
                                   p_sub, n_sub, eps, cos_a)
 
+    def sigmas(score, n_sub):
+        # _REFINE_SIGMAS binomial sigmas of subset estimates ``score`` from ``n_sub`` points
+        return _REFINE_SIGMAS * np.sqrt(np.maximum(score, 1.0) * n_alive / n_sub)
+
+    def second_stage(kid, cand, raw1, sc1, sig1, best_lo):
+        # the larger subset for the candidates (of one kind) whose small-subset estimate
+        # ``sc1`` (counts ``raw1``) plus ``sig1`` reaches ``best_lo``: their count there is
+        # small's (its first points) plus the rest's.  Returns (estimates, subset sizes).
+        sc = sc1.copy()
+        n_sc = np.full(len(sc), float(len(small)))
+        if len(rest):
+            near = np.flatnonzero(sc1 + sig1 >= best_lo)
+            if len(near):
+                raw = raw1[near] + score_on("rest", rest, kid, cand[near])
+                sc[near] = raw * (n_alive / len(subset))
+                n_sc[near] = len(subset)
+        return sc, n_sc
+
     def prob_found(size, draws, n_alive):
         p1 = size / (n_alive * depth * 2 ** (MINIMAL_SET - 1))
         p1 = min(max(p1, 0.0), 1.0)
@@ -1642,8 +1870,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             staged = []
             best_lo = 0.0
             if len(pool_score):
-                lo_pool = np.where(pool_exact >= 0, pool_exact, pool_score - _REFINE_SIGMAS * np.sqrt(
-                    np.maximum(pool_score, 1.0) * n_alive / pool_n))
+                lo_pool = np.where(pool_exact >= 0, pool_exact, pool_score - sigmas(pool_score, pool_n))
                 best_lo = float(lo_pool.max())
             for kind in kinds:
                 if kind == "plane":
@@ -1664,19 +1891,11 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
                 top_c = top_c[sc1[top_c] > 0]
                 if len(top_c) == 0:
                     continue
-                sig1 = _REFINE_SIGMAS * np.sqrt(np.maximum(sc1[top_c], 1.0) * n_alive / len(small))
+                sig1 = sigmas(sc1[top_c], len(small))
                 best_lo = max(best_lo, float(np.max(sc1[top_c] - sig1)))
                 staged.append((kid, cand[top_c], gsets[top_c], glev[top_c], raw1[top_c], sc1[top_c], sig1))
             for kid, cand, gsets, glev, raw1, sc1, sig1 in staged:
-                sc = sc1.copy()
-                n_sc = np.full(len(sc), float(len(small)))
-                if len(rest):
-                    near = np.flatnonzero(sc1 + sig1 >= best_lo)
-                    if len(near):
-                        # the count on the subset: small's (its first points) plus the rest's
-                        raw = raw1[near] + score_on("rest", rest, kid, cand[near])
-                        sc[near] = raw * (n_alive / len(subset))
-                        n_sc[near] = len(subset)
+                sc, n_sc = second_stage(kid, cand, raw1, sc1, sig1, best_lo)
                 keep_c = sc > 0
                 cpad = np.zeros((int(keep_c.sum()), 7))
                 cpad[:, :cand.shape[1]] = cand[keep_c]
@@ -1781,20 +2000,20 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         pool_exact = np.full(len(pool_score), -1.0)
         # the pool on the new subset, in the same two stages as a batch: every candidate on
         # its first eighth, the larger subset for those whose interval overlaps the best's
+        # (second_stage with the best lower bound of the whole pool)
         n_alive = len(alive_idx)
         raw1 = np.zeros(len(pool_score))
-        for kid in np.unique(pool_kind):
-            m = np.flatnonzero(pool_kind == kid)
+        by_kind = [(kid, np.flatnonzero(pool_kind == kid)) for kid in np.unique(pool_kind)]
+        for kid, m in by_kind:
             raw1[m] = score_on("small", small, kid, pool_params[m])
         pool_score = raw1 * (n_alive / len(small))
         pool_n = np.full(len(pool_score), float(len(small)))
-        if len(rest) and len(pool_score):
-            sig1 = _REFINE_SIGMAS * np.sqrt(np.maximum(pool_score, 1.0) * n_alive / len(small))
-            near = pool_score + sig1 >= float(np.max(pool_score - sig1))
-            for kid in np.unique(pool_kind[near]):
-                m = np.flatnonzero(near & (pool_kind == kid))
-                pool_score[m] = (raw1[m] + score_on("rest", rest, kid, pool_params[m])) * (n_alive / len(subset))
-                pool_n[m] = len(subset)
+        if len(pool_score):
+            sig1 = sigmas(pool_score, len(small))
+            best_lo = float(np.max(pool_score - sig1))
+            for kid, m in by_kind:
+                pool_score[m], pool_n[m] = second_stage(kid, pool_params[m], raw1[m], pool_score[m],
+                                                        sig1[m], best_lo)
     return shapes, total_draws
 
 

@@ -1,5 +1,6 @@
 """The large-cloud path of perception.ransac: voxel grid, block sums, detections on voxels."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -134,7 +135,7 @@ def test_block_sums_by_row_chunks_are_the_block_matrix_product():
     rng = np.random.default_rng(8)
     p = rng.uniform(0, 0.3, (20000, 3)) * [1.0, 1.0, 0.05] + [0.0, 0.0, 1.0]   # a thin slab
     (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, 0.01)
-    assert table is not None and table.dtype == np.int64
+    assert table is not None and table.dtype == np.int32   # int32 entries: the sparse kernels take them as column ids
     assert np.array_equal(table[uniq], np.arange(1, len(uniq) + 1))
     mom = R._voxel_moments(p, inverse, counts, lo)
     ref = R._block_matrix(uniq, dims) @ mom
@@ -325,3 +326,72 @@ def test_voxel_grid_chunks_and_the_sort_path_are_np_unique():
             ref = (lo, dims, uniq, inverse, counts)
         for a, b in zip((lo, dims, uniq, inverse, counts), ref):
             assert np.array_equal(a, b)
+
+
+def _same_detection(a, b):
+    assert len(a.shapes) == len(b.shapes)
+    for s, t in zip(a.shapes, b.shapes):
+        assert s.kind == t.kind and np.array_equal(s.params, t.params) and np.array_equal(s.indices, t.indices)
+        assert s.rms_m == t.rms_m
+    assert np.array_equal(a.labels, b.labels) and np.array_equal(a.normals, b.normals, equal_nan=True)
+    assert a.params == b.params and a.draws == b.draws
+
+
+@pytest.mark.parametrize("case", ["voxels", "auto", "full", "nan"])
+def test_float32_cloud_is_detected_as_its_float64_copy(box_cloud, case):
+    # a float32 cloud is read as it is on the voxel path (its rows converted chunk by chunk
+    # where they are read): the detection is that of the same cloud as float64, to the bit
+    pts = box_cloud[0].astype(np.float32)
+    prm = RansacParams(kinds=("plane",), seed=1, min_points=250)
+    if case == "auto":      # shape_voxels=None on a cloud below max_points: the measured-noise decision
+        pts = pts[::5]
+    elif case == "full":    # full resolution (no voxels): converted whole
+        pts, prm = pts[::5], replace(prm, shape_voxels=0)
+    elif case == "nan":     # not finite: clean_points' path
+        pts = pts.copy()
+        pts[::7] = np.nan
+    assert pts.dtype == np.float32
+    det = detect_shapes(pts, params=prm)
+    _same_detection(det, detect_shapes(pts.astype(np.float64), params=prm))
+    assert len(det.shapes) >= 3
+    assert det.params.shape_voxels == {"voxels": 0, "auto": 60, "full": 0, "nan": 0}[case]
+    assert (len(pts) > prm.max_points) == (case in ("voxels", "nan"))
+
+
+def test_clean_scan_is_clean_points_with_bounds_and_sample():
+    rng = np.random.default_rng(31)
+    for n in (3, 100, 16384, 16385, 50001):
+        for dt in (np.float16, np.float32, np.float64):
+            a = (rng.normal(size=(n, 3)) * 2.0).astype(dt)
+            c = R._clean_scan(a)
+            p, keep = R.clean_points(a)
+            assert np.array_equal(np.asarray(c.points, dtype=np.float64), p) and np.array_equal(c.keep, keep)
+            assert c.points.dtype == (np.float64 if dt == np.float16 else dt)
+            assert np.array_equal(c.p_min, p.min(axis=0)) and np.array_equal(c.p_max, p.max(axis=0))
+            assert c.sample.dtype == np.float64 and np.array_equal(c.sample, p[::max(1, n // 10_000)])
+            for bad in (np.nan, np.inf, -np.inf):           # not finite: clean_points' rows, no bounds
+                b = a.copy()
+                b[n // 2, n % 3] = bad
+                c = R._clean_scan(b)
+                assert c.p_min is None and c.sample is None and len(c.points) == n - 1
+                assert np.array_equal(c.points, R.clean_points(b)[0])
+    c = R._clean_scan(rng.normal(size=(40, 50, 3)))         # organized
+    assert c.points.shape == (2000, 3) and c.p_min is not None
+
+
+def test_voxel_spacing_from_the_table_is_the_kd_tree_distance(box_cloud):
+    # the nearest-neighbour distance of voxel means from their 3 x 3 x 3 table blocks is
+    # the kd-tree's to the bit (rows beyond a voxel go to the kd-tree), also on coarse grids
+    from scipy.spatial import cKDTree
+    pts = box_cloud[0].astype(np.float64)
+    for h in (0.006, 0.0095, 0.02):
+        g, table = R._voxel_grid_table(pts, h)
+        red = R._voxel_normals(pts, h, g, table=table, k_edges=0).reduced
+        tree = cKDTree(red, balanced_tree=False, compact_nodes=False)
+        calls = []
+        idx = np.arange(len(red))
+        d = R._voxel_nn_dist(red, idx, g, table, h, lambda: calls.append(1) or tree)
+        assert np.array_equal(d, tree.query(red, k=2)[0][:, 1])
+        assert calls                                         # some rows did need the tree
+        assert np.array_equal(R._voxel_spacing(red, 3, g, table, h, tree),
+                              R._voxel_spacing(red, 3, None, None, None, None))
