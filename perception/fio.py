@@ -170,12 +170,48 @@ class _Scratch(threading.local):
         if a is None or len(a) < n or a.dtype != dtype:
             if n > self._MAX:
                 return np.empty(n, dtype)
-            a = np.empty(max(n, 4096, 0 if a is None else int(1.5 * len(a))), dtype)
+            a = np.empty(min(max(n, 4096, 0 if a is None else int(1.5 * len(a))), self._MAX),
+                         dtype)
             self.bufs[name] = a
         return a[:n]
 
 
 _SCRATCH = _Scratch()
+
+
+def _offsets(pts: np.ndarray, i: np.ndarray, j: np.ndarray, ws: _Scratch):
+    """In-plane offsets ``pts[j] - pts[i]`` of the pairs ``(i, j)`` (metres) and their
+    squared lengths (m^2): ``vx``, ``vy``, ``rho2``, views of this thread's scratch
+    arrays (take with ``out=`` and ``mode="clip"``: unbuffered; the indices are valid,
+    the same values)."""
+    n = len(i)
+    px, py = np.ascontiguousarray(pts.T)
+    t = ws.get("t", n)
+    vx = px.take(j, out=ws.get("vx", n), mode="clip")
+    vx -= px.take(i, out=t, mode="clip")
+    vy = py.take(j, out=ws.get("vy", n), mode="clip")
+    vy -= py.take(i, out=t, mode="clip")
+    rho2 = np.multiply(vx, vx, out=ws.get("rho2", n))
+    rho2 += np.multiply(vy, vy, out=t)
+    return vx, vy, rho2
+
+
+def _arc_of(vx: np.ndarray, vy: np.ndarray, rho2: np.ndarray, step_m: float, tol_m: float,
+            ws: _Scratch):
+    """The arc of shift directions one pair covers: its half-width and its centre
+    (radians).  A shift of ``step_m`` from the pair's first point lands within
+    ``tol_m`` of the second, at offset ``(vx, vy)`` (metres; ``rho2`` its squared
+    length), for the directions within ``arccos c`` of ``arctan2(vy, vx)``, where
+    ``c = (step^2 + rho2 - tol^2) / (2 step sqrt(rho2))``, computed operation by
+    operation into this thread's scratch arrays (the inputs are not changed)."""
+    n = len(rho2)
+    den = np.sqrt(rho2, out=ws.get("den", n))
+    den *= 2.0 * step_m
+    c = np.add(rho2, step_m * step_m, out=ws.get("c", n))
+    c -= tol_m * tol_m
+    c /= den
+    np.clip(c, -1.0, 1.0, out=c)
+    return np.arccos(c, out=den), np.arctan2(vy, vx, out=c)
 
 
 def _arcs_of_pairs(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float):
@@ -195,15 +231,7 @@ def _arcs_of_pairs(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float)
     np.copyto(i, pairs[:, 0])                    # contiguous: faster gathers
     np.copyto(j, pairs[:, 1])
     del pairs
-    px, py = np.ascontiguousarray(pts.T)
-    # (take with out= and mode="clip": unbuffered; the indices are valid, the same values)
-    t = ws.get("t", n)
-    vx = px.take(j, out=ws.get("vx", n), mode="clip")
-    vx -= px.take(i, out=t, mode="clip")
-    vy = py.take(j, out=ws.get("vy", n), mode="clip")
-    vy -= py.take(i, out=t, mode="clip")
-    rho2 = np.multiply(vx, vx, out=ws.get("rho2", n))
-    rho2 += np.multiply(vy, vy, out=t)
+    vx, vy, rho2 = _offsets(pts, i, j, ws)
     lo = max(step_m - tol_m, 0.0)
     # the pairs in the annulus with a patch point at one end or both (most pairs have
     # one: the test costs less than a selection before the arithmetic; each pair's
@@ -224,15 +252,7 @@ def _arcs_of_pairs(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float)
     rho2 = rho2.take(ks, out=ws.get("krho2", nk), mode="clip")
     ri = ri.take(ks, out=ws.get("kri", nk, np.int64), mode="clip")
     rj = rj.take(ks, out=ws.get("krj", nk, np.int64), mode="clip")
-    # c = (step^2 + rho2 - tol^2) / (2 step sqrt(rho2)), operation by operation
-    den = np.sqrt(rho2, out=ws.get("den", nk))
-    den *= 2.0 * step_m
-    c = np.add(rho2, step_m * step_m, out=ws.get("c", nk))
-    c -= tol_m * tol_m
-    c /= den
-    np.clip(c, -1.0, 1.0, out=c)
-    alpha = np.arccos(c, out=den)
-    th = np.arctan2(vy, vx, out=c)
+    alpha, th = _arc_of(vx, vy, rho2, step_m, tol_m, ws)
     # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
     ki, kj = np.flatnonzero(ri >= 0), np.flatnonzero(rj >= 0)
     na, nb = len(ki), len(kj)
@@ -278,14 +298,7 @@ def _arcs_of_rows(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float,
     flip = np.greater(p, q, out=ws.get("flip", n, np.bool_))   # the patch point is the higher
     i = np.minimum(p, q, out=ws.get("i", n, np.int64))
     j = np.maximum(p, q, out=p)
-    px, py = np.ascontiguousarray(pts.T)
-    t = ws.get("t", n)
-    vx = px.take(j, out=ws.get("vx", n), mode="clip")
-    vx -= px.take(i, out=t, mode="clip")
-    vy = py.take(j, out=ws.get("vy", n), mode="clip")
-    vy -= py.take(i, out=t, mode="clip")
-    rho2 = np.multiply(vx, vx, out=ws.get("rho2", n))
-    rho2 += np.multiply(vy, vy, out=t)
+    vx, vy, rho2 = _offsets(pts, i, j, ws)
     keep = np.greater(rho2, lo * lo, out=ws.get("keep", n, np.bool_))
     keep &= np.less(rho2, (step_m + tol_m) ** 2, out=ws.get("b", n, np.bool_))
     if not keep.all():
@@ -298,15 +311,7 @@ def _arcs_of_rows(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float,
         rho2 = rho2.take(ks, out=ws.get("krho2", n), mode="clip")
         rr = rr.take(ks, out=ws.get("kri", n, np.int64), mode="clip")
         flip = flip.take(ks, out=ws.get("kflip", n, np.bool_), mode="clip")
-    # c = (step^2 + rho2 - tol^2) / (2 step sqrt(rho2)), operation by operation
-    den = np.sqrt(rho2, out=ws.get("den", n))
-    den *= 2.0 * step_m
-    c = np.add(rho2, step_m * step_m, out=ws.get("c", n))
-    c -= tol_m * tol_m
-    c /= den
-    np.clip(c, -1.0, 1.0, out=c)
-    a2 = np.arccos(c, out=den)
-    th2 = np.arctan2(vy, vx, out=c)
+    a2, th2 = _arc_of(vx, vy, rho2, step_m, tol_m, ws)
     np.add(th2, np.pi, out=th2, where=flip)
     return rr, th2, a2
 

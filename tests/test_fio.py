@@ -282,9 +282,13 @@ def test_match_table_scratch_arrays_do_not_leak_between_calls_or_threads():
         pts = 0.1 * np.c_[np.cos(6 * t), np.sin(6 * t)] + rng.normal(0, 0.002, (n, 2))
         step = float(rng.uniform(0.005, 0.04))
         tol = step * float(rng.uniform(0.2, 0.6))
-        rows = np.sort(rng.choice(n, size=max(1, n // 2), replace=False))
+        # half the points (every pair's arcs) or a third (the patch rows' arcs)
+        share = 2 if len(cases) % 2 == 0 else 3
+        rows = np.sort(rng.choice(n, size=max(1, n // share), replace=False))
         cases.append((cKDTree(pts), rows, 72, step, tol))
     want = [_match_table_all_pairs(*c) for c in cases]
+    routes = {2 * len(c[1]) < c[0].n for c in cases}      # _arcs_of_rows when True
+    assert routes == {True, False}
     for c, w in zip(cases, want):
         np.testing.assert_array_equal(_match_table(*c), w)
     errors = []
@@ -294,7 +298,7 @@ def test_match_table_scratch_arrays_do_not_leak_between_calls_or_threads():
             for _ in range(3):
                 for i in order:
                     np.testing.assert_array_equal(_match_table(*cases[i]), want[i])
-        except AssertionError as err:          # reported by the main thread
+        except BaseException as err:           # any failure, reported by the main thread
             errors.append(err)
 
     threads = [threading.Thread(target=run, args=(o,)) for o in ([0, 1, 2, 3, 4, 5], [5, 2, 4, 0, 3, 1])]
@@ -309,3 +313,6 @@ def test_match_table_scratch_arrays_do_not_leak_between_calls_or_threads():
     assert s.get("x", 10).base is s.bufs["x"]              # a view of the kept array
     big = s.get("y", _Scratch._MAX + 1)
     assert len(big) == _Scratch._MAX + 1 and "y" not in s.bufs
+    s.get("z", _Scratch._MAX - 10)
+    assert len(s.get("z", _Scratch._MAX)) == _Scratch._MAX      # grown, never beyond the limit
+    assert len(s.bufs["z"]) == _Scratch._MAX

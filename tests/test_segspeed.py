@@ -614,7 +614,8 @@ def test_depth_edges_with_the_callers_valid_mask_equal_without(seed):
 
 
 def test_depth_median_is_the_subsampled_median_and_keeps_nothing():
-    import perception.segment as sm
+    import sys
+
     from perception.segment import _depth_median, _median_finite
     a = np.full((40, 40), 2.0, np.float32)
     a[::4, ::4][3:, 5:] = 7.0
@@ -624,7 +625,8 @@ def test_depth_median_is_the_subsampled_median_and_keeps_nothing():
     assert _depth_median(a) == 5.0
     assert _depth_median(np.full((8, 8), np.nan, np.float32)) == _median_finite(np.zeros(0)) == 1.0
     assert not any(isinstance(v, dict) and k.isupper() and "MEDIAN" in k
-                   for k, v in vars(sm).items())   # no module-level per-scan cache
+                   for k, v in vars(sys.modules[_depth_median.__module__]).items())
+    # (no module-level per-scan cache in the module that defines it)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
