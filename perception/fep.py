@@ -142,7 +142,6 @@ def _find_peaks_prom(x: np.ndarray, prominence: float):
     dx = np.diff(x)
     # plateau-aware local maxima as in scipy's _local_maxima_1d
     up = np.nonzero(dx > 0)[0]           # x[i] < x[i+1]
-    cand = []
     nz = np.nonzero(dx)[0]               # positions where value changes
     # for each rise at i (x[i] < x[i+1]), the plateau starting at i+1 ends at the next change
     j = np.searchsorted(nz, up + 1)      # next change index >= i+1
