@@ -1440,8 +1440,68 @@ def _width(n, s1, s2) -> float:
     return float(2.0 * np.sqrt(3.0 * max(ev[1], 0.0)))
 
 
+def _bend_rms(plane: Plane, n: int, sig: float) -> float:
+    """The most of a flat piece's plane RMS that a bend of the surface may hide, metres.
+
+    An RMS from ``n`` points is known to its 3-sigma scatter ``e = 3 / sqrt(2 n)``
+    (``n`` at most :data:`_ONE_PLANE_POINTS`): the piece's RMS is at most ``rms (1 + e)``,
+    and the noise explains at least ``min(sig, rms) (1 - e)`` of it (the RMS itself
+    when the model overstates the noise); the bend's share of the mean square is at
+    most the difference of their squares.
+
+    Parameters
+    ----------
+    plane : Plane
+        The piece's fitted plane (``rms_m`` in metres).
+    n : int
+        The piece's point count.
+    sig : float
+        The noise model's sigma for the piece, metres.
+
+    Returns
+    -------
+    float
+        ``sqrt((rms (1 + e))^2 - (min(sig, rms) (1 - e))^2)``, metres.
+    """
+    e = 3.0 / np.sqrt(2.0 * max(min(float(n), _ONE_PLANE_POINTS), 1.0))
+    low = min(sig, plane.rms_m) * (1.0 - e)
+    return float(np.sqrt(max((plane.rms_m * (1.0 + e)) ** 2 - low ** 2, 0.0)))
+
+
+def _noise_holds(planes, counts, focal, noise, n_big: int = 3) -> bool:
+    """Does the noise model hold for the scan's largest planar pieces?
+
+    The median ratio of plane RMS to the model's sigma over the ``n_big`` largest
+    pieces (of at least 50 points) is at least 0.7.  The model is scaled to the data
+    (``_scaled_noise``) but not below 0.35 of the sensor's: a noise-free scan's flat
+    faces fit far below it, and the model is then no lower bound of the noise.
+
+    Parameters
+    ----------
+    planes : list of Plane or None
+        The pieces' planes.
+    counts : array of int
+        Their point counts.
+    focal : float
+        Focal length, pixels.
+    noise : SensorNoise
+        Depth-noise model (as scaled to the scan).
+
+    Returns
+    -------
+    bool
+        True when the median ratio (dimensionless) is at least 0.7.
+    """
+    idx = [i for i in np.argsort(-np.asarray(counts)) if planes[i] is not None and
+           counts[i] >= 50][:n_big]
+    if not idx:
+        return False
+    return float(np.median([planes[i].rms_m / max(_noise_of(planes[i], focal, noise), 1e-12)
+                            for i in idx])) >= 0.7
+
+
 def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths, focal,
-                 noise, p, pieces=None) -> bool:
+                 noise, p, pieces=None, noise_holds: bool = False) -> bool:
     """Whether two pieces that are not near-parallel join as one smooth surface.
 
     Smooth joins link neighbours in normal space (the arcs of a cylinder, the
@@ -1450,10 +1510,13 @@ def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths,
     make.  An arc of chord w on radius R has a sagitta w^2 / (8 R) and a plane RMS
     of 0.3 sagitta, so a piece flat to within s (noise or its own RMS) lies on a
     radius R >= w^2 / (27 s), which turns by at most d / R between centroids d
-    apart.  Big flat walls whose crease draws no edge (grazing views) fail this;
-    arcs of a cylinder pass.  ``widths`` caches :func:`_width` per root.
-    ``pieces``: the planes of the two segments whose contact this is (the roots'
-    planes ``pa``, ``pb`` are their unions so far).
+    apart; ``s`` is, when the noise model holds for the scan (``noise_holds``,
+    :func:`_noise_holds`), the most of each flat piece's RMS that the noise does not
+    explain (:func:`_bend_rms`), else the larger of the pieces' noise and RMS.  Big
+    flat walls whose crease draws no edge (grazing views) fail this; arcs of a
+    cylinder pass.  ``widths`` caches :func:`_width` per root.  ``pieces``: the
+    planes of the two segments whose contact this is (the roots' planes ``pa``,
+    ``pb`` are their unions so far).
     """
     # a piece holding a quarter of the scan is the support or a wall: never curved
     if max(mc[ra], mc[rb]) > 0.25 * n_total:
@@ -1470,20 +1533,22 @@ def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths,
                    for q in pieces)
     if not (sm >= (1.0 - p.smooth_fraction) * tot or bent):
         return False
-    s_eff = max(na, nb, pa.rms_m, pb.rms_m)
     # every piece that is flat (RMS within 1.2 noise) bounds the curvature by its
     # width; a piece already curved does not (a table, metres wide and flat to
-    # millimetres, joins nothing smoothly; the arcs of a cylinder do)
-    ws = []
+    # millimetres, joins nothing smoothly; the arcs of a cylinder do).  Where the noise
+    # model holds, a bend can hide in a flat piece's RMS only beyond its noise
+    # (_bend_rms): two flat faces of a prism 40 deg apart do not pass as arcs
+    s_eff = max(na, nb, pa.rms_m, pb.rms_m)
+    max_rad = np.deg2rad(70.0)
+    dcent = None
     for r_, pl_, n_ in ((ra, pa, na), (rb, pb, nb)):
         if pl_.rms_m <= 1.2 * n_:
             if r_ not in widths:
                 widths[r_] = _width(mc[r_], ms1[r_], ms2[r_])
-            ws.append(widths[r_])
-    max_rad = np.deg2rad(70.0)
-    if ws:
-        dcent = float(np.linalg.norm(pa.centroid_m - pb.centroid_m))
-        max_rad = min(max_rad, 27.0 * s_eff * dcent / max(max(ws), 1e-3) ** 2)
+            if dcent is None:
+                dcent = float(np.linalg.norm(pa.centroid_m - pb.centroid_m))
+            s_ = _bend_rms(pl_, mc[r_], n_) if noise_holds else s_eff
+            max_rad = min(max_rad, 27.0 * s_ * dcent / max(widths[r_], 1e-3) ** 2)
     return cos_ab >= np.cos(max_rad)
 
 
@@ -1618,6 +1683,56 @@ def _step_resolved(a: Plane, b: Plane, ma, mb) -> bool:
     return True
 
 
+def _step_beyond_turn(a: Plane, b: Plane, ma, mb) -> bool:
+    """Is the step between two near-parallel pieces more than their turn explains (3 sigmas)?
+
+    Two pieces of one surface that turns by ``phi`` between them (a crease or a
+    gentle bend, the pieces on either side of it) lie on planes whose distances to
+    each other's centroids add up to at most ``lever sin(phi)`` (``lever``: the
+    distance between the centroids; each distance is the other piece's distance
+    from the fold times ``sin(phi)``, and the two distances from the fold add up to
+    about the lever).  Two surfaces a step apart (the tops of two objects 5-10 mm
+    apart in height, fitted at slightly different tilts) add the step to both
+    distances.  The test asks the excess ``|d_ab| + |d_ba| - lever sin(phi)`` to
+    exceed 3 standard errors: each distance's (offset ``rms / sqrt(n)`` and tilt
+    times the lever, as in :func:`_step_resolved`) and the turn's (the two tilts'
+    standard errors, in quadrature, times the lever), and the step it implies (half
+    the excess: the two distances hold it once each) to be at least the pieces'
+    per-point scatter (the larger plane RMS): the sensor's errors are correlated
+    over a small piece (disparity steps, the normal window), so two narrow pieces
+    of one face can sit a millimetre or two off each other's planes, more than
+    ``rms / sqrt(n)`` allows.
+
+    Parameters
+    ----------
+    a, b : Plane
+        The pieces' fitted planes.
+    ma, mb : tuple
+        The pieces' moments (count, sums in metres, sums of outer products in square
+        metres), for :func:`_tilt_sigma`.
+
+    Returns
+    -------
+    bool
+        True when the summed centroid-to-plane distances (metres) exceed
+        ``lever sin(phi)`` by more than 3 combined standard errors and by more than
+        twice the larger plane RMS: a step between two surfaces, not one surface
+        that turns.
+    """
+    lever = float(np.linalg.norm(a.centroid_m - b.centroid_m))
+    phi = float(np.arccos(np.clip(abs(float(a.normal @ b.normal)), 0.0, 1.0)))
+    ta, tb = _tilt_sigma(a, ma), _tilt_sigma(b, mb)
+    if not (np.isfinite(ta) and np.isfinite(tb)):
+        return False
+    d_ab = abs(float(a.distance(b.centroid_m[None])[0]))
+    d_ba = abs(float(b.distance(a.centroid_m[None])[0]))
+    var = (a.rms_m ** 2 / max(float(ma[0]), 1.0) + (ta * lever) ** 2 +
+           b.rms_m ** 2 / max(float(mb[0]), 1.0) + (tb * lever) ** 2 +
+           (ta ** 2 + tb ** 2) * lever ** 2)
+    excess = d_ab + d_ba - lever * np.sin(phi)
+    return excess > 3.0 * np.sqrt(var) and excess > 2.0 * max(a.rms_m, b.rms_m)
+
+
 def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise):
     """Union coplanar neighbours and smooth neighbours; classify planar vs curved."""
     uf = _UnionFind(nseg)
@@ -1634,6 +1749,7 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
 
     order = sorted(pairs.items(), key=lambda kv: -kv[1][0])
     n_total = float(cnt.sum())
+    holds = _noise_holds(planes, cnt, focal, noise)
     min_contact = 3
     for (a, b), (tot, sm) in order:
         if tot < min_contact:
@@ -1666,9 +1782,18 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
                     (not _one_plane(merged, pa, pb, int(mc[ra]), int(mc[rb])) or
                      _step_resolved(pa, pb, ma_, mb_)):
                 join = False
+            # ... and when they do turn, the turn must explain the step between them (both
+            # pieces at least a reportable curved surface, twice the smallest face across:
+            # a real face bends at its rim, and a piece of a smallest face there lies a few
+            # mm off the face's plane, as a real cardboard box's does)
+            elif join and min(mc[ra], mc[rb]) >= (2.0 * p.min_face_m * focal / max(
+                    float(merged.centroid_m[2]), 0.1)) ** 2 and \
+                    _step_beyond_turn(pa, pb, ma_, mb_) and not _parallel(pa, pb, ma_, mb_):
+                join = False
         else:
             join = _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total,
-                                widths, focal, noise, p, pieces=(planes[a], planes[b]))
+                                widths, focal, noise, p, pieces=(planes[a], planes[b]),
+                                noise_holds=holds)
         if join:
             uf.union(ra, rb)
             r = uf.find(ra)
@@ -1965,6 +2090,15 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             curved_rms[r] = scale(r)      # curved from _merge without a fit: the noise
         return curved_rms[r]
 
+    # a region curved by its plane RMS alone whose points nearly all lie on one plane
+    # is a face with a rim of its neighbours (a strip of the next face, the support seen
+    # past its edge), not a curved surface
+    for r in np.flatnonzero(cand & reg_curved):
+        face = _flat_with_rim(pts_all[pix[r]], reg_planes[r], focal, noise)
+        if face is not None:
+            reg_curved[r] = False
+            reg_planes[r] = face
+    holds = _noise_holds(reg_planes, rc, focal, noise)
     changed = True
     tried: set = set()
     failed: dict = {}        # (a, b) -> (points, SSE) of the last fit that missed its bound
@@ -2043,6 +2177,15 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             # its plane fits a sphere of metres through the cap's own flat points
             if fit.radius_m > _BENT_RADIUS_WIDTHS * w_ab:
                 continue
+            # ... and, where the noise model holds, a flat piece's own flatness bounds
+            # the radius (R >= w^2 / (27 s), s its _bend_rms; w its narrower width, the
+            # looser bound): a face joined with a sliver off its plane bends onto a radius
+            # its flat points do not allow
+            if holds and any(
+                    not reg_curved[r_] and reg_planes[r_].rms_m <= 1.2 * scale(r_) and
+                    fit.radius_m * 27.0 * _bend_rms(reg_planes[r_], rc[r_], scale(r_)) <
+                    _width(rc[r_], r1[r_], r2[r_]) ** 2 for r_ in (a, b)):
+                continue
             # ... and each flat piece lies on the primitive about as well as on its own
             # plane: a cylinder's cap is a disc inside the cylinder, which a union fit
             # can pass near only when the side's own (plane) RMS is its curvature
@@ -2082,6 +2225,62 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     region_of = final[region_of]
     labels = np.where(labels >= 0, final[np.maximum(labels, 0)], -1).astype(np.int32)
     return labels, region_of, reg_planes, reg_curved, (rc, r1, r2), None
+
+
+def _flat_with_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9,
+                   iters: int = 3) -> Plane | None:
+    """Do nearly all of a region's points lie on one plane, within the noise?
+
+    A region curved by its plane RMS alone may be a face with a rim of other
+    surfaces (a strip of its neighbour across the crease, the support seen past its
+    edge): a few points centimetres off tilt its plane and raise the RMS.  Its
+    points within 2.5 noise sigmas of the plane, refitted ``iters`` times (as in
+    :func:`_majority_plane`; each band must hold half the points), then hold at
+    least ``share`` of them and fit within 1.2 sigmas.  A curved surface spreads
+    its misfit: an arc whose chord plane leaves 2.5 sigmas RMS (the curved bound)
+    has a sagitta of about 8 sigmas, and a band of 5 sigmas holds at most about 80 %
+    of it.
+
+    Parameters
+    ----------
+    q : ndarray (N, 3)
+        The region's points, metres.
+    plane : Plane
+        The region's least-squares plane.
+    focal : float
+        Focal length, pixels.
+    noise : SensorNoise
+        Depth-noise model.
+    share : float
+        Fraction of the points the majority plane must hold.
+    iters : int
+        Refits of the majority plane.
+
+    Returns
+    -------
+    Plane or None
+        The plane fitted to the points within 2.5 sigmas of the refitted plane when
+        they are at least ``share`` of the finite points and their RMS off it is at
+        most 1.2 sigmas (metres, the noise of ``plane``): the face's own plane.  None:
+        the region is not one plane with a rim.
+    """
+    sig = _noise_of(plane, focal, noise)
+    q = q.astype(np.float64)
+    q = q[np.isfinite(q).all(axis=1)]
+    if len(q) < 20:
+        return None
+    pl = plane
+    for _ in range(iters):
+        # (the first band may hold half the points: the rim tilts the plane it starts from)
+        keep = np.abs(pl.distance(q)) <= 2.5 * sig
+        if keep.sum() < 0.5 * len(q):
+            return None
+        pl = fit_plane(q[keep])
+    keep = np.abs(pl.distance(q)) <= 2.5 * sig
+    if keep.sum() >= share * len(q) and \
+            np.sqrt(np.mean(pl.distance(q[keep]) ** 2)) <= 1.2 * sig:
+        return fit_plane(q[keep])
+    return None
 
 
 def _join_hopeless(prev, n_ab: int, bound_m: float, grown: float = 0.8,
@@ -2193,7 +2392,9 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
     the RMS; a sliver of a neighbouring face across a crease concentrates it in a
     few pixels); it becomes curved when the primitive
     explains it within the noise (RMS at most :data:`_ALONE_NOISE_FACTOR` sigmas),
-    clearly beats the plane (at most :data:`_ALONE_PLANE_FACTOR` times its RMS), is
+    clearly beats the plane (its RMS below the plane's by more than
+    :data:`_ALONE_PLANE_SIGMAS` times the scatter of an RMS estimate from the ``n``
+    fitted points, ``1 / sqrt(2 n)``), is
     tight (radius at most 2.5 times the region's width: a sagitta of at least a
     fiftieth of the width) and its normals agree with the pixel normals better
     than the plane's (median angle at most :data:`_ALONE_NORMAL_FACTOR` times the
@@ -2240,7 +2441,7 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
         if fit is None:
             continue
         if not (fit.rms_m <= _ALONE_NOISE_FACTOR * sig and
-                fit.rms_m <= _ALONE_PLANE_FACTOR * pl.rms_m and
+                fit.rms_m <= (1.0 - _ALONE_PLANE_SIGMAS / np.sqrt(2.0 * len(q))) * pl.rms_m and
                 fit.radius_m <= 2.5 * _width(rc[r], r1[r], r2[r])):
             continue
         # ... and the pixel normals turn with the primitive: a flat face whose points a
@@ -2250,13 +2451,16 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
             reg_curved[r] = True
 
 
-#: :func:`_curved_alone`: the primitive's RMS at most this many noise sigmas, at most
-#: this fraction of the plane's RMS, and its normals' median misfit at most this
-#: fraction of the plane's (tuning seeds 1000+, 3000+, 7000+, 8000+: small cans' sides
-#: fit within 0.98-1.12 sigmas and 0.76-0.85 of the plane with normal ratios 0.38-0.66;
-#: the flat faces that passed the first two bounds without the normal test, 0.9-2.2).
+#: :func:`_curved_alone`: the primitive's RMS at most this many noise sigmas, below the
+#: plane's by more than this many scatters of an RMS estimate (``1 / sqrt(2 n)``: 0.87-0.95
+#: of the plane's RMS for 300-1500 points; a fixed 0.85 missed small cans' sides whose
+#: plane RMS is 1.15-1.2 sigmas: a primitive within the noise leaves 0.86 of it), and its
+#: normals' median misfit at most this fraction of the plane's (tuning seeds 1000+, 3000+,
+#: 7000+, 8000+: small cans' sides fit within 0.98-1.12 sigmas with normal ratios
+#: 0.38-0.66; the flat faces that passed the first two bounds without the normal test,
+#: 0.9-2.2).
 _ALONE_NOISE_FACTOR = 1.15
-_ALONE_PLANE_FACTOR = 0.85
+_ALONE_PLANE_SIGMAS = 3.0
 _ALONE_NORMAL_FACTOR = 0.7
 
 
@@ -2571,13 +2775,14 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         return moves
 
     for g in glist:
-        flat = flat_of(g)
-        for r in sorted(flat, key=lambda r: rcnt[r]):
+        # (a curved region too: one whose points lie on its neighbours' planes is the
+        # band along their crease, its RMS the two planes', not a curved surface)
+        for r in sorted([r for r in g if not strip[r] and reg_planes[r] is not None],
+                        key=lambda r: rcnt[r]):
             moves = band_of(r, [o for o in g if o != r])
             if moves is not None:
                 give(moves)
                 g.remove(r)
-                flat.remove(r)
     # ... and a group made of nothing but such bands of another object's faces (the
     # grouping kept them apart: their compromise planes bound nothing) is that object's
     gid = {r: i for i, g in enumerate(glist) for r in g}

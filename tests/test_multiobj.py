@@ -212,9 +212,10 @@ def test_pieces_fit_rejects_a_flat_piece_off_the_primitive():
 def test_bench_matched_faces_forgive_the_countable_bound_only():
     # bench/perception.py: a face found but with 303 px after segmentation (truth 413 px,
     # countable) fails the count on each side and passes the pixel matching; two objects
-    # joined fail both (seed 3083: two boxes; 3008, a can and a ball, is no longer joined)
+    # joined fail both (seed 9011: a prism and a cube, one segment from the components
+    # stage on; 3083, two boxes, and 3008, a can and a ball, are no longer joined)
     mod = _bench_perception()
-    for seed, strict, matched in ((1055, False, True), (3083, False, False), (1000, True, True)):
+    for seed, strict, matched in ((1055, False, True), (9011, False, False), (1000, True, True)):
         scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
         seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
         r = mod.evaluate(scan, seg)
@@ -332,10 +333,12 @@ def test_mostly_support_counts_the_points_on_the_plane():
     assert not _mostly_support(np.full((5, 3), np.nan), table, 525.0, KINECT_V1_NOISE)
 
 
-@pytest.mark.parametrize("seed", [3029, 3066])
+@pytest.mark.parametrize("seed", [3029, 3066, 3077])
 def test_small_can_seen_as_a_strip_of_its_side_is_curved(seed):
     # a 7-9 cm can at 1.3-1.5 m whose side is one flat-looking region of ~500 px:
-    # its cylinder beats the plane by 15-25 % and its normals turn with the cylinder
+    # its cylinder beats the plane by 14-25 % and its normals turn with the cylinder
+    # (3077: a side of 500 px whose plane RMS is 1.15 noise sigmas, fitted within 0.98
+    # sigmas: 0.86 of the plane's RMS, beyond the 3 RMS scatters of 500 points)
     scan = random_scene(seed, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
     seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
     got = owners(scan, seg)
@@ -718,3 +721,115 @@ def test_primitives_hold_asks_every_planar_face_of_the_other_group():
     prims[0] = ball
     cache: dict = {}
     assert not hold([0], [1, 2], cache) and cache == {(0, 1): True, (0, 2): False}
+
+
+def test_a_step_beyond_the_turn_splits_near_parallel_pieces():
+    from perception.segment import _parallel, _step_beyond_turn
+    rng = np.random.default_rng(3)
+
+    def bent(step, deg, x0=0.21):
+        # piece a flat over x 0..0.2 m; piece b over x0..x0+0.09 m, turned by deg about
+        # the line x = 0.205 m (a crease between them) and lowered by step metres
+        qa = _top_patch(rng, 0.0, 0.2, 0.163, 6000)
+        qb = _top_patch(rng, x0, x0 + 0.09, 0.163 - step, 800)
+        qb[:, 2] += np.tan(np.deg2rad(deg)) * (qb[:, 0] - 0.205)
+        pa, pb, ma, mb, _merged = _two_pieces(qa, qb)
+        return pa, pb, ma, mb
+
+    # one surface folded by 1.5 deg (a bent cardboard top, a real table): the turn
+    # explains every distance between the pieces' planes
+    pa, pb, ma, mb = bent(0.0, 1.5)
+    assert not _parallel(pa, pb, ma, mb)
+    assert not _step_beyond_turn(pa, pb, ma, mb)
+    # ... folded by 5 deg with the pieces farther apart: still one surface
+    assert not _step_beyond_turn(*bent(0.0, 5.0, x0=0.3))
+    # the tops of two boxes 8 mm apart in height, fitted 1 deg apart (the smaller one
+    # tilted by a strip of its neighbour): the step is far beyond what 1 deg explains
+    pa, pb, ma, mb = bent(0.008, 1.0)
+    assert not _parallel(pa, pb, ma, mb)
+    assert _step_beyond_turn(pa, pb, ma, mb)
+
+
+def test_near_parallel_pieces_a_step_apart_are_not_merged():
+    # 10099: two pieces of a 3 cm can's side (680 and 640 px) 6.5 deg apart, whose
+    # planes miss each other's centroids by 4 and 8 mm on opposite sides (a fold of
+    # 6.5 deg explains 4 mm), were merged as one flat face: the can had no curved
+    # segment; kept apart, they join as its cylinder
+    scan = random_scene(10099, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    r = _bench_perception().evaluate(scan, seg)
+    assert r["all"], r["causes"]
+
+
+def test_flat_with_rim_tells_a_face_with_a_rim_from_a_curved_surface():
+    from perception.planes import fit_plane
+    from perception.segment import _flat_with_rim, _noise_of
+    from perception.sensor import KINECT_V1_NOISE
+    rng = np.random.default_rng(11)
+    f = 525.0
+
+    def facing(q):
+        # the patches below lie in camera x/y at about 1.2 m depth (z along the view)
+        return q[:, [0, 1, 2]] + np.array([0.0, 0.0, 1.2])
+
+    sig = _noise_of(fit_plane(facing(_top_patch(rng, 0.0, 0.1, 0.0, 500))), f,
+                    KINECT_V1_NOISE)
+    # a face (2500 points, 0.1 x 0.15 m) with 4 % of table points 9 cm behind it
+    # (the support seen past its edge): plane RMS several sigmas, one plane holds 96 %
+    face = _top_patch(rng, 0.0, 0.1, 0.0, 2500, sig=sig)
+    rim = _top_patch(rng, 0.095, 0.1, 0.09, 100, sig=sig)
+    q = facing(np.vstack([face, rim]))
+    whole = fit_plane(q)
+    assert whole.rms_m > 2.5 * _noise_of(whole, f, KINECT_V1_NOISE)
+    got = _flat_with_rim(q, whole, f, KINECT_V1_NOISE)
+    assert got is not None and got.n_points >= 2400
+    assert abs(float(got.normal @ np.array([0.0, 0.0, -1.0]))) > np.cos(np.deg2rad(1.0))
+    # an arc of a can (radius 4.5 cm, 120 deg of it seen) with the same noise: its chord
+    # plane's RMS is over 2.5 sigmas, and no plane holds 90 % of it within 2.5 sigmas
+    t = rng.uniform(-np.pi / 3, np.pi / 3, 2500)
+    arc = np.column_stack([0.045 * np.sin(t), rng.uniform(0.0, 0.15, 2500),
+                           -0.045 * np.cos(t) + rng.normal(0.0, sig, 2500)])
+    q = facing(arc)
+    chord = fit_plane(q)
+    assert chord.rms_m > 2.5 * _noise_of(chord, f, KINECT_V1_NOISE)
+    assert _flat_with_rim(q, chord, f, KINECT_V1_NOISE) is None
+
+
+@pytest.mark.parametrize("seed", [8008, 8016])
+def test_a_face_with_a_rim_or_a_crease_band_is_no_curved_segment(seed):
+    # 8008: a box's face holding a strip of its neighbour and 82 table pixels 9 cm
+    # behind it (plane RMS 3.4 sigmas) was a curved segment; 8016: a 347 px band along
+    # a prism's crease (half of each face, plane RMS of the two planes) was one
+    r = _three_object_result(seed)
+    assert r["all"], r["causes"]
+
+
+def test_bend_rms_is_what_the_noise_leaves_of_a_pieces_rms():
+    from perception.features import Plane
+    from perception.segment import _bend_rms
+
+    def piece(rms):
+        return Plane(normal=np.array([0.0, 0.0, -1.0]), offset_m=1.2,
+                     centroid_m=np.array([0.0, 0.0, 1.2]), n_points=1500, rms_m=rms)
+
+    sig = 0.0025
+    e = 3.0 / np.sqrt(3000.0)
+    # a piece fitting its plane to the noise: only the RMS estimates' scatter is left
+    got = _bend_rms(piece(sig), 1500, sig)
+    assert got == pytest.approx(sig * np.sqrt((1 + e) ** 2 - (1 - e) ** 2))
+    assert got < 0.5 * sig
+    # a piece 30 % above the noise hides a bend of about sqrt(1.3^2 - 1) sigmas
+    assert _bend_rms(piece(1.3 * sig), 1500, sig) > 0.83 * sig
+    # a model that overstates the noise: the piece's own RMS is the noise
+    assert _bend_rms(piece(0.5 * sig), 1500, sig) == pytest.approx(0.5 * got)
+    # fewer points, a wider scatter of the estimates
+    assert _bend_rms(piece(sig), 300, sig) > got
+
+
+def test_two_flat_prism_faces_forty_degrees_apart_are_no_arc():
+    # 9042: a prism's two faces (2100 and 1900 px, plane RMS 1.03 noise sigmas each)
+    # meet at 40 deg with a third of their contact free of normal edges; the sagitta
+    # bound with the whole noise as the bend's allowance let them join as one smooth
+    # (curved) surface; the can's side pieces beside them still join
+    r = _three_object_result(9042)
+    assert r["all"], r["causes"]
