@@ -1776,9 +1776,9 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
             # pieces: one fitting its plane below 0.6 noise sigmas, as in _crease_band,
             # is left to _coplanar)
             ma_, mb_ = (mc[ra], ms1[ra], ms2[ra]), (mc[rb], ms1[rb], ms2[rb])
-            if join and min(pa.rms_m / _noise_of(pa, focal, noise),
-                            pb.rms_m / _noise_of(pb, focal, noise)) >= 0.6 and \
-                    _parallel(pa, pb, ma_, mb_) and \
+            par = join and _parallel(pa, pb, ma_, mb_)
+            if par and min(pa.rms_m / _noise_of(pa, focal, noise),
+                           pb.rms_m / _noise_of(pb, focal, noise)) >= 0.6 and \
                     (not _one_plane(merged, pa, pb, int(mc[ra]), int(mc[rb])) or
                      _step_resolved(pa, pb, ma_, mb_)):
                 join = False
@@ -1786,9 +1786,9 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
             # pieces at least a reportable curved surface, twice the smallest face across:
             # a real face bends at its rim, and a piece of a smallest face there lies a few
             # mm off the face's plane, as a real cardboard box's does)
-            elif join and min(mc[ra], mc[rb]) >= (2.0 * p.min_face_m * focal / max(
+            elif join and not par and min(mc[ra], mc[rb]) >= (2.0 * p.min_face_m * focal / max(
                     float(merged.centroid_m[2]), 0.1)) ** 2 and \
-                    _step_beyond_turn(pa, pb, ma_, mb_) and not _parallel(pa, pb, ma_, mb_):
+                    _step_beyond_turn(pa, pb, ma_, mb_):
                 join = False
         else:
             join = _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total,
