@@ -1511,8 +1511,9 @@ def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths,
     of 0.3 sagitta, so a piece flat to within s (noise or its own RMS) lies on a
     radius R >= w^2 / (27 s), which turns by at most d / R between centroids d
     apart; ``s`` is, when the noise model holds for the scan (``noise_holds``,
-    :func:`_noise_holds`), the most of each flat piece's RMS that the noise does not
-    explain (:func:`_bend_rms`), else the larger of the pieces' noise and RMS.  Big
+    :func:`_noise_holds`) and fewer than half of the contact's pairs are smooth, the
+    most of each flat piece's RMS that the noise does not explain
+    (:func:`_bend_rms`), else the larger of the pieces' noise and RMS.  Big
     flat walls whose crease draws no edge (grazing views) fail this; arcs of a
     cylinder pass.  ``widths`` caches :func:`_width` per root.  ``pieces``: the
     planes of the two segments whose contact this is (the roots' planes ``pa``,
@@ -1536,8 +1537,11 @@ def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths,
     # every piece that is flat (RMS within 1.2 noise) bounds the curvature by its
     # width; a piece already curved does not (a table, metres wide and flat to
     # millimetres, joins nothing smoothly; the arcs of a cylinder do).  Where the noise
-    # model holds, a bend can hide in a flat piece's RMS only beyond its noise
-    # (_bend_rms): two flat faces of a prism 40 deg apart do not pass as arcs
+    # model holds and normal edges mark most of the contact (a crease, unless the
+    # pieces' flatness allows the turn), a bend can hide in a flat piece's RMS only
+    # beyond its noise (_bend_rms): two flat faces of a prism 40 deg apart, edges along
+    # 70 % of their contact, do not pass as arcs (a real bottle's rounded corner,
+    # smooth along 70-90 % of it, still does)
     s_eff = max(na, nb, pa.rms_m, pb.rms_m)
     max_rad = np.deg2rad(70.0)
     dcent = None
@@ -1547,7 +1551,7 @@ def _smooth_join(pa, pb, ra, rb, sm, tot, cos_ab, mc, ms1, ms2, n_total, widths,
                 widths[r_] = _width(mc[r_], ms1[r_], ms2[r_])
             if dcent is None:
                 dcent = float(np.linalg.norm(pa.centroid_m - pb.centroid_m))
-            s_ = _bend_rms(pl_, mc[r_], n_) if noise_holds else s_eff
+            s_ = _bend_rms(pl_, mc[r_], n_) if noise_holds and 2 * sm < tot else s_eff
             max_rad = min(max_rad, 27.0 * s_ * dcent / max(widths[r_], 1e-3) ** 2)
     return cos_ab >= np.cos(max_rad)
 
