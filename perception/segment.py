@@ -40,7 +40,7 @@ from .edges import (_cc_labels, _cc_stats, _lookup, _valid_box, depth_edges, lab
                     normal_edges, remove_specks)
 from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation, radial_m
-from .normals import _normals_channels, _where_f32, depth_jump_threshold_m, effective_sigma_m
+from .normals import _normals_channels, effective_sigma_m
 from .planes import fit_plane, plane_from_moments, planes_from_moments
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
@@ -463,7 +463,6 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     """
     p = SegmentParams.from_any(params)
     _NOISE_CACHE.clear()
-    noise_in = noise
     cloud = np.asarray(cloud_hw3, dtype=np.float32)
     if cloud.ndim != 3 or cloud.shape[2] != 3:
         raise ParameterError(f"segment_depth needs an organized (H, W, 3) cloud, got shape "
@@ -495,7 +494,6 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
         maps.update(_blank_maps(h, w))
         timings["total"] = round((clock() - t_all) * 1000.0, 3)
         return _empty((h, w), maps, timings)
-    pts_flat = cloud.reshape(-1, 3)
     chans = tuple(np.ascontiguousarray(a).reshape(-1) for a in xyz)
 
     # 1. normals ---------------------------------------------------------------------------
@@ -2959,7 +2957,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             trans = ()
             if face_translations is not None and outline is not None:
                 trans = _call_translations(face_translations, pts, plane, outline, noise,
-                                           intrinsics, dist, pix, (h, w))
+                                           intrinsics, dist)
             t_outline += _STAGE_CLOCK() - t1
             faces.append(Face(id=fid, plane=plane, points_m=pts, pixels=pix, outline=outline,
                               complete=complete, translations=trans, distance_m=dist))
@@ -3512,13 +3510,13 @@ def _occluded_below(m, ys, xs, cloud, labels, is_support, nxy, zc, focal, noise)
     return bool(near.sum() >= 0.5 * ok.sum())
 
 
-def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist, pix, shape):
+def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist):
+    """``fn``'s translations of a face (:func:`perception.fio.face_translations`), or
+    none where they cannot be found for this face (a :class:`WreathError`)."""
     try:
         return tuple(fn(pts, plane, outline, noise=noise, intrinsics=intrinsics,
                         distance_m=dist))
     except WreathError:
-        return ()
-    except TypeError:
         return ()
 
 
