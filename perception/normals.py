@@ -34,7 +34,7 @@ import numpy as np
 from .camera import Intrinsics
 from .cluster import _median_finite as _median_1d
 from .errors import ParameterError
-from .sensor import KINECT_V1_NOISE, SensorNoise, quantisation_step_m
+from .sensor import KINECT_V1_NOISE, SensorNoise, effective_sigma_m
 
 __all__ = ["NormalInfo", "normal_scale", "effective_sigma_m", "depth_jump_threshold_m",
            "prefilter_depth", "estimate_normals", "normals_from_depth", "orient_towards_camera"]
@@ -63,42 +63,6 @@ class NormalInfo:
     window_px: int
     depth_m: float
     sigma_deg: float
-
-
-def effective_sigma_m(z_m, focal_px: float = 525.0, noise: SensorNoise = KINECT_V1_NOISE,
-                      theta_rad=0.0):
-    """Axial noise plus quantisation, ``sqrt(sigma_z^2 + q^2 / 12)``, metres.
-
-    Parameters
-    ----------
-    z_m : float or ndarray
-        Depth, metres.
-    focal_px : float
-        Focal length used for the disparity quantisation step.
-    noise : SensorNoise
-    theta_rad : float or ndarray
-        Incidence angle between surface normal and viewing ray.
-    """
-    if type(noise) is SensorNoise and np.ndim(theta_rad) == 0 and theta_rad == 0.0:
-        # head-on (the common call): SensorNoise.sigma_z and quantisation_step_m without
-        # the incidence term (which is exactly 0), the same operations in the same order
-        zq = np.asarray(z_m, dtype=np.float64)
-        z = np.maximum(zq, 1e-3)
-        z -= noise.z0_m
-        z **= 2
-        z *= noise.b_per_m
-        z += noise.a_m
-        z **= 2
-        q = zq ** 2 * noise.disparity_step_px / (focal_px * noise.baseline_m)
-        q **= 2
-        q /= 12.0
-        z += q
-        out = np.sqrt(z)
-        return out if out.ndim else float(out)
-    s = np.asarray(noise.sigma_z(z_m, theta_rad), dtype=np.float64)
-    q = np.asarray(quantisation_step_m(z_m, focal_px, noise), dtype=np.float64)
-    out = np.sqrt(s ** 2 + q ** 2 / 12.0)
-    return out if out.ndim else float(out)
 
 
 def normal_scale(z_m: float, focal_px: float = 525.0, noise: SensorNoise = KINECT_V1_NOISE,

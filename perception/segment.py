@@ -42,7 +42,8 @@ from .errors import ParameterError, WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, Segmentation, radial_m
 from .normals import _normals_channels, _where_f32, depth_jump_threshold_m, effective_sigma_m
 from .planes import fit_plane, plane_from_moments, planes_from_moments
-from .sensor import KINECT_V1_NOISE, SensorNoise
+from .sensor import (KINECT_V1_NOISE, SensorNoise, _effective_sigmas_scalar,
+                     _sigma_lateral_px_scalar)
 
 __all__ = ["SegmentParams", "segment_depth"]
 
@@ -672,14 +673,19 @@ def _channels_and_validity(cloud: np.ndarray):
     Parameters
     ----------
     cloud : ndarray (H, W, 3) float32
+        Organized cloud, camera coordinates in metres (NaN, infinite or a depth
+        ``<= 0`` where the sensor gave none).
 
     Returns
     -------
     xyz : tuple of 3 ndarray (H, W) float32
-        Views of one (3, H, W) block.
-    zvalid, valid : ndarray (H, W) bool
+        The x, y and z channels, metres: views of one (3, H, W) block.
+    zvalid : ndarray (H, W) bool
+        A finite, positive depth.
+    valid : ndarray (H, W) bool
+        ``zvalid`` and finite x and y.
     z : ndarray (H, W) float32
-        The depth channel, NaN where not ``valid`` (a new array).
+        The depth channel, metres, NaN where not ``valid`` (a new array).
     """
     h, w = cloud.shape[:2]
     out = np.empty((3, h, w), np.float32)
@@ -1476,22 +1482,18 @@ def _noise_of_uncached(plane: Plane, focal, noise, z_std_m: float = 0.0) -> floa
     return float(np.sqrt(np.sum(wts * (ax ** 2 + lat ** 2))))
 
 
-#: ``np.deg2rad(85.0)``: :class:`SensorNoise`'s incidence clip.
-_TH_MAX = float(np.deg2rad(85.0))
-
-
 def _noise_of_point(plane: Plane, focal: float, noise: SensorNoise,
                     z_std_m: float = 0.0) -> float:
     """:func:`_noise_of_uncached` for a :class:`SensorNoise` itself, on Python floats.
 
-    The same value, bit for bit: the same IEEE operations in the same order on Python
-    floats (``SensorNoise.sigma_z``, ``sigma_lateral_px``, ``quantisation_step_m`` and
-    :func:`effective_sigma_m` written out per depth; an array's ``x ** 2`` is numpy's
-    product ``x * x``, a numpy scalar's is its scalar power, kept as such; square roots
-    are correctly rounded either way; the three quadrature terms summed left to right,
-    as ``np.sum`` adds three), and numpy's own ``arccos``, ``cos`` and ``sin`` on the
-    same scalars, without the small arrays' and the wrappers' overhead (~45-80 us a
-    call, 20-40 calls a scan).
+    The same value, bit for bit: the sensor model's scalar form
+    (:func:`perception.sensor._effective_sigmas_scalar` and
+    :func:`~perception.sensor._sigma_lateral_px_scalar`, equal to the array forms)
+    at the same depths, numpy's own ``arccos``, ``cos`` and ``sin`` on the same
+    scalars, the same IEEE operations in the same order for the projection on the
+    normal (the three quadrature terms summed left to right, as ``np.sum`` adds
+    three), without the small arrays' and the wrappers' overhead (~45-80 us a call,
+    20-40 calls a scan).
     """
     c = np.asarray(plane.centroid_m)
     zc = max(float(c[2]), 0.1)
@@ -1508,20 +1510,13 @@ def _noise_of_point(plane: Plane, focal: float, noise: SensorNoise,
         wts = [5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0]
     else:
         zs, wts = [zc], [1.0]
-    # sigma_z's incidence clip (np.clip to [0, 85 deg]) and its numpy-scalar squares
-    th = min(theta, _TH_MAX) if theta > 0.0 else 0.0
-    w = np.pi / 2 - th
-    th2, w2 = np.float64(th) ** 2, np.float64(w) ** 2
+    sig = _effective_sigmas_scalar(zs, focal, noise, theta)
+    lat_px = _sigma_lateral_px_scalar(noise, theta)
     cos_t, sin_t = float(np.cos(theta)), float(np.sin(theta))
-    lat_px = noise.lateral_px + noise.lateral_angle_px * th / (np.pi / 2 - th)
     total = None
-    for zi, wi in zip(zs, wts):
-        # effective_sigma_m(zi, focal, noise, theta): sigma_z and quantisation_step_m
-        z = max(zi, 1e-3)
-        d = z - noise.z0_m
-        sz = noise.a_m + noise.b_per_m * (d * d) + (noise.c_m / np.sqrt(z)) * th2 / w2
-        q = zi * zi * noise.disparity_step_px / (focal * noise.baseline_m)
-        ax = float(np.sqrt(sz * sz + q * q / 12.0)) * cos_t
+    for zi, wi, si in zip(zs, wts, sig):
+        # along the normal: an axial error counts cos(theta), a lateral one sin(theta) z / f
+        ax = si * cos_t
         lat = lat_px * zi / focal * sin_t
         term = wi * (ax * ax + lat * lat)
         total = term if total is None else total + term

@@ -26,12 +26,14 @@ from dataclasses import dataclass, asdict
 
 import numpy as np
 
-__all__ = ["SensorNoise", "KINECT_V1_NOISE", "quantisation_step_m"]
+__all__ = ["SensorNoise", "KINECT_V1_NOISE", "quantisation_step_m", "effective_sigma_m"]
 
 #: Projector-camera baseline of the Kinect v1, metres.
 KINECT_BASELINE_M = 0.075
 #: Disparity resolution of the Kinect v1, pixels.
 KINECT_DISPARITY_STEP_PX = 1.0 / 8.0
+#: Largest incidence angle of the noise model, radians (85 deg: grazing views stay finite).
+NOISE_MAX_INCIDENCE_RAD = float(np.deg2rad(85.0))
 
 
 @dataclass(frozen=True)
@@ -73,14 +75,14 @@ class SensorNoise:
         ``theta_rad`` is clipped below pi/2 so that grazing views stay finite.
         """
         z = np.maximum(np.asarray(z_m, dtype=np.float64), 1e-3)
-        th = np.clip(np.asarray(theta_rad, dtype=np.float64), 0.0, np.deg2rad(85.0))
+        th = np.clip(np.asarray(theta_rad, dtype=np.float64), 0.0, NOISE_MAX_INCIDENCE_RAD)
         s = self.a_m + self.b_per_m * (z - self.z0_m) ** 2 \
             + (self.c_m / np.sqrt(z)) * th ** 2 / (np.pi / 2 - th) ** 2
         return s if s.ndim else float(s)
 
     def sigma_lateral_px(self, theta_rad=0.0):
         """Lateral standard deviation in pixels at incidence ``theta_rad``."""
-        th = np.clip(np.asarray(theta_rad, dtype=np.float64), 0.0, np.deg2rad(85.0))
+        th = np.clip(np.asarray(theta_rad, dtype=np.float64), 0.0, NOISE_MAX_INCIDENCE_RAD)
         s = self.lateral_px + self.lateral_angle_px * th / (np.pi / 2 - th)
         return s if s.ndim else float(s)
 
@@ -108,3 +110,113 @@ def quantisation_step_m(z_m, focal_px: float = 580.0, noise: SensorNoise = KINEC
     z = np.asarray(z_m, dtype=np.float64)
     s = z ** 2 * noise.disparity_step_px / (focal_px * noise.baseline_m)
     return s if s.ndim else float(s)
+
+
+def effective_sigma_m(z_m, focal_px: float = 525.0, noise: SensorNoise = KINECT_V1_NOISE,
+                      theta_rad=0.0):
+    """Axial noise plus quantisation, ``sqrt(sigma_z^2 + q^2 / 12)``, metres.
+
+    Parameters
+    ----------
+    z_m : float or ndarray
+        Depth, metres.
+    focal_px : float
+        Focal length used for the disparity quantisation step, pixels.
+    noise : SensorNoise
+    theta_rad : float or ndarray
+        Incidence angle between surface normal and viewing ray, radians.
+
+    Returns
+    -------
+    float or ndarray
+        Metres, the shape of ``z_m`` (and ``theta_rad``) broadcast.
+
+    See Also
+    --------
+    _effective_sigmas_scalar : the same model on Python floats (the per-plane noise
+        of :mod:`perception.segment`), bit for bit.
+    """
+    if type(noise) is SensorNoise and np.ndim(theta_rad) == 0 and theta_rad == 0.0:
+        # head-on (the common call): SensorNoise.sigma_z and quantisation_step_m without
+        # the incidence term (which is exactly 0), the same operations in the same order
+        zq = np.asarray(z_m, dtype=np.float64)
+        z = np.maximum(zq, 1e-3)
+        z -= noise.z0_m
+        z **= 2
+        z *= noise.b_per_m
+        z += noise.a_m
+        z **= 2
+        q = zq ** 2 * noise.disparity_step_px / (focal_px * noise.baseline_m)
+        q **= 2
+        q /= 12.0
+        z += q
+        out = np.sqrt(z)
+        return out if out.ndim else float(out)
+    s = np.asarray(noise.sigma_z(z_m, theta_rad), dtype=np.float64)
+    q = np.asarray(quantisation_step_m(z_m, focal_px, noise), dtype=np.float64)
+    out = np.sqrt(s ** 2 + q ** 2 / 12.0)
+    return out if out.ndim else float(out)
+
+
+def _clipped_incidence(theta_rad: float) -> float:
+    """``np.clip(theta_rad, 0, NOISE_MAX_INCIDENCE_RAD)`` of a Python float, radians.
+
+    NaN stays NaN, as with ``np.clip``.
+    """
+    if theta_rad > 0.0:
+        return min(theta_rad, NOISE_MAX_INCIDENCE_RAD)
+    return theta_rad if theta_rad != theta_rad else 0.0
+
+
+def _effective_sigmas_scalar(zs, focal_px: float, noise: SensorNoise,
+                             theta_rad: float) -> list:
+    """:func:`effective_sigma_m` at a few depths and one incidence, on Python floats.
+
+    The scalar form of :meth:`SensorNoise.sigma_z`, :func:`quantisation_step_m` and
+    :func:`effective_sigma_m` for a :class:`SensorNoise` itself (not a subclass, which
+    may redefine its methods): the same value, bit for bit, as
+    ``effective_sigma_m(np.asarray(zs), focal_px, noise, theta_rad)`` -- the same IEEE
+    operations in the same order on Python floats (an array's ``x ** 2`` is numpy's
+    product ``x * x``; the squares of the clipped incidence, a numpy scalar in
+    ``sigma_z``, are numpy scalar powers here too; square roots are correctly rounded
+    either way; head-on, the incidence term is an exact ``+ 0.0``), without the small
+    arrays' and the wrappers' overhead.
+
+    Parameters
+    ----------
+    zs : sequence of float
+        Depths, metres.
+    focal_px : float
+        Focal length of the disparity quantisation step, pixels.
+    noise : SensorNoise
+    theta_rad : float
+        Incidence angle between surface normal and viewing ray, radians.
+
+    Returns
+    -------
+    list of float
+        The effective axial noise at each depth, metres.
+    """
+    th = _clipped_incidence(theta_rad)
+    th2, w2 = np.float64(th) ** 2, np.float64(np.pi / 2 - th) ** 2
+    out = []
+    for zi in zs:
+        z = max(zi, 1e-3)                        # sigma_z's np.maximum (NaN stays NaN)
+        d = z - noise.z0_m
+        sz = noise.a_m + noise.b_per_m * (d * d) + (noise.c_m / np.sqrt(z)) * th2 / w2
+        q = zi * zi * noise.disparity_step_px / (focal_px * noise.baseline_m)
+        out.append(float(np.sqrt(sz * sz + q * q / 12.0)))
+    return out
+
+
+def _sigma_lateral_px_scalar(noise: SensorNoise, theta_rad: float) -> float:
+    """:meth:`SensorNoise.sigma_lateral_px` of a Python float, bit for bit, pixels.
+
+    Parameters
+    ----------
+    noise : SensorNoise
+    theta_rad : float
+        Incidence angle, radians.
+    """
+    th = _clipped_incidence(theta_rad)
+    return noise.lateral_px + noise.lateral_angle_px * th / (np.pi / 2 - th)

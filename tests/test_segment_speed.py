@@ -62,14 +62,11 @@ def _noise_of_definition(plane, focal, noise, z_std_m=0.0):
 
 
 def test_noise_of_on_floats_equals_the_array_definition():
-    from dataclasses import replace
+    """Every field of SensorNoise, the focal, the incidence and the depth spread at random."""
     from perception.features import Plane
-    from perception.sensor import KINECT_V1_NOISE
+    from tests.test_sensor_scalar import random_noises
     rng = np.random.default_rng(8)
-    noises = [KINECT_V1_NOISE] + [
-        replace(KINECT_V1_NOISE, a_m=KINECT_V1_NOISE.a_m * k, b_per_m=KINECT_V1_NOISE.b_per_m * k,
-                c_m=KINECT_V1_NOISE.c_m * k, lateral_px=KINECT_V1_NOISE.lateral_px * k)
-        for k in rng.uniform(0.35, 4.0, 6)]
+    noises = random_noises(rng, 60)
     for i in range(20000):
         c = rng.normal(0.0, 0.5, 3)
         c[2] = abs(c[2]) * rng.uniform(0.1, 5.0) if i % 40 else rng.uniform(0.0, 0.15)
@@ -77,8 +74,12 @@ def test_noise_of_on_floats_equals_the_array_definition():
         nv /= np.linalg.norm(nv)
         if i % 97 == 0:
             nv = c / np.linalg.norm(c)             # head-on: incidence 0
+        elif i % 89 == 0:                          # grazing: beyond the 85-degree clip
+            nv = np.cross(c, rng.normal(size=3)) + 0.03 * rng.normal() * c / np.linalg.norm(c)
+            nv /= np.linalg.norm(nv)
         pl = Plane(normal=nv, offset_m=float(-nv @ c), centroid_m=c, rms_m=1e-3, n_points=100)
-        noise, focal = noises[i % len(noises)], (525.0, 580, 300.5)[i % 3]
-        zstd = (0.0, 0.0, 0.01, 0.3, 1e-6, 2.0)[i % 6]
+        noise = noises[i % len(noises)]
+        focal = (525.0, 580, 300.5)[i % 3] if i % 5 == 0 else float(rng.uniform(150.0, 1500.0))
+        zstd = 0.0 if i % 3 == 0 else float(np.exp(rng.uniform(np.log(1e-6), np.log(3.0))))
         got = sm._noise_of_uncached(pl, focal, noise, zstd)
-        assert got == _noise_of_definition(pl, focal, noise, zstd), (i, c, nv)
+        assert got == _noise_of_definition(pl, focal, noise, zstd), (i, c, nv, noise, focal, zstd)
