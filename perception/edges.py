@@ -415,6 +415,21 @@ def _jump_candidates(z: np.ndarray, valid: np.ndarray, m: int, c0: float, c1: fl
     strip row reads lies in them; the image's own first and last rows see the same
     ignored border): the strip's images stay in the L2 cache, the same values.
 
+    Parameters
+    ----------
+    z : ndarray (H, W) float32
+        Depth, metres.
+    valid : ndarray (H, W) bool
+        The pixels with a depth.
+    m : int
+        Half-side of the window, pixels (>= 0; 0 is the pixel itself).
+    c0 : float
+        Constant term of the threshold, metres.
+    c1 : float
+        Linear term of the threshold, dimensionless (metres per metre of depth).
+    c2 : float
+        Quadratic term of the threshold, per metre (metres per metre squared).
+
     Returns
     -------
     ndarray (H, W) uint8
@@ -423,7 +438,8 @@ def _jump_candidates(z: np.ndarray, valid: np.ndarray, m: int, c0: float, c1: fl
     h, w = z.shape
     ker = np.ones((2 * m + 1, 2 * m + 1), np.uint8)
     cand = np.empty((h, w), np.uint8)
-    rows = max(4 * m, _JUMP_STRIP_PX // max(w, 1))
+    # at least one row a strip (a row wider than the strip, or m = 0), 4 m to bound the halo
+    rows = max(4 * m, 1, _JUMP_STRIP_PX // max(w, 1))
     fc2, fc1 = np.float32(c2), np.float32(c1)
     for a in range(0, h, rows):
         b = min(a + rows, h)

@@ -21,7 +21,7 @@ def _whole_image_candidates(z, valid, m, c0, c1, c2):
 
 
 @pytest.mark.parametrize("strip_px", [1, 50, 400, 1 << 16])
-@pytest.mark.parametrize("m", [1, 2, 3])
+@pytest.mark.parametrize("m", [0, 1, 2, 3])
 def test_jump_candidates_in_strips_equal_whole_image(monkeypatch, strip_px, m):
     rng = np.random.default_rng(strip_px + m)
     h, w = 61, 47
@@ -33,6 +33,20 @@ def test_jump_candidates_in_strips_equal_whole_image(monkeypatch, strip_px, m):
     monkeypatch.setattr(E, "_JUMP_STRIP_PX", strip_px)
     got = E._jump_candidates(z, valid, m, c0, c1, c2)
     assert np.array_equal(got, _whole_image_candidates(z, valid, m, c0, c1, c2))
+
+
+def test_jump_candidates_of_rows_wider_than_a_strip_without_halo():
+    """m = 0 and a row of more than _JUMP_STRIP_PX pixels: strips of one row (not of 0)."""
+    rng = np.random.default_rng(0)
+    h, w = 3, E._JUMP_STRIP_PX + 5
+    z = (1.0 + 0.3 * rng.random((h, w))).astype(np.float32)
+    valid = rng.random((h, w)) > 0.1
+    z[~valid] = np.nan
+    c0, c1, c2 = -0.3, 0.1, 0.05                  # some pixels pass, some do not
+    got = E._jump_candidates(z, valid, 0, c0, c1, c2)
+    want = _whole_image_candidates(z, valid, 0, c0, c1, c2)
+    assert np.array_equal(got, want)
+    assert 0 < np.count_nonzero(want) < want.size
 
 
 @pytest.mark.parametrize("strip_px", [100, 1 << 16])
