@@ -123,6 +123,22 @@ def _sort_keys(key: np.ndarray, n_keys: int) -> tuple[np.ndarray, np.ndarray]:
     return key[order], order
 
 
+def _checked_bounds(bounds) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` of :class:`CellOctree`'s private ``_bounds``, float64 (3,) each; ValueError
+    unless they are two finite (3,) vectors with ``lo <= hi``."""
+    try:
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"CellOctree bounds must be two (3,) vectors: {exc}") from None
+    if lo.shape != (3,) or hi.shape != (3,):
+        raise ValueError(f"CellOctree bounds must be two (3,) vectors, got shapes {lo.shape} and {hi.shape}")
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError("CellOctree bounds must be finite")
+    if np.any(lo > hi):
+        raise ValueError("CellOctree bounds need lo <= hi in every column")
+    return lo, hi
+
+
 class CellOctree:
     """Octree levels ``1 .. levels`` over a point set, as sorted cell runs.
 
@@ -132,9 +148,12 @@ class CellOctree:
         Finite points, metres.
     levels : int
         Depth ``d`` of the octree (level ``l`` has cells of edge ``size / 2**l``).
-    bounds : tuple of two ndarray (3,) or None
+    _bounds : tuple of two ndarray (3,) or None, keyword only, private
         The column minima and maxima of ``points_m`` when the caller has them, metres
-        (they must be those exactly; computed when None).
+        (computed when None).  Taken on trust: they must be those exactly (narrower or
+        wider bounds give another octree), so only :func:`perception.ransac._detect`
+        passes them, which computed them from the same points; shapes other than two
+        (3,) vectors, non-finite values or ``lo > hi`` raise ValueError.
 
     Attributes
     ----------
@@ -148,13 +167,13 @@ class CellOctree:
         in the sorted codes instead).
     """
 
-    def __init__(self, points_m: np.ndarray, levels: int, bounds=None):
+    def __init__(self, points_m: np.ndarray, levels: int, *, _bounds=None):
         pts = np.asarray(points_m, dtype=np.float64)
         n = len(pts)
         self.levels = int(max(1, min(levels, _BITS)))
-        if bounds is not None and n:  # the caller's column minima and maxima of the points
-            lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
-        else:
+        if _bounds is not None:  # the caller's column minima and maxima of the points
+            lo, hi = _checked_bounds(_bounds)
+        if _bounds is None or not n:
             lo = np.array([pts[:, j].min() for j in range(3)]) if n else np.zeros(3)
             hi = np.array([pts[:, j].max() for j in range(3)]) if n else np.ones(3)
         self.size_m = float(max(np.max(hi - lo), 1e-9)) * (1 + 1e-9)

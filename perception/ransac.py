@@ -637,7 +637,7 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
     padded = np.zeros((v + 1, 10))  # a zero row, then the moments (for _block_sums)
     mom = _voxel_moments(p, inverse, counts, centre, out=padded[1:])
     reduced = mom[:, 1:4] / counts[:, None] + centre
-    block = _block_sums(uniq, dims, mom, table=table, padded=padded)
+    block = _block_sums(uniq, dims, table=table, padded=padded)
     lam, normals = np.empty(v), np.empty((v, 3))
     for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
         b = block[c0:c0 + _EIG_CHUNK]
@@ -774,8 +774,8 @@ def _row_sums_by_group(values: np.ndarray, group: np.ndarray, n_groups: int,
     return out
 
 
-def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: int = 1 << 25,
-                chunk: int = 1024, table: np.ndarray | None = None,
+def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray | None = None,
+                max_cells: int = 1 << 25, chunk: int = 1024, table: np.ndarray | None = None,
                 padded: np.ndarray | None = None) -> np.ndarray:
     """Sums of the per-voxel rows ``mom`` over the 3 x 3 x 3 block of every voxel
     (:func:`_block_matrix` times ``mom``, to the last bit).
@@ -786,15 +786,35 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     would be 12 bytes x 27 x V of freshly mapped memory).  Without that kernel: the
     matrix product.  ``table``: :func:`_voxel_grid`'s dense table, when it built one.
 
+    ``uniq`` must be the sorted keys of a grid of :func:`_voxel_grid_table` (or any grid
+    whose last layer of cells in every column is empty): its highest cells are
+    ``dims - 2``, so a voxel's neighbour keys lie in ``[-prod(dims), prod(dims))`` and
+    a neighbour outside the grid (column index -1 or ``dims``) wraps around, as a
+    negative index does, into a cell of a last layer, which is empty.  The lowest layer
+    (cells 0) need not be empty: ``(min - (min - voxel)) / voxel`` may round below 1.
     With a dense table, every row's 27 entries are 1s at the table's entries (voxel
-    index + 1, 0 empty) into ``mom`` below a zero row: an empty neighbour adds that
-    row's zeros, as the matrix's explicit zero entries add zero products (each sum is
-    the same to the last bit), and the entries need no mask, shift or clip.
-    ``padded``: that ``(V + 1, C)`` array (row 0 zero, ``mom`` the rest), when the
-    caller built ``mom`` as its view; else it is made from ``mom``.
+    index + 1, 0 empty) into the moments below a zero row, gathered by
+    ``np.take(mode="wrap")`` (the same entries as the matrix's fancy indexing, negative
+    keys included, and unbuffered): an empty neighbour adds that row's zeros, as the
+    matrix's explicit zero entries add zero products (each sum is the same to the last
+    bit), and the entries need no mask or shift.  The key range is checked (ValueError).
+
+    Give either ``mom`` (V, C) or ``padded``, the ``(V + 1, C)`` float64 C-contiguous
+    array whose row 0 is zero and whose other rows are the moments (built by the
+    caller to save the copy; ValueError unless it is that).
     """
-    mom = np.ascontiguousarray(mom, dtype=np.float64)
     v = len(uniq)
+    if padded is not None:
+        if mom is not None:
+            raise ValueError("_block_sums takes mom or padded, not both")
+        if (padded.ndim != 2 or len(padded) != v + 1 or padded.dtype != np.float64
+                or not padded.flags.c_contiguous or np.any(padded[0] != 0.0)):
+            raise ValueError("_block_sums: padded must be a (V + 1, C) C-contiguous float64 "
+                             "array with a zero row 0")
+        mom = padded[1:]
+    elif mom is None:
+        raise ValueError("_block_sums takes mom or padded")
+    mom = np.ascontiguousarray(mom, dtype=np.float64)
     csr_matvecs = _sparse_kernel("csr_matvecs")
     if csr_matvecs is None:
         return _block_matrix(uniq, dims, max_cells, chunk, table) @ mom
@@ -809,7 +829,9 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
             csr_matvecs(m, v, c, ptr[:m + 1], ids.ravel(), data.ravel(), mom.ravel(),
                         out[c0:c0 + m].ravel())
         return out
-    if padded is None or padded.shape != (v + 1, c) or not padded.flags.c_contiguous:
+    if v and (uniq[0] + offs[0] < -len(table) or uniq[-1] + offs[-1] >= len(table)):
+        raise ValueError("_block_sums: voxel keys outside the grid's table (no empty last layer)")
+    if padded is None:
         padded = np.empty((v + 1, c))
         padded[0] = 0.0
         padded[1:] = mom
@@ -821,7 +843,7 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray, max_cells: 
     for c0 in range(0, v, chunk):
         m = min(chunk, v - c0)
         np.add(uniq[c0:c0 + m, None], offs[None, :], out=nk[:m])  # (m, 27), row order
-        np.take(table, nk[:m], out=ids[:m], mode="clip")  # (in range: "clip" is not buffered)
+        np.take(table, nk[:m], out=ids[:m], mode="wrap")  # (negative keys as fancy indexing)
         csr_matvecs(m, v + 1, c, ptr[:m + 1], ids[:m].ravel(), ones[:27 * m], padded.ravel(),
                     out[c0:c0 + m].ravel())
     return out
@@ -1763,7 +1785,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     depth = int(np.clip(math.floor(math.log2(max(extent / (4 * spacing), 2.0))), 1, 12))
     alive = np.ones(n, dtype=bool)
     alive_idx = np.arange(n)
-    tree = CellOctree(pts, depth, bounds=(lo, hi))
+    tree = CellOctree(pts, depth, _bounds=(lo, hi))
     tree_index = np.arange(n)
     level_score = np.ones(depth)
     level_draws = np.ones(depth)

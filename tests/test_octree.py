@@ -18,6 +18,25 @@ def test_morton_codes_by_table_are_the_bit_spread():
 def test_octree_with_given_bounds_is_the_octree():
     pts = np.random.default_rng(4).uniform(-1, 2, (5000, 3))
     a = CellOctree(pts, 6)
-    b = CellOctree(pts, 6, bounds=(pts.min(axis=0), pts.max(axis=0)))
+    b = CellOctree(pts, 6, _bounds=(pts.min(axis=0), pts.max(axis=0)))
     assert np.array_equal(a.order, b.order) and np.array_equal(a._codes, b._codes)
     assert np.array_equal(a.start, b.start) and np.array_equal(a.count, b.count)
+
+
+def test_octree_bounds_are_private_and_checked():
+    import pytest
+    pts = np.random.default_rng(5).uniform(-1, 2, (500, 3))
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    with pytest.raises(TypeError):
+        CellOctree(pts, 4, (lo, hi))                       # keyword only
+    with pytest.raises(TypeError):
+        CellOctree(pts, 4, bounds=(lo, hi))                # no public bounds parameter
+    for bad, msg in (((lo[:2], hi), "shapes"), ((lo, hi[None]), "shapes"), ((lo,), "two"),
+                     ((np.where([True, False, False], np.nan, lo), hi), "finite"),
+                     ((lo, np.where([False, True, False], np.inf, hi)), "finite"),
+                     ((hi, lo), "lo <= hi")):
+        with pytest.raises(ValueError, match=msg):
+            CellOctree(pts, 4, _bounds=bad)
+    flat = np.zeros((10, 3))                               # lo == hi is allowed (one cell)
+    a, b = CellOctree(flat, 3), CellOctree(flat, 3, _bounds=(np.zeros(3), np.zeros(3)))
+    assert np.array_equal(a.order, b.order) and np.array_equal(a._codes, b._codes)

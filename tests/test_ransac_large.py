@@ -143,6 +143,58 @@ def test_block_sums_by_row_chunks_are_the_block_matrix_product():
         assert np.array_equal(R._block_sums(uniq, dims, mom, **kw), ref)
 
 
+def test_block_sums_with_the_lowest_corner_cell_occupied_are_the_block_matrix_product():
+    # (min - (min - voxel)) / voxel may round below 1: the grid's lowest layer of cells is
+    # then occupied, and a point that is every column's minimum occupies cell (0, 0, 0),
+    # the table's entry 0.  The neighbour keys below the grid are negative: they must wrap
+    # into the empty last layers (as fancy indexing does), not be clipped to entry 0.
+    rng = np.random.default_rng(21)
+    v = 0.01
+    xs = rng.uniform(-1, 1, 4000)
+    xs = xs[(xs - (xs - v)) * (1.0 / v) < 1][:9]          # coordinates whose cell rounds to 0
+    assert len(xs) == 9
+    for t in range(3):
+        corner = xs[3 * t:3 * t + 3]
+        p = np.vstack([corner, corner + rng.uniform(0, 0.05, (400, 3))])
+        (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, v)
+        assert table[0] == 1 and uniq[0] == 0              # the corner cell is voxel 0
+        mom = R._voxel_moments(p, inverse, counts, lo + 0.5 * v * dims)
+        ref = R._block_matrix(uniq, dims) @ mom
+        assert np.array_equal(R._block_sums(uniq, dims, mom, table=table), ref)
+        padded = np.zeros((len(uniq) + 1, 10))
+        padded[1:] = mom
+        assert np.array_equal(R._block_sums(uniq, dims, table=table, padded=padded), ref)
+
+
+def test_block_sums_check_padded_and_the_key_range():
+    rng = np.random.default_rng(22)
+    p = rng.uniform(0, 0.1, (3000, 3))
+    (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, 0.01)
+    mom = R._voxel_moments(p, inverse, counts, lo)
+    padded = np.zeros((len(uniq) + 1, 10))
+    padded[1:] = mom
+    ref = R._block_sums(uniq, dims, mom, table=table)
+    assert np.array_equal(R._block_sums(uniq, dims, padded=padded), ref)   # mom is padded[1:]
+    with pytest.raises(ValueError, match="mom or padded"):
+        R._block_sums(uniq, dims, mom, table=table, padded=padded)       # not both
+    with pytest.raises(ValueError, match="mom or padded"):
+        R._block_sums(uniq, dims, table=table)                            # nor neither
+    bad = padded.copy()
+    bad[0, 3] = 1e-300                                                    # row 0 must be zero
+    with pytest.raises(ValueError, match="zero row 0"):
+        R._block_sums(uniq, dims, table=table, padded=bad)
+    for wrong in (padded[:-1], padded.astype(np.float32), np.asfortranarray(padded)):
+        with pytest.raises(ValueError, match="zero row 0"):
+            R._block_sums(uniq, dims, table=table, padded=wrong)
+    # keys of a grid without its empty last layer: the look-ups would leave the table
+    short = dims.copy()
+    short[0] = uniq[-1] // (dims[1] * dims[2]) + 1                        # the highest layer is the last
+    st = np.zeros(int(np.prod(short)), dtype=np.int32)
+    st[uniq] = np.arange(1, len(uniq) + 1, dtype=np.int32)
+    with pytest.raises(ValueError, match="empty last layer"):
+        R._block_sums(uniq, short, mom, table=st)
+
+
 def test_plane_lsq_from_sums_is_fit_plane():
     from perception.shapes import fit_plane, plane_lsq_from_sums
     rng = np.random.default_rng(9)
