@@ -457,7 +457,12 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
 def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
                       max_cells: int = 1 << 25, chunk: int = 1 << 14,
                       p_max_m: np.ndarray | None = None) -> _TabledGrid:
-    """Occupied voxels of edge ``voxel_m``, with a free layer of cells around the points.
+    """Occupied voxels of edge ``voxel_m``, with a free last layer of cells in every column.
+
+    (The grid starts a voxel below the column minima, but ``(min - (min - voxel)) / voxel``
+    may round below 1: the lowest layer, cells 0, is not always empty; the neighbour
+    look-ups of :func:`_block_sums` and :func:`_block_matrix` wrap below it into the
+    empty last layers.)
 
     Grids of up to ``max_cells`` cells are indexed through a dense occupancy table (one
     scatter, one scan, one gather: no sort); larger ones by one sort of the keys.  Both
@@ -939,8 +944,9 @@ def _block_matrix(uniq: np.ndarray, dims: np.ndarray, max_cells: int = 1 << 25, 
     """The (V x V) 0/1 matrix of the 3 x 3 x 3 voxel blocks (scipy CSR, 27 entries a row).
 
     ``uniq`` are the sorted linear keys of the occupied voxels of a grid of ``dims``
-    (with a free layer on every side); a sparse (V x V) neighbour matrix times the
-    moments (27 stored entries a row, zeros for empty neighbours).  The dense look-up
+    (with a free last layer in every column: see :func:`_block_sums`); a sparse
+    (V x V) neighbour matrix times the moments (27 stored entries a row, zeros for
+    empty neighbours).  The dense look-up
     table is allocated zeroed (calloc: only the pages next to occupied voxels are ever
     touched); id + 1, 0 = empty.  The matrix's index and value arrays are filled
     ``chunk`` voxels at a time (the temporaries stay in cache).  ``table``: that table
