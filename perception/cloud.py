@@ -54,8 +54,9 @@ import numpy as np
 from .errors import WreathError
 from .features import (CurvedSegment, CylinderFit, Face, IntersectionLine, ObjectSegment, Plane,
                        Segmentation, SphereFit)
-from .ransac import (Detection, RansacParams, Shape, _block_sums, _cptp, _voxel_grid,
-                     canonical_order, detect_shapes)
+from .points import _cptp
+from .ransac import Detection, RansacParams, Shape, canonical_order, detect_shapes
+from .voxels import _block_sums, _voxel_grid
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["segment_cloud", "choose_support", "shape_adjacency", "footprint_complete", "merge_planes",

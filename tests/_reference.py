@@ -8,7 +8,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from perception import segment as sm
+import perception.edges as edges_mod
+import perception.growth as growth_mod
 
 
 def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
@@ -20,7 +21,7 @@ def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
     lab = np.asarray(labels_flat)
     if len(lab) == 0 or k == 0:
         return np.zeros(k, np.int64), np.zeros(k)
-    starts, run_lab, run_len = sm._label_runs(lab)
+    starts, run_lab, run_len = growth_mod._label_runs(lab)
     run_sum = np.add.reduceat(np.asarray(weights, np.float64), starts)
     mine = run_lab >= 0
     rl = run_lab[mine]
@@ -71,11 +72,11 @@ def _leftovers_whole_image(seg, nseg, allowed, chans, focal, noise, p):
     """_leftovers' definition from masks: the blobs of the ``allowed`` unlabelled pixels
     labelled on the whole image (Grana's numbering, one-pixel blobs included)."""
     free = np.ascontiguousarray(allowed & (seg < 0))
-    n, lab = sm._cc_labels(free.view(np.uint8))
+    n, lab = edges_mod._cc_labels(free.view(np.uint8))
     if n <= 1:
         return seg, nseg, []
     idx = np.flatnonzero(free)
-    return sm._blob_segments(seg, nseg, idx, lab.reshape(-1)[idx] - 1, n - 1, chans, focal,
+    return growth_mod._blob_segments(seg, nseg, idx, lab.reshape(-1)[idx] - 1, n - 1, chans, focal,
                              noise, p)
 
 

@@ -2,7 +2,8 @@
 import numpy as np
 
 from perception.features import Plane
-from perception.segment import SegmentParams, _complete, _holes
+from perception.completeness import _complete, _holes
+from perception.segment import SegmentParams
 
 
 def _scene(hole_inside: bool):

@@ -10,6 +10,8 @@ import pytest
 from perception.pipeline import segment_scan
 from perception.segment import segment_depth
 from perception.synth import random_scene
+import perception.merge as merge_mod
+import perception.normals as normals_mod
 
 NO_OUTLINES = {"outlines": False}
 
@@ -176,7 +178,7 @@ def test_cap_does_not_join_a_side_whose_plane_rms_is_its_curvature():
 
 
 def test_hopeless_join_retry_is_skipped_only_with_a_proof():
-    from perception.segment import _join_hopeless
+    from perception.merge import _join_hopeless
     assert not _join_hopeless(None, 1000, 0.002)
     # SSE 1000 * (5 mm)^2 over 1010 points: RMS >= 4.98 mm > 1.5 * 2 mm
     assert _join_hopeless((1000, 1000 * 0.005 ** 2), 1010, 0.002)
@@ -189,7 +191,7 @@ def test_hopeless_join_retry_is_skipped_only_with_a_proof():
 def test_pieces_fit_rejects_a_flat_piece_off_the_primitive():
     from types import SimpleNamespace
 
-    from perception.segment import _pieces_fit
+    from perception.merge import _pieces_fit
     rng = np.random.default_rng(0)
     # a cylinder of radius 3 cm along y and a disc (its cap) of 3 cm at y = 0.1
     t = rng.uniform(-1.2, 1.2, 600)
@@ -282,7 +284,7 @@ def test_big_ball_seen_over_a_nearer_object_rests_on_the_support(seed):
 
 def test_sphere_on_support_is_the_fitted_bottom_on_the_plane():
     from perception.features import Plane, SphereFit
-    from perception.segment import _sphere_on_support
+    from perception.objects import _sphere_on_support
     from perception.sensor import KINECT_V1_NOISE
     n = np.array([0.0, -0.6, -0.8])
     table = Plane(normal=n, offset_m=1.0, centroid_m=-1.0 * n, n_points=10_000, rms_m=0.002)
@@ -315,7 +317,7 @@ def test_table_pixels_around_an_objects_foot_are_no_object(seed):
 
 def test_mostly_support_counts_the_points_on_the_plane():
     from perception.features import Plane
-    from perception.segment import _mostly_support
+    from perception.objects import _mostly_support
     from perception.sensor import KINECT_V1_NOISE
     rng = np.random.default_rng(0)
     n = np.array([0.0, -0.6, -0.8])
@@ -364,7 +366,7 @@ def test_flat_face_bent_by_its_rim_is_no_curved_segment(seed):
 
 def test_normal_misfit_follows_the_surface():
     from perception.features import CylinderFit, Plane
-    from perception.segment import _normal_misfit_deg
+    from perception.merge import _normal_misfit_deg
     rng = np.random.default_rng(1)
     # a 5 cm can's visible side, 1.2 m away, axis along image y
     th = rng.uniform(-1.2, 1.2, 600)
@@ -405,7 +407,8 @@ def test_cap_with_a_sliver_off_its_plane_is_no_sphere():
 
 def test_crease_band_goes_to_the_faces_it_lies_on():
     from perception.features import Plane
-    from perception.segment import SegmentParams, _crease_band
+    from perception.objects import _crease_band
+    from perception.segment import SegmentParams
     from perception.sensor import KINECT_V1_NOISE
     rng = np.random.default_rng(2)
     # two faces of a box 1 m away meeting at a 90 deg edge along image y (x = 0)
@@ -502,7 +505,7 @@ def _two_pieces(qa, qb):
 
 
 def test_parallel_planes_a_step_apart_are_not_one_plane():
-    from perception.segment import _one_plane, _parallel
+    from perception.merge import _one_plane, _parallel
     rng = np.random.default_rng(5)
 
     def top(x0, x1, height, m):
@@ -536,7 +539,7 @@ def test_faces_of_two_objects_a_step_apart_stay_apart(seed):
 
 def test_a_step_that_the_fits_resolve_splits_parallel_pieces():
     from perception.planes import fit_plane
-    from perception.segment import _one_plane, _parallel, _step_resolved
+    from perception.merge import _one_plane, _parallel, _step_resolved
     rng = np.random.default_rng(0)
 
     def top(x0, x1, height, m):
@@ -589,19 +592,18 @@ def test_curved_alone_leaves_the_support_rim_out_of_its_fit(monkeypatch):
     # sigmas) holding its foot and a few pixels of the table around it; those points
     # pull the cylinder through the region to a radius of 0.69 m (18 radii, beyond
     # 2.5 widths), the side alone fits the can (3.8 cm radius)
-    import perception.segment as sm
-    from perception.segment import _curved_alone, _primitive_of
+    from perception.merge import _curved_alone, _primitive_of
     scan = random_scene(1061, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
     can = next(o for o in scan.truth["objects"] if o["kind"] == "cylinder")
     calls = []
-    real = sm._curved_alone
+    real = merge_mod._curved_alone
 
     def spy(pix, reg_planes, reg_curved, *args, **kw):
         # the regions' state before the call (it marks reg_curved in place)
         calls.append(((dict(pix), list(reg_planes), list(reg_curved)) + args, kw))
         return real(pix, reg_planes, reg_curved, *args, **kw)
 
-    monkeypatch.setattr(sm, "_curved_alone", spy)
+    monkeypatch.setattr(merge_mod, "_curved_alone", spy)
     segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
     (pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_curved, focal, noise, p,
      max_fit), kw = calls[0]
@@ -628,7 +630,7 @@ def test_curved_alone_leaves_the_support_rim_out_of_its_fit(monkeypatch):
     q, nn = q[ok], nn[ok]
     zz = np.maximum(q[:, 2], 0.1)
     on = np.abs(support.distance(q)) <= \
-        3.0 * sm.effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
+        3.0 * normals_mod.effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
     assert 0 < on.sum() < 0.2 * len(q)                     # a few rim points
     radius = can["dimensions_m"][0]
     assert _primitive_of(q, nn, fit_curved, noise).radius_m > 10.0 * radius
@@ -669,7 +671,8 @@ def test_crease_contact_stretches_the_ring_on_an_oblique_face():
     # the line of sight on it, and the ring's median pixel lies that far off the
     # neighbour's plane; the unstretched footprint would call the crease a depth gap
     from perception.sensor import KINECT_V1_NOISE
-    from perception.segment import _crease_contact, _noise_of
+    from perception.objects import _crease_contact
+    from perception.regions import _noise_of
     labels, cloud, planes, f = _crease_scene(3)
     ring = (cv2.dilate((labels == 1).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0) & \
         (labels == 0)
@@ -688,7 +691,7 @@ def test_crease_contact_stretches_the_ring_on_an_oblique_face():
 def test_primitives_hold_asks_every_planar_face_of_the_other_group():
     from perception.features import Plane, SphereFit
     from perception.sensor import KINECT_V1_NOISE
-    from perception.segment import _primitives_hold
+    from perception.objects import _primitives_hold
     rng = np.random.default_rng(2)
     ball = SphereFit(center_m=np.array([0.0, 0.0, 1.2]), radius_m=0.05, n_points=500,
                      rms_m=0.002)
@@ -724,7 +727,7 @@ def test_primitives_hold_asks_every_planar_face_of_the_other_group():
 
 
 def test_a_step_beyond_the_turn_splits_near_parallel_pieces():
-    from perception.segment import _parallel, _step_beyond_turn
+    from perception.merge import _parallel, _step_beyond_turn
     rng = np.random.default_rng(3)
 
     def bent(step, deg, x0=0.21):
@@ -763,7 +766,8 @@ def test_near_parallel_pieces_a_step_apart_are_not_merged():
 
 def test_flat_with_rim_tells_a_face_with_a_rim_from_a_curved_surface():
     from perception.planes import fit_plane
-    from perception.segment import _flat_with_rim, _noise_of
+    from perception.merge import _flat_with_rim
+    from perception.regions import _noise_of
     from perception.sensor import KINECT_V1_NOISE
     rng = np.random.default_rng(11)
     f = 525.0
@@ -806,7 +810,7 @@ def test_a_face_with_a_rim_or_a_crease_band_is_no_curved_segment(seed):
 
 def test_bend_rms_is_what_the_noise_leaves_of_a_pieces_rms():
     from perception.features import Plane
-    from perception.segment import _bend_rms
+    from perception.merge import _bend_rms
 
     def piece(rms):
         return Plane(normal=np.array([0.0, 0.0, -1.0]), offset_m=1.2,

@@ -8,8 +8,9 @@ from hypothesis import given, settings, strategies as st
 from perception.errors import ParameterError, WreathError
 from perception.features import CurvedSegment
 from perception.octree import CellOctree, cell_keys
-from perception.ransac import (RansacParams, _smallest_eigvec, default_params, detect_shapes,
-                               estimate_normals, fit_curved, voxel_downsample)
+from perception.cloud_normals import _smallest_eigvec
+from perception.ransac import (RansacParams, default_params, detect_shapes, estimate_normals,
+                               fit_curved, voxel_downsample)
 from perception import shapes as S
 
 SIGMA = 0.0015  # Kinect-like axial noise at ~0.9 m
@@ -468,7 +469,7 @@ def test_outer3_is_the_matrix_product():
 
 
 def test_voxel_grid_and_block_sums_match_brute_force():
-    from perception.ransac import _block_sums, _voxel_grid
+    from perception.voxels import _block_sums, _voxel_grid
     rng = np.random.default_rng(4)
     p = rng.uniform(0, 0.1, (3000, 3))
     lo, dims, uniq, inverse, counts = _voxel_grid(p, 0.01)
@@ -545,7 +546,7 @@ def test_octree_runs_by_binary_search_at_every_depth():
 
 
 def test_sort_keys_packed_and_fallback_match_a_stable_argsort():
-    from perception.ransac import _sort_keys
+    from perception.octree import _sort_keys
     rng = np.random.default_rng(11)
     for n, hi in ((1, 5), (2, 2), (1000, 50), (5000, 1 << 20), (3000, 1 << 60)):
         key = rng.integers(0, hi, n, dtype=np.int64)
@@ -593,7 +594,7 @@ def test_refine_from_a_known_first_component_is_the_full_refinement(scene):
 
 def test_mixed_label_points_are_those_with_two_labels_in_their_cell_block():
     from perception.cloud import _mixed_label_points
-    from perception.ransac import _voxel_grid
+    from perception.voxels import _voxel_grid
     rng = np.random.default_rng(13)
     for t in range(20):
         n = int(rng.integers(5, 1500))
@@ -614,7 +615,7 @@ def test_tied_neighbours_make_normals_independent_of_the_tree_order():
     # neighbours tie on many rows.  The tie-inclusive PCA takes the points within
     # the 16th distance, the same set whatever order the kd-tree was built in.
     from scipy.spatial import cKDTree
-    from perception.ransac import _tied_knn_pca
+    from perception.cloud_normals import _tied_knn_pca
     g = np.arange(40) * 0.004
     x, y = np.meshgrid(g, g)
     p = np.column_stack([x.ravel(), y.ravel(), np.round((1.0 + 0.3 * x.ravel()) / 0.002) * 0.002])
@@ -642,7 +643,7 @@ def test_tied_neighbourhood_pca_is_the_same_to_the_last_bit_for_any_tree_and_bou
     # size, compaction) or a distance bound on the query (rows beyond it are queried
     # again) gives the same normals bit for bit, not only to rounding.
     from scipy.spatial import cKDTree
-    from perception.ransac import _canonical_ties, _tied_knn_pca
+    from perception.cloud_normals import _canonical_ties, _tied_knn_pca
     g = np.arange(40) * 0.004
     x, y = np.meshgrid(g, g)
     p = np.column_stack([x.ravel(), y.ravel(), np.round((1.0 + 0.3 * x.ravel()) / 0.002) * 0.002])

@@ -9,6 +9,8 @@ import perception.ransac as R
 from perception.camera import cloud_from_depth
 from perception.ransac import RansacParams, detect_shapes
 from perception.synth import SynthObject, render_scene
+import perception.points as points_mod
+import perception.voxels as voxels_mod
 
 
 def _angle_deg(a, b):
@@ -40,13 +42,14 @@ def box_cloud():
 def voxel_counts(monkeypatch):
     """The number of voxels of every ``_voxel_grid_table`` call (``_voxel_grid``'s too), in call order."""
     sizes = []
-    grid = R._voxel_grid_table
+    grid = voxels_mod._voxel_grid_table
 
     def recording(p, h, *a, **kw):
         g = grid(p, h, *a, **kw)
         sizes.append(len(g.grid.uniq))
         return g
-    monkeypatch.setattr(R, "_voxel_grid_table", recording)
+    for caller in (R, voxels_mod):        # detect_shapes' and _voxel_grid's name for it
+        monkeypatch.setattr(caller, "_voxel_grid_table", recording)
     return sizes
 
 
@@ -58,8 +61,8 @@ def test_voxel_grid_dense_table_and_sorted_keys_give_the_same_grid():
         if t % 3 == 0:                                  # duplicated points
             p = np.concatenate([p, p[: n // 2]])
         h = float(rng.uniform(0.002, 0.05))
-        dense = R._voxel_grid(p, h)
-        srt = R._voxel_grid(p, h, max_cells=0)          # every grid through the sort
+        dense = voxels_mod._voxel_grid(p, h)
+        srt = voxels_mod._voxel_grid(p, h, max_cells=0)          # every grid through the sort
         for a, b in zip(dense, srt):
             assert np.array_equal(a, b)
         lo, dims, uniq, inverse, counts = dense
@@ -72,12 +75,12 @@ def test_voxel_grid_dense_table_and_sorted_keys_give_the_same_grid():
 def test_block_matrix_is_the_27_neighbourhood_whatever_the_chunk_and_lookup():
     rng = np.random.default_rng(5)
     p = rng.uniform(0, 0.08, (2500, 3))
-    lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.01)
+    lo, dims, uniq, inverse, counts = voxels_mod._voxel_grid(p, 0.01)
     mom = rng.normal(size=(len(uniq), 5))
-    ref = R._block_sums(uniq, dims, mom)
+    ref = voxels_mod._block_sums(uniq, dims, mom)
     for kw in ({"chunk": 7}, {"chunk": 1}, {"max_cells": 10}, {"max_cells": 10, "chunk": 13}):
-        assert np.array_equal(R._block_sums(uniq, dims, mom, **kw), ref)   # same sums, same order
-    adj = R._block_matrix(uniq, dims)
+        assert np.array_equal(voxels_mod._block_sums(uniq, dims, mom, **kw), ref)   # same sums, same order
+    adj = voxels_mod._block_matrix(uniq, dims)
     dense = adj.toarray()
     cell = np.stack(np.unravel_index(uniq, dims), axis=1)
     near = np.abs(cell[:, None, :] - cell[None, :, :]).max(axis=2) <= 1
@@ -121,11 +124,11 @@ def test_voxel_moments_are_the_bincount_sums_to_the_last_bit():
     for t in range(8):
         n = int(rng.integers(1, 30000))
         p = rng.normal(size=(n, 3)) * rng.uniform(0.01, 1.0) + [0.0, 0.0, 1.5]
-        lo, dims, uniq, inverse, counts = R._voxel_grid(p, float(rng.uniform(0.002, 0.2)))
+        lo, dims, uniq, inverse, counts = voxels_mod._voxel_grid(p, float(rng.uniform(0.002, 0.2)))
         origin = lo + 0.5 * dims * 0.01
-        ref = R._voxel_moments(p, inverse, counts, origin, accumulate=False)
+        ref = voxels_mod._voxel_moments(p, inverse, counts, origin, accumulate=False)
         for chunk in (1, 37, 4096):
-            assert np.array_equal(R._voxel_moments(p, inverse, counts, origin, chunk=chunk), ref)
+            assert np.array_equal(voxels_mod._voxel_moments(p, inverse, counts, origin, chunk=chunk), ref)
         assert np.array_equal(ref[:, 0], counts)
         r = p - origin
         assert np.allclose(ref[:, 1:4], np.stack([np.bincount(inverse, r[:, j]) for j in range(3)], 1))
@@ -134,13 +137,13 @@ def test_voxel_moments_are_the_bincount_sums_to_the_last_bit():
 def test_block_sums_by_row_chunks_are_the_block_matrix_product():
     rng = np.random.default_rng(8)
     p = rng.uniform(0, 0.3, (20000, 3)) * [1.0, 1.0, 0.05] + [0.0, 0.0, 1.0]   # a thin slab
-    (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, 0.01)
+    (lo, dims, uniq, inverse, counts), table = voxels_mod._voxel_grid_table(p, 0.01)
     assert table is not None and table.dtype == np.int32   # int32 entries: the sparse kernels take them as column ids
     assert np.array_equal(table[uniq], np.arange(1, len(uniq) + 1))
-    mom = R._voxel_moments(p, inverse, counts, lo)
-    ref = R._block_matrix(uniq, dims) @ mom
+    mom = voxels_mod._voxel_moments(p, inverse, counts, lo)
+    ref = voxels_mod._block_matrix(uniq, dims) @ mom
     for kw in ({}, {"table": table}, {"chunk": 5}, {"max_cells": 10, "chunk": 333}):
-        assert np.array_equal(R._block_sums(uniq, dims, mom, **kw), ref)
+        assert np.array_equal(voxels_mod._block_sums(uniq, dims, mom, **kw), ref)
 
 
 def test_block_sums_with_the_lowest_corner_cell_occupied_are_the_block_matrix_product():
@@ -156,43 +159,43 @@ def test_block_sums_with_the_lowest_corner_cell_occupied_are_the_block_matrix_pr
     for t in range(3):
         corner = xs[3 * t:3 * t + 3]
         p = np.vstack([corner, corner + rng.uniform(0, 0.05, (400, 3))])
-        (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, v)
+        (lo, dims, uniq, inverse, counts), table = voxels_mod._voxel_grid_table(p, v)
         assert table[0] == 1 and uniq[0] == 0              # the corner cell is voxel 0
-        mom = R._voxel_moments(p, inverse, counts, lo + 0.5 * v * dims)
-        ref = R._block_matrix(uniq, dims) @ mom
-        assert np.array_equal(R._block_sums(uniq, dims, mom, table=table), ref)
+        mom = voxels_mod._voxel_moments(p, inverse, counts, lo + 0.5 * v * dims)
+        ref = voxels_mod._block_matrix(uniq, dims) @ mom
+        assert np.array_equal(voxels_mod._block_sums(uniq, dims, mom, table=table), ref)
         padded = np.zeros((len(uniq) + 1, 10))
         padded[1:] = mom
-        assert np.array_equal(R._block_sums(uniq, dims, table=table, padded=padded), ref)
+        assert np.array_equal(voxels_mod._block_sums(uniq, dims, table=table, padded=padded), ref)
 
 
 def test_block_sums_check_padded_and_the_key_range():
     rng = np.random.default_rng(22)
     p = rng.uniform(0, 0.1, (3000, 3))
-    (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, 0.01)
-    mom = R._voxel_moments(p, inverse, counts, lo)
+    (lo, dims, uniq, inverse, counts), table = voxels_mod._voxel_grid_table(p, 0.01)
+    mom = voxels_mod._voxel_moments(p, inverse, counts, lo)
     padded = np.zeros((len(uniq) + 1, 10))
     padded[1:] = mom
-    ref = R._block_sums(uniq, dims, mom, table=table)
-    assert np.array_equal(R._block_sums(uniq, dims, padded=padded), ref)   # mom is padded[1:]
+    ref = voxels_mod._block_sums(uniq, dims, mom, table=table)
+    assert np.array_equal(voxels_mod._block_sums(uniq, dims, padded=padded), ref)   # mom is padded[1:]
     with pytest.raises(ValueError, match="mom or padded"):
-        R._block_sums(uniq, dims, mom, table=table, padded=padded)       # not both
+        voxels_mod._block_sums(uniq, dims, mom, table=table, padded=padded)       # not both
     with pytest.raises(ValueError, match="mom or padded"):
-        R._block_sums(uniq, dims, table=table)                            # nor neither
+        voxels_mod._block_sums(uniq, dims, table=table)                            # nor neither
     bad = padded.copy()
     bad[0, 3] = 1e-300                                                    # row 0 must be zero
     with pytest.raises(ValueError, match="zero row 0"):
-        R._block_sums(uniq, dims, table=table, padded=bad)
+        voxels_mod._block_sums(uniq, dims, table=table, padded=bad)
     for wrong in (padded[:-1], padded.astype(np.float32), np.asfortranarray(padded)):
         with pytest.raises(ValueError, match="zero row 0"):
-            R._block_sums(uniq, dims, table=table, padded=wrong)
+            voxels_mod._block_sums(uniq, dims, table=table, padded=wrong)
     # keys of a grid without its empty last layer: the look-ups would leave the table
     short = dims.copy()
     short[0] = uniq[-1] // (dims[1] * dims[2]) + 1                        # the highest layer is the last
     st = np.zeros(int(np.prod(short)), dtype=np.int32)
     st[uniq] = np.arange(1, len(uniq) + 1, dtype=np.int32)
     with pytest.raises(ValueError, match="empty last layer"):
-        R._block_sums(uniq, short, mom, table=st)
+        voxels_mod._block_sums(uniq, short, mom, table=st)
 
 
 def test_plane_lsq_from_sums_is_fit_plane():
@@ -251,8 +254,8 @@ def test_label_points_from_voxel_moments_is_the_refit_on_the_points(box_cloud):
     from perception.shapes import fit_plane
     pts = np.asarray(box_cloud[0], dtype=np.float64)   # as detect_shapes gives them
     voxel = 0.0095
-    grid, table = R._voxel_grid_table(pts, voxel)
-    vox = R._voxel_normals(pts, voxel, grid, 16, table=table)
+    grid, table = voxels_mod._voxel_grid_table(pts, voxel)
+    vox = voxels_mod._voxel_normals(pts, voxel, grid, 16, table=table)
     red, inverse, nrm = vox.reduced, vox.inverse, vox.normals
     prm = R.default_params(red, params=RansacParams(kinds=("plane",), seed=0, min_points=38))
     shapes, _ = R._detect(red, nrm, prm)
@@ -301,8 +304,8 @@ def test_voxel_normals_stop_before_the_edge_normals_when_the_noise_is_rejected()
         + rng.normal(0, 0.001, (20000, 3))
     p[:, 2] += np.maximum(p[:, 0] - 0.2, 0.0)   # a crease at x = 0.2 m: its voxels need the edge normals
     seen = []
-    assert R._voxel_normals(p, 0.01, accept=lambda r: seen.append(r) or False) is None
-    vox = R._voxel_normals(p, 0.01, accept=lambda r: True)
+    assert voxels_mod._voxel_normals(p, 0.01, accept=lambda r: seen.append(r) or False) is None
+    vox = voxels_mod._voxel_normals(p, 0.01, accept=lambda r: True)
     red, inv, nrm = vox.reduced, vox.inverse, vox.normals
     assert len(seen) == 1 and 0.0 < seen[0] < 0.002 and vox.tree is not None
     # the public function: the same voxels and normals
@@ -315,26 +318,26 @@ def test_sparse_kernels_resolved_once_with_a_public_fallback(monkeypatch):
     # the private scipy kernels are smoke-tested once; a missing or failing one means the
     # public path (bincount / the block matrix product), with the same sums
     from scipy.sparse import _sparsetools
-    assert callable(R._sparse_kernel("csc_matvecs")) and callable(R._sparse_kernel("csr_matvecs"))
+    assert callable(voxels_mod._sparse_kernel("csc_matvecs")) and callable(voxels_mod._sparse_kernel("csr_matvecs"))
     rng = np.random.default_rng(12)
     p = rng.uniform(0, 0.3, (5000, 3)) * [1.0, 1.0, 0.1] + [0.0, 0.0, 1.0]
-    lo, dims, uniq, inverse, counts = R._voxel_grid(p, 0.01)
-    mom = R._voxel_moments(p, inverse, counts, lo)
-    blk = R._block_sums(uniq, dims, mom)
+    lo, dims, uniq, inverse, counts = voxels_mod._voxel_grid(p, 0.01)
+    mom = voxels_mod._voxel_moments(p, inverse, counts, lo)
+    blk = voxels_mod._block_sums(uniq, dims, mom)
     grp = rng.integers(0, 7, len(mom))
-    rs = R._row_sums_by_group(mom, grp, 7)
+    rs = voxels_mod._row_sums_by_group(mom, grp, 7)
 
     def broken(*args):
         raise TypeError("changed signature")
     monkeypatch.setattr(_sparsetools, "csc_matvecs", broken)
     monkeypatch.setattr(_sparsetools, "csr_matvecs", lambda *a: None)   # runs, adds nothing
-    monkeypatch.setattr(R, "_SPARSE_KERNELS", {})
-    assert R._sparse_kernel("csc_matvecs") is None and R._sparse_kernel("csr_matvecs") is None
+    monkeypatch.setattr(voxels_mod, "_SPARSE_KERNELS", {})
+    assert voxels_mod._sparse_kernel("csc_matvecs") is None and voxels_mod._sparse_kernel("csr_matvecs") is None
     monkeypatch.undo()   # (scipy's public products use them too)
-    monkeypatch.setattr(R, "_SPARSE_KERNELS", {"csc_matvecs": None, "csr_matvecs": None})
-    assert np.array_equal(R._voxel_moments(p, inverse, counts, lo), mom)
-    assert np.allclose(R._block_sums(uniq, dims, mom), blk, rtol=1e-13, atol=1e-13)
-    assert np.allclose(R._row_sums_by_group(mom, grp, 7), rs, rtol=1e-13, atol=1e-13)
+    monkeypatch.setattr(voxels_mod, "_SPARSE_KERNELS", {"csc_matvecs": None, "csr_matvecs": None})
+    assert np.array_equal(voxels_mod._voxel_moments(p, inverse, counts, lo), mom)
+    assert np.allclose(voxels_mod._block_sums(uniq, dims, mom), blk, rtol=1e-13, atol=1e-13)
+    assert np.allclose(voxels_mod._row_sums_by_group(mom, grp, 7), rs, rtol=1e-13, atol=1e-13)
 
 
 def test_clean_points_keeps_finite_rows_whose_sum_overflows():
@@ -352,12 +355,12 @@ def test_row_sums_by_group_are_the_per_column_bincounts():
         vals = rng.normal(size=(m, 10)) * rng.uniform(0.001, 100.0)
         grp = rng.integers(0, max(g // 2, 1), m)            # the upper half of the groups empty
         ref = np.stack([np.bincount(grp, weights=vals[:, j], minlength=g) for j in range(10)], axis=1)
-        assert np.array_equal(R._row_sums_by_group(vals, grp, g), ref)
+        assert np.array_equal(voxels_mod._row_sums_by_group(vals, grp, g), ref)
         acc = np.ones((g, 10))
-        assert R._row_sums_by_group(vals, grp, g, out=acc) is acc
+        assert voxels_mod._row_sums_by_group(vals, grp, g, out=acc) is acc
         assert np.array_equal(acc, 1.0 + ref) if m < 2 else np.allclose(acc, 1.0 + ref)
     with pytest.raises(ValueError):
-        R._row_sums_by_group(np.ones((3, 2)), np.zeros(3, dtype=int), 1, out=np.zeros((1, 4))[:, ::2])
+        voxels_mod._row_sums_by_group(np.ones((3, 2)), np.zeros(3, dtype=int), 1, out=np.zeros((1, 4))[:, ::2])
 
 
 def test_voxel_grid_chunks_and_the_sort_path_are_np_unique():
@@ -365,9 +368,9 @@ def test_voxel_grid_chunks_and_the_sort_path_are_np_unique():
     p = rng.uniform(-0.4, 0.4, (3001, 3)) + [0.0, 0.0, 1.5]
     ref = None
     for kw in ({}, {"chunk": 7}, {"chunk": 1}, {"max_cells": 10}, {"max_cells": 10, "chunk": 7}):
-        (lo, dims, uniq, inverse, counts), table = R._voxel_grid_table(p, 0.05, **kw)
+        (lo, dims, uniq, inverse, counts), table = voxels_mod._voxel_grid_table(p, 0.05, **kw)
         assert (table is None) == ("max_cells" in kw)   # the sort path builds no table
-        assert all(np.array_equal(a, b) for a, b in zip(R._voxel_grid(p, 0.05, **kw),
+        assert all(np.array_equal(a, b) for a, b in zip(voxels_mod._voxel_grid(p, 0.05, **kw),
                                                          (lo, dims, uniq, inverse, counts)))
         if ref is None:
             c = ((p - lo) / 0.05).astype(np.int64)
@@ -415,7 +418,7 @@ def test_clean_scan_is_clean_points_with_bounds_and_sample():
     for n in (3, 100, 16384, 16385, 50001):
         for dt in (np.float16, np.float32, np.float64):
             a = (rng.normal(size=(n, 3)) * 2.0).astype(dt)
-            c = R._clean_scan(a)
+            c = points_mod._clean_scan(a)
             p, keep = R.clean_points(a)
             assert np.array_equal(np.asarray(c.points, dtype=np.float64), p) and np.array_equal(c.keep, keep)
             assert c.points.dtype == (np.float64 if dt == np.float16 else dt)
@@ -424,10 +427,10 @@ def test_clean_scan_is_clean_points_with_bounds_and_sample():
             for bad in (np.nan, np.inf, -np.inf):           # not finite: clean_points' rows, no bounds
                 b = a.copy()
                 b[n // 2, n % 3] = bad
-                c = R._clean_scan(b)
+                c = points_mod._clean_scan(b)
                 assert c.p_min is None and c.sample is None and len(c.points) == n - 1
                 assert np.array_equal(c.points, R.clean_points(b)[0])
-    c = R._clean_scan(rng.normal(size=(40, 50, 3)))         # organized
+    c = points_mod._clean_scan(rng.normal(size=(40, 50, 3)))         # organized
     assert c.points.shape == (2000, 3) and c.p_min is not None
 
 
@@ -437,13 +440,13 @@ def test_voxel_spacing_from_the_table_is_the_kd_tree_distance(box_cloud):
     from scipy.spatial import cKDTree
     pts = box_cloud[0].astype(np.float64)
     for h in (0.006, 0.0095, 0.02):
-        g, table = R._voxel_grid_table(pts, h)
-        red = R._voxel_normals(pts, h, g, table=table, k_edges=0).reduced
+        g, table = voxels_mod._voxel_grid_table(pts, h)
+        red = voxels_mod._voxel_normals(pts, h, g, table=table, k_edges=0).reduced
         tree = cKDTree(red, balanced_tree=False, compact_nodes=False)
         calls = []
         idx = np.arange(len(red))
-        d = R._voxel_nn_dist(red, idx, g, table, h, lambda: calls.append(1) or tree)
+        d = voxels_mod._voxel_nn_dist(red, idx, g, table, h, lambda: calls.append(1) or tree)
         assert np.array_equal(d, tree.query(red, k=2)[0][:, 1])
         assert calls                                         # some rows did need the tree
-        assert np.array_equal(R._voxel_spacing(red, 3, g, table, h, tree),
-                              R._voxel_spacing(red, 3, None, None, None, None))
+        assert np.array_equal(voxels_mod._voxel_spacing(red, 3, g, table, h, tree),
+                              voxels_mod._voxel_spacing(red, 3, None, None, None, None))

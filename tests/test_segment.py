@@ -313,7 +313,8 @@ def test_object_hidden_at_its_foot_and_touching_boxes_apart():
 def test_contacts_in_a_crop_narrower_than_the_gap():
     # the candidate crop of a tiny object can be narrower than the largest step:
     # steps that do not fit are skipped, not a broadcasting error
-    from perception.segment import _depth_contact, _shift_pairs
+    from perception.merge import _depth_contact
+    from perception.regions import _shift_pairs
     from perception.sensor import KINECT_V1_NOISE
     lab = np.array([[0, 0, 1, 1]] * 3, np.int32)
     assert list(_shift_pairs(lab, 5)) == []
@@ -345,7 +346,8 @@ def test_majority_plane_refits_a_region_mixed_across_an_edge():
     # a face at 1 m with a strip of a perpendicular neighbour (10 % of the points):
     # the least-squares plane is tilted, the majority plane is the face's
     from perception.planes import fit_plane
-    from perception.segment import _majority_plane, _noise_of
+    from perception.objects import _majority_plane
+    from perception.regions import _noise_of
     from perception.sensor import KINECT_V1_NOISE
     rng = np.random.default_rng(3)
     u, v = rng.uniform(-0.05, 0.05, (2, 900))
@@ -367,7 +369,7 @@ def test_rim_pixels_move_only_cap_pixels_next_to_the_cap():
     # the curved segment on the right; its first columns lie on the cap's plane with
     # cap-like normals (the rim band), the rest is off the plane or turned away
     from perception.planes import fit_plane
-    from perception.segment import _rim_pixels
+    from perception.objects import _rim_pixels
     from perception.sensor import KINECT_V1_NOISE
     h = w = 40
     yy, xx = np.mgrid[0:h, 0:w]

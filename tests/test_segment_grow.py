@@ -16,9 +16,12 @@ from perception.edges import _cc_stats
 from perception.segment import SegmentParams
 from tests._reference import (_blob_labels, _free_yx, _label_sums, _leftovers_whole_image,
                              _nearest_whole_image)
+import perception.edges as edges_mod
+import perception.growth as growth_mod
+import perception.regions as regions_mod
 
 
-def _moments_nine_rows(labels_flat, chans, k, step=1, chunk=sm._MOMENT_CHUNK):
+def _moments_nine_rows(labels_flat, chans, k, step=1, chunk=regions_mod._MOMENT_CHUNK):
     """_moments as one reduceat over a nine-row block per chunk (the form before the
     per-row buffer), the reference for the bits."""
     lab = np.asarray(labels_flat)[::step]
@@ -68,7 +71,7 @@ def test_moments_per_row_equal_the_nine_row_block(seed, step):
         lab[: h // 2] = -1                  # whole chunks of unlabelled pixels
     chans = tuple((rng.normal(size=h * w) * s + o).astype(np.float32)
                   for s, o in ((0.2, 0.0), (0.1, 0.05), (0.3, 1.2)))
-    got = sm._moments(lab.reshape(-1), chans, k, step=step)
+    got = regions_mod._moments(lab.reshape(-1), chans, k, step=step)
     want = _moments_nine_rows(lab.reshape(-1), chans, k, step=step)
     for g, x in zip(got, want):
         assert np.array_equal(g, x)
@@ -104,20 +107,20 @@ def test_joined_tiles_give_the_whole_image_answer(seed):
     seg, valid = _touching_bands(rng, h, w, 3 + seed)
     free = valid & (seg < 0)
     reach = int(np.ceil(15 / 0.955)) + 3
-    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, h * w)
+    tiles = growth_mod._free_tiles(free.shape, _free_yx(free), reach, h * w)
     assert tiles is not None
     cover = np.zeros((h, w), np.int32)
     for y0, y1, x0, x1 in tiles:
         cover[y0:y1, x0:x1] += 1
     assert cover[free].max() == 1                         # no free pixel read twice
     assert np.all(cover[free] == 1)                       # every free pixel in one box
-    n_tiles = len(np.unique((np.nonzero(free)[0] // sm._GROW_TILE) * 100
-                            + np.nonzero(free)[1] // sm._GROW_TILE))
+    n_tiles = len(np.unique((np.nonzero(free)[0] // growth_mod._GROW_TILE) * 100
+                            + np.nonzero(free)[1] // growth_mod._GROW_TILE))
     joined = len(tiles) < n_tiles
     want = _nearest_whole_image(seg, valid, 15)
-    got = sm._nearest_segment(seg, 15, np.flatnonzero(free))
+    got = growth_mod._nearest_segment(seg, 15, np.flatnonzero(free))
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
-    got = sm._nearest_in_tiles(seg, free, tiles, reach, 15)
+    got = growth_mod._nearest_in_tiles(seg, free, tiles, reach, 15)
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
     if seed == 0:
         assert joined                                     # the joining path is the one tested
@@ -125,7 +128,7 @@ def test_joined_tiles_give_the_whole_image_answer(seed):
 
 def test_join_tiles_keeps_boxes_that_would_cover_another_group():
     """An L-shaped group whose box holds a tile of another group stays as tiles."""
-    t = sm._GROW_TILE
+    t = growth_mod._GROW_TILE
     h, w = 6 * t, 6 * t
     free = np.zeros((h, w), bool)
     free[t:2 * t - 4, t:4 * t] = True           # a band across tiles (1, 1..3)
@@ -137,8 +140,8 @@ def test_join_tiles_keeps_boxes_that_would_cover_another_group():
     def crop(b):
         return (min(b[1] + reach, h) - max(b[0] - reach, 0)) * \
             (min(b[3] + reach, w) - max(b[2] - reach, 0))
-    assert crop((t, 4 * t, t, 4 * t)) < 5 * crop(boxes[1]) + 4 * sm._CROP_COST_PX
-    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, 10 ** 8)   # admits tiles
+    assert crop((t, 4 * t, t, 4 * t)) < 5 * crop(boxes[1]) + 4 * growth_mod._CROP_COST_PX
+    tiles = growth_mod._free_tiles(free.shape, _free_yx(free), reach, 10 ** 8)   # admits tiles
     assert tiles is not None
     cover = np.zeros((h, w), np.int32)
     for y0, y1, x0, x1 in tiles:
@@ -150,7 +153,7 @@ def test_join_tiles_keeps_boxes_that_would_cover_another_group():
 def test_joined_boxes_overlap_only_where_no_pixel_is_free():
     """Two joined groups' boxes may overlap over a tile without free pixels: every free
     pixel is still in exactly one box, and the crops give the whole image's answer."""
-    t = sm._GROW_TILE
+    t = growth_mod._GROW_TILE
     h = w = 6 * t
     free = np.zeros((h, w), bool)
     def frame(ty, tx):                  # a tile's border of free pixels (its box: the tile)
@@ -160,7 +163,7 @@ def test_joined_boxes_overlap_only_where_no_pixel_is_free():
     for tile in [(0, 0), (0, 1), (0, 2), (1, 0), (2, 0)] + [(2, 3), (3, 3), (3, 2)]:
         frame(*tile)                    # an L of five tiles and an L of three: tile (2, 2) empty
     reach = 19
-    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, 10 ** 8)
+    tiles = growth_mod._free_tiles(free.shape, _free_yx(free), reach, 10 ** 8)
     assert tiles == [(0, 3 * t, 0, 3 * t), (2 * t, 4 * t, 2 * t, 4 * t)]
     cover = np.zeros((h, w), np.int32)
     for y0, y1, x0, x1 in tiles:
@@ -172,7 +175,7 @@ def test_joined_boxes_overlap_only_where_no_pixel_is_free():
     seg[::7, ::5] = np.where(free[::7, ::5], -1, 1)       # two segments off the frames
     valid = np.ones((h, w), bool)
     want = _nearest_whole_image(seg, valid, 15)
-    got = sm._nearest_in_tiles(seg, free, tiles, reach, 15)
+    got = growth_mod._nearest_in_tiles(seg, free, tiles, reach, 15)
     assert len(want[0]) > 0 and len(np.unique(got[0])) == len(got[0])
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
 
@@ -187,10 +190,10 @@ def test_nearest_segment_from_the_free_list(seed):
     free_idx = np.flatnonzero(valid & (seg < 0))
     for max_px in (3.0, 15.0):
         want = _nearest_whole_image(seg, valid, max_px)
-        got = sm._nearest_segment(seg, max_px, free_idx)
+        got = growth_mod._nearest_segment(seg, max_px, free_idx)
         assert len(want[0]) > 0
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
-    empty = sm._nearest_segment(seg, 15.0, np.zeros(0, np.int64))
+    empty = growth_mod._nearest_segment(seg, 15.0, np.zeros(0, np.int64))
     assert len(empty[0]) == 0
 
 
@@ -229,12 +232,12 @@ def test_leftovers_from_the_free_list(seed):
     noise = sm.KINECT_V1_NOISE
     want = _leftovers_whole_image(seg, 2, valid & ~jump, chans, 525.0, noise, p)
     free_idx = np.flatnonzero(valid & (seg < 0))
-    got = sm._leftovers(seg, 2, ~jump, chans, 525.0, noise, p, free_idx)
+    got = growth_mod._leftovers(seg, 2, ~jump, chans, 525.0, noise, p, free_idx)
     assert want[1] > 2                                   # some blob became a segment
     assert np.array_equal(got[0], want[0]) and got[1] == want[1]
     assert all(np.array_equal(a.normal, b.normal) and a.offset_m == b.offset_m
                for a, b in zip(got[2], want[2]))
-    got = sm._leftovers(seg, 2, None, chans, 525.0, noise, p,
+    got = growth_mod._leftovers(seg, 2, None, chans, 525.0, noise, p,
                         free_idx[~jump.reshape(-1)[free_idx]])
     assert np.array_equal(got[0], want[0])
 
@@ -245,7 +248,7 @@ def test_cc_labels_number_blobs_as_cc_stats(seed):
     rng = np.random.default_rng(seed)
     m = (cv2.GaussianBlur(rng.random((150, 190)).astype(np.float32), (0, 0), 1.5) > 0.55)
     n, lab, st, _ = _cc_stats(m.view(np.uint8), 8)
-    n2, lab2 = sm._cc_labels(m.view(np.uint8))
+    n2, lab2 = edges_mod._cc_labels(m.view(np.uint8))
     assert n2 == n > 5 and np.array_equal(lab2, lab)
     assert np.array_equal(np.bincount(lab2[m] - 1, minlength=n - 1), st[1:, cv2.CC_STAT_AREA])
 
@@ -270,11 +273,11 @@ def test_kept_components_equal_every_mean_taken(seed):
     ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
     z = (0.6 + 1.5 * cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), 9.0))
     z = z.astype(np.float32)
-    runs = sm._label_runs(cc.reshape(-1))
+    runs = growth_mod._label_runs(cc.reshape(-1))
     counts = np.bincount(cc.reshape(-1))[1:]
     for face_px in (2.0, 8.0 + seed, 14.0):
         want = _kept_before(cc, z, ncc, face_px)
-        got = sm._kept_components(runs, z.reshape(-1), ncc, face_px, True)
+        got = growth_mod._kept_components(runs, z.reshape(-1), ncc, face_px, True)
         assert np.array_equal(got, want)
         top = max((face_px / 0.1) ** 2 * 0.5, 12.0)
         if face_px == 14.0:                  # some components decided by their depth
@@ -284,7 +287,7 @@ def test_kept_components_equal_every_mean_taken(seed):
     zn = z.copy()
     zn[cc == int(np.argmax(counts)) + 1] = np.nan
     want = _kept_before(cc, zn, ncc, 2.0)
-    got = sm._kept_components(runs, zn.reshape(-1), ncc, 2.0, False)
+    got = growth_mod._kept_components(runs, zn.reshape(-1), ncc, 2.0, False)
     assert np.array_equal(got, want) and not want[int(np.argmax(counts))]
 
 
@@ -299,9 +302,9 @@ def test_run_sums_of_packed_runs_equal_reduceat_over_the_image(seed):
     want = np.add.reduceat(v.astype(np.float64), cuts)
     pick = rng.random(len(cuts)) < 0.5
     pick[np.argmax(lens)] = True                      # a run past the pairwise block
-    got = sm._run_sums(v, cuts[pick], lens[pick])
+    got = growth_mod._run_sums(v, cuts[pick], lens[pick])
     assert np.array_equal(got, want[pick]) and lens[pick].max() > 1000
-    assert len(sm._run_sums(v, cuts[:0], lens[:0])) == 0
+    assert len(growth_mod._run_sums(v, cuts[:0], lens[:0])) == 0
 
 
 def test_maybe_parallel_leaves_out_only_pairs_that_fail_coplanar():
@@ -318,7 +321,7 @@ def test_maybe_parallel_leaves_out_only_pairs_that_fail_coplanar():
     ang = np.r_[rng.uniform(0, 40, 300), deg + rng.normal(0, 1e-12, 50)]
     rows = np.array([np.cos(np.deg2rad(a)) * base + np.sin(np.deg2rad(a)) * axis for a in ang])
     rows = np.vstack([rows, np.full(3, np.nan)])
-    near = sm._maybe_parallel(rows, base, deg)
+    near = regions_mod._maybe_parallel(rows, base, deg)
     assert not near[-1] and near[:-1].sum() > 50 and (~near[:-1]).sum() > 50
     pl = Plane(normal=base, offset_m=1.0, centroid_m=-base, n_points=100, rms_m=0.001)
     p = SegmentParams()
@@ -327,7 +330,7 @@ def test_maybe_parallel_leaves_out_only_pairs_that_fail_coplanar():
         other = Plane(normal=rows[r], offset_m=1.0, centroid_m=-rows[r], n_points=100,
                       rms_m=0.001)
         assert float(np.clip(pl.normal @ other.normal, -1, 1)) < cosb
-        assert not sm._coplanar(pl, other, deg, 525.0, sm.KINECT_V1_NOISE, p)
+        assert not regions_mod._coplanar(pl, other, deg, 525.0, sm.KINECT_V1_NOISE, p)
 
 
 def test_lone_pixels_are_the_one_pixel_blobs():
@@ -336,7 +339,7 @@ def test_lone_pixels_are_the_one_pixel_blobs():
     m = rng.random((90, 130)) < 0.06
     m[40:44, 50:60] = True
     ys, xs = np.nonzero(m)
-    lone = sm._lone_pixels(ys.astype(np.int64), xs.astype(np.int64))
+    lone = growth_mod._lone_pixels(ys.astype(np.int64), xs.astype(np.int64))
     n, lab, st, _ = _cc_stats(m.view(np.uint8), 8)
     want = st[lab[ys, xs], cv2.CC_STAT_AREA] == 1
     assert np.array_equal(lone, want) and want.sum() > 100 and (~want).sum() > 100
@@ -350,19 +353,19 @@ def test_inplace_growth_and_leftovers_equal_the_copies(seed):
     noise = sm.KINECT_V1_NOISE
     free_idx = np.flatnonzero(valid & (seg < 0))
     before = seg.copy()
-    want = sm._leftovers(seg, 2, ~jump, chans, 525.0, noise, p, free_idx)
+    want = growth_mod._leftovers(seg, 2, ~jump, chans, 525.0, noise, p, free_idx)
     assert np.array_equal(seg, before)
     work = seg.copy()
-    got = sm._leftovers(work, 2, ~jump, chans, 525.0, noise, p, free_idx,
+    got = growth_mod._leftovers(work, 2, ~jump, chans, 525.0, noise, p, free_idx,
                         inplace=True)
     assert np.array_equal(got[0], want[0]) and np.array_equal(work, want[0])
     cloud = np.stack([c.reshape(seg.shape) for c in chans], -1)
-    planes = sm._planes_from(*sm._moments(want[0].reshape(-1), chans, want[1]),
+    planes = growth_mod._planes_from(*regions_mod._moments(want[0].reshape(-1), chans, want[1]),
                              range(want[1]))
     seg2 = want[0].copy()
     free2 = np.flatnonzero(valid & (seg2 < 0))
-    grown = sm._grow(seg2, planes, cloud, 525.0, noise, p.grow_sigma, 15, normals, free2)
+    grown = growth_mod._grow(seg2, planes, cloud, 525.0, noise, p.grow_sigma, 15, normals, free2)
     assert np.array_equal(seg2, want[0]) and np.count_nonzero(grown != seg2) > 0
-    got = sm._grow(seg2, planes, cloud, 525.0, noise, p.grow_sigma, 15, normals, free2,
+    got = growth_mod._grow(seg2, planes, cloud, 525.0, noise, p.grow_sigma, 15, normals, free2,
                    inplace=True)
     assert np.array_equal(got, grown) and np.array_equal(seg2, grown)

@@ -6,6 +6,7 @@ import pytest
 
 import perception.segment as sm
 from tests._reference import _blob_labels
+import perception.regions as regions_mod
 
 
 @pytest.mark.parametrize("chunk", [1, 7, 64, 1 << 15])
@@ -17,8 +18,8 @@ def test_label_index_in_pieces_matches_stable_argsort(monkeypatch, chunk, k, mis
     flat = lab.reshape(-1)
     want = np.argsort(flat, kind="stable")
     want_starts = np.searchsorted(flat[want], np.arange(k + 1))
-    monkeypatch.setattr(sm, "_INDEX_CHUNK", chunk)
-    order, starts = sm._label_index(lab, k)
+    monkeypatch.setattr(regions_mod, "_INDEX_CHUNK", chunk)
+    order, starts = regions_mod._label_index(lab, k)
     n_neg = np.count_nonzero(flat < 0)
     assert np.array_equal(starts, want_starts - n_neg)
     assert np.array_equal(order, want[n_neg:])
@@ -81,5 +82,5 @@ def test_noise_of_on_floats_equals_the_array_definition():
         noise = noises[i % len(noises)]
         focal = (525.0, 580, 300.5)[i % 3] if i % 5 == 0 else float(rng.uniform(150.0, 1500.0))
         zstd = 0.0 if i % 3 == 0 else float(np.exp(rng.uniform(np.log(1e-6), np.log(3.0))))
-        got = sm._noise_of_uncached(pl, focal, noise, zstd)
+        got = regions_mod._noise_of_uncached(pl, focal, noise, zstd)
         assert got == _noise_of_definition(pl, focal, noise, zstd), (i, c, nv, noise, focal, zstd)

@@ -17,10 +17,16 @@ from perception.edges import (DIRECTIONS, _cc_stats, depth_edges, edge_score, la
                               normal_edges, remove_specks)
 from perception.normals import (_normals_channels, depth_jump_threshold_m, effective_sigma_m,
                                 estimate_normals)
-from perception.segment import _label_index, _moments, segment_depth
+from perception.regions import _label_index, _moments
+from perception.segment import segment_depth
 from perception.sensor import KINECT_V1_NOISE, quantisation_step_m
 from perception.synth import SynthObject, random_scene, render_scene
 from tests._reference import _blob_labels, _free_yx, _label_sums, _nearest_whole_image
+import perception.completeness as completeness_mod
+import perception.merge as merge_mod
+import perception.growth as growth_mod
+import perception.objects as objects_mod
+import perception.regions as regions_mod
 
 
 def _unit_normals(rng, shape, missing=0.1):
@@ -340,7 +346,7 @@ def test_cylinder_clustering_spawns_no_blas_threads():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_ransac_best_equals_one_trial_at_a_time(seed):
-    from perception.segment import _ransac_best
+    from perception.growth import _ransac_best
     rng = np.random.default_rng(seed)
     n = 1500
     pts = rng.normal(scale=0.05, size=(n, 3))
@@ -379,9 +385,8 @@ def test_ransac_best_counts_every_trial_like_the_written_out_distances(seed, blo
     # the trials' counts (blocks of the matrix product: several trials per block, one
     # trial per block, the points in several column chunks) are those of
     # |(p - a) . n| <= tol trial by trial: the winner and its count are the loop's
-    import perception.segment as sm
-    monkeypatch.setattr(sm, "_RANSAC_BLOCK", block)
-    monkeypatch.setattr(sm, "_RANSAC_COLS", cols)
+    monkeypatch.setattr(growth_mod, "_RANSAC_BLOCK", block)
+    monkeypatch.setattr(growth_mod, "_RANSAC_COLS", cols)
     rng = np.random.default_rng(seed)
     n = 2500
     pts = rng.normal(scale=0.05, size=(n, 3)) + np.array([0.1, -0.2, 1.2])
@@ -390,13 +395,13 @@ def test_ransac_best_counts_every_trial_like_the_written_out_distances(seed, blo
     rest = rng.random(n) > 0.3
     cand = np.flatnonzero(rng.random(n) > 0.1)
     tol = 0.004
-    tri = pts[cand[sm._choice3(np.random.default_rng(seed), len(cand), 40)]]
+    tri = pts[cand[growth_mod._choice3(np.random.default_rng(seed), len(cand), 40)]]
     want = []
     for a, b, c in tri:
         nrm = np.cross(b - a, c - a)
         nrm /= np.linalg.norm(nrm)
         want.append(int((rest & (np.abs((pts - a) @ nrm) <= tol)).sum()))
-    best, best_n = sm._ransac_best(pts, rest, cand, tol, np.random.default_rng(seed), 40)
+    best, best_n = growth_mod._ransac_best(pts, rest, cand, tol, np.random.default_rng(seed), 40)
     t = int(np.argmax(want))
     assert best_n == want[t] > n // 10
     a, b, c = tri[t]
@@ -407,7 +412,7 @@ def test_ransac_best_counts_every_trial_like_the_written_out_distances(seed, blo
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_pair_counts_equal_unique_and_bincount(seed):
-    from perception.segment import _pair_counts
+    from perception.adjacency import _pair_counts
     rng = np.random.default_rng(seed)
     lo = rng.integers(0, 300, 20000)
     keys = lo * (1 << 31) + lo + rng.integers(1, 9, 20000)
@@ -422,7 +427,9 @@ def test_pair_counts_equal_unique_and_bincount(seed):
 
 
 def test_holes_keep_table_gives_the_big_holes():
-    from perception.segment import SegmentParams, _depth_median, _holes
+    from perception.completeness import _holes
+    from perception.regions import _depth_median
+    from perception.segment import SegmentParams
     rng = np.random.default_rng(5)
     valid = rng.random((120, 160)) > 0.02                  # single-pixel dropouts
     valid[30:50, 40:70] = False                            # a big hole
@@ -537,7 +544,7 @@ def test_noise_median_equals_numpy_median():
 
 def _adjacency_per_step(seg, chans, nchans, e_norm, focal, noise, gap_px):
     """:func:`perception.segment._adjacency`'s definition, one shift at a time on the image."""
-    from perception.segment import _shift_pairs
+    from perception.regions import _shift_pairs
     h, w = seg.shape
     X, Y, Z = chans
     NX, NY, NZ = (np.ascontiguousarray(c).reshape(-1) for c in nchans)
@@ -582,7 +589,7 @@ def test_adjacency_batched_equals_per_step(scene, box_scan):
         got.append(orig(*a, **k))
         return got[-1]
 
-    seg_mod._adjacency = spy
+    seg_mod._adjacency = spy             # segment_depth's name for it
     try:
         segment_depth(scan.cloud(), scan.intrinsics, params={"outlines": False})
     finally:
@@ -616,7 +623,7 @@ def test_depth_edges_with_the_callers_valid_mask_equal_without(seed):
 def test_depth_median_is_the_subsampled_median_and_keeps_nothing():
     import sys
 
-    from perception.segment import _depth_median, _median_finite
+    from perception.regions import _depth_median, _median_finite
     a = np.full((40, 40), 2.0, np.float32)
     a[::4, ::4][3:, 5:] = 7.0
     a[::4, ::4][:2] = np.nan
@@ -632,7 +639,7 @@ def test_depth_median_is_the_subsampled_median_and_keeps_nothing():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_nearest_segment_on_the_free_box_equals_whole_image(seed):
     """The distance transform on the box of the free pixels gives the whole image's answer."""
-    from perception.segment import _nearest_segment
+    from perception.growth import _nearest_segment
     rng = np.random.default_rng(seed)
     h, w = 120, 160
     seg = _blob_labels(rng, (h, w), 5, missing=0.3, sigma=4.0)
@@ -660,14 +667,15 @@ def test_objects_reuse_the_label_index_of_curved_join(box_scan, monkeypatch):
     """When no curved join changed the labels, _objects takes _curved_join's label index
     (one computation per scan) and it is the index of the labels _objects gets."""
     import perception.segment as sm
-    real = sm._label_index
+    real = regions_mod._label_index
     calls = []
 
     def counting(labels, k):
         calls.append((labels, k))
         return real(labels, k)
 
-    monkeypatch.setattr(sm, "_label_index", counting)
+    for caller in (merge_mod, objects_mod):       # _curved_join's and _objects' name for it
+        monkeypatch.setattr(caller, "_label_index", counting)
     seen = []
     real_objects = sm._objects
 
@@ -693,14 +701,15 @@ def test_depth_median_from_the_normals_equals_its_definition(box_scan, monkeypat
     if x_holes:                 # depths whose x is missing: the two medians see other pixels
         cloud[100:300:3, 50:600:2, 0] = np.nan
     seen = []
-    real_holes, real_median = sm._holes, sm._depth_median
-    monkeypatch.setattr(sm, "_holes", lambda valid, focal, zmed_m, p:
+    real_holes, real_median = completeness_mod._holes, regions_mod._depth_median
+    monkeypatch.setattr(objects_mod, "_holes", lambda valid, focal, zmed_m, p:
                         seen.append(zmed_m) or real_holes(valid, focal, zmed_m, p))
     calls = []
-    monkeypatch.setattr(sm, "_depth_median", lambda z: calls.append(1) or real_median(z))
+    for caller in (sm, objects_mod):             # segment_depth's and _objects' name for it
+        monkeypatch.setattr(caller, "_depth_median", lambda z: calls.append(1) or real_median(z))
     seg = sm.segment_depth(cloud, box_scan.intrinsics, params={"outlines": False})
     z = seg.maps["depth"]
-    assert len(seen) == 1 and seen[0] == sm._median_finite(z[::4, ::4])
+    assert len(seen) == 1 and seen[0] == regions_mod._median_finite(z[::4, ::4])
     assert len(calls) == (1 if x_holes else 0)       # computed again only when it differs
 
 
@@ -744,7 +753,7 @@ def test_depth_edges_sparse_candidates_equal_image_pass(monkeypatch, seed):
 
 @pytest.mark.parametrize("n", [3, 4, 5, 7, 100, 2386, 10000, 10001, 300000])
 def test_choice3_equals_generator_choice(n):
-    from perception.segment import _choice3
+    from perception.growth import _choice3
     for seed in range(6):
         r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
         r1.random(seed)
@@ -758,7 +767,6 @@ def test_choice3_equals_generator_choice(n):
 @pytest.mark.parametrize("seed", range(6))
 def test_nearest_segment_tiles_equal_the_whole_image(seed):
     """Sparse free pixels go through the per-tile crops: the same pixels and segments."""
-    from perception import segment as sm
     rng = np.random.default_rng(seed)
     h, w = 420 + 11 * seed, 600 + 7 * seed
     seg = _blob_labels(rng, (h, w), 5, missing=0.0).astype(np.int32)
@@ -779,12 +787,12 @@ def test_nearest_segment_tiles_equal_the_whole_image(seed):
         valid[48:52, 48:52] = True
     free = valid & (seg < 0)
     reach = int(np.ceil(15 / 0.955)) + 3
-    tiles = sm._free_tiles(free.shape, _free_yx(free), reach, h * w)
+    tiles = growth_mod._free_tiles(free.shape, _free_yx(free), reach, h * w)
     assert tiles is not None                          # the tiled path is the one tested
     want = _nearest_whole_image(seg, valid, 15)
-    got = sm._nearest_in_tiles(seg, free, tiles, reach, 15)
+    got = growth_mod._nearest_in_tiles(seg, free, tiles, reach, 15)
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
-    got = sm._nearest_segment(seg, 15, np.flatnonzero(free))
+    got = growth_mod._nearest_segment(seg, 15, np.flatnonzero(free))
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
 
 

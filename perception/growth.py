@@ -1,0 +1,587 @@
+"""Step 4a of the segmentation: segments from the normal clusters, and their growth.
+
+Connected components of each normal cluster minus the edges (kept when large
+enough for their depth), a least-squares plane per segment from its moments,
+growth of each segment into the unlabelled edge band by the point-to-plane
+distance (noise model at the pixel's depth), and the leftovers: planar blobs of
+still unlabelled pixels found by a vectorised 3-point RANSAC.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .edges import _cc_labels
+from .normals import effective_sigma_m
+from .planes import fit_plane, plane_from_moments, planes_from_moments
+from .regions import _is_curved, _moments
+
+
+def _kept_components(runs, z_flat: np.ndarray, ncc: int, face_px: float,
+                     seed_depths_finite: bool):
+    """Which components 1..ncc-1 hold at least ``max(0.5 (face_px / zmean)^2, 12)`` pixels.
+
+    ``zmean`` is a component's mean depth (metres, clipped below at 0.1).  The count
+    alone decides outside [12, 0.5 (face_px / 0.1)^2): the bound is at most that (the
+    same operations on the clip), so only the components in between need their depths;
+    their sums are taken run by run (``np.add.reduceat``'s sums over the same runs, in
+    the same order), of their runs' pixels alone.  A NaN mean fails the test, so when
+    some component pixel may lack a depth (``seed_depths_finite`` False) every mean is
+    taken.
+
+    Parameters
+    ----------
+    runs : tuple of ndarray
+        :func:`_label_runs` of the flat component labels (0 = background): first
+        index, label (int64) and length of each run.
+    z_flat : ndarray (H * W,) float32
+        Depth of every pixel, metres (NaN where missing).
+    ncc : int
+        Number of component labels, background included (``connectedComponents``').
+    face_px : float
+        Side of the smallest face, pixels at 1 m depth (``min_face_m * focal``).
+    seed_depths_finite : bool
+        True when no component pixel has a NaN depth (the counts may then decide alone).
+
+    Returns
+    -------
+    ndarray (ncc - 1,) bool
+        Kept, per component 1..ncc-1.
+    """
+    starts, run_lab, run_len = runs
+    cnt = np.bincount(run_lab, run_len, minlength=ncc)[:ncc].astype(np.int64)[1:]
+    top = max((face_px / 0.1) ** 2 * 0.5, 12.0)
+    if seed_depths_finite:
+        keep = cnt >= top
+        need = (cnt >= 12.0) & ~keep
+    else:
+        keep = np.zeros(len(cnt), bool)
+        need = np.ones(len(cnt), bool)
+    if not need.any():
+        return keep
+    # the runs of the components in between, their pixels packed run after run
+    mine = run_lab >= 1
+    mine[mine] = need[run_lab[mine] - 1]
+    rl = run_lab[mine]
+    run_sum = _run_sums(z_flat, starts[mine], run_len[mine])
+    zsum = np.bincount(rl, run_sum, minlength=ncc)[:ncc][1:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zmean = zsum[need] / np.maximum(cnt[need], 1)
+    min_px = np.maximum((face_px / np.maximum(zmean, 0.1)) ** 2 * 0.5, 12.0)
+    keep[need] = cnt[need] >= min_px
+    return keep
+
+
+def _run_sums(values: np.ndarray, starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
+    """float64 sums of ``values[starts[i]:starts[i] + lens[i]]`` (lens >= 1, runs ascending
+    and disjoint), as ``np.add.reduceat`` over the whole array gives them: the runs'
+    values are packed one after the other and reduced there (the same values in the same
+    order: the same bits, without converting the values outside the runs)."""
+    if len(starts) == 0:
+        return np.zeros(0)
+    out0 = np.cumsum(lens) - lens
+    px = np.repeat(starts - out0, lens)
+    px += np.arange(int(lens.sum()), dtype=np.int64)
+    return np.add.reduceat(values[px].astype(np.float64), out0)
+
+
+def _label_runs(lab: np.ndarray):
+    """Runs of equal values of the non-empty flat ``lab``: first index, label (int64), length."""
+    starts = np.flatnonzero(lab[1:] != lab[:-1])
+    starts += 1
+    starts = np.concatenate(([0], starts))
+    run_lab = lab[starts].astype(np.int64)
+    run_len = np.diff(np.append(starts, len(lab)))
+    return starts, run_lab, run_len
+
+
+def _planes_from(cnt, s, so, idx) -> list:
+    """The least-squares planes of the labels ``idx`` from the moments ``(cnt, s, so)``."""
+    idx = np.asarray(list(idx), np.int64)
+    return planes_from_moments(np.asarray(cnt)[idx], np.asarray(s)[idx], np.asarray(so)[idx]) \
+        if len(idx) else []
+
+
+def _grow(seg, planes, cloud, focal, noise, grow_sigma, grow_px, normals, free_idx,
+          inplace: bool = False):
+    """Give unlabelled valid pixels near a segment to it when they lie on its plane.
+
+    ``free_idx`` are the flat indices (ascending) of the unlabelled valid pixels (see
+    :func:`_nearest_segment`); ``normals`` (H, W, 3) or None (no normal test);
+    ``inplace`` writes the grown pixels into ``seg`` (C-contiguous) instead of a copy.
+    """
+    h, w = seg.shape
+    ci, near = _nearest_segment(seg, grow_px, free_idx)
+    if len(ci) == 0:
+        return seg
+    nrm = np.array([pl.normal if pl is not None else (np.nan,) * 3 for pl in planes])
+    off = np.array([pl.offset_m if pl is not None else np.nan for pl in planes])
+    # (N, 3) row gathers by take (3x faster than fancy indexing, the same rows)
+    nrm_near = nrm.take(near, axis=0)
+    pts = cloud.reshape(-1, 3).take(ci, axis=0).astype(np.float64)
+    d = np.abs(np.einsum("ij,ij->i", pts, nrm_near) + off[near])
+    zz = pts[:, 2]
+    thr = grow_sigma * effective_sigma_m(zz, focal, noise) + 0.5 * zz / focal
+    ok = d <= thr
+    if normals is not None:
+        # a pixel whose own normal turns away from the plane by more than 45 deg belongs
+        # to another face (a narrow one wholly inside the edge band), not to this plane
+        nn = normals.reshape(-1, 3).take(ci, axis=0).astype(np.float64)
+        cosn = np.einsum("ij,ij->i", nn, nrm_near)
+        ok &= ~(cosn < np.cos(np.deg2rad(45.0)))   # NaN normals do not veto
+    out = seg.reshape(-1) if inplace else seg.copy().reshape(-1)
+    out[ci[ok]] = near[ok]
+    return out.reshape(h, w)
+
+
+def _nearest_segment(seg: np.ndarray, max_px: float, free_idx: np.ndarray):
+    """Unlabelled valid pixels within ``max_px`` of a segment, and that segment.
+
+    The nearest labelled pixel is OpenCV's (``distanceTransformWithLabels``, L2 3x3
+    chamfer, ``DIST_LABEL_PIXEL``), taken on the box of the unlabelled valid pixels
+    plus a margin: every chamfer step costs at least 0.955 and moves one pixel (two
+    for the 5x5 entries, at 2.197), so a path of length <= ``max_px`` from such a
+    pixel stays within ``ceil(max_px / 0.955)`` pixels of it, and the passes give
+    every pixel within that length of a labelled pixel the same distance and label as
+    on the whole image (the box's edge is as far as the image's).
+
+    ``free_idx`` are the flat indices (ascending) of the unlabelled valid pixels (the
+    caller's list, kept from the previous step): their mask, box and coordinates come
+    without a pass over the image; the unlabelled pixels are taken per crop.
+
+    Returns
+    -------
+    ci : ndarray (N,) int64
+        Flat indices of the pixels, ascending.
+    near : ndarray (N,)
+        The segment of each one's nearest labelled pixel.
+    """
+    h, w = seg.shape
+    if len(free_idx) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    free = np.zeros(h * w, bool)
+    free[free_idx] = True
+    free = free.reshape(h, w)
+    yx = (free_idx // w, free_idx % w)
+    box = (int(yx[0][0]), int(yx[0][-1]) + 1, int(yx[1].min()), int(yx[1].max()) + 1)
+    reach = int(np.ceil(max_px / 0.955)) + 3
+    y0, y1 = max(box[0] - reach, 0), min(box[1] + reach, h)
+    x0, x1 = max(box[2] - reach, 0), min(box[3] + reach, w)
+    # sparse free pixels: one transform per tile of them; dense: one over their box
+    tiles = _free_tiles((h, w), yx, reach, (y1 - y0) * (x1 - x0)) or [box]
+    return _nearest_in_tiles(seg, free, tiles, reach, max_px)
+
+
+#: Tile side of :func:`_free_tiles`, pixels.
+_GROW_TILE = 64
+
+#: Largest share of free pixels in their box for which :func:`_free_tiles` tries tiles.
+_SPARSE_FREE = 0.02
+
+
+def _free_tiles(shape, yx, reach: int, box_area: int, share: float = 0.5):
+    """Boxes of the free pixels per tile, when their crops cost well under the whole box.
+
+    The image is cut into ``_GROW_TILE`` square tiles; each tile holding free pixels
+    gives the bounding box of those pixels.  When that box plus ``reach`` on every side,
+    summed over the tiles, covers less than ``share`` of ``box_area`` (the free pixels'
+    box with the same margin), the boxes are returned (in raster order of the tiles),
+    else None (dense free pixels: one distance transform over the box is cheaper).
+
+    Parameters
+    ----------
+    shape : (H, W)
+        The image's.
+    yx : tuple of ndarray (N,) int64
+        The free pixels' rows and columns, in raster order.
+    reach : int
+        Margin of every crop, pixels.
+    box_area : int
+        Pixels of the single crop, for the comparison.
+    share : float
+
+    Returns
+    -------
+    list of (y0, y1, x0, x1) or None
+    """
+    h, w = shape
+    t = _GROW_TILE
+    nh, nw = -(-h // t), -(-w // t)
+    y, x = yx
+    # free pixels over 2 % of the box (edge bands all over the first growth pass): dense,
+    # one transform
+    if min(h, w) < 2 or len(y) == 0 or len(y) > _SPARSE_FREE * box_area:
+        return None
+    tid = (y // t) * nw + x // t
+    order = np.argsort(tid, kind="stable")
+    tid = tid[order]
+    first = np.empty(len(tid), bool)
+    first[0] = True
+    np.not_equal(tid[1:], tid[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    if len(starts) > share * nh * nw:
+        return None
+    y, x = y[order], x[order]
+    y0, y1 = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts) + 1
+    x0, x1 = np.minimum.reduceat(x, starts), np.maximum.reduceat(x, starts) + 1
+    area = (np.minimum(y1 + reach, h) - np.maximum(y0 - reach, 0)) * \
+        (np.minimum(x1 + reach, w) - np.maximum(x0 - reach, 0))
+    if int(area.sum()) >= share * box_area:
+        return None
+    return _join_tiles(tid[starts], y0, y1, x0, x1, area, (h, w), reach)
+
+
+#: Pixels of distance transform that cost as much as one more crop in
+#: :func:`_nearest_in_tiles` (its fixed per-crop work: the slices, the transform's set-up
+#: and the gathers): :func:`_join_tiles` weighs a crop as its pixels plus this, so that a
+#: group of small tiles is joined when one box is cheaper than their separate calls.
+_CROP_COST_PX = 6000
+
+
+def _join_tiles(tid, y0, y1, x0, x1, area, shape, reach: int) -> list:
+    """The tile boxes of :func:`_free_tiles`, each group of touching tiles as one box when cheaper.
+
+    Tiles that touch (8-connected on the tile grid) form a group; the group's box
+    (the union of its tiles' boxes) replaces them when its crop (plus ``reach``) costs
+    less than theirs, counting :data:`_CROP_COST_PX` pixels per crop, and when the box
+    overlaps no tile of another group (every free pixel stays in one box only).
+
+    Parameters
+    ----------
+    tid : ndarray (T,) int64
+        Tile index ``row * nw + column`` of each box, ascending.
+    y0, y1, x0, x1 : ndarray (T,) int64
+        The boxes of the tiles' free pixels (end exclusive).
+    area : ndarray (T,)
+        Their crops' pixels (box plus ``reach``, within the image).
+    shape : (H, W)
+        The image's.
+    reach : int
+
+    Returns
+    -------
+    list of (y0, y1, x0, x1)
+        Boxes holding every free pixel in exactly one box, ordered by their first tile
+        (two joined groups' boxes may overlap, but only over tiles without free pixels).
+    """
+    boxes = list(zip(y0.tolist(), y1.tolist(), x0.tolist(), x1.tolist()))
+    if len(boxes) < 2:
+        return boxes
+    h, w = shape
+    t = _GROW_TILE
+    nh, nw = -(-h // t), -(-w // t)
+    grid = np.zeros(nh * nw, np.uint8)
+    grid[tid] = 1
+    _, glab = cv2.connectedComponents(grid.reshape(nh, nw), connectivity=8)
+    glab = glab.reshape(-1)
+    gid = glab[tid]
+    if len(np.unique(gid)) == len(gid):
+        return boxes                              # no two tiles touch
+    out = []
+    done = set()
+    for i in range(len(boxes)):
+        g = int(gid[i])
+        if g in done:
+            continue
+        done.add(g)
+        mem = np.flatnonzero(gid == g)
+        if len(mem) == 1:
+            out.append(boxes[i])
+            continue
+        gy0, gy1 = int(y0[mem].min()), int(y1[mem].max())
+        gx0, gx1 = int(x0[mem].min()), int(x1[mem].max())
+        ga = (min(gy1 + reach, h) - max(gy0 - reach, 0)) * \
+            (min(gx1 + reach, w) - max(gx0 - reach, 0))
+        tiles_cost = int(area[mem].sum()) + _CROP_COST_PX * (len(mem) - 1)
+        sub = glab.reshape(nh, nw)[gy0 // t:(gy1 - 1) // t + 1, gx0 // t:(gx1 - 1) // t + 1]
+        if ga < tiles_cost and not np.any((sub != 0) & (sub != g)):
+            out.append((gy0, gy1, gx0, gx1))
+        else:
+            out.extend(boxes[j] for j in mem.tolist())
+    return out
+
+
+def _nearest_in_tiles(seg, free, tiles, reach: int, max_px: float):
+    """:func:`_nearest_segment` by one distance transform per tile box of :func:`_free_tiles`
+    (or, for dense free pixels, per the one box of them all).
+
+    Each box of a tile's free pixels is transformed on its crop with ``reach`` pixels
+    of margin, the same margin :func:`_nearest_segment` gives the box of all free
+    pixels: a pixel within ``max_px`` of a labelled pixel has the same distance and
+    label on any crop that holds its ``reach`` neighbourhood (see there).  Each box
+    reads its own free pixels only (``free``, the mask of the unlabelled valid pixels);
+    every free pixel is in exactly one box, so the pixels are sorted back into raster
+    order (each once).  The unlabelled pixels are taken per crop.
+    """
+    h, w = seg.shape
+    ci_l, near_l = [], []
+    for ty0, ty1, tx0, tx1 in tiles:
+        y0, y1 = max(ty0 - reach, 0), min(ty1 + reach, h)
+        x0, x1 = max(tx0 - reach, 0), min(tx1 + reach, w)
+        u = seg[y0:y1, x0:x1] < 0                 # the unlabelled pixels of the crop
+        seg_of_zero = seg[y0:y1, x0:x1][~u]
+        if len(seg_of_zero) == 0:
+            continue              # no labelled pixel within reach of the tile's pixels
+        dist, lab = cv2.distanceTransformWithLabels(u.view(np.uint8), cv2.DIST_L2, 3,
+                                                    labelType=cv2.DIST_LABEL_PIXEL)
+        at = (slice(ty0 - y0, ty1 - y0), slice(tx0 - x0, tx1 - x0))
+        cand = free[ty0:ty1, tx0:tx1] & (dist[at] <= max_px)
+        f = np.flatnonzero(cand)             # raster order (2-D np.nonzero: 3x slower)
+        if len(f) == 0:
+            continue
+        tw = tx1 - tx0
+        yy, xx = f // tw, f % tw
+        near_l.append(seg_of_zero[lab[at][yy, xx] - 1])
+        ci_l.append((yy + ty0) * w + (xx + tx0))
+    if not ci_l:
+        return np.zeros(0, np.int64), np.zeros(0, seg.dtype)
+    if len(ci_l) == 1:  # one tile: already in raster order
+        return ci_l[0], near_l[0]
+    ci = np.concatenate(ci_l)
+    near = np.concatenate(near_l)
+    order = np.argsort(ci, kind="stable")
+    return ci[order], near[order]
+
+
+def _lone_pixels(ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+    """Which of the pixels (rows ``ys`` ascending, columns ``xs``: raster order) have none
+    of the others among their 8 neighbours."""
+    y0, x0 = int(ys[0]), int(xs.min())
+    pw = int(xs.max()) - x0 + 3
+    at = (ys - (y0 - 1)) * pw + (xs - (x0 - 1))     # on the box plus a 1 px margin
+    occ = np.zeros((int(ys[-1]) - y0 + 3) * pw, bool)
+    occ[at] = True
+    lone = np.ones(len(at), bool)
+    for off in (-pw - 1, -pw, -pw + 1, -1, 1, pw - 1, pw, pw + 1):
+        lone &= ~occ[at + off]
+    return lone
+
+
+def _leftovers(seg, nseg, allowed, chans, focal, noise, p, free_idx, inplace: bool = False):
+    """Add planar connected blobs of unlabelled pixels as new segments (and their planes).
+
+    The blobs (8-connected) are of the unlabelled valid pixels ``free_idx`` (flat
+    indices, ascending) that ``allowed`` admits (a mask that excludes some of them, the
+    depth jumps; None: none excluded), read only there.  ``inplace`` writes the new
+    segments into ``seg`` (C-contiguous) instead of a copy.  See :func:`_blob_segments`.
+    """
+    w = seg.shape[1]
+    idx = free_idx if allowed is None else free_idx[allowed.reshape(-1)[free_idx]]
+    if len(idx) == 0:
+        return seg, nseg, []
+    ys, xs = idx // w, idx % w
+    # single free pixels (no free one of their 8 neighbours) are blobs of one pixel,
+    # never big enough: left out, they do not stretch the box over the image (the
+    # other blobs keep their order: Grana's numbering follows their first 2 x 2
+    # block, and a pixel alone shares no block with another blob)
+    lone = _lone_pixels(ys, xs)
+    if lone.any():
+        keep = ~lone
+        idx, ys, xs = idx[keep], ys[keep], xs[keep]
+        if len(idx) == 0:
+            return seg, nseg, []
+    # The blobs on the box of the free pixels, its corner at even coordinates: Grana's
+    # labelling scans 2 x 2 blocks, and on the same block grid the blocks outside the box
+    # hold no pixel, so the blobs are numbered as on the whole image.
+    y0, x0 = int(ys[0]), int(xs.min())
+    y0, y1, x0, x1 = y0 - y0 % 2, int(ys[-1]) + 1, x0 - x0 % 2, int(xs.max()) + 1
+    bw = x1 - x0
+    loc = (ys - y0) * bw + (xs - x0)         # ascending: the box's raster order
+    sub = np.zeros((y1 - y0) * bw, bool)
+    sub[loc] = True
+    n, lab = _cc_labels(sub.reshape(y1 - y0, bw).view(np.uint8))
+    if n <= 1:
+        return seg, nseg, []
+    labf = lab.reshape(-1)[loc] - 1          # blob index 0..n-2 of each pixel
+    return _blob_segments(seg, nseg, idx, labf, n - 1, chans, focal, noise, p, inplace)
+
+
+def _blob_segments(seg, nseg, idx, labf, n_blobs: int, chans, focal, noise, p,
+                   inplace: bool = False):
+    """The segments and planes of :func:`_leftovers` from its blobs.
+
+    ``idx`` are the blobs' pixels (flat indices, ascending), ``labf`` their blob
+    (0..n_blobs-1, in the order in which Grana's labelling of the whole image numbers
+    them: the order of the new segments and of the RANSAC draws).  A blob of a smallest
+    face's pixels at its mean depth that one plane explains (not curved) becomes a
+    segment; each other big blob gives up to three planes by RANSAC (seeded by
+    ``p.seed``).
+    """
+    h, w = seg.shape
+    # the areas by one count over the blobs' pixels (OpenCV's statistics pass over the
+    # box costs 4x the labelling)
+    area = np.bincount(labf, minlength=n_blobs)
+    zs = np.bincount(labf, chans[2][idx], minlength=n_blobs)
+    zmean = zs / np.maximum(area, 1)
+    min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
+    big = np.flatnonzero(area >= min_px)
+    if len(big) == 0:
+        return seg, nseg, []
+    sub = np.full(n_blobs, -1, np.int64)
+    sub[big] = np.arange(len(big))
+    l2 = sub[labf]
+    keep = l2 >= 0
+    idx, l2 = idx[keep], l2[keep]
+    cnt, s1, s2 = _moments(l2, tuple(c[idx] for c in chans), len(big))
+    out = seg.reshape(-1) if inplace else seg.reshape(-1).copy()
+    new_planes = []
+    relabel = np.full(len(big), -1, np.int64)
+    for j in range(len(big)):
+        if cnt[j] < 3:
+            continue
+        pl = plane_from_moments(int(cnt[j]), s1[j], s2[j])
+        if _is_curved(pl, focal, noise, p):
+            continue
+        relabel[j] = nseg
+        new_planes.append(pl)
+        nseg += 1
+    lab_new = relabel[l2]
+    ok = lab_new >= 0
+    out[idx[ok]] = lab_new[ok]
+    # Blobs that one plane does not explain (narrow faces of a small box joined through
+    # their crease bands): take planes out of them by RANSAC (seeded), largest first.
+    order = np.argsort(l2, kind="stable")
+    starts = np.searchsorted(l2[order], np.arange(len(big) + 1))
+    rng = np.random.default_rng(p.seed)
+    for j in np.flatnonzero(relabel < 0):
+        sel = idx[order[starts[j]:starts[j + 1]]]
+        pts = np.stack([c[sel] for c in chans], 1).astype(np.float64)
+        rest = np.ones(len(pts), bool)
+        need = int(min_px[big[j]])
+        for _ in range(3):
+            cand = np.flatnonzero(rest)
+            if len(cand) < max(need, 3):
+                break
+            tol = 2.5 * effective_sigma_m(float(np.median(pts[cand, 2])), focal, noise)
+            best, best_n = _ransac_best(pts, rest, cand, tol, rng, 40)
+            if best is None or best_n < max(need, 3):
+                break
+            pl = fit_plane(pts[best])
+            inl = rest & (np.abs(pts @ pl.normal + pl.offset_m) <= tol)
+            if inl.sum() < max(need, 3):
+                break
+            pl = fit_plane(pts[inl])
+            rest &= ~inl
+            if _is_curved(pl, focal, noise, p):
+                continue
+            out[sel[inl]] = nseg
+            new_planes.append(pl)
+            nseg += 1
+    return out.reshape(h, w), nseg, new_planes
+
+
+def _ransac_best(pts, rest, cand, tol, rng, trials):
+    """The largest inlier set of ``trials`` random 3-point planes (all trials at once).
+
+    Trial ``t`` draws ``rng.choice(cand, 3, replace=False)`` (the same draws, in
+    the same order, as one trial at a time); its inliers are the ``rest`` points
+    within ``tol`` metres of the plane through the three; degenerate triples
+    (normal shorter than 1e-12) count no inliers.  Ties go to the earliest trial.
+
+    Returns
+    -------
+    best : ndarray (N,) bool or None
+        Inliers of the best trial (None when no trial has any).
+    best_n : int
+    """
+    tri = pts[np.asarray(cand)[_choice3(rng, len(cand), trials)]]
+    a = tri[:, 0]
+    u, v = tri[:, 1] - a, tri[:, 2] - a
+    nrm = np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
+                    u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+                    u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], 1)
+    nn = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+    good = nn >= 1e-12
+    nrm[good] /= nn[good, None]
+    counts = np.full(trials, -1, np.int64)
+    # Only the rest points can count: the distances are taken of them alone, in (trials x
+    # points) blocks of at most _RANSAC_BLOCK entries, rows contiguous, in buffers allocated
+    # once: blocks that stay in the L2 cache (40 x 3500 float64 temporaries, 1.1 MB each,
+    # took 3x longer).  A block is one matrix product n . p minus n . a per trial (twice as
+    # fast as (p - a) . n written out in nine passes; the same distances up to rounding,
+    # which can move a count only for a point within ~1e-16 m of the tolerance; the
+    # winner's inliers below are taken the one-trial way)
+    live = np.flatnonzero(rest)
+    q = np.ascontiguousarray(pts[live].T)          # (3, n)
+    off = np.einsum("ij,ij->i", nrm, a)
+    # points in column chunks of at most _RANSAC_COLS (a longer product starts OpenBLAS's
+    # worker threads)
+    cols = max(1, min(len(live), _RANSAC_COLS))
+    step = max(1, min(trials, _RANSAC_BLOCK // cols))
+    d_buf = np.empty((step, cols))
+    in_buf = np.empty((step, cols), bool)
+    cnt = np.zeros(trials, np.int64)
+    for c0 in range(0, len(live), cols):
+        qc = q[:, c0:c0 + cols]
+        nc = qc.shape[1]
+        for t0 in range(0, trials, step):
+            sl = slice(t0, min(trials, t0 + step))
+            m = sl.stop - t0
+            d, inl = d_buf[:m, :nc], in_buf[:m, :nc]
+            np.matmul(nrm[sl], qc, out=d)
+            d -= off[sl, None]
+            np.abs(d, out=d)
+            np.less_equal(d, tol, out=inl)
+            # one count per row (count_nonzero along an axis sums a cast copy, 3x slower)
+            cnt[sl] += [np.count_nonzero(r) for r in inl]
+    counts[:] = np.where(good, cnt, -1)
+    t = int(np.argmax(counts))
+    if counts[t] <= 0:
+        return None, 0
+    # the winner's inliers exactly as a one-trial-at-a-time loop computes them (np.cross's
+    # products and differences written out: the same bits, without its argument checks
+    # and broadcasting set-up, which outweigh three products on one vector)
+    ut, vt = u[t], v[t]
+    nt = np.array([ut[1] * vt[2] - ut[2] * vt[1], ut[2] * vt[0] - ut[0] * vt[2],
+                   ut[0] * vt[1] - ut[1] * vt[0]])
+    nt /= np.linalg.norm(nt)
+    best = rest & (np.abs((pts - a[t]) @ nt) <= tol)
+    return best, int(best.sum())
+
+
+#: Entries per (trials x points) distance block of :func:`_ransac_best` (float64 blocks
+#: of 512 kB: two of them and the bool block stay in the L2 cache).
+_RANSAC_BLOCK = 1 << 16
+
+#: Most points per matrix product of :func:`_ransac_best` (a (1 x 3) (3 x 200k) product
+#: ran on OpenBLAS's worker threads; 70k did not).
+_RANSAC_COLS = 1 << 15
+
+
+def _choice3(rng: np.random.Generator, n: int, trials: int) -> np.ndarray:
+    """``trials`` rows of ``rng.choice(n, 3, replace=False)``, the same draws in one call.
+
+    NumPy's ``Generator.choice`` without replacement takes three from ``n >= 3`` by
+    Floyd's algorithm (bounded draws in ``[0, n - 3]``, ``[0, n - 2]``, ``[0, n - 1]``;
+    a value already taken is replaced by the draw's upper bound) and then shuffles the
+    three (draws in ``[0, 2]`` and ``[0, 1]``, each swapped with position 2 and 1).  The
+    five bounded draws of every trial come from one ``rng.integers`` call over the
+    upper bounds in that order (the same bounded-integer routine, one draw each), so
+    the rows and the generator's state afterwards are those of ``trials`` calls
+    (tested over sizes and seeds); 40 calls cost ~8x more in their Python overhead.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    n : int
+        Population size, >= 3.
+    trials : int
+
+    Returns
+    -------
+    ndarray (trials, 3) int64
+        Indices into the population, each row three distinct ones.
+    """
+    highs = np.array([n - 3, n - 2, n - 1, 2, 1], np.int64)
+    dr = rng.integers(0, np.tile(highs, trials), endpoint=True).reshape(trials, 5)
+    v0, v1, v2, s2, s1 = dr.T
+    v1 = np.where(v1 == v0, n - 2, v1)
+    v2 = np.where((v2 == v0) | (v2 == v1), n - 1, v2)
+    d = np.stack([v0, v1, v2], 1)
+    rows = np.arange(trials)
+    for i, s in ((2, s2), (1, s1)):                # swap position i with position s
+        a = d[rows, s]
+        b = d[:, i].copy()
+        d[rows, s] = b
+        d[:, i] = a
+    return d
