@@ -182,3 +182,15 @@ def test_row_and_vector_norms_equal_numpys_bit_for_bit():
         for w in rng.normal(size=(50, 3)) * scale:
             assert _vec_norm(w) == np.linalg.norm(w)
     assert _row_norms(np.zeros((0, 2))).shape == (0,)
+
+
+def test_cross3_is_np_cross_to_the_bit():
+    """``prst._cross3`` gives ``np.cross``'s bits on float64 3-vectors (its callers'
+    type; float32 input comes back as float64)."""
+    from perception.prst import _cross3
+    rng = np.random.default_rng(8)
+    for _ in range(500):
+        a, b = rng.normal(size=3) * 10.0 ** rng.integers(-6, 6), rng.normal(size=3)
+        got = _cross3(a, b)
+        assert got.dtype == np.float64 and np.array_equal(got, np.cross(a, b))
+    assert np.array_equal(_cross3(np.array([1.0, 0, 0]), np.array([0, 1.0, 0])), [0, 0, 1.0])
