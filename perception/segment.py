@@ -168,6 +168,7 @@ def _edge_stride(ninfo) -> int:
 
 
 def _empty(shape, maps, timings) -> Segmentation:
+    """The segmentation of a scan with nothing to segment: no support, no objects."""
     return Segmentation(support=None, objects=(), shape=shape, maps=maps, timings_ms=timings)
 
 
@@ -481,6 +482,8 @@ def _channels_of(cloud: np.ndarray) -> np.ndarray:
 
 
 def _blank_maps(h, w, keep_keys=None) -> dict:
+    """Empty (H, W) maps of every kind a Segmentation carries (NaN normals, False
+    masks, -1 labels), except the keys in ``keep_keys``."""
     out = {}
     for k in ("normals",):
         if keep_keys is None or k not in keep_keys:
