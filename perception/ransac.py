@@ -1124,6 +1124,9 @@ def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray | None, pts: np.n
 
 # ----------------------------------------------------------------------------- curved segments
 def _bic(rss: float, n: int, k: int) -> float:
+    """Bayesian information criterion of a least-squares fit with Gaussian residuals:
+    ``n ln(rss / n) + k ln n`` for ``n`` points, residual sum of squares ``rss`` (m^2)
+    and ``k`` parameters (lower is better)."""
     return n * math.log(max(rss, 1e-30) / n) + k * math.log(n)
 
 
