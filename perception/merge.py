@@ -19,8 +19,9 @@ from .errors import WreathError
 from .features import CurvedSegment, Plane, radial_m
 from .normals import effective_sigma_m
 from .planes import fit_plane, plane_from_moments, planes_from_moments
-from .regions import (_UnionFind, _coplanar, _is_curved, _label_index, _moments, _noise_of, _optional,
-                      _shift_pairs, _support_tol_m, _surface_distance, _width, _zstd)
+from .regions import (_UnionFind, _band_refit, _coplanar, _is_curved, _label_index, _moments,
+                      _noise_of, _optional, _shift_pairs, _support_tol_m, _surface_distance,
+                      _width, _zstd)
 
 
 def _bend_rms(plane: Plane, n: int, sig: float) -> float:
@@ -820,8 +821,9 @@ def _flat_with_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9
     A region curved by its plane RMS alone may be a face with a rim of other
     surfaces (a strip of its neighbour across the crease, the support seen past its
     edge): a few points centimetres off tilt its plane and raise the RMS.  Its
-    points within 2.5 noise sigmas of the plane, refitted ``iters`` times (as in
-    :func:`_majority_plane`; each band must hold half the points), then hold at
+    points within 2.5 noise sigmas of the plane, refitted ``iters`` times
+    (:func:`perception.regions._band_refit`, as for ``_majority_plane``; each band
+    must hold half the points), then hold at
     least ``share`` of them and fit within 1.2 sigmas.  A curved surface spreads
     its misfit: an arc whose chord plane leaves 2.5 sigmas RMS (the curved bound)
     has a sagitta of about 8 sigmas, and a band of 5 sigmas holds at most about 80 %
@@ -855,13 +857,10 @@ def _flat_with_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9
     q = q[np.isfinite(q).all(axis=1)]
     if len(q) < 20:
         return None
-    pl = plane
-    for _ in range(iters):
-        # (the first band may hold half the points: the rim tilts the plane it starts from)
-        keep = np.abs(pl.distance(q)) <= 2.5 * sig
-        if keep.sum() < 0.5 * len(q):
-            return None
-        pl = fit_plane(q[keep])
+    # (the first band may hold half the points: the rim tilts the plane it starts from)
+    pl = _band_refit(q, plane, sig, iters, 0.5 * len(q))
+    if pl is None:
+        return None
     keep = np.abs(pl.distance(q)) <= 2.5 * sig
     if keep.sum() >= share * len(q) and \
             np.sqrt(np.mean(pl.distance(q[keep]) ** 2)) <= 1.2 * sig:

@@ -21,9 +21,8 @@ from .edges import _lookup
 from .errors import WreathError
 from .features import CurvedSegment, Face, ObjectSegment, Plane, radial_m
 from .normals import effective_sigma_m
-from .planes import fit_plane
-from .regions import (_UnionFind, _coplanar, _depth_median, _label_index, _maybe_parallel, _noise_of,
-                      _optional, _support_tol_m, _surface_distance)
+from .regions import (_UnionFind, _band_refit, _coplanar, _depth_median, _label_index,
+                      _maybe_parallel, _noise_of, _optional, _support_tol_m, _surface_distance)
 
 
 def _find_support(planes, curved, cnt, n_valid, p, focal, noise, coplanar_deg):
@@ -489,13 +488,8 @@ def _majority_plane(q: np.ndarray, plane: Plane, focal, noise, iters: int = 3,
         return plane
     q = q.astype(np.float64)
     q = q[np.isfinite(q).all(axis=1)]
-    pl = plane
-    for _ in range(iters):
-        keep = np.abs(pl.distance(q)) <= 2.5 * sig
-        if keep.sum() < max(share * len(q), 3):
-            return plane
-        pl = fit_plane(q[keep])
-    return pl
+    pl = _band_refit(q, plane, sig, iters, max(share * len(q), 3))
+    return plane if pl is None else pl
 
 
 def _rim_pixels(cpix, fpix, plane: Plane, pts_all, nrm_all, shape, focal, noise,

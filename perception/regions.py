@@ -21,6 +21,7 @@ import numpy as np
 from .cluster import _median_finite as _median_1d
 from .features import Plane, radial_m
 from .normals import effective_sigma_m
+from .planes import fit_plane
 from .sensor import SensorNoise, _effective_sigmas_scalar, _sigma_lateral_px_scalar
 
 
@@ -317,6 +318,24 @@ def _zstd(n, s1, s2) -> float:
         return 0.0
     zm = s1[2] / n
     return float(np.sqrt(max(s2[2, 2] / n - zm * zm, 0.0)))
+
+
+def _band_refit(q: np.ndarray, plane: Plane, sig_m: float, iters: int, min_points: float):
+    """Refit a plane ``iters`` times on the points within 2.5 noise sigmas of the last fit.
+
+    The plane a region's points mostly lie on when some of them belong to another
+    surface (a rim across a crease, the support past an edge): each round keeps the
+    points of ``q`` (N, 3, metres, finite) within ``2.5 sig_m`` (metres) of the
+    current plane, starting from ``plane``, and fits them.  None when a round keeps
+    fewer than ``min_points`` points.
+    """
+    pl = plane
+    for _ in range(iters):
+        keep = np.abs(pl.distance(q)) <= 2.5 * sig_m
+        if keep.sum() < min_points:
+            return None
+        pl = fit_plane(q[keep])
+    return pl
 
 
 def _coplanar(a: Plane, b: Plane, deg, focal, noise, p) -> bool:

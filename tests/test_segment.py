@@ -396,3 +396,21 @@ def test_rim_pixels_move_only_cap_pixels_next_to_the_cap():
     far = np.flatnonzero(cap & (xx < 5))
     assert not _rim_pixels(cpix, far, plane, pts.reshape(-1, 3), nrm.reshape(-1, 3), (h, w),
                            KINECT_V1.fx, KINECT_V1_NOISE).any()
+
+
+def test_band_refit_finds_the_plane_most_points_lie_on():
+    """A face with a rim of its neighbour: the band refits converge on the face's plane;
+    a bound above what a band keeps gives None."""
+    from perception.planes import fit_plane
+    from perception.regions import _band_refit
+    rng = np.random.default_rng(3)
+    face = np.c_[rng.uniform(-0.1, 0.1, (900, 2)), 1.0 + rng.normal(0, 0.001, 900)]
+    rim = np.c_[rng.uniform(0.1, 0.12, 100), rng.uniform(-0.1, 0.1, 100),
+                1.0 - rng.uniform(0.01, 0.03, 100)]
+    q = np.vstack([face, rim])
+    tilted = fit_plane(q)
+    assert abs(tilted.normal[2]) < 0.999                       # the rim tilts it by ~2.7 deg
+    got = _band_refit(q, tilted, 0.002, 3, 0.5 * len(q))
+    assert got is not None and got.n_points == len(face)       # the face's points, no rim
+    assert np.allclose(np.abs(got.normal), np.abs(fit_plane(face).normal), atol=1e-9)
+    assert _band_refit(q, tilted, 0.002, 3, len(face) + 1) is None
