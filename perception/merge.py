@@ -52,13 +52,15 @@ def _bend_rms(plane: Plane, n: int, sig: float) -> float:
     return float(np.sqrt(max((plane.rms_m * (1.0 + e)) ** 2 - low ** 2, 0.0)))
 
 
-def _noise_holds(planes, counts, focal, noise, n_big: int = 3) -> bool:
+def _noise_holds(planes, counts, focal, noise, n_big: int = 3, curved=None) -> bool:
     """Does the noise model hold for the scan's largest planar pieces?
 
     The median ratio of plane RMS to the model's sigma over the ``n_big`` largest
-    pieces (of at least 50 points) is at least 0.7.  The model is scaled to the data
-    (``_scaled_noise``) but not below 0.35 of the sensor's: a noise-free scan's flat
-    faces fit far below it, and the model is then no lower bound of the noise.
+    planar pieces (of at least 50 points; ``curved`` tells which pieces are curved
+    surfaces, whose plane RMS is their curvature, not their noise) is at least 0.7.
+    The model is scaled to the data (``_scaled_noise``) but not below 0.35 of the
+    sensor's: a noise-free scan's flat faces fit far below it, and the model is then
+    no lower bound of the noise.
 
     Parameters
     ----------
@@ -70,14 +72,23 @@ def _noise_holds(planes, counts, focal, noise, n_big: int = 3) -> bool:
         Focal length, pixels.
     noise : SensorNoise
         Depth-noise model (as scaled to the scan).
+    n_big : int
+        How many of the largest planar pieces the median takes.
+    curved : callable or None
+        ``curved(i)`` is True when piece ``i`` is a curved surface (left out); None:
+        every piece counts.
 
     Returns
     -------
     bool
         True when the median ratio (dimensionless) is at least 0.7.
     """
-    idx = [i for i in np.argsort(-np.asarray(counts)) if planes[i] is not None and
-           counts[i] >= 50][:n_big]
+    idx = []
+    for i in np.argsort(-np.asarray(counts)):
+        if len(idx) == n_big or counts[i] < 50:
+            break
+        if planes[i] is not None and not (curved is not None and curved(int(i))):
+            idx.append(i)
     if not idx:
         return False
     return float(np.median([planes[i].rms_m / max(_noise_of(planes[i], focal, noise), 1e-12)
@@ -337,7 +348,8 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
 
     order = sorted(pairs.items(), key=lambda kv: -kv[1][0])
     n_total = float(cnt.sum())
-    holds = _noise_holds(planes, cnt, focal, noise)
+    holds = _noise_holds(planes, cnt, focal, noise, curved=lambda i: _is_curved(
+        planes[i], focal, noise, p, _zstd(cnt[i], s1[i], s2[i])))
     min_contact = 3
     for (a, b), (tot, sm) in order:
         if tot < min_contact:
@@ -647,7 +659,6 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     reg_planes = list(reg_planes)
     reg_curved = np.array(reg_curved, bool).copy()
     cand = np.array([pl is not None and not is_support[r] for r, pl in enumerate(reg_planes)])
-    contact = _depth_contact(labels, cand, cloud[..., 2], focal, noise, gap_px)
     order, starts = _label_index(labels, nreg)
     pix = {r: order[starts[r]:starts[r + 1]] for r in range(nreg) if cand[r]}
     pts_all = cloud.reshape(-1, 3)
@@ -680,12 +691,26 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     # a region curved by its plane RMS alone whose points nearly all lie on one plane
     # is a face with a rim of its neighbours (a strip of the next face, the support seen
     # past its edge), not a curved surface
+    # (the rim leaves the region: its pixels, its moments and its plane are the face's)
+    rim_cut = False
     for r in np.flatnonzero(cand & reg_curved):
-        face = _flat_with_rim(pts_all[pix[r]], reg_planes[r], focal, noise)
-        if face is not None:
-            reg_curved[r] = False
-            reg_planes[r] = face
-    holds = _noise_holds(reg_planes, rc, focal, noise)
+        q_r = pts_all[pix[r]].astype(np.float64)
+        split = _face_and_rim(q_r, reg_planes[r], focal, noise)
+        if split is None:
+            continue
+        face, rim = split
+        reg_curved[r] = False
+        reg_planes[r] = face
+        if rim.any():
+            if not rim_cut:
+                labels = labels.copy()
+                rim_cut = True
+            labels.reshape(-1)[pix[r][rim]] = -1
+            pix[r] = pix[r][~rim]
+            qk = q_r[~rim]
+            rc[r], r1[r], r2[r] = len(qk), qk.sum(axis=0), qk.T @ qk
+    contact = _depth_contact(labels, cand, cloud[..., 2], focal, noise, gap_px)
+    holds = _noise_holds(reg_planes, rc, focal, noise, curved=lambda i: bool(reg_curved[i]))
     changed = True
     tried: set = set()
     failed: dict = {}        # (a, b) -> (points, SSE) of the last fit that missed its bound
@@ -807,7 +832,8 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     _curved_alone(pix, reg_planes, reg_curved, (rc, r1, r2), pts_all, nrm_all, fit_curved,
                   focal, noise, p, max_fit_points, support=support)
     if not (owner != np.arange(nreg)).any():
-        return labels, region_of, reg_planes, reg_curved, (rc, r1, r2), (order, starts)
+        return labels, region_of, reg_planes, reg_curved, (rc, r1, r2), \
+            (None if rim_cut else (order, starts))
     final = np.array([root(r) for r in range(nreg)])
     region_of = final[region_of]
     labels = np.where(labels >= 0, final[np.maximum(labels, 0)], -1).astype(np.int32)
@@ -850,21 +876,55 @@ def _flat_with_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9
         The plane fitted to the points within 2.5 sigmas of the refitted plane when
         they are at least ``share`` of the finite points and their RMS off it is at
         most 1.2 sigmas (metres, the noise of ``plane``): the face's own plane.  None:
-        the region is not one plane with a rim.
+        the region is not one plane with a rim.  (:func:`_face_and_rim` also tells
+        which points are the rim.)
+    """
+    split = _face_and_rim(q, plane, focal, noise, share, iters)
+    return None if split is None else split[0]
+
+
+def _face_and_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9,
+                  iters: int = 3):
+    """:func:`_flat_with_rim`'s face plane and which of the points are its rim.
+
+    Parameters
+    ----------
+    q : ndarray (N, 3)
+        The region's points, metres (rows with a non-finite coordinate are neither
+        face nor rim).
+    plane : Plane
+        The region's least-squares plane.
+    focal : float
+        Focal length, pixels.
+    noise : SensorNoise
+        Depth-noise model.
+    share, iters
+        As for :func:`_flat_with_rim`.
+
+    Returns
+    -------
+    (Plane, ndarray (N,) bool) or None
+        The face's plane (fitted to exactly the points that are not rim, non-finite
+        rows aside) and the rim: the finite points farther than 2.5 noise sigmas
+        (metres, the noise of ``plane``) from the refitted plane.  None when the
+        region is not one plane with a rim.
     """
     sig = _noise_of(plane, focal, noise)
-    q = q.astype(np.float64)
-    q = q[np.isfinite(q).all(axis=1)]
-    if len(q) < 20:
+    q = np.asarray(q, np.float64)
+    fin = np.isfinite(q).all(axis=1)
+    qf = q[fin]
+    if len(qf) < 20:
         return None
     # (the first band may hold half the points: the rim tilts the plane it starts from)
-    pl = _band_refit(q, plane, sig, iters, 0.5 * len(q))
+    pl = _band_refit(qf, plane, sig, iters, 0.5 * len(qf))
     if pl is None:
         return None
-    keep = np.abs(pl.distance(q)) <= 2.5 * sig
-    if keep.sum() >= share * len(q) and \
-            np.sqrt(np.mean(pl.distance(q[keep]) ** 2)) <= 1.2 * sig:
-        return fit_plane(q[keep])
+    keep = np.abs(pl.distance(qf)) <= 2.5 * sig
+    if keep.sum() >= share * len(qf) and \
+            np.sqrt(np.mean(pl.distance(qf[keep]) ** 2)) <= 1.2 * sig:
+        rim = np.zeros(len(q), bool)
+        rim[np.flatnonzero(fin)[~keep]] = True
+        return fit_plane(qf[keep]), rim
     return None
 
 

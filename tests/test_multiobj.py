@@ -837,3 +837,122 @@ def test_two_flat_prism_faces_forty_degrees_apart_are_no_arc():
     # (curved) surface; the can's side pieces beside them still join
     r = _three_object_result(9042)
     assert r["all"], r["causes"]
+
+
+def test_noise_holds_reads_planar_pieces_only():
+    from perception.features import Plane
+    from perception.merge import _noise_holds
+    from perception.regions import _noise_of
+    from perception.sensor import KINECT_V1_NOISE
+    f = 525.0
+
+    def piece(ratio):
+        pl = Plane(normal=np.array([0.0, 0.0, -1.0]), offset_m=1.2,
+                   centroid_m=np.array([0.0, 0.0, 1.2]), n_points=1000, rms_m=1e-3)
+        sig = _noise_of(pl, f, KINECT_V1_NOISE)
+        return Plane(normal=pl.normal, offset_m=1.2, centroid_m=pl.centroid_m,
+                     n_points=1000, rms_m=ratio * sig)
+
+    # the two largest pieces are curved (plane RMS 4 sigmas: their curvature); the
+    # planar ones fit at half the model's noise, so the model does not hold
+    planes = [piece(4.0), piece(4.0), piece(0.5), piece(0.5), piece(0.5)]
+    counts = np.array([5000, 4000, 3000, 2000, 1000])
+    curved = [True, True, False, False, False]
+    assert _noise_holds(planes, counts, f, KINECT_V1_NOISE)             # every piece
+    assert not _noise_holds(planes, counts, f, KINECT_V1_NOISE, curved=lambda i: curved[i])
+    # ... and the other way round: flat pieces at the model's noise, a flat-looking
+    # curved piece (a can's side) below it among the largest
+    planes = [piece(0.3), piece(1.0), piece(0.3), piece(1.0), piece(1.0)]
+    curved = [True, False, True, False, False]
+    assert not _noise_holds(planes, counts, f, KINECT_V1_NOISE)
+    assert _noise_holds(planes, counts, f, KINECT_V1_NOISE, curved=lambda i: curved[i])
+    # pieces under 50 points never count, curved or not
+    assert not _noise_holds(planes, np.array([49, 40, 30, 20, 10]), f, KINECT_V1_NOISE,
+                            curved=lambda i: False)
+
+
+def test_merge_and_curved_join_tell_noise_holds_which_pieces_are_curved(monkeypatch, real_dir):
+    # _merge asks about the segments (curved by their own plane RMS), _curved_join about
+    # its regions (reg_curved).  PCL's mug scene: 4 of its 317 segments and 8 of its 34
+    # regions are curved (the mug, the shelf's rounded parts); synthetic scenes' segments
+    # are flat shards of their curved surfaces
+    from perception.io import load_scan
+    path = real_dir / "pcl" / "table_scene_mug_stereo_textured.pcd"
+    if not path.exists():
+        pytest.skip(f"{path} missing")
+    from perception.regions import _is_curved, _zstd
+    calls = []
+    real = merge_mod._noise_holds
+
+    def spy(planes, counts, focal, noise, n_big=3, curved=None):
+        assert curved is not None
+        calls.append([bool(curved(i)) for i in range(len(planes)) if planes[i] is not None])
+        return real(planes, counts, focal, noise, n_big, curved)
+
+    monkeypatch.setattr(merge_mod, "_noise_holds", spy)
+    real_merge = merge_mod._merge
+    seen = {}
+
+    def merge_spy(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise):
+        seen["flags"] = [bool(_is_curved(pl, focal, noise, p, _zstd(cnt[i], s1[i], s2[i])))
+                         for i, pl in enumerate(planes) if pl is not None]
+        return real_merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
+
+    import perception.segment as segment_mod
+    monkeypatch.setattr(segment_mod, "_merge", merge_spy)
+    segment_scan(load_scan(path), params=NO_OUTLINES)
+    assert len(calls) == 2
+    assert calls[0] == seen["flags"] and any(calls[0]) and not all(calls[0])
+    assert any(calls[1]) and not all(calls[1])
+
+
+def test_a_face_with_a_rim_leaves_the_rim_out_of_its_pixels_and_moments(monkeypatch):
+    # 8008: a box face with 74 table pixels 9 cm behind it and 16 of its own rim is
+    # curved by its plane RMS (3.4 sigmas) until _curved_join finds it one plane with
+    # a rim; the region's plane, moments and pixels must then all be the face's
+    from perception.planes import plane_from_moments
+    import perception.segment as segment_mod
+    real_cj = merge_mod._curved_join
+    real_fr = merge_mod._face_and_rim
+    out, demoted = {}, []
+
+    def fr_spy(q, plane, focal, noise, *a, **k):
+        res = real_fr(q, plane, focal, noise, *a, **k)
+        if res is not None:
+            demoted.append((plane, res))
+        return res
+
+    def cj_spy(labels, region_of, reg_planes, *a, **k):
+        res = real_cj(labels, region_of, reg_planes, *a, **k)
+        out["before"] = list(reg_planes)
+        out["res"] = res
+        return res
+
+    monkeypatch.setattr(merge_mod, "_face_and_rim", fr_spy)
+    monkeypatch.setattr(segment_mod, "_curved_join", cj_spy)
+    scan = random_scene(8008, n_objects=3, distance_m=(0.7, 1.5), noise="kinect")
+    seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
+    assert len(demoted) == 1
+    whole, (face, rim) = demoted[0]
+    assert 60 <= int(rim.sum()) <= 150
+    labels, _region_of, reg_planes, reg_curved, (rc, r1, r2), label_index = out["res"]
+    (r,) = [i for i, pl in enumerate(out["before"]) if pl is whole]
+    assert not reg_curved[r] and reg_planes[r] is face
+    assert label_index is None                 # the labels changed: _objects re-indexes
+    pts = scan.cloud().reshape(-1, 3).astype(np.float64)
+    mine = np.flatnonzero(labels.reshape(-1) == r)
+    assert rc[r] == len(mine) == face.n_points
+    np.testing.assert_allclose(r1[r], pts[mine].sum(0), rtol=1e-9)
+    np.testing.assert_allclose(r2[r], pts[mine].T @ pts[mine], rtol=1e-9)
+    again = plane_from_moments(int(rc[r]), r1[r], r2[r])
+    assert abs(float(again.normal @ face.normal)) > np.cos(np.deg2rad(0.01))
+    assert again.rms_m == pytest.approx(face.rms_m, rel=1e-6)
+    # every region's count is its labelled pixels
+    for i in range(len(reg_planes)):
+        assert rc[i] == int((labels == i).sum())
+    # the face record holds exactly the region's pixels
+    face_px = [f for o in seg.objects for f in o.faces
+               if np.isin(f.pixels, mine).all() and len(f.pixels) == len(mine)]
+    assert len(face_px) == 1
+    r_ = _bench_perception().evaluate(scan, seg)
+    assert r_["all"], r_["causes"]
