@@ -642,8 +642,10 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
         ``labels, region_of, reg_planes, reg_curved, reg_moments`` updated; a
         joined region keeps the smaller index, the other is left empty (count 0,
         plane None); split-off regions are appended (indices from the input count);
-        and ``label_index``, the :func:`_label_index` of the returned labels when no
-        join changed them (None otherwise), for :func:`_objects` to reuse.
+        a region demoted to a face with a rim (:func:`_face_and_rim`) has lost its rim
+        pixels (label -1) from its pixels and moments; and ``label_index``, the
+        :func:`_label_index` of the returned labels when neither a join nor a rim
+        changed them (None otherwise), for :func:`_objects` to reuse.
     """
     if seg is not None:
         labels, region_of, reg_planes, reg_curved, reg_moments = _split_occlusions(
