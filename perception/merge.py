@@ -348,6 +348,9 @@ def _merge(seg, nseg, cnt, s1, s2, planes, pairs, coplanar_deg, p, focal, noise)
 
     order = sorted(pairs.items(), key=lambda kv: -kv[1][0])
     n_total = float(cnt.sum())
+    # (_is_curved reads the plane RMS against the noise too, above curved_factor
+    # sigmas with the depth spread included: leaving those pieces out can only turn
+    # "holds" from True to False, when the largest pieces are bent)
     holds = _noise_holds(planes, cnt, focal, noise, curved=lambda i: _is_curved(
         planes[i], focal, noise, p, _zstd(cnt[i], s1[i], s2[i])))
     min_contact = 3
@@ -885,6 +888,14 @@ def _flat_with_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9
     return None if split is None else split[0]
 
 
+#: A point of a face with a rim is rim when it lies farther than this many noise
+#: sigmas from the face's plane: the face's own Gaussian noise leaves a point there
+#: with probability 6e-7 (two-sided), so the tail beyond the 2.5-sigma fitting band
+#: stays in the face, while the rim (a table or a neighbour's surface) lies
+#: centimetres off the plane.
+_RIM_SIGMAS = 5.0
+
+
 def _face_and_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9,
                   iters: int = 3):
     """:func:`_flat_with_rim`'s face plane and which of the points are its rim.
@@ -907,9 +918,11 @@ def _face_and_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9,
     -------
     (Plane, ndarray (N,) bool) or None
         The face's plane (fitted to exactly the points that are not rim, non-finite
-        rows aside) and the rim: the finite points farther than 2.5 noise sigmas
-        (metres, the noise of ``plane``) from the refitted plane.  None when the
-        region is not one plane with a rim.
+        rows aside) and the rim: the finite points farther than :data:`_RIM_SIGMAS`
+        noise sigmas (metres, the noise of ``plane``) from the plane refitted on the
+        2.5-sigma band.  The band decides whether the region is a face with a rim;
+        the face's own noise tail between the band and the rim bound stays in the
+        face (no pinholes).  None when the region is not one plane with a rim.
     """
     sig = _noise_of(plane, focal, noise)
     q = np.asarray(q, np.float64)
@@ -924,9 +937,10 @@ def _face_and_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9,
     keep = np.abs(pl.distance(qf)) <= 2.5 * sig
     if keep.sum() >= share * len(qf) and \
             np.sqrt(np.mean(pl.distance(qf[keep]) ** 2)) <= 1.2 * sig:
+        off = np.abs(pl.distance(qf)) > _RIM_SIGMAS * sig
         rim = np.zeros(len(q), bool)
-        rim[np.flatnonzero(fin)[~keep]] = True
-        return fit_plane(qf[keep]), rim
+        rim[np.flatnonzero(fin)[off]] = True
+        return fit_plane(qf[~off]), rim
     return None
 
 

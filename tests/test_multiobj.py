@@ -935,6 +935,11 @@ def test_a_face_with_a_rim_leaves_the_rim_out_of_its_pixels_and_moments(monkeypa
     assert len(demoted) == 1
     whole, (face, rim) = demoted[0]
     assert 60 <= int(rim.sum()) <= 150
+    # the rim is the table, centimetres behind the face; the face's own noise tail
+    # beyond its 2.5-sigma band stays in the face (no pinholes)
+    from perception.regions import _noise_of
+    from perception.sensor import KINECT_V1_NOISE
+    sig = _noise_of(face, scan.intrinsics.fx, KINECT_V1_NOISE)
     labels, _region_of, reg_planes, reg_curved, (rc, r1, r2), label_index = out["res"]
     (r,) = [i for i, pl in enumerate(out["before"]) if pl is whole]
     assert not reg_curved[r] and reg_planes[r] is face
@@ -942,6 +947,10 @@ def test_a_face_with_a_rim_leaves_the_rim_out_of_its_pixels_and_moments(monkeypa
     pts = scan.cloud().reshape(-1, 3).astype(np.float64)
     mine = np.flatnonzero(labels.reshape(-1) == r)
     assert rc[r] == len(mine) == face.n_points
+    d_face = np.abs(face.distance(pts[mine]))
+    assert (d_face > 2.5 * sig).sum() >= 5          # the tail is kept ...
+    assert d_face.max() <= merge_mod._RIM_SIGMAS * sig
+    assert int(rim.sum()) >= 70                     # ... and the table is all rim
     np.testing.assert_allclose(r1[r], pts[mine].sum(0), rtol=1e-9)
     np.testing.assert_allclose(r2[r], pts[mine].T @ pts[mine], rtol=1e-9)
     again = plane_from_moments(int(rc[r]), r1[r], r2[r])
