@@ -381,6 +381,63 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
     return table
 
 
+#: Cells per match tolerance of :func:`_match_grid` (cell side ``tol / 8``).
+_GRID_SUB = 8
+
+#: Largest grid of :func:`_match_grid`, cells (a larger one: the exact arcs of :func:`_match_table`).
+_GRID_MAX_CELLS = 1 << 22
+
+
+def _match_grid(pts: np.ndarray, rows: np.ndarray, n_grid: int, step_m: float,
+                tol_m: float) -> np.ndarray | None:
+    """:func:`_match_table` on a raster: ``(len(rows), n_grid)`` booleans, None when the
+    raster would exceed :data:`_GRID_MAX_CELLS` cells.
+
+    The boundary points are binned into square cells of side ``c = tol / 8``
+    (:data:`_GRID_SUB`); every cell whose centre lies within ``tol`` of an occupied
+    cell's centre is marked (a disc of cells stamped around each occupied one), and
+    entry ``(r, k)`` is the mark of the cell holding
+    ``p + step (cos, sin)(2 pi k / n_grid)``.  The test is the shifted-point test of
+    :func:`translational_symmetry` with the two points moved to their cells'
+    centres, each by at most ``c / sqrt 2``: a shifted point within ``tol - c sqrt 2``
+    of a boundary point always matches, one beyond ``tol + c sqrt 2`` never (the
+    tolerance is blurred by 18 %; the exact table agrees on 98-99 % of the entries
+    on a face's boundary; coarser cells, ``tol / 6``, shortened a walk on a noise-free
+    pixel lattice, whose distances sit on the tolerance).  The cost is the disc stamps and one gather,
+    instead of the arcs of every pair of points in the annulus
+    ``(step - tol, step + tol)``, which a face seen at grazing incidence (large
+    steps and tolerances) makes ten times as many.
+    """
+    sub = _GRID_SUB
+    c = tol_m / sub
+    m = int(np.ceil(step_m / c)) + sub + 2               # the shifted points stay inside
+    lo = np.array([pts[:, 0].min(), pts[:, 1].min()]) - m * c
+    g = np.floor((pts - lo) * (1.0 / c)).astype(np.int64)
+    nx = int(g[:, 0].max()) + m + 1
+    ny = int(g[:, 1].max()) + m + 1
+    if nx * ny > _GRID_MAX_CELLS:
+        return None
+    g[:, 0] *= ny
+    key = np.unique(g[:, 0] + g[:, 1])
+    occ = np.zeros(nx * ny, dtype=np.bool_)
+    occ[(key[:, None] + _disc_offsets(sub, ny)[None, :]).ravel()] = True
+    ug = _grid_units(n_grid) * (step_m / c)
+    pr = (pts.take(rows, axis=0) - lo) * (1.0 / c)
+    ix = np.floor(pr[:, 0:1] + ug[None, :, 0]).astype(np.int64)
+    iy = np.floor(pr[:, 1:2] + ug[None, :, 1]).astype(np.int64)
+    ix *= ny
+    ix += iy
+    return occ.take(ix)
+
+
+def _disc_offsets(sub: int, ny: int) -> np.ndarray:
+    """Flat offsets (row length ``ny``) of the cells within ``sub`` cells of a cell."""
+    r = np.arange(-sub, sub + 1)
+    di, dj = np.meshgrid(r, r, indexing="ij")
+    ok = di * di + dj * dj <= sub * sub
+    return di[ok] * ny + dj[ok]
+
+
 def _group_sums(values: np.ndarray, lens: np.ndarray) -> np.ndarray:
     """Sums of consecutive groups of rows of ``values`` with the given lengths (empty: 0)."""
     starts = np.zeros(len(lens), dtype=np.int64)
@@ -539,7 +596,9 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
     _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
     rep = np.sort(first)
     ptree = cKDTree(pts.take(rep, axis=0))
-    cover = _match_table(tree, rep, n_grid, step_m, tol_m, ptree)
+    cover = _match_grid(pts, rep, n_grid, step_m, tol_m)
+    if cover is None:
+        cover = _match_table(tree, rep, n_grid, step_m, tol_m, ptree)
     off_idx = _heading_offsets(n_grid, max_turn_deg)
     seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
     _, i0 = tree.query(seeds)

@@ -316,3 +316,36 @@ def test_match_table_scratch_arrays_do_not_leak_between_calls_or_threads():
     s.get("z", _Scratch._MAX - 10)
     assert len(s.get("z", _Scratch._MAX)) == _Scratch._MAX      # grown, never beyond the limit
     assert len(s.bufs["z"]) == _Scratch._MAX
+
+
+def test_match_grid_is_the_shifted_point_test_up_to_its_cells():
+    """The raster match table (_match_grid) decides every entry whose shifted point lies
+    more than the cells' blur (c sqrt 2, c = tol / _GRID_SUB) inside or outside the
+    tolerance as the exact test does, and agrees on nearly all entries; a raster
+    beyond _GRID_MAX_CELLS gives None (the caller's exact table)."""
+    from scipy.spatial import cKDTree
+    from perception import fio
+    from perception.fio import _match_grid, _unit
+    rng = np.random.default_rng(21)
+    for trial in range(8):
+        n = int(rng.integers(60, 600))
+        t = rng.uniform(0, 1, n)
+        sq = np.where(t[:, None] < 0.5, np.c_[t * 0.4, np.zeros(n)],
+                      np.c_[np.full(n, 0.2), (t - 0.5) * 0.4])
+        arc = 0.1 * np.c_[np.cos(6 * t), np.sin(6 * t)]
+        pts = (sq if trial % 2 else arc) + rng.normal(0, 0.001 * (trial % 3), (n, 2))
+        step = float(rng.uniform(0.004, 0.03))
+        tol = step * float(rng.uniform(0.2, 0.6))
+        rows = np.sort(rng.choice(n, size=n // 2, replace=False))
+        n_grid = int(rng.choice([36, 72, 144]))
+        table = _match_grid(pts, rows, n_grid, step, tol)
+        dirs = _unit(np.arange(n_grid) * (2 * np.pi / n_grid))
+        shifted = pts[rows][:, None, :] + step * dirs[None, :, :]
+        dist = cKDTree(pts).query(shifted.reshape(-1, 2))[0].reshape(len(rows), n_grid)
+        blur = np.sqrt(2.0) * tol / fio._GRID_SUB
+        assert table.shape == (len(rows), n_grid)
+        assert table[dist <= tol - blur].all()
+        assert not table[dist > tol + blur].any()
+        assert (table != (dist <= tol)).mean() < 0.03
+    huge = np.array([[0.0, 0.0], [10.0, 10.0]])
+    assert _match_grid(huge, np.arange(2), 72, 0.01, 0.001) is None
