@@ -39,12 +39,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .camera import Intrinsics
-from .errors import ParameterError
+from .errors import ParameterError, WreathError
 from .features import Outline, Plane, Translation
 from .prst import _cross3, _next, _vec_norm, check_points_2d
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
-__all__ = ["focal_interest", "translational_symmetry", "face_translations", "boundary_points"]
+__all__ = ["focal_interest", "translational_symmetry", "face_translations", "faces_translations",
+           "boundary_points"]
 
 
 def translational_symmetry(tree: cKDTree, points_2d: np.ndarray, focal, directions,
@@ -472,10 +473,17 @@ def _patch_measure(ptree: cKDTree, cover: np.ndarray, q: np.ndarray, radius: flo
     are counts over counts, so the order of the patch's points does not matter.
     """
     idx, lens = _ball(ptree, q, radius, ordered=False)
+    return _measure_of(cover, idx, lens, cols)
+
+
+def _measure_of(cover: np.ndarray, idx: np.ndarray, lens: np.ndarray,
+                cols: np.ndarray) -> np.ndarray:
+    """:func:`_patch_measure` from the patches' rows of ``cover`` (``idx``, concatenated,
+    ``lens`` per patch)."""
     if cols.ndim == 1:
         hits = cover.take(idx, axis=0)[:, cols]
     else:
-        wid = np.repeat(np.arange(len(q)), lens)
+        wid = np.repeat(np.arange(len(lens)), lens)
         hits = cover.take(idx[:, None] * cover.shape[1] + cols.take(wid, axis=0))
     t = _group_sums(hits.astype(np.float64), lens)
     t /= np.maximum(lens, 1)[:, None]
@@ -484,21 +492,47 @@ def _patch_measure(ptree: cKDTree, cover: np.ndarray, q: np.ndarray, radius: flo
     return t
 
 
-def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius, threshold,
-              max_steps, stops=None, stop_radius: float = 0.0, patience: int = 1):
-    """Walks of the focal point, all at once (one per row of ``starts``).
+def _balls(trees, q: np.ndarray, bounds, radii, offsets, ordered: bool = True):
+    """:func:`_ball` over groups of rows: rows ``bounds[g]:bounds[g + 1]`` of ``q`` query
+    ``trees[g]`` with radius ``radii[g]``; the indices shifted by ``offsets[g]`` (into the
+    groups' concatenated data)."""
+    if len(trees) == 1:
+        idx, lens = _ball(trees[0], q, radii[0], ordered)
+        return idx, lens
+    ids, ls = [], []
+    for g, tr in enumerate(trees):
+        s, e = bounds[g], bounds[g + 1]
+        if e > s:
+            i, n = _ball(tr, q[s:e], radii[g], ordered)
+            if offsets[g]:
+                i += offsets[g]
+            ids.append(i)
+            ls.append(n)
+    return np.concatenate(ids), np.concatenate(ls)
 
-    Walker ``w`` starts at ``starts[w]`` heading along grid direction ``k0[w]``
-    (of ``n_grid``); each step tries the headings ``k + off_idx`` and moves
-    ``step`` along the one whose neighbourhood (points within ``radius``) is
-    most translation-symmetric.  A measure below ``threshold`` ends the walk
-    unless it recovers within ``patience`` further steps straight ahead (a
-    noisy patch, not a corner).  The new position is the mean of the boundary
-    points within 0.75 steps (without one, the nearest within ``radius``;
-    without that, the data ends).  A walk also ends where the snapped step is
-    short or turns by more than 30 deg (a corner), where it comes back within
-    half a step of its earlier path (a closed loop), and within ``stop_radius``
-    of one of ``stops``.
+
+def _walk_all(groups, pts, cover, starts, k0, wface, n_grid, off_idx, steps, radii, threshold,
+              max_steps, stops=None, stop_face=None, stop_radii=None, patience: int = 1):
+    """Walks of the focal point, all at once (one per row of ``starts``), over the
+    boundaries of one face or several (the groups).
+
+    Walker ``w`` walks over the points of group (face) ``g = wface[w]`` (``wface``
+    non-decreasing): ``groups[g] = (tree, ptree, point offset, row offset)``, the k-d
+    trees of the group's boundary points and patch points and where its rows start in
+    the concatenated ``pts`` and match table ``cover``; ``steps[g]``, ``radii[g]`` and
+    ``stop_radii[g]`` are the group's step, patch radius and stop radius.  The walker
+    starts at ``starts[w]`` heading along grid direction ``k0[w]`` (of ``n_grid``); each
+    step tries the headings ``k + off_idx`` and moves one step along the one whose
+    neighbourhood (points within the radius) is most translation-symmetric.  A measure
+    below ``threshold`` ends the walk unless it recovers within ``patience`` further
+    steps straight ahead (a noisy patch, not a corner).  The new position is the mean
+    of the boundary points within 0.75 steps (without one, the nearest within the
+    radius; without that, the data ends).  A walk also ends where the snapped step is
+    short or turns by more than 30 deg (a corner), where it comes back within half a
+    step of its earlier path (a closed loop), and within the stop radius of one of its
+    group's ``stops`` (rows of group ``stop_face``).  Each walker's arithmetic is its
+    own (the groups only share the array operations), so a face's walks are the same
+    alone or with other faces.
 
     Returns
     -------
@@ -506,8 +540,22 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
         Each walker's positions after its start, up to its last strong step.
     """
     n_w = len(starts)
+    n_g = len(groups)
     ug = _grid_units(n_grid)
-    stops = None if stops is None or not len(stops) else np.asarray(stops, dtype=np.float64)
+    trees = [g[0] for g in groups]
+    ptrees = [g[1] for g in groups]
+    pt_off = [g[2] for g in groups]
+    row_off = [g[3] for g in groups]
+    steps = np.asarray(steps, dtype=np.float64)
+    radii = [float(r) for r in radii]
+    snap_r = [0.75 * float(s) for s in steps]
+    if stops is None or not len(stops):
+        stops = None
+    else:
+        stops = np.asarray(stops, dtype=np.float64)
+        stop_face = np.asarray(stop_face, dtype=np.int64)
+        stop_r2 = np.asarray(stop_radii, dtype=np.float64) ** 2
+    wface = np.asarray(wface, dtype=np.int64)
     pos = np.asarray(starts, dtype=np.float64).copy()
     kd = np.asarray(k0, dtype=np.int64).copy()
     vis = np.full((n_w, max_steps + 1, 2), np.inf)
@@ -518,16 +566,21 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
     active = np.ones(n_w, dtype=bool)
     centre = len(off_idx) // 2
     cos30 = np.cos(np.deg2rad(30.0))
+    gid = np.arange(n_g + 1)
     for _ in range(max_steps):
         a = np.nonzero(active)[0]
         if not len(a):
             break
         na = len(a)
         rows = np.arange(na)
+        fa = wface.take(a)
+        bounds = [0, na] if n_g == 1 else np.searchsorted(fa, gid).tolist()
+        step = steps.take(fa)
         pa = pos.take(a, axis=0)     # rows by take: several times cheaper than pos[a]
         # the measure of each candidate heading: the share of the patch's points with a match
         kc = (kd.take(a)[:, None] + off_idx[None, :]) % n_grid
-        t = _patch_measure(ptree, cover, pa, radius, kc)
+        idx, lens = _balls(ptrees, pa, bounds, radii, row_off, ordered=False)
+        t = _measure_of(cover, idx, lens, kc)
         j = np.argmax(t, axis=1)
         weak = t[rows, j] < threshold
         any_weak = bool(weak.any())
@@ -538,17 +591,21 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
             stop = np.zeros(na, dtype=bool)
         kn = kc[rows, j]
         ugk = ug.take(kn, axis=0)
-        q = pa + step * ugk
+        q = pa + step[:, None] * ugk
         # snap onto the boundary points
-        idx, lens = _ball(tree, q, 0.75 * step)
+        idx, lens = _balls(trees, q, bounds, snap_r, pt_off)
         qs = _group_sums(pts.take(idx, axis=0), lens) / np.maximum(lens, 1)[:, None]
         empty = np.nonzero(lens == 0)[0] if not lens.all() else ()
         if len(empty):
-            dist, k = tree.query(q[empty], distance_upper_bound=radius)
-            fin = np.isfinite(dist)
-            stop[empty] |= weak[empty] | ~fin
-            qs[empty[fin]] = pts[k[fin]]
-            qs[empty[~fin]] = q[empty[~fin]]
+            for g in range(n_g):
+                eg = empty[(empty >= bounds[g]) & (empty < bounds[g + 1])]
+                if not len(eg):
+                    continue
+                dist, k = trees[g].query(q[eg], distance_upper_bound=radii[g])
+                fin = np.isfinite(dist)
+                stop[eg] |= weak[eg] | ~fin
+                qs[eg[fin]] = pts[k[fin] + pt_off[g]]
+                qs[eg[~fin]] = q[eg[~fin]]
         mv = qs - pa
         sl = np.hypot(mv[:, 0], mv[:, 1])
         stop |= (sl < 0.25 * step) | (np.einsum("ij,ij->i", mv, ugk) < cos30 * sl)
@@ -561,7 +618,10 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
             stop |= dd.min(axis=1) < (0.5 * step) ** 2
         if stops is not None:
             ds = qs[:, None, :] - stops[None, :, :]
-            stop |= np.einsum("ijk,ijk->ij", ds, ds).min(axis=1) < stop_radius ** 2
+            d2 = np.einsum("ijk,ijk->ij", ds, ds)
+            if n_g > 1:
+                d2[fa[:, None] != stop_face[None, :]] = np.inf
+            stop |= d2.min(axis=1) < stop_r2.take(fa)
         if stop.any():
             go = ~stop
             g, qg, kg, wg = a[go], qs[go], kn[go], weak[go]
@@ -586,44 +646,92 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
 def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, max_turn_deg,
                max_steps, stop_points, stop_radius_m):
     """The focal interest operator from each seed: each seed's path (P, 2), back to front."""
-    tree = cKDTree(pts)
+    return _run_seeds_many([dict(pts=pts, seeds=seeds, step_m=step_m, radius_m=radius_m,
+                                 tol_m=tol_m, stop_points=stop_points,
+                                 stop_radius_m=stop_radius_m)],
+                           threshold=threshold, n_directions=n_directions,
+                           max_turn_deg=max_turn_deg, max_steps=max_steps)[0]
+
+
+def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
+    """:func:`_run_seeds` of several faces (dicts of ``pts``, ``seeds``, ``step_m``,
+    ``radius_m``, ``tol_m``, ``stop_points``, ``stop_radius_m``): each face's tables on
+    its own, the walks of all faces in lockstep (:func:`_walk_all`; the same paths as
+    face by face).  Returns each face's list of paths."""
     n_grid = _direction_grid(n_directions, max_turn_deg)
-    # the patches' points: the boundary points thinned to one per square of half the match
-    # tolerance (the measure is a share of them; a denser patch only repeats its matches)
-    cell = 0.5 * tol_m
-    lo = np.array([pts[:, 0].min(), pts[:, 1].min()])   # = pts.min(axis=0), cheaper
-    key = np.floor((pts - lo) / cell).astype(np.int64)
-    _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
-    rep = np.sort(first)
-    ptree = cKDTree(pts.take(rep, axis=0))
-    cover = _match_grid(pts, rep, n_grid, step_m, tol_m)
-    if cover is None:
-        cover = _match_table(tree, rep, n_grid, step_m, tol_m, ptree)
     off_idx = _heading_offsets(n_grid, max_turn_deg)
-    seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
-    _, i0 = tree.query(seeds)
-    p0 = pts[i0]
-    # the seed's measure over all n_directions headings
     ratio = n_grid // n_directions if n_grid % n_directions == 0 else None
-    if ratio is not None:
-        t0 = _patch_measure(ptree, cover, p0, radius_m, np.arange(0, n_grid, ratio))
+    out, groups, tabs, parts = [], [], [], []
+    starts, heads, wface, stops, stop_face = [], [], [], [], []
+    steps, radii, stop_radii = [], [], []
+    n_pts = n_rows = 0
+    for f in faces:
+        pts = f["pts"]
+        step_m, radius_m, tol_m = f["step_m"], f["radius_m"], f["tol_m"]
+        tree = cKDTree(pts)
+        # the patches' points: the boundary points thinned to one per square of half the
+        # match tolerance (the measure is a share of them; a denser patch only repeats
+        # its matches)
+        cell = 0.5 * tol_m
+        lo = np.array([pts[:, 0].min(), pts[:, 1].min()])   # = pts.min(axis=0), cheaper
+        key = np.floor((pts - lo) / cell).astype(np.int64)
+        _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1],
+                             return_index=True)
+        rep = np.sort(first)
+        ptree = cKDTree(pts.take(rep, axis=0))
+        cover = _match_grid(pts, rep, n_grid, step_m, tol_m)
+        if cover is None:
+            cover = _match_table(tree, rep, n_grid, step_m, tol_m, ptree)
+        seeds = np.atleast_2d(np.asarray(f["seeds"], dtype=np.float64))
+        _, i0 = tree.query(seeds)
+        p0 = pts[i0]
+        # the seed's measure over all n_directions headings
+        if ratio is not None:
+            t0 = _patch_measure(ptree, cover, p0, radius_m, np.arange(0, n_grid, ratio))
+        else:
+            t0 = np.array([_symmetry_all_directions(tree, pts, p, n_directions, step_m,
+                                                    radius_m, tol_m) for p in p0])
+        go = np.nonzero(t0.max(axis=1) >= threshold)[0]
+        paths = [p0[i:i + 1] for i in range(len(seeds))]
+        out.append(paths)
+        if not len(go):
+            continue
+        g = len(groups)
+        kbest = np.argmax(t0[go], axis=1)
+        k0 = np.round(kbest * (n_grid / n_directions)).astype(np.int64) % n_grid
+        parts.append((paths, go, p0, sum(len(s) for s in starts)))
+        starts += [p0[go], p0[go]]
+        heads += [k0, (k0 + n_grid // 2) % n_grid]
+        wface.append(np.full(2 * len(go), g, dtype=np.int64))
+        sp = f["stop_points"]
+        if sp is not None and len(sp):
+            sp = np.asarray(sp, dtype=np.float64)
+            stops.append(sp)
+            stop_face.append(np.full(len(sp), g, dtype=np.int64))
+        groups.append((tree, ptree, n_pts, n_rows))
+        tabs.append((pts, cover))
+        n_pts += len(pts)
+        n_rows += len(cover)
+        steps.append(step_m)
+        radii.append(radius_m)
+        stop_radii.append(f["stop_radius_m"])
+    if not groups:
+        return out
+    if len(groups) == 1:
+        pts_all, cover_all = tabs[0]
     else:
-        t0 = np.array([_symmetry_all_directions(tree, pts, p, n_directions, step_m, radius_m, tol_m)
-                       for p in p0])
-    go = np.nonzero(t0.max(axis=1) >= threshold)[0]
-    paths = [p0[i:i + 1] for i in range(len(seeds))]
-    if not len(go):
-        return paths
-    kbest = np.argmax(t0[go], axis=1)
-    k0 = np.round(kbest * (n_grid / n_directions)).astype(np.int64) % n_grid
-    starts = np.concatenate([p0[go], p0[go]])
-    heads = np.concatenate([k0, (k0 + n_grid // 2) % n_grid])
-    walks = _walk_all(tree, ptree, pts, cover, starts, heads, n_grid, off_idx, step_m, radius_m,
-                      threshold, max_steps, stops=stop_points, stop_radius=stop_radius_m)
-    for n, i in enumerate(go):
-        fwd, back = walks[n], walks[n + len(go)]
-        paths[i] = np.concatenate([back[::-1], p0[i:i + 1], fwd])
-    return paths
+        pts_all = np.concatenate([t[0] for t in tabs])
+        cover_all = np.concatenate([t[1] for t in tabs])
+    walks = _walk_all(groups, pts_all, cover_all, np.concatenate(starts), np.concatenate(heads),
+                      np.concatenate(wface), n_grid, off_idx, steps, radii, threshold, max_steps,
+                      stops=np.concatenate(stops) if stops else None,
+                      stop_face=np.concatenate(stop_face) if stops else None,
+                      stop_radii=stop_radii)
+    for paths, go, p0, w0 in parts:
+        for n, i in enumerate(go):
+            fwd, back = walks[w0 + n], walks[w0 + n + len(go)]
+            paths[i] = np.concatenate([back[::-1], p0[i:i + 1], fwd])
+    return out
 
 
 def _translation(path2: np.ndarray, line_tol: float, frame) -> Translation:
@@ -795,9 +903,17 @@ def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
     if outline is None:
         outline = outline_face(points_m, plane, noise=noise, intrinsics=intrinsics,
                                distance_m=distance_m)
+    return faces_translations([(points_m, plane, outline, distance_m)], noise=noise,
+                              intrinsics=intrinsics, threshold=threshold)[0]
+
+
+def _seeding(points_m, outline: Outline, noise, intrinsics, distance_m):
+    """The FIO run of one face (:func:`face_translations`): its boundary points, seeds,
+    step, radius, tolerance and stops (a dict for :func:`_run_seeds_many`, with the
+    line tolerance and the plane frame); None for fewer than 6 boundary points."""
     bnd, width, nz = boundary_points(points_m, outline, noise, intrinsics, distance_m)
     if len(bnd) < 6:
-        return ()
+        return None
     tol = nz.spacing_max_m + nz.sigma_m
     step = width + tol
     line_tol = 1.5 * float(np.hypot(nz.sigma_m, nz.spacing_max_m / np.sqrt(12.0)))
@@ -810,8 +926,49 @@ def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
         r = np.interp(np.rad2deg(th), outline.fep.theta_deg, outline.fep.radius_m, period=360.0)
         seeds = np.stack([r * np.cos(th), r * np.sin(th)], axis=1)
     stops = outline.corners_2d if k >= 3 else None
-    paths = _run_seeds(bnd, seeds, step_m=step, radius_m=1.5 * step, tol_m=tol,
-                       threshold=threshold, n_directions=72, max_turn_deg=10.0, max_steps=400,
-                       stop_points=stops, stop_radius_m=1.5 * step)
-    frame = (outline.origin_m, outline.axes)
-    return tuple(_translation(p, line_tol, frame) for p in paths)
+    return dict(pts=bnd, seeds=seeds, step_m=step, radius_m=1.5 * step, tol_m=tol,
+                stop_points=stops, stop_radius_m=1.5 * step, line_tol=line_tol,
+                frame=(outline.origin_m, outline.axes))
+
+
+def faces_translations(faces, *, noise: SensorNoise = KINECT_V1_NOISE,
+                       intrinsics: Intrinsics | None = None, threshold: float = 0.7,
+                       errors: str = "raise") -> list:
+    """:func:`face_translations` of several faces at once.
+
+    Each face's boundary, seeds and match table are its own; the walks of all
+    faces run in lockstep, so the array operations of a step are shared by every
+    face's walkers (each walker's arithmetic is its own: the translations are
+    those of :func:`face_translations` face by face).
+
+    Parameters
+    ----------
+    faces : sequence of (points_m, plane, outline, distance_m)
+        The faces' points (camera frame, metres), planes, outlines and depths
+        (``distance_m`` may be None).
+    noise, intrinsics, threshold
+        As for :func:`face_translations`.
+    errors : {"raise", "empty"}
+        A :class:`~perception.errors.WreathError` of one face is raised, or
+        gives that face no translations.
+
+    Returns
+    -------
+    list of tuple of Translation
+        Per face, as :func:`face_translations` returns them.
+    """
+    if errors not in ("raise", "empty"):
+        raise ParameterError(f"errors must be 'raise' or 'empty', got {errors!r}")
+    runs = []
+    for points_m, _plane, outline, distance_m in faces:
+        try:
+            runs.append(_seeding(points_m, outline, noise, intrinsics, distance_m))
+        except WreathError:
+            if errors == "raise":
+                raise
+            runs.append(None)
+    live = [r for r in runs if r is not None]
+    paths = iter(_run_seeds_many(live, threshold=threshold, n_directions=72, max_turn_deg=10.0,
+                                 max_steps=400)) if live else iter(())
+    return [() if r is None else tuple(_translation(p, r["line_tol"], r["frame"])
+                                       for p in next(paths)) for r in runs]

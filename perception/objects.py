@@ -285,12 +285,13 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                                                        max(reg_planes[r].centroid_m[2], 1e-3)
                                                        for r in g))
     outline_face = _optional("perception.fep", "outline_face") if p.outlines else None
-    face_translations = _optional("perception.fio", "face_translations") if p.outlines else None
+    face_translations = _optional("perception.fio", "faces_translations") if p.outlines else None
     from .lines import face_lines
     holes = _holes(valid, focal, _depth_median(z) if depth_median_m is None else depth_median_m,
                    p)
     rays = _rays_of(intrinsics) if (intrinsics.width, intrinsics.height) == (w, h) else None
     t_outline = 0.0
+    pending = []                     # (object, face, points, plane, outline, depth) for the FIO
     region_face: dict = {}
     objects = []
     next_face = 0
@@ -417,13 +418,11 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                                            distance_m=dist)
                 except WreathError:
                     outline = None
-            trans = ()
             if face_translations is not None and outline is not None:
-                trans = _call_translations(face_translations, pts, plane, outline, noise,
-                                           intrinsics, dist)
+                pending.append((len(objects), len(faces), pts, plane, outline, dist))
             t_outline += clock() - t1
             faces.append(Face(id=fid, plane=plane, points_m=pts, pixels=pix, outline=outline,
-                              complete=complete, translations=trans, distance_m=dist))
+                              complete=complete, translations=(), distance_m=dist))
         if not faces and not curved:
             object_ids[object_ids == oid] = -1       # only strips: no object
             continue
@@ -459,6 +458,10 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                                      all(c.complete for c in curved)))
         if len(objects) - 1 != oid:
             object_ids[object_ids == oid] = len(objects) - 1
+    if pending:                      # every face's translations in one lockstep run
+        t1 = clock()
+        objects = _call_translations(face_translations, objects, pending, noise, intrinsics)
+        t_outline += clock() - t1
     timings["outlines"] = round(t_outline * 1000.0, 3)
     return objects, face_ids, object_ids, lines_map
 
@@ -962,11 +965,20 @@ def _occluded_below(m, ys, xs, cloud, labels, is_support, nxy, zc, focal, noise)
     return bool(near.sum() >= 0.5 * ok.sum())
 
 
-def _call_translations(fn, pts, plane, outline, noise, intrinsics, dist):
-    """``fn``'s translations of a face (:func:`perception.fio.face_translations`), or
-    none where they cannot be found for this face (a :class:`WreathError`)."""
+def _call_translations(fn, objects, pending, noise, intrinsics):
+    """The objects with their faces' translations: ``fn`` (:func:`perception.fio.faces_translations`)
+    of the ``pending`` faces (object index, face index, points, plane, outline, depth), all
+    at once; none for a face where they cannot be found (a :class:`WreathError`)."""
     try:
-        return tuple(fn(pts, plane, outline, noise=noise, intrinsics=intrinsics,
-                        distance_m=dist))
+        trs = fn([q[2:] for q in pending], noise=noise, intrinsics=intrinsics, errors="empty")
     except WreathError:
-        return ()
+        return objects
+    objects = list(objects)
+    by_object: dict = {}
+    for (oi, fi, *_), t in zip(pending, trs):
+        by_object.setdefault(oi, {})[fi] = tuple(t)
+    for oi, new in by_object.items():
+        faces = tuple(replace(f, translations=new[i]) if i in new else f
+                      for i, f in enumerate(objects[oi].faces))
+        objects[oi] = replace(objects[oi], faces=faces)
+    return objects

@@ -349,3 +349,49 @@ def test_match_grid_is_the_shifted_point_test_up_to_its_cells():
         assert (table != (dist <= tol)).mean() < 0.03
     huge = np.array([[0.0, 0.0], [10.0, 10.0]])
     assert _match_grid(huge, np.arange(2), 72, 0.01, 0.001) is None
+
+
+def test_faces_translations_equal_the_faces_one_by_one():
+    """faces_translations runs the walks of several faces in lockstep: each face's
+    translations are face_translations' of it alone, bit for bit; errors="empty" gives
+    a face whose boundary cannot be found no translations, errors="raise" raises."""
+    from perception.errors import WreathError
+    from perception.fio import faces_translations
+    sq = np.array([[0, 0], [0.12, 0], [0.12, 0.12], [0, 0.12]], float)
+    rh = np.array([[0, 0], [0.1, 0], [0.16, 0.08], [0.06, 0.08]], float)
+    tri = np.array([[0, 0], [0.2, 0], [0.05, 0.1]], float)
+    items = []
+    for k, (poly, noise) in enumerate([(sq, 0.0), (rh, 0.001), (tri, 0.0005)]):
+        pts, plane = _grid_face(poly, spacing=0.002 + 0.0005 * k, noise=noise, seed=k)
+        items.append((pts, plane, outline_face(pts, plane), None))
+    alone = [face_translations(p, pl, o) for p, pl, o, _ in items]
+    together = faces_translations(items)
+    assert [len(t) for t in together] == [4, 4, 3]
+    for a, b in zip(alone, together):
+        assert len(a) == len(b)
+        for ta, tb in zip(a, b):
+            np.testing.assert_array_equal(ta.path_m, tb.path_m)
+            np.testing.assert_array_equal(ta.direction, tb.direction)
+            assert (ta.length_m, ta.residual_m, ta.is_line) == (tb.length_m, tb.residual_m, tb.is_line)
+    # a face without boundary points has none; a WreathError of one face is raised or
+    # gives that face none
+    empty = (np.full((5, 3), np.nan), items[0][1], items[0][2], None)
+    assert faces_translations([empty])[0] == ()
+    from perception import fio
+    real = fio.boundary_points
+
+    def failing(points_m, *a, **k):
+        if len(points_m) == 7:
+            raise ParameterError("a face the FIO cannot take")
+        return real(points_m, *a, **k)
+
+    bad = (items[0][0][:7], items[0][1], items[0][2], None)
+    import unittest.mock as um
+    with um.patch.object(fio, "boundary_points", failing):
+        with pytest.raises(WreathError):
+            faces_translations([items[0], bad])
+        out = faces_translations([items[0], bad, items[1]], errors="empty")
+    assert out[1] == () and len(out[0]) == 4 and len(out[2]) == 4
+    np.testing.assert_array_equal(out[2][0].path_m, together[1][0].path_m)
+    with pytest.raises(ParameterError):
+        faces_translations(items, errors="ignore")
