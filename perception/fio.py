@@ -512,7 +512,8 @@ def _balls(trees, q: np.ndarray, bounds, radii, offsets, ordered: bool = True):
 
 
 def _walk_all(groups, pts, cover, starts, k0, wface, n_grid, off_idx, steps, radii, threshold,
-              max_steps, stops=None, stop_face=None, stop_radii=None, patience: int = 1):
+              max_steps, stops=None, stop_face=None, stop_radii=None, patience: int = 1,
+              partner=None):
     """Walks of the focal point, all at once (one per row of ``starts``), over the
     boundaries of one face or several (the groups).
 
@@ -529,8 +530,10 @@ def _walk_all(groups, pts, cover, starts, k0, wface, n_grid, off_idx, steps, rad
     of the boundary points within 0.75 steps (without one, the nearest within the
     radius; without that, the data ends).  A walk also ends where the snapped step is
     short or turns by more than 30 deg (a corner), where it comes back within half a
-    step of its earlier path (a closed loop), and within the stop radius of one of its
-    group's ``stops`` (rows of group ``stop_face``).  Each walker's arithmetic is its
+    step of its earlier path (a closed loop) or of its ``partner``'s path after the start
+    (the walker from the same seed the other way: round a closed boundary the two meet
+    half way, and each would otherwise go round it all), and within the stop radius of
+    one of its group's ``stops`` (rows of group ``stop_face``).  Each walker's arithmetic is its
     own (the groups only share the array operations), so a face's walks are the same
     alone or with other faces.
 
@@ -616,6 +619,12 @@ def _walk_all(groups, pts, cover, starts, k0, wface, n_grid, off_idx, steps, rad
             dd = np.einsum("ijk,ijk->ij", dv, dv)
             dd[np.arange(width)[None, :] >= (nv[a] - 2)[:, None]] = np.inf
             stop |= dd.min(axis=1) < (0.5 * step) ** 2
+        if partner is not None:
+            pa_ = partner.take(a)
+            pw = int(nv.take(pa_).max())
+            if pw > 1:
+                dv = vis[:, 1:pw].take(pa_, axis=0) - qs[:, None, :]
+                stop |= np.einsum("ijk,ijk->ij", dv, dv).min(axis=1) < (0.5 * step) ** 2
         if stops is not None:
             ds = qs[:, None, :] - stops[None, :, :]
             d2 = np.einsum("ijk,ijk->ij", ds, ds)
@@ -662,7 +671,7 @@ def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
     off_idx = _heading_offsets(n_grid, max_turn_deg)
     ratio = n_grid // n_directions if n_grid % n_directions == 0 else None
     out, groups, tabs, parts = [], [], [], []
-    starts, heads, wface, stops, stop_face = [], [], [], [], []
+    starts, heads, wface, stops, stop_face, partner = [], [], [], [], [], []
     steps, radii, stop_radii = [], [], []
     n_pts = n_rows = 0
     for f in faces:
@@ -700,6 +709,8 @@ def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
         kbest = np.argmax(t0[go], axis=1)
         k0 = np.round(kbest * (n_grid / n_directions)).astype(np.int64) % n_grid
         parts.append((paths, go, p0, sum(len(s) for s in starts)))
+        w0 = sum(len(s) for s in starts)
+        partner.append(w0 + np.concatenate([np.arange(len(go), 2 * len(go)), np.arange(len(go))]))
         starts += [p0[go], p0[go]]
         heads += [k0, (k0 + n_grid // 2) % n_grid]
         wface.append(np.full(2 * len(go), g, dtype=np.int64))
@@ -726,7 +737,7 @@ def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
                       np.concatenate(wface), n_grid, off_idx, steps, radii, threshold, max_steps,
                       stops=np.concatenate(stops) if stops else None,
                       stop_face=np.concatenate(stop_face) if stops else None,
-                      stop_radii=stop_radii)
+                      stop_radii=stop_radii, partner=np.concatenate(partner))
     for paths, go, p0, w0 in parts:
         for n, i in enumerate(go):
             fwd, back = walks[w0 + n], walks[w0 + n + len(go)]

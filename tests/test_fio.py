@@ -395,3 +395,21 @@ def test_faces_translations_equal_the_faces_one_by_one():
     np.testing.assert_array_equal(out[2][0].path_m, together[1][0].path_m)
     with pytest.raises(ParameterError):
         faces_translations(items, errors="ignore")
+
+
+def test_walks_round_a_closed_boundary_meet_half_way():
+    """The two walks from a seed on a circle go round it the two ways and stop where
+    they meet: together they cover it once (about circumference / step positions),
+    not twice, and the path is no line."""
+    th = np.linspace(0, 2 * np.pi, 1200, endpoint=False)
+    circle = 0.08 * np.c_[np.cos(th), np.sin(th)]
+    step = 0.01
+    tr = focal_interest(circle, circle[0], step_m=step, tol_m=0.004, radius_m=1.5 * step,
+                        threshold=0.7)
+    n_round = 2 * np.pi * 0.08 / step
+    assert not tr.is_line
+    assert 0.8 * n_round <= len(tr.path_m) <= 1.2 * n_round
+    # every position is visited once: no two closer than half a step
+    from scipy.spatial import cKDTree
+    d, _ = cKDTree(tr.path_m[:, :2]).query(tr.path_m[:, :2], k=2)
+    assert d[:, 1].min() > 0.3 * step
