@@ -385,7 +385,8 @@ def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
 #: Cells per match tolerance of :func:`_match_grid` (cell side ``tol / 8``).
 _GRID_SUB = 8
 
-#: Largest grid of :func:`_match_grid`, cells (a larger one: the exact arcs of :func:`_match_table`).
+#: Largest grid of :func:`_match_grid`, cells (beyond it: the exact arcs of
+#: :func:`_match_table`).
 _GRID_MAX_CELLS = 1 << 22
 
 
@@ -404,8 +405,8 @@ def _match_grid(pts: np.ndarray, rows: np.ndarray, n_grid: int, step_m: float,
     of a boundary point always matches, one beyond ``tol + c sqrt 2`` never (the
     tolerance is blurred by 18 %; the exact table agrees on 98-99 % of the entries
     on a face's boundary; coarser cells, ``tol / 6``, shortened a walk on a noise-free
-    pixel lattice, whose distances sit on the tolerance).  The cost is the disc stamps and one gather,
-    instead of the arcs of every pair of points in the annulus
+    pixel lattice, whose distances sit on the tolerance).  The cost is the disc
+    stamps and one gather, instead of the arcs of every pair of points in the annulus
     ``(step - tol, step + tol)``, which a face seen at grazing incidence (large
     steps and tolerances) makes ten times as many.
     """
@@ -498,6 +499,8 @@ def _balls(trees, q: np.ndarray, bounds, radii, offsets, ordered: bool = True):
     groups' concatenated data)."""
     if len(trees) == 1:
         idx, lens = _ball(trees[0], q, radii[0], ordered)
+        if offsets[0]:
+            idx += offsets[0]
         return idx, lens
     ids, ls = [], []
     for g, tr in enumerate(trees):

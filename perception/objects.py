@@ -966,9 +966,10 @@ def _occluded_below(m, ys, xs, cloud, labels, is_support, nxy, zc, focal, noise)
 
 
 def _call_translations(fn, objects, pending, noise, intrinsics):
-    """The objects with their faces' translations: ``fn`` (:func:`perception.fio.faces_translations`)
-    of the ``pending`` faces (object index, face index, points, plane, outline, depth), all
-    at once; none for a face where they cannot be found (a :class:`WreathError`)."""
+    """The objects with their faces' translations: ``fn``
+    (:func:`perception.fio.faces_translations`) of the ``pending`` faces (object index,
+    face index, points, plane, outline, depth), all at once; none for a face where they
+    cannot be found (a :class:`WreathError`)."""
     try:
         trs = fn([q[2:] for q in pending], noise=noise, intrinsics=intrinsics, errors="empty")
     except WreathError:

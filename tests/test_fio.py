@@ -372,7 +372,8 @@ def test_faces_translations_equal_the_faces_one_by_one():
         for ta, tb in zip(a, b):
             np.testing.assert_array_equal(ta.path_m, tb.path_m)
             np.testing.assert_array_equal(ta.direction, tb.direction)
-            assert (ta.length_m, ta.residual_m, ta.is_line) == (tb.length_m, tb.residual_m, tb.is_line)
+            assert (ta.length_m, ta.residual_m, ta.is_line) == \
+                (tb.length_m, tb.residual_m, tb.is_line)
     # a face without boundary points has none; a WreathError of one face is raised or
     # gives that face none
     empty = (np.full((5, 3), np.nan), items[0][1], items[0][2], None)
