@@ -14,6 +14,10 @@ boundary point (a k-d tree query),
 
     T(p, d) = |{q in N(p) : dist(q + step d, data) <= tol}| / |N(p)|.
 
+The walks read the test from one table per face (:func:`_match_grid`), on a
+raster of cells of ``tol_m / 8``: the tolerance is blurred by at most
+``tol_m sqrt 2 / 8``, in the same way for every face, large or small.
+
 Along a straight edge T = 1 in the edge direction and about 0 across it; at a
 corner the patch wraps round onto the next side, its shifted copy falls off
 the boundary and T drops, so the walk stops there.  On an arc T stays high
@@ -31,7 +35,6 @@ Examples
 """
 from __future__ import annotations
 
-import threading
 from functools import lru_cache
 from itertools import chain
 
@@ -151,264 +154,38 @@ def _heading_offsets(n_grid: int, max_turn_deg: float) -> np.ndarray:
     return off
 
 
-class _Scratch(threading.local):
-    """Per-thread scratch arrays, reused from call to call.
-
-    A face's match table takes about 40 passes over its pairs (up to 10^5): fresh
-    arrays of that size come from pages the allocator had given back, so they cost
-    a page fault each 4 kB, a third of the table's time.  ``get`` returns a view of
-    ``n`` items of a kept array (grown when too small); arrays above ``_MAX`` items
-    are not kept.  The views never leave the function that asked for them.
-    """
-
-    _MAX = 1 << 18
-
-    def __init__(self):
-        self.bufs = {}
-
-    def get(self, name: str, n: int, dtype=np.float64) -> np.ndarray:
-        a = self.bufs.get(name)
-        if a is None or len(a) < n or a.dtype != dtype:
-            if n > self._MAX:
-                return np.empty(n, dtype)
-            a = np.empty(min(max(n, 4096, 0 if a is None else int(1.5 * len(a))), self._MAX),
-                         dtype)
-            self.bufs[name] = a
-        return a[:n]
-
-
-_SCRATCH = _Scratch()
-
-
-def _offsets(pts: np.ndarray, i: np.ndarray, j: np.ndarray, ws: _Scratch):
-    """In-plane offsets ``pts[j] - pts[i]`` of the pairs ``(i, j)`` (metres) and their
-    squared lengths (m^2): ``vx``, ``vy``, ``rho2``, views of this thread's scratch
-    arrays (take with ``out=`` and ``mode="clip"``: unbuffered; the indices are valid,
-    the same values)."""
-    n = len(i)
-    px, py = np.ascontiguousarray(pts.T)
-    t = ws.get("t", n)
-    vx = px.take(j, out=ws.get("vx", n), mode="clip")
-    vx -= px.take(i, out=t, mode="clip")
-    vy = py.take(j, out=ws.get("vy", n), mode="clip")
-    vy -= py.take(i, out=t, mode="clip")
-    rho2 = np.multiply(vx, vx, out=ws.get("rho2", n))
-    rho2 += np.multiply(vy, vy, out=t)
-    return vx, vy, rho2
-
-
-def _arc_of(vx: np.ndarray, vy: np.ndarray, rho2: np.ndarray, step_m: float, tol_m: float,
-            ws: _Scratch):
-    """The arc of shift directions one pair covers: its half-width and its centre
-    (radians).  A shift of ``step_m`` from the pair's first point lands within
-    ``tol_m`` of the second, at offset ``(vx, vy)`` (metres; ``rho2`` its squared
-    length), for the directions within ``arccos c`` of ``arctan2(vy, vx)``, where
-    ``c = (step^2 + rho2 - tol^2) / (2 step sqrt(rho2))``, computed operation by
-    operation into this thread's scratch arrays (the inputs are not changed)."""
-    n = len(rho2)
-    den = np.sqrt(rho2, out=ws.get("den", n))
-    den *= 2.0 * step_m
-    c = np.add(rho2, step_m * step_m, out=ws.get("c", n))
-    c -= tol_m * tol_m
-    c /= den
-    np.clip(c, -1.0, 1.0, out=c)
-    return np.arccos(c, out=den), np.arctan2(vy, vx, out=c)
-
-
-def _arcs_of_pairs(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float):
-    """The arcs of :func:`_match_table` from all pairs of points (one pair query): each
-    arc's row, centre direction and half-width (radians), views of scratch arrays; None
-    when there is none.  A pair of two patch points gives both rows an arc."""
-    pts = tree.data
-    nr = len(rows)
-    row_of = np.full(len(pts), -1, dtype=np.int64)
-    row_of[rows] = np.arange(nr)
-    pairs = tree.query_pairs(step_m + tol_m, output_type="ndarray")
-    if not len(pairs):
-        return None
-    ws = _SCRATCH
-    n = len(pairs)
-    i, j = ws.get("i", n, np.int64), ws.get("j", n, np.int64)
-    np.copyto(i, pairs[:, 0])                    # contiguous: faster gathers
-    np.copyto(j, pairs[:, 1])
-    del pairs
-    vx, vy, rho2 = _offsets(pts, i, j, ws)
-    lo = max(step_m - tol_m, 0.0)
-    # the pairs in the annulus with a patch point at one end or both (most pairs have
-    # one: the test costs less than a selection before the arithmetic; each pair's
-    # values are computed on their own, so the same values)
-    ri = row_of.take(i, out=ws.get("ri", n, np.int64), mode="clip")
-    rj = row_of.take(j, out=ws.get("rj", n, np.int64), mode="clip")
-    keep = np.greater(rho2, lo * lo, out=ws.get("keep", n, np.bool_))
-    b = ws.get("b", n, np.bool_)
-    keep &= np.less(rho2, (step_m + tol_m) ** 2, out=b)
-    m = np.maximum(ri, rj, out=ws.get("m", n, np.int64))
-    keep &= np.greater_equal(m, 0, out=b)
-    ks = np.flatnonzero(keep)
-    nk = len(ks)
-    if not nk:
-        return None
-    vx = vx.take(ks, out=ws.get("kvx", nk), mode="clip")
-    vy = vy.take(ks, out=ws.get("kvy", nk), mode="clip")
-    rho2 = rho2.take(ks, out=ws.get("krho2", nk), mode="clip")
-    ri = ri.take(ks, out=ws.get("kri", nk, np.int64), mode="clip")
-    rj = rj.take(ks, out=ws.get("krj", nk, np.int64), mode="clip")
-    alpha, th = _arc_of(vx, vy, rho2, step_m, tol_m, ws)
-    # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
-    ki, kj = np.flatnonzero(ri >= 0), np.flatnonzero(rj >= 0)
-    na, nb = len(ki), len(kj)
-    nab = na + nb
-    rr = ws.get("rr", nab, np.int64)
-    ri.take(ki, out=rr[:na], mode="clip")
-    rj.take(kj, out=rr[na:], mode="clip")
-    th2 = ws.get("th2", nab)
-    th.take(ki, out=th2[:na], mode="clip")
-    th.take(kj, out=th2[na:], mode="clip")
-    th2[na:] += np.pi
-    a2 = ws.get("a2", nab)
-    alpha.take(ki, out=a2[:na], mode="clip")
-    alpha.take(kj, out=a2[na:], mode="clip")
-    return rr, th2, a2
-
-
-def _arcs_of_rows(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float,
-                  ptree: cKDTree | None):
-    """The arcs of :func:`_match_table` from the pairs of a patch point with any point:
-    one sparse distance query of the patch points' tree against all points (the
-    pairs without a patch point, most pairs when the patch is thinned, are never
-    formed).  The tree's distances only preselect the annulus (widened by 1e-9
-    relative); each pair's values are computed from its two points in index order,
-    the lower index first, as :func:`_arcs_of_pairs` computes them, and the arc of
-    the higher one turned by pi -- a pair of two patch points gives each row the
-    values of one computation.  Returns as :func:`_arcs_of_pairs`."""
-    pts = tree.data
-    if ptree is None:
-        ptree = cKDTree(pts.take(rows, axis=0))
-    lo = max(step_m - tol_m, 0.0)
-    sdm = ptree.sparse_distance_matrix(tree, (step_m + tol_m) * (1.0 + 1e-9),
-                                       output_type="ndarray")
-    ks = np.flatnonzero(sdm["v"] > lo * (1.0 - 1e-9))
-    n = len(ks)
-    if not n:
-        return None
-    ws = _SCRATCH
-    rr = sdm["i"].take(ks, out=ws.get("rr", n, np.int64), mode="clip")    # the patch point's row
-    q = sdm["j"].take(ks, out=ws.get("q", n, np.int64), mode="clip")      # the other point
-    del sdm
-    p = np.asarray(rows, dtype=np.int64).take(rr, out=ws.get("p", n, np.int64), mode="clip")
-    flip = np.greater(p, q, out=ws.get("flip", n, np.bool_))   # the patch point is the higher
-    i = np.minimum(p, q, out=ws.get("i", n, np.int64))
-    j = np.maximum(p, q, out=p)
-    vx, vy, rho2 = _offsets(pts, i, j, ws)
-    keep = np.greater(rho2, lo * lo, out=ws.get("keep", n, np.bool_))
-    keep &= np.less(rho2, (step_m + tol_m) ** 2, out=ws.get("b", n, np.bool_))
-    if not keep.all():
-        ks = np.flatnonzero(keep)
-        n = len(ks)
-        if not n:
-            return None
-        vx = vx.take(ks, out=ws.get("kvx", n), mode="clip")
-        vy = vy.take(ks, out=ws.get("kvy", n), mode="clip")
-        rho2 = rho2.take(ks, out=ws.get("krho2", n), mode="clip")
-        rr = rr.take(ks, out=ws.get("kri", n, np.int64), mode="clip")
-        flip = flip.take(ks, out=ws.get("kflip", n, np.bool_), mode="clip")
-    a2, th2 = _arc_of(vx, vy, rho2, step_m, tol_m, ws)
-    np.add(th2, np.pi, out=th2, where=flip)
-    return rr, th2, a2
-
-
-def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
-                 tol_m: float, ptree: cKDTree | None = None) -> np.ndarray:
-    """Which patch points have a match after a shift: ``(len(rows), n_grid)`` booleans.
-
-    Entry ``(r, k)`` is true when ``p + step (cos, sin)(2 pi k / n_grid)``, for the
-    boundary point ``p = tree.data[rows[r]]``, lies within ``tol`` of a boundary
-    point -- the test of :func:`translational_symmetry` for one patch point.  As
-    in :func:`_symmetry_all_directions`, each pair of points at a distance in
-    ``(step - tol, step + tol)`` covers an arc of directions; the pairs come from
-    one k-d tree query, so the walks then only average rows of this table.  The
-    pairs are all pairs of points (:func:`_arcs_of_pairs`) or, when the patch points
-    are fewer than half of the points, those of a patch point (``ptree``, the tree of
-    ``tree.data[rows]``, built if not given) with any point (:func:`_arcs_of_rows`):
-    the same arcs either way.  The passes over the pairs write into this thread's
-    scratch arrays (:class:`_Scratch`).
-    """
-    nr = len(rows)
-    if 2 * nr < len(tree.data):
-        arcs = _arcs_of_rows(tree, rows, step_m, tol_m, ptree)
-    else:
-        arcs = _arcs_of_pairs(tree, rows, step_m, tol_m)
-    if arcs is None:
-        return np.zeros((nr, n_grid), dtype=bool)
-    rr, th2, a2 = arcs
-    nab = len(rr)
-    ws = _SCRATCH
-    dk = 2.0 * np.pi / n_grid
-    f = np.subtract(th2, a2, out=ws.get("f", nab))
-    f /= dk
-    np.ceil(f, out=f)
-    k_lo = ws.get("k_lo", nab, np.int64)
-    np.copyto(k_lo, f, casting="unsafe")
-    # an arc between two grid directions (width -1) marks +1 and -1 at one place: no effect
-    np.add(th2, a2, out=f)
-    f /= dk
-    np.floor(f, out=f)
-    width = ws.get("width", nab, np.int64)
-    np.copyto(width, f, casting="unsafe")
-    width -= k_lo
-    np.clip(width, -1, n_grid - 1, out=width)
-    # k_lo mod n_grid (k_lo lies in [-n_grid, n_grid]: th in [-pi, 2 pi], alpha in [0, pi]);
-    # two compares, cheaper than an integer modulo
-    bb = ws.get("bb", nab, np.bool_)
-    np.add(k_lo, n_grid, out=k_lo, where=np.less(k_lo, 0, out=bb))
-    np.subtract(k_lo, n_grid, out=k_lo, where=np.greater_equal(k_lo, n_grid, out=bb))
-    # arcs as +1 at their first and -1 after their last grid direction in columns of
-    # n_grid + the widest arc (an arc starting in [0, n_grid) ends within its column),
-    # one column per row: the running sums down the columns add whole rows of the
-    # (directions, rows) array at a time; the part past n_grid wraps round to the start
-    mw = max(int(width.max()) + 1, 1)
-    w = n_grid + mw
-    start = k_lo
-    start *= nr
-    start += rr
-    marks = np.bincount(start, minlength=nr * w)
-    width += 1
-    width *= nr
-    width += start
-    marks -= np.bincount(width, minlength=nr * w)
-    run = np.cumsum(marks.reshape(w, nr), axis=0) > 0
-    table = np.ascontiguousarray(run[:n_grid].T)
-    table[:, :mw] |= run[n_grid:].T
-    return table
-
-
 #: Cells per match tolerance of :func:`_match_grid` (cell side ``tol / 8``).
 _GRID_SUB = 8
 
-#: Largest grid of :func:`_match_grid`, cells (beyond it: the exact arcs of
-#: :func:`_match_table`).
+#: Largest raster of :func:`_match_grid` in one piece, cells (a larger one is cut into tiles
+#: of at most this many cells).
 _GRID_MAX_CELLS = 1 << 22
 
 
 def _match_grid(pts: np.ndarray, rows: np.ndarray, n_grid: int, step_m: float,
-                tol_m: float) -> np.ndarray | None:
-    """:func:`_match_table` on a raster: ``(len(rows), n_grid)`` booleans, None when the
-    raster would exceed :data:`_GRID_MAX_CELLS` cells.
+                tol_m: float, max_cells: int = _GRID_MAX_CELLS) -> np.ndarray:
+    """Which patch points have a match after a shift: ``(len(rows), n_grid)`` booleans.
 
-    The boundary points are binned into square cells of side ``c = tol / 8``
+    Entry ``(r, k)`` tells whether ``p + step (cos, sin)(2 pi k / n_grid)``, for the
+    boundary point ``p = pts[rows[r]]``, lies within ``tol`` of a boundary point -- the
+    test of :func:`translational_symmetry` for one patch point -- on a raster: the
+    boundary points are binned into square cells of side ``c = tol / 8``
     (:data:`_GRID_SUB`); every cell whose centre lies within ``tol`` of an occupied
-    cell's centre is marked (a disc of cells stamped around each occupied one), and
-    entry ``(r, k)`` is the mark of the cell holding
-    ``p + step (cos, sin)(2 pi k / n_grid)``.  The test is the shifted-point test of
-    :func:`translational_symmetry` with the two points moved to their cells'
-    centres, each by at most ``c / sqrt 2``: a shifted point within ``tol - c sqrt 2``
-    of a boundary point always matches, one beyond ``tol + c sqrt 2`` never (the
-    tolerance is blurred by 18 %; the exact table agrees on 98-99 % of the entries
-    on a face's boundary; coarser cells, ``tol / 6``, shortened a walk on a noise-free
-    pixel lattice, whose distances sit on the tolerance).  The cost is the disc
-    stamps and one gather, instead of the arcs of every pair of points in the annulus
-    ``(step - tol, step + tol)``, which a face seen at grazing incidence (large
-    steps and tolerances) makes ten times as many.
+    cell's centre is marked (a disc of cells stamped around each occupied one), and the
+    entry is the mark of the cell holding the shifted point.  The test is the
+    shifted-point test with the two points moved to their cells' centres, each by at
+    most ``c / sqrt 2``: a shifted point within ``tol - c sqrt 2`` of a boundary point
+    always matches, one beyond ``tol + c sqrt 2`` never (the tolerance is blurred by
+    18 %; the exact test agrees on 98-99 % of the entries on a face's boundary; coarser
+    cells, ``tol / 6``, shortened a walk on a noise-free pixel lattice, whose distances
+    sit on the tolerance).  The cost is the disc stamps and one gather, instead of the
+    arcs of every pair of points in the annulus ``(step - tol, step + tol)``, which a
+    face seen at grazing incidence (large steps and tolerances) makes ten times as many.
+
+    The cells, and so the table, do not depend on the raster's size: a raster of more
+    than ``max_cells`` cells is marked and read tile by tile (tiles of at most
+    ``max_cells`` cells, each with the stamps of the occupied cells within the disc's
+    radius of it), so every face, however large, gets the same test.
     """
     sub = _GRID_SUB
     c = tol_m / sub
@@ -417,27 +194,72 @@ def _match_grid(pts: np.ndarray, rows: np.ndarray, n_grid: int, step_m: float,
     g = np.floor((pts - lo) * (1.0 / c)).astype(np.int64)
     nx = int(g[:, 0].max()) + m + 1
     ny = int(g[:, 1].max()) + m + 1
-    if nx * ny > _GRID_MAX_CELLS:
-        return None
-    g[:, 0] *= ny
-    key = np.unique(g[:, 0] + g[:, 1])
-    occ = np.zeros(nx * ny, dtype=np.bool_)
-    occ[(key[:, None] + _disc_offsets(sub, ny)[None, :]).ravel()] = True
     ug = _grid_units(n_grid) * (step_m / c)
     pr = (pts.take(rows, axis=0) - lo) * (1.0 / c)
     ix = np.floor(pr[:, 0:1] + ug[None, :, 0]).astype(np.int64)
     iy = np.floor(pr[:, 1:2] + ug[None, :, 1]).astype(np.int64)
+    g[:, 0] *= ny
+    key = np.unique(g[:, 0] + g[:, 1])                   # the occupied cells, x ny + y
+    if nx * ny > max_cells:
+        return _match_tiles(key, ix, iy, nx, ny, max_cells)
+    occ = np.zeros(nx * ny, dtype=np.bool_)
+    occ[(key[:, None] + _disc_offsets(sub, ny)[None, :]).ravel()] = True
     ix *= ny
     ix += iy
     return occ.take(ix)
 
 
-def _disc_offsets(sub: int, ny: int) -> np.ndarray:
-    """Flat offsets (row length ``ny``) of the cells within ``sub`` cells of a cell."""
+def _match_tiles(key: np.ndarray, ix: np.ndarray, iy: np.ndarray, nx: int, ny: int,
+                 max_cells: int) -> np.ndarray:
+    """:func:`_match_grid`'s marks at the cells ``(ix, iy)`` of an ``nx`` by ``ny`` raster,
+    tile by tile (tiles of at most ``max_cells`` cells; ``key`` the occupied cells,
+    ``x ny + y``): each tile's raster gets the discs of the occupied cells within
+    :data:`_GRID_SUB` cells of it, clipped to the tile, and gives the marks of the
+    cells in it -- the marks of the whole raster."""
+    sub = _GRID_SUB
+    ty = max(1, min(ny, int(np.sqrt(max_cells))))
+    tx = max(1, min(nx, max_cells // ty))
+    nty = -(-ny // ty)
+    ux, uy = np.divmod(key, ny)
+    di, dj = _disc_cells(sub)
+    qx, qy = ix.ravel(), iy.ravel()
+    tile = (qx // tx) * nty + qy // ty
+    order = np.argsort(tile, kind="stable")
+    ts = tile.take(order)
+    cut = np.flatnonzero(np.diff(ts)) + 1
+    out = np.empty(len(qx), dtype=np.bool_)
+    for s, e in zip(np.r_[0, cut].tolist(), np.r_[cut, len(ts)].tolist()):
+        x0, y0 = (int(v) for v in divmod(int(ts[s]), nty))
+        x0 *= tx
+        y0 *= ty
+        near = np.flatnonzero((ux >= x0 - sub) & (ux < x0 + tx + sub)
+                              & (uy >= y0 - sub) & (uy < y0 + ty + sub))
+        sx = (ux.take(near) - x0)[:, None] + di[None, :]
+        sy = (uy.take(near) - y0)[:, None] + dj[None, :]
+        inside = (sx >= 0) & (sx < tx) & (sy >= 0) & (sy < ty)
+        occ = np.zeros(tx * ty, dtype=np.bool_)
+        occ[(sx * ty + sy)[inside]] = True
+        q = order[s:e]
+        out[q] = occ.take((qx.take(q) - x0) * ty + (qy.take(q) - y0))
+    return out.reshape(ix.shape)
+
+
+@lru_cache(maxsize=8)
+def _disc_cells(sub: int):
+    """Cell offsets ``(di, dj)`` of the cells within ``sub`` cells of a cell (read-only)."""
     r = np.arange(-sub, sub + 1)
     di, dj = np.meshgrid(r, r, indexing="ij")
     ok = di * di + dj * dj <= sub * sub
-    return di[ok] * ny + dj[ok]
+    di, dj = di[ok], dj[ok]
+    di.flags.writeable = False
+    dj.flags.writeable = False
+    return di, dj
+
+
+def _disc_offsets(sub: int, ny: int) -> np.ndarray:
+    """Flat offsets (row length ``ny``) of the cells within ``sub`` cells of a cell."""
+    di, dj = _disc_cells(sub)
+    return di * ny + dj
 
 
 def _group_sums(values: np.ndarray, lens: np.ndarray) -> np.ndarray:
@@ -692,8 +514,6 @@ def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
         rep = np.sort(first)
         ptree = cKDTree(pts.take(rep, axis=0))
         cover = _match_grid(pts, rep, n_grid, step_m, tol_m)
-        if cover is None:
-            cover = _match_table(tree, rep, n_grid, step_m, tol_m, ptree)
         seeds = np.atleast_2d(np.asarray(f["seeds"], dtype=np.float64))
         _, i0 = tree.query(seeds)
         p0 = pts[i0]
@@ -819,10 +639,11 @@ def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = N
     -----
     The headings tried are multiples of ``360 / n_directions`` and
     ``max_turn_deg / 2`` degrees, so the measure of every patch point for every
-    heading comes from one table (:func:`_match_table`, one k-d tree pair query);
-    the patch is the boundary points within ``radius_m``, thinned to one per
-    square of side ``tol_m / 2`` (the measure is the share of them with a match;
-    a denser patch repeats the same matches).  Both walks -- and, in
+    heading comes from one table (:func:`_match_grid`: the shifted-point test on a
+    raster of cells of ``tol_m / 8``, the same cells for every size of face); the
+    patch is the boundary points within ``radius_m``, thinned to one per square of
+    side ``tol_m / 2`` (the measure is the share of them with a match; a denser
+    patch repeats the same matches).  Both walks -- and, in
     :func:`face_translations`, the walks of every side -- run in lockstep.
 
     Raises

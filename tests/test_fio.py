@@ -151,114 +151,6 @@ def test_all_direction_scan_equals_shifted_point_test():
             np.testing.assert_allclose(b, a, atol=1e-12)
 
 
-def test_match_table_equals_shifted_point_test():
-    """Every row of the shared match table is the shifted-point test of its point
-    (random noisy boundaries; rows a thinned subset of the points)."""
-    from scipy.spatial import cKDTree
-    from perception.fio import _match_table, _unit
-    rng = np.random.default_rng(9)
-    for trial in range(8):
-        n = int(rng.integers(60, 500))
-        t = rng.uniform(0, 1, n)
-        sq = np.where(t[:, None] < 0.5, np.c_[t * 0.4, np.zeros(n)],
-                      np.c_[np.full(n, 0.2), (t - 0.5) * 0.4])
-        arc = 0.1 * np.c_[np.cos(6 * t), np.sin(6 * t)]
-        pts = (sq if trial % 2 else arc) + rng.normal(0, 0.001 * (trial % 3), (n, 2))
-        step = float(rng.uniform(0.004, 0.03))
-        tol = step * float(rng.uniform(0.2, 0.6))
-        tree = cKDTree(pts)
-        rows = np.sort(rng.choice(n, size=n // 2, replace=False))
-        n_grid = int(rng.choice([36, 72, 144]))
-        table = _match_table(tree, rows, n_grid, step, tol)
-        dirs = _unit(np.arange(n_grid) * (2 * np.pi / n_grid))
-        shifted = pts[rows][:, None, :] + step * dirs[None, :, :]
-        dist, _ = tree.query(shifted.reshape(-1, 2), distance_upper_bound=tol)
-        expect = np.isfinite(dist).reshape(len(rows), n_grid)
-        # equal up to the rounding of an arc's end exactly on a grid direction
-        assert (table != expect).mean() < 1e-3
-
-
-def _match_table_all_pairs(tree, rows, n_grid, step_m, tol_m):
-    """The match table from every pair's arcs (the patch rows chosen after the arithmetic)."""
-    pts = tree.data
-    nr = len(rows)
-    row_of = np.full(len(pts), -1, dtype=np.int64)
-    row_of[rows] = np.arange(nr)
-    i, j = tree.query_pairs(step_m + tol_m, output_type="ndarray").T
-    v = pts[j] - pts[i]
-    rho2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
-    lo = max(step_m - tol_m, 0.0)
-    ok = (rho2 > lo * lo) & (rho2 < (step_m + tol_m) ** 2)
-    c = (step_m * step_m + rho2 - tol_m * tol_m) / (2.0 * step_m * np.sqrt(rho2))
-    alpha = np.arccos(np.clip(c, -1.0, 1.0))
-    th = np.arctan2(v[:, 1], v[:, 0])
-    dk = 2.0 * np.pi / n_grid
-    table = np.zeros((nr, n_grid), dtype=bool)
-    for end, centre in ((i, th), (j, th + np.pi)):
-        sel = ok & (row_of[end] >= 0)
-        k_lo = np.ceil((centre[sel] - alpha[sel]) / dk).astype(np.int64)
-        k_hi = np.floor((centre[sel] + alpha[sel]) / dk).astype(np.int64)
-        for r, a, b in zip(row_of[end][sel], k_lo, k_hi):
-            if b >= a:
-                table[r, np.arange(a, min(b, a + n_grid - 1) + 1) % n_grid] = True
-    return table
-
-
-def test_match_table_equals_all_pairs_arcs():
-    """The pairs without a patch point are dropped before the arithmetic: the table is
-    the one of every pair's arcs, entry for entry (rows: none, some or all points)."""
-    from scipy.spatial import cKDTree
-    from perception.fio import _match_table
-    rng = np.random.default_rng(17)
-    for trial in range(9):
-        n = int(rng.integers(40, 300))
-        t = rng.uniform(0, 1, n)
-        pts = 0.1 * np.c_[np.cos(6 * t), np.sin(6 * t)] + rng.normal(0, 0.002, (n, 2))
-        step = float(rng.uniform(0.005, 0.03))
-        tol = step * float(rng.uniform(0.2, 0.6))
-        tree = cKDTree(pts)
-        share = (0.1, 0.5, 1.0)[trial % 3]
-        rows = np.sort(rng.choice(n, size=max(1, int(share * n)), replace=False))
-        n_grid = int(rng.choice([36, 72]))
-        want = _match_table_all_pairs(tree, rows, n_grid, step, tol)
-        np.testing.assert_array_equal(_match_table(tree, rows, n_grid, step, tol), want)
-        ptree = cKDTree(pts[rows])
-        np.testing.assert_array_equal(_match_table(tree, rows, n_grid, step, tol, ptree), want)
-
-
-def test_match_table_both_pair_sources_give_the_same_arcs():
-    """Few patch points (under half): the arcs come from the patch points' pairs with all
-    points (_arcs_of_rows), otherwise from all pairs (_arcs_of_pairs); both give the same
-    arcs as multisets (row, k_lo, width), for random shares of patch points, steps and
-    tolerances, duplicates and points exactly in the annulus's walls included."""
-    from scipy.spatial import cKDTree
-    from perception.fio import _arcs_of_pairs, _arcs_of_rows
-
-    def arcs(a, n_grid=72):
-        rr, th, al = (np.array(x) for x in a)
-        dk = 2.0 * np.pi / n_grid
-        lo = np.ceil((th - al) / dk).astype(np.int64)
-        hi = np.floor((th + al) / dk).astype(np.int64)
-        return sorted(zip(rr.tolist(), lo.tolist(), hi.tolist(), th.tolist(), al.tolist()))
-
-    rng = np.random.default_rng(41)
-    for trial in range(12):
-        n = int(rng.integers(30, 400))
-        pts = rng.uniform(0, 0.1, (n, 2))
-        pts[: n // 10] = pts[n // 10: 2 * (n // 10)]          # duplicates
-        step = float(rng.uniform(0.005, 0.03))
-        tol = step * float(rng.uniform(0.2, 1.2))             # tol > step: lo = 0
-        pts[-1] = pts[0] + np.array([step + tol, 0.0])        # on the outer wall
-        tree = cKDTree(pts)
-        rows = np.sort(rng.choice(n, size=max(1, int(rng.uniform(0.05, 1.0) * n)),
-                                  replace=False))
-        a = _arcs_of_pairs(tree, rows, step, tol)
-        a = arcs(a) if a is not None else []
-        b = _arcs_of_rows(tree, rows, step, tol, None)
-        b = arcs(b) if b is not None else []
-        assert a == b and len(a) > 0
-
-
 def test_direction_grid_holds_every_heading():
     from perception.fio import _direction_grid
     assert _direction_grid(72, 10.0) == 72
@@ -267,62 +159,11 @@ def test_direction_grid_holds_every_heading():
     assert _direction_grid(9, 10.0) % 2 == 0
 
 
-def test_match_table_scratch_arrays_do_not_leak_between_calls_or_threads():
-    """The match table's passes write into reused per-thread scratch arrays: tables of
-    faces of growing and shrinking size, computed in turn and in two threads at once,
-    each equal the every-pair reference entry for entry; arrays above the keep limit are
-    not kept."""
-    import threading
-    from scipy.spatial import cKDTree
-    from perception.fio import _SCRATCH, _Scratch, _match_table
-    rng = np.random.default_rng(31)
-    cases = []
-    for n in (400, 60, 900, 150, 700, 40):
-        t = rng.uniform(0, 1, n)
-        pts = 0.1 * np.c_[np.cos(6 * t), np.sin(6 * t)] + rng.normal(0, 0.002, (n, 2))
-        step = float(rng.uniform(0.005, 0.04))
-        tol = step * float(rng.uniform(0.2, 0.6))
-        # half the points (every pair's arcs) or a third (the patch rows' arcs)
-        share = 2 if len(cases) % 2 == 0 else 3
-        rows = np.sort(rng.choice(n, size=max(1, n // share), replace=False))
-        cases.append((cKDTree(pts), rows, 72, step, tol))
-    want = [_match_table_all_pairs(*c) for c in cases]
-    routes = {2 * len(c[1]) < c[0].n for c in cases}      # _arcs_of_rows when True
-    assert routes == {True, False}
-    for c, w in zip(cases, want):
-        np.testing.assert_array_equal(_match_table(*c), w)
-    errors = []
-
-    def run(order):
-        try:
-            for _ in range(3):
-                for i in order:
-                    np.testing.assert_array_equal(_match_table(*cases[i]), want[i])
-        except BaseException as err:           # any failure, reported by the main thread
-            errors.append(err)
-
-    threads = [threading.Thread(target=run, args=(o,)) for o in ([0, 1, 2, 3, 4, 5], [5, 2, 4, 0, 3, 1])]
-    for th in threads:
-        th.start()
-    for th in threads:
-        th.join()
-    assert not errors
-    assert isinstance(_SCRATCH, _Scratch)
-    s = _Scratch()
-    assert len(s.get("x", 10)) == 10 and len(s.get("x", 5000)) == 5000
-    assert s.get("x", 10).base is s.bufs["x"]              # a view of the kept array
-    big = s.get("y", _Scratch._MAX + 1)
-    assert len(big) == _Scratch._MAX + 1 and "y" not in s.bufs
-    s.get("z", _Scratch._MAX - 10)
-    assert len(s.get("z", _Scratch._MAX)) == _Scratch._MAX      # grown, never beyond the limit
-    assert len(s.bufs["z"]) == _Scratch._MAX
-
-
 def test_match_grid_is_the_shifted_point_test_up_to_its_cells():
     """The raster match table (_match_grid) decides every entry whose shifted point lies
     more than the cells' blur (c sqrt 2, c = tol / _GRID_SUB) inside or outside the
-    tolerance as the exact test does, and agrees on nearly all entries; a raster
-    beyond _GRID_MAX_CELLS gives None (the caller's exact table)."""
+    tolerance as the exact test does, and agrees on nearly all entries, also on a raster
+    beyond _GRID_MAX_CELLS."""
     from scipy.spatial import cKDTree
     from perception import fio
     from perception.fio import _match_grid, _unit
@@ -347,8 +188,38 @@ def test_match_grid_is_the_shifted_point_test_up_to_its_cells():
         assert table[dist <= tol - blur].all()
         assert not table[dist > tol + blur].any()
         assert (table != (dist <= tol)).mean() < 0.03
-    huge = np.array([[0.0, 0.0], [10.0, 10.0]])
-    assert _match_grid(huge, np.arange(2), 72, 0.01, 0.001) is None
+    # a raster far beyond _GRID_MAX_CELLS (6.4e9 cells) is read tile by tile: the same test
+    huge = np.array([[0.0, 0.0], [10.0, 10.0], [10.0, 10.01], [0.0095, 0.0]])
+    table = _match_grid(huge, np.arange(4), 72, 0.01, 0.001)
+    dirs = _unit(np.arange(72) * (2 * np.pi / 72))
+    dist = cKDTree(huge).query((huge[:, None, :] + 0.01 * dirs[None]).reshape(-1, 2))[0]
+    dist = dist.reshape(4, 72)
+    blur = np.sqrt(2.0) * 0.001 / fio._GRID_SUB
+    assert table[dist <= 0.001 - blur].all() and table[dist <= 0.001 - blur].sum() >= 4
+    assert not table[dist > 0.001 + blur].any()
+
+
+def test_match_grid_tiles_equal_the_dense_raster():
+    """A raster beyond max_cells is marked and read tile by tile (_match_tiles): on faces
+    small enough for the dense raster the tiles give the same table, bit for bit, for
+    tiles of every size -- smaller than a stamped disc, strips, a few large ones."""
+    from perception.fio import _match_grid
+    rng = np.random.default_rng(33)
+    for trial in range(6):
+        n = int(rng.integers(80, 700))
+        t = rng.uniform(0, 1, n)
+        sq = np.where(t[:, None] < 0.5, np.c_[t * 0.5, np.zeros(n)],
+                      np.c_[np.full(n, 0.25), (t - 0.5) * 0.3])
+        arc = 0.12 * np.c_[np.cos(6 * t), np.sin(6 * t)]
+        pts = (sq if trial % 2 else arc) + rng.normal(0, 0.0008 * (trial % 3), (n, 2))
+        step = float(rng.uniform(0.005, 0.03))
+        tol = step * float(rng.uniform(0.2, 0.5))
+        rows = np.sort(rng.choice(n, size=n // 2, replace=False))
+        n_grid = int(rng.choice([36, 72, 144]))
+        dense = _match_grid(pts, rows, n_grid, step, tol)
+        assert dense.any() and not dense.all()
+        for cap in (37, 300, 5000, 60000, dense.size // 3):
+            np.testing.assert_array_equal(_match_grid(pts, rows, n_grid, step, tol, cap), dense)
 
 
 def test_faces_translations_equal_the_faces_one_by_one():
