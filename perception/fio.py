@@ -14,6 +14,10 @@ boundary point (a k-d tree query),
 
     T(p, d) = |{q in N(p) : dist(q + step d, data) <= tol}| / |N(p)|.
 
+The walks read the test from one table per face (:func:`_match_grid`), on a
+raster of cells of ``tol_m / 8``: the tolerance is blurred by at most
+``tol_m sqrt 2 / 8``, in the same way for every face, large or small.
+
 Along a straight edge T = 1 in the edge direction and about 0 across it; at a
 corner the patch wraps round onto the next side, its shifted copy falls off
 the boundary and T drops, so the walk stops there.  On an arc T stays high
@@ -31,7 +35,6 @@ Examples
 """
 from __future__ import annotations
 
-import threading
 from functools import lru_cache
 from itertools import chain
 
@@ -39,12 +42,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .camera import Intrinsics
-from .errors import ParameterError
+from .errors import ParameterError, WreathError
 from .features import Outline, Plane, Translation
 from .prst import _cross3, _next, _vec_norm, check_points_2d
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
-__all__ = ["focal_interest", "translational_symmetry", "face_translations", "boundary_points"]
+__all__ = ["focal_interest", "translational_symmetry", "face_translations", "faces_translations",
+           "boundary_points"]
 
 
 def translational_symmetry(tree: cKDTree, points_2d: np.ndarray, focal, directions,
@@ -150,235 +154,112 @@ def _heading_offsets(n_grid: int, max_turn_deg: float) -> np.ndarray:
     return off
 
 
-class _Scratch(threading.local):
-    """Per-thread scratch arrays, reused from call to call.
+#: Cells per match tolerance of :func:`_match_grid` (cell side ``tol / 8``).
+_GRID_SUB = 8
 
-    A face's match table takes about 40 passes over its pairs (up to 10^5): fresh
-    arrays of that size come from pages the allocator had given back, so they cost
-    a page fault each 4 kB, a third of the table's time.  ``get`` returns a view of
-    ``n`` items of a kept array (grown when too small); arrays above ``_MAX`` items
-    are not kept.  The views never leave the function that asked for them.
-    """
-
-    _MAX = 1 << 18
-
-    def __init__(self):
-        self.bufs = {}
-
-    def get(self, name: str, n: int, dtype=np.float64) -> np.ndarray:
-        a = self.bufs.get(name)
-        if a is None or len(a) < n or a.dtype != dtype:
-            if n > self._MAX:
-                return np.empty(n, dtype)
-            a = np.empty(min(max(n, 4096, 0 if a is None else int(1.5 * len(a))), self._MAX),
-                         dtype)
-            self.bufs[name] = a
-        return a[:n]
+#: Largest raster of :func:`_match_grid` in one piece, cells (a larger one is cut into tiles
+#: of at most this many cells).
+_GRID_MAX_CELLS = 1 << 22
 
 
-_SCRATCH = _Scratch()
-
-
-def _offsets(pts: np.ndarray, i: np.ndarray, j: np.ndarray, ws: _Scratch):
-    """In-plane offsets ``pts[j] - pts[i]`` of the pairs ``(i, j)`` (metres) and their
-    squared lengths (m^2): ``vx``, ``vy``, ``rho2``, views of this thread's scratch
-    arrays (take with ``out=`` and ``mode="clip"``: unbuffered; the indices are valid,
-    the same values)."""
-    n = len(i)
-    px, py = np.ascontiguousarray(pts.T)
-    t = ws.get("t", n)
-    vx = px.take(j, out=ws.get("vx", n), mode="clip")
-    vx -= px.take(i, out=t, mode="clip")
-    vy = py.take(j, out=ws.get("vy", n), mode="clip")
-    vy -= py.take(i, out=t, mode="clip")
-    rho2 = np.multiply(vx, vx, out=ws.get("rho2", n))
-    rho2 += np.multiply(vy, vy, out=t)
-    return vx, vy, rho2
-
-
-def _arc_of(vx: np.ndarray, vy: np.ndarray, rho2: np.ndarray, step_m: float, tol_m: float,
-            ws: _Scratch):
-    """The arc of shift directions one pair covers: its half-width and its centre
-    (radians).  A shift of ``step_m`` from the pair's first point lands within
-    ``tol_m`` of the second, at offset ``(vx, vy)`` (metres; ``rho2`` its squared
-    length), for the directions within ``arccos c`` of ``arctan2(vy, vx)``, where
-    ``c = (step^2 + rho2 - tol^2) / (2 step sqrt(rho2))``, computed operation by
-    operation into this thread's scratch arrays (the inputs are not changed)."""
-    n = len(rho2)
-    den = np.sqrt(rho2, out=ws.get("den", n))
-    den *= 2.0 * step_m
-    c = np.add(rho2, step_m * step_m, out=ws.get("c", n))
-    c -= tol_m * tol_m
-    c /= den
-    np.clip(c, -1.0, 1.0, out=c)
-    return np.arccos(c, out=den), np.arctan2(vy, vx, out=c)
-
-
-def _arcs_of_pairs(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float):
-    """The arcs of :func:`_match_table` from all pairs of points (one pair query): each
-    arc's row, centre direction and half-width (radians), views of scratch arrays; None
-    when there is none.  A pair of two patch points gives both rows an arc."""
-    pts = tree.data
-    nr = len(rows)
-    row_of = np.full(len(pts), -1, dtype=np.int64)
-    row_of[rows] = np.arange(nr)
-    pairs = tree.query_pairs(step_m + tol_m, output_type="ndarray")
-    if not len(pairs):
-        return None
-    ws = _SCRATCH
-    n = len(pairs)
-    i, j = ws.get("i", n, np.int64), ws.get("j", n, np.int64)
-    np.copyto(i, pairs[:, 0])                    # contiguous: faster gathers
-    np.copyto(j, pairs[:, 1])
-    del pairs
-    vx, vy, rho2 = _offsets(pts, i, j, ws)
-    lo = max(step_m - tol_m, 0.0)
-    # the pairs in the annulus with a patch point at one end or both (most pairs have
-    # one: the test costs less than a selection before the arithmetic; each pair's
-    # values are computed on their own, so the same values)
-    ri = row_of.take(i, out=ws.get("ri", n, np.int64), mode="clip")
-    rj = row_of.take(j, out=ws.get("rj", n, np.int64), mode="clip")
-    keep = np.greater(rho2, lo * lo, out=ws.get("keep", n, np.bool_))
-    b = ws.get("b", n, np.bool_)
-    keep &= np.less(rho2, (step_m + tol_m) ** 2, out=b)
-    m = np.maximum(ri, rj, out=ws.get("m", n, np.int64))
-    keep &= np.greater_equal(m, 0, out=b)
-    ks = np.flatnonzero(keep)
-    nk = len(ks)
-    if not nk:
-        return None
-    vx = vx.take(ks, out=ws.get("kvx", nk), mode="clip")
-    vy = vy.take(ks, out=ws.get("kvy", nk), mode="clip")
-    rho2 = rho2.take(ks, out=ws.get("krho2", nk), mode="clip")
-    ri = ri.take(ks, out=ws.get("kri", nk, np.int64), mode="clip")
-    rj = rj.take(ks, out=ws.get("krj", nk, np.int64), mode="clip")
-    alpha, th = _arc_of(vx, vy, rho2, step_m, tol_m, ws)
-    # each pair gives up to two arcs: i towards j (about th), j towards i (th + pi)
-    ki, kj = np.flatnonzero(ri >= 0), np.flatnonzero(rj >= 0)
-    na, nb = len(ki), len(kj)
-    nab = na + nb
-    rr = ws.get("rr", nab, np.int64)
-    ri.take(ki, out=rr[:na], mode="clip")
-    rj.take(kj, out=rr[na:], mode="clip")
-    th2 = ws.get("th2", nab)
-    th.take(ki, out=th2[:na], mode="clip")
-    th.take(kj, out=th2[na:], mode="clip")
-    th2[na:] += np.pi
-    a2 = ws.get("a2", nab)
-    alpha.take(ki, out=a2[:na], mode="clip")
-    alpha.take(kj, out=a2[na:], mode="clip")
-    return rr, th2, a2
-
-
-def _arcs_of_rows(tree: cKDTree, rows: np.ndarray, step_m: float, tol_m: float,
-                  ptree: cKDTree | None):
-    """The arcs of :func:`_match_table` from the pairs of a patch point with any point:
-    one sparse distance query of the patch points' tree against all points (the
-    pairs without a patch point, most pairs when the patch is thinned, are never
-    formed).  The tree's distances only preselect the annulus (widened by 1e-9
-    relative); each pair's values are computed from its two points in index order,
-    the lower index first, as :func:`_arcs_of_pairs` computes them, and the arc of
-    the higher one turned by pi -- a pair of two patch points gives each row the
-    values of one computation.  Returns as :func:`_arcs_of_pairs`."""
-    pts = tree.data
-    if ptree is None:
-        ptree = cKDTree(pts.take(rows, axis=0))
-    lo = max(step_m - tol_m, 0.0)
-    sdm = ptree.sparse_distance_matrix(tree, (step_m + tol_m) * (1.0 + 1e-9),
-                                       output_type="ndarray")
-    ks = np.flatnonzero(sdm["v"] > lo * (1.0 - 1e-9))
-    n = len(ks)
-    if not n:
-        return None
-    ws = _SCRATCH
-    rr = sdm["i"].take(ks, out=ws.get("rr", n, np.int64), mode="clip")    # the patch point's row
-    q = sdm["j"].take(ks, out=ws.get("q", n, np.int64), mode="clip")      # the other point
-    del sdm
-    p = np.asarray(rows, dtype=np.int64).take(rr, out=ws.get("p", n, np.int64), mode="clip")
-    flip = np.greater(p, q, out=ws.get("flip", n, np.bool_))   # the patch point is the higher
-    i = np.minimum(p, q, out=ws.get("i", n, np.int64))
-    j = np.maximum(p, q, out=p)
-    vx, vy, rho2 = _offsets(pts, i, j, ws)
-    keep = np.greater(rho2, lo * lo, out=ws.get("keep", n, np.bool_))
-    keep &= np.less(rho2, (step_m + tol_m) ** 2, out=ws.get("b", n, np.bool_))
-    if not keep.all():
-        ks = np.flatnonzero(keep)
-        n = len(ks)
-        if not n:
-            return None
-        vx = vx.take(ks, out=ws.get("kvx", n), mode="clip")
-        vy = vy.take(ks, out=ws.get("kvy", n), mode="clip")
-        rho2 = rho2.take(ks, out=ws.get("krho2", n), mode="clip")
-        rr = rr.take(ks, out=ws.get("kri", n, np.int64), mode="clip")
-        flip = flip.take(ks, out=ws.get("kflip", n, np.bool_), mode="clip")
-    a2, th2 = _arc_of(vx, vy, rho2, step_m, tol_m, ws)
-    np.add(th2, np.pi, out=th2, where=flip)
-    return rr, th2, a2
-
-
-def _match_table(tree: cKDTree, rows: np.ndarray, n_grid: int, step_m: float,
-                 tol_m: float, ptree: cKDTree | None = None) -> np.ndarray:
+def _match_grid(pts: np.ndarray, rows: np.ndarray, n_grid: int, step_m: float,
+                tol_m: float, max_cells: int = _GRID_MAX_CELLS) -> np.ndarray:
     """Which patch points have a match after a shift: ``(len(rows), n_grid)`` booleans.
 
-    Entry ``(r, k)`` is true when ``p + step (cos, sin)(2 pi k / n_grid)``, for the
-    boundary point ``p = tree.data[rows[r]]``, lies within ``tol`` of a boundary
-    point -- the test of :func:`translational_symmetry` for one patch point.  As
-    in :func:`_symmetry_all_directions`, each pair of points at a distance in
-    ``(step - tol, step + tol)`` covers an arc of directions; the pairs come from
-    one k-d tree query, so the walks then only average rows of this table.  The
-    pairs are all pairs of points (:func:`_arcs_of_pairs`) or, when the patch points
-    are fewer than half of the points, those of a patch point (``ptree``, the tree of
-    ``tree.data[rows]``, built if not given) with any point (:func:`_arcs_of_rows`):
-    the same arcs either way.  The passes over the pairs write into this thread's
-    scratch arrays (:class:`_Scratch`).
+    Entry ``(r, k)`` tells whether ``p + step (cos, sin)(2 pi k / n_grid)``, for the
+    boundary point ``p = pts[rows[r]]``, lies within ``tol`` of a boundary point -- the
+    test of :func:`translational_symmetry` for one patch point -- on a raster: the
+    boundary points are binned into square cells of side ``c = tol / 8``
+    (:data:`_GRID_SUB`); every cell whose centre lies within ``tol`` of an occupied
+    cell's centre is marked (a disc of cells stamped around each occupied one), and the
+    entry is the mark of the cell holding the shifted point.  The test is the
+    shifted-point test with the two points moved to their cells' centres, each by at
+    most ``c / sqrt 2``: a shifted point within ``tol - c sqrt 2`` of a boundary point
+    always matches, one beyond ``tol + c sqrt 2`` never (the tolerance is blurred by
+    18 %; the exact test agrees on 98-99 % of the entries on a face's boundary; coarser
+    cells, ``tol / 6``, shortened a walk on a noise-free pixel lattice, whose distances
+    sit on the tolerance).  The cost is the disc stamps and one gather, instead of the
+    arcs of every pair of points in the annulus ``(step - tol, step + tol)``, which a
+    face seen at grazing incidence (large steps and tolerances) makes ten times as many.
+
+    The cells, and so the table, do not depend on the raster's size: a raster of more
+    than ``max_cells`` cells is marked and read tile by tile (tiles of at most
+    ``max_cells`` cells, each with the stamps of the occupied cells within the disc's
+    radius of it), so every face, however large, gets the same test.
     """
-    nr = len(rows)
-    if 2 * nr < len(tree.data):
-        arcs = _arcs_of_rows(tree, rows, step_m, tol_m, ptree)
-    else:
-        arcs = _arcs_of_pairs(tree, rows, step_m, tol_m)
-    if arcs is None:
-        return np.zeros((nr, n_grid), dtype=bool)
-    rr, th2, a2 = arcs
-    nab = len(rr)
-    ws = _SCRATCH
-    dk = 2.0 * np.pi / n_grid
-    f = np.subtract(th2, a2, out=ws.get("f", nab))
-    f /= dk
-    np.ceil(f, out=f)
-    k_lo = ws.get("k_lo", nab, np.int64)
-    np.copyto(k_lo, f, casting="unsafe")
-    # an arc between two grid directions (width -1) marks +1 and -1 at one place: no effect
-    np.add(th2, a2, out=f)
-    f /= dk
-    np.floor(f, out=f)
-    width = ws.get("width", nab, np.int64)
-    np.copyto(width, f, casting="unsafe")
-    width -= k_lo
-    np.clip(width, -1, n_grid - 1, out=width)
-    # k_lo mod n_grid (k_lo lies in [-n_grid, n_grid]: th in [-pi, 2 pi], alpha in [0, pi]);
-    # two compares, cheaper than an integer modulo
-    bb = ws.get("bb", nab, np.bool_)
-    np.add(k_lo, n_grid, out=k_lo, where=np.less(k_lo, 0, out=bb))
-    np.subtract(k_lo, n_grid, out=k_lo, where=np.greater_equal(k_lo, n_grid, out=bb))
-    # arcs as +1 at their first and -1 after their last grid direction in columns of
-    # n_grid + the widest arc (an arc starting in [0, n_grid) ends within its column),
-    # one column per row: the running sums down the columns add whole rows of the
-    # (directions, rows) array at a time; the part past n_grid wraps round to the start
-    mw = max(int(width.max()) + 1, 1)
-    w = n_grid + mw
-    start = k_lo
-    start *= nr
-    start += rr
-    marks = np.bincount(start, minlength=nr * w)
-    width += 1
-    width *= nr
-    width += start
-    marks -= np.bincount(width, minlength=nr * w)
-    run = np.cumsum(marks.reshape(w, nr), axis=0) > 0
-    table = np.ascontiguousarray(run[:n_grid].T)
-    table[:, :mw] |= run[n_grid:].T
-    return table
+    sub = _GRID_SUB
+    c = tol_m / sub
+    m = int(np.ceil(step_m / c)) + sub + 2               # the shifted points stay inside
+    lo = np.array([pts[:, 0].min(), pts[:, 1].min()]) - m * c
+    g = np.floor((pts - lo) * (1.0 / c)).astype(np.int64)
+    nx = int(g[:, 0].max()) + m + 1
+    ny = int(g[:, 1].max()) + m + 1
+    ug = _grid_units(n_grid) * (step_m / c)
+    pr = (pts.take(rows, axis=0) - lo) * (1.0 / c)
+    ix = np.floor(pr[:, 0:1] + ug[None, :, 0]).astype(np.int64)
+    iy = np.floor(pr[:, 1:2] + ug[None, :, 1]).astype(np.int64)
+    g[:, 0] *= ny
+    key = np.unique(g[:, 0] + g[:, 1])                   # the occupied cells, x ny + y
+    if nx * ny > max_cells:
+        return _match_tiles(key, ix, iy, nx, ny, max_cells)
+    occ = np.zeros(nx * ny, dtype=np.bool_)
+    occ[(key[:, None] + _disc_offsets(sub, ny)[None, :]).ravel()] = True
+    ix *= ny
+    ix += iy
+    return occ.take(ix)
+
+
+def _match_tiles(key: np.ndarray, ix: np.ndarray, iy: np.ndarray, nx: int, ny: int,
+                 max_cells: int) -> np.ndarray:
+    """:func:`_match_grid`'s marks at the cells ``(ix, iy)`` of an ``nx`` by ``ny`` raster,
+    tile by tile (tiles of at most ``max_cells`` cells; ``key`` the occupied cells,
+    ``x ny + y``): each tile's raster gets the discs of the occupied cells within
+    :data:`_GRID_SUB` cells of it, clipped to the tile, and gives the marks of the
+    cells in it -- the marks of the whole raster."""
+    sub = _GRID_SUB
+    ty = max(1, min(ny, int(np.sqrt(max_cells))))
+    tx = max(1, min(nx, max_cells // ty))
+    nty = -(-ny // ty)
+    ux, uy = np.divmod(key, ny)
+    di, dj = _disc_cells(sub)
+    qx, qy = ix.ravel(), iy.ravel()
+    tile = (qx // tx) * nty + qy // ty
+    order = np.argsort(tile, kind="stable")
+    ts = tile.take(order)
+    cut = np.flatnonzero(np.diff(ts)) + 1
+    out = np.empty(len(qx), dtype=np.bool_)
+    for s, e in zip(np.r_[0, cut].tolist(), np.r_[cut, len(ts)].tolist()):
+        x0, y0 = (int(v) for v in divmod(int(ts[s]), nty))
+        x0 *= tx
+        y0 *= ty
+        near = np.flatnonzero((ux >= x0 - sub) & (ux < x0 + tx + sub)
+                              & (uy >= y0 - sub) & (uy < y0 + ty + sub))
+        sx = (ux.take(near) - x0)[:, None] + di[None, :]
+        sy = (uy.take(near) - y0)[:, None] + dj[None, :]
+        inside = (sx >= 0) & (sx < tx) & (sy >= 0) & (sy < ty)
+        occ = np.zeros(tx * ty, dtype=np.bool_)
+        occ[(sx * ty + sy)[inside]] = True
+        q = order[s:e]
+        out[q] = occ.take((qx.take(q) - x0) * ty + (qy.take(q) - y0))
+    return out.reshape(ix.shape)
+
+
+@lru_cache(maxsize=8)
+def _disc_cells(sub: int):
+    """Cell offsets ``(di, dj)`` of the cells within ``sub`` cells of a cell (read-only)."""
+    r = np.arange(-sub, sub + 1)
+    di, dj = np.meshgrid(r, r, indexing="ij")
+    ok = di * di + dj * dj <= sub * sub
+    di, dj = di[ok], dj[ok]
+    di.flags.writeable = False
+    dj.flags.writeable = False
+    return di, dj
+
+
+def _disc_offsets(sub: int, ny: int) -> np.ndarray:
+    """Flat offsets (row length ``ny``) of the cells within ``sub`` cells of a cell."""
+    di, dj = _disc_cells(sub)
+    return di * ny + dj
 
 
 def _group_sums(values: np.ndarray, lens: np.ndarray) -> np.ndarray:
@@ -415,10 +296,17 @@ def _patch_measure(ptree: cKDTree, cover: np.ndarray, q: np.ndarray, radius: flo
     are counts over counts, so the order of the patch's points does not matter.
     """
     idx, lens = _ball(ptree, q, radius, ordered=False)
+    return _measure_of(cover, idx, lens, cols)
+
+
+def _measure_of(cover: np.ndarray, idx: np.ndarray, lens: np.ndarray,
+                cols: np.ndarray) -> np.ndarray:
+    """:func:`_patch_measure` from the patches' rows of ``cover`` (``idx``, concatenated,
+    ``lens`` per patch)."""
     if cols.ndim == 1:
         hits = cover.take(idx, axis=0)[:, cols]
     else:
-        wid = np.repeat(np.arange(len(q)), lens)
+        wid = np.repeat(np.arange(len(lens)), lens)
         hits = cover.take(idx[:, None] * cover.shape[1] + cols.take(wid, axis=0))
     t = _group_sums(hits.astype(np.float64), lens)
     t /= np.maximum(lens, 1)[:, None]
@@ -427,21 +315,52 @@ def _patch_measure(ptree: cKDTree, cover: np.ndarray, q: np.ndarray, radius: flo
     return t
 
 
-def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius, threshold,
-              max_steps, stops=None, stop_radius: float = 0.0, patience: int = 1):
-    """Walks of the focal point, all at once (one per row of ``starts``).
+def _balls(trees, q: np.ndarray, bounds, radii, offsets, ordered: bool = True):
+    """:func:`_ball` over groups of rows: rows ``bounds[g]:bounds[g + 1]`` of ``q`` query
+    ``trees[g]`` with radius ``radii[g]``; the indices shifted by ``offsets[g]`` (into the
+    groups' concatenated data)."""
+    if len(trees) == 1:
+        idx, lens = _ball(trees[0], q, radii[0], ordered)
+        if offsets[0]:
+            idx += offsets[0]
+        return idx, lens
+    ids, ls = [], []
+    for g, tr in enumerate(trees):
+        s, e = bounds[g], bounds[g + 1]
+        if e > s:
+            i, n = _ball(tr, q[s:e], radii[g], ordered)
+            if offsets[g]:
+                i += offsets[g]
+            ids.append(i)
+            ls.append(n)
+    return np.concatenate(ids), np.concatenate(ls)
 
-    Walker ``w`` starts at ``starts[w]`` heading along grid direction ``k0[w]``
-    (of ``n_grid``); each step tries the headings ``k + off_idx`` and moves
-    ``step`` along the one whose neighbourhood (points within ``radius``) is
-    most translation-symmetric.  A measure below ``threshold`` ends the walk
-    unless it recovers within ``patience`` further steps straight ahead (a
-    noisy patch, not a corner).  The new position is the mean of the boundary
-    points within 0.75 steps (without one, the nearest within ``radius``;
-    without that, the data ends).  A walk also ends where the snapped step is
-    short or turns by more than 30 deg (a corner), where it comes back within
-    half a step of its earlier path (a closed loop), and within ``stop_radius``
-    of one of ``stops``.
+
+def _walk_all(groups, pts, cover, starts, k0, wface, n_grid, off_idx, steps, radii, threshold,
+              max_steps, stops=None, stop_face=None, stop_radii=None, patience: int = 1,
+              partner=None):
+    """Walks of the focal point, all at once (one per row of ``starts``), over the
+    boundaries of one face or several (the groups).
+
+    Walker ``w`` walks over the points of group (face) ``g = wface[w]`` (``wface``
+    non-decreasing): ``groups[g] = (tree, ptree, point offset, row offset)``, the k-d
+    trees of the group's boundary points and patch points and where its rows start in
+    the concatenated ``pts`` and match table ``cover``; ``steps[g]``, ``radii[g]`` and
+    ``stop_radii[g]`` are the group's step, patch radius and stop radius.  The walker
+    starts at ``starts[w]`` heading along grid direction ``k0[w]`` (of ``n_grid``); each
+    step tries the headings ``k + off_idx`` and moves one step along the one whose
+    neighbourhood (points within the radius) is most translation-symmetric.  A measure
+    below ``threshold`` ends the walk unless it recovers within ``patience`` further
+    steps straight ahead (a noisy patch, not a corner).  The new position is the mean
+    of the boundary points within 0.75 steps (without one, the nearest within the
+    radius; without that, the data ends).  A walk also ends where the snapped step is
+    short or turns by more than 30 deg (a corner), where it comes back within half a
+    step of its earlier path (a closed loop) or of its ``partner``'s path after the start
+    (the walker from the same seed the other way: round a closed boundary the two meet
+    half way, and each would otherwise go round it all), and within the stop radius of
+    one of its group's ``stops`` (rows of group ``stop_face``).  Each walker's arithmetic is its
+    own (the groups only share the array operations), so a face's walks are the same
+    alone or with other faces.
 
     Returns
     -------
@@ -449,8 +368,22 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
         Each walker's positions after its start, up to its last strong step.
     """
     n_w = len(starts)
+    n_g = len(groups)
     ug = _grid_units(n_grid)
-    stops = None if stops is None or not len(stops) else np.asarray(stops, dtype=np.float64)
+    trees = [g[0] for g in groups]
+    ptrees = [g[1] for g in groups]
+    pt_off = [g[2] for g in groups]
+    row_off = [g[3] for g in groups]
+    steps = np.asarray(steps, dtype=np.float64)
+    radii = [float(r) for r in radii]
+    snap_r = [0.75 * float(s) for s in steps]
+    if stops is None or not len(stops):
+        stops = None
+    else:
+        stops = np.asarray(stops, dtype=np.float64)
+        stop_face = np.asarray(stop_face, dtype=np.int64)
+        stop_r2 = np.asarray(stop_radii, dtype=np.float64) ** 2
+    wface = np.asarray(wface, dtype=np.int64)
     pos = np.asarray(starts, dtype=np.float64).copy()
     kd = np.asarray(k0, dtype=np.int64).copy()
     vis = np.full((n_w, max_steps + 1, 2), np.inf)
@@ -461,16 +394,21 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
     active = np.ones(n_w, dtype=bool)
     centre = len(off_idx) // 2
     cos30 = np.cos(np.deg2rad(30.0))
+    gid = np.arange(n_g + 1)
     for _ in range(max_steps):
         a = np.nonzero(active)[0]
         if not len(a):
             break
         na = len(a)
         rows = np.arange(na)
+        fa = wface.take(a)
+        bounds = [0, na] if n_g == 1 else np.searchsorted(fa, gid).tolist()
+        step = steps.take(fa)
         pa = pos.take(a, axis=0)     # rows by take: several times cheaper than pos[a]
         # the measure of each candidate heading: the share of the patch's points with a match
         kc = (kd.take(a)[:, None] + off_idx[None, :]) % n_grid
-        t = _patch_measure(ptree, cover, pa, radius, kc)
+        idx, lens = _balls(ptrees, pa, bounds, radii, row_off, ordered=False)
+        t = _measure_of(cover, idx, lens, kc)
         j = np.argmax(t, axis=1)
         weak = t[rows, j] < threshold
         any_weak = bool(weak.any())
@@ -481,17 +419,21 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
             stop = np.zeros(na, dtype=bool)
         kn = kc[rows, j]
         ugk = ug.take(kn, axis=0)
-        q = pa + step * ugk
+        q = pa + step[:, None] * ugk
         # snap onto the boundary points
-        idx, lens = _ball(tree, q, 0.75 * step)
+        idx, lens = _balls(trees, q, bounds, snap_r, pt_off)
         qs = _group_sums(pts.take(idx, axis=0), lens) / np.maximum(lens, 1)[:, None]
         empty = np.nonzero(lens == 0)[0] if not lens.all() else ()
         if len(empty):
-            dist, k = tree.query(q[empty], distance_upper_bound=radius)
-            fin = np.isfinite(dist)
-            stop[empty] |= weak[empty] | ~fin
-            qs[empty[fin]] = pts[k[fin]]
-            qs[empty[~fin]] = q[empty[~fin]]
+            for g in range(n_g):
+                eg = empty[(empty >= bounds[g]) & (empty < bounds[g + 1])]
+                if not len(eg):
+                    continue
+                dist, k = trees[g].query(q[eg], distance_upper_bound=radii[g])
+                fin = np.isfinite(dist)
+                stop[eg] |= weak[eg] | ~fin
+                qs[eg[fin]] = pts[k[fin] + pt_off[g]]
+                qs[eg[~fin]] = q[eg[~fin]]
         mv = qs - pa
         sl = np.hypot(mv[:, 0], mv[:, 1])
         stop |= (sl < 0.25 * step) | (np.einsum("ij,ij->i", mv, ugk) < cos30 * sl)
@@ -502,9 +444,18 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
             dd = np.einsum("ijk,ijk->ij", dv, dv)
             dd[np.arange(width)[None, :] >= (nv[a] - 2)[:, None]] = np.inf
             stop |= dd.min(axis=1) < (0.5 * step) ** 2
+        if partner is not None:
+            pa_ = partner.take(a)
+            pw = int(nv.take(pa_).max())
+            if pw > 1:
+                dv = vis[:, 1:pw].take(pa_, axis=0) - qs[:, None, :]
+                stop |= np.einsum("ijk,ijk->ij", dv, dv).min(axis=1) < (0.5 * step) ** 2
         if stops is not None:
             ds = qs[:, None, :] - stops[None, :, :]
-            stop |= np.einsum("ijk,ijk->ij", ds, ds).min(axis=1) < stop_radius ** 2
+            d2 = np.einsum("ijk,ijk->ij", ds, ds)
+            if n_g > 1:
+                d2[fa[:, None] != stop_face[None, :]] = np.inf
+            stop |= d2.min(axis=1) < stop_r2.take(fa)
         if stop.any():
             go = ~stop
             g, qg, kg, wg = a[go], qs[go], kn[go], weak[go]
@@ -529,42 +480,92 @@ def _walk_all(tree, ptree, pts, cover, starts, k0, n_grid, off_idx, step, radius
 def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, max_turn_deg,
                max_steps, stop_points, stop_radius_m):
     """The focal interest operator from each seed: each seed's path (P, 2), back to front."""
-    tree = cKDTree(pts)
+    return _run_seeds_many([dict(pts=pts, seeds=seeds, step_m=step_m, radius_m=radius_m,
+                                 tol_m=tol_m, stop_points=stop_points,
+                                 stop_radius_m=stop_radius_m)],
+                           threshold=threshold, n_directions=n_directions,
+                           max_turn_deg=max_turn_deg, max_steps=max_steps)[0]
+
+
+def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
+    """:func:`_run_seeds` of several faces (dicts of ``pts``, ``seeds``, ``step_m``,
+    ``radius_m``, ``tol_m``, ``stop_points``, ``stop_radius_m``): each face's tables on
+    its own, the walks of all faces in lockstep (:func:`_walk_all`; the same paths as
+    face by face).  Returns each face's list of paths."""
     n_grid = _direction_grid(n_directions, max_turn_deg)
-    # the patches' points: the boundary points thinned to one per square of half the match
-    # tolerance (the measure is a share of them; a denser patch only repeats its matches)
-    cell = 0.5 * tol_m
-    lo = np.array([pts[:, 0].min(), pts[:, 1].min()])   # = pts.min(axis=0), cheaper
-    key = np.floor((pts - lo) / cell).astype(np.int64)
-    _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
-    rep = np.sort(first)
-    ptree = cKDTree(pts.take(rep, axis=0))
-    cover = _match_table(tree, rep, n_grid, step_m, tol_m, ptree)
     off_idx = _heading_offsets(n_grid, max_turn_deg)
-    seeds = np.atleast_2d(np.asarray(seeds, dtype=np.float64))
-    _, i0 = tree.query(seeds)
-    p0 = pts[i0]
-    # the seed's measure over all n_directions headings
     ratio = n_grid // n_directions if n_grid % n_directions == 0 else None
-    if ratio is not None:
-        t0 = _patch_measure(ptree, cover, p0, radius_m, np.arange(0, n_grid, ratio))
+    out, groups, tabs, parts = [], [], [], []
+    starts, heads, wface, stops, stop_face, partner = [], [], [], [], [], []
+    steps, radii, stop_radii = [], [], []
+    n_pts = n_rows = 0
+    for f in faces:
+        pts = f["pts"]
+        step_m, radius_m, tol_m = f["step_m"], f["radius_m"], f["tol_m"]
+        tree = cKDTree(pts)
+        # the patches' points: the boundary points thinned to one per square of half the
+        # match tolerance (the measure is a share of them; a denser patch only repeats
+        # its matches)
+        cell = 0.5 * tol_m
+        lo = np.array([pts[:, 0].min(), pts[:, 1].min()])   # = pts.min(axis=0), cheaper
+        key = np.floor((pts - lo) / cell).astype(np.int64)
+        _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1],
+                             return_index=True)
+        rep = np.sort(first)
+        ptree = cKDTree(pts.take(rep, axis=0))
+        cover = _match_grid(pts, rep, n_grid, step_m, tol_m)
+        seeds = np.atleast_2d(np.asarray(f["seeds"], dtype=np.float64))
+        _, i0 = tree.query(seeds)
+        p0 = pts[i0]
+        # the seed's measure over all n_directions headings
+        if ratio is not None:
+            t0 = _patch_measure(ptree, cover, p0, radius_m, np.arange(0, n_grid, ratio))
+        else:
+            t0 = np.array([_symmetry_all_directions(tree, pts, p, n_directions, step_m,
+                                                    radius_m, tol_m) for p in p0])
+        go = np.nonzero(t0.max(axis=1) >= threshold)[0]
+        paths = [p0[i:i + 1] for i in range(len(seeds))]
+        out.append(paths)
+        if not len(go):
+            continue
+        g = len(groups)
+        kbest = np.argmax(t0[go], axis=1)
+        k0 = np.round(kbest * (n_grid / n_directions)).astype(np.int64) % n_grid
+        parts.append((paths, go, p0, sum(len(s) for s in starts)))
+        w0 = sum(len(s) for s in starts)
+        partner.append(w0 + np.concatenate([np.arange(len(go), 2 * len(go)), np.arange(len(go))]))
+        starts += [p0[go], p0[go]]
+        heads += [k0, (k0 + n_grid // 2) % n_grid]
+        wface.append(np.full(2 * len(go), g, dtype=np.int64))
+        sp = f["stop_points"]
+        if sp is not None and len(sp):
+            sp = np.asarray(sp, dtype=np.float64)
+            stops.append(sp)
+            stop_face.append(np.full(len(sp), g, dtype=np.int64))
+        groups.append((tree, ptree, n_pts, n_rows))
+        tabs.append((pts, cover))
+        n_pts += len(pts)
+        n_rows += len(cover)
+        steps.append(step_m)
+        radii.append(radius_m)
+        stop_radii.append(f["stop_radius_m"])
+    if not groups:
+        return out
+    if len(groups) == 1:
+        pts_all, cover_all = tabs[0]
     else:
-        t0 = np.array([_symmetry_all_directions(tree, pts, p, n_directions, step_m, radius_m, tol_m)
-                       for p in p0])
-    go = np.nonzero(t0.max(axis=1) >= threshold)[0]
-    paths = [p0[i:i + 1] for i in range(len(seeds))]
-    if not len(go):
-        return paths
-    kbest = np.argmax(t0[go], axis=1)
-    k0 = np.round(kbest * (n_grid / n_directions)).astype(np.int64) % n_grid
-    starts = np.concatenate([p0[go], p0[go]])
-    heads = np.concatenate([k0, (k0 + n_grid // 2) % n_grid])
-    walks = _walk_all(tree, ptree, pts, cover, starts, heads, n_grid, off_idx, step_m, radius_m,
-                      threshold, max_steps, stops=stop_points, stop_radius=stop_radius_m)
-    for n, i in enumerate(go):
-        fwd, back = walks[n], walks[n + len(go)]
-        paths[i] = np.concatenate([back[::-1], p0[i:i + 1], fwd])
-    return paths
+        pts_all = np.concatenate([t[0] for t in tabs])
+        cover_all = np.concatenate([t[1] for t in tabs])
+    walks = _walk_all(groups, pts_all, cover_all, np.concatenate(starts), np.concatenate(heads),
+                      np.concatenate(wface), n_grid, off_idx, steps, radii, threshold, max_steps,
+                      stops=np.concatenate(stops) if stops else None,
+                      stop_face=np.concatenate(stop_face) if stops else None,
+                      stop_radii=stop_radii, partner=np.concatenate(partner))
+    for paths, go, p0, w0 in parts:
+        for n, i in enumerate(go):
+            fwd, back = walks[w0 + n], walks[w0 + n + len(go)]
+            paths[i] = np.concatenate([back[::-1], p0[i:i + 1], fwd])
+    return out
 
 
 def _translation(path2: np.ndarray, line_tol: float, frame) -> Translation:
@@ -638,10 +639,11 @@ def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = N
     -----
     The headings tried are multiples of ``360 / n_directions`` and
     ``max_turn_deg / 2`` degrees, so the measure of every patch point for every
-    heading comes from one table (:func:`_match_table`, one k-d tree pair query);
-    the patch is the boundary points within ``radius_m``, thinned to one per
-    square of side ``tol_m / 2`` (the measure is the share of them with a match;
-    a denser patch repeats the same matches).  Both walks -- and, in
+    heading comes from one table (:func:`_match_grid`: the shifted-point test on a
+    raster of cells of ``tol_m / 8``, the same cells for every size of face); the
+    patch is the boundary points within ``radius_m``, thinned to one per square of
+    side ``tol_m / 2`` (the measure is the share of them with a match; a denser
+    patch repeats the same matches).  Both walks -- and, in
     :func:`face_translations`, the walks of every side -- run in lockstep.
 
     Raises
@@ -736,9 +738,17 @@ def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
     if outline is None:
         outline = outline_face(points_m, plane, noise=noise, intrinsics=intrinsics,
                                distance_m=distance_m)
+    return faces_translations([(points_m, plane, outline, distance_m)], noise=noise,
+                              intrinsics=intrinsics, threshold=threshold)[0]
+
+
+def _seeding(points_m, outline: Outline, noise, intrinsics, distance_m):
+    """The FIO run of one face (:func:`face_translations`): its boundary points, seeds,
+    step, radius, tolerance and stops (a dict for :func:`_run_seeds_many`, with the
+    line tolerance and the plane frame); None for fewer than 6 boundary points."""
     bnd, width, nz = boundary_points(points_m, outline, noise, intrinsics, distance_m)
     if len(bnd) < 6:
-        return ()
+        return None
     tol = nz.spacing_max_m + nz.sigma_m
     step = width + tol
     line_tol = 1.5 * float(np.hypot(nz.sigma_m, nz.spacing_max_m / np.sqrt(12.0)))
@@ -751,8 +761,49 @@ def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
         r = np.interp(np.rad2deg(th), outline.fep.theta_deg, outline.fep.radius_m, period=360.0)
         seeds = np.stack([r * np.cos(th), r * np.sin(th)], axis=1)
     stops = outline.corners_2d if k >= 3 else None
-    paths = _run_seeds(bnd, seeds, step_m=step, radius_m=1.5 * step, tol_m=tol,
-                       threshold=threshold, n_directions=72, max_turn_deg=10.0, max_steps=400,
-                       stop_points=stops, stop_radius_m=1.5 * step)
-    frame = (outline.origin_m, outline.axes)
-    return tuple(_translation(p, line_tol, frame) for p in paths)
+    return dict(pts=bnd, seeds=seeds, step_m=step, radius_m=1.5 * step, tol_m=tol,
+                stop_points=stops, stop_radius_m=1.5 * step, line_tol=line_tol,
+                frame=(outline.origin_m, outline.axes))
+
+
+def faces_translations(faces, *, noise: SensorNoise = KINECT_V1_NOISE,
+                       intrinsics: Intrinsics | None = None, threshold: float = 0.7,
+                       errors: str = "raise") -> list:
+    """:func:`face_translations` of several faces at once.
+
+    Each face's boundary, seeds and match table are its own; the walks of all
+    faces run in lockstep, so the array operations of a step are shared by every
+    face's walkers (each walker's arithmetic is its own: the translations are
+    those of :func:`face_translations` face by face).
+
+    Parameters
+    ----------
+    faces : sequence of (points_m, plane, outline, distance_m)
+        The faces' points (camera frame, metres), planes, outlines and depths
+        (``distance_m`` may be None).
+    noise, intrinsics, threshold
+        As for :func:`face_translations`.
+    errors : {"raise", "empty"}
+        A :class:`~perception.errors.WreathError` of one face is raised, or
+        gives that face no translations.
+
+    Returns
+    -------
+    list of tuple of Translation
+        Per face, as :func:`face_translations` returns them.
+    """
+    if errors not in ("raise", "empty"):
+        raise ParameterError(f"errors must be 'raise' or 'empty', got {errors!r}")
+    runs = []
+    for points_m, _plane, outline, distance_m in faces:
+        try:
+            runs.append(_seeding(points_m, outline, noise, intrinsics, distance_m))
+        except WreathError:
+            if errors == "raise":
+                raise
+            runs.append(None)
+    live = [r for r in runs if r is not None]
+    paths = iter(_run_seeds_many(live, threshold=threshold, n_directions=72, max_turn_deg=10.0,
+                                 max_steps=400)) if live else iter(())
+    return [() if r is None else tuple(_translation(p, r["line_tol"], r["frame"])
+                                       for p in next(paths)) for r in runs]
