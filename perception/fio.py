@@ -21,7 +21,9 @@ raster of cells of ``tol_m / 8``: the tolerance is blurred by at most
 Along a straight edge T = 1 in the edge direction and about 0 across it; at a
 corner the patch wraps round onto the next side, its shifted copy falls off
 the boundary and T drops, so the walk stops there.  On an arc T stays high
-while the direction turns, so the path curves and its line fit fails.
+while the direction turns, so the path curves and its line fit fails.  The
+two walks from a seed (one each way) also end where they meet: round a
+closed boundary (a disc) the path covers it once.
 
 Examples
 --------
@@ -337,8 +339,8 @@ def _balls(trees, q: np.ndarray, bounds, radii, offsets, ordered: bool = True):
 
 
 def _walk_all(groups, pts, cover, starts, k0, wface, n_grid, off_idx, steps, radii, threshold,
-              max_steps, stops=None, stop_face=None, stop_radii=None, patience: int = 1,
-              partner=None):
+              max_steps, partner, stops=None, stop_face=None, stop_radii=None,
+              patience: int = 1):
     """Walks of the focal point, all at once (one per row of ``starts``), over the
     boundaries of one face or several (the groups).
 
@@ -379,9 +381,13 @@ def _walk_all(groups, pts, cover, starts, k0, wface, n_grid, off_idx, steps, rad
     snap_r = [0.75 * float(s) for s in steps]
     if stops is None or not len(stops):
         stops = None
-    else:
-        stops = np.asarray(stops, dtype=np.float64)
+    else:                            # each group's stops, rows sb[g]:sb[g + 1]
         stop_face = np.asarray(stop_face, dtype=np.int64)
+        order = np.argsort(stop_face, kind="stable")
+        stops = np.asarray(stops, dtype=np.float64)[order]
+        sb = np.searchsorted(stop_face[order], np.arange(n_g + 1))
+        s_cnt = np.diff(sb)
+        s_cols = np.arange(int(s_cnt.max()))
         stop_r2 = np.asarray(stop_radii, dtype=np.float64) ** 2
     wface = np.asarray(wface, dtype=np.int64)
     pos = np.asarray(starts, dtype=np.float64).copy()
@@ -444,17 +450,17 @@ def _walk_all(groups, pts, cover, starts, k0, wface, n_grid, off_idx, steps, rad
             dd = np.einsum("ijk,ijk->ij", dv, dv)
             dd[np.arange(width)[None, :] >= (nv[a] - 2)[:, None]] = np.inf
             stop |= dd.min(axis=1) < (0.5 * step) ** 2
-        if partner is not None:
-            pa_ = partner.take(a)
-            pw = int(nv.take(pa_).max())
-            if pw > 1:
-                dv = vis[:, 1:pw].take(pa_, axis=0) - qs[:, None, :]
-                stop |= np.einsum("ijk,ijk->ij", dv, dv).min(axis=1) < (0.5 * step) ** 2
-        if stops is not None:
-            ds = qs[:, None, :] - stops[None, :, :]
+        pa_ = partner.take(a)
+        pw = int(nv.take(pa_).max())
+        if pw > 1:
+            dv = vis[:, 1:pw].take(pa_, axis=0) - qs[:, None, :]
+            stop |= np.einsum("ijk,ijk->ij", dv, dv).min(axis=1) < (0.5 * step) ** 2
+        if stops is not None:        # each walker against its own group's stops only
+            own = s_cols[None, :] < s_cnt.take(fa)[:, None]
+            si = np.minimum(sb.take(fa)[:, None] + s_cols[None, :], len(stops) - 1)
+            ds = qs[:, None, :] - stops.take(si, axis=0)
             d2 = np.einsum("ijk,ijk->ij", ds, ds)
-            if n_g > 1:
-                d2[fa[:, None] != stop_face[None, :]] = np.inf
+            d2[~own] = np.inf
             stop |= d2.min(axis=1) < stop_r2.take(fa)
         if stop.any():
             go = ~stop
@@ -558,9 +564,9 @@ def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
         cover_all = np.concatenate([t[1] for t in tabs])
     walks = _walk_all(groups, pts_all, cover_all, np.concatenate(starts), np.concatenate(heads),
                       np.concatenate(wface), n_grid, off_idx, steps, radii, threshold, max_steps,
-                      stops=np.concatenate(stops) if stops else None,
+                      np.concatenate(partner), stops=np.concatenate(stops) if stops else None,
                       stop_face=np.concatenate(stop_face) if stops else None,
-                      stop_radii=stop_radii, partner=np.concatenate(partner))
+                      stop_radii=stop_radii)
     for paths, go, p0, w0 in parts:
         for n, i in enumerate(go):
             fwd, back = walks[w0 + n], walks[w0 + n + len(go)]
@@ -644,7 +650,9 @@ def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = N
     patch is the boundary points within ``radius_m``, thinned to one per square of
     side ``tol_m / 2`` (the measure is the share of them with a match; a denser
     patch repeats the same matches).  Both walks -- and, in
-    :func:`face_translations`, the walks of every side -- run in lockstep.
+    :func:`faces_translations`, the walks of every side of every face -- run in
+    lockstep.  A walk ends within half a step of the other walk's path, so on a
+    closed boundary the path goes round it once (the two meet half way).
 
     Raises
     ------
@@ -734,10 +742,6 @@ def face_translations(points_m, plane: Plane, outline: Outline | None = None, *,
     tuple of Translation
         One per seed, in side order; directions are unit vectors in the camera frame.
     """
-    from .fep import outline_face
-    if outline is None:
-        outline = outline_face(points_m, plane, noise=noise, intrinsics=intrinsics,
-                               distance_m=distance_m)
     return faces_translations([(points_m, plane, outline, distance_m)], noise=noise,
                               intrinsics=intrinsics, threshold=threshold)[0]
 
@@ -780,7 +784,8 @@ def faces_translations(faces, *, noise: SensorNoise = KINECT_V1_NOISE,
     ----------
     faces : sequence of (points_m, plane, outline, distance_m)
         The faces' points (camera frame, metres), planes, outlines and depths
-        (``distance_m`` may be None).
+        (``outline`` may be None: :func:`perception.fep.outline_face` of the points;
+        ``distance_m`` may be None).
     noise, intrinsics, threshold
         As for :func:`face_translations`.
     errors : {"raise", "empty"}
@@ -795,8 +800,12 @@ def faces_translations(faces, *, noise: SensorNoise = KINECT_V1_NOISE,
     if errors not in ("raise", "empty"):
         raise ParameterError(f"errors must be 'raise' or 'empty', got {errors!r}")
     runs = []
-    for points_m, _plane, outline, distance_m in faces:
+    for points_m, plane, outline, distance_m in faces:
         try:
+            if outline is None:
+                from .fep import outline_face
+                outline = outline_face(points_m, plane, noise=noise, intrinsics=intrinsics,
+                                       distance_m=distance_m)
             runs.append(_seeding(points_m, outline, noise, intrinsics, distance_m))
         except WreathError:
             if errors == "raise":

@@ -285,7 +285,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                                                        max(reg_planes[r].centroid_m[2], 1e-3)
                                                        for r in g))
     outline_face = _optional("perception.fep", "outline_face") if p.outlines else None
-    face_translations = _optional("perception.fio", "faces_translations") if p.outlines else None
+    faces_translations = _optional("perception.fio", "faces_translations") if p.outlines else None
     from .lines import face_lines
     holes = _holes(valid, focal, _depth_median(z) if depth_median_m is None else depth_median_m,
                    p)
@@ -418,7 +418,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                                            distance_m=dist)
                 except WreathError:
                     outline = None
-            if face_translations is not None and outline is not None:
+            if faces_translations is not None and outline is not None:
                 pending.append((len(objects), len(faces), pts, plane, outline, dist))
             t_outline += clock() - t1
             faces.append(Face(id=fid, plane=plane, points_m=pts, pixels=pix, outline=outline,
@@ -460,7 +460,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             object_ids[object_ids == oid] = len(objects) - 1
     if pending:                      # every face's translations in one lockstep run
         t1 = clock()
-        objects = _call_translations(face_translations, objects, pending, noise, intrinsics)
+        objects = _call_translations(faces_translations, objects, pending, noise, intrinsics)
         t_outline += clock() - t1
     timings["outlines"] = round(t_outline * 1000.0, 3)
     return objects, face_ids, object_ids, lines_map
@@ -969,11 +969,9 @@ def _call_translations(fn, objects, pending, noise, intrinsics):
     """The objects with their faces' translations: ``fn``
     (:func:`perception.fio.faces_translations`) of the ``pending`` faces (object index,
     face index, points, plane, outline, depth), all at once; none for a face where they
-    cannot be found (a :class:`WreathError`)."""
-    try:
-        trs = fn([q[2:] for q in pending], noise=noise, intrinsics=intrinsics, errors="empty")
-    except WreathError:
-        return objects
+    cannot be found (``errors="empty"``: a face's :class:`WreathError` leaves only that
+    face without translations)."""
+    trs = fn([q[2:] for q in pending], noise=noise, intrinsics=intrinsics, errors="empty")
     objects = list(objects)
     by_object: dict = {}
     for (oi, fi, *_), t in zip(pending, trs):

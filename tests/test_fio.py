@@ -267,6 +267,10 @@ def test_faces_translations_equal_the_faces_one_by_one():
     np.testing.assert_array_equal(out[2][0].path_m, together[1][0].path_m)
     with pytest.raises(ParameterError):
         faces_translations(items, errors="ignore")
+    # an outline left out is outline_face's, as for face_translations
+    no_outline = faces_translations([(p, pl, None, d) for p, pl, _o, d in items])
+    for a, b in zip(together, no_outline):
+        assert [t.path_m.tolist() for t in a] == [t.path_m.tolist() for t in b]
 
 
 def test_walks_round_a_closed_boundary_meet_half_way():
