@@ -310,29 +310,38 @@ def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
 
 # ----------------------------------------------------------------------------- detection
 def _refine(kind: str, params: np.ndarray, pts: np.ndarray, nrm: np.ndarray, prm: RansacParams,
-            cos_alpha: float, rounds: int = 2, first=None):
+            cos_alpha: float, rounds: int = 2, first=None, *, return_fitted: bool = False):
     """Inliers on all points -> largest component -> least squares, ``rounds`` times.
 
     ``first``, when given, is the component of ``params`` itself on these points, as a
     ``rounds=0`` call returned it (its first pass is then not repeated).
 
-    Returns ``(params, component indices into pts, lsq result or None)``.
+    Returns ``(params, component indices into pts, lsq result or None)``, and with
+    ``return_fitted`` a fourth item: the indices into pts the lsq result was fitted on
+    (None without one; often the component itself, once the refinement has converged).
     """
     eps = prm.epsilon_m
-    lsq = None
+    lsq = fitted = None
     comp = np.zeros(0, dtype=np.int64)
+
+    def result(p, c):
+        return (p, c, lsq, fitted) if return_fitted else (p, c, lsq)
     for it in range(rounds + 1):
         if it == 0 and first is not None:
             comp = first
             if len(comp) < MINIMAL_SET + 2:  # the inliers themselves (see below)
-                return params, comp, lsq
+                return result(params, comp)
         else:
             dist, cosang = S.residuals(kind, params, pts, nrm)
             inl = np.flatnonzero((np.abs(dist) < eps) & (cosang >= cos_alpha))
             if len(inl) < MINIMAL_SET + 2:
-                return params, inl, lsq
+                return result(params, inl)
             uv, period = S.domain_coords(kind, params, _rows(pts, inl))
             comp = inl[S.largest_component(uv, prm.beta_m, period)]
+            if kind == "plane" and fitted is not None and np.array_equal(comp, fitted):
+                # converged: a plane's fit has no start value, so each further round would
+                # fit these same points again, to the same bits, and find this component
+                break
         if it == rounds or len(comp) < 8:
             break
         try:
@@ -344,13 +353,13 @@ def _refine(kind: str, params: np.ndarray, pts: np.ndarray, nrm: np.ndarray, prm
                 lsq = S.fit_cylinder(_rows(pts, comp), init=params)
         except (np.linalg.LinAlgError, ValueError):
             break
-        new = lsq.params
+        new, fitted = lsq.params, comp
         if not np.all(np.isfinite(new)):
             break
         if kind != "plane" and new[-1] > prm.max_radius_m:
             break
         params = new
-    return params, comp, lsq
+    return result(params, comp)
 
 
 def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
@@ -908,29 +917,35 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         kind = S.KINDS[pool_kind[best]]
         prms = pool_params[best, :S.N_PARAMS[kind]]
         p_alive, n_alive_nrm = gather("alive", alive_idx)
-        new_p, comp, lsq = _refine(kind, prms, p_alive, n_alive_nrm, prm, cos_a, rounds=2,
-                                   first=exact_comp.get((int(pool_kind[best]), prms.tobytes())))
+        new_p, comp, lsq, fitted = _refine(kind, prms, p_alive, n_alive_nrm, prm, cos_a, rounds=2,
+                                           first=exact_comp.get((int(pool_kind[best]), prms.tobytes())),
+                                           return_fitted=True)
         if kind != "plane" and len(comp) >= prm.min_points:
             pc = _rows(p_alive, comp)
             if _nearly_flat(pc, lsq, eps):
                 # a huge-radius cylinder or sphere through a flat patch: it is a plane
                 kind = "plane"
-                new_p, comp, lsq = _refine("plane", S.fit_plane(pc).params,
-                                           p_alive, n_alive_nrm, prm, cos_a, rounds=2)
+                new_p, comp, lsq, fitted = _refine("plane", S.fit_plane(pc).params, p_alive,
+                                                   n_alive_nrm, prm, cos_a, rounds=2, return_fitted=True)
         comp_idx = alive_idx[comp]
         if kind != "plane" and len(comp_idx) >= prm.min_points:
             flat = _has_planar_part(kind, new_p, _rows(pts, comp_idx), _rows(nrm, comp_idx), prm, rng)
             if flat is not None:  # a curved candidate bridging flat faces: take the face
                 kind = "plane"
-                new_p, comp, lsq = _refine("plane", flat, p_alive, n_alive_nrm, prm, cos_a,
-                                           rounds=2)
+                new_p, comp, lsq, fitted = _refine("plane", flat, p_alive, n_alive_nrm, prm, cos_a,
+                                                   rounds=2, return_fitted=True)
                 comp_idx = alive_idx[comp]
         if len(comp_idx) < prm.min_points:
             keepm = np.ones(len(pool_score), dtype=bool)
             keepm[best] = False
             pool_keep(keepm)
             continue
-        shapes.append(_make_shape(kind, new_p, comp_idx, pts, lsq))
+        # a plane's least squares on its final component (refitted by _make_shape) is the
+        # refinement's last fit when that was on the same points (the same rows in the
+        # same order, so the same bits): the refit is skipped
+        same = (kind == "plane" and lsq is not None and fitted is not None
+                and np.array_equal(fitted, comp))
+        shapes.append(_make_shape(kind, new_p, comp_idx, pts, lsq, plane_fitted=same))
         alive[comp_idx] = False
         alive_idx = np.flatnonzero(alive)
         # discard minimal sets and candidates that touched the removed points
@@ -1106,13 +1121,18 @@ def _nearly_flat(p: np.ndarray, lsq, eps_m: float) -> bool:
     return bool(rms_plane < 2.0 * max(rms_shape, 1e-9) or rms_plane < eps_m / 3.0)
 
 
-def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray | None, pts: np.ndarray, lsq) -> Shape:
+def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray | None, pts: np.ndarray, lsq,
+                plane_fitted: bool = False) -> Shape:
     """The shape of the points ``pts[idx]`` (``idx`` None: all of ``pts``; the shape's
-    indices are then None for the caller to set), least-squares refitted unless ``lsq``."""
-    p = pts if idx is None else _rows(pts, idx)
+    indices are then None for the caller to set), least-squares refitted unless ``lsq``.
+
+    A plane is always refitted, unless ``plane_fitted``: ``lsq`` is then
+    :func:`perception.shapes.fit_plane` of exactly the rows ``pts[idx]``, in that order."""
     if kind == "plane":
-        lsq = S.fit_plane(p)
+        if not (plane_fitted and lsq is not None):
+            lsq = S.fit_plane(pts if idx is None else _rows(pts, idx))
         return Shape("plane", lsq.params, idx, lsq.rms_m)
+    p = pts if idx is None else _rows(pts, idx)
     if kind == "sphere":
         if lsq is None:
             lsq = S.fit_sphere(p, init=params)
