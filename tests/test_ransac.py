@@ -712,3 +712,78 @@ def test_larger_subset_only_for_candidates_near_the_best_finds_the_same_shapes(s
                  key=lambda s: float(np.abs(s.params - sa.params).sum()))
         assert np.allclose(sa.params, sb.params, atol=2e-3)
         assert abs(sa.n_points - sb.n_points) <= 0.02 * sb.n_points
+
+
+def test_count_compatible_planes_are_the_points_by_candidates_products():
+    # count_compatible scores planes in (candidates, points) layout (a group of one
+    # candidate, or one point, in the (points, candidates) layout): each product is the
+    # (M, C) einsum's to the bit, so the counts are those of its definition at any size
+    rng = np.random.default_rng(21)
+    for t in range(300):
+        m, c = int(rng.integers(1, 3000 if t % 3 else 12)), int(rng.integers(1, 200 if t % 2 else 5))
+        p = rng.normal([0, 0, 1], rng.uniform(0.01, 0.5), (m, 3))
+        n = rng.normal(size=(m, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        q = rng.normal(size=(c, 4))
+        q[:, :3] /= np.linalg.norm(q[:, :3], axis=1, keepdims=True)
+        q[:, 3] = -(q[:, :3] @ p[int(rng.integers(m))])  # through a point: non-zero counts
+        eps, cos_a = float(rng.uniform(0.002, 0.05)), float(rng.uniform(0.3, 0.95))
+        d = np.abs(S._outer3(p, q[:, :3]) + q[:, 3])
+        ref = np.count_nonzero((d < eps) & (np.abs(S._outer3(n, q[:, :3])) >= cos_a), axis=0)
+        for chunk in (1, 2 * m, 32_768):
+            assert np.array_equal(S.count_compatible("plane", q, p, n, eps, cos_a, chunk=chunk), ref)
+        if m >= 2 and c >= 2:  # the (C, M) products themselves
+            pt = np.ascontiguousarray(p.T)
+            assert np.array_equal(np.einsum("kj,ji->ki", q[:, :3], pt), S._outer3(p, q[:, :3]).T)
+
+
+def test_refine_of_a_plane_stops_at_convergence_with_the_full_rounds_result(scene):
+    # _refine ends a plane's rounds when the component is the one its last fit was on:
+    # the remaining rounds (written out here) would give the same bits
+    from perception.ransac import _refine
+    pts, det, _ = scene
+    nrm, prm = det.normals, det.params
+    cos_a = math.cos(math.radians(prm.alpha_deg))
+    eps = prm.epsilon_m
+
+    def full(params, rounds):  # _refine's rounds without the early stop
+        lsq, fitted, comp = None, None, None
+        for it in range(rounds + 1):
+            dist, cosang = S.residuals("plane", params, pts, nrm)
+            inl = np.flatnonzero((np.abs(dist) < eps) & (cosang >= cos_a))
+            uv, period = S.domain_coords("plane", params, pts[inl])
+            comp = inl[S.largest_component(uv, prm.beta_m, period)]
+            if it == rounds:
+                break
+            lsq, fitted = S.fit_plane(pts[comp]), comp
+            params = lsq.params
+        return params, comp, lsq, fitted
+    stopped = 0
+    for sh in det.shapes:
+        if sh.kind != "plane":
+            continue
+        for rounds in (1, 2, 4):
+            start = sh.params + np.r_[0.01, -0.01, 0.0, 0.002]
+            start[:3] /= np.linalg.norm(start[:3])
+            a = full(start, rounds)
+            b = _refine("plane", start, pts, nrm, prm, cos_a, rounds=rounds, return_fitted=True)
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+            assert np.array_equal(a[2].params, b[2].params) and a[2].rms_m == b[2].rms_m
+            assert np.array_equal(a[3], b[3])
+            assert len(_refine("plane", start, pts, nrm, prm, cos_a, rounds=rounds)) == 3
+            stopped += np.array_equal(b[1], b[3])
+    assert stopped > 0  # some refinements converged (and stopped early)
+
+
+def test_detection_planes_are_the_least_squares_of_their_points(scene):
+    # _make_shape takes the refinement's last fit for a plane on the same points: the
+    # shape is fit_plane of its points all the same
+    import perception.ransac as R
+    pts, det, _ = scene
+    nrm, prm = det.normals, det.params
+    shapes, _ = R._detect(pts, nrm, prm)
+    assert any(s.kind == "plane" for s in shapes)
+    for s in shapes:
+        if s.kind == "plane":
+            lsq = S.fit_plane(pts[s.indices])
+            assert np.array_equal(s.params, lsq.params) and s.rms_m == lsq.rms_m
