@@ -752,6 +752,9 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     # the points and normals of the scoring subsets and of the remaining points, gathered
     # once each time those change (not once per scoring call)
     gathered: dict = {}
+    # the points themselves serve as all remaining points' rows while none is removed
+    # (_rows' copy would be the same C-contiguous float64 rows)
+    whole = all(a.dtype == np.float64 and a.flags.c_contiguous and a.ndim == 2 for a in (pts, nrm))
     # the exact components of the candidates scored on the remaining points (kind and
     # parameters -> indices into them), until those change
     exact_comp: dict = {}
@@ -761,7 +764,10 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         # remaining points after a removal) is gathered again, never served stale rows
         hit = gathered.get(key)
         if hit is None or hit[0] is not idx:
-            hit = gathered[key] = (idx, _rows(pts, idx), _rows(nrm, idx))
+            if len(idx) == n and key == "alive" and whole:  # every point alive: arange(n)
+                hit = gathered[key] = (idx, pts, nrm)  # (the rows a copy would have)
+            else:
+                hit = gathered[key] = (idx, _rows(pts, idx), _rows(nrm, idx))
         return hit[1], hit[2]
 
     def score_on(key, idx_pts, kid, prms):
