@@ -823,8 +823,11 @@ def largest_component(uv: np.ndarray, cell_m: float, period_m: float | None = No
     m = len(uv)
     if m == 0:
         return np.zeros(0, dtype=bool)
-    u0, u1 = uv[:, 0], uv[:, 1]
-    lo = np.array([u0.min(), u1.min()])  # column by column: faster than axis=0 on rows of two
+    # the two coordinates as contiguous rows (one transposed copy): the minima, maxima
+    # and cell indices below then run on contiguous arrays, several times faster than on
+    # the strided columns of (M, 2) rows (the same values)
+    u0, u1 = np.ascontiguousarray(np.asarray(uv).T)
+    lo = np.array([u0.min(), u1.min()])
     span = np.array([u0.max(), u1.max()]) - lo
     cell = float(cell_m)
     if period_m is not None:
@@ -834,7 +837,7 @@ def largest_component(uv: np.ndarray, cell_m: float, period_m: float | None = No
         cell *= 1.5
     if period_m is not None:
         ncol = max(1, int(np.floor(period_m / cell)))
-        col = np.floor(np.mod(uv[:, 0], period_m) / period_m * ncol).astype(np.int64) % ncol
+        col = np.floor(np.mod(u0, period_m) / period_m * ncol).astype(np.int64) % ncol
     else:
         ncol = int(np.floor(span[0] / cell)) + 1
         col = ((u0 - lo[0]) / cell).astype(np.int64)  # >= 0: truncation is floor

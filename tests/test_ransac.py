@@ -787,3 +787,27 @@ def test_detection_planes_are_the_least_squares_of_their_points(scene):
         if s.kind == "plane":
             lsq = S.fit_plane(pts[s.indices])
             assert np.array_equal(s.params, lsq.params) and s.rms_m == lsq.rms_m
+
+
+def test_largest_component_does_not_depend_on_the_coordinates_layout():
+    # largest_component reads the two coordinates as contiguous rows of a transposed copy:
+    # (M, 2) rows, columns of a wider array, Fortran order and float32 give the same masks
+    # as the plain rows of the same values (and the periodic seam joins as before)
+    rng = np.random.default_rng(23)
+    for t in range(40):
+        m = int(rng.integers(1, 3000))
+        uv = np.concatenate([rng.uniform(0, 0.1, (m // 2, 2)), rng.uniform(0.3, 0.35, (m - m // 2, 2))])
+        wide = np.zeros((m, 5))
+        wide[:, 1], wide[:, 3] = uv[:, 0], uv[:, 1]
+        for period in (None, 0.4):
+            ref = S.largest_component(uv, 0.01, period)
+            assert ref.dtype == bool and ref.shape == (m,) and ref.any()
+            assert np.array_equal(S.largest_component(wide[:, 1::2], 0.01, period), ref)
+            assert np.array_equal(S.largest_component(np.asfortranarray(uv), 0.01, period), ref)
+            u32 = uv.astype(np.float32)
+            assert np.array_equal(S.largest_component(u32, 0.01, period),
+                                  S.largest_component(np.ascontiguousarray(u32), 0.01, period))
+    # the larger of two separated patches: 2000 points against 1000
+    a = np.concatenate([rng.uniform(0, 0.1, (2000, 2)), rng.uniform(0.5, 0.55, (1000, 2))])
+    mask = S.largest_component(a, 0.01)
+    assert mask[:2000].all() and not mask[2000:].any()
