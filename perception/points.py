@@ -31,6 +31,20 @@ def _cptp(a: np.ndarray) -> np.ndarray:
     return _cmax(a) - _cmin(a)
 
 
+def _row_norms(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(a, axis=1)``: for (N, 3) float64 rows the square root of the three
+    squares summed left to right (what its reduction of rows of three adds, the same bits)
+    on the columns, about 5 times faster; other arrays go to np.linalg.norm."""
+    a = np.asarray(a)
+    if a.ndim != 2 or a.shape[1] != 3 or a.dtype != np.float64:
+        return np.linalg.norm(a, axis=1)
+    x, y, z = a[:, 0], a[:, 1], a[:, 2]
+    s = x * x
+    s += y * y
+    s += z * z
+    return np.sqrt(s, out=s)
+
+
 def _rows(a: np.ndarray, idx) -> np.ndarray:
     """``a[idx]`` for row indices: ``np.take(..., axis=0)`` copies whole rows (about 3 times
     faster than fancy indexing of (N, 3) rows); boolean masks go the ordinary way."""

@@ -67,7 +67,7 @@ from .cloud_normals import estimate_normals
 from .errors import ParameterError
 from .features import CurvedSegment, CylinderFit, SphereFit
 from .octree import CellOctree
-from .points import _clean_scan, _cmax, _cmin, _cptp, _rows, canonical_order, clean_points
+from .points import _clean_scan, _cmax, _cmin, _cptp, _row_norms, _rows, canonical_order, clean_points
 from .sensor import KINECT_V1_NOISE, SensorNoise
 from .voxels import (_row_sums_by_group, _voxel_grid_table, _voxel_normals, _voxel_spacing, grid_normals,
                      voxel_downsample, voxel_downsample_normals)
@@ -284,7 +284,7 @@ def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
     """
     prm = params or RansacParams()
     p = np.asarray(points_m)
-    rng_m = float(np.median(np.linalg.norm(p, axis=1))) if len(p) else 1.0
+    rng_m = float(np.median(_row_norms(p))) if len(p) else 1.0
     sigma = float(noise.sigma_z(rng_m))
     if plane_residual_m is not None and len(plane_residual_m):
         # The cloud's own noise: the median local-plane residual of the PCA

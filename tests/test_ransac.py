@@ -811,3 +811,17 @@ def test_largest_component_does_not_depend_on_the_coordinates_layout():
     a = np.concatenate([rng.uniform(0, 0.1, (2000, 2)), rng.uniform(0.5, 0.55, (1000, 2))])
     mask = S.largest_component(a, 0.01)
     assert mask[:2000].all() and not mask[2000:].any()
+
+
+def test_row_norms_are_numpys_norms_to_the_bit():
+    from perception.points import _row_norms
+    rng = np.random.default_rng(24)
+    for t in range(300):
+        m = int(rng.integers(0, 5000))
+        a = rng.normal(size=(m, 3)) * rng.uniform(1e-3, 1e3) + rng.normal(size=3)
+        assert np.array_equal(_row_norms(a), np.linalg.norm(a, axis=1))
+    for a in (rng.normal(size=(50, 3)).astype(np.float32), rng.normal(size=(50, 4)),
+              np.asfortranarray(rng.normal(size=(50, 3))), rng.normal(size=(50, 6))[:, ::2]):
+        assert np.array_equal(_row_norms(a), np.linalg.norm(a, axis=1))
+    odd = np.array([[np.inf, 0, 0], [np.nan, 1, 0], [3, 4, 0]])
+    assert np.array_equal(_row_norms(odd), np.linalg.norm(odd, axis=1), equal_nan=True)
