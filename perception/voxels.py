@@ -347,8 +347,12 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
             mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
         return mom
     mom = np.zeros((v, 10)) if out is None else out
+    # the chunk's ten values are formed in contiguous rows of ``cols`` (10, chunk) -- a
+    # strided (chunk, 10) column per ufunc cost ~1.4 times as much -- and copied to the
+    # point-by-point rows ``vals`` the kernel takes in one transposing copy
+    cols = np.empty((10, chunk))
+    cols[0] = 1.0
     vals = np.empty((chunk, 10))
-    vals[:, 0] = 1.0
     inverse = np.ascontiguousarray(inverse, dtype=np.int32 if inverse.dtype == np.int32 else np.int64)
     # _row_sums_by_group's kernel call, its column pointers and ones made once
     csc_matvecs = _sparse_kernel("csc_matvecs")
@@ -356,18 +360,20 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     for c0 in range(0, len(p), chunk):
         pc = np.asarray(p[c0:c0 + chunk], dtype=np.float64)  # (a float32 cloud's chunk as float64)
         m = len(pc)
-        w = vals[:m]
-        # every value written straight into its column (no temporaries, the same operations)
-        x, y, z = w[:, 1], w[:, 2], w[:, 3]
+        b = cols[:, :m]
+        # the same operations as before, each into its contiguous row
+        x, y, z = b[1], b[2], b[3]
         np.subtract(pc[:, 0], origin_m[0], out=x)
         np.subtract(pc[:, 1], origin_m[1], out=y)
         np.subtract(pc[:, 2], origin_m[2], out=z)
-        np.multiply(x, x, out=w[:, 4])
-        np.multiply(x, y, out=w[:, 5])
-        np.multiply(x, z, out=w[:, 6])
-        np.multiply(y, y, out=w[:, 7])
-        np.multiply(y, z, out=w[:, 8])
-        np.multiply(z, z, out=w[:, 9])
+        np.multiply(x, x, out=b[4])
+        np.multiply(x, y, out=b[5])
+        np.multiply(x, z, out=b[6])
+        np.multiply(y, y, out=b[7])
+        np.multiply(y, z, out=b[8])
+        np.multiply(z, z, out=b[9])
+        w = vals[:m]
+        w[...] = b.T
         csc_matvecs(v, m, 10, ptr[:m + 1], inverse[c0:c0 + m], ones[:m], w.ravel(), flat)
     return mom
 

@@ -134,6 +134,23 @@ def test_voxel_moments_are_the_bincount_sums_to_the_last_bit():
         assert np.allclose(ref[:, 1:4], np.stack([np.bincount(inverse, r[:, j]) for j in range(3)], 1))
 
 
+def test_voxel_moments_of_float32_strided_or_fortran_rows_into_out_are_the_bincount_sums():
+    # the chunk's values are formed in contiguous rows and copied to the kernel's
+    # point-by-point rows: the same products, so bincount's sums to the last bit for any
+    # layout or float type of the points, written into the given array
+    rng = np.random.default_rng(17)
+    p64 = rng.normal(size=(9001, 3)) * 0.2 + [0.0, 0.0, 1.2]
+    for p in (p64.astype(np.float32), p64[::2], np.asfortranarray(p64), p64):
+        lo, dims, uniq, inverse, counts = voxels_mod._voxel_grid(p, 0.02)
+        origin = lo + 0.5 * dims * 0.02
+        ref = voxels_mod._voxel_moments(p, inverse, counts, origin, accumulate=False)
+        for chunk in (1000, 4096, 1 << 14):
+            out = np.zeros((len(counts), 10))
+            got = voxels_mod._voxel_moments(p, inverse, counts, origin, chunk=chunk, out=out)
+            assert got is out and np.array_equal(got, ref)
+        assert np.array_equal(ref[:, 0], counts) and ref[:, 4].min() >= 0.0
+
+
 def test_block_sums_by_row_chunks_are_the_block_matrix_product():
     rng = np.random.default_rng(8)
     p = rng.uniform(0, 0.3, (20000, 3)) * [1.0, 1.0, 0.05] + [0.0, 0.0, 1.0]   # a thin slab
