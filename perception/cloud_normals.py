@@ -16,8 +16,11 @@ from .points import _cmin, _cptp
 _EIG_CHUNK = 4096
 
 
-def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
-    """Smallest eigenvalue and its unit eigenvector of many symmetric 3x3 matrices (closed form)."""
+def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz, out=None):
+    """Smallest eigenvalue and its unit eigenvector of many symmetric 3x3 matrices (closed form).
+
+    The six entries are (V,) float64 arrays (not modified); ``out``, when given, is a
+    (V, 3) float64 array the eigenvectors are written into (and returned)."""
     # The operations of the expressions in the comments, in their order (the same values
     # to the last bit), most of them in place: a few buffers instead of ~60 temporaries.
     m = cxx + cyy  # m = (cxx + cyy + czz) / 3
@@ -90,14 +93,16 @@ def _smallest_eigvec(cxx, cxy, cxz, cyy, cyz, czz):
     for best, other in ((x01, x02), (y01, y02), (z01, z02), (n01, n02)):
         np.copyto(best, other, where=use02)  # best = where(use02, other, best)
     use12 = n12 > n01
-    v = np.empty((len(lam), 3))
-    v[:, 0] = np.where(use12, x12, x01)
-    v[:, 1] = np.where(use12, y12, y01)
-    v[:, 2] = np.where(use12, z12, z01)
     np.copyto(n01, n12, where=use12)
     ln = np.sqrt(n01, out=n01)
     bad = ln < 1e-300
-    v /= np.where(bad, 1.0, ln)[:, None]
+    den = np.where(bad, 1.0, ln)
+    # v = where(use12, (x12, y12, z12), (x01, y01, z01)) / den, a contiguous component at
+    # a time (its strided column of v written once)
+    v = np.empty((len(lam), 3)) if out is None else out
+    for j, (best, other) in enumerate(((x01, x12), (y01, y12), (z01, z12))):
+        np.copyto(best, other, where=use12)
+        np.divide(best, den, out=v[:, j])
     if bad.any():  # isotropic or degenerate neighbourhoods: fall back to eigh
         # (the matrices of those rows only: (C - lam I) + lam I, entry by entry as before)
         i = np.flatnonzero(bad)

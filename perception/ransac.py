@@ -452,7 +452,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
-            grid, table = _voxel_grid_table(pts_all, voxel, p_min, p_max_m=p_max)
+            # (without the counts when the voxel normals sum the points per voxel anyway)
+            grid, table = _voxel_grid_table(pts_all, voxel, p_min, p_max_m=p_max,
+                                            counts=nrm_all is not None)
             if 0.6 * target <= len(grid.uniq) <= target:
                 break
             voxel *= math.sqrt(len(grid.uniq) / (0.85 * target))

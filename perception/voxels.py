@@ -50,8 +50,9 @@ class _VoxelGrid(NamedTuple):
     inverse: np.ndarray
     """(N,) int32 (int64 for 2^31 - 1 voxels or more, or through the sort) occupied voxel
     (index into ``uniq``) of every point."""
-    counts: np.ndarray
-    """(V,) int64 points per occupied voxel."""
+    counts: np.ndarray | None
+    """(V,) int64 points per occupied voxel; None from ``_voxel_grid_table(..., counts=False)``
+    through the table (:func:`_voxel_normals` counts them in the moments' first column)."""
 
 
 class _TabledGrid(NamedTuple):
@@ -74,7 +75,7 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
 
 def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
                       max_cells: int = 1 << 25, chunk: int = 1 << 14,
-                      p_max_m: np.ndarray | None = None) -> _TabledGrid:
+                      p_max_m: np.ndarray | None = None, counts: bool = True) -> _TabledGrid:
     """Occupied voxels of edge ``voxel_m``, with a free last layer of cells in every column.
 
     (The grid starts a voxel below the column minima, but ``(min - (min - voxel)) / voxel``
@@ -98,6 +99,9 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
         Largest grid (cells) indexed through the dense table.
     chunk : int
         Rows whose keys are computed at a time (their temporaries stay in cache).
+    counts : bool
+        False: a grid indexed through the table comes without its ``counts`` (None; one
+        pass over the points less, for a caller that sums the points per voxel anyway).
 
     Returns
     -------
@@ -150,8 +154,8 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
         table[uniq] = np.arange(1, len(uniq) + 1, dtype=itype)
         inverse = np.take(table, key)
         inverse -= 1
-        counts = np.bincount(inverse, minlength=len(uniq))
-        return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), table)
+        cnt = np.bincount(inverse, minlength=len(uniq)) if counts else None
+        return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, cnt), table)
     # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
     # (the key shifted up with the point's index below it: about 2.5 times faster than
     # an argsort) when both fit into 63 bits
@@ -163,8 +167,8 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
     uniq = sk[starts]
     inverse = np.empty(len(sk), dtype=np.int64)
     inverse[order] = np.cumsum(new) - 1
-    counts = np.diff(np.append(starts, len(sk)))
-    return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), None)
+    cnt = np.diff(np.append(starts, len(sk)))
+    return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, cnt), None)
 
 
 def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, k_edges: int = 16,
@@ -258,18 +262,25 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
     v = len(uniq)
     centre = lo + 0.5 * voxel_m * dims
     padded = np.zeros((v + 1, 10))  # a zero row, then the moments (for _block_sums)
-    mom = _voxel_moments(p, inverse, counts, centre, out=padded[1:])
-    reduced = mom[:, 1:4] / counts[:, None] + centre
+    mom = _voxel_moments(p, inverse, v if counts is None else counts, centre, out=padded[1:])
+    reduced = mom[:, 1:4] / mom[:, :1] + centre  # (the first column counts the points exactly)
     block = _block_sums(uniq, dims, table=table, padded=padded)
     lam, normals = np.empty(v), np.empty((v, 3))
-    for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
+    # a chunk of blocks at a time (the temporaries stay in cache); the nine means and the
+    # six covariances as contiguous rows (one division of every entry by its count, then
+    # e.g. cxy = mean(xy) - mx * my: the same operations as on strided columns, faster)
+    e_t, cov, t = np.empty((9, _EIG_CHUNK)), np.empty((6, _EIG_CHUNK)), np.empty(_EIG_CHUNK)
+    for c0 in range(0, v, _EIG_CHUNK):
         b = block[c0:c0 + _EIG_CHUNK]
+        m = len(b)
         cnt = np.maximum(b[:, 0], 1.0)
-        e = b[:, 1:] / cnt[:, None]  # the nine means (one division of every entry by its count)
-        mx, my, mz = e[:, 0], e[:, 1], e[:, 2]
-        lam[c0:c0 + _EIG_CHUNK], normals[c0:c0 + _EIG_CHUNK] = _smallest_eigvec(
-            e[:, 3] - mx * mx, e[:, 4] - mx * my, e[:, 5] - mx * mz,
-            e[:, 6] - my * my, e[:, 7] - my * mz, e[:, 8] - mz * mz)
+        e = np.divide(b[:, 1:].T, cnt, out=e_t[:, :m])
+        mx, my, mz = e[0], e[1], e[2]
+        c6, tm = cov[:, :m], t[:m]
+        for j, (i, f, g) in enumerate(((3, mx, mx), (4, mx, my), (5, mx, mz), (6, my, my), (7, my, mz),
+                                       (8, mz, mz))):
+            np.subtract(e[i], np.multiply(f, g, out=tm), out=c6[j])
+        lam[c0:c0 + m] = _smallest_eigvec(*c6, out=normals[c0:c0 + m])[0]
     if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
         return None
     tree = None
@@ -318,7 +329,7 @@ def _sparse_kernel(name: str):
     return _SPARSE_KERNELS[name]
 
 
-def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origin_m: np.ndarray,
+def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray | int, origin_m: np.ndarray,
                    chunk: int = 1 << 12, accumulate: bool = True,
                    out: np.ndarray | None = None) -> np.ndarray:
     """Per voxel: the point count and the sums of ``r = p - origin_m`` and of ``xx, xy, xz,
@@ -332,15 +343,17 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     the moments (one pass over the points instead of ten).  ``accumulate=False``, or a
     scipy without that kernel: one ``np.bincount`` per column.  ``out``: a zeroed
     C-contiguous float64 (V, 10) array the moments are written into (and returned).
+    ``counts``: the (V,) points per voxel, or just V when they are not known (the first
+    column counts them: the sum of a 1 per point, exact).
     """
-    v = len(counts)
+    v = counts if isinstance(counts, (int, np.integer)) else len(counts)
     if out is not None and (out.shape != (v, 10) or out.dtype != np.float64 or not out.flags.c_contiguous):
         raise ValueError("_voxel_moments: out must be a C-contiguous float64 (V, 10) array")
     if not accumulate or _sparse_kernel("csc_matvecs") is None:
         # centred coordinates (no precision lost in the moments), one contiguous column each
         r = [np.subtract(p[:, j], origin_m[j], dtype=np.float64) for j in range(3)]
         mom = np.empty((v, 10)) if out is None else out
-        mom[:, 0] = counts
+        mom[:, 0] = np.bincount(inverse, minlength=v) if isinstance(counts, (int, np.integer)) else counts
         buf = np.empty(len(p))  # one buffer for the products
         for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
             w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)

@@ -260,6 +260,27 @@ def test_closed_form_smallest_eigenvector_matches_eigh(seed, scale):
     assert np.all(resid <= 1e-6 * np.abs(w).max(axis=1) + 1e-12)
 
 
+def test_closed_form_smallest_eigenvector_into_out_is_the_same_and_leaves_its_input():
+    # out= (a slice of a larger array, as the voxel normals pass it) receives exactly the
+    # eigenvectors of the plain call, degenerate rows (the eigh fall-back) included; the
+    # six entries are not modified
+    rng = np.random.default_rng(41)
+    a = rng.normal(size=(3000, 3, 4)) * 1e-3
+    c = np.einsum("nik,njk->nij", a, a)
+    c[:40] = np.eye(3) * 1e-6      # isotropic: no longest cross product
+    c[40:60] = 0.0
+    ent = [np.ascontiguousarray(c[:, i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]
+    keep = [e.copy() for e in ent]
+    lam, v = _smallest_eigvec(*ent)
+    big = np.full((3100, 3), np.nan)
+    lam2, v2 = _smallest_eigvec(*ent, out=big[50:3050])
+    assert v2.base is big or v2 is big[50:3050] or np.shares_memory(v2, big)
+    assert np.array_equal(big[50:3050], v) and np.array_equal(lam2, lam)
+    assert np.isnan(big[:50]).all() and np.isnan(big[3050:]).all()
+    assert all(np.array_equal(x, y) for x, y in zip(ent, keep))
+    np.testing.assert_allclose(np.abs(np.linalg.norm(v, axis=1)), 1.0, atol=1e-12)
+
+
 def test_octree_samples_come_from_the_first_points_cell():
     rng = np.random.default_rng(0)
     pts = rng.uniform(0, 1, (5000, 3))

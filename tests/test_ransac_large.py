@@ -149,6 +149,32 @@ def test_voxel_moments_of_float32_strided_or_fortran_rows_into_out_are_the_binco
             got = voxels_mod._voxel_moments(p, inverse, counts, origin, chunk=chunk, out=out)
             assert got is out and np.array_equal(got, ref)
         assert np.array_equal(ref[:, 0], counts) and ref[:, 4].min() >= 0.0
+        # the number of voxels instead of the counts: the first column counts the points
+        assert np.array_equal(voxels_mod._voxel_moments(p, inverse, len(counts), origin), ref)
+        assert np.array_equal(voxels_mod._voxel_moments(p, inverse, len(counts), origin, accumulate=False), ref)
+
+
+def test_voxel_normals_of_a_grid_without_counts_are_those_with_them():
+    # _voxel_grid_table(counts=False) leaves the counts out (None) and nothing else;
+    # _voxel_normals then divides the sums by the moments' count column: the same bits
+    rng = np.random.default_rng(29)
+    a = rng.uniform(0, 0.3, (30000, 2))
+    p = np.vstack([np.c_[a, 1.0 + 0.002 * rng.standard_normal(len(a))],
+                   np.c_[a[:9000, 0], 0.3 + 0.002 * rng.standard_normal(9000), 1.0 + 0.5 * a[:9000, 1]]])
+    full = voxels_mod._voxel_grid_table(p, 0.01)
+    bare = voxels_mod._voxel_grid_table(p, 0.01, counts=False)
+    assert bare.grid.counts is None and full.grid.counts is not None
+    for x, y in zip(full.grid[:4], bare.grid[:4]):
+        assert np.array_equal(x, y)
+    assert np.array_equal(full.table, bare.table)
+    sorted_path = voxels_mod._voxel_grid_table(p, 0.01, max_cells=10, counts=False)
+    assert np.array_equal(sorted_path.grid.counts, full.grid.counts)   # (free through the sort)
+    got = voxels_mod._voxel_normals(p, 0.01, bare.grid, table=bare.table)
+    ref = voxels_mod._voxel_normals(p, 0.01, full.grid, table=full.table)
+    for x, y in ((got.reduced, ref.reduced), (got.normals, ref.normals), (got.residual, ref.residual),
+                 (got.moments[0], ref.moments[0])):
+        assert np.array_equal(x, y)
+    assert np.array_equal(got.moments[0][:, 0], full.grid.counts)
 
 
 def test_block_sums_by_row_chunks_are_the_block_matrix_product():
