@@ -15,15 +15,42 @@ import numpy as np
 from .errors import ParameterError
 
 
+#: Rows of an (N, C) array that :func:`_wide_extrema` reduces as one wide row.
+_WIDE_ROWS = 256
+
+
+def _wide_extrema(a: np.ndarray, fn) -> np.ndarray | None:
+    """``fn.reduce(a, axis=0)`` (``fn`` np.minimum or np.maximum) of a C-contiguous (N, C)
+    float array with N >= 512, or None.
+
+    The rows are reduced as (N / 256, 256 C) wide rows -- one vectorised pass, ~2.4 times
+    faster than column by column on rows of three -- then over the 256 groups and the
+    leftover rows.  Minima and maxima do not depend on the order of a reduction except
+    for the sign of a zero and the bits of a NaN: None when any result is zero or not
+    finite (the caller then reduces as before, and gets its bits), and for other arrays.
+    """
+    n = len(a)
+    if a.ndim != 2 or a.dtype.kind != "f" or not a.flags.c_contiguous or n < 2 * _WIDE_ROWS:
+        return None
+    c = a.shape[1]
+    m = n // _WIDE_ROWS * _WIDE_ROWS
+    r = fn.reduce(fn.reduce(a[:m].reshape(-1, _WIDE_ROWS * c), axis=0).reshape(_WIDE_ROWS, c), axis=0)
+    if m < n:
+        fn(r, fn.reduce(a[m:], axis=0), out=r)
+    return r if np.all(np.isfinite(r) & (r != 0)) else None
+
+
 def _cmin(a: np.ndarray) -> np.ndarray:
-    """Column minima of an (N, C) array (column by column: several times faster than
-    ``a.min(axis=0)`` on C-ordered rows of three)."""
-    return np.array([a[:, j].min() for j in range(a.shape[1])])
+    """Column minima of an (N, C) array (as wide rows, :func:`_wide_extrema`, else column by
+    column: both several times faster than ``a.min(axis=0)`` on C-ordered rows of three)."""
+    r = _wide_extrema(a, np.minimum)
+    return r if r is not None else np.array([a[:, j].min() for j in range(a.shape[1])])
 
 
 def _cmax(a: np.ndarray) -> np.ndarray:
     """Column maxima of an (N, C) array (see :func:`_cmin`)."""
-    return np.array([a[:, j].max() for j in range(a.shape[1])])
+    r = _wide_extrema(a, np.maximum)
+    return r if r is not None else np.array([a[:, j].max() for j in range(a.shape[1])])
 
 
 def _cptp(a: np.ndarray) -> np.ndarray:
@@ -98,6 +125,8 @@ def _clean_scan(points_m, chunk: int = 1 << 14) -> _CleanCloud:
     """:func:`clean_points` with the column minima and maxima of the points and a strided
     sample of their rows, in one pass over the input.
 
+    A C-contiguous float64 or float32 cloud gets its extrema from :func:`_wide_extrema`
+    (when they are finite and non-zero: the same values; else as follows).
     A finite float cloud of shape (N, 3) or (H, W, 3) is read ``chunk`` rows at a time,
     and each chunk's column minima and maxima and its rows of the sample (float64) are
     taken while it is in cache.  It is finite when those extrema are (``min`` and ``max``
@@ -118,6 +147,11 @@ def _clean_scan(points_m, chunk: int = 1 << 14) -> _CleanCloud:
     n = len(a)
     p = a if a.dtype in (np.float64, np.float32) else np.empty((n, 3))
     step = max(1, n // 10_000)
+    if p is a:  # nothing to convert: the extrema as wide rows, the sample by one strided copy
+        lo, hi = _wide_extrema(a, np.minimum), _wide_extrema(a, np.maximum)
+        if lo is not None and hi is not None:  # (finite and non-zero, else the loop below)
+            return _CleanCloud(p, np.arange(n), lo.astype(np.float64), hi.astype(np.float64),
+                               np.array(a[::step], dtype=np.float64))
     sample = np.empty((len(range(0, n, step)), 3))
     mins, maxs = np.empty((3, -(-n // chunk))), np.empty((3, -(-n // chunk)))
     for i, c0 in enumerate(range(0, n, chunk)):

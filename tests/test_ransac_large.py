@@ -477,6 +477,41 @@ def test_clean_scan_is_clean_points_with_bounds_and_sample():
     assert c.points.shape == (2000, 3) and c.p_min is not None
 
 
+def test_column_extrema_as_wide_rows_are_the_column_reductions_to_the_bit():
+    # _cmin/_cmax reduce C-ordered float rows as wide rows: the column by column values,
+    # to the bit (signed zeros and NaN go the column way), for any size, type and layout;
+    # _clean_scan's bounds from them are its chunked loop's
+    rng = np.random.default_rng(43)
+
+    def bits(x):
+        x = np.asarray(x)
+        return x.dtype, x.shape, x.tobytes()
+    for t in range(120):
+        n = int(rng.choice([1, 2, 511, 512, 513, 777, 4096, 16385, 70001]))
+        dt = [np.float64, np.float32, np.float16, np.int64][t % 4]
+        a = (rng.normal(size=(n, 3)) * 3.0).astype(dt)
+        if t % 5 == 1:
+            a[:, 1] = np.abs(a[:, 1])
+            a[rng.integers(0, n, 4), 1] = 0                     # a zero minimum
+        if t % 5 == 2 and dt != np.int64:
+            a[:, 0] = 0.0
+            a[::3, 0] = -0.0                                    # zeros of both signs
+        if t % 5 == 3 and dt != np.int64:
+            a[rng.integers(0, n), rng.integers(0, 3)] = [np.nan, np.inf, -np.inf][t % 3]
+        if t % 7 == 4:
+            a = np.asfortranarray(a)
+        for fn, red in ((points_mod._cmin, "min"), (points_mod._cmax, "max")):
+            ref = np.array([getattr(a[:, j], red)() for j in range(3)])
+            assert bits(fn(a)) == bits(ref)
+        if dt != np.int64 and n >= 3:
+            c = points_mod._clean_scan(a)
+            if c.p_min is not None:
+                p = np.asarray(a, dtype=np.float64)
+                assert bits(c.p_min) == bits(np.array([p[:, j].min() for j in range(3)]))
+                assert bits(c.p_max) == bits(np.array([p[:, j].max() for j in range(3)]))
+                assert np.array_equal(c.sample, p[::max(1, n // 10_000)])
+
+
 def test_voxel_spacing_from_the_table_is_the_kd_tree_distance(box_cloud):
     # the nearest-neighbour distance of voxel means from their 3 x 3 x 3 table blocks is
     # the kd-tree's to the bit (rows beyond a voxel go to the kd-tree), also on coarse grids
