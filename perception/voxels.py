@@ -263,7 +263,12 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
     centre = lo + 0.5 * voxel_m * dims
     padded = np.zeros((v + 1, 10))  # a zero row, then the moments (for _block_sums)
     mom = _voxel_moments(p, inverse, v if counts is None else counts, centre, out=padded[1:])
-    reduced = mom[:, 1:4] / mom[:, :1] + centre  # (the first column counts the points exactly)
+    # the mean point: mom[:, 1:4] / mom[:, :1] + centre (the first column counts the points
+    # exactly), a contiguous column of the sums at a time
+    reduced = np.empty((v, 3))
+    for j in range(3):
+        np.divide(mom[:, 1 + j], mom[:, 0], out=reduced[:, j])
+        reduced[:, j] += centre[j]
     block = _block_sums(uniq, dims, table=table, padded=padded)
     lam, normals = np.empty(v), np.empty((v, 3))
     # a chunk of blocks at a time (the temporaries stay in cache); the nine means and the

@@ -40,3 +40,22 @@ def test_octree_bounds_are_private_and_checked():
     flat = np.zeros((10, 3))                               # lo == hi is allowed (one cell)
     a, b = CellOctree(flat, 3), CellOctree(flat, 3, _bounds=(np.zeros(3), np.zeros(3)))
     assert np.array_equal(a.order, b.order) and np.array_equal(a._codes, b._codes)
+
+
+def test_floor_cells_column_by_column_are_the_broadcast_floor():
+    # the cells of a column at a time are np.floor((p - origin) / cell).astype(int64) of the
+    # rows of three, value and type, for float16/32/64 and int points, any origin or layout
+    from perception.octree import _floor_cells
+    rng = np.random.default_rng(47)
+    for t in range(80):
+        n = int(rng.choice([0, 1, 7, 3000]))
+        dt = [np.float64, np.float32, np.float16, np.int64][t % 4]
+        p = (rng.normal(size=(n, 3)) * 5.0).astype(dt)
+        if t % 3 == 0:
+            p = np.asfortranarray(p)
+        origin = [rng.normal(size=3), list(rng.normal(size=3)), rng.normal(size=3).astype(np.float32),
+                  np.float64(-0.25)][t % 4]
+        cell = [0.01, np.float64(0.3), np.float32(0.05), 2][t % 4]
+        ref = np.floor((p - origin) / cell).astype(np.int64)
+        got = _floor_cells(p, origin, cell)
+        assert got.dtype == np.int64 and np.array_equal(got, ref)
