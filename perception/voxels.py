@@ -122,17 +122,22 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
     key = np.empty(len(p), dtype=np.int64)
     # (i * dims[1] + j) * dims[2] + k, a chunk of rows at a time (its three columns and
     # the temporaries stay in cache)
+    tb = np.empty(min(chunk, len(p)))  # (buffers: no temporaries per chunk)
+    ib = np.empty(len(tb), dtype=np.int64)
     for c0 in range(0, len(p), chunk):
-        pc = np.asarray(p[c0:c0 + chunk], dtype=np.float64)  # (a float32 cloud's chunk as float64)
-        kc = key[c0:c0 + chunk]
+        pc = p[c0:c0 + chunk]
+        m = len(pc)
+        kc, t, ti = key[c0:c0 + m], tb[:m], ib[:m]
         for c in range(3):
-            t = pc[:, c] - lo[c]
+            # (x - lo) in float64 (a float32 column converts exactly in the subtraction)
+            np.subtract(pc[:, c], lo[c], out=t, dtype=np.float64)
             t *= inv
             if c == 0:
                 kc[:] = t
             else:
                 kc *= dims[c]
-                kc += t.astype(np.int64)
+                ti[:] = t  # (t.astype(np.int64): the same cast)
+                kc += ti
     if total <= max_cells:
         # np.unique(return_inverse, return_counts) through the table: the occupied cells
         # in key order are the set entries of a boolean table (zeroed on allocation: only
@@ -376,14 +381,15 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray | int,
     csc_matvecs = _sparse_kernel("csc_matvecs")
     ptr, ones, flat = np.arange(chunk + 1, dtype=inverse.dtype), np.ones(chunk), mom.ravel()
     for c0 in range(0, len(p), chunk):
-        pc = np.asarray(p[c0:c0 + chunk], dtype=np.float64)  # (a float32 cloud's chunk as float64)
+        pc = p[c0:c0 + chunk]
         m = len(pc)
         b = cols[:, :m]
-        # the same operations as before, each into its contiguous row
+        # the same operations as before, each into its contiguous row (in float64: a float32
+        # cloud's column converts exactly in the subtraction)
         x, y, z = b[1], b[2], b[3]
-        np.subtract(pc[:, 0], origin_m[0], out=x)
-        np.subtract(pc[:, 1], origin_m[1], out=y)
-        np.subtract(pc[:, 2], origin_m[2], out=z)
+        np.subtract(pc[:, 0], origin_m[0], out=x, dtype=np.float64)
+        np.subtract(pc[:, 1], origin_m[1], out=y, dtype=np.float64)
+        np.subtract(pc[:, 2], origin_m[2], out=z, dtype=np.float64)
         np.multiply(x, x, out=b[4])
         np.multiply(x, y, out=b[5])
         np.multiply(x, z, out=b[6])

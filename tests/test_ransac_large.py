@@ -154,6 +154,28 @@ def test_voxel_moments_of_float32_strided_or_fortran_rows_into_out_are_the_binco
         assert np.array_equal(voxels_mod._voxel_moments(p, inverse, len(counts), origin, accumulate=False), ref)
 
 
+def test_voxel_grid_and_moments_of_float32_rows_are_those_of_their_float64_copy():
+    # a float32 cloud is read as it is (its columns convert exactly in the subtractions):
+    # the grid, table and moments of its float64 copy, bit for bit, chunk edges included
+    rng = np.random.default_rng(53)
+    for n in (1, 16383, 16385, 40001):
+        p32 = (rng.normal(size=(n, 3)) * 0.3 + [0.1, -0.2, 1.4]).astype(np.float32)
+        p64 = p32.astype(np.float64)
+        for src in (p32, p32[::3]):
+            ref_p = np.asarray(src, dtype=np.float64)
+            a = voxels_mod._voxel_grid_table(src, 0.01)
+            b = voxels_mod._voxel_grid_table(ref_p, 0.01)
+            for x, y in zip(a.grid, b.grid):
+                assert np.array_equal(x, y)
+            assert np.array_equal(a.table, b.table)
+            g = a.grid
+            origin = g.lo + 0.5 * 0.01 * g.dims
+            assert np.array_equal(voxels_mod._voxel_moments(src, g.inverse, g.counts, origin),
+                                  voxels_mod._voxel_moments(ref_p, g.inverse, g.counts, origin))
+        assert np.array_equal(voxels_mod._voxel_grid_table(p32, 0.01, chunk=1000).grid.inverse,
+                              voxels_mod._voxel_grid_table(p64, 0.01).grid.inverse)
+
+
 def test_voxel_normals_of_a_grid_without_counts_are_those_with_them():
     # _voxel_grid_table(counts=False) leaves the counts out (None) and nothing else;
     # _voxel_normals then divides the sums by the moments' count column: the same bits
