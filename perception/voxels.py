@@ -496,7 +496,10 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray | None = Non
     for c0 in range(0, v, chunk):
         m = min(chunk, v - c0)
         np.add(uniq[c0:c0 + m, None], offs[None, :], out=nk[:m])  # (m, 27), row order
-        np.take(table, nk[:m], out=ids[:m], mode="wrap")  # (negative keys as fancy indexing)
+        # (negative keys as fancy indexing: "wrap"; a chunk whose smallest key is >= 0 has
+        # every key in [0, len(table)) (checked above), where "clip" reads the same entries
+        # and is ~15 % faster -- the keys ascend, so only the first chunks can go below 0)
+        np.take(table, nk[:m], out=ids[:m], mode="clip" if uniq[c0] + offs[0] >= 0 else "wrap")
         csr_matvecs(m, v + 1, c, ptr[:m + 1], ids[:m].ravel(), ones[:27 * m], padded.ravel(),
                     out[c0:c0 + m].ravel())
     return out

@@ -232,6 +232,12 @@ def test_block_sums_with_the_lowest_corner_cell_occupied_are_the_block_matrix_pr
         padded = np.zeros((len(uniq) + 1, 10))
         padded[1:] = mom
         assert np.array_equal(voxels_mod._block_sums(uniq, dims, table=table, padded=padded), ref)
+        # small chunks: the first ones hold negative keys (wrapped), the later ones not
+        # (read with mode="clip"): the same sums
+        for chunk in (1, 5, 37):
+            assert uniq[min(chunk, len(uniq) - 1)] + (-(dims[1] + 1) * dims[2] - 1) >= 0
+            assert np.array_equal(voxels_mod._block_sums(uniq, dims, table=table, padded=padded,
+                                                         chunk=chunk), ref)
 
 
 def test_block_sums_check_padded_and_the_key_range():
