@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .points import _row_norms
+
 __all__ = ["KINDS", "N_PARAMS", "plane_candidates", "sphere_candidates", "cylinder_candidates",
            "residuals", "count_compatible", "fit_plane", "fit_sphere", "fit_cylinder",
            "PlaneLSQ", "SphereLSQ", "CylinderLSQ", "domain_coords", "largest_component",
@@ -41,7 +43,7 @@ _TINY = 1e-12
 
 
 def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    nrm = np.linalg.norm(v, axis=-1, keepdims=True)
+    nrm = _row_norms(v)[:, None] if v.ndim == 2 else np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.maximum(nrm, _TINY), nrm[..., 0]
 
 
@@ -91,12 +93,15 @@ def plane_candidates(p: np.ndarray, nrm: np.ndarray, cos_alpha: float) -> tuple[
     params : ndarray (B, 4)
     ok : ndarray (B,) bool
     """
-    n, ln = _unit(_cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    n, ln = _unit(_cross(e1, e2))
     d = -np.einsum("bi,bi->b", n, p[:, 0])
     flip = d < 0  # normal towards the origin (the sensor)
     n[flip] *= -1
     d[flip] *= -1
-    spread = np.linalg.norm(p[:, 1:] - p[:, :1], axis=2).max(axis=1)
+    # the longer edge from the first point: np.linalg.norm(p[:, 1:] - p[:, :1], axis=2).max(axis=1)
+    # of the same differences, the norms as _row_norms sums them (the same bits)
+    spread = np.maximum(_row_norms(e1), _row_norms(e2))
     ok = ln > 1e-3 * np.maximum(spread, _TINY) ** 2
     ok &= np.all(np.abs(np.einsum("bi,bki->bk", n, nrm)) >= cos_alpha, axis=1)
     return np.concatenate([n, d[:, None]], axis=1), ok

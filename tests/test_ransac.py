@@ -281,6 +281,35 @@ def test_closed_form_smallest_eigenvector_into_out_is_the_same_and_leaves_its_in
     np.testing.assert_allclose(np.abs(np.linalg.norm(v, axis=1)), 1.0, atol=1e-12)
 
 
+def test_plane_candidates_are_their_definition_to_the_bit():
+    # the edge lengths and the normal's length by _row_norms (the squares summed as
+    # np.linalg.norm sums them): the same planes and flags as the formula with
+    # np.linalg.norm, degenerate and non-finite triples and float32 points included
+    from perception import shapes as S
+    rng = np.random.default_rng(59)
+    for t in range(60):
+        b = int(rng.integers(1, 700))
+        p = rng.normal(size=(b, 3, 3)) * rng.uniform(1e-4, 3.0) + [0.0, 0.0, 1.5]
+        p[: b // 4, 1] = p[: b // 4, 0]                              # two equal points
+        if t % 4 == 0:
+            p[0, 2, 1] = np.nan
+        nrm = rng.normal(size=(b, 3, 3))
+        nrm /= np.linalg.norm(nrm, axis=2, keepdims=True)
+        for pp in (p, p.astype(np.float32)):
+            v = S._cross(pp[:, 1] - pp[:, 0], pp[:, 2] - pp[:, 0])   # (np.cross's bits, float64)
+            ln = np.linalg.norm(v, axis=-1, keepdims=True)
+            n = v / np.maximum(ln, 1e-12)
+            d = -np.einsum("bi,bi->b", n, pp[:, 0])
+            n[d < 0] *= -1
+            d[d < 0] *= -1
+            spread = np.linalg.norm(pp[:, 1:] - pp[:, :1], axis=2).max(axis=1)
+            ok = ln[:, 0] > 1e-3 * np.maximum(spread, 1e-12) ** 2
+            ok &= np.all(np.abs(np.einsum("bi,bki->bk", n, nrm)) >= 0.8, axis=1)
+            got, got_ok = S.plane_candidates(pp, nrm, 0.8)
+            assert np.array_equal(got, np.concatenate([n, d[:, None]], axis=1), equal_nan=True)
+            assert np.array_equal(got_ok, ok)
+
+
 def test_octree_samples_come_from_the_first_points_cell():
     rng = np.random.default_rng(0)
     pts = rng.uniform(0, 1, (5000, 3))
