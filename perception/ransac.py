@@ -67,7 +67,7 @@ from .cloud_normals import estimate_normals
 from .errors import ParameterError
 from .features import CurvedSegment, CylinderFit, SphereFit
 from .octree import CellOctree
-from .points import _clean_scan, _cmax, _cmin, _cptp, _rows, canonical_order, clean_points
+from .points import _clean_scan, _cmax, _cmin, _cptp, _row_norms, _rows, canonical_order, clean_points
 from .sensor import KINECT_V1_NOISE, SensorNoise
 from .voxels import (_row_sums_by_group, _voxel_grid_table, _voxel_normals, _voxel_spacing, grid_normals,
                      voxel_downsample, voxel_downsample_normals)
@@ -284,7 +284,7 @@ def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
     """
     prm = params or RansacParams()
     p = np.asarray(points_m)
-    rng_m = float(np.median(np.linalg.norm(p, axis=1))) if len(p) else 1.0
+    rng_m = float(np.median(_row_norms(p))) if len(p) else 1.0
     sigma = float(noise.sigma_z(rng_m))
     if plane_residual_m is not None and len(plane_residual_m):
         # The cloud's own noise: the median local-plane residual of the PCA
@@ -310,29 +310,38 @@ def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
 
 # ----------------------------------------------------------------------------- detection
 def _refine(kind: str, params: np.ndarray, pts: np.ndarray, nrm: np.ndarray, prm: RansacParams,
-            cos_alpha: float, rounds: int = 2, first=None):
+            cos_alpha: float, rounds: int = 2, first=None, *, return_fitted: bool = False):
     """Inliers on all points -> largest component -> least squares, ``rounds`` times.
 
     ``first``, when given, is the component of ``params`` itself on these points, as a
     ``rounds=0`` call returned it (its first pass is then not repeated).
 
-    Returns ``(params, component indices into pts, lsq result or None)``.
+    Returns ``(params, component indices into pts, lsq result or None)``, and with
+    ``return_fitted`` a fourth item: the indices into pts the lsq result was fitted on
+    (None without one; often the component itself, once the refinement has converged).
     """
     eps = prm.epsilon_m
-    lsq = None
+    lsq = fitted = None
     comp = np.zeros(0, dtype=np.int64)
+
+    def result(p, c):
+        return (p, c, lsq, fitted) if return_fitted else (p, c, lsq)
     for it in range(rounds + 1):
         if it == 0 and first is not None:
             comp = first
             if len(comp) < MINIMAL_SET + 2:  # the inliers themselves (see below)
-                return params, comp, lsq
+                return result(params, comp)
         else:
             dist, cosang = S.residuals(kind, params, pts, nrm)
             inl = np.flatnonzero((np.abs(dist) < eps) & (cosang >= cos_alpha))
             if len(inl) < MINIMAL_SET + 2:
-                return params, inl, lsq
+                return result(params, inl)
             uv, period = S.domain_coords(kind, params, _rows(pts, inl))
             comp = inl[S.largest_component(uv, prm.beta_m, period)]
+            if kind == "plane" and fitted is not None and np.array_equal(comp, fitted):
+                # converged: a plane's fit has no start value, so each further round would
+                # fit these same points again, to the same bits, and find this component
+                break
         if it == rounds or len(comp) < 8:
             break
         try:
@@ -344,13 +353,13 @@ def _refine(kind: str, params: np.ndarray, pts: np.ndarray, nrm: np.ndarray, prm
                 lsq = S.fit_cylinder(_rows(pts, comp), init=params)
         except (np.linalg.LinAlgError, ValueError):
             break
-        new = lsq.params
+        new, fitted = lsq.params, comp
         if not np.all(np.isfinite(new)):
             break
         if kind != "plane" and new[-1] > prm.max_radius_m:
             break
         params = new
-    return params, comp, lsq
+    return result(params, comp)
 
 
 def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
@@ -443,7 +452,9 @@ def detect_shapes(points_m, normals=None, noise: SensorNoise = KINECT_V1_NOISE,
         e = np.sort(ext)
         voxel = max(math.sqrt(e[1] * e[2] * 2.0 / target), 1e-6)  # a surface's share
         for it in range(10):
-            grid, table = _voxel_grid_table(pts_all, voxel, p_min, p_max_m=p_max)
+            # (without the counts when the voxel normals sum the points per voxel anyway)
+            grid, table = _voxel_grid_table(pts_all, voxel, p_min, p_max_m=p_max,
+                                            counts=nrm_all is not None)
             if 0.6 * target <= len(grid.uniq) <= target:
                 break
             voxel *= math.sqrt(len(grid.uniq) / (0.85 * target))
@@ -743,6 +754,9 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
     # the points and normals of the scoring subsets and of the remaining points, gathered
     # once each time those change (not once per scoring call)
     gathered: dict = {}
+    # the points themselves serve as all remaining points' rows while none is removed
+    # (_rows' copy would be the same C-contiguous float64 rows)
+    whole = all(a.dtype == np.float64 and a.flags.c_contiguous and a.ndim == 2 for a in (pts, nrm))
     # the exact components of the candidates scored on the remaining points (kind and
     # parameters -> indices into them), until those change
     exact_comp: dict = {}
@@ -752,7 +766,10 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         # remaining points after a removal) is gathered again, never served stale rows
         hit = gathered.get(key)
         if hit is None or hit[0] is not idx:
-            hit = gathered[key] = (idx, _rows(pts, idx), _rows(nrm, idx))
+            if len(idx) == n and key == "alive" and whole:  # every point alive: arange(n)
+                hit = gathered[key] = (idx, pts, nrm)  # (the rows a copy would have)
+            else:
+                hit = gathered[key] = (idx, _rows(pts, idx), _rows(nrm, idx))
         return hit[1], hit[2]
 
     def score_on(key, idx_pts, kid, prms):
@@ -908,29 +925,35 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         kind = S.KINDS[pool_kind[best]]
         prms = pool_params[best, :S.N_PARAMS[kind]]
         p_alive, n_alive_nrm = gather("alive", alive_idx)
-        new_p, comp, lsq = _refine(kind, prms, p_alive, n_alive_nrm, prm, cos_a, rounds=2,
-                                   first=exact_comp.get((int(pool_kind[best]), prms.tobytes())))
+        new_p, comp, lsq, fitted = _refine(kind, prms, p_alive, n_alive_nrm, prm, cos_a, rounds=2,
+                                           first=exact_comp.get((int(pool_kind[best]), prms.tobytes())),
+                                           return_fitted=True)
         if kind != "plane" and len(comp) >= prm.min_points:
             pc = _rows(p_alive, comp)
             if _nearly_flat(pc, lsq, eps):
                 # a huge-radius cylinder or sphere through a flat patch: it is a plane
                 kind = "plane"
-                new_p, comp, lsq = _refine("plane", S.fit_plane(pc).params,
-                                           p_alive, n_alive_nrm, prm, cos_a, rounds=2)
+                new_p, comp, lsq, fitted = _refine("plane", S.fit_plane(pc).params, p_alive,
+                                                   n_alive_nrm, prm, cos_a, rounds=2, return_fitted=True)
         comp_idx = alive_idx[comp]
         if kind != "plane" and len(comp_idx) >= prm.min_points:
             flat = _has_planar_part(kind, new_p, _rows(pts, comp_idx), _rows(nrm, comp_idx), prm, rng)
             if flat is not None:  # a curved candidate bridging flat faces: take the face
                 kind = "plane"
-                new_p, comp, lsq = _refine("plane", flat, p_alive, n_alive_nrm, prm, cos_a,
-                                           rounds=2)
+                new_p, comp, lsq, fitted = _refine("plane", flat, p_alive, n_alive_nrm, prm, cos_a,
+                                                   rounds=2, return_fitted=True)
                 comp_idx = alive_idx[comp]
         if len(comp_idx) < prm.min_points:
             keepm = np.ones(len(pool_score), dtype=bool)
             keepm[best] = False
             pool_keep(keepm)
             continue
-        shapes.append(_make_shape(kind, new_p, comp_idx, pts, lsq))
+        # a plane's least squares on its final component (refitted by _make_shape) is the
+        # refinement's last fit when that was on the same points (the same rows in the
+        # same order, so the same bits): the refit is skipped
+        same = (kind == "plane" and lsq is not None and fitted is not None
+                and np.array_equal(fitted, comp))
+        shapes.append(_make_shape(kind, new_p, comp_idx, pts, lsq, plane_fitted=same))
         alive[comp_idx] = False
         alive_idx = np.flatnonzero(alive)
         # discard minimal sets and candidates that touched the removed points
@@ -1106,13 +1129,18 @@ def _nearly_flat(p: np.ndarray, lsq, eps_m: float) -> bool:
     return bool(rms_plane < 2.0 * max(rms_shape, 1e-9) or rms_plane < eps_m / 3.0)
 
 
-def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray | None, pts: np.ndarray, lsq) -> Shape:
+def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray | None, pts: np.ndarray, lsq,
+                plane_fitted: bool = False) -> Shape:
     """The shape of the points ``pts[idx]`` (``idx`` None: all of ``pts``; the shape's
-    indices are then None for the caller to set), least-squares refitted unless ``lsq``."""
-    p = pts if idx is None else _rows(pts, idx)
+    indices are then None for the caller to set), least-squares refitted unless ``lsq``.
+
+    A plane is always refitted, unless ``plane_fitted``: ``lsq`` is then
+    :func:`perception.shapes.fit_plane` of exactly the rows ``pts[idx]``, in that order."""
     if kind == "plane":
-        lsq = S.fit_plane(p)
+        if not (plane_fitted and lsq is not None):
+            lsq = S.fit_plane(pts if idx is None else _rows(pts, idx))
         return Shape("plane", lsq.params, idx, lsq.rms_m)
+    p = pts if idx is None else _rows(pts, idx)
     if kind == "sphere":
         if lsq is None:
             lsq = S.fit_sphere(p, init=params)

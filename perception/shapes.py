@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .points import _row_norms
+
 __all__ = ["KINDS", "N_PARAMS", "plane_candidates", "sphere_candidates", "cylinder_candidates",
            "residuals", "count_compatible", "fit_plane", "fit_sphere", "fit_cylinder",
            "PlaneLSQ", "SphereLSQ", "CylinderLSQ", "domain_coords", "largest_component",
@@ -41,7 +43,7 @@ _TINY = 1e-12
 
 
 def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    nrm = np.linalg.norm(v, axis=-1, keepdims=True)
+    nrm = _row_norms(v)[:, None] if v.ndim == 2 else np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.maximum(nrm, _TINY), nrm[..., 0]
 
 
@@ -91,12 +93,15 @@ def plane_candidates(p: np.ndarray, nrm: np.ndarray, cos_alpha: float) -> tuple[
     params : ndarray (B, 4)
     ok : ndarray (B,) bool
     """
-    n, ln = _unit(_cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]))
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    n, ln = _unit(_cross(e1, e2))
     d = -np.einsum("bi,bi->b", n, p[:, 0])
     flip = d < 0  # normal towards the origin (the sensor)
     n[flip] *= -1
     d[flip] *= -1
-    spread = np.linalg.norm(p[:, 1:] - p[:, :1], axis=2).max(axis=1)
+    # the longer edge from the first point: np.linalg.norm(p[:, 1:] - p[:, :1], axis=2).max(axis=1)
+    # of the same differences, the norms as _row_norms sums them (the same bits)
+    spread = np.maximum(_row_norms(e1), _row_norms(e2))
     ok = ln > 1e-3 * np.maximum(spread, _TINY) ** 2
     ok &= np.all(np.abs(np.einsum("bi,bki->bk", n, nrm)) >= cos_alpha, axis=1)
     return np.concatenate([n, d[:, None]], axis=1), ok
@@ -251,16 +256,32 @@ def count_compatible(kind: str, params: np.ndarray, points: np.ndarray, normals:
         return out
     if kind == "plane":  # one matrix product for all candidates
         step = max(1, chunk // m)
+        # (C, M) products (candidates by rows) against the points' contiguous columns:
+        # each candidate's count runs along a contiguous row, 1.1-1.9 times faster than
+        # the (M, C) layout.  Every element is the same three products summed in order
+        # (einsum's loop for two or more candidates and points, bit for bit the (M, C)
+        # one's); a group of one candidate, or a single point, keeps the (M, C) layout
+        # (einsum sums those in another order).
+        p_t = n_t = None
         for i in range(0, len(prm), step):
             q = prm[i:i + step]
-            dist = _outer3(points, q[:, :3])  # in place: no (M, C) temporaries
-            dist += q[:, 3]
+            if len(q) < 2 or m < 2:
+                dist = _outer3(points, q[:, :3])  # in place: no (M, C) temporaries
+                dist += q[:, 3]
+                axis = 0
+            else:
+                if p_t is None:
+                    p_t = np.ascontiguousarray(np.asarray(points, dtype=np.float64).T)
+                    n_t = np.ascontiguousarray(np.asarray(normals, dtype=np.float64).T)
+                dist = np.einsum("kj,ji->ki", q[:, :3], p_t)
+                dist += q[:, 3:4]
+                axis = 1
             np.abs(dist, out=dist)
             ok = dist < eps_m
-            cosang = _outer3(normals, q[:, :3])
+            cosang = _outer3(normals, q[:, :3]) if axis == 0 else np.einsum("kj,ji->ki", q[:, :3], n_t)
             np.abs(cosang, out=cosang)
             ok &= cosang >= cos_alpha
-            out[i:i + step] = np.count_nonzero(ok, axis=0)
+            out[i:i + step] = np.count_nonzero(ok, axis=axis)
         return out
     # Spheres and cylinders also by matrix products (|p - c|^2 = |p|^2 - 2 p.c + |c|^2 ...),
     # so that scoring C candidates on M points costs a few (M, C) products.
@@ -807,8 +828,11 @@ def largest_component(uv: np.ndarray, cell_m: float, period_m: float | None = No
     m = len(uv)
     if m == 0:
         return np.zeros(0, dtype=bool)
-    u0, u1 = uv[:, 0], uv[:, 1]
-    lo = np.array([u0.min(), u1.min()])  # column by column: faster than axis=0 on rows of two
+    # the two coordinates as contiguous rows (one transposed copy): the minima, maxima
+    # and cell indices below then run on contiguous arrays, several times faster than on
+    # the strided columns of (M, 2) rows (the same values)
+    u0, u1 = np.ascontiguousarray(np.asarray(uv).T)
+    lo = np.array([u0.min(), u1.min()])
     span = np.array([u0.max(), u1.max()]) - lo
     cell = float(cell_m)
     if period_m is not None:
@@ -818,7 +842,7 @@ def largest_component(uv: np.ndarray, cell_m: float, period_m: float | None = No
         cell *= 1.5
     if period_m is not None:
         ncol = max(1, int(np.floor(period_m / cell)))
-        col = np.floor(np.mod(uv[:, 0], period_m) / period_m * ncol).astype(np.int64) % ncol
+        col = np.floor(np.mod(u0, period_m) / period_m * ncol).astype(np.int64) % ncol
     else:
         ncol = int(np.floor(span[0] / cell)) + 1
         col = ((u0 - lo[0]) / cell).astype(np.int64)  # >= 0: truncation is floor

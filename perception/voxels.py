@@ -50,8 +50,9 @@ class _VoxelGrid(NamedTuple):
     inverse: np.ndarray
     """(N,) int32 (int64 for 2^31 - 1 voxels or more, or through the sort) occupied voxel
     (index into ``uniq``) of every point."""
-    counts: np.ndarray
-    """(V,) int64 points per occupied voxel."""
+    counts: np.ndarray | None
+    """(V,) int64 points per occupied voxel; None from ``_voxel_grid_table(..., counts=False)``
+    through the table (:func:`_voxel_normals` counts them in the moments' first column)."""
 
 
 class _TabledGrid(NamedTuple):
@@ -74,7 +75,7 @@ def _voxel_grid(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None
 
 def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None = None,
                       max_cells: int = 1 << 25, chunk: int = 1 << 14,
-                      p_max_m: np.ndarray | None = None) -> _TabledGrid:
+                      p_max_m: np.ndarray | None = None, counts: bool = True) -> _TabledGrid:
     """Occupied voxels of edge ``voxel_m``, with a free last layer of cells in every column.
 
     (The grid starts a voxel below the column minima, but ``(min - (min - voxel)) / voxel``
@@ -98,6 +99,9 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
         Largest grid (cells) indexed through the dense table.
     chunk : int
         Rows whose keys are computed at a time (their temporaries stay in cache).
+    counts : bool
+        False: a grid indexed through the table comes without its ``counts`` (None; one
+        pass over the points less, for a caller that sums the points per voxel anyway).
 
     Returns
     -------
@@ -118,17 +122,22 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
     key = np.empty(len(p), dtype=np.int64)
     # (i * dims[1] + j) * dims[2] + k, a chunk of rows at a time (its three columns and
     # the temporaries stay in cache)
+    tb = np.empty(min(chunk, len(p)))  # (buffers: no temporaries per chunk)
+    ib = np.empty(len(tb), dtype=np.int64)
     for c0 in range(0, len(p), chunk):
-        pc = np.asarray(p[c0:c0 + chunk], dtype=np.float64)  # (a float32 cloud's chunk as float64)
-        kc = key[c0:c0 + chunk]
+        pc = p[c0:c0 + chunk]
+        m = len(pc)
+        kc, t, ti = key[c0:c0 + m], tb[:m], ib[:m]
         for c in range(3):
-            t = pc[:, c] - lo[c]
+            # (x - lo) in float64 (a float32 column converts exactly in the subtraction)
+            np.subtract(pc[:, c], lo[c], out=t, dtype=np.float64)
             t *= inv
             if c == 0:
                 kc[:] = t
             else:
                 kc *= dims[c]
-                kc += t.astype(np.int64)
+                ti[:] = t  # (t.astype(np.int64): the same cast)
+                kc += ti
     if total <= max_cells:
         # np.unique(return_inverse, return_counts) through the table: the occupied cells
         # in key order are the set entries of a boolean table (zeroed on allocation: only
@@ -150,8 +159,8 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
         table[uniq] = np.arange(1, len(uniq) + 1, dtype=itype)
         inverse = np.take(table, key)
         inverse -= 1
-        counts = np.bincount(inverse, minlength=len(uniq))
-        return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), table)
+        cnt = np.bincount(inverse, minlength=len(uniq)) if counts else None
+        return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, cnt), table)
     # np.unique(return_inverse, return_counts) by hand: one sort of the keys, as values
     # (the key shifted up with the point's index below it: about 2.5 times faster than
     # an argsort) when both fit into 63 bits
@@ -163,8 +172,8 @@ def _voxel_grid_table(p: np.ndarray, voxel_m: float, p_min_m: np.ndarray | None 
     uniq = sk[starts]
     inverse = np.empty(len(sk), dtype=np.int64)
     inverse[order] = np.cumsum(new) - 1
-    counts = np.diff(np.append(starts, len(sk)))
-    return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, counts), None)
+    cnt = np.diff(np.append(starts, len(sk)))
+    return _TabledGrid(_VoxelGrid(lo, dims, uniq, inverse, cnt), None)
 
 
 def voxel_downsample_normals(points_m: np.ndarray, voxel_m: float, k_edges: int = 16,
@@ -258,18 +267,30 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
     v = len(uniq)
     centre = lo + 0.5 * voxel_m * dims
     padded = np.zeros((v + 1, 10))  # a zero row, then the moments (for _block_sums)
-    mom = _voxel_moments(p, inverse, counts, centre, out=padded[1:])
-    reduced = mom[:, 1:4] / counts[:, None] + centre
+    mom = _voxel_moments(p, inverse, v if counts is None else counts, centre, out=padded[1:])
+    # the mean point: mom[:, 1:4] / mom[:, :1] + centre (the first column counts the points
+    # exactly), a contiguous column of the sums at a time
+    reduced = np.empty((v, 3))
+    for j in range(3):
+        np.divide(mom[:, 1 + j], mom[:, 0], out=reduced[:, j])
+        reduced[:, j] += centre[j]
     block = _block_sums(uniq, dims, table=table, padded=padded)
     lam, normals = np.empty(v), np.empty((v, 3))
-    for c0 in range(0, v, _EIG_CHUNK):  # a chunk of blocks at a time: the temporaries stay in cache
+    # a chunk of blocks at a time (the temporaries stay in cache); the nine means and the
+    # six covariances as contiguous rows (one division of every entry by its count, then
+    # e.g. cxy = mean(xy) - mx * my: the same operations as on strided columns, faster)
+    e_t, cov, t = np.empty((9, _EIG_CHUNK)), np.empty((6, _EIG_CHUNK)), np.empty(_EIG_CHUNK)
+    for c0 in range(0, v, _EIG_CHUNK):
         b = block[c0:c0 + _EIG_CHUNK]
+        m = len(b)
         cnt = np.maximum(b[:, 0], 1.0)
-        e = b[:, 1:] / cnt[:, None]  # the nine means (one division of every entry by its count)
-        mx, my, mz = e[:, 0], e[:, 1], e[:, 2]
-        lam[c0:c0 + _EIG_CHUNK], normals[c0:c0 + _EIG_CHUNK] = _smallest_eigvec(
-            e[:, 3] - mx * mx, e[:, 4] - mx * my, e[:, 5] - mx * mz,
-            e[:, 6] - my * my, e[:, 7] - my * mz, e[:, 8] - mz * mz)
+        e = np.divide(b[:, 1:].T, cnt, out=e_t[:, :m])
+        mx, my, mz = e[0], e[1], e[2]
+        c6, tm = cov[:, :m], t[:m]
+        for j, (i, f, g) in enumerate(((3, mx, mx), (4, mx, my), (5, mx, mz), (6, my, my), (7, my, mz),
+                                       (8, mz, mz))):
+            np.subtract(e[i], np.multiply(f, g, out=tm), out=c6[j])
+        lam[c0:c0 + m] = _smallest_eigvec(*c6, out=normals[c0:c0 + m])[0]
     if accept is not None and not accept(float(np.median(np.sqrt(lam)))):
         return None
     tree = None
@@ -318,7 +339,7 @@ def _sparse_kernel(name: str):
     return _SPARSE_KERNELS[name]
 
 
-def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origin_m: np.ndarray,
+def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray | int, origin_m: np.ndarray,
                    chunk: int = 1 << 12, accumulate: bool = True,
                    out: np.ndarray | None = None) -> np.ndarray:
     """Per voxel: the point count and the sums of ``r = p - origin_m`` and of ``xx, xy, xz,
@@ -332,42 +353,51 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray, origi
     the moments (one pass over the points instead of ten).  ``accumulate=False``, or a
     scipy without that kernel: one ``np.bincount`` per column.  ``out``: a zeroed
     C-contiguous float64 (V, 10) array the moments are written into (and returned).
+    ``counts``: the (V,) points per voxel, or just V when they are not known (the first
+    column counts them: the sum of a 1 per point, exact).
     """
-    v = len(counts)
+    v = counts if isinstance(counts, (int, np.integer)) else len(counts)
     if out is not None and (out.shape != (v, 10) or out.dtype != np.float64 or not out.flags.c_contiguous):
         raise ValueError("_voxel_moments: out must be a C-contiguous float64 (V, 10) array")
     if not accumulate or _sparse_kernel("csc_matvecs") is None:
         # centred coordinates (no precision lost in the moments), one contiguous column each
         r = [np.subtract(p[:, j], origin_m[j], dtype=np.float64) for j in range(3)]
         mom = np.empty((v, 10)) if out is None else out
-        mom[:, 0] = counts
+        mom[:, 0] = np.bincount(inverse, minlength=v) if isinstance(counts, (int, np.integer)) else counts
         buf = np.empty(len(p))  # one buffer for the products
         for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
             w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)
             mom[:, c] = np.bincount(inverse, weights=w, minlength=v)
         return mom
     mom = np.zeros((v, 10)) if out is None else out
+    # the chunk's ten values are formed in contiguous rows of ``cols`` (10, chunk) -- a
+    # strided (chunk, 10) column per ufunc cost ~1.4 times as much -- and copied to the
+    # point-by-point rows ``vals`` the kernel takes in one transposing copy
+    cols = np.empty((10, chunk))
+    cols[0] = 1.0
     vals = np.empty((chunk, 10))
-    vals[:, 0] = 1.0
     inverse = np.ascontiguousarray(inverse, dtype=np.int32 if inverse.dtype == np.int32 else np.int64)
     # _row_sums_by_group's kernel call, its column pointers and ones made once
     csc_matvecs = _sparse_kernel("csc_matvecs")
     ptr, ones, flat = np.arange(chunk + 1, dtype=inverse.dtype), np.ones(chunk), mom.ravel()
     for c0 in range(0, len(p), chunk):
-        pc = np.asarray(p[c0:c0 + chunk], dtype=np.float64)  # (a float32 cloud's chunk as float64)
+        pc = p[c0:c0 + chunk]
         m = len(pc)
+        b = cols[:, :m]
+        # the same operations as before, each into its contiguous row (in float64: a float32
+        # cloud's column converts exactly in the subtraction)
+        x, y, z = b[1], b[2], b[3]
+        np.subtract(pc[:, 0], origin_m[0], out=x, dtype=np.float64)
+        np.subtract(pc[:, 1], origin_m[1], out=y, dtype=np.float64)
+        np.subtract(pc[:, 2], origin_m[2], out=z, dtype=np.float64)
+        np.multiply(x, x, out=b[4])
+        np.multiply(x, y, out=b[5])
+        np.multiply(x, z, out=b[6])
+        np.multiply(y, y, out=b[7])
+        np.multiply(y, z, out=b[8])
+        np.multiply(z, z, out=b[9])
         w = vals[:m]
-        # every value written straight into its column (no temporaries, the same operations)
-        x, y, z = w[:, 1], w[:, 2], w[:, 3]
-        np.subtract(pc[:, 0], origin_m[0], out=x)
-        np.subtract(pc[:, 1], origin_m[1], out=y)
-        np.subtract(pc[:, 2], origin_m[2], out=z)
-        np.multiply(x, x, out=w[:, 4])
-        np.multiply(x, y, out=w[:, 5])
-        np.multiply(x, z, out=w[:, 6])
-        np.multiply(y, y, out=w[:, 7])
-        np.multiply(y, z, out=w[:, 8])
-        np.multiply(z, z, out=w[:, 9])
+        w[...] = b.T
         csc_matvecs(v, m, 10, ptr[:m + 1], inverse[c0:c0 + m], ones[:m], w.ravel(), flat)
     return mom
 
@@ -466,7 +496,10 @@ def _block_sums(uniq: np.ndarray, dims: np.ndarray, mom: np.ndarray | None = Non
     for c0 in range(0, v, chunk):
         m = min(chunk, v - c0)
         np.add(uniq[c0:c0 + m, None], offs[None, :], out=nk[:m])  # (m, 27), row order
-        np.take(table, nk[:m], out=ids[:m], mode="wrap")  # (negative keys as fancy indexing)
+        # (negative keys as fancy indexing: "wrap"; a chunk whose smallest key is >= 0 has
+        # every key in [0, len(table)) (checked above), where "clip" reads the same entries
+        # and is ~15 % faster -- the keys ascend, so only the first chunks can go below 0)
+        np.take(table, nk[:m], out=ids[:m], mode="clip" if uniq[c0] + offs[0] >= 0 else "wrap")
         csr_matvecs(m, v + 1, c, ptr[:m + 1], ids[:m].ravel(), ones[:27 * m], padded.ravel(),
                     out[c0:c0 + m].ravel())
     return out

@@ -260,6 +260,56 @@ def test_closed_form_smallest_eigenvector_matches_eigh(seed, scale):
     assert np.all(resid <= 1e-6 * np.abs(w).max(axis=1) + 1e-12)
 
 
+def test_closed_form_smallest_eigenvector_into_out_is_the_same_and_leaves_its_input():
+    # out= (a slice of a larger array, as the voxel normals pass it) receives exactly the
+    # eigenvectors of the plain call, degenerate rows (the eigh fall-back) included; the
+    # six entries are not modified
+    rng = np.random.default_rng(41)
+    a = rng.normal(size=(3000, 3, 4)) * 1e-3
+    c = np.einsum("nik,njk->nij", a, a)
+    c[:40] = np.eye(3) * 1e-6      # isotropic: no longest cross product
+    c[40:60] = 0.0
+    ent = [np.ascontiguousarray(c[:, i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]
+    keep = [e.copy() for e in ent]
+    lam, v = _smallest_eigvec(*ent)
+    big = np.full((3100, 3), np.nan)
+    lam2, v2 = _smallest_eigvec(*ent, out=big[50:3050])
+    assert v2.base is big or v2 is big[50:3050] or np.shares_memory(v2, big)
+    assert np.array_equal(big[50:3050], v) and np.array_equal(lam2, lam)
+    assert np.isnan(big[:50]).all() and np.isnan(big[3050:]).all()
+    assert all(np.array_equal(x, y) for x, y in zip(ent, keep))
+    np.testing.assert_allclose(np.abs(np.linalg.norm(v, axis=1)), 1.0, atol=1e-12)
+
+
+def test_plane_candidates_are_their_definition_to_the_bit():
+    # the edge lengths and the normal's length by _row_norms (the squares summed as
+    # np.linalg.norm sums them): the same planes and flags as the formula with
+    # np.linalg.norm, degenerate and non-finite triples and float32 points included
+    from perception import shapes as S
+    rng = np.random.default_rng(59)
+    for t in range(60):
+        b = int(rng.integers(1, 700))
+        p = rng.normal(size=(b, 3, 3)) * rng.uniform(1e-4, 3.0) + [0.0, 0.0, 1.5]
+        p[: b // 4, 1] = p[: b // 4, 0]                              # two equal points
+        if t % 4 == 0:
+            p[0, 2, 1] = np.nan
+        nrm = rng.normal(size=(b, 3, 3))
+        nrm /= np.linalg.norm(nrm, axis=2, keepdims=True)
+        for pp in (p, p.astype(np.float32)):
+            v = S._cross(pp[:, 1] - pp[:, 0], pp[:, 2] - pp[:, 0])   # (np.cross's bits, float64)
+            ln = np.linalg.norm(v, axis=-1, keepdims=True)
+            n = v / np.maximum(ln, 1e-12)
+            d = -np.einsum("bi,bi->b", n, pp[:, 0])
+            n[d < 0] *= -1
+            d[d < 0] *= -1
+            spread = np.linalg.norm(pp[:, 1:] - pp[:, :1], axis=2).max(axis=1)
+            ok = ln[:, 0] > 1e-3 * np.maximum(spread, 1e-12) ** 2
+            ok &= np.all(np.abs(np.einsum("bi,bki->bk", n, nrm)) >= 0.8, axis=1)
+            got, got_ok = S.plane_candidates(pp, nrm, 0.8)
+            assert np.array_equal(got, np.concatenate([n, d[:, None]], axis=1), equal_nan=True)
+            assert np.array_equal(got_ok, ok)
+
+
 def test_octree_samples_come_from_the_first_points_cell():
     rng = np.random.default_rng(0)
     pts = rng.uniform(0, 1, (5000, 3))
@@ -712,3 +762,116 @@ def test_larger_subset_only_for_candidates_near_the_best_finds_the_same_shapes(s
                  key=lambda s: float(np.abs(s.params - sa.params).sum()))
         assert np.allclose(sa.params, sb.params, atol=2e-3)
         assert abs(sa.n_points - sb.n_points) <= 0.02 * sb.n_points
+
+
+def test_count_compatible_planes_are_the_points_by_candidates_products():
+    # count_compatible scores planes in (candidates, points) layout (a group of one
+    # candidate, or one point, in the (points, candidates) layout): each product is the
+    # (M, C) einsum's to the bit, so the counts are those of its definition at any size
+    rng = np.random.default_rng(21)
+    for t in range(300):
+        m, c = int(rng.integers(1, 3000 if t % 3 else 12)), int(rng.integers(1, 200 if t % 2 else 5))
+        p = rng.normal([0, 0, 1], rng.uniform(0.01, 0.5), (m, 3))
+        n = rng.normal(size=(m, 3))
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        q = rng.normal(size=(c, 4))
+        q[:, :3] /= np.linalg.norm(q[:, :3], axis=1, keepdims=True)
+        q[:, 3] = -(q[:, :3] @ p[int(rng.integers(m))])  # through a point: non-zero counts
+        eps, cos_a = float(rng.uniform(0.002, 0.05)), float(rng.uniform(0.3, 0.95))
+        d = np.abs(S._outer3(p, q[:, :3]) + q[:, 3])
+        ref = np.count_nonzero((d < eps) & (np.abs(S._outer3(n, q[:, :3])) >= cos_a), axis=0)
+        for chunk in (1, 2 * m, 32_768):
+            assert np.array_equal(S.count_compatible("plane", q, p, n, eps, cos_a, chunk=chunk), ref)
+        if m >= 2 and c >= 2:  # the (C, M) products themselves
+            pt = np.ascontiguousarray(p.T)
+            assert np.array_equal(np.einsum("kj,ji->ki", q[:, :3], pt), S._outer3(p, q[:, :3]).T)
+
+
+def test_refine_of_a_plane_stops_at_convergence_with_the_full_rounds_result(scene):
+    # _refine ends a plane's rounds when the component is the one its last fit was on:
+    # the remaining rounds (written out here) would give the same bits
+    from perception.ransac import _refine
+    pts, det, _ = scene
+    nrm, prm = det.normals, det.params
+    cos_a = math.cos(math.radians(prm.alpha_deg))
+    eps = prm.epsilon_m
+
+    def full(params, rounds):  # _refine's rounds without the early stop
+        lsq, fitted, comp = None, None, None
+        for it in range(rounds + 1):
+            dist, cosang = S.residuals("plane", params, pts, nrm)
+            inl = np.flatnonzero((np.abs(dist) < eps) & (cosang >= cos_a))
+            uv, period = S.domain_coords("plane", params, pts[inl])
+            comp = inl[S.largest_component(uv, prm.beta_m, period)]
+            if it == rounds:
+                break
+            lsq, fitted = S.fit_plane(pts[comp]), comp
+            params = lsq.params
+        return params, comp, lsq, fitted
+    stopped = 0
+    for sh in det.shapes:
+        if sh.kind != "plane":
+            continue
+        for rounds in (1, 2, 4):
+            start = sh.params + np.r_[0.01, -0.01, 0.0, 0.002]
+            start[:3] /= np.linalg.norm(start[:3])
+            a = full(start, rounds)
+            b = _refine("plane", start, pts, nrm, prm, cos_a, rounds=rounds, return_fitted=True)
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+            assert np.array_equal(a[2].params, b[2].params) and a[2].rms_m == b[2].rms_m
+            assert np.array_equal(a[3], b[3])
+            assert len(_refine("plane", start, pts, nrm, prm, cos_a, rounds=rounds)) == 3
+            stopped += np.array_equal(b[1], b[3])
+    assert stopped > 0  # some refinements converged (and stopped early)
+
+
+def test_detection_planes_are_the_least_squares_of_their_points(scene):
+    # _make_shape takes the refinement's last fit for a plane on the same points: the
+    # shape is fit_plane of its points all the same
+    import perception.ransac as R
+    pts, det, _ = scene
+    nrm, prm = det.normals, det.params
+    shapes, _ = R._detect(pts, nrm, prm)
+    assert any(s.kind == "plane" for s in shapes)
+    for s in shapes:
+        if s.kind == "plane":
+            lsq = S.fit_plane(pts[s.indices])
+            assert np.array_equal(s.params, lsq.params) and s.rms_m == lsq.rms_m
+
+
+def test_largest_component_does_not_depend_on_the_coordinates_layout():
+    # largest_component reads the two coordinates as contiguous rows of a transposed copy:
+    # (M, 2) rows, columns of a wider array, Fortran order and float32 give the same masks
+    # as the plain rows of the same values (and the periodic seam joins as before)
+    rng = np.random.default_rng(23)
+    for t in range(40):
+        m = int(rng.integers(1, 3000))
+        uv = np.concatenate([rng.uniform(0, 0.1, (m // 2, 2)), rng.uniform(0.3, 0.35, (m - m // 2, 2))])
+        wide = np.zeros((m, 5))
+        wide[:, 1], wide[:, 3] = uv[:, 0], uv[:, 1]
+        for period in (None, 0.4):
+            ref = S.largest_component(uv, 0.01, period)
+            assert ref.dtype == bool and ref.shape == (m,) and ref.any()
+            assert np.array_equal(S.largest_component(wide[:, 1::2], 0.01, period), ref)
+            assert np.array_equal(S.largest_component(np.asfortranarray(uv), 0.01, period), ref)
+            u32 = uv.astype(np.float32)
+            assert np.array_equal(S.largest_component(u32, 0.01, period),
+                                  S.largest_component(np.ascontiguousarray(u32), 0.01, period))
+    # the larger of two separated patches: 2000 points against 1000
+    a = np.concatenate([rng.uniform(0, 0.1, (2000, 2)), rng.uniform(0.5, 0.55, (1000, 2))])
+    mask = S.largest_component(a, 0.01)
+    assert mask[:2000].all() and not mask[2000:].any()
+
+
+def test_row_norms_are_numpys_norms_to_the_bit():
+    from perception.points import _row_norms
+    rng = np.random.default_rng(24)
+    for t in range(300):
+        m = int(rng.integers(0, 5000))
+        a = rng.normal(size=(m, 3)) * rng.uniform(1e-3, 1e3) + rng.normal(size=3)
+        assert np.array_equal(_row_norms(a), np.linalg.norm(a, axis=1))
+    for a in (rng.normal(size=(50, 3)).astype(np.float32), rng.normal(size=(50, 4)),
+              np.asfortranarray(rng.normal(size=(50, 3))), rng.normal(size=(50, 6))[:, ::2]):
+        assert np.array_equal(_row_norms(a), np.linalg.norm(a, axis=1))
+    odd = np.array([[np.inf, 0, 0], [np.nan, 1, 0], [3, 4, 0]])
+    assert np.array_equal(_row_norms(odd), np.linalg.norm(odd, axis=1), equal_nan=True)

@@ -134,6 +134,71 @@ def test_voxel_moments_are_the_bincount_sums_to_the_last_bit():
         assert np.allclose(ref[:, 1:4], np.stack([np.bincount(inverse, r[:, j]) for j in range(3)], 1))
 
 
+def test_voxel_moments_of_float32_strided_or_fortran_rows_into_out_are_the_bincount_sums():
+    # the chunk's values are formed in contiguous rows and copied to the kernel's
+    # point-by-point rows: the same products, so bincount's sums to the last bit for any
+    # layout or float type of the points, written into the given array
+    rng = np.random.default_rng(17)
+    p64 = rng.normal(size=(9001, 3)) * 0.2 + [0.0, 0.0, 1.2]
+    for p in (p64.astype(np.float32), p64[::2], np.asfortranarray(p64), p64):
+        lo, dims, uniq, inverse, counts = voxels_mod._voxel_grid(p, 0.02)
+        origin = lo + 0.5 * dims * 0.02
+        ref = voxels_mod._voxel_moments(p, inverse, counts, origin, accumulate=False)
+        for chunk in (1000, 4096, 1 << 14):
+            out = np.zeros((len(counts), 10))
+            got = voxels_mod._voxel_moments(p, inverse, counts, origin, chunk=chunk, out=out)
+            assert got is out and np.array_equal(got, ref)
+        assert np.array_equal(ref[:, 0], counts) and ref[:, 4].min() >= 0.0
+        # the number of voxels instead of the counts: the first column counts the points
+        assert np.array_equal(voxels_mod._voxel_moments(p, inverse, len(counts), origin), ref)
+        assert np.array_equal(voxels_mod._voxel_moments(p, inverse, len(counts), origin, accumulate=False), ref)
+
+
+def test_voxel_grid_and_moments_of_float32_rows_are_those_of_their_float64_copy():
+    # a float32 cloud is read as it is (its columns convert exactly in the subtractions):
+    # the grid, table and moments of its float64 copy, bit for bit, chunk edges included
+    rng = np.random.default_rng(53)
+    for n in (1, 16383, 16385, 40001):
+        p32 = (rng.normal(size=(n, 3)) * 0.3 + [0.1, -0.2, 1.4]).astype(np.float32)
+        p64 = p32.astype(np.float64)
+        for src in (p32, p32[::3]):
+            ref_p = np.asarray(src, dtype=np.float64)
+            a = voxels_mod._voxel_grid_table(src, 0.01)
+            b = voxels_mod._voxel_grid_table(ref_p, 0.01)
+            for x, y in zip(a.grid, b.grid):
+                assert np.array_equal(x, y)
+            assert np.array_equal(a.table, b.table)
+            g = a.grid
+            origin = g.lo + 0.5 * 0.01 * g.dims
+            assert np.array_equal(voxels_mod._voxel_moments(src, g.inverse, g.counts, origin),
+                                  voxels_mod._voxel_moments(ref_p, g.inverse, g.counts, origin))
+        assert np.array_equal(voxels_mod._voxel_grid_table(p32, 0.01, chunk=1000).grid.inverse,
+                              voxels_mod._voxel_grid_table(p64, 0.01).grid.inverse)
+
+
+def test_voxel_normals_of_a_grid_without_counts_are_those_with_them():
+    # _voxel_grid_table(counts=False) leaves the counts out (None) and nothing else;
+    # _voxel_normals then divides the sums by the moments' count column: the same bits
+    rng = np.random.default_rng(29)
+    a = rng.uniform(0, 0.3, (30000, 2))
+    p = np.vstack([np.c_[a, 1.0 + 0.002 * rng.standard_normal(len(a))],
+                   np.c_[a[:9000, 0], 0.3 + 0.002 * rng.standard_normal(9000), 1.0 + 0.5 * a[:9000, 1]]])
+    full = voxels_mod._voxel_grid_table(p, 0.01)
+    bare = voxels_mod._voxel_grid_table(p, 0.01, counts=False)
+    assert bare.grid.counts is None and full.grid.counts is not None
+    for x, y in zip(full.grid[:4], bare.grid[:4]):
+        assert np.array_equal(x, y)
+    assert np.array_equal(full.table, bare.table)
+    sorted_path = voxels_mod._voxel_grid_table(p, 0.01, max_cells=10, counts=False)
+    assert np.array_equal(sorted_path.grid.counts, full.grid.counts)   # (free through the sort)
+    got = voxels_mod._voxel_normals(p, 0.01, bare.grid, table=bare.table)
+    ref = voxels_mod._voxel_normals(p, 0.01, full.grid, table=full.table)
+    for x, y in ((got.reduced, ref.reduced), (got.normals, ref.normals), (got.residual, ref.residual),
+                 (got.moments[0], ref.moments[0])):
+        assert np.array_equal(x, y)
+    assert np.array_equal(got.moments[0][:, 0], full.grid.counts)
+
+
 def test_block_sums_by_row_chunks_are_the_block_matrix_product():
     rng = np.random.default_rng(8)
     p = rng.uniform(0, 0.3, (20000, 3)) * [1.0, 1.0, 0.05] + [0.0, 0.0, 1.0]   # a thin slab
@@ -167,6 +232,12 @@ def test_block_sums_with_the_lowest_corner_cell_occupied_are_the_block_matrix_pr
         padded = np.zeros((len(uniq) + 1, 10))
         padded[1:] = mom
         assert np.array_equal(voxels_mod._block_sums(uniq, dims, table=table, padded=padded), ref)
+        # small chunks: the first ones hold negative keys (wrapped), the later ones not
+        # (read with mode="clip"): the same sums
+        for chunk in (1, 5, 37):
+            assert uniq[min(chunk, len(uniq) - 1)] + (-(dims[1] + 1) * dims[2] - 1) >= 0
+            assert np.array_equal(voxels_mod._block_sums(uniq, dims, table=table, padded=padded,
+                                                         chunk=chunk), ref)
 
 
 def test_block_sums_check_padded_and_the_key_range():
@@ -432,6 +503,41 @@ def test_clean_scan_is_clean_points_with_bounds_and_sample():
                 assert np.array_equal(c.points, R.clean_points(b)[0])
     c = points_mod._clean_scan(rng.normal(size=(40, 50, 3)))         # organized
     assert c.points.shape == (2000, 3) and c.p_min is not None
+
+
+def test_column_extrema_as_wide_rows_are_the_column_reductions_to_the_bit():
+    # _cmin/_cmax reduce C-ordered float rows as wide rows: the column by column values,
+    # to the bit (signed zeros and NaN go the column way), for any size, type and layout;
+    # _clean_scan's bounds from them are its chunked loop's
+    rng = np.random.default_rng(43)
+
+    def bits(x):
+        x = np.asarray(x)
+        return x.dtype, x.shape, x.tobytes()
+    for t in range(120):
+        n = int(rng.choice([1, 2, 511, 512, 513, 777, 4096, 16385, 70001]))
+        dt = [np.float64, np.float32, np.float16, np.int64][t % 4]
+        a = (rng.normal(size=(n, 3)) * 3.0).astype(dt)
+        if t % 5 == 1:
+            a[:, 1] = np.abs(a[:, 1])
+            a[rng.integers(0, n, 4), 1] = 0                     # a zero minimum
+        if t % 5 == 2 and dt != np.int64:
+            a[:, 0] = 0.0
+            a[::3, 0] = -0.0                                    # zeros of both signs
+        if t % 5 == 3 and dt != np.int64:
+            a[rng.integers(0, n), rng.integers(0, 3)] = [np.nan, np.inf, -np.inf][t % 3]
+        if t % 7 == 4:
+            a = np.asfortranarray(a)
+        for fn, red in ((points_mod._cmin, "min"), (points_mod._cmax, "max")):
+            ref = np.array([getattr(a[:, j], red)() for j in range(3)])
+            assert bits(fn(a)) == bits(ref)
+        if dt != np.int64 and n >= 3:
+            c = points_mod._clean_scan(a)
+            if c.p_min is not None:
+                p = np.asarray(a, dtype=np.float64)
+                assert bits(c.p_min) == bits(np.array([p[:, j].min() for j in range(3)]))
+                assert bits(c.p_max) == bits(np.array([p[:, j].max() for j in range(3)]))
+                assert np.array_equal(c.sample, p[::max(1, n // 10_000)])
 
 
 def test_voxel_spacing_from_the_table_is_the_kd_tree_distance(box_cloud):
