@@ -28,12 +28,17 @@ _BITS = 21  # 3 x 21 bits fit an int64 key
 
 
 def _floor_cells(points_m: np.ndarray, origin_m, cell_m: float) -> np.ndarray:
-    """``np.floor((points_m - origin_m) / cell_m).astype(np.int64)`` of (N, 3) points, a
-    column at a time (contiguous temporaries: about 2.5 times faster than the rows of
-    three broadcast against ``origin_m``; the same operations and types, the same values)."""
+    """``np.floor((points_m - origin_m) / cell_m).astype(np.int64)`` of (N, 3) points.
+
+    Float64 points and origin go a column at a time (contiguous temporaries: about
+    2.5 times faster than the rows of three broadcast against ``origin_m``; the same
+    operations on the same float64 values); any other types take the broadcast
+    formula itself, whose type promotion an in-place division would not follow.
+    """
     p = np.asarray(points_m)
     o = np.asarray(origin_m)
-    if p.ndim != 2 or p.shape[1] != 3 or o.shape != (3,):
+    if p.ndim != 2 or p.shape[1] != 3 or o.shape != (3,) or p.dtype != np.float64 \
+            or o.dtype != np.float64:
         return np.floor((p - origin_m) / cell_m).astype(np.int64)
     idx = np.empty(p.shape, dtype=np.int64)
     for j in range(3):

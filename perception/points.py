@@ -19,25 +19,31 @@ from .errors import ParameterError
 _WIDE_ROWS = 256
 
 
-def _wide_extrema(a: np.ndarray, fn) -> np.ndarray | None:
+def _wide_reduce(a: np.ndarray, fn) -> np.ndarray | None:
     """``fn.reduce(a, axis=0)`` (``fn`` np.minimum or np.maximum) of a C-contiguous (N, C)
-    float array with N >= 512, or None.
-
-    The rows are reduced as (N / 256, 256 C) wide rows -- one vectorised pass, ~2.4 times
-    faster than column by column on rows of three -- then over the 256 groups and the
-    leftover rows.  Minima and maxima do not depend on the order of a reduction except
-    for the sign of a zero and the bits of a NaN: None when any result is zero or not
-    finite (the caller then reduces as before, and gets its bits), and for other arrays.
-    """
+    float array with N >= 512 and C >= 1, as (N / 256, 256 C) wide rows -- one
+    vectorised pass, ~2.4 times faster than column by column on rows of three -- then
+    over the 256 groups and the leftover rows; None for other arrays.  The values are
+    the column reductions' except for the sign of a zero and the bits of a NaN (the
+    order of a reduction decides those): see :func:`_wide_extrema`."""
     n = len(a)
-    if a.ndim != 2 or a.dtype.kind != "f" or not a.flags.c_contiguous or n < 2 * _WIDE_ROWS:
+    if a.ndim != 2 or a.dtype.kind != "f" or not a.flags.c_contiguous or n < 2 * _WIDE_ROWS \
+            or a.shape[1] == 0:
         return None
     c = a.shape[1]
     m = n // _WIDE_ROWS * _WIDE_ROWS
     r = fn.reduce(fn.reduce(a[:m].reshape(-1, _WIDE_ROWS * c), axis=0).reshape(_WIDE_ROWS, c), axis=0)
     if m < n:
         fn(r, fn.reduce(a[m:], axis=0), out=r)
-    return r if np.all(np.isfinite(r) & (r != 0)) else None
+    return r
+
+
+def _wide_extrema(a: np.ndarray, fn) -> np.ndarray | None:
+    """:func:`_wide_reduce` when every result is finite and non-zero (then the bits are
+    the column reductions'), else None (the caller then reduces column by column and
+    gets its bits)."""
+    r = _wide_reduce(a, fn)
+    return r if r is not None and np.all(np.isfinite(r) & (r != 0)) else None
 
 
 def _cmin(a: np.ndarray) -> np.ndarray:
@@ -125,8 +131,9 @@ def _clean_scan(points_m, chunk: int = 1 << 14) -> _CleanCloud:
     """:func:`clean_points` with the column minima and maxima of the points and a strided
     sample of their rows, in one pass over the input.
 
-    A C-contiguous float64 or float32 cloud gets its extrema from :func:`_wide_extrema`
-    (when they are finite and non-zero: the same values; else as follows).
+    A C-contiguous float64 or float32 cloud gets its extrema from :func:`_wide_reduce`
+    (finite and non-zero: the same values; not finite: the cloud goes to
+    :func:`clean_points` at once; a zero, whose sign the order decides: as follows).
     A finite float cloud of shape (N, 3) or (H, W, 3) is read ``chunk`` rows at a time,
     and each chunk's column minima and maxima and its rows of the sample (float64) are
     taken while it is in cache.  It is finite when those extrema are (``min`` and ``max``
@@ -148,10 +155,14 @@ def _clean_scan(points_m, chunk: int = 1 << 14) -> _CleanCloud:
     p = a if a.dtype in (np.float64, np.float32) else np.empty((n, 3))
     step = max(1, n // 10_000)
     if p is a:  # nothing to convert: the extrema as wide rows, the sample by one strided copy
-        lo, hi = _wide_extrema(a, np.minimum), _wide_extrema(a, np.maximum)
-        if lo is not None and hi is not None:  # (finite and non-zero, else the loop below)
-            return _CleanCloud(p, np.arange(n), lo.astype(np.float64), hi.astype(np.float64),
-                               np.array(a[::step], dtype=np.float64))
+        lo, hi = _wide_reduce(a, np.minimum), _wide_reduce(a, np.maximum)
+        if lo is not None and hi is not None:
+            if not (np.isfinite(lo).all() and np.isfinite(hi).all()):   # NaN or inf rows
+                p, keep = clean_points(points_m)
+                return _CleanCloud(p, keep, None, None, None)
+            if (lo != 0).all() and (hi != 0).all():   # (a zero's sign: the loop below)
+                return _CleanCloud(p, np.arange(n), lo.astype(np.float64),
+                                   hi.astype(np.float64), np.array(a[::step], dtype=np.float64))
     sample = np.empty((len(range(0, n, step)), 3))
     mins, maxs = np.empty((3, -(-n // chunk))), np.empty((3, -(-n // chunk)))
     for i, c0 in enumerate(range(0, n, chunk)):

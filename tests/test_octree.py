@@ -47,15 +47,19 @@ def test_floor_cells_column_by_column_are_the_broadcast_floor():
     # rows of three, value and type, for float16/32/64 and int points, any origin or layout
     from perception.octree import _floor_cells
     rng = np.random.default_rng(47)
-    for t in range(80):
+    origins = [lambda: rng.normal(size=3), lambda: list(rng.normal(size=3)),
+               lambda: rng.normal(size=3).astype(np.float32), lambda: np.float64(-0.25),
+               lambda: rng.integers(-3, 3, size=3), lambda: rng.normal(size=3).astype(np.float16)]
+    cells = [0.01, np.float64(0.3), np.float32(0.05), 2, np.float16(0.1)]
+    for t in range(240):
         n = int(rng.choice([0, 1, 7, 3000]))
         dt = [np.float64, np.float32, np.float16, np.int64][t % 4]
         p = (rng.normal(size=(n, 3)) * 5.0).astype(dt)
         if t % 3 == 0:
             p = np.asfortranarray(p)
-        origin = [rng.normal(size=3), list(rng.normal(size=3)), rng.normal(size=3).astype(np.float32),
-                  np.float64(-0.25)][t % 4]
-        cell = [0.01, np.float64(0.3), np.float32(0.05), 2][t % 4]
+        # the types of points, origin and cell drawn independently
+        origin = origins[(t // 4) % len(origins)]()
+        cell = cells[(t // 24) % len(cells)]
         ref = np.floor((p - origin) / cell).astype(np.int64)
         got = _floor_cells(p, origin, cell)
         assert got.dtype == np.int64 and np.array_equal(got, ref)

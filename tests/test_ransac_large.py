@@ -503,6 +503,7 @@ def test_clean_scan_is_clean_points_with_bounds_and_sample():
                 assert np.array_equal(c.points, R.clean_points(b)[0])
     c = points_mod._clean_scan(rng.normal(size=(40, 50, 3)))         # organized
     assert c.points.shape == (2000, 3) and c.p_min is not None
+    assert points_mod._cmin(np.empty((600, 0))).shape == (0,)        # no columns
 
 
 def test_column_extrema_as_wide_rows_are_the_column_reductions_to_the_bit():
