@@ -309,23 +309,32 @@ def default_params(points_m: np.ndarray, noise: SensorNoise = KINECT_V1_NOISE,
 
 
 # ----------------------------------------------------------------------------- detection
+class _Refined(NamedTuple):
+    """What :func:`_refine` found."""
+    params: np.ndarray
+    """The shape's parameters after the last accepted least-squares fit."""
+    component: np.ndarray
+    """Indices into the points of the largest connected component of its inliers."""
+    lsq: Optional[object]
+    """The last least-squares result, or None (no fit)."""
+    fitted: Optional[np.ndarray]
+    """The indices into the points ``lsq`` was fitted on, or None; often ``component``
+    itself, once the refinement has converged."""
+
+
 def _refine(kind: str, params: np.ndarray, pts: np.ndarray, nrm: np.ndarray, prm: RansacParams,
-            cos_alpha: float, rounds: int = 2, first=None, *, return_fitted: bool = False):
+            cos_alpha: float, rounds: int = 2, first=None) -> _Refined:
     """Inliers on all points -> largest component -> least squares, ``rounds`` times.
 
     ``first``, when given, is the component of ``params`` itself on these points, as a
     ``rounds=0`` call returned it (its first pass is then not repeated).
-
-    Returns ``(params, component indices into pts, lsq result or None)``, and with
-    ``return_fitted`` a fourth item: the indices into pts the lsq result was fitted on
-    (None without one; often the component itself, once the refinement has converged).
     """
     eps = prm.epsilon_m
     lsq = fitted = None
     comp = np.zeros(0, dtype=np.int64)
 
     def result(p, c):
-        return (p, c, lsq, fitted) if return_fitted else (p, c, lsq)
+        return _Refined(p, c, lsq, fitted)
     for it in range(rounds + 1):
         if it == 0 and first is not None:
             comp = first
@@ -896,7 +905,7 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             if pool_exact[ci] < 0:
                 kind = S.KINDS[pool_kind[ci]]
                 prms = pool_params[ci, :S.N_PARAMS[kind]]
-                _, comp, _ = _refine(kind, prms, *gather("alive", alive_idx), prm, cos_a, rounds=0)
+                comp = _refine(kind, prms, *gather("alive", alive_idx), prm, cos_a, rounds=0).component
                 pool_exact[ci] = len(comp)
                 exact_comp[(int(pool_kind[ci]), prms.tobytes())] = comp
             top.append(ci)
@@ -926,22 +935,21 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
         prms = pool_params[best, :S.N_PARAMS[kind]]
         p_alive, n_alive_nrm = gather("alive", alive_idx)
         new_p, comp, lsq, fitted = _refine(kind, prms, p_alive, n_alive_nrm, prm, cos_a, rounds=2,
-                                           first=exact_comp.get((int(pool_kind[best]), prms.tobytes())),
-                                           return_fitted=True)
+                                           first=exact_comp.get((int(pool_kind[best]), prms.tobytes())))
         if kind != "plane" and len(comp) >= prm.min_points:
             pc = _rows(p_alive, comp)
             if _nearly_flat(pc, lsq, eps):
                 # a huge-radius cylinder or sphere through a flat patch: it is a plane
                 kind = "plane"
                 new_p, comp, lsq, fitted = _refine("plane", S.fit_plane(pc).params, p_alive,
-                                                   n_alive_nrm, prm, cos_a, rounds=2, return_fitted=True)
+                                                   n_alive_nrm, prm, cos_a, rounds=2)
         comp_idx = alive_idx[comp]
         if kind != "plane" and len(comp_idx) >= prm.min_points:
             flat = _has_planar_part(kind, new_p, _rows(pts, comp_idx), _rows(nrm, comp_idx), prm, rng)
             if flat is not None:  # a curved candidate bridging flat faces: take the face
                 kind = "plane"
                 new_p, comp, lsq, fitted = _refine("plane", flat, p_alive, n_alive_nrm, prm, cos_a,
-                                                   rounds=2, return_fitted=True)
+                                                   rounds=2)
                 comp_idx = alive_idx[comp]
         if len(comp_idx) < prm.min_points:
             keepm = np.ones(len(pool_score), dtype=bool)

@@ -633,7 +633,7 @@ def test_refine_from_a_known_first_component_is_the_full_refinement(scene):
         start = start.copy()
         if kind == "cylinder":
             start[:3] /= np.linalg.norm(start[:3])
-        _, first, _ = _refine(kind, start, pts, nrm, prm, cos_a, rounds=0)
+        first = _refine(kind, start, pts, nrm, prm, cos_a, rounds=0).component
         assert len(first) > 100
         a = _refine(kind, start, pts, nrm, prm, cos_a, rounds=2)
         b = _refine(kind, start, pts, nrm, prm, cos_a, rounds=2, first=first)
@@ -816,11 +816,10 @@ def test_refine_of_a_plane_stops_at_convergence_with_the_full_rounds_result(scen
             start = sh.params + np.r_[0.01, -0.01, 0.0, 0.002]
             start[:3] /= np.linalg.norm(start[:3])
             a = full(start, rounds)
-            b = _refine("plane", start, pts, nrm, prm, cos_a, rounds=rounds, return_fitted=True)
+            b = _refine("plane", start, pts, nrm, prm, cos_a, rounds=rounds)
             assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
             assert np.array_equal(a[2].params, b[2].params) and a[2].rms_m == b[2].rms_m
             assert np.array_equal(a[3], b[3])
-            assert len(_refine("plane", start, pts, nrm, prm, cos_a, rounds=rounds)) == 3
             stopped += np.array_equal(b[1], b[3])
     assert stopped > 0  # some refinements converged (and stopped early)
 
