@@ -263,11 +263,11 @@ def _voxel_normals(p: np.ndarray, voxel_m: float, grid: _VoxelGrid | None = None
     _VoxelNormals or None
         None when ``accept`` rejected the residual.
     """
-    lo, dims, uniq, inverse, counts = grid if grid is not None else _voxel_grid(p, voxel_m)
+    lo, dims, uniq, inverse, _ = grid if grid is not None else _voxel_grid(p, voxel_m)
     v = len(uniq)
     centre = lo + 0.5 * voxel_m * dims
     padded = np.zeros((v + 1, 10))  # a zero row, then the moments (for _block_sums)
-    mom = _voxel_moments(p, inverse, v if counts is None else counts, centre, out=padded[1:])
+    mom = _voxel_moments(p, inverse, v, centre, out=padded[1:])
     # the mean point: mom[:, 1:4] / mom[:, :1] + centre (the first column counts the points
     # exactly), a contiguous column of the sums at a time
     reduced = np.empty((v, 3))
@@ -339,7 +339,7 @@ def _sparse_kernel(name: str):
     return _SPARSE_KERNELS[name]
 
 
-def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray | int, origin_m: np.ndarray,
+def _voxel_moments(p: np.ndarray, inverse: np.ndarray, n_voxels: int, origin_m: np.ndarray,
                    chunk: int = 1 << 12, accumulate: bool = True,
                    out: np.ndarray | None = None) -> np.ndarray:
     """Per voxel: the point count and the sums of ``r = p - origin_m`` and of ``xx, xy, xz,
@@ -353,17 +353,17 @@ def _voxel_moments(p: np.ndarray, inverse: np.ndarray, counts: np.ndarray | int,
     the moments (one pass over the points instead of ten).  ``accumulate=False``, or a
     scipy without that kernel: one ``np.bincount`` per column.  ``out``: a zeroed
     C-contiguous float64 (V, 10) array the moments are written into (and returned).
-    ``counts``: the (V,) points per voxel, or just V when they are not known (the first
-    column counts them: the sum of a 1 per point, exact).
+    ``n_voxels``: V, the number of voxels (the first column counts each one's points:
+    the sum of a 1 per point, exact).
     """
-    v = counts if isinstance(counts, (int, np.integer)) else len(counts)
+    v = int(n_voxels)
     if out is not None and (out.shape != (v, 10) or out.dtype != np.float64 or not out.flags.c_contiguous):
         raise ValueError("_voxel_moments: out must be a C-contiguous float64 (V, 10) array")
     if not accumulate or _sparse_kernel("csc_matvecs") is None:
         # centred coordinates (no precision lost in the moments), one contiguous column each
         r = [np.subtract(p[:, j], origin_m[j], dtype=np.float64) for j in range(3)]
         mom = np.empty((v, 10)) if out is None else out
-        mom[:, 0] = np.bincount(inverse, minlength=v) if isinstance(counts, (int, np.integer)) else counts
+        mom[:, 0] = np.bincount(inverse, minlength=v)
         buf = np.empty(len(p))  # one buffer for the products
         for c, ax in enumerate(((0,), (1,), (2,), (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), start=1):
             w = r[ax[0]] if len(ax) == 1 else np.multiply(r[ax[0]], r[ax[1]], out=buf)

@@ -126,9 +126,9 @@ def test_voxel_moments_are_the_bincount_sums_to_the_last_bit():
         p = rng.normal(size=(n, 3)) * rng.uniform(0.01, 1.0) + [0.0, 0.0, 1.5]
         lo, dims, uniq, inverse, counts = voxels_mod._voxel_grid(p, float(rng.uniform(0.002, 0.2)))
         origin = lo + 0.5 * dims * 0.01
-        ref = voxels_mod._voxel_moments(p, inverse, counts, origin, accumulate=False)
+        ref = voxels_mod._voxel_moments(p, inverse, len(counts), origin, accumulate=False)
         for chunk in (1, 37, 4096):
-            assert np.array_equal(voxels_mod._voxel_moments(p, inverse, counts, origin, chunk=chunk), ref)
+            assert np.array_equal(voxels_mod._voxel_moments(p, inverse, len(counts), origin, chunk=chunk), ref)
         assert np.array_equal(ref[:, 0], counts)
         r = p - origin
         assert np.allclose(ref[:, 1:4], np.stack([np.bincount(inverse, r[:, j]) for j in range(3)], 1))
@@ -143,10 +143,10 @@ def test_voxel_moments_of_float32_strided_or_fortran_rows_into_out_are_the_binco
     for p in (p64.astype(np.float32), p64[::2], np.asfortranarray(p64), p64):
         lo, dims, uniq, inverse, counts = voxels_mod._voxel_grid(p, 0.02)
         origin = lo + 0.5 * dims * 0.02
-        ref = voxels_mod._voxel_moments(p, inverse, counts, origin, accumulate=False)
+        ref = voxels_mod._voxel_moments(p, inverse, len(counts), origin, accumulate=False)
         for chunk in (1000, 4096, 1 << 14):
             out = np.zeros((len(counts), 10))
-            got = voxels_mod._voxel_moments(p, inverse, counts, origin, chunk=chunk, out=out)
+            got = voxels_mod._voxel_moments(p, inverse, len(counts), origin, chunk=chunk, out=out)
             assert got is out and np.array_equal(got, ref)
         assert np.array_equal(ref[:, 0], counts) and ref[:, 4].min() >= 0.0
         # the number of voxels instead of the counts: the first column counts the points
@@ -170,8 +170,8 @@ def test_voxel_grid_and_moments_of_float32_rows_are_those_of_their_float64_copy(
             assert np.array_equal(a.table, b.table)
             g = a.grid
             origin = g.lo + 0.5 * 0.01 * g.dims
-            assert np.array_equal(voxels_mod._voxel_moments(src, g.inverse, g.counts, origin),
-                                  voxels_mod._voxel_moments(ref_p, g.inverse, g.counts, origin))
+            assert np.array_equal(voxels_mod._voxel_moments(src, g.inverse, len(g.counts), origin),
+                                  voxels_mod._voxel_moments(ref_p, g.inverse, len(g.counts), origin))
         assert np.array_equal(voxels_mod._voxel_grid_table(p32, 0.01, chunk=1000).grid.inverse,
                               voxels_mod._voxel_grid_table(p64, 0.01).grid.inverse)
 
@@ -205,7 +205,7 @@ def test_block_sums_by_row_chunks_are_the_block_matrix_product():
     (lo, dims, uniq, inverse, counts), table = voxels_mod._voxel_grid_table(p, 0.01)
     assert table is not None and table.dtype == np.int32   # int32 entries: the sparse kernels take them as column ids
     assert np.array_equal(table[uniq], np.arange(1, len(uniq) + 1))
-    mom = voxels_mod._voxel_moments(p, inverse, counts, lo)
+    mom = voxels_mod._voxel_moments(p, inverse, len(counts), lo)
     ref = voxels_mod._block_matrix(uniq, dims) @ mom
     for kw in ({}, {"table": table}, {"chunk": 5}, {"max_cells": 10, "chunk": 333}):
         assert np.array_equal(voxels_mod._block_sums(uniq, dims, mom, **kw), ref)
@@ -226,7 +226,7 @@ def test_block_sums_with_the_lowest_corner_cell_occupied_are_the_block_matrix_pr
         p = np.vstack([corner, corner + rng.uniform(0, 0.05, (400, 3))])
         (lo, dims, uniq, inverse, counts), table = voxels_mod._voxel_grid_table(p, v)
         assert table[0] == 1 and uniq[0] == 0              # the corner cell is voxel 0
-        mom = voxels_mod._voxel_moments(p, inverse, counts, lo + 0.5 * v * dims)
+        mom = voxels_mod._voxel_moments(p, inverse, len(counts), lo + 0.5 * v * dims)
         ref = voxels_mod._block_matrix(uniq, dims) @ mom
         assert np.array_equal(voxels_mod._block_sums(uniq, dims, mom, table=table), ref)
         padded = np.zeros((len(uniq) + 1, 10))
@@ -244,7 +244,7 @@ def test_block_sums_check_padded_and_the_key_range():
     rng = np.random.default_rng(22)
     p = rng.uniform(0, 0.1, (3000, 3))
     (lo, dims, uniq, inverse, counts), table = voxels_mod._voxel_grid_table(p, 0.01)
-    mom = voxels_mod._voxel_moments(p, inverse, counts, lo)
+    mom = voxels_mod._voxel_moments(p, inverse, len(counts), lo)
     padded = np.zeros((len(uniq) + 1, 10))
     padded[1:] = mom
     ref = voxels_mod._block_sums(uniq, dims, mom, table=table)
@@ -393,7 +393,7 @@ def test_sparse_kernels_resolved_once_with_a_public_fallback(monkeypatch):
     rng = np.random.default_rng(12)
     p = rng.uniform(0, 0.3, (5000, 3)) * [1.0, 1.0, 0.1] + [0.0, 0.0, 1.0]
     lo, dims, uniq, inverse, counts = voxels_mod._voxel_grid(p, 0.01)
-    mom = voxels_mod._voxel_moments(p, inverse, counts, lo)
+    mom = voxels_mod._voxel_moments(p, inverse, len(counts), lo)
     blk = voxels_mod._block_sums(uniq, dims, mom)
     grp = rng.integers(0, 7, len(mom))
     rs = voxels_mod._row_sums_by_group(mom, grp, 7)
@@ -406,7 +406,7 @@ def test_sparse_kernels_resolved_once_with_a_public_fallback(monkeypatch):
     assert voxels_mod._sparse_kernel("csc_matvecs") is None and voxels_mod._sparse_kernel("csr_matvecs") is None
     monkeypatch.undo()   # (scipy's public products use them too)
     monkeypatch.setattr(voxels_mod, "_SPARSE_KERNELS", {"csc_matvecs": None, "csr_matvecs": None})
-    assert np.array_equal(voxels_mod._voxel_moments(p, inverse, counts, lo), mom)
+    assert np.array_equal(voxels_mod._voxel_moments(p, inverse, len(counts), lo), mom)
     assert np.allclose(voxels_mod._block_sums(uniq, dims, mom), blk, rtol=1e-13, atol=1e-13)
     assert np.allclose(voxels_mod._row_sums_by_group(mom, grp, 7), rs, rtol=1e-13, atol=1e-13)
 
