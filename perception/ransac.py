@@ -956,12 +956,12 @@ def _detect(pts: np.ndarray, nrm: np.ndarray, prm: RansacParams) -> tuple[list, 
             keepm[best] = False
             pool_keep(keepm)
             continue
-        # a plane's least squares on its final component (refitted by _make_shape) is the
-        # refinement's last fit when that was on the same points (the same rows in the
-        # same order, so the same bits): the refit is skipped
-        same = (kind == "plane" and lsq is not None and fitted is not None
-                and np.array_equal(fitted, comp))
-        shapes.append(_make_shape(kind, new_p, comp_idx, pts, lsq, plane_fitted=same))
+        # _make_shape refits a shape unless given its least squares: a plane's is the
+        # refinement's last fit only when that was on its final component (the same rows
+        # in the same order, so the same bits), else it is refitted there
+        if kind == "plane" and not (fitted is not None and np.array_equal(fitted, comp)):
+            lsq = None
+        shapes.append(_make_shape(kind, new_p, comp_idx, pts, lsq))
         alive[comp_idx] = False
         alive_idx = np.flatnonzero(alive)
         # discard minimal sets and candidates that touched the removed points
@@ -1137,15 +1137,13 @@ def _nearly_flat(p: np.ndarray, lsq, eps_m: float) -> bool:
     return bool(rms_plane < 2.0 * max(rms_shape, 1e-9) or rms_plane < eps_m / 3.0)
 
 
-def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray | None, pts: np.ndarray, lsq,
-                plane_fitted: bool = False) -> Shape:
+def _make_shape(kind: str, params: np.ndarray, idx: np.ndarray | None, pts: np.ndarray,
+                lsq) -> Shape:
     """The shape of the points ``pts[idx]`` (``idx`` None: all of ``pts``; the shape's
-    indices are then None for the caller to set), least-squares refitted unless ``lsq``.
-
-    A plane is always refitted, unless ``plane_fitted``: ``lsq`` is then
-    :func:`perception.shapes.fit_plane` of exactly the rows ``pts[idx]``, in that order."""
+    indices are then None for the caller to set), least-squares refitted unless ``lsq``
+    (the least squares of exactly these points) is given."""
     if kind == "plane":
-        if not (plane_fitted and lsq is not None):
+        if lsq is None:
             lsq = S.fit_plane(pts if idx is None else _rows(pts, idx))
         return Shape("plane", lsq.params, idx, lsq.rms_m)
     p = pts if idx is None else _rows(pts, idx)
