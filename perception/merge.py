@@ -845,9 +845,18 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     return labels, region_of, reg_planes, reg_curved, (rc, r1, r2), None
 
 
-def _flat_with_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9,
-                   iters: int = 3) -> Plane | None:
-    """Do nearly all of a region's points lie on one plane, within the noise?
+#: A point of a face with a rim is rim when it lies farther than this many noise
+#: sigmas from the face's plane: the face's own Gaussian noise leaves a point there
+#: with probability 6e-7 (two-sided), so the tail beyond the 2.5-sigma fitting band
+#: stays in the face, while the rim (a table or a neighbour's surface) lies
+#: centimetres off the plane.
+_RIM_SIGMAS = 5.0
+
+
+def _face_and_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9,
+                  iters: int = 3):
+    """Do nearly all of a region's points lie on one plane, within the noise, and which
+    of them are the rest (the rim)?
 
     A region curved by its plane RMS alone may be a face with a rim of other
     surfaces (a strip of its neighbour across the crease, the support seen past its
@@ -863,7 +872,8 @@ def _flat_with_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9
     Parameters
     ----------
     q : ndarray (N, 3)
-        The region's points, metres.
+        The region's points, metres (rows with a non-finite coordinate are neither
+        face nor rim).
     plane : Plane
         The region's least-squares plane.
     focal : float
@@ -874,45 +884,6 @@ def _flat_with_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9
         Fraction of the points the majority plane must hold.
     iters : int
         Refits of the majority plane.
-
-    Returns
-    -------
-    Plane or None
-        The plane fitted to the points within 2.5 sigmas of the refitted plane when
-        they are at least ``share`` of the finite points and their RMS off it is at
-        most 1.2 sigmas (metres, the noise of ``plane``): the face's own plane.  None:
-        the region is not one plane with a rim.  (:func:`_face_and_rim` also tells
-        which points are the rim.)
-    """
-    split = _face_and_rim(q, plane, focal, noise, share, iters)
-    return None if split is None else split[0]
-
-
-#: A point of a face with a rim is rim when it lies farther than this many noise
-#: sigmas from the face's plane: the face's own Gaussian noise leaves a point there
-#: with probability 6e-7 (two-sided), so the tail beyond the 2.5-sigma fitting band
-#: stays in the face, while the rim (a table or a neighbour's surface) lies
-#: centimetres off the plane.
-_RIM_SIGMAS = 5.0
-
-
-def _face_and_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9,
-                  iters: int = 3):
-    """:func:`_flat_with_rim`'s face plane and which of the points are its rim.
-
-    Parameters
-    ----------
-    q : ndarray (N, 3)
-        The region's points, metres (rows with a non-finite coordinate are neither
-        face nor rim).
-    plane : Plane
-        The region's least-squares plane.
-    focal : float
-        Focal length, pixels.
-    noise : SensorNoise
-        Depth-noise model.
-    share, iters
-        As for :func:`_flat_with_rim`.
 
     Returns
     -------
@@ -934,10 +905,11 @@ def _face_and_rim(q: np.ndarray, plane: Plane, focal, noise, share: float = 0.9,
     pl = _band_refit(qf, plane, sig, iters, 0.5 * len(qf))
     if pl is None:
         return None
-    keep = np.abs(pl.distance(qf)) <= 2.5 * sig
+    d = np.abs(pl.distance(qf))
+    keep = d <= 2.5 * sig
     if keep.sum() >= share * len(qf) and \
             np.sqrt(np.mean(pl.distance(qf[keep]) ** 2)) <= 1.2 * sig:
-        off = np.abs(pl.distance(qf)) > _RIM_SIGMAS * sig
+        off = d > _RIM_SIGMAS * sig
         rim = np.zeros(len(q), bool)
         rim[np.flatnonzero(fin)[off]] = True
         return fit_plane(qf[~off]), rim

@@ -764,9 +764,9 @@ def test_near_parallel_pieces_a_step_apart_are_not_merged():
     assert r["all"], r["causes"]
 
 
-def test_flat_with_rim_tells_a_face_with_a_rim_from_a_curved_surface():
+def test_face_and_rim_tells_a_face_with_a_rim_from_a_curved_surface():
     from perception.planes import fit_plane
-    from perception.merge import _flat_with_rim
+    from perception.merge import _face_and_rim
     from perception.regions import _noise_of
     from perception.sensor import KINECT_V1_NOISE
     rng = np.random.default_rng(11)
@@ -785,8 +785,9 @@ def test_flat_with_rim_tells_a_face_with_a_rim_from_a_curved_surface():
     q = facing(np.vstack([face, rim]))
     whole = fit_plane(q)
     assert whole.rms_m > 2.5 * _noise_of(whole, f, KINECT_V1_NOISE)
-    got = _flat_with_rim(q, whole, f, KINECT_V1_NOISE)
-    assert got is not None and got.n_points >= 2400
+    got = _face_and_rim(q, whole, f, KINECT_V1_NOISE)
+    assert got is not None and got[0].n_points >= 2400
+    got = got[0]
     assert abs(float(got.normal @ np.array([0.0, 0.0, -1.0]))) > np.cos(np.deg2rad(1.0))
     # an arc of a can (radius 4.5 cm, 120 deg of it seen) with the same noise: its chord
     # plane's RMS is over 2.5 sigmas, and no plane holds 90 % of it within 2.5 sigmas
@@ -796,7 +797,7 @@ def test_flat_with_rim_tells_a_face_with_a_rim_from_a_curved_surface():
     q = facing(arc)
     chord = fit_plane(q)
     assert chord.rms_m > 2.5 * _noise_of(chord, f, KINECT_V1_NOISE)
-    assert _flat_with_rim(q, chord, f, KINECT_V1_NOISE) is None
+    assert _face_and_rim(q, chord, f, KINECT_V1_NOISE) is None
 
 
 @pytest.mark.parametrize("seed", [8008, 8016])
