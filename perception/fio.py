@@ -537,8 +537,8 @@ def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
         g = len(groups)
         kbest = np.argmax(t0[go], axis=1)
         k0 = np.round(kbest * (n_grid / n_directions)).astype(np.int64) % n_grid
-        parts.append((paths, go, p0, sum(len(s) for s in starts)))
-        w0 = sum(len(s) for s in starts)
+        w0 = sum(len(s) for s in starts)                # this face's first walker
+        parts.append((paths, go, p0, w0))
         partner.append(w0 + np.concatenate([np.arange(len(go), 2 * len(go)), np.arange(len(go))]))
         starts += [p0[go], p0[go]]
         heads += [k0, (k0 + n_grid // 2) % n_grid]
