@@ -157,11 +157,8 @@ def main(argv=None) -> int:
         if a.ransac:
             ransac_rows(new, old, a.runs)
         else:
-            from common import speed_scans
-            from perception.synth import SynthObject, render_scene
-            known = dict(speed_scans())
-            known["box"] = render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=10.0)],
-                                        distance_m=1.0, noise="kinect", seed=0)
+            from common import speed_box, speed_scans
+            known = dict(speed_scans(), box=speed_box())     # the box of the stage table
             bad = [s for s in a.scans if s not in known]
             if bad:
                 ap.error(f"unknown scan(s) {bad}; choose from {sorted(known)}")

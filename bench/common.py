@@ -31,6 +31,14 @@ def time_runs(fn, runs: int) -> tuple[list, list, list]:
     return wall, cpu, outs
 
 
+def speed_box():
+    """The 640x480 Kinect-noise box scan of the per-stage speed figures (a 0.3 x 0.2 x 0.1 m
+    box turned 10 deg, 1 m away, seed 0)."""
+    from perception.synth import SynthObject, render_scene
+    return render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=10.0)], distance_m=1.0,
+                        noise="kinect", seed=0)
+
+
 def speed_scans() -> dict:
     """The speed benchmarks' 640x480 Kinect scans: a box (3 faces), a cylinder, three objects."""
     from perception.synth import SynthObject, random_scene, render_scene

@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import speed_scans  # noqa: E402  first: one core, the repository on sys.path
+from common import speed_box, speed_scans  # noqa: E402  first: one core, the repository on sys.path
 
 import numpy as np  # noqa: E402
 
@@ -135,9 +135,7 @@ def bench_speed(runs: int) -> None:
     from perception.fep import outline_face
     from perception.fio import face_translations
     t_imp = (time.process_time() - t0) * 1e3
-    from perception.synth import SynthObject, render_scene
-    sc = render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=10.0)], distance_m=1.0,
-                      noise="kinect", seed=0)
+    sc = speed_box()
     seg = segment_scan(sc.scan())
     faces = [f for o in seg.objects for f in o.faces if f.outline is not None]
     to, tt = [], []

@@ -34,7 +34,7 @@ import os
 import sys
 import time
 
-from common import speed_scans, time_runs  # first: one core, the repository on sys.path
+from common import speed_box, speed_scans, time_runs  # first: one core, the repository on sys.path
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
@@ -42,7 +42,7 @@ import numpy as np  # noqa: E402
 from perception.edges import depth_edges, normal_edges  # noqa: E402
 from perception.normals import estimate_normals  # noqa: E402
 from perception.segment import segment_depth  # noqa: E402
-from perception.synth import SynthObject, random_scene, render_scene  # noqa: E402
+from perception.synth import random_scene  # noqa: E402
 
 COMMAND = "python bench/perception.py"
 
@@ -184,8 +184,7 @@ def bench_speed(runs: int) -> list:
     """Rows (name, wall ms, cpu ms, target) and the Open3D comparison line."""
     import perception.segment as segment_mod
     cv2.setNumThreads(1)
-    scan = render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=10.0)], distance_m=1.0,
-                        noise="kinect", seed=0)
+    scan = speed_box()
     cloud, K = scan.cloud(), scan.intrinsics
     # the edge stride segment_depth uses for these normals
     stride = segment_mod._edge_stride(estimate_normals(cloud, K, return_info=True)[1])
