@@ -14,7 +14,8 @@ import numpy as np
 from .edges import _cc_labels
 from .normals import effective_sigma_m
 from .planes import fit_plane, plane_from_moments, planes_from_moments
-from .regions import _is_curved, _moments
+from .merge import _step_beyond_turn
+from .regions import _UnionFind, _is_curved, _moments
 
 
 def _kept_components(runs, z_flat: np.ndarray, ncc: int, face_px: float,
@@ -585,3 +586,118 @@ def _choice3(rng: np.random.Generator, n: int, trials: int) -> np.ndarray:
         d[rows, s] = b
         d[:, i] = a
     return d
+
+
+def _split_necks(seeds: np.ndarray, cc: np.ndarray, ncc: int, runs, radius_px: int,
+                 z_flat: np.ndarray, face_px: float, seed_depths_finite: bool,
+                 xyz=None):
+    """Seed components cut at necks narrower than a disc of ``radius_px``.
+
+    Two faces of different objects whose normals fall into one cluster can share a
+    seed component through a neck of a few pixels (where the two objects touch in the
+    image, off their edge bands).  The seed mask's erosion by a disc of radius
+    ``radius_px`` (a ``2 r + 1`` ellipse) takes the necks out; a component that holds
+    two or more cores of the erosion (8-connected) that :func:`_kept_components` keeps
+    (a smallest face's pixels at their depth: the core's own pixels, fewer than the
+    face's) is cut: each of its pixels within ``r + 1`` pixels (L2 chamfer) of one of
+    its big cores goes to the nearest one, the others (thin rims) become unlabelled,
+    for growth.  With ``xyz`` (the flat x, y, z channels), only a depth step the noise
+    resolves cuts: two big cores whose planes a turn explains
+    (:func:`perception.merge._step_beyond_turn` False: pieces of one face with a neck
+    in its outline, or of one surface that bends, as real scans' ragged seeds of a
+    wall or a cloth have) stay one part, and a component whose big cores all join so
+    is not cut; the others' pixels go to the nearest core's part (the tops of two
+    boxes a few mm apart in height, touching in the image: a step, no turn).  Every
+    other component is left as it is.
+
+    Parameters
+    ----------
+    seeds : ndarray (H, W) bool
+        The seed pixels.
+    cc : ndarray (H, W) int32
+        Their 4-connected components (0 = background), ``ncc`` labels.
+    ncc : int
+    runs : tuple of ndarray
+        :func:`_label_runs` of ``cc`` (flat).
+    radius_px : int
+        Radius of the disc, pixels (< 1: no cut).
+    z_flat, face_px, seed_depths_finite
+        As for :func:`_kept_components`.
+    xyz : tuple of ndarray or None
+        The flat x, y, z channels (metres) for the step test; None: every component
+        with two big cores is cut.
+
+    Returns
+    -------
+    ncc, cc, runs
+        Unchanged (the same objects) when no component is cut, else consecutive labels
+        (0 = background; the uncut components in their old order, then the cut ones'
+        parts) and their runs.
+    """
+    if radius_px < 1 or ncc <= 1:
+        return ncc, cc, runs
+    d = 2 * int(radius_px) + 1
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
+    core = cv2.erode(seeds.view(np.uint8), disc)
+    # the cores 8-connected (cores touching at a corner are one: no cut there), by
+    # Spaghetti's labelling (half the cost of a 4-connected one; the numbering is not read)
+    n2, cc2 = _cc_labels(core, "spaghetti")
+    if n2 <= 2:
+        return ncc, cc, runs
+    runs2 = _label_runs(cc2.reshape(-1))
+    big = _kept_components(runs2, z_flat, n2, face_px, seed_depths_finite)
+    if int(big.sum()) < 2:
+        return ncc, cc, runs
+    # each core lies within one component (a 4-connected part of the seed mask): its
+    # parent is the component under any one of its pixels
+    starts2, lab2 = runs2[0], runs2[1]
+    at = np.zeros(n2, np.int64)
+    fg = lab2 >= 1
+    at[lab2[fg]] = starts2[fg]
+    parent = np.zeros(n2, np.int64)
+    parent[1:] = cc.reshape(-1)[at[1:]]
+    bigc = np.zeros(n2, bool)
+    bigc[1:] = big
+    n_big = np.bincount(parent[bigc], minlength=ncc)
+    cut = n_big >= 2
+    cut[0] = False
+    if not cut.any():
+        return ncc, cc, runs
+    flat = cc.reshape(-1)
+    c2 = cc2.reshape(-1)
+    # the big cores of a cut component in groups: two cores whose planes a turn
+    # explains (one face, or one surface that bends, :func:`perception.merge.
+    # _step_beyond_turn`) stay together; only a step between them cuts
+    group = np.arange(n2, dtype=np.int64)
+    if xyz is not None:
+        for par in np.flatnonzero(cut):            # few: the components with two big cores
+            mine = np.flatnonzero(bigc & (parent == par))
+            pts = [np.stack([c[c2 == q] for c in xyz], 1).astype(np.float64) for q in mine]
+            mom = [(len(q), q.sum(0), q.T @ q) for q in pts]
+            pl = [fit_plane(q) for q in pts]
+            uf = _UnionFind(len(mine))
+            for i in range(len(mine)):
+                for j in range(i + 1, len(mine)):
+                    if not _step_beyond_turn(pl[i], pl[j], mom[i], mom[j]):
+                        uf.union(i, j)
+            roots = np.array([uf.find(i) for i in range(len(mine))])
+            group[mine] = mine[roots]
+            cut[par] = len(np.unique(roots)) >= 2
+        if not cut.any():
+            return ncc, cc, runs
+    # the pixels of the cut components go to their nearest big core (within r + 1)
+    src = bigc & cut[parent]
+    is_src = src[c2]
+    dist, lab = cv2.distanceTransformWithLabels((~is_src).view(np.uint8).reshape(cc.shape),
+                                                cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    core_of_zero = c2[is_src]                      # raster order: DIST_LABEL_PIXEL's
+    pix = np.flatnonzero(cut[flat])
+    near = core_of_zero[lab.reshape(-1)[pix] - 1]
+    ok = (dist.reshape(-1)[pix] <= radius_px + 1) & (parent[near] == flat[pix])
+    new = flat.astype(np.int64)
+    new[pix] = 0
+    new[pix[ok]] = ncc + group[near[ok]]
+    _, inv = np.unique(new, return_inverse=True)
+    cc = inv.reshape(cc.shape).astype(np.int32)
+    return int(inv.max()) + 1, cc, _label_runs(cc.reshape(-1))

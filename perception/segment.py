@@ -44,7 +44,7 @@ from .cluster import _cluster_normals, mode_filter_bytes
 from .edges import _lookup, depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError
 from .features import Segmentation
-from .growth import _grow, _kept_components, _label_runs, _leftovers, _planes_from
+from .growth import _grow, _kept_components, _label_runs, _leftovers, _planes_from, _split_necks
 from .merge import _curved_join, _merge
 from .normals import _normals_channels
 from .objects import _find_support, _objects
@@ -303,9 +303,11 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
     runs = _label_runs(cc.reshape(-1))
     # components of a smallest face's pixels at their mean depth (seed pixels all valid:
-    # no NaN depth; else every mean is taken)
-    keep = _kept_components(runs, z.reshape(-1), ncc, p.min_face_m * focal,
-                            np.count_nonzero(seeds > valid) == 0)
+    # no NaN depth; else every mean is taken), cut at necks narrower than the normals' disc
+    finite = np.count_nonzero(seeds > valid) == 0
+    ncc, cc, runs = _split_necks(seeds, cc, ncc, runs, ninfo.radius_px, z.reshape(-1),
+                                 p.min_face_m * focal, finite, xyz=chans)
+    keep = _kept_components(runs, z.reshape(-1), ncc, p.min_face_m * focal, finite)
     remap = np.full(max(ncc, 1), -1, np.int32)
     remap[1:][keep] = np.arange(int(keep.sum()))
     # the segments run by run (one repeat: cheaper than a lookup of every pixel)

@@ -214,10 +214,11 @@ def test_pieces_fit_rejects_a_flat_piece_off_the_primitive():
 def test_bench_matched_faces_forgive_the_countable_bound_only():
     # bench/perception.py: a face found but with 303 px after segmentation (truth 413 px,
     # countable) fails the count on each side and passes the pixel matching; two objects
-    # joined fail both (seed 9011: a prism and a cube, one segment from the components
-    # stage on; 3083, two boxes, and 3008, a can and a ball, are no longer joined)
+    # joined fail both (seed 7016: two prisms; 9011, a prism and a cube in one seed
+    # component through a neck, 3083, two boxes, and 3008, a can and a ball, are no
+    # longer joined)
     mod = _bench_perception()
-    for seed, strict, matched in ((1055, False, True), (9011, False, False), (1000, True, True)):
+    for seed, strict, matched in ((1055, False, True), (7016, False, False), (1000, True, True)):
         scan = random_scene(seed, n_objects=2, distance_m=(0.7, 1.5), noise="kinect")
         seg = segment_depth(scan.cloud(), scan.intrinsics, params=NO_OUTLINES)
         r = mod.evaluate(scan, seg)
@@ -966,3 +967,11 @@ def test_a_face_with_a_rim_leaves_the_rim_out_of_its_pixels_and_moments(monkeypa
     assert len(face_px) == 1
     r_ = _bench_perception().evaluate(scan, seg)
     assert r_["all"], r_["causes"]
+
+
+@pytest.mark.parametrize("seed", [1011, 10029])
+def test_two_objects_do_not_share_a_seed_through_a_neck(seed):
+    # faces of two boxes / cubes in one seed component through a 1-2 px neck (where
+    # the objects touch in the image, off their edge bands): one segment of both
+    r = _three_object_result(seed)
+    assert r["all"], r["causes"]

@@ -369,3 +369,88 @@ def test_inplace_growth_and_leftovers_equal_the_copies(seed):
     got = growth_mod._grow(seg2, planes, cloud, 525.0, noise, p.grow_sigma, 15, normals, free2,
                    inplace=True)
     assert np.array_equal(got, grown) and np.array_equal(seg2, grown)
+
+
+def _two_squares(bridge_w: int, gap: int = 3):
+    """Two 30 x 30 squares side by side, ``gap`` px apart, joined by a horizontal bridge
+    ``bridge_w`` rows high in the middle (0: no bridge)."""
+    m = np.zeros((60, 90), bool)
+    m[10:40, 10:40] = True
+    m[10:40, 40 + gap:70 + gap] = True
+    if bridge_w:
+        m[25:25 + bridge_w, 40:40 + gap] = True
+    return m
+
+
+def _components(mask):
+    ncc, cc = cv2.connectedComponents(mask.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    return ncc, cc, growth_mod._label_runs(cc.reshape(-1))
+
+
+def test_seed_component_is_cut_at_a_neck_narrower_than_the_disc():
+    z = np.ones(60 * 90, np.float32)
+    seeds = _two_squares(2)
+    ncc, cc, runs = _components(seeds)
+    assert ncc == 2                              # one component through the neck
+    n2, cc2, runs2 = growth_mod._split_necks(seeds, cc, ncc, runs, 2, z, 20.0, True)
+    assert n2 == 3
+    a, b = cc2[25, 20], cc2[25, 60]
+    assert a > 0 and b > 0 and a != b
+    # the squares' interiors keep their pixels, the neck's are given back (unlabelled
+    # or to the nearer square), nothing outside the seeds is labelled
+    assert (cc2[seeds == 0] == 0).all()
+    assert (cc2[12:38, 12:38] == a).all() and (cc2[12:38, 45:71] == b).all()
+    assert growth_mod._label_runs(cc2.reshape(-1))[1].tolist() == runs2[1].tolist()
+
+
+def test_seed_component_without_two_big_cores_stays_whole():
+    z = np.ones(60 * 90, np.float32)
+    # a neck wider than the disc: no cut, the same objects back
+    seeds = _two_squares(8)
+    ncc, cc, runs = _components(seeds)
+    out = growth_mod._split_necks(seeds, cc, ncc, runs, 2, z, 20.0, True)
+    assert out[1] is cc and out[0] == ncc
+    # a square with a small blob on a neck: the blob's core is too small to be a face
+    seeds = _two_squares(2)
+    seeds[10:40, 43:73] = False
+    seeds[20:30, 43:53] = True
+    ncc, cc, runs = _components(seeds)
+    out = growth_mod._split_necks(seeds, cc, ncc, runs, 2, z, 20.0, True)
+    assert out[1] is cc
+    # no disc: no cut
+    seeds = _two_squares(2)
+    ncc, cc, runs = _components(seeds)
+    assert growth_mod._split_necks(seeds, cc, ncc, runs, 0, z, 20.0, True)[1] is cc
+
+
+def _square_xyz(z_left: float, z_right: float, tilt: float = 0.0, shape=(60, 90), f=525.0,
+                seed: int = 0):
+    """Flat x, y, z channels of a fronto-parallel scene (pinhole, focal ``f`` px): the
+    columns left of x = 41 at depth ``z_left``, the others at ``z_right`` plus ``tilt``
+    metres per column beyond 41 (a bend), 1 mm of depth noise."""
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    z = np.where(xx < 41, z_left, z_right + tilt * (xx - 41))
+    z = z + np.random.default_rng(seed).normal(0.0, 0.001, z.shape)
+    x = (xx - w / 2) * z / f
+    y = (yy - h / 2) * z / f
+    return tuple(c.reshape(-1).astype(np.float32) for c in (x, y, z))
+
+
+def test_seed_neck_is_cut_only_at_a_depth_step():
+    seeds = _two_squares(2)
+    ncc, cc, runs = _components(seeds)
+    # two parallel faces 20 mm apart in depth (the tops of two boxes touching in the
+    # image): a step no turn explains, the component is cut
+    xyz = _square_xyz(1.00, 1.02)
+    n2, cc2, _ = growth_mod._split_necks(seeds, cc, ncc, runs, 2, xyz[2], 20.0, True, xyz=xyz)
+    assert n2 == 3 and cc2[25, 20] != cc2[25, 60]
+    # one plane with a neck in its outline: not cut
+    xyz = _square_xyz(1.00, 1.00)
+    out = growth_mod._split_necks(seeds, cc, ncc, runs, 2, xyz[2], 20.0, True, xyz=xyz)
+    assert out[1] is cc and out[0] == ncc
+    # one surface that bends at the neck (the right square turns away by about 6 deg,
+    # its near edge on the left one's plane): the turn explains the offsets, not cut
+    xyz = _square_xyz(1.00, 1.00, tilt=0.0002)
+    out = growth_mod._split_necks(seeds, cc, ncc, runs, 2, xyz[2], 20.0, True, xyz=xyz)
+    assert out[1] is cc
