@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from .edges import _cc_labels
-from .normals import effective_sigma_m
+from .normals import depth_jump_threshold_m, effective_sigma_m
 from .planes import fit_plane, plane_from_moments, planes_from_moments
 from .merge import _step_beyond_turn
 from .regions import _UnionFind, _is_curved, _moments
@@ -358,13 +358,17 @@ def _lone_pixels(ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
     return lone
 
 
-def _leftovers(seg, nseg, allowed, chans, focal, noise, p, free_idx, inplace: bool = False):
+def _leftovers(seg, nseg, allowed, chans, focal, noise, p, free_idx, inplace: bool = False,
+               steps=None):
     """Add planar connected blobs of unlabelled pixels as new segments (and their planes).
 
     The blobs (8-connected) are of the unlabelled valid pixels ``free_idx`` (flat
     indices, ascending) that ``allowed`` admits (a mask that excludes some of them, the
     depth jumps; None: none excluded), read only there.  ``inplace`` writes the new
-    segments into ``seg`` (C-contiguous) instead of a copy.  See :func:`_blob_segments`.
+    segments into ``seg`` (C-contiguous) instead of a copy.  ``steps`` (H, W) bool or
+    None: the depth steps (every depth-edge pixel, specks included); a blob that falls
+    apart into two or more big parts without them is those parts (see
+    :func:`_step_parts`).  See :func:`_blob_segments`.
     """
     w = seg.shape[1]
     idx = free_idx if allowed is None else free_idx[allowed.reshape(-1)[free_idx]]
@@ -394,7 +398,131 @@ def _leftovers(seg, nseg, allowed, chans, focal, noise, p, free_idx, inplace: bo
     if n <= 1:
         return seg, nseg, []
     labf = lab.reshape(-1)[loc] - 1          # blob index 0..n-2 of each pixel
+    if steps is not None:
+        idx, labf, n = _step_parts(idx, labf, n, loc, (y1 - y0, bw), steps, chans, focal,
+                                   noise, p)
     return _blob_segments(seg, nseg, idx, labf, n - 1, chans, focal, noise, p, inplace)
+
+
+def _step_parts(idx, labf, n: int, loc, box_shape, steps, chans, focal, noise, p):
+    """The blobs of :func:`_leftovers`, each cut into its parts off the depth steps when
+    two or more of them are big.
+
+    A blob of edge-band pixels can join the narrow faces of two objects through the
+    band around a depth step between them (the step's specks, which the blobs admit,
+    or pixels beside them).  Without the ``steps`` pixels the blob's 8-connected parts
+    are taken; when two or more of them hold a smallest face's pixels at their mean
+    depth (the bound of :func:`_blob_segments`) and the steps between two of them are
+    jumps, the blob is replaced by its parts (its step pixels and small parts are left
+    to growth; parts no jump separates stay one).  A jump: at the step pixels within
+    2 px of both parts, the two parts' mean depths over the 5 x 5 window differ by more
+    than a continuous surface makes over 4 px (the median excess over
+    :func:`perception.normals.depth_jump_threshold_m`, ``p.jump_sigma``): a face at
+    grazing incidence, or two faces' crease, leaves specks of depth edges that cut its
+    blob as well, a few cm deep; an occlusion between two objects is deeper.  Every
+    other blob stays whole.
+
+    Parameters
+    ----------
+    idx : ndarray (N,) int64
+        The blobs' pixels (flat indices, ascending).
+    labf : ndarray (N,) int64
+        Their blob, 0..n-2.
+    n : int
+        Blob count plus one.
+    loc : ndarray (N,) int64
+        Their flat index in the box of shape ``box_shape`` (its raster order).
+    steps : ndarray (H, W) bool
+        The depth steps (every depth-edge pixel).
+    chans, focal, noise, p
+        As for :func:`_blob_segments` (``noise``: the sensor model, scaled to the data).
+
+    Returns
+    -------
+    idx, labf, n
+        Unchanged (the same objects) when no blob is cut, else the kept pixels, their
+        blob (the uncut blobs first in their order, then the parts) and the count plus one.
+    """
+    on_step = steps.reshape(-1)[idx]
+    if not on_step.any():
+        return idx, labf, n
+    nb = n - 1
+    touched = np.zeros(nb, bool)
+    touched[labf[on_step]] = True
+    pick = touched[labf] & ~on_step
+    if not pick.any():
+        return idx, labf, n
+    sub = np.zeros(box_shape[0] * box_shape[1], bool)
+    sub[loc[pick]] = True
+    n2, lab2 = _cc_labels(sub.reshape(box_shape).view(np.uint8), "spaghetti")
+    if n2 <= 2:
+        return idx, labf, n
+    part = lab2.reshape(-1)[loc[pick]] - 1           # 0..n2-2
+    area = np.bincount(part, minlength=n2 - 1)
+    zmean = np.bincount(part, chans[2][idx[pick]], minlength=n2 - 1) / np.maximum(area, 1)
+    min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
+    big = area >= min_px
+    parent = np.zeros(n2 - 1, np.int64)
+    parent[part] = labf[pick]
+    n_big = np.bincount(parent[big], minlength=nb)
+    cut = n_big >= 2
+    if not cut.any():
+        return idx, labf, n
+    # the big parts of a blob in groups: two parts stay one unless the depth steps between
+    # them are jumps no continuous surface makes across the 5 px window (a face at grazing
+    # incidence, or two faces' crease, leaves specks of depth edges that cut a blob too)
+    group = np.arange(n2 - 1, dtype=np.int64)
+    bw = box_shape[1]
+    for b in np.flatnonzero(cut):                   # few: the blobs with two big parts
+        mine = np.flatnonzero(big & (parent == b))
+        inb = labf == b
+        ly, lx = np.divmod(loc[inb], bw)
+        oy, ox = int(ly.min()) - 2, int(lx.min()) - 2
+        hb, wb = int(ly.max()) - oy + 3, int(lx.max()) - ox + 3
+        zb = np.zeros((hb, wb), np.float32)
+        zb[ly - oy, lx - ox] = chans[2][idx[inb]]
+        stp = np.zeros((hb, wb), bool)
+        sy, sx = np.divmod(loc[inb & on_step], bw)
+        stp[sy - oy, sx - ox] = True
+        py, px_ = np.divmod(loc[pick], bw)
+        mean_z, near = [], []
+        for q in mine:
+            m = np.zeros((hb, wb), np.float32)
+            sel = part == q
+            m[py[sel] - oy, px_[sel] - ox] = 1.0
+            cnt5 = cv2.boxFilter(m, -1, (5, 5), normalize=False,
+                                 borderType=cv2.BORDER_CONSTANT)
+            sum5 = cv2.boxFilter(m * zb, -1, (5, 5), normalize=False,
+                                 borderType=cv2.BORDER_CONSTANT)
+            mean_z.append(sum5 / np.maximum(cnt5, 1.0))
+            near.append(cnt5 > 0)
+        uf = _UnionFind(len(mine))
+        for i in range(len(mine)):
+            for j in range(i + 1, len(mine)):
+                con = stp & near[i] & near[j]
+                if not con.any():
+                    uf.union(i, j)
+                    continue
+                jump = np.abs(mean_z[i][con] - mean_z[j][con])
+                thr = depth_jump_threshold_m(zb[con], 4.0, focal, noise, p.jump_sigma)
+                if not np.median(jump - thr) > 0:
+                    uf.union(i, j)
+        roots = np.array([uf.find(i) for i in range(len(mine))])
+        group[mine] = mine[roots]
+        cut[b] = len(np.unique(roots)) >= 2
+    if not cut.any():
+        return idx, labf, n
+    code = labf.copy()
+    in_cut = cut[labf]
+    code[in_cut] = -1
+    pk = np.flatnonzero(pick)
+    keep_part = big & cut[parent]
+    sel = keep_part[part]
+    code[pk[sel]] = nb + group[part[sel]]
+    ok = code >= 0
+    idx, code = idx[ok], code[ok]
+    _, labf = np.unique(code, return_inverse=True)
+    return idx, labf.astype(np.int64), int(labf.max()) + 2
 
 
 def _blob_segments(seg, nseg, idx, labf, n_blobs: int, chans, focal, noise, p,

@@ -340,7 +340,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # (Once growth has made a new image, the steps below write into it.)
     e_jump = remove_specks(e_depth, speck_px)
     seg, nseg, new_planes = _leftovers(seg, nseg, ~e_jump, chans, focal, noise, p, free_idx,
-                                       inplace=seg is not seeds_seg)
+                                       inplace=seg is not seeds_seg, steps=e_depth)
     free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     planes = list(planes) + new_planes
     seg = _grow(seg, planes, cloud, focal, noise, p.grow_sigma, grow_px, normals, free_idx,

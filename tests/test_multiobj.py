@@ -975,3 +975,12 @@ def test_two_objects_do_not_share_a_seed_through_a_neck(seed):
     # the objects touch in the image, off their edge bands): one segment of both
     r = _three_object_result(seed)
     assert r["all"], r["causes"]
+
+
+@pytest.mark.parametrize("seed", [8029, 9055, 10019])
+def test_a_leftover_blob_of_two_objects_is_cut_at_their_depth_jump(seed):
+    # edge-band pixels of two objects (a can and a cube / a ball and a can / a can and a
+    # prism) in one leftover blob through specks of depth edges between them: one
+    # segment of both before
+    r = _three_object_result(seed)
+    assert r["all"], r["causes"]

@@ -454,3 +454,45 @@ def test_seed_neck_is_cut_only_at_a_depth_step():
     xyz = _square_xyz(1.00, 1.00, tilt=0.0002)
     out = growth_mod._split_necks(seeds, cc, ncc, runs, 2, xyz[2], 20.0, True, xyz=xyz)
     assert out[1] is cc
+
+
+def _stepped_blob(jump_m: float, shape=(40, 80), f=525.0):
+    """One leftover blob: two 30 x 30 squares at 1 m and ``1 + jump_m`` m joined by a
+    4-row bridge of three columns of depth-step pixels (the depth edges' specks), as
+    :func:`perception.growth._step_parts` gets it (the box is the whole image)."""
+    h, w = shape
+    m = np.zeros(shape, bool)
+    m[5:35, 5:35] = True
+    m[5:35, 38:68] = True
+    m[18:22, 35:38] = True
+    steps = np.zeros(shape, bool)
+    steps[18:22, 35:38] = True
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    z = np.where(xx >= 38, 1.0 + jump_m, 1.0)
+    chans = tuple(c.reshape(-1).astype(np.float32)
+                  for c in ((xx - w / 2) * z / f, (yy - h / 2) * z / f, z))
+    idx = np.flatnonzero(m.reshape(-1))
+    return idx, np.zeros(len(idx), np.int64), 2, idx.copy(), shape, steps, chans
+
+
+def test_leftover_blob_is_cut_only_at_a_depth_jump():
+    p = SegmentParams()
+    # 20 cm between the parts (a ball's edge band in front of a can's): two parts, the
+    # step pixels left out
+    idx, labf, n, loc, box, steps, chans = _stepped_blob(0.20)
+    i2, l2, n2 = growth_mod._step_parts(idx, labf, n, loc, box, steps, chans, 525.0,
+                                        sm.KINECT_V1_NOISE, p)
+    assert n2 == 3 and len(i2) == len(idx) - 12
+    w = box[1]
+    left, right = l2[i2 == 20 * w + 20], l2[i2 == 20 * w + 50]
+    assert left.size == 1 and right.size == 1 and left[0] != right[0]
+    # 1 cm: a depth change a continuous surface makes across the 5 px window (specks
+    # of a face at grazing incidence): the blob stays whole
+    idx, labf, n, loc, box, steps, chans = _stepped_blob(0.01)
+    out = growth_mod._step_parts(idx, labf, n, loc, box, steps, chans, 525.0,
+                                 sm.KINECT_V1_NOISE, p)
+    assert out[0] is idx and out[2] == n
+    # no step pixels in the blob: nothing to cut
+    out = growth_mod._step_parts(idx, labf, n, loc, box, np.zeros(box, bool), chans, 525.0,
+                                 sm.KINECT_V1_NOISE, p)
+    assert out[0] is idx
