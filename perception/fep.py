@@ -127,13 +127,21 @@ def _gaussian_wrap(x: np.ndarray, sigma: float) -> np.ndarray:
         np.take(x, np.arange(-radius, m + radius), mode="wrap")
     return np.convolve(xp, w[::-1], mode="valid")
 
-def _find_peaks_prom(x: np.ndarray, prominence: float):
+def _find_peaks_prom(x: np.ndarray, prominence: float, window=None):
     """Peaks of ``x`` at least ``prominence`` prominent: indices and prominences.
 
     The same as ``scipy.signal.find_peaks(x, prominence=prominence)`` (plateaus
     give their middle sample; a peak's prominence is its height above the higher
     of the lowest points on each side before a higher sample or the end), without
-    importing scipy.signal (about 0.7 s, most of fep's import time).
+    importing scipy.signal (about 0.7 s, most of fep's import time).  ``window``
+    ``(lo, hi)``: only the peaks at indices ``lo <= i < hi`` (each peak's prominence
+    does not depend on the others).
+
+    The bases of all peaks at once: the nearest higher sample on each side by
+    binary lifting over a sparse table of range maxima (the longest run of
+    samples no higher than the peak, in power-of-two steps), the lowest sample of
+    each side by a sparse table of range minima -- maxima, minima and comparisons
+    of the samples themselves, so the prominences are the per-peak loop's.
     """
     x = np.asarray(x, dtype=np.float64)
     n = len(x)
@@ -151,16 +159,39 @@ def _find_peaks_prom(x: np.ndarray, prominence: float):
     fall = dx[nxt] < 0
     left, right = up[fall] + 1, nxt[fall]
     peaks = (left + right) // 2
+    if window is not None:
+        peaks = peaks[(peaks >= window[0]) & (peaks < window[1])]
     if not len(peaks):
         return peaks.astype(np.int64), np.zeros(0)
-    prom = np.empty(len(peaks))
-    for k, p in enumerate(peaks):
-        v = x[p]
-        hl = np.nonzero(x[:p] > v)[0]
-        lo = hl[-1] + 1 if len(hl) else 0
-        hr = np.nonzero(x[p + 1:] > v)[0]
-        hi = p + 1 + hr[0] if len(hr) else n
-        prom[k] = v - max(x[lo:p + 1].min(), x[p:hi].min())
+    v = x[peaks]
+    # tables: level k holds the max / min of x[i : i + 2^k] (padded: -inf / +inf beyond the end)
+    mx, mn = [x], [x]
+    size = 1
+    while 2 * size <= n:
+        a, b = mx[-1], mn[-1]
+        mx.append(np.concatenate([np.maximum(a[:-size], a[size:]), np.full(size, -np.inf)]))
+        mn.append(np.concatenate([np.minimum(b[:-size], b[size:]), np.full(size, np.inf)]))
+        size *= 2
+    levels = len(mx)
+    lo = peaks.copy()                    # x[lo:p] stays <= v: extend left while it does
+    hi = peaks + 1                       # x[p+1:hi] stays <= v: extend right
+    for k in range(levels - 1, -1, -1):
+        st = 1 << k
+        c = lo - st
+        okl = c >= 0
+        okl &= mx[k][np.maximum(c, 0)] <= v
+        lo[okl] = c[okl]
+        okr = hi + st <= n
+        okr &= mx[k][np.minimum(hi, n - 1)] <= v
+        hi[okr] += st
+
+    tab = np.stack(mn)
+
+    def range_min(a, b):                 # min of x[a : b], b > a: two overlapping windows
+        k = np.frexp((b - a).astype(np.float64))[1] - 1          # floor(log2(b - a))
+        return np.minimum(tab[k, a], tab[k, b - np.left_shift(1, k)])
+
+    prom = v - np.maximum(range_min(lo, peaks + 1), range_min(peaks, hi))
     keep = prom >= prominence
     return peaks[keep].astype(np.int64), prom[keep]
 
@@ -169,9 +200,8 @@ def _circular_peaks(x: np.ndarray, prominence: float):
     """Peaks of a periodic signal: indices in [0, len) and their prominences."""
     m = len(x)
     xp = np.concatenate([x, x, x])
-    idx, prom = _find_peaks_prom(xp, prominence)
-    keep = (idx >= m) & (idx < 2 * m)
-    return idx[keep] - m, prom[keep]
+    idx, prom = _find_peaks_prom(xp, prominence, (m, 2 * m))
+    return idx - m, prom
 
 
 def _turning(theta: np.ndarray, r: np.ndarray, seg: np.ndarray | None = None) -> np.ndarray:

@@ -603,3 +603,51 @@ def test_top_per_bin_is_the_first_of_each_bin_of_the_lexsort():
         first = np.ones(n, bool)
         first[1:] = b[order][1:] != b[order][:-1]
         assert np.array_equal(_top_per_bin(b, v), order[first])
+
+
+def _peaks_prom_reference(x, prominence):
+    """The per-peak loop of _find_peaks_prom before its vectorisation (scipy.signal's
+    definition of prominence): the bases by np.nonzero per peak."""
+    x = np.asarray(x, dtype=np.float64)
+    n = len(x)
+    dx = np.diff(x)
+    up = np.nonzero(dx > 0)[0]
+    nz = np.nonzero(dx)[0]
+    j = np.searchsorted(nz, up + 1)
+    ok = j < len(nz)
+    up, j = up[ok], j[ok]
+    nxt = nz[j]
+    fall = dx[nxt] < 0
+    peaks = (up[fall] + 1 + nxt[fall]) // 2
+    prom = np.empty(len(peaks))
+    for k, p in enumerate(peaks):
+        v = x[p]
+        hl = np.nonzero(x[:p] > v)[0]
+        lo = hl[-1] + 1 if len(hl) else 0
+        hr = np.nonzero(x[p + 1:] > v)[0]
+        hi = p + 1 + hr[0] if len(hr) else n
+        prom[k] = v - max(x[lo:p + 1].min(), x[p:hi].min())
+    keep = prom >= prominence
+    return peaks[keep], prom[keep]
+
+
+def test_peak_prominences_equal_the_per_peak_loop():
+    """_find_peaks_prom (bases by binary lifting over sparse tables) gives the per-peak
+    loop's peaks and prominences bit for bit: noise, rounded noise (plateaus, equal
+    peaks), random walks, lengths 3..3000 and powers of two, with and without a window."""
+    from perception.fep import _find_peaks_prom
+    rng = np.random.default_rng(11)
+    for t in range(600):
+        n = int(rng.integers(3, 3000)) if t % 7 else int(2 ** rng.integers(2, 12))
+        kind = t % 3
+        x = rng.normal(size=n) if kind == 0 else np.round(rng.normal(size=n) * 2) if kind == 1 \
+            else np.cumsum(rng.normal(size=n))
+        pr = float(rng.uniform(0, 2)) if t % 5 else 0.0
+        ref_i, ref_p = _peaks_prom_reference(x, pr)
+        got_i, got_p = _find_peaks_prom(x, pr)
+        assert np.array_equal(got_i, ref_i) and np.array_equal(got_p, ref_p)
+        w = (n // 3, 2 * n // 3)
+        wi, wp = _find_peaks_prom(x, pr, w)
+        sel = (ref_i >= w[0]) & (ref_i < w[1])
+        assert np.array_equal(wi, ref_i[sel]) and np.array_equal(wp, ref_p[sel])
+
