@@ -582,7 +582,7 @@ _SPACING_QUERIES = 2000
 _SPACING_FIRST = 0.6
 
 
-def point_spacing(p2: np.ndarray) -> float:
+def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
     """Median nearest-neighbour distance of plane points, metres.
 
     The nearest neighbours (among all points) of an evenly strided sample of
@@ -604,7 +604,11 @@ def point_spacing(p2: np.ndarray) -> float:
     (:func:`_nn_grid`, the same distance arithmetic as the k-d tree), with a
     k-d tree where the grid would be too large or crowded.  (Points from a
     depth image come in raster order, so ``b`` is close to the spacing; in any
-    other order the bound is merely loose.)
+    other order the bound is merely loose.)  ``hint_m``, an estimate of the spacing
+    (e.g. the camera model's :func:`_lattice_spacing`, which the median of a noisy face
+    does not exceed), replaces ``0.6 b`` as the first search's reach where it is
+    smaller than ``b``: the same exact median whenever more than half of the samples
+    lie within it, the search to ``b`` otherwise.
     """
     p2 = np.asarray(p2, dtype=np.float64)
     n = len(p2)
@@ -624,12 +628,13 @@ def point_spacing(p2: np.ndarray) -> float:
     h = nq // 2
     bound = float(np.partition(ub, h)[h])
     if np.isfinite(bound) and bound > 0:
-        # first a search limited to 0.6 b (a third of the candidates): its distances up to
-        # 0.6 b are exact and the others larger, so when more than half of the samples
-        # lie within 0.6 b of a neighbour the middle order statistics are already exact
-        small = _SPACING_FIRST * bound
+        # first a search limited to 0.6 b (a third of the candidates) or to the hint: its
+        # distances up to there are exact and the others larger, so when more than half of
+        # the samples lie within it of a neighbour the middle order statistics are exact
+        hint = float(hint_m) if hint_m is not None else float("nan")
+        small = min(hint, bound) if hint > 0.0 else _SPACING_FIRST * bound
         d = _nn_grid(p2, stride, nq, small)
-        if d is None or np.count_nonzero(d <= small) <= h:
+        if small < bound and (d is None or np.count_nonzero(d <= small) <= h):
             d = _nn_grid(p2, stride, nq, bound)
         if d is None:
             tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)
@@ -730,6 +735,43 @@ def _band_subset(p2: np.ndarray, polygon: np.ndarray, width_m: float) -> tuple:
     return np.compress(keep, p2, axis=0), np.compress(keep, ex)
 
 
+def _lattice_spacing(normal: np.ndarray, point_m: np.ndarray, intrinsics: Intrinsics) -> float:
+    """Shortest step between the plane points of neighbouring pixels at ``point_m``, metres.
+
+    The camera model's point spacing of an organized scan's face: the pixel steps
+    ``du``, ``dv`` move the ray through ``point_m`` and with it the ray's intersection
+    with the plane (normal ``normal`` through ``point_m``) by the lattice vectors
+    ``a = t (e_u - r (n . e_u) / (n . r))`` (``r`` the ray with unit z, ``t`` its
+    depth, ``e_u = (1/fx, 0, 0)``; likewise ``b``); the nearest neighbour of a lattice
+    point is its shortest non-zero vector (Lagrange-Gauss reduction of ``a, b``).
+    About ``z / f`` on a face seen head-on or tilted about an image axis; NaN where
+    the ray grazes the plane.
+    """
+    x, y, z = (float(v) for v in point_m)
+    if not z > 0:
+        return float("nan")
+    nx, ny, nz_ = (float(v) for v in normal)
+    rx, ry = x / z, y / z
+    nr = nx * rx + ny * ry + nz_
+    if abs(nr) < 1e-6:
+        return float("nan")
+    fx, fy = float(intrinsics.fx), float(intrinsics.fy)
+    ku, kv = nx / fx / nr, ny / fy / nr
+    a = (z * (1.0 / fx - rx * ku), z * (-ry * ku), z * (-ku))
+    b = (z * (-rx * kv), z * (1.0 / fy - ry * kv), z * (-kv))
+    dot = lambda p, q: p[0] * q[0] + p[1] * q[1] + p[2] * q[2]   # noqa: E731
+    aa, bb = dot(a, a), dot(b, b)
+    for _ in range(16):              # Lagrange-Gauss: a the shorter, b reduced against it
+        if bb < aa:
+            a, b, aa, bb = b, a, bb, aa
+        m = round(dot(a, b) / aa) if aa > 0 else 0
+        if m == 0:
+            break
+        b = (b[0] - m * a[0], b[1] - m * a[1], b[2] - m * a[2])
+        bb = dot(b, b)
+    return math.sqrt(min(aa, bb))
+
+
 class _Noise:
     """In-plane noise and sampling of a face, metres."""
 
@@ -737,7 +779,8 @@ class _Noise:
                  noise: SensorNoise, intrinsics: Intrinsics | None, distance_m: float | None,
                  spacing_m: float | None = None):
         spacing = float(spacing_m) if spacing_m is not None and np.isfinite(spacing_m) \
-            and spacing_m > 0 else point_spacing(p2)
+            and spacing_m > 0 else point_spacing(
+                p2, _lattice_spacing(normal, centroid_m, intrinsics) if intrinsics is not None else None)
         z = float(distance_m) if distance_m is not None and np.isfinite(distance_m) \
             else float(centroid_m[2])
         z = max(abs(z), 1e-3)

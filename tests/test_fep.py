@@ -651,3 +651,48 @@ def test_peak_prominences_equal_the_per_peak_loop():
         sel = (ref_i >= w[0]) & (ref_i < w[1])
         assert np.array_equal(wi, ref_i[sel]) and np.array_equal(wp, ref_p[sel])
 
+
+
+def test_point_spacing_hint_keeps_the_median(monkeypatch):
+    """A spacing hint (the first search's reach) below, at, above the median and beyond the
+    array neighbours' bound, or NaN, leaves point_spacing's median the unbounded search's;
+    a hint at or above the bound searches once."""
+    from scipy.spatial import cKDTree
+    import perception.fep as fep
+    rng = np.random.default_rng(13)
+    calls = []
+    real = fep._nn_grid
+    monkeypatch.setattr(fep, "_nn_grid", lambda *a: calls.append(a[3]) or real(*a))
+    for sx, sigma in ((1.0, 0.0), (2.0, 0.3), (3.0, 0.5)):
+        g = np.mgrid[0:60, 0:90].reshape(2, -1).T * np.array([0.001, 0.001 * sx])
+        p = g + rng.normal(0, 0.001 * sigma, g.shape)
+        stride = max(1, len(p) // fep._SPACING_QUERIES)
+        ref = float(np.median(cKDTree(p).query(p[::stride], k=2)[0][:, 1]))
+        for hint in (0.3 * ref, ref, 1.2 * ref, 10.0 * ref, float("nan"), None):
+            calls.clear()
+            assert fep.point_spacing(p, hint) == ref
+            if hint is not None and hint >= 10.0 * ref:
+                assert len(calls) == 1
+
+
+def test_lattice_spacing_is_the_nearest_neighbour_spacing_of_a_noise_free_face():
+    """The camera model's spacing (shortest step between neighbouring pixels' plane points)
+    agrees with the measured median nearest-neighbour distance of noise-free rendered
+    faces seen up to 60 degrees off the ray (within 5 %)."""
+    from perception.fep import _lattice_spacing, point_spacing, to_plane
+    from perception.segment import segment_depth
+    from perception.synth import SynthObject, render_scene
+    checked = 0
+    for yaw, dist in ((10.0, 1.0), (35.0, 1.3)):
+        sc = render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=yaw)], distance_m=dist,
+                          noise="none", seed=0)
+        seg = segment_depth(sc.cloud(), sc.intrinsics)
+        for f in (f for o in seg.objects for f in o.faces if f.outline is not None):
+            n = f.plane.normal / np.linalg.norm(f.plane.normal)
+            c = f.outline.origin_m
+            if abs(n @ c) / np.linalg.norm(c) < 0.5:
+                continue
+            nn = point_spacing(to_plane(f.points_m, c, f.outline.axes))
+            assert _lattice_spacing(n, c, sc.intrinsics) == pytest.approx(nn, rel=0.05)
+            checked += 1
+    assert checked >= 3
