@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_left, bisect_right
+from functools import lru_cache
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -60,7 +61,8 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_axes_scan, _cross3, _next, _prev, _profile, _reflection_scores_profile, _rotation_scores_profile,
+from .prst import (_N_PROFILE, _axes_scan, _cross3, _next, _prev, _profile, _ray_grid, _reflection_scores_profile,
+                   _rotation_scores_profile,
                    _row_norms, _threshold_polygon, _vec_norm, convex_polygon, polygon_centroid,
                    radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
@@ -106,6 +108,12 @@ def _median(x: np.ndarray) -> float:
         return float(np.partition(x, h)[h])
     part = np.partition(x, [h - 1, h])
     return float((part[h - 1] + part[h]) / 2.0)
+
+
+def _mean(x: np.ndarray) -> float:
+    """``float(x.mean())`` of a 1-D float array: the same (pairwise) sum over the count,
+    without ``np.mean``'s Python-level set-up."""
+    return float(np.add.reduce(x)) / len(x)
 
 
 def _mean_rows(p: np.ndarray) -> np.ndarray:
@@ -262,7 +270,7 @@ def frieze_expansion(hull_2d, n_angles: int = 720, *, smooth_deg: float = 1.0,
     theta_deg = np.arange(n_angles) * step
     theta = np.deg2rad(theta_deg)
     r = radial_profile(poly, theta, c)
-    r_mean = float(r.mean())
+    r_mean = _mean(r)
     rs = _gaussian_wrap(r, smooth_deg / step) if smooth_deg > 0 else r
     prom = 0.01 * r_mean if prominence_m is None else float(prominence_m)
     perim = float(_row_norms(_next(poly) - poly).sum())
@@ -297,7 +305,7 @@ def _extrema(r: np.ndarray, rs: np.ndarray, corner_idx: np.ndarray, prominence: 
     return np.sort(np.array(imin, dtype=int)), np.sort(imax)
 
 
-def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
+def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float, cos_sin=None):
     """Candidate corners of the FEP boundary.
 
     The turning of the boundary ``b(theta)`` is summed over arc-length windows
@@ -312,9 +320,12 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
         Turning within the window, radians (the corner's exterior angle).
     turning : ndarray (M,)
         Turning at each sample, radians.
+
+    ``cos_sin``: the cosines and sines of ``theta`` if the caller has them.
     """
     m = len(theta)
-    b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+    cos, sin = (np.cos(theta), np.sin(theta)) if cos_sin is None else cos_sin
+    b = np.stack([r * cos, r * sin], axis=1)
     d = _next(b) - b                     # the boundary's segments: turning and arc length
     t = _turning(theta, r, d)
     seg = _row_norms(d)
@@ -363,11 +374,23 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     return idx[o], strength[o], t
 
 
+@lru_cache(maxsize=16)
+def _fep_grid(n_angles: int):
+    """:func:`outline_face`'s FEP angles: degrees, radians, their cosines and sines
+    (read-only, computed once per ``n_angles``: the same values as per call)."""
+    theta_deg = np.arange(n_angles) * (360.0 / n_angles)
+    theta = np.deg2rad(theta_deg)
+    out = (theta_deg, theta, np.cos(theta), np.sin(theta))
+    for a in out:
+        a.flags.writeable = False
+    return out
+
+
 # ----------------------------------------------------------------------------- side fits
 def _tls(p: np.ndarray):
     """Total-least-squares line of 2-D points: their mean and the unit major axis
     (closed form of the 2x2 scatter matrix's leading eigenvector)."""
-    mu = p.mean(axis=0)
+    mu = np.add.reduce(p, axis=0) / len(p)        # p.mean(axis=0)
     q = p - mu
     sxx = float(q[:, 0] @ q[:, 0])
     syy = float(q[:, 1] @ q[:, 1])
@@ -539,8 +562,8 @@ def _disc_fits_better(p2, hull, corners, nz, inner=None, inner_excess=None) -> b
     cen, c0 = sol[:2], sol[2]
     rad = np.sqrt(max(c0 + cen @ cen, 0.0))
     d_circ = np.hypot(*(q - cen).T) - rad
-    rp = float(np.sqrt(np.mean((d_poly - d_poly.mean()) ** 2)))
-    rc = float(np.sqrt(np.mean(d_circ ** 2)))
+    rp = math.sqrt(_mean((d_poly - _mean(d_poly)) ** 2))
+    rc = math.sqrt(_mean(d_circ ** 2))
     return rc <= 1.25 * rp
 
 
@@ -934,7 +957,7 @@ def _side_residual(band_pts, point, d, nz: _Noise):
     mu, dd = _tls(pts)
     nn = np.array([dd[1], -dd[0]])
     res = (pts - mu) @ nn
-    return float(np.sqrt(np.mean(res ** 2))), int(len(top))
+    return math.sqrt(_mean(res ** 2)), int(len(top))
 
 
 # ----------------------------------------------------------------------------- outline
@@ -1016,7 +1039,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         mean0 = _mean_rows(p)
     # project onto the plane (the in-plane coordinates do not depend on the distance)
     mu = mean0
-    o0 = mu - float(dist.mean()) * normal
+    o0 = mu - _mean(dist) * normal
     p2 = p @ np.ascontiguousarray(axes.T) - mu @ axes.T
     hull0 = convex_polygon(_hull_candidates(p2))
     c = polygon_centroid(hull0)
@@ -1025,15 +1048,14 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     hull = hull0 - c
     nz = _Noise(p2, normal, origin, noise, intrinsics, distance_m)
     step = 360.0 / n_angles
-    theta_deg = np.arange(n_angles) * step
-    theta = np.deg2rad(theta_deg)
-    r = radial_profile(hull, theta, np.zeros(2))
-    r_mean = float(r.mean())
+    theta_deg, theta, cos_t, sin_t = _fep_grid(n_angles)
+    r = radial_profile(hull, theta, np.zeros(2), _cos_sin=(cos_t, sin_t))
+    r_mean = _mean(r)
     prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
     rs = _gaussian_wrap(r, 1.0 / step)
     perim = float(_row_norms(_next(hull) - hull).sum())
     window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
-    cidx, strength, turning = _corner_peaks(theta, r, window_m)
+    cidx, strength, turning = _corner_peaks(theta, r, window_m, (cos_t, sin_t))
     min_turn = np.deg2rad(MIN_CORNER_DEG)
     if n_sides is not None:
         order = np.argsort(-strength)[:n_sides]
@@ -1046,7 +1068,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
 
     def make_fep(corner_idx):
         imin, imax = _extrema(r, rs, corner_idx, prom)
-        return FEP(theta_deg=theta_deg, radius_m=r, minima_deg=theta_deg[imin],
+        return FEP(theta_deg=theta_deg.copy(), radius_m=r, minima_deg=theta_deg[imin],
                    maxima_deg=theta_deg[imax], radius_rel_std=float(r.std() / r_mean),
                    polygonality=polygonality)
 
@@ -1138,8 +1160,12 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float):
     else:
         diag = [_axis_deg(corners[i] - c) for i in range(k)]
         bis = [np.mod(d + 90.0, 180.0) for d in side_dirs]
-    # one hull and one radial profile of the corners serve every score
-    theta, r, poly = _profile(corners)
+    # one hull and one radial profile of the corners serve every score (about the centroid
+    # c when the hull is the corners themselves, as it is for a convex CCW outline)
+    poly = convex_polygon(corners)
+    theta, cos, sin = _ray_grid(_N_PROFILE)
+    same = poly.shape == corners.shape and bool((poly == corners).all())
+    r = radial_profile(poly, theta, c if same else None, _cos_sin=(cos, sin))
     both = _reflection_scores_profile(theta, r, np.asarray(diag + bis, dtype=np.float64))
     diag_s, bis_s = both[:len(diag)], both[len(diag):]
     thr = _threshold_polygon(poly, boundary_sigma_m)

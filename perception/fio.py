@@ -40,6 +40,7 @@ from __future__ import annotations
 from functools import lru_cache
 from itertools import chain
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -204,8 +205,16 @@ def _match_grid(pts: np.ndarray, rows: np.ndarray, n_grid: int, step_m: float,
     key = np.unique(g[:, 0] + g[:, 1])                   # the occupied cells, x ny + y
     if nx * ny > max_cells:
         return _match_tiles(key, ix, iy, nx, ny, max_cells)
-    occ = np.zeros(nx * ny, dtype=np.bool_)
-    occ[(key[:, None] + _disc_offsets(sub, ny)[None, :]).ravel()] = True
+    if nx * ny < len(key) * len(_disc_cells(sub)[0]):
+        # a raster smaller than the stamps: the same marks as a dilation of the occupied
+        # cells by the disc (the union of the discs around them; the margin m keeps every
+        # disc inside the raster), one pass over the raster
+        occ = np.zeros(nx * ny, dtype=np.uint8)
+        occ[key] = 1
+        occ = cv2.dilate(occ.reshape(nx, ny), _disc_kernel(sub)).reshape(-1).view(np.bool_)
+    else:
+        occ = np.zeros(nx * ny, dtype=np.bool_)
+        occ[(key[:, None] + _disc_offsets(sub, ny)[None, :]).ravel()] = True
     ix *= ny
     ix += iy
     return occ.take(ix)
@@ -256,6 +265,16 @@ def _disc_cells(sub: int):
     di.flags.writeable = False
     dj.flags.writeable = False
     return di, dj
+
+
+@lru_cache(maxsize=8)
+def _disc_kernel(sub: int) -> np.ndarray:
+    """:func:`_disc_cells` as a ``(2 sub + 1)``-square uint8 structuring element (read-only)."""
+    di, dj = _disc_cells(sub)
+    k = np.zeros((2 * sub + 1, 2 * sub + 1), dtype=np.uint8)
+    k[di + sub, dj + sub] = 1
+    k.flags.writeable = False
+    return k
 
 
 def _disc_offsets(sub: int, ny: int) -> np.ndarray:

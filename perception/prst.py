@@ -35,6 +35,7 @@ array([ 0., 90.])
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
@@ -150,7 +151,18 @@ def polygon_centroid(poly: np.ndarray) -> np.ndarray:
     return np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / (6.0 * a)
 
 
-def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.ndarray:
+@lru_cache(maxsize=16)
+def _ray_grid(n: int):
+    """The profile grid ``theta_k = k 2 pi / n`` and its cosines and sines (read-only arrays,
+    computed once per ``n``: the same values as computing them per call)."""
+    theta = np.arange(n) * (2 * np.pi / n)
+    cos, sin = np.cos(theta), np.sin(theta)
+    for a in (theta, cos, sin):
+        a.flags.writeable = False
+    return theta, cos, sin
+
+
+def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None, *, _cos_sin=None) -> np.ndarray:
     """Distance from ``centre`` to the boundary of a convex polygon along each angle.
 
     Parameters
@@ -189,19 +201,22 @@ def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.n
         if np.all(np.diff(vs) > 0):
             j = np.searchsorted(vs, np.mod(theta_rad - vs[0], 2 * np.pi) + vs[0], side="right") - 1
             ed = order[np.mod(j, len(a))]
-            nd = np.cos(theta_rad) * n[ed, 0] + np.sin(theta_rad) * n[ed, 1]
+            cos, sin = (np.cos(theta_rad), np.sin(theta_rad)) if _cos_sin is None else _cos_sin
+            nd = cos * n[ed, 0] + sin * n[ed, 1]
             return off[ed] / nd
-    d = np.stack([np.cos(theta_rad), np.sin(theta_rad)], axis=1)
+    d = np.stack([np.cos(theta_rad), np.sin(theta_rad)] if _cos_sin is None else list(_cos_sin), axis=1)
     nd = d @ n.T                                            # (M, H)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(nd > 1e-12, off[None, :] / nd, np.inf)
     return t.min(axis=1)
 
 
-def _profile(points_2d, n: int = _N_PROFILE):
+def _profile(points_2d, n: int = _N_PROFILE, centre=None):
+    """The grid, radial profile and convex polygon of points; ``centre`` the polygon's area
+    centroid if the caller has it (default: computed)."""
     poly = convex_polygon(points_2d)
-    theta = np.arange(n) * (2 * np.pi / n)
-    return theta, radial_profile(poly, theta), poly
+    theta, cos, sin = _ray_grid(n)
+    return theta, radial_profile(poly, theta, centre, _cos_sin=(cos, sin)), poly
 
 
 def _iou_polar(r: np.ndarray, r_other: np.ndarray) -> np.ndarray:

@@ -289,3 +289,49 @@ def test_walks_round_a_closed_boundary_meet_half_way():
     from scipy.spatial import cKDTree
     d, _ = cKDTree(tr.path_m[:, :2]).query(tr.path_m[:, :2], k=2)
     assert d[:, 1].min() > 0.3 * step
+
+
+def test_match_grid_dilation_equals_the_stamped_discs(monkeypatch):
+    """_match_grid marks a raster smaller than its stamps by a dilation of the occupied
+    cells (cv2.dilate with the disc): the same table, bit for bit, as stamping the disc
+    around every occupied cell; dense boundaries (dilation) and sparse ones (stamps)."""
+    import cv2
+    from perception import fio
+    from perception.fio import _disc_offsets, _grid_units, _match_grid
+    rng = np.random.default_rng(34)
+    used = []
+    real = cv2.dilate
+    monkeypatch.setattr(fio.cv2, "dilate", lambda *a, **k: used.append(1) or real(*a, **k))
+
+    def stamped(pts, rows, n_grid, step_m, tol_m):
+        sub = fio._GRID_SUB
+        c = tol_m / sub
+        m = int(np.ceil(step_m / c)) + sub + 2
+        lo = np.array([pts[:, 0].min(), pts[:, 1].min()]) - m * c
+        g = np.floor((pts - lo) * (1.0 / c)).astype(np.int64)
+        ny = int(g[:, 1].max()) + m + 1
+        nx = int(g[:, 0].max()) + m + 1
+        ug = _grid_units(n_grid) * (step_m / c)
+        pr = (pts[rows] - lo) * (1.0 / c)
+        ix = np.floor(pr[:, 0:1] + ug[None, :, 0]).astype(np.int64)
+        iy = np.floor(pr[:, 1:2] + ug[None, :, 1]).astype(np.int64)
+        key = np.unique(g[:, 0] * ny + g[:, 1])
+        occ = np.zeros(nx * ny, dtype=bool)
+        occ[(key[:, None] + _disc_offsets(sub, ny)[None, :]).ravel()] = True
+        return occ[ix * ny + iy]
+
+    branches = []
+    for trial in range(12):
+        n = int(rng.integers(20, 1500))
+        t = rng.uniform(0, 1, n)
+        size = 0.02 if trial % 2 else 0.4            # dense (small raster) or spread out
+        pts = size * np.c_[np.cos(6 * t), np.sin(6 * t)] + rng.normal(0, 0.0005, (n, 2))
+        step = float(rng.uniform(0.004, 0.02))
+        tol = step * float(rng.uniform(0.2, 0.5))
+        rows = np.sort(rng.choice(n, size=max(1, n // 2), replace=False))
+        n_grid = int(rng.choice([36, 72]))
+        used.clear()
+        got = _match_grid(pts, rows, n_grid, step, tol)
+        branches.append(bool(used))
+        np.testing.assert_array_equal(got, stamped(pts, rows, n_grid, step, tol))
+    assert any(branches) and not all(branches)
