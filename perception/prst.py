@@ -78,6 +78,30 @@ def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
+_TWO_PI = 2 * np.pi
+
+
+def _mod_2pi(x: np.ndarray) -> np.ndarray:
+    """``np.mod(x, 2 pi)`` bit for bit, for ``x`` in ``(-2 pi, 4 pi)`` without the
+    remainder's per-element ``fmod`` (about ten times the time of an add).
+
+    On that range the remainder is ``x + 2 pi`` below 0 (as ``np.mod`` adds the divisor
+    to a negative ``fmod``), ``x - 2 pi`` from ``2 pi`` on (exact: ``fmod`` and the
+    difference of numbers within a factor two of each other are both exact) and ``x``
+    itself between; ``+ 0.0`` turns ``-0.0`` into ``np.mod``'s ``+0.0``.  Any value
+    outside the range (or infinite) takes ``np.mod``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.size and not (float(x.min()) > -_TWO_PI and float(x.max()) < 2 * _TWO_PI):
+        return np.mod(x, _TWO_PI)
+    out = np.where(x < 0.0, x + _TWO_PI, x)
+    hi = x >= _TWO_PI
+    if hi.any():
+        out = np.where(hi, x - _TWO_PI, out)
+    out += 0.0
+    return out
+
+
 def check_points_2d(points_2d, name: str = "points_2d", min_points: int = 3) -> np.ndarray:
     """Validate plane coordinates: an (N, 2) float64 array of its finite rows.
 
@@ -196,11 +220,11 @@ def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None, *, _cos
         # angles bracket it (the vertex angles of a convex CCW polygon increase)
         va = np.arctan2(a[:, 1], a[:, 0])
         i0 = int(np.argmin(va))
-        order = np.roll(np.arange(len(a)), -i0)
+        order = np.concatenate((np.arange(i0, len(a)), np.arange(i0)))   # np.roll(arange, -i0)
         vs = va[order]
         if np.all(np.diff(vs) > 0):
-            j = np.searchsorted(vs, np.mod(theta_rad - vs[0], 2 * np.pi) + vs[0], side="right") - 1
-            ed = order[np.mod(j, len(a))]
+            j = np.searchsorted(vs, _mod_2pi(theta_rad - vs[0]) + vs[0], side="right") - 1
+            ed = order[np.where(j < 0, j + len(a), j)]          # np.mod(j, len(a)), j >= -1
             cos, sin = (np.cos(theta_rad), np.sin(theta_rad)) if _cos_sin is None else _cos_sin
             nd = cos * n[ed, 0] + sin * n[ed, 1]
             return off[ed] / nd
@@ -280,7 +304,7 @@ def _reflection_scores_profile(theta: np.ndarray, r: np.ndarray, axes_deg: np.nd
         off = chunk[~on_grid[chunk]]
         if len(off):
             two_pi = 2 * np.pi
-            refl = np.mod(np.deg2rad(2 * axes_deg[off])[:, None] - theta[None, :], two_pi)
+            refl = _mod_2pi(np.deg2rad(2 * axes_deg[off])[:, None] - theta[None, :])
             r_m = np.interp(refl.ravel(), np.concatenate([theta, [two_pi]]),
                             np.concatenate([r, r[:1]])).reshape(refl.shape)
             out[off] = _iou_polar(r[None, :], r_m)
@@ -327,8 +351,7 @@ def _rotation_scores_profile(theta: np.ndarray, r: np.ndarray, angles_deg) -> np
     """:func:`rotation_score` of a sampled profile r(theta) for several angles (one
     interpolation): array (A,) in [0, 1]."""
     two_pi = 2 * np.pi
-    rot = np.mod(theta[None, :] + np.deg2rad(np.asarray(angles_deg, dtype=np.float64))[:, None],
-                 two_pi)
+    rot = _mod_2pi(theta[None, :] + np.deg2rad(np.asarray(angles_deg, dtype=np.float64))[:, None])
     r_r = np.interp(rot.ravel(), np.concatenate([theta, [two_pi]]),
                     np.concatenate([r, r[:1]])).reshape(rot.shape)
     return np.clip(_iou_polar(r[None, :], r_r), 0.0, 1.0)

@@ -194,3 +194,27 @@ def test_cross3_is_np_cross_to_the_bit():
         got = _cross3(a, b)
         assert got.dtype == np.float64 and np.array_equal(got, np.cross(a, b))
     assert np.array_equal(_cross3(np.array([1.0, 0, 0]), np.array([0, 1.0, 0])), [0, 0, 1.0])
+
+
+def test_mod_2pi_is_np_mod_bit_for_bit():
+    """prst._mod_2pi equals np.mod(x, 2 pi) bit for bit (signed zeros included) on its range
+    (-2 pi, 4 pi) -- tiny negatives that round to 2 pi, exact multiples, values next to
+    the ends -- and beyond it (where it falls back to np.mod), also for NaN and infinities."""
+    from perception.prst import _mod_2pi
+    rng = np.random.default_rng(3)
+    tp = 2 * np.pi
+    edge = np.array([0.0, -0.0, tp, -tp + 1e-15, np.nextafter(-tp, 0), np.nextafter(2 * tp, 0),
+                     np.nextafter(tp, 0), np.nextafter(tp, 10), -1e-300, -1e-17, 1e-300, np.pi,
+                     -np.pi, 3 * np.pi])
+    grid = np.arange(1440) * (tp / 1440)
+    cases = [edge, rng.uniform(-tp, 2 * tp, 5000), np.deg2rad(2 * 37.3) - grid,
+             grid + np.pi, grid[None, :] + np.deg2rad(np.array([180.0, 90.0]))[:, None],
+             rng.uniform(-30, 30, 100), np.array([np.nan, 1.0]), np.array([np.inf, 1.0]),
+             np.array([-np.inf]), np.zeros(0)]
+    for x in cases:
+        with np.errstate(invalid="ignore"):          # (inf: np.mod's own warning)
+            got, ref = _mod_2pi(x), np.mod(x, tp)
+        assert got.shape == ref.shape
+        assert np.array_equal(got.view(np.int64), ref.view(np.int64)) or \
+            (np.isnan(ref).any() and np.array_equal(np.isnan(got), np.isnan(ref))
+             and np.array_equal(got[~np.isnan(ref)].view(np.int64), ref[~np.isnan(ref)].view(np.int64)))
