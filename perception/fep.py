@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_left, bisect_right
+from functools import lru_cache
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -60,7 +61,8 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_axes_scan, _cross3, _next, _prev, _profile, _reflection_scores_profile, _rotation_scores_profile,
+from .prst import (_N_PROFILE, _axes_scan, _cross3, _next, _prev, _profile, _ray_grid, _reflection_scores_profile,
+                   _rotation_scores_profile,
                    _row_norms, _threshold_polygon, _vec_norm, convex_polygon, polygon_centroid,
                    radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
@@ -108,6 +110,12 @@ def _median(x: np.ndarray) -> float:
     return float((part[h - 1] + part[h]) / 2.0)
 
 
+def _mean(x: np.ndarray) -> float:
+    """``float(x.mean())`` of a 1-D float array: the same (pairwise) sum over the count,
+    without ``np.mean``'s Python-level set-up."""
+    return float(np.add.reduce(x)) / len(x)
+
+
 def _mean_rows(p: np.ndarray) -> np.ndarray:
     """Mean of the rows of an (N, 3) array (one matrix-vector product)."""
     return np.ones(len(p)) @ p / len(p)
@@ -127,13 +135,21 @@ def _gaussian_wrap(x: np.ndarray, sigma: float) -> np.ndarray:
         np.take(x, np.arange(-radius, m + radius), mode="wrap")
     return np.convolve(xp, w[::-1], mode="valid")
 
-def _find_peaks_prom(x: np.ndarray, prominence: float):
+def _find_peaks_prom(x: np.ndarray, prominence: float, window=None):
     """Peaks of ``x`` at least ``prominence`` prominent: indices and prominences.
 
     The same as ``scipy.signal.find_peaks(x, prominence=prominence)`` (plateaus
     give their middle sample; a peak's prominence is its height above the higher
     of the lowest points on each side before a higher sample or the end), without
-    importing scipy.signal (about 0.7 s, most of fep's import time).
+    importing scipy.signal (about 0.7 s, most of fep's import time).  ``window``
+    ``(lo, hi)``: only the peaks at indices ``lo <= i < hi`` (each peak's prominence
+    does not depend on the others).
+
+    The bases of all peaks at once: the nearest higher sample on each side by
+    binary lifting over a sparse table of range maxima (the longest run of
+    samples no higher than the peak, in power-of-two steps), the lowest sample of
+    each side by a sparse table of range minima -- maxima, minima and comparisons
+    of the samples themselves, so the prominences are the per-peak loop's.
     """
     x = np.asarray(x, dtype=np.float64)
     n = len(x)
@@ -151,16 +167,39 @@ def _find_peaks_prom(x: np.ndarray, prominence: float):
     fall = dx[nxt] < 0
     left, right = up[fall] + 1, nxt[fall]
     peaks = (left + right) // 2
+    if window is not None:
+        peaks = peaks[(peaks >= window[0]) & (peaks < window[1])]
     if not len(peaks):
         return peaks.astype(np.int64), np.zeros(0)
-    prom = np.empty(len(peaks))
-    for k, p in enumerate(peaks):
-        v = x[p]
-        hl = np.nonzero(x[:p] > v)[0]
-        lo = hl[-1] + 1 if len(hl) else 0
-        hr = np.nonzero(x[p + 1:] > v)[0]
-        hi = p + 1 + hr[0] if len(hr) else n
-        prom[k] = v - max(x[lo:p + 1].min(), x[p:hi].min())
+    v = x[peaks]
+    # tables: level k holds the max / min of x[i : i + 2^k] (padded: -inf / +inf beyond the end)
+    mx, mn = [x], [x]
+    size = 1
+    while 2 * size <= n:
+        a, b = mx[-1], mn[-1]
+        mx.append(np.concatenate([np.maximum(a[:-size], a[size:]), np.full(size, -np.inf)]))
+        mn.append(np.concatenate([np.minimum(b[:-size], b[size:]), np.full(size, np.inf)]))
+        size *= 2
+    levels = len(mx)
+    lo = peaks.copy()                    # x[lo:p] stays <= v: extend left while it does
+    hi = peaks + 1                       # x[p+1:hi] stays <= v: extend right
+    for k in range(levels - 1, -1, -1):
+        st = 1 << k
+        c = lo - st
+        okl = c >= 0
+        okl &= mx[k][np.maximum(c, 0)] <= v
+        lo[okl] = c[okl]
+        okr = hi + st <= n
+        okr &= mx[k][np.minimum(hi, n - 1)] <= v
+        hi[okr] += st
+
+    tab = np.stack(mn)
+
+    def range_min(a, b):                 # min of x[a : b], b > a: two overlapping windows
+        k = np.frexp((b - a).astype(np.float64))[1] - 1          # floor(log2(b - a))
+        return np.minimum(tab[k, a], tab[k, b - np.left_shift(1, k)])
+
+    prom = v - np.maximum(range_min(lo, peaks + 1), range_min(peaks, hi))
     keep = prom >= prominence
     return peaks[keep].astype(np.int64), prom[keep]
 
@@ -169,9 +208,8 @@ def _circular_peaks(x: np.ndarray, prominence: float):
     """Peaks of a periodic signal: indices in [0, len) and their prominences."""
     m = len(x)
     xp = np.concatenate([x, x, x])
-    idx, prom = _find_peaks_prom(xp, prominence)
-    keep = (idx >= m) & (idx < 2 * m)
-    return idx[keep] - m, prom[keep]
+    idx, prom = _find_peaks_prom(xp, prominence, (m, 2 * m))
+    return idx - m, prom
 
 
 def _turning(theta: np.ndarray, r: np.ndarray, seg: np.ndarray | None = None) -> np.ndarray:
@@ -232,7 +270,7 @@ def frieze_expansion(hull_2d, n_angles: int = 720, *, smooth_deg: float = 1.0,
     theta_deg = np.arange(n_angles) * step
     theta = np.deg2rad(theta_deg)
     r = radial_profile(poly, theta, c)
-    r_mean = float(r.mean())
+    r_mean = _mean(r)
     rs = _gaussian_wrap(r, smooth_deg / step) if smooth_deg > 0 else r
     prom = 0.01 * r_mean if prominence_m is None else float(prominence_m)
     perim = float(_row_norms(_next(poly) - poly).sum())
@@ -267,7 +305,7 @@ def _extrema(r: np.ndarray, rs: np.ndarray, corner_idx: np.ndarray, prominence: 
     return np.sort(np.array(imin, dtype=int)), np.sort(imax)
 
 
-def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
+def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float, cos_sin=None):
     """Candidate corners of the FEP boundary.
 
     The turning of the boundary ``b(theta)`` is summed over arc-length windows
@@ -282,9 +320,12 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
         Turning within the window, radians (the corner's exterior angle).
     turning : ndarray (M,)
         Turning at each sample, radians.
+
+    ``cos_sin``: the cosines and sines of ``theta`` if the caller has them.
     """
     m = len(theta)
-    b = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+    cos, sin = (np.cos(theta), np.sin(theta)) if cos_sin is None else cos_sin
+    b = np.stack([r * cos, r * sin], axis=1)
     d = _next(b) - b                     # the boundary's segments: turning and arc length
     t = _turning(theta, r, d)
     seg = _row_norms(d)
@@ -333,11 +374,23 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     return idx[o], strength[o], t
 
 
+@lru_cache(maxsize=16)
+def _fep_grid(n_angles: int):
+    """:func:`outline_face`'s FEP angles: degrees, radians, their cosines and sines
+    (read-only, computed once per ``n_angles``: the same values as per call)."""
+    theta_deg = np.arange(n_angles) * (360.0 / n_angles)
+    theta = np.deg2rad(theta_deg)
+    out = (theta_deg, theta, np.cos(theta), np.sin(theta))
+    for a in out:
+        a.flags.writeable = False
+    return out
+
+
 # ----------------------------------------------------------------------------- side fits
 def _tls(p: np.ndarray):
     """Total-least-squares line of 2-D points: their mean and the unit major axis
     (closed form of the 2x2 scatter matrix's leading eigenvector)."""
-    mu = p.mean(axis=0)
+    mu = np.add.reduce(p, axis=0) / len(p)        # p.mean(axis=0)
     q = p - mu
     sxx = float(q[:, 0] @ q[:, 0])
     syy = float(q[:, 1] @ q[:, 1])
@@ -509,8 +562,8 @@ def _disc_fits_better(p2, hull, corners, nz, inner=None, inner_excess=None) -> b
     cen, c0 = sol[:2], sol[2]
     rad = np.sqrt(max(c0 + cen @ cen, 0.0))
     d_circ = np.hypot(*(q - cen).T) - rad
-    rp = float(np.sqrt(np.mean((d_poly - d_poly.mean()) ** 2)))
-    rc = float(np.sqrt(np.mean(d_circ ** 2)))
+    rp = math.sqrt(_mean((d_poly - _mean(d_poly)) ** 2))
+    rc = math.sqrt(_mean(d_circ ** 2))
     return rc <= 1.25 * rp
 
 
@@ -552,7 +605,7 @@ _SPACING_QUERIES = 2000
 _SPACING_FIRST = 0.6
 
 
-def point_spacing(p2: np.ndarray) -> float:
+def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
     """Median nearest-neighbour distance of plane points, metres.
 
     The nearest neighbours (among all points) of an evenly strided sample of
@@ -574,7 +627,11 @@ def point_spacing(p2: np.ndarray) -> float:
     (:func:`_nn_grid`, the same distance arithmetic as the k-d tree), with a
     k-d tree where the grid would be too large or crowded.  (Points from a
     depth image come in raster order, so ``b`` is close to the spacing; in any
-    other order the bound is merely loose.)
+    other order the bound is merely loose.)  ``hint_m``, an estimate of the spacing
+    (e.g. the camera model's :func:`_lattice_spacing`, which the median of a noisy face
+    does not exceed), replaces ``0.6 b`` as the first search's reach where it is
+    smaller than ``b``: the same exact median whenever more than half of the samples
+    lie within it, the search to ``b`` otherwise.
     """
     p2 = np.asarray(p2, dtype=np.float64)
     n = len(p2)
@@ -594,12 +651,13 @@ def point_spacing(p2: np.ndarray) -> float:
     h = nq // 2
     bound = float(np.partition(ub, h)[h])
     if np.isfinite(bound) and bound > 0:
-        # first a search limited to 0.6 b (a third of the candidates): its distances up to
-        # 0.6 b are exact and the others larger, so when more than half of the samples
-        # lie within 0.6 b of a neighbour the middle order statistics are already exact
-        small = _SPACING_FIRST * bound
+        # first a search limited to 0.6 b (a third of the candidates) or to the hint: its
+        # distances up to there are exact and the others larger, so when more than half of
+        # the samples lie within it of a neighbour the middle order statistics are exact
+        hint = float(hint_m) if hint_m is not None else float("nan")
+        small = min(hint, bound) if hint > 0.0 else _SPACING_FIRST * bound
         d = _nn_grid(p2, stride, nq, small)
-        if d is None or np.count_nonzero(d <= small) <= h:
+        if small < bound and (d is None or np.count_nonzero(d <= small) <= h):
             d = _nn_grid(p2, stride, nq, bound)
         if d is None:
             tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)
@@ -700,6 +758,43 @@ def _band_subset(p2: np.ndarray, polygon: np.ndarray, width_m: float) -> tuple:
     return np.compress(keep, p2, axis=0), np.compress(keep, ex)
 
 
+def _lattice_spacing(normal: np.ndarray, point_m: np.ndarray, intrinsics: Intrinsics) -> float:
+    """Shortest step between the plane points of neighbouring pixels at ``point_m``, metres.
+
+    The camera model's point spacing of an organized scan's face: the pixel steps
+    ``du``, ``dv`` move the ray through ``point_m`` and with it the ray's intersection
+    with the plane (normal ``normal`` through ``point_m``) by the lattice vectors
+    ``a = t (e_u - r (n . e_u) / (n . r))`` (``r`` the ray with unit z, ``t`` its
+    depth, ``e_u = (1/fx, 0, 0)``; likewise ``b``); the nearest neighbour of a lattice
+    point is its shortest non-zero vector (Lagrange-Gauss reduction of ``a, b``).
+    About ``z / f`` on a face seen head-on or tilted about an image axis; NaN where
+    the ray grazes the plane.
+    """
+    x, y, z = (float(v) for v in point_m)
+    if not z > 0:
+        return float("nan")
+    nx, ny, nz_ = (float(v) for v in normal)
+    rx, ry = x / z, y / z
+    nr = nx * rx + ny * ry + nz_
+    if abs(nr) < 1e-6:
+        return float("nan")
+    fx, fy = float(intrinsics.fx), float(intrinsics.fy)
+    ku, kv = nx / fx / nr, ny / fy / nr
+    a = (z * (1.0 / fx - rx * ku), z * (-ry * ku), z * (-ku))
+    b = (z * (-rx * kv), z * (1.0 / fy - ry * kv), z * (-kv))
+    dot = lambda p, q: p[0] * q[0] + p[1] * q[1] + p[2] * q[2]   # noqa: E731
+    aa, bb = dot(a, a), dot(b, b)
+    for _ in range(16):              # Lagrange-Gauss: a the shorter, b reduced against it
+        if bb < aa:
+            a, b, aa, bb = b, a, bb, aa
+        m = round(dot(a, b) / aa) if aa > 0 else 0
+        if m == 0:
+            break
+        b = (b[0] - m * a[0], b[1] - m * a[1], b[2] - m * a[2])
+        bb = dot(b, b)
+    return math.sqrt(min(aa, bb))
+
+
 class _Noise:
     """In-plane noise and sampling of a face, metres."""
 
@@ -707,7 +802,8 @@ class _Noise:
                  noise: SensorNoise, intrinsics: Intrinsics | None, distance_m: float | None,
                  spacing_m: float | None = None):
         spacing = float(spacing_m) if spacing_m is not None and np.isfinite(spacing_m) \
-            and spacing_m > 0 else point_spacing(p2)
+            and spacing_m > 0 else point_spacing(
+                p2, _lattice_spacing(normal, centroid_m, intrinsics) if intrinsics is not None else None)
         z = float(distance_m) if distance_m is not None and np.isfinite(distance_m) \
             else float(centroid_m[2])
         z = max(abs(z), 1e-3)
@@ -861,7 +957,7 @@ def _side_residual(band_pts, point, d, nz: _Noise):
     mu, dd = _tls(pts)
     nn = np.array([dd[1], -dd[0]])
     res = (pts - mu) @ nn
-    return float(np.sqrt(np.mean(res ** 2))), int(len(top))
+    return math.sqrt(_mean(res ** 2)), int(len(top))
 
 
 # ----------------------------------------------------------------------------- outline
@@ -943,7 +1039,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         mean0 = _mean_rows(p)
     # project onto the plane (the in-plane coordinates do not depend on the distance)
     mu = mean0
-    o0 = mu - float(dist.mean()) * normal
+    o0 = mu - _mean(dist) * normal
     p2 = p @ np.ascontiguousarray(axes.T) - mu @ axes.T
     hull0 = convex_polygon(_hull_candidates(p2))
     c = polygon_centroid(hull0)
@@ -952,15 +1048,14 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     hull = hull0 - c
     nz = _Noise(p2, normal, origin, noise, intrinsics, distance_m)
     step = 360.0 / n_angles
-    theta_deg = np.arange(n_angles) * step
-    theta = np.deg2rad(theta_deg)
-    r = radial_profile(hull, theta, np.zeros(2))
-    r_mean = float(r.mean())
+    theta_deg, theta, cos_t, sin_t = _fep_grid(n_angles)
+    r = radial_profile(hull, theta, np.zeros(2), _cos_sin=(cos_t, sin_t))
+    r_mean = _mean(r)
     prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
     rs = _gaussian_wrap(r, 1.0 / step)
     perim = float(_row_norms(_next(hull) - hull).sum())
     window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
-    cidx, strength, turning = _corner_peaks(theta, r, window_m)
+    cidx, strength, turning = _corner_peaks(theta, r, window_m, (cos_t, sin_t))
     min_turn = np.deg2rad(MIN_CORNER_DEG)
     if n_sides is not None:
         order = np.argsort(-strength)[:n_sides]
@@ -973,7 +1068,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
 
     def make_fep(corner_idx):
         imin, imax = _extrema(r, rs, corner_idx, prom)
-        return FEP(theta_deg=theta_deg, radius_m=r, minima_deg=theta_deg[imin],
+        return FEP(theta_deg=theta_deg.copy(), radius_m=r, minima_deg=theta_deg[imin],
                    maxima_deg=theta_deg[imax], radius_rel_std=float(r.std() / r_mean),
                    polygonality=polygonality)
 
@@ -1065,8 +1160,12 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float):
     else:
         diag = [_axis_deg(corners[i] - c) for i in range(k)]
         bis = [np.mod(d + 90.0, 180.0) for d in side_dirs]
-    # one hull and one radial profile of the corners serve every score
-    theta, r, poly = _profile(corners)
+    # one hull and one radial profile of the corners serve every score (about the centroid
+    # c when the hull is the corners themselves, as it is for a convex CCW outline)
+    poly = convex_polygon(corners)
+    theta, cos, sin = _ray_grid(_N_PROFILE)
+    same = poly.shape == corners.shape and bool((poly == corners).all())
+    r = radial_profile(poly, theta, c if same else None, _cos_sin=(cos, sin))
     both = _reflection_scores_profile(theta, r, np.asarray(diag + bis, dtype=np.float64))
     diag_s, bis_s = both[:len(diag)], both[len(diag):]
     thr = _threshold_polygon(poly, boundary_sigma_m)

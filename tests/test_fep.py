@@ -603,3 +603,96 @@ def test_top_per_bin_is_the_first_of_each_bin_of_the_lexsort():
         first = np.ones(n, bool)
         first[1:] = b[order][1:] != b[order][:-1]
         assert np.array_equal(_top_per_bin(b, v), order[first])
+
+
+def _peaks_prom_reference(x, prominence):
+    """The per-peak loop of _find_peaks_prom before its vectorisation (scipy.signal's
+    definition of prominence): the bases by np.nonzero per peak."""
+    x = np.asarray(x, dtype=np.float64)
+    n = len(x)
+    dx = np.diff(x)
+    up = np.nonzero(dx > 0)[0]
+    nz = np.nonzero(dx)[0]
+    j = np.searchsorted(nz, up + 1)
+    ok = j < len(nz)
+    up, j = up[ok], j[ok]
+    nxt = nz[j]
+    fall = dx[nxt] < 0
+    peaks = (up[fall] + 1 + nxt[fall]) // 2
+    prom = np.empty(len(peaks))
+    for k, p in enumerate(peaks):
+        v = x[p]
+        hl = np.nonzero(x[:p] > v)[0]
+        lo = hl[-1] + 1 if len(hl) else 0
+        hr = np.nonzero(x[p + 1:] > v)[0]
+        hi = p + 1 + hr[0] if len(hr) else n
+        prom[k] = v - max(x[lo:p + 1].min(), x[p:hi].min())
+    keep = prom >= prominence
+    return peaks[keep], prom[keep]
+
+
+def test_peak_prominences_equal_the_per_peak_loop():
+    """_find_peaks_prom (bases by binary lifting over sparse tables) gives the per-peak
+    loop's peaks and prominences bit for bit: noise, rounded noise (plateaus, equal
+    peaks), random walks, lengths 3..3000 and powers of two, with and without a window."""
+    from perception.fep import _find_peaks_prom
+    rng = np.random.default_rng(11)
+    for t in range(600):
+        n = int(rng.integers(3, 3000)) if t % 7 else int(2 ** rng.integers(2, 12))
+        kind = t % 3
+        x = rng.normal(size=n) if kind == 0 else np.round(rng.normal(size=n) * 2) if kind == 1 \
+            else np.cumsum(rng.normal(size=n))
+        pr = float(rng.uniform(0, 2)) if t % 5 else 0.0
+        ref_i, ref_p = _peaks_prom_reference(x, pr)
+        got_i, got_p = _find_peaks_prom(x, pr)
+        assert np.array_equal(got_i, ref_i) and np.array_equal(got_p, ref_p)
+        w = (n // 3, 2 * n // 3)
+        wi, wp = _find_peaks_prom(x, pr, w)
+        sel = (ref_i >= w[0]) & (ref_i < w[1])
+        assert np.array_equal(wi, ref_i[sel]) and np.array_equal(wp, ref_p[sel])
+
+
+
+def test_point_spacing_hint_keeps_the_median(monkeypatch):
+    """A spacing hint (the first search's reach) below, at, above the median and beyond the
+    array neighbours' bound, or NaN, leaves point_spacing's median the unbounded search's;
+    a hint at or above the bound searches once."""
+    from scipy.spatial import cKDTree
+    import perception.fep as fep
+    rng = np.random.default_rng(13)
+    calls = []
+    real = fep._nn_grid
+    monkeypatch.setattr(fep, "_nn_grid", lambda *a: calls.append(a[3]) or real(*a))
+    for sx, sigma in ((1.0, 0.0), (2.0, 0.3), (3.0, 0.5)):
+        g = np.mgrid[0:60, 0:90].reshape(2, -1).T * np.array([0.001, 0.001 * sx])
+        p = g + rng.normal(0, 0.001 * sigma, g.shape)
+        stride = max(1, len(p) // fep._SPACING_QUERIES)
+        ref = float(np.median(cKDTree(p).query(p[::stride], k=2)[0][:, 1]))
+        for hint in (0.3 * ref, ref, 1.2 * ref, 10.0 * ref, float("nan"), None):
+            calls.clear()
+            assert fep.point_spacing(p, hint) == ref
+            if hint is not None and hint >= 10.0 * ref:
+                assert len(calls) == 1
+
+
+def test_lattice_spacing_is_the_nearest_neighbour_spacing_of_a_noise_free_face():
+    """The camera model's spacing (shortest step between neighbouring pixels' plane points)
+    agrees with the measured median nearest-neighbour distance of noise-free rendered
+    faces seen up to 60 degrees off the ray (within 5 %)."""
+    from perception.fep import _lattice_spacing, point_spacing, to_plane
+    from perception.segment import segment_depth
+    from perception.synth import SynthObject, render_scene
+    checked = 0
+    for yaw, dist in ((10.0, 1.0), (35.0, 1.3)):
+        sc = render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=yaw)], distance_m=dist,
+                          noise="none", seed=0)
+        seg = segment_depth(sc.cloud(), sc.intrinsics)
+        for f in (f for o in seg.objects for f in o.faces if f.outline is not None):
+            n = f.plane.normal / np.linalg.norm(f.plane.normal)
+            c = f.outline.origin_m
+            if abs(n @ c) / np.linalg.norm(c) < 0.5:
+                continue
+            nn = point_spacing(to_plane(f.points_m, c, f.outline.axes))
+            assert _lattice_spacing(n, c, sc.intrinsics) == pytest.approx(nn, rel=0.05)
+            checked += 1
+    assert checked >= 3
