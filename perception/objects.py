@@ -853,16 +853,11 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     sup_tab = np.zeros(max(int(labels.max()) + 2, len(is_support) + 1), bool)
     sup_tab[:len(is_support)] = is_support
     sup = _lookup(sup_tab, labels[y0:y1, x0:x1])
-    behind = np.zeros_like(mm)
-    hh, ww = mm.shape
-    for k in range(2, reach + 1, 2):
-        dy, dx = int(round(k * step[1])), int(round(k * step[0]))
-        sy0, sy1 = max(0, -dy), min(hh, hh - dy)
-        sx0, sx1 = max(0, -dx), min(ww, ww - dx)
-        if sy1 <= sy0 or sx1 <= sx0:
-            continue
-        # the mask shifted by (dy, dx), ORed in place (no shifted copy)
-        behind[sy0 + dy:sy1 + dy, sx0 + dx:sx1 + dx] |= mm[sy0:sy1, sx0:sx1]
+    # the mask shifted by every (dy, dx) = round(k step), k = 2, 4, ... reach, and ORed:
+    # one dilation whose kernel holds those offsets (pixels shifted past the box drop
+    # out, as the zero border of the dilation makes them)
+    behind = _shifted_union(mm, [(int(round(k * step[1])), int(round(k * step[0])))
+                                 for k in range(2, reach + 1, 2)])
     behind &= ~mm
     nb = int(behind.sum())
     if nb > 0 and float((behind & sup).sum()) >= 0.15 * nb:
@@ -882,6 +877,27 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
     margin = 3
     return not (ys.min() < top + margin or xs.min() < left + margin
                 or ys.max() > bottom - margin or xs.max() > right - margin)
+
+
+def _shifted_union(mask: np.ndarray, shifts: list) -> np.ndarray:
+    """The OR of ``mask`` (H, W) bool shifted by each ``(dy, dx)`` of ``shifts`` (pixels).
+
+    ``out[y, x]`` is True when ``mask[y - dy, x - dx]`` is for some shift inside the
+    image (no wrap-around).  One ``cv2.dilate`` whose kernel, cropped to the shifts,
+    holds a 1 at each ``(-dy, -dx)`` from its anchor: the same booleans as ORing
+    the shifted slices one by one, in half the time for a few dozen shifts.
+    """
+    if not shifts:
+        return np.zeros_like(mask)
+    ys = [-dy for dy, _ in shifts] + [0]
+    xs = [-dx for _, dx in shifts] + [0]
+    y0, x0 = min(ys), min(xs)
+    ker = np.zeros((max(ys) - y0 + 1, max(xs) - x0 + 1), np.uint8)
+    for dy, dx in shifts:
+        ker[-dy - y0, -dx - x0] = 1
+    out = cv2.dilate(np.ascontiguousarray(mask).view(np.uint8), ker, anchor=(-x0, -y0),
+                     borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return out.view(bool)
 
 
 def _mostly_support(q: np.ndarray, support: Plane, focal, noise, share: float = 0.5) -> bool:

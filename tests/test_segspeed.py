@@ -1036,3 +1036,55 @@ def test_one_cluster_labels_and_bytes():
     got, got8 = mode_filter_bytes(cl.labels, 1, 5, None, labels_u8=nb)
     assert np.array_equal(got, cl.labels) and got8 is None
     assert not label_edges(got, cl.centers, 0.85, 3).any()
+
+
+@pytest.mark.parametrize("shape", [(480, 640), (37, 53), (1, 5), (0, 4), (3, 70000)])
+def test_channels_and_validity_equal_their_definitions(shape):
+    # the cloud is split strip by strip with cv2.split into the preallocated channels: the
+    # same bits as a transpose copy (NaN payloads, signed zeros), and the validity masks
+    from perception.segment import _channels_and_validity
+    rng = np.random.default_rng(4)
+    cloud = rng.normal(size=shape + (3,)).astype(np.float32)
+    cloud[rng.random(shape) < 0.2] = np.nan
+    flat = cloud.reshape(-1)
+    flat[::7] = -np.float32(np.nan)
+    flat.view(np.uint32)[3::11] = 0x7FC01234                 # a NaN with a payload
+    flat[5::13] = -0.0
+    flat[2::17] = np.inf
+    (x, y, z), zvalid, valid, zn = _channels_and_validity(cloud)
+    ref = np.ascontiguousarray(cloud.reshape(-1, 3).T).reshape((3,) + shape)
+    for got, want in zip((x, y, z), ref):
+        assert got.shape == shape and got.dtype == np.float32
+        assert np.array_equal(got.view(np.uint32), want.view(np.uint32))
+    zv = np.isfinite(ref[2]) & (ref[2] > 0)
+    v = zv & np.isfinite(ref[0]) & np.isfinite(ref[1])
+    assert np.array_equal(zvalid, zv) and np.array_equal(valid, v)
+    want = np.where(v, ref[2], np.float32(np.nan)).astype(np.float32)
+    assert np.array_equal(zn.view(np.uint32), want.view(np.uint32))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_shifted_union_equals_the_ored_slices(seed):
+    # _rests_on_support's "behind" mask: one dilation with the shifts as kernel, the same
+    # booleans as ORing the mask's slices shifted one by one (shifts past the box drop out)
+    rng = np.random.default_rng(seed)
+    hh, ww = int(rng.integers(1, 90)), int(rng.integers(1, 90))
+    mm = cv2.dilate((rng.random((hh, ww)) < 0.02).view(np.uint8), np.ones((5, 5), np.uint8))
+    mm = mm.astype(bool)
+    ang = rng.uniform(0, 2 * np.pi)
+    step = np.array([np.cos(ang), np.sin(ang)])
+    reach = int(rng.integers(2, 100))
+    shifts = [(int(round(k * step[1])), int(round(k * step[0]))) for k in range(2, reach + 1, 2)]
+    if seed == 5:
+        shifts = [(int(a), int(b)) for a, b in rng.integers(-120, 121, size=(9, 2))]
+    ref = np.zeros_like(mm)
+    for dy, dx in shifts:
+        sy0, sy1 = max(0, -dy), min(hh, hh - dy)
+        sx0, sx1 = max(0, -dx), min(ww, ww - dx)
+        if sy1 <= sy0 or sx1 <= sx0:
+            continue
+        ref[sy0 + dy:sy1 + dy, sx0 + dx:sx1 + dx] |= mm[sy0:sy1, sx0:sx1]
+    got = objects_mod._shifted_union(mm, shifts)
+    assert got.dtype == bool and got.shape == mm.shape
+    assert np.array_equal(got, ref)
+    assert not objects_mod._shifted_union(mm, []).any()
