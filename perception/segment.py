@@ -230,8 +230,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # One de-interleaving copy gives the contiguous channels for the validity test (a
     # per-channel isfinite, much cheaper than np.isfinite(cloud).all(axis=2) on the
     # interleaved cloud, with the same result) and for the normals and moments below
-    # (cv2.split into preallocated strips: the same bits as a transpose copy, in a
-    # sixth of its time).
+    # (cv2.mixChannels: the same bits as a transpose copy, in a third of its time).
     xyz, zvalid, valid, z = _channels_and_validity(cloud)
     maps: dict = {"depth": z}
     n_valid = int(np.count_nonzero(valid))
@@ -442,7 +441,7 @@ def _channels_and_validity(cloud: np.ndarray):
         for a in range(0, h, rows):
             b = min(a + rows, h)
             x, y, zz = out[0, a:b], out[1, a:b], out[2, a:b]
-            _split_into(src[a:b], (x, y, zz))
+            cv2.mixChannels([src[a:b]], [x, y, zz], [0, 0, 1, 1, 2, 2])
             zv, v, t = zvalid[a:b], valid[a:b], tmp[:b - a]
             np.isfinite(zz, out=zv)
             np.greater(zz, 0, out=t)
@@ -459,21 +458,6 @@ def _channels_and_validity(cloud: np.ndarray):
 
 #: Pixels per row strip of :func:`_channels_and_validity`.
 _PROLOGUE_STRIP_PX = 32768
-
-
-def _split_into(src: np.ndarray, dst: tuple) -> None:
-    """The channels of the contiguous (h, w, 3) float32 ``src`` written into ``dst``.
-
-    ``dst``: three contiguous (h, w) float32 arrays.  ``cv2.split`` into the given
-    arrays (a SIMD de-interleave, 40 % faster than ``cv2.mixChannels``' generic copy
-    on a strip of the cloud); both move the 32-bit patterns unchanged (NaN payloads
-    and signed zeros included).  Should OpenCV ever hand back other arrays, they are
-    copied over.
-    """
-    got = cv2.split(src, list(dst))
-    for g, d in zip(got, dst):
-        if g.ctypes.data != d.ctypes.data:
-            np.copyto(d, g)
 
 
 def _channels_of(cloud: np.ndarray) -> np.ndarray:

@@ -1040,8 +1040,8 @@ def test_one_cluster_labels_and_bytes():
 
 @pytest.mark.parametrize("shape", [(480, 640), (37, 53), (1, 5), (0, 4), (3, 70000)])
 def test_channels_and_validity_equal_their_definitions(shape):
-    # the cloud is split strip by strip with cv2.split into the preallocated channels: the
-    # same bits as a transpose copy (NaN payloads, signed zeros), and the validity masks
+    # the cloud is de-interleaved strip by strip into the preallocated channels: the same
+    # bits as a transpose copy (NaN payloads, signed zeros), and the validity masks
     from perception.segment import _channels_and_validity
     rng = np.random.default_rng(4)
     cloud = rng.normal(size=shape + (3,)).astype(np.float32)
