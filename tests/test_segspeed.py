@@ -1088,3 +1088,28 @@ def test_shifted_union_equals_the_ored_slices(seed):
     assert got.dtype == bool and got.shape == mm.shape
     assert np.array_equal(got, ref)
     assert not objects_mod._shifted_union(mm, []).any()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_filtered_depth_equals_the_numpy_definition(seed):
+    # the prefilter's masked mean of the two medians (OpenCV bytes, copy and one weighted
+    # sum) gives the bits of np.where / (lo + hi) * 0.5 / np.copyto, holes, zeros and
+    # depths beyond the far fill (1e4 m) included
+    from perception.normals import _filtered_z0
+    rng = np.random.default_rng(seed)
+    scale = [1e-3, 1.0, 30.0, 2e4][seed]
+    d = (rng.random((61, 83)) * scale + 0.1 * scale).astype(np.float32)
+    d[rng.random(d.shape) < rng.uniform(0.05, 0.6)] = np.nan
+    d[rng.random(d.shape) < 0.03] = 0.0
+    valid = np.isfinite(d) & (d > 0)
+    big = np.float32(1e4)
+    for k in (3, 5):
+        z0 = np.where(valid, d, np.float32(0.0)).astype(np.float32)
+        lo = cv2.medianBlur(z0, k)
+        hi = cv2.medianBlur(np.where(valid, d, big).astype(np.float32), k)
+        ok = valid & (lo > 0) & (hi < big)
+        want = z0.copy()
+        np.copyto(want, (lo + hi) * np.float32(0.5), where=ok)
+        got = _filtered_z0(d, valid, k)
+        assert got.dtype == np.float32
+        assert np.array_equal(got.view(np.uint32), want.view(np.uint32)), k
