@@ -880,12 +880,24 @@ def _rests_on_support(group, labels, reg_planes, is_support, support: Plane, clo
 
 
 def _shifted_union(mask: np.ndarray, shifts: list) -> np.ndarray:
-    """The OR of ``mask`` (H, W) bool shifted by each ``(dy, dx)`` of ``shifts`` (pixels).
+    """The OR of ``mask`` shifted by each of ``shifts``.
 
-    ``out[y, x]`` is True when ``mask[y - dy, x - dx]`` is for some shift inside the
-    image (no wrap-around).  One ``cv2.dilate`` whose kernel, cropped to the shifts,
-    holds a 1 at each ``(-dy, -dx)`` from its anchor: the same booleans as ORing
-    the shifted slices one by one, in half the time for a few dozen shifts.
+    One ``cv2.dilate`` whose kernel, cropped to the shifts, holds a 1 at each
+    ``(-dy, -dx)`` from its anchor: the same booleans as ORing the shifted slices one
+    by one, in half the time for a few dozen shifts.
+
+    Parameters
+    ----------
+    mask : ndarray (H, W) bool
+    shifts : list of (int, int)
+        ``(dy, dx)`` in pixels (rows, columns).
+
+    Returns
+    -------
+    ndarray (H, W) bool
+        ``out[y, x]`` is True when ``mask[y - dy, x - dx]`` is for some shift with that
+        pixel inside the image (nothing wraps around; pixels shifted past the border
+        drop out).
     """
     if not shifts:
         return np.zeros_like(mask)
