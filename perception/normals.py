@@ -198,6 +198,13 @@ def _filtered_z0(d: np.ndarray, valid: np.ndarray, ksize: int) -> np.ndarray:
         return z0
     lo = cv2.medianBlur(z0, ksize)
     hi = cv2.medianBlur(_where_f32(valid, d, big), ksize)
+    if min(lo.shape) < 2:
+        # (OpenCV's bindings read an (n, 1) array of 1 or 4 elements as a scalar)
+        ok = valid & (lo > 0) & (hi < big)
+        lo += hi
+        lo *= np.float32(0.5)
+        np.copyto(z0, lo, where=ok)
+        return z0
     # ok = valid & (lo > 0) & (hi < big), as bytes for OpenCV's masked copy
     ok = cv2.compare(lo, 0.0, cv2.CMP_GT)
     cv2.bitwise_and(ok, cv2.compare(hi, float(big), cv2.CMP_LT), dst=ok)
@@ -558,8 +565,12 @@ def _normals_strip(z0: np.ndarray, valid: np.ndarray, r: int, coeffs: tuple, box
             d = cv2.subtract(z0[2 * r:, r:-r], z0[:-2 * r, r:-r])
             ok = cv2.bitwise_and(vu8[2 * r:, r:-r], vu8[:-2 * r, r:-r])
         cv2.bitwise_and(ok, cv2.compare(cv2.absdiff(d, 0.0), thr, cv2.CMP_LE), dst=ok)
-        # d times the 0/1 bytes as floats (converted inside OpenCV: the same products)
-        cv2.multiply(d, ok, dst=d, dtype=cv2.CV_32F)
+        # d times the 0/1 bytes as floats (converted inside OpenCV: the same products;
+        # OpenCV's bindings would read an (n, 1) array of 1 or 4 elements as a scalar)
+        if min(d.shape) > 1:
+            cv2.multiply(d, ok, dst=d, dtype=cv2.CV_32F)
+        else:
+            d *= ok.astype(f32)
         # the counts from the 0/1 bytes: integer window sums, the same floats
         der.append((cv2.boxFilter(d, -1, **box)[a:b], cv2.boxFilter(ok, cv2.CV_32F, **box)[a:b]))
     (su, cu), (sv, cv_) = der

@@ -1090,15 +1090,18 @@ def test_shifted_union_equals_the_ored_slices(seed):
     assert not objects_mod._shifted_union(mm, []).any()
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_filtered_depth_equals_the_numpy_definition(seed):
+@pytest.mark.parametrize("seed, shape", [(0, (61, 83)), (1, (61, 83)), (2, (61, 83)),
+                                         (3, (61, 83)), (4, (1, 1)), (5, (4, 1)), (6, (1, 4)),
+                                         (7, (2, 2)), (8, (3, 1))])
+def test_filtered_depth_equals_the_numpy_definition(seed, shape):
     # the prefilter's masked mean of the two medians (OpenCV bytes, copy and one weighted
     # sum) gives the bits of np.where / (lo + hi) * 0.5 / np.copyto, holes, zeros and
-    # depths beyond the far fill (1e4 m) included
+    # depths beyond the far fill (1e4 m) included; also on images so small that OpenCV's
+    # bindings would take them for scalars
     from perception.normals import _filtered_z0
     rng = np.random.default_rng(seed)
-    scale = [1e-3, 1.0, 30.0, 2e4][seed]
-    d = (rng.random((61, 83)) * scale + 0.1 * scale).astype(np.float32)
+    scale = [1e-3, 1.0, 30.0, 2e4][seed % 4]
+    d = (rng.random(shape) * scale + 0.1 * scale).astype(np.float32)
     d[rng.random(d.shape) < rng.uniform(0.05, 0.6)] = np.nan
     d[rng.random(d.shape) < 0.03] = 0.0
     valid = np.isfinite(d) & (d > 0)
