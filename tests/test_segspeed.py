@@ -1063,12 +1063,15 @@ def test_channels_and_validity_equal_their_definitions(shape):
     assert np.array_equal(zn.view(np.uint32), want.view(np.uint32))
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", range(9))
 def test_shifted_union_equals_the_ored_slices(seed):
     # _rests_on_support's "behind" mask: one dilation with the shifts as kernel, the same
-    # booleans as ORing the mask's slices shifted one by one (shifts past the box drop out)
+    # booleans as ORing the mask's slices shifted one by one (shifts past the box drop out;
+    # also on masks of 1 and 4 pixels)
     rng = np.random.default_rng(seed)
     hh, ww = int(rng.integers(1, 90)), int(rng.integers(1, 90))
+    if seed >= 6:
+        hh, ww = [(1, 1), (4, 1), (1, 4)][seed - 6]
     mm = cv2.dilate((rng.random((hh, ww)) < 0.02).view(np.uint8), np.ones((5, 5), np.uint8))
     mm = mm.astype(bool)
     ang = rng.uniform(0, 2 * np.pi)
@@ -1077,6 +1080,9 @@ def test_shifted_union_equals_the_ored_slices(seed):
     shifts = [(int(round(k * step[1])), int(round(k * step[0]))) for k in range(2, reach + 1, 2)]
     if seed == 5:
         shifts = [(int(a), int(b)) for a, b in rng.integers(-120, 121, size=(9, 2))]
+    if seed >= 6:
+        mm = rng.random((hh, ww)) < 0.5
+        shifts = [(int(a), int(b)) for a, b in rng.integers(-3, 4, size=(5, 2))]
     ref = np.zeros_like(mm)
     for dy, dx in shifts:
         sy0, sy1 = max(0, -dy), min(hh, hh - dy)
