@@ -628,10 +628,11 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
     k-d tree where the grid would be too large or crowded.  (Points from a
     depth image come in raster order, so ``b`` is close to the spacing; in any
     other order the bound is merely loose.)  ``hint_m``, an estimate of the spacing
-    (e.g. the camera model's :func:`_lattice_spacing`, which the median of a noisy face
-    does not exceed), replaces ``0.6 b`` as the first search's reach where it is
-    smaller than ``b``: the same exact median whenever more than half of the samples
-    lie within it, the search to ``b`` otherwise.
+    (the camera model's :func:`_lattice_spacing`: noise only shortens the nearest
+    neighbours, so the measured median rarely exceeds it), replaces ``0.6 b`` as the
+    first search's reach, capped at ``b``: the same exact median whenever more than
+    half of the samples lie within it, the search to ``b`` otherwise (none when the
+    reach is ``b`` itself: at least half of the samples lie within ``b``).
     """
     p2 = np.asarray(p2, dtype=np.float64)
     n = len(p2)
