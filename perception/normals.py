@@ -259,7 +259,8 @@ def estimate_normals(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None
     Returns
     -------
     normals : ndarray (H, W, 3) float32
-        Unit normals, NaN where undefined (missing point or no valid tangent).
+        Unit normals, NaN where undefined (missing point or no valid tangent; every
+        pixel of an image at most 2 * radius_px + 1 px high or wide).
     info : NormalInfo
         Only with ``return_info``.
     """
@@ -292,7 +293,9 @@ def _normals_channels(cloud_hw3, intrinsics, noise, prefilter, radius_px, window
     if r < 1 or win < 1:
         raise ParameterError(f"normal radius_px and window_px must be >= 1, got {r}, {win}")
     info = NormalInfo(r, win, info.depth_m, info.sigma_deg)
-    if h <= 2 * r or w <= 2 * r or not valid.any():
+    # an interior (the pixels r from every border) at least 2 x 2: OpenCV's bindings read
+    # a (1, 1) or (n, 1) difference image of up to 4 elements as a scalar
+    if h <= 2 * r + 1 or w <= 2 * r + 1 or not valid.any():
         out = np.full(cloud.shape, np.nan, dtype=np.float32)
         return out, info, None
 

@@ -201,3 +201,22 @@ def test_mode_filter_of_tiny_images_equals_general_path():
         for w in range(1, 7):
             lab = rng.integers(-1, 3, size=(h, w)).astype(np.int32)
             assert np.array_equal(mode_filter(lab, 3, 5), mode_filter(lab.astype(np.int64), 3, 5)), (h, w)
+
+
+@pytest.mark.parametrize("pinhole", [False, True])
+@pytest.mark.parametrize("r", [1, 2, 3])
+def test_images_without_a_2x2_interior_give_nan_normals(r, pinhole):
+    # a (2r+1)-px square raised in OpenCV (its 1 x 1 difference image read as a scalar)
+    from perception.camera import Intrinsics, cloud_from_depth
+    for h, w in [(2 * r + 1, 2 * r + 1), (2 * r + 1, 2 * r + 5), (2 * r + 4, 2 * r + 1)]:
+        intr = Intrinsics(525.0, 525.0, (w - 1) / 2, (h - 1) / 2, w, h)
+        z = np.full((h, w), 1.0, np.float32)
+        cloud = cloud_from_depth(z, intr)
+        cloud[0, 0] = np.nan
+        n = estimate_normals(cloud, intr if pinhole else None, radius_px=r, window_px=3)
+        assert n.shape == (h, w, 3) and np.isnan(n).all()
+    h = w = 2 * r + 2                   # the smallest image with normals
+    intr = Intrinsics(525.0, 525.0, (w - 1) / 2, (h - 1) / 2, w, h)
+    n = estimate_normals(cloud_from_depth(np.full((h, w), 1.0, np.float32), intr),
+                         intr if pinhole else None, radius_px=r, window_px=3)
+    assert np.isfinite(n[r:-r, r:-r]).all()
