@@ -210,7 +210,8 @@ def _filtered_z0(d: np.ndarray, valid: np.ndarray, ksize: int) -> np.ndarray:
     cv2.bitwise_and(ok, cv2.compare(hi, float(big), cv2.CMP_LT), dst=ok)
     cv2.bitwise_and(ok, valid.view(np.uint8), dst=ok)
     # (lo + hi) / 2 in one pass: the halves are exact and the sum is rounded once
-    # (with or without a fused multiply-add), as the float32 sum halved is
+    # (with or without a fused multiply-add), as the float32 sum halved is (except for
+    # subnormal depths, below 1.2e-38 m, whose halves round: no sensor reports those)
     mean = cv2.addWeighted(lo, 0.5, hi, 0.5, 0.0)
     cv2.copyTo(mean, ok, z0)
     return z0
