@@ -61,7 +61,8 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_N_PROFILE, _axes_scan, _cross3, _next, _prev, _profile, _ray_grid, _reflection_scores_profile,
+from .prst import (_N_PROFILE, _axes_scan, _cos_sin, _cross3, _next, _prev, _profile, _ray_grid,
+                   _register_grid, _reflection_scores_profile,
                    _rotation_scores_profile,
                    _row_norms, _threshold_polygon, _vec_norm, convex_polygon, polygon_centroid,
                    radial_profile)
@@ -111,8 +112,15 @@ def _median(x: np.ndarray) -> float:
 
 
 def _mean(x: np.ndarray) -> float:
-    """``float(x.mean())`` of a 1-D float array: the same (pairwise) sum over the count,
-    without ``np.mean``'s Python-level set-up."""
+    """``float(x.mean())`` of a 1-D float64 array: the same (pairwise) sum over the
+    count, without ``np.mean``'s Python-level set-up.
+
+    Not a general ``np.mean``: an empty array raises ZeroDivisionError (np.mean
+    warns and gives NaN), and a float32 array's float32 sum is divided here in
+    float64, by np.mean in float32.  Every caller passes float64 with at least 3
+    elements: the FEP profile (>= 36 samples), a face's plane distances (>= 3
+    points), a side's outermost points (>= 3), the disc test's (>= 12).
+    """
     return float(np.add.reduce(x)) / len(x)
 
 
@@ -143,63 +151,40 @@ def _find_peaks_prom(x: np.ndarray, prominence: float, window=None):
     of the lowest points on each side before a higher sample or the end), without
     importing scipy.signal (about 0.7 s, most of fep's import time).  ``window``
     ``(lo, hi)``: only the peaks at indices ``lo <= i < hi`` (each peak's prominence
-    does not depend on the others).
-
-    The bases of all peaks at once: the nearest higher sample on each side by
-    binary lifting over a sparse table of range maxima (the longest run of
-    samples no higher than the peak, in power-of-two steps), the lowest sample of
-    each side by a sparse table of range minima -- maxima, minima and comparisons
-    of the samples themselves, so the prominences are the per-peak loop's.
+    does not depend on the others).  NaN and infinite samples as in scipy: a NaN is
+    never a peak nor next to one and is a wall for the bases (a side's search
+    stops at it as at a higher sample); +inf plateaus are peaks of infinite
+    prominence.  outline_face's profiles are finite.
     """
     x = np.asarray(x, dtype=np.float64)
     n = len(x)
     if n < 3:
         return np.zeros(0, np.int64), np.zeros(0)
-    dx = np.diff(x)
-    # plateau-aware local maxima as in scipy's _local_maxima_1d
-    up = np.nonzero(dx > 0)[0]           # x[i] < x[i+1]
-    nz = np.nonzero(dx)[0]               # positions where value changes
+    a, b = x[:-1], x[1:]
+    # plateau-aware local maxima as in scipy's _local_maxima_1d (comparisons, not
+    # differences: inf - inf is NaN where inf == inf)
+    up = np.nonzero(a < b)[0]            # x[i] < x[i+1]
+    nz = np.nonzero(a != b)[0]           # positions where value changes
     # for each rise at i (x[i] < x[i+1]), the plateau starting at i+1 ends at the next change
     j = np.searchsorted(nz, up + 1)      # next change index >= i+1
     ok = j < len(nz)
     up, j = up[ok], j[ok]
     nxt = nz[j]                          # x[nxt] != x[nxt+1], plateau i+1..nxt
-    fall = dx[nxt] < 0
+    fall = b[nxt] < a[nxt]
     left, right = up[fall] + 1, nxt[fall]
     peaks = (left + right) // 2
     if window is not None:
         peaks = peaks[(peaks >= window[0]) & (peaks < window[1])]
     if not len(peaks):
         return peaks.astype(np.int64), np.zeros(0)
-    v = x[peaks]
-    # tables: level k holds the max / min of x[i : i + 2^k] (padded: -inf / +inf beyond the end)
-    mx, mn = [x], [x]
-    size = 1
-    while 2 * size <= n:
-        a, b = mx[-1], mn[-1]
-        mx.append(np.concatenate([np.maximum(a[:-size], a[size:]), np.full(size, -np.inf)]))
-        mn.append(np.concatenate([np.minimum(b[:-size], b[size:]), np.full(size, np.inf)]))
-        size *= 2
-    levels = len(mx)
-    lo = peaks.copy()                    # x[lo:p] stays <= v: extend left while it does
-    hi = peaks + 1                       # x[p+1:hi] stays <= v: extend right
-    for k in range(levels - 1, -1, -1):
-        st = 1 << k
-        c = lo - st
-        okl = c >= 0
-        okl &= mx[k][np.maximum(c, 0)] <= v
-        lo[okl] = c[okl]
-        okr = hi + st <= n
-        okr &= mx[k][np.minimum(hi, n - 1)] <= v
-        hi[okr] += st
-
-    tab = np.stack(mn)
-
-    def range_min(a, b):                 # min of x[a : b], b > a: two overlapping windows
-        k = np.frexp((b - a).astype(np.float64))[1] - 1          # floor(log2(b - a))
-        return np.minimum(tab[k, a], tab[k, b - np.left_shift(1, k)])
-
-    prom = v - np.maximum(range_min(lo, peaks + 1), range_min(peaks, hi))
+    prom = np.empty(len(peaks))
+    for k, p in enumerate(peaks):
+        v = x[p]
+        hl = np.nonzero(~(x[:p] <= v))[0]      # higher or NaN: the side's wall
+        lo = hl[-1] + 1 if len(hl) else 0
+        hr = np.nonzero(~(x[p + 1:] <= v))[0]
+        hi = p + 1 + hr[0] if len(hr) else n
+        prom[k] = v - max(x[lo:p + 1].min(), x[p:hi].min())
     keep = prom >= prominence
     return peaks[keep].astype(np.int64), prom[keep]
 
@@ -305,7 +290,7 @@ def _extrema(r: np.ndarray, rs: np.ndarray, corner_idx: np.ndarray, prominence: 
     return np.sort(np.array(imin, dtype=int)), np.sort(imax)
 
 
-def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float, cos_sin=None):
+def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     """Candidate corners of the FEP boundary.
 
     The turning of the boundary ``b(theta)`` is summed over arc-length windows
@@ -320,11 +305,9 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float, cos_sin=Non
         Turning within the window, radians (the corner's exterior angle).
     turning : ndarray (M,)
         Turning at each sample, radians.
-
-    ``cos_sin``: the cosines and sines of ``theta`` if the caller has them.
     """
     m = len(theta)
-    cos, sin = (np.cos(theta), np.sin(theta)) if cos_sin is None else cos_sin
+    cos, sin = _cos_sin(theta)           # looked up for outline_face's grid
     b = np.stack([r * cos, r * sin], axis=1)
     d = _next(b) - b                     # the boundary's segments: turning and arc length
     t = _turning(theta, r, d)
@@ -380,10 +363,9 @@ def _fep_grid(n_angles: int):
     (read-only, computed once per ``n_angles``: the same values as per call)."""
     theta_deg = np.arange(n_angles) * (360.0 / n_angles)
     theta = np.deg2rad(theta_deg)
-    out = (theta_deg, theta, np.cos(theta), np.sin(theta))
-    for a in out:
-        a.flags.writeable = False
-    return out
+    theta_deg.flags.writeable = False
+    cos, sin = _register_grid(theta)     # radial_profile and _corner_peaks look them up
+    return theta_deg, theta, cos, sin
 
 
 # ----------------------------------------------------------------------------- side fits
@@ -1049,14 +1031,14 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     hull = hull0 - c
     nz = _Noise(p2, normal, origin, noise, intrinsics, distance_m)
     step = 360.0 / n_angles
-    theta_deg, theta, cos_t, sin_t = _fep_grid(n_angles)
-    r = radial_profile(hull, theta, np.zeros(2), _cos_sin=(cos_t, sin_t))
+    theta_deg, theta, _, _ = _fep_grid(n_angles)
+    r = radial_profile(hull, theta, np.zeros(2))
     r_mean = _mean(r)
     prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
     rs = _gaussian_wrap(r, 1.0 / step)
     perim = float(_row_norms(_next(hull) - hull).sum())
     window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
-    cidx, strength, turning = _corner_peaks(theta, r, window_m, (cos_t, sin_t))
+    cidx, strength, turning = _corner_peaks(theta, r, window_m)
     min_turn = np.deg2rad(MIN_CORNER_DEG)
     if n_sides is not None:
         order = np.argsort(-strength)[:n_sides]
@@ -1164,9 +1146,9 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float):
     # one hull and one radial profile of the corners serve every score (about the centroid
     # c when the hull is the corners themselves, as it is for a convex CCW outline)
     poly = convex_polygon(corners)
-    theta, cos, sin = _ray_grid(_N_PROFILE)
+    theta = _ray_grid(_N_PROFILE)[0]
     same = poly.shape == corners.shape and bool((poly == corners).all())
-    r = radial_profile(poly, theta, c if same else None, _cos_sin=(cos, sin))
+    r = radial_profile(poly, theta, c if same else None)
     both = _reflection_scores_profile(theta, r, np.asarray(diag + bis, dtype=np.float64))
     diag_s, bis_s = both[:len(diag)], both[len(diag):]
     thr = _threshold_polygon(poly, boundary_sigma_m)

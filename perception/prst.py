@@ -175,18 +175,44 @@ def polygon_centroid(poly: np.ndarray) -> np.ndarray:
     return np.array([((x + x1) * cross).sum(), ((y + y1) * cross).sum()]) / (6.0 * a)
 
 
+#: Read-only angle grids made by this package, by ``id``: (theta, cos, sin).  An entry
+#: holds its theta, so no other array can take its id while it is registered.
+_GRID_TRIG: dict = {}
+
+
+def _register_grid(theta: np.ndarray) -> tuple:
+    """Make ``theta`` (radians) read-only and register its cosines and sines for
+    :func:`_cos_sin`; returns ``(cos, sin)`` (read-only)."""
+    theta.flags.writeable = False
+    cos, sin = np.cos(theta), np.sin(theta)
+    for a in (cos, sin):
+        a.flags.writeable = False
+    if len(_GRID_TRIG) >= 64:                            # bounded: forget the oldest
+        _GRID_TRIG.pop(next(iter(_GRID_TRIG)))
+    _GRID_TRIG[id(theta)] = (theta, cos, sin)
+    return cos, sin
+
+
+def _cos_sin(theta: np.ndarray) -> tuple:
+    """``(np.cos(theta), np.sin(theta))``: looked up for a registered read-only grid
+    (the very array, so the same values), computed for any other array."""
+    hit = _GRID_TRIG.get(id(theta))
+    if hit is not None and hit[0] is theta and not theta.flags.writeable:
+        return hit[1], hit[2]
+    return np.cos(theta), np.sin(theta)
+
+
 @lru_cache(maxsize=16)
 def _ray_grid(n: int):
     """The profile grid ``theta_k = k 2 pi / n`` and its cosines and sines (read-only arrays,
-    computed once per ``n``: the same values as computing them per call)."""
+    computed once per ``n``: the same values as computing them per call; registered for
+    :func:`_cos_sin`)."""
     theta = np.arange(n) * (2 * np.pi / n)
-    cos, sin = np.cos(theta), np.sin(theta)
-    for a in (theta, cos, sin):
-        a.flags.writeable = False
+    cos, sin = _register_grid(theta)
     return theta, cos, sin
 
 
-def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None, *, _cos_sin=None) -> np.ndarray:
+def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.ndarray:
     """Distance from ``centre`` to the boundary of a convex polygon along each angle.
 
     Parameters
@@ -225,10 +251,10 @@ def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None, *, _cos
         if np.all(np.diff(vs) > 0):
             j = np.searchsorted(vs, _mod_2pi(theta_rad - vs[0]) + vs[0], side="right") - 1
             ed = order[np.where(j < 0, j + len(a), j)]          # np.mod(j, len(a)), j >= -1
-            cos, sin = (np.cos(theta_rad), np.sin(theta_rad)) if _cos_sin is None else _cos_sin
+            cos, sin = _cos_sin(theta_rad)
             nd = cos * n[ed, 0] + sin * n[ed, 1]
             return off[ed] / nd
-    d = np.stack([np.cos(theta_rad), np.sin(theta_rad)] if _cos_sin is None else list(_cos_sin), axis=1)
+    d = np.stack(_cos_sin(theta_rad), axis=1)
     nd = d @ n.T                                            # (M, H)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(nd > 1e-12, off[None, :] / nd, np.inf)
@@ -240,7 +266,7 @@ def _profile(points_2d, n: int = _N_PROFILE, centre=None):
     centroid if the caller has it (default: computed)."""
     poly = convex_polygon(points_2d)
     theta, cos, sin = _ray_grid(n)
-    return theta, radial_profile(poly, theta, centre, _cos_sin=(cos, sin)), poly
+    return theta, radial_profile(poly, theta, centre), poly
 
 
 def _iou_polar(r: np.ndarray, r_other: np.ndarray) -> np.ndarray:

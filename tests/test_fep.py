@@ -632,9 +632,10 @@ def _peaks_prom_reference(x, prominence):
 
 
 def test_peak_prominences_equal_the_per_peak_loop():
-    """_find_peaks_prom (bases by binary lifting over sparse tables) gives the per-peak
-    loop's peaks and prominences bit for bit: noise, rounded noise (plateaus, equal
-    peaks), random walks, lengths 3..3000 and powers of two, with and without a window."""
+    """_find_peaks_prom (comparisons for the plateaus, only the window's peaks scored)
+    gives the first per-peak loop's peaks and prominences bit for bit on finite input:
+    noise, rounded noise (plateaus, equal peaks), random walks, lengths 3..3000 and
+    powers of two, with and without a window."""
     from perception.fep import _find_peaks_prom
     rng = np.random.default_rng(11)
     for t in range(600):
@@ -651,6 +652,39 @@ def test_peak_prominences_equal_the_per_peak_loop():
         sel = (ref_i >= w[0]) & (ref_i < w[1])
         assert np.array_equal(wi, ref_i[sel]) and np.array_equal(wp, ref_p[sel])
 
+
+
+def test_peak_prominences_equal_scipy_with_nan_and_inf():
+    """On input with NaN and +-inf samples (which outline_face's profiles never hold)
+    _find_peaks_prom gives scipy.signal.find_peaks' peaks and prominences: a NaN is a
+    wall for the bases, +inf plateaus are peaks; with and without a window."""
+    from scipy.signal import find_peaks
+    from perception.fep import _find_peaks_prom
+    rng = np.random.default_rng(29)
+    nonfinite = 0
+    for t in range(750):
+        n = int(rng.integers(3, 400))
+        kind = t % 3
+        x = rng.normal(size=n) if kind == 0 else np.round(rng.normal(size=n) * 2) if kind == 1 \
+            else np.cumsum(rng.normal(size=n))
+        x[rng.random(n) < rng.uniform(0.0, 0.2)] = np.nan
+        if t % 4 < 2:
+            x[rng.random(n) < 0.05] = np.inf if t % 4 == 0 else -np.inf
+        nonfinite += int(not np.isfinite(x).all())
+        pr = float(rng.uniform(0, 2)) if t % 5 else 0.0
+        with np.errstate(invalid="ignore"):
+            ref_i, props = find_peaks(x, prominence=pr)
+        ref_p = props["prominences"]
+        got_i, got_p = _find_peaks_prom(x, pr)
+        assert np.array_equal(got_i, ref_i) and np.array_equal(got_p, ref_p)
+        w = (n // 3, 2 * n // 3)
+        wi, wp = _find_peaks_prom(x, pr, w)
+        sel = (ref_i >= w[0]) & (ref_i < w[1])
+        assert np.array_equal(wi, ref_i[sel]) and np.array_equal(wp, ref_p[sel])
+    assert nonfinite > 600
+    x = np.array([0, np.inf, np.inf, 1.0, np.nan, 1.0, 3.0, 2.0, np.nan, 0.0, 5.0, 4.0])
+    i, p = _find_peaks_prom(x, 0.0)              # the NaNs end the bases of 3 and 5
+    assert i.tolist() == [1, 6, 10] and p.tolist() == [np.inf, 1.0, 1.0]
 
 
 def test_point_spacing_hint_keeps_the_median(monkeypatch):

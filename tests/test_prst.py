@@ -218,3 +218,30 @@ def test_mod_2pi_is_np_mod_bit_for_bit():
         assert np.array_equal(got.view(np.int64), ref.view(np.int64)) or \
             (np.isnan(ref).any() and np.array_equal(np.isnan(got), np.isnan(ref))
              and np.array_equal(got[~np.isnan(ref)].view(np.int64), ref[~np.isnan(ref)].view(np.int64)))
+
+
+def test_registered_grids_cos_sin_are_computed_ones():
+    """radial_profile finds the cosines and sines of the package's read-only angle grids
+    itself (prst._ray_grid, fep._fep_grid): the same values as for an equal copy of the
+    grid, whose trigonometry it computes; a grid made writeable again or any other array
+    is computed too, so a changed grid cannot use stale values."""
+    from perception.fep import _fep_grid
+    from perception.prst import _cos_sin, _ray_grid, radial_profile
+    for theta in (_ray_grid(1440)[0], _fep_grid(720)[1], _fep_grid(361)[1]):
+        cos, sin = _cos_sin(theta)
+        assert not theta.flags.writeable and not cos.flags.writeable
+        assert _cos_sin(theta)[0] is cos                              # looked up, not recomputed
+        copy = theta.copy()
+        assert np.array_equal(cos, np.cos(copy)) and np.array_equal(sin, np.sin(copy))
+        assert _cos_sin(copy)[0] is not cos
+        for poly, centre in ((RECT, None), (RHOMBOID, np.array([0.09, 0.04])),
+                             (RECT, np.array([0.0, 0.0]))):           # centre on a corner: general path
+            assert np.array_equal(radial_profile(poly, theta, centre), radial_profile(poly, copy, centre))
+    theta = _fep_grid(997)[1]
+    theta.flags.writeable = True
+    try:
+        theta[0] = 0.5
+        assert _cos_sin(theta)[0][0] == np.cos(0.5)
+    finally:
+        theta[0] = 0.0
+        theta.flags.writeable = False
