@@ -699,7 +699,7 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
     # (the rim leaves the region: its pixels, its moments and its plane are the face's)
     rim_cut = False
     for r in np.flatnonzero(cand & reg_curved):
-        q_r = pts_all[pix[r]].astype(np.float64)
+        q_r = pts_all.take(pix[r], axis=0).astype(np.float64)
         split = _face_and_rim(q_r, reg_planes[r], focal, noise)
         if split is None:
             continue
@@ -760,8 +760,8 @@ def _curved_join(labels, region_of, reg_planes, reg_curved, reg_moments, is_supp
             if len(sel) > max_fit_points:
                 k = rng.choice(len(sel), max_fit_points, replace=False)
                 sel, in_a = sel[k], in_a[k]
-            q = pts_all[sel].astype(np.float64)
-            nn = nrm_all[sel].astype(np.float64)
+            q = pts_all.take(sel, axis=0).astype(np.float64)
+            nn = nrm_all.take(sel, axis=0).astype(np.float64)
             okp = np.isfinite(q).all(1) & np.isfinite(nn).all(1)
             if okp.sum() < 30:
                 continue
@@ -1049,8 +1049,8 @@ def _curved_alone(pix, reg_planes, reg_curved, moments, pts_all, nrm_all, fit_cu
         if pl.rms_m < 1.1 * sig:
             continue
         sel = px if len(px) <= max_fit_points else rng.choice(px, max_fit_points, replace=False)
-        q = pts_all[sel].astype(np.float64)
-        nn = nrm_all[sel].astype(np.float64)
+        q = pts_all.take(sel, axis=0).astype(np.float64)
+        nn = nrm_all.take(sel, axis=0).astype(np.float64)
         okp = np.isfinite(q).all(1) & np.isfinite(nn).all(1)
         if okp.sum() < 30:
             continue

@@ -146,7 +146,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 continue
             # a region mostly on the support plane is a piece of it mixed with an
             # object's rim (edge bands, shadows), not an object part of its own
-            if _mostly_support(pts_all[order[starts[r]:starts[r + 1]]], support, focal, noise):
+            if _mostly_support(pts_all.take(order[starts[r]:starts[r + 1]], axis=0), support, focal, noise):
                 continue
         # and is at least a smallest face across: a strip narrower than that (a box
         # face at grazing incidence, all edge band and mixed normals) shows no curve;
@@ -161,7 +161,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     grp = list(reg_planes)
     for r in np.flatnonzero(cand & ~np.asarray(reg_curved, bool)):
         if reg_planes[r].rms_m > 1.2 * _noise_of(reg_planes[r], focal, noise):
-            grp[r] = _majority_plane(pts_all[order[starts[r]:starts[r + 1]]], reg_planes[r],
+            grp[r] = _majority_plane(pts_all.take(order[starts[r]:starts[r + 1]], axis=0), reg_planes[r],
                                      focal, noise)
     if support is None:
         # Without a support there is no "above": the largest region is background.
@@ -202,8 +202,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         # the curved region's cylinder or sphere (kept for its CurvedSegment below)
         if r not in fits:
             pix = order[starts[r]:starts[r + 1]]
-            cs = CurvedSegment(id=-1, points_m=pts_all[pix].astype(np.float64),
-                               normals=nrm_all[pix], pixels=pix)
+            cs = CurvedSegment(id=-1, points_m=pts_all.take(pix, axis=0).astype(np.float64),
+                               normals=nrm_all.take(pix, axis=0), pixels=pix)
             if fit_curved is not None:
                 try:
                     cs = fit_curved(cs, noise)
@@ -216,7 +216,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     inside: dict = {}   # (curved region, other region): within the primitive's radius
 
     def points_of(r):
-        return pts_all[order[starts[r]:starts[r + 1]]].astype(np.float64)
+        return pts_all.take(order[starts[r]:starts[r + 1]], axis=0).astype(np.float64)
 
     def curved_fits(ra, rb):
         # A planar face of the curved surface's object lies within the primitive's
@@ -348,7 +348,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
             return None
         pix = pix_of(r)
         surf = [surface(o) for o in nbrs] + ([support] if support is not None else [])
-        to = _crease_band(pts_all[pix], surf, focal, noise, p, own=reg_planes[r])
+        to = _crease_band(pts_all.take(pix, axis=0), surf, focal, noise, p, own=reg_planes[r])
         return None if to is None else [(o, pix[to == k]) for k, o in enumerate(nbrs)]
 
     def bands_of(g, cands):  # band_of of every region of g, None unless all are bands
@@ -390,7 +390,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
         faces, curved = [], []
         for r in sorted(g, key=lambda r: -rcnt[r]):
             pix = pix_of(r)
-            pts = pts_all[pix].astype(np.float64)
+            pts = pts_all.take(pix, axis=0).astype(np.float64)
             if strip[r]:
                 object_ids.reshape(-1)[pix] = oid
                 continue
@@ -405,7 +405,7 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 primitive(r)
                 cs = fits[r]
                 if r in region_pix:
-                    cs = replace(cs, points_m=pts.copy(), normals=nrm_all[pix], pixels=pix)
+                    cs = replace(cs, points_m=pts.copy(), normals=nrm_all.take(pix, axis=0), pixels=pix)
                 curved.append(replace(cs, id=fid, complete=complete))
                 continue
             plane = reg_planes[r]
@@ -529,9 +529,9 @@ def _rim_pixels(cpix, fpix, plane: Plane, pts_all, nrm_all, shape, focal, noise,
     out = np.zeros(len(cpix), bool)
     if len(cpix) == 0 or len(fpix) == 0:
         return out
-    q = pts_all[cpix].astype(np.float64)
+    q = pts_all.take(cpix, axis=0).astype(np.float64)
     cand = (np.abs(plane.distance(q)) <= 2.5 * _noise_of(plane, focal, noise)) & \
-        (nrm_all[cpix] @ plane.normal >= np.cos(np.deg2rad(deg)))
+        (nrm_all.take(cpix, axis=0) @ plane.normal >= np.cos(np.deg2rad(deg)))
     if not cand.any():
         return out
     ys, xs = np.divmod(np.concatenate([cpix[cand], fpix]), w)
