@@ -96,6 +96,32 @@ def _label_runs(lab: np.ndarray):
     return starts, run_lab, run_len
 
 
+def _mask_label_runs(mask: np.ndarray, lab: np.ndarray):
+    """:func:`_label_runs` of the flat ``lab`` (H, W) of the components of ``mask`` (H, W):
+    the same three arrays, from the one-byte mask.
+
+    ``lab`` is 0 off the mask and the same on any two foreground pixels side by side in a
+    row (4- or 8-connected components).  Two flat neighbours ``i - 1, i`` then differ in
+    label exactly where they differ in the mask, or where both are foreground across a row
+    end (``i`` a multiple of W: the last pixel of one row and the first of the next, not
+    neighbours in the image); those few pixels alone have their labels compared.  A
+    comparison of bytes instead of int32 labels, the same run starts.
+    """
+    h, w = mask.shape
+    m = mask.reshape(-1).view(np.uint8)
+    flat = lab.reshape(-1)
+    change = m[1:] != m[:-1]
+    row0 = np.arange(w, h * w, w)
+    row0 = row0[(m[row0 - 1] != 0) & (m[row0] != 0)]
+    change[row0[flat[row0 - 1] != flat[row0]] - 1] = True
+    starts = np.flatnonzero(change)
+    starts += 1
+    starts = np.concatenate(([0], starts))
+    run_lab = flat[starts].astype(np.int64)
+    run_len = np.diff(np.append(starts, len(flat)))
+    return starts, run_lab, run_len
+
+
 def _planes_from(cnt, s, so, idx) -> list:
     """The least-squares planes of the labels ``idx`` from the moments ``(cnt, s, so)``."""
     idx = np.asarray(list(idx), np.int64)
@@ -772,7 +798,7 @@ def _split_necks(seeds: np.ndarray, cc: np.ndarray, ncc: int, runs, radius_px: i
     n2, cc2 = _cc_labels(core, "spaghetti")
     if n2 <= 2:
         return ncc, cc, runs
-    runs2 = _label_runs(cc2.reshape(-1))
+    runs2 = _mask_label_runs(core, cc2)
     big = _kept_components(runs2, z_flat, n2, face_px, seed_depths_finite)
     if int(big.sum()) < 2:
         return ncc, cc, runs

@@ -44,7 +44,7 @@ from .cluster import _cluster_normals, mode_filter_bytes
 from .edges import _lookup, depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError
 from .features import Segmentation
-from .growth import _grow, _kept_components, _label_runs, _leftovers, _planes_from, _split_necks
+from .growth import _grow, _kept_components, _leftovers, _mask_label_runs, _planes_from, _split_necks
 from .merge import _curved_join, _merge
 from .normals import _normals_channels
 from .objects import _find_support, _objects
@@ -301,7 +301,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     seeds[1:] &= cl[1:] == cl[:-1]
     seeds &= learn > e_clean                       # learn and not e_clean
     ncc, cc = cv2.connectedComponents(seeds.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    runs = _label_runs(cc.reshape(-1))
+    runs = _mask_label_runs(seeds, cc)
     # components of a smallest face's pixels at their mean depth (seed pixels all valid:
     # no NaN depth; else every mean is taken), cut at necks narrower than the normals' disc
     finite = np.count_nonzero(seeds > valid) == 0

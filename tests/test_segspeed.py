@@ -1122,3 +1122,30 @@ def test_filtered_depth_equals_the_numpy_definition(seed, shape):
         got = _filtered_z0(d, valid, k)
         assert got.dtype == np.float32
         assert np.array_equal(got.view(np.uint32), want.view(np.uint32)), k
+
+
+@pytest.mark.parametrize("connectivity", [4, 8])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_mask_label_runs_equal_the_label_runs(connectivity, seed):
+    # growth._mask_label_runs (run starts from the byte mask, labels compared only across
+    # row ends) against _label_runs of the int32 labels: masks touching both image sides
+    # (runs that wrap from one row into the next, one component or two), blank and full rows
+    rng = np.random.default_rng(seed)
+    h, w = 37, 23
+    mask = cv2.GaussianBlur(rng.random((h, w)), (5, 5), 0) > 0.5
+    mask[:, 0] = mask[:, -1] = True                  # wraps: left and right columns set
+    mask[5, :] = False
+    mask[9, :] = True
+    mask[20:23, w // 2] = False                      # a gap: two components side by side
+    mask[-1, -1] = bool(seed % 2)
+    for m in (mask, np.zeros((h, w), bool), np.ones((h, w), bool), ~mask):
+        _, lab = cv2.connectedComponents(m.view(np.uint8), connectivity=connectivity,
+                                         ltype=cv2.CV_32S)
+        want = growth_mod._label_runs(lab.reshape(-1))
+        got = growth_mod._mask_label_runs(m, lab)
+        for g, x in zip(got, want):
+            assert g.dtype == x.dtype and np.array_equal(g, x)
+        core = cv2.erode(m.view(np.uint8), np.ones((3, 3), np.uint8))
+        _, lab2 = cv2.connectedComponents(core, connectivity=8, ltype=cv2.CV_32S)
+        for g, x in zip(growth_mod._mask_label_runs(core, lab2), growth_mod._label_runs(lab2.reshape(-1))):
+            assert g.dtype == x.dtype and np.array_equal(g, x)
