@@ -799,17 +799,23 @@ def _split_necks(seeds: np.ndarray, cc: np.ndarray, ncc: int, runs, radius_px: i
     if n2 <= 2:
         return ncc, cc, runs
     runs2 = _mask_label_runs(core, cc2)
-    big = _kept_components(runs2, z_flat, n2, face_px, seed_depths_finite)
-    if int(big.sum()) < 2:
-        return ncc, cc, runs
     # each core lies within one component (a 4-connected part of the seed mask): its
     # parent is the component under any one of its pixels
-    starts2, lab2 = runs2[0], runs2[1]
+    starts2, lab2, len2 = runs2
     at = np.zeros(n2, np.int64)
     fg = lab2 >= 1
     at[lab2[fg]] = starts2[fg]
     parent = np.zeros(n2, np.int64)
     parent[1:] = cc.reshape(-1)[at[1:]]
+    # a big core has at least 12 pixels (both of _kept_components' bounds): without a
+    # component holding two cores that large, none is cut, and no core needs its depths
+    many = np.bincount(lab2, len2, minlength=n2)[:n2] >= 12
+    many[0] = False
+    if not (np.bincount(parent[many], minlength=ncc) >= 2).any():
+        return ncc, cc, runs
+    big = _kept_components(runs2, z_flat, n2, face_px, seed_depths_finite)
+    if int(big.sum()) < 2:
+        return ncc, cc, runs
     bigc = np.zeros(n2, bool)
     bigc[1:] = big
     n_big = np.bincount(parent[bigc], minlength=ncc)
