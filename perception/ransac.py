@@ -1230,15 +1230,18 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
     extent = max(float(np.max(_cptp(pts))), 1e-6)
     sigma = float(noise.sigma_z(float(np.median(np.linalg.norm(pts, axis=1)))))
 
+    # a fit of radius 5 extents or more is not usable: the solvers return its radius alone
+    r_usable = 5.0 * extent
+
     def first_fit(kind):
         if kind == "sphere":
             c0, r0 = S._sphere_algebraic(S._subsample(pts, n_fit))
             if not r0 < 20.0 * extent:    # a nearly flat patch: no sphere to refine
                 return None
             return S.fit_sphere(pts, init=np.append(c0, r0), max_points=n_fit,
-                                max_radius_m=10.0 * extent)
+                                max_radius_m=10.0 * extent, finish_below_m=r_usable)
         return S.fit_cylinder(pts, S.cylinder_init_from_normals(npts, nrm), max_points=n_fit,
-                              max_radius_m=10.0 * extent)
+                              max_radius_m=10.0 * extent, finish_below_m=r_usable)
 
     def scored(kind, f):
         res = S.residuals(kind, f.params, pts, None)[0]
@@ -1247,7 +1250,7 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
         return res, rss, _bic(rss, len(pts), 4 if kind == "sphere" else 5)
 
     def usable(f):
-        return np.isfinite(f.radius_m) and 0 < f.radius_m < 5 * extent
+        return np.isfinite(f.radius_m) and 0 < f.radius_m < r_usable
 
     first = {}
     for kind in ("sphere", "cylinder"):
@@ -1270,8 +1273,9 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
         if inl.sum() >= MINIMAL_SET + 5:
             sel = pts[inl] if inl.sum() < len(pts) else pts
             try:
-                f = S.fit_sphere(sel, init=f.params, max_points=max_fit_points) if kind == "sphere" \
-                    else S.fit_cylinder(sel, f.params, max_points=max_fit_points)
+                f = S.fit_sphere(sel, init=f.params, max_points=max_fit_points,
+                                 finish_below_m=r_usable) if kind == "sphere" \
+                    else S.fit_cylinder(sel, f.params, max_points=max_fit_points, finish_below_m=r_usable)
             except (np.linalg.LinAlgError, ValueError):
                 continue
             if not usable(f):

@@ -594,7 +594,7 @@ def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points: int = 4000,
-               max_radius_m: float = float("inf")) -> SphereLSQ:
+               max_radius_m: float = float("inf"), finish_below_m: float = float("inf")) -> SphereLSQ:
     """Sphere by algebraic least squares, refined by geometric Gauss-Newton (Levenberg-Marquardt).
 
     Parameters
@@ -608,6 +608,10 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
     max_radius_m : float
         The refinement ends once the radius exceeds this (a flat patch's sphere
         grows without bound); the caller rejects such a fit.
+    finish_below_m : float
+        A fit whose radius is not below this (or not finite) is one the caller rejects:
+        it is returned with its centre and radius alone (``rms_m`` and
+        ``radius_sigma_m`` NaN), without the residuals of all points and the covariance.
     """
     p_all = np.asarray(points_m, dtype=np.float64)
     p = _subsample(p_all, max_points)
@@ -630,6 +634,8 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
     x, res, jac, _ = _levenberg_marquardt(fun_jac, x0, stop=lambda x: abs(x[3]) > max_radius_m)
     if x[3] < 0:
         x[3] = -x[3]
+    if not x[3] < finish_below_m:
+        return SphereLSQ(x[:3].copy(), float(x[3]), float("nan"), float("nan"), len(p_all))
     v = p_all - x[:3]
     res_all = np.sqrt(np.einsum("ij,ij->i", v, v)) - x[3]
     sig = _param_sigma(jac, res, len(p_all), 3)
@@ -714,7 +720,7 @@ def _cylinder_solve(p: np.ndarray, a0: np.ndarray, pt0: np.ndarray, r0: float,
 
 
 def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
-                 max_radius_m: float = float("inf")) -> CylinderLSQ:
+                 max_radius_m: float = float("inf"), finish_below_m: float = float("inf")) -> CylinderLSQ:
     """Cylinder by geometric least squares on (axis, axis point, radius).
 
     The residual of a point is its distance from the axis minus the radius (not
@@ -731,6 +737,11 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
         Refinement on a random subsample of at most this many points (fixed seed).
     max_radius_m : float
         The refinement ends once the radius exceeds this; the caller rejects such a fit.
+    finish_below_m : float
+        A fit whose radius is not below this (or not finite) is one the caller rejects:
+        it is returned with its axis, axis point (not moved to the points' middle) and
+        radius alone (``rms_m``, ``radius_sigma_m`` and ``height_m`` NaN), without the
+        residuals of all points, the covariance and the height percentiles.
     """
     p_all = np.asarray(points_m, dtype=np.float64)
     p = _subsample(p_all, max_points)
@@ -752,6 +763,9 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
         r = -r
     if a[1] > 0 or (a[1] == 0 and a[2] > 0):  # axis "up" in the camera frame (y down)
         a = -a
+    if not r < finish_below_m:
+        nan = float("nan")
+        return CylinderLSQ(a, q, float(r), nan, nan, len(p_all), nan)
     w_all = p_all - q
     t_all = w_all @ a
     q = q + np.mean(t_all) * a

@@ -1149,3 +1149,30 @@ def test_mask_label_runs_equal_the_label_runs(connectivity, seed):
         _, lab2 = cv2.connectedComponents(core, connectivity=8, ltype=cv2.CV_32S)
         for g, x in zip(growth_mod._mask_label_runs(core, lab2), growth_mod._label_runs(lab2.reshape(-1))):
             assert g.dtype == x.dtype and np.array_equal(g, x)
+
+
+def test_solvers_finish_only_fits_below_the_bound():
+    # shapes.fit_sphere / fit_cylinder with finish_below_m: a fit at or beyond it keeps the
+    # solve's centre / axis and radius (rms, sigma, height NaN); one below it is the full fit
+    import dataclasses
+    from perception import shapes as S
+    rng = np.random.default_rng(3)
+    flat = np.column_stack([rng.uniform(-0.15, 0.15, 900), rng.uniform(-0.05, 0.05, 900),
+                            1.2 + rng.normal(0, 0.002, 900)])
+    ang = rng.uniform(-1.0, 1.0, 900)
+    can = np.column_stack([0.04 * np.sin(ang), rng.uniform(-0.1, 0.1, 900),
+                           1.0 - 0.04 * np.cos(ang) + rng.normal(0, 0.001, 900)])
+    for pts in (flat, can):
+        s_init = np.append(pts.mean(0) + [0, 0, 0.1], 0.1)
+        c_init = S.cylinder_init_from_normals(pts, np.tile([0.0, 0.0, -1.0], (len(pts), 1))
+                                              + rng.normal(0, 0.05, (len(pts), 3)))
+        for fit, init in ((S.fit_sphere, s_init), (S.fit_cylinder, c_init)):
+            full = fit(pts, init, max_points=600, max_radius_m=3.0)
+            for bound in (0.5 * full.radius_m, full.radius_m, 2.0 * full.radius_m):
+                got = fit(pts, init, max_points=600, max_radius_m=3.0, finish_below_m=bound)
+                assert got.radius_m == full.radius_m and got.n_points == full.n_points
+                if full.radius_m < bound:
+                    for f in dataclasses.fields(full):
+                        assert np.array_equal(getattr(got, f.name), getattr(full, f.name))
+                else:
+                    assert np.isnan(got.rms_m) and np.isnan(got.radius_sigma_m)
