@@ -96,6 +96,32 @@ def _label_runs(lab: np.ndarray):
     return starts, run_lab, run_len
 
 
+def _mask_label_runs(mask: np.ndarray, lab: np.ndarray):
+    """:func:`_label_runs` of the flat ``lab`` (H, W) of the components of ``mask`` (H, W):
+    the same three arrays, from the one-byte mask.
+
+    ``lab`` is 0 off the mask and the same on any two foreground pixels side by side in a
+    row (4- or 8-connected components).  Two flat neighbours ``i - 1, i`` then differ in
+    label exactly where they differ in the mask, or where both are foreground across a row
+    end (``i`` a multiple of W: the last pixel of one row and the first of the next, not
+    neighbours in the image); those few pixels alone have their labels compared.  A
+    comparison of bytes instead of int32 labels, the same run starts.
+    """
+    h, w = mask.shape
+    m = mask.reshape(-1).view(np.uint8)
+    flat = lab.reshape(-1)
+    change = m[1:] != m[:-1]
+    row0 = np.arange(w, h * w, w)
+    row0 = row0[(m[row0 - 1] != 0) & (m[row0] != 0)]
+    change[row0[flat[row0 - 1] != flat[row0]] - 1] = True
+    starts = np.flatnonzero(change)
+    starts += 1
+    starts = np.concatenate(([0], starts))
+    run_lab = flat[starts].astype(np.int64)
+    run_len = np.diff(np.append(starts, len(flat)))
+    return starts, run_lab, run_len
+
+
 def _planes_from(cnt, s, so, idx) -> list:
     """The least-squares planes of the labels ``idx`` from the moments ``(cnt, s, so)``."""
     idx = np.asarray(list(idx), np.int64)
@@ -772,18 +798,24 @@ def _split_necks(seeds: np.ndarray, cc: np.ndarray, ncc: int, runs, radius_px: i
     n2, cc2 = _cc_labels(core, "spaghetti")
     if n2 <= 2:
         return ncc, cc, runs
-    runs2 = _label_runs(cc2.reshape(-1))
-    big = _kept_components(runs2, z_flat, n2, face_px, seed_depths_finite)
-    if int(big.sum()) < 2:
-        return ncc, cc, runs
+    runs2 = _mask_label_runs(core, cc2)
     # each core lies within one component (a 4-connected part of the seed mask): its
     # parent is the component under any one of its pixels
-    starts2, lab2 = runs2[0], runs2[1]
+    starts2, lab2, len2 = runs2
     at = np.zeros(n2, np.int64)
     fg = lab2 >= 1
     at[lab2[fg]] = starts2[fg]
     parent = np.zeros(n2, np.int64)
     parent[1:] = cc.reshape(-1)[at[1:]]
+    # a big core has at least 12 pixels (both of _kept_components' bounds): without a
+    # component holding two cores that large, none is cut, and no core needs its depths
+    many = np.bincount(lab2, len2, minlength=n2)[:n2] >= 12
+    many[0] = False
+    if not (np.bincount(parent[many], minlength=ncc) >= 2).any():
+        return ncc, cc, runs
+    big = _kept_components(runs2, z_flat, n2, face_px, seed_depths_finite)
+    if int(big.sum()) < 2:
+        return ncc, cc, runs
     bigc = np.zeros(n2, bool)
     bigc[1:] = big
     n_big = np.bincount(parent[bigc], minlength=ncc)
