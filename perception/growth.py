@@ -830,11 +830,20 @@ def _split_necks(seeds: np.ndarray, cc: np.ndarray, ncc: int, runs, radius_px: i
     # _step_beyond_turn`) stay together; only a step between them cuts
     group = np.arange(n2, dtype=np.int64)
     if xyz is not None:
+        # the big cores' points of every cut component, gathered in one pass over the
+        # image (a real frame's wall holds cores of 10^5 points: no image mask per core),
+        # their moments by runs (regions._moments) and planes in one batched call
+        sel = np.flatnonzero(bigc[c2] & cut[parent[c2]])
+        cores = np.flatnonzero(bigc & cut[parent])
+        slot = np.zeros(n2, np.int64)
+        slot[cores] = np.arange(len(cores))
+        cnt, s1, s2 = _moments(slot[c2[sel]], tuple(c[sel] for c in xyz), len(cores))
+        planes = planes_from_moments(cnt, s1, s2)
         for par in np.flatnonzero(cut):            # few: the components with two big cores
             mine = np.flatnonzero(bigc & (parent == par))
-            pts = [np.stack([c[c2 == q] for c in xyz], 1).astype(np.float64) for q in mine]
-            mom = [(len(q), q.sum(0), q.T @ q) for q in pts]
-            pl = [fit_plane(q) for q in pts]
+            at = slot[mine]
+            mom = [(int(cnt[i]), s1[i], s2[i]) for i in at]
+            pl = [planes[i] for i in at]
             uf = _UnionFind(len(mine))
             for i in range(len(mine)):
                 for j in range(i + 1, len(mine)):
