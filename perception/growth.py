@@ -440,7 +440,9 @@ def _step_parts(idx, labf, n: int, loc, box_shape, steps, chans, focal, noise, p
     are taken; when two or more of them hold a smallest face's pixels at their mean
     depth (the bound of :func:`_blob_segments`) and the steps between two of them are
     jumps, the blob is replaced by its parts (its step pixels and small parts are left
-    to growth; parts no jump separates stay one).  A jump: at the step pixels within
+    to growth; two parts that touch through step pixels without a jump between them
+    stay one, two that do not touch are neither joined nor cut by that pair, so a
+    chain of three parts with two jumps gives three).  A jump: at the step pixels within
     2 px of both parts, the two parts' mean depths over the 5 x 5 window differ by more
     than a continuous surface makes over 4 px (the median excess over
     :func:`perception.normals.depth_jump_threshold_m`, ``p.jump_sigma``): a face at
@@ -522,20 +524,25 @@ def _step_parts(idx, labf, n: int, loc, box_shape, steps, chans, focal, noise, p
                                  borderType=cv2.BORDER_CONSTANT)
             mean_z.append(sum5 / np.maximum(cnt5, 1.0))
             near.append(cnt5 > 0)
+        # parts that touch through step pixels are one unless a jump lies between them;
+        # parts that do not touch are neither (a chain A-B-C of two jumps keeps A and C
+        # apart); the blob is cut when a jump lies between two of the groups
         uf = _UnionFind(len(mine))
+        jumps = []
         for i in range(len(mine)):
             for j in range(i + 1, len(mine)):
                 con = stp & near[i] & near[j]
                 if not con.any():
-                    uf.union(i, j)
                     continue
                 jump = np.abs(mean_z[i][con] - mean_z[j][con])
                 thr = depth_jump_threshold_m(zb[con], 4.0, focal, noise, p.jump_sigma)
-                if not np.median(jump - thr) > 0:
+                if np.median(jump - thr) > 0:
+                    jumps.append((i, j))
+                else:
                     uf.union(i, j)
         roots = np.array([uf.find(i) for i in range(len(mine))])
         group[mine] = mine[roots]
-        cut[b] = len(np.unique(roots)) >= 2
+        cut[b] = any(roots[i] != roots[j] for i, j in jumps)
     if not cut.any():
         return idx, labf, n
     code = labf.copy()

@@ -496,3 +496,38 @@ def test_leftover_blob_is_cut_only_at_a_depth_jump():
     out = growth_mod._step_parts(idx, labf, n, loc, box, np.zeros(box, bool), chans, 525.0,
                                  sm.KINECT_V1_NOISE, p)
     assert out[0] is idx
+
+
+def _chain_blob(depths, shape=(40, 120), f=525.0):
+    """Squares 30 x 30 side by side at ``depths`` (m), each joined to the next by a
+    4-row bridge of three columns of depth-step pixels, as one leftover blob."""
+    h, w = shape
+    m = np.zeros(shape, bool)
+    steps = np.zeros(shape, bool)
+    z = np.ones(shape)
+    x0 = 5
+    for i, zz in enumerate(depths):
+        m[5:35, x0:x0 + 30] = True
+        z[:, x0:x0 + 30] = zz
+        if i + 1 < len(depths):
+            m[18:22, x0 + 30:x0 + 33] = True
+            steps[18:22, x0 + 30:x0 + 33] = True
+            z[:, x0 + 30:x0 + 33] = zz
+        x0 += 33
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    chans = tuple(c.reshape(-1).astype(np.float32)
+                  for c in ((xx - w / 2) * z / f, (yy - h / 2) * z / f, z))
+    idx = np.flatnonzero(m.reshape(-1))
+    return idx, np.zeros(len(idx), np.int64), 2, idx.copy(), shape, steps, chans
+
+
+@pytest.mark.parametrize("depths", [(1.0, 1.2, 1.4), (1.0, 1.2, 1.0)])
+def test_leftover_chain_of_two_jumps_gives_three_parts(depths):
+    # A and C touch only through B, a jump from each: A and C are not one part (they
+    # were, 40 cm apart, when every pair without shared step pixels was joined)
+    idx, labf, n, loc, box, steps, chans = _chain_blob(depths)
+    i2, l2, n2 = growth_mod._step_parts(idx, labf, n, loc, box, steps, chans, 525.0,
+                                        sm.KINECT_V1_NOISE, SegmentParams())
+    w = box[1]
+    labs = [int(l2[i2 == 20 * w + x][0]) for x in (20, 53, 86)]
+    assert n2 == 4 and len(set(labs)) == 3
