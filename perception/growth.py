@@ -134,6 +134,184 @@ def _grow(seg, planes, cloud, focal, noise, grow_sigma, grow_px, normals, free_i
     return out.reshape(h, w)
 
 
+def _settle_bands(seg, band_idx, planes, cloud, focal, noise, grow_sigma, grow_px,
+                  first_new: int, normals=None, inplace: bool = False):
+    """Give the leftovers' pixels on a seed segment's side of their crease back to it.
+
+    The leftovers (:func:`_leftovers`) made segments of blobs of edge-band pixels that
+    growth left (narrow faces wholly inside the band), with planes fitted to the blobs
+    to within the noise: near a crease a blob also takes its neighbours' band pixels,
+    which lie on both planes within the noise there.  Which face such a pixel belongs to
+    is decided by the crease rule instead (:func:`_crease_winner`): the pixel goes to
+    a neighbouring seed segment (an index below ``first_new``: planes fitted to
+    edge-free interiors) when that plane holds it and it lies on that segment's side of
+    the line where the two planes meet.
+
+    Parameters
+    ----------
+    seg : ndarray (H, W) int
+        Segment per pixel (-1 unlabelled); segments ``first_new`` and up are the
+        leftovers'.
+    band_idx : ndarray (M,) int64
+        Flat indices (ascending) of the pixels that were no seed (the edge bands before
+        the first growth); the leftovers' pixels are among them.
+    planes : list of Plane or None
+        Plane of every segment.
+    cloud : ndarray (H, W, 3) float32
+        Organized points, metres.
+    focal : float
+        Focal length, pixels.
+    noise : SensorNoise
+        Depth-noise model (scaled to the scan).
+    grow_sigma : float
+        A plane holds a point within this many noise sigmas at its depth (plus half a
+        point spacing), as in growth.
+    grow_px : int
+        Width of the edge band, pixels (growth's reach).
+    first_new : int
+        First segment index made by the leftovers.
+    normals : ndarray (H, W, 3) or None
+        Per-pixel normals (None: no normal test).
+    inplace : bool
+        Write into ``seg`` (C-contiguous) instead of a copy.
+
+    Returns
+    -------
+    ndarray (H, W) int
+    """
+    if first_new >= len(planes) or first_new <= 0 or len(band_idx) == 0:
+        return seg
+    h, w = seg.shape
+    flat = seg.reshape(-1)
+    lab = flat[band_idx]
+    mine = lab >= first_new
+    ci, near = band_idx[mine], lab[mine]
+    if len(ci) == 0:
+        return seg
+    tab = _plane_table(planes)
+    pts = cloud.reshape(-1, 3).take(ci, axis=0).astype(np.float64)
+    sig = effective_sigma_m(pts[:, 2], focal, noise)
+    thr = grow_sigma * sig + 0.5 * pts[:, 2] / focal
+    nn = None if normals is None else normals.reshape(-1, 3).take(ci, axis=0).astype(np.float64)
+    best = _crease_winner(seg, ci, near, pts, thr, sig, tab, first_new, focal, int(grow_px), nn)
+    moved = best != near
+    if not moved.any():
+        return seg
+    out = flat if inplace else flat.copy()
+    out[ci[moved]] = best[moved]
+    return out.reshape(h, w)
+
+
+def _plane_table(planes):
+    """Normals (K, 3), offsets (K,), centroids (K, 3) and inlier counts (K,) of ``planes``
+    (NaN and 0 for None)."""
+    nan3 = (np.nan,) * 3
+    nrm = np.array([pl.normal if pl is not None else nan3 for pl in planes], np.float64)
+    off = np.array([pl.offset_m if pl is not None else np.nan for pl in planes], np.float64)
+    cen = np.array([pl.centroid_m if pl is not None else nan3 for pl in planes], np.float64)
+    cnt = np.array([pl.n_points if pl is not None else 0 for pl in planes], np.int64)
+    return nrm.reshape(-1, 3), off, cen.reshape(-1, 3), cnt
+
+
+def _crease_winner(seg, ci, near, pts, thr, sig, tab, first_new: int, focal: float,
+                   band_px: int, nn=None):
+    """The crease rule: the segment each pixel goes to, its own (``near``) or a seed neighbour.
+
+    The candidate ``b`` is the lowest seed segment (index below ``first_new``) within
+    ``band_px // 2`` px of the pixel (:func:`_seed_candidate`); it wins the pixel from
+    the pixel's own segment ``a`` (a leftover's) when
+
+    * ``b``'s plane holds it: within ``thr`` metres (``grow_sigma`` noise sigmas at its
+      depth plus half a point spacing), and no more than one noise sigma (``sig``)
+      farther from it than ``a``'s plane; and its own normal (``nn``, None: no test)
+      not turned away from ``b``'s plane by more than :data:`_SETTLE_MAX_TURN_DEG`;
+    * the crease line of the two planes (their 3-D intersection) passes within
+      ``band_px / 2`` point spacings of it, the reach of the candidate's window
+      (parallel or far-apart planes have no crease in the band);
+    * it lies on ``b``'s side of that line.  The side is the sign of ``z_a - z_b``, the
+      depths of the two planes along the pixel's ray (its point's direction, not its
+      measured depth: the test is free of the depth noise), compared with the sign at
+      the centroid of the smaller of the two segments (a face lies on its side of each
+      of its edges; the larger one may be the support, which wraps around objects).
+
+    Returns
+    -------
+    ndarray (N,)
+        The winning segment per pixel.
+    """
+    nrm, off, cen, cnt = tab
+    best = near.copy()
+    alt = _seed_candidate(seg, ci, max(1, band_px // 2), first_new)
+    o = np.flatnonzero(alt >= 0)
+    if len(o) == 0:
+        return best
+    a, b, p = near[o], alt[o], pts[o]
+    # every point's (and every centroid's) dot products with every plane normal, the
+    # cosines between the normals
+    dots = p @ nrm.T                                # (n, K)
+    da, db_ = dots[np.arange(len(o)), a], dots[np.arange(len(o)), b]
+    cos = nrm @ nrm.T
+    ref_b = cnt[None, :] <= cnt[:, None]            # [a, b]: b the smaller
+    cd = cen @ nrm.T                                # [centroid's segment, plane]
+    sa = da + off[a]
+    sb = db_ + off[b]
+    c = cos[a, b]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # squared distance to the planes' intersection line (the component of the
+        # offset in the span of the two normals)
+        dl2 = (sa * sa - 2.0 * c * sa * sb + sb * sb) / (1.0 - c * c)
+    dist_b = np.abs(sb)
+    ok = (dist_b <= thr[o]) & (dist_b <= np.abs(sa) + sig[o]) & \
+        (dl2 <= (0.5 * band_px * p[:, 2] / focal) ** 2)
+    if nn is not None:
+        # nor a pixel whose own normal turns away from b's plane (NaN normals do not veto)
+        ok &= ~(np.einsum("ij,ij->i", nn[o], nrm.take(b, axis=0)) <
+                np.cos(np.deg2rad(_SETTLE_MAX_TURN_DEG)))
+    o, a, b, da, db_ = o[ok], a[ok], b[ok], da[ok], db_[ok]
+    if len(o) == 0:
+        return best
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # z_a - z_b along the pixel's ray, over its z: off_b / (ray . n_b) - off_a / (ray . n_a)
+        sp = off[b] / db_ - off[a] / da
+        rb = ref_b[a, b]
+        # the same at the reference centroid: b's (rb) or a's
+        r = np.where(rb, b, a)
+        sr = off[b] / cd[r, b] - off[a] / cd[r, a]
+    across = np.where(rb, sp * sr > 0, sp * sr < 0)
+    best[o[across]] = b[across]
+    return best
+
+
+#: Largest angle, degrees, between a band pixel's own normal and a seed segment's plane
+#: for the crease rule of :func:`_crease_winner` to give the pixel to that segment.  The
+#: normals are averaged over a window that straddles the crease, so a band pixel's normal
+#: lies between its two faces' (up to 60 deg off its own face's where a narrow face
+#: shares the window); one nearly perpendicular to the plane is on a surface that turns
+#: away from it (a can's side at its cap's rim), not in that face's band.
+_SETTLE_MAX_TURN_DEG = 75.0
+
+
+def _seed_candidate(seg, ci, r: int, first_new: int) -> np.ndarray:
+    """The lowest seed segment (index below ``first_new``) within ``r`` px of each pixel.
+
+    The minimum of the seed segments' labels over the (2 r + 1) square window around
+    each pixel ``ci`` (flat indices, ascending), by one erosion (uint16, on the box of
+    ``ci`` plus ``r``); -1 where the window holds no seed segment.
+    """
+    h, w = seg.shape
+    if len(ci) == 0 or first_new >= 65535:
+        return np.full(len(ci), -1, np.int64)
+    ys, xs = ci // w, ci % w
+    y0, y1 = max(int(ys[0]) - r, 0), min(int(ys[-1]) + 1 + r, h)
+    x0, x1 = max(int(xs.min()) - r, 0), min(int(xs.max()) + 1 + r, w)
+    crop = seg[y0:y1, x0:x1]
+    lo = np.where((crop >= 0) & (crop < first_new), crop, 65535).astype(np.uint16)
+    k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1))
+    mn = cv2.erode(lo, k).reshape(-1)[(ys - y0) * (x1 - x0) + (xs - x0)].astype(np.int64)
+    mn[mn == 65535] = -1
+    return mn
+
+
 def _nearest_segment(seg: np.ndarray, max_px: float, free_idx: np.ndarray):
     """Unlabelled valid pixels within ``max_px`` of a segment, and that segment.
 

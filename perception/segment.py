@@ -44,7 +44,7 @@ from .cluster import _cluster_normals, mode_filter_bytes
 from .edges import _lookup, depth_edges, label_edges, normal_edges, remove_specks
 from .errors import ParameterError
 from .features import Segmentation
-from .growth import _grow, _kept_components, _label_runs, _leftovers, _planes_from
+from .growth import _grow, _kept_components, _label_runs, _leftovers, _planes_from, _settle_bands
 from .merge import _curved_join, _merge
 from .normals import _normals_channels
 from .objects import _find_support, _objects
@@ -330,7 +330,7 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     # the unlabelled valid pixels, as one list that every step below shortens (each
     # labels some of them): no step finds them again by a pass over the image
     free_idx = np.flatnonzero(valid & (seg < 0))
-    seeds_seg = seg
+    seeds_seg, band_idx = seg, free_idx
     seg = _grow(seg, planes, cloud, focal, noise, p.grow_sigma, grow_px, normals, free_idx)
     free_idx = free_idx[seg.reshape(-1)[free_idx] < 0]
     # Leftovers: connected unlabelled pixels (narrow faces at grazing incidence, whose
@@ -343,6 +343,8 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     planes = list(planes) + new_planes
     seg = _grow(seg, planes, cloud, focal, noise, p.grow_sigma, grow_px, normals, free_idx,
                 inplace=seg is not seeds_seg)
+    seg = _settle_bands(seg, band_idx, planes, cloud, focal, noise, p.grow_sigma, grow_px,
+                        nseg - len(new_planes), normals, inplace=seg is not seeds_seg)
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
     planes = _planes_from(cnt, s1, s2, range(nseg))
     lap("grow")
