@@ -4,7 +4,9 @@ Connected components of each normal cluster minus the edges (kept when large
 enough for their depth), a least-squares plane per segment from its moments,
 growth of each segment into the unlabelled edge band by the point-to-plane
 distance (noise model at the pixel's depth), and the leftovers: planar blobs of
-still unlabelled pixels found by a vectorised 3-point RANSAC.
+still unlabelled pixels found by a vectorised 3-point RANSAC.  The leftovers' pixels
+near a crease with a seed segment then go to the side of the crease line (where the
+two planes meet along the pixel's ray) they lie on (:func:`_settle_bands`).
 """
 from __future__ import annotations
 
@@ -245,6 +247,44 @@ def _crease_winner(seg, ci, near, pts, thr, sig, tab, first_new: int, focal: flo
     o = np.flatnonzero(alt >= 0)
     if len(o) == 0:
         return best
+    # the tests in turn, each on the pixels that passed the ones before (cheapest first)
+    b, p = alt[o], pts[o]
+    nb = nrm.take(b, axis=0)
+    db_ = np.einsum("ij,ij->i", p, nb)              # p . n_b
+    sb = db_ + off[b]
+    dist_b = np.abs(sb)
+    k = np.flatnonzero(dist_b <= thr[o])
+    o, b, p, nb, db_, sb, dist_b = o[k], b[k], p[k], nb[k], db_[k], sb[k], dist_b[k]
+    a = near[o]
+    na = nrm.take(a, axis=0)
+    da = np.einsum("ij,ij->i", p, na)
+    sa = da + off[a]
+    ok = dist_b <= np.abs(sa) + sig[o]
+    if nn is not None:
+        # nor a pixel whose own normal turns away from b's plane (NaN normals do not veto)
+        ok &= ~(np.einsum("ij,ij->i", nn[o], nb) < np.cos(np.deg2rad(_SETTLE_MAX_TURN_DEG)))
+    c = np.einsum("ij,ij->i", na, nb)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # squared distance to the planes' intersection line (the component of the
+        # offset in the span of the two normals)
+        dl2 = (sa * sa - 2.0 * c * sa * sb + sb * sb) / (1.0 - c * c)
+    ok &= dl2 <= (0.5 * band_px * p[:, 2] / focal) ** 2
+    k = np.flatnonzero(ok)
+    if len(k) == 0:
+        return best
+    o, a, b, da, db_ = o[k], a[k], b[k], da[k], db_[k]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # z_a - z_b along the pixel's ray, over its z: off_b / (ray . n_b) - off_a / (ray . n_a)
+        sp = off[b] / db_ - off[a] / da
+        rb = cnt[b] <= cnt[a]                       # b the smaller: its centroid the reference
+        r = np.where(rb, b, a)
+        # the same at the reference centroid
+        cr = cen.take(r, axis=0)
+        sr = off[b] / np.einsum("ij,ij->i", cr, nrm.take(b, axis=0)) - \
+            off[a] / np.einsum("ij,ij->i", cr, nrm.take(a, axis=0))
+    across = np.where(rb, sp * sr > 0, sp * sr < 0)
+    best[o[across]] = b[across]
+    return best
     a, b, p = near[o], alt[o], pts[o]
     # every point's (and every centroid's) dot products with every plane normal, the
     # cosines between the normals
