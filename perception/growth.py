@@ -137,7 +137,8 @@ def _grow(seg, planes, cloud, focal, noise, grow_sigma, grow_px, normals, free_i
 
 
 def _settle_bands(seg, band_idx, planes, cloud, focal, noise, grow_sigma, grow_px,
-                  first_new: int, normals=None, inplace: bool = False):
+                  first_new: int, normals=None, inplace: bool = False,
+                  min_face_m: float | None = None):
     """Give the leftovers' pixels on a seed segment's side of their crease back to it.
 
     The leftovers (:func:`_leftovers`) made segments of blobs of edge-band pixels that
@@ -147,7 +148,12 @@ def _settle_bands(seg, band_idx, planes, cloud, focal, noise, grow_sigma, grow_p
     is decided by the crease rule instead (:func:`_crease_winner`): the pixel goes to
     a neighbouring seed segment (an index below ``first_new``: planes fitted to
     edge-free interiors) when that plane holds it and it lies on that segment's side of
-    the line where the two planes meet.
+    the line where the two planes meet.  A leftover segment that this leaves with fewer
+    pixels than a smallest face at its mean depth (``min_face_m``, the bound the
+    leftovers' blobs met when they became segments) is no face: its pixels are
+    unlabelled again and growth (:func:`_grow`, the same plane and normal tests as for
+    every other band pixel) gives them to the segment beside them whose plane holds
+    them; the rest stay unlabelled.
 
     Parameters
     ----------
@@ -176,20 +182,26 @@ def _settle_bands(seg, band_idx, planes, cloud, focal, noise, grow_sigma, grow_p
         Per-pixel normals (None: no normal test).
     inplace : bool
         Write into ``seg`` (C-contiguous) instead of a copy.
+    min_face_m : float or None
+        Side of the smallest face, metres (None: no bound after settling).
 
     Returns
     -------
-    ndarray (H, W) int
+    seg : ndarray (H, W) int
+    n_segments : int
+        The number of segments (``len(planes)`` less the leftovers dropped; the ones
+        after a dropped one are numbered down).
     """
-    if first_new >= len(planes) or first_new <= 0 or len(band_idx) == 0:
-        return seg
+    k = len(planes)
+    if first_new >= k or first_new <= 0 or len(band_idx) == 0:
+        return seg, k
     h, w = seg.shape
     flat = seg.reshape(-1)
     lab = flat[band_idx]
     mine = lab >= first_new
     ci, near = band_idx[mine], lab[mine]
     if len(ci) == 0:
-        return seg
+        return seg, k
     tab = _plane_table(planes)
     pts = cloud.reshape(-1, 3).take(ci, axis=0).astype(np.float64)
     sig = effective_sigma_m(pts[:, 2], focal, noise)
@@ -198,21 +210,62 @@ def _settle_bands(seg, band_idx, planes, cloud, focal, noise, grow_sigma, grow_p
     best = _crease_winner(seg, ci, near, pts, thr, sig, tab, first_new, focal, int(grow_px), nn)
     moved = best != near
     if not moved.any():
-        return seg
+        return seg, k
     out = flat if inplace else flat.copy()
     out[ci[moved]] = best[moved]
-    return out.reshape(h, w)
+    if min_face_m is not None:
+        drop, freed = _drop_small(out, ci, near, moved, pts[:, 2], first_new, k, focal,
+                                  min_face_m)
+        if len(drop):
+            if len(freed):
+                out = _grow(out.reshape(h, w), planes, cloud, focal, noise, grow_sigma,
+                            grow_px, normals, freed, inplace=True).reshape(-1)
+            # the segments after a dropped one move down (their order kept): segments
+            # are numbered 0..K-1 without gaps
+            new = np.arange(k, dtype=np.int64)
+            gone = np.zeros(k, bool)
+            gone[drop] = True
+            new[~gone] = np.arange(k - len(drop))
+            sel = band_idx[out[band_idx] >= first_new]
+            out[sel] = new[out[sel]]
+            k -= len(drop)
+    return out.reshape(h, w), k
+
+
+def _drop_small(out, ci, near, moved, z, first_new: int, k: int, focal: float,
+                min_face_m: float):
+    """Unlabel (in ``out``, flat) the leftover segments that settling shrank below the
+    smallest face at their mean depth (:func:`_blob_segments`' bound: ``(min_face_m *
+    focal / z)**2`` px, at least 20); ``ci``/``near`` their pixels and segments before
+    settling, ``moved`` those it moved, ``z`` their depths, metres.  Returns the segments
+    dropped and the flat indices (ascending) of the pixels unlabelled."""
+    lost = np.unique(near[moved])
+    if len(lost) == 0:
+        return lost, ci[:0]
+    lab = out[ci]
+    stay = lab >= first_new
+    area = np.bincount(lab[stay], minlength=k)[lost]
+    zs = np.bincount(lab[stay], z[stay], minlength=k)[lost]
+    zmean = zs / np.maximum(area, 1)
+    min_px = np.maximum((min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
+    small = lost[area < min_px]                    # (a segment that settling emptied too)
+    if len(small) == 0:
+        return small, ci[:0]
+    drop = np.zeros(k, bool)
+    drop[small] = True
+    sel = stay.copy()
+    sel[stay] = drop[lab[stay]]
+    out[ci[sel]] = -1
+    return small, ci[sel]
 
 
 def _plane_table(planes):
-    """Normals (K, 3), offsets (K,), centroids (K, 3) and inlier counts (K,) of ``planes``
-    (NaN and 0 for None)."""
+    """Normals (K, 3), offsets (K,) and centroids (K, 3) of ``planes`` (NaN for None)."""
     nan3 = (np.nan,) * 3
     nrm = np.array([pl.normal if pl is not None else nan3 for pl in planes], np.float64)
     off = np.array([pl.offset_m if pl is not None else np.nan for pl in planes], np.float64)
     cen = np.array([pl.centroid_m if pl is not None else nan3 for pl in planes], np.float64)
-    cnt = np.array([pl.n_points if pl is not None else 0 for pl in planes], np.int64)
-    return nrm.reshape(-1, 3), off, cen.reshape(-1, 3), cnt
+    return nrm.reshape(-1, 3), off, cen.reshape(-1, 3)
 
 
 def _crease_winner(seg, ci, near, pts, thr, sig, tab, first_new: int, focal: float,
@@ -220,7 +273,9 @@ def _crease_winner(seg, ci, near, pts, thr, sig, tab, first_new: int, focal: flo
     """The crease rule: the segment each pixel goes to, its own (``near``) or a seed neighbour.
 
     The candidate ``b`` is the lowest seed segment (index below ``first_new``) within
-    ``band_px // 2`` px of the pixel (:func:`_seed_candidate`); it wins the pixel from
+    ``band_px // 2`` px of the pixel (:func:`_seed_candidate`; where two seed segments
+    share the window the other is not tried, so the result depends on their numbering:
+    a known gap, trying both changes the three-object scenes); it wins the pixel from
     the pixel's own segment ``a`` (a leftover's) when
 
     * ``b``'s plane holds it: within ``thr`` metres (``grow_sigma`` noise sigmas at its
@@ -233,20 +288,34 @@ def _crease_winner(seg, ci, near, pts, thr, sig, tab, first_new: int, focal: flo
     * it lies on ``b``'s side of that line.  The side is the sign of ``z_a - z_b``, the
       depths of the two planes along the pixel's ray (its point's direction, not its
       measured depth: the test is free of the depth noise), compared with the sign at
-      the centroid of the smaller of the two segments (a face lies on its side of each
-      of its edges; the larger one may be the support, which wraps around objects).
+      the centroid of the smaller of the two segments, by their pixels in ``seg`` (on
+      every second row and column; a face lies on its side of each of its edges; the
+      larger one may be the support, which wraps around objects).
 
     Returns
     -------
     ndarray (N,)
         The winning segment per pixel.
     """
-    nrm, off, cen, cnt = tab
     best = near.copy()
     alt = _seed_candidate(seg, ci, max(1, band_px // 2), first_new)
+    won, _d = _crease_test(seg, alt, near, pts, thr, sig, tab, [], focal, band_px, nn)
+    best[won] = alt[won]
+    return best
+
+
+def _crease_test(seg, alt, near, pts, thr, sig, tab, cnt: list, focal: float, band_px: int,
+                 nn=None):
+    """Whether the candidate ``alt`` (-1: none) wins each pixel from ``near`` by the rules
+    of :func:`_crease_winner`, and its plane's distance from the point in noise sigmas
+    (inf where it does not win).  ``cnt`` caches the segments' pixel counts (empty: not
+    counted yet; a list, so that calls for several candidates count once)."""
+    nrm, off, cen = tab
+    won = np.zeros(len(alt), bool)
+    dsig = np.full(len(alt), np.inf)
     o = np.flatnonzero(alt >= 0)
     if len(o) == 0:
-        return best
+        return won, dsig
     # the tests in turn, each on the pixels that passed the ones before (cheapest first)
     b, p = alt[o], pts[o]
     nb = nrm.take(b, axis=0)
@@ -271,55 +340,27 @@ def _crease_winner(seg, ci, near, pts, thr, sig, tab, first_new: int, focal: flo
     ok &= dl2 <= (0.5 * band_px * p[:, 2] / focal) ** 2
     k = np.flatnonzero(ok)
     if len(k) == 0:
-        return best
-    o, a, b, da, db_ = o[k], a[k], b[k], da[k], db_[k]
+        return won, dsig
+    o, a, b, da, db_, dist_b = o[k], a[k], b[k], da[k], db_[k], dist_b[k]
+    if not cnt:
+        # the segments' sizes by their pixels, all on one grid (the planes' n_points are
+        # on different scales: the seeds' moments every third pixel, the leftovers' all
+        # of them); every second row and column (a quarter of the pass's time)
+        cnt.append(np.bincount(seg[::2, ::2].reshape(-1) + 1, minlength=len(off) + 1)[1:])
+    npx = cnt[0]
     with np.errstate(divide="ignore", invalid="ignore"):
         # z_a - z_b along the pixel's ray, over its z: off_b / (ray . n_b) - off_a / (ray . n_a)
         sp = off[b] / db_ - off[a] / da
-        rb = cnt[b] <= cnt[a]                       # b the smaller: its centroid the reference
+        rb = npx[b] <= npx[a]                       # b the smaller: its centroid the reference
         r = np.where(rb, b, a)
         # the same at the reference centroid
         cr = cen.take(r, axis=0)
         sr = off[b] / np.einsum("ij,ij->i", cr, nrm.take(b, axis=0)) - \
             off[a] / np.einsum("ij,ij->i", cr, nrm.take(a, axis=0))
     across = np.where(rb, sp * sr > 0, sp * sr < 0)
-    best[o[across]] = b[across]
-    return best
-    a, b, p = near[o], alt[o], pts[o]
-    # every point's (and every centroid's) dot products with every plane normal, the
-    # cosines between the normals
-    dots = p @ nrm.T                                # (n, K)
-    da, db_ = dots[np.arange(len(o)), a], dots[np.arange(len(o)), b]
-    cos = nrm @ nrm.T
-    ref_b = cnt[None, :] <= cnt[:, None]            # [a, b]: b the smaller
-    cd = cen @ nrm.T                                # [centroid's segment, plane]
-    sa = da + off[a]
-    sb = db_ + off[b]
-    c = cos[a, b]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # squared distance to the planes' intersection line (the component of the
-        # offset in the span of the two normals)
-        dl2 = (sa * sa - 2.0 * c * sa * sb + sb * sb) / (1.0 - c * c)
-    dist_b = np.abs(sb)
-    ok = (dist_b <= thr[o]) & (dist_b <= np.abs(sa) + sig[o]) & \
-        (dl2 <= (0.5 * band_px * p[:, 2] / focal) ** 2)
-    if nn is not None:
-        # nor a pixel whose own normal turns away from b's plane (NaN normals do not veto)
-        ok &= ~(np.einsum("ij,ij->i", nn[o], nrm.take(b, axis=0)) <
-                np.cos(np.deg2rad(_SETTLE_MAX_TURN_DEG)))
-    o, a, b, da, db_ = o[ok], a[ok], b[ok], da[ok], db_[ok]
-    if len(o) == 0:
-        return best
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # z_a - z_b along the pixel's ray, over its z: off_b / (ray . n_b) - off_a / (ray . n_a)
-        sp = off[b] / db_ - off[a] / da
-        rb = ref_b[a, b]
-        # the same at the reference centroid: b's (rb) or a's
-        r = np.where(rb, b, a)
-        sr = off[b] / cd[r, b] - off[a] / cd[r, a]
-    across = np.where(rb, sp * sr > 0, sp * sr < 0)
-    best[o[across]] = b[across]
-    return best
+    won[o[across]] = True
+    dsig[o[across]] = dist_b[across] / sig[o[across]]
+    return won, dsig
 
 
 #: Largest angle, degrees, between a band pixel's own normal and a seed segment's plane

@@ -343,8 +343,9 @@ def segment_depth(cloud_hw3: np.ndarray, intrinsics: Intrinsics | None = None,
     planes = list(planes) + new_planes
     seg = _grow(seg, planes, cloud, focal, noise, p.grow_sigma, grow_px, normals, free_idx,
                 inplace=seg is not seeds_seg)
-    seg = _settle_bands(seg, band_idx, planes, cloud, focal, noise, p.grow_sigma, grow_px,
-                        nseg - len(new_planes), normals, inplace=seg is not seeds_seg)
+    seg, nseg = _settle_bands(seg, band_idx, planes, cloud, focal, noise, p.grow_sigma,
+                              grow_px, nseg - len(new_planes), normals,
+                              inplace=seg is not seeds_seg, min_face_m=p.min_face_m)
     cnt, s1, s2 = _moments(seg.reshape(-1), chans, nseg)
     planes = _planes_from(cnt, s1, s2, range(nseg))
     lap("grow")
