@@ -719,6 +719,8 @@ def _step_parts(idx, labf, n: int, loc, box_shape, steps, chans, focal, noise, p
         Blob count plus one.
     loc : ndarray (N,) int64
         Their flat index in the box of shape ``box_shape`` (its raster order).
+    box_shape : tuple of int
+        (rows, columns) of the blobs' bounding box, pixels.
     steps : ndarray (H, W) bool
         The depth steps (every depth-edge pixel).
     chans, focal, noise, p
@@ -823,7 +825,8 @@ def _blob_segments(seg, nseg, idx, labf, n_blobs: int, chans, focal, noise, p,
 
     ``idx`` are the blobs' pixels (flat indices, ascending), ``labf`` their blob
     (0..n_blobs-1, in the order in which Grana's labelling of the whole image numbers
-    them: the order of the new segments and of the RANSAC draws).  A blob of a smallest
+    them, the parts of blobs that :func:`_step_parts` cut after the uncut blobs: the
+    order of the new segments and of the RANSAC draws).  A blob of a smallest
     face's pixels at its mean depth that one plane explains (not curved) becomes a
     segment; each other big blob gives up to three planes by RANSAC (seeded by
     ``p.seed``).
@@ -1060,7 +1063,8 @@ def _split_necks(seeds: np.ndarray, cc: np.ndarray, ncc: int, runs, radius_px: i
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
     core = cv2.erode(seeds.view(np.uint8), disc)
     # the cores 8-connected (cores touching at a corner are one: no cut there), by
-    # Spaghetti's labelling (half the cost of a 4-connected one; the numbering is not read)
+    # Spaghetti's labelling (half the cost of a 4-connected one; its numbering, deterministic, orders the cut
+    # parts)
     n2, cc2 = _cc_labels(core, "spaghetti")
     if n2 <= 2:
         return ncc, cc, runs
