@@ -1063,8 +1063,8 @@ def _split_necks(seeds: np.ndarray, cc: np.ndarray, ncc: int, runs, radius_px: i
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
     core = cv2.erode(seeds.view(np.uint8), disc)
     # the cores 8-connected (cores touching at a corner are one: no cut there), by
-    # Spaghetti's labelling (half the cost of a 4-connected one; its numbering, deterministic, orders the cut
-    # parts)
+    # Spaghetti's labelling (half the cost of a 4-connected one; its numbering, which is
+    # deterministic, orders the cut parts)
     n2, cc2 = _cc_labels(core, "spaghetti")
     if n2 <= 2:
         return ncc, cc, runs
