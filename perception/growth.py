@@ -274,7 +274,7 @@ def _drop_small(out, ci, near, moved, z, first_new: int, k: int, focal: float,
     area = np.bincount(lab[stay], minlength=k)[lost]
     zs = np.bincount(lab[stay], z[stay], minlength=k)[lost]
     zmean = zs / np.maximum(area, 1)
-    min_px = np.maximum((min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
+    min_px = _blob_bound_px(zmean, min_face_m, focal)
     small = lost[area < min_px]                    # (a segment that settling emptied too)
     if len(small) == 0:
         return small, ci[:0]
@@ -749,7 +749,7 @@ def _step_parts(idx, labf, n: int, loc, box_shape, steps, chans, focal, noise, p
     part = lab2.reshape(-1)[loc[pick]] - 1           # 0..n2-2
     area = np.bincount(part, minlength=n2 - 1)
     zmean = np.bincount(part, chans[2][idx[pick]], minlength=n2 - 1) / np.maximum(area, 1)
-    min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
+    min_px = _blob_bound_px(zmean, p.min_face_m, focal)
     big = area >= min_px
     parent = np.zeros(n2 - 1, np.int64)
     parent[part] = labf[pick]
@@ -819,6 +819,13 @@ def _step_parts(idx, labf, n: int, loc, box_shape, steps, chans, focal, noise, p
     return idx, labf.astype(np.int64), int(labf.max()) + 2
 
 
+def _blob_bound_px(zmean_m, min_face_m: float, focal: float):
+    """A smallest face's pixels at the mean depth ``zmean_m`` (metres, per blob):
+    ``(min_face_m * focal / z)**2``, at least 20 (depths below 0.1 m count as 0.1 m).
+    The bound a blob of leftover pixels meets to become a segment."""
+    return np.maximum((min_face_m * focal / np.maximum(zmean_m, 0.1)) ** 2, 20.0)
+
+
 def _blob_segments(seg, nseg, idx, labf, n_blobs: int, chans, focal, noise, p,
                    inplace: bool = False):
     """The segments and planes of :func:`_leftovers` from its blobs.
@@ -837,7 +844,7 @@ def _blob_segments(seg, nseg, idx, labf, n_blobs: int, chans, focal, noise, p,
     area = np.bincount(labf, minlength=n_blobs)
     zs = np.bincount(labf, chans[2][idx], minlength=n_blobs)
     zmean = zs / np.maximum(area, 1)
-    min_px = np.maximum((p.min_face_m * focal / np.maximum(zmean, 0.1)) ** 2, 20.0)
+    min_px = _blob_bound_px(zmean, p.min_face_m, focal)
     big = np.flatnonzero(area >= min_px)
     if len(big) == 0:
         return seg, nseg, []
