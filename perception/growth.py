@@ -326,23 +326,10 @@ def _crease_winner(seg, ci, near, pts, thr, sig, tab, first_new: int, focal: flo
     """
     best = near.copy()
     alt = _seed_candidate(seg, ci, max(1, band_px // 2), first_new)
-    won, _d = _crease_test(seg, alt, near, pts, thr, sig, tab, [], focal, band_px, nn)
-    best[won] = alt[won]
-    return best
-
-
-def _crease_test(seg, alt, near, pts, thr, sig, tab, cnt: list, focal: float, band_px: int,
-                 nn=None):
-    """Whether the candidate ``alt`` (-1: none) wins each pixel from ``near`` by the rules
-    of :func:`_crease_winner`, and its plane's distance from the point in noise sigmas
-    (inf where it does not win).  ``cnt`` caches the segments' pixel counts (empty: not
-    counted yet; a list, so that calls for several candidates count once)."""
     nrm, off, cen = tab
-    won = np.zeros(len(alt), bool)
-    dsig = np.full(len(alt), np.inf)
     o = np.flatnonzero(alt >= 0)
     if len(o) == 0:
-        return won, dsig
+        return best
     # the tests in turn, each on the pixels that passed the ones before (cheapest first)
     b, p = alt[o], pts[o]
     nb = nrm.take(b, axis=0)
@@ -367,14 +354,12 @@ def _crease_test(seg, alt, near, pts, thr, sig, tab, cnt: list, focal: float, ba
     ok &= dl2 <= (0.5 * band_px * p[:, 2] / focal) ** 2
     k = np.flatnonzero(ok)
     if len(k) == 0:
-        return won, dsig
-    o, a, b, da, db_, dist_b = o[k], a[k], b[k], da[k], db_[k], dist_b[k]
-    if not cnt:
-        # the segments' sizes by their pixels, all on one grid (the planes' n_points are
-        # on different scales: the seeds' moments every third pixel, the leftovers' all
-        # of them); every second row and column (a quarter of the pass's time)
-        cnt.append(np.bincount(seg[::2, ::2].reshape(-1) + 1, minlength=len(off) + 1)[1:])
-    npx = cnt[0]
+        return best
+    o, a, b, da, db_ = o[k], a[k], b[k], da[k], db_[k]
+    # the segments' sizes by their pixels, all on one grid (the planes' n_points are on
+    # different scales: the seeds' moments every third pixel, the leftovers' all of
+    # them); every second row and column (a quarter of the pass's time)
+    npx = np.bincount(seg[::2, ::2].reshape(-1) + 1, minlength=len(off) + 1)[1:]
     with np.errstate(divide="ignore", invalid="ignore"):
         # z_a - z_b along the pixel's ray, over its z: off_b / (ray . n_b) - off_a / (ray . n_a)
         sp = off[b] / db_ - off[a] / da
@@ -385,9 +370,8 @@ def _crease_test(seg, alt, near, pts, thr, sig, tab, cnt: list, focal: float, ba
         sr = off[b] / np.einsum("ij,ij->i", cr, nrm.take(b, axis=0)) - \
             off[a] / np.einsum("ij,ij->i", cr, nrm.take(a, axis=0))
     across = np.where(rb, sp * sr > 0, sp * sr < 0)
-    won[o[across]] = True
-    dsig[o[across]] = dist_b[across] / sig[o[across]]
-    return won, dsig
+    best[o[across]] = b[across]
+    return best
 
 
 #: Largest angle, degrees, between a band pixel's own normal and a seed segment's plane
