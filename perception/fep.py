@@ -784,9 +784,12 @@ class _Noise:
     def __init__(self, p2: np.ndarray, normal: np.ndarray, centroid_m: np.ndarray,
                  noise: SensorNoise, intrinsics: Intrinsics | None, distance_m: float | None,
                  spacing_m: float | None = None):
-        spacing = float(spacing_m) if spacing_m is not None and np.isfinite(spacing_m) \
-            and spacing_m > 0 else point_spacing(
-                p2, _lattice_spacing(normal, centroid_m, intrinsics) if intrinsics is not None else None)
+        if spacing_m is not None and np.isfinite(spacing_m) and spacing_m > 0:
+            spacing = float(spacing_m)
+        else:
+            hint = None if intrinsics is None else _lattice_spacing(normal, centroid_m,
+                                                                    intrinsics)
+            spacing = point_spacing(p2, hint)
         z = float(distance_m) if distance_m is not None and np.isfinite(distance_m) \
             else float(centroid_m[2])
         z = max(abs(z), 1e-3)

@@ -146,7 +146,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 continue
             # a region mostly on the support plane is a piece of it mixed with an
             # object's rim (edge bands, shadows), not an object part of its own
-            if _mostly_support(pts_all.take(order[starts[r]:starts[r + 1]], axis=0), support, focal, noise):
+            if _mostly_support(pts_all.take(order[starts[r]:starts[r + 1]], axis=0), support,
+                               focal, noise):
                 continue
         # and is at least a smallest face across: a strip narrower than that (a box
         # face at grazing incidence, all edge band and mixed normals) shows no curve;
@@ -161,8 +162,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
     grp = list(reg_planes)
     for r in np.flatnonzero(cand & ~np.asarray(reg_curved, bool)):
         if reg_planes[r].rms_m > 1.2 * _noise_of(reg_planes[r], focal, noise):
-            grp[r] = _majority_plane(pts_all.take(order[starts[r]:starts[r + 1]], axis=0), reg_planes[r],
-                                     focal, noise)
+            grp[r] = _majority_plane(pts_all.take(order[starts[r]:starts[r + 1]], axis=0),
+                                     reg_planes[r], focal, noise)
     if support is None:
         # Without a support there is no "above": the largest region is background.
         big = [r for r in range(nreg) if cand[r]]
@@ -405,7 +406,8 @@ def _objects(labels, regions, reg_planes, reg_curved, rcnt, is_support, support,
                 primitive(r)
                 cs = fits[r]
                 if r in region_pix:
-                    cs = replace(cs, points_m=pts.copy(), normals=nrm_all.take(pix, axis=0), pixels=pix)
+                    cs = replace(cs, points_m=pts.copy(), normals=nrm_all.take(pix, axis=0),
+                                 pixels=pix)
                 curved.append(replace(cs, id=fid, complete=complete))
                 continue
             plane = reg_planes[r]

@@ -1275,7 +1275,8 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
             try:
                 f = S.fit_sphere(sel, init=f.params, max_points=max_fit_points,
                                  finish_below_m=r_usable) if kind == "sphere" \
-                    else S.fit_cylinder(sel, f.params, max_points=max_fit_points, finish_below_m=r_usable)
+                    else S.fit_cylinder(sel, f.params, max_points=max_fit_points,
+                                        finish_below_m=r_usable)
             except (np.linalg.LinAlgError, ValueError):
                 continue
             if not usable(f):

@@ -594,7 +594,8 @@ def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points: int = 4000,
-               max_radius_m: float = float("inf"), finish_below_m: float = float("inf")) -> SphereLSQ:
+               max_radius_m: float = float("inf"),
+               finish_below_m: float = float("inf")) -> SphereLSQ:
     """Sphere by algebraic least squares, refined by geometric Gauss-Newton (Levenberg-Marquardt).
 
     Parameters
@@ -720,7 +721,8 @@ def _cylinder_solve(p: np.ndarray, a0: np.ndarray, pt0: np.ndarray, r0: float,
 
 
 def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
-                 max_radius_m: float = float("inf"), finish_below_m: float = float("inf")) -> CylinderLSQ:
+                 max_radius_m: float = float("inf"),
+                 finish_below_m: float = float("inf")) -> CylinderLSQ:
     """Cylinder by geometric least squares on (axis, axis point, radius).
 
     The residual of a point is its distance from the axis minus the radius (not
