@@ -61,11 +61,9 @@ from scipy.spatial import cKDTree
 from .camera import Intrinsics
 from .errors import ParameterError
 from .features import FEP, Outline, Plane
-from .prst import (_N_PROFILE, _axes_scan, _cos_sin, _cross3, _next, _prev, _profile, _ray_grid,
-                   _register_grid, _reflection_scores_profile,
-                   _rotation_scores_profile,
-                   _row_norms, _threshold_polygon, _vec_norm, convex_polygon, polygon_centroid,
-                   radial_profile)
+from .prst import (_axes_scan, _cos_sin, _cross3, _next, _prev, _profile, _reflection_scores_profile,
+                   _register_grid, _rotation_scores_profile, _row_norms, _threshold_polygon,
+                   _vec_norm, convex_polygon, polygon_centroid, radial_profile)
 from .sensor import KINECT_V1_NOISE, SensorNoise
 
 __all__ = ["outline_face", "frieze_expansion", "plane_frame", "to_plane", "boundary_band",
@@ -1148,10 +1146,7 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float):
         bis = [np.mod(d + 90.0, 180.0) for d in side_dirs]
     # one hull and one radial profile of the corners serve every score (about the centroid
     # c when the hull is the corners themselves, as it is for a convex CCW outline)
-    poly = convex_polygon(corners)
-    theta = _ray_grid(_N_PROFILE)[0]
-    same = poly.shape == corners.shape and bool((poly == corners).all())
-    r = radial_profile(poly, theta, c if same else None)
+    theta, r, poly = _profile(corners, centre=c)
     both = _reflection_scores_profile(theta, r, np.asarray(diag + bis, dtype=np.float64))
     diag_s, bis_s = both[:len(diag)], both[len(diag):]
     thr = _threshold_polygon(poly, boundary_sigma_m)

@@ -262,11 +262,14 @@ def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.n
 
 
 def _profile(points_2d, n: int = _N_PROFILE, centre=None):
-    """The grid, radial profile and convex polygon of points; ``centre`` the polygon's area
-    centroid if the caller has it (default: computed)."""
+    """The grid, radial profile and convex polygon of points; ``centre``: the points' area
+    centroid if the caller has it, used when the points are their own convex polygon (a
+    convex CCW outline; otherwise, and by default, the polygon's is computed)."""
     poly = convex_polygon(points_2d)
-    theta, cos, sin = _ray_grid(n)
-    return theta, radial_profile(poly, theta, centre), poly
+    theta = _ray_grid(n)[0]
+    own = centre is not None and poly.shape == np.shape(points_2d) and \
+        bool((poly == points_2d).all())
+    return theta, radial_profile(poly, theta, centre if own else None), poly
 
 
 def _iou_polar(r: np.ndarray, r_other: np.ndarray) -> np.ndarray:
