@@ -636,7 +636,6 @@ def test_peak_prominences_equal_the_per_peak_loop():
     gives the first per-peak loop's peaks and prominences bit for bit on finite input:
     noise, rounded noise (plateaus, equal peaks), random walks, lengths 3..3000 and
     powers of two, with and without a window."""
-    from perception.fep import _find_peaks_prom
     rng = np.random.default_rng(11)
     for t in range(600):
         n = int(rng.integers(3, 3000)) if t % 7 else int(2 ** rng.integers(2, 12))
@@ -644,14 +643,19 @@ def test_peak_prominences_equal_the_per_peak_loop():
         x = rng.normal(size=n) if kind == 0 else np.round(rng.normal(size=n) * 2) if kind == 1 \
             else np.cumsum(rng.normal(size=n))
         pr = float(rng.uniform(0, 2)) if t % 5 else 0.0
-        ref_i, ref_p = _peaks_prom_reference(x, pr)
-        got_i, got_p = _find_peaks_prom(x, pr)
-        assert np.array_equal(got_i, ref_i) and np.array_equal(got_p, ref_p)
-        w = (n // 3, 2 * n // 3)
-        wi, wp = _find_peaks_prom(x, pr, w)
-        sel = (ref_i >= w[0]) & (ref_i < w[1])
-        assert np.array_equal(wi, ref_i[sel]) and np.array_equal(wp, ref_p[sel])
+        _assert_peaks_are(x, pr, *_peaks_prom_reference(x, pr))
 
+
+def _assert_peaks_are(x, pr, ref_i, ref_p):
+    """_find_peaks_prom(x, pr) gives the peaks ``ref_i`` and prominences ``ref_p`` bit for
+    bit, and with the window (n // 3, 2 n // 3) exactly those inside it."""
+    from perception.fep import _find_peaks_prom
+    got_i, got_p = _find_peaks_prom(x, pr)
+    assert np.array_equal(got_i, ref_i) and np.array_equal(got_p, ref_p)
+    w = (len(x) // 3, 2 * len(x) // 3)
+    wi, wp = _find_peaks_prom(x, pr, w)
+    sel = (ref_i >= w[0]) & (ref_i < w[1])
+    assert np.array_equal(wi, ref_i[sel]) and np.array_equal(wp, ref_p[sel])
 
 
 def test_peak_prominences_equal_scipy_with_nan_and_inf():
@@ -674,13 +678,7 @@ def test_peak_prominences_equal_scipy_with_nan_and_inf():
         pr = float(rng.uniform(0, 2)) if t % 5 else 0.0
         with np.errstate(invalid="ignore"):
             ref_i, props = find_peaks(x, prominence=pr)
-        ref_p = props["prominences"]
-        got_i, got_p = _find_peaks_prom(x, pr)
-        assert np.array_equal(got_i, ref_i) and np.array_equal(got_p, ref_p)
-        w = (n // 3, 2 * n // 3)
-        wi, wp = _find_peaks_prom(x, pr, w)
-        sel = (ref_i >= w[0]) & (ref_i < w[1])
-        assert np.array_equal(wi, ref_i[sel]) and np.array_equal(wp, ref_p[sel])
+        _assert_peaks_are(x, pr, ref_i, props["prominences"])
     assert nonfinite > 600
     x = np.array([0, np.inf, np.inf, 1.0, np.nan, 1.0, 3.0, 2.0, np.nan, 0.0, 5.0, 4.0])
     i, p = _find_peaks_prom(x, 0.0)              # the NaNs end the bases of 3 and 5
