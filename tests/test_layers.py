@@ -44,3 +44,27 @@ def test_heavy_packages_are_imported_lazily(path):
 def test_only_the_noise_module_uses_pymc_and_arviz():
     users = {p.name for p in MODULES for m, _ in _imports(p) if m in ("pymc", "arviz")}
     assert users <= {"noise.py"}, users
+
+
+def _top_level_imports(path: Path) -> set:
+    """Modules a file imports at module level (absolute names; relative ones as '.name')."""
+    out = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            out.add(("." if node.level else "") + node.module.split(".")[0])
+    return out
+
+
+def test_numba_stays_behind_the_kernel_modules():
+    """numba is imported by perception/jit.py alone, and jit only by the *_kernels modules
+    (at module level); everything else imports kernels inside functions, so importing
+    perception.fep or the CLI does not import numba."""
+    numba_users = {p.name for p in MODULES if "numba" in _top_level_imports(p)}
+    assert numba_users <= {"jit.py"}, numba_users
+    jit_users = {p.name for p in MODULES if ".jit" in _top_level_imports(p)}
+    assert all(n.endswith("_kernels.py") for n in jit_users), jit_users
+    kernel_importers = {p.name for p in MODULES for m in _top_level_imports(p)
+                        if m.endswith("_kernels") and not p.name.endswith("_kernels.py")}
+    assert not kernel_importers, kernel_importers

@@ -1,0 +1,40 @@
+"""The decorator of Wreath's compiled kernels.
+
+Kernels are small loops over the points of one face (FEP side fits, spacing
+searches, FIO walks) that numpy would spread over hundreds of calls on short
+arrays.  They are compiled by numba (``nopython``, one thread, no fast-math, so
+the float arithmetic is IEEE and in the order written) and cached on disk beside
+their module, so only a fresh install pays the compile (about a second per
+kernel, once).  Only the ``*_kernels`` modules import this one, and the
+modules that use them import those inside the functions that call them, so
+``import perception.fep`` does not import numba.
+
+Examples
+--------
+>>> import numpy as np
+>>> from perception.jit import njit
+>>> @njit(cache=False)           # (a doctest has no file to cache beside)
+... def total(x):
+...     s = 0.0
+...     for v in x:
+...         s += v
+...     return s
+>>> total(np.arange(4.0))
+6.0
+"""
+from __future__ import annotations
+
+import numba
+
+__all__ = ["njit"]
+
+
+def njit(func=None, **options):
+    """``numba.njit`` with Wreath's options: on-disk cache, no fast-math, no parallel.
+
+    Use bare (``@njit``) or with numba options (``@njit(inline="always")``).
+    """
+    opts = {"cache": True, "fastmath": False, "parallel": False, **options}
+    if func is None:
+        return lambda f: numba.njit(**opts)(f)
+    return numba.njit(**opts)(func)
