@@ -199,8 +199,8 @@ def bench_speed(runs: int) -> list:
         c_ne.append((time.process_time() - c0) * 1000)
     stages: dict = {}
     cpu: dict = {False: [], True: []}
-    for outlines in (False, True):
-        for _ in range(runs if not outlines else max(3, runs // 4)):
+    for _ in range(runs):            # alternated: both variants see the same machine load
+        for outlines in (False, True):
             c0 = time.process_time()
             seg = segment_depth(cloud, K, params={"outlines": outlines})
             cpu[outlines].append((time.process_time() - c0) * 1000)
@@ -225,10 +225,11 @@ def bench_speed(runs: int) -> list:
               "objects"):
         rows.append((f"  stage {k}", med(stages[(False, k)]), med(stage_cpu[k]), ""))
     rows.append(("segmentation without outlines", med(stages[(False, "total")]), med(cpu[False]),
-                 "<= 60"))
+                 ""))
     rows.append(("  FEP outlines + FIO (perception.fep/fio)", med(stages[(True, "outlines")]),
                  None, ""))
-    rows.append(("segmentation with outlines", med(stages[(True, "total")]), med(cpu[True]), ""))
+    rows.append(("segmentation with outlines (the whole)", med(stages[(True, "total")]),
+                 med(cpu[True]), "<= 60"))
     peer = bench_open3d(cloud, K, scan, runs, n)
     return rows, peer
 
@@ -417,8 +418,8 @@ def main(argv=None) -> int:
             a.skip_speed = a.skip_accuracy = True
     if not a.skip_speed:
         rows, peer = bench_speed(runs)
-        print(f"\n## speed, 640x480 Kinect box scan, median of {runs} runs (outlines: "
-              f"{max(3, runs // 4)} runs)")
+        print(f"\n## speed, 640x480 Kinect box scan, median of {runs} runs (with and without "
+              "outlines alternated)")
         print("(wall = elapsed time, shared machine; cpu = this process's CPU time, one core)")
         print(f"{'stage':46s} {'wall ms':>9s} {'cpu ms':>8s} {'target':>8s}")
         for name, ms, cms, target in rows:
