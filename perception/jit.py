@@ -9,6 +9,10 @@ kernel, once).  Only the ``*_kernels`` modules import this one, and the
 modules that use them import those inside the functions that call them, so
 ``import perception.fep`` does not import numba.
 
+No kernel may call itself: numba's on-disk cache cannot reload a recursive
+function (the process that loads it crashes; seen with numba 0.65), so a recursion
+is written as a loop over an explicit stack (``tests/test_layers.py`` checks).
+
 Examples
 --------
 >>> import numpy as np

@@ -68,3 +68,13 @@ def test_numba_stays_behind_the_kernel_modules():
     kernel_importers = {p.name for p in MODULES for m in _top_level_imports(p)
                         if m.endswith("_kernels") and not p.name.endswith("_kernels.py")}
     assert not kernel_importers, kernel_importers
+
+
+def test_no_kernel_calls_itself():
+    """numba's cache cannot reload a recursive function (the loading process crashes)."""
+    for path in (ROOT / "perception").glob("*_kernels.py"):
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.FunctionDef):
+                called = {c.func.id for c in ast.walk(node)
+                          if isinstance(c, ast.Call) and isinstance(c.func, ast.Name)}
+                assert node.name not in called, f"{path.name}: {node.name} is recursive"
