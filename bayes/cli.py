@@ -140,6 +140,10 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--seed", type=int, default=0)
     _add_scan_options(n)
     n.set_defaults(func=_cmd_calibrate)
+
+    w = sub.add_parser("compile", help="compile the numba kernels now (a fresh install does "
+                                       "it on first use, about a minute, once)")
+    w.set_defaults(func=_cmd_compile)
     return p
 
 
@@ -585,6 +589,16 @@ def _cmd_inspect(args) -> int:
             raise ParameterError(f"--out {args.out}: cannot write ({err.strerror})") from None
         print(f"wrote {args.out}")
     return EXIT_OK
+
+
+def _cmd_compile(args) -> int:
+    """Compile (or load from numba's cache) every kernel on small synthetic scenes."""
+    from perception.warmup import warm_up
+    w = warm_up()
+    print(f"{len(w.compiled)} kernels compiled or loaded from the cache in {w.seconds:.1f} s")
+    if w.missed:
+        print(f"not reached by the warm-up scenes (compiled on first use): {', '.join(w.missed)}")
+    return 0
 
 
 def _cmd_calibrate(args) -> int:

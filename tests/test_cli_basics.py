@@ -20,7 +20,7 @@ def test_help_lists_every_command(capsys):
         main(["--help"])
     out = capsys.readouterr().out
     for cmd in ["synth", "demo", "segment", "figures", "concept", "classify",
-                "update-priors", "inspect", "calibrate"]:
+                "update-priors", "inspect", "calibrate", "compile"]:
         assert cmd in out
 
 

@@ -1,0 +1,93 @@
+"""Compile every numba kernel once, so that the first real scan does not wait for it.
+
+A fresh install (or a fresh clone: numba keys its on-disk cache on the source
+files' times) compiles each kernel of the ``*_kernels`` modules on its first
+call -- about a minute for all of them, once.  :func:`warm_up` makes those
+first calls on small synthetic scenes (depth scans with a box, a cylinder, a
+sphere and several objects, with outlines; and their unorganized clouds through
+Efficient RANSAC), so that the compiled code is in the cache before it is needed;
+``make install`` runs it (``wreath compile``).
+
+Examples
+--------
+>>> from perception.warmup import kernels                 # doctest: +SKIP
+>>> sorted({name.split(".")[0] for name in kernels()})    # doctest: +SKIP
+['fep_kernels', 'fio_kernels', 'shape_kernels', 'side_kernels']
+"""
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["WarmUp", "kernels", "warm_up"]
+
+
+@dataclass(frozen=True)
+class WarmUp:
+    """What :func:`warm_up` compiled.
+
+    Attributes
+    ----------
+    seconds : float
+        Wall time of the warm-up (compiling, or loading from the cache).
+    compiled : tuple of str
+        ``module.kernel`` of every kernel with at least one compiled signature.
+    missed : tuple of str
+        Kernels the warm-up's scenes did not reach (compiled on first use instead).
+    """
+    seconds: float
+    compiled: tuple
+    missed: tuple
+
+
+def kernels() -> dict:
+    """The numba kernels of the ``perception.*_kernels`` modules, by ``module.name``."""
+    import perception
+    from numba.core.registry import CPUDispatcher
+    out = {}
+    for info in pkgutil.iter_modules(perception.__path__):
+        if not info.name.endswith("_kernels"):
+            continue
+        mod = importlib.import_module(f"perception.{info.name}")
+        for name, obj in vars(mod).items():
+            if isinstance(obj, CPUDispatcher) and obj.__module__ == mod.__name__:
+                out[f"{info.name}.{name}"] = obj
+    return out
+
+
+def _scenes():
+    from .synth import SynthObject, random_scene, render_scene
+    yield render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=20.0)], distance_m=1.0, seed=1)
+    yield render_scene([SynthObject("cylinder", (0.08, 0.2))], distance_m=1.0, seed=2)
+    yield render_scene([SynthObject("sphere", (0.1,))], distance_m=1.0, seed=3)
+    yield render_scene([SynthObject("prism", (0.2, 0.15, 0.1), yaw_deg=15.0)], distance_m=1.1, seed=5)
+    yield random_scene(3, n_objects=3)
+    yield render_scene([SynthObject("box", (0.2, 0.2, 0.2), yaw_deg=30.0)], distance_m=1.2,
+                       noise="none", seed=4)
+
+
+def warm_up() -> WarmUp:
+    """Run the depth and cloud pipelines on small synthetic scenes; return what compiled.
+
+    Returns
+    -------
+    WarmUp
+    """
+    from .cloud import segment_cloud
+    from .segment import segment_depth
+    t0 = time.perf_counter()
+    for scan in _scenes():
+        cloud = scan.cloud()
+        segment_depth(cloud, scan.intrinsics)
+        pts = cloud.reshape(-1, 3)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        segment_cloud(pts[::4])
+    seconds = time.perf_counter() - t0
+    ks = kernels()
+    done = tuple(sorted(k for k, d in ks.items() if d.signatures))
+    missed = tuple(sorted(k for k, d in ks.items() if not d.signatures))
+    return WarmUp(seconds, done, missed)
