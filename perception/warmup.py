@@ -88,6 +88,24 @@ def warm_up() -> WarmUp:
         segment_cloud(pts[::4])
     seconds = time.perf_counter() - t0
     ks = kernels()
-    done = tuple(sorted(k for k, d in ks.items() if d.signatures))
-    missed = tuple(sorted(k for k, d in ks.items() if not d.signatures))
-    return WarmUp(seconds, done, missed)
+    done = _reached(ks)
+    return WarmUp(seconds, tuple(sorted(done)), tuple(sorted(set(ks) - done)))
+
+
+def _reached(ks: dict) -> set:
+    """The kernels with a compiled signature and those their code calls, transitively.
+
+    (A kernel called only from compiled code has no signature of its own when its
+    caller was loaded from the cache: the call was compiled into the caller.)
+    """
+    key_of = {id(d): k for k, d in ks.items()}
+    done = {k for k, d in ks.items() if d.signatures}
+    todo = list(done)
+    while todo:
+        py = ks[todo.pop()].py_func
+        for name in py.__code__.co_names:
+            key = key_of.get(id(py.__globals__.get(name)))
+            if key is not None and key not in done:
+                done.add(key)
+                todo.append(key)
+    return done
