@@ -38,9 +38,7 @@ Examples
 from __future__ import annotations
 
 from functools import lru_cache
-from itertools import chain
 
-import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -160,8 +158,8 @@ def _heading_offsets(n_grid: int, max_turn_deg: float) -> np.ndarray:
 #: Cells per match tolerance of :func:`_match_grid` (cell side ``tol / 8``).
 _GRID_SUB = 8
 
-#: Largest raster of :func:`_match_grid` in one piece, cells (a larger one is cut into tiles
-#: of at most this many cells).
+#: Largest raster of :func:`_match_grid` built, cells (beyond it each entry searches the
+#: occupied cells instead).
 _GRID_MAX_CELLS = 1 << 22
 
 
@@ -181,325 +179,40 @@ def _match_grid(pts: np.ndarray, rows: np.ndarray, n_grid: int, step_m: float,
     always matches, one beyond ``tol + c sqrt 2`` never (the tolerance is blurred by
     18 %; the exact test agrees on 98-99 % of the entries on a face's boundary; coarser
     cells, ``tol / 6``, shortened a walk on a noise-free pixel lattice, whose distances
-    sit on the tolerance).  The cost is the disc stamps and one gather, instead of the
-    arcs of every pair of points in the annulus ``(step - tol, step + tol)``, which a
-    face seen at grazing incidence (large steps and tolerances) makes ten times as many.
+    sit on the tolerance).  The cost is the disc stamps and one read per entry, instead
+    of the arcs of every pair of points in the annulus ``(step - tol, step + tol)``,
+    which a face seen at grazing incidence (large steps and tolerances) makes ten times
+    as many.
 
     The cells, and so the table, do not depend on the raster's size: a raster of more
-    than ``max_cells`` cells is marked and read tile by tile (tiles of at most
-    ``max_cells`` cells, each with the stamps of the occupied cells within the disc's
-    radius of it), so every face, however large, gets the same test.
+    than ``max_cells`` cells is not built, each entry looks for an occupied cell within
+    the disc around its cell instead (:func:`perception.fio_kernels.match_table`), so
+    every face, however large, gets the same test.
     """
-    sub = _GRID_SUB
-    c = tol_m / sub
-    m = int(np.ceil(step_m / c)) + sub + 2               # the shifted points stay inside
-    lo = np.array([pts[:, 0].min(), pts[:, 1].min()]) - m * c
-    g = np.floor((pts - lo) * (1.0 / c)).astype(np.int64)
-    nx = int(g[:, 0].max()) + m + 1
-    ny = int(g[:, 1].max()) + m + 1
-    ug = _grid_units(n_grid) * (step_m / c)
-    pr = (pts.take(rows, axis=0) - lo) * (1.0 / c)
-    ix = np.floor(pr[:, 0:1] + ug[None, :, 0]).astype(np.int64)
-    iy = np.floor(pr[:, 1:2] + ug[None, :, 1]).astype(np.int64)
-    g[:, 0] *= ny
-    key = np.unique(g[:, 0] + g[:, 1])                   # the occupied cells, x ny + y
-    if nx * ny > max_cells:
-        return _match_tiles(key, ix, iy, nx, ny, max_cells)
-    if nx * ny < len(key) * len(_disc_cells(sub)[0]):
-        # a raster smaller than the stamps: the same marks as a dilation of the occupied
-        # cells by the disc (the union of the discs around them; the margin m keeps every
-        # disc inside the raster), one pass over the raster
-        occ = np.zeros(nx * ny, dtype=np.uint8)
-        occ[key] = 1
-        occ = cv2.dilate(occ.reshape(nx, ny), _disc_kernel(sub)).reshape(-1).view(np.bool_)
-    else:
-        occ = np.zeros(nx * ny, dtype=np.bool_)
-        occ[(key[:, None] + _disc_offsets(sub, ny)[None, :]).ravel()] = True
-    ix *= ny
-    ix += iy
-    return occ.take(ix)
+    from .fio_kernels import match_table
+    return match_table(np.ascontiguousarray(pts, dtype=np.float64),
+                       np.ascontiguousarray(rows, dtype=np.int64), _grid_units(n_grid),
+                       float(step_m), float(tol_m), _GRID_SUB, int(max_cells))
 
 
-def _match_tiles(key: np.ndarray, ix: np.ndarray, iy: np.ndarray, nx: int, ny: int,
-                 max_cells: int) -> np.ndarray:
-    """:func:`_match_grid`'s marks at the cells ``(ix, iy)`` of an ``nx`` by ``ny`` raster,
-    tile by tile (tiles of at most ``max_cells`` cells; ``key`` the occupied cells,
-    ``x ny + y``): each tile's raster gets the discs of the occupied cells within
-    :data:`_GRID_SUB` cells of it, clipped to the tile, and gives the marks of the
-    cells in it -- the marks of the whole raster."""
-    sub = _GRID_SUB
-    ty = max(1, min(ny, int(np.sqrt(max_cells))))
-    tx = max(1, min(nx, max_cells // ty))
-    nty = -(-ny // ty)
-    ux, uy = np.divmod(key, ny)
-    di, dj = _disc_cells(sub)
-    qx, qy = ix.ravel(), iy.ravel()
-    tile = (qx // tx) * nty + qy // ty
-    order = np.argsort(tile, kind="stable")
-    ts = tile.take(order)
-    cut = np.flatnonzero(np.diff(ts)) + 1
-    out = np.empty(len(qx), dtype=np.bool_)
-    for s, e in zip(np.r_[0, cut].tolist(), np.r_[cut, len(ts)].tolist()):
-        x0, y0 = (int(v) for v in divmod(int(ts[s]), nty))
-        x0 *= tx
-        y0 *= ty
-        near = np.flatnonzero((ux >= x0 - sub) & (ux < x0 + tx + sub)
-                              & (uy >= y0 - sub) & (uy < y0 + ty + sub))
-        sx = (ux.take(near) - x0)[:, None] + di[None, :]
-        sy = (uy.take(near) - y0)[:, None] + dj[None, :]
-        inside = (sx >= 0) & (sx < tx) & (sy >= 0) & (sy < ty)
-        occ = np.zeros(tx * ty, dtype=np.bool_)
-        occ[(sx * ty + sy)[inside]] = True
-        q = order[s:e]
-        out[q] = occ.take((qx.take(q) - x0) * ty + (qy.take(q) - y0))
-    return out.reshape(ix.shape)
 
 
-@lru_cache(maxsize=8)
-def _disc_cells(sub: int):
-    """Cell offsets ``(di, dj)`` of the cells within ``sub`` cells of a cell (read-only)."""
-    r = np.arange(-sub, sub + 1)
-    di, dj = np.meshgrid(r, r, indexing="ij")
-    ok = di * di + dj * dj <= sub * sub
-    di, dj = di[ok], dj[ok]
-    di.flags.writeable = False
-    dj.flags.writeable = False
-    return di, dj
 
 
-@lru_cache(maxsize=8)
-def _disc_kernel(sub: int) -> np.ndarray:
-    """:func:`_disc_cells` as a ``(2 sub + 1)``-square uint8 structuring element (read-only)."""
-    di, dj = _disc_cells(sub)
-    k = np.zeros((2 * sub + 1, 2 * sub + 1), dtype=np.uint8)
-    k[di + sub, dj + sub] = 1
-    k.flags.writeable = False
-    return k
 
 
-def _disc_offsets(sub: int, ny: int) -> np.ndarray:
-    """Flat offsets (row length ``ny``) of the cells within ``sub`` cells of a cell."""
-    di, dj = _disc_cells(sub)
-    return di * ny + dj
 
 
-def _group_sums(values: np.ndarray, lens: np.ndarray) -> np.ndarray:
-    """Sums of consecutive groups of rows of ``values`` with the given lengths (empty: 0)."""
-    starts = np.zeros(len(lens), dtype=np.int64)
-    np.cumsum(lens[:-1], out=starts[1:])
-    if len(lens) and lens.all():
-        return np.add.reduceat(values, starts, axis=0)
-    out = np.zeros((len(lens),) + values.shape[1:])
-    nz = lens > 0
-    if nz.any():
-        out[nz] = np.add.reduceat(values, starts[nz], axis=0)
-    return out
 
 
-def _ball(tree: cKDTree, q: np.ndarray, r: float, ordered: bool = True):
-    """Indices (concatenated) and counts of the points within ``r`` of each row of ``q``;
-    each row's indices ascending, or in the tree's order without ``ordered`` (enough
-    for counts)."""
-    lists = tree.query_ball_point(q, r, return_sorted=ordered)
-    lens = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
-    idx = np.fromiter(chain.from_iterable(lists), dtype=np.int64, count=int(lens.sum()))
-    return idx, lens
 
 
-def _patch_measure(ptree: cKDTree, cover: np.ndarray, q: np.ndarray, radius: float,
-                   cols: np.ndarray) -> np.ndarray:
-    """The translational-symmetry measure of the patch around each row of ``q`` for some
-    headings: the share of the patch's points (those of ``ptree`` within ``radius``) whose
-    row of the match table ``cover`` is true in that heading's column; 0 for a patch of
-    fewer than 3 points (the data ends).
-
-    ``cols`` is (C,) -- the same headings for every row -- or (len(q), C).  The shares
-    are counts over counts, so the order of the patch's points does not matter.
-    """
-    idx, lens = _ball(ptree, q, radius, ordered=False)
-    return _measure_of(cover, idx, lens, cols)
 
 
-def _measure_of(cover: np.ndarray, idx: np.ndarray, lens: np.ndarray,
-                cols: np.ndarray) -> np.ndarray:
-    """:func:`_patch_measure` from the patches' rows of ``cover`` (``idx``, concatenated,
-    ``lens`` per patch)."""
-    if cols.ndim == 1:
-        hits = cover.take(idx, axis=0)[:, cols]
-    else:
-        wid = np.repeat(np.arange(len(lens)), lens)
-        hits = cover.take(idx[:, None] * cover.shape[1] + cols.take(wid, axis=0))
-    t = _group_sums(hits.astype(np.float64), lens)
-    t /= np.maximum(lens, 1)[:, None]
-    if (lens < 3).any():
-        t[lens < 3] = 0.0
-    return t
 
 
-def _balls(trees, q: np.ndarray, bounds, radii, offsets, ordered: bool = True):
-    """:func:`_ball` over groups of rows: rows ``bounds[g]:bounds[g + 1]`` of ``q`` query
-    ``trees[g]`` with radius ``radii[g]``; the indices shifted by ``offsets[g]`` (into the
-    groups' concatenated data)."""
-    if len(trees) == 1:
-        idx, lens = _ball(trees[0], q, radii[0], ordered)
-        if offsets[0]:
-            idx += offsets[0]
-        return idx, lens
-    ids, ls = [], []
-    for g, tr in enumerate(trees):
-        s, e = bounds[g], bounds[g + 1]
-        if e > s:
-            i, n = _ball(tr, q[s:e], radii[g], ordered)
-            if offsets[g]:
-                i += offsets[g]
-            ids.append(i)
-            ls.append(n)
-    return np.concatenate(ids), np.concatenate(ls)
 
 
-def _walk_all(groups, pts, cover, starts, k0, wface, n_grid, off_idx, steps, radii, threshold,
-              max_steps, partner, stops=None, stop_face=None, stop_radii=None,
-              patience: int = 1):
-    """Walks of the focal point, all at once (one per row of ``starts``), over the
-    boundaries of one face or several (the groups).
-
-    Walker ``w`` walks over the points of group (face) ``g = wface[w]`` (``wface``
-    non-decreasing): ``groups[g] = (tree, ptree, point offset, row offset)``, the k-d
-    trees of the group's boundary points and patch points and where its rows start in
-    the concatenated ``pts`` and match table ``cover``; ``steps[g]``, ``radii[g]`` and
-    ``stop_radii[g]`` are the group's step, patch radius and stop radius.  The walker
-    starts at ``starts[w]`` heading along grid direction ``k0[w]`` (of ``n_grid``); each
-    step tries the headings ``k + off_idx`` and moves one step along the one whose
-    neighbourhood (points within the radius) is most translation-symmetric.  A measure
-    below ``threshold`` ends the walk unless it recovers within ``patience`` further
-    steps straight ahead (a noisy patch, not a corner).  The new position is the mean
-    of the boundary points within 0.75 steps (without one, the nearest within the
-    radius; without that, the data ends).  A walk also ends where the snapped step is
-    short or turns by more than 30 deg (a corner), where it comes back within half a
-    step of its earlier path (a closed loop) or of its ``partner``'s path after the start
-    (the walker from the same seed the other way: round a closed boundary the two meet
-    half way, and each would otherwise go round it all), and within the stop radius of
-    one of its group's ``stops`` (rows of group ``stop_face``).  Each walker's arithmetic is its
-    own (the groups only share the array operations), so a face's walks are the same
-    alone or with other faces.
-
-    Returns
-    -------
-    list of ndarray (S_w, 2)
-        Each walker's positions after its start, up to its last strong step.
-    """
-    n_w = len(starts)
-    n_g = len(groups)
-    ug = _grid_units(n_grid)
-    trees = [g[0] for g in groups]
-    ptrees = [g[1] for g in groups]
-    pt_off = [g[2] for g in groups]
-    row_off = [g[3] for g in groups]
-    steps = np.asarray(steps, dtype=np.float64)
-    radii = [float(r) for r in radii]
-    snap_r = [0.75 * float(s) for s in steps]
-    if stops is None or not len(stops):
-        stops = None
-    else:                            # each group's stops, rows sb[g]:sb[g + 1]
-        stop_face = np.asarray(stop_face, dtype=np.int64)
-        order = np.argsort(stop_face, kind="stable")
-        stops = np.asarray(stops, dtype=np.float64)[order]
-        sb = np.searchsorted(stop_face[order], np.arange(n_g + 1))
-        s_cnt = np.diff(sb)
-        s_cols = np.arange(int(s_cnt.max()))
-        stop_r2 = np.asarray(stop_radii, dtype=np.float64) ** 2
-    wface = np.asarray(wface, dtype=np.int64)
-    pos = np.asarray(starts, dtype=np.float64).copy()
-    kd = np.asarray(k0, dtype=np.int64).copy()
-    vis = np.full((n_w, max_steps + 1, 2), np.inf)
-    vis[:, 0] = pos
-    nv = np.ones(n_w, dtype=np.int64)
-    last_strong = np.zeros(n_w, dtype=np.int64)
-    npend = np.zeros(n_w, dtype=np.int64)
-    active = np.ones(n_w, dtype=bool)
-    centre = len(off_idx) // 2
-    cos30 = np.cos(np.deg2rad(30.0))
-    gid = np.arange(n_g + 1)
-    for _ in range(max_steps):
-        a = np.nonzero(active)[0]
-        if not len(a):
-            break
-        na = len(a)
-        rows = np.arange(na)
-        fa = wface.take(a)
-        bounds = [0, na] if n_g == 1 else np.searchsorted(fa, gid).tolist()
-        step = steps.take(fa)
-        pa = pos.take(a, axis=0)     # rows by take: several times cheaper than pos[a]
-        # the measure of each candidate heading: the share of the patch's points with a match
-        kc = (kd.take(a)[:, None] + off_idx[None, :]) % n_grid
-        idx, lens = _balls(ptrees, pa, bounds, radii, row_off, ordered=False)
-        t = _measure_of(cover, idx, lens, kc)
-        j = np.argmax(t, axis=1)
-        weak = t[rows, j] < threshold
-        any_weak = bool(weak.any())
-        if any_weak:
-            stop = weak & (npend[a] >= patience)
-            j[weak] = centre
-        else:
-            stop = np.zeros(na, dtype=bool)
-        kn = kc[rows, j]
-        ugk = ug.take(kn, axis=0)
-        q = pa + step[:, None] * ugk
-        # snap onto the boundary points
-        idx, lens = _balls(trees, q, bounds, snap_r, pt_off)
-        qs = _group_sums(pts.take(idx, axis=0), lens) / np.maximum(lens, 1)[:, None]
-        empty = np.nonzero(lens == 0)[0] if not lens.all() else ()
-        if len(empty):
-            for g in range(n_g):
-                eg = empty[(empty >= bounds[g]) & (empty < bounds[g + 1])]
-                if not len(eg):
-                    continue
-                dist, k = trees[g].query(q[eg], distance_upper_bound=radii[g])
-                fin = np.isfinite(dist)
-                stop[eg] |= weak[eg] | ~fin
-                qs[eg[fin]] = pts[k[fin] + pt_off[g]]
-                qs[eg[~fin]] = q[eg[~fin]]
-        mv = qs - pa
-        sl = np.hypot(mv[:, 0], mv[:, 1])
-        stop |= (sl < 0.25 * step) | (np.einsum("ij,ij->i", mv, ugk) < cos30 * sl)
-        # a closed loop: back within half a step of the path before the last two positions
-        width = int(nv[a].max())
-        if width > 2:
-            dv = vis[:, :width].take(a, axis=0) - qs[:, None, :]
-            dd = np.einsum("ijk,ijk->ij", dv, dv)
-            dd[np.arange(width)[None, :] >= (nv[a] - 2)[:, None]] = np.inf
-            stop |= dd.min(axis=1) < (0.5 * step) ** 2
-        pa_ = partner.take(a)
-        pw = int(nv.take(pa_).max())
-        if pw > 1:
-            dv = vis[:, 1:pw].take(pa_, axis=0) - qs[:, None, :]
-            stop |= np.einsum("ijk,ijk->ij", dv, dv).min(axis=1) < (0.5 * step) ** 2
-        if stops is not None:        # each walker against its own group's stops only
-            own = s_cols[None, :] < s_cnt.take(fa)[:, None]
-            si = np.minimum(sb.take(fa)[:, None] + s_cols[None, :], len(stops) - 1)
-            ds = qs[:, None, :] - stops.take(si, axis=0)
-            d2 = np.einsum("ijk,ijk->ij", ds, ds)
-            d2[~own] = np.inf
-            stop |= d2.min(axis=1) < stop_r2.take(fa)
-        if stop.any():
-            go = ~stop
-            g, qg, kg, wg = a[go], qs[go], kn[go], weak[go]
-            active[a[stop]] = False
-        else:                       # every walker moves on (the common step)
-            g, qg, kg, wg = a, qs, kn, weak
-        pos[g] = qg
-        kd[g] = kg
-        vis[g, nv[g]] = qg
-        nv[g] += 1
-        if any_weak and wg.any():
-            strong = g[~wg]
-            npend[g[wg]] += 1
-        else:
-            strong = g
-        last_strong[strong] = nv[strong] - 1
-        npend[strong] = 0
-        active &= nv <= max_steps
-    return [vis[w, 1:last_strong[w] + 1].copy() for w in range(n_w)]
 
 
 def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, max_turn_deg,
@@ -514,83 +227,60 @@ def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, 
 
 def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
     """:func:`_run_seeds` of several faces (dicts of ``pts``, ``seeds``, ``step_m``,
-    ``radius_m``, ``tol_m``, ``stop_points``, ``stop_radius_m``): each face's tables on
-    its own, the walks of all faces in lockstep (:func:`_walk_all`; the same paths as
-    face by face).  Returns each face's list of paths."""
+    ``radius_m``, ``tol_m``, ``stop_points``, ``stop_radius_m``), face by face: each face's
+    list of paths (back to front, through the seed's nearest boundary point).
+
+    Per face (:func:`perception.fio_kernels.face_walks`): the patch points are the
+    boundary points thinned to one per square of half the match tolerance (the measure
+    is a share of them; a denser patch only repeats its matches), the match table is
+    :func:`_match_grid`'s.  A seed whose best direction's measure (of the
+    ``n_directions``) reaches ``threshold`` walks both ways, all of the face's walkers in
+    lockstep.  A walker starts heading along a grid direction (of ``n_grid``, from
+    :func:`_direction_grid`); each step tries the headings ``k + off_idx``
+    (:func:`_heading_offsets`) and moves one step along the one whose neighbourhood (the
+    patch points within the radius) is most translation-symmetric.  A measure below
+    ``threshold`` ends the walk unless it recovers within one further step straight
+    ahead (a noisy patch, not a corner).  The new position is the mean of the boundary
+    points within 0.75 steps (without one, the nearest within the radius; without that,
+    the data ends).  A walk also ends where the snapped step is short or turns by more
+    than 30 deg (a corner), where it comes back within half a step of its earlier path
+    (a closed loop) or of its partner's path after the start (the walker from the same
+    seed the other way: round a closed boundary the two meet half way, and each would
+    otherwise go round it all), and within the stop radius of one of the face's stop
+    points.  A path holds the positions up to each walk's last strong step.
+    """
+    from .fio_kernels import face_walks, nearest
     n_grid = _direction_grid(n_directions, max_turn_deg)
     off_idx = _heading_offsets(n_grid, max_turn_deg)
-    ratio = n_grid // n_directions if n_grid % n_directions == 0 else None
-    out, groups, tabs, parts = [], [], [], []
-    starts, heads, wface, stops, stop_face, partner = [], [], [], [], [], []
-    steps, radii, stop_radii = [], [], []
-    n_pts = n_rows = 0
+    ratio = n_grid // n_directions if n_grid % n_directions == 0 else 0
+    ug = _grid_units(n_grid)
+    cos_turn = float(np.cos(np.deg2rad(30.0)))
+    out = []
     for f in faces:
-        pts = f["pts"]
-        step_m, radius_m, tol_m = f["step_m"], f["radius_m"], f["tol_m"]
-        tree = cKDTree(pts)
-        # the patches' points: the boundary points thinned to one per square of half the
-        # match tolerance (the measure is a share of them; a denser patch only repeats
-        # its matches)
-        cell = 0.5 * tol_m
-        lo = np.array([pts[:, 0].min(), pts[:, 1].min()])   # = pts.min(axis=0), cheaper
-        key = np.floor((pts - lo) / cell).astype(np.int64)
-        _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1],
-                             return_index=True)
-        rep = np.sort(first)
-        ptree = cKDTree(pts.take(rep, axis=0))
-        cover = _match_grid(pts, rep, n_grid, step_m, tol_m)
-        seeds = np.atleast_2d(np.asarray(f["seeds"], dtype=np.float64))
-        _, i0 = tree.query(seeds)
-        p0 = pts[i0]
-        # the seed's measure over all n_directions headings
-        if ratio is not None:
-            t0 = _patch_measure(ptree, cover, p0, radius_m, np.arange(0, n_grid, ratio))
-        else:
-            t0 = np.array([_symmetry_all_directions(tree, pts, p, n_directions, step_m,
-                                                    radius_m, tol_m) for p in p0])
-        go = np.nonzero(t0.max(axis=1) >= threshold)[0]
-        paths = [p0[i:i + 1] for i in range(len(seeds))]
-        out.append(paths)
-        if not len(go):
-            continue
-        g = len(groups)
-        kbest = np.argmax(t0[go], axis=1)
-        k0 = np.round(kbest * (n_grid / n_directions)).astype(np.int64) % n_grid
-        w0 = sum(len(s) for s in starts)                # this face's first walker
-        parts.append((paths, go, p0, w0))
-        partner.append(w0 + np.concatenate([np.arange(len(go), 2 * len(go)), np.arange(len(go))]))
-        starts += [p0[go], p0[go]]
-        heads += [k0, (k0 + n_grid // 2) % n_grid]
-        wface.append(np.full(2 * len(go), g, dtype=np.int64))
+        pts = np.ascontiguousarray(f["pts"], dtype=np.float64)
+        step_m, radius_m, tol_m = float(f["step_m"]), float(f["radius_m"]), float(f["tol_m"])
+        seeds = np.ascontiguousarray(np.atleast_2d(np.asarray(f["seeds"], dtype=np.float64)))
+        if ratio:
+            t0 = _NO_MEASURE
+        else:                   # the seeds' directions are off the grid: the exact scan
+            tree = cKDTree(pts)
+            t0 = np.array([_symmetry_all_directions(tree, pts, pts[i], n_directions, step_m,
+                                                    radius_m, tol_m)
+                           for i in nearest(pts, seeds)]).reshape(len(seeds), n_directions)
         sp = f["stop_points"]
-        if sp is not None and len(sp):
-            sp = np.asarray(sp, dtype=np.float64)
-            stops.append(sp)
-            stop_face.append(np.full(len(sp), g, dtype=np.int64))
-        groups.append((tree, ptree, n_pts, n_rows))
-        tabs.append((pts, cover))
-        n_pts += len(pts)
-        n_rows += len(cover)
-        steps.append(step_m)
-        radii.append(radius_m)
-        stop_radii.append(f["stop_radius_m"])
-    if not groups:
-        return out
-    if len(groups) == 1:
-        pts_all, cover_all = tabs[0]
-    else:
-        pts_all = np.concatenate([t[0] for t in tabs])
-        cover_all = np.concatenate([t[1] for t in tabs])
-    walks = _walk_all(groups, pts_all, cover_all, np.concatenate(starts), np.concatenate(heads),
-                      np.concatenate(wface), n_grid, off_idx, steps, radii, threshold, max_steps,
-                      np.concatenate(partner), stops=np.concatenate(stops) if stops else None,
-                      stop_face=np.concatenate(stop_face) if stops else None,
-                      stop_radii=stop_radii)
-    for paths, go, p0, w0 in parts:
-        for n, i in enumerate(go):
-            fwd, back = walks[w0 + n], walks[w0 + n + len(go)]
-            paths[i] = np.concatenate([back[::-1], p0[i:i + 1], fwd])
+        sp = _NO_POINTS if sp is None or not len(sp) else \
+            np.ascontiguousarray(sp, dtype=np.float64).reshape(-1, 2)
+        flat, off = face_walks(pts, seeds, t0, step_m, radius_m, tol_m, sp,
+                               float(f["stop_radius_m"]), ug, off_idx, ratio, float(threshold),
+                               int(max_steps), cos_turn, 1, _GRID_SUB, _GRID_MAX_CELLS)
+        o = off.tolist()
+        out.append([flat[o[i]:o[i + 1]].copy() for i in range(len(seeds))])
     return out
+
+
+#: An empty seed measure (the kernel computes it) and an empty set of stop points.
+_NO_MEASURE = np.zeros((0, 0))
+_NO_POINTS = np.zeros((0, 2))
 
 
 def _translation(path2: np.ndarray, line_tol: float, frame) -> Translation:

@@ -1,6 +1,7 @@
 """Focal interest operator: straight edges give a line (ℝ), arcs do not."""
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from perception.errors import ParameterError
 from perception.features import Plane
@@ -188,7 +189,8 @@ def test_match_grid_is_the_shifted_point_test_up_to_its_cells():
         assert table[dist <= tol - blur].all()
         assert not table[dist > tol + blur].any()
         assert (table != (dist <= tol)).mean() < 0.03
-    # a raster far beyond _GRID_MAX_CELLS (6.4e9 cells) is read tile by tile: the same test
+    # a raster far beyond _GRID_MAX_CELLS (6.4e9 cells) is not built, each entry searches
+    # the occupied cells: the same test
     huge = np.array([[0.0, 0.0], [10.0, 10.0], [10.0, 10.01], [0.0095, 0.0]])
     table = _match_grid(huge, np.arange(4), 72, 0.01, 0.001)
     dirs = _unit(np.arange(72) * (2 * np.pi / 72))
@@ -199,10 +201,10 @@ def test_match_grid_is_the_shifted_point_test_up_to_its_cells():
     assert not table[dist > 0.001 + blur].any()
 
 
-def test_match_grid_tiles_equal_the_dense_raster():
-    """A raster beyond max_cells is marked and read tile by tile (_match_tiles): on faces
-    small enough for the dense raster the tiles give the same table, bit for bit, for
-    tiles of every size -- smaller than a stamped disc, strips, a few large ones."""
+def test_match_grid_beyond_its_cap_equals_the_dense_raster():
+    """A raster beyond max_cells is not built, each entry searches the occupied cells
+    within the disc around its cell: on faces small enough for the dense raster the
+    search gives the same table, bit for bit, for every cap."""
     from perception.fio import _match_grid
     rng = np.random.default_rng(33)
     for trial in range(6):
@@ -291,47 +293,153 @@ def test_walks_round_a_closed_boundary_meet_half_way():
     assert d[:, 1].min() > 0.3 * step
 
 
-def test_match_grid_dilation_equals_the_stamped_discs(monkeypatch):
-    """_match_grid marks a raster smaller than its stamps by a dilation of the occupied
-    cells (cv2.dilate with the disc): the same table, bit for bit, as stamping the disc
-    around every occupied cell; dense boundaries (dilation) and sparse ones (stamps)."""
-    import cv2
-    from perception import fio
-    from perception.fio import _disc_offsets, _grid_units, _match_grid
+def _boundary(rng, kind, n, noise):
+    """Boundary points of a random kind: an L (two sides), an arc, a rectangle's pixel
+    lattice, a circle; with Gaussian noise (metres)."""
+    t = rng.uniform(0, 1, n)
+    if kind == 0:
+        pts = np.where(t[:, None] < 0.5, np.c_[t * 0.4, np.zeros(n)],
+                       np.c_[np.full(n, 0.2), (t - 0.5) * 0.4])
+    elif kind == 1:
+        pts = 0.1 * np.c_[np.cos(6 * t), np.sin(6 * t)]
+    elif kind == 2:
+        g = np.mgrid[0:0.2:0.002, 0:0.1:0.002].reshape(2, -1).T
+        pts = g[(g[:, 0] < 0.004) | (g[:, 1] < 0.004) | (g[:, 0] > 0.195) | (g[:, 1] > 0.095)]
+    else:
+        pts = 0.08 * np.c_[np.cos(2 * np.pi * t), np.sin(2 * np.pi * t)]
+    return pts + rng.normal(0, noise, pts.shape) if noise else pts
+
+
+def test_match_grid_equals_the_numpy_raster():
+    """The kernel's match table (stamped disc rows, or beyond max_cells a search of the
+    occupied cells) is the numpy raster's (stamps, a dilation, tiles beyond its cap),
+    bit for bit: dense and sparse boundaries, a few points, duplicates, one point."""
+    from _reference import _fio_match_grid
+    from perception.fio import _match_grid
     rng = np.random.default_rng(34)
-    used = []
-    real = cv2.dilate
-    monkeypatch.setattr(fio.cv2, "dilate", lambda *a, **k: used.append(1) or real(*a, **k))
-
-    def stamped(pts, rows, n_grid, step_m, tol_m):
-        sub = fio._GRID_SUB
-        c = tol_m / sub
-        m = int(np.ceil(step_m / c)) + sub + 2
-        lo = np.array([pts[:, 0].min(), pts[:, 1].min()]) - m * c
-        g = np.floor((pts - lo) * (1.0 / c)).astype(np.int64)
-        ny = int(g[:, 1].max()) + m + 1
-        nx = int(g[:, 0].max()) + m + 1
-        ug = _grid_units(n_grid) * (step_m / c)
-        pr = (pts[rows] - lo) * (1.0 / c)
-        ix = np.floor(pr[:, 0:1] + ug[None, :, 0]).astype(np.int64)
-        iy = np.floor(pr[:, 1:2] + ug[None, :, 1]).astype(np.int64)
-        key = np.unique(g[:, 0] * ny + g[:, 1])
-        occ = np.zeros(nx * ny, dtype=bool)
-        occ[(key[:, None] + _disc_offsets(sub, ny)[None, :]).ravel()] = True
-        return occ[ix * ny + iy]
-
-    branches = []
-    for trial in range(12):
+    cases = []
+    for trial in range(16):
         n = int(rng.integers(20, 1500))
         t = rng.uniform(0, 1, n)
         size = 0.02 if trial % 2 else 0.4            # dense (small raster) or spread out
         pts = size * np.c_[np.cos(6 * t), np.sin(6 * t)] + rng.normal(0, 0.0005, (n, 2))
+        cases.append(pts)
+    cases += [np.array([[0.0, 0.0], [0.01, 0.0], [0.02, 0.001]]),
+              np.repeat(np.array([[0.1, 0.2], [0.1, 0.21]]), 5, axis=0),
+              np.array([[0.3, -0.2]]), np.c_[np.linspace(0, 0.1, 30), np.zeros(30)]]
+    for pts in cases:
+        n = len(pts)
         step = float(rng.uniform(0.004, 0.02))
         tol = step * float(rng.uniform(0.2, 0.5))
         rows = np.sort(rng.choice(n, size=max(1, n // 2), replace=False))
         n_grid = int(rng.choice([36, 72]))
-        used.clear()
-        got = _match_grid(pts, rows, n_grid, step, tol)
-        branches.append(bool(used))
-        np.testing.assert_array_equal(got, stamped(pts, rows, n_grid, step, tol))
-    assert any(branches) and not all(branches)
+        want = _fio_match_grid(pts, rows, n_grid, step, tol)
+        np.testing.assert_array_equal(_match_grid(pts, rows, n_grid, step, tol), want)
+        np.testing.assert_array_equal(_match_grid(pts, rows, n_grid, step, tol, 50), want)
+
+
+def test_walks_equal_the_numpy_walks():
+    """The kernel's walks (grid lookups for the k-d tree queries, the snapped mean in
+    numpy's order of summation) give the numpy implementation's paths bit for bit:
+    random boundaries (sides and corners, arcs, pixel lattices, circles; with and
+    without noise and stop points), steps and tolerances."""
+    from _reference import _fio_run_seeds_many
+    from perception.fio import _run_seeds_many
+    rng = np.random.default_rng(5)
+    kw = dict(threshold=0.7, n_directions=72, max_turn_deg=10.0, max_steps=400)
+    walked = 0
+    for trial in range(48):
+        pts = _boundary(rng, trial % 4, int(rng.integers(3, 800)), 0.0007 * (trial % 3))
+        step = float(rng.uniform(0.004, 0.02))
+        tol = step * float(rng.uniform(0.2, 0.5))
+        seeds = pts[rng.choice(len(pts), size=int(rng.integers(1, 5)))] \
+            + rng.normal(0, 0.002, (1, 2))
+        stops = pts[rng.choice(len(pts), size=2)] if trial % 2 else None
+        f = dict(pts=pts, seeds=seeds, step_m=step, radius_m=1.5 * step, tol_m=tol,
+                 stop_points=stops, stop_radius_m=1.5 * step)
+        want = _fio_run_seeds_many([f], **kw)[0]
+        got = _run_seeds_many([f], **kw)[0]
+        assert len(got) == len(want)
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
+        walked += sum(len(p) > 1 for p in want)
+    assert walked > 40
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.integers(1, 12), st.sampled_from([0.0, 1e-4, 1e-3]),
+       st.booleans(), st.sampled_from([(72, 10.0), (36, 10.0), (72, 7.0), (7, 7.3)]))
+def test_walks_equal_the_numpy_walks_on_degenerate_boundaries(seed, n, noise, lattice, grid):
+    """Bit for bit as the numpy walks on few points, duplicates, collinear points, all
+    points identical, points on a lattice (ties of distances), also where the seeds'
+    directions are off the walks' grid (7 directions, turns of 7.3 deg: the exact scan)."""
+    from _reference import _fio_run_seeds_many
+    from perception.fio import _run_seeds_many
+    rng = np.random.default_rng(seed)
+    if lattice:
+        pts = 0.002 * rng.integers(0, 6, (n, 2)).astype(float)
+    else:
+        pts = np.c_[np.linspace(0, 0.01 * n, n), np.zeros(n)]
+        if rng.uniform() < 0.3:
+            pts[:] = pts[0]
+    pts = np.vstack([pts, pts[: n // 3]]) + rng.normal(0, noise, (n + n // 3, 2))
+    step = float(rng.uniform(0.003, 0.02))
+    f = dict(pts=pts, seeds=pts[rng.choice(len(pts), size=2)], step_m=step, radius_m=1.5 * step,
+             tol_m=step / 3, stop_points=None, stop_radius_m=1.5 * step)
+    kw = dict(threshold=float(rng.choice([0.3, 0.7])), n_directions=grid[0],
+              max_turn_deg=grid[1], max_steps=int(rng.choice([3, 400])))
+    want = _fio_run_seeds_many([f], **kw)[0]
+    got = _run_seeds_many([f], **kw)[0]
+    assert len(got) == len(want)
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(a, b)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.integers(1, 400), st.floats(1e-4, 0.05),
+       st.booleans())
+def test_grid_queries_are_the_k_d_tree_queries(seed, n, r, lattice):
+    """The kernels' neighbourhood queries answer as cKDTree's: the points within r (as a
+    set; query_ball_point), the nearest within r (query with distance_upper_bound; the
+    lowest index among equals), the nearest (query); lattices give ties."""
+    from scipy.spatial import cKDTree
+    from perception import fio_kernels as K
+    rng = np.random.default_rng(seed)
+    if lattice:
+        pts = 0.01 * rng.integers(0, 8, (n, 2)).astype(float)
+        q = 0.005 * rng.integers(-2, 18, (20, 2)).astype(float)
+    else:
+        pts = rng.uniform(0, 0.1, (n, 2)) * rng.uniform(0.01, 1, 2)
+        q = rng.uniform(-0.02, 0.12, (20, 2))
+    tree = cKDTree(pts)
+    grid = K._grid(pts, 0.75 * r)
+    buf = np.empty(n, dtype=np.int64)
+    for q0, q1 in q:
+        c = K._ball(pts, grid, q0, q1, r, buf)
+        assert sorted(buf[:c].tolist()) == sorted(tree.query_ball_point([q0, q1], r))
+        d, i = tree.query([q0, q1], distance_upper_bound=r)
+        j = K._nearest_within(pts, grid, q0, q1, r)
+        if np.isfinite(d):
+            dd = ((pts - [q0, q1]) ** 2).sum(axis=1)
+            assert j == np.flatnonzero(dd == dd[i])[0]
+        else:
+            assert j == -1
+    d, i = tree.query(q)
+    j = K.nearest(pts, q)
+    np.testing.assert_array_equal(((pts[j] - q) ** 2).sum(axis=1), ((pts[i] - q) ** 2).sum(axis=1))
+
+
+def test_numpy_sum_and_stable_order():
+    """_numpy_sum adds as np.add.reduceat does (the first value, then the others
+    pairwise: blocks of 8, halves beyond 128), bit for bit; _stable_order sorts with
+    equal keys in index order (np.argsort's mergesort)."""
+    from perception import fio_kernels as K
+    rng = np.random.default_rng(9)
+    for n in list(range(1, 140)) + [255, 256, 257, 1000, 4099]:
+        v = rng.normal(size=(n, 2)) * 10.0 ** rng.uniform(-3, 3, (n, 1))
+        want = np.add.reduceat(v, np.array([0]), axis=0)[0]
+        assert K._numpy_sum(np.ascontiguousarray(v[:, 0]), n) == want[0]
+        assert K._numpy_sum(np.ascontiguousarray(v[:, 1]), n) == want[1]
+    for n in (0, 1, 2, 7, 100, 1001):
+        key = rng.integers(0, 5, n).astype(np.int64)
+        np.testing.assert_array_equal(K._stable_order(key), np.argsort(key, kind="stable"))
