@@ -109,19 +109,11 @@ def _disc_half_widths(sub):
 
 
 @njit
-def match_table(pts, rows, ug, step, tol, sub, max_cells):
-    """The match table of :func:`perception.fio._match_grid`: ``(len(rows), len(ug))``
-    booleans, entry ``(r, k)`` the mark of the raster cell holding
-    ``pts[rows[r]] + step ug[k]``.
-
-    The cells are squares of side ``c = tol / sub``; a cell is marked when it lies
-    within ``sub`` cells (``di^2 + dj^2 <= sub^2``) of a cell holding a point.  A
-    raster of at most ``max_cells`` cells is marked by stamping the disc's rows
-    around each occupied cell, a larger one is not built: each entry looks for an
-    occupied cell in the disc's rows around it (binary searches in the sorted
-    occupied cells) -- the same marks.
-    """
-    n_grid = ug.shape[0]
+def _raster(pts, step, tol, sub, max_cells):
+    """The marked cells of :func:`match_table`: the raster's origin ``(lo0, lo1)``,
+    inverse cell side, rows of ``ny`` cells as ``wpr`` 64-bit words each (``bits``,
+    empty beyond ``max_cells`` cells), the occupied cells ``x ny + y`` sorted (only
+    beyond the cap) and the disc's half widths."""
     c = tol / sub
     m = int(np.ceil(step / c)) + sub + 2               # the shifted points stay inside
     inv = 1.0 / c
@@ -138,55 +130,104 @@ def match_table(pts, rows, ug, step, tol, sub, max_cells):
         gy[i] = int(np.floor((pts[i, 1] - lo1) * inv))
         nx = max(nx, gx[i] + m + 1)
         ny = max(ny, gy[i] + m + 1)
-    s = step / c
-    ux = np.empty(n_grid)
-    uy = np.empty(n_grid)
-    for k in range(n_grid):
-        ux[k] = ug[k, 0] * s
-        uy[k] = ug[k, 1] * s
-    key = np.empty(n, dtype=np.int64)                  # the occupied cells, x ny + y
-    for i in range(n):
-        key[i] = gx[i] * ny + gy[i]
     half = _disc_half_widths(sub)
+    wpr = (ny + 63) // 64
+    if nx * ny > max_cells:
+        key = np.empty(n, dtype=np.int64)
+        for i in range(n):
+            key[i] = gx[i] * ny + gy[i]
+        return lo0, lo1, inv, ny, wpr, np.zeros(0, dtype=np.int64), key[_stable_order(key)], half
+    # the disc's rows as bit masks of its 2 sub + 1 columns, stamped around each
+    # occupied cell into one word or two (a cell stamped twice: the same marks)
+    wid = 2 * sub + 1
+    pat = np.empty(wid, dtype=np.int64)
+    for di in range(-sub, sub + 1):
+        h = half[di + sub]
+        pat[di + sub] = ((1 << (2 * h + 1)) - 1) << (sub - h)
+    bits = np.zeros(nx * wpr, dtype=np.int64)
+    for i in range(n):
+        ya = gy[i] - sub
+        w = ya >> 6
+        o = ya & 63
+        row = (gx[i] - sub) * wpr + w
+        if o + wid <= 64:
+            for d in range(wid):
+                bits[row + d * wpr] |= pat[d] << o
+        else:
+            for d in range(wid):
+                bits[row + d * wpr] |= pat[d] << o
+                bits[row + d * wpr + 1] |= pat[d] >> (64 - o)
+    return lo0, lo1, inv, ny, wpr, bits, np.zeros(0, dtype=np.int64), half
+
+
+@njit
+def _mark(rs, px, py):
+    """The mark of the raster cell holding the point ``(px, py)`` (in cells from the
+    raster's origin) of :func:`_raster`'s ``rs``."""
+    _, _, _, ny, wpr, bits, key, half = rs
+    ix = int(np.floor(px))
+    iy = int(np.floor(py))
+    if bits.shape[0]:
+        return ((bits[ix * wpr + (iy >> 6)] >> (iy & 63)) & 1) == 1
+    sub = half.shape[0] // 2
+    n = key.shape[0]
+    for di in range(-sub, sub + 1):
+        h = half[di + sub]
+        b = (ix + di) * ny + iy            # (the margin keeps iy +- h in the row)
+        lo, hi = 0, n                      # the first occupied cell >= b - h
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if key[mid] < b - h:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo < n and key[lo] <= b + h:
+            return True
+    return False
+
+
+@njit
+def _hits(rs, rpx, rpy, dx, dy, idx, n):
+    """How many of the points ``idx[:n]`` (rows of ``rpx``, ``rpy``: positions in cells
+    from the raster's origin) have a marked cell after the shift ``(dx, dy)`` cells:
+    the match table's entries of one heading, summed over a patch."""
+    _, _, _, ny, wpr, bits, key, half = rs
+    c = 0
+    if bits.shape[0]:
+        for b in range(n):
+            ix = int(np.floor(rpx[idx[b]] + dx))
+            iy = int(np.floor(rpy[idx[b]] + dy))
+            c += (bits[ix * wpr + (iy >> 6)] >> (iy & 63)) & 1
+        return c
+    for b in range(n):
+        if _mark(rs, rpx[idx[b]] + dx, rpy[idx[b]] + dy):
+            c += 1
+    return c
+
+
+@njit
+def match_table(pts, rows, ug, step, tol, sub, max_cells):
+    """The match table of :func:`perception.fio._match_grid`: ``(len(rows), len(ug))``
+    booleans, entry ``(r, k)`` the mark of the raster cell holding
+    ``pts[rows[r]] + step ug[k]``.
+
+    The cells are squares of side ``c = tol / sub``; a cell is marked when it lies
+    within ``sub`` cells (``di^2 + dj^2 <= sub^2``) of a cell holding a point.  A
+    raster of at most ``max_cells`` cells is marked by stamping the disc's rows
+    around each occupied cell (bits); a larger one is not built, each entry looks for
+    an occupied cell in the disc's rows around it (binary searches in the sorted
+    occupied cells) -- the same marks.
+    """
+    n_grid = ug.shape[0]
+    rs = _raster(pts, step, tol, sub, max_cells)
+    lo0, lo1, inv = rs[0], rs[1], rs[2]
+    s = step / (tol / sub)
     out = np.empty((rows.shape[0], n_grid), dtype=np.bool_)
-    if nx * ny <= max_cells:
-        occ = np.zeros(nx * ny, dtype=np.bool_)
-        for i in range(n):                 # (a cell stamped twice: the same marks)
-            for di in range(-sub, sub + 1):
-                h = half[di + sub]
-                b = key[i] + di * ny
-                for j in range(b - h, b + h + 1):
-                    occ[j] = True
-        for r in range(rows.shape[0]):
-            px = (pts[rows[r], 0] - lo0) * inv
-            py = (pts[rows[r], 1] - lo1) * inv
-            for k in range(n_grid):
-                ix = int(np.floor(px + ux[k]))
-                iy = int(np.floor(py + uy[k]))
-                out[r, k] = occ[ix * ny + iy]
-        return out
-    key = key[_stable_order(key)]
     for r in range(rows.shape[0]):
         px = (pts[rows[r], 0] - lo0) * inv
         py = (pts[rows[r], 1] - lo1) * inv
         for k in range(n_grid):
-            ix = int(np.floor(px + ux[k]))
-            iy = int(np.floor(py + uy[k]))
-            hit = False
-            for di in range(-sub, sub + 1):
-                h = half[di + sub]
-                b = (ix + di) * ny + iy        # (the margin keeps iy +- h in the row)
-                lo, hi = 0, n                  # the first occupied cell >= b - h
-                while lo < hi:
-                    mid = (lo + hi) // 2
-                    if key[mid] < b - h:
-                        lo = mid + 1
-                    else:
-                        hi = mid
-                if lo < n and key[lo] <= b + h:
-                    hit = True
-                    break
-            out[r, k] = hit
+            out[r, k] = _mark(rs, px + ug[k, 0] * s, py + ug[k, 1] * s)
     return out
 
 
@@ -358,13 +399,22 @@ def _thinned(pts, cell):
         ky[i] = int(np.floor((pts[i, 1] - lo1) / cell))
         wy = max(wy, ky[i] + 1)
     key = np.empty(n, dtype=np.int64)
+    wx = 0
     for i in range(n):
         key[i] = kx[i] * wy + ky[i]
-    order = _stable_order(key)
+        wx = max(wx, kx[i] + 1)
     keep = np.zeros(n, dtype=np.bool_)
-    for j in range(n):                     # each run of one square: its first (lowest) index
-        if j == 0 or key[order[j]] != key[order[j - 1]]:
-            keep[order[j]] = True
+    if wx * wy <= 64 * n + 4096:           # a table of the squares: the first point in each
+        seen = np.zeros(wx * wy, dtype=np.bool_)
+        for i in range(n):
+            if not seen[key[i]]:
+                seen[key[i]] = True
+                keep[i] = True
+    else:                                  # sorted by square: each run's first (lowest) index
+        order = _stable_order(key)
+        for j in range(n):
+            if j == 0 or key[order[j]] != key[order[j - 1]]:
+                keep[order[j]] = True
     out = np.empty(n, dtype=np.int64)
     m = 0
     for i in range(n):
@@ -399,7 +449,19 @@ def face_walks(pts, seeds, t0_given, step, radius, tol, stops, stop_r, ug, off_i
     for r in range(rep.shape[0]):
         rp[r, 0] = pts[rep[r], 0]
         rp[r, 1] = pts[rep[r], 1]
-    cover = match_table(pts, rep, ug, step, tol, sub, max_cells)
+    # the match table's raster; its entries are read where a walk needs them
+    rs = _raster(pts, step, tol, sub, max_cells)
+    sc = step / (tol / sub)
+    ux = np.empty(n_grid)
+    uy = np.empty(n_grid)
+    for k in range(n_grid):
+        ux[k] = ug[k, 0] * sc
+        uy[k] = ug[k, 1] * sc
+    rpx = np.empty(rep.shape[0])
+    rpy = np.empty(rep.shape[0])
+    for r in range(rep.shape[0]):
+        rpx[r] = (pts[rep[r], 0] - rs[0]) * rs[2]
+        rpy[r] = (pts[rep[r], 1] - rs[1]) * rs[2]
     pgrid = _grid(rp, radius)
     buf = np.empty(max(n_p, 1), dtype=np.int64)
     # the seeds' measure over all directions, their first heading
@@ -417,10 +479,7 @@ def face_walks(pts, seeds, t0_given, step, radius, tol, stops, stop_r, ug, off_i
             for k in range(nd):
                 t = 0.0
                 if cnt >= 3:
-                    hits = 0
-                    for b in range(cnt):
-                        if cover[buf[b], k * ratio]:
-                            hits += 1
+                    hits = _hits(rs, rpx, rpy, ux[k * ratio], uy[k * ratio], buf, cnt)
                     t = hits / cnt
                 if t > best:
                     best = t
@@ -495,11 +554,7 @@ def face_walks(pts, seeds, t0_given, step, radius, tol, stops, stop_r, ug, off_i
                 t[h] = 0.0
             if cnt >= 3:
                 for h in range(n_off):
-                    hits = 0
-                    for b in range(cnt):
-                        if cover[buf[b], kc[h]]:
-                            hits += 1
-                    t[h] = hits / cnt
+                    t[h] = _hits(rs, rpx, rpy, ux[kc[h]], uy[kc[h]], buf, cnt) / cnt
             j = 0
             for h in range(1, n_off):
                 if t[h] > t[j]:
