@@ -16,7 +16,10 @@ boundary point (a k-d tree query),
 
 The walks read the test from one table per face (:func:`_match_grid`), on a
 raster of cells of ``tol_m / 8``: the tolerance is blurred by at most
-``tol_m sqrt 2 / 8``, in the same way for every face, large or small.
+``tol_m sqrt 2 / 8``, in the same way for every face, large or small.  A face's
+operator -- its table, seeds and walks -- runs in one compiled kernel
+(:func:`perception.fio_kernels.face_walks`; grid lookups answer the
+neighbourhood queries as a k-d tree would).
 
 Along a straight edge T = 1 in the edge direction and about 0 across it; at a
 corner the patch wraps round onto the next side, its shifted copy falls off
@@ -233,9 +236,10 @@ def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
     Per face (:func:`perception.fio_kernels.face_walks`): the patch points are the
     boundary points thinned to one per square of half the match tolerance (the measure
     is a share of them; a denser patch only repeats its matches), the match table is
-    :func:`_match_grid`'s.  A seed whose best direction's measure (of the
-    ``n_directions``) reaches ``threshold`` walks both ways, all of the face's walkers in
-    lockstep.  A walker starts heading along a grid direction (of ``n_grid``, from
+    :func:`_match_grid`'s (its raster; the entries are read where the walks need them).
+    A seed whose best direction's measure (of the ``n_directions``; when they are not
+    grid directions, :func:`_symmetry_all_directions`' exact scan) reaches
+    ``threshold`` walks both ways, all of the face's walkers in lockstep.  A walker starts heading along a grid direction (of ``n_grid``, from
     :func:`_direction_grid`); each step tries the headings ``k + off_idx``
     (:func:`_heading_offsets`) and moves one step along the one whose neighbourhood (the
     patch points within the radius) is most translation-symmetric.  A measure below
@@ -359,9 +363,10 @@ def focal_interest(points_2d, seed, *, step_m: float, radius_m: float | None = N
     patch is the boundary points within ``radius_m``, thinned to one per square of
     side ``tol_m / 2`` (the measure is the share of them with a match; a denser
     patch repeats the same matches).  Both walks -- and, in
-    :func:`faces_translations`, the walks of every side of every face -- run in
-    lockstep.  A walk ends within half a step of the other walk's path, so on a
-    closed boundary the path goes round it once (the two meet half way).
+    :func:`face_translations`, the walks of every side of the face -- run in
+    lockstep (:func:`perception.fio_kernels.face_walks`).  A walk ends within half a
+    step of the other walk's path, so on a closed boundary the path goes round it
+    once (the two meet half way).
 
     Raises
     ------
@@ -484,10 +489,9 @@ def faces_translations(faces, *, noise: SensorNoise = KINECT_V1_NOISE,
                        errors: str = "raise") -> list:
     """:func:`face_translations` of several faces at once.
 
-    Each face's boundary, seeds and match table are its own; the walks of all
-    faces run in lockstep, so the array operations of a step are shared by every
-    face's walkers (each walker's arithmetic is its own: the translations are
-    those of :func:`face_translations` face by face).
+    Each face's boundary, seeds, match table and walks are its own (one kernel
+    call per face): the translations are those of :func:`face_translations` face
+    by face.
 
     Parameters
     ----------
