@@ -443,3 +443,25 @@ def test_numpy_sum_and_stable_order():
     for n in (0, 1, 2, 7, 100, 1001):
         key = rng.integers(0, 5, n).astype(np.int64)
         np.testing.assert_array_equal(K._stable_order(key), np.argsort(key, kind="stable"))
+
+
+def test_patch_points_are_the_first_point_of_each_square():
+    """The kernel's patch points (_thinned: a table of the squares, or sorted squares when
+    the table would be large) are the first point of each square of side tol / 2, as
+    np.unique's first indices, ascending: dense and spread-out boundaries, duplicates,
+    a single point."""
+    from perception import fio_kernels as K
+    rng = np.random.default_rng(12)
+    cases = [_boundary(rng, k % 4, int(rng.integers(3, 900)), 0.0005 * (k % 3)) for k in range(12)]
+    cases += [np.array([[0.0, 0.0], [50.0, 30.0], [0.001, 0.0]]),     # far apart: sorted
+              np.repeat(np.array([[0.1, 0.2], [0.1, 0.2005]]), 4, axis=0), np.zeros((1, 2))]
+    branches = set()
+    for pts in cases:
+        cell = 0.5 * float(rng.uniform(0.0005, 0.004))
+        lo = pts.min(axis=0)
+        key = np.floor((pts - lo) / cell).astype(np.int64)
+        _, first = np.unique(key[:, 0] * (int(key[:, 1].max()) + 1) + key[:, 1], return_index=True)
+        np.testing.assert_array_equal(K._thinned(np.ascontiguousarray(pts), cell), np.sort(first))
+        cells = (int(key[:, 0].max()) + 1) * (int(key[:, 1].max()) + 1)
+        branches.add(cells <= 64 * len(pts) + 4096)
+    assert branches == {True, False}
