@@ -3,8 +3,8 @@
 :func:`match_table` builds a face's match table (the shifted-point test on a raster
 of cells, :func:`perception.fio._match_grid`), :func:`nearest` snaps points onto
 the boundary, and :func:`face_walks` runs the whole operator on one face: the
-patch points, the match table, the seeds' measure and the walks of all seeds in
-lockstep.  The neighbourhood queries that a k-d tree answered are lookups in a
+patch points, the match table's raster (bit rows; an entry is read where a walk
+needs it, not tabled), the seeds' measure and the walks of all seeds in lockstep.  The neighbourhood queries that a k-d tree answered are lookups in a
 grid of square cells (points sorted by cell, in index order within a cell), with
 the k-d tree's tests: a point is within ``r`` of ``q`` when
 ``(x0 - q0)^2 + (x1 - q1)^2 <= r * r``, nearest within ``r`` when below ``r * r``
