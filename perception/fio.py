@@ -262,6 +262,9 @@ def _run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_steps):
     out = []
     for f in faces:
         pts = np.ascontiguousarray(f["pts"], dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or not len(pts):
+            raise ParameterError(f"boundary points must be a non-empty (N, 2) array, "
+                                 f"got shape {pts.shape}")
         step_m, radius_m, tol_m = float(f["step_m"]), float(f["radius_m"]), float(f["tol_m"])
         seeds = np.ascontiguousarray(np.atleast_2d(np.asarray(f["seeds"], dtype=np.float64)))
         if ratio:

@@ -465,3 +465,12 @@ def test_patch_points_are_the_first_point_of_each_square():
         cells = (int(key[:, 0].max()) + 1) * (int(key[:, 1].max()) + 1)
         branches.add(cells <= 64 * len(pts) + 4096)
     assert branches == {True, False}
+
+
+def test_walks_without_boundary_points_raise():
+    """The kernel is given no empty boundary (it would read past its arrays)."""
+    from perception.fio import _run_seeds_many
+    f = dict(pts=np.zeros((0, 2)), seeds=np.zeros((1, 2)), step_m=0.01, radius_m=0.015,
+             tol_m=0.003, stop_points=None, stop_radius_m=0.015)
+    with pytest.raises(ParameterError):
+        _run_seeds_many([f], threshold=0.7, n_directions=72, max_turn_deg=10.0, max_steps=400)
