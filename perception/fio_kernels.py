@@ -92,7 +92,7 @@ def _numpy_sum(a, n):
     pairwise sum of the others -- the order numpy adds them in."""
     if n == 1:
         return a[0]
-    return a[0] + _pairwise(a, 1, n - 1)
+    return a[0] + _pairwise(a, np.int64(1), n - 1)     # (not a literal: one specialisation)
 
 
 @njit
@@ -236,7 +236,9 @@ def _stable_order(key):
     """The indices that sort ``key`` (int64), equal keys in index order (a bottom-up
     merge sort; numba's sorts take seconds to compile)."""
     n = key.shape[0]
-    a = np.arange(n)
+    a = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        a[i] = i
     b = np.empty(n, dtype=np.int64)
     w = 1
     while w < n:
@@ -516,10 +518,12 @@ def face_walks(pts, seeds, t0_given, step, radius, tol, stops, stop_r, ug, off_i
     for w in range(n_w):
         vis[w, 0, 0] = pos[w, 0]
         vis[w, 0, 1] = pos[w, 1]
-    nv = np.ones(n_w, dtype=np.int64)
+    nv = np.zeros(n_w, dtype=np.int64)
+    nv += 1
     last_strong = np.zeros(n_w, dtype=np.int64)
     npend = np.zeros(n_w, dtype=np.int64)
-    active = np.ones(n_w, dtype=np.bool_)
+    active = np.zeros(n_w, dtype=np.bool_)
+    active[:] = True
     n_active = n_w
     if n_w:
         agrid = _grid(pts, 0.75 * step)
