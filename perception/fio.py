@@ -40,6 +40,7 @@ Examples
 """
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -292,16 +293,19 @@ _NO_POINTS = np.zeros((0, 2))
 
 def _translation(path2: np.ndarray, line_tol: float, frame) -> Translation:
     """The Translation of a plane-frame path: its TLS line, length, residual, camera frame."""
-    mu = path2.mean(axis=0)
-    if len(path2) >= 2:
+    n = len(path2)
+    # the means as np.mean takes them (the ufunc reductions, over the count), without
+    # its wrapper's calls
+    mu = np.add.reduce(path2, axis=0) / n
+    if n >= 2:
         q = path2 - mu
         sxx, syy, sxy = float(q[:, 0] @ q[:, 0]), float(q[:, 1] @ q[:, 1]), float(q[:, 0] @ q[:, 1])
         phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)       # major axis of the scatter matrix
         d2 = np.array([np.cos(phi), np.sin(phi)])
         along = q @ d2
         perp = q @ np.array([-d2[1], d2[0]])
-        length = float(along.max() - along.min())
-        resid = float(np.sqrt(np.mean(perp ** 2)))
+        length = float(np.maximum.reduce(along) - np.minimum.reduce(along))
+        resid = math.sqrt(float(np.add.reduce(perp * perp)) / n)
     else:
         d2, length, resid = np.array([1.0, 0.0]), 0.0, 0.0
     is_line = bool(len(path2) >= 3 and resid <= line_tol)
