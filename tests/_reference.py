@@ -14,8 +14,10 @@ from scipy.spatial import cKDTree
 
 import perception.edges as edges_mod
 import perception.growth as growth_mod
+from perception.features import Translation
 from perception.fio import (_GRID_MAX_CELLS, _GRID_SUB, _direction_grid, _grid_units,
                             _heading_offsets, _symmetry_all_directions)
+from perception.prst import _vec_norm
 
 
 def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
@@ -553,3 +555,28 @@ def _fio_run_seeds_many(faces, *, threshold, n_directions, max_turn_deg, max_ste
             fwd, back = walks[w0 + n], walks[w0 + n + len(go)]
             paths[i] = np.concatenate([back[::-1], p0[i:i + 1], fwd])
     return out
+
+
+def _fio_translation(path2: np.ndarray, line_tol: float, frame) -> Translation:
+    """fio._translation with np.mean, .max, .min and np.sqrt (55a52e5)."""
+    mu = path2.mean(axis=0)
+    if len(path2) >= 2:
+        q = path2 - mu
+        sxx, syy, sxy = float(q[:, 0] @ q[:, 0]), float(q[:, 1] @ q[:, 1]), float(q[:, 0] @ q[:, 1])
+        phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)       # major axis of the scatter matrix
+        d2 = np.array([np.cos(phi), np.sin(phi)])
+        along = q @ d2
+        perp = q @ np.array([-d2[1], d2[0]])
+        length = float(along.max() - along.min())
+        resid = float(np.sqrt(np.mean(perp ** 2)))
+    else:
+        d2, length, resid = np.array([1.0, 0.0]), 0.0, 0.0
+    is_line = bool(len(path2) >= 3 and resid <= line_tol)
+    if frame is None:
+        origin, axes = np.zeros(3), np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    else:
+        origin, axes = np.asarray(frame[0], float), np.asarray(frame[1], float)
+    d3 = d2 @ axes
+    d3 = d3 / _vec_norm(d3)
+    return Translation(path_m=origin + path2 @ axes, direction=d3, point_m=origin + mu @ axes,
+                       length_m=length, residual_m=resid, is_line=is_line)

@@ -474,3 +474,21 @@ def test_walks_without_boundary_points_raise():
              tol_m=0.003, stop_points=None, stop_radius_m=0.015)
     with pytest.raises(ParameterError):
         _run_seeds_many([f], threshold=0.7, n_directions=72, max_turn_deg=10.0, max_steps=400)
+
+
+def test_translation_equals_its_numpy_form():
+    """_translation (ufunc reductions) gives np.mean's, max's, min's and sqrt's values, bit
+    for bit: random walks of 1 to 300 positions, straight ones, with and without a frame."""
+    from _reference import _fio_translation
+    from perception.fio import _translation
+    rng = np.random.default_rng(17)
+    for trial in range(400):
+        n = int(rng.integers(1, 300))
+        p = np.cumsum(rng.normal(0, 0.01, (n, 2)), axis=0) * 10 ** rng.uniform(-2, 1)
+        if trial % 5 == 0:
+            p = np.c_[np.linspace(0, 1, n), np.zeros(n)]
+        frame = None if trial % 3 == 0 else \
+            (rng.normal(size=3), np.linalg.qr(rng.normal(size=(3, 2)))[0].T)
+        a, b = _fio_translation(p, 0.002, frame), _translation(p, 0.002, frame)
+        for f in ("path_m", "direction", "point_m", "length_m", "residual_m", "is_line"):
+            assert np.asarray(getattr(a, f)).tobytes() == np.asarray(getattr(b, f)).tobytes(), f
