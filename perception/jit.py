@@ -25,8 +25,11 @@ Examples
 from __future__ import annotations
 
 import numba
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
-__all__ = ["njit"]
+__all__ = ["njit", "fma"]
 
 
 def njit(func=None, **options):
@@ -38,3 +41,21 @@ def njit(func=None, **options):
     if func is None:
         return lambda f: numba.njit(**opts)(f)
     return numba.njit(**opts)(func)
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """``a * b + c`` of three float64 with one rounding, in compiled code only.
+
+    LLVM's ``llvm.fma.f64``: the CPU's fused multiply-add where it has one, the C
+    library's ``fma`` otherwise -- exact either way.  (Kernels that reproduce a BLAS
+    routine's bits need it where the routine was compiled with fused products.)
+    """
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        dbl = ir.DoubleType()
+        f = builder.module.declare_intrinsic("llvm.fma", [dbl], ir.FunctionType(dbl, [dbl] * 3))
+        return builder.call(f, args)
+
+    return sig, codegen

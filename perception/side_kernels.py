@@ -1,0 +1,471 @@
+"""Compiled kernels of the face outlines' noise model and side fits (:mod:`perception.fep`).
+
+* :func:`spacing_bound` and :func:`nn_grid`: the point spacing's bounded
+  nearest-neighbour search (:func:`perception.fep.point_spacing`);
+* :func:`fit_sides`: the iterated boundary-band refits of a polygon's sides
+  (:func:`perception.fep._fit_sides`);
+* :func:`side_top` and :func:`side_rms`: a side's outermost point per bin and their
+  RMS about their own line (:func:`perception.fep._side_residual`).
+
+They give the numpy forms' values bit for bit (``tests/_reference.py`` holds those
+forms): every float operation is the one numpy did, in the same order.  Where numpy
+handed a sum to BLAS (OpenBLAS, numpy's wheel) the kernels sum as that routine does:
+``dgemv_t``'s lanes for the side moments (:func:`_moments`), its fused products for a
+2-column matrix times a vector (:func:`_dot2`), ``ddot``'s two strided accumulators
+(:func:`_ddot`); numpy's pairwise sum where it reduced a 1-D array (:func:`_pairwise`).
+Coordinates are plane-frame metres.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .jit import fma, njit
+
+#: OpenBLAS dgemv_t's row block (NBMAX of kernel/x86_64/dgemv_t_4.c).
+_GEMV_BLOCK = 2048
+
+
+# ----------------------------------------------------------------------------- BLAS orders
+@njit
+def _dot2(q0, q1, d0, d1):
+    """Row ``(q0, q1)`` of an (N, 2) matrix times the vector ``(d0, d1)`` as numpy's
+    ``q @ d`` gives it for N >= 2: OpenBLAS dgemv_t's 2-row tail, the first product fused
+    into the second, added to the zeroed output."""
+    return 0.0 + fma(q0, d0, q1 * d1)
+
+
+@njit
+def _ddot(x, y):
+    """``x @ y`` of two strided float64 vectors (columns of an (N, 2) array) as OpenBLAS
+    ddot sums them: two accumulators over groups of four (products 1 + 3 and 2 + 4),
+    the remainder fused into the first."""
+    n = x.shape[0]
+    n1 = n & -4
+    t1 = 0.0
+    t2 = 0.0
+    i = 0
+    while i < n1:
+        m1 = y[i] * x[i]
+        m2 = y[i + 1] * x[i + 1]
+        m3 = y[i + 2] * x[i + 2]
+        m4 = y[i + 3] * x[i + 3]
+        t1 += m1 + m3
+        t2 += m2 + m4
+        i += 4
+    while i < n:
+        t1 = fma(y[i], x[i], t1)
+        i += 1
+    return t1 + t2
+
+
+@njit
+def _pairwise_leaf(x, lo, n):
+    """numpy's pairwise sum of ``x[lo:lo + n]`` for ``n <= 128``: sequential below 8,
+    else eight accumulators and the remainder."""
+    if n < 8:
+        s = 0.0
+        for i in range(lo, lo + n):
+            s += x[i]
+        return s
+    r0, r1, r2, r3 = x[lo], x[lo + 1], x[lo + 2], x[lo + 3]
+    r4, r5, r6, r7 = x[lo + 4], x[lo + 5], x[lo + 6], x[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        j = lo + i
+        r0 += x[j]
+        r1 += x[j + 1]
+        r2 += x[j + 2]
+        r3 += x[j + 3]
+        r4 += x[j + 4]
+        r5 += x[j + 5]
+        r6 += x[j + 6]
+        r7 += x[j + 7]
+        i += 8
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        s += x[lo + i]
+        i += 1
+    return s
+
+
+@njit
+def _pairwise(x):
+    """numpy's pairwise sum of a contiguous 1-D float64 array (``np.add.reduce``): blocks
+    of at most 128 (:func:`_pairwise_leaf`), above that the sum of the two halves (the
+    first rounded down to a multiple of 8) -- here by an explicit stack (numba's cache
+    does not take recursive functions)."""
+    t_lo = np.empty(128, np.int64)
+    t_n = np.empty(128, np.int64)
+    t_done = np.empty(128, np.bool_)
+    vals = np.empty(128)
+    nt = 1
+    nv = 0
+    t_lo[0], t_n[0], t_done[0] = 0, x.shape[0], False
+    while nt:
+        nt -= 1
+        lo, n, done = t_lo[nt], t_n[nt], t_done[nt]
+        if n <= 128:
+            vals[nv] = _pairwise_leaf(x, lo, n)
+            nv += 1
+        elif done:                        # both halves summed: left + right
+            nv -= 1
+            vals[nv - 1] = vals[nv - 1] + vals[nv]
+        else:
+            n2 = n // 2
+            n2 -= n2 % 8
+            t_lo[nt], t_n[nt], t_done[nt] = lo, n, True
+            t_lo[nt + 1], t_n[nt + 1], t_done[nt + 1] = lo + n2, n - n2, False
+            t_lo[nt + 2], t_n[nt + 2], t_done[nt + 2] = lo, n2, False
+            nt += 3
+    return vals[0]
+
+
+@njit
+def _moments(mi, sel, out):
+    """``mi @ sel`` of the (6, N) moment rows and a 0/1 mask, as OpenBLAS dgemv_t sums it
+    (numpy's ``@``): rows 0-3 in 4 lanes (element i in lane i % 4, lanes added as
+    (0 + 2) + (1 + 3)), rows 4-5 in 2 lanes, per block of 2048 elements (the last one
+    shorter), the last N % 4 elements one sum per row after the blocks.  The products
+    with 0/1 are exact, so only the selected elements are added."""
+    n = mi.shape[1]
+    for j in range(6):
+        out[j] = 0.0
+    m3 = n & 3
+    m1 = n & -4
+    m2 = (n & (_GEMV_BLOCK - 1)) - m3
+    nb = _GEMV_BLOCK
+    start = 0
+    while nb == _GEMV_BLOCK:
+        m1 -= nb
+        if m1 < 0:
+            if m2 == 0:
+                break
+            nb = m2
+        for j in range(4):
+            l0 = 0.0
+            l1 = 0.0
+            l2 = 0.0
+            l3 = 0.0
+            for i in range(start, start + nb, 4):
+                if sel[i]:
+                    l0 += mi[j, i]
+                if sel[i + 1]:
+                    l1 += mi[j, i + 1]
+                if sel[i + 2]:
+                    l2 += mi[j, i + 2]
+                if sel[i + 3]:
+                    l3 += mi[j, i + 3]
+            out[j] += (l0 + l2) + (l1 + l3)
+        for j in range(4, 6):
+            l0 = 0.0
+            l1 = 0.0
+            for i in range(start, start + nb, 2):
+                if sel[i]:
+                    l0 += mi[j, i]
+                if sel[i + 1]:
+                    l1 += mi[j, i + 1]
+            out[j] += l0 + l1
+        start += nb
+    if m3:
+        for j in range(6):
+            t = 0.0
+            for i in range(start, start + m3):
+                if sel[i]:
+                    t += mi[j, i]
+            out[j] += t
+
+
+# ----------------------------------------------------------------------------- point spacing
+@njit
+def spacing_bound(p2, stride, nq):
+    """The median (order statistic ``nq // 2``) over the samples ``p2[i * stride]`` of
+    their distance to the nearer of the points just before and after them in the array
+    (inf for a sample with neither), metres."""
+    n = p2.shape[0]
+    ub = np.empty(nq)
+    for i in range(nq):
+        si = i * stride
+        b = np.inf
+        if si + 1 < n:
+            dx = p2[si + 1, 0] - p2[si, 0]
+            dy = p2[si + 1, 1] - p2[si, 1]
+            b = math.sqrt(dx * dx + dy * dy)
+        if i >= 1:
+            dx = p2[si, 0] - p2[si - 1, 0]
+            dy = p2[si, 1] - p2[si - 1, 1]
+            b = min(b, math.sqrt(dx * dx + dy * dy))
+        ub[i] = b
+    return np.partition(ub, nq // 2)[nq // 2]
+
+
+@njit
+def nn_grid(p2, stride, nq, bound):
+    """Distance from each sample ``p2[i * stride]`` to its nearest other point where that
+    is at most ``bound``, by a grid of cells of side ``1.001 bound`` (see
+    :func:`perception.fep._nn_grid`); ``(d, True)``, or ``(empty, False)`` when the grid
+    would have more than ``16 n + 4096`` cells or the samples more than 48 candidates
+    each on average."""
+    n = p2.shape[0]
+    fail = np.empty(0)
+    cell = bound * 1.001
+    inv = 1.0 / cell
+    lox = np.inf
+    loy = np.inf
+    hix = -np.inf
+    hiy = -np.inf
+    for i in range(n):
+        lox = min(lox, p2[i, 0])
+        loy = min(loy, p2[i, 1])
+        hix = max(hix, p2[i, 0])
+        hiy = max(hiy, p2[i, 1])
+    fx = (hix - lox) * inv
+    fy = (hiy - loy) * inv
+    lim = 16.0 * n + 4096.0
+    if not (fx < lim and fy < lim):             # (also keeps the cell indices in range)
+        return fail, False
+    ny = math.floor(fy) + 3                     # a free cell on every side
+    ncell = (math.floor(fx) + 3) * ny
+    if ncell > 16 * n + 4096:
+        return fail, False
+    key = np.empty(n, np.int64)
+    first = np.zeros(ncell + 1, np.int64)
+    for i in range(n):
+        k = (math.floor((p2[i, 0] - lox) * inv) + 1) * ny + math.floor((p2[i, 1] - loy) * inv) + 1
+        key[i] = k
+        first[k + 1] += 1
+    for c in range(ncell):
+        first[c + 1] += first[c]
+    # the points by cell (column, row), in array order within a cell
+    fill = first[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in range(n):
+        k = key[i]
+        order[fill[k]] = i
+        fill[k] += 1
+    # the runs of cells (column - 1 .. column + 1) x (row - 1 .. row + 1)
+    total = 0
+    for i in range(nq):
+        kq = key[i * stride]
+        for off in (-ny - 1, -1, ny - 1):
+            total += first[kq + off + 3] - first[kq + off]
+    if total > 48 * nq:
+        return fail, False
+    d = np.empty(nq)
+    for i in range(nq):
+        si = i * stride
+        kq = key[si]
+        x0 = p2[si, 0]
+        y0 = p2[si, 1]
+        best = np.inf
+        for off in (-ny - 1, -1, ny - 1):
+            for j in range(first[kq + off], first[kq + off + 3]):
+                c = order[j]
+                if c != si:                      # the sample itself (a duplicate counts)
+                    dx = p2[c, 0] - x0
+                    dy = p2[c, 1] - y0
+                    d2 = dx * dx + dy * dy
+                    if d2 < best:
+                        best = d2
+        d[i] = math.sqrt(best)
+    return d, True
+
+
+# ----------------------------------------------------------------------------- side fits
+@njit
+def fit_sides(p2, c0s, c1s, m0_in, m1_in, w, up):
+    """The band refits of :func:`perception.fep._fit_sides` for sides ``c0s[i] -> c1s[i]``
+    with end margins ``m0_in``, ``m1_in`` (metres), band ``w`` inside and ``up`` outside.
+
+    Returns
+    -------
+    dirs, points : (k, 2)
+        Each side's line (its chord's direction and start where it has no band).
+    counts : (k,) int64
+        Band points per side (0: no band of 5 points).
+    fit_len : (k,)
+        Fitted lengths (the chord's length where no band).
+    band_pts : (sum of counts, 2)
+        The bands' points, side after side.
+    """
+    k = c0s.shape[0]
+    n = p2.shape[0]
+    t = np.empty((k, 2))
+    nrm = np.empty((k, 2))
+    length = np.empty(k)
+    for i in range(k):
+        tx = c1s[i, 0] - c0s[i, 0]
+        ty = c1s[i, 1] - c0s[i, 1]
+        ln = math.sqrt(tx * tx + ty * ty)
+        length[i] = ln
+        t[i, 0] = tx / max(ln, 1e-15)
+        t[i, 1] = ty / max(ln, 1e-15)
+        nrm[i, 0] = t[i, 1]
+        nrm[i, 1] = -t[i, 0]
+    dirs = np.empty((k, 2))
+    points = np.empty((k, 2))
+    counts = np.zeros(k, np.int64)
+    fit_len = np.empty(k)
+    bands = np.empty(n * k if k else 0, np.int64)    # band point indices, side after side
+    nband = 0
+    qx = np.empty(n)
+    qy = np.empty(n)
+    pid = np.empty(n, np.int64)
+    mm = np.empty(6)
+    for i in range(k):
+        m0 = min(m0_in[i], 0.3 * length[i])
+        m1 = min(m1_in[i], 0.3 * length[i])
+        margin = 0.5 * (m0 + m1)
+        slack = w + 0.02 * length[i]
+        s_min = -(1.5 * w + up) - slack
+        a_lo, a_hi = m0 - slack, (length[i] - m1) + slack
+        t0, t1, n0, n1 = t[i, 0], t[i, 1], nrm[i, 0], nrm[i, 1]
+        # the points the refits can reach, in the chord frame: A along t, S along nrm
+        nc = 0
+        for j in range(n):
+            x = p2[j, 0] - c0s[i, 0]
+            y = p2[j, 1] - c0s[i, 1]
+            s = x * n0 + y * n1
+            if s >= s_min:
+                a = x * t0 + y * t1
+                if a >= a_lo and a <= a_hi:
+                    qx[nc] = a
+                    qy[nc] = s
+                    pid[nc] = j
+                    nc += 1
+        mi = np.empty((6, nc))
+        for j in range(nc):
+            a = qx[j]
+            s = qy[j]
+            mi[0, j] = 1.0
+            mi[1, j] = a
+            mi[2, j] = s
+            mi[3, j] = a * a
+            mi[4, j] = s * s
+            mi[5, j] = a * s
+        amin, amax = m0, length[i] - m1
+        c_, s_, a_, b_ = 1.0, 0.0, 0.0, 0.0
+        sel = np.zeros(nc, np.bool_)
+        cur = np.zeros(nc, np.bool_)
+        have = False
+        for it in range(6):
+            off = b_ * c_ - a_ * s_
+            changed = not have
+            for j in range(nc):
+                a = mi[1, j]
+                s = mi[2, j]
+                if it:
+                    ad = a * c_ + s * s_
+                    sd = (s * c_ - a * s_) - off
+                else:
+                    ad = a
+                    sd = s
+                v = ad >= amin and ad <= amax and sd >= -w and sd <= up
+                sel[j] = v
+                if have and v != cur[j]:
+                    changed = True
+            if not changed:
+                break                            # the band is stable
+            _moments(mi, sel, mm)
+            if mm[0] < 5:
+                break
+            cur[:] = sel
+            have = True
+            n_i = mm[0]
+            ma, ms = mm[1] / n_i, mm[2] / n_i
+            phi = 0.5 * math.atan2(2.0 * (mm[5] - n_i * ma * ms),
+                                   (mm[3] - n_i * ma * ma) - (mm[4] - n_i * ms * ms))
+            dc, ds = math.cos(phi), math.sin(phi)
+            if dc * c_ + ds * s_ < 0:
+                dc, ds = -dc, -ds
+            c_, s_ = dc, ds
+            a_, b_ = ma - 0.5 * w * s_, ms + 0.5 * w * c_
+        if have:
+            cnt = 0
+            for j in range(nc):
+                if cur[j]:
+                    bands[nband + cnt] = pid[j]
+                    cnt += 1
+            nband += cnt
+            counts[i] = cnt
+            dirs[i, 0] = c_ * t0 + s_ * n0
+            dirs[i, 1] = c_ * t1 + s_ * n1
+            points[i, 0] = (c0s[i, 0] + a_ * t0) + b_ * n0
+            points[i, 1] = (c0s[i, 1] + a_ * t1) + b_ * n1
+            fit_len[i] = max(length[i] - 2 * margin, 1e-9)
+        else:
+            dirs[i, 0] = t0
+            dirs[i, 1] = t1
+            points[i, 0] = c0s[i, 0]
+            points[i, 1] = c0s[i, 1]
+            fit_len[i] = length[i]
+    band_pts = np.empty((nband, 2))
+    for j in range(nband):
+        band_pts[j, 0] = p2[bands[j], 0]
+        band_pts[j, 1] = p2[bands[j], 1]
+    return dirs, points, counts, fit_len, band_pts
+
+
+@njit
+def side_top(band_pts, point, d, binw):
+    """A side's outermost band point per bin (bins of ``binw`` along the line ``point``,
+    ``d``, from the lowest), as (along, outward) coordinates, bins ascending (the first
+    point of a bin on ties); their mean and the scatter sums ``sxx, syy, sxy`` about it."""
+    m = band_pts.shape[0]
+    a = np.empty(m)
+    s = np.empty(m)
+    for j in range(m):
+        q0 = band_pts[j, 0] - point[0]
+        q1 = band_pts[j, 1] - point[1]
+        a[j] = _dot2(q0, q1, d[0], d[1])
+        s[j] = _dot2(q0, q1, d[1], -d[0])
+    amin = a.min() if m else 0.0
+    b = np.empty(m, np.int64)
+    nb = 0
+    for j in range(m):
+        b[j] = np.int64(np.floor((a[j] - amin) / binw))
+        nb = max(nb, b[j] + 1)
+    best = np.full(nb, -1, np.int64)
+    for j in range(m):
+        bj = b[j]
+        if best[bj] < 0 or s[j] > s[best[bj]]:
+            best[bj] = j
+    nt = 0
+    for bj in range(nb):
+        if best[bj] >= 0:
+            nt += 1
+    pts = np.empty((nt, 2))
+    r = 0
+    for bj in range(nb):
+        if best[bj] >= 0:
+            pts[r, 0] = a[best[bj]]
+            pts[r, 1] = s[best[bj]]
+            r += 1
+    mu = np.zeros(2)
+    if nt == 0:
+        return pts, mu, 0.0, 0.0, 0.0
+    s0 = pts[0, 0]
+    s1 = pts[0, 1]
+    for r in range(1, nt):
+        s0 += pts[r, 0]
+        s1 += pts[r, 1]
+    mu[0] = s0 / nt
+    mu[1] = s1 / nt
+    qa = np.empty(nt)
+    qs = np.empty(nt)
+    for r in range(nt):
+        qa[r] = pts[r, 0] - mu[0]
+        qs[r] = pts[r, 1] - mu[1]
+    return pts, mu, _ddot(qa, qa), _ddot(qs, qs), _ddot(qa, qs)
+
+
+@njit
+def side_rms(pts, mu, dd):
+    """RMS distance of ``pts`` from the line through ``mu`` along the unit ``dd``."""
+    nt = pts.shape[0]
+    r2 = np.empty(nt)
+    for r in range(nt):
+        v = _dot2(pts[r, 0] - mu[0], pts[r, 1] - mu[1], dd[1], -dd[0])
+        r2[r] = v * v
+    return math.sqrt(_pairwise(r2) / nt)
