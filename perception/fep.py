@@ -64,7 +64,7 @@ from .features import FEP, Outline, Plane
 from .prst import (_axes_scan, _cos_sin, _cross3, _next, _prev, _profile, _reflection_scores_profile,
                    _register_grid, _rotation_scores_profile, _row_norms, _threshold_polygon,
                    _vec_norm, convex_polygon, polygon_centroid, radial_profile)
-from .sensor import KINECT_V1_NOISE, SensorNoise
+from .sensor import KINECT_V1_NOISE, SensorNoise, _clipped_incidence, _sigma_lateral_px_scalar
 
 __all__ = ["outline_face", "frieze_expansion", "plane_frame", "to_plane", "boundary_band",
            "MIN_CORNER_DEG"]
@@ -602,7 +602,7 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
     half of the samples lie within it, the search to ``b`` otherwise (none when the
     reach is ``b`` itself: at least half of the samples lie within ``b``).
     """
-    from .side_kernels import spacing_bound
+    from .side_kernels import spacing_bound, spacing_median
     p2 = np.ascontiguousarray(p2, dtype=np.float64)
     n = len(p2)
     if n < 2:
@@ -620,12 +620,14 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
         hint = float(hint_m) if hint_m is not None else float("nan")
         small = min(hint, bound) if hint > 0.0 else _SPACING_FIRST * bound
         d = _nn_grid(p2, stride, nq, small)
-        if small < bound and (d is None or np.count_nonzero(d <= small) <= h):
+        within, med = (0, 0.0) if d is None else spacing_median(d, small)
+        if small < bound and (d is None or within <= h):
             d = _nn_grid(p2, stride, nq, bound)
+            med = None if d is None else spacing_median(d, bound)[1]
         if d is None:
             tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)
             d = tree.query(p2[::stride], k=2, distance_upper_bound=bound * (1.0 + 1e-9))[0][:, 1]
-        med = _median(d)
+            med = _median(d)
         if np.isfinite(med):
             return med
     tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)  # faster build, same queries
@@ -727,6 +729,15 @@ def _lattice_spacing(normal: np.ndarray, point_m: np.ndarray, intrinsics: Intrin
     return math.sqrt(min(aa, bb))
 
 
+def _sigma_z_scalar(noise: SensorNoise, z_m: float, theta_rad: float) -> float:
+    """:meth:`SensorNoise.sigma_z` of Python floats, bit for bit, metres: the same
+    operations on numpy float64 scalars (those of its 0-d arrays), without the arrays."""
+    z = np.float64(max(z_m, 1e-3))              # np.maximum (NaN stays NaN)
+    th = np.float64(_clipped_incidence(theta_rad))
+    return float(noise.a_m + noise.b_per_m * (z - noise.z0_m) ** 2
+                 + (noise.c_m / np.sqrt(z)) * th ** 2 / (np.pi / 2 - th) ** 2)
+
+
 class _Noise:
     """In-plane noise and sampling of a face, metres."""
 
@@ -743,15 +754,15 @@ class _Noise:
             else float(centroid_m[2])
         z = max(abs(z), 1e-3)
         ray = centroid_m / max(_vec_norm(centroid_m), 1e-12)
-        cos_t = float(np.clip(abs(ray @ normal), 0.05, 1.0))
+        cos_t = min(max(float(abs(ray @ normal)), 0.05), 1.0)     # np.clip (NaN stays NaN)
         theta = float(np.arccos(cos_t))
         foot = z / intrinsics.fx if intrinsics is not None else spacing
         if not np.isfinite(foot) or foot <= 0:
             foot = spacing
         self.spacing_m = max(spacing, 1e-9)
         self.spacing_max_m = self.spacing_m / max(cos_t, 0.3)
-        sig_lat = float(noise.sigma_lateral_px(theta)) * foot
-        sig_ax = float(noise.sigma_z(z, theta)) * np.sin(theta)
+        sig_lat = _sigma_lateral_px_scalar(noise, theta) * foot
+        sig_ax = _sigma_z_scalar(noise, z, theta) * np.sin(theta)
         self.sigma_m = float(np.hypot(sig_lat, sig_ax))
         self.quant_m = self.spacing_max_m / np.sqrt(12.0)
         self.band_m = 3.0 * self.spacing_max_m + 3.0 * self.sigma_m

@@ -123,13 +123,61 @@ def _pairwise(x):
 
 
 @njit
-def _moments(mi, sel, out):
-    """``mi @ sel`` of the (6, N) moment rows and a 0/1 mask, as OpenBLAS dgemv_t sums it
-    (numpy's ``@``): rows 0-3 in 4 lanes (element i in lane i % 4, lanes added as
-    (0 + 2) + (1 + 3)), rows 4-5 in 2 lanes, per block of 2048 elements (the last one
-    shorter), the last N % 4 elements one sum per row after the blocks.  The products
-    with 0/1 are exact, so only the selected elements are added."""
-    n = mi.shape[1]
+def _moments_block(a, s, f, lo, hi, out):
+    """Add one dgemv_t block's sums (elements ``lo:hi``, a multiple of 4 long) of the
+    moment rows ``f``, ``a f``, ``s f``, ``a^2 f`` (4 lanes each, lane i % 4, lanes added
+    as (0 + 2) + (1 + 3)) and ``s^2 f``, ``a s f`` (2 lanes, lane i % 2) to ``out[0:6]``."""
+    c0 = c1 = c2 = c3 = 0.0
+    a0 = a1 = a2 = a3 = 0.0
+    s0 = s1 = s2 = s3 = 0.0
+    p0 = p1 = p2 = p3 = 0.0
+    q0 = q1 = 0.0
+    r0 = r1 = 0.0
+    for i in range(lo, hi, 4):
+        f0, f1, f2, f3 = f[i], f[i + 1], f[i + 2], f[i + 3]
+        x0, x1, x2, x3 = a[i], a[i + 1], a[i + 2], a[i + 3]
+        y0, y1, y2, y3 = s[i], s[i + 1], s[i + 2], s[i + 3]
+        c0 += f0
+        c1 += f1
+        c2 += f2
+        c3 += f3
+        a0 += x0 * f0
+        a1 += x1 * f1
+        a2 += x2 * f2
+        a3 += x3 * f3
+        s0 += y0 * f0
+        s1 += y1 * f1
+        s2 += y2 * f2
+        s3 += y3 * f3
+        p0 += (x0 * x0) * f0
+        p1 += (x1 * x1) * f1
+        p2 += (x2 * x2) * f2
+        p3 += (x3 * x3) * f3
+        q0 += (y0 * y0) * f0
+        q1 += (y1 * y1) * f1
+        q0 += (y2 * y2) * f2
+        q1 += (y3 * y3) * f3
+        r0 += (x0 * y0) * f0
+        r1 += (x1 * y1) * f1
+        r0 += (x2 * y2) * f2
+        r1 += (x3 * y3) * f3
+    out[0] += (c0 + c2) + (c1 + c3)
+    out[1] += (a0 + a2) + (a1 + a3)
+    out[2] += (s0 + s2) + (s1 + s3)
+    out[3] += (p0 + p2) + (p1 + p3)
+    out[4] += q0 + q1
+    out[5] += r0 + r1
+
+
+@njit
+def _moments(a, s, f, out):
+    """``mi @ f`` of the moment rows ``mi = (1, a, s, a^2, s^2, a s)`` (N long) and a 0/1
+    float mask ``f``, as OpenBLAS dgemv_t sums it (numpy's ``@`` of the (6, N) rows): rows
+    0-3 in 4 lanes, rows 4-5 in 2 lanes, per block of 2048 elements (the last one
+    shorter, a multiple of 4), the last N % 4 elements one sum per row after the blocks.
+    The products with 0 and 1 are exact (and an added zero changes no sum), so the
+    lanes' sums are those of the selected elements."""
+    n = a.shape[0]
     for j in range(6):
         out[j] = 0.0
     m3 = n & 3
@@ -143,46 +191,61 @@ def _moments(mi, sel, out):
             if m2 == 0:
                 break
             nb = m2
-        for j in range(4):
-            l0 = 0.0
-            l1 = 0.0
-            l2 = 0.0
-            l3 = 0.0
-            for i in range(start, start + nb, 4):
-                if sel[i]:
-                    l0 += mi[j, i]
-                if sel[i + 1]:
-                    l1 += mi[j, i + 1]
-                if sel[i + 2]:
-                    l2 += mi[j, i + 2]
-                if sel[i + 3]:
-                    l3 += mi[j, i + 3]
-            out[j] += (l0 + l2) + (l1 + l3)
-        for j in range(4, 6):
-            l0 = 0.0
-            l1 = 0.0
-            for i in range(start, start + nb, 2):
-                if sel[i]:
-                    l0 += mi[j, i]
-                if sel[i + 1]:
-                    l1 += mi[j, i + 1]
-            out[j] += l0 + l1
+        _moments_block(a, s, f, start, start + nb, out)
         start += nb
     if m3:
+        t = np.zeros(6)
+        for i in range(start, start + m3):
+            x, y, fi = a[i], s[i], f[i]
+            t[0] += fi
+            t[1] += x * fi
+            t[2] += y * fi
+            t[3] += (x * x) * fi
+            t[4] += (y * y) * fi
+            t[5] += (x * y) * fi
         for j in range(6):
-            t = 0.0
-            for i in range(start, start + m3):
-                if sel[i]:
-                    t += mi[j, i]
-            out[j] += t
+            out[j] += t[j]
 
 
 # ----------------------------------------------------------------------------- point spacing
 @njit
+def _select(x, k):
+    """The ``k``-th smallest (0-based) of non-negative float64 values (+inf allowed, no
+    NaN), by radix selection on their bit patterns (which, read as int64, order the
+    non-negative floats as their values): per 11-bit digit from the top, a histogram, the
+    digit of rank ``k`` and the values with it.  No comparisons of values, so no
+    mispredicted branches, and many equal values (the lattice distances of a depth
+    image) cost nothing extra."""
+    n = x.shape[0]
+    bits = x.view(np.int64)
+    idx = np.arange(n)
+    hist = np.empty(2048, np.int64)
+    m = n
+    shift = 53
+    while m > 1 and shift >= 0:
+        hist[:] = 0
+        for i in range(m):
+            hist[(bits[idx[i]] >> shift) & 2047] += 1
+        b = 0
+        while k >= hist[b]:
+            k -= hist[b]
+            b += 1
+        j = 0
+        for i in range(m):
+            v = idx[i]
+            idx[j] = v
+            j += ((bits[v] >> shift) & 2047) == b
+        m = j
+        shift = shift - 11 if shift >= 11 else (0 if shift > 0 else -1)   # 53, 42, .., 9, 0
+    return x[idx[0]]
+
+
+@njit
 def spacing_bound(p2, stride, nq):
     """The median (order statistic ``nq // 2``) over the samples ``p2[i * stride]`` of
     their distance to the nearer of the points just before and after them in the array
-    (inf for a sample with neither), metres."""
+    (inf for a sample with neither), metres.  (The order statistic of the squared
+    distances, then its square root: the same value, the root being monotonic.)"""
     n = p2.shape[0]
     ub = np.empty(nq)
     for i in range(nq):
@@ -191,13 +254,27 @@ def spacing_bound(p2, stride, nq):
         if si + 1 < n:
             dx = p2[si + 1, 0] - p2[si, 0]
             dy = p2[si + 1, 1] - p2[si, 1]
-            b = math.sqrt(dx * dx + dy * dy)
+            b = dx * dx + dy * dy
         if i >= 1:
             dx = p2[si, 0] - p2[si - 1, 0]
             dy = p2[si, 1] - p2[si - 1, 1]
-            b = min(b, math.sqrt(dx * dx + dy * dy))
+            b = min(b, dx * dx + dy * dy)
         ub[i] = b
-    return np.partition(ub, nq // 2)[nq // 2]
+    return math.sqrt(_select(ub, nq // 2))
+
+
+@njit
+def spacing_median(d, reach):
+    """The number of ``d`` at most ``reach``, and the median of ``d`` (``np.median``'s
+    value: the middle one, or the mean of the middle two)."""
+    n = d.shape[0]
+    within = 0
+    for v in d:
+        within += v <= reach
+    h = n // 2
+    if n % 2:
+        return within, _select(d, h)
+    return within, (_select(d, h - 1) + _select(d, h)) / 2.0
 
 
 @njit
@@ -334,40 +411,29 @@ def fit_sides(p2, c0s, c1s, m0_in, m1_in, w, up):
                     qy[nc] = s
                     pid[nc] = j
                     nc += 1
-        mi = np.empty((6, nc))
-        for j in range(nc):
-            a = qx[j]
-            s = qy[j]
-            mi[0, j] = 1.0
-            mi[1, j] = a
-            mi[2, j] = s
-            mi[3, j] = a * a
-            mi[4, j] = s * s
-            mi[5, j] = a * s
+        av = qx[:nc]
+        sv = qy[:nc]
         amin, amax = m0, length[i] - m1
         c_, s_, a_, b_ = 1.0, 0.0, 0.0, 0.0
-        sel = np.zeros(nc, np.bool_)
-        cur = np.zeros(nc, np.bool_)
+        sel = np.zeros(nc)                       # the band as 0/1 (the moments' mask)
+        cur = np.zeros(nc)
         have = False
         for it in range(6):
             off = b_ * c_ - a_ * s_
-            changed = not have
+            changed = 0
             for j in range(nc):
-                a = mi[1, j]
-                s = mi[2, j]
-                if it:
-                    ad = a * c_ + s * s_
-                    sd = (s * c_ - a * s_) - off
-                else:
-                    ad = a
-                    sd = s
-                v = ad >= amin and ad <= amax and sd >= -w and sd <= up
-                sel[j] = v
-                if have and v != cur[j]:
-                    changed = True
-            if not changed:
+                a = av[j]
+                s = sv[j]
+                # (the first pass, c = 1, s = a = b = 0, compares A and S themselves)
+                ad = a * c_ + s * s_
+                sd = (s * c_ - a * s_) - off
+                v = (ad >= amin) & (ad <= amax) & (sd >= -w) & (sd <= up)
+                fv = 1.0 if v else 0.0
+                changed |= fv != cur[j]
+                sel[j] = fv
+            if have and not changed:
                 break                            # the band is stable
-            _moments(mi, sel, mm)
+            _moments(av, sv, sel, mm)
             if mm[0] < 5:
                 break
             cur[:] = sel
@@ -384,7 +450,7 @@ def fit_sides(p2, c0s, c1s, m0_in, m1_in, w, up):
         if have:
             cnt = 0
             for j in range(nc):
-                if cur[j]:
+                if cur[j] != 0.0:
                     bands[nband + cnt] = pid[j]
                     cnt += 1
             nband += cnt
