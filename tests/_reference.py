@@ -13,8 +13,9 @@ from scipy.spatial import cKDTree
 
 import perception.edges as edges_mod
 import perception.growth as growth_mod
-from perception.fep import _SPACING_FIRST, _SPACING_QUERIES, _mean, _median, _top_per_bin
-from perception.prst import _row_norms
+from perception.fep import (_SPACING_FIRST, _SPACING_QUERIES, _lattice_spacing, _mean, _median,
+                            _top_per_bin)
+from perception.prst import _row_norms, _vec_norm
 
 
 def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
@@ -143,7 +144,7 @@ def fep_tls(p: np.ndarray):
     return mu, np.array([np.cos(phi), np.sin(phi)])
 
 
-def fepfep_nn_grid(p2: np.ndarray, stride: int, nq: int, bound: float):
+def fep_nn_grid(p2: np.ndarray, stride: int, nq: int, bound: float):
     """fep._nn_grid before side_kernels (numpy): the samples' nearest-neighbour distances
     up to ``bound`` by a grid of cells sorted by (column, row); None for a loose bound."""
     n = len(p2)
@@ -343,3 +344,35 @@ def fep_side_residual(band_pts, point, d, nz):
     nn = np.array([dd[1], -dd[0]])
     res = (pts - mu) @ nn
     return math.sqrt(_mean(res ** 2)), int(len(top))
+
+
+class FepNoise:
+    """fep._Noise before side_kernels (sensor sigmas of 0-d arrays, np.clip); its spacing by
+    fep.point_spacing, the attributes' values compared."""
+
+    def __init__(self, p2: np.ndarray, normal: np.ndarray, centroid_m: np.ndarray,
+                 noise: SensorNoise, intrinsics: Intrinsics | None, distance_m: float | None,
+                 spacing_m: float | None = None):
+        if spacing_m is not None and np.isfinite(spacing_m) and spacing_m > 0:
+            spacing = float(spacing_m)
+        else:
+            hint = None if intrinsics is None else _lattice_spacing(normal, centroid_m,
+                                                                    intrinsics)
+            spacing = fep_point_spacing(p2, hint)
+        z = float(distance_m) if distance_m is not None and np.isfinite(distance_m) \
+            else float(centroid_m[2])
+        z = max(abs(z), 1e-3)
+        ray = centroid_m / max(_vec_norm(centroid_m), 1e-12)
+        cos_t = float(np.clip(abs(ray @ normal), 0.05, 1.0))
+        theta = float(np.arccos(cos_t))
+        foot = z / intrinsics.fx if intrinsics is not None else spacing
+        if not np.isfinite(foot) or foot <= 0:
+            foot = spacing
+        self.spacing_m = max(spacing, 1e-9)
+        self.spacing_max_m = self.spacing_m / max(cos_t, 0.3)
+        sig_lat = float(noise.sigma_lateral_px(theta)) * foot
+        sig_ax = float(noise.sigma_z(z, theta)) * np.sin(theta)
+        self.sigma_m = float(np.hypot(sig_lat, sig_ax))
+        self.quant_m = self.spacing_max_m / np.sqrt(12.0)
+        self.band_m = 3.0 * self.spacing_max_m + 3.0 * self.sigma_m
+        self.incidence_deg = float(np.rad2deg(theta))
