@@ -593,7 +593,9 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
     those distances are exact and the rest larger, so the median is the same;
     otherwise the search to ``b`` follows.  The bounded search runs on a grid of cells of side about ``b``
     (:func:`_nn_grid`, the same distance arithmetic as the k-d tree), with a
-    k-d tree where the grid would be too large or crowded.  (Points from a
+    k-d tree where the grid would be too large or crowded.  The bound, the
+    searches and the order statistics are compiled (:mod:`perception.side_kernels`;
+    the medians by radix selection, exact).  (Points from a
     depth image come in raster order, so ``b`` is close to the spacing; in any
     other order the bound is merely loose.)  ``hint_m``, an estimate of the spacing
     (the camera model's :func:`_lattice_spacing`: noise only shortens the nearest
@@ -777,8 +779,10 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     outside its current line; the line is the band's total-least-squares line
     moved out by ``w/2``, iterated (at most 6 times) until the band is stable or
     holds fewer than 5 points.  The points a side's refits can reach are cut out
-    once, in the chord frame of the side (along and across it), and the band's
-    moments are one matrix-vector product per iteration.
+    once, in the chord frame of the side (along and across it); each iteration's
+    band and moments are one pass over them.  Compiled
+    (:func:`perception.side_kernels.fit_sides`), with the moments summed in the order
+    of the matrix-vector product that numpy's BLAS formed before (the same lines).
 
     Returns
     -------

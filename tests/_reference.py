@@ -13,9 +13,11 @@ from scipy.spatial import cKDTree
 
 import perception.edges as edges_mod
 import perception.growth as growth_mod
+from perception.camera import Intrinsics
 from perception.fep import (_SPACING_FIRST, _SPACING_QUERIES, _lattice_spacing, _mean, _median,
                             _top_per_bin)
 from perception.prst import _row_norms, _vec_norm
+from perception.sensor import SensorNoise
 
 
 def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):

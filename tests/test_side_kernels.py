@@ -1,13 +1,11 @@
 """perception.side_kernels (fep's point spacing, side refits and side residuals, compiled)
 against the numpy forms they replaced (tests/_reference.py), bit for bit."""
 import numpy as np
-import pytest
 from hypothesis import given, settings, strategies as st
 
 import perception.fep as fep
 from perception import side_kernels as sk
 from perception.camera import KINECT_V1
-from perception.features import Plane
 from perception.sensor import KINECT_V1_NOISE
 from tests import _reference as ref
 from tests.test_fep import RECT, RHOMBOID, RHOMBUS, SQUARE, kinect_face, ngon
