@@ -7,7 +7,8 @@ the float arithmetic is IEEE and in the order written) and cached on disk beside
 their module, so only a fresh install pays the compile (about a second per
 kernel, once).  Only the ``*_kernels`` modules import this one, and the
 modules that use them import those inside the functions that call them, so
-``import perception.fep`` does not import numba.
+``import perception.fep`` does not import numba.  :func:`fma` gives kernels the fused
+multiply-add with which BLAS routines they reproduce were compiled.
 
 Examples
 --------

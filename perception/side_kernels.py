@@ -1,7 +1,9 @@
 """Compiled kernels of the face outlines' noise model and side fits (:mod:`perception.fep`).
 
-* :func:`spacing_bound` and :func:`nn_grid`: the point spacing's bounded
-  nearest-neighbour search (:func:`perception.fep.point_spacing`);
+* :func:`spacing_bound`, :func:`nn_grid` and :func:`spacing_median`: the point
+  spacing's bound, bounded nearest-neighbour search and median
+  (:func:`perception.fep.point_spacing`; order statistics by radix selection,
+  :func:`_select`);
 * :func:`fit_sides`: the iterated boundary-band refits of a polygon's sides
   (:func:`perception.fep._fit_sides`);
 * :func:`side_top` and :func:`side_rms`: a side's outermost point per bin and their
