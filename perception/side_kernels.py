@@ -137,6 +137,8 @@ def _moments_block(a, s, f, lo, hi, out):
     r0 = r1 = 0.0
     for i in range(lo, hi, 4):
         f0, f1, f2, f3 = f[i], f[i + 1], f[i + 2], f[i + 3]
+        if f0 + f1 + f2 + f3 == 0.0:
+            continue                     # four zeros: no lane changes (most of the strip)
         x0, x1, x2, x3 = a[i], a[i + 1], a[i + 2], a[i + 3]
         y0, y1, y2, y3 = s[i], s[i + 1], s[i + 2], s[i + 3]
         c0 += f0
