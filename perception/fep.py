@@ -800,8 +800,8 @@ def _fit_sides(p2, c0s, c1s, nz: _Noise, margins=None) -> list:
     if margins is None:
         m0 = m1 = np.full(k, 1.5 * w)
     else:
-        m0, m1 = (np.ascontiguousarray(np.broadcast_to(np.asarray(m, dtype=np.float64), (k,)))
-                  for m in margins)
+        # (writable copies: a read-only array would be another kernel signature to compile)
+        m0, m1 = (np.array(np.broadcast_to(np.asarray(m, dtype=np.float64), (k,))) for m in margins)
     dirs, points, counts, fit_len, band_pts = fit_sides(
         np.ascontiguousarray(p2, dtype=np.float64), c0s, c1s, m0, m1, float(w), float(up))
     perp_var = w * w / 12 + nz.sigma_m ** 2
