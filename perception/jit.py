@@ -7,7 +7,8 @@ the float arithmetic is IEEE and in the order written) and cached on disk beside
 their module, so only a fresh install pays the compile (about a second per
 kernel, once).  Only the ``*_kernels`` modules import this one, and the
 modules that use them import those inside the functions that call them, so
-``import perception.fep`` does not import numba.
+``import perception.fep`` does not import numba.  :func:`fma` gives kernels the fused
+multiply-add with which BLAS routines they reproduce were compiled.
 
 No kernel may call itself: numba's on-disk cache cannot reload a recursive
 function (the process that loads it crashes; seen with numba 0.65), so a recursion
@@ -29,8 +30,11 @@ Examples
 from __future__ import annotations
 
 import numba
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
-__all__ = ["njit"]
+__all__ = ["njit", "fma"]
 
 
 def njit(func=None, **options):
@@ -42,3 +46,21 @@ def njit(func=None, **options):
     if func is None:
         return lambda f: numba.njit(**opts)(f)
     return numba.njit(**opts)(func)
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """``a * b + c`` of three float64 with one rounding, in compiled code only.
+
+    LLVM's ``llvm.fma.f64``: the CPU's fused multiply-add where it has one, the C
+    library's ``fma`` otherwise -- exact either way.  (Kernels that reproduce a BLAS
+    routine's bits need it where the routine was compiled with fused products.)
+    """
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        dbl = ir.DoubleType()
+        f = builder.module.declare_intrinsic("llvm.fma", [dbl], ir.FunctionType(dbl, [dbl] * 3))
+        return builder.call(f, args)
+
+    return sig, codegen
