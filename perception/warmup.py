@@ -25,6 +25,11 @@ import numpy as np
 
 __all__ = ["WarmUp", "kernels", "warm_up"]
 
+#: Kernels off the pipeline, which the warm-up need not reach: the FIO's whole match
+#: table (:func:`perception.fio._match_grid`; the walks read its entries one by one),
+#: which the tests compare with the shifted-point test.
+OFF_PIPELINE = frozenset({"fio_kernels.match_table"})
+
 
 @dataclass(frozen=True)
 class WarmUp:
@@ -37,7 +42,8 @@ class WarmUp:
     compiled : tuple of str
         ``module.kernel`` of every kernel with at least one compiled signature.
     missed : tuple of str
-        Kernels the warm-up's scenes did not reach (compiled on first use instead).
+        Kernels of the pipeline that the warm-up's scenes did not reach (compiled on
+        first use instead); :data:`OFF_PIPELINE` is not counted.
     """
     seconds: float
     compiled: tuple
@@ -89,7 +95,7 @@ def warm_up() -> WarmUp:
     seconds = time.perf_counter() - t0
     ks = kernels()
     done = _reached(ks)
-    return WarmUp(seconds, tuple(sorted(done)), tuple(sorted(set(ks) - done)))
+    return WarmUp(seconds, tuple(sorted(done)), tuple(sorted(set(ks) - done - OFF_PIPELINE)))
 
 
 def _reached(ks: dict) -> set:

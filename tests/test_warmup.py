@@ -1,10 +1,11 @@
 """wreath compile: the warm-up reaches every kernel (so a fresh install compiles them all)."""
-from perception.warmup import kernels, warm_up
+from perception.warmup import OFF_PIPELINE, kernels, warm_up
 
 
 def test_the_warm_up_reaches_every_kernel():
     w = warm_up()
-    assert set(w.compiled) | set(w.missed) == set(kernels())
+    assert OFF_PIPELINE <= set(kernels())
+    assert set(w.compiled) | set(w.missed) | OFF_PIPELINE == set(kernels())
     assert not w.missed, f"kernels the warm-up scenes do not reach: {w.missed}"
     assert w.seconds > 0
 
