@@ -1,5 +1,13 @@
 """perception.side_kernels (fep's point spacing, side refits and side residuals, compiled)
-against the numpy forms they replaced (tests/_reference.py), bit for bit."""
+against the numpy forms they replaced (tests/_reference.py), bit for bit.
+
+The kernels reproduce numpy's sums down to OpenBLAS's ``dgemv_t`` and ``ddot`` lanes behind
+``mi @ sel`` and ``q @ d`` -- on this machine's kernels (numpy's OpenBLAS picks them by
+CPU); :func:`_blas_sums_as_here` probes that, and where numpy's BLAS sums otherwise the
+comparisons fall back to a relative 1e-12 (the kernels' own results do not change).
+"""
+import functools
+
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
@@ -11,10 +19,34 @@ from tests import _reference as ref
 from tests.test_fep import RECT, RHOMBOID, RHOMBUS, SQUARE, kinect_face, ngon
 
 
+@functools.lru_cache(maxsize=1)
+def _blas_sums_as_here() -> bool:
+    """Does numpy's BLAS sum ``mi @ sel``, ``q @ d`` and a column's ``x @ x`` as the kernels do?"""
+    rng = np.random.default_rng(7)
+    out = np.empty(6)
+    ok = True
+    for n in (5, 37, 2049, 6147):
+        a, s = rng.normal(0, 0.05, n), rng.normal(0, 0.01, n)
+        sel = (rng.random(n) < 0.5).astype(np.float64)
+        sk._moments(a, s, sel, out)
+        ok &= np.array_equal(out, np.stack([np.ones(n), a, s, a * a, s * s, a * s]) @ sel)
+        q, d = rng.normal(0, 0.03, (n, 2)), np.array([0.6, 0.8])
+        want = q @ d
+        ok &= all(sk._dot2(q[i, 0], q[i, 1], d[0], d[1]) == want[i] for i in range(n))
+        x = q[:, 0]                                  # a strided column, as the residuals have
+        ok &= sk._ddot(np.ascontiguousarray(x), np.ascontiguousarray(x)) == float(x @ x)
+    return bool(ok)
+
+
 def _same(a, b) -> bool:
-    """Equal bit for bit (NaN where NaN), as arrays or scalars."""
+    """Equal bit for bit (NaN where NaN), as arrays or scalars; within a relative 1e-12
+    where numpy's BLAS sums in another order than this machine's (:func:`_blas_sums_as_here`)."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    return a.shape == b.shape and bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
+    if a.shape != b.shape:
+        return False
+    if _blas_sums_as_here():
+        return bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
+    return bool(np.allclose(a, b, rtol=1e-12, atol=1e-15, equal_nan=True))
 
 
 def _assert_fits_equal(got, want):
@@ -215,7 +247,7 @@ def test_moment_sums_are_numpys_matrix_vector_product():
         sel = (rng.random(n) < rng.uniform(0.05, 1.0)).astype(np.float64)
         mi = np.stack([np.ones(n), a, s, a * a, s * s, a * s])
         sk._moments(a, s, sel, out)
-        assert np.array_equal(out, mi @ sel), n
+        assert _same(out, mi @ sel), n
 
 
 def test_blas_and_pairwise_sums_are_numpys():
@@ -227,9 +259,9 @@ def test_blas_and_pairwise_sums_are_numpys():
         d = rng.normal(size=2)
         d /= np.hypot(*d)
         want = q @ d
-        assert all(sk._dot2(q[i, 0], q[i, 1], d[0], d[1]) == want[i] for i in range(n))
+        assert all(_same(sk._dot2(q[i, 0], q[i, 1], d[0], d[1]), want[i]) for i in range(n))
         for x, y in ((q[:, 0], q[:, 0]), (q[:, 1], q[:, 1]), (q[:, 0], q[:, 1])):
-            assert sk._ddot(np.ascontiguousarray(x), np.ascontiguousarray(y)) == float(x @ y)
+            assert _same(sk._ddot(np.ascontiguousarray(x), np.ascontiguousarray(y)), x @ y)
         v = q[:, 0] ** 2
         assert sk._pairwise(v) == float(np.add.reduce(v))
     assert sk._pairwise(np.zeros(0)) == 0.0
