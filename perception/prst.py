@@ -272,12 +272,6 @@ def _profile(points_2d, n: int = _N_PROFILE, centre=None):
     return theta, radial_profile(poly, theta, centre if own else None), poly
 
 
-def _iou_polar(r: np.ndarray, r_other: np.ndarray) -> np.ndarray:
-    lo = np.minimum(r, r_other) ** 2
-    hi = np.maximum(r, r_other) ** 2
-    return lo.sum(axis=-1) / np.maximum(hi.sum(axis=-1), 1e-300)
-
-
 def reflection_scores(points_2d, axes_deg) -> np.ndarray:
     """PRST scores of several axes through the centroid (vectorised :func:`reflection_score`).
 
@@ -301,43 +295,17 @@ def reflection_scores(points_2d, axes_deg) -> np.ndarray:
 
 
 def _reflection_scores_profile(theta: np.ndarray, r: np.ndarray, axes_deg: np.ndarray) -> np.ndarray:
-    """Scores of axes for a sampled profile r(theta) (theta = k 2 pi / M)."""
-    m = len(r)
-    r2 = r * r
-    total = r2.sum()
-    # mirror index: theta_j = 2a - theta_i  ->  j = 2a M / 360 - i
-    shift = 2.0 * np.mod(axes_deg, 180.0) * m / 360.0
-    on_grid = np.abs(shift - np.round(shift)) < 1e-9
-    out = np.empty(len(axes_deg))
-    windows = None
-    if on_grid.any():
-        rev = r2[::-1]
-        rr = np.concatenate([rev, rev])
-        # row s is rr[s:s + m] (a read-only strided view, as sliding_window_view gives)
-        windows = np.lib.stride_tricks.as_strided(rr, shape=(m + 1, m), strides=(rr.strides[0],) * 2,
-                                                  writeable=False)
-    # chunks of at most 2^17 scores x samples (the mirrored copies of a chunk); each axis's
-    # score is computed on its own, so the chunking does not change a value
-    chunks = [np.arange(len(axes_deg))] if len(axes_deg) <= 128 or len(axes_deg) * m <= 1 << 17 \
-        else np.array_split(np.arange(len(axes_deg)), len(axes_deg) // 64)
-    for chunk in chunks:
-        if not len(chunk):
-            continue
-        grid = chunk[on_grid[chunk]]
-        if len(grid):
-            # r2[(k - i) mod m] over i is a contiguous window of the reversed, doubled profile
-            start = (m - 1 - np.round(shift[grid]).astype(np.int64)) % m
-            mirrored = windows[start]                     # a copy: minimum in place
-            lo = np.minimum(mirrored, r2[None, :], out=mirrored).sum(axis=1)
-            out[grid] = lo / np.maximum(2 * total - lo, 1e-300)
-        off = chunk[~on_grid[chunk]]
-        if len(off):
-            two_pi = 2 * np.pi
-            refl = _mod_2pi(np.deg2rad(2 * axes_deg[off])[:, None] - theta[None, :])
-            r_m = np.interp(refl.ravel(), np.concatenate([theta, [two_pi]]),
-                            np.concatenate([r, r[:1]])).reshape(refl.shape)
-            out[off] = _iou_polar(r[None, :], r_m)
-    return np.clip(out, 0.0, 1.0)
+    """Scores of axes for a sampled profile r(theta) (theta = k 2 pi / M).
+
+    An axis whose mirror maps the grid onto itself (``2 a M / 360`` an integer) is
+    scored by index (sample ``i`` against sample ``(2 a M / 360 - i) mod M``), any
+    other by linear interpolation of the mirrored profile; one compiled loop
+    (:func:`perception.fep_kernels.reflection_scores`) over the axes.
+    """
+    from .fep_kernels import reflection_scores
+    return reflection_scores(np.ascontiguousarray(theta, dtype=np.float64),
+                             np.ascontiguousarray(r, dtype=np.float64),
+                             np.ascontiguousarray(axes_deg, dtype=np.float64))
 
 
 def reflection_score(points_2d, axis_deg: float) -> float:
@@ -377,13 +345,12 @@ def rotation_score(points_2d, angle_deg: float) -> float:
 
 
 def _rotation_scores_profile(theta: np.ndarray, r: np.ndarray, angles_deg) -> np.ndarray:
-    """:func:`rotation_score` of a sampled profile r(theta) for several angles (one
-    interpolation): array (A,) in [0, 1]."""
-    two_pi = 2 * np.pi
-    rot = _mod_2pi(theta[None, :] + np.deg2rad(np.asarray(angles_deg, dtype=np.float64))[:, None])
-    r_r = np.interp(rot.ravel(), np.concatenate([theta, [two_pi]]),
-                    np.concatenate([r, r[:1]])).reshape(rot.shape)
-    return np.clip(_iou_polar(r[None, :], r_r), 0.0, 1.0)
+    """:func:`rotation_score` of a sampled profile r(theta) for several angles (the turned
+    profile interpolated, one compiled loop): array (A,) in [0, 1]."""
+    from .fep_kernels import rotation_scores
+    return rotation_scores(np.ascontiguousarray(theta, dtype=np.float64),
+                           np.ascontiguousarray(r, dtype=np.float64),
+                           np.atleast_1d(np.asarray(angles_deg, dtype=np.float64)))
 
 
 def default_threshold(points_2d, boundary_sigma_m: float = 0.0) -> float:
@@ -482,7 +449,8 @@ def _axes_scan(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0
     :data:`_COARSE_MARGIN`) and of the maximum, and the 1-degree axes next to
     the coarse minimum, are scored on the full profile -- a quarter of the work of the full scan, with
     the same result wherever the coarse and full scores differ by less than
-    the margin.
+    the margin.  The coarse-to-fine scan is one compiled loop
+    (:func:`perception.fep_kernels.axes_scan`).
 
     Returns
     -------
@@ -496,19 +464,10 @@ def _axes_scan(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0
         grid1 = np.abs(np.mod(axes, 1.0)) < 1e-9
         out_a, out_s = _peaks(axes, sfull, np.ones(len(axes), bool), thr, step_deg)
         return out_a, out_s, float(sfull[grid1].min()), float(sfull[grid1].max())
-    sc = _reflection_scores_profile(theta[::4], r[::4], np.arange(0.0, 180.0, 1.0))
-    pc, nc = _prev(sc), _next(sc)
-    cand = np.nonzero((sc >= pc) & (sc >= nc) & (sc >= thr - _COARSE_MARGIN))[0]
-    cand = np.concatenate([cand, [int(np.argmax(sc))]])
-    # the peaks' neighbourhoods on the 0.5-degree grid; the minimum's on the 1-degree grid
-    idx = np.unique(np.concatenate([(2 * cand[:, None] + np.arange(-3, 4)[None, :]).ravel(),
-                                    2 * int(np.argmin(sc)) + np.array([-2, 0, 2])]) % 360)
-    s = np.full(360, np.nan)
-    s[idx] = _reflection_scores_profile(theta, r, idx * 0.5)
-    known = np.isfinite(s)
-    s1 = s[::2][known[::2]]
-    out_a, out_s = _peaks(np.arange(360) * 0.5, s, known, thr, 0.5)
-    return out_a, out_s, float(s1.min()), float(s1.max())
+    from .fep_kernels import axes_scan
+    a, s, lo, hi = axes_scan(np.ascontiguousarray(theta, dtype=np.float64),
+                             np.ascontiguousarray(r, dtype=np.float64), float(thr), _COARSE_MARGIN)
+    return a, s, float(lo), float(hi)
 
 
 def _peaks(axes: np.ndarray, s: np.ndarray, known: np.ndarray, thr: float, step_deg: float):

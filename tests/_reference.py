@@ -10,6 +10,7 @@ import numpy as np
 
 import perception.edges as edges_mod
 import perception.growth as growth_mod
+import perception.prst as prst_mod
 
 
 def _label_sums(labels_flat: np.ndarray, weights: np.ndarray, k: int):
@@ -124,3 +125,127 @@ def _complete_masks(pix, labels, r, plane, z, valid, holes, rays, focal, noise, 
     thr = p.jump_sigma * np.sqrt(2.0) * effective_sigma_m(zr, focal, noise) + ring_px * zr / focal
     occl = np.isfinite(zp) & (zp > 0) & (zr < zp - thr)
     return not (int(occl.sum()) >= max(3, int(0.03 * nring)))
+
+
+# ----------------------------------------------------------------------------- PRST scores
+# the numpy forms of prst's profile scores before their kernels (perception/fep_kernels.py)
+
+def iou_polar_ref(r: np.ndarray, r_other: np.ndarray) -> np.ndarray:
+    lo = np.minimum(r, r_other) ** 2
+    hi = np.maximum(r, r_other) ** 2
+    return lo.sum(axis=-1) / np.maximum(hi.sum(axis=-1), 1e-300)
+
+
+def reflection_scores_ref(theta: np.ndarray, r: np.ndarray, axes_deg: np.ndarray) -> np.ndarray:
+    """Scores of axes for a sampled profile r(theta) (theta = k 2 pi / M)."""
+    m = len(r)
+    r2 = r * r
+    total = r2.sum()
+    # mirror index: theta_j = 2a - theta_i  ->  j = 2a M / 360 - i
+    shift = 2.0 * np.mod(axes_deg, 180.0) * m / 360.0
+    on_grid = np.abs(shift - np.round(shift)) < 1e-9
+    out = np.empty(len(axes_deg))
+    windows = None
+    if on_grid.any():
+        rev = r2[::-1]
+        rr = np.concatenate([rev, rev])
+        # row s is rr[s:s + m] (a read-only strided view, as sliding_window_view gives)
+        windows = np.lib.stride_tricks.as_strided(rr, shape=(m + 1, m), strides=(rr.strides[0],) * 2,
+                                                  writeable=False)
+    # chunks of at most 2^17 scores x samples (the mirrored copies of a chunk); each axis's
+    # score is computed on its own, so the chunking does not change a value
+    chunks = [np.arange(len(axes_deg))] if len(axes_deg) <= 128 or len(axes_deg) * m <= 1 << 17 \
+        else np.array_split(np.arange(len(axes_deg)), len(axes_deg) // 64)
+    for chunk in chunks:
+        if not len(chunk):
+            continue
+        grid = chunk[on_grid[chunk]]
+        if len(grid):
+            # r2[(k - i) mod m] over i is a contiguous window of the reversed, doubled profile
+            start = (m - 1 - np.round(shift[grid]).astype(np.int64)) % m
+            mirrored = windows[start]                     # a copy: minimum in place
+            lo = np.minimum(mirrored, r2[None, :], out=mirrored).sum(axis=1)
+            out[grid] = lo / np.maximum(2 * total - lo, 1e-300)
+        off = chunk[~on_grid[chunk]]
+        if len(off):
+            two_pi = 2 * np.pi
+            refl = prst_mod._mod_2pi(np.deg2rad(2 * axes_deg[off])[:, None] - theta[None, :])
+            r_m = np.interp(refl.ravel(), np.concatenate([theta, [two_pi]]),
+                            np.concatenate([r, r[:1]])).reshape(refl.shape)
+            out[off] = iou_polar_ref(r[None, :], r_m)
+    return np.clip(out, 0.0, 1.0)
+
+
+
+def rotation_scores_ref(theta: np.ndarray, r: np.ndarray, angles_deg) -> np.ndarray:
+    """:func:`rotation_score` of a sampled profile r(theta) for several angles (one
+    interpolation): array (A,) in [0, 1]."""
+    two_pi = 2 * np.pi
+    rot = prst_mod._mod_2pi(theta[None, :] + np.deg2rad(np.asarray(angles_deg, dtype=np.float64))[:, None])
+    r_r = np.interp(rot.ravel(), np.concatenate([theta, [two_pi]]),
+                    np.concatenate([r, r[:1]])).reshape(rot.shape)
+    return np.clip(iou_polar_ref(r[None, :], r_r), 0.0, 1.0)
+
+
+
+def axes_scan_ref(theta: np.ndarray, r: np.ndarray, thr: float, step_deg: float = 0.5):
+    """Accepted axes and their scores, and the lowest and highest score on the 1-degree grid.
+
+    The local maxima of the score over ``step_deg`` steps at or above ``thr``,
+    refined by a parabola through their neighbours.  For the default 0.5-degree
+    step and a profile of a multiple of 4 samples the scan runs coarse to fine:
+    every 1-degree axis is scored on every 4th profile sample, and only the
+    axes within 1.5 degrees of the coarse local maxima (down to ``thr`` less
+    :data:`prst_mod._COARSE_MARGIN`) and of the maximum, and the 1-degree axes next to
+    the coarse minimum, are scored on the full profile -- a quarter of the work of the full scan, with
+    the same result wherever the coarse and full scores differ by less than
+    the margin.
+
+    Returns
+    -------
+    axes_deg, scores : ndarray
+    min_1deg, max_1deg : float
+    """
+    m = len(r)
+    if step_deg != 0.5 or m % 4 or m < 360:
+        axes = np.arange(0.0, 180.0, step_deg)
+        sfull = reflection_scores_ref(theta, r, axes)
+        grid1 = np.abs(np.mod(axes, 1.0)) < 1e-9
+        out_a, out_s = peaks_ref(axes, sfull, np.ones(len(axes), bool), thr, step_deg)
+        return out_a, out_s, float(sfull[grid1].min()), float(sfull[grid1].max())
+    sc = reflection_scores_ref(theta[::4], r[::4], np.arange(0.0, 180.0, 1.0))
+    pc, nc = prst_mod._prev(sc), prst_mod._next(sc)
+    cand = np.nonzero((sc >= pc) & (sc >= nc) & (sc >= thr - prst_mod._COARSE_MARGIN))[0]
+    cand = np.concatenate([cand, [int(np.argmax(sc))]])
+    # the peaks' neighbourhoods on the 0.5-degree grid; the minimum's on the 1-degree grid
+    idx = np.unique(np.concatenate([(2 * cand[:, None] + np.arange(-3, 4)[None, :]).ravel(),
+                                    2 * int(np.argmin(sc)) + np.array([-2, 0, 2])]) % 360)
+    s = np.full(360, np.nan)
+    s[idx] = reflection_scores_ref(theta, r, idx * 0.5)
+    known = np.isfinite(s)
+    s1 = s[::2][known[::2]]
+    out_a, out_s = peaks_ref(np.arange(360) * 0.5, s, known, thr, 0.5)
+    return out_a, out_s, float(s1.min()), float(s1.max())
+
+
+
+def peaks_ref(axes: np.ndarray, s: np.ndarray, known: np.ndarray, thr: float, step_deg: float):
+    """Circular local maxima of scores ``s`` (where they and both neighbours are ``known``)
+    at or above ``thr``, refined by a parabola: axes (sorted) and scores."""
+    prev, nxt = prst_mod._prev(s), prst_mod._next(s)
+    ok = known & prst_mod._prev(known) & prst_mod._next(known)
+    with np.errstate(invalid="ignore"):
+        peak = ok & (s >= prev) & (s > nxt) & (s >= thr)
+    idx = np.nonzero(peak)[0]
+    denom = prev[idx] - 2 * s[idx] + nxt[idx]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shift = np.where(denom < 0, 0.5 * (prev[idx] - nxt[idx]) / denom, 0.0)
+    # (NaN -> 0, as np.nan_to_num; an infinite shift is clipped as its huge stand-in)
+    shift = np.clip(np.where(np.isnan(shift), 0.0, shift), -0.5, 0.5)
+    out_a = np.mod(axes[idx] + shift * step_deg, 180.0)
+    out_s = s[idx]
+    out_a = np.where(out_a >= 180.0 - 1e-9, 0.0, out_a)
+    order = np.argsort(out_a)
+    out_a, out_s = out_a[order], out_s[order]
+    out_a = np.where(np.abs(out_a) < 1e-9, 0.0, out_a)
+    return out_a, out_s

@@ -245,3 +245,49 @@ def test_registered_grids_cos_sin_are_computed_ones():
     finally:
         theta[0] = 0.0
         theta.flags.writeable = False
+
+
+def _same_bits(a, b) -> bool:
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+
+
+def test_profile_score_kernels_equal_the_numpy_forms_bit_for_bit():
+    """The compiled reflection, rotation and axis-scan scores (fep_kernels) give the
+    numpy forms' values bit for bit (tests/_reference.py): on-grid and interpolated axes,
+    angles beyond [0, 360), thin and many-sided polygons, thresholds from none to all."""
+    from _reference import axes_scan_ref, reflection_scores_ref, rotation_scores_ref
+    from perception.prst import _axes_scan, _profile, _reflection_scores_profile, \
+        _rotation_scores_profile
+    rng = np.random.default_rng(21)
+    shapes = [SQUARE, RECT, RHOMBUS, RHOMBOID, np.array([[0, 0], [1, 0], [0.5, 1e-3]], float)]
+    for trial in range(60):
+        if trial < len(shapes):
+            poly = shapes[trial]
+        else:
+            k = int(rng.integers(3, 16))
+            ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+            poly = np.c_[np.cos(ang), np.sin(ang) * rng.uniform(0.05, 1)] * rng.uniform(0.01, 2)
+        theta, r, _ = _profile(poly)
+        axes = np.r_[rng.uniform(-400, 400, 5), np.arange(0, 180, 0.5)[rng.integers(0, 360, 4)],
+                     0.0, 45.0, 90.0, 180.0, -90.0, 0.125]
+        assert _same_bits(_reflection_scores_profile(theta, r, axes),
+                          reflection_scores_ref(theta, r, axes))
+        angles = np.r_[180.0, 90.0, 0.0, 360.0, rng.uniform(-800, 800, 3)]
+        assert _same_bits(_rotation_scores_profile(theta, r, angles),
+                          rotation_scores_ref(theta, r, angles))
+        for thr in (0.0, rng.uniform(0.8, 1.0), 1.0):
+            a, s, lo, hi = _axes_scan(theta, r, thr)
+            ra, rs, rlo, rhi = axes_scan_ref(theta, r, thr)
+            assert _same_bits(a, ra) and _same_bits(s, rs) and lo == rlo and hi == rhi
+
+
+def test_pairwise_sum_kernel_is_numpys_sum_bit_for_bit():
+    """fep_kernels.pairwise_sum adds in numpy's pairwise order: the same bits as
+    np.add.reduce for every length (blocks of 8 and 128, their halves) and sign mix."""
+    from perception.fep_kernels import pairwise_sum
+    rng = np.random.default_rng(4)
+    for n in list(range(0, 300)) + [1023, 1024, 1025, 1440, 4097, 9596]:
+        a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)
+        assert pairwise_sum(a) == np.add.reduce(a)
+    assert str(pairwise_sum(np.array([-0.0]))) == str(np.add.reduce(np.array([-0.0])))
