@@ -461,7 +461,8 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
     hull edge. ``inner_excess``: the points' :func:`_edge_excess` over ``inner``,
     if the caller has it.
     """
-    q = p2
+    from .fep_kernels import band_of_inner, edge_lines, outer_bins
+    q = np.ascontiguousarray(p2, dtype=np.float64)
     w = nz.band_m
     if inner is not None and len(inner) >= 3 and len(q) > 256:
         # the hull reaches at most g beyond each edge line of the inner polygon, so a
@@ -470,11 +471,8 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
         # points between (depth w - g .. w) are tested against every hull edge
         s_in = _edge_excess(q, inner) if inner_excess is None else inner_excess
         g = float(max(_edge_excess(hull, inner).max(), 0.0))
-        keep = s_in >= -(w + 1e-9)
-        sure = s_in >= g - w + 1e-9
-        test = np.flatnonzero(keep & ~sure)
-        band = sure
-        band[test] = boundary_band(q.take(test, axis=0), hull, w)
+        nrm, off = edge_lines(np.ascontiguousarray(hull, dtype=np.float64))
+        band = band_of_inner(q, np.ascontiguousarray(s_in, dtype=np.float64), nrm, off, w, g)
     else:
         h_min = _edge_distances(hull).min() if len(hull) >= 3 else 0.0
         lam = 1.0 - w / h_min if h_min > 0 else 0.0
@@ -484,12 +482,9 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
                 q = np.compress(boundary_band(q, lam * oct8, 0.0), q, axis=0)
         band = boundary_band(q, hull, w)
     q = np.compress(band, q, axis=0)
-    ang = np.arctan2(q[:, 1], q[:, 0])
+    ang = np.arctan2(q[:, 1], q[:, 0])       # (numpy's arctan2, outside the kernel)
     rad = np.hypot(q[:, 0], q[:, 1])
-    r_med = _median(rad) if len(rad) else 1.0
-    nb = int(np.clip(2 * np.pi * r_med / (2.0 * nz.spacing_max_m), 12, 2000))
-    b = np.floor((ang + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
-    return q.take(_top_per_bin(b, rad), axis=0)
+    return q.take(outer_bins(ang, rad, float(nz.spacing_max_m)), axis=0)
 
 
 def _top_per_bin(b: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -523,27 +518,17 @@ def _top_per_bin(b: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def _disc_fits_better(p2, hull, corners, nz, inner=None, inner_excess=None) -> bool:
     """Model choice: does a circle explain the face boundary better than the polygon?
+
+    The outermost points' signed distances to the polygon (RMS about their mean)
+    against their distances to the algebraic (Kasa) circle fit, solved by its 3 x 3
+    normal equations (:func:`perception.fep_kernels.disc_residuals`).
     (``inner``: a convex polygon inside the hull, and ``inner_excess`` the points'
     :func:`_edge_excess` over it if known, for :func:`_outer_points`.)"""
+    from .fep_kernels import disc_residuals
     q = _outer_points(p2, hull, nz, inner, inner_excess)
     if len(q) < 12:
         return False
-    # polygon: signed distance to the convex polygon (max over its edge lines)
-    e = _next(corners) - corners
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    n /= np.maximum(_row_norms(n), 1e-15)[:, None]
-    d_poly = (q @ n.T - np.einsum("ij,ij->i", n, corners)[None, :]).max(axis=1)
-    # circle: algebraic (Kasa) fit
-    a = np.empty((len(q), 3))                # np.c_[2 q, 1]
-    np.multiply(q, 2, out=a[:, :2])
-    a[:, 2] = 1.0
-    rhs = (q ** 2).sum(axis=1)
-    sol, *_ = np.linalg.lstsq(a, rhs, rcond=None)
-    cen, c0 = sol[:2], sol[2]
-    rad = np.sqrt(max(c0 + cen @ cen, 0.0))
-    d_circ = np.hypot(*(q - cen).T) - rad
-    rp = math.sqrt(_mean((d_poly - _mean(d_poly)) ** 2))
-    rc = math.sqrt(_mean(d_circ ** 2))
+    rp, rc = disc_residuals(q, np.ascontiguousarray(corners, dtype=np.float64))
     return rc <= 1.25 * rp
 
 
@@ -554,27 +539,12 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
 
 def _edge_excess(points_2d: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """Largest outward signed distance of each point over the edge lines of a convex CCW
-    polygon, metres (minus the distance to the boundary inside it)."""
-    poly = np.asarray(polygon, dtype=np.float64)
-    a = poly
-    e = _next(a) - a
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    ln = _row_norms(n)
-    keep = ln > 1e-15
-    n, a = n[keep] / ln[keep, None], a[keep]
-    off = np.einsum("ij,ij->i", n, a)
-    # largest outward signed distance over the edge lines, one vector pass per edge
-    x = np.ascontiguousarray(points_2d[:, 0])
-    y = np.ascontiguousarray(points_2d[:, 1])
-    s = np.full(len(x), -np.inf)
-    t, u = np.empty_like(s), np.empty_like(s)
-    for nxk, nyk, ok in zip(n[:, 0].tolist(), n[:, 1].tolist(), off.tolist()):
-        np.multiply(x, nxk, out=t)
-        np.multiply(y, nyk, out=u)
-        t += u
-        t -= ok
-        np.maximum(s, t, out=s)
-    return s
+    polygon, metres (minus the distance to the boundary inside it); ``-inf`` for a
+    polygon without edges of non-zero length.  One compiled loop over the points and
+    edges (:func:`perception.fep_kernels.edge_excess`)."""
+    from .fep_kernels import edge_excess, edge_lines
+    nrm, off = edge_lines(np.ascontiguousarray(polygon, dtype=np.float64))
+    return edge_excess(np.ascontiguousarray(points_2d, dtype=np.float64), nrm, off)
 
 
 #: Number of points whose nearest-neighbour distances give the point spacing.

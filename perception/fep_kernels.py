@@ -313,3 +313,160 @@ def axes_scan(theta, r, thr, margin):
             hi = max(hi, s[i])
     out_a, out_s = _scan_peaks(np.arange(360) * 0.5, s, want, thr, 0.5)
     return out_a, out_s, lo, hi
+
+
+# ----------------------------------------------------------------------------- boundary bands
+@njit
+def edge_lines(poly):
+    """Unit outward normals (K, 2) and offsets (K,) of the edge lines of a convex CCW
+    polygon (H, 2), degenerate edges (normal below 1e-15) left out: a point ``x`` has the
+    signed distance ``n . x - offset`` from edge line k (``fep._edge_excess``' set-up)."""
+    h = poly.shape[0]
+    nrm = np.empty((h, 2))
+    off = np.empty(h)
+    k = 0
+    for i in range(h):
+        j = i + 1 if i + 1 < h else 0
+        ex = poly[j, 0] - poly[i, 0]
+        ey = poly[j, 1] - poly[i, 1]
+        nx, ny = ey, -ex
+        ln = math.sqrt(nx * nx + ny * ny)
+        if ln > 1e-15:
+            nx, ny = nx / ln, ny / ln
+            nrm[k, 0], nrm[k, 1] = nx, ny
+            off[k] = nx * poly[i, 0] + ny * poly[i, 1]
+            k += 1
+    return nrm[:k].copy(), off[:k].copy()
+
+
+@njit
+def edge_excess(p, nrm, off):
+    """Largest signed distance of each point (N, 2) over the edge lines ``nrm . x = off``
+    (from :func:`edge_lines`), metres; ``-inf`` without lines."""
+    n = p.shape[0]
+    s = np.empty(n)
+    for i in range(n):
+        x, y = p[i, 0], p[i, 1]
+        v = -np.inf
+        for k in range(nrm.shape[0]):
+            t = x * nrm[k, 0] + y * nrm[k, 1]
+            t -= off[k]
+            if t > v:
+                v = t
+        s[i] = v
+    return s
+
+
+@njit
+def band_of_inner(p, s_in, nrm, off, w, g):
+    """``fep._outer_points``' band mask with an inner polygon: the points whose excess
+    ``s_in`` over it puts them surely in the band (``s_in >= g - w + 1e-9``), and those
+    between (``s_in >= -(w + 1e-9)``) whose excess over the hull lines ``nrm, off``
+    is at least ``-w``."""
+    n = p.shape[0]
+    band = np.zeros(n, np.bool_)
+    lo, sure = -(w + 1e-9), g - w + 1e-9
+    for i in range(n):
+        si = s_in[i]
+        if si >= sure:
+            band[i] = True
+        elif si >= lo:
+            x, y = p[i, 0], p[i, 1]
+            v = -np.inf
+            for k in range(nrm.shape[0]):
+                t = x * nrm[k, 0] + y * nrm[k, 1]
+                t -= off[k]
+                if t > v:
+                    v = t
+            band[i] = v >= -w
+    return band
+
+
+@njit
+def median(x):
+    """``np.median`` of a NaN-free 1-D float64 array with at least one element."""
+    s = np.sort(x)
+    n = s.shape[0]
+    h = n // 2
+    if n % 2:
+        return s[h]
+    return (s[h - 1] + s[h]) / 2.0
+
+
+@njit
+def top_per_bin(b, v, nb):
+    """``fep._top_per_bin`` for bins ``0 <= b < nb``: the index of the largest ``v`` in each
+    bin (the first on a tie), bins ascending."""
+    best = np.full(nb, -1, np.int64)
+    for i in range(b.shape[0]):
+        k = b[i]
+        if best[k] < 0 or v[i] > v[best[k]]:
+            best[k] = i
+    cnt = 0
+    for k in range(nb):
+        if best[k] >= 0:
+            best[cnt] = best[k]
+            cnt += 1
+    return best[:cnt].copy()
+
+
+@njit
+def outer_bins(ang, rad, spacing_max_m):
+    """``fep._outer_points``' angular bins: the index of the outermost point (largest
+    ``rad``) per bin of about two point spacings around the centroid (12 to 2000 bins)."""
+    n = rad.shape[0]
+    r_med = median(rad) if n else 1.0
+    nb_f = 2 * np.pi * r_med / (2.0 * spacing_max_m)
+    nb = int(min(max(nb_f, 12.0), 2000.0))
+    b = np.empty(n, np.int64)
+    for i in range(n):
+        k = np.int64(math.floor((ang[i] + np.pi) / (2 * np.pi) * nb))
+        b[i] = k % nb
+    return top_per_bin(b, rad, nb)
+
+
+@njit
+def disc_residuals(q, corners):
+    """``fep._disc_fits_better``' residuals of the outermost points ``q`` (N, 2): the RMS of
+    their signed distances to the polygon ``corners`` about their mean, and the RMS of
+    their distances to the algebraic (Kasa) circle fit (normal equations)."""
+    n = q.shape[0]
+    k = corners.shape[0]
+    nrm = np.empty((k, 2))
+    off = np.empty(k)
+    for i in range(k):
+        j = i + 1 if i + 1 < k else 0
+        nx, ny = corners[j, 1] - corners[i, 1], -(corners[j, 0] - corners[i, 0])
+        ln = max(math.sqrt(nx * nx + ny * ny), 1e-15)
+        nrm[i, 0], nrm[i, 1] = nx / ln, ny / ln
+        off[i] = nrm[i, 0] * corners[i, 0] + nrm[i, 1] * corners[i, 1]
+    d_poly = np.empty(n)
+    ata = np.zeros((3, 3))
+    atb = np.zeros(3)
+    for i in range(n):
+        x, y = q[i, 0], q[i, 1]
+        v = -np.inf
+        for e in range(k):
+            t = x * nrm[e, 0] + y * nrm[e, 1] - off[e]
+            if t > v:
+                v = t
+        d_poly[i] = v
+        row = (2.0 * x, 2.0 * y, 1.0)
+        rhs = x * x + y * y
+        for a in range(3):
+            atb[a] += row[a] * rhs
+            for c in range(3):
+                ata[a, c] += row[a] * row[c]
+    sol = np.linalg.solve(ata, atb)
+    cx, cy, c0 = sol[0], sol[1], sol[2]
+    rad = math.sqrt(max(c0 + (cx * cx + cy * cy), 0.0))
+    mu = _pairwise_sum(d_poly, 0, n) / n
+    dev = np.empty(n)
+    dc = np.empty(n)
+    for i in range(n):
+        dev[i] = (d_poly[i] - mu) ** 2
+        r = math.hypot(q[i, 0] - cx, q[i, 1] - cy) - rad
+        dc[i] = r * r
+    rp = math.sqrt(_pairwise_sum(dev, 0, n) / n)
+    rc = math.sqrt(_pairwise_sum(dc, 0, n) / n)
+    return rp, rc

@@ -5,10 +5,13 @@ The production code keeps one fast path per function; these are the definitions
 """
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
 import perception.edges as edges_mod
+import perception.fep as fep_mod
 import perception.growth as growth_mod
 import perception.prst as prst_mod
 
@@ -249,3 +252,107 @@ def peaks_ref(axes: np.ndarray, s: np.ndarray, known: np.ndarray, thr: float, st
     out_a, out_s = out_a[order], out_s[order]
     out_a = np.where(np.abs(out_a) < 1e-9, 0.0, out_a)
     return out_a, out_s
+
+
+# ----------------------------------------------------------------------------- outline bands
+# the numpy forms of fep's band and disc-test helpers before their kernels
+
+def edge_excess_ref(points_2d: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Largest outward signed distance of each point over the edge lines of a convex CCW
+    polygon, metres (minus the distance to the boundary inside it)."""
+    poly = np.asarray(polygon, dtype=np.float64)
+    a = poly
+    e = fep_mod._next(a) - a
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    ln = fep_mod._row_norms(n)
+    keep = ln > 1e-15
+    n, a = n[keep] / ln[keep, None], a[keep]
+    off = np.einsum("ij,ij->i", n, a)
+    # largest outward signed distance over the edge lines, one vector pass per edge
+    x = np.ascontiguousarray(points_2d[:, 0])
+    y = np.ascontiguousarray(points_2d[:, 1])
+    s = np.full(len(x), -np.inf)
+    t, u = np.empty_like(s), np.empty_like(s)
+    for nxk, nyk, ok in zip(n[:, 0].tolist(), n[:, 1].tolist(), off.tolist()):
+        np.multiply(x, nxk, out=t)
+        np.multiply(y, nyk, out=u)
+        t += u
+        t -= ok
+        np.maximum(s, t, out=s)
+    return s
+
+
+
+def outer_points_ref(p2: np.ndarray, hull: np.ndarray, nz, inner=None,
+                  inner_excess=None) -> np.ndarray:
+    """The outermost face point per angular bin around the centroid (the boundary).
+
+    Only the points within a band width ``w`` of the hull count (``boundary_band``).
+    The points that certainly lie deeper are dropped first, so the band test
+    against all hull edges runs on the points near the boundary only: with
+    ``inner``, a convex polygon inside the hull (e.g. of points on the hull's
+    boundary, such as the FEP corners), the points deeper than ``w`` inside it
+    (less 1 nm for rounding) -- a point farther than ``w`` from the boundary of
+    a polygon inside the hull is farther than ``w`` from the hull's boundary;
+    otherwise those inside the polygon of the hull's extreme vertices in 8
+    directions scaled about the centroid by ``1 - w / h`` (``h`` the centroid's
+    smallest distance to a hull edge line), which lies a band width inside every
+    hull edge. ``inner_excess``: the points' :func:`_edge_excess` over ``inner``,
+    if the caller has it.
+    """
+    q = p2
+    w = nz.band_m
+    if inner is not None and len(inner) >= 3 and len(q) > 256:
+        # the hull reaches at most g beyond each edge line of the inner polygon, so a
+        # point at depth d inside that polygon (or outside it: d <= 0) lies at most
+        # d + g inside the hull: with d + g <= w it is in the band for sure; only the
+        # points between (depth w - g .. w) are tested against every hull edge
+        s_in = edge_excess_ref(q, inner) if inner_excess is None else inner_excess
+        g = float(max(edge_excess_ref(hull, inner).max(), 0.0))
+        keep = s_in >= -(w + 1e-9)
+        sure = s_in >= g - w + 1e-9
+        test = np.flatnonzero(keep & ~sure)
+        band = sure
+        band[test] = edge_excess_ref(q.take(test, axis=0), hull) >= -w
+    else:
+        h_min = fep_mod._edge_distances(hull).min() if len(hull) >= 3 else 0.0
+        lam = 1.0 - w / h_min if h_min > 0 else 0.0
+        if lam > 0.2 and len(q) > 256:
+            oct8 = fep_mod._hull_candidates_polygon(hull)
+            if oct8 is not None:
+                q = np.compress(edge_excess_ref(q, lam * oct8) >= 0.0, q, axis=0)
+        band = edge_excess_ref(q, hull) >= -w
+    q = np.compress(band, q, axis=0)
+    ang = np.arctan2(q[:, 1], q[:, 0])
+    rad = np.hypot(q[:, 0], q[:, 1])
+    r_med = fep_mod._median(rad) if len(rad) else 1.0
+    nb = int(np.clip(2 * np.pi * r_med / (2.0 * nz.spacing_max_m), 12, 2000))
+    b = np.floor((ang + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
+    return q.take(fep_mod._top_per_bin(b, rad), axis=0)
+
+
+
+def disc_fits_better_ref(p2, hull, corners, nz, inner=None, inner_excess=None) -> bool:
+    """Model choice: does a circle explain the face boundary better than the polygon?
+    (``inner``: a convex polygon inside the hull, and ``inner_excess`` the points'
+    :func:`_edge_excess` over it if known, for :func:`_outer_points`.)"""
+    q = outer_points_ref(p2, hull, nz, inner, inner_excess)
+    if len(q) < 12:
+        return False
+    # polygon: signed distance to the convex polygon (max over its edge lines)
+    e = fep_mod._next(corners) - corners
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    n /= np.maximum(fep_mod._row_norms(n), 1e-15)[:, None]
+    d_poly = (q @ n.T - np.einsum("ij,ij->i", n, corners)[None, :]).max(axis=1)
+    # circle: algebraic (Kasa) fit
+    a = np.empty((len(q), 3))                # np.c_[2 q, 1]
+    np.multiply(q, 2, out=a[:, :2])
+    a[:, 2] = 1.0
+    rhs = (q ** 2).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(a, rhs, rcond=None)
+    cen, c0 = sol[:2], sol[2]
+    rad = np.sqrt(max(c0 + cen @ cen, 0.0))
+    d_circ = np.hypot(*(q - cen).T) - rad
+    rp = math.sqrt(fep_mod._mean((d_poly - fep_mod._mean(d_poly)) ** 2))
+    rc = math.sqrt(fep_mod._mean(d_circ ** 2))
+    return rc <= 1.25 * rp

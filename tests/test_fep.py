@@ -728,3 +728,95 @@ def test_lattice_spacing_is_the_nearest_neighbour_spacing_of_a_noise_free_face()
             assert _lattice_spacing(n, c, sc.intrinsics) == pytest.approx(nn, rel=0.05)
             checked += 1
     assert checked >= 3
+
+
+def _noisy_faces(rng):
+    """Plane point sets: noisy rectangle, square, hexagon and disc lattices, centred."""
+    g = np.mgrid[-0.1:0.1:0.002, -0.1:0.1:0.002].reshape(2, -1).T
+    ang = np.linspace(0, 2 * np.pi, 6, endpoint=False)
+    hexagon = np.c_[np.cos(ang), np.sin(ang)] * 0.09
+    e = np.roll(hexagon, -1, axis=0) - hexagon
+    inside = ((g - hexagon[:, None, :])[..., 0] * e[:, None, 1]
+              - (g - hexagon[:, None, :])[..., 1] * e[:, None, 0] <= 0).all(axis=0)
+    shapes = [np.mgrid[-0.1:0.1:0.0015, -0.04:0.04:0.0015].reshape(2, -1).T,
+              np.mgrid[-0.06:0.06:0.002, -0.06:0.06:0.002].reshape(2, -1).T,
+              g[inside], g[np.hypot(g[:, 0], g[:, 1]) < 0.08]]
+    out = []
+    for pts in shapes:
+        p = pts + rng.normal(0, 0.0006, pts.shape)
+        out.append(p - p.mean(axis=0))
+    return out
+
+
+def test_edge_excess_kernel_equals_the_numpy_form_bit_for_bit():
+    """_edge_excess (compiled) gives the numpy form's distances bit for bit: polygons of
+    3 to 40 edges, with repeated vertices (zero-length edges left out), a polygon of
+    coincident vertices (no edges: -inf), no points, one point."""
+    from _reference import edge_excess_ref
+    from perception.fep import _edge_excess
+    from perception.prst import convex_polygon
+    rng = np.random.default_rng(12)
+    for trial in range(200):
+        pts = rng.normal(size=(int(rng.integers(0, 300)), 2)) * 10.0 ** rng.uniform(-3, 1)
+        poly = convex_polygon(rng.normal(size=(int(rng.integers(3, 40)), 2)))
+        if trial % 3 == 0:
+            poly = np.repeat(poly, 2, axis=0)                 # zero-length edges
+        got, ref = _edge_excess(pts, poly), edge_excess_ref(pts, poly)
+        assert got.shape == ref.shape and np.array_equal(got, ref)
+    same = np.zeros((4, 2))
+    assert np.array_equal(_edge_excess(np.ones((2, 2)), same), np.full(2, -np.inf))
+    assert _edge_excess(np.ones((1, 2)), np.eye(2)[[0, 1, 1]]).shape == (1,)
+
+
+def test_outer_points_and_disc_test_equal_the_numpy_forms():
+    """The compiled band, bins and disc residuals: _outer_points picks the numpy form's
+    points bit for bit (with and without an inner polygon), and _disc_fits_better (its
+    circle fit by normal equations, the numpy form's by lstsq) makes the same choice,
+    for rectangles, a hexagon and a disc with their FEP corners."""
+    from types import SimpleNamespace
+    from _reference import disc_fits_better_ref, outer_points_ref
+    from perception.fep import _disc_fits_better, _edge_excess, _outer_points
+    from perception.prst import convex_polygon, radial_profile
+    rng = np.random.default_rng(31)
+    n_disc = 0
+    for p in _noisy_faces(rng):
+        hull = convex_polygon(p)
+        for n_inner in (3, 4, 6, 9):
+            th = np.sort(rng.uniform(0, 2 * np.pi, n_inner))
+            inner = np.c_[np.cos(th), np.sin(th)] * radial_profile(hull, th, np.zeros(2))[:, None]
+            ex = _edge_excess(p, inner)
+            for band in (0.004, 0.012, 0.03):
+                nz = SimpleNamespace(band_m=band, spacing_max_m=0.002)
+                for args in ((), (inner,), (inner, ex)):
+                    assert np.array_equal(_outer_points(p, hull, nz, *args),
+                                          outer_points_ref(p, hull, nz, *args))
+                got = _disc_fits_better(p, hull, inner, nz, inner, ex)
+                assert got == disc_fits_better_ref(p, hull, inner, nz, inner, ex)
+                n_disc += got
+    assert n_disc > 0                                   # the disc's polygons lose
+
+
+def test_disc_residuals_kernel_is_the_lstsq_fit():
+    """disc_residuals' polygon and circle RMS (normal equations) agree with the numpy form
+    (lstsq) to 1e-9 relative, on noisy arcs and polygons' boundary points."""
+    import math
+    from perception.fep_kernels import disc_residuals
+    rng = np.random.default_rng(2)
+    for trial in range(100):
+        n = int(rng.integers(12, 400))
+        t = np.sort(rng.uniform(0, 2 * np.pi, n))
+        rad = rng.uniform(0.02, 0.5)
+        q = np.c_[np.cos(t), np.sin(t)] * rad * (1 + rng.normal(0, 0.01 * (trial % 4), n))[:, None]
+        q += rng.normal(0, 0.01, 2)
+        k = int(rng.integers(3, 9))
+        a = np.sort(rng.uniform(0, 2 * np.pi, k))
+        corners = np.c_[np.cos(a), np.sin(a)] * rad
+        e = np.roll(corners, -1, axis=0) - corners
+        nn = np.stack([e[:, 1], -e[:, 0]], axis=1)
+        nn /= np.maximum(np.linalg.norm(nn, axis=1), 1e-15)[:, None]
+        d_poly = (q @ nn.T - np.einsum("ij,ij->i", nn, corners)[None, :]).max(axis=1)
+        sol = np.linalg.lstsq(np.c_[2 * q, np.ones(n)], (q ** 2).sum(axis=1), rcond=None)[0]
+        d_circ = np.hypot(*(q - sol[:2]).T) - math.sqrt(max(sol[2] + sol[:2] @ sol[:2], 0.0))
+        rp, rc = disc_residuals(q, corners)
+        assert rp == pytest.approx(np.sqrt(np.mean((d_poly - d_poly.mean()) ** 2)), rel=1e-9)
+        assert rc == pytest.approx(np.sqrt(np.mean(d_circ ** 2)), rel=1e-9, abs=1e-15)
