@@ -52,7 +52,6 @@ Examples
 from __future__ import annotations
 
 import math
-from bisect import bisect_left, bisect_right
 from functools import lru_cache
 
 import numpy as np
@@ -293,7 +292,9 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
 
     The turning of the boundary ``b(theta)`` is summed over arc-length windows
     of half-width ``window_m``; the window sums' local maxima, thinned so that
-    no two lie within one window of each other, are the candidates.
+    no two lie within one window of each other, are the candidates.  The windows and
+    the thinning are one compiled loop (:func:`perception.fep_kernels.corner_windows`);
+    the turning (numpy's ``arctan2``) is computed before it.
 
     Returns
     -------
@@ -304,55 +305,13 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     turning : ndarray (M,)
         Turning at each sample, radians.
     """
-    m = len(theta)
+    from .fep_kernels import corner_windows
     cos, sin = _cos_sin(theta)           # looked up for outline_face's grid
     b = np.stack([r * cos, r * sin], axis=1)
     d = _next(b) - b                     # the boundary's segments: turning and arc length
     t = _turning(theta, r, d)
-    seg = _row_norms(d)
-    perim = float(seg.sum())
-    s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])            # arc position of sample i
-    s3 = np.concatenate([s - perim, s, s + perim])
-    t3 = np.concatenate([t, t, t])
-    cs = np.concatenate([[0.0], np.cumsum(t3)])
-    cm = np.concatenate([[0.0], np.cumsum(t3 * s3)])
-    h = min(float(window_m), 0.25 * perim)
-    lo = np.searchsorted(s3, s - h, side="left")
-    hi = np.searchsorted(s3, s + h, side="right")
-    wsum = cs[hi] - cs[lo]
-    order = np.argsort(-wsum, kind="stable")
-    # greedy thinning, strongest first: scalar work per kept candidate (s is sorted)
-    taken = bytearray(m)
-    wl, sl = wsum.tolist(), s.tolist()
-    # the turning-weighted centre of every window (only the kept ones are read)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        centres = ((cm[hi] - cm[lo]) / wsum).tolist()
-    kept_idx, kept_str = [], []
-    for i in order[wsum[order] > 1e-6].tolist():
-        if taken[i]:
-            continue
-        # turning-weighted centre of the window, and the sample nearest to it (circularly)
-        centre = centres[i]
-        c = centre % perim
-        k = bisect_left(sl, c)
-        best, bd = 0, np.inf
-        for jj in (k - 1, k):
-            jm = jj % m
-            dj = abs(((sl[jm] - centre) + perim / 2) % perim - perim / 2)
-            if dj < bd or (dj == bd and jm < best):
-                best, bd = jm, dj
-        kept_idx.append(best)
-        kept_str.append(wl[i])
-        # suppress every sample whose window overlaps this one (arc distance <= 2h)
-        for off in (-perim, 0.0, perim):
-            lo_i = bisect_left(sl, sl[i] - 2 * h + off)
-            hi_i = bisect_right(sl, sl[i] + 2 * h + off)
-            if hi_i > lo_i:
-                taken[lo_i:hi_i] = b"\x01" * (hi_i - lo_i)
-    idx = np.array(kept_idx, dtype=int)
-    strength = np.array(kept_str, dtype=np.float64)
-    o = np.argsort(idx)
-    return idx[o], strength[o], t
+    idx, strength = corner_windows(_row_norms(d), t, float(window_m))
+    return idx, strength, t
 
 
 @lru_cache(maxsize=16)

@@ -470,3 +470,84 @@ def disc_residuals(q, corners):
     rp = math.sqrt(_pairwise_sum(dev, 0, n) / n)
     rc = math.sqrt(_pairwise_sum(dc, 0, n) / n)
     return rp, rc
+
+
+# ----------------------------------------------------------------------------- FEP corners
+@njit
+def _search(a, v, right):
+    """``np.searchsorted(a, v, side="right" if right else "left")`` of a sorted array."""
+    lo, hi = 0, a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if (a[mid] <= v) if right else (a[mid] < v):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit
+def corner_windows(seg, t, window_m):
+    """``fep._corner_peaks`` after the boundary's segment lengths ``seg`` and turning ``t``
+    (M,): the turning summed over arc windows of half-width ``min(window_m, perimeter/4)``,
+    the window sums' candidates thinned greedily (strongest first, no two within two
+    half-widths), each at the sample nearest its window's turning-weighted centre.
+    Returns the candidates' sample indices (ascending) and window sums, radians."""
+    m = seg.shape[0]
+    perim = _pairwise_sum(seg, 0, m)
+    s = np.empty(m)                       # arc position of sample i
+    acc = 0.0
+    for i in range(m):
+        s[i] = acc
+        acc += seg[i]
+    s3 = np.empty(3 * m)
+    t3 = np.empty(3 * m)
+    for i in range(m):
+        s3[i], s3[m + i], s3[2 * m + i] = s[i] - perim, s[i], s[i] + perim
+        t3[i], t3[m + i], t3[2 * m + i] = t[i], t[i], t[i]
+    cs = np.empty(3 * m + 1)              # cumulative turning and turning x arc position
+    cm = np.empty(3 * m + 1)
+    cs[0], cm[0] = 0.0, 0.0
+    a1, a2 = 0.0, 0.0
+    for i in range(3 * m):
+        a1 += t3[i]
+        a2 += t3[i] * s3[i]
+        cs[i + 1], cm[i + 1] = a1, a2
+    h = min(window_m, 0.25 * perim)
+    lo = np.empty(m, np.int64)
+    hi = np.empty(m, np.int64)
+    wsum = np.empty(m)
+    for i in range(m):
+        lo[i] = _search(s3, s[i] - h, False)
+        hi[i] = _search(s3, s[i] + h, True)
+        wsum[i] = cs[hi[i]] - cs[lo[i]]
+    order = np.argsort(-wsum, kind="mergesort")
+    taken = np.zeros(m, np.bool_)
+    kept_idx = np.empty(m, np.int64)
+    kept_str = np.empty(m)
+    nk = 0
+    for q in range(m):
+        i = order[q]
+        if not wsum[i] > 1e-6:
+            break                          # (sorted: the rest are weaker)
+        if taken[i]:
+            continue
+        centre = (cm[hi[i]] - cm[lo[i]]) / wsum[i]
+        c = centre % perim
+        k = _search(s, c, False)
+        best, bd = 0, np.inf
+        for jj in (k - 1, k):
+            jm = jj % m
+            dj = abs(((s[jm] - centre) + perim / 2) % perim - perim / 2)
+            if dj < bd or (dj == bd and jm < best):
+                best, bd = jm, dj
+        kept_idx[nk] = best
+        kept_str[nk] = wsum[i]
+        nk += 1
+        for off in (-perim, 0.0, perim):
+            lo_i = _search(s, s[i] - 2 * h + off, False)
+            hi_i = _search(s, s[i] + 2 * h + off, True)
+            for j in range(lo_i, hi_i):
+                taken[j] = True
+    o = np.argsort(kept_idx[:nk], kind="mergesort")
+    return kept_idx[:nk][o], kept_str[:nk][o]

@@ -6,6 +6,7 @@ The production code keeps one fast path per function; these are the definitions
 from __future__ import annotations
 
 import math
+from bisect import bisect_left, bisect_right
 
 import cv2
 import numpy as np
@@ -356,3 +357,71 @@ def disc_fits_better_ref(p2, hull, corners, nz, inner=None, inner_excess=None) -
     rp = math.sqrt(fep_mod._mean((d_poly - fep_mod._mean(d_poly)) ** 2))
     rc = math.sqrt(fep_mod._mean(d_circ ** 2))
     return rc <= 1.25 * rp
+
+
+# the numpy form of fep._corner_peaks before its kernel
+def corner_peaks_ref(theta: np.ndarray, r: np.ndarray, window_m: float):
+    """Candidate corners of the FEP boundary.
+
+    The turning of the boundary ``b(theta)`` is summed over arc-length windows
+    of half-width ``window_m``; the window sums' local maxima, thinned so that
+    no two lie within one window of each other, are the candidates.
+
+    Returns
+    -------
+    idx : ndarray of int
+        Sample index of each candidate (turning-weighted centre of its window).
+    strength : ndarray
+        Turning within the window, radians (the corner's exterior angle).
+    turning : ndarray (M,)
+        Turning at each sample, radians.
+    """
+    m = len(theta)
+    cos, sin = fep_mod._cos_sin(theta)           # looked up for outline_face's grid
+    b = np.stack([r * cos, r * sin], axis=1)
+    d = fep_mod._next(b) - b                     # the boundary's segments: turning and arc length
+    t = fep_mod._turning(theta, r, d)
+    seg = fep_mod._row_norms(d)
+    perim = float(seg.sum())
+    s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])            # arc position of sample i
+    s3 = np.concatenate([s - perim, s, s + perim])
+    t3 = np.concatenate([t, t, t])
+    cs = np.concatenate([[0.0], np.cumsum(t3)])
+    cm = np.concatenate([[0.0], np.cumsum(t3 * s3)])
+    h = min(float(window_m), 0.25 * perim)
+    lo = np.searchsorted(s3, s - h, side="left")
+    hi = np.searchsorted(s3, s + h, side="right")
+    wsum = cs[hi] - cs[lo]
+    order = np.argsort(-wsum, kind="stable")
+    # greedy thinning, strongest first: scalar work per kept candidate (s is sorted)
+    taken = bytearray(m)
+    wl, sl = wsum.tolist(), s.tolist()
+    # the turning-weighted centre of every window (only the kept ones are read)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        centres = ((cm[hi] - cm[lo]) / wsum).tolist()
+    kept_idx, kept_str = [], []
+    for i in order[wsum[order] > 1e-6].tolist():
+        if taken[i]:
+            continue
+        # turning-weighted centre of the window, and the sample nearest to it (circularly)
+        centre = centres[i]
+        c = centre % perim
+        k = bisect_left(sl, c)
+        best, bd = 0, np.inf
+        for jj in (k - 1, k):
+            jm = jj % m
+            dj = abs(((sl[jm] - centre) + perim / 2) % perim - perim / 2)
+            if dj < bd or (dj == bd and jm < best):
+                best, bd = jm, dj
+        kept_idx.append(best)
+        kept_str.append(wl[i])
+        # suppress every sample whose window overlaps this one (arc distance <= 2h)
+        for off in (-perim, 0.0, perim):
+            lo_i = bisect_left(sl, sl[i] - 2 * h + off)
+            hi_i = bisect_right(sl, sl[i] + 2 * h + off)
+            if hi_i > lo_i:
+                taken[lo_i:hi_i] = b"\x01" * (hi_i - lo_i)
+    idx = np.array(kept_idx, dtype=int)
+    strength = np.array(kept_str, dtype=np.float64)
+    o = np.argsort(idx)
+    return idx[o], strength[o], t

@@ -820,3 +820,27 @@ def test_disc_residuals_kernel_is_the_lstsq_fit():
         rp, rc = disc_residuals(q, corners)
         assert rp == pytest.approx(np.sqrt(np.mean((d_poly - d_poly.mean()) ** 2)), rel=1e-9)
         assert rc == pytest.approx(np.sqrt(np.mean(d_circ ** 2)), rel=1e-9, abs=1e-15)
+
+
+def test_corner_peaks_kernel_equals_the_numpy_form_bit_for_bit():
+    """_corner_peaks' compiled windows and thinning give the numpy form's candidates and
+    strengths bit for bit: hulls of 3 to 30 vertices, thin ones, noisy lattice faces, a
+    circle, windows from a thousandth to half the mean radius (the quarter-perimeter cap)."""
+    from _reference import corner_peaks_ref
+    from perception.fep import _corner_peaks, _fep_grid
+    from perception.prst import convex_polygon, polygon_centroid, radial_profile
+    rng = np.random.default_rng(3)
+    polys = [convex_polygon(p) for p in _noisy_faces(rng)]
+    ang = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    polys.append(np.c_[np.cos(ang), np.sin(ang)] * 0.05)
+    for _ in range(150):
+        a = np.sort(rng.uniform(0, 2 * np.pi, int(rng.integers(3, 30))))
+        polys.append(convex_polygon(np.c_[np.cos(a), np.sin(a) * rng.uniform(0.05, 1)]
+                                    * rng.uniform(0.01, 1)))
+    for n_angles in (720, 361):
+        theta = _fep_grid(n_angles)[1]
+        for poly in polys:
+            r = radial_profile(poly - polygon_centroid(poly), theta, np.zeros(2))
+            for w in rng.uniform(0.001, 0.5, 2) * r.mean():
+                got, ref = _corner_peaks(theta, r, w), corner_peaks_ref(theta, r, w)
+                assert all(g.dtype == f.dtype and np.array_equal(g, f) for g, f in zip(got, ref))
