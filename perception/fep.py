@@ -430,7 +430,7 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
         # points between (depth w - g .. w) are tested against every hull edge
         s_in = _edge_excess(q, inner) if inner_excess is None else inner_excess
         g = float(max(_edge_excess(hull, inner).max(), 0.0))
-        nrm, off = edge_lines(np.ascontiguousarray(hull, dtype=np.float64))
+        nrm, off, _ = edge_lines(np.ascontiguousarray(hull, dtype=np.float64))
         band = band_of_inner(q, np.ascontiguousarray(s_in, dtype=np.float64), nrm, off, w, g)
     else:
         h_min = _edge_distances(hull).min() if len(hull) >= 3 else 0.0
@@ -502,7 +502,7 @@ def _edge_excess(points_2d: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     polygon without edges of non-zero length.  One compiled loop over the points and
     edges (:func:`perception.fep_kernels.edge_excess`)."""
     from .fep_kernels import edge_excess, edge_lines
-    nrm, off = edge_lines(np.ascontiguousarray(polygon, dtype=np.float64))
+    nrm, off, _ = edge_lines(np.ascontiguousarray(polygon, dtype=np.float64))
     return edge_excess(np.ascontiguousarray(points_2d, dtype=np.float64), nrm, off)
 
 

@@ -320,10 +320,12 @@ def axes_scan(theta, r, thr, margin):
 def edge_lines(poly):
     """Unit outward normals (K, 2) and offsets (K,) of the edge lines of a convex CCW
     polygon (H, 2), degenerate edges (normal below 1e-15) left out: a point ``x`` has the
-    signed distance ``n . x - offset`` from edge line k (``fep._edge_excess``' set-up)."""
+    signed distance ``n . x - offset`` from edge line k (``fep._edge_excess``' set-up);
+    and the indices (K,) of the edges' first vertices."""
     h = poly.shape[0]
     nrm = np.empty((h, 2))
     off = np.empty(h)
+    kept = np.empty(h, np.int64)
     k = 0
     for i in range(h):
         j = i + 1 if i + 1 < h else 0
@@ -335,8 +337,9 @@ def edge_lines(poly):
             nx, ny = nx / ln, ny / ln
             nrm[k, 0], nrm[k, 1] = nx, ny
             off[k] = nx * poly[i, 0] + ny * poly[i, 1]
+            kept[k] = i
             k += 1
-    return nrm[:k].copy(), off[:k].copy()
+    return nrm[:k].copy(), off[:k].copy(), kept[:k].copy()
 
 
 @njit
@@ -551,3 +554,79 @@ def corner_windows(seg, t, window_m):
                 taken[j] = True
     o = np.argsort(kept_idx[:nk], kind="mergesort")
     return kept_idx[:nk][o], kept_str[:nk][o]
+
+
+# ----------------------------------------------------------------------------- radial profile
+@njit
+def radial_inside(a, off, kept):
+    """Whether ``prst.radial_profile``'s centre lies strictly inside the polygon ``a``
+    (vertices about the centre) with line offsets ``off`` of the edges from vertices
+    ``kept``: 3 or more lines, each offset above ``1e-12`` times the largest coordinate
+    of those vertices."""
+    if off.shape[0] < 3:
+        return False
+    amax = 0.0
+    for i in kept:
+        amax = max(amax, abs(a[i, 0]), abs(a[i, 1]))
+    for k in range(off.shape[0]):
+        if not off[k] > 1e-12 * amax:
+            return False
+    return True
+
+
+@njit
+def radial_by_edges(va, nrm, off, theta, cos, sin):
+    """``prst.radial_profile`` from a centre strictly inside: each ray leaves through the
+    one edge whose vertex angles ``va`` (numpy's arctan2 of the edges' first vertices)
+    bracket it; distance ``off / (n . (cos, sin))``.  Empty when the vertex angles do not
+    increase around the polygon once (the caller then intersects every edge)."""
+    k = va.shape[0]
+    i0 = 0
+    for i in range(1, k):
+        if va[i] < va[i0]:
+            i0 = i
+    order = np.empty(k, np.int64)
+    vs = np.empty(k)
+    for q in range(k):
+        order[q] = (i0 + q) % k
+        vs[q] = va[order[q]]
+    for q in range(1, k):
+        if not vs[q] - vs[q - 1] > 0:
+            return np.zeros(0)
+    m = theta.shape[0]
+    x = np.empty(m)
+    for i in range(m):
+        x[i] = theta[i] - vs[0]
+    _mod_2pi_all(x)
+    r = np.empty(m)
+    for i in range(m):
+        j = _search(vs, x[i] + vs[0], True) - 1
+        e = order[j + k if j < 0 else j]
+        nd = cos[i] * nrm[e, 0] + sin[i] * nrm[e, 1]
+        r[i] = off[e] / nd
+    return r
+
+
+@njit
+def strictly_convex_ccw(p):
+    """``prst._strictly_convex_ccw``: the points, in order, turn left at every vertex (cross
+    products above ``1e-12`` times the largest squared edge coordinate) and their turns
+    (``atan2``; the sum compared with 2 pi to 1e-6) wind around once."""
+    n = p.shape[0]
+    e = np.empty((n, 2))
+    scale = 0.0
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        e[i, 0], e[i, 1] = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]
+        scale = max(scale, abs(e[i, 0]), abs(e[i, 1]))
+    scale = scale * scale
+    if not scale > 0:
+        return False
+    turn = np.empty(n)
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        cross = e[i, 0] * e[j, 1] - e[i, 1] * e[j, 0]
+        if not cross > 1e-12 * scale:
+            return False
+        turn[i] = math.atan2(cross, e[i, 0] * e[j, 0] + e[i, 1] * e[j, 1])
+    return abs(_pairwise_sum(turn, 0, n) - 2 * np.pi) < 1e-6

@@ -133,7 +133,7 @@ def convex_polygon(points_2d) -> np.ndarray:
         If there are fewer than 3 points or they are collinear.
     """
     p = check_points_2d(points_2d)
-    if 3 <= len(p) <= 64 and _strictly_convex_ccw(p):
+    if 3 <= len(p) <= 64 and _strictly_convex_ccw(np.ascontiguousarray(p)):
         return p.copy()             # already a convex CCW polygon (an outline's corners)
     try:
         hull = ConvexHull(p)
@@ -147,15 +147,10 @@ def convex_polygon(points_2d) -> np.ndarray:
 
 
 def _strictly_convex_ccw(p: np.ndarray) -> bool:
-    """The points, in order, turn left at every vertex and wind around once."""
-    e = _next(p) - p
-    en = _next(e)
-    cross = e[:, 0] * en[:, 1] - e[:, 1] * en[:, 0]
-    scale = float(np.abs(e).max()) ** 2
-    if not (scale > 0 and np.all(cross > 1e-12 * scale)):
-        return False
-    turn = np.arctan2(cross, np.einsum("ij,ij->i", e, en)).sum()
-    return bool(abs(turn - 2 * np.pi) < 1e-6)
+    """The points, in order, turn left at every vertex and wind around once (one
+    compiled loop, :func:`perception.fep_kernels.strictly_convex_ccw`)."""
+    from .fep_kernels import strictly_convex_ccw
+    return bool(strictly_convex_ccw(p))
 
 
 def _signed_area(poly: np.ndarray) -> float:
@@ -229,31 +224,23 @@ def radial_profile(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.n
     r : ndarray (M,)
         Metres.
     """
+    from .fep_kernels import edge_lines, radial_by_edges, radial_inside
     poly = np.asarray(poly, dtype=np.float64)
     c = polygon_centroid(poly) if centre is None else np.asarray(centre, dtype=np.float64)
-    a = poly - c
-    b = _next(a)
-    e = b - a
-    # outward normal of a CCW edge is (ey, -ex); half-plane n.x <= n.a
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    ln = _row_norms(n)
-    keep = ln > 1e-15
-    n, a = n[keep] / ln[keep, None], a[keep]
-    off = np.einsum("ij,ij->i", n, a)                      # > 0 when c is inside
+    a = np.ascontiguousarray(poly - c)
+    # outward normal of a CCW edge is (ey, -ex); half-plane n.x <= n.a (> 0 when c is inside)
+    n, off, kept = edge_lines(a)
     theta_rad = np.asarray(theta_rad, dtype=np.float64)
-    if len(a) >= 3 and np.all(off > 1e-12 * np.abs(a).max()):
+    if radial_inside(a, off, kept):
         # centre strictly inside: each ray leaves through the one edge whose vertex
         # angles bracket it (the vertex angles of a convex CCW polygon increase)
-        va = np.arctan2(a[:, 1], a[:, 0])
-        i0 = int(np.argmin(va))
-        order = np.concatenate((np.arange(i0, len(a)), np.arange(i0)))   # np.roll(arange, -i0)
-        vs = va[order]
-        if np.all(np.diff(vs) > 0):
-            j = np.searchsorted(vs, _mod_2pi(theta_rad - vs[0]) + vs[0], side="right") - 1
-            ed = order[np.where(j < 0, j + len(a), j)]          # np.mod(j, len(a)), j >= -1
-            cos, sin = _cos_sin(theta_rad)
-            nd = cos * n[ed, 0] + sin * n[ed, 1]
-            return off[ed] / nd
+        ak = a.take(kept, axis=0)
+        cos, sin = _cos_sin(theta_rad)
+        r = radial_by_edges(np.arctan2(ak[:, 1], ak[:, 0]), n, off,
+                            np.ascontiguousarray(theta_rad), np.ascontiguousarray(cos),
+                            np.ascontiguousarray(sin))
+        if len(r) or not len(theta_rad):
+            return r
     d = np.stack(_cos_sin(theta_rad), axis=1)
     nd = d @ n.T                                            # (M, H)
     with np.errstate(divide="ignore", invalid="ignore"):

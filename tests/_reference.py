@@ -425,3 +425,65 @@ def corner_peaks_ref(theta: np.ndarray, r: np.ndarray, window_m: float):
     strength = np.array(kept_str, dtype=np.float64)
     o = np.argsort(idx)
     return idx[o], strength[o], t
+
+
+# the numpy forms of prst.radial_profile and prst._strictly_convex_ccw before their kernels
+def radial_profile_ref(poly: np.ndarray, theta_rad: np.ndarray, centre=None) -> np.ndarray:
+    """Distance from ``centre`` to the boundary of a convex polygon along each angle.
+
+    Parameters
+    ----------
+    poly : ndarray (H, 2)
+        Counter-clockwise convex polygon, metres.
+    theta_rad : ndarray (M,)
+        Ray angles, radians.
+    centre : array (2,), optional
+        Ray origin (inside the polygon); default the area centroid.
+
+    Returns
+    -------
+    r : ndarray (M,)
+        Metres.
+    """
+    poly = np.asarray(poly, dtype=np.float64)
+    c = prst_mod.polygon_centroid(poly) if centre is None else np.asarray(centre, dtype=np.float64)
+    a = poly - c
+    b = prst_mod._next(a)
+    e = b - a
+    # outward normal of a CCW edge is (ey, -ex); half-plane n.x <= n.a
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    ln = prst_mod._row_norms(n)
+    keep = ln > 1e-15
+    n, a = n[keep] / ln[keep, None], a[keep]
+    off = np.einsum("ij,ij->i", n, a)                      # > 0 when c is inside
+    theta_rad = np.asarray(theta_rad, dtype=np.float64)
+    if len(a) >= 3 and np.all(off > 1e-12 * np.abs(a).max()):
+        # centre strictly inside: each ray leaves through the one edge whose vertex
+        # angles bracket it (the vertex angles of a convex CCW polygon increase)
+        va = np.arctan2(a[:, 1], a[:, 0])
+        i0 = int(np.argmin(va))
+        order = np.concatenate((np.arange(i0, len(a)), np.arange(i0)))   # np.roll(arange, -i0)
+        vs = va[order]
+        if np.all(np.diff(vs) > 0):
+            j = np.searchsorted(vs, prst_mod._mod_2pi(theta_rad - vs[0]) + vs[0], side="right") - 1
+            ed = order[np.where(j < 0, j + len(a), j)]          # np.mod(j, len(a)), j >= -1
+            cos, sin = prst_mod._cos_sin(theta_rad)
+            nd = cos * n[ed, 0] + sin * n[ed, 1]
+            return off[ed] / nd
+    d = np.stack(prst_mod._cos_sin(theta_rad), axis=1)
+    nd = d @ n.T                                            # (M, H)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(nd > 1e-12, off[None, :] / nd, np.inf)
+    return t.min(axis=1)
+
+
+def strictly_convex_ccw_ref(p: np.ndarray) -> bool:
+    """The points, in order, turn left at every vertex and wind around once."""
+    e = prst_mod._next(p) - p
+    en = prst_mod._next(e)
+    cross = e[:, 0] * en[:, 1] - e[:, 1] * en[:, 0]
+    scale = float(np.abs(e).max()) ** 2
+    if not (scale > 0 and np.all(cross > 1e-12 * scale)):
+        return False
+    turn = np.arctan2(cross, np.einsum("ij,ij->i", e, en)).sum()
+    return bool(abs(turn - 2 * np.pi) < 1e-6)

@@ -291,3 +291,27 @@ def test_pairwise_sum_kernel_is_numpys_sum_bit_for_bit():
         a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)
         assert pairwise_sum(a) == np.add.reduce(a)
     assert str(pairwise_sum(np.array([-0.0]))) == str(np.add.reduce(np.array([-0.0])))
+
+
+def test_radial_profile_and_convexity_kernels_equal_the_numpy_forms():
+    """radial_profile (compiled edge search) gives the numpy form's distances bit for bit,
+    and _strictly_convex_ccw the same verdicts: random hulls, hulls with repeated vertices
+    (zero-length edges), centres at the centroid, the vertex mean, on a corner (the
+    general path) and outside; the FEP and PRST grids and an unsorted one."""
+    from _reference import radial_profile_ref, strictly_convex_ccw_ref
+    from perception.fep import _fep_grid
+    from perception.prst import _ray_grid, _strictly_convex_ccw, radial_profile
+    rng = np.random.default_rng(9)
+    grids = [_fep_grid(720)[1], _ray_grid(1440)[0], rng.uniform(-1, 7, 100), np.zeros(0)]
+    for trial in range(300):
+        pts = rng.standard_normal((int(rng.integers(3, 40)), 2)) * rng.uniform(0.01, 1, 2)
+        poly = convex_polygon(pts)
+        if trial % 5 == 0:
+            poly = np.repeat(poly, 2, axis=0)
+        for theta in grids:
+            for c in (None, poly.mean(0), poly[0], poly[0] * 1.5):
+                assert np.array_equal(radial_profile(poly, theta, c),
+                                      radial_profile_ref(poly, theta, c))
+        for q in (pts[:int(rng.integers(3, len(pts) + 1))], poly, poly[::-1]):
+            q = np.ascontiguousarray(q)
+            assert _strictly_convex_ccw(q) == strictly_convex_ccw_ref(q)
