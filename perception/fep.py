@@ -392,15 +392,9 @@ def _hull_candidates_polygon(hull: np.ndarray):
 
 def _octagon_indices(p2: np.ndarray) -> np.ndarray:
     """Indices of the extreme points along u, v and the two diagonals, in CCW order,
-    consecutive repeats removed."""
-    x, y = p2[:, 0], p2[:, 1]
-    s, d = x + y, x - y
-    ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
-                    x.argmin(), s.argmin(), y.argmin(), d.argmax()])
-    ext = ext[np.concatenate(([True], ext[1:] != ext[:-1]))]
-    if len(ext) > 1 and ext[0] == ext[-1]:
-        ext = ext[:-1]
-    return ext
+    consecutive repeats removed (a compiled pass, :func:`perception.fep_kernels.octagon_indices`)."""
+    from .fep_kernels import octagon_indices
+    return octagon_indices(np.ascontiguousarray(p2, dtype=np.float64))
 
 
 def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
@@ -632,31 +626,18 @@ def _hull_candidates(p2: np.ndarray) -> np.ndarray:
 
     The extreme points in 8 directions (along u, v and the diagonals) span a
     convex polygon inside the hull; points strictly inside it cannot be hull
-    vertices (Akl-Toussaint), which leaves qhull a few hundred points.
+    vertices (Akl-Toussaint), which leaves qhull a few hundred points.  One compiled
+    pass finds the extremes, another the points outside their polygon
+    (:mod:`perception.fep_kernels`).
     """
+    from .fep_kernels import octagon_indices, outside_octagon
     if len(p2) <= 64:
         return p2
-    ext = _octagon_indices(p2)
+    p2 = np.ascontiguousarray(p2, dtype=np.float64)
+    ext = octagon_indices(p2)
     if len(ext) < 3:
         return p2
-    inner = p2[ext]
-    x, y = np.ascontiguousarray(p2[:, 0]), np.ascontiguousarray(p2[:, 1])
-    e = _next(inner) - inner
-    nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    off = np.einsum("ij,ij->i", nrm, inner)
-    tol = 1e-9 * float(np.abs(inner).max()) * _row_norms(nrm)
-    outside = np.zeros(len(p2), bool)
-    t, u, hit = np.empty(len(p2)), np.empty(len(p2)), np.empty(len(p2), bool)
-    for nxk, nyk, ok, tk in zip(nrm[:, 0].tolist(), nrm[:, 1].tolist(), off.tolist(),
-                                (-tol).tolist()):     # <= 8 edges, one buffered pass each
-        np.multiply(x, nxk, out=t)
-        np.multiply(y, nyk, out=u)
-        t += u
-        t -= ok
-        np.greater(t, tk, out=hit)
-        outside |= hit
-    outside[ext] = True
-    return np.compress(outside, p2, axis=0)
+    return np.compress(outside_octagon(p2, ext), p2, axis=0)
 
 
 def _band_subset(p2: np.ndarray, polygon: np.ndarray, width_m: float) -> tuple:

@@ -52,54 +52,96 @@ def _block_sum(a, lo, n):
 
 
 @njit
-def _pairwise_sum(a, lo, n):
-    """``np.add.reduce(a[lo:lo + n])`` of a float64 array: numpy's pairwise summation
-    (blocks of at most 128 by :func:`_block_sum`; above, the sum of the two halves, the
-    first a multiple of 8), the same bits.  The halving runs on an explicit stack (numba's
-    on-disk cache does not take recursive functions)."""
+def _workspace():
+    """The scratch frames of :func:`_pairwise_sum` (one per kernel call, reused)."""
+    return np.empty((4, 64))
+
+
+@njit
+def _stack_sum(a, lo, n, ws):
+    """:func:`_pairwise_sum` below its fourth halving: the halving runs on an explicit
+    stack in the scratch ``ws`` from :func:`_workspace` (numba's on-disk cache does not
+    take recursive functions; frames hold start, length, stage and the left half's sum)."""
     if n <= 128:
         return _block_sum(a, lo, n)
-    f_lo = np.empty(64, np.int64)          # frames: start, length, left half's sum
-    f_n = np.empty(64, np.int64)
-    f_left = np.empty(64)
-    f_stage = np.zeros(64, np.int64)       # 0: left half pending, 1: right half pending
     top = 0
-    f_lo[0], f_n[0] = lo, n
+    ws[0, 0], ws[1, 0], ws[2, 0] = lo, n, 0.0
     ret = 0.0
     returning = False
     while True:
         if returning:
             if top < 0:
                 return ret
-            if f_stage[top] == 0:          # the left half is done: the right one next
-                f_left[top] = ret
-                f_stage[top] = 1
-                h = f_n[top] // 2
+            if ws[2, top] == 0.0:          # the left half is done: the right one next
+                ws[3, top] = ret
+                ws[2, top] = 1.0
+                fn = np.int64(ws[1, top])
+                h = fn // 2
                 h -= h % 8
                 top += 1
-                f_lo[top], f_n[top], f_stage[top] = f_lo[top - 1] + h, f_n[top - 1] - h, 0
+                ws[0, top], ws[1, top], ws[2, top] = ws[0, top - 1] + h, fn - h, 0.0
                 returning = False
             else:                          # both halves done
-                ret = f_left[top] + ret
+                ret = ws[3, top] + ret
                 top -= 1
             continue
-        m = f_n[top]
+        m = np.int64(ws[1, top])
         if m <= 128:
-            ret = _block_sum(a, f_lo[top], m)
+            ret = _block_sum(a, np.int64(ws[0, top]), m)
             top -= 1
             returning = True
             continue
         h = m // 2
         h -= h % 8
-        f_stage[top] = 0
+        ws[2, top] = 0.0
         top += 1
-        f_lo[top], f_n[top], f_stage[top] = f_lo[top - 1], h, 0
+        ws[0, top], ws[1, top], ws[2, top] = ws[0, top - 1], h, 0.0
+
+
+@njit
+def _pairwise_sum(a, lo, n, ws):
+    """``np.add.reduce(a[lo:lo + n])`` of a float64 array: numpy's pairwise summation
+    (blocks of at most 128 by :func:`_block_sum`; above, the sum of the two halves, the
+    first a multiple of 8), the same bits.  Four halvings are written out (up to about
+    2000 elements without :func:`_stack_sum`'s stack)."""
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    h = n // 2
+    h -= h % 8
+    return _pw_half(a, lo, h, ws) + _pw_half(a, lo + h, n - h, ws)
+
+
+@njit
+def _pw_half(a, lo, n, ws):
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    h = n // 2
+    h -= h % 8
+    return _pw_quarter(a, lo, h, ws) + _pw_quarter(a, lo + h, n - h, ws)
+
+
+@njit
+def _pw_quarter(a, lo, n, ws):
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    h = n // 2
+    h -= h % 8
+    return _pw_eighth(a, lo, h, ws) + _pw_eighth(a, lo + h, n - h, ws)
+
+
+@njit
+def _pw_eighth(a, lo, n, ws):
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    h = n // 2
+    h -= h % 8
+    return _stack_sum(a, lo, h, ws) + _stack_sum(a, lo + h, n - h, ws)
 
 
 @njit
 def pairwise_sum(a):
     """``float(np.add.reduce(a))`` of a contiguous 1-D float64 array."""
-    return _pairwise_sum(a, 0, a.shape[0])
+    return _pairwise_sum(a, 0, a.shape[0], _workspace())
 
 
 # ----------------------------------------------------------------------------- PRST scores
@@ -155,7 +197,7 @@ def _interp_closed(x, theta, r, two_pi, j):
 
 
 @njit
-def _iou_rows(r, rm, out, row, lo_buf, hi_buf):
+def _iou_rows(r, rm, out, row, lo_buf, hi_buf, ws):
     """Intersection over union of the polar shapes ``r`` and ``rm`` (samples on one grid):
     ``sum min(r, rm)^2 / sum max(r, rm)^2`` (pairwise sums), clipped to [0, 1], into ``out[row]``."""
     m = r.shape[0]
@@ -165,8 +207,8 @@ def _iou_rows(r, rm, out, row, lo_buf, hi_buf):
         hi = a if a > b else b
         lo_buf[i] = lo * lo
         hi_buf[i] = hi * hi
-    den = _pairwise_sum(hi_buf, 0, m)
-    v = _pairwise_sum(lo_buf, 0, m) / (den if den > 1e-300 else 1e-300)
+    den = _pairwise_sum(hi_buf, 0, m, ws)
+    v = _pairwise_sum(lo_buf, 0, m, ws) / (den if den > 1e-300 else 1e-300)
     out[row] = min(max(v, 0.0), 1.0)
 
 
@@ -176,8 +218,12 @@ def reflection_scores(theta, r, axes_deg):
     ``r`` sampled at ``theta = k 2 pi / M``; on-grid axes by index, others by interpolation."""
     m = r.shape[0]
     na = axes_deg.shape[0]
+    ws = _workspace()
     r2 = r * r
-    total = _pairwise_sum(r2, 0, m)
+    total = _pairwise_sum(r2, 0, m, ws)
+    rr = np.empty(2 * m)                  # the reversed profile twice: rr[s + i] = r2[(m-1-s-i) mod m]
+    for i in range(m):
+        rr[i] = rr[m + i] = r2[m - 1 - i]
     out = np.empty(na)
     buf = np.empty(m)
     buf2 = np.empty(m)
@@ -202,14 +248,10 @@ def reflection_scores(theta, r, axes_deg):
         if abs(shift[k] - np.round(shift[k])) < 1e-9:
             # r2[(s - i) mod m]: the window of the reversed, doubled profile
             start = (m - 1 - np.int64(np.round(shift[k]))) % m
-            j0 = m - 1 - start             # the mirror of sample i is j0 - i (mod m)
-            for i in range(j0 + 1):
-                v, w = r2[j0 - i], r2[i]
+            for i in range(m):
+                v, w = rr[start + i], r2[i]
                 buf[i] = v if v < w else w
-            for i in range(j0 + 1, m):
-                v, w = r2[j0 - i + m], r2[i]
-                buf[i] = v if v < w else w
-            lo = _pairwise_sum(buf, 0, m)
+            lo = _pairwise_sum(buf, 0, m, ws)
             den = 2 * total - lo
             v = lo / (den if den > 1e-300 else 1e-300)
             out[k] = min(max(v, 0.0), 1.0)
@@ -219,7 +261,7 @@ def reflection_scores(theta, r, axes_deg):
             for i in range(m):
                 rm[i], j = _interp_closed(refl[q * m + i], theta, r, _TWO_PI, j)
             q += 1
-            _iou_rows(r, rm, out, k, buf, buf2)
+            _iou_rows(r, rm, out, k, buf, buf2, ws)
     return out
 
 
@@ -229,6 +271,7 @@ def rotation_scores(theta, r, angles_deg):
     angle (degrees), in [0, 1]."""
     m = r.shape[0]
     na = angles_deg.shape[0]
+    ws = _workspace()
     rot = np.empty(na * m)
     for k in range(na):
         a = angles_deg[k] * (math.pi / 180.0)
@@ -242,7 +285,7 @@ def rotation_scores(theta, r, angles_deg):
         j = 0
         for i in range(m):
             rm[i], j = _interp_closed(rot[k * m + i], theta, r, _TWO_PI, j)
-        _iou_rows(r, rm, out, k, buf, buf2)
+        _iou_rows(r, rm, out, k, buf, buf2, ws)
     return out
 
 
@@ -443,6 +486,7 @@ def disc_residuals(q, corners):
         ln = max(math.sqrt(nx * nx + ny * ny), 1e-15)
         nrm[i, 0], nrm[i, 1] = nx / ln, ny / ln
         off[i] = nrm[i, 0] * corners[i, 0] + nrm[i, 1] * corners[i, 1]
+    ws = _workspace()
     d_poly = np.empty(n)
     ata = np.zeros((3, 3))
     atb = np.zeros(3)
@@ -463,15 +507,15 @@ def disc_residuals(q, corners):
     sol = np.linalg.solve(ata, atb)
     cx, cy, c0 = sol[0], sol[1], sol[2]
     rad = math.sqrt(max(c0 + (cx * cx + cy * cy), 0.0))
-    mu = _pairwise_sum(d_poly, 0, n) / n
+    mu = _pairwise_sum(d_poly, 0, n, ws) / n
     dev = np.empty(n)
     dc = np.empty(n)
     for i in range(n):
         dev[i] = (d_poly[i] - mu) ** 2
         r = math.hypot(q[i, 0] - cx, q[i, 1] - cy) - rad
         dc[i] = r * r
-    rp = math.sqrt(_pairwise_sum(dev, 0, n) / n)
-    rc = math.sqrt(_pairwise_sum(dc, 0, n) / n)
+    rp = math.sqrt(_pairwise_sum(dev, 0, n, ws) / n)
+    rc = math.sqrt(_pairwise_sum(dc, 0, n, ws) / n)
     return rp, rc
 
 
@@ -497,7 +541,7 @@ def corner_windows(seg, t, window_m):
     half-widths), each at the sample nearest its window's turning-weighted centre.
     Returns the candidates' sample indices (ascending) and window sums, radians."""
     m = seg.shape[0]
-    perim = _pairwise_sum(seg, 0, m)
+    perim = _pairwise_sum(seg, 0, m, _workspace())
     s = np.empty(m)                       # arc position of sample i
     acc = 0.0
     for i in range(m):
@@ -629,4 +673,67 @@ def strictly_convex_ccw(p):
         if not cross > 1e-12 * scale:
             return False
         turn[i] = math.atan2(cross, e[i, 0] * e[j, 0] + e[i, 1] * e[j, 1])
-    return abs(_pairwise_sum(turn, 0, n) - 2 * np.pi) < 1e-6
+    return abs(_pairwise_sum(turn, 0, n, _workspace()) - 2 * np.pi) < 1e-6
+
+
+# ----------------------------------------------------------------------------- hull candidates
+@njit
+def octagon_indices(p):
+    """``fep._octagon_indices``: the first extreme points (N, 2) along +u, +(u+v), +v,
+    -(u-v), -u, -(u+v), -v, +(u-v), consecutive repeats (and a last equal to the first)
+    removed."""
+    n = p.shape[0]
+    best = np.zeros(8, np.int64)
+    val = np.empty(8)
+    for i in range(n):
+        x, y = p[i, 0], p[i, 1]
+        s, d = x + y, x - y
+        # maxima of x, s, y, -d, -x, -s, -y, d (argmax/argmin: the first on a tie)
+        v = (x, s, y, d, x, s, y, d)
+        for k in range(8):
+            big = k in (0, 1, 2, 7)
+            if i == 0 or (v[k] > val[k] if big else v[k] < val[k]):
+                val[k] = v[k]
+                best[k] = i
+    out = np.empty(8, np.int64)
+    cnt = 0
+    for k in range(8):
+        if cnt == 0 or best[k] != out[cnt - 1]:
+            out[cnt] = best[k]
+            cnt += 1
+    if cnt > 1 and out[0] == out[cnt - 1]:
+        cnt -= 1
+    return out[:cnt].copy()
+
+
+@njit
+def outside_octagon(p, ext):
+    """``fep._hull_candidates``' mask: the points (N, 2) outside the polygon of the extreme
+    points ``ext`` (beyond ``-1e-9`` of its largest coordinate times the edge length) and
+    the extreme points themselves."""
+    k = ext.shape[0]
+    nrm = np.empty((k, 2))
+    off = np.empty(k)
+    tk = np.empty(k)
+    amax = 0.0
+    for q in range(k):
+        amax = max(amax, abs(p[ext[q], 0]), abs(p[ext[q], 1]))
+    for q in range(k):
+        a, b = ext[q], ext[(q + 1) % k]
+        ex, ey = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1]
+        nrm[q, 0], nrm[q, 1] = ey, -ex
+        off[q] = ey * p[a, 0] + (-ex) * p[a, 1]
+        tk[q] = -(1e-9 * amax * math.sqrt(ey * ey + ex * ex))
+    n = p.shape[0]
+    out = np.zeros(n, np.bool_)
+    for i in range(n):
+        x, y = p[i, 0], p[i, 1]
+        for q in range(k):
+            t = x * nrm[q, 0] + y * nrm[q, 1]
+            t -= off[q]
+            if t > tk[q]:
+                out[i] = True
+                break
+    for q in range(k):
+        out[ext[q]] = True
+    return out

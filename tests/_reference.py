@@ -487,3 +487,49 @@ def strictly_convex_ccw_ref(p: np.ndarray) -> bool:
         return False
     turn = np.arctan2(cross, np.einsum("ij,ij->i", e, en)).sum()
     return bool(abs(turn - 2 * np.pi) < 1e-6)
+
+
+# the numpy forms of fep._octagon_indices and fep._hull_candidates before their kernels
+def octagon_indices_ref(p2: np.ndarray) -> np.ndarray:
+    """Indices of the extreme points along u, v and the two diagonals, in CCW order,
+    consecutive repeats removed."""
+    x, y = p2[:, 0], p2[:, 1]
+    s, d = x + y, x - y
+    ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
+                    x.argmin(), s.argmin(), y.argmin(), d.argmax()])
+    ext = ext[np.concatenate(([True], ext[1:] != ext[:-1]))]
+    if len(ext) > 1 and ext[0] == ext[-1]:
+        ext = ext[:-1]
+    return ext
+
+
+def hull_candidates_ref(p2: np.ndarray) -> np.ndarray:
+    """Points that may be convex-hull vertices (the hull of them is the hull of all).
+
+    The extreme points in 8 directions (along u, v and the diagonals) span a
+    convex polygon inside the hull; points strictly inside it cannot be hull
+    vertices (Akl-Toussaint), which leaves qhull a few hundred points.
+    """
+    if len(p2) <= 64:
+        return p2
+    ext = octagon_indices_ref(p2)
+    if len(ext) < 3:
+        return p2
+    inner = p2[ext]
+    x, y = np.ascontiguousarray(p2[:, 0]), np.ascontiguousarray(p2[:, 1])
+    e = fep_mod._next(inner) - inner
+    nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    off = np.einsum("ij,ij->i", nrm, inner)
+    tol = 1e-9 * float(np.abs(inner).max()) * fep_mod._row_norms(nrm)
+    outside = np.zeros(len(p2), bool)
+    t, u, hit = np.empty(len(p2)), np.empty(len(p2)), np.empty(len(p2), bool)
+    for nxk, nyk, ok, tk in zip(nrm[:, 0].tolist(), nrm[:, 1].tolist(), off.tolist(),
+                                (-tol).tolist()):     # <= 8 edges, one buffered pass each
+        np.multiply(x, nxk, out=t)
+        np.multiply(y, nyk, out=u)
+        t += u
+        t -= ok
+        np.greater(t, tk, out=hit)
+        outside |= hit
+    outside[ext] = True
+    return np.compress(outside, p2, axis=0)

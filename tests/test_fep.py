@@ -844,3 +844,20 @@ def test_corner_peaks_kernel_equals_the_numpy_form_bit_for_bit():
             for w in rng.uniform(0.001, 0.5, 2) * r.mean():
                 got, ref = _corner_peaks(theta, r, w), corner_peaks_ref(theta, r, w)
                 assert all(g.dtype == f.dtype and np.array_equal(g, f) for g, f in zip(got, ref))
+
+
+def test_hull_candidate_kernels_equal_the_numpy_forms():
+    """_octagon_indices and _hull_candidates (compiled) pick the numpy forms' points bit
+    for bit: noisy faces, random clouds, rounded ones (ties among the extremes), a
+    collinear set and a single repeated point."""
+    from _reference import hull_candidates_ref, octagon_indices_ref
+    from perception.fep import _hull_candidates, _octagon_indices
+    rng = np.random.default_rng(17)
+    sets = _noisy_faces(rng)
+    for _ in range(100):
+        p = rng.normal(size=(int(rng.integers(1, 3000)), 2)) * rng.uniform(0.01, 1, 2)
+        sets += [p, np.round(p, 1)]
+    sets += [np.c_[np.linspace(0, 1, 100), np.linspace(0, 2, 100)], np.ones((100, 2))]
+    for p in sets:
+        assert np.array_equal(_octagon_indices(p), octagon_indices_ref(p))
+        assert np.array_equal(_hull_candidates(p), hull_candidates_ref(p))
