@@ -270,21 +270,14 @@ def _extrema(r: np.ndarray, rs: np.ndarray, corner_idx: np.ndarray, prominence: 
     """FEP extrema: with 3 or more corners, the maxima are the corners (the largest r
     within a few samples of each) and the minima the smallest r between consecutive
     corners (one per side); otherwise the prominent extrema of the smoothed r."""
-    m = len(r)
-    ci = np.sort(np.asarray(corner_idx, dtype=int))
+    ci = np.sort(np.asarray(corner_idx, dtype=np.int64))
     if len(ci) < 3:
         imax, _ = _circular_peaks(rs, prominence)
         imin, _ = _circular_peaks(-rs, prominence)
         return np.sort(imin), np.sort(imax)
-    hw = max(1, m // 180)
-    off = np.arange(-hw, hw + 1)
-    win = (ci[:, None] + off[None, :]) % m
-    imax = win[np.arange(len(ci)), np.argmax(r[win], axis=1)]
-    imin = []
-    for a, b in zip(ci, _next(ci)):
-        span = (np.arange(a, a + ((b - a) % m or m) + 1)) % m
-        imin.append(span[int(np.argmin(rs[span]))])
-    return np.sort(np.array(imin, dtype=int)), np.sort(imax)
+    from .fep_kernels import corner_extrema
+    return corner_extrema(np.ascontiguousarray(r, dtype=np.float64),
+                          np.ascontiguousarray(rs, dtype=np.float64), ci)
 
 
 def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
@@ -340,13 +333,9 @@ def _tls(p: np.ndarray):
 
 def _corners_of(fits) -> np.ndarray:
     """Corner i: the intersection of side lines i-1 and i (their midpoint if parallel)."""
-    p = np.array([f["point"] for f in fits], dtype=np.float64)
-    d = np.array([f["dir"] for f in fits], dtype=np.float64)
-    p1, d1 = _prev(p), _prev(d)
-    det = -d1[:, 0] * d[:, 1] + d[:, 0] * d1[:, 1]
-    r = p - p1
-    s = (-r[:, 0] * d[:, 1] + d[:, 0] * r[:, 1]) / np.where(np.abs(det) < 1e-12, 1.0, det)
-    return np.where((np.abs(det) < 1e-12)[:, None], 0.5 * (p1 + p), p1 + s[:, None] * d1)
+    from .fep_kernels import corners_of
+    return corners_of(np.array([f["point"] for f in fits], dtype=np.float64),
+                      np.array([f["dir"] for f in fits], dtype=np.float64))
 
 
 def _interior_angles(fits) -> np.ndarray:
@@ -359,13 +348,9 @@ def _interior_angles(fits) -> np.ndarray:
 
 def _near_hull(corners: np.ndarray, hull: np.ndarray, tol_m: float) -> bool:
     """Every corner lies within ``tol_m`` outside the hull (a refit gone astray does not)."""
-    e = _next(hull) - hull
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    ln = _row_norms(n)
-    ok = ln > 1e-15
-    n, a = n[ok] / ln[ok, None], hull[ok]
-    d = (corners @ n.T - np.einsum("ij,ij->i", n, a)[None, :]).max(axis=1)
-    return bool(np.all(d <= tol_m))
+    from .fep_kernels import near_hull
+    return bool(near_hull(np.ascontiguousarray(corners, dtype=np.float64),
+                          np.ascontiguousarray(hull, dtype=np.float64), float(tol_m)))
 
 
 def _valid_polygon(angles: np.ndarray) -> bool:
@@ -960,10 +945,13 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     polygonality = float(min(1.0, strength[strength >= min_turn].sum() / total)) if total > 0 else 0.0
     k = len(sel) if len(sel) >= 3 else 0
 
+    from .fep_kernels import rel_std
+    r_rel_std = float(rel_std(r, r_mean))          # float(r.std() / r_mean)
+
     def make_fep(corner_idx):
         imin, imax = _extrema(r, rs, corner_idx, prom)
         return FEP(theta_deg=theta_deg.copy(), radius_m=r, minima_deg=theta_deg[imin],
-                   maxima_deg=theta_deg[imax], radius_rel_std=float(r.std() / r_mean),
+                   maxima_deg=theta_deg[imax], radius_rel_std=r_rel_std,
                    polygonality=polygonality)
 
     floor = float(np.hypot(nz.sigma_m, nz.quant_m))
@@ -1009,18 +997,14 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         res.append(rr)
         counts.append(f["n"])
     counts = np.array(counts, dtype=np.int64)
-    # uncertainties
-    n_eff = np.maximum(counts, 1)
-    perp_var = np.array([f["perp_var"] for f in fits])
-    fit_len = np.array([f["fit_len"] for f in fits])
-    sig_off = np.sqrt(perp_var / n_eff + nz.quant_m ** 2)
-    sig_dir = np.sqrt(12.0 * perp_var / n_eff) / fit_len          # rad
-    ang_sig = np.rad2deg(np.hypot(sig_dir, _prev(sig_dir)))
-    sin_a = np.maximum(np.sin(np.deg2rad(angles)), 0.2)
-    # corner i moves along side i by the error of line i-1 (offset and lever arm)
-    prev_err = np.hypot(_prev(sig_off), _prev(sig_dir * lengths / 2)) / sin_a
-    next_err = _next(prev_err)      # corner i+1 by the error of line i+1
-    side_sig = np.hypot(prev_err, next_err)
+    # uncertainties: a line's offset error sqrt(perp_var / n + quant^2) and direction error
+    # sqrt(12 perp_var / n) / length; corner i moves along side i by line i-1's error
+    # (offset and lever arm) over sin(angle), a side's length by its two corners'
+    from .fep_kernels import side_sigmas
+    sig_off, side_sig, ang_sig = side_sigmas(
+        np.ascontiguousarray(angles, dtype=np.float64), lengths, counts,
+        np.array([f["perp_var"] for f in fits], dtype=np.float64),
+        np.array([f["fit_len"] for f in fits], dtype=np.float64), float(nz.quant_m))
     boundary_sigma = _median(sig_off)
     prst, axes_deg = _prst(corners, boundary_sigma)
     prst["radius_rel_std"] = fep.radius_rel_std

@@ -737,3 +737,109 @@ def outside_octagon(p, ext):
     for q in range(k):
         out[ext[q]] = True
     return out
+
+
+# ----------------------------------------------------------------------------- FEP extrema
+@njit
+def corner_extrema(r, rs, ci):
+    """``fep._extrema`` with 3 or more corners (sample indices ``ci``, ascending): per
+    corner the largest ``r`` within ``max(1, M // 180)`` samples (the first on a tie), per
+    pair of consecutive corners the smallest ``rs`` between them (inclusive, the first);
+    both sorted."""
+    m = r.shape[0]
+    k = ci.shape[0]
+    hw = max(1, m // 180)
+    imax = np.empty(k, np.int64)
+    imin = np.empty(k, np.int64)
+    for q in range(k):
+        best = (ci[q] - hw) % m
+        for o in range(-hw + 1, hw + 1):
+            j = (ci[q] + o) % m
+            if r[j] > r[best]:
+                best = j
+        imax[q] = best
+        a, b = ci[q], ci[(q + 1) % k]
+        n_span = (b - a) % m
+        if n_span == 0:
+            n_span = m
+        best = a % m
+        for o in range(1, n_span + 1):
+            j = (a + o) % m
+            if rs[j] < rs[best]:
+                best = j
+        imin[q] = best
+    return np.sort(imin), np.sort(imax)
+
+
+@njit
+def rel_std(r, mean):
+    """``r.std() / mean`` (numpy's two-pass variance with pairwise sums)."""
+    n = r.shape[0]
+    ws = _workspace()
+    mu = _pairwise_sum(r, 0, n, ws) / n
+    d = np.empty(n)
+    for i in range(n):
+        x = r[i] - mu
+        d[i] = x * x
+    return math.sqrt(_pairwise_sum(d, 0, n, ws) / n) / mean
+
+
+# ----------------------------------------------------------------------------- side lines
+@njit
+def corners_of(p, d):
+    """``fep._corners_of``: corner i is the intersection of the lines ``p[i-1] + s d[i-1]``
+    and ``p[i] + t d[i]`` (their points' midpoint where the lines are parallel)."""
+    k = p.shape[0]
+    out = np.empty((k, 2))
+    for i in range(k):
+        j = i - 1 if i > 0 else k - 1
+        det = -d[j, 0] * d[i, 1] + d[i, 0] * d[j, 1]
+        rx, ry = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1]
+        par = abs(det) < 1e-12
+        s = (-rx * d[i, 1] + d[i, 0] * ry) / (1.0 if par else det)
+        if par:
+            out[i, 0], out[i, 1] = 0.5 * (p[j, 0] + p[i, 0]), 0.5 * (p[j, 1] + p[i, 1])
+        else:
+            out[i, 0], out[i, 1] = p[j, 0] + s * d[j, 0], p[j, 1] + s * d[j, 1]
+    return out
+
+
+@njit
+def near_hull(corners, hull, tol_m):
+    """``fep._near_hull``: every corner lies within ``tol_m`` outside the hull's edge lines."""
+    nrm, off, _ = edge_lines(hull)
+    for i in range(corners.shape[0]):
+        x, y = corners[i, 0], corners[i, 1]
+        v = -np.inf
+        for k in range(nrm.shape[0]):
+            t = x * nrm[k, 0] + y * nrm[k, 1] - off[k]
+            if t > v:
+                v = t
+        if not v <= tol_m:
+            return False
+    return True
+
+
+@njit
+def side_sigmas(angles_deg, lengths, counts, perp_var, fit_len, quant_m):
+    """``outline_face``'s uncertainties: per side the line offset's and direction's
+    standard errors, per corner the angle's (degrees) and per side the length's, metres.
+    Returns ``(sig_off, side_sig, ang_sig)``."""
+    k = lengths.shape[0]
+    sig_off = np.empty(k)
+    sig_dir = np.empty(k)
+    for i in range(k):
+        n_eff = max(counts[i], 1)
+        sig_off[i] = math.sqrt(perp_var[i] / n_eff + quant_m ** 2)
+        sig_dir[i] = math.sqrt(12.0 * perp_var[i] / n_eff) / fit_len[i]
+    ang_sig = np.empty(k)
+    prev_err = np.empty(k)
+    for i in range(k):
+        j = i - 1 if i > 0 else k - 1
+        ang_sig[i] = math.hypot(sig_dir[i], sig_dir[j]) * (180.0 / math.pi)
+        sin_a = max(math.sin(angles_deg[i] * (math.pi / 180.0)), 0.2)
+        prev_err[i] = math.hypot(sig_off[j], sig_dir[j] * lengths[j] / 2) / sin_a
+    side_sig = np.empty(k)
+    for i in range(k):
+        side_sig[i] = math.hypot(prev_err[i], prev_err[(i + 1) % k])
+    return sig_off, side_sig, ang_sig

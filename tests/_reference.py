@@ -533,3 +533,60 @@ def hull_candidates_ref(p2: np.ndarray) -> np.ndarray:
         outside |= hit
     outside[ext] = True
     return np.compress(outside, p2, axis=0)
+
+
+# the numpy forms of fep's FEP extrema, corner and hull geometry and uncertainties before their kernels
+def extrema_ref(r: np.ndarray, rs: np.ndarray, corner_idx: np.ndarray, prominence: float):
+    """FEP extrema: with 3 or more corners, the maxima are the corners (the largest r
+    within a few samples of each) and the minima the smallest r between consecutive
+    corners (one per side); otherwise the prominent extrema of the smoothed r."""
+    m = len(r)
+    ci = np.sort(np.asarray(corner_idx, dtype=int))
+    if len(ci) < 3:
+        imax, _ = fep_mod._circular_peaks(rs, prominence)
+        imin, _ = fep_mod._circular_peaks(-rs, prominence)
+        return np.sort(imin), np.sort(imax)
+    hw = max(1, m // 180)
+    off = np.arange(-hw, hw + 1)
+    win = (ci[:, None] + off[None, :]) % m
+    imax = win[np.arange(len(ci)), np.argmax(r[win], axis=1)]
+    imin = []
+    for a, b in zip(ci, fep_mod._next(ci)):
+        span = (np.arange(a, a + ((b - a) % m or m) + 1)) % m
+        imin.append(span[int(np.argmin(rs[span]))])
+    return np.sort(np.array(imin, dtype=int)), np.sort(imax)
+
+
+def corners_of_ref(fits) -> np.ndarray:
+    """Corner i: the intersection of side lines i-1 and i (their midpoint if parallel)."""
+    p = np.array([f["point"] for f in fits], dtype=np.float64)
+    d = np.array([f["dir"] for f in fits], dtype=np.float64)
+    p1, d1 = fep_mod._prev(p), fep_mod._prev(d)
+    det = -d1[:, 0] * d[:, 1] + d[:, 0] * d1[:, 1]
+    r = p - p1
+    s = (-r[:, 0] * d[:, 1] + d[:, 0] * r[:, 1]) / np.where(np.abs(det) < 1e-12, 1.0, det)
+    return np.where((np.abs(det) < 1e-12)[:, None], 0.5 * (p1 + p), p1 + s[:, None] * d1)
+
+
+def near_hull_ref(corners: np.ndarray, hull: np.ndarray, tol_m: float) -> bool:
+    """Every corner lies within ``tol_m`` outside the hull (a refit gone astray does not)."""
+    e = fep_mod._next(hull) - hull
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    ln = fep_mod._row_norms(n)
+    ok = ln > 1e-15
+    n, a = n[ok] / ln[ok, None], hull[ok]
+    d = (corners @ n.T - np.einsum("ij,ij->i", n, a)[None, :]).max(axis=1)
+    return bool(np.all(d <= tol_m))
+
+
+def side_sigmas_ref(angles, lengths, counts, perp_var, fit_len, quant_m):
+    """outline_face's uncertainty block (sig_off, side_sig, ang_sig) in numpy."""
+    n_eff = np.maximum(counts, 1)
+    sig_off = np.sqrt(perp_var / n_eff + quant_m ** 2)
+    sig_dir = np.sqrt(12.0 * perp_var / n_eff) / fit_len          # rad
+    ang_sig = np.rad2deg(np.hypot(sig_dir, fep_mod._prev(sig_dir)))
+    sin_a = np.maximum(np.sin(np.deg2rad(angles)), 0.2)
+    prev_err = np.hypot(fep_mod._prev(sig_off), fep_mod._prev(sig_dir * lengths / 2)) / sin_a
+    next_err = fep_mod._next(prev_err)
+    side_sig = np.hypot(prev_err, next_err)
+    return sig_off, side_sig, ang_sig

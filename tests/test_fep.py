@@ -861,3 +861,40 @@ def test_hull_candidate_kernels_equal_the_numpy_forms():
     for p in sets:
         assert np.array_equal(_octagon_indices(p), octagon_indices_ref(p))
         assert np.array_equal(_hull_candidates(p), hull_candidates_ref(p))
+
+
+def test_extrema_geometry_and_sigma_kernels_equal_the_numpy_forms():
+    """The compiled FEP extrema (3+ corners), corner intersections, hull test, relative
+    radius spread and side uncertainties give the numpy forms' values bit for bit (the
+    hull test, a decision, the same verdicts): random profiles and corner sets (corners
+    next to each other, at the ends of the grid), random side lines (parallel ones too)."""
+    from _reference import corners_of_ref, extrema_ref, near_hull_ref, side_sigmas_ref
+    from perception.fep import _corners_of, _extrema, _near_hull
+    from perception.fep_kernels import rel_std, side_sigmas
+    from perception.prst import convex_polygon
+    rng = np.random.default_rng(23)
+    for trial in range(300):
+        m = int(rng.choice([36, 361, 720]))
+        r = rng.uniform(0.05, 0.1, m)
+        rs = np.round(r, 2 + trial % 3)                  # ties among the smoothed values
+        ci = rng.choice(m, size=int(rng.integers(3, 9)), replace=False)
+        if trial % 7 == 0:
+            ci[:2] = [0, m - 1]
+        got, ref = _extrema(r, rs, ci, 0.001), extrema_ref(r, rs, ci, 0.001)
+        assert all(g.dtype == f.dtype and np.array_equal(g, f) for g, f in zip(got, ref))
+        assert rel_std(r, r.mean()) == float(r.std() / r.mean())
+        k = int(rng.integers(3, 9))
+        dirs = rng.normal(size=(k, 2))
+        dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+        if trial % 5 == 0:
+            dirs[1] = dirs[0]                            # parallel neighbours
+        fits = [dict(point=rng.normal(size=2), dir=dd) for dd in dirs]
+        assert np.array_equal(_corners_of(fits), corners_of_ref(fits))
+        hull = convex_polygon(rng.normal(size=(20, 2)))
+        corners = rng.normal(size=(k, 2)) * 0.5
+        for tol in (0.0, 0.1, 1.0):
+            assert _near_hull(corners, hull, tol) == near_hull_ref(corners, hull, tol)
+        args = (rng.uniform(20, 160, k), rng.uniform(0.01, 1, k), rng.integers(0, 300, k),
+                rng.uniform(1e-7, 1e-5, k), rng.uniform(0.01, 1, k), float(rng.uniform(1e-4, 1e-3)))
+        for g, f in zip(side_sigmas(*args), side_sigmas_ref(*args)):
+            assert np.array_equal(g, f)
