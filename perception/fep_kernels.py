@@ -390,16 +390,14 @@ def edge_excess(p, nrm, off):
     """Largest signed distance of each point (N, 2) over the edge lines ``nrm . x = off``
     (from :func:`edge_lines`), metres; ``-inf`` without lines."""
     n = p.shape[0]
-    s = np.empty(n)
-    for i in range(n):
-        x, y = p[i, 0], p[i, 1]
-        v = -np.inf
-        for k in range(nrm.shape[0]):
-            t = x * nrm[k, 0] + y * nrm[k, 1]
-            t -= off[k]
-            if t > v:
-                v = t
-        s[i] = v
+    x, y = p[:, 0].copy(), p[:, 1].copy()
+    s = np.full(n, -np.inf)
+    for k in range(nrm.shape[0]):        # one pass per edge (a vectorised loop)
+        nx, ny, ok = nrm[k, 0], nrm[k, 1], off[k]
+        for i in range(n):
+            t = x[i] * nx + y[i] * ny
+            t -= ok
+            s[i] = t if t > s[i] else s[i]
     return s
 
 
@@ -683,18 +681,32 @@ def octagon_indices(p):
     -(u-v), -u, -(u+v), -v, +(u-v), consecutive repeats (and a last equal to the first)
     removed."""
     n = p.shape[0]
-    best = np.zeros(8, np.int64)
-    val = np.empty(8)
-    for i in range(n):
+    # maxima of x, x + y, y and minima of x - y, x, x + y, y and maximum of x - y
+    # (argmax/argmin: the first on a tie)
+    i0 = i1 = i2 = i3 = i4 = i5 = i6 = i7 = 0
+    x, y = p[0, 0], p[0, 1]
+    v0, v1, v2, v3 = x, x + y, y, x - y
+    v4, v5, v6, v7 = x, x + y, y, x - y
+    for i in range(1, n):
         x, y = p[i, 0], p[i, 1]
-        s, d = x + y, x - y
-        # maxima of x, s, y, -d, -x, -s, -y, d (argmax/argmin: the first on a tie)
-        v = (x, s, y, d, x, s, y, d)
-        for k in range(8):
-            big = k in (0, 1, 2, 7)
-            if i == 0 or (v[k] > val[k] if big else v[k] < val[k]):
-                val[k] = v[k]
-                best[k] = i
+        s_, d_ = x + y, x - y
+        if x > v0:
+            v0, i0 = x, i
+        if s_ > v1:
+            v1, i1 = s_, i
+        if y > v2:
+            v2, i2 = y, i
+        if d_ < v3:
+            v3, i3 = d_, i
+        if x < v4:
+            v4, i4 = x, i
+        if s_ < v5:
+            v5, i5 = s_, i
+        if y < v6:
+            v6, i6 = y, i
+        if d_ > v7:
+            v7, i7 = d_, i
+    best = np.array([i0, i1, i2, i3, i4, i5, i6, i7], dtype=np.int64)
     out = np.empty(8, np.int64)
     cnt = 0
     for k in range(8):
@@ -725,15 +737,18 @@ def outside_octagon(p, ext):
         off[q] = ey * p[a, 0] + (-ex) * p[a, 1]
         tk[q] = -(1e-9 * amax * math.sqrt(ey * ey + ex * ex))
     n = p.shape[0]
-    out = np.zeros(n, np.bool_)
-    for i in range(n):
-        x, y = p[i, 0], p[i, 1]
-        for q in range(k):
-            t = x * nrm[q, 0] + y * nrm[q, 1]
-            t -= off[q]
-            if t > tk[q]:
-                out[i] = True
-                break
+    x, y = p[:, 0].copy(), p[:, 1].copy()
+    # t > tk as t - tk > 0 (the same test: a difference of floats is 0 only when they are
+    # equal), the largest over the edges: one vectorised pass per edge
+    mx = np.full(n, -np.inf)
+    for q in range(k):
+        nx, ny, oq, tq = nrm[q, 0], nrm[q, 1], off[q], tk[q]
+        for i in range(n):
+            t = x[i] * nx + y[i] * ny
+            t -= oq
+            t -= tq
+            mx[i] = t if t > mx[i] else mx[i]
+    out = mx > 0
     for q in range(k):
         out[ext[q]] = True
     return out
