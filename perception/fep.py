@@ -902,10 +902,12 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     axes = plane_frame(normal)
     # drop points off the plane (flying pixels, a neighbour's pixels): beyond four
     # robust sigmas of the plane distances and three axial noise sigmas
+    from .fep_kernels import plane_spread
     dist = p @ normal + float(plane.offset_m)
-    z_med = _median(p[:, 2]) if distance_m is None else float(distance_m)
-    dev = np.abs(dist - _median(dist))
-    mad = 1.4826 * _median(dev)
+    z_med, dev, dev_med = plane_spread(np.ascontiguousarray(p[:, 2]), dist, distance_m is None)
+    if distance_m is not None:
+        z_med = float(distance_m)
+    mad = 1.4826 * dev_med
     mean0 = _mean_rows(p)
     cos_i = abs(float(normal @ (mean0 / max(_vec_norm(mean0), 1e-12))))
     sig_z = float(noise.sigma_z(abs(z_med), np.arccos(np.clip(cos_i, 0.0, 1.0))))

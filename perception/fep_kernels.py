@@ -428,13 +428,9 @@ def band_of_inner(p, s_in, nrm, off, w, g):
 
 @njit
 def median(x):
-    """``np.median`` of a NaN-free 1-D float64 array with at least one element."""
-    s = np.sort(x)
-    n = s.shape[0]
-    h = n // 2
-    if n % 2:
-        return s[h]
-    return (s[h - 1] + s[h]) / 2.0
+    """``np.median`` of a NaN-free 1-D float64 array with at least one element (numba's
+    selection: the middle value, or the mean ``(a + b) / 2`` of the middle two)."""
+    return np.median(x)
 
 
 @njit
@@ -858,3 +854,15 @@ def side_sigmas(angles_deg, lengths, counts, perp_var, fit_len, quant_m):
     for i in range(k):
         side_sig[i] = math.hypot(prev_err[i], prev_err[(i + 1) % k])
     return sig_off, side_sig, ang_sig
+
+
+# ----------------------------------------------------------------------------- plane outliers
+@njit
+def plane_spread(z, dist, want_z):
+    """``outline_face``'s robust plane statistics: the median of ``z`` (when ``want_z``,
+    else NaN), the absolute deviations of the plane distances ``dist`` from their median,
+    and the median of those deviations (``np.median``'s values)."""
+    z_med = np.median(z) if want_z else np.nan
+    med = np.median(dist)
+    dev = np.abs(dist - med)
+    return z_med, dev, np.median(dev)

@@ -132,7 +132,9 @@ def convex_polygon(points_2d) -> np.ndarray:
     ParameterError
         If there are fewer than 3 points or they are collinear.
     """
-    p = check_points_2d(points_2d)
+    p = np.asarray(points_2d, dtype=np.float64)
+    if not (p.ndim == 2 and p.shape[1] == 2 and len(p) >= 3 and np.isfinite(p).all()):
+        p = check_points_2d(p)              # (the finite rows, or the error)
     if 3 <= len(p) <= 64 and _strictly_convex_ccw(np.ascontiguousarray(p)):
         return p.copy()             # already a convex CCW polygon (an outline's corners)
     try:
