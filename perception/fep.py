@@ -339,11 +339,11 @@ def _corners_of(fits) -> np.ndarray:
 
 
 def _interior_angles(fits) -> np.ndarray:
-    dirs = np.array([f["dir"] for f in fits])
-    prev = _prev(dirs)
-    turn = np.arctan2(prev[:, 0] * dirs[:, 1] - prev[:, 1] * dirs[:, 0],
-                      np.einsum("ij,ij->i", prev, dirs))
-    return 180.0 - np.rad2deg(turn)
+    """Interior angles (degrees) of the polygon of the side lines: 180 less the turn from
+    each side's direction to the next's (numpy's arctan2 of their cross and dot products)."""
+    from .fep_kernels import turn_parts
+    cross, dot = turn_parts(np.array([f["dir"] for f in fits], dtype=np.float64))
+    return 180.0 - np.rad2deg(np.arctan2(cross, dot))
 
 
 def _near_hull(corners: np.ndarray, hull: np.ndarray, tol_m: float) -> bool:
@@ -902,7 +902,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     axes = plane_frame(normal)
     # drop points off the plane (flying pixels, a neighbour's pixels): beyond four
     # robust sigmas of the plane distances and three axial noise sigmas
-    from .fep_kernels import plane_spread
+    from .fep_kernels import perimeter, plane_spread, profile_points
     dist = p @ normal + float(plane.offset_m)
     z_med, dev, dev_med = plane_spread(np.ascontiguousarray(p[:, 2]), dist, distance_m is None)
     if distance_m is not None:
@@ -934,7 +934,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     r_mean = _mean(r)
     prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
     rs = _gaussian_wrap(r, 1.0 / step)
-    perim = float(_row_norms(_next(hull) - hull).sum())
+    perim = float(perimeter(hull))
     window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
     cidx, strength, turning = _corner_peaks(theta, r, window_m)
     min_turn = np.deg2rad(MIN_CORNER_DEG)
@@ -962,7 +962,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     fep = make_fep(cidx[sel])
 
     ci = cidx[sel]
-    init = np.stack([r[ci] * np.cos(theta[ci]), r[ci] * np.sin(theta[ci])], axis=1)
+    init = profile_points(r, theta, ci)          # the FEP corners
     # the side fits only see points near the boundary: those within a few band widths
     # inside the polygon of the FEP corners (its sides are chords of the hull)
     up = 3.0 * nz.sigma_m + nz.spacing_max_m
@@ -1018,10 +1018,6 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
                    point_spacing_m=nz.spacing_m)
 
 
-def _axis_deg(vec) -> float:
-    return float(np.mod(np.rad2deg(np.arctan2(vec[1], vec[0])), 180.0))
-
-
 def _mean_axis(a_deg: float, b_deg: float) -> float:
     """Mean of two line directions (period 180 deg)."""
     z = np.exp(2j * np.deg2rad(a_deg)) + np.exp(2j * np.deg2rad(b_deg))
@@ -1032,14 +1028,18 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float):
     """Named PRST scores of a polygon outline, and its accepted reflection axes (degrees)."""
     k = len(corners)
     c = polygon_centroid(corners)
-    side_dirs = [_axis_deg(corners[(i + 1) % k] - corners[i]) for i in range(k)]
+    # the directions (mod 180 deg, in one arctan2 call: numpy's array and scalar loops give
+    # the same values) of the sides and of the diagonals (even k: opposite corners; odd k:
+    # the corners from the centroid)
+    h = k // 2
+    vec = np.concatenate([_next(corners) - corners,
+                          corners[h:] - corners[:h] if k % 2 == 0 else corners - c])
+    ang = np.mod(np.rad2deg(np.arctan2(vec[:, 1], vec[:, 0])), 180.0)
+    side_dirs, diag = ang[:k].tolist(), ang[k:].tolist()
     if k % 2 == 0:
-        h = k // 2
-        diag = [_axis_deg(corners[i + h] - corners[i]) for i in range(h)]
         bis = [np.mod(_mean_axis(side_dirs[i], side_dirs[i + h]) + 90.0, 180.0) for i in range(h)]
     else:
-        diag = [_axis_deg(corners[i] - c) for i in range(k)]
-        bis = [np.mod(d + 90.0, 180.0) for d in side_dirs]
+        bis = np.mod(ang[:k] + 90.0, 180.0).tolist()
     # one hull and one radial profile of the corners serve every score (about the centroid
     # c when the hull is the corners themselves, as it is for a convex CCW outline)
     theta, r, poly = _profile(corners, centre=c)

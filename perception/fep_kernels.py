@@ -866,3 +866,42 @@ def plane_spread(z, dist, want_z):
     med = np.median(dist)
     dev = np.abs(dist - med)
     return z_med, dev, np.median(dev)
+
+
+# ----------------------------------------------------------------------------- small geometry
+@njit
+def turn_parts(d):
+    """Cross and dot products of consecutive directions ``d[i-1], d[i]`` (K, 2): the
+    arguments of the turn ``arctan2(cross, dot)`` at each corner."""
+    k = d.shape[0]
+    cross = np.empty(k)
+    dot = np.empty(k)
+    for i in range(k):
+        j = i - 1 if i > 0 else k - 1
+        cross[i] = d[j, 0] * d[i, 1] - d[j, 1] * d[i, 0]
+        dot[i] = d[j, 0] * d[i, 0] + d[j, 1] * d[i, 1]
+    return cross, dot
+
+
+@njit
+def profile_points(r, theta, idx):
+    """The points ``r (cos theta, sin theta)`` of samples ``idx`` of a radial profile (K, 2)."""
+    k = idx.shape[0]
+    out = np.empty((k, 2))
+    for q in range(k):
+        i = idx[q]
+        out[q, 0] = r[i] * math.cos(theta[i])
+        out[q, 1] = r[i] * math.sin(theta[i])
+    return out
+
+
+@njit
+def perimeter(poly):
+    """Perimeter of a closed polygon (H, 2): the pairwise sum of its edge lengths."""
+    h = poly.shape[0]
+    seg = np.empty(h)
+    for i in range(h):
+        j = i + 1 if i + 1 < h else 0
+        dx, dy = poly[j, 0] - poly[i, 0], poly[j, 1] - poly[i, 1]
+        seg[i] = math.sqrt(dx * dx + dy * dy)
+    return _pairwise_sum(seg, 0, h, _workspace())

@@ -590,3 +590,42 @@ def side_sigmas_ref(angles, lengths, counts, perp_var, fit_len, quant_m):
     next_err = fep_mod._next(prev_err)
     side_sig = np.hypot(prev_err, next_err)
     return sig_off, side_sig, ang_sig
+
+
+# fep._prst's axis directions, one vector at a time, before the one-call form
+def axis_deg_ref(vec) -> float:
+    return float(np.mod(np.rad2deg(np.arctan2(vec[1], vec[0])), 180.0))
+
+
+def prst_axes_ref(corners: np.ndarray):
+    """The diagonal and side-bisector axes of fep._prst (degrees), per vector."""
+    k = len(corners)
+    c = prst_mod.polygon_centroid(corners)
+    side_dirs = [axis_deg_ref(corners[(i + 1) % k] - corners[i]) for i in range(k)]
+    if k % 2 == 0:
+        h = k // 2
+        diag = [axis_deg_ref(corners[i + h] - corners[i]) for i in range(h)]
+        bis = [np.mod(fep_mod._mean_axis(side_dirs[i], side_dirs[i + h]) + 90.0, 180.0)
+               for i in range(h)]
+    else:
+        diag = [axis_deg_ref(corners[i] - c) for i in range(k)]
+        bis = [np.mod(d + 90.0, 180.0) for d in side_dirs]
+    return [float(x) for x in diag], [float(x) for x in bis]
+
+
+
+# fep's small geometry before its kernels (interior angles, FEP corner points, perimeter)
+def interior_angles_ref(fits) -> np.ndarray:
+    dirs = np.array([f["dir"] for f in fits])
+    prev = fep_mod._prev(dirs)
+    turn = np.arctan2(prev[:, 0] * dirs[:, 1] - prev[:, 1] * dirs[:, 0],
+                      np.einsum("ij,ij->i", prev, dirs))
+    return 180.0 - np.rad2deg(turn)
+
+
+def profile_points_ref(r, theta, ci):
+    return np.stack([r[ci] * np.cos(theta[ci]), r[ci] * np.sin(theta[ci])], axis=1)
+
+
+def perimeter_ref(poly) -> float:
+    return float(fep_mod._row_norms(fep_mod._next(poly) - poly).sum())

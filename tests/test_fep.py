@@ -898,3 +898,39 @@ def test_extrema_geometry_and_sigma_kernels_equal_the_numpy_forms():
                 rng.uniform(1e-7, 1e-5, k), rng.uniform(0.01, 1, k), float(rng.uniform(1e-4, 1e-3)))
         for g, f in zip(side_sigmas(*args), side_sigmas_ref(*args)):
             assert np.array_equal(g, f)
+
+
+def test_prst_axes_in_one_call_equal_the_per_vector_directions():
+    """_prst's diagonal and side-bisector axes (one arctan2 call over all vectors) are the
+    per-vector directions bit for bit, for convex polygons of 3 to 12 corners."""
+    from _reference import prst_axes_ref
+    from perception.fep import _prst
+    from perception.prst import convex_polygon
+    rng = np.random.default_rng(41)
+    for trial in range(200):
+        a = np.sort(rng.uniform(0, 2 * np.pi, 3 + trial % 10))
+        corners = convex_polygon(np.c_[np.cos(a), np.sin(a) * rng.uniform(0.1, 1)] * 0.1)
+        scores, _ = _prst(corners, 0.001)
+        diag, bis = prst_axes_ref(corners)
+        assert scores["diagonal_axes_deg"] == diag and scores["side_bisector_axes_deg"] == bis
+
+
+def test_small_geometry_kernels_equal_the_numpy_forms():
+    """Interior angles, the FEP corner points and a polygon's perimeter (compiled) are the
+    numpy forms' values bit for bit: random directions and profiles, 3 to 300 vertices."""
+    from _reference import interior_angles_ref, perimeter_ref, profile_points_ref
+    from perception.fep import _fep_grid, _interior_angles
+    from perception.fep_kernels import perimeter, profile_points
+    rng = np.random.default_rng(43)
+    theta = _fep_grid(720)[1]
+    for trial in range(300):
+        k = int(rng.integers(3, 12))
+        dirs = rng.normal(size=(k, 2))
+        dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+        fits = [dict(dir=dd) for dd in dirs]
+        assert np.array_equal(_interior_angles(fits), interior_angles_ref(fits))
+        r = rng.uniform(0.01, 1.0, 720)
+        ci = np.sort(rng.choice(720, size=k, replace=False))
+        assert np.array_equal(profile_points(r, theta, ci), profile_points_ref(r, theta, ci))
+        poly = rng.normal(size=(int(rng.integers(3, 300)), 2))
+        assert perimeter(poly) == perimeter_ref(poly)
