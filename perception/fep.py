@@ -131,14 +131,24 @@ def _gaussian_wrap(x: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian smoothing of a periodic signal, in samples: the same kernel as
     ``scipy.ndimage.gaussian_filter1d(x, sigma, mode="wrap")`` (truncated at 4 sigma),
     without importing scipy.ndimage (about 0.25 s)."""
-    radius = int(4.0 * float(sigma) + 0.5)
-    k = np.arange(-radius, radius + 1, dtype=np.float64)
-    w = np.exp(-0.5 / (sigma * sigma) * k * k)
-    w /= w.sum()
+    radius, w = _gaussian_kernel(float(sigma))
     m = len(x)
     xp = np.concatenate([x[-radius:] if radius else x[:0], x, x[:radius]]) if radius <= m else \
         np.take(x, np.arange(-radius, m + radius), mode="wrap")
     return np.convolve(xp, w[::-1], mode="valid")
+
+
+@lru_cache(maxsize=16)
+def _gaussian_kernel(sigma: float) -> tuple:
+    """The radius (samples) and the normalised weights (read-only) of :func:`_gaussian_wrap`'s
+    kernel, computed once per ``sigma`` (the same values as per call)."""
+    radius = int(4.0 * sigma + 0.5)
+    k = np.arange(-radius, radius + 1, dtype=np.float64)
+    w = np.exp(-0.5 / (sigma * sigma) * k * k)
+    w /= w.sum()
+    w.flags.writeable = False
+    return radius, w
+
 
 def _find_peaks_prom(x: np.ndarray, prominence: float, window=None):
     """Peaks of ``x`` at least ``prominence`` prominent: indices and prominences.

@@ -167,33 +167,51 @@ def _mod_2pi_all(x):
 
 
 @njit
-def _interp_closed(x, theta, r, two_pi, j):
-    """``np.interp(x, [*theta, 2 pi], [*r, r[0]])`` at one point (theta increasing), and
-    the interval found: ``j`` is a guess (the previous point's interval; the walk from
-    it finds the one interval with ``xp[j] <= x < xp[j + 1]``, as numpy's search does)."""
+def _slopes(theta, r, two_pi):
+    """The slopes ``(fp[j+1] - fp[j]) / (xp[j+1] - xp[j])`` of ``[*r, r[0]]`` over
+    ``[*theta, 2 pi]`` (numpy's interp computes the same once per call)."""
     m = theta.shape[0]
-    # xp = theta and then two_pi (index m); fp = r and then r[0]
-    if x < theta[0] or x >= two_pi:          # left of the grid: fp[0]; at or right of
-        return r[0], j                      # its end: fp[-1] = r[0]
-    if j < 0 or j >= m:
-        j = 0
-    while theta[j] > x:
-        j -= 1
-    while j + 1 < m and theta[j + 1] <= x:
-        j += 1
-    xj = theta[j]
-    if xj == x:
-        return r[j], j
-    xj1 = theta[j + 1] if j + 1 < m else two_pi
-    fj = r[j]
-    fj1 = r[j + 1] if j + 1 < m else r[0]
-    slope = (fj1 - fj) / (xj1 - xj)
-    v = slope * (x - xj) + fj
-    if np.isnan(v):
-        v = slope * (x - xj1) + fj1
-        if np.isnan(v) and fj == fj1:
-            v = fj
-    return v, j
+    out = np.empty(m)
+    for j in range(m):
+        xj1 = theta[j + 1] if j + 1 < m else two_pi
+        fj1 = r[j + 1] if j + 1 < m else r[0]
+        out[j] = (fj1 - r[j]) / (xj1 - theta[j])
+    return out
+
+
+@njit
+def _interp_row(x, x0, theta, r, slopes, two_pi, out):
+    """``np.interp(x[x0:x0 + M], [*theta, 2 pi], [*r, r[0]])`` into ``out`` (M,), theta the
+    increasing grid of ``r``: each point's interval ``xp[j] <= x < xp[j + 1]`` (the one
+    numpy's search finds) by a walk from a guess ``j ~ x / step``, then numpy's formula
+    ``slope (x - xp[j]) + fp[j]`` (an exact grid point: ``fp[j]``), the slopes from
+    :func:`_slopes`."""
+    m = theta.shape[0]
+    inv = m / two_pi
+    for i in range(out.shape[0]):
+        xi = x[x0 + i]
+        if xi < theta[0] or xi >= two_pi:    # left of the grid: fp[0]; at or right of
+            out[i] = r[0]                    # its end: fp[-1] = r[0]
+            continue
+        j = min(max(np.int64(xi * inv), 0), m - 1)
+        while theta[j] > xi:
+            j -= 1
+        while j + 1 < m and theta[j + 1] <= xi:
+            j += 1
+        xj = theta[j]
+        if xj == xi:
+            out[i] = r[j]
+            continue
+        xj1 = theta[j + 1] if j + 1 < m else two_pi
+        fj = r[j]
+        fj1 = r[j + 1] if j + 1 < m else r[0]
+        slope = slopes[j]
+        v = slope * (xi - xj) + fj
+        if np.isnan(v):
+            v = slope * (xi - xj1) + fj1
+            if np.isnan(v) and fj == fj1:
+                v = fj
+        out[i] = v
 
 
 @njit
@@ -227,6 +245,7 @@ def reflection_scores(theta, r, axes_deg):
     out = np.empty(na)
     buf = np.empty(m)
     buf2 = np.empty(m)
+    rm = np.empty(m)
     shift = np.empty(na)
     n_off = 0
     for k in range(na):
@@ -243,6 +262,7 @@ def reflection_scores(theta, r, axes_deg):
                 refl[q * m + i] = a2 - theta[i]
             q += 1
     _mod_2pi_all(refl)
+    slopes = _slopes(theta, r, _TWO_PI) if n_off else np.zeros(0)
     q = 0
     for k in range(na):
         if abs(shift[k] - np.round(shift[k])) < 1e-9:
@@ -256,10 +276,7 @@ def reflection_scores(theta, r, axes_deg):
             v = lo / (den if den > 1e-300 else 1e-300)
             out[k] = min(max(v, 0.0), 1.0)
         else:
-            rm = np.empty(m)
-            j = 0
-            for i in range(m):
-                rm[i], j = _interp_closed(refl[q * m + i], theta, r, _TWO_PI, j)
+            _interp_row(refl, q * m, theta, r, slopes, _TWO_PI, rm)
             q += 1
             _iou_rows(r, rm, out, k, buf, buf2, ws)
     return out
@@ -278,13 +295,12 @@ def rotation_scores(theta, r, angles_deg):
         for i in range(m):
             rot[k * m + i] = theta[i] + a
     _mod_2pi_all(rot)
+    slopes = _slopes(theta, r, _TWO_PI)
     out = np.empty(na)
     rm = np.empty(m)
     buf, buf2 = np.empty(m), np.empty(m)
     for k in range(na):
-        j = 0
-        for i in range(m):
-            rm[i], j = _interp_closed(rot[k * m + i], theta, r, _TWO_PI, j)
+        _interp_row(rot, k * m, theta, r, slopes, _TWO_PI, rm)
         _iou_rows(r, rm, out, k, buf, buf2, ws)
     return out
 
