@@ -144,6 +144,114 @@ def pairwise_sum(a):
     return _pairwise_sum(a, 0, a.shape[0], _workspace())
 
 
+# ----------------------------------------------------------------------------- sorting
+# (written out: numba's np.sort, np.argsort, np.median and np.linalg take seconds to compile)
+@njit
+def _insertion_argsort(key):
+    """Stable argsort of a short float64 or int64 array (insertion sort)."""
+    n = key.shape[0]
+    order = np.arange(n)
+    for i in range(1, n):
+        o = order[i]
+        v = key[o]
+        j = i - 1
+        while j >= 0 and key[order[j]] > v:
+            order[j + 1] = order[j]
+            j -= 1
+        order[j + 1] = o
+    return order
+
+
+@njit
+def _merge_argsort(key):
+    """Stable argsort of a float64 array (bottom-up merge sort; ``np.argsort(kind="stable")``
+    for NaN-free keys)."""
+    n = key.shape[0]
+    a = np.arange(n)
+    b = np.empty(n, np.int64)
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            i, j, q = lo, mid, lo
+            while i < mid and j < hi:
+                if key[a[j]] < key[a[i]]:
+                    b[q] = a[j]
+                    j += 1
+                else:
+                    b[q] = a[i]
+                    i += 1
+                q += 1
+            while i < mid:
+                b[q] = a[i]
+                i += 1
+                q += 1
+            while j < hi:
+                b[q] = a[j]
+                j += 1
+                q += 1
+        a, b = b, a
+        width *= 2
+    return a
+
+
+@njit
+def _select(arr, k):
+    """The k-th smallest value of ``arr`` (NaN-free, 0 <= k < len), rearranging ``arr`` in
+    place so that ``arr[:k] <= arr[k] <= arr[k + 1:]`` (the median-of-three partitioning
+    selection of Numerical Recipes' ``select``)."""
+    lo, hi = 0, arr.shape[0] - 1
+    while True:
+        if hi <= lo + 1:
+            if hi == lo + 1 and arr[hi] < arr[lo]:
+                arr[lo], arr[hi] = arr[hi], arr[lo]
+            return arr[k]
+        mid = (lo + hi) >> 1
+        arr[mid], arr[lo + 1] = arr[lo + 1], arr[mid]
+        if arr[lo] > arr[hi]:
+            arr[lo], arr[hi] = arr[hi], arr[lo]
+        if arr[lo + 1] > arr[hi]:
+            arr[lo + 1], arr[hi] = arr[hi], arr[lo + 1]
+        if arr[lo] > arr[lo + 1]:
+            arr[lo], arr[lo + 1] = arr[lo + 1], arr[lo]
+        i, j = lo + 1, hi
+        piv = arr[lo + 1]
+        while True:
+            i += 1
+            while arr[i] < piv:
+                i += 1
+            j -= 1
+            while arr[j] > piv:
+                j -= 1
+            if j < i:
+                break
+            arr[i], arr[j] = arr[j], arr[i]
+        arr[lo + 1] = arr[j]
+        arr[j] = piv
+        if j >= k:
+            hi = j - 1
+        if j <= k:
+            lo = i
+
+
+@njit
+def _median_of(x):
+    """``np.median`` of a NaN-free 1-D float64 array (at least one element): the middle
+    value, or ``(a + b) / 2`` of the middle two; ``x`` is not changed."""
+    a = x.copy()
+    n = a.shape[0]
+    h = n // 2
+    v = _select(a, h)
+    if n % 2:
+        return v
+    lower = a[0]                           # the largest of a[:h] (all <= a[h])
+    for i in range(1, h):
+        if a[i] > lower:
+            lower = a[i]
+    return (lower + v) / 2.0
+
+
 # ----------------------------------------------------------------------------- PRST scores
 @njit
 def _mod_2pi_all(x):
@@ -332,7 +440,7 @@ def _scan_peaks(axes, s, known, thr, step_deg):
             a = 0.0
         out_a[q] = a
         out_s[q] = s[i]
-    order = np.argsort(out_a, kind="mergesort")
+    order = _insertion_argsort(out_a)
     out_a, out_s = out_a[order], out_s[order]
     for q in range(cnt):
         if abs(out_a[q]) < 1e-9:
@@ -444,9 +552,9 @@ def band_of_inner(p, s_in, nrm, off, w, g):
 
 @njit
 def median(x):
-    """``np.median`` of a NaN-free 1-D float64 array with at least one element (numba's
+    """``np.median`` of a NaN-free 1-D float64 array with at least one element (by
     selection: the middle value, or the mean ``(a + b) / 2`` of the middle two)."""
-    return np.median(x)
+    return _median_of(x)
 
 
 @njit
@@ -482,6 +590,30 @@ def outer_bins(ang, rad, spacing_max_m):
 
 
 @njit
+def _solve3(a, b):
+    """Solution of the 3 x 3 system ``a x = b`` (Gaussian elimination, partial pivoting;
+    ``a`` and ``b`` are overwritten)."""
+    for c in range(3):
+        p = c
+        for i in range(c + 1, 3):
+            if abs(a[i, c]) > abs(a[p, c]):
+                p = i
+        if p != c:
+            for j in range(3):
+                a[c, j], a[p, j] = a[p, j], a[c, j]
+            b[c], b[p] = b[p], b[c]
+        for i in range(c + 1, 3):
+            f = a[i, c] / a[c, c]
+            for j in range(c, 3):
+                a[i, j] -= f * a[c, j]
+            b[i] -= f * b[c]
+    x2 = b[2] / a[2, 2]
+    x1 = (b[1] - a[1, 2] * x2) / a[1, 1]
+    x0 = (b[0] - a[0, 1] * x1 - a[0, 2] * x2) / a[0, 0]
+    return x0, x1, x2
+
+
+@njit
 def disc_residuals(q, corners):
     """``fep._disc_fits_better``' residuals of the outermost points ``q`` (N, 2): the RMS of
     their signed distances to the polygon ``corners`` about their mean, and the RMS of
@@ -514,8 +646,7 @@ def disc_residuals(q, corners):
             atb[a] += row[a] * rhs
             for c in range(3):
                 ata[a, c] += row[a] * row[c]
-    sol = np.linalg.solve(ata, atb)
-    cx, cy, c0 = sol[0], sol[1], sol[2]
+    cx, cy, c0 = _solve3(ata, atb)
     rad = math.sqrt(max(c0 + (cx * cx + cy * cy), 0.0))
     mu = _pairwise_sum(d_poly, 0, n, ws) / n
     dev = np.empty(n)
@@ -578,7 +709,7 @@ def corner_windows(seg, t, window_m):
         lo[i] = _search(s3, s[i] - h, False)
         hi[i] = _search(s3, s[i] + h, True)
         wsum[i] = cs[hi[i]] - cs[lo[i]]
-    order = np.argsort(-wsum, kind="mergesort")
+    order = _merge_argsort(-wsum)
     taken = np.zeros(m, np.bool_)
     kept_idx = np.empty(m, np.int64)
     kept_str = np.empty(m)
@@ -606,7 +737,7 @@ def corner_windows(seg, t, window_m):
             hi_i = _search(s, s[i] + 2 * h + off, True)
             for j in range(lo_i, hi_i):
                 taken[j] = True
-    o = np.argsort(kept_idx[:nk], kind="mergesort")
+    o = _insertion_argsort(kept_idx[:nk])
     return kept_idx[:nk][o], kept_str[:nk][o]
 
 
@@ -795,7 +926,7 @@ def corner_extrema(r, rs, ci):
             if rs[j] < rs[best]:
                 best = j
         imin[q] = best
-    return np.sort(imin), np.sort(imax)
+    return imin[_insertion_argsort(imin)], imax[_insertion_argsort(imax)]
 
 
 @njit
@@ -878,10 +1009,10 @@ def plane_spread(z, dist, want_z):
     """``outline_face``'s robust plane statistics: the median of ``z`` (when ``want_z``,
     else NaN), the absolute deviations of the plane distances ``dist`` from their median,
     and the median of those deviations (``np.median``'s values)."""
-    z_med = np.median(z) if want_z else np.nan
-    med = np.median(dist)
+    z_med = _median_of(z) if want_z else np.nan
+    med = _median_of(dist)
     dev = np.abs(dist - med)
-    return z_med, dev, np.median(dev)
+    return z_med, dev, _median_of(dev)
 
 
 # ----------------------------------------------------------------------------- small geometry

@@ -934,3 +934,26 @@ def test_small_geometry_kernels_equal_the_numpy_forms():
         assert np.array_equal(profile_points(r, theta, ci), profile_points_ref(r, theta, ci))
         poly = rng.normal(size=(int(rng.integers(3, 300)), 2))
         assert perimeter(poly) == perimeter_ref(poly)
+
+
+def test_selection_and_sorting_kernels_equal_numpy():
+    """The written-out selection median (plane_spread, outer bins) and the stable merge and
+    insertion argsorts of fep_kernels give np.median's values and np.argsort(kind="stable")'s
+    orders: all lengths to 300 and larger, ties, constant arrays; the input is not changed."""
+    from perception.fep_kernels import _insertion_argsort, _merge_argsort, median, plane_spread
+    rng = np.random.default_rng(0)
+    for n in list(range(1, 300)) + [1000, 1001, 9596]:
+        for t in range(4):
+            x = rng.standard_normal(n) * 10.0 ** rng.uniform(-5, 5)
+            if t == 1:
+                x = np.round(x, 0)
+            elif t == 2:
+                x = np.full(n, 1.5)
+            x0 = x.copy()
+            assert median(x) == np.median(x) and np.array_equal(x, x0)
+            z, dev, md = plane_spread(x, x[::-1].copy(), True)
+            assert z == np.median(x) and md == np.median(np.abs(x[::-1] - np.median(x)))
+            key = rng.integers(0, 5, n).astype(np.float64) if t == 3 else x
+            assert np.array_equal(_merge_argsort(key), np.argsort(key, kind="stable"))
+            if n < 40:
+                assert np.array_equal(_insertion_argsort(key), np.argsort(key, kind="stable"))
