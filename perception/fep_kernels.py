@@ -6,8 +6,13 @@ it does the same float operations in the same order, so its results are the nump
 forms' bit for bit.  Where numpy reduces with a pairwise sum (``sum``, ``mean``) the
 kernels use :func:`_pairwise_sum`, numpy's order of additions.  Transcendental
 functions whose numpy (SIMD) forms differ in the last bit from the C library's
-(``arctan2``, ``exp``) stay outside the kernels; ``sqrt``, ``cos``, ``sin`` are
-correctly rounded or the same library calls in both.
+(``arctan2``, ``exp``) stay outside the kernels; ``sqrt``, ``cos``, ``sin`` and
+``hypot`` give numpy's values (tested).  Matrix products (BLAS) also stay numpy's.
+Two kernels differ from their numpy forms by design, in decisions only: the disc
+test's circle fit (normal equations instead of lstsq) and the hull test's distances
+(a sum of products instead of a BLAS product).  numba's own ``np.sort``,
+``np.argsort``, ``np.median`` and ``np.linalg`` take seconds each to compile, so the
+selection, the stable sorts and the 3 x 3 solve are written out here.
 """
 from __future__ import annotations
 

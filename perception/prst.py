@@ -15,7 +15,8 @@ polar coordinates
 
     IoU = ∫ min(r(θ), r(2a-θ))² dθ / ∫ max(r(θ), r(2a-θ))² dθ,
 
-which scores every axis at once with a few array operations.  The same
+which scores every axis from one sampled profile (compiled loops in
+:mod:`perception.fep_kernels`, numpy's order of additions).  The same
 formula with ``r(θ + φ)`` scores a rotation by ``φ`` (the half-turn of a
 parallelogram, the quarter-turn of a square).
 
