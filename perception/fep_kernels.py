@@ -143,12 +143,6 @@ def _pw_eighth(a, lo, n, ws):
     return _stack_sum(a, lo, h, ws) + _stack_sum(a, lo + h, n - h, ws)
 
 
-@njit
-def pairwise_sum(a):
-    """``float(np.add.reduce(a))`` of a contiguous 1-D float64 array."""
-    return _pairwise_sum(a, 0, a.shape[0], _workspace())
-
-
 # ----------------------------------------------------------------------------- sorting
 # (written out: numba's np.sort, np.argsort, np.median and np.linalg take seconds to compile)
 @njit
