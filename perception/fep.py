@@ -52,7 +52,6 @@ Examples
 from __future__ import annotations
 
 import math
-from bisect import bisect_left, bisect_right
 from functools import lru_cache
 
 import numpy as np
@@ -132,14 +131,24 @@ def _gaussian_wrap(x: np.ndarray, sigma: float) -> np.ndarray:
     """Gaussian smoothing of a periodic signal, in samples: the same kernel as
     ``scipy.ndimage.gaussian_filter1d(x, sigma, mode="wrap")`` (truncated at 4 sigma),
     without importing scipy.ndimage (about 0.25 s)."""
-    radius = int(4.0 * float(sigma) + 0.5)
-    k = np.arange(-radius, radius + 1, dtype=np.float64)
-    w = np.exp(-0.5 / (sigma * sigma) * k * k)
-    w /= w.sum()
+    radius, w = _gaussian_kernel(float(sigma))
     m = len(x)
     xp = np.concatenate([x[-radius:] if radius else x[:0], x, x[:radius]]) if radius <= m else \
         np.take(x, np.arange(-radius, m + radius), mode="wrap")
     return np.convolve(xp, w[::-1], mode="valid")
+
+
+@lru_cache(maxsize=16)
+def _gaussian_kernel(sigma: float) -> tuple:
+    """The radius (samples) and the normalised weights (read-only) of :func:`_gaussian_wrap`'s
+    kernel, computed once per ``sigma`` (the same values as per call)."""
+    radius = int(4.0 * sigma + 0.5)
+    k = np.arange(-radius, radius + 1, dtype=np.float64)
+    w = np.exp(-0.5 / (sigma * sigma) * k * k)
+    w /= w.sum()
+    w.flags.writeable = False
+    return radius, w
+
 
 def _find_peaks_prom(x: np.ndarray, prominence: float, window=None):
     """Peaks of ``x`` at least ``prominence`` prominent: indices and prominences.
@@ -271,21 +280,14 @@ def _extrema(r: np.ndarray, rs: np.ndarray, corner_idx: np.ndarray, prominence: 
     """FEP extrema: with 3 or more corners, the maxima are the corners (the largest r
     within a few samples of each) and the minima the smallest r between consecutive
     corners (one per side); otherwise the prominent extrema of the smoothed r."""
-    m = len(r)
-    ci = np.sort(np.asarray(corner_idx, dtype=int))
+    ci = np.sort(np.asarray(corner_idx, dtype=np.int64))
     if len(ci) < 3:
         imax, _ = _circular_peaks(rs, prominence)
         imin, _ = _circular_peaks(-rs, prominence)
         return np.sort(imin), np.sort(imax)
-    hw = max(1, m // 180)
-    off = np.arange(-hw, hw + 1)
-    win = (ci[:, None] + off[None, :]) % m
-    imax = win[np.arange(len(ci)), np.argmax(r[win], axis=1)]
-    imin = []
-    for a, b in zip(ci, _next(ci)):
-        span = (np.arange(a, a + ((b - a) % m or m) + 1)) % m
-        imin.append(span[int(np.argmin(rs[span]))])
-    return np.sort(np.array(imin, dtype=int)), np.sort(imax)
+    from .fep_kernels import corner_extrema
+    return corner_extrema(np.ascontiguousarray(r, dtype=np.float64),
+                          np.ascontiguousarray(rs, dtype=np.float64), ci)
 
 
 def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
@@ -293,7 +295,9 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
 
     The turning of the boundary ``b(theta)`` is summed over arc-length windows
     of half-width ``window_m``; the window sums' local maxima, thinned so that
-    no two lie within one window of each other, are the candidates.
+    no two lie within one window of each other, are the candidates.  The windows and
+    the thinning are one compiled loop (:func:`perception.fep_kernels.corner_windows`);
+    the turning (numpy's ``arctan2``) is computed before it.
 
     Returns
     -------
@@ -304,55 +308,13 @@ def _corner_peaks(theta: np.ndarray, r: np.ndarray, window_m: float):
     turning : ndarray (M,)
         Turning at each sample, radians.
     """
-    m = len(theta)
+    from .fep_kernels import corner_windows
     cos, sin = _cos_sin(theta)           # looked up for outline_face's grid
     b = np.stack([r * cos, r * sin], axis=1)
     d = _next(b) - b                     # the boundary's segments: turning and arc length
     t = _turning(theta, r, d)
-    seg = _row_norms(d)
-    perim = float(seg.sum())
-    s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])            # arc position of sample i
-    s3 = np.concatenate([s - perim, s, s + perim])
-    t3 = np.concatenate([t, t, t])
-    cs = np.concatenate([[0.0], np.cumsum(t3)])
-    cm = np.concatenate([[0.0], np.cumsum(t3 * s3)])
-    h = min(float(window_m), 0.25 * perim)
-    lo = np.searchsorted(s3, s - h, side="left")
-    hi = np.searchsorted(s3, s + h, side="right")
-    wsum = cs[hi] - cs[lo]
-    order = np.argsort(-wsum, kind="stable")
-    # greedy thinning, strongest first: scalar work per kept candidate (s is sorted)
-    taken = bytearray(m)
-    wl, sl = wsum.tolist(), s.tolist()
-    # the turning-weighted centre of every window (only the kept ones are read)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        centres = ((cm[hi] - cm[lo]) / wsum).tolist()
-    kept_idx, kept_str = [], []
-    for i in order[wsum[order] > 1e-6].tolist():
-        if taken[i]:
-            continue
-        # turning-weighted centre of the window, and the sample nearest to it (circularly)
-        centre = centres[i]
-        c = centre % perim
-        k = bisect_left(sl, c)
-        best, bd = 0, np.inf
-        for jj in (k - 1, k):
-            jm = jj % m
-            dj = abs(((sl[jm] - centre) + perim / 2) % perim - perim / 2)
-            if dj < bd or (dj == bd and jm < best):
-                best, bd = jm, dj
-        kept_idx.append(best)
-        kept_str.append(wl[i])
-        # suppress every sample whose window overlaps this one (arc distance <= 2h)
-        for off in (-perim, 0.0, perim):
-            lo_i = bisect_left(sl, sl[i] - 2 * h + off)
-            hi_i = bisect_right(sl, sl[i] + 2 * h + off)
-            if hi_i > lo_i:
-                taken[lo_i:hi_i] = b"\x01" * (hi_i - lo_i)
-    idx = np.array(kept_idx, dtype=int)
-    strength = np.array(kept_str, dtype=np.float64)
-    o = np.argsort(idx)
-    return idx[o], strength[o], t
+    idx, strength = corner_windows(_row_norms(d), t, float(window_m))
+    return idx, strength, t
 
 
 @lru_cache(maxsize=16)
@@ -369,32 +331,24 @@ def _fep_grid(n_angles: int):
 # ----------------------------------------------------------------------------- side fits
 def _corners_of(fits) -> np.ndarray:
     """Corner i: the intersection of side lines i-1 and i (their midpoint if parallel)."""
-    p = np.array([f["point"] for f in fits], dtype=np.float64)
-    d = np.array([f["dir"] for f in fits], dtype=np.float64)
-    p1, d1 = _prev(p), _prev(d)
-    det = -d1[:, 0] * d[:, 1] + d[:, 0] * d1[:, 1]
-    r = p - p1
-    s = (-r[:, 0] * d[:, 1] + d[:, 0] * r[:, 1]) / np.where(np.abs(det) < 1e-12, 1.0, det)
-    return np.where((np.abs(det) < 1e-12)[:, None], 0.5 * (p1 + p), p1 + s[:, None] * d1)
+    from .fep_kernels import corners_of
+    return corners_of(np.array([f["point"] for f in fits], dtype=np.float64),
+                      np.array([f["dir"] for f in fits], dtype=np.float64))
 
 
 def _interior_angles(fits) -> np.ndarray:
-    dirs = np.array([f["dir"] for f in fits])
-    prev = _prev(dirs)
-    turn = np.arctan2(prev[:, 0] * dirs[:, 1] - prev[:, 1] * dirs[:, 0],
-                      np.einsum("ij,ij->i", prev, dirs))
-    return 180.0 - np.rad2deg(turn)
+    """Interior angles (degrees) of the polygon of the side lines: 180 less the turn from
+    each side's direction to the next's (numpy's arctan2 of their cross and dot products)."""
+    from .fep_kernels import turn_parts
+    cross, dot = turn_parts(np.array([f["dir"] for f in fits], dtype=np.float64))
+    return 180.0 - np.rad2deg(np.arctan2(cross, dot))
 
 
 def _near_hull(corners: np.ndarray, hull: np.ndarray, tol_m: float) -> bool:
     """Every corner lies within ``tol_m`` outside the hull (a refit gone astray does not)."""
-    e = _next(hull) - hull
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    ln = _row_norms(n)
-    ok = ln > 1e-15
-    n, a = n[ok] / ln[ok, None], hull[ok]
-    d = (corners @ n.T - np.einsum("ij,ij->i", n, a)[None, :]).max(axis=1)
-    return bool(np.all(d <= tol_m))
+    from .fep_kernels import near_hull
+    return bool(near_hull(np.ascontiguousarray(corners, dtype=np.float64),
+                          np.ascontiguousarray(hull, dtype=np.float64), float(tol_m)))
 
 
 def _valid_polygon(angles: np.ndarray) -> bool:
@@ -421,15 +375,9 @@ def _hull_candidates_polygon(hull: np.ndarray):
 
 def _octagon_indices(p2: np.ndarray) -> np.ndarray:
     """Indices of the extreme points along u, v and the two diagonals, in CCW order,
-    consecutive repeats removed."""
-    x, y = p2[:, 0], p2[:, 1]
-    s, d = x + y, x - y
-    ext = np.array([x.argmax(), s.argmax(), y.argmax(), d.argmin(),
-                    x.argmin(), s.argmin(), y.argmin(), d.argmax()])
-    ext = ext[np.concatenate(([True], ext[1:] != ext[:-1]))]
-    if len(ext) > 1 and ext[0] == ext[-1]:
-        ext = ext[:-1]
-    return ext
+    consecutive repeats removed (a compiled pass, :func:`perception.fep_kernels.octagon_indices`)."""
+    from .fep_kernels import octagon_indices
+    return octagon_indices(np.ascontiguousarray(p2, dtype=np.float64))
 
 
 def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
@@ -449,7 +397,8 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
     hull edge. ``inner_excess``: the points' :func:`_edge_excess` over ``inner``,
     if the caller has it.
     """
-    q = p2
+    from .fep_kernels import band_of_inner, edge_lines, outer_bins
+    q = np.ascontiguousarray(p2, dtype=np.float64)
     w = nz.band_m
     if inner is not None and len(inner) >= 3 and len(q) > 256:
         # the hull reaches at most g beyond each edge line of the inner polygon, so a
@@ -458,11 +407,8 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
         # points between (depth w - g .. w) are tested against every hull edge
         s_in = _edge_excess(q, inner) if inner_excess is None else inner_excess
         g = float(max(_edge_excess(hull, inner).max(), 0.0))
-        keep = s_in >= -(w + 1e-9)
-        sure = s_in >= g - w + 1e-9
-        test = np.flatnonzero(keep & ~sure)
-        band = sure
-        band[test] = boundary_band(q.take(test, axis=0), hull, w)
+        nrm, off, _ = edge_lines(np.ascontiguousarray(hull, dtype=np.float64))
+        band = band_of_inner(q, np.ascontiguousarray(s_in, dtype=np.float64), nrm, off, w, g)
     else:
         h_min = _edge_distances(hull).min() if len(hull) >= 3 else 0.0
         lam = 1.0 - w / h_min if h_min > 0 else 0.0
@@ -472,12 +418,9 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
                 q = np.compress(boundary_band(q, lam * oct8, 0.0), q, axis=0)
         band = boundary_band(q, hull, w)
     q = np.compress(band, q, axis=0)
-    ang = np.arctan2(q[:, 1], q[:, 0])
+    ang = np.arctan2(q[:, 1], q[:, 0])       # (numpy's arctan2, outside the kernel)
     rad = np.hypot(q[:, 0], q[:, 1])
-    r_med = _median(rad) if len(rad) else 1.0
-    nb = int(np.clip(2 * np.pi * r_med / (2.0 * nz.spacing_max_m), 12, 2000))
-    b = np.floor((ang + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
-    return q.take(_top_per_bin(b, rad), axis=0)
+    return q.take(outer_bins(ang, rad, float(nz.spacing_max_m)), axis=0)
 
 
 def _top_per_bin(b: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -511,27 +454,17 @@ def _top_per_bin(b: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def _disc_fits_better(p2, hull, corners, nz, inner=None, inner_excess=None) -> bool:
     """Model choice: does a circle explain the face boundary better than the polygon?
+
+    The outermost points' signed distances to the polygon (RMS about their mean)
+    against their distances to the algebraic (Kasa) circle fit, solved by its 3 x 3
+    normal equations (:func:`perception.fep_kernels.disc_residuals`).
     (``inner``: a convex polygon inside the hull, and ``inner_excess`` the points'
     :func:`_edge_excess` over it if known, for :func:`_outer_points`.)"""
+    from .fep_kernels import disc_residuals
     q = _outer_points(p2, hull, nz, inner, inner_excess)
     if len(q) < 12:
         return False
-    # polygon: signed distance to the convex polygon (max over its edge lines)
-    e = _next(corners) - corners
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    n /= np.maximum(_row_norms(n), 1e-15)[:, None]
-    d_poly = (q @ n.T - np.einsum("ij,ij->i", n, corners)[None, :]).max(axis=1)
-    # circle: algebraic (Kasa) fit
-    a = np.empty((len(q), 3))                # np.c_[2 q, 1]
-    np.multiply(q, 2, out=a[:, :2])
-    a[:, 2] = 1.0
-    rhs = (q ** 2).sum(axis=1)
-    sol, *_ = np.linalg.lstsq(a, rhs, rcond=None)
-    cen, c0 = sol[:2], sol[2]
-    rad = np.sqrt(max(c0 + cen @ cen, 0.0))
-    d_circ = np.hypot(*(q - cen).T) - rad
-    rp = math.sqrt(_mean((d_poly - _mean(d_poly)) ** 2))
-    rc = math.sqrt(_mean(d_circ ** 2))
+    rp, rc = disc_residuals(q, np.ascontiguousarray(corners, dtype=np.float64))
     return rc <= 1.25 * rp
 
 
@@ -542,27 +475,12 @@ def boundary_band(points_2d: np.ndarray, polygon: np.ndarray, width_m: float) ->
 
 def _edge_excess(points_2d: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """Largest outward signed distance of each point over the edge lines of a convex CCW
-    polygon, metres (minus the distance to the boundary inside it)."""
-    poly = np.asarray(polygon, dtype=np.float64)
-    a = poly
-    e = _next(a) - a
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    ln = _row_norms(n)
-    keep = ln > 1e-15
-    n, a = n[keep] / ln[keep, None], a[keep]
-    off = np.einsum("ij,ij->i", n, a)
-    # largest outward signed distance over the edge lines, one vector pass per edge
-    x = np.ascontiguousarray(points_2d[:, 0])
-    y = np.ascontiguousarray(points_2d[:, 1])
-    s = np.full(len(x), -np.inf)
-    t, u = np.empty_like(s), np.empty_like(s)
-    for nxk, nyk, ok in zip(n[:, 0].tolist(), n[:, 1].tolist(), off.tolist()):
-        np.multiply(x, nxk, out=t)
-        np.multiply(y, nyk, out=u)
-        t += u
-        t -= ok
-        np.maximum(s, t, out=s)
-    return s
+    polygon, metres (minus the distance to the boundary inside it); ``-inf`` for a
+    polygon without edges of non-zero length.  One compiled loop over the points and
+    edges (:func:`perception.fep_kernels.edge_excess`)."""
+    from .fep_kernels import edge_excess, edge_lines
+    nrm, off, _ = edge_lines(np.ascontiguousarray(polygon, dtype=np.float64))
+    return edge_excess(np.ascontiguousarray(points_2d, dtype=np.float64), nrm, off)
 
 
 #: Number of points whose nearest-neighbour distances give the point spacing.
@@ -658,31 +576,18 @@ def _hull_candidates(p2: np.ndarray) -> np.ndarray:
 
     The extreme points in 8 directions (along u, v and the diagonals) span a
     convex polygon inside the hull; points strictly inside it cannot be hull
-    vertices (Akl-Toussaint), which leaves qhull a few hundred points.
+    vertices (Akl-Toussaint), which leaves qhull a few hundred points.  One compiled
+    pass finds the extremes, another the points outside their polygon
+    (:mod:`perception.fep_kernels`).
     """
+    from .fep_kernels import octagon_indices, outside_octagon
     if len(p2) <= 64:
         return p2
-    ext = _octagon_indices(p2)
+    p2 = np.ascontiguousarray(p2, dtype=np.float64)
+    ext = octagon_indices(p2)
     if len(ext) < 3:
         return p2
-    inner = p2[ext]
-    x, y = np.ascontiguousarray(p2[:, 0]), np.ascontiguousarray(p2[:, 1])
-    e = _next(inner) - inner
-    nrm = np.stack([e[:, 1], -e[:, 0]], axis=1)
-    off = np.einsum("ij,ij->i", nrm, inner)
-    tol = 1e-9 * float(np.abs(inner).max()) * _row_norms(nrm)
-    outside = np.zeros(len(p2), bool)
-    t, u, hit = np.empty(len(p2)), np.empty(len(p2)), np.empty(len(p2), bool)
-    for nxk, nyk, ok, tk in zip(nrm[:, 0].tolist(), nrm[:, 1].tolist(), off.tolist(),
-                                (-tol).tolist()):     # <= 8 edges, one buffered pass each
-        np.multiply(x, nxk, out=t)
-        np.multiply(y, nyk, out=u)
-        t += u
-        t -= ok
-        np.greater(t, tk, out=hit)
-        outside |= hit
-    outside[ext] = True
-    return np.compress(outside, p2, axis=0)
+    return np.compress(outside_octagon(p2, ext), p2, axis=0)
 
 
 def _band_subset(p2: np.ndarray, polygon: np.ndarray, width_m: float) -> tuple:
@@ -903,10 +808,12 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     axes = plane_frame(normal)
     # drop points off the plane (flying pixels, a neighbour's pixels): beyond four
     # robust sigmas of the plane distances and three axial noise sigmas
+    from .fep_kernels import perimeter, plane_spread, profile_points
     dist = p @ normal + float(plane.offset_m)
-    z_med = _median(p[:, 2]) if distance_m is None else float(distance_m)
-    dev = np.abs(dist - _median(dist))
-    mad = 1.4826 * _median(dev)
+    z_med, dev, dev_med = plane_spread(np.ascontiguousarray(p[:, 2]), dist, distance_m is None)
+    if distance_m is not None:
+        z_med = float(distance_m)
+    mad = 1.4826 * dev_med
     mean0 = _mean_rows(p)
     cos_i = abs(float(normal @ (mean0 / max(_vec_norm(mean0), 1e-12))))
     sig_z = float(noise.sigma_z(abs(z_med), np.arccos(np.clip(cos_i, 0.0, 1.0))))
@@ -933,7 +840,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     r_mean = _mean(r)
     prom = max(3.0 * nz.sigma_m + nz.quant_m, 0.005 * r_mean)
     rs = _gaussian_wrap(r, 1.0 / step)
-    perim = float(_row_norms(_next(hull) - hull).sum())
+    perim = float(perimeter(hull))
     window_m = float(min(3.0 * (nz.sigma_m + nz.spacing_max_m), 0.03 * perim))
     cidx, strength, turning = _corner_peaks(theta, r, window_m)
     min_turn = np.deg2rad(MIN_CORNER_DEG)
@@ -946,10 +853,13 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     polygonality = float(min(1.0, strength[strength >= min_turn].sum() / total)) if total > 0 else 0.0
     k = len(sel) if len(sel) >= 3 else 0
 
+    from .fep_kernels import rel_std
+    r_rel_std = float(rel_std(r, r_mean))          # float(r.std() / r_mean)
+
     def make_fep(corner_idx):
         imin, imax = _extrema(r, rs, corner_idx, prom)
         return FEP(theta_deg=theta_deg.copy(), radius_m=r, minima_deg=theta_deg[imin],
-                   maxima_deg=theta_deg[imax], radius_rel_std=float(r.std() / r_mean),
+                   maxima_deg=theta_deg[imax], radius_rel_std=r_rel_std,
                    polygonality=polygonality)
 
     floor = float(np.hypot(nz.sigma_m, nz.quant_m))
@@ -958,7 +868,7 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
     fep = make_fep(cidx[sel])
 
     ci = cidx[sel]
-    init = np.stack([r[ci] * np.cos(theta[ci]), r[ci] * np.sin(theta[ci])], axis=1)
+    init = profile_points(r, theta, ci)          # the FEP corners
     # the side fits only see points near the boundary: those within a few band widths
     # inside the polygon of the FEP corners (its sides are chords of the hull)
     up = 3.0 * nz.sigma_m + nz.spacing_max_m
@@ -995,18 +905,14 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
         res.append(rr)
         counts.append(f["n"])
     counts = np.array(counts, dtype=np.int64)
-    # uncertainties
-    n_eff = np.maximum(counts, 1)
-    perp_var = np.array([f["perp_var"] for f in fits])
-    fit_len = np.array([f["fit_len"] for f in fits])
-    sig_off = np.sqrt(perp_var / n_eff + nz.quant_m ** 2)
-    sig_dir = np.sqrt(12.0 * perp_var / n_eff) / fit_len          # rad
-    ang_sig = np.rad2deg(np.hypot(sig_dir, _prev(sig_dir)))
-    sin_a = np.maximum(np.sin(np.deg2rad(angles)), 0.2)
-    # corner i moves along side i by the error of line i-1 (offset and lever arm)
-    prev_err = np.hypot(_prev(sig_off), _prev(sig_dir * lengths / 2)) / sin_a
-    next_err = _next(prev_err)      # corner i+1 by the error of line i+1
-    side_sig = np.hypot(prev_err, next_err)
+    # uncertainties: a line's offset error sqrt(perp_var / n + quant^2) and direction error
+    # sqrt(12 perp_var / n) / length; corner i moves along side i by line i-1's error
+    # (offset and lever arm) over sin(angle), a side's length by its two corners'
+    from .fep_kernels import side_sigmas
+    sig_off, side_sig, ang_sig = side_sigmas(
+        np.ascontiguousarray(angles, dtype=np.float64), lengths, counts,
+        np.array([f["perp_var"] for f in fits], dtype=np.float64),
+        np.array([f["fit_len"] for f in fits], dtype=np.float64), float(nz.quant_m))
     boundary_sigma = _median(sig_off)
     prst, axes_deg = _prst(corners, boundary_sigma)
     prst["radius_rel_std"] = fep.radius_rel_std
@@ -1016,10 +922,6 @@ def outline_face(points_m, plane: Plane, *, noise: SensorNoise = KINECT_V1_NOISE
                    side_counts=counts, side_sigma_m=side_sig, angle_sigma_deg=ang_sig, fep=fep,
                    reflection_axes_deg=axes_deg, prst_scores=prst, residual_floor_m=floor,
                    point_spacing_m=nz.spacing_m)
-
-
-def _axis_deg(vec) -> float:
-    return float(np.mod(np.rad2deg(np.arctan2(vec[1], vec[0])), 180.0))
 
 
 def _mean_axis(a_deg: float, b_deg: float) -> float:
@@ -1032,14 +934,18 @@ def _prst(corners: np.ndarray, boundary_sigma_m: float):
     """Named PRST scores of a polygon outline, and its accepted reflection axes (degrees)."""
     k = len(corners)
     c = polygon_centroid(corners)
-    side_dirs = [_axis_deg(corners[(i + 1) % k] - corners[i]) for i in range(k)]
+    # the directions (mod 180 deg, in one arctan2 call: numpy's array and scalar loops give
+    # the same values) of the sides and of the diagonals (even k: opposite corners; odd k:
+    # the corners from the centroid)
+    h = k // 2
+    vec = np.concatenate([_next(corners) - corners,
+                          corners[h:] - corners[:h] if k % 2 == 0 else corners - c])
+    ang = np.mod(np.rad2deg(np.arctan2(vec[:, 1], vec[:, 0])), 180.0)
+    side_dirs, diag = ang[:k].tolist(), ang[k:].tolist()
     if k % 2 == 0:
-        h = k // 2
-        diag = [_axis_deg(corners[i + h] - corners[i]) for i in range(h)]
         bis = [np.mod(_mean_axis(side_dirs[i], side_dirs[i + h]) + 90.0, 180.0) for i in range(h)]
     else:
-        diag = [_axis_deg(corners[i] - c) for i in range(k)]
-        bis = [np.mod(d + 90.0, 180.0) for d in side_dirs]
+        bis = np.mod(ang[:k] + 90.0, 180.0).tolist()
     # one hull and one radial profile of the corners serve every score (about the centroid
     # c when the hull is the corners themselves, as it is for a convex CCW outline)
     theta, r, poly = _profile(corners, centre=c)

@@ -728,3 +728,232 @@ def test_lattice_spacing_is_the_nearest_neighbour_spacing_of_a_noise_free_face()
             assert _lattice_spacing(n, c, sc.intrinsics) == pytest.approx(nn, rel=0.05)
             checked += 1
     assert checked >= 3
+
+
+def _noisy_faces(rng):
+    """Plane point sets: noisy rectangle, square, hexagon and disc lattices, centred."""
+    g = np.mgrid[-0.1:0.1:0.002, -0.1:0.1:0.002].reshape(2, -1).T
+    ang = np.linspace(0, 2 * np.pi, 6, endpoint=False)
+    hexagon = np.c_[np.cos(ang), np.sin(ang)] * 0.09
+    e = np.roll(hexagon, -1, axis=0) - hexagon
+    inside = ((g - hexagon[:, None, :])[..., 0] * e[:, None, 1]
+              - (g - hexagon[:, None, :])[..., 1] * e[:, None, 0] <= 0).all(axis=0)
+    shapes = [np.mgrid[-0.1:0.1:0.0015, -0.04:0.04:0.0015].reshape(2, -1).T,
+              np.mgrid[-0.06:0.06:0.002, -0.06:0.06:0.002].reshape(2, -1).T,
+              g[inside], g[np.hypot(g[:, 0], g[:, 1]) < 0.08]]
+    out = []
+    for pts in shapes:
+        p = pts + rng.normal(0, 0.0006, pts.shape)
+        out.append(p - p.mean(axis=0))
+    return out
+
+
+def test_edge_excess_kernel_equals_the_numpy_form_bit_for_bit():
+    """_edge_excess (compiled) gives the numpy form's distances bit for bit: polygons of
+    3 to 40 edges, with repeated vertices (zero-length edges left out), a polygon of
+    coincident vertices (no edges: -inf), no points, one point."""
+    from _reference import edge_excess_ref
+    from perception.fep import _edge_excess
+    from perception.prst import convex_polygon
+    rng = np.random.default_rng(12)
+    for trial in range(200):
+        pts = rng.normal(size=(int(rng.integers(0, 300)), 2)) * 10.0 ** rng.uniform(-3, 1)
+        poly = convex_polygon(rng.normal(size=(int(rng.integers(3, 40)), 2)))
+        if trial % 3 == 0:
+            poly = np.repeat(poly, 2, axis=0)                 # zero-length edges
+        got, ref = _edge_excess(pts, poly), edge_excess_ref(pts, poly)
+        assert got.shape == ref.shape and np.array_equal(got, ref)
+    same = np.zeros((4, 2))
+    assert np.array_equal(_edge_excess(np.ones((2, 2)), same), np.full(2, -np.inf))
+    assert _edge_excess(np.ones((1, 2)), np.eye(2)[[0, 1, 1]]).shape == (1,)
+
+
+def test_outer_points_and_disc_test_equal_the_numpy_forms():
+    """The compiled band, bins and disc residuals: _outer_points picks the numpy form's
+    points bit for bit (with and without an inner polygon), and _disc_fits_better (its
+    circle fit by normal equations, the numpy form's by lstsq) makes the same choice,
+    for rectangles, a hexagon and a disc with their FEP corners."""
+    from types import SimpleNamespace
+    from _reference import disc_fits_better_ref, outer_points_ref
+    from perception.fep import _disc_fits_better, _edge_excess, _outer_points
+    from perception.prst import convex_polygon, radial_profile
+    rng = np.random.default_rng(31)
+    n_disc = 0
+    for p in _noisy_faces(rng):
+        hull = convex_polygon(p)
+        for n_inner in (3, 4, 6, 9):
+            th = np.sort(rng.uniform(0, 2 * np.pi, n_inner))
+            inner = np.c_[np.cos(th), np.sin(th)] * radial_profile(hull, th, np.zeros(2))[:, None]
+            ex = _edge_excess(p, inner)
+            for band in (0.004, 0.012, 0.03):
+                nz = SimpleNamespace(band_m=band, spacing_max_m=0.002)
+                for args in ((), (inner,), (inner, ex)):
+                    assert np.array_equal(_outer_points(p, hull, nz, *args),
+                                          outer_points_ref(p, hull, nz, *args))
+                got = _disc_fits_better(p, hull, inner, nz, inner, ex)
+                assert got == disc_fits_better_ref(p, hull, inner, nz, inner, ex)
+                n_disc += got
+    assert n_disc > 0                                   # the disc's polygons lose
+
+
+def test_disc_residuals_kernel_is_the_lstsq_fit():
+    """disc_residuals' polygon and circle RMS (normal equations) agree with the numpy form
+    (lstsq) to 1e-9 relative, on noisy arcs and polygons' boundary points."""
+    import math
+    from perception.fep_kernels import disc_residuals
+    rng = np.random.default_rng(2)
+    for trial in range(100):
+        n = int(rng.integers(12, 400))
+        t = np.sort(rng.uniform(0, 2 * np.pi, n))
+        rad = rng.uniform(0.02, 0.5)
+        q = np.c_[np.cos(t), np.sin(t)] * rad * (1 + rng.normal(0, 0.01 * (trial % 4), n))[:, None]
+        q += rng.normal(0, 0.01, 2)
+        k = int(rng.integers(3, 9))
+        a = np.sort(rng.uniform(0, 2 * np.pi, k))
+        corners = np.c_[np.cos(a), np.sin(a)] * rad
+        e = np.roll(corners, -1, axis=0) - corners
+        nn = np.stack([e[:, 1], -e[:, 0]], axis=1)
+        nn /= np.maximum(np.linalg.norm(nn, axis=1), 1e-15)[:, None]
+        d_poly = (q @ nn.T - np.einsum("ij,ij->i", nn, corners)[None, :]).max(axis=1)
+        sol = np.linalg.lstsq(np.c_[2 * q, np.ones(n)], (q ** 2).sum(axis=1), rcond=None)[0]
+        d_circ = np.hypot(*(q - sol[:2]).T) - math.sqrt(max(sol[2] + sol[:2] @ sol[:2], 0.0))
+        rp, rc = disc_residuals(q, corners)
+        assert rp == pytest.approx(np.sqrt(np.mean((d_poly - d_poly.mean()) ** 2)), rel=1e-9)
+        assert rc == pytest.approx(np.sqrt(np.mean(d_circ ** 2)), rel=1e-9, abs=1e-15)
+
+
+def test_corner_peaks_kernel_equals_the_numpy_form_bit_for_bit():
+    """_corner_peaks' compiled windows and thinning give the numpy form's candidates and
+    strengths bit for bit: hulls of 3 to 30 vertices, thin ones, noisy lattice faces, a
+    circle, windows from a thousandth to half the mean radius (the quarter-perimeter cap)."""
+    from _reference import corner_peaks_ref
+    from perception.fep import _corner_peaks, _fep_grid
+    from perception.prst import convex_polygon, polygon_centroid, radial_profile
+    rng = np.random.default_rng(3)
+    polys = [convex_polygon(p) for p in _noisy_faces(rng)]
+    ang = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    polys.append(np.c_[np.cos(ang), np.sin(ang)] * 0.05)
+    for _ in range(150):
+        a = np.sort(rng.uniform(0, 2 * np.pi, int(rng.integers(3, 30))))
+        polys.append(convex_polygon(np.c_[np.cos(a), np.sin(a) * rng.uniform(0.05, 1)]
+                                    * rng.uniform(0.01, 1)))
+    for n_angles in (720, 361):
+        theta = _fep_grid(n_angles)[1]
+        for poly in polys:
+            r = radial_profile(poly - polygon_centroid(poly), theta, np.zeros(2))
+            for w in rng.uniform(0.001, 0.5, 2) * r.mean():
+                got, ref = _corner_peaks(theta, r, w), corner_peaks_ref(theta, r, w)
+                assert all(g.dtype == f.dtype and np.array_equal(g, f) for g, f in zip(got, ref))
+
+
+def test_hull_candidate_kernels_equal_the_numpy_forms():
+    """_octagon_indices and _hull_candidates (compiled) pick the numpy forms' points bit
+    for bit: noisy faces, random clouds, rounded ones (ties among the extremes), a
+    collinear set and a single repeated point."""
+    from _reference import hull_candidates_ref, octagon_indices_ref
+    from perception.fep import _hull_candidates, _octagon_indices
+    rng = np.random.default_rng(17)
+    sets = _noisy_faces(rng)
+    for _ in range(100):
+        p = rng.normal(size=(int(rng.integers(1, 3000)), 2)) * rng.uniform(0.01, 1, 2)
+        sets += [p, np.round(p, 1)]
+    sets += [np.c_[np.linspace(0, 1, 100), np.linspace(0, 2, 100)], np.ones((100, 2))]
+    for p in sets:
+        assert np.array_equal(_octagon_indices(p), octagon_indices_ref(p))
+        assert np.array_equal(_hull_candidates(p), hull_candidates_ref(p))
+
+
+def test_extrema_geometry_and_sigma_kernels_equal_the_numpy_forms():
+    """The compiled FEP extrema (3+ corners), corner intersections, hull test, relative
+    radius spread and side uncertainties give the numpy forms' values bit for bit (the
+    hull test, a decision, the same verdicts): random profiles and corner sets (corners
+    next to each other, at the ends of the grid), random side lines (parallel ones too)."""
+    from _reference import corners_of_ref, extrema_ref, near_hull_ref, side_sigmas_ref
+    from perception.fep import _corners_of, _extrema, _near_hull
+    from perception.fep_kernels import rel_std, side_sigmas
+    from perception.prst import convex_polygon
+    rng = np.random.default_rng(23)
+    for trial in range(300):
+        m = int(rng.choice([36, 361, 720]))
+        r = rng.uniform(0.05, 0.1, m)
+        rs = np.round(r, 2 + trial % 3)                  # ties among the smoothed values
+        ci = rng.choice(m, size=int(rng.integers(3, 9)), replace=False)
+        if trial % 7 == 0:
+            ci[:2] = [0, m - 1]
+        got, ref = _extrema(r, rs, ci, 0.001), extrema_ref(r, rs, ci, 0.001)
+        assert all(g.dtype == f.dtype and np.array_equal(g, f) for g, f in zip(got, ref))
+        assert rel_std(r, r.mean()) == float(r.std() / r.mean())
+        k = int(rng.integers(3, 9))
+        dirs = rng.normal(size=(k, 2))
+        dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+        if trial % 5 == 0:
+            dirs[1] = dirs[0]                            # parallel neighbours
+        fits = [dict(point=rng.normal(size=2), dir=dd) for dd in dirs]
+        assert np.array_equal(_corners_of(fits), corners_of_ref(fits))
+        hull = convex_polygon(rng.normal(size=(20, 2)))
+        corners = rng.normal(size=(k, 2)) * 0.5
+        for tol in (0.0, 0.1, 1.0):
+            assert _near_hull(corners, hull, tol) == near_hull_ref(corners, hull, tol)
+        args = (rng.uniform(20, 160, k), rng.uniform(0.01, 1, k), rng.integers(0, 300, k),
+                rng.uniform(1e-7, 1e-5, k), rng.uniform(0.01, 1, k), float(rng.uniform(1e-4, 1e-3)))
+        for g, f in zip(side_sigmas(*args), side_sigmas_ref(*args)):
+            assert np.array_equal(g, f)
+
+
+def test_prst_axes_in_one_call_equal_the_per_vector_directions():
+    """_prst's diagonal and side-bisector axes (one arctan2 call over all vectors) are the
+    per-vector directions bit for bit, for convex polygons of 3 to 12 corners."""
+    from _reference import prst_axes_ref
+    from perception.fep import _prst
+    from perception.prst import convex_polygon
+    rng = np.random.default_rng(41)
+    for trial in range(200):
+        a = np.sort(rng.uniform(0, 2 * np.pi, 3 + trial % 10))
+        corners = convex_polygon(np.c_[np.cos(a), np.sin(a) * rng.uniform(0.1, 1)] * 0.1)
+        scores, _ = _prst(corners, 0.001)
+        diag, bis = prst_axes_ref(corners)
+        assert scores["diagonal_axes_deg"] == diag and scores["side_bisector_axes_deg"] == bis
+
+
+def test_small_geometry_kernels_equal_the_numpy_forms():
+    """Interior angles, the FEP corner points and a polygon's perimeter (compiled) are the
+    numpy forms' values bit for bit: random directions and profiles, 3 to 300 vertices."""
+    from _reference import interior_angles_ref, perimeter_ref, profile_points_ref
+    from perception.fep import _fep_grid, _interior_angles
+    from perception.fep_kernels import perimeter, profile_points
+    rng = np.random.default_rng(43)
+    theta = _fep_grid(720)[1]
+    for trial in range(300):
+        k = int(rng.integers(3, 12))
+        dirs = rng.normal(size=(k, 2))
+        dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+        fits = [dict(dir=dd) for dd in dirs]
+        assert np.array_equal(_interior_angles(fits), interior_angles_ref(fits))
+        r = rng.uniform(0.01, 1.0, 720)
+        ci = np.sort(rng.choice(720, size=k, replace=False))
+        assert np.array_equal(profile_points(r, theta, ci), profile_points_ref(r, theta, ci))
+        poly = rng.normal(size=(int(rng.integers(3, 300)), 2))
+        assert perimeter(poly) == perimeter_ref(poly)
+
+
+def test_selection_and_sorting_kernels_equal_numpy():
+    """The written-out selection median (plane_spread, outer bins) and the stable merge and
+    insertion argsorts of fep_kernels give np.median's values and np.argsort(kind="stable")'s
+    orders: all lengths to 300 and larger, ties, constant arrays; the input is not changed."""
+    from perception.fep_kernels import _insertion_argsort, _merge_argsort, median, plane_spread
+    rng = np.random.default_rng(0)
+    for n in list(range(1, 300)) + [1000, 1001, 9596]:
+        for t in range(4):
+            x = rng.standard_normal(n) * 10.0 ** rng.uniform(-5, 5)
+            if t == 1:
+                x = np.round(x, 0)
+            elif t == 2:
+                x = np.full(n, 1.5)
+            x0 = x.copy()
+            assert median(x) == np.median(x) and np.array_equal(x, x0)
+            z, dev, md = plane_spread(x, x[::-1].copy(), True)
+            assert z == np.median(x) and md == np.median(np.abs(x[::-1] - np.median(x)))
+            key = rng.integers(0, 5, n).astype(np.float64) if t == 3 else x
+            assert np.array_equal(_merge_argsort(key), np.argsort(key, kind="stable"))
+            if n < 40:
+                assert np.array_equal(_insertion_argsort(key), np.argsort(key, kind="stable"))
