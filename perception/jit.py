@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numba
 
-__all__ = ["njit"]
+__all__ = ["njit", "fma"]
 
 
 def njit(func=None, **options):
@@ -38,3 +38,22 @@ def njit(func=None, **options):
     if func is None:
         return lambda f: numba.njit(**opts)(f)
     return numba.njit(**opts)(func)
+
+
+def _fma_intrinsic():
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def fma(typingctx, a, b, c):
+        sig = types.float64(types.float64, types.float64, types.float64)
+
+        def codegen(context, builder, signature, args):
+            return builder.fma(*args)
+        return sig, codegen
+    return fma
+
+
+#: ``fma(a, b, c)``: ``a * b + c`` with one rounding (LLVM's ``llvm.fma.f64``), for kernels
+#: (only) that reproduce a BLAS routine's fused multiply-add sums bit for bit.
+fma = _fma_intrinsic()

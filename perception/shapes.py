@@ -471,9 +471,10 @@ def _param_sigma(jac: np.ndarray, res: np.ndarray, n_total: int, index: int) -> 
     return float(np.sqrt(max(cov[index, index], 0.0)))
 
 
-def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_iter: int = 100, xtol: float = 1e-8,
-                         ftol: float = 1e-10, sigma_tol: float = 0.01,
-                         stop=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+def _levenberg_marquardt(kind: str, data: np.ndarray, x0: np.ndarray, max_iter: int = 100,
+                         xtol: float = 1e-8, ftol: float = 1e-10, sigma_tol: float = 0.01,
+                         max_radius_m: float = float("inf"), tilt_tan2: float | None = None
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Minimise ``|r(x)|^2`` by Levenberg-Marquardt on the normal equations.
 
     A few parameters (4-5) and a thousand residuals: the ``k x k`` normal equations
@@ -490,98 +491,55 @@ def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_iter: int = 100, xtol: flo
     valley), Aitken's extrapolation tries ``rho / (1 - rho)`` more of the step and
     keeps it when it lowers the cost.
 
+    The loop, the residuals and the Jacobian are one compiled call
+    (:func:`perception.shape_kernels.levenberg_marquardt`), the same float operations
+    in the same order as their numpy form (``tests/_reference.py``).
+
     Parameters
     ----------
-    fun_jac : callable
-        ``x -> (r (m,), J (m, k))``.
+    kind : {"cylinder", "sphere"}
+        The residual model: a sphere's distances ``|p - c| - r`` from its points
+        ``data`` (M, 3), metres, ``x = [cx, cy, cz, r]``; or a cylinder's in the frame of
+        :func:`_cylinder_solve`, ``data`` (4, M) the points' coordinates along that frame's
+        ``u, v, a0`` and their squared norms, ``x`` as there.
+    data : ndarray
     x0 : ndarray (k,)
     max_iter : int
         Largest number of accepted steps.
     xtol, ftol, sigma_tol : float
         Stopping tolerances (relative step, relative cost decrease, step in
         standard errors).
-    stop : callable or None
-        ``x -> bool``: end early (a sphere's radius running away on a flat patch).
+    max_radius_m : float
+        End early once the radius (the last parameter) exceeds this (a sphere's radius
+        running away on a flat patch).
+    tilt_tan2 : float or None
+        (Cylinder) end early, too, once the axis tilts past the tangent whose square
+        this is.
 
     Returns
     -------
     x : ndarray (k,)
     r, jac : ndarray
-        Residuals and Jacobian at ``x``.
+        Residuals and Jacobian (M, k) at ``x``.
     n_eval : int
-        Evaluations of ``fun_jac``.
+        Evaluations of the residuals.
 
     Raises
     ------
     ValueError
         Non-finite start or residuals there (as scipy's ``least_squares``).
     """
-    x = np.asarray(x0, dtype=np.float64).copy()
-    r, jac = fun_jac(x)
-    cost = float(r @ r)
-    if not (np.isfinite(cost) and np.all(np.isfinite(x))):
+    from . import shape_kernels as K
+    cyl = kind == "cylinder"
+    x, r, jac, n_eval = K.levenberg_marquardt(
+        K.CYLINDER if cyl else K.SPHERE, np.ascontiguousarray(data, dtype=np.float64),
+        np.array(x0, dtype=np.float64), float(max_radius_m), tilt_tan2 is not None,
+        0.0 if tilt_tan2 is None else float(tilt_tan2), int(max_iter), float(xtol),
+        float(ftol), float(sigma_tol))
+    if n_eval == 0:
         raise ValueError("least squares: residuals are not finite at the start")
-    n_eval = 1
-    lam = 1e-3
-    prev = None
-    for _ in range(max_iter):
-        a = jac.T @ jac
-        g = jac.T @ r
-        dg = np.maximum(a.diagonal(), _TINY)
-        k = len(dg)
-        done = False
-        while True:
-            damped = a.copy()
-            damped.flat[::k + 1] += lam * dg
-            try:
-                step = np.linalg.solve(damped, -g)
-            except np.linalg.LinAlgError:
-                step = None
-            if step is None or not np.all(np.isfinite(step)):
-                lam *= 10.0
-                if lam > 1e12:
-                    return x, r, jac, n_eval
-                continue
-            xn = x + step
-            rn, jn = fun_jac(xn)
-            n_eval += 1
-            cn = float(rn @ rn)
-            if np.isfinite(cn) and cn <= cost:
-                sn = float(np.sqrt(dg @ step ** 2))      # the step's scaled length
-                small_step = sn <= xtol * (float(np.sqrt(dg @ x ** 2)) + xtol)
-                small_gain = cost - cn <= ftol * cost
-                s2 = cost / max(len(r) - len(x), 1)
-                small_step |= float(step @ a @ step) <= sigma_tol * sigma_tol * s2
-                # Along a narrow valley (a short arc's radius against its centre's depth)
-                # Gauss-Newton creeps: successive steps point the same way and shrink by
-                # a steady ratio rho.  Aitken's extrapolation jumps the geometric tail,
-                # rho / (1 - rho) more steps, kept only when it lowers the cost.
-                t = 0.0
-                if prev is not None and not (small_step or small_gain):
-                    sp = float(np.sqrt(dg @ prev ** 2))
-                    cosang = float(dg @ (step * prev)) / max(sn * sp, _TINY)
-                    rho = sn / max(sp, _TINY)
-                    if cosang > 0.9 and 0.3 < rho < 0.99:
-                        t = min(rho / (1.0 - rho), 30.0)
-                prev = step
-                if t > 0.0:
-                    xt = xn + t * step
-                    rt, jt = fun_jac(xt)
-                    n_eval += 1
-                    ct = float(rt @ rt)
-                    if np.isfinite(ct) and ct < cn:
-                        xn, rn, jn, cn = xt, rt, jt, ct
-                        prev = None
-                x, r, jac, cost = xn, rn, jn, cn
-                lam = max(lam * 0.2, 1e-12)
-                done = small_step or small_gain or (stop is not None and bool(stop(x)))
-                break
-            lam *= 10.0
-            if lam > 1e12:
-                return x, r, jac, n_eval
-        if done:
-            break
-    return x, r, jac, n_eval
+    return x, r, (jac.T if cyl else jac), n_eval
+
 
 
 def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
@@ -622,17 +580,7 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
     else:
         x0 = np.asarray(init, dtype=np.float64)
 
-    def fun_jac(x):
-        v = p - x[:3]
-        rad = np.sqrt(np.einsum("ij,ij->i", v, v))
-        jac = np.empty((len(p), 4))
-        m = -np.maximum(rad, _TINY)
-        for j in range(3):  # column by column: the same quotients, without a broadcast loop of three
-            np.divide(v[:, j], m, out=jac[:, j])
-        jac[:, 3] = -1.0
-        return rad - x[3], jac
-
-    x, res, jac, _ = _levenberg_marquardt(fun_jac, x0, stop=lambda x: abs(x[3]) > max_radius_m)
+    x, res, jac, _ = _levenberg_marquardt("sphere", p, x0, max_radius_m=max_radius_m)
     if x[3] < 0:
         x[3] = -x[3]
     if not x[3] < finish_below_m:
@@ -679,40 +627,14 @@ def _cylinder_solve(p: np.ndarray, a0: np.ndarray, pt0: np.ndarray, r0: float,
     u, v = orthonormal_basis(a0)
     # the points in the frame (u, v, a0) about pt0, one contiguous row per axis
     loc = np.ascontiguousarray((np.stack([u, v, a0]) @ (p - pt0).T))
-    px, py, pz = loc[0], loc[1], loc[2]
     pp = np.einsum("ij,ij->j", loc, loc)
     tan2 = np.tan(np.radians(30.0)) ** 2
-
-    def fun_jac(x):
-        # The axis is b = (x0, x1, 1), a = b / |b|, and the axis point (x2, x3, 0).
-        # With w = p - q, s = w.a and rho = w - s a, the distance d = |rho| has
-        # d d / d q = -rho / d and d d / d a = -s rho / d; as rho _|_ a,
-        # d a / d x0 = (e_u - a a_u) / |b| contributes only rho_u / |b|: analytic and cheap.
-        nb = float(np.sqrt(x[0] * x[0] + x[1] * x[1] + 1.0))
-        a_u, a_v, a_w = x[0] / nb, x[1] / nb, 1.0 / nb
-        wx = px - x[2]
-        wy = py - x[3]
-        s = wx * a_u + wy * a_v + pz * a_w
-        d2 = pp - 2.0 * (x[2] * px + x[3] * py) + (x[2] * x[2] + x[3] * x[3]) - s * s
-        d = np.sqrt(np.maximum(d2, 0.0))
-        inv = 1.0 / np.maximum(d, _TINY)
-        gx = (wx - s * a_u) * inv
-        gy = (wy - s * a_v) * inv
-        out = np.empty((5, len(px)))
-        np.multiply(s, gx, out=out[0])
-        out[0] *= -1.0 / nb
-        np.multiply(s, gy, out=out[1])
-        out[1] *= -1.0 / nb
-        np.negative(gx, out=out[2])
-        np.negative(gy, out=out[3])
-        out[4] = -1.0
-        return d - x[4], out.T
-
-    def stop(x):
-        return abs(x[4]) > max_radius_m or (may_tilt and x[0] * x[0] + x[1] * x[1] > tan2)
-
-    x, res, jac, _ = _levenberg_marquardt(fun_jac, np.array([0.0, 0.0, 0.0, 0.0, float(r0)]),
-                                          stop=stop)
+    data = np.empty((4, len(p)))
+    data[:3] = loc
+    data[3] = pp
+    x, res, jac, _ = _levenberg_marquardt("cylinder", data, np.array([0.0, 0.0, 0.0, 0.0, float(r0)]),
+                                          max_radius_m=max_radius_m,
+                                          tilt_tan2=tan2 if may_tilt else None)
     a = a0 + x[0] * u + x[1] * v
     a = a / np.linalg.norm(a)
     q = pt0 + x[2] * u + x[3] * v

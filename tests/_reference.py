@@ -124,3 +124,166 @@ def _complete_masks(pix, labels, r, plane, z, valid, holes, rays, focal, noise, 
     thr = p.jump_sigma * np.sqrt(2.0) * effective_sigma_m(zr, focal, noise) + ring_px * zr / focal
     occl = np.isfinite(zp) & (zp > 0) & (zr < zp - thr)
     return not (int(occl.sum()) >= max(3, int(0.03 * nring)))
+
+
+# ----------------------------------------------------------------------------- shapes' least squares
+# perception.shapes' Levenberg-Marquardt loop and its residual callbacks in their numpy
+# form (before perception.shape_kernels compiled them), for the kernel's bit-for-bit tests.
+_TINY = 1e-12
+
+
+def levenberg_marquardt(fun_jac, x0: np.ndarray, max_iter: int = 100, xtol: float = 1e-8,
+                        ftol: float = 1e-10, sigma_tol: float = 0.01,
+                        stop=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Minimise ``|r(x)|^2`` by Levenberg-Marquardt on the normal equations.
+
+    A few parameters (4-5) and a thousand residuals: the ``k x k`` normal equations
+    ``(J^T J + lambda D) dx = -J^T r`` (``D`` the diagonal of ``J^T J``, Marquardt's
+    scale invariance, as scipy's ``x_scale="jac"``) cost less than MINPACK's QR of
+    ``J`` and its per-call overhead.  Stops when the step is below ``xtol`` relative
+    to ``x`` (scaled by ``D``), when the cost falls by less than ``ftol`` relative,
+    when the step is below ``sigma_tol`` standard errors (its Mahalanobis length
+    ``sqrt(dx^T J^T J dx / s^2)``, ``s^2 = |r|^2 / (m - k)``: parameters that are
+    still creeping along an ill-conditioned valley have long been within a
+    fraction of their uncertainty), after ``max_iter`` accepted steps, or when
+    ``stop(x)`` is true after a step.  Where successive steps point the same way
+    and shrink by a steady ratio ``rho`` (Gauss-Newton creeping along such a
+    valley), Aitken's extrapolation tries ``rho / (1 - rho)`` more of the step and
+    keeps it when it lowers the cost.
+
+    Parameters
+    ----------
+    fun_jac : callable
+        ``x -> (r (m,), J (m, k))``.
+    x0 : ndarray (k,)
+    max_iter : int
+        Largest number of accepted steps.
+    xtol, ftol, sigma_tol : float
+        Stopping tolerances (relative step, relative cost decrease, step in
+        standard errors).
+    stop : callable or None
+        ``x -> bool``: end early (a sphere's radius running away on a flat patch).
+
+    Returns
+    -------
+    x : ndarray (k,)
+    r, jac : ndarray
+        Residuals and Jacobian at ``x``.
+    n_eval : int
+        Evaluations of ``fun_jac``.
+
+    Raises
+    ------
+    ValueError
+        Non-finite start or residuals there (as scipy's ``least_squares``).
+    """
+    x = np.asarray(x0, dtype=np.float64).copy()
+    r, jac = fun_jac(x)
+    cost = float(r @ r)
+    if not (np.isfinite(cost) and np.all(np.isfinite(x))):
+        raise ValueError("least squares: residuals are not finite at the start")
+    n_eval = 1
+    lam = 1e-3
+    prev = None
+    for _ in range(max_iter):
+        a = jac.T @ jac
+        g = jac.T @ r
+        dg = np.maximum(a.diagonal(), _TINY)
+        k = len(dg)
+        done = False
+        while True:
+            damped = a.copy()
+            damped.flat[::k + 1] += lam * dg
+            try:
+                step = np.linalg.solve(damped, -g)
+            except np.linalg.LinAlgError:
+                step = None
+            if step is None or not np.all(np.isfinite(step)):
+                lam *= 10.0
+                if lam > 1e12:
+                    return x, r, jac, n_eval
+                continue
+            xn = x + step
+            rn, jn = fun_jac(xn)
+            n_eval += 1
+            cn = float(rn @ rn)
+            if np.isfinite(cn) and cn <= cost:
+                sn = float(np.sqrt(dg @ step ** 2))      # the step's scaled length
+                small_step = sn <= xtol * (float(np.sqrt(dg @ x ** 2)) + xtol)
+                small_gain = cost - cn <= ftol * cost
+                s2 = cost / max(len(r) - len(x), 1)
+                small_step |= float(step @ a @ step) <= sigma_tol * sigma_tol * s2
+                # Along a narrow valley (a short arc's radius against its centre's depth)
+                # Gauss-Newton creeps: successive steps point the same way and shrink by
+                # a steady ratio rho.  Aitken's extrapolation jumps the geometric tail,
+                # rho / (1 - rho) more steps, kept only when it lowers the cost.
+                t = 0.0
+                if prev is not None and not (small_step or small_gain):
+                    sp = float(np.sqrt(dg @ prev ** 2))
+                    cosang = float(dg @ (step * prev)) / max(sn * sp, _TINY)
+                    rho = sn / max(sp, _TINY)
+                    if cosang > 0.9 and 0.3 < rho < 0.99:
+                        t = min(rho / (1.0 - rho), 30.0)
+                prev = step
+                if t > 0.0:
+                    xt = xn + t * step
+                    rt, jt = fun_jac(xt)
+                    n_eval += 1
+                    ct = float(rt @ rt)
+                    if np.isfinite(ct) and ct < cn:
+                        xn, rn, jn, cn = xt, rt, jt, ct
+                        prev = None
+                x, r, jac, cost = xn, rn, jn, cn
+                lam = max(lam * 0.2, 1e-12)
+                done = small_step or small_gain or (stop is not None and bool(stop(x)))
+                break
+            lam *= 10.0
+            if lam > 1e12:
+                return x, r, jac, n_eval
+        if done:
+            break
+    return x, r, jac, n_eval
+
+
+def sphere_fun_jac(p: np.ndarray):
+    """The sphere fit's residuals and Jacobian ``x -> (r (M,), J (M, 4))`` on points ``p``."""
+    def fun_jac(x):
+        v = p - x[:3]
+        rad = np.sqrt(np.einsum("ij,ij->i", v, v))
+        jac = np.empty((len(p), 4))
+        m = -np.maximum(rad, _TINY)
+        for j in range(3):  # column by column: the same quotients, without a broadcast loop of three
+            np.divide(v[:, j], m, out=jac[:, j])
+        jac[:, 3] = -1.0
+        return rad - x[3], jac
+    return fun_jac
+
+
+def cylinder_fun_jac(px: np.ndarray, py: np.ndarray, pz: np.ndarray, pp: np.ndarray):
+    """The cylinder solve's residuals and Jacobian ``x -> (r (M,), J (M, 5))`` on the points'
+    coordinates in the solve's frame and their squared norms."""
+    def fun_jac(x):
+        # The axis is b = (x0, x1, 1), a = b / |b|, and the axis point (x2, x3, 0).
+        # With w = p - q, s = w.a and rho = w - s a, the distance d = |rho| has
+        # d d / d q = -rho / d and d d / d a = -s rho / d; as rho _|_ a,
+        # d a / d x0 = (e_u - a a_u) / |b| contributes only rho_u / |b|: analytic and cheap.
+        nb = float(np.sqrt(x[0] * x[0] + x[1] * x[1] + 1.0))
+        a_u, a_v, a_w = x[0] / nb, x[1] / nb, 1.0 / nb
+        wx = px - x[2]
+        wy = py - x[3]
+        s = wx * a_u + wy * a_v + pz * a_w
+        d2 = pp - 2.0 * (x[2] * px + x[3] * py) + (x[2] * x[2] + x[3] * x[3]) - s * s
+        d = np.sqrt(np.maximum(d2, 0.0))
+        inv = 1.0 / np.maximum(d, _TINY)
+        gx = (wx - s * a_u) * inv
+        gy = (wy - s * a_v) * inv
+        out = np.empty((5, len(px)))
+        np.multiply(s, gx, out=out[0])
+        out[0] *= -1.0 / nb
+        np.multiply(s, gy, out=out[1])
+        out[1] *= -1.0 / nb
+        np.negative(gx, out=out[2])
+        np.negative(gy, out=out[3])
+        out[4] = -1.0
+        return d - x[4], out.T
+    return fun_jac
