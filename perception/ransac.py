@@ -1243,10 +1243,14 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
         return S.fit_cylinder(pts, S.cylinder_init_from_normals(npts, nrm), max_points=n_fit,
                               max_radius_m=10.0 * extent, finish_below_m=r_usable)
 
+    from . import shape_kernels as K
+    pts_c = np.ascontiguousarray(pts, dtype=np.float64)
+
     def scored(kind, f):
-        res = S.residuals(kind, f.params, pts, None)[0]
+        # the distances (as S.residuals) and their capped squares' sum in one compiled call
         cap = 3.0 * max(sigma, f.rms_m)
-        rss = float(np.sum(np.minimum(res ** 2, cap * cap)))
+        res, rss = K.capped_residuals(K.SPHERE if kind == "sphere" else K.CYLINDER,
+                                      f.params, pts_c, cap)
         return res, rss, _bic(rss, len(pts), 4 if kind == "sphere" else 5)
 
     def usable(f):

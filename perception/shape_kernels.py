@@ -170,7 +170,29 @@ def _sq(v):
 @njit
 def levenberg_marquardt(kind, data, x0, max_radius_m, may_tilt, tan2, max_iter, xtol, ftol,
                         sigma_tol):
-    """Levenberg-Marquardt of a cylinder or a sphere (see ``shapes._levenberg_marquardt``).
+    """Minimise ``|r(x)|^2`` of a cylinder or a sphere by Levenberg-Marquardt on the normal
+    equations.
+
+    A few parameters (4-5) and a thousand residuals: the ``k x k`` normal equations
+    ``(J^T J + lambda D) dx = -J^T r`` (``D`` the diagonal of ``J^T J``, Marquardt's
+    scale invariance, as scipy's ``x_scale="jac"``) cost less than MINPACK's QR of
+    ``J``.  Stops when the step is below ``xtol`` relative to ``x`` (scaled by ``D``),
+    when the cost falls by less than ``ftol`` relative, when the step is below
+    ``sigma_tol`` standard errors (its Mahalanobis length ``sqrt(dx^T J^T J dx / s^2)``,
+    ``s^2 = |r|^2 / (m - k)``: parameters that are still creeping along an
+    ill-conditioned valley have long been within a fraction of their uncertainty),
+    after ``max_iter`` accepted steps, or after a step past ``max_radius_m`` (a
+    sphere's radius running away on a flat patch) or, with ``may_tilt``, past the tilt.
+    Where successive steps point the same way and shrink by a steady ratio ``rho``
+    (Gauss-Newton creeping along such a valley), Aitken's extrapolation tries
+    ``rho / (1 - rho)`` more of the step and keeps it when it lowers the cost.
+
+    The cylinder's parameters are the axis tilt ``(x0, x1)`` along the frame's
+    ``u, v`` (the axis is ``(a0 + x0 u + x1 v) / |.|``), the axis point's shift
+    ``(x2, x3)`` and the radius; with ``w = p - q``, ``s = w.a`` and
+    ``rho = w - s a``, the distance ``d = |rho|`` has ``dd/dq = -rho / d`` and
+    ``dd/da = -s rho / d``, and as ``rho`` is normal to ``a`` the tilt contributes
+    only ``rho_u / |b|``: an analytic Jacobian.
 
     Parameters
     ----------
@@ -278,3 +300,266 @@ def levenberg_marquardt(kind, data, x0, max_radius_m, may_tilt, tan2, max_iter, 
         if done:
             break
     return x, rb[cur].copy(), jb[cur].copy(), n_eval
+
+
+# ----------------------------------------------------------------------------- whole fits
+@njit
+def pairwise_sum(a):
+    """``np.sum`` of a contiguous 1-D float64 array, in numpy's order (its pairwise
+    summation: blocks of at most 128 summed in eight running sums, halves of longer
+    runs split at a multiple of 8 and added), written as a loop over an explicit stack."""
+    n = a.shape[0]
+    los = np.empty(128, np.int64)
+    ns = np.empty(128, np.int64)
+    joins = np.empty(128, np.bool_)
+    vals = np.empty(128)
+    sp = 1
+    vp = 0
+    los[0], ns[0], joins[0] = 0, n, False
+    while sp > 0:
+        sp -= 1
+        lo, m = los[sp], ns[sp]
+        if joins[sp]:
+            vals[vp - 2] = vals[vp - 2] + vals[vp - 1]
+            vp -= 1
+            continue
+        if m > 128:
+            n2 = m // 2
+            n2 -= n2 % 8
+            los[sp], ns[sp], joins[sp] = lo, m, True
+            los[sp + 1], ns[sp + 1], joins[sp + 1] = lo + n2, m - n2, False
+            los[sp + 2], ns[sp + 2], joins[sp + 2] = lo, n2, False
+            sp += 3
+            continue
+        if m < 8:
+            res = 0.0
+            for i in range(lo, lo + m):
+                res += a[i]
+        else:
+            r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+            r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+            i = lo + 8
+            end = lo + m - m % 8
+            while i < end:
+                r0 += a[i]
+                r1 += a[i + 1]
+                r2 += a[i + 2]
+                r3 += a[i + 3]
+                r4 += a[i + 4]
+                r5 += a[i + 5]
+                r6 += a[i + 6]
+                r7 += a[i + 7]
+                i += 8
+            res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+            while i < lo + m:
+                res += a[i]
+                i += 1
+        vals[vp] = res
+        vp += 1
+    return vals[0]
+
+
+@njit
+def _norm3(v):
+    return math.sqrt(np.dot(v, v))                    # np.linalg.norm of a vector: BLAS ddot
+
+
+@njit
+def orthonormal_basis(n):
+    """``perception.shapes.orthonormal_basis`` (the same operations)."""
+    n0, n1, n2 = n[0], n[1], n[2]
+    if abs(n0) < 0.9:
+        u = np.array([n1 * 0.0 - n2 * 0.0, n2 * 1.0 - n0 * 0.0, n0 * 0.0 - n1 * 1.0])
+    else:
+        u = np.array([n1 * 0.0 - n2 * 1.0, n2 * 0.0 - n0 * 0.0, n0 * 1.0 - n1 * 0.0])
+    u /= math.sqrt(np.dot(u, u))
+    u0, u1, u2 = u[0], u[1], u[2]
+    return u, np.array([n1 * u2 - n2 * u1, n2 * u0 - n0 * u2, n0 * u1 - n1 * u0])
+
+
+@njit
+def _mean_rows(p):
+    # p.mean(axis=0) of (M, 3) rows: numpy adds the rows in order
+    s0 = s1 = s2 = 0.0
+    for i in range(p.shape[0]):
+        s0 += p[i, 0]
+        s1 += p[i, 1]
+        s2 += p[i, 2]
+    m = p.shape[0]
+    return np.array([s0 / m, s1 / m, s2 / m])
+
+
+@njit
+def _percentile_sorted(s, q):
+    # np.percentile(..., method="linear") of sorted values s at the fraction q
+    # (numpy's q / 100), with numpy's index arithmetic and its lerp
+    n = s.shape[0]
+    virtual = (n - 1) * q
+    if virtual >= n - 1:
+        prev = nxt = n - 1
+        gamma = virtual - (-1.0)
+    elif virtual < 0:
+        prev = nxt = 0
+        gamma = virtual - 0.0
+    else:
+        f = math.floor(virtual)
+        prev = int(f)
+        nxt = prev + 1
+        gamma = virtual - f
+    a, b = s[prev], s[nxt]
+    diff = b - a
+    if gamma >= 0.5:
+        return b - diff * (1.0 - gamma)
+    return a + diff * gamma
+
+
+@njit
+def fit_cylinder(p, p_all, init, max_radius_m, finish_below_m, tan2, q_lo, q_hi):
+    """``perception.shapes.fit_cylinder`` after its subsample, in one call.
+
+    Parameters
+    ----------
+    p : ndarray (M, 3)
+        The points of the refinement (a subsample of ``p_all``), metres.
+    p_all : ndarray (N, 3)
+        All points, metres.
+    init : ndarray (7,)
+    max_radius_m, finish_below_m : float
+    tan2 : float
+        Squared tangent of the tilt that restarts the solve in the turned axis's frame.
+    q_lo, q_hi : float
+        The height's percentiles as fractions (numpy's ``q / 100``).
+
+    Returns
+    -------
+    axis, point : ndarray (3,)
+    radius, rms, height : float
+        (``rms`` and ``height`` NaN when the fit is not finished.)
+    res : ndarray (M,)
+    jt : ndarray (5, M)
+        Residuals and transposed Jacobian at the solution.
+    status : int
+        0: the solve's start was not finite; 1: not finished (radius not below
+        ``finish_below_m``); 2: finished.
+    """
+    a0 = init[:3] / _norm3(init[:3])
+    cen = _mean_rows(p)
+    pt0 = init[3:6].copy()
+    r = init[6]
+    m = p.shape[0]
+    data = np.empty((4, m))
+    basis = np.empty((3, 3))
+    a = a0
+    q = pt0
+    res = np.empty(0)
+    jt = np.empty((5, 0))
+    for frame in range(4):
+        may_tilt = frame < 3
+        start = pt0 + np.dot(cen - pt0, a0) * a0
+        u, v = orthonormal_basis(a0)
+        basis[0], basis[1], basis[2] = u, v, a0
+        loc = np.dot(basis, (p - start).T)
+        for i in range(m):
+            data[0, i], data[1, i], data[2, i] = loc[0, i], loc[1, i], loc[2, i]
+            data[3, i] = (loc[0, i] * loc[0, i] + loc[1, i] * loc[1, i]) + loc[2, i] * loc[2, i]
+        x0 = np.array([0.0, 0.0, 0.0, 0.0, r])
+        x, res, jt, n_eval = levenberg_marquardt(CYLINDER, data, x0, max_radius_m, may_tilt,
+                                                 tan2, 100, 1e-8, 1e-10, 0.01)
+        if n_eval == 0:
+            return a0, start, r, np.nan, np.nan, res, jt, 0
+        a = a0 + x[0] * u + x[1] * v
+        a = a / _norm3(a)
+        q = start + x[2] * u + x[3] * v
+        r = x[4]
+        tilted = may_tilt and x[0] * x[0] + x[1] * x[1] > tan2 and abs(x[4]) <= max_radius_m
+        if not tilted:
+            break
+        a0, pt0 = a, q
+    if r < 0:
+        r = -r
+    if a[1] > 0 or (a[1] == 0 and a[2] > 0):      # axis "up" in the camera frame (y down)
+        a = -a
+    if not r < finish_below_m:
+        return a, q, r, np.nan, np.nan, res, jt, 1
+    n = p_all.shape[0]
+    w = p_all - q
+    t = np.dot(w, a)
+    mt = pairwise_sum(t) / n
+    q = q + mt * a
+    sq = np.empty(n)
+    for i in range(n):
+        r0 = w[i, 0] - t[i] * a[0]
+        r1 = w[i, 1] - t[i] * a[1]
+        r2 = w[i, 2] - t[i] * a[2]
+        d = math.sqrt((r0 * r0 + r1 * r1) + r2 * r2) - r
+        sq[i] = d * d
+        t[i] = t[i] - mt
+    rms = math.sqrt(pairwise_sum(sq) / n)
+    height = 0.0
+    if n:
+        s = np.sort(t)
+        if s[n - 1] != s[n - 1]:                     # a NaN sorts last: numpy's percentile is NaN
+            height = np.nan
+        else:
+            height = _percentile_sorted(s, q_hi) - _percentile_sorted(s, q_lo)
+    return a, q, r, rms, height, res, jt, 2
+
+
+@njit
+def fit_sphere(p, p_all, x0, max_radius_m, finish_below_m):
+    """``perception.shapes.fit_sphere`` after its subsample and start, in one call.
+
+    Returns ``x`` (centre and radius, the radius made positive), ``rms`` (NaN when not
+    finished), the residuals and Jacobian (M, 4) at the solution, and ``status`` as
+    :func:`fit_cylinder`'s.
+    """
+    x, res, jac, n_eval = levenberg_marquardt(SPHERE, p, x0.copy(), max_radius_m, False, 0.0,
+                                              100, 1e-8, 1e-10, 0.01)
+    if n_eval == 0:
+        return x, np.nan, res, jac, 0
+    if x[3] < 0:
+        x[3] = -x[3]
+    if not x[3] < finish_below_m:
+        return x, np.nan, res, jac, 1
+    n = p_all.shape[0]
+    sq = np.empty(n)
+    for i in range(n):
+        v0 = p_all[i, 0] - x[0]
+        v1 = p_all[i, 1] - x[1]
+        v2 = p_all[i, 2] - x[2]
+        d = math.sqrt((v0 * v0 + v2 * v2) + v1 * v1) - x[3]   # numpy's einsum order
+        sq[i] = d * d
+    return x, math.sqrt(pairwise_sum(sq) / n), res, jac, 2
+
+
+@njit
+def capped_residuals(kind, params, p, cap):
+    """Distances of points from a cylinder or a sphere and their squares' sum, each
+    square capped at ``cap^2`` (as ``perception.shapes.residuals`` computes the
+    distances, and ``np.sum(np.minimum(res ** 2, cap * cap))``).
+
+    Returns ``res (M,)``, metres, and the capped sum, m^2.
+    """
+    m = p.shape[0]
+    res = np.empty(m)
+    sq = np.empty(m)
+    cap2 = cap * cap
+    for i in range(m):
+        if kind == CYLINDER:
+            v0 = p[i, 0] - params[3]
+            v1 = p[i, 1] - params[4]
+            v2 = p[i, 2] - params[5]
+            t = (v0 * params[0] + v2 * params[2]) + v1 * params[1]   # numpy's einsum order
+            r0 = v0 - t * params[0]
+            r1 = v1 - t * params[1]
+            r2 = v2 - t * params[2]
+            d = math.sqrt((r0 * r0 + r1 * r1) + r2 * r2) - params[6]
+        else:
+            v0 = p[i, 0] - params[0]
+            v1 = p[i, 1] - params[1]
+            v2 = p[i, 2] - params[2]
+            d = math.sqrt((v0 * v0 + v1 * v1) + v2 * v2) - params[3]
+        res[i] = d
+        d2 = d * d
+        sq[i] = d2 if (d2 <= cap2 or d2 != d2) else cap2          # np.minimum keeps a NaN
+    return res, pairwise_sum(sq)

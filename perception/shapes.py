@@ -471,77 +471,6 @@ def _param_sigma(jac: np.ndarray, res: np.ndarray, n_total: int, index: int) -> 
     return float(np.sqrt(max(cov[index, index], 0.0)))
 
 
-def _levenberg_marquardt(kind: str, data: np.ndarray, x0: np.ndarray, max_iter: int = 100,
-                         xtol: float = 1e-8, ftol: float = 1e-10, sigma_tol: float = 0.01,
-                         max_radius_m: float = float("inf"), tilt_tan2: float | None = None
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Minimise ``|r(x)|^2`` by Levenberg-Marquardt on the normal equations.
-
-    A few parameters (4-5) and a thousand residuals: the ``k x k`` normal equations
-    ``(J^T J + lambda D) dx = -J^T r`` (``D`` the diagonal of ``J^T J``, Marquardt's
-    scale invariance, as scipy's ``x_scale="jac"``) cost less than MINPACK's QR of
-    ``J`` and its per-call overhead.  Stops when the step is below ``xtol`` relative
-    to ``x`` (scaled by ``D``), when the cost falls by less than ``ftol`` relative,
-    when the step is below ``sigma_tol`` standard errors (its Mahalanobis length
-    ``sqrt(dx^T J^T J dx / s^2)``, ``s^2 = |r|^2 / (m - k)``: parameters that are
-    still creeping along an ill-conditioned valley have long been within a
-    fraction of their uncertainty), after ``max_iter`` accepted steps, or when
-    ``stop(x)`` is true after a step.  Where successive steps point the same way
-    and shrink by a steady ratio ``rho`` (Gauss-Newton creeping along such a
-    valley), Aitken's extrapolation tries ``rho / (1 - rho)`` more of the step and
-    keeps it when it lowers the cost.
-
-    The loop, the residuals and the Jacobian are one compiled call
-    (:func:`perception.shape_kernels.levenberg_marquardt`), the same float operations
-    in the same order as their numpy form (``tests/_reference.py``).
-
-    Parameters
-    ----------
-    kind : {"cylinder", "sphere"}
-        The residual model: a sphere's distances ``|p - c| - r`` from its points
-        ``data`` (M, 3), metres, ``x = [cx, cy, cz, r]``; or a cylinder's in the frame of
-        :func:`_cylinder_solve`, ``data`` (4, M) the points' coordinates along that frame's
-        ``u, v, a0`` and their squared norms, ``x`` as there.
-    data : ndarray
-    x0 : ndarray (k,)
-    max_iter : int
-        Largest number of accepted steps.
-    xtol, ftol, sigma_tol : float
-        Stopping tolerances (relative step, relative cost decrease, step in
-        standard errors).
-    max_radius_m : float
-        End early once the radius (the last parameter) exceeds this (a sphere's radius
-        running away on a flat patch).
-    tilt_tan2 : float or None
-        (Cylinder) end early, too, once the axis tilts past the tangent whose square
-        this is.
-
-    Returns
-    -------
-    x : ndarray (k,)
-    r, jac : ndarray
-        Residuals and Jacobian (M, k) at ``x``.
-    n_eval : int
-        Evaluations of the residuals.
-
-    Raises
-    ------
-    ValueError
-        Non-finite start or residuals there (as scipy's ``least_squares``).
-    """
-    from . import shape_kernels as K
-    cyl = kind == "cylinder"
-    x, r, jac, n_eval = K.levenberg_marquardt(
-        K.CYLINDER if cyl else K.SPHERE, np.ascontiguousarray(data, dtype=np.float64),
-        np.array(x0, dtype=np.float64), float(max_radius_m), tilt_tan2 is not None,
-        0.0 if tilt_tan2 is None else float(tilt_tan2), int(max_iter), float(xtol),
-        float(ftol), float(sigma_tol))
-    if n_eval == 0:
-        raise ValueError("least squares: residuals are not finite at the start")
-    return x, r, (jac.T if cyl else jac), n_eval
-
-
-
 def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
     a = np.concatenate([2 * p, np.ones((len(p), 1))], axis=1)
     b = np.einsum("ij,ij->i", p, p)
@@ -580,15 +509,16 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
     else:
         x0 = np.asarray(init, dtype=np.float64)
 
-    x, res, jac, _ = _levenberg_marquardt("sphere", p, x0, max_radius_m=max_radius_m)
-    if x[3] < 0:
-        x[3] = -x[3]
-    if not x[3] < finish_below_m:
+    from . import shape_kernels as K
+    x, rms, res, jac, status = K.fit_sphere(np.ascontiguousarray(p), np.ascontiguousarray(p_all),
+                                            np.array(x0, dtype=np.float64), float(max_radius_m),
+                                            float(finish_below_m))
+    if status == 0:
+        raise ValueError("least squares: residuals are not finite at the start")
+    if status == 1:
         return SphereLSQ(x[:3].copy(), float(x[3]), float("nan"), float("nan"), len(p_all))
-    v = p_all - x[:3]
-    res_all = np.sqrt(np.einsum("ij,ij->i", v, v)) - x[3]
     sig = _param_sigma(jac, res, len(p_all), 3)
-    return SphereLSQ(x[:3].copy(), float(x[3]), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all))
+    return SphereLSQ(x[:3].copy(), float(x[3]), float(rms), sig, len(p_all))
 
 
 def _circle_algebraic(q: np.ndarray) -> tuple[np.ndarray, float]:
@@ -611,35 +541,6 @@ def cylinder_init_from_normals(points_m: np.ndarray, normals: np.ndarray) -> np.
     q = np.stack([(p - c) @ u, (p - c) @ v], axis=1)
     c2, r = _circle_algebraic(q)
     return np.concatenate([a, c + c2[0] * u + c2[1] * v, [r]])
-
-
-def _cylinder_solve(p: np.ndarray, a0: np.ndarray, pt0: np.ndarray, r0: float,
-                    max_radius_m: float, may_tilt: bool = True):
-    """Levenberg-Marquardt of a cylinder in the frame of a start axis ``a0`` through ``pt0``.
-
-    The parameters are the axis tilt ``(x0, x1)`` along the frame's ``u, v`` (the axis
-    is ``(a0 + x0 u + x1 v) / |.|``), the axis point's shift ``(x2, x3)`` and the radius.
-    Returns ``a, q, r, res, jac, tilted``: axis, axis point, radius, the residuals and
-    Jacobian at the solution (for the radius uncertainty), and whether the solve stopped
-    because the axis tilted past 30 deg (with ``may_tilt``), for the caller to restart
-    in the new axis's frame.
-    """
-    u, v = orthonormal_basis(a0)
-    # the points in the frame (u, v, a0) about pt0, one contiguous row per axis
-    loc = np.ascontiguousarray((np.stack([u, v, a0]) @ (p - pt0).T))
-    pp = np.einsum("ij,ij->j", loc, loc)
-    tan2 = np.tan(np.radians(30.0)) ** 2
-    data = np.empty((4, len(p)))
-    data[:3] = loc
-    data[3] = pp
-    x, res, jac, _ = _levenberg_marquardt("cylinder", data, np.array([0.0, 0.0, 0.0, 0.0, float(r0)]),
-                                          max_radius_m=max_radius_m,
-                                          tilt_tan2=tan2 if may_tilt else None)
-    a = a0 + x[0] * u + x[1] * v
-    a = a / np.linalg.norm(a)
-    q = pt0 + x[2] * u + x[3] * v
-    tilted = may_tilt and x[0] * x[0] + x[1] * x[1] > tan2 and abs(x[4]) <= max_radius_m
-    return a, q, float(x[4]), res, jac, bool(tilted)
 
 
 def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
@@ -669,40 +570,26 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
     """
     p_all = np.asarray(points_m, dtype=np.float64)
     p = _subsample(p_all, max_points)
-    a0 = np.asarray(init[:3], dtype=np.float64)
-    a0 = a0 / np.linalg.norm(a0)
-    cen = p.mean(axis=0)
-    pt0 = np.asarray(init[3:6], dtype=np.float64)
-    r = float(init[6])
-    # The axis is parameterised as a tilt (x0, x1) of the start's axis a0: when the fit
-    # turns the axis far from it (a poor start), that frame degenerates (the tilt runs
-    # to infinity) and the solve restarts in the frame of the current axis.
-    for frame in range(4):
-        a, q, r, res, jac, tilted = _cylinder_solve(p, a0, pt0 + ((cen - pt0) @ a0) * a0, r,
-                                                    max_radius_m, may_tilt=frame < 3)
-        if not tilted:
-            break
-        a0, pt0 = a, q
-    if r < 0:
-        r = -r
-    if a[1] > 0 or (a[1] == 0 and a[2] > 0):  # axis "up" in the camera frame (y down)
-        a = -a
-    if not r < finish_below_m:
+    from . import shape_kernels as K
+    a, q, r, rms, height, res, jt, status = K.fit_cylinder(
+        np.ascontiguousarray(p), np.ascontiguousarray(p_all), np.array(init[:7], dtype=np.float64),
+        float(max_radius_m), float(finish_below_m), _TILT_TAN2, _HEIGHT_Q[0], _HEIGHT_Q[1])
+    if status == 0:
+        raise ValueError("least squares: residuals are not finite at the start")
+    if status == 1:
         nan = float("nan")
         return CylinderLSQ(a, q, float(r), nan, nan, len(p_all), nan)
-    w_all = p_all - q
-    t_all = w_all @ a
-    q = q + np.mean(t_all) * a
-    t_all = t_all - np.mean(t_all)
-    radial = w_all - (w_all @ a)[:, None] * a
-    res_all = np.linalg.norm(radial, axis=1) - r
-    sig = _param_sigma(jac, res, len(p_all), 4)
-    if len(t_all):
-        lo, hi = np.percentile(t_all, [0.5, 99.5])
-        height = float(hi - lo)
-    else:
-        height = 0.0
-    return CylinderLSQ(a, q, float(r), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all), height)
+    sig = _param_sigma(jt.T, res, len(p_all), 4)
+    return CylinderLSQ(a, q, float(r), float(rms), sig, len(p_all), float(height))
+
+
+#: The squared tangent of the axis tilt (30 deg) past which :func:`fit_cylinder`'s solve
+#: restarts in the frame of the turned axis.
+_TILT_TAN2 = float(np.tan(np.radians(30.0)) ** 2)
+
+#: The percentiles of the points along the axis between which a cylinder's height is
+#: measured, as fractions (``np.percentile``'s ``q / 100``).
+_HEIGHT_Q = tuple(float(f) for f in np.true_divide(np.array([0.5, 99.5]), 100))
 
 
 # ----------------------------------------------------------------------------- domains

@@ -287,3 +287,84 @@ def cylinder_fun_jac(px: np.ndarray, py: np.ndarray, pz: np.ndarray, pp: np.ndar
         out[4] = -1.0
         return d - x[4], out.T
     return fun_jac
+
+
+def fit_sphere(points_m, init=None, max_points=4000, max_radius_m=float("inf"),
+               finish_below_m=float("inf")):
+    """perception.shapes.fit_sphere in its numpy form (the loop above)."""
+    from perception import shapes as S
+    p_all = np.asarray(points_m, dtype=np.float64)
+    p = S._subsample(p_all, max_points)
+    if init is None:
+        c0, r0 = S._sphere_algebraic(p)
+        x0 = np.append(c0, r0)
+    else:
+        x0 = np.asarray(init, dtype=np.float64)
+    x, res, jac, _ = levenberg_marquardt(sphere_fun_jac(p), x0, stop=lambda x: abs(x[3]) > max_radius_m)
+    if x[3] < 0:
+        x[3] = -x[3]
+    if not x[3] < finish_below_m:
+        return S.SphereLSQ(x[:3].copy(), float(x[3]), float("nan"), float("nan"), len(p_all))
+    v = p_all - x[:3]
+    res_all = np.sqrt(np.einsum("ij,ij->i", v, v)) - x[3]
+    sig = S._param_sigma(jac, res, len(p_all), 3)
+    return S.SphereLSQ(x[:3].copy(), float(x[3]), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all))
+
+
+def _cylinder_solve(p, a0, pt0, r0, max_radius_m, may_tilt=True):
+    from perception import shapes as S
+    u, v = S.orthonormal_basis(a0)
+    loc = np.ascontiguousarray((np.stack([u, v, a0]) @ (p - pt0).T))
+    px, py, pz = loc[0], loc[1], loc[2]
+    pp = np.einsum("ij,ij->j", loc, loc)
+    tan2 = np.tan(np.radians(30.0)) ** 2
+
+    def stop(x):
+        return abs(x[4]) > max_radius_m or (may_tilt and x[0] * x[0] + x[1] * x[1] > tan2)
+
+    x, res, jac, _ = levenberg_marquardt(cylinder_fun_jac(px, py, pz, pp),
+                                         np.array([0.0, 0.0, 0.0, 0.0, float(r0)]), stop=stop)
+    a = a0 + x[0] * u + x[1] * v
+    a = a / np.linalg.norm(a)
+    q = pt0 + x[2] * u + x[3] * v
+    tilted = may_tilt and x[0] * x[0] + x[1] * x[1] > tan2 and abs(x[4]) <= max_radius_m
+    return a, q, float(x[4]), res, jac, bool(tilted)
+
+
+def fit_cylinder(points_m, init, max_points=4000, max_radius_m=float("inf"),
+                 finish_below_m=float("inf")):
+    """perception.shapes.fit_cylinder in its numpy form (the loop above)."""
+    from perception import shapes as S
+    p_all = np.asarray(points_m, dtype=np.float64)
+    p = S._subsample(p_all, max_points)
+    a0 = np.asarray(init[:3], dtype=np.float64)
+    a0 = a0 / np.linalg.norm(a0)
+    cen = p.mean(axis=0)
+    pt0 = np.asarray(init[3:6], dtype=np.float64)
+    r = float(init[6])
+    for frame in range(4):
+        a, q, r, res, jac, tilted = _cylinder_solve(p, a0, pt0 + ((cen - pt0) @ a0) * a0, r,
+                                                    max_radius_m, may_tilt=frame < 3)
+        if not tilted:
+            break
+        a0, pt0 = a, q
+    if r < 0:
+        r = -r
+    if a[1] > 0 or (a[1] == 0 and a[2] > 0):
+        a = -a
+    if not r < finish_below_m:
+        nan = float("nan")
+        return S.CylinderLSQ(a, q, float(r), nan, nan, len(p_all), nan)
+    w_all = p_all - q
+    t_all = w_all @ a
+    q = q + np.mean(t_all) * a
+    t_all = t_all - np.mean(t_all)
+    radial = w_all - (w_all @ a)[:, None] * a
+    res_all = np.linalg.norm(radial, axis=1) - r
+    sig = S._param_sigma(jac, res, len(p_all), 4)
+    if len(t_all):
+        lo, hi = np.percentile(t_all, [0.5, 99.5])
+        height = float(hi - lo)
+    else:
+        height = 0.0
+    return S.CylinderLSQ(a, q, float(r), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all), height)
