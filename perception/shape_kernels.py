@@ -16,6 +16,8 @@ order, so that its results are the same bits:
   ``np.linalg.solve``, which call the same BLAS/LAPACK routines (``dgemv`` with the
   same transposition, ``ddot``, ``dgesv``) as numpy.
 
+The kernels use numba's numpy error model (a float division by zero gives an
+infinity or NaN, as in numpy, and no test in the loop keeps it from vectorising).
 On another BLAS kernel numpy's own sums differ in the last bits; the kernel's then
 differ from numpy's by as much (``tests/test_shape_kernels.py`` compares them).
 """
@@ -27,7 +29,8 @@ import numpy as np
 
 from .jit import fma, njit
 
-__all__ = ["CYLINDER", "SPHERE", "GRAM_BLOCK", "gram", "levenberg_marquardt"]
+__all__ = ["CYLINDER", "SPHERE", "GRAM_BLOCK", "gram4", "gram5", "levenberg_marquardt",
+           "pairwise_sum", "orthonormal_basis", "param_sigma", "fit_cylinder", "fit_sphere", "capped_residuals"]
 
 #: The two residual models of :func:`levenberg_marquardt`.
 CYLINDER = 0
@@ -39,63 +42,135 @@ GRAM_BLOCK = 384
 _TINY = 1e-12
 
 
-@njit
+@njit(error_model="numpy")
 def _npmax(a, b):
     # np.maximum of two floats: a NaN ``a`` stays NaN
     return a if (a >= b or a != a) else b
 
 
-@njit
-def gram(jac):
-    """``jac.T @ jac`` of an (M, K) Jacobian, summed as OpenBLAS's ``dsyrk`` sums it.
+@njit(error_model="numpy")
+def _pymax(a, b):
+    # Python's max of two floats: the first unless the second is greater (a NaN first stays)
+    return b if b > a else a
+
+
+@njit(error_model="numpy")
+def _block(lo, m):
+    # the number of points in the J^T J block starting at lo (of m)
+    rest = m - lo
+    if rest >= 2 * GRAM_BLOCK:
+        return GRAM_BLOCK
+    if rest > GRAM_BLOCK:
+        return (rest + 1) // 2
+    return rest
+
+
+@njit(error_model="numpy")
+def gram5(jt):
+    """``J.T @ J`` of a (M, 5) Jacobian given as its transpose ``jt`` (5, M), summed as
+    OpenBLAS's ``dsyrk`` sums it.
 
     Each element is a chain of fused multiply-adds along the points within a
     block, and the blocks' sums are added in order: blocks of :data:`GRAM_BLOCK`
     points while at least twice that many remain, then the rest in one block (up to
     ``GRAM_BLOCK``) or two halves (the first ``(rest + 1) // 2``).
 
-    Parameters
-    ----------
-    jac : ndarray (M, K) float64, C or Fortran order
-
     Returns
     -------
-    ndarray (K, K)
+    ndarray (5, 5)
         Symmetric.
     """
-    m, k = jac.shape
-    out = np.zeros((k, k))
-    acc = np.empty((k, k))
+    m = jt.shape[1]
+    j0, j1, j2, j3, j4 = jt[0], jt[1], jt[2], jt[3], jt[4]
+    out = np.zeros((5, 5))
     lo = 0
     while lo < m:
-        rest = m - lo
-        if rest >= 2 * GRAM_BLOCK:
-            n = GRAM_BLOCK
-        elif rest > GRAM_BLOCK:
-            n = (rest + 1) // 2
-        else:
-            n = rest
-        acc[:, :] = 0.0
+        n = _block(lo, m)
+        s00 = s01 = s02 = s03 = s04 = s11 = s12 = s13 = s14 = 0.0
+        s22 = s23 = s24 = s33 = s34 = s44 = 0.0
         for i in range(lo, lo + n):
-            for a in range(k):
-                ja = jac[i, a]
-                for b in range(a, k):
-                    acc[a, b] = fma(ja, jac[i, b], acc[a, b])
-        for a in range(k):
-            for b in range(a, k):
-                out[a, b] += acc[a, b]
+            a0, a1, a2, a3, a4 = j0[i], j1[i], j2[i], j3[i], j4[i]
+            s00 = fma(a0, a0, s00)
+            s01 = fma(a0, a1, s01)
+            s02 = fma(a0, a2, s02)
+            s03 = fma(a0, a3, s03)
+            s04 = fma(a0, a4, s04)
+            s11 = fma(a1, a1, s11)
+            s12 = fma(a1, a2, s12)
+            s13 = fma(a1, a3, s13)
+            s14 = fma(a1, a4, s14)
+            s22 = fma(a2, a2, s22)
+            s23 = fma(a2, a3, s23)
+            s24 = fma(a2, a4, s24)
+            s33 = fma(a3, a3, s33)
+            s34 = fma(a3, a4, s34)
+            s44 = fma(a4, a4, s44)
+        out[0, 0] += s00
+        out[0, 1] += s01
+        out[0, 2] += s02
+        out[0, 3] += s03
+        out[0, 4] += s04
+        out[1, 1] += s11
+        out[1, 2] += s12
+        out[1, 3] += s13
+        out[1, 4] += s14
+        out[2, 2] += s22
+        out[2, 3] += s23
+        out[2, 4] += s24
+        out[3, 3] += s33
+        out[3, 4] += s34
+        out[4, 4] += s44
         lo += n
-    for a in range(k):
+    for a in range(5):
         for b in range(a):
             out[a, b] = out[b, a]
     return out
 
 
-@njit
+@njit(error_model="numpy")
+def gram4(jac):
+    """``jac.T @ jac`` of a (M, 4) Jacobian, summed as :func:`gram5` sums it."""
+    m = jac.shape[0]
+    out = np.zeros((4, 4))
+    lo = 0
+    while lo < m:
+        n = _block(lo, m)
+        s00 = s01 = s02 = s03 = s11 = s12 = s13 = s22 = s23 = s33 = 0.0
+        for i in range(lo, lo + n):
+            a0, a1, a2, a3 = jac[i, 0], jac[i, 1], jac[i, 2], jac[i, 3]
+            s00 = fma(a0, a0, s00)
+            s01 = fma(a0, a1, s01)
+            s02 = fma(a0, a2, s02)
+            s03 = fma(a0, a3, s03)
+            s11 = fma(a1, a1, s11)
+            s12 = fma(a1, a2, s12)
+            s13 = fma(a1, a3, s13)
+            s22 = fma(a2, a2, s22)
+            s23 = fma(a2, a3, s23)
+            s33 = fma(a3, a3, s33)
+        out[0, 0] += s00
+        out[0, 1] += s01
+        out[0, 2] += s02
+        out[0, 3] += s03
+        out[1, 1] += s11
+        out[1, 2] += s12
+        out[1, 3] += s13
+        out[2, 2] += s22
+        out[2, 3] += s23
+        out[3, 3] += s33
+        lo += n
+    for a in range(4):
+        for b in range(a):
+            out[a, b] = out[b, a]
+    return out
+
+
+@njit(error_model="numpy")
 def _cylinder_residuals(data, x, r, jt):
     # data rows: the points' coordinates px, py, pz in the solve's frame and their
     # squared norms pp; x = (tilt u, tilt v, shift u, shift v, radius).  jt is J^T (5, M).
     px, py, pz, pp = data[0], data[1], data[2], data[3]
+    j0, j1, j2, j3, j4 = jt[0], jt[1], jt[2], jt[3], jt[4]      # (row views: the loop vectorises)
     x0, x1, x2, x3, x4 = x[0], x[1], x[2], x[3], x[4]
     nb = math.sqrt(x0 * x0 + x1 * x1 + 1.0)
     a_u, a_v, a_w = x0 / nb, x1 / nb, 1.0 / nb
@@ -110,15 +185,15 @@ def _cylinder_residuals(data, x, r, jt):
         inv = 1.0 / _npmax(d, _TINY)
         gx = (wx - s * a_u) * inv
         gy = (wy - s * a_v) * inv
-        jt[0, i] = (s * gx) * minv
-        jt[1, i] = (s * gy) * minv
-        jt[2, i] = -gx
-        jt[3, i] = -gy
-        jt[4, i] = -1.0
+        j0[i] = (s * gx) * minv
+        j1[i] = (s * gy) * minv
+        j2[i] = -gx
+        j3[i] = -gy
+        j4[i] = -1.0
         r[i] = d - x4
 
 
-@njit
+@njit(error_model="numpy")
 def _sphere_residuals(p, x, r, jac):
     # p (M, 3) the points; x = (cx, cy, cz, radius); jac (M, 4)
     c0, c1, c2, rad0 = x[0], x[1], x[2], x[3]
@@ -135,7 +210,7 @@ def _sphere_residuals(p, x, r, jac):
         r[i] = rad - rad0
 
 
-@njit
+@njit(error_model="numpy")
 def _evaluate(kind, data, x, r, jbuf):
     if kind == CYLINDER:
         _cylinder_residuals(data, x, r, jbuf)
@@ -143,23 +218,23 @@ def _evaluate(kind, data, x, r, jbuf):
         _sphere_residuals(data, x, r, jbuf)
 
 
-@njit
+@njit(error_model="numpy")
 def _gram_and_gradient(kind, jbuf, r):
     # the Jacobian's layout as numpy had it: a cylinder's J^T rows (J Fortran order),
     # a sphere's J rows (C order); dgemv transposes accordingly
     if kind == CYLINDER:
-        return gram(jbuf.T), np.dot(jbuf, r)
-    return gram(jbuf), np.dot(jbuf.T, r)
+        return gram5(jbuf), np.dot(jbuf, r)
+    return gram4(jbuf), np.dot(jbuf.T, r)
 
 
-@njit
+@njit(error_model="numpy")
 def _stop(kind, x, max_radius_m, may_tilt, tan2):
     if kind == CYLINDER:
         return abs(x[4]) > max_radius_m or (may_tilt and x[0] * x[0] + x[1] * x[1] > tan2)
     return abs(x[3]) > max_radius_m
 
 
-@njit
+@njit(error_model="numpy")
 def _sq(v):
     out = np.empty_like(v)
     for i in range(v.shape[0]):
@@ -167,7 +242,7 @@ def _sq(v):
     return out
 
 
-@njit
+@njit(error_model="numpy")
 def levenberg_marquardt(kind, data, x0, max_radius_m, may_tilt, tan2, max_iter, xtol, ftol,
                         sigma_tol):
     """Minimise ``|r(x)|^2`` of a cylinder or a sphere by Levenberg-Marquardt on the normal
@@ -270,12 +345,12 @@ def levenberg_marquardt(kind, data, x0, max_radius_m, may_tilt, tan2, max_iter, 
                 small_gain = cost - cn <= ftol * cost
                 s2 = cost / max(m - k, 1)
                 small_step |= np.dot(np.dot(step, a), step) <= sigma_tol * sigma_tol * s2
-                # Aitken's extrapolation of a creeping Gauss-Newton (see the numpy form)
+                # Aitken's extrapolation of a creeping Gauss-Newton (tests/_reference.py)
                 t = 0.0
                 if have_prev and not (small_step or small_gain):
                     sp = math.sqrt(np.dot(dg, _sq(prev)))
-                    cosang = np.dot(dg, step * prev) / max(sn * sp, _TINY)
-                    rho = sn / max(sp, _TINY)
+                    cosang = np.dot(dg, step * prev) / _pymax(sn * sp, _TINY)
+                    rho = sn / _pymax(sp, _TINY)
                     if cosang > 0.9 and 0.3 < rho < 0.99:
                         t = min(rho / (1.0 - rho), 30.0)
                 prev = step
@@ -291,7 +366,7 @@ def levenberg_marquardt(kind, data, x0, max_radius_m, may_tilt, tan2, max_iter, 
                         have_prev = False
                 x, cost = xn, cn
                 cur, cand = cand, cur
-                lam = max(lam * 0.2, 1e-12)
+                lam = _pymax(lam * 0.2, 1e-12)
                 done = small_step or small_gain or _stop(kind, x, max_radius_m, may_tilt, tan2)
                 break
             lam *= 10.0
@@ -303,7 +378,7 @@ def levenberg_marquardt(kind, data, x0, max_radius_m, may_tilt, tan2, max_iter, 
 
 
 # ----------------------------------------------------------------------------- whole fits
-@njit
+@njit(error_model="numpy")
 def pairwise_sum(a):
     """``np.sum`` of a contiguous 1-D float64 array, in numpy's order (its pairwise
     summation: blocks of at most 128 summed in eight running sums, halves of longer
@@ -359,12 +434,12 @@ def pairwise_sum(a):
     return vals[0]
 
 
-@njit
+@njit(error_model="numpy")
 def _norm3(v):
     return math.sqrt(np.dot(v, v))                    # np.linalg.norm of a vector: BLAS ddot
 
 
-@njit
+@njit(error_model="numpy")
 def orthonormal_basis(n):
     """``perception.shapes.orthonormal_basis`` (the same operations)."""
     n0, n1, n2 = n[0], n[1], n[2]
@@ -377,7 +452,7 @@ def orthonormal_basis(n):
     return u, np.array([n1 * u2 - n2 * u1, n2 * u0 - n0 * u2, n0 * u1 - n1 * u0])
 
 
-@njit
+@njit(error_model="numpy")
 def _mean_rows(p):
     # p.mean(axis=0) of (M, 3) rows: numpy adds the rows in order
     s0 = s1 = s2 = 0.0
@@ -389,7 +464,7 @@ def _mean_rows(p):
     return np.array([s0 / m, s1 / m, s2 / m])
 
 
-@njit
+@njit(error_model="numpy")
 def _percentile_sorted(s, q):
     # np.percentile(..., method="linear") of sorted values s at the fraction q
     # (numpy's q / 100), with numpy's index arithmetic and its lerp
@@ -413,7 +488,34 @@ def _percentile_sorted(s, q):
     return a + diff * gamma
 
 
-@njit
+@njit(error_model="numpy")
+def param_sigma(g, res, n_total, index):
+    """Standard uncertainty of parameter ``index`` from ``g = J^T J`` at the solution and
+    the residuals ``res`` there (of a subsample of ``n_total`` points: the covariance is
+    scaled to all), as numpy's ``pinv(J^T J) * s2 * (m / max(n_total, m))`` gives it (its
+    SVD, cut-off ``1e-15`` of the largest singular value, and product); NaN when there
+    are not more residuals than parameters or the SVD fails."""
+    m, k = res.shape[0], g.shape[0]
+    if m <= k:
+        return np.nan
+    s2 = np.dot(res, res) / (m - k)
+    try:
+        u, sv, vt = np.linalg.svd(g, full_matrices=False)
+    except Exception:
+        return np.nan
+    cutoff = 1e-15 * np.max(sv)
+    for j in range(k):
+        sv[j] = 1.0 / sv[j] if sv[j] > cutoff else 0.0
+    su = np.empty((k, k))
+    for j in range(k):
+        for i in range(k):
+            su[j, i] = sv[j] * u[i, j]
+    cov = np.dot(vt.T, su)
+    c = (cov[index, index] * s2) * (m / max(n_total, m))
+    return math.sqrt(_pymax(c, 0.0))
+
+
+@njit(error_model="numpy")
 def fit_cylinder(p, p_all, init, max_radius_m, finish_below_m, tan2, q_lo, q_hi):
     """``perception.shapes.fit_cylinder`` after its subsample, in one call.
 
@@ -433,11 +535,8 @@ def fit_cylinder(p, p_all, init, max_radius_m, finish_below_m, tan2, q_lo, q_hi)
     Returns
     -------
     axis, point : ndarray (3,)
-    radius, rms, height : float
-        (``rms`` and ``height`` NaN when the fit is not finished.)
-    res : ndarray (M,)
-    jt : ndarray (5, M)
-        Residuals and transposed Jacobian at the solution.
+    radius, rms, radius_sigma, height : float
+        Metres (``rms``, ``radius_sigma`` and ``height`` NaN when the fit is not finished).
     status : int
         0: the solve's start was not finite; 1: not finished (radius not below
         ``finish_below_m``); 2: finished.
@@ -466,7 +565,7 @@ def fit_cylinder(p, p_all, init, max_radius_m, finish_below_m, tan2, q_lo, q_hi)
         x, res, jt, n_eval = levenberg_marquardt(CYLINDER, data, x0, max_radius_m, may_tilt,
                                                  tan2, 100, 1e-8, 1e-10, 0.01)
         if n_eval == 0:
-            return a0, start, r, np.nan, np.nan, res, jt, 0
+            return a0, start, r, np.nan, np.nan, np.nan, 0
         a = a0 + x[0] * u + x[1] * v
         a = a / _norm3(a)
         q = start + x[2] * u + x[3] * v
@@ -480,7 +579,7 @@ def fit_cylinder(p, p_all, init, max_radius_m, finish_below_m, tan2, q_lo, q_hi)
     if a[1] > 0 or (a[1] == 0 and a[2] > 0):      # axis "up" in the camera frame (y down)
         a = -a
     if not r < finish_below_m:
-        return a, q, r, np.nan, np.nan, res, jt, 1
+        return a, q, r, np.nan, np.nan, np.nan, 1
     n = p_all.shape[0]
     w = p_all - q
     t = np.dot(w, a)
@@ -495,6 +594,7 @@ def fit_cylinder(p, p_all, init, max_radius_m, finish_below_m, tan2, q_lo, q_hi)
         sq[i] = d * d
         t[i] = t[i] - mt
     rms = math.sqrt(pairwise_sum(sq) / n)
+    sig = param_sigma(gram5(jt), res, n, 4)
     height = 0.0
     if n:
         s = np.sort(t)
@@ -502,25 +602,25 @@ def fit_cylinder(p, p_all, init, max_radius_m, finish_below_m, tan2, q_lo, q_hi)
             height = np.nan
         else:
             height = _percentile_sorted(s, q_hi) - _percentile_sorted(s, q_lo)
-    return a, q, r, rms, height, res, jt, 2
+    return a, q, r, rms, sig, height, 2
 
 
-@njit
+@njit(error_model="numpy")
 def fit_sphere(p, p_all, x0, max_radius_m, finish_below_m):
     """``perception.shapes.fit_sphere`` after its subsample and start, in one call.
 
-    Returns ``x`` (centre and radius, the radius made positive), ``rms`` (NaN when not
-    finished), the residuals and Jacobian (M, 4) at the solution, and ``status`` as
+    Returns ``x`` (centre and radius, the radius made positive), ``rms`` and
+    ``radius_sigma`` (metres; NaN when not finished), and ``status`` as
     :func:`fit_cylinder`'s.
     """
     x, res, jac, n_eval = levenberg_marquardt(SPHERE, p, x0.copy(), max_radius_m, False, 0.0,
                                               100, 1e-8, 1e-10, 0.01)
     if n_eval == 0:
-        return x, np.nan, res, jac, 0
+        return x, np.nan, np.nan, 0
     if x[3] < 0:
         x[3] = -x[3]
     if not x[3] < finish_below_m:
-        return x, np.nan, res, jac, 1
+        return x, np.nan, np.nan, 1
     n = p_all.shape[0]
     sq = np.empty(n)
     for i in range(n):
@@ -529,10 +629,10 @@ def fit_sphere(p, p_all, x0, max_radius_m, finish_below_m):
         v2 = p_all[i, 2] - x[2]
         d = math.sqrt((v0 * v0 + v2 * v2) + v1 * v1) - x[3]   # numpy's einsum order
         sq[i] = d * d
-    return x, math.sqrt(pairwise_sum(sq) / n), res, jac, 2
+    return x, math.sqrt(pairwise_sum(sq) / n), param_sigma(gram4(jac), res, n, 3), 2
 
 
-@njit
+@njit(error_model="numpy")
 def capped_residuals(kind, params, p, cap):
     """Distances of points from a cylinder or a sphere and their squares' sum, each
     square capped at ``cap^2`` (as ``perception.shapes.residuals`` computes the

@@ -454,23 +454,6 @@ def _subsample(p: np.ndarray, n_max: int, rng_seed: int = 0) -> np.ndarray:
     return p[idx]
 
 
-def _param_sigma(jac: np.ndarray, res: np.ndarray, n_total: int, index: int) -> float:
-    """Standard uncertainty of parameter ``index`` from the Jacobian at the solution.
-
-    The Jacobian may be of a subsample of ``len(res)`` of ``n_total`` points; the
-    covariance is scaled to all points.
-    """
-    m, k = jac.shape
-    if m <= k:
-        return float("nan")
-    s2 = float(res @ res) / (m - k)
-    try:
-        cov = np.linalg.pinv(jac.T @ jac) * s2 * (m / max(n_total, m))
-    except np.linalg.LinAlgError:
-        return float("nan")
-    return float(np.sqrt(max(cov[index, index], 0.0)))
-
-
 def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
     a = np.concatenate([2 * p, np.ones((len(p), 1))], axis=1)
     b = np.einsum("ij,ij->i", p, p)
@@ -510,15 +493,14 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
         x0 = np.asarray(init, dtype=np.float64)
 
     from . import shape_kernels as K
-    x, rms, res, jac, status = K.fit_sphere(np.ascontiguousarray(p), np.ascontiguousarray(p_all),
-                                            np.array(x0, dtype=np.float64), float(max_radius_m),
-                                            float(finish_below_m))
+    x, rms, sig, status = K.fit_sphere(np.ascontiguousarray(p), np.ascontiguousarray(p_all),
+                                       np.array(x0, dtype=np.float64), float(max_radius_m),
+                                       float(finish_below_m))
     if status == 0:
         raise ValueError("least squares: residuals are not finite at the start")
     if status == 1:
         return SphereLSQ(x[:3].copy(), float(x[3]), float("nan"), float("nan"), len(p_all))
-    sig = _param_sigma(jac, res, len(p_all), 3)
-    return SphereLSQ(x[:3].copy(), float(x[3]), float(rms), sig, len(p_all))
+    return SphereLSQ(x[:3].copy(), float(x[3]), float(rms), float(sig), len(p_all))
 
 
 def _circle_algebraic(q: np.ndarray) -> tuple[np.ndarray, float]:
@@ -571,7 +553,7 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
     p_all = np.asarray(points_m, dtype=np.float64)
     p = _subsample(p_all, max_points)
     from . import shape_kernels as K
-    a, q, r, rms, height, res, jt, status = K.fit_cylinder(
+    a, q, r, rms, sig, height, status = K.fit_cylinder(
         np.ascontiguousarray(p), np.ascontiguousarray(p_all), np.array(init[:7], dtype=np.float64),
         float(max_radius_m), float(finish_below_m), _TILT_TAN2, _HEIGHT_Q[0], _HEIGHT_Q[1])
     if status == 0:
@@ -579,8 +561,7 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
     if status == 1:
         nan = float("nan")
         return CylinderLSQ(a, q, float(r), nan, nan, len(p_all), nan)
-    sig = _param_sigma(jt.T, res, len(p_all), 4)
-    return CylinderLSQ(a, q, float(r), float(rms), sig, len(p_all), float(height))
+    return CylinderLSQ(a, q, float(r), float(rms), float(sig), len(p_all), float(height))
 
 
 #: The squared tangent of the axis tilt (30 deg) past which :func:`fit_cylinder`'s solve

@@ -307,7 +307,7 @@ def fit_sphere(points_m, init=None, max_points=4000, max_radius_m=float("inf"),
         return S.SphereLSQ(x[:3].copy(), float(x[3]), float("nan"), float("nan"), len(p_all))
     v = p_all - x[:3]
     res_all = np.sqrt(np.einsum("ij,ij->i", v, v)) - x[3]
-    sig = S._param_sigma(jac, res, len(p_all), 3)
+    sig = param_sigma(jac, res, len(p_all), 3)
     return S.SphereLSQ(x[:3].copy(), float(x[3]), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all))
 
 
@@ -361,10 +361,27 @@ def fit_cylinder(points_m, init, max_points=4000, max_radius_m=float("inf"),
     t_all = t_all - np.mean(t_all)
     radial = w_all - (w_all @ a)[:, None] * a
     res_all = np.linalg.norm(radial, axis=1) - r
-    sig = S._param_sigma(jac, res, len(p_all), 4)
+    sig = param_sigma(jac, res, len(p_all), 4)
     if len(t_all):
         lo, hi = np.percentile(t_all, [0.5, 99.5])
         height = float(hi - lo)
     else:
         height = 0.0
     return S.CylinderLSQ(a, q, float(r), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all), height)
+
+
+def param_sigma(jac: np.ndarray, res: np.ndarray, n_total: int, index: int) -> float:
+    """Standard uncertainty of parameter ``index`` from the Jacobian at the solution.
+
+    The Jacobian may be of a subsample of ``len(res)`` of ``n_total`` points; the
+    covariance is scaled to all points.
+    """
+    m, k = jac.shape
+    if m <= k:
+        return float("nan")
+    s2 = float(res @ res) / (m - k)
+    try:
+        cov = np.linalg.pinv(jac.T @ jac) * s2 * (m / max(n_total, m))
+    except np.linalg.LinAlgError:
+        return float("nan")
+    return float(np.sqrt(max(cov[index, index], 0.0)))

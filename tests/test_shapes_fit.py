@@ -4,6 +4,8 @@ import pytest
 
 from perception import shapes as S
 
+from tests._reference import param_sigma
+
 
 def _cylinder_points(seed, r=0.06, arc=2.5, n=2000, noise=0.001):
     rng = np.random.default_rng(seed)
@@ -48,7 +50,7 @@ def test_cylinder_fit_with_analytic_jacobian_matches_finite_differences(seed):
     assert abs(fit.radius_m - 0.06) < 0.002
     assert np.degrees(np.arccos(min(1.0, abs(fit.axis @ a_true)))) < 0.5
     # the radius sigma comes from the Jacobian at the solution: same as the numeric one
-    num = S._param_sigma(sol.jac, sol.fun, len(p), 4)
+    num = param_sigma(sol.jac, sol.fun, len(p), 4)
     assert fit.radius_sigma_m == pytest.approx(num, rel=1e-3)
 
 
@@ -72,7 +74,7 @@ def test_sphere_fit_matches_scipy_least_squares(seed):
     assert abs(fit.radius_m - sol.x[3]) < 1e-7
     assert np.linalg.norm(fit.center_m - sol.x[:3]) < 1e-7
     assert abs(fit.radius_m - 0.07) < 0.002
-    num = S._param_sigma(sol.jac, sol.fun, len(p), 3)
+    num = param_sigma(sol.jac, sol.fun, len(p), 3)
     assert fit.radius_sigma_m == pytest.approx(num, rel=1e-3)
 
 
