@@ -29,8 +29,9 @@ import numpy as np
 
 from .jit import fma, njit
 
-__all__ = ["CYLINDER", "SPHERE", "GRAM_BLOCK", "gram4", "gram5", "levenberg_marquardt",
-           "pairwise_sum", "orthonormal_basis", "param_sigma", "fit_cylinder", "fit_sphere", "capped_residuals"]
+__all__ = ["CYLINDER", "SPHERE", "GRAM_BLOCK", "gram3", "gram4", "gram5", "levenberg_marquardt",
+           "pairwise_sum", "orthonormal_basis", "param_sigma", "sphere_algebraic", "cylinder_init",
+           "fit_cylinder", "fit_sphere", "capped_residuals"]
 
 #: The two residual models of :func:`levenberg_marquardt`.
 CYLINDER = 0
@@ -40,6 +41,7 @@ SPHERE = 1
 GRAM_BLOCK = 384
 
 _TINY = 1e-12
+_EPS = np.finfo(np.float64).eps
 
 
 @njit(error_model="numpy")
@@ -162,6 +164,36 @@ def gram4(jac):
     for a in range(4):
         for b in range(a):
             out[a, b] = out[b, a]
+    return out
+
+
+@njit(error_model="numpy")
+def gram3(a):
+    """``a.T @ a`` of (M, 3) rows, summed as :func:`gram5` sums it."""
+    m = a.shape[0]
+    out = np.zeros((3, 3))
+    lo = 0
+    while lo < m:
+        n = _block(lo, m)
+        s00 = s01 = s02 = s11 = s12 = s22 = 0.0
+        for i in range(lo, lo + n):
+            a0, a1, a2 = a[i, 0], a[i, 1], a[i, 2]
+            s00 = fma(a0, a0, s00)
+            s01 = fma(a0, a1, s01)
+            s02 = fma(a0, a2, s02)
+            s11 = fma(a1, a1, s11)
+            s12 = fma(a1, a2, s12)
+            s22 = fma(a2, a2, s22)
+        out[0, 0] += s00
+        out[0, 1] += s01
+        out[0, 2] += s02
+        out[1, 1] += s11
+        out[1, 2] += s12
+        out[2, 2] += s22
+        lo += n
+    for i in range(3):
+        for j in range(i):
+            out[i, j] = out[j, i]
     return out
 
 
@@ -486,6 +518,51 @@ def _percentile_sorted(s, q):
     if gamma >= 0.5:
         return b - diff * (1.0 - gamma)
     return a + diff * gamma
+
+
+@njit(error_model="numpy")
+def sphere_algebraic(p):
+    """``perception.shapes._sphere_algebraic``: the linear least squares of
+    ``|p|^2 = 2 p.c + (r^2 - |c|^2)`` (LAPACK's ``gelsd`` with numpy's cut-off
+    ``eps * max(M, 4)``).  Returns the centre (3,) and the radius, metres."""
+    m = p.shape[0]
+    a = np.empty((m, 4))
+    b = np.empty(m)
+    for i in range(m):
+        x, y, z = p[i, 0], p[i, 1], p[i, 2]
+        a[i, 0], a[i, 1], a[i, 2], a[i, 3] = 2 * x, 2 * y, 2 * z, 1.0
+        b[i] = (x * x + z * z) + y * y                    # numpy's einsum order
+    sol = np.linalg.lstsq(a, b, _EPS * max(m, 4))[0]
+    c = sol[:3].copy()
+    return c, math.sqrt(_pymax(sol[3] + np.dot(c, c), 0.0))
+
+
+@njit(error_model="numpy")
+def cylinder_init(p, nn):
+    """``perception.shapes.cylinder_init_from_normals``: the axis the eigenvector of the
+    normals' smallest second moment, the axis point and radius from the circle fit of
+    the points across it (``gelsd``, numpy's cut-off).  Returns ``[a, point, r]`` (7,)."""
+    _, vec = np.linalg.eigh(gram3(nn))
+    a = vec[:, 0].copy()
+    u, v = orthonormal_basis(a)
+    c = _mean_rows(p)
+    w = p - c
+    qu = np.dot(w, u)
+    qv = np.dot(w, v)
+    m = p.shape[0]
+    lhs = np.empty((m, 3))
+    b = np.empty(m)
+    for i in range(m):
+        lhs[i, 0], lhs[i, 1], lhs[i, 2] = 2 * qu[i], 2 * qv[i], 1.0
+        b[i] = qu[i] * qu[i] + qv[i] * qv[i]
+    sol = np.linalg.lstsq(lhs, b, _EPS * max(m, 3))[0]
+    c2 = sol[:2].copy()
+    r = math.sqrt(_pymax(sol[2] + np.dot(c2, c2), 0.0))
+    out = np.empty(7)
+    out[:3] = a
+    out[3:6] = c + c2[0] * u + c2[1] * v
+    out[6] = r
+    return out
 
 
 @njit(error_model="numpy")

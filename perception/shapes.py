@@ -455,12 +455,11 @@ def _subsample(p: np.ndarray, n_max: int, rng_seed: int = 0) -> np.ndarray:
 
 
 def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
-    a = np.concatenate([2 * p, np.ones((len(p), 1))], axis=1)
-    b = np.einsum("ij,ij->i", p, p)
-    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
-    c = sol[:3]
-    r = float(np.sqrt(max(sol[3] + c @ c, 0.0)))
-    return c, r
+    """Centre (3,) and radius of the linear least-squares sphere ``|p|^2 = 2 p.c + k``
+    (``k = r^2 - |c|^2``) of points ``p`` (N, 3), metres: the start of the geometric fit."""
+    from . import shape_kernels as K
+    c, r = K.sphere_algebraic(np.ascontiguousarray(p, dtype=np.float64))
+    return c, float(r)
 
 
 def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points: int = 4000,
@@ -503,26 +502,17 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
     return SphereLSQ(x[:3].copy(), float(x[3]), float(rms), float(sig), len(p_all))
 
 
-def _circle_algebraic(q: np.ndarray) -> tuple[np.ndarray, float]:
-    a = np.concatenate([2 * q, np.ones((len(q), 1))], axis=1)
-    b = np.einsum("ij,ij->i", q, q)
-    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
-    c = sol[:2]
-    return c, float(np.sqrt(max(sol[2] + c @ c, 0.0)))
-
-
 def cylinder_init_from_normals(points_m: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Start values ``[a, p, r]`` of a cylinder: the axis is the direction least present among
-    the normals, the axis point and radius from a circle fit across the axis."""
-    p = np.asarray(points_m, dtype=np.float64)
-    nn = np.asarray(normals, dtype=np.float64)
-    _, vec = np.linalg.eigh(nn.T @ nn)
-    a = vec[:, 0]
-    u, v = orthonormal_basis(a)
-    c = p.mean(axis=0)
-    q = np.stack([(p - c) @ u, (p - c) @ v], axis=1)
-    c2, r = _circle_algebraic(q)
-    return np.concatenate([a, c + c2[0] * u + c2[1] * v, [r]])
+    the normals, the axis point and radius from a circle fit across the axis.
+
+    One compiled call (:func:`perception.shape_kernels.cylinder_init`): the normals'
+    second moments, their eigenvectors, the algebraic circle fit of the points projected
+    across the axis.
+    """
+    from . import shape_kernels as K
+    return K.cylinder_init(np.ascontiguousarray(points_m, dtype=np.float64),
+                           np.ascontiguousarray(normals, dtype=np.float64))
 
 
 def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,

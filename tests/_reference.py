@@ -296,7 +296,7 @@ def fit_sphere(points_m, init=None, max_points=4000, max_radius_m=float("inf"),
     p_all = np.asarray(points_m, dtype=np.float64)
     p = S._subsample(p_all, max_points)
     if init is None:
-        c0, r0 = S._sphere_algebraic(p)
+        c0, r0 = sphere_algebraic(p)
         x0 = np.append(c0, r0)
     else:
         x0 = np.asarray(init, dtype=np.float64)
@@ -385,3 +385,36 @@ def param_sigma(jac: np.ndarray, res: np.ndarray, n_total: int, index: int) -> f
     except np.linalg.LinAlgError:
         return float("nan")
     return float(np.sqrt(max(cov[index, index], 0.0)))
+
+
+# the algebraic starts of the sphere and cylinder fits in their numpy form
+def sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
+    a = np.concatenate([2 * p, np.ones((len(p), 1))], axis=1)
+    b = np.einsum("ij,ij->i", p, p)
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    c = sol[:3]
+    r = float(np.sqrt(max(sol[3] + c @ c, 0.0)))
+    return c, r
+
+
+def circle_algebraic(q: np.ndarray) -> tuple[np.ndarray, float]:
+    a = np.concatenate([2 * q, np.ones((len(q), 1))], axis=1)
+    b = np.einsum("ij,ij->i", q, q)
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    c = sol[:2]
+    return c, float(np.sqrt(max(sol[2] + c @ c, 0.0)))
+
+
+def cylinder_init_from_normals(points_m: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Start values ``[a, p, r]`` of a cylinder: the axis is the direction least present among
+    the normals, the axis point and radius from a circle fit across the axis."""
+    from perception.shapes import orthonormal_basis
+    p = np.asarray(points_m, dtype=np.float64)
+    nn = np.asarray(normals, dtype=np.float64)
+    _, vec = np.linalg.eigh(nn.T @ nn)
+    a = vec[:, 0]
+    u, v = orthonormal_basis(a)
+    c = p.mean(axis=0)
+    q = np.stack([(p - c) @ u, (p - c) @ v], axis=1)
+    c2, r = circle_algebraic(q)
+    return np.concatenate([a, c + c2[0] * u + c2[1] * v, [r]])

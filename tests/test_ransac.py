@@ -12,6 +12,7 @@ from perception.cloud_normals import _smallest_eigvec
 from perception.ransac import (RansacParams, default_params, detect_shapes, estimate_normals,
                                fit_curved, voxel_downsample)
 from perception import shapes as S
+from tests._reference import circle_algebraic
 
 SIGMA = 0.0015  # Kinect-like axial noise at ~0.9 m
 
@@ -138,7 +139,7 @@ def test_cylinder_radius_has_no_noise_bias():
     fit = S.fit_cylinder(pts, np.array([0, 1, 0, 0, 0, 1.0, r * 1.1]))
     assert abs(fit.radius_m - r) / r < 0.01
     q = pts[:, [0, 2]] - [0, 1.0]
-    _, r_alg = S._circle_algebraic(q)
+    _, r_alg = circle_algebraic(q)
     assert r_alg > r * 1.03  # the bias the geometric fit avoids
     assert angle_deg(fit.axis, [0, 1, 0]) < 0.5
 

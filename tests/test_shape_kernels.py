@@ -192,6 +192,20 @@ def test_fit_cylinder_of_collinear_points_is_the_numpy_fit():
     _same_fit(S.fit_cylinder(p, init), ref)
 
 
+@pytest.mark.parametrize("m", [3, 4, 5, 40, 385, 1500, 5000])
+def test_algebraic_starts_are_the_numpy_forms(m):
+    rng = np.random.default_rng(m)
+    p, nrm, _ = _cylinder_points(rng, m)
+    _same(S.cylinder_init_from_normals(p, nrm), REF.cylinder_init_from_normals(p, nrm))
+    flat = nrm.copy()
+    flat[:, 2] = 1e-3 * rng.normal(size=m)             # normals nearly in one plane
+    _same(S.cylinder_init_from_normals(p, flat), REF.cylinder_init_from_normals(p, flat))
+    q, _, _ = _sphere_cloud(rng, m)
+    for a, b in zip(S._sphere_algebraic(q), REF.sphere_algebraic(q)):
+        _same(a, b)
+    _same(K.gram3(nrm), nrm.T @ nrm)
+
+
 @pytest.mark.parametrize("kind", ["cylinder", "sphere"])
 def test_capped_residuals_are_residuals_and_their_capped_sum(kind):
     rng = np.random.default_rng(5)
