@@ -1209,7 +1209,10 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
     pts, keep = clean_points(segment.points_m, "segment.points_m")
     if len(pts) < max(int(min_points), 8):
         return segment
-    ev = np.linalg.eigvalsh(np.cov(pts.T))
+    from . import shape_kernels as K
+    pts = np.ascontiguousarray(pts, dtype=np.float64)
+    # the covariance's eigenvalues, the extent and the median range in one compiled call
+    ev, extent, range_m = K.segment_stats(pts)
     if ev[1] <= 1e-6 * max(ev[2], 1e-30):
         return segment
     nrm, npts = None, pts
@@ -1227,8 +1230,8 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
     if len(npts) > n_fit:                 # the cylinder's start: a subsample suffices
         pick = np.random.default_rng(0).choice(len(npts), n_fit, replace=False)
         npts, nrm = npts[pick], nrm[pick]
-    extent = max(float(np.max(_cptp(pts))), 1e-6)
-    sigma = float(noise.sigma_z(float(np.median(np.linalg.norm(pts, axis=1)))))
+    extent = max(float(extent), 1e-6)
+    sigma = float(noise.sigma_z(float(range_m)))
 
     # a fit of radius 5 extents or more is not usable: the solvers return its radius alone
     r_usable = 5.0 * extent
@@ -1243,14 +1246,11 @@ def fit_curved(segment: CurvedSegment, noise: SensorNoise = KINECT_V1_NOISE,
         return S.fit_cylinder(pts, S.cylinder_init_from_normals(npts, nrm), max_points=n_fit,
                               max_radius_m=10.0 * extent, finish_below_m=r_usable)
 
-    from . import shape_kernels as K
-    pts_c = np.ascontiguousarray(pts, dtype=np.float64)
-
     def scored(kind, f):
         # the distances (as S.residuals) and their capped squares' sum in one compiled call
         cap = 3.0 * max(sigma, f.rms_m)
         res, rss = K.capped_residuals(K.SPHERE if kind == "sphere" else K.CYLINDER,
-                                      f.params, pts_c, cap)
+                                      f.params, pts, cap)
         return res, rss, _bic(rss, len(pts), 4 if kind == "sphere" else 5)
 
     def usable(f):

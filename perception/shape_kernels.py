@@ -31,7 +31,7 @@ from .jit import fma, njit
 
 __all__ = ["CYLINDER", "SPHERE", "GRAM_BLOCK", "gram3", "gram4", "gram5", "levenberg_marquardt",
            "pairwise_sum", "orthonormal_basis", "param_sigma", "sphere_algebraic", "cylinder_init",
-           "fit_cylinder", "fit_sphere", "capped_residuals"]
+           "fit_cylinder", "fit_sphere", "segment_stats", "capped_residuals"]
 
 #: The two residual models of :func:`levenberg_marquardt`.
 CYLINDER = 0
@@ -707,6 +707,35 @@ def fit_sphere(p, p_all, x0, max_radius_m, finish_below_m):
         d = math.sqrt((v0 * v0 + v2 * v2) + v1 * v1) - x[3]   # numpy's einsum order
         sq[i] = d * d
     return x, math.sqrt(pairwise_sum(sq) / n), param_sigma(gram4(jac), res, n, 3), 2
+
+
+@njit(error_model="numpy")
+def segment_stats(p):
+    """What :func:`perception.ransac.fit_curved` first asks of a segment's points ``p``
+    (M, 3), M >= 2, metres: the eigenvalues of their covariance (``np.cov(p.T)``: the
+    rows' mean, the centred points' moments summed as ``dsyrk`` sums them, divided by
+    ``M - 1``; LAPACK's ``dsyevd`` as ``np.linalg.eigvalsh``), ascending, m^2; their
+    largest coordinate range, metres; and the median of their distances from the
+    origin (``np.median`` of the row norms), metres."""
+    m = p.shape[0]
+    c = _mean_rows(p)
+    x = np.empty((m, 3))
+    nrm = np.empty(m)
+    lo = p[0].copy()
+    hi = p[0].copy()
+    for i in range(m):
+        for j in range(3):
+            v = p[i, j]
+            x[i, j] = v - c[j]
+            lo[j] = min(lo[j], v)
+            hi[j] = max(hi[j], v)
+        nrm[i] = math.sqrt((p[i, 0] * p[i, 0] + p[i, 1] * p[i, 1]) + p[i, 2] * p[i, 2])
+    cov = gram3(x) * (1.0 / (m - 1))
+    extent = max(hi[0] - lo[0], max(hi[1] - lo[1], hi[2] - lo[2]))
+    s = np.sort(nrm)
+    h = m // 2
+    med = s[h] if m % 2 else (s[h - 1] + s[h]) / 2.0
+    return np.linalg.eigvalsh(cov), extent, med
 
 
 @njit(error_model="numpy")
