@@ -32,11 +32,16 @@ __all__ = ["njit", "fma"]
 def njit(func=None, **options):
     """``numba.njit`` with Wreath's options: on-disk cache, no fast-math, no parallel.
 
-    Use bare (``@njit``) or with numba options (``@njit(inline="always")``).
+    Use bare (``@njit``), with numba options (``@njit(inline="always")``), or with an
+    explicit signature (``@njit("float64(float64[::1])")``: compiled for those types
+    only, so calls from other kernels with constant arguments reuse it instead of
+    compiling a specialisation for their literal types).
     """
     opts = {"cache": True, "fastmath": False, "parallel": False, **options}
     if func is None:
         return lambda f: numba.njit(**opts)(f)
+    if isinstance(func, str):
+        return lambda f: numba.njit(func, **opts)(f)
     return numba.njit(**opts)(func)
 
 

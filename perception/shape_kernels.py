@@ -44,19 +44,19 @@ _TINY = 1e-12
 _EPS = np.finfo(np.float64).eps
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")
 def _npmax(a, b):
     # np.maximum of two floats: a NaN ``a`` stays NaN
     return a if (a >= b or a != a) else b
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")
 def _pymax(a, b):
     # Python's max of two floats: the first unless the second is greater (a NaN first stays)
     return b if b > a else a
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")
 def _block(lo, m):
     # the number of points in the J^T J block starting at lo (of m)
     rest = m - lo
@@ -242,7 +242,7 @@ def _sphere_residuals(p, x, r, jac):
         r[i] = rad - rad0
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")
 def _evaluate(kind, data, x, r, jbuf):
     if kind == CYLINDER:
         _cylinder_residuals(data, x, r, jbuf)
@@ -250,7 +250,7 @@ def _evaluate(kind, data, x, r, jbuf):
         _sphere_residuals(data, x, r, jbuf)
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")
 def _gram_and_gradient(kind, jbuf, r):
     # the Jacobian's layout as numpy had it: a cylinder's J^T rows (J Fortran order),
     # a sphere's J rows (C order); dgemv transposes accordingly
@@ -259,14 +259,14 @@ def _gram_and_gradient(kind, jbuf, r):
     return gram4(jbuf), np.dot(jbuf.T, r)
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")
 def _stop(kind, x, max_radius_m, may_tilt, tan2):
     if kind == CYLINDER:
         return abs(x[4]) > max_radius_m or (may_tilt and x[0] * x[0] + x[1] * x[1] > tan2)
     return abs(x[3]) > max_radius_m
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")
 def _sq(v):
     out = np.empty_like(v)
     for i in range(v.shape[0]):
@@ -274,7 +274,11 @@ def _sq(v):
     return out
 
 
-@njit(error_model="numpy")
+# one explicit signature: the fits' calls with constant arguments would otherwise each
+# compile a specialisation of their own (numba types constants as literals)
+@njit("Tuple((float64[::1], float64[::1], float64[:, ::1], int64))(int64, float64[:, ::1], "
+      "float64[::1], float64, boolean, float64, int64, float64, float64, float64)",
+      error_model="numpy")
 def levenberg_marquardt(kind, data, x0, max_radius_m, may_tilt, tan2, max_iter, xtol, ftol,
                         sigma_tol):
     """Minimise ``|r(x)|^2`` of a cylinder or a sphere by Levenberg-Marquardt on the normal
@@ -466,7 +470,7 @@ def pairwise_sum(a):
     return vals[0]
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")
 def _norm3(v):
     return math.sqrt(np.dot(v, v))                    # np.linalg.norm of a vector: BLAS ddot
 
@@ -484,7 +488,7 @@ def orthonormal_basis(n):
     return u, np.array([n1 * u2 - n2 * u1, n2 * u0 - n0 * u2, n0 * u1 - n1 * u0])
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")
 def _mean_rows(p):
     # p.mean(axis=0) of (M, 3) rows: numpy adds the rows in order
     s0 = s1 = s2 = 0.0
@@ -496,7 +500,7 @@ def _mean_rows(p):
     return np.array([s0 / m, s1 / m, s2 / m])
 
 
-@njit(error_model="numpy")
+@njit(error_model="numpy", inline="always")
 def _percentile_sorted(s, q):
     # np.percentile(..., method="linear") of sorted values s at the fraction q
     # (numpy's q / 100), with numpy's index arithmetic and its lerp
