@@ -482,6 +482,14 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
         A fit whose radius is not below this (or not finite) is one the caller rejects:
         it is returned with its centre and radius alone (``rms_m`` and
         ``radius_sigma_m`` NaN), without the residuals of all points and the covariance.
+
+    Notes
+    -----
+    After the subsample, the fit is one compiled call
+    (:func:`perception.shape_kernels.fit_sphere`: the Levenberg-Marquardt loop of
+    :func:`perception.shape_kernels.levenberg_marquardt`, the RMS over all points, the
+    radius uncertainty from the pseudo-inverse of ``J^T J``), the float operations of
+    the numpy form in ``tests/_reference.py`` in the same order (the same bits).
     """
     p_all = np.asarray(points_m, dtype=np.float64)
     p = _subsample(p_all, max_points)
@@ -539,6 +547,16 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
         it is returned with its axis, axis point (not moved to the points' middle) and
         radius alone (``rms_m``, ``radius_sigma_m`` and ``height_m`` NaN), without the
         residuals of all points, the covariance and the height percentiles.
+
+    Notes
+    -----
+    The axis is parameterised as a tilt of the start's axis: when the fit turns it more
+    than 30 deg from it (a poor start), that frame degenerates and the solve restarts in
+    the frame of the current axis (at most three times).  After the subsample, the fit is
+    one compiled call (:func:`perception.shape_kernels.fit_cylinder`), the float
+    operations of the numpy form in ``tests/_reference.py`` in the same order (the same
+    bits); the height is the range between the 0.5th and 99.5th percentiles of the
+    points along the axis.
     """
     p_all = np.asarray(points_m, dtype=np.float64)
     p = _subsample(p_all, max_points)
