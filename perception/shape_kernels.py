@@ -501,10 +501,10 @@ def _mean_rows(p):
 
 
 @njit(error_model="numpy", inline="always")
-def _percentile_sorted(s, q):
-    # np.percentile(..., method="linear") of sorted values s at the fraction q
-    # (numpy's q / 100), with numpy's index arithmetic and its lerp
-    n = s.shape[0]
+def _percentile(t, q):
+    # np.percentile(t, 100 q, method="linear") of finite values: numpy's index arithmetic
+    # and its lerp, on the two order statistics it needs (a partition, not a sort)
+    n = t.shape[0]
     virtual = (n - 1) * q
     if virtual >= n - 1:
         prev = nxt = n - 1
@@ -517,7 +517,9 @@ def _percentile_sorted(s, q):
         prev = int(f)
         nxt = prev + 1
         gamma = virtual - f
-    a, b = s[prev], s[nxt]
+    s = np.partition(t, prev)
+    a = s[prev]
+    b = a if nxt == prev else np.min(s[prev + 1:])
     diff = b - a
     if gamma >= 0.5:
         return b - diff * (1.0 - gamma)
@@ -678,11 +680,10 @@ def fit_cylinder(p, p_all, init, max_radius_m, finish_below_m, tan2, q_lo, q_hi)
     sig = param_sigma(gram5(jt), res, n, 4)
     height = 0.0
     if n:
-        s = np.sort(t)
-        if s[n - 1] != s[n - 1]:                     # a NaN sorts last: numpy's percentile is NaN
+        if np.isnan(t).any():                        # numpy's percentile of a NaN is NaN
             height = np.nan
         else:
-            height = _percentile_sorted(s, q_hi) - _percentile_sorted(s, q_lo)
+            height = _percentile(t, q_hi) - _percentile(t, q_lo)
     return a, q, r, rms, sig, height, 2
 
 
@@ -736,9 +737,9 @@ def segment_stats(p):
         nrm[i] = math.sqrt((p[i, 0] * p[i, 0] + p[i, 1] * p[i, 1]) + p[i, 2] * p[i, 2])
     cov = gram3(x) * (1.0 / (m - 1))
     extent = max(hi[0] - lo[0], max(hi[1] - lo[1], hi[2] - lo[2]))
-    s = np.sort(nrm)
     h = m // 2
-    med = s[h] if m % 2 else (s[h - 1] + s[h]) / 2.0
+    s = np.partition(nrm, h)                         # the middle order statistics
+    med = s[h] if m % 2 else (np.max(s[:h]) + s[h]) / 2.0
     return np.linalg.eigvalsh(cov), extent, med
 
 

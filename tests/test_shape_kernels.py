@@ -73,10 +73,11 @@ def test_percentile_matches_numpys_linear_percentile(n):
     rng = np.random.default_rng(n)
     for x in (rng.normal(size=n), np.round(rng.normal(size=n), 1), np.full(n, 0.25)):
         q_lo, q_hi = S._HEIGHT_Q
-        s = np.sort(x)
         lo, hi = np.percentile(x, [0.5, 99.5])
-        assert K._percentile_sorted(s, q_lo) == lo
-        assert K._percentile_sorted(s, q_hi) == hi
+        assert K._percentile(x, q_lo) == lo
+        assert K._percentile(x, q_hi) == hi
+        for q in (0.0, 0.25, 0.5, 0.75, 1.0):
+            assert K._percentile(x, q) == np.percentile(x, 100 * q)
 
 
 # ----------------------------------------------------------------------------- the solver
@@ -235,3 +236,16 @@ def test_param_sigma_is_numpys_pinv_form(k):
     jac = np.ones((40, k))                              # rank one: the cut-off drops the rest
     assert K.param_sigma(jac.T @ jac, np.full(40, 1e-3), 40, 0) == \
         REF.param_sigma(jac, np.full(40, 1e-3), 40, 0)
+
+
+@pytest.mark.parametrize("m", [2, 3, 8, 9, 384, 385, 1500, 1501, 4000])
+def test_segment_stats_are_numpys(m):
+    from perception.points import _cptp
+    rng = np.random.default_rng(m)
+    for p in (rng.normal(size=(m, 3)) * [0.1, 0.02, 0.3] + [0.1, -0.2, 1.5],
+              np.round(rng.normal(size=(m, 3)), 1) + [0, 0, 2.0]):      # ties
+        ev, extent, med = K.segment_stats(np.ascontiguousarray(p))
+        np.testing.assert_array_equal(ev, np.linalg.eigvalsh(np.cov(p.T))) if _syrk_is_blocked_fma() \
+            else np.testing.assert_allclose(ev, np.linalg.eigvalsh(np.cov(p.T)), rtol=1e-12)
+        assert extent == float(np.max(_cptp(p)))
+        assert med == float(np.median(np.linalg.norm(p, axis=1)))
