@@ -454,143 +454,12 @@ def _subsample(p: np.ndarray, n_max: int, rng_seed: int = 0) -> np.ndarray:
     return p[idx]
 
 
-def _param_sigma(jac: np.ndarray, res: np.ndarray, n_total: int, index: int) -> float:
-    """Standard uncertainty of parameter ``index`` from the Jacobian at the solution.
-
-    The Jacobian may be of a subsample of ``len(res)`` of ``n_total`` points; the
-    covariance is scaled to all points.
-    """
-    m, k = jac.shape
-    if m <= k:
-        return float("nan")
-    s2 = float(res @ res) / (m - k)
-    try:
-        cov = np.linalg.pinv(jac.T @ jac) * s2 * (m / max(n_total, m))
-    except np.linalg.LinAlgError:
-        return float("nan")
-    return float(np.sqrt(max(cov[index, index], 0.0)))
-
-
-def _levenberg_marquardt(fun_jac, x0: np.ndarray, max_iter: int = 100, xtol: float = 1e-8,
-                         ftol: float = 1e-10, sigma_tol: float = 0.01,
-                         stop=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """Minimise ``|r(x)|^2`` by Levenberg-Marquardt on the normal equations.
-
-    A few parameters (4-5) and a thousand residuals: the ``k x k`` normal equations
-    ``(J^T J + lambda D) dx = -J^T r`` (``D`` the diagonal of ``J^T J``, Marquardt's
-    scale invariance, as scipy's ``x_scale="jac"``) cost less than MINPACK's QR of
-    ``J`` and its per-call overhead.  Stops when the step is below ``xtol`` relative
-    to ``x`` (scaled by ``D``), when the cost falls by less than ``ftol`` relative,
-    when the step is below ``sigma_tol`` standard errors (its Mahalanobis length
-    ``sqrt(dx^T J^T J dx / s^2)``, ``s^2 = |r|^2 / (m - k)``: parameters that are
-    still creeping along an ill-conditioned valley have long been within a
-    fraction of their uncertainty), after ``max_iter`` accepted steps, or when
-    ``stop(x)`` is true after a step.  Where successive steps point the same way
-    and shrink by a steady ratio ``rho`` (Gauss-Newton creeping along such a
-    valley), Aitken's extrapolation tries ``rho / (1 - rho)`` more of the step and
-    keeps it when it lowers the cost.
-
-    Parameters
-    ----------
-    fun_jac : callable
-        ``x -> (r (m,), J (m, k))``.
-    x0 : ndarray (k,)
-    max_iter : int
-        Largest number of accepted steps.
-    xtol, ftol, sigma_tol : float
-        Stopping tolerances (relative step, relative cost decrease, step in
-        standard errors).
-    stop : callable or None
-        ``x -> bool``: end early (a sphere's radius running away on a flat patch).
-
-    Returns
-    -------
-    x : ndarray (k,)
-    r, jac : ndarray
-        Residuals and Jacobian at ``x``.
-    n_eval : int
-        Evaluations of ``fun_jac``.
-
-    Raises
-    ------
-    ValueError
-        Non-finite start or residuals there (as scipy's ``least_squares``).
-    """
-    x = np.asarray(x0, dtype=np.float64).copy()
-    r, jac = fun_jac(x)
-    cost = float(r @ r)
-    if not (np.isfinite(cost) and np.all(np.isfinite(x))):
-        raise ValueError("least squares: residuals are not finite at the start")
-    n_eval = 1
-    lam = 1e-3
-    prev = None
-    for _ in range(max_iter):
-        a = jac.T @ jac
-        g = jac.T @ r
-        dg = np.maximum(a.diagonal(), _TINY)
-        k = len(dg)
-        done = False
-        while True:
-            damped = a.copy()
-            damped.flat[::k + 1] += lam * dg
-            try:
-                step = np.linalg.solve(damped, -g)
-            except np.linalg.LinAlgError:
-                step = None
-            if step is None or not np.all(np.isfinite(step)):
-                lam *= 10.0
-                if lam > 1e12:
-                    return x, r, jac, n_eval
-                continue
-            xn = x + step
-            rn, jn = fun_jac(xn)
-            n_eval += 1
-            cn = float(rn @ rn)
-            if np.isfinite(cn) and cn <= cost:
-                sn = float(np.sqrt(dg @ step ** 2))      # the step's scaled length
-                small_step = sn <= xtol * (float(np.sqrt(dg @ x ** 2)) + xtol)
-                small_gain = cost - cn <= ftol * cost
-                s2 = cost / max(len(r) - len(x), 1)
-                small_step |= float(step @ a @ step) <= sigma_tol * sigma_tol * s2
-                # Along a narrow valley (a short arc's radius against its centre's depth)
-                # Gauss-Newton creeps: successive steps point the same way and shrink by
-                # a steady ratio rho.  Aitken's extrapolation jumps the geometric tail,
-                # rho / (1 - rho) more steps, kept only when it lowers the cost.
-                t = 0.0
-                if prev is not None and not (small_step or small_gain):
-                    sp = float(np.sqrt(dg @ prev ** 2))
-                    cosang = float(dg @ (step * prev)) / max(sn * sp, _TINY)
-                    rho = sn / max(sp, _TINY)
-                    if cosang > 0.9 and 0.3 < rho < 0.99:
-                        t = min(rho / (1.0 - rho), 30.0)
-                prev = step
-                if t > 0.0:
-                    xt = xn + t * step
-                    rt, jt = fun_jac(xt)
-                    n_eval += 1
-                    ct = float(rt @ rt)
-                    if np.isfinite(ct) and ct < cn:
-                        xn, rn, jn, cn = xt, rt, jt, ct
-                        prev = None
-                x, r, jac, cost = xn, rn, jn, cn
-                lam = max(lam * 0.2, 1e-12)
-                done = small_step or small_gain or (stop is not None and bool(stop(x)))
-                break
-            lam *= 10.0
-            if lam > 1e12:
-                return x, r, jac, n_eval
-        if done:
-            break
-    return x, r, jac, n_eval
-
-
 def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
-    a = np.concatenate([2 * p, np.ones((len(p), 1))], axis=1)
-    b = np.einsum("ij,ij->i", p, p)
-    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
-    c = sol[:3]
-    r = float(np.sqrt(max(sol[3] + c @ c, 0.0)))
-    return c, r
+    """Centre (3,) and radius of the linear least-squares sphere ``|p|^2 = 2 p.c + k``
+    (``k = r^2 - |c|^2``) of points ``p`` (N, 3), metres: the start of the geometric fit."""
+    from . import shape_kernels as K
+    c, r = K.sphere_algebraic(np.ascontiguousarray(p, dtype=np.float64))
+    return c, float(r)
 
 
 def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points: int = 4000,
@@ -613,6 +482,14 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
         A fit whose radius is not below this (or not finite) is one the caller rejects:
         it is returned with its centre and radius alone (``rms_m`` and
         ``radius_sigma_m`` NaN), without the residuals of all points and the covariance.
+
+    Notes
+    -----
+    After the subsample, the fit is one compiled call
+    (:func:`perception.shape_kernels.fit_sphere`: the Levenberg-Marquardt loop of
+    :func:`perception.shape_kernels.levenberg_marquardt`, the RMS over all points, the
+    radius uncertainty from the pseudo-inverse of ``J^T J``), the float operations of
+    the numpy form in ``tests/_reference.py`` in the same order (the same bits).
     """
     p_all = np.asarray(points_m, dtype=np.float64)
     p = _subsample(p_all, max_points)
@@ -622,102 +499,28 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
     else:
         x0 = np.asarray(init, dtype=np.float64)
 
-    def fun_jac(x):
-        v = p - x[:3]
-        rad = np.sqrt(np.einsum("ij,ij->i", v, v))
-        jac = np.empty((len(p), 4))
-        m = -np.maximum(rad, _TINY)
-        for j in range(3):  # column by column: the same quotients, without a broadcast loop of three
-            np.divide(v[:, j], m, out=jac[:, j])
-        jac[:, 3] = -1.0
-        return rad - x[3], jac
-
-    x, res, jac, _ = _levenberg_marquardt(fun_jac, x0, stop=lambda x: abs(x[3]) > max_radius_m)
-    if x[3] < 0:
-        x[3] = -x[3]
-    if not x[3] < finish_below_m:
+    from . import shape_kernels as K
+    x, rms, sig, status = K.fit_sphere(np.ascontiguousarray(p), np.ascontiguousarray(p_all),
+                                       np.array(x0, dtype=np.float64), float(max_radius_m),
+                                       float(finish_below_m))
+    if status == 0:
+        raise ValueError("least squares: residuals are not finite at the start")
+    if status == 1:
         return SphereLSQ(x[:3].copy(), float(x[3]), float("nan"), float("nan"), len(p_all))
-    v = p_all - x[:3]
-    res_all = np.sqrt(np.einsum("ij,ij->i", v, v)) - x[3]
-    sig = _param_sigma(jac, res, len(p_all), 3)
-    return SphereLSQ(x[:3].copy(), float(x[3]), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all))
-
-
-def _circle_algebraic(q: np.ndarray) -> tuple[np.ndarray, float]:
-    a = np.concatenate([2 * q, np.ones((len(q), 1))], axis=1)
-    b = np.einsum("ij,ij->i", q, q)
-    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
-    c = sol[:2]
-    return c, float(np.sqrt(max(sol[2] + c @ c, 0.0)))
+    return SphereLSQ(x[:3].copy(), float(x[3]), float(rms), float(sig), len(p_all))
 
 
 def cylinder_init_from_normals(points_m: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Start values ``[a, p, r]`` of a cylinder: the axis is the direction least present among
-    the normals, the axis point and radius from a circle fit across the axis."""
-    p = np.asarray(points_m, dtype=np.float64)
-    nn = np.asarray(normals, dtype=np.float64)
-    _, vec = np.linalg.eigh(nn.T @ nn)
-    a = vec[:, 0]
-    u, v = orthonormal_basis(a)
-    c = p.mean(axis=0)
-    q = np.stack([(p - c) @ u, (p - c) @ v], axis=1)
-    c2, r = _circle_algebraic(q)
-    return np.concatenate([a, c + c2[0] * u + c2[1] * v, [r]])
+    the normals, the axis point and radius from a circle fit across the axis.
 
-
-def _cylinder_solve(p: np.ndarray, a0: np.ndarray, pt0: np.ndarray, r0: float,
-                    max_radius_m: float, may_tilt: bool = True):
-    """Levenberg-Marquardt of a cylinder in the frame of a start axis ``a0`` through ``pt0``.
-
-    The parameters are the axis tilt ``(x0, x1)`` along the frame's ``u, v`` (the axis
-    is ``(a0 + x0 u + x1 v) / |.|``), the axis point's shift ``(x2, x3)`` and the radius.
-    Returns ``a, q, r, res, jac, tilted``: axis, axis point, radius, the residuals and
-    Jacobian at the solution (for the radius uncertainty), and whether the solve stopped
-    because the axis tilted past 30 deg (with ``may_tilt``), for the caller to restart
-    in the new axis's frame.
+    One compiled call (:func:`perception.shape_kernels.cylinder_init`): the normals'
+    second moments, their eigenvectors, the algebraic circle fit of the points projected
+    across the axis.
     """
-    u, v = orthonormal_basis(a0)
-    # the points in the frame (u, v, a0) about pt0, one contiguous row per axis
-    loc = np.ascontiguousarray((np.stack([u, v, a0]) @ (p - pt0).T))
-    px, py, pz = loc[0], loc[1], loc[2]
-    pp = np.einsum("ij,ij->j", loc, loc)
-    tan2 = np.tan(np.radians(30.0)) ** 2
-
-    def fun_jac(x):
-        # The axis is b = (x0, x1, 1), a = b / |b|, and the axis point (x2, x3, 0).
-        # With w = p - q, s = w.a and rho = w - s a, the distance d = |rho| has
-        # d d / d q = -rho / d and d d / d a = -s rho / d; as rho _|_ a,
-        # d a / d x0 = (e_u - a a_u) / |b| contributes only rho_u / |b|: analytic and cheap.
-        nb = float(np.sqrt(x[0] * x[0] + x[1] * x[1] + 1.0))
-        a_u, a_v, a_w = x[0] / nb, x[1] / nb, 1.0 / nb
-        wx = px - x[2]
-        wy = py - x[3]
-        s = wx * a_u + wy * a_v + pz * a_w
-        d2 = pp - 2.0 * (x[2] * px + x[3] * py) + (x[2] * x[2] + x[3] * x[3]) - s * s
-        d = np.sqrt(np.maximum(d2, 0.0))
-        inv = 1.0 / np.maximum(d, _TINY)
-        gx = (wx - s * a_u) * inv
-        gy = (wy - s * a_v) * inv
-        out = np.empty((5, len(px)))
-        np.multiply(s, gx, out=out[0])
-        out[0] *= -1.0 / nb
-        np.multiply(s, gy, out=out[1])
-        out[1] *= -1.0 / nb
-        np.negative(gx, out=out[2])
-        np.negative(gy, out=out[3])
-        out[4] = -1.0
-        return d - x[4], out.T
-
-    def stop(x):
-        return abs(x[4]) > max_radius_m or (may_tilt and x[0] * x[0] + x[1] * x[1] > tan2)
-
-    x, res, jac, _ = _levenberg_marquardt(fun_jac, np.array([0.0, 0.0, 0.0, 0.0, float(r0)]),
-                                          stop=stop)
-    a = a0 + x[0] * u + x[1] * v
-    a = a / np.linalg.norm(a)
-    q = pt0 + x[2] * u + x[3] * v
-    tilted = may_tilt and x[0] * x[0] + x[1] * x[1] > tan2 and abs(x[4]) <= max_radius_m
-    return a, q, float(x[4]), res, jac, bool(tilted)
+    from . import shape_kernels as K
+    return K.cylinder_init(np.ascontiguousarray(points_m, dtype=np.float64),
+                           np.ascontiguousarray(normals, dtype=np.float64))
 
 
 def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
@@ -744,43 +547,38 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
         it is returned with its axis, axis point (not moved to the points' middle) and
         radius alone (``rms_m``, ``radius_sigma_m`` and ``height_m`` NaN), without the
         residuals of all points, the covariance and the height percentiles.
+
+    Notes
+    -----
+    The axis is parameterised as a tilt of the start's axis: when the fit turns it more
+    than 30 deg from it (a poor start), that frame degenerates and the solve restarts in
+    the frame of the current axis (at most three times).  After the subsample, the fit is
+    one compiled call (:func:`perception.shape_kernels.fit_cylinder`), the float
+    operations of the numpy form in ``tests/_reference.py`` in the same order (the same
+    bits); the height is the range between the 0.5th and 99.5th percentiles of the
+    points along the axis.
     """
     p_all = np.asarray(points_m, dtype=np.float64)
     p = _subsample(p_all, max_points)
-    a0 = np.asarray(init[:3], dtype=np.float64)
-    a0 = a0 / np.linalg.norm(a0)
-    cen = p.mean(axis=0)
-    pt0 = np.asarray(init[3:6], dtype=np.float64)
-    r = float(init[6])
-    # The axis is parameterised as a tilt (x0, x1) of the start's axis a0: when the fit
-    # turns the axis far from it (a poor start), that frame degenerates (the tilt runs
-    # to infinity) and the solve restarts in the frame of the current axis.
-    for frame in range(4):
-        a, q, r, res, jac, tilted = _cylinder_solve(p, a0, pt0 + ((cen - pt0) @ a0) * a0, r,
-                                                    max_radius_m, may_tilt=frame < 3)
-        if not tilted:
-            break
-        a0, pt0 = a, q
-    if r < 0:
-        r = -r
-    if a[1] > 0 or (a[1] == 0 and a[2] > 0):  # axis "up" in the camera frame (y down)
-        a = -a
-    if not r < finish_below_m:
+    from . import shape_kernels as K
+    a, q, r, rms, sig, height, status = K.fit_cylinder(
+        np.ascontiguousarray(p), np.ascontiguousarray(p_all), np.array(init[:7], dtype=np.float64),
+        float(max_radius_m), float(finish_below_m), _TILT_TAN2, _HEIGHT_Q[0], _HEIGHT_Q[1])
+    if status == 0:
+        raise ValueError("least squares: residuals are not finite at the start")
+    if status == 1:
         nan = float("nan")
         return CylinderLSQ(a, q, float(r), nan, nan, len(p_all), nan)
-    w_all = p_all - q
-    t_all = w_all @ a
-    q = q + np.mean(t_all) * a
-    t_all = t_all - np.mean(t_all)
-    radial = w_all - (w_all @ a)[:, None] * a
-    res_all = np.linalg.norm(radial, axis=1) - r
-    sig = _param_sigma(jac, res, len(p_all), 4)
-    if len(t_all):
-        lo, hi = np.percentile(t_all, [0.5, 99.5])
-        height = float(hi - lo)
-    else:
-        height = 0.0
-    return CylinderLSQ(a, q, float(r), float(np.sqrt(np.mean(res_all ** 2))), sig, len(p_all), height)
+    return CylinderLSQ(a, q, float(r), float(rms), float(sig), len(p_all), float(height))
+
+
+#: The squared tangent of the axis tilt (30 deg) past which :func:`fit_cylinder`'s solve
+#: restarts in the frame of the turned axis.
+_TILT_TAN2 = float(np.tan(np.radians(30.0)) ** 2)
+
+#: The percentiles of the points along the axis between which a cylinder's height is
+#: measured, as fractions (``np.percentile``'s ``q / 100``).
+_HEIGHT_Q = tuple(float(f) for f in np.true_divide(np.array([0.5, 99.5]), 100))
 
 
 # ----------------------------------------------------------------------------- domains
