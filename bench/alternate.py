@@ -5,6 +5,7 @@ Run from the repository root::
     .venv/bin/python bench/alternate.py 724fb8b                 # segment_depth stages, no outlines
     .venv/bin/python bench/alternate.py 724fb8b --outlines      # with outlines (FEP + FIO)
     .venv/bin/python bench/alternate.py 724fb8b --ransac        # detect_shapes on the box and cube clouds
+    .venv/bin/python bench/alternate.py 82e10e0 --real --runs 7 # the real depth scans, with outlines
     .venv/bin/python bench/alternate.py HEAD~3 --runs 30 box cylinder
 
 The revision's ``perception`` package is copied out of git (``git archive``) into a
@@ -75,7 +76,8 @@ def segment_rows(new, old, scans: dict, runs: int, outlines: bool):
     for m in (new, old):
         m.segment._STAGE_CLOCK = time.process_time
     for name, sc in scans.items():
-        cloud, K = sc.cloud(), sc.intrinsics
+        cloud = sc.cloud() if hasattr(sc, "cloud") else sc.points_m    # synthetic or real
+        K = sc.intrinsics
 
         def run(m):
             def f(_r):
@@ -142,6 +144,8 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=20, help="rounds (default 20)")
     ap.add_argument("--outlines", action="store_true", help="segment_depth with the outlines")
     ap.add_argument("--ransac", action="store_true", help="detect_shapes on the box and cube clouds")
+    ap.add_argument("--real", action="store_true",
+                    help="the real depth scans (milk, grabber, TUM) instead of the synthetic ones")
     a = ap.parse_intermixed_args(argv)
     cv2.setNumThreads(1)
     import perception.ransac
@@ -156,6 +160,12 @@ def main(argv=None) -> int:
               f"CPU ms medians of {a.runs} alternated rounds, one core")
         if a.ransac:
             ransac_rows(new, old, a.runs)
+        elif a.real:
+            from common import real_scans
+            scans = real_scans()
+            if not scans:
+                ap.error("--real: ../shared/data/real is absent")
+            segment_rows(new, old, scans, a.runs, True)
         else:
             from common import speed_box, speed_scans
             known = dict(speed_scans(), box=speed_box())     # the box of the stage table

@@ -47,3 +47,19 @@ def speed_scans() -> dict:
             "cylinder": render_scene([SynthObject("cylinder", (0.08, 0.2))], distance_m=1.0,
                                      seed=2),
             "3 objects": random_scene(3, n_objects=3)}
+
+
+#: The real depth scans of the speed figures (../shared/data/real; see SOURCES.md there).
+REAL_DIR = REPO.parent / "shared" / "data" / "real"
+
+
+def real_scans() -> dict:
+    """The real 640x480 depth scans of the speed figures, by short name: the PCL milk-carton
+    scene, the first PCL grabber frame (a box on carpet), and the TUM desk (depth scale
+    5000).  Empty when ../shared/data/real is absent."""
+    from perception.io import load_scan
+    files = {"milk": ("pcl/milk_cartoon_all_small_clorox.pcd", {}),
+             "grabber": ("pcl/grabber_sequences/frame_20121214T142255.814212.pcd", {}),
+             "TUM": ("open3d_tum/TUM_depth.png", {"depth_scale": 5000})}
+    return {name: load_scan(REAL_DIR / rel, **kw) for name, (rel, kw) in files.items()
+            if (REAL_DIR / rel).exists()}

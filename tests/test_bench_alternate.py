@@ -53,3 +53,14 @@ def test_alternate_reverses_the_order_every_other_round(alternate):
 def test_an_unknown_revision_is_a_one_line_exit(alternate, tmp_path):
     with pytest.raises(SystemExit, match="git archive 'no-such-rev' failed"):
         alternate.import_revision("no-such-rev", tmp_path)
+
+
+def test_the_real_speed_scans_are_organized_640x480_with_intrinsics(monkeypatch):
+    monkeypatch.syspath_prepend(str(REPO / "bench"))
+    import common
+    if not common.REAL_DIR.exists():
+        pytest.skip("../shared/data/real is absent")
+    scans = common.real_scans()
+    assert set(scans) == {"milk", "grabber", "TUM"}
+    for sc in scans.values():
+        assert sc.points_m.shape == (480, 640, 3) and sc.intrinsics is not None
