@@ -52,13 +52,13 @@ class WarmUp:
 
 def kernels() -> dict:
     """The numba kernels of the ``perception.*_kernels`` modules, by ``module.name``."""
-    import perception
     from numba.core.registry import CPUDispatcher
+    pkg = importlib.import_module(__package__)
     out = {}
-    for info in pkgutil.iter_modules(perception.__path__):
+    for info in pkgutil.iter_modules(pkg.__path__):
         if not info.name.endswith("_kernels"):
             continue
-        mod = importlib.import_module(f"perception.{info.name}")
+        mod = importlib.import_module(f".{info.name}", __package__)
         for name, obj in vars(mod).items():
             if isinstance(obj, CPUDispatcher) and obj.__module__ == mod.__name__:
                 out[f"{info.name}.{name}"] = obj
