@@ -478,10 +478,78 @@ def fit_sides(p2, c0s, c1s, m0_in, m1_in, w, up):
 
 
 @njit
+def _bin_tops_table(b, s, nb):
+    """Index of the largest ``s`` in each of the bins ``b`` (``0 <= b < nb``; the first
+    such index on a tie), bins ascending: by a table of the ``nb`` bins."""
+    m = b.shape[0]
+    best = np.full(nb, -1, np.int64)
+    for j in range(m):
+        bj = b[j]
+        if best[bj] < 0 or s[j] > s[best[bj]]:
+            best[bj] = j
+    nt = 0
+    for bj in range(nb):
+        if best[bj] >= 0:
+            nt += 1
+    top = np.empty(nt, np.int64)
+    r = 0
+    for bj in range(nb):
+        if best[bj] >= 0:
+            top[r] = best[bj]
+            r += 1
+    return top
+
+
+@njit
+def _bin_tops_sorted(b, s):
+    """:func:`_bin_tops_table`'s indices by a stable merge sort of the points by bin
+    (memory and time of the points, not of the bins: for sparse bins)."""
+    m = b.shape[0]
+    order = np.arange(m)
+    tmp = np.empty(m, np.int64)
+    width = 1
+    while width < m:                             # bottom-up: runs of ``width`` merged pairwise
+        for lo in range(0, m, 2 * width):
+            mid = min(lo + width, m)
+            hi = min(lo + 2 * width, m)
+            i, j, k = lo, mid, lo
+            while i < mid and j < hi:
+                if b[order[j]] < b[order[i]]:    # the left one on equal bins: stable
+                    tmp[k] = order[j]
+                    j += 1
+                else:
+                    tmp[k] = order[i]
+                    i += 1
+                k += 1
+            while i < mid:
+                tmp[k] = order[i]
+                i += 1
+                k += 1
+            while j < hi:
+                tmp[k] = order[j]
+                j += 1
+                k += 1
+        order, tmp = tmp, order
+        width *= 2
+    top = np.empty(m, np.int64)
+    nt = 0
+    for r in range(m):                           # each run of a bin, in index order
+        j = order[r]
+        if r == 0 or b[j] != b[order[r - 1]]:
+            top[nt] = j
+            nt += 1
+        elif s[j] > s[top[nt - 1]]:
+            top[nt - 1] = j
+    return top[:nt]
+
+
+@njit
 def side_top(band_pts, point, d, binw):
     """A side's outermost band point per bin (bins of ``binw`` along the line ``point``,
     ``d``, from the lowest), as (along, outward) coordinates, bins ascending (the first
-    point of a bin on ties); their mean and the scatter sums ``sxx, syy, sxy`` about it."""
+    point of a bin on ties); their mean and the scatter sums ``sxx, syy, sxy`` about it.
+    (By a table of the bins, or by a sort of the points where the bins outnumber them:
+    a face of duplicated points has a spacing, and so bins, of 1e-9 m.)"""
     m = band_pts.shape[0]
     a = np.empty(m)
     s = np.empty(m)
@@ -496,22 +564,15 @@ def side_top(band_pts, point, d, binw):
     for j in range(m):
         b[j] = np.int64(np.floor((a[j] - amin) / binw))
         nb = max(nb, b[j] + 1)
-    best = np.full(nb, -1, np.int64)
-    for j in range(m):
-        bj = b[j]
-        if best[bj] < 0 or s[j] > s[best[bj]]:
-            best[bj] = j
-    nt = 0
-    for bj in range(nb):
-        if best[bj] >= 0:
-            nt += 1
+    if nb > 4 * m + 64:
+        top = _bin_tops_sorted(b, s)
+    else:
+        top = _bin_tops_table(b, s, nb)
+    nt = top.shape[0]
     pts = np.empty((nt, 2))
-    r = 0
-    for bj in range(nb):
-        if best[bj] >= 0:
-            pts[r, 0] = a[best[bj]]
-            pts[r, 1] = s[best[bj]]
-            r += 1
+    for r in range(nt):
+        pts[r, 0] = a[top[r]]
+        pts[r, 1] = s[top[r]]
     mu = np.zeros(2)
     if nt == 0:
         return pts, mu, 0.0, 0.0, 0.0

@@ -7,6 +7,10 @@ CPU); :func:`_blas_sums_as_here` probes that, and where numpy's BLAS sums otherw
 comparisons fall back to a relative 1e-12 (the kernels' own results do not change).
 """
 import functools
+import os
+import subprocess
+import sys
+import textwrap
 
 import numpy as np
 from hypothesis import given, settings, strategies as st
@@ -177,6 +181,62 @@ def test_side_residuals_equal_the_numpy_form(seed, n, kind):
     point = rng.normal(0, 0.05, 2)
     band = point + a[:, None] * d + s[:, None] * np.array([d[1], -d[0]])
     _assert_residuals_equal(band, point, d, nz)
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2 ** 32 - 1), n=st.integers(0, 600), nb=st.integers(1, 3000),
+       levels=st.integers(1, 6))
+def test_side_top_bin_tops_by_table_and_by_sort_agree(seed, n, nb, levels):
+    """The outermost point per bin by a table of the bins and by a sort of the points
+    (side_top's two paths) are the same indices, and lexsort's first per bin (ties of
+    the outermost value on few levels)."""
+    rng = np.random.default_rng(seed)
+    b = rng.integers(0, nb, n).astype(np.int64)
+    s = rng.integers(0, levels, n).astype(np.float64) * 0.001
+    want = ref._top_per_bin(b, s)
+    assert np.array_equal(sk._bin_tops_table(b, s, int(b.max()) + 1 if n else 0), want)
+    assert np.array_equal(sk._bin_tops_sorted(b, s), want)
+
+
+def test_side_top_of_a_long_side_with_a_tiny_bin_width_needs_no_table_of_bins():
+    """A 1000 m band with 1e-9 m bins (10^12 bins, a face of duplicated points' spacing
+    floor) takes the sort: the same tops as the numpy form, no table of the bins."""
+    rng = np.random.default_rng(3)
+    a = np.repeat(rng.uniform(0, 1000.0, 300), 2)
+    s = np.repeat(rng.normal(0, 0.002, 300), 2)
+    band = np.ascontiguousarray(np.stack([a, s], axis=1))
+    point, d = np.zeros(2), np.array([1.0, 0.0])
+    pts, mu, *_ = sk.side_top(band, point, d, 1e-9)
+    q = band - point
+    b = np.floor((q @ d - (q @ d).min()) / 1e-9).astype(np.int64)
+    top = ref._top_per_bin(b, q @ np.array([d[1], -d[0]]))
+    assert np.array_equal(pts, np.stack([(q @ d)[top], (q @ np.array([d[1], -d[0]]))[top]], 1))
+    _assert_residuals_equal(band, point, d, _noise(5e-10))
+
+
+def test_outline_of_a_face_of_duplicated_points_is_fast_and_small():
+    """A 1 m square face with every point twice (the measured spacing floors to 1e-9 m)
+    outlines within a second of CPU under a 3 GB address-space limit (a table of
+    2 x 10^8 bins per side needed 4 GB)."""
+    code = textwrap.dedent("""
+        import resource, time
+        import numpy as np
+        from perception.features import Plane
+        from perception.fep import outline_face
+        g = np.linspace(-0.5, 0.5, 60); X, Y = np.meshgrid(g, g)
+        sq = np.c_[X.ravel(), Y.ravel(), np.ones(X.size)]
+        pl = Plane(np.array([0, 0, -1.0]), 1.0, np.array([0, 0, 1.0]), 100, 0.0)
+        outline_face(sq, pl)                                  # the kernels loaded
+        resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+        t = time.process_time()
+        o = outline_face(np.repeat(sq, 2, axis=0), pl)
+        print(len(o.corners_2d), time.process_time() - t)
+    """)
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    assert run.returncode == 0, run.stderr[-2000:]
+    corners, cpu_s = run.stdout.split()
+    assert int(corners) == 4 and float(cpu_s) < 1.0
 
 
 @settings(max_examples=60, deadline=None)
