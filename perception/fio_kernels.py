@@ -113,7 +113,9 @@ def _raster(pts, step, tol, sub, max_cells):
     """The marked cells of :func:`match_table`: the raster's origin ``(lo0, lo1)``,
     inverse cell side, rows of ``ny`` cells as ``wpr`` 64-bit words each (``bits``,
     empty beyond ``max_cells`` cells), the occupied cells ``x ny + y`` sorted (only
-    beyond the cap) and the disc's half widths."""
+    beyond the cap) and the disc's half widths.  (Beyond 2^63 cells, points some 10^9
+    tolerances apart, the keys wrap in int64 as the numpy form's did: no out-of-range
+    access, but the marks are then not guaranteed.)"""
     c = tol / sub
     m = int(np.ceil(step / c)) + sub + 2               # the shifted points stay inside
     inv = 1.0 / c
@@ -132,7 +134,7 @@ def _raster(pts, step, tol, sub, max_cells):
         ny = max(ny, gy[i] + m + 1)
     half = _disc_half_widths(sub)
     wpr = (ny + 63) // 64
-    if nx * ny > max_cells:
+    if float(nx) * float(ny) > max_cells:   # (in floats: the int64 product can wrap)
         key = np.empty(n, dtype=np.int64)
         for i in range(n):
             key[i] = gx[i] * ny + gy[i]
@@ -390,7 +392,9 @@ def nearest(pts, q):
 @njit
 def _thinned(pts, cell):
     """The first point (lowest index) of each square of side ``cell`` holding points,
-    ascending (the squares from the points' minimum corner)."""
+    ascending (the squares from the points' minimum corner).  By a table of the squares
+    where it is small, else by sorting the points by square (flat keys ``x wy + y``, or
+    where those would wrap in int64 by row and then column)."""
     n = pts.shape[0]
     lo0, lo1, _, _ = _bounds(pts)
     kx = np.empty(n, dtype=np.int64)
@@ -406,17 +410,25 @@ def _thinned(pts, cell):
         key[i] = kx[i] * wy + ky[i]
         wx = max(wx, kx[i] + 1)
     keep = np.zeros(n, dtype=np.bool_)
-    if wx * wy <= 64 * n + 4096:           # a table of the squares: the first point in each
+    cells = float(wx) * float(wy)          # (in floats: the int64 product can wrap)
+    if cells <= 64.0 * n + 4096.0:         # a table of the squares: the first point in each
         seen = np.zeros(wx * wy, dtype=np.bool_)
         for i in range(n):
             if not seen[key[i]]:
                 seen[key[i]] = True
                 keep[i] = True
-    else:                                  # sorted by square: each run's first (lowest) index
+    elif cells < 2.0 ** 62:                # sorted by square: each run's first (lowest) index
         order = _stable_order(key)
         for j in range(n):
             if j == 0 or key[order[j]] != key[order[j - 1]]:
                 keep[order[j]] = True
+    else:                                  # the key wraps: sorted by row, then by column
+        by_y = _stable_order(ky)
+        order = by_y[_stable_order(kx[by_y])]
+        for j in range(n):
+            a, b = order[j], order[j - 1]
+            if j == 0 or kx[a] != kx[b] or ky[a] != ky[b]:
+                keep[a] = True
     out = np.empty(n, dtype=np.int64)
     m = 0
     for i in range(n):

@@ -467,6 +467,49 @@ def test_patch_points_are_the_first_point_of_each_square():
     assert branches == {True, False}
 
 
+def test_patch_points_of_a_huge_extent_are_the_first_point_of_each_square():
+    """_thinned where the squares' count overflows int64 (points 2^33 squares apart, and
+    random ones up to 2^40 squares apart in both directions): no table, the first point
+    of each square as np.unique's first indices on the square pairs (no flat key)."""
+    from perception import fio_kernels as K
+    cell = 0.5e-3
+    far = (2 ** 33 - 0.5) * cell
+    pts = np.array([[0.0, 0.0], [far, far], [0.0, 0.0], [far, far + 0.1 * cell]])
+    np.testing.assert_array_equal(K._thinned(pts, cell), [0, 1])
+    rng = np.random.default_rng(5)
+    for n in (2, 3, 50, 700):
+        spread = 2.0 ** rng.integers(30, 41, 2) * cell
+        pts = rng.integers(0, 4, (n, 2)) * rng.uniform(0, 1, (n, 2)).round(1) * spread
+        pts = np.ascontiguousarray(pts[rng.integers(0, n, n)])      # duplicates
+        key = np.floor((pts - pts.min(axis=0)) / cell).astype(np.int64)
+        _, first = np.unique(key, axis=0, return_index=True)
+        np.testing.assert_array_equal(K._thinned(pts, cell), np.sort(first))
+
+
+def test_match_grid_of_a_huge_extent_is_the_shifted_point_test():
+    """The match table on two points 2^35 cells apart (nx * ny and nx * wpr overflow
+    int64): no raster is built (it wrapped to an empty one and stamped out of range);
+    every shift (one cell, within the tolerance of 8 cells) matches its own point -- the
+    exact test's answer (the numpy raster's flat keys wrap too: not feasible there)."""
+    from perception.fio import _match_grid
+    tol, step = 8.0, 1.0
+    m = int(np.ceil(step / (tol / 8))) + 8 + 2
+    x = float(2 ** 35 - 2 * m - 1) + 0.5
+    pts = np.array([[0.0, 0.0], [x, x]])
+    assert _match_grid(pts, np.array([0, 1]), 8, step, tol).all()
+    assert not _match_grid(pts, np.array([0, 1]), 8, 20.0, tol).any()   # beyond it
+
+
+def test_focal_interest_on_a_huge_extent_returns():
+    """focal_interest on two points 4.3e6 m apart with a 1 mm tolerance (the squares'
+    and the raster's counts overflow int64) returns a path."""
+    tol = 1e-3
+    far = (2 ** 33 - 0.5) * 0.5 * tol
+    pts = np.array([[0.0, 0.0], [far, far]])
+    t = focal_interest(pts, pts[0], step_m=1.0, tol_m=tol)
+    assert np.isfinite(t.path_m).all() and len(t.path_m) >= 1
+
+
 def test_walks_without_boundary_points_raise():
     """The kernel is given no empty boundary (it would read past its arrays)."""
     from perception.fio import _run_seeds_many
