@@ -497,6 +497,11 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
     The nearest neighbours (among all points) of an evenly strided sample of
     :data:`_SPACING_QUERIES` points (all points when there are fewer).
 
+    Raises
+    ------
+    ParameterError
+        If a coordinate is NaN or infinite.
+
     Notes
     -----
     Only the median is needed, so the search is bounded: each sample point's
@@ -524,6 +529,8 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
     """
     from .side_kernels import spacing_bound, spacing_median
     p2 = np.ascontiguousarray(p2, dtype=np.float64)
+    if not np.isfinite(p2).all():
+        raise ParameterError("point_spacing needs finite points (a NaN or infinite coordinate)")
     n = len(p2)
     if n < 2:
         return 1e-9

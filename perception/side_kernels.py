@@ -287,7 +287,7 @@ def nn_grid(p2, stride, nq, bound):
     is at most ``bound``, by a grid of cells of side ``1.001 bound`` (see
     :func:`perception.fep._nn_grid`); ``(d, True)``, or ``(empty, False)`` when the grid
     would have more than ``16 n + 4096`` cells or the samples more than 48 candidates
-    each on average."""
+    each on average, or a coordinate is not finite."""
     n = p2.shape[0]
     fail = np.empty(0)
     cell = bound * 1.001
@@ -297,10 +297,14 @@ def nn_grid(p2, stride, nq, bound):
     hix = -np.inf
     hiy = -np.inf
     for i in range(n):
-        lox = min(lox, p2[i, 0])
-        loy = min(loy, p2[i, 1])
-        hix = max(hix, p2[i, 0])
-        hiy = max(hiy, p2[i, 1])
+        x = p2[i, 0]
+        y = p2[i, 1]
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return fail, False                  # (no cell for it: floor(NaN) is no index)
+        lox = min(lox, x)
+        loy = min(loy, y)
+        hix = max(hix, x)
+        hiy = max(hiy, y)
     fx = (hix - lox) * inv
     fy = (hiy - loy) * inv
     lim = 16.0 * n + 4096.0

@@ -442,6 +442,37 @@ def test_point_spacing_is_the_median_nearest_neighbour_distance():
     assert point_spacing(big) == pytest.approx(float(np.median(d[:, 1])), rel=0.03)
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("row", [0, 5, 899])
+def test_point_spacing_of_non_finite_points_raises(bad, row):
+    """A NaN or infinite coordinate (first, inside, last row; either column) is a
+    ParameterError, as the k-d tree's ValueError was before the compiled search."""
+    from perception.fep import point_spacing
+    g = np.mgrid[0:30, 0:30].reshape(2, -1).T / 29.0
+    for col in (0, 1):
+        p = g.copy()
+        p[row, col] = bad
+        with pytest.raises(ParameterError, match="finite"):
+            point_spacing(p)
+        with pytest.raises(ParameterError, match="finite"):
+            point_spacing(p, 0.03)
+
+
+def test_grid_search_of_non_finite_points_fails():
+    """side_kernels.nn_grid on points with a NaN or infinite coordinate returns its
+    failure value (no cell key from floor(NaN): an out-of-range write)."""
+    from perception.side_kernels import nn_grid
+    g = np.mgrid[0:30, 0:30].reshape(2, -1).T / 29.0
+    d, ok = nn_grid(np.ascontiguousarray(g), 1, len(g), 0.05)
+    assert ok and len(d) == len(g)
+    for bad in (np.nan, np.inf):
+        for row, col in ((0, 0), (5, 1), (899, 0)):
+            p = g.copy()
+            p[row, col] = bad
+            d, ok = nn_grid(p, 1, len(p), 0.05)
+            assert not ok and len(d) == 0
+
+
 def test_point_spacing_bounded_search_equals_the_unbounded_median():
     """point_spacing bounds its k-d tree search by the sample's distances to its array
     neighbours: the median is exactly that of the unbounded search, for points in raster
