@@ -598,7 +598,7 @@ def _cmd_compile(args) -> int:
     print(f"{len(w.compiled)} kernels compiled or loaded from the cache in {w.seconds:.1f} s")
     if w.missed:
         print(f"not reached by the warm-up scenes (compiled on first use): {', '.join(w.missed)}")
-    return 0
+    return EXIT_OK
 
 
 def _cmd_calibrate(args) -> int:

@@ -423,35 +423,6 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
     return q.take(outer_bins(ang, rad, float(nz.spacing_max_m)), axis=0)
 
 
-def _top_per_bin(b: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Index of the largest ``v`` in each bin ``b`` (the first such index on a tie), bins
-    ascending: the first index per bin of ``np.lexsort((-v, b))``; for many points by a
-    stable sort of the bins alone (a radix sort for bins below 2^16) and the bins' maxima."""
-    n = len(b)
-    if n == 0:
-        return np.zeros(0, dtype=np.int64)
-    if n < 1024 or int(b.min()) < 0 or int(b.max()) >= 1 << 16:
-        # few points (the lexsort is cheaper than the extra passes) or wide bins
-        order = np.lexsort((-v, b))
-        first = np.ones(n, bool)
-        first[1:] = b[order][1:] != b[order][:-1]
-        return np.compress(first, order)
-    ob = np.argsort(b.astype(np.uint16), kind="stable")
-    bs = b.take(ob)
-    vs = v.take(ob)
-    start = np.ones(n, bool)
-    np.not_equal(bs[1:], bs[:-1], out=start[1:])
-    starts = np.flatnonzero(start)
-    counts = np.diff(np.append(starts, n))
-    top = vs == np.repeat(np.maximum.reduceat(vs, starts), counts)
-    hit = np.flatnonzero(top)
-    gid = np.cumsum(start) - 1                   # the bin group of each sorted position
-    g = gid.take(hit)
-    first = np.ones(len(hit), bool)
-    np.not_equal(g[1:], g[:-1], out=first[1:])
-    return ob.take(np.compress(first, hit))
-
-
 def _disc_fits_better(p2, hull, corners, nz, inner=None, inner_excess=None) -> bool:
     """Model choice: does a circle explain the face boundary better than the polygon?
 

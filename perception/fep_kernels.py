@@ -558,8 +558,8 @@ def median(x):
 
 @njit
 def top_per_bin(b, v, nb):
-    """``fep._top_per_bin`` for bins ``0 <= b < nb``: the index of the largest ``v`` in each
-    bin (the first on a tie), bins ascending."""
+    """The reference ``_top_per_bin`` (tests/_reference.py) for bins ``0 <= b < nb``: the
+    index of the largest ``v`` in each bin (the first on a tie), bins ascending."""
     best = np.full(nb, -1, np.int64)
     for i in range(b.shape[0]):
         k = b[i]

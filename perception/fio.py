@@ -199,26 +199,6 @@ def _match_grid(pts: np.ndarray, rows: np.ndarray, n_grid: int, step_m: float,
                        float(step_m), float(tol_m), _GRID_SUB, int(max_cells))
 
 
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 def _run_seeds(pts, seeds, *, step_m, radius_m, tol_m, threshold, n_directions, max_turn_deg,
                max_steps, stop_points, stop_radius_m):
     """The focal interest operator from each seed: each seed's path (P, 2), back to front."""

@@ -392,7 +392,7 @@ def fit_sides(p2, c0s, c1s, m0_in, m1_in, w, up):
     points = np.empty((k, 2))
     counts = np.zeros(k, np.int64)
     fit_len = np.empty(k)
-    bands = np.empty(n * k if k else 0, np.int64)    # band point indices, side after side
+    bands = np.empty(n, np.int64)                   # band point indices, side after side
     nband = 0
     qx = np.empty(n)
     qy = np.empty(n)
@@ -419,6 +419,10 @@ def fit_sides(p2, c0s, c1s, m0_in, m1_in, w, up):
                     qy[nc] = s
                     pid[nc] = j
                     nc += 1
+        if nband + nc > bands.shape[0]:          # (a side's band is among its candidates)
+            grown = np.empty(max(2 * bands.shape[0], nband + nc), np.int64)
+            grown[:nband] = bands[:nband]
+            bands = grown
         av = qx[:nc]
         sv = qy[:nc]
         amin, amax = m0, length[i] - m1

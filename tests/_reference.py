@@ -20,8 +20,7 @@ import perception.growth as growth_mod
 import perception.prst as prst_mod
 from perception.camera import Intrinsics
 from perception.features import Translation
-from perception.fep import (_SPACING_FIRST, _SPACING_QUERIES, _lattice_spacing, _mean, _median,
-                            _top_per_bin)
+from perception.fep import _SPACING_FIRST, _SPACING_QUERIES, _lattice_spacing, _mean, _median
 from perception.fio import (_GRID_MAX_CELLS, _GRID_SUB, _direction_grid, _grid_units,
                             _heading_offsets, _symmetry_all_directions)
 from perception.prst import _row_norms, _vec_norm
@@ -783,6 +782,36 @@ def fep_fit_sides(p2, c0s, c1s, nz, margins=None) -> list:
     return out
 
 
+def _top_per_bin(b: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """fep._top_per_bin before the kernels (numpy): the index of the largest ``v`` in
+    each bin ``b`` (the first such index on a tie), bins ascending: the first index per
+    bin of ``np.lexsort((-v, b))``; for many points by a stable sort of the bins alone
+    (a radix sort for bins below 2^16) and the bins' maxima."""
+    n = len(b)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    if n < 1024 or int(b.min()) < 0 or int(b.max()) >= 1 << 16:
+        # few points (the lexsort is cheaper than the extra passes) or wide bins
+        order = np.lexsort((-v, b))
+        first = np.ones(n, bool)
+        first[1:] = b[order][1:] != b[order][:-1]
+        return np.compress(first, order)
+    ob = np.argsort(b.astype(np.uint16), kind="stable")
+    bs = b.take(ob)
+    vs = v.take(ob)
+    start = np.ones(n, bool)
+    np.not_equal(bs[1:], bs[:-1], out=start[1:])
+    starts = np.flatnonzero(start)
+    counts = np.diff(np.append(starts, n))
+    top = vs == np.repeat(np.maximum.reduceat(vs, starts), counts)
+    hit = np.flatnonzero(top)
+    gid = np.cumsum(start) - 1                   # the bin group of each sorted position
+    g = gid.take(hit)
+    first = np.ones(len(hit), bool)
+    np.not_equal(g[1:], g[:-1], out=first[1:])
+    return ob.take(np.compress(first, hit))
+
+
 def fep_side_residual(band_pts, point, d, nz):
     """fep._side_residual before side_kernels (numpy projections, _top_per_bin, _tls)."""
     if len(band_pts) < 3:
@@ -1030,7 +1059,7 @@ def outer_points_ref(p2: np.ndarray, hull: np.ndarray, nz, inner=None,
     r_med = fep_mod._median(rad) if len(rad) else 1.0
     nb = int(np.clip(2 * np.pi * r_med / (2.0 * nz.spacing_max_m), 12, 2000))
     b = np.floor((ang + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
-    return q.take(fep_mod._top_per_bin(b, rad), axis=0)
+    return q.take(_top_per_bin(b, rad), axis=0)
 
 
 

@@ -615,11 +615,12 @@ def test_point_spacing_grid_distances_are_the_k_d_trees():
 
 
 def test_top_per_bin_is_the_first_of_each_bin_of_the_lexsort():
-    """_top_per_bin (the outermost point per bin of _outer_points and _side_residual) picks,
+    """The reference forms' _top_per_bin (the outermost point per bin of _outer_points and
+    _side_residual before their kernels, which are compared with it) picks,
     bins ascending, the index the lexsort by (bin, -value) puts first in each bin: the
     largest value, the first index on ties (rounded values, +0 and -0), for few and many
     points and bins beyond 2^16."""
-    from perception.fep import _top_per_bin
+    from tests._reference import _top_per_bin
     rng = np.random.default_rng(4)
     for t in range(300):
         n = int(rng.integers(0, 4000))
