@@ -468,6 +468,10 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
     The nearest neighbours (among all points) of an evenly strided sample of
     :data:`_SPACING_QUERIES` points (all points when there are fewer).
 
+    Exact duplicates count as neighbours at distance 0, except where more than half of
+    the samples have one (a median of 0): then the spacing is that of the distinct
+    points (a cloud with every point twice), ``1e-9`` if all points are one.
+
     Raises
     ------
     ParameterError
@@ -527,10 +531,19 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
             d = tree.query(p2[::stride], k=2, distance_upper_bound=bound * (1.0 + 1e-9))[0][:, 1]
             med = _median(d)
         if np.isfinite(med):
-            return med
+            return med if med > 0.0 else _distinct_spacing(p2, hint_m)
     tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)  # faster build, same queries
     d, _ = tree.query(p2[::stride], k=2)
-    return float(np.median(d[:, 1]))
+    med = float(np.median(d[:, 1]))
+    return med if med > 0.0 else _distinct_spacing(p2, hint_m)
+
+
+def _distinct_spacing(p2: np.ndarray, hint_m: float | None) -> float:
+    """:func:`point_spacing` of the distinct points of ``p2`` (``1e-9`` for one): where
+    more than half of the samples duplicate another point the median is 0, which says
+    nothing of the spacing."""
+    u = np.unique(p2, axis=0)
+    return point_spacing(u, hint_m) if len(u) < len(p2) else 0.0
 
 
 def _nn_grid(p2: np.ndarray, stride: int, nq: int, bound: float):

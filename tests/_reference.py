@@ -673,10 +673,17 @@ def fep_point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
             d = tree.query(q, k=2, distance_upper_bound=bound * (1.0 + 1e-9))[0][:, 1]
         med = _median(d)
         if np.isfinite(med):
-            return med
+            return med if med > 0.0 else _fep_distinct_spacing(p2, hint_m)
     tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)  # faster build, same queries
     d, _ = tree.query(q, k=2)
-    return float(np.median(d[:, 1]))
+    med = float(np.median(d[:, 1]))
+    return med if med > 0.0 else _fep_distinct_spacing(p2, hint_m)
+
+
+def _fep_distinct_spacing(p2: np.ndarray, hint_m: float | None) -> float:
+    """fep._distinct_spacing: the spacing of the distinct points where the median is 0."""
+    u = np.unique(p2, axis=0)
+    return fep_point_spacing(u, hint_m) if len(u) < len(p2) else 0.0
 
 
 def fep_fit_sides(p2, c0s, c1s, nz, margins=None) -> list:

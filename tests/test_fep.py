@@ -458,6 +458,28 @@ def test_point_spacing_of_non_finite_points_raises(bad, row):
             point_spacing(p, 0.03)
 
 
+def test_point_spacing_of_mostly_duplicated_points_is_the_distinct_points():
+    """Where more than half of the samples duplicate another point (median 0), the
+    spacing is that of the distinct points (was 0, floored to 1e-9 m by the outline):
+    a grid with every point twice or thrice, in raster order or shuffled, and with 70 %
+    of its points repeated; all points identical: 1e-9 m, as for one point.  Faces with
+    fewer duplicates keep their (exact) median."""
+    from perception.fep import point_spacing
+    rng = np.random.default_rng(9)
+    for shape in ((30, 20), (80, 60)):
+        g = np.mgrid[0:shape[0], 0:shape[1]].reshape(2, -1).T * np.array([0.002, 0.003])
+        want = point_spacing(g)
+        assert want == pytest.approx(0.002)
+        for rep in (2, 3):
+            assert point_spacing(np.repeat(g, rep, axis=0)) == want
+            assert point_spacing(rng.permutation(np.repeat(g, rep, axis=0))) == want
+        some = np.concatenate([g, g[rng.random(len(g)) < 0.7]])
+        assert point_spacing(some) == point_spacing(np.unique(some, axis=0))
+    assert point_spacing(np.zeros((40, 2))) == 1e-9
+    few = np.concatenate([g, g[:100]])                     # 100 of 4900 doubled: the median
+    assert point_spacing(few) == pytest.approx(0.002)
+
+
 def test_grid_search_of_non_finite_points_fails():
     """side_kernels.nn_grid on points with a NaN or infinite coordinate returns its
     failure value (no cell key from floor(NaN): an out-of-range write)."""
@@ -476,7 +498,8 @@ def test_grid_search_of_non_finite_points_fails():
 def test_point_spacing_bounded_search_equals_the_unbounded_median():
     """point_spacing bounds its k-d tree search by the sample's distances to its array
     neighbours: the median is exactly that of the unbounded search, for points in raster
-    order, shuffled (loose bounds), with duplicates (zero distances) and small sets."""
+    order, shuffled (loose bounds), with duplicates (zero distances; a median of 0: the
+    distinct points') and small sets."""
     from scipy.spatial import cKDTree
     from perception.fep import _SPACING_QUERIES, point_spacing
     rng = np.random.default_rng(11)
@@ -484,12 +507,13 @@ def test_point_spacing_bounded_search_equals_the_unbounded_median():
     def reference(p):
         stride = max(1, len(p) // _SPACING_QUERIES)
         d, _ = cKDTree(p).query(p[::stride], k=2)
-        return float(np.median(d[:, 1]))
+        med = float(np.median(d[:, 1]))
+        return med if med > 0 else reference(np.unique(p, axis=0))
 
     grid = np.mgrid[0:150, 0:70].reshape(2, -1).T * 0.0015
     cases = [grid + rng.normal(0, 0.0003, grid.shape),              # raster order, 10500 points
              rng.permutation(grid + rng.normal(0, 0.0003, grid.shape)),   # any order
-             np.repeat(grid[:3000], 2, axis=0),                      # every point twice: spacing 0
+             np.repeat(grid[:3000], 2, axis=0),                      # every point twice
              grid[:4001] + rng.normal(0, 0.0001, (4001, 2)),        # odd sample count
              rng.uniform(0, 0.1, size=(7, 2)), grid[:2]]
     for p in cases:

@@ -265,7 +265,7 @@ def test_point_spacing_equals_the_numpy_form(seed, n, order, hint):
 
 
 def test_point_spacing_of_degenerate_sets_equals_the_numpy_form():
-    """Two or three points, all identical (spacing 0: the k-d tree's), collinear, two far
+    """Two or three points, all identical (1e-9 m, as one point), collinear, two far
     clusters (too many cells), a crowded bound: the numpy form's spacing."""
     line = np.c_[np.arange(500) * 0.002, np.zeros(500)]
     grid = np.mgrid[0:60, 0:40].reshape(2, -1).T * 0.002
