@@ -423,35 +423,6 @@ def _outer_points(p2: np.ndarray, hull: np.ndarray, nz: "_Noise", inner=None,
     return q.take(outer_bins(ang, rad, float(nz.spacing_max_m)), axis=0)
 
 
-def _top_per_bin(b: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Index of the largest ``v`` in each bin ``b`` (the first such index on a tie), bins
-    ascending: the first index per bin of ``np.lexsort((-v, b))``; for many points by a
-    stable sort of the bins alone (a radix sort for bins below 2^16) and the bins' maxima."""
-    n = len(b)
-    if n == 0:
-        return np.zeros(0, dtype=np.int64)
-    if n < 1024 or int(b.min()) < 0 or int(b.max()) >= 1 << 16:
-        # few points (the lexsort is cheaper than the extra passes) or wide bins
-        order = np.lexsort((-v, b))
-        first = np.ones(n, bool)
-        first[1:] = b[order][1:] != b[order][:-1]
-        return np.compress(first, order)
-    ob = np.argsort(b.astype(np.uint16), kind="stable")
-    bs = b.take(ob)
-    vs = v.take(ob)
-    start = np.ones(n, bool)
-    np.not_equal(bs[1:], bs[:-1], out=start[1:])
-    starts = np.flatnonzero(start)
-    counts = np.diff(np.append(starts, n))
-    top = vs == np.repeat(np.maximum.reduceat(vs, starts), counts)
-    hit = np.flatnonzero(top)
-    gid = np.cumsum(start) - 1                   # the bin group of each sorted position
-    g = gid.take(hit)
-    first = np.ones(len(hit), bool)
-    np.not_equal(g[1:], g[:-1], out=first[1:])
-    return ob.take(np.compress(first, hit))
-
-
 def _disc_fits_better(p2, hull, corners, nz, inner=None, inner_excess=None) -> bool:
     """Model choice: does a circle explain the face boundary better than the polygon?
 
@@ -497,6 +468,15 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
     The nearest neighbours (among all points) of an evenly strided sample of
     :data:`_SPACING_QUERIES` points (all points when there are fewer).
 
+    Exact duplicates count as neighbours at distance 0, except where more than half of
+    the samples have one (a median of 0): then the spacing is that of the distinct
+    points (a cloud with every point twice), ``1e-9`` if all points are one.
+
+    Raises
+    ------
+    ParameterError
+        If a coordinate is NaN or infinite.
+
     Notes
     -----
     Only the median is needed, so the search is bounded: each sample point's
@@ -524,6 +504,8 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
     """
     from .side_kernels import spacing_bound, spacing_median
     p2 = np.ascontiguousarray(p2, dtype=np.float64)
+    if not np.isfinite(p2).all():
+        raise ParameterError("point_spacing needs finite points (a NaN or infinite coordinate)")
     n = len(p2)
     if n < 2:
         return 1e-9
@@ -549,10 +531,19 @@ def point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
             d = tree.query(p2[::stride], k=2, distance_upper_bound=bound * (1.0 + 1e-9))[0][:, 1]
             med = _median(d)
         if np.isfinite(med):
-            return med
+            return med if med > 0.0 else _distinct_spacing(p2, hint_m)
     tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)  # faster build, same queries
     d, _ = tree.query(p2[::stride], k=2)
-    return float(np.median(d[:, 1]))
+    med = float(np.median(d[:, 1]))
+    return med if med > 0.0 else _distinct_spacing(p2, hint_m)
+
+
+def _distinct_spacing(p2: np.ndarray, hint_m: float | None) -> float:
+    """:func:`point_spacing` of the distinct points of ``p2`` (``1e-9`` for one): where
+    more than half of the samples duplicate another point the median is 0, which says
+    nothing of the spacing."""
+    u = np.unique(p2, axis=0)
+    return point_spacing(u, hint_m) if len(u) < len(p2) else 0.0
 
 
 def _nn_grid(p2: np.ndarray, stride: int, nq: int, bound: float):

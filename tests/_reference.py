@@ -20,8 +20,7 @@ import perception.growth as growth_mod
 import perception.prst as prst_mod
 from perception.camera import Intrinsics
 from perception.features import Translation
-from perception.fep import (_SPACING_FIRST, _SPACING_QUERIES, _lattice_spacing, _mean, _median,
-                            _top_per_bin)
+from perception.fep import _SPACING_FIRST, _SPACING_QUERIES, _lattice_spacing, _mean, _median
 from perception.fio import (_GRID_MAX_CELLS, _GRID_SUB, _direction_grid, _grid_units,
                             _heading_offsets, _symmetry_all_directions)
 from perception.prst import _row_norms, _vec_norm
@@ -674,10 +673,17 @@ def fep_point_spacing(p2: np.ndarray, hint_m: float | None = None) -> float:
             d = tree.query(q, k=2, distance_upper_bound=bound * (1.0 + 1e-9))[0][:, 1]
         med = _median(d)
         if np.isfinite(med):
-            return med
+            return med if med > 0.0 else _fep_distinct_spacing(p2, hint_m)
     tree = cKDTree(p2, balanced_tree=False, compact_nodes=False, leafsize=32)  # faster build, same queries
     d, _ = tree.query(q, k=2)
-    return float(np.median(d[:, 1]))
+    med = float(np.median(d[:, 1]))
+    return med if med > 0.0 else _fep_distinct_spacing(p2, hint_m)
+
+
+def _fep_distinct_spacing(p2: np.ndarray, hint_m: float | None) -> float:
+    """fep._distinct_spacing: the spacing of the distinct points where the median is 0."""
+    u = np.unique(p2, axis=0)
+    return fep_point_spacing(u, hint_m) if len(u) < len(p2) else 0.0
 
 
 def fep_fit_sides(p2, c0s, c1s, nz, margins=None) -> list:
@@ -781,6 +787,36 @@ def fep_fit_sides(p2, c0s, c1s, nz, margins=None) -> list:
         out.append(dict(point=points[i], dir=dirs[i], n=len(pts_i), band_pts=pts_i,
                         perp_var=perp_var, fit_len=max(length[i] - 2 * margin[i], 1e-9)))
     return out
+
+
+def _top_per_bin(b: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """fep._top_per_bin before the kernels (numpy): the index of the largest ``v`` in
+    each bin ``b`` (the first such index on a tie), bins ascending: the first index per
+    bin of ``np.lexsort((-v, b))``; for many points by a stable sort of the bins alone
+    (a radix sort for bins below 2^16) and the bins' maxima."""
+    n = len(b)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    if n < 1024 or int(b.min()) < 0 or int(b.max()) >= 1 << 16:
+        # few points (the lexsort is cheaper than the extra passes) or wide bins
+        order = np.lexsort((-v, b))
+        first = np.ones(n, bool)
+        first[1:] = b[order][1:] != b[order][:-1]
+        return np.compress(first, order)
+    ob = np.argsort(b.astype(np.uint16), kind="stable")
+    bs = b.take(ob)
+    vs = v.take(ob)
+    start = np.ones(n, bool)
+    np.not_equal(bs[1:], bs[:-1], out=start[1:])
+    starts = np.flatnonzero(start)
+    counts = np.diff(np.append(starts, n))
+    top = vs == np.repeat(np.maximum.reduceat(vs, starts), counts)
+    hit = np.flatnonzero(top)
+    gid = np.cumsum(start) - 1                   # the bin group of each sorted position
+    g = gid.take(hit)
+    first = np.ones(len(hit), bool)
+    np.not_equal(g[1:], g[:-1], out=first[1:])
+    return ob.take(np.compress(first, hit))
 
 
 def fep_side_residual(band_pts, point, d, nz):
@@ -1030,7 +1066,7 @@ def outer_points_ref(p2: np.ndarray, hull: np.ndarray, nz, inner=None,
     r_med = fep_mod._median(rad) if len(rad) else 1.0
     nb = int(np.clip(2 * np.pi * r_med / (2.0 * nz.spacing_max_m), 12, 2000))
     b = np.floor((ang + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
-    return q.take(fep_mod._top_per_bin(b, rad), axis=0)
+    return q.take(_top_per_bin(b, rad), axis=0)
 
 
 
