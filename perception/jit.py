@@ -14,6 +14,13 @@ No kernel may call itself: numba's on-disk cache cannot reload a recursive
 function (the process that loads it crashes; seen with numba 0.65), so a recursion
 is written as a loop over an explicit stack (``tests/test_layers.py`` checks).
 
+numba keys each kernel's cache entry on the stamp (modification time and size) of
+the file that defines the kernel only, not on the code it calls from other modules:
+a change to :func:`fma` here does not invalidate the cached kernels of the
+``*_kernels`` modules that use it, which go on loading their old machine code.  After
+such a change, delete the package's ``__pycache__/*.nbi`` and ``*.nbc`` files (or
+touch the ``*_kernels`` modules) and re-run ``wreath compile`` before testing or timing.
+
 Examples
 --------
 >>> import numpy as np
