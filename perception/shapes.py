@@ -454,6 +454,30 @@ def _subsample(p: np.ndarray, n_max: int, rng_seed: int = 0) -> np.ndarray:
     return p[idx]
 
 
+def _fit_points(points_m, min_rows: int, what: str) -> np.ndarray:
+    """``points_m`` as a C-contiguous float64 (N, 3) array with at least ``min_rows``
+    finite rows, or a :class:`perception.errors.ParameterError` that says what is wrong
+    (the kernels index ``p[i, 2]`` without bounds checks)."""
+    from .errors import ParameterError
+    p = np.ascontiguousarray(points_m, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ParameterError(f"{what}: points must be an (N, 3) array, got shape {p.shape}")
+    n_finite = int(np.count_nonzero(np.isfinite(p).all(axis=1)))
+    if n_finite < min_rows:
+        raise ParameterError(f"{what}: needs at least {min_rows} points with finite "
+                             f"coordinates, got {n_finite}")
+    return p
+
+
+def _fit_start(init, size: int, what: str) -> np.ndarray:
+    """``init`` as a contiguous float64 vector of ``size`` values, or a ParameterError."""
+    from .errors import ParameterError
+    x = np.array(init, dtype=np.float64)
+    if x.shape != (size,):
+        raise ParameterError(f"{what}: init must be a vector of {size} values, got shape {x.shape}")
+    return x
+
+
 def _sphere_algebraic(p: np.ndarray) -> tuple[np.ndarray, float]:
     """Centre (3,) and radius of the linear least-squares sphere ``|p|^2 = 2 p.c + k``
     (``k = r^2 - |c|^2``) of points ``p`` (N, 3), metres: the start of the geometric fit."""
@@ -483,6 +507,13 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
         it is returned with its centre and radius alone (``rms_m`` and
         ``radius_sigma_m`` NaN), without the residuals of all points and the covariance.
 
+    Raises
+    ------
+    perception.errors.ParameterError
+        ``points_m`` not (N, 3) or with fewer than 4 finite rows; ``init`` not 4 values.
+    ValueError
+        The residuals are not finite at the start.
+
     Notes
     -----
     After the subsample, the fit is one compiled call
@@ -491,13 +522,13 @@ def fit_sphere(points_m: np.ndarray, init: np.ndarray | None = None, max_points:
     radius uncertainty from the pseudo-inverse of ``J^T J``), the float operations of
     the numpy form in ``tests/_reference.py`` in the same order (the same bits).
     """
-    p_all = np.asarray(points_m, dtype=np.float64)
+    p_all = _fit_points(points_m, 4, "fit_sphere")
     p = _subsample(p_all, max_points)
     if init is None:
         c0, r0 = _sphere_algebraic(p)
         x0 = np.append(c0, r0)
     else:
-        x0 = np.asarray(init, dtype=np.float64)
+        x0 = _fit_start(init, 4, "fit_sphere")
 
     from . import shape_kernels as K
     x, rms, sig, status = K.fit_sphere(np.ascontiguousarray(p), np.ascontiguousarray(p_all),
@@ -516,11 +547,17 @@ def cylinder_init_from_normals(points_m: np.ndarray, normals: np.ndarray) -> np.
 
     One compiled call (:func:`perception.shape_kernels.cylinder_init`): the normals'
     second moments, their eigenvectors, the algebraic circle fit of the points projected
-    across the axis.
+    across the axis.  ``points_m`` (N, 3) metres with at least 3 finite rows and
+    ``normals`` of the same shape, else :class:`perception.errors.ParameterError`.
     """
+    from .errors import ParameterError
+    p = _fit_points(points_m, 3, "cylinder_init_from_normals")
+    nrm = np.ascontiguousarray(normals, dtype=np.float64)
+    if nrm.shape != p.shape:
+        raise ParameterError(f"cylinder_init_from_normals: normals must be of the points' "
+                             f"shape {p.shape}, got {nrm.shape}")
     from . import shape_kernels as K
-    return K.cylinder_init(np.ascontiguousarray(points_m, dtype=np.float64),
-                           np.ascontiguousarray(normals, dtype=np.float64))
+    return K.cylinder_init(p, nrm)
 
 
 def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
@@ -548,6 +585,13 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
         radius alone (``rms_m``, ``radius_sigma_m`` and ``height_m`` NaN), without the
         residuals of all points, the covariance and the height percentiles.
 
+    Raises
+    ------
+    perception.errors.ParameterError
+        ``points_m`` not (N, 3) or with fewer than 5 finite rows; ``init`` not 7 values.
+    ValueError
+        The residuals are not finite at the start.
+
     Notes
     -----
     The axis is parameterised as a tilt of the start's axis: when the fit turns it more
@@ -558,11 +602,12 @@ def fit_cylinder(points_m: np.ndarray, init: np.ndarray, max_points: int = 4000,
     bits); the height is the range between the 0.5th and 99.5th percentiles of the
     points along the axis.
     """
-    p_all = np.asarray(points_m, dtype=np.float64)
+    p_all = _fit_points(points_m, 5, "fit_cylinder")
     p = _subsample(p_all, max_points)
+    x0 = _fit_start(init, 7, "fit_cylinder")
     from . import shape_kernels as K
     a, q, r, rms, sig, height, status = K.fit_cylinder(
-        np.ascontiguousarray(p), np.ascontiguousarray(p_all), np.array(init[:7], dtype=np.float64),
+        np.ascontiguousarray(p), p_all, x0,
         float(max_radius_m), float(finish_below_m), _TILT_TAN2, _HEIGHT_Q[0], _HEIGHT_Q[1])
     if status == 0:
         raise ValueError("least squares: residuals are not finite at the start")

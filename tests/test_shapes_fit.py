@@ -171,3 +171,56 @@ def test_cross_is_np_cross_to_the_bit():
         b = rng.normal(size=(n, 3))
         assert np.array_equal(_cross(a, b), np.cross(a, b))
         assert np.array_equal(_cross(a[:, ::-1], b), np.cross(a[:, ::-1], b))   # strided rows
+
+
+def _unit_sphere_points(n=200, seed=0):
+    d = np.random.default_rng(seed).normal(size=(n, 3))
+    return d / np.linalg.norm(d, axis=1)[:, None]
+
+
+def _bad_fit_calls():
+    """Wrongly shaped inputs to the public fits, which the kernels would index out of range."""
+    rng = np.random.default_rng(0)
+    d = _unit_sphere_points()
+    t = rng.random(200) * 6.28
+    cyl = np.c_[np.cos(t), rng.random(200), np.sin(t)]
+    cyl_init = np.array([0, 1.0, 0, 0, 0, 0, 1.0])
+    nan4 = np.vstack([d[:3], np.full((50, 3), np.nan)])
+    return {
+        "sphere_2col": lambda: S.fit_sphere(rng.random((200, 2))),
+        "sphere_1d": lambda: S.fit_sphere(d.ravel()),
+        "sphere_4col": lambda: S.fit_sphere(np.c_[d, d[:, :1]]),
+        "sphere_init3": lambda: S.fit_sphere(d, init=np.array([0.0, 0.0, 0.0])),
+        "sphere_init5": lambda: S.fit_sphere(d, init=np.zeros(5)),
+        "sphere_3rows": lambda: S.fit_sphere(d[:3]),
+        "sphere_3finite": lambda: S.fit_sphere(nan4, init=np.array([0, 0, 0, 1.0])),
+        "cyl_init5": lambda: S.fit_cylinder(cyl, np.array([0, 1.0, 0, 0, 0])),
+        "cyl_init8": lambda: S.fit_cylinder(cyl, np.append(cyl_init, 0.0)),
+        "cyl_2col": lambda: S.fit_cylinder(rng.random((200, 2)), cyl_init),
+        "cyl_4rows": lambda: S.fit_cylinder(cyl[:4], cyl_init),
+        "init_2col": lambda: S.cylinder_init_from_normals(rng.random((200, 2)), cyl),
+        "init_normals_2col": lambda: S.cylinder_init_from_normals(cyl, rng.random((200, 2))),
+        "init_rows_differ": lambda: S.cylinder_init_from_normals(cyl, cyl[:100]),
+        "init_2rows": lambda: S.cylinder_init_from_normals(cyl[:2], cyl[:2]),
+    }
+
+
+@pytest.mark.parametrize("case", sorted(_bad_fit_calls()))
+def test_fits_reject_wrongly_shaped_points_and_starts_with_a_parameter_error(case):
+    from perception.errors import ParameterError
+    with pytest.raises(ParameterError) as err:
+        _bad_fit_calls()[case]()
+    assert "\n" not in str(err.value) and len(str(err.value)) < 200
+
+
+def test_fits_accept_integer_and_strided_points():
+    """The checks convert rather than refuse: int points, a non-contiguous view, a list start."""
+    d = _unit_sphere_points()
+    ref = S.fit_sphere(d)
+    wide = np.zeros((len(d), 6))
+    wide[:, ::2] = d
+    got = S.fit_sphere(wide[:, ::2])
+    assert got.radius_m == ref.radius_m and np.array_equal(got.center_m, ref.center_m)
+    got = S.fit_sphere(d, init=[0, 0, 0, 1])
+    assert abs(got.radius_m - 1.0) < 1e-9
+    assert S.fit_sphere((10 * d).astype(np.int64)).n_points == len(d)
