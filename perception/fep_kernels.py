@@ -274,6 +274,34 @@ def _mod_2pi_all(x):
 
 
 @njit
+def _grid_range(theta):
+    """The smallest and largest of ``theta``: the ends of the mirror or turned angles
+    ``a - theta[i]`` or ``theta[i] + a`` of any axis ``a`` (rounding is monotone, so the
+    extreme of those values is the value at the extreme of ``theta``, bit for bit)."""
+    lo, hi = np.inf, -np.inf
+    for v in theta:
+        lo = min(lo, v)
+        hi = max(hi, v)
+    return lo, hi
+
+
+@njit
+def _mod_2pi_row(x, inside):
+    """:func:`_mod_2pi_all` of one row ``x`` in place, with its range decision ``inside``
+    (all values of all rows in ``(-2 pi, 4 pi)``) made once for every row beforehand."""
+    for i in range(x.shape[0]):
+        v = x[i]
+        if inside:
+            if v < 0.0:
+                v = v + _TWO_PI
+            elif v >= _TWO_PI:
+                v = v - _TWO_PI
+            x[i] = v + 0.0
+        else:
+            x[i] = v % _TWO_PI
+
+
+@njit
 def _slopes(theta, r, two_pi):
     """The slopes ``(fp[j+1] - fp[j]) / (xp[j+1] - xp[j])`` of ``[*r, r[0]]`` over
     ``[*theta, 2 pi]`` (numpy's interp computes the same once per call)."""
@@ -355,22 +383,20 @@ def reflection_scores(theta, r, axes_deg):
     rm = np.empty(m)
     shift = np.empty(na)
     n_off = 0
+    # the off-grid axes' mirror angles are wrapped as if together (one array in numpy,
+    # one range decision) but made and scored one axis at a time: the scratch is one row
+    # of M values whatever the number of axes
+    t_lo, t_hi = _grid_range(theta)
+    inside = True
     for k in range(na):
         shift[k] = 2.0 * (axes_deg[k] % 180.0) * m / 360.0
         if not abs(shift[k] - np.round(shift[k])) < 1e-9:
             n_off += 1
-    # the off-grid axes' mirror angles, wrapped together (as one array in numpy)
-    refl = np.empty(n_off * m)
-    q = 0
-    for k in range(na):
-        if not abs(shift[k] - np.round(shift[k])) < 1e-9:
             a2 = (2.0 * axes_deg[k]) * (math.pi / 180.0)
-            for i in range(m):
-                refl[q * m + i] = a2 - theta[i]
-            q += 1
-    _mod_2pi_all(refl)
+            if m and not (a2 - t_hi > -_TWO_PI and a2 - t_lo < 2.0 * _TWO_PI):
+                inside = False
+    refl = np.empty(m)
     slopes = _slopes(theta, r, _TWO_PI) if n_off else np.zeros(0)
-    q = 0
     for k in range(na):
         if abs(shift[k] - np.round(shift[k])) < 1e-9:
             # r2[(s - i) mod m]: the window of the reversed, doubled profile
@@ -383,8 +409,11 @@ def reflection_scores(theta, r, axes_deg):
             v = lo / (den if den > 1e-300 else 1e-300)
             out[k] = min(max(v, 0.0), 1.0)
         else:
-            _interp_row(refl, q * m, theta, r, slopes, _TWO_PI, rm)
-            q += 1
+            a2 = (2.0 * axes_deg[k]) * (math.pi / 180.0)
+            for i in range(m):
+                refl[i] = a2 - theta[i]
+            _mod_2pi_row(refl, inside)
+            _interp_row(refl, 0, theta, r, slopes, _TWO_PI, rm)
             _iou_rows(r, rm, out, k, buf, buf2, ws)
     return out
 
@@ -396,18 +425,25 @@ def rotation_scores(theta, r, angles_deg):
     m = r.shape[0]
     na = angles_deg.shape[0]
     ws = _workspace()
-    rot = np.empty(na * m)
+    # the turned angles wrapped as if together (one range decision, as numpy's one array)
+    # but made one angle at a time: the scratch is one row of M values
+    t_lo, t_hi = _grid_range(theta)
+    inside = True
     for k in range(na):
         a = angles_deg[k] * (math.pi / 180.0)
-        for i in range(m):
-            rot[k * m + i] = theta[i] + a
-    _mod_2pi_all(rot)
+        if m and not (t_lo + a > -_TWO_PI and t_hi + a < 2.0 * _TWO_PI):
+            inside = False
+    rot = np.empty(m)
     slopes = _slopes(theta, r, _TWO_PI)
     out = np.empty(na)
     rm = np.empty(m)
     buf, buf2 = np.empty(m), np.empty(m)
     for k in range(na):
-        _interp_row(rot, k * m, theta, r, slopes, _TWO_PI, rm)
+        a = angles_deg[k] * (math.pi / 180.0)
+        for i in range(m):
+            rot[i] = theta[i] + a
+        _mod_2pi_row(rot, inside)
+        _interp_row(rot, 0, theta, r, slopes, _TWO_PI, rm)
         _iou_rows(r, rm, out, k, buf, buf2, ws)
     return out
 

@@ -319,3 +319,38 @@ def test_radial_profile_and_convexity_kernels_equal_the_numpy_forms():
         for q in (pts[:int(rng.integers(3, len(pts) + 1))], poly, poly[::-1]):
             q = np.ascontiguousarray(q)
             assert _strictly_convex_ccw(q) == strictly_convex_ccw_ref(q)
+
+
+_SCRATCH_SCRIPT = """
+import resource, sys
+import numpy as np
+from perception.prst import _profile, _reflection_scores_profile, _rotation_scores_profile
+which = sys.argv[1]
+theta, r, _ = _profile(np.array([[0, 0], [0.16, 0], [0.16, 0.1], [0, 0.1]], float))
+f = _reflection_scores_profile if which == "reflection" else _rotation_scores_profile
+n = int(400e6 / 8 / len(theta))          # axes whose rows of mirror angles would take 400 MB
+axes = 0.001 + 90.0 * np.arange(n) / n   # all off the sample grid (interpolated)
+f(theta, r, axes[:8])                    # compiled or loaded before the high-water mark
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+s = f(theta, r, axes)
+after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+assert np.all((s >= 0) & (s <= 1))
+print((after - before) / 1024.0)
+"""
+
+
+@pytest.mark.parametrize("which", ["reflection", "rotation"])
+def test_profile_score_kernels_scratch_does_not_grow_with_the_number_of_axes(which):
+    """Many interpolated axes (a fine ``step_deg``): the kernels score them one row of
+    mirror angles at a time, so the peak memory stays far below the 400 MB that all rows
+    at once would take (it was 876 MB for ``symmetry_axes(RECT, step_deg=0.003)``)."""
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [os.path.dirname(os.path.dirname(os.path.abspath(__file__))), os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", _SCRATCH_SCRIPT, which], env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    grown_mb = float(out.stdout.split()[-1])
+    assert grown_mb < 50.0, grown_mb
