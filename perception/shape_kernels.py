@@ -13,13 +13,19 @@ order, so that its results are the same bits:
   in blocks of :data:`GRAM_BLOCK` points (a remainder of up to twice that split in
   two halves, the first rounded up), the blocks' sums added in order;
 * ``J^T r``, the dot products and the damped solve through numba's ``np.dot`` and
-  ``np.linalg.solve``, which call the same BLAS/LAPACK routines (``dgemv`` with the
-  same transposition, ``ddot``, ``dgesv``) as numpy.
+  ``np.linalg.solve`` (and ``lstsq``, ``eigh``, ``svd`` elsewhere), which call the
+  same BLAS/LAPACK routines as numpy (``dgemv`` with the same transposition,
+  ``ddot``, ``dgesv``, ``dgelsd``, ``dsyevd``, ``dgesdd``) but through SciPy's
+  bindings (``scipy.linalg.cython_blas``/``cython_lapack``): SciPy's own OpenBLAS
+  build, not numpy's (here 0.3.30 and 0.3.31, which give the same bits on this
+  machine's kernel).
 
 The kernels use numba's numpy error model (a float division by zero gives an
 infinity or NaN, as in numpy, and no test in the loop keeps it from vectorising).
-On another BLAS kernel numpy's own sums differ in the last bits; the kernel's then
-differ from numpy's by as much (``tests/test_shape_kernels.py`` compares them).
+On another BLAS kernel, or where SciPy's and numpy's OpenBLAS builds sum differently,
+the kernels' results differ from numpy's in the last bits, and a Levenberg-Marquardt
+loop may stop an iteration earlier or later (``tests/test_shape_kernels.py`` probes
+both and then compares within tolerances).
 """
 from __future__ import annotations
 

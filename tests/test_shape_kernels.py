@@ -2,8 +2,13 @@
 
 The kernels reproduce numpy's float operations in numpy's order, down to OpenBLAS's
 ``dsyrk`` sums behind ``jac.T @ jac`` (fused multiply-adds in blocks of 384 points on
-this machine's kernel); :func:`_syrk_is_blocked_fma` probes that, and where numpy's BLAS
-sums otherwise the comparisons fall back to a relative 1e-12.
+this machine's kernel), and call BLAS/LAPACK (``np.dot``, ``np.linalg.solve``, ``lstsq``,
+``eigh``, ``svd`` in numba) through SciPy's bindings -- SciPy's own OpenBLAS build, not
+numpy's.  :func:`_bits_as_numpys` probes both on fixed inputs; where either differs
+(another CPU's BLAS kernel, another OpenBLAS build) the comparisons fall back to a
+relative 1e-12 for single sums and solves, and to a relative 1e-7 (of the largest
+value, without the evaluation count) for Levenberg-Marquardt results and uncertainties,
+whose last-bit differences can take the loop one iteration more or less.
 """
 import functools
 
@@ -18,7 +23,6 @@ from tests import _reference as REF
 TAN2 = float(np.tan(np.radians(30.0)) ** 2)
 
 
-@functools.lru_cache(maxsize=1)
 def _syrk_is_blocked_fma() -> bool:
     """Does numpy's ``jac.T @ jac`` sum as :func:`perception.shape_kernels.gram5` does here?"""
     rng = np.random.default_rng(123)
@@ -29,17 +33,114 @@ def _syrk_is_blocked_fma() -> bool:
     return bool(ok)
 
 
-def _same(a, b):
+def _lapack_is_numpys() -> bool:
+    """Do the kernels' BLAS/LAPACK calls (numba's, through SciPy's OpenBLAS) give the
+    bits of numpy's on fixed inputs: a sphere's Levenberg-Marquardt loop (``dgemv``,
+    ``ddot``, ``dgesv``), its radius uncertainty (``dgesdd``), the algebraic sphere and
+    cylinder starts (``dgelsd``, ``dsyevd``) and a covariance's eigenvalues?"""
+    rng = np.random.default_rng(321)
+    m = 1500
+    d = rng.normal(size=(m, 3))
+    p = [0.05, -0.02, 1.2] + 0.08 * d / np.linalg.norm(d, axis=1, keepdims=True) \
+        + rng.normal(0, 0.002, (m, 3))
+    x0 = np.array([0.06, -0.01, 1.21, 0.09])
+    got = K.levenberg_marquardt(K.SPHERE, p, x0, 1.0, False, 0.0, 100, 1e-8, 1e-10, 0.01)
+    ref = REF.levenberg_marquardt(REF.sphere_fun_jac(p), x0, stop=lambda x: abs(x[3]) > 1.0)
+    ok = all(np.array_equal(a, b) for a, b in zip(got[:3], ref[:3])) and got[3] == ref[3]
+    jac = rng.normal(size=(m, 4)) * 10.0 ** rng.uniform(-3, 1, size=4)
+    res = rng.normal(size=m) * 1e-3
+    ok &= K.param_sigma(jac.T @ jac, res, 3 * m, 3) == REF.param_sigma(jac, res, 3 * m, 3)
+    c, r = K.sphere_algebraic(p)
+    c_ref, r_ref = REF.sphere_algebraic(p)
+    ok &= np.array_equal(c, c_ref) and r == r_ref
+    nrm = rng.normal(size=(m, 3))
+    nrm[:, 2] *= 0.1
+    ok &= np.array_equal(K.cylinder_init(p, nrm), REF.cylinder_init_from_normals(p, nrm))
+    ok &= np.array_equal(K.segment_stats(p)[0], np.linalg.eigvalsh(np.cov(p.T)))
+    return bool(ok)
+
+
+@functools.lru_cache(maxsize=1)
+def _bits_as_numpys() -> bool:
+    """Both probes: the kernels' own sums and their BLAS/LAPACK calls give numpy's bits here."""
+    return _syrk_is_blocked_fma() and _lapack_is_numpys()
+
+
+def _same(a, b, rtol=1e-12):
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    if _syrk_is_blocked_fma():
+    if _bits_as_numpys():
         np.testing.assert_array_equal(a, b)
     else:
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(a, b, rtol=rtol, atol=0)
+
+
+def _same_lm(a, b):
+    """Levenberg-Marquardt results (or what follows from them): the same bits here, else
+    within 1e-7 of the largest magnitude of ``b`` (a last-bit difference in a BLAS call
+    can move the loop's stop by an iteration)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if _bits_as_numpys():
+        np.testing.assert_array_equal(a, b)
+    else:
+        finite = np.isfinite(b)
+        scale = float(np.max(np.abs(b[finite]))) if finite.any() else 0.0
+        np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-7 * scale)
+
+
+def _same_n_eval(a, b):
+    """The evaluation counts of two Levenberg-Marquardt loops: equal where the bits are."""
+    assert a == b or not _bits_as_numpys()
 
 
 def _same_fit(fa, fb):
     for name in fa.__dataclass_fields__:
-        _same(getattr(fa, name), getattr(fb, name))
+        _same_lm(getattr(fa, name), getattr(fb, name))
+
+
+def test_the_probe_sees_a_last_bit_difference_in_every_lapack_call(monkeypatch):
+    """:func:`_bits_as_numpys` turns False when any of the kernels' BLAS/LAPACK-backed
+    results it checks moves by one unit in the last place (the gram probe alone did not
+    look at them)."""
+    if not _bits_as_numpys():
+        pytest.skip("the kernels' BLAS/LAPACK results differ from numpy's here: fallback mode")
+
+    def nudged(f, pick):
+        return lambda *a: pick(f(*a))
+
+    def up(v):
+        return np.nextafter(v, np.inf)
+
+    cases = {
+        "levenberg_marquardt": lambda o: (up(o[0]),) + tuple(o[1:]),
+        "param_sigma": up,
+        "sphere_algebraic": lambda o: (o[0], up(o[1])),
+        "cylinder_init": up,
+        "segment_stats": lambda o: (up(o[0]),) + tuple(o[1:]),
+    }
+    try:
+        for name, pick in cases.items():
+            with monkeypatch.context() as mp:
+                mp.setattr(K, name, nudged(getattr(K, name), pick))
+                _bits_as_numpys.cache_clear()
+                assert not _bits_as_numpys(), name
+    finally:
+        _bits_as_numpys.cache_clear()
+
+
+def test_fallback_comparisons_allow_what_another_blas_changes(monkeypatch):
+    """In fallback mode a Levenberg-Marquardt result may differ by 1e-7 of its largest
+    value and its evaluation count may differ; 1e-5 still fails."""
+    monkeypatch.setattr(K, "gram5", lambda jt: np.nextafter(jt @ jt.T, np.inf))
+    _bits_as_numpys.cache_clear()
+    try:
+        assert not _bits_as_numpys()
+        b = np.array([0.1, -2e-4, 1.2, 0.08])
+        _same_lm(b * (1 + 5e-8) + [0, 5e-8, 0, 0], b)
+        _same_n_eval(7, 8)
+        with pytest.raises(AssertionError):
+            _same_lm(b * (1 + 1e-5), b)
+    finally:
+        _bits_as_numpys.cache_clear()
 
 
 # ----------------------------------------------------------------------------- sums
@@ -109,18 +210,18 @@ def test_levenberg_marquardt_is_the_numpy_loop(m, seed):
     got = K.levenberg_marquardt(K.SPHERE, p, x0, 1.0, False, 0.0, 100, 1e-8, 1e-10, 0.01)
     ref = REF.levenberg_marquardt(REF.sphere_fun_jac(p), x0, stop=lambda x: abs(x[3]) > 1.0)
     for a, b in zip(got[:3], ref[:3]):
-        _same(a, b)
-    assert got[3] == ref[3]
+        _same_lm(a, b)
+    _same_n_eval(got[3], ref[3])
     loc, pp, r = _cylinder_frame(rng, m)
     x0 = np.array([0.0, 0.0, 0.0, 0.0, 0.9 * r])
     got = K.levenberg_marquardt(K.CYLINDER, np.vstack([loc, pp]), x0, 1.0, True, TAN2, 100, 1e-8,
                                 1e-10, 0.01)
     ref = REF.levenberg_marquardt(REF.cylinder_fun_jac(loc[0], loc[1], loc[2], pp), x0,
                                   stop=lambda x: abs(x[4]) > 1.0 or x[0] ** 2 + x[1] ** 2 > TAN2)
-    _same(got[0], ref[0])
-    _same(got[1], ref[1])
-    _same(got[2].T, ref[2])
-    assert got[3] == ref[3]
+    _same_lm(got[0], ref[0])
+    _same_lm(got[1], ref[1])
+    _same_lm(got[2].T, ref[2])
+    _same_n_eval(got[3], ref[3])
 
 
 def test_levenberg_marquardt_on_identical_points_and_a_non_finite_start():
@@ -128,8 +229,8 @@ def test_levenberg_marquardt_on_identical_points_and_a_non_finite_start():
     x0 = np.array([0.1, 0.2, 1.1, 0.1])
     got = K.levenberg_marquardt(K.SPHERE, p, x0, 1.0, False, 0.0, 100, 1e-8, 1e-10, 0.01)
     ref = REF.levenberg_marquardt(REF.sphere_fun_jac(p), x0, stop=lambda x: abs(x[3]) > 1.0)
-    _same(got[0], ref[0])
-    assert got[3] == ref[3]
+    _same_lm(got[0], ref[0])
+    _same_n_eval(got[3], ref[3])
     bad = K.levenberg_marquardt(K.SPHERE, p, np.array([0.0, 0.0, np.nan, 0.1]), 1.0, False, 0.0,
                                 100, 1e-8, 1e-10, 0.01)
     assert bad[3] == 0                                 # (fit_sphere raises ValueError)
@@ -232,10 +333,11 @@ def test_param_sigma_is_numpys_pinv_form(k):
         for n_total in (m, 3 * m):
             got = K.param_sigma(g, res, n_total, k - 1)
             ref = REF.param_sigma(jac, res, n_total, k - 1)
-            assert (np.isnan(got) and np.isnan(ref)) or got == ref
+            assert np.isnan(got) == np.isnan(ref)
+            _same_lm(got, ref)
     jac = np.ones((40, k))                              # rank one: the cut-off drops the rest
-    assert K.param_sigma(jac.T @ jac, np.full(40, 1e-3), 40, 0) == \
-        REF.param_sigma(jac, np.full(40, 1e-3), 40, 0)
+    _same_lm(K.param_sigma(jac.T @ jac, np.full(40, 1e-3), 40, 0),
+             REF.param_sigma(jac, np.full(40, 1e-3), 40, 0))
 
 
 @pytest.mark.parametrize("m", [2, 3, 8, 9, 384, 385, 1500, 1501, 4000])
@@ -245,7 +347,6 @@ def test_segment_stats_are_numpys(m):
     for p in (rng.normal(size=(m, 3)) * [0.1, 0.02, 0.3] + [0.1, -0.2, 1.5],
               np.round(rng.normal(size=(m, 3)), 1) + [0, 0, 2.0]):      # ties
         ev, extent, med = K.segment_stats(np.ascontiguousarray(p))
-        np.testing.assert_array_equal(ev, np.linalg.eigvalsh(np.cov(p.T))) if _syrk_is_blocked_fma() \
-            else np.testing.assert_allclose(ev, np.linalg.eigvalsh(np.cov(p.T)), rtol=1e-12)
+        _same(ev, np.linalg.eigvalsh(np.cov(p.T)))
         assert extent == float(np.max(_cptp(p)))
         assert med == float(np.median(np.linalg.norm(p, axis=1)))
