@@ -21,7 +21,12 @@ from tests.test_fep import RECT, RHOMBOID, RHOMBUS, SQUARE, kinect_face, ngon
 
 @functools.lru_cache(maxsize=1)
 def _blas_sums_as_here() -> bool:
-    """Does numpy's BLAS sum ``mi @ sel``, ``q @ d`` and a column's ``x @ x`` as the kernels do?"""
+    """Does numpy's BLAS sum ``mi @ sel``, ``q @ d`` and a column's ``x @ x`` as the kernels do?
+
+    The side kernels' sums are all written out (side_kernels, like fep_kernels, calls no
+    ``np.dot``/``np.linalg`` of numba's, which would go through SciPy's OpenBLAS build
+    rather than numpy's), so comparing these hand-written sums covers them; the shape
+    kernels' probe (``tests/test_shape_kernels.py``) also checks numba's LAPACK calls."""
     rng = np.random.default_rng(7)
     out = np.empty(6)
     ok = True
