@@ -4,7 +4,7 @@
 Each kernel is the loop form of numpy code that spread over many short-array calls;
 it does the same float operations in the same order, so its results are the numpy
 forms' bit for bit.  Where numpy reduces with a pairwise sum (``sum``, ``mean``) the
-kernels use :func:`_pairwise_sum`, numpy's order of additions.  Transcendental
+kernels use :func:`perception.numeric_kernels.add_reduce`, numpy's order of additions.  Transcendental
 functions whose numpy (SIMD) forms differ in the last bit from the C library's
 (``arctan2``, ``exp``) stay outside the kernels; ``sqrt``, ``cos``, ``sin`` and
 ``hypot`` give numpy's values (tested).  Matrix products (BLAS) also stay numpy's.
@@ -12,7 +12,8 @@ Two kernels differ from their numpy forms by design, in decisions only: the disc
 test's circle fit (normal equations instead of lstsq) and the hull test's distances
 (a sum of products instead of a BLAS product).  numba's own ``np.sort``,
 ``np.argsort``, ``np.median`` and ``np.linalg`` take seconds each to compile, so the
-selection, the stable sorts and the 3 x 3 solve are written out here.
+selection, the insertion sort and the 3 x 3 solve are written out here (the stable merge
+sort is :func:`perception.numeric_kernels.stable_argsort`).
 """
 from __future__ import annotations
 
@@ -21,126 +22,9 @@ import math
 import numpy as np
 
 from .jit import njit
+from .numeric_kernels import add_reduce, stable_argsort
 
 _TWO_PI = 2.0 * math.pi
-
-
-@njit
-def _block_sum(a, lo, n):
-    """numpy's pairwise sum of at most 128 elements ``a[lo:lo + n]``: eight accumulators
-    over the blocks of 8, then the rest one by one (fewer than 8: one by one from 0)."""
-    if n < 8:
-        res = 0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    lim = n - (n % 8)
-    while i < lim:
-        j = lo + i
-        r0 += a[j]
-        r1 += a[j + 1]
-        r2 += a[j + 2]
-        r3 += a[j + 3]
-        r4 += a[j + 4]
-        r5 += a[j + 5]
-        r6 += a[j + 6]
-        r7 += a[j + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit
-def _workspace():
-    """The scratch frames of :func:`_pairwise_sum` (one per kernel call, reused)."""
-    return np.empty((4, 64))
-
-
-@njit
-def _stack_sum(a, lo, n, ws):
-    """:func:`_pairwise_sum` below its fourth halving: the halving runs on an explicit
-    stack in the scratch ``ws`` from :func:`_workspace` (numba's on-disk cache does not
-    take recursive functions; frames hold start, length, stage and the left half's sum)."""
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    top = 0
-    ws[0, 0], ws[1, 0], ws[2, 0] = lo, n, 0.0
-    ret = 0.0
-    returning = False
-    while True:
-        if returning:
-            if top < 0:
-                return ret
-            if ws[2, top] == 0.0:          # the left half is done: the right one next
-                ws[3, top] = ret
-                ws[2, top] = 1.0
-                fn = np.int64(ws[1, top])
-                h = fn // 2
-                h -= h % 8
-                top += 1
-                ws[0, top], ws[1, top], ws[2, top] = ws[0, top - 1] + h, fn - h, 0.0
-                returning = False
-            else:                          # both halves done
-                ret = ws[3, top] + ret
-                top -= 1
-            continue
-        m = np.int64(ws[1, top])
-        if m <= 128:
-            ret = _block_sum(a, np.int64(ws[0, top]), m)
-            top -= 1
-            returning = True
-            continue
-        h = m // 2
-        h -= h % 8
-        ws[2, top] = 0.0
-        top += 1
-        ws[0, top], ws[1, top], ws[2, top] = ws[0, top - 1], h, 0.0
-
-
-@njit
-def _pairwise_sum(a, lo, n, ws):
-    """``np.add.reduce(a[lo:lo + n])`` of a float64 array: numpy's pairwise summation
-    (blocks of at most 128 by :func:`_block_sum`; above, the sum of the two halves, the
-    first a multiple of 8), the same bits.  Four halvings are written out (up to about
-    2000 elements without :func:`_stack_sum`'s stack)."""
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    h = n // 2
-    h -= h % 8
-    return _pw_half(a, lo, h, ws) + _pw_half(a, lo + h, n - h, ws)
-
-
-@njit
-def _pw_half(a, lo, n, ws):
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    h = n // 2
-    h -= h % 8
-    return _pw_quarter(a, lo, h, ws) + _pw_quarter(a, lo + h, n - h, ws)
-
-
-@njit
-def _pw_quarter(a, lo, n, ws):
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    h = n // 2
-    h -= h % 8
-    return _pw_eighth(a, lo, h, ws) + _pw_eighth(a, lo + h, n - h, ws)
-
-
-@njit
-def _pw_eighth(a, lo, n, ws):
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    h = n // 2
-    h -= h % 8
-    return _stack_sum(a, lo, h, ws) + _stack_sum(a, lo + h, n - h, ws)
 
 
 # ----------------------------------------------------------------------------- sorting
@@ -159,40 +43,6 @@ def _insertion_argsort(key):
             j -= 1
         order[j + 1] = o
     return order
-
-
-@njit
-def _merge_argsort(key):
-    """Stable argsort of a float64 array (bottom-up merge sort; ``np.argsort(kind="stable")``
-    for NaN-free keys)."""
-    n = key.shape[0]
-    a = np.arange(n)
-    b = np.empty(n, np.int64)
-    width = 1
-    while width < n:
-        for lo in range(0, n, 2 * width):
-            mid = min(lo + width, n)
-            hi = min(lo + 2 * width, n)
-            i, j, q = lo, mid, lo
-            while i < mid and j < hi:
-                if key[a[j]] < key[a[i]]:
-                    b[q] = a[j]
-                    j += 1
-                else:
-                    b[q] = a[i]
-                    i += 1
-                q += 1
-            while i < mid:
-                b[q] = a[i]
-                i += 1
-                q += 1
-            while j < hi:
-                b[q] = a[j]
-                j += 1
-                q += 1
-        a, b = b, a
-        width *= 2
-    return a
 
 
 @njit
@@ -322,7 +172,7 @@ def _interp_row(x, x0, theta, r, slopes, two_pi, out):
 
 
 @njit
-def _iou_rows(r, rm, out, row, lo_buf, hi_buf, ws):
+def _iou_rows(r, rm, out, row, lo_buf, hi_buf):
     """Intersection over union of the polar shapes ``r`` and ``rm`` (samples on one grid):
     ``sum min(r, rm)^2 / sum max(r, rm)^2`` (pairwise sums), clipped to [0, 1], into ``out[row]``."""
     m = r.shape[0]
@@ -332,8 +182,8 @@ def _iou_rows(r, rm, out, row, lo_buf, hi_buf, ws):
         hi = a if a > b else b
         lo_buf[i] = lo * lo
         hi_buf[i] = hi * hi
-    den = _pairwise_sum(hi_buf, 0, m, ws)
-    v = _pairwise_sum(lo_buf, 0, m, ws) / (den if den > 1e-300 else 1e-300)
+    den = add_reduce(hi_buf, 0, m)
+    v = add_reduce(lo_buf, 0, m) / (den if den > 1e-300 else 1e-300)
     out[row] = min(max(v, 0.0), 1.0)
 
 
@@ -343,9 +193,8 @@ def reflection_scores(theta, r, axes_deg):
     ``r`` sampled at ``theta = k 2 pi / M``; on-grid axes by index, others by interpolation."""
     m = r.shape[0]
     na = axes_deg.shape[0]
-    ws = _workspace()
     r2 = r * r
-    total = _pairwise_sum(r2, 0, m, ws)
+    total = add_reduce(r2, 0, m)
     rr = np.empty(2 * m)                  # the reversed profile twice: rr[s + i] = r2[(m-1-s-i) mod m]
     for i in range(m):
         rr[i] = rr[m + i] = r2[m - 1 - i]
@@ -378,14 +227,14 @@ def reflection_scores(theta, r, axes_deg):
             for i in range(m):
                 v, w = rr[start + i], r2[i]
                 buf[i] = v if v < w else w
-            lo = _pairwise_sum(buf, 0, m, ws)
+            lo = add_reduce(buf, 0, m)
             den = 2 * total - lo
             v = lo / (den if den > 1e-300 else 1e-300)
             out[k] = min(max(v, 0.0), 1.0)
         else:
             _interp_row(refl, q * m, theta, r, slopes, _TWO_PI, rm)
             q += 1
-            _iou_rows(r, rm, out, k, buf, buf2, ws)
+            _iou_rows(r, rm, out, k, buf, buf2)
     return out
 
 
@@ -395,7 +244,6 @@ def rotation_scores(theta, r, angles_deg):
     angle (degrees), in [0, 1]."""
     m = r.shape[0]
     na = angles_deg.shape[0]
-    ws = _workspace()
     rot = np.empty(na * m)
     for k in range(na):
         a = angles_deg[k] * (math.pi / 180.0)
@@ -408,7 +256,7 @@ def rotation_scores(theta, r, angles_deg):
     buf, buf2 = np.empty(m), np.empty(m)
     for k in range(na):
         _interp_row(rot, k * m, theta, r, slopes, _TWO_PI, rm)
-        _iou_rows(r, rm, out, k, buf, buf2, ws)
+        _iou_rows(r, rm, out, k, buf, buf2)
     return out
 
 
@@ -627,7 +475,6 @@ def disc_residuals(q, corners):
         ln = max(math.sqrt(nx * nx + ny * ny), 1e-15)
         nrm[i, 0], nrm[i, 1] = nx / ln, ny / ln
         off[i] = nrm[i, 0] * corners[i, 0] + nrm[i, 1] * corners[i, 1]
-    ws = _workspace()
     d_poly = np.empty(n)
     ata = np.zeros((3, 3))
     atb = np.zeros(3)
@@ -647,15 +494,15 @@ def disc_residuals(q, corners):
                 ata[a, c] += row[a] * row[c]
     cx, cy, c0 = _solve3(ata, atb)
     rad = math.sqrt(max(c0 + (cx * cx + cy * cy), 0.0))
-    mu = _pairwise_sum(d_poly, 0, n, ws) / n
+    mu = add_reduce(d_poly, 0, n) / n
     dev = np.empty(n)
     dc = np.empty(n)
     for i in range(n):
         dev[i] = (d_poly[i] - mu) ** 2
         r = math.hypot(q[i, 0] - cx, q[i, 1] - cy) - rad
         dc[i] = r * r
-    rp = math.sqrt(_pairwise_sum(dev, 0, n, ws) / n)
-    rc = math.sqrt(_pairwise_sum(dc, 0, n, ws) / n)
+    rp = math.sqrt(add_reduce(dev, 0, n) / n)
+    rc = math.sqrt(add_reduce(dc, 0, n) / n)
     return rp, rc
 
 
@@ -681,7 +528,7 @@ def corner_windows(seg, t, window_m):
     half-widths), each at the sample nearest its window's turning-weighted centre.
     Returns the candidates' sample indices (ascending) and window sums, radians."""
     m = seg.shape[0]
-    perim = _pairwise_sum(seg, 0, m, _workspace())
+    perim = add_reduce(seg, 0, m)
     s = np.empty(m)                       # arc position of sample i
     acc = 0.0
     for i in range(m):
@@ -708,7 +555,7 @@ def corner_windows(seg, t, window_m):
         lo[i] = _search(s3, s[i] - h, False)
         hi[i] = _search(s3, s[i] + h, True)
         wsum[i] = cs[hi[i]] - cs[lo[i]]
-    order = _merge_argsort(-wsum)
+    order = stable_argsort(-wsum)
     taken = np.zeros(m, np.bool_)
     kept_idx = np.empty(m, np.int64)
     kept_str = np.empty(m)
@@ -813,7 +660,7 @@ def strictly_convex_ccw(p):
         if not cross > 1e-12 * scale:
             return False
         turn[i] = math.atan2(cross, e[i, 0] * e[j, 0] + e[i, 1] * e[j, 1])
-    return abs(_pairwise_sum(turn, 0, n, _workspace()) - 2 * np.pi) < 1e-6
+    return abs(add_reduce(turn, 0, n) - 2 * np.pi) < 1e-6
 
 
 # ----------------------------------------------------------------------------- hull candidates
@@ -932,13 +779,12 @@ def corner_extrema(r, rs, ci):
 def rel_std(r, mean):
     """``r.std() / mean`` (numpy's two-pass variance with pairwise sums)."""
     n = r.shape[0]
-    ws = _workspace()
-    mu = _pairwise_sum(r, 0, n, ws) / n
+    mu = add_reduce(r, 0, n) / n
     d = np.empty(n)
     for i in range(n):
         x = r[i] - mu
         d[i] = x * x
-    return math.sqrt(_pairwise_sum(d, 0, n, ws) / n) / mean
+    return math.sqrt(add_reduce(d, 0, n) / n) / mean
 
 
 # ----------------------------------------------------------------------------- side lines
@@ -1050,4 +896,4 @@ def perimeter(poly):
         j = i + 1 if i + 1 < h else 0
         dx, dy = poly[j, 0] - poly[i, 0], poly[j, 1] - poly[i, 1]
         seg[i] = math.sqrt(dx * dx + dy * dy)
-    return _pairwise_sum(seg, 0, h, _workspace())
+    return add_reduce(seg, 0, h)

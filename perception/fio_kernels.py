@@ -10,89 +10,17 @@ the k-d tree's tests: a point is within ``r`` of ``q`` when
 ``(x0 - q0)^2 + (x1 - q1)^2 <= r * r``, nearest within ``r`` when below ``r * r``
 (the lowest index among equals).  The one sum whose order matters -- the mean of
 the boundary points a step snaps onto -- is taken in numpy's order
-(:func:`_numpy_sum`), so the paths are the numpy implementation's, bit for bit.
+(:func:`perception.numeric_kernels.add_reduceat`), so the paths are the numpy
+implementation's, bit for bit.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .jit import njit
+from .numeric_kernels import add_reduceat, stable_argsort
 
 __all__ = ["match_table", "nearest", "face_walks"]
-
-
-@njit
-def _block_sum(a, lo, n):
-    """numpy's pairwise sum of ``a[lo:lo + n]`` for ``n <= 128``: sequential below 8
-    values, else 8 accumulators and their sum as a tree, then the rest."""
-    if n < 8:
-        res = -0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    m = n - n % 8
-    i = 8
-    while i < m:
-        j = lo + i
-        r0 += a[j]
-        r1 += a[j + 1]
-        r2 += a[j + 2]
-        r3 += a[j + 3]
-        r4 += a[j + 4]
-        r5 += a[j + 5]
-        r6 += a[j + 6]
-        r7 += a[j + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    for i in range(lo + m, lo + n):
-        res += a[i]
-    return res
-
-
-@njit
-def _pairwise(a, lo, n):
-    """numpy's pairwise sum of ``a[lo:lo + n]`` (its ``pairwise_sum``): blocks of at most
-    128 values (:func:`_block_sum`), a longer run split in two at half its length rounded
-    down to a multiple of 8 and the halves' sums added -- the recursion unrolled onto a
-    stack (numba's on-disk cache does not take recursive functions)."""
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    # tasks: (start, length, 0) sums a run onto the value stack, (., ., 1) adds its top two
-    t_lo = np.empty(256, dtype=np.int64)
-    t_n = np.empty(256, dtype=np.int64)
-    t_add = np.empty(256, dtype=np.bool_)
-    vals = np.empty(128)
-    nt = 1
-    nv = 0
-    t_lo[0], t_n[0], t_add[0] = lo, n, False
-    while nt:
-        nt -= 1
-        s, k, add = t_lo[nt], t_n[nt], t_add[nt]
-        if add:
-            nv -= 1
-            vals[nv - 1] = vals[nv - 1] + vals[nv]
-        elif k <= 128:
-            vals[nv] = _block_sum(a, s, k)
-            nv += 1
-        else:
-            k2 = k // 2
-            k2 -= k2 % 8
-            t_lo[nt], t_n[nt], t_add[nt] = 0, 0, True
-            t_lo[nt + 1], t_n[nt + 1], t_add[nt + 1] = s + k2, k - k2, False
-            t_lo[nt + 2], t_n[nt + 2], t_add[nt + 2] = s, k2, False
-            nt += 3
-    return vals[0]
-
-
-@njit
-def _numpy_sum(a, n):
-    """``np.add.reduce`` / ``reduceat`` of ``a[:n]`` (n >= 1): the first value plus the
-    pairwise sum of the others -- the order numpy adds them in."""
-    if n == 1:
-        return a[0]
-    return a[0] + _pairwise(a, np.int64(1), n - 1)     # (not a literal: one specialisation)
 
 
 @njit
@@ -136,7 +64,7 @@ def _raster(pts, step, tol, sub, max_cells):
         key = np.empty(n, dtype=np.int64)
         for i in range(n):
             key[i] = gx[i] * ny + gy[i]
-        return lo0, lo1, inv, ny, wpr, np.zeros(0, dtype=np.int64), key[_stable_order(key)], half
+        return lo0, lo1, inv, ny, wpr, np.zeros(0, dtype=np.int64), key[stable_argsort(key)], half
     # the disc's rows as bit masks of its 2 sub + 1 columns, stamped around each
     # occupied cell into one word or two (a cell stamped twice: the same marks)
     wid = 2 * sub + 1
@@ -229,42 +157,6 @@ def match_table(pts, rows, ug, step, tol, sub, max_cells):
         for k in range(n_grid):
             out[r, k] = _mark(rs, px + ug[k, 0] * s, py + ug[k, 1] * s)
     return out
-
-
-@njit
-def _stable_order(key):
-    """The indices that sort ``key`` (int64), equal keys in index order (a bottom-up
-    merge sort; numba's sorts take seconds to compile)."""
-    n = key.shape[0]
-    a = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        a[i] = i
-    b = np.empty(n, dtype=np.int64)
-    w = 1
-    while w < n:
-        for lo in range(0, n, 2 * w):
-            mid = min(lo + w, n)
-            hi = min(lo + 2 * w, n)
-            i, j, k = lo, mid, lo
-            while i < mid and j < hi:
-                if key[a[j]] < key[a[i]]:
-                    b[k] = a[j]
-                    j += 1
-                else:
-                    b[k] = a[i]
-                    i += 1
-                k += 1
-            while i < mid:
-                b[k] = a[i]
-                i += 1
-                k += 1
-            while j < hi:
-                b[k] = a[j]
-                j += 1
-                k += 1
-        a, b = b, a
-        w *= 2
-    return a
 
 
 @njit
@@ -413,7 +305,7 @@ def _thinned(pts, cell):
                 seen[key[i]] = True
                 keep[i] = True
     else:                                  # sorted by square: each run's first (lowest) index
-        order = _stable_order(key)
+        order = stable_argsort(key)
         for j in range(n):
             if j == 0 or key[order[j]] != key[order[j - 1]]:
                 keep[order[j]] = True
@@ -587,8 +479,8 @@ def face_walks(pts, seeds, t0_given, step, radius, tol, stops, stop_r, ug, off_i
                 for b in range(cnt):
                     sx[b] = pts[buf[b], 0]
                     sy[b] = pts[buf[b], 1]
-                qs0 = _numpy_sum(sx, cnt) / cnt
-                qs1 = _numpy_sum(sy, cnt) / cnt
+                qs0 = add_reduceat(sx, 0, cnt) / cnt
+                qs1 = add_reduceat(sy, 0, cnt) / cnt
             else:
                 i = _nearest_within(pts, agrid, q0, q1, radius)
                 stop = stop or weak or i < 0

@@ -28,9 +28,10 @@ import math
 import numpy as np
 
 from .jit import fma, njit
+from .numeric_kernels import add_reduce
 
 __all__ = ["CYLINDER", "SPHERE", "GRAM_BLOCK", "gram3", "gram4", "gram5", "levenberg_marquardt",
-           "pairwise_sum", "orthonormal_basis", "param_sigma", "sphere_algebraic", "cylinder_init",
+           "orthonormal_basis", "param_sigma", "sphere_algebraic", "cylinder_init",
            "fit_cylinder", "fit_sphere", "segment_stats", "capped_residuals"]
 
 #: The two residual models of :func:`levenberg_marquardt`.
@@ -414,62 +415,6 @@ def levenberg_marquardt(kind, data, x0, max_radius_m, may_tilt, tan2, max_iter, 
 
 
 # ----------------------------------------------------------------------------- whole fits
-@njit(error_model="numpy")
-def pairwise_sum(a):
-    """``np.sum`` of a contiguous 1-D float64 array, in numpy's order (its pairwise
-    summation: blocks of at most 128 summed in eight running sums, halves of longer
-    runs split at a multiple of 8 and added), written as a loop over an explicit stack."""
-    n = a.shape[0]
-    los = np.empty(128, np.int64)
-    ns = np.empty(128, np.int64)
-    joins = np.empty(128, np.bool_)
-    vals = np.empty(128)
-    sp = 1
-    vp = 0
-    los[0], ns[0], joins[0] = 0, n, False
-    while sp > 0:
-        sp -= 1
-        lo, m = los[sp], ns[sp]
-        if joins[sp]:
-            vals[vp - 2] = vals[vp - 2] + vals[vp - 1]
-            vp -= 1
-            continue
-        if m > 128:
-            n2 = m // 2
-            n2 -= n2 % 8
-            los[sp], ns[sp], joins[sp] = lo, m, True
-            los[sp + 1], ns[sp + 1], joins[sp + 1] = lo + n2, m - n2, False
-            los[sp + 2], ns[sp + 2], joins[sp + 2] = lo, n2, False
-            sp += 3
-            continue
-        if m < 8:
-            res = 0.0
-            for i in range(lo, lo + m):
-                res += a[i]
-        else:
-            r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-            r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-            i = lo + 8
-            end = lo + m - m % 8
-            while i < end:
-                r0 += a[i]
-                r1 += a[i + 1]
-                r2 += a[i + 2]
-                r3 += a[i + 3]
-                r4 += a[i + 4]
-                r5 += a[i + 5]
-                r6 += a[i + 6]
-                r7 += a[i + 7]
-                i += 8
-            res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-            while i < lo + m:
-                res += a[i]
-                i += 1
-        vals[vp] = res
-        vp += 1
-    return vals[0]
-
-
 @njit(error_model="numpy", inline="always")
 def _norm3(v):
     return math.sqrt(np.dot(v, v))                    # np.linalg.norm of a vector: BLAS ddot
@@ -666,7 +611,7 @@ def fit_cylinder(p, p_all, init, max_radius_m, finish_below_m, tan2, q_lo, q_hi)
     n = p_all.shape[0]
     w = p_all - q
     t = np.dot(w, a)
-    mt = pairwise_sum(t) / n
+    mt = add_reduce(t, 0, t.shape[0]) / n
     q = q + mt * a
     sq = np.empty(n)
     for i in range(n):
@@ -676,7 +621,7 @@ def fit_cylinder(p, p_all, init, max_radius_m, finish_below_m, tan2, q_lo, q_hi)
         d = math.sqrt((r0 * r0 + r1 * r1) + r2 * r2) - r
         sq[i] = d * d
         t[i] = t[i] - mt
-    rms = math.sqrt(pairwise_sum(sq) / n)
+    rms = math.sqrt(add_reduce(sq, 0, sq.shape[0]) / n)
     sig = param_sigma(gram5(jt), res, n, 4)
     height = 0.0
     if n:
@@ -711,7 +656,7 @@ def fit_sphere(p, p_all, x0, max_radius_m, finish_below_m):
         v2 = p_all[i, 2] - x[2]
         d = math.sqrt((v0 * v0 + v2 * v2) + v1 * v1) - x[3]   # numpy's einsum order
         sq[i] = d * d
-    return x, math.sqrt(pairwise_sum(sq) / n), param_sigma(gram4(jac), res, n, 3), 2
+    return x, math.sqrt(add_reduce(sq, 0, sq.shape[0]) / n), param_sigma(gram4(jac), res, n, 3), 2
 
 
 @njit(error_model="numpy")
@@ -773,4 +718,4 @@ def capped_residuals(kind, params, p, cap):
         res[i] = d
         d2 = d * d
         sq[i] = d2 if (d2 <= cap2 or d2 != d2) else cap2          # np.minimum keeps a NaN
-    return res, pairwise_sum(sq)
+    return res, add_reduce(sq, 0, sq.shape[0])

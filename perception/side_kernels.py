@@ -14,7 +14,8 @@ forms): every float operation is the one numpy did, in the same order.  Where nu
 handed a sum to BLAS (OpenBLAS, numpy's wheel) the kernels sum as that routine does:
 ``dgemv_t``'s lanes for the side moments (:func:`_moments`), its fused products for a
 2-column matrix times a vector (:func:`_dot2`), ``ddot``'s two strided accumulators
-(:func:`_ddot`); numpy's pairwise sum where it reduced a 1-D array (:func:`_pairwise`).
+(:func:`_ddot`); numpy's pairwise sum where it reduced a 1-D array
+(:func:`perception.numeric_kernels.add_reduce`).
 Coordinates are plane-frame metres.
 """
 from __future__ import annotations
@@ -24,6 +25,7 @@ import math
 import numpy as np
 
 from .jit import fma, njit
+from .numeric_kernels import add_reduce
 
 #: OpenBLAS dgemv_t's row block (NBMAX of kernel/x86_64/dgemv_t_4.c).
 _GEMV_BLOCK = 2048
@@ -60,68 +62,6 @@ def _ddot(x, y):
         t1 = fma(y[i], x[i], t1)
         i += 1
     return t1 + t2
-
-
-@njit
-def _pairwise_leaf(x, lo, n):
-    """numpy's pairwise sum of ``x[lo:lo + n]`` for ``n <= 128``: sequential below 8,
-    else eight accumulators and the remainder."""
-    if n < 8:
-        s = 0.0
-        for i in range(lo, lo + n):
-            s += x[i]
-        return s
-    r0, r1, r2, r3 = x[lo], x[lo + 1], x[lo + 2], x[lo + 3]
-    r4, r5, r6, r7 = x[lo + 4], x[lo + 5], x[lo + 6], x[lo + 7]
-    i = 8
-    while i < n - n % 8:
-        j = lo + i
-        r0 += x[j]
-        r1 += x[j + 1]
-        r2 += x[j + 2]
-        r3 += x[j + 3]
-        r4 += x[j + 4]
-        r5 += x[j + 5]
-        r6 += x[j + 6]
-        r7 += x[j + 7]
-        i += 8
-    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        s += x[lo + i]
-        i += 1
-    return s
-
-
-@njit
-def _pairwise(x):
-    """numpy's pairwise sum of a contiguous 1-D float64 array (``np.add.reduce``): blocks
-    of at most 128 (:func:`_pairwise_leaf`), above that the sum of the two halves (the
-    first rounded down to a multiple of 8) -- here by an explicit stack (numba's cache
-    does not take recursive functions)."""
-    t_lo = np.empty(128, np.int64)
-    t_n = np.empty(128, np.int64)
-    t_done = np.empty(128, np.bool_)
-    vals = np.empty(128)
-    nt = 1
-    nv = 0
-    t_lo[0], t_n[0], t_done[0] = 0, x.shape[0], False
-    while nt:
-        nt -= 1
-        lo, n, done = t_lo[nt], t_n[nt], t_done[nt]
-        if n <= 128:
-            vals[nv] = _pairwise_leaf(x, lo, n)
-            nv += 1
-        elif done:                        # both halves summed: left + right
-            nv -= 1
-            vals[nv - 1] = vals[nv - 1] + vals[nv]
-        else:
-            n2 = n // 2
-            n2 -= n2 % 8
-            t_lo[nt], t_n[nt], t_done[nt] = lo, n, True
-            t_lo[nt + 1], t_n[nt + 1], t_done[nt + 1] = lo + n2, n - n2, False
-            t_lo[nt + 2], t_n[nt + 2], t_done[nt + 2] = lo, n2, False
-            nt += 3
-    return vals[0]
 
 
 @njit
@@ -538,4 +478,4 @@ def side_rms(pts, mu, dd):
     for r in range(nt):
         v = _dot2(pts[r, 0] - mu[0], pts[r, 1] - mu[1], dd[1], -dd[0])
         r2[r] = v * v
-    return math.sqrt(_pairwise(r2) / nt)
+    return math.sqrt(add_reduce(r2, 0, r2.shape[0]) / nt)

@@ -12,7 +12,7 @@ Examples
 --------
 >>> from perception.warmup import kernels                 # doctest: +SKIP
 >>> sorted({name.split(".")[0] for name in kernels()})    # doctest: +SKIP
-['fep_kernels', 'fio_kernels', 'shape_kernels', 'side_kernels']
+['fep_kernels', 'fio_kernels', 'numeric_kernels', 'shape_kernels', 'side_kernels']
 """
 from __future__ import annotations
 

@@ -940,7 +940,8 @@ def test_selection_and_sorting_kernels_equal_numpy():
     """The written-out selection median (plane_spread, outer bins) and the stable merge and
     insertion argsorts of fep_kernels give np.median's values and np.argsort(kind="stable")'s
     orders: all lengths to 300 and larger, ties, constant arrays; the input is not changed."""
-    from perception.fep_kernels import _insertion_argsort, _merge_argsort, median, plane_spread
+    from perception.fep_kernels import _insertion_argsort, median, plane_spread
+    from perception.numeric_kernels import stable_argsort
     rng = np.random.default_rng(0)
     for n in list(range(1, 300)) + [1000, 1001, 9596]:
         for t in range(4):
@@ -954,6 +955,6 @@ def test_selection_and_sorting_kernels_equal_numpy():
             z, dev, md = plane_spread(x, x[::-1].copy(), True)
             assert z == np.median(x) and md == np.median(np.abs(x[::-1] - np.median(x)))
             key = rng.integers(0, 5, n).astype(np.float64) if t == 3 else x
-            assert np.array_equal(_merge_argsort(key), np.argsort(key, kind="stable"))
+            assert np.array_equal(stable_argsort(key), np.argsort(key, kind="stable"))
             if n < 40:
                 assert np.array_equal(_insertion_argsort(key), np.argsort(key, kind="stable"))

@@ -430,19 +430,19 @@ def test_grid_queries_are_the_k_d_tree_queries(seed, n, r, lattice):
 
 
 def test_numpy_sum_and_stable_order():
-    """_numpy_sum adds as np.add.reduceat does (the first value, then the others
-    pairwise: blocks of 8, halves beyond 128), bit for bit; _stable_order sorts with
-    equal keys in index order (np.argsort's mergesort)."""
-    from perception import fio_kernels as K
+    """add_reduceat (the walks' snap means) adds as np.add.reduceat does (the first value,
+    then the others pairwise: blocks of 8, halves beyond 128), bit for bit; stable_argsort
+    sorts int64 keys with equal keys in index order (np.argsort's mergesort)."""
+    from perception.numeric_kernels import add_reduceat, stable_argsort
     rng = np.random.default_rng(9)
     for n in list(range(1, 140)) + [255, 256, 257, 1000, 4099]:
         v = rng.normal(size=(n, 2)) * 10.0 ** rng.uniform(-3, 3, (n, 1))
         want = np.add.reduceat(v, np.array([0]), axis=0)[0]
-        assert K._numpy_sum(np.ascontiguousarray(v[:, 0]), n) == want[0]
-        assert K._numpy_sum(np.ascontiguousarray(v[:, 1]), n) == want[1]
+        assert add_reduceat(np.ascontiguousarray(v[:, 0]), 0, n) == want[0]
+        assert add_reduceat(np.ascontiguousarray(v[:, 1]), 0, n) == want[1]
     for n in (0, 1, 2, 7, 100, 1001):
         key = rng.integers(0, 5, n).astype(np.int64)
-        np.testing.assert_array_equal(K._stable_order(key), np.argsort(key, kind="stable"))
+        np.testing.assert_array_equal(stable_argsort(key), np.argsort(key, kind="stable"))
 
 
 def test_patch_points_are_the_first_point_of_each_square():

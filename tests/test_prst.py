@@ -283,13 +283,13 @@ def test_profile_score_kernels_equal_the_numpy_forms_bit_for_bit():
 
 
 def test_pairwise_sum_kernel_is_numpys_sum_bit_for_bit():
-    """fep_kernels._pairwise_sum adds in numpy's pairwise order: the same bits as
-    np.add.reduce for every length (blocks of 8 and 128, their halves, the stack beyond
-    four halvings) and sign mix."""
-    from perception.fep_kernels import _pairwise_sum, _workspace
+    """numeric_kernels.add_reduce (the fep kernels' sums) adds in numpy's pairwise order:
+    the same bits as np.add.reduce for every length (blocks of 8 and 128, their halves, the
+    stack beyond four halvings) and sign mix."""
+    from perception.numeric_kernels import add_reduce
 
     def pairwise_sum(a):
-        return _pairwise_sum(a, 0, len(a), _workspace())
+        return add_reduce(a, 0, len(a))
     rng = np.random.default_rng(4)
     for n in list(range(0, 300)) + [1023, 1024, 1025, 1440, 2047, 2048, 4097, 9596, 40000]:
         a = rng.standard_normal(n) * 10.0 ** rng.uniform(-6, 6, n)

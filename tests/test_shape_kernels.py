@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from perception import shape_kernels as K
+from perception.numeric_kernels import add_reduce
 from perception import shapes as S
 from tests import _reference as REF
 
@@ -65,7 +66,7 @@ def test_gram_of_degenerate_columns():
 @given(n=st.integers(0, 3000), scale=st.floats(1e-6, 1e6), seed=st.integers(0, 2**31))
 def test_pairwise_sum_is_numpys_sum(n, scale, seed):
     x = np.random.default_rng(seed).normal(size=n) * scale + scale
-    assert K.pairwise_sum(x) == np.sum(x)
+    assert add_reduce(x, 0, n) == np.sum(x)
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5, 201, 202, 1000])

@@ -13,6 +13,7 @@ from hypothesis import given, settings, strategies as st
 
 import perception.fep as fep
 from perception import side_kernels as sk
+from perception.numeric_kernels import add_reduce
 from perception.camera import KINECT_V1
 from perception.sensor import KINECT_V1_NOISE
 from tests import _reference as ref
@@ -263,8 +264,8 @@ def test_blas_and_pairwise_sums_are_numpys():
         for x, y in ((q[:, 0], q[:, 0]), (q[:, 1], q[:, 1]), (q[:, 0], q[:, 1])):
             assert _same(sk._ddot(np.ascontiguousarray(x), np.ascontiguousarray(y)), x @ y)
         v = q[:, 0] ** 2
-        assert sk._pairwise(v) == float(np.add.reduce(v))
-    assert sk._pairwise(np.zeros(0)) == 0.0
+        assert add_reduce(v, 0, n) == float(np.add.reduce(v))
+    assert add_reduce(np.zeros(0), 0, 0) == 0.0
 
 
 def test_selection_is_the_order_statistic():
