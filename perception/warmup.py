@@ -52,13 +52,13 @@ class WarmUp:
 
 def kernels() -> dict:
     """The numba kernels of the ``perception.*_kernels`` modules, by ``module.name``."""
-    import perception
     from numba.core.registry import CPUDispatcher
+    package = importlib.import_module(__package__)     # (this copy's package, also when renamed)
     out = {}
-    for info in pkgutil.iter_modules(perception.__path__):
+    for info in pkgutil.iter_modules(package.__path__):
         if not info.name.endswith("_kernels"):
             continue
-        mod = importlib.import_module(f"perception.{info.name}")
+        mod = importlib.import_module(f"{__package__}.{info.name}")
         for name, obj in vars(mod).items():
             if isinstance(obj, CPUDispatcher) and obj.__module__ == mod.__name__:
                 out[f"{info.name}.{name}"] = obj
