@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from .jit import njit
-from .numeric_kernels import add_reduce, stable_argsort
+from .numeric_kernels import add_reduce, stable_argsort, top_per_bin
 
 _TWO_PI = 2.0 * math.pi
 
@@ -402,23 +402,6 @@ def median(x):
     """``np.median`` of a NaN-free 1-D float64 array with at least one element (by
     selection: the middle value, or the mean ``(a + b) / 2`` of the middle two)."""
     return _median_of(x)
-
-
-@njit
-def top_per_bin(b, v, nb):
-    """``fep._top_per_bin`` for bins ``0 <= b < nb``: the index of the largest ``v`` in each
-    bin (the first on a tie), bins ascending."""
-    best = np.full(nb, -1, np.int64)
-    for i in range(b.shape[0]):
-        k = b[i]
-        if best[k] < 0 or v[i] > v[best[k]]:
-            best[k] = i
-    cnt = 0
-    for k in range(nb):
-        if best[k] >= 0:
-            best[cnt] = best[k]
-            cnt += 1
-    return best[:cnt].copy()
 
 
 @njit

@@ -13,7 +13,9 @@ stably:
 * :func:`add_reduceat`: ``np.add.reduceat`` of one run, which starts from its
   first value;
 * :func:`stable_argsort`: ``np.argsort(kind="stable")`` of NaN-free float64 or int64
-  keys (a bottom-up merge sort; numba's own sorts take seconds to compile).
+  keys (a bottom-up merge sort; numba's own sorts take seconds to compile);
+* :func:`top_per_bin`: the first index of each bin in a sort by bin, then by value
+  descending (the outermost point per bin of the face outlines and their sides).
 
 No function here calls itself (numba's on-disk cache does not take recursive
 functions): the halvings are written out four deep, which covers runs up to 1928
@@ -25,7 +27,7 @@ import numpy as np
 
 from .jit import njit
 
-__all__ = ["pairwise_sum", "add_reduce", "add_reduceat", "stable_argsort"]
+__all__ = ["pairwise_sum", "add_reduce", "add_reduceat", "stable_argsort", "top_per_bin"]
 
 #: The longest run whose halvings, four deep, end in blocks of at most 128 values.
 _UNROLLED = 1928
@@ -192,3 +194,21 @@ def stable_argsort(key):
         a, b = b, a
         width *= 2
     return a
+
+
+@njit
+def top_per_bin(b, v, nb):
+    """The index of the largest ``v`` in each bin ``0 <= b < nb`` (the first on a tie),
+    bins ascending: the first of each bin in ``np.lexsort((-v, b))`` order
+    (``perception.fep._top_per_bin``)."""
+    best = np.full(nb, -1, np.int64)
+    for i in range(b.shape[0]):
+        k = b[i]
+        if best[k] < 0 or v[i] > v[best[k]]:
+            best[k] = i
+    cnt = 0
+    for k in range(nb):
+        if best[k] >= 0:
+            best[cnt] = best[k]
+            cnt += 1
+    return best[:cnt].copy()

@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from .jit import fma, njit
-from .numeric_kernels import add_reduce
+from .numeric_kernels import add_reduce, top_per_bin
 
 #: OpenBLAS dgemv_t's row block (NBMAX of kernel/x86_64/dgemv_t_4.c).
 _GEMV_BLOCK = 2048
@@ -436,22 +436,12 @@ def side_top(band_pts, point, d, binw):
     for j in range(m):
         b[j] = np.int64(np.floor((a[j] - amin) / binw))
         nb = max(nb, b[j] + 1)
-    best = np.full(nb, -1, np.int64)
-    for j in range(m):
-        bj = b[j]
-        if best[bj] < 0 or s[j] > s[best[bj]]:
-            best[bj] = j
-    nt = 0
-    for bj in range(nb):
-        if best[bj] >= 0:
-            nt += 1
+    best = top_per_bin(b, s, nb)
+    nt = best.shape[0]
     pts = np.empty((nt, 2))
-    r = 0
-    for bj in range(nb):
-        if best[bj] >= 0:
-            pts[r, 0] = a[best[bj]]
-            pts[r, 1] = s[best[bj]]
-            r += 1
+    for r in range(nt):
+        pts[r, 0] = a[best[r]]
+        pts[r, 1] = s[best[r]]
     mu = np.zeros(2)
     if nt == 0:
         return pts, mu, 0.0, 0.0, 0.0

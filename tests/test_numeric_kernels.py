@@ -45,3 +45,15 @@ def test_stable_argsort_of_ties_and_signed_zeros():
         assert np.array_equal(K.stable_argsort(f), np.argsort(f, kind="stable")), n
         i = rng.integers(-3, 3, n).astype(np.int64)
         assert np.array_equal(K.stable_argsort(i), np.argsort(i, kind="stable")), n
+
+
+def test_top_per_bin_is_the_first_of_each_bin_of_the_lexsort():
+    """Ties in value (the lowest index wins), empty bins (skipped), one point, none."""
+    rng = np.random.default_rng(13)
+    for n in (0, 1, 2, 5, 40, 500):
+        nb = int(rng.integers(1, 30))
+        b = rng.integers(0, nb, n).astype(np.int64)
+        v = np.round(rng.normal(size=n), 1)
+        order = np.lexsort((-v, b))
+        first = np.r_[True, b[order][1:] != b[order][:-1]] if n else np.zeros(0, bool)
+        assert np.array_equal(K.top_per_bin(b, v, nb), order[first]), n
