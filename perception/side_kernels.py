@@ -14,7 +14,8 @@ forms): every float operation is the one numpy did, in the same order.  Where nu
 handed a sum to BLAS (OpenBLAS, numpy's wheel) the kernels sum as that routine does:
 ``dgemv_t``'s lanes for the side moments (:func:`_moments`), its fused products for a
 2-column matrix times a vector (:func:`_dot2`), ``ddot``'s two strided accumulators
-(:func:`_ddot`); numpy's pairwise sum where it reduced a 1-D array (:func:`_pairwise`).
+(:func:`_ddot`); numpy's pairwise sum where it reduced a 1-D array
+(:func:`perception.numeric_kernels.add_reduce`).
 Coordinates are plane-frame metres.
 """
 from __future__ import annotations
@@ -24,6 +25,7 @@ import math
 import numpy as np
 
 from .jit import fma, njit
+from .numeric_kernels import add_reduce, top_per_bin
 
 #: OpenBLAS dgemv_t's row block (NBMAX of kernel/x86_64/dgemv_t_4.c).
 _GEMV_BLOCK = 2048
@@ -60,68 +62,6 @@ def _ddot(x, y):
         t1 = fma(y[i], x[i], t1)
         i += 1
     return t1 + t2
-
-
-@njit
-def _pairwise_leaf(x, lo, n):
-    """numpy's pairwise sum of ``x[lo:lo + n]`` for ``n <= 128``: sequential below 8,
-    else eight accumulators and the remainder."""
-    if n < 8:
-        s = 0.0
-        for i in range(lo, lo + n):
-            s += x[i]
-        return s
-    r0, r1, r2, r3 = x[lo], x[lo + 1], x[lo + 2], x[lo + 3]
-    r4, r5, r6, r7 = x[lo + 4], x[lo + 5], x[lo + 6], x[lo + 7]
-    i = 8
-    while i < n - n % 8:
-        j = lo + i
-        r0 += x[j]
-        r1 += x[j + 1]
-        r2 += x[j + 2]
-        r3 += x[j + 3]
-        r4 += x[j + 4]
-        r5 += x[j + 5]
-        r6 += x[j + 6]
-        r7 += x[j + 7]
-        i += 8
-    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        s += x[lo + i]
-        i += 1
-    return s
-
-
-@njit
-def _pairwise(x):
-    """numpy's pairwise sum of a contiguous 1-D float64 array (``np.add.reduce``): blocks
-    of at most 128 (:func:`_pairwise_leaf`), above that the sum of the two halves (the
-    first rounded down to a multiple of 8) -- here by an explicit stack (numba's cache
-    does not take recursive functions)."""
-    t_lo = np.empty(128, np.int64)
-    t_n = np.empty(128, np.int64)
-    t_done = np.empty(128, np.bool_)
-    vals = np.empty(128)
-    nt = 1
-    nv = 0
-    t_lo[0], t_n[0], t_done[0] = 0, x.shape[0], False
-    while nt:
-        nt -= 1
-        lo, n, done = t_lo[nt], t_n[nt], t_done[nt]
-        if n <= 128:
-            vals[nv] = _pairwise_leaf(x, lo, n)
-            nv += 1
-        elif done:                        # both halves summed: left + right
-            nv -= 1
-            vals[nv - 1] = vals[nv - 1] + vals[nv]
-        else:
-            n2 = n // 2
-            n2 -= n2 % 8
-            t_lo[nt], t_n[nt], t_done[nt] = lo, n, True
-            t_lo[nt + 1], t_n[nt + 1], t_done[nt + 1] = lo + n2, n - n2, False
-            t_lo[nt + 2], t_n[nt + 2], t_done[nt + 2] = lo, n2, False
-            nt += 3
-    return vals[0]
 
 
 @njit
@@ -486,78 +426,13 @@ def fit_sides(p2, c0s, c1s, m0_in, m1_in, w, up):
 
 
 @njit
-def _bin_tops_table(b, s, nb):
-    """Index of the largest ``s`` in each of the bins ``b`` (``0 <= b < nb``; the first
-    such index on a tie), bins ascending: by a table of the ``nb`` bins."""
-    m = b.shape[0]
-    best = np.full(nb, -1, np.int64)
-    for j in range(m):
-        bj = b[j]
-        if best[bj] < 0 or s[j] > s[best[bj]]:
-            best[bj] = j
-    nt = 0
-    for bj in range(nb):
-        if best[bj] >= 0:
-            nt += 1
-    top = np.empty(nt, np.int64)
-    r = 0
-    for bj in range(nb):
-        if best[bj] >= 0:
-            top[r] = best[bj]
-            r += 1
-    return top
-
-
-@njit
-def _bin_tops_sorted(b, s):
-    """:func:`_bin_tops_table`'s indices by a stable merge sort of the points by bin
-    (memory and time of the points, not of the bins: for sparse bins)."""
-    m = b.shape[0]
-    order = np.arange(m)
-    tmp = np.empty(m, np.int64)
-    width = 1
-    while width < m:                             # bottom-up: runs of ``width`` merged pairwise
-        for lo in range(0, m, 2 * width):
-            mid = min(lo + width, m)
-            hi = min(lo + 2 * width, m)
-            i, j, k = lo, mid, lo
-            while i < mid and j < hi:
-                if b[order[j]] < b[order[i]]:    # the left one on equal bins: stable
-                    tmp[k] = order[j]
-                    j += 1
-                else:
-                    tmp[k] = order[i]
-                    i += 1
-                k += 1
-            while i < mid:
-                tmp[k] = order[i]
-                i += 1
-                k += 1
-            while j < hi:
-                tmp[k] = order[j]
-                j += 1
-                k += 1
-        order, tmp = tmp, order
-        width *= 2
-    top = np.empty(m, np.int64)
-    nt = 0
-    for r in range(m):                           # each run of a bin, in index order
-        j = order[r]
-        if r == 0 or b[j] != b[order[r - 1]]:
-            top[nt] = j
-            nt += 1
-        elif s[j] > s[top[nt - 1]]:
-            top[nt - 1] = j
-    return top[:nt]
-
-
-@njit
 def side_top(band_pts, point, d, binw):
     """A side's outermost band point per bin (bins of ``binw`` along the line ``point``,
     ``d``, from the lowest), as (along, outward) coordinates, bins ascending (the first
     point of a bin on ties); their mean and the scatter sums ``sxx, syy, sxy`` about it.
-    (By a table of the bins, or by a sort of the points where the bins outnumber them:
-    a face of duplicated points has a spacing, and so bins, of 1e-9 m.)"""
+    (:func:`perception.numeric_kernels.top_per_bin`: by a table of the bins, or by a sort
+    of the points where the bins outnumber them -- a face of duplicated points has a
+    spacing, and so bins, of 1e-9 m.)"""
     m = band_pts.shape[0]
     a = np.empty(m)
     s = np.empty(m)
@@ -572,15 +447,12 @@ def side_top(band_pts, point, d, binw):
     for j in range(m):
         b[j] = np.int64(np.floor((a[j] - amin) / binw))
         nb = max(nb, b[j] + 1)
-    if nb > 4 * m + 64:
-        top = _bin_tops_sorted(b, s)
-    else:
-        top = _bin_tops_table(b, s, nb)
-    nt = top.shape[0]
+    best = top_per_bin(b, s, nb)
+    nt = best.shape[0]
     pts = np.empty((nt, 2))
     for r in range(nt):
-        pts[r, 0] = a[top[r]]
-        pts[r, 1] = s[top[r]]
+        pts[r, 0] = a[best[r]]
+        pts[r, 1] = s[best[r]]
     mu = np.zeros(2)
     if nt == 0:
         return pts, mu, 0.0, 0.0, 0.0
@@ -607,4 +479,4 @@ def side_rms(pts, mu, dd):
     for r in range(nt):
         v = _dot2(pts[r, 0] - mu[0], pts[r, 1] - mu[1], dd[1], -dd[0])
         r2[r] = v * v
-    return math.sqrt(_pairwise(r2) / nt)
+    return math.sqrt(add_reduce(r2, 0, r2.shape[0]) / nt)

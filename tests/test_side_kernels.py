@@ -17,6 +17,7 @@ from hypothesis import given, settings, strategies as st
 
 import perception.fep as fep
 from perception import side_kernels as sk
+from perception.numeric_kernels import add_reduce
 from perception.camera import KINECT_V1
 from perception.sensor import KINECT_V1_NOISE
 from tests import _reference as ref
@@ -193,14 +194,15 @@ def test_side_residuals_equal_the_numpy_form(seed, n, kind):
        levels=st.integers(1, 6))
 def test_side_top_bin_tops_by_table_and_by_sort_agree(seed, n, nb, levels):
     """The outermost point per bin by a table of the bins and by a sort of the points
-    (side_top's two paths) are the same indices, and lexsort's first per bin (ties of
-    the outermost value on few levels)."""
+    (numeric_kernels.top_per_bin's two paths, which side_top takes) are the same indices,
+    and lexsort's first per bin (ties of the outermost value on few levels)."""
+    from perception.numeric_kernels import top_per_bin
     rng = np.random.default_rng(seed)
     b = rng.integers(0, nb, n).astype(np.int64)
     s = rng.integers(0, levels, n).astype(np.float64) * 0.001
     want = ref._top_per_bin(b, s)
-    assert np.array_equal(sk._bin_tops_table(b, s, int(b.max()) + 1 if n else 0), want)
-    assert np.array_equal(sk._bin_tops_sorted(b, s), want)
+    assert np.array_equal(top_per_bin(b, s, int(b.max()) + 1 if n else 0), want)   # table
+    assert np.array_equal(top_per_bin(b, s, 4 * n + 65 + nb), want)                 # sort
 
 
 def test_side_top_of_a_long_side_with_a_tiny_bin_width_needs_no_table_of_bins():
@@ -328,8 +330,8 @@ def test_blas_and_pairwise_sums_are_numpys():
         for x, y in ((q[:, 0], q[:, 0]), (q[:, 1], q[:, 1]), (q[:, 0], q[:, 1])):
             assert _same(sk._ddot(np.ascontiguousarray(x), np.ascontiguousarray(y)), x @ y)
         v = q[:, 0] ** 2
-        assert sk._pairwise(v) == float(np.add.reduce(v))
-    assert sk._pairwise(np.zeros(0)) == 0.0
+        assert add_reduce(v, 0, n) == float(np.add.reduce(v))
+    assert add_reduce(np.zeros(0), 0, 0) == 0.0
 
 
 def test_selection_is_the_order_statistic():
