@@ -23,7 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["WarmUp", "kernels", "warm_up"]
+__all__ = ["WarmUp", "kernels", "warm_up", "clear_stale_caches"]
+
+#: Modules whose code numba compiles into the other kernel modules' machine code
+#: (the ``fma`` intrinsic, the shared sums and sorts). numba keys a cached kernel on
+#: its own file's stamp only, so a change to these would leave stale code cached.
+SHARED_SOURCES = ("jit.py", "numeric_kernels.py")
 
 #: Kernels off the pipeline, which the warm-up need not reach: the FIO's whole match
 #: table (:func:`perception.fio._match_grid`; the walks read its entries one by one),
@@ -65,6 +70,23 @@ def kernels() -> dict:
     return out
 
 
+def clear_stale_caches() -> list:
+    """Delete the numba cache files (``__pycache__/*_kernels.*.nbi``/``.nbc``) older than
+    a module of :data:`SHARED_SOURCES`; return their names.
+
+    numba would reload them as valid (their own source is unchanged) with the old
+    shared code compiled in. ``wreath compile`` and the test session call this first.
+    """
+    from pathlib import Path
+    pkg = Path(importlib.import_module(__package__).__file__).parent
+    newest = max((pkg / name).stat().st_mtime for name in SHARED_SOURCES)
+    stale = [f for f in (pkg / "__pycache__").glob("*_kernels.*.nb[ic]")
+             if f.stat().st_mtime < newest]
+    for f in stale:
+        f.unlink(missing_ok=True)
+    return sorted(f.name for f in stale)
+
+
 def _scenes():
     from .synth import SynthObject, random_scene, render_scene
     yield render_scene([SynthObject("box", (0.3, 0.2, 0.1), yaw_deg=20.0)], distance_m=1.0, seed=1)
@@ -85,6 +107,7 @@ def warm_up() -> WarmUp:
     """
     from .cloud import segment_cloud
     from .segment import segment_depth
+    clear_stale_caches()
     t0 = time.perf_counter()
     for scan in _scenes():
         cloud = scan.cloud()

@@ -134,3 +134,9 @@ def synth_box_png(tmp_path_factory) -> Path:
     if status != 0:
         pytest.fail(f"wreath synth box exited with status {status}")
     return d
+
+
+def pytest_sessionstart(session):
+    """No kernel runs with stale shared code (perception.warmup.clear_stale_caches)."""
+    from perception.warmup import clear_stale_caches
+    clear_stale_caches()
