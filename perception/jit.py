@@ -17,9 +17,10 @@ is written as a loop over an explicit stack (``tests/test_layers.py`` checks).
 numba keys each kernel's cache entry on the stamp (modification time and size) of
 the file that defines the kernel only, not on the code it calls from other modules:
 a change to :func:`fma` here does not invalidate the cached kernels of the
-``*_kernels`` modules that use it, which go on loading their old machine code.  After
-such a change, delete the package's ``__pycache__/*.nbi`` and ``*.nbc`` files (or
-touch the ``*_kernels`` modules) and re-run ``wreath compile`` before testing or timing.
+``*_kernels`` modules that use it, which would go on loading their old machine code
+(likewise for :mod:`perception.numeric_kernels`).  ``wreath compile`` and each test
+session therefore first delete the cache files older than these two modules
+(:func:`perception.warmup.clear_stale_caches`).
 
 Examples
 --------
