@@ -111,16 +111,7 @@ def _mod_2pi_all(x):
         if not (v > -_TWO_PI and v < 2.0 * _TWO_PI):
             inside = False
             break
-    for i in range(x.shape[0]):
-        v = x[i]
-        if inside:
-            if v < 0.0:
-                v = v + _TWO_PI
-            elif v >= _TWO_PI:
-                v = v - _TWO_PI
-            x[i] = v + 0.0
-        else:
-            x[i] = v % _TWO_PI
+    _mod_2pi_row(x, inside)
 
 
 @njit
@@ -137,8 +128,8 @@ def _grid_range(theta):
 
 @njit
 def _mod_2pi_row(x, inside):
-    """:func:`_mod_2pi_all` of one row ``x`` in place, with its range decision ``inside``
-    (all values of all rows in ``(-2 pi, 4 pi)``) made once for every row beforehand."""
+    """``prst._mod_2pi`` of one row ``x`` in place, with its range decision ``inside`` (all
+    values of all rows in ``(-2 pi, 4 pi)``) made beforehand, once for every row."""
     for i in range(x.shape[0]):
         v = x[i]
         if inside:
