@@ -331,6 +331,18 @@ def _thinned(pts, cell):
 
 
 @njit
+def _near_any(pts, lo, hi, q0, q1, r2):
+    """Whether any of ``pts[lo:hi]`` lies within squared distance ``r2`` (strictly) of
+    ``(q0, q1)``: the walks' loop, meeting and stop tests."""
+    for v in range(lo, hi):
+        d0 = pts[v, 0] - q0
+        d1 = pts[v, 1] - q1
+        if d0 * d0 + d1 * d1 < r2:
+            return True
+    return False
+
+
+@njit
 def face_walks(pts, seeds, t0_given, step, radius, tol, stops, stop_r, ug, off_idx, ratio,
                threshold, max_steps, cos_turn, patience, sub, max_cells):
     """The focal interest operator on one face's boundary points ``pts``: each seed's
@@ -509,27 +521,12 @@ def face_walks(pts, seeds, t0_given, step, radius, tol, stops, stop_r, ug, off_i
             # a closed loop: back within half a step of the path before the last two
             # positions; or the partner's path after the start
             if not stop:
-                for v in range(nv[w] - 2):
-                    d0 = vis[w, v, 0] - qs0
-                    d1 = vis[w, v, 1] - qs1
-                    if d0 * d0 + d1 * d1 < half2:
-                        stop = True
-                        break
+                stop = _near_any(vis[w], 0, nv[w] - 2, qs0, qs1, half2)
             if not stop:
                 pw = w + n_go if w < n_go else w - n_go
-                for v in range(1, nv[pw]):
-                    d0 = vis[pw, v, 0] - qs0
-                    d1 = vis[pw, v, 1] - qs1
-                    if d0 * d0 + d1 * d1 < half2:
-                        stop = True
-                        break
+                stop = _near_any(vis[pw], 1, nv[pw], qs0, qs1, half2)
             if not stop:
-                for v in range(stops.shape[0]):
-                    d0 = qs0 - stops[v, 0]
-                    d1 = qs1 - stops[v, 1]
-                    if d0 * d0 + d1 * d1 < stop_r2:
-                        stop = True
-                        break
+                stop = _near_any(stops, 0, stops.shape[0], qs0, qs1, stop_r2)
             new[w, 0] = qs0
             new[w, 1] = qs1
             new_k[w] = kn
