@@ -63,7 +63,7 @@ from .features import FEP, Outline, Plane
 from .prst import (_axes_scan, _cos_sin, _cross3, _next, _prev, _profile, _reflection_scores_profile,
                    _register_grid, _rotation_scores_profile, _row_norms, _threshold_polygon,
                    _vec_norm, convex_polygon, polygon_centroid, radial_profile)
-from .sensor import KINECT_V1_NOISE, SensorNoise
+from .sensor import KINECT_V1_NOISE, SensorNoise, _sigma_lateral_px_scalar, _sigma_z_scalar
 
 __all__ = ["outline_face", "frieze_expansion", "plane_frame", "to_plane", "boundary_band",
            "MIN_CORNER_DEG"]
@@ -627,16 +627,6 @@ def _lattice_spacing(normal: np.ndarray, point_m: np.ndarray, intrinsics: Intrin
     return math.sqrt(min(aa, bb))
 
 
-def _sigma_z_scalar(noise: SensorNoise, z_m: float, theta_rad: float) -> float:
-    """:meth:`SensorNoise.sigma_z` of Python floats, bit for bit, metres: the same
-    operations on numpy float64 scalars (those of its 0-d arrays), without the arrays."""
-    from .sensor import _clipped_incidence
-    z = np.float64(max(z_m, 1e-3))              # np.maximum (NaN stays NaN)
-    th = np.float64(_clipped_incidence(theta_rad))
-    return float(noise.a_m + noise.b_per_m * (z - noise.z0_m) ** 2
-                 + (noise.c_m / np.sqrt(z)) * th ** 2 / (np.pi / 2 - th) ** 2)
-
-
 class _Noise:
     """In-plane noise and sampling of a face, metres."""
 
@@ -660,7 +650,6 @@ class _Noise:
             foot = spacing
         self.spacing_m = max(spacing, 1e-9)
         self.spacing_max_m = self.spacing_m / max(cos_t, 0.3)
-        from .sensor import _sigma_lateral_px_scalar
         sig_lat = _sigma_lateral_px_scalar(noise, theta) * foot
         sig_ax = _sigma_z_scalar(noise, z, theta) * np.sin(theta)
         self.sigma_m = float(np.hypot(sig_lat, sig_ax))

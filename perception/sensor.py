@@ -209,6 +209,15 @@ def _effective_sigmas_scalar(zs, focal_px: float, noise: SensorNoise,
     return out
 
 
+def _sigma_z_scalar(noise: SensorNoise, z_m: float, theta_rad: float) -> float:
+    """:meth:`SensorNoise.sigma_z` of Python floats, bit for bit, metres: the same
+    operations on numpy float64 scalars (those of its 0-d arrays), without the arrays."""
+    z = np.float64(max(z_m, 1e-3))              # np.maximum (NaN stays NaN)
+    th = np.float64(_clipped_incidence(theta_rad))
+    return float(noise.a_m + noise.b_per_m * (z - noise.z0_m) ** 2
+                 + (noise.c_m / np.sqrt(z)) * th ** 2 / (np.pi / 2 - th) ** 2)
+
+
 def _sigma_lateral_px_scalar(noise: SensorNoise, theta_rad: float) -> float:
     """:meth:`SensorNoise.sigma_lateral_px` of a Python float, bit for bit, pixels.
 

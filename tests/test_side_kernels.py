@@ -19,7 +19,7 @@ import perception.fep as fep
 from perception import side_kernels as sk
 from perception.numeric_kernels import add_reduce
 from perception.camera import KINECT_V1
-from perception.sensor import KINECT_V1_NOISE
+from perception.sensor import KINECT_V1_NOISE, _sigma_z_scalar
 from tests import _reference as ref
 from tests.test_fep import RECT, RHOMBOID, RHOMBUS, SQUARE, kinect_face, ngon
 
@@ -358,7 +358,7 @@ def test_noise_sigmas_of_floats_are_the_array_forms():
     for t in range(3000):
         z = float(rng.uniform(-1, 6)) if t % 10 else float(rng.choice([0.0, 1e-4, 1e-3, np.nan]))
         th = float(rng.uniform(-0.2, 1.7)) if t % 7 else float(rng.choice([0.0, np.pi / 2, np.nan]))
-        assert _same(fep._sigma_z_scalar(KINECT_V1_NOISE, z, th), KINECT_V1_NOISE.sigma_z(z, th))
+        assert _same(_sigma_z_scalar(KINECT_V1_NOISE, z, th), KINECT_V1_NOISE.sigma_z(z, th))
 
 
 def test_noise_model_is_unchanged():
